@@ -1,0 +1,145 @@
+"""OpenCL device selection and a cache of built programs.
+
+Device choice, in order: an explicit ``preference`` argument (the add-on preference), the
+environment variable ``SPH_OPENCL_DEVICE``, else the first GPU of any platform, else the first
+CPU, else anything. A preference is ``"gpu"``, ``"cpu"``, ``"P:D"`` (platform and device index)
+or a case-insensitive part of the device or platform name.
+
+Contexts and programs live at module level: Blender frees the RenderEngine after every frame,
+so anything kept on it would be rebuilt each frame.
+"""
+from __future__ import annotations
+
+import os
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+
+CL_DIR = Path(__file__).resolve().parent / "cl"
+ENV_DEVICE = "SPH_OPENCL_DEVICE"
+MAX_PHASES = 8
+
+INSTALL_HINT = (
+    "Install an OpenCL driver: your GPU vendor's driver (NVIDIA, AMD, Intel, Apple ship one), "
+    "or a CPU runtime such as PoCL ('pip install pocl-binary-distribution' in the Python that "
+    "runs Blender, or 'apt install pocl-opencl-icd' on Debian/Ubuntu)."
+)
+
+
+class OpenCLUnavailable(RuntimeError):
+    """No usable OpenCL platform or device (message says what to install)."""
+
+
+def _import_cl():
+    try:
+        import pyopencl as cl
+    except ImportError as exc:  # the extension bundles pyopencl; this means a broken install
+        raise OpenCLUnavailable(f"pyopencl cannot be imported ({exc}). {INSTALL_HINT}") from exc
+    return cl
+
+
+def list_devices():
+    """All (platform index, device index, platform name, device name, is_gpu)."""
+    cl = _import_cl()
+    try:
+        platforms = cl.get_platforms()
+    except cl.Error:
+        platforms = []
+    found = []
+    for pi, platform in enumerate(platforms):
+        try:
+            devices = platform.get_devices()
+        except cl.Error:
+            continue
+        for di, dev in enumerate(devices):
+            found.append((pi, di, platform.name.strip(), dev.name.strip(),
+                          bool(dev.type & cl.device_type.GPU)))
+    return found
+
+
+def _pick(devices, preference: str):
+    pref = preference.strip().lower()
+    if not pref:
+        return None
+    if pref in ("gpu", "cpu"):
+        want_gpu = pref == "gpu"
+        return next((d for d in devices if d[4] == want_gpu), None)
+    if ":" in pref:
+        p, _, dv = pref.partition(":")
+        if p.isdigit() and dv.isdigit():
+            return next((d for d in devices if d[0] == int(p) and d[1] == int(dv)), None)
+    return next((d for d in devices if pref in d[3].lower() or pref in d[2].lower()), None)
+
+
+@dataclass
+class Device:
+    """An OpenCL context with one queue on one device."""
+    context: object
+    queue: object
+    name: str
+    platform: str
+
+    @property
+    def label(self) -> str:
+        return f"{self.name} ({self.platform})"
+
+
+_lock = threading.Lock()
+_devices: dict[tuple, Device] = {}
+_programs: dict[tuple, object] = {}
+
+
+def get_device(preference: str | None = None) -> Device:
+    """The shared Device for a preference (see module docstring); raises OpenCLUnavailable."""
+    cl = _import_cl()
+    devices = list_devices()
+    if not devices:
+        raise OpenCLUnavailable(f"No OpenCL platform or device was found. {INSTALL_HINT}")
+    chosen = None
+    for pref in (preference or "", os.environ.get(ENV_DEVICE, "")):
+        if pref.strip():
+            chosen = _pick(devices, pref)
+            if chosen is None:
+                names = ", ".join(f"{d[0]}:{d[1]} {d[3]}" for d in devices)
+                raise OpenCLUnavailable(f"No OpenCL device matches '{pref}'. Available: {names}")
+            break
+    if chosen is None:
+        chosen = _pick(devices, "gpu") or _pick(devices, "cpu") or devices[0]
+    key = chosen[:2]
+    with _lock:
+        if key not in _devices:
+            dev = cl.get_platforms()[chosen[0]].get_devices()[chosen[1]]
+            ctx = cl.Context([dev])
+            _devices[key] = Device(ctx, cl.CommandQueue(ctx), chosen[3], chosen[2])
+        return _devices[key]
+
+
+class Program:
+    """A built program whose kernels are created once and reused (creating a kernel object
+    per launch is expensive on some drivers)."""
+
+    def __init__(self, program):
+        self.program = program
+        self._kernels = {}
+
+    def __getattr__(self, name):
+        kernels = self.__dict__["_kernels"]
+        if name not in kernels:
+            import pyopencl as cl
+            kernels[name] = cl.Kernel(self.__dict__["program"], name)
+        return kernels[name]
+
+
+def build_program(device: Device, name: str, defines: dict | None = None) -> Program:
+    """Program ``cl/<name>.cl`` built after ``cl/common.cl``, cached per device and defines."""
+    cl = _import_cl()
+    defines = {"MAX_PHASES": MAX_PHASES, **(defines or {})}
+    key = (id(device.context), name, tuple(sorted(defines.items())))
+    with _lock:
+        prog = _programs.get(key)
+        if prog is None:
+            source = (CL_DIR / "common.cl").read_text() + "\n" + (CL_DIR / f"{name}.cl").read_text()
+            options = [f"-D{k}={v}" for k, v in sorted(defines.items())]
+            prog = Program(cl.Program(device.context, source).build(options=options))
+            _programs[key] = prog
+        return prog

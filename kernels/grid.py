@@ -1,0 +1,166 @@
+"""Uniform grid on the device: the renderer's only preprocessing.
+
+Cell width = kernel support, so the 27 cells around a point hold every particle that can
+touch it. Particles are counting-sorted by cell (histogram with atomics, exclusive scan,
+scatter, a per-cell sort for a deterministic order) and gathered so that every cell is one
+contiguous block of ``pos_mass`` / ``attr_weight`` / ``phase``.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .device import Device, build_program
+from .scene import ParticleSet
+
+# Cap on cells, so a few far-away particles cannot blow up memory; beyond it cells grow
+# (cells may be wider than the support: the 27-cell neighbourhood still covers it).
+# Dense SPH data has ~10-30 particles per cell, far below the cap.
+MAX_CELLS = 1 << 26
+MIN_CELL_CAP = 1 << 20
+
+
+def cell_cap(n_particles: int) -> int:
+    return int(min(MAX_CELLS, max(MIN_CELL_CAP, 4 * n_particles)))
+
+
+@dataclass
+class GridParticles:
+    """Particles uploaded and sorted into the grid, with the kernel arguments to use them."""
+    device: Device
+    count: int
+    support: float
+    dims: np.ndarray            # int32[4]
+    origin: np.ndarray          # float32[4], w = cell width
+    box_lo: np.ndarray          # float32[4], particles' box grown by the support
+    box_hi: np.ndarray
+    pos_mass: object
+    attr_weight: object
+    phase: object
+    cell_start: object
+    cell_count: object
+    cell_near: object
+    sorted_index: object
+    kernel: str = "CUBIC_SPLINE"
+    timings_ms: dict = field(default_factory=dict)
+
+    @property
+    def n_cells(self) -> int:
+        return int(np.prod(self.dims[:3]))
+
+    def kernel_args(self):
+        """PARTICLE_ARGS of common.cl."""
+        return [self.pos_mass, self.attr_weight, self.phase, self.cell_start, self.cell_count,
+                self.cell_near, self.dims, self.origin, np.float32(self.support)]
+
+    def download(self):
+        """Host copies of the sorted arrays (for tests and debugging)."""
+        import pyopencl as cl
+        q = self.device.queue
+        out = {}
+        for name, buf, dtype, shape in [
+            ("pos_mass", self.pos_mass, np.float32, (self.count, 4)),
+            ("phase", self.phase, np.uint8, (self.count,)),
+            ("sorted_index", self.sorted_index, np.uint32, (self.count,)),
+            ("cell_start", self.cell_start, np.uint32, (self.n_cells,)),
+            ("cell_count", self.cell_count, np.uint32, (self.n_cells,)),
+        ]:
+            arr = np.empty(shape, dtype)
+            cl.enqueue_copy(q, arr, buf)
+            out[name] = arr
+        return out
+
+
+def grid_layout(positions: np.ndarray, support: float):
+    """Grid origin (cell width in w), dims and the box grown by the support."""
+    lo = positions.min(axis=0).astype(np.float64) - support
+    hi = positions.max(axis=0).astype(np.float64) + support
+    cell = float(support)
+    extent = hi - lo
+    cap = cell_cap(len(positions))
+    cells_per_axis = lambda c: np.maximum(np.ceil(extent / c), 1.0)
+    if np.prod(cells_per_axis(cell)) > cap:     # float product: no integer overflow
+        # smallest cell (>= support) that fits the cap, by bisection on the cell width
+        lo_c, hi_c = cell, max(cell, float(extent.max()))
+        for _ in range(60):
+            mid = 0.5 * (lo_c + hi_c)
+            lo_c, hi_c = (mid, hi_c) if np.prod(cells_per_axis(mid)) > cap else (lo_c, mid)
+        cell = hi_c
+    dims = cells_per_axis(cell).astype(np.int64)
+    origin = np.array([*lo, cell], np.float32)
+    return origin, np.array([*dims, 0], np.int32), np.array([*lo, 0], np.float32), np.array([*hi, 0], np.float32)
+
+
+SCAN_CHUNK = 64  # as in grid.cl
+
+
+def exclusive_scan(device: Device, values, n: int):
+    """In-place exclusive prefix sum of ``n`` uint32 in the buffer ``values`` (on the device)."""
+    import pyopencl as cl
+
+    prog = build_program(device, "grid")
+    q = device.queue
+    n_chunks = (n + SCAN_CHUNK - 1) // SCAN_CHUNK
+    sums = cl.Buffer(device.context, cl.mem_flags.READ_WRITE, 4 * max(n_chunks, 1))
+    prog.scan_chunk_sums(q, (n_chunks,), None, values, np.uint32(n), sums)
+    if n_chunks > 1:
+        exclusive_scan(device, sums, n_chunks)
+    else:
+        cl.enqueue_fill_buffer(q, sums, np.uint32(0), 0, 4)
+    prog.scan_chunks(q, (n_chunks,), None, values, np.uint32(n), sums)
+    q.finish()
+    sums.release()
+
+
+def build_grid(device: Device, particles: ParticleSet, support: float,
+               kernel: str = "CUBIC_SPLINE") -> GridParticles:
+    """Upload ``particles`` and sort them into a grid of cell width ``support`` (the support
+    of ``kernel``)."""
+    import pyopencl as cl
+
+    ctx, q = device.context, device.queue
+    prog = build_program(device, "grid")
+    n = particles.count
+    t0 = time.perf_counter()
+    origin, dims, box_lo, box_hi = grid_layout(particles.positions, support)
+    n_cells = int(np.prod(dims[:3].astype(np.int64)))
+
+    mf = cl.mem_flags
+    pos4 = np.zeros((n, 4), np.float32)
+    pos4[:, :3] = particles.positions
+    positions = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=pos4)
+    mass = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=particles.mass)
+    attr_in = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=particles.attr_weight)
+    phase_in = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=particles.phase_slot)
+    q.finish()
+    t_upload = time.perf_counter()
+
+    cell_of = cl.Buffer(ctx, mf.READ_WRITE, 4 * n)
+    rank = cl.Buffer(ctx, mf.READ_WRITE, 4 * n)
+    cell_count = cl.Buffer(ctx, mf.READ_WRITE, 4 * n_cells)
+    cl.enqueue_fill_buffer(q, cell_count, np.uint32(0), 0, 4 * n_cells)
+    cell_start = cl.Buffer(ctx, mf.READ_WRITE, 4 * n_cells)
+    sorted_index = cl.Buffer(ctx, mf.READ_WRITE, 4 * n)
+    prog.grid_count(q, (n,), None, positions, np.uint32(n), dims, origin, cell_of, rank, cell_count)
+    cl.enqueue_copy(q, cell_start, cell_count)
+    exclusive_scan(device, cell_start, n_cells)
+    prog.grid_scatter(q, (n,), None, np.uint32(n), cell_of, rank, cell_start, sorted_index)
+    prog.grid_sort_cells(q, (n_cells,), None, np.uint32(n_cells), cell_start, cell_count, sorted_index)
+
+    pos_mass = cl.Buffer(ctx, mf.READ_WRITE, 16 * n)
+    attr_weight = cl.Buffer(ctx, mf.READ_WRITE, 4 * n)
+    phase = cl.Buffer(ctx, mf.READ_WRITE, n)
+    prog.grid_gather(q, (n,), None, np.uint32(n), sorted_index, positions, mass, attr_in, phase_in,
+                     pos_mass, attr_weight, phase)
+    cell_near = cl.Buffer(ctx, mf.READ_WRITE, n_cells)
+    prog.grid_near(q, tuple(int(d) for d in dims[:3]), None, dims, cell_count, cell_near)
+    q.finish()
+    t_done = time.perf_counter()
+    for buf in (positions, mass, attr_in, phase_in, cell_of, rank):
+        buf.release()
+    return GridParticles(device, n, float(support), dims, origin, box_lo, box_hi,
+                         pos_mass, attr_weight, phase, cell_start, cell_count, cell_near,
+                         sorted_index, kernel,
+                         timings_ms={"upload": 1e3 * (t_upload - t0), "grid": 1e3 * (t_done - t_upload)})

@@ -1,0 +1,213 @@
+"""The OpenCL renderer: grid build, passes of ray marching, column density, point queries."""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from .device import MAX_PHASES, Device, build_program, get_device
+from .grid import GridParticles, build_grid
+from .scene import Camera, ParticleSet, PhaseMaterial, RenderSettings, pack_materials
+from .sph import kernel_support
+
+# Aim for kernel launches of about this long, so a cancel request is seen quickly.
+TARGET_LAUNCH_S = 0.12
+
+
+@dataclass
+class RenderResult:
+    """rgba: (h, w, 4) float32, row 0 at the bottom; premultiplied, scene-linear."""
+    rgba: np.ndarray
+    passes_done: int
+    cancelled: bool
+    stats: dict = field(default_factory=dict)
+
+
+@dataclass
+class Region:
+    """A sub-rectangle (render border) of a full_w x full_h frame; x, y from the bottom left."""
+    x: int
+    y: int
+    w: int
+    h: int
+
+    @classmethod
+    def full(cls, width, height):
+        return cls(0, 0, width, height)
+
+
+def _local_from_world(particles: ParticleSet) -> np.ndarray:
+    return np.linalg.inv(particles.local_to_world)
+
+
+class Renderer:
+    """Renders ParticleSets on one OpenCL device; grids are cached per ParticleSet by the caller."""
+
+    def __init__(self, device: Device | None = None, preference: str | None = None):
+        self.device = device or get_device(preference)
+
+    # ---- preprocessing -------------------------------------------------------------------
+    def prepare(self, particles: ParticleSet, kernel: str = "CUBIC_SPLINE") -> GridParticles:
+        """Upload and grid the particles for ``kernel`` (cell width = its support)."""
+        support = kernel_support(kernel, particles.support_radius)
+        return build_grid(self.device, particles, support, kernel)
+
+    def _program(self, kernel: str):
+        return build_program(self.device, "render", {"KERNEL_CUBIC": int(kernel == "CUBIC_SPLINE")})
+
+    # ---- tiles ----------------------------------------------------------------------------
+    def _run_tiled(self, launch: Callable[[Region], None], region: Region, cancel, rows_hint: int = 8):
+        """Launch ``launch`` over horizontal strips of ``region``, sized to TARGET_LAUNCH_S.
+        Returns False when cancelled between strips."""
+        y, rows = 0, max(1, rows_hint)
+        while y < region.h:
+            if cancel is not None and cancel():
+                return False
+            strip = Region(region.x, region.y + y, region.w, min(rows, region.h - y))
+            t0 = time.perf_counter()
+            launch(strip)
+            self.device.queue.finish()
+            dt = time.perf_counter() - t0
+            y += strip.h
+            scale = TARGET_LAUNCH_S / max(dt, 1e-4)
+            rows = int(np.clip(strip.h * min(scale, 4.0), 1, 4096))
+        return True
+
+    # ---- rendering ------------------------------------------------------------------------
+    def render(self, grid: GridParticles, particles: ParticleSet, camera: Camera,
+               materials: list[PhaseMaterial], settings: RenderSettings, width: int, height: int,
+               region: Region | None = None, cancel: Callable[[], bool] | None = None,
+               progress: Callable[[int, int, np.ndarray], None] | None = None) -> RenderResult:
+        """Average ``settings.samples`` passes. ``progress(done, total, rgba)`` after each pass;
+        ``cancel()`` is polled between strips (a cancelled render returns what it has)."""
+        import pyopencl as cl
+
+        settings.validate()
+        region = region or Region.full(width, height)
+        prog = self._program(grid.kernel)
+        q = self.device.queue
+        table = cl.Buffer(self.device.context, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR,
+                          hostbuf=pack_materials(materials))
+        accum_host = np.zeros((region.h, region.w, 4), np.float32)
+        cam_args = camera.cl_args(_local_from_world(particles))
+        step_local = np.float32(settings.step_size * grid.support)
+        strip_buf = cl.Buffer(self.device.context, cl.mem_flags.READ_WRITE, 16 * region.w * region.h)
+        passes_done, cancelled, rows_hint = 0, False, 8
+        t_start = time.perf_counter()
+        pass_times = []
+        for p in range(int(settings.samples)):
+            t_pass = time.perf_counter()
+
+            def launch(strip: Region, p=p):
+                cl.enqueue_fill_buffer(q, strip_buf, np.float32(0), 0, 16 * strip.w * strip.h)
+                prog.render_pass(q, (strip.w, strip.h), None, *grid.kernel_args(), grid.box_lo, grid.box_hi,
+                                 *cam_args, table, step_local, np.uint32(settings.seed), np.uint32(p),
+                                 np.float32(settings.min_transmittance),
+                                 np.array([strip.x, strip.y, strip.w, strip.h], np.int32),
+                                 np.array([width, height], np.int32), strip_buf)
+                out = np.empty((strip.h, strip.w, 4), np.float32)
+                cl.enqueue_copy(q, out, strip_buf, is_blocking=True)
+                y0 = strip.y - region.y
+                accum_host[y0:y0 + strip.h] += out
+
+            if not self._run_tiled(launch, region, cancel, rows_hint):
+                cancelled = True
+                break
+            passes_done += 1
+            pass_times.append(time.perf_counter() - t_pass)
+            if progress is not None:
+                progress(passes_done, int(settings.samples), self._combine(accum_host, passes_done, settings))
+        strip_buf.release()
+        table.release()
+        rgba = self._combine(accum_host, max(passes_done, 1), settings) if passes_done else \
+            self._combine(np.dstack([np.zeros((region.h, region.w, 3), np.float32),
+                                     np.ones((region.h, region.w, 1), np.float32)]), 1, settings)
+        stats = {"particles": grid.count, "phases": len(particles.phase_values),
+                 "resolution": (width, height), "region": (region.x, region.y, region.w, region.h),
+                 "preprocess_ms": sum(grid.timings_ms.values()), **{f"{k}_ms": v for k, v in grid.timings_ms.items()},
+                 "render_s": time.perf_counter() - t_start, "pass_s": pass_times, "device": self.device.label}
+        return RenderResult(rgba, passes_done, cancelled, stats)
+
+    @staticmethod
+    def _combine(accum: np.ndarray, passes: int, settings: RenderSettings) -> np.ndarray:
+        """Mean radiance and transmittance -> premultiplied RGBA over the background."""
+        mean = accum / passes
+        radiance, transmittance = mean[..., :3], mean[..., 3:4]
+        if settings.transparent:
+            return np.concatenate([radiance, 1.0 - transmittance], axis=-1).astype(np.float32)
+        bg = np.asarray(settings.background[:3], np.float32)
+        return np.concatenate([radiance + transmittance * bg, np.ones_like(transmittance)], axis=-1).astype(np.float32)
+
+    def column_density(self, grid: GridParticles, particles: ParticleSet, camera: Camera,
+                       width: int, height: int, settings: RenderSettings | None = None,
+                       phase_slot: int = -1, region: Region | None = None,
+                       cancel: Callable[[], bool] | None = None) -> np.ndarray:
+        """Integral of density along each camera ray between the clip planes: (h, w) float32
+        (all phases, or only ``phase_slot``). None if cancelled."""
+        import pyopencl as cl
+
+        settings = settings or RenderSettings()
+        settings.validate()
+        if not -1 <= phase_slot < MAX_PHASES:
+            raise ValueError(f"phase slot must be -1 (all) or 0..{MAX_PHASES - 1}, got {phase_slot}")
+        region = region or Region.full(width, height)
+        prog = self._program(grid.kernel)
+        q = self.device.queue
+        out_host = np.zeros((region.h, region.w), np.float32)
+        buf = cl.Buffer(self.device.context, cl.mem_flags.WRITE_ONLY, 4 * region.w * region.h)
+        cam_args = camera.cl_args(_local_from_world(particles))
+
+        def launch(strip: Region):
+            prog.column_density(q, (strip.w, strip.h), None, *grid.kernel_args(), grid.box_lo, grid.box_hi,
+                                *cam_args, np.float32(settings.column_step * grid.support),
+                                np.uint32(settings.seed), np.int32(phase_slot),
+                                np.array([strip.x, strip.y, strip.w, strip.h], np.int32),
+                                np.array([width, height], np.int32), buf)
+            out = np.empty((strip.h, strip.w), np.float32)
+            cl.enqueue_copy(q, out, buf, is_blocking=True)
+            y0 = strip.y - region.y
+            out_host[y0:y0 + strip.h] = out
+
+        ok = self._run_tiled(launch, region, cancel)
+        buf.release()
+        return out_host if ok else None
+
+    def evaluate(self, grid: GridParticles, points_local: np.ndarray):
+        """Per-phase density, attribute sum and density gradient at points (local space):
+        arrays (n, MAX_PHASES), (n, MAX_PHASES), (n, MAX_PHASES, 3)."""
+        import pyopencl as cl
+
+        pts = np.zeros((len(points_local), 4), np.float32)
+        pts[:, :3] = points_local
+        n = len(pts)
+        ctx, q = self.device.context, self.device.queue
+        mf = cl.mem_flags
+        pbuf = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=pts)
+        rho = np.empty((n, MAX_PHASES), np.float32)
+        attr = np.empty((n, MAX_PHASES), np.float32)
+        grad = np.empty((n, MAX_PHASES, 4), np.float32)
+        bufs = [cl.Buffer(ctx, mf.WRITE_ONLY, a.nbytes) for a in (rho, attr, grad)]
+        self._program(grid.kernel).evaluate_points(q, (n,), None, *grid.kernel_args(), pbuf, np.uint32(n), *bufs)
+        for host, dev in zip((rho, attr, grad), bufs):
+            cl.enqueue_copy(q, host, dev)
+        q.finish()
+        return rho, attr, grad[..., :3]
+
+    def neighbour_fingerprints(self, grid: GridParticles, points_local: np.ndarray) -> np.ndarray:
+        """(n, 3) uint32: count, sum and xor of the original indices of the particles within
+        the support of each point, found through the grid (for tests)."""
+        import pyopencl as cl
+
+        pts = np.zeros((len(points_local), 4), np.float32)
+        pts[:, :3] = points_local
+        ctx, q = self.device.context, self.device.queue
+        pbuf = cl.Buffer(ctx, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR, hostbuf=pts)
+        out = np.empty((len(pts), 4), np.uint32)
+        obuf = cl.Buffer(ctx, cl.mem_flags.WRITE_ONLY, out.nbytes)
+        build_program(self.device, "grid").grid_neighbour_fingerprint(
+            q, (len(pts),), None, *grid.kernel_args(), grid.sorted_index, pbuf, np.uint32(len(pts)), obuf)
+        cl.enqueue_copy(q, out, obuf)
+        q.finish()
+        return out[:, :3]

@@ -1,0 +1,210 @@
+"""What a render needs besides the device: particles, camera, materials, settings.
+
+Images are float32 arrays of shape (height, width, channels) whose row 0 is the *bottom* row,
+as in Blender's image buffers (``save_png`` flips for files).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .device import MAX_PHASES
+from .particles import ParticleDataError
+from .sph import KERNELS
+
+
+# ---- particles --------------------------------------------------------------------------
+
+@dataclass
+class ParticleSet:
+    """Host-side particle arrays ready for upload, in the particles' local space.
+
+    phase_slot: uint8 slot 0..MAX_PHASES-1 per particle; ``phase_values[slot]`` is the value
+    of the phase attribute that slot stands for. ``attr_weight`` is m_i / rho_i * A_i.
+    ``local_to_world`` is the object's 4x4 matrix (rays are transformed, not particles).
+    """
+    positions: np.ndarray
+    phase_slot: np.ndarray
+    phase_values: list
+    mass: np.ndarray
+    attr_weight: np.ndarray
+    support_radius: float
+    local_to_world: np.ndarray = field(default_factory=lambda: np.eye(4))
+    warnings: list = field(default_factory=list)
+
+    @property
+    def count(self) -> int:
+        return len(self.positions)
+
+
+def phase_slots(values: np.ndarray, max_phases: int = MAX_PHASES):
+    """Map arbitrary integer phase values to slots 0..max_phases-1 in ascending value order.
+
+    Values beyond the supported count are merged into the last slot; the warning says so.
+    Returns (slots uint8, list of values per slot, warnings).
+    """
+    values = np.asarray(values)
+    if values.size and not np.issubdtype(values.dtype, np.integer):
+        rounded = np.rint(values)
+        if not np.all(np.isfinite(values)) or not np.array_equal(rounded, values):
+            raise ParticleDataError("the phase attribute holds non-integer values; choose an integer attribute")
+        values = rounded.astype(np.int64)
+    unique, inverse = np.unique(values, return_inverse=True)
+    warnings = []
+    if len(unique) > max_phases:
+        merged = [int(v) for v in unique[max_phases - 1:]]
+        warnings.append(f"{len(unique)} phases found, at most {max_phases} are supported: "
+                        f"phases {merged[0]}..{merged[-1]} are merged into one")
+        inverse = np.minimum(inverse, max_phases - 1)
+        unique = unique[:max_phases]
+    return inverse.astype(np.uint8).reshape(-1), [int(v) for v in unique], warnings
+
+
+def _fallback_density(density: np.ndarray, slots: np.ndarray) -> np.ndarray:
+    """Replace density <= 0 or non-finite (solvers write 0 for just-emitted particles) by
+    the median valid density of the same phase, or 1 where a phase has none."""
+    density = np.asarray(density, dtype=np.float64).copy()
+    bad = ~np.isfinite(density) | (density <= 0)
+    if bad.any():
+        for s in np.unique(slots[bad]):
+            ok = (slots == s) & ~bad
+            density[(slots == s) & bad] = np.median(density[ok]) if ok.any() else 1.0
+    return density
+
+
+def make_particle_set(positions, support_radius, phases=None, mass=None, density=None,
+                      attribute=None, local_to_world=None, max_phases: int = MAX_PHASES) -> ParticleSet:
+    """Validate and pack particle arrays. Raises ParticleDataError with a readable message.
+
+    mass and density default to 1 per particle (as in the paper); attribute is the scalar
+    visualised by transfer functions (zeros if None).
+    """
+    pos = np.asarray(positions, dtype=np.float64)
+    if pos.ndim != 2 or pos.shape[1] != 3:
+        raise ParticleDataError(f"positions must have shape (N, 3), got {pos.shape}")
+    n = len(pos)
+    if n == 0:
+        raise ParticleDataError("the particle set has no particles (no vertices)")
+    bad = ~np.isfinite(pos).all(axis=1)
+    if bad.any():
+        raise ParticleDataError(f"{int(bad.sum())} of {n} particle positions are NaN or infinite")
+    if not np.isfinite(support_radius) or support_radius <= 0:
+        raise ParticleDataError(f"the support radius must be positive, got {support_radius}")
+    slots, values, warnings = phase_slots(np.zeros(n, np.int32) if phases is None else phases, max_phases)
+    if len(slots) != n:
+        raise ParticleDataError(f"{len(slots)} phase values for {n} particles")
+
+    def per_particle(arr, name, default):
+        if arr is None:
+            return np.full(n, default, dtype=np.float64)
+        arr = np.asarray(arr, dtype=np.float64).reshape(-1)
+        if len(arr) != n:
+            raise ParticleDataError(f"{len(arr)} {name} values for {n} particles")
+        return arr
+
+    m = per_particle(mass, "mass", 1.0)
+    if not np.isfinite(m).all() or (m < 0).any():
+        raise ParticleDataError("particle masses must be finite and non-negative")
+    rho = _fallback_density(per_particle(density, "density", 1.0), slots)
+    a = np.nan_to_num(per_particle(attribute, "attribute", 0.0))
+    matrix = np.eye(4) if local_to_world is None else np.asarray(local_to_world, dtype=np.float64)
+    if matrix.shape != (4, 4) or abs(np.linalg.det(matrix[:3, :3])) < 1e-20:
+        raise ParticleDataError("the particle object's transform is singular (scale 0?)")
+    return ParticleSet(np.ascontiguousarray(pos, np.float32), slots, values,
+                       m.astype(np.float32), (m / rho * a).astype(np.float32),
+                       float(support_radius), matrix, warnings)
+
+
+# ---- camera ------------------------------------------------------------------------------
+
+@dataclass
+class Camera:
+    """A pinhole or orthographic camera in world space.
+
+    The image plane point of pixel centre (u, v) in [0, 1]^2 (u right, v up) is
+    ``frame_corner + u * frame_u + v * frame_v``; perspective rays start at ``origin``,
+    orthographic rays run along ``forward`` from the camera plane through that point.
+    Clip distances are depths along ``forward``.
+    """
+    origin: np.ndarray
+    forward: np.ndarray
+    frame_corner: np.ndarray
+    frame_u: np.ndarray
+    frame_v: np.ndarray
+    orthographic: bool = False
+    clip_start: float = 0.0
+    clip_end: float = 1e30
+
+    @classmethod
+    def look_at(cls, eye, target, up=(0, 0, 1), fov_deg=40.0, aspect=1.0, orthographic=False,
+                ortho_scale=1.0, clip_start=0.0, clip_end=1e30):
+        """Camera at eye looking at target; fov and ortho_scale span the wider image side."""
+        eye = np.asarray(eye, np.float64)
+        fwd = np.asarray(target, np.float64) - eye
+        fwd /= np.linalg.norm(fwd)
+        right = np.cross(fwd, np.asarray(up, np.float64))
+        right /= np.linalg.norm(right)
+        upv = np.cross(right, fwd)
+        if orthographic:
+            half_wide, dist = 0.5 * ortho_scale, 1.0
+        else:
+            dist = 1.0
+            half_wide = np.tan(np.radians(fov_deg) / 2)
+        hw, hh = (half_wide, half_wide / aspect) if aspect >= 1 else (half_wide * aspect, half_wide)
+        centre = eye + dist * fwd
+        corner = centre - hw * right - hh * upv
+        return cls(eye, fwd, corner, 2 * hw * right, 2 * hh * upv, orthographic, clip_start, clip_end)
+
+    def cl_args(self, local_from_world: np.ndarray):
+        """The camera's kernel arguments (CAMERA_ARGS in render.cl) as float4s."""
+        f4 = lambda v, w=0.0: np.array([*np.asarray(v, np.float64)[:3], w], dtype=np.float32)
+        m = np.asarray(local_from_world, np.float64)
+        return [f4(self.origin, 1.0 if self.orthographic else 0.0), f4(self.frame_corner), f4(self.frame_u),
+                f4(self.frame_v), f4(self.forward), np.array([self.clip_start, min(self.clip_end, 3e38), 0, 0], np.float32),
+                m[0].astype(np.float32), m[1].astype(np.float32), m[2].astype(np.float32)]
+
+
+# ---- materials and settings -------------------------------------------------------------
+
+@dataclass
+class PhaseMaterial:
+    """Volume material of one phase; coefficients are per unit SPH density."""
+    color: tuple = (1.0, 1.0, 1.0)
+    emission: float = 1.0
+    absorption: float = 1.0
+    visible: bool = True
+
+
+def pack_materials(materials: list[PhaseMaterial], max_phases: int = MAX_PHASES) -> np.ndarray:
+    """(2 * max_phases, 4) float32 table, layout documented in render.cl."""
+    table = np.zeros((2 * max_phases, 4), np.float32)
+    for k in range(max_phases):
+        m = materials[k] if k < len(materials) else PhaseMaterial()
+        table[2 * k] = (*m.color[:3], m.emission)
+        table[2 * k + 1] = (m.absorption, 1.0 if m.visible else 0.0, 0.0, 0.0)
+    return table
+
+
+@dataclass
+class RenderSettings:
+    step_size: float = 0.5           # ray-marching step, in units of the kernel support
+    kernel: str = "CUBIC_SPLINE"     # or "EPANECHNIKOV"
+    samples: int = 1                 # passes averaged, each with its own jitter
+    seed: int = 0
+    min_transmittance: float = 1e-3  # early ray termination below this
+    background: tuple = (0.05, 0.05, 0.05)
+    transparent: bool = False        # film transparent: no background, alpha = 1 - T
+    column_step: float = 0.25        # step of the column-density pass, in support units
+
+    def validate(self):
+        if self.kernel not in KERNELS:
+            raise ValueError(f"unknown kernel '{self.kernel}', expected one of {KERNELS}")
+        if not (0.01 <= self.step_size <= 10):
+            raise ValueError(f"step_size must lie in [0.01, 10] support radii, got {self.step_size}")
+        if not (0.01 <= self.column_step <= 10):
+            raise ValueError(f"column_step must lie in [0.01, 10] support radii, got {self.column_step}")
+        if int(self.samples) < 1:
+            raise ValueError(f"samples must be at least 1, got {self.samples}")
+        if not (0 <= self.min_transmittance < 1):
+            raise ValueError("min_transmittance must lie in [0, 1)")

@@ -1,0 +1,71 @@
+"""The uniform grid: every cell one contiguous block, neighbour sets equal to brute force."""
+import numpy as np
+import pytest
+
+from kernels.particles import ParticleDataError
+from kernels.scene import make_particle_set
+
+
+@pytest.fixture(scope="module")
+def random_scene(renderer):
+    rng = np.random.default_rng(7)
+    pos = np.concatenate([rng.uniform(-1, 1, (3000, 3)), rng.normal(0.3, 0.05, (500, 3))])
+    ps = make_particle_set(pos, 0.25, phases=rng.integers(0, 3, len(pos)))
+    return ps, renderer.prepare(ps)
+
+
+def test_cells_are_contiguous_sorted_blocks(random_scene):
+    ps, grid = random_scene
+    host = grid.download()
+    counts, starts, order = host["cell_count"], host["cell_start"], host["sorted_index"]
+    assert counts.sum() == ps.count
+    assert np.array_equal(starts, np.concatenate([[0], np.cumsum(counts)[:-1]]))
+    assert np.array_equal(np.sort(order), np.arange(ps.count))        # a permutation
+    # each particle sits in the cell whose block holds it
+    o, cell = grid.origin[:3], grid.origin[3]
+    c = np.floor((ps.positions[order] - o) / cell).astype(int)
+    lin = (c[:, 2] * grid.dims[1] + c[:, 1]) * grid.dims[0] + c[:, 0]
+    assert np.array_equal(lin, np.repeat(np.arange(grid.n_cells), counts))
+    assert np.allclose(host["pos_mass"][:, :3], ps.positions[order])
+    assert np.array_equal(host["phase"], ps.phase_slot[order])
+    # within a cell, particles keep their original order: deterministic across runs
+    for s, n in zip(starts[counts > 1][:200], counts[counts > 1][:200]):
+        assert np.all(np.diff(order[s:s + n]) > 0)
+
+
+def test_grid_neighbours_equal_brute_force(renderer, random_scene):
+    ps, grid = random_scene
+    rng = np.random.default_rng(11)
+    queries = np.concatenate([rng.uniform(-1.2, 1.2, (400, 3)), ps.positions[:100]])
+    found = renderer.neighbour_fingerprints(grid, queries).astype(np.uint64)
+    r = np.linalg.norm(queries[:, None] - ps.positions[None].astype(np.float64), axis=-1)
+    # float32 on the device: ignore pairs within rounding of the support boundary
+    near_edge = np.abs(r - grid.support) < 1e-5
+    keep = ~near_edge.any(axis=1)
+    inside = r < grid.support
+    idx = np.arange(ps.count, dtype=np.uint64)
+    expect_count = inside.sum(axis=1)
+    expect_sum = (inside * idx).sum(axis=1) % (1 << 32)
+    expect_xor = np.array([np.bitwise_xor.reduce(idx[row]) if row.any() else 0 for row in inside])
+    assert keep.sum() > 450
+    assert np.array_equal(found[keep, 0], expect_count[keep])
+    assert np.array_equal(found[keep, 1], expect_sum[keep])
+    assert np.array_equal(found[keep, 2], expect_xor[keep])
+    assert expect_count.max() > 20          # the test does see real neighbourhoods
+
+
+def test_sparse_outliers_do_not_explode_the_grid(renderer):
+    pos = np.array([[0, 0, 0], [1e6, 1e6, 1e6], [0.1, 0, 0]], float)
+    grid = renderer.prepare(make_particle_set(pos, 0.01))
+    assert grid.n_cells <= 1 << 20
+    assert grid.origin[3] >= grid.support
+
+
+@pytest.mark.parametrize("pos,support,message", [
+    (np.zeros((0, 3)), 1.0, "no particles"),
+    (np.array([[0, 0, 0], [np.nan, 0, 0]]), 1.0, "NaN"),
+    (np.zeros((2, 3)), 0.0, "support radius"),
+])
+def test_bad_particles_raise_clear_errors(pos, support, message):
+    with pytest.raises(ParticleDataError, match=message):
+        make_particle_set(pos, support)

@@ -1,0 +1,85 @@
+"""The OpenCL renderer against the brute-force NumPy reference (shares no grid or CL code)."""
+import numpy as np
+import pytest
+
+from kernels.reference import column_density_reference, density_gradients, densities, render_reference
+from kernels.renderer import Region
+from kernels.scene import Camera, PhaseMaterial, RenderSettings, make_particle_set
+
+
+def two_phase_scene(seed=5, n=1500, matrix=None):
+    rng = np.random.default_rng(seed)
+    pos = rng.uniform(-1, 1, (n, 3)) * [1.0, 0.8, 0.6]
+    phases = np.where(np.linalg.norm(pos - [0.2, 0, 0], axis=1) < 0.5, 7, 2)   # arbitrary values
+    mass = rng.uniform(0.5, 1.5, n)
+    return make_particle_set(pos, 0.45, phases=phases, mass=mass, local_to_world=matrix)
+
+
+MATERIALS = [PhaseMaterial((0.2, 0.5, 1.0), 0.02, 0.06), PhaseMaterial((1.0, 0.4, 0.1), 0.08, 0.25)]
+
+
+def rmse(a, b):
+    return float(np.sqrt(np.mean((np.asarray(a, np.float64) - b) ** 2)))
+
+
+@pytest.mark.parametrize("kernel", ["CUBIC_SPLINE", "EPANECHNIKOV"])
+def test_perspective_render_equals_reference(renderer, kernel):
+    ps = two_phase_scene()
+    assert ps.phase_values == [2, 7]
+    cam = Camera.look_at((3.0, -3.5, 2.0), (0, 0, 0), fov_deg=45, aspect=40 / 30)
+    settings = RenderSettings(kernel=kernel, samples=2, seed=3, step_size=0.4, transparent=True)
+    grid = renderer.prepare(ps, kernel)
+    ours = renderer.render(grid, ps, cam, MATERIALS, settings, 40, 30).rgba
+    ref = render_reference(ps, cam, MATERIALS, settings, 40, 30)
+    assert ref[..., 3].max() > 0.3 and ref[..., :3].max() > 0.1     # a non-trivial image
+    assert rmse(ours, ref) < 1e-3
+
+
+def test_transformed_orthographic_border_render_equals_reference(renderer):
+    """Object transform (rotation, non-uniform scale, translation) and a render border."""
+    c, s = np.cos(0.6), np.sin(0.6)
+    matrix = np.array([[c, -s, 0, 0.3], [s, c, 0, -0.2], [0, 0, 1, 0.1], [0, 0, 0, 1]]) @ np.diag([1.5, 1.0, 0.7, 1])
+    ps = two_phase_scene(seed=9, n=1200, matrix=matrix)
+    cam = Camera.look_at((0, -5, 1), (0, 0, 0), orthographic=True, ortho_scale=3.5, aspect=1.25,
+                         clip_start=4.2, clip_end=5.6)
+    settings = RenderSettings(samples=1, seed=1, step_size=0.5, background=(0.1, 0.2, 0.3))
+    region = Region(6, 4, 24, 18)
+    grid = renderer.prepare(ps)
+    ours = renderer.render(grid, ps, cam, MATERIALS, settings, 40, 32, region=region).rgba
+    ref = render_reference(ps, cam, MATERIALS, settings, 40, 32, region=region)
+    assert ours.shape == (18, 24, 4)
+    assert np.ptp(ref[..., 0]) > 0.02
+    assert rmse(ours, ref) < 1e-3
+
+
+def test_same_seed_same_image_other_seed_other_jitter(renderer):
+    ps = two_phase_scene(n=800)
+    cam = Camera.look_at((3.0, -3.5, 2.0), (0, 0, 0), fov_deg=45)
+    grid = renderer.prepare(ps)
+    a = renderer.render(grid, ps, cam, MATERIALS, RenderSettings(seed=4), 24, 24).rgba
+    b = renderer.render(renderer.prepare(ps), ps, cam, MATERIALS, RenderSettings(seed=4), 24, 24).rgba
+    c = renderer.render(grid, ps, cam, MATERIALS, RenderSettings(seed=5), 24, 24).rgba
+    assert np.array_equal(a, b)
+    assert not np.array_equal(a, c)
+
+
+def test_point_densities_and_gradients_equal_brute_force(renderer):
+    ps = two_phase_scene(n=1000)
+    grid = renderer.prepare(ps)
+    x = np.random.default_rng(2).uniform(-0.8, 0.8, (200, 3))
+    rho, _, grad = renderer.evaluate(grid, x)
+    ref = densities(ps, grid.support, "CUBIC_SPLINE", x)
+    assert np.allclose(rho, ref, rtol=1e-4, atol=1e-4 * ref.max())
+    g_ref = density_gradients(ps, grid.support, "CUBIC_SPLINE", x, 1)
+    assert np.allclose(grad[:, 1], g_ref, rtol=1e-3, atol=1e-4 * np.abs(g_ref).max())
+
+
+def test_column_density_equals_reference(renderer):
+    ps = two_phase_scene(n=1000)
+    cam = Camera.look_at((0.3, -4, 0.5), (0, 0, 0), fov_deg=40, aspect=1.0)
+    grid = renderer.prepare(ps)
+    for slot in (-1, 1):
+        ours = renderer.column_density(grid, ps, cam, 20, 20, phase_slot=slot)
+        ref = column_density_reference(ps, cam, 20, 20, phase_slot=slot)
+        assert ref.max() > 0
+        assert rmse(ours, ref) < 1e-4 * ref.max()
