@@ -40,5 +40,5 @@ def test_column_density_matches_sarracen(renderer, blob, view):
     # sum m/rho * rho * W_col = sum m W_col: the column density
     assert ref.max() > 1.0
     rel_l2 = np.linalg.norm(ours - ref) / np.linalg.norm(ref)
-    print(f"relative L2 vs sarracen ({view}): {rel_l2:.4f}")
+    print(f"relative L2 vs sarracen ({view}): {rel_l2:.2e}")
     assert rel_l2 < 0.02, rel_l2
