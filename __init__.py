@@ -1,0 +1,17 @@
+"""SPH Stochastic Renderer: stochastic direct volume rendering of multi-phase SPH particles
+(Piochowiak, Rapp, Dachsbacher, CGF 2020) as a Blender render engine."""
+
+# Order matters: properties before the engine and panels that use them.
+from . import properties, render_engine, operators, panels
+
+MODULES = (properties, render_engine, operators, panels)
+
+
+def register():
+    for module in MODULES:
+        module.register()
+
+
+def unregister():
+    for module in reversed(MODULES):
+        module.unregister()

@@ -1,0 +1,183 @@
+"""The "SPH Stochastic" RenderEngine: F12 and `bpy.ops.render.render` through the kernels."""
+import time
+
+import numpy as np
+
+import bpy
+
+from ..kernels.device import OpenCLUnavailable
+from ..kernels.particles import ParticleDataError
+from ..kernels.renderer import Region, Renderer
+from ..kernels.scene import RenderSettings
+from ..properties import device_preference
+from .scene_export import export_camera, export_particles, world_background
+
+ENGINE_ID = "SPH_STOCHASTIC"
+
+# One table of render passes: (name, channels, channel ids, type, enabled(scene settings)).
+PASSES = (
+    ("Column Density", 1, "X", "VALUE", lambda s: s.use_pass_column_density),
+)
+
+# Kept at module level: Blender frees the engine after every frame.
+_renderers: dict = {}
+# Stats of the newest finished render (for scripts and tests).
+last_render_stats: dict = {}
+
+
+def get_renderer(preference):
+    key = preference or "auto"
+    if key not in _renderers:
+        _renderers[key] = Renderer(preference=preference)
+    return _renderers[key]
+
+
+def render_settings(scene) -> RenderSettings:
+    s = scene.sph
+    return RenderSettings(step_size=s.step_size, kernel=s.kernel, samples=s.samples, seed=s.seed,
+                          min_transmittance=s.min_transmittance, background=world_background(scene),
+                          transparent=scene.render.film_transparent)
+
+
+def frame_size(scene):
+    """Full frame size and the render region (render border) in pixels."""
+    r = scene.render
+    w = max(1, int(r.resolution_x * r.resolution_percentage / 100))
+    h = max(1, int(r.resolution_y * r.resolution_percentage / 100))
+    if not r.use_border:
+        return w, h, Region.full(w, h)
+    x0, x1 = int(r.border_min_x * w), int(round(r.border_max_x * w))
+    y0, y1 = int(r.border_min_y * h), int(round(r.border_max_y * h))
+    return w, h, Region(x0, y0, max(1, x1 - x0), max(1, y1 - y0))
+
+
+class SPHRenderEngine(bpy.types.RenderEngine):
+    bl_idname = ENGINE_ID
+    bl_label = "SPH Stochastic"
+    bl_use_preview = False
+    bl_use_postprocess = True
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+
+    def update_render_passes(self, scene=None, renderlayer=None):
+        self.register_pass(scene, renderlayer, "Combined", 4, "RGBA", "COLOR")
+        for name, channels, chan_id, kind, enabled in PASSES:
+            if enabled(scene.sph):
+                self.register_pass(scene, renderlayer, name, channels, chan_id, kind)
+
+    def render(self, depsgraph):
+        scene = depsgraph.scene
+        width, height, region = frame_size(scene)
+        settings = render_settings(scene)
+        extra = [p for p in PASSES if p[4](scene.sph)]
+        for name, channels, chan_id, _, _ in extra:
+            self.add_pass(name, channels, chan_id)
+        try:
+            self._render(depsgraph, scene, width, height, region, settings, extra)
+        except (ParticleDataError, OpenCLUnavailable, ValueError) as exc:
+            self.report({"ERROR"}, f"SPH Stochastic: {exc}")
+            print(f"SPH Stochastic: error: {exc}")
+            self._write(region, self._background(region, settings), {})
+
+    def _background(self, region, settings):
+
+        rgba = np.zeros((region.h, region.w, 4), np.float32)
+        if not settings.transparent:
+            rgba[..., :3] = settings.background
+            rgba[..., 3] = 1
+        return rgba
+
+    def _write(self, region, rgba, extra_pixels):
+        result = self.begin_result(region.x, region.y, region.w, region.h)
+        layer = result.layers[0]
+        layer.passes["Combined"].rect.foreach_set(np.ascontiguousarray(rgba, np.float32).reshape(-1))
+        for name, pixels in extra_pixels.items():
+            p = layer.passes.find_by_name(name, "")
+            if p is not None:
+                p.rect.foreach_set(np.ascontiguousarray(pixels, np.float32).reshape(-1))
+        self.end_result(result)
+
+    def _render(self, depsgraph, scene, width, height, region, settings, extra):
+
+
+        t0 = time.perf_counter()
+        exported = export_particles(depsgraph)
+        for w in exported.warnings:
+            self.report({"WARNING"}, f"SPH Stochastic: {w}")
+        camera = export_camera(scene, scene.camera)
+        renderer = get_renderer(device_preference(bpy.context))
+        self.update_stats("", "SPH Stochastic: building grid")
+        grid = renderer.prepare(exported.particles, settings.kernel)
+        particles = exported.particles
+        head = (f"{particles.count:,} particles | {len(particles.phase_values)} phases | "
+                f"grid {sum(grid.timings_ms.values()):.1f} ms")
+
+        def progress(done, total, rgba):
+            self.update_progress(done / total)
+            self.update_stats("", f"SPH Stochastic | {head} | pass {done}/{total}")
+            if done < total:                          # show the image as it converges
+                self._write(region, rgba, {})
+
+        self.update_stats("", f"SPH Stochastic | {head} | pass 0/{settings.samples}")
+        result = renderer.render(grid, particles, camera, exported.materials, settings, width, height,
+                                 region=region, cancel=self.test_break, progress=progress)
+        extra_pixels = {}
+        for name, _, _, _, _ in extra:
+            if name == "Column Density" and not result.cancelled:
+                slot = self._column_slot(scene, particles)
+                col = renderer.column_density(grid, particles, camera, width, height, settings,
+                                              phase_slot=slot, region=region, cancel=self.test_break)
+                if col is not None:
+                    extra_pixels[name] = col
+        self._write(region, result.rgba, extra_pixels)
+        total = time.perf_counter() - t0
+        summary = (f"SPH Stochastic: {particles.count} particles, {len(particles.phase_values)} phases, "
+                   f"{width}x{height} px, preprocessing {sum(grid.timings_ms.values()):.1f} ms, "
+                   f"render {result.stats['render_s']:.2f} s, {result.passes_done}/{settings.samples} passes"
+                   f"{' (cancelled)' if result.cancelled else ''}, total {total:.2f} s on {renderer.device.name}")
+        self.update_stats("", summary)
+        print(summary)
+        last_render_stats.clear()
+        last_render_stats.update(result.stats, cancelled=result.cancelled, passes_done=result.passes_done)
+
+    @staticmethod
+    def _column_slot(scene, particles):
+        value = scene.sph.column_density_phase
+        if value < 0:
+            return -1
+        if value not in particles.phase_values:
+            raise ParticleDataError(f"column density: phase {value} is not in the data "
+                                    f"(phases: {particles.phase_values})")
+        return particles.phase_values.index(value)
+
+
+def compatible_panels():
+    """Blender's own panels that work with any engine which uses Blender's settings."""
+    keep = {"RENDER_PT_format", "RENDER_PT_frame_range", "RENDER_PT_output", "RENDER_PT_encoding",
+            "RENDER_PT_color_management", "RENDER_PT_film", "RENDER_PT_post_processing",
+            "RENDER_PT_stamp", "DATA_PT_camera", "DATA_PT_lens", "DATA_PT_camera_dof",
+            "DATA_PT_context_camera", "DATA_PT_light", "DATA_PT_context_light", "DATA_PT_EEVEE_light",
+            "WORLD_PT_context_world", "DATA_PT_camera_display", "DATA_PT_camera_safe_areas"}
+    for panel in bpy.types.Panel.__subclasses__():
+        if panel.__name__ in keep and hasattr(panel, "COMPAT_ENGINES"):
+            yield panel
+
+
+_added_to = []
+
+
+def register():
+    bpy.utils.register_class(SPHRenderEngine)
+    for panel in compatible_panels():
+        if ENGINE_ID not in panel.COMPAT_ENGINES:
+            panel.COMPAT_ENGINES.add(ENGINE_ID)
+            _added_to.append(panel)
+
+
+def unregister():
+    for panel in _added_to:
+        panel.COMPAT_ENGINES.discard(ENGINE_ID)
+    _added_to.clear()
+    _renderers.clear()
+    bpy.utils.unregister_class(SPHRenderEngine)
