@@ -1,4 +1,5 @@
 """The "SPH Stochastic" RenderEngine: F12 and `bpy.ops.render.render` through the kernels."""
+import threading
 import time
 
 import numpy as np
@@ -23,6 +24,13 @@ PASSES = (
 _renderers: dict = {}
 # Stats of the newest finished render (for scripts and tests).
 last_render_stats: dict = {}
+# Set by request_cancel() from another thread (a script's watchdog); cleared per render.
+_cancel_requested = threading.Event()
+
+
+def request_cancel():
+    """Ask the running render to stop, as Esc does (safe to call from any thread)."""
+    _cancel_requested.set()
 
 
 def get_renderer(preference):
@@ -46,8 +54,9 @@ def frame_size(scene):
     h = max(1, int(r.resolution_y * r.resolution_percentage / 100))
     if not r.use_border:
         return w, h, Region.full(w, h)
-    x0, x1 = int(r.border_min_x * w), int(round(r.border_max_x * w))
-    y0, y1 = int(r.border_min_y * h), int(round(r.border_max_y * h))
+    # Blender rounds both border edges to whole pixels
+    x0, x1 = int(round(r.border_min_x * w)), int(round(r.border_max_x * w))
+    y0, y1 = int(round(r.border_min_y * h)), int(round(r.border_max_y * h))
     return w, h, Region(x0, y0, max(1, x1 - x0), max(1, y1 - y0))
 
 
@@ -67,6 +76,7 @@ class SPHRenderEngine(bpy.types.RenderEngine):
                 self.register_pass(scene, renderlayer, name, channels, chan_id, kind)
 
     def render(self, depsgraph):
+        _cancel_requested.clear()
         scene = depsgraph.scene
         width, height, region = frame_size(scene)
         settings = render_settings(scene)
@@ -80,6 +90,9 @@ class SPHRenderEngine(bpy.types.RenderEngine):
             print(f"SPH Stochastic: error: {exc}")
             self._write(region, self._background(region, settings), {})
 
+    def _cancelled(self):
+        return self.test_break() or _cancel_requested.is_set()
+
     def _background(self, region, settings):
 
         rgba = np.zeros((region.h, region.w, 4), np.float32)
@@ -89,7 +102,8 @@ class SPHRenderEngine(bpy.types.RenderEngine):
         return rgba
 
     def _write(self, region, rgba, extra_pixels):
-        result = self.begin_result(region.x, region.y, region.w, region.h)
+        # with a render border, Blender's result covers only the border: offsets are relative
+        result = self.begin_result(0, 0, region.w, region.h)
         layer = result.layers[0]
         layer.passes["Combined"].rect.foreach_set(np.ascontiguousarray(rgba, np.float32).reshape(-1))
         for name, pixels in extra_pixels.items():
@@ -121,13 +135,13 @@ class SPHRenderEngine(bpy.types.RenderEngine):
 
         self.update_stats("", f"SPH Stochastic | {head} | pass 0/{settings.samples}")
         result = renderer.render(grid, particles, camera, exported.materials, settings, width, height,
-                                 region=region, cancel=self.test_break, progress=progress)
+                                 region=region, cancel=self._cancelled, progress=progress)
         extra_pixels = {}
         for name, _, _, _, _ in extra:
             if name == "Column Density" and not result.cancelled:
                 slot = self._column_slot(scene, particles)
                 col = renderer.column_density(grid, particles, camera, width, height, settings,
-                                              phase_slot=slot, region=region, cancel=self.test_break)
+                                              phase_slot=slot, region=region, cancel=self._cancelled)
                 if col is not None:
                     extra_pixels[name] = col
         self._write(region, result.rgba, extra_pixels)

@@ -173,8 +173,10 @@ def world_background(scene) -> tuple:
     world = scene.world
     if world is None:
         return (0.0, 0.0, 0.0)
+    import bpy
     tree = getattr(world, "node_tree", None)
-    if tree is not None and getattr(world, "use_nodes", True):
+    # Blender 5 always shades the world with its nodes; 4.x only when use_nodes is on
+    if tree is not None and (bpy.app.version >= (5, 0, 0) or world.use_nodes):
         for node in tree.nodes:
             if node.type == "BACKGROUND":
                 c = node.inputs["Color"].default_value

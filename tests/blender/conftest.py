@@ -1,0 +1,73 @@
+"""Blender-side tests on the `bpy` module, with the add-on installed the way Blender installs
+an extension for a user: the checkout linked into `extensions/user_default` of a throw-away
+BLENDER_USER_RESOURCES, a repository refresh, then `addon_utils.enable`."""
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+USER_RESOURCES = Path(tempfile.mkdtemp(prefix="sph-blender-user-"))
+os.environ["BLENDER_USER_RESOURCES"] = str(USER_RESOURCES)     # before bpy is imported
+(USER_RESOURCES / "extensions" / "user_default").mkdir(parents=True)
+(USER_RESOURCES / "extensions" / "user_default" / "sph_stochastic").symlink_to(ROOT)
+
+import bpy  # noqa: E402
+import addon_utils  # noqa: E402  (importable once bpy has set up its paths)
+
+ADDON = "bl_ext.user_default.sph_stochastic"
+
+
+def enable_addon():
+    bpy.ops.extensions.repo_refresh_all()
+    module = addon_utils.enable(ADDON, default_set=True, handle_error=None)
+    assert module is not None, "the extension could not be enabled"
+    return module
+
+
+@pytest.fixture(scope="session")
+def addon():
+    module = enable_addon()
+    yield module
+    shutil.rmtree(USER_RESOURCES, ignore_errors=True)
+
+
+@pytest.fixture
+def scene(addon):
+    """An empty scene rendered by our engine, small and fast."""
+    bpy.ops.wm.read_homefile(use_empty=True)
+    if ADDON not in bpy.context.preferences.addons:      # reading the home file keeps add-ons
+        enable_addon()
+    sc = bpy.context.scene
+    sc.render.engine = "SPH_STOCHASTIC"
+    sc.render.resolution_x, sc.render.resolution_y, sc.render.resolution_percentage = 64, 48, 100
+    sc.sph.samples = 2
+    return sc
+
+
+@pytest.fixture
+def tmp_image(tmp_path):
+    return str(tmp_path / "render.exr")
+
+
+def render_to_exr(scene, path):
+    """Render the scene with write_still and read the float pixels back: (h, w, 4), row 0 bottom."""
+    import numpy as np
+    scene.render.image_settings.file_format = "OPEN_EXR"
+    scene.render.image_settings.color_depth = "32"
+    scene.render.filepath = path
+    bpy.ops.render.render(write_still=True)
+    return read_exr(path)
+
+
+def read_exr(path):
+    import numpy as np
+    img = bpy.data.images.load(path)
+    try:
+        px = np.empty(img.size[0] * img.size[1] * 4, np.float32)
+        img.pixels.foreach_get(px)
+        return px.reshape(img.size[1], img.size[0], 4)
+    finally:
+        bpy.data.images.remove(img)

@@ -1,0 +1,233 @@
+"""The engine inside Blender: install, F12 render equals the kernels render, border, cancel,
+bad input, Geometry Nodes edits, disable/enable."""
+import sys
+import time
+
+import bpy
+import numpy as np
+import pytest
+
+from conftest import ADDON, enable_addon, read_exr, render_to_exr
+
+
+def addon_module():
+    return sys.modules[ADDON]
+
+
+def independent_camera(scene):
+    """kernels.Camera built from the Blender camera's matrix and lens, without view_frame."""
+    from kernels.scene import Camera
+    cam = scene.camera
+    m = np.array(cam.matrix_world)
+    eye, forward, up = m[:3, 3], -m[:3, 2], m[:3, 1]
+    w, h = scene.render.resolution_x, scene.render.resolution_y
+    fov = 2 * np.degrees(np.arctan(0.5 * cam.data.sensor_width / cam.data.lens))  # sensor fit AUTO, w > h
+    return Camera.look_at(eye, eye + forward, up=up, fov_deg=fov, aspect=w / h,
+                          clip_start=cam.data.clip_start, clip_end=cam.data.clip_end)
+
+
+def set_world_colour(world, rgb):
+    """Blender 5 shades the world with nodes only; 4.5 uses world.color without nodes."""
+    if bpy.app.version >= (5, 0, 0):
+        bg = next(n for n in world.node_tree.nodes if n.type == "BACKGROUND")
+        bg.inputs["Color"].default_value = (*rgb, 1.0)
+        bg.inputs["Strength"].default_value = 1.0
+    else:
+        world.use_nodes = False
+        world.color = rgb
+
+
+def object_particles(obj):
+    from kernels.scene import make_particle_set
+    n = len(obj.data.vertices)
+    pos = np.empty(n * 3, np.float32)
+    obj.data.vertices.foreach_get("co", pos)
+    phase = np.empty(n, np.int32)
+    obj.data.attributes["phase"].data.foreach_get("value", phase)
+    return make_particle_set(pos.reshape(n, 3), obj.sph.support_radius, phase,
+                             local_to_world=np.array(obj.matrix_world))
+
+
+def test_engine_operators_and_properties_are_registered(scene):
+    assert "SPH_STOCHASTIC" in {getattr(e, "bl_idname", None) for e in bpy.types.RenderEngine.__subclasses__()}
+    assert hasattr(bpy.types.Scene, "sph") and hasattr(bpy.types.Object, "sph")
+    assert scene.sph.kernel in {"CUBIC_SPLINE", "EPANECHNIKOV"}
+    assert bpy.ops.sph.add_demo_dataset.poll()
+
+
+def test_f12_render_equals_kernels_render(scene, tmp_image):
+    from kernels.renderer import Renderer
+    from kernels.scene import PhaseMaterial, RenderSettings
+    bpy.ops.sph.add_demo_dataset(count=20000)
+    obj = bpy.data.objects["SPH Demo"]
+    obj.location = (0.1, -0.05, 0.0)
+    obj.rotation_euler = (0, 0, 0.3)
+    scene.world = bpy.data.worlds.new("W")
+    set_world_colour(scene.world, (0.2, 0.1, 0.05))
+    bpy.context.view_layer.update()
+    blender = render_to_exr(scene, tmp_image)
+
+    ps = object_particles(obj)
+    k = obj.sph.density_scale
+    mats = {m.value: PhaseMaterial(tuple(m.color), m.emission * k, m.absorption * k, m.visible) for m in obj.sph.phases}
+    r = Renderer()
+    settings = RenderSettings(samples=2, seed=scene.sph.seed, step_size=scene.sph.step_size,
+                              background=(0.2, 0.1, 0.05), min_transmittance=scene.sph.min_transmittance)
+    ours = r.render(r.prepare(ps), ps, independent_camera(scene), [mats[v] for v in ps.phase_values],
+                    settings, 64, 48).rgba
+    assert blender.shape == (48, 64, 4)
+    assert np.ptp(blender[..., 2]) > 0.1                 # the demo is there, not a blank frame
+    assert np.sqrt(np.mean((blender - ours) ** 2)) < 1e-3
+    stats = addon_module().render_engine.last_render_stats
+    assert stats["particles"] == len(obj.data.vertices) and stats["phases"] == 3
+
+
+def test_render_border_fills_only_the_border(scene, tmp_path):
+    bpy.ops.sph.add_demo_dataset(count=20000)
+    full = render_to_exr(scene, str(tmp_path / "full.exr"))
+    r = scene.render
+    r.use_border, r.use_crop_to_border = True, False
+    r.border_min_x, r.border_max_x, r.border_min_y, r.border_max_y = 0.25, 0.75, 0.5, 1.0
+    part = render_to_exr(scene, str(tmp_path / "border.exr"))
+    assert part.shape == full.shape
+    inside = (slice(24, 48), slice(16, 48))
+    assert np.allclose(part[inside], full[inside], atol=1e-5)
+    outside = part.copy()
+    outside[inside] = 0
+    assert np.abs(outside).max() == 0
+
+
+def test_film_transparent_alpha_is_opacity(scene, tmp_image):
+    bpy.ops.sph.add_demo_dataset(count=20000)
+    scene.render.film_transparent = True
+    img = render_to_exr(scene, tmp_image)
+    assert img[0, 0, 3] == 0                              # empty corner: fully transparent
+    assert img[..., 3].max() > 0.5
+    assert np.all(img[..., :3] <= img[..., 3:4] + 1e-4)   # premultiplied: rgb <= alpha here
+
+
+def test_cancel_stops_the_render_within_half_a_second(scene, tmp_image):
+    """A cancel request (what Esc does through test_break) is polled between short kernel
+    launches: the render returns promptly with the passes it finished."""
+    import threading
+    bpy.ops.sph.add_demo_dataset(count=100000)
+    scene.render.resolution_x, scene.render.resolution_y = 480, 360
+    scene.sph.samples = 64
+    engine_module = addon_module().render_engine
+    pressed = {}
+
+    def press_escape():
+        pressed["at"] = time.perf_counter()
+        engine_module.request_cancel()
+
+    timer = threading.Timer(2.0, press_escape)
+    timer.start()
+    try:
+        render_to_exr(scene, tmp_image)
+    finally:
+        timer.cancel()
+    done = time.perf_counter()
+    stats = engine_module.last_render_stats
+    assert "at" in pressed and stats["cancelled"]
+    assert stats["passes_done"] < 64
+    assert done - pressed["at"] < 0.5 + 0.3               # + writing the EXR
+
+
+@pytest.mark.parametrize("case", ["no vertices", "nan", "zero support"])
+def test_bad_particles_give_an_error_and_a_background_image(scene, tmp_image, capfd, case):
+    mesh = bpy.data.meshes.new("bad")
+    if case != "no vertices":
+        mesh.vertices.add(50)
+        co = np.random.default_rng(0).uniform(0, 1, 150).astype(np.float32)
+        if case == "nan":
+            co[7] = np.nan
+        mesh.vertices.foreach_set("co", co)
+    obj = bpy.data.objects.new("bad", mesh)
+    scene.collection.objects.link(obj)
+    obj.sph.is_particles = True
+    obj.sph.support_radius = 0.0 if case == "zero support" else 0.2
+    cam = bpy.data.objects.new("cam", bpy.data.cameras.new("cam"))
+    cam.location = (0.5, -3, 0.5)
+    cam.rotation_euler = (1.5708, 0, 0)
+    scene.collection.objects.link(cam)
+    scene.camera = cam
+    scene.render.film_transparent = True
+    with pytest.raises(RuntimeError, match="SPH Stochastic"):   # the operator reports the error
+        render_to_exr(scene, tmp_image)
+    bpy.data.images["Render Result"].save_render(tmp_image, scene=scene)
+    img = read_exr(tmp_image)
+    out = capfd.readouterr().out
+    assert "SPH Stochastic: error:" in out
+    assert {"no vertices": "no vertices", "nan": "NaN", "zero support": "support radius"}[case] in out
+    assert np.abs(img).max() == 0                          # empty (transparent) frame
+
+
+def test_geometry_nodes_edits_reach_the_renderer(scene):
+    """The renderer reads the evaluated depsgraph: a node tree deleting x > 0.5 halves the data."""
+    bpy.ops.sph.add_demo_dataset(count=20000)
+    obj = bpy.data.objects["SPH Demo"]
+    tree = bpy.data.node_groups.new("cut", "GeometryNodeTree")
+    tree.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
+    tree.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
+    n_in, n_out = tree.nodes.new("NodeGroupInput"), tree.nodes.new("NodeGroupOutput")
+    delete = tree.nodes.new("GeometryNodeDeleteGeometry")
+    pos = tree.nodes.new("GeometryNodeInputPosition")
+    sep = tree.nodes.new("ShaderNodeSeparateXYZ")
+    cmp = tree.nodes.new("FunctionNodeCompare")
+    cmp.operation = "GREATER_THAN"
+    cmp.inputs[1].default_value = 0.5
+    tree.links.new(pos.outputs[0], sep.inputs[0])
+    tree.links.new(sep.outputs[0], cmp.inputs[0])
+    tree.links.new(n_in.outputs[0], delete.inputs[0])
+    tree.links.new(cmp.outputs[0], delete.inputs[1])
+    tree.links.new(delete.outputs[0], n_out.inputs[0])
+    obj.modifiers.new("cut", "NODES").node_group = tree
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    exported = addon_module().render_engine.scene_export.export_particles(depsgraph)
+    n = len(obj.data.vertices)
+    assert 0.4 * n < exported.particles.count < 0.6 * n
+    assert exported.particles.positions[:, 0].max() <= 0.5
+
+
+def test_column_density_pass_is_written(scene, tmp_path):
+    bpy.ops.sph.add_demo_dataset(count=20000)
+    scene.sph.use_pass_column_density = True
+    settings = scene.render.image_settings
+    if hasattr(settings, "media_type"):                    # Blender 5
+        settings.media_type = "MULTI_LAYER_IMAGE"
+    else:
+        settings.file_format = "OPEN_EXR_MULTILAYER"
+    path = str(tmp_path / "passes.exr")
+    scene.render.filepath = path
+    bpy.ops.render.render(write_still=True)
+    header = open(path, "rb").read(4096)
+    assert b"Column Density" in header
+
+
+def engine_available(scene):
+    """Whether the engine enum accepts our id (its items are dynamic, so try setting it)."""
+    try:
+        scene.render.engine = "SPH_STOCHASTIC"
+        return True
+    except TypeError:
+        return False
+
+
+def test_disable_removes_everything_and_enable_again_works(scene):
+    import addon_utils
+    addon_utils.disable(ADDON, default_set=True, handle_error=None)
+    try:
+        assert not engine_available(scene)
+        assert not hasattr(bpy.types.Scene, "sph") and not hasattr(bpy.types.Object, "sph")
+        assert not hasattr(bpy.types, "SPH_OT_add_demo_dataset")
+        assert not hasattr(bpy.types, "OBJECT_PT_sph_particles")
+        assert not hasattr(bpy.types, "SPHRenderEngine")
+        blender_panels = [p for p in bpy.types.Panel.__subclasses__() if "sph_stochastic" not in p.__module__]
+        still = [p.__name__ for p in blender_panels if "SPH_STOCHASTIC" in getattr(p, "COMPAT_ENGINES", ())]
+        assert not still
+    finally:
+        enable_addon()
+    assert hasattr(bpy.types.Scene, "sph")
+    assert engine_available(scene)
+    bpy.ops.sph.add_demo_dataset(count=2000)
+    assert bpy.data.objects["SPH Demo"].sph.is_particles
