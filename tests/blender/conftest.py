@@ -1,30 +1,21 @@
 """Blender-side tests on the `bpy` module, with the add-on installed the way Blender installs
 an extension for a user: the checkout linked into `extensions/user_default` of a throw-away
 BLENDER_USER_RESOURCES, a repository refresh, then `addon_utils.enable`."""
-import os
 import shutil
-import tempfile
+import sys
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-USER_RESOURCES = Path(tempfile.mkdtemp(prefix="sph-blender-user-"))
-os.environ["BLENDER_USER_RESOURCES"] = str(USER_RESOURCES)     # before bpy is imported
-(USER_RESOURCES / "extensions" / "user_default").mkdir(parents=True)
-(USER_RESOURCES / "extensions" / "user_default" / "sph_stochastic").symlink_to(ROOT)
+sys.path.insert(0, str(ROOT / "tools"))
+import blender_session  # noqa: E402
 
+USER_RESOURCES = blender_session.prepare_user_resources()     # before bpy is imported
 import bpy  # noqa: E402
-import addon_utils  # noqa: E402  (importable once bpy has set up its paths)
 
-ADDON = "bl_ext.user_default.sph_stochastic"
-
-
-def enable_addon():
-    bpy.ops.extensions.repo_refresh_all()
-    module = addon_utils.enable(ADDON, default_set=True, handle_error=None)
-    assert module is not None, "the extension could not be enabled"
-    return module
+ADDON = blender_session.ADDON
+enable_addon = blender_session.enable_extension
 
 
 @pytest.fixture(scope="session")

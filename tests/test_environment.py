@@ -1,0 +1,30 @@
+"""The environment the suite needs. These fail, never skip: CI must install what is missing."""
+import subprocess
+import sys
+
+
+def test_opencl_platform_and_device_present():
+    import pyopencl as cl
+    devices = [d for p in cl.get_platforms() for d in p.get_devices()]
+    assert devices, "no OpenCL device: install pocl-binary-distribution or a GPU driver"
+
+
+def test_bpy_importable():
+    out = subprocess.run([sys.executable, "-c", "import bpy; print(bpy.app.version_string)"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip()
+
+
+def test_device_choice_by_environment_variable(monkeypatch):
+    from kernels.device import OpenCLUnavailable, get_device, list_devices
+    first = list_devices()[0]
+    monkeypatch.setenv("SPH_OPENCL_DEVICE", f"{first[0]}:{first[1]}")
+    assert get_device().name == first[3]
+    monkeypatch.setenv("SPH_OPENCL_DEVICE", "no-such-device-xyz")
+    try:
+        get_device()
+    except OpenCLUnavailable as exc:
+        assert "no-such-device-xyz" in str(exc) and "Available" in str(exc)
+    else:
+        raise AssertionError("an unknown device name must raise OpenCLUnavailable")

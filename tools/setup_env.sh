@@ -1,0 +1,43 @@
+#!/usr/bin/env bash
+# Creates (or refreshes) the virtual environments:
+#   .venv313  Python 3.13 + bpy 5.3.0 (newest Blender) + pyopencl + PoCL CPU runtime + test tools
+#   .venv311  Python 3.11 + bpy 4.5 LTS, for the Blender-side tests   (only with the argument "lts")
+# Re-running is cheap: an environment is reinstalled only when its requirements file changed.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+find_python() {  # find_python 3.13 -> path of an interpreter of that version
+  local want=$1 cand
+  for cand in "python$want" $(ls -d "$(pyenv root 2>/dev/null || echo /nonexistent)"/versions/"$want"*/bin/python3 2>/dev/null) \
+              /usr/bin/python"$want" /usr/local/bin/python"$want"; do
+    if "$cand" -c "import sys; sys.exit(0 if '%d.%d' % sys.version_info[:2] == '$want' else 1)" 2>/dev/null; then
+      echo "$cand"; return 0
+    fi
+  done
+  echo "error: Python $want not found (install it, e.g. with pyenv or your package manager)" >&2
+  return 1
+}
+
+make_venv() {  # make_venv DIR PYVERSION REQUIREMENTS
+  local dir=$1 ver=$2 req=$3 stamp
+  stamp=$(sha256sum "$req" | cut -c1-16)
+  if [ -x "$dir/bin/python" ] && [ "$(cat "$dir/.requirements-stamp" 2>/dev/null)" = "$stamp" ]; then
+    return 0
+  fi
+  echo "Setting up $dir (Python $ver) from $req ..."
+  [ -x "$dir/bin/python" ] || "$(find_python "$ver")" -m venv "$dir"
+  "$dir/bin/python" -m pip install --quiet --upgrade pip >/dev/null
+  "$dir/bin/python" -m pip install --quiet -r "$req"
+  echo "$stamp" > "$dir/.requirements-stamp"
+}
+
+make_venv .venv313 3.13 tools/requirements-dev.txt
+if [ "${1:-}" = "lts" ]; then
+  make_venv .venv311 3.11 tools/requirements-lts.txt
+fi
+# Fail early, with the reason, if OpenCL or Blender cannot be used.
+.venv313/bin/python -c "import pyopencl as cl; ps = cl.get_platforms(); assert ps, 'no OpenCL platform'; print('OpenCL:', ', '.join(d.name for p in ps for d in p.get_devices()))"
+.venv313/bin/python -c "import bpy; print('Blender:', bpy.app.version_string)"
+if [ "${1:-}" = "lts" ]; then
+  .venv311/bin/python -c "import bpy, pyopencl as cl; assert cl.get_platforms(); print('Blender LTS:', bpy.app.version_string)"
+fi
