@@ -1,0 +1,51 @@
+"""Grid build (the renderer's only preprocessing) for the demo dataset at several sizes.
+
+    .venv313/bin/python benchmarks/bench_grid.py [--sizes 100000 1000000 3000000] [--repeat 5]
+
+Prints a table (median of --repeat builds after one warm-up) and writes benchmarks/out/grid.csv.
+The upload of the particle arrays is timed separately from the device work (count, scan,
+scatter, per-cell sort, gather, neighbourhood flags).
+"""
+import argparse
+import csv
+import statistics
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from kernels.demo import make_demo  # noqa: E402
+from kernels.renderer import Renderer  # noqa: E402
+from kernels.scene import make_particle_set  # noqa: E402
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--sizes", type=int, nargs="+", default=[100_000, 1_000_000, 3_000_000])
+    ap.add_argument("--repeat", type=int, default=5)
+    args = ap.parse_args()
+    renderer = Renderer()
+    rows = []
+    print(f"device: {renderer.device.label}")
+    print(f"{'particles':>12} {'cells':>10} {'upload ms':>10} {'grid ms':>10} {'Mparticles/s':>13}")
+    for n in args.sizes:
+        data = make_demo(n)
+        ps = make_particle_set(data.positions, data.support_radius, data.phases())
+        renderer.prepare(ps)                                   # warm-up: program build
+        runs = [renderer.prepare(ps) for _ in range(args.repeat)]
+        up = statistics.median(g.timings_ms["upload"] for g in runs)
+        grid = statistics.median(g.timings_ms["grid"] for g in runs)
+        rows.append({"particles": ps.count, "cells": runs[0].n_cells, "upload_ms": up, "grid_ms": grid})
+        print(f"{ps.count:>12,} {runs[0].n_cells:>10,} {up:>10.1f} {grid:>10.1f} {ps.count / grid / 1e3:>13.1f}")
+    out = ROOT / "benchmarks" / "out"
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / "grid.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    print(f"wrote {out / 'grid.csv'}")
+
+
+if __name__ == "__main__":
+    main()
