@@ -1,0 +1,217 @@
+"""CSV / TXT tables with a header line: one particle per row, one quantity per column.
+
+Conventions:
+
+* Delimiter sniffed from the header and the first data row, in this order: ``;``, tab,
+  ``,``, whitespace.  A trailing delimiter at the end of each line (DualSPHysics) is fine.
+* Header: the first non-comment line when it is not numeric.  Lines starting with ``#``,
+  ``%`` or ``//`` before it are comments; when the first non-comment line is already
+  numeric, the last comment line is the header if it has one name per column (``# x y z``),
+  otherwise the columns are named ``x, y, z, col3, col4 ...`` (with a warning).
+* Column names: surrounding quotes and units in brackets are stripped
+  (``"Pos.x [m]" -> "Pos.x"``, units kept in ``metadata["units"]``); ``x, y, z``,
+  ``pos.x/.y/.z``, ``Points:0/1/2`` ... give the positions, other component triples become
+  one (N, 3) attribute (``Vel.x, Vel.y, Vel.z -> Vel``).
+* DualSPHysics (PartVTK ``-savecsv``, MeasureTool) writes ``;``-separated files with units:
+  ``Pos.x [m];Pos.y [m];Pos.z [m];Idp;Vel.x [m/s];Vel.y [m/s];Vel.z [m/s];Rhop [kg/m^3];Type;Mk;``
+  A decimal comma (European spreadsheet export with ``;`` delimiter) is accepted.
+* Column types: a column whose first value is written as an integer (no ``.``/exponent) and
+  whose values are all integers becomes int32 (int64 when needed); others float32.
+* Non-numeric columns are skipped with a warning.  Rows with a different number of fields
+  than the header are an error (naming the row).
+* A header without rows is a valid frame with 0 particles (emitters start empty).
+* A support radius may be given in a comment: ``# support_radius: 0.02`` or ``# h = 0.01``.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ._common import (RawParticles, columns_to_particles, fail, parse_floats,
+                      scalar_hints_from_lines, support_from_scalars)
+
+EXTENSIONS = (".csv", ".txt")
+
+_COMMENT = ("#", "%", "//")
+
+
+def _is_number(tok: str) -> bool:
+    try:
+        float(tok)
+        return True
+    except ValueError:
+        return False
+
+
+def _split(line: str, delim):
+    if delim is None:
+        return line.split()
+    parts = [p.strip() for p in line.split(delim)]
+    if parts and parts[-1] == "" and len(parts) > 1:
+        parts = parts[:-1]                       # trailing delimiter
+    return parts
+
+
+def _sniff(header: str, first: str | None):
+    """Pick the delimiter that splits header and first data row into the same count (> 1)."""
+    for d in (";", "\t", ","):
+        if d in header and (first is None or d in first):
+            nh = len(_split(header, d))
+            if first is None or len(_split(first, d)) == nh:
+                return d
+    for d in (";", "\t", ","):
+        if d in header:
+            return d
+    return None
+
+
+def _strip_comment(line: str) -> str:
+    s = line.strip()
+    for c in _COMMENT:
+        if s.startswith(c):
+            return s[len(c):].strip()
+    return s
+
+
+def read(path, warnings: list, **_options) -> RawParticles:
+    with open(path, "rb") as f:
+        raw = f.read()
+    text = raw.decode("utf-8-sig", errors="replace")
+    if not text.strip():
+        fail(path, "text file contains no data (only whitespace)")
+
+    lines = text.split("\n")
+    comments = []
+    i = 0
+    while i < len(lines):
+        s = lines[i].strip()
+        if not s:
+            i += 1
+            continue
+        if s.startswith(_COMMENT):
+            comments.append(lines[i])
+            i += 1
+            continue
+        break
+    if i >= len(lines):
+        fail(path, "text file has only comment lines, no header and no data")
+    first_line = lines[i].strip()
+    j = i + 1
+    while j < len(lines) and (not lines[j].strip() or lines[j].strip().startswith(_COMMENT)):
+        j += 1
+    next_line = lines[j].strip() if j < len(lines) else None
+
+    # Is the first non-comment line a header or already data?
+    delim = _sniff(first_line, next_line)
+    first_tokens = _split(first_line, delim)
+    if all(_is_number(t) or (delim is not None and t == "") for t in first_tokens):
+        data_start = i
+        names = None
+        if comments:
+            cand = _strip_comment(comments[-1])
+            d2 = _sniff(cand, first_line) if delim is not None else None
+            cand_tokens = _split(cand, d2 if d2 is not None else delim)
+            if len(cand_tokens) == len(first_tokens) and not all(_is_number(t) for t in cand_tokens):
+                names = cand_tokens
+        if names is None:
+            if len(first_tokens) < 3:
+                fail(path, f"no header line and only {len(first_tokens)} columns; need x, y, z")
+            names = ["x", "y", "z"] + [f"col{k}" for k in range(3, len(first_tokens))]
+            warnings.append(f"{path}: no header line; columns taken as {', '.join(names)}")
+    else:
+        names = first_tokens
+        data_start = i + 1
+        if next_line is None:
+            pass
+        elif delim is None and next_line is not None:
+            delim = _sniff(first_line, next_line)
+    names = [n.strip().strip('"').strip("'") for n in names]
+    ncols = len(names)
+    if ncols == 0:
+        fail(path, "empty header line")
+
+    body_lines = lines[data_start:]
+    rows = [ln for ln in body_lines if ln.strip() and not ln.strip().startswith(_COMMENT)]
+    comments += [ln for ln in body_lines if ln.strip().startswith(_COMMENT)]
+    nrows = len(rows)
+
+    # field count of every row (C-speed str methods, no per-value Python work)
+    if delim is None:
+        counts = [len(r.split()) for r in rows]
+    else:
+        counts = [r.count(delim) + 1 - (1 if r.rstrip().endswith(delim) else 0) for r in rows]
+    for k, c in enumerate(counts):
+        if c != ncols:
+            fail(path, f"row {k + 1} of the data (line {data_start + body_lines.index(rows[k]) + 1}) "
+                       f"has {c} fields, the header has {ncols} ({', '.join(names)})")
+
+    columns = None
+    if nrows:
+        joined = "\n".join(rows)
+        if delim is not None:
+            joined = joined.replace(delim, " ")
+        values = parse_floats(joined)
+        if values.size == nrows * ncols:
+            table = values.reshape(nrows, ncols)
+            columns = [table[:, c] for c in range(ncols)]
+        else:
+            columns = _slow_columns(path, rows, delim, names, warnings)
+    else:
+        columns = [np.zeros(0) for _ in names]
+        warnings.append(f"{path}: header but no data rows: 0 particles")
+
+    first_row = _split(rows[0], delim) if nrows else []
+    typed = []
+    for c, (name, col) in enumerate(zip(names, columns)):
+        if col is None:
+            continue
+        typed.append((name, _type_column(col, first_row[c] if c < len(first_row) else "")))
+
+    units: dict = {}
+    positions, attributes = columns_to_particles(path, typed, warnings, units)
+    hints = scalar_hints_from_lines(_strip_comment(c) for c in comments)
+    support, src = support_from_scalars(hints)
+    meta = {"format": "csv", "delimiter": delim or "whitespace", "columns": names}
+    if units:
+        meta["units"] = units
+    if src:
+        meta["support_radius_source"] = f"comment: {src}"
+    return RawParticles(positions=positions, attributes=attributes, support_radius=support,
+                        metadata=meta)
+
+
+def _type_column(col: np.ndarray, first_token: str) -> np.ndarray:
+    col = np.asarray(col, dtype=np.float64)
+    tok = first_token.strip().lower()
+    looks_int = tok != "" and not any(ch in tok for ch in ".en,i")
+    if looks_int and col.size and np.isfinite(col).all() and (col == np.round(col)).all():
+        if np.abs(col).max() < 2**31:
+            return col.astype(np.int32)
+        return col.astype(np.int64)
+    if looks_int and col.size == 0:
+        return col.astype(np.int32)
+    return col.astype(np.float32)
+
+
+def _slow_columns(path, rows, delim, names, warnings):
+    """Per-column parsing for tables the fast path could not take (text, empty fields,
+    decimal commas)."""
+    table = [_split(r, delim) for r in rows]
+    out = []
+    for c, name in enumerate(names):
+        col = [t[c] for t in table]
+        arr = None
+        try:
+            arr = np.array([float(v) if v != "" else np.nan for v in col], dtype=np.float64)
+        except ValueError:
+            if delim == ";":
+                try:
+                    arr = np.array([float(v.replace(",", ".")) if v != "" else np.nan for v in col])
+                except ValueError:
+                    arr = None
+        if arr is None:
+            warnings.append(f"{path}: column '{name}' is not numeric (e.g. {col[0]!r}): skipped")
+        elif np.isnan(arr).any() and any(v == "" for v in col):
+            warnings.append(f"{path}: column '{name}' has {sum(v == '' for v in col)} empty fields "
+                            "(read as NaN)")
+        out.append(arr)
+    return out

@@ -1,0 +1,98 @@
+"""Numbered file series: ``Part_0000.vtk ... Part_0199.vtk``, ``ParticleData_Fluid_1.bgeo``.
+
+The frame number is the *last* run of digits in the file name once the (possibly compound)
+extension is taken off (``out_12.h5`` -> 12, not 5; ``frame_0007.bgeo.gz`` -> 7).  Siblings
+belong to the series when they have the same directory, the same text before and after the
+number and the same extension (compared case-insensitively); the number may have any width,
+so unpadded series (``_1, _2, ..., _10``) sort numerically.  Gaps are allowed and reported.
+"""
+from __future__ import annotations
+
+import os
+import re
+
+from ..particles import ParticleDataError
+
+_DIGITS = re.compile(r"^(.*?)(\d+)(\D*)$")
+
+
+class FileSequence(list):
+    """A list of paths (str), sorted by frame number, with the numbers alongside.
+
+    frames:  frame number of each path (same order).
+    missing: frame numbers absent between the first and the last frame (the gaps).
+    pattern: ``(directory, prefix, suffix, extension)`` of the series.
+    """
+
+    def __init__(self, paths=(), frames=(), pattern=None):
+        super().__init__(paths)
+        self.frames = list(frames)
+        self.pattern = pattern
+        present = set(self.frames)
+        self.missing = ([f for f in range(min(present), max(present) + 1) if f not in present]
+                        if present else [])
+
+    def frame_of(self, path) -> int | None:
+        try:
+            return self.frames[self.index(os.fspath(path))]
+        except ValueError:
+            return None
+
+
+def split_extension(name: str, extensions=()) -> tuple[str, str]:
+    """``(stem, extension)``, with the longest matching known extension (``.bgeo.gz``)."""
+    low = name.lower()
+    for ext in sorted(extensions, key=len, reverse=True):
+        if low.endswith(ext) and len(name) > len(ext):
+            return name[: -len(ext)], name[-len(ext):]
+    stem, ext = os.path.splitext(name)
+    return stem, ext
+
+
+def frame_number(path, extensions=()) -> int | None:
+    """The frame number in a file name, or None when the name has no digits."""
+    stem, _ = split_extension(os.path.basename(os.fspath(path)), extensions)
+    m = _DIGITS.match(stem)
+    return int(m.group(2)) if m else None
+
+
+def find_sequence(path, extensions=()) -> FileSequence:
+    """All files of the numbered series ``path`` belongs to, sorted by frame number.
+
+    A name without digits gives a one-element sequence.  Raises ParticleDataError when
+    ``path`` does not exist or is not a file.
+    """
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise ParticleDataError(f"{path}: no such file")
+    if os.path.isdir(path):
+        raise ParticleDataError(f"{path}: is a directory, not a particle file")
+    directory = os.path.dirname(path) or "."
+    name = os.path.basename(path)
+    stem, ext = split_extension(name, extensions)
+    m = _DIGITS.match(stem)
+    if not m:
+        return FileSequence([path], [0], (directory, stem, "", ext))
+    prefix, _, suffix = m.groups()
+    rx = re.compile(re.escape(prefix) + r"(\d+)" + re.escape(suffix) + r"\Z")
+    found = []
+    try:
+        entries = os.listdir(directory)
+    except OSError as e:
+        raise ParticleDataError(f"{path}: cannot list directory: {e}") from e
+    for entry in entries:
+        e_stem, e_ext = split_extension(entry, extensions)
+        if e_ext.lower() != ext.lower():
+            continue
+        mm = rx.match(e_stem)
+        if not mm:
+            continue
+        full = os.path.join(os.path.dirname(path), entry)
+        if not os.path.isfile(full):
+            continue
+        found.append((int(mm.group(1)), len(mm.group(1)), entry, full))
+    if not any(f[3] == path or os.path.basename(f[3]) == name for f in found):
+        found.append((int(m.group(2)), len(m.group(2)), name, path))
+    found.sort()
+    return FileSequence([f[3] for f in found], [f[0] for f in found],
+                        (directory, prefix, suffix, ext))

@@ -1,0 +1,397 @@
+"""Legacy VTK files (``# vtk DataFile Version 2.0 ... 5.1``), ASCII and BINARY.
+
+Own parser (numpy ``frombuffer`` on big-endian blocks, ``fromstring`` on ASCII blocks),
+because meshio rejects several files SPH solvers really write.  meshio is only tried for
+dataset kinds this parser does not handle (RECTILINEAR_GRID, STRUCTURED_POINTS).
+
+What the solvers write:
+
+* DualSPHysics ``PartVTK`` / ``Part_XXXX.vtk``: ``DATASET POLYDATA``, ``POINTS n float``,
+  ``VERTICES n 2n`` (one vertex cell per particle), ``POINT_DATA n`` with the arrays
+  ``Idp`` (unsigned_int), ``Vel`` (3 x float), ``Rhop`` (float), ``Type``, ``Mk``
+  (unsigned char / short) ... as ``SCALARS``/``VECTORS`` or as a ``FIELD FieldData k`` block.
+* SPlisHSPlasH ``ParticleData_<fluid>_<frame>.vtk``: version 4.1, BINARY,
+  ``DATASET UNSTRUCTURED_GRID``, ``CELLS n 2n`` + ``CELL_TYPES n`` (all 1 = VTK_VERTEX),
+  ``POINT_DATA n``, ``SCALARS id unsigned_int 1`` with ``LOOKUP_TABLE id_table`` (a table
+  name that is never defined), then ``FIELD FieldData k`` with one array per exported
+  attribute (``velocity 3 n float``, ``density 1 n float`` ...).  ``k`` counts attributes
+  the exporter then skipped, so a FIELD block may end (at end of file) before ``k`` arrays;
+  that is accepted with a warning.  SPlisHSPlasH writes no smoothing length; density 0 marks
+  particles just emitted (left as read).
+* VTK 9 writers (version 5.1): cells as ``OFFSETS``/``CONNECTIVITY`` blocks and
+  ``METADATA`` blocks after arrays; both are skipped.
+
+Parsing rules: binary data are big-endian and follow their header line's newline directly;
+cells are skipped without being decoded; ``CELL_DATA`` arrays are skipped; ``POINT_DATA n``
+must match ``POINTS n``; array names are unescaped (``%20`` -> space).  Dataset-level
+``FIELD`` arrays with one value (``TIME``, ``support_radius``, ``h``) become metadata /
+support radius.  An array of an unknown data type is skipped with a warning (in BINARY
+files the parser re-synchronises at the next section keyword).
+"""
+from __future__ import annotations
+
+import re
+
+import numpy as np
+
+from ..particles import ParticleDataError
+from ._common import RawParticles, fail, native, parse_floats, support_from_scalars
+
+EXTENSIONS = (".vtk",)
+MAGIC = b"# vtk DataFile"
+
+_TYPES = {
+    "unsigned_char": "u1", "char": "i1", "signed_char": "i1", "unsigned_short": "u2",
+    "short": "i2", "unsigned_int": "u4", "int": "i4", "unsigned_long": "u8", "long": "i8",
+    "float": "f4", "double": "f8", "vtkidtype": "i4", "vtktypeint64": "i8",
+    "vtktypeuint64": "u8", "vtktypeint32": "i4", "vtktypeuint32": "u4", "vtktypeint16": "i2",
+    "vtktypeuint16": "u2", "vtktypeint8": "i1", "vtktypeuint8": "u1", "vtktypefloat32": "f4",
+    "vtktypefloat64": "f8", "bit": "bit",
+}
+_SECTIONS = (b"SCALARS", b"VECTORS", b"NORMALS", b"TENSORS", b"FIELD", b"POINT_DATA",
+             b"CELL_DATA", b"METADATA", b"TEXTURE_COORDINATES", b"COLOR_SCALARS",
+             b"LOOKUP_TABLE", b"POINTS", b"CELLS", b"CELL_TYPES", b"VERTICES")
+_RESYNC = re.compile(rb"\n(?:" + b"|".join(_SECTIONS) + rb")[ \r\n]")
+_CELL_KEYS = {"VERTICES", "LINES", "POLYGONS", "TRIANGLE_STRIPS", "CELLS"}
+
+
+class Unsupported(Exception):
+    """A valid legacy file of a kind this parser leaves to meshio."""
+
+
+def _unescape(name: str) -> str:
+    return re.sub(r"%([0-9A-Fa-f]{2})", lambda m: chr(int(m.group(1), 16)), name)
+
+
+class _Reader:
+    def __init__(self, path, data: bytes, warnings: list):
+        self.path = path
+        self.data = data
+        self.pos = 0
+        self.binary = False
+        self.warnings = warnings
+
+    # -- lines -------------------------------------------------------------------------
+    def _skip_ws(self):
+        data, n = self.data, len(self.data)
+        p = self.pos
+        while p < n and data[p] in b" \t\r\n":
+            p += 1
+        self.pos = p
+
+    def raw_line(self) -> str | None:
+        if self.pos >= len(self.data):
+            return None
+        end = self.data.find(b"\n", self.pos)
+        if end < 0:
+            end = len(self.data)
+        line = self.data[self.pos:end].decode("latin-1").rstrip("\r")
+        self.pos = end + 1
+        return line
+
+    def line(self) -> str | None:
+        """Next non-blank line (stripped), or None at the end of the file."""
+        self._skip_ws()
+        line = self.raw_line()
+        return None if line is None else line.strip()
+
+    def peek_word(self) -> str:
+        p = self.pos
+        data, n = self.data, len(self.data)
+        while p < n and data[p] in b" \t\r\n":
+            p += 1
+        m = re.match(rb"[A-Za-z_]+", data[p:p + 32])
+        return m.group(0).decode("ascii").upper() if m else ""
+
+    # -- values ------------------------------------------------------------------------
+    def values(self, count: int, vtk_type: str, what: str) -> np.ndarray:
+        code = _TYPES.get(vtk_type.lower())
+        if code is None:
+            raise KeyError(vtk_type)
+        if count < 0:
+            fail(self.path, f"negative count in {what}")
+        if self.binary:
+            if code == "bit":
+                nbytes = (count + 7) // 8
+                self._need(nbytes, what)
+                bits = np.unpackbits(np.frombuffer(self.data, np.uint8, nbytes, self.pos))[:count]
+                self.pos += nbytes
+                return bits.astype(np.uint8)
+            dt = np.dtype(">" + code)
+            nbytes = count * dt.itemsize
+            self._need(nbytes, what)
+            arr = np.frombuffer(self.data, dt, count, self.pos)
+            self.pos += nbytes
+            return native(arr)
+        return self._ascii_values(count, code, what)
+
+    def _need(self, nbytes: int, what: str):
+        have = len(self.data) - self.pos
+        if nbytes > have:
+            fail(self.path, f"file is truncated: {what} needs {nbytes} bytes of binary data, "
+                            f"only {max(have, 0)} left")
+
+    def _ascii_values(self, count: int, code: str, what: str) -> np.ndarray:
+        if count == 0:
+            return np.zeros(0, dtype=np.float64 if code in ("f4", "f8") else np.int64)
+        self._skip_ws()
+        data, start = self.data, self.pos
+        eol = data.find(b"\n", start)
+        eol = len(data) if eol < 0 else eol
+        per_line = max(1, len(data[start:eol].split()))
+        nlines = -(-count // per_line)
+        # find the end of nlines lines with a vectorised newline search
+        window = max(4096, (eol - start + 1) * nlines * 2)
+        end = None
+        while True:
+            chunk = np.frombuffer(data, np.uint8, min(len(data) - start, window), start)
+            nl = np.flatnonzero(chunk == 10)
+            if len(nl) >= nlines:
+                end = start + int(nl[nlines - 1])
+                break
+            if start + window >= len(data):
+                end = len(data)
+                break
+            window *= 2
+        vals = parse_floats(data[start:end])
+        if vals.size != count:
+            # irregular line breaks: count tokens the slow way
+            toks = []
+            p = start
+            while len(toks) < count and p < len(data):
+                e = data.find(b"\n", p)
+                e = len(data) if e < 0 else e
+                toks.extend(data[p:e].split())
+                p = e + 1
+            if len(toks) < count:
+                fail(self.path, f"file is truncated: {what} needs {count} values, found {len(toks)}")
+            if len(toks) > count:
+                fail(self.path, f"{what}: expected {count} values, the lines hold {len(toks)}")
+            vals = parse_floats(b" ".join(toks))
+            if vals.size != count:
+                fail(self.path, f"{what}: non-numeric value among the {count} values")
+            end = p - 1
+        self.pos = min(end + 1, len(data))
+        if code in ("f4", "f8"):
+            return vals
+        return vals.astype(np.int64)
+
+    def skip_to_section(self):
+        m = _RESYNC.search(self.data, self.pos)
+        self.pos = m.start() + 1 if m else len(self.data)
+
+
+def read(path, warnings: list, **_options) -> RawParticles:
+    with open(path, "rb") as f:
+        data = f.read()
+    try:
+        return _parse(path, data, warnings)
+    except Unsupported as e:
+        return _read_meshio(path, warnings, str(e))
+
+
+def _parse(path, data: bytes, warnings: list) -> RawParticles:
+    r = _Reader(path, data, warnings)
+    first = r.raw_line()
+    if first is None or not first.startswith("# vtk DataFile"):
+        fail(path, "not a legacy VTK file (first line must start with '# vtk DataFile')")
+    version = first.split("Version")[-1].strip() if "Version" in first else "?"
+    title = r.raw_line()
+    if title is None:
+        fail(path, "file is truncated after the first line")
+    fmt = r.line()
+    if fmt is None:
+        fail(path, "file is truncated: no ASCII/BINARY line")
+    if fmt.upper() == "BINARY":
+        r.binary = True
+    elif fmt.upper() != "ASCII":
+        fail(path, f"third line must be ASCII or BINARY, got {fmt[:40]!r}")
+
+    positions = None
+    npoints = None
+    section = None            # None, "point", "cell"
+    section_n = 0
+    attributes: dict = {}
+    field_scalars: dict = {}
+    dataset = None
+
+    def add(name, arr, ncomp):
+        name = _unescape(name)
+        arr = arr.reshape(-1, ncomp) if ncomp > 1 else arr
+        if section != "point":
+            return
+        base, k = name, 1
+        while name in attributes:
+            name = f"{base}_{k}"
+            k += 1
+        attributes[name] = arr
+
+    def need_section(kw):
+        if section is None:
+            fail(path, f"{kw} outside POINT_DATA / CELL_DATA")
+
+    def read_array(kw, name, vtk_type, count, ncomp):
+        try:
+            return r.values(count * ncomp, vtk_type, f"{kw} '{_unescape(name)}'")
+        except KeyError:
+            warnings.append(f"{path}: skipped {kw} '{_unescape(name)}' of unknown type '{vtk_type}'")
+            r.skip_to_section()
+            return None
+
+    while True:
+        line = r.line()
+        if line is None:
+            break
+        tok = line.split()
+        kw = tok[0].upper()
+        try:
+            if kw == "DATASET":
+                dataset = tok[1].upper() if len(tok) > 1 else ""
+                if dataset not in ("POLYDATA", "UNSTRUCTURED_GRID", "STRUCTURED_GRID"):
+                    raise Unsupported(f"DATASET {dataset}")
+            elif kw == "POINTS":
+                npoints = int(tok[1])
+                vals = r.values(npoints * 3, tok[2], "POINTS")
+                positions = vals.reshape(npoints, 3)
+            elif kw in ("DIMENSIONS", "ORIGIN", "SPACING", "ASPECT_RATIO"):
+                pass
+            elif kw in _CELL_KEYS:
+                n, size = int(tok[1]), int(tok[2])
+                if r.peek_word() == "OFFSETS":           # version 5.1 layout
+                    off = r.line().split()
+                    r.values(n, off[1] if len(off) > 1 else "vtktypeint64", f"{kw} OFFSETS")
+                    con = r.line()
+                    if con is None or not con.upper().startswith("CONNECTIVITY"):
+                        fail(path, f"{kw}: OFFSETS not followed by CONNECTIVITY")
+                    con = con.split()
+                    r.values(size, con[1] if len(con) > 1 else "vtktypeint64", f"{kw} CONNECTIVITY")
+                else:
+                    r.values(size, "int", kw)
+            elif kw == "CELL_TYPES":
+                r.values(int(tok[1]), "int", "CELL_TYPES")
+            elif kw in ("POINT_DATA", "CELL_DATA"):
+                section = "point" if kw == "POINT_DATA" else "cell"
+                section_n = int(tok[1])
+                if section == "point":
+                    if npoints is None:
+                        fail(path, "POINT_DATA before POINTS")
+                    if section_n != npoints:
+                        fail(path, f"wrong counts: POINT_DATA {section_n} but POINTS {npoints}")
+            elif kw == "SCALARS":
+                need_section(kw)
+                name, vtk_type = tok[1], tok[2]
+                ncomp = int(tok[3]) if len(tok) > 3 else 1
+                if r.peek_word() == "LOOKUP_TABLE":
+                    r.line()
+                arr = read_array(kw, name, vtk_type, section_n, ncomp)
+                if arr is not None:
+                    add(name, arr, ncomp)
+            elif kw == "LOOKUP_TABLE":               # a table definition: name size
+                size = int(tok[2]) if len(tok) > 2 else 0
+                r.values(size * 4, "unsigned_char" if r.binary else "float", "LOOKUP_TABLE")
+            elif kw == "COLOR_SCALARS":
+                need_section(kw)
+                nv = int(tok[2])
+                arr = r.values(section_n * nv, "unsigned_char" if r.binary else "float", kw)
+                add(tok[1], arr, nv)
+            elif kw in ("VECTORS", "NORMALS"):
+                need_section(kw)
+                arr = read_array(kw, tok[1], tok[2], section_n, 3)
+                if arr is not None:
+                    add(tok[1], arr, 3)
+            elif kw in ("TENSORS", "TENSORS6"):
+                need_section(kw)
+                nc = 9 if kw == "TENSORS" else 6
+                arr = read_array(kw, tok[1], tok[2], section_n, nc)
+                if arr is not None:
+                    add(tok[1], arr, nc)
+            elif kw == "TEXTURE_COORDINATES":
+                need_section(kw)
+                dim = int(tok[2])
+                arr = read_array(kw, tok[1], tok[3], section_n, dim)
+                if arr is not None:
+                    add(tok[1], arr, dim)
+            elif kw == "FIELD":
+                narrays = int(tok[2])
+                for k in range(narrays):
+                    head = r.line()
+                    if head is None:
+                        warnings.append(f"{path}: FIELD '{tok[1]}' declares {narrays} arrays, "
+                                        f"the file ends after {k}")
+                        break
+                    h = head.split()
+                    if h[0].upper() == "NULL_ARRAY":
+                        continue
+                    if h[0].upper() == "METADATA":
+                        _skip_metadata(r)
+                        head = r.line()
+                        if head is None:
+                            break
+                        h = head.split()
+                    if len(h) < 4:
+                        fail(path, f"bad FIELD array header {head[:60]!r}")
+                    aname, ncomp, ntup, atype = h[0], int(h[1]), int(h[2]), h[3]
+                    arr = read_array("FIELD array", aname, atype, ntup, ncomp)
+                    if arr is None:
+                        break
+                    if section is None:               # dataset-level field data
+                        if arr.size == 1:
+                            field_scalars[_unescape(aname)] = float(arr[0])
+                        continue
+                    if ntup != section_n:
+                        if section == "point":
+                            fail(path, f"wrong counts: FIELD array '{_unescape(aname)}' has "
+                                       f"{ntup} tuples for {section_n} points")
+                        continue
+                    add(aname, arr, ncomp)
+            elif kw == "METADATA":
+                _skip_metadata(r)
+            else:
+                fail(path, f"unexpected line {line[:60]!r}")
+        except ParticleDataError:
+            raise
+        except KeyError as e:
+            fail(path, f"unknown data type {e.args[0]!r} in line {line[:60]!r}")
+        except (IndexError, ValueError) as e:
+            fail(path, f"malformed line {line[:60]!r}: {e}")
+
+    if positions is None:
+        if dataset is None:
+            fail(path, "no DATASET / POINTS section")
+        fail(path, "no POINTS section")
+    support, src = support_from_scalars(field_scalars)
+    meta = {"format": "vtk", "vtk_version": version, "vtk_encoding": fmt.upper(),
+            "dataset": dataset, "title": title.strip()}
+    for k, v in field_scalars.items():
+        if k.lower() in ("time", "timevalue", "time_value"):
+            meta["time"] = v
+    if field_scalars:
+        meta["field_data"] = field_scalars
+    if src:
+        meta["support_radius_source"] = f"field data {src}"
+    return RawParticles(positions=positions, attributes=attributes, support_radius=support,
+                        metadata=meta)
+
+
+def _skip_metadata(r: _Reader):
+    """A METADATA block ends with an empty line."""
+    while True:
+        line = r.raw_line()
+        if line is None or not line.strip():
+            return
+
+
+def _read_meshio(path, warnings, why: str) -> RawParticles:
+    try:
+        import meshio
+    except ImportError:  # pragma: no cover
+        fail(path, f"legacy VTK {why} is not supported (and meshio is not available)")
+    try:
+        mesh = meshio.vtk.read(path)
+    except (Exception, SystemExit) as e:  # meshio raises many types (meshio.read even exits)
+        fail(path, f"legacy VTK {why}: not supported by the built-in parser, meshio failed: {e}")
+    warnings.append(f"{path}: {why} read through meshio")
+    attrs = {k: native(np.asarray(v)) for k, v in mesh.point_data.items()}
+    return RawParticles(positions=np.asarray(mesh.points)[:, :3] if mesh.points.shape[1] >= 3
+                        else np.c_[mesh.points, np.zeros((len(mesh.points), 3 - mesh.points.shape[1]))],
+                        attributes=attrs, metadata={"format": "vtk", "reader": "meshio"})

@@ -1,0 +1,387 @@
+"""VTK XML files: ``.vtu`` (UnstructuredGrid), ``.vtp`` (PolyData), ``.vts`` (StructuredGrid).
+
+Own parser (``xml.etree`` for the header, numpy ``frombuffer`` for the data): meshio has no
+VTP reader at all and builds cell arrays nobody needs for particles, so one parser serves
+VTU and VTP alike.  Only ``Points`` and ``PointData`` of each ``Piece`` are read (pieces
+are concatenated); cells/verts are ignored.
+
+Encodings (all of those VTK writes):
+
+* ``format="ascii"``: whitespace-separated numbers inside the DataArray.
+* ``format="binary"``: base64 inside the DataArray; uncompressed = ``[nbytes][data]``,
+  compressed = ``[nblocks][blocksize][lastblocksize][csize_1..n]`` + compressed blocks.
+  Header and data may be one base64 stream or two (VTK writes the header separately);
+  both are accepted.
+* ``format="appended"`` + ``<AppendedData encoding="raw">_...``: the same layouts as raw
+  bytes at ``offset`` after the ``_``; ``encoding="base64"``: per-array base64 text.
+* ``header_type`` UInt32 (default) or UInt64; ``byte_order`` LittleEndian / BigEndian;
+  ``compressor`` vtkZLibDataCompressor or vtkLZMADataCompressor (stdlib); LZ4 needs the
+  ``lz4`` package, which is not bundled: such files are rejected with a message.
+
+What the solvers write: GPUSPH (``PART_00000.vtp``; older versions ``.vtu``) appended raw,
+UInt32 headers, native byte order, ``Position`` as Float64 x 3, ``Velocity``, ``Pressure``,
+``Density``, ``Mass``, ``Part type`` (UInt8), ``Part flags``, ``Fluid number`` (UInt8, only
+with several fluids), ``Part id`` ...; GPUSPH files end in ``</AppendedData>`` only after
+the data, so the parser does not rely on a closing tag.  ParaView / meshio write inline
+binary (optionally zlib) or appended data.
+
+``FieldData`` arrays with one value (``TimeValue``, ``support_radius``, ``h``) become
+metadata / support radius.  DataArrays of type String, Bit or unknown types are skipped with
+a warning.
+"""
+from __future__ import annotations
+
+import base64
+import binascii
+import lzma
+import re
+import xml.etree.ElementTree as ET
+import zlib
+
+import numpy as np
+
+from ..particles import ParticleDataError
+from ._common import RawParticles, fail, native, parse_floats, support_from_scalars
+
+EXTENSIONS = (".vtu", ".vtp", ".vts")
+
+_TYPES = {"Int8": "i1", "UInt8": "u1", "Int16": "i2", "UInt16": "u2", "Int32": "i4",
+          "UInt32": "u4", "Int64": "i8", "UInt64": "u8", "Float32": "f4", "Float64": "f8"}
+_DATASETS = ("UnstructuredGrid", "PolyData", "StructuredGrid")
+
+
+def looks_like(head: bytes) -> bool:
+    h = head.lstrip()
+    return h.startswith(b"<?xml") and b"<VTKFile" in head or h.startswith(b"<VTKFile")
+
+
+class _Ctx:
+    def __init__(self, path, root, appended, appended_encoding):
+        self.path = path
+        order = root.get("byte_order", "LittleEndian")
+        self.bo = ">" if order == "BigEndian" else "<"
+        ht = root.get("header_type", "UInt32")
+        if ht not in ("UInt32", "UInt64"):
+            fail(path, f"unsupported header_type {ht!r}")
+        self.hdt = np.dtype(self.bo + ("u4" if ht == "UInt32" else "u8"))
+        comp = root.get("compressor")
+        self.compressor = comp
+        if comp in (None, ""):
+            self.decompress = None
+        elif comp == "vtkZLibDataCompressor":
+            self.decompress = zlib.decompress
+        elif comp == "vtkLZMADataCompressor":
+            self.decompress = lzma.decompress
+        elif comp == "vtkLZ4DataCompressor":
+            try:
+                import lz4.block  # noqa: F401  (not bundled; works where installed)
+                self.decompress = None
+                self._lz4 = lz4.block
+            except ImportError:
+                fail(path, "LZ4-compressed VTK XML needs the 'lz4' package, which is not "
+                           "bundled; re-save with zlib compression or none")
+        else:
+            fail(path, f"unknown compressor {comp!r}")
+        self.appended = appended
+        self.appended_encoding = appended_encoding
+
+    # -- raw byte layouts ---------------------------------------------------------------
+    def _blocks(self, buf, pos: int, what: str) -> bytes:
+        hs = self.hdt.itemsize
+        self._need(buf, pos, 3 * hs, what)
+        nb, bsize, lsize = (int(v) for v in np.frombuffer(buf, self.hdt, 3, pos))
+        self._need(buf, pos, (3 + nb) * hs, what)
+        csizes = np.frombuffer(buf, self.hdt, nb, pos + 3 * hs).astype(np.int64)
+        p = pos + (3 + nb) * hs
+        total = int(csizes.sum())
+        self._need(buf, p, total, what)
+        parts = []
+        for cs in csizes:
+            cs = int(cs)
+            parts.append(self._decomp(buf[p:p + cs]))
+            p += cs
+        out = b"".join(parts)
+        expect = bsize * (nb - 1) + (lsize if lsize else bsize) if nb else 0
+        if len(out) != expect:
+            fail(self.path, f"{what}: decompressed {len(out)} bytes, header says {expect}")
+        return out
+
+    def _decomp(self, b: bytes) -> bytes:
+        try:
+            if self.decompress is not None:
+                return self.decompress(b)
+            return self._lz4.decompress(b, uncompressed_size=-1)  # pragma: no cover
+        except (zlib.error, lzma.LZMAError) as e:
+            fail(self.path, f"compressed data are corrupt ({self.compressor}): {e}")
+
+    def _need(self, buf, pos, n, what):
+        if pos + n > len(buf):
+            fail(self.path, f"file is truncated: {what} needs {n} bytes at offset {pos}, "
+                            f"data holds {max(len(buf) - pos, 0)}")
+
+    def check_extent(self, buf, pos: int, what: str):
+        """Fail when the raw appended block at ``pos`` runs past the end of the data."""
+        hs = self.hdt.itemsize
+        if pos < 0:
+            fail(self.path, f"{what}: negative offset")
+        if self.compressor:
+            self._need(buf, pos, 3 * hs, what)
+            nb = int(np.frombuffer(buf, self.hdt, 1, pos)[0])
+            self._need(buf, pos, (3 + nb) * hs, what)
+            total = int(np.frombuffer(buf, self.hdt, nb, pos + 3 * hs).astype(np.int64).sum())
+            self._need(buf, pos + (3 + nb) * hs, total, what)
+        else:
+            self._need(buf, pos, hs, what)
+            self._need(buf, pos + hs, int(np.frombuffer(buf, self.hdt, 1, pos)[0]), what)
+
+    def raw_array(self, buf, pos: int, what: str) -> bytes:
+        if self.compressor:
+            return self._blocks(buf, pos, what)
+        hs = self.hdt.itemsize
+        self._need(buf, pos, hs, what)
+        nbytes = int(np.frombuffer(buf, self.hdt, 1, pos)[0])
+        self._need(buf, pos + hs, nbytes, what)
+        return buf[pos + hs:pos + hs + nbytes]
+
+    # -- base64 -------------------------------------------------------------------------
+    def b64_array(self, text: bytes, what: str) -> bytes:
+        hs = self.hdt.itemsize
+        if self.compressor:
+            first = _b64(text[:4 * hs], self.path, what)          # 3 header words, no padding
+            if len(first) < 3 * hs:
+                fail(self.path, f"file is truncated: {what} base64 header")
+            nb = int(np.frombuffer(first, self.hdt, 1)[0])
+            hbytes = (3 + nb) * hs
+            head, rest = _b64_two_part(text, hbytes, self.path, what,
+                                       lambda h: int(np.frombuffer(h, self.hdt, nb, 3 * hs)
+                                                     .astype(np.int64).sum()))
+            return self._blocks(head + rest, 0, what)
+        head, body = _b64_two_part(text, hs, self.path, what,
+                                   lambda h: int(np.frombuffer(h, self.hdt, 1)[0]))
+        return body
+
+
+def _b64(text: bytes, path, what) -> bytes:
+    try:
+        return base64.b64decode(text)
+    except (binascii.Error, ValueError) as e:
+        fail(path, f"{what}: invalid base64 data ({e})")
+
+
+def _b64_two_part(text: bytes, n1: int, path, what, n2_of):
+    """Decode ``n1`` header bytes and the ``n2_of(header)`` bytes after them, whether the
+    writer encoded them as one base64 stream or as two."""
+    c1 = -(-n1 // 3) * 4
+    part1 = bytes(text[:c1])
+    if b"=" in part1 or n1 % 3 == 0:
+        head = _b64(part1, path, what)[:n1]
+        if len(head) < n1:
+            fail(path, f"file is truncated: {what} base64 header")
+        n2 = n2_of(head)
+        c2 = -(-n2 // 3) * 4
+        body = _b64(text[c1:c1 + c2], path, what)[:n2]
+    else:
+        head = _b64(text[:c1], path, what)[:n1]
+        if len(head) < n1:
+            fail(path, f"file is truncated: {what} base64 header")
+        n2 = n2_of(head)
+        ctot = -(-(n1 + n2) // 3) * 4
+        body = _b64(text[:ctot], path, what)[n1:n1 + n2]
+    if len(body) < n2:
+        fail(path, f"file is truncated: {what} has {len(body)} of {n2} bytes")
+    return head, body
+
+
+def _split_appended(path, data: bytes):
+    """(xml bytes, appended buffer or None, encoding)."""
+    idx = data.find(b"<AppendedData")
+    if idx < 0:
+        return data, None, None
+    tag_end = data.find(b">", idx)
+    if tag_end < 0:
+        fail(path, "truncated <AppendedData> tag")
+    tag = data[idx:tag_end].decode("latin-1")
+    m = re.search(r"encoding\s*=\s*[\"']([^\"']+)[\"']", tag)
+    enc = m.group(1) if m else "raw"
+    us = data.find(b"_", tag_end)
+    if us < 0:
+        fail(path, "appended data has no '_' start marker")
+    xml = data[:idx] + b"</VTKFile>"
+    if enc == "raw":
+        return xml, memoryview(data)[us + 1:], "raw"
+    end = data.find(b"</AppendedData", us)
+    text = data[us + 1:end if end >= 0 else len(data)]
+    return xml, text, enc
+
+
+def read(path, warnings: list, **_options) -> RawParticles:
+    with open(path, "rb") as f:
+        data = f.read()
+    if not looks_like(data[:1024]):
+        fail(path, "not a VTK XML file (no <VTKFile> element)")
+    xml, appended, enc = _split_appended(path, data)
+    try:
+        root = ET.fromstring(xml)
+    except ET.ParseError as e:
+        fail(path, f"malformed or truncated XML: {e}")
+    if root.tag != "VTKFile":
+        fail(path, f"root element is <{root.tag}>, not <VTKFile>")
+    kind = root.get("type", "")
+    if kind.startswith("P") and kind[1:] in _DATASETS:
+        fail(path, f"parallel VTK file ({kind}): open one of its piece files instead")
+    if kind not in _DATASETS:
+        fail(path, f"VTK XML type {kind!r} holds no particles (supported: {', '.join(_DATASETS)})")
+    ds = root.find(kind)
+    if ds is None:
+        fail(path, f"no <{kind}> element")
+    ctx = _Ctx(path, root, appended, enc)
+    if appended is not None and enc not in ("raw", "base64"):
+        fail(path, f"unknown AppendedData encoding {enc!r}")
+    if appended is not None and enc == "raw":
+        # a file cut short (still being written) loses its last arrays: check them all,
+        # including the cell arrays we do not otherwise read
+        for da in root.iter("DataArray"):
+            if da.get("format") == "appended":
+                try:
+                    off = int(da.get("offset", ""))
+                except ValueError:
+                    fail(path, f"DataArray '{da.get('Name')}' without a valid offset")
+                ctx.check_extent(appended, off, f"DataArray '{da.get('Name')}'")
+
+    meta = {"format": "vtp" if kind == "PolyData" else "vtu" if kind == "UnstructuredGrid" else "vts",
+            "vtk_type": kind, "byte_order": root.get("byte_order", "LittleEndian"),
+            "compressor": ctx.compressor}
+    field_scalars = {}
+    fd = ds.find("FieldData")
+    if fd is not None:
+        for da in fd.findall("DataArray"):
+            try:
+                arr = _array(ctx, da, None, warnings, "FieldData")
+            except ParticleDataError:
+                warnings.append(f"{path}: unreadable FieldData array '{da.get('Name')}' skipped")
+                continue
+            if arr is not None and arr.size == 1:
+                field_scalars[da.get("Name", "")] = float(arr.reshape(-1)[0])
+
+    pieces = ds.findall("Piece")
+    if not pieces:
+        fail(path, f"<{kind}> has no <Piece>")
+    all_pos, all_attrs, order = [], [], []
+    for pi, piece in enumerate(pieces):
+        try:
+            npts = int(piece.get("NumberOfPoints", ""))
+        except ValueError:
+            if kind == "StructuredGrid":
+                ext = [int(v) for v in piece.get("Extent", "0 0 0 0 0 0").split()]
+                npts = (ext[1] - ext[0] + 1) * (ext[3] - ext[2] + 1) * (ext[5] - ext[4] + 1)
+            else:
+                fail(path, f"Piece {pi} has no NumberOfPoints")
+        if npts < 0:
+            fail(path, f"Piece {pi}: negative NumberOfPoints")
+        pts = piece.find("Points")
+        if pts is None or pts.find("DataArray") is None:
+            if npts == 0:
+                all_pos.append(np.zeros((0, 3), np.float32))
+                all_attrs.append({})
+                continue
+            fail(path, f"Piece {pi} has no <Points> data")
+        pda = pts.find("DataArray")
+        p = _array(ctx, pda, npts, warnings, f"Piece {pi} Points")
+        if p is None:
+            fail(path, f"Piece {pi}: points of unsupported type {pda.get('type')!r}")
+        if p.ndim != 2 or p.shape[1] != 3:
+            fail(path, f"Piece {pi}: points have {p.shape[1] if p.ndim == 2 else 1} components, need 3")
+        all_pos.append(p)
+        attrs = {}
+        pd = piece.find("PointData")
+        if pd is not None:
+            for da in pd.findall("DataArray"):
+                name = da.get("Name") or f"array{len(attrs)}"
+                arr = _array(ctx, da, npts, warnings, f"PointData '{name}'")
+                if arr is None:
+                    continue
+                base, k = name, 1
+                while name in attrs:
+                    name = f"{base}_{k}"
+                    k += 1
+                attrs[name] = arr
+                if pi == 0:
+                    order.append(name)
+        all_attrs.append(attrs)
+
+    positions = np.concatenate(all_pos) if len(all_pos) > 1 else all_pos[0]
+    attributes = {}
+    if len(all_attrs) == 1:
+        attributes = all_attrs[0]
+    else:
+        names = [n for n in order if all(n in a for a in all_attrs)]
+        for n in set().union(*[set(a) for a in all_attrs]) - set(names):
+            warnings.append(f"{path}: PointData '{n}' missing from some pieces: skipped")
+        for n in names:
+            parts = [a[n] for a in all_attrs]
+            if len({(p.shape[1:], p.dtype) for p in parts}) != 1:
+                warnings.append(f"{path}: PointData '{n}' differs in shape/type between pieces: skipped")
+                continue
+            attributes[n] = np.concatenate(parts)
+        meta["pieces"] = len(all_attrs)
+    support, src = support_from_scalars(field_scalars)
+    for k, v in field_scalars.items():
+        if k.lower() in ("time", "timevalue", "time_value"):
+            meta["time"] = v
+    if field_scalars:
+        meta["field_data"] = field_scalars
+    if src:
+        meta["support_radius_source"] = f"FieldData {src}"
+    return RawParticles(positions=positions, attributes=attributes, support_radius=support,
+                        metadata=meta)
+
+
+def _array(ctx: _Ctx, da, npts: int | None, warnings: list, what: str):
+    """Decode one DataArray into (n,) or (n, k); None (with a warning) for unsupported types."""
+    path = ctx.path
+    vtype = da.get("type", "")
+    name = da.get("Name", "")
+    code = _TYPES.get(vtype)
+    if code is None:
+        warnings.append(f"{path}: skipped DataArray '{name}' of unsupported type {vtype!r}")
+        return None
+    try:
+        ncomp = int(da.get("NumberOfComponents", "1"))
+    except ValueError:
+        fail(path, f"{what}: bad NumberOfComponents")
+    if ncomp < 1:
+        fail(path, f"{what}: bad NumberOfComponents {ncomp}")
+    fmt = da.get("format", "ascii")
+    dt = np.dtype(ctx.bo + code)
+    if fmt == "ascii":
+        text = (da.text or "").encode() if isinstance(da.text, str) else (da.text or b"")
+        vals = parse_floats(text, dtype=np.float64 if code[0] == "f" else np.int64)
+        arr = vals.astype(dt.newbyteorder("="))
+    elif fmt == "binary":
+        text = b"".join((da.text or "").encode("ascii", "replace").split())
+        arr = np.frombuffer(ctx.b64_array(text, what), dt)
+    elif fmt == "appended":
+        if ctx.appended is None:
+            fail(path, f"{what}: format='appended' but the file has no <AppendedData>")
+        try:
+            off = int(da.get("offset", ""))
+        except ValueError:
+            fail(path, f"{what}: appended DataArray without a valid offset")
+        if off < 0 or off > len(ctx.appended):
+            fail(path, f"file is truncated: {what} offset {off} is past the end of the "
+                       f"appended data ({len(ctx.appended)} bytes)")
+        if ctx.appended_encoding == "raw":
+            raw = ctx.raw_array(ctx.appended, off, what)
+        else:
+            raw = ctx.b64_array(memoryview(ctx.appended)[off:], what)
+        nbytes = len(raw) - len(raw) % dt.itemsize
+        arr = np.frombuffer(raw, dt, nbytes // dt.itemsize)
+    else:
+        fail(path, f"{what}: unknown DataArray format {fmt!r}")
+    arr = native(arr)
+    if npts is None:
+        return arr if ncomp == 1 else arr.reshape(-1, ncomp)
+    if arr.size != npts * ncomp:
+        fail(path, f"wrong counts: {what} holds {arr.size} values, expected {npts} points x "
+                   f"{ncomp} components = {npts * ncomp}")
+    return arr if ncomp == 1 else arr.reshape(npts, ncomp)

@@ -1,0 +1,362 @@
+"""Independent writers for the reader tests and the import benchmark.
+
+Nothing here imports the readers: files are written with meshio, plyfile, h5py, numpy or
+as hand-assembled bytes that follow each format's specification (and, where a solver is
+named, that solver's own writer), so a reader bug cannot cancel out in a round trip.
+All writers are vectorised, so the benchmark can use them for 10^7 particles.
+"""
+from __future__ import annotations
+
+import base64
+import gzip
+import struct
+import zlib
+
+import numpy as np
+
+# ------------------------------------------------------------------------------ PLY
+
+
+def write_ply(path, positions, attrs: dict, text=False, byte_order="<", comments=()):
+    """plyfile writer: vertex element with x, y, z + one scalar property per 1-D attr."""
+    import plyfile
+    n = len(positions)
+    fields = [("x", positions.dtype), ("y", positions.dtype), ("z", positions.dtype)]
+    fields += [(k, np.asarray(v).dtype) for k, v in attrs.items()]
+    rec = np.empty(n, dtype=fields)
+    rec["x"], rec["y"], rec["z"] = positions[:, 0], positions[:, 1], positions[:, 2]
+    for k, v in attrs.items():
+        rec[k] = v
+    el = plyfile.PlyElement.describe(rec, "vertex")
+    plyfile.PlyData([el], text=text, byte_order=byte_order, comments=list(comments)).write(str(path))
+
+
+# ------------------------------------------------------------------------------ CSV
+
+
+def write_csv(path, names, columns, delimiter=",", trailing=False, comments=(), fmt="%.9g"):
+    """numpy.savetxt with a header line (no '#' prefix) and optional trailing delimiter."""
+    table = np.column_stack([np.asarray(c, dtype=np.float64) for c in columns])
+    header = delimiter.join(names) + (delimiter if trailing else "")
+    fmts = [("%d" if np.asarray(c).dtype.kind in "iu" else fmt) for c in columns]
+    with open(path, "w", newline="\n") as f:
+        for c in comments:
+            f.write(f"# {c}\n")
+        f.write(header + "\n")
+        np.savetxt(f, table, fmt=fmts, delimiter=delimiter, newline=(delimiter if trailing else "") + "\n")
+
+
+# ------------------------------------------------------------------------------ legacy VTK
+
+_VTK_TYPE = {"f4": "float", "f8": "double", "i4": "int", "u4": "unsigned_int", "u1": "unsigned_char",
+             "i1": "char", "u2": "unsigned_short", "i2": "short", "i8": "vtktypeint64"}
+
+
+def _vtk_block(arr, binary):
+    arr = np.asarray(arr)
+    if binary:
+        return arr.astype(arr.dtype.newbyteorder(">")).tobytes() + b"\n"
+    if arr.dtype.kind == "f":
+        flat = arr.reshape(len(arr), -1)
+        return ("\n".join(" ".join(repr(float(v)) for v in row) for row in flat) + "\n").encode()
+    flat = arr.reshape(len(arr), -1)
+    return ("\n".join(" ".join(str(int(v)) for v in row) for row in flat) + "\n").encode()
+
+
+def write_vtk_polydata(path, positions, arrays, binary=True, style="scalars", vertices=True,
+                       version="3.0", title="DualSPHysics particles"):
+    """Legacy POLYDATA like DualSPHysics PartVTK: POINTS, VERTICES n 2n, POINT_DATA with
+    SCALARS/VECTORS (style 'scalars') or one FIELD FieldData block (style 'field').
+    ``arrays``: list of (name, array (n,) or (n, 3))."""
+    n = len(positions)
+    out = [f"# vtk DataFile Version {version}\n{title}\n{'BINARY' if binary else 'ASCII'}\n"
+           "DATASET POLYDATA\n".encode()]
+    out.append(f"POINTS {n} {_VTK_TYPE[positions.dtype.str[1:]]}\n".encode())
+    out.append(_vtk_block(positions, binary))
+    if vertices:
+        cells = np.column_stack([np.ones(n, np.int32), np.arange(n, dtype=np.int32)])
+        out.append(f"VERTICES {n} {2 * n}\n".encode())
+        out.append(_vtk_block(cells, binary))
+    out.append(f"POINT_DATA {n}\n".encode())
+    if style == "field":
+        out.append(f"FIELD FieldData {len(arrays)}\n".encode())
+    for name, a in arrays:
+        a = np.asarray(a)
+        t = _VTK_TYPE[a.dtype.str[1:]]
+        k = 1 if a.ndim == 1 else a.shape[1]
+        if style == "field":
+            out.append(f"{name} {k} {n} {t}\n".encode())
+        elif k == 3:
+            out.append(f"VECTORS {name} {t}\n".encode())
+        else:
+            out.append(f"SCALARS {name} {t} {k}\nLOOKUP_TABLE default\n".encode())
+        out.append(_vtk_block(a, binary))
+    with open(path, "wb") as f:
+        f.write(b"".join(out))
+
+
+def write_vtk_splishsplash(path, positions, ids, fields, declared_fields=None, binary=True):
+    """Legacy UNSTRUCTURED_GRID like SPlisHSPlasH's VTK exporter (version 4.1): CELLS n 2n,
+    CELL_TYPES (1), SCALARS id unsigned_int 1 + LOOKUP_TABLE id_table, FIELD FieldData k."""
+    n = len(positions)
+    out = [("# vtk DataFile Version 4.1\nSPlisHSPlasH particle data\n"
+            f"{'BINARY' if binary else 'ASCII'}\nDATASET UNSTRUCTURED_GRID\n").encode()]
+    out.append(f"POINTS {n} float\n".encode() + _vtk_block(positions.astype(np.float32), binary))
+    cells = np.column_stack([np.ones(n, np.int32), np.arange(n, dtype=np.int32)])
+    out.append(f"CELLS {n} {2 * n}\n".encode() + _vtk_block(cells, binary))
+    out.append(f"CELL_TYPES {n}\n".encode() + _vtk_block(np.ones(n, np.int32), binary))
+    out.append(f"POINT_DATA {n}\n".encode())
+    out.append(b"SCALARS id unsigned_int 1\nLOOKUP_TABLE id_table\n" +
+               _vtk_block(np.asarray(ids, np.uint32), binary))
+    k = len(fields) if declared_fields is None else declared_fields
+    out.append(f"FIELD FieldData {k}\n".encode())
+    for name, a in fields:
+        a = np.asarray(a)
+        comps = 1 if a.ndim == 1 else a.shape[1]
+        out.append(f"{name} {comps} {n} {_VTK_TYPE[a.dtype.str[1:]]}\n".encode())
+        out.append(_vtk_block(a, binary))
+    with open(path, "wb") as f:
+        f.write(b"".join(out))
+
+
+def write_vtk_ugrid_ascii(path, positions, arrays, version="5.1"):
+    """Legacy UNSTRUCTURED_GRID ASCII in the VTK 9 (5.1) layout with OFFSETS/CONNECTIVITY,
+    a dataset-level FIELD with TIME and a METADATA block after the first array."""
+    n = len(positions)
+    lines = [f"# vtk DataFile Version {version}", "vtk output", "ASCII", "DATASET UNSTRUCTURED_GRID",
+             "FIELD FieldData 1", "TIME 1 1 double", "0.25",
+             f"POINTS {n} double"]
+    # 9 values per line, as VTK writes
+    flat = positions.astype(np.float64).reshape(-1)
+    for i in range(0, len(flat), 9):
+        lines.append(" ".join(repr(float(v)) for v in flat[i:i + 9]))
+    lines.append(f"CELLS {n + 1} {n}")
+    lines.append("OFFSETS vtktypeint64")
+    lines.append(" ".join(str(i) for i in range(n + 1)))
+    lines.append("CONNECTIVITY vtktypeint64")
+    lines.append(" ".join(str(i) for i in range(n)))
+    lines.append(f"CELL_TYPES {n}")
+    lines.append("\n".join("1" for _ in range(n)))
+    lines.append(f"POINT_DATA {n}")
+    for j, (name, a) in enumerate(arrays):
+        a = np.asarray(a)
+        t = _VTK_TYPE[a.dtype.str[1:]]
+        k = 1 if a.ndim == 1 else a.shape[1]
+        lines.append(f"SCALARS {name} {t} {k}")
+        lines.append("LOOKUP_TABLE default")
+        vals = a.reshape(-1)
+        fmt = (lambda v: repr(float(v))) if a.dtype.kind == "f" else (lambda v: str(int(v)))
+        for i in range(0, len(vals), 6):
+            lines.append(" ".join(fmt(v) for v in vals[i:i + 6]))
+        if j == 0:
+            lines += ["METADATA", "INFORMATION 1", "NAME L2_NORM_RANGE LOCATION vtkDataArray",
+                      "DATA 2 0 1", ""]
+    with open(path, "w") as f:
+        f.write("\n".join(lines) + "\n")
+
+
+# ------------------------------------------------------------------------------ VTK XML
+
+_XML_TYPE = {"f4": "Float32", "f8": "Float64", "i4": "Int32", "u4": "UInt32", "u1": "UInt8",
+             "i1": "Int8", "u2": "UInt16", "i2": "Int16", "i8": "Int64", "u8": "UInt64"}
+
+
+def write_vtk_xml(path, positions, arrays, kind="PolyData", encoding="appended-raw",
+                  compressor=None, header_type="UInt32", byte_order="<", block_size=4096,
+                  field_data=None, joint_base64=False, quote="'", extra_arrays_xml="",
+                  verts=True):
+    """Hand-written VTK XML (.vtp / .vtu) following the VTK file-format spec.
+
+    encoding: 'ascii', 'binary' (inline base64), 'appended-raw', 'appended-base64'.
+    compressor: None or 'zlib' (vtkZLibDataCompressor, blocks of ``block_size`` bytes).
+    joint_base64: encode header and data as one base64 stream (meshio style) instead of
+    two (VTK style).  GPUSPH writes kind='PolyData', appended-raw, UInt32, native order.
+    """
+    n = len(positions)
+    bo = ">" if byte_order == ">" else "<"
+    hdt = np.dtype(bo + ("u4" if header_type == "UInt32" else "u8"))
+    q = quote
+    appended = []
+    offset = [0]
+
+    def payload(a):
+        a = np.asarray(a)
+        raw = a.astype(a.dtype.newbyteorder(bo)).tobytes()
+        if compressor is None:
+            return np.array([len(raw)], hdt).tobytes(), raw
+        blocks = [raw[i:i + block_size] for i in range(0, len(raw), block_size)] or [b""]
+        comp = [zlib.compress(b) for b in blocks]
+        last = len(raw) % block_size
+        head = np.array([len(blocks), block_size, last] + [len(c) for c in comp], hdt).tobytes()
+        return head, b"".join(comp)
+
+    def data_array(name, a, ncomp):
+        a = np.asarray(a)
+        t = _XML_TYPE[a.dtype.str[1:]]
+        attrs = f"type={q}{t}{q} Name={q}{name}{q} NumberOfComponents={q}{ncomp}{q}"
+        if encoding == "ascii":
+            vals = " ".join(repr(float(v)) if a.dtype.kind == "f" else str(int(v)) for v in a.reshape(-1))
+            return f"<DataArray {attrs} format={q}ascii{q}>\n{vals}\n</DataArray>\n"
+        head, body = payload(a)
+        if encoding == "binary":
+            if joint_base64:
+                txt = base64.b64encode(head + body).decode()
+            else:
+                txt = base64.b64encode(head).decode() + base64.b64encode(body).decode()
+            return f"<DataArray {attrs} format={q}binary{q}>\n{txt}\n</DataArray>\n"
+        if encoding == "appended-raw":
+            chunk = head + body
+        else:
+            chunk = (base64.b64encode(head + body) if joint_base64 else
+                     base64.b64encode(head) + base64.b64encode(body))
+        s = f"<DataArray {attrs} format={q}appended{q} offset={q}{offset[0]}{q}/>\n"
+        appended.append(chunk)
+        offset[0] += len(chunk)
+        return s
+
+    comp_attr = f" compressor={q}vtkZLibDataCompressor{q}" if compressor else ""
+    x = [f"<?xml version={q}1.0{q}?>\n",
+         f"<VTKFile type={q}{kind}{q} version={q}1.0{q} byte_order={q}"
+         f"{'BigEndian' if bo == '>' else 'LittleEndian'}{q} header_type={q}{header_type}{q}{comp_attr}>\n",
+         f"<{kind}>\n"]
+    if field_data:
+        x.append("<FieldData>\n")
+        for name, val in field_data.items():
+            a = np.array([val], np.float64)
+            x.append(data_array(name, a, 1).replace("<DataArray ", f"<DataArray NumberOfTuples={q}1{q} ", 1))
+        x.append("</FieldData>\n")
+    if kind == "PolyData":
+        x.append(f"<Piece NumberOfPoints={q}{n}{q} NumberOfVerts={q}{n if verts else 0}{q}>\n")
+    else:
+        x.append(f"<Piece NumberOfPoints={q}{n}{q} NumberOfCells={q}{n}{q}>\n")
+    x.append("<Points>\n" + data_array("Position", positions, 3) + "</Points>\n")
+    x.append(f"<PointData Scalars={q}Pressure{q} Vectors={q}Velocity{q}>\n")
+    for name, a in arrays:
+        a = np.asarray(a)
+        x.append(data_array(name, a, 1 if a.ndim == 1 else a.shape[1]))
+    x.append(extra_arrays_xml)
+    x.append("</PointData>\n")
+    if kind == "PolyData" and verts:
+        x.append("<Verts>\n" + data_array("connectivity", np.arange(n, dtype=np.uint32), 1) +
+                 data_array("offsets", np.arange(1, n + 1, dtype=np.uint32), 1) + "</Verts>\n")
+    elif kind == "UnstructuredGrid":
+        x.append("<Cells>\n" + data_array("connectivity", np.arange(n, dtype=np.int32), 1) +
+                 data_array("offsets", np.arange(1, n + 1, dtype=np.int32), 1) +
+                 data_array("types", np.ones(n, np.uint8), 1) + "</Cells>\n")
+    x.append("</Piece>\n")
+    x.append(f"</{kind}>\n")
+    out = "".join(x).encode()
+    if appended:
+        enc = "raw" if encoding == "appended-raw" else "base64"
+        out += f" <AppendedData encoding={q}{enc}{q}>\n_".encode() + b"".join(appended)
+        out += b"\n </AppendedData>\n"
+    out += b"</VTKFile>\n"
+    with open(path, "wb") as f:
+        f.write(out)
+
+
+def write_meshio(path, positions, point_data, file_format=None, binary=True, compression=None,
+                 field_data=None):
+    """meshio writer: points + one vertex cell per point + point data."""
+    import meshio
+    n = len(positions)
+    mesh = meshio.Mesh(positions, [("vertex", np.arange(n).reshape(-1, 1))],
+                       point_data=point_data, field_data=field_data or {})
+    kw = {}
+    if file_format == "vtu":
+        kw = {"binary": binary, "compression": compression}
+    elif file_format == "vtk":
+        kw = {"binary": binary}
+    meshio.write(str(path), mesh, file_format=file_format, **kw)
+
+
+# ------------------------------------------------------------------------------ BGEO
+
+def _hstr(s: str) -> bytes:
+    b = s.encode()
+    return struct.pack(">H", len(b)) + b
+
+
+def write_bgeo(path, positions, attrs, compress=False, strings=None, w=None):
+    """Classic Houdini BGEO V5 as partio's writeBGEO lays it out (big-endian):
+    header, point attribute definitions, point records (P x,y,z,w + attribute words),
+    one particle-system primitive, the 0x00 0xff trailer.
+
+    attrs: list of (name, houdini_type, array) with type 0 float, 1 int, 5 vector,
+    4 index (int indices; table from ``strings[name]``) or any other code (written as
+    4-byte words, to exercise the reader's skip path).
+    """
+    n = len(positions)
+    strings = strings or {}
+    out = [struct.pack(">4sc9i", b"Bgeo", b"V", 5, n, 1, 0, 0, len(attrs), 0, 1, 0)]
+    fields = [("P", ">f4", (4,))]
+    for i, (name, htype, a) in enumerate(attrs):
+        a = np.asarray(a)
+        size = 1 if a.ndim == 1 else a.shape[1]
+        out.append(_hstr(name) + struct.pack(">Hi", size, htype))
+        if htype == 4:
+            table = strings.get(name, [])
+            out.append(struct.pack(">i", len(table)) + b"".join(_hstr(s) for s in table))
+        else:
+            out.append(b"\0" * (4 * size))
+        code = ">i4" if htype in (1, 4) else ">f4" if htype in (0, 5) else ">u4"
+        fields.append((f"a{i}", code, (size,)))
+    rec = np.empty(n, dtype=fields)
+    rec["P"][:, :3] = positions
+    rec["P"][:, 3] = 1.0 if w is None else w
+    for i, (name, htype, a) in enumerate(attrs):
+        rec[f"a{i}"] = np.asarray(a).reshape(n, -1)
+    out.append(rec.tobytes())
+    # primitive attribute "generator" (index) + the particle system primitive
+    out.append(_hstr("generator") + struct.pack(">Hi", 1, 4) + struct.pack(">i", 1) + _hstr("papi"))
+    out.append(struct.pack(">ii", 0x8000, n))
+    idx = np.arange(n, dtype=">i4" if n > (1 << 16) else ">u2")
+    out.append(idx.tobytes())
+    out.append(struct.pack(">i", 0))
+    out.append(b"\x00\xff")
+    data = b"".join(out)
+    if compress:
+        data = gzip.compress(data, compresslevel=1)
+    with open(path, "wb") as f:
+        f.write(data)
+
+
+# ------------------------------------------------------------------------------ HDF5 / NPZ
+
+def write_h5part(path, steps: dict, file_attrs=None):
+    """H5Part: Step#N groups with one 1-D dataset per quantity. steps: N -> {name: array}."""
+    import h5py
+    with h5py.File(path, "w") as f:
+        for k, v in (file_attrs or {}).items():
+            f.attrs[k] = v
+        for s, data in steps.items():
+            g = f.create_group(f"Step#{s}")
+            g.attrs["TimeStep"] = s
+            g.attrs["time"] = 0.1 * s
+            for name, a in data.items():
+                g.create_dataset(name, data=a)
+
+
+def write_pysph(path, arrays: dict, t=0.5):
+    """PySPH dump layout: particles/<name>/arrays/<prop>, solver_data attributes."""
+    import h5py
+    with h5py.File(path, "w") as f:
+        sd = f.create_group("solver_data")
+        sd.attrs["t"] = t
+        sd.attrs["dt"] = 1e-4
+        sd.attrs["count"] = 100
+        pg = f.create_group("particles")
+        for name, props in arrays.items():
+            g = pg.create_group(name)
+            ag = g.create_group("arrays")
+            g.create_group("constants")
+            for k, a in props.items():
+                ag.create_dataset(k, data=a)
+
+
+def write_hdf5_positions(path, positions, attrs: dict):
+    import h5py
+    with h5py.File(path, "w") as f:
+        f.create_dataset("positions", data=positions)
+        for k, v in attrs.items():
+            f.create_dataset(k, data=v)
