@@ -43,6 +43,8 @@ class GridParticles:
     cell_count: object
     cell_near: object
     sorted_index: object
+    attr_value: object
+    importance: object          # float per cell, p_i (1 until build_importance runs)
     kernel: str = "CUBIC_SPLINE"
     timings_ms: dict = field(default_factory=dict)
 
@@ -53,7 +55,7 @@ class GridParticles:
     def kernel_args(self):
         """PARTICLE_ARGS of common.cl."""
         return [self.pos_mass, self.attr_weight, self.phase, self.cell_start, self.cell_count,
-                self.cell_near, self.dims, self.origin, np.float32(self.support)]
+                self.cell_near, self.importance, self.dims, self.origin, np.float32(self.support)]
 
     def download(self):
         """Host copies of the sorted arrays (for tests and debugging)."""
@@ -66,6 +68,7 @@ class GridParticles:
             ("sorted_index", self.sorted_index, np.uint32, (self.count,)),
             ("cell_start", self.cell_start, np.uint32, (self.n_cells,)),
             ("cell_count", self.cell_count, np.uint32, (self.n_cells,)),
+            ("importance", self.importance, np.float32, (self.n_cells,)),
         ]:
             arr = np.empty(shape, dtype)
             cl.enqueue_copy(q, arr, buf)
@@ -133,6 +136,7 @@ def build_grid(device: Device, particles: ParticleSet, support: float,
     positions = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=pos4)
     mass = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=particles.mass)
     attr_in = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=particles.attr_weight)
+    value_in = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(particles.attr_value, np.float32))
     phase_in = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=particles.phase_slot)
     q.finish()
     t_upload = time.perf_counter()
@@ -151,16 +155,54 @@ def build_grid(device: Device, particles: ParticleSet, support: float,
 
     pos_mass = cl.Buffer(ctx, mf.READ_WRITE, 16 * n)
     attr_weight = cl.Buffer(ctx, mf.READ_WRITE, 4 * n)
+    attr_value = cl.Buffer(ctx, mf.READ_WRITE, 4 * n)
     phase = cl.Buffer(ctx, mf.READ_WRITE, n)
-    prog.grid_gather(q, (n,), None, np.uint32(n), sorted_index, positions, mass, attr_in, phase_in,
-                     pos_mass, attr_weight, phase)
+    prog.grid_gather(q, (n,), None, np.uint32(n), sorted_index, positions, mass, attr_in, value_in, phase_in,
+                     pos_mass, attr_weight, attr_value, phase)
+    importance = cl.Buffer(ctx, mf.READ_WRITE, 4 * n_cells)
+    cl.enqueue_fill_buffer(q, importance, np.float32(1), 0, 4 * n_cells)
     cell_near = cl.Buffer(ctx, mf.READ_WRITE, n_cells)
     prog.grid_near(q, tuple(int(d) for d in dims[:3]), None, dims, cell_count, cell_near)
     q.finish()
     t_done = time.perf_counter()
-    for buf in (positions, mass, attr_in, phase_in, cell_of, rank):
+    for buf in (positions, mass, attr_in, value_in, phase_in, cell_of, rank):
         buf.release()
     return GridParticles(device, n, float(support), dims, origin, box_lo, box_hi,
                          pos_mass, attr_weight, phase, cell_start, cell_count, cell_near,
-                         sorted_index, kernel,
+                         sorted_index, attr_value, importance, kernel,
                          timings_ms={"upload": 1e3 * (t_upload - t0), "grid": 1e3 * (t_done - t_upload)})
+
+
+MAX_IMPORTANCE_BINS = 64   # as in importance.cl
+
+
+def build_importance(grid: GridParticles, attr_range: tuple, bins: int = 32, iterations: int = 1):
+    """Fill ``grid.importance`` with p_i (eq. 11-13) and ``iterations`` max-dilations;
+    its time goes to ``grid.timings_ms['importance']``."""
+    import pyopencl as cl
+
+    if not 1 <= bins <= MAX_IMPORTANCE_BINS:
+        raise ValueError(f"importance bins must lie in 1..{MAX_IMPORTANCE_BINS}, got {bins}")
+    if iterations < 0:
+        raise ValueError(f"dilation iterations must be >= 0, got {iterations}")
+    device = grid.device
+    q = device.queue
+    prog = build_program(device, "importance")
+    t0 = time.perf_counter()
+    n_cells = grid.n_cells
+    prog.importance_cells(q, (n_cells,), None, np.uint32(n_cells), grid.cell_start, grid.cell_count,
+                          grid.phase, grid.attr_value, np.array(attr_range, np.float32), np.int32(bins),
+                          grid.importance)
+    if iterations:
+        other = cl.Buffer(device.context, cl.mem_flags.READ_WRITE, 4 * n_cells)
+        src, dst = grid.importance, other
+        for _ in range(iterations):
+            prog.importance_dilate(q, tuple(int(d) for d in grid.dims[:3]), None, grid.dims,
+                                   grid.cell_count, src, dst)
+            src, dst = dst, src
+        if src is not grid.importance:
+            cl.enqueue_copy(q, grid.importance, src)
+        q.finish()
+        other.release()
+    q.finish()
+    grid.timings_ms["importance"] = 1e3 * (time.perf_counter() - t0)

@@ -8,7 +8,7 @@ from typing import Callable
 import numpy as np
 
 from .device import MAX_PHASES, Device, build_program, get_device
-from .grid import GridParticles, build_grid
+from .grid import GridParticles, build_grid, build_importance
 from .scene import Camera, ParticleSet, PhaseMaterial, RenderSettings, pack_materials
 from .sph import kernel_support
 
@@ -49,10 +49,16 @@ class Renderer:
         self.device = device or get_device(preference)
 
     # ---- preprocessing -------------------------------------------------------------------
-    def prepare(self, particles: ParticleSet, kernel: str = "CUBIC_SPLINE") -> GridParticles:
-        """Upload and grid the particles for ``kernel`` (cell width = its support)."""
+    def prepare(self, particles: ParticleSet, kernel: str = "CUBIC_SPLINE", importance_bins: int = 32,
+                importance_iterations: int = 1) -> GridParticles:
+        """Upload and grid the particles for ``kernel`` (cell width = its support) and compute
+        the importance grid of ``particles.attr_value`` (the visualised attribute)."""
         support = kernel_support(kernel, particles.support_radius)
-        return build_grid(self.device, particles, support, kernel)
+        grid = build_grid(self.device, particles, support, kernel)
+        values = particles.attr_value
+        attr_range = (float(values.min()), float(values.max())) if len(values) else (0.0, 0.0)
+        build_importance(grid, attr_range, importance_bins, importance_iterations)
+        return grid
 
     def _program(self, kernel: str):
         return build_program(self.device, "render", {"KERNEL_CUBIC": int(kernel == "CUBIC_SPLINE")})
@@ -94,6 +100,8 @@ class Renderer:
         cam_args = camera.cl_args(_local_from_world(particles))
         step_local = np.float32(settings.step_size * grid.support)
         strip_buf = cl.Buffer(self.device.context, cl.mem_flags.READ_WRITE, 16 * region.w * region.h)
+        access_buf = cl.Buffer(self.device.context, cl.mem_flags.READ_WRITE, 4 * region.w * region.h)
+        accesses = np.zeros(1, np.uint64)
         passes_done, cancelled, rows_hint = 0, False, 8
         t_start = time.perf_counter()
         pass_times = []
@@ -104,11 +112,14 @@ class Renderer:
                 cl.enqueue_fill_buffer(q, strip_buf, np.float32(0), 0, 16 * strip.w * strip.h)
                 prog.render_pass(q, (strip.w, strip.h), None, *grid.kernel_args(), grid.box_lo, grid.box_hi,
                                  *cam_args, table, step_local, np.uint32(settings.seed), np.uint32(p),
-                                 np.float32(settings.min_transmittance),
+                                 np.float32(settings.min_transmittance), settings.p_range,
                                  np.array([strip.x, strip.y, strip.w, strip.h], np.int32),
-                                 np.array([width, height], np.int32), strip_buf)
+                                 np.array([width, height], np.int32), strip_buf, access_buf)
                 out = np.empty((strip.h, strip.w, 4), np.float32)
+                counts = np.empty(strip.h * strip.w, np.uint32)
+                cl.enqueue_copy(q, counts, access_buf)
                 cl.enqueue_copy(q, out, strip_buf, is_blocking=True)
+                accesses[0] += counts.sum(dtype=np.uint64)
                 y0 = strip.y - region.y
                 accum_host[y0:y0 + strip.h] += out
 
@@ -120,6 +131,7 @@ class Renderer:
             if progress is not None:
                 progress(passes_done, int(settings.samples), self._combine(accum_host, passes_done, settings))
         strip_buf.release()
+        access_buf.release()
         table.release()
         rgba = self._combine(accum_host, max(passes_done, 1), settings) if passes_done else \
             self._combine(np.dstack([np.zeros((region.h, region.w, 3), np.float32),
@@ -127,7 +139,8 @@ class Renderer:
         stats = {"particles": grid.count, "phases": len(particles.phase_values),
                  "resolution": (width, height), "region": (region.x, region.y, region.w, region.h),
                  "preprocess_ms": sum(grid.timings_ms.values()), **{f"{k}_ms": v for k, v in grid.timings_ms.items()},
-                 "render_s": time.perf_counter() - t_start, "pass_s": pass_times, "device": self.device.label}
+                 "render_s": time.perf_counter() - t_start, "pass_s": pass_times, "device": self.device.label,
+                 "particle_accesses": int(accesses[0]), "p_min": settings.p_min, "p_max": settings.p_max}
         return RenderResult(rgba, passes_done, cancelled, stats)
 
     @staticmethod
@@ -143,9 +156,10 @@ class Renderer:
     def column_density(self, grid: GridParticles, particles: ParticleSet, camera: Camera,
                        width: int, height: int, settings: RenderSettings | None = None,
                        phase_slot: int = -1, region: Region | None = None,
-                       cancel: Callable[[], bool] | None = None) -> np.ndarray:
+                       cancel: Callable[[], bool] | None = None, pass_index: int = 0) -> np.ndarray:
         """Integral of density along each camera ray between the clip planes: (h, w) float32
-        (all phases, or only ``phase_slot``). None if cancelled."""
+        (all phases, or only ``phase_slot``). With settings.p_min/p_max < 1 the densities are
+        sampled stochastically (p_t = 1), an unbiased estimate. None if cancelled."""
         import pyopencl as cl
 
         settings = settings or RenderSettings()
@@ -162,7 +176,8 @@ class Renderer:
         def launch(strip: Region):
             prog.column_density(q, (strip.w, strip.h), None, *grid.kernel_args(), grid.box_lo, grid.box_hi,
                                 *cam_args, np.float32(settings.column_step * grid.support),
-                                np.uint32(settings.seed), np.int32(phase_slot),
+                                np.uint32(settings.seed), np.uint32(pass_index), settings.p_range,
+                                np.int32(phase_slot),
                                 np.array([strip.x, strip.y, strip.w, strip.h], np.int32),
                                 np.array([width, height], np.int32), buf)
             out = np.empty((strip.h, strip.w), np.float32)
@@ -174,11 +189,15 @@ class Renderer:
         buf.release()
         return out_host if ok else None
 
-    def evaluate(self, grid: GridParticles, points_local: np.ndarray):
+    def evaluate(self, grid: GridParticles, points_local: np.ndarray, p_range=(1.0, 1.0),
+                 seed: int = 0, pass_index: int = 0):
         """Per-phase density, attribute sum and density gradient at points (local space):
-        arrays (n, MAX_PHASES), (n, MAX_PHASES), (n, MAX_PHASES, 3)."""
+        arrays (n, MAX_PHASES), (n, MAX_PHASES), (n, MAX_PHASES, 3). With p_range below 1 the
+        sums are stochastic estimates (p_t = 1); gradients always use every particle."""
         import pyopencl as cl
 
+        from .scene import validate_probabilities
+        validate_probabilities(*p_range)
         pts = np.zeros((len(points_local), 4), np.float32)
         pts[:, :3] = points_local
         n = len(pts)
@@ -189,7 +208,9 @@ class Renderer:
         attr = np.empty((n, MAX_PHASES), np.float32)
         grad = np.empty((n, MAX_PHASES, 4), np.float32)
         bufs = [cl.Buffer(ctx, mf.WRITE_ONLY, a.nbytes) for a in (rho, attr, grad)]
-        self._program(grid.kernel).evaluate_points(q, (n,), None, *grid.kernel_args(), pbuf, np.uint32(n), *bufs)
+        self._program(grid.kernel).evaluate_points(q, (n,), None, *grid.kernel_args(), pbuf, np.uint32(n),
+                                                   np.array(p_range, np.float32), np.uint32(seed),
+                                                   np.uint32(pass_index), *bufs)
         for host, dev in zip((rho, attr, grad), bufs):
             cl.enqueue_copy(q, host, dev)
         q.finish()
@@ -211,3 +232,18 @@ class Renderer:
         cl.enqueue_copy(q, out, obuf)
         q.finish()
         return out[:, :3]
+
+    def probe_cell_blocks(self, count: int, p_range, p_t: float = 1.0, importance: float = 1.0,
+                          items: int = 64, passes: int = 256, seed: int = 0, local_size: int = 16) -> np.ndarray:
+        """(passes, items, 2) uint32 (offset, take) of the particle blocks the sampler picks in
+        one cell of ``count`` particles, for work-groups of ``local_size`` items (for tests)."""
+        import pyopencl as cl
+
+        out = np.empty((passes, items, 2), np.uint32)
+        buf = cl.Buffer(self.device.context, cl.mem_flags.WRITE_ONLY, out.nbytes)
+        self._program("CUBIC_SPLINE").probe_cell_blocks(
+            self.device.queue, (items, passes), (local_size, 1), np.array(p_range, np.float32),
+            np.float32(p_t), np.float32(importance), np.uint32(count), np.uint32(seed), buf)
+        cl.enqueue_copy(self.device.queue, out, buf)
+        self.device.queue.finish()
+        return out

@@ -30,8 +30,13 @@ class ParticleSet:
     mass: np.ndarray
     attr_weight: np.ndarray
     support_radius: float
+    attr_value: np.ndarray | None = None     # A_i, for the importance histogram
     local_to_world: np.ndarray = field(default_factory=lambda: np.eye(4))
     warnings: list = field(default_factory=list)
+
+    def __post_init__(self):
+        if self.attr_value is None:
+            self.attr_value = np.zeros(len(self.positions), np.float32)
 
     @property
     def count(self) -> int:
@@ -113,7 +118,7 @@ def make_particle_set(positions, support_radius, phases=None, mass=None, density
         raise ParticleDataError("the particle object's transform is singular (scale 0?)")
     return ParticleSet(np.ascontiguousarray(pos, np.float32), slots, values,
                        m.astype(np.float32), (m / rho * a).astype(np.float32),
-                       float(support_radius), matrix, warnings)
+                       float(support_radius), a.astype(np.float32), matrix, warnings)
 
 
 # ---- camera ------------------------------------------------------------------------------
@@ -186,6 +191,24 @@ def pack_materials(materials: list[PhaseMaterial], max_phases: int = MAX_PHASES)
     return table
 
 
+# (p_min, p_max) of the stochastic particle selection per quality preset; see README
+# ("Sampling presets") for the measurements behind them. REFERENCE reads every particle.
+PRESETS = {
+    "FAST": (0.02, 0.2),
+    "QUALITY": (0.1, 0.8),
+    "REFERENCE": (1.0, 1.0),
+}
+
+
+def validate_probabilities(p_min: float, p_max: float):
+    if not (0.0 <= p_min <= 1.0 and 0.0 <= p_max <= 1.0):
+        raise ValueError(f"p_min and p_max must lie in [0, 1], got {p_min}, {p_max}")
+    if p_min > p_max:
+        raise ValueError(f"p_min ({p_min}) must not exceed p_max ({p_max})")
+    if p_max <= 0.0:
+        raise ValueError("p_max must be above 0: with p_max = 0 no particle is ever read")
+
+
 @dataclass
 class RenderSettings:
     step_size: float = 0.5           # ray-marching step, in units of the kernel support
@@ -196,8 +219,23 @@ class RenderSettings:
     background: tuple = (0.05, 0.05, 0.05)
     transparent: bool = False        # film transparent: no background, alpha = 1 - T
     column_step: float = 0.25        # step of the column-density pass, in support units
+    p_min: float = 1.0               # stochastic selection (eq. 9); 1, 1 = every particle
+    p_max: float = 1.0
+
+    @classmethod
+    def preset(cls, name: str, **kwargs) -> "RenderSettings":
+        """Settings of a quality preset (FAST, QUALITY, REFERENCE), other fields as given."""
+        if name not in PRESETS:
+            raise ValueError(f"unknown preset '{name}', expected one of {sorted(PRESETS)}")
+        p_min, p_max = PRESETS[name]
+        return cls(p_min=p_min, p_max=p_max, **kwargs)
+
+    @property
+    def p_range(self) -> np.ndarray:
+        return np.array([self.p_min, self.p_max], np.float32)
 
     def validate(self):
+        validate_probabilities(self.p_min, self.p_max)
         if self.kernel not in KERNELS:
             raise ValueError(f"unknown kernel '{self.kernel}', expected one of {KERNELS}")
         if not (0.01 <= self.step_size <= 10):

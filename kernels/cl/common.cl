@@ -115,35 +115,85 @@ inline int cell_linear(int4 c, int4 dims)
 
 /* ---- Particle sums at a point ---------------------------------------------------------- */
 
-/* The sorted particle arrays and grid, passed around as one argument list. */
+/* The sorted particle arrays and grid, passed around as one argument list.
+ * importance: per-cell data importance p_i in [0, 1] (eq. 13, dilated). */
 #define PARTICLE_ARGS \
     global const float4 *pos_mass, global const float *attr_weight, \
     global const uchar *phase, global const uint *cell_start, global const uint *cell_count, \
-    global const uchar *cell_near, int4 grid_dims, float4 grid_origin, float support
-#define PARTICLE_PASS pos_mass, attr_weight, phase, cell_start, cell_count, cell_near, \
+    global const uchar *cell_near, global const float *importance, \
+    int4 grid_dims, float4 grid_origin, float support
+#define PARTICLE_PASS pos_mass, attr_weight, phase, cell_start, cell_count, cell_near, importance, \
     grid_dims, grid_origin, support
 
+/* Stochastic particle selection (section 4): per visited cell a contiguous block of
+ * n = p |P(c)| particles on average, at a random offset shared by the work-group plus the
+ * local index, each weighted by 1/p so every SPH sum stays unbiased. */
+typedef struct {
+    float p_min, p_max;   /* p = p_min + (p_max - p_min) p_t p_i(c)   (eq. 9) */
+    float p_t;            /* view-dependent ratio of the current sample (eq. 10) */
+    uint item_key;        /* random key of this work-item (pixel, pass, seed) */
+    uint group_key;       /* random key shared by the work-group */
+    uint local_index;     /* linear index within the work-group */
+    uint sample_index;    /* which SPH evaluation along the ray */
+    uint accesses;        /* particles read so far */
+} Sampler;
+
+inline Sampler sampler_full(void)
+{
+    Sampler s = { 1.0f, 1.0f, 1.0f, 0u, 0u, 0u, 0u, 0u };
+    return s;
+}
+
+/* The block of a cell's particles to read: returns how many (take), from which offset,
+ * with which weight. p >= 1: the whole cell. Else take = floor(n) or floor(n) + 1 with
+ * probability n - floor(n), n = p * count, from an offset shared by the work-group plus the
+ * local index (wrapping); each particle is then read with probability n / count exactly. */
+inline uint cell_block(const Sampler *smp, float cell_importance, uint count, uint stream,
+                       uint *offset, float *weight)
+{
+    float p = smp->p_min + (smp->p_max - smp->p_min) * smp->p_t * cell_importance;
+    *offset = 0u;
+    *weight = 1.0f;
+    if (p >= 1.0f) return count;
+    float expected = p * (float)count;
+    float whole = floor(expected);
+    uint take = (uint)whole + (rng_uniform(smp->item_key, stream) < expected - whole ? 1u : 0u);
+    uint shared = (uint)(rng_uniform(smp->group_key, stream) * (float)count);
+    *offset = (min(shared, count - 1u) + smp->local_index) % count;
+    *weight = 1.0f / p;
+    return min(take, count);
+}
+
 /* Per-phase density rho(tau, x) = sum m_i W (eq. 5) and attribute sum
- * A(tau, x) = sum m_i / rho_i A_i W (eq. 4) over all particles near x.
- * Returns 0 when no particle can be near x (empty neighbourhood), else 1. */
-inline int sph_densities(PARTICLE_ARGS, float3 x, float *rho, float *attr)
+ * A(tau, x) = sum m_i / rho_i A_i W (eq. 4) over the particles near x, sampled as the
+ * Sampler says (sampler_full(): every particle). Returns 0 when no particle can be near x. */
+inline int sph_densities(PARTICLE_ARGS, Sampler *smp, float3 x, float *rho, float *attr)
 {
     for (int k = 0; k < MAX_PHASES; ++k) { rho[k] = 0.0f; attr[k] = 0.0f; }
     int4 c = cell_coord(x, grid_origin);
     if (!cell_inside(c, grid_dims) || !cell_near[cell_linear(c, grid_dims)]) return 0;
+    smp->sample_index++;
     for (int dz = -1; dz <= 1; ++dz)
     for (int dy = -1; dy <= 1; ++dy)
     for (int dx = -1; dx <= 1; ++dx) {
         int4 n = c + (int4)(dx, dy, dz, 0);
         if (!cell_inside(n, grid_dims)) continue;
         int cell = cell_linear(n, grid_dims);
+        uint count = cell_count[cell];
+        if (count == 0) continue;
         uint start = cell_start[cell];
-        uint end = start + cell_count[cell];
-        for (uint i = start; i < end; ++i) {
+        uint offset;
+        float weight;
+        uint stream = smp->sample_index * 27u + (uint)((dz + 1) * 9 + (dy + 1) * 3 + dx + 1);
+        uint take = cell_block(smp, importance[cell], count, stream, &offset, &weight);
+        smp->accesses += take;
+        for (uint j = 0; j < take; ++j) {
+            uint i = offset + j;
+            i = start + (i >= count ? i - count : i);
             float4 pm = pos_mass[i];
             float r = length(pm.xyz - x);
             if (r >= support) continue;
-            float w = sph_w(r, support);
+            float w = sph_w(r, support) * weight;
             int k = phase[i];
             rho[k] += pm.w * w;
             attr[k] += attr_weight[i] * w;

@@ -46,8 +46,10 @@ kernel void grid_sort_cells(uint n_cells, global const uint *cell_start, global 
 /* Particle arrays in grid order. */
 kernel void grid_gather(uint n, global const uint *sorted_index,
                         global const float4 *positions, global const float *mass,
-                        global const float *attr_weight_in, global const uchar *phase_in,
-                        global float4 *pos_mass, global float *attr_weight, global uchar *phase)
+                        global const float *attr_weight_in, global const float *attr_value_in,
+                        global const uchar *phase_in,
+                        global float4 *pos_mass, global float *attr_weight, global float *attr_value,
+                        global uchar *phase)
 {
     uint j = get_global_id(0);
     if (j >= n) return;
@@ -55,6 +57,7 @@ kernel void grid_gather(uint n, global const uint *sorted_index,
     float4 p = positions[i];
     pos_mass[j] = (float4)(p.xyz, mass[i]);
     attr_weight[j] = attr_weight_in[i];
+    attr_value[j] = attr_value_in[i];
     phase[j] = phase_in[i];
 }
 

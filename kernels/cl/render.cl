@@ -57,11 +57,11 @@ typedef struct {
     float3 q;           /* emitted radiance per world length */
 } VolumeSample;
 
-inline VolumeSample volume_sample(PARTICLE_ARGS, global const float4 *materials, float3 x)
+inline VolumeSample volume_sample(PARTICLE_ARGS, global const float4 *materials, Sampler *smp, float3 x)
 {
     float rho[MAX_PHASES], attr[MAX_PHASES], rho_max;
     VolumeSample s = { -1, 0.0f, (float3)(0.0f) };
-    if (!sph_densities(PARTICLE_PASS, x, rho, attr)) return s;
+    if (!sph_densities(PARTICLE_PASS, smp, x, rho, attr)) return s;
     s.phase = dominant_phase(rho, &rho_max);
     if (s.phase < 0) return s;
     float4 m_emit = materials[2 * s.phase];
@@ -82,15 +82,32 @@ inline void composite(float sigma, float3 q, float len, float3 *radiance, float 
     *transmittance *= a;
 }
 
-/* One pass over a region of pixels, added into accum (rgb = radiance, a = transmittance). */
+/* A Sampler for pixel (px, py): keys from (pixel, pass, seed) and from the work-group. */
+inline Sampler pixel_sampler(float2 p_range, int px, int py, int full_w, uint pass_index, uint seed)
+{
+    Sampler s = sampler_full();
+    s.p_min = p_range.x;
+    s.p_max = p_range.y;
+    s.item_key = rng_key((uint)(py * full_w + px), pass_index, seed);
+    /* the group is named by the frame pixel of its first work-item, so strips differ */
+    int gx = px - (int)get_local_id(0), gy = py - (int)get_local_id(1);
+    s.group_key = rng_key((uint)(gy * full_w + gx) ^ 0x68bc21ebU, pass_index, seed ^ 0x2545f491U);
+    s.local_index = (uint)(get_local_id(1) * get_local_size(0) + get_local_id(0));
+    return s;
+}
+
+/* One pass over a region of pixels, added into accum (rgb = radiance, a = transmittance).
+ * p_range = (p_min, p_max) of the stochastic selection; (1, 1) reads every particle.
+ * accesses[pixel] receives the number of particles read. */
 kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS,
                         global const float4 *materials, float step_local, uint seed, uint pass_index,
-                        float min_transmittance, int4 region, int2 full_size,
-                        global float4 *accum)
+                        float min_transmittance, float2 p_range, int4 region, int2 full_size,
+                        global float4 *accum, global uint *accesses)
 {
     int lx = get_global_id(0), ly = get_global_id(1);
     if (lx >= region.z || ly >= region.w) return;
     int px = region.x + lx, py = region.y + ly;
+    Sampler smp = pixel_sampler(p_range, px, py, full_size.x, pass_index, seed);
 
     float3 o, d;
     float2 t;
@@ -108,7 +125,9 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
         for (int step = 0;; ++step) {
             float ti = t.x + (step + jitter) * dt;
             if (ti >= t.y) break;
-            VolumeSample cur = volume_sample(PARTICLE_PASS, materials, o + ti * d);
+            float opacity = 1.0f - transmittance;
+            smp.p_t = 1.0f - opacity * opacity;                 /* eq. 10 */
+            VolumeSample cur = volume_sample(PARTICLE_PASS, materials, &smp, o + ti * d);
             float len = ti - t_prev;
             if (cur.phase == prev.phase) {
                 /* homogeneous segment: trapezoid average of the two ends */
@@ -126,17 +145,19 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
     }
     int idx = ly * region.z + lx;
     accum[idx] += (float4)(radiance, transmittance);
+    accesses[idx] = smp.accesses;
 }
 
 /* Column density: integral of rho (all phases, or one) along each camera ray between the
  * clip planes, by the midpoint rule at a jittered offset. */
 kernel void column_density(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS,
-                           float step_local, uint seed, int only_phase, int4 region, int2 full_size,
-                           global float *out)
+                           float step_local, uint seed, uint pass_index, float2 p_range, int only_phase,
+                           int4 region, int2 full_size, global float *out)
 {
     int lx = get_global_id(0), ly = get_global_id(1);
     if (lx >= region.z || ly >= region.w) return;
     int px = region.x + lx, py = region.y + ly;
+    Sampler smp = pixel_sampler(p_range, px, py, full_size.x, pass_index, seed);   /* p_t = 1 */
     float3 o, d;
     float2 t;
     camera_ray(CAMERA_PASS, px, py, full_size.x, full_size.y, &o, &d, &t);
@@ -149,7 +170,7 @@ kernel void column_density(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_A
         for (int step = 0;; ++step) {
             float ti = t.x + (step + jitter) * dt;
             if (ti >= t.y) break;
-            if (!sph_densities(PARTICLE_PASS, o + ti * d, rho, attr)) continue;
+            if (!sph_densities(PARTICLE_PASS, &smp, o + ti * d, rho, attr)) continue;
             float r = 0.0f;
             if (only_phase >= 0) r = rho[only_phase];
             else for (int k = 0; k < MAX_PHASES; ++k) r += rho[k];
@@ -159,18 +180,35 @@ kernel void column_density(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_A
     out[ly * region.z + lx] = sum;
 }
 
-/* Densities, attribute sums and density gradients at arbitrary points (local space). */
+/* Densities, attribute sums and density gradients at arbitrary points (local space); the
+ * sums (not the gradients) sampled with p_range, p_t = 1, keyed by (point, pass, seed). */
 kernel void evaluate_points(PARTICLE_ARGS, global const float4 *points, uint n_points,
+                            float2 p_range, uint seed, uint pass_index,
                             global float *rho_out, global float *attr_out, global float4 *grad_out)
 {
     uint q = get_global_id(0);
     if (q >= n_points) return;
     float3 x = points[q].xyz;
     float rho[MAX_PHASES], attr[MAX_PHASES];
-    sph_densities(PARTICLE_PASS, x, rho, attr);
+    Sampler smp = pixel_sampler(p_range, (int)q, 0, 1, pass_index, seed);
+    sph_densities(PARTICLE_PASS, &smp, x, rho, attr);
     for (int k = 0; k < MAX_PHASES; ++k) {
         rho_out[q * MAX_PHASES + k] = rho[k];
         attr_out[q * MAX_PHASES + k] = attr[k];
         grad_out[q * MAX_PHASES + k] = (float4)(sph_density_gradient(PARTICLE_PASS, x, k), 0.0f);
     }
+}
+
+/* For tests: the blocks cell_block picks for one cell of `count` particles, one per
+ * work-item and pass: (offset, take) for pass = get_global_id(1). */
+kernel void probe_cell_blocks(float2 p_range, float p_t, float cell_importance, uint count, uint seed,
+                              global uint2 *out)
+{
+    int item = get_global_id(0), pass_index = get_global_id(1);
+    Sampler smp = pixel_sampler(p_range, item, 0, get_global_size(0), (uint)pass_index, seed);
+    smp.p_t = p_t;
+    uint offset;
+    float weight;
+    uint take = cell_block(&smp, cell_importance, count, 0u, &offset, &weight);
+    out[pass_index * get_global_size(0) + item] = (uint2)(offset, take);
 }
