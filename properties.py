@@ -10,6 +10,24 @@ KERNEL_ITEMS = [
 ]
 
 
+PRESET_ITEMS = [
+    ("FAST", "Fast", "Noisy preview: few particles per cell (p_min, p_max from the presets table)"),
+    ("QUALITY", "Quality", "Close to the reference at a fraction of its cost"),
+    ("REFERENCE", "Reference", "No sampling: every particle is read"),
+    ("CUSTOM", "Custom", "Your own p_min and p_max"),
+]
+
+
+def _keep_p_min_below(self, context):
+    if self.p_min > self.p_max:
+        self.p_max = self.p_min
+
+
+def _keep_p_max_above(self, context):
+    if self.p_max < self.p_min:
+        self.p_min = self.p_max
+
+
 class SPH_PG_render_settings(bpy.types.PropertyGroup):
     step_size: FloatProperty(
         name="Step Size", default=0.5, min=0.05, max=4.0, soft_max=2.0,
@@ -18,6 +36,16 @@ class SPH_PG_render_settings(bpy.types.PropertyGroup):
                          description="SPH kernel used to reconstruct the volume from the particles")
     samples: IntProperty(name="Samples", default=4, min=1, soft_max=256,
                          description="Passes averaged, each with its own random offsets")
+    preset: EnumProperty(name="Quality", items=PRESET_ITEMS, default="QUALITY",
+                         description="Stochastic particle sampling: how many particles each SPH evaluation reads")
+    p_min: FloatProperty(name="p min", default=0.05, min=0.0, max=1.0, precision=3, update=_keep_p_min_below,
+                         description="Smallest probability of reading a particle (Custom preset)")
+    p_max: FloatProperty(name="p max", default=0.5, min=0.001, max=1.0, precision=3, update=_keep_p_max_above,
+                         description="Largest probability, reached in important, visible cells (Custom preset)")
+    importance_bins: IntProperty(name="Histogram Bins", default=32, min=1, max=64,
+                                 description="Bins of the per-cell attribute histogram behind the data importance")
+    importance_iterations: IntProperty(name="Dilation", default=1, min=0, max=4,
+                                       description="Max-dilation steps of the importance grid")
     seed: IntProperty(name="Seed", default=0, min=0,
                       description="Random seed: the same seed gives the same image")
     min_transmittance: FloatProperty(
@@ -26,6 +54,9 @@ class SPH_PG_render_settings(bpy.types.PropertyGroup):
     use_pass_column_density: BoolProperty(
         name="Column Density", default=False,
         description="Render pass: integral of SPH density along each camera ray between the clip planes")
+    use_pass_sampling_debug: BoolProperty(
+        name="Sampling Debug", default=False,
+        description="Passes 'SPH Importance' (data importance p_i) and 'SPH Probability' (selection probability p)")
     column_density_phase: IntProperty(
         name="Phase", default=-1, min=-1,
         description="Phase value whose density the column pass integrates (-1: all phases)")

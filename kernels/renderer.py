@@ -14,6 +14,14 @@ from .sph import kernel_support
 
 # Aim for kernel launches of about this long, so a cancel request is seen quickly.
 TARGET_LAUNCH_S = 0.12
+# Work-groups of GROUP x GROUP pixels, aligned to the region: the sampler shares random
+# offsets within a group, so a fixed layout keeps images identical for the same seed.
+GROUP = 8
+
+
+def launch_shape(w: int, h: int):
+    """(global size, local size) covering w x h pixels with whole work-groups."""
+    return ((w + GROUP - 1) // GROUP * GROUP, (h + GROUP - 1) // GROUP * GROUP), (GROUP, GROUP)
 
 
 @dataclass
@@ -23,6 +31,8 @@ class RenderResult:
     passes_done: int
     cancelled: bool
     stats: dict = field(default_factory=dict)
+    importance: np.ndarray | None = None    # (h, w): p_i seen by each pixel (opacity-weighted)
+    probability: np.ndarray | None = None   # (h, w): selection probability p, likewise
 
 
 @dataclass
@@ -64,10 +74,10 @@ class Renderer:
         return build_program(self.device, "render", {"KERNEL_CUBIC": int(kernel == "CUBIC_SPLINE")})
 
     # ---- tiles ----------------------------------------------------------------------------
-    def _run_tiled(self, launch: Callable[[Region], None], region: Region, cancel, rows_hint: int = 8):
-        """Launch ``launch`` over horizontal strips of ``region``, sized to TARGET_LAUNCH_S.
-        Returns False when cancelled between strips."""
-        y, rows = 0, max(1, rows_hint)
+    def _run_tiled(self, launch: Callable[[Region], None], region: Region, cancel, rows_hint: int = GROUP):
+        """Launch ``launch`` over horizontal strips of ``region``, sized to TARGET_LAUNCH_S,
+        each a whole number of work-group rows. Returns False when cancelled between strips."""
+        y, rows = 0, max(GROUP, rows_hint)
         while y < region.h:
             if cancel is not None and cancel():
                 return False
@@ -78,7 +88,7 @@ class Renderer:
             dt = time.perf_counter() - t0
             y += strip.h
             scale = TARGET_LAUNCH_S / max(dt, 1e-4)
-            rows = int(np.clip(strip.h * min(scale, 4.0), 1, 4096))
+            rows = int(np.clip(strip.h * min(scale, 4.0), GROUP, 4096)) // GROUP * GROUP
         return True
 
     # ---- rendering ------------------------------------------------------------------------
@@ -101,8 +111,10 @@ class Renderer:
         step_local = np.float32(settings.step_size * grid.support)
         strip_buf = cl.Buffer(self.device.context, cl.mem_flags.READ_WRITE, 16 * region.w * region.h)
         access_buf = cl.Buffer(self.device.context, cl.mem_flags.READ_WRITE, 4 * region.w * region.h)
+        debug_buf = cl.Buffer(self.device.context, cl.mem_flags.READ_WRITE, 8 * region.w * region.h)
+        debug_host = np.zeros((region.h, region.w, 2), np.float32)
         accesses = np.zeros(1, np.uint64)
-        passes_done, cancelled, rows_hint = 0, False, 8
+        passes_done, cancelled, rows_hint = 0, False, GROUP
         t_start = time.perf_counter()
         pass_times = []
         for p in range(int(settings.samples)):
@@ -110,18 +122,21 @@ class Renderer:
 
             def launch(strip: Region, p=p):
                 cl.enqueue_fill_buffer(q, strip_buf, np.float32(0), 0, 16 * strip.w * strip.h)
-                prog.render_pass(q, (strip.w, strip.h), None, *grid.kernel_args(), grid.box_lo, grid.box_hi,
+                prog.render_pass(q, *launch_shape(strip.w, strip.h), *grid.kernel_args(), grid.box_lo, grid.box_hi,
                                  *cam_args, table, step_local, np.uint32(settings.seed), np.uint32(p),
                                  np.float32(settings.min_transmittance), settings.p_range,
                                  np.array([strip.x, strip.y, strip.w, strip.h], np.int32),
-                                 np.array([width, height], np.int32), strip_buf, access_buf)
+                                 np.array([width, height], np.int32), strip_buf, access_buf, debug_buf)
                 out = np.empty((strip.h, strip.w, 4), np.float32)
                 counts = np.empty(strip.h * strip.w, np.uint32)
+                dbg = np.empty((strip.h, strip.w, 2), np.float32)
                 cl.enqueue_copy(q, counts, access_buf)
+                cl.enqueue_copy(q, dbg, debug_buf)
                 cl.enqueue_copy(q, out, strip_buf, is_blocking=True)
                 accesses[0] += counts.sum(dtype=np.uint64)
                 y0 = strip.y - region.y
                 accum_host[y0:y0 + strip.h] += out
+                debug_host[y0:y0 + strip.h] += dbg
 
             if not self._run_tiled(launch, region, cancel, rows_hint):
                 cancelled = True
@@ -132,6 +147,7 @@ class Renderer:
                 progress(passes_done, int(settings.samples), self._combine(accum_host, passes_done, settings))
         strip_buf.release()
         access_buf.release()
+        debug_buf.release()
         table.release()
         rgba = self._combine(accum_host, max(passes_done, 1), settings) if passes_done else \
             self._combine(np.dstack([np.zeros((region.h, region.w, 3), np.float32),
@@ -141,7 +157,9 @@ class Renderer:
                  "preprocess_ms": sum(grid.timings_ms.values()), **{f"{k}_ms": v for k, v in grid.timings_ms.items()},
                  "render_s": time.perf_counter() - t_start, "pass_s": pass_times, "device": self.device.label,
                  "particle_accesses": int(accesses[0]), "p_min": settings.p_min, "p_max": settings.p_max}
-        return RenderResult(rgba, passes_done, cancelled, stats)
+        debug_host /= max(passes_done, 1)
+        return RenderResult(rgba, passes_done, cancelled, stats,
+                            importance=debug_host[..., 0], probability=debug_host[..., 1])
 
     @staticmethod
     def _combine(accum: np.ndarray, passes: int, settings: RenderSettings) -> np.ndarray:
@@ -174,7 +192,7 @@ class Renderer:
         cam_args = camera.cl_args(_local_from_world(particles))
 
         def launch(strip: Region):
-            prog.column_density(q, (strip.w, strip.h), None, *grid.kernel_args(), grid.box_lo, grid.box_hi,
+            prog.column_density(q, *launch_shape(strip.w, strip.h), *grid.kernel_args(), grid.box_lo, grid.box_hi,
                                 *cam_args, np.float32(settings.column_step * grid.support),
                                 np.uint32(settings.seed), np.uint32(pass_index), settings.p_range,
                                 np.int32(phase_slot),

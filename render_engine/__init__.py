@@ -9,7 +9,7 @@ import bpy
 from ..kernels.device import OpenCLUnavailable
 from ..kernels.particles import ParticleDataError
 from ..kernels.renderer import Region, Renderer
-from ..kernels.scene import RenderSettings
+from ..kernels.scene import PRESETS, RenderSettings
 from ..properties import device_preference
 from .scene_export import export_camera, export_particles, world_background
 
@@ -18,6 +18,8 @@ ENGINE_ID = "SPH_STOCHASTIC"
 # One table of render passes: (name, channels, channel ids, type, enabled(scene settings)).
 PASSES = (
     ("Column Density", 1, "X", "VALUE", lambda s: s.use_pass_column_density),
+    ("SPH Importance", 1, "X", "VALUE", lambda s: s.use_pass_sampling_debug),
+    ("SPH Probability", 1, "X", "VALUE", lambda s: s.use_pass_sampling_debug),
 )
 
 # Kept at module level: Blender frees the engine after every frame.
@@ -42,9 +44,10 @@ def get_renderer(preference):
 
 def render_settings(scene) -> RenderSettings:
     s = scene.sph
+    p_min, p_max = (s.p_min, s.p_max) if s.preset == "CUSTOM" else PRESETS[s.preset]
     return RenderSettings(step_size=s.step_size, kernel=s.kernel, samples=s.samples, seed=s.seed,
                           min_transmittance=s.min_transmittance, background=world_background(scene),
-                          transparent=scene.render.film_transparent)
+                          transparent=scene.render.film_transparent, p_min=p_min, p_max=p_max)
 
 
 def frame_size(scene):
@@ -122,14 +125,20 @@ class SPHRenderEngine(bpy.types.RenderEngine):
         camera = export_camera(scene, scene.camera)
         renderer = get_renderer(device_preference(bpy.context))
         self.update_stats("", "SPH Stochastic: building grid")
-        grid = renderer.prepare(exported.particles, settings.kernel)
+        grid = renderer.prepare(exported.particles, settings.kernel, scene.sph.importance_bins,
+                                scene.sph.importance_iterations)
         particles = exported.particles
         head = (f"{particles.count:,} particles | {len(particles.phase_values)} phases | "
-                f"grid {sum(grid.timings_ms.values()):.1f} ms")
+                f"grid {grid.timings_ms['grid']:.1f} ms, importance {grid.timings_ms['importance']:.1f} ms | "
+                f"p {settings.p_min:g}-{settings.p_max:g}")
+        pass_start = [time.perf_counter()]
 
         def progress(done, total, rgba):
+            now = time.perf_counter()
             self.update_progress(done / total)
-            self.update_stats("", f"SPH Stochastic | {head} | pass {done}/{total}")
+            self.update_stats("", f"SPH Stochastic | {head} | pass {done}/{total}, "
+                                  f"{now - pass_start[0]:.2f} s/pass")
+            pass_start[0] = now
             if done < total:                          # show the image as it converges
                 self._write(region, rgba, {})
 
@@ -137,6 +146,9 @@ class SPHRenderEngine(bpy.types.RenderEngine):
         result = renderer.render(grid, particles, camera, exported.materials, settings, width, height,
                                  region=region, cancel=self._cancelled, progress=progress)
         extra_pixels = {}
+        if result.passes_done:
+            extra_pixels["SPH Importance"] = result.importance
+            extra_pixels["SPH Probability"] = result.probability
         for name, _, _, _, _ in extra:
             if name == "Column Density" and not result.cancelled:
                 slot = self._column_slot(scene, particles)
@@ -148,7 +160,8 @@ class SPHRenderEngine(bpy.types.RenderEngine):
         total = time.perf_counter() - t0
         summary = (f"SPH Stochastic: {particles.count} particles, {len(particles.phase_values)} phases, "
                    f"{width}x{height} px, preprocessing {sum(grid.timings_ms.values()):.1f} ms, "
-                   f"render {result.stats['render_s']:.2f} s, {result.passes_done}/{settings.samples} passes"
+                   f"render {result.stats['render_s']:.2f} s, {result.passes_done}/{settings.samples} passes, "
+                   f"{result.stats['particle_accesses']:,} particle accesses (p {settings.p_min:g}-{settings.p_max:g})"
                    f"{' (cancelled)' if result.cancelled else ''}, total {total:.2f} s on {renderer.device.name}")
         self.update_stats("", summary)
         print(summary)

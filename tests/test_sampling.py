@@ -156,3 +156,18 @@ def test_zero_samples_are_rejected(renderer, blob):
     ps, grid = blob
     with pytest.raises(ValueError, match="samples"):
         renderer.render(grid, ps, Camera.look_at((0, -3, 0), (0, 0, 0)), [], RenderSettings(samples=0), 4, 4)
+
+
+def test_debug_views_show_importance_and_probability(renderer, blob):
+    ps, grid = blob
+    cam = Camera.look_at((0.75, -3, 0.9), (0.75, 0.75, 0.75), fov_deg=40)
+    mats = [PhaseMaterial((0.2, 0.5, 1), 1e-3, 1e-3), PhaseMaterial((1, 0.3, 0.1), 3e-3, 3e-3)]
+    s = RenderSettings(p_min=0.05, p_max=0.6)
+    res = renderer.render(grid, ps, cam, mats, s, 24, 24)
+    seen = res.rgba[..., 3] > 0
+    covered = res.importance > 0
+    assert covered.any()
+    assert np.all((res.importance >= 0) & (res.importance <= 1))
+    assert np.all(res.probability[covered] >= 0.05 - 1e-6) and np.all(res.probability <= 0.6 + 1e-6)
+    assert res.importance.max() == pytest.approx(1.0, abs=0.05)   # the two-phase interface / surface
+    assert np.all(res.importance[~seen] == 0)

@@ -136,11 +136,13 @@ typedef struct {
     uint local_index;     /* linear index within the work-group */
     uint sample_index;    /* which SPH evaluation along the ray */
     uint accesses;        /* particles read so far */
+    float last_importance;  /* p_i and p of the cell holding the last sample (debug passes) */
+    float last_p;
 } Sampler;
 
 inline Sampler sampler_full(void)
 {
-    Sampler s = { 1.0f, 1.0f, 1.0f, 0u, 0u, 0u, 0u, 0u };
+    Sampler s = { 1.0f, 1.0f, 1.0f, 0u, 0u, 0u, 0u, 0u, 0.0f, 0.0f };
     return s;
 }
 
@@ -173,6 +175,8 @@ inline int sph_densities(PARTICLE_ARGS, Sampler *smp, float3 x, float *rho, floa
     int4 c = cell_coord(x, grid_origin);
     if (!cell_inside(c, grid_dims) || !cell_near[cell_linear(c, grid_dims)]) return 0;
     smp->sample_index++;
+    smp->last_importance = importance[cell_linear(c, grid_dims)];
+    smp->last_p = fmin(1.0f, smp->p_min + (smp->p_max - smp->p_min) * smp->p_t * smp->last_importance);
     for (int dz = -1; dz <= 1; ++dz)
     for (int dy = -1; dy <= 1; ++dy)
     for (int dx = -1; dx <= 1; ++dx) {

@@ -72,14 +72,17 @@ inline VolumeSample volume_sample(PARTICLE_ARGS, global const float4 *materials,
     return s;
 }
 
-/* Composite a segment of constant extinction and emission (exact solution of eq. 1-2). */
-inline void composite(float sigma, float3 q, float len, float3 *radiance, float *transmittance)
+/* Composite a segment of constant extinction and emission (exact solution of eq. 1-2).
+ * Returns the segment's share of the pixel's opacity, T_before (1 - exp(-tau)). */
+inline float composite(float sigma, float3 q, float len, float3 *radiance, float *transmittance)
 {
     float tau = sigma * len;
     float a = exp(-tau);
     float3 seg = (tau > 1e-6f) ? q * ((1.0f - a) / sigma) : q * len;
     *radiance += *transmittance * seg;
+    float share = *transmittance * (1.0f - a);
     *transmittance *= a;
+    return share;
 }
 
 /* A Sampler for pixel (px, py): keys from (pixel, pass, seed) and from the work-group. */
@@ -98,11 +101,13 @@ inline Sampler pixel_sampler(float2 p_range, int px, int py, int full_w, uint pa
 
 /* One pass over a region of pixels, added into accum (rgb = radiance, a = transmittance).
  * p_range = (p_min, p_max) of the stochastic selection; (1, 1) reads every particle.
- * accesses[pixel] receives the number of particles read. */
+ * accesses[pixel] receives the number of particles read; debug[pixel] the importance p_i and
+ * the selection probability p of the samples, averaged with the weight each sample has in
+ * the pixel (its share of the opacity): what the paper's Figure 6 shows. */
 kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS,
                         global const float4 *materials, float step_local, uint seed, uint pass_index,
                         float min_transmittance, float2 p_range, int4 region, int2 full_size,
-                        global float4 *accum, global uint *accesses)
+                        global float4 *accum, global uint *accesses, global float2 *debug)
 {
     int lx = get_global_id(0), ly = get_global_id(1);
     if (lx >= region.z || ly >= region.w) return;
@@ -114,6 +119,7 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
     camera_ray(CAMERA_PASS, px, py, full_size.x, full_size.y, &o, &d, &t);
     float3 radiance = (float3)(0.0f);
     float transmittance = 1.0f;
+    float3 debug_sum = (float3)(0.0f);                /* weighted p_i, weighted p, weights */
 
     if (clip_to_box(o, d, box_lo, box_hi, &t)) {
         float dt = step_local / length(d);            /* world length of one local step */
@@ -129,15 +135,18 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
             smp.p_t = 1.0f - opacity * opacity;                 /* eq. 10 */
             VolumeSample cur = volume_sample(PARTICLE_PASS, materials, &smp, o + ti * d);
             float len = ti - t_prev;
+            float share;
             if (cur.phase == prev.phase) {
                 /* homogeneous segment: trapezoid average of the two ends */
-                composite(0.5f * (prev.sigma + cur.sigma), 0.5f * (prev.q + cur.q), len,
-                          &radiance, &transmittance);
+                share = composite(0.5f * (prev.sigma + cur.sigma), 0.5f * (prev.q + cur.q), len,
+                                  &radiance, &transmittance);
             } else {
                 /* phase change: old phase up to the midpoint, new phase after it */
-                composite(prev.sigma, prev.q, 0.5f * len, &radiance, &transmittance);
-                composite(cur.sigma, cur.q, 0.5f * len, &radiance, &transmittance);
+                share = composite(prev.sigma, prev.q, 0.5f * len, &radiance, &transmittance);
+                share += composite(cur.sigma, cur.q, 0.5f * len, &radiance, &transmittance);
             }
+            if (cur.phase >= 0)
+                debug_sum += share * (float3)(smp.last_importance, smp.last_p, 1.0f);
             prev = cur;
             t_prev = ti;
             if (transmittance < min_transmittance) break;   /* early ray termination */
@@ -146,6 +155,7 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
     int idx = ly * region.z + lx;
     accum[idx] += (float4)(radiance, transmittance);
     accesses[idx] = smp.accesses;
+    debug[idx] = debug_sum.z > 0.0f ? debug_sum.xy / debug_sum.z : (float2)(0.0f);
 }
 
 /* Column density: integral of rho (all phases, or one) along each camera ray between the

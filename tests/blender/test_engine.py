@@ -55,9 +55,11 @@ def test_engine_operators_and_properties_are_registered(scene):
     assert bpy.ops.sph.add_demo_dataset.poll()
 
 
-def test_f12_render_equals_kernels_render(scene, tmp_image):
+@pytest.mark.parametrize("preset", ["REFERENCE", "FAST"])
+def test_f12_render_equals_kernels_render(scene, tmp_image, preset):
     from kernels.renderer import Renderer
-    from kernels.scene import PhaseMaterial, RenderSettings
+    from kernels.scene import PRESETS, PhaseMaterial, RenderSettings
+    scene.sph.preset = preset
     bpy.ops.sph.add_demo_dataset(count=20000)
     obj = bpy.data.objects["SPH Demo"]
     obj.location = (0.1, -0.05, 0.0)
@@ -71,8 +73,10 @@ def test_f12_render_equals_kernels_render(scene, tmp_image):
     k = obj.sph.density_scale
     mats = {m.value: PhaseMaterial(tuple(m.color), m.emission * k, m.absorption * k, m.visible) for m in obj.sph.phases}
     r = Renderer()
+    p_min, p_max = PRESETS[preset]
     settings = RenderSettings(samples=2, seed=scene.sph.seed, step_size=scene.sph.step_size,
-                              background=(0.2, 0.1, 0.05), min_transmittance=scene.sph.min_transmittance)
+                              background=(0.2, 0.1, 0.05), min_transmittance=scene.sph.min_transmittance,
+                              p_min=p_min, p_max=p_max)
     ours = r.render(r.prepare(ps), ps, independent_camera(scene), [mats[v] for v in ps.phase_values],
                     settings, 64, 48).rgba
     assert blender.shape == (48, 64, 4)
@@ -80,6 +84,45 @@ def test_f12_render_equals_kernels_render(scene, tmp_image):
     assert np.sqrt(np.mean((blender - ours) ** 2)) < 1e-3
     stats = addon_module().render_engine.last_render_stats
     assert stats["particles"] == len(obj.data.vertices) and stats["phases"] == 3
+    assert (stats["p_min"], stats["p_max"]) == (p_min, p_max) and stats["particle_accesses"] > 0
+
+
+def test_presets_trade_accesses_for_error_and_custom_limits(scene, tmp_path):
+    bpy.ops.sph.add_demo_dataset(count=20000)
+    stats = addon_module().render_engine.last_render_stats
+    images, accesses = {}, {}
+    for preset in ("FAST", "QUALITY", "REFERENCE"):
+        scene.sph.preset = preset
+        images[preset] = render_to_exr(scene, str(tmp_path / f"{preset}.exr"))
+        accesses[preset] = stats["particle_accesses"]
+    assert accesses["FAST"] < accesses["QUALITY"] < accesses["REFERENCE"]
+    err = {k: np.sqrt(np.mean((v - images["REFERENCE"]) ** 2)) for k, v in images.items()}
+    assert err["FAST"] > err["QUALITY"] > 0
+    # the UI keeps p_min <= p_max and both in [0, 1]
+    s = scene.sph
+    s.preset = "CUSTOM"
+    s.p_max = 0.3
+    s.p_min = 0.6
+    assert s.p_max == pytest.approx(0.6)
+    s.p_max = 0.2
+    assert s.p_min == pytest.approx(0.2)
+    s.p_min = 7
+    assert s.p_min == 1.0
+
+
+def test_sampling_debug_passes_are_written(scene, tmp_path):
+    bpy.ops.sph.add_demo_dataset(count=20000)
+    scene.sph.use_pass_sampling_debug = True
+    settings = scene.render.image_settings
+    if hasattr(settings, "media_type"):
+        settings.media_type = "MULTI_LAYER_IMAGE"
+    else:
+        settings.file_format = "OPEN_EXR_MULTILAYER"
+    path = str(tmp_path / "debug.exr")
+    scene.render.filepath = path
+    bpy.ops.render.render(write_still=True)
+    header = open(path, "rb").read(4096)
+    assert b"SPH Importance" in header and b"SPH Probability" in header
 
 
 def test_render_border_fills_only_the_border(scene, tmp_path):
