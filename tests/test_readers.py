@@ -840,3 +840,27 @@ def test_two_d_csv(tmp_path):
     d, w = _read(p)
     np.testing.assert_array_equal(d.positions[:, 2], 0)
     assert any("2-D" in m for m in w)
+
+
+def test_vtk_rectilinear_grid_through_meshio(tmp_path):
+    p = tmp_path / "rect.vtk"
+    p.write_text("# vtk DataFile Version 3.0\nrect\nASCII\nDATASET RECTILINEAR_GRID\nDIMENSIONS 2 2 1\n"
+                 "X_COORDINATES 2 float\n0 1\nY_COORDINATES 2 float\n0 2\nZ_COORDINATES 1 float\n5\n"
+                 "POINT_DATA 4\nSCALARS type int 1\nLOOKUP_TABLE default\n0 1 2 3\n")
+    d, w = _read(p)
+    np.testing.assert_array_equal(d.positions, [[0, 0, 5], [1, 0, 5], [0, 2, 5], [1, 2, 5]])
+    np.testing.assert_array_equal(d.phases(), [0, 1, 2, 3])
+    assert any("meshio" in m for m in w)
+
+
+def test_csv_with_preamble_lines(tmp_path, sample):
+    s = sample
+    p = tmp_path / "Dambreak_0001.csv"
+    rows = "\n".join(f"{a:.9g};{b:.9g};{c:.9g};{r:.9g};{t};" for (a, b, c), r, t in
+                     zip(s["pos"], s["rho"], s["typ"]))
+    p.write_text("Case:CaseDambreak;\nNpart:257;\nsupport_radius: 0.04\n"
+                 "Pos.x [m];Pos.y [m];Pos.z [m];Rhop [kg/m^3];Type;\n" + rows + "\n")
+    d, w = _read(p)
+    np.testing.assert_allclose(d.positions, s["pos"], rtol=1e-6, atol=1e-7)
+    np.testing.assert_array_equal(d.phases(), s["typ"])
+    assert d.support_radius == pytest.approx(0.04)

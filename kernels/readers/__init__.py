@@ -41,6 +41,11 @@ Phase: ``phase_attribute=None`` guesses it from the attribute names
 ``h`` arrays -> 2 x mean(h), support scalars), else ``None``;
 :func:`estimate_support_radius` derives one from the positions (2.6 x mean spacing).
 
+Empty data: a well-formed file that declares 0 particles (a header-only table, an H5Part
+step or VTK piece with no points: an emitter's first frames) gives an empty ParticleData
+and a warning; a file with no content at all (0 bytes, only whitespace or comments) is an
+error.
+
 Density: files may hold density 0 (SPlisHSPlasH marks freshly emitted particles that way) or
 no density; the data are left as read.
 """
@@ -303,7 +308,7 @@ def _finish(path, raw: RawParticles, phase_attribute, warnings: list) -> ReadRes
     n = len(pos)
     if pos.dtype.kind not in "fiu":
         raise ParticleDataError(f"{path}: positions of type {pos.dtype} are not numeric")
-    if pos.dtype.kind == "f":
+    if pos.dtype.kind == "f" and not np.isfinite(pos).all():
         bad = int(n - np.count_nonzero(np.isfinite(pos).all(axis=1)))
         if bad:
             raise ParticleDataError(f"{path}: {bad} of {n} particles have non-finite positions "

@@ -2,12 +2,13 @@
 
 Conventions:
 
-* Delimiter sniffed from the header and the first data row, in this order: ``;``, tab,
-  ``,``, whitespace.  A trailing delimiter at the end of each line (DualSPHysics) is fine.
-* Header: the first non-comment line when it is not numeric.  Lines starting with ``#``,
-  ``%`` or ``//`` before it are comments; when the first non-comment line is already
-  numeric, the last comment line is the header if it has one name per column (``# x y z``),
-  otherwise the columns are named ``x, y, z, col3, col4 ...`` (with a warning).
+* Delimiter: the first of ``;``, tab, ``,``, whitespace that splits the first data row
+  into (mostly) numbers.  A trailing delimiter at the end of each line (DualSPHysics) is fine.
+* Header: the first data row is the first line (of the first 500) whose fields are mostly
+  numbers; the header is the closest line above it with as many fields (a leading ``#``,
+  ``%`` or ``//`` is stripped, so ``# x y z`` works).  Lines above the header are a
+  preamble (comments, DualSPHysics ``Case:...;`` lines) searched for support-radius hints.
+  Without a header the columns are named ``x, y, z, col3, col4 ...`` (with a warning).
 * Column names: surrounding quotes and units in brackets are stripped
   (``"Pos.x [m]" -> "Pos.x"``, units kept in ``metadata["units"]``); ``x, y, z``,
   ``pos.x/.y/.z``, ``Points:0/1/2`` ... give the positions, other component triples become
@@ -40,6 +41,14 @@ def _is_number(tok: str) -> bool:
         return True
     except ValueError:
         return False
+
+
+def _mostly_numeric(toks, delim) -> bool:
+    """At least half the fields are numbers (decimal commas count with ';'); a data row,
+    possibly with a text column; a header row has (almost) no numbers."""
+    num = sum(1 for t in toks if _is_number(t) or (delim == ";" and _is_number(t.replace(",", ".")))
+              or (delim is not None and t == ""))
+    return num >= 2 and 2 * num >= len(toks)
 
 
 def _split(line: str, delim):
@@ -81,49 +90,55 @@ def read(path, warnings: list, **_options) -> RawParticles:
 
     lines = text.split("\n")
     comments = []
-    i = 0
-    while i < len(lines):
-        s = lines[i].strip()
-        if not s:
-            i += 1
+    # the first data row: the first line (within the first 500) that is all numbers for some
+    # delimiter; the header is the closest line above it with as many fields
+    data_start, delim, ncols = None, None, 0
+    for i, ln in enumerate(lines[:500]):
+        s = ln.strip()
+        if not s or s.startswith(_COMMENT):
             continue
-        if s.startswith(_COMMENT):
-            comments.append(lines[i])
-            i += 1
-            continue
-        break
-    if i >= len(lines):
-        fail(path, "text file has only comment lines, no header and no data")
-    first_line = lines[i].strip()
-    j = i + 1
-    while j < len(lines) and (not lines[j].strip() or lines[j].strip().startswith(_COMMENT)):
-        j += 1
-    next_line = lines[j].strip() if j < len(lines) else None
+        for d in (";", "\t", ",", None):
+            if d is not None and d not in s:
+                continue
+            toks = _split(s, d)
+            if toks and _mostly_numeric(toks, d):
+                data_start, delim, ncols = i, d, len(toks)
+                break
+        if data_start is not None:
+            break
 
-    # Is the first non-comment line a header or already data?
-    delim = _sniff(first_line, next_line)
-    first_tokens = _split(first_line, delim)
-    if all(_is_number(t) or (delim is not None and t == "") for t in first_tokens):
-        data_start = i
-        names = None
-        if comments:
-            cand = _strip_comment(comments[-1])
-            d2 = _sniff(cand, first_line) if delim is not None else None
-            cand_tokens = _split(cand, d2 if d2 is not None else delim)
-            if len(cand_tokens) == len(first_tokens) and not all(_is_number(t) for t in cand_tokens):
-                names = cand_tokens
-        if names is None:
-            if len(first_tokens) < 3:
-                fail(path, f"no header line and only {len(first_tokens)} columns; need x, y, z")
-            names = ["x", "y", "z"] + [f"col{k}" for k in range(3, len(first_tokens))]
-            warnings.append(f"{path}: no header line; columns taken as {', '.join(names)}")
+    names = None
+    if data_start is None:
+        # no numeric row: a header-only table (0 particles) or not a table at all
+        hdr = next((i for i, ln in enumerate(lines) if ln.strip() and not ln.strip().startswith(_COMMENT)), None)
+        if hdr is None:
+            fail(path, "text file has only comment lines, no header and no data")
+        delim = _sniff(lines[hdr].strip(), None)
+        names = _split(lines[hdr].strip(), delim)
+        comments = [ln for ln in lines[:hdr] if ln.strip()]
+        data_start = hdr + 1
+        rest = [ln for ln in lines[data_start:] if ln.strip() and not ln.strip().startswith(_COMMENT)]
+        if rest:
+            fail(path, f"no numeric data rows found (first row after the header: {rest[0].strip()[:60]!r})")
     else:
-        names = first_tokens
-        data_start = i + 1
-        if next_line is None:
-            pass
-        elif delim is None and next_line is not None:
-            delim = _sniff(first_line, next_line)
+        for k in range(data_start - 1, -1, -1):
+            s = lines[k].strip()
+            if not s:
+                continue
+            cand = _strip_comment(s)
+            toks = _split(cand, delim)
+            if len(toks) == ncols and not _mostly_numeric(toks, delim):
+                names = toks
+                comments = [ln for ln in lines[:k] if ln.strip()]
+                break
+            if not s.startswith(_COMMENT):
+                break                 # a non-comment line that is no header: stop looking
+        if names is None:
+            comments = [ln for ln in lines[:data_start] if ln.strip()]
+            if ncols < 3:
+                fail(path, f"no header line and only {ncols} columns; need x, y, z")
+            names = ["x", "y", "z"] + [f"col{k}" for k in range(3, ncols)]
+            warnings.append(f"{path}: no header line; columns taken as {', '.join(names)}")
     names = [n.strip().strip('"').strip("'") for n in names]
     ncols = len(names)
     if ncols == 0:

@@ -22,6 +22,8 @@ class FileSequence(list):
     frames:  frame number of each path (same order).
     missing: frame numbers absent between the first and the last frame (the gaps).
     pattern: ``(directory, prefix, suffix, extension)`` of the series.
+
+    A file name without digits gives a one-path sequence with frame number 0.
     """
 
     def __init__(self, paths=(), frames=(), pattern=None):

@@ -391,7 +391,10 @@ def _read_meshio(path, warnings, why: str) -> RawParticles:
     except (Exception, SystemExit) as e:  # meshio raises many types (meshio.read even exits)
         fail(path, f"legacy VTK {why}: not supported by the built-in parser, meshio failed: {e}")
     warnings.append(f"{path}: {why} read through meshio")
-    attrs = {k: native(np.asarray(v)) for k, v in mesh.point_data.items()}
+    attrs = {}
+    for k, v in mesh.point_data.items():
+        v = native(np.asarray(v))
+        attrs[k] = v.reshape(len(v)) if v.ndim == 2 and v.shape[1] == 1 else v
     return RawParticles(positions=np.asarray(mesh.points)[:, :3] if mesh.points.shape[1] >= 3
                         else np.c_[mesh.points, np.zeros((len(mesh.points), 3 - mesh.points.shape[1]))],
                         attributes=attrs, metadata={"format": "vtk", "reader": "meshio"})
