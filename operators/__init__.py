@@ -2,17 +2,22 @@
 import bpy
 
 from . import demo, phases
+from . import import_particles, sequence
 
-CLASSES = demo.CLASSES + phases.CLASSES
+CLASSES = demo.CLASSES + phases.CLASSES + import_particles.CLASSES
 
 
 def register():
+    sequence.register()
     for cls in CLASSES:
         bpy.utils.register_class(cls)
     bpy.types.VIEW3D_MT_add.append(demo.menu_func)
+    bpy.types.TOPBAR_MT_file_import.append(import_particles.menu_func_import)
 
 
 def unregister():
+    bpy.types.TOPBAR_MT_file_import.remove(import_particles.menu_func_import)
     bpy.types.VIEW3D_MT_add.remove(demo.menu_func)
     for cls in reversed(CLASSES):
         bpy.utils.unregister_class(cls)
+    sequence.unregister()

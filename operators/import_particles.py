@@ -1,0 +1,350 @@
+"""File > Import > SPH Particles: ``bpy.ops.sph.import_particles`` and drag-and-drop.
+
+The operator is a thin wrapper over :func:`import_particles`, which scripts and tests call::
+
+    from sph_stochastic.operators.import_particles import import_particles
+    obj = import_particles(bpy.context, ["out/Part_0000.vtk"])        # the whole series
+
+What becomes what:
+
+* one file of a numbered series (or several files of it) with ``as_sequence=True``: one
+  object bound to the whole series, first file at ``scene.frame_start``, one file per frame
+  (see ``operators/sequence.py`` for offset, step, gaps and the frame cache);
+* several files that are not one series and ``phase_attribute="PER_FILE"``: one object, one
+  phase per file (int attribute ``phase``, values 0, 1, ... in the order given, phase names
+  = file names);
+* otherwise one object per file (a list is returned when there are several).
+
+Options: ``phase_attribute`` "AUTO" (guess from the attribute names), "NONE" (one phase),
+"PER_FILE" or an attribute name; ``support_radius`` 0 = the file's value (``h`` arrays,
+support scalars), else estimated from the particle spacing
+(``kernels.readers.estimate_support_radius``), > 0 = that value, in file units;
+``scale`` and ``up_axis`` ("Y" for Y-up solvers) go into the object's transform, the
+points keep the file's coordinates (the support radius is in the same, local, units).
+
+Density scale: the materials see SPH density x ``object.sph.density_scale``; the importer
+sets it to 1 / (an estimate of the bulk density), so that "Absorption 1" means 1 per unit
+length inside the bulk whatever the particle count or the solver's units:
+
+* with per-particle mass and density in the file (``mass``/``m`` and ``density``/``rho``...)
+  the object's Mass and Density Attributes are set to them and the scale is
+  1 / median(density > 0);
+* otherwise every particle has m = rho = 1 and the SPH density in the bulk is about one
+  particle per spacing^3, so the scale is ``mean_spacing ** 3`` (mean nearest-neighbour
+  distance; per unit mass).
+
+Source files are stored on the object (``obj.sph_sequence.files``). Every bad input (missing
+file, directory, 0 bytes, wrong magic, truncated, NaN positions: any ParticleDataError)
+cancels the import with an error report and leaves ``bpy.data`` as it was.
+"""
+from __future__ import annotations
+
+import math
+import os
+import re
+
+import bpy
+import numpy as np
+from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty,
+                       StringProperty)
+from bpy_extras.io_utils import ImportHelper
+
+from ..kernels.particles import ParticleData, ParticleDataError
+from ..kernels.readers import SUPPORTED_EXTENSIONS
+from . import sequence
+from .particle_object import create_particle_object
+
+FILTER_GLOB = ";".join(f"*{e}" for e in SUPPORTED_EXTENSIONS)
+
+_MASS_NAMES = ("mass", "m", "masses", "particlemass", "pmass")
+_DENSITY_NAMES = ("density", "rho", "dens", "densities", "rhop", "particledensity")
+
+
+def _norm(name: str) -> str:
+    return re.sub(r"[\s_\-\.]+", "", str(name)).lower()
+
+
+def _find_scalar(data: ParticleData, candidates) -> str | None:
+    by_norm = {}
+    for name, arr in data.attributes.items():
+        arr = np.asarray(arr)
+        if arr.dtype.kind in "fiu" and (arr.ndim == 1 or arr.shape[1] == 1):
+            by_norm.setdefault(_norm(name), name)
+    for c in candidates:
+        if c in by_norm:
+            return by_norm[c]
+    return None
+
+
+# ---------------------------------------------------------------------------------------
+# planning and reading (no Blender data is touched until everything has been read)
+
+def _group_paths(paths, as_sequence: bool, phase_option: str):
+    """[(kind, files)] with kind SEQUENCE (a FileSequence), MERGED or SINGLE."""
+    from ..kernels.readers import find_sequence
+    groups, singles, covered = [], [], set()
+    for p in paths:
+        if p in covered:
+            continue
+        if as_sequence:
+            seq = find_sequence(p)                  # raises for a missing file / a directory
+            if len(seq) > 1:
+                groups.append(("SEQUENCE", seq))
+                covered.update(seq)
+                continue
+        singles.append(p)
+    if phase_option == "PER_FILE" and len(singles) > 1:
+        groups.append(("MERGED", singles))
+    else:
+        groups += [("SINGLE", [p]) for p in singles]
+    return groups
+
+
+def _read(path, read_phase, warnings):
+    from ..kernels.readers import read_particles_ex
+    result = read_particles_ex(path, sequence.phase_argument(read_phase))
+    warnings.extend(result.warnings)
+    return sequence.with_derived_attributes(result.data), dict(result.phase_names)
+
+
+def _merge(paths, warnings):
+    """One ParticleData from several files, phase = the file's index."""
+    parts = [_read(p, "NONE", warnings)[0] for p in paths]
+    common = {}
+    for name, arr in parts[0].attributes.items():
+        sig = (np.asarray(arr).ndim, np.asarray(arr).shape[1:], np.asarray(arr).dtype.kind)
+        if all(name in d.attributes and (np.asarray(d.attributes[name]).ndim, np.asarray(d.attributes[name]).shape[1:],
+                                         np.asarray(d.attributes[name]).dtype.kind) == sig for d in parts[1:]):
+            common[name] = np.concatenate([np.asarray(d.attributes[name]) for d in parts])
+    dropped = sorted({n for d in parts for n in d.attributes} - set(common))
+    if dropped:
+        warnings.append(f"attributes not in every file (or of different types) dropped: {', '.join(dropped)}")
+    phase_name = "phase" if "phase" not in common else "file_phase"
+    common[phase_name] = np.concatenate([np.full(d.count, i, np.int32) for i, d in enumerate(parts)])
+    supports = [d.support_radius for d in parts if d.support_radius]
+    data = ParticleData(np.concatenate([d.positions for d in parts]), common, phase_name,
+                        max(supports) if supports else None, "; ".join(paths))
+    return data, {i: os.path.basename(p) for i, p in enumerate(paths)}
+
+
+def _support_and_density(data: ParticleData, support_radius: float):
+    """(support radius, density scale, mass attribute, density attribute) for ``data``."""
+    from ..kernels.readers import SUPPORT_PER_SPACING, estimate_support_radius, mean_spacing
+    if support_radius > 0:
+        support = float(support_radius)
+    elif data.support_radius:
+        support = float(data.support_radius)
+    else:
+        support = estimate_support_radius(data.positions)   # ParticleDataError for < 2 points
+    try:
+        spacing = mean_spacing(data.positions)
+    except ParticleDataError:
+        spacing = support / SUPPORT_PER_SPACING
+    mass_attr, density_attr = _find_scalar(data, _MASS_NAMES), _find_scalar(data, _DENSITY_NAMES)
+    if mass_attr and density_attr:
+        rho = np.asarray(data.attributes[density_attr], np.float64).reshape(-1)
+        rho = rho[np.isfinite(rho) & (rho > 0)]
+        if len(rho):
+            return support, 1.0 / float(np.median(rho)), mass_attr, density_attr
+        m = np.asarray(data.attributes[mass_attr], np.float64).reshape(-1)
+        m = m[np.isfinite(m) & (m > 0)]
+        if len(m):                          # no valid density at all: mass per spacing^3
+            return support, spacing ** 3 / float(np.median(m)), mass_attr, ""
+    return support, spacing ** 3, "", ""
+
+
+def _stem(path):
+    name = os.path.basename(path)
+    low = name.lower()
+    for ext in sorted(SUPPORTED_EXTENSIONS, key=len, reverse=True):
+        if low.endswith(ext) and len(name) > len(ext):
+            return name[: -len(ext)]
+    return os.path.splitext(name)[0]
+
+
+def _object_name(kind, files):
+    if kind == "MERGED":
+        return "SPH Particles"
+    stem = _stem(files[0])
+    if kind == "SEQUENCE":                   # Part_0042 -> Part
+        stem = re.sub(r"\d+(\D*)$", r"\1", stem).strip(" _-.") or stem
+    return stem or "SPH Particles"
+
+
+def _plan(paths, phase_attribute, support_radius, as_sequence, warnings):
+    plans = []
+    for kind, files in _group_paths(paths, as_sequence, phase_attribute):
+        read_phase = "NONE" if phase_attribute == "PER_FILE" else phase_attribute
+        if kind == "MERGED":
+            data, names = _merge(files, warnings)
+        else:
+            data, names = _read(files[0], read_phase, warnings)
+        support, scale, mass_attr, density_attr = _support_and_density(data, support_radius)
+        if kind == "SEQUENCE":
+            numbers = list(files.frames)
+            diffs = np.diff(numbers)
+            step = int(np.gcd.reduce(diffs)) if len(diffs) else 1
+            entries = list(zip(files, numbers))
+        else:
+            step, entries = 1, [(p, i) for i, p in enumerate(files)]
+        plans.append(dict(kind=kind, files=entries, data=data, phase_names=names, support=support,
+                          density_scale=scale, mass=mass_attr, density=density_attr,
+                          read_phase=read_phase, number_step=max(1, step), name=_object_name(kind, files)))
+    return plans
+
+
+# ---------------------------------------------------------------------------------------
+# the function scripts call
+
+def import_particles(context, paths, phase_attribute: str = "AUTO", support_radius: float = 0.0,
+                     scale: float = 1.0, up_axis: str = "Z", as_sequence: bool = True,
+                     warnings: list | None = None):
+    """Import particle files; returns the new object (a list when several were made).
+
+    Raises ParticleDataError (nothing is added to bpy.data then). ``warnings`` receives the
+    readers' warnings.
+    """
+    warnings = [] if warnings is None else warnings
+    if isinstance(paths, (str, os.PathLike)):
+        paths = [paths]
+    paths = [os.path.normpath(os.path.abspath(bpy.path.abspath(os.fspath(p)))) for p in paths if os.fspath(p)]
+    paths = list(dict.fromkeys(paths))
+    if not paths:
+        raise ParticleDataError("no file given")
+    if up_axis not in ("Z", "Y"):
+        raise ParticleDataError(f"up_axis must be 'Z' or 'Y', got {up_axis!r}")
+    if not (math.isfinite(scale) and scale > 0):
+        raise ParticleDataError(f"scale must be positive, got {scale}")
+    phase_attribute = phase_attribute or "AUTO"
+    plans = _plan(paths, phase_attribute, support_radius, as_sequence, warnings)
+
+    created = []
+    try:
+        for plan in plans:
+            obj, w = create_particle_object(context, plan["data"], plan["name"], plan["support"],
+                                            plan["density_scale"], plan["phase_names"])
+            created.append(obj)
+            warnings.extend(w)
+            obj.sph.mass_attribute = plan["mass"]
+            obj.sph.density_attribute = plan["density"]
+            obj.scale = (scale, scale, scale)
+            if up_axis == "Y":
+                obj.rotation_euler = (math.pi / 2, 0.0, 0.0)
+            seq = obj.sph_sequence
+            for path, number in plan["files"]:
+                f = seq.files.add()
+                f.path, f.number = path, int(number)
+            seq.read_phase = plan["read_phase"]
+            if plan["kind"] == "SEQUENCE":
+                first_path, first_number = plan["files"][0]
+                sequence.cache_put(first_path, plan["read_phase"], plan["data"])
+                seq.number_step = plan["number_step"]
+                seq.frame_start = context.scene.frame_start
+                seq.loaded_path, seq.loaded_number = first_path, int(first_number)
+                seq.is_sequence = True
+                sequence.update_object(obj, context.scene.frame_current)
+                context.scene.render.use_lock_interface = True   # rendering swaps meshes per frame
+    except BaseException:
+        for obj in created:
+            mesh = obj.data
+            bpy.data.objects.remove(obj)
+            if mesh is not None and mesh.users == 0:
+                bpy.data.meshes.remove(mesh)
+        raise
+    return created[0] if len(created) == 1 else created
+
+
+# ---------------------------------------------------------------------------------------
+# operator, menu entry, drag-and-drop
+
+class SPH_OT_import_particles(bpy.types.Operator, ImportHelper):
+    """Import SPH particle files (PLY, CSV, VTK, VTU, BGEO, HDF5/H5Part, NPZ) or a numbered time series"""
+    bl_idname = "sph.import_particles"
+    bl_label = "Import SPH Particles"
+    bl_options = {"REGISTER", "UNDO", "PRESET"}
+
+    filename_ext = ""
+    filter_glob: StringProperty(default=FILTER_GLOB, options={"HIDDEN"}, maxlen=1024)
+    files: CollectionProperty(type=bpy.types.OperatorFileListElement, options={"HIDDEN", "SKIP_SAVE"})
+    directory: StringProperty(subtype="DIR_PATH", options={"HIDDEN", "SKIP_SAVE"})
+
+    phase_attribute: StringProperty(
+        name="Phase", default="AUTO",
+        description="Phase attribute: AUTO (guess from the names), NONE (one phase), "
+                    "PER_FILE (one phase per selected file) or an attribute name")
+    support_radius: FloatProperty(
+        name="Support Radius", default=0.0, min=0.0, precision=5,
+        description="Kernel support radius (2h) in file units; 0: from the file, else estimated "
+                    "from the particle spacing")
+    scale: FloatProperty(name="Scale", default=1.0, min=1e-9, soft_max=1000.0,
+                         description="Object scale (file units to Blender units)")
+    up_axis: EnumProperty(name="Up Axis", default="Z",
+                          items=[("Z", "Z Up", "The file's Z axis is up"),
+                                 ("Y", "Y Up", "The file's Y axis is up (rotate to Blender's Z up)")])
+    as_sequence: BoolProperty(
+        name="Time Series", default=True,
+        description="Import the whole numbered series the file belongs to, one file per frame")
+
+    def paths(self):
+        names = [f.name for f in self.files if f.name]
+        if names:
+            directory = self.directory or os.path.dirname(self.filepath)
+            return [os.path.join(directory, n) for n in names]
+        return [self.filepath] if self.filepath else []
+
+    def invoke(self, context, event):
+        if self.directory and len(self.files):         # dropped files: show the options
+            if hasattr(self, "invoke_popup"):
+                return self.invoke_popup(context)
+            return self.execute(context)
+        return ImportHelper.invoke(self, context, event)
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        for name in ("phase_attribute", "support_radius", "scale", "up_axis", "as_sequence"):
+            layout.prop(self, name)
+
+    def execute(self, context):
+        warnings = []
+        try:
+            result = import_particles(context, self.paths(), phase_attribute=self.phase_attribute,
+                                      support_radius=self.support_radius, scale=self.scale,
+                                      up_axis=self.up_axis, as_sequence=self.as_sequence,
+                                      warnings=warnings)
+        except Exception as exc:  # noqa: BLE001 - every failure is a report, never a traceback
+            msg = str(exc) if isinstance(exc, ParticleDataError) else f"{type(exc).__name__}: {exc}"
+            self.report({"ERROR"}, f"SPH import: {msg}")
+            return {"CANCELLED"}
+        objects = result if isinstance(result, list) else [result]
+        for w in warnings[:10]:
+            self.report({"WARNING"}, w)
+        for o in context.view_layer.objects.selected:
+            o.select_set(False)
+        for o in objects:
+            o.select_set(True)
+        context.view_layer.objects.active = objects[-1]
+        n = sum(len(o.data.vertices) for o in objects)
+        series = [o for o in objects if o.sph_sequence.is_sequence]
+        extra = f", {sum(len(o.sph_sequence.files) for o in series)} files as a time series" if series else ""
+        self.report({"INFO"}, f"Imported {n:,} SPH particles into {len(objects)} object(s){extra}")
+        return {"FINISHED"}
+
+
+class SPH_FH_import_particles(bpy.types.FileHandler):
+    bl_idname = "SPH_FH_import_particles"
+    bl_label = "SPH Particles"
+    bl_import_operator = "sph.import_particles"
+    bl_file_extensions = ";".join(SUPPORTED_EXTENSIONS)
+
+    @classmethod
+    def poll_drop(cls, context):
+        return context.area is not None and context.area.type == "VIEW_3D"
+
+
+def menu_func_import(self, context):
+    self.layout.operator(SPH_OT_import_particles.bl_idname, text="SPH Particles")
+
+
+CLASSES = (SPH_OT_import_particles, SPH_FH_import_particles)

@@ -1,0 +1,348 @@
+"""Particle objects bound to files: the source path(s) of every imported object and, for a
+numbered series (``Part_0000.vtk, Part_0001.vtk, ...``), one file per scene frame.
+
+Binding (``Object.sph_sequence``, saved in the .blend):
+
+* ``files``: the source files (path + the number in the file name), sorted by number.
+* ``is_sequence``: the object follows the scene frame. The file shown at scene frame ``f``
+  is the series step ``k = (f - frame_start - frame_offset) * frame_step`` (0 = first file),
+  i.e. the file numbered ``first + k * number_step`` (``number_step`` is the spacing of the
+  numbers in the names, e.g. 10 for ``out_0, out_10, ...``). Before the first step the first
+  file is shown, after the last the last one (held). A step whose file is absent (a gap in
+  the numbering, a deleted or unreadable file) is an *empty frame*: the mesh has zero points
+  and a warning is printed; no exception is raised.
+* ``frame_start`` is ``scene.frame_start`` at import; ``frame_offset`` shifts the series by
+  that many frames, ``frame_step`` advances that many series steps per frame (2 plays every
+  other file).
+
+A ``frame_change_pre`` handler swaps each sequence object's points for the current frame
+(``bpy.ops.render.render(animation=True)`` and ``blender -b -a`` call it before every
+frame); ``load_post`` reloads the current frame after a .blend is opened. When the point
+count and attribute layout stay the same, positions and attributes are overwritten in place
+(``foreach_set``), otherwise the geometry is cleared and written again.
+
+Decoded frames are kept in a module-level LRU cache (default limit 2 GiB, see
+``set_cache_limit``) so scrubbing back does not read files again; entries are keyed by the
+path, the file's size and modification time and the phase option.
+
+Derived attributes: every 3-component float attribute (``FLOAT_VECTOR``, e.g. velocity)
+also gets ``<name>_magnitude`` (float, the Euclidean norm); the vector itself stays a
+``FLOAT_VECTOR`` attribute whose components are available to Geometry Nodes (Separate XYZ)
+and to the renderer's attribute export (``(N, 3)`` array). Applies to static imports too.
+"""
+from __future__ import annotations
+
+import os
+from collections import OrderedDict
+
+import bpy
+import numpy as np
+from bpy.app.handlers import persistent
+from bpy.props import (BoolProperty, CollectionProperty, IntProperty, StringProperty)
+
+from ..kernels.particles import ParticleData, ParticleDataError
+from .particle_object import attribute_type, write_points
+
+# ---------------------------------------------------------------------------------------
+# properties
+
+
+class SPH_PG_sequence_file(bpy.types.PropertyGroup):
+    """One source file of a particle object."""
+    path: StringProperty(name="Path", subtype="FILE_PATH", description="Particle file")
+    number: IntProperty(name="Number", description="Frame number in the file name (index for merged files)")
+
+
+class SPH_PG_sequence(bpy.types.PropertyGroup):
+    """Where an imported particle object's data comes from, and its frame binding."""
+    files: CollectionProperty(type=SPH_PG_sequence_file)
+    is_sequence: BoolProperty(
+        name="Time Series", default=False,
+        description="Load the file of the current frame on every frame change")
+    read_phase: StringProperty(
+        name="Phase Option", default="AUTO",
+        description="Phase attribute used when reading the files: AUTO (guess), NONE or a name")
+    number_step: IntProperty(name="Number Step", default=1, min=1,
+                             description="Spacing of the numbers in the file names")
+    frame_start: IntProperty(name="Start Frame", default=1,
+                             description="Scene frame showing the first file")
+    frame_offset: IntProperty(name="Frame Offset", default=0,
+                              description="Shift the series by this many scene frames")
+    frame_step: IntProperty(name="Frame Step", default=1, min=1,
+                            description="Series steps (files) advanced per scene frame")
+    loaded_path: StringProperty(name="Loaded File", default="",
+                                description="File whose particles the mesh holds now ('' = empty frame)")
+    loaded_number: IntProperty(name="Loaded Number", default=0)
+
+
+PROPERTY_CLASSES = (SPH_PG_sequence_file, SPH_PG_sequence)
+
+# ---------------------------------------------------------------------------------------
+# decoded-frame cache
+
+DEFAULT_CACHE_LIMIT = 2 << 30          # bytes
+_cache: OrderedDict = OrderedDict()   # key -> (ParticleData, bytes)
+_cache_state = {"bytes": 0, "limit": DEFAULT_CACHE_LIMIT, "hits": 0, "misses": 0}
+
+
+def set_cache_limit(nbytes: int):
+    """Memory limit of the decoded-frame cache in bytes (0 disables caching)."""
+    _cache_state["limit"] = max(0, int(nbytes))
+    _evict()
+
+
+def clear_cache():
+    _cache.clear()
+    _cache_state.update(bytes=0, hits=0, misses=0)
+
+
+def cache_info() -> dict:
+    return {"entries": len(_cache), **_cache_state}
+
+
+def _data_bytes(data: ParticleData) -> int:
+    return int(data.positions.nbytes + sum(np.asarray(a).nbytes for a in data.attributes.values()))
+
+
+def _evict():
+    while _cache and _cache_state["bytes"] > _cache_state["limit"]:
+        _, (_, size) = _cache.popitem(last=False)
+        _cache_state["bytes"] -= size
+
+
+def cache_put(path: str, read_phase: str, data: ParticleData):
+    """Store already decoded particles (the importer's first frame) in the cache."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return
+    size = _data_bytes(data)
+    key = (path, st.st_size, st.st_mtime_ns, read_phase)
+    if key in _cache or size > _cache_state["limit"]:
+        return
+    _cache[key] = (data, size)
+    _cache_state["bytes"] += size
+    _evict()
+
+
+def phase_argument(option: str):
+    """The reader's phase_attribute argument for an import option."""
+    if option in ("AUTO", ""):
+        return None
+    if option in ("NONE", "PER_FILE"):
+        return ""
+    return option
+
+
+def with_derived_attributes(data: ParticleData) -> ParticleData:
+    """``data`` plus ``<name>_magnitude`` for every (N, 3) float attribute."""
+    extra = {}
+    for name, arr in data.attributes.items():
+        arr = np.asarray(arr)
+        if arr.ndim == 2 and arr.shape[1] == 3 and arr.dtype.kind == "f":
+            mag = f"{name}_magnitude"
+            if mag not in data.attributes:
+                extra[mag] = np.linalg.norm(arr.astype(np.float64), axis=1).astype(np.float32)
+    if not extra:
+        return data
+    attrs = dict(data.attributes)
+    attrs.update(extra)
+    return ParticleData(data.positions, attrs, data.phase_attribute, data.support_radius, data.source)
+
+
+def load_frame(path: str, read_phase: str = "AUTO", warnings: list | None = None) -> ParticleData:
+    """The decoded (derived attributes included) particles of one file, through the cache.
+
+    Raises ParticleDataError for a missing or bad file.
+    """
+    from ..kernels.readers import read_particles
+    try:
+        st = os.stat(path)
+    except OSError as exc:
+        raise ParticleDataError(f"{path}: no such file") from exc
+    key = (path, st.st_size, st.st_mtime_ns, read_phase)
+    hit = _cache.get(key)
+    if hit is not None:
+        _cache.move_to_end(key)
+        _cache_state["hits"] += 1
+        return hit[0]
+    _cache_state["misses"] += 1
+    data = with_derived_attributes(read_particles(path, phase_argument(read_phase), warnings=warnings))
+    size = _data_bytes(data)
+    if size <= _cache_state["limit"]:
+        _cache[key] = (data, size)
+        _cache_state["bytes"] += size
+        _evict()
+    return data
+
+
+# ---------------------------------------------------------------------------------------
+# frame -> file
+
+def series_length(seq) -> int:
+    """Number of series steps from the first to the last file (gaps included)."""
+    if not seq.files:
+        return 0
+    numbers = [f.number for f in seq.files]
+    return (max(numbers) - min(numbers)) // max(1, seq.number_step) + 1
+
+
+def frame_range(seq) -> tuple[int, int]:
+    """Scene frames of the first and the last series step."""
+    n = series_length(seq)
+    start = seq.frame_start + seq.frame_offset
+    return start, start + max(0, -(-(n - 1) // max(1, seq.frame_step)))
+
+
+def file_for_frame(seq, frame: int):
+    """``(path or None, file number)`` shown at scene ``frame``; None for a gap."""
+    n = series_length(seq)
+    if n == 0:
+        return None, 0
+    k = (frame - seq.frame_start - seq.frame_offset) * seq.frame_step
+    k = min(max(k, 0), n - 1)
+    first = min(f.number for f in seq.files)
+    number = first + k * seq.number_step
+    for f in seq.files:
+        if f.number == number:
+            return bpy.path.abspath(f.path), number
+    return None, number
+
+
+# ---------------------------------------------------------------------------------------
+# writing a frame into the mesh
+
+def planned_layout(data: ParticleData) -> list:
+    """(attribute name, Blender type) pairs write_points creates for ``data``, in order."""
+    return [(name, kind) for name, kind, _ in _layout_arrays(data)]
+
+
+def _point_attributes(mesh) -> dict:
+    return {a.name: a.data_type for a in mesh.attributes
+            if a.domain == "POINT" and a.name != "position" and not a.name.startswith(".")}
+
+
+def write_frame(mesh, data: ParticleData | None, warnings: list | None = None) -> bool:
+    """Replace the mesh's points by ``data`` (None: zero points). Returns True when the
+    buffers were reused in place, False when the geometry was written again."""
+    if data is not None and data.count == len(mesh.vertices) and data.count:
+        layout = planned_layout(data)
+        if dict(layout) == _point_attributes(mesh) and len(dict(layout)) == len(layout):
+            mesh.attributes["position"].data.foreach_set("vector", data.positions.reshape(-1))
+            for bl_name, bl_type, arr in _layout_arrays(data):
+                field = "vector" if bl_type in {"FLOAT_VECTOR", "FLOAT2"} else "value"
+                cast = {"INT": np.int32, "INT32_2D": np.int32, "BOOLEAN": bool}.get(bl_type, np.float32)
+                mesh.attributes[bl_name].data.foreach_set(field, np.ascontiguousarray(arr, dtype=cast).reshape(-1))
+            mesh.update()
+            return True
+    mesh.clear_geometry()
+    for name in list(_point_attributes(mesh)):            # clear_geometry removes them already
+        mesh.attributes.remove(mesh.attributes[name])
+    if data is not None and data.count:
+        write_points(mesh, data, warnings)
+    else:
+        mesh.update()
+    return False
+
+
+def _layout_arrays(data):
+    """(Blender name, type, array) for every attribute write_points stores."""
+    for name, arr in data.attributes.items():
+        arr = np.asarray(arr)
+        kind = attribute_type(arr)
+        if kind is None:
+            if arr.ndim == 2 and arr.dtype.kind in "fiu" and arr.shape[1] > 3:
+                for c in range(arr.shape[1]):
+                    yield f"{name}_{c}", "FLOAT", arr[:, c]
+            continue
+        yield (f"{name}_data" if name == "position" else name), kind[0], arr
+
+
+def update_object(obj, frame: int, force: bool = False) -> str | None:
+    """Load the file of ``frame`` into a sequence object's mesh. Never raises for a missing
+    or bad file: the frame is empty and the warning is printed and returned."""
+    seq = obj.sph_sequence
+    if not seq.is_sequence or obj.type != "MESH" or obj.data is None:
+        return None
+    path, number = file_for_frame(seq, frame)
+    if not force and (path or "") == seq.loaded_path and number == seq.loaded_number:
+        return None
+    warning = None
+    data = None
+    if path is None:
+        warning = f"SPH sequence '{obj.name}': frame {frame}: no file numbered {number} (gap); empty frame"
+    else:
+        try:
+            data = load_frame(path, seq.read_phase, warnings=[])
+        except ParticleDataError as exc:
+            warning = f"SPH sequence '{obj.name}': frame {frame}: {exc}; empty frame"
+            path = None
+    try:
+        write_frame(obj.data, data)
+    except Exception as exc:  # noqa: BLE001 - a frame change must never raise
+        warning = f"SPH sequence '{obj.name}': frame {frame}: cannot write the mesh: {exc}; empty frame"
+        path = None
+        obj.data.clear_geometry()
+    seq.loaded_path = path or ""
+    seq.loaded_number = number
+    if warning:
+        print(f"Warning: {warning}")
+    return warning
+
+
+def sequence_objects(scene):
+    return [o for o in scene.objects
+            if o.type == "MESH" and getattr(o, "sph_sequence", None) is not None and o.sph_sequence.is_sequence]
+
+
+def update_scene(scene, force: bool = False) -> list:
+    """Bring every sequence object of ``scene`` to ``scene.frame_current``; the warnings."""
+    warnings = []
+    for obj in sequence_objects(scene):
+        try:
+            w = update_object(obj, scene.frame_current, force)
+        except Exception as exc:  # noqa: BLE001 - never break a frame change
+            w = f"SPH sequence '{obj.name}': {exc}"
+            print(f"Warning: {w}")
+        if w:
+            warnings.append(w)
+    return warnings
+
+
+@persistent
+def sph_sequence_frame_change(scene, depsgraph=None):
+    update_scene(scene)
+
+
+@persistent
+def sph_sequence_load_post(*_args):
+    for scene in bpy.data.scenes:
+        update_scene(scene, force=True)
+
+
+HANDLERS = ((bpy.app.handlers.frame_change_pre, sph_sequence_frame_change),
+            (bpy.app.handlers.load_post, sph_sequence_load_post))
+
+
+def _remove_handlers():
+    for handlers, fn in HANDLERS:
+        for h in list(handlers):
+            if getattr(h, "__name__", None) == fn.__name__:
+                handlers.remove(h)
+
+
+def register():
+    for cls in PROPERTY_CLASSES:
+        bpy.utils.register_class(cls)
+    bpy.types.Object.sph_sequence = bpy.props.PointerProperty(type=SPH_PG_sequence)
+    _remove_handlers()                    # a reload must not add them twice
+    for handlers, fn in HANDLERS:
+        handlers.append(fn)
+
+
+def unregister():
+    _remove_handlers()
+    clear_cache()
+    del bpy.types.Object.sph_sequence
+    for cls in reversed(PROPERTY_CLASSES):
+        bpy.utils.unregister_class(cls)
