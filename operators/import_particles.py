@@ -15,6 +15,10 @@ What becomes what:
   = file names);
 * otherwise one object per file (a list is returned when there are several).
 
+With ``as_sequence=True`` every selected file that has numbered siblings brings in its whole
+series (PER_FILE then means no phase attribute for that series); ``as_sequence=False``
+imports exactly the selected files.
+
 Options: ``phase_attribute`` "AUTO" (guess from the attribute names), "NONE" (one phase),
 "PER_FILE" or an attribute name; ``support_radius`` 0 = the file's value (``h`` arrays,
 support scalars), else estimated from the particle spacing
@@ -328,6 +332,9 @@ class SPH_OT_import_particles(bpy.types.Operator, ImportHelper):
         n = sum(len(o.data.vertices) for o in objects)
         series = [o for o in objects if o.sph_sequence.is_sequence]
         extra = f", {sum(len(o.sph_sequence.files) for o in series)} files as a time series" if series else ""
+        gaps = sum(sequence.series_length(o.sph_sequence) - len(o.sph_sequence.files) for o in series)
+        if gaps:
+            self.report({"WARNING"}, f"{gaps} frame(s) of the series have no file: they are empty frames")
         self.report({"INFO"}, f"Imported {n:,} SPH particles into {len(objects)} object(s){extra}")
         return {"FINISHED"}
 

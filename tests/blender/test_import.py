@@ -507,3 +507,64 @@ def test_disable_removes_the_sequence_binding_and_handlers(scene):
         enable_addon()
     assert hasattr(bpy.types.Object, "sph_sequence")
     assert [h.__name__ for h in bpy.app.handlers.frame_change_pre].count("sph_sequence_frame_change") == 1
+
+
+def test_numbering_step_several_selected_files_and_two_series(scene, tmp_path):
+    paths, samples = write_series(tmp_path, [40, 50, 60], numbers=[0, 10, 20], prefix="s10_")
+    scene.frame_start = 1
+    scene.frame_set(1)
+    names = [{"name": os.path.basename(p)} for p in paths[1:]]
+    before = len(bpy.data.objects)
+    bpy.ops.sph.import_particles(directory=str(tmp_path), files=names)   # two files of one series
+    assert len(bpy.data.objects) == before + 1
+    obj = bpy.context.view_layer.objects.active
+    seq = obj.sph_sequence
+    assert obj.name == "s10" and seq.number_step == 10 and [f.number for f in seq.files] == [0, 10, 20]
+    assert sequence_module().frame_range(seq) == (1, 3)           # no gaps: numbers step by 10
+    for k, s in enumerate(samples):
+        scene.frame_set(1 + k)
+        np.testing.assert_array_equal(positions(obj), s["pos"])
+    other, _ = write_series(tmp_path, [30, 35], prefix="other_")
+    result = import_function()(bpy.context, [paths[0], other[0]])
+    assert isinstance(result, list) and [len(o.sph_sequence.files) for o in result] == [3, 2]
+    static = import_function()(bpy.context, [paths[0]], as_sequence=False)
+    assert not static.sph_sequence.is_sequence and len(static.sph_sequence.files) == 1
+
+
+class _Layout:
+    """Records what a panel draws (enough of UILayout for our panels)."""
+
+    def __init__(self, log):
+        self.log = log
+        self.use_property_split = self.use_property_decorate = self.active = False
+
+    def column(self, **_):
+        return self
+
+    row = box = column
+
+    def label(self, text="", **_):
+        self.log.append(("label", text))
+
+    def prop(self, data, name, **_):
+        assert hasattr(data, name), name
+        self.log.append(("prop", name))
+
+
+def test_source_panel_draws_files_frame_range_offset_and_step(scene, tmp_path):
+    from types import SimpleNamespace
+    panel = bpy.types.OBJECT_PT_sph_source
+    assert panel.bl_parent_id == "OBJECT_PT_sph_particles"
+    paths, _ = write_series(tmp_path, [20, 20, 20], numbers=[0, 1, 3], prefix="pn_")
+    obj = import_function()(bpy.context, [paths[0]])
+    log = []
+    panel.draw(SimpleNamespace(layout=_Layout(log)), SimpleNamespace(object=obj, scene=scene))
+    labels = " | ".join(t for k, t in log if k == "label")
+    assert "3 files: pn_0000.npz ... pn_0003.npz" in labels and "1 missing" in labels
+    start, end = sequence_module().frame_range(obj.sph_sequence)
+    assert f"Frames {start} - {end}" in labels
+    assert {"frame_offset", "frame_step", "frame_start"} <= {n for k, n in log if k == "prop"}
+    static = import_function()(bpy.context, [paths[0]], as_sequence=False)
+    log.clear()
+    panel.draw(SimpleNamespace(layout=_Layout(log)), SimpleNamespace(object=static, scene=scene))
+    assert ("label", "pn_0000.npz") in log
