@@ -864,3 +864,21 @@ def test_csv_with_preamble_lines(tmp_path, sample):
     np.testing.assert_allclose(d.positions, s["pos"], rtol=1e-6, atol=1e-7)
     np.testing.assert_array_equal(d.phases(), s["typ"])
     assert d.support_radius == pytest.approx(0.04)
+
+
+def test_arrays_are_writable_and_native(tmp_path, sample):
+    s = dict(sample)
+    files = _write_all_formats(tmp_path, s)
+    p = tmp_path / "u8.vtk"
+    fw.write_vtk_polydata(p, s["pos"], [("Type", s["typ"].astype(np.uint8))], binary=True)
+    files["vtk_u8"] = p
+    q = tmp_path / "native.vtu"
+    fw.write_vtk_xml(q, s["pos"], [("Type", s["typ"].astype(np.uint8)), ("Density", s["rho"])],
+                     kind="UnstructuredGrid")
+    files["vtu_native"] = q
+    for kind, path in files.items():
+        d, _ = _read(path)
+        assert d.positions.flags.writeable and d.positions.dtype == np.float32, kind
+        for name, a in d.attributes.items():
+            assert a.flags.writeable, (kind, name)
+            assert a.dtype.isnative, (kind, name)

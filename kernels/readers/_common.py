@@ -12,6 +12,7 @@ to the ``warnings`` list the dispatcher hands in.
 """
 from __future__ import annotations
 
+import os
 import re
 import warnings as _warnings
 from dataclasses import dataclass, field
@@ -47,6 +48,28 @@ def fail(path, message: str):
     raise ParticleDataError(f"{path}: {message}")
 
 
+def read_bytes(path) -> bytearray:
+    """The whole file in a *writable* buffer (``readinto``, no extra copy), so arrays made
+    with ``np.frombuffer`` on it are writable like those of every other reader."""
+    size = os.path.getsize(path)
+    buf = bytearray(size)
+    view = memoryview(buf)
+    got = 0
+    with open(path, "rb") as f:
+        while got < size:
+            n = f.readinto(view[got:])
+            if not n:
+                break
+            got += n
+        extra = f.read()                 # the file grew while we read it
+    view.release()
+    if got < size:
+        del buf[got:]
+    if extra:
+        buf += extra
+    return buf
+
+
 def native(arr: np.ndarray) -> np.ndarray:
     """The array in native byte order (a copy only when it is not native already)."""
     arr = np.asarray(arr)
@@ -60,6 +83,8 @@ def parse_floats(text, count: int | None = None, dtype=np.float64) -> np.ndarray
 
     Returns whatever could be parsed; the caller compares the length with what it expects.
     """
+    if isinstance(text, (bytearray, memoryview)):
+        text = bytes(text)
     with _warnings.catch_warnings():
         _warnings.simplefilter("ignore")
         try:

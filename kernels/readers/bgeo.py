@@ -43,7 +43,7 @@ import zlib
 
 import numpy as np
 
-from ._common import RawParticles, fail
+from ._common import RawParticles, read_bytes, fail
 
 EXTENSIONS = (".bgeo", ".bgeo.gz", ".bhclassic", ".bhclassic.gz", ".bgeogz")
 MAGIC = b"Bgeo"
@@ -65,8 +65,7 @@ def is_gzip_bgeo(head: bytes) -> bool:
 
 
 def read(path, warnings: list, **_options) -> RawParticles:
-    with open(path, "rb") as f:
-        data = f.read()
+    data = read_bytes(path)
     compressed = data.startswith(GZIP_MAGIC)
     if compressed:
         try:

@@ -35,7 +35,7 @@ import re
 import numpy as np
 
 from ..particles import ParticleDataError
-from ._common import RawParticles, fail, native, parse_floats, support_from_scalars
+from ._common import RawParticles, read_bytes, fail, native, parse_floats, support_from_scalars
 
 EXTENSIONS = (".vtk",)
 MAGIC = b"# vtk DataFile"
@@ -182,8 +182,7 @@ class _Reader:
 
 
 def read(path, warnings: list, **_options) -> RawParticles:
-    with open(path, "rb") as f:
-        data = f.read()
+    data = read_bytes(path)
     try:
         return _parse(path, data, warnings)
     except Unsupported as e:

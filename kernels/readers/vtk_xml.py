@@ -41,7 +41,7 @@ import zlib
 import numpy as np
 
 from ..particles import ParticleDataError
-from ._common import RawParticles, fail, native, parse_floats, support_from_scalars
+from ._common import RawParticles, read_bytes, fail, native, parse_floats, support_from_scalars
 
 EXTENSIONS = (".vtu", ".vtp", ".vts")
 
@@ -100,7 +100,7 @@ class _Ctx:
             cs = int(cs)
             parts.append(self._decomp(buf[p:p + cs]))
             p += cs
-        out = b"".join(parts)
+        out = bytearray().join(parts)           # writable, so frombuffer arrays are too
         expect = bsize * (nb - 1) + (lsize if lsize else bsize) if nb else 0
         if len(out) != expect:
             fail(self.path, f"{what}: decompressed {len(out)} bytes, header says {expect}")
@@ -215,13 +215,12 @@ def _split_appended(path, data: bytes):
 
 
 def read(path, warnings: list, **_options) -> RawParticles:
-    with open(path, "rb") as f:
-        data = f.read()
+    data = read_bytes(path)
     if not looks_like(data[:1024]):
         fail(path, "not a VTK XML file (no <VTKFile> element)")
     xml, appended, enc = _split_appended(path, data)
     try:
-        root = ET.fromstring(xml)
+        root = ET.fromstring(bytes(xml))
     except ET.ParseError as e:
         fail(path, f"malformed or truncated XML: {e}")
     if root.tag != "VTKFile":
@@ -379,6 +378,8 @@ def _array(ctx: _Ctx, da, npts: int | None, warnings: list, what: str):
     else:
         fail(path, f"{what}: unknown DataArray format {fmt!r}")
     arr = native(arr)
+    if not arr.flags.writeable:                 # a view of decoded base64 bytes
+        arr = arr.copy()
     if npts is None:
         return arr if ncomp == 1 else arr.reshape(-1, ncomp)
     if arr.size != npts * ncomp:
