@@ -134,15 +134,19 @@ def _merge(paths, warnings):
 def _support_and_density(data: ParticleData, support_radius: float):
     """(support radius, density scale, mass attribute, density attribute) for ``data``."""
     from ..kernels.readers import SUPPORT_PER_SPACING, estimate_support_radius, mean_spacing
+    try:
+        spacing = mean_spacing(data.positions)    # ParticleDataError for < 2 distinct points
+    except ParticleDataError:
+        spacing = None
     if support_radius > 0:
         support = float(support_radius)
     elif data.support_radius:
         support = float(data.support_radius)
+    elif spacing is not None:
+        support = SUPPORT_PER_SPACING * spacing  # = estimate_support_radius(positions)
     else:
-        support = estimate_support_radius(data.positions)   # ParticleDataError for < 2 points
-    try:
-        spacing = mean_spacing(data.positions)
-    except ParticleDataError:
+        support = estimate_support_radius(data.positions)   # raises with the reason
+    if spacing is None:
         spacing = support / SUPPORT_PER_SPACING
     mass_attr, density_attr = _find_scalar(data, _MASS_NAMES), _find_scalar(data, _DENSITY_NAMES)
     if mass_attr and density_attr:

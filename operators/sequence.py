@@ -273,7 +273,10 @@ def update_object(obj, frame: int, force: bool = False) -> str | None:
         warning = f"SPH sequence '{obj.name}': frame {frame}: no file numbered {number} (gap); empty frame"
     else:
         try:
-            data = load_frame(path, seq.read_phase, warnings=[])
+            reader_warnings = []
+            data = load_frame(path, seq.read_phase, warnings=reader_warnings)
+            for w in reader_warnings:
+                print(f"Warning: SPH sequence '{obj.name}': {w}")
         except ParticleDataError as exc:
             warning = f"SPH sequence '{obj.name}': frame {frame}: {exc}; empty frame"
             path = None
