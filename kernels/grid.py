@@ -135,7 +135,8 @@ def build_grid(device: Device, particles: ParticleSet, support: float,
     pos4[:, :3] = particles.positions
     positions = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=pos4)
     mass = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=particles.mass)
-    attr_in = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=particles.attr_weight)
+    attr_in = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR,
+                        hostbuf=np.ascontiguousarray(particles.attr_weight, np.float32).reshape(n, 2))
     value_in = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(particles.attr_value, np.float32))
     phase_in = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=particles.phase_slot)
     q.finish()
@@ -154,7 +155,7 @@ def build_grid(device: Device, particles: ParticleSet, support: float,
     prog.grid_sort_cells(q, (n_cells,), None, np.uint32(n_cells), cell_start, cell_count, sorted_index)
 
     pos_mass = cl.Buffer(ctx, mf.READ_WRITE, 16 * n)
-    attr_weight = cl.Buffer(ctx, mf.READ_WRITE, 4 * n)
+    attr_weight = cl.Buffer(ctx, mf.READ_WRITE, 8 * n)
     attr_value = cl.Buffer(ctx, mf.READ_WRITE, 4 * n)
     phase = cl.Buffer(ctx, mf.READ_WRITE, n)
     prog.grid_gather(q, (n,), None, np.uint32(n), sorted_index, positions, mass, attr_in, value_in, phase_in,

@@ -11,7 +11,9 @@ import numpy as np
 from .device import MAX_PHASES
 from .grid import grid_layout
 from .renderer import Region, Renderer
-from .scene import Camera, ParticleSet, PhaseMaterial, RenderSettings, pack_materials
+from .scene import (MATERIAL_STRIDE, TF_SIZE, Camera, ParticleSet, PhaseMaterial, RenderSettings, pack_lights,
+                    pack_materials, pack_transfer_functions)
+from .transfer import PI_SIZE, preintegration_tables, tf_eval
 from .sph import kernel_functions, kernel_support, rng_key, rng_uniform
 
 
@@ -50,17 +52,26 @@ def clip_box(o, d, lo, hi, t0, t1):
     return np.fmax(tmin, t0), np.fmin(tmax, t1)
 
 
-def densities(particles: ParticleSet, support: float, kernel: str, x: np.ndarray):
-    """Per-phase densities (n, MAX_PHASES) at points x by brute force."""
+def sums(particles: ParticleSet, support: float, kernel: str, x: np.ndarray):
+    """Per-phase density, attribute sum and volume sum (n, MAX_PHASES) each, brute force."""
     w_fn, _ = kernel_functions(kernel)
     pos = particles.positions.astype(np.float64)
-    rho = np.zeros((len(x), MAX_PHASES))
+    aw = particles.attr_weight.astype(np.float64)
+    out = [np.zeros((len(x), MAX_PHASES)) for _ in range(3)]
     for start in range(0, len(x), 256):
         r = np.linalg.norm(x[start:start + 256, None, :] - pos[None], axis=-1)
-        w = w_fn(r, support) * particles.mass[None, :]
+        w = w_fn(r, support)
         for k in range(len(particles.phase_values)):
-            rho[start:start + 256, k] = w[:, particles.phase_slot == k].sum(axis=1)
-    return rho
+            sel = particles.phase_slot == k
+            out[0][start:start + 256, k] = (w[:, sel] * particles.mass[sel]).sum(axis=1)
+            out[1][start:start + 256, k] = (w[:, sel] * aw[sel, 0]).sum(axis=1)
+            out[2][start:start + 256, k] = (w[:, sel] * aw[sel, 1]).sum(axis=1)
+    return out
+
+
+def densities(particles: ParticleSet, support: float, kernel: str, x: np.ndarray):
+    """Per-phase densities (n, MAX_PHASES) at points x by brute force."""
+    return sums(particles, support, kernel, x)[0]
 
 
 def density_gradients(particles: ParticleSet, support: float, kernel: str, x: np.ndarray, slot: int):
@@ -76,16 +87,115 @@ def density_gradients(particles: ParticleSet, support: float, kernel: str, x: np
     return g.sum(axis=1)
 
 
+class _Model:
+    """The material model of render.cl, vectorised over rays."""
+
+    def __init__(self, particles, materials, settings, support, pi_length):
+        self.ps, self.settings, self.support = particles, settings, support
+        self.table = pack_materials(materials).astype(np.float64).reshape(MAX_PHASES, MATERIAL_STRIDE, 4)
+        self.tf = pack_transfer_functions(materials).astype(np.float64).reshape(MAX_PHASES, TF_SIZE, 4)
+        self.pi = preintegration_tables(materials, pi_length).astype(np.float64).reshape(MAX_PHASES, PI_SIZE, PI_SIZE, 4)
+        self.pi_length = pi_length
+        self.lights = pack_lights(settings.lights).astype(np.float64)
+        self.n_lights = len(settings.lights)
+        self.ambient = settings.ambient_color[:3].astype(np.float64)
+
+    def sample(self, x):
+        rho, attr, vol = sums(self.ps, self.support, self.settings.kernel, x)
+        rho_max = rho.max(axis=1)
+        phase = np.where(rho_max > 0, rho.argmax(axis=1), -1)
+        k = np.maximum(phase, 0)
+        rows = np.arange(len(x))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            t = np.where(vol[rows, k] > 0, np.clip(attr[rows, k] / vol[rows, k], 0, 1), 0.0)
+        m = self.table[k]
+        visible = (phase >= 0) & (m[:, 1, 1] > 0.5)
+        colour = m[:, 0, :3].copy()
+        opacity = np.ones(len(x))
+        has_tf = m[:, 5, 1] > 0.5
+        c = tf_eval(self.tf[k], t) if len(x) else np.zeros((0, 4))
+        colour = np.where((has_tf & (m[:, 4, 0] > 0.5))[:, None], c[:, :3], colour)
+        opacity = np.where(has_tf & (m[:, 4, 1] > 0.5), c[:, 3], opacity)
+        sigma = np.where(visible, (m[:, 1, 0] + m[:, 1, 2]) * opacity * rho_max, 0.0)
+        q = np.where(visible[:, None], colour * (m[:, 0, 3] * opacity * rho_max)[:, None], 0.0)
+        return dict(phase=phase, rho=rho_max, t=t, sigma=sigma, q=q)
+
+    def phase_at(self, x):
+        rho = densities(self.ps, self.support, self.settings.kernel, x)
+        rho_max = rho.max(axis=1)
+        return np.where(rho_max > 0, rho.argmax(axis=1), -1)
+
+    def preintegrated(self, phase, t_front, t_back, rho_mean, length, radiance, trans):
+        x = np.clip(t_front, 0, 1) * (PI_SIZE - 1)
+        y = np.clip(t_back, 0, 1) * (PI_SIZE - 1)
+        i = np.minimum(x.astype(int), PI_SIZE - 2)
+        j = np.minimum(y.astype(int), PI_SIZE - 2)
+        fx, fy = (x - i)[:, None], (y - j)[:, None]
+        tab = self.pi[phase]
+        rows = np.arange(len(phase))
+        a = tab[rows, i, j] * (1 - fy) + tab[rows, i, j + 1] * fy
+        b = tab[rows, i + 1, j] * (1 - fy) + tab[rows, i + 1, j + 1] * fy
+        e = a * (1 - fx) + b * fx
+        ratio = rho_mean * length / (self.table[phase, 5, 0] * self.pi_length)
+        alpha = 1 - np.power(np.maximum(1 - e[:, 3], 0), ratio)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            colour = np.where((e[:, 3] > 1e-6)[:, None], e[:, :3] * (alpha / e[:, 3])[:, None], e[:, :3] * ratio[:, None])
+        return radiance + trans[:, None] * colour, trans * (1 - alpha)
+
+    def surface(self, phase, x_local, x_world, view, local_from_world, radiance, trans):
+        m = self.table[phase]
+        opacity = m[:, 2, 3].copy()
+        diffuse = m[:, 2, :3].copy()
+        drives = m[:, 4]
+        use_tf = (m[:, 5, 1] > 0.5) & ((drives[:, 2] > 0.5) | (drives[:, 3] > 0.5))
+        if use_tf.any():
+            rho, attr, vol = sums(self.ps, self.support, self.settings.kernel, x_local)
+            rows = np.arange(len(phase))
+            with np.errstate(invalid="ignore", divide="ignore"):
+                t = np.where(vol[rows, phase] > 0, attr[rows, phase] / vol[rows, phase], 0.0)
+            c = tf_eval(self.tf[phase], t)
+            diffuse = np.where((use_tf & (drives[:, 2] > 0.5))[:, None], c[:, :3], diffuse)
+            opacity = np.where(use_tf & (drives[:, 3] > 0.5), opacity * c[:, 3], opacity)
+        g = np.zeros((len(phase), 3))
+        for k in np.unique(phase):
+            sel = phase == k
+            g[sel] = density_gradients(self.ps, self.support, self.settings.kernel, x_local[sel], k)
+        n = -(g @ local_from_world[:3, :3])
+        norm = np.linalg.norm(n, axis=1)
+        ok = (opacity > 0) & (norm > 0)
+        n = n / np.where(norm > 0, norm, 1)[:, None]
+        out = diffuse * self.ambient
+        for li in range(self.n_lights):
+            head, vec = self.lights[2 * li], self.lights[2 * li + 1]
+            if head[0] < 0.5:
+                l = np.broadcast_to(-vec[:3] / np.linalg.norm(vec[:3]), n.shape)
+                e = np.broadcast_to(head[1:], n.shape)
+            else:
+                to = vec[:3] - x_world
+                r2 = np.maximum((to ** 2).sum(axis=1), 1e-12)
+                l = to / np.sqrt(r2)[:, None]
+                e = head[1:] / (4 * np.pi * r2)[:, None]
+            nl = (n * l).sum(axis=1)
+            h = l + view
+            h /= np.linalg.norm(h, axis=1, keepdims=True)
+            spec = (m[:, 3, 3] + 8) / (8 * np.pi) * np.power(np.maximum((n * h).sum(axis=1), 0), m[:, 3, 3])
+            lit = e * nl[:, None] * (diffuse / np.pi + m[:, 3, :3] * spec[:, None])
+            out = out + np.where((nl > 0)[:, None], lit, 0.0)
+        opacity = np.where(ok, opacity, 0.0)
+        return radiance + (trans * opacity)[:, None] * out, trans * (1 - opacity)
+
+
 def render_reference(particles: ParticleSet, camera: Camera, materials: list[PhaseMaterial],
                      settings: RenderSettings, width: int, height: int, region: Region | None = None):
-    """RGBA (h, w, 4) by the rules of render_pass, brute force."""
+    """RGBA (h, w, 4) by the rules of render_pass (every particle read), brute force."""
     region = region or Region.full(width, height)
     support = kernel_support(settings.kernel, particles.support_radius)
     _, _, box_lo, box_hi = grid_layout(particles.positions, support)
-    table = pack_materials(materials).astype(np.float64)
-    emit = table[0::2]
-    absorb, visible = table[1::2, 0], table[1::2, 1] > 0.5
-    o, d, t0, t1 = camera_rays(camera, width, height, region, np.linalg.inv(particles.local_to_world))[:4]
+    local_from_world = np.linalg.inv(particles.local_to_world)
+    scale = abs(np.linalg.det(particles.local_to_world[:3, :3])) ** (1 / 3)
+    model = _Model(particles, materials, settings, support, float(settings.step_size * support * scale))
+    o, d, t0, t1 = camera_rays(camera, width, height, region, local_from_world)[:4]
+    ow, dw = (a.reshape(-1, 3) for a in camera_rays(camera, width, height, region, np.eye(4))[:2])
     pixel = camera_rays(camera, width, height, region, np.eye(4))[4]
     t0, t1 = clip_box(o, d, box_lo[:3].astype(np.float64), box_hi[:3].astype(np.float64), t0, t1)
     dt = settings.step_size * support / np.linalg.norm(d, axis=1)
@@ -94,9 +204,8 @@ def render_reference(particles: ParticleSet, camera: Camera, materials: list[Pha
         jitter = rng_uniform(rng_key(pixel, p, settings.seed), 0).astype(np.float64)
         radiance = np.zeros((len(o), 3))
         trans = np.ones(len(o))
-        prev_phase = np.full(len(o), -1)
-        prev_sigma = np.zeros(len(o))
-        prev_q = np.zeros((len(o), 3))
+        prev = dict(phase=np.full(len(o), -1), rho=np.zeros(len(o)), t=np.zeros(len(o)),
+                    sigma=np.zeros(len(o)), q=np.zeros((len(o), 3)))
         t_prev = t0.copy()
         alive = t0 < t1
         step = 0
@@ -106,30 +215,50 @@ def render_reference(particles: ParticleSet, camera: Camera, materials: list[Pha
             idx = np.nonzero(alive)[0]
             if len(idx) == 0:
                 break
-            rho = densities(particles, support, settings.kernel, o[idx] + ti[idx, None] * d[idx])
-            rho_max = rho.max(axis=1)
-            phase = np.where(rho_max > 0, rho.argmax(axis=1), -1)
-            vis = (phase >= 0) & visible[np.maximum(phase, 0)]
-            sigma = np.where(vis, absorb[np.maximum(phase, 0)] * rho_max, 0.0)
-            q = np.where(vis[:, None], emit[np.maximum(phase, 0), :3] * (emit[np.maximum(phase, 0), 3] * rho_max)[:, None], 0.0)
+            cur = model.sample(o[idx] + ti[idx, None] * d[idx])
+            pv = {k: v[idx] for k, v in prev.items()}
             seg = ti[idx] - t_prev[idx]
-            same = phase == prev_phase[idx]
             rad, tr = radiance[idx], trans[idx]
-            # homogeneous: trapezoid; phase change: old phase half, new phase half
-            s1 = np.where(same, 0.5 * (prev_sigma[idx] + sigma), prev_sigma[idx])
-            q1 = np.where(same[:, None], 0.5 * (prev_q[idx] + q), prev_q[idx])
-            l1 = np.where(same, seg, 0.5 * seg)
-            rad, tr = _composite(s1, q1, l1, rad, tr)
-            l2 = np.where(same, 0.0, 0.5 * seg)
-            rad, tr = _composite(sigma, q, l2, rad, tr)
+            same = cur["phase"] == pv["phase"]
+            k = np.maximum(cur["phase"], 0)
+            pre = same & (cur["phase"] >= 0) & (model.table[k, 5, 1] > 0.5) & (model.table[k, 1, 1] > 0.5)
+            trap = same & ~pre
+            change = ~same
+            # homogeneous, pre-integrated
+            if pre.any():
+                rad[pre], tr[pre] = model.preintegrated(k[pre], pv["t"][pre], cur["t"][pre],
+                                                        0.5 * (pv["rho"][pre] + cur["rho"][pre]), seg[pre],
+                                                        rad[pre], tr[pre])
+            # homogeneous, trapezoid
+            rad[trap], tr[trap] = _composite(0.5 * (pv["sigma"][trap] + cur["sigma"][trap]),
+                                             0.5 * (pv["q"][trap] + cur["q"][trap]), seg[trap], rad[trap], tr[trap])
+            # interface: old volume, surface of the new phase, new volume
+            if change.any():
+                ci = idx[change]
+                lo, hi = t_prev[ci].copy(), ti[ci].copy()
+                target = cur["phase"][change]
+                for _ in range(settings.bisection_steps):
+                    mid = 0.5 * (lo + hi)
+                    hit = model.phase_at(o[ci] + mid[:, None] * d[ci]) == target
+                    hi, lo = np.where(hit, mid, hi), np.where(hit, lo, mid)
+                ts = 0.5 * (lo + hi)
+                r_c, t_c = _composite(pv["sigma"][change], pv["q"][change], ts - t_prev[ci], rad[change], tr[change])
+                surf = target >= 0
+                if surf.any():
+                    r_s, t_s = model.surface(target[surf], o[ci][surf] + ts[surf, None] * d[ci][surf],
+                                             ow[ci][surf] + ts[surf, None] * dw[ci][surf], -dw[ci][surf],
+                                             local_from_world, r_c[surf], t_c[surf])
+                    r_c[surf], t_c[surf] = r_s, t_s
+                rad[change], tr[change] = _composite(cur["sigma"][change], cur["q"][change], ti[ci] - ts, r_c, t_c)
             radiance[idx], trans[idx] = rad, tr
-            prev_phase[idx], prev_sigma[idx], prev_q[idx], t_prev[idx] = phase, sigma, q, ti[idx]
+            for key in prev:
+                prev[key][idx] = cur[key]
+            t_prev[idx] = ti[idx]
             alive[idx[tr < settings.min_transmittance]] = False
             step += 1
         accum[:, :3] += radiance
         accum[:, 3] += trans
-    rgba = Renderer._combine(accum.reshape(region.h, region.w, 4).astype(np.float32), settings.samples, settings)
-    return rgba
+    return Renderer._combine(accum.reshape(region.h, region.w, 4).astype(np.float32), settings.samples, settings)
 
 
 def _composite(sigma, q, length, radiance, trans):

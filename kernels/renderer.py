@@ -9,7 +9,9 @@ import numpy as np
 
 from .device import MAX_PHASES, Device, build_program, get_device
 from .grid import GridParticles, build_grid, build_importance
-from .scene import Camera, ParticleSet, PhaseMaterial, RenderSettings, pack_materials
+from .scene import (Camera, ParticleSet, PhaseMaterial, RenderSettings, pack_lights, pack_materials,
+                    pack_transfer_functions)
+from .transfer import cached_preintegration
 from .sph import kernel_support
 
 # Aim for kernel launches of about this long, so a cancel request is seen quickly.
@@ -104,8 +106,15 @@ class Renderer:
         region = region or Region.full(width, height)
         prog = self._program(grid.kernel)
         q = self.device.queue
-        table = cl.Buffer(self.device.context, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR,
-                          hostbuf=pack_materials(materials))
+        ctx, mf = self.device.context, cl.mem_flags
+        upload = lambda arr: cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(arr, np.float32))
+        table = upload(pack_materials(materials))
+        tf_buf = upload(pack_transfer_functions(materials))
+        # pre-integration for the nominal world length of one step (object scale included)
+        scale = abs(np.linalg.det(particles.local_to_world[:3, :3])) ** (1 / 3)
+        pi_length = float(settings.step_size * grid.support * scale)
+        pi_buf = upload(cached_preintegration(materials, pi_length))
+        light_buf = upload(pack_lights(settings.lights))
         accum_host = np.zeros((region.h, region.w, 4), np.float32)
         cam_args = camera.cl_args(_local_from_world(particles))
         step_local = np.float32(settings.step_size * grid.support)
@@ -123,7 +132,9 @@ class Renderer:
             def launch(strip: Region, p=p):
                 cl.enqueue_fill_buffer(q, strip_buf, np.float32(0), 0, 16 * strip.w * strip.h)
                 prog.render_pass(q, *launch_shape(strip.w, strip.h), *grid.kernel_args(), grid.box_lo, grid.box_hi,
-                                 *cam_args, table, step_local, np.uint32(settings.seed), np.uint32(p),
+                                 *cam_args, table, tf_buf, pi_buf, np.float32(pi_length), light_buf,
+                                 np.int32(len(settings.lights)), settings.ambient_color,
+                                 np.int32(settings.bisection_steps), step_local, np.uint32(settings.seed), np.uint32(p),
                                  np.float32(settings.min_transmittance), settings.p_range,
                                  np.array([strip.x, strip.y, strip.w, strip.h], np.int32),
                                  np.array([width, height], np.int32), strip_buf, access_buf, debug_buf)
@@ -148,7 +159,8 @@ class Renderer:
         strip_buf.release()
         access_buf.release()
         debug_buf.release()
-        table.release()
+        for buf in (table, tf_buf, pi_buf, light_buf):
+            buf.release()
         rgba = self._combine(accum_host, max(passes_done, 1), settings) if passes_done else \
             self._combine(np.dstack([np.zeros((region.h, region.w, 3), np.float32),
                                      np.ones((region.h, region.w, 1), np.float32)]), 1, settings)

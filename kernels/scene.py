@@ -21,7 +21,8 @@ class ParticleSet:
     """Host-side particle arrays ready for upload, in the particles' local space.
 
     phase_slot: uint8 slot 0..MAX_PHASES-1 per particle; ``phase_values[slot]`` is the value
-    of the phase attribute that slot stands for. ``attr_weight`` is m_i / rho_i * A_i.
+    of the phase attribute that slot stands for. ``attr_weight`` is (N, 2):
+    (m_i / rho_i * A_i, m_i / rho_i).
     ``local_to_world`` is the object's 4x4 matrix (rays are transformed, not particles).
     """
     positions: np.ndarray
@@ -117,7 +118,7 @@ def make_particle_set(positions, support_radius, phases=None, mass=None, density
     if matrix.shape != (4, 4) or abs(np.linalg.det(matrix[:3, :3])) < 1e-20:
         raise ParticleDataError("the particle object's transform is singular (scale 0?)")
     return ParticleSet(np.ascontiguousarray(pos, np.float32), slots, values,
-                       m.astype(np.float32), (m / rho * a).astype(np.float32),
+                       m.astype(np.float32), np.stack([m / rho * a, m / rho], axis=1).astype(np.float32),
                        float(support_radius), a.astype(np.float32), matrix, warnings)
 
 
@@ -172,22 +173,99 @@ class Camera:
 
 # ---- materials and settings -------------------------------------------------------------
 
+MATERIAL_STRIDE = 6     # float4 per phase in the material table (layout in render.cl)
+TF_SIZE = 256           # entries of a transfer-function table over the normalised attribute
+
+
 @dataclass
 class PhaseMaterial:
-    """Volume material of one phase; coefficients are per unit SPH density."""
-    color: tuple = (1.0, 1.0, 1.0)
-    emission: float = 1.0
+    """Shading material of one phase (paper section 3.3). Volume coefficients are per unit SPH
+    density and unit world length; ``rest_density`` is the density the pre-integrated
+    transfer function is built for (the bulk density of the phase).
+
+    transfer: optional (TF_SIZE, 4) RGBA table over the phase's normalised attribute [0, 1]
+    (the ParticleSet's ``attr_value``), mapped onto what the ``tf_*`` switches say.
+    surface_opacity 0 draws no surface where the ray enters this phase.
+    """
+    color: tuple = (1.0, 1.0, 1.0)          # volume emission colour
+    emission: float = 1.0                   # emission strength
     absorption: float = 1.0
     visible: bool = True
+    scattering: float = 0.0                 # adds to extinction; in-scattering: single scattering
+    anisotropy: float = 0.0                 # Henyey-Greenstein g
+    surface_color: tuple = (0.8, 0.8, 0.8)  # Blinn-Phong diffuse
+    specular_color: tuple = (0.2, 0.2, 0.2)
+    shininess: float = 32.0
+    surface_opacity: float = 0.0
+    transfer: np.ndarray | None = None
+    tf_volume_color: bool = True
+    tf_volume_opacity: bool = True
+    tf_surface_color: bool = False
+    tf_surface_opacity: bool = False
+    rest_density: float = 1.0
 
 
 def pack_materials(materials: list[PhaseMaterial], max_phases: int = MAX_PHASES) -> np.ndarray:
-    """(2 * max_phases, 4) float32 table, layout documented in render.cl."""
-    table = np.zeros((2 * max_phases, 4), np.float32)
+    """(MATERIAL_STRIDE * max_phases, 4) float32 table, layout documented in render.cl."""
+    table = np.zeros((MATERIAL_STRIDE * max_phases, 4), np.float32)
     for k in range(max_phases):
         m = materials[k] if k < len(materials) else PhaseMaterial()
-        table[2 * k] = (*m.color[:3], m.emission)
-        table[2 * k + 1] = (m.absorption, 1.0 if m.visible else 0.0, 0.0, 0.0)
+        r = MATERIAL_STRIDE * k
+        table[r] = (*m.color[:3], m.emission)
+        table[r + 1] = (m.absorption, 1.0 if m.visible else 0.0, m.scattering, m.anisotropy)
+        table[r + 2] = (*m.surface_color[:3], m.surface_opacity if m.visible else 0.0)
+        table[r + 3] = (*m.specular_color[:3], m.shininess)
+        table[r + 4] = (m.tf_volume_color, m.tf_volume_opacity, m.tf_surface_color, m.tf_surface_opacity)
+        table[r + 5] = (m.rest_density, 1.0 if m.transfer is not None else 0.0, 0.0, 0.0)
+    return table
+
+
+def pack_transfer_functions(materials: list[PhaseMaterial], max_phases: int = MAX_PHASES) -> np.ndarray:
+    """(max_phases * TF_SIZE, 4) float32: each phase's RGBA table (white, opaque if none)."""
+    tables = np.ones((max_phases, TF_SIZE, 4), np.float32)
+    for k, m in enumerate(materials[:max_phases]):
+        if m.transfer is not None:
+            tables[k] = resample_table(m.transfer)
+    return tables.reshape(-1, 4)
+
+
+def resample_table(table) -> np.ndarray:
+    """An (n, 4) RGBA table resampled to TF_SIZE entries (linear), values clipped to >= 0."""
+    table = np.asarray(table, np.float64)
+    if table.ndim != 2 or table.shape[1] != 4 or len(table) < 2:
+        raise ValueError(f"a transfer function is an (n >= 2, 4) RGBA table, got {table.shape}")
+    x_old = np.linspace(0, 1, len(table))
+    x_new = np.linspace(0, 1, TF_SIZE)
+    return np.clip(np.stack([np.interp(x_new, x_old, table[:, c]) for c in range(4)], 1), 0, None).astype(np.float32)
+
+
+@dataclass
+class Light:
+    """Blender's Sun (directional) or Point lamp. ``vector``: the direction the light travels
+    (Sun) or the lamp position (Point), in world space. Sun strength is irradiance (W/m^2);
+    a Point lamp of power P gives irradiance P / (4 pi r^2) at distance r."""
+    kind: str = "SUN"
+    color: tuple = (1.0, 1.0, 1.0)
+    strength: float = 1.0
+    vector: tuple = (0.0, 0.0, -1.0)
+
+
+MAX_LIGHTS = 8
+
+
+def pack_lights(lights: list[Light]) -> np.ndarray:
+    """(2 * max(1, n), 4) float32: (kind 0 sun / 1 point, rgb * strength), (vector, 0)."""
+    if len(lights) > MAX_LIGHTS:
+        raise ValueError(f"at most {MAX_LIGHTS} lights are supported, got {len(lights)}")
+    table = np.zeros((2 * max(1, len(lights)), 4), np.float32)
+    for i, light in enumerate(lights):
+        if light.kind not in ("SUN", "POINT"):
+            raise ValueError(f"light kind must be SUN or POINT, got {light.kind}")
+        v = np.asarray(light.vector, np.float64)
+        if light.kind == "SUN":
+            v = v / max(np.linalg.norm(v), 1e-12)
+        table[2 * i] = (0.0 if light.kind == "SUN" else 1.0, *(np.asarray(light.color[:3]) * light.strength))
+        table[2 * i + 1] = (*v, 0.0)
     return table
 
 
@@ -221,6 +299,9 @@ class RenderSettings:
     column_step: float = 0.25        # step of the column-density pass, in support units
     p_min: float = 1.0               # stochastic selection (eq. 9); 1, 1 = every particle
     p_max: float = 1.0
+    lights: list = field(default_factory=list)   # Light
+    ambient: tuple | None = None     # ambient radiance on surfaces; None: the background colour
+    bisection_steps: int = 2         # iterations locating a phase interface in a segment
 
     @classmethod
     def preset(cls, name: str, **kwargs) -> "RenderSettings":
@@ -246,3 +327,10 @@ class RenderSettings:
             raise ValueError(f"samples must be at least 1, got {self.samples}")
         if not (0 <= self.min_transmittance < 1):
             raise ValueError("min_transmittance must lie in [0, 1)")
+        if not (0 <= int(self.bisection_steps) <= 16):
+            raise ValueError(f"bisection_steps must lie in 0..16, got {self.bisection_steps}")
+
+    @property
+    def ambient_color(self) -> np.ndarray:
+        a = self.background if self.ambient is None else self.ambient
+        return np.array([*a[:3], 0.0], np.float32)

@@ -116,9 +116,10 @@ inline int cell_linear(int4 c, int4 dims)
 /* ---- Particle sums at a point ---------------------------------------------------------- */
 
 /* The sorted particle arrays and grid, passed around as one argument list.
+ * attr_weight: (m_i / rho_i * A_i, m_i / rho_i) per particle.
  * importance: per-cell data importance p_i in [0, 1] (eq. 13, dilated). */
 #define PARTICLE_ARGS \
-    global const float4 *pos_mass, global const float *attr_weight, \
+    global const float4 *pos_mass, global const float2 *attr_weight, \
     global const uchar *phase, global const uint *cell_start, global const uint *cell_count, \
     global const uchar *cell_near, global const float *importance, \
     int4 grid_dims, float4 grid_origin, float support
@@ -166,12 +167,13 @@ inline uint cell_block(const Sampler *smp, float cell_importance, uint count, ui
     return min(take, count);
 }
 
-/* Per-phase density rho(tau, x) = sum m_i W (eq. 5) and attribute sum
- * A(tau, x) = sum m_i / rho_i A_i W (eq. 4) over the particles near x, sampled as the
- * Sampler says (sampler_full(): every particle). Returns 0 when no particle can be near x. */
-inline int sph_densities(PARTICLE_ARGS, Sampler *smp, float3 x, float *rho, float *attr)
+/* Per-phase density rho(tau, x) = sum m_i W (eq. 5), attribute sum
+ * A(tau, x) = sum m_i / rho_i A_i W (eq. 4) and volume sum sum m_i / rho_i W (for a
+ * normalised attribute A / V) over the particles near x, sampled as the Sampler says
+ * (sampler_full(): every particle). Returns 0 when no particle can be near x. */
+inline int sph_densities(PARTICLE_ARGS, Sampler *smp, float3 x, float *rho, float *attr, float *vol)
 {
-    for (int k = 0; k < MAX_PHASES; ++k) { rho[k] = 0.0f; attr[k] = 0.0f; }
+    for (int k = 0; k < MAX_PHASES; ++k) { rho[k] = 0.0f; attr[k] = 0.0f; vol[k] = 0.0f; }
     int4 c = cell_coord(x, grid_origin);
     if (!cell_inside(c, grid_dims) || !cell_near[cell_linear(c, grid_dims)]) return 0;
     smp->sample_index++;
@@ -199,8 +201,10 @@ inline int sph_densities(PARTICLE_ARGS, Sampler *smp, float3 x, float *rho, floa
             if (r >= support) continue;
             float w = sph_w(r, support) * weight;
             int k = phase[i];
+            float2 aw = attr_weight[i];
             rho[k] += pm.w * w;
-            attr[k] += attr_weight[i] * w;
+            attr[k] += aw.x * w;
+            vol[k] += aw.y * w;
         }
     }
     return 1;

@@ -46,9 +46,9 @@ kernel void grid_sort_cells(uint n_cells, global const uint *cell_start, global 
 /* Particle arrays in grid order. */
 kernel void grid_gather(uint n, global const uint *sorted_index,
                         global const float4 *positions, global const float *mass,
-                        global const float *attr_weight_in, global const float *attr_value_in,
+                        global const float2 *attr_weight_in, global const float *attr_value_in,
                         global const uchar *phase_in,
-                        global float4 *pos_mass, global float *attr_weight, global float *attr_value,
+                        global float4 *pos_mass, global float2 *attr_weight, global float *attr_value,
                         global uchar *phase)
 {
     uint j = get_global_id(0);

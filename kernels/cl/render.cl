@@ -1,17 +1,31 @@
-/* Ray marching of the SPH volume: emission-absorption, front to back, one work-item per pixel.
+/* Ray marching of the SPH volume, front to back, one work-item per pixel, with the paper's
+ * multi-material segment shading (section 3.3, Figure 1): homogeneous segments are volume
+ * (pre-integrated where a transfer function applies); a segment whose ends lie in different
+ * phases is split at the interface x_s (bisection): volume of the old phase, a Blinn-Phong
+ * surface of the new phase at x_s (normal -grad rho of the new phase, eq. 8), volume of the
+ * new phase. Entering a phase from empty space (a free surface) is an interface too.
  *
  * Camera (world space): cam_origin.xyz and cam_origin.w = 1 for orthographic;
  * frame_corner + u * frame_u + v * frame_v (u, v in [0, 1]) is the image plane point of a pixel;
  * cam_forward the viewing direction; clip = (clip start, clip end) as depths along cam_forward.
- * world_to_local: three rows of the affine map into the particles' local space. The ray is
- * marched in local space with the parameter t kept in world units, so optical depth is
- * integrated over world length whatever the object's scale.
+ * m0..m2: three rows of the affine map world -> particles' local space. The ray is marched in
+ * local space with the parameter t kept in world units, so optical depth is integrated over
+ * world length whatever the object's scale.
  *
- * Materials: two float4 per phase:
- *   [0] = (emission colour r, g, b, emission strength)
- *   [1] = (absorption, visible, 0, 0)
- * Volume coefficients are per unit density: sigma = absorption * rho, q = colour * strength * rho.
+ * Materials, MATERIAL_STRIDE float4 per phase (kernels/scene.py pack_materials):
+ *   [0] emission colour rgb, emission strength      [1] absorption, visible, scattering, HG g
+ *   [2] surface diffuse rgb, surface opacity         [3] specular rgb, shininess
+ *   [4] transfer function drives: volume colour, volume opacity, surface colour, surface opacity
+ *   [5] rest density, has transfer function
+ * Volume coefficients are per unit density: sigma = (absorption + scattering) * rho,
+ * q = colour * strength * rho, both times the transfer function's opacity where it drives it.
+ * Transfer functions: TF_SIZE float4 per phase over the normalised attribute t in [0, 1].
+ * Pre-integration: PI_SIZE x PI_SIZE float4 per phase (kernels/transfer.py).
+ * Lights: two float4 each: (0 sun / 1 point, rgb * strength), (direction or position, 0).
  */
+#define MATERIAL_STRIDE 6
+#define TF_SIZE 256
+#define PI_SIZE 64
 
 #define CAMERA_ARGS float4 cam_origin, float4 frame_corner, float4 frame_u, float4 frame_v, \
     float4 cam_forward, float4 clip, float4 m0, float4 m1, float4 m2
@@ -20,7 +34,7 @@
 /* Ray of pixel (px, py) of a full_w x full_h frame, in local space: origin, direction (world
  * length per unit t), and the t range between the clip planes. */
 inline void camera_ray(CAMERA_ARGS, int px, int py, int full_w, int full_h,
-                       float3 *o_local, float3 *d_local, float2 *t_range)
+                       float3 *o_local, float3 *d_local, float2 *t_range, float3 *o_world, float3 *d_world)
 {
     float3 fwd = normalize(cam_forward.xyz);
     float3 p = frame_corner.xyz + ((px + 0.5f) / full_w) * frame_u.xyz + ((py + 0.5f) / full_h) * frame_v.xyz;
@@ -40,6 +54,8 @@ inline void camera_ray(CAMERA_ARGS, int px, int py, int full_w, int full_h,
     *o_local = (float3)(dot(m0.xyz, o) + m0.w, dot(m1.xyz, o) + m1.w, dot(m2.xyz, o) + m2.w);
     *d_local = (float3)(dot(m0.xyz, d), dot(m1.xyz, d), dot(m2.xyz, d));
     *t_range = (float2)(t0, t1);
+    *o_world = o;
+    *d_world = d;
 }
 
 /* Clip a ray's t range to the particles' box (local); returns 0 on a miss. */
@@ -51,24 +67,60 @@ inline int clip_to_box(float3 o, float3 d, float4 box_lo, float4 box_hi, float2 
     return t0 < t1;
 }
 
+/* Everything the shading needs to know about one sample point. */
 typedef struct {
     int phase;          /* -1: empty */
+    float rho;          /* density of that phase */
+    float t;            /* its normalised attribute (transfer function coordinate) */
     float sigma;        /* extinction per world length */
     float3 q;           /* emitted radiance per world length */
 } VolumeSample;
 
-inline VolumeSample volume_sample(PARTICLE_ARGS, global const float4 *materials, Sampler *smp, float3 x)
+#define MATERIAL(k, i) materials[MATERIAL_STRIDE * (k) + (i)]
+
+/* Linear interpolation in a phase's transfer function. */
+inline float4 tf_lookup(global const float4 *tf, int phase, float t)
 {
-    float rho[MAX_PHASES], attr[MAX_PHASES], rho_max;
-    VolumeSample s = { -1, 0.0f, (float3)(0.0f) };
-    if (!sph_densities(PARTICLE_PASS, smp, x, rho, attr)) return s;
-    s.phase = dominant_phase(rho, &rho_max);
+    float x = clamp(t, 0.0f, 1.0f) * (TF_SIZE - 1);
+    int i = min((int)x, TF_SIZE - 2);
+    float f = x - i;
+    global const float4 *row = tf + phase * TF_SIZE;
+    return row[i] * (1.0f - f) + row[i + 1] * f;
+}
+
+/* Bilinear interpolation in a phase's pre-integration table. */
+inline float4 preintegrated(global const float4 *pi, int phase, float t_front, float t_back)
+{
+    float x = clamp(t_front, 0.0f, 1.0f) * (PI_SIZE - 1), y = clamp(t_back, 0.0f, 1.0f) * (PI_SIZE - 1);
+    int i = min((int)x, PI_SIZE - 2), j = min((int)y, PI_SIZE - 2);
+    float fx = x - i, fy = y - j;
+    global const float4 *tab = pi + phase * PI_SIZE * PI_SIZE;
+    float4 a = tab[i * PI_SIZE + j] * (1.0f - fy) + tab[i * PI_SIZE + j + 1] * fy;
+    float4 b = tab[(i + 1) * PI_SIZE + j] * (1.0f - fy) + tab[(i + 1) * PI_SIZE + j + 1] * fy;
+    return a * (1.0f - fx) + b * fx;
+}
+
+inline VolumeSample volume_sample(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
+                                  Sampler *smp, float3 x)
+{
+    float rho[MAX_PHASES], attr[MAX_PHASES], vol[MAX_PHASES];
+    VolumeSample s = { -1, 0.0f, 0.0f, 0.0f, (float3)(0.0f) };
+    if (!sph_densities(PARTICLE_PASS, smp, x, rho, attr, vol)) return s;
+    s.phase = dominant_phase(rho, &s.rho);
     if (s.phase < 0) return s;
-    float4 m_emit = materials[2 * s.phase];
-    float4 m_abs = materials[2 * s.phase + 1];
-    if (m_abs.y < 0.5f) return s;   /* invisible phase: occupies space, adds nothing */
-    s.sigma = m_abs.x * rho_max;
-    s.q = m_emit.xyz * (m_emit.w * rho_max);
+    int k = s.phase;
+    s.t = vol[k] > 0.0f ? clamp(attr[k] / vol[k], 0.0f, 1.0f) : 0.0f;
+    float4 m_emit = MATERIAL(k, 0), m_vol = MATERIAL(k, 1), drives = MATERIAL(k, 4);
+    if (m_vol.y < 0.5f) return s;   /* invisible phase: occupies space, adds nothing */
+    float3 colour = m_emit.xyz;
+    float opacity = 1.0f;
+    if (MATERIAL(k, 5).y > 0.5f) {
+        float4 c = tf_lookup(tf, k, s.t);
+        if (drives.x > 0.5f) colour = c.xyz;
+        if (drives.y > 0.5f) opacity = c.w;
+    }
+    s.sigma = (m_vol.x + m_vol.z) * opacity * s.rho;
+    s.q = colour * (m_emit.w * opacity * s.rho);
     return s;
 }
 
@@ -82,6 +134,102 @@ inline float composite(float sigma, float3 q, float len, float3 *radiance, float
     *radiance += *transmittance * seg;
     float share = *transmittance * (1.0f - a);
     *transmittance *= a;
+    return share;
+}
+
+/* Composite a homogeneous segment of a phase with a transfer function from its
+ * pre-integration table, corrected for the segment's density and length (transfer.py). */
+inline float composite_preintegrated(global const float4 *pi, global const float4 *materials,
+                                     VolumeSample a, VolumeSample b, float len, float table_length,
+                                     float3 *radiance, float *transmittance)
+{
+    float4 e = preintegrated(pi, b.phase, a.t, b.t);
+    float rest = MATERIAL(b.phase, 5).x;
+    float ratio = 0.5f * (a.rho + b.rho) * len / (rest * table_length);
+    float alpha = 1.0f - pow(fmax(1.0f - e.w, 0.0f), ratio);
+    float3 colour = e.w > 1e-6f ? e.xyz * (alpha / e.w) : e.xyz * ratio;
+    *radiance += *transmittance * colour;
+    float share = *transmittance * alpha;
+    *transmittance *= 1.0f - alpha;
+    return share;
+}
+
+/* Radiance leaving a Blinn-Phong surface point toward the viewer (normalised Blinn-Phong
+ * specular, Lambert diffuse, ambient = diffuse x ambient radiance). World space. */
+inline float3 shade_surface(float3 p, float3 n, float3 view, float3 diffuse, float3 specular, float shininess,
+                            global const float4 *lights, int n_lights, float3 ambient)
+{
+    float3 out = diffuse * ambient;
+    for (int i = 0; i < n_lights; ++i) {
+        float4 head = lights[2 * i], vec = lights[2 * i + 1];
+        float3 l, e = head.yzw;
+        if (head.x < 0.5f) {
+            l = -normalize(vec.xyz);
+        } else {
+            float3 to = vec.xyz - p;
+            float r2 = fmax(dot(to, to), 1e-12f);
+            l = to * rsqrt(r2);
+            e = e / (4.0f * PI_F * r2);
+        }
+        float nl = dot(n, l);
+        if (nl <= 0.0f) continue;
+        float3 h = normalize(l + view);
+        float spec = (shininess + 8.0f) / (8.0f * PI_F) * pow(fmax(dot(n, h), 0.0f), shininess);
+        out += e * nl * (diffuse / PI_F + specular * spec);
+    }
+    return out;
+}
+
+/* Phase at a point, every particle read (p = 1 for the interface search, section 4.3). */
+inline int phase_at(PARTICLE_ARGS, float3 x)
+{
+    float rho[MAX_PHASES], attr[MAX_PHASES], vol[MAX_PHASES], rho_max;
+    Sampler full = sampler_full();
+    if (!sph_densities(PARTICLE_PASS, &full, x, rho, attr, vol)) return -1;
+    return dominant_phase(rho, &rho_max);
+}
+
+/* The interface between t_a (phase a) and t_b (phase b) by bisection: the midpoint of the
+ * final bracket, whose upper end lies in phase b. */
+inline float find_interface(PARTICLE_ARGS, float3 o, float3 d, float t_a, float t_b, int phase_b, int steps)
+{
+    float lo = t_a, hi = t_b;
+    for (int i = 0; i < steps; ++i) {
+        float mid = 0.5f * (lo + hi);
+        if (phase_at(PARTICLE_PASS, o + mid * d) == phase_b) hi = mid; else lo = mid;
+    }
+    return 0.5f * (lo + hi);
+}
+
+/* The surface of phase k at local point x (world point xw), composited with its opacity.
+ * The attribute and normal are sampled anew at x with every particle (section 4.3). */
+inline float composite_surface(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
+                               global const float4 *lights, int n_lights, float3 ambient,
+                               CAMERA_ARGS, int k, float3 x, float3 xw, float3 view,
+                               float3 *radiance, float *transmittance)
+{
+    float4 surf = MATERIAL(k, 2), spec = MATERIAL(k, 3), drives = MATERIAL(k, 4);
+    float opacity = surf.w;
+    if (opacity <= 0.0f) return 0.0f;
+    float3 diffuse = surf.xyz;
+    if (MATERIAL(k, 5).y > 0.5f && (drives.z > 0.5f || drives.w > 0.5f)) {
+        float rho[MAX_PHASES], attr[MAX_PHASES], vol[MAX_PHASES];
+        Sampler full = sampler_full();
+        sph_densities(PARTICLE_PASS, &full, x, rho, attr, vol);
+        float4 c = tf_lookup(tf, k, vol[k] > 0.0f ? attr[k] / vol[k] : 0.0f);
+        if (drives.z > 0.5f) diffuse = c.xyz;
+        if (drives.w > 0.5f) opacity *= c.w;
+    }
+    float3 g = sph_density_gradient(PARTICLE_PASS, x, k);
+    /* normal -grad rho (eq. 8), to world space with the inverse transpose */
+    float3 n = -(g.x * m0.xyz + g.y * m1.xyz + g.z * m2.xyz);
+    float len_n = length(n);
+    if (len_n <= 0.0f) return 0.0f;
+    n /= len_n;
+    float3 c = shade_surface(xw, n, view, diffuse, spec.xyz, spec.w, lights, n_lights, ambient);
+    *radiance += *transmittance * opacity * c;
+    float share = *transmittance * opacity;
+    *transmittance *= 1.0f - opacity;
     return share;
 }
 
@@ -105,7 +253,9 @@ inline Sampler pixel_sampler(float2 p_range, int px, int py, int full_w, uint pa
  * the selection probability p of the samples, averaged with the weight each sample has in
  * the pixel (its share of the opacity): what the paper's Figure 6 shows. */
 kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS,
-                        global const float4 *materials, float step_local, uint seed, uint pass_index,
+                        global const float4 *materials, global const float4 *tf, global const float4 *pi,
+                        float pi_length, global const float4 *lights, int n_lights, float4 ambient,
+                        int bisection_steps, float step_local, uint seed, uint pass_index,
                         float min_transmittance, float2 p_range, int4 region, int2 full_size,
                         global float4 *accum, global uint *accesses, global float2 *debug)
 {
@@ -114,9 +264,9 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
     int px = region.x + lx, py = region.y + ly;
     Sampler smp = pixel_sampler(p_range, px, py, full_size.x, pass_index, seed);
 
-    float3 o, d;
+    float3 o, d, ow, dw;
     float2 t;
-    camera_ray(CAMERA_PASS, px, py, full_size.x, full_size.y, &o, &d, &t);
+    camera_ray(CAMERA_PASS, px, py, full_size.x, full_size.y, &o, &d, &t, &ow, &dw);
     float3 radiance = (float3)(0.0f);
     float transmittance = 1.0f;
     float3 debug_sum = (float3)(0.0f);                /* weighted p_i, weighted p, weights */
@@ -125,7 +275,7 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
         float dt = step_local / length(d);            /* world length of one local step */
         uint key = rng_key((uint)(py * full_size.x + px), pass_index, seed);
         float t_prev = t.x;
-        VolumeSample prev = { -1, 0.0f, (float3)(0.0f) };
+        VolumeSample prev = { -1, 0.0f, 0.0f, 0.0f, (float3)(0.0f) };
         /* first sample at a random offset, so banding turns into noise */
         float jitter = rng_uniform(key, 0);
         for (int step = 0;; ++step) {
@@ -133,17 +283,26 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
             if (ti >= t.y) break;
             float opacity = 1.0f - transmittance;
             smp.p_t = 1.0f - opacity * opacity;                 /* eq. 10 */
-            VolumeSample cur = volume_sample(PARTICLE_PASS, materials, &smp, o + ti * d);
+            VolumeSample cur = volume_sample(PARTICLE_PASS, materials, tf, &smp, o + ti * d);
             float len = ti - t_prev;
             float share;
             if (cur.phase == prev.phase) {
-                /* homogeneous segment: trapezoid average of the two ends */
-                share = composite(0.5f * (prev.sigma + cur.sigma), 0.5f * (prev.q + cur.q), len,
-                                  &radiance, &transmittance);
+                /* homogeneous segment: pre-integrated, or the trapezoid of the two ends */
+                if (cur.phase >= 0 && MATERIAL(cur.phase, 5).y > 0.5f && MATERIAL(cur.phase, 1).y > 0.5f)
+                    share = composite_preintegrated(pi, materials, prev, cur, len, pi_length,
+                                                    &radiance, &transmittance);
+                else
+                    share = composite(0.5f * (prev.sigma + cur.sigma), 0.5f * (prev.q + cur.q), len,
+                                      &radiance, &transmittance);
             } else {
-                /* phase change: old phase up to the midpoint, new phase after it */
-                share = composite(prev.sigma, prev.q, 0.5f * len, &radiance, &transmittance);
-                share += composite(cur.sigma, cur.q, 0.5f * len, &radiance, &transmittance);
+                /* interface: old volume, surface of the new phase, new volume (Figure 1b) */
+                float ts = find_interface(PARTICLE_PASS, o, d, t_prev, ti, cur.phase, bisection_steps);
+                share = composite(prev.sigma, prev.q, ts - t_prev, &radiance, &transmittance);
+                if (cur.phase >= 0)
+                    share += composite_surface(PARTICLE_PASS, materials, tf, lights, n_lights, ambient.xyz,
+                                               CAMERA_PASS, cur.phase, o + ts * d, ow + ts * dw, -dw,
+                                               &radiance, &transmittance);
+                share += composite(cur.sigma, cur.q, ti - ts, &radiance, &transmittance);
             }
             if (cur.phase >= 0)
                 debug_sum += share * (float3)(smp.last_importance, smp.last_p, 1.0f);
@@ -168,19 +327,19 @@ kernel void column_density(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_A
     if (lx >= region.z || ly >= region.w) return;
     int px = region.x + lx, py = region.y + ly;
     Sampler smp = pixel_sampler(p_range, px, py, full_size.x, pass_index, seed);   /* p_t = 1 */
-    float3 o, d;
+    float3 o, d, ow, dw;
     float2 t;
-    camera_ray(CAMERA_PASS, px, py, full_size.x, full_size.y, &o, &d, &t);
+    camera_ray(CAMERA_PASS, px, py, full_size.x, full_size.y, &o, &d, &t, &ow, &dw);
     float sum = 0.0f;
     if (clip_to_box(o, d, box_lo, box_hi, &t)) {
         float dt = step_local / length(d);
         uint key = rng_key((uint)(py * full_size.x + px), 0, seed);
-        float rho[MAX_PHASES], attr[MAX_PHASES];
+        float rho[MAX_PHASES], attr[MAX_PHASES], vol[MAX_PHASES];
         float jitter = rng_uniform(key, 0);
         for (int step = 0;; ++step) {
             float ti = t.x + (step + jitter) * dt;
             if (ti >= t.y) break;
-            if (!sph_densities(PARTICLE_PASS, &smp, o + ti * d, rho, attr)) continue;
+            if (!sph_densities(PARTICLE_PASS, &smp, o + ti * d, rho, attr, vol)) continue;
             float r = 0.0f;
             if (only_phase >= 0) r = rho[only_phase];
             else for (int k = 0; k < MAX_PHASES; ++k) r += rho[k];
@@ -199,9 +358,9 @@ kernel void evaluate_points(PARTICLE_ARGS, global const float4 *points, uint n_p
     uint q = get_global_id(0);
     if (q >= n_points) return;
     float3 x = points[q].xyz;
-    float rho[MAX_PHASES], attr[MAX_PHASES];
+    float rho[MAX_PHASES], attr[MAX_PHASES], vol[MAX_PHASES];
     Sampler smp = pixel_sampler(p_range, (int)q, 0, 1, pass_index, seed);
-    sph_densities(PARTICLE_PASS, &smp, x, rho, attr);
+    sph_densities(PARTICLE_PASS, &smp, x, rho, attr, vol);
     for (int k = 0; k < MAX_PHASES; ++k) {
         rho_out[q * MAX_PHASES + k] = rho[k];
         attr_out[q * MAX_PHASES + k] = attr[k];
