@@ -11,7 +11,7 @@ from ..kernels.particles import ParticleDataError
 from ..kernels.renderer import Region, Renderer
 from ..kernels.scene import PRESETS, RenderSettings
 from ..properties import device_preference
-from .scene_export import export_camera, export_particles, world_background
+from .scene_export import EmptyFrame, export_camera, export_particles, world_background
 
 ENGINE_ID = "SPH_STOCHASTIC"
 
@@ -88,6 +88,10 @@ class SPHRenderEngine(bpy.types.RenderEngine):
             self.add_pass(name, channels, chan_id)
         try:
             self._render(depsgraph, scene, width, height, region, settings, extra)
+        except EmptyFrame as exc:
+            self.report({"WARNING"}, f"SPH Stochastic: {exc}")
+            print(f"SPH Stochastic: warning: {exc}")
+            self._write(region, self._background(region, settings), {})
         except (ParticleDataError, OpenCLUnavailable, ValueError) as exc:
             self.report({"ERROR"}, f"SPH Stochastic: {exc}")
             print(f"SPH Stochastic: error: {exc}")

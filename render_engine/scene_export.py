@@ -20,6 +20,10 @@ class ExportedScene:
     warnings: list = field(default_factory=list)
 
 
+class EmptyFrame(ParticleDataError):
+    """Every SPH object is an empty time-series frame: the image is the background, no error."""
+
+
 def is_sph_object(obj) -> bool:
     settings = getattr(obj.original, "sph", None) or getattr(obj, "sph", None)
     return settings is not None and settings.is_particles and obj.type in {"MESH", "POINTCLOUD"}
@@ -92,6 +96,10 @@ def export_particles(depsgraph) -> ExportedScene:
         pos = object_positions(data)
         n = len(pos)
         if n == 0:
+            seq = getattr(obj.original, "sph_sequence", None)
+            if seq is not None and seq.is_sequence:        # a gap in a time series
+                warnings.append(f"{obj.name}: empty frame (no particle file for this frame)")
+                continue
             raise ParticleDataError(f"object '{obj.name}' has no vertices")
         w = []
         phases = read_attribute(data, settings.phase_attribute, n, "phase", w)
@@ -103,6 +111,8 @@ def export_particles(depsgraph) -> ExportedScene:
         warnings += [f"{obj.name}: {m}" for m in w]
         chunks.append((obj, pos, phases, mass, density))
 
+    if not chunks:
+        raise EmptyFrame("; ".join(warnings))
     if len(chunks) == 1:
         obj, pos, phases, mass, density = chunks[0]
         settings = obj.original.sph

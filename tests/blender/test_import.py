@@ -395,17 +395,15 @@ def test_gap_and_deleted_file_give_empty_frames_without_exception(scene, tmp_pat
     assert "empty frame" in capfd.readouterr().out
 
 
-@pytest.mark.xfail(strict=True, raises=RuntimeError,
-                   reason="render_engine/scene_export.py rejects an SPH object with no vertices "
-                          "('has no vertices'); an empty sequence frame needs the engine to skip "
-                          "empty objects and render the background (outside this change)")
-def test_gap_frame_renders_an_empty_image(scene, tmp_path):
+def test_gap_frame_renders_an_empty_image(scene, tmp_path, capfd):
     paths, _ = write_series(tmp_path, [50, 60, 70], numbers=[0, 1, 3], prefix="gapr_")
     add_camera(scene)
+    scene.render.film_transparent = True
     import_function()(bpy.context, [paths[0]])
     scene.frame_set(scene.frame_start + 2)
-    img = render_to_exr(scene, str(tmp_path / "gap.exr"))
-    assert np.isfinite(img).all()
+    img = render_to_exr(scene, str(tmp_path / "gap.exr"))        # a warning, not an error
+    assert np.isfinite(img).all() and np.abs(img).max() == 0     # the empty (transparent) frame
+    assert "empty frame" in capfd.readouterr().out
 
 
 def _three_frame_scene(scene, tmp_path):
