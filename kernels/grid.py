@@ -47,6 +47,7 @@ class GridParticles:
     importance: object          # float per cell, p_i (1 until build_importance runs)
     kernel: str = "CUBIC_SPLINE"
     timings_ms: dict = field(default_factory=dict)
+    rest_density: np.ndarray | None = None   # per slot, measured by Renderer.prepare
 
     @property
     def n_cells(self) -> int:

@@ -12,7 +12,7 @@ from .device import MAX_PHASES
 from .grid import grid_layout
 from .renderer import Region, Renderer
 from .scene import (MATERIAL_STRIDE, TF_SIZE, Camera, ParticleSet, PhaseMaterial, RenderSettings, pack_lights,
-                    pack_materials, pack_transfer_functions)
+                    pack_materials, pack_transfer_functions, resolve_materials, rest_density_probe_indices)
 from .transfer import PI_SIZE, preintegration_tables, tf_eval
 from .sph import kernel_functions, kernel_support, rng_key, rng_uniform
 
@@ -87,12 +87,23 @@ def density_gradients(particles: ParticleSet, support: float, kernel: str, x: np
     return g.sum(axis=1)
 
 
+def reference_rest_densities(particles: ParticleSet, support: float, kernel: str) -> np.ndarray:
+    """Median density of each phase at its probe particles, by brute force."""
+    rest = np.ones(MAX_PHASES)
+    for k, idx in enumerate(rest_density_probe_indices(particles)):
+        if len(idx):
+            rest[k] = max(float(np.median(densities(particles, support, kernel, particles.positions[idx].astype(np.float64))[:, k])), 1e-30)
+    return rest
+
+
 class _Model:
     """The material model of render.cl, vectorised over rays."""
 
     def __init__(self, particles, materials, settings, support, pi_length):
         self.ps, self.settings, self.support = particles, settings, support
-        self.table = pack_materials(materials).astype(np.float64).reshape(MAX_PHASES, MATERIAL_STRIDE, 4)
+        materials = resolve_materials(materials, reference_rest_densities(particles, support, settings.kernel))
+        self.table = pack_materials(materials, free_surface_level=settings.free_surface_level
+                                    ).astype(np.float64).reshape(MAX_PHASES, MATERIAL_STRIDE, 4)
         self.tf = pack_transfer_functions(materials).astype(np.float64).reshape(MAX_PHASES, TF_SIZE, 4)
         self.pi = preintegration_tables(materials, pi_length).astype(np.float64).reshape(MAX_PHASES, PI_SIZE, PI_SIZE, 4)
         self.pi_length = pi_length
@@ -103,13 +114,14 @@ class _Model:
     def sample(self, x):
         rho, attr, vol = sums(self.ps, self.support, self.settings.kernel, x)
         rho_max = rho.max(axis=1)
-        phase = np.where(rho_max > 0, rho.argmax(axis=1), -1)
-        k = np.maximum(phase, 0)
+        material = np.where(rho_max > 0, rho.argmax(axis=1), -1)
+        k = np.maximum(material, 0)
+        phase = np.where((material >= 0) & (rho_max >= self.table[k, 5, 2]), material, -1)
         rows = np.arange(len(x))
         with np.errstate(invalid="ignore", divide="ignore"):
             t = np.where(vol[rows, k] > 0, np.clip(attr[rows, k] / vol[rows, k], 0, 1), 0.0)
         m = self.table[k]
-        visible = (phase >= 0) & (m[:, 1, 1] > 0.5)
+        visible = (material >= 0) & (m[:, 1, 1] > 0.5)
         colour = m[:, 0, :3].copy()
         opacity = np.ones(len(x))
         has_tf = m[:, 5, 1] > 0.5
@@ -118,12 +130,13 @@ class _Model:
         opacity = np.where(has_tf & (m[:, 4, 1] > 0.5), c[:, 3], opacity)
         sigma = np.where(visible, (m[:, 1, 0] + m[:, 1, 2]) * opacity * rho_max, 0.0)
         q = np.where(visible[:, None], colour * (m[:, 0, 3] * opacity * rho_max)[:, None], 0.0)
-        return dict(phase=phase, rho=rho_max, t=t, sigma=sigma, q=q)
+        return dict(phase=phase, material=material, rho=rho_max, t=t, sigma=sigma, q=q)
 
     def phase_at(self, x):
         rho = densities(self.ps, self.support, self.settings.kernel, x)
         rho_max = rho.max(axis=1)
-        return np.where(rho_max > 0, rho.argmax(axis=1), -1)
+        k = rho.argmax(axis=1)
+        return np.where((rho_max > 0) & (rho_max >= self.table[k, 5, 2]), k, -1)
 
     def preintegrated(self, phase, t_front, t_back, rho_mean, length, radiance, trans):
         x = np.clip(t_front, 0, 1) * (PI_SIZE - 1)
@@ -204,7 +217,7 @@ def render_reference(particles: ParticleSet, camera: Camera, materials: list[Pha
         jitter = rng_uniform(rng_key(pixel, p, settings.seed), 0).astype(np.float64)
         radiance = np.zeros((len(o), 3))
         trans = np.ones(len(o))
-        prev = dict(phase=np.full(len(o), -1), rho=np.zeros(len(o)), t=np.zeros(len(o)),
+        prev = dict(phase=np.full(len(o), -1), material=np.full(len(o), -1), rho=np.zeros(len(o)), t=np.zeros(len(o)),
                     sigma=np.zeros(len(o)), q=np.zeros((len(o), 3)))
         t_prev = t0.copy()
         alive = t0 < t1
@@ -221,7 +234,8 @@ def render_reference(particles: ParticleSet, camera: Camera, materials: list[Pha
             rad, tr = radiance[idx], trans[idx]
             same = cur["phase"] == pv["phase"]
             k = np.maximum(cur["phase"], 0)
-            pre = same & (cur["phase"] >= 0) & (model.table[k, 5, 1] > 0.5) & (model.table[k, 1, 1] > 0.5)
+            pre = (same & (cur["phase"] >= 0) & (cur["material"] == pv["material"])
+                   & (model.table[k, 5, 1] > 0.5) & (model.table[k, 1, 1] > 0.5))
             trap = same & ~pre
             change = ~same
             # homogeneous, pre-integrated

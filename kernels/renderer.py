@@ -10,7 +10,7 @@ import numpy as np
 from .device import MAX_PHASES, Device, build_program, get_device
 from .grid import GridParticles, build_grid, build_importance
 from .scene import (Camera, ParticleSet, PhaseMaterial, RenderSettings, pack_lights, pack_materials,
-                    pack_transfer_functions)
+                    pack_transfer_functions, resolve_materials, rest_density_probe_indices)
 from .transfer import cached_preintegration
 from .sph import kernel_support
 
@@ -70,7 +70,22 @@ class Renderer:
         values = particles.attr_value
         attr_range = (float(values.min()), float(values.max())) if len(values) else (0.0, 0.0)
         build_importance(grid, attr_range, importance_bins, importance_iterations)
+        grid.rest_density = self._rest_densities(grid, particles)
         return grid
+
+    def _rest_densities(self, grid: GridParticles, particles: ParticleSet) -> np.ndarray:
+        """Median SPH density of each phase at (a subsample of) its own particles."""
+        picks = rest_density_probe_indices(particles)
+        rest = np.ones(MAX_PHASES)
+        points = np.concatenate(picks) if picks else np.zeros(0, int)
+        if len(points):
+            rho = self.evaluate(grid, particles.positions[points])[0]
+            start = 0
+            for k, idx in enumerate(picks):
+                if len(idx):
+                    rest[k] = max(float(np.median(rho[start:start + len(idx), k])), 1e-30)
+                start += len(idx)
+        return rest
 
     def _program(self, kernel: str):
         return build_program(self.device, "render", {"KERNEL_CUBIC": int(kernel == "CUBIC_SPLINE")})
@@ -108,7 +123,8 @@ class Renderer:
         q = self.device.queue
         ctx, mf = self.device.context, cl.mem_flags
         upload = lambda arr: cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(arr, np.float32))
-        table = upload(pack_materials(materials))
+        materials = resolve_materials(materials, grid.rest_density)
+        table = upload(pack_materials(materials, free_surface_level=settings.free_surface_level))
         tf_buf = upload(pack_transfer_functions(materials))
         # pre-integration for the nominal world length of one step (object scale included)
         scale = abs(np.linalg.det(particles.local_to_world[:3, :3])) ** (1 / 3)
@@ -277,3 +293,29 @@ class Renderer:
         cl.enqueue_copy(self.device.queue, out, buf)
         self.device.queue.finish()
         return out
+
+    def probe_interfaces(self, grid: GridParticles, origins, directions, t_a, t_b, target_slot: int,
+                         steps: int = 2, materials=(), free_surface_level: float = 0.5):
+        """Interface points (n, 3), parameters (n,) and shading normals (n, 3) that the renderer's
+        bisection finds between t_a and t_b on rays (local space), entering ``target_slot``."""
+        import pyopencl as cl
+
+        n = len(origins)
+        o = np.zeros((n, 4), np.float32)
+        d = np.zeros((n, 4), np.float32)
+        o[:, :3], o[:, 3] = origins, t_a
+        d[:, :3], d[:, 3] = directions, t_b
+        ctx, q = self.device.context, self.device.queue
+        mf = cl.mem_flags
+        bo = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=o)
+        bd = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=d)
+        out = np.empty((n, 2, 4), np.float32)
+        bout = cl.Buffer(ctx, mf.WRITE_ONLY, out.nbytes)
+        table = pack_materials(resolve_materials(list(materials), grid.rest_density),
+                               free_surface_level=free_surface_level)
+        bm = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=table)
+        self._program(grid.kernel).probe_interfaces(q, (n,), None, *grid.kernel_args(), bm, bo, bd, np.uint32(n),
+                                                    np.int32(target_slot), np.int32(steps), bout)
+        cl.enqueue_copy(q, out, bout)
+        q.finish()
+        return out[:, 0, :3], out[:, 0, 3], out[:, 1, :3]

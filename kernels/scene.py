@@ -5,7 +5,7 @@ as in Blender's image buffers (``save_png`` flips for files).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -202,21 +202,44 @@ class PhaseMaterial:
     tf_volume_opacity: bool = True
     tf_surface_color: bool = False
     tf_surface_opacity: bool = False
-    rest_density: float = 1.0
+    rest_density: float | None = None       # None: estimated from the data (Renderer.prepare)
 
 
-def pack_materials(materials: list[PhaseMaterial], max_phases: int = MAX_PHASES) -> np.ndarray:
+def resolve_materials(materials: list[PhaseMaterial], rest_densities) -> list[PhaseMaterial]:
+    """Materials with every unset rest density taken from ``rest_densities`` (per slot)."""
+    out = []
+    for k in range(len(rest_densities)):
+        m = materials[k] if k < len(materials) else PhaseMaterial()
+        if m.rest_density is None:
+            m = replace(m, rest_density=float(rest_densities[k]))
+        out.append(m)
+    return out
+
+
+def rest_density_probe_indices(particles: "ParticleSet", per_phase: int = 512) -> list:
+    """Deterministic subsample of each slot's particles at which rest densities are measured."""
+    rng = np.random.default_rng(12345)
+    picks = []
+    for k in range(len(particles.phase_values)):
+        idx = np.nonzero(particles.phase_slot == k)[0]
+        picks.append(np.sort(rng.choice(idx, per_phase, replace=False)) if len(idx) > per_phase else idx)
+    return picks
+
+
+def pack_materials(materials: list[PhaseMaterial], max_phases: int = MAX_PHASES,
+                   free_surface_level: float = 0.5) -> np.ndarray:
     """(MATERIAL_STRIDE * max_phases, 4) float32 table, layout documented in render.cl."""
     table = np.zeros((MATERIAL_STRIDE * max_phases, 4), np.float32)
     for k in range(max_phases):
         m = materials[k] if k < len(materials) else PhaseMaterial()
+        rest = m.rest_density if m.rest_density else 1.0
         r = MATERIAL_STRIDE * k
         table[r] = (*m.color[:3], m.emission)
         table[r + 1] = (m.absorption, 1.0 if m.visible else 0.0, m.scattering, m.anisotropy)
         table[r + 2] = (*m.surface_color[:3], m.surface_opacity if m.visible else 0.0)
         table[r + 3] = (*m.specular_color[:3], m.shininess)
         table[r + 4] = (m.tf_volume_color, m.tf_volume_opacity, m.tf_surface_color, m.tf_surface_opacity)
-        table[r + 5] = (m.rest_density, 1.0 if m.transfer is not None else 0.0, 0.0, 0.0)
+        table[r + 5] = (rest, 1.0 if m.transfer is not None else 0.0, free_surface_level * rest, 0.0)
     return table
 
 
@@ -302,6 +325,7 @@ class RenderSettings:
     lights: list = field(default_factory=list)   # Light
     ambient: tuple | None = None     # ambient radiance on surfaces; None: the background colour
     bisection_steps: int = 2         # iterations locating a phase interface in a segment
+    free_surface_level: float = 0.5  # free surface = this fraction of the rest density (0: kernel edge)
 
     @classmethod
     def preset(cls, name: str, **kwargs) -> "RenderSettings":
@@ -327,6 +351,8 @@ class RenderSettings:
             raise ValueError(f"samples must be at least 1, got {self.samples}")
         if not (0 <= self.min_transmittance < 1):
             raise ValueError("min_transmittance must lie in [0, 1)")
+        if not (0.0 <= self.free_surface_level < 1.0):
+            raise ValueError(f"free_surface_level must lie in [0, 1), got {self.free_surface_level}")
         if not (0 <= int(self.bisection_steps) <= 16):
             raise ValueError(f"bisection_steps must lie in 0..16, got {self.bisection_steps}")
 

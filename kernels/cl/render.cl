@@ -16,7 +16,8 @@
  *   [0] emission colour rgb, emission strength      [1] absorption, visible, scattering, HG g
  *   [2] surface diffuse rgb, surface opacity         [3] specular rgb, shininess
  *   [4] transfer function drives: volume colour, volume opacity, surface colour, surface opacity
- *   [5] rest density, has transfer function
+ *   [5] rest density, has transfer function, free-surface density (below it a point counts as
+ *       outside the phase: the free surface is this iso-surface, not the kernels' outer edge)
  * Volume coefficients are per unit density: sigma = (absorption + scattering) * rho,
  * q = colour * strength * rho, both times the transfer function's opacity where it drives it.
  * Transfer functions: TF_SIZE float4 per phase over the normalised attribute t in [0, 1].
@@ -69,7 +70,8 @@ inline int clip_to_box(float3 o, float3 d, float4 box_lo, float4 box_hi, float2 
 
 /* Everything the shading needs to know about one sample point. */
 typedef struct {
-    int phase;          /* -1: empty */
+    int phase;          /* phase for interfaces; -1: empty, or below the free-surface density */
+    int material;       /* dominant phase, whose material shades the volume; -1: no particles */
     float rho;          /* density of that phase */
     float t;            /* its normalised attribute (transfer function coordinate) */
     float sigma;        /* extinction per world length */
@@ -104,11 +106,12 @@ inline VolumeSample volume_sample(PARTICLE_ARGS, global const float4 *materials,
                                   Sampler *smp, float3 x)
 {
     float rho[MAX_PHASES], attr[MAX_PHASES], vol[MAX_PHASES];
-    VolumeSample s = { -1, 0.0f, 0.0f, 0.0f, (float3)(0.0f) };
+    VolumeSample s = { -1, -1, 0.0f, 0.0f, 0.0f, (float3)(0.0f) };
     if (!sph_densities(PARTICLE_PASS, smp, x, rho, attr, vol)) return s;
-    s.phase = dominant_phase(rho, &s.rho);
-    if (s.phase < 0) return s;
-    int k = s.phase;
+    int k = dominant_phase(rho, &s.rho);
+    if (k < 0) return s;
+    s.material = k;
+    s.phase = s.rho >= MATERIAL(k, 5).z ? k : -1;
     s.t = vol[k] > 0.0f ? clamp(attr[k] / vol[k], 0.0f, 1.0f) : 0.0f;
     float4 m_emit = MATERIAL(k, 0), m_vol = MATERIAL(k, 1), drives = MATERIAL(k, 4);
     if (m_vol.y < 0.5f) return s;   /* invisible phase: occupies space, adds nothing */
@@ -143,8 +146,8 @@ inline float composite_preintegrated(global const float4 *pi, global const float
                                      VolumeSample a, VolumeSample b, float len, float table_length,
                                      float3 *radiance, float *transmittance)
 {
-    float4 e = preintegrated(pi, b.phase, a.t, b.t);
-    float rest = MATERIAL(b.phase, 5).x;
+    float4 e = preintegrated(pi, b.material, a.t, b.t);
+    float rest = MATERIAL(b.material, 5).x;
     float ratio = 0.5f * (a.rho + b.rho) * len / (rest * table_length);
     float alpha = 1.0f - pow(fmax(1.0f - e.w, 0.0f), ratio);
     float3 colour = e.w > 1e-6f ? e.xyz * (alpha / e.w) : e.xyz * ratio;
@@ -180,23 +183,26 @@ inline float3 shade_surface(float3 p, float3 n, float3 view, float3 diffuse, flo
     return out;
 }
 
-/* Phase at a point, every particle read (p = 1 for the interface search, section 4.3). */
-inline int phase_at(PARTICLE_ARGS, float3 x)
+/* Phase at a point as VolumeSample.phase, every particle read (p = 1 for the interface
+ * search, section 4.3). */
+inline int phase_at(PARTICLE_ARGS, global const float4 *materials, float3 x)
 {
     float rho[MAX_PHASES], attr[MAX_PHASES], vol[MAX_PHASES], rho_max;
     Sampler full = sampler_full();
     if (!sph_densities(PARTICLE_PASS, &full, x, rho, attr, vol)) return -1;
-    return dominant_phase(rho, &rho_max);
+    int k = dominant_phase(rho, &rho_max);
+    return (k >= 0 && rho_max >= MATERIAL(k, 5).z) ? k : -1;
 }
 
 /* The interface between t_a (phase a) and t_b (phase b) by bisection: the midpoint of the
  * final bracket, whose upper end lies in phase b. */
-inline float find_interface(PARTICLE_ARGS, float3 o, float3 d, float t_a, float t_b, int phase_b, int steps)
+inline float find_interface(PARTICLE_ARGS, global const float4 *materials, float3 o, float3 d,
+                            float t_a, float t_b, int phase_b, int steps)
 {
     float lo = t_a, hi = t_b;
     for (int i = 0; i < steps; ++i) {
         float mid = 0.5f * (lo + hi);
-        if (phase_at(PARTICLE_PASS, o + mid * d) == phase_b) hi = mid; else lo = mid;
+        if (phase_at(PARTICLE_PASS, materials, o + mid * d) == phase_b) hi = mid; else lo = mid;
     }
     return 0.5f * (lo + hi);
 }
@@ -275,7 +281,7 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
         float dt = step_local / length(d);            /* world length of one local step */
         uint key = rng_key((uint)(py * full_size.x + px), pass_index, seed);
         float t_prev = t.x;
-        VolumeSample prev = { -1, 0.0f, 0.0f, 0.0f, (float3)(0.0f) };
+        VolumeSample prev = { -1, -1, 0.0f, 0.0f, 0.0f, (float3)(0.0f) };
         /* first sample at a random offset, so banding turns into noise */
         float jitter = rng_uniform(key, 0);
         for (int step = 0;; ++step) {
@@ -288,7 +294,8 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
             float share;
             if (cur.phase == prev.phase) {
                 /* homogeneous segment: pre-integrated, or the trapezoid of the two ends */
-                if (cur.phase >= 0 && MATERIAL(cur.phase, 5).y > 0.5f && MATERIAL(cur.phase, 1).y > 0.5f)
+                if (cur.phase >= 0 && cur.material == prev.material &&
+                    MATERIAL(cur.phase, 5).y > 0.5f && MATERIAL(cur.phase, 1).y > 0.5f)
                     share = composite_preintegrated(pi, materials, prev, cur, len, pi_length,
                                                     &radiance, &transmittance);
                 else
@@ -296,7 +303,7 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
                                       &radiance, &transmittance);
             } else {
                 /* interface: old volume, surface of the new phase, new volume (Figure 1b) */
-                float ts = find_interface(PARTICLE_PASS, o, d, t_prev, ti, cur.phase, bisection_steps);
+                float ts = find_interface(PARTICLE_PASS, materials, o, d, t_prev, ti, cur.phase, bisection_steps);
                 share = composite(prev.sigma, prev.q, ts - t_prev, &radiance, &transmittance);
                 if (cur.phase >= 0)
                     share += composite_surface(PARTICLE_PASS, materials, tf, lights, n_lights, ambient.xyz,
@@ -304,7 +311,7 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
                                                &radiance, &transmittance);
                 share += composite(cur.sigma, cur.q, ti - ts, &radiance, &transmittance);
             }
-            if (cur.phase >= 0)
+            if (cur.material >= 0)
                 debug_sum += share * (float3)(smp.last_importance, smp.last_p, 1.0f);
             prev = cur;
             t_prev = ti;
@@ -380,4 +387,20 @@ kernel void probe_cell_blocks(float2 p_range, float p_t, float cell_importance, 
     float weight;
     uint take = cell_block(&smp, cell_importance, count, 0u, &offset, &weight);
     out[pass_index * get_global_size(0) + item] = (uint2)(offset, take);
+}
+
+/* For tests: the interface the renderer finds between t_a and t_b on ray (o, d) (local
+ * space), and its shading normal -grad rho / |grad rho| of the phase entered (local). */
+kernel void probe_interfaces(PARTICLE_ARGS, global const float4 *materials, global const float4 *origins,
+                             global const float4 *directions, uint n_rays, int target_phase, int steps,
+                             global float4 *out)
+{
+    uint r = get_global_id(0);
+    if (r >= n_rays) return;
+    float3 o = origins[r].xyz, d = directions[r].xyz;
+    float ts = find_interface(PARTICLE_PASS, materials, o, d, origins[r].w, directions[r].w, target_phase, steps);
+    float3 g = sph_density_gradient(PARTICLE_PASS, o + ts * d, target_phase);
+    float len = length(g);
+    out[2 * r] = (float4)(o + ts * d, ts);
+    out[2 * r + 1] = (float4)(len > 0.0f ? -g / len : (float3)(0.0f), 0.0f);
 }

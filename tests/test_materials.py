@@ -1,0 +1,187 @@
+"""The multi-phase material model (paper section 3.3): interfaces, Blinn-Phong surfaces,
+lights, transfer functions, pre-integration; OpenCL against the NumPy reference."""
+import numpy as np
+import pytest
+
+from kernels.reference import render_reference
+from kernels.scene import Camera, Light, PhaseMaterial, RenderSettings, make_particle_set
+from kernels.transfer import integrate_segment, preintegration_tables, resample_table, PI_SIZE
+
+
+def fibonacci_sphere(n):
+    i = np.arange(n) + 0.5
+    phi = np.arccos(1 - 2 * i / n)
+    theta = np.pi * (1 + 5 ** 0.5) * i
+    return np.stack([np.cos(theta) * np.sin(phi), np.sin(theta) * np.sin(phi), np.cos(phi)], 1)
+
+
+def shell_ball(radius_cells, s, outer_cells=0, box_cells=0):
+    """Concentric shells of spacing s at radii (k + 0.5) s: phase 1 inside radius R = K s,
+    phase 0 in the shells beyond up to R + outer s, then a lattice of phase 0 filling the box."""
+    R = radius_cells * s
+    pts, phase = [np.zeros((1, 3))], [1]
+    for k in range(radius_cells + outer_cells):
+        r = (k + 0.5) * s
+        shell = fibonacci_sphere(max(1, int(round(4 * np.pi * r * r / s ** 2)))) * r
+        pts.append(shell)
+        phase += [1 if r < R else 0] * len(shell)
+    pos, phase = np.concatenate(pts), np.array(phase)
+    if box_cells:
+        half = (radius_cells + box_cells) * s
+        g = np.arange(-half, half + s / 2, s)
+        lat = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+        lat = lat[np.linalg.norm(lat, axis=1) > R + (outer_cells + 0.5) * s]
+        pos, phase = np.concatenate([pos, lat]), np.concatenate([phase, np.zeros(len(lat), int)])
+    return pos, phase, R
+
+
+def test_interface_and_normals_of_a_ball_in_a_box(renderer):
+    s = 0.05
+    pos, phase, R = shell_ball(8, s, outer_cells=4, box_cells=7)
+    ps = make_particle_set(pos, 2.5 * s, phases=phase)
+    grid = renderer.prepare(ps)
+    H = grid.support
+    rng = np.random.default_rng(0)
+    offsets = rng.uniform(-0.65, 0.65, (200, 2)) * R
+    offsets = offsets[np.linalg.norm(offsets, axis=1) < 0.65 * R]          # away from the rim
+    o = np.column_stack([offsets, np.full(len(offsets), -(R + 6 * s))])
+    d = np.tile([0.0, 0.0, 1.0], (len(o), 1))
+    # the renderer's samples (step 0.5 support) that bracket the entry into the ball
+    step = 0.5 * H
+    ts = np.arange(0, 2 * (R + 6 * s), step)
+    phases = np.stack([renderer.evaluate(grid, o + t * d)[0][:, :2].argmax(axis=1) for t in ts], 1)
+    first = (phases == 1).argmax(axis=1)
+    x, t_s, n = renderer.probe_interfaces(grid, o, d, ts[first - 1], ts[first], target_slot=1, steps=2)
+    t_exact = (R + 6 * s) - np.sqrt(R ** 2 - (offsets ** 2).sum(axis=1))
+    assert np.abs(t_s - t_exact).max() < 0.1 * H
+    n_exact = (o + t_exact[:, None] * d) / R
+    angle = np.degrees(np.arccos(np.clip((n * n_exact).sum(axis=1), -1, 1)))
+    assert angle.max() < 5.0
+
+
+def slab(nx, nz, s):
+    g = np.stack(np.meshgrid(np.arange(nx), np.arange(nx), np.arange(nz), indexing="ij"), -1).reshape(-1, 3) * s
+    g[:, :2] -= g[:, :2].mean(axis=0)
+    return g
+
+
+OPAQUE_WHITE = PhaseMaterial(emission=0.0, absorption=0.0, surface_opacity=1.0, surface_color=(1, 1, 1),
+                             specular_color=(0, 0, 0))
+TOP_VIEW = Camera.look_at((0, 0, 5), (0, 0, 0), up=(0, 1, 0), orthographic=True, ortho_scale=0.3)
+
+
+def test_blinn_phong_diffuse_follows_the_cosine(renderer):
+    s = 0.05
+    ps = make_particle_set(slab(20, 6, s), 2.5 * s)
+    grid = renderer.prepare(ps)
+    values = {}
+    for deg in (0, 60):
+        a = np.radians(deg)
+        sun = Light("SUN", (1, 1, 1), 1.0, (np.sin(a), 0.0, -np.cos(a)))
+        st = RenderSettings(lights=[sun], ambient=(0, 0, 0), transparent=True, bisection_steps=4)
+        img = renderer.render(grid, ps, TOP_VIEW, [OPAQUE_WHITE], st, 9, 9).rgba
+        assert np.allclose(img[..., 3], 1.0)                                # opaque surface
+        values[deg] = img[3:6, 3:6, 0].mean()
+    assert values[0] == pytest.approx(1 / np.pi, rel=0.02)                  # Lambert: E / pi
+    assert values[60] / values[0] == pytest.approx(np.cos(np.radians(60)), rel=0.02)
+
+
+def test_specular_highlight_sits_where_the_half_vector_meets_the_normal(renderer):
+    s = 0.04
+    pos, phase, R = shell_ball(10, s)
+    ps = make_particle_set(pos, 2.5 * s)                                     # one phase: a ball
+    grid = renderer.prepare(ps)
+    light_from = np.array([np.sin(np.radians(40)), 0.0, np.cos(np.radians(40))])
+    mat = PhaseMaterial(emission=0, absorption=0, surface_opacity=1, surface_color=(0, 0, 0),
+                        specular_color=(1, 1, 1), shininess=400)
+    n_px, scale = 81, 2.4 * R
+    cam = Camera.look_at((0, 0, 5), (0, 0, 0), up=(0, 1, 0), orthographic=True, ortho_scale=scale)
+    st = RenderSettings(lights=[Light("SUN", (1, 1, 1), 1.0, -light_from)], ambient=(0, 0, 0),
+                        transparent=True, bisection_steps=4)
+    img = renderer.render(grid, ps, cam, [mat], st, n_px, n_px).rgba[..., 0]
+    h = light_from + [0, 0, 1]
+    h /= np.linalg.norm(h)
+    expect = R * h[:2]                                                       # image position of the normal h
+    y, x = np.unravel_index(np.argmax(img), img.shape)
+    found = (np.array([x, y]) + 0.5) / n_px * scale - scale / 2
+    assert np.linalg.norm(found - expect) < 2 * scale / n_px
+
+
+def test_transfer_function_colours_along_a_linear_attribute(renderer):
+    s = 0.05
+    pos = slab(24, 8, s)
+    t_true = (pos[:, 0] - pos[:, 0].min()) / np.ptp(pos[:, 0])
+    ramp = np.array([[1, 0, 0, 1], [0, 0, 1, 1]], float)                     # red -> blue
+    mat = PhaseMaterial(emission=1e-3, absorption=0.0, transfer=ramp, tf_volume_color=True,
+                        tf_volume_opacity=False, rest_density=1 / s ** 3)
+    ps = make_particle_set(pos, 2.5 * s, attribute=t_true)
+    grid = renderer.prepare(ps)
+    n_px, scale = 40, 1.2
+    cam = Camera.look_at((0, 0, 5), (0, 0, 0), up=(0, 1, 0), orthographic=True, ortho_scale=scale)
+    img = renderer.render(grid, ps, cam, [mat], RenderSettings(transparent=True, step_size=0.25), n_px, n_px).rgba
+    xs = (np.arange(n_px) + 0.5) / n_px * scale - scale / 2
+    inner = np.abs(xs) < 0.4 * np.ptp(pos[:, 0])
+    row = img[n_px // 2, inner]
+    blue_share = row[:, 2] / (row[:, 0] + row[:, 2])
+    expect = (xs[inner] - pos[:, 0].min()) / np.ptp(pos[:, 0])
+    assert np.abs(blue_share - expect).max() < 0.02
+    assert row[:, 1].max() < 1e-6
+
+
+def test_preintegration_table_equals_fine_substepping():
+    ramp = np.array([[0.1, 0.2, 1, 0.05], [1, 1, 0, 0.9], [1, 0, 0, 0.1], [0, 1, 0, 1]], float)
+    m = PhaseMaterial(color=(1, 1, 1), emission=2.0, absorption=3.0, scattering=1.0, transfer=ramp, rest_density=1.0)
+    table = preintegration_tables([m], 0.2).reshape(-1, PI_SIZE, PI_SIZE, 4)[0]
+    i, j = 17, 50
+    colour, alpha = integrate_segment(m, resample_table(ramp), i / (PI_SIZE - 1), j / (PI_SIZE - 1), 0.2, substeps=2000)
+    assert np.allclose(table[i, j, :3], colour, rtol=2e-3) and table[i, j, 3] == pytest.approx(alpha, rel=2e-3)
+
+
+def test_preintegrated_coarse_steps_match_fine_substepping(renderer):
+    s = 0.05
+    pos, _, R = shell_ball(9, s)
+    ps = make_particle_set(pos, 2.5 * s, attribute=np.clip(np.linalg.norm(pos, axis=1) / R, 0, 1))
+    grid = renderer.prepare(ps)
+    ramp = np.zeros((16, 4))
+    ramp[:, :3] = np.linspace([0.2, 0.4, 1.0], [1.0, 0.3, 0.1], 16)
+    ramp[:, 3] = 0.05
+    ramp[6:9, 3] = 1.0                                                        # an opaque band mid-radius
+    mat = PhaseMaterial(emission=3e-4, absorption=3e-4, transfer=ramp, rest_density=1 / s ** 3)
+    cam = Camera.look_at((0, -3, 0.4), (0, 0, 0), fov_deg=25)
+    fine = renderer.render(grid, ps, cam, [mat], RenderSettings(step_size=0.05, samples=2, transparent=True), 32, 32).rgba
+    coarse = renderer.render(grid, ps, cam, [mat], RenderSettings(step_size=0.8, samples=2, transparent=True), 32, 32).rgba
+    assert fine[..., 3].max() > 0.3
+    rmse = np.sqrt(np.mean((coarse - fine) ** 2))
+    assert rmse < 0.01 * fine.max()
+
+
+def test_surfaces_lights_and_transfer_functions_equal_the_reference(renderer):
+    rng = np.random.default_rng(5)
+    pos = rng.uniform(-1, 1, (1400, 3)) * [1.0, 0.8, 0.6]
+    phases = np.where(np.linalg.norm(pos - [0.2, 0, 0], axis=1) < 0.5, 7, 2)
+    attr = (pos[:, 2] + 0.6) / 1.2
+    ps = make_particle_set(pos, 0.45, phases=phases, attribute=attr, mass=rng.uniform(0.5, 1.5, len(pos)))
+    ramp = np.array([[0, 0.5, 1, 0.2], [1, 1, 0, 1.0]], float)
+    mats = [PhaseMaterial((0.2, 0.5, 1.0), 0.02, 0.06, surface_opacity=0.3, surface_color=(0.2, 0.6, 0.9),
+                          specular_color=(0.5, 0.5, 0.5), shininess=20, transfer=ramp, rest_density=60.0),
+            PhaseMaterial((1.0, 0.4, 0.1), 0.08, 0.25, surface_opacity=0.9, surface_color=(0.9, 0.2, 0.1),
+                          specular_color=(1, 1, 1), shininess=60, transfer=ramp, tf_volume_color=False,
+                          tf_surface_color=True, tf_surface_opacity=True, rest_density=60.0)]
+    lights = [Light("SUN", (1, 0.9, 0.8), 2.0, (-0.3, 0.5, -1)), Light("POINT", (0.6, 0.7, 1), 80.0, (2, -3, 2))]
+    cam = Camera.look_at((3.0, -3.5, 2.0), (0, 0, 0), fov_deg=45, aspect=40 / 30)
+    st = RenderSettings(samples=1, seed=3, step_size=0.4, transparent=True, lights=lights, ambient=(0.05, 0.05, 0.1))
+    grid = renderer.prepare(ps)
+    ours = renderer.render(grid, ps, cam, mats, st, 40, 30).rgba
+    ref = render_reference(ps, cam, mats, st, 40, 30)
+    assert ref[..., :3].max() > 0.1
+    assert np.sqrt(np.mean((ours - ref) ** 2)) < 1e-3
+
+
+def test_bad_transfer_tables_and_lights_are_rejected():
+    from kernels.scene import pack_lights
+    with pytest.raises(ValueError, match="RGBA"):
+        resample_table(np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="SUN or POINT"):
+        pack_lights([Light("SPOT")])
+    with pytest.raises(ValueError, match="at most"):
+        pack_lights([Light()] * 9)
