@@ -14,7 +14,7 @@ from .renderer import Region, Renderer
 from .scene import (MATERIAL_STRIDE, TF_SIZE, Camera, ParticleSet, PhaseMaterial, RenderSettings, pack_lights,
                     pack_materials, pack_transfer_functions, resolve_materials, rest_density_probe_indices)
 from .transfer import PI_SIZE, preintegration_tables, tf_eval
-from .sph import kernel_functions, kernel_support, rng_key, rng_uniform
+from .sph import henyey_greenstein, kernel_functions, kernel_support, rng_key, rng_uniform
 
 
 def camera_rays(camera: Camera, width: int, height: int, region: Region, local_from_world: np.ndarray):
@@ -110,7 +110,53 @@ class _Model:
         self.lights = pack_lights(settings.lights).astype(np.float64)
         self.n_lights = len(settings.lights)
         self.ambient = settings.ambient_color[:3].astype(np.float64)
+        self.local_from_world = np.linalg.inv(particles.local_to_world)
+        _, _, lo, hi = grid_layout(particles.positions, support)
+        self.box = lo[:3].astype(np.float64), hi[:3].astype(np.float64)
+        self.shadow_step_local = settings.step_size * support * settings.shadow_step
 
+    def light(self, li, x_world):
+        """Direction toward light li, irradiance and distance at world points (light_at)."""
+        head, vec = self.lights[2 * li], self.lights[2 * li + 1]
+        if head[0] < 0.5:
+            l = np.broadcast_to(-vec[:3] / np.linalg.norm(vec[:3]), x_world.shape)
+            return l, np.broadcast_to(head[1:], x_world.shape), np.full(len(x_world), np.inf)
+        to = vec[:3] - x_world
+        r2 = np.maximum((to ** 2).sum(axis=1), 1e-12)
+        return to / np.sqrt(r2)[:, None], head[1:] / (4 * np.pi * r2)[:, None], np.sqrt(r2)
+
+    def shadow(self, x_local, l_world, distance, jitter):
+        """Transmittance toward a light along a secondary march (shadow_transmittance)."""
+        dl = l_world @ self.local_from_world[:3, :3].T
+        _, exit_t = clip_box(x_local, dl, *self.box, np.full(len(x_local), -np.inf), np.full(len(x_local), np.inf))
+        t_end = np.minimum(exit_t, distance)
+        dt = self.shadow_step_local / np.linalg.norm(dl, axis=1)
+        tau = np.zeros(len(x_local))
+        k = 0
+        while True:
+            t = (k + jitter) * dt
+            active = np.nonzero((t < t_end) & (tau <= 30.0))[0]
+            if len(active) == 0:
+                break
+            tau[active] += self.sample(x_local[active] + (t[active])[:, None] * dl[active])["sigma"] * dt[active]
+            k += 1
+        return np.exp(-tau)
+
+    def in_scattering(self, s, x_local, x_world, view, jitter):
+        """In-scattered radiance per unit length (in_scattering in render.cl)."""
+        total = np.zeros((len(x_local), 3))
+        if not self.settings.single_scattering:
+            return total
+        g = self.table[np.maximum(s["material"], 0), 1, 3]
+        for li in range(self.n_lights):
+            l, e, dist = self.light(li, x_world)
+            vis = np.ones(len(x_local))
+            on = s["scatter"] > 0
+            if self.settings.shadows and on.any():
+                vis[on] = self.shadow(x_local[on], l[on], dist[on], jitter[on])
+            hg = henyey_greenstein((l * view).sum(axis=1), g)
+            total += e * np.where(on, s["scatter"] * hg * vis, 0.0)[:, None]
+        return total
     def sample(self, x):
         rho, attr, vol = sums(self.ps, self.support, self.settings.kernel, x)
         rho_max = rho.max(axis=1)
@@ -130,7 +176,9 @@ class _Model:
         opacity = np.where(has_tf & (m[:, 4, 1] > 0.5), c[:, 3], opacity)
         sigma = np.where(visible, (m[:, 1, 0] + m[:, 1, 2]) * opacity * rho_max, 0.0)
         q = np.where(visible[:, None], colour * (m[:, 0, 3] * opacity * rho_max)[:, None], 0.0)
-        return dict(phase=phase, material=material, rho=rho_max, t=t, sigma=sigma, q=q)
+        scatter = np.where(visible, m[:, 1, 2] * opacity * rho_max, 0.0)
+        return dict(phase=phase, material=material, rho=rho_max, t=t, sigma=sigma, q=q, scatter=scatter,
+                    s_in=np.zeros((len(x), 3)))
 
     def phase_at(self, x):
         rho = densities(self.ps, self.support, self.settings.kernel, x)
@@ -138,7 +186,7 @@ class _Model:
         k = rho.argmax(axis=1)
         return np.where((rho_max > 0) & (rho_max >= self.table[k, 5, 2]), k, -1)
 
-    def preintegrated(self, phase, t_front, t_back, rho_mean, length, radiance, trans):
+    def preintegrated(self, phase, t_front, t_back, rho_mean, length, radiance, trans, source):
         x = np.clip(t_front, 0, 1) * (PI_SIZE - 1)
         y = np.clip(t_back, 0, 1) * (PI_SIZE - 1)
         i = np.minimum(x.astype(int), PI_SIZE - 2)
@@ -153,9 +201,11 @@ class _Model:
         alpha = 1 - np.power(np.maximum(1 - e[:, 3], 0), ratio)
         with np.errstate(invalid="ignore", divide="ignore"):
             colour = np.where((e[:, 3] > 1e-6)[:, None], e[:, :3] * (alpha / e[:, 3])[:, None], e[:, :3] * ratio[:, None])
+            sigma = np.where(alpha < 1, -np.log(np.maximum(1 - alpha, 1e-300)) / length, np.inf)
+            colour = colour + source * np.where(sigma > 1e-6, alpha / sigma, length)[:, None]
         return radiance + trans[:, None] * colour, trans * (1 - alpha)
 
-    def surface(self, phase, x_local, x_world, view, local_from_world, radiance, trans):
+    def surface(self, phase, x_local, x_world, view, local_from_world, radiance, trans, jitter):
         m = self.table[phase]
         opacity = m[:, 2, 3].copy()
         diffuse = m[:, 2, :3].copy()
@@ -179,21 +229,17 @@ class _Model:
         n = n / np.where(norm > 0, norm, 1)[:, None]
         out = diffuse * self.ambient
         for li in range(self.n_lights):
-            head, vec = self.lights[2 * li], self.lights[2 * li + 1]
-            if head[0] < 0.5:
-                l = np.broadcast_to(-vec[:3] / np.linalg.norm(vec[:3]), n.shape)
-                e = np.broadcast_to(head[1:], n.shape)
-            else:
-                to = vec[:3] - x_world
-                r2 = np.maximum((to ** 2).sum(axis=1), 1e-12)
-                l = to / np.sqrt(r2)[:, None]
-                e = head[1:] / (4 * np.pi * r2)[:, None]
+            l, e, dist = self.light(li, x_world)
             nl = (n * l).sum(axis=1)
             h = l + view
             h /= np.linalg.norm(h, axis=1, keepdims=True)
             spec = (m[:, 3, 3] + 8) / (8 * np.pi) * np.power(np.maximum((n * h).sum(axis=1), 0), m[:, 3, 3])
-            lit = e * nl[:, None] * (diffuse / np.pi + m[:, 3, :3] * spec[:, None])
-            out = out + np.where((nl > 0)[:, None], lit, 0.0)
+            lit = np.where((nl > 0)[:, None], e * nl[:, None] * (diffuse / np.pi + m[:, 3, :3] * spec[:, None]), 0.0)
+            if self.settings.shadows:
+                shade = (lit > 0).any(axis=1) & ok
+                if shade.any():
+                    lit[shade] *= self.shadow(x_local[shade], l[shade], dist[shade], jitter[shade])[:, None]
+            out = out + lit
         opacity = np.where(ok, opacity, 0.0)
         return radiance + (trans * opacity)[:, None] * out, trans * (1 - opacity)
 
@@ -213,12 +259,17 @@ def render_reference(particles: ParticleSet, camera: Camera, materials: list[Pha
     t0, t1 = clip_box(o, d, box_lo[:3].astype(np.float64), box_hi[:3].astype(np.float64), t0, t1)
     dt = settings.step_size * support / np.linalg.norm(d, axis=1)
     accum = np.zeros((len(o), 4))
+    if settings.p_min < 1 or (settings.shadows and settings.shadow_sampling_factor < 1):
+        raise ValueError("the reference reads every particle: use p_min = p_max = 1 and shadow factor 1")
     for p in range(settings.samples):
-        jitter = rng_uniform(rng_key(pixel, p, settings.seed), 0).astype(np.float64)
+        key = rng_key(pixel, p, settings.seed)
+        jitter = rng_uniform(key, 0).astype(np.float64)
+        shadow_jitter = rng_uniform(key, 1).astype(np.float64)
         radiance = np.zeros((len(o), 3))
         trans = np.ones(len(o))
         prev = dict(phase=np.full(len(o), -1), material=np.full(len(o), -1), rho=np.zeros(len(o)), t=np.zeros(len(o)),
-                    sigma=np.zeros(len(o)), q=np.zeros((len(o), 3)))
+                    sigma=np.zeros(len(o)), q=np.zeros((len(o), 3)), scatter=np.zeros(len(o)),
+                    s_in=np.zeros((len(o), 3)))
         t_prev = t0.copy()
         alive = t0 < t1
         step = 0
@@ -229,6 +280,8 @@ def render_reference(particles: ParticleSet, camera: Camera, materials: list[Pha
             if len(idx) == 0:
                 break
             cur = model.sample(o[idx] + ti[idx, None] * d[idx])
+            cur["s_in"] = model.in_scattering(cur, o[idx] + ti[idx, None] * d[idx], ow[idx] + ti[idx, None] * dw[idx],
+                                              dw[idx], shadow_jitter[idx])
             pv = {k: v[idx] for k, v in prev.items()}
             seg = ti[idx] - t_prev[idx]
             rad, tr = radiance[idx], trans[idx]
@@ -242,10 +295,11 @@ def render_reference(particles: ParticleSet, camera: Camera, materials: list[Pha
             if pre.any():
                 rad[pre], tr[pre] = model.preintegrated(k[pre], pv["t"][pre], cur["t"][pre],
                                                         0.5 * (pv["rho"][pre] + cur["rho"][pre]), seg[pre],
-                                                        rad[pre], tr[pre])
+                                                        rad[pre], tr[pre], 0.5 * (pv["s_in"][pre] + cur["s_in"][pre]))
             # homogeneous, trapezoid
             rad[trap], tr[trap] = _composite(0.5 * (pv["sigma"][trap] + cur["sigma"][trap]),
-                                             0.5 * (pv["q"][trap] + cur["q"][trap]), seg[trap], rad[trap], tr[trap])
+                                             0.5 * (pv["q"][trap] + pv["s_in"][trap] + cur["q"][trap] + cur["s_in"][trap]),
+                                             seg[trap], rad[trap], tr[trap])
             # interface: old volume, surface of the new phase, new volume
             if change.any():
                 ci = idx[change]
@@ -256,14 +310,16 @@ def render_reference(particles: ParticleSet, camera: Camera, materials: list[Pha
                     hit = model.phase_at(o[ci] + mid[:, None] * d[ci]) == target
                     hi, lo = np.where(hit, mid, hi), np.where(hit, lo, mid)
                 ts = 0.5 * (lo + hi)
-                r_c, t_c = _composite(pv["sigma"][change], pv["q"][change], ts - t_prev[ci], rad[change], tr[change])
+                r_c, t_c = _composite(pv["sigma"][change], pv["q"][change] + pv["s_in"][change], ts - t_prev[ci],
+                                      rad[change], tr[change])
                 surf = target >= 0
                 if surf.any():
                     r_s, t_s = model.surface(target[surf], o[ci][surf] + ts[surf, None] * d[ci][surf],
                                              ow[ci][surf] + ts[surf, None] * dw[ci][surf], -dw[ci][surf],
-                                             local_from_world, r_c[surf], t_c[surf])
+                                             local_from_world, r_c[surf], t_c[surf], shadow_jitter[ci][surf])
                     r_c[surf], t_c[surf] = r_s, t_s
-                rad[change], tr[change] = _composite(cur["sigma"][change], cur["q"][change], ti[ci] - ts, r_c, t_c)
+                rad[change], tr[change] = _composite(cur["sigma"][change], cur["q"][change] + cur["s_in"][change],
+                                                     ti[ci] - ts, r_c, t_c)
             radiance[idx], trans[idx] = rad, tr
             for key in prev:
                 prev[key][idx] = cur[key]

@@ -135,10 +135,13 @@ class Renderer:
         cam_args = camera.cl_args(_local_from_world(particles))
         step_local = np.float32(settings.step_size * grid.support)
         strip_buf = cl.Buffer(self.device.context, cl.mem_flags.READ_WRITE, 16 * region.w * region.h)
-        access_buf = cl.Buffer(self.device.context, cl.mem_flags.READ_WRITE, 4 * region.w * region.h)
+        access_buf = cl.Buffer(self.device.context, cl.mem_flags.READ_WRITE, 8 * region.w * region.h)
         debug_buf = cl.Buffer(self.device.context, cl.mem_flags.READ_WRITE, 8 * region.w * region.h)
         debug_host = np.zeros((region.h, region.w, 2), np.float32)
-        accesses = np.zeros(1, np.uint64)
+        accesses = np.zeros(2, np.uint64)      # primary rays, shadow rays
+        lighting = np.array([int(settings.single_scattering), int(settings.shadows),
+                             int(round(settings.shadow_step * 1000)),
+                             int(round(settings.shadow_sampling_factor * 1e6))], np.int32)
         passes_done, cancelled, rows_hint = 0, False, GROUP
         t_start = time.perf_counter()
         pass_times = []
@@ -150,17 +153,17 @@ class Renderer:
                 prog.render_pass(q, *launch_shape(strip.w, strip.h), *grid.kernel_args(), grid.box_lo, grid.box_hi,
                                  *cam_args, table, tf_buf, pi_buf, np.float32(pi_length), light_buf,
                                  np.int32(len(settings.lights)), settings.ambient_color,
-                                 np.int32(settings.bisection_steps), step_local, np.uint32(settings.seed), np.uint32(p),
+                                 np.int32(settings.bisection_steps), lighting, step_local, np.uint32(settings.seed), np.uint32(p),
                                  np.float32(settings.min_transmittance), settings.p_range,
                                  np.array([strip.x, strip.y, strip.w, strip.h], np.int32),
                                  np.array([width, height], np.int32), strip_buf, access_buf, debug_buf)
                 out = np.empty((strip.h, strip.w, 4), np.float32)
-                counts = np.empty(strip.h * strip.w, np.uint32)
+                counts = np.empty((strip.h * strip.w, 2), np.uint32)
                 dbg = np.empty((strip.h, strip.w, 2), np.float32)
                 cl.enqueue_copy(q, counts, access_buf)
                 cl.enqueue_copy(q, dbg, debug_buf)
                 cl.enqueue_copy(q, out, strip_buf, is_blocking=True)
-                accesses[0] += counts.sum(dtype=np.uint64)
+                accesses[:] += counts.sum(axis=0, dtype=np.uint64)
                 y0 = strip.y - region.y
                 accum_host[y0:y0 + strip.h] += out
                 debug_host[y0:y0 + strip.h] += dbg
@@ -184,7 +187,8 @@ class Renderer:
                  "resolution": (width, height), "region": (region.x, region.y, region.w, region.h),
                  "preprocess_ms": sum(grid.timings_ms.values()), **{f"{k}_ms": v for k, v in grid.timings_ms.items()},
                  "render_s": time.perf_counter() - t_start, "pass_s": pass_times, "device": self.device.label,
-                 "particle_accesses": int(accesses[0]), "p_min": settings.p_min, "p_max": settings.p_max}
+                 "particle_accesses": int(accesses[0]), "shadow_accesses": int(accesses[1]),
+                 "p_min": settings.p_min, "p_max": settings.p_max}
         debug_host /= max(passes_done, 1)
         return RenderResult(rgba, passes_done, cancelled, stats,
                             importance=debug_host[..., 0], probability=debug_host[..., 1])
@@ -319,3 +323,50 @@ class Renderer:
         cl.enqueue_copy(q, out, bout)
         q.finish()
         return out[:, 0, :3], out[:, 0, 3], out[:, 1, :3]
+
+    def probe_hg(self, g: float, cos_theta) -> np.ndarray:
+        """The device's Henyey-Greenstein phase function at cos_theta (for tests)."""
+        import pyopencl as cl
+
+        c = np.ascontiguousarray(cos_theta, np.float32)
+        ctx, q = self.device.context, self.device.queue
+        bc = cl.Buffer(ctx, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR, hostbuf=c)
+        out = np.empty_like(c)
+        bo = cl.Buffer(ctx, cl.mem_flags.WRITE_ONLY, out.nbytes)
+        self._program("CUBIC_SPLINE").probe_hg(q, (len(c),), None, np.float32(g), bc, np.uint32(len(c)), bo)
+        cl.enqueue_copy(q, out, bo)
+        q.finish()
+        return out
+
+    def probe_shadow_depth(self, grid: GridParticles, particles: ParticleSet, materials, light, points_world,
+                           settings: RenderSettings, p_range=(1.0, 1.0), factor: float = 1.0,
+                           pass_index: int = 0):
+        """Optical depth along shadow rays from world points toward ``light`` and the particles
+        each ray read, sampled as a volume's shadow ray with p x factor (for tests)."""
+        import pyopencl as cl
+
+        ctx, q = self.device.context, self.device.queue
+        mf = cl.mem_flags
+        upload = lambda a: cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(a, np.float32))
+        local_from_world = _local_from_world(particles)
+        pw = np.zeros((len(points_world), 4), np.float32)
+        pw[:, :3] = points_world
+        pl = np.zeros_like(pw)
+        pl[:, :3] = np.asarray(points_world) @ local_from_world[:3, :3].T + local_from_world[:3, 3]
+        mats = resolve_materials(materials, grid.rest_density)
+        bufs = [upload(pack_materials(mats, free_surface_level=settings.free_surface_level)),
+                upload(pack_transfer_functions(mats))]
+        n = len(pw)
+        out = np.empty(n, np.float32)
+        acc = np.empty(n, np.uint32)
+        bo, ba = cl.Buffer(ctx, mf.WRITE_ONLY, out.nbytes), cl.Buffer(ctx, mf.WRITE_ONLY, acc.nbytes)
+        m = local_from_world.astype(np.float32)
+        self._program(grid.kernel).probe_shadow_depth(
+            q, (n,), None, *grid.kernel_args(), *bufs, grid.box_lo, grid.box_hi, m[0], m[1], m[2],
+            upload(pack_lights([light])), upload(pl), upload(pw), np.uint32(n), np.array(p_range, np.float32),
+            np.float32(factor), np.float32(settings.step_size * grid.support * settings.shadow_step),
+            np.uint32(settings.seed), np.uint32(pass_index), bo, ba)
+        cl.enqueue_copy(q, out, bo)
+        cl.enqueue_copy(q, acc, ba)
+        q.finish()
+        return out, acc

@@ -326,6 +326,10 @@ class RenderSettings:
     ambient: tuple | None = None     # ambient radiance on surfaces; None: the background colour
     bisection_steps: int = 2         # iterations locating a phase interface in a segment
     free_surface_level: float = 0.5  # free surface = this fraction of the rest density (0: kernel edge)
+    single_scattering: bool = False  # in-scattering of the lights by each phase's scattering (eq. 1)
+    shadows: bool = False            # volumetric shadows: secondary rays toward each light
+    shadow_step: float = 2.0         # shadow-ray step, in primary steps
+    shadow_sampling_factor: float = 0.1   # p x this on shadow rays from volumes (section 4.3)
 
     @classmethod
     def preset(cls, name: str, **kwargs) -> "RenderSettings":
@@ -351,6 +355,10 @@ class RenderSettings:
             raise ValueError(f"samples must be at least 1, got {self.samples}")
         if not (0 <= self.min_transmittance < 1):
             raise ValueError("min_transmittance must lie in [0, 1)")
+        if not (0.05 <= self.shadow_step <= 100):
+            raise ValueError(f"shadow_step must lie in [0.05, 100] primary steps, got {self.shadow_step}")
+        if not (0.0 < self.shadow_sampling_factor <= 1.0):
+            raise ValueError(f"shadow_sampling_factor must lie in (0, 1], got {self.shadow_sampling_factor}")
         if not (0.0 <= self.free_surface_level < 1.0):
             raise ValueError(f"free_surface_level must lie in [0, 1), got {self.free_surface_level}")
         if not (0 <= int(self.bisection_steps) <= 16):

@@ -57,6 +57,13 @@ def kernel_functions(kernel: str):
     return {"CUBIC_SPLINE": (w_cubic, dw_cubic), "EPANECHNIKOV": (w_epan, dw_epan)}[kernel]
 
 
+def henyey_greenstein(cos_theta, g):
+    """Henyey-Greenstein phase function, normalised over the sphere (as in common.cl)."""
+    cos_theta, g = np.asarray(cos_theta, np.float64), np.asarray(g, np.float64)
+    d = 1 + g * g - 2 * g * cos_theta
+    return (1 - g * g) / (4 * np.pi * d * np.sqrt(d))
+
+
 # ---- random numbers, bit-identical to cl/common.cl ------------------------------------
 
 def hash_u32(x):

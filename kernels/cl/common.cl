@@ -139,11 +139,12 @@ typedef struct {
     uint accesses;        /* particles read so far */
     float last_importance;  /* p_i and p of the cell holding the last sample (debug passes) */
     float last_p;
+    float scale;          /* p is multiplied by this (shadow rays from volumes, section 4.3) */
 } Sampler;
 
 inline Sampler sampler_full(void)
 {
-    Sampler s = { 1.0f, 1.0f, 1.0f, 0u, 0u, 0u, 0u, 0u, 0.0f, 0.0f };
+    Sampler s = { 1.0f, 1.0f, 1.0f, 0u, 0u, 0u, 0u, 0u, 0.0f, 0.0f, 1.0f };
     return s;
 }
 
@@ -154,7 +155,7 @@ inline Sampler sampler_full(void)
 inline uint cell_block(const Sampler *smp, float cell_importance, uint count, uint stream,
                        uint *offset, float *weight)
 {
-    float p = smp->p_min + (smp->p_max - smp->p_min) * smp->p_t * cell_importance;
+    float p = smp->scale * (smp->p_min + (smp->p_max - smp->p_min) * smp->p_t * cell_importance);
     *offset = 0u;
     *weight = 1.0f;
     if (p >= 1.0f) return count;
@@ -178,7 +179,7 @@ inline int sph_densities(PARTICLE_ARGS, Sampler *smp, float3 x, float *rho, floa
     if (!cell_inside(c, grid_dims) || !cell_near[cell_linear(c, grid_dims)]) return 0;
     smp->sample_index++;
     smp->last_importance = importance[cell_linear(c, grid_dims)];
-    smp->last_p = fmin(1.0f, smp->p_min + (smp->p_max - smp->p_min) * smp->p_t * smp->last_importance);
+    smp->last_p = fmin(1.0f, smp->scale * (smp->p_min + (smp->p_max - smp->p_min) * smp->p_t * smp->last_importance));
     for (int dz = -1; dz <= 1; ++dz)
     for (int dy = -1; dy <= 1; ++dy)
     for (int dx = -1; dx <= 1; ++dx) {
@@ -245,6 +246,14 @@ inline int dominant_phase(const float *rho, float *rho_max)
         if (rho[k] > best_rho) { best_rho = rho[k]; best = k; }
     *rho_max = best_rho;
     return best;
+}
+
+/* Henyey-Greenstein phase function, normalised over the sphere; cos_theta is the cosine
+ * between the light's travel direction and the scattered direction. */
+inline float henyey_greenstein(float cos_theta, float g)
+{
+    float d = 1.0f + g * g - 2.0f * g * cos_theta;
+    return (1.0f - g * g) / (4.0f * PI_F * d * sqrt(d));
 }
 
 /* ---- Rays ------------------------------------------------------------------------------- */

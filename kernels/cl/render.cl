@@ -76,6 +76,8 @@ typedef struct {
     float t;            /* its normalised attribute (transfer function coordinate) */
     float sigma;        /* extinction per world length */
     float3 q;           /* emitted radiance per world length */
+    float scatter;      /* scattering coefficient per world length */
+    float3 s_in;        /* in-scattered radiance per world length (single scattering) */
 } VolumeSample;
 
 #define MATERIAL(k, i) materials[MATERIAL_STRIDE * (k) + (i)]
@@ -106,7 +108,7 @@ inline VolumeSample volume_sample(PARTICLE_ARGS, global const float4 *materials,
                                   Sampler *smp, float3 x)
 {
     float rho[MAX_PHASES], attr[MAX_PHASES], vol[MAX_PHASES];
-    VolumeSample s = { -1, -1, 0.0f, 0.0f, 0.0f, (float3)(0.0f) };
+    VolumeSample s = { -1, -1, 0.0f, 0.0f, 0.0f, (float3)(0.0f), 0.0f, (float3)(0.0f) };
     if (!sph_densities(PARTICLE_PASS, smp, x, rho, attr, vol)) return s;
     int k = dominant_phase(rho, &s.rho);
     if (k < 0) return s;
@@ -124,6 +126,7 @@ inline VolumeSample volume_sample(PARTICLE_ARGS, global const float4 *materials,
     }
     s.sigma = (m_vol.x + m_vol.z) * opacity * s.rho;
     s.q = colour * (m_emit.w * opacity * s.rho);
+    s.scatter = m_vol.z * opacity * s.rho;
     return s;
 }
 
@@ -151,36 +154,103 @@ inline float composite_preintegrated(global const float4 *pi, global const float
     float ratio = 0.5f * (a.rho + b.rho) * len / (rest * table_length);
     float alpha = 1.0f - pow(fmax(1.0f - e.w, 0.0f), ratio);
     float3 colour = e.w > 1e-6f ? e.xyz * (alpha / e.w) : e.xyz * ratio;
+    /* in-scattered light (not in the table): a constant source over the segment's extinction */
+    float3 source = 0.5f * (a.s_in + b.s_in);
+    float sigma = alpha < 1.0f ? -log(1.0f - alpha) / len : INFINITY;
+    colour += source * (sigma > 1e-6f ? alpha / sigma : len);
     *radiance += *transmittance * colour;
     float share = *transmittance * alpha;
     *transmittance *= 1.0f - alpha;
     return share;
 }
 
+/* Direction toward light i (world), its irradiance at world point p, and the distance
+ * to it (infinite for a Sun). */
+inline float3 light_at(global const float4 *lights, int i, float3 p, float3 *irradiance, float *distance)
+{
+    float4 head = lights[2 * i], vec = lights[2 * i + 1];
+    if (head.x < 0.5f) {
+        *irradiance = head.yzw;
+        *distance = INFINITY;
+        return -normalize(vec.xyz);
+    }
+    float3 to = vec.xyz - p;
+    float r2 = fmax(dot(to, to), 1e-12f);
+    *irradiance = head.yzw / (4.0f * PI_F * r2);
+    *distance = sqrt(r2);
+    return to / *distance;
+}
+
+/* Lighting options of a pass: single scattering and shadows on/off, the shadow rays' step
+ * (local units) and sampling factor, the per-pixel shadow jitter, shadow accesses so far. */
+typedef struct {
+    int scattering, shadows;
+    float step_local, factor, jitter;
+    uint accesses;
+} Lighting;
+
+/* Transmittance from local point x (world xw) toward the light in world direction l, up to
+ * `distance` (world) or out of the particles' box: a secondary march accumulating optical
+ * depth with the same SPH evaluation, sampled with p x `scale` (section 4.3). */
+inline float shadow_transmittance(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
+                                  float4 box_lo, float4 box_hi, float4 m0, float4 m1, float4 m2,
+                                  const Sampler *primary, float scale, Lighting *lit,
+                                  float3 x, float3 l, float distance, uint salt)
+{
+    float3 dl = (float3)(dot(m0.xyz, l), dot(m1.xyz, l), dot(m2.xyz, l));
+    float2 tb = ray_box(x, dl, box_lo.xyz, box_hi.xyz);
+    float t_end = fmin(tb.y, distance);
+    float dt = lit->step_local / length(dl);
+    Sampler smp = *primary;
+    smp.scale = scale;
+    smp.sample_index = 0u;
+    smp.accesses = 0u;
+    uint salt_key = hash_u32(salt * 0x9e3779b9U + primary->sample_index);
+    smp.item_key = hash_u32(primary->item_key ^ salt_key);
+    smp.group_key = hash_u32(primary->group_key ^ salt_key);
+    float tau = 0.0f;
+    for (int k = 0;; ++k) {
+        float t = (k + lit->jitter) * dt;
+        if (t >= t_end || tau > 30.0f) break;
+        tau += volume_sample(PARTICLE_PASS, materials, tf, &smp, x + t * dl).sigma * dt;
+    }
+    lit->accesses += smp.accesses;
+    return exp(-tau);
+}
+
+/* In-scattered radiance per unit length at a volume sample (eq. 1, Henyey-Greenstein):
+ * sum over lights of kappa_s f_HG(omega, omega_l) L_i T(x', x_l). `view` is the camera ray's
+ * travel direction (world). Shadow rays from volumes sample with p x the shadow factor. */
+inline float3 in_scattering(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
+                            global const float4 *lights, int n_lights, float4 box_lo, float4 box_hi,
+                            float4 m0, float4 m1, float4 m2, const Sampler *primary, Lighting *lit,
+                            const VolumeSample *s, float3 x, float3 xw, float3 view)
+{
+    float3 total = (float3)(0.0f);
+    if (!lit->scattering || s->material < 0 || s->scatter <= 0.0f) return total;
+    float g = MATERIAL(s->material, 1).w;
+    for (int i = 0; i < n_lights; ++i) {
+        float3 e;
+        float distance;
+        float3 l = light_at(lights, i, xw, &e, &distance);
+        float visibility = lit->shadows ?
+            shadow_transmittance(PARTICLE_PASS, materials, tf, box_lo, box_hi, m0, m1, m2, primary,
+                                 lit->factor, lit, x, l, distance, (uint)i + 1u) : 1.0f;
+        total += e * (s->scatter * henyey_greenstein(dot(l, view), g) * visibility);
+    }
+    return total;
+}
+
 /* Radiance leaving a Blinn-Phong surface point toward the viewer (normalised Blinn-Phong
  * specular, Lambert diffuse, ambient = diffuse x ambient radiance). World space. */
-inline float3 shade_surface(float3 p, float3 n, float3 view, float3 diffuse, float3 specular, float shininess,
-                            global const float4 *lights, int n_lights, float3 ambient)
+inline float3 blinn_phong(float3 n, float3 l, float3 view, float3 e, float3 diffuse, float3 specular,
+                          float shininess)
 {
-    float3 out = diffuse * ambient;
-    for (int i = 0; i < n_lights; ++i) {
-        float4 head = lights[2 * i], vec = lights[2 * i + 1];
-        float3 l, e = head.yzw;
-        if (head.x < 0.5f) {
-            l = -normalize(vec.xyz);
-        } else {
-            float3 to = vec.xyz - p;
-            float r2 = fmax(dot(to, to), 1e-12f);
-            l = to * rsqrt(r2);
-            e = e / (4.0f * PI_F * r2);
-        }
-        float nl = dot(n, l);
-        if (nl <= 0.0f) continue;
-        float3 h = normalize(l + view);
-        float spec = (shininess + 8.0f) / (8.0f * PI_F) * pow(fmax(dot(n, h), 0.0f), shininess);
-        out += e * nl * (diffuse / PI_F + specular * spec);
-    }
-    return out;
+    float nl = dot(n, l);
+    if (nl <= 0.0f) return (float3)(0.0f);
+    float3 h = normalize(l + view);
+    float spec = (shininess + 8.0f) / (8.0f * PI_F) * pow(fmax(dot(n, h), 0.0f), shininess);
+    return e * nl * (diffuse / PI_F + specular * spec);
 }
 
 /* Phase at a point as VolumeSample.phase, every particle read (p = 1 for the interface
@@ -211,7 +281,8 @@ inline float find_interface(PARTICLE_ARGS, global const float4 *materials, float
  * The attribute and normal are sampled anew at x with every particle (section 4.3). */
 inline float composite_surface(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
                                global const float4 *lights, int n_lights, float3 ambient,
-                               CAMERA_ARGS, int k, float3 x, float3 xw, float3 view,
+                               float4 box_lo, float4 box_hi, CAMERA_ARGS, const Sampler *primary,
+                               Lighting *lit, int k, float3 x, float3 xw, float3 view,
                                float3 *radiance, float *transmittance)
 {
     float4 surf = MATERIAL(k, 2), spec = MATERIAL(k, 3), drives = MATERIAL(k, 4);
@@ -232,7 +303,17 @@ inline float composite_surface(PARTICLE_ARGS, global const float4 *materials, gl
     float len_n = length(n);
     if (len_n <= 0.0f) return 0.0f;
     n /= len_n;
-    float3 c = shade_surface(xw, n, view, diffuse, spec.xyz, spec.w, lights, n_lights, ambient);
+    float3 c = diffuse * ambient;
+    for (int i = 0; i < n_lights; ++i) {
+        float3 e;
+        float distance;
+        float3 l = light_at(lights, i, xw, &e, &distance);
+        float3 lit_term = blinn_phong(n, l, view, e, diffuse, spec.xyz, spec.w);
+        if (lit->shadows && (lit_term.x > 0.0f || lit_term.y > 0.0f || lit_term.z > 0.0f))
+            lit_term *= shadow_transmittance(PARTICLE_PASS, materials, tf, box_lo, box_hi, m0, m1, m2, primary,
+                                             1.0f, lit, x, l, distance, (uint)i + 101u);   /* full p */
+        c += lit_term;
+    }
     *radiance += *transmittance * opacity * c;
     float share = *transmittance * opacity;
     *transmittance *= 1.0f - opacity;
@@ -261,10 +342,12 @@ inline Sampler pixel_sampler(float2 p_range, int px, int py, int full_w, uint pa
 kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS,
                         global const float4 *materials, global const float4 *tf, global const float4 *pi,
                         float pi_length, global const float4 *lights, int n_lights, float4 ambient,
-                        int bisection_steps, float step_local, uint seed, uint pass_index,
+                        int bisection_steps, int4 lighting, float step_local, uint seed, uint pass_index,
                         float min_transmittance, float2 p_range, int4 region, int2 full_size,
                         global float4 *accum, global uint *accesses, global float2 *debug)
 {
+    /* lighting: (single scattering, shadows, shadow step in 1/1000 primary steps, sampling
+     * factor in 1/1000000) */
     int lx = get_global_id(0), ly = get_global_id(1);
     if (lx >= region.z || ly >= region.w) return;
     int px = region.x + lx, py = region.y + ly;
@@ -276,20 +359,26 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
     float3 radiance = (float3)(0.0f);
     float transmittance = 1.0f;
     float3 debug_sum = (float3)(0.0f);                /* weighted p_i, weighted p, weights */
+    uint lit_accesses = 0u;
 
     if (clip_to_box(o, d, box_lo, box_hi, &t)) {
         float dt = step_local / length(d);            /* world length of one local step */
         uint key = rng_key((uint)(py * full_size.x + px), pass_index, seed);
         float t_prev = t.x;
-        VolumeSample prev = { -1, -1, 0.0f, 0.0f, 0.0f, (float3)(0.0f) };
+        VolumeSample prev = { -1, -1, 0.0f, 0.0f, 0.0f, (float3)(0.0f), 0.0f, (float3)(0.0f) };
         /* first sample at a random offset, so banding turns into noise */
         float jitter = rng_uniform(key, 0);
+        Lighting lit = { lighting.x, lighting.y, step_local * (lighting.z / 1000.0f),
+                         lighting.w / 1000000.0f, rng_uniform(key, 1), 0u };
         for (int step = 0;; ++step) {
             float ti = t.x + (step + jitter) * dt;
             if (ti >= t.y) break;
             float opacity = 1.0f - transmittance;
             smp.p_t = 1.0f - opacity * opacity;                 /* eq. 10 */
-            VolumeSample cur = volume_sample(PARTICLE_PASS, materials, tf, &smp, o + ti * d);
+            float3 x = o + ti * d;
+            VolumeSample cur = volume_sample(PARTICLE_PASS, materials, tf, &smp, x);
+            cur.s_in = in_scattering(PARTICLE_PASS, materials, tf, lights, n_lights, box_lo, box_hi, m0, m1, m2,
+                                     &smp, &lit, &cur, x, ow + ti * dw, dw);
             float len = ti - t_prev;
             float share;
             if (cur.phase == prev.phase) {
@@ -299,17 +388,17 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
                     share = composite_preintegrated(pi, materials, prev, cur, len, pi_length,
                                                     &radiance, &transmittance);
                 else
-                    share = composite(0.5f * (prev.sigma + cur.sigma), 0.5f * (prev.q + cur.q), len,
-                                      &radiance, &transmittance);
+                    share = composite(0.5f * (prev.sigma + cur.sigma), 0.5f * (prev.q + prev.s_in + cur.q + cur.s_in),
+                                      len, &radiance, &transmittance);
             } else {
                 /* interface: old volume, surface of the new phase, new volume (Figure 1b) */
                 float ts = find_interface(PARTICLE_PASS, materials, o, d, t_prev, ti, cur.phase, bisection_steps);
-                share = composite(prev.sigma, prev.q, ts - t_prev, &radiance, &transmittance);
+                share = composite(prev.sigma, prev.q + prev.s_in, ts - t_prev, &radiance, &transmittance);
                 if (cur.phase >= 0)
                     share += composite_surface(PARTICLE_PASS, materials, tf, lights, n_lights, ambient.xyz,
-                                               CAMERA_PASS, cur.phase, o + ts * d, ow + ts * dw, -dw,
-                                               &radiance, &transmittance);
-                share += composite(cur.sigma, cur.q, ti - ts, &radiance, &transmittance);
+                                               box_lo, box_hi, CAMERA_PASS, &smp, &lit, cur.phase,
+                                               o + ts * d, ow + ts * dw, -dw, &radiance, &transmittance);
+                share += composite(cur.sigma, cur.q + cur.s_in, ti - ts, &radiance, &transmittance);
             }
             if (cur.material >= 0)
                 debug_sum += share * (float3)(smp.last_importance, smp.last_p, 1.0f);
@@ -317,10 +406,12 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
             t_prev = ti;
             if (transmittance < min_transmittance) break;   /* early ray termination */
         }
+        lit_accesses = lit.accesses;
     }
     int idx = ly * region.z + lx;
     accum[idx] += (float4)(radiance, transmittance);
-    accesses[idx] = smp.accesses;
+    accesses[2 * idx] = smp.accesses;
+    accesses[2 * idx + 1] = lit_accesses;
     debug[idx] = debug_sum.z > 0.0f ? debug_sum.xy / debug_sum.z : (float2)(0.0f);
 }
 
@@ -403,4 +494,34 @@ kernel void probe_interfaces(PARTICLE_ARGS, global const float4 *materials, glob
     float len = length(g);
     out[2 * r] = (float4)(o + ts * d, ts);
     out[2 * r + 1] = (float4)(len > 0.0f ? -g / len : (float3)(0.0f), 0.0f);
+}
+
+/* For tests: the Henyey-Greenstein phase function at given cosines. */
+kernel void probe_hg(float g, global const float *cos_theta, uint n, global float *out)
+{
+    uint i = get_global_id(0);
+    if (i < n) out[i] = henyey_greenstein(cos_theta[i], g);
+}
+
+/* For tests: optical depth -ln T along the shadow ray from each local point toward light 0,
+ * sampled like a shadow ray from a volume (p_range x factor, p_t = 1), keyed by
+ * (point, pass, seed); accesses receives the particles read. */
+kernel void probe_shadow_depth(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
+                               float4 box_lo, float4 box_hi, float4 m0, float4 m1, float4 m2,
+                               global const float4 *lights, global const float4 *points_local,
+                               global const float4 *points_world, uint n, float2 p_range, float factor,
+                               float step_local, uint seed, uint pass_index, global float *out,
+                               global uint *accesses)
+{
+    uint i = get_global_id(0);
+    if (i >= n) return;
+    Sampler smp = pixel_sampler(p_range, (int)i, 0, 1, pass_index, seed);
+    Lighting lit = { 1, 1, step_local, factor, 0.5f, 0u };
+    float3 e;
+    float distance;
+    float3 l = light_at(lights, 0, points_world[i].xyz, &e, &distance);
+    float t = shadow_transmittance(PARTICLE_PASS, materials, tf, box_lo, box_hi, m0, m1, m2, &smp, factor, &lit,
+                                   points_local[i].xyz, l, distance, 1u);
+    out[i] = -log(fmax(t, 1e-30f));
+    accesses[i] = lit.accesses;
 }
