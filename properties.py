@@ -60,19 +60,197 @@ class SPH_PG_render_settings(bpy.types.PropertyGroup):
     column_density_phase: IntProperty(
         name="Phase", default=-1, min=-1,
         description="Phase value whose density the column pass integrates (-1: all phases)")
+    bisection_steps: IntProperty(
+        name="Interface Bisection", default=2, min=0, max=16,
+        description="Bisection steps locating a phase interface (surface) inside a ray segment")
+
+
+# ---- transfer-function attribute: a dynamic enum over the object's point attributes ------
+
+# (data type -> components offered); vectors are offered as their magnitude and per axis
+_SCALAR_TYPES = {"FLOAT", "INT", "INT8", "BOOLEAN"}
+_VECTOR_COMPONENTS = {"FLOAT_VECTOR": ("X", "Y", "Z"), "FLOAT2": ("X", "Y")}
+COMPONENT_ITEMS = [
+    ("VALUE", "Value", "A scalar attribute"),
+    ("MAGNITUDE", "Magnitude", "Length of a vector attribute"),
+    ("X", "X", "First component of a vector attribute"),
+    ("Y", "Y", "Second component of a vector attribute"),
+    ("Z", "Z", "Third component of a vector attribute"),
+]
+# Blender keeps only pointers to the strings of dynamic enum items: keep them alive here
+_enum_cache: dict = {}
+
+
+def attribute_choices(data):
+    """[(identifier, label, attribute name, component)] for the transfer function's attribute:
+    point attributes except position and hidden ones, vectors as magnitude, X, Y, Z."""
+    out = []
+    attributes = getattr(data, "attributes", None)
+    if attributes is None:
+        return out
+    for attr in attributes:
+        name = attr.name
+        if name == "position" or name.startswith(".") or attr.domain != "POINT":
+            continue
+        if attr.data_type in _SCALAR_TYPES:
+            out.append((name, name, name, "VALUE"))
+        elif attr.data_type in _VECTOR_COMPONENTS:
+            out.append((f"{name}:MAGNITUDE", f"{name} (magnitude)", name, "MAGNITUDE"))
+            for c in _VECTOR_COMPONENTS[attr.data_type]:
+                out.append((f"{name}:{c}", f"{name}.{c.lower()}", name, c))
+    return out
+
+
+def resolve_attribute(data, name: str, component: str):
+    """(name, component) as offered by attribute_choices, or None if the object has no such
+    point attribute (or component). A vector with component VALUE means its magnitude."""
+    attributes = getattr(data, "attributes", None)
+    attr = attributes.get(name) if attributes is not None and name else None
+    if attr is None or attr.domain != "POINT" or name == "position":
+        return None
+    if attr.data_type in _SCALAR_TYPES:
+        return (name, "VALUE") if component == "VALUE" else None
+    axes = _VECTOR_COMPONENTS.get(attr.data_type)
+    if axes is None:
+        return None
+    if component in ("VALUE", "MAGNITUDE"):
+        return name, "MAGNITUDE"
+    return (name, component) if component in axes else None
+
+
+def _tf_choices(material):
+    """Items of the tf_attribute enum: None, the stored attribute if the object lacks it, then
+    the object's attributes. Returns [(identifier, label, name, component, icon)]."""
+    obj = material.id_data
+    data = getattr(obj, "data", None)
+    choices = [("NONE", "None", "", "VALUE", "NONE")]
+    found = [(i, lab, n, c, "NONE") for i, lab, n, c in attribute_choices(data)]
+    name, comp = material.tf_attribute_name, material.tf_component
+    if name and resolve_attribute(data, name, comp) is None:
+        ident = name if comp == "VALUE" else f"{name}:{comp}"
+        label = name if comp == "VALUE" else f"{name} ({comp.lower()})"
+        choices.append((ident, f"{label} (missing)", name, comp, "ERROR"))
+    return choices + found
+
+
+def _tf_attribute_items(self, context):
+    choices = _tf_choices(self)
+    items = [(ident, label, f"Point attribute '{name}'" if name else "No attribute: the transfer "
+              "function is looked up at 0", icon, k) for k, (ident, label, name, _, icon) in enumerate(choices)]
+    _enum_cache[self.as_pointer()] = items
+    return items
+
+
+def _tf_attribute_get(self):
+    name, comp = self.tf_attribute_name, self.tf_component
+    if not name:
+        return 0
+    name, comp = resolve_attribute(getattr(self.id_data, "data", None), name, comp) or (name, comp)
+    for k, (_, _, n, c, _) in enumerate(_tf_choices(self)):
+        if n == name and c == comp:
+            return k
+    return 0
+
+
+def _tf_attribute_set(self, value):
+    choices = _tf_choices(self)
+    if 0 <= value < len(choices):
+        _, _, name, comp, _ = choices[value]
+        self.tf_attribute_name, self.tf_component = name, comp
+
+
+def _is_blend_texture(self, tex):
+    return tex.type == "BLEND"
+
+
+RANGE_ITEMS = [
+    ("AUTO", "Auto", "Minimum and maximum of the attribute over this phase's particles, per render"),
+    ("FIXED", "Fixed", "The range given below"),
+]
 
 
 class SPH_PG_phase_material(bpy.types.PropertyGroup):
-    """Shading material of one phase (identified by its value in the phase attribute)."""
+    """Shading material of one phase (identified by its value in the phase attribute): volume
+    (emission, absorption, scattering), interface surface (Blinn-Phong) and an optional
+    transfer function. Volume coefficients are per unit length at scaled density 1."""
     value: IntProperty(name="Phase Value", description="Value of the phase attribute this material is for")
     name: StringProperty(name="Name", default="Phase")
-    visible: BoolProperty(name="Visible", default=True, description="Draw this phase's volume")
+    visible: BoolProperty(name="Visible", default=True,
+                          description="Draw this phase (volume and surface); invisible phases still occupy space")
+    # volume
     color: FloatVectorProperty(name="Emission Color", subtype="COLOR", size=3, min=0.0, soft_max=1.0,
                                default=(0.8, 0.8, 0.8))
     emission: FloatProperty(name="Emission Strength", default=0.5, min=0.0, soft_max=20.0, precision=3,
                             description="Emitted radiance per unit length at scaled density 1 (see Density Scale)")
     absorption: FloatProperty(name="Absorption", default=0.5, min=0.0, soft_max=20.0, precision=3,
-                              description="Extinction per unit length at scaled density 1 (see Density Scale)")
+                              description="Absorption per unit length at scaled density 1 (see Density Scale)")
+    scattering: FloatProperty(name="Scattering", default=0.0, min=0.0, soft_max=20.0, precision=3,
+                              description="Scattering coefficient per unit length at scaled density 1: adds to "
+                                          "the extinction, scatters the lamps' light (Henyey-Greenstein)")
+    anisotropy: FloatProperty(name="Anisotropy", default=0.0, min=-0.99, max=0.99, precision=2,
+                              description="Henyey-Greenstein g: -1 back-scattering, 0 isotropic, 1 forward")
+    # surface at interfaces where a ray enters this phase
+    surface_color: FloatVectorProperty(name="Surface Color", subtype="COLOR", size=3, min=0.0, max=1.0,
+                                       default=(0.8, 0.8, 0.8), description="Blinn-Phong diffuse colour")
+    specular_color: FloatVectorProperty(name="Specular Color", subtype="COLOR", size=3, min=0.0, max=1.0,
+                                        default=(0.2, 0.2, 0.2), description="Blinn-Phong specular colour")
+    shininess: FloatProperty(name="Shininess", default=32.0, min=1.0, soft_max=256.0, max=10000.0,
+                             description="Blinn-Phong exponent: higher, smaller highlights")
+    surface_opacity: FloatProperty(name="Surface Opacity", default=0.0, min=0.0, max=1.0, subtype="FACTOR",
+                                   description="Opacity of the surface drawn where a ray enters this phase "
+                                               "(0: no surface)")
+    # transfer function
+    use_transfer: BoolProperty(name="Transfer Function", default=False,
+                               description="Map a point attribute through a colour ramp onto this phase")
+    transfer_ramp: PointerProperty(type=bpy.types.Texture, name="Ramp", poll=_is_blend_texture,
+                                   description="Blend texture whose colour ramp is the transfer function "
+                                               "(alpha = opacity)")
+    tf_attribute_name: StringProperty(name="Attribute Name", default="",
+                                      description="Point attribute the transfer function reads")
+    tf_component: EnumProperty(name="Component", items=COMPONENT_ITEMS, default="VALUE",
+                               description="Scalar value, or the magnitude or a component of a vector")
+    tf_attribute: EnumProperty(name="Attribute", items=_tf_attribute_items, get=_tf_attribute_get,
+                               set=_tf_attribute_set,
+                               description="Point attribute mapped through the transfer function")
+    tf_range: EnumProperty(name="Range", items=RANGE_ITEMS, default="AUTO",
+                           description="Attribute values mapped onto the ramp's 0..1")
+    tf_min: FloatProperty(name="Min", default=0.0, description="Attribute value at the ramp's left end")
+    tf_max: FloatProperty(name="Max", default=1.0, description="Attribute value at the ramp's right end")
+    tf_volume_color: BoolProperty(name="Volume Color", default=True,
+                                  description="The ramp's colour replaces the emission colour")
+    tf_volume_opacity: BoolProperty(name="Volume Opacity", default=True,
+                                    description="The ramp's alpha scales emission and extinction")
+    tf_surface_color: BoolProperty(name="Surface Color", default=False,
+                                   description="The ramp's colour replaces the surface's diffuse colour")
+    tf_surface_opacity: BoolProperty(name="Surface Opacity", default=False,
+                                     description="The ramp's alpha scales the surface opacity")
+
+
+# Phase presets (operator sph.phase_preset): values per unit length at scaled density 1
+PHASE_PRESETS = {
+    "WATER": dict(visible=True, color=(0.10, 0.35, 0.80), emission=0.4, absorption=1.5, scattering=0.05,
+                  anisotropy=0.0, surface_color=(0.70, 0.85, 1.00), specular_color=(1.0, 1.0, 1.0),
+                  shininess=80.0, surface_opacity=0.15),
+    "GAS": dict(visible=True, color=(0.90, 0.90, 0.95), emission=0.3, absorption=0.1, scattering=0.2,
+                anisotropy=0.3, surface_opacity=0.0),
+    "AIR_BUBBLE_SURFACE": dict(visible=True, color=(1.0, 1.0, 1.0), emission=0.0, absorption=0.0,
+                               scattering=0.0, anisotropy=0.0, surface_color=(0.80, 0.05, 0.03),
+                               specular_color=(1.0, 1.0, 1.0), shininess=64.0, surface_opacity=1.0),
+    "SOLID_BOUNDARY": dict(visible=True, color=(0.5, 0.5, 0.5), emission=0.0, absorption=0.0, scattering=0.0,
+                           anisotropy=0.0, surface_color=(0.5, 0.5, 0.5), specular_color=(0.1, 0.1, 0.1),
+                           shininess=16.0, surface_opacity=1.0),
+}
+PHASE_PRESET_ITEMS = [
+    ("WATER", "Water", "Clear blue absorbing volume with a faint specular surface"),
+    ("GAS", "Gas", "Thin, weakly absorbing, slightly forward-scattering volume, no surface"),
+    ("AIR_BUBBLE_SURFACE", "Air Bubble Surface", "Invisible volume, red opaque specular surface"),
+    ("SOLID_BOUNDARY", "Solid Boundary", "No volume, opaque grey surface"),
+]
+
+
+def apply_phase_preset(material, preset: str):
+    for key, value in PHASE_PRESETS[preset].items():
+        setattr(material, key, value)
 
 
 class SPH_PG_object_settings(bpy.types.PropertyGroup):
@@ -95,7 +273,7 @@ class SPH_PG_object_settings(bpy.types.PropertyGroup):
         description="Materials see SPH density times this; 1 / rest density makes 'Absorption 1' "
                     "mean 1 per unit length inside the bulk, whatever the particle count")
     phases: CollectionProperty(type=SPH_PG_phase_material)
-    active_phase: IntProperty(name="Active Phase", default=0)
+    active_phase: IntProperty(name="Active Phase", default=0, min=0)
 
 
 def device_items(self, context):

@@ -1,9 +1,10 @@
 """bpy.ops.sph.add_demo_dataset(): the built-in rising-bubble scene, with camera and light."""
 import bpy
-from bpy.props import IntProperty
+from bpy.props import EnumProperty, IntProperty
 from mathutils import Vector
 
 from ..kernels import demo
+from ..properties import apply_phase_preset
 from .particle_object import create_particle_object
 
 # Looks for the demo's phases: (emission colour, strength, absorption), per unit length
@@ -12,16 +13,41 @@ DEMO_LOOKS = {
     demo.AIR: ((1.00, 0.30, 0.10), 8.0, 8.0),
     demo.SOLID: ((0.50, 0.50, 0.50), 25.0, 25.0),
 }
+# look="MATERIALS": surfaces (phase presets) on top of DEMO_LOOKS' volumes
+DEMO_SURFACES = {
+    demo.WATER: dict(surface_color=(0.70, 0.85, 1.00), specular_color=(1.0, 1.0, 1.0), shininess=80.0,
+                     surface_opacity=0.15),               # faint surface over the water's volume
+    demo.AIR: "AIR_BUBBLE_SURFACE",
+    demo.SOLID: "SOLID_BOUNDARY",
+}
+LOOK_ITEMS = [
+    ("VOLUME", "Volume", "Emission-absorption volumes only"),
+    ("MATERIALS", "Materials", "Volumes plus interface surfaces: a faint one on the water, a red specular "
+                               "bubble, an opaque grey floor"),
+]
 
 
-def add_demo_dataset(context, count=300_000, seed=0):
-    """Add the demo object (and a camera and a sun if the scene has none); returns the object."""
+def apply_demo_look(obj, look="MATERIALS"):
+    for m in obj.sph.phases:
+        m.color, m.emission, m.absorption = DEMO_LOOKS[m.value]
+        if look != "MATERIALS":
+            continue
+        surface = DEMO_SURFACES[m.value]
+        if isinstance(surface, str):
+            apply_phase_preset(m, surface)
+        else:
+            for key, value in surface.items():
+                setattr(m, key, value)
+
+
+def add_demo_dataset(context, count=300_000, seed=0, look="VOLUME"):
+    """Add the demo object (and a camera and a sun if the scene has none); returns the object.
+    look: "VOLUME" (emission-absorption) or "MATERIALS" (with interface surfaces)."""
     data = demo.make_demo(count, seed)
     spacing = demo.demo_spacing(count)
     obj, _ = create_particle_object(context, data, "SPH Demo", data.support_radius,
                                     density_scale=spacing ** 3, phase_names=demo.PHASE_NAMES)
-    for m in obj.sph.phases:
-        m.color, m.emission, m.absorption = DEMO_LOOKS[m.value]
+    apply_demo_look(obj, look)
     scene = context.scene
     centre = Vector((0.5, 0.5, 0.6))
     if scene.camera is None:
@@ -47,9 +73,11 @@ class SPH_OT_add_demo_dataset(bpy.types.Operator):
     count: IntProperty(name="Particles", default=300_000, min=1000, soft_max=5_000_000,
                        description="Approximate number of particles")
     seed: IntProperty(name="Seed", default=0, min=0, description="Seed of the lattice jitter")
+    look: EnumProperty(name="Look", items=LOOK_ITEMS, default="VOLUME",
+                       description="Phase materials of the demo")
 
     def execute(self, context):
-        obj = add_demo_dataset(context, self.count, self.seed)
+        obj = add_demo_dataset(context, self.count, self.seed, self.look)
         for o in context.selected_objects:
             o.select_set(False)
         obj.select_set(True)

@@ -1,17 +1,87 @@
-"""bpy.ops.sph.sync_phases(): one material row per phase value found in the data."""
+"""Phase rows of an SPH object's materials: find, add, remove, reorder, presets, transfer
+functions (bpy.ops.sph.sync_phases, phase_add, phase_remove, phase_move, phase_preset,
+add_transfer_function). The functions below are what the operators and the panels call."""
+import zlib
+
 import bpy
 import numpy as np
+from bpy.props import EnumProperty
+
+from ..kernels.device import MAX_PHASES
+from ..properties import PHASE_PRESET_ITEMS, apply_phase_preset, attribute_choices
+
+PARTICLE_TYPES = {"MESH", "POINTCLOUD"}
+_INT_TYPES = {"INT", "INT8", "BOOLEAN"}
+
+
+class PhaseScan:
+    """What the phase attribute holds: ``values`` (distinct phase values, [0] when there is no
+    usable attribute), ``problem`` (None or 'missing', 'not_points', 'unsupported',
+    'non_integer'), ``message`` (for the panel) and ``merged`` (more values than rendered)."""
+
+    def __init__(self, values, problem=None, message="", is_float=False):
+        self.values = values
+        self.problem = problem
+        self.message = message
+        self.is_float = is_float
+
+    @property
+    def merged(self) -> bool:
+        return len(self.values) > MAX_PHASES
+
+
+_scan_cache: dict = {}
+
+
+def scan_phases(obj) -> PhaseScan:
+    """Distinct values of the object's phase attribute and any problem with it. Cheap to call
+    from a panel's draw(): values are recomputed only when the attribute's data changes."""
+    settings = obj.sph
+    name = settings.phase_attribute
+    data = getattr(obj, "data", None)
+    if not name:
+        return PhaseScan([0])
+    attributes = getattr(data, "attributes", None)
+    attr = attributes.get(name) if attributes is not None else None
+    if attr is None:
+        return PhaseScan([0], "missing", f"Phase attribute '{name}' not found: one phase")
+    if attr.domain != "POINT":
+        return PhaseScan([0], "not_points", f"Phase attribute '{name}' is not on points: one phase")
+    if attr.data_type not in _INT_TYPES | {"FLOAT"}:
+        return PhaseScan([0], "unsupported", f"Phase attribute '{name}' is {attr.data_type}, "
+                                             "not an integer: one phase")
+    n = len(attr.data)
+    buf = np.empty(n, {"BOOLEAN": bool, "FLOAT": np.float32}.get(attr.data_type, np.int32))
+    if n:
+        attr.data.foreach_get("value", buf)
+    key = (obj.as_pointer(), name)
+    digest = (attr.data_type, n, zlib.crc32(buf.tobytes()))
+    hit = _scan_cache.get(key)
+    if hit is not None and hit[0] == digest:
+        return hit[1]
+    scan = _scan_values(name, buf, attr.data_type)
+    if len(_scan_cache) > 64:
+        _scan_cache.clear()
+    _scan_cache[key] = (digest, scan)
+    return scan
+
+
+def _scan_values(name, buf, data_type) -> PhaseScan:
+    if data_type == "FLOAT":
+        finite = np.isfinite(buf)
+        if not finite.all() or not np.array_equal(np.rint(buf), buf):
+            return PhaseScan([0], "non_integer",
+                             f"Phase attribute '{name}' is a float attribute with non-integer values: "
+                             "choose an integer attribute (the render reports an error)", True)
+        values = [int(v) for v in np.unique(buf.astype(np.int64))] or [0]
+        return PhaseScan(values, None, f"Phase attribute '{name}' is a float attribute; its values "
+                                       "are whole numbers and are used as phases", True)
+    return PhaseScan([int(v) for v in np.unique(buf.astype(np.int64))] or [0])
 
 
 def phase_values(obj):
-    """Distinct values of the object's phase attribute (evaluated geometry), or [0]."""
-    settings = obj.sph
-    attr = obj.data.attributes.get(settings.phase_attribute) if settings.phase_attribute else None
-    if attr is None or attr.domain != "POINT" or attr.data_type not in {"INT", "INT8", "BOOLEAN"}:
-        return [0]
-    buf = np.empty(len(attr.data), np.int32 if attr.data_type != "BOOLEAN" else bool)
-    attr.data.foreach_get("value", buf)
-    return [int(v) for v in np.unique(buf)] or [0]
+    """Distinct values of the object's phase attribute, or [0] without a usable one."""
+    return scan_phases(obj).values
 
 
 def sync_phases(obj):
@@ -26,21 +96,157 @@ def sync_phases(obj):
     return added
 
 
-class SPH_OT_sync_phases(bpy.types.Operator):
-    """Add a material for every phase found in the object's phase attribute"""
-    bl_idname = "sph.sync_phases"
-    bl_label = "Find Phases"
+def add_phase(obj, value=None):
+    """A new row (the next unused value unless given); it becomes the active one."""
+    phases = obj.sph.phases
+    if value is None:
+        used = {m.value for m in phases}
+        value = max(used) + 1 if used else 0
+    m = phases.add()
+    m.value, m.name = int(value), f"Phase {int(value)}"
+    obj.sph.active_phase = len(phases) - 1
+    return m
+
+
+def remove_phase(obj, index=None):
+    s = obj.sph
+    index = s.active_phase if index is None else index
+    if not 0 <= index < len(s.phases):
+        return False
+    s.phases.remove(index)
+    s.active_phase = max(0, min(index, len(s.phases) - 1))
+    return True
+
+
+def move_phase(obj, direction: str, index=None):
+    s = obj.sph
+    index = s.active_phase if index is None else index
+    target = index + (-1 if direction == "UP" else 1)
+    if not (0 <= index < len(s.phases) and 0 <= target < len(s.phases)):
+        return False
+    s.phases.move(index, target)
+    s.active_phase = target
+    return True
+
+
+def active_phase(obj):
+    s = obj.sph
+    return s.phases[s.active_phase] if 0 <= s.active_phase < len(s.phases) else None
+
+
+def add_transfer_function(obj, material):
+    """Give the phase a Blend texture with a colour ramp (blue -> red, opaque) and switch the
+    transfer function on; picks the first attribute other than the phase if none is set."""
+    tex = material.transfer_ramp
+    if tex is None:
+        tex = bpy.data.textures.new(f"SPH TF {obj.name} {material.name}", "BLEND")
+        tex.use_color_ramp = True
+        elements = tex.color_ramp.elements
+        elements[0].position, elements[0].color = 0.0, (0.0, 0.2, 1.0, 1.0)
+        elements[-1].position, elements[-1].color = 1.0, (1.0, 0.1, 0.0, 1.0)
+        material.transfer_ramp = tex
+    elif not tex.use_color_ramp:
+        tex.use_color_ramp = True
+    if not material.tf_attribute_name:
+        for _, _, name, comp in attribute_choices(obj.data):
+            if name != obj.sph.phase_attribute:
+                material.tf_attribute_name, material.tf_component = name, comp
+                break
+    material.use_transfer = True
+    return tex
+
+
+class _PhaseOperator:
     bl_options = {"REGISTER", "UNDO"}
 
     @classmethod
     def poll(cls, context):
-        obj = context.object
-        return obj is not None and obj.type == "MESH" and obj.sph.is_particles
+        obj = getattr(context, "object", None)
+        return obj is not None and obj.type in PARTICLE_TYPES
+
+
+class SPH_OT_sync_phases(_PhaseOperator, bpy.types.Operator):
+    """Add a material for every phase found in the object's phase attribute"""
+    bl_idname = "sph.sync_phases"
+    bl_label = "Find Phases"
 
     def execute(self, context):
-        added = sync_phases(context.object)
+        obj = context.object
+        scan = scan_phases(obj)
+        if scan.problem:
+            self.report({"WARNING"}, scan.message)
+        added = sync_phases(obj)
+        if scan.merged:
+            self.report({"WARNING"}, f"{len(scan.values)} phases found, at most {MAX_PHASES} are rendered: "
+                                     "the extra ones are merged into the last")
         self.report({"INFO"}, f"{added} phase(s) added")
         return {"FINISHED"}
 
 
-CLASSES = (SPH_OT_sync_phases,)
+class SPH_OT_phase_add(_PhaseOperator, bpy.types.Operator):
+    """Add a phase material (the next unused phase value)"""
+    bl_idname = "sph.phase_add"
+    bl_label = "Add Phase"
+
+    def execute(self, context):
+        add_phase(context.object)
+        return {"FINISHED"}
+
+
+class SPH_OT_phase_remove(_PhaseOperator, bpy.types.Operator):
+    """Remove the active phase material"""
+    bl_idname = "sph.phase_remove"
+    bl_label = "Remove Phase"
+
+    @classmethod
+    def poll(cls, context):
+        return super().poll(context) and len(context.object.sph.phases) > 0
+
+    def execute(self, context):
+        return {"FINISHED"} if remove_phase(context.object) else {"CANCELLED"}
+
+
+class SPH_OT_phase_move(_PhaseOperator, bpy.types.Operator):
+    """Move the active phase material up or down the list"""
+    bl_idname = "sph.phase_move"
+    bl_label = "Move Phase"
+
+    direction: EnumProperty(items=[("UP", "Up", ""), ("DOWN", "Down", "")], name="Direction")
+
+    def execute(self, context):
+        return {"FINISHED"} if move_phase(context.object, self.direction) else {"CANCELLED"}
+
+
+class SPH_OT_phase_preset(_PhaseOperator, bpy.types.Operator):
+    """Set the active phase's volume and surface to a preset look"""
+    bl_idname = "sph.phase_preset"
+    bl_label = "Phase Preset"
+
+    preset: EnumProperty(items=PHASE_PRESET_ITEMS, name="Preset")
+
+    @classmethod
+    def poll(cls, context):
+        return super().poll(context) and active_phase(context.object) is not None
+
+    def execute(self, context):
+        apply_phase_preset(active_phase(context.object), self.preset)
+        return {"FINISHED"}
+
+
+class SPH_OT_add_transfer_function(_PhaseOperator, bpy.types.Operator):
+    """Give the active phase a transfer function: a colour ramp over a point attribute"""
+    bl_idname = "sph.add_transfer_function"
+    bl_label = "Add Transfer Function"
+
+    @classmethod
+    def poll(cls, context):
+        return super().poll(context) and active_phase(context.object) is not None
+
+    def execute(self, context):
+        obj = context.object
+        add_transfer_function(obj, active_phase(obj))
+        return {"FINISHED"}
+
+
+CLASSES = (SPH_OT_sync_phases, SPH_OT_phase_add, SPH_OT_phase_remove, SPH_OT_phase_move,
+           SPH_OT_phase_preset, SPH_OT_add_transfer_function)

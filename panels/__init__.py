@@ -32,6 +32,7 @@ class RENDER_PT_sph_sampling(SPHPanel, bpy.types.Panel):
         col.prop(s, "seed")
         col.prop(s, "kernel")
         col.prop(s, "step_size")
+        col.prop(s, "bisection_steps")
         col.prop(s, "min_transmittance")
         col.prop(s, "importance_bins")
         col.prop(s, "importance_iterations")
@@ -80,27 +81,180 @@ class OBJECT_PT_sph_particles(SPHPanel, bpy.types.Panel):
             col.label(text="Mass and density 1 per particle", icon="INFO")
 
 
+class SPH_UL_phases(bpy.types.UIList):
+    """One row per phase material: visibility, (renameable) name, phase value."""
+    bl_idname = "SPH_UL_phases"
+
+    def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index=0, flt_flag=0):
+        row = layout.row(align=True)
+        row.prop(item, "visible", text="", emboss=False, icon="HIDE_OFF" if item.visible else "HIDE_ON")
+        row.prop(item, "name", text="", emboss=False)
+        sub = row.row()
+        sub.alignment = "RIGHT"
+        sub.label(text=str(item.value))
+
+
+def _particle_object(context):
+    obj = getattr(context, "object", None)
+    return obj if obj is not None and obj.type in {"MESH", "POINTCLOUD"} else None
+
+
+def _active_phase(context):
+    obj = _particle_object(context)
+    if obj is None:
+        return None
+    s = obj.sph
+    return s.phases[s.active_phase] if 0 <= s.active_phase < len(s.phases) else None
+
+
+def _evaluated_data(context, obj):
+    """The evaluated geometry (Geometry Nodes may add attributes), else the original."""
+    try:
+        return obj.evaluated_get(context.evaluated_depsgraph_get()).data
+    except Exception:
+        return obj.data
+
+
 class OBJECT_PT_sph_phases(SPHPanel, bpy.types.Panel):
     bl_label = "Phase Materials"
     bl_context = "object"
     bl_parent_id = "OBJECT_PT_sph_particles"
 
+    @classmethod
+    def poll(cls, context):
+        return super().poll(context) and _particle_object(context) is not None
+
     def draw(self, context):
+        from ..kernels.device import MAX_PHASES
+        from ..operators.phases import scan_phases
         layout = self.layout
-        s = context.object.sph
+        obj = _particle_object(context)
+        s = obj.sph
+        scan = scan_phases(obj)
+        if scan.message:
+            col = layout.column(align=True)
+            col.alert = scan.problem == "non_integer"
+            col.label(text=scan.message, icon="ERROR" if scan.problem == "non_integer" else "INFO")
+        if scan.merged:
+            col = layout.column(align=True)
+            col.label(text=f"{len(scan.values)} phases in '{s.phase_attribute}': at most {MAX_PHASES} "
+                           "are rendered", icon="ERROR")
+            col.label(text=f"values {scan.values[MAX_PHASES - 1]}..{scan.values[-1]} are merged and "
+                           f"drawn with the material of {scan.values[MAX_PHASES - 1]}")
+        row = layout.row()
+        row.template_list("SPH_UL_phases", "", s, "phases", s, "active_phase", rows=4)
+        col = row.column(align=True)
+        col.operator("sph.phase_add", icon="ADD", text="")
+        col.operator("sph.phase_remove", icon="REMOVE", text="")
+        col.separator()
+        col.operator("sph.phase_move", icon="TRIA_UP", text="").direction = "UP"
+        col.operator("sph.phase_move", icon="TRIA_DOWN", text="").direction = "DOWN"
+        col.separator()
+        col.operator_menu_enum("sph.phase_preset", "preset", text="", icon="PRESET")
         layout.operator("sph.sync_phases", icon="FILE_REFRESH")
-        for m in s.phases:
-            box = layout.box()
-            row = box.row()
-            row.prop(m, "visible", text="")
-            row.prop(m, "name", text="")
-            row.label(text=f"value {m.value}")
-            col = box.column()
-            col.use_property_split = True
-            col.active = m.visible
-            col.prop(m, "color")
-            col.prop(m, "emission")
-            col.prop(m, "absorption")
+        m = _active_phase(context)
+        if m is None:
+            layout.label(text="No phase materials: Find Phases adds one per phase value", icon="INFO")
+            return
+        col = layout.column()
+        col.use_property_split = True
+        col.prop(m, "name")
+        col.prop(m, "value")
+        if not scan.problem and m.value not in scan.values:
+            col.label(text=f"Phase value {m.value} is not in the data", icon="INFO")
+
+
+class _PhaseSubPanel(SPHPanel):
+    bl_context = "object"
+    bl_parent_id = "OBJECT_PT_sph_phases"
+
+    @classmethod
+    def poll(cls, context):
+        return super().poll(context) and _active_phase(context) is not None
+
+
+class OBJECT_PT_sph_phase_volume(_PhaseSubPanel, bpy.types.Panel):
+    bl_label = "Volume"
+
+    def draw_header(self, context):
+        self.layout.prop(_active_phase(context), "visible", text="")
+
+    def draw(self, context):
+        m = _active_phase(context)
+        layout = self.layout
+        layout.use_property_split = True
+        layout.active = m.visible
+        col = layout.column()
+        col.prop(m, "color")
+        col.prop(m, "emission")
+        col.prop(m, "absorption")
+        col.prop(m, "scattering")
+        sub = col.column()
+        sub.active = m.scattering > 0
+        sub.prop(m, "anisotropy")
+
+
+class OBJECT_PT_sph_phase_surface(_PhaseSubPanel, bpy.types.Panel):
+    bl_label = "Surface"
+
+    def draw(self, context):
+        m = _active_phase(context)
+        layout = self.layout
+        layout.use_property_split = True
+        layout.active = m.visible
+        col = layout.column()
+        col.prop(m, "surface_opacity")
+        sub = col.column()
+        sub.active = m.surface_opacity > 0
+        sub.prop(m, "surface_color")
+        sub.prop(m, "specular_color")
+        sub.prop(m, "shininess")
+
+
+class OBJECT_PT_sph_phase_transfer(_PhaseSubPanel, bpy.types.Panel):
+    bl_label = "Transfer Function"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw_header(self, context):
+        self.layout.prop(_active_phase(context), "use_transfer", text="")
+
+    def draw(self, context):
+        from ..properties import resolve_attribute
+        m = _active_phase(context)
+        obj = _particle_object(context)
+        layout = self.layout
+        layout.active = m.use_transfer
+        tex = m.transfer_ramp
+        if tex is None:
+            layout.operator("sph.add_transfer_function", icon="ADD")
+        else:
+            if tex.use_color_ramp:
+                layout.template_color_ramp(tex, "color_ramp", expand=True)
+            else:
+                layout.prop(tex, "use_color_ramp")
+        col = layout.column()
+        col.use_property_split = True
+        col.prop(m, "transfer_ramp")
+        col.prop(m, "tf_attribute")
+        name, comp = m.tf_attribute_name, m.tf_component
+        if name and resolve_attribute(_evaluated_data(context, obj), name, comp) is None:
+            box = col.column(align=True)
+            box.alert = True
+            box.label(text=f"Attribute '{name}' not found on this object", icon="ERROR")
+            box.label(text="The render uses the constant material")
+        col.prop(m, "tf_range")
+        sub = col.column(align=True)
+        if m.tf_range == "FIXED":
+            sub.prop(m, "tf_min")
+            sub.prop(m, "tf_max")
+        else:
+            sub.label(text="Min to max over this phase's particles")
+        col = layout.column(heading="Drives", align=True)
+        col.use_property_split = True
+        col.prop(m, "tf_volume_color")
+        col.prop(m, "tf_volume_opacity")
+        col.prop(m, "tf_surface_color")
+        col.prop(m, "tf_surface_opacity")
 
 
 class OBJECT_PT_sph_source(SPHPanel, bpy.types.Panel):
@@ -144,8 +298,9 @@ class OBJECT_PT_sph_source(SPHPanel, bpy.types.Panel):
             col.label(text=os.path.dirname(files[0].path))
 
 
-CLASSES = (RENDER_PT_sph_sampling, RENDER_PT_sph_passes, OBJECT_PT_sph_particles, OBJECT_PT_sph_phases,
-           OBJECT_PT_sph_source)
+CLASSES = (SPH_UL_phases, RENDER_PT_sph_sampling, RENDER_PT_sph_passes, OBJECT_PT_sph_particles,
+           OBJECT_PT_sph_phases, OBJECT_PT_sph_phase_volume, OBJECT_PT_sph_phase_surface,
+           OBJECT_PT_sph_phase_transfer, OBJECT_PT_sph_source)
 
 
 def register():

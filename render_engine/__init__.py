@@ -11,7 +11,7 @@ from ..kernels.particles import ParticleDataError
 from ..kernels.renderer import Region, Renderer
 from ..kernels.scene import PRESETS, RenderSettings
 from ..properties import device_preference
-from .scene_export import EmptyFrame, export_camera, export_particles, world_background
+from .scene_export import EmptyFrame, export_camera, export_lights, export_particles, world_background
 
 ENGINE_ID = "SPH_STOCHASTIC"
 
@@ -47,7 +47,8 @@ def render_settings(scene) -> RenderSettings:
     p_min, p_max = (s.p_min, s.p_max) if s.preset == "CUSTOM" else PRESETS[s.preset]
     return RenderSettings(step_size=s.step_size, kernel=s.kernel, samples=s.samples, seed=s.seed,
                           min_transmittance=s.min_transmittance, background=world_background(scene),
-                          transparent=scene.render.film_transparent, p_min=p_min, p_max=p_max)
+                          transparent=scene.render.film_transparent, p_min=p_min, p_max=p_max,
+                          ambient=None, bisection_steps=s.bisection_steps)   # ambient: the world colour
 
 
 def frame_size(scene):
@@ -124,8 +125,10 @@ class SPHRenderEngine(bpy.types.RenderEngine):
 
         t0 = time.perf_counter()
         exported = export_particles(depsgraph)
-        for w in exported.warnings:
+        settings.lights, light_warnings = export_lights(depsgraph)
+        for w in exported.warnings + light_warnings:
             self.report({"WARNING"}, f"SPH Stochastic: {w}")
+            print(f"SPH Stochastic: warning: {w}")
         camera = export_camera(scene, scene.camera)
         renderer = get_renderer(device_preference(bpy.context))
         self.update_stats("", "SPH Stochastic: building grid")

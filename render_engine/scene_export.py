@@ -1,15 +1,20 @@
-"""Blender scene -> kernels scene: particles from the evaluated depsgraph, camera, materials,
-world. Nothing here renders; it only translates."""
+"""Blender scene -> kernels scene: particles from the evaluated depsgraph, camera, materials
+(volume, surface, transfer functions), lamps, world. Nothing here renders; it only translates."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..kernels.device import MAX_PHASES
 from ..kernels.particles import ParticleDataError
-from ..kernels.scene import Camera, ParticleSet, PhaseMaterial, make_particle_set
+from ..kernels.scene import (MAX_LIGHTS, TF_SIZE, Camera, Light, ParticleSet, PhaseMaterial,
+                             make_particle_set, phase_slots)
 
 DEFAULT_MATERIAL = PhaseMaterial((0.8, 0.8, 0.8), 0.5, 0.5)
+# Kernels that measure each phase's rest density from the data (PhaseMaterial.rest_density
+# None) get None; older ones 1 / density scale (the bulk density the scale was chosen for).
+KERNELS_ESTIMATE_REST_DENSITY = PhaseMaterial.__dataclass_fields__["rest_density"].default is None
 
 
 @dataclass
@@ -69,14 +74,141 @@ def object_positions(data) -> np.ndarray:
     return pos.reshape(n, 3)
 
 
-def phase_material(settings, value: int) -> PhaseMaterial:
-    """Material of a phase value, coefficients converted to per unit SPH density."""
-    k = settings.density_scale
+def find_phase(settings, value: int):
+    """The object's material row for a phase value, or None."""
     for m in settings.phases:
         if m.value == value:
-            return PhaseMaterial(tuple(m.color), m.emission * k, m.absorption * k, m.visible)
-    d = DEFAULT_MATERIAL
-    return PhaseMaterial(d.color, d.emission * k, d.absorption * k, d.visible)
+            return m
+    return None
+
+
+def ramp_table(tex, size: int = TF_SIZE) -> np.ndarray:
+    """(size, 4) RGBA table of a texture's colour ramp sampled at 0..1 (alpha = opacity)."""
+    ramp = tex.color_ramp
+    return np.array([tuple(ramp.evaluate(i / (size - 1))) for i in range(size)], np.float32)
+
+
+def transfer_problem(m) -> str | None:
+    """Why a phase row's transfer function cannot be used (None if it can or is off)."""
+    if not m.use_transfer:
+        return None
+    tex = m.transfer_ramp
+    if tex is None:
+        return "has no colour ramp (Add Transfer Function)"
+    if not tex.use_color_ramp or tex.color_ramp is None:
+        return f"texture '{tex.name}' has no colour ramp (Use Color Ramp is off)"
+    return None
+
+
+def phase_material(settings, value: int, use_transfer: bool | None = None) -> PhaseMaterial:
+    """Material of a phase value, volume coefficients converted to per unit SPH density (x the
+    object's density scale; rest density: see KERNELS_ESTIMATE_REST_DENSITY). ``use_transfer``
+    False forces the constant material (the attribute is missing); None: use the row's
+    transfer function if it has a ramp."""
+    k = settings.density_scale
+    rest = None if KERNELS_ESTIMATE_REST_DENSITY else (1.0 / k if k > 0 else 1.0)
+    m = find_phase(settings, value)
+    if m is None:
+        d = DEFAULT_MATERIAL
+        return PhaseMaterial(d.color, d.emission * k, d.absorption * k, d.visible, rest_density=rest)
+    if use_transfer is None:
+        use_transfer = m.use_transfer and transfer_problem(m) is None
+    return PhaseMaterial(
+        tuple(m.color), m.emission * k, m.absorption * k, m.visible,
+        scattering=m.scattering * k, anisotropy=m.anisotropy, surface_color=tuple(m.surface_color),
+        specular_color=tuple(m.specular_color), shininess=m.shininess, surface_opacity=m.surface_opacity,
+        transfer=ramp_table(m.transfer_ramp) if use_transfer else None,
+        tf_volume_color=m.tf_volume_color, tf_volume_opacity=m.tf_volume_opacity,
+        tf_surface_color=m.tf_surface_color, tf_surface_opacity=m.tf_surface_opacity, rest_density=rest)
+
+
+def attribute_component(data, name: str, component: str, n: int):
+    """Per-particle float64 values of a point attribute (a vector's magnitude or one axis), or
+    None when the object has no such point attribute. Raises nothing."""
+    from ..properties import resolve_attribute
+    resolved = resolve_attribute(data, name, component)
+    if resolved is None:
+        return None
+    w = []
+    arr = read_attribute(data, name, n, "transfer function", w)
+    if arr is None:
+        return None
+    arr = np.asarray(arr, np.float64)
+    if arr.ndim == 1:
+        return arr
+    if resolved[1] == "MAGNITUDE":
+        return np.linalg.norm(arr, axis=1)
+    return arr[:, "XYZ".index(resolved[1])]
+
+
+def normalise(values: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """(A - lo) / (hi - lo), non-finite -> 0; a zero-width range maps to 0, 0.5 or 1."""
+    values = np.where(np.isfinite(values), values, lo)
+    if not hi > lo:
+        return np.where(values < lo, 0.0, np.where(values > lo, 1.0, 0.5))
+    return (values - lo) / (hi - lo)
+
+
+def transfer_attributes(parts, slot_rows, warnings):
+    """The transfer-function coordinate of every particle: the value of its phase's chosen
+    attribute, normalised to that phase's range (auto: min/max over the phase's particles).
+
+    parts: [(label, data, n, slots (n,))] in particle order; slot_rows: material row per slot
+    (or None). Returns (t (N,), usable per slot): a phase whose attribute is missing (or whose
+    ramp is) falls back to the constant material, with a warning."""
+    total = sum(p[2] for p in parts)
+    usable = [row is not None and row.use_transfer for row in slot_rows]
+    for k, row in enumerate(slot_rows):
+        if usable[k] and transfer_problem(row):
+            warnings.append(f"phase '{row.name}' ({row.value}): the transfer function {transfer_problem(row)}; "
+                            "the constant material is used")
+            usable[k] = False
+    raw = np.zeros(total)
+    offset = 0
+    for label, data, n, slots in parts:
+        cache = {}
+        for k in np.unique(slots):
+            row = slot_rows[k]
+            if not usable[k] or not row.tf_attribute_name:
+                continue
+            key = (row.tf_attribute_name, row.tf_component)
+            if key not in cache:
+                cache[key] = attribute_component(data, *key, n)
+            vals = cache[key]
+            if vals is None:
+                what = key[0] if key[1] in ("VALUE", "MAGNITUDE") else f"{key[0]}.{key[1].lower()}"
+                warnings.append(f"{label}: phase '{row.name}' ({row.value}): transfer-function attribute "
+                                f"'{what}' not found on the object; the constant material is used")
+                usable[k] = False
+                continue
+            idx = np.nonzero(slots == k)[0]
+            raw[offset + idx] = vals[idx]
+        offset += n
+    all_slots = np.concatenate([p[3] for p in parts]) if parts else np.zeros(0, np.uint8)
+    t = np.zeros(total)
+    for k, row in enumerate(slot_rows):
+        if not usable[k] or not row.tf_attribute_name:
+            continue
+        mask = all_slots == k
+        a = raw[mask]
+        if row.tf_range == "AUTO":
+            finite = a[np.isfinite(a)]
+            lo, hi = (float(finite.min()), float(finite.max())) if len(finite) else (0.0, 1.0)
+        else:
+            lo, hi = row.tf_min, row.tf_max
+        t[mask] = normalise(a, lo, hi)
+    return t, usable
+
+
+def check_phase_values(obj, phases):
+    """A float phase attribute is fine if it holds whole numbers; else a readable error."""
+    if phases is None or np.issubdtype(phases.dtype, np.integer) or phases.dtype == bool:
+        return phases
+    if not np.isfinite(phases).all() or not np.array_equal(np.rint(phases), phases):
+        raise ParticleDataError(
+            f"object '{obj.name}': the phase attribute '{obj.original.sph.phase_attribute}' is a float "
+            "attribute with non-integer values; choose an integer attribute")
+    return np.rint(phases).astype(np.int64)
 
 
 def _matrix(obj) -> np.ndarray:
@@ -109,6 +241,7 @@ def export_particles(depsgraph) -> ExportedScene:
         mass = read_attribute(data, settings.mass_attribute, n, "mass", w)
         density = read_attribute(data, settings.density_attribute, n, "density", w)
         warnings += [f"{obj.name}: {m}" for m in w]
+        phases = check_phase_values(obj, phases)
         chunks.append((obj, pos, phases, mass, density))
 
     if not chunks:
@@ -117,11 +250,14 @@ def export_particles(depsgraph) -> ExportedScene:
         obj, pos, phases, mass, density = chunks[0]
         settings = obj.original.sph
         try:
-            ps = make_particle_set(pos, settings.support_radius, phases, mass, density,
+            slots, values, _ = phase_slots(np.zeros(len(pos), np.int32) if phases is None else phases)
+            rows = [find_phase(settings, v) for v in values]
+            t, usable = transfer_attributes([(obj.name, obj.data, len(pos), slots)], rows, warnings)
+            ps = make_particle_set(pos, settings.support_radius, phases, mass, density, attribute=t,
                                    local_to_world=_matrix(obj))
         except ParticleDataError as exc:
             raise ParticleDataError(f"object '{obj.name}': {exc}") from exc
-        materials = [phase_material(settings, v) for v in ps.phase_values]
+        materials = [phase_material(settings, v, usable[k]) for k, v in enumerate(ps.phase_values)]
         return ExportedScene(ps, materials, [obj.name], warnings + ps.warnings)
     return _merge_in_world(chunks, warnings)
 
@@ -129,6 +265,7 @@ def export_particles(depsgraph) -> ExportedScene:
 def _merge_in_world(chunks, warnings) -> ExportedScene:
     """Several SPH objects: particles move to world space, one phase per (object, value)."""
     all_pos, all_ids, all_mass, all_density, keys, supports = [], [], [], [], [], []
+    parts = []
     for obj, pos, phases, mass, density in chunks:
         settings = obj.original.sph
         m = _matrix(obj)
@@ -146,14 +283,19 @@ def _merge_in_world(chunks, warnings) -> ExportedScene:
             ids[values == v] = len(keys)
             keys.append((obj, int(v)))
         all_ids.append(ids)
+        parts.append((obj.name, obj.data, len(pos), np.minimum(ids, MAX_PHASES - 1).astype(np.uint8)))
         all_mass.append(np.ones(len(pos)) if mass is None else np.asarray(mass, np.float64).reshape(-1))
         all_density.append(np.ones(len(pos)) if density is None else np.asarray(density, np.float64).reshape(-1))
     support = max(supports)
     if max(supports) > 1.01 * min(supports):
         warnings.append(f"SPH objects have different support radii in world space; using the largest, {support:.4g}")
+    # slot k holds key k (ids are numbered in order; ids past the last slot are merged into it)
+    rows = [find_phase(keys[i][0].original.sph, keys[i][1]) for i in range(min(len(keys), MAX_PHASES))]
+    t, usable = transfer_attributes(parts, rows, warnings)
     ps = make_particle_set(np.concatenate(all_pos), support, np.concatenate(all_ids),
-                           np.concatenate(all_mass), np.concatenate(all_density))
-    materials = [phase_material(keys[i][0].original.sph, keys[i][1]) for i in ps.phase_values]
+                           np.concatenate(all_mass), np.concatenate(all_density), attribute=t)
+    materials = [phase_material(keys[i][0].original.sph, keys[i][1], usable[k])
+                 for k, i in enumerate(ps.phase_values)]
     return ExportedScene(ps, materials, [c[0].name for c in chunks], warnings + ps.warnings)
 
 
@@ -193,3 +335,33 @@ def world_background(scene) -> tuple:
                 s = node.inputs["Strength"].default_value
                 return (c[0] * s, c[1] * s, c[2] * s)
     return tuple(world.color)
+
+
+def export_lights(depsgraph):
+    """Sun and Point lamps visible in the render as kernels Lights (world space), at most
+    MAX_LIGHTS (the brightest); other lamp types are skipped. Returns (lights, warnings)."""
+    from mathutils import Vector
+    found, warnings = [], []
+    for inst in depsgraph.object_instances:
+        obj = inst.object
+        if obj.type != "LIGHT" or getattr(obj.original, "hide_render", False):
+            continue
+        lamp = obj.data
+        m = inst.matrix_world.copy()
+        if lamp.type == "SUN":
+            d = (m.to_3x3() @ Vector((0.0, 0.0, -1.0))).normalized()
+            found.append((obj.name, Light("SUN", tuple(lamp.color), float(lamp.energy), tuple(d))))
+        elif lamp.type == "POINT":
+            found.append((obj.name, Light("POINT", tuple(lamp.color), float(lamp.energy), tuple(m.translation))))
+        else:
+            warnings.append(f"lamp '{obj.name}': {lamp.type.title()} lamps are not supported "
+                            "(Sun and Point only); skipped")
+    found.sort(key=lambda item: item[0])
+    if len(found) > MAX_LIGHTS:
+        order = sorted(range(len(found)), key=lambda i: -found[i][1].strength * max(found[i][1].color))
+        keep = sorted(order[:MAX_LIGHTS])
+        dropped = sorted(found[i][0] for i in order[MAX_LIGHTS:])
+        warnings.append(f"{len(found)} lamps, at most {MAX_LIGHTS} are used: skipped the dimmest "
+                        f"({', '.join(dropped)})")
+        found = [found[i] for i in keep]
+    return [light for _, light in found], warnings

@@ -1,0 +1,609 @@
+"""Phase materials inside Blender: the phase list and its operators, presets, transfer
+functions (colour ramp over a point attribute), lamps, undo, save/reload, the panels' draw()
+and bad input (too many phases, a missing transfer-function attribute, a float phase
+attribute)."""
+import math
+import sys
+from types import SimpleNamespace
+
+import bpy
+import numpy as np
+import pytest
+
+from conftest import ADDON, read_exr, render_to_exr
+
+
+def addon():
+    return sys.modules[ADDON]
+
+
+# ---- helpers ------------------------------------------------------------------------------
+
+def particle_object(scene, phases=(0, 1), phase_type="INT", side=14, name="P", phase_values=None):
+    """A jittered lattice in the unit cube, phase by x band (one band per entry of phases);
+    attributes: phase, temp (float = z), velocity (vector (x, 2y, 0))."""
+    rng = np.random.default_rng(1)
+    g = (np.arange(side) + 0.5) / side
+    pos = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    pos += rng.uniform(-0.1, 0.1, pos.shape) / side
+    n = len(pos)
+    band = np.minimum((pos[:, 0] * len(phases)).astype(int), len(phases) - 1)
+    values = np.asarray(phases)[band] if phase_values is None else np.asarray(phase_values)
+    mesh = bpy.data.meshes.new(name)
+    mesh.vertices.add(n)
+    mesh.vertices.foreach_set("co", pos.astype(np.float32).reshape(-1))
+    if phase_type is not None:
+        attr = mesh.attributes.new("phase", phase_type, "POINT")
+        attr.data.foreach_set("value", values.astype(np.int32 if phase_type == "INT" else np.float32))
+    mesh.attributes.new("temp", "FLOAT", "POINT").data.foreach_set("value", pos[:, 2].astype(np.float32))
+    vel = np.stack([pos[:, 0], 2 * pos[:, 1], np.zeros(n)], 1).astype(np.float32)
+    mesh.attributes.new("velocity", "FLOAT_VECTOR", "POINT").data.foreach_set("vector", vel.reshape(-1))
+    mesh.update()
+    obj = bpy.data.objects.new(name, mesh)
+    scene.collection.objects.link(obj)
+    s = obj.sph
+    s.is_particles = True
+    s.phase_attribute = "phase" if phase_type is not None else ""
+    s.support_radius = 2.5 / side
+    s.density_scale = (1.0 / side) ** 3
+    bpy.context.view_layer.objects.active = obj
+    return obj, pos, values
+
+
+def add_camera(scene):
+    cam = bpy.data.objects.new("cam", bpy.data.cameras.new("cam"))
+    cam.location = (0.5, -2.5, 0.5)
+    cam.rotation_euler = (math.pi / 2, 0, 0)
+    scene.collection.objects.link(cam)
+    scene.camera = cam
+    return cam
+
+
+def export(obj=None):
+    bpy.context.view_layer.update()
+    return addon().render_engine.scene_export.export_particles(bpy.context.evaluated_depsgraph_get())
+
+
+def ramp(tex, colours):
+    """Set a colour ramp to the given RGBA stops, evenly spaced."""
+    elements = tex.color_ramp.elements
+    while len(elements) < len(colours):
+        elements.new(0.5)
+    while len(elements) > len(colours):
+        elements.remove(elements[-1])
+    for i, (e, c) in enumerate(zip(elements, colours)):
+        e.position = i / (len(colours) - 1)
+        e.color = c
+
+
+def with_object(obj):
+    return bpy.context.temp_override(object=obj, active_object=obj)
+
+
+# ---- a layout that records draw() calls and checks them against Blender's UILayout ------
+
+UI_RNA = bpy.types.UILayout.bl_rna
+UI_FUNCTIONS = UI_RNA.functions
+ICONS = set(UI_FUNCTIONS["label"].parameters["icon"].enum_items.keys())
+SUB_LAYOUTS = {"row", "column", "box", "split", "column_flow", "grid_flow", "panel", "menu_pie"}
+
+
+def operator_properties(idname):
+    module, name = idname.split(".")
+    assert hasattr(bpy.types, f"{module.upper()}_OT_{name}"), f"no operator {idname}"
+    return getattr(getattr(bpy.ops, module), name).get_rna_type().properties
+
+
+class OperatorProps:
+    def __init__(self, idname, log):
+        self.__dict__.update(idname=idname, log=log)
+
+    def __setattr__(self, name, value):
+        props = operator_properties(self.idname)
+        assert name in props, f"{self.idname} has no property {name}"
+        self.log.append(("operator_prop", dict(operator=self.idname, property=name, value=value)))
+
+
+class RecordingLayout:
+    """Stands in for bpy.types.UILayout: every call must exist in UILayout's RNA with the
+    parameters used, properties must exist on their data, operators must be registered,
+    icons must be valid. ``log`` keeps (function, arguments) of every call."""
+
+    def __init__(self, log=None):
+        self.__dict__["log"] = [] if log is None else log
+
+    def __setattr__(self, name, value):
+        assert name in UI_RNA.properties, f"UILayout has no attribute {name}"
+        self.log.append(("set", dict(name=name, value=value)))
+
+    def __getattr__(self, name):
+        assert name in UI_FUNCTIONS, f"UILayout has no function {name}"
+        params = [p for p in UI_FUNCTIONS[name].parameters if not p.is_output]
+        names = [p.identifier for p in params]
+
+        def call(*args, **kwargs):
+            assert len(args) <= len(names), f"{name}: too many arguments"
+            for k in kwargs:
+                assert k in names, f"UILayout.{name} has no parameter {k}"
+            bound = dict(zip(names, args), **kwargs)
+            for p in params:
+                assert not p.is_required or p.identifier in bound, f"{name}: {p.identifier} missing"
+            if "icon" in bound:
+                assert bound["icon"] in ICONS, f"unknown icon {bound['icon']}"
+            self._check(name, bound)
+            self.log.append((name, bound))
+            if name in SUB_LAYOUTS:
+                return RecordingLayout(self.log)
+            if name == "operator":
+                return OperatorProps(bound["operator"], self.log)
+            return None
+        return call
+
+    @staticmethod
+    def _check(name, a):
+        def has(data, prop):
+            assert data is not None, f"{name}: data is None"
+            assert prop in data.bl_rna.properties, f"{name}: {data!r} has no property {prop}"
+        if name in {"prop", "template_color_ramp", "prop_enum", "props_enum", "prop_menu_enum"}:
+            has(a["data"], a["property"])
+        elif name == "prop_search":
+            has(a["data"], a["property"])
+            has(a["search_data"], a["search_property"])
+        elif name == "template_list":
+            assert hasattr(bpy.types, a["listtype_name"]), f"UIList {a['listtype_name']} is not registered"
+            has(a["dataptr"], a["propname"])
+            has(a["active_dataptr"], a["active_propname"])
+        elif name in {"operator", "operator_menu_enum"}:
+            props = operator_properties(a["operator"])
+            if name == "operator_menu_enum":
+                assert a["property"] in props
+        elif name == "label":
+            assert isinstance(a.get("text", ""), str)
+
+    def labels(self):
+        return [a.get("text", "") for f, a in self.log if f == "label"]
+
+    def calls(self, function):
+        return [a for f, a in self.log if f == function]
+
+
+OBJECT_PANELS = ("OBJECT_PT_sph_particles", "OBJECT_PT_sph_phases", "OBJECT_PT_sph_phase_volume",
+                 "OBJECT_PT_sph_phase_surface", "OBJECT_PT_sph_phase_transfer", "OBJECT_PT_sph_source")
+
+
+def panel_context(obj, scene):
+    return SimpleNamespace(object=obj, active_object=obj, scene=scene, engine=scene.render.engine,
+                           evaluated_depsgraph_get=bpy.context.evaluated_depsgraph_get,
+                           preferences=bpy.context.preferences)
+
+
+def draw_panels(obj, scene, names=OBJECT_PANELS + ("RENDER_PT_sph_sampling",)):
+    """poll() and, where it passes, draw_header() and draw() of our panels and the phase list's
+    draw_item() for every row. Returns {panel name: RecordingLayout or None (poll failed)}."""
+    panels = addon().panels
+    ctx = panel_context(obj, scene)
+    out = {}
+    for name in names:
+        cls = getattr(panels, name)
+        if not cls.poll(ctx):
+            out[name] = None
+            continue
+        layout = RecordingLayout()
+        self_like = SimpleNamespace(layout=layout, bl_label=cls.bl_label)
+        if hasattr(cls, "draw_header"):
+            cls.draw_header(self_like, ctx)
+        cls.draw(self_like, ctx)
+        out[name] = layout
+    if obj is not None and hasattr(obj, "sph"):
+        ul = panels.SPH_UL_phases
+        for i, item in enumerate(obj.sph.phases):
+            ul.draw_item(SimpleNamespace(), ctx, RecordingLayout(), obj.sph, item, 0, obj.sph, "active_phase", i)
+    return out
+
+
+# ---- the phase list ------------------------------------------------------------------------
+
+def test_find_add_remove_and_reorder_phases(scene):
+    obj, _, _ = particle_object(scene, phases=(3, 5, 9))
+    with with_object(obj):
+        bpy.ops.sph.sync_phases()
+        s = obj.sph
+        assert [m.value for m in s.phases] == [3, 5, 9]
+        assert [m.name for m in s.phases] == ["Phase 3", "Phase 5", "Phase 9"]
+        bpy.ops.sph.sync_phases()                          # idempotent
+        assert len(s.phases) == 3
+        bpy.ops.sph.phase_add()
+        assert [m.value for m in s.phases] == [3, 5, 9, 10] and s.active_phase == 3
+        s.phases[3].name = "Renamed"
+        bpy.ops.sph.phase_move(direction="UP")
+        assert [m.value for m in s.phases] == [3, 5, 10, 9] and s.active_phase == 2
+        bpy.ops.sph.phase_move(direction="UP")
+        bpy.ops.sph.phase_move(direction="UP")
+        assert [m.value for m in s.phases] == [10, 3, 5, 9] and s.active_phase == 0
+        assert s.phases[0].name == "Renamed"
+        assert bpy.ops.sph.phase_move(direction="UP") == {"CANCELLED"}    # already first
+        bpy.ops.sph.phase_move(direction="DOWN")
+        assert [m.value for m in s.phases] == [3, 10, 5, 9] and s.active_phase == 1
+        bpy.ops.sph.phase_remove()
+        assert [m.value for m in s.phases] == [3, 5, 9] and s.active_phase == 1
+        s.active_phase = 2
+        bpy.ops.sph.phase_remove()
+        assert [m.value for m in s.phases] == [3, 5] and s.active_phase == 1
+        bpy.ops.sph.phase_remove()
+        bpy.ops.sph.phase_remove()
+        assert len(s.phases) == 0 and not bpy.ops.sph.phase_remove.poll()
+    # the materials follow the phase values, not the row order
+    with with_object(obj):
+        bpy.ops.sph.sync_phases()
+    s.phases[0].emission, s.phases[1].emission, s.phases[2].emission = 1.0, 2.0, 3.0
+    s.phases.move(0, 2)
+    exported = export()
+    k = s.density_scale
+    assert exported.particles.phase_values == [3, 5, 9]
+    assert [m.emission / k for m in exported.materials] == pytest.approx([1.0, 2.0, 3.0])
+
+
+def test_presets_set_the_active_phase(scene):
+    obj, _, _ = particle_object(scene, phases=(0, 1, 2, 3))
+    with with_object(obj):
+        bpy.ops.sph.sync_phases()
+        for i, preset in enumerate(("WATER", "GAS", "AIR_BUBBLE_SURFACE", "SOLID_BOUNDARY")):
+            obj.sph.active_phase = i
+            bpy.ops.sph.phase_preset(preset=preset)
+    water, gas, bubble, solid = obj.sph.phases
+    assert water.visible and water.absorption > 0 and 0 < water.surface_opacity < 0.5
+    assert water.color[2] > water.color[0]                                 # blue
+    assert gas.surface_opacity == 0 and gas.absorption < water.absorption
+    assert bubble.surface_opacity == 1 and bubble.absorption == 0 and bubble.emission == 0
+    assert bubble.surface_color[0] > 5 * bubble.surface_color[1] and max(bubble.specular_color) > 0.5
+    assert solid.surface_opacity == 1 and solid.visible
+    assert solid.absorption == 0 and solid.emission == 0 and solid.scattering == 0
+    assert solid.surface_color[0] == pytest.approx(solid.surface_color[2])  # grey
+    m = export().materials
+    assert m[3].surface_opacity == 1 and m[3].absorption == 0 and m[3].emission == 0
+
+
+def test_demo_materials_look(scene, tmp_image):
+    bpy.ops.sph.add_demo_dataset(count=2000, look="MATERIALS")
+    obj = bpy.data.objects["SPH Demo"]
+    water, air, solid = sorted(obj.sph.phases, key=lambda m: m.value)
+    assert 0 < water.surface_opacity < 0.5 and water.absorption > 0
+    assert air.surface_opacity == 1 and air.surface_color[0] > 0.5 > air.surface_color[1]
+    assert solid.surface_opacity == 1 and solid.absorption == 0
+    img = render_to_exr(scene, tmp_image)
+    assert np.isfinite(img).all() and np.ptp(img[..., 0]) > 0.05
+
+
+# ---- renders follow the settings -----------------------------------------------------------
+
+def test_changing_material_values_changes_the_next_render(scene, tmp_path):
+    bpy.ops.sph.add_demo_dataset(count=2000, look="MATERIALS")
+    obj = bpy.data.objects["SPH Demo"]
+    water = next(m for m in obj.sph.phases if m.value == 0)
+    render = lambda tag: render_to_exr(scene, str(tmp_path / f"{tag}.exr"))
+    base = render("base")
+    assert np.array_equal(render("again"), base)                 # same seed, same image
+    changes = [("color", (1.0, 0.0, 0.0)), ("emission", 3.0), ("absorption", 0.1), ("scattering", 2.0),
+               ("surface_opacity", 0.9), ("surface_color", (1.0, 1.0, 0.0)), ("visible", False)]
+    for prop, value in changes:
+        old = getattr(water, prop)
+        old = tuple(old) if hasattr(old, "__len__") else old
+        setattr(water, prop, value)
+        changed = render(prop)
+        assert np.abs(changed - base).max() > 1e-3, f"changing {prop} did not change the image"
+        setattr(water, prop, old)
+    assert np.array_equal(render("restored"), base)
+    scene.sph.bisection_steps = 0
+    assert np.abs(render("bisection") - base).max() > 0
+    scene.sph.bisection_steps = 2
+    # a sun lights the surfaces: turning it off changes the image
+    sun = next(o for o in scene.objects if o.type == "LIGHT")
+    sun.hide_render = True
+    assert np.abs(render("no_sun") - base).max() > 1e-3
+
+
+def test_transfer_function_drives_the_colour(scene, tmp_path):
+    obj, _, _ = particle_object(scene, phases=(0,))
+    add_camera(scene)
+    with with_object(obj):
+        bpy.ops.sph.sync_phases()
+        bpy.ops.sph.add_transfer_function()
+    m = obj.sph.phases[0]
+    m.emission, m.absorption = 2.0, 1.0
+    m.tf_attribute = "temp"                     # z: red at the bottom, blue at the top
+    ramp(m.transfer_ramp, [(1, 0, 0, 1), (0, 0, 1, 1)])
+    img = render_to_exr(scene, str(tmp_path / "tf.exr"))
+    rows = img[..., :3].sum(1)                 # per image row (row 0 at the bottom)
+    lit = rows.sum(1) > 0.1 * rows.sum(1).max()
+    lo, hi = np.nonzero(lit)[0][[0, -1]]
+    assert rows[lo + 2, 0] > rows[lo + 2, 2] and rows[hi - 2, 2] > rows[hi - 2, 0]
+    m.use_transfer = False
+    plain = render_to_exr(scene, str(tmp_path / "plain.exr"))
+    assert np.abs(plain[..., 1] - plain[..., 0]).max() < 1e-4     # grey constant emission colour
+
+
+# ---- export ---------------------------------------------------------------------------------
+
+def test_export_translates_every_material_value(scene):
+    obj, pos, values = particle_object(scene, phases=(0, 1))
+    with with_object(obj):
+        bpy.ops.sph.sync_phases()
+    a, b = obj.sph.phases
+    a.color, a.emission, a.absorption, a.scattering, a.anisotropy = (0.1, 0.2, 0.3), 2.0, 3.0, 0.5, 0.7
+    a.surface_color, a.specular_color, a.shininess, a.surface_opacity = (0.9, 0.1, 0.2), (0.3, 0.4, 0.5), 12.0, 0.6
+    add = addon().operators.phases.add_transfer_function
+    add(obj, a)
+    ramp(a.transfer_ramp, [(1, 0, 0, 0.25), (0, 0, 1, 1)])
+    a.tf_attribute = "temp"
+    a.tf_volume_color, a.tf_volume_opacity, a.tf_surface_color, a.tf_surface_opacity = False, True, True, False
+    b.visible = False
+    exported = export()
+    k = obj.sph.density_scale
+    ma, mb = exported.materials
+    assert ma.color == pytest.approx((0.1, 0.2, 0.3)) and ma.emission == pytest.approx(2.0 * k)
+    assert ma.absorption == pytest.approx(3.0 * k) and ma.scattering == pytest.approx(0.5 * k)
+    assert ma.anisotropy == pytest.approx(0.7) and ma.shininess == pytest.approx(12.0)
+    assert ma.surface_color == pytest.approx((0.9, 0.1, 0.2)) and ma.specular_color == pytest.approx((0.3, 0.4, 0.5))
+    assert ma.surface_opacity == pytest.approx(0.6)
+    se = addon().render_engine.scene_export
+    assert ma.rest_density is None if se.KERNELS_ESTIMATE_REST_DENSITY else ma.rest_density == pytest.approx(1 / k)
+    assert (ma.tf_volume_color, ma.tf_volume_opacity, ma.tf_surface_color, ma.tf_surface_opacity) == \
+        (False, True, True, False)
+    table = ma.transfer
+    assert table.shape == (256, 4)
+    assert table[0] == pytest.approx((1, 0, 0, 0.25), abs=1e-5)
+    assert table[-1] == pytest.approx((0, 0, 1, 1), abs=1e-5)
+    assert table[128] == pytest.approx((0.498, 0, 0.502, 0.626), abs=0.01)   # linear ramp
+    assert mb.transfer is None and not mb.visible
+    # the attribute: phase 0's temp normalised to its own range, phase 1 without one
+    ps = exported.particles
+    in_a = values == 0
+    temp = pos[:, 2]
+    expect = (temp[in_a] - temp[in_a].min()) / np.ptp(temp[in_a])
+    assert ps.attr_value[in_a] == pytest.approx(expect, abs=1e-5)
+    assert np.all(ps.attr_value[~in_a] == 0)
+    # fixed range, vector magnitude and components
+    a.tf_range, a.tf_min, a.tf_max = "FIXED", 0.25, 0.75
+    t = export().particles.attr_value[in_a]
+    assert t == pytest.approx((temp[in_a] - 0.25) / 0.5, abs=1e-5)
+    vel = np.stack([pos[:, 0], 2 * pos[:, 1], np.zeros(len(pos))], 1)[in_a]
+    items = {i.identifier for i in a.bl_rna.properties["tf_attribute"].enum_items_static} | \
+        {i[0] for i in addon().properties._tf_attribute_items(a, bpy.context)}
+    assert {"temp", "phase", "velocity:MAGNITUDE", "velocity:X", "velocity:Y", "velocity:Z"} <= items
+    assert "position" not in items
+    a.tf_range = "AUTO"
+    a.tf_attribute_name, a.tf_component = "velocity", "VALUE"     # a script naming a vector: its magnitude
+    assert a.tf_attribute == "velocity:MAGNITUDE"
+    t = export().particles.attr_value[in_a]
+    speed = np.linalg.norm(vel, axis=1)
+    assert t == pytest.approx((speed - speed.min()) / np.ptp(speed), abs=1e-5)
+    for ident, expect in (("velocity:MAGNITUDE", np.linalg.norm(vel, axis=1)), ("velocity:Y", vel[:, 1])):
+        a.tf_attribute = ident
+        assert (a.tf_attribute_name, a.tf_component) == ("velocity", ident.split(":")[1])
+        t = export().particles.attr_value[in_a]
+        assert t == pytest.approx((expect - expect.min()) / np.ptp(expect), abs=1e-5)
+
+
+def test_export_lights(scene):
+    se = addon().render_engine.scene_export
+    sun = bpy.data.objects.new("sun", bpy.data.lights.new("sun", "SUN"))
+    sun.rotation_euler = (0.6, 0.2, 0.8)
+    sun.data.energy, sun.data.color = 3.0, (1.0, 0.5, 0.25)
+    point = bpy.data.objects.new("point", bpy.data.lights.new("point", "POINT"))
+    point.location = (1.0, -2.0, 3.0)
+    point.data.energy = 250.0
+    spot = bpy.data.objects.new("spot", bpy.data.lights.new("spot", "SPOT"))
+    hidden = bpy.data.objects.new("hidden", bpy.data.lights.new("hidden", "POINT"))
+    hidden.hide_render = True
+    for o in (sun, point, spot, hidden):
+        scene.collection.objects.link(o)
+    bpy.context.view_layer.update()
+    lights, warnings = se.export_lights(bpy.context.evaluated_depsgraph_get())
+    by_kind = {l.kind: l for l in lights}
+    assert len(lights) == 2 and set(by_kind) == {"SUN", "POINT"}
+    minus_z = -np.array(sun.matrix_world)[:3, 2]
+    assert by_kind["SUN"].vector == pytest.approx(minus_z / np.linalg.norm(minus_z), abs=1e-6)
+    assert by_kind["SUN"].strength == 3.0 and by_kind["SUN"].color == pytest.approx((1.0, 0.5, 0.25))
+    assert by_kind["POINT"].vector == pytest.approx((1.0, -2.0, 3.0)) and by_kind["POINT"].strength == 250.0
+    assert len(warnings) == 1 and "spot" in warnings[0] and "Spot" in warnings[0]
+    for i in range(9):                                       # at most 8: the brightest
+        o = bpy.data.objects.new(f"p{i}", bpy.data.lights.new(f"p{i}", "POINT"))
+        o.data.energy = 1000.0 + i
+        scene.collection.objects.link(o)
+    bpy.context.view_layer.update()
+    lights, warnings = se.export_lights(bpy.context.evaluated_depsgraph_get())
+    assert len(lights) == 8 and all(l.strength >= 1000 for l in lights)
+    assert any("at most 8" in w for w in warnings)
+
+
+# ---- undo and files ----------------------------------------------------------------------------
+
+def test_undo_restores_phase_settings(scene):
+    """Undo works with the bpy module in background mode once steps are pushed explicitly."""
+    obj, _, _ = particle_object(scene, phases=(0, 1), name="U")
+    with with_object(obj):
+        bpy.ops.sph.sync_phases()
+    obj.sph.phases[0].absorption = 1.25
+    bpy.ops.ed.undo_push(message="start")
+    obj.sph.phases[0].absorption = 7.0
+    obj.sph.phases[0].surface_opacity = 0.5
+    bpy.ops.ed.undo_push(message="edit")
+    with with_object(obj):
+        bpy.ops.sph.phase_add()
+        bpy.ops.sph.add_transfer_function()
+    bpy.ops.ed.undo_push(message="add")
+    obj = bpy.data.objects["U"]
+    assert len(obj.sph.phases) == 3 and obj.sph.phases[2].transfer_ramp is not None
+    bpy.ops.ed.undo()
+    obj = bpy.data.objects["U"]                     # undo replaces the data: look it up again
+    assert len(obj.sph.phases) == 2 and obj.sph.phases[0].absorption == pytest.approx(7.0)
+    bpy.ops.ed.undo()
+    obj = bpy.data.objects["U"]
+    assert obj.sph.phases[0].absorption == pytest.approx(1.25) and obj.sph.phases[0].surface_opacity == 0
+    bpy.ops.ed.redo()
+    obj = bpy.data.objects["U"]
+    assert obj.sph.phases[0].absorption == pytest.approx(7.0)
+
+
+def test_save_and_reopen_keeps_every_setting(scene, tmp_path):
+    obj, _, _ = particle_object(scene, phases=(0, 1), name="S")
+    with with_object(obj):
+        bpy.ops.sph.sync_phases()
+    a, b = obj.sph.phases
+    values = dict(name="Water", visible=False, color=(0.1, 0.2, 0.3), emission=1.5, absorption=2.5,
+                  scattering=0.75, anisotropy=-0.4, surface_color=(0.6, 0.5, 0.4), specular_color=(0.9, 0.8, 0.7),
+                  shininess=99.0, surface_opacity=0.35, tf_range="FIXED", tf_min=-1.0, tf_max=4.0,
+                  tf_volume_color=False, tf_volume_opacity=False, tf_surface_color=True, tf_surface_opacity=True)
+    for key, v in values.items():
+        setattr(a, key, v)
+    addon().operators.phases.add_transfer_function(obj, a)
+    a.tf_attribute = "velocity:Z"
+    stops = [(1, 0, 0, 0.1), (0, 1, 0, 0.5), (0, 0, 1, 0.9)]
+    ramp(a.transfer_ramp, stops)
+    a.transfer_ramp.color_ramp.elements[1].position = 0.3
+    obj.sph.active_phase = 1
+    scene.sph.bisection_steps = 5
+    path = str(tmp_path / "materials.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.read_homefile(use_empty=True)
+    assert "S" not in bpy.data.objects
+    bpy.ops.wm.open_mainfile(filepath=path)
+    obj = bpy.data.objects["S"]
+    a = obj.sph.phases[0]
+    for key, v in values.items():
+        got = getattr(a, key)
+        assert (tuple(got) if hasattr(got, "__len__") and not isinstance(got, str) else got) == pytest.approx(v) \
+            if not isinstance(v, str) else got == v, key
+    assert (a.tf_attribute, a.tf_attribute_name, a.tf_component) == ("velocity:Z", "velocity", "Z")
+    tex = a.transfer_ramp
+    assert tex is not None and tex.type == "BLEND" and tex.use_color_ramp
+    elements = tex.color_ramp.elements
+    assert [e.position for e in elements] == pytest.approx([0.0, 0.3, 1.0])
+    assert [tuple(e.color) for e in elements] == [pytest.approx(c) for c in stops]
+    assert obj.sph.active_phase == 1 and bpy.context.scene.sph.bisection_steps == 5
+    assert export().materials[0].transfer[0] == pytest.approx((1, 0, 0, 0.1), abs=1e-5)
+
+
+# ---- panels ---------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("count", [1, 8])
+def test_panels_draw_for_one_and_eight_phases(scene, count):
+    obj, _, _ = particle_object(scene, phases=tuple(range(count)))
+    with with_object(obj):
+        bpy.ops.sph.sync_phases()
+    assert len(obj.sph.phases) == count
+    for transfer in (False, True):
+        if transfer:
+            addon().operators.phases.add_transfer_function(obj, obj.sph.phases[0])
+        drawn = draw_panels(obj, scene)
+        for name in ("OBJECT_PT_sph_particles", "OBJECT_PT_sph_phases", "OBJECT_PT_sph_phase_volume",
+                     "OBJECT_PT_sph_phase_surface", "OBJECT_PT_sph_phase_transfer", "RENDER_PT_sph_sampling"):
+            assert drawn[name] is not None, name
+        assert drawn["OBJECT_PT_sph_source"] is None          # not imported from files
+        phases = drawn["OBJECT_PT_sph_phases"]
+        assert phases.calls("template_list")[0]["listtype_name"] == "SPH_UL_phases"
+        ops = {a["operator"] for a in phases.calls("operator")}
+        assert {"sph.phase_add", "sph.phase_remove", "sph.phase_move", "sph.sync_phases"} <= ops
+        assert not any("merged" in t for t in phases.labels())
+        tf = drawn["OBJECT_PT_sph_phase_transfer"]
+        assert bool(tf.calls("template_color_ramp")) == transfer
+        assert bool([a for a in tf.calls("operator") if a["operator"] == "sph.add_transfer_function"]) != transfer
+        props = {a["property"] for a in drawn["OBJECT_PT_sph_phase_volume"].calls("prop")}
+        assert {"color", "emission", "absorption", "scattering", "anisotropy", "visible"} <= props
+        props = {a["property"] for a in drawn["OBJECT_PT_sph_phase_surface"].calls("prop")}
+        assert {"surface_color", "specular_color", "shininess", "surface_opacity"} <= props
+        assert "bisection_steps" in {a["property"] for a in drawn["RENDER_PT_sph_sampling"].calls("prop")}
+
+
+def test_panels_for_objects_that_are_not_particles(scene):
+    cam = add_camera(scene)
+    drawn = draw_panels(cam, scene)
+    assert all(drawn[name] is None for name in OBJECT_PANELS)
+    drawn = draw_panels(None, scene)
+    assert all(drawn[name] is None for name in OBJECT_PANELS)
+    mesh = bpy.data.objects.new("plain", bpy.data.meshes.new("plain"))     # a mesh, not marked, no phases
+    scene.collection.objects.link(mesh)
+    drawn = draw_panels(mesh, scene)
+    assert drawn["OBJECT_PT_sph_particles"] is not None and drawn["OBJECT_PT_sph_phases"] is not None
+    assert drawn["OBJECT_PT_sph_phase_volume"] is None                    # no active phase
+    assert any("Find Phases" in t for t in drawn["OBJECT_PT_sph_phases"].labels())
+    # the other engine: no panel at all
+    scene.render.engine = "BLENDER_WORKBENCH"
+    drawn = draw_panels(mesh, scene)
+    assert all(v is None for v in drawn.values())
+
+
+# ---- bad input ---------------------------------------------------------------------------------
+
+def test_more_than_eight_phases_warn_in_panel_and_render(scene, tmp_image, capfd):
+    obj, _, _ = particle_object(scene, phases=tuple(range(10)), side=20)
+    add_camera(scene)
+    with with_object(obj):
+        bpy.ops.sph.sync_phases()
+    assert len(obj.sph.phases) == 10
+    labels = draw_panels(obj, scene)["OBJECT_PT_sph_phases"].labels()
+    assert any("10 phases" in t and "at most 8" in t for t in labels)
+    assert any("values 7..9 are merged" in t for t in labels)
+    img = render_to_exr(scene, tmp_image)
+    out = capfd.readouterr().out
+    assert "SPH Stochastic: warning:" in out and "10 phases found" in out
+    assert np.isfinite(img).all() and img[..., :3].max() > 0
+
+
+def test_missing_transfer_function_attribute(scene, tmp_path, capfd):
+    obj, _, _ = particle_object(scene, phases=(0,))
+    add_camera(scene)
+    with with_object(obj):
+        bpy.ops.sph.sync_phases()
+    m = obj.sph.phases[0]
+    constant = render_to_exr(scene, str(tmp_path / "constant.exr"))
+    addon().operators.phases.add_transfer_function(obj, m)
+    ramp(m.transfer_ramp, [(1, 0, 0, 1), (0, 1, 0, 1)])
+    m.tf_attribute_name, m.tf_component = "no_such_attribute", "VALUE"
+    assert m.tf_attribute == "no_such_attribute"                # shown as a (missing) entry
+    labels = draw_panels(obj, scene)["OBJECT_PT_sph_phase_transfer"].labels()
+    assert any("'no_such_attribute' not found" in t for t in labels)
+    capfd.readouterr()
+    img = render_to_exr(scene, str(tmp_path / "missing.exr"))
+    out = capfd.readouterr().out
+    assert "SPH Stochastic: warning:" in out and "no_such_attribute" in out and "constant material" in out
+    assert np.allclose(img, constant, atol=1e-6)                 # falls back to the constant material
+    ex = export()
+    assert ex.materials[0].transfer is None and any("no_such_attribute" in w for w in ex.warnings)
+    # a vector's component that the attribute does not have is missing too
+    m.tf_attribute_name, m.tf_component = "temp", "X"
+    assert export().materials[0].transfer is None
+    m.tf_attribute = "temp"
+    assert export().materials[0].transfer is not None
+
+
+@pytest.mark.parametrize("case", ["integer floats", "fractional floats"])
+def test_float_phase_attribute(scene, tmp_image, capfd, case):
+    obj, pos, values = particle_object(scene, phases=(0, 2), phase_type="FLOAT")
+    if case == "fractional floats":
+        vals = values.astype(np.float32) + 0.5
+        obj.data.attributes["phase"].data.foreach_set("value", vals)
+    add_camera(scene)
+    scan = addon().operators.phases.scan_phases(obj)
+    labels = draw_panels(obj, scene)["OBJECT_PT_sph_phases"].labels()
+    assert any("float attribute" in t for t in labels)
+    with with_object(obj):
+        bpy.ops.sph.sync_phases()
+    if case == "integer floats":
+        assert scan.problem is None and scan.values == [0, 2]
+        assert [m.value for m in obj.sph.phases] == [0, 2]
+        obj.sph.phases[1].emission = 0
+        img = render_to_exr(scene, tmp_image)
+        assert export().particles.phase_values == [0, 2]
+        assert img[..., :3].max() > 0
+        return
+    assert scan.problem == "non_integer" and [m.value for m in obj.sph.phases] == [0]
+    assert any("non-integer" in t for t in labels)
+    scene.render.film_transparent = True
+    capfd.readouterr()
+    with pytest.raises(RuntimeError, match="SPH Stochastic"):
+        render_to_exr(scene, tmp_image)
+    out = capfd.readouterr().out
+    assert "SPH Stochastic: error:" in out and "non-integer" in out and "'phase'" in out
+    bpy.data.images["Render Result"].save_render(tmp_image, scene=scene)
+    assert np.abs(read_exr(tmp_image)).max() == 0
