@@ -57,3 +57,52 @@ class ParticleData:
         if self.phase_attribute is None:
             return np.zeros(self.count, dtype=np.int32)
         return np.asarray(self.attributes[self.phase_attribute]).reshape(self.count, -1)[:, 0].astype(np.int32)
+
+
+def merge_particles(parts: list[ParticleData], phase_name: str = "phase",
+                    warnings: list | None = None, phase_values: list | None = None) -> ParticleData:
+    """One ParticleData from several (one per file or series): phase = the part's index (or
+    ``phase_values[i]``). Attributes present in every part with the same shape and kind are
+    kept, others dropped (with a warning)."""
+    if not parts:
+        raise ParticleDataError("nothing to merge")
+    phase_values = list(range(len(parts))) if phase_values is None else list(phase_values)
+
+    def signature(arr):
+        arr = np.asarray(arr)
+        return arr.ndim, arr.shape[1:], arr.dtype.kind
+
+    common = {}
+    for name, arr in parts[0].attributes.items():
+        if all(name in d.attributes and signature(d.attributes[name]) == signature(arr) for d in parts[1:]):
+            common[name] = np.concatenate([np.asarray(d.attributes[name]) for d in parts])
+    dropped = sorted({n for d in parts for n in d.attributes} - set(common))
+    if dropped and warnings is not None:
+        warnings.append(f"attributes not in every part (or of different types) dropped: {', '.join(dropped)}")
+    if phase_name in common:
+        phase_name = f"{phase_name}_part"
+    common[phase_name] = np.concatenate([np.full(d.count, v, np.int32) for v, d in zip(phase_values, parts)])
+    supports = [d.support_radius for d in parts if d.support_radius]
+    positions = np.concatenate([d.positions for d in parts]) if parts else np.zeros((0, 3), np.float32)
+    return ParticleData(positions, common, phase_name, max(supports) if supports else None,
+                        "; ".join(d.source for d in parts))
+
+
+# Integer attributes solvers use for a particle's identity (DualSPHysics Idp, PySPH gid...).
+ID_ATTRIBUTE_NAMES = ("id", "ids", "idp", "pid", "gid", "particle_id", "particleid", "index")
+
+
+def sort_by_id(data: ParticleData) -> ParticleData:
+    """Particles ordered by their id attribute when one exists (solvers may reorder particles
+    every step; a stable order keeps the sampling pattern of a seed stable across frames)."""
+    key = next((n for n in data.attributes if n.lower().replace(" ", "_") in ID_ATTRIBUTE_NAMES
+                and np.asarray(data.attributes[n]).ndim == 1
+                and np.asarray(data.attributes[n]).dtype.kind in "iu"), None)
+    if key is None:
+        return data
+    ids = np.asarray(data.attributes[key])
+    if data.count < 2 or np.all(ids[1:] >= ids[:-1]):
+        return data
+    order = np.argsort(ids, kind="stable")
+    return ParticleData(data.positions[order], {n: np.asarray(a)[order] for n, a in data.attributes.items()},
+                        data.phase_attribute, data.support_radius, data.source)

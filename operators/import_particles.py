@@ -53,7 +53,7 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
                        StringProperty)
 from bpy_extras.io_utils import ImportHelper
 
-from ..kernels.particles import ParticleData, ParticleDataError
+from ..kernels.particles import ParticleData, ParticleDataError, merge_particles, sort_by_id
 from ..kernels.readers import SUPPORTED_EXTENSIONS
 from . import sequence
 from .particle_object import create_particle_object
@@ -108,27 +108,13 @@ def _read(path, read_phase, warnings):
     from ..kernels.readers import read_particles_ex
     result = read_particles_ex(path, sequence.phase_argument(read_phase))
     warnings.extend(result.warnings)
-    return sequence.with_derived_attributes(result.data), dict(result.phase_names)
+    return sequence.with_derived_attributes(sort_by_id(result.data)), dict(result.phase_names)
 
 
 def _merge(paths, warnings):
     """One ParticleData from several files, phase = the file's index."""
     parts = [_read(p, "NONE", warnings)[0] for p in paths]
-    common = {}
-    for name, arr in parts[0].attributes.items():
-        sig = (np.asarray(arr).ndim, np.asarray(arr).shape[1:], np.asarray(arr).dtype.kind)
-        if all(name in d.attributes and (np.asarray(d.attributes[name]).ndim, np.asarray(d.attributes[name]).shape[1:],
-                                         np.asarray(d.attributes[name]).dtype.kind) == sig for d in parts[1:]):
-            common[name] = np.concatenate([np.asarray(d.attributes[name]) for d in parts])
-    dropped = sorted({n for d in parts for n in d.attributes} - set(common))
-    if dropped:
-        warnings.append(f"attributes not in every file (or of different types) dropped: {', '.join(dropped)}")
-    phase_name = "phase" if "phase" not in common else "file_phase"
-    common[phase_name] = np.concatenate([np.full(d.count, i, np.int32) for i, d in enumerate(parts)])
-    supports = [d.support_radius for d in parts if d.support_radius]
-    data = ParticleData(np.concatenate([d.positions for d in parts]), common, phase_name,
-                        max(supports) if supports else None, "; ".join(paths))
-    return data, {i: os.path.basename(p) for i, p in enumerate(paths)}
+    return merge_particles(parts, warnings=warnings), {i: os.path.basename(p) for i, p in enumerate(paths)}
 
 
 def _support_and_density(data: ParticleData, support_radius: float):
@@ -179,7 +165,32 @@ def _object_name(kind, files):
     return stem or "SPH Particles"
 
 
+def _multi_series_plan(series_plans, warnings):
+    """Several series selected together -> one object, one phase per series."""
+    firsts = [sequence.load_frame(p["files"][0][0], "NONE") for p in series_plans]
+    data = merge_particles(firsts, warnings=warnings)
+    names = {i: p["name"] for i, p in enumerate(series_plans)}
+    entries = [(path, number, s) for s, p in enumerate(series_plans) for path, number in p["files"]]
+    steps = [p["number_step"] for p in series_plans]
+    support = max(p["support"] for p in series_plans)
+    return dict(kind="MULTISERIES", files=entries, data=data, phase_names=names, support=support,
+                density_scale=series_plans[0]["density_scale"], mass="", density="", read_phase="NONE",
+                number_step=int(np.gcd.reduce(steps)), name=" + ".join(names.values()),
+                series_count=len(series_plans))
+
+
 def _plan(paths, phase_attribute, support_radius, as_sequence, warnings):
+    plans = _plan_groups(paths, phase_attribute, support_radius, as_sequence, warnings)
+    series = [p for p in plans if p["kind"] == "SEQUENCE"]
+    # several series of files without their own phase attribute (one per fluid model):
+    # one multi-phase time series, one phase per series
+    if len(series) > 1 and (phase_attribute == "PER_FILE" or
+                            (phase_attribute == "AUTO" and all(p["data"].phase_attribute is None for p in series))):
+        plans = [p for p in plans if p["kind"] != "SEQUENCE"] + [_multi_series_plan(series, warnings)]
+    return plans
+
+
+def _plan_groups(paths, phase_attribute, support_radius, as_sequence, warnings):
     plans = []
     for kind, files in _group_paths(paths, as_sequence, phase_attribute):
         read_phase = "NONE" if phase_attribute == "PER_FILE" else phase_attribute
@@ -239,12 +250,20 @@ def import_particles(context, paths, phase_attribute: str = "AUTO", support_radi
             if up_axis == "Y":
                 obj.rotation_euler = (math.pi / 2, 0.0, 0.0)
             seq = obj.sph_sequence
-            for path, number in plan["files"]:
+            for entry in plan["files"]:
                 f = seq.files.add()
-                f.path, f.number = path, int(number)
+                f.path, f.number = entry[0], int(entry[1])
+                f.series = int(entry[2]) if len(entry) > 2 else 0
             seq.read_phase = plan["read_phase"]
+            seq.series_count = plan.get("series_count", 1)
+            if plan["kind"] == "MULTISERIES":
+                seq.number_step = plan["number_step"]
+                seq.frame_start = context.scene.frame_start
+                seq.is_sequence = True
+                sequence.update_object(obj, context.scene.frame_current, force=True)
+                context.scene.render.use_lock_interface = True
             if plan["kind"] == "SEQUENCE":
-                first_path, first_number = plan["files"][0]
+                first_path, first_number = plan["files"][0][:2]
                 sequence.cache_put(first_path, plan["read_phase"], plan["data"])
                 seq.number_step = plan["number_step"]
                 seq.frame_start = context.scene.frame_start

@@ -11,6 +11,11 @@ Binding (``Object.sph_sequence``, saved in the .blend):
   file is shown, after the last the last one (held). A step whose file is absent (a gap in
   the numbering, a deleted or unreadable file) is an *empty frame*: the mesh has zero points
   and a warning is printed; no exception is raised.
+* ``series_count`` > 1: several series (e.g. SPlisHSPlasH's one series per fluid model)
+  merged into this object, one phase per series (phase value = series index, files tagged
+  with ``series``); they share the numbering.
+* Particles are ordered by their id attribute when the files carry one (``id``, ``Idp``...):
+  solvers may reorder particles every step.
 * ``frame_start`` is ``scene.frame_start`` at import; ``frame_offset`` shifts the series by
   that many frames, ``frame_step`` advances that many series steps per frame (2 plays every
   other file).
@@ -40,7 +45,7 @@ import numpy as np
 from bpy.app.handlers import persistent
 from bpy.props import (BoolProperty, CollectionProperty, IntProperty, StringProperty)
 
-from ..kernels.particles import ParticleData, ParticleDataError
+from ..kernels.particles import ParticleData, ParticleDataError, sort_by_id
 from .particle_object import attribute_type, write_points
 
 # ---------------------------------------------------------------------------------------
@@ -51,6 +56,8 @@ class SPH_PG_sequence_file(bpy.types.PropertyGroup):
     """One source file of a particle object."""
     path: StringProperty(name="Path", subtype="FILE_PATH", description="Particle file")
     number: IntProperty(name="Number", description="Frame number in the file name (index for merged files)")
+    series: IntProperty(name="Series", default=0,
+                        description="Which series (= phase) of a multi-series object the file belongs to")
 
 
 class SPH_PG_sequence(bpy.types.PropertyGroup):
@@ -70,6 +77,8 @@ class SPH_PG_sequence(bpy.types.PropertyGroup):
                               description="Shift the series by this many scene frames")
     frame_step: IntProperty(name="Frame Step", default=1, min=1,
                             description="Series steps (files) advanced per scene frame")
+    series_count: IntProperty(name="Series", default=1, min=1,
+                              description="Series merged into this object, one phase each (e.g. one per fluid model)")
     loaded_path: StringProperty(name="Loaded File", default="",
                                 description="File whose particles the mesh holds now ('' = empty frame)")
     loaded_number: IntProperty(name="Loaded Number", default=0)
@@ -167,7 +176,7 @@ def load_frame(path: str, read_phase: str = "AUTO", warnings: list | None = None
         _cache_state["hits"] += 1
         return hit[0]
     _cache_state["misses"] += 1
-    data = with_derived_attributes(read_particles(path, phase_argument(read_phase), warnings=warnings))
+    data = with_derived_attributes(sort_by_id(read_particles(path, phase_argument(read_phase), warnings=warnings)))
     size = _data_bytes(data)
     if size <= _cache_state["limit"]:
         _cache[key] = (data, size)
@@ -185,6 +194,19 @@ def series_length(seq) -> int:
         return 0
     numbers = [f.number for f in seq.files]
     return (max(numbers) - min(numbers)) // max(1, seq.number_step) + 1
+
+
+def files_for_frame(seq, frame: int) -> list:
+    """``[(path or None, number)]``, one per series, shown at scene ``frame`` (all series
+    share the numbering; None where a series has no file for that number)."""
+    n = series_length(seq)
+    if n == 0:
+        return [(None, 0)] * seq.series_count
+    k = (frame - seq.frame_start - seq.frame_offset) * seq.frame_step
+    k = min(max(k, 0), n - 1)
+    number = min(f.number for f in seq.files) + k * seq.number_step
+    found = {f.series: bpy.path.abspath(f.path) for f in seq.files if f.number == number}
+    return [(found.get(s), number) for s in range(seq.series_count)]
 
 
 def frame_range(seq) -> tuple[int, int]:
@@ -258,12 +280,51 @@ def _layout_arrays(data):
         yield (f"{name}_data" if name == "position" else name), kind[0], arr
 
 
+def _update_multi_series(obj, frame: int, force: bool) -> str | None:
+    """update_object for an object merging several series, one phase per series: a series
+    without a file for the frame contributes no particles (with a warning)."""
+    from ..kernels.particles import merge_particles
+    seq = obj.sph_sequence
+    entries = files_for_frame(seq, frame)
+    number = entries[0][1]
+    key = ";".join(p or "" for p, _ in entries)
+    if not force and key == seq.loaded_path and number == seq.loaded_number:
+        return None
+    parts, values, problems = [], [], []
+    for s, (path, _) in enumerate(entries):
+        if path is None:
+            problems.append(f"series {s}: no file numbered {number} (gap)")
+            continue
+        try:
+            parts.append(load_frame(path, "NONE"))
+            values.append(s)
+        except ParticleDataError as exc:
+            problems.append(f"series {s}: {exc}")
+    data = merge_particles(parts, phase_values=values) if parts else None
+    if data is not None and obj.sph.phase_attribute != data.phase_attribute:
+        obj.sph.phase_attribute = data.phase_attribute
+    try:
+        write_frame(obj.data, data)
+    except Exception as exc:  # noqa: BLE001 - a frame change must never raise
+        problems.append(f"cannot write the mesh: {exc}")
+        obj.data.clear_geometry()
+    seq.loaded_path, seq.loaded_number = key, number
+    warning = None
+    if problems:
+        warning = f"SPH sequence '{obj.name}': frame {frame}: " + "; ".join(problems) + \
+            ("; empty frame" if data is None else "; those series are empty")
+        print(f"Warning: {warning}")
+    return warning
+
+
 def update_object(obj, frame: int, force: bool = False) -> str | None:
     """Load the file of ``frame`` into a sequence object's mesh. Never raises for a missing
     or bad file: the frame is empty and the warning is printed and returned."""
     seq = obj.sph_sequence
     if not seq.is_sequence or obj.type != "MESH" or obj.data is None:
         return None
+    if seq.series_count > 1:
+        return _update_multi_series(obj, frame, force)
     path, number = file_for_frame(seq, frame)
     if not force and (path or "") == seq.loaded_path and number == seq.loaded_number:
         return None
