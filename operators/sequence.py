@@ -28,7 +28,8 @@ count and attribute layout stay the same, positions and attributes are overwritt
 
 Decoded frames are kept in a module-level LRU cache (default limit 2 GiB, see
 ``set_cache_limit``) so scrubbing back does not read files again; entries are keyed by the
-path, the file's size and modification time and the phase option.
+path, the file's size and modification time and the phase option. After each frame change
+the next frame's file is read ahead in a background thread (``READ_AHEAD``).
 
 Derived attributes: every 3-component float attribute (``FLOAT_VECTOR``, e.g. velocity)
 also gets ``<name>_magnitude`` (float, the Euclidean norm); the vector itself stays a
@@ -38,6 +39,7 @@ and to the renderer's attribute export (``(N, 3)`` array). Applies to static imp
 from __future__ import annotations
 
 import os
+import threading
 from collections import OrderedDict
 
 import bpy
@@ -91,6 +93,7 @@ PROPERTY_CLASSES = (SPH_PG_sequence_file, SPH_PG_sequence)
 
 DEFAULT_CACHE_LIMIT = 2 << 30          # bytes
 _cache: OrderedDict = OrderedDict()   # key -> (ParticleData, bytes)
+_cache_lock = threading.RLock()       # the read-ahead thread writes into the cache too
 _cache_state = {"bytes": 0, "limit": DEFAULT_CACHE_LIMIT, "hits": 0, "misses": 0}
 
 
@@ -101,8 +104,9 @@ def set_cache_limit(nbytes: int):
 
 
 def clear_cache():
-    _cache.clear()
-    _cache_state.update(bytes=0, hits=0, misses=0)
+    with _cache_lock:
+        _cache.clear()
+        _cache_state.update(bytes=0, hits=0, misses=0)
 
 
 def cache_info() -> dict:
@@ -114,9 +118,10 @@ def _data_bytes(data: ParticleData) -> int:
 
 
 def _evict():
-    while _cache and _cache_state["bytes"] > _cache_state["limit"]:
-        _, (_, size) = _cache.popitem(last=False)
-        _cache_state["bytes"] -= size
+    with _cache_lock:
+        while _cache and _cache_state["bytes"] > _cache_state["limit"]:
+            _, (_, size) = _cache.popitem(last=False)
+            _cache_state["bytes"] -= size
 
 
 def cache_put(path: str, read_phase: str, data: ParticleData):
@@ -125,12 +130,16 @@ def cache_put(path: str, read_phase: str, data: ParticleData):
         st = os.stat(path)
     except OSError:
         return
+    _store((path, st.st_size, st.st_mtime_ns, read_phase), data)
+
+
+def _store(key, data: ParticleData):
     size = _data_bytes(data)
-    key = (path, st.st_size, st.st_mtime_ns, read_phase)
-    if key in _cache or size > _cache_state["limit"]:
-        return
-    _cache[key] = (data, size)
-    _cache_state["bytes"] += size
+    with _cache_lock:
+        if key in _cache or size > _cache_state["limit"]:
+            return
+        _cache[key] = (data, size)
+        _cache_state["bytes"] += size
     _evict()
 
 
@@ -170,19 +179,73 @@ def load_frame(path: str, read_phase: str = "AUTO", warnings: list | None = None
     except OSError as exc:
         raise ParticleDataError(f"{path}: no such file") from exc
     key = (path, st.st_size, st.st_mtime_ns, read_phase)
-    hit = _cache.get(key)
-    if hit is not None:
-        _cache.move_to_end(key)
-        _cache_state["hits"] += 1
-        return hit[0]
-    _cache_state["misses"] += 1
+    pending = _pending.get(key)
+    if pending is not None:                 # being read ahead: wait instead of reading twice
+        pending.exception()
+    with _cache_lock:
+        hit = _cache.get(key)
+        if hit is not None:
+            _cache.move_to_end(key)
+            _cache_state["hits"] += 1
+            return hit[0]
+        _cache_state["misses"] += 1
     data = with_derived_attributes(sort_by_id(read_particles(path, phase_argument(read_phase), warnings=warnings)))
-    size = _data_bytes(data)
-    if size <= _cache_state["limit"]:
-        _cache[key] = (data, size)
-        _cache_state["bytes"] += size
-        _evict()
+    _store(key, data)
     return data
+
+
+# ---------------------------------------------------------------------------------------
+# read-ahead: the next frame's file is decoded in a background thread (readers are plain
+# Python + numpy and release the GIL in file reads and decompression)
+
+READ_AHEAD = True
+_executor = None
+_pending: dict = {}                   # cache key -> Future
+
+
+def prefetch(path: str | None, read_phase: str):
+    """Start decoding ``path`` into the cache in the background (no-op if cached/pending)."""
+    global _executor
+    if not READ_AHEAD or not path or _cache_state["limit"] == 0:
+        return None
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    key = (path, st.st_size, st.st_mtime_ns, read_phase)
+    with _cache_lock:
+        if key in _cache or key in _pending:
+            return _pending.get(key)
+        if _executor is None:
+            from concurrent.futures import ThreadPoolExecutor
+            _executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sph-read-ahead")
+
+        def job():
+            try:
+                from ..kernels.readers import read_particles
+                _store(key, with_derived_attributes(sort_by_id(
+                    read_particles(path, phase_argument(read_phase), warnings=[]))))
+            except Exception:  # noqa: BLE001 - a bad file is reported when its frame is shown
+                pass
+            finally:
+                _pending.pop(key, None)
+
+        _pending[key] = future = _executor.submit(job)
+        return future
+
+
+def wait_for_read_ahead():
+    """Block until every pending read-ahead has finished (for scripts and tests)."""
+    for future in list(_pending.values()):
+        future.exception()
+
+
+def _stop_read_ahead():
+    global _executor
+    if _executor is not None:
+        _executor.shutdown(wait=True, cancel_futures=True)
+        _executor = None
+    _pending.clear()
 
 
 # ---------------------------------------------------------------------------------------
@@ -351,6 +414,7 @@ def update_object(obj, frame: int, force: bool = False) -> str | None:
     seq.loaded_number = number
     if warning:
         print(f"Warning: {warning}")
+    prefetch(file_for_frame(seq, frame + 1)[0], seq.read_phase)     # read the next frame ahead
     return warning
 
 
@@ -406,6 +470,7 @@ def register():
 
 def unregister():
     _remove_handlers()
+    _stop_read_ahead()
     clear_cache()
     del bpy.types.Object.sph_sequence
     for cls in reversed(PROPERTY_CLASSES):

@@ -96,3 +96,18 @@ def test_particles_reordered_by_the_solver_are_sorted_by_id(scene, tmp_path):
         buf = np.empty(n * 3, np.float32)
         obj.data.vertices.foreach_get("co", buf)
         np.testing.assert_array_equal(buf.reshape(n, 3), pos)      # same order every frame
+
+
+def test_next_frame_is_read_ahead_in_the_background(scene, tmp_path):
+    sequence = sys.modules[ADDON + ".operators.sequence"]
+    paths, _ = write_fluid_series(tmp_path, "Fluid", [3000, 3000, 3000], (0, 0, 0), 5)
+    scene.frame_start = 1
+    scene.frame_set(1)
+    sequence.clear_cache()
+    obj = importer()(bpy.context, [paths[0]])
+    scene.frame_set(2)                      # frame 2 read now; frame 3 is read ahead
+    sequence.wait_for_read_ahead()
+    misses = sequence.cache_info()["misses"]
+    scene.frame_set(3)
+    assert sequence.cache_info()["misses"] == misses       # served from the cache
+    assert len(obj.data.vertices) == 3000
