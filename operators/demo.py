@@ -24,14 +24,23 @@ LOOK_ITEMS = [
     ("VOLUME", "Volume", "Emission-absorption volumes only"),
     ("MATERIALS", "Materials", "Volumes plus interface surfaces: a faint one on the water, a red specular "
                                "bubble, an opaque grey floor"),
+    ("SPEED", "Materials + Speed", "Materials, and the water coloured by the flow speed (transfer function)"),
 ]
 
 
 def apply_demo_look(obj, look="MATERIALS"):
     for m in obj.sph.phases:
         m.color, m.emission, m.absorption = DEMO_LOOKS[m.value]
-        if look != "MATERIALS":
+        if look == "VOLUME":
             continue
+        if look == "SPEED" and m.value == demo.WATER:
+            from .phases import add_transfer_function
+            tex = add_transfer_function(obj, m)
+            m.tf_attribute_name, m.tf_component = "speed", "VALUE"
+            elements = tex.color_ramp.elements
+            elements[0].color = (0.05, 0.15, 0.6, 0.6)      # still water: dark, thinner
+            elements[-1].color = (0.9, 0.95, 1.0, 1.0)      # fast flow around the bubble: white
+            m.tf_volume_color, m.tf_volume_opacity = True, True
         surface = DEMO_SURFACES[m.value]
         if isinstance(surface, str):
             apply_phase_preset(m, surface)

@@ -263,15 +263,51 @@ def test_presets_set_the_active_phase(scene):
     assert m[3].surface_opacity == 1 and m[3].absorption == 0 and m[3].emission == 0
 
 
-def test_demo_materials_look(scene, tmp_image):
-    bpy.ops.sph.add_demo_dataset(count=2000, look="MATERIALS")
+@pytest.mark.parametrize("look", ["MATERIALS", "SPEED"])
+def test_demo_materials_look(scene, tmp_image, capfd, look):
+    bpy.ops.sph.add_demo_dataset(count=2000, look=look)
     obj = bpy.data.objects["SPH Demo"]
     water, air, solid = sorted(obj.sph.phases, key=lambda m: m.value)
     assert 0 < water.surface_opacity < 0.5 and water.absorption > 0
     assert air.surface_opacity == 1 and air.surface_color[0] > 0.5 > air.surface_color[1]
     assert solid.surface_opacity == 1 and solid.absorption == 0
+    assert water.use_transfer == (look == "SPEED") and not air.use_transfer
+    if look == "SPEED":
+        assert water.tf_attribute == "speed" and export().materials[0].transfer is not None
+    capfd.readouterr()
     img = render_to_exr(scene, tmp_image)
     assert np.isfinite(img).all() and np.ptp(img[..., 0]) > 0.05
+    assert "warning" not in capfd.readouterr().out
+
+
+def test_two_objects_with_transfer_functions(scene):
+    """Several SPH objects are merged in world space, one phase per (object, value): each
+    keeps its own material, attribute and range."""
+    a, pos_a, val_a = particle_object(scene, phases=(0, 1), name="A")
+    b, pos_b, val_b = particle_object(scene, phases=(0,), name="B")
+    b.location = (2, 0, 0)
+    for obj in (a, b):
+        with with_object(obj):
+            bpy.ops.sph.sync_phases()
+    ma = a.sph.phases[1]
+    add = addon().operators.phases.add_transfer_function
+    add(a, ma)
+    ma.tf_attribute = "temp"
+    add(b, b.sph.phases[0])
+    b.sph.phases[0].tf_attribute = "velocity:X"
+    b.sph.phases[0].emission = 4.0
+    ex = export()
+    assert len(ex.materials) == 3 and ex.materials[0].transfer is None
+    assert ex.materials[1].transfer is not None and ex.materials[2].transfer is not None
+    assert ex.materials[2].emission == pytest.approx(4.0 * b.sph.density_scale)
+    t = ex.particles.attr_value
+    n_a = len(pos_a)
+    sel = val_a == 1
+    temp = pos_a[sel, 2]
+    assert t[:n_a][sel] == pytest.approx((temp - temp.min()) / np.ptp(temp), abs=1e-5)
+    assert np.all(t[:n_a][~sel] == 0)
+    x = pos_b[:, 0]
+    assert t[n_a:] == pytest.approx((x - x.min()) / np.ptp(x), abs=1e-5)
 
 
 # ---- renders follow the settings -----------------------------------------------------------
