@@ -63,6 +63,21 @@ class SPH_PG_render_settings(bpy.types.PropertyGroup):
     bisection_steps: IntProperty(
         name="Interface Bisection", default=2, min=0, max=16,
         description="Bisection steps locating a phase interface (surface) inside a ray segment")
+    use_single_scattering: BoolProperty(
+        name="Single Scattering", default=False,
+        description="Volumes scatter the Sun and Point lamps' light toward the camera "
+                    "(each phase's scattering coefficient and Henyey-Greenstein anisotropy)")
+    use_shadows: BoolProperty(
+        name="Shadows", default=False,
+        description="Volumetric shadows: light is attenuated by the particles between it and each "
+                    "shaded point (volumes and surfaces)")
+    shadow_sampling_factor: FloatProperty(
+        name="Shadow Ray Sampling Factor", default=0.1, min=0.001, max=1.0, precision=3,
+        description="Shadow rays from volumes read particles with the sampling probability times this "
+                    "(surfaces use the full probability); lower is faster and noisier")
+    shadow_step: FloatProperty(
+        name="Shadow Step", default=2.0, min=0.1, max=20.0, precision=2,
+        description="Step of the shadow rays, in primary ray-marching steps")
 
 
 # ---- transfer-function attribute: a dynamic enum over the object's point attributes ------

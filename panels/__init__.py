@@ -38,6 +38,23 @@ class RENDER_PT_sph_sampling(SPHPanel, bpy.types.Panel):
         col.prop(s, "importance_iterations")
 
 
+class RENDER_PT_sph_lighting(SPHPanel, bpy.types.Panel):
+    bl_label = "SPH Lighting"
+    bl_context = "render"
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        s = context.scene.sph
+        col = layout.column()
+        col.prop(s, "use_single_scattering")
+        col.prop(s, "use_shadows")
+        sub = col.column()
+        sub.active = s.use_shadows
+        sub.prop(s, "shadow_sampling_factor")
+        sub.prop(s, "shadow_step")
+
+
 class RENDER_PT_sph_passes(SPHPanel, bpy.types.Panel):
     bl_label = "SPH Passes"
     bl_context = "view_layer"
@@ -298,8 +315,8 @@ class OBJECT_PT_sph_source(SPHPanel, bpy.types.Panel):
             col.label(text=os.path.dirname(files[0].path))
 
 
-CLASSES = (SPH_UL_phases, RENDER_PT_sph_sampling, RENDER_PT_sph_passes, OBJECT_PT_sph_particles,
-           OBJECT_PT_sph_phases, OBJECT_PT_sph_phase_volume, OBJECT_PT_sph_phase_surface,
+CLASSES = (SPH_UL_phases, RENDER_PT_sph_sampling, RENDER_PT_sph_lighting, RENDER_PT_sph_passes,
+           OBJECT_PT_sph_particles, OBJECT_PT_sph_phases, OBJECT_PT_sph_phase_volume, OBJECT_PT_sph_phase_surface,
            OBJECT_PT_sph_phase_transfer, OBJECT_PT_sph_source)
 
 

@@ -48,7 +48,9 @@ def render_settings(scene) -> RenderSettings:
     return RenderSettings(step_size=s.step_size, kernel=s.kernel, samples=s.samples, seed=s.seed,
                           min_transmittance=s.min_transmittance, background=world_background(scene),
                           transparent=scene.render.film_transparent, p_min=p_min, p_max=p_max,
-                          ambient=None, bisection_steps=s.bisection_steps)   # ambient: the world colour
+                          ambient=None, bisection_steps=s.bisection_steps,   # ambient: the world colour
+                          single_scattering=s.use_single_scattering, shadows=s.use_shadows,
+                          shadow_sampling_factor=s.shadow_sampling_factor, shadow_step=s.shadow_step)
 
 
 def frame_size(scene):
@@ -169,6 +171,7 @@ class SPHRenderEngine(bpy.types.RenderEngine):
                    f"{width}x{height} px, preprocessing {sum(grid.timings_ms.values()):.1f} ms, "
                    f"render {result.stats['render_s']:.2f} s, {result.passes_done}/{settings.samples} passes, "
                    f"{result.stats['particle_accesses']:,} particle accesses (p {settings.p_min:g}-{settings.p_max:g})"
+                   f"{', %s shadow-ray accesses' % format(result.stats['shadow_accesses'], ',') if settings.shadows else ''}"
                    f"{' (cancelled)' if result.cancelled else ''}, total {total:.2f} s on {renderer.device.name}")
         self.update_stats("", summary)
         print(summary)
