@@ -265,7 +265,10 @@ class OBJECT_PT_sph_phase_transfer(_PhaseSubPanel, bpy.types.Panel):
             sub.prop(m, "tf_min")
             sub.prop(m, "tf_max")
         else:
-            sub.label(text="Min to max over this phase's particles")
+            from ..render_engine.scene_export import last_tf_ranges
+            last = last_tf_ranges.get((obj.name, m.value))
+            sub.label(text=f"Last render: {last[0]:.4g} to {last[1]:.4g}" if last
+                      else "Min to max over this phase's particles")
         col = layout.column(heading="Drives", align=True)
         col.use_property_split = True
         col.prop(m, "tf_volume_color")

@@ -149,6 +149,10 @@ def normalise(values: np.ndarray, lo: float, hi: float) -> np.ndarray:
     return (values - lo) / (hi - lo)
 
 
+# (object name, phase value) -> (lo, hi) of the newest export's auto ranges, for the panel
+last_tf_ranges: dict = {}
+
+
 def transfer_attributes(parts, slot_rows, warnings):
     """The transfer-function coordinate of every particle: the value of its phase's chosen
     attribute, normalised to that phase's range (auto: min/max over the phase's particles).
@@ -194,6 +198,7 @@ def transfer_attributes(parts, slot_rows, warnings):
         if row.tf_range == "AUTO":
             finite = a[np.isfinite(a)]
             lo, hi = (float(finite.min()), float(finite.max())) if len(finite) else (0.0, 1.0)
+            last_tf_ranges[(row.id_data.name, row.value)] = (lo, hi)
         else:
             lo, hi = row.tf_min, row.tf_max
         t[mask] = normalise(a, lo, hi)

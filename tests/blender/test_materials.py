@@ -398,6 +398,8 @@ def test_export_translates_every_material_value(scene):
     expect = (temp[in_a] - temp[in_a].min()) / np.ptp(temp[in_a])
     assert ps.attr_value[in_a] == pytest.approx(expect, abs=1e-5)
     assert np.all(ps.attr_value[~in_a] == 0)
+    labels = draw_panels(obj, scene)["OBJECT_PT_sph_phase_transfer"].labels()
+    assert f"Last render: {temp[in_a].min():.4g} to {temp[in_a].max():.4g}" in labels
     # fixed range, vector magnitude and components
     a.tf_range, a.tf_min, a.tf_max = "FIXED", 0.25, 0.75
     t = export().particles.attr_value[in_a]
