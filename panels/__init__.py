@@ -179,6 +179,10 @@ class OBJECT_PT_sph_phases(SPHPanel, bpy.types.Panel):
         col.prop(m, "value")
         if not scan.problem and m.value not in scan.values:
             col.label(text=f"Phase value {m.value} is not in the data", icon="INFO")
+        first = next(i for i, other in enumerate(s.phases) if other.value == m.value)
+        if first != s.active_phase:
+            col.label(text=f"Row '{s.phases[first].name}' above has value {m.value} too: it is used, "
+                           "not this one", icon="ERROR")
 
 
 class _PhaseSubPanel(SPHPanel):

@@ -551,6 +551,11 @@ def test_panels_draw_for_one_and_eight_phases(scene, count):
         props = {a["property"] for a in drawn["OBJECT_PT_sph_phase_surface"].calls("prop")}
         assert {"surface_color", "specular_color", "shininess", "surface_opacity"} <= props
         assert "bisection_steps" in {a["property"] for a in drawn["RENDER_PT_sph_sampling"].calls("prop")}
+    # a second row for an existing value is flagged (the first row is the one rendered)
+    obj.sph.phases.add().value = 0
+    obj.sph.active_phase = len(obj.sph.phases) - 1
+    labels = draw_panels(obj, scene)["OBJECT_PT_sph_phases"].labels()
+    assert any("has value 0 too" in t for t in labels)
 
 
 def test_panels_for_objects_that_are_not_particles(scene):
