@@ -377,6 +377,20 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
             smp.p_t = 1.0f - opacity * opacity;                 /* eq. 10 */
             float3 x = o + ti * d;
             VolumeSample cur = volume_sample(PARTICLE_PASS, materials, tf, &smp, x);
+            if (p_range.x < 1.0f && cur.material >= 0) {
+                /* A sampled density may dip below the free-surface level (or tip the argmax)
+                 * inside a bulk. Interfaces only occur where the importance grid says 1 (mixed
+                 * phases, free surfaces after dilation): elsewhere the sample keeps its dominant
+                 * phase; there, a candidate interface is confirmed with every particle (p = 1,
+                 * as for the interface search itself, section 4.3). */
+                if (smp.last_importance < 1.0f) {
+                    cur.phase = cur.material;
+                } else if (cur.phase != prev.phase) {
+                    Sampler full = sampler_full();
+                    cur = volume_sample(PARTICLE_PASS, materials, tf, &full, x);
+                    smp.accesses += full.accesses;
+                }
+            }
             cur.s_in = in_scattering(PARTICLE_PASS, materials, tf, lights, n_lights, box_lo, box_hi, m0, m1, m2,
                                      &smp, &lit, &cur, x, ow + ti * dw, dw);
             float len = ti - t_prev;
