@@ -70,6 +70,7 @@ class GridParticles:
             ("cell_start", self.cell_start, np.uint32, (self.n_cells,)),
             ("cell_count", self.cell_count, np.uint32, (self.n_cells,)),
             ("importance", self.importance, np.float32, (self.n_cells,)),
+            ("cell_flags", self.cell_near, np.uint8, (self.n_cells,)),
         ]:
             arr = np.empty(shape, dtype)
             cl.enqueue_copy(q, arr, buf)
@@ -165,9 +166,12 @@ def build_grid(device: Device, particles: ParticleSet, support: float,
     cl.enqueue_fill_buffer(q, importance, np.float32(1), 0, 4 * n_cells)
     cell_near = cl.Buffer(ctx, mf.READ_WRITE, n_cells)
     prog.grid_near(q, tuple(int(d) for d in dims[:3]), None, dims, cell_count, cell_near)
+    cell_phase = cl.Buffer(ctx, mf.READ_WRITE, n_cells)
+    prog.grid_cell_phase(q, (n_cells,), None, np.uint32(n_cells), cell_start, cell_count, phase, cell_phase)
+    prog.grid_interior(q, tuple(int(d) for d in dims[:3]), None, dims, cell_phase, cell_near)
     q.finish()
     t_done = time.perf_counter()
-    for buf in (positions, mass, attr_in, value_in, phase_in, cell_of, rank):
+    for buf in (positions, mass, attr_in, value_in, phase_in, cell_of, rank, cell_phase):
         buf.release()
     return GridParticles(device, n, float(support), dims, origin, box_lo, box_hi,
                          pos_mass, attr_weight, phase, cell_start, cell_count, cell_near,

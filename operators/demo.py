@@ -49,7 +49,7 @@ def apply_demo_look(obj, look="MATERIALS"):
                 setattr(m, key, value)
 
 
-def add_demo_dataset(context, count=300_000, seed=0, look="VOLUME"):
+def add_demo_dataset(context, count=300_000, seed=0, look="MATERIALS"):
     """Add the demo object (and a camera and a sun if the scene has none); returns the object.
     look: "VOLUME" (emission-absorption) or "MATERIALS" (with interface surfaces)."""
     data = demo.make_demo(count, seed)
@@ -82,7 +82,7 @@ class SPH_OT_add_demo_dataset(bpy.types.Operator):
     count: IntProperty(name="Particles", default=300_000, min=1000, soft_max=5_000_000,
                        description="Approximate number of particles")
     seed: IntProperty(name="Seed", default=0, min=0, description="Seed of the lattice jitter")
-    look: EnumProperty(name="Look", items=LOOK_ITEMS, default="VOLUME",
+    look: EnumProperty(name="Look", items=LOOK_ITEMS, default="MATERIALS",
                        description="Phase materials of the demo")
 
     def execute(self, context):

@@ -69,3 +69,17 @@ def test_sparse_outliers_do_not_explode_the_grid(renderer):
 def test_bad_particles_raise_clear_errors(pos, support, message):
     with pytest.raises(ParticleDataError, match=message):
         make_particle_set(pos, support)
+
+
+def test_interior_flags_mark_cells_whose_neighbourhood_is_one_phase(renderer):
+    s = 0.05
+    g = np.stack(np.meshgrid(*[np.arange(24)] * 3, indexing="ij"), -1).reshape(-1, 3) * s
+    phases = (g[:, 0] > 0.6).astype(int)                     # two phases split at x = 0.6
+    grid = renderer.prepare(make_particle_set(g, 0.1, phases=phases))
+    flags = grid.download()["cell_flags"].reshape(grid.dims[2], grid.dims[1], grid.dims[0])
+    interior = (flags & 2) > 0
+    cx = lambda x: int(np.floor((x - grid.origin[0]) / grid.origin[3]))
+    assert interior[6, 6, cx(0.3)] and interior[6, 6, cx(0.9)]          # deep inside each phase
+    assert not interior[6, 6, cx(0.55)] and not interior[6, 6, cx(0.65)]   # either side of the interface
+    assert not interior[6, 6, 1] and not interior[1, 6, 6]             # at the free surface
+    assert np.all((flags & 1)[interior] == 1)

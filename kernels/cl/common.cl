@@ -140,11 +140,12 @@ typedef struct {
     float last_importance;  /* p_i and p of the cell holding the last sample (debug passes) */
     float last_p;
     float scale;          /* p is multiplied by this (shadow rays from volumes, section 4.3) */
+    int last_interior;    /* the last sample's cell is interior to one phase (grid_interior) */
 } Sampler;
 
 inline Sampler sampler_full(void)
 {
-    Sampler s = { 1.0f, 1.0f, 1.0f, 0u, 0u, 0u, 0u, 0u, 0.0f, 0.0f, 1.0f };
+    Sampler s = { 1.0f, 1.0f, 1.0f, 0u, 0u, 0u, 0u, 0u, 0.0f, 0.0f, 1.0f, 0 };
     return s;
 }
 
@@ -179,6 +180,7 @@ inline int sph_densities(PARTICLE_ARGS, Sampler *smp, float3 x, float *rho, floa
     if (!cell_inside(c, grid_dims) || !cell_near[cell_linear(c, grid_dims)]) return 0;
     smp->sample_index++;
     smp->last_importance = importance[cell_linear(c, grid_dims)];
+    smp->last_interior = (cell_near[cell_linear(c, grid_dims)] & 2) != 0;
     smp->last_p = fmin(1.0f, smp->scale * (smp->p_min + (smp->p_max - smp->p_min) * smp->p_t * smp->last_importance));
     for (int dz = -1; dz <= 1; ++dz)
     for (int dy = -1; dy <= 1; ++dy)

@@ -77,6 +77,42 @@ kernel void grid_near(int4 grid_dims, global const uint *cell_count, global ucha
     cell_near[cell_linear(c, grid_dims)] = any;
 }
 
+/* Per cell: its phase when all its particles share one, MIXED_CELL when they do not,
+ * EMPTY_CELL without particles. */
+#define EMPTY_CELL 254
+#define MIXED_CELL 255
+kernel void grid_cell_phase(uint n_cells, global const uint *cell_start, global const uint *cell_count,
+                            global const uchar *phase, global uchar *cell_phase)
+{
+    uint cell = get_global_id(0);
+    if (cell >= n_cells) return;
+    uint count = cell_count[cell], start = cell_start[cell];
+    if (count == 0) { cell_phase[cell] = EMPTY_CELL; return; }
+    uchar first = phase[start];
+    for (uint i = start + 1; i < start + count; ++i)
+        if (phase[i] != first) { cell_phase[cell] = MIXED_CELL; return; }
+    cell_phase[cell] = first;
+}
+
+/* Bit 2 of cell_near: the cell and its 26 neighbours all hold particles of one and the same
+ * phase, so no interface or free surface can lie in it (the renderer then trusts a sampled
+ * phase there). */
+kernel void grid_interior(int4 grid_dims, global const uchar *cell_phase, global uchar *cell_near)
+{
+    int4 c = (int4)(get_global_id(0), get_global_id(1), get_global_id(2), 0);
+    if (!cell_inside(c, grid_dims)) return;
+    int cell = cell_linear(c, grid_dims);
+    uchar own = cell_phase[cell];
+    int interior = own < EMPTY_CELL;
+    for (int dz = -1; dz <= 1 && interior; ++dz)
+    for (int dy = -1; dy <= 1 && interior; ++dy)
+    for (int dx = -1; dx <= 1 && interior; ++dx) {
+        int4 n = c + (int4)(dx, dy, dz, 0);
+        if (!cell_inside(n, grid_dims) || cell_phase[cell_linear(n, grid_dims)] != own) interior = 0;
+    }
+    if (interior) cell_near[cell] |= 2;
+}
+
 /* For tests: number of particles within the support of each query point, and the sum and
  * xor of their original indices (a cheap fingerprint of the neighbour set). */
 kernel void grid_neighbour_fingerprint(PARTICLE_ARGS, global const uint *sorted_index,

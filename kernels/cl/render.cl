@@ -379,11 +379,11 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
             VolumeSample cur = volume_sample(PARTICLE_PASS, materials, tf, &smp, x);
             if (p_range.x < 1.0f && cur.material >= 0) {
                 /* A sampled density may dip below the free-surface level (or tip the argmax)
-                 * inside a bulk. Interfaces only occur where the importance grid says 1 (mixed
-                 * phases, free surfaces after dilation): elsewhere the sample keeps its dominant
-                 * phase; there, a candidate interface is confirmed with every particle (p = 1,
-                 * as for the interface search itself, section 4.3). */
-                if (smp.last_importance < 1.0f) {
+                 * inside a bulk. In a cell whose whole neighbourhood holds one phase no
+                 * interface can lie: the sample keeps its dominant phase. Elsewhere a candidate
+                 * interface is confirmed with every particle (p = 1, as for the interface
+                 * search itself, section 4.3). */
+                if (smp.last_interior) {
                     cur.phase = cur.material;
                 } else if (cur.phase != prev.phase) {
                     Sampler full = sampler_full();

@@ -58,9 +58,9 @@ def test_engine_operators_and_properties_are_registered(scene):
 @pytest.mark.parametrize("preset", ["REFERENCE", "FAST"])
 def test_f12_render_equals_kernels_render(scene, tmp_image, preset):
     from kernels.renderer import Renderer
-    from kernels.scene import PRESETS, PhaseMaterial, RenderSettings
+    from kernels.scene import PRESETS, Light, PhaseMaterial, RenderSettings
     scene.sph.preset = preset
-    bpy.ops.sph.add_demo_dataset(count=20000)
+    bpy.ops.sph.add_demo_dataset(count=20000, look="MATERIALS")     # volumes, surfaces, a sun
     obj = bpy.data.objects["SPH Demo"]
     obj.location = (0.1, -0.05, 0.0)
     obj.rotation_euler = (0, 0, 0.3)
@@ -71,16 +71,23 @@ def test_f12_render_equals_kernels_render(scene, tmp_image, preset):
 
     ps = object_particles(obj)
     k = obj.sph.density_scale
-    mats = {m.value: PhaseMaterial(tuple(m.color), m.emission * k, m.absorption * k, m.visible) for m in obj.sph.phases}
+    mats = {m.value: PhaseMaterial(tuple(m.color), m.emission * k, m.absorption * k, m.visible,
+                                   surface_color=tuple(m.surface_color), specular_color=tuple(m.specular_color),
+                                   shininess=m.shininess, surface_opacity=m.surface_opacity,
+                                   scattering=m.scattering * k, anisotropy=m.anisotropy)
+            for m in obj.sph.phases}
+    sun = next(o for o in scene.objects if o.type == "LIGHT")
+    light = Light("SUN", tuple(sun.data.color), sun.data.energy, tuple(-np.array(sun.matrix_world)[:3, 2]))
     r = Renderer()
     p_min, p_max = PRESETS[preset]
     settings = RenderSettings(samples=2, seed=scene.sph.seed, step_size=scene.sph.step_size,
                               background=(0.2, 0.1, 0.05), min_transmittance=scene.sph.min_transmittance,
-                              p_min=p_min, p_max=p_max)
+                              p_min=p_min, p_max=p_max, lights=[light], bisection_steps=scene.sph.bisection_steps)
     ours = r.render(r.prepare(ps), ps, independent_camera(scene), [mats[v] for v in ps.phase_values],
                     settings, 64, 48).rgba
     assert blender.shape == (48, 64, 4)
     assert np.ptp(blender[..., 2]) > 0.1                 # the demo is there, not a blank frame
+    assert any(m.surface_opacity > 0 for m in obj.sph.phases)
     assert np.sqrt(np.mean((blender - ours) ** 2)) < 1e-3
     stats = addon_module().render_engine.last_render_stats
     assert stats["particles"] == len(obj.data.vertices) and stats["phases"] == 3
@@ -141,7 +148,7 @@ def test_render_border_fills_only_the_border(scene, tmp_path):
 
 
 def test_film_transparent_alpha_is_opacity(scene, tmp_image):
-    bpy.ops.sph.add_demo_dataset(count=20000)
+    bpy.ops.sph.add_demo_dataset(count=20000, look="VOLUME")    # emission-absorption only
     scene.render.film_transparent = True
     img = render_to_exr(scene, tmp_image)
     assert img[0, 0, 3] == 0                              # empty corner: fully transparent
