@@ -521,7 +521,7 @@ def main(argv=None):
         common = (renderer, grid, ps, demo_materials(n), demo_camera(width, height), width, height, args.repeat)
         bench = Bench(*common, max_foreign=args.max_foreign, max_wait_s=args.max_wait)
         bench.render(*PRESETS["FAST"], 999)                            # warm-up: render program
-        label = f"default, bisection_steps {default_bisection}"
+        label = f"default (bisection_steps {default_bisection})"
         res = section(bench, label, ps.count, pre, p_mins, p_maxs, args.quality_rmse)
         ref, q, uni = res["ref"], res["presets"]["QUALITY"], res["uni"]
         for k in ("table1", "sweep", "eq", "rec", "fits"):
