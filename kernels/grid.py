@@ -182,7 +182,8 @@ def build_grid(device: Device, particles: ParticleSet, support: float,
 MAX_IMPORTANCE_BINS = 64   # as in importance.cl
 
 
-def build_importance(grid: GridParticles, attr_range: tuple, bins: int = 32, iterations: int = 1):
+def build_importance(grid: GridParticles, attr_range: tuple, bins: int = 32, iterations: int = 1,
+                     free_surface_empty: int = 13):
     """Fill ``grid.importance`` with p_i (eq. 11-13) and ``iterations`` max-dilations;
     its time goes to ``grid.timings_ms['importance']``."""
     import pyopencl as cl
@@ -204,7 +205,7 @@ def build_importance(grid: GridParticles, attr_range: tuple, bins: int = 32, ite
         src, dst = grid.importance, other
         for _ in range(iterations):
             prog.importance_dilate(q, tuple(int(d) for d in grid.dims[:3]), None, grid.dims,
-                                   grid.cell_count, src, dst)
+                                   grid.cell_count, src, dst, np.int32(free_surface_empty))
             src, dst = dst, src
         if src is not grid.importance:
             cl.enqueue_copy(q, grid.importance, src)

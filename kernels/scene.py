@@ -295,7 +295,7 @@ def pack_lights(lights: list[Light]) -> np.ndarray:
 # (p_min, p_max) of the stochastic particle selection per quality preset; see README
 # ("Sampling presets") for the measurements behind them. REFERENCE reads every particle.
 PRESETS = {
-    "FAST": (0.02, 0.2),
+    "FAST": (0.05, 0.3),
     "QUALITY": (0.1, 0.8),
     "REFERENCE": (1.0, 1.0),
 }

@@ -213,8 +213,9 @@ inline int sph_densities(PARTICLE_ARGS, Sampler *smp, float3 x, float *rho, floa
     return 1;
 }
 
-/* Gradient of the density of one phase, grad rho(tau, x) = sum m_i grad W (eq. 6). */
-inline float3 sph_density_gradient(PARTICLE_ARGS, float3 x, int tau)
+/* Gradient of the density of one phase, grad rho(tau, x) = sum m_i grad W (eq. 6), every
+ * particle read (counted into *accesses). */
+inline float3 sph_density_gradient(PARTICLE_ARGS, float3 x, int tau, uint *accesses)
 {
     float3 g = (float3)(0.0f);
     int4 c = cell_coord(x, grid_origin);
@@ -227,6 +228,7 @@ inline float3 sph_density_gradient(PARTICLE_ARGS, float3 x, int tau)
         int cell = cell_linear(n, grid_dims);
         uint start = cell_start[cell];
         uint end = start + cell_count[cell];
+        *accesses += end - start;
         for (uint i = start; i < end; ++i) {
             if (phase[i] != tau) continue;
             float4 pm = pos_mass[i];

@@ -35,7 +35,7 @@ kernel void importance_cells(uint n_cells, global const uint *cell_start, global
  * A non-empty cell with more than half of its neighbourhood empty may lie on a free surface
  * and gets 1. Empty cells stay 0: they hold nothing to sample. Outside the grid is empty. */
 kernel void importance_dilate(int4 grid_dims, global const uint *cell_count,
-                              global const float *src, global float *dst)
+                              global const float *src, global float *dst, int free_surface_empty)
 {
     int4 c = (int4)(get_global_id(0), get_global_id(1), get_global_id(2), 0);
     if (!cell_inside(c, grid_dims)) return;
@@ -52,5 +52,5 @@ kernel void importance_dilate(int4 grid_dims, global const uint *cell_count,
         if (cell_count[k] == 0) ++empty;
         m = fmax(m, src[k]);
     }
-    dst[cell] = (2 * empty > 27) ? 1.0f : m;
+    dst[cell] = (empty > free_surface_empty) ? 1.0f : m;
 }

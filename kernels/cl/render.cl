@@ -255,11 +255,13 @@ inline float3 blinn_phong(float3 n, float3 l, float3 view, float3 e, float3 diff
 
 /* Phase at a point as VolumeSample.phase, every particle read (p = 1 for the interface
  * search, section 4.3). */
-inline int phase_at(PARTICLE_ARGS, global const float4 *materials, float3 x)
+inline int phase_at(PARTICLE_ARGS, global const float4 *materials, float3 x, uint *accesses)
 {
     float rho[MAX_PHASES], attr[MAX_PHASES], vol[MAX_PHASES], rho_max;
     Sampler full = sampler_full();
-    if (!sph_densities(PARTICLE_PASS, &full, x, rho, attr, vol)) return -1;
+    int any = sph_densities(PARTICLE_PASS, &full, x, rho, attr, vol);
+    *accesses += full.accesses;
+    if (!any) return -1;
     int k = dominant_phase(rho, &rho_max);
     return (k >= 0 && rho_max >= MATERIAL(k, 5).z) ? k : -1;
 }
@@ -267,12 +269,12 @@ inline int phase_at(PARTICLE_ARGS, global const float4 *materials, float3 x)
 /* The interface between t_a (phase a) and t_b (phase b) by bisection: the midpoint of the
  * final bracket, whose upper end lies in phase b. */
 inline float find_interface(PARTICLE_ARGS, global const float4 *materials, float3 o, float3 d,
-                            float t_a, float t_b, int phase_b, int steps)
+                            float t_a, float t_b, int phase_b, int steps, uint *accesses)
 {
     float lo = t_a, hi = t_b;
     for (int i = 0; i < steps; ++i) {
         float mid = 0.5f * (lo + hi);
-        if (phase_at(PARTICLE_PASS, materials, o + mid * d) == phase_b) hi = mid; else lo = mid;
+        if (phase_at(PARTICLE_PASS, materials, o + mid * d, accesses) == phase_b) hi = mid; else lo = mid;
     }
     return 0.5f * (lo + hi);
 }
@@ -283,7 +285,7 @@ inline float composite_surface(PARTICLE_ARGS, global const float4 *materials, gl
                                global const float4 *lights, int n_lights, float3 ambient,
                                float4 box_lo, float4 box_hi, CAMERA_ARGS, const Sampler *primary,
                                Lighting *lit, int k, float3 x, float3 xw, float3 view,
-                               float3 *radiance, float *transmittance)
+                               float3 *radiance, float *transmittance, uint *accesses)
 {
     float4 surf = MATERIAL(k, 2), spec = MATERIAL(k, 3), drives = MATERIAL(k, 4);
     float opacity = surf.w;
@@ -293,11 +295,12 @@ inline float composite_surface(PARTICLE_ARGS, global const float4 *materials, gl
         float rho[MAX_PHASES], attr[MAX_PHASES], vol[MAX_PHASES];
         Sampler full = sampler_full();
         sph_densities(PARTICLE_PASS, &full, x, rho, attr, vol);
+        *accesses += full.accesses;
         float4 c = tf_lookup(tf, k, vol[k] > 0.0f ? attr[k] / vol[k] : 0.0f);
         if (drives.z > 0.5f) diffuse = c.xyz;
         if (drives.w > 0.5f) opacity *= c.w;
     }
-    float3 g = sph_density_gradient(PARTICLE_PASS, x, k);
+    float3 g = sph_density_gradient(PARTICLE_PASS, x, k, accesses);
     /* normal -grad rho (eq. 8), to world space with the inverse transpose */
     float3 n = -(g.x * m0.xyz + g.y * m1.xyz + g.z * m2.xyz);
     float len_n = length(n);
@@ -406,12 +409,14 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
                                       len, &radiance, &transmittance);
             } else {
                 /* interface: old volume, surface of the new phase, new volume (Figure 1b) */
-                float ts = find_interface(PARTICLE_PASS, materials, o, d, t_prev, ti, cur.phase, bisection_steps);
+                float ts = find_interface(PARTICLE_PASS, materials, o, d, t_prev, ti, cur.phase, bisection_steps,
+                                          &smp.accesses);
                 share = composite(prev.sigma, prev.q + prev.s_in, ts - t_prev, &radiance, &transmittance);
                 if (cur.phase >= 0)
                     share += composite_surface(PARTICLE_PASS, materials, tf, lights, n_lights, ambient.xyz,
                                                box_lo, box_hi, CAMERA_PASS, &smp, &lit, cur.phase,
-                                               o + ts * d, ow + ts * dw, -dw, &radiance, &transmittance);
+                                               o + ts * d, ow + ts * dw, -dw, &radiance, &transmittance,
+                                               &smp.accesses);
                 share += composite(cur.sigma, cur.q + cur.s_in, ti - ts, &radiance, &transmittance);
             }
             if (cur.material >= 0)
@@ -476,7 +481,8 @@ kernel void evaluate_points(PARTICLE_ARGS, global const float4 *points, uint n_p
     for (int k = 0; k < MAX_PHASES; ++k) {
         rho_out[q * MAX_PHASES + k] = rho[k];
         attr_out[q * MAX_PHASES + k] = attr[k];
-        grad_out[q * MAX_PHASES + k] = (float4)(sph_density_gradient(PARTICLE_PASS, x, k), 0.0f);
+        uint unused = 0u;
+        grad_out[q * MAX_PHASES + k] = (float4)(sph_density_gradient(PARTICLE_PASS, x, k, &unused), 0.0f);
     }
 }
 
@@ -503,8 +509,10 @@ kernel void probe_interfaces(PARTICLE_ARGS, global const float4 *materials, glob
     uint r = get_global_id(0);
     if (r >= n_rays) return;
     float3 o = origins[r].xyz, d = directions[r].xyz;
-    float ts = find_interface(PARTICLE_PASS, materials, o, d, origins[r].w, directions[r].w, target_phase, steps);
-    float3 g = sph_density_gradient(PARTICLE_PASS, o + ts * d, target_phase);
+    uint unused = 0u;
+    float ts = find_interface(PARTICLE_PASS, materials, o, d, origins[r].w, directions[r].w, target_phase, steps,
+                              &unused);
+    float3 g = sph_density_gradient(PARTICLE_PASS, o + ts * d, target_phase, &unused);
     float len = length(g);
     out[2 * r] = (float4)(o + ts * d, ts);
     out[2 * r + 1] = (float4)(len > 0.0f ? -g / len : (float3)(0.0f), 0.0f);
