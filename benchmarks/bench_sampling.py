@@ -86,6 +86,38 @@ def demo_materials(count: int) -> list[PhaseMaterial]:
     return [PhaseMaterial(tuple(c), e * s3, a * s3) for _, (c, e, a) in sorted(looks.items())]
 
 
+# Issue "single scattering": scattering coefficients (per unit length at rest density) and HG g
+# of the demo phases, and the sun the demo operator adds (the direction its light travels).
+SCATTERING = {0: (1.0, 0.3), 1: (2.0, 0.0), 2: (0.0, 0.0)}
+SUN_DIRECTION = (-0.4, 0.6, -1.0)
+
+
+def scattering_materials(count: int) -> list[PhaseMaterial]:
+    from dataclasses import replace
+    s3 = demo_spacing(count) ** 3
+    return [replace(m, scattering=SCATTERING[k][0] * s3, anisotropy=SCATTERING[k][1])
+            for k, m in enumerate(demo_materials(count))]
+
+
+def scattering_section(renderer, grid, ps, n, width, height, repeat, max_foreign, max_wait) -> list[dict]:
+    """Rows "Quality + scattering" and "Reference + scattering": single scattering with
+    volumetric shadows from one sun, shadow-ray factor 0.1 (the default)."""
+    from kernels.scene import Light
+    bench = Bench(renderer, grid, ps, scattering_materials(n), demo_camera(width, height), width, height, repeat,
+                  max_foreign=max_foreign, max_wait_s=max_wait, single_scattering=True, shadows=True,
+                  lights=[Light("SUN", (1, 1, 1), 3.0, SUN_DIRECTION)])
+    rows = bench.measure_many([PRESETS["QUALITY"], PRESETS["REFERENCE"]])
+    print(f"\n-- Single scattering + shadows (sun, shadow factor {RenderSettings().shadow_sampling_factor}), "
+          f"{ps.count:,} particles; RMSE against Reference + scattering, same seed --")
+    print(f"{'':>24} {'frame s':>8} {'cpu s':>6} {'Macc':>7} {'shadow Macc':>11} {'RMSE':>6}")
+    out = []
+    for name, r in zip(("Quality + scattering", "Reference + scattering"), rows):
+        print(f"{name:>24} {r['frame_s']:>8.3f} {r['cpu_s']:>6.2f} {r['accesses'] / 1e6:>7.1f} "
+              f"{r['shadow_accesses'] / 1e6:>11.1f} {r['rmse']:>6.2f}")
+        out.append({"particles": ps.count, "settings": name, **{k: v for k, v in r.items() if k != "image"}})
+    return out
+
+
 def demo_camera(width: int, height: int) -> Camera:
     """Lens 35 mm on a 36 mm sensor fitted to the wider side, as Blender's sensor fit AUTO."""
     fov = math.degrees(2 * math.atan(CAMERA_SENSOR_MM / 2 / CAMERA_LENS_MM))
@@ -197,6 +229,7 @@ class Bench:
                 "cpu_s": statistics.median(s["cpu_s"] for s in st),
                 "foreign_cores": statistics.median(s["foreign_cores"] for s in st),
                 "accesses": int(statistics.median(s["particle_accesses"] for s in st)),
+                "shadow_accesses": int(statistics.median(s.get("shadow_accesses", 0) for s in st)),
                 "rmse": float(np.mean([e for _, e in runs])), "image": runs[-1][0].rgba}
         return [self.cache[self.key(*c)] for c in configs]
 
@@ -507,7 +540,7 @@ def main(argv=None):
           f"demo camera")
     print(RMSE_NOTE)
     t_all = time.perf_counter()
-    out = {k: [] for k in ("table1", "sweep", "eq", "rec", "fits", "cycles")}
+    out = {k: [] for k in ("table1", "sweep", "eq", "rec", "fits", "cycles", "scattering")}
     for n in args.sizes:
         print(f"\n=== demo dataset, {n:,} particles requested ===", flush=True)
         data = make_demo(n)
@@ -536,10 +569,13 @@ def main(argv=None):
         plot_size(ps.count, res["sweep"], res["fit"], images, width, height, suffix="", points=res["pts"])
         sweep_main = res["sweep"]
 
+        out["scattering"] += scattering_section(renderer, grid, ps, n, width, height, args.repeat,
+                                                args.max_foreign, args.max_wait)
+
         if args.diagnostic:
             print("\n[diagnostic: the same with bisection_steps = 0. The interface search reads every particle "
-                  "(p = 1) and its reads are not in the access counter; noisy densities at low p make the "
-                  "dominant phase flip, so low p triggers more searches]", flush=True)
+                  "(p = 1); noisy densities at low p make the dominant phase flip near interfaces and free "
+                  "surfaces, so low p triggers more searches and confirmations]", flush=True)
             diag = Bench(*common, max_foreign=args.max_foreign, max_wait_s=args.max_wait, bisection_steps=0)
             res0 = section(diag, "bisection_steps 0", ps.count, pre, p_mins,
                            p_maxs if args.quick else args.diag_p_max, args.quality_rmse, equal_time=True)
@@ -563,6 +599,7 @@ def main(argv=None):
     write_csv("sampling_equal_time.csv", out["eq"])
     write_csv("sampling_presets.csv", out["rec"])
     write_csv("sampling_cycles.csv", out["cycles"])
+    write_csv("sampling_scattering.csv", out["scattering"])
     print(f"total {time.perf_counter() - t_all:.0f} s")
 
 
