@@ -136,6 +136,20 @@ def support_from_scalars(scalars: dict) -> tuple[float | None, str | None]:
     return None, None
 
 
+def field_data_metadata(meta: dict, field_scalars: dict, label: str) -> float | None:
+    """Record a file's field data (time, the scalars, where the support radius came from) in
+    ``meta``; returns the support radius the scalars give, or None."""
+    support, src = support_from_scalars(field_scalars)
+    for k, v in field_scalars.items():
+        if k.lower() in ("time", "timevalue", "time_value"):
+            meta["time"] = v
+    if field_scalars:
+        meta["field_data"] = field_scalars
+    if src:
+        meta["support_radius_source"] = f"{label} {src}"
+    return support
+
+
 def is_smoothing_name(name: str) -> bool:
     return _norm(name) in _SMOOTH_NORM
 

@@ -35,7 +35,7 @@ import re
 import numpy as np
 
 from ..particles import ParticleDataError
-from ._common import RawParticles, read_bytes, fail, native, parse_floats, support_from_scalars
+from ._common import RawParticles, read_bytes, fail, native, parse_floats, field_data_metadata
 
 EXTENSIONS = (".vtk",)
 MAGIC = b"# vtk DataFile"
@@ -358,16 +358,9 @@ def _parse(path, data: bytes, warnings: list) -> RawParticles:
         if dataset is None:
             fail(path, "no DATASET / POINTS section")
         fail(path, "no POINTS section")
-    support, src = support_from_scalars(field_scalars)
     meta = {"format": "vtk", "vtk_version": version, "vtk_encoding": fmt.upper(),
             "dataset": dataset, "title": title.strip()}
-    for k, v in field_scalars.items():
-        if k.lower() in ("time", "timevalue", "time_value"):
-            meta["time"] = v
-    if field_scalars:
-        meta["field_data"] = field_scalars
-    if src:
-        meta["support_radius_source"] = f"field data {src}"
+    support = field_data_metadata(meta, field_scalars, "field data")
     return RawParticles(positions=positions, attributes=attributes, support_radius=support,
                         metadata=meta)
 

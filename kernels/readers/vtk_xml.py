@@ -41,7 +41,7 @@ import zlib
 import numpy as np
 
 from ..particles import ParticleDataError
-from ._common import RawParticles, read_bytes, fail, native, parse_floats, support_from_scalars
+from ._common import RawParticles, read_bytes, fail, native, parse_floats, field_data_metadata
 
 EXTENSIONS = (".vtu", ".vtp", ".vts")
 
@@ -323,14 +323,7 @@ def read(path, warnings: list, **_options) -> RawParticles:
                 continue
             attributes[n] = np.concatenate(parts)
         meta["pieces"] = len(all_attrs)
-    support, src = support_from_scalars(field_scalars)
-    for k, v in field_scalars.items():
-        if k.lower() in ("time", "timevalue", "time_value"):
-            meta["time"] = v
-    if field_scalars:
-        meta["field_data"] = field_scalars
-    if src:
-        meta["support_radius_source"] = f"FieldData {src}"
+    support = field_data_metadata(meta, field_scalars, "FieldData")
     return RawParticles(positions=positions, attributes=attributes, support_radius=support,
                         metadata=meta)
 

@@ -62,3 +62,16 @@ def read_exr(path):
         return px.reshape(img.size[1], img.size[0], 4)
     finally:
         bpy.data.images.remove(img)
+
+
+def render_multilayer_header(scene, path):
+    """Render to a multilayer EXR (the pass list lives in its header) and return the header."""
+    settings = scene.render.image_settings
+    if hasattr(settings, "media_type"):                    # Blender 5
+        settings.media_type = "MULTI_LAYER_IMAGE"
+    else:
+        settings.file_format = "OPEN_EXR_MULTILAYER"
+    scene.render.filepath = path
+    bpy.ops.render.render(write_still=True)
+    with open(path, "rb") as f:
+        return f.read(4096)

@@ -7,7 +7,7 @@ import bpy
 import numpy as np
 import pytest
 
-from conftest import ADDON, enable_addon, read_exr, render_to_exr
+from conftest import ADDON, enable_addon, read_exr, render_multilayer_header, render_to_exr
 
 
 def addon_module():
@@ -120,15 +120,7 @@ def test_presets_trade_accesses_for_error_and_custom_limits(scene, tmp_path):
 def test_sampling_debug_passes_are_written(scene, tmp_path):
     bpy.ops.sph.add_demo_dataset(count=20000)
     scene.sph.use_pass_sampling_debug = True
-    settings = scene.render.image_settings
-    if hasattr(settings, "media_type"):
-        settings.media_type = "MULTI_LAYER_IMAGE"
-    else:
-        settings.file_format = "OPEN_EXR_MULTILAYER"
-    path = str(tmp_path / "debug.exr")
-    scene.render.filepath = path
-    bpy.ops.render.render(write_still=True)
-    header = open(path, "rb").read(4096)
+    header = render_multilayer_header(scene, str(tmp_path / "debug.exr"))
     assert b"SPH Importance" in header and b"SPH Probability" in header
 
 
@@ -242,15 +234,7 @@ def test_geometry_nodes_edits_reach_the_renderer(scene):
 def test_column_density_pass_is_written(scene, tmp_path):
     bpy.ops.sph.add_demo_dataset(count=20000)
     scene.sph.use_pass_column_density = True
-    settings = scene.render.image_settings
-    if hasattr(settings, "media_type"):                    # Blender 5
-        settings.media_type = "MULTI_LAYER_IMAGE"
-    else:
-        settings.file_format = "OPEN_EXR_MULTILAYER"
-    path = str(tmp_path / "passes.exr")
-    scene.render.filepath = path
-    bpy.ops.render.render(write_still=True)
-    header = open(path, "rb").read(4096)
+    header = render_multilayer_header(scene, str(tmp_path / "passes.exr"))
     assert b"Column Density" in header
 
 
