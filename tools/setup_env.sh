@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Creates (or refreshes) the virtual environments:
-#   .venv313  Python 3.13 + bpy 5.3.0 (newest Blender) + pyopencl + PoCL CPU runtime + test tools
-#   .venv311  Python 3.11 + bpy 4.5 LTS, for the Blender-side tests   (only with the argument "lts")
-# Re-running is cheap: an environment is reinstalled only when its requirements file changed.
+#   setup_env.sh demo   .venv313: Python 3.13 + bpy 5.3.0 (newest Blender) + pyopencl + PoCL
+#   setup_env.sh test   .venv313 with the test tools and references as well, and
+#                       .venv311: Python 3.11 + bpy 4.5 LTS, for the Blender-side tests
+# Re-running is cheap: an environment is reinstalled only when its requirements changed.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -18,10 +19,16 @@ find_python() {  # find_python 3.13 -> path of an interpreter of that version
   return 1
 }
 
-make_venv() {  # make_venv DIR PYVERSION REQUIREMENTS
+stamp_of() {  # a requirements file and the ones it includes with -r
+  cat "$@" tools/requirements-demo.txt 2>/dev/null | sha256sum | cut -c1-16
+}
+
+make_venv() {  # make_venv DIR PYVERSION REQUIREMENTS [ALSO-SATISFIED-BY]
   local dir=$1 ver=$2 req=$3 stamp
-  stamp=$(sha256sum "$req" | cut -c1-16)
-  if [ -x "$dir/bin/python" ] && [ "$(cat "$dir/.requirements-stamp" 2>/dev/null)" = "$stamp" ]; then
+  stamp=$(stamp_of "$req")
+  local have
+  have=$(cat "$dir/.requirements-stamp" 2>/dev/null || true)
+  if [ -x "$dir/bin/python" ] && { [ "$have" = "$stamp" ] || { [ -n "${4:-}" ] && [ "$have" = "$(stamp_of "$4")" ]; }; }; then
     return 0
   fi
   echo "Setting up $dir (Python $ver) from $req ..."
@@ -31,13 +38,16 @@ make_venv() {  # make_venv DIR PYVERSION REQUIREMENTS
   echo "$stamp" > "$dir/.requirements-stamp"
 }
 
-make_venv .venv313 3.13 tools/requirements-dev.txt
-if [ "${1:-}" = "lts" ]; then
-  make_venv .venv311 3.11 tools/requirements-lts.txt
-fi
+mode=${1:-demo}
+case "$mode" in
+  demo) make_venv .venv313 3.13 tools/requirements-demo.txt tools/requirements-dev.txt ;;
+  test) make_venv .venv313 3.13 tools/requirements-dev.txt
+        make_venv .venv311 3.11 tools/requirements-lts.txt ;;
+  *) echo "usage: setup_env.sh [demo|test]" >&2; exit 2 ;;
+esac
 # Fail early, with the reason, if OpenCL or Blender cannot be used.
 .venv313/bin/python -c "import pyopencl as cl; ps = cl.get_platforms(); assert ps, 'no OpenCL platform'; print('OpenCL:', ', '.join(d.name for p in ps for d in p.get_devices()))"
 .venv313/bin/python -c "import bpy; print('Blender:', bpy.app.version_string)"
-if [ "${1:-}" = "lts" ]; then
+if [ "$mode" = "test" ]; then
   .venv311/bin/python -c "import bpy, pyopencl as cl; assert cl.get_platforms(); print('Blender LTS:', bpy.app.version_string)"
 fi

@@ -4,7 +4,7 @@
 #   Blender 4.5 LTS / Python 3.11: the Blender-side and reader tests
 set -euo pipefail
 cd "$(dirname "$0")/.."
-bash tools/setup_env.sh lts
+bash tools/setup_env.sh test
 status=0
 echo "== Blender 5.3 (Python 3.13): whole suite"
 .venv313/bin/python -m pytest tests -q "$@" || status=1
