@@ -139,7 +139,8 @@ def build_program(device: Device, name: str, defines: dict | None = None) -> Pro
         prog = _programs.get(key)
         if prog is None:
             source = (CL_DIR / "common.cl").read_text() + "\n" + (CL_DIR / f"{name}.cl").read_text()
-            options = [f"-D{k}={v}" for k, v in sorted(defines.items())]
+            # -cl-std=CL1.2: the kernels must build on every vendor's driver (Apple stops at 1.2)
+            options = ["-cl-std=CL1.2"] + [f"-D{k}={v}" for k, v in sorted(defines.items())]
             prog = Program(cl.Program(device.context, source).build(options=options))
             _programs[key] = prog
         return prog

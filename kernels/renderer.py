@@ -18,12 +18,13 @@ from .sph import kernel_support
 TARGET_LAUNCH_S = 0.12
 # Work-groups of GROUP x GROUP pixels, aligned to the region: the sampler shares random
 # offsets within a group, so a fixed layout keeps images identical for the same seed.
+# (Smaller where a driver cannot run 64 work-items of a kernel at once.)
 GROUP = 8
 
 
-def launch_shape(w: int, h: int):
+def launch_shape(w: int, h: int, group: int = GROUP):
     """(global size, local size) covering w x h pixels with whole work-groups."""
-    return ((w + GROUP - 1) // GROUP * GROUP, (h + GROUP - 1) // GROUP * GROUP), (GROUP, GROUP)
+    return ((w + group - 1) // group * group, (h + group - 1) // group * group), (group, group)
 
 
 @dataclass
@@ -59,6 +60,21 @@ class Renderer:
 
     def __init__(self, device: Device | None = None, preference: str | None = None):
         self.device = device or get_device(preference)
+        self._groups: dict = {}
+
+    def _group(self, kernel) -> int:
+        """Side of the square work-group for ``kernel`` on this device (GROUP unless the
+        driver allows fewer work-items for it)."""
+        key = id(kernel)          # one entry per built kernel (kernel type and defines differ)
+        if key not in self._groups:
+            import pyopencl as cl
+            dev = self.device.context.devices[0]
+            limit = kernel.get_work_group_info(cl.kernel_work_group_info.WORK_GROUP_SIZE, dev)
+            g = GROUP
+            while g > 1 and g * g > limit:
+                g //= 2
+            self._groups[key] = g
+        return self._groups[key]
 
     # ---- preprocessing -------------------------------------------------------------------
     def prepare(self, particles: ParticleSet, kernel: str = "CUBIC_SPLINE", importance_bins: int = 32,
@@ -91,10 +107,10 @@ class Renderer:
         return build_program(self.device, "render", {"KERNEL_CUBIC": int(kernel == "CUBIC_SPLINE")})
 
     # ---- tiles ----------------------------------------------------------------------------
-    def _run_tiled(self, launch: Callable[[Region], None], region: Region, cancel, rows_hint: int = GROUP):
+    def _run_tiled(self, launch: Callable[[Region], None], region: Region, cancel, group: int = GROUP):
         """Launch ``launch`` over horizontal strips of ``region``, sized to TARGET_LAUNCH_S,
         each a whole number of work-group rows. Returns False when cancelled between strips."""
-        y, rows = 0, max(GROUP, rows_hint)
+        y, rows = 0, group
         while y < region.h:
             if cancel is not None and cancel():
                 return False
@@ -105,7 +121,7 @@ class Renderer:
             dt = time.perf_counter() - t0
             y += strip.h
             scale = TARGET_LAUNCH_S / max(dt, 1e-4)
-            rows = int(np.clip(strip.h * min(scale, 4.0), GROUP, 4096)) // GROUP * GROUP
+            rows = int(np.clip(strip.h * min(scale, 4.0), group, 4096)) // group * group
         return True
 
     # ---- rendering ------------------------------------------------------------------------
@@ -142,7 +158,8 @@ class Renderer:
         lighting = np.array([int(settings.single_scattering), int(settings.shadows),
                              int(round(settings.shadow_step * 1000)),
                              int(round(settings.shadow_sampling_factor * 1e6))], np.int32)
-        passes_done, cancelled, rows_hint = 0, False, GROUP
+        passes_done, cancelled = 0, False
+        group = self._group(prog.render_pass)
         t_start = time.perf_counter()
         pass_times = []
         for p in range(int(settings.samples)):
@@ -150,7 +167,7 @@ class Renderer:
 
             def launch(strip: Region, p=p):
                 cl.enqueue_fill_buffer(q, strip_buf, np.float32(0), 0, 16 * strip.w * strip.h)
-                prog.render_pass(q, *launch_shape(strip.w, strip.h), *grid.kernel_args(), grid.box_lo, grid.box_hi,
+                prog.render_pass(q, *launch_shape(strip.w, strip.h, group), *grid.kernel_args(), grid.box_lo, grid.box_hi,
                                  *cam_args, table, tf_buf, pi_buf, np.float32(pi_length), light_buf,
                                  np.int32(len(settings.lights)), settings.ambient_color,
                                  np.int32(settings.bisection_steps), lighting, step_local, np.uint32(settings.seed), np.uint32(p),
@@ -168,7 +185,7 @@ class Renderer:
                 accum_host[y0:y0 + strip.h] += out
                 debug_host[y0:y0 + strip.h] += dbg
 
-            if not self._run_tiled(launch, region, cancel, rows_hint):
+            if not self._run_tiled(launch, region, cancel, group):
                 cancelled = True
                 break
             passes_done += 1
@@ -224,7 +241,7 @@ class Renderer:
         cam_args = camera.cl_args(_local_from_world(particles))
 
         def launch(strip: Region):
-            prog.column_density(q, *launch_shape(strip.w, strip.h), *grid.kernel_args(), grid.box_lo, grid.box_hi,
+            prog.column_density(q, *launch_shape(strip.w, strip.h, group), *grid.kernel_args(), grid.box_lo, grid.box_hi,
                                 *cam_args, np.float32(settings.column_step * grid.support),
                                 np.uint32(settings.seed), np.uint32(pass_index), settings.p_range,
                                 np.int32(phase_slot),
@@ -235,7 +252,8 @@ class Renderer:
             y0 = strip.y - region.y
             out_host[y0:y0 + strip.h] = out
 
-        ok = self._run_tiled(launch, region, cancel)
+        group = self._group(prog.column_density)
+        ok = self._run_tiled(launch, region, cancel, group)
         buf.release()
         return out_host if ok else None
 
