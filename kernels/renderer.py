@@ -108,20 +108,28 @@ class Renderer:
 
     # ---- tiles ----------------------------------------------------------------------------
     def _run_tiled(self, launch: Callable[[Region], None], region: Region, cancel, group: int = GROUP):
-        """Launch ``launch`` over horizontal strips of ``region``, sized to TARGET_LAUNCH_S,
-        each a whole number of work-group rows. Returns False when cancelled between strips."""
-        y, rows = 0, group
+        """Launch ``launch`` over tiles of ``region`` (bands of whole work-group rows, split
+        into chunks of whole work-group columns when a band would take too long), each sized
+        to about TARGET_LAUNCH_S from the measured speed, so a cancel request is seen quickly
+        even where single rows are slow (shadows, big frames). Returns False when cancelled."""
+        target = float(4 * group * group)                  # pixels per launch, adapted below
+        y = 0
         while y < region.h:
-            if cancel is not None and cancel():
-                return False
-            strip = Region(region.x, region.y + y, region.w, min(rows, region.h - y))
-            t0 = time.perf_counter()
-            launch(strip)
-            self.device.queue.finish()
-            dt = time.perf_counter() - t0
-            y += strip.h
-            scale = TARGET_LAUNCH_S / max(dt, 1e-4)
-            rows = int(np.clip(strip.h * min(scale, 4.0), group, 4096)) // group * group
+            band = min(region.h - y, max(group, int(target // max(region.w, 1)) // group * group))
+            x = 0
+            while x < region.w:
+                if cancel is not None and cancel():
+                    return False
+                width = min(region.w - x, max(group, int(target // band) // group * group))
+                tile = Region(region.x + x, region.y + y, width, band)
+                t0 = time.perf_counter()
+                launch(tile)
+                self.device.queue.finish()
+                dt = time.perf_counter() - t0
+                x += width
+                rate = tile.w * tile.h / max(dt, 1e-4)
+                target = float(np.clip(rate * TARGET_LAUNCH_S, group * group, 4 * target))
+            y += band
         return True
 
     # ---- rendering ------------------------------------------------------------------------
@@ -181,9 +189,9 @@ class Renderer:
                 cl.enqueue_copy(q, dbg, debug_buf)
                 cl.enqueue_copy(q, out, strip_buf, is_blocking=True)
                 accesses[:] += counts.sum(axis=0, dtype=np.uint64)
-                y0 = strip.y - region.y
-                accum_host[y0:y0 + strip.h] += out
-                debug_host[y0:y0 + strip.h] += dbg
+                y0, x0 = strip.y - region.y, strip.x - region.x
+                accum_host[y0:y0 + strip.h, x0:x0 + strip.w] += out
+                debug_host[y0:y0 + strip.h, x0:x0 + strip.w] += dbg
 
             if not self._run_tiled(launch, region, cancel, group):
                 cancelled = True
@@ -249,8 +257,8 @@ class Renderer:
                                 np.array([width, height], np.int32), buf)
             out = np.empty((strip.h, strip.w), np.float32)
             cl.enqueue_copy(q, out, buf, is_blocking=True)
-            y0 = strip.y - region.y
-            out_host[y0:y0 + strip.h] = out
+            y0, x0 = strip.y - region.y, strip.x - region.x
+            out_host[y0:y0 + strip.h, x0:x0 + strip.w] = out
 
         group = self._group(prog.column_density)
         ok = self._run_tiled(launch, region, cancel, group)
