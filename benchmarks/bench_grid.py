@@ -4,7 +4,8 @@
 
 Prints a table (median of --repeat builds after one warm-up) and writes benchmarks/out/grid.csv.
 The upload of the particle arrays is timed separately from the device work (count, scan,
-scatter, per-cell sort, gather, neighbourhood flags).
+scatter, per-cell sort, gather, neighbourhood and interior flags); the importance grid and the
+per-phase rest-density estimate, the rest of the per-frame preprocessing, are shown beside it.
 """
 import argparse
 import csv
@@ -28,16 +29,19 @@ def main():
     renderer = Renderer()
     rows = []
     print(f"device: {renderer.device.label}")
-    print(f"{'particles':>12} {'cells':>10} {'upload ms':>10} {'grid ms':>10} {'Mparticles/s':>13}")
+    print(f"{'particles':>12} {'cells':>10} {'upload ms':>10} {'grid ms':>10} {'Mparticles/s':>13} "
+          f"{'importance ms':>14} {'rest density ms':>16}")
     for n in args.sizes:
         data = make_demo(n)
         ps = make_particle_set(data.positions, data.support_radius, data.phases())
         renderer.prepare(ps)                                   # warm-up: program build
         runs = [renderer.prepare(ps) for _ in range(args.repeat)]
-        up = statistics.median(g.timings_ms["upload"] for g in runs)
-        grid = statistics.median(g.timings_ms["grid"] for g in runs)
-        rows.append({"particles": ps.count, "cells": runs[0].n_cells, "upload_ms": up, "grid_ms": grid})
-        print(f"{ps.count:>12,} {runs[0].n_cells:>10,} {up:>10.1f} {grid:>10.1f} {ps.count / grid / 1e3:>13.1f}")
+        med = {k: statistics.median(g.timings_ms[k] for g in runs) for k in runs[0].timings_ms}
+        up, grid = med["upload"], med["grid"]
+        rows.append({"particles": ps.count, "cells": runs[0].n_cells, "upload_ms": up, "grid_ms": grid,
+                     "importance_ms": med["importance"], "rest_density_ms": med["rest_density"]})
+        print(f"{ps.count:>12,} {runs[0].n_cells:>10,} {up:>10.1f} {grid:>10.1f} {ps.count / grid / 1e3:>13.1f} "
+              f"{med['importance']:>14.1f} {med['rest_density']:>16.1f}")
     out = ROOT / "benchmarks" / "out"
     out.mkdir(parents=True, exist_ok=True)
     with open(out / "grid.csv", "w", newline="") as f:

@@ -86,7 +86,9 @@ class Renderer:
         values = particles.attr_value
         attr_range = (float(values.min()), float(values.max())) if len(values) else (0.0, 0.0)
         build_importance(grid, attr_range, importance_bins, importance_iterations)
+        t0 = time.perf_counter()
         grid.rest_density = self._rest_densities(grid, particles)
+        grid.timings_ms["rest_density"] = 1e3 * (time.perf_counter() - t0)
         return grid
 
     def _rest_densities(self, grid: GridParticles, particles: ParticleSet) -> np.ndarray:
@@ -95,7 +97,7 @@ class Renderer:
         rest = np.ones(MAX_PHASES)
         points = np.concatenate(picks) if picks else np.zeros(0, int)
         if len(points):
-            rho = self.evaluate(grid, particles.positions[points])[0]
+            rho = self.evaluate(grid, particles.positions[points], gradients=False)[0]
             start = 0
             for k, idx in enumerate(picks):
                 if len(idx):
@@ -266,7 +268,7 @@ class Renderer:
         return out_host if ok else None
 
     def evaluate(self, grid: GridParticles, points_local: np.ndarray, p_range=(1.0, 1.0),
-                 seed: int = 0, pass_index: int = 0):
+                 seed: int = 0, pass_index: int = 0, gradients: bool = True):
         """Per-phase density, attribute sum and density gradient at points (local space):
         arrays (n, MAX_PHASES), (n, MAX_PHASES), (n, MAX_PHASES, 3). With p_range below 1 the
         sums are stochastic estimates (p_t = 1); gradients always use every particle."""
@@ -286,7 +288,7 @@ class Renderer:
         bufs = [cl.Buffer(ctx, mf.WRITE_ONLY, a.nbytes) for a in (rho, attr, grad)]
         self._program(grid.kernel).evaluate_points(q, (n,), None, *grid.kernel_args(), pbuf, np.uint32(n),
                                                    np.array(p_range, np.float32), np.uint32(seed),
-                                                   np.uint32(pass_index), *bufs)
+                                                   np.uint32(pass_index), np.int32(gradients), *bufs)
         for host, dev in zip((rho, attr, grad), bufs):
             cl.enqueue_copy(q, host, dev)
         q.finish()

@@ -469,7 +469,7 @@ kernel void column_density(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_A
 /* Densities, attribute sums and density gradients at arbitrary points (local space); the
  * sums (not the gradients) sampled with p_range, p_t = 1, keyed by (point, pass, seed). */
 kernel void evaluate_points(PARTICLE_ARGS, global const float4 *points, uint n_points,
-                            float2 p_range, uint seed, uint pass_index,
+                            float2 p_range, uint seed, uint pass_index, int with_gradients,
                             global float *rho_out, global float *attr_out, global float4 *grad_out)
 {
     uint q = get_global_id(0);
@@ -482,7 +482,8 @@ kernel void evaluate_points(PARTICLE_ARGS, global const float4 *points, uint n_p
         rho_out[q * MAX_PHASES + k] = rho[k];
         attr_out[q * MAX_PHASES + k] = attr[k];
         uint unused = 0u;
-        grad_out[q * MAX_PHASES + k] = (float4)(sph_density_gradient(PARTICLE_PASS, x, k, &unused), 0.0f);
+        grad_out[q * MAX_PHASES + k] = with_gradients && rho[k] > 0.0f ?
+            (float4)(sph_density_gradient(PARTICLE_PASS, x, k, &unused), 0.0f) : (float4)(0.0f);
     }
 }
 
