@@ -28,3 +28,14 @@ def test_device_choice_by_environment_variable(monkeypatch):
         assert "no-such-device-xyz" in str(exc) and "Available" in str(exc)
     else:
         raise AssertionError("an unknown device name must raise OpenCLUnavailable")
+
+
+def test_no_opencl_platform_says_what_to_install(monkeypatch):
+    import kernels.device as device
+    monkeypatch.setattr(device, "list_devices", lambda: [])
+    try:
+        device.get_device()
+    except device.OpenCLUnavailable as exc:
+        assert "No OpenCL platform" in str(exc) and "pocl" in str(exc).lower() and "driver" in str(exc)
+    else:
+        raise AssertionError("no platform must raise OpenCLUnavailable")
