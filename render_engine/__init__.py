@@ -94,11 +94,11 @@ class SPHRenderEngine(bpy.types.RenderEngine):
         except EmptyFrame as exc:
             self.report({"WARNING"}, f"SPH Stochastic: {exc}")
             print(f"SPH Stochastic: warning: {exc}")
-            self._write(region, self._background(region, settings), {})
+            self._write(region, self._background(region, settings), {}, depsgraph.view_layer.name)
         except (ParticleDataError, OpenCLUnavailable, ValueError) as exc:
             self.report({"ERROR"}, f"SPH Stochastic: {exc}")
             print(f"SPH Stochastic: error: {exc}")
-            self._write(region, self._background(region, settings), {})
+            self._write(region, self._background(region, settings), {}, depsgraph.view_layer.name)
 
     def _cancelled(self):
         return self.test_break() or _cancel_requested.is_set()
@@ -111,9 +111,10 @@ class SPHRenderEngine(bpy.types.RenderEngine):
             rgba[..., 3] = 1
         return rgba
 
-    def _write(self, region, rgba, extra_pixels):
-        # with a render border, Blender's result covers only the border: offsets are relative
-        result = self.begin_result(0, 0, region.w, region.h)
+    def _write(self, region, rgba, extra_pixels, layer_name=""):
+        # with a render border, Blender's result covers only the border: offsets are relative;
+        # render() runs once per view layer: write into that layer
+        result = self.begin_result(0, 0, region.w, region.h, layer=layer_name)
         layer = result.layers[0]
         layer.passes["Combined"].rect.foreach_set(np.ascontiguousarray(rgba, np.float32).reshape(-1))
         for name, pixels in extra_pixels.items():
@@ -149,7 +150,7 @@ class SPHRenderEngine(bpy.types.RenderEngine):
                                   f"{now - pass_start[0]:.2f} s/pass")
             pass_start[0] = now
             if done < total:                          # show the image as it converges
-                self._write(region, rgba, {})
+                self._write(region, rgba, {}, depsgraph.view_layer.name)
 
         self.update_stats("", f"SPH Stochastic | {head} | pass 0/{settings.samples}")
         result = renderer.render(grid, particles, camera, exported.materials, settings, width, height,
@@ -165,7 +166,7 @@ class SPHRenderEngine(bpy.types.RenderEngine):
                                               phase_slot=slot, region=region, cancel=self._cancelled)
                 if col is not None:
                     extra_pixels[name] = col
-        self._write(region, result.rgba, extra_pixels)
+        self._write(region, result.rgba, extra_pixels, depsgraph.view_layer.name)
         total = time.perf_counter() - t0
         summary = (f"SPH Stochastic: {particles.count} particles, {len(particles.phase_values)} phases, "
                    f"{width}x{height} px, preprocessing {sum(grid.timings_ms.values()):.1f} ms, "

@@ -265,3 +265,10 @@ def test_disable_removes_everything_and_enable_again_works(scene):
     assert engine_available(scene)
     bpy.ops.sph.add_demo_dataset(count=2000)
     assert bpy.data.objects["SPH Demo"].sph.is_particles
+
+
+def test_every_view_layer_is_rendered(scene, tmp_path):
+    bpy.ops.sph.add_demo_dataset(count=5000)
+    scene.view_layers.new("Second")
+    header = render_multilayer_header(scene, str(tmp_path / "layers.exr"))
+    assert b"ViewLayer.Combined" in header and b"Second.Combined" in header
