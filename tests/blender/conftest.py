@@ -75,3 +75,14 @@ def render_multilayer_header(scene, path):
     bpy.ops.render.render(write_still=True)
     with open(path, "rb") as f:
         return f.read(4096)
+
+
+def add_camera(scene, location=(0.5, -2.2, 0.5)):
+    """A camera at ``location`` looking along +Y (at the unit cube's front), made active."""
+    import math
+    cam = bpy.data.objects.new("cam", bpy.data.cameras.new("cam"))
+    cam.location = location
+    cam.rotation_euler = (math.pi / 2, 0, 0)
+    scene.collection.objects.link(cam)
+    scene.camera = cam
+    return cam

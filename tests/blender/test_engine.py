@@ -7,7 +7,7 @@ import bpy
 import numpy as np
 import pytest
 
-from conftest import ADDON, enable_addon, read_exr, render_multilayer_header, render_to_exr
+from conftest import ADDON, add_camera, enable_addon, read_exr, render_multilayer_header, render_to_exr
 
 
 def addon_module():
@@ -188,11 +188,7 @@ def test_bad_particles_give_an_error_and_a_background_image(scene, tmp_image, ca
     scene.collection.objects.link(obj)
     obj.sph.is_particles = True
     obj.sph.support_radius = 0.0 if case == "zero support" else 0.2
-    cam = bpy.data.objects.new("cam", bpy.data.cameras.new("cam"))
-    cam.location = (0.5, -3, 0.5)
-    cam.rotation_euler = (1.5708, 0, 0)
-    scene.collection.objects.link(cam)
-    scene.camera = cam
+    add_camera(scene, (0.5, -3, 0.5))
     scene.render.film_transparent = True
     with pytest.raises(RuntimeError, match="SPH Stochastic"):   # the operator reports the error
         render_to_exr(scene, tmp_image)

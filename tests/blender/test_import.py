@@ -9,7 +9,7 @@ import bpy
 import numpy as np
 import pytest
 
-from conftest import ADDON, enable_addon, read_exr, render_to_exr
+from conftest import ADDON, add_camera, enable_addon, read_exr, render_to_exr
 
 
 def addon_module():
@@ -117,15 +117,6 @@ def write_series(tmp_path, counts, numbers=None, prefix="Part_", seed=0):
         paths.append(str(p))
         samples.append(s)
     return paths, samples
-
-
-def add_camera(scene):
-    cam = bpy.data.objects.new("cam", bpy.data.cameras.new("cam"))
-    cam.location = (0.5, -2.2, 0.5)
-    cam.rotation_euler = (np.pi / 2, 0, 0)
-    scene.collection.objects.link(cam)
-    scene.camera = cam
-    return cam
 
 
 def our_import_menu_entries():

@@ -4,7 +4,7 @@ import sys
 import bpy
 import numpy as np
 
-from conftest import ADDON, render_to_exr
+from conftest import ADDON, add_camera, render_to_exr
 
 
 def importer():
@@ -66,10 +66,7 @@ def test_multi_series_renders_two_phases(scene, tmp_path):
     fluid_b, _ = write_fluid_series(tmp_path, "Air", [400, 400], (0.5, 0, 0), 4)
     obj = importer()(bpy.context, [fluid_a[0], fluid_b[0]])
     obj.sph.support_radius = 0.12
-    cam = bpy.data.objects.new("cam", bpy.data.cameras.new("cam"))
-    cam.location, cam.rotation_euler = (0.45, -2.5, 0.2), (np.pi / 2, 0, 0)
-    scene.collection.objects.link(cam)
-    scene.camera = cam
+    add_camera(scene, (0.45, -2.5, 0.2))
     bpy.context.view_layer.update()
     img = render_to_exr(scene, str(tmp_path / "two.exr"))
     assert np.isfinite(img).all()

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from conftest import ADDON, read_exr, render_to_exr
+from conftest import add_camera as conftest_add_camera
 
 
 def addon():
@@ -51,12 +52,7 @@ def particle_object(scene, phases=(0, 1), phase_type="INT", side=14, name="P", p
 
 
 def add_camera(scene):
-    cam = bpy.data.objects.new("cam", bpy.data.cameras.new("cam"))
-    cam.location = (0.5, -2.5, 0.5)
-    cam.rotation_euler = (math.pi / 2, 0, 0)
-    scene.collection.objects.link(cam)
-    scene.camera = cam
-    return cam
+    return conftest_add_camera(scene, (0.5, -2.5, 0.5))
 
 
 def export(obj=None):
