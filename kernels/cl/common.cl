@@ -113,6 +113,22 @@ inline int cell_linear(int4 c, int4 dims)
     return (c.z * dims.y + c.y) * dims.x + c.x;
 }
 
+/* Squared distance from x (at fraction f of its cell, cell width w) to the neighbour cell at
+ * offset d: a neighbour farther than the support holds no particle that touches x. About a
+ * quarter of the 27 cells are skipped that way (edge and corner neighbours). */
+inline float neighbour_distance2(float3 f, int4 d, float w)
+{
+    float3 g = (float3)(d.x < 0 ? f.x : (d.x > 0 ? 1.0f - f.x : 0.0f),
+                        d.y < 0 ? f.y : (d.y > 0 ? 1.0f - f.y : 0.0f),
+                        d.z < 0 ? f.z : (d.z > 0 ? 1.0f - f.z : 0.0f)) * w;
+    return dot(g, g);
+}
+
+inline float3 cell_fraction(float3 x, int4 c, float4 grid_origin)
+{
+    return (x - grid_origin.xyz) / grid_origin.w - convert_float3(c.xyz);
+}
+
 /* ---- Particle sums at a point ---------------------------------------------------------- */
 
 /* The sorted particle arrays and grid, passed around as one argument list.
@@ -182,11 +198,14 @@ inline int sph_densities(PARTICLE_ARGS, Sampler *smp, float3 x, float *rho, floa
     smp->last_importance = importance[cell_linear(c, grid_dims)];
     smp->last_interior = (cell_near[cell_linear(c, grid_dims)] & 2) != 0;
     smp->last_p = fmin(1.0f, smp->scale * (smp->p_min + (smp->p_max - smp->p_min) * smp->p_t * smp->last_importance));
+    float3 f = cell_fraction(x, c, grid_origin);
+    float reach2 = support * support;
     for (int dz = -1; dz <= 1; ++dz)
     for (int dy = -1; dy <= 1; ++dy)
     for (int dx = -1; dx <= 1; ++dx) {
         int4 n = c + (int4)(dx, dy, dz, 0);
         if (!cell_inside(n, grid_dims)) continue;
+        if (neighbour_distance2(f, (int4)(dx, dy, dz, 0), grid_origin.w) >= reach2) continue;
         int cell = cell_linear(n, grid_dims);
         uint count = cell_count[cell];
         if (count == 0) continue;
@@ -220,11 +239,13 @@ inline float3 sph_density_gradient(PARTICLE_ARGS, float3 x, int tau, uint *acces
     float3 g = (float3)(0.0f);
     int4 c = cell_coord(x, grid_origin);
     if (!cell_inside(c, grid_dims)) return g;
+    float3 f = cell_fraction(x, c, grid_origin);
     for (int dz = -1; dz <= 1; ++dz)
     for (int dy = -1; dy <= 1; ++dy)
     for (int dx = -1; dx <= 1; ++dx) {
         int4 n = c + (int4)(dx, dy, dz, 0);
         if (!cell_inside(n, grid_dims)) continue;
+        if (neighbour_distance2(f, (int4)(dx, dy, dz, 0), grid_origin.w) >= support * support) continue;
         int cell = cell_linear(n, grid_dims);
         uint start = cell_start[cell];
         uint end = start + cell_count[cell];
