@@ -104,7 +104,6 @@ class SPHRenderEngine(bpy.types.RenderEngine):
         return self.test_break() or _cancel_requested.is_set()
 
     def _background(self, region, settings):
-
         rgba = np.zeros((region.h, region.w, 4), np.float32)
         if not settings.transparent:
             rgba[..., :3] = settings.background
@@ -124,8 +123,6 @@ class SPHRenderEngine(bpy.types.RenderEngine):
         self.end_result(result)
 
     def _render(self, depsgraph, scene, width, height, region, settings, extra):
-
-
         t0 = time.perf_counter()
         exported = export_particles(depsgraph)
         settings.lights, light_warnings = export_lights(depsgraph)
