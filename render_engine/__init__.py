@@ -99,6 +99,12 @@ class SPHRenderEngine(bpy.types.RenderEngine):
             self.report({"ERROR"}, f"SPH Stochastic: {exc}")
             print(f"SPH Stochastic: error: {exc}")
             self._write(region, self._background(region, settings), {}, depsgraph.view_layer.name)
+        except Exception as exc:  # noqa: BLE001 - a driver error (out of device memory...) ends the frame, not Blender
+            import traceback
+            traceback.print_exc()
+            kind = "OpenCL error" if type(exc).__module__.startswith("pyopencl") else type(exc).__name__
+            self.report({"ERROR"}, f"SPH Stochastic: {kind}: {exc} (details in the console)")
+            self._write(region, self._background(region, settings), {}, depsgraph.view_layer.name)
 
     def _cancelled(self):
         return self.test_break() or _cancel_requested.is_set()

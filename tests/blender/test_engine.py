@@ -268,3 +268,19 @@ def test_every_view_layer_is_rendered(scene, tmp_path):
     scene.view_layers.new("Second")
     header = render_multilayer_header(scene, str(tmp_path / "layers.exr"))
     assert b"ViewLayer.Combined" in header and b"Second.Combined" in header
+
+
+def test_a_driver_error_is_reported_and_leaves_a_background_frame(scene, tmp_image, monkeypatch):
+    import pyopencl as cl
+    bpy.ops.sph.add_demo_dataset(count=2000)
+    renderer_cls = sys.modules[ADDON + ".kernels.renderer"].Renderer
+
+    def out_of_memory(*args, **kwargs):
+        raise cl.MemoryError("clEnqueueNDRangeKernel failed: OUT_OF_RESOURCES")
+
+    monkeypatch.setattr(renderer_cls, "render", out_of_memory)
+    scene.render.film_transparent = True
+    with pytest.raises(RuntimeError, match="OpenCL error"):
+        render_to_exr(scene, tmp_image)
+    bpy.data.images["Render Result"].save_render(tmp_image, scene=scene)
+    assert np.abs(read_exr(tmp_image)).max() == 0
