@@ -27,6 +27,10 @@ def launch_shape(w: int, h: int, group: int = GROUP):
     return ((w + group - 1) // group * group, (h + group - 1) // group * group), (group, group)
 
 
+class DeviceMemoryError(ValueError):
+    """The data does not fit the OpenCL device's memory (message says how much is needed)."""
+
+
 @dataclass
 class RenderResult:
     """rgba: (h, w, 4) float32, row 0 at the bottom; premultiplied, scene-linear."""
@@ -82,6 +86,7 @@ class Renderer:
         """Upload and grid the particles for ``kernel`` (cell width = its support) and compute
         the importance grid of ``particles.attr_value`` (the visualised attribute)."""
         support = kernel_support(kernel, particles.support_radius)
+        self.check_memory(particles, support)
         grid = build_grid(self.device, particles, support, kernel)
         values = particles.attr_value
         attr_range = (float(values.min()), float(values.max())) if len(values) else (0.0, 0.0)
@@ -104,6 +109,26 @@ class Renderer:
                     rest[k] = max(float(np.median(rho[start:start + len(idx), k])), 1e-30)
                 start += len(idx)
         return rest
+
+    # bytes per particle on the device while the grid is built: input copies (position 16,
+    # mass 4, weights 8, value 4, phase 1), sorted arrays (16 + 8 + 4 + 1), cell, rank, index 12
+    BYTES_PER_PARTICLE = 74
+
+    def device_memory(self) -> int:
+        return int(self.device.context.devices[0].global_mem_size)
+
+    def check_memory(self, particles: ParticleSet, support: float):
+        """Raise DeviceMemoryError (a ValueError) when the particles cannot fit the device."""
+        from .grid import grid_layout
+        _, dims, _, _ = grid_layout(particles.positions, support)
+        cells = int(np.prod(dims[:3].astype(np.int64)))
+        need = particles.count * self.BYTES_PER_PARTICLE + cells * 14
+        have = self.device_memory()
+        if need > 0.9 * have:
+            raise DeviceMemoryError(
+                f"{particles.count:,} particles need about {need / 2**30:.1f} GiB on {self.device.name}, "
+                f"which has {have / 2**30:.1f} GiB: use fewer particles (e.g. a Geometry Nodes cut) or "
+                f"another device")
 
     def _program(self, kernel: str):
         return build_program(self.device, "render", {"KERNEL_CUBIC": int(kernel == "CUBIC_SPLINE")})

@@ -39,3 +39,14 @@ def test_no_opencl_platform_says_what_to_install(monkeypatch):
         assert "No OpenCL platform" in str(exc) and "pocl" in str(exc).lower() and "driver" in str(exc)
     else:
         raise AssertionError("no platform must raise OpenCLUnavailable")
+
+
+def test_data_larger_than_the_device_is_refused_with_the_sizes(renderer, monkeypatch):
+    import numpy as np
+    import pytest
+    from kernels.renderer import DeviceMemoryError
+    from kernels.scene import make_particle_set
+    ps = make_particle_set(np.random.default_rng(0).uniform(0, 1, (20000, 3)), 0.1)
+    monkeypatch.setattr(type(renderer), "device_memory", lambda self: 1 << 20)   # a 1 MiB device
+    with pytest.raises(DeviceMemoryError, match="GiB"):
+        renderer.prepare(ps)
