@@ -4,6 +4,7 @@ attributes; bad files leave bpy.data untouched; a numbered series follows the fr
 animation renders, save and reopen, gaps, changing counts, the frame cache)."""
 import os
 import sys
+from pathlib import Path
 
 import bpy
 import numpy as np
@@ -66,12 +67,42 @@ def write_h5(path, s):
         f["velocity"], f["type"], f["rho"] = s["vel"], s["phase"], s["rho"]
 
 
+def _writers():
+    """The spec-following writers of the reader tests (tests/fixtures_writers.py)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    import fixtures_writers
+    return fixtures_writers
+
+
+def write_vtk(path, s):                                   # DualSPHysics-style legacy POLYDATA, binary
+    _writers().write_vtk_polydata(path, s["pos"], [("Vel", s["vel"]), ("Type", s["phase"]), ("Rhop", s["rho"])])
+
+
+def write_vtp(path, s):                                   # VTK XML PolyData, appended raw
+    _writers().write_vtk_xml(path, s["pos"], [("velocity", s["vel"]), ("phase", s["phase"]),
+                                              ("density", s["rho"])], kind="PolyData")
+
+
+def write_bgeo(path, s):                                  # Houdini/partio BGEO, gzip as SPlisHSPlasH writes it
+    _writers().write_bgeo(path, s["pos"], [("v", 5, s["vel"]), ("phase", 1, s["phase"]), ("density", 0, s["rho"])],
+                          compress=True)
+
+
+def write_csv(path, s):
+    cols = [s["pos"][:, 0], s["pos"][:, 1], s["pos"][:, 2], s["phase"], s["rho"]]
+    _writers().write_csv(path, ["x", "y", "z", "phase", "density"], cols)
+
+
 # format -> (writer, names the attributes get: velocity, phase, density)
 FORMATS = {
     "npz": (write_npz, ("velocity", "phase", "density")),
     "vtu": (write_vtu, ("velocity", "phase", "density")),
     "ply": (write_ply, ("v", "phase", "density")),
     "h5": (write_h5, ("velocity", "type", "rho")),
+    "vtk": (write_vtk, ("Vel", "Type", "Rhop")),
+    "vtp": (write_vtp, ("velocity", "phase", "density")),
+    "bgeo": (write_bgeo, ("v", "phase", "density")),
+    "csv": (write_csv, (None, "phase", "density")),
 }
 
 
@@ -157,19 +188,23 @@ def test_imported_data_equals_what_was_written(scene, tmp_path, fmt):
     assert bpy.ops.sph.import_particles(filepath=path) == {"FINISHED"}
     obj = bpy.context.view_layer.objects.active
     assert obj.name == "particles" and obj.sph.is_particles
-    np.testing.assert_array_equal(positions(obj), s["pos"])
-    np.testing.assert_array_equal(attribute(obj, vel_name), s["vel"])
+    text = fmt == "csv"                                   # text: equal to the printed precision
+    check = (lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6)) if text else np.testing.assert_array_equal
+    check(positions(obj), s["pos"])
+    if vel_name:
+        check(attribute(obj, vel_name), s["vel"])
     np.testing.assert_array_equal(attribute(obj, phase_name), s["phase"])
-    np.testing.assert_array_equal(attribute(obj, rho_name), s["rho"])
+    check(attribute(obj, rho_name), s["rho"])
     assert obj.sph.phase_attribute == phase_name
     assert sorted(m.value for m in obj.sph.phases) == [0, 1, 2]
-    # derived magnitude next to the vector, which stays a FLOAT_VECTOR
-    assert point_attributes(obj)[vel_name] == "FLOAT_VECTOR"
-    np.testing.assert_allclose(attribute(obj, f"{vel_name}_magnitude"), np.linalg.norm(s["vel"], axis=1), rtol=1e-6)
+    if vel_name:                                          # derived magnitude next to the vector
+        assert point_attributes(obj)[vel_name] == "FLOAT_VECTOR"
+        np.testing.assert_allclose(attribute(obj, f"{vel_name}_magnitude"), np.linalg.norm(s["vel"], axis=1),
+                                   rtol=1e-6)
     assert [f.path for f in obj.sph_sequence.files] == [path] and not obj.sph_sequence.is_sequence
     # no h in the file: estimated from the spacing (2.6 x mean nearest-neighbour distance)
     from kernels.readers import estimate_support_radius
-    assert obj.sph.support_radius == pytest.approx(estimate_support_radius(s["pos"]), rel=1e-5)
+    assert obj.sph.support_radius == pytest.approx(estimate_support_radius(positions(obj)), rel=1e-5)
 
     # the Python function gives the same object
     other = import_function()(bpy.context, [path])
