@@ -302,10 +302,19 @@ def _bad_file(tmp_path, case):
         write_npz(p, s)
     elif case == "missing":
         p = tmp_path / "missing.npz"
+    elif case == "wrong counts":                        # header says 200 points, 150 follow
+        p = tmp_path / "counts.vtk"
+        s = sample(200, 1)
+        write_vtk(p, s)
+        data = p.read_bytes()
+        p.write_bytes(data.replace(b"POINTS 200 float", b"POINTS 260 float", 1))
+    elif case == "empty":                               # a header and nothing else
+        p = tmp_path / "empty.csv"
+        p.write_text("# no particles here\n\n")
     return str(p)
 
 
-BAD = ["truncated", "wrong magic", "0-byte", "directory", "nan", "missing"]
+BAD = ["truncated", "wrong magic", "0-byte", "directory", "nan", "missing", "wrong counts", "empty"]
 
 
 @pytest.mark.parametrize("case", BAD)
