@@ -27,6 +27,38 @@ def launch_shape(w: int, h: int, group: int = GROUP):
     return ((w + group - 1) // group * group, (h + group - 1) // group * group), (group, group)
 
 
+class Tiler:
+    """Tiles of a region for kernel launches of about TARGET_LAUNCH_S each: bands of whole
+    work-group rows, split into chunks of whole work-group columns when a band would take too
+    long, sized from the measured speed, so a cancel request is seen quickly even where single
+    rows are slow (shadows, big frames). Tiles are aligned to the region's work-groups, so the
+    image does not depend on the tiling."""
+
+    def __init__(self, region: "Region", group: int, target: float | None = None):
+        self.region, self.group = region, group
+        self.target = float(target or 4 * group * group)      # pixels per launch
+        self.y = self.x = 0
+        self.band = 0
+
+    def next_tile(self):
+        r, g = self.region, self.group
+        if self.x >= r.w:                                     # next band
+            self.y += self.band
+            self.x = self.band = 0
+        if self.y >= r.h:
+            return None
+        if self.band == 0:
+            self.band = min(r.h - self.y, max(g, int(self.target // max(r.w, 1)) // g * g))
+        width = min(r.w - self.x, max(g, int(self.target // self.band) // g * g))
+        tile = Region(r.x + self.x, r.y + self.y, width, self.band)
+        self.x += width
+        return tile
+
+    def record(self, tile: "Region", seconds: float):
+        rate = tile.w * tile.h / max(seconds, 1e-4)
+        self.target = float(np.clip(rate * TARGET_LAUNCH_S, self.group ** 2, 4 * self.target))
+
+
 class DeviceMemoryError(ValueError):
     """The data does not fit the OpenCL device's memory (message says how much is needed)."""
 
@@ -135,28 +167,16 @@ class Renderer:
 
     # ---- tiles ----------------------------------------------------------------------------
     def _run_tiled(self, launch: Callable[[Region], None], region: Region, cancel, group: int = GROUP):
-        """Launch ``launch`` over tiles of ``region`` (bands of whole work-group rows, split
-        into chunks of whole work-group columns when a band would take too long), each sized
-        to about TARGET_LAUNCH_S from the measured speed, so a cancel request is seen quickly
-        even where single rows are slow (shadows, big frames). Returns False when cancelled."""
-        target = float(4 * group * group)                  # pixels per launch, adapted below
-        y = 0
-        while y < region.h:
-            band = min(region.h - y, max(group, int(target // max(region.w, 1)) // group * group))
-            x = 0
-            while x < region.w:
-                if cancel is not None and cancel():
-                    return False
-                width = min(region.w - x, max(group, int(target // band) // group * group))
-                tile = Region(region.x + x, region.y + y, width, band)
-                t0 = time.perf_counter()
-                launch(tile)
-                self.device.queue.finish()
-                dt = time.perf_counter() - t0
-                x += width
-                rate = tile.w * tile.h / max(dt, 1e-4)
-                target = float(np.clip(rate * TARGET_LAUNCH_S, group * group, 4 * target))
-            y += band
+        """Launch ``launch`` over the tiles of ``region`` (see Tiler). Returns False when
+        cancelled between tiles."""
+        tiler = Tiler(region, group)
+        while (tile := tiler.next_tile()) is not None:
+            if cancel is not None and cancel():
+                return False
+            t0 = time.perf_counter()
+            launch(tile)
+            self.device.queue.finish()
+            tiler.record(tile, time.perf_counter() - t0)
         return True
 
     # ---- rendering ------------------------------------------------------------------------
@@ -165,85 +185,19 @@ class Renderer:
                region: Region | None = None, cancel: Callable[[], bool] | None = None,
                progress: Callable[[int, int, np.ndarray], None] | None = None) -> RenderResult:
         """Average ``settings.samples`` passes. ``progress(done, total, rgba)`` after each pass;
-        ``cancel()`` is polled between strips (a cancelled render returns what it has)."""
-        import pyopencl as cl
-
-        settings.validate()
-        region = region or Region.full(width, height)
-        prog = self._program(grid.kernel)
-        q = self.device.queue
-        ctx, mf = self.device.context, cl.mem_flags
-        upload = lambda arr: cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(arr, np.float32))
-        materials = resolve_materials(materials, grid.rest_density)
-        table = upload(pack_materials(materials, free_surface_level=settings.free_surface_level))
-        tf_buf = upload(pack_transfer_functions(materials))
-        # pre-integration for the nominal world length of one step (object scale included)
-        scale = abs(np.linalg.det(particles.local_to_world[:3, :3])) ** (1 / 3)
-        pi_length = float(settings.step_size * grid.support * scale)
-        pi_buf = upload(cached_preintegration(materials, pi_length))
-        light_buf = upload(pack_lights(settings.lights))
-        accum_host = np.zeros((region.h, region.w, 4), np.float32)
-        cam_args = camera.cl_args(_local_from_world(particles))
-        step_local = np.float32(settings.step_size * grid.support)
-        strip_buf = cl.Buffer(self.device.context, cl.mem_flags.READ_WRITE, 16 * region.w * region.h)
-        access_buf = cl.Buffer(self.device.context, cl.mem_flags.READ_WRITE, 8 * region.w * region.h)
-        debug_buf = cl.Buffer(self.device.context, cl.mem_flags.READ_WRITE, 8 * region.w * region.h)
-        debug_host = np.zeros((region.h, region.w, 2), np.float32)
-        accesses = np.zeros(2, np.uint64)      # primary rays, shadow rays
-        lighting = np.array([int(settings.single_scattering), int(settings.shadows),
-                             int(round(settings.shadow_step * 1000)),
-                             int(round(settings.shadow_sampling_factor * 1e6))], np.int32)
-        passes_done, cancelled = 0, False
-        group = self._group(prog.render_pass)
-        t_start = time.perf_counter()
-        pass_times = []
-        for p in range(int(settings.samples)):
-            t_pass = time.perf_counter()
-
-            def launch(strip: Region, p=p):
-                cl.enqueue_fill_buffer(q, strip_buf, np.float32(0), 0, 16 * strip.w * strip.h)
-                prog.render_pass(q, *launch_shape(strip.w, strip.h, group), *grid.kernel_args(), grid.box_lo, grid.box_hi,
-                                 *cam_args, table, tf_buf, pi_buf, np.float32(pi_length), light_buf,
-                                 np.int32(len(settings.lights)), settings.ambient_color,
-                                 np.int32(settings.bisection_steps), lighting, step_local, np.uint32(settings.seed), np.uint32(p),
-                                 np.float32(settings.min_transmittance), settings.p_range,
-                                 np.array([strip.x, strip.y, strip.w, strip.h], np.int32),
-                                 np.array([width, height], np.int32), strip_buf, access_buf, debug_buf)
-                out = np.empty((strip.h, strip.w, 4), np.float32)
-                counts = np.empty((strip.h * strip.w, 2), np.uint32)
-                dbg = np.empty((strip.h, strip.w, 2), np.float32)
-                cl.enqueue_copy(q, counts, access_buf)
-                cl.enqueue_copy(q, dbg, debug_buf)
-                cl.enqueue_copy(q, out, strip_buf, is_blocking=True)
-                accesses[:] += counts.sum(axis=0, dtype=np.uint64)
-                y0, x0 = strip.y - region.y, strip.x - region.x
-                accum_host[y0:y0 + strip.h, x0:x0 + strip.w] += out
-                debug_host[y0:y0 + strip.h, x0:x0 + strip.w] += dbg
-
-            if not self._run_tiled(launch, region, cancel, group):
-                cancelled = True
-                break
-            passes_done += 1
-            pass_times.append(time.perf_counter() - t_pass)
-            if progress is not None:
-                progress(passes_done, int(settings.samples), self._combine(accum_host, passes_done, settings))
-        strip_buf.release()
-        access_buf.release()
-        debug_buf.release()
-        for buf in (table, tf_buf, pi_buf, light_buf):
-            buf.release()
-        rgba = self._combine(accum_host, max(passes_done, 1), settings) if passes_done else \
-            self._combine(np.dstack([np.zeros((region.h, region.w, 3), np.float32),
-                                     np.ones((region.h, region.w, 1), np.float32)]), 1, settings)
-        stats = {"particles": grid.count, "phases": len(particles.phase_values),
-                 "resolution": (width, height), "region": (region.x, region.y, region.w, region.h),
-                 "preprocess_ms": sum(grid.timings_ms.values()), **{f"{k}_ms": v for k, v in grid.timings_ms.items()},
-                 "render_s": time.perf_counter() - t_start, "pass_s": pass_times, "device": self.device.label,
-                 "particle_accesses": int(accesses[0]), "shadow_accesses": int(accesses[1]),
-                 "p_min": settings.p_min, "p_max": settings.p_max}
-        debug_host /= max(passes_done, 1)
-        return RenderResult(rgba, passes_done, cancelled, stats,
-                            importance=debug_host[..., 0], probability=debug_host[..., 1])
+        ``cancel()`` is polled between tiles (a cancelled render returns what it has)."""
+        job = ProgressiveRender(self, grid, particles, camera, materials, settings, width, height, region)
+        try:
+            while not job.done:
+                finished = job.passes_done
+                job.step(float("inf"), cancel, stop_after_pass=True)
+                if job.cancelled:
+                    break
+                if progress is not None and job.passes_done > finished:
+                    progress(job.passes_done, job.samples, job.image())
+            return job.result()
+        finally:
+            job.release()
 
     @staticmethod
     def _combine(accum: np.ndarray, passes: int, settings: RenderSettings) -> np.ndarray:
@@ -423,3 +377,135 @@ class Renderer:
         cl.enqueue_copy(q, acc, ba)
         q.finish()
         return out, acc
+
+
+class ProgressiveRender:
+    """A render that advances in time slices: ``step(budget_s)`` launches tiles until about
+    ``budget_s`` have passed, ``image()`` is the mean of the samples each pixel has so far
+    (background where none yet). Renderer.render runs one to the end; the viewport steps one
+    per redraw. Buffers are made once, so a step costs only its kernel launches."""
+
+    def __init__(self, renderer: Renderer, grid: GridParticles, particles: ParticleSet, camera: Camera,
+                 materials: list[PhaseMaterial], settings: RenderSettings, width: int, height: int,
+                 region: Region | None = None):
+        import pyopencl as cl
+
+        settings.validate()
+        self.r, self.grid, self.particles, self.settings = renderer, grid, particles, settings
+        self.width, self.height = width, height
+        self.region = region or Region.full(width, height)
+        self.samples = int(settings.samples)
+        dev = renderer.device
+        self.prog = renderer._program(grid.kernel)
+        self.group = renderer._group(self.prog.render_pass)
+        ctx, mf = dev.context, cl.mem_flags
+        upload = lambda arr: cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(arr, np.float32))
+        materials = resolve_materials(materials, grid.rest_density)
+        # pre-integration for the nominal world length of one step (object scale included)
+        scale = abs(np.linalg.det(particles.local_to_world[:3, :3])) ** (1 / 3)
+        self.pi_length = float(settings.step_size * grid.support * scale)
+        self.inputs = [upload(pack_materials(materials, free_surface_level=settings.free_surface_level)),
+                       upload(pack_transfer_functions(materials)),
+                       upload(cached_preintegration(materials, self.pi_length)),
+                       upload(pack_lights(settings.lights))]
+        n = self.region.w * self.region.h
+        self.out_buf = cl.Buffer(ctx, mf.READ_WRITE, 16 * n)
+        self.access_buf = cl.Buffer(ctx, mf.READ_WRITE, 8 * n)
+        self.debug_buf = cl.Buffer(ctx, mf.READ_WRITE, 8 * n)
+        self.accum = np.zeros((self.region.h, self.region.w, 4), np.float32)
+        self.debug = np.zeros((self.region.h, self.region.w, 2), np.float32)
+        self.counts = np.zeros((self.region.h, self.region.w), np.int32)
+        self.accesses = np.zeros(2, np.uint64)                 # primary rays, shadow rays
+        self.cam_args = camera.cl_args(_local_from_world(particles))
+        self.lighting = np.array([int(settings.single_scattering), int(settings.shadows),
+                                  int(round(settings.shadow_step * 1000)),
+                                  int(round(settings.shadow_sampling_factor * 1e6))], np.int32)
+        self.passes_done, self.cancelled = 0, False
+        self.pass_times: list = []
+        self.tiler = Tiler(self.region, self.group)
+        self.t_start = self.t_pass = time.perf_counter()
+        self.render_s = 0.0
+
+    @property
+    def done(self) -> bool:
+        return self.passes_done >= self.samples
+
+    def _launch(self, tile: Region):
+        import pyopencl as cl
+        q, s = self.r.device.queue, self.settings
+        table, tf_buf, pi_buf, light_buf = self.inputs
+        cl.enqueue_fill_buffer(q, self.out_buf, np.float32(0), 0, 16 * tile.w * tile.h)
+        self.prog.render_pass(
+            q, *launch_shape(tile.w, tile.h, self.group), *self.grid.kernel_args(), self.grid.box_lo,
+            self.grid.box_hi, *self.cam_args, table, tf_buf, pi_buf, np.float32(self.pi_length), light_buf,
+            np.int32(len(s.lights)), s.ambient_color, np.int32(s.bisection_steps), self.lighting,
+            np.float32(s.step_size * self.grid.support), np.uint32(s.seed), np.uint32(self.passes_done),
+            np.float32(s.min_transmittance), s.p_range, np.array([tile.x, tile.y, tile.w, tile.h], np.int32),
+            np.array([self.width, self.height], np.int32), self.out_buf, self.access_buf, self.debug_buf)
+        out = np.empty((tile.h, tile.w, 4), np.float32)
+        counts = np.empty((tile.h * tile.w, 2), np.uint32)
+        dbg = np.empty((tile.h, tile.w, 2), np.float32)
+        cl.enqueue_copy(q, counts, self.access_buf)
+        cl.enqueue_copy(q, dbg, self.debug_buf)
+        cl.enqueue_copy(q, out, self.out_buf, is_blocking=True)
+        self.accesses += counts.sum(axis=0, dtype=np.uint64)
+        y0, x0 = tile.y - self.region.y, tile.x - self.region.x
+        sl = (slice(y0, y0 + tile.h), slice(x0, x0 + tile.w))
+        self.accum[sl] += out
+        self.debug[sl] += dbg
+        self.counts[sl] += 1
+
+    def step(self, budget_s: float, cancel: Callable[[], bool] | None = None, stop_after_pass: bool = False):
+        """Render tiles for about ``budget_s`` seconds (at least one tile)."""
+        t_end = time.perf_counter() + budget_s
+        while not self.done:
+            if cancel is not None and cancel():
+                self.cancelled = True
+                return
+            tile = self.tiler.next_tile()
+            if tile is None:                                   # a pass is complete
+                now = time.perf_counter()
+                self.pass_times.append(now - self.t_pass)
+                self.t_pass = now
+                self.passes_done += 1
+                self.tiler = Tiler(self.region, self.group, self.tiler.target)
+                if stop_after_pass:
+                    break
+                continue
+            t0 = time.perf_counter()
+            self._launch(tile)
+            dt = time.perf_counter() - t0
+            self.render_s += dt
+            self.tiler.record(tile, dt)
+            if time.perf_counter() >= t_end:
+                break
+
+    def image(self) -> np.ndarray:
+        """Premultiplied RGBA (h, w, 4) from the samples so far (background where none)."""
+        n = np.maximum(self.counts, 1)[..., None].astype(np.float32)
+        mean = self.accum / n
+        mean[self.counts == 0] = (0.0, 0.0, 0.0, 1.0)          # nothing yet: fully transparent
+        return Renderer._combine(mean, 1, self.settings)
+
+    def result(self) -> RenderResult:
+        grid, s = self.grid, self.settings
+        if self.passes_done:
+            rgba = Renderer._combine(self.accum, self.passes_done, s) if self.done else self.image()
+        else:
+            rgba = Renderer._combine(np.dstack([np.zeros((self.region.h, self.region.w, 3), np.float32),
+                                                np.ones((self.region.h, self.region.w, 1), np.float32)]), 1, s)
+        debug = self.debug / max(self.passes_done, 1)
+        stats = {"particles": grid.count, "phases": len(self.particles.phase_values),
+                 "resolution": (self.width, self.height),
+                 "region": (self.region.x, self.region.y, self.region.w, self.region.h),
+                 "preprocess_ms": sum(grid.timings_ms.values()), **{f"{k}_ms": v for k, v in grid.timings_ms.items()},
+                 "render_s": time.perf_counter() - self.t_start, "pass_s": self.pass_times,
+                 "device": self.r.device.label, "particle_accesses": int(self.accesses[0]),
+                 "shadow_accesses": int(self.accesses[1]), "p_min": s.p_min, "p_max": s.p_max}
+        return RenderResult(rgba, self.passes_done, self.cancelled, stats,
+                            importance=debug[..., 0], probability=debug[..., 1])
+
+    def release(self):
+        for buf in (*self.inputs, self.out_buf, self.access_buf, self.debug_buf):
+            buf.release()
+        self.inputs = []

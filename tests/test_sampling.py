@@ -171,3 +171,23 @@ def test_debug_views_show_importance_and_probability(renderer, blob):
     assert np.all(res.probability[covered] >= 0.05 - 1e-6) and np.all(res.probability <= 0.6 + 1e-6)
     assert res.importance.max() == pytest.approx(1.0, abs=0.05)   # the two-phase interface / surface
     assert np.all(res.importance[~seen] == 0)
+
+
+def test_progressive_steps_end_in_the_same_image_as_one_render(renderer, blob):
+    from kernels.renderer import ProgressiveRender
+    ps, grid = blob
+    cam = Camera.look_at((0.75, -3, 0.9), (0.75, 0.75, 0.75), fov_deg=40)
+    mats = [PhaseMaterial((0.2, 0.5, 1), 1e-3, 1e-3), PhaseMaterial((1, 0.3, 0.1), 3e-3, 3e-3)]
+    st = RenderSettings(samples=3, seed=7, p_min=0.1, p_max=0.8)
+    whole = renderer.render(grid, ps, cam, mats, st, 40, 30).rgba
+    job = ProgressiveRender(renderer, grid, ps, cam, mats, st, 40, 30)
+    steps, partial_seen = 0, False
+    while not job.done:
+        job.step(0.0)                                   # one tile per step
+        steps += 1
+        img = job.image()
+        partial_seen |= bool((job.counts == 0).any() and (job.counts > 0).any())
+        assert np.isfinite(img).all()
+    assert steps > 3 and partial_seen
+    assert np.array_equal(job.result().rgba, whole)     # tiling does not change the image
+    job.release()
