@@ -29,6 +29,8 @@ class RENDER_PT_sph_sampling(SPHPanel, bpy.types.Panel):
         sub.prop(s, "p_min")
         sub.prop(s, "p_max")
         col.prop(s, "samples")
+        col.prop(s, "viewport_samples")
+        col.prop(s, "viewport_resolution")
         col.prop(s, "seed")
         col.prop(s, "kernel")
         col.prop(s, "step_size")

@@ -11,6 +11,7 @@ from ..kernels.particles import ParticleDataError
 from ..kernels.renderer import Region, Renderer
 from ..kernels.scene import PRESETS, RenderSettings
 from ..properties import device_preference
+from . import viewport
 from .scene_export import EmptyFrame, export_camera, export_lights, export_particles, world_background
 
 ENGINE_ID = "SPH_STOCHASTIC"
@@ -74,6 +75,35 @@ class SPHRenderEngine(bpy.types.RenderEngine):
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
+        self.viewport_session = None
+
+    def __del__(self):
+        session = getattr(self, "viewport_session", None)
+        if session is not None:
+            session.release()
+
+    # ---- rendered viewport shading ---------------------------------------------------------
+    def view_update(self, context, depsgraph):
+        if self.viewport_session is None:
+            self.viewport_session = viewport.ViewportSession()
+        try:
+            renderer = get_renderer(device_preference(context))
+        except OpenCLUnavailable as exc:
+            self.viewport_session.error = str(exc)
+            return
+        self.viewport_session.update(depsgraph, renderer, depsgraph.scene.sph)
+
+    def view_draw(self, context, depsgraph):
+        if self.viewport_session is None:
+            self.view_update(context, depsgraph)
+        if self.viewport_session.error is not None and self.viewport_session.grid is None:
+            self.update_stats("", f"SPH Stochastic: {self.viewport_session.error}")
+            return
+        scene = depsgraph.scene
+        settings = render_settings(scene)
+        settings.samples = scene.sph.viewport_samples
+        viewport.draw(self, self.viewport_session, context, depsgraph,
+                      get_renderer(device_preference(context)), settings)
 
     def update_render_passes(self, scene=None, renderlayer=None):
         self.register_pass(scene, renderlayer, "Combined", 4, "RGBA", "COLOR")

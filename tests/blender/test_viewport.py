@@ -1,0 +1,152 @@
+"""The rendered viewport: its camera from view/projection matrices, and its progressive
+session (the GPU drawing itself needs a window and is not run here)."""
+import sys
+
+import bpy
+import numpy as np
+import pytest
+
+from conftest import ADDON
+
+
+def modules():
+    return sys.modules[ADDON + ".render_engine.viewport"], sys.modules[ADDON + ".render_engine.scene_export"]
+
+
+@pytest.mark.parametrize("kind", ["PERSP", "ORTHO"])
+def test_view_matrices_give_the_same_rays_as_the_camera(scene, kind):
+    from kernels.renderer import Renderer
+    from kernels.scene import RenderSettings
+    viewport, scene_export = modules()
+    bpy.ops.sph.add_demo_dataset(count=8000)
+    cam = scene.camera
+    cam.data.type = kind
+    cam.data.ortho_scale = 2.4
+    cam.data.shift_x = 0.1
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    w, h = scene.render.resolution_x, scene.render.resolution_y
+    window = cam.calc_matrix_camera(depsgraph, x=w, y=h)
+    view_cam = viewport.camera_from_view(cam.matrix_world.inverted(), window, kind == "PERSP")
+    render_cam = scene_export.export_camera(scene, cam)
+    exported = scene_export.export_particles(depsgraph)
+    r = Renderer()
+    grid = r.prepare(exported.particles)
+    st = RenderSettings(samples=1, seed=2)
+    a = r.render(grid, exported.particles, view_cam, exported.materials, st, w, h).rgba
+    b = r.render(grid, exported.particles, render_cam, exported.materials, st, w, h).rgba
+    assert np.ptp(b[..., 2]) > 0.05
+    assert np.sqrt(np.mean((a - b) ** 2)) < 1e-3
+
+
+def test_viewport_session_refines_progressively_and_restarts_on_a_new_view(scene):
+    from kernels.scene import RenderSettings
+    viewport, scene_export = modules()
+    bpy.ops.sph.add_demo_dataset(count=8000)
+    renderer = sys.modules[ADDON].render_engine.get_renderer(None)
+    session = viewport.ViewportSession()
+    session.update(bpy.context.evaluated_depsgraph_get(), renderer, scene.sph)
+    assert session.error is None and session.grid is not None
+    cam = scene_export.export_camera(scene, scene.camera)
+    st = RenderSettings(samples=3)
+    first = session.frame(renderer, st, cam, 32, 24, key="view A")
+    assert first.shape == (24, 32, 4) and np.isfinite(first).all()
+    for _ in range(200):
+        if session.converged:
+            break
+        session.frame(renderer, st, cam, 32, 24, key="view A")
+    assert session.converged and session.job.passes_done == 3
+    job_a = session.job
+    session.frame(renderer, st, cam, 32, 24, key="view B")      # the view moved: start again
+    assert session.job is not job_a and session.key == "view B"
+    session.release()
+
+
+def test_viewport_session_reports_bad_data_instead_of_raising(scene):
+    viewport, _ = modules()
+    mesh = bpy.data.meshes.new("empty")
+    obj = bpy.data.objects.new("empty", mesh)
+    scene.collection.objects.link(obj)
+    obj.sph.is_particles = True
+    renderer = sys.modules[ADDON].render_engine.get_renderer(None)
+    session = viewport.ViewportSession()
+    session.update(bpy.context.evaluated_depsgraph_get(), renderer, scene.sph)
+    assert session.grid is None and "no vertices" in session.error
+
+
+class _Region:
+    def __init__(self, w, h):
+        self.width, self.height = w, h
+
+
+class _RegionData:
+    def __init__(self, cam, depsgraph, w, h):
+        self.view_matrix = cam.matrix_world.inverted()
+        self.window_matrix = cam.calc_matrix_camera(depsgraph, x=w, y=h)
+        self.is_perspective = cam.data.type == "PERSP"
+
+
+class _Context:
+    def __init__(self, region, region_data):
+        self.region, self.region_data = region, region_data
+
+
+class _Engine:
+    """Records what view_draw asks of the RenderEngine (the display-space shader binding
+    itself is Blender's)."""
+
+    def __init__(self):
+        self.calls = []
+
+    def bind_display_space_shader(self, scene):
+        self.calls.append("bind")
+
+    def unbind_display_space_shader(self):
+        self.calls.append("unbind")
+
+    def update_stats(self, a, b):
+        self.calls.append(("stats", b))
+
+    def tag_redraw(self):
+        self.calls.append("redraw")
+
+
+def test_view_draw_puts_the_progressive_image_on_the_screen(scene):
+    """Blender 5 can start its GPU module in background mode (gpu.init, EGL): draw into an
+    offscreen buffer and read back what the viewport would show. Blender 4.5 has no GPU in
+    background mode at all, so there the test checks the drawing refuses cleanly."""
+    from kernels.scene import RenderSettings
+    import gpu
+    viewport, _ = modules()
+    bpy.ops.sph.add_demo_dataset(count=8000)
+    scene.sph.viewport_resolution = 1.0
+    renderer = sys.modules[ADDON].render_engine.get_renderer(None)
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    session = viewport.ViewportSession()
+    session.update(depsgraph, renderer, scene.sph)
+    w, h = 32, 24
+    context = _Context(_Region(w, h), _RegionData(scene.camera, depsgraph, w, h))
+    engine = _Engine()
+    settings = RenderSettings(samples=512, transparent=True)     # far from converged after one slice
+    if not hasattr(gpu, "init"):                                # Blender 4.5
+        with pytest.raises(SystemError, match="background"):
+            viewport.draw(engine, session, context, depsgraph, renderer, settings)
+        return
+    gpu.init()
+    offscreen = gpu.types.GPUOffScreen(w, h, format="RGBA32F")
+    with offscreen.bind():
+        fb = gpu.state.active_framebuffer_get()
+        fb.clear(color=(0.0, 0.0, 0.0, 0.0))
+        with gpu.matrix.push_pop():
+            from mathutils import Matrix
+            gpu.matrix.load_matrix(Matrix.Identity(4))
+            proj = Matrix.Identity(4)                           # pixel coordinates -> NDC
+            proj[0][0], proj[1][1], proj[0][3], proj[1][3] = 2 / w, 2 / h, -1, -1
+            gpu.matrix.load_projection_matrix(proj)
+            viewport.draw(engine, session, context, depsgraph, renderer, settings)
+        shown = np.array(fb.read_color(0, 0, w, h, 4, 0, "FLOAT").to_list(), np.float32).reshape(h, w, 4)
+    offscreen.free()
+    expected = session.job.image()
+    assert engine.calls[:2] == ["bind", "unbind"] and "redraw" in engine.calls   # not converged yet
+    assert np.abs(shown - expected).max() < 2e-3                # RGBA16F texture precision
+    assert shown[..., 3].max() > 0.3
+    session.release()
