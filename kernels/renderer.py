@@ -15,7 +15,7 @@ from .transfer import cached_preintegration
 from .sph import kernel_support
 
 # Aim for kernel launches of about this long, so a cancel request is seen quickly.
-TARGET_LAUNCH_S = 0.12
+TARGET_LAUNCH_S = 0.1
 # Work-groups of GROUP x GROUP pixels, aligned to the region: the sampler shares random
 # offsets within a group, so a fixed layout keeps images identical for the same seed.
 # (Smaller where a driver cannot run 64 work-items of a kernel at once.)
@@ -37,6 +37,7 @@ class Tiler:
     def __init__(self, region: "Region", group: int, target: float | None = None):
         self.region, self.group = region, group
         self.target = float(target or 4 * group * group)      # pixels per launch
+        self.slowest = float("inf")                           # pixels per second
         self.y = self.x = 0
         self.band = 0
 
@@ -55,8 +56,11 @@ class Tiler:
         return tile
 
     def record(self, tile: "Region", seconds: float):
+        # The slowest rate seen sizes the next tile (rays through dense data cost many times
+        # those through empty space), growing at most 2x per tile.
         rate = tile.w * tile.h / max(seconds, 1e-4)
-        self.target = float(np.clip(rate * TARGET_LAUNCH_S, self.group ** 2, 4 * self.target))
+        self.slowest = min(self.slowest, rate)
+        self.target = float(np.clip(self.slowest * TARGET_LAUNCH_S, self.group ** 2, 2 * self.target))
 
 
 class DeviceMemoryError(ValueError):

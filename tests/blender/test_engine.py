@@ -172,6 +172,7 @@ def test_cancel_stops_the_render_within_half_a_second(scene, tmp_image):
     stats = engine_module.last_render_stats
     assert "at" in pressed and stats["cancelled"]
     assert stats["passes_done"] < 64
+    print(f"cancel latency {done - pressed['at']:.3f} s")
     assert done - pressed["at"] < 0.5 + 0.3               # + writing the EXR
 
 
