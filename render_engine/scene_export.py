@@ -12,9 +12,6 @@ from ..kernels.scene import (MAX_LIGHTS, TF_SIZE, Camera, Light, ParticleSet, Ph
                              make_particle_set, phase_slots)
 
 DEFAULT_MATERIAL = PhaseMaterial((0.8, 0.8, 0.8), 0.5, 0.5)
-# Kernels that measure each phase's rest density from the data (PhaseMaterial.rest_density
-# None) get None; older ones 1 / density scale (the bulk density the scale was chosen for).
-KERNELS_ESTIMATE_REST_DENSITY = PhaseMaterial.__dataclass_fields__["rest_density"].default is None
 
 
 @dataclass
@@ -102,15 +99,14 @@ def transfer_problem(m) -> str | None:
 
 def phase_material(settings, value: int, use_transfer: bool | None = None) -> PhaseMaterial:
     """Material of a phase value, volume coefficients converted to per unit SPH density (x the
-    object's density scale; rest density: see KERNELS_ESTIMATE_REST_DENSITY). ``use_transfer``
-    False forces the constant material (the attribute is missing); None: use the row's
-    transfer function if it has a ramp."""
+    object's density scale; the rest density is left to the renderer, which measures it per
+    phase from the data). ``use_transfer`` False forces the constant material (the attribute
+    is missing); None: use the row's transfer function if it has a ramp."""
     k = settings.density_scale
-    rest = None if KERNELS_ESTIMATE_REST_DENSITY else (1.0 / k if k > 0 else 1.0)
     m = find_phase(settings, value)
     if m is None:
         d = DEFAULT_MATERIAL
-        return PhaseMaterial(d.color, d.emission * k, d.absorption * k, d.visible, rest_density=rest)
+        return PhaseMaterial(d.color, d.emission * k, d.absorption * k, d.visible)
     if use_transfer is None:
         use_transfer = m.use_transfer and transfer_problem(m) is None
     return PhaseMaterial(
@@ -119,7 +115,7 @@ def phase_material(settings, value: int, use_transfer: bool | None = None) -> Ph
         specular_color=tuple(m.specular_color), shininess=m.shininess, surface_opacity=m.surface_opacity,
         transfer=ramp_table(m.transfer_ramp) if use_transfer else None,
         tf_volume_color=m.tf_volume_color, tf_volume_opacity=m.tf_volume_opacity,
-        tf_surface_color=m.tf_surface_color, tf_surface_opacity=m.tf_surface_opacity, rest_density=rest)
+        tf_surface_color=m.tf_surface_color, tf_surface_opacity=m.tf_surface_opacity)
 
 
 def attribute_component(data, name: str, component: str, n: int):

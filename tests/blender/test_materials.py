@@ -378,7 +378,7 @@ def test_export_translates_every_material_value(scene):
     assert ma.surface_color == pytest.approx((0.9, 0.1, 0.2)) and ma.specular_color == pytest.approx((0.3, 0.4, 0.5))
     assert ma.surface_opacity == pytest.approx(0.6)
     se = addon().render_engine.scene_export
-    assert ma.rest_density is None if se.KERNELS_ESTIMATE_REST_DENSITY else ma.rest_density == pytest.approx(1 / k)
+    assert ma.rest_density is None                       # measured by the renderer from the data
     assert (ma.tf_volume_color, ma.tf_volume_opacity, ma.tf_surface_color, ma.tf_surface_opacity) == \
         (False, True, True, False)
     table = ma.transfer
