@@ -113,6 +113,15 @@ SUPPORT_NAMES = ("support_radius", "supportradius", "support", "kernel_radius", 
 SMOOTHING_NAMES = ("h", "smoothing_length", "smoothinglength", "hsml", "smoothing_len")
 
 
+def unique_name(name: str, taken) -> str:
+    """``name``, or ``name_1``, ``name_2``... when files repeat an array name."""
+    base, k = name, 1
+    while name in taken:
+        name = f"{base}_{k}"
+        k += 1
+    return name
+
+
 def _norm(name: str) -> str:
     return re.sub(r"[\s_\-\.]+", "", str(name)).lower()
 

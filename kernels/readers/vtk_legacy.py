@@ -35,7 +35,7 @@ import re
 import numpy as np
 
 from ..particles import ParticleDataError
-from ._common import RawParticles, read_bytes, fail, native, parse_floats, field_data_metadata
+from ._common import RawParticles, read_bytes, fail, native, parse_floats, field_data_metadata, unique_name
 
 EXTENSIONS = (".vtk",)
 MAGIC = b"# vtk DataFile"
@@ -219,11 +219,7 @@ def _parse(path, data: bytes, warnings: list) -> RawParticles:
         arr = arr.reshape(-1, ncomp) if ncomp > 1 else arr
         if section != "point":
             return
-        base, k = name, 1
-        while name in attributes:
-            name = f"{base}_{k}"
-            k += 1
-        attributes[name] = arr
+        attributes[unique_name(name, attributes)] = arr
 
     def need_section(kw):
         if section is None:

@@ -41,7 +41,7 @@ import zlib
 import numpy as np
 
 from ..particles import ParticleDataError
-from ._common import RawParticles, read_bytes, fail, native, parse_floats, field_data_metadata
+from ._common import RawParticles, read_bytes, fail, native, parse_floats, field_data_metadata, unique_name
 
 EXTENSIONS = (".vtu", ".vtp", ".vts")
 
@@ -299,10 +299,7 @@ def read(path, warnings: list, **_options) -> RawParticles:
                 arr = _array(ctx, da, npts, warnings, f"PointData '{name}'")
                 if arr is None:
                     continue
-                base, k = name, 1
-                while name in attrs:
-                    name = f"{base}_{k}"
-                    k += 1
+                name = unique_name(name, attrs)
                 attrs[name] = arr
                 if pi == 0:
                     order.append(name)
