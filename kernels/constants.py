@@ -3,6 +3,7 @@
 Every program is built with these as ``-D`` defines (``device.build_program``), so the .cl
 files hold no copy of them: change a value here and both sides follow.
 """
+import numpy as np
 
 MAX_PHASES = 8              # phase slots (phase ids 0..MAX_PHASES-1)
 TF_SIZE = 256               # entries of a transfer-function table over the normalised attribute
@@ -12,6 +13,46 @@ MAX_IMPORTANCE_BINS = 64    # histogram bins of the importance grid at most (imp
 RADIX_BITS = 4              # key bits per pass of the grid's radix sort (grid.cl)
 RADIX_BLOCK = 256           # keys per work-item of a radix sort pass (grid.cl)
 
+# Cells per support radius (kernels/grid.py): finer cells fit the support ball more tightly
+# (fewer reads of particles outside it) but cost more rows per sample and more cells to filter.
+CELLS_PER_SUPPORT = 2
+
+
+def _row_gain(cells_per_support: int, n: int = 8) -> float:
+    """Sampled sums read a row of cells at (y, z) with probability min(1, p G a^3),
+    a = 1 - g2 / support^2, g2 the squared distance from the point to the row (common.cl
+    sph_sums: rows near the point, whose particles weigh most, are read more often). G makes
+    the expected share of reads p (below the cap) for points uniform in a cell of a uniform
+    density: G = sum n / sum n a^3 over the rows, n the row's cells within the support chord."""
+    w, reach = 1.0 / cells_per_support, cells_per_support
+    u = (np.arange(n) + 0.5) / n * w                       # points on an n^3 lattice in a cell
+    gap = lambda v, i: np.maximum(np.maximum(i * w - v, v - (i + 1) * w), 0.0)
+    total = weighted = 0.0
+    for x in u:
+        for y in u:
+            for z in u:
+                for j in range(-reach, reach + 1):
+                    for k in range(-reach, reach + 1):
+                        g2 = gap(y, j) ** 2 + gap(z, k) ** 2
+                        if g2 >= 1.0:
+                            continue
+                        half = np.sqrt(1.0 - g2)
+                        cells = np.floor((x + half) / w) - np.floor((x - half) / w) + 1
+                        total += cells
+                        weighted += cells * (1.0 - g2) ** 3
+    return float(total / weighted)
+
+
+ROW_GAIN = _row_gain(CELLS_PER_SUPPORT)
+
+# Bits of a cell's flags byte (grid.cl grid_flags; common.cl explains them)
+CELL_NEAR = 1               # a particle lies within the support of some point of the cell
+CELL_INTERIOR = 2           # one phase within reach, filled as that phase's bulk
+CELL_FREE_SURFACE = 4       # more than half of the neighbourhood empty
+CELL_ONE_PHASE = 8          # every particle within reach is of one phase ...
+CELL_PHASE_SHIFT = 4        # ... whose slot is stored in the bits from here up
+assert MAX_PHASES <= 1 << (8 - CELL_PHASE_SHIFT), "a phase slot must fit the flags byte's top bits"
+
 CL_CONSTANTS = {
     "MAX_PHASES": MAX_PHASES,
     "TF_SIZE": TF_SIZE,
@@ -20,4 +61,10 @@ CL_CONSTANTS = {
     "MAX_IMPORTANCE_BINS": MAX_IMPORTANCE_BINS,
     "RADIX_BITS": RADIX_BITS,
     "RADIX_BLOCK": RADIX_BLOCK,
+    "ROW_GAIN": f"{ROW_GAIN:.6f}f",
+    "CELL_NEAR": CELL_NEAR,
+    "CELL_INTERIOR": CELL_INTERIOR,
+    "CELL_FREE_SURFACE": CELL_FREE_SURFACE,
+    "CELL_ONE_PHASE": CELL_ONE_PHASE,
+    "CELL_PHASE_SHIFT": CELL_PHASE_SHIFT,
 }

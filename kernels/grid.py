@@ -23,13 +23,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .constants import MAX_IMPORTANCE_BINS, MAX_PHASES, RADIX_BITS, RADIX_BLOCK, SCAN_CHUNK
+from .constants import CELLS_PER_SUPPORT, MAX_IMPORTANCE_BINS, MAX_PHASES, RADIX_BITS, RADIX_BLOCK, SCAN_CHUNK
 from .device import Device, build_program
 from .scene import ParticleSet
 
-# Cells per support radius: finer cells fit the support ball more tightly (fewer reads of
-# particles outside it) but cost more rows per sample and more cells to filter.
-CELLS_PER_SUPPORT = 2
 # Cap on cells, so a few far-away particles cannot blow up memory; beyond it cells grow
 # (the reach, cells per support rounded up, shrinks with them, down to 1).
 MAX_CELLS = 1 << 26

@@ -142,7 +142,7 @@ class _Model:
         material = np.where(rho_max > 0, rho.argmax(axis=1), -1)
         k = np.maximum(material, 0)
         mat = self.mat
-        phase = np.where((material >= 0) & (rho_max >= mat.free_surface_density[k]), material, -1)
+        phase = self.label(material, rho_max)
         rows = np.arange(len(x))
         with np.errstate(invalid="ignore", divide="ignore"):
             t = np.where(vol[rows, k] > 0, np.clip(attr[rows, k] / vol[rows, k], 0, 1), 0.0)
@@ -159,11 +159,22 @@ class _Model:
         return dict(phase=phase, material=material, rho=rho_max, t=t, sigma=sigma, q=q, scatter=scatter,
                     s_in=np.zeros((len(x), 3)), colour=np.where(visible[:, None], np.clip(colour, 0, 1), 0.0))
 
+    def label(self, material, rho_max):
+        """phase_label of render.cl: the dominant phase at or above its free-surface density,
+        wherever it has density for a phase without a surface; else -1."""
+        k = np.maximum(material, 0)
+        inside = (self.mat.surface_opacity[k] <= 0) | (rho_max >= self.mat.free_surface_density[k])
+        return np.where((material >= 0) & inside, material, -1)
+
+    def same_segment(self, a, b):
+        """same_segment of render.cl: one phase, or outside next to a phase without a surface."""
+        bare = lambda k: (k >= 0) & (self.mat.surface_opacity[np.maximum(k, 0)] <= 0)
+        return (a == b) | ((a < 0) & bare(b)) | ((b < 0) & bare(a))
+
     def phase_at(self, x):
         rho = densities(self.ps, self.support, self.settings.kernel, x)
         rho_max = rho.max(axis=1)
-        k = rho.argmax(axis=1)
-        return np.where((rho_max > 0) & (rho_max >= self.mat.free_surface_density[k]), k, -1)
+        return self.label(np.where(rho_max > 0, rho.argmax(axis=1), -1), rho_max)
 
     def preintegrated(self, phase, t_front, t_back, rho_mean, length, radiance, trans, source):
         """(radiance, transmittance) after the segment, and its emitted and scattered
@@ -337,7 +348,7 @@ def render_reference(particles: ParticleSet, camera: Camera, materials: list[Pha
             pv = {k: v[idx] for k, v in prev.items()}
             seg = ti[idx] - t_prev[idx]
             rad, tr = radiance[idx], trans[idx]
-            same = cur["phase"] == pv["phase"]
+            same = model.same_segment(pv["phase"], cur["phase"])
             k = np.maximum(cur["phase"], 0)
             pre = (same & (cur["phase"] >= 0) & (cur["material"] == pv["material"])
                    & (model.mat.has_transfer[k] > 0.5) & (model.mat.visible[k] > 0.5))

@@ -214,10 +214,14 @@ class Camera:
         return list(self.cl_values(local_from_world).values())
 
 
-def camera_rays(camera: Camera, width: int, height: int, region, local_from_world: np.ndarray):
+def camera_rays(camera: Camera, width: int, height: int, region, local_from_world: np.ndarray, stride: int = 1):
     """Per-pixel local origins, local directions and (t0, t1) clip ranges of the pixels of
-    ``region`` (x, y, w, h), as render.cl makes them."""
-    ys, xs = np.mgrid[region.y:region.y + region.h, region.x:region.x + region.w]
+    ``region`` (x, y, w, h), as render.cl makes them; with ``stride`` > 1 only of every
+    stride-th pixel of each axis, the middle one of each stride x stride block."""
+    ys, xs = np.mgrid[region.y:region.y + region.h:stride, region.x:region.x + region.w:stride]
+    if stride > 1:
+        ys = np.minimum(ys + stride // 2, region.y + region.h - 1)
+        xs = np.minimum(xs + stride // 2, region.x + region.w - 1)
     u = (xs + 0.5) / width
     v = (ys + 0.5) / height
     fwd = camera.forward / np.linalg.norm(camera.forward)

@@ -14,6 +14,8 @@ if TYPE_CHECKING:
 
 # Aim for kernel launches of about this long, so a cancel request is seen quickly.
 TARGET_LAUNCH_S = 0.1
+# A launch this short is mostly its fixed cost (arguments, copies): no rate is read from it.
+RATE_MIN_S = 0.02
 # Work-groups of GROUP x GROUP pixels, aligned to the region: the sampler shares random
 # offsets within a group, so a fixed layout keeps images identical for the same seed.
 # (Smaller where a driver cannot run 64 work-items of a kernel at once.)
@@ -97,26 +99,31 @@ class Tiler:
             self.target = TARGET_LAUNCH_S * min(1.0, predicted / max(seconds, 1e-6))
             return
         # The slowest rate seen sizes the next tile (rays through dense data cost many times
-        # their steps through empty space), growing at most 2x per tile.
-        self.slowest = min(self.slowest, predicted / max(seconds, 1e-4))
+        # their steps through empty space), growing at most 2x per tile. Tiles shorter than
+        # RATE_MIN_S measure the launch's fixed cost, not the rate: they only grow the target.
+        if seconds >= RATE_MIN_S:
+            self.slowest = min(self.slowest, predicted / seconds)
         self.target = float(min(self.slowest * TARGET_LAUNCH_S, 2 * max(self.target, predicted)))
 
 
 # A ray's fixed cost (launch, set-up, the pixel's output) in ray-marching steps.
 RAY_OVERHEAD_STEPS = 4
+# The cost map is predicted from one ray per COST_STRIDE x COST_STRIDE pixels: it only sizes
+# tiles, and a ray per pixel cost as much host time as a fast frame's kernels.
+COST_STRIDE = 4
 
 
 def ray_steps(grid: GridParticles, particles: ParticleSet, camera: Camera, width: int, height: int,
               region: Region, step: float) -> np.ndarray:
     """(h, w) predicted cost of each pixel of ``region``: the ray's steps of ``step`` (local
-    units) through the grid's box, plus RAY_OVERHEAD_STEPS."""
+    units) through the grid's box, plus RAY_OVERHEAD_STEPS; each COST_STRIDE x COST_STRIDE
+    block of pixels takes the value of its middle ray."""
     local_from_world = np.linalg.inv(particles.local_to_world)
-    out = np.empty((region.h, region.w))
+    o, d, t0, t1, _ = camera_rays(camera, width, height, region, local_from_world, stride=COST_STRIDE)
     lo, hi = grid.box_lo[:3].astype(np.float64), grid.box_hi[:3].astype(np.float64)
-    for y in range(0, region.h, 64):                          # bands of rows: bounded memory
-        band = Region(region.x, region.y + y, region.w, min(64, region.h - y))
-        o, d, t0, t1, _ = camera_rays(camera, width, height, band, local_from_world)
-        t0, t1 = clip_box(o, d, lo, hi, t0, t1)
-        length = np.maximum(t1 - t0, 0.0) * np.linalg.norm(d, axis=1)
-        out[y:y + band.h] = (np.nan_to_num(length, posinf=0.0) / step).reshape(band.h, band.w)
-    return out + RAY_OVERHEAD_STEPS
+    t0, t1 = clip_box(o, d, lo, hi, t0, t1)
+    length = np.maximum(t1 - t0, 0.0) * np.linalg.norm(d, axis=1)
+    rows, cols = -(-region.h // COST_STRIDE), -(-region.w // COST_STRIDE)
+    coarse = (np.nan_to_num(length, posinf=0.0) / step).reshape(rows, cols)
+    full = np.repeat(np.repeat(coarse, COST_STRIDE, axis=0), COST_STRIDE, axis=1)[:region.h, :region.w]
+    return full + RAY_OVERHEAD_STEPS

@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 from kernels import probes
+from kernels.constants import CELL_INTERIOR, CELL_NEAR, CELL_ONE_PHASE, CELL_PHASE_SHIFT
 from kernels.particles import ParticleDataError
 from kernels.scene import make_particle_set
 
@@ -80,10 +81,14 @@ def test_interior_flags_mark_cells_whose_neighbourhood_is_one_phase(renderer):
     # support 4 spacings: cells of half the support hold 2 x 2 x 2 lattice points each
     grid = renderer.prepare(make_particle_set(g, 0.2, phases=phases))
     flags = grid.download()["cell_flags"].reshape(grid.dims[2], grid.dims[1], grid.dims[0])
-    interior = (flags & 2) > 0
+    interior = (flags & CELL_INTERIOR) > 0
     cx = lambda x: int(np.floor((x - grid.origin[0]) / grid.origin[3]))
     assert interior[6, 6, cx(0.2)] and interior[6, 6, cx(0.9)]          # deep inside each phase
     assert not interior[6, 6, cx(0.55)] and not interior[6, 6, cx(0.65)]   # either side of the interface
     assert not interior[6, 6, 1] and not interior[1, 6, 6]             # at the free surface
-    assert np.all((flags & 1)[interior] == 1)
-    assert np.all(flags[6, 6, cx(0.2)] >> 3 == 0) and flags[6, 6, cx(0.9)] >> 3 == 1    # the phase is stored
+    assert np.all((flags & CELL_NEAR)[interior] == CELL_NEAR)
+    assert np.all((flags & CELL_ONE_PHASE)[interior] == CELL_ONE_PHASE)
+    assert flags[6, 6, cx(0.2)] >> CELL_PHASE_SHIFT == 0 and flags[6, 6, cx(0.9)] >> CELL_PHASE_SHIFT == 1   # the phase
+    # one phase within reach but not filled as the bulk: the free surface's band of one phase
+    assert flags[6, 6, 1] & CELL_ONE_PHASE and flags[6, 6, 1] >> CELL_PHASE_SHIFT == 0
+    assert not flags[6, 6, cx(0.6)] & CELL_ONE_PHASE                       # both phases within reach

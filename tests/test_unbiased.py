@@ -98,9 +98,14 @@ def transmittances(r, grid, ps, mats, fields, seeds=SEEDS):
     return np.array(out)
 
 
+@pytest.mark.parametrize("surface", [0.0, 0.3], ids=["volume", "drawn surface"])
 @pytest.mark.parametrize("preset", sorted(SAMPLED))
-def test_rendered_transmittance_is_brighter_only_by_the_jensen_gap(renderer, biased_phases, block, preset):
-    ps, grid, mats = block
+def test_rendered_transmittance_is_brighter_only_by_the_jensen_gap(renderer, biased_phases, block, preset, surface):
+    """Without a surface the block's fading edge is sampled too (its phase comes from the grid);
+    with one, every particle is read near the free surface, so the surface lies where the
+    Reference's does, and taking the phase from the sampled sums (biased_phases) is caught."""
+    ps, grid, _ = block
+    mats = [PhaseMaterial(emission=0.0, absorption=1.5 * SPACING ** 3, surface_opacity=surface)]
     fields = SAMPLED[preset]
     ref = transmittances(renderer, grid, ps, mats, REFERENCE)
     ours = transmittances(renderer, grid, ps, mats, fields)
@@ -111,6 +116,8 @@ def test_rendered_transmittance_is_brighter_only_by_the_jensen_gap(renderer, bia
     diff = (ours - ref)[:, covered].mean(axis=1)                               # per seed
     se = diff.std(ddof=1) / np.sqrt(len(diff))
     assert -2.5 * se <= diff.mean() <= gap + 2.5 * se, (diff.mean(), gap, se)
+    if not surface:
+        return      # no decision depends on a volume's own sampled value: nothing to select on
     wrong = transmittances(biased_phases, biased_phases.prepare(ps), ps, mats, fields)
     wdiff = (wrong - ref)[:, covered].mean(axis=1)
     wse = wdiff.std(ddof=1) / np.sqrt(len(wdiff))
@@ -155,10 +162,11 @@ def test_single_scattering_through_a_sampled_shadow_is_within_two_percent(render
     ps, grid, mats, (ref, _) = slab
     mean, se = mean_scattered(renderer, grid, ps, mats, preset_fields(preset))      # the whole preset
     assert abs(mean / ref - 1) < 0.02 + 2 * se / ref
-    # the old default (shadow rays at a tenth of the probability) is far too bright
+    # the old default (shadow rays at a tenth of the probability) is too bright: the same
+    # criterion rejects it
     old, old_se = mean_scattered(renderer, grid, ps, mats, dict(preset_fields(preset), shadow_sampling_factor=0.1),
-                                 seeds=8)
-    assert old / ref - 1 > 0.1 + 2 * old_se / ref
+                                 seeds=32)
+    assert old / ref - 1 > 0.02 + 2 * old_se / ref
 
 
 def test_reference_shadow_rays_read_every_particle(renderer, slab):

@@ -151,13 +151,13 @@ inline int4 cell_of_linear(int cell, int4 dims)
     return (int4)(cell % dims.x, (cell % plane) / dims.x, cell / plane, 0);
 }
 
-/* Per-cell flags (kernels/grid.py): a particle lies within the support of some point of the
- * cell; the cell is interior (everything within reach is one phase, whose slot is stored in
- * the top bits); more than half of the cell's neighbourhood is empty (a possible free surface). */
-#define CELL_NEAR 1
-#define CELL_INTERIOR 2
-#define CELL_FREE_SURFACE 4
-#define CELL_PHASE_SHIFT 3
+/* Per-cell flags (kernels/grid.py; the bits CELL_* are defines from kernels/constants.py):
+ * CELL_NEAR, a particle lies within the support of some point of the cell; CELL_ONE_PHASE,
+ * every particle within reach is of one phase, whose slot is stored from bit
+ * CELL_PHASE_SHIFT up; CELL_INTERIOR, one phase and filled as that phase's bulk;
+ * CELL_FREE_SURFACE, more than half of the cell's neighbourhood is empty. */
+/* The phase slot of a CELL_ONE_PHASE cell. */
+inline int cell_phase_of(uint flags) { return (int)(flags >> CELL_PHASE_SHIFT); }
 
 /* The particles of the x-row of cells at (y, z) that can lie within the support of x (rel:
  * x relative to the grid origin; g2: squared distance from x to the row's y-z extent): the
@@ -231,8 +231,8 @@ typedef struct {
     float last_p;
     float scale;          /* p is multiplied by this (shadow rays from volumes, section 4.3) */
     uint last_flags;      /* CELL_* flags of the last sample's cell */
-    float row_stride;     /* K: rows are kept with probability min(1, K p), and every (keep / p)-th
-                             particle of a kept row is read; 0: every row (shadow rays) */
+    float row_stride;     /* K: a row whose particles are read with probability p_j is visited
+                             with probability min(1, K p_j) (sph_sums); 0: every row (shadow rays) */
 } Sampler;
 
 inline Sampler sampler_full(void)
@@ -279,17 +279,22 @@ inline void add_particle(global const float4 *pos_mass, global const float2 *att
 
 /* Per-phase density rho(tau, x) = sum m_i W (eq. 5), attribute sum
  * A(tau, x) = sum m_i / rho_i A_i W (eq. 4) and volume sum sum m_i / rho_i W (for a
- * normalised attribute A / V) over the particles near x, each read with probability `p`
- * (1: every particle). At low p whole rows are skipped first (a row is kept with probability
- * q = min(1, K p), K = the Sampler's row stride, then sampled with p / q): the per-row cost,
- * not the reads, bounds a sample's cost there, and every particle is still read with
- * probability p. Small K: few rows, read densely (cheap, noisier); large K: every row, sparsely. */
+ * normalised attribute A / V) over the particles near x, each read with a known probability
+ * and weighted by its inverse (Horvitz-Thompson), so every sum stays unbiased; p = 1 reads
+ * every particle.
+ * Sampled (p < 1), the particles of the row of cells at (y, z) are read with probability
+ * p_j = min(1, p ROW_GAIN a^3), a = 1 - g2 / support^2, g2 the squared distance from x to the
+ * row: no particle of a row weighs more than the kernel at that distance, so rows near x,
+ * which carry most of the sum and of its variance, are read (nearly) in full and the far
+ * ones rarely (ROW_GAIN, kernels/constants.py, keeps the mean share of reads at p). A row is
+ * visited with probability q_j = min(1, K p_j), K = the Sampler's row stride, by systematic
+ * sampling over the rows (one random number per sample, q_j summed along the rows), and read
+ * with stride q_j / p_j from a random start: a visit, not a read, is what a sample at low p
+ * pays for. Small K: few rows, read densely (cheap, noisier); large K: more rows, sparsely. */
 inline void sph_sums(PARTICLE_ARGS, Sampler *smp, float3 x, float p, float *rho, float *attr, float *vol)
 {
     for (int k = 0; k < MAX_PHASES; ++k) { rho[k] = 0.0f; attr[k] = 0.0f; vol[k] = 0.0f; }
     float inv_h = SPH_Q_PER_R / support, sigma = sph_sigma(support), support2 = support * support;
-    float keep = smp->row_stride > 0.0f ? fmin(1.0f, smp->row_stride * p) : 1.0f, stride = keep / p, weight = 1.0f / p;
-    uint stream = smp->sample_index * 64u;
     if (p >= 1.0f) {
         FOR_EACH_SUPPORT_ROW(x, start, end) {
             smp->accesses += end - start;
@@ -298,32 +303,40 @@ inline void sph_sums(PARTICLE_ARGS, Sampler *smp, float3 x, float p, float *rho,
         }
         return;
     }
+    float K = smp->row_stride > 0.0f ? smp->row_stride : INFINITY;      /* 0: visit every row */
+    uint stream = smp->sample_index * 64u;
     float3 rel = x - grid_origin.xyz;
-    float inv_w = 1.0f / grid_origin.w;
+    float cell_w = grid_origin.w, inv_w = 1.0f / cell_w, inv_s2 = 1.0f / support2;
     int cy = (int)floor(rel.y * inv_w), cz = (int)floor(rel.z * inv_w), reach = grid_dims.w;
-    int side = 2 * reach + 1;
-    /* rows kept by systematic sampling over the (2 reach + 1)^2 row indices (one random
-     * number per sample, rows spread evenly): each row kept with probability `keep` */
-    float row_stride = 1.0f / keep;
-    for (float fj = rng_uniform(smp->item_key, stream) * row_stride; fj < (float)(side * side); fj += row_stride) {
-        int j = (int)fj;
-        int z = cz - reach + j / side, y = cy - reach + j % side;
-        if (z < 0 || y < 0 || z >= grid_dims.z || y >= grid_dims.y) continue;
-        float g2 = gap2(rel.y, y, grid_origin.w) + gap2(rel.z, z, grid_origin.w);
-        uint start, end;
-        if (g2 >= support2 || !row_block(cell_start, grid_dims, grid_origin.w, inv_w, support2, rel, y, z, g2,
-                                         &start, &end)) continue;
-        uint row_stream = stream + 1u + (uint)j;
-        float count = (float)(end - start), first = row_start(smp, row_stream, stride);
+    int z_lo = max(cz - reach, 0), z_hi = min(cz + reach, grid_dims.z - 1);
+    int y_lo = max(cy - reach, 0), y_hi = min(cy + reach, grid_dims.y - 1);
+    float visits = -rng_uniform(smp->item_key, stream);   /* systematic: visit when it passes an integer */
+    for (int z = z_lo; z <= z_hi; ++z) {
+        float gz = gap2(rel.z, z, cell_w);
+        for (int y = y_lo; y <= y_hi; ++y) {
+            float g2 = gz + gap2(rel.y, y, cell_w);
+            float a = 1.0f - g2 * inv_s2;
+            if (a <= 0.0f) continue;                      /* the row lies beyond the support */
+            float pj = fmin(1.0f, p * ROW_GAIN * a * a * a);
+            float qj = fmin(1.0f, K * pj);
+            float before = visits;
+            visits += qj;
+            uint start, end;
+            if (floor(visits) <= floor(before) ||
+                !row_block(cell_start, grid_dims, cell_w, inv_w, support2, rel, y, z, g2, &start, &end)) continue;
+            float stride = qj / pj, weight = 1.0f / pj;
+            float count = (float)(end - start);
+            float first = row_start(smp, stream + 1u + (uint)((z - z_lo) * (2 * reach + 1) + (y - y_lo)), stride);
 #if SAMPLER_BIASED_WEIGHTS
-        /* deliberately biased, for the tests that must catch it: |row| / taken instead of 1/p */
-        float taken = first < count ? ceil((count - first) / stride) : 0.0f;
-        weight = taken > 0.0f ? count / taken / keep : 0.0f;
+            /* deliberately biased, for the tests that must catch it: |row| / taken instead of 1/p */
+            float taken = first < count ? ceil((count - first) / stride) : 0.0f;
+            weight = taken > 0.0f ? count / taken / qj : 0.0f;
 #endif
-        for (float f = first; f < count; f += stride) {
-            ++smp->accesses;
-            add_particle(pos_mass, attr_weight, phase, particle_kernel, start + (uint)f, weight, x, inv_h, sigma,
-                         rho, attr, vol);
+            for (float f = first; f < count; f += stride) {
+                ++smp->accesses;
+                add_particle(pos_mass, attr_weight, phase, particle_kernel, start + (uint)f, weight, x, inv_h,
+                             sigma, rho, attr, vol);
+            }
         }
     }
 }

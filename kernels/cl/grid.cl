@@ -185,10 +185,10 @@ kernel void box_stats(int4 grid_dims, int axis, int reach, global const uint4 *s
     dst[cell] = acc;
 }
 
-/* The cell flags (CELL_NEAR, CELL_INTERIOR, the phase in CELL_PHASE_SHIFT, CELL_FREE_SURFACE)
- * from the filtered stats (occupied cells, phase max, phase min, particles within reach).
- * near: some cell within reach holds particles. interior: every non-empty cell within reach
- * holds one and the same phase and the reach holds at least `interior_fill` of that phase's
+/* The cell flags (CELL_NEAR, CELL_ONE_PHASE with the phase in CELL_PHASE_SHIFT, CELL_INTERIOR,
+ * CELL_FREE_SURFACE) from the filtered stats (occupied cells, phase max, phase min, particles
+ * within reach). near: some cell within reach holds particles. one phase: every non-empty
+ * cell within reach holds one and the same phase. interior: one phase, and the reach holds at least `interior_fill` of that phase's
  * typical count (so no interface or free surface can lie in the cell, and a sample in it has
  * that phase; single empty cells, as lattice-aligned data with about one particle per cell
  * has, do not matter). free surface: an occupied cell with fewer than min_filled occupied
@@ -202,8 +202,10 @@ kernel void grid_flags(uint n_cells, global const uchar *cell_phase, global cons
     uint4 st = near_stats[cell];
     uchar f = st.x ? CELL_NEAR : 0;
     if (cell_phase[cell] != EMPTY_CELL && st.x < min_filled) f |= CELL_FREE_SURFACE;
-    if (st.y >= 1u && st.y < 255u && st.z == st.y && (float)st.w >= interior_fill * typical_count[st.y - 1u])
-        f |= CELL_INTERIOR | (uchar)((st.y - 1u) << CELL_PHASE_SHIFT);
+    if (st.y >= 1u && st.y < 255u && st.z == st.y) {
+        f |= CELL_ONE_PHASE | (uchar)((st.y - 1u) << CELL_PHASE_SHIFT);
+        if ((float)st.w >= interior_fill * typical_count[st.y - 1u]) f |= CELL_INTERIOR;
+    }
     flags[cell] = f;
 }
 

@@ -122,10 +122,36 @@ inline float4 preintegrated(global const float4 *pi, int phase, float t_front, f
     return a * (1.0f - fx) + b * fx;
 }
 
-/* The sample at local point x: sums sampled as the Sampler says. A sampled sample lies in an
- * interior cell (primary rays read every particle elsewhere, see render_pass), whose phase
- * is known from the grid: the phase of a sampled sample never depends on its own noise, so
- * the decisions that split a ray into segments do not select on the sampled values. */
+/* A phase drawn as a volume only (no surface): its free surface is no interface. */
+inline int surfaceless(global const float4 *materials, int k)
+{
+    return k >= 0 && MAT_SURFACE_OPACITY(k) <= 0.0f;
+}
+
+/* Phase label of a sample whose densities are rho, k its dominant phase: k at or above the
+ * phase's free-surface density, else -1 (outside). A phase without a surface is labelled k
+ * wherever it has density: its free surface is not drawn, and its density fades smoothly to
+ * zero there, so no threshold splits the ray (see same_segment). */
+inline int phase_label(global const float4 *materials, int k, float rho_k)
+{
+    return k >= 0 && (surfaceless(materials, k) || rho_k >= MAT_FREE_SURFACE_DENSITY(k)) ? k : -1;
+}
+
+/* Whether a cell's samples may use sampled sums, their phase taken from the grid: interior
+ * cells, and cells that see one phase only when that phase has no surface (no decision
+ * there depends on the density's value, see phase_label). Elsewhere, near interfaces and
+ * drawn free surfaces, every particle is read. */
+inline int samples_in_cell(global const float4 *materials, uint flags)
+{
+    return (flags & CELL_INTERIOR) ||
+           ((flags & CELL_ONE_PHASE) && surfaceless(materials, cell_phase_of(flags)));
+}
+
+/* The sample at local point x: sums sampled as the Sampler says. A sampled sample lies in a
+ * cell where samples_in_cell holds (primary rays read every particle elsewhere, see
+ * render_pass), whose phase is known from the grid: the phase of a sampled sample never
+ * depends on its own noise, so the decisions that split a ray into segments do not select on
+ * the sampled values. The same rule labels the samples of every preset, Reference included. */
 inline VolumeSample volume_sample(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
                                   Sampler *smp, float3 x)
 {
@@ -133,14 +159,17 @@ inline VolumeSample volume_sample(PARTICLE_ARGS, global const float4 *materials,
     VolumeSample s = { -1, -1, 0.0f, 0.0f, 0.0f, (float3)(0.0f), 0.0f, (float3)(0.0f) };
     if (!sph_densities(PARTICLE_PASS, smp, x, rho, attr, vol)) return s;
     int k;
-    if ((smp->last_flags & CELL_INTERIOR) && !SAMPLER_BIASED_PHASES) {
-        k = (int)(smp->last_flags >> CELL_PHASE_SHIFT);
+    uint flags = smp->last_flags;
+    if (samples_in_cell(materials, flags) && !SAMPLER_BIASED_PHASES) {
+        k = cell_phase_of(flags);
         s.rho = rho[k];
-        s.phase = smp->last_p < 1.0f || s.rho >= MAT_FREE_SURFACE_DENSITY(k) ? k : -1;
+        /* an interior cell of a drawn phase lies inside its free surface (sampled), or is
+         * tested against it (every particle read: the Reference, where it costs nothing) */
+        s.phase = smp->last_p < 1.0f ? k : phase_label(materials, k, s.rho);
     } else {
         k = dominant_phase(rho, &s.rho);
         if (k < 0) return s;
-        s.phase = s.rho >= MAT_FREE_SURFACE_DENSITY(k) ? k : -1;
+        s.phase = phase_label(materials, k, s.rho);
     }
     s.material = k;
     s.t = vol[k] > 0.0f ? clamp(attr[k] / vol[k], 0.0f, 1.0f) : 0.0f;
@@ -177,7 +206,15 @@ inline int next_step(global const uchar *cell_flags, int4 grid_dims, float4 grid
 {
     if (interior_step <= 1 || !(flags & CELL_INTERIOR)) return 1;
     uint ahead = flags_at(cell_flags, grid_dims, grid_origin, x + (float)interior_step * step);
-    return (ahead & CELL_INTERIOR) && (ahead >> CELL_PHASE_SHIFT) == (flags >> CELL_PHASE_SHIFT) ? interior_step : 1;
+    return (ahead & CELL_INTERIOR) && cell_phase_of(ahead) == cell_phase_of(flags) ? interior_step : 1;
+}
+
+/* Whether consecutive samples of phases a and b bound one homogeneous segment (composited as a
+ * trapezoid) rather than an interface (split by bisection, Figure 1b): the same phase, or
+ * outside (-1) next to a phase without a surface, whose density just fades out. */
+inline int same_segment(global const float4 *materials, int a, int b)
+{
+    return a == b || (a < 0 && surfaceless(materials, b)) || (b < 0 && surfaceless(materials, a));
 }
 
 /* Composite a segment of constant extinction sigma, emission q and in-scattered radiance s_in
@@ -409,7 +446,7 @@ inline int phase_at(PARTICLE_ARGS, global const float4 *materials, float3 x, uin
     *accesses += full.accesses;
     if (!any) return -1;
     int k = dominant_phase(rho, &rho_max);
-    return (k >= 0 && rho_max >= MAT_FREE_SURFACE_DENSITY(k)) ? k : -1;
+    return phase_label(materials, k, rho_max);
 }
 
 /* The interface between t_a (phase a) and t_b (phase b) by bisection: the midpoint of the
@@ -571,19 +608,28 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
         float jitter = rng_uniform(key, 0);
         Lighting lit = { lighting.x, lighting.y, step_local * (lighting.z / 1000.0f),
                          lighting.w / 1000000.0f, rng_uniform(key, 1), 0u };
+        int prev_empty = 1;                           /* prev lies where no particle reaches */
         for (int step = 0;;) {
             float ti = t.x + (step + jitter) * dt;
             if (ti >= t.y) break;
+            float3 x = o + ti * d;
+            uint flags = flags_at(cell_flags, grid_dims, grid_origin, x);
+            if (!(flags & CELL_NEAR) && prev_empty) {
+                /* empty after empty: a segment with nothing in it, which changes nothing */
+                t_prev = ti;
+                ++step;
+                continue;
+            }
+            prev_empty = !(flags & CELL_NEAR);
             float opacity = 1.0f - ray.transmittance;
             smp.p_t = 1.0f - opacity * opacity;                 /* eq. 10 */
-            float3 x = o + ti * d;
-            /* Sampled sums only in interior cells; near interfaces and free surfaces every
+            /* Sampled sums only where samples_in_cell holds (bulk, and the fading edge of a
+             * phase drawn without a surface); near interfaces and drawn free surfaces every
              * particle is read (as the paper does for the interface search, section 4.3), so
              * a sample's phase and the ray's segments never depend on sampling noise. */
-            uint flags = flags_at(cell_flags, grid_dims, grid_origin, x);
             Sampler *use = &smp;
             Sampler full = sampler_full();
-            if (sampling.x < 1.0f && !(flags & CELL_INTERIOR)) use = &full;
+            if (sampling.x < 1.0f && !samples_in_cell(materials, flags)) use = &full;
             VolumeSample cur = volume_sample(PARTICLE_PASS, materials, tf, use, x);
             if (use == &full) {
                 smp.accesses += full.accesses;
@@ -595,7 +641,7 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
                                      &smp, &lit, &cur, x, ow + ti * dw, dw);
             float len = ti - t_prev;
             float share;
-            if (cur.phase == prev.phase) {
+            if (same_segment(materials, prev.phase, cur.phase)) {
                 /* homogeneous segment: pre-integrated, or the trapezoid of the two ends */
                 if (cur.phase >= 0 && cur.material == prev.material &&
                     MAT_HAS_TRANSFER(cur.phase) > 0.5f && MAT_VISIBLE(cur.phase) > 0.5f)
