@@ -24,6 +24,16 @@
 
 #define PI_F 3.14159265358979f
 
+/* Inline forms of the builtins the hot loops use: PoCL (the CPU driver) calls fmin, fmax,
+ * min, max, floor and dot out of line, which cost about as much as the arithmetic around
+ * them in the per-row and per-particle loops. Same results for finite arguments. */
+inline float maxf(float a, float b) { return a > b ? a : b; }
+inline float minf(float a, float b) { return a < b ? a : b; }
+inline int maxi(int a, int b) { return a > b ? a : b; }
+inline int mini(int a, int b) { return a < b ? a : b; }
+inline int floori(float x) { int i = (int)x; return i - (x < (float)i); }   /* |x| < 2^31 */
+inline float dot3(float3 a, float3 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
+
 /* ---- SPH kernels, parameterised by the support radius H (q = r / h) ---------------- */
 
 /* Cubic spline (Monaghan 1992), h = H / 2, normalised in 3D. */
@@ -72,13 +82,13 @@ inline float sph_w_scaled(float q, float sigma)
 {
     /* (1 - 1.5 q^2 + 0.75 q^3) below q = 1 and (2 - q)^3 / 4 up to q = 2, written without
      * branches: (2 - q)_+^3 / 4 - (1 - q)_+^3 */
-    float a = fmax(2.0f - q, 0.0f), b = fmax(1.0f - q, 0.0f);
+    float a = maxf(2.0f - q, 0.0f), b = maxf(1.0f - q, 0.0f);
     return sigma * (0.25f * a * a * a - b * b * b);
 }
 #else
 #define SPH_Q_PER_R 1.0f
 inline float sph_sigma(float H) { return 15.0f / (8.0f * PI_F * H * H * H); }
-inline float sph_w_scaled(float q, float sigma) { return sigma * fmax(1.0f - q * q, 0.0f); }
+inline float sph_w_scaled(float q, float sigma) { return sigma * maxf(1.0f - q * q, 0.0f); }
 #endif
 
 inline float sph_w(float r, float H)
@@ -129,8 +139,11 @@ inline float rng_uniform(uint key, uint stream)
  * every particle that can touch a point in it. */
 inline int4 cell_coord(float3 x, float4 grid_origin)
 {
-    float3 c = floor((x - grid_origin.xyz) / grid_origin.w);
-    return (int4)((int)c.x, (int)c.y, (int)c.z, 0);
+    float3 c = (x - grid_origin.xyz) / grid_origin.w;
+    /* clamped first: a point far outside the grid must not overflow the int conversion */
+    const float top = (float)(1 << 30);
+    return (int4)(floori(minf(maxf(c.x, -1.0f), top)), floori(minf(maxf(c.y, -1.0f), top)),
+                  floori(minf(maxf(c.z, -1.0f), top)), 0);
 }
 
 inline int cell_inside(int4 c, int4 dims)
@@ -169,8 +182,8 @@ inline int row_block(global const uint *cell_start, int4 grid_dims, float cell_w
                      float3 rel, int y, int z, float g2, uint *start, uint *end)
 {
     float half_chord = sqrt(support2 - g2);
-    int x0 = max((int)floor((rel.x - half_chord) * inv_w), 0);
-    int x1 = min((int)floor((rel.x + half_chord) * inv_w), grid_dims.x - 1);
+    int x0 = maxi(floori((rel.x - half_chord) * inv_w), 0);
+    int x1 = mini(floori((rel.x + half_chord) * inv_w), grid_dims.x - 1);
     if (x0 > x1) return 0;
     int row = (z * grid_dims.y + y) * grid_dims.x;
     *start = cell_start[row + x0];
@@ -181,7 +194,7 @@ inline int row_block(global const uint *cell_start, int4 grid_dims, float cell_w
 /* Squared distance from coordinate v to the cell interval [i w, (i + 1) w]. */
 inline float gap2(float v, int i, float w)
 {
-    float g = fmax(fmax(i * w - v, v - (i + 1) * w), 0.0f);
+    float g = maxf(maxf(i * w - v, v - (i + 1) * w), 0.0f);
     return g * g;
 }
 
@@ -190,9 +203,9 @@ inline float gap2(float v, int i, float w)
 #define FOR_EACH_SUPPORT_ROW(x, start, end)                                                        \
     float3 rel_ = (x) - grid_origin.xyz;                                                           \
     float cell_w_ = grid_origin.w, inv_w_ = 1.0f / grid_origin.w, support2_ = support * support;   \
-    int cy_ = (int)floor(rel_.y * inv_w_), cz_ = (int)floor(rel_.z * inv_w_);                     \
-    int z_lo_ = max(cz_ - grid_dims.w, 0), z_hi_ = min(cz_ + grid_dims.w, grid_dims.z - 1);        \
-    int y_lo_ = max(cy_ - grid_dims.w, 0), y_hi_ = min(cy_ + grid_dims.w, grid_dims.y - 1);        \
+    int cy_ = floori(rel_.y * inv_w_), cz_ = floori(rel_.z * inv_w_);                              \
+    int z_lo_ = maxi(cz_ - grid_dims.w, 0), z_hi_ = mini(cz_ + grid_dims.w, grid_dims.z - 1);      \
+    int y_lo_ = maxi(cy_ - grid_dims.w, 0), y_hi_ = mini(cy_ + grid_dims.w, grid_dims.y - 1);      \
     for (int z = z_lo_; z <= z_hi_; ++z)                                                           \
     for (int y = y_lo_; y <= y_hi_; ++y)                                                           \
     for (float g2 = gap2(rel_.y, y, cell_w_) + gap2(rel_.z, z, cell_w_); g2 < support2_; g2 = support2_) \
@@ -244,7 +257,7 @@ inline Sampler sampler_full(void)
 /* Selection probability of a sample in a cell of importance p_i. */
 inline float sample_probability(const Sampler *smp, float cell_importance)
 {
-    return fmin(1.0f, smp->scale * (smp->p_min + (smp->p_max - smp->p_min) * smp->p_t * cell_importance));
+    return minf(1.0f, smp->scale * (smp->p_min + (smp->p_max - smp->p_min) * smp->p_t * cell_importance));
 }
 
 /* Start of the systematic sample of one row, in [0, stride): uniform for every work-item,
@@ -253,7 +266,7 @@ inline float sample_probability(const Sampler *smp, float cell_importance)
 inline float row_start(const Sampler *smp, uint stream, float stride)
 {
     float u = rng_uniform(smp->group_key, stream) + 0.61803398875f * (float)smp->local_index;
-    return (u - floor(u)) * stride;
+    return (u - (float)floori(u)) * stride;
 }
 
 /* Adds particle i to the per-phase sums at x, times `weight` (the kernel is 0 beyond the
@@ -269,7 +282,7 @@ inline void add_particle(global const float4 *pos_mass, global const float2 *att
     inv_h = own.x;
     sigma = own.y;
 #endif
-    float w = weight * sph_w_scaled(sqrt(dot(d, d)) * inv_h, sigma);
+    float w = weight * sph_w_scaled(sqrt(dot3(d, d)) * inv_h, sigma);
     int k = phase[i];
     float2 aw = attr_weight[i];
     rho[k] += pm.w * w;
@@ -307,9 +320,9 @@ inline void sph_sums(PARTICLE_ARGS, Sampler *smp, float3 x, float p, float *rho,
     uint stream = smp->sample_index * 64u;
     float3 rel = x - grid_origin.xyz;
     float cell_w = grid_origin.w, inv_w = 1.0f / cell_w, inv_s2 = 1.0f / support2;
-    int cy = (int)floor(rel.y * inv_w), cz = (int)floor(rel.z * inv_w), reach = grid_dims.w;
-    int z_lo = max(cz - reach, 0), z_hi = min(cz + reach, grid_dims.z - 1);
-    int y_lo = max(cy - reach, 0), y_hi = min(cy + reach, grid_dims.y - 1);
+    int cy = floori(rel.y * inv_w), cz = floori(rel.z * inv_w), reach = grid_dims.w;
+    int z_lo = maxi(cz - reach, 0), z_hi = mini(cz + reach, grid_dims.z - 1);
+    int y_lo = maxi(cy - reach, 0), y_hi = mini(cy + reach, grid_dims.y - 1);
     float visits = -rng_uniform(smp->item_key, stream);   /* systematic: visit when it passes an integer */
     for (int z = z_lo; z <= z_hi; ++z) {
         float gz = gap2(rel.z, z, cell_w);
@@ -317,12 +330,12 @@ inline void sph_sums(PARTICLE_ARGS, Sampler *smp, float3 x, float p, float *rho,
             float g2 = gz + gap2(rel.y, y, cell_w);
             float a = 1.0f - g2 * inv_s2;
             if (a <= 0.0f) continue;                      /* the row lies beyond the support */
-            float pj = fmin(1.0f, p * ROW_GAIN * a * a * a);
-            float qj = fmin(1.0f, K * pj);
+            float pj = minf(1.0f, p * ROW_GAIN * a * a * a);
+            float qj = minf(1.0f, K * pj);
             float before = visits;
             visits += qj;
             uint start, end;
-            if (floor(visits) <= floor(before) ||
+            if (floori(visits) <= floori(before) ||
                 !row_block(cell_start, grid_dims, cell_w, inv_w, support2, rel, y, z, g2, &start, &end)) continue;
             float stride = qj / pj, weight = 1.0f / pj;
             float count = (float)(end - start);
@@ -370,7 +383,7 @@ inline float3 sph_density_gradient(PARTICLE_ARGS, float3 x, int tau, uint *acces
             if (phase[i] != tau) continue;
             float4 pm = pos_mass[i];
             float3 d = x - pm.xyz;
-            float r2 = dot(d, d);
+            float r2 = dot3(d, d);
             if (r2 >= support * support || r2 <= 0.0f) continue;
             float r = sqrt(r2);
 #if PER_PARTICLE_SUPPORT
