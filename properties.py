@@ -70,8 +70,13 @@ class SPH_PG_render_settings(bpy.types.PropertyGroup):
                          description="Largest probability, reached in important, visible cells (Custom preset)")
     row_stride: FloatProperty(
         name="Row Stride", default=4.0, min=1.0, soft_max=64.0, precision=1,
-        description="Custom preset: rows of cells are kept with probability min(1, stride x p) and every "
-                    "(kept / p)-th particle of a kept row is read; 1 reads whole rows (cheapest, noisiest)")
+        description="Custom preset: a row of cells whose particles are read with probability p_j is visited "
+                    "with probability min(1, stride x p_j) and read densely; 1 reads whole rows (cheapest, noisiest)")
+    use_interior_cache: BoolProperty(
+        name="Interior Cache", default=False,
+        description="Custom preset: deep inside a phase, interpolate SPH sums cached on a lattice every support "
+                    "(computed once per frame, every particle read) instead of reading particles: an "
+                    "approximation that smooths the bulk (Fast and Quality use it, Reference does not)")
     interior_step: EnumProperty(
         name="Interior Step", default="1",
         items=[("1", "1x", "The step size everywhere"),

@@ -45,6 +45,9 @@ def _row_gain(cells_per_support: int, n: int = 8) -> float:
 
 ROW_GAIN = _row_gain(CELLS_PER_SUPPORT)
 
+# Interior cache (kernels/cache.py): SPH sums on a lattice every CACHE_CELLS grid cells
+CACHE_CELLS = 2
+
 # Bits of a cell's flags byte (grid.cl grid_flags; common.cl explains them)
 CELL_NEAR = 1               # a particle lies within the support of some point of the cell
 CELL_INTERIOR = 2           # one phase within reach, filled as that phase's bulk
@@ -62,6 +65,7 @@ CL_CONSTANTS = {
     "RADIX_BITS": RADIX_BITS,
     "RADIX_BLOCK": RADIX_BLOCK,
     "ROW_GAIN": f"{ROW_GAIN:.6f}f",
+    "CACHE_CELLS": CACHE_CELLS,
     "CELL_NEAR": CELL_NEAR,
     "CELL_INTERIOR": CELL_INTERIOR,
     "CELL_FREE_SURFACE": CELL_FREE_SURFACE,

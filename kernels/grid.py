@@ -79,10 +79,16 @@ class GridParticles:
     rest_density: np.ndarray | None = None   # per slot, measured by Renderer.prepare
     outside: int = 0            # far outliers outside the grid's box: in no cell, not drawn
     max_cell_count: int = 0     # particles in the densest cell
+    # the interior cache (kernels/cache.py), one-element placeholders and 0 dims until built
+    cache_values: object = None
+    cache_cells: object = None
+    cache_dims: np.ndarray = field(default_factory=lambda: np.zeros(4, np.int32))
+    cache_built: bool = False
 
     def buffers(self):
         return (self.pos_mass, self.attr_weight, self.phase, self.cell_start, self.cell_count,
-                self.cell_flags, self.sorted_index, self.attr_value, self.importance, self.particle_kernel)
+                self.cell_flags, self.sorted_index, self.attr_value, self.importance, self.particle_kernel,
+                self.cache_values, self.cache_cells)
 
     def release(self):
         """Free the device buffers now (the next frame's grid needs the memory)."""
@@ -90,7 +96,9 @@ class GridParticles:
             if buf is not None:
                 buf.release()
         (self.pos_mass, self.attr_weight, self.phase, self.cell_start, self.cell_count, self.cell_flags,
-         self.sorted_index, self.attr_value, self.importance, self.particle_kernel) = (None,) * 10
+         self.sorted_index, self.attr_value, self.importance, self.particle_kernel,
+         self.cache_values, self.cache_cells) = (None,) * 12
+        self.cache_built = False
 
     @property
     def n_cells(self) -> int:
@@ -101,7 +109,8 @@ class GridParticles:
         return {"pos_mass": self.pos_mass, "attr_weight": self.attr_weight, "phase": self.phase,
                 "cell_start": self.cell_start, "cell_count": self.cell_count, "cell_flags": self.cell_flags,
                 "importance": self.importance, "particle_kernel": self.particle_kernel, "grid_dims": self.dims,
-                "grid_origin": self.origin, "support": np.float32(self.support)}
+                "grid_origin": self.origin, "support": np.float32(self.support),
+                "cache_values": self.cache_values, "cache_cells": self.cache_cells, "cache_dims": self.cache_dims}
 
     def kernel_args(self):
         """PARTICLE_ARGS of common.cl, positionally."""
@@ -348,7 +357,8 @@ def _build(device, prog, particles, support, kernel, cancel, buffer, made, t0, o
                          sorted_index, attr_value, importance, kernel, particle_kernel,
                          particles.supports is not None,
                          timings_ms={"upload": 1e3 * (t_upload - t0), "grid": 1e3 * (t_done - t_upload)},
-                         outside=n - int(inside[0]), max_cell_count=int(max_count[0]))
+                         outside=n - int(inside[0]), max_cell_count=int(max_count[0]),
+                         cache_values=buffer(16), cache_cells=buffer(1))
 
 
 def _particle_kernels(prog, q, ctx, particles: ParticleSet, support: float, sorted_index):

@@ -8,6 +8,7 @@ from typing import Callable
 import numpy as np
 
 from .bindings import bind
+from .cache import build_interior_cache
 from .device import MAX_PHASES, Device, build_program, get_device
 from .grid import Cancelled, GridParticles, build_grid, build_importance, poll  # noqa: F401 (Cancelled: API)
 from .passes import AUX_STRIDE, cl_defines as pass_defines, finish_passes
@@ -325,6 +326,8 @@ class ProgressiveRender:
         dev = renderer.device
         self.passes = bool(passes)
         self.prog = renderer._grid_program(grid, self.passes)
+        if settings.interior_cache:
+            build_interior_cache(grid, renderer.program_defines(grid.kernel, grid.per_particle_support))
         self.group = renderer._group(self.prog.render_pass, grid)
         ctx, mf = dev.context, cl.mem_flags
         upload = lambda arr: cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(arr, np.float32))

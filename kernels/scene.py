@@ -330,17 +330,18 @@ def pack_lights(lights: list[Light]) -> np.ndarray:
 # The quality presets: the RenderSettings fields each one sets (the others stay the user's).
 # p_min, p_max, row_stride: the stochastic particle selection (eq. 9; common.cl sph_sums);
 # step_factor: the preset marches at this multiple of the user's step size; interior_step:
-# coarser steps inside one-phase bulk (both approximations, measured in benchmarks/RESULTS.md);
+# coarser steps inside one-phase bulk; interior_cache: bulk sums interpolated from a lattice
+# (kernels/cache.py) (the three are approximations, measured in benchmarks/RESULTS.md);
 # shadow rays sample with the primary probability (factor 1): smaller factors make exp(-tau)
 # of a noisy optical depth too bright (Jensen gap). REFERENCE reads every particle, shadow
 # rays included, at the user's step everywhere. Chosen from benchmarks/bench_presets.py.
 PRESETS = {
-    "FAST": dict(p_min=0.05, p_max=0.3, row_stride=4.0, step_factor=3.0, interior_step=1,
-                 shadow_sampling_factor=1.0),
+    "FAST": dict(p_min=0.05, p_max=0.3, row_stride=2.0, step_factor=3.0, interior_step=1,
+                 interior_cache=True, shadow_sampling_factor=1.0),
     "QUALITY": dict(p_min=0.2, p_max=0.8, row_stride=4.0, step_factor=2.0, interior_step=2,
-                    shadow_sampling_factor=1.0),
+                    interior_cache=True, shadow_sampling_factor=1.0),
     "REFERENCE": dict(p_min=1.0, p_max=1.0, row_stride=4.0, step_factor=1.0, interior_step=1,
-                      shadow_sampling_factor=1.0),
+                      interior_cache=False, shadow_sampling_factor=1.0),
 }
 
 
@@ -390,8 +391,10 @@ class RenderSettings:
     shadow_step: float = 2.0         # shadow-ray step, in primary steps
     shadow_sampling_factor: float = 0.1   # p x this on shadow rays from volumes (section 4.3)
     interior_step: int = 1           # steps inside one-phase bulk: this many base steps (1, 2, 4)
-    row_stride: float = 8.0          # sampled rows: kept with probability min(1, row_stride p), read
-                                     # every (keep / p)-th particle (1: whole rows, cheapest, noisiest)
+    row_stride: float = 8.0          # sampled rows: visited with probability min(1, row_stride p_j),
+                                     # read with stride visit / p_j (1: whole rows, cheapest, noisiest)
+    interior_cache: bool = False     # bulk samples interpolate cached sums (kernels/cache.py): an
+                                     # approximation, no reads and no noise deep inside a phase
 
     @classmethod
     def preset(cls, name: str, **kwargs) -> "RenderSettings":
@@ -401,8 +404,8 @@ class RenderSettings:
 
     @property
     def sampling(self) -> np.ndarray:
-        """The kernels' `sampling` argument: (p_min, p_max, row stride, 0)."""
-        return np.array([self.p_min, self.p_max, self.row_stride, 0.0], np.float32)
+        """The kernels' `sampling` argument: (p_min, p_max, row stride, interior cache 0/1)."""
+        return np.array([self.p_min, self.p_max, self.row_stride, float(bool(self.interior_cache))], np.float32)
 
     def validate(self):
         validate_probabilities(self.p_min, self.p_max)

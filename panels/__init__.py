@@ -30,6 +30,7 @@ class RENDER_PT_sph_sampling(SPHPanel, bpy.types.Panel):
         sub.prop(s, "p_max")
         sub.prop(s, "row_stride")
         sub.prop(s, "interior_step")
+        sub.prop(s, "use_interior_cache")
         col.prop(s, "samples")
         col.prop(s, "viewport_samples")
         col.prop(s, "viewport_resolution")

@@ -42,6 +42,7 @@ def get_renderer(preference):
 def render_settings(scene) -> RenderSettings:
     s = scene.sph
     sampling = (dict(p_min=s.p_min, p_max=s.p_max, row_stride=s.row_stride, interior_step=int(s.interior_step),
+                     interior_cache=s.use_interior_cache,
                      shadow_sampling_factor=s.shadow_sampling_factor, step_size=s.step_size,
                      shadow_step=s.shadow_step)
                 if s.preset == "CUSTOM" else preset_fields(s.preset, s.step_size, s.shadow_step))

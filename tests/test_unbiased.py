@@ -85,8 +85,10 @@ def test_column_density_is_unbiased_and_averages_over_passes(renderer, biased, b
     assert abs(z_score(draws, ref_draws)) < 2.5
     err = lambda k: np.sqrt(np.mean((np.mean(draws[:k], axis=0) - exact) ** 2))
     assert err(SEEDS) < err(1) / 3                                    # ~ 1 / sqrt(24) = 0.2
+    # |row| / taken weights are biased where rows are read sparsely: K = 16 makes that plain
     bgrid = biased.prepare(ps)
-    wrong = [biased.column_density(bgrid, ps, CAMERA, 12, 12, s, pass_index=k) for k in range(SEEDS)]
+    sparse = RenderSettings(**dict(SAMPLED[preset], row_stride=16.0))
+    wrong = [biased.column_density(bgrid, ps, CAMERA, 12, 12, sparse, pass_index=k) for k in range(SEEDS)]
     assert abs(z_score(wrong, ref_draws)) > 4
 
 

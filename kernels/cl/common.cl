@@ -220,14 +220,17 @@ inline float gap2(float v, int i, float w)
  * particle_kernel: with PER_PARTICLE_SUPPORT, each particle's own kernel as
  * (SPH_Q_PER_R / H_i, sph_sigma(H_i)) (objects of one render with different support radii);
  * `support` is then the largest, which the grid and the row clipping use.
- * importance: per-cell data importance p_i in [0, 1] (eq. 13, dilated). */
+ * importance: per-cell data importance p_i in [0, 1] (eq. 13, dilated).
+ * cache_values, cache_cells, cache_dims: the interior cache (cached_sums; kernels/cache.py),
+ * one-element placeholders and cache_dims 0 when it is not built. */
 #define PARTICLE_ARGS \
     global const float4 *pos_mass, global const float2 *attr_weight, \
     global const uchar *phase, global const uint *cell_start, global const uint *cell_count, \
     global const uchar *cell_flags, global const float *importance, \
-    global const float2 *particle_kernel, int4 grid_dims, float4 grid_origin, float support
+    global const float2 *particle_kernel, int4 grid_dims, float4 grid_origin, float support, \
+    global const float4 *cache_values, global const uchar *cache_cells, int4 cache_dims
 #define PARTICLE_PASS pos_mass, attr_weight, phase, cell_start, cell_count, cell_flags, importance, \
-    particle_kernel, grid_dims, grid_origin, support
+    particle_kernel, grid_dims, grid_origin, support, cache_values, cache_cells, cache_dims
 
 /* Stochastic particle selection (section 4): per visited row of cells, systematic sampling
  * with stride 1/p from a random start, each taken particle weighted by 1/p, so every
@@ -246,11 +249,12 @@ typedef struct {
     uint last_flags;      /* CELL_* flags of the last sample's cell */
     float row_stride;     /* K: a row whose particles are read with probability p_j is visited
                              with probability min(1, K p_j) (sph_sums); 0: every row (shadow rays) */
+    int use_cache;        /* interior cells take their sums from the interior cache */
 } Sampler;
 
 inline Sampler sampler_full(void)
 {
-    Sampler s = { 1.0f, 1.0f, 1.0f, 0u, 0u, 0u, 0u, 0u, 0.0f, 0.0f, 1.0f, 0u, 0.0f };
+    Sampler s = { 1.0f, 1.0f, 1.0f, 0u, 0u, 0u, 0u, 0u, 0.0f, 0.0f, 1.0f, 0u, 0.0f, 0 };
     return s;
 }
 
@@ -354,8 +358,34 @@ inline void sph_sums(PARTICLE_ARGS, Sampler *smp, float3 x, float p, float *rho,
     }
 }
 
-/* The sums at x (sph_sums) with the Sampler's probability for x's cell. Returns 0 when no
- * particle can be near x (nothing is read then). */
+/* The interior cache, a deliberate approximation (RenderSettings.interior_cache): the sums of
+ * a phase every CACHE_CELLS cells (a lattice of cache_dims.xyz vertices from the grid origin),
+ * where each of the 8 cells of a lattice cell is interior of that phase (cache_cells: phase +
+ * 1, else 0). In such a lattice cell the sums of phase k at x are the trilinear interpolation
+ * of its 8 corners' (no read, no noise); returns 0 elsewhere. */
+inline int cached_sums(PARTICLE_ARGS, float3 x, int k, float *rho, float *attr, float *vol)
+{
+    float3 u = (x - grid_origin.xyz) / (grid_origin.w * CACHE_CELLS);
+    int cx = floori(maxf(u.x, -1.0f)), cy = floori(maxf(u.y, -1.0f)), cz = floori(maxf(u.z, -1.0f));
+    int nx = cache_dims.x - 1, ny = cache_dims.y - 1, nz = cache_dims.z - 1;
+    if (cx < 0 || cy < 0 || cz < 0 || cx >= nx || cy >= ny || cz >= nz) return 0;
+    if (cache_cells[(cz * ny + cy) * nx + cx] != (uchar)(k + 1)) return 0;
+    float fx = u.x - cx, fy = u.y - cy, fz = u.z - cz;
+    int sy = cache_dims.x, sz = cache_dims.x * cache_dims.y, v = cz * sz + cy * sy + cx;
+    float4 c00 = cache_values[v] * (1.0f - fx) + cache_values[v + 1] * fx;
+    float4 c10 = cache_values[v + sy] * (1.0f - fx) + cache_values[v + sy + 1] * fx;
+    float4 c01 = cache_values[v + sz] * (1.0f - fx) + cache_values[v + sz + 1] * fx;
+    float4 c11 = cache_values[v + sz + sy] * (1.0f - fx) + cache_values[v + sz + sy + 1] * fx;
+    float4 c = (c00 * (1.0f - fy) + c10 * fy) * (1.0f - fz) + (c01 * (1.0f - fy) + c11 * fy) * fz;
+    rho[k] = c.x;
+    attr[k] = c.y;
+    vol[k] = c.z;
+    return 1;
+}
+
+/* The sums at x (sph_sums) with the Sampler's probability for x's cell, or from the interior
+ * cache where the Sampler uses it (p is then 0: nothing is read). Returns 0 when no particle
+ * can be near x (nothing is read then). */
 inline int sph_densities(PARTICLE_ARGS, Sampler *smp, float3 x, float *rho, float *attr, float *vol)
 {
     int4 c = cell_coord(x, grid_origin);
@@ -367,6 +397,13 @@ inline int sph_densities(PARTICLE_ARGS, Sampler *smp, float3 x, float *rho, floa
     smp->sample_index++;
     smp->last_flags = flags;
     smp->last_importance = importance[cell_linear(c, grid_dims)];
+    if (smp->use_cache && (flags & CELL_INTERIOR)) {
+        for (int k = 0; k < MAX_PHASES; ++k) { rho[k] = 0.0f; attr[k] = 0.0f; vol[k] = 0.0f; }
+        if (cached_sums(PARTICLE_PASS, x, cell_phase_of(flags), rho, attr, vol)) {
+            smp->last_p = 0.0f;
+            return 1;
+        }
+    }
     smp->last_p = sample_probability(smp, smp->last_importance);
     sph_sums(PARTICLE_PASS, smp, x, smp->last_p, rho, attr, vol);
     return 1;

@@ -556,6 +556,7 @@ inline Sampler pixel_sampler(float4 sampling, int px, int py, int full_w, uint p
     s.p_min = sampling.x;
     s.p_max = sampling.y;
     s.row_stride = sampling.z;
+    s.use_cache = sampling.w > 0.5f;
     s.item_key = rng_key((uint)(py * full_w + px), pass_index, seed);
     /* the group is named by the frame pixel of its first work-item, so strips differ */
     int gx = px - (int)get_local_id(0), gy = py - (int)get_local_id(1);
@@ -565,8 +566,8 @@ inline Sampler pixel_sampler(float4 sampling, int px, int py, int full_w, uint p
 }
 
 /* One pass over a region of pixels, added into accum (rgb = radiance, a = transmittance).
- * sampling = (p_min, p_max, row stride, 0) of the stochastic selection; p (1, 1) reads every
- * particle.
+ * sampling = (p_min, p_max, row stride, interior cache 0/1) of the stochastic selection;
+ * p (1, 1) without the cache reads every particle.
  * accesses[pixel] receives the number of particles read; debug[pixel] the importance p_i and
  * the selection probability p of the samples, averaged with the weight each sample has in
  * the pixel (its share of the opacity): what the paper's Figure 6 shows.
@@ -687,6 +688,7 @@ kernel void column_density(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_A
     if (lx >= region.z || ly >= region.w) return;
     int px = region.x + lx, py = region.y + ly;
     Sampler smp = pixel_sampler(sampling, px, py, full_size.x, pass_index, seed);   /* p_t = 1 */
+    smp.use_cache = 0;             /* column density is a linear quantity: never approximated */
     float3 o, d, ow, dw;
     float2 t;
     camera_ray(CAMERA_PASS, px, py, full_size.x, full_size.y, &o, &d, &t, &ow, &dw);

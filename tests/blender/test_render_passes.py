@@ -112,7 +112,9 @@ def test_add_denoise_compositing_builds_the_tree_and_writes_the_denoised_image(s
     bpy.ops.sph.add_demo_dataset(count=20000)
     scene.render.resolution_x, scene.render.resolution_y = 96, 72
     scene.render.use_compositing = False
-    scene.sph.preset, scene.sph.samples = "FAST", 16
+    # sampled, without the interior cache: noise everywhere, for the denoiser to remove
+    scene.sph.preset, scene.sph.samples = "CUSTOM", 16
+    scene.sph.p_min, scene.sph.p_max, scene.sph.row_stride, scene.sph.use_interior_cache = 0.02, 0.1, 1.0, False
     converged = render_to_exr(scene, str(tmp_path / "converged.exr"))
     scene.sph.samples = 1
     noisy = render_to_exr(scene, str(tmp_path / "noisy.exr"))

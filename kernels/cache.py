@@ -1,0 +1,72 @@
+"""The interior cache: a deliberate approximation for the sampled presets
+(RenderSettings.interior_cache). Deep inside one phase (every grid cell of a lattice cell
+interior, kernels/grid.py) the SPH sums are smooth; the cache holds them every CACHE_CELLS
+cells, computed once per grid with every particle read, and samples there interpolate them
+(common.cl cached_sums) instead of reading particles: no reads and no noise in the bulk,
+at the cost of the interpolation error (measured in tests/test_cache.py and
+benchmarks/bench_presets.py). Built on first use per grid; its time is in
+``grid.timings_ms['interior_cache']``."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .constants import CACHE_CELLS
+from .device import build_program
+from .grid import GridParticles
+
+# A lattice cell is cached where each corner's density is at least this share of its phase's
+# rest density: deep enough inside the phase that the density is flat (a free surface's
+# density falls from the rest density to 0 over about one support).
+CACHE_BULK = 0.85
+
+
+def lattice_dims(grid: GridParticles) -> np.ndarray:
+    """Vertices per axis of the cache lattice over the grid (int32[4])."""
+    cells = -(-grid.dims[:3].astype(np.int64) // CACHE_CELLS)
+    return np.array([*(cells + 1), 0], np.int32)
+
+
+def build_interior_cache(grid: GridParticles, defines: dict):
+    """Build the cache of ``grid`` (no-op when built). ``defines``: the render program's (the
+    grid's kernel and support layout), so the cached sums are the renderer's own."""
+    import pyopencl as cl
+
+    if grid.cache_built:
+        return
+    t0 = time.perf_counter()
+    device = grid.device
+    ctx, q, mf = device.context, device.queue, cl.mem_flags
+    prog = build_program(device, "cache", defines)
+    dims = lattice_dims(grid)
+    n_cells = int(np.prod(dims[:3].astype(np.int64) - 1))
+    n_vertices = int(np.prod(dims[:3].astype(np.int64)))
+    cells = cl.Buffer(ctx, mf.READ_WRITE, max(n_cells, 1))
+    values = cl.Buffer(ctx, mf.READ_WRITE, 16 * max(n_vertices, 1))
+    try:
+        prog.cache_candidates(q, (max(n_cells, 1),), None, grid.dims, grid.cell_flags, dims, cells)
+        args = dict(grid.particle_values(), cache_cells=cells, cache_dims=dims)
+        prog.cache_vertices(q, (max(n_vertices, 1),), None, *args.values(), values)
+        rest = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=_rest_densities(grid))
+        prog.cache_confirm(q, (max(n_cells, 1),), None, dims, values, rest, np.float32(CACHE_BULK), cells)
+        q.finish()
+        rest.release()
+    except BaseException:
+        cells.release()
+        values.release()
+        raise
+    for old in (grid.cache_values, grid.cache_cells):
+        if old is not None:
+            old.release()
+    grid.cache_values, grid.cache_cells, grid.cache_dims = values, cells, dims
+    grid.cache_built = True
+    grid.timings_ms["interior_cache"] = 1e3 * (time.perf_counter() - t0)
+
+
+def _rest_densities(grid: GridParticles) -> np.ndarray:
+    from .constants import MAX_PHASES
+    rest = np.ones(MAX_PHASES, np.float32)
+    if grid.rest_density is not None:
+        rest[:len(grid.rest_density)] = grid.rest_density[:MAX_PHASES]
+    return rest

@@ -1,0 +1,140 @@
+"""The interior cache (kernels/cache.py): a deliberate approximation of the sampled presets.
+Its lattice values are the exact SPH sums; it covers the bulk of a phase only (no lattice cell
+touches a free surface or an interface); interpolating it changes a Reference render by a
+bounded amount; it reads no particle where it applies; and it never touches what must stay
+exact (the Reference preset, the Column Density pass)."""
+import numpy as np
+import pytest
+
+from kernels.cache import CACHE_BULK, build_interior_cache, lattice_dims
+from kernels.constants import CACHE_CELLS
+from kernels.scene import PRESETS, Camera, PhaseMaterial, RenderSettings, make_particle_set, preset_fields
+
+S = 0.05
+
+
+def lattice(n, offset=(0, 0, 0)):
+    g = np.stack(np.meshgrid(*[np.arange(k) for k in n], indexing="ij"), -1).reshape(-1, 3) * S
+    return g + np.asarray(offset) * S
+
+
+@pytest.fixture(scope="module")
+def two_phases(renderer):
+    """Two phases side by side in a 40 x 20 x 20 lattice block (support 2.5 spacings)."""
+    pos = lattice((40, 20, 20))
+    phases = (pos[:, 0] >= 20 * S).astype(int)
+    ps = make_particle_set(pos - pos.mean(axis=0), 2.5 * S, phases=phases)
+    grid = renderer.prepare(ps)
+    build_interior_cache(grid, renderer.program_defines(grid.kernel))
+    return ps, grid
+
+
+def cache_arrays(renderer, grid):
+    import pyopencl as cl
+    dims = grid.cache_dims[:3]
+    values = np.empty((int(np.prod(dims)), 4), np.float32)
+    cells = np.empty(int(np.prod(dims - 1)), np.uint8)
+    q = renderer.device.queue
+    cl.enqueue_copy(q, values, grid.cache_values)
+    cl.enqueue_copy(q, cells, grid.cache_cells)
+    q.finish()
+    return values, cells
+
+
+def vertex_points(grid, idx):
+    dims = grid.cache_dims[:3]
+    v = np.stack([idx % dims[0], idx // dims[0] % dims[1], idx // (dims[0] * dims[1])], -1)
+    return grid.origin[:3].astype(np.float64) + v * grid.origin[3] * CACHE_CELLS
+
+
+def test_lattice_values_are_the_exact_sums(renderer, two_phases):
+    _, grid = two_phases
+    values, cells = cache_arrays(renderer, grid)
+    assert np.array_equal(grid.cache_dims[:3], lattice_dims(grid)[:3])
+    used = np.flatnonzero(values[:, 3] >= 0)
+    assert len(used) > 100
+    k = values[used, 3].astype(int)
+    rho, attr, _ = renderer.evaluate(grid, vertex_points(grid, used), gradients=False)
+    rows = np.arange(len(used))
+    assert np.allclose(values[used, 0], rho[rows, k], rtol=1e-5, atol=1e-3)
+    assert np.allclose(values[used, 1], attr[rows, k], rtol=1e-5, atol=1e-3)
+
+
+def test_only_the_bulk_of_one_phase_is_cached(renderer, two_phases):
+    ps, grid = two_phases
+    values, cells = cache_arrays(renderer, grid)
+    dims = grid.cache_dims[:3] - 1
+    cached = np.flatnonzero(cells > 0)
+    assert len(cached) > 20                                   # the bulk of each phase
+    assert set(np.unique(cells[cached])) == {1, 2}
+    # every corner of a cached lattice cell is its phase's bulk, and no particle of another
+    # phase lies within a support of any point of it
+    c = np.stack([cached % dims[0], cached // dims[0] % dims[1], cached // (dims[0] * dims[1])], -1)
+    w = grid.origin[3] * CACHE_CELLS
+    lo = grid.origin[:3] + c * w
+    rest = grid.rest_density
+    for corner in range(8):
+        d = np.array([(corner >> a) & 1 for a in range(3)])
+        v = values[(((c[:, 2] + d[2]) * grid.cache_dims[1] + c[:, 1] + d[1]) * grid.cache_dims[0] + c[:, 0] + d[0])]
+        k = cells[cached] - 1
+        assert np.all(v[:, 3] == k) and np.all(v[:, 0] >= CACHE_BULK * rest[k] - 1e-6)
+    pos, ph = ps.positions, ps.phase_slot
+    for box, k in zip(lo, cells[cached] - 1):
+        gap = np.maximum(np.maximum(box - pos, pos - (box + w)), 0.0)       # distance to the cell's box
+        near = np.linalg.norm(gap, axis=1) < grid.support
+        assert near.any() and np.all(ph[near] == k)
+    # and the free surface's band is not cached: no cached cell within a support of the box's faces
+    box_lo, box_hi = pos.min(axis=0), pos.max(axis=0)
+    assert np.all(lo >= box_lo + 0.5 * grid.support - 1e-6) and np.all(lo + w <= box_hi - 0.5 * grid.support + 1e-6)
+
+
+def render_pair(renderer, grid, ps, mats, fields, seeds=4):
+    cam = Camera.look_at((0.05, 0.02, 3), (0.05, 0.02, 0), up=(0, 1, 0), orthographic=True, ortho_scale=2.2)
+    out = {}
+    for cache in (False, True):
+        out[cache] = np.array([renderer.render(grid, ps, cam, mats, RenderSettings(
+            transparent=True, seed=k, **{**fields, "interior_cache": cache}), 32, 16) for k in range(seeds)], object)
+    return out
+
+
+def test_interpolating_the_cache_is_a_bounded_approximation(renderer, two_phases):
+    ps, grid = two_phases
+    mats = [PhaseMaterial((0.2, 0.4, 1.0), emission=1.0 * S ** 3, absorption=1.0 * S ** 3),
+            PhaseMaterial((1.0, 0.5, 0.1), emission=2.0 * S ** 3, absorption=2.0 * S ** 3)]
+    ref = preset_fields("REFERENCE")
+    runs = render_pair(renderer, grid, ps, mats, ref)
+    exact = np.mean([r.rgba for r in runs[False]], axis=0)
+    cached = np.mean([r.rgba for r in runs[True]], axis=0)
+    reads = lambda rr: np.mean([r.stats["particle_accesses"] for r in rr])
+    assert reads(runs[True]) < 0.8 * reads(runs[False])        # the bulk reads nothing
+    covered = exact[..., 3] > 0.01
+    assert covered.sum() > 100
+    diff = np.abs(cached - exact)[covered]
+    assert diff.max() < 0.005 and diff.mean() < 0.0005           # the interpolation error (measured 9e-4, 1e-4)
+    assert diff.max() > 0                                        # and it is an approximation
+
+
+def test_reference_preset_and_column_density_stay_exact(renderer, two_phases):
+    ps, grid = two_phases
+    assert PRESETS["REFERENCE"]["interior_cache"] is False
+    assert PRESETS["FAST"]["interior_cache"] and PRESETS["QUALITY"]["interior_cache"]
+    cam = Camera.look_at((0.05, 0.02, 3), (0.05, 0.02, 0), up=(0, 1, 0), orthographic=True, ortho_scale=2.2)
+    plain = renderer.column_density(grid, ps, cam, 24, 12, RenderSettings(p_min=0.2, p_max=0.5))
+    cached = renderer.column_density(grid, ps, cam, 24, 12, RenderSettings(p_min=0.2, p_max=0.5,
+                                                                           interior_cache=True))
+    assert np.array_equal(plain, cached)
+
+
+def test_cache_is_built_once_per_grid_and_released_with_it(renderer):
+    ps = make_particle_set(lattice((16, 16, 16)), 2.5 * S)
+    grid = renderer.prepare(ps)
+    assert not grid.cache_built and int(grid.cache_dims[0]) == 0
+    cam = Camera.look_at((0.4, 0.4, 3), (0.4, 0.4, 0.4), up=(0, 1, 0), orthographic=True, ortho_scale=1.2)
+    mats = [PhaseMaterial(emission=1.0 * S ** 3, absorption=1.0 * S ** 3)]
+    renderer.render(grid, ps, cam, mats, RenderSettings(**preset_fields("FAST")), 8, 8)
+    assert grid.cache_built and "interior_cache" in grid.timings_ms
+    first = grid.cache_values
+    renderer.render(grid, ps, cam, mats, RenderSettings(**preset_fields("QUALITY")), 8, 8)
+    assert grid.cache_values is first                            # not rebuilt
+    grid.release()
+    assert grid.cache_values is None and not grid.cache_built
