@@ -45,7 +45,7 @@ kernel void cache_vertices(PARTICLE_ARGS, global float4 *out)
     float3 x = grid_origin.xyz + (float3)((float)vx, (float)vy, (float)vz) * (grid_origin.w * CACHE_CELLS);
     float rho[MAX_PHASES], attr[MAX_PHASES], vol[MAX_PHASES];
     Sampler full = sampler_full();
-    sph_sums(PARTICLE_PASS, &full, x, 1.0f, rho, attr, vol);
+    sph_sums(PARTICLE_PASS, &full, x, 1.0f, -1, rho, attr, vol);
     out[n] = (float4)(rho[k], attr[k], vol[k], (float)k);
 }
 

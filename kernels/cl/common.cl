@@ -273,11 +273,13 @@ inline float row_start(const Sampler *smp, uint stream, float stride)
     return (u - (float)floori(u)) * stride;
 }
 
-/* Adds particle i to the per-phase sums at x, times `weight` (the kernel is 0 beyond the
- * support, so no test is needed: a branch per read costs more than the zero terms). */
+/* Adds particle i to the sums at x, times `weight` (the kernel is 0 beyond the support, so no
+ * test is needed: a branch per read costs more than the zero terms): to the per-phase sums,
+ * or, where every particle near x is of one phase (`only` >= 0, from the cell's flags), to
+ * `one`, kept in registers (no phase read, no array indexed by it). */
 inline void add_particle(global const float4 *pos_mass, global const float2 *attr_weight, global const uchar *phase,
                          global const float2 *particle_kernel, uint i, float weight, float3 x, float inv_h,
-                         float sigma, float *rho, float *attr, float *vol)
+                         float sigma, int only, float *rho, float *attr, float *vol, float3 *one)
 {
     float4 pm = pos_mass[i];
     float3 d = pm.xyz - x;
@@ -287,18 +289,23 @@ inline void add_particle(global const float4 *pos_mass, global const float2 *att
     sigma = own.y;
 #endif
     float w = weight * sph_w_scaled(sqrt(dot3(d, d)) * inv_h, sigma);
-    int k = phase[i];
     float2 aw = attr_weight[i];
-    rho[k] += pm.w * w;
-    attr[k] += aw.x * w;
-    vol[k] += aw.y * w;
+    float3 c = (float3)(pm.w, aw.x, aw.y) * w;
+    if (only >= 0) {
+        *one += c;
+        return;
+    }
+    int k = phase[i];
+    rho[k] += c.x;
+    attr[k] += c.y;
+    vol[k] += c.z;
 }
 
 /* Per-phase density rho(tau, x) = sum m_i W (eq. 5), attribute sum
  * A(tau, x) = sum m_i / rho_i A_i W (eq. 4) and volume sum sum m_i / rho_i W (for a
  * normalised attribute A / V) over the particles near x, each read with a known probability
  * and weighted by its inverse (Horvitz-Thompson), so every sum stays unbiased; p = 1 reads
- * every particle.
+ * every particle. `only` >= 0: every particle near x is of that phase (add_particle).
  * Sampled (p < 1), the particles of the row of cells at (y, z) are read with probability
  * p_j = min(1, p ROW_GAIN a^3), a = 1 - g2 / support^2, g2 the squared distance from x to the
  * row: no particle of a row weighs more than the kernel at that distance, so rows near x,
@@ -308,16 +315,20 @@ inline void add_particle(global const float4 *pos_mass, global const float2 *att
  * sampling over the rows (one random number per sample, q_j summed along the rows), and read
  * with stride q_j / p_j from a random start: a visit, not a read, is what a sample at low p
  * pays for. Small K: few rows, read densely (cheap, noisier); large K: more rows, sparsely. */
-inline void sph_sums(PARTICLE_ARGS, Sampler *smp, float3 x, float p, float *rho, float *attr, float *vol)
+inline void sph_sums(PARTICLE_ARGS, Sampler *smp, float3 x, float p, int only, float *rho, float *attr,
+                     float *vol)
 {
     for (int k = 0; k < MAX_PHASES; ++k) { rho[k] = 0.0f; attr[k] = 0.0f; vol[k] = 0.0f; }
     float inv_h = SPH_Q_PER_R / support, sigma = sph_sigma(support), support2 = support * support;
+    float3 one = (float3)(0.0f);
     if (p >= 1.0f) {
         FOR_EACH_SUPPORT_ROW(x, start, end) {
             smp->accesses += end - start;
             for (uint i = start; i < end; ++i)
-                add_particle(pos_mass, attr_weight, phase, particle_kernel, i, 1.0f, x, inv_h, sigma, rho, attr, vol);
+                add_particle(pos_mass, attr_weight, phase, particle_kernel, i, 1.0f, x, inv_h, sigma, only,
+                             rho, attr, vol, &one);
         }
+        if (only >= 0) { rho[only] = one.x; attr[only] = one.y; vol[only] = one.z; }
         return;
     }
     float K = smp->row_stride > 0.0f ? smp->row_stride : INFINITY;      /* 0: visit every row */
@@ -352,10 +363,11 @@ inline void sph_sums(PARTICLE_ARGS, Sampler *smp, float3 x, float p, float *rho,
             for (float f = first; f < count; f += stride) {
                 ++smp->accesses;
                 add_particle(pos_mass, attr_weight, phase, particle_kernel, start + (uint)f, weight, x, inv_h,
-                             sigma, rho, attr, vol);
+                             sigma, only, rho, attr, vol, &one);
             }
         }
     }
+    if (only >= 0) { rho[only] = one.x; attr[only] = one.y; vol[only] = one.z; }
 }
 
 /* The interior cache, a deliberate approximation (RenderSettings.interior_cache): the sums of
@@ -405,7 +417,8 @@ inline int sph_densities(PARTICLE_ARGS, Sampler *smp, float3 x, float *rho, floa
         }
     }
     smp->last_p = sample_probability(smp, smp->last_importance);
-    sph_sums(PARTICLE_PASS, smp, x, smp->last_p, rho, attr, vol);
+    sph_sums(PARTICLE_PASS, smp, x, smp->last_p, (flags & CELL_ONE_PHASE) ? cell_phase_of(flags) : -1,
+             rho, attr, vol);
     return 1;
 }
 
