@@ -15,7 +15,7 @@ kernel void tight_gather(PARTICLE_ARGS, global const float4 *points, uint n, glo
         for (uint i = start; i < end; ++i) {
             float4 pm = pos_mass[i];
             float3 d = pm.xyz - x;
-            float r2 = dot(d, d);
+            float r2 = dot3(d, d);
             inside += r2 < support * support;
             sum += pm.w * sph_w_scaled(sqrt(r2) * inv_h, sigma);
         }

@@ -336,7 +336,7 @@ def pack_lights(lights: list[Light]) -> np.ndarray:
 # of a noisy optical depth too bright (Jensen gap). REFERENCE reads every particle, shadow
 # rays included, at the user's step everywhere. Chosen from benchmarks/bench_presets.py.
 PRESETS = {
-    "FAST": dict(p_min=0.05, p_max=0.3, row_stride=2.0, step_factor=3.0, interior_step=1,
+    "FAST": dict(p_min=0.05, p_max=0.3, row_stride=3.0, step_factor=3.0, interior_step=1,
                  interior_cache=True, shadow_sampling_factor=1.0),
     "QUALITY": dict(p_min=0.2, p_max=0.8, row_stride=4.0, step_factor=2.0, interior_step=2,
                     interior_cache=True, shadow_sampling_factor=1.0),

@@ -97,10 +97,13 @@ def render_pair(renderer, grid, ps, mats, fields, seeds=4):
     return out
 
 
-def test_interpolating_the_cache_is_a_bounded_approximation(renderer, two_phases):
+@pytest.mark.parametrize("surface", [0.0, 0.3], ids=["volumes", "drawn surfaces"])
+def test_interpolating_the_cache_is_a_bounded_approximation(renderer, two_phases, surface):
+    """Also with drawn surfaces, where only the cached bulk skips the full reads: the surfaces
+    stay where the Reference finds them."""
     ps, grid = two_phases
-    mats = [PhaseMaterial((0.2, 0.4, 1.0), emission=1.0 * S ** 3, absorption=1.0 * S ** 3),
-            PhaseMaterial((1.0, 0.5, 0.1), emission=2.0 * S ** 3, absorption=2.0 * S ** 3)]
+    mats = [PhaseMaterial((0.2, 0.4, 1.0), emission=1.0 * S ** 3, absorption=1.0 * S ** 3, surface_opacity=surface),
+            PhaseMaterial((1.0, 0.5, 0.1), emission=2.0 * S ** 3, absorption=2.0 * S ** 3, surface_opacity=surface)]
     ref = preset_fields("REFERENCE")
     runs = render_pair(renderer, grid, ps, mats, ref)
     exact = np.mean([r.rgba for r in runs[False]], axis=0)

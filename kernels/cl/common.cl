@@ -373,15 +373,23 @@ inline void sph_sums(PARTICLE_ARGS, Sampler *smp, float3 x, float p, int only, f
 /* The interior cache, a deliberate approximation (RenderSettings.interior_cache): the sums of
  * a phase every CACHE_CELLS cells (a lattice of cache_dims.xyz vertices from the grid origin),
  * where each of the 8 cells of a lattice cell is interior of that phase (cache_cells: phase +
- * 1, else 0). In such a lattice cell the sums of phase k at x are the trilinear interpolation
- * of its 8 corners' (no read, no noise); returns 0 elsewhere. */
-inline int cached_sums(PARTICLE_ARGS, float3 x, int k, float *rho, float *attr, float *vol)
+ * 1, else 0; cached_phase: that phase at x, or -1). In such a lattice cell the sums of phase
+ * k at x are the trilinear interpolation of its 8 corners' (no read, no noise); returns 0
+ * elsewhere. */
+inline int cached_phase(PARTICLE_ARGS, float3 x)
 {
     float3 u = (x - grid_origin.xyz) / (grid_origin.w * CACHE_CELLS);
     int cx = floori(maxf(u.x, -1.0f)), cy = floori(maxf(u.y, -1.0f)), cz = floori(maxf(u.z, -1.0f));
     int nx = cache_dims.x - 1, ny = cache_dims.y - 1, nz = cache_dims.z - 1;
-    if (cx < 0 || cy < 0 || cz < 0 || cx >= nx || cy >= ny || cz >= nz) return 0;
-    if (cache_cells[(cz * ny + cy) * nx + cx] != (uchar)(k + 1)) return 0;
+    if (cx < 0 || cy < 0 || cz < 0 || cx >= nx || cy >= ny || cz >= nz) return -1;
+    return (int)cache_cells[(cz * ny + cy) * nx + cx] - 1;
+}
+
+inline int cached_sums(PARTICLE_ARGS, float3 x, int k, float *rho, float *attr, float *vol)
+{
+    if (cached_phase(PARTICLE_PASS, x) != k || k < 0) return 0;
+    float3 u = (x - grid_origin.xyz) / (grid_origin.w * CACHE_CELLS);
+    int cx = floori(u.x), cy = floori(u.y), cz = floori(u.z);
     float fx = u.x - cx, fy = u.y - cy, fz = u.z - cz;
     int sy = cache_dims.x, sz = cache_dims.x * cache_dims.y, v = cz * sz + cy * sy + cx;
     float4 c00 = cache_values[v] * (1.0f - fx) + cache_values[v + 1] * fx;
@@ -409,7 +417,7 @@ inline int sph_densities(PARTICLE_ARGS, Sampler *smp, float3 x, float *rho, floa
     smp->sample_index++;
     smp->last_flags = flags;
     smp->last_importance = importance[cell_linear(c, grid_dims)];
-    if (smp->use_cache && (flags & CELL_INTERIOR)) {
+    if (smp->use_cache && (flags & CELL_ONE_PHASE)) {
         for (int k = 0; k < MAX_PHASES; ++k) { rho[k] = 0.0f; attr[k] = 0.0f; vol[k] = 0.0f; }
         if (cached_sums(PARTICLE_PASS, x, cell_phase_of(flags), rho, attr, vol)) {
             smp->last_p = 0.0f;

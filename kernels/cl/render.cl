@@ -630,7 +630,9 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
              * a sample's phase and the ray's segments never depend on sampling noise. */
             Sampler *use = &smp;
             Sampler full = sampler_full();
-            if (sampling.x < 1.0f && !samples_in_cell(materials, flags)) use = &full;
+            /* (interior-cached bulk, kernels/cache.py, is read from the cache in any cell) */
+            if (sampling.x < 1.0f && !samples_in_cell(materials, flags) &&
+                !(smp.use_cache && (flags & CELL_ONE_PHASE) && cached_phase(PARTICLE_PASS, x) >= 0)) use = &full;
             VolumeSample cur = volume_sample(PARTICLE_PASS, materials, tf, use, x);
             if (use == &full) {
                 smp.accesses += full.accesses;
