@@ -13,7 +13,10 @@ Scenes (--scale multiplies particle counts and pixels, for quick runs):
             transfer function, 200,000 particles, 384 x 384 (thousands of reads per sample)
 
 Configurations: the FAST, QUALITY and REFERENCE presets; uniform sampling p_min = p_max = u;
-and the Reference (every particle) at step sizes 0.5, 1, 1.5, 2 supports. Every render is
+the Reference (every particle) at step sizes 0.5, 1, 1.5, 2 supports; and the Reference with
+the interior cache (kernels/cache.py: the error of that approximation alone). The cache is
+built once per grid before the timed renders (its time is printed, and the speedups with its
+build counted in a one-pass frame beside the others). Every render is
 one pass; the repeats go round-robin over the configurations (seeds 0..repeat-1); each
 configuration's RMSE is against the REFERENCE render with the same seed at the default step
 0.5, on the 8-bit display scale over the pixels the data covers (Reference alpha > 0.01 with a
@@ -49,7 +52,9 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from bench_sampling import code_state, demo_camera, demo_materials  # noqa: E402
+from kernels.cache import build_interior_cache  # noqa: E402
 from kernels.demo import make_demo  # noqa: E402
+from kernels.device import build_program  # noqa: E402
 from kernels.renderer import Renderer  # noqa: E402
 from kernels.scene import PRESETS, Camera, PhaseMaterial, RenderSettings, make_particle_set, preset_fields  # noqa: E402
 
@@ -127,6 +132,7 @@ def configurations():
         out[f"uniform {u:g}"] = dict(p_min=u, p_max=u)
     for step in REFERENCE_STEPS:
         out[f"reference step {step:g}"] = dict(preset_fields("REFERENCE"), step_size=step)
+    out["reference + cache"] = dict(preset_fields("REFERENCE"), interior_cache=True)   # the approximation alone
     return out
 
 
@@ -250,20 +256,35 @@ def main(argv=None):
     for name in args.scenes:
         ps, mats, cam, size = SCENES[name](args.scale)
         grid = r.prepare(ps)
+        defines = r.program_defines(grid.kernel, grid.per_particle_support)
+        build_program(r.device, "cache", defines)                       # compile first: not the build's time
+        c0 = time.process_time()
+        build_interior_cache(grid, defines)
+        cache_cpu = time.process_time() - c0
         rows = measure(r, grid, ps, mats, cam, size, args.repeat)
         ref = next(x for x in rows if x["config"] == "REFERENCE")
         reads_per_s, inside = tight_gather(r, grid, ps)
+        cache_ms = grid.timings_ms["interior_cache"]
         print(f"\n=== {name}: {ps.count:,} particles, {size[0]}x{size[1]}, support {grid.support:.4g}, "
-              f"preprocessing {sum(grid.timings_ms.values()):.0f} ms ===")
-        print(f"{'configuration':>22} {'cpu s':>7} {'wall s':>7} {'Macc':>8} {'RMSE':>6} {'speedup':>8}  Pareto")
+              f"preprocessing {sum(grid.timings_ms.values()) - cache_ms:.0f} ms + interior cache {cache_ms:.0f} ms "
+              f"({cache_cpu:.2f} cpu s, once per frame) ===")
+        print(f"{'configuration':>22} {'cpu s':>7} {'wall s':>7} {'Macc':>8} {'RMSE':>6} {'speedup':>8}  Pareto  "
+              f"speedup with the cache's build in one pass")
+        ref_cpu = ref["cpu_s"]
         for x in rows:
+            cached = configurations()[x["config"]].get("interior_cache", False)
+            x["speedup_with_cache_build"] = ref_cpu / (x["cpu_s"] + cache_cpu) if cached else x["speedup"]
             print(f"{x['config']:>22} {x['cpu_s']:>7.2f} {x['wall_s']:>7.2f} {x['macc']:>8.1f} {x['rmse']:>6.2f} "
+                  f"{x['speedup']:>7.2f}x  {'*' if x['pareto'] else ' '}       "
+                  f"{x['speedup_with_cache_build']:.2f}x" if cached else
+                  f"{x['config']:>22} {x['cpu_s']:>7.2f} {x['wall_s']:>7.2f} {x['macc']:>8.1f} {x['rmse']:>6.2f} "
                   f"{x['speedup']:>7.2f}x  {'*' if x['pareto'] else ''}")
         ref_rate = ref["macc"] * 1e6 / ref["cpu_s"]
         print(f"Reference reads {ref_rate / 1e6:.1f} M/cpu-s = {ref_rate / reads_per_s:.0%} of the tight gather's "
               f"{reads_per_s / 1e6:.1f} M/cpu-s; reads inside the support {inside:.0%}")
         for x in rows:
-            x.update(scene=name, particles=ps.count, tight_reads_per_cpu_s=reads_per_s, inside_share=inside)
+            x.update(scene=name, particles=ps.count, tight_reads_per_cpu_s=reads_per_s, inside_share=inside,
+                     cache_build_ms=cache_ms, cache_build_cpu_s=cache_cpu)
         all_rows += rows
         grid = None
     print("\n=== Jensen gap: uniform lattice block, transmittance against the Reference (same seeds and step) ===")

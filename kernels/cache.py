@@ -35,10 +35,10 @@ def build_interior_cache(grid: GridParticles, defines: dict):
 
     if grid.cache_built:
         return
-    t0 = time.perf_counter()
     device = grid.device
     ctx, q, mf = device.context, device.queue, cl.mem_flags
-    prog = build_program(device, "cache", defines)
+    prog = build_program(device, "cache", defines)        # compiled once per process, not timed
+    t0 = time.perf_counter()
     dims = lattice_dims(grid)
     n_cells = int(np.prod(dims[:3].astype(np.int64) - 1))
     n_vertices = int(np.prod(dims[:3].astype(np.int64)))
