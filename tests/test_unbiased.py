@@ -189,3 +189,20 @@ def test_interior_steps_are_a_bounded_approximation(renderer, block):
         coarse = transmittances(renderer, grid, ps, mats, dict(REFERENCE, interior_step=k), seeds=4)
         assert not np.array_equal(coarse, ref)                       # it does take the larger steps
         assert np.abs(coarse.mean(axis=0) - ref.mean(axis=0)).max() < bound
+
+
+def test_the_edge_of_a_volume_is_sampled_and_near_a_drawn_surface_every_particle_is_read(renderer, block):
+    """The band near the block's free surface: sampled when the phase draws no surface (the
+    grid gives its phase), read in full when it does (where the surface lies must not depend
+    on sampling noise)."""
+    ps, grid, _ = block
+    reads = {}
+    for surface in (0.0, 0.3):
+        mats = [PhaseMaterial(emission=0.0, absorption=1.5 * SPACING ** 3, surface_opacity=surface)]
+        for name, fields in (("sampled", SAMPLED["QUALITY"]), ("reference", REFERENCE)):
+            st = RenderSettings(transparent=True, **fields)
+            reads[surface, name] = renderer.render(grid, ps, CAMERA, mats, st, 12, 12).stats["particle_accesses"]
+    # sampled reads: the volume's edge is sampled too; with a surface the edge reads everything
+    assert reads[0.0, "sampled"] < 0.8 * reads[0.3, "sampled"]
+    band_full = reads[0.3, "sampled"] - reads[0.0, "sampled"]
+    assert band_full > 0.3 * reads[0.3, "reference"]         # measured 0.48
