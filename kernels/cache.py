@@ -28,6 +28,19 @@ def lattice_dims(grid: GridParticles) -> np.ndarray:
     return np.array([*(cells + 1), 0], np.int32)
 
 
+# Particle reads one launch of the cache build may make, about: launches stay well inside
+# a GPU driver's watchdog (seconds) even for 10^8 particles or a dense cell.
+CACHE_LAUNCH_READS = 1 << 26
+
+
+def vertices_per_launch(grid: GridParticles) -> int:
+    """Lattice vertices per launch: each reads at most the (2 reach + 1)^2 rows of up to
+    2 reach + 1 cells around it, each cell at most as full as the densest."""
+    side = 2 * int(grid.dims[3]) + 1
+    per_vertex = side ** 3 * max(int(grid.max_cell_count), 1)
+    return int(np.clip(CACHE_LAUNCH_READS // per_vertex, 256, 1 << 20))
+
+
 def build_interior_cache(grid: GridParticles, defines: dict):
     """Build the cache of ``grid`` (no-op when built). ``defines``: the render program's (the
     grid's kernel and support layout), so the cached sums are the renderer's own."""
@@ -47,7 +60,10 @@ def build_interior_cache(grid: GridParticles, defines: dict):
     try:
         prog.cache_candidates(q, (max(n_cells, 1),), None, grid.dims, grid.cell_flags, dims, cells)
         args = dict(grid.particle_values(), cache_cells=cells, cache_dims=dims)
-        prog.cache_vertices(q, (max(n_vertices, 1),), None, *args.values(), values)
+        batch = vertices_per_launch(grid)
+        for first in range(0, n_vertices, batch):
+            count = min(batch, n_vertices - first)
+            prog.cache_vertices(q, (count,), None, *args.values(), np.uint32(first), np.uint32(count), values)
         rest = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=_rest_densities(grid))
         prog.cache_confirm(q, (max(n_cells, 1),), None, dims, values, rest, np.float32(CACHE_BULK), cells)
         q.finish()

@@ -141,3 +141,20 @@ def test_cache_is_built_once_per_grid_and_released_with_it(renderer):
     assert grid.cache_values is first                            # not rebuilt
     grid.release()
     assert grid.cache_values is None and not grid.cache_built
+
+
+def test_the_build_is_launched_in_bounded_batches(renderer, monkeypatch):
+    """Many small launches give the same cache as one (a GPU watchdog bounds a launch)."""
+    import kernels.cache as cache
+    ps = make_particle_set(lattice((16, 16, 16)), 2.5 * S)
+    one, many = renderer.prepare(ps), renderer.prepare(ps)
+    defines = renderer.program_defines(one.kernel)
+    cache.build_interior_cache(one, defines)
+    real = cache.vertices_per_launch(one)
+    assert real >= 256
+    one.max_cell_count *= 1000                      # a dense cell: smaller batches
+    assert cache.vertices_per_launch(one) < real
+    monkeypatch.setattr(cache, "vertices_per_launch", lambda grid: 7)
+    cache.build_interior_cache(many, defines)
+    a, b = cache_arrays(renderer, one), cache_arrays(renderer, many)
+    assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])

@@ -26,9 +26,10 @@ kernel void cache_candidates(int4 grid_dims, global const uchar *cell_flags, int
 
 /* Per lattice vertex next to candidate cells of one phase k: (rho_k, A_k, V_k, k) at the
  * vertex, every particle read; (0, 0, 0, -1) next to none, or to candidates of two phases. */
-kernel void cache_vertices(PARTICLE_ARGS, global float4 *out)
+kernel void cache_vertices(PARTICLE_ARGS, uint first, uint count, global float4 *out)
 {
-    int n = get_global_id(0);
+    if (get_global_id(0) >= count) return;
+    int n = (int)(first + get_global_id(0));       /* launched in batches of vertices */
     if (n >= cache_dims.x * cache_dims.y * cache_dims.z) return;
     int vx = n % cache_dims.x, vy = (n / cache_dims.x) % cache_dims.y, vz = n / (cache_dims.x * cache_dims.y);
     int nx = cache_dims.x - 1, ny = cache_dims.y - 1, nz = cache_dims.z - 1;
