@@ -54,7 +54,6 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from bench_sampling import code_state, demo_camera, demo_materials  # noqa: E402
 from kernels.cache import build_interior_cache  # noqa: E402
 from kernels.demo import make_demo  # noqa: E402
-from kernels.device import build_program  # noqa: E402
 from kernels.renderer import Renderer  # noqa: E402
 from kernels.scene import PRESETS, Camera, PhaseMaterial, RenderSettings, make_particle_set, preset_fields  # noqa: E402
 
@@ -257,7 +256,9 @@ def main(argv=None):
         ps, mats, cam, size = SCENES[name](args.scale)
         grid = r.prepare(ps)
         defines = r.program_defines(grid.kernel, grid.per_particle_support)
-        build_program(r.device, "cache", defines)                       # compile first: not the build's time
+        warm = r.prepare(make_particle_set(lattice((0, 0, 0), (0.3, 0.3, 0.3), 0.05, None), 0.125))
+        build_interior_cache(warm, defines)      # the driver compiles at the first launch: not the build's time
+        warm.release()
         c0 = time.process_time()
         build_interior_cache(grid, defines)
         cache_cpu = time.process_time() - c0
