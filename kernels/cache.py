@@ -41,6 +41,22 @@ def vertices_per_launch(grid: GridParticles) -> int:
     return int(np.clip(CACHE_LAUNCH_READS // per_vertex, 256, 1 << 20))
 
 
+# Work-items per work-group of the cache's 1D launches. Given explicitly: PoCL compiles a
+# kernel for each work-group size it picks, and it picks by the launch's size, so launches
+# of other sizes (every grid, the last batch) would each pay a compilation.
+CACHE_GROUP = 64
+
+
+def _local_size(kernel, device) -> int:
+    import pyopencl as cl
+    limit = kernel.get_work_group_info(cl.kernel_work_group_info.WORK_GROUP_SIZE, device.context.devices[0])
+    return int(min(CACHE_GROUP, limit))
+
+
+def _round_up(n: int, k: int) -> int:
+    return (n + k - 1) // k * k
+
+
 def build_interior_cache(grid: GridParticles, defines: dict):
     """Build the cache of ``grid`` (no-op when built). ``defines``: the render program's (the
     grid's kernel and support layout), so the cached sums are the renderer's own."""
@@ -58,12 +74,16 @@ def build_interior_cache(grid: GridParticles, defines: dict):
     cells = cl.Buffer(ctx, mf.READ_WRITE, max(n_cells, 1))
     values = cl.Buffer(ctx, mf.READ_WRITE, 16 * max(n_vertices, 1))
     try:
-        prog.cache_candidates(q, (max(n_cells, 1),), None, grid.dims, grid.cell_flags, dims, cells)
+        local = _local_size(prog.cache_candidates, device)
+        prog.cache_candidates(q, (_round_up(max(n_cells, 1), local),), (local,), grid.dims, grid.cell_flags, dims,
+                              cells)
         args = dict(grid.particle_values(), cache_cells=cells, cache_dims=dims)
         batch = vertices_per_launch(grid)
+        local = _local_size(prog.cache_vertices, device)
         for first in range(0, n_vertices, batch):
             count = min(batch, n_vertices - first)
-            prog.cache_vertices(q, (count,), None, *args.values(), np.uint32(first), np.uint32(count), values)
+            prog.cache_vertices(q, (_round_up(count, local),), (local,), *args.values(), np.uint32(first),
+                                np.uint32(count), values)
         rest = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=_rest_densities(grid))
         prog.cache_confirm(q, (max(n_cells, 1),), None, dims, values, rest, np.float32(CACHE_BULK), cells)
         q.finish()
