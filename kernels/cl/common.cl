@@ -249,7 +249,7 @@ typedef struct {
     uint last_flags;      /* CELL_* flags of the last sample's cell */
     float row_stride;     /* K: a row whose particles are read with probability p_j is visited
                              with probability min(1, K p_j) (sph_sums); 0: every row (shadow rays) */
-    int use_cache;        /* interior cells take their sums from the interior cache */
+    int use_cache;        /* cached lattice cells take their sums from the interior cache */
 } Sampler;
 
 inline Sampler sampler_full(void)
@@ -370,33 +370,44 @@ inline void sph_sums(PARTICLE_ARGS, Sampler *smp, float3 x, float p, int only, f
     if (only >= 0) { rho[only] = one.x; attr[only] = one.y; vol[only] = one.z; }
 }
 
-/* The interior cache, a deliberate approximation (RenderSettings.interior_cache): the sums of
- * a phase every CACHE_CELLS cells (a lattice of cache_dims.xyz vertices from the grid origin),
- * where each of the 8 cells of a lattice cell is interior of that phase (cache_cells: phase +
- * 1, else 0; cached_phase: that phase at x, or -1). In such a lattice cell the sums of phase
- * k at x are the trilinear interpolation of its 8 corners' (no read, no noise); returns 0
- * elsewhere. */
-inline int cached_phase(PARTICLE_ARGS, float3 x)
+/* The interior cache, a deliberate approximation (RenderSettings.interior_cache;
+ * kernels/cache.py): the sums of a phase at a lattice of cache_dims.xyz vertices every
+ * CACHE_CELLS cells from the grid origin, where a lattice cell lies in that phase's bulk
+ * (cache_cells: phase + 1, else 0). cache_lookup: the phase of x's lattice cell (-1: none),
+ * the linear index of its lower corner and x's fraction in it. */
+inline int cache_lookup(PARTICLE_ARGS, float3 x, int *corner, float3 *frac)
 {
     float3 u = (x - grid_origin.xyz) / (grid_origin.w * CACHE_CELLS);
     int cx = floori(maxf(u.x, -1.0f)), cy = floori(maxf(u.y, -1.0f)), cz = floori(maxf(u.z, -1.0f));
     int nx = cache_dims.x - 1, ny = cache_dims.y - 1, nz = cache_dims.z - 1;
     if (cx < 0 || cy < 0 || cz < 0 || cx >= nx || cy >= ny || cz >= nz) return -1;
+    *corner = (cz * cache_dims.y + cy) * cache_dims.x + cx;
+    *frac = u - (float3)((float)cx, (float)cy, (float)cz);
     return (int)cache_cells[(cz * ny + cy) * nx + cx] - 1;
 }
 
+inline int cached_phase(PARTICLE_ARGS, float3 x)
+{
+    int corner;
+    float3 frac;
+    return cache_lookup(PARTICLE_PASS, x, &corner, &frac);
+}
+
+/* Where x's lattice cell is cached for phase k: the sums of phase k at x, the trilinear
+ * interpolation of its 8 corners' (no read, no noise), every other phase 0; returns 1.
+ * Elsewhere 0, the sums untouched. */
 inline int cached_sums(PARTICLE_ARGS, float3 x, int k, float *rho, float *attr, float *vol)
 {
-    if (cached_phase(PARTICLE_PASS, x) != k || k < 0) return 0;
-    float3 u = (x - grid_origin.xyz) / (grid_origin.w * CACHE_CELLS);
-    int cx = floori(u.x), cy = floori(u.y), cz = floori(u.z);
-    float fx = u.x - cx, fy = u.y - cy, fz = u.z - cz;
-    int sy = cache_dims.x, sz = cache_dims.x * cache_dims.y, v = cz * sz + cy * sy + cx;
-    float4 c00 = cache_values[v] * (1.0f - fx) + cache_values[v + 1] * fx;
-    float4 c10 = cache_values[v + sy] * (1.0f - fx) + cache_values[v + sy + 1] * fx;
-    float4 c01 = cache_values[v + sz] * (1.0f - fx) + cache_values[v + sz + 1] * fx;
-    float4 c11 = cache_values[v + sz + sy] * (1.0f - fx) + cache_values[v + sz + sy + 1] * fx;
-    float4 c = (c00 * (1.0f - fy) + c10 * fy) * (1.0f - fz) + (c01 * (1.0f - fy) + c11 * fy) * fz;
+    int v;
+    float3 f;
+    if (k < 0 || cache_lookup(PARTICLE_PASS, x, &v, &f) != k) return 0;
+    int sy = cache_dims.x, sz = cache_dims.x * cache_dims.y;
+    float4 c00 = cache_values[v] * (1.0f - f.x) + cache_values[v + 1] * f.x;
+    float4 c10 = cache_values[v + sy] * (1.0f - f.x) + cache_values[v + sy + 1] * f.x;
+    float4 c01 = cache_values[v + sz] * (1.0f - f.x) + cache_values[v + sz + 1] * f.x;
+    float4 c11 = cache_values[v + sz + sy] * (1.0f - f.x) + cache_values[v + sz + sy + 1] * f.x;
+    float4 c = (c00 * (1.0f - f.y) + c10 * f.y) * (1.0f - f.z) + (c01 * (1.0f - f.y) + c11 * f.y) * f.z;
+    for (int p = 0; p < MAX_PHASES; ++p) { rho[p] = 0.0f; attr[p] = 0.0f; vol[p] = 0.0f; }
     rho[k] = c.x;
     attr[k] = c.y;
     vol[k] = c.z;
@@ -417,12 +428,10 @@ inline int sph_densities(PARTICLE_ARGS, Sampler *smp, float3 x, float *rho, floa
     smp->sample_index++;
     smp->last_flags = flags;
     smp->last_importance = importance[cell_linear(c, grid_dims)];
-    if (smp->use_cache && (flags & CELL_ONE_PHASE)) {
-        for (int k = 0; k < MAX_PHASES; ++k) { rho[k] = 0.0f; attr[k] = 0.0f; vol[k] = 0.0f; }
-        if (cached_sums(PARTICLE_PASS, x, cell_phase_of(flags), rho, attr, vol)) {
-            smp->last_p = 0.0f;
-            return 1;
-        }
+    if (smp->use_cache && (flags & CELL_ONE_PHASE) &&
+        cached_sums(PARTICLE_PASS, x, cell_phase_of(flags), rho, attr, vol)) {
+        smp->last_p = 0.0f;
+        return 1;
     }
     smp->last_p = sample_probability(smp, smp->last_importance);
     sph_sums(PARTICLE_PASS, smp, x, smp->last_p, (flags & CELL_ONE_PHASE) ? cell_phase_of(flags) : -1,

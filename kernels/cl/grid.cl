@@ -188,8 +188,8 @@ kernel void box_stats(int4 grid_dims, int axis, int reach, global const uint4 *s
 /* The cell flags (CELL_NEAR, CELL_ONE_PHASE with the phase in CELL_PHASE_SHIFT, CELL_INTERIOR,
  * CELL_FREE_SURFACE) from the filtered stats (occupied cells, phase max, phase min, particles
  * within reach). near: some cell within reach holds particles. one phase: every non-empty
- * cell within reach holds one and the same phase. interior: one phase, and the reach holds at least `interior_fill` of that phase's
- * typical count (so no interface or free surface can lie in the cell, and a sample in it has
+ * cell within reach holds one and the same phase. interior: one phase, and the reach holds
+ * at least `interior_fill` of that phase's typical count (so no interface or free surface can lie in the cell, and a sample in it has
  * that phase; single empty cells, as lattice-aligned data with about one particle per cell
  * has, do not matter). free surface: an occupied cell with fewer than min_filled occupied
  * cells within reach. */
