@@ -1,7 +1,8 @@
 """The interior cache: a deliberate approximation for the sampled presets
-(RenderSettings.interior_cache). Deep inside one phase (every grid cell of a lattice cell
-interior, kernels/grid.py) the SPH sums are smooth; the cache holds them every CACHE_CELLS
-cells, computed once per grid with every particle read, and samples there interpolate them
+(RenderSettings.interior_cache). Deep inside one phase (each grid cell of a lattice cell sees
+only that phase within reach, CELL_ONE_PHASE, and every corner holds at least CACHE_BULK of
+its rest density) the SPH sums are smooth; the cache holds them every CACHE_CELLS cells,
+computed once per grid with every particle read, and samples there interpolate them
 (common.cl cached_sums) instead of reading particles: no reads and no noise in the bulk,
 at the cost of the interpolation error (measured in tests/test_cache.py and
 benchmarks/bench_presets.py). Built on first use per grid; its time is in
@@ -12,7 +13,7 @@ import time
 
 import numpy as np
 
-from .constants import CACHE_CELLS
+from .constants import CACHE_CELLS, MAX_PHASES
 from .device import build_program
 from .grid import GridParticles
 
@@ -47,14 +48,13 @@ def vertices_per_launch(grid: GridParticles) -> int:
 CACHE_GROUP = 64
 
 
-def _local_size(kernel, device) -> int:
+def _launch(kernel, device, n: int, *args):
+    """``kernel`` over n work-items (at least one) in groups of CACHE_GROUP (or fewer where the
+    driver allows fewer for it); the kernels skip the items past their own count."""
     import pyopencl as cl
     limit = kernel.get_work_group_info(cl.kernel_work_group_info.WORK_GROUP_SIZE, device.context.devices[0])
-    return int(min(CACHE_GROUP, limit))
-
-
-def _round_up(n: int, k: int) -> int:
-    return (n + k - 1) // k * k
+    local = int(min(CACHE_GROUP, limit))
+    kernel(device.queue, ((max(n, 1) + local - 1) // local * local,), (local,), *args)
 
 
 def build_interior_cache(grid: GridParticles, defines: dict):
@@ -73,36 +73,28 @@ def build_interior_cache(grid: GridParticles, defines: dict):
     n_vertices = int(np.prod(dims[:3].astype(np.int64)))
     cells = cl.Buffer(ctx, mf.READ_WRITE, max(n_cells, 1))
     values = cl.Buffer(ctx, mf.READ_WRITE, 16 * max(n_vertices, 1))
+    rest_density = np.ones(MAX_PHASES, np.float32)        # per slot (Renderer.prepare measures it)
+    if grid.rest_density is not None:
+        measured = np.asarray(grid.rest_density[:MAX_PHASES], np.float32)
+        rest_density[:len(measured)] = measured
+    rest = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=rest_density)
     try:
-        local = _local_size(prog.cache_candidates, device)
-        prog.cache_candidates(q, (_round_up(max(n_cells, 1), local),), (local,), grid.dims, grid.cell_flags, dims,
-                              cells)
+        _launch(prog.cache_candidates, device, n_cells, grid.dims, grid.cell_flags, dims, cells)
         args = dict(grid.particle_values(), cache_cells=cells, cache_dims=dims)
         batch = vertices_per_launch(grid)
-        local = _local_size(prog.cache_vertices, device)
         for first in range(0, n_vertices, batch):
             count = min(batch, n_vertices - first)
-            prog.cache_vertices(q, (_round_up(count, local),), (local,), *args.values(), np.uint32(first),
-                                np.uint32(count), values)
-        rest = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=_rest_densities(grid))
-        prog.cache_confirm(q, (max(n_cells, 1),), None, dims, values, rest, np.float32(CACHE_BULK), cells)
+            _launch(prog.cache_vertices, device, count, *args.values(), np.uint32(first), np.uint32(count), values)
+        _launch(prog.cache_confirm, device, n_cells, dims, values, rest, np.float32(CACHE_BULK), cells)
         q.finish()
-        rest.release()
     except BaseException:
         cells.release()
         values.release()
         raise
+    finally:
+        rest.release()
     for old in (grid.cache_values, grid.cache_cells):
         if old is not None:
             old.release()
     grid.cache_values, grid.cache_cells, grid.cache_dims = values, cells, dims
-    grid.cache_built = True
     grid.timings_ms["interior_cache"] = 1e3 * (time.perf_counter() - t0)
-
-
-def _rest_densities(grid: GridParticles) -> np.ndarray:
-    from .constants import MAX_PHASES
-    rest = np.ones(MAX_PHASES, np.float32)
-    if grid.rest_density is not None:
-        rest[:len(grid.rest_density)] = grid.rest_density[:MAX_PHASES]
-    return rest

@@ -83,7 +83,6 @@ class GridParticles:
     cache_values: object = None
     cache_cells: object = None
     cache_dims: np.ndarray = field(default_factory=lambda: np.zeros(4, np.int32))
-    cache_built: bool = False
 
     def buffers(self):
         return (self.pos_mass, self.attr_weight, self.phase, self.cell_start, self.cell_count,
@@ -98,7 +97,12 @@ class GridParticles:
         (self.pos_mass, self.attr_weight, self.phase, self.cell_start, self.cell_count, self.cell_flags,
          self.sorted_index, self.attr_value, self.importance, self.particle_kernel,
          self.cache_values, self.cache_cells) = (None,) * 12
-        self.cache_built = False
+        self.cache_dims = np.zeros(4, np.int32)
+
+    @property
+    def cache_built(self) -> bool:
+        """Whether the interior cache is built (its lattice has vertices)."""
+        return int(self.cache_dims[0]) > 0
 
     @property
     def n_cells(self) -> int:
