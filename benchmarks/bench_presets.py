@@ -185,7 +185,7 @@ def pareto(rows):
 
 def tight_gather(r, grid, ps, n_points=200_000):
     import pyopencl as cl
-    from kernels.device import build_options, shared_defines
+    from kernels.device import build_options, shared_defines, upload_points
     src = (ROOT / "kernels" / "cl" / "common.cl").read_text() + (ROOT / "benchmarks" / "tight_gather.cl").read_text()
     # the renderer's own defines (constants, material accessors, kernel), so only the loop differs
     defines = shared_defines(r.program_defines(grid.kernel, grid.per_particle_support))
@@ -194,10 +194,8 @@ def tight_gather(r, grid, ps, n_points=200_000):
     pts = np.random.default_rng(0).uniform(lo, hi, (n_points, 3))
     c = np.floor((pts - grid.origin[:3]) / grid.origin[3]).astype(int)
     pts = pts[np.lexsort((c[:, 0], c[:, 1], c[:, 2]))]
-    p4 = np.zeros((len(pts), 4), np.float32)
-    p4[:, :3] = pts
     ctx, q = r.device.context, r.device.queue
-    pb = cl.Buffer(ctx, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR, hostbuf=p4)
+    pb = upload_points(r.device, pts)
     out = np.empty((len(pts), 4), np.float32)
     ob = cl.Buffer(ctx, cl.mem_flags.WRITE_ONLY, out.nbytes)
     kernel = cl.Kernel(prog, "tight_gather")

@@ -15,6 +15,8 @@ import threading
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from . import material
 from .constants import CL_CONSTANTS, MAX_PHASES  # noqa: F401  (MAX_PHASES: kept importable here)
 
@@ -145,6 +147,15 @@ def build_options(defines: dict) -> list:
         if " " in f"{k}{v}":
             raise ValueError(f"OpenCL define {k}={v} contains a space")
     return ["-cl-std=CL1.2"] + [f"-D{k}={v}" for k, v in sorted(defines.items())]
+
+
+def upload_points(device: Device, points) -> object:
+    """Points (n, 3) as a read-only buffer of n float4 (w = 0), the layout the kernels' point
+    arguments take."""
+    cl = _import_cl()
+    pts = np.zeros((len(points), 4), np.float32)
+    pts[:, :3] = points
+    return cl.Buffer(device.context, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR, hostbuf=pts)
 
 
 # The sources of a program after common.cl, when it is more than cl/<name>.cl.

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .device import build_program
+from .device import build_program, upload_points
 from .grid import GridParticles
 from .renderer import Renderer, _local_from_world, _sampling
 from .scene import (ParticleSet, RenderSettings, pack_lights, pack_materials, pack_transfer_functions,
@@ -21,14 +21,13 @@ def neighbour_fingerprints(renderer: Renderer, grid: GridParticles, points_local
     the support of each point, found through the grid (for tests)."""
     import pyopencl as cl
 
-    pts = np.zeros((len(points_local), 4), np.float32)
-    pts[:, :3] = points_local
+    n = len(points_local)
     ctx, q = renderer.device.context, renderer.device.queue
-    pbuf = cl.Buffer(ctx, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR, hostbuf=pts)
-    out = np.empty((len(pts), 4), np.uint32)
+    pbuf = upload_points(renderer.device, points_local)
+    out = np.empty((n, 4), np.uint32)
     obuf = cl.Buffer(ctx, cl.mem_flags.WRITE_ONLY, out.nbytes)
     _program(renderer, "CUBIC_SPLINE").grid_neighbour_fingerprint(
-        q, (len(pts),), None, *grid.kernel_args(), grid.sorted_index, pbuf, np.uint32(len(pts)), obuf)
+        q, (n,), None, *grid.kernel_args(), grid.sorted_index, pbuf, np.uint32(n), obuf)
     cl.enqueue_copy(q, out, obuf)
     q.finish()
     return out[:, :3]
@@ -99,21 +98,19 @@ def shadow_depth(renderer: Renderer, grid: GridParticles, particles: ParticleSet
     mf = cl.mem_flags
     upload = lambda a: cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(a, np.float32))
     local_from_world = _local_from_world(particles)
-    pw = np.zeros((len(points_world), 4), np.float32)
-    pw[:, :3] = points_world
-    pl = np.zeros_like(pw)
-    pl[:, :3] = np.asarray(points_world) @ local_from_world[:3, :3].T + local_from_world[:3, 3]
+    points_local = np.asarray(points_world) @ local_from_world[:3, :3].T + local_from_world[:3, 3]
     mats = resolve_materials(materials, grid.rest_density)
     bufs = [upload(pack_materials(mats, free_surface_level=settings.free_surface_level)),
             upload(pack_transfer_functions(mats))]
-    n = len(pw)
+    n = len(points_world)
     out = np.empty(n, np.float32)
     acc = np.empty(n, np.uint32)
     bo, ba = cl.Buffer(ctx, mf.WRITE_ONLY, out.nbytes), cl.Buffer(ctx, mf.WRITE_ONLY, acc.nbytes)
     m = local_from_world.astype(np.float32)
     _program(renderer, grid.kernel, grid.per_particle_support).probe_shadow_depth(
         q, (n,), None, *grid.kernel_args(), *bufs, grid.box_lo, grid.box_hi, m[0], m[1], m[2],
-        upload(pack_lights([light])), upload(pl), upload(pw), np.uint32(n), _sampling(p_range, settings.row_stride),
+        upload(pack_lights([light])), upload_points(renderer.device, points_local),
+        upload_points(renderer.device, points_world), np.uint32(n), _sampling(p_range, settings.row_stride),
         np.float32(factor), np.float32(settings.step_size * grid.support * settings.shadow_step),
         np.uint32(settings.seed), np.uint32(pass_index), bo, ba)
     cl.enqueue_copy(q, out, bo)

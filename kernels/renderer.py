@@ -9,7 +9,7 @@ import numpy as np
 
 from .bindings import bind
 from .cache import build_interior_cache
-from .device import MAX_PHASES, Device, build_program, get_device
+from .device import MAX_PHASES, Device, build_program, get_device, upload_points
 from .grid import Cancelled, GridParticles, build_grid, build_importance, poll  # noqa: F401 (Cancelled: API)
 from .passes import AUX_STRIDE, cl_defines as pass_defines, finish_passes
 from .scene import (Camera, ParticleSet, PhaseMaterial, RenderSettings, camera_rays, clip_box, pack_lights,
@@ -288,12 +288,10 @@ class Renderer:
 
         from .scene import validate_probabilities
         validate_probabilities(*p_range)
-        pts = np.zeros((len(points_local), 4), np.float32)
-        pts[:, :3] = points_local
-        n = len(pts)
+        n = len(points_local)
         ctx, q = self.device.context, self.device.queue
         mf = cl.mem_flags
-        pbuf = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=pts)
+        pbuf = upload_points(self.device, points_local)
         rho = np.empty((n, MAX_PHASES), np.float32)
         attr = np.empty((n, MAX_PHASES), np.float32)
         grad = np.empty((n, MAX_PHASES, 4), np.float32)
