@@ -162,6 +162,16 @@ def test_cancel_stops_the_render_within_half_a_second(scene, tmp_image):
     assert latency < 0.5 + 0.3                            # + writing the EXR
 
 
+def failed_render_image(scene, tmp_image, match):
+    """F12 with a transparent film where the render must fail: the operator reports an error
+    matching ``match``; the Render Result it left, as an array."""
+    scene.render.film_transparent = True
+    with pytest.raises(RuntimeError, match=match):
+        render_to_exr(scene, tmp_image)
+    bpy.data.images["Render Result"].save_render(tmp_image, scene=scene)
+    return read_exr(tmp_image)
+
+
 @pytest.mark.parametrize("case", ["no vertices", "nan", "zero support"])
 def test_bad_particles_give_an_error_and_a_background_image(scene, tmp_image, capfd, case):
     mesh = bpy.data.meshes.new("bad")
@@ -176,11 +186,7 @@ def test_bad_particles_give_an_error_and_a_background_image(scene, tmp_image, ca
     obj.sph.is_particles = True
     obj.sph.support_radius = 0.0 if case == "zero support" else 0.2
     add_camera(scene, (0.5, -3, 0.5))
-    scene.render.film_transparent = True
-    with pytest.raises(RuntimeError, match="SPH Stochastic"):   # the operator reports the error
-        render_to_exr(scene, tmp_image)
-    bpy.data.images["Render Result"].save_render(tmp_image, scene=scene)
-    img = read_exr(tmp_image)
+    img = failed_render_image(scene, tmp_image, "SPH Stochastic")   # the operator reports the error
     out = capfd.readouterr().out
     assert "SPH Stochastic: error:" in out
     assert {"no vertices": "no vertices", "nan": "NaN", "zero support": "support radius"}[case] in out
@@ -196,11 +202,7 @@ def test_a_failure_before_the_render_starts_ends_the_frame_not_blender(scene, tm
     def broken(scene):
         raise RuntimeError("settings broke")
     monkeypatch.setattr(final, "render_settings", broken)
-    scene.render.film_transparent = True
-    with pytest.raises(RuntimeError, match="SPH Stochastic"):
-        render_to_exr(scene, tmp_image)
-    bpy.data.images["Render Result"].save_render(tmp_image, scene=scene)
-    assert np.abs(read_exr(tmp_image)).max() == 0
+    assert np.abs(failed_render_image(scene, tmp_image, "SPH Stochastic")).max() == 0
     assert "RuntimeError: settings broke" in capfd.readouterr().out
 
 
@@ -284,8 +286,4 @@ def test_a_driver_error_is_reported_and_leaves_a_background_frame(scene, tmp_ima
         raise cl.MemoryError("clEnqueueNDRangeKernel failed: OUT_OF_RESOURCES")
 
     monkeypatch.setattr(renderer_cls, "render", out_of_memory)
-    scene.render.film_transparent = True
-    with pytest.raises(RuntimeError, match="OpenCL error"):
-        render_to_exr(scene, tmp_image)
-    bpy.data.images["Render Result"].save_render(tmp_image, scene=scene)
-    assert np.abs(read_exr(tmp_image)).max() == 0
+    assert np.abs(failed_render_image(scene, tmp_image, "OpenCL error")).max() == 0
