@@ -23,10 +23,8 @@ Fast + Denoise, Quality, Reference).
 from __future__ import annotations
 
 import argparse
-import csv
 import math
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -43,7 +41,6 @@ import blender_session  # noqa: E402
 blender_session.prepare_user_resources()                 # before bpy
 import bpy  # noqa: E402
 
-OUT = ROOT / "benchmarks" / "out"
 PICTURE = ROOT / "benchmarks" / "denoise_side_by_side.png"
 
 
@@ -187,11 +184,11 @@ def main(argv=None):
     ap.add_argument("--scale", type=float, default=1.0)
     args = ap.parse_args(argv)
     blender_session.enable_extension()
-    from bench_sampling import code_state
+    from bench_sampling import code_state, load_average, write_csv
     r = addon().render_engine.get_renderer(None)
     print(f"device: {r.device.label}; Blender {bpy.app.version_string}; code {code_state()}; "
           f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}")
-    print(f"load before: {subprocess.run(['uptime'], capture_output=True, text=True).stdout.strip()}")
+    print(f"load before: {load_average()}")
     all_rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for name in args.scenes:
@@ -210,13 +207,8 @@ def main(argv=None):
                 side_by_side(images, [f"Fast x{n}", f"Fast x{n} + Denoise", f"Quality x{n}", "Reference (truth)"],
                              PICTURE)
                 print(f"wrote {PICTURE} (Fast x{n}, Fast x{n} + Denoise, Quality x{n}, Reference x{args.truth_samples})")
-    print(f"load after: {subprocess.run(['uptime'], capture_output=True, text=True).stdout.strip()}")
-    OUT.mkdir(parents=True, exist_ok=True)
-    with open(OUT / "denoise.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(all_rows[0]))
-        w.writeheader()
-        w.writerows(all_rows)
-    print(f"wrote {OUT / 'denoise.csv'}")
+    print(f"load after: {load_average()}")
+    write_csv("denoise.csv", all_rows)
 
 
 if __name__ == "__main__":

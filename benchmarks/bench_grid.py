@@ -8,14 +8,15 @@ scatter, per-cell sort, gather, neighbourhood and interior flags); the importanc
 per-phase rest-density estimate, the rest of the per-frame preprocessing, are shown beside it.
 """
 import argparse
-import csv
 import statistics
 import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
 
+from bench_sampling import write_csv  # noqa: E402
 from kernels.demo import make_demo  # noqa: E402
 from kernels.renderer import Renderer  # noqa: E402
 from kernels.scene import make_particle_set  # noqa: E402
@@ -42,13 +43,7 @@ def main():
                      "importance_ms": med["importance"], "rest_density_ms": med["rest_density"]})
         print(f"{ps.count:>12,} {runs[0].n_cells:>10,} {up:>10.1f} {grid:>10.1f} {ps.count / grid / 1e3:>13.1f} "
               f"{med['importance']:>14.1f} {med['rest_density']:>16.1f}")
-    out = ROOT / "benchmarks" / "out"
-    out.mkdir(parents=True, exist_ok=True)
-    with open(out / "grid.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    print(f"wrote {out / 'grid.csv'}")
+    write_csv("grid.csv", rows)
 
 
 if __name__ == "__main__":

@@ -36,11 +36,9 @@ Writes benchmarks/out/presets.csv.
 from __future__ import annotations
 
 import argparse
-import csv
 import math
 import os
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -51,13 +49,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from bench_sampling import code_state, demo_camera, demo_materials  # noqa: E402
+from bench_sampling import code_state, demo_camera, demo_materials, load_average, write_csv  # noqa: E402
 from kernels.cache import build_interior_cache  # noqa: E402
 from kernels.demo import make_demo  # noqa: E402
 from kernels.renderer import Renderer  # noqa: E402
 from kernels.scene import PRESETS, Camera, PhaseMaterial, RenderSettings, make_particle_set, preset_fields  # noqa: E402
 
-OUT = ROOT / "benchmarks" / "out"
 UNIFORM = (0.1, 0.3)
 REFERENCE_STEPS = (1.0, 1.5, 2.0)
 
@@ -245,9 +242,8 @@ def main(argv=None):
     ap.add_argument("--scale", type=float, default=1.0)
     args = ap.parse_args(argv)
     r = Renderer()
-    uptime = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
     print(f"device: {r.device.label}; code {code_state()}; {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}")
-    print(f"load before: {uptime}")
+    print(f"load before: {load_average()}")
     print(f"presets: {PRESETS}")
     all_rows = []
     for name in args.scenes:
@@ -290,13 +286,8 @@ def main(argv=None):
     print(f"{'selection':>10} {'measured E[T]-T':>16} {'+-SE':>8} {'predicted T Var(tau)/2':>23} {'mean tau error':>15}")
     for name, measured, se, predicted, dtau in jensen_gap(r):
         print(f"{name:>10} {measured:>16.5f} {se:>8.5f} {predicted:>23.5f} {dtau:>15.5f}")
-    print(f"load after: {subprocess.run(['uptime'], capture_output=True, text=True).stdout.strip()}")
-    OUT.mkdir(parents=True, exist_ok=True)
-    with open(OUT / "presets.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(all_rows[0]))
-        w.writeheader()
-        w.writerows(all_rows)
-    print(f"wrote {OUT / 'presets.csv'}")
+    print(f"load after: {load_average()}")
+    write_csv("presets.csv", all_rows)
 
 
 if __name__ == "__main__":

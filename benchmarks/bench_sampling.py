@@ -411,6 +411,11 @@ def plot_size(n, sweep, fit, images, width, height, suffix="", plots=True, point
 
 # ---- main ----------------------------------------------------------------------------------
 
+def load_average() -> str:
+    """The machine's `uptime` line (load averages), printed beside every timing."""
+    return subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
+
+
 def code_state() -> str:
     """HEAD commit and whether kernels/ differs from it (others edit this checkout)."""
     try:
