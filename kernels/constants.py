@@ -26,21 +26,13 @@ def _row_gain(cells_per_support: int, n: int = 8) -> float:
     density: G = sum n / sum n a^3 over the rows, n the row's cells within the support chord."""
     w, reach = 1.0 / cells_per_support, cells_per_support
     u = (np.arange(n) + 0.5) / n * w                       # points on an n^3 lattice in a cell
-    gap = lambda v, i: np.maximum(np.maximum(i * w - v, v - (i + 1) * w), 0.0)
-    total = weighted = 0.0
-    for x in u:
-        for y in u:
-            for z in u:
-                for j in range(-reach, reach + 1):
-                    for k in range(-reach, reach + 1):
-                        g2 = gap(y, j) ** 2 + gap(z, k) ** 2
-                        if g2 >= 1.0:
-                            continue
-                        half = np.sqrt(1.0 - g2)
-                        cells = np.floor((x + half) / w) - np.floor((x - half) / w) + 1
-                        total += cells
-                        weighted += cells * (1.0 - g2) ** 3
-    return float(total / weighted)
+    rows = np.arange(-reach, reach + 1)
+    gap = lambda v, i: np.maximum(np.maximum(i * w - v, v - (i + 1) * w), 0.0)   # (points, rows)
+    g2 = gap(u[:, None], rows)[:, None, :, None] ** 2 + gap(u[:, None], rows)[None, :, None, :] ** 2
+    half = np.sqrt(np.maximum(1.0 - g2, 0.0))[None]        # (x, y, z, row y, row z)
+    x = u[:, None, None, None, None]
+    cells = np.where(g2[None] < 1.0, np.floor((x + half) / w) - np.floor((x - half) / w) + 1, 0.0)
+    return float(cells.sum() / (cells * (1.0 - g2[None]) ** 3).sum())
 
 
 ROW_GAIN = _row_gain(CELLS_PER_SUPPORT)
