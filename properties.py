@@ -101,8 +101,10 @@ class SPH_PG_render_settings(bpy.types.PropertyGroup):
         name="Phase", default=-1, min=-1,
         description="Phase value whose density the column pass integrates (-1: all phases)")
     bisection_steps: IntProperty(
-        name="Interface Bisection", default=2, min=0, max=16,
-        description="Bisection steps locating a phase interface (surface) inside a ray segment")
+        name="Interface Steps", default=2, min=0, max=16,
+        description="Points read with every particle to locate a phase interface (surface) inside "
+                    "a ray segment: false position from the segment's ends, narrowed like bisection, "
+                    "and a Newton step from the last point (0: the first guess only)")
     use_single_scattering: BoolProperty(
         name="Single Scattering", default=False,
         description="Volumes scatter the Sun and Point lamps' light toward the camera "

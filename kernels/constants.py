@@ -37,6 +37,11 @@ def _row_gain(cells_per_support: int, n: int = 8) -> float:
 
 ROW_GAIN = _row_gain(CELLS_PER_SUPPORT)
 
+# Interface search (render.cl find_interface, reference.py): the gradient read at the search's
+# last point serves as the surface normal when the final Newton step moved at most this many
+# supports; farther off, the normal is read anew at the interface.
+NORMAL_REUSE_REACH = 0.1
+
 # Interior cache (kernels/cache.py): SPH sums on a lattice every CACHE_CELLS grid cells
 CACHE_CELLS = 2
 
@@ -58,6 +63,7 @@ CL_CONSTANTS = {
     "RADIX_BLOCK": RADIX_BLOCK,
     "ROW_GAIN": f"{ROW_GAIN:.6f}f",
     "CACHE_CELLS": CACHE_CELLS,
+    "NORMAL_REUSE_REACH": f"{NORMAL_REUSE_REACH}f",
     "CELL_NEAR": CELL_NEAR,
     "CELL_INTERIOR": CELL_INTERIOR,
     "CELL_FREE_SURFACE": CELL_FREE_SURFACE,

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .constants import MAX_PHASES, PI_SIZE, TF_SIZE
+from .constants import MAX_PHASES, NORMAL_REUSE_REACH, PI_SIZE, TF_SIZE
 from .grid import grid_layout
 from .material import pack_materials, unpack_materials
 from .passes import AUX_STRIDE, OFFSETS, finish_passes
@@ -141,6 +141,10 @@ class _Model:
         rho_max = rho.max(axis=1)
         material = np.where(rho_max > 0, rho.argmax(axis=1), -1)
         k = np.maximum(material, 0)
+        others = rho.copy()
+        others[np.arange(len(x)), k] = -1.0
+        rho_next = np.maximum(others.max(axis=1), 0.0)
+        following = np.where(rho_next > 0, others.argmax(axis=1), -1)
         mat = self.mat
         phase = self.label(material, rho_max)
         rows = np.arange(len(x))
@@ -156,7 +160,8 @@ class _Model:
         sigma = np.where(visible, (mat.absorption[k] + mat.scattering[k]) * opacity * rho_max, 0.0)
         q = np.where(visible[:, None], colour * (mat.emission[k] * opacity * rho_max)[:, None], 0.0)
         scatter = np.where(visible, mat.scattering[k] * opacity * rho_max, 0.0)
-        return dict(phase=phase, material=material, rho=rho_max, t=t, sigma=sigma, q=q, scatter=scatter,
+        return dict(phase=phase, material=material, rho=rho_max, next=following, rho_next=rho_next,
+                    t=t, sigma=sigma, q=q, scatter=scatter,
                     s_in=np.zeros((len(x), 3)), colour=np.where(visible[:, None], np.clip(colour, 0, 1), 0.0))
 
     def label(self, material, rho_max):
@@ -171,10 +176,65 @@ class _Model:
         bare = lambda k: (k >= 0) & (self.mat.surface_opacity[np.maximum(k, 0)] <= 0)
         return (a == b) | ((a < 0) & bare(b)) | ((b < 0) & bare(a))
 
-    def phase_at(self, x):
-        rho = densities(self.ps, self.support, self.settings.kernel, x)
-        rho_max = rho.max(axis=1)
-        return self.label(np.where(rho_max > 0, rho.argmax(axis=1), -1), rho_max)
+    def interface_f(self, a, b, rho_a, rho_b):
+        """interface_f of render.cl: the function whose zero is the interface from a to b."""
+        fs = self.mat.free_surface_density
+        return np.where(a < 0, rho_b - fs[np.maximum(b, 0)],
+                        np.where(b < 0, fs[np.maximum(a, 0)] - rho_a, rho_b - rho_a))
+
+    def interface_f_known(self, s, a, b):
+        """interface_f_known of render.cl at a segment's end (every sum here is exact): the
+        densities its dominant and runner-up phase give, 0 where no other phase has any."""
+        def known(k):
+            own = (s["material"] < 0) | (k == s["material"])
+            nxt = ~own & ((s["next"] < 0) | (k == s["next"]))
+            rho = np.where(own, np.where(s["material"] < 0, 0.0, s["rho"]),
+                           np.where(s["next"] < 0, 0.0, s["rho_next"]))
+            return (k < 0) | own | nxt, np.where(k >= 0, rho, 0.0)
+        ok_a, rho_a = known(a)
+        ok_b, rho_b = known(b)
+        return ok_a & ok_b, self.interface_f(a, b, rho_a, rho_b)
+
+    def find_interface(self, o, d, lo, hi, a, b, steps):
+        """find_interface of render.cl, vectorised: (t, have, gradient of phase b, its
+        normalised attribute) per ray; a and b are the segment's end samples."""
+        pa, pb = a["phase"], b["phase"]
+        known_lo, f_lo = self.interface_f_known(a, pa, pb)
+        known_hi, f_hi = self.interface_f_known(b, pa, pb)
+        lo, hi = lo.copy(), hi.copy()
+        n = len(lo)
+        have, g_b, attr_b = np.zeros(n, bool), np.zeros((n, 3)), np.zeros(n)
+        for i in range(steps):
+            tm = interface_guess(lo, hi, f_lo, f_hi, known_lo & known_hi)
+            x = o + tm[:, None] * d
+            rho, attr, vol = sums(self.ps, self.support, self.settings.kernel, x)
+            rows = np.arange(n)
+            rho_a = np.where(pa >= 0, rho[rows, np.maximum(pa, 0)], 0.0)
+            rho_b = np.where(pb >= 0, rho[rows, np.maximum(pb, 0)], 0.0)
+            fm = self.interface_f(pa, pb, rho_a, rho_b)
+            rho_max = rho.max(axis=1)
+            hit = self.label(np.where(rho_max > 0, rho.argmax(axis=1), -1), rho_max) == pb
+            hi, f_hi, known_hi = np.where(hit, tm, hi), np.where(hit, fm, f_hi), known_hi | hit
+            lo, f_lo, known_lo = np.where(hit, lo, tm), np.where(hit, f_lo, fm), known_lo | ~hit
+            if i < steps - 1:
+                continue
+            ga, gb = np.zeros((n, 3)), np.zeros((n, 3))
+            for k in np.unique(np.concatenate([pa, pb])):
+                if k >= 0:
+                    g = density_gradients(self.ps, self.support, self.settings.kernel, x, k)
+                    ga = np.where((pa == k)[:, None], g, ga)
+                    gb = np.where((pb == k)[:, None], g, gb)
+            slope = ((gb - ga) * d).sum(axis=1)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                newton = np.where(slope > 0, tm - fm / np.where(slope > 0, slope, 1.0), lo - 1.0)
+            inside = (newton >= lo) & (newton <= hi)
+            t = np.where(inside, newton, interface_guess(lo, hi, f_lo, f_hi, known_lo & known_hi))
+            have = np.abs(t - tm) * np.linalg.norm(d, axis=1) <= NORMAL_REUSE_REACH * self.support
+            with np.errstate(invalid="ignore", divide="ignore"):
+                kb = np.maximum(pb, 0)
+                attr_b = np.where((pb >= 0) & (vol[rows, kb] > 0), attr[rows, kb] / vol[rows, kb], 0.0)
+            return t, have, gb, attr_b
+        return interface_guess(lo, hi, f_lo, f_hi, known_lo & known_hi), have, g_b, attr_b
 
     def preintegrated(self, phase, t_front, t_back, rho_mean, length, radiance, trans, source):
         """(radiance, transmittance) after the segment, and its emitted and scattered
@@ -198,9 +258,11 @@ class _Model:
         return (radiance + trans[:, None] * (colour + scattered), trans * (1 - alpha),
                 dict(emission=colour, scattered=scattered, sigma=sigma))
 
-    def surface(self, phase, x_local, x_world, view, local_from_world, radiance, trans, jitter):
+    def surface(self, phase, x_local, x_world, view, local_from_world, radiance, trans, jitter, found=None):
         """(radiance, transmittance) after the surface, and its normal, diffuse colour, share
-        of the opacity and radiance added, for the passes."""
+        of the opacity and radiance added, for the passes. ``found``: (have, gradient,
+        attribute) from the interface search, used where have holds (as render.cl does)."""
+        have = found[0] if found is not None else np.zeros(len(phase), bool)
         mat = self.mat
         opacity = mat.surface_opacity[phase].copy()
         diffuse = mat.surface_color[phase].copy()
@@ -211,6 +273,8 @@ class _Model:
             rows = np.arange(len(phase))
             with np.errstate(invalid="ignore", divide="ignore"):
                 t = np.where(vol[rows, phase] > 0, attr[rows, phase] / vol[rows, phase], 0.0)
+            if found is not None:
+                t = np.where(have, found[2], t)
             c = tf_eval(self.tf[phase], t)
             diffuse = np.where((use_tf & drives_colour)[:, None], c[:, :3], diffuse)
             opacity = np.where(use_tf & drives_opacity, opacity * c[:, 3], opacity)
@@ -218,6 +282,8 @@ class _Model:
         for k in np.unique(phase):
             sel = phase == k
             g[sel] = density_gradients(self.ps, self.support, self.settings.kernel, x_local[sel], k)
+        if found is not None:
+            g = np.where(have[:, None], found[1], g)
         n = -(g @ local_from_world[:3, :3])
         norm = np.linalg.norm(n, axis=1)
         ok = (opacity > 0) & (norm > 0)
@@ -300,6 +366,14 @@ class _PassSums:
         self.depth_normal[rows[cross]] = extra["normal"][cross]
 
 
+def interface_guess(lo, hi, f_lo, f_hi, known):
+    """interface_guess of render.cl: false position kept off the ends, else the midpoint."""
+    chord = known & (f_lo <= 0) & (f_hi >= 0) & (f_hi > f_lo)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = np.clip(-f_lo / np.where(chord, f_hi - f_lo, 1.0), 0.05, 0.95)
+    return np.where(chord, lo + u * (hi - lo), 0.5 * (lo + hi))
+
+
 def render_reference(particles: ParticleSet, camera: Camera, materials: list[PhaseMaterial],
                      settings: RenderSettings, width: int, height: int, region: Region | None = None,
                      passes: bool = False):
@@ -330,7 +404,8 @@ def render_reference(particles: ParticleSet, camera: Camera, materials: list[Pha
         radiance = np.zeros((len(o), 3))
         trans = np.ones(len(o))
         gathered = _PassSums(len(o))
-        prev = dict(phase=np.full(len(o), -1), material=np.full(len(o), -1), rho=np.zeros(len(o)), t=np.zeros(len(o)),
+        prev = dict(phase=np.full(len(o), -1), material=np.full(len(o), -1), rho=np.zeros(len(o)),
+                    next=np.full(len(o), -1), rho_next=np.zeros(len(o)), t=np.zeros(len(o)),
                     sigma=np.zeros(len(o)), q=np.zeros((len(o), 3)), scatter=np.zeros(len(o)),
                     s_in=np.zeros((len(o), 3)), colour=np.zeros((len(o), 3)))
         t_prev = t0.copy()
@@ -374,15 +449,11 @@ def render_reference(particles: ParticleSet, camera: Camera, materials: list[Pha
             # interface: old volume, surface of the new phase, new volume
             if change.any():
                 ci = idx[change]
-                lo, hi = t_prev[ci].copy(), ti[ci].copy()
                 target = cur["phase"][change]
-                for _ in range(settings.bisection_steps):
-                    mid = 0.5 * (lo + hi)
-                    hit = model.phase_at(o[ci] + mid[:, None] * d[ci]) == target
-                    hi, lo = np.where(hit, mid, hi), np.where(hit, lo, mid)
-                ts = 0.5 * (lo + hi)
                 old = {k: v[change] for k, v in pv.items()}
                 new = {k: v[change] for k, v in cur.items()}
+                ts, have, g_b, attr_b = model.find_interface(o[ci], d[ci], t_prev[ci], ti[ci], old, new,
+                                                             settings.bisection_steps)
                 before = tr[change]
                 r_c, t_c = _composite(old["sigma"], old["q"], old["s_in"], ts - t_prev[ci], rad[change], tr[change],
                                       gathered, ci)
@@ -391,7 +462,8 @@ def render_reference(particles: ParticleSet, camera: Camera, materials: list[Pha
                 if surf.any():
                     r_s, t_s, extra = model.surface(target[surf], o[ci][surf] + ts[surf, None] * d[ci][surf],
                                                     ow[ci][surf] + ts[surf, None] * dw[ci][surf], -dw[ci][surf],
-                                                    local_from_world, r_c[surf], t_c[surf], shadow_jitter[ci][surf])
+                                                    local_from_world, r_c[surf], t_c[surf], shadow_jitter[ci][surf],
+                                                    (have[surf], g_b[surf], attr_b[surf]))
                     gathered.add_surface(ci[surf], target[surf], extra, t_c[surf], ts[surf], camera_basis)
                     r_c[surf], t_c[surf] = r_s, t_s
                 before = t_c.copy()

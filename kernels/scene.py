@@ -384,7 +384,7 @@ class RenderSettings:
     p_max: float = 1.0
     lights: list = field(default_factory=list)   # Light
     ambient: tuple | None = None     # ambient radiance on surfaces; None: the background colour
-    bisection_steps: int = 2         # iterations locating a phase interface in a segment
+    bisection_steps: int = 2         # points read locating a phase interface (render.cl find_interface)
     free_surface_level: float = 0.5  # free surface = this fraction of the rest density (0: kernel edge)
     single_scattering: bool = False  # in-scattering of the lights by each phase's scattering (eq. 1)
     shadows: bool = False            # volumetric shadows: secondary rays toward each light

@@ -36,7 +36,9 @@ def shell_ball(radius_cells, s, outer_cells=0, box_cells=0):
     return pos, phase, R
 
 
-def test_interface_and_normals_of_a_ball_in_a_box(renderer):
+def ball_rays(renderer, bracket):
+    """A ball (phase 1) in a box of phase 0, rays into it, and for each the renderer's samples
+    (every `bracket` supports) that bracket the entry into the ball, with the exact entry."""
     s = 0.05
     pos, phase, R = shell_ball(8, s, outer_cells=4, box_cells=7)
     ps = make_particle_set(pos, 2.5 * s, phases=phase)
@@ -47,15 +49,30 @@ def test_interface_and_normals_of_a_ball_in_a_box(renderer):
     offsets = offsets[np.linalg.norm(offsets, axis=1) < 0.65 * R]          # away from the rim
     o = np.column_stack([offsets, np.full(len(offsets), -(R + 6 * s))])
     d = np.tile([0.0, 0.0, 1.0], (len(o), 1))
-    # the renderer's samples (step 0.5 support) that bracket the entry into the ball
-    step = 0.5 * H
-    ts = np.arange(0, 2 * (R + 6 * s), step)
+    ts = np.arange(0, 2 * (R + 6 * s), bracket * H)
     phases = np.stack([renderer.evaluate(grid, o + t * d)[0][:, :2].argmax(axis=1) for t in ts], 1)
     first = (phases == 1).argmax(axis=1)
-    x, t_s, n = probes.interfaces(renderer, grid, o, d, ts[first - 1], ts[first], target_slot=1, steps=2)
     t_exact = (R + 6 * s) - np.sqrt(R ** 2 - (offsets ** 2).sum(axis=1))
-    assert np.abs(t_s - t_exact).max() < 0.1 * H
-    n_exact = (o + t_exact[:, None] * d) / R
+    return grid, o, d, ts[first - 1], ts[first], t_exact, (o + t_exact[:, None] * d) / R
+
+
+def test_interface_and_normals_of_a_ball_in_a_box(renderer):
+    grid, o, d, t_a, t_b, t_exact, n_exact = ball_rays(renderer, 0.5)
+    x, t_s, n = probes.interfaces(renderer, grid, o, d, t_a, t_b, target_slot=1, steps=2)
+    assert np.abs(t_s - t_exact).max() < 0.1 * grid.support
+    angle = np.degrees(np.arccos(np.clip((n * n_exact).sum(axis=1), -1, 1)))
+    assert angle.max() < 5.0
+
+
+@pytest.mark.parametrize("bracket, steps, tolerance", [(0.5, 0, 0.08), (1.5, 1, 0.25), (1.5, 2, 0.06)])
+def test_interface_search_beats_bisection(renderer, bracket, steps, tolerance):
+    """False position from the segment's exact ends, then a Newton step from the last point
+    read: within `tolerance` supports of the ball, where bisection's midpoint may be off by
+    bracket / 2^(steps + 1) supports (0.25, 0.375 and 0.19)."""
+    assert bracket / 2 ** (steps + 1) > tolerance
+    grid, o, d, t_a, t_b, t_exact, n_exact = ball_rays(renderer, bracket)
+    x, t_s, n = probes.interfaces(renderer, grid, o, d, t_a, t_b, target_slot=1, steps=steps)
+    assert np.abs(t_s - t_exact).max() < tolerance * grid.support
     angle = np.degrees(np.arccos(np.clip((n * n_exact).sum(axis=1), -1, 1)))
     assert angle.max() < 5.0
 

@@ -463,6 +463,45 @@ inline float3 sph_density_gradient(PARTICLE_ARGS, float3 x, int tau, uint *acces
     return g;
 }
 
+/* Every particle near x read once (the interface search's last point): the per-phase sums,
+ * as sph_sums with p = 1, and the density gradients of phases ka and kb (-1: none) in *ga, *gb,
+ * so the point's phase, its Newton step and the surface normal cost one pass, not two. */
+inline void sph_sums_gradients(PARTICLE_ARGS, float3 x, int ka, int kb, float *rho, float *attr, float *vol,
+                               float3 *ga, float3 *gb, uint *accesses)
+{
+    for (int k = 0; k < MAX_PHASES; ++k) { rho[k] = 0.0f; attr[k] = 0.0f; vol[k] = 0.0f; }
+    float3 sum_a = (float3)(0.0f), sum_b = (float3)(0.0f);
+    float inv_h = SPH_Q_PER_R / support, sigma = sph_sigma(support), H = support;
+    FOR_EACH_SUPPORT_ROW(x, start, end) {
+        *accesses += end - start;
+        for (uint i = start; i < end; ++i) {
+            float4 pm = pos_mass[i];
+            float3 d = x - pm.xyz;
+            float r2 = dot3(d, d);
+            if (r2 >= support2_) continue;
+#if PER_PARTICLE_SUPPORT
+            float2 own = particle_kernel[i];
+            inv_h = own.x;
+            sigma = own.y;
+            H = SPH_Q_PER_R / own.x;
+#endif
+            float r = sqrt(r2);
+            float w = sph_w_scaled(r * inv_h, sigma);
+            float2 aw = attr_weight[i];
+            int k = phase[i];
+            rho[k] += pm.w * w;
+            attr[k] += aw.x * w;
+            vol[k] += aw.y * w;
+            if (r > 0.0f && (k == ka || k == kb)) {
+                float3 g = (pm.w * sph_dw(r, H) / r) * d;
+                if (k == ka) sum_a += g; else sum_b += g;
+            }
+        }
+    }
+    *ga = sum_a;
+    *gb = sum_b;
+}
+
 /* Phase of highest density (eq. 7); -1 where every density is zero (empty space). */
 inline int dominant_phase(const float *rho, float *rho_max)
 {

@@ -37,6 +37,21 @@ kernel void probe_row_selection(float p, uint count, uint seed, global float4 *o
     out[pass_index * get_global_size(0) + item] = (float4)(first, stride, (float)taken, 0.0f);
 }
 
+/* The phase, densities and runner-up at x, every particle read (what render_pass knows of a
+ * segment's ends near an interface). */
+inline VolumeSample interface_end(PARTICLE_ARGS, global const float4 *materials, float3 x)
+{
+    float rho[MAX_PHASES], attr[MAX_PHASES], vol[MAX_PHASES];
+    VolumeSample s = empty_sample();
+    Sampler full = sampler_full();
+    sph_densities(PARTICLE_PASS, &full, x, rho, attr, vol);
+    s.material = dominant_phase(rho, &s.rho);
+    s.phase = phase_label(materials, s.material, s.rho);
+    s.exact = 1;
+    s.next = runner_up(rho, s.material, &s.rho_next);
+    return s;
+}
+
 /* For tests: the interface the renderer finds between t_a and t_b on ray (o, d) (local
  * space), and its shading normal -grad rho / |grad rho| of the phase entered (local). */
 kernel void probe_interfaces(PARTICLE_ARGS, global const float4 *materials, global const float4 *origins,
@@ -47,9 +62,13 @@ kernel void probe_interfaces(PARTICLE_ARGS, global const float4 *materials, glob
     if (r >= n_rays) return;
     float3 o = origins[r].xyz, d = directions[r].xyz;
     uint unused = 0u;
-    float ts = find_interface(PARTICLE_PASS, materials, o, d, origins[r].w, directions[r].w, target_phase, steps,
-                              &unused);
-    float3 g = sph_density_gradient(PARTICLE_PASS, o + ts * d, target_phase, &unused);
+    float t_a = origins[r].w, t_b = directions[r].w;
+    VolumeSample a = interface_end(PARTICLE_PASS, materials, o + t_a * d);
+    VolumeSample b = interface_end(PARTICLE_PASS, materials, o + t_b * d);
+    b.phase = target_phase;
+    Interface is = find_interface(PARTICLE_PASS, materials, o, d, t_a, t_b, &a, &b, steps, &unused);
+    float ts = is.t;
+    float3 g = is.have ? is.grad_b : sph_density_gradient(PARTICLE_PASS, o + ts * d, target_phase, &unused);
     float len = length(g);
     out[2 * r] = (float4)(o + ts * d, ts);
     out[2 * r + 1] = (float4)(len > 0.0f ? -g / len : (float3)(0.0f), 0.0f);

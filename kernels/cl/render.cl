@@ -1,7 +1,7 @@
 /* Ray marching of the SPH volume, front to back, one work-item per pixel, with the paper's
  * multi-material segment shading (section 3.3, Figure 1): homogeneous segments are volume
  * (pre-integrated where a transfer function applies); a segment whose ends lie in different
- * phases is split at the interface x_s (bisection): volume of the old phase, a Blinn-Phong
+ * phases is split at the interface x_s (find_interface): volume of the old phase, a Blinn-Phong
  * surface of the new phase at x_s (normal -grad rho of the new phase, eq. 8), volume of the
  * new phase. Entering a phase from empty space (a free surface) is an interface too.
  *
@@ -94,6 +94,9 @@ typedef struct {
     float3 q;           /* emitted radiance per world length */
     float scatter;      /* scattering coefficient per world length */
     float3 s_in;        /* in-scattered radiance per world length (single scattering) */
+    int exact;          /* 1: the densities are not sampled (every particle read, or cached) */
+    int next;           /* with exact: the phase of second highest density, -1 if none has any */
+    float rho_next;     /* its density */
 #if RENDER_PASSES
     float3 colour;      /* volume colour clamped to [0, 1] (the Denoising Albedo of a volume) */
 #endif
@@ -147,6 +150,24 @@ inline int samples_in_cell(global const float4 *materials, uint flags)
            ((flags & CELL_ONE_PHASE) && surfaceless(materials, cell_phase_of(flags)));
 }
 
+/* A sample where no particle reaches: nothing in it, and that known exactly. */
+inline VolumeSample empty_sample(void)
+{
+    VolumeSample s = { -1, -1, 0.0f, 0.0f, 0.0f, (float3)(0.0f), 0.0f, (float3)(0.0f), 1, -1, 0.0f };
+    return s;
+}
+
+/* The phase of highest density other than k (-1 where no other has any), its density in *rho_next. */
+inline int runner_up(const float *rho, int k, float *rho_next)
+{
+    int best = -1;
+    float best_rho = 0.0f;
+    for (int j = 0; j < MAX_PHASES; ++j)
+        if (j != k && rho[j] > best_rho) { best_rho = rho[j]; best = j; }
+    *rho_next = best_rho;
+    return best;
+}
+
 /* The sample at local point x: sums sampled as the Sampler says. A sampled sample lies in a
  * cell where samples_in_cell holds (primary rays read every particle elsewhere, see
  * render_pass), whose phase is known from the grid: the phase of a sampled sample never
@@ -156,7 +177,7 @@ inline VolumeSample volume_sample(PARTICLE_ARGS, global const float4 *materials,
                                   Sampler *smp, float3 x)
 {
     float rho[MAX_PHASES], attr[MAX_PHASES], vol[MAX_PHASES];
-    VolumeSample s = { -1, -1, 0.0f, 0.0f, 0.0f, (float3)(0.0f), 0.0f, (float3)(0.0f) };
+    VolumeSample s = empty_sample();
     if (!sph_densities(PARTICLE_PASS, smp, x, rho, attr, vol)) return s;
     int k;
     uint flags = smp->last_flags;
@@ -172,6 +193,8 @@ inline VolumeSample volume_sample(PARTICLE_ARGS, global const float4 *materials,
         s.phase = phase_label(materials, k, s.rho);
     }
     s.material = k;
+    s.exact = smp->last_p >= 1.0f || smp->last_p <= 0.0f;   /* read in full, or cached */
+    s.next = runner_up(rho, k, &s.rho_next);
     s.t = vol[k] > 0.0f ? clamp(attr[k] / vol[k], 0.0f, 1.0f) : 0.0f;
     if (MAT_VISIBLE(k) < 0.5f) return s;   /* invisible phase: occupies space, adds nothing */
     float3 colour = MAT_COLOR(k);
@@ -436,38 +459,106 @@ inline float3 blinn_phong(float3 n, float3 l, float3 view, float3 e, float3 diff
     return e * nl * (diffuse / PI_F + specular * spec);
 }
 
-/* Phase at a point as VolumeSample.phase, every particle read (p = 1 for the interface
- * search, section 4.3). */
-inline int phase_at(PARTICLE_ARGS, global const float4 *materials, float3 x, uint *accesses)
+/* The interface from phase a to phase b (either may be -1, outside) is the zero of
+ * f = rho_b - rho_b^s entering b from outside (rho^s the free-surface density),
+ * f = rho_a^s - rho_a leaving a for outside, and f = rho_b - rho_a between two phases: the
+ * iso-surface and the change of the dominant phase (eq. 7) that the labels switch at. */
+inline float interface_f(global const float4 *materials, int a, int b, float rho_a, float rho_b)
 {
-    float rho[MAX_PHASES], attr[MAX_PHASES], vol[MAX_PHASES], rho_max;
-    Sampler full = sampler_full();
-    int any = sph_densities(PARTICLE_PASS, &full, x, rho, attr, vol);
-    *accesses += full.accesses;
-    if (!any) return -1;
-    int k = dominant_phase(rho, &rho_max);
-    return phase_label(materials, k, rho_max);
+    if (a < 0) return rho_b - MAT_FREE_SURFACE_DENSITY(b);
+    if (b < 0) return MAT_FREE_SURFACE_DENSITY(a) - rho_a;
+    return rho_b - rho_a;
 }
 
-/* The interface between t_a (phase a) and t_b (phase b) by bisection: the midpoint of the
- * final bracket, whose upper end lies in phase b. */
-inline float find_interface(PARTICLE_ARGS, global const float4 *materials, float3 o, float3 d,
-                            float t_a, float t_b, int phase_b, int steps, uint *accesses)
+/* The density of phase k at a sample, where its sums are exact and it knows it (its dominant
+ * or runner-up phase, or 0 where no other phase has density); returns 0 where it does not
+ * (sampled sums: a guess from noisy ends would make the segment lengths depend on the noise
+ * of the densities composited over them). */
+inline int density_known(const VolumeSample *s, int k, float *rho)
 {
-    float lo = t_a, hi = t_b;
-    for (int i = 0; i < steps; ++i) {
-        float mid = 0.5f * (lo + hi);
-        if (phase_at(PARTICLE_PASS, materials, o + mid * d, accesses) == phase_b) hi = mid; else lo = mid;
-    }
+    if (!s->exact) return 0;
+    if (s->material < 0 || k == s->material) { *rho = s->material < 0 ? 0.0f : s->rho; return 1; }
+    if (s->next < 0 || k == s->next) { *rho = s->next < 0 ? 0.0f : s->rho_next; return 1; }
+    return 0;
+}
+
+inline int interface_f_known(global const float4 *materials, const VolumeSample *s, int a, int b, float *f)
+{
+    float rho_a = 0.0f, rho_b = 0.0f;
+    if ((a >= 0 && !density_known(s, a, &rho_a)) || (b >= 0 && !density_known(s, b, &rho_b))) return 0;
+    *f = interface_f(materials, a, b, rho_a, rho_b);
+    return 1;
+}
+
+/* The next point of the interface search in [lo, hi]: where the chord through the ends'
+ * values of f crosses zero (false position), kept off the ends, where both are known and
+ * bracket the change; else the midpoint (bisection). */
+inline float interface_guess(float lo, float hi, float f_lo, float f_hi, int known)
+{
+    if (known && f_lo <= 0.0f && f_hi >= 0.0f && f_hi > f_lo)
+        return lo + clamp(-f_lo / (f_hi - f_lo), 0.05f, 0.95f) * (hi - lo);
     return 0.5f * (lo + hi);
 }
 
+/* Where the interface search ended: the interface's ray parameter, and with `have` the
+ * gradient of the entered phase's density and its normalised attribute there (the
+ * surface's normal and transfer-function coordinate, read in the same pass). */
+typedef struct {
+    float t;
+    int have;
+    float3 grad_b;
+    float attr_b;
+} Interface;
+
+/* The interface between t_a (sample a, phase pa) and t_b (sample b, phase pb), section 4.3,
+ * every particle read at each of `steps` points: each at interface_guess of the bracket,
+ * which the phase found there narrows (as bisection does; it is bisection where the ends'
+ * densities are unknown). The last point's pass also gives the gradients there: one Newton
+ * step on f from it, kept in the bracket, is the interface, and the entered phase's gradient
+ * and attribute come with it. steps = 0: the first guess, nothing read. */
+inline Interface find_interface(PARTICLE_ARGS, global const float4 *materials, float3 o, float3 d, float t_a,
+                                float t_b, const VolumeSample *a, const VolumeSample *b, int steps, uint *accesses)
+{
+    int pa = a->phase, pb = b->phase;
+    float lo = t_a, hi = t_b, f_lo = 0.0f, f_hi = 0.0f;
+    int known_lo = interface_f_known(materials, a, pa, pb, &f_lo);
+    int known_hi = interface_f_known(materials, b, pa, pb, &f_hi);
+    Interface out = { 0.0f, 0, (float3)(0.0f), 0.0f };
+    for (int i = 0; i < steps; ++i) {
+        float tm = interface_guess(lo, hi, f_lo, f_hi, known_lo && known_hi);
+        float rho[MAX_PHASES], attr[MAX_PHASES], vol[MAX_PHASES], rho_max;
+        float3 ga, gb;
+        sph_sums_gradients(PARTICLE_PASS, o + tm * d, pa, pb, rho, attr, vol, &ga, &gb, accesses);
+        int k = dominant_phase(rho, &rho_max);
+        float fm = interface_f(materials, pa, pb, pa >= 0 ? rho[pa] : 0.0f, pb >= 0 ? rho[pb] : 0.0f);
+        if (phase_label(materials, k, rho_max) == pb) { hi = tm; f_hi = fm; known_hi = 1; }
+        else { lo = tm; f_lo = fm; known_lo = 1; }
+        if (i == steps - 1) {
+            float slope = dot3(pb >= 0 ? gb : (float3)(0.0f), d) - dot3(pa >= 0 ? ga : (float3)(0.0f), d);
+            float newton = slope > 0.0f ? tm - fm / slope : lo - 1.0f;
+            /* safeguarded: a step that leaves the bracket (f flat, far from the interface)
+             * falls back to the bracket's guess */
+            out.t = newton >= lo && newton <= hi ? newton : interface_guess(lo, hi, f_lo, f_hi, known_lo && known_hi);
+            /* the gradient read at tm serves as the normal's where the step moved little (farther
+             * off, composite_surface reads it anew at the interface: a normal from a point in
+             * the flat bulk, or out in the thin edge, shades visibly wrong) */
+            out.have = fabs(out.t - tm) * length(d) <= NORMAL_REUSE_REACH * support;
+            out.grad_b = gb;
+            out.attr_b = pb >= 0 && vol[pb] > 0.0f ? attr[pb] / vol[pb] : 0.0f;
+            return out;
+        }
+    }
+    out.t = interface_guess(lo, hi, f_lo, f_hi, known_lo && known_hi);
+    return out;
+}
+
 /* The surface of phase k at local point x (world point xw), composited with its opacity.
- * The attribute and normal are sampled anew at x with every particle (section 4.3). */
+ * The attribute and normal are sampled anew with every particle (section 4.3): those the
+ * interface search read at its last point (is->have), else at x. */
 inline float composite_surface(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
                                global const float4 *lights, int n_lights, float3 ambient,
                                float4 box_lo, float4 box_hi, CAMERA_ARGS, const Sampler *primary,
-                               Lighting *lit, int k, float3 x, float3 xw, float3 view, float ts,
+                               Lighting *lit, int k, float3 x, float3 xw, float3 view, const Interface *is,
                                RayState *r, uint *accesses)
 {
     float opacity = MAT_SURFACE_OPACITY(k);
@@ -475,15 +566,19 @@ inline float composite_surface(PARTICLE_ARGS, global const float4 *materials, gl
     float3 diffuse = MAT_SURFACE_COLOR(k);
     int tf_colour = MAT_TF_SURFACE_COLOR(k) > 0.5f, tf_opacity = MAT_TF_SURFACE_OPACITY(k) > 0.5f;
     if (MAT_HAS_TRANSFER(k) > 0.5f && (tf_colour || tf_opacity)) {
-        float rho[MAX_PHASES], attr[MAX_PHASES], vol[MAX_PHASES];
-        Sampler full = sampler_full();
-        sph_densities(PARTICLE_PASS, &full, x, rho, attr, vol);
-        *accesses += full.accesses;
-        float4 c = tf_lookup(tf, k, vol[k] > 0.0f ? attr[k] / vol[k] : 0.0f);
+        float t_attr = is->attr_b;
+        if (!is->have) {
+            float rho[MAX_PHASES], attr[MAX_PHASES], vol[MAX_PHASES];
+            Sampler full = sampler_full();
+            sph_densities(PARTICLE_PASS, &full, x, rho, attr, vol);
+            *accesses += full.accesses;
+            t_attr = vol[k] > 0.0f ? attr[k] / vol[k] : 0.0f;
+        }
+        float4 c = tf_lookup(tf, k, t_attr);
         if (tf_colour) diffuse = c.xyz;
         if (tf_opacity) opacity *= c.w;
     }
-    float3 g = sph_density_gradient(PARTICLE_PASS, x, k, accesses);
+    float3 g = is->have ? is->grad_b : sph_density_gradient(PARTICLE_PASS, x, k, accesses);
     /* normal -grad rho (eq. 8), to world space with the inverse transpose */
     float3 n = -(g.x * m0.xyz + g.y * m1.xyz + g.z * m2.xyz);
     float len_n = length(n);
@@ -509,7 +604,7 @@ inline float composite_surface(PARTICLE_ARGS, global const float4 *materials, gl
     r->denoise_normal += share * (float3)(dot(n, normalize(frame_u.xyz)), dot(n, normalize(frame_v.xyz)), dot(n, fwd));
     add_matte(r, k, share);
     if (r->depth_t < 0.0f && r->transmittance * (1.0f - opacity) <= 0.5f) {
-        r->depth_t = ts;
+        r->depth_t = is->t;
         r->depth_phase = k;
         r->depth_normal = n;
     }
@@ -604,7 +699,7 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
         float3 step_local_vec = dt * d;
         uint key = rng_key((uint)(py * full_size.x + px), pass_index, seed);
         float t_prev = t.x;
-        VolumeSample prev = { -1, -1, 0.0f, 0.0f, 0.0f, (float3)(0.0f), 0.0f, (float3)(0.0f) };
+        VolumeSample prev = empty_sample();
         /* first sample at a random offset, so banding turns into noise */
         float jitter = rng_uniform(key, 0);
         Lighting lit = { lighting.x, lighting.y, step_local * (lighting.z / 1000.0f),
@@ -653,13 +748,14 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
                     share = composite_trapezoid(&ray, prev, cur, t_prev, len);
             } else {
                 /* interface: old volume, surface of the new phase, new volume (Figure 1b) */
-                float ts = find_interface(PARTICLE_PASS, materials, o, d, t_prev, ti, cur.phase, bisection_steps,
-                                          &smp.accesses);
+                Interface is = find_interface(PARTICLE_PASS, materials, o, d, t_prev, ti, &prev, &cur,
+                                              bisection_steps, &smp.accesses);
+                float ts = is.t;
                 share = composite_volume(&ray, prev, t_prev, ts - t_prev);
                 if (cur.phase >= 0)
                     share += composite_surface(PARTICLE_PASS, materials, tf, lights, n_lights, ambient.xyz,
                                                box_lo, box_hi, CAMERA_PASS, &smp, &lit, cur.phase,
-                                               o + ts * d, ow + ts * dw, -dw, ts, &ray, &smp.accesses);
+                                               o + ts * d, ow + ts * dw, -dw, &is, &ray, &smp.accesses);
                 share += composite_volume(&ray, cur, ts, ti - ts);
             }
             if (cur.material >= 0)
