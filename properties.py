@@ -77,12 +77,17 @@ class SPH_PG_render_settings(bpy.types.PropertyGroup):
         description="Custom preset: deep inside a phase, interpolate SPH sums cached on a lattice every support "
                     "(computed once per frame, every particle read) instead of reading particles: an "
                     "approximation that smooths the bulk (Fast and Quality use it, Reference does not)")
+    coarse_step: IntProperty(
+        name="Coarse Step", default=1, min=1, max=8,
+        description="Custom preset: primary samples every this many steps, with the steps between marched "
+                    "only where a coarse step could jump a thin feature (a ray grazing an edge, a thin wall, "
+                    "a gap); Fast uses 3, Quality 2, Reference 1")
     interior_step: EnumProperty(
         name="Interior Step", default="1",
         items=[("1", "1x", "The step size everywhere"),
                ("2", "2x", "Twice the step inside one-phase bulk (approximation, Custom preset)"),
                ("4", "4x", "Four times the step inside one-phase bulk (approximation, Custom preset)")],
-        description="Coarser steps where a sample and the point that far ahead lie inside one phase's bulk, "
+        description="Coarser steps (in coarse steps) where a sample and the point that far ahead lie inside one phase's bulk, "
                     "away from every interface and free surface (Custom preset; the presets set their own)")
     importance_bins: IntProperty(name="Histogram Bins", default=32, min=1, max=MAX_IMPORTANCE_BINS,
                                  description="Bins of the per-cell attribute histogram behind the data importance")

@@ -397,6 +397,8 @@ def render_reference(particles: ParticleSet, camera: Camera, materials: list[Pha
     aux = np.zeros((len(o), AUX_STRIDE))
     if settings.p_min < 1 or (settings.shadows and settings.shadow_sampling_factor < 1):
         raise ValueError("the reference reads every particle: use p_min = p_max = 1 and shadow factor 1")
+    if settings.coarse_step != 1:
+        raise ValueError("the reference samples every step: use coarse_step = 1")
     for p in range(settings.samples):
         key = rng_key(pixel, p, settings.seed)
         jitter = rng_uniform(key, 0).astype(np.float64)

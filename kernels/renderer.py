@@ -330,9 +330,9 @@ class ProgressiveRender:
         ctx, mf = dev.context, cl.mem_flags
         upload = lambda arr: cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(arr, np.float32))
         materials = resolve_materials(materials, grid.rest_density)
-        # pre-integration for the nominal world length of one step (object scale included)
+        # pre-integration for the nominal world length of one coarse step (object scale included)
         scale = abs(np.linalg.det(particles.local_to_world[:3, :3])) ** (1 / 3)
-        self.pi_length = float(settings.step_size * grid.support * scale)
+        self.pi_length = float(settings.step_size * settings.coarse_step * grid.support * scale)
         self.inputs = [upload(pack_materials(materials, free_surface_level=settings.free_surface_level)),
                        upload(pack_transfer_functions(materials)),
                        upload(cached_preintegration(materials, self.pi_length)),
@@ -357,7 +357,7 @@ class ProgressiveRender:
         # the first pass's tiles are sized by the rays' steps, later ones by what each pixel took
         self.pixel_seconds = np.zeros((self.region.h, self.region.w))
         self.tiler = Tiler(self.region, self.group, ray_steps(grid, particles, camera, width, height, self.region,
-                                                              settings.step_size * grid.support))
+                                                              settings.step_size * settings.coarse_step * grid.support))
         self.t_start = self.t_pass = time.perf_counter()
 
     @property
@@ -375,6 +375,7 @@ class ProgressiveRender:
             "lights": light_buf, "n_lights": np.int32(len(s.lights)), "ambient": s.ambient_color,
             "bisection_steps": np.int32(s.bisection_steps), "lighting": self.lighting,
             "step_local": np.float32(s.step_size * self.grid.support), "interior_step": np.int32(s.interior_step_count),
+            "coarse": np.int32(s.coarse_step),
             "seed": np.uint32(s.seed), "pass_index": np.uint32(self.passes_done),
             "min_transmittance": np.float32(s.min_transmittance), "sampling": s.sampling,
             "region": np.array([tile.x, tile.y, tile.w, tile.h], np.int32),

@@ -329,31 +329,31 @@ def pack_lights(lights: list[Light]) -> np.ndarray:
 
 # The quality presets: the RenderSettings fields each one sets (the others stay the user's).
 # p_min, p_max, row_stride: the stochastic particle selection (eq. 9; common.cl sph_sums);
-# step_factor: the preset marches at this multiple of the user's step size; interior_step:
+# coarse_step: the preset samples every this many of the user's steps, and on the steps between
+# only where a coarse step could jump a thin feature (render.cl may_hide); interior_step:
 # coarser steps inside one-phase bulk; interior_cache: bulk sums interpolated from a lattice
 # (kernels/cache.py) (the three are approximations, measured in benchmarks/RESULTS.md);
 # shadow rays sample with the primary probability (factor 1): smaller factors make exp(-tau)
 # of a noisy optical depth too bright (Jensen gap). REFERENCE reads every particle, shadow
 # rays included, at the user's step everywhere. Chosen from benchmarks/bench_presets.py.
 PRESETS = {
-    "FAST": dict(p_min=0.05, p_max=0.3, row_stride=3.0, step_factor=3.0, interior_step=1,
+    "FAST": dict(p_min=0.05, p_max=0.3, row_stride=3.0, coarse_step=3, interior_step=1,
                  interior_cache=True, shadow_sampling_factor=1.0),
-    "QUALITY": dict(p_min=0.2, p_max=0.8, row_stride=4.0, step_factor=2.0, interior_step=2,
+    "QUALITY": dict(p_min=0.2, p_max=0.8, row_stride=4.0, coarse_step=2, interior_step=2,
                     interior_cache=True, shadow_sampling_factor=1.0),
-    "REFERENCE": dict(p_min=1.0, p_max=1.0, row_stride=4.0, step_factor=1.0, interior_step=1,
+    "REFERENCE": dict(p_min=1.0, p_max=1.0, row_stride=4.0, coarse_step=1, interior_step=1,
                       interior_cache=False, shadow_sampling_factor=1.0),
 }
 
 
 def preset_fields(name: str, step_size: float = 0.5, shadow_step: float = 2.0) -> dict:
-    """RenderSettings fields of a preset for the user's step sizes: the primary step times the
-    preset's step_factor, shadow rays at the user's absolute step (a coarse shadow march makes
-    exp(-tau) of a jittered thin occluder noisy, hence biased bright)."""
+    """RenderSettings fields of a preset for the user's step sizes: primary samples every
+    coarse_step of the user's steps (and between them where a thin feature may hide), shadow
+    rays at the user's step (a coarse shadow march makes exp(-tau) of a jittered thin occluder
+    noisy, hence biased bright)."""
     if name not in PRESETS:
         raise ValueError(f"unknown preset '{name}', expected one of {sorted(PRESETS)}")
-    fields = dict(PRESETS[name])
-    factor = fields.pop("step_factor")
-    return {**fields, "step_size": step_size * factor, "shadow_step": shadow_step / factor}
+    return {**PRESETS[name], "step_size": step_size, "shadow_step": shadow_step}
 
 
 def sampling_fields(name: str) -> dict:
@@ -390,7 +390,9 @@ class RenderSettings:
     shadows: bool = False            # volumetric shadows: secondary rays toward each light
     shadow_step: float = 2.0         # shadow-ray step, in primary steps
     shadow_sampling_factor: float = 0.1   # p x this on shadow rays from volumes (section 4.3)
-    interior_step: int = 1           # steps inside one-phase bulk: this many base steps (1, 2, 4)
+    coarse_step: int = 1             # primary samples every this many steps, the steps between
+                                     # marched only where a thin feature may hide (render.cl may_hide)
+    interior_step: int = 1           # steps inside one-phase bulk: this many coarse steps (1, 2, 4)
     row_stride: float = 8.0          # sampled rows: visited with probability min(1, row_stride p_j),
                                      # read with stride visit / p_j (1: whole rows, cheapest, noisiest)
     interior_cache: bool = False     # bulk samples interpolate cached sums (kernels/cache.py): an
@@ -428,7 +430,9 @@ class RenderSettings:
         if not (1.0 <= self.row_stride <= 1e6):
             raise ValueError(f"row_stride must lie in [1, 1e6], got {self.row_stride}")
         if int(self.interior_step) not in (1, 2, 4):
-            raise ValueError(f"interior_step must be 1, 2 or 4 base steps, got {self.interior_step}")
+            raise ValueError(f"interior_step must be 1, 2 or 4 coarse steps, got {self.interior_step}")
+        if not (1 <= int(self.coarse_step) <= 8) or int(self.coarse_step) != self.coarse_step:
+            raise ValueError(f"coarse_step must be a whole number of steps in 1..8, got {self.coarse_step}")
         if not (0 <= int(self.bisection_steps) <= 16):
             raise ValueError(f"bisection_steps must lie in 0..16, got {self.bisection_steps}")
 
@@ -436,7 +440,7 @@ class RenderSettings:
     def interior_step_count(self) -> int:
         """interior_step, limited so that a step in the bulk spans at most two supports (the
         distance over which two interior samples of one phase rule out an interface)."""
-        return int(max(1, min(int(self.interior_step), np.floor(2.0 / self.step_size + 1e-6))))
+        return int(max(1, min(int(self.interior_step), np.floor(2.0 / (self.step_size * self.coarse_step) + 1e-6))))
 
     @property
     def ambient_color(self) -> np.ndarray:

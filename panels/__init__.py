@@ -29,6 +29,7 @@ class RENDER_PT_sph_sampling(SPHPanel, bpy.types.Panel):
         sub.prop(s, "p_min")
         sub.prop(s, "p_max")
         sub.prop(s, "row_stride")
+        sub.prop(s, "coarse_step")
         sub.prop(s, "interior_step")
         sub.prop(s, "use_interior_cache")
         col.prop(s, "samples")

@@ -41,7 +41,8 @@ def get_renderer(preference):
 
 def render_settings(scene) -> RenderSettings:
     s = scene.sph
-    sampling = (dict(p_min=s.p_min, p_max=s.p_max, row_stride=s.row_stride, interior_step=int(s.interior_step),
+    sampling = (dict(p_min=s.p_min, p_max=s.p_max, row_stride=s.row_stride, coarse_step=s.coarse_step,
+                     interior_step=int(s.interior_step),
                      interior_cache=s.use_interior_cache,
                      shadow_sampling_factor=s.shadow_sampling_factor, step_size=s.step_size,
                      shadow_step=s.shadow_step)

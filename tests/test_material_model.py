@@ -203,3 +203,19 @@ def test_bad_transfer_tables_and_lights_are_rejected():
         pack_lights([Light("SPOT")])
     with pytest.raises(ValueError, match="at most"):
         pack_lights([Light()] * 9)
+
+
+def test_coarse_steps_do_not_jump_a_thin_wall(renderer):
+    """A wall of two particle layers (one support thick) crossed face-on: samples every 1.5
+    supports jump it on some rays; coarse steps that march the steps between where a thin
+    feature may hide (render.cl may_hide) find it on every ray, at the same coarse spacing."""
+    s = 0.05
+    ps = make_particle_set(slab(24, 2, s), 2 * s)
+    grid = renderer.prepare(ps)
+    alpha = {}
+    for name, fields in {"coarse": dict(coarse_step=3, step_size=0.5),
+                         "plain": dict(coarse_step=1, step_size=1.5)}.items():
+        st = RenderSettings(samples=1, transparent=True, **fields)
+        alpha[name] = renderer.render(grid, ps, TOP_VIEW, [OPAQUE_WHITE], st, 32, 32).rgba[..., 3]
+    assert alpha["coarse"].min() > 0.99
+    assert alpha["plain"].mean() < 0.9

@@ -232,6 +232,28 @@ inline int next_step(global const uchar *cell_flags, int4 grid_dims, float4 grid
     return (ahead & CELL_INTERIOR) && cell_phase_of(ahead) == cell_phase_of(flags) ? interior_step : 1;
 }
 
+/* Whether the base steps between two samples of one label k, n base steps apart from t0, may
+ * hide a thin feature that a coarse step jumps (RenderSettings.coarse_step): outside (k = -1),
+ * a point between lies in a cell that holds particles (a ray grazing an edge or a corner, a
+ * thin wall edge-on); inside a phase k with a drawn surface, a point between lies in a cell
+ * that holds none (a gap) or lies in another phase's bulk (a thin layer of it). A phase
+ * without a surface has no feature to miss: its volume is integrated either way. */
+inline int may_hide(global const uint *cell_start, global const uchar *cell_flags, int4 grid_dims, float4 grid_origin,
+                    global const float4 *materials, int k, float3 o, float3 d, float t0, float dt, int n)
+{
+    if (k >= 0 && surfaceless(materials, k)) return 0;
+    for (int j = 1; j < n; ++j) {
+        float3 x = o + (t0 + j * dt) * d;
+        int4 c = cell_coord(x, grid_origin);
+        if (!cell_inside(c, grid_dims)) continue;
+        int i = cell_linear(c, grid_dims);
+        uint f = cell_flags[i];
+        int holds = cell_start[i + 1] > cell_start[i];
+        if (k < 0 ? holds : (!holds || ((f & CELL_ONE_PHASE) && cell_phase_of(f) != k))) return 1;
+    }
+    return 0;
+}
+
 /* Whether consecutive samples of phases a and b bound one homogeneous segment (composited as a
  * trapezoid) rather than an interface (split by bisection, Figure 1b): the same phase, or
  * outside (-1) next to a phase without a surface, whose density just fades out. */
@@ -671,7 +693,8 @@ inline Sampler pixel_sampler(float4 sampling, int px, int py, int full_w, uint p
 kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS,
                         global const float4 *materials, global const float4 *tf, global const float4 *pi,
                         float pi_length, global const float4 *lights, int n_lights, float4 ambient,
-                        int bisection_steps, int4 lighting, float step_local, int interior_step, uint seed,
+                        int bisection_steps, int4 lighting, float step_local, int interior_step, int coarse,
+                        uint seed,
                         uint pass_index,
                         float min_transmittance, float4 sampling, int4 region, int2 full_size,
                         global float4 *accum, global uint *accesses, global float2 *debug, global float *aux)
@@ -700,43 +723,80 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
         uint key = rng_key((uint)(py * full_size.x + px), pass_index, seed);
         float t_prev = t.x;
         VolumeSample prev = empty_sample();
-        /* first sample at a random offset, so banding turns into noise */
-        float jitter = rng_uniform(key, 0);
+        /* first sample at a random offset within a coarse step, so banding turns into noise;
+         * samples lie every `coarse` base steps from there, and on the base steps between
+         * where may_hide says a coarse step could jump a thin feature */
+        float jitter = rng_uniform(key, 0) * (float)coarse;
         Lighting lit = { lighting.x, lighting.y, step_local * (lighting.z / 1000.0f),
                          lighting.w / 1000000.0f, rng_uniform(key, 1), 0u };
         int prev_empty = 1;                           /* prev lies where no particle reaches */
+        int prev_step = 0;                            /* base step of prev */
+        int pending_step = -1;                        /* a coarse sample waiting for the base steps before it */
+        VolumeSample pending = empty_sample();
+        float2 pending_p = (float2)(0.0f);            /* its p_i and p, for the debug pass */
+        float3 coarse_vec = (float)coarse * step_local_vec;
         for (int step = 0;;) {
             float ti = t.x + (step + jitter) * dt;
             if (ti >= t.y) break;
             float3 x = o + ti * d;
             uint flags = flags_at(cell_flags, grid_dims, grid_origin, x);
-            if (!(flags & CELL_NEAR) && prev_empty) {
-                /* empty after empty: a segment with nothing in it, which changes nothing */
+            if (pending_step < 0 && !(flags & CELL_NEAR) && prev_empty) {
+                /* empty after empty: a segment with nothing in it, which changes nothing,
+                 * unless the coarse step jumped over a corner that particles reach */
+                if (coarse > 1 && step > prev_step + 1 &&
+                    may_hide(cell_start, cell_flags, grid_dims, grid_origin, materials, -1, o, d, t_prev, dt,
+                             step - prev_step)) {
+                    pending = empty_sample();
+                    pending_step = step;
+                    step = prev_step + 1;
+                    continue;
+                }
                 t_prev = ti;
-                ++step;
+                prev_step = step;
+                step += coarse;
                 continue;
             }
-            prev_empty = !(flags & CELL_NEAR);
-            float opacity = 1.0f - ray.transmittance;
-            smp.p_t = 1.0f - opacity * opacity;                 /* eq. 10 */
-            /* Sampled sums only where samples_in_cell holds (bulk, and the fading edge of a
-             * phase drawn without a surface); near interfaces and drawn free surfaces every
-             * particle is read (as the paper does for the interface search, section 4.3), so
-             * a sample's phase and the ray's segments never depend on sampling noise. */
-            Sampler *use = &smp;
-            Sampler full = sampler_full();
-            /* (interior-cached bulk, kernels/cache.py, is read from the cache in any cell) */
-            if (sampling.x < 1.0f && !samples_in_cell(materials, flags) &&
-                !(smp.use_cache && (flags & CELL_ONE_PHASE) && cached_phase(PARTICLE_PASS, x) >= 0)) use = &full;
-            VolumeSample cur = volume_sample(PARTICLE_PASS, materials, tf, use, x);
-            if (use == &full) {
-                smp.accesses += full.accesses;
-                smp.last_importance = full.last_importance;
-                smp.last_p = 1.0f;
+            int cur_empty = !(flags & CELL_NEAR);
+            VolumeSample cur;
+            if (step == pending_step) {
+                cur = pending;                        /* evaluated before the base steps in front of it */
+                pending_step = -1;
+                smp.last_importance = pending_p.x;
+                smp.last_p = pending_p.y;
+            } else {
+                float opacity = 1.0f - ray.transmittance;
+                smp.p_t = 1.0f - opacity * opacity;                 /* eq. 10 */
+                /* Sampled sums only where samples_in_cell holds (bulk, and the fading edge of a
+                 * phase drawn without a surface); near interfaces and drawn free surfaces every
+                 * particle is read (as the paper does for the interface search, section 4.3), so
+                 * a sample's phase and the ray's segments never depend on sampling noise. */
+                Sampler *use = &smp;
+                Sampler full = sampler_full();
+                /* (interior-cached bulk, kernels/cache.py, is read from the cache in any cell) */
+                if (sampling.x < 1.0f && !samples_in_cell(materials, flags) &&
+                    !(smp.use_cache && (flags & CELL_ONE_PHASE) && cached_phase(PARTICLE_PASS, x) >= 0)) use = &full;
+                cur = volume_sample(PARTICLE_PASS, materials, tf, use, x);
+                if (use == &full) {
+                    smp.accesses += full.accesses;
+                    smp.last_importance = full.last_importance;
+                    smp.last_p = 1.0f;
+                }
+                cur.s_in = in_scattering(PARTICLE_PASS, materials, tf, lights, n_lights, box_lo, box_hi, m0, m1, m2,
+                                         &smp, &lit, &cur, x, ow + ti * dw, dw);
             }
-            step += next_step(cell_flags, grid_dims, grid_origin, flags, x, step_local_vec, interior_step);
-            cur.s_in = in_scattering(PARTICLE_PASS, materials, tf, lights, n_lights, box_lo, box_hi, m0, m1, m2,
-                                     &smp, &lit, &cur, x, ow + ti * dw, dw);
+            /* a coarse step whose ends agree may hide a thin feature between them: march the
+             * base steps in front of this sample first */
+            if (coarse > 1 && pending_step < 0 && step > prev_step + 1 && prev.phase == cur.phase &&
+                may_hide(cell_start, cell_flags, grid_dims, grid_origin, materials, cur.phase, o, d, t_prev, dt,
+                         step - prev_step)) {
+                pending = cur;
+                pending_step = step;
+                pending_p = (float2)(smp.last_importance, smp.last_p);
+                step = prev_step + 1;
+                continue;
+            }
+            int advance = pending_step >= 0 ? 1 :
+                coarse * next_step(cell_flags, grid_dims, grid_origin, flags, x, coarse_vec, interior_step);
             float len = ti - t_prev;
             float share;
             if (same_segment(materials, prev.phase, cur.phase)) {
@@ -761,7 +821,10 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
             if (cur.material >= 0)
                 debug_sum += share * (float3)(smp.last_importance, smp.last_p, 1.0f);
             prev = cur;
+            prev_empty = cur_empty;
             t_prev = ti;
+            prev_step = step;
+            step += advance;
             if (ray.transmittance < min_transmittance) break;   /* early ray termination */
         }
         lit_accesses = lit.accesses;

@@ -118,6 +118,21 @@ def test_presets_trade_accesses_for_error_and_custom_limits(scene, tmp_path):
     assert s.p_min == 1.0
 
 
+def test_coarse_step_reaches_the_renderer(scene):
+    """The presets' coarse steps (Fast 3, Quality 2, Reference 1) and Custom's Coarse Step
+    arrive in the kernels' settings, the step size staying the user's."""
+    from kernels.scene import PRESETS
+    final = addon_module().render_engine.final
+    s = scene.sph
+    for preset in ("FAST", "QUALITY", "REFERENCE"):
+        s.preset = preset
+        st = final.render_settings(scene)
+        assert st.coarse_step == PRESETS[preset]["coarse_step"] and st.step_size == pytest.approx(s.step_size)
+    s.preset = "CUSTOM"
+    s.coarse_step = 4
+    assert final.render_settings(scene).coarse_step == 4
+
+
 def test_sampling_debug_passes_are_written(scene, tmp_path):
     bpy.ops.sph.add_demo_dataset(count=20000)
     scene.sph.use_pass_sampling_debug = True
