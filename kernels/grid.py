@@ -206,6 +206,8 @@ def grid_layout(positions: np.ndarray, support: float):
     dims = cells_per_axis(cell).astype(np.int64)
     origin = np.array([*lo, cell], np.float32)
     reach = neighbourhood_reach(support, float(origin[3]))
+    if reach > CELLS_PER_SUPPORT:          # sph_sums keeps one value per row of the reach in registers
+        raise RuntimeError(f"grid reach {reach} exceeds CELLS_PER_SUPPORT = {CELLS_PER_SUPPORT}")
     return origin, np.array([*dims, reach], np.int32), np.array([*lo, 0], np.float32), np.array([*hi, 0], np.float32)
 
 

@@ -339,19 +339,23 @@ inline void sph_sums(PARTICLE_ARGS, Sampler *smp, float3 x, float p, int only, f
     int z_lo = maxi(cz - reach, 0), z_hi = mini(cz + reach, grid_dims.z - 1);
     int y_lo = maxi(cy - reach, 0), y_hi = mini(cy + reach, grid_dims.y - 1);
     float visits = -rng_uniform(smp->item_key, stream);   /* systematic: visit when it passes an integer */
+    float next_visit = (float)(floori(visits) + 1);      /* the next integer to pass (q_j <= 1: one per row) */
+    float gy2[2 * CELLS_PER_SUPPORT + 1];                /* reach <= CELLS_PER_SUPPORT (cells only grow) */
+    for (int y = y_lo; y <= y_hi; ++y) gy2[y - y_lo] = gap2(rel.y, y, cell_w);
+    float pg = p * ROW_GAIN;
     for (int z = z_lo; z <= z_hi; ++z) {
         float gz = gap2(rel.z, z, cell_w);
         for (int y = y_lo; y <= y_hi; ++y) {
-            float g2 = gz + gap2(rel.y, y, cell_w);
+            float g2 = gz + gy2[y - y_lo];
             float a = 1.0f - g2 * inv_s2;
             if (a <= 0.0f) continue;                      /* the row lies beyond the support */
-            float pj = minf(1.0f, p * ROW_GAIN * a * a * a);
+            float pj = minf(1.0f, pg * a * a * a);
             float qj = minf(1.0f, K * pj);
-            float before = visits;
             visits += qj;
+            if (visits < next_visit) continue;
+            next_visit += 1.0f;
             uint start, end;
-            if (floori(visits) <= floori(before) ||
-                !row_block(cell_start, grid_dims, cell_w, inv_w, support2, rel, y, z, g2, &start, &end)) continue;
+            if (!row_block(cell_start, grid_dims, cell_w, inv_w, support2, rel, y, z, g2, &start, &end)) continue;
             float stride = qj / pj, weight = 1.0f / pj;
             float count = (float)(end - start);
             float first = row_start(smp, stream + 1u + (uint)((z - z_lo) * (2 * reach + 1) + (y - y_lo)), stride);
