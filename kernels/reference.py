@@ -197,27 +197,32 @@ class _Model:
 
     def find_interface(self, o, d, lo, hi, a, b, steps):
         """find_interface of render.cl, vectorised: (t, have, gradient of phase b, its
-        normalised attribute) per ray; a and b are the segment's end samples."""
+        normalised attribute) per ray; a and b are the segment's end samples. A ray whose
+        Newton step is short enough stops reading, as on the device."""
         pa, pb = a["phase"], b["phase"]
         known_lo, f_lo = self.interface_f_known(a, pa, pb)
         known_hi, f_hi = self.interface_f_known(b, pa, pb)
         lo, hi = lo.copy(), hi.copy()
         n = len(lo)
+        rows = np.arange(n)
+        t = np.zeros(n)
         have, g_b, attr_b = np.zeros(n, bool), np.zeros((n, 3)), np.zeros(n)
+        active = np.ones(n, bool)
+        reach = NORMAL_REUSE_REACH * self.support
         for i in range(steps):
+            if not active.any():
+                break
             tm = interface_guess(lo, hi, f_lo, f_hi, known_lo & known_hi)
             x = o + tm[:, None] * d
             rho, attr, vol = sums(self.ps, self.support, self.settings.kernel, x)
-            rows = np.arange(n)
             rho_a = np.where(pa >= 0, rho[rows, np.maximum(pa, 0)], 0.0)
             rho_b = np.where(pb >= 0, rho[rows, np.maximum(pb, 0)], 0.0)
             fm = self.interface_f(pa, pb, rho_a, rho_b)
             rho_max = rho.max(axis=1)
             hit = self.label(np.where(rho_max > 0, rho.argmax(axis=1), -1), rho_max) == pb
-            hi, f_hi, known_hi = np.where(hit, tm, hi), np.where(hit, fm, f_hi), known_hi | hit
-            lo, f_lo, known_lo = np.where(hit, lo, tm), np.where(hit, f_lo, fm), known_lo | ~hit
-            if i < steps - 1:
-                continue
+            upd_hi, upd_lo = active & hit, active & ~hit
+            hi, f_hi, known_hi = np.where(upd_hi, tm, hi), np.where(upd_hi, fm, f_hi), known_hi | upd_hi
+            lo, f_lo, known_lo = np.where(upd_lo, tm, lo), np.where(upd_lo, fm, f_lo), known_lo | upd_lo
             ga, gb = np.zeros((n, 3)), np.zeros((n, 3))
             for k in np.unique(np.concatenate([pa, pb])):
                 if k >= 0:
@@ -228,13 +233,20 @@ class _Model:
             with np.errstate(invalid="ignore", divide="ignore"):
                 newton = np.where(slope > 0, tm - fm / np.where(slope > 0, slope, 1.0), lo - 1.0)
             inside = (newton >= lo) & (newton <= hi)
-            t = np.where(inside, newton, interface_guess(lo, hi, f_lo, f_hi, known_lo & known_hi))
-            have = np.abs(t - tm) * np.linalg.norm(d, axis=1) <= NORMAL_REUSE_REACH * self.support
+            length = np.linalg.norm(d, axis=1)
+            done = active & ((i == steps - 1) | (inside & (np.abs(newton - tm) * length <= reach)))
+            t_done = np.where(inside, newton, interface_guess(lo, hi, f_lo, f_hi, known_lo & known_hi))
+            kb = np.maximum(pb, 0)
             with np.errstate(invalid="ignore", divide="ignore"):
-                kb = np.maximum(pb, 0)
-                attr_b = np.where((pb >= 0) & (vol[rows, kb] > 0), attr[rows, kb] / vol[rows, kb], 0.0)
-            return t, have, gb, attr_b
-        return interface_guess(lo, hi, f_lo, f_hi, known_lo & known_hi), have, g_b, attr_b
+                a_b = np.where((pb >= 0) & (vol[rows, kb] > 0), attr[rows, kb] / vol[rows, kb], 0.0)
+            t = np.where(done, t_done, t)
+            have = np.where(done, np.abs(t_done - tm) * length <= reach, have)
+            g_b = np.where(done[:, None], gb, g_b)
+            attr_b = np.where(done, a_b, attr_b)
+            active &= ~done
+        if steps == 0:
+            t = interface_guess(lo, hi, f_lo, f_hi, known_lo & known_hi)
+        return t, have, g_b, attr_b
 
     def preintegrated(self, phase, t_front, t_back, rho_mean, length, radiance, trans, source):
         """(radiance, transmittance) after the segment, and its emitted and scattered

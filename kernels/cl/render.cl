@@ -536,9 +536,10 @@ typedef struct {
 /* The interface between t_a (sample a, phase pa) and t_b (sample b, phase pb), section 4.3,
  * every particle read at each of `steps` points: each at interface_guess of the bracket,
  * which the phase found there narrows (as bisection does; it is bisection where the ends'
- * densities are unknown). The last point's pass also gives the gradients there: one Newton
- * step on f from it, kept in the bracket, is the interface, and the entered phase's gradient
- * and attribute come with it. steps = 0: the first guess, nothing read. */
+ * densities are unknown). Each point's pass also gives the gradients there: one Newton step
+ * on f from the last point, kept in the bracket, is the interface, and the entered phase's
+ * gradient and attribute come with it; a point whose Newton step is at most
+ * NORMAL_REUSE_REACH supports long is the last. steps = 0: the first guess, nothing read. */
 inline Interface find_interface(PARTICLE_ARGS, global const float4 *materials, float3 o, float3 d, float t_a,
                                 float t_b, const VolumeSample *a, const VolumeSample *b, int steps, uint *accesses)
 {
@@ -556,12 +557,17 @@ inline Interface find_interface(PARTICLE_ARGS, global const float4 *materials, f
         float fm = interface_f(materials, pa, pb, pa >= 0 ? rho[pa] : 0.0f, pb >= 0 ? rho[pb] : 0.0f);
         if (phase_label(materials, k, rho_max) == pb) { hi = tm; f_hi = fm; known_hi = 1; }
         else { lo = tm; f_lo = fm; known_lo = 1; }
-        if (i == steps - 1) {
-            float slope = dot3(pb >= 0 ? gb : (float3)(0.0f), d) - dot3(pa >= 0 ? ga : (float3)(0.0f), d);
-            float newton = slope > 0.0f ? tm - fm / slope : lo - 1.0f;
+        float slope = dot3(pb >= 0 ? gb : (float3)(0.0f), d) - dot3(pa >= 0 ? ga : (float3)(0.0f), d);
+        float newton = slope > 0.0f ? tm - fm / slope : lo - 1.0f;
+        int inside = newton >= lo && newton <= hi;
+        /* converged: a Newton step this short leaves an error far below it (the Reference's
+         * surfaces stayed within RMSE 0.011 of an 8-point search, as with every point read),
+         * so the points still allowed are not read */
+        int converged = inside && fabs(newton - tm) * length(d) <= NORMAL_REUSE_REACH * support;
+        if (i == steps - 1 || converged) {
             /* safeguarded: a step that leaves the bracket (f flat, far from the interface)
              * falls back to the bracket's guess */
-            out.t = newton >= lo && newton <= hi ? newton : interface_guess(lo, hi, f_lo, f_hi, known_lo && known_hi);
+            out.t = inside ? newton : interface_guess(lo, hi, f_lo, f_hi, known_lo && known_hi);
             /* the gradient read at tm serves as the normal's where the step moved little (farther
              * off, composite_surface reads it anew at the interface: a normal from a point in
              * the flat bulk, or out in the thin edge, shades visibly wrong) */
