@@ -147,6 +147,12 @@ def test_dense_cell_render_is_cancelled_quickly(warm):
     stays short, and preparation polls cancel between its batches of probes."""
     pos = np.random.default_rng(3).uniform(0, 1e-3, (10**6, 3))
     cam = Camera.look_at(eye=(0.0005, -0.5, 0.0005), target=(0.0005, 0, 0.0005), fov_deg=40, aspect=1)
+    # PoCL compiles a kernel anew for each work-group size it is launched with, and this grid
+    # makes them small: one tiny render first, so no gap below includes that compile
+    ps = make_particle_set(pos, 0.1)
+    grid = warm.prepare(ps)
+    warm.render(grid, ps, cam, MATERIALS, RenderSettings(samples=1, **QUALITY), 4, 4)
+    grid.release()
     latency, gap, result = cancelled_render(warm, pos, 0.1, cam, after=1.5, size=32)
     print(f"dense cell render: cancel latency {latency:.3f} s, longest gap {gap:.3f} s")
     assert (result is None or result.cancelled) and latency < CANCEL_S and gap < CANCEL_S
