@@ -41,6 +41,10 @@ ROW_GAIN = _row_gain(CELLS_PER_SUPPORT)
 # last point serves as the surface normal when the final Newton step moved at most this many
 # supports; farther off, the normal is read anew at the interface.
 NORMAL_REUSE_REACH = 0.1
+# ... and stops reading points at one whose Newton step is at most this many supports (at 0.1,
+# normals read that far from the surface made Quality's error on the small Blender demo 36 %
+# larger; at 0.05 it is no larger than with every point read)
+NEWTON_CONVERGED = 0.05
 
 # Interior cache (kernels/cache.py): SPH sums on a lattice every CACHE_CELLS grid cells
 CACHE_CELLS = 2
@@ -65,6 +69,7 @@ CL_CONSTANTS = {
     "ROW_GAIN": f"{ROW_GAIN:.6f}f",
     "CACHE_CELLS": CACHE_CELLS,
     "NORMAL_REUSE_REACH": f"{NORMAL_REUSE_REACH}f",
+    "NEWTON_CONVERGED": f"{NEWTON_CONVERGED}f",
     "CELL_NEAR": CELL_NEAR,
     "CELL_INTERIOR": CELL_INTERIOR,
     "CELL_FREE_SURFACE": CELL_FREE_SURFACE,

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .constants import MAX_PHASES, NORMAL_REUSE_REACH, PI_SIZE, TF_SIZE
+from .constants import MAX_PHASES, NEWTON_CONVERGED, NORMAL_REUSE_REACH, PI_SIZE, TF_SIZE
 from .grid import grid_layout
 from .material import pack_materials, unpack_materials
 from .passes import AUX_STRIDE, OFFSETS, finish_passes
@@ -234,7 +234,8 @@ class _Model:
                 newton = np.where(slope > 0, tm - fm / np.where(slope > 0, slope, 1.0), lo - 1.0)
             inside = (newton >= lo) & (newton <= hi)
             length = np.linalg.norm(d, axis=1)
-            done = active & ((i == steps - 1) | (inside & (np.abs(newton - tm) * length <= reach)))
+            converged = inside & (np.abs(newton - tm) * length <= NEWTON_CONVERGED * self.support)
+            done = active & ((i == steps - 1) | converged)
             t_done = np.where(inside, newton, interface_guess(lo, hi, f_lo, f_hi, known_lo & known_hi))
             kb = np.maximum(pb, 0)
             with np.errstate(invalid="ignore", divide="ignore"):

@@ -539,7 +539,7 @@ typedef struct {
  * densities are unknown). Each point's pass also gives the gradients there: one Newton step
  * on f from the last point, kept in the bracket, is the interface, and the entered phase's
  * gradient and attribute come with it; a point whose Newton step is at most
- * NORMAL_REUSE_REACH supports long is the last. steps = 0: the first guess, nothing read. */
+ * NEWTON_CONVERGED supports long is the last. steps = 0: the first guess, nothing read. */
 inline Interface find_interface(PARTICLE_ARGS, global const float4 *materials, float3 o, float3 d, float t_a,
                                 float t_b, const VolumeSample *a, const VolumeSample *b, int steps, uint *accesses)
 {
@@ -560,10 +560,9 @@ inline Interface find_interface(PARTICLE_ARGS, global const float4 *materials, f
         float slope = dot3(pb >= 0 ? gb : (float3)(0.0f), d) - dot3(pa >= 0 ? ga : (float3)(0.0f), d);
         float newton = slope > 0.0f ? tm - fm / slope : lo - 1.0f;
         int inside = newton >= lo && newton <= hi;
-        /* converged: a Newton step this short leaves an error far below it (the Reference's
-         * surfaces stayed within RMSE 0.011 of an 8-point search, as with every point read),
-         * so the points still allowed are not read */
-        int converged = inside && fabs(newton - tm) * length(d) <= NORMAL_REUSE_REACH * support;
+        /* converged: a Newton step this short leaves an error far below it, so the points
+         * still allowed are not read (its gradient, this close, serves as the normal) */
+        int converged = inside && fabs(newton - tm) * length(d) <= NEWTON_CONVERGED * support;
         if (i == steps - 1 || converged) {
             /* safeguarded: a step that leaves the bracket (f flat, far from the interface)
              * falls back to the bracket's guess */
