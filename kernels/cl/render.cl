@@ -736,7 +736,9 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
         Lighting lit = { lighting.x, lighting.y, step_local * (lighting.z / 1000.0f),
                          lighting.w / 1000000.0f, rng_uniform(key, 1), 0u };
         int prev_empty = 1;                           /* prev lies where no particle reaches */
-        int prev_step = 0;                            /* base step of prev */
+        /* base step of prev; the box entry counts as the base step before the first one inside
+         * the box, so the first coarse step is checked like the others */
+        int prev_step = -(int)ceil(jitter);
         int pending_step = -1;                        /* a coarse sample waiting for the base steps before it */
         VolumeSample pending = empty_sample();
         float2 pending_p = (float2)(0.0f);            /* its p_i and p, for the debug pass */
