@@ -580,6 +580,34 @@ inline Interface find_interface(PARTICLE_ARGS, global const float4 *materials, f
     return out;
 }
 
+/* The primary sample at local point x (world xw) in a cell of `flags`, with its in-scattered
+ * light: sampled sums only where samples_in_cell holds (bulk, and the fading edge of a phase
+ * drawn without a surface); near interfaces and drawn free surfaces every particle is read (as
+ * the paper does for the interface search, section 4.3), so a sample's phase and the ray's
+ * segments never depend on sampling noise. Interior-cached bulk (kernels/cache.py) is read
+ * from the cache in any cell. p_t follows the opacity gathered so far (eq. 10). */
+inline VolumeSample primary_sample(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
+                                   global const float4 *lights, int n_lights, float4 box_lo, float4 box_hi,
+                                   float4 m0, float4 m1, float4 m2, float4 sampling, Sampler *smp,
+                                   Lighting *lit, float transmittance, uint flags, float3 x, float3 xw, float3 dw)
+{
+    float opacity = 1.0f - transmittance;
+    smp->p_t = 1.0f - opacity * opacity;
+    Sampler *use = smp;
+    Sampler full = sampler_full();
+    if (sampling.x < 1.0f && !samples_in_cell(materials, flags) &&
+        !(smp->use_cache && (flags & CELL_ONE_PHASE) && cached_phase(PARTICLE_PASS, x) >= 0)) use = &full;
+    VolumeSample cur = volume_sample(PARTICLE_PASS, materials, tf, use, x);
+    if (use == &full) {
+        smp->accesses += full.accesses;
+        smp->last_importance = full.last_importance;
+        smp->last_p = 1.0f;
+    }
+    cur.s_in = in_scattering(PARTICLE_PASS, materials, tf, lights, n_lights, box_lo, box_hi, m0, m1, m2,
+                             smp, lit, &cur, x, xw, dw);
+    return cur;
+}
+
 /* The surface of phase k at local point x (world point xw), composited with its opacity.
  * The attribute and normal are sampled anew with every particle (section 4.3): those the
  * interface search read at its last point (is->have), else at x. */
@@ -772,25 +800,8 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
                 smp.last_importance = pending_p.x;
                 smp.last_p = pending_p.y;
             } else {
-                float opacity = 1.0f - ray.transmittance;
-                smp.p_t = 1.0f - opacity * opacity;                 /* eq. 10 */
-                /* Sampled sums only where samples_in_cell holds (bulk, and the fading edge of a
-                 * phase drawn without a surface); near interfaces and drawn free surfaces every
-                 * particle is read (as the paper does for the interface search, section 4.3), so
-                 * a sample's phase and the ray's segments never depend on sampling noise. */
-                Sampler *use = &smp;
-                Sampler full = sampler_full();
-                /* (interior-cached bulk, kernels/cache.py, is read from the cache in any cell) */
-                if (sampling.x < 1.0f && !samples_in_cell(materials, flags) &&
-                    !(smp.use_cache && (flags & CELL_ONE_PHASE) && cached_phase(PARTICLE_PASS, x) >= 0)) use = &full;
-                cur = volume_sample(PARTICLE_PASS, materials, tf, use, x);
-                if (use == &full) {
-                    smp.accesses += full.accesses;
-                    smp.last_importance = full.last_importance;
-                    smp.last_p = 1.0f;
-                }
-                cur.s_in = in_scattering(PARTICLE_PASS, materials, tf, lights, n_lights, box_lo, box_hi, m0, m1, m2,
-                                         &smp, &lit, &cur, x, ow + ti * dw, dw);
+                cur = primary_sample(PARTICLE_PASS, materials, tf, lights, n_lights, box_lo, box_hi, m0, m1, m2,
+                                     sampling, &smp, &lit, ray.transmittance, flags, x, ow + ti * dw, dw);
             }
             /* a coarse step whose ends agree may hide a thin feature between them: march the
              * base steps in front of this sample first */
