@@ -718,7 +718,9 @@ inline Sampler pixel_sampler(float4 sampling, int px, int py, int full_w, uint p
 
 /* One pass over a region of pixels, added into accum (rgb = radiance, a = transmittance).
  * sampling = (p_min, p_max, row stride, interior cache 0/1) of the stochastic selection;
- * p (1, 1) without the cache reads every particle.
+ * p (1, 1) without the cache reads every particle. step_local: the base step; samples every
+ * `coarse` base steps (RenderSettings.coarse_step), the ones between where may_hide says a
+ * thin feature could hide; interior_step: coarse steps inside one-phase bulk (next_step).
  * accesses[pixel] receives the number of particles read; debug[pixel] the importance p_i and
  * the selection probability p of the samples, averaged with the weight each sample has in
  * the pixel (its share of the opacity): what the paper's Figure 6 shows.
