@@ -87,7 +87,7 @@ class SPH_PG_render_settings(bpy.types.PropertyGroup):
         items=[("1", "1x", "The step size everywhere"),
                ("2", "2x", "Twice the step inside one-phase bulk (approximation, Custom preset)"),
                ("4", "4x", "Four times the step inside one-phase bulk (approximation, Custom preset)")],
-        description="Coarser steps (in coarse steps) where a sample and the point that far ahead lie inside one phase's bulk, "
+        description="Longer steps (this many coarse steps) where a sample and the point that far ahead lie inside one phase's bulk, "
                     "away from every interface and free surface (Custom preset; the presets set their own)")
     importance_bins: IntProperty(name="Histogram Bins", default=32, min=1, max=MAX_IMPORTANCE_BINS,
                                  description="Bins of the per-cell attribute histogram behind the data importance")

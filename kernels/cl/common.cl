@@ -443,33 +443,10 @@ inline int sph_densities(PARTICLE_ARGS, Sampler *smp, float3 x, float *rho, floa
     return 1;
 }
 
-/* Gradient of the density of one phase, grad rho(tau, x) = sum m_i grad W (eq. 6), every
- * particle read (counted into *accesses). */
-inline float3 sph_density_gradient(PARTICLE_ARGS, float3 x, int tau, uint *accesses)
-{
-    float3 g = (float3)(0.0f);
-    FOR_EACH_SUPPORT_ROW(x, start, end) {
-        *accesses += end - start;
-        for (uint i = start; i < end; ++i) {
-            if (phase[i] != tau) continue;
-            float4 pm = pos_mass[i];
-            float3 d = x - pm.xyz;
-            float r2 = dot3(d, d);
-            if (r2 >= support * support || r2 <= 0.0f) continue;
-            float r = sqrt(r2);
-#if PER_PARTICLE_SUPPORT
-            g += pm.w * sph_dw(r, SPH_Q_PER_R / particle_kernel[i].x) * (d / r);
-#else
-            g += pm.w * sph_dw(r, support) * (d / r);
-#endif
-        }
-    }
-    return g;
-}
-
-/* Every particle near x read once (the interface search's last point): the per-phase sums,
- * as sph_sums with p = 1, and the density gradients of phases ka and kb (-1: none) in *ga, *gb,
- * so the point's phase, its Newton step and the surface normal cost one pass, not two. */
+/* Every particle near x read once: the per-phase sums, as sph_sums with p = 1, and the density
+ * gradients grad rho(k, x) = sum m_i grad W (eq. 6) of phases ka and kb (-1: none) in *ga, *gb,
+ * so a point of the interface search gives its phase, its Newton step and the surface normal
+ * in one pass. */
 inline void sph_sums_gradients(PARTICLE_ARGS, float3 x, int ka, int kb, float *rho, float *attr, float *vol,
                                float3 *ga, float3 *gb, uint *accesses)
 {
@@ -504,6 +481,16 @@ inline void sph_sums_gradients(PARTICLE_ARGS, float3 x, int ka, int kb, float *r
     }
     *ga = sum_a;
     *gb = sum_b;
+}
+
+/* Gradient of the density of one phase, grad rho(tau, x), every particle read (counted into
+ * *accesses). */
+inline float3 sph_density_gradient(PARTICLE_ARGS, float3 x, int tau, uint *accesses)
+{
+    float rho[MAX_PHASES], attr[MAX_PHASES], vol[MAX_PHASES];
+    float3 g, unused;
+    sph_sums_gradients(PARTICLE_PASS, x, tau, -1, rho, attr, vol, &g, &unused, accesses);
+    return g;
 }
 
 /* Phase of highest density (eq. 7); -1 where every density is zero (empty space). */

@@ -256,7 +256,7 @@ inline int may_hide(global const uint *cell_start, global const uchar *cell_flag
 }
 
 /* Whether consecutive samples of phases a and b bound one homogeneous segment (composited as a
- * trapezoid) rather than an interface (split by bisection, Figure 1b): the same phase, or
+ * trapezoid) rather than an interface (split at find_interface, Figure 1b): the same phase, or
  * outside (-1) next to a phase without a surface, whose density just fades out. */
 inline int same_segment(global const float4 *materials, int a, int b)
 {
@@ -755,7 +755,6 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
 
     if (clip_to_box(o, d, box_lo, box_hi, &t)) {
         float dt = step_local / length(d);            /* world length of one local step */
-        float3 step_local_vec = dt * d;
         uint key = rng_key((uint)(py * full_size.x + px), pass_index, seed);
         float t_prev = t.x;
         VolumeSample prev = empty_sample();
@@ -772,7 +771,7 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
         int pending_step = -1;                        /* a coarse sample waiting for the base steps before it */
         VolumeSample pending = empty_sample();
         float2 pending_p = (float2)(0.0f);            /* its p_i and p, for the debug pass */
-        float3 coarse_vec = (float)coarse * step_local_vec;
+        float3 coarse_vec = (float)coarse * (dt * d);   /* one coarse step, local */
         for (int step = 0;;) {
             float ti = t.x + (step + jitter) * dt;
             if (ti >= t.y) break;
