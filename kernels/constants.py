@@ -54,7 +54,8 @@ CELL_NEAR = 1               # a particle lies within the support of some point o
 CELL_INTERIOR = 2           # one phase within reach, filled as that phase's bulk
 CELL_FREE_SURFACE = 4       # more than half of the neighbourhood empty
 CELL_ONE_PHASE = 8          # every particle within reach is of one phase ...
-CELL_PHASE_SHIFT = 4        # ... whose slot is stored in the bits from here up
+CELL_SURFACE_REACH = 16     # the cell or one of its 26 neighbours holds particles
+CELL_PHASE_SHIFT = 5        # ... whose slot is stored in the bits from here up
 assert MAX_PHASES <= 1 << (8 - CELL_PHASE_SHIFT), "a phase slot must fit the flags byte's top bits"
 
 CL_CONSTANTS = {
@@ -74,5 +75,6 @@ CL_CONSTANTS = {
     "CELL_INTERIOR": CELL_INTERIOR,
     "CELL_FREE_SURFACE": CELL_FREE_SURFACE,
     "CELL_ONE_PHASE": CELL_ONE_PHASE,
+    "CELL_SURFACE_REACH": CELL_SURFACE_REACH,
     "CELL_PHASE_SHIFT": CELL_PHASE_SHIFT,
 }

@@ -389,7 +389,7 @@ INTERIOR_FILL = 0.85
 
 
 def _cell_flags(prog, q, ctx, dims, n_cells, cell_start, cell_count, phase):
-    """CELL_NEAR / CELL_INTERIOR (+ phase) / CELL_FREE_SURFACE per cell, from one separable box
+    """CELL_NEAR / CELL_INTERIOR (+ phase) / CELL_FREE_SURFACE / CELL_SURFACE_REACH per cell, from one separable box
     filter of the cell stats over the neighbourhood the support reaches (see _typical_counts
     for a phase's bulk count)."""
     import pyopencl as cl
@@ -405,7 +405,7 @@ def _cell_flags(prog, q, ctx, dims, n_cells, cell_start, cell_count, phase):
     typical = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=_typical_counts(q, near, n_cells))
     flags = cl.Buffer(ctx, mf.READ_WRITE, n_cells)
     # more than half of the neighbourhood empty: a possible free surface (importance -> 1)
-    prog.grid_flags(q, (n_cells,), None, np.uint32(n_cells), cell_phase, near, typical, np.float32(INTERIOR_FILL),
+    prog.grid_flags(q, (n_cells,), None, dims, cell_phase, near, typical, np.float32(INTERIOR_FILL),
                     np.uint32(side ** 3 - side ** 3 // 2), flags)
     for buf in (cell_phase, stats, other, typical):
         buf.release()

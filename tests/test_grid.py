@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from kernels import probes
-from kernels.constants import CELL_INTERIOR, CELL_NEAR, CELL_ONE_PHASE, CELL_PHASE_SHIFT
+from kernels.constants import CELL_INTERIOR, CELL_NEAR, CELL_ONE_PHASE, CELL_PHASE_SHIFT, CELL_SURFACE_REACH
 from kernels.particles import ParticleDataError
 from kernels.scene import make_particle_set
 
@@ -92,3 +92,24 @@ def test_interior_flags_mark_cells_whose_neighbourhood_is_one_phase(renderer):
     # one phase within reach but not filled as the bulk: the free surface's band of one phase
     assert flags[6, 6, 1] & CELL_ONE_PHASE and flags[6, 6, 1] >> CELL_PHASE_SHIFT == 0
     assert not flags[6, 6, cx(0.6)] & CELL_ONE_PHASE                       # both phases within reach
+
+
+def test_surface_reach_flags_the_cells_of_particles_and_their_neighbours(renderer):
+    """CELL_SURFACE_REACH (where coarse steps outside march the steps between, render.cl
+    may_hide): a cell that holds particles or touches one that does, even at a corner; the
+    cells farther off are within the support (CELL_NEAR) but not flagged."""
+    rng = np.random.default_rng(3)
+    pos = rng.uniform(0.3, 0.7, (4000, 3))
+    grid = renderer.prepare(make_particle_set(pos, 0.1))
+    data = grid.download()
+    flags = data["cell_flags"].reshape(grid.dims[2], grid.dims[1], grid.dims[0])
+    occupied = (data["cell_count"] > 0).reshape(flags.shape)
+    reach = np.zeros_like(occupied)
+    padded = np.pad(occupied, 1)
+    for dz in range(3):
+        for dy in range(3):
+            for dx in range(3):
+                reach |= padded[dz:dz + flags.shape[0], dy:dy + flags.shape[1], dx:dx + flags.shape[2]]
+    assert np.array_equal((flags & CELL_SURFACE_REACH) > 0, reach)
+    assert ((flags & CELL_NEAR) > 0)[~reach].any()              # near but a cell or more away
+    assert np.all((flags & CELL_NEAR)[reach] == CELL_NEAR)

@@ -219,3 +219,25 @@ def test_coarse_steps_do_not_jump_a_thin_wall(renderer):
         alpha[name] = renderer.render(grid, ps, TOP_VIEW, [OPAQUE_WHITE], st, 32, 32).rgba[..., 3]
     assert alpha["coarse"].min() > 0.99
     assert alpha["plain"].mean() < 0.9
+
+
+def test_coarse_steps_cover_a_slab_edge_as_the_base_steps_do(renderer):
+    """A ray grazing the edge of an opaque slab crosses its surface on a chord that may lie in
+    cells without particles (the surface rounds the edge off half a support beyond them):
+    outside, coarse steps march the steps between within a cell of particles
+    (CELL_SURFACE_REACH), so the edge's coverage, averaged over seeds, is the base step's."""
+    s = 0.05
+    ps = make_particle_set(slab(16, 2, s), 2 * s)
+    grid = renderer.prepare(ps)
+    # down onto a corner at about 40 degrees: the rays through the side faces' rims graze the edges
+    edge_on = Camera.look_at((3.0, -3.0, 3.0), (0.35, -0.35, 0.025), up=(0, 0, 1), orthographic=True, ortho_scale=0.3)
+    cover = {}
+    for name, coarse in (("coarse", 3), ("base", 1)):
+        a = [renderer.render(grid, ps, edge_on, [OPAQUE_WHITE],
+                             RenderSettings(samples=1, seed=seed, transparent=True, coarse_step=coarse), 48, 48).rgba[..., 3]
+             for seed in range(16)]
+        cover[name] = np.mean(a, axis=0)
+    partial = (cover["base"] > 0.02) & (cover["base"] < 0.98)      # the edge's rows
+    assert partial.sum() > 20
+    # the rule before (a cell that holds particles) covered 48 % less here
+    assert abs(cover["coarse"][partial].sum() / cover["base"][partial].sum() - 1) < 0.1

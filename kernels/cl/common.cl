@@ -168,7 +168,8 @@ inline int4 cell_of_linear(int cell, int4 dims)
  * CELL_NEAR, a particle lies within the support of some point of the cell; CELL_ONE_PHASE,
  * every particle within reach is of one phase, whose slot is stored from bit
  * CELL_PHASE_SHIFT up; CELL_INTERIOR, one phase and filled as that phase's bulk;
- * CELL_FREE_SURFACE, more than half of the cell's neighbourhood is empty. */
+ * CELL_FREE_SURFACE, more than half of the cell's neighbourhood is empty; CELL_SURFACE_REACH,
+ * the cell or one of its 26 neighbours holds particles. */
 /* The phase slot of a CELL_ONE_PHASE cell. */
 inline int cell_phase_of(uint flags) { return (int)(flags >> CELL_PHASE_SHIFT); }
 

@@ -185,22 +185,36 @@ kernel void box_stats(int4 grid_dims, int axis, int reach, global const uint4 *s
     dst[cell] = acc;
 }
 
+/* Whether cell c or one of its 26 neighbours holds particles. */
+inline int occupied_within_one(global const uchar *cell_phase, int4 grid_dims, int4 c)
+{
+    for (int dz = -1; dz <= 1; ++dz)
+        for (int dy = -1; dy <= 1; ++dy)
+            for (int dx = -1; dx <= 1; ++dx) {
+                int4 n = c + (int4)(dx, dy, dz, 0);
+                if (cell_inside(n, grid_dims) && cell_phase[cell_linear(n, grid_dims)] != EMPTY_CELL) return 1;
+            }
+    return 0;
+}
+
 /* The cell flags (CELL_NEAR, CELL_ONE_PHASE with the phase in CELL_PHASE_SHIFT, CELL_INTERIOR,
- * CELL_FREE_SURFACE) from the filtered stats (occupied cells, phase max, phase min, particles
+ * CELL_FREE_SURFACE, CELL_SURFACE_REACH) from the filtered stats (occupied cells, phase max, phase min, particles
  * within reach). near: some cell within reach holds particles. one phase: every non-empty
  * cell within reach holds one and the same phase. interior: one phase, and the reach holds
  * at least `interior_fill` of that phase's typical count (so no interface or free surface can lie in the cell, and a sample in it has
  * that phase; single empty cells, as lattice-aligned data with about one particle per cell
  * has, do not matter). free surface: an occupied cell with fewer than min_filled occupied
- * cells within reach. */
-kernel void grid_flags(uint n_cells, global const uchar *cell_phase, global const uint4 *near_stats,
+ * cells within reach. surface reach: a particle lies in the cell or a neighbour, so a free
+ * surface (which lies within half a support, one cell, of its particles) may pass through it. */
+kernel void grid_flags(int4 grid_dims, global const uchar *cell_phase, global const uint4 *near_stats,
                        global const float *typical_count, float interior_fill, uint min_filled,
                        global uchar *flags)
 {
-    uint cell = get_global_id(0);
-    if (cell >= n_cells) return;
+    int cell = get_global_id(0);
+    if (cell >= grid_dims.x * grid_dims.y * grid_dims.z) return;
     uint4 st = near_stats[cell];
     uchar f = st.x ? CELL_NEAR : 0;
+    if (st.x && occupied_within_one(cell_phase, grid_dims, cell_of_linear(cell, grid_dims))) f |= CELL_SURFACE_REACH;
     if (cell_phase[cell] != EMPTY_CELL && st.x < min_filled) f |= CELL_FREE_SURFACE;
     if (st.y >= 1u && st.y < 255u && st.z == st.y) {
         f |= CELL_ONE_PHASE | (uchar)((st.y - 1u) << CELL_PHASE_SHIFT);

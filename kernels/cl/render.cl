@@ -234,13 +234,15 @@ inline int next_step(global const uchar *cell_flags, int4 grid_dims, float4 grid
 
 /* Whether the base steps between two samples of one label k, n base steps apart from t0, may
  * hide a thin feature that a coarse step jumps (RenderSettings.coarse_step): outside (k = -1),
- * a point between lies in a cell that holds particles (a ray grazing an edge or a corner, a
- * thin wall); inside a phase k with a drawn surface, a point between lies in another phase's
- * bulk (a thin layer of it). (Testing inside for cells that hold no particle, a gap, costs a
- * quarter more reads on the dam break, whose lattice leaves cells empty in its bulk, and changed
- * nothing measurable.) A phase without a surface has no feature to miss: its volume is
- * integrated either way. */
-inline int may_hide(global const uint *cell_start, global const uchar *cell_flags, int4 grid_dims, float4 grid_origin,
+ * a point between lies within a cell of particles (CELL_SURFACE_REACH: a ray grazing an edge
+ * or a corner, a thin wall; a free surface lies within half a support of its particles, so
+ * the cells next to occupied ones count too: at an edge that the surface rounds off, all of
+ * the thin chord through it may lie in cells that hold no particle); inside a phase k with a
+ * drawn surface, a point between lies in another phase's bulk (a thin layer of it). (Testing
+ * inside for cells that hold no particle, a gap, costs a quarter more reads on the dam break,
+ * whose lattice leaves cells empty in its bulk, and changed nothing measurable.) A phase
+ * without a surface has no feature to miss: its volume is integrated either way. */
+inline int may_hide(global const uchar *cell_flags, int4 grid_dims, float4 grid_origin,
                     global const float4 *materials, int k, float3 o, float3 d, float t0, float dt, int n)
 {
     if (k >= 0 && surfaceless(materials, k)) return 0;
@@ -248,9 +250,8 @@ inline int may_hide(global const uint *cell_start, global const uchar *cell_flag
         float3 x = o + (t0 + j * dt) * d;
         int4 c = cell_coord(x, grid_origin);
         if (!cell_inside(c, grid_dims)) continue;
-        int i = cell_linear(c, grid_dims);
-        uint f = cell_flags[i];
-        if (k < 0 ? cell_start[i + 1] > cell_start[i] : (f & CELL_ONE_PHASE) && cell_phase_of(f) != k) return 1;
+        uint f = cell_flags[cell_linear(c, grid_dims)];
+        if (k < 0 ? (f & CELL_SURFACE_REACH) : (f & CELL_ONE_PHASE) && cell_phase_of(f) != k) return 1;
     }
     return 0;
 }
@@ -781,8 +782,7 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
                 /* empty after empty: a segment with nothing in it, which changes nothing,
                  * unless the coarse step jumped over a corner that particles reach */
                 if (coarse > 1 && step > prev_step + 1 &&
-                    may_hide(cell_start, cell_flags, grid_dims, grid_origin, materials, -1, o, d, t_prev, dt,
-                             step - prev_step)) {
+                    may_hide(cell_flags, grid_dims, grid_origin, materials, -1, o, d, t_prev, dt, step - prev_step)) {
                     pending = empty_sample();
                     pending_step = step;
                     step = prev_step + 1;
@@ -807,7 +807,7 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
             /* a coarse step whose ends agree may hide a thin feature between them: march the
              * base steps in front of this sample first */
             if (coarse > 1 && pending_step < 0 && step > prev_step + 1 && prev.phase == cur.phase &&
-                may_hide(cell_start, cell_flags, grid_dims, grid_origin, materials, cur.phase, o, d, t_prev, dt,
+                may_hide(cell_flags, grid_dims, grid_origin, materials, cur.phase, o, d, t_prev, dt,
                          step - prev_step)) {
                 pending = cur;
                 pending_step = step;
