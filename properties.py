@@ -4,7 +4,7 @@ import bpy
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty,
                        FloatVectorProperty, IntProperty, PointerProperty, StringProperty)
 
-from .kernels.constants import MAX_IMPORTANCE_BINS
+from .kernels.constants import MAX_COARSE_STEP, MAX_IMPORTANCE_BINS
 from .readers.budget import DEFAULT_FRACTION, format_bytes, physical_memory, set_memory_budget
 from .kernels.material import MATERIAL_FIELDS, check_values
 from .kernels.particles import ID_ATTRIBUTE_NAMES
@@ -78,7 +78,7 @@ class SPH_PG_render_settings(bpy.types.PropertyGroup):
                     "(computed once per frame, every particle read) instead of reading particles: an "
                     "approximation that smooths the bulk (Fast and Quality use it, Reference does not)")
     coarse_step: IntProperty(
-        name="Coarse Step", default=1, min=1, max=8,
+        name="Coarse Step", default=1, min=1, max=MAX_COARSE_STEP,
         description="Custom preset: primary samples every this many steps, with the steps between marched "
                     "only where a coarse step could jump a thin feature (a ray grazing an edge, a thin wall, "
                     "a gap); Fast uses 3, Quality 2, Reference 1")

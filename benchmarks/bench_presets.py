@@ -269,11 +269,10 @@ def main(argv=None):
         for x in rows:
             cached = configurations()[x["config"]].get("interior_cache", False)
             x["speedup_with_cache_build"] = ref_cpu / (x["cpu_s"] + cache_cpu) if cached else x["speedup"]
+            mark = '*' if x['pareto'] else (' ' if cached else '')
+            with_build = f"       {x['speedup_with_cache_build']:.2f}x" if cached else ""
             print(f"{x['config']:>22} {x['cpu_s']:>7.2f} {x['wall_s']:>7.2f} {x['macc']:>8.1f} {x['rmse']:>6.2f} "
-                  f"{x['speedup']:>7.2f}x  {'*' if x['pareto'] else ' '}       "
-                  f"{x['speedup_with_cache_build']:.2f}x" if cached else
-                  f"{x['config']:>22} {x['cpu_s']:>7.2f} {x['wall_s']:>7.2f} {x['macc']:>8.1f} {x['rmse']:>6.2f} "
-                  f"{x['speedup']:>7.2f}x  {'*' if x['pareto'] else ''}")
+                  f"{x['speedup']:>7.2f}x  {mark}{with_build}")
         ref_rate = ref["macc"] * 1e6 / ref["cpu_s"]
         print(f"Reference reads {ref_rate / 1e6:.1f} M/cpu-s = {ref_rate / reads_per_s:.0%} of the tight gather's "
               f"{reads_per_s / 1e6:.1f} M/cpu-s; reads inside the support {inside:.0%}")

@@ -46,6 +46,10 @@ NORMAL_REUSE_REACH = 0.1
 # larger; at 0.05 it is no larger than with every point read)
 NEWTON_CONVERGED = 0.05
 
+# Coarse steps (RenderSettings.coarse_step, the Custom preset's Coarse Step): at most this many
+# base steps per primary sample
+MAX_COARSE_STEP = 8
+
 # Interior cache (kernels/cache.py): SPH sums on a lattice every CACHE_CELLS grid cells
 CACHE_CELLS = 2
 

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .constants import MAX_PHASES, TF_SIZE
+from .constants import MAX_COARSE_STEP, MAX_PHASES, TF_SIZE
 from .material import PhaseMaterial, pack_materials  # noqa: F401  (pack_materials: part of the scene API)
 from .particles import ParticleDataError, holds_whole_numbers
 from .sph import KERNELS
@@ -431,8 +431,9 @@ class RenderSettings:
             raise ValueError(f"row_stride must lie in [1, 1e6], got {self.row_stride}")
         if int(self.interior_step) not in (1, 2, 4):
             raise ValueError(f"interior_step must be 1, 2 or 4 coarse steps, got {self.interior_step}")
-        if not (1 <= int(self.coarse_step) <= 8) or int(self.coarse_step) != self.coarse_step:
-            raise ValueError(f"coarse_step must be a whole number of steps in 1..8, got {self.coarse_step}")
+        if not (1 <= int(self.coarse_step) <= MAX_COARSE_STEP) or int(self.coarse_step) != self.coarse_step:
+            raise ValueError(f"coarse_step must be a whole number of steps in 1..{MAX_COARSE_STEP}, "
+                             f"got {self.coarse_step}")
         if not (0 <= int(self.bisection_steps) <= 16):
             raise ValueError(f"bisection_steps must lie in 0..16, got {self.bisection_steps}")
 
