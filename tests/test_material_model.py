@@ -221,6 +221,28 @@ def test_coarse_steps_do_not_jump_a_thin_wall(renderer):
     assert alpha["plain"].mean() < 0.9
 
 
+def test_coarse_steps_do_not_jump_a_thin_wall_between_two_labels(renderer):
+    """A thin opaque wall (two particle layers) under a faint water block, seen from above
+    through the water: a coarse step's ends may read water and outside, the wall between them
+    (a third phase, as a floor's rim seen through water). Coarse steps march the steps between
+    where a point between lies near a phase other than the two ends' (render.cl may_hide), so
+    every ray finds the wall; the rule before, which tested only ends of one label, let 28 % of
+    the rays through."""
+    s = 0.05
+    water = slab(24, 6, s) + (0, 0, 2 * s)
+    ps = make_particle_set(np.concatenate([water, slab(24, 2, s)]), 2 * s, np.r_[np.zeros(len(water), int),
+                                                                                   np.ones(24 * 24 * 2, int)])
+    faint_water = PhaseMaterial(emission=0.0, absorption=0.5 * s ** 3, surface_opacity=0.2)
+    grid = renderer.prepare(ps)
+    alpha = {}
+    for name, fields in {"coarse": dict(coarse_step=3, step_size=0.5),
+                         "plain": dict(coarse_step=1, step_size=1.5)}.items():
+        st = RenderSettings(samples=1, transparent=True, **fields)
+        alpha[name] = renderer.render(grid, ps, TOP_VIEW, [faint_water, OPAQUE_WHITE], st, 32, 32).rgba[..., 3]
+    assert alpha["coarse"].min() > 0.99
+    assert alpha["plain"].mean() < 0.9        # the wall is thin enough to be jumped
+
+
 def test_coarse_steps_cover_a_slab_edge_as_the_base_steps_do(renderer):
     """A ray grazing the edge of an opaque slab crosses its surface on a chord that may lie in
     cells without particles (the surface rounds the edge off half a support beyond them):

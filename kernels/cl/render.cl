@@ -232,26 +232,45 @@ inline int next_step(global const uchar *cell_flags, int4 grid_dims, float4 grid
     return (ahead & CELL_INTERIOR) && cell_phase_of(ahead) == cell_phase_of(flags) ? interior_step : 1;
 }
 
-/* Whether the base steps between two samples of one label k, n base steps apart from t0, may
- * hide a thin feature that a coarse step jumps (RenderSettings.coarse_step): outside (k = -1),
- * a point between lies within a cell of particles (CELL_SURFACE_REACH: a ray grazing an edge
- * or a corner, a thin wall; a free surface lies within half a support of its particles, so
- * the cells next to occupied ones count too: at an edge that the surface rounds off, all of
- * the thin chord through it may lie in cells that hold no particle); inside a phase k with a
- * drawn surface, a point between lies in another phase's bulk (a thin layer of it). (Testing
- * inside for cells that hold no particle, a gap, costs a quarter more reads on the dam break,
- * whose lattice leaves cells empty in its bulk, and changed nothing measurable.) A phase
- * without a surface has no feature to miss: its volume is integrated either way. */
-inline int may_hide(global const uchar *cell_flags, int4 grid_dims, float4 grid_origin,
-                    global const float4 *materials, int k, float3 o, float3 d, float t0, float dt, int n)
+/* Whether a phase draws a surface where its label begins or ends: outside (-1) and phases
+ * without a surface do not. */
+inline int draws_surface(global const float4 *materials, int k)
 {
-    if (k >= 0 && surfaceless(materials, k)) return 0;
+    return k >= 0 && !surfaceless(materials, k);
+}
+
+/* Whether the base steps between two samples labelled a and b, n base steps apart from t0, may
+ * hide a thin feature that a coarse step jumps (RenderSettings.coarse_step):
+ * - both outside (a = b = -1): a point between lies within a cell of particles
+ *   (CELL_SURFACE_REACH: a ray grazing an edge or a corner, a thin wall; a free surface lies
+ *   within half a support of its particles, so the cells next to occupied ones count too: at
+ *   an edge that the surface rounds off, all of the thin chord through it may lie in cells
+ *   that hold no particle);
+ * - both in a phase k with a drawn surface: a point between lies in another phase's bulk (a
+ *   thin layer of it). (Testing inside for cells that hold no particle, a gap, costs a
+ *   quarter more reads on the dam break, whose lattice leaves cells empty in its bulk, and
+ *   changed nothing measurable; testing for cells of several phases too, +24 % reads there.)
+ *   A phase without a surface has no feature to miss: its volume is integrated either way;
+ * - different labels, one of which draws a surface: a point between lies near particles of
+ *   a phase other than a and b (a cell of several phases, or the bulk of a third): where two
+ *   phases meet at a rim, a sliver of a third may lie between them, shorter than a coarse
+ *   step, such as a floor's edge seen through water, whose ends then read water and outside
+ *   (on the Blender demo, Fast x32 missed the floor's back edge and the ball's outline on two
+ *   rays in three). Between ends that draw no surface (outside, volumes) nothing is tested,
+ *   as for one such phase: on the volume-only demo it read 23 % more for no gain. */
+inline int may_hide(global const uchar *cell_flags, int4 grid_dims, float4 grid_origin,
+                    global const float4 *materials, int a, int b, float3 o, float3 d, float t0, float dt, int n)
+{
+    if (a == b ? a >= 0 && surfaceless(materials, a) :
+        !draws_surface(materials, a) && !draws_surface(materials, b)) return 0;
     for (int j = 1; j < n; ++j) {
         float3 x = o + (t0 + j * dt) * d;
         int4 c = cell_coord(x, grid_origin);
         if (!cell_inside(c, grid_dims)) continue;
         uint f = cell_flags[cell_linear(c, grid_dims)];
-        if (k < 0 ? (f & CELL_SURFACE_REACH) : (f & CELL_ONE_PHASE) && cell_phase_of(f) != k) return 1;
+        int one = (f & CELL_ONE_PHASE) ? cell_phase_of(f) : -2;     /* -2: none, or several */
+        if (a != b ? (f & CELL_NEAR) && one != a && one != b :
+            a < 0 ? (f & CELL_SURFACE_REACH) : one >= 0 && one != a) return 1;
     }
     return 0;
 }
@@ -782,7 +801,7 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
                 /* empty after empty: a segment with nothing in it, which changes nothing,
                  * unless the coarse step jumped over a corner that particles reach */
                 if (coarse > 1 && step > prev_step + 1 &&
-                    may_hide(cell_flags, grid_dims, grid_origin, materials, -1, o, d, t_prev, dt, step - prev_step)) {
+                    may_hide(cell_flags, grid_dims, grid_origin, materials, -1, -1, o, d, t_prev, dt, step - prev_step)) {
                     pending = empty_sample();
                     pending_step = step;
                     step = prev_step + 1;
@@ -804,10 +823,10 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
                 cur = primary_sample(PARTICLE_PASS, materials, tf, lights, n_lights, box_lo, box_hi, m0, m1, m2,
                                      sampling, &smp, &lit, ray.transmittance, flags, x, ow + ti * dw, dw);
             }
-            /* a coarse step whose ends agree may hide a thin feature between them: march the
-             * base steps in front of this sample first */
-            if (coarse > 1 && pending_step < 0 && step > prev_step + 1 && prev.phase == cur.phase &&
-                may_hide(cell_flags, grid_dims, grid_origin, materials, cur.phase, o, d, t_prev, dt,
+            /* a coarse step may jump a thin feature between its ends: march the base steps in
+             * front of this sample first */
+            if (coarse > 1 && pending_step < 0 && step > prev_step + 1 &&
+                may_hide(cell_flags, grid_dims, grid_origin, materials, prev.phase, cur.phase, o, d, t_prev, dt,
                          step - prev_step)) {
                 pending = cur;
                 pending_step = step;
