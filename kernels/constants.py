@@ -53,6 +53,16 @@ MAX_COARSE_STEP = 8
 # Interior cache (kernels/cache.py): SPH sums on a lattice every CACHE_CELLS grid cells
 CACHE_CELLS = 2
 
+# Streams of a pixel's random numbers per pass (rng_uniform(rng_key(pixel, pass, seed), stream),
+# render.cl and kernels/reference.py): the jitter of the ray's steps, of its shadow rays, and
+# the ray's position in the pixel filter (x, y). The particle selection draws streams
+# 64 x sample index + row from the same key (common.cl), so the filter's lie far above them:
+# where the ray goes must not depend on which particles its samples read.
+RNG_STREAM_STEP = 0
+RNG_STREAM_LIGHT = 1
+RNG_STREAM_PIXEL_X = 0x7FFFFF00
+RNG_STREAM_PIXEL_Y = 0x7FFFFF01
+
 # Bits of a cell's flags byte (grid.cl grid_flags; common.cl explains them)
 CELL_NEAR = 1               # a particle lies within the support of some point of the cell
 CELL_INTERIOR = 2           # one phase within reach, filled as that phase's bulk
@@ -75,6 +85,10 @@ CL_CONSTANTS = {
     "CACHE_CELLS": CACHE_CELLS,
     "NORMAL_REUSE_REACH": f"{NORMAL_REUSE_REACH}f",
     "NEWTON_CONVERGED": f"{NEWTON_CONVERGED}f",
+    "RNG_STREAM_STEP": RNG_STREAM_STEP,
+    "RNG_STREAM_LIGHT": RNG_STREAM_LIGHT,
+    "RNG_STREAM_PIXEL_X": f"{RNG_STREAM_PIXEL_X}u",
+    "RNG_STREAM_PIXEL_Y": f"{RNG_STREAM_PIXEL_Y}u",
     "CELL_NEAR": CELL_NEAR,
     "CELL_INTERIOR": CELL_INTERIOR,
     "CELL_FREE_SURFACE": CELL_FREE_SURFACE,

@@ -8,13 +8,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from .constants import MAX_PHASES, NEWTON_CONVERGED, NORMAL_REUSE_REACH, PI_SIZE, TF_SIZE
+from .constants import (MAX_PHASES, NEWTON_CONVERGED, NORMAL_REUSE_REACH, PI_SIZE, RNG_STREAM_LIGHT, RNG_STREAM_STEP,
+                        TF_SIZE)
 from .grid import grid_layout
 from .material import pack_materials, unpack_materials
 from .passes import AUX_STRIDE, OFFSETS, finish_passes
 from .renderer import Region, Renderer
-from .scene import (Camera, ParticleSet, PhaseMaterial, RenderSettings, camera_rays, clip_box, pack_lights,
-                    pack_transfer_functions, resolve_materials, rest_density_probe_indices)
+from .scene import (Camera, ParticleSet, PhaseMaterial, RenderSettings, camera_rays, clip_box, filter_offsets,
+                    pack_lights, pack_transfer_functions, resolve_materials, rest_density_probe_indices)
 from .transfer import preintegration_tables, tf_eval
 from .sph import henyey_greenstein, kernel_functions, kernel_support, rng_key, rng_uniform
 
@@ -398,24 +399,26 @@ def render_reference(particles: ParticleSet, camera: Camera, materials: list[Pha
     local_from_world = np.linalg.inv(particles.local_to_world)
     scale = abs(np.linalg.det(particles.local_to_world[:3, :3])) ** (1 / 3)
     model = _Model(particles, materials, settings, support, float(settings.step_size * support * scale))
-    o, d, t0, t1 = camera_rays(camera, width, height, region, local_from_world)[:4]
-    ow, dw = (a.reshape(-1, 3) for a in camera_rays(camera, width, height, region, np.eye(4))[:2])
     pixel = camera_rays(camera, width, height, region, np.eye(4))[4]
-    t0, t1 = clip_box(o, d, box_lo[:3].astype(np.float64), box_hi[:3].astype(np.float64), t0, t1)
-    dt = settings.step_size * support / np.linalg.norm(d, axis=1)
     fwd = camera.forward / np.linalg.norm(camera.forward)
     camera_basis = np.stack([camera.frame_u / np.linalg.norm(camera.frame_u),
                              camera.frame_v / np.linalg.norm(camera.frame_v), fwd])
-    accum = np.zeros((len(o), 4))
-    aux = np.zeros((len(o), AUX_STRIDE))
+    accum = np.zeros((len(pixel), 4))
+    aux = np.zeros((len(pixel), AUX_STRIDE))
     if settings.p_min < 1 or (settings.shadows and settings.shadow_sampling_factor < 1):
         raise ValueError("the reference reads every particle: use p_min = p_max = 1 and shadow factor 1")
     if settings.coarse_step != 1:
         raise ValueError("the reference samples every step: use coarse_step = 1")
     for p in range(settings.samples):
+        # each pass's rays through the pixel filter, as render.cl camera_ray
+        in_pixel = filter_offsets(pixel, p, settings.seed, settings.filter_width)
+        o, d, t0, t1 = camera_rays(camera, width, height, region, local_from_world, in_pixel=in_pixel)[:4]
+        ow, dw = camera_rays(camera, width, height, region, np.eye(4), in_pixel=in_pixel)[:2]
+        t0, t1 = clip_box(o, d, box_lo[:3].astype(np.float64), box_hi[:3].astype(np.float64), t0, t1)
+        dt = settings.step_size * support / np.linalg.norm(d, axis=1)
         key = rng_key(pixel, p, settings.seed)
-        jitter = rng_uniform(key, 0).astype(np.float64)
-        shadow_jitter = rng_uniform(key, 1).astype(np.float64)
+        jitter = rng_uniform(key, RNG_STREAM_STEP).astype(np.float64)
+        shadow_jitter = rng_uniform(key, RNG_STREAM_LIGHT).astype(np.float64)
         radiance = np.zeros((len(o), 3))
         trans = np.ones(len(o))
         gathered = _PassSums(len(o))
@@ -543,11 +546,13 @@ def column_density_reference(particles: ParticleSet, camera: Camera, width: int,
     region = Region.full(width, height)
     support = kernel_support(settings.kernel, particles.support_radius)
     _, _, box_lo, box_hi = grid_layout(particles.positions, support)
-    o, d, t0, t1, _ = camera_rays(camera, width, height, region, np.linalg.inv(particles.local_to_world))
     pixel = camera_rays(camera, width, height, region, np.eye(4))[4]
+    in_pixel = filter_offsets(pixel, 0, settings.seed, settings.filter_width)
+    o, d, t0, t1, _ = camera_rays(camera, width, height, region, np.linalg.inv(particles.local_to_world),
+                                  in_pixel=in_pixel)
     t0, t1 = clip_box(o, d, box_lo[:3].astype(np.float64), box_hi[:3].astype(np.float64), t0, t1)
     dt = settings.column_step * support / np.linalg.norm(d, axis=1)
-    jitter = rng_uniform(rng_key(pixel, 0, settings.seed), 0).astype(np.float64)
+    jitter = rng_uniform(rng_key(pixel, 0, settings.seed), RNG_STREAM_STEP).astype(np.float64)
     total = np.zeros(len(o))
     step = 0
     while True:

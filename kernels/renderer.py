@@ -252,7 +252,7 @@ class Renderer:
         q = self.device.queue
         out_host = np.zeros((region.h, region.w), np.float32)
         buf = cl.Buffer(self.device.context, cl.mem_flags.WRITE_ONLY, 4 * region.w * region.h)
-        cam_args = camera.cl_args(_local_from_world(particles))
+        cam_args = camera.cl_args(_local_from_world(particles), settings.filter_width)
 
         current = [pass_index]
 
@@ -348,7 +348,7 @@ class ProgressiveRender:
         self.debug = np.zeros((self.region.h, self.region.w, 2), np.float32)
         self.counts = np.zeros((self.region.h, self.region.w), np.int32)
         self.accesses = np.zeros(2, np.uint64)                 # primary rays, shadow rays
-        self.cam_values = camera.cl_values(_local_from_world(particles))
+        self.cam_values = camera.cl_values(_local_from_world(particles), settings.filter_width)
         self.lighting = np.array([int(settings.single_scattering), int(settings.shadows),
                                   int(round(settings.shadow_step * 1000)),
                                   int(round(settings.shadow_sampling_factor * 1e6))], np.int32)

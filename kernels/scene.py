@@ -200,30 +200,53 @@ class Camera:
         corner = centre - hw * right - hh * upv
         return cls(eye, fwd, corner, 2 * hw * right, 2 * hh * upv, orthographic, clip_start, clip_end)
 
-    def cl_values(self, local_from_world: np.ndarray) -> dict:
-        """CAMERA_ARGS of render.cl by name, as float4s, in the macro's order."""
+    def cl_values(self, local_from_world: np.ndarray, filter_width: float = 0.0) -> dict:
+        """CAMERA_ARGS of render.cl by name, in the macro's order (filter_width: the pixel
+        filter's width in pixels, RenderSettings.filter_width; 0: rays through pixel centres)."""
         f4 = lambda v, w=0.0: np.array([*np.asarray(v, np.float64)[:3], w], dtype=np.float32)
         m = np.asarray(local_from_world, np.float64)
         return {"cam_origin": f4(self.origin, 1.0 if self.orthographic else 0.0), "frame_corner": f4(self.frame_corner),
                 "frame_u": f4(self.frame_u), "frame_v": f4(self.frame_v), "cam_forward": f4(self.forward),
                 "clip": np.array([self.clip_start, min(self.clip_end, 3e38), 0, 0], np.float32),
+                "filter_width": np.float32(filter_width),
                 "m0": m[0].astype(np.float32), "m1": m[1].astype(np.float32), "m2": m[2].astype(np.float32)}
 
-    def cl_args(self, local_from_world: np.ndarray):
+    def cl_args(self, local_from_world: np.ndarray, filter_width: float = 0.0):
         """CAMERA_ARGS of render.cl, positionally."""
-        return list(self.cl_values(local_from_world).values())
+        return list(self.cl_values(local_from_world, filter_width).values())
 
 
-def camera_rays(camera: Camera, width: int, height: int, region, local_from_world: np.ndarray, stride: int = 1):
+def tent_offset(u, width: float):
+    """render.cl tent_offset: offsets from the pixel centre (pixels) of samples of the tent
+    filter of total width ``width``, from uniforms u in [0, 1) (float32, as the device)."""
+    v = 2.0 * np.asarray(u, np.float32) - np.float32(1.0)
+    half = np.float32(0.5 * width)
+    return np.where(v < 0, np.sqrt(np.float32(1.0) + v) - np.float32(1.0), np.float32(1.0) - np.sqrt(np.float32(1.0) - v)) * half
+
+
+def filter_offsets(pixel, pass_index: int, seed: int, width: float) -> np.ndarray:
+    """(n, 2) positions of the rays of ``pixel`` (linear frame indices) in pass ``pass_index``
+    within their pixels, as render.cl camera_ray draws them (0.5, 0.5 is the centre)."""
+    from .constants import RNG_STREAM_PIXEL_X, RNG_STREAM_PIXEL_Y
+    from .sph import rng_key, rng_uniform
+    key = rng_key(pixel, pass_index, seed)
+    return np.stack([np.float32(0.5) + tent_offset(rng_uniform(key, s), width)
+                     for s in (RNG_STREAM_PIXEL_X, RNG_STREAM_PIXEL_Y)], -1).astype(np.float64)
+
+
+def camera_rays(camera: Camera, width: int, height: int, region, local_from_world: np.ndarray, stride: int = 1,
+                in_pixel: np.ndarray | None = None):
     """Per-pixel local origins, local directions and (t0, t1) clip ranges of the pixels of
     ``region`` (x, y, w, h), as render.cl makes them; with ``stride`` > 1 only of every
-    stride-th pixel of each axis, the middle one of each stride x stride block."""
+    stride-th pixel of each axis, the middle one of each stride x stride block. in_pixel: (n, 2)
+    positions of the rays within their pixels (filter_offsets); None: the pixels' centres."""
     ys, xs = np.mgrid[region.y:region.y + region.h:stride, region.x:region.x + region.w:stride]
     if stride > 1:
         ys = np.minimum(ys + stride // 2, region.y + region.h - 1)
         xs = np.minimum(xs + stride // 2, region.x + region.w - 1)
-    u = (xs + 0.5) / width
-    v = (ys + 0.5) / height
+    at = np.full(xs.shape + (2,), 0.5) if in_pixel is None else np.asarray(in_pixel).reshape(xs.shape + (2,))
+    u = (xs + at[..., 0]) / width
+    v = (ys + at[..., 1]) / height
     fwd = camera.forward / np.linalg.norm(camera.forward)
     p = camera.frame_corner + u[..., None] * camera.frame_u + v[..., None] * camera.frame_v
     if camera.orthographic:
@@ -397,6 +420,9 @@ class RenderSettings:
                                      # read with stride visit / p_j (1: whole rows, cheapest, noisiest)
     interior_cache: bool = False     # bulk samples interpolate cached sums (kernels/cache.py): an
                                      # approximation, no reads and no noise deep inside a phase
+    filter_width: float = 1.5        # pixel filter (Film > Filter Size): each pass's rays pass through
+                                     # their pixels at offsets drawn from a tent this many pixels wide,
+                                     # so the passes average to an antialiased image; 0: pixel centres
 
     @classmethod
     def preset(cls, name: str, **kwargs) -> "RenderSettings":
@@ -434,6 +460,8 @@ class RenderSettings:
         if not (1 <= int(self.coarse_step) <= MAX_COARSE_STEP) or int(self.coarse_step) != self.coarse_step:
             raise ValueError(f"coarse_step must be a whole number of steps in 1..{MAX_COARSE_STEP}, "
                              f"got {self.coarse_step}")
+        if not (0.0 <= self.filter_width <= 500.0):
+            raise ValueError(f"filter_width must lie in [0, 500] pixels, got {self.filter_width}")
         if not (0 <= int(self.bisection_steps) <= 16):
             raise ValueError(f"bisection_steps must lie in 0..16, got {self.bisection_steps}")
 

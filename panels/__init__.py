@@ -45,6 +45,21 @@ class RENDER_PT_sph_sampling(SPHPanel, bpy.types.Panel):
         layout.operator("sph.add_denoise_compositing", icon="NODE_COMPOSITING")
 
 
+class RENDER_PT_sph_film(SPHPanel, bpy.types.Panel):
+    """Blender's own film settings, as this engine uses them (EEVEE's Film panel shows
+    options of EEVEE too)."""
+    bl_label = "SPH Film"
+    bl_context = "render"
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        rd = context.scene.render
+        col = layout.column()
+        col.prop(rd, "filter_size", text="Filter Size")
+        col.prop(rd, "film_transparent", text="Transparent")
+
+
 class RENDER_PT_sph_lighting(SPHPanel, bpy.types.Panel):
     bl_label = "SPH Lighting"
     bl_context = "render"
@@ -380,7 +395,7 @@ class OBJECT_PT_sph_source(SPHPanel, bpy.types.Panel):
             col.label(text=os.path.dirname(files[0].path))
 
 
-CLASSES = (SPH_UL_phases, RENDER_PT_sph_sampling, RENDER_PT_sph_lighting, VIEWLAYER_PT_sph_passes_data,
+CLASSES = (SPH_UL_phases, RENDER_PT_sph_sampling, RENDER_PT_sph_film, RENDER_PT_sph_lighting, VIEWLAYER_PT_sph_passes_data,
            VIEWLAYER_PT_sph_passes_light, VIEWLAYER_PT_sph_passes_sph,
            OBJECT_PT_sph_particles, OBJECT_PT_sph_phases, OBJECT_PT_sph_phase_volume, OBJECT_PT_sph_phase_surface,
            OBJECT_PT_sph_phase_transfer, OBJECT_PT_sph_source)

@@ -49,7 +49,7 @@ def render_settings(scene) -> RenderSettings:
                 if s.preset == "CUSTOM" else preset_fields(s.preset, s.step_size, s.shadow_step))
     return RenderSettings(kernel=s.kernel, samples=s.samples, seed=s.seed,
                           min_transmittance=s.min_transmittance, background=world_background(scene),
-                          transparent=scene.render.film_transparent,
+                          transparent=scene.render.film_transparent, filter_width=scene.render.filter_size,
                           ambient=None, bisection_steps=s.bisection_steps,   # ambient: the world colour
                           single_scattering=s.use_single_scattering, shadows=s.use_shadows, **sampling)
 

@@ -4,7 +4,7 @@ import pandas as pd
 import pytest
 import sarracen
 
-from kernels.scene import Camera, make_particle_set
+from kernels.scene import Camera, RenderSettings, make_particle_set
 
 
 @pytest.fixture(scope="module")
@@ -30,7 +30,8 @@ def test_column_density_matches_sarracen(renderer, blob, view):
     grid = renderer.prepare(ps)
     n = 48
     cam = Camera.look_at((0, 0, 10), (0, 0, 0), up=(0, 1, 0), orthographic=True, ortho_scale=2.4)
-    ours = renderer.column_density(grid, ps, cam, n, n).astype(np.float64)
+    # sarracen's map holds the columns through the pixels' centres: our rays there (no pixel filter)
+    ours = renderer.column_density(grid, ps, cam, n, n, RenderSettings(filter_width=0.0)).astype(np.float64)
 
     df = pd.DataFrame({"x": pos[:, 0], "y": pos[:, 1], "z": pos[:, 2], "h": h, "m": mass, "rho": 1.0})
     sdf = sarracen.SarracenDataFrame(df, params={"mass": None})

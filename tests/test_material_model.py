@@ -263,3 +263,46 @@ def test_coarse_steps_cover_a_slab_edge_as_the_base_steps_do(renderer):
     assert partial.sum() > 20
     # the rule before (a cell that holds particles) covered 48 % less here
     assert abs(cover["coarse"][partial].sum() / cover["base"][partial].sum() - 1) < 0.1
+
+
+def test_the_pixel_filter_antialiases_an_edge_to_the_tent_filtered_coverage(renderer):
+    """The passes' rays pass through their pixels at offsets drawn from a tent of the film's
+    Filter Size (render.cl camera_ray), so the mean of many passes at an opaque slab's slanted
+    edge is the coverage of the rays through the pixel centres at 8x the resolution, filtered
+    by that tent (computed here by convolution); the centres alone (Filter Size 0) are far off."""
+    s, n, sup, width = 0.05, 12, 8, 1.5
+    turn = np.radians(20.0)
+    rot = np.array([[np.cos(turn), -np.sin(turn), 0], [np.sin(turn), np.cos(turn), 0], [0, 0, 1]])
+    ps = make_particle_set(slab(16, 2, s) @ rot.T, 2 * s)
+    grid = renderer.prepare(ps)
+    view = Camera.look_at((0.36, 0.0, 5), (0.36, 0.0, 0), up=(0, 1, 0), orthographic=True, ortho_scale=0.2)
+    alpha = lambda res, **f: renderer.render(grid, ps, view, [OPAQUE_WHITE], RenderSettings(transparent=True, **f),
+                                             res, res).rgba[..., 3].astype(np.float64)
+    filtered = alpha(n, samples=512, filter_width=width)
+    centres = alpha(n, samples=16, filter_width=0.0)
+    fine = alpha(n * sup, samples=16, filter_width=0.0)      # 16 passes: the steps' jitter averaged
+    # the tent filter around each coarse pixel's centre, over the fine pixels' centres
+    fine_x = (np.arange(n * sup) + 0.5) / sup                      # in coarse pixels
+    dist = np.abs(fine_x[None, :] - (np.arange(n) + 0.5)[:, None])
+    tent = np.maximum(1 - dist / (0.5 * width), 0)
+    tent /= tent.sum(axis=1, keepdims=True)
+    expected = tent @ fine @ tent.T
+    edge = (expected > 0.05) & (expected < 0.95)
+    edge[[0, -1], :] = edge[:, [0, -1]] = False      # the tent of a border pixel reaches past the fine image
+    assert edge.sum() >= 8
+    rms = lambda a: np.sqrt(np.mean((a - expected)[edge] ** 2))
+    assert rms(filtered) < 0.03                      # 512 passes: ~0.02 of noise at most
+    assert rms(centres) > 0.15
+
+
+def test_tent_offsets_have_the_tents_spread():
+    """The host's copy of camera_ray's filter sampling (the NumPy reference uses it): offsets
+    within half the width, mean 0, variance width^2 / 24 (a tent of total width w)."""
+    from kernels.scene import filter_offsets, tent_offset
+    u = (np.arange(100_000) + 0.5) / 100_000
+    off = tent_offset(u, 1.5).astype(np.float64)
+    assert np.abs(off).max() <= 0.75 and abs(off.mean()) < 1e-4
+    assert abs(off.var() / (1.5 ** 2 / 24) - 1) < 1e-3
+    xy = filter_offsets(np.arange(5000), 3, 7, 1.5)
+    assert xy.shape == (5000, 2) and np.all(np.abs(xy - 0.5) <= 0.75)
+    assert np.all(filter_offsets(np.arange(10), 0, 0, 0.0) == 0.5)

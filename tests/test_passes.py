@@ -111,7 +111,8 @@ def test_depth_and_normals_of_a_sphere(renderer):
     ps = make_particle_set(pos, 2.5 * S)
     grid = renderer.prepare(ps)
     cam = Camera.look_at((0, 0, 3), (0, 0, 0), up=(0, 1, 0), orthographic=True, ortho_scale=2.2 * R)
-    st = RenderSettings(samples=2, transparent=True, bisection_steps=8)
+    # rays through the pixels' centres (no pixel filter), where the exact values are computed
+    st = RenderSettings(samples=2, transparent=True, bisection_steps=8, filter_width=0.0)
     p = renderer.render(grid, ps, cam, [PhaseMaterial(emission=0.0, absorption=0.0, surface_opacity=1.0)],
                         st, 24, 24, passes=True).passes
     u = (np.arange(24) + 0.5) / 24 * 2.2 * R - 1.1 * R

@@ -75,19 +75,20 @@ def test_shadow_ray_optical_depth_is_unbiased(renderer, biased, block, preset):
 @pytest.mark.parametrize("preset", sorted(SAMPLED))
 def test_column_density_is_unbiased_and_averages_over_passes(renderer, biased, block, preset):
     ps, grid, _ = block
-    s = RenderSettings(**SAMPLED[preset])
-    exact = renderer.column_density(grid, ps, CAMERA, 12, 12, passes=SEEDS)     # p = 1, the same jitters
+    # the selection's bias along fixed rays: through the pixels' centres (no pixel filter)
+    s, full = RenderSettings(**SAMPLED[preset], filter_width=0.0), RenderSettings(filter_width=0.0)
+    exact = renderer.column_density(grid, ps, CAMERA, 12, 12, full, passes=SEEDS)   # p = 1, the same jitters
     draws = [renderer.column_density(grid, ps, CAMERA, 12, 12, s, pass_index=k) for k in range(SEEDS)]
     assert (exact > 0).mean() > 0.5
     assert np.allclose(np.mean(draws, axis=0), renderer.column_density(grid, ps, CAMERA, 12, 12, s, passes=SEEDS),
                        rtol=1e-5)                                     # passes average like the render's
-    ref_draws = [renderer.column_density(grid, ps, CAMERA, 12, 12, pass_index=k) for k in range(SEEDS)]
+    ref_draws = [renderer.column_density(grid, ps, CAMERA, 12, 12, full, pass_index=k) for k in range(SEEDS)]
     assert abs(z_score(draws, ref_draws)) < 2.5
     err = lambda k: np.sqrt(np.mean((np.mean(draws[:k], axis=0) - exact) ** 2))
     assert err(SEEDS) < err(1) / 3                                    # ~ 1 / sqrt(24) = 0.2
     # |row| / taken weights are biased where rows are read sparsely: K = 16 makes that plain
     bgrid = biased.prepare(ps)
-    sparse = RenderSettings(**dict(SAMPLED[preset], row_stride=16.0))
+    sparse = RenderSettings(**dict(SAMPLED[preset], row_stride=16.0), filter_width=0.0)
     wrong = [biased.column_density(bgrid, ps, CAMERA, 12, 12, sparse, pass_index=k) for k in range(SEEDS)]
     assert abs(z_score(wrong, ref_draws)) > 4
 

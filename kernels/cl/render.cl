@@ -22,8 +22,8 @@
  * Lights: two float4 each: (0 sun / 1 point, rgb * strength), (direction or position, 0).
  */
 #define CAMERA_ARGS float4 cam_origin, float4 frame_corner, float4 frame_u, float4 frame_v, \
-    float4 cam_forward, float4 clip, float4 m0, float4 m1, float4 m2
-#define CAMERA_PASS cam_origin, frame_corner, frame_u, frame_v, cam_forward, clip, m0, m1, m2
+    float4 cam_forward, float4 clip, float filter_width, float4 m0, float4 m1, float4 m2
+#define CAMERA_PASS cam_origin, frame_corner, frame_u, frame_v, cam_forward, clip, filter_width, m0, m1, m2
 
 /* RENDER_PASSES 1 builds the variant that also writes the compositor passes (kernels/passes.py:
  * PASS_LAYOUT gives each one's offset AUX_<NAME> in the AUX_STRIDE floats of a pixel); 0, the
@@ -48,13 +48,27 @@ typedef struct {
 #endif
 } RayState;
 
+/* Offset from a pixel's centre, in pixels, of a sample of the tent filter of total width
+ * `width` (the film's Filter Size) along one axis, from a uniform u in [0, 1) by inverting the
+ * tent's distribution. */
+inline float tent_offset(float u, float width)
+{
+    float v = 2.0f * u - 1.0f;
+    return 0.5f * width * (v < 0.0f ? sqrt(1.0f + v) - 1.0f : 1.0f - sqrt(1.0f - v));
+}
+
 /* Ray of pixel (px, py) of a full_w x full_h frame, in local space: origin, direction (world
- * length per unit t), and the t range between the clip planes. */
-inline void camera_ray(CAMERA_ARGS, int px, int py, int full_w, int full_h,
+ * length per unit t), and the t range between the clip planes. The ray passes through the
+ * pixel at an offset drawn from the pixel filter (filter_width pixels wide, 0: the centre),
+ * its own for each pass (key: the pixel's rng_key), so the passes' mean is the antialiased
+ * image, and every pass of the compositor sees the same rays. */
+inline void camera_ray(CAMERA_ARGS, int px, int py, int full_w, int full_h, uint key,
                        float3 *o_local, float3 *d_local, float2 *t_range, float3 *o_world, float3 *d_world)
 {
     float3 fwd = normalize(cam_forward.xyz);
-    float3 p = frame_corner.xyz + ((px + 0.5f) / full_w) * frame_u.xyz + ((py + 0.5f) / full_h) * frame_v.xyz;
+    float sx = px + 0.5f + tent_offset(rng_uniform(key, RNG_STREAM_PIXEL_X), filter_width);
+    float sy = py + 0.5f + tent_offset(rng_uniform(key, RNG_STREAM_PIXEL_Y), filter_width);
+    float3 p = frame_corner.xyz + (sx / full_w) * frame_u.xyz + (sy / full_h) * frame_v.xyz;
     float3 o, d;
     float t0, t1;
     if (cam_origin.w > 0.5f) {
@@ -762,9 +776,10 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
     int px = region.x + lx, py = region.y + ly;
     Sampler smp = pixel_sampler(sampling, px, py, full_size.x, pass_index, seed);
 
+    uint key = rng_key((uint)(py * full_size.x + px), pass_index, seed);
     float3 o, d, ow, dw;
     float2 t;
-    camera_ray(CAMERA_PASS, px, py, full_size.x, full_size.y, &o, &d, &t, &ow, &dw);
+    camera_ray(CAMERA_PASS, px, py, full_size.x, full_size.y, key, &o, &d, &t, &ow, &dw);
     RayState ray = { (float3)(0.0f), 1.0f };
 #if RENDER_PASSES
     ray.depth_t = -1.0f;
@@ -775,15 +790,14 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
 
     if (clip_to_box(o, d, box_lo, box_hi, &t)) {
         float dt = step_local / length(d);            /* world length of one local step */
-        uint key = rng_key((uint)(py * full_size.x + px), pass_index, seed);
         float t_prev = t.x;
         VolumeSample prev = empty_sample();
         /* first sample at a random offset within a coarse step, so banding turns into noise;
          * samples lie every `coarse` base steps from there, and on the base steps between
          * where may_hide says a coarse step could jump a thin feature */
-        float jitter = rng_uniform(key, 0) * (float)coarse;
+        float jitter = rng_uniform(key, RNG_STREAM_STEP) * (float)coarse;
         Lighting lit = { lighting.x, lighting.y, step_local * (lighting.z / 1000.0f),
-                         lighting.w / 1000000.0f, rng_uniform(key, 1), 0u };
+                         lighting.w / 1000000.0f, rng_uniform(key, RNG_STREAM_LIGHT), 0u };
         int prev_empty = 1;                           /* prev lies where no particle reaches */
         /* base step of prev; the box entry counts as the base step before the first one inside
          * the box, so the first coarse step is checked like the others */
@@ -889,15 +903,15 @@ kernel void column_density(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_A
     int px = region.x + lx, py = region.y + ly;
     Sampler smp = pixel_sampler(sampling, px, py, full_size.x, pass_index, seed);   /* p_t = 1 */
     smp.use_cache = 0;             /* column density is a linear quantity: never approximated */
+    uint key = rng_key((uint)(py * full_size.x + px), pass_index, seed);
     float3 o, d, ow, dw;
     float2 t;
-    camera_ray(CAMERA_PASS, px, py, full_size.x, full_size.y, &o, &d, &t, &ow, &dw);
+    camera_ray(CAMERA_PASS, px, py, full_size.x, full_size.y, key, &o, &d, &t, &ow, &dw);
     float sum = 0.0f;
     if (clip_to_box(o, d, box_lo, box_hi, &t)) {
         float dt = step_local / length(d);
-        uint key = rng_key((uint)(py * full_size.x + px), pass_index, seed);
         float rho[MAX_PHASES], attr[MAX_PHASES], vol[MAX_PHASES];
-        float jitter = rng_uniform(key, 0);
+        float jitter = rng_uniform(key, RNG_STREAM_STEP);
         for (int step = 0;; ++step) {
             float ti = t.x + (step + jitter) * dt;
             if (ti >= t.y) break;

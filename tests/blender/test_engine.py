@@ -133,6 +133,16 @@ def test_coarse_step_reaches_the_renderer(scene):
     assert final.render_settings(scene).coarse_step == 4
 
 
+def test_film_filter_size_reaches_the_renderer(scene):
+    """Blender's Film > Filter Size is the width of the pixel filter the rays sample (0: the
+    pixels' centres), shown in the SPH Film panel."""
+    final = addon_module().render_engine.final
+    for size in (0.0, 1.5, 2.75):
+        scene.render.filter_size = size
+        assert final.render_settings(scene).filter_width == pytest.approx(size)
+    assert hasattr(bpy.types, "RENDER_PT_sph_film")
+
+
 def test_sampling_debug_passes_are_written(scene, tmp_path):
     bpy.ops.sph.add_demo_dataset(count=20000)
     scene.sph.use_pass_sampling_debug = True
