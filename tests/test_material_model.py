@@ -306,3 +306,20 @@ def test_tent_offsets_have_the_tents_spread():
     xy = filter_offsets(np.arange(5000), 3, 7, 1.5)
     assert xy.shape == (5000, 2) and np.all(np.abs(xy - 0.5) <= 0.75)
     assert np.all(filter_offsets(np.arange(10), 0, 0, 0.0) == 0.5)
+
+
+@pytest.mark.parametrize("preset", ["FAST", "QUALITY"])
+def test_the_sampled_presets_do_not_see_through_a_plate_without_bulk(renderer, preset):
+    """A plate of two particle layers, a phase without bulk (as walls often are): its typical
+    neighbourhood count is a plate's, which the cells next to its surface reach too, so before
+    grid_flags also asked for a neighbourhood at most half empty, those cells passed for
+    interior, samples there took the plate's phase from the grid, no surface was found, and Fast
+    and Quality saw through the opaque plate on 1.7 % and 2.5 % of these rays."""
+    from kernels.scene import preset_fields
+    s = 0.05
+    ps = make_particle_set(slab(24, 2, s), 2 * s)
+    grid = renderer.prepare(ps)
+    for seed in range(4):
+        st = RenderSettings(samples=1, seed=seed, transparent=True, **preset_fields(preset))
+        alpha = renderer.render(grid, ps, TOP_VIEW, [OPAQUE_WHITE], st, 32, 32).rgba[..., 3]
+        assert alpha.min() > 0.99

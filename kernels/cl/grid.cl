@@ -200,10 +200,15 @@ inline int occupied_within_one(global const uchar *cell_phase, int4 grid_dims, i
 /* The cell flags (CELL_NEAR, CELL_ONE_PHASE with the phase in CELL_PHASE_SHIFT, CELL_INTERIOR,
  * CELL_FREE_SURFACE, CELL_SURFACE_REACH) from the filtered stats (occupied cells, phase max, phase min, particles
  * within reach). near: some cell within reach holds particles. one phase: every non-empty
- * cell within reach holds one and the same phase. interior: one phase, and the reach holds
- * at least `interior_fill` of that phase's typical count (so no interface or free surface can lie in the cell, and a sample in it has
- * that phase; single empty cells, as lattice-aligned data with about one particle per cell
- * has, do not matter). free surface: an occupied cell with fewer than min_filled occupied
+ * cell within reach holds one and the same phase. interior: one phase, the reach holds at
+ * least `interior_fill` of that phase's typical count, and at most half of its cells are
+ * empty (so no interface or free surface can lie in the cell, and a sample in it has that
+ * phase; single empty cells, as lattice-aligned data with about one particle per cell has,
+ * do not matter). The second test is for phases without a bulk, such as walls of two particle
+ * layers: their typical count is a wall's, which the cells next to a wall's surface also
+ * reach, and samples there took the wall's phase from the grid and saw through it (Fast on
+ * 1.7 % of the rays onto such a plate; 26-40 % of the neighbourhood is occupied there, 58 % and
+ * more in the dam break's bulk). free surface: an occupied cell with fewer than min_filled occupied
  * cells within reach. surface reach: a particle lies in the cell or a neighbour, so a free
  * surface (which lies within half a support, one cell, of its particles) may pass through it. */
 kernel void grid_flags(int4 grid_dims, global const uchar *cell_phase, global const uint4 *near_stats,
@@ -218,7 +223,7 @@ kernel void grid_flags(int4 grid_dims, global const uchar *cell_phase, global co
     if (cell_phase[cell] != EMPTY_CELL && st.x < min_filled) f |= CELL_FREE_SURFACE;
     if (st.y >= 1u && st.y < 255u && st.z == st.y) {
         f |= CELL_ONE_PHASE | (uchar)((st.y - 1u) << CELL_PHASE_SHIFT);
-        if ((float)st.w >= interior_fill * typical_count[st.y - 1u]) f |= CELL_INTERIOR;
+        if ((float)st.w >= interior_fill * typical_count[st.y - 1u] && st.x >= min_filled) f |= CELL_INTERIOR;
     }
     flags[cell] = f;
 }
