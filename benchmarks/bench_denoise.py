@@ -182,6 +182,9 @@ def main(argv=None):
     ap.add_argument("--truth-samples", type=int, default=64)
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--scale", type=float, default=1.0)
+    ap.add_argument("--filter-size", type=float, default=None,
+                    help="Film > Filter Size in pixels (default: Blender's, 1.5; 0: rays through pixel centres, "
+                         "no antialiasing, and the picture is not rewritten)")
     args = ap.parse_args(argv)
     blender_session.enable_extension()
     from bench_sampling import code_state, load_average, write_csv
@@ -193,16 +196,19 @@ def main(argv=None):
     with tempfile.TemporaryDirectory() as tmp:
         for name in args.scenes:
             scene = SCENES[name](args.scale)
+            if args.filter_size is not None:
+                scene.render.filter_size = args.filter_size
             count = sum(len(o.data.vertices) for o in scene.objects if o.type == "MESH")
             rows, images = measure(scene, args.samples, args.truth_samples, args.repeat, tmp)
             w, h = scene.render.resolution_x, scene.render.resolution_y
-            print(f"\n=== {name}: {count:,} particles, {w}x{h}, RMSE against Reference x{args.truth_samples} ===")
+            print(f"\n=== {name}: {count:,} particles, {w}x{h}, filter size {scene.render.filter_size:g} px, "
+                  f"RMSE against Reference x{args.truth_samples} ===")
             print(f"{'configuration':>26} {'wall s':>7} {'denoise s':>9} {'RMSE':>6}")
             for x in rows:
                 print(f"{x['config']:>26} {x['wall_s']:>7.2f} {x['denoise_s']:>9.2f} {x['rmse']:>6.2f}")
                 x.update(scene=name, particles=count, width=w, height=h)
             all_rows += rows
-            if name == "demo":
+            if name == "demo" and args.filter_size is None:
                 n = min(args.samples)
                 side_by_side(images, [f"Fast x{n}", f"Fast x{n} + Denoise", f"Quality x{n}", "Reference (truth)"],
                              PICTURE)
