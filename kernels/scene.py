@@ -9,10 +9,10 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .constants import MAX_COARSE_STEP, MAX_PHASES, TF_SIZE
+from .constants import MAX_COARSE_STEP, MAX_PHASES, RNG_STREAM_PIXEL_X, RNG_STREAM_PIXEL_Y, TF_SIZE
 from .material import PhaseMaterial, pack_materials  # noqa: F401  (pack_materials: part of the scene API)
 from .particles import ParticleDataError, holds_whole_numbers
-from .sph import KERNELS
+from .sph import KERNELS, rng_key, rng_uniform
 
 
 # ---- particles --------------------------------------------------------------------------
@@ -219,16 +219,14 @@ class Camera:
 def tent_offset(u, width: float):
     """render.cl tent_offset: offsets from the pixel centre (pixels) of samples of the tent
     filter of total width ``width``, from uniforms u in [0, 1) (float32, as the device)."""
-    v = 2.0 * np.asarray(u, np.float32) - np.float32(1.0)
-    half = np.float32(0.5 * width)
-    return np.where(v < 0, np.sqrt(np.float32(1.0) + v) - np.float32(1.0), np.float32(1.0) - np.sqrt(np.float32(1.0) - v)) * half
+    one = np.float32(1.0)
+    v = np.float32(2.0) * np.asarray(u, np.float32) - one
+    return np.float32(0.5 * width) * np.where(v < 0, np.sqrt(one + v) - one, one - np.sqrt(one - v))
 
 
 def filter_offsets(pixel, pass_index: int, seed: int, width: float) -> np.ndarray:
     """(n, 2) positions of the rays of ``pixel`` (linear frame indices) in pass ``pass_index``
     within their pixels, as render.cl camera_ray draws them (0.5, 0.5 is the centre)."""
-    from .constants import RNG_STREAM_PIXEL_X, RNG_STREAM_PIXEL_Y
-    from .sph import rng_key, rng_uniform
     key = rng_key(pixel, pass_index, seed)
     return np.stack([np.float32(0.5) + tent_offset(rng_uniform(key, s), width)
                      for s in (RNG_STREAM_PIXEL_X, RNG_STREAM_PIXEL_Y)], -1).astype(np.float64)
