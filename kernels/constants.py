@@ -63,6 +63,22 @@ RNG_STREAM_LIGHT = 1
 RNG_STREAM_PIXEL_X = 0x7FFFFF00
 RNG_STREAM_PIXEL_Y = 0x7FFFFF01
 
+
+
+def _tent_matching_blackman_harris() -> float:
+    """Total width of the tent whose standard deviation is that of a Blackman-Harris window of
+    width 1 (Cycles' default pixel filter, Film > Pixel Filter; a tent of width w has w^2 / 24)."""
+    x = np.linspace(-0.5, 0.5, 100_001)
+    t = x + 0.5
+    w = 0.35875 - 0.48829 * np.cos(2 * np.pi * t) + 0.14128 * np.cos(4 * np.pi * t) - 0.01168 * np.cos(6 * np.pi * t)
+    return float(np.sqrt(24.0 * (w * x * x).sum() / w.sum()))
+
+
+# The pixel filter (render.cl camera_ray, RenderSettings.filter_width = Film > Filter Size): a
+# tent as wide as this times the Filter Size, so that its spread is that of Cycles'
+# Blackman-Harris filter at the same size (a tent is sampled in closed form)
+FILTER_TENT_WIDTH = round(_tent_matching_blackman_harris(), 6)     # the digits the device gets too
+
 # Bits of a cell's flags byte (grid.cl grid_flags; common.cl explains them)
 CELL_NEAR = 1               # a particle lies within the support of some point of the cell
 CELL_INTERIOR = 2           # one phase within reach, filled as that phase's bulk
@@ -85,6 +101,7 @@ CL_CONSTANTS = {
     "CACHE_CELLS": CACHE_CELLS,
     "NORMAL_REUSE_REACH": f"{NORMAL_REUSE_REACH}f",
     "NEWTON_CONVERGED": f"{NEWTON_CONVERGED}f",
+    "FILTER_TENT_WIDTH": f"{FILTER_TENT_WIDTH}f",
     "RNG_STREAM_STEP": RNG_STREAM_STEP,
     "RNG_STREAM_LIGHT": RNG_STREAM_LIGHT,
     "RNG_STREAM_PIXEL_X": f"{RNG_STREAM_PIXEL_X}u",

@@ -9,7 +9,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .constants import MAX_COARSE_STEP, MAX_PHASES, RNG_STREAM_PIXEL_X, RNG_STREAM_PIXEL_Y, TF_SIZE
+from .constants import (FILTER_TENT_WIDTH, MAX_COARSE_STEP, MAX_PHASES, RNG_STREAM_PIXEL_X, RNG_STREAM_PIXEL_Y,
+                        TF_SIZE)
 from .material import PhaseMaterial, pack_materials  # noqa: F401  (pack_materials: part of the scene API)
 from .particles import ParticleDataError, holds_whole_numbers
 from .sph import KERNELS, rng_key, rng_uniform
@@ -226,9 +227,11 @@ def tent_offset(u, width: float):
 
 def filter_offsets(pixel, pass_index: int, seed: int, width: float) -> np.ndarray:
     """(n, 2) positions of the rays of ``pixel`` (linear frame indices) in pass ``pass_index``
-    within their pixels, as render.cl camera_ray draws them (0.5, 0.5 is the centre)."""
+    within their pixels, as render.cl camera_ray draws them for Filter Size ``width`` (0.5, 0.5
+    is the centre)."""
     key = rng_key(pixel, pass_index, seed)
-    return np.stack([np.float32(0.5) + tent_offset(rng_uniform(key, s), width)
+    tent = np.float32(FILTER_TENT_WIDTH) * np.float32(width)
+    return np.stack([np.float32(0.5) + tent_offset(rng_uniform(key, s), tent)
                      for s in (RNG_STREAM_PIXEL_X, RNG_STREAM_PIXEL_Y)], -1).astype(np.float64)
 
 
@@ -418,9 +421,10 @@ class RenderSettings:
                                      # read with stride visit / p_j (1: whole rows, cheapest, noisiest)
     interior_cache: bool = False     # bulk samples interpolate cached sums (kernels/cache.py): an
                                      # approximation, no reads and no noise deep inside a phase
-    filter_width: float = 1.5        # pixel filter (Film > Filter Size): each pass's rays pass through
-                                     # their pixels at offsets drawn from a tent this many pixels wide,
-                                     # so the passes average to an antialiased image; 0: pixel centres
+    filter_width: float = 1.5        # pixel filter (Film > Filter Size), pixels: each pass's rays pass
+                                     # through their pixels at offsets drawn from a tent as spread as
+                                     # Cycles' Blackman-Harris of this size, so the passes average to an
+                                     # antialiased image; 0: pixel centres
 
     @classmethod
     def preset(cls, name: str, **kwargs) -> "RenderSettings":

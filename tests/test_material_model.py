@@ -266,11 +266,14 @@ def test_coarse_steps_cover_a_slab_edge_as_the_base_steps_do(renderer):
 
 
 def test_the_pixel_filter_antialiases_an_edge_to_the_tent_filtered_coverage(renderer):
-    """The passes' rays pass through their pixels at offsets drawn from a tent of the film's
-    Filter Size (render.cl camera_ray), so the mean of many passes at an opaque slab's slanted
-    edge is the coverage of the rays through the pixel centres at 8x the resolution, filtered
-    by that tent (computed here by convolution); the centres alone (Filter Size 0) are far off."""
-    s, n, sup, width = 0.05, 12, 8, 1.5
+    """The passes' rays pass through their pixels at offsets drawn from the pixel filter, a
+    tent FILTER_TENT_WIDTH x the film's Filter Size wide (render.cl camera_ray), so the mean of
+    many passes at an opaque slab's slanted edge is the coverage of the rays through the pixel
+    centres at 8x the resolution, filtered by that tent (computed here by convolution); the
+    centres alone (Filter Size 0) are far off."""
+    from kernels.constants import FILTER_TENT_WIDTH
+    s, n, sup, size = 0.05, 16, 8, 2.0
+    width = FILTER_TENT_WIDTH * size
     turn = np.radians(20.0)
     rot = np.array([[np.cos(turn), -np.sin(turn), 0], [np.sin(turn), np.cos(turn), 0], [0, 0, 1]])
     ps = make_particle_set(slab(16, 2, s) @ rot.T, 2 * s)
@@ -278,7 +281,7 @@ def test_the_pixel_filter_antialiases_an_edge_to_the_tent_filtered_coverage(rend
     view = Camera.look_at((0.36, 0.0, 5), (0.36, 0.0, 0), up=(0, 1, 0), orthographic=True, ortho_scale=0.2)
     alpha = lambda res, **f: renderer.render(grid, ps, view, [OPAQUE_WHITE], RenderSettings(transparent=True, **f),
                                              res, res).rgba[..., 3].astype(np.float64)
-    filtered = alpha(n, samples=512, filter_width=width)
+    filtered = alpha(n, samples=512, filter_width=size)
     centres = alpha(n, samples=16, filter_width=0.0)
     fine = alpha(n * sup, samples=16, filter_width=0.0)      # 16 passes: the steps' jitter averaged
     # the tent filter around each coarse pixel's centre, over the fine pixels' centres
@@ -291,20 +294,28 @@ def test_the_pixel_filter_antialiases_an_edge_to_the_tent_filtered_coverage(rend
     edge[[0, -1], :] = edge[:, [0, -1]] = False      # the tent of a border pixel reaches past the fine image
     assert edge.sum() >= 8
     rms = lambda a: np.sqrt(np.mean((a - expected)[edge] ** 2))
+    print(f"edge pixels {edge.sum()}, RMS filtered {rms(filtered):.3f}, centres {rms(centres):.3f}")
     assert rms(filtered) < 0.03                      # 512 passes: ~0.02 of noise at most
     assert rms(centres) > 0.15
 
 
-def test_tent_offsets_have_the_tents_spread():
-    """The host's copy of camera_ray's filter sampling (the NumPy reference uses it): offsets
-    within half the width, mean 0, variance width^2 / 24 (a tent of total width w)."""
+def test_the_pixel_filter_is_as_spread_as_cycles_blackman_harris():
+    """The host's copy of camera_ray's filter sampling (the NumPy reference uses it): a tent of
+    total width w has offsets within w / 2, mean 0, variance w^2 / 24; the pixel filter's
+    offsets at Filter Size 1.5 have the standard deviation of a Blackman-Harris window 1.5
+    pixels wide (Cycles' default pixel filter), 0.208 pixels."""
     from kernels.scene import filter_offsets, tent_offset
     u = (np.arange(100_000) + 0.5) / 100_000
     off = tent_offset(u, 1.5).astype(np.float64)
     assert np.abs(off).max() <= 0.75 and abs(off.mean()) < 1e-4
     assert abs(off.var() / (1.5 ** 2 / 24) - 1) < 1e-3
-    xy = filter_offsets(np.arange(5000), 3, 7, 1.5)
-    assert xy.shape == (5000, 2) and np.all(np.abs(xy - 0.5) <= 0.75)
+    x = np.linspace(-0.75, 0.75, 10_001)
+    t = x / 1.5 + 0.5
+    bh = 0.35875 - 0.48829 * np.cos(2 * np.pi * t) + 0.14128 * np.cos(4 * np.pi * t) - 0.01168 * np.cos(6 * np.pi * t)
+    bh_std = np.sqrt((bh * x * x).sum() / bh.sum())
+    xy = filter_offsets(np.arange(200_000), 3, 7, 1.5) - 0.5
+    assert xy.shape == (200_000, 2) and abs(xy.mean()) < 2e-3
+    assert np.allclose(xy.std(axis=0), bh_std, rtol=0.01) and abs(bh_std - 0.208) < 1e-3
     assert np.all(filter_offsets(np.arange(10), 0, 0, 0.0) == 0.5)
 
 

@@ -146,8 +146,9 @@ def mean_scattered(r, grid, ps, mats, fields, seeds=32):
     side = Camera.look_at((0, -4, 0), (0, 0, 0), orthographic=True, ortho_scale=0.5)
     vals = []
     for seed in range(seeds):
+        # fixed rays (no pixel filter): the spread over seeds is the shadow estimator's alone
         st = RenderSettings(lights=[sun], single_scattering=True, shadows=True, transparent=True,
-                            ambient=(0, 0, 0), seed=seed, **fields)
+                            ambient=(0, 0, 0), seed=seed, filter_width=0.0, **fields)
         vals.append(r.render(grid, ps, side, mats, st, 8, 8).rgba[2:6, 2:6, 0].mean())
     vals = np.array(vals, np.float64)
     return vals.mean(), vals.std(ddof=1) / np.sqrt(len(vals))

@@ -49,8 +49,7 @@ typedef struct {
 } RayState;
 
 /* Offset from a pixel's centre, in pixels, of a sample of the tent filter of total width
- * `width` (the film's Filter Size) along one axis, from a uniform u in [0, 1) by inverting the
- * tent's distribution. */
+ * `width` along one axis, from a uniform u in [0, 1) by inverting the tent's distribution. */
 inline float tent_offset(float u, float width)
 {
     float v = 2.0f * u - 1.0f;
@@ -59,15 +58,18 @@ inline float tent_offset(float u, float width)
 
 /* Ray of pixel (px, py) of a full_w x full_h frame, in local space: origin, direction (world
  * length per unit t), and the t range between the clip planes. The ray passes through the
- * pixel at an offset drawn from the pixel filter (filter_width pixels wide, 0: the centre),
- * its own for each pass (key: the pixel's rng_key), so the passes' mean is the antialiased
- * image, and every pass of the compositor sees the same rays. */
+ * pixel at an offset drawn from the pixel filter (the film's Filter Size filter_width, in
+ * pixels; 0: the centre): a tent FILTER_TENT_WIDTH x filter_width wide, as spread as Cycles'
+ * Blackman-Harris filter of that size. Each pass draws its own offset (key: the pixel's
+ * rng_key), so the passes' mean is the antialiased image, and every compositor pass sees the
+ * same rays. */
 inline void camera_ray(CAMERA_ARGS, int px, int py, int full_w, int full_h, uint key,
                        float3 *o_local, float3 *d_local, float2 *t_range, float3 *o_world, float3 *d_world)
 {
     float3 fwd = normalize(cam_forward.xyz);
-    float sx = px + 0.5f + tent_offset(rng_uniform(key, RNG_STREAM_PIXEL_X), filter_width);
-    float sy = py + 0.5f + tent_offset(rng_uniform(key, RNG_STREAM_PIXEL_Y), filter_width);
+    float tent = FILTER_TENT_WIDTH * filter_width;
+    float sx = px + 0.5f + tent_offset(rng_uniform(key, RNG_STREAM_PIXEL_X), tent);
+    float sy = py + 0.5f + tent_offset(rng_uniform(key, RNG_STREAM_PIXEL_Y), tent);
     float3 p = frame_corner.xyz + (sx / full_w) * frame_u.xyz + (sy / full_h) * frame_v.xyz;
     float3 o, d;
     float t0, t1;
