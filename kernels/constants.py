@@ -64,7 +64,6 @@ RNG_STREAM_PIXEL_X = 0x7FFFFF00
 RNG_STREAM_PIXEL_Y = 0x7FFFFF01
 
 
-
 def _tent_matching_blackman_harris() -> float:
     """Total width of the tent whose standard deviation is that of a Blackman-Harris window of
     width 1 (Cycles' default pixel filter, Film > Pixel Filter; a tent of width w has w^2 / 24)."""

@@ -778,7 +778,7 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
     int px = region.x + lx, py = region.y + ly;
     Sampler smp = pixel_sampler(sampling, px, py, full_size.x, pass_index, seed);
 
-    uint key = rng_key((uint)(py * full_size.x + px), pass_index, seed);
+    uint key = smp.item_key;                          /* rng_key of (pixel, pass, seed) */
     float3 o, d, ow, dw;
     float2 t;
     camera_ray(CAMERA_PASS, px, py, full_size.x, full_size.y, key, &o, &d, &t, &ow, &dw);
@@ -905,7 +905,7 @@ kernel void column_density(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_A
     int px = region.x + lx, py = region.y + ly;
     Sampler smp = pixel_sampler(sampling, px, py, full_size.x, pass_index, seed);   /* p_t = 1 */
     smp.use_cache = 0;             /* column density is a linear quantity: never approximated */
-    uint key = rng_key((uint)(py * full_size.x + px), pass_index, seed);
+    uint key = smp.item_key;                          /* rng_key of (pixel, pass, seed) */
     float3 o, d, ow, dw;
     float2 t;
     camera_ray(CAMERA_PASS, px, py, full_size.x, full_size.y, key, &o, &d, &t, &ow, &dw);
