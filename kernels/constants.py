@@ -17,6 +17,18 @@ RADIX_BLOCK = 256           # keys per work-item of a radix sort pass (grid.cl)
 # (fewer reads of particles outside it) but cost more rows per sample and more cells to filter.
 CELLS_PER_SUPPORT = 2
 
+# Slices per cell along x (kernels/grid.py, common.cl row_block): the particles of a cell are
+# ordered by slice, and the grid's row index (one uint4 per cell: start, count, and per slice
+# SLICE_BITS bits counting the cell's particles below and above it) lets a row's block start
+# and end at the slices the support's chord reaches instead of at whole cells: 51 % of the
+# reads land inside the support instead of 40 %, 22 % fewer reads, for 8 bytes more per cell
+# than the starts and counts it replaces. A cell of more particles than SLICE_BITS count
+# (SLICED_CELL_MAX; a support of ~2-4 spacings puts 1-8 in a cell) is read whole.
+X_SLICES = 8
+SLICE_BITS = 4
+SLICED_CELL_MAX = (1 << SLICE_BITS) - 1
+assert X_SLICES * SLICE_BITS <= 32, "a cell's slice counts must fit one uint"
+
 
 def _row_gain(cells_per_support: int, n: int = 8) -> float:
     """Sampled sums read a row of cells at (y, z) with probability min(1, p G a^3),
@@ -96,6 +108,10 @@ CL_CONSTANTS = {
     "RADIX_BITS": RADIX_BITS,
     "RADIX_BLOCK": RADIX_BLOCK,
     "CELLS_PER_SUPPORT": CELLS_PER_SUPPORT,
+    "X_SLICES": X_SLICES,
+    "SLICE_BITS": SLICE_BITS,
+    "SLICE_MASK": f"{(1 << SLICE_BITS) - 1}u",
+    "SLICED_CELL_MAX": SLICED_CELL_MAX,
     "ROW_GAIN": f"{ROW_GAIN:.6f}f",
     "CACHE_CELLS": CACHE_CELLS,
     "NORMAL_REUSE_REACH": f"{NORMAL_REUSE_REACH}f",

@@ -1,14 +1,16 @@
 """Uniform grid on the device: the renderer's only preprocessing.
 
 Cell width = support / CELLS_PER_SUPPORT. Particles are counted per cell (histogram with
-atomics, exclusive scan) and put in (cell, original index) order, so the order, and thus every
-sampled image, is deterministic: where every cell holds at most SMALL_CELL particles (typical
-data) by a scatter and a per-cell insertion sort, else by a stable radix sort of the cell keys
-(O(n) per pass whatever the distribution: 10^6 particles in one cell cost what any 10^6 cost).
-They are gathered so that every cell is one contiguous block of ``pos_mass`` /
-``attr_weight`` / ``phase``, and every x-row of cells too: a point's neighbours are read as (2 reach + 1)^2 row blocks clipped to the support ball
-(common.cl ``row_block``). Cells half the support wide make about half of the reads land
-inside the support (a third with cells as wide as the support).
+atomics, exclusive scan) and put in (cell, x-slice, original index) order, so the order, and
+thus every sampled image, is deterministic: where every cell holds at most SMALL_CELL particles
+(typical data) by a scatter and a per-cell insertion sort, else by a stable radix sort of the
+(cell, slice) keys (O(n) per pass whatever the distribution: 10^6 particles in one cell cost
+what any 10^6 cost). They are gathered so that every cell is one contiguous block of
+``pos_mass`` / ``attr_weight`` / ``phase``, and every x-row of cells too: a point's neighbours
+are read as (2 reach + 1)^2 row blocks clipped to the support ball (common.cl ``row_block``),
+each starting and ending at the x-slice of its cell that the support's chord reaches
+(``cell_rows``: X_SLICES bytes per cell). Cells half the support wide make 40 % of the reads
+land inside the support, and the slices 51 % (a third with whole cells as wide as the support).
 
 The grid covers the region the particles occupy (``occupied_box``): the bounding box when its
 cells fit the cap, else the box left when far outliers, separated from the rest by the widest
@@ -23,7 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .constants import CELLS_PER_SUPPORT, MAX_IMPORTANCE_BINS, MAX_PHASES, RADIX_BITS, RADIX_BLOCK, SCAN_CHUNK
+from .constants import CELLS_PER_SUPPORT, MAX_IMPORTANCE_BINS, MAX_PHASES, RADIX_BITS, RADIX_BLOCK, SCAN_CHUNK, X_SLICES
 from .device import Device, build_program
 from .scene import ParticleSet
 
@@ -66,8 +68,7 @@ class GridParticles:
     pos_mass: object
     attr_weight: object
     phase: object
-    cell_start: object
-    cell_count: object
+    cell_rows: object           # uint4 per cell + 1: start, count, where its x-slices begin (common.cl)
     cell_flags: object          # uchar per cell, CELL_* bits of common.cl
     sorted_index: object
     attr_value: object
@@ -85,8 +86,7 @@ class GridParticles:
     cache_dims: np.ndarray = field(default_factory=lambda: np.zeros(4, np.int32))
 
     def buffers(self):
-        return (self.pos_mass, self.attr_weight, self.phase, self.cell_start, self.cell_count,
-                self.cell_flags, self.sorted_index, self.attr_value, self.importance, self.particle_kernel,
+        return (self.pos_mass, self.attr_weight, self.phase, self.cell_rows, self.cell_flags, self.sorted_index, self.attr_value, self.importance, self.particle_kernel,
                 self.cache_values, self.cache_cells)
 
     def release(self):
@@ -94,9 +94,9 @@ class GridParticles:
         for buf in self.buffers():
             if buf is not None:
                 buf.release()
-        (self.pos_mass, self.attr_weight, self.phase, self.cell_start, self.cell_count, self.cell_flags,
+        (self.pos_mass, self.attr_weight, self.phase, self.cell_rows, self.cell_flags,
          self.sorted_index, self.attr_value, self.importance, self.particle_kernel,
-         self.cache_values, self.cache_cells) = (None,) * 12
+         self.cache_values, self.cache_cells) = (None,) * 11
         self.cache_dims = np.zeros(4, np.int32)
 
     @property
@@ -111,7 +111,7 @@ class GridParticles:
     def particle_values(self) -> dict:
         """PARTICLE_ARGS of common.cl by name, in the macro's order (tests/test_bindings.py)."""
         return {"pos_mass": self.pos_mass, "attr_weight": self.attr_weight, "phase": self.phase,
-                "cell_start": self.cell_start, "cell_count": self.cell_count, "cell_flags": self.cell_flags,
+                "cell_rows": self.cell_rows, "cell_flags": self.cell_flags,
                 "importance": self.importance, "particle_kernel": self.particle_kernel, "grid_dims": self.dims,
                 "grid_origin": self.origin, "support": np.float32(self.support),
                 "cache_values": self.cache_values, "cache_cells": self.cache_cells, "cache_dims": self.cache_dims}
@@ -121,7 +121,8 @@ class GridParticles:
         return list(self.particle_values().values())
 
     def download(self):
-        """Host copies of the sorted arrays (for tests and debugging)."""
+        """Host copies of the sorted arrays (for tests and debugging), with the row index's
+        cell starts (n_cells + 1) and counts as arrays of their own."""
         import pyopencl as cl
         q = self.device.queue
         out = {}
@@ -129,14 +130,15 @@ class GridParticles:
             ("pos_mass", self.pos_mass, np.float32, (self.count, 4)),
             ("phase", self.phase, np.uint8, (self.count,)),
             ("sorted_index", self.sorted_index, np.uint32, (self.count,)),
-            ("cell_start", self.cell_start, np.uint32, (self.n_cells + 1,)),
-            ("cell_count", self.cell_count, np.uint32, (self.n_cells,)),
+            ("cell_rows", self.cell_rows, np.uint32, (self.n_cells + 1, 4)),
             ("importance", self.importance, np.float32, (self.n_cells,)),
             ("cell_flags", self.cell_flags, np.uint8, (self.n_cells,)),
         ]:
             arr = np.empty(shape, dtype)
             cl.enqueue_copy(q, arr, buf)
             out[name] = arr
+        rows = out["cell_rows"]
+        out["cell_start"], out["cell_count"] = rows[:, 0].copy(), rows[:-1, 1].copy()
         return out
 
 
@@ -335,13 +337,20 @@ def _build(device, prog, particles, support, kernel, cancel, buffer, made, t0, o
     max_count = np.empty(1, np.uint32)
     cl.enqueue_copy(q, max_count, densest)
     poll(cancel)
+    slice_of = buffer(max(n, 1))
+    prog.grid_particle_slices(q, (n,), None, positions, np.uint32(n), dims, origin, cell_of, slice_of)
     if int(max_count[0]) <= SMALL_CELL and int(inside[0]) == n:
         sorted_index = buffer(4 * n)             # small cells only: scatter, sort each cell
         prog.grid_scatter(q, (n,), None, np.uint32(n), cell_of, rank, cell_start, sorted_index)
-        prog.grid_sort_cells(q, (n_cells,), None, np.uint32(n_cells), cell_start, cell_count, sorted_index)
-    else:                                        # a dense cell or far outliers: (cell, index) keys
-        sorted_index = radix_sort(device, cell_of, n, int(n_cells).bit_length(), cancel)   # keys <= n_cells
+        prog.grid_sort_cells(q, (n_cells,), None, np.uint32(n_cells), cell_start, cell_count, slice_of, sorted_index)
+    else:                                        # a dense cell or far outliers: (cell, slice, index) keys
+        prog.grid_slice_keys(q, (n,), None, np.uint32(n), slice_of, cell_of)
+        key_bits = int(n_cells * X_SLICES).bit_length()                 # keys <= n_cells X_SLICES
+        sorted_index = radix_sort(device, cell_of, n, key_bits, cancel)
         made.append(sorted_index)
+    cell_rows = buffer(16 * (n_cells + 1))                           # the row index (common.cl)
+    prog.grid_cell_rows(q, (n_cells + 1,), None, np.uint32(n_cells), cell_start, cell_count, sorted_index, slice_of,
+                        cell_rows)
     poll(cancel)
 
     pos_mass, attr_weight, attr_value, phase = buffer(16 * n), buffer(8 * n), buffer(4 * n), buffer(n)
@@ -356,10 +365,10 @@ def _build(device, prog, particles, support, kernel, cancel, buffer, made, t0, o
     particle_kernel = _particle_kernels(prog, q, ctx, particles, support, sorted_index)
     q.finish()
     t_done = time.perf_counter()
-    for buf in inputs + [cell_of, rank, densest]:
+    for buf in inputs + [cell_of, rank, densest, slice_of, cell_start, cell_count]:   # now in cell_rows
         buf.release()
     return GridParticles(device, n, float(support), dims, origin, box_lo, box_hi,
-                         pos_mass, attr_weight, phase, cell_start, cell_count, cell_flags,
+                         pos_mass, attr_weight, phase, cell_rows, cell_flags,
                          sorted_index, attr_value, importance, kernel, particle_kernel,
                          particles.supports is not None,
                          timings_ms={"upload": 1e3 * (t_upload - t0), "grid": 1e3 * (t_done - t_upload)},
@@ -445,9 +454,8 @@ def build_importance(grid: GridParticles, attr_range: tuple, bins: int = 32, ite
     prog = build_program(device, "importance")
     t0 = time.perf_counter()
     n_cells = grid.n_cells
-    prog.importance_cells(q, (n_cells,), None, np.uint32(n_cells), grid.cell_start, grid.cell_count,
-                          grid.phase, grid.attr_value, np.array(attr_range, np.float32), np.int32(bins),
-                          grid.importance)
+    prog.importance_cells(q, (n_cells,), None, np.uint32(n_cells), grid.cell_rows, grid.phase, grid.attr_value,
+                          np.array(attr_range, np.float32), np.int32(bins), grid.importance)
     if iterations:
         shape = (n_cells,)
         other = cl.Buffer(device.context, cl.mem_flags.READ_WRITE, 4 * n_cells)
@@ -456,7 +464,7 @@ def build_importance(grid: GridParticles, attr_range: tuple, bins: int = 32, ite
                 src, dst = (grid.importance, other) if axis != 1 else (other, grid.importance)
                 prog.importance_max_axis(q, shape, None, grid.dims, np.int32(axis), grid.dims[3], src, dst)
             cl.enqueue_copy(q, grid.importance, other)
-            prog.importance_finish(q, (n_cells,), None, np.uint32(n_cells), grid.cell_count, grid.cell_flags,
+            prog.importance_finish(q, (n_cells,), None, np.uint32(n_cells), grid.cell_rows, grid.cell_flags,
                                    grid.importance)
         q.finish()
         other.release()

@@ -17,8 +17,9 @@ def _program(renderer: Renderer, kernel: str, per_particle_support: bool = False
 
 
 def neighbour_fingerprints(renderer: Renderer, grid: GridParticles, points_local: np.ndarray) -> np.ndarray:
-    """(n, 3) uint32: count, sum and xor of the original indices of the particles within
-    the support of each point, found through the grid (for tests)."""
+    """(n, 4) uint32: count, sum and xor of the original indices of the particles within
+    the support of each point, found through the grid, and the particles read to find them
+    (for tests)."""
     import pyopencl as cl
 
     n = len(points_local)
@@ -30,7 +31,8 @@ def neighbour_fingerprints(renderer: Renderer, grid: GridParticles, points_local
         q, (n,), None, *grid.kernel_args(), grid.sorted_index, pbuf, np.uint32(n), obuf)
     cl.enqueue_copy(q, out, obuf)
     q.finish()
-    return out[:, :3]
+    return out
+
 
 def row_selection(renderer: Renderer, count: int, p: float, items: int = 64, passes: int = 256, seed: int = 0,
                         local_size: int = 16) -> np.ndarray:

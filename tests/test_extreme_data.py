@@ -8,6 +8,7 @@ import time
 import numpy as np
 import pytest
 
+from grid_checks import check_cells
 from kernels.demo import make_demo
 from kernels.grid import Cancelled, build_grid
 from kernels.scene import Camera, PhaseMaterial, RenderSettings, make_particle_set
@@ -52,23 +53,6 @@ def front_camera(pos):
     return Camera.look_at(eye=c + np.array([0.0, -1.6, 0.3]) * (hi - lo).max(), target=c, fov_deg=40, aspect=1)
 
 
-def check_cells(grid, positions):
-    """Every cell one block of particles in increasing original index, each in its cell."""
-    host = grid.download()
-    counts, starts, order = host["cell_count"], host["cell_start"], host["sorted_index"]
-    inside = int(counts.sum())
-    assert inside + grid.outside == len(positions)
-    assert np.array_equal(starts, np.concatenate([[0], np.cumsum(counts)]))
-    assert np.array_equal(np.sort(order), np.arange(len(positions)))
-    c = np.floor((positions[order[:inside]] - grid.origin[:3]) / grid.origin[3]).astype(np.int64)
-    lin = (c[:, 2] * grid.dims[1] + c[:, 1]) * grid.dims[0] + c[:, 0]
-    assert np.array_equal(lin, np.repeat(np.arange(grid.n_cells), counts))
-    cell_of_slot = np.repeat(np.arange(grid.n_cells), counts)
-    same_cell = cell_of_slot[1:] == cell_of_slot[:-1]
-    assert np.all(np.diff(order[:inside].astype(np.int64))[same_cell] > 0)
-    return counts
-
-
 def render_seconds(renderer, positions, support, camera, size=128, runs=3):
     """Best-of-``runs`` time of one Quality pass (the machine is shared), and the grid."""
     ps = make_particle_set(positions, support)
@@ -109,7 +93,7 @@ def cancelled_render(renderer, positions, support, camera, after=1.0, size=128):
 def test_dense_cell_builds_quickly_in_index_order_and_polls_cancel(warm):
     """10^6 particles in one cell (support 0.1, all within 1e-4) among 10^4 others, in
     random index order: the build took 21 s in grid_sort_cells; now well under 2 s, with
-    the order by original index kept and cancel polled between the steps."""
+    the order by (slice, original index) kept and cancel polled between the steps."""
     rng = np.random.default_rng(1)
     # the grid starts at -1.1 (the corner particle minus the support): cells 0.05 wide put
     # the cube [0.02, 0.0201]^3 well inside one

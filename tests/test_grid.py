@@ -2,8 +2,10 @@
 import numpy as np
 import pytest
 
+from grid_checks import check_cells
 from kernels import probes
-from kernels.constants import CELL_INTERIOR, CELL_NEAR, CELL_ONE_PHASE, CELL_PHASE_SHIFT, CELL_SURFACE_REACH
+from kernels.constants import (CELL_INTERIOR, CELL_NEAR, CELL_ONE_PHASE, CELL_PHASE_SHIFT, CELL_SURFACE_REACH,
+                               SLICED_CELL_MAX)
 from kernels.particles import ParticleDataError
 from kernels.scene import make_particle_set
 
@@ -18,28 +20,16 @@ def random_scene(renderer):
 
 def test_cells_are_contiguous_sorted_blocks(random_scene):
     ps, grid = random_scene
+    counts = check_cells(grid, ps.positions)
+    assert counts.sum() == ps.count and counts.max() > 8        # cells of several slices are checked
     host = grid.download()
-    counts, starts, order = host["cell_count"], host["cell_start"], host["sorted_index"]
-    assert counts.sum() == ps.count
-    # n_cells + 1 starts: the last is the end of the last cell, so rows of cells are blocks too
-    assert np.array_equal(starts, np.concatenate([[0], np.cumsum(counts)]))
-    assert np.array_equal(np.sort(order), np.arange(ps.count))        # a permutation
-    # each particle sits in the cell whose block holds it
-    o, cell = grid.origin[:3], grid.origin[3]
-    c = np.floor((ps.positions[order] - o) / cell).astype(int)
-    lin = (c[:, 2] * grid.dims[1] + c[:, 1]) * grid.dims[0] + c[:, 0]
-    assert np.array_equal(lin, np.repeat(np.arange(grid.n_cells), counts))
-    assert np.allclose(host["pos_mass"][:, :3], ps.positions[order])
-    assert np.array_equal(host["phase"], ps.phase_slot[order])
-    # within a cell, particles keep their original order: deterministic across runs
-    for s, n in zip(starts[:-1][counts > 1][:200], counts[counts > 1][:200]):
-        assert np.all(np.diff(order[s:s + n]) > 0)
+    assert np.allclose(host["pos_mass"][:, :3], ps.positions[host["sorted_index"]])
+    assert np.array_equal(host["phase"], ps.phase_slot[host["sorted_index"]])
 
 
-def test_grid_neighbours_equal_brute_force(renderer, random_scene):
-    ps, grid = random_scene
-    rng = np.random.default_rng(11)
-    queries = np.concatenate([rng.uniform(-1.2, 1.2, (400, 3)), ps.positions[:100]])
+def assert_neighbours_equal_brute_force(renderer, ps, grid, queries):
+    """The particles within the support that the grid's rows (cut to the chord's slices)
+    find at each query are exactly those within the support. Returns the fingerprints."""
     found = probes.neighbour_fingerprints(renderer, grid, queries).astype(np.uint64)
     r = np.linalg.norm(queries[:, None] - ps.positions[None].astype(np.float64), axis=-1)
     # float32 on the device: ignore pairs within rounding of the support boundary
@@ -50,11 +40,48 @@ def test_grid_neighbours_equal_brute_force(renderer, random_scene):
     expect_count = inside.sum(axis=1)
     expect_sum = (inside * idx).sum(axis=1) % (1 << 32)
     expect_xor = np.array([np.bitwise_xor.reduce(idx[row]) if row.any() else 0 for row in inside])
-    assert keep.sum() > 450
+    assert keep.sum() > 0.9 * len(queries)
     assert np.array_equal(found[keep, 0], expect_count[keep])
     assert np.array_equal(found[keep, 1], expect_sum[keep])
     assert np.array_equal(found[keep, 2], expect_xor[keep])
-    assert expect_count.max() > 20          # the test does see real neighbourhoods
+    return found
+
+
+def test_grid_neighbours_equal_brute_force(renderer, random_scene):
+    ps, grid = random_scene
+    rng = np.random.default_rng(11)
+    queries = np.concatenate([rng.uniform(-1.2, 1.2, (400, 3)), ps.positions[:100]])
+    found = assert_neighbours_equal_brute_force(renderer, ps, grid, queries)
+    assert found[:, 0].max() > 20          # the test does see real neighbourhoods
+
+
+def test_a_cell_too_full_to_slice_is_read_whole(renderer):
+    """A cell of more particles than the row index's slice counts hold (SLICED_CELL_MAX) is
+    read whole, so queries around it still find every neighbour."""
+    rng = np.random.default_rng(5)
+    pos = np.concatenate([rng.uniform(-1, 1, (2000, 3)), rng.uniform(0.301, 0.309, (20 * SLICED_CELL_MAX, 3))])
+    ps = make_particle_set(pos, 0.25)
+    grid = renderer.prepare(ps)
+    counts = check_cells(grid, ps.positions)
+    assert counts.max() > SLICED_CELL_MAX
+    queries = np.concatenate([rng.uniform(0.05, 0.55, (300, 3)), rng.uniform(-1, 1, (100, 3))])
+    assert assert_neighbours_equal_brute_force(renderer, ps, grid, queries)[:, 0].max() > SLICED_CELL_MAX
+
+
+def test_half_of_the_reads_lie_inside_the_support(renderer):
+    """At a solver's support of 2 spacings, rows cut to the chord's slices make half of the
+    reads land inside the support (whole cells: 40 %, the tightest cut possible: 53 %)."""
+    rng = np.random.default_rng(6)
+    s = 0.02
+    axes = np.arange(0, 0.6, s) + s / 2
+    pos = np.stack(np.meshgrid(axes, axes, axes, indexing="ij"), -1).reshape(-1, 3)
+    pos += rng.uniform(-0.05 * s, 0.05 * s, pos.shape)
+    ps = make_particle_set(pos, 2 * s)
+    grid = renderer.prepare(ps)
+    found = probes.neighbour_fingerprints(renderer, grid, rng.uniform(0.1, 0.5, (5000, 3))).astype(np.float64)
+    share = found[:, 0].sum() / found[:, 3].sum()
+    print(f"reads inside the support: {share:.3f}")
+    assert share >= 0.5
 
 
 def test_sparse_outliers_do_not_explode_the_grid(renderer):

@@ -173,22 +173,43 @@ inline int4 cell_of_linear(int cell, int4 dims)
 /* The phase slot of a CELL_ONE_PHASE cell. */
 inline int cell_phase_of(uint flags) { return (int)(flags >> CELL_PHASE_SHIFT); }
 
+/* The x-slice (0 .. X_SLICES - 1) of a point u cells from the grid's x origin in its cell
+ * cx = floor(u) (the grid's order and row_block's cut use this one expression). */
+inline int x_slice(float u, int cx) { return mini((int)((u - (float)cx) * (float)X_SLICES), X_SLICES - 1); }
+
+/* The grid's row index (kernels/grid.py), one uint4 per cell c and one past the last:
+ * (start of c's particles, their count, where c's x-slices begin, where the previous cell's
+ * slices end); its particles are ordered by x-slice (X_SLICES per cell), and SLICE_BITS bits
+ * at s of .z count those of c in the slices below s, of .w those of c - 1 in the slices above
+ * s (0 for a cell of more than SLICED_CELL_MAX particles, which is read whole). */
+#define ROW_START(r) ((r).x)
+#define ROW_COUNT(r) ((r).y)
+inline uint slices_below(uint4 r, int s) { return (r.z >> (SLICE_BITS * s)) & SLICE_MASK; }
+inline uint slices_above_previous(uint4 r, int s) { return (r.w >> (SLICE_BITS * s)) & SLICE_MASK; }
+
 /* The particles of the x-row of cells at (y, z) that can lie within the support of x (rel:
- * x relative to the grid origin; g2: squared distance from x to the row's y-z extent): the
- * cells whose x-extent meets the support's chord at that row, which are consecutive in
- * memory, so one block [start, end). Returns 0 when the row holds none. Reading rows
- * clipped to the support ball, instead of whole cells, is what makes most reads land inside
- * the support. */
-inline int row_block(global const uint *cell_start, int4 grid_dims, float cell_w, float inv_w, float support2,
-                     float3 rel, int y, int z, float g2, uint *start, uint *end)
+ * x relative to the grid origin; g2: squared distance from x to the row's y-z extent): those
+ * of the cells whose x-extent meets the support's chord at that row, which are consecutive
+ * in memory, from the slice of the first cell to that of the last one that the chord
+ * reaches: one block [start, end). Returns 0 when the row holds none. Reading rows clipped
+ * to the support ball, to the slice, instead of whole cells, makes half of the reads land
+ * inside the support (40 % with whole cells half the support wide). */
+inline int row_block(global const uint4 *cell_rows, int4 grid_dims, float inv_w, float support2, float3 rel, int y,
+                     int z, float g2, uint *start, uint *end)
 {
     float half_chord = sqrt(support2 - g2);
-    int x0 = maxi(floori((rel.x - half_chord) * inv_w), 0);
-    int x1 = mini(floori((rel.x + half_chord) * inv_w), grid_dims.x - 1);
+    float lo = (rel.x - half_chord) * inv_w, hi = (rel.x + half_chord) * inv_w;
+    int x0 = floori(lo), x1 = floori(hi);
+    /* the chord's end slices in cells x0 and x1 (selects, not branches: they vectorise) */
+    int s0 = x0 < 0 ? 0 : x_slice(lo, x0);
+    int s1 = x1 > grid_dims.x - 1 ? X_SLICES - 1 : x_slice(hi, x1);
+    x0 = maxi(x0, 0);
+    x1 = mini(x1, grid_dims.x - 1);
     if (x0 > x1) return 0;
     int row = (z * grid_dims.y + y) * grid_dims.x;
-    *start = cell_start[row + x0];
-    *end = cell_start[row + x1 + 1];
+    uint4 first = cell_rows[row + x0], after = cell_rows[row + x1 + 1];
+    *start = ROW_START(first) + slices_below(first, s0);
+    *end = ROW_START(after) - slices_above_previous(after, s1);
     return *end > *start;
 }
 
@@ -210,14 +231,14 @@ inline float gap2(float v, int i, float w)
     for (int z = z_lo_; z <= z_hi_; ++z)                                                           \
     for (int y = y_lo_; y <= y_hi_; ++y)                                                           \
     for (float g2 = gap2(rel_.y, y, cell_w_) + gap2(rel_.z, z, cell_w_); g2 < support2_; g2 = support2_) \
-    for (uint start, end, ok_ = row_block(cell_start, grid_dims, cell_w_, inv_w_, support2_, rel_, y, z, g2, \
+    for (uint start, end, ok_ = row_block(cell_rows, grid_dims, inv_w_, support2_, rel_, y, z, g2, \
                                           &start, &end); ok_; ok_ = 0)
 
 /* ---- Particle sums at a point ---------------------------------------------------------- */
 
 /* The sorted particle arrays and grid, passed around as one argument list.
  * attr_weight: (m_i / rho_i * A_i, m_i / rho_i) per particle.
- * cell_start: n_cells + 1 block starts; cell_flags: CELL_* bits per cell.
+ * cell_rows: n_cells + 1 row-index entries (row_block); cell_flags: CELL_* bits per cell.
  * particle_kernel: with PER_PARTICLE_SUPPORT, each particle's own kernel as
  * (SPH_Q_PER_R / H_i, sph_sigma(H_i)) (objects of one render with different support radii);
  * `support` is then the largest, which the grid and the row clipping use.
@@ -226,11 +247,11 @@ inline float gap2(float v, int i, float w)
  * one-element placeholders and cache_dims 0 when it is not built. */
 #define PARTICLE_ARGS \
     global const float4 *pos_mass, global const float2 *attr_weight, \
-    global const uchar *phase, global const uint *cell_start, global const uint *cell_count, \
-    global const uchar *cell_flags, global const float *importance, \
-    global const float2 *particle_kernel, int4 grid_dims, float4 grid_origin, float support, \
+    global const uchar *phase, global const uint4 *cell_rows, global const uchar *cell_flags, \
+    global const float *importance, global const float2 *particle_kernel, int4 grid_dims, \
+    float4 grid_origin, float support, \
     global const float4 *cache_values, global const uchar *cache_cells, int4 cache_dims
-#define PARTICLE_PASS pos_mass, attr_weight, phase, cell_start, cell_count, cell_flags, importance, \
+#define PARTICLE_PASS pos_mass, attr_weight, phase, cell_rows, cell_flags, importance, \
     particle_kernel, grid_dims, grid_origin, support, cache_values, cache_cells, cache_dims
 
 /* Stochastic particle selection (section 4): per visited row of cells, systematic sampling
@@ -356,7 +377,7 @@ inline void sph_sums(PARTICLE_ARGS, Sampler *smp, float3 x, float p, int only, f
             if (visits < next_visit) continue;
             next_visit += 1.0f;
             uint start, end;
-            if (!row_block(cell_start, grid_dims, cell_w, inv_w, support2, rel, y, z, g2, &start, &end)) continue;
+            if (!row_block(cell_rows, grid_dims, inv_w, support2, rel, y, z, g2, &start, &end)) continue;
             float stride = qj / pj, weight = 1.0f / pj;
             float count = (float)(end - start);
             float first = row_start(smp, stream + 1u + (uint)((z - z_lo) * (2 * reach + 1) + (y - y_lo)), stride);

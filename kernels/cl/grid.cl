@@ -1,13 +1,15 @@
 /* Uniform acceleration grid: every particle's cell, the per-cell counts and their prefix sum
- * (chunked, host-driven), then the particles in (cell, original index) order, so the order
- * (and thus every sampled image) does not depend on the order atomics were served in: where
- * every cell is small, a scatter by the atomics' ranks and a per-cell insertion sort (cheap
- * for tens of particles); else a stable radix sort of the cell keys (a cell of 10^6 particles
- * costs what any 10^6 particles cost; kernels/grid.py chooses). Cells are CELLS_PER_SUPPORT times finer
- * than the support; cell_start has n_cells + 1 entries, so the particles of the cells x0..x1
- * of one x-row are the one block cell_start[x0] .. cell_start[x1 + 1]. A particle outside
- * the grid's box (a far outlier the layout left out, kernels/grid.py) gets the key n_cells:
- * it sorts after every cell and belongs to none. */
+ * (chunked, host-driven), then the particles in (cell, x-slice, original index) order, so the
+ * order (and thus every sampled image) does not depend on the order atomics were served in:
+ * where every cell is small, a scatter by the atomics' ranks and a per-cell insertion sort
+ * (cheap for tens of particles); else a stable radix sort of (cell, slice) keys (a cell of
+ * 10^6 particles costs what any 10^6 particles cost; kernels/grid.py chooses). Cells are
+ * CELLS_PER_SUPPORT times finer than the support; cell_start has n_cells + 1 entries, so the
+ * particles of the cells x0..x1 of one x-row are the one block cell_start[x0] ..
+ * cell_start[x1 + 1]; the row index cell_rows (common.cl) keeps the starts with where in a
+ * cell each of its X_SLICES slices along x begins, so the block starts and ends at slices. A
+ * particle outside the grid's box (a far outlier the layout left out, kernels/grid.py) gets
+ * the key n_cells: it sorts after every cell and belongs to none. */
 #define EMPTY_CELL 254
 #define MIXED_CELL 255
 #define RADIX (1 << RADIX_BITS)
@@ -40,10 +42,29 @@ kernel void grid_scatter(uint n, global const uint *cell_of, global const uint *
     sorted_index[cell_start[cell_of[i]] + rank_in_cell[i]] = i;
 }
 
-/* Insertion sort of each cell's block by original index (used where every cell holds at
- * most SMALL_CELL particles: at most SMALL_CELL^2 / 2 moves per cell). */
+/* Each particle's x-slice in its cell (common.cl x_slice; 0 outside the grid), from the same
+ * float expression as its cell in grid_cells. */
+kernel void grid_particle_slices(global const float4 *positions, uint n, int4 grid_dims, float4 grid_origin,
+                                 global const uint *cell_of, global uchar *slice_of)
+{
+    uint i = get_global_id(0);
+    if (i >= n) return;
+    uint cell = cell_of[i];
+    if (cell >= (uint)(grid_dims.x * grid_dims.y * grid_dims.z)) { slice_of[i] = 0; return; }
+    slice_of[i] = (uchar)x_slice((positions[i].x - grid_origin.x) / grid_origin.w, (int)(cell % (uint)grid_dims.x));
+}
+
+/* Radix keys (cell, slice): the cells' order, and each cell's particles by slice. */
+kernel void grid_slice_keys(uint n, global const uchar *slice_of, global uint *cell_of)
+{
+    uint i = get_global_id(0);
+    if (i < n) cell_of[i] = cell_of[i] * X_SLICES + slice_of[i];
+}
+
+/* Insertion sort of each cell's block by (slice, original index) (used where every cell
+ * holds at most SMALL_CELL particles: at most SMALL_CELL^2 / 2 moves per cell). */
 kernel void grid_sort_cells(uint n_cells, global const uint *cell_start, global const uint *cell_count,
-                            global uint *sorted_index)
+                            global const uchar *slice_of, global uint *sorted_index)
 {
     uint cell = get_global_id(0);
     if (cell >= n_cells) return;
@@ -51,13 +72,48 @@ kernel void grid_sort_cells(uint n_cells, global const uint *cell_start, global 
     uint count = cell_count[cell];
     for (uint a = 1; a < count; ++a) {
         uint v = sorted_index[start + a];
+        uchar sv = slice_of[v];
         uint b = a;
-        while (b > 0 && sorted_index[start + b - 1] > v) {
-            sorted_index[start + b] = sorted_index[start + b - 1];
-            --b;
+        for (; b > 0; --b) {
+            uint u = sorted_index[start + b - 1];
+            if (slice_of[u] < sv || (slice_of[u] == sv && u < v)) break;
+            sorted_index[start + b] = u;
         }
         sorted_index[start + b] = v;
     }
+}
+
+/* Bits per slice s, SLICE_BITS each, of a cell's particles in the slices below s and in the
+ * slices above s (common.cl row_block; ordered by slice: slice_of per original particle);
+ * 0 for a cell of more than SLICED_CELL_MAX, which is read whole. */
+inline void slice_counts(uint start, uint count, global const uint *sorted_index, global const uchar *slice_of,
+                         uint *below, uint *above)
+{
+    uint per[X_SLICES];
+    for (int s = 0; s < X_SLICES; ++s) per[s] = 0u;
+    int sliced = count <= SLICED_CELL_MAX;
+    if (sliced)
+        for (uint i = 0; i < count; ++i) per[slice_of[sorted_index[start + i]]]++;
+    uint n = 0u;
+    *below = *above = 0u;
+    for (int s = 0; s < X_SLICES; ++s) {
+        *below |= n << (SLICE_BITS * s);
+        n += per[s];
+        *above |= (sliced ? count - n : 0u) << (SLICE_BITS * s);
+    }
+}
+
+/* The row index (common.cl cell_rows): per cell and one past the last, (start, count, its
+ * slices below, the previous cell's slices above). */
+kernel void grid_cell_rows(uint n_cells, global const uint *cell_start, global const uint *cell_count,
+                           global const uint *sorted_index, global const uchar *slice_of, global uint4 *cell_rows)
+{
+    uint cell = get_global_id(0);
+    if (cell > n_cells) return;
+    uint count = cell < n_cells ? cell_count[cell] : 0u, below = 0u, above = 0u, unused;
+    if (cell < n_cells) slice_counts(cell_start[cell], count, sorted_index, slice_of, &below, &unused);
+    if (cell > 0) slice_counts(cell_start[cell - 1], cell_count[cell - 1], sorted_index, slice_of, &unused, &above);
+    cell_rows[cell] = (uint4)(cell_start[cell], count, below, above);
 }
 
 /* The largest cell count (what one sample near the densest cell may read), per chunk of

@@ -3,13 +3,12 @@
 
 /* 0 for an empty cell, 1 where phases mix, else the normalised entropy 2^H / N_bins of the
  * visualised attribute's histogram over the attribute's global range. */
-kernel void importance_cells(uint n_cells, global const uint *cell_start, global const uint *cell_count,
-                             global const uchar *phase, global const float *attr_value,
-                             float2 attr_range, int n_bins, global float *importance)
+kernel void importance_cells(uint n_cells, global const uint4 *cell_rows, global const uchar *phase,
+                             global const float *attr_value, float2 attr_range, int n_bins, global float *importance)
 {
     uint cell = get_global_id(0);
     if (cell >= n_cells) return;
-    uint count = cell_count[cell], start = cell_start[cell];
+    uint count = ROW_COUNT(cell_rows[cell]), start = ROW_START(cell_rows[cell]);
     if (count == 0) { importance[cell] = 0.0f; return; }
     uchar first = phase[start];
     for (uint i = start + 1; i < start + count; ++i)
@@ -50,11 +49,11 @@ kernel void importance_max_axis(int4 grid_dims, int axis, int reach, global cons
 /* End of one dilation step: a non-empty cell with more than half of its neighbourhood empty
  * may lie on a free surface and gets 1 (CELL_FREE_SURFACE, set by the grid build); empty
  * cells stay 0: they hold nothing to sample. */
-kernel void importance_finish(uint n_cells, global const uint *cell_count, global const uchar *cell_flags,
+kernel void importance_finish(uint n_cells, global const uint4 *cell_rows, global const uchar *cell_flags,
                               global float *importance)
 {
     uint cell = get_global_id(0);
     if (cell >= n_cells) return;
-    if (cell_count[cell] == 0) importance[cell] = 0.0f;
+    if (ROW_COUNT(cell_rows[cell]) == 0) importance[cell] = 0.0f;
     else if (cell_flags[cell] & CELL_FREE_SURFACE) importance[cell] = 1.0f;
 }

@@ -3,8 +3,9 @@
  * sets) so tests can check them directly. Built after common.cl and render.cl
  * (kernels/device.py PROGRAM_SOURCES); nothing in a render uses them (kernels/probes.py). */
 
-/* For tests: number of particles within the support of each query point, and the sum and
- * xor of their original indices (a cheap fingerprint of the neighbour set). */
+/* For tests: number of particles within the support of each query point, the sum and xor of
+ * their original indices (a cheap fingerprint of the neighbour set), and the particles read
+ * to find them. */
 kernel void grid_neighbour_fingerprint(PARTICLE_ARGS, global const uint *sorted_index,
                                        global const float4 *queries, uint n_queries,
                                        global uint4 *result)
@@ -12,8 +13,9 @@ kernel void grid_neighbour_fingerprint(PARTICLE_ARGS, global const uint *sorted_
     uint q = get_global_id(0);
     if (q >= n_queries) return;
     float3 x = queries[q].xyz;
-    uint count = 0, sum = 0, xr = 0;
+    uint count = 0, sum = 0, xr = 0, reads = 0;
     FOR_EACH_SUPPORT_ROW(x, start, end) {
+        reads += end - start;
         for (uint i = start; i < end; ++i) {
             float3 d = pos_mass[i].xyz - x;
             if (dot(d, d) < support * support) {
@@ -21,7 +23,7 @@ kernel void grid_neighbour_fingerprint(PARTICLE_ARGS, global const uint *sorted_
             }
         }
     }
-    result[q] = (uint4)(count, sum, xr, 0);
+    result[q] = (uint4)(count, sum, xr, reads);
 }
 
 /* For tests: the systematic sample the sampler takes from a row of `count` particles, one per
