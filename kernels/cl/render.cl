@@ -388,11 +388,15 @@ inline float composite_preintegrated(global const float4 *pi, global const float
     float4 e = preintegrated(pi, b.material, a.t, b.t);
     float rest = MAT_REST_DENSITY(b.material);
     float ratio = 0.5f * (a.rho + b.rho) * len / (rest * table_length);
-    float alpha = 1.0f - pow(fmax(1.0f - e.w, 0.0f), ratio);
+    /* optical depth tau = ratio x the table's -log(1 - alpha): one log and one exp, where
+     * pow() and the log of the new opacity took two of each (a third of Fast's time on the
+     * Wendland scene went to this function) */
+    float tau = ratio > 0.0f ? -ratio * log(fmax(1.0f - e.w, 0.0f)) : 0.0f;
+    float alpha = 1.0f - exp(-tau);
     float3 colour = e.w > 1e-6f ? e.xyz * (alpha / e.w) : e.xyz * ratio;
     /* in-scattered light (not in the table): a constant source over the segment's extinction */
     float3 source = 0.5f * (a.s_in + b.s_in);
-    float sigma = alpha < 1.0f ? -log(1.0f - alpha) / len : INFINITY;
+    float sigma = tau / len;
     float3 scattered = source * (sigma > 1e-6f ? alpha / sigma : len);
     r->radiance += r->transmittance * (colour + scattered);
     float share = r->transmittance * alpha;
