@@ -82,6 +82,12 @@ class SPH_PG_render_settings(bpy.types.PropertyGroup):
         description="Custom preset: primary samples every this many steps, with the steps between marched "
                     "only where a coarse step could jump a thin feature (a ray grazing an edge, a thin wall, "
                     "a gap); Fast uses 3, Quality 2, Reference 1")
+    use_volume_interface_search: BoolProperty(
+        name="Locate Volume Interfaces", default=True,
+        description="Custom preset: between two phases drawn without a surface, locate where one "
+                    "turns into the other with the Interface Steps (off: split the segment at the first "
+                    "guess from its ends' densities, nothing read: an approximation; Fast and Quality "
+                    "turn it off, Reference keeps it)")
     interior_step: EnumProperty(
         name="Interior Step", default="1",
         items=[("1", "1x", "The step size everywhere"),

@@ -356,17 +356,19 @@ def pack_lights(lights: list[Light]) -> np.ndarray:
 # coarse_step: the preset samples every this many of the user's steps, and on the steps between
 # only where a coarse step could jump a thin feature (render.cl may_hide); interior_step:
 # coarser steps inside one-phase bulk; interior_cache: bulk sums interpolated from a lattice
-# (kernels/cache.py) (the three are approximations, measured in benchmarks/RESULTS.md);
+# (kernels/cache.py); locate_volume_interfaces False: an interface between two phases drawn
+# without a surface splits its segment at the first guess from the ends' densities, no point
+# read (the four are approximations, measured in benchmarks/RESULTS.md);
 # shadow rays sample with the primary probability (factor 1): smaller factors make exp(-tau)
 # of a noisy optical depth too bright (Jensen gap). REFERENCE reads every particle, shadow
 # rays included, at the user's step everywhere. Chosen from benchmarks/bench_presets.py.
 PRESETS = {
     "FAST": dict(p_min=0.05, p_max=0.3, row_stride=3.0, coarse_step=3, interior_step=1,
-                 interior_cache=True, shadow_sampling_factor=1.0),
+                 interior_cache=True, locate_volume_interfaces=False, shadow_sampling_factor=1.0),
     "QUALITY": dict(p_min=0.2, p_max=0.8, row_stride=4.0, coarse_step=2, interior_step=2,
-                    interior_cache=True, shadow_sampling_factor=1.0),
+                    interior_cache=True, locate_volume_interfaces=False, shadow_sampling_factor=1.0),
     "REFERENCE": dict(p_min=1.0, p_max=1.0, row_stride=4.0, coarse_step=1, interior_step=1,
-                      interior_cache=False, shadow_sampling_factor=1.0),
+                      interior_cache=False, locate_volume_interfaces=True, shadow_sampling_factor=1.0),
 }
 
 
@@ -409,6 +411,8 @@ class RenderSettings:
     lights: list = field(default_factory=list)   # Light
     ambient: tuple | None = None     # ambient radiance on surfaces; None: the background colour
     bisection_steps: int = 2         # points read locating a phase interface (render.cl find_interface)
+    locate_volume_interfaces: bool = True   # False: between two phases drawn without a surface the
+                                     # split is the first guess (no point read): an approximation
     free_surface_level: float = 0.5  # free surface = this fraction of the rest density (0: kernel edge)
     single_scattering: bool = False  # in-scattering of the lights by each phase's scattering (eq. 1)
     shadows: bool = False            # volumetric shadows: secondary rays toward each light

@@ -32,6 +32,7 @@ class RENDER_PT_sph_sampling(SPHPanel, bpy.types.Panel):
         sub.prop(s, "coarse_step")
         sub.prop(s, "interior_step")
         sub.prop(s, "use_interior_cache")
+        sub.prop(s, "use_volume_interface_search")
         col.prop(s, "samples")
         col.prop(s, "viewport_samples")
         col.prop(s, "viewport_resolution")

@@ -44,6 +44,7 @@ def render_settings(scene) -> RenderSettings:
     sampling = (dict(p_min=s.p_min, p_max=s.p_max, row_stride=s.row_stride, coarse_step=s.coarse_step,
                      interior_step=int(s.interior_step),
                      interior_cache=s.use_interior_cache,
+                     locate_volume_interfaces=s.use_volume_interface_search,
                      shadow_sampling_factor=s.shadow_sampling_factor, step_size=s.step_size,
                      shadow_step=s.shadow_step)
                 if s.preset == "CUSTOM" else preset_fields(s.preset, s.step_size, s.shadow_step))

@@ -761,6 +761,9 @@ inline Sampler pixel_sampler(float4 sampling, int px, int py, int full_w, uint p
  * p (1, 1) without the cache reads every particle. step_local: the base step; samples every
  * `coarse` base steps (RenderSettings.coarse_step), the ones between where may_hide says a
  * thin feature could hide; interior_step: coarse steps inside one-phase bulk (next_step).
+ * bisection_steps: points of each interface search (find_interface); volume_interface_steps:
+ * those of a search between two phases drawn without a surface (RenderSettings.
+ * locate_volume_interfaces; 0: the split at the first guess, nothing read).
  * accesses[pixel] receives the number of particles read; debug[pixel] the importance p_i and
  * the selection probability p of the samples, averaged with the weight each sample has in
  * the pixel (its share of the opacity): what the paper's Figure 6 shows.
@@ -769,9 +772,8 @@ inline Sampler pixel_sampler(float4 sampling, int px, int py, int full_w, uint p
 kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS,
                         global const float4 *materials, global const float4 *tf, global const float4 *pi,
                         float pi_length, global const float4 *lights, int n_lights, float4 ambient,
-                        int bisection_steps, int4 lighting, float step_local, int interior_step, int coarse,
-                        uint seed,
-                        uint pass_index,
+                        int bisection_steps, int volume_interface_steps, int4 lighting, float step_local,
+                        int interior_step, int coarse, uint seed, uint pass_index,
                         float min_transmittance, float4 sampling, int4 region, int2 full_size,
                         global float4 *accum, global uint *accesses, global float2 *debug, global float *aux)
 {
@@ -866,9 +868,12 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
                 else
                     share = composite_trapezoid(&ray, prev, cur, t_prev, len);
             } else {
-                /* interface: old volume, surface of the new phase, new volume (Figure 1b) */
+                /* interface: old volume, surface of the new phase, new volume (Figure 1b); where
+                 * neither phase draws a surface, only the split between two volumes is placed */
+                int steps = draws_surface(materials, prev.phase) || draws_surface(materials, cur.phase) ?
+                            bisection_steps : volume_interface_steps;
                 Interface is = find_interface(PARTICLE_PASS, materials, o, d, t_prev, ti, &prev, &cur,
-                                              bisection_steps, &smp.accesses);
+                                              steps, &smp.accesses);
                 float ts = is.t;
                 share = composite_volume(&ray, prev, t_prev, ts - t_prev);
                 if (cur.phase >= 0)

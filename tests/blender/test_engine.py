@@ -119,8 +119,9 @@ def test_presets_trade_accesses_for_error_and_custom_limits(scene, tmp_path):
 
 
 def test_coarse_step_reaches_the_renderer(scene):
-    """The presets' coarse steps (Fast 3, Quality 2, Reference 1) and Custom's Coarse Step
-    arrive in the kernels' settings, the step size staying the user's."""
+    """The presets' coarse steps (Fast 3, Quality 2, Reference 1) and volume interfaces (located by
+    the Reference only), and Custom's Coarse Step and Locate Volume Interfaces, arrive in the
+    kernels' settings, the step size staying the user's."""
     from kernels.scene import PRESETS
     final = addon_module().render_engine.final
     s = scene.sph
@@ -128,9 +129,13 @@ def test_coarse_step_reaches_the_renderer(scene):
         s.preset = preset
         st = final.render_settings(scene)
         assert st.coarse_step == PRESETS[preset]["coarse_step"] and st.step_size == pytest.approx(s.step_size)
+        assert st.locate_volume_interfaces == (preset == "REFERENCE")
     s.preset = "CUSTOM"
     s.coarse_step = 4
     assert final.render_settings(scene).coarse_step == 4
+    assert final.render_settings(scene).locate_volume_interfaces
+    s.use_volume_interface_search = False
+    assert not final.render_settings(scene).locate_volume_interfaces
 
 
 def test_film_filter_size_reaches_the_renderer(scene):
