@@ -210,7 +210,8 @@ inline VolumeSample volume_sample(PARTICLE_ARGS, global const float4 *materials,
     }
     s.material = k;
     s.exact = smp->last_p >= 1.0f || smp->last_p <= 0.0f;   /* read in full, or cached */
-    s.next = runner_up(rho, k, &s.rho_next);
+    /* one phase within reach: no other has density (nothing to search for) */
+    s.next = (flags & CELL_ONE_PHASE) ? -1 : runner_up(rho, k, &s.rho_next);
     s.t = vol[k] > 0.0f ? clamp(attr[k] / vol[k], 0.0f, 1.0f) : 0.0f;
     if (MAT_VISIBLE(k) < 0.5f) return s;   /* invisible phase: occupies space, adds nothing */
     float3 colour = MAT_COLOR(k);
