@@ -339,18 +339,23 @@ def _build(device, prog, particles, support, kernel, cancel, buffer, made, t0, o
     poll(cancel)
     slice_of = buffer(max(n, 1))
     prog.grid_particle_slices(q, (n,), None, positions, np.uint32(n), dims, origin, cell_of, slice_of)
+    q.finish()
+    poll(cancel)
     if int(max_count[0]) <= SMALL_CELL and int(inside[0]) == n:
         sorted_index = buffer(4 * n)             # small cells only: scatter, sort each cell
         prog.grid_scatter(q, (n,), None, np.uint32(n), cell_of, rank, cell_start, sorted_index)
         prog.grid_sort_cells(q, (n_cells,), None, np.uint32(n_cells), cell_start, cell_count, slice_of, sorted_index)
     else:                                        # a dense cell or far outliers: (cell, slice, index) keys
         prog.grid_slice_keys(q, (n,), None, np.uint32(n), slice_of, cell_of)
+        q.finish()
+        poll(cancel)
         key_bits = int(n_cells * X_SLICES).bit_length()                 # keys <= n_cells X_SLICES
         sorted_index = radix_sort(device, cell_of, n, key_bits, cancel)
         made.append(sorted_index)
     cell_rows = buffer(16 * (n_cells + 1))                           # the row index (common.cl)
     prog.grid_cell_rows(q, (n_cells + 1,), None, np.uint32(n_cells), cell_start, cell_count, sorted_index, slice_of,
                         cell_rows)
+    q.finish()
     poll(cancel)
 
     pos_mass, attr_weight, attr_value, phase = buffer(16 * n), buffer(8 * n), buffer(4 * n), buffer(n)
