@@ -168,24 +168,19 @@ class Renderer:
                 f"which has {have / 2**30:.1f} GiB: use fewer particles (e.g. a Geometry Nodes cut) or "
                 f"another device")
 
-    def program_defines(self, kernel: str, per_particle_support: bool = False, passes: bool = False,
-                        attributes: bool = True) -> dict:
+    def program_defines(self, kernel: str, per_particle_support: bool = False, passes: bool = False) -> dict:
         """The defines of render.cl for ``kernel``; ``per_particle_support``: particles with their
         own support radii; ``passes``: the variant that also writes the compositor passes (a
-        separate build, so renders without them pay nothing); ``attributes`` False: the variant
-        that neither reads nor sums the particles' attribute (for materials without a transfer
-        function, the only users of the attribute)."""
+        separate build, so renders without them pay nothing)."""
         return {"KERNEL_CUBIC": int(kernel == "CUBIC_SPLINE"), "PER_PARTICLE_SUPPORT": int(per_particle_support),
-                **self.defines, **(pass_defines() if passes else {}), **({} if attributes else {"READ_ATTRIBUTES": 0})}
+                **self.defines, **(pass_defines() if passes else {})}
 
-    def _program(self, kernel: str, per_particle_support: bool = False, passes: bool = False,
-                 attributes: bool = True):
-        return build_program(self.device, "render",
-                             self.program_defines(kernel, per_particle_support, passes, attributes))
+    def _program(self, kernel: str, per_particle_support: bool = False, passes: bool = False):
+        return build_program(self.device, "render", self.program_defines(kernel, per_particle_support, passes))
 
-    def _grid_program(self, grid: GridParticles, passes: bool = False, attributes: bool = True):
+    def _grid_program(self, grid: GridParticles, passes: bool = False):
         """render.cl built for a grid's kernel and support layout."""
-        return self._program(grid.kernel, grid.per_particle_support, passes, attributes)
+        return self._program(grid.kernel, grid.per_particle_support, passes)
 
     # ---- tiles ----------------------------------------------------------------------------
     def _run_tiled(self, launch: Callable[[Region], None], region: Region, cancel, group: int = GROUP,
@@ -328,9 +323,7 @@ class ProgressiveRender:
         self.samples = int(settings.samples)
         dev = renderer.device
         self.passes = bool(passes)
-        # the attribute is read only where a transfer function uses it (the cache always has it)
-        self.reads_attributes = any(m.transfer is not None for m in materials)
-        self.prog = renderer._grid_program(grid, self.passes, self.reads_attributes)
+        self.prog = renderer._grid_program(grid, self.passes)
         if settings.interior_cache:
             build_interior_cache(grid, renderer.program_defines(grid.kernel, grid.per_particle_support))
         self.group = renderer._group(self.prog.render_pass, grid)
@@ -456,8 +449,7 @@ class ProgressiveRender:
                  "preprocess_ms": sum(grid.timings_ms.values()), **{f"{k}_ms": v for k, v in grid.timings_ms.items()},
                  "render_s": time.perf_counter() - self.t_start, "pass_s": self.pass_times,
                  "device": self.r.device.label, "particle_accesses": int(self.accesses[0]),
-                 "shadow_accesses": int(self.accesses[1]), "p_min": s.p_min, "p_max": s.p_max,
-                 "reads_attributes": self.reads_attributes}
+                 "shadow_accesses": int(self.accesses[1]), "p_min": s.p_min, "p_max": s.p_max}
         passes = (finish_passes(self.aux, self.accum[..., 3], self.counts, s)
                   if self.passes and self.passes_done else None)
         return RenderResult(rgba, self.passes_done, self.cancelled, stats,

@@ -63,33 +63,6 @@ def test_same_seed_same_image_other_seed_other_jitter(renderer):
     assert not np.array_equal(a, c)
 
 
-def test_renders_without_a_transfer_function_skip_the_attribute_with_the_same_image(renderer):
-    """Materials without a transfer function never use the attribute sums, so those renders
-    use the build that does not read the attribute: bit-identical to the one that does (the
-    preset's sampled sums and interface searches included); a transfer function reads it."""
-    from kernels.renderer import ProgressiveRender
-    ps = two_phase_scene(n=1000)
-    grid = renderer.prepare(ps)
-    cam = Camera.look_at((3.0, -3.5, 2.0), (0, 0, 0), fov_deg=45)
-    surfaced = [MATERIALS[0], PhaseMaterial((1.0, 0.4, 0.1), 0.08, 0.25, surface_opacity=0.5)]
-    for preset in ("FAST", "REFERENCE"):
-        settings = RenderSettings.preset(preset, samples=2, seed=2)
-        lean = renderer.render(grid, ps, cam, surfaced, settings, 32, 24)
-        assert lean.stats["reads_attributes"] is False
-        job = ProgressiveRender(renderer, grid, ps, cam, surfaced, settings, 32, 24)
-        job.prog = renderer._grid_program(grid, False, True)          # the build that reads it
-        try:
-            while not job.done:
-                job.step(float("inf"), stop_after_pass=True)
-            full = job.result()
-        finally:
-            job.release()
-        assert full.rgba[..., 3].max() > 0.3 and np.array_equal(lean.rgba, full.rgba)
-    tf = np.array([[0, 0, 1, 1], [1, 0, 0, 1]], np.float32)
-    coloured = [PhaseMaterial((1, 1, 1), 0.02, 0.06, transfer=tf), MATERIALS[1]]
-    assert renderer.render(grid, ps, cam, coloured, RenderSettings(), 8, 8).stats["reads_attributes"] is True
-
-
 def test_point_densities_and_gradients_equal_brute_force(renderer):
     ps = two_phase_scene(n=1000)
     grid = renderer.prepare(ps)

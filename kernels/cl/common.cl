@@ -8,9 +8,6 @@
  *   PER_PARTICLE_SUPPORT    1 when the particles have different support radii (particle_kernel)
  *   SAMPLER_BIASED_PHASES   1 only in tests: sampled samples take their phase from their own
  *                           noisy sums (the selection on the sampled value the tests must catch)
- *   READ_ATTRIBUTES         0 where no phase has a transfer function: the attribute and volume
- *                           sums, which only transfer functions use, stay 0 and attr_weight is
- *                           not read (a third fewer bytes per particle read)
  */
 #ifndef KERNEL_CUBIC
 #define KERNEL_CUBIC 1
@@ -23,9 +20,6 @@
 #endif
 #ifndef PER_PARTICLE_SUPPORT
 #define PER_PARTICLE_SUPPORT 0
-#endif
-#ifndef READ_ATTRIBUTES
-#define READ_ATTRIBUTES 1
 #endif
 
 #define PI_F 3.14159265358979f
@@ -317,12 +311,8 @@ inline void add_particle(global const float4 *pos_mass, global const float2 *att
     sigma = own.y;
 #endif
     float w = weight * sph_w_scaled(sqrt(dot3(d, d)) * inv_h, sigma);
-#if READ_ATTRIBUTES
     float2 aw = attr_weight[i];
     float3 c = (float3)(pm.w, aw.x, aw.y) * w;
-#else
-    float3 c = (float3)(pm.w, 0.0f, 0.0f) * w;
-#endif
     if (only >= 0) {
         *one += c;
         return;
@@ -500,13 +490,11 @@ inline void sph_sums_gradients(PARTICLE_ARGS, float3 x, int ka, int kb, float *r
 #endif
             float r = sqrt(r2);
             float w = sph_w_scaled(r * inv_h, sigma);
+            float2 aw = attr_weight[i];
             int k = phase[i];
             rho[k] += pm.w * w;
-#if READ_ATTRIBUTES
-            float2 aw = attr_weight[i];
             attr[k] += aw.x * w;
             vol[k] += aw.y * w;
-#endif
             if (r > 0.0f && (k == ka || k == kb)) {
                 float3 g = (pm.w * sph_dw(r, H) / r) * d;
                 if (k == ka) sum_a += g; else sum_b += g;
