@@ -9,8 +9,9 @@ what any 10^6 cost). They are gathered so that every cell is one contiguous bloc
 ``pos_mass`` / ``attr_weight`` / ``phase``, and every x-row of cells too: a point's neighbours
 are read as (2 reach + 1)^2 row blocks clipped to the support ball (common.cl ``row_block``),
 each starting and ending at the x-slice of its cell that the support's chord reaches
-(``cell_rows``: X_SLICES bytes per cell). Cells half the support wide make 40 % of the reads
-land inside the support, and the slices 51 % (a third with whole cells as wide as the support).
+(``cell_rows``, one uint4 per cell: start, count and the slices' counts, common.cl). Cells half
+the support wide make 40 % of the reads land inside the support, the slices 51 % (a third with
+whole cells as wide as the support).
 
 The grid covers the region the particles occupy (``occupied_box``): the bounding box when its
 cells fit the cap, else the box left when far outliers, separated from the rest by the widest
@@ -86,7 +87,8 @@ class GridParticles:
     cache_dims: np.ndarray = field(default_factory=lambda: np.zeros(4, np.int32))
 
     def buffers(self):
-        return (self.pos_mass, self.attr_weight, self.phase, self.cell_rows, self.cell_flags, self.sorted_index, self.attr_value, self.importance, self.particle_kernel,
+        return (self.pos_mass, self.attr_weight, self.phase, self.cell_rows, self.cell_flags, self.sorted_index,
+                self.attr_value, self.importance, self.particle_kernel,
                 self.cache_values, self.cache_cells)
 
     def release(self):

@@ -145,12 +145,13 @@ class Renderer:
                 f"Radius (Object > SPH Particles, about 2.6 x the particle spacing) or a larger Step Size")
 
     # bytes per particle on the device while the grid is built: input copies (position 16,
-    # mass 4, weights 8, value 4, phase 1), sorted arrays (16 + 8 + 4 + 1), cell, rank, index 12
-    BYTES_PER_PARTICLE = 74
-    # bytes per cell at the peak of the build: count, n_cells + 1 starts, flags, importance and
-    # its dilation buffer (4 + 4 + 1 + 4 + 4), the cell phase (1) and the two uint4 buffers of
-    # the neighbourhood filter (32)
-    BYTES_PER_CELL = 50
+    # mass 4, weights 8, value 4, phase 1), sorted arrays (16 + 8 + 4 + 1), cell, rank, index 12,
+    # x-slice 1
+    BYTES_PER_PARTICLE = 75
+    # bytes per cell at the peak of the build: count, n_cells + 1 starts, the row index that
+    # replaces them (16), flags, importance and its dilation buffer (4 + 4 + 16 + 1 + 4 + 4),
+    # the cell phase (1) and the two uint4 buffers of the neighbourhood filter (32)
+    BYTES_PER_CELL = 66
 
     def device_memory(self) -> int:
         return int(self.device.context.devices[0].global_mem_size)
