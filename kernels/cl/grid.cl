@@ -104,16 +104,20 @@ inline void slice_counts(uint start, uint count, global const uint *sorted_index
 }
 
 /* The row index (common.cl cell_rows): per cell and one past the last, (start, count, its
- * slices below, the previous cell's slices above). */
+ * slices below, the previous cell's slices above). Work-item c counts cell c's slices once
+ * and writes them to entries c and c + 1 (rows: the uint4s as uints, distinct words). */
 kernel void grid_cell_rows(uint n_cells, global const uint *cell_start, global const uint *cell_count,
-                           global const uint *sorted_index, global const uchar *slice_of, global uint4 *cell_rows)
+                           global const uint *sorted_index, global const uchar *slice_of, global uint *rows)
 {
     uint cell = get_global_id(0);
     if (cell > n_cells) return;
-    uint count = cell < n_cells ? cell_count[cell] : 0u, below = 0u, above = 0u, unused;
-    if (cell < n_cells) slice_counts(cell_start[cell], count, sorted_index, slice_of, &below, &unused);
-    if (cell > 0) slice_counts(cell_start[cell - 1], cell_count[cell - 1], sorted_index, slice_of, &unused, &above);
-    cell_rows[cell] = (uint4)(cell_start[cell], count, below, above);
+    uint count = cell < n_cells ? cell_count[cell] : 0u, below = 0u, above = 0u;
+    if (cell < n_cells) slice_counts(cell_start[cell], count, sorted_index, slice_of, &below, &above);
+    rows[4 * cell] = cell_start[cell];
+    rows[4 * cell + 1] = count;
+    rows[4 * cell + 2] = below;
+    if (cell < n_cells) rows[4 * (cell + 1) + 3] = above;
+    if (cell == 0) rows[3] = 0u;                   /* no cell before the first */
 }
 
 /* The largest cell count (what one sample near the densest cell may read), per chunk of
