@@ -411,6 +411,8 @@ def render_reference(particles: ParticleSet, camera: Camera, materials: list[Pha
         raise ValueError("the reference samples every step: use coarse_step = 1")
     if not settings.locate_volume_interfaces:
         raise ValueError("the reference locates every interface: use locate_volume_interfaces = True")
+    if settings.screen_tolerance > 0:
+        raise ValueError("the reference traces every pixel: use screen_tolerance = 0")
     for p in range(settings.samples):
         # each pass's rays through the pixel filter, as render.cl camera_ray
         in_pixel = filter_offsets(pixel, p, settings.seed, settings.filter_width)

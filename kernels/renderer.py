@@ -7,11 +7,12 @@ from typing import Callable
 
 import numpy as np
 
-from .bindings import bind
+from .bindings import bind, kernel_parameters
 from .cache import build_interior_cache
 from .device import MAX_PHASES, Device, build_program, get_device, upload_points
 from .grid import Cancelled, GridParticles, build_grid, build_importance, poll  # noqa: F401 (Cancelled: API)
 from .passes import AUX_STRIDE, cl_defines as pass_defines, finish_passes
+from .screen import display_levels, lattice_offset, refine
 from .scene import (Camera, ParticleSet, PhaseMaterial, RenderSettings, camera_rays, clip_box, pack_lights,
                     pack_materials, pack_transfer_functions, resolve_materials, rest_density_probe_indices)
 from .tiling import GROUP, TARGET_LAUNCH_S, Region, Tiler, launch_shape, ray_steps  # noqa: F401 (Region: API)
@@ -338,12 +339,23 @@ class ProgressiveRender:
                        upload(pack_transfer_functions(materials)),
                        upload(cached_preintegration(materials, self.pi_length)),
                        upload(pack_lights(settings.lights))]
-        n = self.region.w * self.region.h
+        # adaptive screen sampling traces lists of frame pixels: a tile's blocks reach up to a
+        # lattice stride beyond the region (their corners are traced, not written)
+        self.adaptive = settings.screen_tolerance > 0.0
+        reach = 2 * settings.screen_stride + 1 if self.adaptive else 0
+        n = min(self.region.w + reach, width) * min(self.region.h + reach, height)
         self.out_buf = cl.Buffer(ctx, mf.READ_WRITE, 16 * n)
         self.access_buf = cl.Buffer(ctx, mf.READ_WRITE, 8 * n)
         self.debug_buf = cl.Buffer(ctx, mf.READ_WRITE, 8 * n)
         # the passes' per-pass values (a placeholder the kernel does not touch without them)
         self.aux_buf = cl.Buffer(ctx, mf.READ_WRITE, 4 * AUX_STRIDE * n if self.passes else 4)
+        self.list_buf = cl.Buffer(ctx, mf.READ_ONLY, 4 * n if self.adaptive else 4)
+        # its own kernel object: its arguments stay set between launches (the program's shared
+        # one serves other renders too)
+        self.list_kernel = cl.Kernel(self.prog.program, "render_pass") if self.adaptive else None
+        self.list_args_pass = -1
+        self.n_listed_index = kernel_parameters("render", "render_pass").index("n_listed")
+        self.pixels_traced = 0
         self.aux = np.zeros((self.region.h, self.region.w, AUX_STRIDE) if self.passes else (0,), np.float64)
         self.accum = np.zeros((self.region.h, self.region.w, 4), np.float32)
         self.debug = np.zeros((self.region.h, self.region.w, 2), np.float32)
@@ -357,20 +369,43 @@ class ProgressiveRender:
         self.pass_times: list = []
         # the first pass's tiles are sized by the rays' steps, later ones by what each pixel took
         self.pixel_seconds = np.zeros((self.region.h, self.region.w))
-        self.tiler = Tiler(self.region, self.group, ray_steps(grid, particles, camera, width, height, self.region,
-                                                              settings.step_size * settings.coarse_step * grid.support))
+        self.tiler = self._tiler(ray_steps(grid, particles, camera, width, height, self.region,
+                                           settings.step_size * settings.coarse_step * grid.support), seconds=False)
         self.t_start = self.t_pass = time.perf_counter()
+
+    def _tiler(self, cost: np.ndarray, seconds: bool) -> Tiler:
+        """Tiles of this pass. With adaptive screen sampling their edges lie on the pass's
+        lattice lines (kernels/screen.py: lines of the frame, so a render border gets the full
+        frame's pixels), and a tile's blocks reach at most one line beyond it: the tiler works
+        on the region padded up to a line before it, _region_tile takes the padding off."""
+        if not self.adaptive:
+            return Tiler(self.region, self.group, cost, seconds=seconds)
+        s, r = self.settings, self.region
+        self.offset = lattice_offset(s.screen_stride, self.passes_done, s.seed)
+        px, py = self.padding = ((r.x - self.offset[0]) % s.screen_stride, (r.y - self.offset[1]) % s.screen_stride)
+        padded = Region(0, 0, r.w + px, r.h + py)
+        # tiles of whole 4 x 4 blocks of the coarsest lattice: a smaller first tile would hold
+        # about one block, all launch and no rays
+        unit = max(GROUP, 4 * s.screen_stride)
+        return Tiler(padded, unit, np.pad(cost, ((py, 0), (px, 0))), seconds=seconds)
+
+    def _region_tile(self, tile: Region) -> Region | None:
+        """The frame's pixels of one of the tiler's tiles (None: it holds only padding)."""
+        if not self.adaptive:
+            return tile
+        px, py = self.padding
+        x0, y0 = max(tile.x - px, 0), max(tile.y - py, 0)
+        w, h = tile.x + tile.w - px - x0, tile.y + tile.h - py - y0
+        return Region(self.region.x + x0, self.region.y + y0, w, h) if w > 0 and h > 0 else None
 
     @property
     def done(self) -> bool:
         return self.passes_done >= self.samples
 
-    def _launch(self, tile: Region):
-        import pyopencl as cl
-        q, s = self.r.device.queue, self.settings
+    def _kernel_args(self, region: Region, n_listed: int) -> list:
+        s = self.settings
         table, tf_buf, pi_buf, light_buf = self.inputs
-        cl.enqueue_fill_buffer(q, self.out_buf, np.float32(0), 0, 16 * tile.w * tile.h)
-        args = bind("render", "render_pass", {
+        return bind("render", "render_pass", {
             **self.grid.particle_values(), "box_lo": self.grid.box_lo, "box_hi": self.grid.box_hi, **self.cam_values,
             "materials": table, "tf": tf_buf, "pi": pi_buf, "pi_length": np.float32(self.pi_length),
             "lights": light_buf, "n_lights": np.int32(len(s.lights)), "ambient": s.ambient_color,
@@ -381,26 +416,63 @@ class ProgressiveRender:
             "coarse": np.int32(s.coarse_step),
             "seed": np.uint32(s.seed), "pass_index": np.uint32(self.passes_done),
             "min_transmittance": np.float32(s.min_transmittance), "sampling": s.sampling,
-            "region": np.array([tile.x, tile.y, tile.w, tile.h], np.int32),
-            "full_size": np.array([self.width, self.height], np.int32), "accum": self.out_buf,
-            "accesses": self.access_buf, "debug": self.debug_buf, "aux": self.aux_buf})
-        self.prog.render_pass(q, *launch_shape(tile.w, tile.h, self.group), *args)
-        out = np.empty((tile.h, tile.w, 4), np.float32)
-        counts = np.empty((tile.h * tile.w, 2), np.uint32)
-        dbg = np.empty((tile.h, tile.w, 2), np.float32)
+            "region": np.array([region.x, region.y, region.w, region.h], np.int32),
+            "full_size": np.array([self.width, self.height], np.int32),
+            "pixel_list": self.list_buf, "n_listed": np.int32(n_listed), "pixel_group": np.int32(self.group),
+            "accum": self.out_buf, "accesses": self.access_buf, "debug": self.debug_buf, "aux": self.aux_buf})
+
+    def _trace(self, n: int, shape) -> np.ndarray:
+        """Run the launch just enqueued and read back its n outputs: (*shape, 4 + 2 + aux)
+        radiance and transmittance, the debug values and the passes' values."""
+        import pyopencl as cl
+        q = self.r.device.queue
+        out = np.empty((n, 4), np.float32)
+        counts = np.empty((n, 2), np.uint32)
+        dbg = np.empty((n, 2), np.float32)
         cl.enqueue_copy(q, counts, self.access_buf)
         cl.enqueue_copy(q, dbg, self.debug_buf)
+        parts = [out, dbg]
         if self.passes:
-            aux = np.empty((tile.h, tile.w, AUX_STRIDE), np.float32)
-            cl.enqueue_copy(q, aux, self.aux_buf)
+            parts.append(np.empty((n, AUX_STRIDE), np.float32))
+            cl.enqueue_copy(q, parts[-1], self.aux_buf)
         cl.enqueue_copy(q, out, self.out_buf, is_blocking=True)
         self.accesses += counts.sum(axis=0, dtype=np.uint64)
+        self.pixels_traced += n
+        return np.concatenate(parts, axis=1).reshape(*shape, -1)
+
+    def _trace_list(self, indices: np.ndarray):
+        """Trace the frame's pixels ``indices`` (y * width + x): their display levels and values."""
+        import pyopencl as cl
+        q, n = self.r.device.queue, len(indices)
+        cl.enqueue_fill_buffer(q, self.out_buf, np.float32(0), 0, 16 * n)
+        cl.enqueue_copy(q, self.list_buf, indices.astype(np.uint32))
+        # a pass's launches differ only in the list's length: the other arguments are set once
+        # per pass (setting forty of them took longer than a small list's rays)
+        if self.list_args_pass != self.passes_done:
+            self.list_kernel.set_args(*self._kernel_args(Region.full(self.width, self.height), n))
+            self.list_args_pass = self.passes_done
+        self.list_kernel.set_arg(self.n_listed_index, np.int32(n))
+        items = self.group * self.group
+        cl.enqueue_nd_range_kernel(q, self.list_kernel, (-(-n // items) * items,), (items,))
+        values = self._trace(n, (n,))
+        return display_levels(Renderer._combine(values[:, :4], 1, self.settings)), values
+
+    def _launch(self, tile: Region):
+        import pyopencl as cl
+        q, s = self.r.device.queue, self.settings
         y0, x0 = tile.y - self.region.y, tile.x - self.region.x
+        if self.adaptive:
+            values, _, _ = refine(self._trace_list, self.width, self.height, (tile.x, tile.y, tile.w, tile.h),
+                                  s.screen_stride, self.offset, s.screen_tolerance)
+        else:
+            cl.enqueue_fill_buffer(q, self.out_buf, np.float32(0), 0, 16 * tile.w * tile.h)
+            self.prog.render_pass(q, *launch_shape(tile.w, tile.h, self.group), *self._kernel_args(tile, 0))
+            values = self._trace(tile.w * tile.h, (tile.h, tile.w))
         sl = (slice(y0, y0 + tile.h), slice(x0, x0 + tile.w))
-        self.accum[sl] += out
-        self.debug[sl] += dbg
+        self.accum[sl] += values[..., :4]
+        self.debug[sl] += values[..., 4:6]
         if self.passes:
-            self.aux[sl] += aux
+            self.aux[sl] += values[..., 6:]
         self.counts[sl] += 1
 
     def step(self, budget_s: float, cancel: Callable[[], bool] | None = None, stop_after_pass: bool = False):
@@ -416,16 +488,19 @@ class ProgressiveRender:
                 self.pass_times.append(now - self.t_pass)
                 self.t_pass = now
                 self.passes_done += 1
-                self.tiler = Tiler(self.region, self.group, self.pixel_seconds, seconds=True)
+                self.tiler = self._tiler(self.pixel_seconds, seconds=True)
                 if stop_after_pass:
                     break
                 continue
+            pixels = self._region_tile(tile)
+            if pixels is None:
+                continue
             t0 = time.perf_counter()
-            self._launch(tile)
+            self._launch(pixels)
             dt = time.perf_counter() - t0
             self.tiler.record(tile, dt)
-            y0, x0 = tile.y - self.region.y, tile.x - self.region.x
-            self.pixel_seconds[y0:y0 + tile.h, x0:x0 + tile.w] = dt / (tile.w * tile.h)
+            y0, x0 = pixels.y - self.region.y, pixels.x - self.region.x
+            self.pixel_seconds[y0:y0 + pixels.h, x0:x0 + pixels.w] = dt / (pixels.w * pixels.h)
             if time.perf_counter() >= t_end:
                 break
 
@@ -450,13 +525,14 @@ class ProgressiveRender:
                  "preprocess_ms": sum(grid.timings_ms.values()), **{f"{k}_ms": v for k, v in grid.timings_ms.items()},
                  "render_s": time.perf_counter() - self.t_start, "pass_s": self.pass_times,
                  "device": self.r.device.label, "particle_accesses": int(self.accesses[0]),
-                 "shadow_accesses": int(self.accesses[1]), "p_min": s.p_min, "p_max": s.p_max}
+                 "shadow_accesses": int(self.accesses[1]), "p_min": s.p_min, "p_max": s.p_max,
+                 "pixels_traced": self.pixels_traced}
         passes = (finish_passes(self.aux, self.accum[..., 3], self.counts, s)
                   if self.passes and self.passes_done else None)
         return RenderResult(rgba, self.passes_done, self.cancelled, stats,
                             importance=debug[..., 0], probability=debug[..., 1], passes=passes)
 
     def release(self):
-        for buf in (*self.inputs, self.out_buf, self.access_buf, self.debug_buf, self.aux_buf):
+        for buf in (*self.inputs, self.out_buf, self.access_buf, self.debug_buf, self.aux_buf, self.list_buf):
             buf.release()
         self.inputs = []

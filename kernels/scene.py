@@ -13,6 +13,7 @@ from .constants import (FILTER_TENT_WIDTH, MAX_COARSE_STEP, MAX_PHASES, RNG_STRE
                         TF_SIZE)
 from .material import PhaseMaterial, pack_materials  # noqa: F401  (pack_materials: part of the scene API)
 from .particles import ParticleDataError, holds_whole_numbers
+from .screen import SCREEN_STRIDES
 from .sph import KERNELS, rng_key, rng_uniform
 
 
@@ -425,6 +426,10 @@ class RenderSettings:
                                      # read with stride visit / p_j (1: whole rows, cheapest, noisiest)
     interior_cache: bool = False     # bulk samples interpolate cached sums (kernels/cache.py): an
                                      # approximation, no reads and no noise deep inside a phase
+    screen_tolerance: float = 0.0    # adaptive screen sampling (kernels/screen.py): a block of pixels
+                                     # whose traced corners differ by at most this many display levels
+                                     # (0-255) is interpolated, an approximation; 0: every pixel traced
+    screen_stride: int = 4           # its coarsest lattice of traced pixels, pixels apart (2, 4, 8)
     filter_width: float = 1.5        # pixel filter (Film > Filter Size), pixels: each pass's rays pass
                                      # through their pixels at offsets drawn from a tent as spread as
                                      # Cycles' Blackman-Harris of this size, so the passes average to an
@@ -468,6 +473,10 @@ class RenderSettings:
                              f"got {self.coarse_step}")
         if not (0.0 <= self.filter_width <= 500.0):
             raise ValueError(f"filter_width must lie in [0, 500] pixels, got {self.filter_width}")
+        if not (0.0 <= self.screen_tolerance <= 255.0):
+            raise ValueError(f"screen_tolerance must lie in [0, 255] display levels, got {self.screen_tolerance}")
+        if self.screen_stride not in SCREEN_STRIDES:
+            raise ValueError(f"screen_stride must be one of {SCREEN_STRIDES} pixels, got {self.screen_stride}")
         if not (0 <= int(self.bisection_steps) <= 16):
             raise ValueError(f"bisection_steps must lie in 0..16, got {self.bisection_steps}")
 

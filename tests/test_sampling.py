@@ -106,12 +106,15 @@ def test_debug_views_show_importance_and_probability(renderer, blob):
     assert np.all(res.importance[~seen] == 0)
 
 
-def test_progressive_steps_end_in_the_same_image_as_one_render(renderer, blob):
+@pytest.mark.parametrize("screen_tolerance", [0.0, 6.0])
+def test_progressive_steps_end_in_the_same_image_as_one_render(renderer, blob, screen_tolerance):
+    """Tiles of one step each end in the image of one render, with and without adaptive
+    screen sampling (whose blocks cross the tiles' edges)."""
     from kernels.renderer import ProgressiveRender
     ps, grid = blob
     cam = Camera.look_at((0.75, -3, 0.9), (0.75, 0.75, 0.75), fov_deg=40)
     mats = [PhaseMaterial((0.2, 0.5, 1), 1e-3, 1e-3), PhaseMaterial((1, 0.3, 0.1), 3e-3, 3e-3)]
-    st = RenderSettings(samples=3, seed=7, p_min=0.1, p_max=0.8)
+    st = RenderSettings(samples=3, seed=7, p_min=0.1, p_max=0.8, screen_tolerance=screen_tolerance)
     whole = renderer.render(grid, ps, cam, mats, st, 40, 30).rgba
     job = ProgressiveRender(renderer, grid, ps, cam, mats, st, 40, 30)
     steps, partial_seen = 0, False

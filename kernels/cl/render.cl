@@ -741,8 +741,10 @@ inline void write_passes(PARTICLE_ARGS, CAMERA_ARGS, const RayState *r, float3 o
 }
 #endif
 
-/* A Sampler for pixel (px, py): keys from (pixel, pass, seed) and from the work-group. */
-inline Sampler pixel_sampler(float4 sampling, int px, int py, int full_w, uint pass_index, uint seed)
+/* A Sampler for pixel (px, py), at (lid_x, lid_y) of a group_w wide group of pixels: keys
+ * from (pixel, pass, seed) and from the group. */
+inline Sampler group_pixel_sampler(float4 sampling, int px, int py, int full_w, int lid_x, int lid_y, int group_w,
+                                   uint pass_index, uint seed)
 {
     Sampler s = sampler_full();
     s.p_min = sampling.x;
@@ -750,11 +752,18 @@ inline Sampler pixel_sampler(float4 sampling, int px, int py, int full_w, uint p
     s.row_stride = sampling.z;
     s.use_cache = sampling.w > 0.5f;
     s.item_key = rng_key((uint)(py * full_w + px), pass_index, seed);
-    /* the group is named by the frame pixel of its first work-item, so strips differ */
-    int gx = px - (int)get_local_id(0), gy = py - (int)get_local_id(1);
+    /* the group is named by the frame pixel of its first item, so strips differ */
+    int gx = px - lid_x, gy = py - lid_y;
     s.group_key = rng_key((uint)(gy * full_w + gx) ^ 0x68bc21ebU, pass_index, seed ^ 0x2545f491U);
-    s.local_index = (uint)(get_local_id(1) * get_local_size(0) + get_local_id(0));
+    s.local_index = (uint)(lid_y * group_w + lid_x);
     return s;
+}
+
+/* The same for the work-item's own work-group. */
+inline Sampler pixel_sampler(float4 sampling, int px, int py, int full_w, uint pass_index, uint seed)
+{
+    return group_pixel_sampler(sampling, px, py, full_w, (int)get_local_id(0), (int)get_local_id(1),
+                               (int)get_local_size(0), pass_index, seed);
 }
 
 /* One pass over a region of pixels, added into accum (rgb = radiance, a = transmittance).
@@ -769,21 +778,41 @@ inline Sampler pixel_sampler(float4 sampling, int px, int py, int full_w, uint p
  * the selection probability p of the samples, averaged with the weight each sample has in
  * the pixel (its share of the opacity): what the paper's Figure 6 shows.
  * aux[pixel * AUX_STRIDE ...] receives this pass's compositor passes (RENDER_PASSES builds
- * only; otherwise aux is not touched and may be a one-element buffer). */
+ * only; otherwise aux is not touched and may be a one-element buffer).
+ * n_listed > 0: a 1-D launch over pixel_list's n_listed pixels of `region` (y * width + x),
+ * every output in the list's order (adaptive screen sampling, kernels/screen.py); 0: a 2-D
+ * launch over the region, pixel_list unused. pixel_group: side of the squares of the region
+ * whose pixels share the sampler's group key (the work-groups of a 2-D launch). */
 kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS,
                         global const float4 *materials, global const float4 *tf, global const float4 *pi,
                         float pi_length, global const float4 *lights, int n_lights, float4 ambient,
                         int bisection_steps, int volume_interface_steps, int4 lighting, float step_local,
                         int interior_step, int coarse, uint seed, uint pass_index,
                         float min_transmittance, float4 sampling, int4 region, int2 full_size,
+                        global const uint *pixel_list, int n_listed, int pixel_group,
                         global float4 *accum, global uint *accesses, global float2 *debug, global float *aux)
 {
     /* lighting: (single scattering, shadows, shadow step in 1/1000 primary steps, sampling
      * factor in 1/1000000) */
-    int lx = get_global_id(0), ly = get_global_id(1);
-    if (lx >= region.z || ly >= region.w) return;
+    int lx, ly, idx;                                  /* pixel in the region, output entry */
+    if (n_listed > 0) {
+        /* the pixels of a list (kernels/screen.py), outputs in the list's order */
+        idx = get_global_id(0);
+        if (idx >= n_listed) return;
+        lx = (int)(pixel_list[idx] % (uint)region.z);
+        ly = (int)(pixel_list[idx] / (uint)region.z);
+    } else {                                          /* every pixel of the region */
+        lx = get_global_id(0);
+        ly = get_global_id(1);
+        if (lx >= region.z || ly >= region.w) return;
+        idx = ly * region.z + lx;
+    }
     int px = region.x + lx, py = region.y + ly;
-    Sampler smp = pixel_sampler(sampling, px, py, full_size.x, pass_index, seed);
+    /* the sampler's group is a pixel_group x pixel_group square of the region, whichever
+     * work-items trace it, so a pixel's value does not depend on the list it is traced in
+     * (in a full launch of a region aligned to them, these are the work-groups) */
+    Sampler smp = group_pixel_sampler(sampling, px, py, full_size.x, lx % pixel_group, ly % pixel_group,
+                                      pixel_group, pass_index, seed);
 
     uint key = smp.item_key;                          /* rng_key of (pixel, pass, seed) */
     float3 o, d, ow, dw;
@@ -894,7 +923,6 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
         }
         lit_accesses = lit.accesses;
     }
-    int idx = ly * region.z + lx;
     accum[idx] += (float4)(ray.radiance, ray.transmittance);
 #if RENDER_PASSES
     write_passes(PARTICLE_PASS, CAMERA_PASS, &ray, o, d, dw, &smp.accesses, aux + idx * AUX_STRIDE);

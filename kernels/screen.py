@@ -1,0 +1,167 @@
+"""Adaptive screen sampling: trace rays on a coarse lattice of pixels, and more only where the
+image varies (after Hochstetter, Orthmann and Kolb, "Adaptive Sampling for On-The-Fly Ray
+Casting of Particle-based Fluids", HPG 2016: the lateral half of their idea, in our own form).
+
+A pass traces the pixels of a lattice of ``stride`` pixels (plus the region's first and last
+rows and columns). Each block between four traced corners whose display values (sRGB-encoded
+colour and alpha, 0-255) differ by at most ``tolerance`` is filled by bilinear interpolation of
+the corners; any other block is split at its middle, its new corners traced, and so on down to
+single pixels. A block whose corners lie on one side of a straight edge of a piecewise-constant
+image lies wholly on that side, so such images are rebuilt exactly; smooth gradients are
+rebuilt to within the tolerance. What the corners do not see is lost: a feature narrower than
+the lattice that falls between four agreeing corners (a droplet) is interpolated over. That is
+the approximation, an explicit setting (RenderSettings.screen_tolerance, 0 = every pixel
+traced) whose error bench_presets.py measures.
+
+Each pass shifts the lattice (``lattice_offset``), so over ``stride``^2 passes every pixel is
+a corner once and the passes' mean converges towards the traced image. A pixel's value depends
+only on (pixel, pass, seed), never on the list it is traced in, and a tile works on the whole
+blocks that touch it: the image does not depend on the tiling.
+
+Pure NumPy: ``refine`` gets a ``trace(indices) -> (display, payload)`` callback.
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+# Lattice strides the setting allows (powers of two, so the passes' offsets tile the lattice).
+SCREEN_STRIDES = (2, 4, 8)
+
+
+def _bayer(n: int) -> np.ndarray:
+    """n x n ordered-dither matrix (n a power of two): the order in which passes visit the
+    offsets, each new offset far from the ones before."""
+    m = np.zeros((1, 1), np.int64)
+    while m.shape[0] < n:
+        m = np.block([[4 * m, 4 * m + 2], [4 * m + 3, 4 * m + 1]])
+    return m
+
+
+def display_levels(rgba: np.ndarray) -> np.ndarray:
+    """What the tolerance compares: premultiplied RGBA as 0-255 display levels, the colour
+    sRGB-encoded (clipped to [0, 1]: the finer steps of dark tones count), alpha linear."""
+    c = np.clip(rgba[..., :3], 0.0, 1.0)
+    srgb = np.where(c <= 0.0031308, 12.92 * c, 1.055 * np.power(c, 1 / 2.4) - 0.055)
+    return (255.0 * np.concatenate([srgb, np.clip(rgba[..., 3:4], 0.0, 1.0)], axis=-1)).astype(np.float32)
+
+
+def lattice_offset(stride: int, pass_index: int, seed: int) -> tuple[int, int]:
+    """(ox, oy) of the lattice for this pass: every offset once in ``stride``^2 passes."""
+    k = (int(pass_index) + int(seed)) % (stride * stride)
+    oy, ox = np.argwhere(_bayer(stride) == k)[0]
+    return int(ox), int(oy)
+
+
+def lattice_lines(size: int, stride: int, offset: int) -> np.ndarray:
+    """Lattice coordinates along one axis of a region ``size`` pixels long: offset + k stride,
+    and the region's first and last pixel (so every pixel lies in a block)."""
+    lines = set(range(offset % stride, size, stride)) | {0, size - 1}
+    return np.array(sorted(lines), np.int64)
+
+
+def _window(lines: np.ndarray, start: int, stop: int) -> tuple[int, int]:
+    """The lattice lines around the blocks that own pixels start..stop-1 (see _fill): the last
+    at or before start, the first after stop - 1 (the last line, where none is)."""
+    lo = lines[np.searchsorted(lines, start, "right") - 1]
+    hi = lines[min(np.searchsorted(lines, stop - 1, "right"), len(lines) - 1)]
+    return int(lo), int(hi)
+
+
+def refine(trace: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]], region_w: int, region_h: int,
+           tile: tuple[int, int, int, int], stride: int, offset: tuple[int, int], tolerance: float):
+    """Adaptive sampling of the pixels ``tile`` = (x, y, w, h) of a region_w x region_h region.
+
+    ``trace(indices)`` traces the region pixels ``y * region_w + x`` (int64, unique) and returns
+    (display (n, C) values the tolerance compares, payload (n, P) float values to fill in).
+    Returns (payload (h, w, P) of the tile, traced (h, w) bool: the pixels traced, the others
+    interpolated, number of pixels traced (the window around the tile included))."""
+    tx, ty, tw, th = tile
+    xs, ys = lattice_lines(region_w, stride, offset[0]), lattice_lines(region_h, stride, offset[1])
+    wx0, wx1 = _window(xs, tx, tx + tw)
+    wy0, wy1 = _window(ys, ty, ty + th)
+    ww, wh = wx1 - wx0 + 1, wy1 - wy0 + 1
+    xs = xs[(xs >= wx0) & (xs <= wx1)] - wx0
+    ys = ys[(ys >= wy0) & (ys <= wy1)] - wy0
+
+    last = (region_h - 1 - wy0, region_w - 1 - wx0)     # the region's last row and column
+    traced = np.zeros((wh, ww), bool)
+    filled = np.zeros((wh, ww), bool)
+    display = payload = out = None                      # traced values; the pixels' values
+    n_traced = 0
+
+    def trace_points(py: np.ndarray, px: np.ndarray):
+        nonlocal display, payload, out, n_traced
+        local = np.unique(py * ww + px)
+        local = local[~traced.ravel()[local]]
+        if not len(local):
+            return
+        ly, lx = np.divmod(local, ww)
+        d, p = trace((ly + wy0) * region_w + (lx + wx0))
+        if display is None:
+            display = np.zeros((wh, ww, d.shape[1]), np.float32)
+            payload = np.zeros((wh, ww, p.shape[1]), np.float32)
+            out = np.zeros_like(payload)
+        display[ly, lx], payload[ly, lx] = d, p
+        traced[ly, lx] = True
+        n_traced += len(local)
+
+    # level 0: the blocks between consecutive lattice lines (a line, where the region is one
+    # pixel high or wide)
+    iy = (ys[:-1], ys[1:]) if len(ys) > 1 else (ys, ys)
+    ix = (xs[:-1], xs[1:]) if len(xs) > 1 else (xs, xs)
+    y0, x0 = (a.ravel() for a in np.meshgrid(iy[0], ix[0], indexing="ij"))
+    y1, x1 = (a.ravel() for a in np.meshgrid(iy[1], ix[1], indexing="ij"))
+    trace_points(np.concatenate([y0, y0, y1, y1]), np.concatenate([x0, x1, x0, x1]))
+
+    while len(y0):
+        corners = np.stack([display[y0, x0], display[y0, x1], display[y1, x0], display[y1, x1]])
+        spread = (corners.max(axis=0) - corners.min(axis=0)).max(axis=1)
+        leaf = (y1 - y0 <= 1) & (x1 - x0 <= 1)         # every pixel of it is a corner
+        done = leaf | (spread <= tolerance)
+        _fill(out, payload, filled, y0[done], y1[done], x0[done], x1[done], last)
+        split = ~done
+        y0, y1, x0, x1 = _split(y0[split], y1[split], x0[split], x1[split])
+        trace_points(np.concatenate([y0, y0, y1, y1]), np.concatenate([x0, x1, x0, x1]))
+
+    sy, sx = slice(ty - wy0, ty - wy0 + th), slice(tx - wx0, tx - wx0 + tw)
+    assert filled[sy, sx].all(), "adaptive screen sampling left pixels without a value"
+    return out[sy, sx], traced[sy, sx], n_traced
+
+
+def _split(y0, y1, x0, x1):
+    """The halves of each block along each side longer than one pixel (two or four blocks)."""
+    split_y, split_x = y1 - y0 > 1, x1 - x0 > 1
+    ym = np.where(split_y, (y0 + y1) // 2, y1)
+    xm = np.where(split_x, (x0 + x1) // 2, x1)
+    parts = ((y0, ym, x0, xm, np.ones_like(split_y)), (y0, ym, xm, x1, split_x),
+             (ym, y1, x0, xm, split_y), (ym, y1, xm, x1, split_y & split_x))
+    keep = np.concatenate([p[4] for p in parts])
+    return tuple(np.concatenate([p[k] for p in parts])[keep] for k in range(4))
+
+
+def _fill(out, payload, filled, y0, y1, x0, x1, last):
+    """Bilinear interpolation of each block's four traced corners into the pixels it owns,
+    blocks of one size at a time (a handful of sizes: the lattice's and its halves). A block
+    owns its pixels up to, not including, its top row and right column (those of the region's
+    last row and column excepted), so every pixel has one owner, which any tile around the
+    pixel sees: a pixel's value never depends on the tile, nor on whether a neighbouring
+    block's split traced it. At a corner the weights are exactly 0 and 1: the traced value."""
+    h, w = y1 - y0, x1 - x0
+    for bh, bw in sorted(set(zip(h.tolist(), w.tolist()))):
+        k = np.flatnonzero((h == bh) & (w == bw))
+        fy = (np.arange(bh + 1) / max(bh, 1)).astype(np.float32)[:, None, None]
+        fx = (np.arange(bw + 1) / max(bw, 1)).astype(np.float32)[None, :, None]
+        weights = np.stack([(1 - fy) * (1 - fx), (1 - fy) * fx, fy * (1 - fx), fy * fx])[..., 0]  # (4, bh+1, bw+1)
+        dy, dx = np.arange(bh + 1), np.arange(bw + 1)
+        own_y = (dy[None, :] < max(bh, 1)) | (y1[k, None] == last[0])                          # (n, bh+1)
+        own_x = (dx[None, :] < max(bw, 1)) | (x1[k, None] == last[1])
+        py = (y0[k, None, None] + dy[None, :, None]).repeat(bw + 1, axis=2)
+        px = (x0[k, None, None] + dx[None, None, :]).repeat(bh + 1, axis=1)
+        own = own_y[:, :, None] & own_x[:, None, :]
+        corners = np.stack([payload[y0[k], x0[k]], payload[y0[k], x1[k]], payload[y1[k], x0[k]],
+                            payload[y1[k], x1[k]]], axis=1)                        # (n, 4, P)
+        value = np.einsum("cyx,ncp->nyxp", weights, corners)
+        out[py[own], px[own]] = value[own]
+        filled[py[own], px[own]] = True

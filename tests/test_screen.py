@@ -1,0 +1,181 @@
+"""Adaptive screen sampling (kernels/screen.py): what it rebuilds exactly, what it loses, that
+the image does not depend on the tiling, and its error against tracing every pixel."""
+import numpy as np
+import pytest
+
+from kernels.renderer import ProgressiveRender, Renderer
+from kernels.scene import Camera, PhaseMaterial, RenderSettings, make_particle_set
+from kernels.screen import SCREEN_STRIDES, display_levels, lattice_offset, refine
+
+H, W = 45, 61
+
+
+def tracer(image):
+    """A trace callback over a known image; records how many pixels it was asked for."""
+    flat = image.reshape(-1, image.shape[-1]).astype(np.float32)
+    calls = []
+
+    def trace(indices):
+        assert len(np.unique(indices)) == len(indices)       # no pixel traced twice per tile
+        calls.append(len(indices))
+        return flat[indices], flat[indices]
+    return trace, calls
+
+
+def test_a_piecewise_constant_image_with_a_straight_edge_is_rebuilt_exactly():
+    yy, xx = np.mgrid[0:H, 0:W]
+    image = np.where((3 * xx + 5 * yy > 170)[..., None], 200.0, 40.0) * np.ones(3)
+    for stride in SCREEN_STRIDES:
+        trace, calls = tracer(image)
+        values, traced, n = refine(trace, W, H, (0, 0, W, H), stride, (1, 2), 4.0)
+        assert np.array_equal(values, image)
+        assert n == sum(calls) == traced.sum()
+        # the edge's blocks are traced, the rest only at the lattice
+        assert traced.mean() < {2: 0.45, 4: 0.25, 8: 0.2}[stride]
+
+
+def test_a_gradient_within_the_tolerance_costs_only_the_lattice():
+    yy, xx = np.mgrid[0:H, 0:W].astype(np.float64)
+    image = np.stack([0.5 * xx + 0.25 * yy, 100 - 0.3 * yy], -1)
+    trace, _ = tracer(image)
+    values, traced, _ = refine(trace, W, H, (0, 0, W, H), 4, (0, 0), 3.0)
+    np.testing.assert_allclose(values, image, atol=1e-4)          # bilinear rebuilds it
+    lattice = np.zeros((H, W), bool)
+    lattice[np.ix_(sorted({*range(0, H, 4), H - 1}), sorted({*range(0, W, 4), W - 1}))] = True
+    assert np.array_equal(traced, lattice)
+
+
+def test_tolerance_zero_on_noise_traces_every_pixel():
+    image = np.random.default_rng(1).uniform(0, 255, (H, W, 4))
+    trace, _ = tracer(image)
+    values, traced, _ = refine(trace, W, H, (0, 0, W, H), 8, (3, 5), 0.0)
+    assert traced.all() and np.array_equal(values, image.astype(np.float32))
+
+
+def test_a_feature_between_agreeing_corners_is_lost():
+    """The approximation's known failure: a dot narrower than the lattice, away from its
+    lines, is interpolated over."""
+    image = np.full((H, W, 3), 50.0)
+    image[10, 10] = 250.0                                   # inside the block (8..12) x (8..12)
+    trace, _ = tracer(image)
+    values, traced, _ = refine(trace, W, H, (0, 0, W, H), 4, (0, 0), 8.0)
+    assert not traced[10, 10] and values[10, 10, 0] == pytest.approx(50.0)
+
+
+def test_tiles_give_the_whole_frame_s_values():
+    rng = np.random.default_rng(3)
+    yy, xx = np.mgrid[0:H, 0:W]
+    image = np.stack([np.sin(xx / 5.0) * 60 + 100, (xx * yy % 17) * 3.0, np.where(xx > yy, 200.0, 20.0)], -1)
+    image += rng.normal(0, 2, image.shape)
+    for offset in ((0, 0), (3, 1)):
+        whole, traced_whole, _ = refine(tracer(image)[0], W, H, (0, 0, W, H), 4, offset, 6.0)
+        for tile in ((0, 0, 16, 8), (16, 8, 24, 16), (40, 24, 21, 21), (7, 3, 1, 1)):
+            x, y, w, h = tile
+            part, traced, _ = refine(tracer(image)[0], W, H, tile, 4, offset, 6.0)
+            assert np.array_equal(part, whole[y:y + h, x:x + w])
+            assert np.array_equal(traced, traced_whole[y:y + h, x:x + w])
+
+
+def test_regions_one_pixel_high_or_wide():
+    for h, w in ((1, 9), (9, 1), (1, 1), (2, 2)):
+        image = np.random.default_rng(h * 10 + w).uniform(0, 255, (h, w, 2))
+        values, traced, _ = refine(tracer(image)[0], w, h, (0, 0, w, h), 8, (5, 2), 1e-3)
+        assert np.array_equal(values, image.astype(np.float32))
+
+
+def test_the_passes_shift_the_lattice_through_every_offset():
+    for stride in SCREEN_STRIDES:
+        seen = {lattice_offset(stride, p, seed=11) for p in range(stride * stride)}
+        assert seen == {(x, y) for x in range(stride) for y in range(stride)}
+    # consecutive passes are far apart (ordered dither), not neighbours
+    a, b = lattice_offset(4, 0, 0), lattice_offset(4, 1, 0)
+    assert max(abs(a[0] - b[0]), abs(a[1] - b[1])) >= 2
+
+
+def test_display_levels_encode_dark_tones_finely():
+    rgba = np.array([[0.0, 0.002, 0.18, 1.0], [1.0, 2.0, -1.0, 0.5]], np.float32)
+    levels = display_levels(rgba)
+    assert levels[0, 2] == pytest.approx(117.65, abs=0.05)      # sRGB of mid grey 0.18
+    assert levels[0, 1] == pytest.approx(255 * 12.92 * 0.002, abs=1e-3)
+    np.testing.assert_allclose(levels[1], [255, 255, 0, 127.5])
+
+
+# ---- through the renderer ---------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def scene(renderer):
+    """A blob of two phases: a volume, and a fluid that draws a surface."""
+    rng = np.random.default_rng(4)
+    g = np.stack(np.meshgrid(*[np.arange(16)] * 3, indexing="ij"), -1).reshape(-1, 3) * 0.1
+    pos = g + rng.normal(0, 0.01, g.shape)
+    ps = make_particle_set(pos, 0.3, phases=(pos[:, 0] > 0.8).astype(int))
+    mats = [PhaseMaterial((0.2, 0.5, 1), 1e-3, 2e-3),
+            PhaseMaterial((1, 0.3, 0.1), 3e-3, 3e-3, surface_opacity=0.6)]
+    cam = Camera.look_at((0.75, -3, 0.9), (0.75, 0.75, 0.75), fov_deg=40)
+    return ps, renderer.prepare(ps), mats, cam
+
+
+def covered_rmse(img, ref):
+    mask = ref[..., 3] > 0.01
+    return float(np.sqrt(np.mean(((np.clip(img[..., :3], 0, 1) - np.clip(ref[..., :3], 0, 1))[mask] * 255) ** 2)))
+
+
+def test_a_listed_pixel_equals_the_same_pixel_of_a_full_launch(renderer, scene):
+    ps, grid, mats, cam = scene
+    st = RenderSettings(seed=3, p_min=0.1, p_max=0.8, transparent=True)
+    full = renderer.render(grid, ps, cam, mats, st, 40, 30)
+    job = ProgressiveRender(renderer, grid, ps, cam, mats, RenderSettings(**{**st.__dict__, "screen_tolerance": 8.0}),
+                            40, 30)
+    picks = np.random.default_rng(0).choice(40 * 30, 97, replace=False)
+    _, values = job._trace_list(np.sort(picks))
+    job.release()
+    y, x = np.divmod(np.sort(picks), 40)
+    assert np.array_equal(Renderer._combine(values[:, :4], 1, st), full.rgba[y, x])
+
+
+def test_a_render_border_gets_the_full_frame_s_pixels(renderer, scene):
+    """The lattice is the frame's: a border (not aligned to it) traces the corners its blocks
+    need outside it, and its pixels equal the full frame's."""
+    from kernels.tiling import Region
+    ps, grid, mats, cam = scene
+    st = RenderSettings(samples=2, seed=5, screen_tolerance=6.0, screen_stride=4)
+    full = renderer.render(grid, ps, cam, mats, st, 64, 48).rgba
+    part = renderer.render(grid, ps, cam, mats, st, 64, 48, region=Region(13, 7, 30, 33)).rgba
+    assert np.array_equal(part, full[7:40, 13:43])
+
+
+def test_the_reference_with_screen_sampling_is_close_and_traces_fewer_rays(renderer, scene):
+    ps, grid, mats, cam = scene
+    for samples in (1, 16):
+        ref = renderer.render(grid, ps, cam, mats, RenderSettings(samples=samples, transparent=True), 96, 72)
+        res = renderer.render(grid, ps, cam, mats, RenderSettings(samples=samples, transparent=True,
+                                                                  screen_tolerance=8.0, screen_stride=4), 96, 72)
+        traced = res.stats["pixels_traced"] / (96 * 72 * samples)
+        error = covered_rmse(res.rgba, ref.rgba)
+        # a mottled surface and soft edges in 96 x 72 pixels: most blocks are split, but not all
+        assert traced < 0.8 and res.stats["particle_accesses"] < 0.7 * ref.stats["particle_accesses"]
+        assert error < 2.0
+        if samples == 1:
+            one_pass = error
+    # the passes' lattices differ, so more passes come closer to tracing every pixel (1.19 ->
+    # 0.29 when written)
+    assert error < 0.5 * one_pass
+
+
+def test_the_passes_are_interpolated_with_the_colour(renderer, scene):
+    """emission + volume_direct + surface + environment is Combined's colour, also where the
+    pixels were interpolated (the identity is linear)."""
+    ps, grid, mats, cam = scene
+    st = RenderSettings(seed=1, screen_tolerance=8.0, screen_stride=8, background=(0.2, 0.3, 0.4))
+    res = renderer.render(grid, ps, cam, mats, st, 64, 48, passes=True)
+    assert res.stats["pixels_traced"] < 0.8 * 64 * 48
+    p = res.passes
+    total = p["emission"] + p["volume_direct"] + p["surface"] + p["environment"]
+    np.testing.assert_allclose(total, res.rgba[..., :3], atol=2e-5)
+    np.testing.assert_allclose(p["mattes"].sum(axis=-1), 1 - p["environment"][..., 0] / 0.2, atol=2e-5)
+
+
+def test_bad_screen_settings_are_refused():
+    for fields in (dict(screen_tolerance=-1.0), dict(screen_tolerance=300.0), dict(screen_stride=3)):
+        with pytest.raises(ValueError, match="screen_"):
+            RenderSettings(**fields).validate()
