@@ -455,7 +455,8 @@ class ProgressiveRender:
         items = self.group * self.group
         cl.enqueue_nd_range_kernel(q, self.list_kernel, (-(-n // items) * items,), (items,))
         values = self._trace(n, (n,))
-        return display_levels(Renderer._combine(values[:, :4], 1, self.settings)), values
+        shown = Renderer._combine(values[:, :4], 1, self.settings)
+        return display_levels(shown[:, :3], values[:, 3]), values
 
     def _launch(self, tile: Region):
         import pyopencl as cl

@@ -39,12 +39,15 @@ def _bayer(n: int) -> np.ndarray:
     return m
 
 
-def display_levels(rgba: np.ndarray) -> np.ndarray:
-    """What the tolerance compares: premultiplied RGBA as 0-255 display levels, the colour
-    sRGB-encoded (clipped to [0, 1]: the finer steps of dark tones count), alpha linear."""
-    c = np.clip(rgba[..., :3], 0.0, 1.0)
+def display_levels(rgb: np.ndarray, transmittance: np.ndarray) -> np.ndarray:
+    """What the tolerance compares, in 0-255 display levels: the colour as shown (over the
+    background, or premultiplied with a transparent film), sRGB-encoded (clipped to [0, 1]: the
+    finer steps of dark tones count), and the opacity 1 - T, linear, with either film: an edge
+    of the data against a background of its own colour still splits its blocks."""
+    c = np.clip(rgb, 0.0, 1.0)
     srgb = np.where(c <= 0.0031308, 12.92 * c, 1.055 * np.power(c, 1 / 2.4) - 0.055)
-    return (255.0 * np.concatenate([srgb, np.clip(rgba[..., 3:4], 0.0, 1.0)], axis=-1)).astype(np.float32)
+    opacity = np.clip(1.0 - transmittance, 0.0, 1.0)[..., None]
+    return (255.0 * np.concatenate([srgb, opacity], axis=-1)).astype(np.float32)
 
 
 def lattice_offset(stride: int, pass_index: int, seed: int) -> tuple[int, int]:

@@ -92,12 +92,13 @@ def test_the_passes_shift_the_lattice_through_every_offset():
     assert max(abs(a[0] - b[0]), abs(a[1] - b[1])) >= 2
 
 
-def test_display_levels_encode_dark_tones_finely():
-    rgba = np.array([[0.0, 0.002, 0.18, 1.0], [1.0, 2.0, -1.0, 0.5]], np.float32)
-    levels = display_levels(rgba)
+def test_display_levels_encode_dark_tones_finely_and_the_opacity():
+    rgb = np.array([[0.0, 0.002, 0.18], [1.0, 2.0, -1.0]], np.float32)
+    levels = display_levels(rgb, np.array([0.0, 0.5], np.float32))
     assert levels[0, 2] == pytest.approx(117.65, abs=0.05)      # sRGB of mid grey 0.18
     assert levels[0, 1] == pytest.approx(255 * 12.92 * 0.002, abs=1e-3)
-    np.testing.assert_allclose(levels[1], [255, 255, 0, 127.5])
+    np.testing.assert_allclose(levels[:, 3], [255, 127.5])       # opacity 1 - T
+    np.testing.assert_allclose(levels[1, :3], [255, 255, 0])
 
 
 # ---- through the renderer ---------------------------------------------------------------------
