@@ -156,15 +156,21 @@ def _fill(out, payload, filled, y0, y1, x0, x1, last):
         k = np.flatnonzero((h == bh) & (w == bw))
         fy = (np.arange(bh + 1) / max(bh, 1)).astype(np.float32)[:, None, None]
         fx = (np.arange(bw + 1) / max(bw, 1)).astype(np.float32)[None, :, None]
-        weights = np.stack([(1 - fy) * (1 - fx), (1 - fy) * fx, fy * (1 - fx), fy * fx])[..., 0]  # (4, bh+1, bw+1)
-        dy, dx = np.arange(bh + 1), np.arange(bw + 1)
-        own_y = (dy[None, :] < max(bh, 1)) | (y1[k, None] == last[0])                          # (n, bh+1)
-        own_x = (dx[None, :] < max(bw, 1)) | (x1[k, None] == last[1])
-        py = (y0[k, None, None] + dy[None, :, None]).repeat(bw + 1, axis=2)
-        px = (x0[k, None, None] + dx[None, None, :]).repeat(bh + 1, axis=1)
-        own = own_y[:, :, None] & own_x[:, None, :]
-        corners = np.stack([payload[y0[k], x0[k]], payload[y0[k], x1[k]], payload[y1[k], x0[k]],
-                            payload[y1[k], x1[k]]], axis=1)                        # (n, 4, P)
-        value = np.einsum("cyx,ncp->nyxp", weights, corners)
-        out[py[own], px[own]] = value[own]
-        filled[py[own], px[own]] = True
+        # element by element (no BLAS, whose sums may round differently for another number of
+        # blocks): a tile's pixels equal the frame's bit for bit
+        c = [payload[a, b][:, None, None, :] for a, b in ((y0[k], x0[k]), (y0[k], x1[k]), (y1[k], x0[k]), (y1[k], x1[k]))]
+        value = ((1 - fy) * (1 - fx)) * c[0] + ((1 - fy) * fx) * c[1] + (fy * (1 - fx)) * c[2] + (fy * fx) * c[3]
+        # every block owns its pixels short of its top row and right column (a side of 0
+        # pixels: its one row or column) ...
+        ny, nx = max(bh, 1), max(bw, 1)
+        py = y0[k, None, None] + np.arange(ny)[None, :, None]
+        px = x0[k, None, None] + np.arange(nx)[None, None, :]
+        out[py, px] = value[:, :ny, :nx]
+        filled[py, px] = True
+        # ... and those on the region's last row or column, that row or column too
+        for edge in np.flatnonzero(((y1[k] == last[0]) & (bh > 0)) | ((x1[k] == last[1]) & (bw > 0))):
+            rows = np.arange(bh + 1 if y1[k[edge]] == last[0] else ny)
+            cols = np.arange(bw + 1 if x1[k[edge]] == last[1] else nx)
+            ey, ex = y0[k[edge]] + rows[:, None], x0[k[edge]] + cols[None, :]
+            out[ey, ex] = value[edge][rows[:, None], cols[None, :]]
+            filled[ey, ex] = True
