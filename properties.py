@@ -8,6 +8,8 @@ from .kernels.constants import MAX_COARSE_STEP, MAX_IMPORTANCE_BINS
 from .readers.budget import DEFAULT_FRACTION, format_bytes, physical_memory, set_memory_budget
 from .kernels.material import MATERIAL_FIELDS, check_values
 from .kernels.particles import ID_ATTRIBUTE_NAMES
+from .kernels.scene import PRESETS
+from .kernels.screen import SCREEN_STRIDES
 
 #: the render engine's id, the value of scene.render.engine that selects it
 ENGINE_ID = "SPH_STOCHASTIC"
@@ -88,6 +90,20 @@ class SPH_PG_render_settings(bpy.types.PropertyGroup):
                     "turns into the other with the Interface Steps (off: split the segment at the first "
                     "guess from its ends' densities, nothing read: an approximation; Fast and Quality "
                     "turn it off, Reference keeps it)")
+    screen_tolerance: FloatProperty(
+        name="Screen Tolerance", default=0.0, min=0.0, max=255.0, soft_max=32.0, precision=1,
+        description="Custom preset: trace rays on a lattice of pixels and interpolate each block whose traced "
+                    "corners differ by at most this many display levels (0-255, sRGB), tracing more where "
+                    "they differ: an approximation that can miss features narrower than the lattice; 0 traces "
+                    "every pixel (" + ", ".join(f"{name.title()} uses {PRESETS[name]['screen_tolerance']:g}"
+                                                for name in PRESETS) + ")")
+    screen_stride: EnumProperty(
+        name="Screen Stride", default="4",
+        items=[(str(n), f"{n} px", f"First trace one pixel in {n} along each row and column") for n in SCREEN_STRIDES],
+        description="Custom preset: spacing of the first lattice of traced pixels when Screen Tolerance is above "
+                    "0 (larger is faster and misses more small features; " +
+                    ", ".join(f"{name.title()} uses {PRESETS[name]['screen_stride']}" for name in PRESETS
+                              if PRESETS[name]["screen_tolerance"] > 0) + ")")
     interior_step: EnumProperty(
         name="Interior Step", default="1",
         items=[("1", "1x", "The step size everywhere"),

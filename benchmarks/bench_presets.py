@@ -14,7 +14,10 @@ Scenes (--scale multiplies particle counts and pixels, for quick runs):
 
 Configurations: the FAST, QUALITY and REFERENCE presets; uniform sampling p_min = p_max = u;
 the Reference (every particle) at step sizes 0.5, 1, 1.5, 2 supports; and the Reference with
-the interior cache (kernels/cache.py: the error of that approximation alone). The cache is
+the interior cache (kernels/cache.py: the error of that approximation alone); the Reference
+with Fast's and with Quality's adaptive screen sampling (kernels/screen.py: that approximation
+alone), and Fast and Quality tracing every pixel (what the particle sampling gives by
+itself). "traced" is the share of the frame's pixels whose rays were traced. The cache is
 built once per grid before the timed renders (its time is printed, and the speedups with its
 build counted in a one-pass frame beside the others). Every render is
 one pass; the repeats go round-robin over the configurations (seeds 0..repeat-1); each
@@ -56,6 +59,7 @@ from kernels.renderer import Renderer  # noqa: E402
 from kernels.scene import PRESETS, Camera, PhaseMaterial, RenderSettings, make_particle_set, preset_fields  # noqa: E402
 
 UNIFORM = (0.1, 0.3)
+SCREEN_FIELDS = ("screen_tolerance", "screen_stride")
 REFERENCE_STEPS = (1.0, 1.5, 2.0)
 
 
@@ -129,6 +133,11 @@ def configurations():
     for step in REFERENCE_STEPS:
         out[f"reference step {step:g}"] = dict(preset_fields("REFERENCE"), step_size=step)
     out["reference + cache"] = dict(preset_fields("REFERENCE"), interior_cache=True)   # the approximation alone
+    for name in ("FAST", "QUALITY"):
+        screen = {k: PRESETS[name][k] for k in SCREEN_FIELDS}
+        # the screen sampling alone, and the presets without it (the particle sampling's share)
+        out[f"reference + {name.lower()} screen"] = dict(preset_fields("REFERENCE"), **screen)
+        out[f"{name} every pixel"] = dict(preset_fields(name), screen_tolerance=0.0)
     return out
 
 
@@ -158,12 +167,14 @@ def measure(r, grid, ps, mats, cam, size, repeat):
             runs[name].append((res, cpu, wall))
         for name in configs:
             res = runs[name][-1][0]
-            runs[name][-1] = (covered_rmse(res.rgba, ref), *runs[name][-1][1:], res.stats["particle_accesses"])
+            runs[name][-1] = (covered_rmse(res.rgba, ref), *runs[name][-1][1:], res.stats["particle_accesses"],
+                              res.stats["pixels_traced"] / (size[0] * size[1]))
     rows = []
     for name, rr in runs.items():
         rows.append({"config": name, "cpu_s": statistics.median(x[1] for x in rr),
                      "wall_s": statistics.median(x[2] for x in rr), "rmse": float(np.mean([x[0] for x in rr])),
-                     "macc": statistics.median(x[3] for x in rr) / 1e6})
+                     "macc": statistics.median(x[3] for x in rr) / 1e6,
+                     "traced": statistics.median(x[4] for x in rr)})
     ref_cpu = next(x["cpu_s"] for x in rows if x["config"] == "REFERENCE")
     for x in rows:
         x["speedup"] = ref_cpu / x["cpu_s"]
@@ -263,16 +274,16 @@ def main(argv=None):
         print(f"\n=== {name}: {ps.count:,} particles, {size[0]}x{size[1]}, support {grid.support:.4g}, "
               f"preprocessing {sum(grid.timings_ms.values()) - cache_ms:.0f} ms + interior cache {cache_ms:.0f} ms "
               f"({cache_cpu:.2f} cpu s, once per frame) ===")
-        print(f"{'configuration':>22} {'cpu s':>7} {'wall s':>7} {'Macc':>8} {'RMSE':>6} {'speedup':>8}  Pareto  "
-              f"speedup with the cache's build in one pass")
+        print(f"{'configuration':>26} {'cpu s':>7} {'wall s':>7} {'Macc':>8} {'traced':>7} {'RMSE':>6} {'speedup':>8}"
+              f"  Pareto  speedup with the cache's build in one pass")
         ref_cpu = ref["cpu_s"]
         for x in rows:
             cached = configurations()[x["config"]].get("interior_cache", False)
             x["speedup_with_cache_build"] = ref_cpu / (x["cpu_s"] + cache_cpu) if cached else x["speedup"]
             mark = '*' if x['pareto'] else (' ' if cached else '')
             with_build = f"       {x['speedup_with_cache_build']:.2f}x" if cached else ""
-            print(f"{x['config']:>22} {x['cpu_s']:>7.2f} {x['wall_s']:>7.2f} {x['macc']:>8.1f} {x['rmse']:>6.2f} "
-                  f"{x['speedup']:>7.2f}x  {mark}{with_build}")
+            print(f"{x['config']:>26} {x['cpu_s']:>7.2f} {x['wall_s']:>7.2f} {x['macc']:>8.1f} {x['traced']:>7.0%} "
+                  f"{x['rmse']:>6.2f} {x['speedup']:>7.2f}x  {mark}{with_build}")
         ref_rate = ref["macc"] * 1e6 / ref["cpu_s"]
         print(f"Reference reads {ref_rate / 1e6:.1f} M/cpu-s = {ref_rate / reads_per_s:.0%} of the tight gather's "
               f"{reads_per_s / 1e6:.1f} M/cpu-s; reads inside the support {inside:.0%}")

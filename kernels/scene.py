@@ -359,17 +359,22 @@ def pack_lights(lights: list[Light]) -> np.ndarray:
 # coarser steps inside one-phase bulk; interior_cache: bulk sums interpolated from a lattice
 # (kernels/cache.py); locate_volume_interfaces False: an interface between two phases drawn
 # without a surface splits its segment at the first guess from the ends' densities, no point
-# read (the four are approximations, measured in benchmarks/RESULTS.md);
+# read; screen_tolerance, screen_stride: rays on a lattice of pixels, more only where the image
+# varies, the rest interpolated (kernels/screen.py) (the five are approximations, measured in
+# benchmarks/RESULTS.md);
 # shadow rays sample with the primary probability (factor 1): smaller factors make exp(-tau)
 # of a noisy optical depth too bright (Jensen gap). REFERENCE reads every particle, shadow
 # rays included, at the user's step everywhere. Chosen from benchmarks/bench_presets.py.
 PRESETS = {
     "FAST": dict(p_min=0.05, p_max=0.3, row_stride=3.0, coarse_step=3, interior_step=1,
-                 interior_cache=True, locate_volume_interfaces=False, shadow_sampling_factor=1.0),
+                 interior_cache=True, locate_volume_interfaces=False, shadow_sampling_factor=1.0,
+                 screen_tolerance=16.0, screen_stride=4),
     "QUALITY": dict(p_min=0.2, p_max=0.8, row_stride=4.0, coarse_step=2, interior_step=2,
-                    interior_cache=True, locate_volume_interfaces=False, shadow_sampling_factor=1.0),
+                    interior_cache=True, locate_volume_interfaces=False, shadow_sampling_factor=1.0,
+                    screen_tolerance=8.0, screen_stride=4),
     "REFERENCE": dict(p_min=1.0, p_max=1.0, row_stride=4.0, coarse_step=1, interior_step=1,
-                      interior_cache=False, locate_volume_interfaces=True, shadow_sampling_factor=1.0),
+                      interior_cache=False, locate_volume_interfaces=True, shadow_sampling_factor=1.0,
+                      screen_tolerance=0.0, screen_stride=4),
 }
 
 

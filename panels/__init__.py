@@ -33,6 +33,10 @@ class RENDER_PT_sph_sampling(SPHPanel, bpy.types.Panel):
         sub.prop(s, "interior_step")
         sub.prop(s, "use_interior_cache")
         sub.prop(s, "use_volume_interface_search")
+        sub.prop(s, "screen_tolerance")
+        row = sub.row()
+        row.enabled = s.screen_tolerance > 0.0
+        row.prop(s, "screen_stride")
         col.prop(s, "samples")
         col.prop(s, "viewport_samples")
         col.prop(s, "viewport_resolution")

@@ -45,6 +45,7 @@ def render_settings(scene) -> RenderSettings:
                      interior_step=int(s.interior_step),
                      interior_cache=s.use_interior_cache,
                      locate_volume_interfaces=s.use_volume_interface_search,
+                     screen_tolerance=s.screen_tolerance, screen_stride=int(s.screen_stride),
                      shadow_sampling_factor=s.shadow_sampling_factor, step_size=s.step_size,
                      shadow_step=s.shadow_step)
                 if s.preset == "CUSTOM" else preset_fields(s.preset, s.step_size, s.shadow_step))

@@ -167,9 +167,9 @@ def test_single_scattering_through_a_sampled_shadow_is_within_two_percent(render
     mean, se = mean_scattered(renderer, grid, ps, mats, preset_fields(preset))      # the whole preset
     assert abs(mean / ref - 1) < 0.02 + 2 * se / ref
     # the old default (shadow rays at a tenth of the probability) is too bright: the same
-    # criterion rejects it
-    old, old_se = mean_scattered(renderer, grid, ps, mats, dict(preset_fields(preset), shadow_sampling_factor=0.1),
-                                 seeds=32)
+    # criterion rejects it (every pixel traced, so that all 16 pixels' shadows count)
+    old, old_se = mean_scattered(renderer, grid, ps, mats, dict(preset_fields(preset), shadow_sampling_factor=0.1,
+                                                                screen_tolerance=0.0), seeds=32)
     assert old / ref - 1 > 0.02 + 2 * old_se / ref
 
 

@@ -138,6 +138,33 @@ def test_coarse_step_reaches_the_renderer(scene):
     assert not final.render_settings(scene).locate_volume_interfaces
 
 
+def test_screen_sampling_reaches_the_renderer(scene):
+    """The presets' adaptive screen sampling (Fast and Quality on, Reference off) and Custom's
+    Screen Tolerance and Screen Stride arrive in the kernels' settings; a render with it traces
+    fewer pixels than the frame has."""
+    import bpy
+    from kernels.scene import PRESETS
+    final = addon_module().render_engine.final
+    s = scene.sph
+    for preset in ("FAST", "QUALITY", "REFERENCE"):
+        s.preset = preset
+        st = final.render_settings(scene)
+        assert st.screen_tolerance == PRESETS[preset]["screen_tolerance"]
+        assert st.screen_stride == PRESETS[preset]["screen_stride"]
+    assert PRESETS["REFERENCE"]["screen_tolerance"] == 0 < PRESETS["QUALITY"]["screen_tolerance"]
+    s.preset = "CUSTOM"
+    assert final.render_settings(scene).screen_tolerance == 0.0
+    s.screen_tolerance = 12.0
+    s.screen_stride = "8"
+    st = final.render_settings(scene)
+    assert st.screen_tolerance == 12.0 and st.screen_stride == 8
+    bpy.ops.sph.add_demo_dataset(count=20000)
+    bpy.ops.render.render()
+    stats = final.last_render_stats
+    assert stats["passes_done"] == scene.sph.samples
+    assert 0 < stats["pixels_traced"] < 64 * 48 * scene.sph.samples
+
+
 def test_film_filter_size_reaches_the_renderer(scene):
     """Blender's Film > Filter Size is the width of the pixel filter the rays sample (0: the
     pixels' centres), shown in the SPH Film panel."""
