@@ -4,16 +4,7 @@ import pytest
 
 from kernels import probes
 from kernels.demo import make_demo
-from kernels.scene import Camera, PhaseMaterial, RenderSettings, make_particle_set
-
-
-@pytest.fixture(scope="module")
-def blob(renderer):
-    rng = np.random.default_rng(4)
-    g = np.stack(np.meshgrid(*[np.arange(16)] * 3, indexing="ij"), -1).reshape(-1, 3) * 0.1
-    pos = g + rng.normal(0, 0.01, g.shape)
-    ps = make_particle_set(pos, 0.3, phases=(pos[:, 0] > 0.8).astype(int))
-    return ps, renderer.prepare(ps)
+from kernels.scene import Camera, PhaseMaterial, RenderSettings
 
 
 def test_p_one_is_the_reference_bit_for_bit(renderer, blob):
