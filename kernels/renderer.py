@@ -12,7 +12,7 @@ from .cache import build_interior_cache
 from .device import MAX_PHASES, Device, build_program, get_device, upload_points
 from .grid import Cancelled, GridParticles, build_grid, build_importance, poll  # noqa: F401 (Cancelled: API)
 from .passes import AUX_STRIDE, cl_defines as pass_defines, finish_passes
-from .screen import display_levels, lattice_offset, refine
+from .screen import display_levels, lattice_offset, pass_tolerance, refine
 from .scene import (Camera, ParticleSet, PhaseMaterial, RenderSettings, camera_rays, clip_box, pack_lights,
                     pack_materials, pack_transfer_functions, resolve_materials, rest_density_probe_indices)
 from .tiling import GROUP, TARGET_LAUNCH_S, Region, Tiler, launch_shape, ray_steps  # noqa: F401 (Region: API)
@@ -341,18 +341,18 @@ class ProgressiveRender:
                        upload(pack_lights(settings.lights))]
         # adaptive screen sampling traces lists of frame pixels: a tile's blocks reach up to a
         # lattice stride beyond the region (their corners are traced, not written)
-        self.adaptive = settings.screen_tolerance > 0.0
-        reach = 2 * settings.screen_stride + 1 if self.adaptive else 0
+        self.screen = settings.screen_tolerance > 0.0     # the first pass samples adaptively
+        reach = 2 * settings.screen_stride + 1 if self.screen else 0
         n = min(self.region.w + reach, width) * min(self.region.h + reach, height)
         self.out_buf = cl.Buffer(ctx, mf.READ_WRITE, 16 * n)
         self.access_buf = cl.Buffer(ctx, mf.READ_WRITE, 8 * n)
         self.debug_buf = cl.Buffer(ctx, mf.READ_WRITE, 8 * n)
         # the passes' per-pass values (a placeholder the kernel does not touch without them)
         self.aux_buf = cl.Buffer(ctx, mf.READ_WRITE, 4 * AUX_STRIDE * n if self.passes else 4)
-        self.list_buf = cl.Buffer(ctx, mf.READ_ONLY, 4 * n if self.adaptive else 4)
+        self.list_buf = cl.Buffer(ctx, mf.READ_ONLY, 4 * n if self.screen else 4)
         # its own kernel object: its arguments stay set between launches (the program's shared
         # one serves other renders too)
-        self.list_kernel = cl.Kernel(self.prog.program, "render_pass") if self.adaptive else None
+        self.list_kernel = cl.Kernel(self.prog.program, "render_pass") if self.screen else None
         self.list_args_pass = -1
         self.n_listed_index = kernel_parameters("render", "render_pass").index("n_listed")
         self.pixels_traced = 0
@@ -369,9 +369,15 @@ class ProgressiveRender:
         self.pass_times: list = []
         # the first pass's tiles are sized by the rays' steps, later ones by what each pixel took
         self.pixel_seconds = np.zeros((self.region.h, self.region.w))
-        self.tiler = self._tiler(ray_steps(grid, particles, camera, width, height, self.region,
-                                           settings.step_size * settings.coarse_step * grid.support), seconds=False)
+        self.predicted_cost = ray_steps(grid, particles, camera, width, height, self.region,
+                                        settings.step_size * settings.coarse_step * grid.support)
+        self.tiler = self._tiler(self.predicted_cost, seconds=False)
         self.t_start = self.t_pass = time.perf_counter()
+
+    @property
+    def adaptive(self) -> bool:
+        """Whether this pass samples the screen adaptively (kernels/screen.py: the first only)."""
+        return pass_tolerance(self.settings.screen_tolerance, self.passes_done) > 0.0
 
     def _tiler(self, cost: np.ndarray, seconds: bool) -> Tiler:
         """Tiles of this pass. With adaptive screen sampling their edges lie on the pass's
@@ -489,7 +495,11 @@ class ProgressiveRender:
                 self.pass_times.append(now - self.t_pass)
                 self.t_pass = now
                 self.passes_done += 1
-                self.tiler = self._tiler(self.pixel_seconds, seconds=True)
+                # tiles sized by what each pixel took, unless that pass interpolated most of
+                # them: then by the rays' predicted steps again
+                full_after_screen = self.screen and self.passes_done == 1
+                self.tiler = (self._tiler(self.predicted_cost, seconds=False) if full_after_screen
+                              else self._tiler(self.pixel_seconds, seconds=True))
                 if stop_after_pass:
                     break
                 continue

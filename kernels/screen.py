@@ -13,8 +13,9 @@ the lattice that falls between four agreeing corners (a droplet) is interpolated
 the approximation, an explicit setting (RenderSettings.screen_tolerance, 0 = every pixel
 traced) whose error bench_presets.py measures.
 
-Each pass shifts the lattice (``lattice_offset``), so over ``stride``^2 passes every pixel is
-a corner once and the passes' mean converges towards the traced image. A pixel's value depends
+Only a render's first pass samples adaptively (``pass_tolerance``): the passes after it trace
+every pixel, so a render of many passes converges to the traced image. (``lattice_offset``
+still shifts the lattice by pass and seed.) A pixel's value depends
 only on (pixel, pass, seed), never on the list it is traced in, and a tile works on the whole
 blocks that touch it: the image does not depend on the tiling.
 
@@ -41,13 +42,28 @@ def _bayer(n: int) -> np.ndarray:
 
 def display_levels(rgb: np.ndarray, transmittance: np.ndarray) -> np.ndarray:
     """What the tolerance compares, in 0-255 display levels: the colour as shown (over the
-    background, or premultiplied with a transparent film), sRGB-encoded (clipped to [0, 1]: the
-    finer steps of dark tones count), and the opacity 1 - T, linear, with either film: an edge
-    of the data against a background of its own colour still splits its blocks."""
-    c = np.clip(rgb, 0.0, 1.0)
-    srgb = np.where(c <= 0.0031308, 12.92 * c, 1.055 * np.power(c, 1 / 2.4) - 0.055)
+    background, or premultiplied with a transparent film), sRGB-encoded so that the finer steps
+    of dark tones count, and above 1 another 255 levels per doubling (a highlight of 8 beside
+    one of 1.5 is no smooth block: the view transform, the compositor and the mean of passes
+    see the difference, though both display as white); and the opacity 1 - T, linear, with
+    either film, so an edge of the data against a background of its own colour still splits
+    its blocks."""
+    c = np.maximum(rgb, 0.0)
+    low = np.minimum(c, 1.0)
+    srgb = np.where(low <= 0.0031308, 12.92 * low, 1.055 * np.power(low, 1 / 2.4) - 0.055)
+    srgb = srgb + np.log2(np.maximum(c, 1.0))
     opacity = np.clip(1.0 - transmittance, 0.0, 1.0)[..., None]
     return (255.0 * np.concatenate([srgb, opacity], axis=-1)).astype(np.float32)
+
+
+def pass_tolerance(tolerance: float, pass_index: int) -> float:
+    """The tolerance of pass ``pass_index`` (0 first): the setting's for the first pass, 0 (every
+    pixel traced) for the others. A render's first pass is its preview (the viewport's first
+    frame, a one-sample animation); the mean of many passes would keep the interpolation's
+    error, which averaging does not remove, and at a tolerance shrinking with the passes it
+    would pay the lists' host work for nearly every pixel (the Blender demo, Quality x16: 4.0 s
+    at the tolerance / sqrt(pass), 2.9 s tracing every pixel)."""
+    return float(tolerance) if int(pass_index) == 0 else 0.0
 
 
 def lattice_offset(stride: int, pass_index: int, seed: int) -> tuple[int, int]:

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from kernels.renderer import ProgressiveRender, Renderer
-from kernels.scene import Camera, PhaseMaterial, RenderSettings, make_particle_set
-from kernels.screen import SCREEN_STRIDES, display_levels, lattice_offset, refine
+from kernels.scene import Camera, PhaseMaterial, RenderSettings
+from kernels.screen import SCREEN_STRIDES, display_levels, lattice_offset, pass_tolerance, refine
 
 H, W = 45, 61
 
@@ -92,28 +92,32 @@ def test_the_passes_shift_the_lattice_through_every_offset():
     assert max(abs(a[0] - b[0]), abs(a[1] - b[1])) >= 2
 
 
+def test_only_the_first_pass_interpolates():
+    assert pass_tolerance(8.0, 0) == 8.0
+    assert pass_tolerance(8.0, 1) == pass_tolerance(8.0, 63) == 0.0
+
+
 def test_display_levels_encode_dark_tones_finely_and_the_opacity():
     rgb = np.array([[0.0, 0.002, 0.18], [1.0, 2.0, -1.0]], np.float32)
     levels = display_levels(rgb, np.array([0.0, 0.5], np.float32))
     assert levels[0, 2] == pytest.approx(117.65, abs=0.05)      # sRGB of mid grey 0.18
     assert levels[0, 1] == pytest.approx(255 * 12.92 * 0.002, abs=1e-3)
     np.testing.assert_allclose(levels[:, 3], [255, 127.5])       # opacity 1 - T
-    np.testing.assert_allclose(levels[1, :3], [255, 255, 0])
+    np.testing.assert_allclose(levels[1, :3], [255, 510, 0])      # 2.0: one doubling above white
+    highlights = display_levels(np.array([[8.0, 8.0, 8.0], [1.5, 1.5, 1.5]], np.float32), np.zeros(2, np.float32))
+    assert highlights[0, 0] - highlights[1, 0] > 500
 
 
 # ---- through the renderer ---------------------------------------------------------------------
 
 @pytest.fixture(scope="module")
-def scene(renderer):
-    """A blob of two phases: a volume, and a fluid that draws a surface."""
-    rng = np.random.default_rng(4)
-    g = np.stack(np.meshgrid(*[np.arange(16)] * 3, indexing="ij"), -1).reshape(-1, 3) * 0.1
-    pos = g + rng.normal(0, 0.01, g.shape)
-    ps = make_particle_set(pos, 0.3, phases=(pos[:, 0] > 0.8).astype(int))
+def scene(blob):
+    """The blob of two phases: a volume, and a fluid that draws a surface."""
+    ps, grid = blob
     mats = [PhaseMaterial((0.2, 0.5, 1), 1e-3, 2e-3),
             PhaseMaterial((1, 0.3, 0.1), 3e-3, 3e-3, surface_opacity=0.6)]
     cam = Camera.look_at((0.75, -3, 0.9), (0.75, 0.75, 0.75), fov_deg=40)
-    return ps, renderer.prepare(ps), mats, cam
+    return ps, grid, mats, cam
 
 
 def covered_rmse(img, ref):
@@ -153,14 +157,14 @@ def test_the_reference_with_screen_sampling_is_close_and_traces_fewer_rays(rende
                                                                   screen_tolerance=8.0, screen_stride=4), 96, 72)
         traced = res.stats["pixels_traced"] / (96 * 72 * samples)
         error = covered_rmse(res.rgba, ref.rgba)
-        # a mottled surface and soft edges in 96 x 72 pixels: most blocks are split, but not all
-        assert traced < 0.8 and res.stats["particle_accesses"] < 0.7 * ref.stats["particle_accesses"]
         assert error < 2.0
         if samples == 1:
-            one_pass = error
-    # the passes' lattices differ, so more passes come closer to tracing every pixel (1.19 ->
-    # 0.29 when written)
-    assert error < 0.5 * one_pass
+            # a mottled surface and soft edges in 96 x 72 pixels: most blocks split, not all
+            assert traced < 0.8 and res.stats["particle_accesses"] < 0.7 * ref.stats["particle_accesses"]
+            one_pass, one_pass_traced = error, traced
+    # the passes after the first trace every pixel, so the interpolated pass weighs 1/16
+    assert traced == pytest.approx((one_pass_traced + 15) / 16)
+    assert error < one_pass / 8
 
 
 def test_the_passes_are_interpolated_with_the_colour(renderer, scene):

@@ -163,6 +163,10 @@ def test_screen_sampling_reaches_the_renderer(scene):
     stats = final.last_render_stats
     assert stats["passes_done"] == scene.sph.samples
     assert 0 < stats["pixels_traced"] < 64 * 48 * scene.sph.samples
+    # with the denoising passes on, every pixel is traced (a denoiser needs each one's noise)
+    bpy.context.view_layer.sph.denoising_store_passes = True
+    bpy.ops.render.render()
+    assert final.last_render_stats["pixels_traced"] == 64 * 48 * scene.sph.samples
 
 
 def test_film_filter_size_reaches_the_renderer(scene):
