@@ -368,7 +368,7 @@ def pack_lights(lights: list[Light]) -> np.ndarray:
 PRESETS = {
     "FAST": dict(p_min=0.05, p_max=0.3, row_stride=3.0, coarse_step=3, interior_step=1,
                  interior_cache=True, locate_volume_interfaces=False, shadow_sampling_factor=1.0,
-                 screen_tolerance=16.0, screen_stride=4),
+                 screen_tolerance=16.0, screen_stride=8),
     "QUALITY": dict(p_min=0.2, p_max=0.8, row_stride=4.0, coarse_step=2, interior_step=2,
                     interior_cache=True, locate_volume_interfaces=False, shadow_sampling_factor=1.0,
                     screen_tolerance=8.0, screen_stride=4),

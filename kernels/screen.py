@@ -3,8 +3,8 @@ image varies (after Hochstetter, Orthmann and Kolb, "Adaptive Sampling for On-Th
 Casting of Particle-based Fluids", HPG 2016: the lateral half of their idea, in our own form).
 
 A pass traces the pixels of a lattice of ``stride`` pixels (plus the region's first and last
-rows and columns). Each block between four traced corners whose display values (sRGB-encoded
-colour and alpha, 0-255) differ by at most ``tolerance`` is filled by bilinear interpolation of
+rows and columns). Each block between four traced corners whose display levels
+(``display_levels``) differ by at most ``tolerance`` is filled by bilinear interpolation of
 the corners; any other block is split at its middle, its new corners traced, and so on down to
 single pixels. A block whose corners lie on one side of a straight edge of a piecewise-constant
 image lies wholly on that side, so such images are rebuilt exactly; smooth gradients are
@@ -14,8 +14,9 @@ the approximation, an explicit setting (RenderSettings.screen_tolerance, 0 = eve
 traced) whose error bench_presets.py measures.
 
 Only a render's first pass samples adaptively (``pass_tolerance``): the passes after it trace
-every pixel, so a render of many passes converges to the traced image. (``lattice_offset``
-still shifts the lattice by pass and seed.) A pixel's value depends
+every pixel, so a render of many passes converges to the traced image. ``lattice_offset``
+shifts the lattice with the seed (and the pass), so renders of other seeds interpolate other
+blocks. A pixel's value depends
 only on (pixel, pass, seed), never on the list it is traced in, and a tile works on the whole
 blocks that touch it: the image does not depend on the tiling.
 
