@@ -171,23 +171,30 @@ def _fill(out, payload, filled, y0, y1, x0, x1, last):
     h, w = y1 - y0, x1 - x0
     for bh, bw in sorted(set(zip(h.tolist(), w.tolist()))):
         k = np.flatnonzero((h == bh) & (w == bw))
-        fy = (np.arange(bh + 1) / max(bh, 1)).astype(np.float32)[:, None, None]
+        ny, nx = max(bh, 1), max(bw, 1)            # owned rows and columns (a side of 0: its one)
+        fy = (np.arange(bh + 1) / max(bh, 1)).astype(np.float32)[None, :, None]
         fx = (np.arange(bw + 1) / max(bw, 1)).astype(np.float32)[None, :, None]
-        # element by element (no BLAS, whose sums may round differently for another number of
-        # blocks): a tile's pixels equal the frame's bit for bit
-        c = [payload[a, b][:, None, None, :] for a, b in ((y0[k], x0[k]), (y0[k], x1[k]), (y1[k], x0[k]), (y1[k], x1[k]))]
-        value = ((1 - fy) * (1 - fx)) * c[0] + ((1 - fy) * fx) * c[1] + (fy * (1 - fx)) * c[2] + (fy * fx) * c[3]
-        # every block owns its pixels short of its top row and right column (a side of 0
-        # pixels: its one row or column) ...
-        ny, nx = max(bh, 1), max(bw, 1)
+        c00, c01, c10, c11 = (payload[a, b] for a, b in ((y0[k], x0[k]), (y0[k], x1[k]), (y1[k], x0[k]), (y1[k], x1[k])))
+        # along x on the bottom and top rows, then along y, element by element (no BLAS, whose
+        # sums may round differently for another number of blocks: a tile's pixels equal the
+        # frame's bit for bit); weights 0 and 1 at the corners give the traced values
+        bottom = (1 - fx) * c00[:, None] + fx * c01[:, None]                          # (n, bw+1, P)
+        top = (1 - fx) * c10[:, None] + fx * c11[:, None]
+        value = (1 - fy[:, :ny, :, None]) * bottom[:, None, :nx] + fy[:, :ny, :, None] * top[:, None, :nx]
+        # every block owns its pixels short of its top row and right column ...
         py = y0[k, None, None] + np.arange(ny)[None, :, None]
         px = x0[k, None, None] + np.arange(nx)[None, None, :]
-        out[py, px] = value[:, :ny, :nx]
-        filled[py, px] = True
+        _put(out, filled, py, px, value)
         # ... and those on the region's last row or column, that row or column too
-        for edge in np.flatnonzero(((y1[k] == last[0]) & (bh > 0)) | ((x1[k] == last[1]) & (bw > 0))):
-            rows = np.arange(bh + 1 if y1[k[edge]] == last[0] else ny)
-            cols = np.arange(bw + 1 if x1[k[edge]] == last[1] else nx)
-            ey, ex = y0[k[edge]] + rows[:, None], x0[k[edge]] + cols[None, :]
-            out[ey, ex] = value[edge][rows[:, None], cols[None, :]]
-            filled[ey, ex] = True
+        t = np.flatnonzero(y1[k] == last[0]) if bh > 0 else np.zeros(0, np.int64)
+        r = np.flatnonzero(x1[k] == last[1]) if bw > 0 else np.zeros(0, np.int64)
+        cr = np.intersect1d(t, r)
+        right = (1 - fy[:, :ny]) * c01[r][:, None] + fy[:, :ny] * c11[r][:, None]        # (n, ny, P)
+        _put(out, filled, y1[k[t], None], x0[k[t], None] + np.arange(nx)[None, :], top[t][:, :nx])
+        _put(out, filled, y0[k[r], None] + np.arange(ny)[None, :], x1[k[r], None], right)
+        _put(out, filled, y1[k[cr]], x1[k[cr]], c11[cr])
+
+
+def _put(out, filled, py, px, value):
+    out[py, px] = value
+    filled[py, px] = True
