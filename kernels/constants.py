@@ -26,7 +26,8 @@ CELLS_PER_SUPPORT = 2
 # (SLICED_CELL_MAX; a support of ~2-4 spacings puts 1-8 in a cell) is read whole.
 X_SLICES = 8
 SLICE_BITS = 4
-SLICED_CELL_MAX = (1 << SLICE_BITS) - 1
+SLICE_MASK = (1 << SLICE_BITS) - 1
+SLICED_CELL_MAX = SLICE_MASK            # the most a slice count can hold
 assert X_SLICES * SLICE_BITS <= 32, "a cell's slice counts must fit one uint"
 
 
@@ -110,7 +111,7 @@ CL_CONSTANTS = {
     "CELLS_PER_SUPPORT": CELLS_PER_SUPPORT,
     "X_SLICES": X_SLICES,
     "SLICE_BITS": SLICE_BITS,
-    "SLICE_MASK": f"{(1 << SLICE_BITS) - 1}u",
+    "SLICE_MASK": f"{SLICE_MASK}u",
     "SLICED_CELL_MAX": SLICED_CELL_MAX,
     "ROW_GAIN": f"{ROW_GAIN:.6f}f",
     "CACHE_CELLS": CACHE_CELLS,

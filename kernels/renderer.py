@@ -496,9 +496,10 @@ class ProgressiveRender:
                 self.t_pass = now
                 self.passes_done += 1
                 # tiles sized by what each pixel took, unless that pass interpolated most of
-                # them: then by the rays' predicted steps again
-                full_after_screen = self.screen and self.passes_done == 1
-                self.tiler = (self._tiler(self.predicted_cost, seconds=False) if full_after_screen
+                # them and this one traces every pixel: then by the rays' predicted steps again
+                previous = pass_tolerance(self.settings.screen_tolerance, self.passes_done - 1)
+                after_screen = previous > 0.0 and not self.adaptive
+                self.tiler = (self._tiler(self.predicted_cost, seconds=False) if after_screen
                               else self._tiler(self.pixel_seconds, seconds=True))
                 if stop_after_pass:
                     break
