@@ -16,6 +16,8 @@ if TYPE_CHECKING:
 TARGET_LAUNCH_S = 0.1
 # A launch this short is mostly its fixed cost (arguments, copies): no rate is read from it.
 RATE_MIN_S = 0.02
+# How much a launch shorter than RATE_MIN_S may grow the next one's cost (a longer one: 2x).
+SHORT_GROWTH_MAX = 8.0
 # Work-groups of GROUP x GROUP pixels, aligned to the region: the sampler shares random
 # offsets within a group, so a fixed layout keeps images identical for the same seed.
 # (Smaller where a driver cannot run 64 work-items of a kernel at once.)
@@ -100,10 +102,18 @@ class Tiler:
             return
         # The slowest rate seen sizes the next tile (rays through dense data cost many times
         # their steps through empty space), growing at most 2x per tile. Tiles shorter than
-        # RATE_MIN_S measure the launch's fixed cost, not the rate: they only grow the target.
+        # RATE_MIN_S measure the launch's fixed cost, not the rate: they only grow the target,
+        # by TARGET_LAUNCH_S / their time (their time bounds the rays' from above, so at the
+        # same rate the next tile stays within the target), at most SHORT_GROWTH_MAX. A first
+        # pass with screen sampling traces a tenth of its pixels: at 2x per tile it took ten
+        # tiles of a few milliseconds, whose fixed costs and half-idle cores cost a quarter of
+        # its wall time.
         if seconds >= RATE_MIN_S:
             self.slowest = min(self.slowest, predicted / seconds)
-        self.target = float(min(self.slowest * TARGET_LAUNCH_S, 2 * max(self.target, predicted)))
+            growth = 2.0
+        else:
+            growth = min(SHORT_GROWTH_MAX, max(2.0, TARGET_LAUNCH_S / max(seconds, 1e-9)))
+        self.target = float(min(self.slowest * TARGET_LAUNCH_S, growth * max(self.target, predicted)))
 
 
 # A ray's fixed cost (launch, set-up, the pixel's output) in ray-marching steps.
