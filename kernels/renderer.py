@@ -427,27 +427,33 @@ class ProgressiveRender:
             "pixel_list": self.list_buf, "n_listed": np.int32(n_listed), "pixel_group": np.int32(self.group),
             "accum": self.out_buf, "accesses": self.access_buf, "debug": self.debug_buf, "aux": self.aux_buf})
 
-    def _trace(self, n: int, shape) -> np.ndarray:
-        """Run the launch just enqueued and read back its n outputs: (*shape, 4 + 2 + aux)
-        radiance and transmittance, the debug values and the passes' values."""
+    def _trace(self, n: int, shape) -> Callable[[], np.ndarray]:
+        """Read back the n outputs of the launch just enqueued; the function returned waits for
+        them: (*shape, 4 + 2 + aux) radiance and transmittance, the debug values and the passes'
+        values."""
         import pyopencl as cl
         q = self.r.device.queue
         out = np.empty((n, 4), np.float32)
         counts = np.empty((n, 2), np.uint32)
         dbg = np.empty((n, 2), np.float32)
-        cl.enqueue_copy(q, counts, self.access_buf)
-        cl.enqueue_copy(q, dbg, self.debug_buf)
+        cl.enqueue_copy(q, counts, self.access_buf, is_blocking=False)
+        cl.enqueue_copy(q, dbg, self.debug_buf, is_blocking=False)
         parts = [out, dbg]
         if self.passes:
             parts.append(np.empty((n, AUX_STRIDE), np.float32))
-            cl.enqueue_copy(q, parts[-1], self.aux_buf)
-        cl.enqueue_copy(q, out, self.out_buf, is_blocking=True)
-        self.accesses += counts.sum(axis=0, dtype=np.uint64)
-        self.pixels_traced += n
-        return np.concatenate(parts, axis=1).reshape(*shape, -1)
+            cl.enqueue_copy(q, parts[-1], self.aux_buf, is_blocking=False)
+        last = cl.enqueue_copy(q, out, self.out_buf, is_blocking=False)
+
+        def values():
+            last.wait()                     # an in-order queue: the copies before it are done too
+            self.accesses += counts.sum(axis=0, dtype=np.uint64)
+            self.pixels_traced += n
+            return np.concatenate(parts, axis=1).reshape(*shape, -1)
+        return values
 
     def _trace_list(self, indices: np.ndarray):
-        """Trace the frame's pixels ``indices`` (y * width + x): their display levels and values."""
+        """Start tracing the frame's pixels ``indices`` (y * width + x); the function returned
+        waits for their display levels and values (kernels/screen.py refine)."""
         import pyopencl as cl
         q, n = self.r.device.queue, len(indices)
         cl.enqueue_fill_buffer(q, self.out_buf, np.float32(0), 0, 16 * n)
@@ -460,9 +466,13 @@ class ProgressiveRender:
         self.list_kernel.set_arg(self.n_listed_index, np.int32(n))
         items = self.group * self.group
         cl.enqueue_nd_range_kernel(q, self.list_kernel, (-(-n // items) * items,), (items,))
-        values = self._trace(n, (n,))
-        shown = Renderer._combine(values[:, :4], 1, self.settings)
-        return display_levels(shown[:, :3], values[:, 3]), values
+        pending = self._trace(n, (n,))
+
+        def levels_and_values():           # refine fills the blocks it has decided meanwhile
+            values = pending()
+            shown = Renderer._combine(values[:, :4], 1, self.settings)
+            return display_levels(shown[:, :3], values[:, 3]), values
+        return levels_and_values
 
     def _launch(self, tile: Region):
         import pyopencl as cl
@@ -474,7 +484,7 @@ class ProgressiveRender:
         else:
             cl.enqueue_fill_buffer(q, self.out_buf, np.float32(0), 0, 16 * tile.w * tile.h)
             self.prog.render_pass(q, *launch_shape(tile.w, tile.h, self.group), *self._kernel_args(tile, 0))
-            values = self._trace(tile.w * tile.h, (tile.h, tile.w))
+            values = self._trace(tile.w * tile.h, (tile.h, tile.w))()
         sl = (slice(y0, y0 + tile.h), slice(x0, x0 + tile.w))
         self.accum[sl] += values[..., :4]
         self.debug[sl] += values[..., 4:6]

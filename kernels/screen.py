@@ -20,7 +20,9 @@ blocks. A pixel's value depends
 only on (pixel, pass, seed), never on the list it is traced in, and a tile works on the whole
 blocks that touch it: the image does not depend on the tiling.
 
-Pure NumPy: ``refine`` gets a ``trace(indices) -> (display, payload)`` callback.
+Pure NumPy: ``refine`` gets a ``trace(indices) -> (display, payload)`` callback, which may
+instead return a function that waits for them (a launch still running on the device): refine
+fills the blocks already decided meanwhile.
 """
 from __future__ import annotations
 
@@ -94,7 +96,8 @@ def refine(trace: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]], region_
     """Adaptive sampling of the pixels ``tile`` = (x, y, w, h) of a region_w x region_h region.
 
     ``trace(indices)`` traces the region pixels ``y * region_w + x`` (int64, unique) and returns
-    (display (n, C) values the tolerance compares, payload (n, P) float values to fill in).
+    (display (n, C) values the tolerance compares, payload (n, P) float values to fill in), or a
+    function of no arguments that waits for them and returns them.
     Returns (payload (h, w, P) of the tile, traced (h, w) bool: the pixels traced, the others
     interpolated, number of pixels traced (the window around the tile included))."""
     tx, ty, tw, th = tile
@@ -111,21 +114,27 @@ def refine(trace: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]], region_
     display = payload = out = None                      # traced values; the pixels' values
     n_traced = 0
 
-    def trace_points(py: np.ndarray, px: np.ndarray):
-        nonlocal display, payload, out, n_traced
+    def trace_points(py: np.ndarray, px: np.ndarray) -> Callable[[], None]:
+        """Start tracing the corners (py, px) not traced yet; the function returned stores
+        their values once they are there."""
         local = np.unique(py * ww + px)
         local = local[~traced.ravel()[local]]
         if not len(local):
-            return
+            return lambda: None
         ly, lx = np.divmod(local, ww)
-        d, p = trace((ly + wy0) * region_w + (lx + wx0))
-        if display is None:
-            display = np.zeros((wh, ww, d.shape[1]), np.float32)
-            payload = np.zeros((wh, ww, p.shape[1]), np.float32)
-            out = np.zeros_like(payload)
-        display[ly, lx], payload[ly, lx] = d, p
-        traced[ly, lx] = True
-        n_traced += len(local)
+        result = trace((ly + wy0) * region_w + (lx + wx0))
+
+        def store():
+            nonlocal display, payload, out, n_traced
+            d, p = result() if callable(result) else result
+            if display is None:
+                display = np.zeros((wh, ww, d.shape[1]), np.float32)
+                payload = np.zeros((wh, ww, p.shape[1]), np.float32)
+                out = np.zeros_like(payload)
+            display[ly, lx], payload[ly, lx] = d, p
+            traced[ly, lx] = True
+            n_traced += len(local)
+        return store
 
     # level 0: the blocks between consecutive lattice lines (a line, where the region is one
     # pixel high or wide)
@@ -133,17 +142,21 @@ def refine(trace: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]], region_
     ix = (xs[:-1], xs[1:]) if len(xs) > 1 else (xs, xs)
     y0, x0 = (a.ravel() for a in np.meshgrid(iy[0], ix[0], indexing="ij"))
     y1, x1 = (a.ravel() for a in np.meshgrid(iy[1], ix[1], indexing="ij"))
-    trace_points(np.concatenate([y0, y0, y1, y1]), np.concatenate([x0, x1, x0, x1]))
+    trace_points(np.concatenate([y0, y0, y1, y1]), np.concatenate([x0, x1, x0, x1]))()
 
     while len(y0):
         corners = np.stack([display[y0, x0], display[y0, x1], display[y1, x0], display[y1, x1]])
         spread = (corners.max(axis=0) - corners.min(axis=0)).max(axis=1)
         leaf = (y1 - y0 <= 1) & (x1 - x0 <= 1)         # every pixel of it is a corner
         done = leaf | (spread <= tolerance)
-        _fill(out, payload, filled, y0[done], y1[done], x0[done], x1[done], last)
         split = ~done
+        blocks = (y0[done], y1[done], x0[done], x1[done])
         y0, y1, x0, x1 = _split(y0[split], y1[split], x0[split], x1[split])
-        trace_points(np.concatenate([y0, y0, y1, y1]), np.concatenate([x0, x1, x0, x1]))
+        # the split blocks' new corners are traced while the finished blocks are filled: those
+        # read only their own corners, all traced before, none of them a new corner
+        store = trace_points(np.concatenate([y0, y0, y1, y1]), np.concatenate([x0, x1, x0, x1]))
+        _fill(out, payload, filled, *blocks, last)
+        store()
 
     sy, sx = slice(ty - wy0, ty - wy0 + th), slice(tx - wx0, tx - wx0 + tw)
     assert filled[sy, sx].all(), "adaptive screen sampling left pixels without a value"

@@ -76,6 +76,26 @@ def test_tiles_give_the_whole_frame_s_values():
             assert np.array_equal(traced, traced_whole[y:y + h, x:x + w])
 
 
+def test_a_deferred_trace_gives_the_same_values_one_launch_at_a_time():
+    """A trace that returns a function to wait for its values (the renderer's launches): the
+    same image, and refine collects each launch before it asks for the next (the renderer
+    reuses its buffers)."""
+    rng = np.random.default_rng(4)
+    yy, xx = np.mgrid[0:H, 0:W]
+    image = np.stack([np.where(xx + 2 * yy > 50, 220.0, 30.0), rng.normal(100, 3, (H, W))], -1)
+    direct, traced_direct, n_direct = refine(tracer(image)[0], W, H, (0, 0, W, H), 8, (2, 1), 5.0)
+    trace, _ = tracer(image)
+    pending = []
+
+    def deferred(indices):
+        assert not pending, "a launch was asked for before the last one was collected"
+        pending.append(trace(indices))
+        return lambda: pending.pop()
+    values, traced, n = refine(deferred, W, H, (0, 0, W, H), 8, (2, 1), 5.0)
+    assert np.array_equal(values, direct) and np.array_equal(traced, traced_direct) and n == n_direct
+    assert not pending
+
+
 def test_regions_one_pixel_high_or_wide():
     for h, w in ((1, 9), (9, 1), (1, 1), (2, 2)):
         image = np.random.default_rng(h * 10 + w).uniform(0, 255, (h, w, 2))
@@ -132,7 +152,7 @@ def test_a_listed_pixel_equals_the_same_pixel_of_a_full_launch(renderer, scene):
     job = ProgressiveRender(renderer, grid, ps, cam, mats, RenderSettings(**{**st.__dict__, "screen_tolerance": 8.0}),
                             40, 30)
     picks = np.random.default_rng(0).choice(40 * 30, 97, replace=False)
-    _, values = job._trace_list(np.sort(picks))
+    _, values = job._trace_list(np.sort(picks))()
     job.release()
     y, x = np.divmod(np.sort(picks), 40)
     assert np.array_equal(Renderer._combine(values[:, :4], 1, st), full.rgba[y, x])
