@@ -24,16 +24,20 @@ one pass; the repeats go round-robin over the configurations (seeds 0..repeat-1)
 configuration's RMSE is against the REFERENCE render with the same seed at the default step
 0.5, on the 8-bit display scale over the pixels the data covers (Reference alpha > 0.01 with a
 transparent film). Speedups are ratios of median process CPU time (PoCL's threads count),
-measured in the same run. The Pareto front of (CPU time, RMSE) over all configurations is
-printed; a preset on it is dominated by no alternative.
+measured in the same run; "wall" is the ratio of median wall times. The Pareto front of
+(CPU time, RMSE) over all configurations is printed; a preset on it is dominated by no alternative.
 
 Jensen gap: on a uniform lattice block, the measured brightening of the rendered transmittance
 by Fast's and Quality's particle selection and the gap T Var(tau) / 2 that an unbiased optical
 depth predicts.
 
-Tight gather: random points inside the data's box, sorted by cell, through a kernel that only
-sums the density over the same rows (benchmarks/tight_gather.cl): its particle reads per CPU
-second, and the share of reads that land inside the support, next to the Reference render's.
+Tight gather: the Reference's own primary sample points (300,000 drawn from all the frame's
+rays and steps, where particles are in reach; see TightGather), sorted by cell, through a
+kernel that only sums the density over the same rows (benchmarks/tight_gather.cl). It runs
+once in every round right after the Reference render, and the Reference's particle reads per
+CPU second over the gather's are printed for each round and as their median (ratios of the
+same moment of this shared machine), with the share of the gather's reads that land inside
+the support.
 Writes benchmarks/out/presets.csv.
 """
 from __future__ import annotations
@@ -56,7 +60,9 @@ from bench_sampling import code_state, demo_camera, demo_materials, load_average
 from kernels.cache import build_interior_cache  # noqa: E402
 from kernels.demo import make_demo  # noqa: E402
 from kernels.renderer import Renderer  # noqa: E402
-from kernels.scene import PRESETS, Camera, PhaseMaterial, RenderSettings, make_particle_set, preset_fields  # noqa: E402
+from kernels.scene import (PRESETS, Camera, PhaseMaterial, RenderSettings, camera_rays, clip_box,  # noqa: E402
+                           make_particle_set, preset_fields)
+from kernels.tiling import Region  # noqa: E402
 
 UNIFORM = (0.1, 0.3)
 SCREEN_FIELDS = ("screen_tolerance", "screen_stride")
@@ -154,16 +160,21 @@ def render_once(r, grid, ps, mats, cam, size, fields, seed):
     return res, time.process_time() - c0, time.perf_counter() - t0
 
 
-def measure(r, grid, ps, mats, cam, size, repeat):
+def measure(r, grid, ps, mats, cam, size, repeat, gather=None):
+    """Rows of every configuration (medians over the round-robin repeats) and, with a
+    TightGather, the Reference's reads per CPU second over the gather's, per round."""
     configs = configurations()
     render_once(r, grid, ps, mats, cam, (16, 16), configs["REFERENCE"], 0)       # warm-up: build
     runs = {name: [] for name in configs}
+    rate_ratios = []
     for seed in range(repeat):                                                   # round-robin
         ref = None
         for name, fields in configs.items():
             res, cpu, wall = render_once(r, grid, ps, mats, cam, size, fields, seed)
             if name == "REFERENCE":
                 ref = res.rgba
+                if gather is not None:          # right after it: the same load on the machine
+                    rate_ratios.append((res.stats["particle_accesses"] / cpu) / (gather.reads / gather.time()))
             runs[name].append((res, cpu, wall))
         for name in configs:
             res = runs[name][-1][0]
@@ -175,13 +186,14 @@ def measure(r, grid, ps, mats, cam, size, repeat):
                      "wall_s": statistics.median(x[2] for x in rr), "rmse": float(np.mean([x[0] for x in rr])),
                      "macc": statistics.median(x[3] for x in rr) / 1e6,
                      "traced": statistics.median(x[4] for x in rr)})
-    ref_cpu = next(x["cpu_s"] for x in rows if x["config"] == "REFERENCE")
+    ref = next(x for x in rows if x["config"] == "REFERENCE")
     for x in rows:
-        x["speedup"] = ref_cpu / x["cpu_s"]
+        x["speedup"] = ref["cpu_s"] / x["cpu_s"]
+        x["wall_speedup"] = ref["wall_s"] / x["wall_s"]
     front = pareto(rows)
     for x in rows:
         x["pareto"] = x["config"] in front
-    return rows
+    return rows, rate_ratios
 
 
 def pareto(rows):
@@ -191,32 +203,63 @@ def pareto(rows):
                        (b["cpu_s"] < a["cpu_s"] or b["rmse"] < a["rmse"]) for b in rows)}
 
 
-def tight_gather(r, grid, ps, n_points=200_000):
-    import pyopencl as cl
-    from kernels.device import build_options, shared_defines, upload_points
-    src = (ROOT / "kernels" / "cl" / "common.cl").read_text() + (ROOT / "benchmarks" / "tight_gather.cl").read_text()
-    # the renderer's own defines (constants, material accessors, kernel), so only the loop differs
-    defines = shared_defines(r.program_defines(grid.kernel, grid.per_particle_support))
-    prog = cl.Program(r.device.context, src).build(options=build_options(defines))
-    lo, hi = ps.positions.min(axis=0), ps.positions.max(axis=0)
-    pts = np.random.default_rng(0).uniform(lo, hi, (n_points, 3))
-    c = np.floor((pts - grid.origin[:3]) / grid.origin[3]).astype(int)
-    pts = pts[np.lexsort((c[:, 0], c[:, 1], c[:, 2]))]
-    ctx, q = r.device.context, r.device.queue
-    pb = upload_points(r.device, pts)
-    out = np.empty((len(pts), 4), np.float32)
-    ob = cl.Buffer(ctx, cl.mem_flags.WRITE_ONLY, out.nbytes)
-    kernel = cl.Kernel(prog, "tight_gather")
-    cpus = []
-    for _ in range(4):
+class TightGather:
+    """The tightest gather over the renderer's grid (benchmarks/tight_gather.cl: the density
+    sum at given points, sorted by cell, with no shading, phases or sampling) at the Reference's
+    own primary sample points: points drawn uniformly from all (ray, step) pairs of the frame's
+    rays, clipped to the grid's box, every ``step`` supports from a jittered start, as render.cl
+    places them, and kept where particles are in reach (where the renderer samples; it steps
+    over empty cells). Not modelled: the early stop at min transmittance and the interface
+    searches' extra points. ``time()`` runs it once and gives its CPU seconds (measure calls
+    it in every round, beside the Reference render of that round)."""
+
+    def __init__(self, r, grid, ps, cam, size, step=0.5, n_points=300_000, seed=0):
+        import pyopencl as cl
+        from kernels.device import build_options, shared_defines, upload_points
+        src = (ROOT / "kernels" / "cl" / "common.cl").read_text() + (ROOT / "benchmarks" / "tight_gather.cl").read_text()
+        # the renderer's own defines (constants, material accessors, kernel), so only the loop differs
+        defines = shared_defines(r.program_defines(grid.kernel, grid.per_particle_support))
+        self.kernel = cl.Kernel(cl.Program(r.device.context, src).build(options=build_options(defines)), "tight_gather")
+        self.queue, self.grid = r.device.queue, grid
+        pts = reference_sample_points(grid, ps, cam, size, step, n_points, np.random.default_rng(seed))
+        c = np.floor((pts - grid.origin[:3]) / grid.origin[3]).astype(int)
+        pts = pts[np.lexsort((c[:, 0], c[:, 1], c[:, 2]))]
+        out = self._run(upload_points(r.device, pts), len(pts))
+        near = out[:, 1] > 0                                   # the renderer samples only these
+        self.points = upload_points(r.device, pts[near])
+        self.n = int(near.sum())
+        out = self._run(self.points, self.n)
+        self.reads, self.inside = float(out[:, 1].sum()), float(out[:, 2].sum())
+
+    def _run(self, points, n):
+        import pyopencl as cl
+        out = np.empty((n, 4), np.float32)
+        buf = cl.Buffer(self.queue.context, cl.mem_flags.WRITE_ONLY, out.nbytes)
+        self.kernel(self.queue, (n,), None, *self.grid.kernel_args(), points, np.uint32(n), buf)
+        cl.enqueue_copy(self.queue, out, buf)
+        self.queue.finish()
+        buf.release()
+        return out
+
+    def time(self) -> float:
         c0 = time.process_time()
-        kernel(q, (len(pts),), None, *grid.kernel_args(), pb, np.uint32(len(pts)), ob)
-        q.finish()
-        cpus.append(time.process_time() - c0)
-    cl.enqueue_copy(q, out, ob)
-    q.finish()
-    reads, inside = float(out[:, 1].sum()), float(out[:, 2].sum())
-    return reads / statistics.median(cpus[1:]), inside / max(reads, 1.0)
+        self._run(self.points, self.n)
+        return time.process_time() - c0
+
+
+def reference_sample_points(grid, ps, cam, size, step, n_points, rng):
+    """(n_points, 3) local points drawn uniformly from the primary samples of the frame's rays
+    (see TightGather)."""
+    w, h = size
+    o, d, t0, t1, _ = camera_rays(cam, w, h, Region.full(w, h), np.linalg.inv(ps.local_to_world))
+    t0, t1 = clip_box(o, d, grid.box_lo[:3].astype(np.float64), grid.box_hi[:3].astype(np.float64), t0, t1)
+    dt = step * grid.support / np.linalg.norm(d, axis=1)
+    jitter = rng.uniform(0, 1, len(o))
+    steps = np.maximum(np.ceil((t1 - t0) / dt - jitter), 0).astype(np.int64)    # samples of each ray
+    ray = rng.choice(len(o), n_points, p=steps / steps.sum())
+    k = np.floor(rng.uniform(0, 1, n_points) * steps[ray])
+    t = t0[ray] + (k + jitter[ray]) * dt[ray]
+    return o[ray] + t[:, None] * d[ray]
 
 
 def jensen_gap(r, seeds=16):
@@ -267,15 +310,18 @@ def main(argv=None):
         c0 = time.process_time()
         build_interior_cache(grid, defines)
         cache_cpu = time.process_time() - c0
-        rows = measure(r, grid, ps, mats, cam, size, args.repeat)
+        gather = TightGather(r, grid, ps, cam, size)
+        gather.time()                                                  # warm-up
+        rows, rate_ratios = measure(r, grid, ps, mats, cam, size, args.repeat, gather)
         ref = next(x for x in rows if x["config"] == "REFERENCE")
-        reads_per_s, inside = tight_gather(r, grid, ps)
+        gather_cpu = statistics.median(gather.time() for _ in range(3))
+        reads_per_s, inside = gather.reads / gather_cpu, gather.inside / gather.reads
         cache_ms = grid.timings_ms["interior_cache"]
         print(f"\n=== {name}: {ps.count:,} particles, {size[0]}x{size[1]}, support {grid.support:.4g}, "
               f"preprocessing {sum(grid.timings_ms.values()) - cache_ms:.0f} ms + interior cache {cache_ms:.0f} ms "
               f"({cache_cpu:.2f} cpu s, once per frame) ===")
         print(f"{'configuration':>26} {'cpu s':>7} {'wall s':>7} {'Macc':>8} {'traced':>7} {'RMSE':>6} {'speedup':>8}"
-              f"  Pareto  speedup with the cache's build in one pass")
+              f" {'wall':>7}  Pareto  speedup with the cache's build in one pass")
         ref_cpu = ref["cpu_s"]
         for x in rows:
             cached = configurations()[x["config"]].get("interior_cache", False)
@@ -283,13 +329,16 @@ def main(argv=None):
             mark = '*' if x['pareto'] else (' ' if cached else '')
             with_build = f"       {x['speedup_with_cache_build']:.2f}x" if cached else ""
             print(f"{x['config']:>26} {x['cpu_s']:>7.2f} {x['wall_s']:>7.2f} {x['macc']:>8.1f} {x['traced']:>7.0%} "
-                  f"{x['rmse']:>6.2f} {x['speedup']:>7.2f}x  {mark}{with_build}")
+                  f"{x['rmse']:>6.2f} {x['speedup']:>7.2f}x {x['wall_speedup']:>6.2f}x  {mark}{with_build}")
         ref_rate = ref["macc"] * 1e6 / ref["cpu_s"]
-        print(f"Reference reads {ref_rate / 1e6:.1f} M/cpu-s = {ref_rate / reads_per_s:.0%} of the tight gather's "
-              f"{reads_per_s / 1e6:.1f} M/cpu-s; reads inside the support {inside:.0%}")
+        ratio = statistics.median(rate_ratios)
+        print(f"Reference reads {ref_rate / 1e6:.1f} M/cpu-s; tight gather {reads_per_s / 1e6:.1f} M/cpu-s at "
+              f"{gather.n:,} of the Reference's sample points; Reference / gather in each round "
+              f"{' '.join(f'{x:.0%}' for x in rate_ratios)}, median {ratio:.0%}; "
+              f"reads inside the support {inside:.0%}")
         for x in rows:
             x.update(scene=name, particles=ps.count, tight_reads_per_cpu_s=reads_per_s, inside_share=inside,
-                     cache_build_ms=cache_ms, cache_build_cpu_s=cache_cpu)
+                     reference_over_gather=ratio, cache_build_ms=cache_ms, cache_build_cpu_s=cache_cpu)
         all_rows += rows
         grid = None
     print("\n=== Jensen gap: uniform lattice block, transmittance against the Reference (same seeds and step) ===")
