@@ -112,7 +112,7 @@ class Tiler:
             self.slowest = min(self.slowest, predicted / seconds)
             growth = 2.0
         else:
-            growth = min(SHORT_GROWTH_MAX, max(2.0, TARGET_LAUNCH_S / max(seconds, 1e-9)))
+            growth = min(SHORT_GROWTH_MAX, TARGET_LAUNCH_S / max(seconds, 1e-9))
         self.target = float(min(self.slowest * TARGET_LAUNCH_S, growth * max(self.target, predicted)))
 
 
