@@ -36,15 +36,15 @@ rays and steps, where particles are in reach; see TightGather), sorted by cell, 
 kernel that only sums the density over the same rows (benchmarks/tight_gather.cl). It runs
 once in every round right after the Reference render, and the Reference's particle reads per
 CPU second over the gather's are printed for each round and as their median (ratios of the
-same moment of this shared machine), with the share of the gather's reads that land inside
-the support.
+same moment of this shared machine), with the cores the machine's other processes used
+meanwhile (the larger of the two measurements) and the share of the gather's reads that land
+inside the support.
 Writes benchmarks/out/presets.csv.
 """
 from __future__ import annotations
 
 import argparse
 import math
-import os
 import statistics
 import sys
 import time
@@ -56,7 +56,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from bench_sampling import code_state, demo_camera, demo_materials, load_average, write_csv  # noqa: E402
+from bench_sampling import (code_state, demo_camera, demo_materials, load_average,  # noqa: E402
+                            with_foreign_load, write_csv)
 from kernels.cache import build_interior_cache  # noqa: E402
 from kernels.demo import make_demo  # noqa: E402
 from kernels.renderer import Renderer  # noqa: E402
@@ -166,15 +167,20 @@ def measure(r, grid, ps, mats, cam, size, repeat, gather=None):
     configs = configurations()
     render_once(r, grid, ps, mats, cam, (16, 16), configs["REFERENCE"], 0)       # warm-up: build
     runs = {name: [] for name in configs}
-    rate_ratios = []
+    rate_ratios = []                      # (Reference / gather, other processes' cores meanwhile)
     for seed in range(repeat):                                                   # round-robin
         ref = None
         for name, fields in configs.items():
-            res, cpu, wall = render_once(r, grid, ps, mats, cam, size, fields, seed)
             if name == "REFERENCE":
+                (res, cpu, wall), load, _, _ = with_foreign_load(
+                    lambda: render_once(r, grid, ps, mats, cam, size, fields, seed))
                 ref = res.rgba
                 if gather is not None:          # right after it: the same load on the machine
-                    rate_ratios.append((res.stats["particle_accesses"] / cpu) / (gather.reads / gather.time()))
+                    gather_cpu, gather_load, _, _ = with_foreign_load(gather.time)
+                    rate_ratios.append(((res.stats["particle_accesses"] / cpu) / (gather.reads / gather_cpu),
+                                        max(load, gather_load)))
+            else:
+                res, cpu, wall = render_once(r, grid, ps, mats, cam, size, fields, seed)
             runs[name].append((res, cpu, wall))
         for name in configs:
             res = runs[name][-1][0]
@@ -331,11 +337,11 @@ def main(argv=None):
             print(f"{x['config']:>26} {x['cpu_s']:>7.2f} {x['wall_s']:>7.2f} {x['macc']:>8.1f} {x['traced']:>7.0%} "
                   f"{x['rmse']:>6.2f} {x['speedup']:>7.2f}x {x['wall_speedup']:>6.2f}x  {mark}{with_build}")
         ref_rate = ref["macc"] * 1e6 / ref["cpu_s"]
-        ratio = statistics.median(rate_ratios)
+        ratio = statistics.median(x for x, _ in rate_ratios)
         print(f"Reference reads {ref_rate / 1e6:.1f} M/cpu-s; tight gather {reads_per_s / 1e6:.1f} M/cpu-s at "
               f"{gather.n:,} of the Reference's sample points; Reference / gather in each round "
-              f"{' '.join(f'{x:.0%}' for x in rate_ratios)}, median {ratio:.0%}; "
-              f"reads inside the support {inside:.0%}")
+              f"{' '.join(f'{x:.0%}' for x, _ in rate_ratios)}, median {ratio:.0%} (other processes meanwhile: "
+              f"{' '.join(f'{c:.2f}' for _, c in rate_ratios)} cores); reads inside the support {inside:.0%}")
         for x in rows:
             x.update(scene=name, particles=ps.count, tight_reads_per_cpu_s=reads_per_s, inside_share=inside,
                      reference_over_gather=ratio, cache_build_ms=cache_ms, cache_build_cpu_s=cache_cpu)

@@ -146,6 +146,19 @@ def _busy_jiffies() -> int:
     return v[0] + v[1] + v[2] + v[5] + v[6] + v[7]     # user nice system irq softirq steal
 
 
+def with_foreign_load(run):
+    """(run(), cores the machine's other processes used meanwhile, this process's CPU seconds,
+    wall seconds): the shared machine's load during one measurement."""
+    busy0, own0, t0 = _busy_jiffies(), os.times(), time.perf_counter()
+    out = run()
+    wall = time.perf_counter() - t0
+    own1, busy1 = os.times(), _busy_jiffies()
+    mine = (own1.user - own0.user) + (own1.system - own0.system)
+    # 3 ticks of slack: /proc/stat and os.times() count in whole clock ticks
+    foreign = max(0.0, (busy1 - busy0 - 3) / os.sysconf("SC_CLK_TCK") - mine) / max(wall, 1e-6)
+    return out, foreign, mine, wall
+
+
 class Bench:
     """Renders of one particle set at one resolution; REFERENCE images cached per seed.
 
@@ -186,15 +199,9 @@ class Bench:
     def render(self, p_min, p_max, seed):
         for attempt in range(self.retries + 1):
             self.wait_quiet()
-            busy0, cpu0, t0 = _busy_jiffies(), os.times(), time.perf_counter()
-            res = self.r.render(self.grid, self.ps, self.cam, self.mats,
-                                RenderSettings(p_min=p_min, p_max=p_max, samples=1, seed=seed, **self.settings),
-                                self.w, self.h)
-            wall = time.perf_counter() - t0
-            cpu1, busy1 = os.times(), _busy_jiffies()
-            mine = (cpu1.user - cpu0.user) + (cpu1.system - cpu0.system)
-            # 3 ticks of slack: /proc/stat and os.times() count in whole clock ticks
-            foreign = max(0.0, (busy1 - busy0 - 3) / self.tick - mine) / max(wall, 1e-6)
+            res, foreign, mine, wall = with_foreign_load(lambda: self.r.render(
+                self.grid, self.ps, self.cam, self.mats,
+                RenderSettings(p_min=p_min, p_max=p_max, samples=1, seed=seed, **self.settings), self.w, self.h))
             res.stats.update(cpu_s=mine, foreign_cores=foreign, attempts=attempt + 1)
             self.renders += 1
             if foreign <= self.max_foreign:
