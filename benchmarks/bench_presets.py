@@ -230,24 +230,28 @@ class TightGather:
         pts = reference_sample_points(grid, ps, cam, size, step, n_points, np.random.default_rng(seed))
         c = np.floor((pts - grid.origin[:3]) / grid.origin[3]).astype(int)
         pts = pts[np.lexsort((c[:, 0], c[:, 1], c[:, 2]))]
-        out = self._run(upload_points(r.device, pts), len(pts))
-        near = out[:, 1] > 0                                   # the renderer samples only these
+        self.out = cl.Buffer(r.device.context, cl.mem_flags.WRITE_ONLY, 16 * len(pts))
+        all_points = upload_points(r.device, pts)
+        near = self._read(self._run(all_points, len(pts)), len(pts))[:, 1] > 0   # the renderer samples only these
+        all_points.release()
         self.points = upload_points(r.device, pts[near])
         self.n = int(near.sum())
-        out = self._run(self.points, self.n)
+        out = self._read(self._run(self.points, self.n), self.n)
         self.reads, self.inside = float(out[:, 1].sum()), float(out[:, 2].sum())
 
     def _run(self, points, n):
+        self.kernel(self.queue, (n,), None, *self.grid.kernel_args(), points, np.uint32(n), self.out)
+        self.queue.finish()
+        return self.out
+
+    def _read(self, buf, n):
         import pyopencl as cl
         out = np.empty((n, 4), np.float32)
-        buf = cl.Buffer(self.queue.context, cl.mem_flags.WRITE_ONLY, out.nbytes)
-        self.kernel(self.queue, (n,), None, *self.grid.kernel_args(), points, np.uint32(n), buf)
         cl.enqueue_copy(self.queue, out, buf)
-        self.queue.finish()
-        buf.release()
         return out
 
     def time(self) -> float:
+        """CPU seconds of one launch over the points (nothing read back)."""
         c0 = time.process_time()
         self._run(self.points, self.n)
         return time.process_time() - c0

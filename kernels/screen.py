@@ -91,7 +91,10 @@ def _window(lines: np.ndarray, start: int, stop: int) -> tuple[int, int]:
     return int(lo), int(hi)
 
 
-def refine(trace: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]], region_w: int, region_h: int,
+Traced = tuple[np.ndarray, np.ndarray]                  # (display, payload) of traced pixels
+
+
+def refine(trace: Callable[[np.ndarray], Traced | Callable[[], Traced]], region_w: int, region_h: int,
            tile: tuple[int, int, int, int], stride: int, offset: tuple[int, int], tolerance: float):
     """Adaptive sampling of the pixels ``tile`` = (x, y, w, h) of a region_w x region_h region.
 
