@@ -39,7 +39,8 @@ CPU second over the gather's are printed for each round and as their median (rat
 same moment of this shared machine), with the cores the machine's other processes used
 meanwhile (the larger of the two measurements) and the share of the gather's reads that land
 inside the support.
-Writes benchmarks/out/presets.csv.
+Writes benchmarks/out/presets.csv and benchmarks/out/presets_pareto.png (time against error,
+the fronts drawn).
 """
 from __future__ import annotations
 
@@ -56,7 +57,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from bench_sampling import (code_state, demo_camera, demo_materials, load_average,  # noqa: E402
+from bench_sampling import (OUT, code_state, demo_camera, demo_materials, load_average,  # noqa: E402
                             with_foreign_load, write_csv)
 from kernels.cache import build_interior_cache  # noqa: E402
 from kernels.demo import make_demo  # noqa: E402
@@ -272,6 +273,45 @@ def reference_sample_points(grid, ps, cam, size, step, n_points, rng):
     return o[ray] + t[:, None] * d[ray]
 
 
+def plot_fronts(all_rows, title):
+    """presets_pareto.png: per scene, CPU time against RMSE of every configuration (the paper's
+    Figures 7 and 8 as time / error), the presets marked, the Pareto front of the issue's
+    alternatives (presets, uniform sampling, the Reference's steps) and of all rows drawn."""
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+        import matplotlib.ticker
+    except ImportError:
+        print("matplotlib not installed: no plot (pip install matplotlib)")
+        return
+    scenes = list(dict.fromkeys(x["scene"] for x in all_rows))
+    fig, axes = plt.subplots(1, len(scenes), figsize=(5.6 * len(scenes), 4.8), squeeze=False)
+    for ax, scene in zip(axes[0], scenes):
+        rows = [x for x in all_rows if x["scene"] == scene]
+        issue = [x for x in rows if x["config"] in PRESETS or x["config"].startswith(("uniform", "reference step"))]
+        for subset, style, label in ((rows, "k:", "front of all rows"), (issue, "r-", "front of the issue's alternatives")):
+            front = sorted((x for x in subset if x["config"] in pareto(subset)), key=lambda x: x["cpu_s"])
+            ax.step([x["cpu_s"] for x in front], [x["rmse"] for x in front], style, where="post", lw=1, label=label)
+        for x in rows:
+            preset = x["config"] in PRESETS
+            ax.scatter(x["cpu_s"], x["rmse"], s=40 if preset else 16, c="r" if preset else "C0", zorder=3)
+            ax.annotate(x["config"], (x["cpu_s"], x["rmse"]), fontsize=7, xytext=(3, 3), textcoords="offset points")
+        ax.set(xscale="log", xlabel="CPU seconds per frame (one pass)", ylabel="RMSE (8-bit, covered pixels)",
+               title=f"{scene}: {rows[0]['particles']:,} particles")
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+        ax.xaxis.set_major_formatter(matplotlib.ticker.FormatStrFormatter("%g"))
+        ax.xaxis.set_major_locator(matplotlib.ticker.LogLocator(subs=(1, 2, 5)))
+        ax.legend(fontsize=7)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    OUT.mkdir(parents=True, exist_ok=True)
+    path = OUT / "presets_pareto.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    print(f"wrote {path}")
+
+
 def jensen_gap(r, seeds=16):
     """Uniform lattice block (free surfaces all round, bulk inside), absorbing only, camera through
     it: per preset's particle selection, the measured mean brightening of the rendered
@@ -357,6 +397,8 @@ def main(argv=None):
         print(f"{name:>10} {measured:>16.5f} {se:>8.5f} {predicted:>23.5f} {dtau:>15.5f}")
     print(f"load after: {load_average()}")
     write_csv("presets.csv", all_rows)
+    plot_fronts(all_rows, f"bench_presets.py, code {code_state()}, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}\n"
+                          f"{r.device.label}")
 
 
 if __name__ == "__main__":
