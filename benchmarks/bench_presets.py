@@ -61,6 +61,7 @@ from bench_sampling import (OUT, code_state, demo_camera, demo_materials, load_a
                             with_foreign_load, write_csv)
 from kernels.cache import build_interior_cache  # noqa: E402
 from kernels.demo import make_demo  # noqa: E402
+from kernels.image_error import covered_rmse  # noqa: E402
 from kernels.renderer import Renderer  # noqa: E402
 from kernels.scene import (PRESETS, Camera, PhaseMaterial, RenderSettings, camera_rays, clip_box,  # noqa: E402
                            make_particle_set, preset_fields)
@@ -147,12 +148,6 @@ def configurations():
         out[f"reference + {name.lower()} screen"] = dict(preset_fields("REFERENCE"), **screen)
         out[f"{name} every pixel"] = dict(preset_fields(name), screen_tolerance=0.0)
     return out
-
-
-def covered_rmse(img, ref):
-    mask = ref[..., 3] > 0.01
-    d = (np.clip(img[..., :3], 0, 1) - np.clip(ref[..., :3], 0, 1))[mask] * 255.0
-    return float(np.sqrt(np.mean(d ** 2))) if mask.any() else 0.0
 
 
 def render_once(r, grid, ps, mats, cam, size, fields, seed):

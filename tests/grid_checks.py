@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from kernels.constants import SLICE_BITS, SLICED_CELL_MAX, X_SLICES
+from kernels.constants import SLICE_BITS, SLICE_MASK, SLICED_CELL_MAX, X_SLICES
 
 # Host and device round the position in cells differently near a slice boundary: a particle
 # this close to one (in slices) may sit on either side.
@@ -35,7 +35,7 @@ def check_cells(grid, positions):
     assert np.all(((ds > 0) | ((ds == 0) & (di > 0)))[sure])
     rows = host["cell_rows"].astype(np.int64)
     assert np.array_equal(rows[:-1, 1], counts) and rows[-1, 1] == 0
-    nibble = lambda packed, k: (packed >> (SLICE_BITS * k)) & ((1 << SLICE_BITS) - 1)
+    nibble = lambda packed, k: (packed >> (SLICE_BITS * k)) & SLICE_MASK
     below = np.stack([nibble(rows[:-1, 2], k) for k in range(X_SLICES)], 1)    # in slices < s
     above = np.stack([nibble(rows[1:, 3], k) for k in range(X_SLICES)], 1)     # in slices > s
     expect = np.zeros((grid.n_cells, X_SLICES), np.int64)

@@ -3,6 +3,7 @@ the image does not depend on the tiling, and its error against tracing every pix
 import numpy as np
 import pytest
 
+from kernels.image_error import covered_rmse
 from kernels.renderer import ProgressiveRender, Renderer
 from kernels.scene import Camera, PhaseMaterial, RenderSettings
 from kernels.screen import SCREEN_STRIDES, display_levels, lattice_offset, pass_tolerance, refine
@@ -138,11 +139,6 @@ def scene(blob):
             PhaseMaterial((1, 0.3, 0.1), 3e-3, 3e-3, surface_opacity=0.6)]
     cam = Camera.look_at((0.75, -3, 0.9), (0.75, 0.75, 0.75), fov_deg=40)
     return ps, grid, mats, cam
-
-
-def covered_rmse(img, ref):
-    mask = ref[..., 3] > 0.01
-    return float(np.sqrt(np.mean(((np.clip(img[..., :3], 0, 1) - np.clip(ref[..., :3], 0, 1))[mask] * 255) ** 2)))
 
 
 def test_a_listed_pixel_equals_the_same_pixel_of_a_full_launch(renderer, scene):
