@@ -120,8 +120,9 @@ def refine(trace: Callable[[np.ndarray], Traced | Callable[[], Traced]], region_
     def trace_points(py: np.ndarray, px: np.ndarray) -> Callable[[], None]:
         """Start tracing the corners (py, px) not traced yet; the function returned stores
         their values once they are there."""
-        local = np.unique(py * ww + px)
-        local = local[~traced.ravel()[local]]
+        wanted = np.zeros(wh * ww, bool)               # a mask, not np.unique: no sort, same order
+        wanted[py * ww + px] = True
+        local = np.flatnonzero(wanted & ~traced.ravel())
         if not len(local):
             return lambda: None
         ly, lx = np.divmod(local, ww)
