@@ -1,8 +1,8 @@
 """Do the sampling presets pay? Time and error of every preset against the simple alternatives,
 on three scenes, and the Reference's particle reads against the tightest gather.
 
-    .venv313/bin/python benchmarks/bench_presets.py [--repeat 3] [--scenes demo dambreak wendland]
-        [--scale 1.0]
+    .venv313/bin/python benchmarks/bench_presets.py [--repeat 3] [--gather-rounds 9]
+        [--scenes demo dambreak wendland] [--scale 1.0]
 
 Scenes (--scale multiplies particle counts and pixels, for quick runs):
   demo      the built-in demo, 1,000,000 particles, 512 x 512, demo looks and camera
@@ -33,12 +33,13 @@ depth predicts.
 
 Tight gather: the Reference's own primary sample points (300,000 drawn from all the frame's
 rays and steps, where particles are in reach; see TightGather), sorted by cell, through a
-kernel that only sums the density over the same rows (benchmarks/tight_gather.cl). It runs
-once in every round right after the Reference render, and the Reference's particle reads per
-CPU second over the gather's are printed for each round and as their median (ratios of the
-same moment of this shared machine), with the cores the machine's other processes used
-meanwhile (the larger of the two measurements) and the share of the gather's reads that land
-inside the support.
+kernel that only sums the density over the same rows (benchmarks/tight_gather.cl). After the
+configurations, --gather-rounds further Reference renders (seeds 0, 1, ...) are each timed
+between gather launches just before and just after them (each side at least a quarter of the
+render's CPU time: both rates from the same stretch of this shared machine); the Reference's
+particle reads per CPU second over the gather's are printed for each round and as their
+median, with the cores the machine's other processes used meanwhile (the largest of the three
+measurements) and the share of the gather's reads that land inside the support.
 Writes benchmarks/out/presets.csv and benchmarks/out/presets_pareto.png (time against error,
 the fronts drawn).
 """
@@ -157,26 +158,17 @@ def render_once(r, grid, ps, mats, cam, size, fields, seed):
     return res, time.process_time() - c0, time.perf_counter() - t0
 
 
-def measure(r, grid, ps, mats, cam, size, repeat, gather=None):
-    """Rows of every configuration (medians over the round-robin repeats) and, with a
-    TightGather, the Reference's reads per CPU second over the gather's, per round."""
+def measure(r, grid, ps, mats, cam, size, repeat):
+    """Rows of every configuration (medians over the round-robin repeats)."""
     configs = configurations()
     render_once(r, grid, ps, mats, cam, (16, 16), configs["REFERENCE"], 0)       # warm-up: build
     runs = {name: [] for name in configs}
-    rate_ratios = []                      # (Reference / gather, other processes' cores meanwhile)
     for seed in range(repeat):                                                   # round-robin
         ref = None
         for name, fields in configs.items():
+            res, cpu, wall = render_once(r, grid, ps, mats, cam, size, fields, seed)
             if name == "REFERENCE":
-                (res, cpu, wall), load, _, _ = with_foreign_load(
-                    lambda: render_once(r, grid, ps, mats, cam, size, fields, seed))
                 ref = res.rgba
-                if gather is not None:          # right after it: the same load on the machine
-                    gather_cpu, gather_load, _, _ = with_foreign_load(gather.time)
-                    rate_ratios.append(((res.stats["particle_accesses"] / cpu) / (gather.reads / gather_cpu),
-                                        max(load, gather_load)))
-            else:
-                res, cpu, wall = render_once(r, grid, ps, mats, cam, size, fields, seed)
             runs[name].append((res, cpu, wall))
         for name in configs:
             res = runs[name][-1][0]
@@ -195,7 +187,35 @@ def measure(r, grid, ps, mats, cam, size, repeat, gather=None):
     front = pareto(rows)
     for x in rows:
         x["pareto"] = x["config"] in front
-    return rows, rate_ratios
+    return rows
+
+
+def gather_rounds(r, grid, ps, mats, cam, size, gather, rounds):
+    """Per round (seeds 0..rounds-1): the Reference's particle reads per CPU second over the
+    tight gather's, the gather timed just before and just after that Reference render, each
+    side for at least a quarter of the render's CPU time, so both rates come from the same
+    stretch of this shared machine (a single short gather beside a render several times as
+    long left the ratio to whichever moment it fell on); and the cores the machine's other
+    processes used meanwhile. Returns [(ratio, foreign cores)]."""
+    fields = configurations()["REFERENCE"]
+    _, budget, _ = render_once(r, grid, ps, mats, cam, size, fields, 0)          # the render's length
+
+    def gathers(seconds):
+        launches, cpu = 0, 0.0
+        while launches == 0 or cpu < seconds:
+            cpu += gather.time()
+            launches += 1
+        return launches, cpu
+
+    out = []
+    for seed in range(rounds):
+        (n0, c0), load0, _, _ = with_foreign_load(lambda: gathers(0.25 * budget))
+        (res, cpu, _), load, _, _ = with_foreign_load(lambda: render_once(r, grid, ps, mats, cam, size, fields, seed))
+        (n1, c1), load1, _, _ = with_foreign_load(lambda: gathers(0.25 * cpu))
+        gather_rate = gather.reads * (n0 + n1) / (c0 + c1)
+        out.append((res.stats["particle_accesses"] / cpu / gather_rate, max(load0, load, load1)))
+        budget = cpu
+    return out
 
 
 def pareto(rows):
@@ -212,8 +232,8 @@ class TightGather:
     rays, clipped to the grid's box, every ``step`` supports from a jittered start, as render.cl
     places them, and kept where particles are in reach (where the renderer samples; it steps
     over empty cells). Not modelled: the early stop at min transmittance and the interface
-    searches' extra points. ``time()`` runs it once and gives its CPU seconds (measure calls
-    it in every round, beside the Reference render of that round)."""
+    searches' extra points. ``time()`` runs it once and gives its CPU seconds (gather_rounds
+    calls it before and after each of its Reference renders)."""
 
     def __init__(self, r, grid, ps, cam, size, step=0.5, n_points=300_000, seed=0):
         import pyopencl as cl
@@ -337,6 +357,8 @@ def jensen_gap(r, seeds=16):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--gather-rounds", type=int, default=9,
+                    help="Reference renders bracketed by tight-gather launches, for the reads-per-second ratio")
     ap.add_argument("--scenes", nargs="+", default=list(SCENES), choices=list(SCENES))
     ap.add_argument("--scale", type=float, default=1.0)
     args = ap.parse_args(argv)
@@ -355,10 +377,11 @@ def main(argv=None):
         c0 = time.process_time()
         build_interior_cache(grid, defines)
         cache_cpu = time.process_time() - c0
+        rows = measure(r, grid, ps, mats, cam, size, args.repeat)
+        ref = next(x for x in rows if x["config"] == "REFERENCE")
         gather = TightGather(r, grid, ps, cam, size)
         gather.time()                                                  # warm-up
-        rows, rate_ratios = measure(r, grid, ps, mats, cam, size, args.repeat, gather)
-        ref = next(x for x in rows if x["config"] == "REFERENCE")
+        rate_ratios = gather_rounds(r, grid, ps, mats, cam, size, gather, args.gather_rounds)
         gather_cpu = statistics.median(gather.time() for _ in range(3))
         reads_per_s, inside = gather.reads / gather_cpu, gather.inside / gather.reads
         cache_ms = grid.timings_ms["interior_cache"]
@@ -378,7 +401,8 @@ def main(argv=None):
         ref_rate = ref["macc"] * 1e6 / ref["cpu_s"]
         ratio = statistics.median(x for x, _ in rate_ratios)
         print(f"Reference reads {ref_rate / 1e6:.1f} M/cpu-s; tight gather {reads_per_s / 1e6:.1f} M/cpu-s at "
-              f"{gather.n:,} of the Reference's sample points; Reference / gather in each round "
+              f"{gather.n:,} of the Reference's sample points; Reference / gather in each of "
+              f"{len(rate_ratios)} bracketed rounds "
               f"{' '.join(f'{x:.0%}' for x, _ in rate_ratios)}, median {ratio:.0%} (other processes meanwhile: "
               f"{' '.join(f'{c:.2f}' for _, c in rate_ratios)} cores); reads inside the support {inside:.0%}")
         for x in rows:
