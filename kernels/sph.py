@@ -1,6 +1,10 @@
 """NumPy versions of the SPH kernels and the random-number hash of ``cl/common.cl``.
 
-Used by the reference renderer and by tests; they mirror the OpenCL code term for term.
+Used by the reference renderer and by tests. The kernels are written here in r and H, as the
+literature states them; ``cl/common.cl`` evaluates the same functions in q = r SPH_Q_PER_R / H,
+without branches or divisions per particle: two independent writings of one kernel (the
+images of the two renderers agree, tests/test_reference_renderer.py, and the device's kernel
+integrates to one and its gradient matches finite differences, tests/test_sph_kernels.py).
 The support radius ``H`` is the distance beyond which a kernel is zero: the cubic spline has
 h = H/2 (support 2h), Epanechnikov h = H/2 and support h, i.e. half the cubic's support for
 the same smoothing length (see ``kernel_support``).

@@ -34,48 +34,12 @@ inline int mini(int a, int b) { return a < b ? a : b; }
 inline int floori(float x) { int i = (int)x; return i - (x < (float)i); }   /* |x| < 2^31 */
 inline float dot3(float3 a, float3 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
 
-/* ---- SPH kernels, parameterised by the support radius H (q = r / h) ---------------- */
+/* ---- SPH kernels (kernels/sph.py writes them out in r and H for the host) ---------------
+ * As the hot loops use them: in q = r * SPH_Q_PER_R / H, with sigma = sph_sigma(H) and
+ * SPH_Q_PER_R / H computed once per sum, and no branch per particle. */
 
-/* Cubic spline (Monaghan 1992), h = H / 2, normalised in 3D. */
-inline float w_cubic(float r, float H)
-{
-    float h = 0.5f * H;
-    float q = r / h;
-    float sigma = 1.0f / (PI_F * h * h * h);
-    if (q < 1.0f) return sigma * (1.0f - 1.5f * q * q + 0.75f * q * q * q);
-    if (q < 2.0f) { float t = 2.0f - q; return sigma * 0.25f * t * t * t; }
-    return 0.0f;
-}
-
-/* dW/dr of the cubic spline. */
-inline float dw_cubic(float r, float H)
-{
-    float h = 0.5f * H;
-    float q = r / h;
-    float sigma = 1.0f / (PI_F * h * h * h);
-    if (q < 1.0f) return sigma * (-3.0f * q + 2.25f * q * q) / h;
-    if (q < 2.0f) { float t = 2.0f - q; return -0.75f * sigma * t * t / h; }
-    return 0.0f;
-}
-
-/* Epanechnikov, support H = h, normalised in 3D. */
-inline float w_epan(float r, float H)
-{
-    float q = r / H;
-    if (q >= 1.0f) return 0.0f;
-    return 15.0f / (8.0f * PI_F * H * H * H) * (1.0f - q * q);
-}
-
-inline float dw_epan(float r, float H)
-{
-    float q = r / H;
-    if (q >= 1.0f) return 0.0f;
-    return 15.0f / (8.0f * PI_F * H * H * H) * (-2.0f * q / H);
-}
-
-/* The kernel as the hot loops use it: q = r * SPH_Q_PER_R / H, sigma = sph_sigma(H), no
- * division per particle. */
 #if KERNEL_CUBIC
+/* Cubic spline (Monaghan 1992), h = H / 2, normalised in 3D. */
 #define SPH_Q_PER_R 2.0f
 inline float sph_sigma(float H) { float h = 0.5f * H; return 1.0f / (PI_F * h * h * h); }
 inline float sph_w_scaled(float q, float sigma)
@@ -85,29 +49,25 @@ inline float sph_w_scaled(float q, float sigma)
     float a = maxf(2.0f - q, 0.0f), b = maxf(1.0f - q, 0.0f);
     return sigma * (0.25f * a * a * a - b * b * b);
 }
+/* dW/dr / r, the factor of x - x_i in grad W (0 at r = 0, where the gradient vanishes, and
+ * beyond the support); inv_h = SPH_Q_PER_R / H. dW/dq = sigma (3 (1 - q)_+^2 - 0.75 (2 - q)_+^2). */
+inline float sph_grad_factor(float q, float r, float sigma, float inv_h)
+{
+    float a = maxf(2.0f - q, 0.0f), b = maxf(1.0f - q, 0.0f);
+    float dw_dr = sigma * inv_h * (3.0f * b * b - 0.75f * a * a);
+    return r > 0.0f ? dw_dr / r : 0.0f;
+}
 #else
+/* Epanechnikov, support H = h, normalised in 3D. */
 #define SPH_Q_PER_R 1.0f
 inline float sph_sigma(float H) { return 15.0f / (8.0f * PI_F * H * H * H); }
 inline float sph_w_scaled(float q, float sigma) { return sigma * maxf(1.0f - q * q, 0.0f); }
-#endif
-
-inline float sph_w(float r, float H)
+/* dW/dr / r = -2 sigma / H^2 inside the support (q / r = 1 / H), 0 beyond. */
+inline float sph_grad_factor(float q, float r, float sigma, float inv_h)
 {
-#if KERNEL_CUBIC
-    return w_cubic(r, H);
-#else
-    return w_epan(r, H);
-#endif
+    return q < 1.0f ? -2.0f * sigma * inv_h * inv_h : 0.0f;
 }
-
-inline float sph_dw(float r, float H)
-{
-#if KERNEL_CUBIC
-    return dw_cubic(r, H);
-#else
-    return dw_epan(r, H);
 #endif
-}
 
 /* ---- Counter-based random numbers: hash of (pixel, pass, seed) ------------------------ */
 
@@ -474,31 +434,30 @@ inline void sph_sums_gradients(PARTICLE_ARGS, float3 x, int ka, int kb, float *r
 {
     for (int k = 0; k < MAX_PHASES; ++k) { rho[k] = 0.0f; attr[k] = 0.0f; vol[k] = 0.0f; }
     float3 sum_a = (float3)(0.0f), sum_b = (float3)(0.0f);
-    float inv_h = SPH_Q_PER_R / support, sigma = sph_sigma(support), H = support;
+    float inv_h = SPH_Q_PER_R / support, sigma = sph_sigma(support);
     FOR_EACH_SUPPORT_ROW(x, start, end) {
         *accesses += end - start;
+        /* no branch per particle: half of those read lie beyond the support, where the
+         * kernel and its gradient are 0, and an unpredictable test costs more than the sums */
         for (uint i = start; i < end; ++i) {
             float4 pm = pos_mass[i];
             float3 d = x - pm.xyz;
-            float r2 = dot3(d, d);
-            if (r2 >= support2_) continue;
 #if PER_PARTICLE_SUPPORT
             float2 own = particle_kernel[i];
             inv_h = own.x;
             sigma = own.y;
-            H = SPH_Q_PER_R / own.x;
 #endif
-            float r = sqrt(r2);
-            float w = sph_w_scaled(r * inv_h, sigma);
+            float r = sqrt(dot3(d, d));
+            float q = r * inv_h;
+            float w = sph_w_scaled(q, sigma);
             float2 aw = attr_weight[i];
             int k = phase[i];
             rho[k] += pm.w * w;
             attr[k] += aw.x * w;
             vol[k] += aw.y * w;
-            if (r > 0.0f && (k == ka || k == kb)) {
-                float3 g = (pm.w * sph_dw(r, H) / r) * d;
-                if (k == ka) sum_a += g; else sum_b += g;
-            }
+            float3 g = (pm.w * sph_grad_factor(q, r, sigma, inv_h)) * d;
+            sum_a += k == ka ? g : (float3)(0.0f);
+            sum_b += k == kb ? g : (float3)(0.0f);
         }
     }
     *ga = sum_a;
