@@ -10,7 +10,9 @@ Scenes (--scale multiplies particle counts and pixels, for quick runs):
             = 2 initial spacings as SPlisHSPlasH writes, 300,000 particles, 512 x 288
   wendland  one fluid column with support = 3.5 spacings (DualSPHysics-style Wendland
             support 2h, h = coefh sqrt(3) dp) and a heterogeneous attribute through a
-            transfer function, 200,000 particles, 384 x 384 (thousands of reads per sample)
+            transfer function, 200,000 particles, 384 x 384 (about 180 particles inside a
+            bulk sample's support; the Reference reads 255 per sample, a gather of the 27
+            whole cells around it would read about 1,200)
 
 Configurations: the FAST, QUALITY and REFERENCE presets; uniform sampling p_min = p_max = u;
 the Reference (every particle) at step sizes 0.5, 1, 1.5, 2 supports; and the Reference with
