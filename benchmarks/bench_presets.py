@@ -198,7 +198,8 @@ def gather_rounds(r, grid, ps, mats, cam, size, gather, rounds):
     side for at least a quarter of the render's CPU time, so both rates come from the same
     stretch of this shared machine (a single short gather beside a render several times as
     long left the ratio to whichever moment it fell on); and the cores the machine's other
-    processes used meanwhile. Returns [(ratio, foreign cores)]."""
+    processes used meanwhile. Returns [(ratio, Reference reads / cpu-s, gather reads / cpu-s,
+    foreign cores)]."""
     fields = configurations()["REFERENCE"]
     _, budget, _ = render_once(r, grid, ps, mats, cam, size, fields, 0)          # the render's length
 
@@ -214,8 +215,8 @@ def gather_rounds(r, grid, ps, mats, cam, size, gather, rounds):
         (n0, c0), load0, _, _ = with_foreign_load(lambda: gathers(0.25 * budget))
         (res, cpu, _), load, _, _ = with_foreign_load(lambda: render_once(r, grid, ps, mats, cam, size, fields, seed))
         (n1, c1), load1, _, _ = with_foreign_load(lambda: gathers(0.25 * cpu))
-        gather_rate = gather.reads * (n0 + n1) / (c0 + c1)
-        out.append((res.stats["particle_accesses"] / cpu / gather_rate, max(load0, load, load1)))
+        rate, gather_rate = res.stats["particle_accesses"] / cpu, gather.reads * (n0 + n1) / (c0 + c1)
+        out.append((rate / gather_rate, rate, gather_rate, max(load0, load, load1)))
         budget = cpu
     return out
 
@@ -383,9 +384,9 @@ def main(argv=None):
         ref = next(x for x in rows if x["config"] == "REFERENCE")
         gather = TightGather(r, grid, ps, cam, size)
         gather.time()                                                  # warm-up
-        rate_ratios = gather_rounds(r, grid, ps, mats, cam, size, gather, args.gather_rounds)
-        gather_cpu = statistics.median(gather.time() for _ in range(3))
-        reads_per_s, inside = gather.reads / gather_cpu, gather.inside / gather.reads
+        rounds = gather_rounds(r, grid, ps, mats, cam, size, gather, args.gather_rounds)
+        ratio, ref_rate, reads_per_s = (statistics.median(x[i] for x in rounds) for i in range(3))
+        inside = gather.inside / gather.reads
         cache_ms = grid.timings_ms["interior_cache"]
         print(f"\n=== {name}: {ps.count:,} particles, {size[0]}x{size[1]}, support {grid.support:.4g}, "
               f"preprocessing {sum(grid.timings_ms.values()) - cache_ms:.0f} ms + interior cache {cache_ms:.0f} ms "
@@ -400,13 +401,11 @@ def main(argv=None):
             with_build = f"       {x['speedup_with_cache_build']:.2f}x" if cached else ""
             print(f"{x['config']:>26} {x['cpu_s']:>7.2f} {x['wall_s']:>7.2f} {x['macc']:>8.1f} {x['traced']:>7.0%} "
                   f"{x['rmse']:>6.2f} {x['speedup']:>7.2f}x {x['wall_speedup']:>6.2f}x  {mark}{with_build}")
-        ref_rate = ref["macc"] * 1e6 / ref["cpu_s"]
-        ratio = statistics.median(x for x, _ in rate_ratios)
-        print(f"Reference reads {ref_rate / 1e6:.1f} M/cpu-s; tight gather {reads_per_s / 1e6:.1f} M/cpu-s at "
-              f"{gather.n:,} of the Reference's sample points; Reference / gather in each of "
-              f"{len(rate_ratios)} bracketed rounds "
-              f"{' '.join(f'{x:.0%}' for x, _ in rate_ratios)}, median {ratio:.0%} (other processes meanwhile: "
-              f"{' '.join(f'{c:.2f}' for _, c in rate_ratios)} cores); reads inside the support {inside:.0%}")
+        print(f"Reference reads {ref_rate / 1e6:.1f} M/cpu-s, tight gather {reads_per_s / 1e6:.1f} M/cpu-s at "
+              f"{gather.n:,} of the Reference's sample points (medians of {len(rounds)} bracketed rounds); "
+              f"Reference / gather in each round {' '.join(f'{x[0]:.0%}' for x in rounds)}, median {ratio:.0%} "
+              f"(other processes meanwhile: {' '.join(f'{x[3]:.2f}' for x in rounds)} cores); "
+              f"reads inside the support {inside:.0%}")
         for x in rows:
             x.update(scene=name, particles=ps.count, tight_reads_per_cpu_s=reads_per_s, inside_share=inside,
                      reference_over_gather=ratio, cache_build_ms=cache_ms, cache_build_cpu_s=cache_cpu)
