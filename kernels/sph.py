@@ -2,7 +2,7 @@
 
 Used by the reference renderer and by tests. The kernels are written here in r and H, as the
 literature states them; ``cl/common.cl`` evaluates the same functions in q = r SPH_Q_PER_R / H,
-without branches or divisions per particle: two independent writings of one kernel (the
+without a branch per particle: two independent writings of one kernel (the
 images of the two renderers agree, tests/test_reference_renderer.py, and the device's kernel
 integrates to one and its gradient matches finite differences, tests/test_sph_kernels.py).
 The support radius ``H`` is the distance beyond which a kernel is zero: the cubic spline has
