@@ -365,6 +365,8 @@ def main(argv=None):
     ap.add_argument("--scenes", nargs="+", default=list(SCENES), choices=list(SCENES))
     ap.add_argument("--scale", type=float, default=1.0)
     args = ap.parse_args(argv)
+    if args.repeat < 1 or args.gather_rounds < 1:
+        ap.error("--repeat and --gather-rounds must be at least 1")
     r = Renderer()
     print(f"device: {r.device.label}; code {code_state()}; {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}")
     print(f"load before: {load_average()}")
