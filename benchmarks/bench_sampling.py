@@ -146,16 +146,16 @@ def _busy_jiffies() -> int:
     return v[0] + v[1] + v[2] + v[5] + v[6] + v[7]     # user nice system irq softirq steal
 
 
-def with_foreign_load(run):
+def with_foreign_load(run, slack_ticks=3):
     """(run(), cores the machine's other processes used meanwhile, this process's CPU seconds,
-    wall seconds): the shared machine's load during one measurement."""
+    wall seconds): the shared machine's load during one measurement. /proc/stat and os.times()
+    count in whole clock ticks: ``slack_ticks`` of the machine's busy time are not counted."""
     busy0, own0, t0 = _busy_jiffies(), os.times(), time.perf_counter()
     out = run()
     wall = time.perf_counter() - t0
     own1, busy1 = os.times(), _busy_jiffies()
     mine = (own1.user - own0.user) + (own1.system - own0.system)
-    # 3 ticks of slack: /proc/stat and os.times() count in whole clock ticks
-    foreign = max(0.0, (busy1 - busy0 - 3) / os.sysconf("SC_CLK_TCK") - mine) / max(wall, 1e-6)
+    foreign = max(0.0, (busy1 - busy0 - slack_ticks) / os.sysconf("SC_CLK_TCK") - mine) / max(wall, 1e-6)
     return out, foreign, mine, wall
 
 
@@ -176,18 +176,13 @@ class Bench:
         self.w, self.h, self.repeat = width, height, repeat
         self.max_foreign, self.retries, self.max_wait_s = max_foreign, retries, max_wait_s
         self.refs, self.cache, self.runs = {}, {}, {}
-        self.tick = os.sysconf("SC_CLK_TCK")
         self.redone = 0
         self.waited_s = 0.0
         self.renders = 0
 
     def foreign_now(self, window_s=0.2) -> float:
-        """Cores the other processes use, over a short window."""
-        busy0, cpu0, t0 = _busy_jiffies(), os.times(), time.perf_counter()
-        time.sleep(window_s)
-        cpu1, busy1 = os.times(), _busy_jiffies()
-        mine = (cpu1.user - cpu0.user) + (cpu1.system - cpu0.system)
-        return max(0.0, (busy1 - busy0 - 1) / self.tick - mine) / (time.perf_counter() - t0)
+        """Cores the other processes use, over a short window (one tick of slack in it)."""
+        return with_foreign_load(lambda: time.sleep(window_s), slack_ticks=1)[1]
 
     def wait_quiet(self):
         """Wait (up to max_wait_s) until the other processes leave the CPU to us."""
