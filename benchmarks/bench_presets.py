@@ -309,7 +309,8 @@ def plot_fronts(all_rows, title):
         rows = [x for x in all_rows if x["scene"] == scene]
         issue = [x for x in rows if x["config"] in PRESETS or x["config"].startswith(("uniform", "reference step"))]
         for subset, style, label in ((rows, "k:", "front of all rows"), (issue, "r-", "front of the issue's alternatives")):
-            front = sorted((x for x in subset if x["config"] in pareto(subset)), key=lambda x: x["cpu_s"])
+            on_front = pareto(subset)
+            front = sorted((x for x in subset if x["config"] in on_front), key=lambda x: x["cpu_s"])
             ax.step([x["cpu_s"] for x in front], [x["rmse"] for x in front], style, where="post", lw=1, label=label)
         for x in rows:
             preset = x["config"] in PRESETS
