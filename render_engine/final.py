@@ -91,8 +91,7 @@ class FinalRender:
             self.extra = enabled_passes(self.scene, self.depsgraph.view_layer)
             if self.depsgraph.view_layer.sph.denoising_store_passes:
                 # a denoiser needs each pixel's own noise: interpolated blocks carry their
-                # corners' (Fast x1 + Denoise on the Blender demo at 448b89d: RMSE 4.4 traced,
-                # 6.0 interpolated)
+                # corners', which it cannot tell from detail (docs/sampling.md)
                 self.settings.screen_tolerance = 0.0
             for p in self.extra:
                 self.engine.add_pass(p.name, p.channels, p.chan_id)

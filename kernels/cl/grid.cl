@@ -266,11 +266,11 @@ inline int occupied_within_one(global const uchar *cell_phase, int4 grid_dims, i
  * phase; single empty cells, as lattice-aligned data with about one particle per cell has,
  * do not matter). The second test is for phases without a bulk, such as walls of two particle
  * layers: their typical count is a wall's, which the cells next to a wall's surface also
- * reach, and samples there took the wall's phase from the grid and saw through it (Fast on
- * 1.7 % of the rays onto such a plate; 26-40 % of the neighbourhood is occupied there, 58 % and
- * more in the dam break's bulk). free surface: an occupied cell with fewer than min_filled occupied
- * cells within reach. surface reach: a particle lies in the cell or a neighbour, so a free
- * surface (which lies within half a support, one cell, of its particles) may pass through it. */
+ * reach, and samples there would take the wall's phase from the grid and see through it
+ * (26-40 % of the neighbourhood is occupied there, 58 % and more in the dam break's bulk).
+ * free surface: an occupied cell with fewer than min_filled occupied cells within reach.
+ * surface reach: a particle lies in the cell or a neighbour, so a free surface (which lies
+ * within half a support, one cell, of its particles) may pass through it. */
 kernel void grid_flags(int4 grid_dims, global const uchar *cell_phase, global const uint4 *near_stats,
                        global const float *typical_count, float interior_fill, uint min_filled,
                        global uchar *flags)

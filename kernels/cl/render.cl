@@ -264,17 +264,17 @@ inline int draws_surface(global const float4 *materials, int k)
  *   an edge that the surface rounds off, all of the thin chord through it may lie in cells
  *   that hold no particle);
  * - both in a phase k with a drawn surface: a point between lies in another phase's bulk (a
- *   thin layer of it). (Testing inside for cells that hold no particle, a gap, costs a
- *   quarter more reads on the dam break, whose lattice leaves cells empty in its bulk, and
- *   changed nothing measurable; testing for cells of several phases too, +24 % reads there.)
+ *   thin layer of it). Empty cells and cells of several phases inside k are not tested:
+ *   testing them costs up to a quarter more reads (a lattice leaves single cells empty in
+ *   its bulk) for little gain in the image (benchmarks/RESULTS.md, the coarse steps' runs).
  *   A phase without a surface has no feature to miss: its volume is integrated either way;
  * - different labels, one of which draws a surface: a point between lies near particles of
  *   a phase other than a and b (a cell of several phases, or the bulk of a third): where two
  *   phases meet at a rim, a sliver of a third may lie between them, shorter than a coarse
  *   step, such as a floor's edge seen through water, whose ends then read water and outside
- *   (on the Blender demo, Fast x32 missed the floor's back edge and the ball's outline on two
- *   rays in three). Between ends that draw no surface (outside, volumes) nothing is tested,
- *   as for one such phase: on the volume-only demo it read 23 % more for no gain. */
+ *   (without this test, Fast x32 misses the Blender demo's floor edge and the ball's outline on
+ *   two rays in three). Between ends that draw no surface (outside, volumes) nothing is tested,
+ *   as for one such phase: two volumes' integrals hide no surface to miss. */
 inline int may_hide(global const uchar *cell_flags, int4 grid_dims, float4 grid_origin,
                     global const float4 *materials, int a, int b, float3 o, float3 d, float t0, float dt, int n)
 {
