@@ -1,6 +1,6 @@
 """Kernel arguments bound by name. A launch names its values; their order comes from the
 kernel's signature in the .cl sources (argument macros such as PARTICLE_ARGS expanded), so a
-list of thirty positional arguments can no longer drift from the kernel by hand."""
+list of positional arguments cannot drift from the kernel by hand."""
 from __future__ import annotations
 
 import functools

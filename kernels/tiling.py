@@ -20,7 +20,7 @@ RATE_MIN_S = 0.02
 SHORT_GROWTH_MAX = 8.0
 # Work-groups of GROUP x GROUP pixels, aligned to the region: the sampler shares random
 # offsets within a group, so a fixed layout keeps images identical for the same seed.
-# (Smaller where a driver cannot run 64 work-items of a kernel at once.)
+# (Smaller where a driver cannot execute 64 work-items of a kernel at once.)
 GROUP = 8
 
 

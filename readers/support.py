@@ -24,7 +24,7 @@ Coincident particles (distance 0) are ignored: a duplicated particle does not sh
 spacing.  Robustness: the cell size comes from the box between the 0.1 % and 99.9 %
 quantiles of each axis (a particle at 1e6 does not make every cell huge); particles whose
 distance exceeds 8 x the median distance are *isolated* and left out of the mean (one far
-outlier among 50,000 particles no longer raises the spacing 1000x); lone droplets nearer than
+outlier among 50,000 particles does not raise the spacing 1000x); lone droplets nearer than
 that still count, so a few per cent of them raise the mean by a few per cent.  The search
 stops 5 s (``TIME_LIMIT_S``) after its first pass; queries still open then count as isolated.
 """
