@@ -160,8 +160,8 @@ def lattice(n=50_000, a=0.03, seed=0):
 
 @pytest.mark.parametrize("outliers", ["one at 1e6", "one at 6e29", "500 scattered over 1e6"])
 def test_spacing_ignores_far_outliers_and_is_quick(outliers):
-    """Issue 11: 50,000 points plus one at 1e6 took 127 s and gave a spacing 1000x too large;
-    one at 6e29 gave support 1e26."""
+    """50,000 points plus one far outlier: the spacing is the clean points' (a naive estimate is
+    1000x too large at 1e6 and gives support 1e26 at 6e29)."""
     import time
     from readers.support import spacing_estimate
     pos = lattice()

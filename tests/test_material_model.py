@@ -226,7 +226,7 @@ def test_coarse_steps_do_not_jump_a_thin_wall_between_two_labels(renderer):
     through the water: a coarse step's ends may read water and outside, the wall between them
     (a third phase, as a floor's rim seen through water). Coarse steps march the steps between
     where a point between lies near a phase other than the two ends' (render.cl may_hide), so
-    every ray finds the wall; the rule before, which tested only ends of one label, let 28 % of
+    every ray finds the wall; a rule that tests only ends of one label lets about a quarter of
     the rays through."""
     s = 0.05
     water = slab(24, 6, s) + (0, 0, 2 * s)
@@ -261,7 +261,7 @@ def test_coarse_steps_cover_a_slab_edge_as_the_base_steps_do(renderer):
         cover[name] = np.mean(a, axis=0)
     partial = (cover["base"] > 0.02) & (cover["base"] < 0.98)      # the edge's rows
     assert partial.sum() > 20
-    # the rule before (a cell that holds particles) covered 48 % less here
+    # counting only cells that hold particles (not their neighbours) covers about half as much here
     assert abs(cover["coarse"][partial].sum() / cover["base"][partial].sum() - 1) < 0.1
 
 
@@ -322,10 +322,10 @@ def test_the_pixel_filter_is_as_spread_as_cycles_blackman_harris():
 @pytest.mark.parametrize("preset", ["FAST", "QUALITY"])
 def test_the_sampled_presets_do_not_see_through_a_plate_without_bulk(renderer, preset):
     """A plate of two particle layers, a phase without bulk (as walls often are): its typical
-    neighbourhood count is a plate's, which the cells next to its surface reach too, so before
-    grid_flags also asked for a neighbourhood at most half empty, those cells passed for
-    interior, samples there took the plate's phase from the grid, no surface was found, and Fast
-    and Quality saw through the opaque plate on 1.7 % and 2.5 % of these rays."""
+    neighbourhood count is a plate's, which the cells next to its surface reach too; unless
+    grid_flags also asks for a neighbourhood at most half empty, those cells pass for interior,
+    samples there take the plate's phase from the grid, no surface is found, and Fast and
+    Quality see through the opaque plate."""
     from kernels.scene import preset_fields
     s = 0.05
     ps = make_particle_set(slab(24, 2, s), 2 * s)

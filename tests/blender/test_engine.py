@@ -255,8 +255,8 @@ def test_bad_particles_give_an_error_and_a_background_image(scene, tmp_image, ca
 
 
 def test_a_failure_before_the_render_starts_ends_the_frame_not_blender(scene, tmp_image, capfd, monkeypatch):
-    """An exception while reading the settings (before anything is rendered) used to escape the
-    engine, which takes the bpy module down: it ends the frame with a report and a background."""
+    """An exception while reading the settings (before anything is rendered) must not escape the
+    engine, which would take the bpy module down: it ends the frame with a report and a background."""
     bpy.ops.sph.add_demo_dataset(count=2000)
     final = sys.modules[ADDON + ".render_engine.final"]
 

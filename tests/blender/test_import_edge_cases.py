@@ -31,8 +31,8 @@ def write_ply(path, n, header_count=None):
 
 @pytest.mark.parametrize("n", [0, 1])
 def test_zero_and_one_point_files_import_as_objects_with_a_warning(scene, tmp_path, n):
-    """A PLY with `element vertex 0` raised KeyError 'position'; now it is an empty object
-    (one point: one vertex) whose support radius keeps the default, with a warning naming
+    """A PLY with `element vertex 0` imports as an empty object, not a KeyError 'position'
+    (one point: one vertex), whose support radius keeps the default, with a warning naming
     the file."""
     path = write_ply(str(tmp_path / f"p{n}.ply"), n)
     warnings = []
