@@ -44,8 +44,15 @@ HASH_ALLOWED = {
 
 
 def _source_files(*suffixes) -> list[str]:
-    listed = subprocess.run(["git", "ls-files", "--cached", "--others", "--exclude-standard"],
-                            cwd=REPO, capture_output=True, text=True, check=True).stdout.split()
+    """The repository's files with these suffixes: git's list (tracked and not ignored), or,
+    outside a git checkout, every file except virtual environments and build outputs."""
+    try:
+        listed = subprocess.run(["git", "ls-files", "--cached", "--others", "--exclude-standard"],
+                                cwd=REPO, capture_output=True, text=True, check=True).stdout.split()
+    except (OSError, subprocess.CalledProcessError):
+        skip = re.compile(r"^(\.venv|build/|dist/|wheels/|benchmarks/out/)|__pycache__")
+        listed = [p.relative_to(REPO).as_posix() for p in REPO.rglob("*")]
+        listed = [f for f in listed if not skip.search(f)]
     return sorted(f for f in listed if f.endswith(suffixes) and (REPO / f).is_file())
 
 
