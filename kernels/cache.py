@@ -13,6 +13,7 @@ import time
 
 import numpy as np
 
+from .bindings import launch
 from .constants import CACHE_CELLS, MAX_PHASES
 from .device import build_program
 from .grid import GridParticles
@@ -48,13 +49,13 @@ def vertices_per_launch(grid: GridParticles) -> int:
 CACHE_GROUP = 64
 
 
-def _launch(kernel, device, n: int, *args):
+def _launch(kernel, device, n: int, **values):
     """``kernel`` over n work-items (at least one) in groups of CACHE_GROUP (or fewer where the
     driver allows fewer for it); the kernels skip the items past their own count."""
     import pyopencl as cl
     limit = kernel.get_work_group_info(cl.kernel_work_group_info.WORK_GROUP_SIZE, device.context.devices[0])
     local = int(min(CACHE_GROUP, limit))
-    kernel(device.queue, ((max(n, 1) + local - 1) // local * local,), (local,), *args)
+    launch(kernel, device.queue, ((max(n, 1) + local - 1) // local * local,), (local,), **values)
 
 
 def build_interior_cache(grid: GridParticles, defines: dict):
@@ -79,13 +80,16 @@ def build_interior_cache(grid: GridParticles, defines: dict):
         rest_density[:len(measured)] = measured
     rest = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=rest_density)
     try:
-        _launch(prog.cache_candidates, device, n_cells, grid.dims, grid.cell_flags, dims, cells)
+        _launch(prog.cache_candidates, device, n_cells, grid_dims=grid.dims, cell_flags=grid.cell_flags,
+                cache_dims=dims, out=cells)
         args = dict(grid.particle_values(), cache_cells=cells, cache_dims=dims)
         batch = vertices_per_launch(grid)
         for first in range(0, n_vertices, batch):
             count = min(batch, n_vertices - first)
-            _launch(prog.cache_vertices, device, count, *args.values(), np.uint32(first), np.uint32(count), values)
-        _launch(prog.cache_confirm, device, n_cells, dims, values, rest, np.float32(CACHE_BULK), cells)
+            _launch(prog.cache_vertices, device, count, **args, first=np.uint32(first), count=np.uint32(count),
+                    out=values)
+        _launch(prog.cache_confirm, device, n_cells, cache_dims=dims, values=values, rest_density=rest,
+                bulk=np.float32(CACHE_BULK), cells=cells)
         q.finish()
     except BaseException:
         cells.release()

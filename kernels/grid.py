@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .constants import CELLS_PER_SUPPORT, MAX_IMPORTANCE_BINS, MAX_PHASES, RADIX_BITS, RADIX_BLOCK, SCAN_CHUNK, X_SLICES
+from .bindings import launch
 from .device import Device, build_program
 from .scene import ParticleSet
 
@@ -228,12 +229,12 @@ def exclusive_scan(device: Device, values, n: int):
     q = device.queue
     n_chunks = (n + SCAN_CHUNK - 1) // SCAN_CHUNK
     sums = cl.Buffer(device.context, cl.mem_flags.READ_WRITE, 4 * max(n_chunks, 1))
-    prog.scan_chunk_sums(q, (n_chunks,), None, values, np.uint32(n), sums)
+    launch(prog.scan_chunk_sums, q, (n_chunks,), None, values=values, n=np.uint32(n), chunk_sums=sums)
     if n_chunks > 1:
         exclusive_scan(device, sums, n_chunks)
     else:
         cl.enqueue_fill_buffer(q, sums, np.uint32(0), 0, 4)
-    prog.scan_chunks(q, (n_chunks,), None, values, np.uint32(n), sums)
+    launch(prog.scan_chunks, q, (n_chunks,), None, values=values, n=np.uint32(n), chunk_offsets=sums)
     q.finish()
     sums.release()
 
@@ -251,13 +252,15 @@ def radix_sort(device: Device, keys, n: int, key_bits: int, cancel=None):
     table = cl.Buffer(ctx, cl.mem_flags.READ_WRITE, 4 * radix * n_blocks)
     keys_b = spare_keys = cl.Buffer(ctx, cl.mem_flags.READ_WRITE, 4 * n)
     values, values_b = (cl.Buffer(ctx, cl.mem_flags.READ_WRITE, 4 * n) for _ in range(2))
-    prog.grid_iota(q, (n,), None, np.uint32(n), values)
+    launch(prog.grid_iota, q, (n,), None, n=np.uint32(n), values=values)
     try:
         for shift in range(0, max(key_bits, 1), RADIX_BITS):
-            prog.radix_count(q, (n_blocks,), None, keys, np.uint32(n), np.uint32(shift), np.uint32(n_blocks), table)
+            launch(prog.radix_count, q, (n_blocks,), None, keys=keys, n=np.uint32(n), shift=np.uint32(shift),
+                   n_blocks=np.uint32(n_blocks), table=table)
             exclusive_scan(device, table, radix * n_blocks)
-            prog.radix_scatter(q, (n_blocks,), None, keys, values, np.uint32(n), np.uint32(shift),
-                               np.uint32(n_blocks), table, keys_b, values_b)
+            launch(prog.radix_scatter, q, (n_blocks,), None, keys=keys, values=values, n=np.uint32(n),
+                   shift=np.uint32(shift), n_blocks=np.uint32(n_blocks), table=table, keys_out=keys_b,
+                   values_out=values_b)
             keys, keys_b, values, values_b = keys_b, keys, values_b, values
             q.finish()
             poll(cancel)
@@ -326,7 +329,8 @@ def _build(device, prog, particles, support, kernel, cancel, buffer, made, t0, o
     cell_of, rank = buffer(4 * n), buffer(4 * n)
     cell_count = buffer(4 * n_cells)
     cl.enqueue_fill_buffer(q, cell_count, np.uint32(0), 0, 4 * n_cells)
-    prog.grid_cells(q, (n,), None, positions, np.uint32(n), dims, origin, cell_of, rank, cell_count)
+    launch(prog.grid_cells, q, (n,), None, positions=positions, n=np.uint32(n), grid_dims=dims, grid_origin=origin,
+           cell_of=cell_of, rank_in_cell=rank, cell_count=cell_count)
     cell_start = buffer(4 * (n_cells + 1))                           # + the end of the last cell
     cl.enqueue_copy(q, cell_start, cell_count, byte_count=4 * n_cells)
     cl.enqueue_fill_buffer(q, cell_start, np.uint32(0), 4 * n_cells, 4)
@@ -335,34 +339,39 @@ def _build(device, prog, particles, support, kernel, cancel, buffer, made, t0, o
     cl.enqueue_copy(q, inside, cell_start, src_offset=4 * n_cells)
     densest = buffer(4)
     cl.enqueue_fill_buffer(q, densest, np.uint32(0), 0, 4)
-    prog.grid_max_count(q, ((n_cells + SCAN_CHUNK - 1) // SCAN_CHUNK,), None, cell_count, np.uint32(n_cells), densest)
+    launch(prog.grid_max_count, q, ((n_cells + SCAN_CHUNK - 1) // SCAN_CHUNK,), None, cell_count=cell_count,
+           n_cells=np.uint32(n_cells), result=densest)
     max_count = np.empty(1, np.uint32)
     cl.enqueue_copy(q, max_count, densest)
     poll(cancel)
     slice_of = buffer(max(n, 1))
-    prog.grid_particle_slices(q, (n,), None, positions, np.uint32(n), dims, origin, cell_of, slice_of)
+    launch(prog.grid_particle_slices, q, (n,), None, positions=positions, n=np.uint32(n), grid_dims=dims,
+           grid_origin=origin, cell_of=cell_of, slice_of=slice_of)
     q.finish()
     poll(cancel)
     if int(max_count[0]) <= SMALL_CELL and int(inside[0]) == n:
         sorted_index = buffer(4 * n)             # small cells only: scatter, sort each cell
-        prog.grid_scatter(q, (n,), None, np.uint32(n), cell_of, rank, cell_start, sorted_index)
-        prog.grid_sort_cells(q, (n_cells,), None, np.uint32(n_cells), cell_start, cell_count, slice_of, sorted_index)
+        launch(prog.grid_scatter, q, (n,), None, n=np.uint32(n), cell_of=cell_of, rank_in_cell=rank,
+               cell_start=cell_start, sorted_index=sorted_index)
+        launch(prog.grid_sort_cells, q, (n_cells,), None, n_cells=np.uint32(n_cells), cell_start=cell_start,
+               cell_count=cell_count, slice_of=slice_of, sorted_index=sorted_index)
     else:                                        # a dense cell or far outliers: (cell, slice, index) keys
-        prog.grid_slice_keys(q, (n,), None, np.uint32(n), slice_of, cell_of)
+        launch(prog.grid_slice_keys, q, (n,), None, n=np.uint32(n), slice_of=slice_of, cell_of=cell_of)
         q.finish()
         poll(cancel)
         key_bits = int(n_cells * X_SLICES).bit_length()                 # keys <= n_cells X_SLICES
         sorted_index = radix_sort(device, cell_of, n, key_bits, cancel)
         made.append(sorted_index)
     cell_rows = buffer(16 * (n_cells + 1))                           # the row index (common.cl)
-    prog.grid_cell_rows(q, (n_cells + 1,), None, np.uint32(n_cells), cell_start, cell_count, sorted_index, slice_of,
-                        cell_rows)
+    launch(prog.grid_cell_rows, q, (n_cells + 1,), None, n_cells=np.uint32(n_cells), cell_start=cell_start,
+           cell_count=cell_count, sorted_index=sorted_index, slice_of=slice_of, rows=cell_rows)
     q.finish()
     poll(cancel)
 
     pos_mass, attr_weight, attr_value, phase = buffer(16 * n), buffer(8 * n), buffer(4 * n), buffer(n)
-    prog.grid_gather(q, (n,), None, np.uint32(n), sorted_index, positions, mass, attr_in, value_in, phase_in,
-                     pos_mass, attr_weight, attr_value, phase)
+    launch(prog.grid_gather, q, (n,), None, n=np.uint32(n), sorted_index=sorted_index, positions=positions, mass=mass,
+           attr_weight_in=attr_in, attr_value_in=value_in, phase_in=phase_in,
+           pos_mass=pos_mass, attr_weight=attr_weight, attr_value=attr_value, phase=phase)
     importance = buffer(4 * n_cells)
     cl.enqueue_fill_buffer(q, importance, np.float32(1), 0, 4 * n_cells)
     q.finish()
@@ -394,7 +403,8 @@ def _particle_kernels(prog, q, ctx, particles: ParticleSet, support: float, sort
     own = np.ascontiguousarray(particles.supports * (support / particles.support_radius), np.float32)
     src = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=own)
     out = cl.Buffer(ctx, mf.READ_WRITE, 8 * particles.count)
-    prog.grid_particle_kernels(q, (particles.count,), None, np.uint32(particles.count), sorted_index, src, out)
+    launch(prog.grid_particle_kernels, q, (particles.count,), None, n=np.uint32(particles.count),
+           sorted_index=sorted_index, support_in=src, particle_kernel=out)
     q.finish()
     src.release()
     return out
@@ -412,17 +422,20 @@ def _cell_flags(prog, q, ctx, dims, n_cells, cell_start, cell_count, phase):
     mf = cl.mem_flags
     side = 2 * int(dims[3]) + 1
     cell_phase = cl.Buffer(ctx, mf.READ_WRITE, n_cells)
-    prog.grid_cell_phase(q, (n_cells,), None, np.uint32(n_cells), cell_start, cell_count, phase, cell_phase)
+    launch(prog.grid_cell_phase, q, (n_cells,), None, n_cells=np.uint32(n_cells), cell_start=cell_start,
+           cell_count=cell_count, phase=phase, cell_phase=cell_phase)
     stats, other = cl.Buffer(ctx, mf.READ_WRITE, 16 * n_cells), cl.Buffer(ctx, mf.READ_WRITE, 16 * n_cells)
-    prog.grid_cell_stats(q, (n_cells,), None, np.uint32(n_cells), cell_count, cell_phase, stats)
+    launch(prog.grid_cell_stats, q, (n_cells,), None, n_cells=np.uint32(n_cells), cell_count=cell_count,
+           cell_phase=cell_phase, stats=stats)
     for axis, (src, dst) in enumerate(((stats, other), (other, stats), (stats, other))):
-        prog.box_stats(q, (n_cells,), None, dims, np.int32(axis), dims[3], src, dst)
+        launch(prog.box_stats, q, (n_cells,), None, grid_dims=dims, axis=np.int32(axis), reach=dims[3], src=src, dst=dst)
     near = other
     typical = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=_typical_counts(q, near, n_cells))
     flags = cl.Buffer(ctx, mf.READ_WRITE, n_cells)
     # more than half of the neighbourhood empty: a possible free surface (importance -> 1)
-    prog.grid_flags(q, (n_cells,), None, dims, cell_phase, near, typical, np.float32(INTERIOR_FILL),
-                    np.uint32(side ** 3 - side ** 3 // 2), flags)
+    launch(prog.grid_flags, q, (n_cells,), None, grid_dims=dims, cell_phase=cell_phase, near_stats=near,
+           typical_count=typical, interior_fill=np.float32(INTERIOR_FILL),
+           min_filled=np.uint32(side ** 3 - side ** 3 // 2), flags=flags)
     for buf in (cell_phase, stats, other, typical):
         buf.release()
     return flags
@@ -461,18 +474,20 @@ def build_importance(grid: GridParticles, attr_range: tuple, bins: int = 32, ite
     prog = build_program(device, "importance")
     t0 = time.perf_counter()
     n_cells = grid.n_cells
-    prog.importance_cells(q, (n_cells,), None, np.uint32(n_cells), grid.cell_rows, grid.phase, grid.attr_value,
-                          np.array(attr_range, np.float32), np.int32(bins), grid.importance)
+    launch(prog.importance_cells, q, (n_cells,), None, n_cells=np.uint32(n_cells), cell_rows=grid.cell_rows,
+           phase=grid.phase, attr_value=grid.attr_value, attr_range=np.array(attr_range, np.float32),
+           n_bins=np.int32(bins), importance=grid.importance)
     if iterations:
         shape = (n_cells,)
         other = cl.Buffer(device.context, cl.mem_flags.READ_WRITE, 4 * n_cells)
         for _ in range(iterations):
             for axis in range(3):     # separable max over the neighbourhood, ping-pong
                 src, dst = (grid.importance, other) if axis != 1 else (other, grid.importance)
-                prog.importance_max_axis(q, shape, None, grid.dims, np.int32(axis), grid.dims[3], src, dst)
+                launch(prog.importance_max_axis, q, shape, None, grid_dims=grid.dims, axis=np.int32(axis),
+                       reach=grid.dims[3], src=src, dst=dst)
             cl.enqueue_copy(q, grid.importance, other)
-            prog.importance_finish(q, (n_cells,), None, np.uint32(n_cells), grid.cell_rows, grid.cell_flags,
-                                   grid.importance)
+            launch(prog.importance_finish, q, (n_cells,), None, n_cells=np.uint32(n_cells),
+                   cell_rows=grid.cell_rows, cell_flags=grid.cell_flags, importance=grid.importance)
         q.finish()
         other.release()
     q.finish()
