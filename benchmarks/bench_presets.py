@@ -259,7 +259,9 @@ class TightGather:
         self.reads, self.inside = float(out[:, 1].sum()), float(out[:, 2].sum())
 
     def _run(self, points, n):
-        self.kernel(self.queue, (n,), None, *self.grid.kernel_args(), points, np.uint32(n), self.out)
+        from kernels.bindings import launch
+        launch(self.kernel, self.queue, (n,), None, **self.grid.particle_values(), points=points, n=np.uint32(n),
+               out=self.out)
         self.queue.finish()
         return self.out
 

@@ -1,8 +1,8 @@
 """Kernel arguments bound by name. A launch names its values; their order comes from the
 kernel's signature in its OpenCL source (argument macros such as PARTICLE_ARGS expanded), so a
 list of thirty positional arguments can no longer drift from the kernel by hand: a missing or
-an unknown name is an error that names it. Every launch goes through ``launch`` (or
-``set_arguments`` for a kernel object whose arguments stay set between launches);
+an unknown name is an error that names it. Every launch goes through ``launch`` (or, for a
+kernel object whose arguments stay set between launches, ``set_arguments`` and ``relaunch``);
 tests/test_bindings.py refuses positional ones."""
 from __future__ import annotations
 
@@ -112,4 +112,10 @@ def launch(kernel, queue, global_size, local_size, /, **values):
     the driver's choice) with every argument given by name; returns the event."""
     import pyopencl as cl
     set_arguments(kernel, **values)
+    return cl.enqueue_nd_range_kernel(queue, kernel, global_size, local_size)
+
+
+def relaunch(kernel, queue, global_size, local_size, /):
+    """Enqueue ``kernel`` with the arguments ``set_arguments`` and ``set_argument`` set."""
+    import pyopencl as cl
     return cl.enqueue_nd_range_kernel(queue, kernel, global_size, local_size)

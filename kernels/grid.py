@@ -119,10 +119,6 @@ class GridParticles:
                 "grid_origin": self.origin, "support": np.float32(self.support),
                 "cache_values": self.cache_values, "cache_cells": self.cache_cells, "cache_dims": self.cache_dims}
 
-    def kernel_args(self):
-        """PARTICLE_ARGS of common.cl, positionally."""
-        return list(self.particle_values().values())
-
     def download(self):
         """Host copies of the sorted arrays (for tests and debugging), with the row index's
         cell starts (n_cells + 1) and counts as arrays of their own."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .bindings import launch
 from .device import build_program, upload_points
 from .grid import GridParticles
 from .renderer import Renderer, _local_from_world, _sampling
@@ -27,8 +28,8 @@ def neighbour_fingerprints(renderer: Renderer, grid: GridParticles, points_local
     pbuf = upload_points(renderer.device, points_local)
     out = np.empty((n, 4), np.uint32)
     obuf = cl.Buffer(ctx, cl.mem_flags.WRITE_ONLY, out.nbytes)
-    _program(renderer, "CUBIC_SPLINE").grid_neighbour_fingerprint(
-        q, (n,), None, *grid.kernel_args(), grid.sorted_index, pbuf, np.uint32(n), obuf)
+    launch(_program(renderer, "CUBIC_SPLINE").grid_neighbour_fingerprint, q, (n,), None, **grid.particle_values(),
+           sorted_index=grid.sorted_index, queries=pbuf, n_queries=np.uint32(n), result=obuf)
     cl.enqueue_copy(q, out, obuf)
     q.finish()
     return out
@@ -42,9 +43,8 @@ def row_selection(renderer: Renderer, count: int, p: float, items: int = 64, pas
 
     out = np.empty((passes, items, 4), np.float32)
     buf = cl.Buffer(renderer.device.context, cl.mem_flags.WRITE_ONLY, out.nbytes)
-    _program(renderer, "CUBIC_SPLINE").probe_row_selection(
-        renderer.device.queue, (items, passes), (local_size, 1), np.float32(p), np.uint32(count),
-        np.uint32(seed), buf)
+    launch(_program(renderer, "CUBIC_SPLINE").probe_row_selection, renderer.device.queue, (items, passes),
+           (local_size, 1), p=np.float32(p), count=np.uint32(count), seed=np.uint32(seed), out=buf)
     cl.enqueue_copy(renderer.device.queue, out, buf)
     renderer.device.queue.finish()
     return out[..., :3]
@@ -69,8 +69,9 @@ def interfaces(renderer: Renderer, grid: GridParticles, origins, directions, t_a
     table = pack_materials(resolve_materials(list(materials), grid.rest_density),
                            free_surface_level=free_surface_level)
     bm = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=table)
-    _program(renderer, grid.kernel, grid.per_particle_support).probe_interfaces(q, (n,), None, *grid.kernel_args(), bm, bo, bd, np.uint32(n),
-                                                np.int32(target_slot), np.int32(steps), bout)
+    launch(_program(renderer, grid.kernel, grid.per_particle_support).probe_interfaces, q, (n,), None,
+           **grid.particle_values(), materials=bm, origins=bo, directions=bd, n_rays=np.uint32(n),
+           target_phase=np.int32(target_slot), steps=np.int32(steps), out=bout)
     cl.enqueue_copy(q, out, bout)
     q.finish()
     return out[:, 0, :3], out[:, 0, 3], out[:, 1, :3]
@@ -84,7 +85,8 @@ def hg(renderer: Renderer, g: float, cos_theta) -> np.ndarray:
     bc = cl.Buffer(ctx, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR, hostbuf=c)
     out = np.empty_like(c)
     bo = cl.Buffer(ctx, cl.mem_flags.WRITE_ONLY, out.nbytes)
-    _program(renderer, "CUBIC_SPLINE").probe_hg(q, (len(c),), None, np.float32(g), bc, np.uint32(len(c)), bo)
+    launch(_program(renderer, "CUBIC_SPLINE").probe_hg, q, (len(c),), None, g=np.float32(g), cos_theta=bc,
+           n=np.uint32(len(c)), out=bo)
     cl.enqueue_copy(q, out, bo)
     q.finish()
     return out
@@ -109,12 +111,14 @@ def shadow_depth(renderer: Renderer, grid: GridParticles, particles: ParticleSet
     acc = np.empty(n, np.uint32)
     bo, ba = cl.Buffer(ctx, mf.WRITE_ONLY, out.nbytes), cl.Buffer(ctx, mf.WRITE_ONLY, acc.nbytes)
     m = local_from_world.astype(np.float32)
-    _program(renderer, grid.kernel, grid.per_particle_support).probe_shadow_depth(
-        q, (n,), None, *grid.kernel_args(), *bufs, grid.box_lo, grid.box_hi, m[0], m[1], m[2],
-        upload(pack_lights([light])), upload_points(renderer.device, points_local),
-        upload_points(renderer.device, points_world), np.uint32(n), _sampling(p_range, settings.row_stride),
-        np.float32(factor), np.float32(settings.step_size * grid.support * settings.shadow_step),
-        np.uint32(settings.seed), np.uint32(pass_index), bo, ba)
+    launch(_program(renderer, grid.kernel, grid.per_particle_support).probe_shadow_depth, q, (n,), None,
+           **grid.particle_values(), materials=bufs[0], tf=bufs[1], box_lo=grid.box_lo, box_hi=grid.box_hi,
+           m0=m[0], m1=m[1], m2=m[2], lights=upload(pack_lights([light])),
+           points_local=upload_points(renderer.device, points_local),
+           points_world=upload_points(renderer.device, points_world), n=np.uint32(n),
+           sampling=_sampling(p_range, settings.row_stride), factor=np.float32(factor),
+           step_local=np.float32(settings.step_size * grid.support * settings.shadow_step),
+           seed=np.uint32(settings.seed), pass_index=np.uint32(pass_index), out=bo, accesses=ba)
     cl.enqueue_copy(q, out, bo)
     cl.enqueue_copy(q, acc, ba)
     q.finish()

@@ -7,7 +7,7 @@ from typing import Callable
 
 import numpy as np
 
-from .bindings import bind, kernel_parameters
+from .bindings import launch, relaunch, set_argument, set_arguments
 from .cache import build_interior_cache
 from .device import MAX_PHASES, Device, build_program, get_device, upload_points
 from .grid import Cancelled, GridParticles, build_grid, build_importance, poll  # noqa: F401 (Cancelled: API)
@@ -254,17 +254,17 @@ class Renderer:
         q = self.device.queue
         out_host = np.zeros((region.h, region.w), np.float32)
         buf = cl.Buffer(self.device.context, cl.mem_flags.WRITE_ONLY, 4 * region.w * region.h)
-        cam_args = camera.cl_args(_local_from_world(particles), settings.filter_width)
+        cam_values = camera.cl_values(_local_from_world(particles), settings.filter_width)
 
         current = [pass_index]
 
-        def launch(strip: Region):
-            prog.column_density(q, *launch_shape(strip.w, strip.h, group), *grid.kernel_args(), grid.box_lo, grid.box_hi,
-                                *cam_args, np.float32(settings.column_step * grid.support),
-                                np.uint32(settings.seed), np.uint32(current[0]), settings.sampling,
-                                np.int32(phase_slot),
-                                np.array([strip.x, strip.y, strip.w, strip.h], np.int32),
-                                np.array([width, height], np.int32), buf)
+        def launch_strip(strip: Region):
+            launch(prog.column_density, q, *launch_shape(strip.w, strip.h, group), **grid.particle_values(),
+                   box_lo=grid.box_lo, box_hi=grid.box_hi, **cam_values,
+                   step_local=np.float32(settings.column_step * grid.support), seed=np.uint32(settings.seed),
+                   pass_index=np.uint32(current[0]), sampling=settings.sampling, only_phase=np.int32(phase_slot),
+                   region=np.array([strip.x, strip.y, strip.w, strip.h], np.int32),
+                   full_size=np.array([width, height], np.int32), out=buf)
             out = np.empty((strip.h, strip.w), np.float32)
             cl.enqueue_copy(q, out, buf, is_blocking=True)
             y0, x0 = strip.y - region.y, strip.x - region.x
@@ -275,7 +275,7 @@ class Renderer:
         try:
             for k in range(pass_index, pass_index + int(passes)):
                 current[0] = k
-                if not self._run_tiled(launch, region, cancel, group, cost):
+                if not self._run_tiled(launch_strip, region, cancel, group, cost):
                     return None
         finally:
             buf.release()
@@ -298,9 +298,10 @@ class Renderer:
         attr = np.empty((n, MAX_PHASES), np.float32)
         grad = np.empty((n, MAX_PHASES, 4), np.float32)
         bufs = [cl.Buffer(ctx, mf.WRITE_ONLY, a.nbytes) for a in (rho, attr, grad)]
-        self._grid_program(grid).evaluate_points(q, (n,), None, *grid.kernel_args(), pbuf, np.uint32(n),
-                                                   _sampling(p_range, row_stride), np.uint32(seed),
-                                                   np.uint32(pass_index), np.int32(gradients), *bufs)
+        launch(self._grid_program(grid).evaluate_points, q, (n,), None, **grid.particle_values(), points=pbuf,
+               n_points=np.uint32(n), sampling=_sampling(p_range, row_stride), seed=np.uint32(seed),
+               pass_index=np.uint32(pass_index), with_gradients=np.int32(gradients),
+               rho_out=bufs[0], attr_out=bufs[1], grad_out=bufs[2])
         for host, dev in zip((rho, attr, grad), bufs):
             cl.enqueue_copy(q, host, dev)
         q.finish()
@@ -354,7 +355,6 @@ class ProgressiveRender:
         # one serves other renders too)
         self.list_kernel = cl.Kernel(self.prog.program, "render_pass") if self.screen else None
         self.list_args_pass = -1
-        self.n_listed_index = kernel_parameters("render", "render_pass").index("n_listed")
         self.pixels_traced = 0
         self.aux = np.zeros((self.region.h, self.region.w, AUX_STRIDE) if self.passes else (0,), np.float64)
         self.accum = np.zeros((self.region.h, self.region.w, 4), np.float32)
@@ -408,10 +408,10 @@ class ProgressiveRender:
     def done(self) -> bool:
         return self.passes_done >= self.samples
 
-    def _kernel_args(self, region: Region, n_listed: int) -> list:
+    def _kernel_values(self, region: Region, n_listed: int) -> dict:
         s = self.settings
         table, tf_buf, pi_buf, light_buf = self.inputs
-        return bind("render", "render_pass", {
+        return {
             **self.grid.particle_values(), "box_lo": self.grid.box_lo, "box_hi": self.grid.box_hi, **self.cam_values,
             "materials": table, "tf": tf_buf, "pi": pi_buf, "pi_length": np.float32(self.pi_length),
             "lights": light_buf, "n_lights": np.int32(len(s.lights)), "ambient": s.ambient_color,
@@ -425,7 +425,7 @@ class ProgressiveRender:
             "region": np.array([region.x, region.y, region.w, region.h], np.int32),
             "full_size": np.array([self.width, self.height], np.int32),
             "pixel_list": self.list_buf, "n_listed": np.int32(n_listed), "pixel_group": np.int32(self.group),
-            "accum": self.out_buf, "accesses": self.access_buf, "debug": self.debug_buf, "aux": self.aux_buf})
+            "accum": self.out_buf, "accesses": self.access_buf, "debug": self.debug_buf, "aux": self.aux_buf}
 
     def _trace(self, n: int, shape) -> Callable[[], np.ndarray]:
         """Read back the n outputs of the launch just enqueued; the function returned waits for
@@ -461,11 +461,11 @@ class ProgressiveRender:
         # a pass's launches differ only in the list's length: the other arguments are set once
         # per pass (setting forty of them took longer than a small list's rays)
         if self.list_args_pass != self.passes_done:
-            self.list_kernel.set_args(*self._kernel_args(Region.full(self.width, self.height), n))
+            set_arguments(self.list_kernel, **self._kernel_values(Region.full(self.width, self.height), n))
             self.list_args_pass = self.passes_done
-        self.list_kernel.set_arg(self.n_listed_index, np.int32(n))
+        set_argument(self.list_kernel, "n_listed", np.int32(n))
         items = self.group * self.group
-        cl.enqueue_nd_range_kernel(q, self.list_kernel, (-(-n // items) * items,), (items,))
+        relaunch(self.list_kernel, q, (-(-n // items) * items,), (items,))
         pending = self._trace(n, (n,))
 
         def levels_and_values():           # refine fills the blocks it has decided meanwhile
@@ -483,7 +483,7 @@ class ProgressiveRender:
                                   s.screen_stride, self.offset, s.screen_tolerance)
         else:
             cl.enqueue_fill_buffer(q, self.out_buf, np.float32(0), 0, 16 * tile.w * tile.h)
-            self.prog.render_pass(q, *launch_shape(tile.w, tile.h, self.group), *self._kernel_args(tile, 0))
+            launch(self.prog.render_pass, q, *launch_shape(tile.w, tile.h, self.group), **self._kernel_values(tile, 0))
             values = self._trace(tile.w * tile.h, (tile.h, tile.w))()
         sl = (slice(y0, y0 + tile.h), slice(x0, x0 + tile.w))
         self.accum[sl] += values[..., :4]

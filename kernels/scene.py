@@ -213,10 +213,6 @@ class Camera:
                 "filter_width": np.float32(filter_width),
                 "m0": m[0].astype(np.float32), "m1": m[1].astype(np.float32), "m2": m[2].astype(np.float32)}
 
-    def cl_args(self, local_from_world: np.ndarray, filter_width: float = 0.0):
-        """CAMERA_ARGS of render.cl, positionally."""
-        return list(self.cl_values(local_from_world, filter_width).values())
-
 
 def tent_offset(u, width: float):
     """render.cl tent_offset: offsets from the pixel centre (pixels) of samples of the tent

@@ -6,6 +6,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from kernels.bindings import launch
 from kernels.constants import MAX_PHASES
 from kernels.device import build_options, shared_defines
 from kernels.material import (ALL_SLOTS, DERIVED_SLOTS, MATERIAL_FIELDS, PhaseMaterial, check_values,
@@ -66,7 +67,7 @@ def device_reads(renderer, table):
     buf = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=table)
     out = np.empty((MAX_PHASES, offset), np.float32)
     obuf = cl.Buffer(ctx, mf.WRITE_ONLY, out.nbytes)
-    prog.read_fields(q, (MAX_PHASES,), None, buf, obuf)
+    launch(prog.read_fields, q, (MAX_PHASES,), None, materials=buf, out=obuf)
     cl.enqueue_copy(q, out, obuf)
     q.finish()
     reads, offset = {}, 0
