@@ -134,25 +134,51 @@ def read_exr_passes(path):
     return found
 
 
-def render_pressing_escape(scene, path, after: float):
-    """Render (write_still) while Esc is pressed ``after`` seconds in, as a script's watchdog
-    does (render_engine.request_cancel). Returns the seconds from the press to the render's
-    return (None if it ended before the press) and the engine's last_render_stats."""
-    import threading
-    import time
-    import sys
+def render_cancelling(scene, path, monkeypatch, polls: int | None = None, tiles: int | None = None):
+    """Render (write_still) with Esc pressed (render_engine.request_cancel, as a script's
+    watchdog does) at the engine's cancel poll number ``polls`` (from 0) or at the first poll
+    after ``tiles`` tiles, whatever the time. Returns what happened, in order: ("poll",
+    answer), ("tile",) and ("launch", kernel name), and the engine's last_render_stats."""
     engine = sys.modules[ADDON].render_engine
-    pressed = {}
+    final = sys.modules[f"{ADDON}.render_engine.final"]
+    renderer = sys.modules[f"{ADDON}.kernels.renderer"]
+    log = []
+    count = lambda kind: sum(e[0] == kind for e in log)
+    polled = final.FinalRender.cancelled
 
-    def press_escape():
-        pressed["at"] = time.perf_counter()
-        engine.request_cancel()
+    def cancelled(self):
+        if (polls is not None and count("poll") >= polls) or (tiles is not None and count("tile") >= tiles):
+            engine.request_cancel()
+        log.append(("poll", polled(self)))
+        return log[-1][1]
+    monkeypatch.setattr(final.FinalRender, "cancelled", cancelled)
+    tile_launch = renderer.ProgressiveRender._launch
 
-    timer = threading.Timer(after, press_escape)
-    timer.start()
-    try:
-        render_to_exr(scene, path)
-    finally:
-        timer.cancel()
-    latency = time.perf_counter() - pressed["at"] if "at" in pressed else None
-    return latency, engine.last_render_stats
+    def tile(job, region):
+        log.append(("tile",))
+        return tile_launch(job, region)
+    monkeypatch.setattr(renderer.ProgressiveRender, "_launch", tile)
+    for name in ("grid", "cache", "renderer"):
+        module = sys.modules[f"{ADDON}.kernels.{name}"]
+
+        def launch(kernel, queue, global_size, local_size, /, _launch=module.launch, **values):
+            log.append(("launch", kernel.function_name))
+            return _launch(kernel, queue, global_size, local_size, **values)
+        monkeypatch.setattr(module, "launch", launch)
+    render_to_exr(scene, path)
+    return log, engine.last_render_stats
+
+
+def after_cancel(log):
+    """The tiles and launches after the first poll that said cancel."""
+    yes = log.index(("poll", True))
+    return [e for e in log[yes + 1:] if e[0] != "poll"]
+
+
+def tiles_between_polls(log):
+    """The most tiles launched between two polls."""
+    most = run = 0
+    for e in log:
+        run = 0 if e[0] == "poll" else run + (e[0] == "tile")
+        most = max(most, run)
+    return most

@@ -6,8 +6,8 @@ import bpy
 import numpy as np
 import pytest
 
-from conftest import (ADDON, add_camera, enable_addon, read_exr, render_multilayer_header, render_pressing_escape,
-                      render_to_exr)
+from conftest import (ADDON, add_camera, after_cancel, enable_addon, read_exr, render_cancelling,
+                      render_multilayer_header, render_to_exr, tiles_between_polls)
 
 
 def addon_module():
@@ -210,17 +210,18 @@ def test_film_transparent_alpha_is_opacity(scene, tmp_image):
     assert np.all(img[..., :3] <= img[..., 3:4] + 1e-4)   # premultiplied: rgb <= alpha here
 
 
-def test_cancel_stops_the_render_within_half_a_second(scene, tmp_image):
-    """A cancel request (what Esc does through test_break) is polled between short kernel
-    launches: the render returns promptly with the passes it finished."""
+def test_cancel_is_polled_before_every_tile_and_stops_the_render(scene, tmp_image, monkeypatch):
+    """A cancel request (what Esc does through test_break) is polled before every tile (a
+    short kernel launch, tests/test_extreme_data.py): the render launches nothing after the
+    poll that sees it and returns with the passes it finished. (The latency in seconds:
+    benchmarks/bench_cancel.py.)"""
     bpy.ops.sph.add_demo_dataset(count=100000)
     scene.render.resolution_x, scene.render.resolution_y = 480, 360
     scene.sph.samples = 64
-    latency, stats = render_pressing_escape(scene, tmp_image, 2.0)
-    assert latency is not None and stats["cancelled"]
-    assert stats["passes_done"] < 64
-    print(f"cancel latency {latency:.3f} s")
-    assert latency < 0.5 + 0.3                            # + writing the EXR
+    log, stats = render_cancelling(scene, tmp_image, monkeypatch, tiles=12)
+    assert stats["cancelled"] and stats["passes_done"] < 64
+    assert sum(e == ("tile",) for e in log) == 12
+    assert tiles_between_polls(log) == 1 and after_cancel(log) == []
 
 
 def failed_render_image(scene, tmp_image, match):

@@ -6,7 +6,7 @@ import bpy
 import numpy as np
 import pytest
 
-from conftest import ADDON, add_camera, render_pressing_escape, render_to_exr
+from conftest import ADDON, add_camera, after_cancel, read_exr, render_cancelling, render_to_exr
 
 
 def engine_module():
@@ -29,16 +29,21 @@ def lattice(n_side=30, a=0.033):
     return np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
 
 
-def test_escape_while_the_grid_is_built_returns_at_once(scene, tmp_image):
-    """10^6 particles in one cell: Esc pressed 0.1 s into the render is seen between the grid
-    build's steps; the render returns a background image, cancelled, without passes."""
+@pytest.mark.parametrize("poll", [0, 2, 5])
+def test_escape_while_the_grid_is_built_returns_at_once(scene, tmp_image, monkeypatch, poll):
+    """10^6 particles in one cell: Esc pressed during the grid build is seen at the build's
+    next poll; nothing is launched after it, and the render returns a background image,
+    cancelled, without passes."""
     rng = np.random.default_rng(0)
     particle_object(scene, rng.uniform(0, 1e-3, (10**6, 3)), 0.2)
     add_camera(scene, (0.0005, -1.0, 0.0005))
-    latency, stats = render_pressing_escape(scene, tmp_image, 0.1)
-    print(f"cancel latency {latency:.3f} s")
-    assert stats["cancelled"] and stats["passes_done"] < scene.sph.samples
-    assert latency < 0.5 + 0.3                          # + writing the EXR
+    log, stats = render_cancelling(scene, tmp_image, monkeypatch, polls=poll)
+    assert stats["cancelled"] and stats["passes_done"] == 0
+    assert after_cancel(log) == [] and [e for e in log if e[0] == "poll"].index(("poll", True)) == poll
+    launched = {e[1] for e in log if e[0] == "launch"}
+    assert ("grid_cells" in launched) == (poll >= 2) and "render_pass" not in launched
+    img = read_exr(tmp_image)
+    assert np.array_equal(img[..., 3], np.ones_like(img[..., 3]))       # the background, opaque
 
 
 def test_far_outlier_is_reported_and_the_rest_renders(scene, tmp_image, capfd):
