@@ -6,6 +6,7 @@ import gzip
 import os
 import sys
 import warnings as _warnings
+import zlib
 
 import numpy as np
 import pytest
@@ -712,13 +713,19 @@ def test_vtk_unknown_type_skipped(tmp_path, sample):
     assert any("Rhop" in m and "quaternion" in m for m in w)
 
 
-@pytest.mark.parametrize("kind", ["ply", "vtk", "vtu", "vtp", "bgeo", "bgeo.gz", "h5", "npz", "csv"])
-def test_corrupted_bytes_raise_only_particle_data_error(tmp_path, sample, kind):
+# Each format's damage comes from a seed fixed by its name (crc32: the same in every process,
+# unlike hash(), which PYTHONHASHSEED changes), shown in the test id so a failure replays.
+FUZZ_KINDS = ["ply", "vtk", "vtu", "vtp", "bgeo", "bgeo.gz", "h5", "npz", "csv"]
+FUZZ_SEEDS = {kind: zlib.crc32(kind.encode()) for kind in FUZZ_KINDS}
+
+
+@pytest.mark.parametrize("kind, seed", FUZZ_SEEDS.items(), ids=[f"{k}-seed{s}" for k, s in FUZZ_SEEDS.items()])
+def test_corrupted_bytes_raise_only_particle_data_error(tmp_path, sample, kind, seed):
     """Random byte damage either reads or raises ParticleDataError, never anything else."""
     small = {k: (v[:40] if hasattr(v, "__len__") else v) for k, v in sample.items()}
     p = _write_all_formats(tmp_path, small)[kind]
     raw = bytearray(p.read_bytes())
-    rng = np.random.default_rng(abs(hash(kind)) % 2**32)
+    rng = np.random.default_rng(seed)
     for trial in range(25):
         bad = bytearray(raw)
         for i in rng.integers(0, len(bad), size=int(rng.integers(1, 8))):
@@ -732,6 +739,8 @@ def test_corrupted_bytes_raise_only_particle_data_error(tmp_path, sample, kind):
                 read_particles(p)
             except ParticleDataError:
                 pass
+            except Exception as exc:                  # the seed and trial replay it
+                raise AssertionError(f"{kind}, seed {seed}, trial {trial}: {type(exc).__name__}: {exc}") from exc
 
 
 # ----------------------------------------------------------------------------------- more layouts
