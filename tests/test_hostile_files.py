@@ -159,23 +159,30 @@ def lattice(n=50_000, a=0.03, seed=0):
 
 
 @pytest.mark.parametrize("outliers", ["one at 1e6", "one at 6e29", "500 scattered over 1e6"])
-def test_spacing_ignores_far_outliers_and_is_quick(outliers):
+def test_spacing_ignores_far_outliers_with_bounded_work(outliers, monkeypatch):
     """Issue 11: 50,000 points plus one at 1e6 took 127 s and gave a spacing 1000x too large;
-    one at 6e29 gave support 1e26."""
-    import time
-    from readers.support import spacing_estimate
+    one at 6e29 gave support 1e26.  The work is counted, not timed: the search builds a few
+    grids (not one per doubling up to the outlier's distance) and searches only the outliers
+    directly, and no time limit is involved in the answer."""
+    from readers import support
     pos = lattice()
-    clean = spacing_estimate(pos)
+    clean = support.spacing_estimate(pos, time_limit=None)
     far = {"one at 1e6": [[1e6, 0, 0]], "one at 6e29": [[6e29, 0, 0]],
            "500 scattered over 1e6": np.random.default_rng(1).uniform(-1e6, 1e6, (500, 3))}[outliers]
-    t0 = time.perf_counter()
-    est = spacing_estimate(np.r_[pos, far])
-    seconds = time.perf_counter() - t0
-    print(f"{outliers}: {seconds:.2f} s, spacing {est.mean:.5f} (clean {clean.mean:.5f}), "
-          f"{est.isolated} isolated of {est.queries}")
+    grids, brute_queries = [], []
+    grid, brute = support._grid, support._nearest_brute_force
+    monkeypatch.setattr(support, "_grid", lambda *a: grids.append(1) or grid(*a))
+    monkeypatch.setattr(support, "_nearest_brute_force", lambda p, q: brute_queries.append(len(q)) or brute(p, q))
+    est = support.spacing_estimate(np.r_[pos, far], time_limit=None)
+    print(f"{outliers}: {len(grids)} grids, {sum(brute_queries)} direct queries, spacing {est.mean:.5f} "
+          f"(clean {clean.mean:.5f}), {est.isolated} isolated of {est.queries}")
     assert est.mean == pytest.approx(clean.mean, rel=0.01)
     assert 1 <= est.isolated <= len(far) and not est.timed_out
-    assert seconds < 5.0
+    # grids: the first, then a few doublings before the few left over are searched directly
+    # (doubling up to an outlier at 1e6 would take 25 grids, at 6e29 over 100); each direct
+    # query costs N pairs, so only the outliers may take one
+    assert len(grids) <= 10
+    assert sum(brute_queries) <= len(far)
 
 
 def test_spacing_time_limit_keeps_the_first_pass():
