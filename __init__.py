@@ -2,9 +2,9 @@
 (Piochowiak, Rapp, Dachsbacher, CGF 2020) as a Blender render engine."""
 
 # Order matters: properties before the engine and panels that use them.
-from . import properties, render_engine, operators, panels, handlers, farm
+from . import properties, scene_data, render_engine, operators, panels, handlers, farm
 
-MODULES = (properties, render_engine, operators, panels, handlers, farm)
+MODULES = (properties, scene_data, render_engine, operators, panels, handlers, farm)
 
 
 def register():

@@ -14,7 +14,7 @@ from bpy.app.handlers import persistent
 
 from . import versioning
 from .farm import ui as farm_ui
-from .operators import series
+from .scene_data import series
 
 
 @persistent

@@ -6,9 +6,9 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
 
 from .kernels.constants import MAX_COARSE_STEP, MAX_IMPORTANCE_BINS
 from .readers.budget import DEFAULT_FRACTION, format_bytes, physical_memory, set_memory_budget
-from .kernels.material import MATERIAL_FIELDS, check_values
+from .kernels.material import MATERIAL_FIELDS
 from .kernels.particles import ID_ATTRIBUTE_NAMES
-from .kernels.scene import PRESETS
+from .kernels.scene import PRESET_DESCRIPTIONS, PRESETS
 from .kernels.screen import SCREEN_STRIDES
 
 #: the render engine's id, the value of scene.render.engine that selects it
@@ -20,10 +20,7 @@ KERNEL_ITEMS = [
 ]
 
 
-PRESET_ITEMS = [
-    ("FAST", "Fast", "Noisy preview: few particles per cell (p_min, p_max from the presets table)"),
-    ("QUALITY", "Quality", "Close to the reference at a fraction of its cost"),
-    ("REFERENCE", "Reference", "No sampling: every particle is read"),
+PRESET_ITEMS = [(name, name.title(), PRESET_DESCRIPTIONS[name]) for name in PRESETS] + [
     ("CUSTOM", "Custom", "Your own p_min and p_max"),
 ]
 
@@ -324,74 +321,6 @@ def material_property(f):
 SPH_PG_phase_material.__annotations__.update({f.name: material_property(f) for f in MATERIAL_FIELDS})
 
 
-# Phase presets (operator sph.phase_preset): values per unit length at scaled density 1
-PHASE_PRESETS = {
-    "WATER": dict(visible=True, color=(0.10, 0.35, 0.80), emission=0.4, absorption=1.5, scattering=0.05,
-                  anisotropy=0.0, surface_color=(0.70, 0.85, 1.00), specular_color=(1.0, 1.0, 1.0),
-                  shininess=80.0, surface_opacity=0.15),
-    "GAS": dict(visible=True, color=(0.90, 0.90, 0.95), emission=0.3, absorption=0.1, scattering=0.2,
-                anisotropy=0.3, surface_opacity=0.0),
-    "AIR_BUBBLE_SURFACE": dict(visible=True, color=(1.0, 1.0, 1.0), emission=0.0, absorption=0.0,
-                               scattering=0.0, anisotropy=0.0, surface_color=(0.80, 0.05, 0.03),
-                               specular_color=(1.0, 1.0, 1.0), shininess=64.0, surface_opacity=1.0),
-    "SOLID_BOUNDARY": dict(visible=True, color=(0.5, 0.5, 0.5), emission=0.0, absorption=0.0, scattering=0.0,
-                           anisotropy=0.0, surface_color=(0.5, 0.5, 0.5), specular_color=(0.1, 0.1, 0.1),
-                           shininess=16.0, surface_opacity=1.0),
-}
-for _name, _values in PHASE_PRESETS.items():
-    check_values(_values, f"phase preset {_name}")       # names and ranges of the material table
-PHASE_PRESET_ITEMS = [
-    ("WATER", "Water", "Clear blue absorbing volume with a faint specular surface"),
-    ("GAS", "Gas", "Thin, weakly absorbing, slightly forward-scattering volume, no surface"),
-    ("AIR_BUBBLE_SURFACE", "Air Bubble Surface", "Invisible volume, red opaque specular surface"),
-    ("SOLID_BOUNDARY", "Solid Boundary", "No volume, opaque grey surface"),
-]
-
-
-def apply_phase_preset(material, preset: str):
-    for key, value in PHASE_PRESETS[preset].items():
-        setattr(material, key, value)
-
-
-def _linear(srgb):
-    """An sRGB colour (0..1) in Blender's scene-linear colour space (colour properties)."""
-    return tuple(c / 12.92 if c <= 0.04045 else ((c + 0.055) / 1.055) ** 2.4 for c in srgb)
-
-
-#: Okabe and Ito's colour-blind-safe palette (sRGB), the order the importer gives phases
-IMPORT_PALETTE = tuple(_linear(c) for c in (
-    (0.337, 0.706, 0.914),     # sky blue
-    (0.902, 0.624, 0.000),     # orange
-    (0.000, 0.620, 0.451),     # bluish green
-    (0.800, 0.475, 0.655),     # reddish purple
-    (0.941, 0.894, 0.259),     # yellow
-    (0.000, 0.447, 0.698),     # blue
-    (0.835, 0.369, 0.000),     # vermillion
-    (0.600, 0.600, 0.600),     # grey
-))
-#: words in a phase name that mean it is a solid (drawn as an opaque surface, no volume)
-SOLID_WORDS = ("boundary", "bound", "wall", "solid", "obstacle", "rigid", "rb_particle")
-
-
-def is_solid_name(name: str) -> bool:
-    low = name.lower()
-    return any(word in low for word in SOLID_WORDS)
-
-
-def import_look(index: int, name: str, extent: float) -> dict:
-    """Material values the importer gives the ``index``-th phase named ``name`` of data
-    ``extent`` across (object units): a palette-coloured volume of optical depth ~10 across
-    the data with a visible specular surface (``palette``: 1, a colour was used), or a solid
-    boundary for solid-sounding names."""
-    if is_solid_name(name):
-        return dict(PHASE_PRESETS["SOLID_BOUNDARY"], tf_range="PERCENTILES")
-    colour = IMPORT_PALETTE[index % len(IMPORT_PALETTE)]
-    absorption = 10.0 / max(extent, 1e-9)
-    return dict(visible=True, color=colour, emission=0.6 * absorption, absorption=absorption,
-                scattering=0.0, anisotropy=0.0, surface_color=colour, specular_color=(0.6, 0.6, 0.6),
-                shininess=64.0, surface_opacity=0.35, tf_range="PERCENTILES", palette=1)
-
-
 class SPH_PG_object_settings(bpy.types.PropertyGroup):
     is_particles: BoolProperty(
         name="SPH Particles", default=False,
@@ -436,7 +365,7 @@ class SPH_PG_source_file(bpy.types.PropertyGroup):
 
 class SPH_PG_source(bpy.types.PropertyGroup):
     """The files an imported particle object was read from (static imports too) and, for a
-    time series, its frame binding (operators/series.py). ``version``: the layout the data was
+    time series, its frame binding (scene_data/series.py). ``version``: the layout the data was
     written in (versioning.py brings older files up to date)."""
     version: IntProperty(name="Data Version", default=0, min=0,
                          description="Layout version of this binding in the .blend (see versioning.py)")
@@ -495,22 +424,6 @@ class SPH_AddonPreferences(bpy.types.AddonPreferences):
         row.prop(self, "import_memory_budget")
         row.label(text=f"{format_bytes(self.import_memory_budget * physical_memory())} of "
                        f"{format_bytes(physical_memory())}")
-
-
-def apply_import_budget(context):
-    """Hand the Import Memory Budget preference to the readers (readers/budget.py)."""
-    addon = context.preferences.addons.get(__package__)
-    if addon is not None and addon.preferences is not None:
-        set_memory_budget(fraction=addon.preferences.import_memory_budget)
-
-
-def device_preference(context) -> str | None:
-    """The preferred device string for kernels.device.get_device, or None for automatic."""
-    addon = context.preferences.addons.get(__package__)
-    if addon is None or addon.preferences is None:
-        return None
-    choice = addon.preferences.device
-    return None if choice in ("", "AUTO") else choice
 
 
 CLASSES = (SPH_PG_render_settings, SPH_PG_view_layer_passes, SPH_PG_phase_material, SPH_PG_object_settings, SPH_PG_source_file,

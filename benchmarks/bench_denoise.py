@@ -82,7 +82,7 @@ def dambreak_scene(scale):
     scene = new_scene(int(384 * math.sqrt(scale)), int(216 * math.sqrt(scale)))
     spacing = ps.support_radius / 2.0
     data = ParticleData(ps.positions, {"phase": ps.phase_slot.astype(np.int32)}, "phase", ps.support_radius)
-    obj, _ = addon().operators.particle_object.create_particle_object(
+    obj, _ = addon().scene_data.particle_object.create_particle_object(
         bpy.context, data, "Dam break", ps.support_radius, density_scale=spacing ** 3,
         phase_names={0: "Water", 1: "Oil", 2: "Walls"})
     for row, m in zip(obj.sph.phases, mats):

@@ -7,7 +7,7 @@ import sys
 
 import bpy
 
-from ..operators.series import absolute_path
+from ..scene_data.series import absolute_path
 from . import FarmError, devices, jobs, outputs, slurm
 from .frames import format_frames, parse_frames, runs
 

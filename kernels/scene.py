@@ -11,7 +11,7 @@ import numpy as np
 
 from .constants import (FILTER_TENT_WIDTH, MAX_COARSE_STEP, MAX_PHASES, RNG_STREAM_PIXEL_X, RNG_STREAM_PIXEL_Y,
                         TF_SIZE)
-from .material import PhaseMaterial, pack_materials  # noqa: F401  (pack_materials: part of the scene API)
+from .material import PhaseMaterial, check_values, pack_materials  # noqa: F401  (pack_materials: part of the scene API)
 from .particles import ParticleDataError, holds_whole_numbers
 from .screen import SCREEN_STRIDES
 from .sph import KERNELS, rng_key, rng_uniform
@@ -391,6 +391,38 @@ def preset_fields(name: str, step_size: float = 0.5, shadow_step: float = 2.0) -
 def sampling_fields(name: str) -> dict:
     """Only the particle-selection fields of a preset (p_min, p_max, row_stride)."""
     return {k: PRESETS[name][k] for k in ("p_min", "p_max", "row_stride")}
+
+
+#: what each quality preset is for (the Quality menu's tooltips)
+PRESET_DESCRIPTIONS = {
+    "FAST": "Noisy preview: few particles per cell (p_min, p_max from the presets table)",
+    "QUALITY": "Close to the reference at a fraction of its cost",
+    "REFERENCE": "No sampling: every particle is read",
+}
+
+# Phase presets (Blender's sph.phase_preset): fields of the material table (kernels/material.py),
+# volume coefficients per unit length at scaled density 1; the others keep the phase's values.
+PHASE_PRESETS = {
+    "WATER": dict(visible=True, color=(0.10, 0.35, 0.80), emission=0.4, absorption=1.5, scattering=0.05,
+                  anisotropy=0.0, surface_color=(0.70, 0.85, 1.00), specular_color=(1.0, 1.0, 1.0),
+                  shininess=80.0, surface_opacity=0.15),
+    "GAS": dict(visible=True, color=(0.90, 0.90, 0.95), emission=0.3, absorption=0.1, scattering=0.2,
+                anisotropy=0.3, surface_opacity=0.0),
+    "AIR_BUBBLE_SURFACE": dict(visible=True, color=(1.0, 1.0, 1.0), emission=0.0, absorption=0.0,
+                               scattering=0.0, anisotropy=0.0, surface_color=(0.80, 0.05, 0.03),
+                               specular_color=(1.0, 1.0, 1.0), shininess=64.0, surface_opacity=1.0),
+    "SOLID_BOUNDARY": dict(visible=True, color=(0.5, 0.5, 0.5), emission=0.0, absorption=0.0, scattering=0.0,
+                           anisotropy=0.0, surface_color=(0.5, 0.5, 0.5), specular_color=(0.1, 0.1, 0.1),
+                           shininess=16.0, surface_opacity=1.0),
+}
+for _name, _values in PHASE_PRESETS.items():
+    check_values(_values, f"phase preset {_name}")       # names and ranges of the material table
+PHASE_PRESET_DESCRIPTIONS = {
+    "WATER": "Clear blue absorbing volume with a faint specular surface",
+    "GAS": "Thin, weakly absorbing, slightly forward-scattering volume, no surface",
+    "AIR_BUBBLE_SURFACE": "Invisible volume, red opaque specular surface",
+    "SOLID_BOUNDARY": "No volume, opaque grey surface",
+}
 
 
 def validate_probabilities(p_min: float, p_max: float):

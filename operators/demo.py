@@ -4,8 +4,8 @@ from bpy.props import EnumProperty, IntProperty
 from mathutils import Vector
 
 from ..kernels import demo
-from ..properties import apply_phase_preset
-from .particle_object import create_particle_object
+from ..scene_data.looks import apply_phase_preset
+from ..scene_data.particle_object import create_particle_object
 
 # Looks for the demo's phases: (emission colour, strength, absorption), per unit length
 DEMO_LOOKS = {
@@ -34,7 +34,7 @@ def apply_demo_look(obj, look="MATERIALS"):
         if look == "VOLUME":
             continue
         if look == "SPEED" and m.value == demo.WATER:
-            from .phases import add_transfer_function
+            from ..scene_data.phases import add_transfer_function
             tex = add_transfer_function(obj, m)
             m.tf_attribute_name, m.tf_component = "speed", "VALUE"
             elements = tex.color_ramp.elements

@@ -9,7 +9,7 @@ What becomes what:
 
 * one file of a numbered series (or several files of it) with ``as_sequence=True``: one
   object bound to the whole series, first file at ``scene.frame_start``, one file per frame
-  (see ``operators/series.py`` for offset, step, gaps and the frame cache);
+  (see ``scene_data/series.py`` for offset, step, gaps and the frame cache);
 * several files that are not one series and ``phase_attribute="PER_FILE"``: one object, one
   phase per file (int attribute ``phase``, values 0, 1, ... in the order given, phase names
   = file names);
@@ -32,7 +32,7 @@ Density scale, mass and density: ``object.sph.density_scale`` and the Mass and D
 Attributes are set from ``readers.guess_scales`` (1 / an estimate of the bulk density, so that
 "Absorption 1" means 1 per unit length inside the bulk); a file with density but no mass gets
 ``object.sph.particle_volume`` (masses = volume x the phase's median density). Each phase gets
-a look of its own (properties.import_look).
+a look of its own (scene_data.looks.import_look).
 
 Source files are stored on the object (``obj.sph_source.files``). Every bad input (missing
 file, directory, 0 bytes, wrong magic, truncated, NaN positions: any ParticleDataError)
@@ -53,11 +53,12 @@ from bpy_extras.io_utils import ImportHelper
 from ..kernels.particles import ParticleDataError, merge_particles, printable
 from ..readers import SUPPORTED_EXTENSIONS, Scales, frames, guess_scales, split_extension
 from ..readers.solvers import recognise
-from ..properties import apply_import_budget
+from ..scene_data import series
+from ..scene_data.looks import apply_import_looks
+from ..scene_data.particle_object import create_particle_object
+from ..scene_data.preferences import apply_import_budget
 from ..versioning import SOURCE_VERSION
-from . import scene_setup, series
-from .particle_object import create_particle_object
-from .phases import apply_import_looks
+from . import scene_setup
 
 FILTER_GLOB = ";".join(f"*{e}" for e in SUPPORTED_EXTENSIONS)
 # file numbers are stored in 32-bit properties

@@ -23,7 +23,7 @@ from mathutils import Vector
 
 from ..properties import ENGINE_ID
 from ..readers import frames
-from . import series
+from ..scene_data import series
 
 MAX_BOUND_FILES = 64
 VIEW_DIRECTION = (0.55, -1.0, 0.45)      # from the data's centre toward the camera

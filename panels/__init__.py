@@ -219,7 +219,7 @@ class OBJECT_PT_sph_phases(SPHPanel, bpy.types.Panel):
         return super().poll(context) and _particle_object(context) is not None
 
     def draw(self, context):
-        from ..operators.phases import scan_phases
+        from ..scene_data.phases import scan_phases
         layout = self.layout
         obj = _particle_object(context)
         s = obj.sph
@@ -372,7 +372,7 @@ class OBJECT_PT_sph_source(SPHPanel, bpy.types.Panel):
 
     def draw(self, context):
         import os
-        from ..operators import series
+        from ..scene_data import series
         layout = self.layout
         seq = context.object.sph_source
         files = seq.files

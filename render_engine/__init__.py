@@ -2,7 +2,8 @@
 import bpy
 
 from ..kernels.device import OpenCLUnavailable
-from ..properties import ENGINE_ID, device_preference
+from ..properties import ENGINE_ID
+from ..scene_data.preferences import device_preference
 from ..render_passes import enabled_passes
 from . import viewport
 from .final import (FinalRender, _cancel_requested, _renderers, frame_size, get_renderer,  # noqa: F401 (API)

@@ -13,7 +13,7 @@ from ..kernels.device import OpenCLUnavailable
 from ..kernels.particles import ParticleDataError
 from ..kernels.renderer import Cancelled, Region, Renderer
 from ..kernels.scene import RenderSettings, preset_fields
-from ..properties import device_preference
+from ..scene_data.preferences import device_preference
 from ..render_passes import ENGINE_SOURCES, enabled_passes, needs_compositor_passes, pixels
 from .. import session_state
 from .progress import progress_line

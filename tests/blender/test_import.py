@@ -23,7 +23,7 @@ def import_function():
 
 
 def series_module():
-    return addon_module().operators.series
+    return addon_module().scene_data.series
 
 
 def frames_module():
@@ -384,7 +384,7 @@ def test_equal_counts_reuse_the_buffers(scene, tmp_path):
         assert obj.data == mesh
         np.testing.assert_array_equal(positions(obj), s["pos"])
     sphere = frames_module().load_frame(paths[0])
-    assert addon_module().operators.particle_object.write_frame(mesh, sphere) is True                 # same layout: foreach_set in place
+    assert addon_module().scene_data.particle_object.write_frame(mesh, sphere) is True                 # same layout: foreach_set in place
     np.testing.assert_array_equal(positions(obj), samples[0]["pos"])
 
 

@@ -308,7 +308,7 @@ def test_two_objects_with_transfer_functions(scene):
         with with_object(obj):
             bpy.ops.sph.sync_phases()
     ma = a.sph.phases[1]
-    add = addon().operators.phases.add_transfer_function
+    add = addon().scene_data.phases.add_transfer_function
     add(a, ma)
     ma.tf_attribute = "temp"
     add(b, b.sph.phases[0])
@@ -400,7 +400,7 @@ def test_export_translates_every_material_value(scene):
     a, b = obj.sph.phases
     a.color, a.emission, a.absorption, a.scattering, a.anisotropy = (0.1, 0.2, 0.3), 2.0, 3.0, 0.5, 0.7
     a.surface_color, a.specular_color, a.shininess, a.surface_opacity = (0.9, 0.1, 0.2), (0.3, 0.4, 0.5), 12.0, 0.6
-    add = addon().operators.phases.add_transfer_function
+    add = addon().scene_data.phases.add_transfer_function
     add(obj, a)
     ramp(a.transfer_ramp, [(1, 0, 0, 0.25), (0, 0, 1, 1)])
     a.tf_attribute = "temp"
@@ -527,7 +527,7 @@ def test_save_and_reopen_keeps_every_setting(scene, tmp_path):
                   tf_volume_color=False, tf_volume_opacity=False, tf_surface_color=True, tf_surface_opacity=True)
     for key, v in values.items():
         setattr(a, key, v)
-    addon().operators.phases.add_transfer_function(obj, a)
+    addon().scene_data.phases.add_transfer_function(obj, a)
     a.tf_attribute = "velocity:Z"
     stops = [(1, 0, 0, 0.1), (0, 1, 0, 0.5), (0, 0, 1, 0.9)]
     ramp(a.transfer_ramp, stops)
@@ -565,7 +565,7 @@ def test_panels_draw_for_one_and_eight_phases(scene, count):
     assert len(obj.sph.phases) == count
     for transfer in (False, True):
         if transfer:
-            addon().operators.phases.add_transfer_function(obj, obj.sph.phases[0])
+            addon().scene_data.phases.add_transfer_function(obj, obj.sph.phases[0])
         drawn = draw_panels(obj, scene)
         for name in ("OBJECT_PT_sph_particles", "OBJECT_PT_sph_phases", "OBJECT_PT_sph_phase_volume",
                      "OBJECT_PT_sph_phase_surface", "OBJECT_PT_sph_phase_transfer", "RENDER_PT_sph_sampling"):
@@ -633,7 +633,7 @@ def test_missing_transfer_function_attribute(scene, tmp_path, capfd):
         bpy.ops.sph.sync_phases()
     m = obj.sph.phases[0]
     constant = render_to_exr(scene, str(tmp_path / "constant.exr"))
-    addon().operators.phases.add_transfer_function(obj, m)
+    addon().scene_data.phases.add_transfer_function(obj, m)
     ramp(m.transfer_ramp, [(1, 0, 0, 1), (0, 1, 0, 1)])
     m.tf_attribute_name, m.tf_component = "no_such_attribute", "VALUE"
     assert m.tf_attribute == "no_such_attribute"                # shown as a (missing) entry
@@ -660,7 +660,7 @@ def test_float_phase_attribute(scene, tmp_image, capfd, case):
         vals = values.astype(np.float32) + 0.5
         obj.data.attributes["phase"].data.foreach_set("value", vals)
     add_camera(scene)
-    scan = addon().operators.phases.scan_phases(obj)
+    scan = addon().scene_data.phases.scan_phases(obj)
     labels = draw_panels(obj, scene)["OBJECT_PT_sph_phases"].labels()
     assert any("float attribute" in t for t in labels)
     with with_object(obj):

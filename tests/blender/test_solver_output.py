@@ -272,7 +272,7 @@ def test_set_up_scene_renders_the_series_framed_and_lit(scene, tmp_path):
     assert any(o.type == "LIGHT" and o.data.type == "SUN" for o in scene.objects)
     every_frame = [np.concatenate([states[s][k] for s in range(3)]) for k in range(6)]
     assert _all_inside(scene, [obj], [every_frame])
-    assert addon().operators.series.missing_steps(obj.sph_source) == (0, 0)    # 18 files, 6 frames
+    assert addon().scene_data.series.missing_steps(obj.sph_source) == (0, 0)    # 18 files, 6 frames
     # View > Frame SPH Data on a scene whose camera looks away
     scene.camera.location = (50, 50, 50)
     assert not _all_inside(scene, [obj], [every_frame])
@@ -289,7 +289,7 @@ def test_gaps_are_counted_per_frame_not_per_file(scene, tmp_path):
     for s in range(3):                          # no series has frame 5
         os.remove(firsts[s][4])
     obj = import_function()(bpy.context, [p[0] for p in firsts])
-    assert addon().operators.series.missing_steps(obj.sph_source) == (1, 1)
+    assert addon().scene_data.series.missing_steps(obj.sph_source) == (1, 1)
 
 
 def test_saved_paths_are_relative_so_the_project_folder_can_move(scene, tmp_path):

@@ -1,6 +1,6 @@
 """Particle data -> a Blender mesh: vertices are particles, arrays are point attributes.
 
-Shared by the demo operator, the importers and the time series (operators/series.py), which
+Shared by the demo operator, the importers and the time series (scene_data/series.py), which
 writes every frame into the same mesh. ``create_particle_object`` creates the whole object or
 nothing: a failure removes the half-built mesh again.
 

@@ -35,9 +35,9 @@ import os
 import bpy
 
 from ..kernels.particles import ParticleDataError, merge_particles, printable
-from ..properties import apply_import_budget
 from ..readers import frames
 from .particle_object import write_frame
+from .preferences import apply_import_budget
 
 
 def absolute_path(path) -> str:
