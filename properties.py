@@ -321,12 +321,18 @@ def material_property(f):
 SPH_PG_phase_material.__annotations__.update({f.name: material_property(f) for f in MATERIAL_FIELDS})
 
 
+def _tag_object(self, context):
+    """The object's data means something else now: the depsgraph update that follows lets
+    scene_data.phases read the phase attribute again (the panels only look its values up)."""
+    self.id_data.update_tag()
+
+
 class SPH_PG_object_settings(bpy.types.PropertyGroup):
     is_particles: BoolProperty(
         name="SPH Particles", default=False,
         description="Render this object's vertices as SPH particles with the SPH Stochastic engine")
     phase_attribute: StringProperty(
-        name="Phase Attribute", default="phase",
+        name="Phase Attribute", default="phase", update=_tag_object,
         description="Integer point attribute holding each particle's phase (empty: one phase)")
     support_radius: FloatProperty(
         name="Support Radius", default=0.1, min=0.0, soft_min=1e-4, precision=4, subtype="DISTANCE",

@@ -219,11 +219,13 @@ class OBJECT_PT_sph_phases(SPHPanel, bpy.types.Panel):
         return super().poll(context) and _particle_object(context) is not None
 
     def draw(self, context):
-        from ..scene_data.phases import scan_phases
+        from ..scene_data.phases import PhaseScan, stored_scan
         layout = self.layout
         obj = _particle_object(context)
         s = obj.sph
-        scan = scan_phases(obj)
+        scan = stored_scan(obj)                  # read when the data changed: draw() reads no particle
+        if scan is None:
+            scan = PhaseScan([], "not_read", "Phase values not read yet: Find Phases reads them")
         if scan.message:
             col = layout.column(align=True)
             col.alert = scan.problem == "non_integer"

@@ -3,7 +3,8 @@ engine call to read and change the add-on's data in a .blend.
 
 * ``particle_object``: particle data -> a Blender mesh (create, write a frame);
 * ``series``: the files a particle object is bound to, and which one a scene frame shows;
-* ``phases``: phase rows and what the phase attribute holds;
+* ``phases``: phase rows and what the phase attribute holds (read on data change, stored for
+  the panels);
 * ``looks``: phase presets and the importer's default looks;
 * ``preferences``: the add-on preferences as the renders and readers use them.
 
@@ -14,8 +15,8 @@ from . import looks, particle_object, phases, preferences, series  # noqa: F401 
 
 
 def register():
-    pass
+    phases.register()
 
 
 def unregister():
-    pass
+    phases.unregister()

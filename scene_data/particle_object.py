@@ -17,6 +17,7 @@ import bpy
 import numpy as np
 
 from ..kernels.particles import ParticleData
+from .phases import scan_phases
 
 # numpy dtype kind and width -> Blender attribute type, the foreach field and the dtype written
 ATTRIBUTE_TYPES = {
@@ -129,5 +130,6 @@ def create_particle_object(context, data: ParticleData, name: str, support_radiu
         m = settings.phases.add()
         m.value = int(value)
         m.name = (phase_names or {}).get(int(value), f"Phase {int(value)}")
+    scan_phases(obj)                        # what the Phase Materials panel shows
     context.collection.objects.link(obj)
     return obj, warnings

@@ -37,6 +37,7 @@ import bpy
 from ..kernels.particles import ParticleDataError, merge_particles, printable
 from ..readers import frames
 from .particle_object import write_frame
+from .phases import scan_phases
 from .preferences import apply_import_budget
 
 
@@ -159,6 +160,7 @@ def update_object(obj, frame: int, force: bool = False) -> str | None:
         problems.append(f"cannot write the mesh: {exc}")
         obj.data.clear_geometry()
         data, loaded = None, [""] * len(paths)
+    scan_phases(obj)                        # the panel shows this frame's phases without reading them
     seq.loaded_path, seq.loaded_number = ";".join(loaded), number
     warning = None
     if problems:
