@@ -1,6 +1,6 @@
 """Particle data -> a Blender mesh: vertices are particles, arrays are point attributes.
 
-Shared by the demo operator, the importers and the time series (operators/series.py), which
+Shared by the demo operator, the importers and the time series (scene_data/series.py), which
 writes every frame into the same mesh. ``create_particle_object`` creates the whole object or
 nothing: a failure removes the half-built mesh again.
 
@@ -17,6 +17,7 @@ import bpy
 import numpy as np
 
 from ..kernels.particles import ParticleData
+from .phases import scan_phases
 
 # numpy dtype kind and width -> Blender attribute type, the foreach field and the dtype written
 ATTRIBUTE_TYPES = {
@@ -129,5 +130,6 @@ def create_particle_object(context, data: ParticleData, name: str, support_radiu
         m = settings.phases.add()
         m.value = int(value)
         m.name = (phase_names or {}).get(int(value), f"Phase {int(value)}")
+    scan_phases(obj)                        # what the Phase Materials panel shows
     context.collection.objects.link(obj)
     return obj, warnings
