@@ -305,6 +305,11 @@ class SPH_PG_phase_material(bpy.types.PropertyGroup):
                            description="Attribute values mapped onto the ramp's 0..1")
     tf_min: FloatProperty(name="Min", default=0.0, description="Attribute value at the ramp's left end")
     tf_max: FloatProperty(name="Max", default=1.0, description="Attribute value at the ramp's right end")
+    rest_density: FloatProperty(
+        name="Rest Density", default=0.0, min=0.0, precision=3,
+        description="With the object's Particle Volume: this phase's particles weigh Particle Volume x "
+                    "this (the solver's density0; the importer sets it); 0: the phase's median density "
+                    "in each frame")
 
 
 def material_property(f):

@@ -90,20 +90,33 @@ def _fallback_density(density: np.ndarray, slots: np.ndarray) -> np.ndarray:
     return _phase_median_fill(density, slots, ~np.isfinite(density) | (density <= 0))
 
 
-def density_masses(density, phases, volume: float) -> np.ndarray:
+def density_masses(density, phases, volume: float, rest: dict | None = None) -> np.ndarray:
     """Masses of particles a file gives density but no mass (SPlisHSPlasH, DualSPHysics):
-    ``volume`` x the median valid density of the particle's phase, constant per phase as in
+    ``volume`` x the rest density of the particle's phase (``rest``: {phase value: density},
+    the solver's density0), else x the phase's median valid density: constant per phase as in
     those solvers (readers/guess.py finds the volume that reproduces the file's densities)."""
     density = np.asarray(density, np.float64).reshape(-1)
-    _, slots = np.unique(np.zeros(len(density)) if phases is None else np.asarray(phases).reshape(-1),
-                         return_inverse=True)
-    slots = slots.reshape(-1)
-    rest = np.ones(len(density))
-    for s in np.unique(slots):
-        sel = slots == s
+    values = np.zeros(len(density), np.int64) if phases is None else np.asarray(phases).reshape(-1)
+    out = np.ones(len(density))
+    for v in np.unique(values):
+        sel = values == v
         ok = sel & np.isfinite(density) & (density > 0)
-        rest[sel] = np.median(density[ok]) if ok.any() else 1.0
-    return volume * rest
+        known = (rest or {}).get(int(v), 0.0)
+        out[sel] = known if known > 0 else np.median(density[ok]) if ok.any() else 1.0
+    return volume * out
+
+
+def fill_rest_density(density, phases, rest: dict) -> np.ndarray:
+    """``density`` with its invalid values (<= 0, NaN: solvers write 0 for just-emitted
+    particles) replaced by their phase's rest density where ``rest`` has one; valid values
+    are the particles' own."""
+    density = np.asarray(density, np.float64).reshape(-1).copy()
+    values = np.zeros(len(density), np.int64) if phases is None else np.asarray(phases).reshape(-1)
+    bad = ~(np.isfinite(density) & (density > 0))
+    for v, rho0 in rest.items():
+        if rho0 > 0:
+            density[bad & (values == v)] = rho0
+    return density
 
 
 def make_particle_set(positions, support_radius, phases=None, mass=None, density=None,

@@ -31,8 +31,11 @@ switches to SPH Stochastic, sets the frame range and frames the data (operators/
 Density scale, mass and density: ``object.sph.density_scale`` and the Mass and Density
 Attributes are set from ``readers.guess_scales`` (1 / an estimate of the bulk density, so that
 "Absorption 1" means 1 per unit length inside the bulk); a file with density but no mass gets
-``object.sph.particle_volume`` (masses = volume x the phase's median density). Each phase gets
-a look of its own (properties.import_look).
+``object.sph.particle_volume`` and each phase a Rest Density (masses = volume x the phase's
+rest density, as the solver made them: its scene file's density0, else the phase's median
+density, from a series' later frames where its first has no valid one). Every particle keeps
+its own file density, also in an object that merges several series. Each phase gets a look of
+its own (properties.import_look).
 
 Source files are stored on the object (``obj.sph_source.files``). Every bad input (missing
 file, directory, 0 bytes, wrong magic, truncated, NaN positions: any ParticleDataError)
@@ -51,7 +54,7 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
 from bpy_extras.io_utils import ImportHelper
 
 from ..kernels.particles import ParticleDataError, merge_particles, printable
-from ..readers import SUPPORTED_EXTENSIONS, Scales, frames, guess_scales, split_extension
+from ..readers import SUPPORTED_EXTENSIONS, Scales, complete_rest_densities, frames, guess_scales, split_extension
 from ..readers.solvers import recognise
 from ..properties import apply_import_budget
 from ..versioning import SOURCE_VERSION
@@ -120,14 +123,19 @@ def _multi_series_plan(series_plans, warnings):
     steps = [p["number_step"] for p in series_plans]
     widest = max(series_plans, key=lambda p: p["support"] or 0.0)     # None: too few particles
     # the series' own density attribute, when they all have one of the same name (the merge
-    # keeps attributes every series has): masses from density x particle volume, per phase
+    # keeps attributes every series has), even where a series has no valid value yet: masses
+    # = particle volume x each series' rest density (one volume: the solvers share the particle
+    # radius among their fluids)
     densities = {p["density"] for p in series_plans}
     density = densities.pop() if len(densities) == 1 and not any(p["mass"] for p in series_plans) else ""
     volumes = [p["particle_volume"] for p in series_plans if p["particle_volume"] > 0]
+    rest = {s: p["rest"][0] for s, p in enumerate(series_plans) if 0 in p["rest"]}
     return dict(kind="MULTISERIES", files=entries, data=data, phase_names=names, support=widest["support"],
                 support_source=widest["support_source"], density_scale=series_plans[0]["density_scale"],
                 mass="", density=density if density in data.attributes else "",
                 particle_volume=float(np.median(volumes)) if density and volumes else 0.0,
+                rest=rest if density else {}, rest_source="; ".join(
+                    f"{names[s]}: {p['rest_source']}" for s, p in enumerate(series_plans) if p["rest_source"]),
                 read_phase="NONE", number_step=int(np.gcd.reduce(steps)), name=" + ".join(names.values()),
                 series_count=len(series_plans), up=widest["up"])
 
@@ -166,6 +174,7 @@ def _plan_groups(paths, phase_attribute, support_radius, as_sequence, warnings):
                           support_source=scales.support_source, density_scale=scales.density_scale,
                           mass=scales.mass_attribute, density=scales.density_attribute,
                           particle_volume=scales.particle_volume, read_phase=read_phase,
+                          rest=dict(scales.rest_densities or {}), rest_source=scales.rest_source,
                           number_step=max(1, step), name=_object_name(kind, files),
                           up=(conventions.up_axis, conventions.up_reason)))
     return plans
@@ -186,9 +195,14 @@ def _scales(kind, files, data, support_radius, metadata, read_phase, warnings) -
     emitter's first frames) a series' next frames are tried; failing those the object keeps
     the default support radius (None here) and a warning says so."""
     try:
-        return guess_scales(data, support_radius, metadata, warnings)
+        scales = guess_scales(data, support_radius, metadata, warnings)
     except ParticleDataError as exc:
         problem = str(exc)
+    else:
+        if kind != "SEQUENCE":
+            return scales
+        later = (frames.load_frame(path, read_phase, warnings=[]) for path in list(files)[1:1 + SCALE_SCAN_FRAMES])
+        return complete_rest_densities(scales, data, later)
     if kind == "SEQUENCE":
         for path in list(files)[1:1 + SCALE_SCAN_FRAMES]:
             try:
@@ -271,14 +285,18 @@ def _create(context, plan, scale, up_axis, warnings, notes, colours, created):
     s.mass_attribute, s.density_attribute = plan["mass"], plan["density"]
     s.support_source = plan["support_source"]
     s.particle_volume = plan["particle_volume"] if plan["density"] and not plan["mass"] else 0.0
+    rest = plan["rest"] if s.particle_volume > 0 else {}
+    for row in s.phases:
+        row.rest_density = rest.get(row.value, 0.0)
     colours[0] += apply_import_looks(obj, plan["data"], colours[0])
     obj.scale = (scale, scale, scale)
     axis, reason = plan["up"] if up_axis == "AUTO" else (up_axis, "as chosen")
     if axis == "Y":
         obj.rotation_euler = (math.pi / 2, 0.0, 0.0)
     notes.append(f"{obj.name}: {axis} up ({reason}); support radius {s.support_radius:.4g} "
-                 f"({s.support_source})" + (f"; masses from density x particle volume "
-                                            f"{s.particle_volume:.4g}" if s.particle_volume > 0 else ""))
+                 f"({s.support_source})" + (f"; masses = particle volume {s.particle_volume:.4g} x rest density "
+                                            f"({plan['rest_source'] or 'median density per frame'})"
+                                            if s.particle_volume > 0 else ""))
     _bind_files(context, obj, plan)
     return obj
 

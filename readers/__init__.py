@@ -65,8 +65,8 @@ import numpy as np
 from ._particles import ParticleData, ParticleDataError, holds_whole_numbers, printable
 from . import bgeo, budget, delimited, hdf5, npz, ply, vtk_legacy, vtk_xml  # noqa: F401 (budget: API)
 from ._common import RawParticles, is_smoothing_name, native, normalise_name
-from .guess import (DENSITY_NAMES, MASS_NAMES, PHASE_ATTRIBUTE_NAMES, Scales, guess_phase_attribute,
-                    guess_scales)
+from .guess import (DENSITY_NAMES, MASS_NAMES, PHASE_ATTRIBUTE_NAMES, Scales, complete_rest_densities,
+                    guess_phase_attribute, guess_scales)
 from .sequence import FileSequence, frame_number, split_extension
 from .sequence import find_sequence as _find_sequence
 from .support import (SPACING_TO_H, SUPPORT_PER_H, SUPPORT_PER_SPACING, Spacing, estimate_support_radius,
@@ -75,7 +75,7 @@ from .support import (SPACING_TO_H, SUPPORT_PER_H, SUPPORT_PER_SPACING, Spacing,
 __all__ = [
     "read_particles", "read_particles_ex", "ReadResult", "ReaderWarning", "detect_format",
     "SUPPORTED_EXTENSIONS", "FORMATS", "guess_phase_attribute", "PHASE_ATTRIBUTE_NAMES",
-    "MASS_NAMES", "DENSITY_NAMES", "guess_scales", "Scales", "normalise_name",
+    "MASS_NAMES", "DENSITY_NAMES", "guess_scales", "complete_rest_densities", "Scales", "normalise_name",
     "find_sequence", "FileSequence", "frame_number", "split_extension", "estimate_support_radius",
     "mean_spacing", "spacing_estimate", "Spacing", "nearest_neighbour_distances", "SPACING_TO_H", "SUPPORT_PER_H",
     "SUPPORT_PER_SPACING", "support_from_h", "ParticleDataError",

@@ -21,8 +21,15 @@ rule. ``Scales.support_source`` says which ("from file: ...", "estimated from de
 "from spacing: ...").
 
 Mass from density: a file with density but no mass (SPlisHSPlasH, DualSPHysics) gets a
-particle volume V (``Scales.particle_volume``); the renderer gives each particle the mass
-V x its phase's median density, which reproduces the file's densities at the chosen support.
+particle volume V (``Scales.particle_volume``) and per-phase rest densities rho0
+(``Scales.rest_densities``); the renderer gives each particle the mass V x rho0 of its phase,
+as the solvers do (SPlisHSPlasH: m = density0 x volume). rho0 is the solver's own (the scene
+file's density0, readers/solvers.py) where it says, else the phase's median valid density; V
+is fitted so that these masses reproduce the file's densities at the chosen support, or, with
+no valid density in the file (just-emitted particles carry 0), the solver's volume from its
+particle radius. A density attribute is kept even when none of its values is valid yet: the
+particles keep their own densities in later frames, and a phase missing its rest density here
+gets it from the caller (operators/import_particles.py reads a series' later frames).
 """
 from __future__ import annotations
 
@@ -76,8 +83,10 @@ class Scales(NamedTuple):
     mass_attribute: str          # "" when the particles have no usable masses
     density_attribute: str
     support_source: str = ""     # where the support radius came from (module docstring)
-    particle_volume: float = 0.0  # > 0: mass = this x the phase's median density
+    particle_volume: float = 0.0  # > 0: mass = this x the phase's rest density
     conventions: Conventions | None = None
+    rest_densities: dict | None = None   # phase value -> rest density (phases not known: absent)
+    rest_source: str = ""                # where the rest densities came from
 
 
 def _positive(arr) -> np.ndarray:
@@ -85,8 +94,27 @@ def _positive(arr) -> np.ndarray:
     return a[np.isfinite(a) & (a > 0)]
 
 
+def rest_densities(data: ParticleData, density: str | None, conventions: Conventions) -> tuple[dict, str]:
+    """({phase value: rest density}, where from): the solver's density0 for a file that holds
+    one fluid of a solver whose scene file gives it, else each phase's median valid density
+    (phases without one are absent)."""
+    config = conventions.config
+    solver = config.rest_density(data.source) if config is not None and data.phase_attribute is None else None
+    if solver is not None:
+        return {0: float(solver[0])}, solver[1]
+    if not density:
+        return {}, ""
+    values, rho = data.phases(), np.asarray(data.attributes[density], np.float64).reshape(-1)
+    rest = {}
+    for v in np.unique(values):
+        ok = _positive(rho[values == v])
+        if len(ok):
+            rest[int(v)] = float(np.median(ok))
+    return rest, "median density in the file" if rest else ""
+
+
 def support_for(data: ParticleData, support_radius: float, conventions: Conventions, spacing,
-                density: str | None, mass: str | None, file_says: str = ""):
+                density: str | None, mass: str | None, file_says: str = "", rest: dict | None = None):
     """(support radius, where it came from, the density fit or None) by the order of the
     module docstring; ``file_says``: how the reader found the file's own value. Raises
     ParticleDataError when there is nothing to go by."""
@@ -99,7 +127,7 @@ def support_for(data: ParticleData, support_radius: float, conventions: Conventi
         return float(config.support_radius), f"from file: {config.support_source}", None
     if density and spacing is not None and len(_positive(data.attributes[density])) >= 50:
         masses = data.attributes[mass] if mass else None
-        fit = fit_support(data.positions, data.attributes[density], spacing, data.phases(), masses)
+        fit = fit_support(data.positions, data.attributes[density], spacing, data.phases(), masses, rest)
         if fit.support is not None:
             return fit.support, f"estimated from densities (misfit {100 * fit.misfit:.2g}%)", fit
     if spacing is None:
@@ -126,21 +154,62 @@ def guess_scales(data: ParticleData, support_radius: float = 0.0, metadata: dict
         spacing = None
     conventions = recognise(data.source, metadata, data.attributes)
     mass, density = scalar_attribute(data, MASS_NAMES), scalar_attribute(data, DENSITY_NAMES)
+    rest, rest_source = rest_densities(data, density, conventions)
     support, source, fit = support_for(data, support_radius, conventions, spacing, density, mass,
-                                       (metadata or {}).get("support_radius_source", ""))
+                                       (metadata or {}).get("support_radius_source", ""), rest)
     if spacing is None:
         spacing = support / SUPPORT_PER_SPACING
-    extra = dict(support_source=source, conventions=conventions)
+    extra = dict(support_source=source, conventions=conventions, rest_densities=rest, rest_source=rest_source)
     rho = _positive(data.attributes[density]) if density else np.zeros(0)
-    if density and len(rho):
-        if mass:
-            return Scales(support, 1.0 / float(np.median(rho)), mass, density, **extra)
-        volume = fit.volume if fit is not None else particle_volume(
-            data.positions, data.attributes[density], support, data.phases())
-        return Scales(support, 1.0 / float(np.median(rho)), "", density,
+    bulk = float(np.median(rho)) if len(rho) else float(np.median(list(rest.values()))) if rest else 0.0
+    if density and mass:
+        if bulk:
+            return Scales(support, 1.0 / bulk, mass, density, **extra)
+    elif density:
+        if len(rho):
+            volume = fit.volume if fit is not None else particle_volume(
+                data.positions, data.attributes[density], support, data.phases(), rest)
+        else:                       # nothing valid yet (just emitted): the solver's own volume
+            volume = conventions.config.particle_volume if conventions.config and rest else None
+        return Scales(support, 1.0 / bulk if bulk else spacing ** 3, "", density,
                       particle_volume=float(volume or 0.0), **extra)
     if mass:
         m = _positive(data.attributes[mass])
         if len(m):                          # no valid density at all: mass per spacing^3
-            return Scales(support, spacing ** 3 / float(np.median(m)), mass, "", **extra)
-    return Scales(support, spacing ** 3, "", "", **extra)
+            return Scales(support, spacing ** 3 / float(np.median(m)), mass, density or "", **extra)
+    return Scales(support, spacing ** 3, "", density or "", **extra)
+
+
+def complete_rest_densities(scales: Scales, data: ParticleData, later_frames) -> Scales:
+    """``scales`` of a series' first frame ``data`` with the rest density of every phase that
+    had no valid density there (an emitter's first particles carry 0) taken from the median
+    valid density of that phase in ``later_frames`` (ParticleData, read lazily, in order),
+    and the particle volume fitted there when the first frame gave none."""
+    density = scales.density_attribute
+    rest = dict(scales.rest_densities or {})
+    missing = {int(v) for v in np.unique(data.phases())} - set(rest)
+    if not density or scales.mass_attribute or not missing:
+        return scales
+    volume, found_in = scales.particle_volume, ""
+    for later in later_frames:
+        if density not in later.attributes:
+            continue
+        values, rho = later.phases(), np.asarray(later.attributes[density], np.float64).reshape(-1)
+        found = {v: _positive(rho[values == v]) for v in missing}
+        found = {v: float(np.median(ok)) for v, ok in found.items() if len(ok)}
+        if not found:
+            continue
+        rest.update(found)
+        missing -= set(found)
+        found_in = found_in or later.source
+        if not volume and scales.support_radius:
+            volume = particle_volume(later.positions, rho, scales.support_radius, values, rest) or 0.0
+        if not missing:
+            break
+    if not found_in:
+        return scales
+    source = ", ".join(s for s in (scales.rest_source, f"median density in {found_in}") if s)
+    bulk = float(np.median(list(rest.values())))
+    scale = scales.density_scale if scales.rest_densities else 1.0 / bulk
+    return scales._replace(rest_densities=rest, rest_source=source, particle_volume=float(volume),
+                           density_scale=scale)

@@ -12,7 +12,10 @@ SPlisHSPlasH   ``<out>/partio/ParticleData_<fluid>_<n>``  Y up (gravitation (0, 
                ``.vtk`` (title "SPlisHSPlasH particle     2 x initial spacing; the scene file is
                data"), ``rb_particle_data_<i>_<n>.vtk``;  copied to ``<out>/scene/<name>.json``
                density, no mass                           (``Configuration.particleRadius``,
-                                                          default 0.025)
+                                                          default 0.025); mass = density0 x
+                                                          (2 r)^3 per fluid (``Materials[].
+                                                          density0`` of the fluid's id, default
+                                                          1000)
 DualSPHysics   ``<case>_out/<case>.xml`` (GenCase), VTK/  Z up; Wendland (or cubic), support 2h,
                CSV with ``Idp``, ``Rhop``/``Rho``,        h = coefh sqrt(3) dp (3D), the case file
                ``Type``, ``Mk``; density, no mass         holds ``execution/constants/h``
@@ -40,6 +43,7 @@ SPLISHSPLASH, DUALSPHYSICS, PYSPH, HOUDINI = "SPlisHSPlasH", "DualSPHysics", "Py
 MAX_CONFIG_BYTES = 4 << 20             # a scene or case file is a few kB; skip anything big
 
 _SPLISH_NAME = re.compile(r"^(ParticleData_.+_\d+|rb_particle_data_\d+_\d+)\.(bgeo|vtk)$", re.I)
+_SPLISH_FLUID = re.compile(r"^ParticleData_(.+)_\d+\.(bgeo|vtk)$", re.I)
 _DUALSPH_NAME = re.compile(r"^Part[A-Za-z]*_\d{4,}\.(vtk|csv|ply)$")
 _DUALSPH_ATTRIBUTES = {"idp", "rhop", "mk"}
 
@@ -51,6 +55,14 @@ SPACING_RULES = {
 DEFAULT_SPACING_RULE = (SUPPORT_PER_SPACING, "support = 2h, h = 1.3 x spacing, PySPH's cubic spline")
 #: up axis of a solver's world when no configuration file says where gravity points
 SOLVER_UP = {SPLISHSPLASH: "Y", HOUDINI: "Y"}
+#: SPlisHSPlasH's rest density of a fluid whose material does not set density0
+SPLISHSPLASH_DENSITY0 = 1000.0
+#: SPlisHSPlasH's particle volume per (2 x particleRadius)^3. The obstacle_akinci run
+#: (SPlisHSPlasH 2.19) has mass = density0 (2r)^3 exactly: its densities / kernel sums are
+#: 0.005832 = 1000 x 0.018^3 (and its run_info.json says so); the 2.16 sources scale the volume
+#: by 0.8. Used only where no density in the file determines the volume (readers/guess.py fits
+#: it to the densities first, which is right for either).
+SPLISHSPLASH_VOLUME_PER_DIAMETER3 = 1.0
 
 
 @dataclass
@@ -61,6 +73,28 @@ class SolverConfig:
     support_radius: float | None = None
     support_source: str = ""
     gravity: tuple | None = None
+    particle_radius: float | None = None
+    rest_densities: dict | None = None      # fluid (material) id -> rest density (density0)
+
+    def rest_density(self, path) -> tuple[float, str] | None:
+        """(rest density, where from) of the fluid the particle file at ``path`` holds, or
+        None when this configuration does not say."""
+        if self.solver != SPLISHSPLASH:
+            return None
+        fluid = splishsplash_fluid_id(path)
+        if fluid is None:
+            return None
+        name = os.path.basename(self.path)
+        if fluid in (self.rest_densities or {}):
+            return self.rest_densities[fluid], f"density0 of '{fluid}' in {name}"
+        return SPLISHSPLASH_DENSITY0, f"SPlisHSPlasH's default density0 ('{fluid}' has none in {name})"
+
+    @property
+    def particle_volume(self) -> float | None:
+        """The solver's particle volume when the configuration gives the particle radius."""
+        if self.solver != SPLISHSPLASH or not self.particle_radius:
+            return None
+        return SPLISHSPLASH_VOLUME_PER_DIAMETER3 * (2.0 * self.particle_radius) ** 3
 
 
 @dataclass
@@ -105,7 +139,8 @@ def splishsplash_scene(path) -> SolverConfig | None:
     for candidate in _small_files(os.path.join(out_dir, "scene"), ".json"):
         try:
             with open(candidate, encoding="utf-8") as f:
-                config = json.load(f).get("Configuration")
+                scene = json.load(f)
+            config = scene.get("Configuration")
         except (OSError, ValueError, AttributeError):
             continue
         if not isinstance(config, dict):
@@ -116,8 +151,29 @@ def splishsplash_scene(path) -> SolverConfig | None:
         gravity = config.get("gravitation", [0.0, -9.81, 0.0])
         name = os.path.relpath(candidate, out_dir)
         return SolverConfig(candidate, SPLISHSPLASH, 4.0 * float(radius),
-                            f"4 x {said} {float(radius):g} in {name}", _vector(gravity))
+                            f"4 x {said} {float(radius):g} in {name}", _vector(gravity),
+                            float(radius), _material_densities(scene.get("Materials")))
     return None
+
+
+def _material_densities(materials) -> dict:
+    """{material id: density0} of a SPlisHSPlasH scene file's ``Materials`` (positive, finite
+    values only)."""
+    out = {}
+    for m in materials if isinstance(materials, list) else []:
+        if not isinstance(m, dict) or not isinstance(m.get("id"), str):
+            continue
+        rho0 = m.get("density0", SPLISHSPLASH_DENSITY0)
+        if isinstance(rho0, (int, float)) and math.isfinite(rho0) and rho0 > 0:
+            out[m["id"]] = float(rho0)
+    return out
+
+
+def splishsplash_fluid_id(path) -> str | None:
+    """The fluid (material) id in a SPlisHSPlasH particle file's name:
+    ``ParticleData_<id>_<n>.bgeo`` -> ``<id>``; None for other names."""
+    match = _SPLISH_FLUID.match(os.path.basename(os.fspath(path)))
+    return match.group(1) if match else None
 
 
 def _vector(value):

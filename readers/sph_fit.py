@@ -15,8 +15,8 @@ clear minimum (the misfit 20% away is ``SHARPNESS`` times larger): densities int
 the continuity equation (DualSPHysics) do not fall at free surfaces and leave the misfit flat,
 and then the caller falls back to a spacing rule.
 
-The *particle volume* V makes per-phase masses m = V rho0_k (rho0_k the phase's median
-density) reproduce the densities: V = median of rho_i / (rho0_k n_i(s)) over the denser half
+The *particle volume* V makes per-phase masses m = V rho0_k (rho0_k the phase's rest density:
+the solver's when the caller knows it, else the phase's median density) reproduce the densities: V = median of rho_i / (rho0_k n_i(s)) over the denser half
 of the sample (the bulk). Kernel: the cubic spline (M4) the renderer uses, normalised in 3D;
 the fit only needs its shape.
 
@@ -87,7 +87,7 @@ class DensityFit:
 class _Sums:
     """Kernel sums n_i(s) at a sample of particles, for any support up to ``radius``."""
 
-    def __init__(self, positions, density, phases, masses, radius, seed=0):
+    def __init__(self, positions, density, phases, masses, radius, seed=0, rest=None):
         density = np.asarray(density, np.float64).reshape(-1)
         valid = np.flatnonzero(np.isfinite(density) & (density > 0))
         rng = np.random.default_rng(seed)
@@ -106,7 +106,8 @@ class _Sums:
         for k in np.unique(self.phase):
             sel = phases == k
             ok = sel & np.isfinite(density) & (density > 0)
-            self.rest[self.phase == k] = np.median(density[ok])
+            known = (rest or {}).get(int(k), 0.0)
+            self.rest[self.phase == k] = known if known > 0 else np.median(density[ok])
 
     def n(self, support):
         inside = np.searchsorted(self.dist, support)
@@ -139,10 +140,11 @@ def _parabola_minimum(x, y, k) -> float:
     return float(x[k]) if a <= 0 else float(np.clip(-b / (2 * a), x0, x2))
 
 
-def fit_support(positions, density, spacing, phases=None, masses=None) -> DensityFit:
+def fit_support(positions, density, spacing, phases=None, masses=None, rest=None) -> DensityFit:
     """The support (and particle volume) that reproduce the file's densities, or support None
-    when they do not determine one (module docstring). ``spacing``: mean particle spacing."""
-    sums = _Sums(positions, density, phases, masses, CANDIDATES[-1] * spacing * 1.21)
+    when they do not determine one (module docstring). ``spacing``: mean particle spacing;
+    ``rest``: {phase value: rest density} the volume is relative to (else the medians)."""
+    sums = _Sums(positions, density, phases, masses, CANDIDATES[-1] * spacing * 1.21, rest=rest)
     if len(sums.queries) < 50:
         return DensityFit(None, None, float("inf"), 0.0)
     supports = CANDIDATES * spacing
@@ -158,11 +160,12 @@ def fit_support(positions, density, spacing, phases=None, masses=None) -> Densit
     return DensityFit(best, sums.volume(best), misfit, sharpness)
 
 
-def particle_volume(positions, density, support, phases=None) -> float | None:
-    """V such that masses V x the phase's median density reproduce the bulk densities at
-    kernel support ``support``; None without valid densities."""
+def particle_volume(positions, density, support, phases=None, rest=None) -> float | None:
+    """V such that masses V x the phase's rest density (``rest``: {phase value: density}, else
+    its median density) reproduce the bulk densities at kernel support ``support``; None
+    without valid densities."""
     density = np.asarray(density, np.float64).reshape(-1)
     if not (np.isfinite(density) & (density > 0)).any() or not support > 0:
         return None
-    sums = _Sums(positions, density, phases, None, support * 1.01)
+    sums = _Sums(positions, density, phases, None, support * 1.01, rest=rest)
     return sums.volume(support)

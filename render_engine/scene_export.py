@@ -11,7 +11,7 @@ from ..kernels.constants import MAX_PHASES, TF_SIZE
 from ..kernels.material import material_from
 from ..kernels.particles import ParticleDataError, holds_whole_numbers
 from ..kernels.scene import (MAX_LIGHTS, Camera, Light, ParticleSet, PhaseMaterial, density_masses,
-                             make_particle_set, phase_slots)
+                             fill_rest_density, make_particle_set, phase_slots)
 from ..session_state import last_tf_ranges
 
 # A phase value without a row of its own: the table's defaults (the properties' defaults too)
@@ -256,7 +256,9 @@ def export_particles(depsgraph) -> ExportedScene:
         warnings += [f"{obj.name}: {m}" for m in w]
         phases = check_phase_values(obj, phases)
         if mass is None and density is not None and settings.particle_volume > 0:
-            mass = density_masses(density, phases, settings.particle_volume)
+            rest = {row.value: row.rest_density for row in settings.phases if row.rest_density > 0}
+            mass = density_masses(density, phases, settings.particle_volume, rest)
+            density = fill_rest_density(density, phases, rest)
         chunks.append((obj, pos, phases, mass, density))
 
     if not chunks:

@@ -395,18 +395,22 @@ def summation_density(positions, masses, support, chunk=512):
     return out
 
 
-def splishsplash_state(counts, particle_radius, rest_density=1000.0, origin=(0.0, 0.0, 0.0), seed=0):
+def splishsplash_state(counts, particle_radius, rest_density=1000.0, origin=(0.0, 0.0, 0.0), seed=0,
+                       volume_factor=0.8):
     """(positions, density) of a SPlisHSPlasH fluid block: particles 2r apart (its fluid-block
-    sampling), volume V = 0.8 (2r)^3, mass rho0 V, density by summation with the support
-    radius 4r (Simulation::setParticleRadius, FluidModel::initModel)."""
+    sampling), volume V = volume_factor (2r)^3 (0.8 in FluidModel::initMasses of the 2.16
+    sources; 1 in the 2.19 run of /work/shared/data/obstacle_akinci), mass rho0 V, density by
+    summation with the support radius 4r (Simulation::setParticleRadius)."""
     diam = 2.0 * particle_radius
     pos = jittered_block(counts, diam, origin, seed=seed)
-    mass = rest_density * 0.8 * diam ** 3
+    mass = rest_density * volume_factor * diam ** 3
     return pos, summation_density(pos, mass, 4.0 * particle_radius)
 
 
-def write_splishsplash_scene(out_dir, name, particle_radius=None, gravitation=(0.0, -9.81, 0.0)):
-    """The scene file SPlisHSPlasH copies to <output>/scene/<name>.json (doc/file_format.md)."""
+def write_splishsplash_scene(out_dir, name, particle_radius=None, gravitation=(0.0, -9.81, 0.0),
+                             materials=None):
+    """The scene file SPlisHSPlasH copies to <output>/scene/<name>.json (doc/file_format.md);
+    ``materials``: {fluid id: density0}, one ``Materials`` entry and one fluid block each."""
     import json
     import os
     config = {"timeStepSize": 0.001, "numberOfStepsPerRenderUpdate": 2, "simulationMethod": 4,
@@ -416,6 +420,11 @@ def write_splishsplash_scene(out_dir, name, particle_radius=None, gravitation=(0
         config["particleRadius"] = particle_radius
     scene = {"Configuration": config,
              "FluidBlocks": [{"denseMode": 0, "start": [0.0, 0.0, 0.0], "end": [1.0, 1.0, 1.0]}]}
+    if materials:
+        scene["Materials"] = [{"id": fluid, "density0": rho0, "viscosityMethod": 1}
+                              for fluid, rho0 in materials.items()]
+        scene["FluidBlocks"] = [{"id": fluid, "denseMode": 0, "start": [2.0 * k, 0.0, 0.0],
+                                 "end": [2.0 * k + 1.0, 1.0, 1.0]} for k, fluid in enumerate(materials)]
     os.makedirs(os.path.join(out_dir, "scene"), exist_ok=True)
     path = os.path.join(out_dir, "scene", f"{name}.json")
     with open(path, "w") as f:

@@ -521,7 +521,8 @@ def test_guess_scales_from_masses_densities_and_spacing():
     assert guess_scales(with_both, 0.2).support_radius == pytest.approx(0.2)     # given wins
     no_density = ParticleData(pos, {"m": np.full(n, 2.0), "density": np.zeros(n)})
     s = guess_scales(no_density)
-    assert s.mass_attribute == "m" and s.density_attribute == ""
+    # the density attribute stays (its values become valid in later frames); the scale from masses
+    assert s.mass_attribute == "m" and s.density_attribute == "density"
     assert s.density_scale == pytest.approx(a ** 3 / 2.0, rel=1e-4)
     assert s.support_radius == pytest.approx(2.6 * a, rel=1e-4)                  # estimated
     s = guess_scales(ParticleData(pos))
@@ -906,3 +907,72 @@ def test_arrays_are_writable_and_native(tmp_path, sample):
         for name, a in d.attributes.items():
             assert a.flags.writeable, (kind, name)
             assert a.dtype.isnative, (kind, name)
+
+
+# ---------------------------------------------------------------------------------------
+# rest densities and masses of solver output (issue 26, finding 8)
+
+def _splish_frame(folder, name, pos, rho):
+    path = str(folder / name)
+    fw.write_bgeo(path, pos, [("id", 1, np.arange(len(pos), dtype=np.int32)), ("density", 0, rho)], compress=True)
+    result = frames_module().decode(path, "AUTO", [])
+    return result.data, result.metadata
+
+
+def frames_module():
+    from readers import frames
+    return frames
+
+
+def test_splishsplash_rest_densities_and_volume_come_from_its_scene_file(tmp_path):
+    from readers import guess_scales
+    r = 0.02
+    out = tmp_path / "out"
+    (out / "partio").mkdir(parents=True)
+    fw.write_splishsplash_scene(str(out), "Scene", r, materials={"Water": 997.0})
+    pos = fw.jittered_block((6, 6, 6), 2 * r, seed=1)
+    # just emitted: no valid density anywhere in the frame
+    data, metadata = _splish_frame(out / "partio", "ParticleData_Water_1.bgeo", pos, np.zeros(len(pos)))
+    s = guess_scales(data, 0.0, metadata)
+    assert (s.density_attribute, s.mass_attribute) == ("density", "")
+    assert s.rest_densities == {0: 997.0} and "density0 of 'Water'" in s.rest_source
+    assert s.particle_volume == pytest.approx((2 * r) ** 3, rel=1e-9)         # SPlisHSPlasH's (2r)^3
+    assert s.density_scale == pytest.approx(1 / 997.0)
+    # a fluid without a material entry: the solver's default density0
+    data, metadata = _splish_frame(out / "partio", "ParticleData_Oil_1.bgeo", pos, np.zeros(len(pos)))
+    s = guess_scales(data, 0.0, metadata)
+    assert s.rest_densities == {0: 1000.0} and "default density0" in s.rest_source
+    # valid densities: the volume is fitted relative to density0 (the writer's 0.8 (2r)^3)
+    pos, rho = fw.splishsplash_state((8, 8, 8), r, 997.0, seed=2)
+    data, metadata = _splish_frame(out / "partio", "ParticleData_Water_2.bgeo", pos, rho)
+    s = guess_scales(data, 0.0, metadata)
+    assert s.rest_densities == {0: 997.0}
+    assert s.particle_volume == pytest.approx(0.8 * (2 * r) ** 3, rel=0.03)
+
+
+def test_a_phase_without_valid_densities_takes_its_rest_density_from_later_frames(tmp_path):
+    from readers import complete_rest_densities, guess_scales
+    r = 0.02
+    (tmp_path / "partio").mkdir()
+    first = fw.jittered_block((3, 3, 8), 2 * r, seed=3)[:70]
+    data, metadata = _splish_frame(tmp_path / "partio", "ParticleData_Jet_1.bgeo", first, np.zeros(70))
+    support = 4 * r
+    s = guess_scales(data, support, metadata)
+    assert s.density_attribute == "density" and not s.rest_densities and s.particle_volume == 0
+    pos, rho = fw.splishsplash_state((8, 8, 8), r, 1000.0, seed=4)
+    later, _ = _splish_frame(tmp_path / "partio", "ParticleData_Jet_2.bgeo", pos, rho)
+    read = []
+
+    def frames():
+        for d in (later, later):
+            read.append(d)
+            yield d
+    done = complete_rest_densities(s, data, frames())
+    assert len(read) == 1                                    # stops at the first frame that says
+    assert done.rest_densities == {0: pytest.approx(float(np.median(rho)))}
+    assert "ParticleData_Jet_2" in done.rest_source
+    # the masses V x rest reproduce the solver's: 1000 x 0.8 (2r)^3
+    assert done.particle_volume * done.rest_densities[0] == pytest.approx(1000 * 0.8 * (2 * r) ** 3, rel=0.03)
+    assert done.density_scale == pytest.approx(1 / float(np.median(rho)))
+    # nothing missing: the scales stay as they are, no frame is read
+    assert complete_rest_densities(done, data, iter(())) is done

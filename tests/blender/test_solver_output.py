@@ -204,6 +204,104 @@ def test_nan_masses_are_treated_like_bad_densities(scene, tmp_path):
     assert np.isfinite(img).all() and addon().render_engine.last_render_stats["particles"] == len(pos)
 
 
+def three_fluids(tmp_path, materials=None, frames=3, emitted=70):
+    """Three SPlisHSPlasH fluid series in one output folder (Fluid1..Fluid3, ``materials``:
+    {fluid: density0}, default 1000 each); Fluid3 is emitted: its first frame holds ``emitted``
+    particles with density 0, as SPlisHSPlasH writes just-emitted particles. Returns the
+    first files and {fluid: [(positions, density) per frame]}."""
+    rest = materials or {f"Fluid{k}": 1000.0 for k in (1, 2, 3)}
+    out = tmp_path / "output" / "ThreeFluids"
+    folder = out / "partio"
+    folder.mkdir(parents=True)
+    if materials:
+        fw.write_splishsplash_scene(str(out), "ThreeFluids", R, materials=materials)
+    firsts, states = [], {}
+    for k, fluid in enumerate(rest):
+        states[fluid] = []
+        for f in range(frames):
+            pos, rho = fw.splishsplash_state((8, 8, 8), R, rest[fluid], origin=(0.6 * k, 0.0, 0.0), seed=10 * k + f)
+            if k == 2 and f == 0:
+                pos, rho = pos[:emitted], np.zeros(emitted)
+            path = folder / f"ParticleData_{fluid}_{f + 1}.bgeo"
+            fw.write_bgeo(str(path), pos, [("id", 1, np.arange(len(pos), dtype=np.int32)),
+                                           ("density", 0, rho)], compress=True)
+            states[fluid].append((pos, rho))
+            if f == 0:
+                firsts.append(str(path))
+    return firsts, states
+
+
+def exported_masses_and_densities(scene):
+    """Per phase value: (masses, densities) the renderer receives for the current frame."""
+    ps = addon().render_engine.scene_export.export_particles(bpy.context.evaluated_depsgraph_get()).particles
+    rho = ps.mass / ps.attr_weight[:, 1]                     # attr_weight[:, 1] = m / rho
+    return {v: (ps.mass[ps.phase_slot == k], rho[ps.phase_slot == k]) for k, v in enumerate(ps.phase_values)}, ps
+
+
+@pytest.mark.parametrize("with_scene", [True, False])
+def test_a_fluid_emitted_with_zero_densities_keeps_every_fluids_densities(scene, tmp_path, with_scene):
+    materials = {"Fluid1": 1000.0, "Fluid2": 800.0, "Fluid3": 1200.0} if with_scene else None
+    firsts, states = three_fluids(tmp_path, materials)
+    notes = []
+    obj = import_function()(bpy.context, firsts, notes=notes)
+    s = obj.sph
+    assert (s.density_attribute, s.mass_attribute) == ("density", "")
+    rows = {m.value: m.rest_density for m in s.phases}
+    if with_scene:                                           # the solver's density0, per fluid
+        assert rows == {0: 1000.0, 1: 800.0, 2: 1200.0}
+        assert any("density0 of 'Fluid3'" in n for n in notes), notes
+    else:                                # Fluid3's from its second frame, the others' their own
+        assert rows[2] == pytest.approx(np.median(states["Fluid3"][1][1]), rel=1e-6)
+        assert rows[0] == pytest.approx(np.median(states["Fluid1"][0][1]), rel=1e-6)
+    per_phase, ps = exported_masses_and_densities(scene)
+    assert ps.count == 2 * 512 + 70
+    for value, fluid in enumerate(("Fluid1", "Fluid2", "Fluid3")):
+        mass, rho = per_phase[value]
+        assert np.allclose(mass, rows[value] * s.particle_volume, rtol=1e-5)   # constant per fluid
+        if fluid != "Fluid3":                               # every particle its own file density
+            np.testing.assert_allclose(rho, states[fluid][0][1], rtol=1e-5)
+    # the emitted particles: no density of their own yet, their fluid's rest density
+    np.testing.assert_allclose(per_phase[2][1], rows[2], rtol=1e-5)
+    # masses as the solver made them: density0 x 0.8 (2r)^3 (the fixture's convention); without
+    # the scene file the volume is relative to the median densities, the masses are the same
+    for value, rho0 in enumerate((materials or {}).values() or (1000.0,) * 3):
+        assert np.median(per_phase[value][0]) == pytest.approx(rho0 * 0.8 * (2 * R) ** 3, rel=0.03)
+    if with_scene:
+        assert s.particle_volume == pytest.approx(0.8 * (2 * R) ** 3, rel=0.03)
+    # the renderer's SPH density at Fluid2's particles is the file's (column densities follow)
+    renderer = addon().render_engine.get_renderer(None)
+    grid = renderer.prepare(ps, "CUBIC_SPLINE")
+    try:
+        fluid2 = ps.positions[ps.phase_slot == 1]
+        density = renderer.evaluate(grid, fluid2, gradients=False)[0][:, 1]
+    finally:
+        grid.release()
+    np.testing.assert_allclose(np.median(density / states["Fluid2"][0][1]), 1.0, rtol=0.02)
+    # a later frame: Fluid3's particles now carry their own densities
+    scene.frame_set(scene.frame_current + 1)
+    per_phase, _ = exported_masses_and_densities(scene)
+    np.testing.assert_allclose(per_phase[2][1], states["Fluid3"][1][1], rtol=1e-5)
+    assert np.allclose(per_phase[2][0], rows[2] * s.particle_volume, rtol=1e-5)
+
+
+def test_masses_come_from_the_solvers_rest_density_and_volume(scene, tmp_path):
+    """No valid density in the first frame of any fluid: the scene file's density0 and
+    SPlisHSPlasH's particle volume (2r)^3 (the convention of the obstacle_akinci run)."""
+    out = tmp_path / "output" / "Emitter"
+    (out / "partio").mkdir(parents=True)
+    fw.write_splishsplash_scene(str(out), "Emitter", R, materials={"Water": 997.0})
+    pos = fw.jittered_block((5, 5, 5), 2 * R, seed=3)
+    path = str(out / "partio" / "ParticleData_Water_1.bgeo")
+    fw.write_bgeo(path, pos, [("density", 0, np.zeros(len(pos)))], compress=True)
+    obj = import_function()(bpy.context, [path])
+    assert obj.sph.density_attribute == "density"
+    assert obj.sph.particle_volume == pytest.approx((2 * R) ** 3, rel=1e-6)
+    assert obj.sph.phases[0].rest_density == 997.0
+    per_phase, _ = exported_masses_and_densities(scene)
+    np.testing.assert_allclose(per_phase[0][0], 997.0 * (2 * R) ** 3, rtol=1e-5)
+    np.testing.assert_allclose(per_phase[0][1], 997.0, rtol=1e-5)
+
+
 # ---------------------------------------------------------------------------------------
 # item 4: distinct phase looks, the transfer-function chooser, robust ranges
 
