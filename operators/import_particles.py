@@ -56,6 +56,7 @@ from bpy_extras.io_utils import ImportHelper
 from ..kernels.particles import ParticleDataError, merge_particles, printable
 from ..readers import SUPPORTED_EXTENSIONS, Scales, complete_rest_densities, frames, guess_scales, split_extension
 from ..readers.solvers import recognise
+from ..readers.support import UnusableSupport
 from ..properties import apply_import_budget
 from ..versioning import SOURCE_VERSION
 from . import scene_setup, series
@@ -196,6 +197,8 @@ def _scales(kind, files, data, support_radius, metadata, read_phase, warnings) -
     the default support radius (None here) and a warning says so."""
     try:
         scales = guess_scales(data, support_radius, metadata, warnings)
+    except UnusableSupport:                # an absurd file or setting: nothing is imported
+        raise
     except ParticleDataError as exc:
         problem = str(exc)
     else:
@@ -208,6 +211,8 @@ def _scales(kind, files, data, support_radius, metadata, read_phase, warnings) -
             try:
                 return guess_scales(frames.load_frame(path, read_phase, warnings=[]), support_radius, metadata,
                                     warnings)
+            except UnusableSupport:
+                raise
             except ParticleDataError:
                 continue
     warnings.append(f"{problem}: the support radius keeps its default, set it in Object > SPH Particles")

@@ -296,7 +296,9 @@ def _finish(path, raw: RawParticles, phase_attribute, warnings: list) -> ReadRes
 
     support = raw.support_radius
     if support is not None and not (np.isfinite(support) and support > 0):
-        warnings.append(f"{path}: support radius {support!r} from the file ignored (not > 0)")
+        said = metadata.pop("support_radius_source", "")
+        warnings.append(f"{path}: support radius {support!r} from the file{f' ({said})' if said else ''} "
+                        "ignored (not a positive finite number); it is estimated instead")
         support = None
     if support is None:
         for name, arr in attributes.items():

@@ -143,7 +143,9 @@ def support_from_scalars(scalars: dict) -> tuple[float | None, str | None]:
                     v = float(np.asarray(value, dtype=np.float64).reshape(-1)[0])
                 except (TypeError, ValueError, IndexError):
                     continue
-                if np.isfinite(v) and v > 0:
+                if not np.isfinite(v):      # said, but meaningless: the reader warns and ignores it
+                    return v, f"scalar '{name}'"
+                if v > 0:
                     if kind == "support":
                         return v, f"scalar '{name}'"
                     return SUPPORT_PER_H * v, f"{SUPPORT_PER_H:g} x scalar '{name}'"

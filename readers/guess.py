@@ -41,7 +41,8 @@ from ._common import normalise_name
 from ._particles import ParticleData, ParticleDataError
 from .solvers import Conventions, recognise
 from .sph_fit import fit_support, particle_volume
-from .support import ISOLATED_FACTOR, SUPPORT_PER_SPACING, estimate_support_radius, spacing_estimate
+from .support import (ISOLATED_FACTOR, SUPPORT_PER_SPACING, check_support, estimate_support_radius,
+                      spacing_estimate)
 
 #: normalised names tried in this order for the phase
 PHASE_ATTRIBUTE_NAMES = (
@@ -118,7 +119,7 @@ def support_for(data: ParticleData, support_radius: float, conventions: Conventi
     """(support radius, where it came from, the density fit or None) by the order of the
     module docstring; ``file_says``: how the reader found the file's own value. Raises
     ParticleDataError when there is nothing to go by."""
-    if support_radius > 0:
+    if support_radius > 0 or not np.isfinite(support_radius):     # NaN, inf: refused as given
         return float(support_radius), "given", None
     if data.support_radius:
         return float(data.support_radius), f"from file: {file_says}" if file_says else "from file", None
@@ -141,7 +142,8 @@ def guess_scales(data: ParticleData, support_radius: float = 0.0, metadata: dict
     """Support radius (``support_for``), density scale, mass/density attributes and particle
     volume of ``data``; ``metadata``: the reader's (solver recognition, readers/solvers.py).
     Raises ParticleDataError (naming the file) when no support radius can be found (fewer
-    than two points). ``warnings`` receives a note when isolated particles were left out of
+    than two points) or the support is absurd (support.check_support: not small against the
+    data's extent, beyond the renderer's float32 range). ``warnings`` receives a note when isolated particles were left out of
     the spacing estimate (support.spacing_estimate)."""
     try:
         estimate = spacing_estimate(data.positions, source=data.source)   # raises for < 2 points
@@ -157,6 +159,7 @@ def guess_scales(data: ParticleData, support_radius: float = 0.0, metadata: dict
     rest, rest_source = rest_densities(data, density, conventions)
     support, source, fit = support_for(data, support_radius, conventions, spacing, density, mass,
                                        (metadata or {}).get("support_radius_source", ""), rest)
+    check_support(data.positions, support, data.source, source)
     if spacing is None:
         spacing = support / SUPPORT_PER_SPACING
     extra = dict(support_source=source, conventions=conventions, rest_densities=rest, rest_source=rest_source)

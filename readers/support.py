@@ -259,3 +259,47 @@ def estimate_support_radius(positions, factor: float = SUPPORT_PER_SPACING,
     Raises ParticleDataError for fewer than two distinct, finite positions.
     """
     return float(factor) * mean_spacing(positions, max_queries=max_queries, source=source)
+
+
+#: a support radius may be at most this many times the diagonal of the data's bounding box:
+#: the estimate from the spacing of two particles is 2.6 x their distance, while a support
+#: that reaches far beyond the data makes every particle a neighbour of every other (the
+#: grid collapses to one cell) and is a unit or typing slip
+MAX_SUPPORT_PER_EXTENT = 4.0
+#: the largest extent plus support the renderer's single-precision arithmetic takes: it
+#: squares distances up to the support and spans of the box, and float32 squares overflow
+#: at 1.8e19
+MAX_SPAN = 1e18
+
+
+class UnusableSupport(ParticleDataError):
+    """The support radius (or the data's extent) makes no sense for a render: not the lack of
+    particles an emitter's first frames have, which an importer may skip past."""
+
+
+def check_support(positions, support, source: str = "", said: str = "") -> None:
+    """Refuse (UnusableSupport naming ``source``) a support radius that is not a positive
+    finite number, that is not small against the data's extent (``MAX_SUPPORT_PER_EXTENT``),
+    or data whose extent and support overflow the renderer's float32 distances
+    (``MAX_SPAN``). ``said``: where the support came from ("given", "from file: ...")."""
+    where = f"{source}: " if source else ""
+    origin = f" ({said})" if said else ""
+    advice = ("give a smaller Support Radius in the import options" if said == "given" else
+              "give the Support Radius in the import options")
+    if not (np.isfinite(support) and support > 0):
+        raise UnusableSupport(f"{where}support radius {support!r}{origin} is not a positive finite number: "
+                                f"{advice}")
+    pos = np.asarray(positions)
+    if len(pos) == 0:
+        return
+    lo, hi = pos.min(axis=0).astype(np.float64), pos.max(axis=0).astype(np.float64)
+    extent = float(np.linalg.norm(hi - lo))
+    reach = float(np.abs(np.r_[lo, hi]).max())
+    if not np.isfinite(extent) or max(extent, reach) > MAX_SPAN:
+        raise UnusableSupport(
+            f"{where}the particles reach {reach:.3g} and span {extent:.3g}: beyond {MAX_SPAN:.0e}, where the "
+            "renderer's single-precision distances overflow; convert the data to a smaller unit")
+    if support > MAX_SUPPORT_PER_EXTENT * extent and (extent > 0 or support > MAX_SPAN):
+        raise UnusableSupport(
+            f"{where}support radius {support:.3g}{origin} is not small against the data's extent "
+            f"{extent:.3g} (its bounding box diagonal; at most {MAX_SUPPORT_PER_EXTENT:g} x that): {advice}")

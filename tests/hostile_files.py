@@ -144,6 +144,38 @@ BOMBS = {
 }
 
 
+# ------------------------------------------------------------------------------ absurd settings
+# Files that read fine but whose numbers make no sense for a render (issue 26, finding 9).
+
+
+def absurd_support_npz(path, support=1e30, n=200):
+    """An NPZ whose scalar ``support_radius`` dwarfs the data (a unit or typing slip)."""
+    np.savez(path, positions=small_particles(n), support_radius=np.float64(support))
+    return path
+
+
+def non_finite_support_npz(path, value=np.inf, n=200):
+    """An NPZ whose scalar ``support_radius`` is inf or NaN."""
+    np.savez(path, positions=small_particles(n), support_radius=np.float64(value))
+    return path
+
+
+def near_float32_max_npz(path, n=1000):
+    """Finite float32 positions spread over +-3.3e38: their estimated support is ~1e38,
+    whose squares overflow the renderer's float32 arithmetic."""
+    pos = np.random.default_rng(2).uniform(-3.3e38, 3.3e38, (n, 3)).astype(np.float32)
+    np.savez(path, positions=pos)
+    return path
+
+
+ABSURD = {
+    "support_1e30": (absurd_support_npz, "support radius 1e+30 (from file: scalar 'support_radius') is not "
+                                         "small against the data's extent"),
+    "near_float32_max": (near_float32_max_npz, "beyond 1e+18, where the renderer's single-precision "
+                                               "distances overflow"),
+}
+
+
 # ------------------------------------------------------------------------------ valid seeds
 
 

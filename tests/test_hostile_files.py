@@ -122,6 +122,62 @@ def test_positions_beyond_float32_are_refused(tmp_path):
         read_particles(path)
 
 
+# ------------------------------------------------------------------------------ absurd settings
+
+
+@pytest.mark.parametrize("case", sorted(hf.ABSURD))
+def test_absurd_supports_are_refused_naming_the_file(tmp_path, case):
+    """Issue 26: a scalar support radius of 1e30 imported as is; positions near the float32
+    maximum gave an estimated support of 6e37."""
+    from readers import frames, guess_scales
+    write, reason = hf.ABSURD[case]
+    path = write(str(tmp_path / f"{case}.npz"))
+    result = frames.decode(path, "AUTO", [])
+    with pytest.raises(ParticleDataError) as err:
+        guess_scales(result.data, 0.0, result.metadata)
+    assert str(err.value).startswith(f"{path}: ") and reason in str(err.value), err.value
+
+
+def test_a_given_support_is_checked_too_and_a_sane_one_overrides_the_file(tmp_path):
+    from readers import frames, guess_scales
+    path = hf.absurd_support_npz(str(tmp_path / "slip.npz"))
+    result = frames.decode(path, "AUTO", [])
+    with pytest.raises(ParticleDataError, match=r"slip.npz: support radius 1e\+30 \(given\) .* give a smaller"):
+        guess_scales(result.data, 1e30, result.metadata)
+    for bad in (float("nan"), float("inf")):
+        with pytest.raises(ParticleDataError, match="is not a positive finite number"):
+            guess_scales(result.data, bad, result.metadata)
+    assert guess_scales(result.data, 0.05, result.metadata).support_radius == 0.05
+
+
+@pytest.mark.parametrize("value", [np.inf, np.nan])
+def test_a_non_finite_support_in_the_file_is_ignored_with_a_warning(tmp_path, value):
+    from readers import frames, guess_scales
+    path = hf.non_finite_support_npz(str(tmp_path / "nf.npz"), value)
+    warnings = []
+    result = frames.decode(path, "AUTO", warnings)
+    s = guess_scales(result.data, 0.0, result.metadata)
+    assert s.support_source.startswith("from spacing")
+    assert 0 < s.support_radius < 1
+    assert any(w.startswith(f"{path}: support radius {value!r} from the file (scalar 'support_radius') ignored")
+               for w in warnings), warnings
+
+
+def test_small_data_keeps_supports_a_few_times_its_extent():
+    """Two particles: the spacing rule gives 2.6 x their distance, within the limit; a file's
+    support beyond 4 x the extent is refused; one particle has no extent to compare with."""
+    from kernels.particles import ParticleData
+    from readers import guess_scales
+    from readers.support import MAX_SUPPORT_PER_EXTENT
+    pair = ParticleData(np.array([[0, 0, 0], [0.1, 0, 0]], np.float32), source="pair.csv")
+    assert guess_scales(pair).support_radius == pytest.approx(0.26, rel=1e-6)
+    pair.support_radius = 0.1 * MAX_SUPPORT_PER_EXTENT * 0.99
+    assert guess_scales(pair).support_radius == pytest.approx(0.396)
+    pair.support_radius = 0.1 * MAX_SUPPORT_PER_EXTENT * 1.01
+    with pytest.raises(ParticleDataError, match="^pair.csv: support radius 0.404 .from file. is not small"):
+        guess_scales(pair)
+
+
 def test_hdf5_external_link_to_a_named_pipe_is_not_followed(tmp_path):
     """Opening the pipe would block forever: the read runs in a subprocess with a timeout."""
     path = hf.hdf5_external_link_to_pipe(str(tmp_path / "ext.h5part"), str(tmp_path / "pipe"))

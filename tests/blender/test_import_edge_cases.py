@@ -125,3 +125,27 @@ def test_memory_budget_preference_refuses_files_declaring_more(scene, tmp_path, 
         assert bpy.ops.sph.import_particles(filepath=path) == {"FINISHED"}
     finally:
         prefs.import_memory_budget = budget.DEFAULT_FRACTION
+
+
+def test_absurd_supports_are_refused_and_nothing_is_imported(scene, tmp_path):
+    """Issue 26: a scalar support radius of 1e30 and positions near the float32 maximum
+    imported silently; now the import is cancelled with an error naming the file, alone or
+    beside a good file, and bpy.data keeps no object, mesh, camera or light of it."""
+    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    import hostile_files as hf
+    good = str(tmp_path / "good.npz")
+    np.savez(good, positions=hf.small_particles(200, seed=5))
+    every = ("objects", "meshes", "cameras", "lights", "textures")
+    for case, (write, reason) in sorted(hf.ABSURD.items()):
+        path = write(str(tmp_path / f"{case}.npz"))
+        before = {name: len(getattr(bpy.data, name)) for name in every}
+        with pytest.raises(RuntimeError, match=re.escape(f"SPH import: {path}: ") + ".*" + re.escape(reason)):
+            bpy.ops.sph.import_particles(filepath=path)            # Set Up Scene on (the default)
+        with pytest.raises(RuntimeError, match=re.escape(path)):
+            bpy.ops.sph.import_particles(directory=str(tmp_path), phase_attribute="PER_FILE", as_sequence=False,
+                                         files=[{"name": "good.npz"}, {"name": os.path.basename(path)}])
+        assert {name: len(getattr(bpy.data, name)) for name in every} == before, case
+    # a sane Support Radius given in the options imports the 1e30 file
+    path = str(tmp_path / "support_1e30.npz")
+    assert bpy.ops.sph.import_particles(filepath=path, support_radius=0.2, set_up_scene=False) == {"FINISHED"}
+    assert bpy.context.view_layer.objects.active.sph.support_radius == pytest.approx(0.2)
