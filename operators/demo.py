@@ -4,7 +4,8 @@ from bpy.props import EnumProperty, IntProperty
 from mathutils import Vector
 
 from ..kernels import demo
-from ..properties import apply_phase_preset
+from ..properties import ENGINE_ID, apply_phase_preset
+from . import scene_setup
 from .particle_object import create_particle_object
 
 # Looks for the demo's phases: (emission colour, strength, absorption), per unit length
@@ -50,7 +51,10 @@ def apply_demo_look(obj, look="MATERIALS"):
 
 
 def add_demo_dataset(context, count=300_000, seed=0, look="MATERIALS"):
-    """Add the demo object (and a camera and a sun if the scene has none); returns the object.
+    """Add the demo object, render with SPH Stochastic, and aim the scene's camera at it as
+    the importer's Set Up Scene does (operators/scene_setup.py: the startup scene's camera
+    saw the demo as 4 % of its frame); a scene without a camera gets the demo's own view. A
+    sun is added when the scene has no light. Returns the object.
     look: "VOLUME" (emission-absorption) or "MATERIALS" (with interface surfaces)."""
     data = demo.make_demo(count, seed)
     spacing = demo.demo_spacing(count)
@@ -58,8 +62,12 @@ def add_demo_dataset(context, count=300_000, seed=0, look="MATERIALS"):
                                     density_scale=spacing ** 3, phase_names=demo.PHASE_NAMES)
     apply_demo_look(obj, look)
     scene = context.scene
-    centre = Vector((0.5, 0.5, 0.6))
-    if scene.camera is None:
+    scene.render.engine = ENGINE_ID
+    if scene.camera is not None:
+        context.view_layer.update()                   # the new object's matrix_world
+        scene_setup.frame_camera(scene, *scene_setup.data_bounds([obj]), context.collection)
+    else:
+        centre = Vector((0.5, 0.5, 0.6))
         cam = bpy.data.objects.new("SPH Camera", bpy.data.cameras.new("SPH Camera"))
         cam.location = (2.2, -1.8, 1.6)
         cam.rotation_euler = (centre - cam.location).to_track_quat("-Z", "Y").to_euler()

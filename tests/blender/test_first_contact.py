@@ -1,0 +1,69 @@
+"""Issue 26, finding 10: what a new user meets first. Add > SPH Demo Dataset in Blender's
+startup scene (cube, lamp, camera) frames the data with the startup camera, as the
+importer's Set Up Scene does; a first render builds its kernels before the first pass and
+reports that time apart from the render's."""
+import bpy
+import numpy as np
+import pytest
+from bpy_extras.object_utils import world_to_camera_view
+from mathutils import Vector
+
+from conftest import ADDON, enable_addon
+
+
+def startup_scene():
+    """Blender's factory startup scene, with the add-on enabled."""
+    bpy.ops.wm.read_homefile(use_factory_startup=True)
+    if ADDON not in bpy.context.preferences.addons:
+        enable_addon()
+    return bpy.context.scene
+
+
+def projected_box(scene, obj):
+    """(x0, y0, x1, y1) of the object's data box (support radius included) projected into
+    the camera frame (0..1 each way), and whether every corner is in front of the camera."""
+    bpy.context.view_layer.update()
+    pos = np.empty(3 * len(obj.data.vertices), np.float32)
+    obj.data.vertices.foreach_get("co", pos)
+    pos = pos.reshape(-1, 3)
+    r = obj.sph.support_radius
+    lo, hi = pos.min(axis=0) - r, pos.max(axis=0) + r
+    m = obj.matrix_world
+    corners = [world_to_camera_view(scene, scene.camera, m @ Vector((x, y, z)))
+               for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
+    xs, ys = [c.x for c in corners], [c.y for c in corners]
+    return (min(xs), min(ys), max(xs), max(ys)), all(c.z > 0 for c in corners)
+
+
+def covered_fraction(box):
+    """The part of the frame the box covers (clipped to the frame)."""
+    x0, y0, x1, y1 = box
+    return max(0.0, min(x1, 1) - max(x0, 0)) * max(0.0, min(y1, 1) - max(y0, 0))
+
+
+def test_demo_in_the_startup_scene_is_framed_by_the_startup_camera(addon):
+    scene = startup_scene()
+    camera = scene.camera
+    assert camera is not None and camera.name == "Camera"          # the startup scene's
+    assert bpy.ops.sph.add_demo_dataset(count=3000) == {"FINISHED"}
+    obj = bpy.context.view_layer.objects.active
+    assert scene.camera == camera and len([o for o in scene.objects if o.type == "CAMERA"]) == 1
+    box, in_front = projected_box(scene, obj)
+    fraction = covered_fraction(box)
+    print(f"projected box {tuple(round(v, 3) for v in box)}: {100 * fraction:.0f} % of the frame")
+    assert in_front and min(box) >= 0.0 and max(box) <= 1.0          # all of it in view
+    assert fraction > 0.25                                           # the startup camera saw 4 %
+    assert max(box[2] - box[0], box[3] - box[1]) > 0.8               # it fills the frame one way
+    assert scene.render.engine == "SPH_STOCHASTIC"
+
+
+def test_demo_in_a_scene_without_camera_keeps_its_own_view(addon):
+    bpy.ops.wm.read_homefile(use_empty=True)
+    if ADDON not in bpy.context.preferences.addons:
+        enable_addon()
+    scene = bpy.context.scene
+    bpy.ops.sph.add_demo_dataset(count=3000)
+    cam = scene.camera
+    assert cam.name == "SPH Camera" and tuple(cam.location) == pytest.approx((2.2, -1.8, 1.6))
+    box, in_front = projected_box(scene, bpy.context.view_layer.objects.active)
+    assert in_front and covered_fraction(box) > 0.2
