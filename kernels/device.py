@@ -91,6 +91,12 @@ class Device:
 _lock = threading.Lock()
 _devices: dict[tuple, Device] = {}
 _programs: dict[tuple, object] = {}
+#: (program, kernel name, local size) launched once by warm_up: drivers may compile a kernel
+#: for a work-group size only at its first launch (PoCL does, seconds each), so a render
+#: launches every variant its passes use before the first pass and keeps that out of its time
+_warm: set = set()
+#: programs this process has built (each one a compile by the driver); tests count them
+build_count = 0
 
 
 def get_device(preference: str | None = None) -> Device:
@@ -166,8 +172,8 @@ def build_program(device: Device, name: str, defines: dict | None = None) -> Pro
     """Program ``cl/<name>.cl`` (or PROGRAM_SOURCES[name]) built after ``cl/common.cl`` with
     ``shared_defines(defines)``, cached per device and defines."""
     cl = _import_cl()
+    key = _program_key(device, name, defines)
     defines = shared_defines(defines)
-    key = (id(device.context), name, tuple(sorted(defines.items())))
     with _lock:
         prog = _programs.get(key)
         if prog is None:
@@ -175,4 +181,51 @@ def build_program(device: Device, name: str, defines: dict | None = None) -> Pro
             source = "\n".join((CL_DIR / f"{part}.cl").read_text() for part in parts)
             prog = Program(cl.Program(device.context, source).build(options=build_options(defines)))
             _programs[key] = prog
+            global build_count
+            build_count += 1
         return prog
+
+
+def _program_key(device: Device, name: str, defines: dict) -> tuple:
+    return (id(device.context), name, tuple(sorted(shared_defines(defines).items())))
+
+
+def has_program(device: Device, name: str, defines: dict | None = None) -> bool:
+    """Whether build_program(device, name, defines) is built already in this process."""
+    return _program_key(device, name, defines) in _programs
+
+
+def forget_programs():
+    """Drop the built programs and warm launches (the next render builds them again, as a
+    new process would; tests use it)."""
+    with _lock:
+        _programs.clear()
+        _warm.clear()
+
+
+def _variant(program, kernel_name: str, local_size) -> tuple:
+    """Key of a kernel variant: the OpenCL program's handle (the same for every kernel object
+    made from it), the kernel's name, the work-group size."""
+    return (program.int_ptr, kernel_name, tuple(int(n) for n in local_size))
+
+
+def is_warm(program, kernel_name: str, local_size) -> bool:
+    """Whether ``kernel_name`` of ``program`` (a Program or a pyopencl Program) has been
+    launched with work-groups of ``local_size`` by warm_up."""
+    return _variant(getattr(program, "program", program), kernel_name, local_size) in _warm
+
+
+def warm_up(device: Device, program: Program, kernel, local_size, args) -> bool:
+    """Launch ``kernel`` (of ``program``) once over one work-group of ``local_size`` with
+    ``args``, which must make it write nothing (an empty region), unless that variant is
+    warm already; waits for it. Returns whether it launched."""
+    cl = _import_cl()
+    name = kernel.function_name
+    if is_warm(program, name, local_size):
+        return False
+    kernel.set_args(*args)
+    cl.enqueue_nd_range_kernel(device.queue, kernel, tuple(local_size), tuple(local_size))
+    device.queue.finish()
+    with _lock:
+        _warm.add(_variant(program.program, name, local_size))
+    return True

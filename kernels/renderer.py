@@ -9,7 +9,7 @@ import numpy as np
 
 from .bindings import bind, kernel_parameters
 from .cache import build_interior_cache
-from .device import MAX_PHASES, Device, build_program, get_device, upload_points
+from .device import MAX_PHASES, Device, build_program, get_device, has_program, is_warm, upload_points, warm_up
 from .grid import Cancelled, GridParticles, build_grid, build_importance, poll  # noqa: F401 (Cancelled: API)
 from .passes import AUX_STRIDE, cl_defines as pass_defines, finish_passes
 from .screen import display_levels, lattice_offset, pass_tolerance, refine
@@ -199,18 +199,78 @@ class Renderer:
             tiler.record(tile, time.perf_counter() - t0)
         return True
 
+    # ---- kernel variants, built before the first pass --------------------------------------
+    def prepare_compiles(self, particles: ParticleSet, kernel: str = "CUBIC_SPLINE") -> bool:
+        """Whether prepare() of ``particles`` has programs to build first (grid, importance,
+        the render program its rest-density probes evaluate with): a first run's preprocessing
+        then includes the driver's compile."""
+        defines = self.program_defines(kernel, particles.supports is not None)
+        return not all(has_program(self.device, name, d) for name, d in
+                       (("grid", None), ("importance", None), ("render", defines)))
+
+    def needs_compile(self, grid: GridParticles, settings: RenderSettings, passes: bool = False) -> bool:
+        """Whether a render of ``grid`` still has programs to build (this process has not
+        built them yet); its variants' first launches are cold then too."""
+        defines = self.program_defines(grid.kernel, grid.per_particle_support)
+        return not (has_program(self.device, "render", self.program_defines(grid.kernel, grid.per_particle_support,
+                                                                               passes))
+                    and (not settings.interior_cache or has_program(self.device, "cache", defines)))
+
+    def build_programs(self, grid: GridParticles, settings: RenderSettings, passes: bool = False):
+        """Build the programs a render of ``grid`` uses (render.cl with its defines, the
+        interior cache's program when it is on)."""
+        self._grid_program(grid, passes)
+        if settings.interior_cache:
+            build_program(self.device, "cache", self.program_defines(grid.kernel, grid.per_particle_support))
+
+    def precompile(self, job: "ProgressiveRender") -> int:
+        """Launch once, over an empty region, every variant of render_pass the passes of
+        ``job`` launch: the first pass's pixel lists (adaptive screen sampling, one dimension
+        of group^2 work-items) and the other passes' tiles (group x group). Drivers may compile
+        a kernel for a work-group size at its first launch (PoCL: seconds per variant), which
+        would otherwise fall into the first pass of each kind. Returns how many it launched."""
+        adaptive = [pass_tolerance(job.settings.screen_tolerance, k) > 0.0 for k in range(job.samples)]
+        g = job.group
+        variants = ([(job.list_kernel, (g * g,))] if any(adaptive) else []) + \
+                   ([(job.prog.render_pass, (g, g))] if not all(adaptive) else [])
+        cold = [(k, local) for k, local in variants if not is_warm(job.prog, "render_pass", local)]
+        if cold:
+            empty = job._kernel_args(Region(0, 0, 0, 0), 0)        # every work-item returns at once
+            for kernel, local in cold:
+                warm_up(self.device, job.prog, kernel, local, empty)
+        return len(cold)
+
     # ---- rendering ------------------------------------------------------------------------
     def render(self, grid: GridParticles, particles: ParticleSet, camera: Camera,
                materials: list[PhaseMaterial], settings: RenderSettings, width: int, height: int,
                region: Region | None = None, cancel: Callable[[], bool] | None = None,
                progress: Callable[[int, int, np.ndarray], None] | None = None,
-               passes: bool = False) -> RenderResult:
+               passes: bool = False, compiling: Callable[[], None] | None = None) -> RenderResult:
         """Average ``settings.samples`` passes. ``progress(done, total, rgba)`` after each pass;
         ``cancel()`` is polled between tiles (a cancelled render returns what it has).
-        ``passes``: also the compositor passes (RenderResult.passes, kernels/passes.py)."""
+        ``passes``: also the compositor passes (RenderResult.passes, kernels/passes.py).
+        Every program and kernel variant the passes use is built first (``compiling()`` is
+        called before, when some are not built yet); that time is ``stats["compile_s"]``,
+        outside ``stats["render_s"]``, which starts after it (``stats["render_start"]``,
+        ``stats["compile_end"]``: perf_counter times)."""
+        t0 = time.perf_counter()
+        cold = self.needs_compile(grid, settings, passes)
+        if cold:
+            if compiling is not None:
+                compiling()
+            self.build_programs(grid, settings, passes)
+        compile_s = time.perf_counter() - t0 if cold else 0.0
         job = ProgressiveRender(self, grid, particles, camera, materials, settings, width, height, region,
                                 passes=passes)
         try:
+            t1 = time.perf_counter()
+            launched = self.precompile(job)
+            if launched:
+                if compiling is not None and not cold:
+                    compiling()
+                compile_s += time.perf_counter() - t1
+            compile_end = time.perf_counter()
+            job.t_start = job.t_pass = compile_end       # the render's time starts after the compile
             while not job.done:
                 finished = job.passes_done
                 job.step(float("inf"), cancel, stop_after_pass=True)
@@ -218,7 +278,9 @@ class Renderer:
                     break
                 if progress is not None and job.passes_done > finished:
                     progress(job.passes_done, job.samples, job.image())
-            return job.result()
+            result = job.result()
+            result.stats.update(compile_s=compile_s, compile_end=compile_end, render_start=job.t_start)
+            return result
         finally:
             job.release()
 

@@ -19,6 +19,9 @@ from .. import session_state
 from .progress import progress_line
 from .scene_export import EmptyFrame, export_camera, export_lights, export_particles, world_background
 
+# The status and console line while the driver compiles the kernels a render needs
+COMPILING = "compiling kernels (first run only)"
+
 # Kept at module level: Blender frees the engine after every frame.
 _renderers: dict = {}
 # Stats of the newest finished render (for scripts and tests).
@@ -83,6 +86,7 @@ class FinalRender:
         self.width, self.height, self.region = frame_size(self.scene)
         self.settings = None
         self.extra = []
+        self.prepare_compiled = False
 
     def run(self):
         _cancel_requested.clear()
@@ -155,7 +159,10 @@ class FinalRender:
             self.warn(w)
         camera = export_camera(self.scene, self.scene.camera)
         renderer = get_renderer(device_preference(bpy.context))
-        self.engine.update_stats("", "SPH Stochastic: building grid")
+        cold = self.prepare_compiled = renderer.prepare_compiles(exported.particles, self.settings.kernel)
+        if cold:
+            print(f"SPH Stochastic: building grid, {COMPILING}", flush=True)
+        self.engine.update_stats("", f"SPH Stochastic: building grid{', ' + COMPILING if cold else ''}")
         grid = renderer.prepare(exported.particles, self.settings.kernel, self.scene.sph.importance_bins,
                                 self.scene.sph.importance_iterations, cancel=self.cancelled)
         try:
@@ -187,16 +194,23 @@ class FinalRender:
                 self._write(rgba, {})
 
         self.engine.update_stats("", f"SPH Stochastic | {head} | pass 0/{self.settings.samples}")
+
+        def compiling():                              # before the first pass, kept out of its time
+            print(f"SPH Stochastic: {COMPILING}", flush=True)
+            self.engine.update_stats("", f"SPH Stochastic | {head} | {COMPILING}")
         result = renderer.render(grid, particles, camera, exported.materials, self.settings, self.width, self.height,
                                  region=self.region, cancel=self.cancelled, progress=progress,
-                                 passes=needs_compositor_passes(self.extra))
+                                 passes=needs_compositor_passes(self.extra), compiling=compiling)
         session_state.last_matte_labels[:] = exported.slot_labels
         extra_pixels = self._pass_pixels(result, renderer, grid, particles, camera)
         self._write(result.rgba, extra_pixels)
         total = time.perf_counter() - t0
         summary = (f"SPH Stochastic: {particles.count} particles, {len(particles.phase_values)} phases, "
-                   f"{self.width}x{self.height} px, preprocessing {sum(grid.timings_ms.values()):.1f} ms, "
-                   f"render {result.stats['render_s']:.2f} s, {result.passes_done}/{self.settings.samples} passes, "
+                   f"{self.width}x{self.height} px, preprocessing {sum(grid.timings_ms.values()):.1f} ms"
+                   f"{' (with compiling its kernels)' if self.prepare_compiled else ''}, "
+                   f"render {result.stats['render_s']:.2f} s, "
+                   f"{'kernels compiled in %.2f s (first run only), ' % result.stats['compile_s'] if result.stats['compile_s'] else ''}"
+                   f"{result.passes_done}/{self.settings.samples} passes, "
                    f"{result.stats['particle_accesses']:,} particle accesses (p {self.settings.p_min:g}-{self.settings.p_max:g})"
                    f"{', %s shadow-ray accesses' % format(result.stats['shadow_accesses'], ',') if self.settings.shadows else ''}"
                    f"{' (cancelled)' if result.cancelled else ''}, total {total:.2f} s on {renderer.device.name}")

@@ -67,3 +67,33 @@ def test_demo_in_a_scene_without_camera_keeps_its_own_view(addon):
     assert cam.name == "SPH Camera" and tuple(cam.location) == pytest.approx((2.2, -1.8, 1.6))
     box, in_front = projected_box(scene, bpy.context.view_layer.objects.active)
     assert in_front and covered_fraction(box) > 0.2
+
+
+def test_a_first_render_says_it_compiles_and_keeps_that_out_of_its_render_time(scene, tmp_path, capfd):
+    import re
+    import sys
+    from conftest import render_to_exr
+    addon = sys.modules[ADDON]
+    bpy.ops.sph.add_demo_dataset(count=3000)
+    scene.sph.samples = 2
+    addon.kernels.device.forget_programs()             # as in a new Blender session
+    capfd.readouterr()
+    render_to_exr(scene, str(tmp_path / "first.exr"))
+    lines = capfd.readouterr().out.splitlines()
+    said = [k for k, ln in enumerate(lines) if "compiling kernels (first run only)" in ln]
+    first_pass = next(k for k, ln in enumerate(lines) if "| Pass 1/2" in ln)
+    assert said and max(said) < first_pass, lines                  # in the console before pass 1
+    assert lines[said[0]] == "SPH Stochastic: building grid, compiling kernels (first run only)"
+    summary = next(ln for ln in lines if ln.startswith("SPH Stochastic: ") and " render " in ln)
+    match = re.search(r"render ([\d.]+) s, kernels compiled in ([\d.]+) s \(first run only\)", summary)
+    assert match, summary
+    stats = addon.render_engine.last_render_stats
+    assert float(match.group(1)) == pytest.approx(stats["render_s"], abs=0.006)
+    assert float(match.group(2)) == pytest.approx(stats["compile_s"], abs=0.006) and stats["compile_s"] > 0
+    assert stats["render_start"] >= stats["compile_end"]          # the render's clock starts after it
+    assert "(with compiling its kernels)" in summary
+    # the next render has nothing to compile and says nothing about it
+    render_to_exr(scene, str(tmp_path / "second.exr"))
+    out = capfd.readouterr().out
+    assert "compiling kernels" not in out and "kernels compiled" not in out
+    assert addon.render_engine.last_render_stats["compile_s"] == 0.0
