@@ -5,8 +5,8 @@ from ..kernels.device import OpenCLUnavailable
 from ..properties import ENGINE_ID, device_preference
 from ..render_passes import enabled_passes
 from . import viewport
-from .final import (FinalRender, _cancel_requested, _renderers, frame_size, get_renderer,  # noqa: F401 (API)
-                    last_render_stats, render_settings, request_cancel)
+from .final import (FinalRender, _cancel_requested, _renderers, final_grids, frame_size,  # noqa: F401 (API)
+                    get_renderer, last_render_stats, render_settings, request_cancel)
 
 
 class SPHRenderEngine(bpy.types.RenderEngine):
@@ -83,5 +83,6 @@ def unregister():
     for panel in _added_to:
         panel.COMPAT_ENGINES.discard(ENGINE_ID)
     _added_to.clear()
+    final_grids.release()                 # its device buffers belong to a renderer dropped next
     _renderers.clear()
     bpy.utils.unregister_class(SPHRenderEngine)

@@ -16,6 +16,7 @@ from ..kernels.scene import RenderSettings, preset_fields
 from ..properties import device_preference
 from ..render_passes import ENGINE_SOURCES, enabled_passes, needs_compositor_passes, pixels
 from .. import session_state
+from .particle_cache import GridCache
 from .progress import progress_line
 from .scene_export import EmptyFrame, export_camera, export_lights, export_particles, world_background
 
@@ -23,6 +24,9 @@ from .scene_export import EmptyFrame, export_camera, export_lights, export_parti
 _renderers: dict = {}
 # Stats of the newest finished render (for scripts and tests).
 last_render_stats: dict = {}
+# The newest F12 grid, kept for the next render: a frame whose particles are bit for bit the
+# same (an edit of a material, a lamp or the camera) renders without building it again.
+final_grids = GridCache()
 # Set by request_cancel() from another thread (a script's watchdog); cleared per render.
 _cancel_requested = threading.Event()
 
@@ -156,12 +160,15 @@ class FinalRender:
         camera = export_camera(self.scene, self.scene.camera)
         renderer = get_renderer(device_preference(bpy.context))
         self.engine.update_stats("", "SPH Stochastic: building grid")
-        grid = renderer.prepare(exported.particles, self.settings.kernel, self.scene.sph.importance_bins,
-                                self.scene.sph.importance_iterations, cancel=self.cancelled)
+        grid = final_grids.grid_for(renderer, exported.particles, self.settings.kernel,
+                                    self.scene.sph.importance_bins, self.scene.sph.importance_iterations,
+                                    cancel=self.cancelled)
         try:
             self._render_grid(exported, camera, renderer, grid, t0)
-        finally:
-            grid.release()                  # the next frame's grid needs the device memory
+        except BaseException as exc:
+            if not isinstance(exc, Cancelled):     # a device error may have left it unusable
+                final_grids.release()
+            raise
 
     def _render_grid(self, exported, camera, renderer, grid, t0):
         particles = exported.particles
@@ -203,7 +210,8 @@ class FinalRender:
         self.engine.update_stats("", summary)
         print(summary)
         last_render_stats.clear()
-        last_render_stats.update(result.stats, cancelled=result.cancelled, passes_done=result.passes_done)
+        last_render_stats.update(result.stats, cancelled=result.cancelled, passes_done=result.passes_done,
+                                 grid_reused=final_grids.reused)
 
     def _pass_pixels(self, result, renderer, grid, particles, camera) -> dict:
         """{pass name: pixels} of the enabled passes: the compositor passes the render gathered,

@@ -1,4 +1,5 @@
-"""Rendered viewport shading: the scene is exported and gridded on view_update; every redraw
+"""Rendered viewport shading: view_update exports and grids the particles when they changed
+(an edit of a material, a lamp or the camera reuses them); every redraw
 advances a ProgressiveRender by a short time slice at a fraction of the viewport resolution
 and draws what it has, so the image refines from a noisy first pass while the UI stays live.
 """
@@ -8,6 +9,7 @@ import numpy as np
 
 from ..kernels.renderer import ProgressiveRender
 from ..kernels.scene import Camera
+from .particle_cache import ViewportParticles
 
 # Seconds of rendering per redraw: the viewport stays responsive.
 DRAW_BUDGET_S = 0.08
@@ -40,9 +42,12 @@ def camera_from_view(view_matrix, window_matrix, is_perspective: bool) -> Camera
 
 class ViewportSession:
     """What a viewport engine keeps between redraws (the engine instance lives as long as the
-    viewport shows rendered shading)."""
+    viewport shows rendered shading): the exported particles and their grid, reused across
+    edits that leave the particles alone (particle_cache.ViewportParticles), and the
+    progressive render of the current view."""
 
     def __init__(self):
+        self.particles = ViewportParticles()
         self.exported = None
         self.grid = None
         self.error = None
@@ -51,19 +56,22 @@ class ViewportSession:
         self.texture = None
 
     def update(self, depsgraph, renderer, scene_settings):
-        """Export and grid the scene again (data, materials or settings changed)."""
+        """view_update: restart the render with the scene as it is now. The particles are
+        exported and gridded again only when they changed (``depsgraph.updates``)."""
         from ..kernels.device import OpenCLUnavailable
         from ..kernels.particles import ParticleDataError
-        from .scene_export import export_lights, export_particles
-        self.release()                        # the old grid's device memory first
+        from .scene_export import export_lights
+        self._stop_job()
         try:
-            self.exported = export_particles(depsgraph)
-            self.lights, _ = export_lights(depsgraph, self.exported)
-            self.grid = renderer.prepare(self.exported.particles, scene_settings.kernel,
-                                         scene_settings.importance_bins, scene_settings.importance_iterations)
-            self.error = None
+            exported = self.particles.update(depsgraph)
+            self.lights, _ = export_lights(depsgraph, exported)
+            self.grid = self.particles.grids.grid_for(renderer, exported.particles, scene_settings.kernel,
+                                                      scene_settings.importance_bins,
+                                                      scene_settings.importance_iterations)
+            self.exported, self.error = exported, None
         except (ParticleDataError, OpenCLUnavailable, ValueError) as exc:
-            self.exported, self.grid, self.error = None, None, str(exc)
+            self.release()
+            self.exported, self.error = None, str(exc)
 
     def frame(self, renderer, settings, camera: Camera, width: int, height: int, key) -> np.ndarray | None:
         """Advance the progressive render of this view by one slice; RGBA or None."""
@@ -90,13 +98,16 @@ class ViewportSession:
     def converged(self) -> bool:
         return self.job is not None and self.job.done
 
-    def release(self):
-        """Free the render's and the grid's device buffers."""
+    def _stop_job(self):
         if self.job is not None:
             self.job.release()
-        if self.grid is not None:
-            self.grid.release()
-        self.job, self.key, self.grid = None, None, None
+        self.job, self.key = None, None
+
+    def release(self):
+        """Free the render's and the grid's device buffers."""
+        self._stop_job()
+        self.particles.release()
+        self.grid = None
 
 
 def draw(engine, session: ViewportSession, context, depsgraph, renderer, settings):

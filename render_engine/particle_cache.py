@@ -1,0 +1,229 @@
+"""Exported particles and their grid, kept between renders so that an edit that leaves the
+particles alone (a material, a lamp, the camera, the world, a render setting) rebuilds
+nothing that depends on the particles only.
+
+What depends on what (kernels/renderer.py ``prepare``, kernels/cache.py):
+
+* the grid, its importance grid, the measured rest densities and the interior cache depend
+  on the exported ParticleSet (positions, phase slots, masses, the attribute weights and
+  values: the transfer-function coordinate, which the phase rows' attribute and range
+  settings decide), the kernel and the importance bins and iterations: nothing else. The
+  interior cache's bulk threshold is a share of the *measured* rest density, which the
+  grid holds; materials, lamps and the camera enter only when a pass is rendered
+  (``resolve_materials``, ``pack_materials``, the pre-integration, the lights).
+* the exported ParticleSet depends on the SPH objects (which, their evaluated points and
+  attributes, their transform when several are merged in world space) and on their
+  particle settings (support radius, phase / mass / density attributes, particle volume,
+  the transfer-function rows) -- not on the phase rows' material fields.
+
+``GridCache`` keeps one grid (one engine kind: F12 or one viewport) and gives it back only
+when the new ParticleSet is bit for bit the one it was built from (compared array by
+array: a memory compare, cheap against a grid build). ``ViewportParticles`` decides from
+``depsgraph.updates`` whether the viewport has to export again at all: Blender tags an
+object's geometry and transform for *any* edit of its add-on properties (a phase colour
+included), so a tagged SPH object is re-read point for point and compared with what was
+exported before; only a real difference exports again.
+
+``counters`` counts exports and grid builds for tests and benchmarks.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+counters = {"exports": 0, "grid_builds": 0, "grid_reuses": 0, "geometry_checks": 0}
+
+
+def reset_counters():
+    for k in counters:
+        counters[k] = 0
+
+
+def same_array(a, b) -> bool:
+    """Bit-identical arrays (None equals None only): -0.0 and 0.0 or two NaNs of different
+    payloads differ, as they may in what the device computes."""
+    if a is None or b is None:
+        return a is None and b is None
+    a, b = np.asarray(a), np.asarray(b)
+    if a.shape != b.shape or a.dtype != b.dtype:
+        return False
+    if a.dtype.kind in "fc":
+        a = np.ascontiguousarray(a).view(f"u{a.dtype.itemsize}" if a.dtype.itemsize <= 8 else np.uint8)
+        b = np.ascontiguousarray(b).view(a.dtype)
+    return bool(np.array_equal(a, b))
+
+
+# what Renderer.prepare reads of a ParticleSet (local_to_world is not: rays are transformed)
+GRID_FIELDS = ("positions", "phase_slot", "mass", "attr_weight", "attr_value", "supports")
+
+
+def same_grid_input(a, b) -> bool:
+    """Whether ParticleSets ``a`` and ``b`` give the same grid (for one kernel and bins)."""
+    if a is b:
+        return True
+    if a.support_radius != b.support_radius or list(a.phase_values) != list(b.phase_values):
+        return False
+    return all(same_array(getattr(a, f), getattr(b, f)) for f in GRID_FIELDS)
+
+
+class GridCache:
+    """At most one grid on the device: the one of the newest ParticleSet. ``grid_for``
+    gives it back while the particles, the renderer and the grid settings stay the same,
+    else releases it (its device memory first) and builds the new one."""
+
+    def __init__(self):
+        self.grid = None
+        self.particles = None
+        self.key = None
+        self.reused = False             # whether the last grid_for gave the kept grid back
+
+    def grid_for(self, renderer, particles, kernel: str, bins: int, iterations: int, cancel=None):
+        key = (id(renderer), kernel, int(bins), int(iterations))
+        if self.grid is not None and key == self.key and same_grid_input(self.particles, particles):
+            counters["grid_reuses"] += 1
+            self.particles, self.reused = particles, True    # the newest carries the transform
+            return self.grid
+        self.release()
+        self.reused = False
+        self.grid = renderer.prepare(particles, kernel, bins, iterations, cancel=cancel)
+        counters["grid_builds"] += 1
+        self.particles, self.key = particles, key
+        return self.grid
+
+    def release(self):
+        if self.grid is not None:
+            self.grid.release()
+        self.grid, self.particles, self.key = None, None, None
+
+
+# ---- the viewport: export again only when the particles changed ---------------------------
+
+def particle_settings(obj) -> tuple:
+    """The settings of an SPH object that the exported particles depend on (the phase rows'
+    transfer-function choices decide the attribute each particle carries; their material
+    fields do not enter)."""
+    from .scene_export import transfer_problem
+    s = obj.original.sph
+    rows = tuple((m.value, m.use_transfer, transfer_problem(m) is None, m.tf_attribute_name, m.tf_component,
+                  m.tf_range, m.tf_min, m.tf_max) for m in s.phases)
+    source = getattr(obj.original, "sph_source", None)
+    return (obj.type, s.support_radius, s.phase_attribute, s.mass_attribute, s.density_attribute,
+            s.particle_volume, bool(source is not None and source.is_sequence), rows)
+
+
+def raw_points(obj) -> dict:
+    """Every point array of an evaluated SPH object that the export reads: positions and
+    the attributes its settings name (None where absent)."""
+    from .scene_export import object_positions, read_attribute
+    data, s = obj.data, obj.original.sph
+    pos = object_positions(data)
+    names = {s.phase_attribute, s.mass_attribute, s.density_attribute,
+             *(m.tf_attribute_name for m in s.phases)} - {""}
+    arrays = {"position": pos}
+    for name in sorted(names):
+        arrays[name] = read_attribute(data, name, len(pos), "", [])
+    return arrays
+
+
+def _matrix(obj) -> np.ndarray:
+    return np.array([list(row) for row in obj.matrix_world], dtype=np.float64)
+
+
+@dataclass
+class _Snapshot:
+    settings: tuple
+    points: dict
+    matrix: np.ndarray
+
+
+def updated_objects(depsgraph) -> set:
+    """Names of the objects whose geometry ``depsgraph.updates`` says was re-evaluated."""
+    import bpy
+    names = set()
+    for u in depsgraph.updates:
+        if isinstance(u.id, bpy.types.Object) and u.is_updated_geometry:
+            names.add(u.id.original.name)
+    return names
+
+
+class ViewportParticles:
+    """The viewport's exported scene and grid. ``update(depsgraph, ...)`` returns the
+    ExportedScene to render: exported again only when objects came or went, an object's
+    particle settings changed or a geometry-tagged object's points differ from what was
+    exported; otherwise the exported particles are reused with the materials read afresh
+    from the phase rows (and a moved single object's new transform)."""
+
+    def __init__(self):
+        self.exported = None
+        self.materials_usable = []       # per slot: the transfer function was usable at export
+        self.snapshots: dict = {}
+        self.grids = GridCache()
+
+    def _changed(self, depsgraph, objects) -> bool:
+        if self.exported is None or [o.name for o in objects] != list(self.snapshots):
+            return True
+        tagged = updated_objects(depsgraph)
+        several = len(objects) > 1
+        for obj in objects:
+            snap = self.snapshots[obj.name]
+            if particle_settings(obj) != snap.settings:
+                return True
+            if several and not np.array_equal(_matrix(obj), snap.matrix):
+                return True                 # merged in world space: the positions move
+            if obj.name in tagged:
+                counters["geometry_checks"] += 1
+                points = raw_points(obj)
+                if points.keys() != snap.points.keys() or not all(
+                        same_array(points[k], snap.points[k]) for k in points):
+                    return True
+        return False
+
+    def update(self, depsgraph):
+        """The ExportedScene of ``depsgraph`` (materials as the phase rows are now, lamps'
+        Volume factors not yet folded in). Raises what export_particles raises."""
+        from .scene_export import export_particles, sph_objects
+        objects = sph_objects(depsgraph)
+        if (self._changed(depsgraph, objects) or len(objects) != 1
+                or self.exported.objects != [objects[0].name]):
+            # several objects: their slots' (object, phase) pairs are known to the export only
+            self._export(depsgraph, objects, export_particles)
+            return self._fresh(self.exported)
+        return self._refreshed(objects[0])
+
+    def _export(self, depsgraph, objects, export_particles):
+        self.exported = None
+        self.snapshots = {}
+        exported = export_particles(depsgraph)
+        counters["exports"] += 1
+        self.materials_usable = [m.transfer is not None for m in exported.materials]
+        self.snapshots = {o.name: _Snapshot(particle_settings(o), raw_points(o), _matrix(o)) for o in objects}
+        self.exported = exported
+
+    @staticmethod
+    def _fresh(exported):
+        """A copy whose materials list the lamps may replace (export_lights folds into it)."""
+        return replace(exported, materials=list(exported.materials))
+
+    def _refreshed(self, obj):
+        """The cached export of a single object with the materials of its phase rows now
+        and its transform now."""
+        from .scene_export import phase_material, slot_label
+        ex = self.exported
+        ps = ex.particles
+        matrix = _matrix(obj)
+        if not np.array_equal(matrix, ps.local_to_world):
+            if abs(np.linalg.det(matrix[:3, :3])) < 1e-20:
+                from ..kernels.particles import ParticleDataError
+                raise ParticleDataError(f"object '{obj.name}': the particle object's transform is singular (scale 0?)")
+            ps = replace(ps, local_to_world=matrix)
+            self.snapshots[obj.name].matrix = matrix
+        settings = obj.original.sph
+        materials = [phase_material(settings, v, self.materials_usable[k]) for k, v in enumerate(ps.phase_values)]
+        labels = [slot_label(obj, v) for v in ps.phase_values]
+        self.exported = replace(ex, particles=ps, materials=materials, slot_labels=labels)
+        return self._fresh(self.exported)
+
+    def release(self):
+        self.grids.release()
+        self.exported, self.snapshots = None, {}

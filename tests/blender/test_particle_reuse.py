@@ -1,0 +1,193 @@
+"""Issue 27: an edit that leaves the particles alone rebuilds nothing that depends on them.
+F12 keeps its newest grid and gives it back when the exported particles are bit for bit the
+same; the Rendered viewport exports again only when ``depsgraph.updates`` and a point for
+point check say the particles changed. Counted through particle_cache.counters."""
+import sys
+
+import bpy
+import numpy as np
+import pytest
+
+from conftest import ADDON, render_to_exr
+
+
+def cache_module():
+    return sys.modules[ADDON + ".render_engine.particle_cache"]
+
+
+def counts():
+    return dict(cache_module().counters)
+
+
+def demo(scene, count=6000):
+    bpy.ops.sph.add_demo_dataset(count=count)
+    return next(o for o in scene.objects if o.sph.is_particles)
+
+
+def ui_edit(obj):
+    """What Blender's UI does after an edit of an add-on property of ``obj`` (a phase
+    colour): it tags the object's transform, geometry and animation."""
+    obj.update_tag(refresh={"OBJECT", "DATA", "TIME"})
+
+
+@pytest.fixture
+def fresh_cache(scene):
+    engine = sys.modules[ADDON].render_engine
+    engine.final_grids.release()
+    cache_module().reset_counters()
+    yield engine
+    engine.final_grids.release()
+
+
+def test_f12_reuses_the_grid_bit_identically_and_rebuilds_for_moved_particles(scene, fresh_cache, tmp_path):
+    obj = demo(scene)
+    first = render_to_exr(scene, str(tmp_path / "a.exr"))
+    assert counts()["grid_builds"] == 1
+    again = render_to_exr(scene, str(tmp_path / "b.exr"))
+    assert counts()["grid_builds"] == 1 and counts()["grid_reuses"] == 1
+    assert fresh_cache.last_render_stats["grid_reused"]
+    assert np.array_equal(first, again)                         # bit-identical frame
+
+    obj.data.vertices[0].co.x += 0.3                            # one particle moves
+    obj.data.update()
+    moved = render_to_exr(scene, str(tmp_path / "c.exr"))
+    assert counts()["grid_builds"] == 2 and not fresh_cache.last_render_stats["grid_reused"]
+    fresh_cache.final_grids.release()                           # the same frame from scratch
+    scratch = render_to_exr(scene, str(tmp_path / "d.exr"))
+    assert counts()["grid_builds"] == 3
+    assert np.array_equal(moved, scratch)                       # the new image, not the stale one
+    assert not np.array_equal(moved, first)
+
+
+def test_f12_material_lamp_and_camera_edits_do_not_rebuild_the_grid(scene, fresh_cache, tmp_path):
+    obj = demo(scene)
+    before = render_to_exr(scene, str(tmp_path / "a.exr"))
+    obj.sph.phases[0].color = (1.0, 0.0, 0.0)
+    obj.sph.phases[0].absorption *= 3.0
+    sun = next(o for o in scene.objects if o.type == "LIGHT")
+    sun.data.energy *= 2.0
+    scene.camera.location.z += 0.05
+    scene.sph.samples = 3
+    after = render_to_exr(scene, str(tmp_path / "b.exr"))
+    assert counts()["grid_builds"] == 1 and counts()["grid_reuses"] == 1
+    assert np.abs(after - before).max() > 0.01                  # the edits show
+    fresh_cache.final_grids.release()
+    assert np.array_equal(after, render_to_exr(scene, str(tmp_path / "c.exr")))
+
+
+def test_f12_kernel_or_support_change_rebuilds(scene, fresh_cache, tmp_path):
+    obj = demo(scene)
+    render_to_exr(scene, str(tmp_path / "a.exr"))
+    obj.sph.support_radius *= 1.2
+    render_to_exr(scene, str(tmp_path / "b.exr"))
+    assert counts()["grid_builds"] == 2
+    scene.sph.kernel = "EPANECHNIKOV"
+    render_to_exr(scene, str(tmp_path / "c.exr"))
+    assert counts()["grid_builds"] == 3 and counts()["grid_reuses"] == 0
+
+
+class ViewportDriver:
+    """Calls ViewportSession.update the way view_update is called: from a depsgraph
+    update, while ``depsgraph.updates`` says what changed."""
+
+    def __init__(self, scene):
+        viewport = sys.modules[ADDON + ".render_engine.viewport"]
+        self.renderer = sys.modules[ADDON].render_engine.get_renderer(None)
+        self.session = viewport.ViewportSession()
+        self.seen = []
+
+    def __call__(self, scene, depsgraph):
+        self.seen.append({u.id.name for u in depsgraph.updates})
+        self.session.update(depsgraph, self.renderer, scene.sph)
+
+    def __enter__(self):
+        bpy.app.handlers.depsgraph_update_post.append(self)
+        self.session.update(bpy.context.evaluated_depsgraph_get(), self.renderer, bpy.context.scene.sph)
+        return self
+
+    def __exit__(self, *exc):
+        bpy.app.handlers.depsgraph_update_post.remove(self)
+        self.session.release()
+
+    def edit(self, change):
+        change()
+        bpy.context.view_layer.update()
+
+
+def export_now():
+    scene_export = sys.modules[ADDON + ".render_engine.scene_export"]
+    return scene_export.export_particles(bpy.context.evaluated_depsgraph_get())
+
+
+def test_viewport_material_lamp_camera_and_move_edits_do_not_export(scene, fresh_cache):
+    obj = demo(scene)
+    with ViewportDriver(scene) as vp:
+        assert counts() == {**counts(), "exports": 1, "grid_builds": 1}
+        grid = vp.session.grid
+
+        def colour():
+            obj.sph.phases[1].color = (0.9, 0.1, 0.2)
+            obj.sph.phases[1].emission = 2.5
+            obj.sph.density_scale = 1.7
+            ui_edit(obj)
+        vp.edit(colour)
+        assert obj.name in vp.seen[-1]                          # the object was tagged...
+        assert counts()["exports"] == 1 and counts()["grid_builds"] == 1      # ...yet nothing re-exported
+        assert counts()["geometry_checks"] == 1
+        assert vp.session.grid is grid
+        assert vp.session.exported.materials == export_now().materials      # the new colour is used
+
+        sun = next(o for o in scene.objects if o.type == "LIGHT")
+        vp.edit(lambda: setattr(sun.data, "energy", sun.data.energy * 3))
+        vp.edit(lambda: setattr(scene.camera, "location", (0.1, -4.0, 1.0)))
+        def render_setting():
+            scene.sph.samples = 7
+            scene.update_tag()
+        vp.edit(render_setting)
+        assert counts()["exports"] == 1 and counts()["grid_builds"] == 1
+        assert vp.session.lights[0].strength == pytest.approx(sun.data.energy)
+
+        vp.edit(lambda: setattr(obj, "location", (0.5, 0.0, 0.2)))      # rays move, not the grid
+        assert counts()["exports"] == 1 and counts()["grid_builds"] == 1
+        assert np.allclose(vp.session.exported.particles.local_to_world, export_now().particles.local_to_world)
+
+
+def test_viewport_exports_again_when_the_particles_change(scene, fresh_cache):
+    obj = demo(scene)
+    with ViewportDriver(scene) as vp:
+        def move_vertex():
+            obj.data.vertices[5].co.z += 0.2
+            obj.data.update()
+        vp.edit(move_vertex)
+        assert counts()["exports"] == 2 and counts()["grid_builds"] == 2
+        assert np.array_equal(vp.session.exported.particles.positions, export_now().particles.positions)
+
+        def support():
+            obj.sph.support_radius *= 1.1
+            ui_edit(obj)
+        vp.edit(support)
+        assert counts()["exports"] == 3 and counts()["grid_builds"] == 3
+
+        def transfer_settings():                       # what each particle's attribute is changes
+            row = obj.sph.phases[0]
+            row.tf_range, row.tf_min, row.tf_max = "FIXED", -1.0, 4.0
+            ui_edit(obj)
+        vp.edit(transfer_settings)
+        # exported again; the rows use no transfer function, so the particles came out the
+        # same and the grid is given back
+        assert counts()["exports"] == 4 and counts()["grid_builds"] == 3
+
+        def kernel():
+            scene.sph.kernel = "EPANECHNIKOV"
+            scene.update_tag()
+        vp.edit(kernel)
+        assert counts()["exports"] == 4 and counts()["grid_builds"] == 4     # the grid only
+
+        other = obj.copy()
+        other.data = obj.data.copy()
+        vp.edit(lambda: scene.collection.objects.link(other))
+        assert counts()["exports"] == 5
+        assert vp.session.exported.particles.count == 2 * len(obj.data.vertices)
+        vp.edit(lambda: bpy.data.objects.remove(other))
+        assert counts()["exports"] == 6
+        assert vp.session.exported.particles.count == len(obj.data.vertices)
