@@ -12,7 +12,6 @@ the last frame (the first frames build programs and fill the frame cache); write
 to benchmarks/out/animation_memory.csv (and ``--json``).
 """
 import argparse
-import csv
 import json
 import os
 import sys
@@ -22,7 +21,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tools"))
+sys.path.insert(0, str(ROOT / "benchmarks"))
 import blender_session  # noqa: E402
+from harness import header, write_csv  # noqa: E402,I001
 
 WARM_FRAMES = 10
 
@@ -96,6 +97,7 @@ def main():
     mib = [r / 2**20 for r in rss]
     warm = mib[min(WARM_FRAMES, len(mib)) - 1]
     growth = (mib[-1] - warm) / warm
+    print(header())
     print(f"{args.frames} frames of {args.count:,} particles at {args.resolution[0]}x{args.resolution[1]} px; "
           f"frame cache at the end: {cache['entries']} entries, {cache['bytes'] / 2**20:.1f} MiB")
     print(f"{'frame':>6} {'RSS MiB':>9} {'s':>6}")
@@ -104,12 +106,8 @@ def main():
             print(f"{k:>6} {m:>9.1f} {t:>6.2f}")
     print(f"RSS growth from frame {WARM_FRAMES} to frame {len(mib)}: {100 * growth:+.2f} % "
           f"({mib[-1] - warm:+.1f} MiB); peak {max(mib):.1f} MiB")
-    out = ROOT / "benchmarks" / "out"
-    out.mkdir(parents=True, exist_ok=True)
-    with open(out / "animation_memory.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["frame", "rss_mib", "seconds"])
-        w.writerows([k, f"{m:.2f}", f"{t:.3f}"] for k, (m, t) in enumerate(zip(mib, times), start=1))
+    write_csv("animation_memory.csv", [{"frame": k, "rss_mib": round(m, 2), "seconds": round(t, 3)}
+                                       for k, (m, t) in enumerate(zip(mib, times), start=1)])
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"rss_mib": mib, "seconds": times, "growth": growth, "cache": cache}, f)

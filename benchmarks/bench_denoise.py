@@ -10,13 +10,13 @@ written as a float EXR and read back. "+ Denoise" is the same render with the tr
 Denoise Compositing operator builds (Render Layers -> Denoise with Denoising Albedo and
 Denoising Normal -> output), so it pays for the passes variant of the kernel as well as for
 the denoiser. RMSE: 8-bit display scale (linear RGB clipped to [0, 1] x 255) against the
-REFERENCE preset with ``--truth-samples`` samples, over the pixels the data covers (truth
-brighter than 1/255 on the black background). Time: wall seconds of the whole F12 (export,
+REFERENCE preset with ``--truth-samples`` samples, over the pixels the data covers (truth alpha
+> 0.01 with a transparent film: kernels/image_error.py through benchmarks/harness.py). Time: wall seconds of the whole F12 (export,
 grid, passes, compositing), median of ``--repeat`` runs after a warm-up; "denoise s" is the
 difference to the same render without compositing.
 
 Scenes: the built-in demo (300,000 particles, 320 x 240, its camera, sun and looks) and the
-dam break of benchmarks/bench_presets.py (water, oil and walls, 300,000 particles, 384 x 216).
+dam break of benchmarks/scenes.py (water, oil and walls, 300,000 particles, 384 x 216).
 Writes benchmarks/out/denoise.csv and benchmarks/denoise_side_by_side.png (the demo: Fast,
 Fast + Denoise, Quality, Reference).
 """
@@ -34,9 +34,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tools"))
-sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 import blender_session  # noqa: E402
+from harness import code_state, covered_rmse, load_average, write_csv  # noqa: E402,I001
 
 blender_session.prepare_user_resources()                 # before bpy
 import bpy  # noqa: E402
@@ -55,7 +55,7 @@ def new_scene(width, height):
     scene = bpy.context.scene
     scene.render.engine = "SPH_STOCHASTIC"
     scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage = width, height, 100
-    scene.render.film_transparent = False
+    scene.render.film_transparent = True                 # alpha: the covered pixels of the image error
     scene.world = None                                   # black background
     settings = scene.render.image_settings
     if hasattr(settings, "media_type"):
@@ -75,7 +75,7 @@ def dambreak_scene(scale):
     (coefficients per unit length at the bulk density: density scale = spacing^3)."""
     from mathutils import Vector
 
-    from bench_presets import dambreak_scene as make
+    from scenes import dambreak_scene as make
     from kernels.material import MATERIAL_FIELDS
     from kernels.particles import ParticleData
     ps, mats, cam, _ = make(scale)
@@ -130,12 +130,6 @@ def render(scene, preset, samples, denoise, path):
         bpy.data.images.remove(img)
 
 
-def covered_rmse(img, truth):
-    mask = np.clip(truth[..., :3], 0, 1).max(axis=-1) > 1 / 255
-    d = (np.clip(img[..., :3], 0, 1) - np.clip(truth[..., :3], 0, 1))[mask] * 255.0
-    return float(np.sqrt(np.mean(d ** 2)))
-
-
 def configurations(samples):
     out = []
     for n in samples:
@@ -187,7 +181,6 @@ def main(argv=None):
                          "no antialiasing, and the picture is not rewritten)")
     args = ap.parse_args(argv)
     blender_session.enable_extension()
-    from bench_sampling import code_state, load_average, write_csv
     r = addon().render_engine.get_renderer(None)
     print(f"device: {r.device.label}; Blender {bpy.app.version_string}; code {code_state()}; "
           f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}")

@@ -21,8 +21,10 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tools"))
+sys.path.insert(0, str(ROOT / "benchmarks"))
 import blender_session  # noqa: E402
 import slurm_cluster  # noqa: E402
+from harness import header, load_average, write_csv  # noqa: E402,I001
 
 RENDER_TIME = re.compile(r"render ([0-9.]+) s, \d+/\d+ passes")
 
@@ -79,11 +81,15 @@ def main():
         cluster.stop()
         shutil.rmtree(work, ignore_errors=True)
         shutil.rmtree(user, ignore_errors=True)
+    print(header())
     print(f"{args.frames} frames of the demo series, {args.count:,} particles, {args.resolution[0]}x"
           f"{args.resolution[1]} px, {args.samples} samples; frames' own render time {statistics.median(render_s):.2f} s; "
           f"one node, 2 CPUs, 1 CPU per task; medians of {args.repeat}")
     for name, times in rows:
         print(f"  {name:<32} {statistics.median(times):6.2f} s   (runs: {', '.join(f'{t:.2f}' for t in times)})")
+    print(f"load after: {load_average()}")
+    write_csv("farm.csv", [{"way": name, "wall_s": statistics.median(times), "runs": len(times),
+                            "render_s": statistics.median(render_s)} for name, times in rows])
 
 
 if __name__ == "__main__":

@@ -12,11 +12,9 @@ import statistics
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "benchmarks"))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_sampling import write_csv  # noqa: E402
+from harness import header, write_csv  # noqa: E402,I001
 from kernels.demo import make_demo  # noqa: E402
 from kernels.renderer import Renderer  # noqa: E402
 from kernels.scene import make_particle_set  # noqa: E402
@@ -29,7 +27,7 @@ def main():
     args = ap.parse_args()
     renderer = Renderer()
     rows = []
-    print(f"device: {renderer.device.label}")
+    print(header(renderer.device.label))
     print(f"{'particles':>12} {'cells':>10} {'upload ms':>10} {'grid ms':>10} {'Mparticles/s':>13} "
           f"{'importance ms':>14} {'rest density ms':>16}")
     for n in args.sizes:

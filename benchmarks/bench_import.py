@@ -1,8 +1,8 @@
 """Import speed of readers for the binary particle formats.
 
 Writes files with positions + velocity + density + type for 10^6 and 10^7 particles into a
-temporary directory (with the independent writers of tests/fixtures_writers.py), reads each
-with ``read_particles`` (median of 3), prints a table and writes benchmarks/out/import.csv.
+temporary directory (with the independent writers of tools/fixtures_writers.py), reads each
+with ``read_particles`` (median of 3), prints a table (wall and process CPU seconds) and writes benchmarks/out/import.csv.
 
     .venv313/bin/python benchmarks/bench_import.py                 # 1e6 and 1e7
     .venv313/bin/python benchmarks/bench_import.py --sizes 1e5 1e6 --repeat 5
@@ -12,7 +12,6 @@ The 10^7 files are 320-450 MB each; one file exists at a time.  Peak memory is a
 from __future__ import annotations
 
 import argparse
-import csv
 import gc
 import os
 import platform
@@ -24,9 +23,10 @@ import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
-sys.path[:0] = [ROOT, os.path.join(ROOT, "tests")]
+sys.path[:0] = [ROOT, os.path.join(ROOT, "tools"), HERE]
 
 import fixtures_writers as fw  # noqa: E402
+from harness import header, measure, write_csv  # noqa: E402
 
 from readers import estimate_support_radius, read_particles  # noqa: E402
 
@@ -87,15 +87,15 @@ def main(argv=None):
     ap.add_argument("--sizes", nargs="+", type=float, default=[1e6, 1e7])
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--formats", nargs="*", default=None, help="subset of format names (prefix match)")
-    ap.add_argument("--out", default=os.path.join(HERE, "out", "import.csv"))
     ap.add_argument("--tmp", default=None, help="directory for the temporary files")
     args = ap.parse_args(argv)
 
     rows = []
+    print(header())
     print(f"python {platform.python_version()}, numpy {np.__version__}, {os.cpu_count()} cpus")
-    header = f"{'format':22s} {'particles':>11s} {'file MB':>8s} {'seconds':>9s} {'M particles/s':>14s}"
-    print(header)
-    print("-" * len(header))
+    columns = f"{'format':22s} {'particles':>11s} {'file MB':>8s} {'seconds':>9s} {'cpu s':>7s} {'M particles/s':>14s}"
+    print(columns)
+    print("-" * len(columns))
     with tempfile.TemporaryDirectory(dir=args.tmp) as tmp:
         for size in args.sizes:
             n = int(size)
@@ -106,35 +106,28 @@ def main(argv=None):
                 path = os.path.join(tmp, fname)
                 write(path, pos, vel, rho, typ)
                 mb = os.path.getsize(path) / 1e6
-                times = []
+                runs = []
                 for _ in range(args.repeat):
                     gc.collect()
-                    t0 = time.perf_counter()
-                    d = read_particles(path, warnings=[])
-                    times.append(time.perf_counter() - t0)
-                    assert d.count == n, (fmt, d.count)
-                    del d
+                    runs.append(measure(lambda: read_particles(path, warnings=[]).count))
+                    assert runs[-1].value == n, (fmt, runs[-1].value)
                 os.remove(path)
-                med = float(np.median(times))
-                rows.append({"format": fmt, "particles": n, "file_mb": round(mb, 1),
-                             "seconds": round(med, 4), "mparticles_per_s": round(n / med / 1e6, 2)})
-                print(f"{fmt:22s} {n:>11,d} {mb:>8.1f} {med:>9.3f} {n / med / 1e6:>14.1f}", flush=True)
+                med = float(np.median([r.wall_s for r in runs]))
+                cpu = float(np.median([r.cpu_s for r in runs]))
+                rows.append({"format": fmt, "particles": n, "file_mb": round(mb, 1), "seconds": round(med, 4),
+                             "cpu_s": round(cpu, 4), "mparticles_per_s": round(n / med / 1e6, 2)})
+                print(f"{fmt:22s} {n:>11,d} {mb:>8.1f} {med:>9.3f} {cpu:>7.3f} {n / med / 1e6:>14.1f}", flush=True)
             t0 = time.perf_counter()
             sr = estimate_support_radius(pos)
             dt = time.perf_counter() - t0
             rows.append({"format": "estimate_support_radius", "particles": n, "file_mb": "",
                          "seconds": round(dt, 4), "mparticles_per_s": round(n / dt / 1e6, 2)})
-            print(f"{'estimate_support_radius':22s} {n:>11,d} {'':>8s} {dt:>9.3f} {n / dt / 1e6:>14.1f}"
+            print(f"{'estimate_support_radius':22s} {n:>11,d} {'':>8s} {dt:>9.3f} {'':>7s} {n / dt / 1e6:>14.1f}"
                   f"   (support {sr:.4f} for spacing 0.01)", flush=True)
             del pos, vel, rho, typ
             gc.collect()
 
-    os.makedirs(os.path.dirname(args.out), exist_ok=True)
-    with open(args.out, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=["format", "particles", "file_mb", "seconds", "mparticles_per_s"])
-        w.writeheader()
-        w.writerows(rows)
-    print(f"wrote {args.out}")
+    write_csv("import.csv", rows)
 
 
 if __name__ == "__main__":

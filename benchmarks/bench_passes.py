@@ -11,9 +11,7 @@ Every render is one pass; the repeats go round-robin over the configurations (se
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
-import time
 from pathlib import Path
 
 
@@ -26,7 +24,7 @@ def main(argv=None):
                     help="checkout whose kernels are timed (default: this one)")
     args = ap.parse_args(argv)
     sys.path.insert(0, str(args.root))
-    from kernels.demo import make_demo                  # before bench_sampling, which puts this
+    from kernels.demo import make_demo                  # before harness, which puts this
     from kernels.renderer import Renderer               # checkout first on the path
     from kernels.scene import PRESETS, RenderSettings, make_particle_set
     try:
@@ -34,7 +32,8 @@ def main(argv=None):
     except ImportError:                                 # checkouts from before preset_fields
         preset_fields = lambda name: PRESETS[name]      # noqa: E731
     sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from bench_sampling import demo_camera, demo_materials
+    from harness import header, interleaved, summary
+    from scenes import demo_camera, demo_materials
 
     has_passes = "passes" in Renderer.render.__code__.co_varnames
     data = make_demo(args.count)
@@ -44,24 +43,21 @@ def main(argv=None):
     w, h = args.size
     cam, mats = demo_camera(w, h), demo_materials(args.count)
     configs = [(preset, passes) for preset in PRESETS for passes in ((False, True) if has_passes else (False,))]
-    times = {c: [] for c in configs}
-    for seed in range(args.repeat + 1):                                   # the first round warms up
-        for preset, passes in configs:
-            st = RenderSettings(samples=1, seed=seed, **preset_fields(preset))
-            extra = {"passes": True} if passes else {}
-            c0, t0 = time.process_time(), time.perf_counter()
-            r.render(grid, ps, cam, mats, st, w, h, **extra)
-            if seed:
-                times[(preset, passes)].append((time.perf_counter() - t0, time.process_time() - c0))
-    print(f"device: {r.device.label}; {ps.count:,} particles, {w}x{h}, kernels of {args.root}; "
-          f"medians of {args.repeat}")
+    names = {f"{preset} {'on' if passes else 'off'}": (preset, passes) for preset, passes in configs}
+
+    def run(name, seed):
+        preset, passes = names[name]
+        st = RenderSettings(samples=1, seed=seed, **preset_fields(preset))
+        r.render(grid, ps, cam, mats, st, w, h, **({"passes": True} if passes else {}))
+
+    med = {names[k]: summary(v) for k, v in interleaved(names, args.repeat, run, warmup=True).items()}
+    print(header(r.device.label))
+    print(f"{ps.count:,} particles, {w}x{h}, kernels of {args.root}; medians of {args.repeat}")
     print(f"{'preset':>10} {'passes':>6} {'wall s':>7} {'cpu s':>7} {'wall vs off':>11} {'cpu vs off':>10}")
     for preset, passes in configs:
-        wall = statistics.median(t[0] for t in times[(preset, passes)])
-        cpu = statistics.median(t[1] for t in times[(preset, passes)])
-        off = [statistics.median(t[i] for t in times[(preset, False)]) for i in (0, 1)]
-        print(f"{preset:>10} {'on' if passes else 'off':>6} {wall:>7.3f} {cpu:>7.3f} {wall / off[0] - 1:>+11.1%} "
-              f"{cpu / off[1] - 1:>+10.1%}")
+        on, off = med[(preset, passes)], med[(preset, False)]
+        print(f"{preset:>10} {'on' if passes else 'off':>6} {on['wall_s']:>7.3f} {on['cpu_s']:>7.3f} "
+              f"{on['wall_s'] / off['wall_s'] - 1:>+11.1%} {on['cpu_s'] / off['cpu_s'] - 1:>+10.1%}")
 
 
 if __name__ == "__main__":

@@ -48,7 +48,6 @@ the fronts drawn).
 from __future__ import annotations
 
 import argparse
-import math
 import statistics
 import sys
 import time
@@ -57,14 +56,11 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from bench_sampling import (OUT, code_state, demo_camera, demo_materials, load_average,  # noqa: E402
-                            with_foreign_load, write_csv)
+from harness import code_state, covered_rmse, load_average, measure, pyplot, save_figure, with_foreign_load, write_csv  # noqa: E402,I001
+from scenes import SCENES, lattice  # noqa: E402
 from kernels.cache import build_interior_cache  # noqa: E402
-from kernels.demo import make_demo  # noqa: E402
-from kernels.image_error import covered_rmse  # noqa: E402
 from kernels.renderer import Renderer  # noqa: E402
 from kernels.scene import (PRESETS, Camera, PhaseMaterial, RenderSettings, camera_rays, clip_box,  # noqa: E402
                            make_particle_set, preset_fields)
@@ -73,67 +69,6 @@ from kernels.tiling import Region  # noqa: E402
 UNIFORM = (0.1, 0.3)
 SCREEN_FIELDS = ("screen_tolerance", "screen_stride")
 REFERENCE_STEPS = (1.0, 1.5, 2.0)
-
-
-# ---- scenes ----------------------------------------------------------------------------------
-
-def lattice(lo, hi, s, rng, jitter=0.0):
-    axes = [np.arange(a + s / 2, b, s) for a, b in zip(lo, hi)]
-    g = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-    return g + (rng.uniform(-jitter, jitter, g.shape) * s if jitter else 0.0)
-
-
-def demo_scene(scale):
-    n = int(1_000_000 * scale)
-    data = make_demo(n)
-    ps = make_particle_set(data.positions, data.support_radius, data.phases(), attribute=data.attributes["speed"])
-    w = h = max(64, int(512 * math.sqrt(scale)))
-    return ps, demo_materials(n), demo_camera(w, h), (w, h)
-
-
-def dambreak_scene(scale):
-    """Water (left) and a lighter oil (right) released in a 2 x 1 x 1 tank, a little after the
-    start (a sloped front), floor and walls (left, right, back; open towards the camera) of two
-    particle layers; support = 2 spacings."""
-    rng = np.random.default_rng(1)
-    s = (2.0 * 1.0 * 0.6 / (230_000 * scale)) ** (1 / 3)
-    water = lattice((0, 0, 0), (0.8, 1, 0.6), s, rng, 0.05)
-    water = water[water[:, 2] < 0.6 - 0.5 * np.maximum(water[:, 0] - 0.5, 0)]       # collapsing front
-    oil = lattice((1.3, 0, 0), (2.0, 1, 0.45), s, rng, 0.05)
-    walls = np.concatenate([lattice((-2 * s, -2 * s, -2 * s), (2 + 2 * s, 1 + 2 * s, 0), s, rng),      # floor
-                            lattice((-2 * s, -2 * s, 0), (0, 1 + 2 * s, 0.8), s, rng),                 # left
-                            lattice((2, -2 * s, 0), (2 + 2 * s, 1 + 2 * s, 0.8), s, rng),              # right
-                            lattice((0, 1, 0), (2, 1 + 2 * s, 0.8), s, rng)])                          # back
-    pos = np.concatenate([water, oil, walls])
-    phase = np.r_[np.zeros(len(water), int), np.ones(len(oil), int), np.full(len(walls), 2)]
-    ps = make_particle_set(pos, 2.0 * s, phase, attribute=pos[:, 2])
-    s3 = s ** 3
-    mats = [PhaseMaterial((0.15, 0.4, 0.9), 0.6 * s3, 2.5 * s3, surface_opacity=0.25, surface_color=(0.6, 0.8, 1)),
-            PhaseMaterial((0.9, 0.6, 0.1), 1.2 * s3, 4.0 * s3, surface_opacity=0.4, surface_color=(1, 0.8, 0.3)),
-            PhaseMaterial((0.5, 0.5, 0.5), 8 * s3, 30 * s3, surface_opacity=1.0)]
-    w, h = max(64, int(512 * math.sqrt(scale))), max(36, int(288 * math.sqrt(scale)))
-    cam = Camera.look_at((1.0, -2.4, 1.3), (1.0, 0.5, 0.25), fov_deg=50, aspect=w / h)
-    return ps, mats, cam, (w, h)
-
-
-def wendland_scene(scale):
-    """A fluid column with support 3.5 spacings and a swirling speed attribute coloured by a
-    transfer function (colour and opacity)."""
-    rng = np.random.default_rng(2)
-    s = (0.6 * 0.6 * 1.0 / (200_000 * scale)) ** (1 / 3)
-    pos = lattice((0, 0, 0), (0.6, 0.6, 1.0), s, rng, 0.1)
-    r = np.hypot(pos[:, 0] - 0.3, pos[:, 1] - 0.3)
-    speed = 0.5 + 0.5 * np.sin(12 * r) * np.cos(9 * pos[:, 2]) + 0.1 * rng.normal(size=len(pos))
-    ps = make_particle_set(pos, 3.5 * s, attribute=speed)
-    tf = np.array([[0.1, 0.2, 0.9, 0.3], [0.2, 0.9, 0.6, 0.6], [1.0, 0.9, 0.2, 1.0], [1.0, 0.2, 0.1, 1.0]])
-    s3 = s ** 3
-    mats = [PhaseMaterial((1, 1, 1), 1.5 * s3, 3.0 * s3, transfer=tf)]
-    w = h = max(64, int(384 * math.sqrt(scale)))
-    cam = Camera.look_at((1.5, -1.2, 1.1), (0.3, 0.3, 0.5), fov_deg=40, aspect=1.0)
-    return ps, mats, cam, (w, h)
-
-
-SCENES = {"demo": demo_scene, "dambreak": dambreak_scene, "wendland": wendland_scene}
 
 
 # ---- measurement -----------------------------------------------------------------------------
@@ -154,13 +89,13 @@ def configurations():
 
 
 def render_once(r, grid, ps, mats, cam, size, fields, seed):
+    """(result, process CPU s, wall s) of one one-pass render."""
     st = RenderSettings(samples=1, seed=seed, transparent=True, **fields)
-    c0, t0 = time.process_time(), time.perf_counter()
-    res = r.render(grid, ps, cam, mats, st, *size)
-    return res, time.process_time() - c0, time.perf_counter() - t0
+    run = measure(lambda: r.render(grid, ps, cam, mats, st, *size))
+    return run.value, run.cpu_s, run.wall_s
 
 
-def measure(r, grid, ps, mats, cam, size, repeat):
+def measure_configurations(r, grid, ps, mats, cam, size, repeat):
     """Rows of every configuration (medians over the round-robin repeats)."""
     configs = configurations()
     render_once(r, grid, ps, mats, cam, (16, 16), configs["REFERENCE"], 0)       # warm-up: build
@@ -295,14 +230,10 @@ def plot_fronts(all_rows, title):
     """presets_pareto.png: per scene, CPU time against RMSE of every configuration (the paper's
     Figures 7 and 8 as time / error), the presets marked, the Pareto front of the issue's
     alternatives (presets, uniform sampling, the Reference's steps) and of all rows drawn."""
-    try:
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-        import matplotlib.ticker
-    except ImportError:
-        print("matplotlib not installed: no plot (pip install matplotlib)")
+    plt = pyplot()
+    if plt is None:
         return
+    import matplotlib.ticker
     scenes = list(dict.fromkeys(x["scene"] for x in all_rows))
     fig, axes = plt.subplots(1, len(scenes), figsize=(5.6 * len(scenes), 4.8), squeeze=False)
     for ax, scene in zip(axes[0], scenes):
@@ -324,11 +255,7 @@ def plot_fronts(all_rows, title):
         ax.legend(fontsize=7)
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
-    OUT.mkdir(parents=True, exist_ok=True)
-    path = OUT / "presets_pareto.png"
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    print(f"wrote {path}")
+    save_figure(fig, "presets_pareto.png", dpi=100)
 
 
 def jensen_gap(r, seeds=16):
@@ -383,7 +310,7 @@ def main(argv=None):
         c0 = time.process_time()
         build_interior_cache(grid, defines)
         cache_cpu = time.process_time() - c0
-        rows = measure(r, grid, ps, mats, cam, size, args.repeat)
+        rows = measure_configurations(r, grid, ps, mats, cam, size, args.repeat)
         ref = next(x for x in rows if x["config"] == "REFERENCE")
         gather = TightGather(r, grid, ps, cam, size)
         gather.time()                                                  # warm-up

@@ -30,11 +30,7 @@ Writes CSV and PNG into benchmarks/out/ (the plots need matplotlib; the tables d
 from __future__ import annotations
 
 import argparse
-import ast
-import csv
 import json
-import math
-import os
 import statistics
 import subprocess
 import sys
@@ -44,52 +40,28 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from harness import (OUT, ROOT, code_state, covered_rmse, pyplot, save_figure, wait_quiet,  # noqa: E402,I001
+                     with_foreign_load, write_csv)
+from scenes import demo_camera, demo_materials  # noqa: E402
 from kernels.demo import demo_spacing, make_demo  # noqa: E402
-from kernels.scene import PRESETS, Camera, PhaseMaterial, RenderSettings, make_particle_set  # noqa: E402
-
-OUT = ROOT / "benchmarks" / "out"
+from kernels.scene import PRESETS, PhaseMaterial, RenderSettings, make_particle_set  # noqa: E402
 
 
 def _pr(name):
     """(p_min, p_max) of a preset (this benchmark sweeps the selection probabilities only)."""
     return PRESETS[name]["p_min"], PRESETS[name]["p_max"]
-# the demo operator's camera (operators/demo.py) and the renderer's default background
-CAMERA_LOCATION = (2.2, -1.8, 1.6)
-CAMERA_TARGET = (0.5, 0.5, 0.6)
-CAMERA_LENS_MM = 35.0
-CAMERA_SENSOR_MM = 36.0
-BACKGROUND = tuple(RenderSettings().background[:3])
-
 P_MIN_GRID = [0.005, 0.02, 0.05, 0.1, 0.2]
 P_MAX_GRID = [0.1, 0.2, 0.4, 0.6, 0.8, 1.0]
 QUICK_P_MIN = [0.02, 0.1]
 QUICK_P_MAX = [0.2, 0.8]
-RMSE_NOTE = ("RMSE: 8-bit display scale 0-255 (linear RGB clipped to [0, 1] x 255, no view transform), "
-             "against the REFERENCE (p = 1) render with the same seed, mean over the repeats")
+RMSE_NOTE = ("RMSE: 8-bit display scale 0-255 (linear RGB clipped to [0, 1] x 255, no view transform) over the "
+             "pixels the data covers (transparent film, Reference alpha > 0.01), against the REFERENCE (p = 1) "
+             "render with the same seed, mean over the repeats")
 
 
 # ---- scene ---------------------------------------------------------------------------------
-
-def demo_looks() -> dict:
-    """DEMO_LOOKS of operators/demo.py, {phase: (colour, emission, absorption)} per unit length,
-    read from its source (that module needs bpy)."""
-    from kernels import demo
-    tree = ast.parse((ROOT / "operators" / "demo.py").read_text())
-    for node in tree.body:
-        if isinstance(node, ast.Assign) and any(getattr(t, "id", None) == "DEMO_LOOKS" for t in node.targets):
-            return eval(compile(ast.Expression(node.value), "operators/demo.py", "eval"), {"demo": demo})
-    raise RuntimeError("DEMO_LOOKS not found in operators/demo.py")
-
-
-def demo_materials(count: int) -> list[PhaseMaterial]:
-    """PhaseMaterials per unit SPH density: per-length coefficients x spacing^3 (as the operator)."""
-    s3 = demo_spacing(count) ** 3
-    looks = demo_looks()
-    return [PhaseMaterial(tuple(c), e * s3, a * s3) for _, (c, e, a) in sorted(looks.items())]
-
 
 # Issue "single scattering": scattering coefficients (per unit length at rest density) and HG g
 # of the demo phases, and the sun the demo operator adds (the direction its light travels).
@@ -123,41 +95,7 @@ def scattering_section(renderer, grid, ps, n, width, height, repeat, max_foreign
     return out
 
 
-def demo_camera(width: int, height: int) -> Camera:
-    """Lens 35 mm on a 36 mm sensor fitted to the wider side, as Blender's sensor fit AUTO."""
-    fov = math.degrees(2 * math.atan(CAMERA_SENSOR_MM / 2 / CAMERA_LENS_MM))
-    return Camera.look_at(CAMERA_LOCATION, CAMERA_TARGET, up=(0, 0, 1), fov_deg=fov, aspect=width / height)
-
-
-def display(rgba: np.ndarray) -> np.ndarray:
-    return np.clip(rgba[..., :3].astype(np.float64), 0.0, 1.0) * 255.0
-
-
-def rmse(img: np.ndarray, ref: np.ndarray) -> float:
-    return float(np.sqrt(np.mean((display(img) - display(ref)) ** 2)))
-
-
 # ---- measurements --------------------------------------------------------------------------
-
-def _busy_jiffies() -> int:
-    """Busy CPU time of the whole machine (all processes, steal included), in clock ticks."""
-    with open("/proc/stat") as f:
-        v = [int(x) for x in f.readline().split()[1:9]]
-    return v[0] + v[1] + v[2] + v[5] + v[6] + v[7]     # user nice system irq softirq steal
-
-
-def with_foreign_load(run, slack_ticks=3):
-    """(run(), cores the machine's other processes used meanwhile, this process's CPU seconds,
-    wall seconds): the shared machine's load during one measurement. /proc/stat and os.times()
-    count in whole clock ticks: ``slack_ticks`` of the machine's busy time are not counted."""
-    busy0, own0, t0 = _busy_jiffies(), os.times(), time.perf_counter()
-    out = run()
-    wall = time.perf_counter() - t0
-    own1, busy1 = os.times(), _busy_jiffies()
-    mine = (own1.user - own0.user) + (own1.system - own0.system)
-    foreign = max(0.0, (busy1 - busy0 - slack_ticks) / os.sysconf("SC_CLK_TCK") - mine) / max(wall, 1e-6)
-    return out, foreign, mine, wall
-
 
 class Bench:
     """Renders of one particle set at one resolution; REFERENCE images cached per seed.
@@ -180,23 +118,16 @@ class Bench:
         self.waited_s = 0.0
         self.renders = 0
 
-    def foreign_now(self, window_s=0.2) -> float:
-        """Cores the other processes use, over a short window (one tick of slack in it)."""
-        return with_foreign_load(lambda: time.sleep(window_s), slack_ticks=1)[1]
-
     def wait_quiet(self):
-        """Wait (up to max_wait_s) until the other processes leave the CPU to us."""
-        t0 = time.perf_counter()
-        while time.perf_counter() - t0 < self.max_wait_s and self.foreign_now() > self.max_foreign:
-            pass
-        self.waited_s += time.perf_counter() - t0
+        self.waited_s += wait_quiet(self.max_foreign, self.max_wait_s)
 
     def render(self, p_min, p_max, seed):
         for attempt in range(self.retries + 1):
             self.wait_quiet()
             res, foreign, mine, wall = with_foreign_load(lambda: self.r.render(
                 self.grid, self.ps, self.cam, self.mats,
-                RenderSettings(p_min=p_min, p_max=p_max, samples=1, seed=seed, **self.settings), self.w, self.h))
+                RenderSettings(p_min=p_min, p_max=p_max, samples=1, seed=seed, transparent=True,
+                               **self.settings), self.w, self.h))
             res.stats.update(cpu_s=mine, foreign_cores=foreign, attempts=attempt + 1)
             self.renders += 1
             if foreign <= self.max_foreign:
@@ -225,7 +156,7 @@ class Bench:
                   f"{time.perf_counter() - t0:.0f} s]", flush=True)
             for key in todo:
                 res = ref if key == (1.0, 1.0) else self.render(*key, seed)
-                self.runs.setdefault(key, []).append((res, rmse(res.rgba, ref.rgba)))
+                self.runs.setdefault(key, []).append((res, covered_rmse(res.rgba, ref.rgba)))
         for key in todo:
             runs = self.runs.pop(key)
             st = [r.stats for r, _ in runs]
@@ -344,28 +275,11 @@ def load_exr(path):
 
 # ---- output --------------------------------------------------------------------------------
 
-def write_csv(name, rows):
-    if not rows:
-        return
-    OUT.mkdir(parents=True, exist_ok=True)
-    keys = [k for k in rows[0] if k != "image"]
-    with open(OUT / name, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=keys, extrasaction="ignore")
-        w.writeheader()
-        w.writerows(rows)
-    print(f"wrote {OUT / name}")
-
-
 def plot_size(n, sweep, fit, images, width, height, suffix="", plots=True, points=None):
     """sampling_<n><suffix>.png: Figure 7 (a, b, c); sampling_images_<n>.png: the images."""
-    try:
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        print("matplotlib not installed: no plots (pip install matplotlib)")
+    plt = pyplot()
+    if plt is None:
         return
-    OUT.mkdir(parents=True, exist_ok=True)
     if plots:
         fig, ax = plt.subplots(1, 3, figsize=(16, 4.6))
         points = points or sweep
@@ -394,10 +308,7 @@ def plot_size(n, sweep, fit, images, width, height, suffix="", plots=True, point
                           yticklabels=pmins, xlabel="p_max", ylabel="p_min", title=title)
             fig.colorbar(im, ax=ax[k + 1])
         fig.tight_layout()
-        path = OUT / f"sampling_{n}{suffix}.png"
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        print(f"wrote {path}")
+        save_figure(fig, f"sampling_{n}{suffix}.png")
     if images:
         fig, ax = plt.subplots(1, len(images), figsize=(3.3 * len(images), 3.3 * height / width + 0.6))
         for a, (title, img) in zip(np.atleast_1d(ax), images):
@@ -405,30 +316,10 @@ def plot_size(n, sweep, fit, images, width, height, suffix="", plots=True, point
             a.set_title(title, fontsize=8)
             a.axis("off")
         fig.tight_layout()
-        path = OUT / f"sampling_images_{n}.png"
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        print(f"wrote {path}")
+        save_figure(fig, f"sampling_images_{n}.png")
 
 
 # ---- main ----------------------------------------------------------------------------------
-
-def load_average() -> str:
-    """The machine's `uptime` line (load averages), printed beside every timing."""
-    return subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
-
-
-def code_state() -> str:
-    """HEAD commit and whether kernels/ differs from it (others edit this checkout)."""
-    try:
-        head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
-                              text=True, timeout=10).stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--", "kernels"],
-                               capture_output=True, text=True, timeout=10).stdout.strip()
-        return f"{head or 'unknown'}{' + uncommitted changes in kernels/' if dirty else ''}"
-    except (OSError, subprocess.SubprocessError):
-        return "not a git checkout"
-
 
 def section(bench: Bench, label: str, n_particles: int, pre: dict, p_mins, p_maxs, quality_rmse: float,
             equal_time: bool = True):
@@ -631,7 +522,7 @@ def cycles_section(args, n, count, width, height, pre, ref, q, images) -> dict:
         return {"particles": count, "voxels": None, "note": "; ".join(tried)}
     try:
         cimg = load_exr(res["exr"])
-        c_rmse = rmse(cimg, ref["image"]) if cimg.shape == ref["image"].shape else float("nan")
+        c_rmse = covered_rmse(cimg, ref["image"]) if cimg.shape == ref["image"].shape else float("nan")
         images.append((f"Cycles {res['voxels']} vox {res['render_s']:.1f} s RMSE {c_rmse:.1f}", cimg))
     except Exception as exc:   # noqa: BLE001 - the image is a bonus, the timings are the point
         print(f"  (could not read the Cycles image: {exc})")

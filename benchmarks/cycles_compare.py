@@ -17,7 +17,8 @@ renders with Cycles on the CPU from the demo camera. Measures:
   * peak resident memory of the process.
 
 Prints one JSON object (and writes it to --json); saves the image as linear OpenEXR (--exr) so
-the caller can compute the RMSE against our reference. Called by bench_sampling.py --cycles
+the caller can compute the RMSE against our reference (transparent film, as the error's
+covered pixels need). Called by bench_sampling.py --cycles
 in a subprocess so its memory is returned afterwards.
 """
 import argparse
@@ -29,11 +30,9 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_sampling import BACKGROUND, CAMERA_LENS_MM, CAMERA_LOCATION, CAMERA_SENSOR_MM, CAMERA_TARGET, demo_looks  # noqa: E402
+from scenes import BACKGROUND, CAMERA_LENS_MM, CAMERA_LOCATION, CAMERA_SENSOR_MM, CAMERA_TARGET, demo_looks  # noqa: E402,I001
 from kernels.demo import PHASE_NAMES, demo_spacing, make_demo  # noqa: E402
 
 
@@ -158,7 +157,7 @@ def main(argv=None):
     scene.cycles.use_denoising = False
     scene.render.resolution_x, scene.render.resolution_y = args.resolution
     scene.render.resolution_percentage = 100
-    scene.render.film_transparent = False
+    scene.render.film_transparent = True      # alpha: the covered pixels of the image error
     scene.view_settings.view_transform = "Standard"
     if args.threads:
         scene.render.threads_mode = "FIXED"

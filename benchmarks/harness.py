@@ -49,6 +49,10 @@ from kernels.image_error import COVERED_ALPHA, covered_rmse  # noqa: E402,F401  
 
 OUT = ROOT / "benchmarks" / "out"
 
+__all__ = ["ROOT", "OUT", "COVERED_ALPHA", "covered_rmse", "Run", "measure", "with_foreign_load", "foreign_now",
+           "wait_quiet", "interleaved", "summary", "load_average", "code_state", "provenance", "header",
+           "write_csv", "pyplot", "save_figure"]
+
 
 # ---- the machine's load ---------------------------------------------------------------------
 
