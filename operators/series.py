@@ -143,14 +143,17 @@ def _load(obj, paths, number):
     return data, problems, loaded
 
 
-def update_object(obj, frame: int, force: bool = False) -> str | None:
-    """Load the file(s) of ``frame`` into a sequence object's mesh. Never raises for a missing
-    or bad file: that series is empty, the warning is printed and returned."""
+def update_object(obj, frame: int, force: bool = False, step: int = 1) -> str | None:
+    """Load the file(s) of ``frame`` into a sequence object's mesh and start reading those of
+    ``frame + step`` (the scene's Frame Step: the frame an animation render or playback shows
+    next). Never raises for a missing or bad file: that series is empty, the warning is
+    printed and returned."""
     seq = obj.sph_source
     if not seq.is_sequence or obj.type != "MESH" or obj.data is None:
         return None
     paths, number = files_for_frame(seq, frame)
     if not force and ";".join(p or "" for p in paths) == seq.loaded_path and number == seq.loaded_number:
+        _read_ahead(seq, frame + max(1, step))         # an animation render starting here needs it
         return None
     data, problems, loaded = _load(obj, paths, number)
     try:
@@ -165,9 +168,14 @@ def update_object(obj, frame: int, force: bool = False) -> str | None:
         warning = (f"SPH sequence '{obj.name}': frame {frame}: " + "; ".join(problems)
                    + ("; empty frame" if data is None else "; those series are empty"))
         print(printable(f"Warning: {warning}"))
-    for path in files_for_frame(seq, frame + 1)[0]:                    # read the next frame ahead
-        frames.prefetch(path, seq.read_phase)
+    _read_ahead(seq, frame + max(1, step))
     return warning
+
+
+def _read_ahead(seq, frame: int):
+    """Start reading the files of ``frame`` in the background (readers/frames.py prefetch)."""
+    for path in files_for_frame(seq, frame)[0]:
+        frames.prefetch(path, seq.read_phase)
 
 
 def sequence_objects(scene):
@@ -185,7 +193,7 @@ def update_scene(scene, force: bool = False) -> list:
     frames.set_cache_limit(frames=frames.FRAMES_PER_SERIES * max(1, sum(o.sph_source.series_count for o in objects)))
     for obj in objects:
         try:
-            w = update_object(obj, scene.frame_current, force)
+            w = update_object(obj, scene.frame_current, force, step=scene.frame_step)
         except Exception as exc:  # noqa: BLE001 - never break a frame change
             w = f"SPH sequence '{obj.name}': {exc}"
             print(printable(f"Warning: {w}"))

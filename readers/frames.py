@@ -73,7 +73,10 @@ DEFAULT_CACHE_LIMIT = 2 << 30          # bytes
 FRAMES_PER_SERIES = 4                 # entries per bound series: shown, previous, read ahead, spare
 _cache: OrderedDict = OrderedDict()   # key -> (ParticleData, bytes)
 _cache_lock = threading.RLock()       # the read-ahead thread writes into the cache too
-_cache_state = {"bytes": 0, "limit": DEFAULT_CACHE_LIMIT, "frames": FRAMES_PER_SERIES, "hits": 0, "misses": 0}
+# hits / misses: load_frame served from the cache or read the file itself; read_ahead: files
+# the background thread decoded (a hit on one of them is a read the frame change did not wait for)
+_cache_state = {"bytes": 0, "limit": DEFAULT_CACHE_LIMIT, "frames": FRAMES_PER_SERIES, "hits": 0, "misses": 0,
+                "read_ahead": 0}
 
 
 def set_cache_limit(nbytes: int | None = None, frames: int | None = None):
@@ -89,7 +92,7 @@ def set_cache_limit(nbytes: int | None = None, frames: int | None = None):
 def clear_cache():
     with _cache_lock:
         _cache.clear()
-        _cache_state.update(bytes=0, hits=0, misses=0)
+        _cache_state.update(bytes=0, hits=0, misses=0, read_ahead=0)
 
 
 def cache_info() -> dict:
@@ -181,6 +184,8 @@ def prefetch(path: str | None, read_phase: str):
         def job():
             try:
                 _store(key, decode(path, read_phase, warnings=[]).data)
+                with _cache_lock:
+                    _cache_state["read_ahead"] += 1
             except Exception:  # noqa: BLE001 - a bad file is reported when its frame is shown
                 pass
             finally:
