@@ -1,0 +1,106 @@
+"""What an edit costs in the Rendered viewport: ViewportSession.update (view_update) after a
+phase colour edit, a lamp edit and an object move, against a full export and grid build (what
+every edit cost before the particles were reused, and what a real particle change costs).
+
+    .venv313/bin/python benchmarks/bench_viewport_edit.py [--count 5000000] [--repeat 3]
+
+The demo data set of ``--count`` particles; updates are driven from a depsgraph update handler
+as Blender calls view_update (``depsgraph.updates`` valid), the colour edit tagged as Blender's
+UI tags it (geometry, transform). Prints the median CPU and wall seconds of each kind of update
+and the exports / grid builds they made (particle_cache.counters); writes
+benchmarks/out/viewport_edit.csv.
+"""
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tools"))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+import blender_session  # noqa: E402
+from harness import header, load_average, write_csv  # noqa: E402,I001
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--count", type=int, default=5_000_000)
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args()
+    if args.repeat < 1:
+        ap.error("--repeat must be at least 1")
+
+    blender_session.prepare_user_resources()
+    import bpy
+    blender_session.enable_extension()
+    addon = sys.modules[blender_session.ADDON]
+    viewport = sys.modules[blender_session.ADDON + ".render_engine.viewport"]
+    cache = sys.modules[blender_session.ADDON + ".render_engine.particle_cache"]
+    bpy.ops.wm.read_homefile(use_empty=True)
+    scene = bpy.context.scene
+    scene.render.engine = "SPH_STOCHASTIC"
+    print(load_average())
+    bpy.ops.sph.add_demo_dataset(count=args.count)
+    obj = next(o for o in scene.objects if o.sph.is_particles)
+    sun = next(o for o in scene.objects if o.type == "LIGHT")
+    n = len(obj.data.vertices)
+    renderer = addon.render_engine.get_renderer(None)
+    session = viewport.ViewportSession()
+    timed = []
+
+    def handler(scene, depsgraph):
+        before = dict(cache.counters)
+        c0, w0 = time.process_time(), time.perf_counter()
+        session.update(depsgraph, renderer, scene.sph)
+        timed.append((time.process_time() - c0, time.perf_counter() - w0,
+                      {k: cache.counters[k] - before[k] for k in before}))
+        assert session.error is None, session.error
+
+    def colour(k):
+        obj.sph.phases[k % len(obj.sph.phases)].color = (0.2 + 0.1 * k, 0.5, 0.3)
+        obj.update_tag(refresh={"OBJECT", "DATA", "TIME"})      # as the UI tags it
+
+    def lamp(k):
+        sun.data.energy = 2.0 + k
+
+    def move(k):
+        obj.location.x = 0.01 * (k + 1)
+
+    def full(k):
+        session.release()                       # nothing kept: what every edit cost before
+
+    edits = {"full export + grid (before)": full, "phase colour": colour, "lamp": lamp, "object move": move}
+    rows = {name: [] for name in edits}
+    bpy.app.handlers.depsgraph_update_post.append(handler)
+    try:
+        colour(0)                                   # the first update: export and grid
+        bpy.context.view_layer.update()
+        for k in range(args.repeat):
+            for name, edit in edits.items():
+                edit(k)
+                if name == "full export + grid (before)":
+                    obj.update_tag(refresh={"OBJECT", "DATA", "TIME"})
+                bpy.context.view_layer.update()
+                rows[name].append(timed[-1])
+    finally:
+        bpy.app.handlers.depsgraph_update_post.remove(handler)
+        session.release()
+
+    print(header(renderer.device.label))
+    print(f"demo data set, {n:,} particles; ViewportSession.update per edit, medians of {args.repeat}")
+    print(f"{'edit':<30} {'CPU s':>8} {'wall s':>8} {'exports':>8} {'grids':>6} {'checks':>7}")
+    out = []
+    for name, runs in rows.items():
+        cpu = statistics.median(r[0] for r in runs)
+        wall = statistics.median(r[1] for r in runs)
+        c = runs[-1][2]
+        print(f"{name:<30} {cpu:>8.3f} {wall:>8.3f} {c['exports']:>8} {c['grid_builds']:>6} {c['geometry_checks']:>7}")
+        out.append({"edit": name, "particles": n, "cpu_s": round(cpu, 4), "wall_s": round(wall, 4),
+                    "exports": c["exports"], "grid_builds": c["grid_builds"], "geometry_checks": c["geometry_checks"]})
+    print(load_average())
+    write_csv("viewport_edit.csv", out)
+
+
+if __name__ == "__main__":
+    main()
