@@ -2,7 +2,7 @@
 phase colour edit, a lamp edit and an object move, against a full export and grid build (what
 every edit cost before the particles were reused, and what a real particle change costs).
 
-    .venv313/bin/python benchmarks/bench_viewport_edit.py [--count 5000000] [--repeat 3]
+    .venv313/bin/python benchmarks/bench_viewport_edit.py [--count 5000000] [--repeat 3] [--f12]
 
 The demo data set of ``--count`` particles; updates are driven from a depsgraph update handler
 as Blender calls view_update (``depsgraph.updates`` valid), the colour edit tagged as Blender's
@@ -27,6 +27,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--count", type=int, default=5_000_000)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--f12", action="store_true", help="also whole F12 frames after a colour edit")
     args = ap.parse_args()
     if args.repeat < 1:
         ap.error("--repeat must be at least 1")
@@ -98,8 +99,39 @@ def main():
         print(f"{name:<30} {cpu:>8.3f} {wall:>8.3f} {c['exports']:>8} {c['grid_builds']:>6} {c['geometry_checks']:>7}")
         out.append({"edit": name, "particles": n, "cpu_s": round(cpu, 4), "wall_s": round(wall, 4),
                     "exports": c["exports"], "grid_builds": c["grid_builds"], "geometry_checks": c["geometry_checks"]})
+    if args.f12:
+        out += f12_edits(bpy, scene, obj, addon.render_engine, args.repeat)
     print(load_average())
     write_csv("viewport_edit.csv", out)
+
+
+def f12_edits(bpy, scene, obj, engine, repeat):
+    """Whole F12 frames (one pass, 256 x 256) after a phase colour edit: the grid kept from the
+    frame before, against the same frame with nothing kept (what every frame cost before)."""
+    import tempfile
+    scene.render.resolution_x = scene.render.resolution_y = 256
+    scene.render.resolution_percentage = 100
+    scene.sph.samples = 1
+    runs = {"F12 after a colour edit, nothing kept (before)": [], "F12 after a colour edit": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        scene.render.filepath = tmp + "/f12.png"
+        bpy.ops.render.render(write_still=True)                 # programs built, grid kept
+        for k in range(repeat):
+            for name in runs:
+                obj.sph.phases[0].color = (0.1 * k, 0.4, 0.6)
+                if "before" in name:
+                    engine.final_grids.release()
+                c0, w0 = time.process_time(), time.perf_counter()
+                bpy.ops.render.render(write_still=True)
+                runs[name].append((time.process_time() - c0, time.perf_counter() - w0,
+                                   engine.last_render_stats.get("grid_reused")))
+    rows = []
+    for name, rs in runs.items():
+        cpu, wall = statistics.median(r[0] for r in rs), statistics.median(r[1] for r in rs)
+        print(f"{name:<48} CPU {cpu:>7.3f} s, wall {wall:>7.3f} s, grid reused: {rs[-1][2]}")
+        rows.append({"edit": name, "particles": len(obj.data.vertices), "cpu_s": round(cpu, 4),
+                     "wall_s": round(wall, 4), "grid_reused": rs[-1][2]})
+    return rows
 
 
 if __name__ == "__main__":

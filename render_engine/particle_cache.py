@@ -126,10 +126,6 @@ def raw_points(obj) -> dict:
     return arrays
 
 
-def _matrix(obj) -> np.ndarray:
-    return np.array([list(row) for row in obj.matrix_world], dtype=np.float64)
-
-
 @dataclass
 class _Snapshot:
     settings: tuple
@@ -145,6 +141,11 @@ def updated_objects(depsgraph) -> set:
         if isinstance(u.id, bpy.types.Object) and u.is_updated_geometry:
             names.add(u.id.original.name)
     return names
+
+
+def _matrix(obj) -> np.ndarray:
+    from .scene_export import _matrix as world_matrix        # the export's own reading of it
+    return world_matrix(obj)
 
 
 class ViewportParticles:
