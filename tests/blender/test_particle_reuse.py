@@ -102,11 +102,13 @@ class ViewportDriver:
 
     def __enter__(self):
         bpy.app.handlers.depsgraph_update_post.append(self)
+        bpy.app.handlers.frame_change_post.append(self)         # Blender calls view_update then too
         self.session.update(bpy.context.evaluated_depsgraph_get(), self.renderer, bpy.context.scene.sph)
         return self
 
     def __exit__(self, *exc):
         bpy.app.handlers.depsgraph_update_post.remove(self)
+        bpy.app.handlers.frame_change_post.remove(self)
         self.session.release()
 
     def edit(self, change):
@@ -191,3 +193,21 @@ def test_viewport_exports_again_when_the_particles_change(scene, fresh_cache):
         vp.edit(lambda: bpy.data.objects.remove(other))
         assert counts()["exports"] == 6
         assert vp.session.exported.particles.count == len(obj.data.vertices)
+
+
+def test_viewport_exports_a_series_frame_change_only(scene, fresh_cache, tmp_path):
+    from test_import_series import importer, write_fluid_series
+    paths, data = write_fluid_series(tmp_path, "Fluid", [800, 800, 800], (0.3, 0.0, 0.3), 4)
+    scene.frame_start, scene.frame_end = 1, 3
+    scene.frame_set(1)
+    obj = importer()(bpy.context, [paths[0]])
+    with ViewportDriver(scene) as vp:
+        exports = counts()["exports"]
+        scene.frame_set(2)
+        assert counts()["exports"] == exports + 1
+        assert np.array_equal(vp.session.exported.particles.positions, data[1])
+        vp.edit(lambda: (setattr(obj.sph_source, "is_sequence", False), ui_edit(obj)))   # now static
+        exports = counts()["exports"]
+        scene.frame_set(3)                              # a frame change that changes nothing
+        assert counts()["exports"] == exports
+        assert np.array_equal(vp.session.exported.particles.positions, data[1])
