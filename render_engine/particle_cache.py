@@ -158,6 +158,7 @@ class ViewportParticles:
     def __init__(self):
         self.exported = None
         self.materials_usable = []       # per slot: the transfer function was usable at export
+        self.slot_keys = None            # per slot: (object name, phase value)
         self.snapshots: dict = {}
         self.grids = GridCache()
 
@@ -185,46 +186,70 @@ class ViewportParticles:
         Volume factors not yet folded in). Raises what export_particles raises."""
         from .scene_export import export_particles, sph_objects
         objects = sph_objects(depsgraph)
-        if (self._changed(depsgraph, objects) or len(objects) != 1
-                or self.exported.objects != [objects[0].name]):
-            # several objects: their slots' (object, phase) pairs are known to the export only
+        if self._changed(depsgraph, objects) or self.slot_keys is None:
             self._export(depsgraph, objects, export_particles)
             return self._fresh(self.exported)
-        return self._refreshed(objects[0])
+        return self._refreshed({o.name: o for o in objects})
 
     def _export(self, depsgraph, objects, export_particles):
-        self.exported = None
-        self.snapshots = {}
+        self.exported, self.snapshots, self.slot_keys = None, {}, None
         exported = export_particles(depsgraph)
         counters["exports"] += 1
         self.materials_usable = [m.transfer is not None for m in exported.materials]
         self.snapshots = {o.name: _Snapshot(particle_settings(o), raw_points(o), _matrix(o)) for o in objects}
+        self.slot_keys = self._slot_keys(exported, {o.name: o for o in objects})
         self.exported = exported
+
+    def _slot_keys(self, exported, by_name) -> list | None:
+        """(object name, phase value) of every slot of ``exported``, read off the data: a
+        slot's particles all stand for one (object, value) pair. None where a slot may hold
+        several (more pairs than slots were merged): such scenes export on every update."""
+        from ..kernels.constants import MAX_PHASES
+        ps = exported.particles
+        if len(exported.objects) == 1:
+            return [(exported.objects[0], int(v)) for v in ps.phase_values]
+        if len(ps.phase_values) >= MAX_PHASES:
+            return None
+        ends = np.cumsum([len(self.snapshots[name].points["position"]) for name in exported.objects])
+        keys = []
+        for k in range(len(ps.phase_values)):
+            i = int(np.argmax(ps.phase_slot == k))
+            o = int(np.searchsorted(ends, i, side="right"))
+            name = exported.objects[o]
+            raw = self.snapshots[name].points.get(by_name[name].original.sph.phase_attribute)
+            local = i - (int(ends[o - 1]) if o else 0)
+            value = 0 if raw is None else int(np.rint(raw.reshape(len(raw), -1)[local, 0]))
+            keys.append((name, value))
+        return keys
 
     @staticmethod
     def _fresh(exported):
         """A copy whose materials list the lamps may replace (export_lights folds into it)."""
         return replace(exported, materials=list(exported.materials))
 
-    def _refreshed(self, obj):
-        """The cached export of a single object with the materials of its phase rows now
-        and its transform now."""
+    def _refreshed(self, by_name):
+        """The cached export with the materials of the phase rows now (and a single
+        object's transform now: rays are transformed, the grid stays)."""
         from .scene_export import phase_material, slot_label
         ex = self.exported
         ps = ex.particles
-        matrix = _matrix(obj)
-        if not np.array_equal(matrix, ps.local_to_world):
-            if abs(np.linalg.det(matrix[:3, :3])) < 1e-20:
-                from ..kernels.particles import ParticleDataError
-                raise ParticleDataError(f"object '{obj.name}': the particle object's transform is singular (scale 0?)")
-            ps = replace(ps, local_to_world=matrix)
-            self.snapshots[obj.name].matrix = matrix
-        settings = obj.original.sph
-        materials = [phase_material(settings, v, self.materials_usable[k]) for k, v in enumerate(ps.phase_values)]
-        labels = [slot_label(obj, v) for v in ps.phase_values]
+        if len(by_name) == 1:
+            obj = next(iter(by_name.values()))
+            matrix = _matrix(obj)
+            if not np.array_equal(matrix, ps.local_to_world):
+                if abs(np.linalg.det(matrix[:3, :3])) < 1e-20:
+                    from ..kernels.particles import ParticleDataError
+                    raise ParticleDataError(f"object '{obj.name}': the particle object's transform is "
+                                            "singular (scale 0?)")
+                ps = replace(ps, local_to_world=matrix)
+                self.snapshots[obj.name].matrix = matrix
+        pairs = [(by_name[name], value) for name, value in self.slot_keys]
+        materials = [phase_material(obj.original.sph, value, self.materials_usable[k])
+                     for k, (obj, value) in enumerate(pairs)]
+        labels = [slot_label(obj, value) for obj, value in pairs]
         self.exported = replace(ex, particles=ps, materials=materials, slot_labels=labels)
         return self._fresh(self.exported)
 
     def release(self):
         self.grids.release()
-        self.exported, self.snapshots = None, {}
+        self.exported, self.snapshots, self.slot_keys = None, {}, None

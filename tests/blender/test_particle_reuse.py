@@ -211,3 +211,32 @@ def test_viewport_exports_a_series_frame_change_only(scene, fresh_cache, tmp_pat
         scene.frame_set(3)                              # a frame change that changes nothing
         assert counts()["exports"] == exports
         assert np.array_equal(vp.session.exported.particles.positions, data[1])
+
+
+def test_viewport_two_objects_material_edit_reuses_the_export_and_a_move_exports(scene, fresh_cache):
+    obj = demo(scene)
+    other = obj.copy()
+    other.data = obj.data.copy()
+    other.location.x += 1.5
+    scene.collection.objects.link(other)
+    phase = other.data.attributes[other.sph.phase_attribute]
+    values = np.empty(len(phase.data), np.int32)
+    phase.data.foreach_get("value", values)
+    phase.data.foreach_set("value", np.where(values == values.max(), 7, values).astype(np.int32))
+    other.sph.phases[-1].value = 7
+    other.data.update()
+    with ViewportDriver(scene) as vp:
+        exports = counts()["exports"]
+
+        def colour():
+            other.sph.phases[-1].color = (0.0, 1.0, 0.3)
+            obj.sph.phases[0].shininess = 12.0
+            ui_edit(other)
+            ui_edit(obj)
+        vp.edit(colour)
+        assert counts()["exports"] == exports
+        now = export_now()
+        assert vp.session.exported.materials == now.materials
+        assert vp.session.exported.slot_labels == now.slot_labels
+        vp.edit(lambda: setattr(other, "location", (0.0, 0.0, 2.0)))   # merged in world space
+        assert counts()["exports"] == exports + 1
