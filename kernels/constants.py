@@ -76,6 +76,13 @@ RNG_STREAM_LIGHT = 1
 RNG_STREAM_PIXEL_X = 0x7FFFFF00
 RNG_STREAM_PIXEL_Y = 0x7FFFFF01
 
+# The passes' low-discrepancy values (render.cl filter_uniforms and step_jitter, mirrored in
+# kernels/scene.py): per-pixel shifts drawn from the key of this pass index (never a pass's
+# own: 2^32 - 1 passes are never reached); the march's jitter advances by the golden ratio
+# (32-bit fixed point) per pass.
+LD_ROTATION_PASS = 0xFFFFFFFF
+LD_ALPHA_STEP = int(round(2.0 ** 32 * (np.sqrt(5.0) - 1.0) / 2.0)) & 0xFFFFFFFF
+
 
 def _tent_matching_blackman_harris() -> float:
     """Total width of the tent whose standard deviation is that of a Blackman-Harris window of
@@ -122,6 +129,8 @@ CL_CONSTANTS = {
     "RNG_STREAM_LIGHT": RNG_STREAM_LIGHT,
     "RNG_STREAM_PIXEL_X": f"{RNG_STREAM_PIXEL_X}u",
     "RNG_STREAM_PIXEL_Y": f"{RNG_STREAM_PIXEL_Y}u",
+    "LD_ROTATION_PASS": f"{LD_ROTATION_PASS}u",
+    "LD_ALPHA_STEP": f"{LD_ALPHA_STEP}u",
     "CELL_NEAR": CELL_NEAR,
     "CELL_INTERIOR": CELL_INTERIOR,
     "CELL_FREE_SURFACE": CELL_FREE_SURFACE,

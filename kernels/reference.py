@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from .constants import (MAX_PHASES, NEWTON_CONVERGED, NORMAL_REUSE_REACH, PI_SIZE, RNG_STREAM_LIGHT, RNG_STREAM_STEP,
+from .constants import (MAX_PHASES, NEWTON_CONVERGED, NORMAL_REUSE_REACH, PI_SIZE, RNG_STREAM_LIGHT,
                         TF_SIZE)
 from .grid import grid_layout
 from .material import pack_materials, unpack_materials
 from .passes import AUX_STRIDE, OFFSETS, finish_passes
 from .renderer import Region, Renderer
-from .scene import (Camera, ParticleSet, PhaseMaterial, RenderSettings, camera_rays, clip_box, filter_offsets,
+from .scene import (Camera, ParticleSet, PhaseMaterial, RenderSettings, camera_rays, clip_box, filter_offsets, step_jitter,
                     pack_lights, pack_transfer_functions, resolve_materials, rest_density_probe_indices)
 from .transfer import preintegration_tables, tf_eval
 from .sph import henyey_greenstein, kernel_functions, kernel_support, rng_key, rng_uniform
@@ -421,7 +421,7 @@ def render_reference(particles: ParticleSet, camera: Camera, materials: list[Pha
         t0, t1 = clip_box(o, d, box_lo[:3].astype(np.float64), box_hi[:3].astype(np.float64), t0, t1)
         dt = settings.step_size * support / np.linalg.norm(d, axis=1)
         key = rng_key(pixel, p, settings.seed)
-        jitter = rng_uniform(key, RNG_STREAM_STEP).astype(np.float64)
+        jitter = step_jitter(pixel, p, settings.seed).astype(np.float64)
         shadow_jitter = rng_uniform(key, RNG_STREAM_LIGHT).astype(np.float64)
         radiance = np.zeros((len(o), 3))
         trans = np.ones(len(o))
@@ -556,7 +556,7 @@ def column_density_reference(particles: ParticleSet, camera: Camera, width: int,
                                   in_pixel=in_pixel)
     t0, t1 = clip_box(o, d, box_lo[:3].astype(np.float64), box_hi[:3].astype(np.float64), t0, t1)
     dt = settings.column_step * support / np.linalg.norm(d, axis=1)
-    jitter = rng_uniform(rng_key(pixel, 0, settings.seed), RNG_STREAM_STEP).astype(np.float64)
+    jitter = step_jitter(pixel, 0, settings.seed).astype(np.float64)
     total = np.zeros(len(o))
     step = 0
     while True:

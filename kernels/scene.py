@@ -9,12 +9,12 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .constants import (FILTER_TENT_WIDTH, MAX_COARSE_STEP, MAX_PHASES, RNG_STREAM_PIXEL_X, RNG_STREAM_PIXEL_Y,
-                        TF_SIZE)
+from .constants import (FILTER_TENT_WIDTH, LD_ALPHA_STEP, LD_ROTATION_PASS, MAX_COARSE_STEP,
+                        MAX_PHASES, RNG_STREAM_PIXEL_X, RNG_STREAM_PIXEL_Y, RNG_STREAM_STEP, TF_SIZE)
 from .material import PhaseMaterial, pack_materials  # noqa: F401  (pack_materials: part of the scene API)
 from .particles import ParticleDataError, holds_whole_numbers
 from .screen import SCREEN_STRIDES
-from .sph import KERNELS, rng_key, rng_uniform
+from .sph import KERNELS, hash_u32, rng_key
 
 
 # ---- particles --------------------------------------------------------------------------
@@ -226,14 +226,81 @@ def tent_offset(u, width: float):
     return np.float32(0.5 * width) * np.where(v < 0, np.sqrt(one + v) - one, one - np.sqrt(one - v))
 
 
+def _rotation_bits(pixel, seed: int, stream: int) -> np.ndarray:
+    """render.cl rotation_bits: a pixel's shift of one dimension, the same in every pass."""
+    key = rng_key(pixel, LD_ROTATION_PASS, seed)
+    with np.errstate(over="ignore"):
+        return hash_u32(np.asarray(key, np.uint32) + np.uint32(0x9E3779B9) * np.uint32(stream + 1))
+
+
+def _bits_uniform(bits) -> np.ndarray:
+    return (np.asarray(bits, np.uint32) >> np.uint32(8)).astype(np.float32) * np.float32(1.0 / 16777216.0)
+
+
+def sobol_2d(index: int) -> tuple[int, int]:
+    """Point ``index`` of the 2-D Sobol sequence, 32-bit integers (render.cl: the index's bits
+    reversed, sobol_y)."""
+    x = _reverse_bits(index & 0xFFFFFFFF)
+    y, v, i = 0, 1 << 31, index & 0xFFFFFFFF
+    while i:
+        if i & 1:
+            y ^= v
+        i >>= 1
+        v ^= v >> 1
+    return x, y
+
+
+def _reverse_bits(x):
+    """32-bit reversal of an int or a uint32 array."""
+    if isinstance(x, int):
+        return int(f"{x:032b}"[::-1], 2)
+    x = np.asarray(x, np.uint32)
+    out = np.zeros_like(x)
+    for b in range(32):
+        out |= ((x >> np.uint32(b)) & np.uint32(1)) << np.uint32(31 - b)
+    return out
+
+
+def _owen_reversed(x, seed):
+    """render.cl owen_reversed (uint32 arrays, wrapping as the device)."""
+    with np.errstate(over="ignore"):
+        x = np.asarray(x, np.uint32) + np.asarray(seed, np.uint32)
+        for c in (0x6C50B47C, 0xB82F1E52, 0xC7AFE638, 0x8D22F6E6):
+            x = x ^ (x * np.uint32(c))
+    return x
+
+
+def _scrambled(sobol_bits: int, pixel, seed: int, stream: int) -> np.ndarray:
+    """render.cl scrambled: a Sobol coordinate Owen-scrambled and shifted per pixel."""
+    bits = _rotation_bits(pixel, seed, stream)
+    owen = _owen_reversed(np.uint32(_reverse_bits(sobol_bits)), hash_u32(bits ^ np.uint32(0x5BD1E995)))
+    return _reverse_bits(owen) ^ bits
+
+
+def filter_uniforms(pixel, pass_index: int, seed: int) -> np.ndarray:
+    """render.cl filter_uniforms: (n, 2) float32 uniforms of the pixel filter of ``pixel`` in
+    a pass: the pass's Sobol point, Owen-scrambled and shifted per pixel."""
+    sx, sy = sobol_2d(int(pass_index))
+    return np.stack([_bits_uniform(_scrambled(sx, pixel, seed, RNG_STREAM_PIXEL_X)),
+                     _bits_uniform(_scrambled(sy, pixel, seed, RNG_STREAM_PIXEL_Y))], -1)
+
+
+def step_jitter(pixel, pass_index: int, seed: int) -> np.ndarray:
+    """render.cl step_jitter: the march's jitter of ``pixel`` in a pass, in [0, 1) steps (the
+    golden-ratio sequence, rotated per pixel)."""
+    advance = np.uint64((int(pass_index) * LD_ALPHA_STEP) & 0xFFFFFFFF)
+    bits = (_rotation_bits(pixel, seed, RNG_STREAM_STEP).astype(np.uint64) + advance) & np.uint64(0xFFFFFFFF)
+    return _bits_uniform(bits.astype(np.uint32))
+
+
 def filter_offsets(pixel, pass_index: int, seed: int, width: float) -> np.ndarray:
     """(n, 2) positions of the rays of ``pixel`` (linear frame indices) in pass ``pass_index``
     within their pixels, as render.cl camera_ray draws them for Filter Size ``width`` (0.5, 0.5
-    is the centre)."""
-    key = rng_key(pixel, pass_index, seed)
+    is the centre): the pass's filter uniforms through the tent's inverse distribution, so
+    each pass's offset follows the filter and a pixel's passes cover it stratified."""
     tent = np.float32(FILTER_TENT_WIDTH) * np.float32(width)
-    return np.stack([np.float32(0.5) + tent_offset(rng_uniform(key, s), tent)
-                     for s in (RNG_STREAM_PIXEL_X, RNG_STREAM_PIXEL_Y)], -1).astype(np.float64)
+    u = filter_uniforms(np.atleast_1d(np.asarray(pixel)), pass_index, seed)
+    return (np.float32(0.5) + tent_offset(u, tent)).astype(np.float64)
 
 
 def camera_rays(camera: Camera, width: int, height: int, region, local_from_world: np.ndarray, stride: int = 1,
@@ -439,6 +506,13 @@ class RenderSettings:
                                      # through their pixels at offsets drawn from a tent as spread as
                                      # Cycles' Blackman-Harris of this size, so the passes average to an
                                      # antialiased image; 0: pixel centres
+    # Cycles' adaptive sampling and time limit (kernels/adaptive.py): after Min Samples passes a
+    # pixel whose noise estimate is below the Noise Threshold is traced no more
+    use_adaptive_sampling: bool = False
+    adaptive_threshold: float = 0.01  # Noise Threshold; 0: automatic (Cycles' rule)
+    adaptive_min_samples: int = 0     # Min Samples; 0: automatic (Cycles' rule)
+    time_limit: float = 0.0           # seconds of passes; the render ends after the pass that
+                                     # crosses it (0: no limit)
 
     @classmethod
     def preset(cls, name: str, **kwargs) -> "RenderSettings":
@@ -482,6 +556,12 @@ class RenderSettings:
             raise ValueError(f"screen_tolerance must lie in [0, 255] display levels, got {self.screen_tolerance}")
         if self.screen_stride not in SCREEN_STRIDES:
             raise ValueError(f"screen_stride must be one of {SCREEN_STRIDES} pixels, got {self.screen_stride}")
+        if not (0.0 <= self.adaptive_threshold <= 1.0):
+            raise ValueError(f"adaptive_threshold must lie in [0, 1], got {self.adaptive_threshold}")
+        if int(self.adaptive_min_samples) < 0:
+            raise ValueError(f"adaptive_min_samples must be 0 (automatic) or more, got {self.adaptive_min_samples}")
+        if not (0.0 <= self.time_limit < float("inf")):
+            raise ValueError(f"time_limit must be 0 (none) or a positive number of seconds, got {self.time_limit}")
         if not (0 <= int(self.bisection_steps) <= 16):
             raise ValueError(f"bisection_steps must lie in 0..16, got {self.bisection_steps}")
 

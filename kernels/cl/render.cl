@@ -56,20 +56,109 @@ inline float tent_offset(float u, float width)
     return 0.5f * width * (v < 0.0f ? sqrt(1.0f + v) - 1.0f : 1.0f - sqrt(1.0f - v));
 }
 
+/* ---- Low-discrepancy sequences across passes ---------------------------------------------
+ * A pixel's filter offset in pass k is the k-th point of the 2-D Sobol sequence (a (0, 2)-
+ * sequence: any 2^m first points put one point in every elementary interval, each axis's
+ * 1/2^m strata included), Owen-scrambled per pixel (Burley's hash-based nested uniform
+ * scramble: a random point inside each stratum, so a smooth integrand converges like
+ * N^-1.5) and then digitally shifted by per-pixel random bits (XOR: exactly uniform in every
+ * pass whatever the hash, and keeps the strata). The march jitter is the k-th point of the
+ * golden-ratio sequence, rotated per pixel (Cranley-Patterson). The scrambles depend on the
+ * pixel and seed only: in every pass each value is uniform over seeds (every estimator stays
+ * unbiased), and across a pixel's passes the points are stratified, so edges converge faster
+ * than 1/sqrt(passes). 32-bit integers throughout (no float error growing with k); mirrored
+ * bit for bit by kernels/scene.py. */
+inline uint rotation_bits(uint pixel, uint seed, uint stream)
+{
+    uint key = rng_key(pixel, LD_ROTATION_PASS, seed);
+    return hash_u32(key + 0x9e3779b9U * (stream + 1U));
+}
+
+inline float bits_uniform(uint bits)
+{
+    return (float)(bits >> 8) * (1.0f / 16777216.0f);
+}
+
+inline uint reverse_bits(uint i)
+{
+    i = (i << 16) | (i >> 16);
+    i = ((i & 0x00ff00ffU) << 8) | ((i & 0xff00ff00U) >> 8);
+    i = ((i & 0x0f0f0f0fU) << 4) | ((i & 0xf0f0f0f0U) >> 4);
+    i = ((i & 0x33333333U) << 2) | ((i & 0xccccccccU) >> 2);
+    return ((i & 0x55555555U) << 1) | ((i & 0xaaaaaaaaU) >> 1);
+}
+
+/* Laine-Karras style permutation of bit-reversed values (Burley 2020): each bit flipped by a
+ * hash of the bits below it, the nested uniform scramble of the reversed order */
+inline uint owen_reversed(uint x, uint seed)
+{
+    x += seed;
+    x ^= x * 0x6c50b47cU;
+    x ^= x * 0xb82f1e52U;
+    x ^= x * 0xc7afe638U;
+    x ^= x * 0x8d22f6e6U;
+    return x;
+}
+
+/* An Owen-scrambled, digitally shifted Sobol coordinate from its 32 bits */
+inline uint scrambled(uint sobol_bits, uint pixel, uint seed, uint stream)
+{
+    uint bits = rotation_bits(pixel, seed, stream);
+    return reverse_bits(owen_reversed(reverse_bits(sobol_bits), hash_u32(bits ^ 0x5bd1e995U))) ^ bits;
+}
+
+/* Sobol's second dimension (the first is the van der Corput sequence, the index's bits
+ * reversed; direction numbers v_{j+1} = v_j ^ v_j >> 1) */
+inline uint sobol_y(uint i)
+{
+    uint r = 0u;
+    for (uint v = 1u << 31; i; i >>= 1, v ^= v >> 1)
+        if (i & 1u) r ^= v;
+    return r;
+}
+
+/* INDEPENDENT_PASSES 1 (a variant the benchmarks build, benchmarks/bench_clean.py): every pass
+ * draws its filter offset and jitter independently, as before the sequences, to compare with */
+#ifndef INDEPENDENT_PASSES
+#define INDEPENDENT_PASSES 0
+#endif
+
+/* The pixel filter's two uniforms of a pass */
+inline float2 filter_uniforms(uint pixel, uint pass_index, uint seed)
+{
+#if INDEPENDENT_PASSES
+    uint key = rng_key(pixel, pass_index, seed);
+    return (float2)(rng_uniform(key, RNG_STREAM_PIXEL_X), rng_uniform(key, RNG_STREAM_PIXEL_Y));
+#endif
+    return (float2)(bits_uniform(scrambled(reverse_bits(pass_index), pixel, seed, RNG_STREAM_PIXEL_X)),
+                    bits_uniform(scrambled(sobol_y(pass_index), pixel, seed, RNG_STREAM_PIXEL_Y)));
+}
+
+/* The march's jitter of a pass, in [0, 1) steps */
+inline float step_jitter(uint pixel, uint pass_index, uint seed)
+{
+#if INDEPENDENT_PASSES
+    return rng_uniform(rng_key(pixel, pass_index, seed), RNG_STREAM_STEP);
+#endif
+    return bits_uniform(rotation_bits(pixel, seed, RNG_STREAM_STEP) + pass_index * LD_ALPHA_STEP);
+}
+
 /* Ray of pixel (px, py) of a full_w x full_h frame, in local space: origin, direction (world
  * length per unit t), and the t range between the clip planes. The ray passes through the
  * pixel at an offset drawn from the pixel filter (the film's Filter Size filter_width, in
  * pixels; 0: the centre): a tent FILTER_TENT_WIDTH x filter_width wide, as spread as Cycles'
- * Blackman-Harris filter of that size. Each pass draws its own offset (key: the pixel's
- * rng_key), so the passes' mean is the antialiased image, and every compositor pass sees the
- * same rays. */
-inline void camera_ray(CAMERA_ARGS, int px, int py, int full_w, int full_h, uint key,
+ * Blackman-Harris filter of that size, each axis through the tent's inverse distribution from
+ * the pass's point of the pixel's shifted Sobol sequence, so the passes' mean is the antialiased
+ * image (sampled stratified), and every compositor pass sees the same rays. */
+inline void camera_ray(CAMERA_ARGS, int px, int py, int full_w, int full_h, uint pass_index, uint seed,
                        float3 *o_local, float3 *d_local, float2 *t_range, float3 *o_world, float3 *d_world)
 {
     float3 fwd = normalize(cam_forward.xyz);
     float tent = FILTER_TENT_WIDTH * filter_width;
-    float sx = px + 0.5f + tent_offset(rng_uniform(key, RNG_STREAM_PIXEL_X), tent);
-    float sy = py + 0.5f + tent_offset(rng_uniform(key, RNG_STREAM_PIXEL_Y), tent);
+    uint pixel = (uint)(py * full_w + px);
+    float2 u = filter_uniforms(pixel, pass_index, seed);
+    float sx = px + 0.5f + tent_offset(u.x, tent);
+    float sy = py + 0.5f + tent_offset(u.y, tent);
     float3 p = frame_corner.xyz + (sx / full_w) * frame_u.xyz + (sy / full_h) * frame_v.xyz;
     float3 o, d;
     float t0, t1;
@@ -817,7 +906,7 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
     uint key = smp.item_key;                          /* rng_key of (pixel, pass, seed) */
     float3 o, d, ow, dw;
     float2 t;
-    camera_ray(CAMERA_PASS, px, py, full_size.x, full_size.y, key, &o, &d, &t, &ow, &dw);
+    camera_ray(CAMERA_PASS, px, py, full_size.x, full_size.y, pass_index, seed, &o, &d, &t, &ow, &dw);
     RayState ray = { (float3)(0.0f), 1.0f };
 #if RENDER_PASSES
     ray.depth_t = -1.0f;
@@ -833,7 +922,7 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
         /* first sample at a random offset within a coarse step, so banding turns into noise;
          * samples lie every `coarse` base steps from there, and on the base steps between
          * where may_hide says a coarse step could jump a thin feature */
-        float jitter = rng_uniform(key, RNG_STREAM_STEP) * (float)coarse;
+        float jitter = step_jitter((uint)(py * full_size.x + px), pass_index, seed) * (float)coarse;
         Lighting lit = { lighting.x, lighting.y, step_local * (lighting.z / 1000.0f),
                          lighting.w / 1000000.0f, rng_uniform(key, RNG_STREAM_LIGHT), 0u };
         int prev_empty = 1;                           /* prev lies where no particle reaches */
@@ -943,15 +1032,14 @@ kernel void column_density(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_A
     int px = region.x + lx, py = region.y + ly;
     Sampler smp = pixel_sampler(sampling, px, py, full_size.x, pass_index, seed);   /* p_t = 1 */
     smp.use_cache = 0;             /* column density is a linear quantity: never approximated */
-    uint key = smp.item_key;                          /* rng_key of (pixel, pass, seed) */
     float3 o, d, ow, dw;
     float2 t;
-    camera_ray(CAMERA_PASS, px, py, full_size.x, full_size.y, key, &o, &d, &t, &ow, &dw);
+    camera_ray(CAMERA_PASS, px, py, full_size.x, full_size.y, pass_index, seed, &o, &d, &t, &ow, &dw);
     float sum = 0.0f;
     if (clip_to_box(o, d, box_lo, box_hi, &t)) {
         float dt = step_local / length(d);
         float rho[MAX_PHASES], attr[MAX_PHASES], vol[MAX_PHASES];
-        float jitter = rng_uniform(key, RNG_STREAM_STEP);
+        float jitter = step_jitter((uint)(py * full_size.x + px), pass_index, seed);
         for (int step = 0;; ++step) {
             float ti = t.x + (step + jitter) * dt;
             if (ti >= t.y) break;
