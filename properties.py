@@ -59,6 +59,23 @@ class SPH_PG_render_settings(bpy.types.PropertyGroup):
                          description="SPH kernel used to reconstruct the volume from the particles")
     samples: IntProperty(name="Samples", default=4, min=1, soft_max=256,
                          description="Passes averaged, each with its own random offsets")
+    # adaptive sampling and time limit, with Cycles' names and meaning (kernels/adaptive.py)
+    use_adaptive_sampling: BoolProperty(
+        name="Noise Threshold", default=False,
+        description="Adaptive sampling: stop tracing a pixel once its noise is below the threshold "
+                    "(Cycles' Noise Threshold)")
+    adaptive_threshold: FloatProperty(
+        name="Noise Threshold", default=0.01, min=0.0, max=1.0, soft_min=0.001, precision=4, step=0.1,
+        description="Noise level at which a pixel stops being sampled; lower values mean less noise. "
+                    "0: automatic, from the sample count")
+    adaptive_min_samples: IntProperty(
+        name="Min Samples", default=0, min=0, soft_max=256,
+        description="Passes every pixel receives before adaptive sampling may stop it. 0: automatic, "
+                    "from the noise threshold")
+    time_limit: FloatProperty(
+        name="Time Limit", default=0.0, min=0.0, subtype="TIME_ABSOLUTE", unit="TIME_ABSOLUTE",
+        description="Render until this time or the sample count is reached (the pass that crosses the "
+                    "limit completes; preprocessing not counted). 0: no limit")
     viewport_samples: IntProperty(name="Viewport Samples", default=16, min=1, soft_max=256,
                                   description="Passes the rendered viewport refines to")
     viewport_resolution: FloatProperty(

@@ -7,6 +7,7 @@ from typing import Callable
 
 import numpy as np
 
+from .adaptive import effective_min_samples, effective_threshold, pixel_error, spread_unconverged
 from .bindings import bind, kernel_parameters
 from .cache import build_interior_cache
 from .device import MAX_PHASES, Device, build_program, get_device, upload_points
@@ -204,12 +205,13 @@ class Renderer:
                materials: list[PhaseMaterial], settings: RenderSettings, width: int, height: int,
                region: Region | None = None, cancel: Callable[[], bool] | None = None,
                progress: Callable[[int, int, np.ndarray], None] | None = None,
-               passes: bool = False) -> RenderResult:
-        """Average ``settings.samples`` passes. ``progress(done, total, rgba)`` after each pass;
+               passes: bool = False, clock: Callable[[], float] = time.perf_counter) -> RenderResult:
+        """Average ``settings.samples`` passes (fewer with adaptive sampling or a time limit,
+        measured by ``clock``, kernels/adaptive.py). ``progress(done, total, rgba)`` after each pass;
         ``cancel()`` is polled between tiles (a cancelled render returns what it has).
         ``passes``: also the compositor passes (RenderResult.passes, kernels/passes.py)."""
         job = ProgressiveRender(self, grid, particles, camera, materials, settings, width, height, region,
-                                passes=passes)
+                                passes=passes, clock=clock)
         try:
             while not job.done:
                 finished = job.passes_done
@@ -314,7 +316,8 @@ class ProgressiveRender:
 
     def __init__(self, renderer: Renderer, grid: GridParticles, particles: ParticleSet, camera: Camera,
                  materials: list[PhaseMaterial], settings: RenderSettings, width: int, height: int,
-                 region: Region | None = None, passes: bool = False):
+                 region: Region | None = None, passes: bool = False, clock: Callable[[], float] = time.perf_counter):
+        """``clock``: the seconds the Time Limit is measured in (tests inject a fake one)."""
         import pyopencl as cl
 
         settings.validate()
@@ -349,10 +352,13 @@ class ProgressiveRender:
         self.debug_buf = cl.Buffer(ctx, mf.READ_WRITE, 8 * n)
         # the passes' per-pass values (a placeholder the kernel does not touch without them)
         self.aux_buf = cl.Buffer(ctx, mf.READ_WRITE, 4 * AUX_STRIDE * n if self.passes else 4)
-        self.list_buf = cl.Buffer(ctx, mf.READ_ONLY, 4 * n if self.screen else 4)
+        # adaptive sampling (kernels/adaptive.py) traces the pixels that have not converged
+        self.adaptive_sampling = bool(settings.use_adaptive_sampling)
+        listed = self.screen or self.adaptive_sampling
+        self.list_buf = cl.Buffer(ctx, mf.READ_ONLY, 4 * n if listed else 4)
         # its own kernel object: its arguments stay set between launches (the program's shared
         # one serves other renders too)
-        self.list_kernel = cl.Kernel(self.prog.program, "render_pass") if self.screen else None
+        self.list_kernel = cl.Kernel(self.prog.program, "render_pass") if listed else None
         self.list_args_pass = -1
         self.n_listed_index = kernel_parameters("render", "render_pass").index("n_listed")
         self.pixels_traced = 0
@@ -360,6 +366,14 @@ class ProgressiveRender:
         self.accum = np.zeros((self.region.h, self.region.w, 4), np.float32)
         self.debug = np.zeros((self.region.h, self.region.w, 2), np.float32)
         self.counts = np.zeros((self.region.h, self.region.w), np.int32)
+        # the half buffer of adaptive sampling: the sum of each pixel's 1st, 3rd, 5th ... samples
+        self.half = np.zeros((self.region.h, self.region.w, 4), np.float32) if self.adaptive_sampling else None
+        self.active = np.ones((self.region.h, self.region.w), bool)     # pixels the next pass traces
+        self.threshold = effective_threshold(settings.adaptive_threshold, self.samples)
+        self.min_samples = effective_min_samples(settings.adaptive_min_samples, settings.adaptive_threshold,
+                                                 self.samples)
+        self.clock, self.time_limit = clock, float(settings.time_limit)
+        self.stopped = False              # every pixel converged, or the time limit passed
         self.accesses = np.zeros(2, np.uint64)                 # primary rays, shadow rays
         self.cam_values = camera.cl_values(_local_from_world(particles), settings.filter_width)
         self.lighting = np.array([int(settings.single_scattering), int(settings.shadows),
@@ -373,6 +387,7 @@ class ProgressiveRender:
                                         settings.step_size * settings.coarse_step * grid.support)
         self.tiler = self._tiler(self.predicted_cost, seconds=False)
         self.t_start = self.t_pass = time.perf_counter()
+        self.clock_start = self.clock()   # the time limit counts the passes only, as Cycles'
 
     @property
     def adaptive(self) -> bool:
@@ -406,7 +421,30 @@ class ProgressiveRender:
 
     @property
     def done(self) -> bool:
-        return self.passes_done >= self.samples
+        return self.passes_done >= self.samples or self.stopped
+
+    @property
+    def sparse(self) -> bool:
+        """Whether this pass traces only the pixels that have not converged."""
+        return self.adaptive_sampling and not self.active.all()
+
+    def _after_pass(self):
+        """Adaptive sampling's convergence check and the time limit, after a whole pass."""
+        if self.time_limit > 0.0 and self.clock() - self.clock_start >= self.time_limit:
+            self.stopped = True
+        if not self.adaptive_sampling or self.passes_done < self.min_samples:
+            return
+        n = np.maximum(self.counts, 1)[..., None].astype(np.float32)
+        n_half = np.maximum((self.counts + 1) // 2, 1)[..., None].astype(np.float32)
+        s = self.settings
+        mean_all = Renderer._combine(self.accum / n, 1, s)
+        mean_half = Renderer._combine(self.half / n_half, 1, s)
+        error = pixel_error(mean_all, mean_half, with_alpha=s.transparent)
+        converged = ~self.active
+        converged[self.active] = error[self.active] < self.threshold
+        self.active = ~spread_unconverged(converged)
+        if not self.active.any():
+            self.stopped = True
 
     def _kernel_args(self, region: Region, n_listed: int) -> list:
         s = self.settings
@@ -454,6 +492,17 @@ class ProgressiveRender:
     def _trace_list(self, indices: np.ndarray):
         """Start tracing the frame's pixels ``indices`` (y * width + x); the function returned
         waits for their display levels and values (kernels/screen.py refine)."""
+        pending = self._start_list(indices)
+
+        def levels_and_values():           # refine fills the blocks it has decided meanwhile
+            values = pending()
+            shown = Renderer._combine(values[:, :4], 1, self.settings)
+            return display_levels(shown[:, :3], values[:, 3]), values
+        return levels_and_values
+
+    def _start_list(self, indices: np.ndarray) -> Callable[[], np.ndarray]:
+        """Start tracing the frame's pixels ``indices`` (y * width + x); the function returned
+        waits for their (n, channels) values."""
         import pyopencl as cl
         q, n = self.r.device.queue, len(indices)
         cl.enqueue_fill_buffer(q, self.out_buf, np.float32(0), 0, 16 * n)
@@ -466,13 +515,29 @@ class ProgressiveRender:
         self.list_kernel.set_arg(self.n_listed_index, np.int32(n))
         items = self.group * self.group
         cl.enqueue_nd_range_kernel(q, self.list_kernel, (-(-n // items) * items,), (items,))
-        pending = self._trace(n, (n,))
+        return self._trace(n, (n,))
 
-        def levels_and_values():           # refine fills the blocks it has decided meanwhile
-            values = pending()
-            shown = Renderer._combine(values[:, :4], 1, self.settings)
-            return display_levels(shown[:, :3], values[:, 3]), values
-        return levels_and_values
+    def _accumulate(self, where, values: np.ndarray):
+        """Add one pass's values at ``where`` (a slice pair or index arrays of the region)."""
+        if self.half is not None:
+            first_of_two = (self.counts[where] % 2 == 0)[..., None]     # samples 1, 3, 5 ... of the pixel
+            self.half[where] += np.where(first_of_two, values[..., :4], 0.0)
+        self.accum[where] += values[..., :4]
+        self.debug[where] += values[..., 4:6]
+        if self.passes:
+            self.aux[where] += values[..., 6:]
+        self.counts[where] += 1
+
+    def _launch_sparse(self, tile: Region) -> int:
+        """Trace the pixels of ``tile`` that have not converged; returns how many."""
+        y0, x0 = tile.y - self.region.y, tile.x - self.region.x
+        ys, xs = np.nonzero(self.active[y0:y0 + tile.h, x0:x0 + tile.w])
+        if len(ys) == 0:
+            return 0
+        ys, xs = ys + y0, xs + x0
+        frame = (ys + self.region.y) * self.width + (xs + self.region.x)
+        self._accumulate((ys, xs), self._start_list(frame)())
+        return len(ys)
 
     def _launch(self, tile: Region):
         import pyopencl as cl
@@ -485,12 +550,7 @@ class ProgressiveRender:
             cl.enqueue_fill_buffer(q, self.out_buf, np.float32(0), 0, 16 * tile.w * tile.h)
             self.prog.render_pass(q, *launch_shape(tile.w, tile.h, self.group), *self._kernel_args(tile, 0))
             values = self._trace(tile.w * tile.h, (tile.h, tile.w))()
-        sl = (slice(y0, y0 + tile.h), slice(x0, x0 + tile.w))
-        self.accum[sl] += values[..., :4]
-        self.debug[sl] += values[..., 4:6]
-        if self.passes:
-            self.aux[sl] += values[..., 6:]
-        self.counts[sl] += 1
+        self._accumulate((slice(y0, y0 + tile.h), slice(x0, x0 + tile.w)), values)
 
     def step(self, budget_s: float, cancel: Callable[[], bool] | None = None, stop_after_pass: bool = False):
         """Render tiles for about ``budget_s`` seconds (at least one tile)."""
@@ -505,12 +565,14 @@ class ProgressiveRender:
                 self.pass_times.append(now - self.t_pass)
                 self.t_pass = now
                 self.passes_done += 1
+                self._after_pass()
                 # tiles sized by what each pixel took, unless that pass interpolated most of
-                # them and this one traces every pixel: then by the rays' predicted steps again
+                # them and this one traces every pixel: then by the rays' predicted steps again;
+                # a sparse pass's cost is that of its pixels still traced
                 previous = pass_tolerance(self.settings.screen_tolerance, self.passes_done - 1)
                 after_screen = previous > 0.0 and not self.adaptive
                 self.tiler = (self._tiler(self.predicted_cost, seconds=False) if after_screen
-                              else self._tiler(self.pixel_seconds, seconds=True))
+                              else self._tiler(self.pixel_seconds * self.active, seconds=True))
                 if stop_after_pass:
                     break
                 continue
@@ -518,11 +580,17 @@ class ProgressiveRender:
             if pixels is None:
                 continue
             t0 = time.perf_counter()
-            self._launch(pixels)
-            dt = time.perf_counter() - t0
-            self.tiler.record(tile, dt)
             y0, x0 = pixels.y - self.region.y, pixels.x - self.region.x
-            self.pixel_seconds[y0:y0 + pixels.h, x0:x0 + pixels.w] = dt / (pixels.w * pixels.h)
+            if self.sparse:
+                traced = self._launch_sparse(pixels)
+                dt = time.perf_counter() - t0
+                mask = self.active[y0:y0 + pixels.h, x0:x0 + pixels.w]
+                self.pixel_seconds[y0:y0 + pixels.h, x0:x0 + pixels.w][mask] = dt / max(traced, 1)
+            else:
+                self._launch(pixels)
+                dt = time.perf_counter() - t0
+                self.pixel_seconds[y0:y0 + pixels.h, x0:x0 + pixels.w] = dt / (pixels.w * pixels.h)
+            self.tiler.record(tile, dt)
             if time.perf_counter() >= t_end:
                 break
 
@@ -536,7 +604,8 @@ class ProgressiveRender:
     def result(self) -> RenderResult:
         grid, s = self.grid, self.settings
         if self.passes_done:
-            rgba = Renderer._combine(self.accum, self.passes_done, s) if self.done else self.image()
+            uniform = (self.counts == self.passes_done).all()
+            rgba = Renderer._combine(self.accum, self.passes_done, s) if uniform else self.image()
         else:
             rgba = Renderer._combine(np.dstack([np.zeros((self.region.h, self.region.w, 3), np.float32),
                                                 np.ones((self.region.h, self.region.w, 1), np.float32)]), 1, s)
@@ -548,7 +617,8 @@ class ProgressiveRender:
                  "render_s": time.perf_counter() - self.t_start, "pass_s": self.pass_times,
                  "device": self.r.device.label, "particle_accesses": int(self.accesses[0]),
                  "shadow_accesses": int(self.accesses[1]), "p_min": s.p_min, "p_max": s.p_max,
-                 "pixels_traced": self.pixels_traced}
+                 "pixels_traced": self.pixels_traced, "samples_per_pixel": self.counts.copy(),
+                 "stopped_early": bool(self.stopped)}
         passes = (finish_passes(self.aux, self.accum[..., 3], self.counts, s)
                   if self.passes and self.passes_done else None)
         return RenderResult(rgba, self.passes_done, self.cancelled, stats,

@@ -37,7 +37,16 @@ class RENDER_PT_sph_sampling(SPHPanel, bpy.types.Panel):
         row = sub.row()
         row.enabled = s.screen_tolerance > 0.0
         row.prop(s, "screen_stride")
+        row = col.row(heading="Noise Threshold")          # as Cycles' Sampling panel
+        row.prop(s, "use_adaptive_sampling", text="")
+        sub = row.row()
+        sub.active = s.use_adaptive_sampling
+        sub.prop(s, "adaptive_threshold", text="")
         col.prop(s, "samples")
+        sub = col.column()
+        sub.active = s.use_adaptive_sampling
+        sub.prop(s, "adaptive_min_samples")
+        col.prop(s, "time_limit")
         col.prop(s, "viewport_samples")
         col.prop(s, "viewport_resolution")
         col.prop(s, "seed")

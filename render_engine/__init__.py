@@ -44,6 +44,8 @@ class SPHRenderEngine(bpy.types.RenderEngine):
         scene = depsgraph.scene
         settings = render_settings(scene)
         settings.samples = scene.sph.viewport_samples
+        # the final render's Noise Threshold and Time Limit (Cycles has its own viewport ones)
+        settings.use_adaptive_sampling, settings.time_limit = False, 0.0
         viewport.draw(self, self.viewport_session, context, depsgraph,
                       get_renderer(device_preference(context)), settings)
 

@@ -53,7 +53,9 @@ def render_settings(scene) -> RenderSettings:
                           min_transmittance=s.min_transmittance, background=world_background(scene),
                           transparent=scene.render.film_transparent, filter_width=scene.render.filter_size,
                           ambient=None, bisection_steps=s.bisection_steps,   # ambient: the world colour
-                          single_scattering=s.use_single_scattering, shadows=s.use_shadows, **sampling)
+                          single_scattering=s.use_single_scattering, shadows=s.use_shadows,
+                          use_adaptive_sampling=s.use_adaptive_sampling, adaptive_threshold=s.adaptive_threshold,
+                          adaptive_min_samples=s.adaptive_min_samples, time_limit=s.time_limit, **sampling)
 
 
 def frame_size(scene):
