@@ -100,6 +100,11 @@ CELL_SURFACE_REACH = 16     # the cell or one of its 26 neighbours holds particl
 CELL_PHASE_SHIFT = 5        # ... whose slot is stored in the bits from here up
 assert MAX_PHASES <= 1 << (8 - CELL_PHASE_SHIFT), "a phase slot must fit the flags byte's top bits"
 
+# Triangle meshes (kernels/mesh.py, cl/mesh.cl): the traversal stack's depth, which the host
+# guarantees by refusing a deeper tree (a tree split at Morton bits is at most 30 levels plus
+# the halvings of a run of equal codes; one split at medians has log2 of the leaves)
+MESH_STACK_SIZE = 64
+
 CL_CONSTANTS = {
     "MAX_PHASES": MAX_PHASES,
     "TF_SIZE": TF_SIZE,
@@ -128,4 +133,5 @@ CL_CONSTANTS = {
     "CELL_ONE_PHASE": CELL_ONE_PHASE,
     "CELL_SURFACE_REACH": CELL_SURFACE_REACH,
     "CELL_PHASE_SHIFT": CELL_PHASE_SHIFT,
+    "MESH_STACK_SIZE": MESH_STACK_SIZE,
 }

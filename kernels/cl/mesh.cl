@@ -1,0 +1,179 @@
+/* Triangle meshes: closest-hit and any-hit traversal of the BVH that kernels/mesh.py builds.
+ *
+ * Built after common.cl (minf, maxf, dot3). Compile-time define set by the host
+ * (kernels/constants.py): MESH_STACK_SIZE, the traversal stack's depth; the host refuses a
+ * tree deeper than it (kernels/mesh.py), so the stack cannot overflow.
+ *
+ * Layout (docs/meshes.md): node i has bounds mesh_nodes[2i] (lo) and mesh_nodes[2i + 1] (hi)
+ * and links mesh_links[i] = (first, count): count >= 0 is a leaf of the triangles
+ * first .. first + count - 1, count < 0 an inner node whose children are first and first + 1.
+ * Node 0 is the root; an empty mesh set is a root leaf of no triangles. Triangle j (in the
+ * tree's order) is mesh_triangles[3j .. 3j + 2] = (v0, e1 = v1 - v0, e2 = v2 - v0), its
+ * shading normals at the corners mesh_normals[3j .. 3j + 2], its material slot
+ * mesh_materials[j] and its index in the caller's mesh set mesh_ids[j]. */
+#define MESH_ARGS \
+    global const float4 *mesh_nodes, global const int2 *mesh_links, \
+    global const float4 *mesh_triangles, global const float4 *mesh_normals, \
+    global const int *mesh_materials, global const int *mesh_ids
+#define MESH_PASS mesh_nodes, mesh_links, mesh_triangles, mesh_normals, mesh_materials, mesh_ids
+
+/* Barycentric slack of the triangle test: a ray through an edge shared by two triangles
+ * hits both instead of slipping between them when the two tests round differently (the
+ * edge's vector is v1 - v0 in one and v0 - v1 or a different corner's difference in the
+ * other). Relative to the triangle's size, so the overlap is a millionth of a triangle. */
+#define MESH_EDGE_SLACK 1e-6f
+/* The exit distance of a box grows by this factor: the slab test's rounding (a few ulp of
+ * each product, divisions of 2.5 ulp on some devices) must not cull a box whose triangle a
+ * ray hits at the box's face. */
+#define MESH_BOX_SLACK 1.000001f
+/* A zero direction component is replaced by this much, with its sign, before its inverse is
+ * taken: 1 / 0 = inf would make (face - origin) * inf NaN for an origin on a box's face. */
+#define MESH_TINY_DIRECTION 1e-30f
+
+inline float3 mesh_cross(float3 a, float3 b)
+{
+    return (float3)(a.y * b.z - a.z * b.y, a.z * b.x - a.x * b.z, a.x * b.y - a.y * b.x);
+}
+
+inline float3 mesh_inverse_direction(float3 d)
+{
+    float3 s = (float3)(fabs(d.x) < MESH_TINY_DIRECTION ? copysign(MESH_TINY_DIRECTION, d.x) : d.x,
+                        fabs(d.y) < MESH_TINY_DIRECTION ? copysign(MESH_TINY_DIRECTION, d.y) : d.y,
+                        fabs(d.z) < MESH_TINY_DIRECTION ? copysign(MESH_TINY_DIRECTION, d.z) : d.z);
+    return (float3)(1.0f / s.x, 1.0f / s.y, 1.0f / s.z);
+}
+
+/* Whether the ray o + t d, t in [t0, t1], meets node's box; *t_enter is where it enters
+ * (at least t0). NaN in the ray fails every comparison: no hit, and the loop still ends. */
+inline int mesh_box(global const float4 *mesh_nodes, int node, float3 o, float3 inv_d,
+                    float t0, float t1, float *t_enter)
+{
+    float3 a = (mesh_nodes[2 * node].xyz - o) * inv_d;
+    float3 b = (mesh_nodes[2 * node + 1].xyz - o) * inv_d;
+    float tn = maxf(maxf(minf(a.x, b.x), minf(a.y, b.y)), maxf(minf(a.z, b.z), t0));
+    float tf = minf(minf(maxf(a.x, b.x), maxf(a.y, b.y)), maxf(a.z, b.z));
+    tf = minf(tf + fabs(tf) * (MESH_BOX_SLACK - 1.0f), t1);
+    *t_enter = tn;
+    return tn <= tf;
+}
+
+/* Moller-Trumbore, two-sided: 1 and (t, u, v) where the ray meets triangle j at t in
+ * [t0, t1]; the hit point is v0 + u e1 + v e2. A zero determinant (the ray in the
+ * triangle's plane, or a triangle of no area) is no hit. */
+inline int mesh_triangle(global const float4 *mesh_triangles, int j, float3 o, float3 d,
+                         float t0, float t1, float *t, float *u, float *v)
+{
+    float3 v0 = mesh_triangles[3 * j].xyz, e1 = mesh_triangles[3 * j + 1].xyz;
+    float3 e2 = mesh_triangles[3 * j + 2].xyz;
+    float3 p = mesh_cross(d, e2);
+    float det = dot3(e1, p);
+    if (det == 0.0f) return 0;
+    float inv = 1.0f / det;
+    float3 s = o - v0;
+    float uu = dot3(s, p) * inv;
+    float3 q = mesh_cross(s, e1);
+    float vv = dot3(d, q) * inv;
+    float tt = dot3(e2, q) * inv;
+    if (!(uu >= -MESH_EDGE_SLACK && vv >= -MESH_EDGE_SLACK && uu + vv <= 1.0f + MESH_EDGE_SLACK
+          && tt >= t0 && tt <= t1)) return 0;
+    *t = tt; *u = uu; *v = vv;
+    return 1;
+}
+
+/* The traversal both queries share: with `any` set it returns at the first hit (shadow
+ * rays), else it keeps the closest. Near child first; the far child waits on the stack with
+ * its entry distance and is dropped when a closer hit has been found meanwhile. Returns the
+ * hit triangle's index in the tree's order, or -1. */
+inline int mesh_traverse(MESH_ARGS, float3 o, float3 d, float t0, float t1, int any,
+                         float *t_hit, float *u_hit, float *v_hit)
+{
+    int stack_node[MESH_STACK_SIZE];
+    float stack_t[MESH_STACK_SIZE];
+    int sp = 0, hit = -1, node = 0;
+    float3 inv_d = mesh_inverse_direction(d);
+    float t_root;
+    if (!mesh_box(mesh_nodes, 0, o, inv_d, t0, t1, &t_root)) return -1;
+    for (;;) {
+        int2 link = mesh_links[node];
+        if (link.y < 0) {
+            int c = link.x;
+            float ta, tb;
+            int ha = mesh_box(mesh_nodes, c, o, inv_d, t0, t1, &ta);
+            int hb = mesh_box(mesh_nodes, c + 1, o, inv_d, t0, t1, &tb);
+            if (ha && hb) {
+                int near_b = tb < ta;
+                stack_node[sp] = near_b ? c : c + 1;
+                stack_t[sp] = near_b ? ta : tb;
+                sp++;
+                node = near_b ? c + 1 : c;
+                continue;
+            }
+            if (ha || hb) { node = ha ? c : c + 1; continue; }
+        } else {
+            for (int j = link.x; j < link.x + link.y; j++) {
+                float t, u, v;
+                if (mesh_triangle(mesh_triangles, j, o, d, t0, t1, &t, &u, &v)) {
+                    hit = j; t1 = t; *t_hit = t; *u_hit = u; *v_hit = v;
+                    if (any) return hit;
+                }
+            }
+        }
+        /* pop the nearest waiting node that may still hold a closer hit */
+        for (;;) {
+            if (sp == 0) return hit;
+            sp--;
+            if (stack_t[sp] <= t1) break;
+        }
+        node = stack_node[sp];
+    }
+}
+
+/* The closest triangle the ray o + t d meets for t in [t0, t1]: its index in the tree's
+ * order (for mesh_materials, mesh_normals, mesh_ids) and t with the barycentrics (u, v) of
+ * the hit, or -1 where it meets none (t, u, v then unchanged). d need not be unit length. */
+inline int mesh_closest_hit(MESH_ARGS, float3 o, float3 d, float t0, float t1,
+                            float *t, float *u, float *v)
+{
+    return mesh_traverse(MESH_PASS, o, d, t0, t1, 0, t, u, v);
+}
+
+/* Whether any triangle blocks the segment o + t d, t in [t0, t1] (shadow rays). */
+inline int mesh_occluded(MESH_ARGS, float3 o, float3 d, float t0, float t1)
+{
+    float t, u, v;
+    return mesh_traverse(MESH_PASS, o, d, t0, t1, 1, &t, &u, &v) >= 0;
+}
+
+/* The unit normal of triangle j's plane, facing the side e1 x e2 points to (the winding's
+ * front). */
+inline float3 mesh_geometric_normal(global const float4 *mesh_triangles, int j)
+{
+    return normalize(mesh_cross(mesh_triangles[3 * j + 1].xyz, mesh_triangles[3 * j + 2].xyz));
+}
+
+/* The shading normal at barycentrics (u, v) of triangle j: its corner normals interpolated
+ * (a flat-shaded triangle has its geometric normal at every corner, so the same code serves
+ * both). */
+inline float3 mesh_shading_normal(global const float4 *mesh_normals, int j, float u, float v)
+{
+    float3 n = (1.0f - u - v) * mesh_normals[3 * j].xyz + u * mesh_normals[3 * j + 1].xyz
+               + v * mesh_normals[3 * j + 2].xyz;
+    return normalize(n);
+}
+
+/* Traces rays for the tests and the benchmark: ray i starts at origins[i].xyz, runs along
+ * directions[i].xyz for t in [origins[i].w, directions[i].w]. hits[i] = (t, u, v, 0) of the
+ * closest hit; ids[i] = (the hit triangle's index in the mesh set or -1, whether any-hit
+ * traversal finds the segment blocked) when `occlusion` is set, else (index, -1). */
+kernel void mesh_trace(MESH_ARGS, global const float4 *origins, global const float4 *directions,
+                       int n_rays, int occlusion, global float4 *hits, global int2 *ids)
+{
+    int i = get_global_id(0);
+    if (i >= n_rays) return;
+    float4 o = origins[i], d = directions[i];
+    float t = 0.0f, u = 0.0f, v = 0.0f;
+    int j = mesh_closest_hit(MESH_PASS, o.xyz, d.xyz, o.w, d.w, &t, &u, &v);
+    hits[i] = (float4)(j >= 0 ? t : -1.0f, u, v, 0.0f);
+    int blocked = occlusion ? mesh_occluded(MESH_PASS, o.xyz, d.xyz, o.w, d.w) : -1;
+    ids[i] = (int2)(j >= 0 ? mesh_ids[j] : -1, blocked);
+}

@@ -1,0 +1,348 @@
+"""Triangle meshes for the renderer: the mesh set, its BVH and the device buffers.
+
+A MeshSet holds every triangle of a frame in world space (the Blender side flattens the
+evaluated depsgraph's objects into one set with ``merge``). ``build_bvh`` builds a bounding
+volume hierarchy over it on the host with NumPy alone, level by level, never a Python loop
+over triangles: the triangles sorted by the 30-bit Morton code of their box centres, each node
+split where its range's codes first differ in their highest differing bit (the split of a
+Karras 2012 LBVH, found for a whole level at once by one ``searchsorted`` on the sorted
+codes), leaves of at most LEAF_SIZE triangles, the bounds gathered bottom-up. The flattened
+arrays are what cl/mesh.cl traverses (its header gives the layout; docs/meshes.md the
+design). ``MeshAccelerator`` rebuilds only when the set's content changes.
+"""
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+
+import numpy as np
+
+from .constants import MESH_STACK_SIZE
+
+#: most triangles a leaf holds: fewer make more nodes to test, more make more triangles to test
+LEAF_SIZE = 4
+MORTON_BITS = 10            # per axis: 30-bit codes in a uint32
+
+
+class MeshError(ValueError):
+    """A mesh set that cannot be built (the message names the problem)."""
+
+
+@dataclass(frozen=True)
+class MeshSet:
+    """Triangles in world space: vertices (V, 3) float32, triangles (T, 3) int32 corner
+    indices, materials (T,) int32 material slot per triangle, normals (V, 3) float32 per
+    vertex or None, smooth (T,) bool: which triangles interpolate the vertex normals (the
+    others are shaded flat with their plane's normal)."""
+    vertices: np.ndarray
+    triangles: np.ndarray
+    materials: np.ndarray
+    normals: np.ndarray | None
+    smooth: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.triangles)
+
+    def digest(self) -> str:
+        """A hash of the content: equal for equal meshes, so a frame whose meshes did not
+        change reuses its BVH (MeshAccelerator)."""
+        h = hashlib.blake2b(digest_size=16)
+        for a in (self.vertices, self.triangles, self.materials, self.smooth):
+            h.update(np.ascontiguousarray(a).tobytes())
+        h.update(b"-" if self.normals is None else np.ascontiguousarray(self.normals).tobytes())
+        return h.hexdigest()
+
+
+def make_mesh_set(vertices, triangles, materials=None, normals=None, smooth=None) -> MeshSet:
+    """A validated MeshSet. ``materials`` defaults to slot 0 everywhere; ``smooth`` defaults
+    to every triangle when ``normals`` are given, else none."""
+    v = np.ascontiguousarray(np.asarray(vertices, np.float32).reshape(-1, 3))
+    tris = np.asarray(triangles)
+    if tris.size and not np.issubdtype(tris.dtype, np.integer):
+        raise MeshError(f"triangle indices must be integers, not {tris.dtype}")
+    tris = np.ascontiguousarray(tris.reshape(-1, 3).astype(np.int32))
+    if tris.size and (tris.min() < 0 or tris.max() >= len(v)):
+        raise MeshError(f"triangle indices must lie in 0..{len(v) - 1}, found "
+                        f"{int(tris.min())}..{int(tris.max())}")
+    n = len(tris)
+    mats = np.zeros(n, np.int32) if materials is None else np.asarray(materials).astype(np.int32).ravel()
+    if len(mats) != n:
+        raise MeshError(f"{len(mats)} material slots for {n} triangles")
+    if normals is not None:
+        normals = np.ascontiguousarray(np.asarray(normals, np.float32).reshape(-1, 3))
+        if len(normals) != len(v):
+            raise MeshError(f"{len(normals)} vertex normals for {len(v)} vertices")
+    if smooth is None:
+        smooth = np.full(n, normals is not None)
+    smooth = np.asarray(smooth, bool).ravel()
+    if len(smooth) != n:
+        raise MeshError(f"{len(smooth)} smooth flags for {n} triangles")
+    if smooth.any() and normals is None:
+        raise MeshError("smooth triangles need vertex normals")
+    return MeshSet(v, tris, mats, normals, smooth)
+
+
+def empty_mesh_set() -> MeshSet:
+    return make_mesh_set(np.zeros((0, 3)), np.zeros((0, 3), np.int32))
+
+
+def merge(sets) -> MeshSet:
+    """One MeshSet of several (objects of a frame), corner indices offset; normals kept where
+    any set has them (a set without gets its triangles' plane normals and is shaded flat)."""
+    sets = list(sets)
+    if not sets:
+        return empty_mesh_set()
+    offsets = np.cumsum([0] + [len(s.vertices) for s in sets[:-1]])
+    with_normals = any(s.normals is not None for s in sets)
+    normals = None
+    if with_normals:
+        normals = np.concatenate([s.normals if s.normals is not None else np.zeros_like(s.vertices)
+                                  for s in sets])
+    return make_mesh_set(np.concatenate([s.vertices for s in sets]),
+                         np.concatenate([s.triangles + o for s, o in zip(sets, offsets)]),
+                         np.concatenate([s.materials for s in sets]), normals,
+                         np.concatenate([s.smooth for s in sets]))
+
+
+@dataclass(frozen=True)
+class BVH:
+    """The flattened tree (cl/mesh.cl's layout): nodes (2 N, 4) float32 lo and hi bounds,
+    links (N, 2) int32, and per triangle in the tree's order triangles (3 T, 4) float32
+    (v0, e1, e2), normals (3 T, 4) float32 at the corners, materials (T,) int32 and ids (T,)
+    int32, its index in the MeshSet. depth: the deepest leaf's level (root 0); split: how
+    the tree was split ("morton", or "median" where the Morton tree was too deep)."""
+    nodes: np.ndarray
+    links: np.ndarray
+    triangles: np.ndarray
+    normals: np.ndarray
+    materials: np.ndarray
+    ids: np.ndarray
+    depth: int
+    split: str
+
+    @property
+    def n_triangles(self) -> int:
+        """Triangles the tree holds (those of no area or with non-finite corners are left out)."""
+        return len(self.ids)
+
+    @property
+    def nbytes(self) -> int:
+        return sum(a.nbytes for a in (self.nodes, self.links, self.triangles, self.normals,
+                                      self.materials, self.ids))
+
+
+def _spread_bits(x: np.ndarray) -> np.ndarray:
+    """The 10 low bits of x moved to every third bit (bit i to bit 3 i)."""
+    x = x.astype(np.uint32) & np.uint32(0x3FF)
+    for shift, mask in ((16, 0x030000FF), (8, 0x0300F00F), (4, 0x030C30C3), (2, 0x09249249)):
+        x = (x | (x << np.uint32(shift))) & np.uint32(mask)
+    return x
+
+
+def morton_codes(points: np.ndarray) -> np.ndarray:
+    """30-bit Morton codes (uint32) of points quantised to 2^10 cells per axis of their box."""
+    lo = points.min(0).astype(np.float64)
+    extent = points.max(0).astype(np.float64) - lo
+    scale = np.divide(float(1 << MORTON_BITS), extent, out=np.zeros(3), where=extent > 0)
+    q = np.clip(((points - lo) * scale).astype(np.int64), 0, (1 << MORTON_BITS) - 1)
+    return (_spread_bits(q[:, 0]) << np.uint32(2)) | (_spread_bits(q[:, 1]) << np.uint32(1)) | _spread_bits(q[:, 2])
+
+
+def _splits(codes: np.ndarray, first: np.ndarray, last: np.ndarray, median: bool) -> np.ndarray:
+    """Where each range [first, last] of the sorted codes splits: the first index of its right
+    child. At the highest bit in which the range's end codes differ (every code of the range
+    shares the bits above it, so the right child is the codes with that bit set), or at the
+    middle where they do not differ (equal codes) or ``median`` is asked."""
+    middle = (first + last + 1) // 2
+    if median:
+        return middle
+    a = codes[first].astype(np.int64)
+    x = a ^ codes[last].astype(np.int64)
+    bit = np.frexp(x.astype(np.float64))[1] - 1         # highest set bit; -1 where x == 0
+    bit = np.maximum(bit, 0)
+    prefix = ((a >> bit) << bit) | (np.int64(1) << bit)
+    split = np.searchsorted(codes, prefix, side="left")
+    return np.where(x == 0, middle, split)
+
+
+def _topology(codes: np.ndarray, leaf_size: int, median: bool):
+    """The tree's nodes level by level: per level (first, last, child) of its nodes, child the
+    first of an inner node's two children (adjacent ids) or -1 for a leaf. Node ids run level
+    after level, so the ids of a level are consecutive."""
+    first, last = np.zeros(1, np.int64), np.full(1, len(codes) - 1, np.int64)
+    levels, next_id = [], 1
+    while len(first):
+        inner = last - first + 1 > leaf_size
+        child = np.full(len(first), -1, np.int64)
+        n_inner = int(inner.sum())
+        child[inner] = next_id + 2 * np.arange(n_inner)
+        next_id += 2 * n_inner
+        levels.append((first, last, child))
+        f, l = first[inner], last[inner]
+        split = _splits(codes, f, l, median)
+        first = np.empty(2 * n_inner, np.int64)
+        last = np.empty(2 * n_inner, np.int64)
+        first[0::2], last[0::2], first[1::2], last[1::2] = f, split - 1, split, l
+    return levels, next_id
+
+
+def _flatten(levels, n_nodes: int, tri_lo: np.ndarray, tri_hi: np.ndarray):
+    """nodes (2 N, 4) bounds and links (N, 2) of the levels; leaf bounds by one reduceat over
+    the sorted triangles (the leaves partition them), inner bounds from the children, deepest
+    level first."""
+    lo = np.zeros((n_nodes, 3), np.float32)
+    hi = np.zeros((n_nodes, 3), np.float32)
+    links = np.zeros((n_nodes, 2), np.int32)
+    base, bases = 0, []
+    for first, last, child in levels:
+        bases.append(base)
+        ids = base + np.arange(len(first))
+        leaf = child < 0
+        links[ids[leaf], 0] = first[leaf]
+        links[ids[leaf], 1] = last[leaf] - first[leaf] + 1
+        links[ids[~leaf], 0] = child[~leaf]
+        links[ids[~leaf], 1] = -1
+        base += len(first)
+    leaf_ids = np.flatnonzero(links[:, 1] >= 0)
+    order = np.argsort(links[leaf_ids, 0], kind="stable")
+    leaf_ids, starts = leaf_ids[order], links[leaf_ids[order], 0]
+    if len(tri_lo):
+        lo[leaf_ids] = np.minimum.reduceat(tri_lo, starts)
+        hi[leaf_ids] = np.maximum.reduceat(tri_hi, starts)
+    for (first, _, child), b in reversed(list(zip(levels, bases))):
+        inner = np.flatnonzero(child >= 0)
+        ids, c = b + inner, child[inner]
+        lo[ids] = np.minimum(lo[c], lo[c + 1])
+        hi[ids] = np.maximum(hi[c], hi[c + 1])
+    nodes = np.zeros((n_nodes, 2, 4), np.float32)
+    nodes[:, 0, :3], nodes[:, 1, :3] = lo, hi
+    return nodes.reshape(-1, 4), links
+
+
+def _corner_normals(mesh: MeshSet, corners: np.ndarray, keep: np.ndarray, face_normals: np.ndarray):
+    """(T, 3, 3) shading normals at the kept triangles' corners: the vertex normals of smooth
+    triangles (a zero normal falls back to the plane's), the plane's normal elsewhere."""
+    out = np.repeat(face_normals[:, None, :], 3, axis=1)
+    if mesh.normals is not None:
+        smooth = mesh.smooth[keep]
+        vn = mesh.normals[mesh.triangles[keep][smooth]].astype(np.float64)
+        length = np.linalg.norm(vn, axis=2, keepdims=True)
+        ok = np.broadcast_to(length > 0, vn.shape)
+        vn = np.where(ok, vn / np.where(length > 0, length, 1.0), out[smooth])
+        out[smooth] = vn
+    return out
+
+
+def build_bvh(mesh: MeshSet, leaf_size: int = LEAF_SIZE, max_depth: int = MESH_STACK_SIZE) -> BVH:
+    """The BVH of ``mesh`` (see the module docstring). Triangles of no area or with non-finite
+    corners are left out (no ray could hit them). A Morton tree deeper than ``max_depth``
+    (the traversal's stack, MESH_STACK_SIZE) is rebuilt split at medians; a depth beyond even
+    that is a MeshError, never a tree the device's stack could overflow on."""
+    corners = mesh.vertices[mesh.triangles] if len(mesh) else np.zeros((0, 3, 3), np.float32)
+    e1 = corners[:, 1] - corners[:, 0]
+    e2 = corners[:, 2] - corners[:, 0]
+    cross = np.cross(e1.astype(np.float64), e2.astype(np.float64))
+    area2 = np.linalg.norm(cross, axis=1)
+    keep = np.flatnonzero(np.isfinite(corners).all(axis=(1, 2)) & (area2 > 0))
+    tri_lo, tri_hi = corners[keep].min(axis=1), corners[keep].max(axis=1)
+    if len(keep):
+        codes = morton_codes(0.5 * (tri_lo + tri_hi))
+        order = np.argsort(codes, kind="stable")
+        codes = codes[order]
+    else:
+        order = codes = np.zeros(0, np.int64)
+    split = "morton"
+    if len(keep):
+        levels, n_nodes = _topology(codes, leaf_size, median=False)
+        if len(levels) - 1 > max_depth:
+            split = "median"
+            levels, n_nodes = _topology(codes, leaf_size, median=True)
+        if len(levels) - 1 > max_depth:
+            raise MeshError(f"a BVH of {len(keep)} triangles needs {len(levels) - 1} levels, more "
+                            f"than the traversal stack's {max_depth}")
+    else:
+        levels, n_nodes = [(np.zeros(1, np.int64), np.full(1, -1, np.int64), np.full(1, -1, np.int64))], 1
+    sorted_ids = keep[order]
+    nodes, links = _flatten(levels, n_nodes, tri_lo[order], tri_hi[order])
+    face = cross[sorted_ids]
+    face = face / np.linalg.norm(face, axis=1, keepdims=True) if len(face) else face
+    n = max(len(sorted_ids), 1)                          # a device buffer cannot be empty
+    tris = np.zeros((n, 3, 4), np.float32)
+    normals = np.zeros((n, 3, 4), np.float32)
+    if len(sorted_ids):
+        tris[:, 0, :3], tris[:, 1, :3], tris[:, 2, :3] = corners[sorted_ids, 0], e1[sorted_ids], e2[sorted_ids]
+        normals[:, :, :3] = _corner_normals(mesh, corners, sorted_ids, face)
+    materials = np.zeros(n, np.int32)
+    materials[:len(sorted_ids)] = mesh.materials[sorted_ids]
+    ids = sorted_ids.astype(np.int32)
+    return BVH(nodes, links, tris.reshape(-1, 4), normals.reshape(-1, 4), materials,
+               ids if len(ids) else np.full(1, -1, np.int32), len(levels) - 1, split)
+
+
+class DeviceMesh:
+    """A BVH's arrays as read-only device buffers; ``mesh_values()`` are cl/mesh.cl's
+    MESH_ARGS by name."""
+
+    def __init__(self, device, bvh: BVH):
+        import pyopencl as cl
+        flags = cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR
+        self.bvh = bvh
+        self.device = device
+        self._buffers = {name: cl.Buffer(device.context, flags, hostbuf=np.ascontiguousarray(a))
+                         for name, a in (("mesh_nodes", bvh.nodes), ("mesh_links", bvh.links),
+                                         ("mesh_triangles", bvh.triangles), ("mesh_normals", bvh.normals),
+                                         ("mesh_materials", bvh.materials), ("mesh_ids", bvh.ids))}
+
+    def mesh_values(self) -> dict:
+        return dict(self._buffers)
+
+
+class MeshAccelerator:
+    """The device BVH of the latest mesh set, rebuilt only when the set's content changes
+    (a frame whose meshes are the previous frame's reuses the tree and its buffers)."""
+
+    def __init__(self, device):
+        self.device = device
+        self._digest = None
+        self._mesh = None
+        self.builds = 0
+
+    def update(self, mesh: MeshSet) -> DeviceMesh:
+        digest = mesh.digest()
+        if digest != self._digest:
+            self._mesh = DeviceMesh(self.device, build_bvh(mesh))
+            self._digest = digest
+            self.builds += 1
+        return self._mesh
+
+
+def trace(device_mesh: DeviceMesh, origins, directions, t0=0.0, t1=np.inf, occlusion: bool = True):
+    """Rays through cl/mesh.cl's mesh_trace kernel: (t, u, v, ids, blocked) per ray; t is -1
+    and ids -1 where a ray hits nothing in [t0, t1], blocked the any-hit answer for the same
+    segment (-1 everywhere without ``occlusion``). For the tests and the benchmark; the
+    renderer calls the traversal inside its own kernels."""
+    import pyopencl as cl
+
+    from .bindings import bind
+    from .device import build_program
+    device = device_mesh.device
+    origins = np.asarray(origins, np.float32).reshape(-1, 3)
+    n = len(origins)
+    o = np.zeros((max(n, 1), 4), np.float32)
+    d = np.zeros((max(n, 1), 4), np.float32)
+    o[:n, :3], o[:n, 3] = origins, t0
+    d[:n, :3], d[:n, 3] = np.asarray(directions, np.float32).reshape(-1, 3), t1
+    ctx, q = device.context, device.queue
+    ro = cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR
+    hits = np.empty((max(n, 1), 4), np.float32)
+    ids = np.empty((max(n, 1), 2), np.int32)
+    hits_buf = cl.Buffer(ctx, cl.mem_flags.WRITE_ONLY, hits.nbytes)
+    ids_buf = cl.Buffer(ctx, cl.mem_flags.WRITE_ONLY, ids.nbytes)
+    kernel = build_program(device, "mesh").mesh_trace
+    kernel(q, (max(n, 1),), None, *bind("mesh", "mesh_trace", {
+        **device_mesh.mesh_values(), "origins": cl.Buffer(ctx, ro, hostbuf=o),
+        "directions": cl.Buffer(ctx, ro, hostbuf=d), "n_rays": np.int32(n),
+        "occlusion": np.int32(occlusion), "hits": hits_buf, "ids": ids_buf}))
+    cl.enqueue_copy(q, hits, hits_buf)
+    cl.enqueue_copy(q, ids, ids_buf)
+    return hits[:n, 0], hits[:n, 1], hits[:n, 2], ids[:n, 0], ids[:n, 1]
