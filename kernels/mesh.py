@@ -122,8 +122,9 @@ class BVH:
 
     @property
     def n_triangles(self) -> int:
-        """Triangles the tree holds (those of no area or with non-finite corners are left out)."""
-        return len(self.ids)
+        """Triangles the tree's leaves hold (those of no area or with non-finite corners are
+        left out; the arrays hold one placeholder where there are none)."""
+        return int(self.links[self.links[:, 1] >= 0, 1].sum())
 
     @property
     def nbytes(self) -> int:
@@ -215,8 +216,17 @@ def _flatten(levels, n_nodes: int, tri_lo: np.ndarray, tri_hi: np.ndarray):
         lo[ids] = np.minimum(lo[c], lo[c + 1])
         hi[ids] = np.maximum(hi[c], hi[c + 1])
     nodes = np.zeros((n_nodes, 2, 4), np.float32)
-    nodes[:, 0, :3], nodes[:, 1, :3] = lo, hi
+    nodes[:, 0, :3], nodes[:, 1, :3] = _pad(lo, -1.0), _pad(hi, 1.0)
     return nodes.reshape(-1, 4), links
+
+
+def _pad(x: np.ndarray, outward: float) -> np.ndarray:
+    """Box faces moved out by two ulp and 1e-20: a ray that starts on a face and runs along it
+    (a zero direction component, whose inverse the kernel takes of 1e-30) then lies strictly
+    inside the slab instead of on its edge, where the slab test's product 0 * 1e30 would cut
+    the interval to [.., 0]. Monotonic, so children stay inside their parents."""
+    x = x.astype(np.float64)
+    return (x + outward * (np.abs(x) * 2.0 ** -22 + 1e-20)).astype(np.float32)
 
 
 def _corner_normals(mesh: MeshSet, corners: np.ndarray, keep: np.ndarray, face_normals: np.ndarray):
@@ -316,11 +326,25 @@ class MeshAccelerator:
         return self._mesh
 
 
-def trace(device_mesh: DeviceMesh, origins, directions, t0=0.0, t1=np.inf, occlusion: bool = True):
-    """Rays through cl/mesh.cl's mesh_trace kernel: (t, u, v, ids, blocked) per ray; t is -1
-    and ids -1 where a ray hits nothing in [t0, t1], blocked the any-hit answer for the same
-    segment (-1 everywhere without ``occlusion``). For the tests and the benchmark; the
-    renderer calls the traversal inside its own kernels."""
+@dataclass(frozen=True)
+class Traced:
+    """mesh_trace's answers per ray: t of the closest hit (-1 where none), its barycentrics u
+    and v, ids the hit triangle's index in the MeshSet (-1 where none), blocked the any-hit
+    answer for the same segment (-1 everywhere when not asked), normals the shading normal
+    and materials the material slot at the hit (-1 where none)."""
+    t: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+    ids: np.ndarray
+    blocked: np.ndarray
+    normals: np.ndarray
+    materials: np.ndarray
+
+
+def trace(device_mesh: DeviceMesh, origins, directions, t0=0.0, t1=np.inf, occlusion: bool = True) -> Traced:
+    """Rays o + t d, t in [t0, t1] (scalars or one per ray), through cl/mesh.cl's mesh_trace
+    kernel. For the tests and the benchmark; the renderer calls the traversal inside its own
+    kernels."""
     import pyopencl as cl
 
     from .bindings import bind
@@ -328,21 +352,23 @@ def trace(device_mesh: DeviceMesh, origins, directions, t0=0.0, t1=np.inf, occlu
     device = device_mesh.device
     origins = np.asarray(origins, np.float32).reshape(-1, 3)
     n = len(origins)
-    o = np.zeros((max(n, 1), 4), np.float32)
-    d = np.zeros((max(n, 1), 4), np.float32)
+    size = max(n, 1)                                     # a device buffer cannot be empty
+    o = np.zeros((size, 4), np.float32)
+    d = np.zeros((size, 4), np.float32)
     o[:n, :3], o[:n, 3] = origins, t0
     d[:n, :3], d[:n, 3] = np.asarray(directions, np.float32).reshape(-1, 3), t1
     ctx, q = device.context, device.queue
     ro = cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR
-    hits = np.empty((max(n, 1), 4), np.float32)
-    ids = np.empty((max(n, 1), 2), np.int32)
-    hits_buf = cl.Buffer(ctx, cl.mem_flags.WRITE_ONLY, hits.nbytes)
-    ids_buf = cl.Buffer(ctx, cl.mem_flags.WRITE_ONLY, ids.nbytes)
+    out = {"hits": np.empty((size, 4), np.float32), "ids": np.empty((size, 2), np.int32),
+           "surfaces": np.empty((size, 4), np.float32)}
+    bufs = {k: cl.Buffer(ctx, cl.mem_flags.WRITE_ONLY, a.nbytes) for k, a in out.items()}
     kernel = build_program(device, "mesh").mesh_trace
-    kernel(q, (max(n, 1),), None, *bind("mesh", "mesh_trace", {
+    kernel(q, (size,), None, *bind("mesh", "mesh_trace", {
         **device_mesh.mesh_values(), "origins": cl.Buffer(ctx, ro, hostbuf=o),
         "directions": cl.Buffer(ctx, ro, hostbuf=d), "n_rays": np.int32(n),
-        "occlusion": np.int32(occlusion), "hits": hits_buf, "ids": ids_buf}))
-    cl.enqueue_copy(q, hits, hits_buf)
-    cl.enqueue_copy(q, ids, ids_buf)
-    return hits[:n, 0], hits[:n, 1], hits[:n, 2], ids[:n, 0], ids[:n, 1]
+        "occlusion": np.int32(occlusion), **bufs}))
+    for k, a in out.items():
+        cl.enqueue_copy(q, a, bufs[k])
+    hits, ids, surfaces = (out[k][:n] for k in ("hits", "ids", "surfaces"))
+    return Traced(hits[:, 0], hits[:, 1], hits[:, 2], ids[:, 0], ids[:, 1], surfaces[:, :3],
+                  surfaces[:, 3].astype(np.int32))

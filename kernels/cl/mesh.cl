@@ -163,10 +163,12 @@ inline float3 mesh_shading_normal(global const float4 *mesh_normals, int j, floa
 
 /* Traces rays for the tests and the benchmark: ray i starts at origins[i].xyz, runs along
  * directions[i].xyz for t in [origins[i].w, directions[i].w]. hits[i] = (t, u, v, 0) of the
- * closest hit; ids[i] = (the hit triangle's index in the mesh set or -1, whether any-hit
- * traversal finds the segment blocked) when `occlusion` is set, else (index, -1). */
+ * closest hit (t = -1 where none), ids[i] = (the hit triangle's index in the mesh set or -1,
+ * whether any-hit traversal finds the segment blocked) when `occlusion` is set, else
+ * (index, -1); surfaces[i] = (shading normal, material slot) at the hit. */
 kernel void mesh_trace(MESH_ARGS, global const float4 *origins, global const float4 *directions,
-                       int n_rays, int occlusion, global float4 *hits, global int2 *ids)
+                       int n_rays, int occlusion, global float4 *hits, global int2 *ids,
+                       global float4 *surfaces)
 {
     int i = get_global_id(0);
     if (i >= n_rays) return;
@@ -176,4 +178,6 @@ kernel void mesh_trace(MESH_ARGS, global const float4 *origins, global const flo
     hits[i] = (float4)(j >= 0 ? t : -1.0f, u, v, 0.0f);
     int blocked = occlusion ? mesh_occluded(MESH_PASS, o.xyz, d.xyz, o.w, d.w) : -1;
     ids[i] = (int2)(j >= 0 ? mesh_ids[j] : -1, blocked);
+    surfaces[i] = j >= 0 ? (float4)(mesh_shading_normal(mesh_normals, j, u, v), (float)mesh_materials[j])
+                         : (float4)(0.0f, 0.0f, 0.0f, -1.0f);
 }
