@@ -1,10 +1,11 @@
 """Do the sampling presets pay? Time and error of every preset against the simple alternatives,
-on three scenes, and the Reference's particle reads against the tightest gather.
+on three synthetic scenes and the public real set, the Reference's particle reads against the
+tightest gather, and where the Reference's time goes.
 
     .venv313/bin/python benchmarks/bench_presets.py [--repeat 3] [--gather-rounds 9]
-        [--scenes demo dambreak wendland] [--scale 1.0]
+        [--profile-rounds 5] [--scenes demo dambreak wendland obstacle] [--scale 1.0]
 
-Scenes (--scale multiplies particle counts and pixels, for quick runs):
+Scenes (benchmarks/scenes.py; --scale multiplies particle counts and pixels, for quick runs):
   demo      the built-in demo, 1,000,000 particles, 512 x 512, demo looks and camera
   dambreak  a multi-phase dam break (two fluids in a tank with wall particles), support
             = 2 initial spacings as SPlisHSPlasH writes, 300,000 particles, 512 x 288
@@ -13,6 +14,9 @@ Scenes (--scale multiplies particle counts and pixels, for quick runs):
             transfer function, 200,000 particles, 384 x 384 (about 180 particles inside a
             bulk sample's support; the Reference reads 255 per sample, a gather of the 27
             whole cells around it would read about 1,200)
+  obstacle  the public SPlisHSPlasH frame shared/data/obstacle_akinci: its 115,128 fluid
+            particles as File > Import > SPH Particles reads them with its defaults, 640 x 360
+            (the real set keeps its particles under --scale)
 
 Configurations: the FAST, QUALITY and REFERENCE presets; uniform sampling p_min = p_max = u;
 the Reference (every particle) at step sizes 0.5, 1, 1.5, 2 supports; and the Reference with
@@ -42,8 +46,17 @@ render's CPU time: both rates from the same stretch of this shared machine); the
 particle reads per CPU second over the gather's are printed for each round and as their
 median, with the cores the machine's other processes used meanwhile (the largest of the three
 measurements) and the share of the gather's reads that land inside the support.
-Writes benchmarks/out/presets.csv and benchmarks/out/presets_pareto.png (time against error,
-the fronts drawn).
+
+Where the Reference's time goes (profile_reference, a table over all scenes at the end): from a
+counting build of render.cl (COUNTER_PATCHES, benchmark only) the samples per ray (SPH
+evaluations of the primary march, per ray through the data), the reads per sample and the
+interface searches' share of the reads; from kernels that run the renderer's own loops at the
+tight gather's points (benchmarks/sample_cost.cl) the CPU nanoseconds of a sample's cell visits
+alone, its reads and its phases and shading, and of an interface-search read; the frame's CPU
+time split into those counts times those costs, and the rest (the march between samples,
+compositing, surface shading, incoherent rays, the host). --profile-rounds interleaved rounds.
+Writes benchmarks/out/presets.csv, presets_profile.csv and presets_pareto.png (time against
+error, the fronts drawn).
 """
 from __future__ import annotations
 
@@ -58,7 +71,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from harness import code_state, covered_rmse, load_average, measure, pyplot, save_figure, with_foreign_load, write_csv  # noqa: E402,I001
+from harness import code_state, covered_rmse, interleaved, load_average, measure, pyplot, save_figure, with_foreign_load, write_csv  # noqa: E402,I001
 from scenes import SCENES, lattice  # noqa: E402
 from kernels.cache import build_interior_cache  # noqa: E402
 from kernels.renderer import Renderer  # noqa: E402
@@ -211,6 +224,134 @@ class TightGather:
         return time.process_time() - c0
 
 
+class SampleCost:
+    """What one Reference sample costs, part by part (benchmarks/sample_cost.cl), at the tight
+    gather's points: the cell visits alone (visit_rows), visits and reads (tight_gather) and
+    the renderer's whole primary sample (reference_sample: volume_sample with every particle
+    read), and one point of the interface search (interface_point: sums and gradients).
+    ``time(name)`` runs one kernel once over the points and gives its CPU seconds."""
+
+    KERNELS = ("visit_rows", "tight_gather", "reference_sample", "interface_point")
+
+    def __init__(self, r, grid, mats, gather):
+        import pyopencl as cl
+        from kernels.device import build_options, shared_defines
+        from kernels.scene import pack_materials, pack_transfer_functions, resolve_materials
+        parts = [ROOT / "kernels" / "cl" / "common.cl", ROOT / "kernels" / "cl" / "render.cl",
+                 ROOT / "benchmarks" / "tight_gather.cl", ROOT / "benchmarks" / "sample_cost.cl"]
+        defines = shared_defines(r.program_defines(grid.kernel, grid.per_particle_support))
+        prog = cl.Program(r.device.context, "\n".join(p.read_text() for p in parts)).build(
+            options=build_options(defines))
+        self.kernels = {name: cl.Kernel(prog, name) for name in self.KERNELS}
+        mats = resolve_materials(mats, grid.rest_density)
+        mf = cl.mem_flags
+        upload = lambda a: cl.Buffer(r.device.context, mf.READ_ONLY | mf.COPY_HOST_PTR,  # noqa: E731
+                                     hostbuf=np.ascontiguousarray(a, np.float32))
+        self.tables = [upload(pack_materials(mats, free_surface_level=RenderSettings().free_surface_level)),
+                       upload(pack_transfer_functions(mats))]
+        self.queue, self.grid, self.gather = r.device.queue, grid, gather
+        self.reads = {}                             # each kernel's reads at the points
+        for name in ("reference_sample", "interface_point"):
+            out = np.empty((gather.n, 4), np.float32)
+            self._run(name)
+            cl.enqueue_copy(self.queue, out, gather.out)
+            self.reads[name] = float(out[:, 1].sum())
+
+    def _run(self, name):
+        g = self.gather
+        extra = self.tables if name == "reference_sample" else []
+        self.kernels[name](self.queue, (g.n,), None, *self.grid.kernel_args(), *extra, g.points, np.uint32(g.n), g.out)
+        self.queue.finish()
+
+    def time(self, name) -> float:
+        c0 = time.process_time()
+        self._run(name)
+        return time.process_time() - c0
+
+
+# The Reference's counters (benchmark-only build of render.cl, CountingRenderer): the primary
+# samples' reads stay in accesses[0], the samples (sph_densities calls) replace the shadow reads
+# in accesses[1] (the scenes have no lights), the interface searches' and surfaces' reads and
+# the number of interfaces replace the debug pair.
+COUNTER_PATCHES = (
+    (r"(\n\s*uint lit_accesses = 0u;\n)", r"\1    uint iface_reads = 0u, n_iface = 0u;\n"),
+    (r"(Interface is = find_interface\(PARTICLE_PASS, materials, o, d, t_prev, ti, &prev, &cur,\s*steps, )&smp\.accesses\);",
+     r"++n_iface; \1&iface_reads);"),
+    (r"(&is, &ray, )&smp\.accesses\);", r"\1&iface_reads);"),
+    (r"accesses\[2 \* idx \+ 1\] = lit_accesses;", "accesses[2 * idx + 1] = smp.sample_index;"),
+    (r"debug\[idx\] = debug_sum\.z > 0\.0f \? debug_sum\.xy / debug_sum\.z : \(float2\)\(0\.0f\);",
+     "debug[idx] = (float2)((float)iface_reads, (float)n_iface);"),
+)
+
+
+def counting_renderer(r, grid):
+    """A Renderer on r's device whose render.cl counts (COUNTER_PATCHES): built once from a
+    patched copy of kernels/cl (under a define of its own, so the device's program cache keeps
+    it apart from the real build). Raises if render.cl no longer has the lines it counts at."""
+    import re
+    import shutil
+    import tempfile
+
+    import kernels.device as device
+    counting = Renderer(device=r.device, defines={**r.defines, "BENCH_COUNTERS": 1})
+    with tempfile.TemporaryDirectory() as tmp:
+        for f in device.CL_DIR.glob("*.cl"):
+            shutil.copy(f, tmp)
+        src = (device.CL_DIR / "render.cl").read_text()
+        for pattern, repl in COUNTER_PATCHES:
+            src, n = re.subn(pattern, repl, src)
+            if n != 1:
+                raise RuntimeError(f"bench_presets COUNTER_PATCHES: {pattern!r} matched {n} times in render.cl")
+        (Path(tmp) / "render.cl").write_text(src)
+        real, device.CL_DIR = device.CL_DIR, Path(tmp)
+        try:
+            counting._program(grid.kernel, grid.per_particle_support)
+        finally:
+            device.CL_DIR = real
+    return counting
+
+
+def profile_reference(r, grid, ps, mats, cam, size, gather, repeat):
+    """Where the Reference's time goes on one scene: its counters (samples per ray, reads per
+    sample, the interface searches' reads) from one counting render (seed 0), and the cost of
+    each part of a sample and of an interface-search read (SampleCost, at the Reference's own
+    sample points) and the frame, timed interleaved over ``repeat`` rounds. The frame's shares
+    are the counts times those costs; the rest (the march between samples, compositing, the
+    surfaces' shading) is what remains of the frame's CPU time."""
+    fields = configurations()["REFERENCE"]
+    res = counting_renderer(r, grid).render(grid, ps, cam, mats, RenderSettings(samples=1, seed=0, transparent=True,
+                                                                                **fields), *size)
+    rays = int((res.rgba[..., 3] > 0).sum())
+    samples, reads = res.stats["shadow_accesses"], res.stats["particle_accesses"]
+    iface_reads, interfaces = float(res.importance.sum()), float(res.probability.sum())
+    cost = SampleCost(r, grid, mats, gather)
+
+    def run(name, seed):
+        if name in SampleCost.KERNELS:
+            return cost.time(name)
+        return render_once(r, grid, ps, mats, cam, size, fields, seed)[1]
+
+    for name in SampleCost.KERNELS:
+        cost.time(name)                                                  # warm-up
+    runs = interleaved(("frame", *SampleCost.KERNELS), repeat, run)
+    cpu = {name: statistics.median(x.value for x in rr) for name, rr in runs.items()}
+    per = {name: cpu[name] / gather.n for name in SampleCost.KERNELS}    # CPU s per sample point
+    frame = cpu["frame"]
+    search = iface_reads * cpu["interface_point"] / max(cost.reads["interface_point"], 1.0)
+    sample_s = per["reference_sample"] * samples
+    return {"rays": rays, "samples_per_ray": samples / max(rays, 1), "reads_per_sample": reads / max(samples, 1),
+            "gather_reads_per_point": gather.reads / gather.n,
+            "sample_reads_per_point": cost.reads["reference_sample"] / gather.n,
+            "interfaces_per_ray": interfaces / max(rays, 1), "interface_reads_share": iface_reads / max(reads + iface_reads, 1),
+            "visit_ns": 1e9 * per["visit_rows"], "read_ns": 1e9 * max(per["tight_gather"] - per["visit_rows"], 0.0),
+            "shade_ns": 1e9 * max(per["reference_sample"] - per["tight_gather"], 0.0),
+            "sample_ns": 1e9 * per["reference_sample"], "frame_cpu_s": frame,
+            "share_visits": per["visit_rows"] * samples / frame,
+            "share_reads": max(per["tight_gather"] - per["visit_rows"], 0.0) * samples / frame,
+            "share_shading": max(per["reference_sample"] - per["tight_gather"], 0.0) * samples / frame,
+            "share_search": search / frame, "share_rest": max(frame - sample_s - search, 0.0) / frame}
+
+
 def reference_sample_points(grid, ps, cam, size, step, n_points, rng):
     """(n_points, 3) local points drawn uniformly from the primary samples of the frame's rays
     (see TightGather)."""
@@ -285,21 +426,52 @@ def jensen_gap(r, seeds=16):
     return rows
 
 
+def print_profiles(profiles):
+    """The Reference's time on every scene side by side (profile_reference)."""
+    if not profiles:
+        return
+    print("\n=== Where the Reference's time goes (one pass; counters of seed 0, CPU-time medians of interleaved "
+          "rounds) ===")
+    rows = [("particles", "particles", "{:,}"), ("rays through data", "rays", "{:,}"),
+            ("samples per ray", "samples_per_ray", "{:.1f}"), ("reads per sample", "reads_per_sample", "{:.1f}"),
+            ("interfaces per ray", "interfaces_per_ray", "{:.2f}"),
+            ("interface + surface reads", "interface_reads_share", "{:.0%}"),
+            ("ns per sample: cell visits", "visit_ns", "{:.0f}"), ("  + reads", "read_ns", "{:.0f}"),
+            ("  + phases, shading", "shade_ns", "{:.0f}"), ("  = whole sample", "sample_ns", "{:.0f}"),
+            ("frame CPU s", "frame_cpu_s", "{:.2f}"), ("frame: cell visits", "share_visits", "{:.0%}"),
+            ("frame: reads", "share_reads", "{:.0%}"), ("frame: phases, shading", "share_shading", "{:.0%}"),
+            ("frame: interface search", "share_search", "{:.0%}"),
+            ("frame: rest (march, surfaces...)", "share_rest", "{:.0%}"),
+            ("gather reads per point", "gather_reads_per_point", "{:.1f}"),
+            ("Reference M reads / cpu-s", "reference_reads_per_cpu_s", "{:.1f}", 1e-6),
+            ("tight gather M reads / cpu-s", "gather_reads_per_cpu_s", "{:.1f}", 1e-6),
+            ("Reference / tight gather", "reference_over_gather", "{:.0%}")]
+    print(f"{'':>30} " + " ".join(f"{p['scene']:>10}" for p in profiles))
+    for label, key, fmt, *scale in rows:
+        print(f"{label:>30} " + " ".join(f"{fmt.format(p[key] * (scale[0] if scale else 1)):>10}" for p in profiles))
+    print("(samples: SPH evaluations of the primary march; rays: pixels with alpha > 0; ns per sample at the "
+          "Reference's own sample points (benchmarks/sample_cost.cl); the frame's shares: samples x those costs, "
+          "the interface search = its reads x the cost of a read of an interface point there, the rest the "
+          "remainder: the march between samples, compositing, surface shading)")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--gather-rounds", type=int, default=9,
                     help="Reference renders bracketed by tight-gather launches, for the reads-per-second ratio")
+    ap.add_argument("--profile-rounds", type=int, default=5,
+                    help="interleaved rounds of the Reference's time split (frames and per-sample kernels)")
     ap.add_argument("--scenes", nargs="+", default=list(SCENES), choices=list(SCENES))
     ap.add_argument("--scale", type=float, default=1.0)
     args = ap.parse_args(argv)
-    if args.repeat < 1 or args.gather_rounds < 1:
-        ap.error("--repeat and --gather-rounds must be at least 1")
+    if min(args.repeat, args.gather_rounds, args.profile_rounds) < 1:
+        ap.error("--repeat, --gather-rounds and --profile-rounds must be at least 1")
     r = Renderer()
     print(f"device: {r.device.label}; code {code_state()}; {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}")
     print(f"load before: {load_average()}")
     print(f"presets: {PRESETS}")
-    all_rows = []
+    all_rows, profiles = [], []
     for name in args.scenes:
         ps, mats, cam, size = SCENES[name](args.scale)
         grid = r.prepare(ps)
@@ -317,6 +489,9 @@ def main(argv=None):
         rounds = gather_rounds(r, grid, ps, mats, cam, size, gather, args.gather_rounds)
         ratio, ref_rate, reads_per_s = (statistics.median(x[i] for x in rounds) for i in range(3))
         inside = gather.inside / gather.reads
+        prof = profile_reference(r, grid, ps, mats, cam, size, gather, args.profile_rounds)
+        profiles.append({"scene": name, "particles": ps.count, "reference_over_gather": ratio,
+                         "reference_reads_per_cpu_s": ref_rate, "gather_reads_per_cpu_s": reads_per_s, **prof})
         cache_ms = grid.timings_ms["interior_cache"]
         print(f"\n=== {name}: {ps.count:,} particles, {size[0]}x{size[1]}, support {grid.support:.4g}, "
               f"preprocessing {sum(grid.timings_ms.values()) - cache_ms:.0f} ms + interior cache {cache_ms:.0f} ms "
@@ -336,17 +511,20 @@ def main(argv=None):
               f"Reference / gather in each round {' '.join(f'{x[0]:.0%}' for x in rounds)}, median {ratio:.0%} "
               f"(other processes meanwhile: {' '.join(f'{x[3]:.2f}' for x in rounds)} cores); "
               f"reads inside the support {inside:.0%}")
+        print_profiles(profiles[-1:])
         for x in rows:
             x.update(scene=name, particles=ps.count, tight_reads_per_cpu_s=reads_per_s, inside_share=inside,
                      reference_over_gather=ratio, cache_build_ms=cache_ms, cache_build_cpu_s=cache_cpu)
         all_rows += rows
         grid = None
+    print_profiles(profiles)
     print("\n=== Jensen gap: uniform lattice block, transmittance against the Reference (same seeds and step) ===")
     print(f"{'selection':>10} {'measured E[T]-T':>16} {'+-SE':>8} {'predicted T Var(tau)/2':>23} {'mean tau error':>15}")
     for name, measured, se, predicted, dtau in jensen_gap(r):
         print(f"{name:>10} {measured:>16.5f} {se:>8.5f} {predicted:>23.5f} {dtau:>15.5f}")
     print(f"load after: {load_average()}")
     write_csv("presets.csv", all_rows)
+    write_csv("presets_profile.csv", profiles)
     plot_fronts(all_rows, f"bench_presets.py, code {code_state()}, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}\n"
                           f"{r.device.label}")
 

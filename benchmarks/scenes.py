@@ -36,7 +36,15 @@ CAMERA_LENS_MM = 35.0
 CAMERA_SENSOR_MM = 36.0
 BACKGROUND = tuple(RenderSettings().background[:3])
 
-PUBLIC_SET = Path(os.environ.get("SPH_PUBLIC_SET", ROOT.parent / "shared" / "data" / "obstacle_akinci"))
+def _public_set() -> Path:
+    """$SPH_PUBLIC_SET, else shared/data/obstacle_akinci beside the checkout or a folder above it."""
+    if os.environ.get("SPH_PUBLIC_SET"):
+        return Path(os.environ["SPH_PUBLIC_SET"])
+    found = [p / "shared" / "data" / "obstacle_akinci" for p in ROOT.parents]
+    return next((p for p in found if p.is_dir()), found[0])
+
+
+PUBLIC_SET = _public_set()
 PUBLIC_FLUID = "partio/ParticleData_Fluid_2.bgeo"
 
 
