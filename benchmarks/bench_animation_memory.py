@@ -1,116 +1,32 @@
-"""Memory over a long animation render: RSS after every frame of a time series.
+"""Memory over a long animation render: RSS after every frame of a time series
+(tools/animation_memory.py records it in this process).
 
     .venv313/bin/python benchmarks/bench_animation_memory.py [--frames 100] [--count 50000]
         [--resolution 96 72] [--json out.json]
 
-Writes a numbered series (``--count`` particles per file, NPZ, the particles moving from
-frame to frame so every frame is a new file's data), imports it into a fresh Blender session
-(the extension installed the way Blender installs it), renders the whole frame range with
-``bpy.ops.render.render(animation=True)`` and records the process's resident set size after
-each frame (a ``render_post`` handler). Prints RSS per frame and the growth from frame 10 to
-the last frame (the first frames build programs and fill the frame cache); writes the numbers
-to benchmarks/out/animation_memory.csv (and ``--json``).
+Prints RSS per frame and the growth from frame 10 to the last frame (the first frames build
+programs and fill the frame cache); writes the numbers to benchmarks/out/animation_memory.csv.
 """
 import argparse
-import json
-import os
 import sys
-import tempfile
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tools"))
 sys.path.insert(0, str(ROOT / "benchmarks"))
-import blender_session  # noqa: E402
+import animation_memory  # noqa: E402
 from harness import header, write_csv  # noqa: E402,I001
-
-WARM_FRAMES = 10
-
-
-def rss_bytes() -> int:
-    """Resident set size now (Linux /proc; elsewhere the peak, which only grows)."""
-    try:
-        with open("/proc/self/statm") as f:
-            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
-    except OSError:
-        import resource
-        scale = 1 if sys.platform == "darwin" else 1024
-        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * scale
-
-
-def write_series(directory: Path, frames: int, count: int):
-    import numpy as np
-    rng = np.random.default_rng(0)
-    side = round(count ** (1 / 3))
-    g = (np.arange(side) + 0.5) / side
-    base = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
-    for k in range(frames):
-        pos = base + 0.01 * np.sin(0.1 * k + 7 * base[:, ::-1]) + rng.normal(0, 1e-3, base.shape)
-        np.savez(directory / f"part_{k:04d}.npz", positions=pos.astype(np.float32),
-                 velocity=rng.normal(0, 1, base.shape).astype(np.float32))
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--frames", type=int, default=100)
-    ap.add_argument("--count", type=int, default=50_000)
-    ap.add_argument("--resolution", type=int, nargs=2, default=(96, 72))
-    ap.add_argument("--json", default=None, help="also write the numbers here")
+    ap = animation_memory.arguments(argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter))
     args = ap.parse_args()
-
-    blender_session.prepare_user_resources()
-    import bpy
-    blender_session.enable_extension()
-    bpy.ops.wm.read_homefile(use_empty=True)
-    scene = bpy.context.scene
-    scene.render.engine = "SPH_STOCHASTIC"
-    scene.render.resolution_x, scene.render.resolution_y = args.resolution
-    scene.render.resolution_percentage = 100
-    scene.sph.samples = 1
-    with tempfile.TemporaryDirectory() as tmp:
-        tmp = Path(tmp)
-        write_series(tmp, args.frames, args.count)
-        bpy.ops.sph.import_particles(filepath=str(tmp / "part_0000.npz"))
-        cam = bpy.data.objects.new("cam", bpy.data.cameras.new("cam"))
-        cam.location, cam.rotation_euler = (0.5, -2.5, 0.5), (1.5708, 0, 0)
-        scene.collection.objects.link(cam)
-        scene.camera = cam
-        scene.frame_start, scene.frame_end = 1, args.frames
-        scene.render.image_settings.file_format = "PNG"
-        scene.render.filepath = str(tmp / "frame_")
-        rss, times = [], []
-        t_frame = [time.perf_counter()]
-
-        def after_frame(*_args):
-            rss.append(rss_bytes())
-            now = time.perf_counter()
-            times.append(now - t_frame[0])
-            t_frame[0] = now
-
-        bpy.app.handlers.render_post.append(after_frame)
-        bpy.ops.render.render(animation=True)
-        bpy.app.handlers.render_post.remove(after_frame)
-        frames_module = sys.modules[blender_session.ADDON].readers.frames
-        cache = frames_module.cache_info()
-
-    mib = [r / 2**20 for r in rss]
-    warm = mib[min(WARM_FRAMES, len(mib)) - 1]
-    growth = (mib[-1] - warm) / warm
     print(header())
-    print(f"{args.frames} frames of {args.count:,} particles at {args.resolution[0]}x{args.resolution[1]} px; "
-          f"frame cache at the end: {cache['entries']} entries, {cache['bytes'] / 2**20:.1f} MiB")
-    print(f"{'frame':>6} {'RSS MiB':>9} {'s':>6}")
-    for k, (m, t) in enumerate(zip(mib, times), start=1):
-        if k <= 3 or k % 10 == 0 or k == len(mib):
-            print(f"{k:>6} {m:>9.1f} {t:>6.2f}")
-    print(f"RSS growth from frame {WARM_FRAMES} to frame {len(mib)}: {100 * growth:+.2f} % "
-          f"({mib[-1] - warm:+.1f} MiB); peak {max(mib):.1f} MiB")
+    result = animation_memory.record(args)
+    animation_memory.print_table(args, result)
     write_csv("animation_memory.csv", [{"frame": k, "rss_mib": round(m, 2), "seconds": round(t, 3)}
-                                       for k, (m, t) in enumerate(zip(mib, times), start=1)])
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"rss_mib": mib, "seconds": times, "growth": growth, "cache": cache}, f)
+                                       for k, (m, t) in enumerate(zip(result["rss_mib"], result["seconds"]), start=1)])
 
 
 if __name__ == "__main__":

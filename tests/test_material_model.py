@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from kernels import probes
+from kernels.image_error import rms_error
 from kernels.reference import render_reference
 from kernels.scene import Camera, Light, PhaseMaterial, RenderSettings, make_particle_set
 from kernels.transfer import integrate_segment, preintegration_tables, resample_table, PI_SIZE
@@ -169,7 +170,7 @@ def test_preintegrated_coarse_steps_match_fine_substepping(renderer):
     fine = renderer.render(grid, ps, cam, [mat], RenderSettings(step_size=0.05, samples=2, transparent=True), 32, 32).rgba
     coarse = renderer.render(grid, ps, cam, [mat], RenderSettings(step_size=0.8, samples=2, transparent=True), 32, 32).rgba
     assert fine[..., 3].max() > 0.3
-    rmse = np.sqrt(np.mean((coarse - fine) ** 2))
+    rmse = rms_error(coarse, fine)
     assert rmse < 0.01 * fine.max()
 
 
@@ -192,7 +193,7 @@ def test_surfaces_lights_and_transfer_functions_equal_the_reference(renderer):
     ours = renderer.render(grid, ps, cam, mats, st, 40, 30).rgba
     ref = render_reference(ps, cam, mats, st, 40, 30)
     assert ref[..., :3].max() > 0.1
-    assert np.sqrt(np.mean((ours - ref) ** 2)) < 1e-3
+    assert rms_error(ours, ref) < 1e-3
 
 
 def test_bad_transfer_tables_and_lights_are_rejected():
@@ -293,7 +294,7 @@ def test_the_pixel_filter_antialiases_an_edge_to_the_tent_filtered_coverage(rend
     edge = (expected > 0.05) & (expected < 0.95)
     edge[[0, -1], :] = edge[:, [0, -1]] = False      # the tent of a border pixel reaches past the fine image
     assert edge.sum() >= 8
-    rms = lambda a: np.sqrt(np.mean((a - expected)[edge] ** 2))
+    rms = lambda a: rms_error(a, expected, edge)
     print(f"edge pixels {edge.sum()}, RMS filtered {rms(filtered):.3f}, centres {rms(centres):.3f}")
     assert rms(filtered) < 0.03                      # 512 passes: ~0.02 of noise at most
     assert rms(centres) > 0.15

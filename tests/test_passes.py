@@ -4,6 +4,7 @@ their convergence with the sample count like Combined."""
 import numpy as np
 import pytest
 
+from kernels.image_error import rms_error
 from kernels.reference import render_reference
 from kernels.scene import Camera, Light, PhaseMaterial, RenderSettings, make_particle_set, sampling_fields
 from test_material_model import shell_ball, slab
@@ -165,7 +166,7 @@ def test_every_pass_converges_like_one_over_sqrt_samples(renderer):
     for name in reference:
         if name == "environment":                      # zero with a transparent film
             continue
-        rms = lambda a, b: np.sqrt(np.mean((a - b)[hit] ** 2))
-        noise = {n: np.sqrt(np.mean([rms(r[name], converged[name]) ** 2 for r in rs])) for n, rs in runs.items()}
+        rms = lambda a, b: rms_error(a, b, hit)
+        noise = {n: rms_error([rms(r[name], converged[name]) for r in rs]) for n, rs in runs.items()}
         assert noise[1] / 8 < noise[16] < noise[1] / 2.5, (name, noise)        # 1 / sqrt(16) = 0.25
         assert rms(converged[name], reference[name]) < noise[1], name

@@ -2,6 +2,7 @@
 import numpy as np
 import pytest
 
+from kernels.image_error import rms_error
 from kernels.reference import column_density_reference, density_gradients, densities, render_reference
 from kernels.renderer import Region
 from kernels.scene import Camera, PhaseMaterial, RenderSettings, make_particle_set
@@ -18,10 +19,6 @@ def two_phase_scene(seed=5, n=1500, matrix=None):
 MATERIALS = [PhaseMaterial((0.2, 0.5, 1.0), 0.02, 0.06), PhaseMaterial((1.0, 0.4, 0.1), 0.08, 0.25)]
 
 
-def rmse(a, b):
-    return float(np.sqrt(np.mean((np.asarray(a, np.float64) - b) ** 2)))
-
-
 @pytest.mark.parametrize("kernel", ["CUBIC_SPLINE", "EPANECHNIKOV"])
 def test_perspective_render_equals_reference(renderer, kernel):
     ps = two_phase_scene()
@@ -32,7 +29,7 @@ def test_perspective_render_equals_reference(renderer, kernel):
     ours = renderer.render(grid, ps, cam, MATERIALS, settings, 40, 30).rgba
     ref = render_reference(ps, cam, MATERIALS, settings, 40, 30)
     assert ref[..., 3].max() > 0.3 and ref[..., :3].max() > 0.1     # a non-trivial image
-    assert rmse(ours, ref) < 1e-3
+    assert rms_error(ours, ref) < 1e-3
 
 
 def test_transformed_orthographic_border_render_equals_reference(renderer):
@@ -49,7 +46,7 @@ def test_transformed_orthographic_border_render_equals_reference(renderer):
     ref = render_reference(ps, cam, MATERIALS, settings, 40, 32, region=region)
     assert ours.shape == (18, 24, 4)
     assert np.ptp(ref[..., 0]) > 0.02
-    assert rmse(ours, ref) < 1e-3
+    assert rms_error(ours, ref) < 1e-3
 
 
 def test_same_seed_same_image_other_seed_other_jitter(renderer):
@@ -82,7 +79,7 @@ def test_column_density_equals_reference(renderer):
         ours = renderer.column_density(grid, ps, cam, 20, 20, phase_slot=slot)
         ref = column_density_reference(ps, cam, 20, 20, phase_slot=slot)
         assert ref.max() > 0
-        assert rmse(ours, ref) < 1e-4 * ref.max()
+        assert rms_error(ours, ref) < 1e-4 * ref.max()
 
 
 def test_particles_with_their_own_support_radii_equal_the_reference(renderer):
@@ -103,10 +100,10 @@ def test_particles_with_their_own_support_radii_equal_the_reference(renderer):
     grid = renderer.prepare(ps)
     ours = renderer.render(grid, ps, cam, mats, settings, 40, 30).rgba
     ref = render_reference(ps, cam, mats, settings, 40, 30)
-    assert rmse(ours, ref) < 1e-3
+    assert rms_error(ours, ref) < 1e-3
     # the walls' own, smaller support matters: the largest one for all gives another image
     one = make_particle_set(pos, 0.45, phases=np.r_[np.zeros(len(fluid), int), np.ones(len(wall), int)])
-    assert rmse(render_reference(one, cam, mats, settings, 40, 30), ref) > 1e-2
+    assert rms_error(render_reference(one, cam, mats, settings, 40, 30), ref) > 1e-2
     x = rng.uniform(-0.8, 0.8, (50, 3))
     rho = renderer.evaluate(grid, x, gradients=False)[0]
     assert np.allclose(rho[:, :2], densities(ps, 0.45, "CUBIC_SPLINE", x)[:, :2], rtol=1e-4, atol=1e-3)

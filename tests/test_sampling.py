@@ -4,6 +4,7 @@ import pytest
 
 from kernels import probes
 from kernels.demo import make_demo
+from kernels.image_error import rms_error
 from kernels.scene import Camera, PhaseMaterial, RenderSettings
 
 
@@ -27,10 +28,10 @@ def test_sampled_densities_are_unbiased_error_falls_like_one_over_sqrt_k(rendere
     exact = renderer.evaluate(grid, x)[0].astype(np.float64)
     draws = np.stack([renderer.evaluate(grid, x, p_range=(0.15, 0.15), seed=9, pass_index=k)[0]
                       for k in range(64)]).astype(np.float64)
-    errors = {1: np.sqrt(np.mean((draws[0] - exact) ** 2))}
+    errors = {1: rms_error(draws[0], exact)}
     for k in (4, 16, 64):
         mean = draws[:k].mean(axis=0)
-        errors[k] = np.sqrt(np.mean((mean - exact) ** 2))
+        errors[k] = rms_error(mean, exact)
     assert errors[1] > errors[4] > errors[16] > errors[64]
     assert 1.4 < errors[4] / errors[16] < 2.9 and 1.4 < errors[16] / errors[64] < 2.9    # ~2 each
     assert errors[64] < errors[1] / 5                                                     # ~1/8
@@ -47,8 +48,8 @@ def test_column_density_mean_over_seeds_converges(renderer, blob):
     exact = renderer.column_density(grid, ps, cam, 16, 16, passes=32).astype(np.float64)
     s = RenderSettings(p_min=0.1, p_max=0.1)
     draws = np.stack([renderer.column_density(grid, ps, cam, 16, 16, s, pass_index=k) for k in range(32)])
-    e1 = np.sqrt(np.mean((draws[0] - renderer.column_density(grid, ps, cam, 16, 16)) ** 2))
-    e32 = np.sqrt(np.mean((draws.mean(axis=0) - exact) ** 2))
+    e1 = rms_error(draws[0], renderer.column_density(grid, ps, cam, 16, 16))
+    e32 = rms_error(draws.mean(axis=0), exact)
     assert e32 < e1 / 3.5                          # ~ 1/sqrt(32) = 0.18
     assert e32 < 0.02 * exact.max()
 

@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 from kernels import probes
+from kernels.image_error import rms_error
 from kernels.reference import render_reference
 from kernels.scene import Camera, Light, PhaseMaterial, RenderSettings, make_particle_set
 from kernels.sph import henyey_greenstein
@@ -84,7 +85,7 @@ def test_scattering_and_shadows_equal_the_reference(renderer):
     ours = renderer.render(grid, ps, cam, mats, st, 32, 24).rgba
     ref = render_reference(ps, cam, mats, st, 32, 24)
     assert ref[..., :3].max() > 0.05
-    assert np.sqrt(np.mean((ours - ref) ** 2)) < 1e-3
+    assert rms_error(ours, ref) < 1e-3
 
 
 def test_shadow_factor_one_with_p_one_is_unsampled_and_smaller_factors_are_unbiased(renderer):
@@ -101,7 +102,7 @@ def test_shadow_factor_one_with_p_one_is_unsampled_and_smaller_factors_are_unbia
                         for k in range(64)])
     draws = np.array(draws, np.float64)
     assert np.mean(accs) < 0.2 * acc_full.mean()                         # fewer shadow-ray accesses
-    err = {k: np.sqrt(np.mean((draws[:k].mean(axis=0) - exact) ** 2)) for k in (1, 4, 16, 64)}
+    err = {k: rms_error(draws[:k].mean(axis=0), exact) for k in (1, 4, 16, 64)}
     assert err[1] > err[4] > err[16] > err[64] and err[64] < err[1] / 5
     signed = draws.mean(axis=0) - exact
     assert abs(signed.mean()) < 4 * signed.std() / np.sqrt(signed.size)

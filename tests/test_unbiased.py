@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from kernels import probes
+from kernels.image_error import rms_error
 from kernels.renderer import Renderer
 from kernels.scene import (PRESETS, Camera, Light, PhaseMaterial, RenderSettings, make_particle_set, preset_fields,
                            sampling_fields)
@@ -84,7 +85,7 @@ def test_column_density_is_unbiased_and_averages_over_passes(renderer, biased, b
                        rtol=1e-5)                                     # passes average like the render's
     ref_draws = [renderer.column_density(grid, ps, CAMERA, 12, 12, full, pass_index=k) for k in range(SEEDS)]
     assert abs(z_score(draws, ref_draws)) < 2.5
-    err = lambda k: np.sqrt(np.mean((np.mean(draws[:k], axis=0) - exact) ** 2))
+    err = lambda k: rms_error(np.mean(draws[:k], axis=0), exact)
     assert err(SEEDS) < err(1) / 3                                    # ~ 1 / sqrt(24) = 0.2
     # |row| / taken weights are biased where rows are read sparsely: K = 16 makes that plain
     bgrid = biased.prepare(ps)

@@ -1,18 +1,18 @@
 """Issue 11, animation memory: an animation render of a time series keeps the process's
 memory flat (the frame cache holds a few frames, each frame's grid is freed). Runs
-benchmarks/bench_animation_memory.py in its own process, so nothing of the test session
-counts."""
+tools/animation_memory.py (the recorder the animation-memory benchmark prints) in its own
+process, so nothing of the test session counts."""
 import json
 import subprocess
 import sys
 from pathlib import Path
 
-BENCH = Path(__file__).resolve().parents[2] / "benchmarks" / "bench_animation_memory.py"
+RECORDER = Path(__file__).resolve().parents[2] / "tools" / "animation_memory.py"
 
 
 def test_rss_stays_flat_over_an_animation_render(tmp_path):
     out = tmp_path / "rss.json"
-    run = subprocess.run([sys.executable, str(BENCH), "--frames", "40", "--count", "50000", "--json", str(out)],
+    run = subprocess.run([sys.executable, str(RECORDER), "--frames", "40", "--count", "50000", "--json", str(out)],
                          capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stderr[-2000:]
     result = json.loads(out.read_text())

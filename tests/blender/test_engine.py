@@ -6,6 +6,8 @@ import bpy
 import numpy as np
 import pytest
 
+from kernels.image_error import rms_error
+
 from conftest import (ADDON, add_camera, enable_addon, read_exr, render_multilayer_header, render_pressing_escape,
                       render_to_exr)
 
@@ -89,7 +91,7 @@ def test_f12_render_equals_kernels_render(scene, tmp_image, preset):
     assert blender.shape == (48, 64, 4)
     assert np.ptp(blender[..., 2]) > 0.1                 # the demo is there, not a blank frame
     assert any(m.surface_opacity > 0 for m in obj.sph.phases)
-    assert np.sqrt(np.mean((blender - ours) ** 2)) < 1e-3
+    assert rms_error(blender, ours) < 1e-3
     stats = addon_module().render_engine.last_render_stats
     assert stats["particles"] == len(obj.data.vertices) and stats["phases"] == 3
     assert (stats["p_min"], stats["p_max"]) == (p_min, p_max) and stats["particle_accesses"] > 0
@@ -104,7 +106,7 @@ def test_presets_trade_accesses_for_error_and_custom_limits(scene, tmp_path):
         images[preset] = render_to_exr(scene, str(tmp_path / f"{preset}.exr"))
         accesses[preset] = stats["particle_accesses"]
     assert accesses["FAST"] < accesses["QUALITY"] < accesses["REFERENCE"]
-    err = {k: np.sqrt(np.mean((v - images["REFERENCE"]) ** 2)) for k, v in images.items()}
+    err = {k: rms_error(v, images["REFERENCE"]) for k, v in images.items()}
     assert err["FAST"] > err["QUALITY"] > 0
     # the UI keeps p_min <= p_max and both in [0, 1]
     s = scene.sph

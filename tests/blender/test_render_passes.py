@@ -7,6 +7,8 @@ from types import SimpleNamespace
 import bpy
 import numpy as np
 
+from kernels.image_error import rms_error
+
 from conftest import ADDON, read_exr, read_exr_passes, render_multilayer_header, render_to_exr
 from test_materials import RecordingLayout
 
@@ -105,7 +107,7 @@ def flat_region_error(img, converged):
         edge[tuple(hi)] = np.maximum(edge[tuple(hi)], step)
     flat = (edge < 0.02) & (ref.max(axis=-1) > 0.02)
     assert flat.sum() > 100
-    return float(np.sqrt(np.mean((np.clip(img[..., :3], 0, 1) - ref)[flat] ** 2)))
+    return rms_error(np.clip(img[..., :3], 0, 1), ref, flat)
 
 
 def test_add_denoise_compositing_builds_the_tree_and_writes_the_denoised_image(scene, tmp_path):

@@ -6,6 +6,8 @@ import bpy
 import numpy as np
 import pytest
 
+from kernels.image_error import rms_error
+
 from conftest import ADDON
 
 
@@ -35,7 +37,7 @@ def test_view_matrices_give_the_same_rays_as_the_camera(scene, kind):
     a = r.render(grid, exported.particles, view_cam, exported.materials, st, w, h).rgba
     b = r.render(grid, exported.particles, render_cam, exported.materials, st, w, h).rgba
     assert np.ptp(b[..., 2]) > 0.05
-    assert np.sqrt(np.mean((a - b) ** 2)) < 1e-3
+    assert rms_error(a, b) < 1e-3
 
 
 def test_viewport_session_refines_progressively_and_restarts_on_a_new_view(scene):
