@@ -5,18 +5,11 @@ tightest gather, and where the Reference's time goes.
     .venv313/bin/python benchmarks/bench_presets.py [--repeat 3] [--gather-rounds 9]
         [--profile-rounds 5] [--scenes demo dambreak wendland obstacle] [--scale 1.0]
 
-Scenes (benchmarks/scenes.py; --scale multiplies particle counts and pixels, for quick runs):
-  demo      the built-in demo, 1,000,000 particles, 512 x 512, demo looks and camera
-  dambreak  a multi-phase dam break (two fluids in a tank with wall particles), support
-            = 2 initial spacings as SPlisHSPlasH writes, 300,000 particles, 512 x 288
-  wendland  one fluid column with support = 3.5 spacings (DualSPHysics-style Wendland
-            support 2h, h = coefh sqrt(3) dp) and a heterogeneous attribute through a
-            transfer function, 200,000 particles, 384 x 384 (about 180 particles inside a
-            bulk sample's support; the Reference reads 255 per sample, a gather of the 27
-            whole cells around it would read about 1,200)
-  obstacle  the public SPlisHSPlasH frame shared/data/obstacle_akinci: its 115,128 fluid
-            particles as File > Import > SPH Particles reads them with its defaults, 640 x 360
-            (the real set keeps its particles under --scale)
+Scenes (benchmarks/scenes.py describes them; --scale multiplies particle counts and pixels,
+for quick runs): demo (1M particles, 512 x 512), dambreak (300k, 512 x 288), wendland (200k,
+384 x 384; about 180 particles inside a bulk sample's support) and obstacle (the public
+SPlisHSPlasH frame shared/data/obstacle_akinci, its 115,128 fluid particles read as the
+importer's defaults do, 640 x 360; the real set keeps its particles under --scale).
 
 Configurations: the FAST, QUALITY and REFERENCE presets; uniform sampling p_min = p_max = u;
 the Reference (every particle) at step sizes 0.5, 1, 1.5, 2 supports; and the Reference with
