@@ -215,16 +215,15 @@ def is_warm(program, kernel_name: str, local_size) -> bool:
     return _variant(getattr(program, "program", program), kernel_name, local_size) in _warm
 
 
-def warm_up(device: Device, program: Program, kernel, local_size, args) -> bool:
-    """Launch ``kernel`` (of ``program``) once over one work-group of ``local_size`` with
-    ``args``, which must make it write nothing (an empty region), unless that variant is
-    warm already; waits for it. Returns whether it launched."""
-    cl = _import_cl()
+def warm_up(device: Device, program: Program, kernel, local_size, values: dict) -> bool:
+    """Launch ``kernel`` (of ``program``) once over one work-group of ``local_size`` with the
+    named argument ``values``, which must make it write nothing (an empty region), unless that
+    variant is warm already; waits for it. Returns whether it launched."""
+    from .bindings import launch                 # bindings reads the sources this module names
     name = kernel.function_name
     if is_warm(program, name, local_size):
         return False
-    kernel.set_args(*args)
-    cl.enqueue_nd_range_kernel(device.queue, kernel, tuple(local_size), tuple(local_size))
+    launch(kernel, device.queue, tuple(local_size), tuple(local_size), **values)
     device.queue.finish()
     with _lock:
         _warm.add(_variant(program.program, name, local_size))

@@ -232,11 +232,12 @@ class Renderer:
         would otherwise fall into the first pass of each kind. Returns how many it launched."""
         adaptive = [pass_tolerance(job.settings.screen_tolerance, k) > 0.0 for k in range(job.samples)]
         g = job.group
-        variants = ([(job.list_kernel, (g * g,))] if any(adaptive) else []) + \
+        listed = any(adaptive) or job.adaptive_sampling           # both trace pixel lists
+        variants = ([(job.list_kernel, (g * g,))] if listed else []) + \
                    ([(job.prog.render_pass, (g, g))] if not all(adaptive) else [])
         cold = [(k, local) for k, local in variants if not is_warm(job.prog, "render_pass", local)]
         if cold:
-            empty = job._kernel_args(Region(0, 0, 0, 0), 0)        # every work-item returns at once
+            empty = job._kernel_values(Region(0, 0, 0, 0), 0)        # every work-item returns at once
             for kernel, local in cold:
                 warm_up(self.device, job.prog, kernel, local, empty)
         return len(cold)
