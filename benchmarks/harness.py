@@ -20,7 +20,7 @@ API (stable; new benchmarks build on it):
     summary(runs) -> dict                         # medians: cpu_s, wall_s (+ min/max), foreign_cores,
                                                   #   load1, n
     load_average() -> str                         # the `uptime` line, print it before and after
-    code_state() -> str                           # "abc1234" (+ " + uncommitted changes in kernels/")
+    code_state() -> str                           # the short commit (+ " + uncommitted changes in kernels/")
     provenance() -> dict                          # commit, utc, load1/5/15: stamp into CSV rows
     header(device_label="") -> str                # one line: device, commit, date, load
     write_csv(name, rows, stamp=True)             # benchmarks/out/<name>, provenance columns added

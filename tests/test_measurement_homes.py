@@ -31,7 +31,15 @@ def reaches(source: str, names: set, folder: str) -> list:
     """What in ``source`` imports one of ``names``, or joins ``folder`` onto a path (a sys.path
     entry or a script to run), as 'line: what'."""
     found = []
-    for node in ast.walk(ast.parse(source)):
+    tree = ast.parse(source)
+    # a document under the folder (benchmarks/RESULTS.md, which test_docs checks the links of)
+    # is read, not run: folder / "x.md" is no crossing
+    documents = {id(node.left) for node in ast.walk(tree)
+                 if isinstance(node, ast.BinOp) and isinstance(node.op, ast.Div)
+                 and isinstance(node.right, ast.Constant) and str(node.right.value).endswith(".md")}
+    for node in ast.walk(tree):
+        if id(node) in documents:
+            continue
         if isinstance(node, ast.Import):
             found += [f"{node.lineno}: import {a.name}" for a in node.names if a.name.split(".")[0] in names]
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module.split(".")[0] in names:
@@ -61,7 +69,7 @@ def test_the_check_sees_imports_path_entries_and_scripts_of_the_other_side():
     assert {"harness", "scenes", "bench_presets"} <= names
     src = ("import harness\nfrom bench_presets import SCENES\nimport sys\n"
            "sys.path.insert(0, str(ROOT / 'benchmarks'))\nrun(os.path.join(ROOT, 'benchmarks', 'x.py'))\n"
-           "import numpy\nfrom kernels.image_error import covered_rmse\n")
+           "import numpy\nfrom kernels.image_error import covered_rmse\nRESULTS = ROOT / 'benchmarks' / 'RESULTS.md'\n")
     lines = sorted(int(h.split(":")[0]) for h in reaches(src, names | {"benchmarks"}, "benchmarks"))
     assert lines == [1, 2, 4, 5]
 
