@@ -39,6 +39,8 @@ class ParticleSet:
     warnings: list = field(default_factory=list)
     supports: np.ndarray | None = None       # per-particle support radius (objects that differ);
                                              # support_radius is then their largest
+    uniform: tuple | None = None             # (mass, attr_weight, attr_value) when every particle
+                                             # has these: the grid uploads and gathers none of them
 
     def __post_init__(self):
         if self.attr_value is None:
@@ -49,6 +51,28 @@ class ParticleSet:
         return len(self.positions)
 
 
+# Integer phase values spanning at most this many consecutive values are mapped to slots by a
+# table (one pass over the particles) instead of np.unique's sort (a second per 10^7 particles).
+PHASE_TABLE_SPAN = 1 << 16
+
+
+def _unique_inverse(values: np.ndarray):
+    """np.unique(values, return_inverse=True) of integer values: the same result, by a
+    presence table where the values span at most PHASE_TABLE_SPAN (solvers' phase numbers)."""
+    if values.size and values.dtype.kind in "biu":
+        lo, hi = int(values.min()), int(values.max())
+        if hi - lo < PHASE_TABLE_SPAN:
+            # bincount takes int64-castable values: other kinds, and an offset, go through int64
+            direct = lo == 0 and (values.dtype.kind == "i" or (values.dtype.kind == "u" and values.dtype.itemsize < 8))
+            offset = values if direct else values.astype(np.int64) - lo
+            present = np.bincount(offset.reshape(-1), minlength=hi - lo + 1) > 0
+            unique = np.flatnonzero(present) + lo
+            table = np.cumsum(present) - 1
+            return unique, table, offset.reshape(-1)
+    unique, inverse = np.unique(values, return_inverse=True)
+    return unique, None, inverse.reshape(-1)
+
+
 def phase_slots(values: np.ndarray, max_phases: int = MAX_PHASES):
     """Map arbitrary integer phase values to slots 0..max_phases-1 in ascending value order.
 
@@ -56,19 +80,23 @@ def phase_slots(values: np.ndarray, max_phases: int = MAX_PHASES):
     Returns (slots uint8, list of values per slot, warnings).
     """
     values = np.asarray(values)
-    if values.size and not np.issubdtype(values.dtype, np.integer):
+    if values.size and not np.issubdtype(values.dtype, np.integer) and values.dtype != bool:
         if not holds_whole_numbers(values):
             raise ParticleDataError("the phase attribute holds non-integer values; choose an integer attribute")
         values = np.rint(values).astype(np.int64)
-    unique, inverse = np.unique(values, return_inverse=True)
+    unique, table, index = _unique_inverse(values)
     warnings = []
     if len(unique) > max_phases:
         merged = [int(v) for v in unique[max_phases - 1:]]
         warnings.append(f"{len(unique)} phases found, at most {max_phases} are supported: "
                         f"phases {merged[0]}..{merged[-1]} are merged into one")
-        inverse = np.minimum(inverse, max_phases - 1)
         unique = unique[:max_phases]
-    return inverse.astype(np.uint8).reshape(-1), [int(v) for v in unique], warnings
+        if table is not None:
+            table = np.minimum(table, max_phases - 1)
+        else:
+            index = np.minimum(index, max_phases - 1)
+    slots = table.astype(np.uint8)[index] if table is not None else index.astype(np.uint8)
+    return slots, [int(v) for v in unique], warnings
 
 
 def _phase_median_fill(values: np.ndarray, slots: np.ndarray, bad: np.ndarray) -> np.ndarray:
@@ -96,10 +124,14 @@ def density_masses(density, phases, volume: float, rest: dict | None = None) -> 
     the solver's density0), else x the phase's median valid density: constant per phase as in
     those solvers (readers/guess.py finds the volume that reproduces the file's densities)."""
     density = np.asarray(density, np.float64).reshape(-1)
-    values = np.zeros(len(density), np.int64) if phases is None else np.asarray(phases).reshape(-1)
+    if phases is None:
+        slots, unique = np.zeros(len(density), np.int64), [0]
+    else:
+        unique, table, index = _unique_inverse(np.asarray(phases).reshape(-1))
+        slots = index if table is None else table[index]
     out = np.ones(len(density))
-    for v in np.unique(values):
-        sel = values == v
+    for s, v in enumerate(unique):
+        sel = slots == s
         ok = sel & np.isfinite(density) & (density > 0)
         known = (rest or {}).get(int(v), 0.0)
         out[sel] = known if known > 0 else np.median(density[ok]) if ok.any() else 1.0
@@ -119,23 +151,43 @@ def fill_rest_density(density, phases, rest: dict) -> np.ndarray:
     return density
 
 
+def _per_particle(arr, name: str, n: int):
+    """A per-particle array as float64 (N,), or None when not given."""
+    if arr is None:
+        return None
+    arr = np.asarray(arr, dtype=np.float64).reshape(-1)
+    if len(arr) != n:
+        raise ParticleDataError(f"{len(arr)} {name} values for {n} particles")
+    return arr
+
+
+def _finite_positions(pos: np.ndarray) -> np.ndarray:
+    """``pos`` as contiguous float32 (no copy when it is one already); raises for NaN or
+    infinite positions. Two reductions, not an (N, 3) mask, unless one is bad."""
+    pos = np.ascontiguousarray(pos, np.float32)
+    if len(pos) and not (np.isfinite(pos.min()) and np.isfinite(pos.max())):
+        bad = ~np.isfinite(pos).all(axis=1)
+        raise ParticleDataError(f"{int(bad.sum())} of {len(pos)} particle positions are NaN or infinite")
+    return pos
+
+
 def make_particle_set(positions, support_radius, phases=None, mass=None, density=None,
                       attribute=None, local_to_world=None, max_phases: int = MAX_PHASES,
-                      supports=None) -> ParticleSet:
+                      supports=None, slots=None) -> ParticleSet:
     """Validate and pack particle arrays. Raises ParticleDataError with a readable message.
 
     mass and density default to 1 per particle (as in the paper); attribute is the scalar
-    visualised by transfer functions (zeros if None).
+    visualised by transfer functions (zeros if None). ``slots``: phase_slots(phases) when the
+    caller has it already (it is not computed twice). Float32 positions are used as they are
+    (not copied); given arrays are computed with in float64 and stored as float32.
     """
-    pos = np.asarray(positions, dtype=np.float64)
+    pos = np.asarray(positions)
     if pos.ndim != 2 or pos.shape[1] != 3:
         raise ParticleDataError(f"positions must have shape (N, 3), got {pos.shape}")
     n = len(pos)
     if n == 0:
         raise ParticleDataError("the particle set has no particles (no vertices)")
-    bad = ~np.isfinite(pos).all(axis=1)
-    if bad.any():
-        raise ParticleDataError(f"{int(bad.sum())} of {n} particle positions are NaN or infinite")
+    pos = _finite_positions(pos)
     own = None
     if supports is not None:
         own = np.asarray(supports, np.float64).reshape(-1)
@@ -147,32 +199,41 @@ def make_particle_set(positions, support_radius, phases=None, mass=None, density
         own = None if own.min() == own.max() else own.astype(np.float32)
     if not np.isfinite(support_radius) or support_radius <= 0:
         raise ParticleDataError(f"the support radius must be positive, got {support_radius}")
-    slots, values, warnings = phase_slots(np.zeros(n, np.int32) if phases is None else phases, max_phases)
+    if slots is not None:
+        slots, values, warnings = slots[0], list(slots[1]), list(slots[2])
+    elif phases is None:
+        slots, values, warnings = np.zeros(n, np.uint8), [0], []
+    else:
+        slots, values, warnings = phase_slots(phases, max_phases)
     if len(slots) != n:
         raise ParticleDataError(f"{len(slots)} phase values for {n} particles")
 
-    def per_particle(arr, name, default):
-        if arr is None:
-            return np.full(n, default, dtype=np.float64)
-        arr = np.asarray(arr, dtype=np.float64).reshape(-1)
-        if len(arr) != n:
-            raise ParticleDataError(f"{len(arr)} {name} values for {n} particles")
-        return arr
-
-    m = per_particle(mass, "mass", 1.0)
-    bad_mass = ~np.isfinite(m) | (m < 0)
-    if bad_mass.any():            # boundary particles often carry NaN: like such densities
-        warnings.append(f"{int(bad_mass.sum())} of {n} particle masses are NaN, infinite or negative; "
-                        "they use the median mass of their phase")
-        m = _phase_median_fill(m, slots, bad_mass)
-    rho = _fallback_density(per_particle(density, "density", 1.0), slots)
-    a = np.nan_to_num(per_particle(attribute, "attribute", 0.0))
+    m = _per_particle(mass, "mass", n)
+    if m is not None:
+        bad_mass = ~np.isfinite(m) | (m < 0)
+        if bad_mass.any():            # boundary particles often carry NaN: like such densities
+            warnings.append(f"{int(bad_mass.sum())} of {n} particle masses are NaN, infinite or negative; "
+                            "they use the median mass of their phase")
+            m = _phase_median_fill(m, slots, bad_mass)
+    rho = _per_particle(density, "density", n)
+    if rho is not None:
+        rho = _fallback_density(rho, slots)
+    a = _per_particle(attribute, "attribute", n)
+    if a is not None:
+        a = np.nan_to_num(a)
     matrix = np.eye(4) if local_to_world is None else np.asarray(local_to_world, dtype=np.float64)
     if matrix.shape != (4, 4) or abs(np.linalg.det(matrix[:3, :3])) < 1e-20:
         raise ParticleDataError("the particle object's transform is singular (scale 0?)")
-    return ParticleSet(np.ascontiguousarray(pos, np.float32), slots, values,
-                       m.astype(np.float32), np.stack([m / rho * a, m / rho], axis=1).astype(np.float32),
-                       float(support_radius), a.astype(np.float32), matrix, warnings, own)
+    # (m / rho * A, m / rho); without mass and density m / rho is 1 exactly
+    volume = m / rho if m is not None and rho is not None else (1.0 / rho if rho is not None else m)
+    weight = np.empty((n, 2), np.float32)
+    weight[:, 1] = 1.0 if volume is None else volume
+    weight[:, 0] = 0.0 if a is None else (a if volume is None else volume * a)
+    mass32 = np.ones(n, np.float32) if m is None else m.astype(np.float32)
+    value32 = np.zeros(n, np.float32) if a is None else a.astype(np.float32)
+    uniform = (1.0, 0.0, 1.0, 0.0) if m is None and rho is None and a is None else None
+    return ParticleSet(pos, slots, values, mass32, weight, float(support_radius), value32, matrix, warnings, own,
+                       uniform)
 
 
 # ---- camera ------------------------------------------------------------------------------

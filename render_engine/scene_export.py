@@ -161,8 +161,9 @@ def transfer_attributes(parts, slot_rows, warnings):
     attribute, normalised to that phase's range (auto: min/max over the phase's particles).
 
     parts: [(label, data, n, slots (n,))] in particle order; slot_rows: material row per slot
-    (or None). Returns (t (N,), usable per slot): a phase whose attribute is missing (or whose
-    ramp is) falls back to the constant material, with a warning."""
+    (or None). Returns (t (N,) or None when no phase maps an attribute, usable per slot): a
+    phase whose attribute is missing (or whose ramp is) falls back to the constant material,
+    with a warning."""
     total = sum(p[2] for p in parts)
     usable = [row is not None and row.use_transfer for row in slot_rows]
     for k, row in enumerate(slot_rows):
@@ -170,11 +171,13 @@ def transfer_attributes(parts, slot_rows, warnings):
             warnings.append(f"phase '{row.name}' ({row.value}): the transfer function {transfer_problem(row)}; "
                             "the constant material is used")
             usable[k] = False
+    if not any(u and row.tf_attribute_name for u, row in zip(usable, slot_rows)):
+        return None, usable                 # nothing to read: no pass over the particles
     raw = np.zeros(total)
     offset = 0
     for label, data, n, slots in parts:
         cache = {}
-        for k in np.unique(slots):
+        for k in np.flatnonzero(np.bincount(slots, minlength=len(slot_rows))):
             row = slot_rows[k]
             if not usable[k] or not row.tf_attribute_name:
                 continue
@@ -191,7 +194,7 @@ def transfer_attributes(parts, slot_rows, warnings):
             idx = np.nonzero(slots == k)[0]
             raw[offset + idx] = vals[idx]
         offset += n
-    all_slots = np.concatenate([p[3] for p in parts]) if parts else np.zeros(0, np.uint8)
+    all_slots = parts[0][3] if len(parts) == 1 else np.concatenate([p[3] for p in parts])
     t = np.zeros(total)
     for k, row in enumerate(slot_rows):
         if not usable[k] or not row.tf_attribute_name:
@@ -267,11 +270,11 @@ def export_particles(depsgraph) -> ExportedScene:
         obj, pos, phases, mass, density = chunks[0]
         settings = obj.original.sph
         try:
-            slots, values, _ = phase_slots(np.zeros(len(pos), np.int32) if phases is None else phases)
-            rows = [find_phase(settings, v) for v in values]
-            t, usable = transfer_attributes([(obj.name, obj.data, len(pos), slots)], rows, warnings)
+            slotted = phase_slots(phases) if phases is not None else (np.zeros(len(pos), np.uint8), [0], [])
+            rows = [find_phase(settings, v) for v in slotted[1]]
+            t, usable = transfer_attributes([(obj.name, obj.data, len(pos), slotted[0])], rows, warnings)
             ps = make_particle_set(pos, settings.support_radius, phases, mass, density, attribute=t,
-                                   local_to_world=_matrix(obj))
+                                   local_to_world=_matrix(obj), slots=slotted)
         except ParticleDataError as exc:
             raise ParticleDataError(f"object '{obj.name}': {exc}") from exc
         materials = [phase_material(settings, v, usable[k]) for k, v in enumerate(ps.phase_values)]
