@@ -156,6 +156,15 @@ def _tail_bound(core: float, tail: np.ndarray, gap: float) -> float:
     return float(tail[last]) if last >= 0 else core
 
 
+def column_bounds(pos: np.ndarray):
+    """(lo, hi) float64 per column of an (N, 3) array: exact in the data's own precision (no
+    float64 copy of every particle), one strided pass per column (NumPy's axis-0 reduction
+    of an (N, 3) array is an order of magnitude slower)."""
+    lo = np.array([pos[:, k].min() for k in range(pos.shape[1])], np.float64)
+    hi = np.array([pos[:, k].max() for k in range(pos.shape[1])], np.float64)
+    return lo, hi
+
+
 def occupied_box(positions: np.ndarray, support: float, cap: int):
     """(lo, hi) corners of the particles the grid covers: the bounding box when its cells of
     the nominal width fit ``cap``; else, from the box between the OUTLIER_QUANTILE quantiles
@@ -163,10 +172,11 @@ def occupied_box(positions: np.ndarray, support: float, cap: int):
     neighbouring coordinates stay at or below the widest gap that still fits the cap (or 8x
     the core's cells, when the core alone does not fit): the particles beyond wider gaps (far
     outliers) are left out."""
-    pos = np.asarray(positions, np.float64)
-    lo, hi = pos.min(axis=0), pos.max(axis=0)
+    pos = np.asarray(positions)
+    lo, hi = column_bounds(pos)
     if _cells(lo, hi, support) <= cap or len(pos) < 3:
         return lo, hi
+    pos = pos.astype(np.float64)
     core_lo, core_hi = np.quantile(pos, [OUTLIER_QUANTILE, 1.0 - OUTLIER_QUANTILE], axis=0)
     below = [-np.sort(-pos[pos[:, a] < core_lo[a], a]) for a in range(3)]     # nearest first
     above = [np.sort(pos[pos[:, a] > core_hi[a], a]) for a in range(3)]
@@ -309,15 +319,16 @@ def _build(device, prog, particles, support, kernel, cancel, buffer, made, t0, o
 
     ctx = device.context
     mf = cl.mem_flags
-    pos4 = np.zeros((n, 4), np.float32)
-    pos4[:, :3] = particles.positions
     upload = lambda host: buffer(0, flags=mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=host)
-    positions = upload(pos4)
-    mass = upload(particles.mass)
-    attr_in = upload(np.ascontiguousarray(particles.attr_weight, np.float32).reshape(n, 2))
-    value_in = upload(np.ascontiguousarray(particles.attr_value, np.float32))
+    first_input = len(made)
+    positions = upload(np.ascontiguousarray(particles.positions, np.float32))     # packed float3
     phase_in = upload(particles.phase_slot)
-    inputs = made[-5:]
+    uniform = particles.uniform
+    if uniform is None:              # per-particle masses, weights and values
+        mass = upload(particles.mass)
+        attr_in = upload(np.ascontiguousarray(particles.attr_weight, np.float32).reshape(n, 2))
+        value_in = upload(np.ascontiguousarray(particles.attr_value, np.float32))
+    inputs = made[first_input:]
     q.finish()
     t_upload = time.perf_counter()
     poll(cancel)
@@ -365,9 +376,16 @@ def _build(device, prog, particles, support, kernel, cancel, buffer, made, t0, o
     poll(cancel)
 
     pos_mass, attr_weight, attr_value, phase = buffer(16 * n), buffer(8 * n), buffer(4 * n), buffer(n)
-    launch(prog.grid_gather, q, (n,), None, n=np.uint32(n), sorted_index=sorted_index, positions=positions, mass=mass,
-           attr_weight_in=attr_in, attr_value_in=value_in, phase_in=phase_in,
-           pos_mass=pos_mass, attr_weight=attr_weight, attr_value=attr_value, phase=phase)
+    if uniform is None:
+        launch(prog.grid_gather, q, (n,), None, n=np.uint32(n), sorted_index=sorted_index, positions=positions,
+               mass=mass, attr_weight_in=attr_in, attr_value_in=value_in, phase_in=phase_in,
+               pos_mass=pos_mass, attr_weight=attr_weight, attr_value=attr_value, phase=phase)
+    else:                            # one mass, weight and value: read positions and phases only
+        launch(prog.grid_gather_uniform, q, (n,), None, n=np.uint32(n), sorted_index=sorted_index,
+               positions=positions, uniform_mass=np.float32(uniform[0]), phase_in=phase_in,
+               pos_mass=pos_mass, phase=phase)
+        cl.enqueue_fill_buffer(q, attr_weight, np.array(uniform[1:3], np.float32), 0, 8 * n)
+        cl.enqueue_fill_buffer(q, attr_value, np.float32(uniform[3]), 0, 4 * n)
     importance = buffer(4 * n_cells)
     cl.enqueue_fill_buffer(q, importance, np.float32(1), 0, 4 * n_cells)
     q.finish()
@@ -424,7 +442,8 @@ def _cell_flags(prog, q, ctx, dims, n_cells, cell_start, cell_count, phase):
     launch(prog.grid_cell_stats, q, (n_cells,), None, n_cells=np.uint32(n_cells), cell_count=cell_count,
            cell_phase=cell_phase, stats=stats)
     for axis, (src, dst) in enumerate(((stats, other), (other, stats), (stats, other))):
-        launch(prog.box_stats, q, (n_cells,), None, grid_dims=dims, axis=np.int32(axis), reach=dims[3], src=src, dst=dst)
+        launch(prog.box_stats, q, (grid_lines(dims, axis),), None, grid_dims=dims, axis=np.int32(axis),
+               reach=dims[3], src=src, dst=dst)
     near = other
     typical = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=_typical_counts(q, near, n_cells))
     flags = cl.Buffer(ctx, mf.READ_WRITE, n_cells)
@@ -437,17 +456,31 @@ def _cell_flags(prog, q, ctx, dims, n_cells, cell_start, cell_count, phase):
     return flags
 
 
+# The bulk count's percentile is taken over every this many cells.
+TYPICAL_STRIDE = 7
+
+
+def grid_lines(dims, axis: int) -> int:
+    """Lines of cells along ``axis`` (common.cl grid_line): the work-items of a separable
+    neighbourhood filter."""
+    d = [int(v) for v in dims[:3]]
+    return max(1, d[0] * d[1] * d[2] // d[axis])
+
+
 def _typical_counts(q, near_stats, n_cells) -> np.ndarray:
     """Per phase slot: the particle count within reach of a bulk cell, the 90th percentile over
     the cells that see only that phase (many of which lie near its surfaces, where the count is
     lower: a median would let those pass for bulk); float32[MAX_PHASES], infinite for a phase
     with no such cell."""
     import pyopencl as cl
-    st = np.empty((n_cells, 4), np.uint32)
-    cl.enqueue_copy(q, st, near_stats)
+    # every TYPICAL_STRIDE-th cell is plenty for a percentile: only those are read back, by
+    # one rectangular copy (rows of TYPICAL_STRIDE cells, the first of each)
+    rows = (n_cells + TYPICAL_STRIDE - 1) // TYPICAL_STRIDE
+    st = np.empty((rows, 4), np.uint32)
+    cl.enqueue_copy(q, st, near_stats, buffer_origin=(0, 0), host_origin=(0, 0), region=(16, rows),
+                    buffer_pitches=(16 * TYPICAL_STRIDE,), host_pitches=(16,))
     q.finish()
     typical = np.full(MAX_PHASES, np.inf, np.float32)
-    st = st[::7]                      # a subsample is plenty for a percentile, and 7x cheaper
     hi, lo, counts = st[:, 1], st[:, 2], st[:, 3]
     single = (hi == lo) & (hi >= 1) & (hi < 255)
     codes = hi[single]
@@ -474,12 +507,12 @@ def build_importance(grid: GridParticles, attr_range: tuple, bins: int = 32, ite
            phase=grid.phase, attr_value=grid.attr_value, attr_range=np.array(attr_range, np.float32),
            n_bins=np.int32(bins), importance=grid.importance)
     if iterations:
-        shape = (n_cells,)
         other = cl.Buffer(device.context, cl.mem_flags.READ_WRITE, 4 * n_cells)
         for _ in range(iterations):
             for axis in range(3):     # separable max over the neighbourhood, ping-pong
                 src, dst = (grid.importance, other) if axis != 1 else (other, grid.importance)
-                launch(prog.importance_max_axis, q, shape, None, grid_dims=grid.dims, axis=np.int32(axis),
+                launch(prog.importance_max_axis, q, (grid_lines(grid.dims, axis),), None, grid_dims=grid.dims,
+                       axis=np.int32(axis),
                        reach=grid.dims[3], src=src, dst=dst)
             cl.enqueue_copy(q, grid.importance, other)
             launch(prog.importance_finish, q, (n_cells,), None, n_cells=np.uint32(n_cells),

@@ -140,3 +140,102 @@ def test_surface_reach_flags_the_cells_of_particles_and_their_neighbours(rendere
     assert np.array_equal((flags & CELL_SURFACE_REACH) > 0, reach)
     assert ((flags & CELL_NEAR) > 0)[~reach].any()              # near but a cell or more away
     assert np.all((flags & CELL_NEAR)[reach] == CELL_NEAR)
+
+
+def _device_array(grid, buf, dtype, shape):
+    import pyopencl as cl
+    out = np.empty(shape, dtype)
+    cl.enqueue_copy(grid.device.queue, out, buf)
+    return out
+
+
+def test_particles_without_mass_density_or_attribute_grid_as_given_ones(renderer):
+    """A set with no mass, density or attribute (the demo, many files) is marked uniform and
+    gridded without uploading or gathering them: the same grid, bit for bit, as the same
+    particles given mass 1, density 1 and attribute 0 per particle."""
+    rng = np.random.default_rng(12)
+    pos = rng.uniform(0, 1, (6000, 3)).astype(np.float32)
+    phases = (pos[:, 0] > 0.5).astype(np.int32)
+    bare = make_particle_set(pos, 0.12, phases=phases)
+    given = make_particle_set(pos, 0.12, phases=phases, mass=np.ones(len(pos)), density=np.ones(len(pos)),
+                              attribute=np.zeros(len(pos)))
+    assert bare.uniform is not None and given.uniform is None
+    assert bare.positions is pos                          # float32 positions are not copied
+    a, b = renderer.prepare(bare), renderer.prepare(given)
+    ha, hb = a.download(), b.download()
+    for key in ("pos_mass", "phase", "sorted_index", "cell_rows", "cell_flags", "importance"):
+        assert np.array_equal(ha[key], hb[key]), key
+    n = len(pos)
+    assert np.array_equal(_device_array(a, a.attr_weight, np.float32, (n, 2)),
+                          _device_array(b, b.attr_weight, np.float32, (n, 2)))
+    assert np.array_equal(_device_array(a, a.attr_value, np.float32, n), _device_array(b, b.attr_value, np.float32, n))
+    assert np.array_equal(a.rest_density, b.rest_density)
+
+
+@pytest.mark.parametrize("values", [
+    np.array([3, 3, 7, -2, 7, 0], np.int32),
+    np.array([5, 1, 1, 200], np.uint8),
+    np.array([True, False, True]),
+    np.array([1 << 40, 2, 1 << 40, 2], np.int64),                         # wide span: by np.unique
+    np.array([2, 9, 4, 2], np.uint64),
+    np.arange(20, dtype=np.int16)[::-1] * 3,                               # more phases than slots
+    np.array([1.0, 4.0, 1.0]),                                             # whole-number floats
+])
+def test_phase_slots_are_np_unique_in_value_order(values):
+    from kernels.constants import MAX_PHASES
+    from kernels.scene import phase_slots
+    slots, table, warnings = phase_slots(values)
+    unique, inverse = np.unique(np.rint(values).astype(np.int64), return_inverse=True)
+    assert slots.dtype == np.uint8
+    assert np.array_equal(slots, np.minimum(inverse.reshape(-1), MAX_PHASES - 1))
+    assert table == [int(v) for v in unique[:MAX_PHASES]]
+    assert bool(warnings) == (len(unique) > MAX_PHASES)
+
+
+def _importance_reference(grid, ps, attr_range, bins):
+    """p_i (eq. 11-13) per cell and one max-dilation, in float64 NumPy from the downloaded
+    cells (kernels/cl/importance.cl's definition)."""
+    from kernels.constants import CELL_FREE_SURFACE
+    host = grid.download()
+    order, counts, starts = host["sorted_index"], host["cell_count"], host["cell_start"]
+    slot, attr = ps.phase_slot[order], ps.attr_value[order]
+    imp = np.zeros(grid.n_cells)
+    span = attr_range[1] - attr_range[0]
+    for c in np.flatnonzero(counts):
+        p, a = slot[starts[c]:starts[c] + counts[c]], attr[starts[c]:starts[c] + counts[c]]
+        if (p != p[0]).any():
+            imp[c] = 1.0
+            continue
+        b = np.clip(((a - attr_range[0]) * (bins / span if span > 0 else 0.0)).astype(np.int64), 0, bins - 1)
+        h = np.bincount(b, minlength=bins) / len(a)
+        h = h[h > 0]
+        imp[c] = min(2.0 ** -(h * np.log2(h)).sum() / bins, 1.0)
+    shape, r = (grid.dims[2], grid.dims[1], grid.dims[0]), int(grid.dims[3])
+    cube = np.pad(imp.reshape(shape), r)
+    out = np.zeros(shape)
+    for dz in range(2 * r + 1):
+        for dy in range(2 * r + 1):
+            for dx in range(2 * r + 1):
+                out = np.maximum(out, cube[dz:dz + shape[0], dy:dy + shape[1], dx:dx + shape[2]])
+    out = out.reshape(-1)
+    out[counts == 0] = 0.0
+    out[(host["cell_flags"] & CELL_FREE_SURFACE) > 0] = 1.0
+    return out, host["importance"]
+
+
+@pytest.mark.parametrize("with_attribute", [True, False])
+def test_importance_grid_equals_numpy_reference(renderer, with_attribute):
+    """The importance grid (entropy per cell, the separable max-dilation run along lines of
+    cells, the free surface and empty cells) against a float64 NumPy reference, with a
+    varying attribute and with none (every value equal: one bin)."""
+    rng = np.random.default_rng(13)
+    g = np.stack(np.meshgrid(*[np.arange(22)] * 3, indexing="ij"), -1).reshape(-1, 3) * 0.05
+    pos = g + rng.normal(0, 0.005, g.shape)
+    phases = (np.linalg.norm(pos - 0.55, axis=1) < 0.3).astype(int)
+    attribute = np.sin(7 * pos[:, 0]) * pos[:, 1] if with_attribute else None
+    ps = make_particle_set(pos, 0.125, phases=phases, attribute=attribute)
+    grid = renderer.prepare(ps, importance_bins=16, importance_iterations=1)
+    attr_range = (float(ps.attr_value.min()), float(ps.attr_value.max()))
+    expect, got = _importance_reference(grid, ps, attr_range, 16)
+    assert got.max() == 1.0 and (0 < got).sum() > 1000 and len(np.unique(got)) > (8 if with_attribute else 2)
+    assert np.allclose(got, expect, rtol=1e-5, atol=1e-6)

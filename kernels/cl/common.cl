@@ -124,6 +124,25 @@ inline int4 cell_of_linear(int cell, int4 dims)
     return (int4)(cell % dims.x, (cell % plane) / dims.x, cell / plane, 0);
 }
 
+/* Line `line` of the grid's cells along `axis` (0 x, 1 y, 2 z): its first cell, the step
+ * between its cells and its length; 0 past the last line (kernels/grid.py grid_lines). The
+ * separable neighbourhood filters run one work-item per line. */
+inline int grid_line(size_t line, int4 dims, int axis, int *base, int *stride, int *length)
+{
+    int plane = dims.x * dims.y;
+    if (axis == 0) {
+        if (line >= (size_t)(dims.y * dims.z)) return 0;
+        *base = (int)line * dims.x; *stride = 1; *length = dims.x;
+    } else if (axis == 1) {
+        if (line >= (size_t)(dims.x * dims.z)) return 0;
+        *base = ((int)line / dims.x) * plane + (int)line % dims.x; *stride = dims.x; *length = dims.y;
+    } else {
+        if (line >= (size_t)plane) return 0;
+        *base = (int)line; *stride = plane; *length = dims.z;
+    }
+    return 1;
+}
+
 /* Per-cell flags (kernels/grid.py; the bits CELL_* are defines from kernels/constants.py):
  * CELL_NEAR, a particle lies within the support of some point of the cell; CELL_ONE_PHASE,
  * every particle within reach is of one phase, whose slot is stored from bit

@@ -17,12 +17,12 @@
 /* Cell key of every particle, its rank among its cell's particles (as the atomics happened
  * to serve them) and the particle counts per cell. The cell is tested in float, before any
  * conversion to int, so a particle at 1e30 cannot overflow it. */
-kernel void grid_cells(global const float4 *positions, uint n, int4 grid_dims, float4 grid_origin,
+kernel void grid_cells(global const float *positions, uint n, int4 grid_dims, float4 grid_origin,
                        global uint *cell_of, global uint *rank_in_cell, global volatile uint *cell_count)
 {
     uint i = get_global_id(0);
     if (i >= n) return;
-    float3 c = floor((positions[i].xyz - grid_origin.xyz) / grid_origin.w);
+    float3 c = floor((vload3(i, positions) - grid_origin.xyz) / grid_origin.w);
     float3 dims = convert_float3(grid_dims.xyz);
     if (c.x < 0.0f || c.y < 0.0f || c.z < 0.0f || c.x >= dims.x || c.y >= dims.y || c.z >= dims.z) {
         cell_of[i] = (uint)(grid_dims.x * grid_dims.y * grid_dims.z);
@@ -44,14 +44,14 @@ kernel void grid_scatter(uint n, global const uint *cell_of, global const uint *
 
 /* Each particle's x-slice in its cell (common.cl x_slice; 0 outside the grid), from the same
  * float expression as its cell in grid_cells. */
-kernel void grid_particle_slices(global const float4 *positions, uint n, int4 grid_dims, float4 grid_origin,
+kernel void grid_particle_slices(global const float *positions, uint n, int4 grid_dims, float4 grid_origin,
                                  global const uint *cell_of, global uchar *slice_of)
 {
     uint i = get_global_id(0);
     if (i >= n) return;
     uint cell = cell_of[i];
     if (cell >= (uint)(grid_dims.x * grid_dims.y * grid_dims.z)) { slice_of[i] = 0; return; }
-    slice_of[i] = (uchar)x_slice((positions[i].x - grid_origin.x) / grid_origin.w, (int)(cell % (uint)grid_dims.x));
+    slice_of[i] = (uchar)x_slice((positions[3 * i] - grid_origin.x) / grid_origin.w, (int)(cell % (uint)grid_dims.x));
 }
 
 /* Radix keys (cell, slice): the cells' order, and each cell's particles by slice. */
@@ -166,9 +166,10 @@ kernel void radix_scatter(global const uint *keys, global const uint *values, ui
     }
 }
 
-/* Particle arrays in grid order. */
+/* Particle arrays in grid order (positions packed as float3, as Blender and NumPy hold them:
+ * no padded host copy). */
 kernel void grid_gather(uint n, global const uint *sorted_index,
-                        global const float4 *positions, global const float *mass,
+                        global const float *positions, global const float *mass,
                         global const float2 *attr_weight_in, global const float *attr_value_in,
                         global const uchar *phase_in,
                         global float4 *pos_mass, global float2 *attr_weight, global float *attr_value,
@@ -177,10 +178,23 @@ kernel void grid_gather(uint n, global const uint *sorted_index,
     uint j = get_global_id(0);
     if (j >= n) return;
     uint i = sorted_index[j];
-    float4 p = positions[i];
-    pos_mass[j] = (float4)(p.xyz, mass[i]);
+    pos_mass[j] = (float4)(vload3(i, positions), mass[i]);
     attr_weight[j] = attr_weight_in[i];
     attr_value[j] = attr_value_in[i];
+    phase[j] = phase_in[i];
+}
+
+/* The same where every particle has one mass, weight and value (no mass, density or
+ * visualised attribute: the demo, many files): only positions and phases are read, the
+ * weights and values are filled (kernels/grid.py). */
+kernel void grid_gather_uniform(uint n, global const uint *sorted_index, global const float *positions,
+                                float uniform_mass, global const uchar *phase_in,
+                                global float4 *pos_mass, global uchar *phase)
+{
+    uint j = get_global_id(0);
+    if (j >= n) return;
+    uint i = sorted_index[j];
+    pos_mass[j] = (float4)(vload3(i, positions), uniform_mass);
     phase[j] = phase_in[i];
 }
 
@@ -228,21 +242,20 @@ kernel void grid_cell_stats(uint n_cells, global const uint *cell_count, global 
 /* One axis of the separable box filter of the cell stats over the cells within `reach` cells
  * along `axis` (sum, max, min, sum; outside the grid: empty). Three passes (x, y, z) give the
  * (2 reach + 1)^3 neighbourhood that covers the support, at 3 (2 reach + 1) reads per cell.
- * 1D launches: PoCL runs 3D ranges of this size many times slower. */
+ * One work-item per line of cells along the axis (grid_line): no index arithmetic per cell,
+ * and neighbouring work-items read neighbouring cells. */
 kernel void box_stats(int4 grid_dims, int axis, int reach, global const uint4 *src, global uint4 *dst)
 {
-    int cell = get_global_id(0);
-    if (cell >= grid_dims.x * grid_dims.y * grid_dims.z) return;
-    int4 c = cell_of_linear(cell, grid_dims);
-    int4 unit = (int4)(axis == 0, axis == 1, axis == 2, 0);
-    uint4 acc = (uint4)(0u, 0u, 255u, 0u);
-    for (int d = -reach; d <= reach; ++d) {
-        int4 n = c + d * unit;
-        if (!cell_inside(n, grid_dims)) continue;
-        uint4 v = src[cell_linear(n, grid_dims)];
-        acc = (uint4)(acc.x + v.x, max(acc.y, v.y), min(acc.z, v.z), acc.w + v.w);
+    int base, stride, length;
+    if (!grid_line(get_global_id(0), grid_dims, axis, &base, &stride, &length)) return;
+    for (int i = 0; i < length; ++i) {
+        uint4 acc = (uint4)(0u, 0u, 255u, 0u);
+        for (int k = max(i - reach, 0); k <= min(i + reach, length - 1); ++k) {
+            uint4 v = src[base + k * stride];
+            acc = (uint4)(acc.x + v.x, max(acc.y, v.y), min(acc.z, v.z), acc.w + v.w);
+        }
+        dst[base + i * stride] = acc;
     }
-    dst[cell] = acc;
 }
 
 /* Whether cell c or one of its 26 neighbours holds particles. */

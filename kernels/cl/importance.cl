@@ -31,19 +31,17 @@ kernel void importance_cells(uint n_cells, global const uint4 *cell_rows, global
 }
 
 /* One axis of the separable max-dilation over the cells within `reach` cells (the support's
- * neighbourhood); outside the grid is empty (0). */
+ * neighbourhood); outside the grid is empty (0). One work-item per line of cells along the
+ * axis (common.cl grid_line). */
 kernel void importance_max_axis(int4 grid_dims, int axis, int reach, global const float *src, global float *dst)
 {
-    int cell = get_global_id(0);
-    if (cell >= grid_dims.x * grid_dims.y * grid_dims.z) return;
-    int4 c = cell_of_linear(cell, grid_dims);
-    int4 unit = (int4)(axis == 0, axis == 1, axis == 2, 0);
-    float m = 0.0f;
-    for (int d = -reach; d <= reach; ++d) {
-        int4 n = c + d * unit;
-        if (cell_inside(n, grid_dims)) m = fmax(m, src[cell_linear(n, grid_dims)]);
+    int base, stride, length;
+    if (!grid_line(get_global_id(0), grid_dims, axis, &base, &stride, &length)) return;
+    for (int i = 0; i < length; ++i) {
+        float m = 0.0f;
+        for (int k = max(i - reach, 0); k <= min(i + reach, length - 1); ++k) m = fmax(m, src[base + k * stride]);
+        dst[base + i * stride] = m;
     }
-    dst[cell] = m;
 }
 
 /* End of one dilation step: a non-empty cell with more than half of its neighbourhood empty
