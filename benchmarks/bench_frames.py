@@ -19,6 +19,10 @@ the functions the engine calls (nothing in the add-on is changed):
     write       FinalRender._write: the pixels into Blender's render result
     other       the rest of the frame (Blender's own work around the engine, settings, ...)
 
+Every frame builds its grid (as the first F12 of a frame of data does: the engine's kept
+grid, render_engine/final.py final_grids, is released before each frame); --keep-grid times
+frames that reuse it instead (an edit of a material, lamp or camera between F12s).
+
 Medians over the seeds; "outside" is the share of the frame outside the passes. RMSE (8-bit,
 covered pixels, kernels/image_error.py) of Fast and Quality against the Reference of the same
 seed, from the rgba the engine writes. The load average and the commit are printed beside the
@@ -117,8 +121,10 @@ def setup_scene(bpy, count: int, look: str, width: int, height: int):
     return sc, len(obj.data.vertices)
 
 
-def frame(bpy, clock, image, sc, preset: str, seed: int) -> dict:
+def frame(bpy, clock, image, sc, preset: str, seed: int, keep_grid: bool = False) -> dict:
     sc.sph.preset, sc.sph.seed = preset, seed
+    if not keep_grid:                     # a frame of new data: nothing kept from the last one
+        sys.modules[f"{blender_session.ADDON}.render_engine.final"].final_grids.release()
     clock.reset()
     image.clear()
     c0, w0 = time.process_time(), time.perf_counter()
@@ -143,7 +149,7 @@ def measure(bpy, clock, image, count, args) -> list[dict]:
     for seed in range(args.seeds):
         by_preset = {}
         for preset in args.presets:
-            r = frame(bpy, clock, image, sc, preset, seed)
+            r = frame(bpy, clock, image, sc, preset, seed, args.keep_grid)
             by_preset[preset] = r
             print(f"  {preset:<9} seed {seed}: cpu {r['cpu']:.2f} s, wall {r['wall']:.2f} s "
                   f"(passes {r['wall_passes']:.2f} s)", flush=True)
@@ -160,9 +166,10 @@ def median(rows, key):
     return statistics.median(r[key] for r in rows)
 
 
-def report(rows_by_size, args, load_before, load_after):
-    lines = [f"commit {commit()}, {args.resolution[0]}x{args.resolution[1]}, 1 pass, transparent film, "
-             f"look {args.look}, medians of {args.seeds} seeds; load average before "
+def report(rows_by_size, args, load_before, load_after, at_commit):
+    lines = [f"commit {at_commit}, {args.resolution[0]}x{args.resolution[1]}, 1 pass, transparent film, "
+             f"look {args.look}, grid {'kept' if args.keep_grid else 'built every frame'}, "
+             f"medians of {args.seeds} seeds; load average before "
              f"{load_before[0]:.2f} {load_before[1]:.2f} {load_before[2]:.2f}, after "
              f"{load_after[0]:.2f} {load_after[1]:.2f} {load_after[2]:.2f}"]
     head = (f"{'particles':>10} {'preset':<9} {'':>4} {'frame':>6} " +
@@ -192,6 +199,8 @@ def main():
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--presets", nargs="+", default=["FAST", "QUALITY", "REFERENCE"])
     ap.add_argument("--look", default="MATERIALS", choices=["VOLUME", "MATERIALS", "SPEED"])
+    ap.add_argument("--keep-grid", action="store_true",
+                    help="reuse the grid between frames (an edit that leaves the particles alone)")
     ap.add_argument("--csv", default=str(OUT / "frames.csv"))
     args = ap.parse_args()
     if args.seeds < 1:
@@ -203,12 +212,12 @@ def main():
     sys.path.insert(0, str(ROOT))
     clock, image = StageClock(), {}
     instrument(clock, image)
-    load_before = os.getloadavg()
+    load_before, at_commit = os.getloadavg(), commit()       # before the run: edits during it do not count
     rows_by_size = {}
     for count in args.sizes:
         rows = measure(bpy, clock, image, count, args)
         rows_by_size[rows[0]["particles"]] = rows
-    text = report(rows_by_size, args, load_before, os.getloadavg())
+    text = report(rows_by_size, args, load_before, os.getloadavg(), at_commit)
     OUT.mkdir(parents=True, exist_ok=True)
     all_rows = [r for rows in rows_by_size.values() for r in rows]
     with open(args.csv, "w", newline="") as f:
