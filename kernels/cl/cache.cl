@@ -46,7 +46,11 @@ kernel void cache_vertices(PARTICLE_ARGS, uint first, uint count, global float4 
     float3 x = grid_origin.xyz + (float3)((float)vx, (float)vy, (float)vz) * (grid_origin.w * CACHE_CELLS);
     float rho[MAX_PHASES], attr[MAX_PHASES], vol[MAX_PHASES];
     Sampler full = sampler_full();
-    sph_sums(PARTICLE_PASS, &full, x, 1.0f, -1, rho, attr, vol);
+    /* every particle within the support of the vertex is of phase k: the vertex is a corner of
+     * a candidate's grid cells, whose reach (CELL_ONE_PHASE) covers the support from any point
+     * of them. So the sums take sph_sums' one-phase path, as the passes do in such cells: the
+     * same terms in the same order, kept in registers instead of arrays indexed by phase. */
+    sph_sums(PARTICLE_PASS, &full, x, 1.0f, k, rho, attr, vol);
     out[n] = (float4)(rho[k], attr[k], vol[k], (float)k);
 }
 

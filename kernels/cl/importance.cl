@@ -13,10 +13,13 @@ kernel void importance_cells(uint n_cells, global const uint4 *cell_rows, global
     uchar first = phase[start];
     for (uint i = start + 1; i < start + count; ++i)
         if (phase[i] != first) { importance[cell] = 1.0f; return; }
+    float span = attr_range.y - attr_range.x;
+    /* one value for every particle (no visualised attribute): one bin, entropy 0, without
+     * the histogram (what it would give: exp2(0) / n_bins) */
+    if (!(span > 0.0f)) { importance[cell] = clamp(1.0f / (float)n_bins, 0.0f, 1.0f); return; }
     uint hist[MAX_IMPORTANCE_BINS];
     for (int b = 0; b < n_bins; ++b) hist[b] = 0;
-    float span = attr_range.y - attr_range.x;
-    float scale = span > 0.0f ? n_bins / span : 0.0f;
+    float scale = n_bins / span;
     for (uint i = start; i < start + count; ++i) {
         int b = (int)((attr_value[i] - attr_range.x) * scale);
         hist[clamp(b, 0, n_bins - 1)]++;
