@@ -280,17 +280,18 @@ def radix_sort(device: Device, keys, n: int, key_bits: int, cancel=None):
 
 
 def build_grid(device: Device, particles: ParticleSet, support: float,
-               kernel: str = "CUBIC_SPLINE", cancel=None) -> GridParticles:
+               kernel: str = "CUBIC_SPLINE", cancel=None, layout=None) -> GridParticles:
     """Upload ``particles`` and sort them into a grid of cell width ``support`` (the support
     of ``kernel``). ``cancel()`` is polled between the steps: Cancelled is raised, nothing
-    stays allocated."""
+    stays allocated. ``layout``: grid_layout(particles.positions, support) when the caller
+    has it (it reads every position)."""
     import pyopencl as cl
 
     ctx, q = device.context, device.queue
     prog = build_program(device, "grid")
     n = particles.count
     t0 = time.perf_counter()
-    origin, dims, box_lo, box_hi = grid_layout(particles.positions, support)
+    origin, dims, box_lo, box_hi = grid_layout(particles.positions, support) if layout is None else layout
     n_cells = int(np.prod(dims[:3].astype(np.int64)))
     poll(cancel)
     made = []                              # every buffer, released again if cancelled

@@ -11,7 +11,7 @@ from .adaptive import effective_min_samples, effective_threshold, pixel_error, s
 from .bindings import launch, relaunch, set_argument, set_arguments
 from .cache import build_interior_cache
 from .device import MAX_PHASES, Device, build_program, get_device, has_program, is_warm, upload_points, warm_up
-from .grid import Cancelled, GridParticles, build_grid, build_importance, poll  # noqa: F401 (Cancelled: API)
+from .grid import Cancelled, GridParticles, build_grid, build_importance, grid_layout, poll  # noqa: F401 (Cancelled: API)
 from .passes import AUX_STRIDE, cl_defines as pass_defines, finish_passes
 from .screen import display_levels, lattice_offset, pass_tolerance, refine
 from .scene import (Camera, ParticleSet, PhaseMaterial, RenderSettings, camera_rays, clip_box, pack_lights,
@@ -95,8 +95,9 @@ class Renderer:
         ``cancel()`` is polled between the steps: Cancelled is raised (nothing stays on the
         device)."""
         support = kernel_support(kernel, particles.support_radius)
-        self.check_memory(particles, support)
-        grid = build_grid(self.device, particles, support, kernel, cancel)
+        layout = grid_layout(particles.positions, support)       # one pass over the positions, not two
+        self.check_memory(particles, support, layout)
+        grid = build_grid(self.device, particles, support, kernel, cancel, layout=layout)
         try:
             poll(cancel)
             values = particles.attr_value
@@ -158,10 +159,10 @@ class Renderer:
     def device_memory(self) -> int:
         return int(self.device.context.devices[0].global_mem_size)
 
-    def check_memory(self, particles: ParticleSet, support: float):
-        """Raise DeviceMemoryError (a ValueError) when the particles cannot fit the device."""
-        from .grid import grid_layout
-        _, dims, _, _ = grid_layout(particles.positions, support)
+    def check_memory(self, particles: ParticleSet, support: float, layout=None):
+        """Raise DeviceMemoryError (a ValueError) when the particles cannot fit the device.
+        ``layout``: grid_layout(particles.positions, support) when the caller has it."""
+        _, dims, _, _ = grid_layout(particles.positions, support) if layout is None else layout
         cells = int(np.prod(dims[:3].astype(np.int64)))
         need = particles.count * self.BYTES_PER_PARTICLE + cells * self.BYTES_PER_CELL
         have = self.device_memory()
