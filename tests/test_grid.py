@@ -239,3 +239,56 @@ def test_importance_grid_equals_numpy_reference(renderer, with_attribute):
     expect, got = _importance_reference(grid, ps, attr_range, 16)
     assert got.max() == 1.0 and (0 < got).sum() > 1000 and len(np.unique(got)) > (8 if with_attribute else 2)
     assert np.allclose(got, expect, rtol=1e-5, atol=1e-6)
+
+
+def _window(cube, axis, reach, combine, empty):
+    """NumPy reference of one separable filter pass: combine over cells i - reach .. i + reach
+    along ``axis`` (of a (z, y, x, ...) cube), cells outside the grid ``empty``."""
+    ax = 2 - axis                                   # grid axis 0 is x, the cube's last spatial axis
+    pad = [(0, 0)] * cube.ndim
+    pad[ax] = (reach, reach)
+    padded = np.pad(cube, pad, constant_values=0)
+    if empty is not None:
+        padded[tuple(slice(None) if a != ax else np.r_[0:reach, padded.shape[ax] - reach:padded.shape[ax]]
+                     for a in range(cube.ndim))] = empty
+    n = cube.shape[ax]
+    parts = [np.take(padded, np.arange(k, k + n), axis=ax) for k in range(2 * reach + 1)]
+    return combine(parts)
+
+
+@pytest.mark.parametrize("reach", [1, 2])
+@pytest.mark.parametrize("shape", [(5, 4, 7), (1, 2, 9), (3, 1, 1)])
+def test_separable_filters_equal_numpy_along_every_axis(renderer, reach, shape):
+    """box_stats (sum, max, min, sum of the cell stats) and importance_max_axis, one line of
+    cells per work-item, at the nominal reach (the register window) and another (the loop),
+    on lines shorter than the window too."""
+    import pyopencl as cl
+    from kernels.bindings import launch
+    from kernels.device import build_program
+    from kernels.grid import grid_lines
+    dev = renderer.device
+    q, ctx, mf = dev.queue, dev.context, cl.mem_flags
+    rng = np.random.default_rng(14)
+    nz, ny, nx = shape
+    dims = np.array([nx, ny, nz, reach], np.int32)
+    stats = rng.integers(0, 200, (nz, ny, nx, 4)).astype(np.uint32)
+    values = rng.uniform(0, 1, (nz, ny, nx)).astype(np.float32)
+    grid_prog, imp_prog = build_program(dev, "grid"), build_program(dev, "importance")
+    for axis in range(3):
+        src = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=stats)
+        dst = cl.Buffer(ctx, mf.READ_WRITE, stats.nbytes)
+        launch(grid_prog.box_stats, q, (grid_lines(dims, axis),), None, grid_dims=dims, axis=np.int32(axis),
+               reach=np.int32(reach), src=src, dst=dst)
+        got = np.empty_like(stats)
+        cl.enqueue_copy(q, got, dst)
+        expect = _window(stats.astype(np.int64), axis, reach, lambda p: np.stack([
+            sum(x[..., 0] for x in p), np.max([x[..., 1] for x in p], 0), np.min([x[..., 2] for x in p], 0),
+            sum(x[..., 3] for x in p)], -1), np.array([0, 0, 255, 0]))
+        assert np.array_equal(got, expect), axis
+        fsrc = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=values)
+        fdst = cl.Buffer(ctx, mf.READ_WRITE, values.nbytes)
+        launch(imp_prog.importance_max_axis, q, (grid_lines(dims, axis),), None, grid_dims=dims,
+               axis=np.int32(axis), reach=np.int32(reach), src=fsrc, dst=fdst)
+        fgot = np.empty_like(values)
+        cl.enqueue_copy(q, fgot, fdst)
+        assert np.array_equal(fgot, _window(values, axis, reach, lambda p: np.max(p, 0), None)), axis

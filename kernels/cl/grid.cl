@@ -243,17 +243,34 @@ kernel void grid_cell_stats(uint n_cells, global const uint *cell_count, global 
  * along `axis` (sum, max, min, sum; outside the grid: empty). Three passes (x, y, z) give the
  * (2 reach + 1)^3 neighbourhood that covers the support, at 3 (2 reach + 1) reads per cell.
  * One work-item per line of cells along the axis (grid_line): no index arithmetic per cell,
- * and neighbouring work-items read neighbouring cells. */
+ * and neighbouring work-items read neighbouring cells. At the nominal reach of 2 (cells half
+ * the support wide) the window's five cells are named registers shifted along the line: one
+ * read per cell and no loop over the window (twice as fast on a CPU); other reaches (cells
+ * widened to fit the cell cap) take the loop. */
+inline uint4 stats_combine(uint4 a, uint4 b)
+{
+    return (uint4)(a.x + b.x, max(a.y, b.y), min(a.z, b.z), a.w + b.w);
+}
+
 kernel void box_stats(int4 grid_dims, int axis, int reach, global const uint4 *src, global uint4 *dst)
 {
     int base, stride, length;
     if (!grid_line(get_global_id(0), grid_dims, axis, &base, &stride, &length)) return;
-    for (int i = 0; i < length; ++i) {
-        uint4 acc = (uint4)(0u, 0u, 255u, 0u);
-        for (int k = max(i - reach, 0); k <= min(i + reach, length - 1); ++k) {
-            uint4 v = src[base + k * stride];
-            acc = (uint4)(acc.x + v.x, max(acc.y, v.y), min(acc.z, v.z), acc.w + v.w);
+    const uint4 empty = (uint4)(0u, 0u, 255u, 0u);
+    if (reach == 2) {                               /* cells i - 2 .. i + 2: a, b, c, d, e */
+        uint4 a = empty, b = empty, c = src[base];
+        uint4 d = length > 1 ? src[base + stride] : empty, e = length > 2 ? src[base + 2 * stride] : empty;
+        for (int i = 0; i < length; ++i) {
+            dst[base + i * stride] = stats_combine(stats_combine(stats_combine(a, b), stats_combine(c, d)), e);
+            a = b; b = c; c = d; d = e;
+            e = i + 3 < length ? src[base + (i + 3) * stride] : empty;
         }
+        return;
+    }
+    for (int i = 0; i < length; ++i) {
+        uint4 acc = empty;
+        for (int k = max(i - reach, 0); k <= min(i + reach, length - 1); ++k)
+            acc = stats_combine(acc, src[base + k * stride]);
         dst[base + i * stride] = acc;
     }
 }

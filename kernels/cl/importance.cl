@@ -35,11 +35,22 @@ kernel void importance_cells(uint n_cells, global const uint4 *cell_rows, global
 
 /* One axis of the separable max-dilation over the cells within `reach` cells (the support's
  * neighbourhood); outside the grid is empty (0). One work-item per line of cells along the
- * axis (common.cl grid_line). */
+ * axis (common.cl grid_line); at the nominal reach of 2 the window is five named registers
+ * shifted along the line, as grid.cl box_stats does. */
 kernel void importance_max_axis(int4 grid_dims, int axis, int reach, global const float *src, global float *dst)
 {
     int base, stride, length;
     if (!grid_line(get_global_id(0), grid_dims, axis, &base, &stride, &length)) return;
+    if (reach == 2) {                               /* cells i - 2 .. i + 2: a, b, c, d, e */
+        float a = 0.0f, b = 0.0f, c = src[base];
+        float d = length > 1 ? src[base + stride] : 0.0f, e = length > 2 ? src[base + 2 * stride] : 0.0f;
+        for (int i = 0; i < length; ++i) {
+            dst[base + i * stride] = fmax(fmax(fmax(a, b), fmax(c, d)), e);
+            a = b; b = c; c = d; d = e;
+            e = i + 3 < length ? src[base + (i + 3) * stride] : 0.0f;
+        }
+        return;
+    }
     for (int i = 0; i < length; ++i) {
         float m = 0.0f;
         for (int k = max(i - reach, 0); k <= min(i + reach, length - 1); ++k) m = fmax(m, src[base + k * stride]);
