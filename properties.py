@@ -291,8 +291,6 @@ RANGE_ITEMS = [
     ("PERCENTILES", "Auto (Percentiles)", "1st to 99th percentile of the attribute over this phase's "
      "particles, per render: one outlier does not wash the colours out (imports use it)"),
 ]
-#: the percentiles of the PERCENTILES range
-RANGE_PERCENTILES = (1.0, 99.0)
 
 
 class SPH_PG_phase_material(bpy.types.PropertyGroup):

@@ -18,6 +18,30 @@ from .constants import MAX_PHASES, PI_SIZE, TF_SIZE
 from .scene import PhaseMaterial, resample_table
 
 
+#: the percentiles of a transfer function's "Auto (Percentiles)" range (properties.py RANGE_ITEMS)
+RANGE_PERCENTILES = (1.0, 99.0)
+
+
+def normalise(values: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """(A - lo) / (hi - lo), non-finite -> 0; a zero-width range maps to 0, 0.5 or 1."""
+    values = np.where(np.isfinite(values), values, lo)
+    if not hi > lo:
+        return np.where(values < lo, 0.0, np.where(values > lo, 1.0, 0.5))
+    return (values - lo) / (hi - lo)
+
+
+def auto_range(values, mode: str = "AUTO") -> tuple:
+    """(lo, hi) of the finite values: min to max (AUTO) or the RANGE_PERCENTILES (robust to a
+    few outliers); (0, 1) without finite values."""
+    finite = values[np.isfinite(values)]
+    if not len(finite):
+        return 0.0, 1.0
+    if mode == "PERCENTILES":
+        lo, hi = np.percentile(finite, RANGE_PERCENTILES)
+        return float(lo), float(hi)
+    return float(finite.min()), float(finite.max())
+
+
 def tf_eval(table: np.ndarray, t: np.ndarray) -> np.ndarray:
     """RGBA of a TF_SIZE table (or one table per point) at t in [0, 1], linear interpolation
     (as tf_lookup in render.cl)."""

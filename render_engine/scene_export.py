@@ -10,6 +10,7 @@ import numpy as np
 from ..kernels.constants import MAX_PHASES, TF_SIZE
 from ..kernels.material import material_from
 from ..kernels.particles import ParticleDataError, holds_whole_numbers
+from ..kernels.transfer import auto_range, normalise
 from ..kernels.scene import (MAX_LIGHTS, Camera, Light, ParticleSet, PhaseMaterial, density_masses,
                              fill_rest_density, make_particle_set, phase_slots)
 from ..session_state import last_tf_ranges
@@ -133,27 +134,6 @@ def attribute_component(data, name: str, component: str, n: int):
     if resolved[1] == "MAGNITUDE":
         return np.linalg.norm(arr, axis=1)
     return arr[:, "XYZ".index(resolved[1])]
-
-
-def normalise(values: np.ndarray, lo: float, hi: float) -> np.ndarray:
-    """(A - lo) / (hi - lo), non-finite -> 0; a zero-width range maps to 0, 0.5 or 1."""
-    values = np.where(np.isfinite(values), values, lo)
-    if not hi > lo:
-        return np.where(values < lo, 0.0, np.where(values > lo, 1.0, 0.5))
-    return (values - lo) / (hi - lo)
-
-
-def auto_range(values, mode: str = "AUTO") -> tuple:
-    """(lo, hi) of the finite values: min to max (AUTO) or the RANGE_PERCENTILES (robust to a
-    few outliers); (0, 1) without finite values."""
-    from ..properties import RANGE_PERCENTILES
-    finite = values[np.isfinite(values)]
-    if not len(finite):
-        return 0.0, 1.0
-    if mode == "PERCENTILES":
-        lo, hi = np.percentile(finite, RANGE_PERCENTILES)
-        return float(lo), float(hi)
-    return float(finite.min()), float(finite.max())
 
 
 def transfer_attributes(parts, slot_rows, warnings):
