@@ -475,11 +475,17 @@ def _typical_counts(q, near_stats, n_cells) -> np.ndarray:
     with no such cell."""
     import pyopencl as cl
     # every TYPICAL_STRIDE-th cell is plenty for a percentile: only those are read back, by
-    # one rectangular copy (rows of TYPICAL_STRIDE cells, the first of each)
-    rows = (n_cells + TYPICAL_STRIDE - 1) // TYPICAL_STRIDE
-    st = np.empty((rows, 4), np.uint32)
-    cl.enqueue_copy(q, st, near_stats, buffer_origin=(0, 0), host_origin=(0, 0), region=(16, rows),
-                    buffer_pitches=(16 * TYPICAL_STRIDE,), host_pitches=(16,))
+    # one rectangular copy (rows of TYPICAL_STRIDE cells, the first of each) over the whole
+    # rows, whose extent (rows x pitch) lies inside the buffer however a driver bounds it,
+    # and the first cell of a last, partial row by itself
+    full = n_cells // TYPICAL_STRIDE
+    st = np.empty((full + (n_cells % TYPICAL_STRIDE > 0), 4), np.uint32)
+    if full:
+        cl.enqueue_copy(q, st[:full], near_stats, buffer_origin=(0, 0), host_origin=(0, 0), region=(16, full),
+                        buffer_pitches=(16 * TYPICAL_STRIDE, 16 * TYPICAL_STRIDE * full),
+                        host_pitches=(16, 16 * full))
+    if len(st) > full:
+        cl.enqueue_copy(q, st[full:], near_stats, src_offset=16 * TYPICAL_STRIDE * full)
     q.finish()
     typical = np.full(MAX_PHASES, np.inf, np.float32)
     hi, lo, counts = st[:, 1], st[:, 2], st[:, 3]

@@ -292,3 +292,26 @@ def test_separable_filters_equal_numpy_along_every_axis(renderer, reach, shape):
         fgot = np.empty_like(values)
         cl.enqueue_copy(q, fgot, fdst)
         assert np.array_equal(fgot, _window(values, axis, reach, lambda p: np.max(p, 0), None)), axis
+
+
+@pytest.mark.parametrize("n_cells", [1, 6, 7, 8, 14, 15, 1001])
+def test_bulk_counts_read_back_every_seventh_cell(renderer, n_cells):
+    """_typical_counts reads back only every TYPICAL_STRIDE-th cell's stats (a rectangular copy
+    of the whole rows, the last partial row's first cell apart): its percentiles are those of
+    exactly that subsample, whatever the cell count."""
+    import pyopencl as cl
+    from kernels.constants import MAX_PHASES
+    from kernels.grid import TYPICAL_STRIDE, _typical_counts
+    rng = np.random.default_rng(n_cells)
+    code = rng.integers(1, 4, n_cells)
+    st = np.stack([rng.integers(0, 50, n_cells), code, code, rng.integers(0, 300, n_cells)], 1).astype(np.uint32)
+    st[::5, 2] = 255                                          # some cells see two phases
+    dev = renderer.device
+    buf = cl.Buffer(dev.context, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR, hostbuf=st)
+    got = _typical_counts(dev.queue, buf, n_cells)
+    sub = st[::TYPICAL_STRIDE]
+    expect = np.full(MAX_PHASES, np.inf, np.float32)
+    single = sub[:, 1] == sub[:, 2]
+    for k in np.unique(sub[single, 1]):
+        expect[k - 1] = np.percentile(sub[single & (sub[:, 1] == k), 3], 90)
+    assert np.array_equal(got, expect)
