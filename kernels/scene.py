@@ -39,8 +39,9 @@ class ParticleSet:
     warnings: list = field(default_factory=list)
     supports: np.ndarray | None = None       # per-particle support radius (objects that differ);
                                              # support_radius is then their largest
-    uniform: tuple | None = None             # (mass, attr_weight, attr_value) when every particle
-                                             # has these: the grid uploads and gathers none of them
+    uniform: tuple | None = None             # (m, m / rho A, m / rho, A) when every particle has
+                                             # these (no mass, density or attribute given): the
+                                             # grid uploads and gathers none of them
 
     def __post_init__(self):
         if self.attr_value is None:
