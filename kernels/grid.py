@@ -357,12 +357,13 @@ def _build(device, prog, particles, support, kernel, cancel, buffer, made, t0, o
            grid_origin=origin, cell_of=cell_of, slice_of=slice_of)
     q.finish()
     poll(cancel)
+    sorted_slice = buffer(max(n, 1))             # the slices in grid order, for the row index
     if int(max_count[0]) <= SMALL_CELL and int(inside[0]) == n:
         sorted_index = buffer(4 * n)             # small cells only: scatter, sort each cell
         launch(prog.grid_scatter, q, (n,), None, n=np.uint32(n), cell_of=cell_of, rank_in_cell=rank,
                cell_start=cell_start, sorted_index=sorted_index)
         launch(prog.grid_sort_cells, q, (n_cells,), None, n_cells=np.uint32(n_cells), cell_start=cell_start,
-               cell_count=cell_count, slice_of=slice_of, sorted_index=sorted_index)
+               cell_count=cell_count, slice_of=slice_of, sorted_index=sorted_index, sorted_slice=sorted_slice)
     else:                                        # a dense cell or far outliers: (cell, slice, index) keys
         launch(prog.grid_slice_keys, q, (n,), None, n=np.uint32(n), slice_of=slice_of, cell_of=cell_of)
         q.finish()
@@ -370,9 +371,11 @@ def _build(device, prog, particles, support, kernel, cancel, buffer, made, t0, o
         key_bits = int(n_cells * X_SLICES).bit_length()                 # keys <= n_cells X_SLICES
         sorted_index = radix_sort(device, cell_of, n, key_bits, cancel)
         made.append(sorted_index)
+        launch(prog.grid_sorted_slices, q, (n,), None, n=np.uint32(n), sorted_index=sorted_index,
+               slice_of=slice_of, sorted_slice=sorted_slice)
     cell_rows = buffer(16 * (n_cells + 1))                           # the row index (common.cl)
     launch(prog.grid_cell_rows, q, (n_cells + 1,), None, n_cells=np.uint32(n_cells), cell_start=cell_start,
-           cell_count=cell_count, sorted_index=sorted_index, slice_of=slice_of, rows=cell_rows)
+           cell_count=cell_count, sorted_slice=sorted_slice, rows=cell_rows)
     q.finish()
     poll(cancel)
 
@@ -396,7 +399,7 @@ def _build(device, prog, particles, support, kernel, cancel, buffer, made, t0, o
     particle_kernel = _particle_kernels(prog, q, ctx, particles, support, sorted_index)
     q.finish()
     t_done = time.perf_counter()
-    for buf in inputs + [cell_of, rank, densest, slice_of, cell_start, cell_count]:   # now in cell_rows
+    for buf in inputs + [cell_of, rank, densest, slice_of, sorted_slice, cell_start, cell_count]:   # now in cell_rows
         buf.release()
     return GridParticles(device, n, float(support), dims, origin, box_lo, box_hi,
                          pos_mass, attr_weight, phase, cell_rows, cell_flags,

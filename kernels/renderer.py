@@ -149,8 +149,8 @@ class Renderer:
 
     # bytes per particle on the device while the grid is built: input copies (position 16,
     # mass 4, weights 8, value 4, phase 1), sorted arrays (16 + 8 + 4 + 1), cell, rank, index 12,
-    # x-slice 1
-    BYTES_PER_PARTICLE = 75
+    # x-slice 1 and in grid order 1
+    BYTES_PER_PARTICLE = 76
     # bytes per cell at the peak of the build: count, n_cells + 1 starts, the row index that
     # replaces them (16), flags, importance and its dilation buffer (4 + 4 + 16 + 1 + 4 + 4),
     # the cell phase (1) and the two uint4 buffers of the neighbourhood filter (32)

@@ -62,9 +62,11 @@ kernel void grid_slice_keys(uint n, global const uchar *slice_of, global uint *c
 }
 
 /* Insertion sort of each cell's block by (slice, original index) (used where every cell
- * holds at most SMALL_CELL particles: at most SMALL_CELL^2 / 2 moves per cell). */
+ * holds at most SMALL_CELL particles: at most SMALL_CELL^2 / 2 moves per cell), and the
+ * block's slices in that order (sorted_slice: the row index reads them in sequence, not
+ * scattered over slice_of by original index, while they are still in cache here). */
 kernel void grid_sort_cells(uint n_cells, global const uint *cell_start, global const uint *cell_count,
-                            global const uchar *slice_of, global uint *sorted_index)
+                            global const uchar *slice_of, global uint *sorted_index, global uchar *sorted_slice)
 {
     uint cell = get_global_id(0);
     if (cell >= n_cells) return;
@@ -81,19 +83,28 @@ kernel void grid_sort_cells(uint n_cells, global const uint *cell_start, global 
         }
         sorted_index[start + b] = v;
     }
+    for (uint a = 0; a < count; ++a) sorted_slice[start + a] = slice_of[sorted_index[start + a]];
+}
+
+/* The slices in grid order where the radix sort ordered the particles (grid_sort_cells
+ * writes them itself). */
+kernel void grid_sorted_slices(uint n, global const uint *sorted_index, global const uchar *slice_of,
+                               global uchar *sorted_slice)
+{
+    uint j = get_global_id(0);
+    if (j < n) sorted_slice[j] = slice_of[sorted_index[j]];
 }
 
 /* Bits per slice s, SLICE_BITS each, of a cell's particles in the slices below s and in the
- * slices above s (common.cl row_block; ordered by slice: slice_of per original particle);
+ * slices above s (common.cl row_block; ordered by slice: sorted_slice in grid order);
  * 0 for a cell of more than SLICED_CELL_MAX, which is read whole. */
-inline void slice_counts(uint start, uint count, global const uint *sorted_index, global const uchar *slice_of,
-                         uint *below, uint *above)
+inline void slice_counts(uint start, uint count, global const uchar *sorted_slice, uint *below, uint *above)
 {
     uint per[X_SLICES];
     for (int s = 0; s < X_SLICES; ++s) per[s] = 0u;
     int sliced = count <= SLICED_CELL_MAX;
     if (sliced)
-        for (uint i = 0; i < count; ++i) per[slice_of[sorted_index[start + i]]]++;
+        for (uint i = 0; i < count; ++i) per[sorted_slice[start + i]]++;
     uint n = 0u;
     *below = *above = 0u;
     for (int s = 0; s < X_SLICES; ++s) {
@@ -107,12 +118,12 @@ inline void slice_counts(uint start, uint count, global const uint *sorted_index
  * slices below, the previous cell's slices above). Work-item c counts cell c's slices once
  * and writes them to entries c and c + 1 (rows: the uint4s as uints, distinct words). */
 kernel void grid_cell_rows(uint n_cells, global const uint *cell_start, global const uint *cell_count,
-                           global const uint *sorted_index, global const uchar *slice_of, global uint *rows)
+                           global const uchar *sorted_slice, global uint *rows)
 {
     uint cell = get_global_id(0);
     if (cell > n_cells) return;
     uint count = cell < n_cells ? cell_count[cell] : 0u, below = 0u, above = 0u;
-    if (cell < n_cells) slice_counts(cell_start[cell], count, sorted_index, slice_of, &below, &above);
+    if (cell < n_cells) slice_counts(cell_start[cell], count, sorted_slice, &below, &above);
     rows[4 * cell] = cell_start[cell];
     rows[4 * cell + 1] = count;
     rows[4 * cell + 2] = below;
