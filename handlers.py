@@ -14,7 +14,7 @@ from bpy.app.handlers import persistent
 
 from . import versioning
 from .farm import ui as farm_ui
-from .scene_data import series
+from .scene_data import app_handlers, series
 
 
 @persistent
@@ -52,18 +52,9 @@ HANDLERS = ((bpy.app.handlers.frame_change_pre, sph_sequence_frame_change),
             (bpy.app.handlers.save_pre, sph_source_save_pre))
 
 
-def _remove_handlers():
-    for handlers, fn in HANDLERS:
-        for h in list(handlers):
-            if getattr(h, "__name__", None) == fn.__name__:
-                handlers.remove(h)
-
-
 def register():
-    _remove_handlers()                    # a reload must not add them twice
-    for handlers, fn in HANDLERS:
-        handlers.append(fn)
+    app_handlers.install(HANDLERS)
 
 
 def unregister():
-    _remove_handlers()
+    app_handlers.remove(HANDLERS)

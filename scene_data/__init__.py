@@ -6,7 +6,8 @@ engine call to read and change the add-on's data in a .blend.
 * ``phases``: phase rows and what the phase attribute holds (read on data change, stored for
   the panels);
 * ``looks``: phase presets and the importer's default looks;
-* ``preferences``: the add-on preferences as the renders and readers use them.
+* ``preferences``: the add-on preferences as the renders and readers use them;
+* ``app_handlers``: installing application handlers once.
 
 Layering (tests/test_layering.py): this package sits on ``properties``, ``kernels`` and
 ``readers``; it imports no operator, panel or render-engine module, and those call it.

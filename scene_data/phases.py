@@ -20,6 +20,7 @@ from bpy.app.handlers import persistent
 from ..kernels.constants import MAX_PHASES
 from ..kernels.particles import holds_whole_numbers
 from ..properties import attribute_choices
+from . import app_handlers
 
 PARTICLE_TYPES = {"MESH", "POINTCLOUD"}
 _INT_TYPES = {"INT", "INT8", "BOOLEAN"}
@@ -270,19 +271,10 @@ HANDLERS = ((bpy.app.handlers.depsgraph_update_post, sph_phases_depsgraph_update
             (bpy.app.handlers.redo_post, sph_phases_reread))
 
 
-def _remove_handlers():
-    for handlers, fn in HANDLERS:
-        for h in list(handlers):
-            if getattr(h, "__name__", None) == fn.__name__:
-                handlers.remove(h)
-
-
 def register():
-    _remove_handlers()                    # a reload must not add them twice
-    for handlers, fn in HANDLERS:
-        handlers.append(fn)
+    app_handlers.install(HANDLERS)
 
 
 def unregister():
-    _remove_handlers()
+    app_handlers.remove(HANDLERS)
     _stored.clear()

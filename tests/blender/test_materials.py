@@ -173,11 +173,10 @@ def panel_context(obj, scene):
                            preferences=bpy.context.preferences)
 
 
-def draw_panels(obj, scene, names=OBJECT_PANELS + ("RENDER_PT_sph_sampling",)):
-    """poll() and, where it passes, draw_header() and draw() of our panels and the phase list's
-    draw_item() for every row. Returns {panel name: RecordingLayout or None (poll failed)}."""
+def draw_in_context(ctx, names):
+    """poll() and, where it passes, draw_header() and draw() of the panels ``names`` in the
+    context ``ctx``. Returns {panel name: RecordingLayout or None (poll failed)}."""
     panels = addon().panels
-    ctx = panel_context(obj, scene)
     out = {}
     for name in names:
         cls = getattr(panels, name)
@@ -190,8 +189,15 @@ def draw_panels(obj, scene, names=OBJECT_PANELS + ("RENDER_PT_sph_sampling",)):
             cls.draw_header(self_like, ctx)
         cls.draw(self_like, ctx)
         out[name] = layout
+    return out
+
+
+def draw_panels(obj, scene, names=OBJECT_PANELS + ("RENDER_PT_sph_sampling",)):
+    """draw_in_context() for ``obj`` and the phase list's draw_item() for every row."""
+    ctx = panel_context(obj, scene)
+    out = draw_in_context(ctx, names)
     if obj is not None and hasattr(obj, "sph"):
-        ul = panels.SPH_UL_phases
+        ul = addon().panels.SPH_UL_phases
         for i, item in enumerate(obj.sph.phases):
             ul.draw_item(SimpleNamespace(), ctx, RecordingLayout(), obj.sph, item, 0, obj.sph, "active_phase", i)
     return out

@@ -6,7 +6,6 @@ data, of the vertices or points) is recorded, and by counting the calls of the o
 that reads the phase attribute."""
 import os
 import sys
-from types import SimpleNamespace
 
 import bpy
 import numpy as np
@@ -14,7 +13,7 @@ import pytest
 
 from conftest import ADDON
 from test_import_series import write_fluid_series
-from test_materials import OBJECT_PANELS, RecordingLayout, particle_object
+from test_materials import OBJECT_PANELS, draw_in_context, panel_context, particle_object
 
 
 def addon():
@@ -92,21 +91,8 @@ def draw_counting(obj, scene, names=OBJECT_PANELS):
     """Draw the object panels with ``obj`` behind a Probe: ({panel: layout or None}, reads)."""
     reads = []
     seen = Probe(obj, reads)
-    ctx = SimpleNamespace(object=seen, active_object=seen, scene=scene, engine=scene.render.engine,
-                          evaluated_depsgraph_get=bpy.context.evaluated_depsgraph_get,
-                          preferences=bpy.context.preferences)
-    panels, drawn = addon().panels, {}
-    for name in names:
-        cls = getattr(panels, name)
-        if not cls.poll(ctx):
-            drawn[name] = None
-            continue
-        layout = RecordingLayout()
-        self_like = SimpleNamespace(layout=layout, bl_label=cls.bl_label)
-        if hasattr(cls, "draw_header"):
-            cls.draw_header(self_like, ctx)
-        cls.draw(self_like, ctx)
-        drawn[name] = layout
+    ctx = panel_context(seen, scene)
+    drawn = draw_in_context(ctx, names)
     return drawn, reads
 
 
