@@ -36,4 +36,6 @@ bpy.ops.render.render(write_still=True)
 stats = sys.modules[blender_session.ADDON].render_engine.last_render_stats
 print(f"Rendered {stats['particles']:,} particles, {stats['phases']} phases, "
       f"{stats['resolution'][0]}x{stats['resolution'][1]} px, preprocessing {stats['preprocess_ms']:.1f} ms, "
-      f"render {stats['render_s']:.2f} s on {stats['device']} -> {args.output}")
+      f"render {stats['render_s']:.2f} s on {stats['device']}"
+      f"{', kernels compiled in %.1f s (first run only)' % stats['compile_s'] if stats.get('compile_s') else ''}"
+      f" -> {args.output}")
