@@ -371,8 +371,8 @@ class SPH_PG_object_settings(bpy.types.PropertyGroup):
     particle_volume: FloatProperty(
         name="Particle Volume", default=0.0, min=0.0, precision=6,
         description="With a density attribute and no mass attribute: each particle's mass is this "
-                    "times its phase's median density (the importer sets the volume that reproduces "
-                    "the file's densities); 0: mass 1")
+                    "times its phase's Rest Density (the solver's, else the phase's median density; the "
+                    "importer sets the volume that reproduces the file's densities); 0: mass 1")
     support_source: StringProperty(
         name="Support Radius Source", default="",
         description="Where the importer took the support radius from")
