@@ -3,26 +3,33 @@
 
 Usage::
 
-    python3 tools/build_extension.py [--venv PATH] [--offline] [--no-build]
+    python3 tools/build_extension.py [--venv PATH] [--offline] [--no-build] [--refresh-lock]
 
 Steps:
 
-1. Resolve the run-time dependencies of the add-on (``pyopencl``, ``meshio``, ``plyfile``, ``h5py`` and,
-   recursively, everything their wheel METADATA ``Requires-Dist`` asks for on that target) for
-   CPython 3.11 (Blender 4.2 - 5.0) and CPython 3.13 (Blender 5.1+) on linux-x64, windows-x64 and
-   macos-arm64, and download the unmodified binary wheels with
-   ``pip download --only-binary=:all: --no-deps --python-version X --platform ...`` into ``wheels/``.
-   Every project is pinned to the newest version that exists for all targets that need it and whose
-   requirements on packages Blender already ships (numpy, requests, ...) are met by the numpy that
-   the matching Blender bundles; packages Blender ships are never downloaded.
-   Pure-Python wheels are kept once.
+1. Fetch the wheels pinned in ``tools/extension-wheels.lock`` into ``wheels/``: for each
+   package its version and, per Python / platform target, the wheel's file name and sha256.
+   A wheel already in ``wheels/`` is used when its sha256 matches the lock; any other is
+   downloaded with ``pip download --require-hashes`` (exactly the locked version, file and hash)
+   and checked again. A file whose sha256 differs from the lock is refused: the build stops.
+   The same sources give the same zips, whatever PyPI publishes later.
 2. Rewrite the ``wheels`` and ``platforms`` keys of ``blender_manifest.toml`` (nothing else).
 3. Run the extension CLI that ships inside the ``bpy`` wheel of a virtual environment
    (``bpy/<ver>/scripts/addons_core/bl_pkg/cli/blender_ext.py``; no Blender binary needed):
    ``validate`` on the source directory, ``build --split-platforms`` into ``dist/``, then
    ``validate`` on every produced zip, and list the zips (name, size, bundled wheels).
 
-``--offline`` skips step 1 and uses the wheels that are already in ``wheels/``.
+``--refresh-lock`` resolves the wheels anew before step 1 and rewrites the lock: the run-time
+dependencies of the add-on (``pyopencl``, ``meshio``, ``plyfile``, ``h5py`` and, recursively,
+everything their wheel METADATA ``Requires-Dist`` asks for on that target) for CPython 3.11
+(Blender 4.2 - 5.0) and CPython 3.13 (Blender 5.1+) on linux-x64, windows-x64 and macos-arm64,
+downloaded unmodified with ``pip download --only-binary=:all: --no-deps --python-version X
+--platform ...``. Every project is pinned to the newest version that exists for all targets that
+need it and whose requirements on packages Blender already ships (numpy, requests, ...) are met
+by the numpy that the matching Blender bundles; packages Blender ships are never downloaded.
+Pure-Python wheels are kept once. Commit the new lock with the change that needs it.
+
+``--offline`` downloads nothing: every locked wheel must be in ``wheels/`` with its sha256.
 Any failure exits with a non-zero status.
 
 Runs with any Python >= 3.11 (it needs ``packaging``; if neither ``packaging`` nor pip's vendored
@@ -53,6 +60,8 @@ import tomllib  # noqa: E402
 REPO = Path(__file__).resolve().parent.parent
 MANIFEST = REPO / "blender_manifest.toml"
 WHEELS_DIR = REPO / "wheels"
+LOCK = REPO / "tools" / "extension-wheels.lock"
+LOCK_VERSION = 1
 DEFAULT_VENV_NAME = ".venv313"
 DEFAULT_INDEX_URL = "https://pypi.org/simple"
 
@@ -282,10 +291,15 @@ class Wheel:
 # Downloading and resolving
 
 class Downloader:
-    def __init__(self, pip_python: Path, tmp_root: Path, index_url: str | None, isolate: bool, jobs: int):
+    """pip download from ``index_url`` (None: pip's own), or with ``find_links`` and no index
+    from a local folder of wheels (what the tests use: no network)."""
+
+    def __init__(self, pip_python: Path, tmp_root: Path, index_url: str | None, isolate: bool, jobs: int,
+                 find_links: Path | None = None):
         self.pip_python = pip_python
         self.tmp_root = tmp_root
         self.index_url = index_url
+        self.find_links = find_links
         self.env = dict(os.environ)
         if isolate:
             # Only the chosen index: no local pip.conf indexes / find-links / constraints.
@@ -297,18 +311,39 @@ class Downloader:
         self.pool = concurrent.futures.ThreadPoolExecutor(max_workers=jobs)
         self.calls = 0
 
-    def download(self, requirement: str, target: Target) -> Wheel | None:
-        """Newest wheel matching ``requirement`` for ``target``; None when there is none."""
-        dest = Path(tempfile.mkdtemp(dir=self.tmp_root))
+    def _pip_download(self, target: Target, dest: Path, *requirement: str):
         cmd = [str(self.pip_python), "-m", "pip", "download", "--only-binary=:all:", "--no-deps",
                "--python-version", target.python, "--implementation", "cp",
                *[f"--platform={p}" for p in target.pip_platforms],
                "--dest", str(dest), "--progress-bar", "off", "-q"]
-        if self.index_url:
+        if self.find_links is not None:
+            cmd += ["--no-index", "--find-links", str(self.find_links)]
+        elif self.index_url:
             cmd += ["--index-url", self.index_url]
-        cmd.append(requirement)
+        cmd += list(requirement)
         self.calls += 1
-        proc = subprocess.run(cmd, env=self.env, capture_output=True, text=True)
+        return subprocess.run(cmd, env=self.env, capture_output=True, text=True)
+
+    def download_locked(self, locked: "LockedWheel") -> Path:
+        """The locked wheel, downloaded in pip's hash-checking mode (pip refuses another
+        hash); the caller checks the file name and hash again."""
+        dest = Path(tempfile.mkdtemp(dir=self.tmp_root))
+        requirements = dest / "requirements.txt"
+        requirements.write_text(f"{locked.name}=={locked.version} --hash=sha256:{locked.sha256}\n")
+        proc = self._pip_download(locked.first_target, dest, "--require-hashes", "-r", str(requirements))
+        if proc.returncode != 0:
+            raise BuildError(f"pip download of the locked {locked.filename} failed:\n"
+                             f"{(proc.stderr + proc.stdout).strip()}")
+        files = list(dest.glob("*.whl"))
+        if [f.name for f in files] != [locked.filename]:
+            raise BuildError(f"pip download {locked.name}=={locked.version} for {locked.first_target.key} gave "
+                             f"{[f.name for f in files]}, the lock names {locked.filename}: refresh the lock")
+        return files[0]
+
+    def download(self, requirement: str, target: Target) -> Wheel | None:
+        """Newest wheel matching ``requirement`` for ``target``; None when there is none."""
+        dest = Path(tempfile.mkdtemp(dir=self.tmp_root))
+        proc = self._pip_download(target, dest, requirement)
         if proc.returncode != 0:
             err = proc.stderr + proc.stdout
             if "No matching distribution found" in err or "Could not find a version" in err:
@@ -481,6 +516,143 @@ def install_wheels(chosen: dict[str, Choice]) -> list[Wheel]:
 
 
 # -----------------------------------------------------------------------------
+# The lock file: what the build bundles, pinned (read by every build, written by --refresh-lock)
+
+TARGET_BY_KEY = {t.key: t for t in TARGETS}
+_SHA256 = re.compile(r"[0-9a-f]{64}")
+
+
+@dataclasses.dataclass(frozen=True)
+class LockedWheel:
+    name: str              # canonical project name
+    version: str
+    filename: str
+    sha256: str
+    targets: tuple         # Target, those this file serves
+
+    @property
+    def first_target(self) -> Target:
+        return self.targets[0]
+
+
+def read_lock(path: Path = LOCK) -> list[LockedWheel]:
+    """The locked wheels; BuildError naming the lock and the problem if it is absent or malformed."""
+    if not path.is_file():
+        raise BuildError(f"{path}: no lock file: run `python3 tools/build_extension.py --refresh-lock`")
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as ex:
+        raise BuildError(f"{path}: not valid TOML: {ex}") from None
+    if data.get("lock_version") != LOCK_VERSION:
+        raise BuildError(f"{path}: lock_version {data.get('lock_version')!r}, this script reads {LOCK_VERSION}")
+    out, problems = [], []
+    for package in data.get("package", []):
+        name, version = package.get("name"), package.get("version")
+        for entry in package.get("files", []):
+            filename, digest = entry.get("file", ""), entry.get("sha256", "")
+            keys = entry.get("targets", [])
+            try:
+                parsed = pk.utils.parse_wheel_filename(filename)
+            except (pk.utils.InvalidWheelFilename, TypeError):
+                problems.append(f"{name}: {filename!r} is not a wheel file name")
+                continue
+            if canon(parsed[0]) != canon(name or "") or str(parsed[1]) != str(version):
+                problems.append(f"{filename}: not {name} {version}")
+            if not _SHA256.fullmatch(digest):
+                problems.append(f"{filename}: sha256 {digest!r} is not 64 hex digits")
+            unknown = [k for k in keys if k not in TARGET_BY_KEY]
+            if unknown or not keys:
+                problems.append(f"{filename}: targets {keys} (known: {sorted(TARGET_BY_KEY)})")
+                continue
+            out.append(LockedWheel(canon(name), str(version), filename, digest,
+                                   tuple(TARGET_BY_KEY[k] for k in keys)))
+    if problems:
+        raise BuildError(f"{path}:\n  " + "\n  ".join(problems))
+    return out
+
+
+def check_lock(locked: list[LockedWheel], path: Path = LOCK) -> None:
+    """The lock serves every target: each of the add-on's requirements has one wheel per
+    target, no project two, and every wheel's tags fit the targets it is locked for (what the
+    wheels in turn require is checked on the files, check_wheel_set)."""
+    problems = []
+    serving: dict[tuple, list[str]] = {}
+    for w in locked:
+        wheel = Wheel(Path(w.filename))
+        for target in w.targets:
+            serving.setdefault((w.name, target.key), []).append(w.filename)
+            if not wheel.supports(target):
+                problems.append(f"{w.filename} does not run on {target.key}")
+    for target in TARGETS:
+        for root in ROOT_REQUIREMENTS:
+            if (canon(root), target.key) not in serving:
+                problems.append(f"no wheel of {root} for {target.key}")
+    problems += [f"{name} has several wheels for {key}: {files}"
+                 for (name, key), files in sorted(serving.items()) if len(files) > 1]
+    if problems:
+        raise BuildError(f"{path} does not fit the targets {sorted(TARGET_BY_KEY)} "
+                         "(run --refresh-lock):\n  " + "\n  ".join(problems))
+
+
+def render_lock(chosen: dict[str, Choice], wheels_dir: Path = WHEELS_DIR) -> str:
+    """The lock file's text for the resolved wheels (their files in ``wheels_dir``)."""
+    lines = ["# The wheels bundled into the extension zips, pinned: tools/build_extension.py fetches exactly",
+             "# these files and refuses any whose sha256 differs. Written by",
+             "# `python3 tools/build_extension.py --refresh-lock` (newest versions that fit every target).",
+             f"lock_version = {LOCK_VERSION}",
+             "pythons = [{}]".format(", ".join(f'"{p}"' for p in PYTHON_VERSIONS)),
+             "platforms = [{}]".format(", ".join(f'"{p}"' for p in PLATFORMS))]
+    for name, choice in sorted(chosen.items()):
+        targets_of: dict[str, list[str]] = {}
+        for target in TARGETS:
+            wheel = choice.wheels.get(target)
+            if wheel is not None:
+                targets_of.setdefault(wheel.filename, []).append(target.key)
+        lines += ["", "[[package]]", f'name = "{name}"', f'version = "{choice.version}"', "files = ["]
+        for filename, keys in sorted(targets_of.items()):
+            targets = ", ".join(f'"{k}"' for k in keys)
+            lines.append(f'  {{ file = "{filename}", sha256 = "{sha256(wheels_dir / filename)}", '
+                         f'targets = [{targets}] }},')
+        lines.append("]")
+    return "\n".join(lines) + "\n"
+
+
+def fetch_locked(locked: list[LockedWheel], wheels_dir: Path, downloader: "Downloader | None") -> list[Wheel]:
+    """The locked wheels in ``wheels_dir``, each checked against its sha256: a file already
+    there is used if it matches; a missing one, or one that does not match, is downloaded
+    (``downloader`` None: BuildError instead) and must match. Any mismatch is refused."""
+    wheels_dir.mkdir(parents=True, exist_ok=True)
+    out = []
+    for w in locked:
+        path = wheels_dir / w.filename
+        if path.is_file():
+            digest = sha256(path)
+            if digest == w.sha256:
+                out.append(Wheel(path))
+                continue
+            if downloader is None:
+                raise BuildError(f"{path}: sha256 {digest} is not the locked {w.sha256}: refused "
+                                 "(delete the file to download it again, or refresh the lock)")
+            log(f"WARNING: {path.name}: sha256 {digest} is not the locked one: downloading it again")
+        elif downloader is None:
+            raise BuildError(f"--offline: the locked {w.filename} is not in {wheels_dir}")
+        fetched = downloader.download_locked(w)
+        digest = sha256(fetched)
+        if digest != w.sha256:
+            raise BuildError(f"{w.filename}: the download's sha256 {digest} is not the locked {w.sha256}: refused")
+        shutil.copyfile(fetched, path)
+        out.append(Wheel(path))
+    return out
+
+
+def locked_wheels(lock: Path, wheels_dir: Path, downloader: "Downloader | None") -> list[Wheel]:
+    """Read and check the lock, fetch and verify its wheels: what every build bundles."""
+    locked = read_lock(lock)
+    check_lock(locked, lock)
+    return fetch_locked(locked, wheels_dir, downloader)
+
+
+# -----------------------------------------------------------------------------
 # Manifest
 
 _TOP_KEY = re.compile(r"^\s*(wheels|platforms)\s*=")
@@ -637,15 +809,21 @@ def main(argv: list[str] | None = None) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--venv", help=f"virtual environment with the bpy wheel (default: {DEFAULT_VENV_NAME} "
                                        "in the repository, or next to it)")
-    parser.add_argument("--offline", action="store_true", help="do not download; use the wheels already in wheels/")
-    parser.add_argument("--no-build", action="store_true", help="only resolve/download wheels and update the manifest")
+    parser.add_argument("--offline", action="store_true",
+                        help="do not download; every locked wheel must be in wheels/ with its sha256")
+    parser.add_argument("--refresh-lock", action="store_true",
+                        help="resolve the newest wheels that fit every target and rewrite the lock file")
+    parser.add_argument("--lock", default=str(LOCK), help="the lock file (default: tools/extension-wheels.lock)")
+    parser.add_argument("--find-links", default=None,
+                        help="download from this folder of wheels instead of an index (no network)")
+    parser.add_argument("--no-build", action="store_true", help="only fetch the locked wheels and update the manifest")
     parser.add_argument("--output-dir", default=str(REPO / "dist"), help="where the zips go (default: dist/)")
     parser.add_argument("--index-url", default=None,
                         help=f"package index for pip download (default: {DEFAULT_INDEX_URL})")
     parser.add_argument("--use-pip-config", action="store_true",
                         help="keep the local pip configuration (extra indexes, find-links); by default pip "
                              "downloads from the index only")
-    parser.add_argument("--jobs", type=int, default=6, help="parallel pip downloads (default: 6)")
+    parser.add_argument("--jobs", type=int, default=6, help="parallel pip downloads while resolving (--refresh-lock; default: 6)")
     args = parser.parse_args(argv)
 
     started = time.monotonic()
@@ -659,18 +837,22 @@ def main(argv: list[str] | None = None) -> int:
             return subprocess.call([str(tools.python), __file__, *(sys.argv[1:] if argv is None else argv)])
         log(f"extension CLI: {tools.cli} (bpy {tools.bpy_version})")
 
-        if args.offline:
-            wheels = [Wheel(p) for p in sorted(WHEELS_DIR.glob("*.whl"))]
-            if not wheels:
-                raise BuildError(f"--offline: no wheels in {WHEELS_DIR}")
-            log(f"--offline: using {len(wheels)} wheels from {WHEELS_DIR.relative_to(REPO)}/")
-        else:
-            index_url = args.index_url or (None if args.use_pip_config else DEFAULT_INDEX_URL)
-            with tempfile.TemporaryDirectory(prefix="sph-wheels-") as tmp:
-                dl = Downloader(tools.python, Path(tmp), index_url, not args.use_pip_config, max(1, args.jobs))
+        if args.offline and args.refresh_lock:
+            raise BuildError("--refresh-lock needs the package index: drop --offline")
+        lock = Path(args.lock).resolve()
+        index_url = args.index_url or (None if args.use_pip_config else DEFAULT_INDEX_URL)
+        find_links = Path(args.find_links).resolve() if args.find_links else None
+        with tempfile.TemporaryDirectory(prefix="sph-wheels-") as tmp:
+            dl = None if args.offline else Downloader(tools.python, Path(tmp), index_url, not args.use_pip_config,
+                                                      max(1, args.jobs), find_links)
+            if args.refresh_lock:
                 chosen = resolve(dl)
-                wheels = install_wheels(chosen)
-                log(f"{dl.calls} pip download calls")
+                install_wheels(chosen)
+                lock.write_text(render_lock(chosen), encoding="utf-8")
+                log(f"wrote {lock}: {sum(len(c.wheels) for c in chosen.values())} target wheels of "
+                    f"{len(chosen)} packages")
+            wheels = locked_wheels(lock, WHEELS_DIR, dl)
+            log(f"{len(wheels)} locked wheels, sha256 verified" + (f" ({dl.calls} pip download calls)" if dl else ""))
         wheels = check_wheel_set(wheels)
         for w in wheels:
             log(f"  wheels/{w.filename}  ({w.path.stat().st_size:,d} bytes)")

@@ -12,5 +12,5 @@ bash tools/install_slurm.sh || status=1
 echo "== Blender 5.3 (Python 3.13): whole suite"
 .venv313/bin/python -m pytest tests -q "$@" || status=1
 echo "== Blender 4.5 LTS (Python 3.11): Blender-side tests"
-.venv311/bin/python -m pytest tests/blender tests/test_readers.py tests/test_hostile_files.py tests/test_manifest.py -q "$@" || status=1
+.venv311/bin/python -m pytest tests/blender tests/test_readers.py tests/test_hostile_files.py tests/test_manifest.py tests/test_build_lock.py -q "$@" || status=1
 exit $status
