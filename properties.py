@@ -1,18 +1,19 @@
 """Settings stored in .blend files: render settings on the scene, particle settings, phase
-materials and source files (time-series binding) on objects, and the add-on preferences."""
+materials and source files (time-series binding) on objects, and the add-on preferences.
+
+Only the property definitions live here; what their callbacks do with the data (the attributes
+an enum offers, the devices, the memory budget) is the Blender-side API's (scene_data/)."""
 import bpy
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty,
                        FloatVectorProperty, IntProperty, PointerProperty, StringProperty)
 
 from .kernels.constants import MAX_COARSE_STEP, MAX_IMPORTANCE_BINS
-from .readers.budget import DEFAULT_FRACTION, format_bytes, physical_memory, set_memory_budget
+from .readers.budget import DEFAULT_FRACTION, format_bytes, physical_memory
 from .kernels.material import MATERIAL_FIELDS
-from .kernels.particles import ID_ATTRIBUTE_NAMES
 from .kernels.scene import PRESET_DESCRIPTIONS, PRESETS
 from .kernels.screen import SCREEN_STRIDES
-
-#: the render engine's id, the value of scene.render.engine that selects it
-ENGINE_ID = "SPH_STOCHASTIC"
+from .scene_data.attributes import RANGE_PERCENTILES, transfer_choice_index, transfer_choices
+from .scene_data.preferences import device_choices, use_import_budget
 
 KERNEL_ITEMS = [
     ("CUBIC_SPLINE", "Cubic Spline", "Monaghan's M4 spline, support 2h: smoother, more particle accesses"),
@@ -182,9 +183,6 @@ class SPH_PG_view_layer_passes(bpy.types.PropertyGroup):
 
 # ---- transfer-function attribute: a dynamic enum over the object's point attributes ------
 
-# (data type -> components offered); vectors are offered as their magnitude and per axis
-_SCALAR_TYPES = {"FLOAT", "INT", "INT8", "BOOLEAN"}
-_VECTOR_COMPONENTS = {"FLOAT_VECTOR": ("X", "Y", "Z"), "FLOAT2": ("X", "Y")}
 COMPONENT_ITEMS = [
     ("VALUE", "Value", "A scalar attribute"),
     ("MAGNITUDE", "Magnitude", "Length of a vector attribute"),
@@ -196,85 +194,16 @@ COMPONENT_ITEMS = [
 _enum_cache: dict = {}
 
 
-def is_id_like(name: str) -> bool:
-    """An identity attribute (id, Idp, pid ...): meaningless as a colour, offered last."""
-    return name.lower().replace(" ", "_") in ID_ATTRIBUTE_NAMES
-
-
-def attribute_choices(data):
-    """[(identifier, label, attribute name, component)] for the transfer function's attribute:
-    point attributes except position and hidden ones, vectors as magnitude, X, Y, Z; id-like
-    attributes last."""
-    out = []
-    attributes = getattr(data, "attributes", None)
-    if attributes is None:
-        return out
-    for attr in attributes:
-        name = attr.name
-        if name == "position" or name.startswith(".") or attr.domain != "POINT":
-            continue
-        if attr.data_type in _SCALAR_TYPES:
-            out.append((name, name, name, "VALUE"))
-        elif attr.data_type in _VECTOR_COMPONENTS:
-            out.append((f"{name}:MAGNITUDE", f"{name} (magnitude)", name, "MAGNITUDE"))
-            for c in _VECTOR_COMPONENTS[attr.data_type]:
-                out.append((f"{name}:{c}", f"{name}.{c.lower()}", name, c))
-    return sorted(out, key=lambda choice: is_id_like(choice[2]))      # stable: file order otherwise
-
-
-def resolve_attribute(data, name: str, component: str):
-    """(name, component) as offered by attribute_choices, or None if the object has no such
-    point attribute (or component). A vector with component VALUE means its magnitude."""
-    attributes = getattr(data, "attributes", None)
-    attr = attributes.get(name) if attributes is not None and name else None
-    if attr is None or attr.domain != "POINT" or name == "position":
-        return None
-    if attr.data_type in _SCALAR_TYPES:
-        return (name, "VALUE") if component == "VALUE" else None
-    axes = _VECTOR_COMPONENTS.get(attr.data_type)
-    if axes is None:
-        return None
-    if component in ("VALUE", "MAGNITUDE"):
-        return name, "MAGNITUDE"
-    return (name, component) if component in axes else None
-
-
-def _tf_choices(material):
-    """Items of the tf_attribute enum: None, the stored attribute if the object lacks it, then
-    the object's attributes. Returns [(identifier, label, name, component, icon)]."""
-    obj = material.id_data
-    data = getattr(obj, "data", None)
-    choices = [("NONE", "None", "", "VALUE", "NONE")]
-    found = [(i, lab, n, c, "NONE") for i, lab, n, c in attribute_choices(data)]
-    name, comp = material.tf_attribute_name, material.tf_component
-    if name and resolve_attribute(data, name, comp) is None:
-        ident = name if comp == "VALUE" else f"{name}:{comp}"
-        label = name if comp == "VALUE" else f"{name} ({comp.lower()})"
-        choices.append((ident, f"{label} (missing)", name, comp, "ERROR"))
-    return choices + found
-
-
 def _tf_attribute_items(self, context):
-    choices = _tf_choices(self)
     items = [(ident, label, f"Point attribute '{name}'" if name else "No attribute: the transfer "
-              "function is looked up at 0", icon, k) for k, (ident, label, name, _, icon) in enumerate(choices)]
+              "function is looked up at 0", icon, k)
+             for k, (ident, label, name, _, icon) in enumerate(transfer_choices(self))]
     _enum_cache[self.as_pointer()] = items
     return items
 
 
-def _tf_attribute_get(self):
-    name, comp = self.tf_attribute_name, self.tf_component
-    if not name:
-        return 0
-    name, comp = resolve_attribute(getattr(self.id_data, "data", None), name, comp) or (name, comp)
-    for k, (_, _, n, c, _) in enumerate(_tf_choices(self)):
-        if n == name and c == comp:
-            return k
-    return 0
-
-
 def _tf_attribute_set(self, value):
-    choices = _tf_choices(self)
+    choices = transfer_choices(self)
     if 0 <= value < len(choices):
         _, _, name, comp, _ = choices[value]
         self.tf_attribute_name, self.tf_component = name, comp
@@ -288,11 +217,9 @@ def _is_blend_texture(self, tex):
 RANGE_ITEMS = [
     ("AUTO", "Auto (Min to Max)", "Minimum and maximum of the attribute over this phase's particles, per render"),
     ("FIXED", "Fixed", "The range given below"),
-    ("PERCENTILES", "Auto (Percentiles)", "1st to 99th percentile of the attribute over this phase's "
-     "particles, per render: one outlier does not wash the colours out (imports use it)"),
+    ("PERCENTILES", "Auto (Percentiles)", "Percentiles {:g} to {:g} of the attribute over this phase's "
+     "particles, per render: one outlier does not wash the colours out (imports use it)".format(*RANGE_PERCENTILES)),
 ]
-#: the percentiles of the PERCENTILES range
-RANGE_PERCENTILES = (1.0, 99.0)
 
 
 class SPH_PG_phase_material(bpy.types.PropertyGroup):
@@ -312,7 +239,7 @@ class SPH_PG_phase_material(bpy.types.PropertyGroup):
                                       description="Point attribute the transfer function reads")
     tf_component: EnumProperty(name="Component", items=COMPONENT_ITEMS, default="VALUE",
                                description="Scalar value, or the magnitude or a component of a vector")
-    tf_attribute: EnumProperty(name="Attribute", items=_tf_attribute_items, get=_tf_attribute_get,
+    tf_attribute: EnumProperty(name="Attribute", items=_tf_attribute_items, get=transfer_choice_index,
                                set=_tf_attribute_set,
                                description="Point attribute mapped through the transfer function")
     tf_range: EnumProperty(name="Range", items=RANGE_ITEMS, default="AUTO",
@@ -419,25 +346,18 @@ class SPH_PG_source(bpy.types.PropertyGroup):
     loaded_number: IntProperty(name="Loaded Number", default=0)
 
 
-def device_items(self, context):
-    from .kernels.device import list_devices
-    items = [("AUTO", "Automatic", "First GPU, else CPU (or the SPH_OPENCL_DEVICE environment variable)")]
-    try:
-        for p, d, platform, name, _ in list_devices():
-            items.append((f"{p}:{d}", name, f"{name} on {platform}"))
-    except Exception:  # no OpenCL at all: only 'Automatic', the render reports what to install
-        pass
-    return items
+def _device_items(self, context):
+    return device_choices()
 
 
 def _apply_import_budget(self, context):
-    set_memory_budget(fraction=self.import_memory_budget)
+    use_import_budget(self)
 
 
 class SPH_AddonPreferences(bpy.types.AddonPreferences):
     bl_idname = __package__
 
-    device: EnumProperty(name="OpenCL Device", items=device_items,
+    device: EnumProperty(name="OpenCL Device", items=_device_items,
                          description="Device the renderer runs on")
     import_memory_budget: FloatProperty(
         name="Import Memory Budget", default=DEFAULT_FRACTION, min=0.02, max=0.9, subtype="FACTOR",

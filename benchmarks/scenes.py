@@ -134,7 +134,7 @@ def wendland_scene(scale):
 
 # ---- the public real set -----------------------------------------------------------------------
 
-# the importer's look for a fluid phase (properties.import_look, first palette colour, sky blue
+# the importer's look for a fluid phase (scene_data/looks.py import_look, first palette colour, sky blue
 # in scene-linear) and its camera framing (operators/scene_setup.py), restated here because
 # those modules need bpy
 IMPORT_COLOUR = tuple(c / 12.92 if c <= 0.04045 else ((c + 0.055) / 1.055) ** 2.4 for c in (0.337, 0.706, 0.914))

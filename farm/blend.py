@@ -11,7 +11,7 @@ from ..scene_data.series import absolute_path
 from . import FarmError, devices, jobs, outputs, slurm
 from .frames import format_frames, parse_frames, runs
 
-from ..properties import ENGINE_ID
+from ..scene_data import ENGINE_ID
 PACKAGE_DIR = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))   # the add-on, unresolved
 PACKAGE = __package__.rpartition(".")[0]
 

@@ -120,10 +120,15 @@ def merge_particles(parts: list[ParticleData], phase_name: str = "phase",
 ID_ATTRIBUTE_NAMES = ("id", "ids", "idp", "pid", "gid", "particle_id", "particleid", "index")
 
 
+def is_id_name(name: str) -> bool:
+    """An identity attribute's name (id, Idp, "Particle ID" ...), whatever its case and spaces."""
+    return name.lower().replace(" ", "_") in ID_ATTRIBUTE_NAMES
+
+
 def sort_by_id(data: ParticleData) -> ParticleData:
     """Particles ordered by their id attribute when one exists (solvers may reorder particles
     every step; a stable order keeps the sampling pattern of a seed stable across frames)."""
-    key = next((n for n in data.attributes if n.lower().replace(" ", "_") in ID_ATTRIBUTE_NAMES
+    key = next((n for n in data.attributes if is_id_name(n)
                 and np.asarray(data.attributes[n]).ndim == 1
                 and np.asarray(data.attributes[n]).dtype.kind in "iu"), None)
     if key is None:

@@ -4,7 +4,7 @@ from bpy.props import EnumProperty, IntProperty
 from mathutils import Vector
 
 from ..kernels import demo
-from ..properties import ENGINE_ID
+from ..scene_data import ENGINE_ID
 from ..scene_data.looks import apply_phase_preset
 from ..scene_data.particle_object import create_particle_object
 from . import scene_setup

@@ -21,7 +21,7 @@ import bpy
 import numpy as np
 from mathutils import Vector
 
-from ..properties import ENGINE_ID
+from ..scene_data import ENGINE_ID
 from ..readers import frames
 from ..scene_data import series
 

@@ -1,7 +1,7 @@
 """Panels in Render and Object properties, shown only while our engine is active."""
 import bpy
 
-from ..render_engine import ENGINE_ID
+from ..scene_data import ENGINE_ID
 
 
 class SPHPanel:
@@ -327,7 +327,7 @@ class OBJECT_PT_sph_phase_transfer(_PhaseSubPanel, bpy.types.Panel):
         self.layout.prop(_active_phase(context), "use_transfer", text="")
 
     def draw(self, context):
-        from ..properties import resolve_attribute
+        from ..scene_data.attributes import resolve_attribute
         m = _active_phase(context)
         obj = _particle_object(context)
         layout = self.layout

@@ -2,7 +2,7 @@
 import bpy
 
 from ..kernels.device import OpenCLUnavailable
-from ..properties import ENGINE_ID
+from ..scene_data import ENGINE_ID
 from ..scene_data.preferences import device_preference
 from ..render_passes import enabled_passes
 from . import viewport

@@ -119,7 +119,7 @@ def phase_material(settings, value: int, use_transfer: bool | None = None) -> Ph
 def attribute_component(data, name: str, component: str, n: int):
     """Per-particle float64 values of a point attribute (a vector's magnitude or one axis), or
     None when the object has no such point attribute. Raises nothing."""
-    from ..properties import resolve_attribute
+    from ..scene_data.attributes import resolve_attribute
     resolved = resolve_attribute(data, name, component)
     if resolved is None:
         return None
@@ -146,7 +146,7 @@ def normalise(values: np.ndarray, lo: float, hi: float) -> np.ndarray:
 def auto_range(values, mode: str = "AUTO") -> tuple:
     """(lo, hi) of the finite values: min to max (AUTO) or the RANGE_PERCENTILES (robust to a
     few outliers); (0, 1) without finite values."""
-    from ..properties import RANGE_PERCENTILES
+    from ..scene_data.attributes import RANGE_PERCENTILES
     finite = values[np.isfinite(values)]
     if not len(finite):
         return 0.0, 1.0

@@ -5,13 +5,21 @@ engine call to read and change the add-on's data in a .blend.
 * ``series``: the files a particle object is bound to, and which one a scene frame shows;
 * ``phases``: phase rows and what the phase attribute holds (read on data change, stored for
   the panels);
+* ``attributes``: the point attributes the transfer function offers and reads;
 * ``looks``: phase presets and the importer's default looks;
-* ``preferences``: the add-on preferences as the renders and readers use them.
+* ``preferences``: the add-on preferences as the renders and readers use them (the device
+  list, the import memory budget).
 
-Layering (tests/test_layering.py): this package sits on ``properties``, ``kernels`` and
-``readers``; it imports no operator, panel or render-engine module, and those call it.
+Layering (tests/test_layering.py): this package sits on ``kernels`` and ``readers``; it reads
+and writes the settings through Blender's data (``obj.sph``), never by importing
+``properties``, whose callbacks call it; it imports no operator, panel or render-engine
+module, and those call it.
 """
-from . import looks, particle_object, phases, preferences, series  # noqa: F401 (the API)
+#: the render engine's id: its ``bl_idname`` and the value of ``scene.render.engine`` that
+#: selects it (the engine, the operators setting up a scene, the farm and the panels)
+ENGINE_ID = "SPH_STOCHASTIC"
+
+from . import attributes, looks, particle_object, phases, preferences, series  # noqa: E402,F401 (the API)
 
 
 def register():

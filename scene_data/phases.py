@@ -19,7 +19,7 @@ from bpy.app.handlers import persistent
 
 from ..kernels.constants import MAX_PHASES
 from ..kernels.particles import holds_whole_numbers
-from ..properties import attribute_choices
+from .attributes import attribute_choices
 
 PARTICLE_TYPES = {"MESH", "POINTCLOUD"}
 _INT_TYPES = {"INT", "INT8", "BOOLEAN"}

@@ -14,11 +14,29 @@ def addon_preferences(context):
     return None if addon is None else addon.preferences
 
 
+def use_import_budget(preferences) -> None:
+    """Hand the Import Memory Budget of ``preferences`` to the readers (readers/budget.py)."""
+    set_memory_budget(fraction=preferences.import_memory_budget)
+
+
 def apply_import_budget(context):
-    """Hand the Import Memory Budget preference to the readers (readers/budget.py)."""
+    """Hand the add-on's Import Memory Budget preference to the readers (before a read)."""
     preferences = addon_preferences(context)
     if preferences is not None:
-        set_memory_budget(fraction=preferences.import_memory_budget)
+        use_import_budget(preferences)
+
+
+def device_choices() -> list:
+    """The OpenCL Device preference's items: Automatic, then every OpenCL device as
+    ``"<platform>:<device>"`` (the string kernels.device.get_device takes)."""
+    from ..kernels.device import list_devices
+    items = [("AUTO", "Automatic", "First GPU, else CPU (or the SPH_OPENCL_DEVICE environment variable)")]
+    try:
+        for p, d, platform, name, _ in list_devices():
+            items.append((f"{p}:{d}", name, f"{name} on {platform}"))
+    except Exception:  # no OpenCL at all: only 'Automatic', the render reports what to install
+        pass
+    return items
 
 
 def device_preference(context) -> str | None:

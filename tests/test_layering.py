@@ -2,9 +2,12 @@
 
 * ``kernels`` and ``readers`` are Blender-free: no bpy-family module, no Blender-side
   package; ``kernels`` is the bottom layer (it imports no ``readers`` either);
-* ``properties`` (the settings) sit on them and import no other Blender-side part;
 * ``scene_data`` is the Blender-side API: it imports no operator, panel, render engine,
-  handler or farm module (they call it);
+  handler or farm module (they call it), and no ``properties``: it reads and writes the
+  settings through Blender's data (``obj.sph``);
+* ``properties`` (the property definitions) sit on ``scene_data``, whose functions their
+  callbacks call, and import no other Blender-side part; nothing but the add-on's
+  ``__init__`` (which registers them) imports them: no function lives there for others;
 * ``panels`` draw settings: they import nothing of ``kernels``, ``readers`` or ``operators``;
 * ``operators`` do not reach into the render engine or the panels;
 * ``handlers`` and ``farm`` call ``scene_data``, never ``operators`` or ``panels``.
@@ -44,13 +47,13 @@ def forbidden(unit: str, all_units) -> set:
     return {
         "kernels": blender_side | {"bpy", "readers"},
         "readers": blender_side | {"bpy"},
-        "properties": blender_side - {"properties"},
+        "properties": blender_side - {"properties", "scene_data"},
         "scene_data": {"operators", "panels", "render_engine", "handlers", "farm", ADDON_ROOT},
         "panels": {"kernels", "readers", "operators"},
         "operators": {"render_engine", "panels"},
         "handlers": {"operators", "panels"},
         "farm": {"operators", "panels"},
-    }.get(unit, set())
+    }.get(unit, set()) | ({"properties"} if unit not in (ADDON_ROOT, "properties") else set())
 
 
 def absolute_parts(name: str):
@@ -191,7 +194,7 @@ def test_the_check_sees_each_kind_of_forbidden_edge():
         ("panels/__init__.py", "def draw():\n    from ..operators import series", ["operators"]),
         ("panels/__init__.py", f"import {PACKAGE}.operators.series", ["operators"]),
         ("panels/__init__.py", f"from {PACKAGE} import operators", ["operators"]),
-        ("panels/__init__.py", f"from {PACKAGE} import properties, operators", ["operators"]),
+        ("panels/__init__.py", f"from {PACKAGE} import properties, operators", ["operators", "properties"]),
         ("panels/__init__.py", f"from bl_ext.user_default.{PACKAGE}.operators import phases", ["operators"]),
         ("panels/__init__.py", f"from bl_ext.some_repository.{PACKAGE} import operators", ["operators"]),
         ("panels/__init__.py", f"import importlib\nimportlib.import_module('{PACKAGE}.operators')",
@@ -208,8 +211,15 @@ def test_the_check_sees_each_kind_of_forbidden_edge():
         ("scene_data/series.py", "from ..operators import import_particles", ["operators"]),
         ("scene_data/phases.py", "from ..panels import OBJECT_PT_sph_phases", ["panels"]),
         ("scene_data/phases.py", "from ..render_engine import scene_export", ["render_engine"]),
-        ("properties.py", "from .scene_data.phases import scan_phases", ["scene_data"]),
         ("properties.py", "from . import operators", ["operators"]),
+        ("properties.py", "from .render_engine import ENGINE_ID", ["render_engine"]),
+        # nothing calls into the property definitions; the API below them does not import them
+        ("scene_data/phases.py", "from ..properties import attribute_choices", ["properties"]),
+        ("render_engine/scene_export.py", "def f():\n    from ..properties import RANGE_PERCENTILES",
+         ["properties"]),
+        ("panels/__init__.py", f"from {PACKAGE}.properties import resolve_attribute", ["properties"]),
+        ("operators/demo.py", "from ..properties import ENGINE_ID", ["properties"]),
+        ("farm/blend.py", "from .. import properties", ["properties"]),
         # an import by the package's name runs the add-on's __init__ (and bpy): not Blender-free
         ("kernels/scene.py", f"import {PACKAGE}.readers", [ADDON_ROOT, "readers"]),
         ("readers/ply.py", f"from {PACKAGE}.kernels.particles import ParticleData", [ADDON_ROOT]),
@@ -220,7 +230,8 @@ def test_the_check_sees_each_kind_of_forbidden_edge():
     allowed = [("readers/_particles.py", "from ..kernels.particles import ParticleData"),
                ("readers/_particles.py", "from kernels.particles import ParticleData"),
                ("scene_data/series.py", "from ..readers import frames\nimport bpy"),
-               ("scene_data/phases.py", "from ..properties import attribute_choices"),
+               ("properties.py", "from .scene_data.attributes import transfer_choices"),
+               ("__init__.py", "from . import properties, scene_data"),
                ("panels/__init__.py", "from ..scene_data.phases import stored_scan"),
                ("panels/__init__.py", f"from {PACKAGE}.scene_data import series"),
                ("panels/__init__.py", "import other_package.operators"),

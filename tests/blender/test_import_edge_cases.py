@@ -127,6 +127,26 @@ def test_memory_budget_preference_refuses_files_declaring_more(scene, tmp_path, 
         prefs.import_memory_budget = budget.DEFAULT_FRACTION
 
 
+def test_device_preference_offers_automatic_and_each_opencl_device_as_the_renders_read_it(scene):
+    """Preferences > OpenCL Device: its items come from scene_data.preferences.device_choices;
+    each device is stored as the "<platform>:<device>" string kernels.device.get_device takes."""
+    addon = sys.modules[ADDON]
+    prefs = bpy.context.preferences.addons[ADDON].preferences
+    devices = addon.kernels.device.list_devices()
+    assert devices, "no OpenCL device (PoCL) found"
+    try:
+        for p, d, _, name, _ in devices:
+            prefs.device = f"{p}:{d}"
+            assert addon.scene_data.preferences.device_preference(bpy.context) == f"{p}:{d}"
+            assert addon.kernels.device.get_device(f"{p}:{d}").name == name
+        with pytest.raises(TypeError):
+            prefs.device = f"{len(devices) + 7}:0"              # no such item
+        prefs.device = "AUTO"
+        assert addon.scene_data.preferences.device_preference(bpy.context) is None
+    finally:
+        prefs.device = "AUTO"
+
+
 def test_absurd_supports_are_refused_and_nothing_is_imported(scene, tmp_path):
     """Issue 26: a scalar support radius of 1e30 and positions near the float32 maximum
     imported silently; now the import is cancelled with an error naming the file, alone or

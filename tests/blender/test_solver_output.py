@@ -328,7 +328,7 @@ def test_phases_get_distinct_colour_blind_safe_looks_and_solids_look_solid(scene
 def test_id_attributes_come_last_and_percentile_ranges_ignore_an_outlier(scene, tmp_path):
     paths = splish_output(tmp_path, (4, 4, 4))[0]
     obj = import_function()(bpy.context, paths[:1])
-    choices = [c[2] for c in addon().properties.attribute_choices(obj.data)]
+    choices = [c[2] for c in addon().scene_data.attributes.attribute_choices(obj.data)]
     assert choices[-1] == "id" and choices[0] != "id"
     values = np.concatenate([np.linspace(0, 1, 999), [1e6]])
     auto_range = addon().render_engine.scene_export.auto_range
