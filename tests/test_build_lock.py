@@ -64,7 +64,8 @@ ALL_TARGETS = ("cp311-linux-x64", "cp311-windows-x64", "cp311-macos-arm64",
 
 def lock_text(wheels: dict, lock_version: int = 1) -> str:
     """A lock for ``wheels`` {(name, version): path}, each wheel serving every target."""
-    lines = [f"lock_version = {lock_version}"]
+    lines = [f"lock_version = {lock_version}", 'pythons = ["3.11", "3.13"]',
+             'platforms = ["linux-x64", "windows-x64", "macos-arm64"]']
     for (name, version), path in wheels.items():
         lines += ["", "[[package]]", f'name = "{name}"', f'version = "{version}"', "files = [",
                   f'  {{ file = "{path.name}", sha256 = "{digest(path)}", targets = '
@@ -143,6 +144,8 @@ def test_malformed_locks_are_refused_with_the_file_and_the_problem(be, tmp_path,
     lock.write_text(lock_text(locked, lock_version=7))
     _refused(be, lock, "lock_version 7")
     _refused(be, tmp_path / "absent.lock", "no lock file", "--refresh-lock")
+    lock.write_text(good.replace('pythons = ["3.11", "3.13"]', 'pythons = ["3.11", "3.12"]'))
+    _refused(be, lock, "locked for pythons ['3.11', '3.12']", "--refresh-lock")
 
     meshio = locked[("meshio", "1.0")]
     lock.write_text(good.replace(f'sha256 = "{digest(meshio)}"', 'sha256 = "abc"'))

@@ -545,6 +545,10 @@ def read_lock(path: Path = LOCK) -> list[LockedWheel]:
         raise BuildError(f"{path}: not valid TOML: {ex}") from None
     if data.get("lock_version") != LOCK_VERSION:
         raise BuildError(f"{path}: lock_version {data.get('lock_version')!r}, this script reads {LOCK_VERSION}")
+    for key, ours in (("pythons", list(PYTHON_VERSIONS)), ("platforms", list(PLATFORMS))):
+        if data.get(key) != ours:
+            raise BuildError(f"{path}: locked for {key} {data.get(key)!r}, this script builds for {ours}: "
+                             "run --refresh-lock")
     out, problems = [], []
     for package in data.get("package", []):
         name, version = package.get("name"), package.get("version")
