@@ -34,6 +34,10 @@ class RawParticles:
                      or None to let the dispatcher guess from the names.
     phase_names:     phase value -> name, where the file names its phases (PySPH arrays).
     metadata:        anything else worth keeping (time, steps, units, string tables).
+    cells:           ``[(types, offsets, connectivity)]`` of the file's cells (VTK cell type
+                     codes, start of each cell in ``connectivity`` plus the end, point indices
+                     into ``positions``), one entry per block or piece; only filled for
+                     ``read(..., cells=True)`` (readers/meshes.py), else None.
     """
 
     positions: np.ndarray
@@ -42,6 +46,7 @@ class RawParticles:
     phase_attribute: str | None = None
     phase_names: dict = field(default_factory=dict)
     metadata: dict = field(default_factory=dict)
+    cells: list | None = None
 
 
 def fail(path, message: str):
@@ -314,3 +319,32 @@ def columns_to_particles(path, columns, warnings: list, units: dict | None = Non
             continue
         ordered[n] = arrays[n]
     return positions, ordered
+
+
+# ---------------------------------------------------------------------------------------
+# cells (VTK cell type codes): which files are meshes, not particles
+
+#: VTK cell type -> its dimension (0 vertices, 1 lines, 2 surfaces, 3 volumes); types not listed
+#: (quadratic and higher-order cells) count as volumes when their code says 3-D, see below
+VTK_CELL_DIMENSION = {1: 0, 2: 0, 3: 1, 4: 1, 5: 2, 6: 2, 7: 2, 8: 2, 9: 2, 10: 3, 11: 3, 12: 3, 13: 3,
+                      14: 3, 15: 3, 16: 3, 21: 1, 22: 2, 23: 2, 24: 3, 25: 3, 26: 3, 28: 2, 30: 2,
+                      34: 2, 35: 1, 36: 2, 37: 2, 42: 3, 69: 2, 70: 2}
+_CELL_KINDS = ("vertex", "line", "surface", "volume")
+
+
+def cell_counts(types) -> dict:
+    """{"vertex", "line", "surface", "volume": number of cells} of an array of VTK cell types
+    (unknown codes count as volume: they are no vertex a particle file would use)."""
+    types = np.asarray(types).reshape(-1)
+    codes, counts = np.unique(types, return_counts=True)
+    out = dict.fromkeys(_CELL_KINDS, 0)
+    for code, count in zip(codes.tolist(), counts.tolist()):
+        out[_CELL_KINDS[VTK_CELL_DIMENSION.get(int(code), 3)]] += int(count)
+    return out
+
+
+def add_cell_counts(total: dict | None, more: dict) -> dict:
+    total = dict.fromkeys(_CELL_KINDS, 0) if total is None else total
+    for k in _CELL_KINDS:
+        total[k] += more.get(k, 0)
+    return total

@@ -42,7 +42,7 @@ from .support import SUPPORT_PER_SPACING
 SPLISHSPLASH, DUALSPHYSICS, PYSPH, HOUDINI = "SPlisHSPlasH", "DualSPHysics", "PySPH", "Houdini"
 MAX_CONFIG_BYTES = 4 << 20             # a scene or case file is a few kB; skip anything big
 
-_SPLISH_NAME = re.compile(r"^(ParticleData_.+_\d+|rb_particle_data_\d+_\d+)\.(bgeo|vtk)$", re.I)
+_SPLISH_NAME = re.compile(r"^(ParticleData_.+_\d+|rb_particle_data_\d+_\d+|rb_data_\d+_\d+)\.(bgeo|vtk)$", re.I)
 _SPLISH_FLUID = re.compile(r"^ParticleData_(.+)_\d+\.(bgeo|vtk)$", re.I)
 _DUALSPH_NAME = re.compile(r"^Part[A-Za-z]*_\d{4,}\.(vtk|csv|ply)$")
 _DUALSPH_ATTRIBUTES = {"idp", "rhop", "mk"}

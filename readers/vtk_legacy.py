@@ -35,7 +35,8 @@ import re
 import numpy as np
 
 from ._particles import ParticleDataError
-from ._common import RawParticles, read_bytes, fail, native, parse_floats, field_data_metadata, unique_name
+from ._common import (RawParticles, add_cell_counts, cell_counts, read_bytes, fail, native, parse_floats,
+                      field_data_metadata, unique_name)
 from .budget import check_declared, check_file_size
 
 EXTENSIONS = (".vtk",)
@@ -54,6 +55,8 @@ _SECTIONS = (b"SCALARS", b"VECTORS", b"NORMALS", b"TENSORS", b"FIELD", b"POINT_D
              b"LOOKUP_TABLE", b"POINTS", b"CELLS", b"CELL_TYPES", b"VERTICES")
 _RESYNC = re.compile(rb"\n(?:" + b"|".join(_SECTIONS) + rb")[ \r\n]")
 _CELL_KEYS = {"VERTICES", "LINES", "POLYGONS", "TRIANGLE_STRIPS", "CELLS"}
+# the VTK cell type each POLYDATA cell block holds (CELLS take theirs from CELL_TYPES)
+_POLYDATA_TYPES = {"VERTICES": 2, "LINES": 4, "POLYGONS": 7, "TRIANGLE_STRIPS": 6}
 
 
 class Unsupported(Exception):
@@ -182,11 +185,14 @@ class _Reader:
         self.pos = m.start() + 1 if m else len(self.data)
 
 
-def read(path, warnings: list, **_options) -> RawParticles:
+def read(path, warnings: list, cells: bool = False, **_options) -> RawParticles:
+    """The file's points and point data; ``cells=True`` decodes the cells too
+    (``RawParticles.cells``, for readers/meshes.py). ``metadata["cell_counts"]`` always says how
+    many vertex, line, surface and volume cells the file holds."""
     check_file_size(path)
     data = read_bytes(path)
     try:
-        return _parse(path, data, warnings)
+        return _parse(path, data, warnings, cells)
     except Unsupported as e:
         check_declared(path, f"DATASET {str(e).split()[-1]} (its DIMENSIONS and counts)",
                        _meshio_declared_bytes(data))
@@ -208,7 +214,29 @@ def _meshio_declared_bytes(data: bytes) -> int:
     return largest * 8 * 3
 
 
-def _parse(path, data: bytes, warnings: list) -> RawParticles:
+def _flat_cells(path, flat: np.ndarray, n: int, what: str):
+    """(offsets, connectivity) of the legacy layout ``k i_1 .. i_k`` per cell."""
+    flat = np.asarray(flat, np.int64)
+    if n == 0:
+        return np.zeros(1, np.int64), np.zeros(0, np.int64)
+    k = int(flat[0]) if len(flat) else -1
+    if k >= 0 and len(flat) == n * (k + 1) and (flat[::k + 1] == k).all():     # one cell size
+        return np.arange(n + 1, dtype=np.int64) * k, flat.reshape(n, k + 1)[:, 1:].reshape(-1)
+    starts, p = np.empty(n, np.int64), 0
+    for c in range(n):                        # mixed sizes: walk the counts
+        if p >= len(flat) or flat[p] < 0:
+            fail(path, f"{what}: cell {c} runs past the {len(flat)} values the block declares")
+        starts[c] = p
+        p += int(flat[p]) + 1
+    if p != len(flat):
+        fail(path, f"{what}: the {n} cells use {p} values, the block declares {len(flat)}")
+    sizes = flat[starts]
+    keep = np.ones(len(flat), bool)
+    keep[starts] = False
+    return np.concatenate([[0], np.cumsum(sizes)]), flat[keep]
+
+
+def _parse(path, data: bytes, warnings: list, keep_cells: bool = False) -> RawParticles:
     r = _Reader(path, data, warnings)
     first = r.raw_line()
     if first is None or not first.startswith("# vtk DataFile"):
@@ -232,6 +260,8 @@ def _parse(path, data: bytes, warnings: list) -> RawParticles:
     attributes: dict = {}
     field_scalars: dict = {}
     dataset = None
+    counts = None             # cells per dimension (metadata "cell_counts")
+    blocks = []               # [types, offsets, connectivity] per cell block (keep_cells)
 
     def add(name, arr, ncomp):
         name = _unescape(name)
@@ -271,18 +301,35 @@ def _parse(path, data: bytes, warnings: list) -> RawParticles:
                 pass
             elif kw in _CELL_KEYS:
                 n, size = int(tok[1]), int(tok[2])
-                if r.peek_word() == "OFFSETS":           # version 5.1 layout
+                if r.peek_word() == "OFFSETS":           # version 5.1 layout: n = cells + 1
                     off = r.line().split()
-                    r.values(n, off[1] if len(off) > 1 else "vtktypeint64", f"{kw} OFFSETS")
+                    offsets = r.values(n, off[1] if len(off) > 1 else "vtktypeint64", f"{kw} OFFSETS")
                     con = r.line()
                     if con is None or not con.upper().startswith("CONNECTIVITY"):
                         fail(path, f"{kw}: OFFSETS not followed by CONNECTIVITY")
                     con = con.split()
-                    r.values(size, con[1] if len(con) > 1 else "vtktypeint64", f"{kw} CONNECTIVITY")
+                    connectivity = r.values(size, con[1] if len(con) > 1 else "vtktypeint64", f"{kw} CONNECTIVITY")
+                    ncells = max(n - 1, 0)
+                    cells = (np.asarray(offsets, np.int64), np.asarray(connectivity, np.int64)) if keep_cells else None
                 else:
-                    r.values(size, "int", kw)
+                    flat = r.values(size, "int", kw)
+                    ncells = n
+                    cells = _flat_cells(path, flat, n, kw) if keep_cells else None
+                if kw in _POLYDATA_TYPES:
+                    one = cell_counts([_POLYDATA_TYPES[kw]])
+                    counts = add_cell_counts(counts, {k: v * ncells for k, v in one.items()})
+                    if cells is not None:
+                        blocks.append([np.full(ncells, _POLYDATA_TYPES[kw], np.int64), *cells])
+                elif cells is not None:
+                    blocks.append([None, *cells])          # types follow in CELL_TYPES
             elif kw == "CELL_TYPES":
-                r.values(int(tok[1]), "int", "CELL_TYPES")
+                types = r.values(int(tok[1]), "int", "CELL_TYPES")
+                counts = add_cell_counts(counts, cell_counts(types))
+                pending = [b for b in blocks if b[0] is None]
+                if pending:
+                    if len(pending[0][1]) - 1 != len(types):
+                        fail(path, f"wrong counts: CELL_TYPES {len(types)} for {len(pending[0][1]) - 1} CELLS")
+                    pending[0][0] = np.asarray(types, np.int64)
             elif kw in ("POINT_DATA", "CELL_DATA"):
                 section = "point" if kw == "POINT_DATA" else "cell"
                 section_n = int(tok[1])
@@ -374,10 +421,12 @@ def _parse(path, data: bytes, warnings: list) -> RawParticles:
             fail(path, "no DATASET / POINTS section")
         fail(path, "no POINTS section")
     meta = {"format": "vtk", "vtk_version": version, "vtk_encoding": fmt.upper(),
-            "dataset": dataset, "title": title.strip()}
+            "dataset": dataset, "title": title.strip(), "cell_counts": add_cell_counts(counts, {})}
     support = field_data_metadata(meta, field_scalars, "field data")
+    if keep_cells and any(b[0] is None for b in blocks):
+        fail(path, "CELLS without CELL_TYPES")
     return RawParticles(positions=positions, attributes=attributes, support_radius=support,
-                        metadata=meta)
+                        metadata=meta, cells=[tuple(b) for b in blocks] if keep_cells else None)
 
 
 def _skip_metadata(r: _Reader):

@@ -2,8 +2,9 @@
 
 Own parser (``xml.etree`` for the header, numpy ``frombuffer`` for the data): meshio has no
 VTP reader at all and builds cell arrays nobody needs for particles, so one parser serves
-VTU and VTP alike.  Only ``Points`` and ``PointData`` of each ``Piece`` are read (pieces
-are concatenated); cells/verts are ignored.
+VTU and VTP alike.  ``Points`` and ``PointData`` of each ``Piece`` are read (pieces are
+concatenated); of the cells only their kinds are counted (``metadata["cell_counts"]``: a file
+of surface cells is a mesh, readers/meshes.py), and ``read(..., cells=True)`` decodes them.
 
 Encodings (all of those VTK writes):
 
@@ -41,7 +42,8 @@ import zlib
 import numpy as np
 
 from ._particles import ParticleDataError
-from ._common import RawParticles, read_bytes, fail, native, parse_floats, field_data_metadata, unique_name
+from ._common import (RawParticles, add_cell_counts, cell_counts, read_bytes, fail, native, parse_floats,
+                      field_data_metadata, unique_name)
 from .budget import check_declared, check_file_size
 
 EXTENSIONS = (".vtu", ".vtp", ".vts")
@@ -283,7 +285,60 @@ def _declared_bytes(path, pieces, kind: str) -> int:
     return total
 
 
-def read(path, warnings: list, **_options) -> RawParticles:
+# PolyData's cell blocks and the VTK cell type each holds
+_POLY_BLOCKS = (("Verts", "NumberOfVerts", 2), ("Lines", "NumberOfLines", 4),
+                ("Strips", "NumberOfStrips", 6), ("Polys", "NumberOfPolys", 7))
+
+
+def _count(piece, attribute: str) -> int:
+    try:
+        return max(int(piece.get(attribute, "0")), 0)
+    except ValueError:
+        return 0
+
+
+def _cell_array(ctx, block, name: str, pi: int, warnings: list):
+    da = next((d for d in block.findall("DataArray") if d.get("Name") == name), None)
+    if da is None:
+        fail(ctx.path, f"Piece {pi}: <{block.tag}> has no '{name}' array")
+    arr = _array(ctx, da, None, warnings, f"Piece {pi} {block.tag} {name}")
+    if arr is None:
+        fail(ctx.path, f"Piece {pi}: {block.tag} {name} of unsupported type {da.get('type')!r}")
+    return np.asarray(arr, np.int64).reshape(-1)
+
+
+def _piece_cells(ctx, piece, pi: int, kind: str, first_point: int, keep: bool, warnings: list):
+    """(cell counts, [(types, offsets, connectivity)]) of one piece; the blocks only when
+    ``keep`` (their point indices shifted by the points of the pieces before)."""
+    counts, blocks = add_cell_counts(None, {}), []
+    if kind == "UnstructuredGrid":
+        cells = piece.find("Cells")
+        if _count(piece, "NumberOfCells") == 0 or cells is None:
+            return counts, blocks
+        types = _cell_array(ctx, cells, "types", pi, warnings)
+        parts = [(types, cells)]
+    elif kind == "PolyData":
+        parts = []
+        for tag, attribute, code in _POLY_BLOCKS:
+            n, block = _count(piece, attribute), piece.find(tag)
+            if n and block is not None:
+                parts.append((np.full(n, code, np.int64), block))
+    else:
+        return counts, blocks
+    for types, block in parts:
+        counts = add_cell_counts(counts, cell_counts(types))
+        if not keep:
+            continue
+        ends = _cell_array(ctx, block, "offsets", pi, warnings)
+        connectivity = _cell_array(ctx, block, "connectivity", pi, warnings)
+        if len(ends) != len(types):
+            fail(ctx.path, f"wrong counts: Piece {pi} {block.tag} has {len(ends)} offsets for {len(types)} cells")
+        blocks.append((types, np.concatenate([[0], ends]), connectivity + first_point))
+    return counts, blocks
+
+
+def read(path, warnings: list, cells: bool = False, **_options) -> RawParticles:
+    """The file's points and point data; ``cells=True`` decodes the cells too."""
     check_file_size(path)
     data = read_bytes(path)
     if not looks_like(data[:1024]):
@@ -334,8 +389,13 @@ def read(path, warnings: list, **_options) -> RawParticles:
         fail(path, f"<{kind}> has no <Piece>")
     check_declared(path, f"NumberOfPoints of its {len(pieces)} piece(s)", _declared_bytes(path, pieces, kind))
     all_pos, all_attrs, order = [], [], []
+    counts, blocks, first_point = add_cell_counts(None, {}), [], 0
     for pi, piece in enumerate(pieces):
         npts = _piece_points(path, piece, pi, kind)
+        piece_counts, piece_blocks = _piece_cells(ctx, piece, pi, kind, first_point, cells, warnings)
+        counts = add_cell_counts(counts, piece_counts)
+        blocks += piece_blocks
+        first_point += npts
         pts = piece.find("Points")
         if pts is None or pts.find("DataArray") is None:
             if npts == 0:
@@ -379,9 +439,10 @@ def read(path, warnings: list, **_options) -> RawParticles:
                 continue
             attributes[n] = np.concatenate(parts)
         meta["pieces"] = len(all_attrs)
+    meta["cell_counts"] = counts
     support = field_data_metadata(meta, field_scalars, "FieldData")
     return RawParticles(positions=positions, attributes=attributes, support_radius=support,
-                        metadata=meta)
+                        metadata=meta, cells=blocks if cells else None)
 
 
 def _array(ctx: _Ctx, da, npts: int | None, warnings: list, what: str):

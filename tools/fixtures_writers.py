@@ -270,6 +270,36 @@ def write_meshio(path, positions, point_data, file_format=None, binary=True, com
     meshio.write(str(path), mesh, file_format=file_format, **kw)
 
 
+def write_meshio_mesh(path, points, cells, file_format=None, binary=True, compression=None):
+    """meshio writer of a mesh: ``cells`` = [(meshio cell type, (k, n) indices)]."""
+    import meshio
+    kw = {"binary": binary, "compression": compression} if file_format == "vtu" else {"binary": binary}
+    meshio.write(str(path), meshio.Mesh(points, cells), file_format=file_format, **kw)
+
+
+def write_splishsplash_rigid_body(path, vertices, triangles):
+    """``rb_data_<body>_<frame>.vtk`` as SPlisHSPlasH's RigidBodyExporter_VTK writes it: VTK 4.2,
+    BINARY (big-endian), an unstructured grid of POINTS float, CELLS ``3 a b c`` and CELL_TYPES 5,
+    each block's data followed by a newline (reproduces the public obstacle set's files)."""
+    v = np.asarray(vertices, ">f4")
+    t = np.asarray(triangles, ">i4")
+    cells = np.concatenate([np.full((len(t), 1), 3), t], axis=1).astype(">i4")   # concatenate drops the byte order
+    with open(path, "wb") as f:
+        f.write(b"# vtk DataFile Version 4.2\nSPlisHSPlasH mesh data\nBINARY\nDATASET UNSTRUCTURED_GRID\n")
+        f.write(f"POINTS {len(v)} float\n".encode() + v.tobytes() + b"\n")
+        f.write(f"CELLS {len(t)} {cells.size}\n".encode() + cells.tobytes() + b"\n")
+        f.write(f"CELL_TYPES {len(t)}\n".encode() + np.full(len(t), 5, ">i4").tobytes() + b"\n")
+
+
+def cube_mesh(centre=(0.0, 0.0, 0.0), half=0.5):
+    """(8 vertices, 12 outward triangles) of an axis-aligned cube."""
+    c = np.asarray(centre, np.float64)
+    v = np.array([(x, y, z) for z in (-1, 1) for y in (-1, 1) for x in (-1, 1)], np.float64) * half + c
+    quads = [(0, 2, 3, 1), (4, 5, 7, 6), (0, 1, 5, 4), (2, 6, 7, 3), (0, 4, 6, 2), (1, 3, 7, 5)]
+    t = np.array([tri for a, b, c_, d in quads for tri in ((a, b, c_), (a, c_, d))], np.int64)
+    return v, t
+
+
 # ------------------------------------------------------------------------------ BGEO
 
 def _hstr(s: str) -> bytes:
