@@ -389,6 +389,9 @@ class SPH_PG_source_file(bpy.types.PropertyGroup):
     number: IntProperty(name="Number", description="Frame number in the file name (index for merged files)")
     series: IntProperty(name="Series", default=0,
                         description="Which series (= phase) of a multi-series object the file belongs to")
+    mesh: PointerProperty(type=bpy.types.Mesh, name="Mesh",
+                          description="The file's mesh as Blender's importer read it (STL, OBJ, PLY bodies): "
+                                      "the frame shows it without reading the file")
 
 
 class SPH_PG_source(bpy.types.PropertyGroup):
@@ -398,6 +401,12 @@ class SPH_PG_source(bpy.types.PropertyGroup):
     version: IntProperty(name="Data Version", default=0, min=0,
                          description="Layout version of this binding in the .blend (see versioning.py)")
     files: CollectionProperty(type=SPH_PG_source_file)
+    kind: EnumProperty(
+        name="Kind", default="PARTICLES",
+        items=[("PARTICLES", "Particles", "The files hold SPH particles: the mesh's points"),
+               ("MESH", "Mesh", "The files hold a triangle mesh (a solver's boundary or rigid body): a frame "
+                                "shows the last file at or before its number, a static body's one file every frame")],
+        description="What the files hold")
     is_sequence: BoolProperty(
         name="Time Series", default=False,
         description="Load the file of the current frame on every frame change")

@@ -60,7 +60,8 @@ def source_files() -> list[tuple[str, str]]:
     for obj in bpy.data.objects:
         source = getattr(obj, "sph_source", None)
         if source is not None and source.is_sequence:      # a static import's data is in the .blend
-            found.extend((f"object '{obj.name}'", f.path) for f in source.files)
+            # a body Blender's importer read keeps its meshes in the .blend (files[].mesh)
+            found.extend((f"object '{obj.name}'", f.path) for f in source.files if f.mesh is None)
     found.extend(("Blender data", p) for p in bpy.utils.blend_paths(absolute=False, packed=False))
     return found
 

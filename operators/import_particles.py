@@ -37,9 +37,21 @@ density, from a series' later frames where its first has no valid one). Every pa
 its own file density, also in an object that merges several series. Each phase gets a look of
 its own (scene_data.looks.import_look).
 
+Solver meshes (``import_meshes``, on by default): files that hold surface cells (VTK legacy,
+VTU, VTP of triangles, quads, polygons) or are STL, OBJ or PLY meshes become mesh objects, not
+particles (readers/meshes.py tells them apart; scene_data/mesh_object.py makes them), with the
+up axis of the particles they came with (their own solver's, or the chosen one, when imported
+alone; OBJ alone: Y up, its convention). Importing particles also brings the meshes the solver
+wrote beside them (SPlisHSPlasH's ``<out>/vtk/rb_data_<body>_<frame>.vtk``; other solvers: the
+mesh files in the particles' folder); a folder in ``paths`` brings its particles and meshes
+(SPlisHSPlasH's ``<out>``: its ``vtk`` or ``partio`` folder). A mesh series is bound like a
+particle series, its file numbered k at the frame of the particle file numbered k; a static
+body's single file holds for every frame. Selected mesh files are imported whatever the option.
+
 Source files are stored on the object (``obj.sph_source.files``). Every bad input (missing
-file, directory, 0 bytes, wrong magic, truncated, NaN positions: any ParticleDataError)
-cancels the import with an error report and leaves ``bpy.data`` as it was.
+file, empty folder, 0 bytes, wrong magic, truncated, NaN positions, a mesh's corners outside
+its points: any ParticleDataError) cancels the import with an error report and leaves
+``bpy.data`` as it was.
 """
 from __future__ import annotations
 
@@ -55,8 +67,11 @@ from bpy_extras.io_utils import ImportHelper
 
 from ..kernels.particles import ParticleDataError, merge_particles, printable
 from ..readers import SUPPORTED_EXTENSIONS, Scales, complete_rest_densities, frames, guess_scales, split_extension
+from ..readers import meshes
+from ..readers.sequence import FileSequence, frame_number
+from ..readers.sequence import find_sequence as find_any_sequence
 from ..readers.solvers import recognise
-from ..scene_data import series
+from ..scene_data import mesh_object, series
 from ..scene_data.looks import apply_import_looks
 from ..scene_data.particle_object import create_particle_object
 from ..scene_data.preferences import apply_import_budget
@@ -64,7 +79,7 @@ from ..readers.support import UnusableSupport
 from ..versioning import SOURCE_VERSION
 from . import scene_setup
 
-FILTER_GLOB = ";".join(f"*{e}" for e in SUPPORTED_EXTENSIONS)
+FILTER_GLOB = ";".join(f"*{e}" for e in meshes.ALL_EXTENSIONS)
 # file numbers are stored in 32-bit properties
 MAX_FILE_NUMBER = 2**31 - 1
 # series frames read to estimate the support radius when the first holds fewer than two
@@ -222,6 +237,111 @@ def _scales(kind, files, data, support_radius, metadata, read_phase, warnings) -
 
 
 # ---------------------------------------------------------------------------------------
+# solver meshes
+
+def _sort_paths(paths, as_sequence: bool, import_meshes: bool):
+    """(particle paths, [(mesh FileSequence, kind)]): folders expanded, each selected file
+    classified (once per series), the meshes beside the particles added (``import_meshes``)."""
+    particles, groups, kinds = [], [], {}
+    for p in paths:
+        if os.path.isdir(p):
+            found_particles, found = meshes.folder_contents(p, import_meshes)
+            for seq in found_particles:
+                particles += [seq[0]] if as_sequence else list(seq)
+            groups += found
+            continue
+        seq = find_any_sequence(p, meshes.ALL_EXTENSIONS)           # raises for a missing file
+        if seq[0] not in kinds:
+            kinds[seq[0]] = meshes.classify(p)
+        kind = kinds[seq[0]]
+        if kind == meshes.PARTICLES:
+            particles.append(p)
+        elif as_sequence:
+            groups.append((seq, kind))
+        else:
+            groups.append((FileSequence([p], [frame_number(p, meshes.ALL_EXTENSIONS) or 0]), kind))
+    if import_meshes and particles:
+        groups += meshes.meshes_beside(particles)
+    unique, seen = [], set()
+    for files, kind in groups:
+        key = tuple(files)
+        if key not in seen:
+            seen.add(key)
+            unique.append((files, kind))
+    return list(dict.fromkeys(particles)), unique
+
+
+def _mesh_plans(groups, particle_plans, warnings):
+    """One plan per mesh series, its first file read (a bad VTK mesh stops the import here,
+    before anything is made); anchored to the first particle plan's numbering and up axis."""
+    anchor = particle_plans[0] if particle_plans else None
+    plans = []
+    for files, kind in groups:
+        data = meshes.read_mesh(files[0]) if kind == meshes.MESH else None
+        numbers = [int(n) for n in files.frames]
+        if data is not None:
+            up = recognise(files[0], data.metadata)
+            up = (up.up_axis, up.up_reason)
+        elif files[0].lower().endswith(".obj") and recognise(files[0]).config is None:
+            up = ("Y", "OBJ files are Y-up (as Blender's OBJ importer assumes)")
+        else:
+            up = recognise(files[0])
+            up = (up.up_axis, up.up_reason)
+        step = int(np.gcd.reduce(np.diff(numbers))) if len(numbers) > 1 else 1
+        offset = 0
+        if anchor is not None:
+            up = anchor["up"][0], f"as the particles it came with ({anchor['up'][1]})"
+            if anchor["kind"] in ("SEQUENCE", "MULTISERIES"):
+                first = min(entry[1] for entry in anchor["files"])
+                step = anchor["number_step"]
+                offset = (min(numbers) - first) // max(1, step)
+        # a body is named without its frame number (rb_data_0_1 -> rb_data_0), as a series is
+        body = len(files) > 1 or os.path.basename(files[0]).lower().startswith(meshes.SPLISH_MESH_PREFIX)
+        name = _object_name("SEQUENCE" if body else "SINGLE", list(files))
+        plans.append(dict(kind=kind, files=list(zip(files, numbers)), data=data, name=name, up=up,
+                          number_step=max(1, step), frame_offset=offset))
+    return plans
+
+
+def _create_mesh(context, plan, scale, up_axis, notes, created):
+    """The mesh object of one mesh plan, bound to its files."""
+    entries = plan["files"]
+    if plan["kind"] == meshes.MESH:
+        obj = mesh_object.create_mesh_object(context, plan["data"], plan["name"])
+        created.append(obj)
+        file_meshes = [None] * len(entries)
+    else:
+        obj = mesh_object.import_with_blender(context, entries[0][0])
+        created.append(obj)
+        obj.name = plan["name"]
+        file_meshes = [obj.data]
+        for path, _ in entries[1:]:                      # a moving body: each file's mesh, kept
+            other = mesh_object.import_with_blender(context, path)
+            file_meshes.append(other.data)
+            bpy.data.objects.remove(other)
+    obj.scale = (scale, scale, scale)
+    axis, reason = plan["up"] if up_axis == "AUTO" else (up_axis, "as chosen")
+    obj.rotation_euler = (math.pi / 2, 0.0, 0.0) if axis == "Y" else (0.0, 0.0, 0.0)
+    seq = obj.sph_source
+    seq.version = SOURCE_VERSION
+    seq.kind = "MESH"
+    for (path, number), mesh in zip(entries, file_meshes):
+        f = seq.files.add()
+        f.path, f.number, f.mesh = path, number, mesh
+    seq.number_step, seq.frame_offset = plan["number_step"], plan["frame_offset"]
+    seq.frame_start = context.scene.frame_start
+    seq.is_sequence = len(entries) > 1
+    triangles = sum(len(p.vertices) - 2 for p in obj.data.polygons)
+    notes.append(f"{obj.name}: mesh of {triangles:,} triangles ({len(entries)} file(s)); {axis} up ({reason})")
+    if seq.is_sequence:
+        series.update_mesh_object(obj, context.scene.frame_current, force=True)
+        context.scene.render.use_lock_interface = True      # rendering swaps meshes per frame
+    else:
+        seq.loaded_path, seq.loaded_number = entries[0][0], entries[0][1]
+    return obj
+
+
+# ---------------------------------------------------------------------------------------
 # the function scripts call
 
 UP_AXES = ("AUTO", "Z", "Y")
@@ -229,12 +349,15 @@ UP_AXES = ("AUTO", "Z", "Y")
 
 def import_particles(context, paths, phase_attribute: str = "AUTO", support_radius: float = 0.0,
                      scale: float = 1.0, up_axis: str = "AUTO", as_sequence: bool = True,
-                     warnings: list | None = None, set_up_scene: bool = False, notes: list | None = None):
-    """Import particle files; returns the new object (a list when several were made).
+                     warnings: list | None = None, set_up_scene: bool = False, notes: list | None = None,
+                     import_meshes: bool = True):
+    """Import particle files, solver meshes and folders of them; returns the new object (a list
+    when several were made: particle objects first, then meshes).
 
     ``up_axis`` "AUTO" picks Y for BGEO and Y-up solvers' output, else Z (readers/solvers.py);
     ``set_up_scene`` switches the scene to our engine, sets its frame range to the series and
     frames the data with a camera and a sun (operators/scene_setup.py; the operator's default).
+    ``import_meshes`` brings the solver's meshes beside the particles (module docstring).
     Raises ParticleDataError (nothing is added to bpy.data then). ``warnings`` receives the
     readers' warnings, ``notes`` what was chosen and why (the operator reports both).
     """
@@ -252,13 +375,17 @@ def import_particles(context, paths, phase_attribute: str = "AUTO", support_radi
         raise ParticleDataError(f"scale must be positive, got {scale}")
     phase_attribute = phase_attribute or "AUTO"
     apply_import_budget(context)
-    plans = _plan(paths, phase_attribute, support_radius, as_sequence, warnings)
+    particle_paths, mesh_groups = _sort_paths(paths, as_sequence, import_meshes)
+    plans = _plan(particle_paths, phase_attribute, support_radius, as_sequence, warnings) if particle_paths else []
+    mesh_plans = _mesh_plans(mesh_groups, plans, warnings)
 
     created, colours = [], [0]
     before = {name: set(getattr(bpy.data, name)) for name in _MADE_BY_IMPORT}
     try:
         for plan in plans:
             _create(context, plan, scale, up_axis, warnings, notes, colours, created)
+        for plan in mesh_plans:
+            _create_mesh(context, plan, scale, up_axis, notes, created)
         if set_up_scene:
             notes.extend(scene_setup.set_up_scene(context, created))
     except BaseException:
@@ -268,8 +395,8 @@ def import_particles(context, paths, phase_attribute: str = "AUTO", support_radi
 
 
 # what an import adds to bpy.data: objects and their meshes, transfer-function textures, the
-# scene set-up's camera and sun
-_MADE_BY_IMPORT = ("objects", "meshes", "textures", "cameras", "lights")
+# scene set-up's camera and sun, the materials and images Blender's mesh importers read
+_MADE_BY_IMPORT = ("objects", "meshes", "textures", "cameras", "lights", "materials", "images")
 
 
 def _remove_new(before: dict):
@@ -337,7 +464,7 @@ def _bind_files(context, obj, plan):
 # operator, menu entry, drag-and-drop
 
 class SPH_OT_import_particles(bpy.types.Operator, ImportHelper):
-    """Import SPH particle files (PLY, CSV, VTK, VTU, BGEO, HDF5/H5Part, NPZ) or a numbered time series"""
+    """Import SPH particle files (PLY, CSV, VTK, VTU, BGEO, HDF5/H5Part, NPZ), a numbered time series or a solver's output folder, with the solver's boundary and rigid-body meshes"""
     bl_idname = "sph.import_particles"
     bl_label = "Import SPH Particles"
     bl_options = {"REGISTER", "UNDO", "PRESET"}
@@ -366,6 +493,11 @@ class SPH_OT_import_particles(bpy.types.Operator, ImportHelper):
     as_sequence: BoolProperty(
         name="Time Series", default=True,
         description="Import the whole numbered series the file belongs to, one file per frame")
+    import_meshes: BoolProperty(
+        name="Import Solver Meshes", default=True,
+        description="Also import the boundary and rigid-body meshes the solver wrote beside the particles "
+                    "(SPlisHSPlasH rb_data_*.vtk; VTK/VTU/VTP surfaces, STL, OBJ, PLY meshes in the folder) "
+                    "as mesh objects following the frames")
     set_up_scene: BoolProperty(
         name="Set Up Scene", default=True,
         description="Render with SPH Stochastic, set the frame range to the series and frame the "
@@ -389,7 +521,8 @@ class SPH_OT_import_particles(bpy.types.Operator, ImportHelper):
         layout = self.layout
         layout.use_property_split = True
         layout.use_property_decorate = False
-        for name in ("phase_attribute", "support_radius", "scale", "up_axis", "as_sequence", "set_up_scene"):
+        for name in ("phase_attribute", "support_radius", "scale", "up_axis", "as_sequence", "import_meshes",
+                     "set_up_scene"):
             layout.prop(self, name)
 
     def execute(self, context):
@@ -398,7 +531,8 @@ class SPH_OT_import_particles(bpy.types.Operator, ImportHelper):
             result = import_particles(context, self.paths(), phase_attribute=self.phase_attribute,
                                       support_radius=self.support_radius, scale=self.scale,
                                       up_axis=self.up_axis, as_sequence=self.as_sequence,
-                                      warnings=warnings, set_up_scene=self.set_up_scene, notes=notes)
+                                      warnings=warnings, set_up_scene=self.set_up_scene, notes=notes,
+                                      import_meshes=self.import_meshes)
         except Exception as exc:  # noqa: BLE001 - every failure is a report, never a traceback
             # a ParticleDataError names its file; anything else is reported with the files
             msg = str(exc) if isinstance(exc, ParticleDataError) else \
@@ -414,7 +548,9 @@ class SPH_OT_import_particles(bpy.types.Operator, ImportHelper):
             o.select_set(False)
         for o in objects:
             o.select_set(True)
-        context.view_layer.objects.active = objects[-1]
+        bodies = [o for o in objects if o.sph_source.kind == "MESH"]
+        objects = [o for o in objects if o.sph_source.kind != "MESH"]
+        context.view_layer.objects.active = (objects or bodies)[-1]
         n = sum(len(o.data.vertices) for o in objects)
         bound = [o for o in objects if o.sph_source.is_sequence]
         extra = f", {sum(len(o.sph_source.files) for o in bound)} files as a time series" if bound else ""
@@ -424,7 +560,8 @@ class SPH_OT_import_particles(bpy.types.Operator, ImportHelper):
         if partial:
             self.report({"WARNING"}, f"{partial} frame(s) lack the file of some series: those series are "
                                      "empty there")
-        self.report({"INFO"}, f"Imported {n:,} SPH particles into {len(objects)} object(s){extra}")
+        meshes_made = f" and {len(bodies)} solver mesh(es)" if bodies else ""
+        self.report({"INFO"}, f"Imported {n:,} SPH particles into {len(objects)} object(s){extra}{meshes_made}")
         return {"FINISHED"}
 
 

@@ -35,7 +35,7 @@ def _local_boxes(obj, notes):
     """(lo, hi) boxes of the object's points in local space: one per file read for a series,
     the mesh's for other objects."""
     seq = obj.sph_source
-    if not seq.is_sequence or not seq.files:
+    if not seq.is_sequence or not seq.files or seq.kind == "MESH":      # a solver mesh: as shown now
         n = len(obj.data.vertices)
         if n == 0:
             return []
@@ -60,13 +60,14 @@ def _local_boxes(obj, notes):
 
 
 def data_bounds(objects, notes: list | None = None):
-    """World-space (lo, hi) of the objects over all their frames, grown by each object's
-    support radius; None when there are no particles."""
+    """World-space (lo, hi) of the objects over all their frames, grown by each particle
+    object's support radius (a solver mesh: its current frame's box); None when there are no
+    points."""
     notes = [] if notes is None else notes
     extremes = []
     for obj in objects:
         m = np.array(obj.matrix_world)
-        radius = obj.sph.support_radius * max(abs(c) for c in obj.matrix_world.to_scale())
+        radius = obj.sph.support_radius * max(abs(c) for c in obj.matrix_world.to_scale()) if obj.sph.is_particles else 0.0
         for lo, hi in _local_boxes(obj, notes):
             local = np.array([(x, y, z, 1.0) for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
                               for z in (lo[2], hi[2])])
@@ -139,6 +140,9 @@ def set_up_scene(context, objects) -> list:
     scene, notes = context.scene, []
     scene.render.engine = ENGINE_ID
     bound = [o for o in objects if o.sph_source.is_sequence]
+    # the particles' frames set the range; a body's files (a static one written before the
+    # fluid's first frame) set it only when no particle series came with them
+    bound = [o for o in bound if o.sph_source.kind == "PARTICLES"] or bound
     if bound:
         ranges = [series.frame_range(o.sph_source) for o in bound]
         scene.frame_start = min(r[0] for r in ranges)

@@ -20,6 +20,11 @@ Binding (``Object.sph_source``, properties.py, saved in the .blend):
 * ``frame_start`` is ``scene.frame_start`` at import; ``frame_offset`` shifts the series by
   that many frames, ``frame_step`` advances that many series steps per frame (2 plays every
   other file).
+* ``kind == "MESH"``: a solver's boundary or rigid body (scene_data/mesh_object.py). A frame
+  shows the last file numbered at or before its step's number (before the first: the first),
+  never an empty frame: a static body written once holds for every frame, a body written every
+  n-th step holds in between. The importer sets ``frame_offset`` so that a body's file numbered
+  k shows at the frame of the particle file numbered k.
 
 The frame handlers (handlers.py) call ``update_scene`` on every frame change and after a
 .blend is opened. When the point count and attribute layout stay the same, positions and
@@ -36,6 +41,7 @@ import bpy
 
 from ..kernels.particles import ParticleDataError, merge_particles, printable
 from ..readers import frames
+from . import mesh_object
 from .particle_object import write_frame
 from .phases import scan_phases
 from .preferences import apply_import_budget
@@ -108,6 +114,36 @@ def files_for_frame(seq, frame: int) -> tuple[list, int]:
     return [found.get(s) for s in range(seq.series_count)], number
 
 
+def mesh_file_for_frame(seq, frame: int):
+    """(the file entry a mesh binding shows at scene ``frame`` or None, its number): the last
+    file numbered at or before the step's number, else the first (see the module docstring)."""
+    if not seq.files:
+        return None, 0
+    first = min(f.number for f in seq.files)
+    if seq.is_sequence:
+        wanted = first + (frame - seq.frame_start - seq.frame_offset) * seq.frame_step * max(1, seq.number_step)
+    else:
+        wanted = first
+    at_or_before = [f for f in seq.files if f.number <= wanted]
+    entry = max(at_or_before, key=lambda f: f.number) if at_or_before else min(seq.files, key=lambda f: f.number)
+    return entry, entry.number
+
+
+def update_mesh_object(obj, frame: int, force: bool = False) -> str | None:
+    """Show the file of ``frame`` in a mesh binding's object; the problem (printed) or None."""
+    seq = obj.sph_source
+    entry, number = mesh_file_for_frame(seq, frame)
+    path = absolute_path(entry.path) if entry is not None else ""
+    if not force and path == seq.loaded_path and number == seq.loaded_number:
+        return None
+    problem = mesh_object.show_file(obj, entry, path or None)
+    seq.loaded_path, seq.loaded_number = ("" if problem else path), number
+    if problem:
+        problem = f"SPH mesh '{obj.name}': frame {frame}: {problem}; the mesh is empty"
+        print(printable(f"Warning: {problem}"))
+    return problem
+
+
 def frame_range(seq) -> tuple[int, int]:
     """Scene frames of the first and the last series step."""
     n = series_length(seq)
@@ -152,6 +188,8 @@ def update_object(obj, frame: int, force: bool = False, step: int = 1) -> str | 
     seq = obj.sph_source
     if not seq.is_sequence or obj.type != "MESH" or obj.data is None:
         return None
+    if seq.kind == "MESH":
+        return update_mesh_object(obj, frame, force)
     paths, number = files_for_frame(seq, frame)
     if not force and ";".join(p or "" for p in paths) == seq.loaded_path and number == seq.loaded_number:
         _read_ahead(seq, frame + max(1, step))         # an animation render starting here needs it
@@ -192,7 +230,8 @@ def update_scene(scene, force: bool = False) -> list:
     objects = sequence_objects(scene)
     if objects:
         apply_import_budget(bpy.context)
-    frames.set_cache_limit(frames=frames.FRAMES_PER_SERIES * max(1, sum(o.sph_source.series_count for o in objects)))
+    frames.set_cache_limit(frames=frames.FRAMES_PER_SERIES * max(1, sum(o.sph_source.series_count for o in objects
+                                                                        if o.sph_source.kind == "PARTICLES")))
     for obj in objects:
         try:
             w = update_object(obj, scene.frame_current, force, step=scene.frame_step)

@@ -1,0 +1,118 @@
+"""Solver meshes (boundaries, containers, obstacles, rigid bodies) as Blender mesh objects.
+
+Not SPH particles (``obj.sph.is_particles`` stays False): the renderer treats them as the
+scene's other meshes. Their files are bound like a particle series' (``obj.sph_source`` with
+``kind = "MESH"``; scene_data/series.py picks the file of a frame), so a moving body follows the
+frames and a static body's single file holds for every frame.
+
+* VTK legacy / VTU / VTP: ``readers.meshes`` gives vertices and triangles; a frame change writes
+  them into the object's mesh (in place when the topology is the same: a rigid body moves its
+  points only).
+* STL, OBJ, PLY: read by Blender's own importers (``bpy.ops.wm.stl_import`` ...) with the axes
+  left as in the file (forward Y, up Z: no conversion), once per file at import; each file's mesh
+  is kept in ``sph_source.files[i].mesh`` and a frame change swaps ``obj.data``.
+
+The up-axis conversion is the object's rotation, as for the particles (operators/import_particles.py).
+"""
+from __future__ import annotations
+
+import os
+
+import bpy
+import numpy as np
+
+from ..kernels.particles import ParticleDataError, printable
+from ..readers import meshes
+
+IMPORTERS = {".stl": "stl_import", ".obj": "obj_import", ".ply": "ply_import"}
+
+
+def _topology_equal(mesh, triangles: np.ndarray) -> bool:
+    if len(mesh.polygons) != len(triangles) or len(mesh.loops) != triangles.size:
+        return False
+    loops = np.empty(len(mesh.loops), np.int32)
+    mesh.loops.foreach_get("vertex_index", loops)
+    return np.array_equal(loops, triangles.reshape(-1))
+
+
+def write_mesh(mesh, data) -> bool:
+    """Put ``data`` (readers.meshes.MeshData, or None: nothing) into ``mesh``. True when only the
+    points were overwritten (same vertex count and triangles), False when the geometry was built."""
+    if data is not None and len(mesh.vertices) == len(data.vertices) and _topology_equal(mesh, data.triangles):
+        mesh.vertices.foreach_set("co", np.ascontiguousarray(data.vertices, np.float32).reshape(-1))
+        mesh.update()
+        return True
+    mesh.clear_geometry()
+    if data is None or not len(data.triangles):
+        mesh.update()
+        return False
+    n, m = len(data.vertices), len(data.triangles)
+    mesh.vertices.add(n)
+    mesh.vertices.foreach_set("co", np.ascontiguousarray(data.vertices, np.float32).reshape(-1))
+    mesh.loops.add(3 * m)
+    mesh.loops.foreach_set("vertex_index", np.ascontiguousarray(data.triangles, np.int32).reshape(-1))
+    mesh.polygons.add(m)
+    mesh.polygons.foreach_set("loop_start", np.arange(0, 3 * m, 3, dtype=np.int32))
+    mesh.update()
+    return False
+
+
+def create_mesh_object(context, data, name: str):
+    """A new mesh object in the active collection holding ``data`` (MeshData)."""
+    mesh = bpy.data.meshes.new(name)
+    try:
+        write_mesh(mesh, data)
+        obj = bpy.data.objects.new(name, mesh)
+    except Exception:
+        bpy.data.meshes.remove(mesh)
+        raise
+    context.collection.objects.link(obj)
+    return obj
+
+
+def import_with_blender(context, path: str):
+    """The mesh object Blender's importer makes of an STL, OBJ or PLY file, file axes kept.
+    Raises ParticleDataError (naming the file) when the importer fails or reads no faces; what
+    it made is then removed by the caller's clean-up (operators/import_particles.py)."""
+    ext = os.path.splitext(path)[1].lower()
+    op = getattr(bpy.ops.wm, IMPORTERS[ext])
+    before = set(bpy.data.objects)
+    options = dict(filepath=path, forward_axis="Y", up_axis="Z", global_scale=1.0)
+    if ext == ".obj":
+        options["use_split_objects"] = False          # one object per file, as for STL and PLY
+        options["use_split_groups"] = False
+    try:
+        result = op(**options)
+    except RuntimeError as exc:                        # the importer's error report
+        raise ParticleDataError(f"{printable(path)}: Blender's {ext[1:].upper()} importer failed: "
+                                f"{str(exc).strip()}") from exc
+    new = [o for o in bpy.data.objects if o not in before]
+    objects = [o for o in new if o.type == "MESH"]
+    if "FINISHED" not in result or not objects or not len(objects[0].data.polygons):
+        raise ParticleDataError(f"{printable(path)}: Blender's {ext[1:].upper()} importer read no faces "
+                                "(not a mesh, or a damaged file)")
+    obj = objects[0]
+    if obj.name not in context.collection.objects:      # the importers link to the active collection
+        context.collection.objects.link(obj)
+    return obj
+
+
+def show_file(obj, entry, path: str | None) -> str | None:
+    """Show one bound file in a mesh object (``entry``: its SPH_PG_source_file; None and path
+    None: nothing). Never raises: a missing or bad file empties the mesh and the problem is
+    returned."""
+    if entry is not None and entry.mesh is not None:
+        if obj.data != entry.mesh:
+            obj.data = entry.mesh
+        return None
+    try:
+        data = meshes.load_mesh(path) if path else None
+    except ParticleDataError as exc:
+        write_mesh(obj.data, None)
+        return str(exc)
+    try:
+        write_mesh(obj.data, data)
+    except Exception as exc:  # noqa: BLE001 - a frame change must never raise
+        obj.data.clear_geometry()
+        return f"{printable(path)}: cannot write the mesh: {exc}"
+    return None

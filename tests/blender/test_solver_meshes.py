@@ -1,0 +1,215 @@
+"""Solver meshes in (issue 25, item 2): the boundaries and rigid bodies solvers write beside
+their particles become Blender mesh objects, with the particles' up axis, bound to the frames;
+STL, OBJ and PLY meshes come through Blender's own importers; bad mesh files cancel the import
+with the file named and nothing made."""
+import math
+import os
+import sys
+from pathlib import Path
+
+import bpy
+import numpy as np
+import pytest
+
+from conftest import ADDON
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tools"))
+import fixtures_writers as fw  # noqa: E402
+
+OUT = "/work/shared/data/obstacle_akinci"
+VTK = os.path.join(OUT, "vtk")
+FLUID = os.path.join(VTK, "ParticleData_Fluid_2.vtk")
+
+
+def import_function():
+    return sys.modules[ADDON].operators.import_particles.import_particles
+
+
+def local(obj):
+    n = len(obj.data.vertices)
+    buf = np.empty(n * 3, np.float32)
+    obj.data.vertices.foreach_get("co", buf)
+    return buf.reshape(n, 3)
+
+
+def world(obj):
+    p = local(obj).astype(np.float64)
+    m = np.array(obj.matrix_world)
+    return p @ m[:3, :3].T + m[:3, 3]
+
+
+def triangles(obj):
+    """Triangles of the object's mesh (every polygon a triangle is asserted)."""
+    sizes = np.empty(len(obj.data.polygons), np.int32)
+    obj.data.polygons.foreach_get("loop_total", sizes)
+    assert (sizes == 3).all()
+    return len(sizes)
+
+
+def file_mesh(path):
+    reader = sys.modules[ADDON + ".readers.meshes"]
+    return reader.read_mesh(path)
+
+
+def counts():
+    return {k: len(getattr(bpy.data, k)) for k in ("objects", "meshes", "materials", "cameras", "lights")}
+
+
+def test_obstacle_folder_imports_fluid_container_and_obstacle(scene):
+    made = import_function()(bpy.context, [OUT], set_up_scene=False)
+    assert [o.name for o in made] == ["ParticleData_Fluid_2", "rb_data_0", "rb_data_1"]
+    fluid, container, obstacle = made
+    assert fluid.sph.is_particles and len(fluid.data.vertices) == 115128
+    for obj, name in ((container, "rb_data_0_1.vtk"), (obstacle, "rb_data_1_1.vtk")):
+        source = file_mesh(os.path.join(VTK, name))
+        assert obj.type == "MESH" and not obj.sph.is_particles and obj.sph_source.kind == "MESH"
+        assert triangles(obj) == len(source.triangles) == 12
+        np.testing.assert_array_equal(local(obj), source.vertices)            # file coordinates kept
+        np.testing.assert_allclose(np.array(obj.matrix_world), np.array(fluid.matrix_world), atol=1e-7)
+        assert [f.path for f in obj.sph_source.files] == [os.path.join(VTK, name)]
+    bpy.context.view_layer.update()
+    # SPlisHSPlasH is Y up: the container's file y in [0, 4] is Blender's z, its file z is -y
+    lo, hi = world(container).min(0), world(container).max(0)
+    np.testing.assert_allclose(lo, (-1.75, -0.5, 0.0), atol=1e-6)
+    np.testing.assert_allclose(hi, (0.75, 0.5, 4.0), atol=1e-6)
+    # the water stands inside the container and on its floor, the obstacle in the container too
+    w = world(fluid)
+    assert (w >= lo - 1e-6).all() and (w <= hi + 1e-6).all()
+    assert w[:, 2].min() < 0.02
+    o = world(obstacle)
+    assert (o >= lo - 1e-6).all() and (o <= hi + 1e-6).all()
+
+
+def test_selecting_the_fluid_file_brings_its_boundaries_unless_switched_off(scene):
+    before = len(bpy.data.objects)
+    bpy.ops.sph.import_particles(filepath=FLUID, set_up_scene=False)
+    new = [o for o in bpy.data.objects][before:]
+    assert sorted(o.name for o in bpy.data.objects if o.sph_source.kind == "MESH") == ["rb_data_0", "rb_data_1"]
+    assert len(bpy.data.objects) == before + 3
+    bpy.ops.sph.import_particles(filepath=FLUID, set_up_scene=False, import_meshes=False)
+    assert len(bpy.data.objects) == before + 4 and new
+
+
+def test_rigid_body_file_alone_is_a_mesh_not_particles(scene):
+    obj = import_function()(bpy.context, [os.path.join(VTK, "rb_data_0_1.vtk")])
+    assert obj.type == "MESH" and not obj.sph.is_particles
+    assert triangles(obj) == 12 and len(obj.data.vertices) == 8
+    # its own title says SPlisHSPlasH: Y up, as that solver's particles
+    assert tuple(obj.rotation_euler) == pytest.approx((math.pi / 2, 0, 0))
+
+
+def moving_body_output(tmp_path, fluid_numbers=(2, 3, 4), body_numbers=(1, 2, 3, 4)):
+    """<out>/partio fluid frames, <out>/vtk a static container (frame 1 only) and a cube
+    translated by 0.1 in file x per frame number (rb_data_1_<n>.vtk)."""
+    out = tmp_path / "out"
+    (out / "partio").mkdir(parents=True)
+    (out / "vtk").mkdir()
+    pos = np.random.default_rng(0).uniform(0, 1, (30, 3)).astype(np.float32)
+    for n in fluid_numbers:
+        fw.write_bgeo(str(out / "partio" / f"ParticleData_Fluid_{n}.bgeo"), pos + 0.01 * n,
+                      [("id", 1, np.arange(30, dtype=np.int32))])
+    v, t = fw.cube_mesh(centre=(0.5, 1.0, 0.5), half=1.0)
+    fw.write_splishsplash_rigid_body(out / "vtk" / "rb_data_0_1.vtk", v, t)
+    for n in body_numbers:
+        cv, ct = fw.cube_mesh(centre=(0.1 * n, 0.5, 0.5), half=0.1)
+        fw.write_splishsplash_rigid_body(out / "vtk" / f"rb_data_1_{n}.vtk", cv, ct)
+    return out, v
+
+
+def test_moving_body_follows_the_frames_and_a_static_one_holds(scene, tmp_path):
+    out, container = moving_body_output(tmp_path)
+    scene.frame_start = 1
+    fluid, static, moving = import_function()(
+        bpy.context, [str(out / "partio" / "ParticleData_Fluid_2.bgeo")], set_up_scene=True)
+    assert (static.name, moving.name) == ("rb_data_0", "rb_data_1")
+    assert not static.sph_source.is_sequence and moving.sph_source.is_sequence
+    assert [f.number for f in moving.sph_source.files] == [1, 2, 3, 4]
+    static_mesh = static.data
+    for frame, number in ((1, 2), (2, 3), (3, 4), (7, 4)):
+        scene.frame_set(frame)
+        # the body's file numbered k shows with the particle file numbered k
+        assert fluid.sph_source.loaded_number == number
+        assert moving.sph_source.loaded_number == number
+        np.testing.assert_allclose(local(moving).mean(0), (0.1 * number, 0.5, 0.5), atol=1e-6)
+        assert triangles(moving) == 12
+        assert static.data == static_mesh
+        np.testing.assert_array_equal(local(static), container.astype(np.float32))
+    # the scene frames over the fluid's frames; the container is in the camera's box
+    assert (scene.frame_start, scene.frame_end) == (1, 3)
+    scene.frame_set(0)                         # before the fluid's first: the body at the first fluid file
+    assert moving.sph_source.loaded_number == 1
+
+
+def test_a_moving_body_imported_alone_starts_at_the_first_frame(scene, tmp_path):
+    out, _ = moving_body_output(tmp_path, fluid_numbers=())
+    scene.frame_start = 5
+    obj = import_function()(bpy.context, [str(out / "vtk" / "rb_data_1_3.vtk")])
+    for frame, number in ((5, 1), (6, 2), (8, 4), (100, 4)):
+        scene.frame_set(frame)
+        np.testing.assert_allclose(local(obj).mean(0), (0.1 * number, 0.5, 0.5), atol=1e-6)
+
+
+STL = """solid cube
+{facets}endsolid cube
+"""
+
+
+def write_stl(path, vertices, tris):
+    facets = ""
+    for a, b, c in tris:
+        facets += "facet normal 0 0 0\n outer loop\n" + "".join(
+            f"  vertex {x:.6f} {y:.6f} {z:.6f}\n" for x, y, z in vertices[[a, b, c]]) + " endloop\nendfacet\n"
+    Path(path).write_text(STL.format(facets=facets))
+
+
+def test_stl_obj_ply_come_through_blenders_importers(scene, tmp_path):
+    v, t = fw.cube_mesh(centre=(1.0, 2.0, 3.0), half=0.5)
+    write_stl(tmp_path / "solid.stl", v, t)
+    (tmp_path / "body.obj").write_text("".join(f"v {x} {y} {z}\n" for x, y, z in v)
+                                       + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in t))
+    (tmp_path / "wall.ply").write_text(
+        "ply\nformat ascii 1.0\nelement vertex 8\nproperty float x\nproperty float y\nproperty float z\n"
+        f"element face 12\nproperty list uchar int vertex_indices\nend_header\n"
+        + "".join(f"{x} {y} {z}\n" for x, y, z in v) + "".join(f"3 {a} {b} {c}\n" for a, b, c in t))
+    for name, rotated in (("solid.stl", False), ("body.obj", True), ("wall.ply", False)):
+        obj = import_function()(bpy.context, [str(tmp_path / name)])
+        assert obj.type == "MESH" and not obj.sph.is_particles and obj.sph_source.kind == "MESH"
+        assert len(obj.data.polygons) == 12, name
+        bpy.context.view_layer.update()
+        # file coordinates kept in the mesh (the importers' axis conversion is off); the up axis
+        # is the object's rotation: Z for STL and PLY, Y for OBJ (its convention)
+        lo, hi = local(obj).min(0), local(obj).max(0)
+        np.testing.assert_allclose(lo, (0.5, 1.5, 2.5), atol=1e-5)
+        np.testing.assert_allclose(hi, (1.5, 2.5, 3.5), atol=1e-5)
+        expected = (0.5, -3.5, 1.5) if rotated else (0.5, 1.5, 2.5)
+        np.testing.assert_allclose(world(obj).min(0), expected, atol=1e-5)
+        assert obj.sph_source.files[0].mesh == obj.data
+
+
+def test_stl_series_swaps_the_mesh_per_frame(scene, tmp_path):
+    for n in (1, 2, 3):
+        v, t = fw.cube_mesh(centre=(0.2 * n, 0.0, 0.0), half=0.1)
+        write_stl(tmp_path / f"float_{n}.stl", v, t)
+    scene.frame_start = 1
+    obj = import_function()(bpy.context, [str(tmp_path / "float_1.stl")])
+    assert obj.name == "float" and len(obj.sph_source.files) == 3
+    assert len({f.mesh.name for f in obj.sph_source.files}) == 3
+    assert len(bpy.data.objects) == 1                           # the importer's other objects are gone
+    for frame in (1, 2, 3):
+        scene.frame_set(frame)
+        assert obj.data == obj.sph_source.files[frame - 1].mesh
+        np.testing.assert_allclose(local(obj).mean(0), (0.2 * frame, 0, 0), atol=1e-5)
+
+
+def test_bad_mesh_cancels_the_whole_import(scene, tmp_path):
+    out, _ = moving_body_output(tmp_path)
+    v, t = fw.cube_mesh()
+    fw.write_splishsplash_rigid_body(out / "vtk" / "rb_data_2_1.vtk", v, t + 20)     # corners past the points
+    before = counts()
+    with pytest.raises(RuntimeError, match="rb_data_2_1.vtk.*outside"):
+        bpy.ops.sph.import_particles(filepath=str(out / "partio" / "ParticleData_Fluid_2.bgeo"))
+    assert counts() == before
+    (tmp_path / "broken.stl").write_bytes(b"solid x\nfacet normal 0 0 0\n outer loop\n  vertex 1 2")
+    with pytest.raises(RuntimeError, match="broken.stl"):
+        bpy.ops.sph.import_particles(filepath=str(tmp_path / "broken.stl"))
+    assert counts() == before
