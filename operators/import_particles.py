@@ -42,9 +42,9 @@ VTU, VTP of triangles, quads, polygons) or are STL, OBJ or PLY meshes become mes
 particles (readers/meshes.py tells them apart; scene_data/mesh_object.py makes them), with the
 up axis of the particles they came with (their own solver's, or the chosen one, when imported
 alone; OBJ alone: Y up, its convention). Importing particles also brings the meshes the solver
-wrote beside them (SPlisHSPlasH's ``<out>/vtk/rb_data_<body>_<frame>.vtk``; other solvers: the
-mesh files in the particles' folder); a folder in ``paths`` brings its particles and meshes
-(SPlisHSPlasH's ``<out>``: its ``vtk`` or ``partio`` folder). A mesh series is bound like a
+wrote beside them (SPlisHSPlasH's ``<out>/vtk/rb_data_<body>_<frame>.vtk``); a folder in
+``paths`` brings all its particles and meshes (SPlisHSPlasH's ``<out>``: its ``vtk`` or
+``partio`` folder). A mesh series is bound like a
 particle series, its file numbered k at the frame of the particle file numbered k; a static
 body's single file holds for every frame. Selected mesh files are imported whatever the option.
 
@@ -496,8 +496,8 @@ class SPH_OT_import_particles(bpy.types.Operator, ImportHelper):
     import_meshes: BoolProperty(
         name="Import Solver Meshes", default=True,
         description="Also import the boundary and rigid-body meshes the solver wrote beside the particles "
-                    "(SPlisHSPlasH rb_data_*.vtk; VTK/VTU/VTP surfaces, STL, OBJ, PLY meshes in the folder) "
-                    "as mesh objects following the frames")
+                    "(SPlisHSPlasH rb_data_*.vtk; with a folder selected, every VTK/VTU/VTP surface and STL, "
+                    "OBJ, PLY mesh in it) as mesh objects following the frames")
     set_up_scene: BoolProperty(
         name="Set Up Scene", default=True,
         description="Render with SPH Stochastic, set the frame range to the series and frame the "

@@ -21,14 +21,16 @@ Solvers' conventions (``meshes_beside``):
   grid of triangles, title "SPlisHSPlasH mesh data") in world coordinates, Y up like its
   particles; static bodies only at the first frame (``_1``), moving ones every frame. Their
   particles are in ``<out>/partio`` or ``<out>/vtk``: both folders are searched.
-* Any other solver: the mesh files (as classified above) in the particles' folder, one series
-  per name pattern (DualSPHysics' solids exported as STL or VTK).
+* Other solvers have no naming convention for their solids (DualSPHysics' are exported as STL
+  or VTK under names the user picks): importing a folder (``folder_contents``) takes every mesh
+  in it, one series per name pattern.
 
 Every problem raises ParticleDataError naming the file; no Blender import here.
 """
 from __future__ import annotations
 
 import os
+import re
 from collections import OrderedDict
 from dataclasses import dataclass, field
 
@@ -46,6 +48,8 @@ MESH, BLENDER, PARTICLES = "MESH", "BLENDER", "PARTICLES"
 _VTK_EXTENSIONS = {".vtk": vtk_legacy, ".vtu": vtk_xml, ".vtp": vtk_xml}
 # the SPlisHSPlasH output folders particles are written to; rb_data_* lie in "vtk"
 SPLISH_FOLDERS = ("vtk", "partio")
+SPLISH_MESH_PREFIX = "rb_data_"         # rb_data_<body>_<frame>.vtk
+_SPLISH_BODY = re.compile(r"^rb_data_(\d+)_(\d+)\.vtk$", re.I)
 # a folder scan leaves ``.txt`` out: solvers write their logs as .txt (SPlisHSPlasH's
 # scene/SPH_log.txt); a text table is read when it is selected itself
 FOLDER_SKIP = (".txt",)
@@ -261,19 +265,36 @@ def _splishsplash_mesh_folder(path) -> str | None:
 
 
 def meshes_beside(particle_paths) -> list:
-    """[(FileSequence, kind)] of the mesh series solvers write next to the particle files
-    ``particle_paths`` (see the module docstring), MESH or BLENDER, in folder and name order."""
+    """[(FileSequence, kind)] of the bodies SPlisHSPlasH wrote for the particle files
+    ``particle_paths``: ``rb_data_<body>_<frame>.vtk`` in their folder and in ``<out>/vtk``, one
+    series per body, by body number. Only names of that convention are looked at (a particle
+    import never reads the other files of its folder); a folder import takes every mesh
+    (``folder_contents``)."""
     folders = []
     for p in particle_paths:
         for folder in (_splishsplash_mesh_folder(p), os.path.dirname(os.path.abspath(os.fspath(p)))):
             if folder is not None and os.path.normpath(folder) not in folders:
                 folders.append(os.path.normpath(folder))
-    found = []
+    bodies = {}
     for folder in folders:
-        for seq in series_in(folder, exclude=particle_paths):
-            kind = classify(seq[0])
-            if kind != PARTICLES:
-                found.append((seq, kind))
+        try:
+            names = os.listdir(folder)
+        except OSError:
+            continue
+        for name in names:
+            match = _SPLISH_BODY.match(name)
+            path = os.path.join(folder, name)
+            if match and os.path.isfile(path):
+                key = (folder, int(match.group(1)))
+                bodies.setdefault(key, []).append((int(match.group(2)), path))
+    found = []
+    for key in sorted(bodies):
+        files = sorted(bodies[key])
+        seq = FileSequence([p for _, p in files], [n for n, _ in files],
+                           (key[0], f"{SPLISH_MESH_PREFIX}{key[1]}_", "", ".vtk"))
+        kind = classify(seq[0])
+        if kind != PARTICLES:
+            found.append((seq, kind))
     return found
 
 
