@@ -44,9 +44,9 @@ up axis of the particles they came with (their own solver's, or the chosen one, 
 alone; OBJ alone: Y up, its convention). Importing particles also brings the meshes the solver
 wrote beside them (SPlisHSPlasH's ``<out>/vtk/rb_data_<body>_<frame>.vtk``); a folder in
 ``paths`` brings all its particles and meshes (SPlisHSPlasH's ``<out>``: its ``vtk`` or
-``partio`` folder). A mesh series is bound like a
-particle series, its file numbered k at the frame of the particle file numbered k; a static
-body's single file holds for every frame. Selected mesh files are imported whatever the option.
+``partio`` folder). A mesh series is bound like a particle series, its file numbered k at the
+frame of the particle file numbered k; a static body's single file holds for every frame.
+Selected mesh files are imported whatever the option.
 
 Source files are stored on the object (``obj.sph_source.files``). Every bad input (missing
 file, empty folder, 0 bytes, wrong magic, truncated, NaN positions, a mesh's corners outside
@@ -250,7 +250,8 @@ def _sort_paths(paths, as_sequence: bool, import_meshes: bool):
                 particles += [seq[0]] if as_sequence else list(seq)
             groups += found
             continue
-        seq = find_any_sequence(p, meshes.ALL_EXTENSIONS)           # raises for a missing file
+        # the files of one series are of one kind: classified once (a selection of 200 frames)
+        seq = find_any_sequence(p, meshes.ALL_EXTENSIONS) if as_sequence else FileSequence([p], [0])
         if seq[0] not in kinds:
             kinds[seq[0]] = meshes.classify(p)
         kind = kinds[seq[0]]
@@ -271,7 +272,7 @@ def _sort_paths(paths, as_sequence: bool, import_meshes: bool):
     return list(dict.fromkeys(particles)), unique
 
 
-def _mesh_plans(groups, particle_plans, warnings):
+def _mesh_plans(groups, particle_plans):
     """One plan per mesh series, its first file read (a bad VTK mesh stops the import here,
     before anything is made); anchored to the first particle plan's numbering and up axis."""
     anchor = particle_plans[0] if particle_plans else None
@@ -377,7 +378,7 @@ def import_particles(context, paths, phase_attribute: str = "AUTO", support_radi
     apply_import_budget(context)
     particle_paths, mesh_groups = _sort_paths(paths, as_sequence, import_meshes)
     plans = _plan(particle_paths, phase_attribute, support_radius, as_sequence, warnings) if particle_paths else []
-    mesh_plans = _mesh_plans(mesh_groups, plans, warnings)
+    mesh_plans = _mesh_plans(mesh_groups, plans)
 
     created, colours = [], [0]
     before = {name: set(getattr(bpy.data, name)) for name in _MADE_BY_IMPORT}

@@ -92,7 +92,9 @@ def import_with_blender(context, path: str):
         raise ParticleDataError(f"{printable(path)}: Blender's {ext[1:].upper()} importer read no faces "
                                 "(not a mesh, or a damaged file)")
     obj = objects[0]
-    if obj.name not in context.collection.objects:      # the importers link to the active collection
+    if obj.name not in context.collection.objects:      # the importers link to the active layer's
+        for collection in list(obj.users_collection):    # collection; the particles go to this one
+            collection.objects.unlink(obj)
         context.collection.objects.link(obj)
     return obj
 

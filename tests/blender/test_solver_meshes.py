@@ -213,3 +213,24 @@ def test_bad_mesh_cancels_the_whole_import(scene, tmp_path):
     with pytest.raises(RuntimeError, match="broken.stl"):
         bpy.ops.sph.import_particles(filepath=str(tmp_path / "broken.stl"))
     assert counts() == before
+
+
+def test_a_saved_blend_reopens_with_its_bodies_following_the_frames(scene, tmp_path):
+    out, _ = moving_body_output(tmp_path)
+    scene.frame_start = 1
+    import_function()(bpy.context, [str(out)], set_up_scene=False)    # <out>: partio fluid, vtk bodies
+    for n in (1, 2):
+        v, t = fw.cube_mesh(centre=(0.0, 0.3 * n, 0.0), half=0.2)
+        write_stl(tmp_path / f"float_{n}.stl", v, t)
+    import_function()(bpy.context, [str(tmp_path / "float_1.stl")])
+    blend = str(tmp_path / "scene.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=blend)
+    bpy.ops.wm.open_mainfile(filepath=blend)
+    scene = bpy.context.scene
+    moving, floating = bpy.data.objects["rb_data_1"], bpy.data.objects["float"]
+    for frame, number in ((1, 2), (3, 4)):
+        scene.frame_set(frame)
+        np.testing.assert_allclose(local(moving).mean(0), (0.1 * number, 0.5, 0.5), atol=1e-6)
+    scene.frame_set(2)
+    np.testing.assert_allclose(local(floating).mean(0), (0.0, 0.6, 0.0), atol=1e-5)
+    assert len(bpy.data.objects["rb_data_0"].data.polygons) == 12
