@@ -509,7 +509,9 @@ class SPH_OT_import_particles(bpy.types.Operator, ImportHelper):
         if names:
             directory = self.directory or os.path.dirname(self.filepath)
             return [os.path.join(directory, n) for n in names]
-        return [self.filepath] if self.filepath else []
+        # the file browser with no file selected: the folder itself (a solver's output folder)
+        folder = self.filepath or self.directory
+        return [folder] if folder else []
 
     def invoke(self, context, event):
         if self.directory and len(self.files):         # dropped files: show the options

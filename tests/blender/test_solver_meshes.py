@@ -88,6 +88,10 @@ def test_selecting_the_fluid_file_brings_its_boundaries_unless_switched_off(scen
     assert len(bpy.data.objects) == before + 3
     bpy.ops.sph.import_particles(filepath=FLUID, set_up_scene=False, import_meshes=False)
     assert len(bpy.data.objects) == before + 4 and new
+    # the file browser's Import with the folder open and no file selected
+    bpy.ops.sph.import_particles(directory=VTK + os.sep, files=[{"name": ""}], set_up_scene=False)
+    assert len(bpy.data.objects) == before + 7
+    assert sum(o.sph.is_particles for o in bpy.data.objects) == 3
 
 
 def test_rigid_body_file_alone_is_a_mesh_not_particles(scene):
