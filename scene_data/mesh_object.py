@@ -53,6 +53,8 @@ def write_mesh(mesh, data) -> bool:
     mesh.loops.foreach_set("vertex_index", np.ascontiguousarray(data.triangles, np.int32).reshape(-1))
     mesh.polygons.add(m)
     mesh.polygons.foreach_set("loop_start", np.arange(0, 3 * m, 3, dtype=np.int32))
+    # a solver's degenerate triangles (a corner twice) would make an invalid Blender mesh
+    mesh.validate(clean_customdata=False)
     mesh.update()
     return False
 

@@ -238,3 +238,12 @@ def test_a_saved_blend_reopens_with_its_bodies_following_the_frames(scene, tmp_p
     scene.frame_set(2)
     np.testing.assert_allclose(local(floating).mean(0), (0.0, 0.6, 0.0), atol=1e-5)
     assert len(bpy.data.objects["rb_data_0"].data.polygons) == 12
+
+
+def test_a_degenerate_triangle_is_dropped_not_kept_invalid(scene, tmp_path):
+    v, t = fw.cube_mesh()
+    t = np.vstack([t, [[0, 0, 1]]])                   # a corner twice: no triangle
+    fw.write_splishsplash_rigid_body(tmp_path / "rb_data_0_1.vtk", v, t)
+    obj = import_function()(bpy.context, [str(tmp_path / "rb_data_0_1.vtk")])
+    assert triangles(obj) == 12
+    assert not obj.data.validate(verbose=False)        # nothing left to correct
