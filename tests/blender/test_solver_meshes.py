@@ -247,3 +247,15 @@ def test_a_degenerate_triangle_is_dropped_not_kept_invalid(scene, tmp_path):
     obj = import_function()(bpy.context, [str(tmp_path / "rb_data_0_1.vtk")])
     assert triangles(obj) == 12
     assert not obj.data.validate(verbose=False)        # nothing left to correct
+
+
+def test_a_body_file_gone_at_render_time_empties_that_frame_only(scene, tmp_path, capsys):
+    out, _ = moving_body_output(tmp_path, fluid_numbers=())
+    scene.frame_start = 1
+    obj = import_function()(bpy.context, [str(out / "vtk" / "rb_data_1_1.vtk")])
+    os.remove(out / "vtk" / "rb_data_1_3.vtk")
+    scene.frame_set(3)                                     # never raises in a frame change
+    assert len(obj.data.vertices) == 0 and obj.sph_source.loaded_path == ""
+    assert "rb_data_1_3.vtk: no such file" in capsys.readouterr().out
+    scene.frame_set(4)
+    np.testing.assert_allclose(local(obj).mean(0), (0.4, 0.5, 0.5), atol=1e-6)
