@@ -22,7 +22,8 @@ What the solvers write:
   ``METADATA`` blocks after arrays; both are skipped.
 
 Parsing rules: binary data are big-endian and follow their header line's newline directly;
-cells are skipped without being decoded; ``CELL_DATA`` arrays are skipped; ``POINT_DATA n``
+cells are only counted by kind (``metadata["cell_counts"]``; ``read(..., cells=True)`` decodes
+them for readers/meshes.py); ``CELL_DATA`` arrays are skipped; ``POINT_DATA n``
 must match ``POINTS n``; array names are unescaped (``%20`` -> space).  Dataset-level
 ``FIELD`` arrays with one value (``TIME``, ``support_radius``, ``h``) become metadata /
 support radius.  An array of an unknown data type is skipped with a warning (in BINARY
