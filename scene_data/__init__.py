@@ -2,6 +2,7 @@
 engine call to read and change the add-on's data in a .blend.
 
 * ``particle_object``: particle data -> a Blender mesh (create, write a frame);
+* ``mesh_object``: a solver's boundary and rigid-body meshes -> Blender mesh objects;
 * ``series``: the files a particle object is bound to, and which one a scene frame shows;
 * ``phases``: phase rows and what the phase attribute holds (read on data change, stored for
   the panels);
@@ -20,7 +21,7 @@ module, and those call it.
 #: selects it (the engine, the operators setting up a scene, the farm and the panels)
 ENGINE_ID = "SPH_STOCHASTIC"
 
-from . import attributes, looks, particle_object, phases, preferences, series  # noqa: E402,F401 (the API)
+from . import attributes, looks, mesh_object, particle_object, phases, preferences, series  # noqa: E402,F401 (the API)
 
 
 def register():
