@@ -11,7 +11,7 @@ from ..scene_data.series import absolute_path
 from . import FarmError, devices, jobs, outputs, slurm
 from .frames import format_frames, parse_frames, runs
 
-from ..properties import ENGINE_ID
+from ..scene_data import ENGINE_ID
 PACKAGE_DIR = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))   # the add-on, unresolved
 PACKAGE = __package__.rpartition(".")[0]
 
@@ -60,7 +60,8 @@ def source_files() -> list[tuple[str, str]]:
     for obj in bpy.data.objects:
         source = getattr(obj, "sph_source", None)
         if source is not None and source.is_sequence:      # a static import's data is in the .blend
-            found.extend((f"object '{obj.name}'", f.path) for f in source.files)
+            # a body Blender's importer read keeps its meshes in the .blend (files[].mesh)
+            found.extend((f"object '{obj.name}'", f.path) for f in source.files if f.mesh is None)
     found.extend(("Blender data", p) for p in bpy.utils.blend_paths(absolute=False, packed=False))
     return found
 
