@@ -159,7 +159,7 @@ def _tail_bound(core: float, tail: np.ndarray, gap: float) -> float:
 def column_bounds(pos: np.ndarray):
     """(lo, hi) float64 per column of an (N, 3) array: exact in the data's own precision (no
     float64 copy of every particle), one strided pass per column (NumPy's axis-0 reduction
-    of an (N, 3) array is an order of magnitude slower)."""
+    of an (N, 3) array walks it far more slowly)."""
     lo = np.array([pos[:, k].min() for k in range(pos.shape[1])], np.float64)
     hi = np.array([pos[:, k].max() for k in range(pos.shape[1])], np.float64)
     return lo, hi

@@ -53,7 +53,7 @@ class ParticleSet:
 
 
 # Integer phase values spanning at most this many consecutive values are mapped to slots by a
-# table (one pass over the particles) instead of np.unique's sort (a second per 10^7 particles).
+# table (one pass over the particles) instead of np.unique's sort of every value.
 PHASE_TABLE_SPAN = 1 << 16
 
 

@@ -256,8 +256,8 @@ kernel void grid_cell_stats(uint n_cells, global const uint *cell_count, global 
  * One work-item per line of cells along the axis (grid_line): no index arithmetic per cell,
  * and neighbouring work-items read neighbouring cells. At the nominal reach of 2 (cells half
  * the support wide) the window's five cells are named registers shifted along the line: one
- * read per cell and no loop over the window (twice as fast on a CPU); other reaches (cells
- * widened to fit the cell cap) take the loop. */
+ * read per cell and no loop over the window, which compilers keep in registers; other reaches
+ * (cells widened to fit the cell cap) take the loop. */
 inline uint4 stats_combine(uint4 a, uint4 b)
 {
     return (uint4)(a.x + b.x, max(a.y, b.y), min(a.z, b.z), a.w + b.w);
