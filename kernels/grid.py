@@ -320,7 +320,11 @@ def _build(device, prog, particles, support, kernel, cancel, buffer, made, t0, o
 
     ctx = device.context
     mf = cl.mem_flags
-    upload = lambda host: buffer(0, flags=mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=host)
+    # the inputs are read in place (USE_HOST_PTR: a CPU device reads the host arrays, a GPU
+    # driver copies them when it needs them) instead of copied at creation: they are read
+    # only and unchanged until released at the end of the build, and each buffer keeps its
+    # host array alive (pyopencl's Buffer.hostbuf)
+    upload = lambda host: buffer(0, flags=mf.READ_ONLY | mf.USE_HOST_PTR, hostbuf=np.ascontiguousarray(host))
     first_input = len(made)
     positions = upload(np.ascontiguousarray(particles.positions, np.float32))     # packed float3
     phase_in = upload(particles.phase_slot)
