@@ -147,10 +147,10 @@ class Renderer:
                 f"a ray would take up to {steps:,.0f} steps (at most {MAX_RAY_STEPS:,}); set the Support "
                 f"Radius (Object > SPH Particles, about 2.6 x the particle spacing) or a larger Step Size")
 
-    # bytes per particle on the device while the grid is built: input copies (position 16,
-    # mass 4, weights 8, value 4, phase 1), sorted arrays (16 + 8 + 4 + 1), cell, rank, index 12,
-    # x-slice 1 and in grid order 1
-    BYTES_PER_PARTICLE = 76
+    # bytes per particle on the device while the grid is built: the inputs (position 12,
+    # mass 4, weights 8, value 4, phase 1; a GPU driver copies them), sorted arrays
+    # (16 + 8 + 4 + 1), cell, rank, index 12, x-slice 1 and in grid order 1
+    BYTES_PER_PARTICLE = 72
     # bytes per cell at the peak of the build: count, n_cells + 1 starts, the row index that
     # replaces them (16), flags, importance and its dilation buffer (4 + 4 + 16 + 1 + 4 + 4),
     # the cell phase (1) and the two uint4 buffers of the neighbourhood filter (32)
