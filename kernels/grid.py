@@ -35,6 +35,8 @@ from .scene import ParticleSet
 # (the reach, cells per support rounded up, shrinks with them, down to 1).
 MAX_CELLS = 1 << 26
 MIN_CELL_CAP = 1 << 20
+# A particle's x-slice and phase slot share one byte during the build (grid.cl TAG_SLICE)
+assert X_SLICES * MAX_PHASES <= 256, "a particle's slice and phase slot must fit one byte"
 # Cells of at most this many particles are ordered by an insertion sort each (the fast path
 # of typical data, a few to tens per cell); a denser cell makes the build radix sort the keys.
 SMALL_CELL = 64
@@ -358,10 +360,10 @@ def _build(device, prog, particles, support, kernel, cancel, buffer, made, t0, o
     poll(cancel)
     slice_of = buffer(max(n, 1))
     launch(prog.grid_particle_slices, q, (n,), None, positions=positions, n=np.uint32(n), grid_dims=dims,
-           grid_origin=origin, cell_of=cell_of, slice_of=slice_of)
+           grid_origin=origin, cell_of=cell_of, phase_in=phase_in, slice_of=slice_of)
     q.finish()
     poll(cancel)
-    sorted_slice = buffer(max(n, 1))             # the slices in grid order, for the row index
+    sorted_slice = buffer(max(n, 1))             # the tags in grid order: the row index's slices, the phases
     if int(max_count[0]) <= SMALL_CELL and int(inside[0]) == n:
         sorted_index = buffer(4 * n)             # small cells only: scatter, sort each cell
         launch(prog.grid_scatter, q, (n,), None, n=np.uint32(n), cell_of=cell_of, rank_in_cell=rank,
@@ -386,11 +388,11 @@ def _build(device, prog, particles, support, kernel, cancel, buffer, made, t0, o
     pos_mass, attr_weight, attr_value, phase = buffer(16 * n), buffer(8 * n), buffer(4 * n), buffer(n)
     if uniform is None:
         launch(prog.grid_gather, q, (n,), None, n=np.uint32(n), sorted_index=sorted_index, positions=positions,
-               mass=mass, attr_weight_in=attr_in, attr_value_in=value_in, phase_in=phase_in,
+               mass=mass, attr_weight_in=attr_in, attr_value_in=value_in, sorted_slice=sorted_slice,
                pos_mass=pos_mass, attr_weight=attr_weight, attr_value=attr_value, phase=phase)
     else:                            # one mass, weight and value: read positions and phases only
         launch(prog.grid_gather_uniform, q, (n,), None, n=np.uint32(n), sorted_index=sorted_index,
-               positions=positions, uniform_mass=np.float32(uniform[0]), phase_in=phase_in,
+               positions=positions, uniform_mass=np.float32(uniform[0]), sorted_slice=sorted_slice,
                pos_mass=pos_mass, phase=phase)
         cl.enqueue_fill_buffer(q, attr_weight, np.array(uniform[1:3], np.float32), 0, 8 * n)
         cl.enqueue_fill_buffer(q, attr_value, np.float32(uniform[3]), 0, 4 * n)

@@ -42,29 +42,36 @@ kernel void grid_scatter(uint n, global const uint *cell_of, global const uint *
     sorted_index[cell_start[cell_of[i]] + rank_in_cell[i]] = i;
 }
 
-/* Each particle's x-slice in its cell (common.cl x_slice; 0 outside the grid), from the same
- * float expression as its cell in grid_cells. */
+/* A particle's tag: its x-slice in its cell and its phase slot in one byte (kernels/grid.py
+ * checks that X_SLICES x MAX_PHASES fit), so the phases reach grid order with the slices,
+ * which the sort reads anyway, instead of by a second read scattered by original index. */
+#define TAG_SLICE(tag) ((tag) % X_SLICES)
+#define TAG_PHASE(tag) ((tag) / X_SLICES)
+
+/* Each particle's tag: its x-slice in its cell (common.cl x_slice; 0 outside the grid), from
+ * the same float expression as its cell in grid_cells, and its phase slot. */
 kernel void grid_particle_slices(global const float *positions, uint n, int4 grid_dims, float4 grid_origin,
-                                 global const uint *cell_of, global uchar *slice_of)
+                                 global const uint *cell_of, global const uchar *phase_in, global uchar *slice_of)
 {
     uint i = get_global_id(0);
     if (i >= n) return;
     uint cell = cell_of[i];
-    if (cell >= (uint)(grid_dims.x * grid_dims.y * grid_dims.z)) { slice_of[i] = 0; return; }
-    slice_of[i] = (uchar)x_slice((positions[3 * i] - grid_origin.x) / grid_origin.w, (int)(cell % (uint)grid_dims.x));
+    int slice = cell >= (uint)(grid_dims.x * grid_dims.y * grid_dims.z) ? 0 :
+        x_slice((positions[3 * i] - grid_origin.x) / grid_origin.w, (int)(cell % (uint)grid_dims.x));
+    slice_of[i] = (uchar)(slice + X_SLICES * phase_in[i]);
 }
 
 /* Radix keys (cell, slice): the cells' order, and each cell's particles by slice. */
 kernel void grid_slice_keys(uint n, global const uchar *slice_of, global uint *cell_of)
 {
     uint i = get_global_id(0);
-    if (i < n) cell_of[i] = cell_of[i] * X_SLICES + slice_of[i];
+    if (i < n) cell_of[i] = cell_of[i] * X_SLICES + TAG_SLICE(slice_of[i]);
 }
 
 /* Insertion sort of each cell's block by (slice, original index) (used where every cell
  * holds at most SMALL_CELL particles: at most SMALL_CELL^2 / 2 moves per cell), and the
- * block's slices in that order (sorted_slice: the row index reads them in sequence, not
- * scattered over slice_of by original index, while they are still in cache here). */
+ * block's tags in that order (sorted_slice: the row index and the gather read them in
+ * sequence, not scattered by original index, while they are still in cache here). */
 kernel void grid_sort_cells(uint n_cells, global const uint *cell_start, global const uint *cell_count,
                             global const uchar *slice_of, global uint *sorted_index, global uchar *sorted_slice)
 {
@@ -74,11 +81,12 @@ kernel void grid_sort_cells(uint n_cells, global const uint *cell_start, global 
     uint count = cell_count[cell];
     for (uint a = 1; a < count; ++a) {
         uint v = sorted_index[start + a];
-        uchar sv = slice_of[v];
+        uchar sv = TAG_SLICE(slice_of[v]);
         uint b = a;
         for (; b > 0; --b) {
             uint u = sorted_index[start + b - 1];
-            if (slice_of[u] < sv || (slice_of[u] == sv && u < v)) break;
+            uchar su = TAG_SLICE(slice_of[u]);
+            if (su < sv || (su == sv && u < v)) break;
             sorted_index[start + b] = u;
         }
         sorted_index[start + b] = v;
@@ -86,7 +94,7 @@ kernel void grid_sort_cells(uint n_cells, global const uint *cell_start, global 
     for (uint a = 0; a < count; ++a) sorted_slice[start + a] = slice_of[sorted_index[start + a]];
 }
 
-/* The slices in grid order where the radix sort ordered the particles (grid_sort_cells
+/* The tags in grid order where the radix sort ordered the particles (grid_sort_cells
  * writes them itself). */
 kernel void grid_sorted_slices(uint n, global const uint *sorted_index, global const uchar *slice_of,
                                global uchar *sorted_slice)
@@ -104,7 +112,7 @@ inline void slice_counts(uint start, uint count, global const uchar *sorted_slic
     for (int s = 0; s < X_SLICES; ++s) per[s] = 0u;
     int sliced = count <= SLICED_CELL_MAX;
     if (sliced)
-        for (uint i = 0; i < count; ++i) per[sorted_slice[start + i]]++;
+        for (uint i = 0; i < count; ++i) per[TAG_SLICE(sorted_slice[start + i])]++;
     uint n = 0u;
     *below = *above = 0u;
     for (int s = 0; s < X_SLICES; ++s) {
@@ -182,7 +190,7 @@ kernel void radix_scatter(global const uint *keys, global const uint *values, ui
 kernel void grid_gather(uint n, global const uint *sorted_index,
                         global const float *positions, global const float *mass,
                         global const float2 *attr_weight_in, global const float *attr_value_in,
-                        global const uchar *phase_in,
+                        global const uchar *sorted_slice,
                         global float4 *pos_mass, global float2 *attr_weight, global float *attr_value,
                         global uchar *phase)
 {
@@ -192,21 +200,21 @@ kernel void grid_gather(uint n, global const uint *sorted_index,
     pos_mass[j] = (float4)(vload3(i, positions), mass[i]);
     attr_weight[j] = attr_weight_in[i];
     attr_value[j] = attr_value_in[i];
-    phase[j] = phase_in[i];
+    phase[j] = TAG_PHASE(sorted_slice[j]);
 }
 
 /* The same where every particle has one mass, weight and value (no mass, density or
  * visualised attribute: the demo, many files): only positions and phases are read, the
  * weights and values are filled (kernels/grid.py). */
 kernel void grid_gather_uniform(uint n, global const uint *sorted_index, global const float *positions,
-                                float uniform_mass, global const uchar *phase_in,
+                                float uniform_mass, global const uchar *sorted_slice,
                                 global float4 *pos_mass, global uchar *phase)
 {
     uint j = get_global_id(0);
     if (j >= n) return;
     uint i = sorted_index[j];
     pos_mass[j] = (float4)(vload3(i, positions), uniform_mass);
-    phase[j] = phase_in[i];
+    phase[j] = TAG_PHASE(sorted_slice[j]);
 }
 
 /* Each particle's own kernel, (SPH_Q_PER_R / H, sph_sigma(H)) from its support H, in grid
