@@ -253,9 +253,11 @@ class SampleCost:
             self.reads[name] = float(out[:, 1].sum())
 
     def _run(self, name):
+        from kernels.bindings import launch
         g = self.gather
-        extra = self.tables if name == "reference_sample" else []
-        self.kernels[name](self.queue, (g.n,), None, *self.grid.kernel_args(), *extra, g.points, np.uint32(g.n), g.out)
+        extra = dict(zip(("materials", "tf"), self.tables)) if name == "reference_sample" else {}
+        launch(self.kernels[name], self.queue, (g.n,), None, **self.grid.particle_values(), **extra, points=g.points,
+               n=np.uint32(g.n), out=g.out)
         self.queue.finish()
 
     def time(self, name) -> float:
