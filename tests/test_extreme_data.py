@@ -2,13 +2,13 @@
 endless or stop Esc: the grid build stays O(n) per radix pass and polls cancel between
 bounded steps, the grid covers the occupied region, and every launch is short.
 
-No test here reads the host's clock (issue 26: they failed on a loaded machine). They count
-what the code controls: the kernel launches and their work-items between two cancel polls,
-a poll before every tile, nothing launched after a poll said cancel, and the particle reads
-of each tile. Tiles are sized from the time launches take, so the renders run on a simulated
-clock (``DeviceClock``: a launch takes its reads and ray steps at fixed rates): the same
-tiles on every machine, and a tile's simulated time bounds its reads. The wall-clock
-latencies are measured by benchmarks/bench_cancel.py."""
+No test here reads the host's clock: on a shared, loaded machine a duration says nothing
+about the code. They count what the code controls: the kernel launches and their work-items
+between two cancel polls, a poll before every tile, nothing launched after a poll said
+cancel, and the particle reads of each tile. Tiles are sized from the time launches take, so
+the renders run on a simulated clock (``DeviceClock``: a launch takes its reads and ray steps
+at fixed rates): the same tiles on every machine, and a tile's simulated time bounds its
+reads. Wall-clock latencies belong to benchmarks/, not to these tests."""
 from __future__ import annotations
 
 import numpy as np
@@ -153,8 +153,8 @@ def launch_work(event) -> int:
 
 def assert_grid_build_polls_between_bounded_steps(events: Events, grid):
     """Between two polls the grid's launches do O(n + cells) work: at most a few passes over
-    the particles and the cells; a dense cell is never sorted by the per-cell insertion sort
-    (quadratic in the cell's count: 21 s for 10^6 particles in one cell)."""
+    the particles and the cells; a dense cell is never sorted by the per-cell insertion sort,
+    whose work grows with the square of the cell's count."""
     units = grid.count + grid.n_cells + 1
     launched = [e for e in events.of("launch") if e[1].startswith(("grid_", "radix_", "scan_", "box_"))]
     assert launched
@@ -208,9 +208,9 @@ def assert_rest_density_probes_bounded(events: Events, densest: int):
 
 def test_dense_cell_builds_in_bounded_steps_in_index_order_and_polls_cancel(warm, events):
     """10^6 particles in one cell (support 0.1, all within 1e-4) among 10^4 others, in
-    random index order: the build took 21 s in grid_sort_cells; now the keys are radix
-    sorted, a poll after every pass and between the steps, with the order by (slice,
-    original index) kept."""
+    random index order: the cell is too dense for the per-cell insertion sort, so its keys
+    are radix sorted, with a poll after every pass and between the steps (Esc is seen
+    within bounded work), and the order by (slice, original index) is kept."""
     rng = np.random.default_rng(1)
     # the grid starts at -1.1 (the corner particle minus the support): cells 0.05 wide put
     # the cube [0.02, 0.0201]^3 well inside one
@@ -281,9 +281,11 @@ def quality_render(renderer, positions, support, camera, size=128):
 
 @pytest.mark.parametrize("far", [1e6, 6e29])
 def test_far_outlier_costs_nothing_and_is_left_out_of_the_grid(warm, demo, far, events):
-    """50,000 particles plus one at 1e6 (support 0.08): cells were 9,900 wide and a tile
-    took 28 s; the grid is the one without the outlier, which is counted, not drawn, and the
-    frame reads what it reads without it."""
+    """50,000 particles plus one at 1e6 or 6e29 (support 0.08): a grid stretched to reach
+    the outlier would have cells many thousand supports wide, each sample reading every
+    particle. The grid is the one without the outlier, which is counted, not drawn; the
+    frame reads what it reads without it, and its render stops at the poll that says
+    cancel."""
     cam = front_camera(demo)
     clean, clean_grid = quality_render(warm, demo, 0.08, cam)
     with_far, grid = quality_render(warm, np.r_[demo, [[far, 0.0, 0.0]]].astype(np.float32), 0.08, cam)
@@ -320,8 +322,9 @@ def test_outliers_in_the_tail_of_a_big_bulk_stay_in_the_grid(warm, demo):
 
 
 def test_support_far_too_small_is_refused_with_the_numbers_before_any_ray(warm, demo, events):
-    """Support 1e-7 on data 2 wide: 4e7 steps per ray, 10-21 s between polls before; now
-    refused before a single ray is traced."""
+    """Support 1e-7 on data 2 wide: 4e7 steps per ray, too many for any launch between two
+    polls to stay short. Refused with the numbers (the support, the data's span, the steps against
+    the limit) before a single ray is traced: no launch at all."""
     ps = make_particle_set(demo, 1e-7)
     grid = warm.prepare(ps)
     try:
@@ -335,7 +338,9 @@ def test_support_far_too_small_is_refused_with_the_numbers_before_any_ray(warm, 
 
 
 def test_small_support_within_the_limit_keeps_launches_short(warm, demo, events):
-    """Support 1e-4 (34,000 steps per ray, cells grown to 0.011): slow frames, short launches."""
+    """Support 1e-4 (34,000 steps per ray, within the limit; cells grown to 0.011): the
+    frame is slow, but tiles stay short on the simulated device and a poll comes before
+    each, so Esc stops it."""
     result, _ = cancelled_render(warm, events, demo, 1e-4, front_camera(demo), tiles=6)
     assert result.cancelled
     tiles = assert_tiles_polled_and_short(events)
