@@ -31,7 +31,7 @@ by Fast's and Quality's particle selection and the gap T Var(tau) / 2 that an un
 depth predicts.
 
 Tight gather: the Reference's own primary sample points (300,000 drawn from all the frame's
-rays and steps, where particles are in reach; see TightGather), sorted by cell, through a
+rays and steps, kept in the cells the renderer samples, CELL_NEAR; see TightGather), sorted by cell, through a
 kernel that only sums the density over the same rows (benchmarks/tight_gather.cl). After the
 configurations, --gather-rounds further Reference renders (seeds 0, 1, ...) are each timed
 between gather launches just before and just after them (each side at least a quarter of the
@@ -174,13 +174,16 @@ class TightGather:
     sum at given points, sorted by cell, with no shading, phases or sampling) at the Reference's
     own primary sample points: points drawn uniformly from all (ray, step) pairs of the frame's
     rays, clipped to the grid's box, every ``step`` supports from a jittered start, as render.cl
-    places them, and kept where particles are in reach (where the renderer samples; it steps
-    over empty cells). Not modelled: the early stop at min transmittance and the interface
-    searches' extra points. ``time()`` runs it once and gives its CPU seconds (gather_rounds
-    calls it before and after each of its Reference renders)."""
+    places them, and kept where the renderer samples: in cells flagged CELL_NEAR (it steps over
+    the others), so the gather pays, as the Reference does, for the points whose rows hold no
+    particle (on sparse data a few per cent of the samples: ``n_without_reads`` of the ``n``).
+    Not modelled: the early stop at min transmittance and the interface searches' extra
+    points. ``time()`` runs it once and gives its CPU seconds (gather_rounds calls it before
+    and after each of its Reference renders)."""
 
     def __init__(self, r, grid, ps, cam, size, step=0.5, n_points=300_000, seed=0):
         import pyopencl as cl
+        from kernels.constants import CELL_NEAR
         from kernels.device import build_options, shared_defines, upload_points
         src = (ROOT / "kernels" / "cl" / "common.cl").read_text() + (ROOT / "benchmarks" / "tight_gather.cl").read_text()
         # the renderer's own defines (constants, material accessors, kernel), so only the loop differs
@@ -188,16 +191,20 @@ class TightGather:
         self.kernel = cl.Kernel(cl.Program(r.device.context, src).build(options=build_options(defines)), "tight_gather")
         self.queue, self.grid = r.device.queue, grid
         pts = reference_sample_points(grid, ps, cam, size, step, n_points, np.random.default_rng(seed))
-        c = np.floor((pts - grid.origin[:3]) / grid.origin[3]).astype(int)
-        pts = pts[np.lexsort((c[:, 0], c[:, 1], c[:, 2]))]
-        self.out = cl.Buffer(r.device.context, cl.mem_flags.WRITE_ONLY, 16 * len(pts))
-        all_points = upload_points(r.device, pts)
-        near = self._read(self._run(all_points, len(pts)), len(pts))[:, 1] > 0   # the renderer samples only these
-        all_points.release()
+        c = np.floor((pts - grid.origin[:3]) / grid.origin[3]).astype(np.int64)
+        order = np.lexsort((c[:, 0], c[:, 1], c[:, 2]))
+        pts, c = pts[order], c[order]
+        dims = grid.dims[:3].astype(np.int64)
+        inside = np.all((c >= 0) & (c < dims), axis=1)
+        flags = grid.download()["cell_flags"]
+        cell = np.where(inside, (c[:, 2] * dims[1] + c[:, 1]) * dims[0] + c[:, 0], 0)
+        near = inside & ((flags[cell] & CELL_NEAR) != 0)          # the renderer samples only these
+        self.out = cl.Buffer(r.device.context, cl.mem_flags.WRITE_ONLY, 16 * max(int(near.sum()), 1))
         self.points = upload_points(r.device, pts[near])
         self.n = int(near.sum())
         out = self._read(self._run(self.points, self.n), self.n)
         self.reads, self.inside = float(out[:, 1].sum()), float(out[:, 2].sum())
+        self.n_without_reads = int((out[:, 1] == 0).sum())
 
     def _run(self, points, n):
         from kernels.bindings import launch
@@ -504,7 +511,8 @@ def main(argv=None):
             print(f"{x['config']:>26} {x['cpu_s']:>7.2f} {x['wall_s']:>7.2f} {x['macc']:>8.1f} {x['traced']:>7.0%} "
                   f"{x['rmse']:>6.2f} {x['speedup']:>7.2f}x {x['wall_speedup']:>6.2f}x  {mark}{with_build}")
         print(f"Reference reads {ref_rate / 1e6:.1f} M/cpu-s, tight gather {reads_per_s / 1e6:.1f} M/cpu-s at "
-              f"{gather.n:,} of the Reference's sample points (medians of {len(rounds)} bracketed rounds); "
+              f"{gather.n:,} of the Reference's sample points ({gather.n_without_reads:,} of them reading no particle; "
+              f"medians of {len(rounds)} bracketed rounds); "
               f"Reference / gather in each round {' '.join(f'{x[0]:.0%}' for x in rounds)}, median {ratio:.0%} "
               f"(other processes meanwhile: {' '.join(f'{x[3]:.2f}' for x in rounds)} cores); "
               f"reads inside the support {inside:.0%}")
