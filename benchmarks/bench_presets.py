@@ -46,8 +46,9 @@ evaluations of the primary march, per ray through the data), the reads per sampl
 interface searches' share of the reads; from kernels that run the renderer's own loops at the
 tight gather's points (benchmarks/sample_cost.cl) the CPU nanoseconds of a sample's cell visits
 alone, its reads and its phases and shading, and of an interface-search read; the frame's CPU
-time split into those counts times those costs, and the rest (the march between samples,
-compositing, surface shading, incoherent rays, the host). --profile-rounds interleaved rounds.
+time split into those counts times those costs, the render's order of the samples (the gather
+over the frame's own samples in that order against sorted by cell, RenderOrder), the host
+thread, and the rest (the march between samples, compositing, surface shading). --profile-rounds interleaved rounds.
 Writes benchmarks/out/presets.csv, presets_profile.csv and presets_pareto.png (time against
 error, the fronts drawn).
 """
@@ -320,8 +321,12 @@ def profile_reference(r, grid, ps, mats, cam, size, gather, repeat):
     sample, the interface searches' reads) from one counting render (seed 0), and the cost of
     each part of a sample and of an interface-search read (SampleCost, at the Reference's own
     sample points) and the frame, timed interleaved over ``repeat`` rounds. The frame's shares
-    are the counts times those costs; the rest (the march between samples, compositing, the
-    surfaces' shading) is what remains of the frame's CPU time."""
+    are the counts times those costs; the host's share is the CPU time of the thread that calls
+    the render (tiling, launches, reading back: PoCL's worker threads run the kernels); the
+    render order's is what the gather's visits and reads cost more when fed the frame's own
+    samples in the order the render meets them (RenderOrder) than sorted by cell, times the
+    samples; the rest (the march between samples, compositing, the surfaces' shading) is what
+    remains of the frame's CPU time."""
     fields = configurations()["REFERENCE"]
     res = counting_renderer(r, grid).render(grid, ps, cam, mats, RenderSettings(samples=1, seed=0, transparent=True,
                                                                                 **fields), *size)
@@ -329,20 +334,32 @@ def profile_reference(r, grid, ps, mats, cam, size, gather, repeat):
     samples, reads = res.stats["shadow_accesses"], res.stats["particle_accesses"]
     iface_reads, interfaces = float(res.importance.sum()), float(res.probability.sum())
     cost = SampleCost(r, grid, mats, gather)
+    order = RenderOrder(r, grid, ps, cam, size, gather)
+    host = []
 
     def run(name, seed):
         if name in SampleCost.KERNELS:
             return cost.time(name)
-        return render_once(r, grid, ps, mats, cam, size, fields, seed)[1]
+        if name in RenderOrder.ORDERS:
+            return order.time(name)
+        t0 = time.thread_time()
+        cpu_s = render_once(r, grid, ps, mats, cam, size, fields, seed)[1]
+        host.append(time.thread_time() - t0)
+        return cpu_s
 
     for name in SampleCost.KERNELS:
         cost.time(name)                                                  # warm-up
-    runs = interleaved(("frame", *SampleCost.KERNELS), repeat, run)
+    for name in RenderOrder.ORDERS:
+        order.time(name)
+    runs = interleaved(("frame", *SampleCost.KERNELS, *RenderOrder.ORDERS), repeat, run)
     cpu = {name: statistics.median(x.value for x in rr) for name, rr in runs.items()}
     per = {name: cpu[name] / gather.n for name in SampleCost.KERNELS}    # CPU s per sample point
     frame = cpu["frame"]
     search = iface_reads * cpu["interface_point"] / max(cost.reads["interface_point"], 1.0)
     sample_s = per["reference_sample"] * samples
+    order_factor = cpu["render order"] / cpu["sorted"]
+    order_s = max(order_factor - 1.0, 0.0) * per["tight_gather"] * samples
+    host_s = statistics.median(host)
     return {"rays": rays, "samples_per_ray": samples / max(rays, 1), "reads_per_sample": reads / max(samples, 1),
             "gather_reads_per_point": gather.reads / gather.n,
             "sample_reads_per_point": cost.reads["reference_sample"] / gather.n,
@@ -353,7 +370,64 @@ def profile_reference(r, grid, ps, mats, cam, size, gather, repeat):
             "share_visits": per["visit_rows"] * samples / frame,
             "share_reads": max(per["tight_gather"] - per["visit_rows"], 0.0) * samples / frame,
             "share_shading": max(per["reference_sample"] - per["tight_gather"], 0.0) * samples / frame,
-            "share_search": search / frame, "share_rest": max(frame - sample_s - search, 0.0) / frame}
+            "share_search": search / frame, "order_factor": order_factor, "share_order": order_s / frame,
+            "share_host": host_s / frame, "share_rest": max(frame - sample_s - search - order_s - host_s, 0.0) / frame}
+
+
+class RenderOrder:
+    """The tight gather over the frame's own primary samples in the cells the renderer samples
+    (every ray's, of whole 8 x 8 pixel groups drawn at random up to ``max_points``), once in the
+    order the render meets them (group by group, pixel by pixel within a group, each ray front
+    to back) and once sorted by cell as TightGather's: ``time(order)`` gives one launch's CPU
+    seconds. Their ratio is what the render's order costs the visits and reads."""
+
+    ORDERS = ("render order", "sorted")
+
+    def __init__(self, r, grid, ps, cam, size, gather, step=0.5, max_points=1_000_000, seed=1):
+        import pyopencl as cl
+        from kernels.constants import CELL_NEAR
+        from kernels.device import upload_points
+        w, h = size
+        o, d, t0, t1, _ = camera_rays(cam, w, h, Region.full(w, h), np.linalg.inv(ps.local_to_world))
+        t0, t1 = clip_box(o, d, grid.box_lo[:3].astype(np.float64), grid.box_hi[:3].astype(np.float64), t0, t1)
+        rng = np.random.default_rng(seed)
+        dt = step * grid.support / np.linalg.norm(d, axis=1)
+        jitter = rng.uniform(0, 1, len(o))
+        steps = np.maximum(np.ceil((t1 - t0) / dt - jitter), 0).astype(np.int64)
+        px = np.arange(len(o))
+        group = (px // w // 8) * (-(-w // 8)) + px % w // 8
+        flags = grid.download()["cell_flags"]
+        dims = grid.dims[:3].astype(np.int64)
+        chunks, total = [], 0
+        for g in rng.permutation(group.max() + 1):               # whole groups until enough points
+            rays = px[group == g]
+            ray = np.repeat(rays, steps[rays])
+            if len(ray) == 0:
+                continue
+            k = np.arange(len(ray)) - np.repeat(np.cumsum(steps[rays]) - steps[rays], steps[rays])
+            pts = o[ray] + (t0[ray] + (k + jitter[ray]) * dt[ray])[:, None] * d[ray]
+            c = np.floor((pts - grid.origin[:3]) / grid.origin[3]).astype(np.int64)
+            inside = np.all((c >= 0) & (c < dims), axis=1)
+            cell = np.where(inside, (c[:, 2] * dims[1] + c[:, 1]) * dims[0] + c[:, 0], 0)
+            near = inside & ((flags[cell] & CELL_NEAR) != 0)
+            chunks.append((pts[near], cell[near]))
+            total += int(near.sum())
+            if total >= max_points:
+                break
+        pts, cell = np.concatenate([p for p, _ in chunks]), np.concatenate([c for _, c in chunks])
+        self.n, self.gather = len(pts), gather
+        self.points = {"render order": upload_points(r.device, pts),
+                       "sorted": upload_points(r.device, pts[np.argsort(cell, kind="stable")])}
+        self.out = cl.Buffer(r.device.context, cl.mem_flags.WRITE_ONLY, 16 * max(self.n, 1))
+
+    def time(self, name) -> float:
+        from kernels.bindings import launch
+        g = self.gather
+        c0 = time.process_time()
+        launch(g.kernel, g.queue, (self.n,), None, **g.grid.particle_values(), points=self.points[name],
+               n=np.uint32(self.n), out=self.out)
+        g.queue.finish()
+        return time.process_time() - c0
 
 
 def reference_sample_points(grid, ps, cam, size, step, n_points, rng):
@@ -445,7 +519,10 @@ def print_profiles(profiles):
             ("frame CPU s", "frame_cpu_s", "{:.2f}"), ("frame: cell visits", "share_visits", "{:.0%}"),
             ("frame: reads", "share_reads", "{:.0%}"), ("frame: phases, shading", "share_shading", "{:.0%}"),
             ("frame: interface search", "share_search", "{:.0%}"),
+            ("frame: render order", "share_order", "{:.0%}"),
+            ("frame: host thread", "share_host", "{:.0%}"),
             ("frame: rest (march, surfaces...)", "share_rest", "{:.0%}"),
+            ("gather render order / sorted", "order_factor", "{:.2f}"),
             ("gather reads per point", "gather_reads_per_point", "{:.1f}"),
             ("Reference M reads / cpu-s", "reference_reads_per_cpu_s", "{:.1f}", 1e-6),
             ("tight gather M reads / cpu-s", "gather_reads_per_cpu_s", "{:.1f}", 1e-6),
@@ -455,8 +532,9 @@ def print_profiles(profiles):
         print(f"{label:>30} " + " ".join(f"{fmt.format(p[key] * (scale[0] if scale else 1)):>10}" for p in profiles))
     print("(samples: SPH evaluations of the primary march; rays: pixels with alpha > 0; ns per sample at the "
           "Reference's own sample points (benchmarks/sample_cost.cl); the frame's shares: samples x those costs, "
-          "the interface search = its reads x the cost of a read of an interface point there, the rest the "
-          "remainder: the march between samples, compositing, surface shading)")
+          "the interface search = its reads x the cost of a read of an interface point there, the render order = "
+          "the gather's extra cost in the render's order over sorted, the host = the calling thread's CPU time, "
+          "the rest the remainder: the march between samples, compositing, surface shading)")
 
 
 def main(argv=None):
