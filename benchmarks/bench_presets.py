@@ -396,11 +396,13 @@ class RenderOrder:
         steps = np.maximum(np.ceil((t1 - t0) / dt - jitter), 0).astype(np.int64)
         px = np.arange(len(o))
         group = (px // w // 8) * (-(-w // 8)) + px % w // 8
+        by_group = np.argsort(group, kind="stable")             # pixel order within each group
+        bounds = np.searchsorted(group[by_group], np.arange(group.max() + 2))
         flags = grid.download()["cell_flags"]
         dims = grid.dims[:3].astype(np.int64)
         chunks, total = [], 0
         for g in rng.permutation(group.max() + 1):               # whole groups until enough points
-            rays = px[group == g]
+            rays = by_group[bounds[g]:bounds[g + 1]]
             ray = np.repeat(rays, steps[rays])
             if len(ray) == 0:
                 continue
