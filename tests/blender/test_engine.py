@@ -215,8 +215,8 @@ def test_film_transparent_alpha_is_opacity(scene, tmp_image):
 def test_cancel_is_polled_before_every_tile_and_stops_the_render(scene, tmp_image, monkeypatch):
     """A cancel request (what Esc does through test_break) is polled before every tile (a
     short kernel launch, tests/test_extreme_data.py): the render launches nothing after the
-    poll that sees it and returns with the passes it finished. (The latency in seconds:
-    benchmarks/bench_cancel.py.)"""
+    poll that sees it and returns with the passes it finished. Counted, not timed: the
+    latency in seconds depends on the machine's load."""
     bpy.ops.sph.add_demo_dataset(count=100000)
     scene.render.resolution_x, scene.render.resolution_y = 480, 360
     scene.sph.samples = 64
