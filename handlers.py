@@ -6,13 +6,15 @@
 the current frame; ``save_pre`` stores source paths relative to the .blend when Blender's
 *Default Relative Paths* preference is on (as it does for images); ``render_init`` and
 ``render_write`` give farm renders (``farm render``, ``blender -b -a`` with Overwrite off and
-Placeholders on) their semantics (farm/ui.py). All are persistent (they survive loading a file)
-and registered once, however often the add-on is enabled.
+Placeholders on) their semantics (farm/ui.py); ``render_complete`` and ``render_cancel`` free the
+grid an animation render prepared for a frame it will not render (render_engine/next_frame.py).
+All are persistent (they survive loading a file) and registered once, however often the add-on
+is enabled.
 """
 import bpy
 from bpy.app.handlers import persistent
 
-from . import versioning
+from . import render_engine, versioning
 from .farm import ui as farm_ui
 from .scene_data import series
 
@@ -40,6 +42,11 @@ def sph_farm_render_write(scene, *_args):
 
 
 @persistent
+def sph_render_end(*_args):
+    render_engine.next_frame.discard()
+
+
+@persistent
 def sph_source_save_pre(blend_path="", *_args):
     if blend_path and bpy.context.preferences.filepaths.use_relative_paths:
         series.make_paths_relative(bpy.data.objects, blend_path)
@@ -49,6 +56,8 @@ HANDLERS = ((bpy.app.handlers.frame_change_pre, sph_sequence_frame_change),
             (bpy.app.handlers.load_post, sph_sequence_load_post),
             (bpy.app.handlers.render_init, sph_farm_render_init),
             (bpy.app.handlers.render_write, sph_farm_render_write),
+            (bpy.app.handlers.render_complete, sph_render_end),
+            (bpy.app.handlers.render_cancel, sph_render_end),
             (bpy.app.handlers.save_pre, sph_source_save_pre))
 
 

@@ -6,6 +6,7 @@ from ..properties import ENGINE_ID
 from ..scene_data.preferences import device_preference
 from ..render_passes import enabled_passes
 from . import viewport
+from .next_frame import pipeline as next_frame
 from .final import (FinalRender, _cancel_requested, _renderers, final_grids, frame_size,  # noqa: F401 (API)
                     get_renderer, last_render_stats, render_settings, request_cancel)
 
@@ -86,6 +87,7 @@ def unregister():
     for panel in _added_to:
         panel.COMPAT_ENGINES.discard(ENGINE_ID)
     _added_to.clear()
+    next_frame.shutdown()                 # its worker and grid, as final_grids
     final_grids.release()                 # its device buffers belong to a renderer dropped next
     _renderers.clear()
     bpy.utils.unregister_class(SPHRenderEngine)

@@ -9,6 +9,7 @@ import numpy as np
 
 import bpy
 
+from ..kernels.cache import build_interior_cache
 from ..kernels.device import OpenCLUnavailable
 from ..kernels.particles import ParticleDataError
 from ..kernels.renderer import Cancelled, Region, Renderer
@@ -16,6 +17,7 @@ from ..kernels.scene import RenderSettings, preset_fields
 from ..scene_data.preferences import device_preference
 from ..render_passes import ENGINE_SOURCES, enabled_passes, needs_compositor_passes, pixels
 from .. import session_state
+from .next_frame import pipeline as next_frame
 from .particle_cache import GridCache
 from .progress import progress_line
 from .scene_export import EmptyFrame, export_camera, export_lights, export_particles, world_background
@@ -93,6 +95,7 @@ class FinalRender:
         self.settings = None
         self.extra = []
         self.prepare_compiled = False
+        self.prepared_ahead = False            # the grid was built while the previous frame rendered
 
     def run(self):
         _cancel_requested.clear()
@@ -168,10 +171,22 @@ class FinalRender:
         if cold:
             print(f"SPH Stochastic: building grid, {COMPILING}", flush=True)
         self.engine.update_stats("", f"SPH Stochastic: building grid{', ' + COMPILING if cold else ''}")
-        grid = final_grids.grid_for(renderer, exported.particles, self.settings.kernel,
-                                    self.scene.sph.importance_bins, self.scene.sph.importance_iterations,
-                                    cancel=self.cancelled)
+        key = GridCache.key_for(renderer, self.settings.kernel, self.scene.sph.importance_bins,
+                                self.scene.sph.importance_iterations)
+        ahead = next_frame.take(renderer, exported.particles, key)   # built while the last frame rendered
+        if ahead is not None:
+            final_grids.adopt(ahead, exported.particles, key)
+            grid = ahead
+        else:
+            grid = final_grids.grid_for(renderer, exported.particles, self.settings.kernel,
+                                        self.scene.sph.importance_bins, self.scene.sph.importance_iterations,
+                                        cancel=self.cancelled)
+        self.prepared_ahead = ahead is not None
         try:
+            if self.engine.is_animation:
+                if self.settings.interior_cache:      # before the worker starts: it launches the cache's kernels
+                    build_interior_cache(grid, renderer.program_defines(grid.kernel, grid.per_particle_support))
+                next_frame.start(self.scene, self.depsgraph, renderer, key, self.settings.interior_cache)
             self._render_grid(exported, camera, renderer, grid, t0)
         except BaseException as exc:
             if not isinstance(exc, Cancelled):     # a device error may have left it unusable
@@ -215,7 +230,8 @@ class FinalRender:
         total = time.perf_counter() - t0
         summary = (f"SPH Stochastic: {particles.count} particles, {len(particles.phase_values)} phases, "
                    f"{self.width}x{self.height} px, preprocessing {sum(grid.timings_ms.values()):.1f} ms"
-                   f"{' (with compiling its kernels)' if self.prepare_compiled else ''}, "
+                   f"{' (with compiling its kernels)' if self.prepare_compiled else ''}"
+                   f"{' (while the previous frame rendered)' if self.prepared_ahead else ''}, "
                    f"render {result.stats['render_s']:.2f} s, "
                    f"{'kernels compiled in %.2f s (first run only), ' % result.stats['compile_s'] if result.stats['compile_s'] else ''}"
                    f"{result.passes_done}/{self.settings.samples} passes, "
@@ -226,7 +242,7 @@ class FinalRender:
         print(summary)
         last_render_stats.clear()
         last_render_stats.update(result.stats, cancelled=result.cancelled, passes_done=result.passes_done,
-                                 grid_reused=final_grids.reused)
+                                 grid_reused=final_grids.reused, grid_prepared_ahead=self.prepared_ahead)
 
     def _pass_pixels(self, result, renderer, grid, particles, camera) -> dict:
         """{pass name: pixels} of the enabled passes: the compositor passes the render gathered,

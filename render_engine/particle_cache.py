@@ -32,7 +32,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-counters = {"exports": 0, "grid_builds": 0, "grid_reuses": 0, "geometry_checks": 0}
+counters = {"exports": 0, "grid_builds": 0, "grid_reuses": 0, "geometry_checks": 0,
+            "grids_ahead": 0, "grids_ahead_used": 0}       # next_frame.py: built / used ahead
 
 
 def reset_counters():
@@ -78,8 +79,12 @@ class GridCache:
         self.key = None
         self.reused = False             # whether the last grid_for gave the kept grid back
 
+    @staticmethod
+    def key_for(renderer, kernel: str, bins: int, iterations: int) -> tuple:
+        return id(renderer), kernel, int(bins), int(iterations)
+
     def grid_for(self, renderer, particles, kernel: str, bins: int, iterations: int, cancel=None):
-        key = (id(renderer), kernel, int(bins), int(iterations))
+        key = self.key_for(renderer, kernel, bins, iterations)
         if self.grid is not None and key == self.key and same_grid_input(self.particles, particles):
             counters["grid_reuses"] += 1
             self.particles, self.reused = particles, True    # the newest carries the transform
@@ -90,6 +95,12 @@ class GridCache:
         counters["grid_builds"] += 1
         self.particles, self.key = particles, key
         return self.grid
+
+    def adopt(self, grid, particles, key: tuple):
+        """Keep ``grid``, built elsewhere from ``particles`` with ``key`` (next_frame.py), in
+        place of the kept one."""
+        self.release()
+        self.grid, self.particles, self.key, self.reused = grid, particles, key, False
 
     def release(self):
         if self.grid is not None:

@@ -1,0 +1,234 @@
+"""An animation render (``-a``, ``bpy.ops.render.render(animation=True)``, ``farm render``)
+builds frame N+1's grid while frame N's passes run.
+
+What Blender allows: it renders an animation frame by frame on the main thread --
+``frame_change_pre`` (the series handler loads the frame's file into the mesh), the depsgraph,
+``RenderEngine.render`` (export, grid, passes), writing the image -- and bpy may be used from
+that thread only. The mesh holds frame N until frame N is written, so frame N+1 cannot be
+exported early. What can run beside frame N without bpy is everything after the file: the
+series' read-ahead (readers/frames.py) decodes frame N+1's file in a thread already; this
+module then predicts, from the decoded arrays alone, the ParticleSet that the export of that
+frame will give, and builds its grid, importance, rest densities and interior cache in a worker
+thread on a command queue of its own (the device runs both frames' kernels, the host's share of
+the grid build runs beside the passes' waits).
+
+The prediction mirrors the export's single-object path (render_engine/scene_export.py,
+``export_particles``) on a stand-in of the mesh that ``write_frame`` would make of the decoded
+particles. It is speculation and never decides what is drawn: frame N+1's render exports as
+always and takes the prepared grid only when that export is bit for bit the ParticleSet the
+grid was built from (particle_cache.same_grid_input) and the kernel and importance settings are
+the same; otherwise the prepared grid is dropped and the frame builds its own. Scenes the
+prediction does not cover (several SPH objects, several series merged into one object,
+modifiers, transfer functions, a frame whose file does not change) are not prepared ahead.
+
+Thread rules: the worker touches no bpy (everything it needs of the scene is copied on the
+main thread in ``start``), uses its own queue, and launches only kernels that the main thread
+does not launch while frame N renders (grid, importance, the rest-density probes, the interior
+cache: frame N's cache is built before the worker starts, final.py).
+"""
+from __future__ import annotations
+
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from types import SimpleNamespace
+
+import numpy as np
+
+from . import particle_cache
+
+# Off: every frame builds its own grid (benchmarks and tests compare)
+PREPARE_AHEAD = True
+
+
+@dataclass
+class _Job:
+    key: tuple                      # the grid cache key (renderer, kernel, bins, iterations)
+    path: str
+    future: object
+    stop: threading.Event
+
+
+class _Values:
+    def __init__(self, array):
+        self.array = array
+
+    def __len__(self):
+        return len(self.array)
+
+    def foreach_get(self, _field, buf):
+        buf[...] = self.array.reshape(-1)          # numpy casts as Blender's foreach_get does
+
+
+class _Attribute:
+    domain = "POINT"
+
+    def __init__(self, data_type, array):
+        self.data_type, self.data = data_type, _Values(array)
+
+
+class StoredMesh:
+    """What the export reads of the mesh ``write_frame`` makes of decoded particles: the
+    point attributes by name, type and the values as stored (positions as float32)."""
+
+    def __init__(self, data):
+        from ..scene_data.particle_object import point_layout
+        self.attributes = {"position": _Attribute("FLOAT_VECTOR", np.asarray(data.positions, np.float32))}
+        for a in point_layout(data):
+            self.attributes[a.name] = _Attribute(a.type, np.ascontiguousarray(a.values, dtype=a.dtype))
+
+
+def predicted_particles(snapshot, data):
+    """The ParticleSet the export of a single SPH object gives once ``data`` (decoded
+    particles) is written into its mesh; ``snapshot``: the object's settings copied on the main
+    thread. Raises what make_particle_set raises (the frame then builds its own grid)."""
+    from ..kernels.scene import density_masses, fill_rest_density, make_particle_set
+    from .scene_export import check_phase_values, object_positions, read_attribute
+    mesh, n, w = StoredMesh(data), data.count, []
+    pos = object_positions(mesh)
+    phases = read_attribute(mesh, snapshot.phase_attribute, n, "phase", w)
+    if phases is not None and phases.ndim > 1:
+        phases = phases[:, 0]
+    mass = read_attribute(mesh, snapshot.mass_attribute, n, "mass", w)
+    density = read_attribute(mesh, snapshot.density_attribute, n, "density", w)
+    phases = check_phase_values(snapshot.obj, phases)
+    if mass is None and density is not None and snapshot.particle_volume > 0:
+        mass = density_masses(density, phases, snapshot.particle_volume, snapshot.rest)
+        density = fill_rest_density(density, phases, snapshot.rest)
+    # no phase row uses a transfer function (start() checks): every coordinate is 0
+    return make_particle_set(pos, snapshot.support_radius, phases, mass, density, attribute=np.zeros(n),
+                             local_to_world=snapshot.matrix)
+
+
+def _snapshot(obj):
+    """The settings of an evaluated SPH object that predicted_particles reads, copied (bpy
+    stays on the main thread)."""
+    from .scene_export import _matrix
+    s = obj.original.sph
+    return SimpleNamespace(
+        obj=SimpleNamespace(name=obj.name, original=SimpleNamespace(sph=SimpleNamespace(phase_attribute=s.phase_attribute))),
+        phase_attribute=s.phase_attribute, mass_attribute=s.mass_attribute, density_attribute=s.density_attribute,
+        particle_volume=s.particle_volume, support_radius=s.support_radius,
+        rest={row.value: row.rest_density for row in s.phases if row.rest_density > 0}, matrix=_matrix(obj))
+
+
+def next_file(scene, depsgraph):
+    """(evaluated object, file, read option) of the frame an animation renders after this
+    one, or None where the prediction does not cover the scene or the file stays the same."""
+    from ..scene_data.series import files_for_frame
+    from .scene_export import sph_objects
+    following = scene.frame_current + max(1, scene.frame_step)
+    if following > scene.frame_end:
+        return None
+    objects = sph_objects(depsgraph)
+    if len(objects) != 1:
+        return None
+    obj = objects[0]
+    original = obj.original
+    seq = getattr(original, "sph_source", None)
+    if (obj.type != "MESH" or seq is None or not seq.is_sequence or seq.series_count != 1 or len(original.modifiers)
+            or any(row.use_transfer for row in original.sph.phases)):
+        return None
+    path = files_for_frame(seq, following)[0][0]
+    if path is None or path == seq.loaded_path:
+        return None
+    return obj, path, seq.read_phase
+
+
+class NextFrame:
+    """At most one grid prepared ahead. ``start`` (main thread, frame N) copies what the
+    worker needs and starts it; ``take`` (main thread, frame N+1) waits for it and gives the
+    grid back when the exported particles are the predicted ones; ``discard`` stops and frees."""
+
+    def __init__(self):
+        self.job: _Job | None = None
+        self._executor = None
+
+    def start(self, scene, depsgraph, renderer, key: tuple, interior_cache: bool):
+        """Prepare the grid of the frame after ``scene.frame_current`` in the worker, when
+        the scene is one the prediction covers; the job or None."""
+        self.discard()
+        if not PREPARE_AHEAD:
+            return None
+        try:
+            found = next_file(scene, depsgraph)
+        except Exception:  # noqa: BLE001 - preparing ahead is an optimisation, never a failure of the frame
+            found = None
+        if found is None:
+            return None
+        obj, path, read_phase = found
+        snapshot = _snapshot(obj)
+        _renderer_key, kernel, bins, iterations = key
+        stop = threading.Event()
+        if self._executor is None:
+            self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sph-next-frame")
+        future = self._executor.submit(_prepare, renderer, snapshot, path, read_phase, kernel, bins, iterations,
+                                       interior_cache, stop)
+        self.job = _Job(key, path, future, stop)
+        return self.job
+
+    def take(self, renderer, particles, key: tuple):
+        """The prepared grid if it was built from ``particles`` (bit for bit) with ``key``,
+        else None (a prepared grid that does not match is freed)."""
+        job, self.job = self.job, None
+        if job is None:
+            return None
+        result = job.future.result()            # never raises: _prepare catches
+        if result is None:
+            return None
+        predicted, grid = result
+        if job.key == key and particle_cache.same_grid_input(predicted, particles):
+            grid.device = renderer.device        # the passes use the main queue
+            particle_cache.counters["grids_ahead_used"] += 1
+            return grid
+        grid.release()
+        return None
+
+    def discard(self):
+        job, self.job = self.job, None
+        if job is None:
+            return
+        job.stop.set()
+        result = job.future.result()
+        if result is not None:
+            result[1].release()
+
+    def shutdown(self):
+        self.discard()
+        if self._executor is not None:
+            self._executor.shutdown(wait=True)
+            self._executor = None
+
+
+def _prepare(renderer, snapshot, path, read_phase, kernel, bins, iterations, interior_cache, stop):
+    """The worker: decode (through the read-ahead's cache), predict, build. (predicted
+    ParticleSet, grid) or None; never raises (the frame then builds its own grid)."""
+    import pyopencl as cl
+
+    from ..kernels.cache import build_interior_cache
+    from ..kernels.device import Device
+    from ..kernels.renderer import Renderer
+    from ..readers import frames
+    try:
+        data = frames.load_frame(path, read_phase, warnings=[])
+        if stop.is_set() or data.count == 0:
+            return None
+        predicted = predicted_particles(snapshot, data)
+        main = renderer.device
+        device = Device(main.context, cl.CommandQueue(main.context), main.name, main.platform)
+        worker = Renderer(device=device, defines=renderer.defines)
+        grid = worker.prepare(predicted, kernel, bins, iterations, cancel=stop.is_set)
+        try:
+            if interior_cache:
+                build_interior_cache(grid, worker.program_defines(grid.kernel, grid.per_particle_support))
+            device.queue.finish()
+        except BaseException:
+            grid.release()
+            raise
+        particle_cache.counters["grids_ahead"] += 1
+        return predicted, grid
+    except Exception:  # noqa: BLE001 - a failure here only means the frame builds its own grid
+        return None
+
+
+pipeline = NextFrame()

@@ -1,0 +1,97 @@
+"""Issue 27: an animation render builds frame N+1's grid while frame N renders
+(render_engine/next_frame.py). The prepared grid is used only when the frame's export is bit
+for bit the particles it was built from: the frames are bit-identical to a render that builds
+every grid itself, and a particle moved after the file was loaded makes the frame build its own.
+Counted through particle_cache.counters."""
+import sys
+
+import bpy
+import numpy as np
+import pytest
+
+from conftest import ADDON, add_camera, read_exr
+from test_import_series import importer, write_fluid_series
+
+FRAMES = 4
+
+
+def module(name):
+    return sys.modules[f"{ADDON}.{name}"]
+
+
+def counts():
+    return dict(module("render_engine.particle_cache").counters)
+
+
+@pytest.fixture
+def series(scene, tmp_path):
+    paths, data = write_fluid_series(tmp_path, "Fluid", [1500] * FRAMES, (0.3, 0.0, 0.3), 5)
+    scene.frame_start, scene.frame_end = 1, FRAMES
+    scene.frame_set(1)
+    obj = importer()(bpy.context, [paths[0]])
+    add_camera(scene)
+    engine = module("render_engine")
+    engine.final_grids.release()
+    module("render_engine.particle_cache").reset_counters()
+    yield obj
+    module("render_engine.next_frame").PREPARE_AHEAD = True
+    engine.final_grids.release()
+
+
+def render_animation(scene, folder, ahead: bool):
+    module("render_engine.next_frame").PREPARE_AHEAD = ahead
+    module("render_engine").final_grids.release()
+    module("render_engine.particle_cache").reset_counters()
+    scene.render.image_settings.file_format = "OPEN_EXR"
+    scene.render.image_settings.color_depth = "32"
+    scene.render.filepath = str(folder / "f_")
+    bpy.ops.render.render(animation=True)
+    return [read_exr(scene.render.frame_path(frame=f)) for f in range(1, FRAMES + 1)], counts()
+
+
+def test_animation_uses_the_grids_prepared_ahead_and_renders_the_same_frames(scene, series, tmp_path):
+    ahead, c = render_animation(scene, tmp_path / "a", True)
+    # frame 1 builds its grid; each later frame's was built while the one before rendered
+    assert c["grids_ahead"] == FRAMES - 1 and c["grids_ahead_used"] == FRAMES - 1
+    assert c["grid_builds"] == 1
+    assert module("render_engine").last_render_stats["grid_prepared_ahead"]
+    assert module("render_engine.next_frame").pipeline.job is None      # nothing left past the end
+
+    own, c = render_animation(scene, tmp_path / "b", False)
+    assert c["grids_ahead"] == 0 and c["grid_builds"] == FRAMES
+    for a, b in zip(ahead, own):
+        assert np.array_equal(a, b)                             # bit-identical frames
+    assert not np.array_equal(ahead[1], ahead[2])               # the frames differ
+
+
+def test_a_particle_moved_after_the_file_was_loaded_invalidates_the_prepared_grid(scene, series, tmp_path):
+    def move(scene_, *_):
+        if scene_.frame_current == 3:                           # after the series handler loaded it
+            series.data.vertices[7].co.z += 0.05
+            series.data.update()
+    bpy.app.handlers.frame_change_post.append(move)
+    try:
+        ahead, c = render_animation(scene, tmp_path / "a", True)
+        assert c["grids_ahead"] == FRAMES - 1 and c["grids_ahead_used"] == FRAMES - 2
+        assert c["grid_builds"] == 2                            # frame 1 and the moved frame 3
+        own, _ = render_animation(scene, tmp_path / "b", False)
+    finally:
+        bpy.app.handlers.frame_change_post.remove(move)
+    for a, b in zip(ahead, own):
+        assert np.array_equal(a, b)
+
+
+def test_the_prediction_is_the_export_of_the_frame(scene, series):
+    next_frame = module("render_engine.next_frame")
+    frames = module("readers.frames")
+    scene.frame_set(2)
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    exported = module("render_engine.scene_export").export_particles(depsgraph)
+    obj = next(o for o in module("render_engine.scene_export").sph_objects(depsgraph))
+    path = series.sph_source.loaded_path
+    predicted = next_frame.predicted_particles(next_frame._snapshot(obj), frames.load_frame(path))
+    assert module("render_engine.particle_cache").same_grid_input(predicted, exported.particles)
+    scene.frame_set(1)
+    assert next_frame.next_file(scene, depsgraph)[1] == path     # what frame 1 prepares
+    scene.frame_set(FRAMES)
+    assert next_frame.next_file(scene, bpy.context.evaluated_depsgraph_get()) is None    # the last frame
