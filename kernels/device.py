@@ -126,7 +126,10 @@ def get_device(preference: str | None = None) -> Device:
 
 class Program:
     """A built program whose kernels are created once and reused (creating a kernel object
-    per launch is expensive on some drivers)."""
+    per launch is expensive on some drivers), one kernel object per thread: setting a kernel's
+    arguments is the one OpenCL call that is not thread-safe (OpenCL 1.2, appendix A.2), and
+    two threads may launch the same kernel (an animation builds the next frame's grid in a
+    worker, render_engine/next_frame.py; the UI's viewport and an F12 render run on two)."""
 
     def __init__(self, program):
         self.program = program
@@ -134,10 +137,12 @@ class Program:
 
     def __getattr__(self, name):
         kernels = self.__dict__["_kernels"]
-        if name not in kernels:
+        key = (threading.get_ident(), name)
+        kernel = kernels.get(key)
+        if kernel is None:
             import pyopencl as cl
-            kernels[name] = cl.Kernel(self.__dict__["program"], name)
-        return kernels[name]
+            kernel = kernels.setdefault(key, cl.Kernel(self.__dict__["program"], name))
+        return kernel
 
 
 def shared_defines(defines: dict | None = None) -> dict:

@@ -9,7 +9,6 @@ import numpy as np
 
 import bpy
 
-from ..kernels.cache import build_interior_cache
 from ..kernels.device import OpenCLUnavailable
 from ..kernels.particles import ParticleDataError
 from ..kernels.renderer import Cancelled, Region, Renderer
@@ -161,32 +160,36 @@ class FinalRender:
 
     def _render(self):
         t0 = time.perf_counter()
-        exported = export_particles(self.depsgraph)
+        ahead_job = next_frame.claim()            # this frame's grid, built while the last one rendered
+        try:
+            renderer = get_renderer(device_preference(bpy.context))
+            key = GridCache.key_for(renderer, self.settings.kernel, self.scene.sph.importance_bins,
+                                    self.scene.sph.importance_iterations)
+            if self.engine.is_animation:              # the next frame's, while this one renders
+                next_frame.start(self.scene, self.depsgraph, renderer, key, self.settings.interior_cache)
+            exported = export_particles(self.depsgraph)
+            ahead = next_frame.use(ahead_job, renderer, exported.particles, key)
+            ahead_job = None
+        finally:
+            next_frame.drop(ahead_job)            # the export failed: free it
         self.settings.lights, light_warnings = export_lights(self.depsgraph, exported)
         for w in exported.warnings + light_warnings:
             self.warn(w)
         camera = export_camera(self.scene, self.scene.camera)
-        renderer = get_renderer(device_preference(bpy.context))
-        cold = self.prepare_compiled = renderer.prepare_compiles(exported.particles, self.settings.kernel)
+        cold = self.prepare_compiled = ahead is None and renderer.prepare_compiles(exported.particles,
+                                                                                   self.settings.kernel)
         if cold:
             print(f"SPH Stochastic: building grid, {COMPILING}", flush=True)
-        self.engine.update_stats("", f"SPH Stochastic: building grid{', ' + COMPILING if cold else ''}")
-        key = GridCache.key_for(renderer, self.settings.kernel, self.scene.sph.importance_bins,
-                                self.scene.sph.importance_iterations)
-        ahead = next_frame.take(renderer, exported.particles, key)   # built while the last frame rendered
         if ahead is not None:
             final_grids.adopt(ahead, exported.particles, key)
             grid = ahead
         else:
+            self.engine.update_stats("", f"SPH Stochastic: building grid{', ' + COMPILING if cold else ''}")
             grid = final_grids.grid_for(renderer, exported.particles, self.settings.kernel,
                                         self.scene.sph.importance_bins, self.scene.sph.importance_iterations,
                                         cancel=self.cancelled)
         self.prepared_ahead = ahead is not None
         try:
-            if self.engine.is_animation:
-                if self.settings.interior_cache:      # before the worker starts: it launches the cache's kernels
-                    build_interior_cache(grid, renderer.program_defines(grid.kernel, grid.per_particle_support))
-                next_frame.start(self.scene, self.depsgraph, renderer, key, self.settings.interior_cache)
             self._render_grid(exported, camera, renderer, grid, t0)
         except BaseException as exc:
             if not isinstance(exc, Cancelled):     # a device error may have left it unusable

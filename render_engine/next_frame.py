@@ -22,9 +22,9 @@ prediction does not cover (several SPH objects, several series merged into one o
 modifiers, transfer functions, a frame whose file does not change) are not prepared ahead.
 
 Thread rules: the worker touches no bpy (everything it needs of the scene is copied on the
-main thread in ``start``), uses its own queue, and launches only kernels that the main thread
-does not launch while frame N renders (grid, importance, the rest-density probes, the interior
-cache: frame N's cache is built before the worker starts, final.py).
+main thread in ``start``, when frame N's render begins) and uses its own command queue and its
+own kernel objects (kernels/device.py Program); its buffers are complete (its queue finished)
+before frame N+1 uses them on the main queue.
 """
 from __future__ import annotations
 
@@ -136,13 +136,18 @@ def next_file(scene, depsgraph):
 
 
 class NextFrame:
-    """At most one grid prepared ahead. ``start`` (main thread, frame N) copies what the
-    worker needs and starts it; ``take`` (main thread, frame N+1) waits for it and gives the
-    grid back when the exported particles are the predicted ones; ``discard`` stops and frees."""
+    """At most one grid being prepared ahead. Frame N's render (main thread) ``claim``s the job
+    started for it, ``start``s the one of frame N+1 (the worker runs one job at a time, so it
+    begins once frame N's is done) and, after its export, ``use``s the claimed job: the grid
+    if the exported particles are the predicted ones. ``drop`` frees a job's grid."""
 
     def __init__(self):
         self.job: _Job | None = None
         self._executor = None
+
+    def claim(self) -> _Job | None:
+        job, self.job = self.job, None
+        return job
 
     def start(self, scene, depsgraph, renderer, key: tuple, interior_cache: bool):
         """Prepare the grid of the frame after ``scene.frame_current`` in the worker, when
@@ -167,10 +172,10 @@ class NextFrame:
         self.job = _Job(key, path, future, stop)
         return self.job
 
-    def take(self, renderer, particles, key: tuple):
-        """The prepared grid if it was built from ``particles`` (bit for bit) with ``key``,
-        else None (a prepared grid that does not match is freed)."""
-        job, self.job = self.job, None
+    @staticmethod
+    def use(job: _Job | None, renderer, particles, key: tuple):
+        """The grid of ``job`` (waited for) if it was built from ``particles`` (bit for bit)
+        with ``key``, else None (a grid that does not match is freed)."""
         if job is None:
             return None
         result = job.future.result()            # never raises: _prepare catches
@@ -184,14 +189,18 @@ class NextFrame:
         grid.release()
         return None
 
-    def discard(self):
-        job, self.job = self.job, None
+    @staticmethod
+    def drop(job: _Job | None):
+        """Stop ``job`` and free its grid."""
         if job is None:
             return
         job.stop.set()
         result = job.future.result()
         if result is not None:
             result[1].release()
+
+    def discard(self):
+        self.drop(self.claim())
 
     def shutdown(self):
         self.discard()
