@@ -87,6 +87,13 @@ class Device:
     def label(self) -> str:
         return f"{self.name} ({self.platform})"
 
+    @property
+    def runs_on_host(self) -> bool:
+        """Whether the device is the host's CPU (CL_DEVICE_TYPE_CPU): its kernels run on the
+        cores the host's own threads need."""
+        import pyopencl as cl
+        return bool(self.context.devices[0].type & cl.device_type.CPU)
+
 
 _lock = threading.Lock()
 _devices: dict[tuple, Device] = {}

@@ -37,8 +37,11 @@ import numpy as np
 
 from . import particle_cache
 
-# Off: every frame builds its own grid (benchmarks and tests compare)
-PREPARE_AHEAD = True
+# None: prepare ahead where the device is not the host's CPU. On a CPU device the passes use
+# every core already: the worker took cores from them and duplicated the export's work, and on
+# a 2-core CPU an animation got slower (benchmarks/RESULTS.md, time series). True / False:
+# always / never (tests and benchmarks).
+PREPARE_AHEAD = None
 
 
 @dataclass
@@ -153,7 +156,7 @@ class NextFrame:
         """Prepare the grid of the frame after ``scene.frame_current`` in the worker, when
         the scene is one the prediction covers; the job or None."""
         self.discard()
-        if not PREPARE_AHEAD:
+        if not (PREPARE_AHEAD if PREPARE_AHEAD is not None else not renderer.device.runs_on_host):
             return None
         try:
             found = next_file(scene, depsgraph)

@@ -34,11 +34,11 @@ def series(scene, tmp_path):
     engine.final_grids.release()
     module("render_engine.particle_cache").reset_counters()
     yield obj
-    module("render_engine.next_frame").PREPARE_AHEAD = True
+    module("render_engine.next_frame").PREPARE_AHEAD = None
     engine.final_grids.release()
 
 
-def render_animation(scene, folder, ahead: bool):
+def render_animation(scene, folder, ahead):
     module("render_engine.next_frame").PREPARE_AHEAD = ahead
     module("render_engine").final_grids.release()
     module("render_engine.particle_cache").reset_counters()
@@ -95,3 +95,10 @@ def test_the_prediction_is_the_export_of_the_frame(scene, series):
     assert next_frame.next_file(scene, depsgraph)[1] == path     # what frame 1 prepares
     scene.frame_set(FRAMES)
     assert next_frame.next_file(scene, bpy.context.evaluated_depsgraph_get()) is None    # the last frame
+
+
+def test_by_default_only_a_device_that_is_not_the_host_cpu_prepares_ahead(scene, series, tmp_path):
+    _, c = render_animation(scene, tmp_path / "a", None)
+    on_host = module("render_engine").get_renderer(None).device.runs_on_host
+    assert c["grids_ahead"] == (0 if on_host else FRAMES - 1)
+    assert c["grid_builds"] == (FRAMES if on_host else 1)
