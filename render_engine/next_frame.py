@@ -1,5 +1,6 @@
 """An animation render (``-a``, ``bpy.ops.render.render(animation=True)``, ``farm render``)
-builds frame N+1's grid while frame N's passes run.
+builds frame N+1's grid while frame N's passes run -- by default where the device is not the
+host's CPU (``PREPARE_AHEAD``).
 
 What Blender allows: it renders an animation frame by frame on the main thread --
 ``frame_change_pre`` (the series handler loads the frame's file into the mesh), the depsgraph,
