@@ -29,6 +29,7 @@ before frame N+1 uses them on the main queue.
 """
 from __future__ import annotations
 
+import os
 import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -118,10 +119,16 @@ def _snapshot(obj):
 
 def next_file(scene, depsgraph):
     """(evaluated object, file, read option) of the frame an animation renders after this
-    one, or None where the prediction does not cover the scene or the file stays the same."""
+    one (skipping those No Overwrite skips), or None where the prediction does not cover the
+    scene or the file stays the same."""
     from ..scene_data.series import files_for_frame
     from .scene_export import sph_objects
-    following = scene.frame_current + max(1, scene.frame_step)
+    step, render = max(1, scene.frame_step), scene.render
+    following = scene.frame_current + step
+    # No Overwrite (farm renders): Blender skips a frame whose image exists
+    while (following <= scene.frame_end and not render.use_overwrite and not render.is_movie_format
+           and os.path.exists(render.frame_path(frame=following))):
+        following += step
     if following > scene.frame_end:
         return None
     objects = sph_objects(depsgraph)

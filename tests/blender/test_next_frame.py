@@ -102,3 +102,20 @@ def test_by_default_only_a_device_that_is_not_the_host_cpu_prepares_ahead(scene,
     on_host = module("render_engine").get_renderer(None).device.runs_on_host
     assert c["grids_ahead"] == (0 if on_host else FRAMES - 1)
     assert c["grid_builds"] == (FRAMES if on_host else 1)
+
+
+def test_a_farm_render_prepares_the_frames_it_renders_and_not_those_it_skips(scene, series, tmp_path):
+    blend, outputs = module("farm.blend"), module("farm.outputs")
+    module("render_engine.next_frame").PREPARE_AHEAD = True
+    scene.render.image_settings.file_format = "PNG"
+    scene.render.filepath = str(tmp_path / "render" / "f_")
+    path = str(tmp_path / "series.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    assert blend.render_frames(path, "3", log=lambda _: None) == []        # frame 3 done earlier
+    module("render_engine").final_grids.release()
+    module("render_engine.particle_cache").reset_counters()
+    assert blend.render_frames(path, "1-4", log=lambda _: None) == []      # python -m <package>.farm render
+    c = counts()
+    # frame 1 builds its own, 1 prepares 2 and 2 prepares 4: frame 3 is skipped, not prepared
+    assert c["grids_ahead"] == 2 and c["grids_ahead_used"] == 2 and c["grid_builds"] == 1
+    assert all(outputs.frame_state(str(tmp_path / "render" / f"f_{f:04d}.png")) == outputs.DONE for f in range(1, 5))
