@@ -165,8 +165,6 @@ class FinalRender:
             renderer = get_renderer(device_preference(bpy.context))
             key = GridCache.key_for(renderer, self.settings.kernel, self.scene.sph.importance_bins,
                                     self.scene.sph.importance_iterations)
-            if self.engine.is_animation:              # the next frame's, while this one renders
-                next_frame.start(self.scene, self.depsgraph, renderer, key, self.settings.interior_cache)
             exported = export_particles(self.depsgraph)
             ahead = next_frame.use(ahead_job, renderer, exported.particles, key)
             ahead_job = None
@@ -189,6 +187,9 @@ class FinalRender:
                                         self.scene.sph.importance_bins, self.scene.sph.importance_iterations,
                                         cancel=self.cancelled)
         self.prepared_ahead = ahead is not None
+        if self.engine.is_animation:                  # the next frame's, while this one renders
+            # after this frame's grid replaced the last one: at most two grids on the device
+            next_frame.start(self.scene, self.depsgraph, renderer, key, self.settings.interior_cache, grid)
         try:
             self._render_grid(exported, camera, renderer, grid, t0)
         except BaseException as exc:

@@ -23,7 +23,7 @@ prediction does not cover (several SPH objects, several series merged into one o
 modifiers, transfer functions, a frame whose file does not change) are not prepared ahead.
 
 Thread rules: the worker touches no bpy (everything it needs of the scene is copied on the
-main thread in ``start``, when frame N's render begins) and uses its own command queue and its
+main thread in ``start``, once frame N's grid is in place) and uses its own command queue and its
 own kernel objects (kernels/device.py Program); its buffers are complete (its queue finished)
 before frame N+1 uses them on the main queue.
 """
@@ -146,11 +146,18 @@ def next_file(scene, depsgraph):
     return obj, path, seq.read_phase
 
 
+def fits_twice(renderer, grid) -> bool:
+    """Whether a second grid like ``grid`` fits beside it (Renderer.check_memory's estimate)."""
+    cells = int(np.prod(np.asarray(grid.dims[:3], np.int64)))
+    need = grid.count * renderer.BYTES_PER_PARTICLE + cells * renderer.BYTES_PER_CELL
+    return 2 * need <= 0.9 * renderer.device_memory()
+
+
 class NextFrame:
     """At most one grid being prepared ahead. Frame N's render (main thread) ``claim``s the job
-    started for it, ``start``s the one of frame N+1 (the worker runs one job at a time, so it
-    begins once frame N's is done) and, after its export, ``use``s the claimed job: the grid
-    if the exported particles are the predicted ones. ``drop`` frees a job's grid."""
+    started for it, ``use``s it after its export (the grid if the exported particles are the
+    predicted ones) and, once its grid is in place, ``start``s the job of frame N+1. ``drop``
+    frees a job's grid."""
 
     def __init__(self):
         self.job: _Job | None = None
@@ -160,11 +167,14 @@ class NextFrame:
         job, self.job = self.job, None
         return job
 
-    def start(self, scene, depsgraph, renderer, key: tuple, interior_cache: bool):
+    def start(self, scene, depsgraph, renderer, key: tuple, interior_cache: bool, grid=None):
         """Prepare the grid of the frame after ``scene.frame_current`` in the worker, when
-        the scene is one the prediction covers; the job or None."""
+        the scene is one the prediction covers and, judged by this frame's ``grid``, two
+        such grids fit the device; the job or None."""
         self.discard()
         if not (PREPARE_AHEAD if PREPARE_AHEAD is not None else not renderer.device.runs_on_host):
+            return None
+        if grid is not None and not fits_twice(renderer, grid):
             return None
         try:
             found = next_file(scene, depsgraph)

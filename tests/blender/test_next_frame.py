@@ -119,3 +119,15 @@ def test_a_farm_render_prepares_the_frames_it_renders_and_not_those_it_skips(sce
     # frame 1 builds its own, 1 prepares 2 and 2 prepares 4: frame 3 is skipped, not prepared
     assert c["grids_ahead"] == 2 and c["grids_ahead_used"] == 2 and c["grid_builds"] == 1
     assert all(outputs.frame_state(str(tmp_path / "render" / f"f_{f:04d}.png")) == outputs.DONE for f in range(1, 5))
+
+
+def test_no_grid_is_prepared_ahead_where_two_do_not_fit_the_device(scene, series, tmp_path, monkeypatch):
+    engine = module("render_engine")
+    renderer = engine.get_renderer(None)
+    bpy.ops.render.render()                                     # a grid of this series, to size
+    grid = engine.final_grids.grid
+    need = (grid.count * renderer.BYTES_PER_PARTICLE
+            + int(np.prod(grid.dims[:3].astype(np.int64))) * renderer.BYTES_PER_CELL)
+    monkeypatch.setattr(type(renderer), "device_memory", lambda self: int(1.5 * need / 0.9))   # one fits
+    _, c = render_animation(scene, tmp_path / "a", True)
+    assert c["grids_ahead"] == 0 and c["grid_builds"] == FRAMES
