@@ -40,9 +40,9 @@ import numpy as np
 from . import particle_cache
 
 # None: prepare ahead where the device is not the host's CPU. On a CPU device the passes use
-# every core already: the worker took cores from them and duplicated the export's work, and on
-# a 2-core CPU an animation got slower (benchmarks/RESULTS.md, time series). True / False:
-# always / never (tests and benchmarks).
+# every core already: the worker takes cores from them and repeats the export's work, so an
+# animation costs more CPU time for no frames per minute that a 2-core CPU could show
+# (benchmarks/RESULTS.md, time series). True / False: always / never (tests and benchmarks).
 PREPARE_AHEAD = None
 
 
