@@ -87,6 +87,13 @@ class Device:
     def label(self) -> str:
         return f"{self.name} ({self.platform})"
 
+    @property
+    def runs_on_host(self) -> bool:
+        """Whether the device is the host's CPU (CL_DEVICE_TYPE_CPU): its kernels run on the
+        cores the host's own threads need."""
+        import pyopencl as cl
+        return bool(self.context.devices[0].type & cl.device_type.CPU)
+
 
 _lock = threading.Lock()
 _devices: dict[tuple, Device] = {}
@@ -126,7 +133,10 @@ def get_device(preference: str | None = None) -> Device:
 
 class Program:
     """A built program whose kernels are created once and reused (creating a kernel object
-    per launch is expensive on some drivers)."""
+    per launch is expensive on some drivers), one kernel object per thread: setting a kernel's
+    arguments is the one OpenCL call that is not thread-safe (OpenCL 1.2, appendix A.2), and
+    two threads may launch the same kernel (an animation builds the next frame's grid in a
+    worker, render_engine/next_frame.py; the UI's viewport and an F12 render run on two)."""
 
     def __init__(self, program):
         self.program = program
@@ -134,10 +144,12 @@ class Program:
 
     def __getattr__(self, name):
         kernels = self.__dict__["_kernels"]
-        if name not in kernels:
+        key = (threading.get_ident(), name)
+        kernel = kernels.get(key)
+        if kernel is None:
             import pyopencl as cl
-            kernels[name] = cl.Kernel(self.__dict__["program"], name)
-        return kernels[name]
+            kernel = kernels.setdefault(key, cl.Kernel(self.__dict__["program"], name))
+        return kernel
 
 
 def shared_defines(defines: dict | None = None) -> dict:

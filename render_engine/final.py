@@ -16,6 +16,7 @@ from ..kernels.scene import RenderSettings, preset_fields
 from ..scene_data.preferences import device_preference
 from ..render_passes import ENGINE_SOURCES, enabled_passes, needs_compositor_passes, pixels
 from .. import session_state
+from .next_frame import pipeline as next_frame
 from .particle_cache import GridCache
 from .progress import progress_line
 from .scene_export import EmptyFrame, export_camera, export_lights, export_particles, world_background
@@ -93,6 +94,7 @@ class FinalRender:
         self.settings = None
         self.extra = []
         self.prepare_compiled = False
+        self.prepared_ahead = False            # the grid was built while the previous frame rendered
 
     def run(self):
         _cancel_requested.clear()
@@ -158,19 +160,36 @@ class FinalRender:
 
     def _render(self):
         t0 = time.perf_counter()
-        exported = export_particles(self.depsgraph)
+        ahead_job = next_frame.claim()            # this frame's grid, built while the last one rendered
+        try:
+            renderer = get_renderer(device_preference(bpy.context))
+            key = GridCache.key_for(renderer, self.settings.kernel, self.scene.sph.importance_bins,
+                                    self.scene.sph.importance_iterations)
+            exported = export_particles(self.depsgraph)
+            ahead = next_frame.use(ahead_job, renderer, exported.particles, key)
+            ahead_job = None
+        finally:
+            next_frame.drop(ahead_job)            # the export failed: free it
         self.settings.lights, light_warnings = export_lights(self.depsgraph, exported)
         for w in exported.warnings + light_warnings:
             self.warn(w)
         camera = export_camera(self.scene, self.scene.camera)
-        renderer = get_renderer(device_preference(bpy.context))
-        cold = self.prepare_compiled = renderer.prepare_compiles(exported.particles, self.settings.kernel)
+        cold = self.prepare_compiled = ahead is None and renderer.prepare_compiles(exported.particles,
+                                                                                   self.settings.kernel)
         if cold:
             print(f"SPH Stochastic: building grid, {COMPILING}", flush=True)
-        self.engine.update_stats("", f"SPH Stochastic: building grid{', ' + COMPILING if cold else ''}")
-        grid = final_grids.grid_for(renderer, exported.particles, self.settings.kernel,
-                                    self.scene.sph.importance_bins, self.scene.sph.importance_iterations,
-                                    cancel=self.cancelled)
+        if ahead is not None:
+            final_grids.adopt(ahead, exported.particles, key)
+            grid = ahead
+        else:
+            self.engine.update_stats("", f"SPH Stochastic: building grid{', ' + COMPILING if cold else ''}")
+            grid = final_grids.grid_for(renderer, exported.particles, self.settings.kernel,
+                                        self.scene.sph.importance_bins, self.scene.sph.importance_iterations,
+                                        cancel=self.cancelled)
+        self.prepared_ahead = ahead is not None
+        if self.engine.is_animation:                  # the next frame's, while this one renders
+            # after this frame's grid replaced the last one: at most two grids on the device
+            next_frame.start(self.scene, self.depsgraph, renderer, key, self.settings.interior_cache, grid)
         try:
             self._render_grid(exported, camera, renderer, grid, t0)
         except BaseException as exc:
@@ -215,7 +234,8 @@ class FinalRender:
         total = time.perf_counter() - t0
         summary = (f"SPH Stochastic: {particles.count} particles, {len(particles.phase_values)} phases, "
                    f"{self.width}x{self.height} px, preprocessing {sum(grid.timings_ms.values()):.1f} ms"
-                   f"{' (with compiling its kernels)' if self.prepare_compiled else ''}, "
+                   f"{' (with compiling its kernels)' if self.prepare_compiled else ''}"
+                   f"{' (while the previous frame rendered)' if self.prepared_ahead else ''}, "
                    f"render {result.stats['render_s']:.2f} s, "
                    f"{'kernels compiled in %.2f s (first run only), ' % result.stats['compile_s'] if result.stats['compile_s'] else ''}"
                    f"{result.passes_done}/{self.settings.samples} passes, "
@@ -226,7 +246,7 @@ class FinalRender:
         print(summary)
         last_render_stats.clear()
         last_render_stats.update(result.stats, cancelled=result.cancelled, passes_done=result.passes_done,
-                                 grid_reused=final_grids.reused)
+                                 grid_reused=final_grids.reused, grid_prepared_ahead=self.prepared_ahead)
 
     def _pass_pixels(self, result, renderer, grid, particles, camera) -> dict:
         """{pass name: pixels} of the enabled passes: the compositor passes the render gathered,
