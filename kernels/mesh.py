@@ -142,10 +142,10 @@ def _spread_bits(x: np.ndarray) -> np.ndarray:
 
 def morton_codes(points: np.ndarray) -> np.ndarray:
     """30-bit Morton codes (uint32) of points quantised to 2^10 cells per axis of their box."""
-    lo = points.min(0).astype(np.float64)
+    lo = points.min(0)
     extent = points.max(0).astype(np.float64) - lo
-    scale = np.divide(float(1 << MORTON_BITS), extent, out=np.zeros(3), where=extent > 0)
-    q = np.clip(((points - lo) * scale).astype(np.int64), 0, (1 << MORTON_BITS) - 1)
+    scale = np.divide(float(1 << MORTON_BITS), extent, out=np.zeros(3), where=extent > 0).astype(np.float32)
+    q = np.clip(((points - lo) * scale).astype(np.int32), 0, (1 << MORTON_BITS) - 1)
     return (_spread_bits(q[:, 0]) << np.uint32(2)) | (_spread_bits(q[:, 1]) << np.uint32(1)) | _spread_bits(q[:, 2])
 
 
@@ -204,10 +204,14 @@ def _flatten(levels, n_nodes: int, tri_lo: np.ndarray, tri_hi: np.ndarray):
         links[ids[~leaf], 0] = child[~leaf]
         links[ids[~leaf], 1] = -1
         base += len(first)
-    leaf_ids = np.flatnonzero(links[:, 1] >= 0)
-    order = np.argsort(links[leaf_ids, 0], kind="stable")
-    leaf_ids, starts = leaf_ids[order], links[leaf_ids[order], 0]
+    leaf_ids = np.flatnonzero(links[:, 1] > 0)
     if len(tri_lo):
+        # the leaves in the order of their first triangles, without a sort: each leaf's id
+        # written at its first triangle's place
+        at = np.full(len(tri_lo), -1, np.int64)
+        at[links[leaf_ids, 0]] = leaf_ids
+        starts = np.flatnonzero(at >= 0)
+        leaf_ids = at[starts]
         lo[leaf_ids] = np.minimum.reduceat(tri_lo, starts)
         hi[leaf_ids] = np.maximum.reduceat(tri_hi, starts)
     for (first, _, child), b in reversed(list(zip(levels, bases))):
@@ -229,18 +233,35 @@ def _pad(x: np.ndarray, outward: float) -> np.ndarray:
     return (x + outward * (np.abs(x) * 2.0 ** -22 + 1e-20)).astype(np.float32)
 
 
-def _corner_normals(mesh: MeshSet, corners: np.ndarray, keep: np.ndarray, face_normals: np.ndarray):
-    """(T, 3, 3) shading normals at the kept triangles' corners: the vertex normals of smooth
-    triangles (a zero normal falls back to the plane's), the plane's normal elsewhere."""
-    out = np.repeat(face_normals[:, None, :], 3, axis=1)
+def _write_corner_normals(out: np.ndarray, mesh: MeshSet, ids: np.ndarray, face_normals: np.ndarray):
+    """out (T, 3, 4)[..., :3]: the shading normals at the corners of triangles ``ids``: the
+    vertex normals of smooth triangles (a zero normal falls back to the plane's), the plane's
+    normal elsewhere."""
+    for k in range(3):
+        out[:, k, :3] = face_normals
     if mesh.normals is not None:
-        smooth = mesh.smooth[keep]
-        vn = mesh.normals[mesh.triangles[keep][smooth]].astype(np.float64)
-        length = np.linalg.norm(vn, axis=2, keepdims=True)
-        ok = np.broadcast_to(length > 0, vn.shape)
-        vn = np.where(ok, vn / np.where(length > 0, length, 1.0), out[smooth])
-        out[smooth] = vn
-    return out
+        smooth = np.flatnonzero(mesh.smooth[ids])
+        vn = mesh.normals[mesh.triangles[ids[smooth]]]
+        length = np.sqrt(np.einsum("ijk,ijk->ij", vn, vn))[..., None]
+        out[smooth, :, :3] = np.where(length > 0, vn / np.where(length > 0, length, 1), out[smooth, :, :3])
+
+
+def _sorted_by_code(codes: np.ndarray):
+    """(sorted codes, the permutation that sorts them), ties in index order: one sort of
+    code << 32 | index (NumPy sorts 64-bit keys far faster than it argsorts)."""
+    keys = np.sort((codes.astype(np.uint64) << np.uint64(32)) | np.arange(len(codes), dtype=np.uint64))
+    return (keys >> np.uint64(32)).astype(np.uint32), (keys & np.uint64(0xFFFFFFFF)).astype(np.int64)
+
+
+def _tree(codes: np.ndarray, leaf_size: int, max_depth: int):
+    """The levels of the Morton tree, or of the median tree where the Morton one is deeper than
+    ``max_depth`` (see build_bvh); with the split's name and the node count."""
+    for split in ("morton", "median"):
+        levels, n_nodes = _topology(codes, leaf_size, median=split == "median")
+        if len(levels) - 1 <= max_depth:
+            return levels, n_nodes, split
+    raise MeshError(f"a BVH of {len(codes)} triangles needs {len(levels) - 1} levels, more "
+                    f"than the traversal stack's {max_depth}")
 
 
 def build_bvh(mesh: MeshSet, leaf_size: int = LEAF_SIZE, max_depth: int = MESH_STACK_SIZE) -> BVH:
@@ -248,45 +269,39 @@ def build_bvh(mesh: MeshSet, leaf_size: int = LEAF_SIZE, max_depth: int = MESH_S
     corners are left out (no ray could hit them). A Morton tree deeper than ``max_depth``
     (the traversal's stack, MESH_STACK_SIZE) is rebuilt split at medians; a depth beyond even
     that is a MeshError, never a tree the device's stack could overflow on."""
-    corners = mesh.vertices[mesh.triangles] if len(mesh) else np.zeros((0, 3, 3), np.float32)
-    e1 = corners[:, 1] - corners[:, 0]
-    e2 = corners[:, 2] - corners[:, 0]
-    cross = np.cross(e1.astype(np.float64), e2.astype(np.float64))
-    area2 = np.linalg.norm(cross, axis=1)
-    keep = np.flatnonzero(np.isfinite(corners).all(axis=(1, 2)) & (area2 > 0))
-    tri_lo, tri_hi = corners[keep].min(axis=1), corners[keep].max(axis=1)
+    v0, v1, v2 = (mesh.vertices[mesh.triangles[:, k]] for k in range(3))
+    e1, e2 = v1 - v0, v2 - v0
+    cross = np.stack([e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1], e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2],
+                      e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]], axis=1)
+    # the squared area in float64: in float32 it overflows for edges of 1e10 and underflows
+    # for edges of 1e-10, and such triangles would be dropped though the kernel hits them
+    c64 = cross.astype(np.float64)
+    area2 = np.einsum("ij,ij->i", c64, c64)
+    # a non-finite corner makes an edge, and so area2, non-finite (inf - inf, nan)
+    keep = np.flatnonzero(np.isfinite(area2) & (area2 > 0) & np.isfinite(v0).all(axis=1))
+    all_kept = len(keep) == len(mesh)
+    if not all_kept:
+        v0, v1, v2, e1, e2, c64 = (a[keep] for a in (v0, v1, v2, e1, e2, c64))
+    lo = np.minimum(np.minimum(v0, v1), v2)
+    hi = np.maximum(np.maximum(v0, v1), v2)
     if len(keep):
-        codes = morton_codes(0.5 * (tri_lo + tri_hi))
-        order = np.argsort(codes, kind="stable")
-        codes = codes[order]
+        codes, order = _sorted_by_code(morton_codes(0.5 * (lo + hi)))
+        levels, n_nodes, split = _tree(codes, leaf_size, max_depth)
     else:
-        order = codes = np.zeros(0, np.int64)
-    split = "morton"
-    if len(keep):
-        levels, n_nodes = _topology(codes, leaf_size, median=False)
-        if len(levels) - 1 > max_depth:
-            split = "median"
-            levels, n_nodes = _topology(codes, leaf_size, median=True)
-        if len(levels) - 1 > max_depth:
-            raise MeshError(f"a BVH of {len(keep)} triangles needs {len(levels) - 1} levels, more "
-                            f"than the traversal stack's {max_depth}")
-    else:
-        levels, n_nodes = [(np.zeros(1, np.int64), np.full(1, -1, np.int64), np.full(1, -1, np.int64))], 1
-    sorted_ids = keep[order]
-    nodes, links = _flatten(levels, n_nodes, tri_lo[order], tri_hi[order])
-    face = cross[sorted_ids]
-    face = face / np.linalg.norm(face, axis=1, keepdims=True) if len(face) else face
-    n = max(len(sorted_ids), 1)                          # a device buffer cannot be empty
+        order = np.zeros(0, np.int64)
+        levels, n_nodes, split = [(np.zeros(1, np.int64), np.full(1, -1, np.int64), np.full(1, -1, np.int64))], 1, "morton"
+    nodes, links = _flatten(levels, n_nodes, lo[order], hi[order])
+    ids = keep[order]
+    n = max(len(ids), 1)                                 # a device buffer cannot be empty
     tris = np.zeros((n, 3, 4), np.float32)
     normals = np.zeros((n, 3, 4), np.float32)
-    if len(sorted_ids):
-        tris[:, 0, :3], tris[:, 1, :3], tris[:, 2, :3] = corners[sorted_ids, 0], e1[sorted_ids], e2[sorted_ids]
-        normals[:, :, :3] = _corner_normals(mesh, corners, sorted_ids, face)
     materials = np.zeros(n, np.int32)
-    materials[:len(sorted_ids)] = mesh.materials[sorted_ids]
-    ids = sorted_ids.astype(np.int32)
+    if len(ids):
+        tris[:, 0, :3], tris[:, 1, :3], tris[:, 2, :3] = v0[order], e1[order], e2[order]
+        _write_corner_normals(normals, mesh, ids, c64[order] / np.sqrt(area2[ids])[:, None])
+        materials[:] = mesh.materials[ids]
     return BVH(nodes, links, tris.reshape(-1, 4), normals.reshape(-1, 4), materials,
-               ids if len(ids) else np.full(1, -1, np.int32), len(levels) - 1, split)
+               ids.astype(np.int32) if len(ids) else np.full(1, -1, np.int32), len(levels) - 1, split)
 
 
 class DeviceMesh:

@@ -150,6 +150,18 @@ def test_a_single_triangle_is_hit_where_it_lies(device):
     assert np.all(short.blocked == 0) and np.all(behind.blocked == 0) and np.all(short.ids == -1)
 
 
+@pytest.mark.parametrize("size", [1e-12, 1e10])
+def test_tiny_and_huge_triangles_are_kept_and_hit(device, size):
+    """A squared area of 1e-48 or 1e40 leaves float32's range, the triangle itself does not:
+    the build must not drop it as degenerate."""
+    mesh = make_mesh_set(np.array([[0, 0, 0], [size, 0, 0], [0, size, 0]]), [[0, 1, 2]])
+    bvh = build_bvh(mesh)
+    assert bvh.n_triangles == 1
+    assert np.allclose(bvh.normals.reshape(-1, 3, 4)[0, :, :3], [0, 0, 1])
+    got = trace(DeviceMesh(device, bvh), [[0.25 * size, 0.25 * size, size]], [[0, 0, -1]])
+    assert got.ids[0] == 0 and got.blocked[0] == 1 and np.isclose(got.t[0], size, rtol=1e-6)
+
+
 def test_coplanar_and_overlapping_triangles(device):
     """Many triangles in one plane (z = 0.25), some of them copies: every ray down the z axis
     hits at the plane's distance, on a triangle that holds the point."""
