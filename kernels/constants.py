@@ -75,6 +75,7 @@ RNG_STREAM_STEP = 0
 RNG_STREAM_LIGHT = 1
 RNG_STREAM_PIXEL_X = 0x7FFFFF00
 RNG_STREAM_PIXEL_Y = 0x7FFFFF01
+RNG_STREAM_MESH_ALPHA = 0x7FFFFE00   # + the layer: whether a camera ray stops at a surface of Alpha < 1
 
 # The passes' low-discrepancy values (render.cl filter_uniforms and step_jitter, mirrored in
 # kernels/scene.py): per-pixel shifts drawn from the key of this pass index (never a pass's
@@ -111,6 +112,12 @@ assert MAX_PHASES <= 1 << (8 - CELL_PHASE_SHIFT), "a phase slot must fit the fla
 # guarantees by refusing a deeper tree (a tree split at Morton bits is at most 30 levels plus
 # the halvings of a run of equal codes; one split at medians has log2 of the leaves)
 MESH_STACK_SIZE = 64
+# float4 per mesh material in the renderer's table (kernels/mesh.py pack_mesh_materials):
+# (albedo rgb, alpha), (emission rgb, holdout 0/1)
+MESH_SHADING_STRIDE = 2
+# most surfaces of Alpha < 1 a camera ray passes before it stops at the next one whatever its
+# alpha (cl/render.cl mesh_primary_hit)
+MESH_ALPHA_LAYERS = 8
 
 CL_CONSTANTS = {
     "MAX_PHASES": MAX_PHASES,
@@ -134,6 +141,7 @@ CL_CONSTANTS = {
     "RNG_STREAM_LIGHT": RNG_STREAM_LIGHT,
     "RNG_STREAM_PIXEL_X": f"{RNG_STREAM_PIXEL_X}u",
     "RNG_STREAM_PIXEL_Y": f"{RNG_STREAM_PIXEL_Y}u",
+    "RNG_STREAM_MESH_ALPHA": f"{RNG_STREAM_MESH_ALPHA}u",
     "LD_ROTATION_PASS": f"{LD_ROTATION_PASS}u",
     "LD_ALPHA_STEP": f"{LD_ALPHA_STEP}u",
     "CELL_NEAR": CELL_NEAR,
@@ -143,4 +151,6 @@ CL_CONSTANTS = {
     "CELL_SURFACE_REACH": CELL_SURFACE_REACH,
     "CELL_PHASE_SHIFT": CELL_PHASE_SHIFT,
     "MESH_STACK_SIZE": MESH_STACK_SIZE,
+    "MESH_SHADING_STRIDE": MESH_SHADING_STRIDE,
+    "MESH_ALPHA_LAYERS": MESH_ALPHA_LAYERS,
 }

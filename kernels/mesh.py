@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .constants import MESH_STACK_SIZE
+from .constants import MESH_SHADING_STRIDE, MESH_STACK_SIZE
 
 #: most triangles a leaf holds: fewer make more nodes to test, more make more triangles to test
 LEAF_SIZE = 4
@@ -304,6 +304,29 @@ def build_bvh(mesh: MeshSet, leaf_size: int = LEAF_SIZE, max_depth: int = MESH_S
                ids.astype(np.int32) if len(ids) else np.full(1, -1, np.int32), len(levels) - 1, split)
 
 
+@dataclass(frozen=True)
+class MeshMaterial:
+    """How the renderer shades a mesh material slot: a Lambertian surface of ``albedo`` (the
+    Principled BSDF's Base Color, or the object colour), covering with probability ``alpha``
+    (Alpha; the camera ray passes the rest), emitting ``emission`` (Emission Color x Strength,
+    radiance); ``holdout``: the surface cuts a hole (alpha 0) instead."""
+    albedo: tuple = (0.8, 0.8, 0.8)
+    alpha: float = 1.0
+    emission: tuple = (0.0, 0.0, 0.0)
+    holdout: bool = False
+
+
+def pack_mesh_materials(materials) -> np.ndarray:
+    """(MESH_SHADING_STRIDE * max(1, n), 4) float32, cl/render.cl's mesh_shading table:
+    (albedo rgb, alpha), (emission rgb, holdout) per slot."""
+    materials = list(materials) or [MeshMaterial()]
+    table = np.zeros((len(materials), MESH_SHADING_STRIDE, 4), np.float32)
+    for k, m in enumerate(materials):
+        table[k, 0, :3], table[k, 0, 3] = np.clip(m.albedo, 0.0, 1.0), np.clip(m.alpha, 0.0, 1.0)
+        table[k, 1, :3], table[k, 1, 3] = np.maximum(m.emission, 0.0), float(bool(m.holdout))
+    return table.reshape(-1, 4)
+
+
 class DeviceMesh:
     """A BVH's arrays as read-only device buffers; ``mesh_values()`` are cl/mesh.cl's
     MESH_ARGS by name."""
@@ -320,6 +343,27 @@ class DeviceMesh:
 
     def mesh_values(self) -> dict:
         return dict(self._buffers)
+
+
+class SceneMeshes:
+    """The meshes a render draws: a DeviceMesh and its material table on the device,
+    ``values()`` cl/mesh.cl's MESH_SCENE_ARGS by name. ``present``: whether the tree holds a
+    triangle (a render without builds the variant that has no mesh code)."""
+
+    def __init__(self, device_mesh: DeviceMesh, materials=()):
+        import pyopencl as cl
+        table = pack_mesh_materials(materials)
+        slots = device_mesh.bvh.materials
+        if device_mesh.bvh.n_triangles and (slots.min() < 0 or slots.max() >= len(table) // MESH_SHADING_STRIDE):
+            raise MeshError(f"material slots {int(slots.min())}..{int(slots.max())} for "
+                            f"{len(table) // MESH_SHADING_STRIDE} mesh materials")
+        self.device_mesh = device_mesh
+        self.present = device_mesh.bvh.n_triangles > 0
+        flags = cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR
+        self._shading = cl.Buffer(device_mesh.device.context, flags, hostbuf=table)
+
+    def values(self) -> dict:
+        return {**self.device_mesh.mesh_values(), "mesh_shading": self._shading}
 
 
 class MeshAccelerator:

@@ -12,6 +12,7 @@ from .bindings import launch, relaunch, set_argument, set_arguments
 from .cache import build_interior_cache
 from .device import MAX_PHASES, Device, build_program, get_device, has_program, is_warm, upload_points, warm_up
 from .grid import Cancelled, GridParticles, build_grid, build_importance, poll  # noqa: F401 (Cancelled: API)
+from .mesh import DeviceMesh, SceneMeshes, build_bvh, empty_mesh_set
 from .passes import AUX_STRIDE, cl_defines as pass_defines, finish_passes
 from .screen import display_levels, lattice_offset, pass_tolerance, refine
 from .scene import (Camera, ParticleSet, PhaseMaterial, RenderSettings, camera_rays, clip_box, pack_lights,
@@ -171,19 +172,27 @@ class Renderer:
                 f"which has {have / 2**30:.1f} GiB: use fewer particles (e.g. a Geometry Nodes cut) or "
                 f"another device")
 
-    def program_defines(self, kernel: str, per_particle_support: bool = False, passes: bool = False) -> dict:
+    def program_defines(self, kernel: str, per_particle_support: bool = False, passes: bool = False,
+                        meshes: bool = False) -> dict:
         """The defines of render.cl for ``kernel``; ``per_particle_support``: particles with their
         own support radii; ``passes``: the variant that also writes the compositor passes (a
-        separate build, so renders without them pay nothing)."""
+        separate build, so renders without them pay nothing); ``meshes``: the variant that
+        draws triangle meshes (likewise)."""
         return {"KERNEL_CUBIC": int(kernel == "CUBIC_SPLINE"), "PER_PARTICLE_SUPPORT": int(per_particle_support),
-                **self.defines, **(pass_defines() if passes else {})}
+                **self.defines, **(pass_defines() if passes else {}), **({"SCENE_MESHES": 1} if meshes else {})}
 
-    def _program(self, kernel: str, per_particle_support: bool = False, passes: bool = False):
-        return build_program(self.device, "render", self.program_defines(kernel, per_particle_support, passes))
+    def _program(self, kernel: str, per_particle_support: bool = False, passes: bool = False, meshes: bool = False):
+        return build_program(self.device, "render", self.program_defines(kernel, per_particle_support, passes, meshes))
 
-    def _grid_program(self, grid: GridParticles, passes: bool = False):
+    def _grid_program(self, grid: GridParticles, passes: bool = False, meshes: bool = False):
         """render.cl built for a grid's kernel and support layout."""
-        return self._program(grid.kernel, grid.per_particle_support, passes)
+        return self._program(grid.kernel, grid.per_particle_support, passes, meshes)
+
+    def no_meshes(self) -> SceneMeshes:
+        """The placeholder buffers render_pass takes in a scene without meshes."""
+        if getattr(self, "_no_meshes", None) is None:
+            self._no_meshes = SceneMeshes(DeviceMesh(self.device, build_bvh(empty_mesh_set())))
+        return self._no_meshes
 
     # ---- tiles ----------------------------------------------------------------------------
     def _run_tiled(self, launch: Callable[[Region], None], region: Region, cancel, group: int = GROUP,
@@ -209,18 +218,20 @@ class Renderer:
         return not all(has_program(self.device, name, d) for name, d in
                        (("grid", None), ("importance", None), ("render", defines)))
 
-    def needs_compile(self, grid: GridParticles, settings: RenderSettings, passes: bool = False) -> bool:
+    def needs_compile(self, grid: GridParticles, settings: RenderSettings, passes: bool = False,
+                      meshes: bool = False) -> bool:
         """Whether a render of ``grid`` still has programs to build (this process has not
         built them yet); its variants' first launches are cold then too."""
         defines = self.program_defines(grid.kernel, grid.per_particle_support)
         return not (has_program(self.device, "render", self.program_defines(grid.kernel, grid.per_particle_support,
-                                                                               passes))
+                                                                               passes, meshes))
                     and (not settings.interior_cache or has_program(self.device, "cache", defines)))
 
-    def build_programs(self, grid: GridParticles, settings: RenderSettings, passes: bool = False):
+    def build_programs(self, grid: GridParticles, settings: RenderSettings, passes: bool = False,
+                       meshes: bool = False):
         """Build the programs a render of ``grid`` uses (render.cl with its defines, the
         interior cache's program when it is on)."""
-        self._grid_program(grid, passes)
+        self._grid_program(grid, passes, meshes)
         if settings.interior_cache:
             build_program(self.device, "cache", self.program_defines(grid.kernel, grid.per_particle_support))
 
@@ -248,7 +259,7 @@ class Renderer:
                region: Region | None = None, cancel: Callable[[], bool] | None = None,
                progress: Callable[[int, int, np.ndarray], None] | None = None,
                passes: bool = False, compiling: Callable[[], None] | None = None,
-               clock: Callable[[], float] = time.perf_counter) -> RenderResult:
+               clock: Callable[[], float] = time.perf_counter, meshes: SceneMeshes | None = None) -> RenderResult:
         """Average ``settings.samples`` passes (fewer with adaptive sampling or a time limit,
         measured by ``clock``, kernels/adaptive.py). ``progress(done, total, rgba)`` after each pass;
         ``cancel()`` is polled between tiles (a cancelled render returns what it has).
@@ -256,16 +267,18 @@ class Renderer:
         Every program and kernel variant the passes use is built first (``compiling()`` is
         called before, when some are not built yet); that time is ``stats["compile_s"]``,
         outside ``stats["render_s"]``, which starts after it (``stats["render_start"]``,
-        ``stats["compile_end"]``: perf_counter times)."""
+        ``stats["compile_end"]``: perf_counter times). ``meshes``: the triangle meshes in the
+        scene (kernels/mesh.py SceneMeshes; None or an empty set: none)."""
         t0 = time.perf_counter()
-        cold = self.needs_compile(grid, settings, passes)
+        with_meshes = meshes is not None and meshes.present
+        cold = self.needs_compile(grid, settings, passes, with_meshes)
         if cold:
             if compiling is not None:
                 compiling()
-            self.build_programs(grid, settings, passes)
+            self.build_programs(grid, settings, passes, with_meshes)
         compile_s = time.perf_counter() - t0 if cold else 0.0
         job = ProgressiveRender(self, grid, particles, camera, materials, settings, width, height, region,
-                                passes=passes, clock=clock)
+                                passes=passes, clock=clock, meshes=meshes)
         try:
             t1 = time.perf_counter()
             launched = self.precompile(job)
@@ -381,8 +394,10 @@ class ProgressiveRender:
 
     def __init__(self, renderer: Renderer, grid: GridParticles, particles: ParticleSet, camera: Camera,
                  materials: list[PhaseMaterial], settings: RenderSettings, width: int, height: int,
-                 region: Region | None = None, passes: bool = False, clock: Callable[[], float] = time.perf_counter):
-        """``clock``: the seconds the Time Limit is measured in (tests inject a fake one)."""
+                 region: Region | None = None, passes: bool = False, clock: Callable[[], float] = time.perf_counter,
+                 meshes: SceneMeshes | None = None):
+        """``clock``: the seconds the Time Limit is measured in (tests inject a fake one);
+        ``meshes``: the scene's triangle meshes (Renderer.render)."""
         import pyopencl as cl
 
         settings.validate()
@@ -393,7 +408,8 @@ class ProgressiveRender:
         self.samples = int(settings.samples)
         dev = renderer.device
         self.passes = bool(passes)
-        self.prog = renderer._grid_program(grid, self.passes)
+        self.meshes = meshes if meshes is not None and meshes.present else renderer.no_meshes()
+        self.prog = renderer._grid_program(grid, self.passes, self.meshes.present)
         if settings.interior_cache:
             build_interior_cache(grid, renderer.program_defines(grid.kernel, grid.per_particle_support))
         self.group = renderer._group(self.prog.render_pass, grid)
@@ -527,6 +543,7 @@ class ProgressiveRender:
             "region": np.array([region.x, region.y, region.w, region.h], np.int32),
             "full_size": np.array([self.width, self.height], np.int32),
             "pixel_list": self.list_buf, "n_listed": np.int32(n_listed), "pixel_group": np.int32(self.group),
+            **self.meshes.values(),
             "accum": self.out_buf, "accesses": self.access_buf, "debug": self.debug_buf, "aux": self.aux_buf}
 
     def _trace(self, n: int, shape) -> Callable[[], np.ndarray]:

@@ -16,6 +16,11 @@
     global const float4 *mesh_triangles, global const float4 *mesh_normals, \
     global const int *mesh_materials, global const int *mesh_ids
 #define MESH_PASS mesh_nodes, mesh_links, mesh_triangles, mesh_normals, mesh_materials, mesh_ids
+/* The renderer's meshes: the tree and the material table mesh_shading, MESH_SHADING_STRIDE
+ * float4 per material slot (kernels/mesh.py pack_mesh_materials): (albedo rgb, alpha),
+ * (emission rgb, holdout). */
+#define MESH_SCENE_ARGS MESH_ARGS, global const float4 *mesh_shading
+#define MESH_SCENE_PASS MESH_PASS, mesh_shading
 
 /* Barycentric slack of the triangle test: a ray through an edge shared by two triangles
  * hits both instead of slipping between them when the two tests round differently (the
@@ -159,6 +164,25 @@ inline float3 mesh_shading_normal(global const float4 *mesh_normals, int j, floa
     float3 n = (1.0f - u - v) * mesh_normals[3 * j].xyz + u * mesh_normals[3 * j + 1].xyz
                + v * mesh_normals[3 * j + 2].xyz;
     return normalize(n);
+}
+
+inline float4 mesh_albedo_alpha(global const float4 *mesh_shading, int slot)
+{
+    return mesh_shading[MESH_SHADING_STRIDE * slot];
+}
+
+/* (emission rgb, holdout 0/1) */
+inline float4 mesh_emission_holdout(global const float4 *mesh_shading, int slot)
+{
+    return mesh_shading[MESH_SHADING_STRIDE * slot + 1];
+}
+
+/* Lambertian radiance toward the viewer of a surface of `albedo` with unit normal n lit from
+ * unit direction l by irradiance e (normal incidence) at visibility `visible`: albedo / pi x
+ * e cos, as Cycles' diffuse BSDF (a plane under a sun of strength E reads albedo E / pi). */
+inline float3 mesh_lambert(float3 albedo, float3 n, float3 l, float3 e, float visible)
+{
+    return albedo * (e * (fmax(dot(n, l), 0.0f) * visible / PI_F));
 }
 
 /* Traces rays for the tests and the benchmark: ray i starts at origins[i].xyz, runs along

@@ -519,12 +519,53 @@ inline float3 light_at(global const float4 *lights, int i, float3 p, float3 *irr
     return to / *distance;
 }
 
+/* SCENE_MESHES 1 builds the variant for a scene with triangle meshes (cl/mesh.cl): camera rays
+ * end at the first mesh hit, shadow rays are blocked by meshes. 0, the default, compiles every
+ * mesh statement away: a scene without meshes renders as before, bit for bit. */
+#ifndef SCENE_MESHES
+#define SCENE_MESHES 0
+#endif
+
+#if SCENE_MESHES
+/* What a shadow ray from a local point needs to test the meshes (world space): the tree and
+ * the map local -> world, world = w0 y.x + w1 y.y + w2 y.z for y = local - wt. */
+typedef struct {
+    global const float4 *nodes;
+    global const int2 *links;
+    global const float4 *triangles, *normals;
+    global const int *materials, *ids;
+    float3 w0, w1, w2, wt;
+    int active;
+} MeshShadows;
+
+/* The inverse of the affine rows m0..m2 (world -> local) by cross products */
+inline MeshShadows mesh_shadows(MESH_ARGS, float4 m0, float4 m1, float4 m2)
+{
+    float3 a0 = m0.xyz, a1 = m1.xyz, a2 = m2.xyz;
+    float inv = 1.0f / dot(a0, cross(a1, a2));
+    MeshShadows ms = { MESH_PASS, cross(a1, a2) * inv, cross(a2, a0) * inv, cross(a0, a1) * inv,
+                       (float3)(m0.w, m1.w, m2.w), 1 };
+    return ms;
+}
+
+inline int mesh_blocks(const MeshShadows *ms, float3 x, float3 l, float distance)
+{
+    float3 y = x - ms->wt;
+    float3 xw = ms->w0 * y.x + ms->w1 * y.y + ms->w2 * y.z;
+    return mesh_occluded(ms->nodes, ms->links, ms->triangles, ms->normals, ms->materials, ms->ids,
+                         xw, l, 0.0f, distance);
+}
+#endif
+
 /* Lighting options of a pass: single scattering and shadows on/off, the shadow rays' step
  * (local units) and sampling factor, the per-pixel shadow jitter, shadow accesses so far. */
 typedef struct {
     int scattering, shadows;
     float step_local, factor, jitter;
     uint accesses;
+#if SCENE_MESHES
+    MeshShadows meshes;               /* meshes.active 0: shadow rays ignore the meshes */
+#endif
 } Lighting;
 
 /* Optical depth from local point x toward the light in world direction l, up to `distance`
@@ -568,6 +609,9 @@ inline float shadow_transmittance(PARTICLE_ARGS, global const float4 *materials,
                                   const Sampler *primary, float scale, Lighting *lit,
                                   float3 x, float3 l, float distance, uint salt)
 {
+#if SCENE_MESHES
+    if (lit->meshes.active && mesh_blocks(&lit->meshes, x, l, distance)) return 0.0f;
+#endif
     float tau_half[2];
     shadow_optical_depth(PARTICLE_PASS, materials, tf, box_lo, box_hi, m0, m1, m2, primary, scale, lit,
                          x, l, distance, salt, tau_half);
@@ -799,6 +843,91 @@ inline float composite_surface(PARTICLE_ARGS, global const float4 *materials, gl
     return share;
 }
 
+#if SCENE_MESHES
+typedef struct {
+    int j;              /* the hit triangle in the tree's order, -1: none */
+    float t, u, v;
+} MeshHit;
+
+/* The surface a camera ray o + t d (world, t in `range`) stops at: the first mesh hit, where
+ * a surface of Alpha a < 1 stops it with probability a (passes average to a x the surface
+ * over what lies behind), the MESH_ALPHA_LAYERS-th whatever its alpha (unless 0). */
+inline MeshHit mesh_primary_hit(MESH_SCENE_ARGS, float3 o, float3 d, float2 range, uint key)
+{
+    MeshHit h = { -1, 0.0f, 0.0f, 0.0f };
+    float t0 = range.x;
+    for (int layer = 0; layer < MESH_ALPHA_LAYERS; ++layer) {
+        h.j = mesh_closest_hit(MESH_PASS, o, d, t0, range.y, &h.t, &h.u, &h.v);
+        if (h.j < 0) return h;
+        float alpha = mesh_albedo_alpha(mesh_shading, mesh_materials[h.j]).w;
+        if (alpha >= 1.0f || rng_uniform(key, RNG_STREAM_MESH_ALPHA + (uint)layer) < alpha) return h;
+        t0 = h.t + 1e-6f * fabs(h.t);                 /* past this surface */
+    }
+    h.j = -1;
+    return h;
+}
+
+/* The opaque Lambertian surface where the camera ray stopped (MeshHit, world ray ow + t dw)
+ * behind what the ray gathered in front of it: albedo x ambient + emission + each lamp's
+ * albedo / pi x irradiance cos, blocked by meshes (a shadow ray from just off the surface)
+ * and times the particles' transmittance toward the lamp (every particle read, as on a
+ * particle surface). A holdout surface adds nothing and keeps the transmittance: the pixel's
+ * alpha is the opacity in front of it. Returns the shadow rays' particle accesses. */
+inline uint shade_mesh_hit(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
+                           global const float4 *lights, int n_lights, float3 ambient, float4 box_lo,
+                           float4 box_hi, CAMERA_ARGS, MESH_SCENE_ARGS, const Sampler *primary,
+                           int4 lighting, float step_local, uint key, MeshHit hit, float3 ow, float3 dw,
+                           RayState *r)
+{
+    int slot = mesh_materials[hit.j];
+    float4 eh = mesh_emission_holdout(mesh_shading, slot);
+    if (eh.w > 0.5f) return 0u;
+    float3 albedo = mesh_albedo_alpha(mesh_shading, slot).xyz;
+    float3 p = ow + hit.t * dw;
+    float3 ng = mesh_geometric_normal(mesh_triangles, hit.j);
+    float3 n = mesh_shading_normal(mesh_normals, hit.j, hit.u, hit.v);
+    if (dot(ng, dw) > 0.0f) { ng = -ng; n = -n; }   /* the side the ray sees (two-sided, as Cycles) */
+    Lighting lit = { lighting.x, lighting.y, step_local * (lighting.z / 1000.0f), lighting.w / 1000000.0f,
+                     rng_uniform(key, RNG_STREAM_LIGHT), 0u };
+    /* off the surface by more than the rounding of p, toward the side that is lit */
+    float3 origin = p + (1e-5f * (fmax(fmax(fabs(p.x), fabs(p.y)), fabs(p.z)) + hit.t) + 1e-30f) * ng;
+    float3 x = (float3)(dot(m0.xyz, origin) + m0.w, dot(m1.xyz, origin) + m1.w, dot(m2.xyz, origin) + m2.w);
+    float3 c = albedo * ambient + eh.xyz;
+    for (int i = 0; i < n_lights; ++i) {
+        float3 e;
+        float distance;
+        float3 l = light_at(lights, i, origin, &e, &distance);
+        if (dot(ng, l) <= 0.0f || dot(n, l) <= 0.0f) continue;
+        if (mesh_occluded(MESH_PASS, origin, l, 0.0f, distance)) continue;
+        float visible = 1.0f;
+        if (lit.shadows) {
+            /* the particles' shadow, marched from where the ray enters their box */
+            float3 dl = (float3)(dot(m0.xyz, l), dot(m1.xyz, l), dot(m2.xyz, l));
+            float2 tb = ray_box(x, dl, box_lo.xyz, box_hi.xyz);
+            float start = fmax(tb.x, 0.0f);
+            if (tb.y > start && start < distance)
+                visible = shadow_transmittance(PARTICLE_PASS, materials, tf, box_lo, box_hi, m0, m1, m2, primary,
+                                               1.0f, &lit, x + start * dl, l, distance - start, (uint)i + 201u);
+        }
+        c += mesh_lambert(albedo, n, l, e, visible);
+    }
+#if RENDER_PASSES
+    float share = r->transmittance;
+    r->surface += share * c;
+    r->albedo += share * albedo;
+    r->denoise_normal += share * (float3)(dot(n, normalize(frame_u.xyz)), dot(n, normalize(frame_v.xyz)),
+                                          dot(n, normalize(cam_forward.xyz)));
+    if (r->depth_t < 0.0f) {
+        r->depth_t = hit.t;
+        r->depth_normal = n;
+    }
+#endif
+    r->radiance += r->transmittance * c;
+    r->transmittance = 0.0f;
+    return lit.accesses;
+}
+#endif
+
 #if RENDER_PASSES
 /* One pass's values of the compositor passes of a pixel (kernels/passes.py): the depth along
  * the camera axis where the opacity first reached 0.5 (the far clip where it never did), the
@@ -878,7 +1007,7 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
                         int bisection_steps, int volume_interface_steps, int4 lighting, float step_local,
                         int interior_step, int coarse, uint seed, uint pass_index,
                         float min_transmittance, float4 sampling, int4 region, int2 full_size,
-                        global const uint *pixel_list, int n_listed, int pixel_group,
+                        global const uint *pixel_list, int n_listed, int pixel_group, MESH_SCENE_ARGS,
                         global float4 *accum, global uint *accesses, global float2 *debug, global float *aux)
 {
     /* lighting: (single scattering, shadows, shadow step in 1/1000 primary steps, sampling
@@ -914,6 +1043,10 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
 #endif
     float3 debug_sum = (float3)(0.0f);                /* weighted p_i, weighted p, weights */
     uint lit_accesses = 0u;
+#if SCENE_MESHES
+    MeshHit hit = mesh_primary_hit(MESH_SCENE_PASS, ow, dw, t, key);
+    if (hit.j >= 0) t.y = hit.t;                      /* nothing behind the surface shows */
+#endif
 
     if (clip_to_box(o, d, box_lo, box_hi, &t)) {
         float dt = step_local / length(d);            /* world length of one local step */
@@ -925,6 +1058,9 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
         float jitter = step_jitter((uint)(py * full_size.x + px), pass_index, seed) * (float)coarse;
         Lighting lit = { lighting.x, lighting.y, step_local * (lighting.z / 1000.0f),
                          lighting.w / 1000000.0f, rng_uniform(key, RNG_STREAM_LIGHT), 0u };
+#if SCENE_MESHES
+        lit.meshes = mesh_shadows(MESH_PASS, m0, m1, m2);
+#endif
         int prev_empty = 1;                           /* prev lies where no particle reaches */
         /* base step of prev; the box entry counts as the base step before the first one inside
          * the box, so the first coarse step is checked like the others */
@@ -1010,8 +1146,20 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
             step += advance;
             if (ray.transmittance < min_transmittance) break;   /* early ray termination */
         }
+#if SCENE_MESHES
+        /* the piece between the last sample and a surface inside the box (a ray that leaves
+         * the box first ends as without meshes: there the piece is empty) */
+        if (hit.j >= 0 && t.y == hit.t && t_prev < t.y && ray.transmittance >= min_transmittance)
+            composite_volume(&ray, prev, t_prev, t.y - t_prev);
+#endif
         lit_accesses = lit.accesses;
     }
+#if SCENE_MESHES
+    if (hit.j >= 0 && ray.transmittance >= min_transmittance)
+        lit_accesses += shade_mesh_hit(PARTICLE_PASS, materials, tf, lights, n_lights, ambient.xyz, box_lo, box_hi,
+                                       CAMERA_PASS, MESH_SCENE_PASS, &smp, lighting, step_local, key, hit, ow, dw,
+                                       &ray);
+#endif
     accum[idx] += (float4)(ray.radiance, ray.transmittance);
 #if RENDER_PASSES
     write_passes(PARTICLE_PASS, CAMERA_PASS, &ray, o, d, dw, &smp.accesses, aux + idx * AUX_STRIDE);

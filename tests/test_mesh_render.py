@@ -1,0 +1,136 @@
+"""Meshes in the renderer (cl/render.cl's SCENE_MESHES variant, kernels/mesh.py SceneMeshes)
+against analytic values: a Lambertian plane under a sun reads albedo x E cos / pi, seen
+through an absorbing slab it reads the slab's own transmittance times that, in the slab's
+shadow exp(-tau) of the sun's path through the slab (the slab's transmittance along that
+path, rendered by a camera looking along it); a holdout plane leaves alpha 0 behind the
+volume in front of it; Depth at the plane is its distance; meshes block each other's light."""
+import numpy as np
+import pytest
+
+from kernels.mesh import DeviceMesh, MeshMaterial, SceneMeshes, build_bvh, make_mesh_set, merge
+from kernels.scene import Camera, Light, PhaseMaterial, RenderSettings, make_particle_set
+
+S, LAYERS = 0.1, 15
+SUN = np.radians(60)                        # from the vertical, the light travelling toward -x
+SUN_DIR = np.array([-np.sin(SUN), 0.0, -np.cos(SUN)])
+E = 3.0
+ALBEDO = 0.8
+PLANE_Z = -0.5
+LIT = ALBEDO * E / np.pi * np.cos(SUN)      # Lambert, as Cycles' diffuse BSDF
+
+
+@pytest.fixture(scope="module")
+def slab(renderer):
+    """A uniform absorbing slab 4 x 1.4 x 1.4 (optical depth 0.5 vertically) above z = 0."""
+    g = np.stack(np.meshgrid(np.arange(40), np.arange(14), np.arange(LAYERS), indexing="ij"), -1)
+    pos = g.reshape(-1, 3) * S
+    pos[:, :2] -= pos[:, :2].mean(0)
+    ps = make_particle_set(pos, 2.6 * S)
+    return ps, renderer.prepare(ps), PhaseMaterial((1, 1, 1), 0.0, 0.5 * S ** 3 / (LAYERS * S))
+
+
+def quad(z, half=5.0, x0=0.0, y0=0.0):
+    return make_mesh_set([[x0 - half, y0 - half, z], [x0 + half, y0 - half, z], [x0 + half, y0 + half, z],
+                          [x0 - half, y0 + half, z]], [[0, 1, 2], [0, 2, 3]])
+
+
+def scene_meshes(renderer, mesh, materials):
+    return SceneMeshes(DeviceMesh(renderer.device, build_bvh(mesh)), materials)
+
+
+def settings(**kw):
+    base = dict(step_size=0.25, samples=2, transparent=True, min_transmittance=0.0, shadows=True,
+                lights=[Light("SUN", (1, 1, 1), E, tuple(SUN_DIR))], background=(0, 0, 0), ambient=(0, 0, 0))
+    return RenderSettings(**{**base, **kw})
+
+
+def top_camera(x, height=10.0):
+    return Camera.look_at((x, 0, height), (x, 0, 0), up=(0, 1, 0), orthographic=True, ortho_scale=0.2)
+
+
+def render(renderer, slab, camera, meshes=None, passes=False, **kw):
+    ps, grid, mat = slab
+    return renderer.render(grid, ps, camera, [mat], settings(**kw), 4, 4, meshes=meshes, passes=passes)
+
+
+def test_a_lit_plane_reads_albedo_times_irradiance_over_pi(renderer, slab):
+    meshes = scene_meshes(renderer, quad(PLANE_Z), [MeshMaterial((ALBEDO, ALBEDO / 2, 0.0))])
+    rgba = render(renderer, slab, top_camera(3.0), meshes).rgba
+    np.testing.assert_allclose(rgba[..., 0], LIT, rtol=1e-4)
+    np.testing.assert_allclose(rgba[..., 1], LIT / 2, rtol=1e-4)
+    assert np.all(rgba[..., 2] == 0) and np.all(rgba[..., 3] == 1)
+
+
+def test_a_plane_through_the_slab_is_its_transmittance_times_the_plane(renderer, slab):
+    """Under the slab at x = 1.5 the camera looks through it; the sun's path from there
+    passes beside the slab (no shadow)."""
+    meshes = scene_meshes(renderer, quad(PLANE_Z), [MeshMaterial((ALBEDO,) * 3)])
+    camera = top_camera(1.5)
+    with_plane = render(renderer, slab, camera, meshes).rgba
+    slab_alone = render(renderer, slab, camera).rgba
+    transmittance = 1 - slab_alone[..., 3]
+    assert 0.5 < transmittance.mean() < 0.7                       # exp(-0.5), the slab's depth
+    np.testing.assert_allclose(with_plane[..., 0], transmittance * LIT, rtol=0.01)
+    assert np.all(with_plane[..., 3] == 1)
+
+
+def test_the_slab_shadow_on_a_plane_is_exp_minus_tau_of_the_sun_path(renderer, slab):
+    """At x = -2.6 the plane lies beside the slab, and its path to the sun crosses the whole
+    slab (tau 0.5 / cos 60 = 1)."""
+    meshes = scene_meshes(renderer, quad(PLANE_Z), [MeshMaterial((ALBEDO,) * 3)])
+    shadowed = render(renderer, slab, top_camera(-2.6), meshes).rgba[..., 0].mean()
+    start = np.array([-2.6, 0.0, PLANE_Z])
+    t_in = (0.0 - PLANE_Z) / -SUN_DIR[2]                         # where the path reaches z = 0
+    centre = start - (t_in + 0.7 / -SUN_DIR[2]) * SUN_DIR       # the slab's mid-plane on the path
+    along = Camera.look_at(centre - 10 * SUN_DIR, centre, up=(0, 1, 0), orthographic=True, ortho_scale=0.2)
+    path_transmittance = 1 - render(renderer, slab, along).rgba[..., 3].mean()
+    assert 0.3 < path_transmittance < 0.45                       # exp(-1)
+    assert abs(shadowed / (LIT * path_transmittance) - 1) < 0.02
+
+
+def test_meshes_shadow_meshes_whatever_the_particle_shadows_setting(renderer, slab):
+    """A small quad half a unit toward the sun from the plane's point (3, 0) puts it in shadow:
+    black with no ambient light, with the particles' Shadows on or off. Seen from -y, so the
+    camera ray passes beside the quad and the slab."""
+    blocker = np.array([3.0, 0.0, PLANE_Z]) - 0.5 * SUN_DIR
+    mesh = merge([quad(PLANE_Z), quad(blocker[2], 0.2, blocker[0], 0.0)])
+    meshes = scene_meshes(renderer, mesh, [MeshMaterial((ALBEDO,) * 3)])
+    spot = np.array([3.0, 0.0, PLANE_Z])
+    camera = Camera.look_at(spot + 10 * np.array([0.0, -1.0, 1.0]) / np.sqrt(2), spot, up=(0, 0, 1),
+                            orthographic=True, ortho_scale=0.05)
+    for shadows in (True, False):
+        rgba = render(renderer, slab, camera, meshes, shadows=shadows).rgba
+        assert rgba[..., :3].max() == 0 and np.all(rgba[..., 3] == 1)
+    open_sky = scene_meshes(renderer, quad(PLANE_Z), [MeshMaterial((ALBEDO,) * 3)])
+    np.testing.assert_allclose(render(renderer, slab, camera, open_sky).rgba[..., 0], LIT, rtol=1e-4)
+
+
+def test_a_holdout_plane_leaves_alpha_zero_behind_the_volume_in_front(renderer, slab):
+    meshes = scene_meshes(renderer, quad(PLANE_Z), [MeshMaterial((ALBEDO,) * 3, holdout=True)])
+    bare = render(renderer, slab, top_camera(3.0), meshes).rgba
+    assert np.all(bare == 0)
+    through = render(renderer, slab, top_camera(1.5), meshes).rgba
+    slab_alone = render(renderer, slab, top_camera(1.5)).rgba
+    np.testing.assert_array_equal(through[..., 3], slab_alone[..., 3])
+    assert through[..., :3].max() == 0 and 0.3 < through[..., 3].mean() < 0.5
+
+
+def test_depth_at_the_plane_is_its_distance_and_normal_faces_the_camera(renderer, slab):
+    meshes = scene_meshes(renderer, quad(PLANE_Z), [MeshMaterial((ALBEDO,) * 3)])
+    for x in (3.0, 1.5):                        # beside the slab, and through it (opacity < 0.5)
+        passes = render(renderer, slab, top_camera(x), meshes, passes=True).passes
+        np.testing.assert_allclose(passes["depth"], 10.0 - PLANE_Z, atol=1e-3)
+        np.testing.assert_allclose(passes["normal"].reshape(-1, 3), [[0, 0, 1]] * 16, atol=1e-6)
+
+
+def test_alpha_lets_a_share_of_the_camera_rays_through(renderer, slab):
+    """A lit plane of Alpha 0.25 over an emitting one: the passes' mean tends to 0.25 x the
+    upper plane's shading plus 0.75 x the lower one's emission (colour channels apart)."""
+    upper = quad(PLANE_Z + 0.1)
+    mesh = merge([quad(PLANE_Z), make_mesh_set(upper.vertices, upper.triangles, materials=[1, 1])])
+    meshes = scene_meshes(renderer, mesh, [MeshMaterial((0, 0, 0), emission=(0.5, 0, 0)),
+                                           MeshMaterial((0, ALBEDO, 0), alpha=0.25)])
+    rgba = render(renderer, slab, top_camera(3.0), meshes, samples=64).rgba
+    assert abs(rgba[..., 1].mean() / (0.25 * LIT) - 1) < 0.1
+    assert abs(rgba[..., 0].mean() / (0.75 * 0.5) - 1) < 0.05
+    assert np.all(rgba[..., 3] == 1)
