@@ -6,7 +6,7 @@ from ..properties import ENGINE_ID
 from ..scene_data.preferences import device_preference
 from ..render_passes import enabled_passes
 from . import viewport
-from .final import (FinalRender, _cancel_requested, _renderers, final_grids, frame_size,  # noqa: F401 (API)
+from .final import (FinalRender, _cancel_requested, _mesh_accelerators, _renderers, final_grids, frame_size,  # noqa: F401 (API)
                     get_renderer, last_render_stats, render_settings, request_cancel)
 
 
@@ -88,4 +88,5 @@ def unregister():
     _added_to.clear()
     final_grids.release()                 # its device buffers belong to a renderer dropped next
     _renderers.clear()
+    _mesh_accelerators.clear()          # likewise
     bpy.utils.unregister_class(SPHRenderEngine)

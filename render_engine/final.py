@@ -10,6 +10,7 @@ import numpy as np
 import bpy
 
 from ..kernels.device import OpenCLUnavailable
+from ..kernels.mesh import MeshAccelerator, SceneMeshes
 from ..kernels.particles import ParticleDataError
 from ..kernels.renderer import Cancelled, Region, Renderer
 from ..kernels.scene import RenderSettings, preset_fields
@@ -17,6 +18,7 @@ from ..scene_data.preferences import device_preference
 from ..render_passes import ENGINE_SOURCES, enabled_passes, needs_compositor_passes, pixels
 from .. import session_state
 from .particle_cache import GridCache
+from .mesh_export import export_meshes
 from .progress import progress_line
 from .scene_export import EmptyFrame, export_camera, export_lights, export_particles, world_background
 
@@ -30,6 +32,9 @@ last_render_stats: dict = {}
 # The newest F12 grid, kept for the next render: a frame whose particles are bit for bit the
 # same (an edit of a material, a lamp or the camera) renders without building it again.
 final_grids = GridCache()
+# The BVH of the newest frame's meshes per renderer: a frame whose meshes are the same (a
+# fluid over a static container) reuses it.
+_mesh_accelerators: dict = {}
 # Set by request_cancel() from another thread (a script's watchdog); cleared per render.
 _cancel_requested = threading.Event()
 
@@ -93,6 +98,7 @@ class FinalRender:
         self.settings = None
         self.extra = []
         self.prepare_compiled = False
+        self.meshes, self.mesh_stats = None, {}
 
     def run(self):
         _cancel_requested.clear()
@@ -164,6 +170,7 @@ class FinalRender:
             self.warn(w)
         camera = export_camera(self.scene, self.scene.camera)
         renderer = get_renderer(device_preference(bpy.context))
+        self.meshes = self._meshes(renderer)
         cold = self.prepare_compiled = renderer.prepare_compiles(exported.particles, self.settings.kernel)
         if cold:
             print(f"SPH Stochastic: building grid, {COMPILING}", flush=True)
@@ -208,7 +215,8 @@ class FinalRender:
             self.engine.update_stats("", f"SPH Stochastic | {head} | {COMPILING}")
         result = renderer.render(grid, particles, camera, exported.materials, self.settings, self.width, self.height,
                                  region=self.region, cancel=self.cancelled, progress=progress,
-                                 passes=needs_compositor_passes(self.extra), compiling=compiling)
+                                 passes=needs_compositor_passes(self.extra), compiling=compiling,
+                                 meshes=self.meshes)
         session_state.last_matte_labels[:] = exported.slot_labels
         extra_pixels = self._pass_pixels(result, renderer, grid, particles, camera)
         self._write(result.rgba, extra_pixels)
@@ -226,7 +234,27 @@ class FinalRender:
         print(summary)
         last_render_stats.clear()
         last_render_stats.update(result.stats, cancelled=result.cancelled, passes_done=result.passes_done,
-                                 grid_reused=final_grids.reused)
+                                 grid_reused=final_grids.reused, **self.mesh_stats)
+
+    def _meshes(self, renderer):
+        """The scene's meshes on the device (None without any), the BVH rebuilt only when they
+        changed since the last frame; their time and counts in self.mesh_stats."""
+        t0 = time.perf_counter()
+        mesh_set, materials, warnings = export_meshes(self.depsgraph)
+        for w in warnings:
+            self.warn(w)
+        t1 = time.perf_counter()
+        self.mesh_stats = {"mesh_triangles": len(mesh_set), "mesh_export_s": t1 - t0, "mesh_build_s": 0.0,
+                           "mesh_rebuilt": False}
+        if not len(mesh_set):
+            return None
+        accelerator = _mesh_accelerators.get(id(renderer))
+        if accelerator is None or accelerator.device is not renderer.device:
+            accelerator = _mesh_accelerators[id(renderer)] = MeshAccelerator(renderer.device)
+        builds = accelerator.builds
+        device_mesh = accelerator.update(mesh_set)
+        self.mesh_stats.update(mesh_build_s=time.perf_counter() - t1, mesh_rebuilt=accelerator.builds > builds)
+        return SceneMeshes(device_mesh, materials)
 
     def _pass_pixels(self, result, renderer, grid, particles, camera) -> dict:
         """{pass name: pixels} of the enabled passes: the compositor passes the render gathered,

@@ -1,0 +1,219 @@
+"""Meshes in the scene (issue 25, item 1) through F12, against Cycles run in the same `bpy`
+module on the same scene: a diffuse plane under a sun, a cube on it casting its shadow, a
+slab of absorbing particles above the plane. Cycles renders direct light only (no bounces,
+no denoising) and sees no particles (their object has vertices, no faces), so where no
+particle is in front or in the way of the sun its image is what the engine must give; where
+the slab is in front, the engine's plane is the slab's own transmittance (the engine's render
+of the slab alone) times Cycles'; in the slab's shadow exp(-tau) of the sun's path through the
+slab, that path's transmittance rendered by a camera looking along it."""
+import math
+
+import bpy
+import numpy as np
+import pytest
+
+from conftest import read_exr_passes, render_multilayer_header
+
+SUN = math.radians(60)                                  # from the vertical, toward -x
+SUN_DIR = np.array([-math.sin(SUN), 0.0, -math.cos(SUN)])
+PLANE_Z = -0.5
+PLANE, CUBE = 1, 2                                      # pass indices
+
+
+def principled(name, colour):
+    """A Principled BSDF without specular (Specular IOR Level 0): Lambertian in Cycles too."""
+    mat = bpy.data.materials.new(name)
+    if mat.node_tree is None:
+        mat.use_nodes = True
+    node = next(n for n in mat.node_tree.nodes if n.type == "BSDF_PRINCIPLED")
+    node.inputs["Base Color"].default_value = (*colour, 1.0)
+    node.inputs["Specular IOR Level"].default_value = 0.0
+    return mat
+
+
+def mesh_object(scene, name, verts, faces, material, index):
+    mesh = bpy.data.meshes.new(name)
+    mesh.from_pydata(verts, [], faces)
+    obj = bpy.data.objects.new(name, mesh)
+    obj.data.materials.append(material)
+    obj.pass_index = index
+    scene.collection.objects.link(obj)
+    return obj
+
+
+def ortho_camera(scene, target, direction, scale, name="cam"):
+    """An orthographic camera 10 units from ``target`` looking along ``direction``."""
+    from mathutils import Vector
+    cam = bpy.data.objects.new(name, bpy.data.cameras.new(name))
+    cam.data.type, cam.data.ortho_scale, cam.data.clip_end = "ORTHO", scale, 100.0
+    d = Vector(direction).normalized()
+    cam.location = Vector(target) - 10 * d
+    cam.rotation_euler = d.to_track_quat("-Z", "Y" if abs(d.z) > 0.99 else "Z").to_euler()
+    scene.collection.objects.link(cam)
+    scene.camera = cam
+    return cam
+
+
+@pytest.fixture
+def stage(scene):
+    """Plane, cube, slab, sun, black world; the engine's and Cycles' settings."""
+    h = 10.0
+    plane = mesh_object(scene, "plane", [(-h, -h, PLANE_Z), (h, -h, PLANE_Z), (h, h, PLANE_Z), (-h, h, PLANE_Z)],
+                        [(0, 1, 2, 3)], principled("grey", (0.8, 0.8, 0.8)), PLANE)
+    c, r = np.array([5.0, 0.0, PLANE_Z + 0.25]), 0.25
+    corners = [tuple(c + r * np.array([x, y, z])) for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]
+    cube = mesh_object(scene, "cube", corners, [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6),
+                                                (0, 2, 6, 4), (1, 5, 7, 3)],
+                       principled("blue", (0.3, 0.6, 0.9)), CUBE)
+    g = np.stack(np.meshgrid(np.arange(40), np.arange(14), np.arange(15), indexing="ij"), -1).reshape(-1, 3) * 0.1
+    g[:, :2] -= g[:, :2].mean(0)
+    slab_mesh = bpy.data.meshes.new("slab")
+    slab_mesh.from_pydata(g.tolist(), [], [])
+    slab = bpy.data.objects.new("slab", slab_mesh)
+    scene.collection.objects.link(slab)
+    s = slab.sph
+    s.is_particles, s.phase_attribute, s.support_radius = True, "", 0.26
+    m = s.phases.add()
+    m.value, m.emission, m.scattering, m.surface_opacity = 0, 0.0, 0.0, 0.0
+    m.absorption = 3e-4                                # optical depth about 0.5 through the slab
+    sun = bpy.data.objects.new("sun", bpy.data.lights.new("sun", "SUN"))
+    sun.rotation_euler = (0.0, SUN, 0.0)                # local -Z turned toward -x: SUN_DIR
+    sun.data.energy, sun.data.angle = 3.0, 0.0
+    scene.collection.objects.link(sun)
+    world = bpy.data.worlds.new("black")
+    world.color = (0.0, 0.0, 0.0)
+    if world.node_tree is not None:
+        next(n for n in world.node_tree.nodes if n.type == "BACKGROUND").inputs["Color"].default_value = (0, 0, 0, 1)
+    scene.world = world
+    scene.render.resolution_x, scene.render.resolution_y = 48, 36
+    scene.sph.preset, scene.sph.samples, scene.sph.use_shadows = "REFERENCE", 2, True
+    scene.cycles.samples, scene.cycles.use_denoising, scene.cycles.max_bounces = 16, False, 0
+    scene.cycles.use_adaptive_sampling, scene.cycles.device = False, "CPU"
+    layer = scene.view_layers[0]
+    layer.use_pass_z = layer.use_pass_object_index = True
+    return {"plane": plane, "cube": cube, "slab": slab, "sun": sun}
+
+
+def render(scene, tmp_path, name, engine="SPH_STOCHASTIC"):
+    """{pass: pixels} of one render (multilayer EXR), row 0 at the bottom."""
+    scene.render.engine = engine
+    path = str(tmp_path / f"{name}.exr")
+    render_multilayer_header(scene, path)
+    scene.render.engine = "SPH_STOCHASTIC"
+    layer = scene.view_layers[0].name
+    out = {k.split(".", 1)[1]: v for k, v in read_exr_passes(path).items() if k.startswith(layer + ".")}
+    if "Object Index" in out:                          # Blender 5's name of 4.x's IndexOB
+        out["IndexOB"] = out.pop("Object Index")
+    return out
+
+
+def interior(index, value):
+    """Pixels of object ``value`` whose 8 neighbours are too (no edge pixels, whose filters differ)."""
+    inside = index == value
+    core = inside.copy()
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            core[1:-1, 1:-1] &= inside[1 + dy:index.shape[0] - 1 + dy, 1 + dx:index.shape[1] - 1 + dx]
+    core[[0, -1], :] = core[:, [0, -1]] = False
+    return core
+
+
+def test_plane_and_cube_equal_cycles(stage, scene, tmp_path):
+    ortho_camera(scene, (5.0, 0.0, PLANE_Z), (-1.0, 1.0, -1.0), 2.5)
+    cycles = render(scene, tmp_path, "cycles", "CYCLES")
+    ours = render(scene, tmp_path, "ours")
+    index = cycles["IndexOB"]
+    for value, least in ((PLANE, 300), (CUBE, 40)):
+        core = interior(index, value)
+        assert core.sum() >= least
+        for ch in range(3):
+            want = cycles["Combined"][..., ch][core].mean()
+            got = ours["Combined"][..., ch][core].mean()
+            print(f"object {value} channel {ch}: engine {got:.4f}, Cycles {want:.4f}, {core.sum()} pixels")
+            assert abs(got / want - 1) < 0.03, (value, ch, got, want)
+    # the cube's shadow is on the plane in both (direct light only: black)
+    shadow = interior(index, PLANE) & (cycles["Combined"][..., 0] < 1e-3)
+    assert shadow.sum() >= 10 and ours["Combined"][..., 0][shadow].max() < 0.02
+
+
+def test_plane_through_the_slab_and_in_its_shadow(stage, scene, tmp_path):
+    """Through the slab at x = 1.5 (its sun path passes beside it); in its shadow at x = -2.6
+    (beside it, its sun path crossing the whole slab)."""
+    results = {}
+    for name, x in (("through", 1.5), ("shadow", -2.6)):
+        ortho_camera(scene, (x, 0.0, PLANE_Z), (0.0, 0.0, -1.0), 0.3, name)
+        cycles = render(scene, tmp_path, f"{name}_cycles", "CYCLES")["Combined"]
+        ours = render(scene, tmp_path, name)
+        results[name] = (ours, cycles)
+    # the slab alone, film transparent: its transmittance 1 - alpha
+    stage["plane"].hide_render = stage["cube"].hide_render = True
+    scene.render.film_transparent = True
+    ortho_camera(scene, (1.5, 0.0, PLANE_Z), (0.0, 0.0, -1.0), 0.3, "alone")
+    through_t = 1 - render(scene, tmp_path, "alone")["Combined"][..., 3]
+    start = np.array([-2.6, 0.0, PLANE_Z])
+    centre = start - ((0.0 - PLANE_Z) + 0.7) / -SUN_DIR[2] * SUN_DIR       # the slab's mid-plane on the path
+    ortho_camera(scene, tuple(centre), tuple(SUN_DIR), 0.3, "along")
+    path_t = 1 - render(scene, tmp_path, "along")["Combined"][..., 3].mean()
+
+    ours, cycles = results["through"]
+    assert 0.4 < through_t.mean() < 0.9
+    ratio = ours["Combined"][..., 0].mean() / (through_t * cycles[..., 0]).mean()
+    print(f"through the slab: engine / (T x Cycles) = {ratio:.4f}, T = {through_t.mean():.4f}")
+    assert abs(ratio - 1) < 0.03, ratio
+    ours, cycles = results["shadow"]
+    assert 0.1 < path_t < 0.8
+    ratio = ours["Combined"][..., 0].mean() / (path_t * cycles[..., 0].mean())
+    print(f"slab shadow: engine / (T_path x Cycles) = {ratio:.4f}, T_path = {path_t:.4f}")
+    assert abs(ratio - 1) < 0.02, ratio
+
+
+def test_depth_at_mesh_pixels_is_the_distance_and_holdout_leaves_alpha_zero(stage, scene, tmp_path):
+    ortho_camera(scene, (4.0, 0.0, PLANE_Z), (0.0, 0.0, -1.0), 3.0)       # the plane and the cube's top
+    passes = render(scene, tmp_path, "depth")
+    index = render(scene, tmp_path, "index", "CYCLES")["IndexOB"]
+    plane, cube = interior(index, PLANE), interior(index, CUBE)
+    assert plane.sum() > 300 and cube.sum() > 10
+    np.testing.assert_allclose(passes["Depth"][plane], 10.0, atol=1e-3)
+    np.testing.assert_allclose(passes["Depth"][cube], 10.0 - 0.5, atol=1e-3)
+    # holdout: the plane cuts a hole; through the slab the volume in front stays
+    scene.render.film_transparent = True
+    stage["plane"].is_holdout = True
+    held = render(scene, tmp_path, "holdout")["Combined"]
+    assert np.all(held[..., 3][plane] == 0) and np.all(held[..., :3][plane] == 0)
+    assert held[..., 3][cube].min() == 1
+    ortho_camera(scene, (1.5, 0.0, PLANE_Z), (0.0, 0.0, -1.0), 0.3, "through")
+    through = render(scene, tmp_path, "through_holdout")["Combined"][..., 3]
+    stage["plane"].hide_render = stage["cube"].hide_render = True
+    alone = render(scene, tmp_path, "alone")["Combined"][..., 3]
+    assert 0.1 < alone.mean() < 0.6
+    np.testing.assert_allclose(through, alone, atol=1e-5)
+
+
+def test_modifiers_instances_and_hidden_objects_reach_the_meshes(stage, scene, tmp_path):
+    """Export alone (no render): a Subdivision modifier's triangles, a linked duplicate's
+    transform, a hidden object left out, a mirrored instance's normals still facing out."""
+    import sys
+    from conftest import ADDON
+    export = sys.modules[f"{ADDON}.render_engine.mesh_export"]
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    base, _, _ = export.export_meshes(depsgraph)
+    assert len(base) == 2 + 12                                  # plane (a quad) + cube
+    cube = stage["cube"]
+    cube.modifiers.new("subsurf", "SUBSURF").levels = 1
+    twin = bpy.data.objects.new("twin", cube.data)
+    twin.location, twin.scale = (0.0, 3.0, 0.0), (-1.0, 1.0, 1.0)
+    scene.collection.objects.link(twin)
+    stage["plane"].hide_render = True
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    depsgraph.update()
+    mesh, materials, warnings = export.export_meshes(depsgraph)
+    assert len(mesh) == 48 + 12 and not warnings                # 24 quads of the subdivided cube, the twin's 12
+    assert len(materials) == 1 and np.allclose(materials[0].albedo, (0.3, 0.6, 0.9))
+    tris = mesh.vertices[mesh.triangles]
+    twin = tris[..., 1].mean(1) > 1.5
+    assert twin.sum() == 12
+    assert np.allclose(tris[twin][..., 1].mean(), 3.0, atol=1e-5) and np.allclose(tris[twin][..., 0].mean(), -5.0, atol=1e-5)
+    # front (e1 x e2) and the corner normals agree on every triangle, mirrored or not
+    front = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+    corner = mesh.normals[mesh.triangles[:, 0]]
+    assert np.all(np.einsum("ij,ij->i", front, corner) > 0)
