@@ -6,10 +6,17 @@ and wall seconds with the other processes' load beside them, interleaved over th
 then 512 x 512 primary rays of a pinhole camera looking at each mesh through the mesh_trace
 kernel, closest hit alone and closest hit with the any-hit shadow query of the same
 segment, as rays per wall second (the kernel launch with its ray upload and read-back).
+Then the cost of meshes in a frame: one Fast frame (one pass) of the 1M-particle demo at
+512 x 512 under a sun, without meshes and with a floor quad and a tessellated sphere of each
+triangle count, through Renderer.render (the SCENE_MESHES build; the BVH built and uploaded
+before, as a static obstacle's is after its first frame). The sphere sits in the fluid (an
+obstacle: it hides the fluid behind it, whose rays end early) or behind the fluid as the
+camera sees it (its rays march the whole fluid first: the meshes' own cost).
 
     .venv313/bin/python benchmarks/bench_mesh.py [--repeat 3] [--sizes 10000,100000,1000000]
+        [--frame-scale 1.0] [--no-frame]
 
-Writes benchmarks/out/bench_mesh_build.csv and bench_mesh_trace.csv.
+Writes benchmarks/out/bench_mesh_build.csv, bench_mesh_trace.csv and bench_mesh_frame.csv.
 """
 from __future__ import annotations
 
@@ -19,7 +26,7 @@ import numpy as np
 from harness import header, interleaved, load_average, summary, write_csv
 
 from kernels.device import get_device
-from kernels.mesh import DeviceMesh, build_bvh, make_mesh_set, trace
+from kernels.mesh import DeviceMesh, MeshMaterial, SceneMeshes, build_bvh, make_mesh_set, merge, trace
 
 CAMERA_PIXELS = 512
 
@@ -85,14 +92,81 @@ def camera_rays(mesh, pixels: int = CAMERA_PIXELS, fov_deg: float = 40.0):
     return np.broadcast_to(eye, d.shape).reshape(-1, 3), d.reshape(-1, 3)
 
 
+PLACES = {"in the fluid": (0.5, 0.5, 0.3), "behind the fluid": (-0.5, 1.5, 0.4)}
+
+
+def obstacle(n_triangles: int, centre):
+    """The frame benchmark's meshes: a sphere of n triangles (radius 0.25) at ``centre`` and a
+    floor quad under the demo, below its particles' reach (z = -0.06: the demo's lowest
+    particles lie at -0.028 with a support of 0.028), so that it hides none of them."""
+    ball = sphere(n_triangles)
+    z = -0.06
+    floor = make_mesh_set([[-2, -2, z], [3, -2, z], [3, 3, z], [-2, 3, z]], [[0, 1, 2], [0, 2, 3]])
+    ball = make_mesh_set(ball.vertices * 0.25 + np.array(centre, np.float32), ball.triangles,
+                         normals=ball.normals)
+    return merge([ball, floor])
+
+
+def frame_costs(device, sizes, repeat, scale, every_pixel=False):
+    """The frame costs (see the docstring); ``every_pixel``: Fast without its screen sampling,
+    whose first pass traces fewer pixels where the image is smoother (a floor instead of the
+    background) and so hides the meshes' own cost per ray."""
+    from kernels.renderer import Renderer
+    from kernels.scene import Light, RenderSettings, preset_fields
+    from scenes import demo_scene
+    r = Renderer(device)
+    ps, mats, cam, size = demo_scene(scale)
+    grid = r.prepare(ps)
+    sun = Light("SUN", (1, 1, 1), 3.0, (0.3, 0.4, -1.0))
+    meshes = {"none": None}
+    for place, centre in PLACES.items():
+        for n in sizes:
+            mesh = obstacle(n, centre)
+            meshes[f"{len(mesh)} {place}"] = SceneMeshes(DeviceMesh(device, build_bvh(mesh)),
+                                                         [MeshMaterial((0.8, 0.8, 0.8))])
+    fields = dict(preset_fields("FAST"), **({"screen_tolerance": 0.0} if every_pixel else {}))
+    settings = lambda seed: RenderSettings(samples=1, seed=seed, transparent=True, lights=[sun], **fields)
+    stats = {}
+
+    def frame(name, seed):
+        stats[name] = r.render(grid, ps, cam, mats, settings(seed), *size, meshes=meshes[name]).stats
+    frames = interleaved(meshes, repeat, frame, warmup=True)
+    base = summary(frames["none"])
+    rows = []
+    print(f"\nFast{' every pixel' if every_pixel else ''} frame of the demo ({ps.count:,} particles, "
+          f"{size[0]} x {size[1]}, one pass, a sun)")
+    print(f"{'triangles, sphere':26} {'wall s':>7} {'cpu s':>7} {'added wall':>10} {'added cpu':>9} "
+          f"{'particle reads':>14} {'pixels traced':>13} {'other cores':>11}")
+    for name in meshes:
+        s = summary(frames[name])
+        row = {"meshes": name, "particles": ps.count, "width": size[0], "height": size[1], "wall_s": s["wall_s"],
+               "cpu_s": s["cpu_s"], "added_wall": s["wall_s"] / base["wall_s"] - 1,
+               "added_cpu": s["cpu_s"] / base["cpu_s"] - 1, "particle_accesses": stats[name]["particle_accesses"],
+               "pixels_traced": stats[name]["pixels_traced"], "foreign_cores": s["foreign_cores"], "load1": s["load1"]}
+        row["preset"] = "FAST every pixel" if every_pixel else "FAST"
+        rows.append(row)
+        print(f"{name:26} {s['wall_s']:7.3f} {s['cpu_s']:7.3f} {100 * row['added_wall']:9.1f}% "
+              f"{100 * row['added_cpu']:8.1f}% {row['particle_accesses']:14,d} {row['pixels_traced']:13,d} "
+              f"{s['foreign_cores']:11.2f}")
+    return rows
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--sizes", default="10000,100000,1000000")
+    ap.add_argument("--frame-scale", type=float, default=1.0, help="scale of the demo frame (1: 1M particles)")
+    ap.add_argument("--no-frame", action="store_true", help="build and traversal only")
+    ap.add_argument("--frame-only", action="store_true", help="the frame costs only")
     args = ap.parse_args()
     sizes = [int(s) for s in args.sizes.split(",")]
     device = get_device()
     print(header(device.label))
+    if not args.no_frame:
+        write_csv("bench_mesh_frame.csv", frame_costs(device, sizes, args.repeat, args.frame_scale)
+                  + frame_costs(device, sizes, args.repeat, args.frame_scale, every_pixel=True))
+    if args.frame_only:
+        return
     meshes = {f"{shape} {n}": make(n) for n in sizes for shape, make in SHAPES.items()}
 
     bvhs = {}
