@@ -134,3 +134,22 @@ def test_alpha_lets_a_share_of_the_camera_rays_through(renderer, slab):
     assert abs(rgba[..., 1].mean() / (0.25 * LIT) - 1) < 0.1
     assert abs(rgba[..., 0].mean() / (0.75 * 0.5) - 1) < 0.05
     assert np.all(rgba[..., 3] == 1)
+
+
+def test_meshes_block_the_sun_of_the_volume_single_scattering(renderer, slab):
+    """A roof over the scattering slab leaves it dark with Shadows on (its shadow rays blocked);
+    with Shadows off no shadow ray is traced and the roof changes nothing."""
+    ps, grid, _ = slab
+    scatter = PhaseMaterial((1, 1, 1), 0.0, 0.0, scattering=0.5 * S ** 3 / (LAYERS * S))
+    roof = scene_meshes(renderer, quad(3.0, half=20.0), [MeshMaterial((ALBEDO,) * 3)])
+    side = Camera.look_at((0.0, -10.0, 0.7), (0.0, 0.0, 0.7), up=(0, 0, 1), orthographic=True, ortho_scale=0.4)
+    for shadows in (True, False):
+        st = settings(single_scattering=True, shadows=shadows)
+        open_sky = renderer.render(grid, ps, side, [scatter], st, 4, 4).rgba
+        roofed = renderer.render(grid, ps, side, [scatter], settings(single_scattering=True, shadows=shadows),
+                                 4, 4, meshes=roof).rgba
+        assert open_sky[..., 0].min() > 0.01
+        if shadows:
+            assert roofed[..., :3].max() == 0
+        else:
+            np.testing.assert_array_equal(roofed, open_sky)

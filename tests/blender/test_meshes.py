@@ -217,3 +217,19 @@ def test_modifiers_instances_and_hidden_objects_reach_the_meshes(stage, scene, t
     front = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
     corner = mesh.normals[mesh.triangles[:, 0]]
     assert np.all(np.einsum("ij,ij->i", front, corner) > 0)
+
+
+def test_the_tree_is_rebuilt_only_when_the_meshes_change(stage, scene, tmp_path):
+    import sys
+    from conftest import ADDON
+    final = sys.modules[f"{ADDON}.render_engine.final"]
+    ortho_camera(scene, (5.0, 0.0, PLANE_Z), (-1.0, 1.0, -1.0), 2.5)
+    first = render(scene, tmp_path, "first")["Combined"]
+    assert final.last_render_stats["mesh_triangles"] == 2 + 12
+    stage["sun"].data.energy = 6.0                              # a lamp edit: the same meshes
+    lamp = render(scene, tmp_path, "lamp")["Combined"]
+    assert final.last_render_stats["mesh_rebuilt"] is False
+    np.testing.assert_allclose(lamp[..., :3], 2 * first[..., :3], rtol=1e-5, atol=1e-7)
+    stage["cube"].location.x += 0.3                             # a moved object: a new tree
+    render(scene, tmp_path, "moved")
+    assert final.last_render_stats["mesh_rebuilt"] is True
