@@ -10,7 +10,6 @@ import numpy as np
 import bpy
 
 from ..kernels.device import OpenCLUnavailable
-from ..kernels.mesh import MeshAccelerator, SceneMeshes
 from ..kernels.particles import ParticleDataError
 from ..kernels.renderer import Cancelled, Region, Renderer
 from ..kernels.scene import RenderSettings, preset_fields
@@ -18,7 +17,7 @@ from ..scene_data.preferences import device_preference
 from ..render_passes import ENGINE_SOURCES, enabled_passes, needs_compositor_passes, pixels
 from .. import session_state
 from .particle_cache import GridCache
-from .mesh_export import export_meshes
+from .mesh_export import device_meshes
 from .progress import progress_line
 from .scene_export import EmptyFrame, export_camera, export_lights, export_particles, world_background
 
@@ -237,24 +236,12 @@ class FinalRender:
                                  grid_reused=final_grids.reused, **self.mesh_stats)
 
     def _meshes(self, renderer):
-        """The scene's meshes on the device (None without any), the BVH rebuilt only when they
-        changed since the last frame; their time and counts in self.mesh_stats."""
-        t0 = time.perf_counter()
-        mesh_set, materials, warnings = export_meshes(self.depsgraph)
+        """The scene's meshes on the device (None without any); their counts and times in
+        self.mesh_stats."""
+        meshes, warnings, self.mesh_stats = device_meshes(self.depsgraph, _mesh_accelerators, renderer)
         for w in warnings:
             self.warn(w)
-        t1 = time.perf_counter()
-        self.mesh_stats = {"mesh_triangles": len(mesh_set), "mesh_export_s": t1 - t0, "mesh_build_s": 0.0,
-                           "mesh_rebuilt": False}
-        if not len(mesh_set):
-            return None
-        accelerator = _mesh_accelerators.get(id(renderer))
-        if accelerator is None or accelerator.device is not renderer.device:
-            accelerator = _mesh_accelerators[id(renderer)] = MeshAccelerator(renderer.device)
-        builds = accelerator.builds
-        device_mesh = accelerator.update(mesh_set)
-        self.mesh_stats.update(mesh_build_s=time.perf_counter() - t1, mesh_rebuilt=accelerator.builds > builds)
-        return SceneMeshes(device_mesh, materials)
+        return meshes
 
     def _pass_pixels(self, result, renderer, grid, particles, camera) -> dict:
         """{pass name: pixels} of the enabled passes: the compositor passes the render gathered,

@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..kernels.mesh import MeshMaterial, empty_mesh_set, make_mesh_set, merge
+import time
+
+from ..kernels.mesh import MeshAccelerator, MeshMaterial, SceneMeshes, empty_mesh_set, make_mesh_set, merge
 from .scene_export import is_sph_object
 
 # the lambert shading the renderer has: a Principled BSDF's other lobes are left out (said once)
@@ -161,3 +163,22 @@ def export_meshes(depsgraph):
     seen = set()
     warnings = [w for w in warnings if not (w in seen or seen.add(w))]
     return (merge(parts) if parts else empty_mesh_set()), slots, warnings
+
+
+def device_meshes(depsgraph, accelerators: dict, renderer):
+    """(SceneMeshes or None without any triangle, warnings, stats) of the scene's meshes on
+    ``renderer``'s device: the BVH of ``accelerators[id(renderer)]`` (a MeshAccelerator made
+    there when missing), rebuilt only when the meshes changed since its last one."""
+    t0 = time.perf_counter()
+    mesh_set, materials, warnings = export_meshes(depsgraph)
+    t1 = time.perf_counter()
+    stats = {"mesh_triangles": len(mesh_set), "mesh_export_s": t1 - t0, "mesh_build_s": 0.0, "mesh_rebuilt": False}
+    if not len(mesh_set):
+        return None, warnings, stats
+    accelerator = accelerators.get(id(renderer))
+    if accelerator is None or accelerator.device is not renderer.device:
+        accelerator = accelerators[id(renderer)] = MeshAccelerator(renderer.device)
+    builds = accelerator.builds
+    device_mesh = accelerator.update(mesh_set)
+    stats.update(mesh_build_s=time.perf_counter() - t1, mesh_rebuilt=accelerator.builds > builds)
+    return SceneMeshes(device_mesh, materials), warnings, stats

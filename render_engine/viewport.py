@@ -54,17 +54,20 @@ class ViewportSession:
         self.job = None
         self.key = None
         self.texture = None
+        self.meshes, self.mesh_accelerators = None, {}
 
     def update(self, depsgraph, renderer, scene_settings):
         """view_update: restart the render with the scene as it is now. The particles are
         exported and gridded again only when they changed (``depsgraph.updates``)."""
         from ..kernels.device import OpenCLUnavailable
         from ..kernels.particles import ParticleDataError
+        from .mesh_export import device_meshes
         from .scene_export import export_lights
         self._stop_job()
         try:
             exported = self.particles.update(depsgraph)
             self.lights, _ = export_lights(depsgraph, exported)
+            self.meshes, _, _ = device_meshes(depsgraph, self.mesh_accelerators, renderer)
             self.grid = self.particles.grids.grid_for(renderer, exported.particles, scene_settings.kernel,
                                                       scene_settings.importance_bins,
                                                       scene_settings.importance_iterations)
@@ -84,7 +87,7 @@ class ViewportSession:
             settings.lights = self.lights
             try:
                 self.job = ProgressiveRender(renderer, self.grid, self.exported.particles, camera,
-                                             self.exported.materials, settings, width, height)
+                                             self.exported.materials, settings, width, height, meshes=self.meshes)
             except ValueError as exc:              # e.g. a support radius far too small to march
                 self.release()
                 self.error = str(exc)
@@ -108,6 +111,7 @@ class ViewportSession:
         self._stop_job()
         self.particles.release()
         self.grid = None
+        self.meshes, self.mesh_accelerators = None, {}
 
 
 def draw(engine, session: ViewportSession, context, depsgraph, renderer, settings):

@@ -233,3 +233,27 @@ def test_the_tree_is_rebuilt_only_when_the_meshes_change(stage, scene, tmp_path)
     stage["cube"].location.x += 0.3                             # a moved object: a new tree
     render(scene, tmp_path, "moved")
     assert final.last_render_stats["mesh_rebuilt"] is True
+
+
+def test_the_rendered_viewport_draws_the_meshes(stage, scene):
+    """The viewport session's image over the lit plane (no particle in view) is Lambert's."""
+    import sys
+    from conftest import ADDON
+    engine = sys.modules[ADDON].render_engine
+    viewport = sys.modules[f"{ADDON}.render_engine.viewport"]
+    scene_export = sys.modules[f"{ADDON}.render_engine.scene_export"]
+    ortho_camera(scene, (3.0, 0.0, PLANE_Z), (0.0, 0.0, -1.0), 0.5)
+    renderer = engine.get_renderer(None)
+    session = viewport.ViewportSession()
+    session.update(bpy.context.evaluated_depsgraph_get(), renderer, scene.sph)
+    assert session.error is None and session.meshes is not None
+    settings = engine.render_settings(scene)
+    settings.samples, settings.use_adaptive_sampling = 1, False
+    cam = scene_export.export_camera(scene, scene.camera)
+    for _ in range(50):
+        image = session.frame(renderer, settings, cam, 16, 12, key="top")
+        if session.converged:
+            break
+    assert session.converged
+    np.testing.assert_allclose(image[..., 0], 0.8 * 3.0 / math.pi * math.cos(SUN), rtol=1e-3)
+    session.release()
