@@ -55,6 +55,7 @@ from bpy_extras.io_utils import ImportHelper
 
 from ..kernels.particles import ParticleDataError, merge_particles, printable
 from ..readers import SUPPORTED_EXTENSIONS, Scales, complete_rest_densities, frames, guess_scales, split_extension
+from ..readers import vtk_legacy
 from ..readers.solvers import recognise
 from ..scene_data import series
 from ..scene_data.looks import apply_import_looks
@@ -252,19 +253,69 @@ def import_particles(context, paths, phase_attribute: str = "AUTO", support_radi
         raise ParticleDataError(f"scale must be positive, got {scale}")
     phase_attribute = phase_attribute or "AUTO"
     apply_import_budget(context)
-    plans = _plan(paths, phase_attribute, support_radius, as_sequence, warnings)
+    # triangle meshes (boundaries, rigid bodies) among legacy VTK files: one look per series
+    surface_groups = [g for g in _surface_groups([p for p in paths if p.lower().endswith(".vtk")])
+                      if vtk_legacy.holds_surface(g[0])]
+    surfaces = {p for g in surface_groups for p in g}
+    paths = [p for p in paths if p not in surfaces]
+    plans = _plan(paths, phase_attribute, support_radius, as_sequence, warnings) if paths else []
 
     created, colours = [], [0]
     before = {name: set(getattr(bpy.data, name)) for name in _MADE_BY_IMPORT}
     try:
         for plan in plans:
             _create(context, plan, scale, up_axis, warnings, notes, colours, created)
-        if set_up_scene:
-            notes.extend(scene_setup.set_up_scene(context, created))
+        particles = list(created)
+        for group in surface_groups:
+            created.append(_create_surface(context, group, scale, up_axis, notes))
+        if set_up_scene and particles:
+            notes.extend(scene_setup.set_up_scene(context, particles))
     except BaseException:
         _remove_new(before)
         raise
     return created[0] if len(created) == 1 else created
+
+
+_NUMBERED = re.compile(r"^(.*?)(\d+)$")
+
+
+def _surface_groups(paths) -> list:
+    """Triangle-mesh files grouped by their name without its trailing number (a solver's series
+    of one body, SPlisHSPlasH's rb_data_<body>_<frame>), each group in number order."""
+    groups = {}
+    for p in paths:
+        stem = os.path.splitext(os.path.basename(p))[0]
+        m = _NUMBERED.match(stem)
+        key, number = (m.group(1), int(m.group(2))) if m else (stem, 0)
+        groups.setdefault((os.path.dirname(p), key), []).append((number, p))
+    return [[p for _, p in sorted(g)] for g in groups.values()]
+
+
+def _create_surface(context, files, scale, up_axis, notes):
+    """A boundary or rigid body a solver wrote as triangles (readers/vtk_legacy.read_mesh): a
+    plain mesh object, not SPH particles, that the engine renders as a surface, with the
+    particles' scale and up axis (the solver wrote both in the same world coordinates). A
+    series is shown at its first file: a static body's single file holds for every frame."""
+    points, triangles, metadata = vtk_legacy.read_mesh(files[0])
+    stem = os.path.splitext(os.path.basename(files[0]))[0]
+    mesh = bpy.data.meshes.new(stem)
+    mesh.from_pydata(points.tolist(), [], triangles.tolist())
+    mesh.validate()
+    obj = bpy.data.objects.new(stem, mesh)
+    context.collection.objects.link(obj)
+    obj.scale = (scale, scale, scale)
+    if up_axis == "AUTO":
+        conventions = recognise(files[0], metadata, ())
+        axis, reason = conventions.up_axis, conventions.up_reason
+    else:
+        axis, reason = up_axis, "as chosen"
+    if axis == "Y":
+        obj.rotation_euler = (math.pi / 2, 0.0, 0.0)
+    notes.append(f"{obj.name}: a triangle mesh ({len(triangles)} triangles), imported as a mesh object "
+                 f"(a boundary or rigid body, rendered as a surface); {axis} up ({reason})"
+                 + (f"; {len(files)} files of a series: the first is shown for every frame (moving "
+                    "bodies are not bound to frames yet)" if len(files) > 1 else ""))
+    return obj
 
 
 # what an import adds to bpy.data: objects and their meshes, transfer-function textures, the

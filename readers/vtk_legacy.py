@@ -405,3 +405,139 @@ def _read_meshio(path, warnings, why: str) -> RawParticles:
     return RawParticles(positions=np.asarray(mesh.points)[:, :3] if mesh.points.shape[1] >= 3
                         else np.c_[mesh.points, np.zeros((len(mesh.points), 3 - mesh.points.shape[1]))],
                         attributes=attrs, metadata={"format": "vtk", "reader": "meshio"})
+
+
+# ---- triangle meshes (boundaries and rigid bodies) -----------------------------------------
+# VTK cell types that are surfaces: triangle, triangle strip, polygon, pixel, quad
+SURFACE_CELLS = {5: "triangle", 6: "triangle strip", 7: "polygon", 8: "pixel", 9: "quad"}
+_MESH_HINT = re.compile(rb"^[ \t]*(POLYGONS|TRIANGLE_STRIPS|CELL_TYPES)[ \t]+\d+", re.M | re.I)
+
+
+def _cells(flat: np.ndarray, n: int, path, what: str) -> list:
+    """The n cells of a legacy cell block (count, ids..., count, ids...) as index arrays."""
+    cells, p = [], 0
+    for _ in range(n):
+        if p >= len(flat):
+            fail(path, f"{what}: the block ends before its {n} cells")
+        k = int(flat[p])
+        cells.append(flat[p + 1:p + 1 + k])
+        p += 1 + k
+    return cells
+
+
+def _triangulate(cells, types, path) -> np.ndarray:
+    """(T, 3) triangles of the surface cells (polygons as fans, strips alternating, pixels as
+    quads), others left out."""
+    if isinstance(cells, np.ndarray):                      # (n, 3): three corners each
+        return cells[np.isin(np.asarray(types), (5, 6, 7))].astype(np.int64)
+    out = []
+    for cell, kind in zip(cells, types):
+        if kind == 8 and len(cell) == 4:                   # pixel: corners in x-then-y order
+            cell = cell[[0, 1, 3, 2]]
+        if kind in (5, 7, 8, 9) and len(cell) >= 3:
+            out += [(cell[0], cell[i], cell[i + 1]) for i in range(1, len(cell) - 1)]
+        elif kind == 6:
+            out += [(cell[i], cell[i + 1], cell[i + 2]) if i % 2 == 0 else (cell[i + 1], cell[i], cell[i + 2])
+                    for i in range(len(cell) - 2)]
+    return np.asarray(out, np.int64).reshape(-1, 3)
+
+
+def holds_surface(path) -> bool:
+    """Whether a legacy VTK file declares polygons or a cell-type table (a quick look at its
+    section lines; read_mesh decides)."""
+    try:
+        data = read_bytes(path)
+    except (OSError, ParticleDataError):
+        return False
+    if not data.startswith(MAGIC):
+        return False
+    for m in _MESH_HINT.finditer(data):
+        if m.group(1).upper() != b"CELL_TYPES":
+            return True
+        try:
+            r = _Reader(path, data, [])
+            r.binary = b"\nBINARY" in data[:256].upper()
+            r.pos = m.end() + 1 if r.binary else m.end()
+            types = r.values(int(m.group(0).split()[-1]), "int", "CELL_TYPES")
+        except (ParticleDataError, ValueError):
+            return False
+        return bool(np.isin(types, list(SURFACE_CELLS)).any())
+    return False
+
+
+def read_mesh(path):
+    """(vertices (V, 3) float64, triangles (T, 3) int64, metadata) of a legacy VTK POLYDATA (POLYGONS,
+    TRIANGLE_STRIPS) or UNSTRUCTURED_GRID (surface CELLS) file, as SPlisHSPlasH's
+    ``rb_data_<body>_<frame>.vtk`` boundaries and rigid bodies. Point and cell data are
+    ignored. Raises ParticleDataError naming the file and the problem."""
+    check_file_size(path)
+    data = read_bytes(path)
+    r = _Reader(path, data, [])
+    first = r.raw_line()
+    if first is None or not first.startswith("# vtk DataFile"):
+        fail(path, "not a legacy VTK file (first line must start with '# vtk DataFile')")
+    title = (r.raw_line() or "").strip()
+    fmt = (r.line() or "").upper()
+    if fmt not in ("ASCII", "BINARY"):
+        fail(path, f"third line must be ASCII or BINARY, got {fmt[:40]!r}")
+    r.binary = fmt == "BINARY"
+    points, cells, types = None, [], None
+    while True:
+        line = r.line()
+        if line is None:
+            break
+        tok = line.split()
+        kw = tok[0].upper()
+        try:
+            if kw == "DATASET":
+                if tok[1].upper() not in ("POLYDATA", "UNSTRUCTURED_GRID"):
+                    fail(path, f"DATASET {tok[1]} holds no triangle mesh (POLYDATA or UNSTRUCTURED_GRID)")
+            elif kw == "POINTS":
+                points = r.values(int(tok[1]) * 3, tok[2], "POINTS").reshape(-1, 3)
+            elif kw in _CELL_KEYS:
+                n, size = int(tok[1]), int(tok[2])
+                if r.peek_word() == "OFFSETS":
+                    off = r.line().split()
+                    offsets = r.values(n, off[1] if len(off) > 1 else "vtktypeint64", f"{kw} OFFSETS")
+                    con = r.line().split()
+                    flat = r.values(size, con[1] if len(con) > 1 else "vtktypeint64", f"{kw} CONNECTIVITY")
+                    block = [flat[offsets[i]:offsets[i + 1]] for i in range(len(offsets) - 1)]
+                else:
+                    flat = r.values(size, "int", kw)
+                    if size == 4 * n and np.all(flat[0::4] == 3):       # triangles only: no loop
+                        block = flat.reshape(n, 4)[:, 1:]
+                    else:
+                        block = _cells(flat, n, path, kw)
+                kind = {"POLYGONS": 7, "TRIANGLE_STRIPS": 6}.get(kw, 0)
+                cells.append((kw, block, kind))
+            elif kw == "CELL_TYPES":
+                types = r.values(int(tok[1]), "int", "CELL_TYPES")
+            elif kw in ("POINT_DATA", "CELL_DATA", "FIELD", "METADATA"):
+                break                                   # attributes: not needed for the surface
+            else:
+                fail(path, f"unexpected line {line[:60]!r}")
+        except ParticleDataError:
+            raise
+        except KeyError as e:
+            fail(path, f"unknown data type {e.args[0]!r} in line {line[:60]!r}")
+        except (IndexError, ValueError) as e:
+            fail(path, f"malformed line {line[:60]!r}: {e}")
+    if points is None:
+        fail(path, "no POINTS section")
+    tris = []
+    for kw, block, kind in cells:
+        if kw == "CELLS":
+            if types is None or len(types) != len(block):
+                fail(path, f"CELLS {len(block)} need a CELL_TYPES table of as many entries")
+            tris.append(_triangulate(block, types, path))
+        elif kind:
+            tris.append(_triangulate(block, [kind] * len(block), path))
+    triangles = np.concatenate(tris) if tris else np.zeros((0, 3), np.int64)
+    if not len(triangles):
+        fail(path, "holds no triangles, polygons or quads (a point cloud: import it as particles)")
+    if triangles.min() < 0 or triangles.max() >= len(points):
+        fail(path, f"cell indices {int(triangles.min())}..{int(triangles.max())} outside the "
+                   f"{len(points)} points")
+    if not np.isfinite(points).all():
+        fail(path, "POINTS hold NaN or infinite coordinates")
+    return np.asarray(points, np.float64), triangles, {"format": "vtk", "title": title}

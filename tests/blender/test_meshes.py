@@ -257,3 +257,50 @@ def test_the_rendered_viewport_draws_the_meshes(stage, scene):
     assert session.converged
     np.testing.assert_allclose(image[..., 0], 0.8 * 3.0 / math.pi * math.cos(SUN), rtol=1e-3)
     session.release()
+
+
+def public_vtk():
+    """The public SPlisHSPlasH run's vtk/ folder ($SPH_PUBLIC_SET, else shared/data/obstacle_akinci
+    beside the checkout or a folder above it, as benchmarks/scenes.py finds it)."""
+    import os
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[2]
+    if os.environ.get("SPH_PUBLIC_SET"):
+        return Path(os.environ["SPH_PUBLIC_SET"]) / "vtk"
+    found = [p / "shared" / "data" / "obstacle_akinci" / "vtk" for p in root.parents]
+    return next((p for p in found if p.is_dir()), found[0])
+
+
+def test_solver_boundaries_import_as_meshes_and_hide_the_water_behind_them(scene, tmp_path):
+    """rb_data_0_1.vtk (the container, 8 points, 12 triangles) and rb_data_1_1.vtk (the
+    obstacle) import as mesh objects beside the fluid, Y-up like it; from outside, the closed
+    container hides the water: a change of the water's look changes the render of the boxed
+    scene by less than 5 % of what it changes with the container hidden (what still changes is
+    the kernels' fringe of the particles at the walls, which reaches 0.1 outside them)."""
+    folder = public_vtk()
+    files = [str(folder / n) for n in ("ParticleData_Fluid_2.vtk", "rb_data_0_1.vtk", "rb_data_1_1.vtk")]
+    notes = []
+    import sys
+    from conftest import ADDON
+    importer = sys.modules[f"{ADDON}.operators.import_particles"]
+    fluid, container, obstacle = importer.import_particles(bpy.context, files, set_up_scene=True, notes=notes)
+    assert fluid.sph.is_particles and len(fluid.data.vertices) == 115_128
+    for body, n in ((container, 12), (obstacle, 12)):
+        assert not body.sph.is_particles and len(body.data.polygons) == n
+        assert tuple(body.rotation_euler) == tuple(fluid.rotation_euler) and body.scale == fluid.scale
+    assert len(container.data.vertices) == 8 and any("rb_data_0_1: a triangle mesh" in n for n in notes)
+    scene.render.resolution_x, scene.render.resolution_y = 32, 24
+    scene.sph.preset, scene.sph.samples = "FAST", 1
+    row = fluid.sph.phases[0]
+    change = {}
+    for boxed in (True, False):
+        container.hide_render = not boxed
+        looks = []
+        for emission in (0.0, 50.0):
+            row.emission = emission
+            looks.append(render(scene, tmp_path, f"{boxed}{emission}")["Combined"])
+        change[boxed] = np.abs(looks[1] - looks[0])[..., :3].mean()
+        if boxed:
+            assert looks[0][..., :3].max() > 0.01                # the lit container
+    print(f"water look change: boxed {change[True]:.5f}, open {change[False]:.5f}")
+    assert change[False] > 0.01 and change[True] < 0.05 * change[False]
