@@ -417,6 +417,9 @@ class SPH_PG_source(bpy.types.PropertyGroup):
     loaded_path: StringProperty(name="Loaded File", default="",
                                 description="File whose particles the mesh holds now ('' = empty frame)")
     loaded_number: IntProperty(name="Loaded Number", default=0)
+    is_surface: BoolProperty(
+        name="Surface Mesh", default=False,
+        description="The files are triangle meshes (a solver's boundary or rigid body), not particles")
 
 
 def device_items(self, context):

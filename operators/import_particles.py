@@ -313,8 +313,21 @@ def _create_surface(context, files, scale, up_axis, notes):
         obj.rotation_euler = (math.pi / 2, 0.0, 0.0)
     notes.append(f"{obj.name}: a triangle mesh ({len(triangles)} triangles), imported as a mesh object "
                  f"(a boundary or rigid body, rendered as a surface); {axis} up ({reason})"
-                 + (f"; {len(files)} files of a series: the first is shown for every frame (moving "
-                    "bodies are not bound to frames yet)" if len(files) > 1 else ""))
+                 + (f"; a series of {len(files)} files, one per frame" if len(files) > 1 else ""))
+    seq = obj.sph_source
+    seq.version = SOURCE_VERSION
+    numbers = [int(_NUMBERED.match(os.path.splitext(os.path.basename(p))[0]).group(2)) for p in files] \
+        if len(files) > 1 else [0]
+    for path, number in zip(files, numbers):
+        f = seq.files.add()
+        f.path, f.number = path, number
+    if len(files) > 1:                  # a moving body: its file of each frame, as the particles
+        diffs = np.diff(numbers)
+        seq.number_step = max(1, int(np.gcd.reduce(diffs)))
+        seq.frame_start = context.scene.frame_start
+        seq.is_surface = seq.is_sequence = True
+        seq.loaded_path, seq.loaded_number = files[0], numbers[0]
+        series.update_object(obj, context.scene.frame_current)
     return obj
 
 

@@ -156,6 +156,8 @@ def update_object(obj, frame: int, force: bool = False, step: int = 1) -> str | 
     if not force and ";".join(p or "" for p in paths) == seq.loaded_path and number == seq.loaded_number:
         _read_ahead(seq, frame + max(1, step))         # an animation render starting here needs it
         return None
+    if seq.is_surface:
+        return _update_surface(obj, frame, paths[0], number)
     data, problems, loaded = _load(obj, paths, number)
     try:
         write_frame(obj.data, data)
@@ -174,8 +176,35 @@ def update_object(obj, frame: int, force: bool = False, step: int = 1) -> str | 
     return warning
 
 
+def _update_surface(obj, frame: int, path, number) -> str | None:
+    """A surface series (a solver's moving rigid body, readers/vtk_legacy.read_mesh): the
+    object's mesh becomes the triangles of ``frame``'s file; a gap or a bad file leaves it
+    empty, with the warning printed and returned."""
+    from ..readers.vtk_legacy import read_mesh
+    seq, mesh, problem = obj.sph_source, obj.data, None
+    try:
+        if path is None:
+            raise ParticleDataError(f"no file numbered {number} (gap)")
+        points, triangles, _ = read_mesh(path)
+        mesh.clear_geometry()
+        mesh.from_pydata(points.tolist(), [], triangles.tolist())
+        mesh.update()
+    except Exception as exc:  # noqa: BLE001 - a frame change must never raise
+        problem = str(exc)
+        mesh.clear_geometry()
+        path = None
+    seq.loaded_path, seq.loaded_number = path or "", number
+    if problem is None:
+        return None
+    warning = f"SPH sequence '{obj.name}': frame {frame}: {problem}; empty frame"
+    print(printable(f"Warning: {warning}"))
+    return warning
+
+
 def _read_ahead(seq, frame: int):
     """Start reading the files of ``frame`` in the background (readers/frames.py prefetch)."""
+    if seq.is_surface:                              # small files, read on the frame change
+        return
     for path in files_for_frame(seq, frame)[0]:
         frames.prefetch(path, seq.read_phase)
 

@@ -304,3 +304,36 @@ def test_solver_boundaries_import_as_meshes_and_hide_the_water_behind_them(scene
             assert looks[0][..., :3].max() > 0.01                # the lit container
     print(f"water look change: boxed {change[True]:.5f}, open {change[False]:.5f}")
     assert change[False] > 0.01 and change[True] < 0.05 * change[False]
+
+
+def test_a_moving_rigid_body_series_follows_the_frames(scene, tmp_path):
+    """rb_data_0_<n>.vtk, the container moved by n along x (ASCII, as written by hand): one
+    mesh object whose triangles are those of the frame's file, a gap leaving it empty; the
+    engine's meshes follow."""
+    import sys
+    from conftest import ADDON
+    importer = sys.modules[f"{ADDON}.operators.import_particles"]
+    export = sys.modules[f"{ADDON}.render_engine.mesh_export"]
+    vtk_legacy = sys.modules[f"{ADDON}.readers.vtk_legacy"]
+    points, tris, _ = vtk_legacy.read_mesh(public_vtk() / "rb_data_0_1.vtk")
+    for n in (1, 2, 3, 5):
+        moved = points + [n, 0, 0]
+        lines = ["# vtk DataFile Version 3.0", "moving box", "ASCII", "DATASET POLYDATA",
+                 f"POINTS {len(moved)} float", *(" ".join(map(str, p)) for p in moved),
+                 f"POLYGONS {len(tris)} {4 * len(tris)}", *(f"3 {a} {b} {c}" for a, b, c in tris)]
+        (tmp_path / f"rb_data_0_{n}.vtk").write_text("\n".join(lines) + "\n")
+    scene.frame_start = scene.frame_current = 1
+    body = importer.import_particles(bpy.context, [str(tmp_path / f"rb_data_0_{n}.vtk") for n in (1, 2, 3, 5)],
+                                     up_axis="Z")
+    assert body.sph_source.is_surface and body.sph_source.is_sequence and not body.sph.is_particles
+
+    def x_mean():
+        mesh, _, _ = export.export_meshes(bpy.context.evaluated_depsgraph_get())
+        return len(mesh), float(mesh.vertices[:, 0].mean()) if len(mesh) else None
+    base = points[:, 0].mean()
+    for frame, shift in ((1, 1), (2, 2), (3, 3), (5, 5), (2, 2)):
+        scene.frame_set(frame)
+        count, x = x_mean()
+        assert count == 12 and abs(x - (base + shift)) < 1e-5, (frame, x)
+    scene.frame_set(4)                                  # no rb_data_0_4.vtk: a gap
+    assert len(body.data.polygons) == 0 and x_mean() == (0, None)
