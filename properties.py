@@ -155,6 +155,11 @@ class SPH_PG_render_settings(bpy.types.PropertyGroup):
         name="Shadows", default=False,
         description="Volumetric shadows: light is attenuated by the particles between it and each "
                     "shaded point (volumes and surfaces)")
+    use_mesh_holdout: BoolProperty(
+        name="Meshes as Holdout", default=False,
+        description="Every mesh is a holdout: this engine renders the particles in front of the meshes "
+                    "with alpha, for a Cycles render of the meshes behind them in the compositor "
+                    "(Add Cycles Mesh Compositing)")
     shadow_sampling_factor: FloatProperty(
         name="Shadow Ray Sampling Factor", default=0.1, min=0.001, max=1.0, precision=3,
         description="Custom preset: shadow rays from volumes read particles with the sampling probability "

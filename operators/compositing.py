@@ -1,5 +1,7 @@
 """Add Denoise Compositing: the compositor tree Render Layers -> Denoise (Open Image Denoise,
 guided by the Denoising Albedo and Denoising Normal passes) -> the compositor's output.
+Add Cycles Mesh Compositing: a Cycles render of the scene's meshes (a linked scene) behind
+this engine's render of the particles, which holds the meshes out, by Alpha Over.
 
 Blender's compositor APIs differ: 4.x keeps the tree in scene.node_tree (scene.use_nodes) and
 ends it in a Composite node; 5.0-5.2 keep a compositing node group in
@@ -110,4 +112,84 @@ class SPH_OT_add_denoise_compositing(bpy.types.Operator):
         return {"FINISHED"}
 
 
-CLASSES = (SPH_OT_add_denoise_compositing,)
+CYCLES_LAYERS_NODE = "SPH Cycles Meshes"
+ALPHA_OVER_NODE = "SPH Particles Over Meshes"
+
+
+def cycles_mesh_scene(scene):
+    """The scene that renders ``scene``'s meshes with Cycles: named after it, holding the same
+    objects and collections (linked, not copied: an edit shows in both), camera, world, frame
+    size and frame range; made where missing, kept in step where it exists."""
+    name = f"{scene.name} (Cycles meshes)"
+    other = bpy.data.scenes.get(name) or bpy.data.scenes.new(name)
+    for child in scene.collection.children:
+        if child.name not in other.collection.children:
+            other.collection.children.link(child)
+    for obj in scene.collection.objects:
+        if obj.name not in other.collection.objects:
+            other.collection.objects.link(obj)
+    other.render.engine = "CYCLES"
+    other.camera, other.world = scene.camera, scene.world
+    for key in ("resolution_x", "resolution_y", "resolution_percentage", "pixel_aspect_x", "pixel_aspect_y",
+                "use_border", "border_min_x", "border_min_y", "border_max_x", "border_max_y", "filter_size"):
+        setattr(other.render, key, getattr(scene.render, key))
+    other.render.film_transparent = scene.render.film_transparent
+    other.frame_start, other.frame_end, other.frame_current = scene.frame_start, scene.frame_end, scene.frame_current
+    return other
+
+
+def add_cycles_mesh_compositing(scene, view_layer):
+    """Meshes by Cycles, particles by this engine: ``scene`` holds every mesh out
+    (scene.sph.use_mesh_holdout) and renders with Film Transparent, so its image is the
+    premultiplied volume in front of the meshes, alpha 0 where none; the compositor puts it
+    over the Cycles scene's render (cycles_mesh_scene) with Alpha Over: volume + (1 - alpha) x
+    Cycles. The particles stay invisible to Cycles: a particle mesh has no faces (a point
+    cloud would render there, and it is the same object in both scenes: refused).
+    Returns (tree, Cycles scene)."""
+    from ..render_engine.scene_export import is_sph_object
+    clouds = [o.name for o in scene.objects if is_sph_object(o) and o.type == "POINTCLOUD"]
+    if clouds:
+        raise RuntimeError(f"point-cloud particle objects ({', '.join(clouds)}) would render in Cycles too; "
+                           "use mesh particle objects")
+    other = cycles_mesh_scene(scene)
+    scene.sph.use_mesh_holdout = True
+    scene.render.film_transparent = True
+    scene.render.use_compositing = True
+    tree = compositing_tree(scene)
+    particles = _node(tree, RENDER_LAYERS_NODE, "CompositorNodeRLayers", (0, 200))
+    particles.scene, particles.layer = scene, view_layer.name
+    meshes = _node(tree, CYCLES_LAYERS_NODE, "CompositorNodeRLayers", (0, -200))
+    meshes.scene, meshes.layer = other, other.view_layers[0].name
+    over = _node(tree, ALPHA_OVER_NODE, "CompositorNodeAlphaOver", (300, 0))
+    background = over.inputs.get("Background") or over.inputs[1]      # 5.x names them, 4.x not
+    foreground = over.inputs.get("Foreground") or over.inputs[2]
+    links = tree.links
+    links.new(meshes.outputs["Image"], background)
+    links.new(particles.outputs["Image"], foreground)
+    links.new(over.outputs["Image"], _output_socket(tree))
+    return tree, other
+
+
+class SPH_OT_add_cycles_mesh_compositing(bpy.types.Operator):
+    """Render the meshes with Cycles and the particles with this engine, composited: a linked
+    Cycles scene renders the meshes; this scene holds them out and goes over it (Alpha Over)"""
+    bl_idname = "sph.add_cycles_mesh_compositing"
+    bl_label = "Add Cycles Mesh Compositing"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        return context.scene is not None and context.view_layer is not None
+
+    def execute(self, context):
+        try:
+            _, other = add_cycles_mesh_compositing(context.scene, context.view_layer)
+        except RuntimeError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"Compositor: this scene's particles over scene '{other.name}' (Cycles, "
+                              "the meshes); the meshes are held out here")
+        return {"FINISHED"}
+
+
+CLASSES = (SPH_OT_add_denoise_compositing, SPH_OT_add_cycles_mesh_compositing)

@@ -57,6 +57,7 @@ class RENDER_PT_sph_sampling(SPHPanel, bpy.types.Panel):
         col.prop(s, "importance_bins")
         col.prop(s, "importance_iterations")
         layout.operator("sph.add_denoise_compositing", icon="NODE_COMPOSITING")
+        layout.operator("sph.add_cycles_mesh_compositing", icon="NODE_COMPOSITING")
 
 
 class RENDER_PT_sph_film(SPHPanel, bpy.types.Panel):

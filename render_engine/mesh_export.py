@@ -134,6 +134,7 @@ def export_meshes(depsgraph):
     """(MeshSet in world space, [MeshMaterial] per slot, warnings) of the scene's meshes."""
     warnings, parts, slots, slot_of = [], [], [], {}
     held_out = holdout_objects(depsgraph.view_layer)
+    all_held_out = bool(getattr(getattr(depsgraph.scene, "sph", None), "use_mesh_holdout", False))
     cache = {}
     for obj, m in mesh_instances(depsgraph):
         mesh = obj.data
@@ -143,7 +144,8 @@ def export_meshes(depsgraph):
         pos, normals, tris, mat_index, smooth = cache[key]
         if not len(tris):
             continue
-        holdout = bool(getattr(obj, "is_holdout", False)) or obj.name in held_out or obj.original.name in held_out
+        holdout = (all_held_out or bool(getattr(obj, "is_holdout", False)) or obj.name in held_out
+                   or obj.original.name in held_out)
         materials = [s.material for s in obj.material_slots] or list(mesh.materials) or [None]
         local_slots = []
         for material in materials:

@@ -337,3 +337,27 @@ def test_a_moving_rigid_body_series_follows_the_frames(scene, tmp_path):
         assert count == 12 and abs(x - (base + shift)) < 1e-5, (frame, x)
     scene.frame_set(4)                                  # no rb_data_0_4.vtk: a gap
     assert len(body.data.polygons) == 0 and x_mean() == (0, None)
+
+
+def test_cycles_mesh_compositing_equals_cycles_where_no_particle_is_in_front(stage, scene, tmp_path):
+    """Add Cycles Mesh Compositing: the composite is Cycles' own render of the meshes where
+    nothing is in front, and T x Cycles through the absorbing slab (its premultiplied volume
+    adds no light)."""
+    from conftest import read_exr, render_to_exr
+    ortho_camera(scene, (1.5, 0.0, PLANE_Z), (0.0, 0.0, -1.0), 2.0)   # the slab's edge over the plane
+    assert bpy.ops.sph.add_cycles_mesh_compositing() == {"FINISHED"}
+    other = bpy.data.scenes[f"{scene.name} (Cycles meshes)"]
+    assert other.render.engine == "CYCLES" and scene.sph.use_mesh_holdout and scene.render.film_transparent
+    other.cycles.samples, other.cycles.use_denoising, other.cycles.max_bounces = 16, False, 0
+    other.cycles.use_adaptive_sampling = False
+    composite = render_to_exr(scene, str(tmp_path / "composite.exr"))
+    alone = render(scene, tmp_path, "particles")["Combined"]      # the engine's layer, meshes held out
+    other.render.image_settings.file_format, other.render.image_settings.color_depth = "OPEN_EXR", "32"
+    other.render.filepath = str(tmp_path / "cycles.exr")
+    bpy.ops.render.render(write_still=True, scene=other.name)
+    cycles = read_exr(str(tmp_path / "cycles.exr"))
+    clear = alone[..., 3] == 0
+    assert clear.sum() > 100 and (~clear).sum() > 100
+    np.testing.assert_allclose(composite[clear], cycles[clear], atol=1e-5)
+    veiled = alone[..., 3] > 0.2
+    np.testing.assert_allclose(composite[veiled][:, :3], ((1 - alone[..., 3:]) * cycles[..., :3])[veiled], atol=1e-4)
