@@ -237,13 +237,22 @@ def _write_corner_normals(out: np.ndarray, mesh: MeshSet, ids: np.ndarray, face_
     """out (T, 3, 4)[..., :3]: the shading normals at the corners of triangles ``ids``: the
     vertex normals of smooth triangles (a zero normal falls back to the plane's), the plane's
     normal elsewhere."""
-    for k in range(3):
-        out[:, k, :3] = face_normals
-    if mesh.normals is not None:
-        smooth = np.flatnonzero(mesh.smooth[ids])
-        vn = mesh.normals[mesh.triangles[ids[smooth]]]
-        length = np.sqrt(np.einsum("ijk,ijk->ij", vn, vn))[..., None]
-        out[smooth, :, :3] = np.where(length > 0, vn / np.where(length > 0, length, 1), out[smooth, :, :3])
+    smooth = mesh.smooth[ids] if mesh.normals is not None else np.zeros(len(ids), bool)
+    if not smooth.all():
+        for k in range(3):
+            out[:, k, :3] = face_normals
+    if not smooth.any():
+        return
+    # every triangle smooth (a tessellated surface): whole-array writes, no fancy indexing
+    at = slice(None) if smooth.all() else np.flatnonzero(smooth)
+    vn = mesh.normals[mesh.triangles[ids[at]]]
+    length = np.sqrt(np.einsum("ijk,ijk->ij", vn, vn))
+    zero = length == 0
+    vn /= np.where(zero, 1.0, length)[..., None]
+    if zero.any():                                     # a zero vertex normal: the plane's
+        t, corner = np.nonzero(zero)
+        vn[t, corner] = face_normals[at][t]
+    out[at, :, :3] = vn
 
 
 def _sorted_by_code(codes: np.ndarray):
