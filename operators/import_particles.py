@@ -65,7 +65,10 @@ from ..readers.support import UnusableSupport
 from ..versioning import SOURCE_VERSION
 from . import scene_setup
 
-FILTER_GLOB = ";".join(f"*{e}" for e in SUPPORTED_EXTENSIONS)
+# solids that solvers export as STL or OBJ (DualSPHysics' boundaries): through Blender's own
+# importers, as mesh objects beside the particles
+BLENDER_MESH_IMPORTERS = {".stl": "stl_import", ".obj": "obj_import"}
+FILTER_GLOB = ";".join(f"*{e}" for e in (*SUPPORTED_EXTENSIONS, *BLENDER_MESH_IMPORTERS))
 # file numbers are stored in 32-bit properties
 MAX_FILE_NUMBER = 2**31 - 1
 # series frames read to estimate the support radius when the first holds fewer than two
@@ -257,7 +260,8 @@ def import_particles(context, paths, phase_attribute: str = "AUTO", support_radi
     surface_groups = [g for g in _surface_groups([p for p in paths if p.lower().endswith(".vtk")])
                       if vtk_legacy.holds_surface(g[0])]
     surfaces = {p for g in surface_groups for p in g}
-    paths = [p for p in paths if p not in surfaces]
+    solids = [p for p in paths if os.path.splitext(p)[1].lower() in BLENDER_MESH_IMPORTERS]
+    paths = [p for p in paths if p not in surfaces and p not in solids]
     plans = _plan(paths, phase_attribute, support_radius, as_sequence, warnings) if paths else []
 
     created, colours = [], [0]
@@ -268,6 +272,8 @@ def import_particles(context, paths, phase_attribute: str = "AUTO", support_radi
         particles = list(created)
         for group in surface_groups:
             created.append(_create_surface(context, group, scale, up_axis, notes))
+        for path in solids:
+            created.extend(_import_solid(context, path, scale, up_axis, notes))
         if set_up_scene and particles:
             notes.extend(scene_setup.set_up_scene(context, particles))
     except BaseException:
@@ -289,6 +295,31 @@ def _surface_groups(paths) -> list:
         key, number = (m.group(1), int(m.group(2))) if m else (stem, 0)
         groups.setdefault((os.path.dirname(p), key), []).append((number, p))
     return [[p for _, p in sorted(g)] for g in groups.values()]
+
+
+def _import_solid(context, path, scale, up_axis, notes) -> list:
+    """The objects Blender's STL or OBJ importer makes of ``path``, in the file's coordinates
+    (no axis conversion) times ``scale``, turned Y-up -> Z-up where ``up_axis`` says Y: the
+    particles' transform, so a solver's solids sit where its particles are."""
+    if not os.path.isfile(path):
+        raise ParticleDataError(f"{path}: no such file")
+    operator = getattr(bpy.ops.wm, BLENDER_MESH_IMPORTERS[os.path.splitext(path)[1].lower()])
+    before = set(bpy.data.objects)
+    try:
+        operator(filepath=path, forward_axis="Y", up_axis="Z", global_scale=scale)
+    except RuntimeError as exc:
+        raise ParticleDataError(f"{path}: Blender's importer failed: {exc}") from None
+    made = [o for o in bpy.data.objects if o not in before]
+    if not any(o.type == "MESH" and len(o.data.polygons) for o in made):
+        for o in made:
+            bpy.data.objects.remove(o)
+        raise ParticleDataError(f"{path}: holds no faces (Blender's importer read no mesh)")
+    for obj in made:
+        if up_axis == "Y":
+            obj.rotation_euler = (math.pi / 2, 0.0, 0.0)
+        notes.append(f"{obj.name}: {len(obj.data.polygons) if obj.type == 'MESH' else 0} faces from "
+                     f"{os.path.basename(path)} (Blender's importer), a mesh object rendered as a surface")
+    return made
 
 
 def _create_surface(context, files, scale, up_axis, notes):
