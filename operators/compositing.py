@@ -146,8 +146,8 @@ def add_cycles_mesh_compositing(scene, view_layer):
     Cycles. The particles stay invisible to Cycles: a particle mesh has no faces (a point
     cloud would render there, and it is the same object in both scenes: refused).
     Returns (tree, Cycles scene)."""
-    from ..render_engine.scene_export import is_sph_object
-    clouds = [o.name for o in scene.objects if is_sph_object(o) and o.type == "POINTCLOUD"]
+    clouds = [o.name for o in scene.objects
+              if o.type == "POINTCLOUD" and getattr(getattr(o, "sph", None), "is_particles", False)]
     if clouds:
         raise RuntimeError(f"point-cloud particle objects ({', '.join(clouds)}) would render in Cycles too; "
                            "use mesh particle objects")
