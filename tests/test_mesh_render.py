@@ -123,16 +123,19 @@ def test_depth_at_the_plane_is_its_distance_and_normal_faces_the_camera(renderer
         np.testing.assert_allclose(passes["normal"].reshape(-1, 3), [[0, 0, 1]] * 16, atol=1e-6)
 
 
-def test_alpha_lets_a_share_of_the_camera_rays_through(renderer, slab):
-    """A lit plane of Alpha 0.25 over an emitting one: the passes' mean tends to 0.25 x the
-    upper plane's shading plus 0.75 x the lower one's emission (colour channels apart)."""
+def test_alpha_lets_a_share_of_the_camera_and_shadow_rays_through(renderer, slab):
+    """A lit plane of Alpha 0.25 over a lit one: the passes' mean tends to 0.25 x the upper
+    plane's shading plus 0.75 x the lower one's, which gets 0.75 of the sun through the upper
+    (a transparent shadow, as Cycles); an emitting lower plane shows 0.75 x its emission
+    (colour channels apart)."""
     upper = quad(PLANE_Z + 0.1)
     mesh = merge([quad(PLANE_Z), make_mesh_set(upper.vertices, upper.triangles, materials=[1, 1])])
-    meshes = scene_meshes(renderer, mesh, [MeshMaterial((0, 0, 0), emission=(0.5, 0, 0)),
+    meshes = scene_meshes(renderer, mesh, [MeshMaterial((ALBEDO, 0, 0), emission=(0, 0, 0.5)),
                                            MeshMaterial((0, ALBEDO, 0), alpha=0.25)])
     rgba = render(renderer, slab, top_camera(3.0), meshes, samples=64).rgba
     assert abs(rgba[..., 1].mean() / (0.25 * LIT) - 1) < 0.1
-    assert abs(rgba[..., 0].mean() / (0.75 * 0.5) - 1) < 0.05
+    assert abs(rgba[..., 0].mean() / (0.75 * 0.75 * LIT) - 1) < 0.1
+    assert abs(rgba[..., 2].mean() / (0.75 * 0.5) - 1) < 0.05
     assert np.all(rgba[..., 3] == 1)
 
 

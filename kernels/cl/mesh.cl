@@ -88,9 +88,12 @@ inline int mesh_triangle(global const float4 *mesh_triangles, int j, float3 o, f
 /* The traversal both queries share: with `any` set it returns at the first hit (shadow
  * rays), else it keeps the closest. Near child first; the far child waits on the stack with
  * its entry distance and is dropped when a closer hit has been found meanwhile. Returns the
- * hit triangle's index in the tree's order, or -1. */
-inline int mesh_traverse(MESH_ARGS, float3 o, float3 d, float t0, float t1, int any,
-                         float *t_hit, float *u_hit, float *v_hit)
+ * hit triangle's index in the tree's order, or -1. With `any` and a material table
+ * `alpha_of` (mesh_shading; 0: every surface opaque) a surface of Alpha a < 1 blocks with
+ * probability a, drawn per triangle from `key`: a shadow ray's visibility then averages to
+ * the product of (1 - a) over the surfaces it crosses, Cycles' transparent shadow. */
+inline int mesh_traverse(MESH_ARGS, global const float4 *alpha_of, uint key, float3 o, float3 d,
+                         float t0, float t1, int any, float *t_hit, float *u_hit, float *v_hit)
 {
     int stack_node[MESH_STACK_SIZE];
     float stack_t[MESH_STACK_SIZE];
@@ -118,6 +121,10 @@ inline int mesh_traverse(MESH_ARGS, float3 o, float3 d, float t0, float t1, int 
             for (int j = link.x; j < link.x + link.y; j++) {
                 float t, u, v;
                 if (mesh_triangle(mesh_triangles, j, o, d, t0, t1, &t, &u, &v)) {
+                    if (any && alpha_of != 0) {
+                        float a = alpha_of[MESH_SHADING_STRIDE * mesh_materials[j]].w;
+                        if (a < 1.0f && rng_uniform(key, (uint)j) >= a) continue;   /* let through */
+                    }
                     hit = j; t1 = t; *t_hit = t; *u_hit = u; *v_hit = v;
                     if (any) return hit;
                 }
@@ -139,14 +146,21 @@ inline int mesh_traverse(MESH_ARGS, float3 o, float3 d, float t0, float t1, int 
 inline int mesh_closest_hit(MESH_ARGS, float3 o, float3 d, float t0, float t1,
                             float *t, float *u, float *v)
 {
-    return mesh_traverse(MESH_PASS, o, d, t0, t1, 0, t, u, v);
+    return mesh_traverse(MESH_PASS, (global const float4 *)0, 0u, o, d, t0, t1, 0, t, u, v);
 }
 
 /* Whether any triangle blocks the segment o + t d, t in [t0, t1] (shadow rays). */
 inline int mesh_occluded(MESH_ARGS, float3 o, float3 d, float t0, float t1)
 {
     float t, u, v;
-    return mesh_traverse(MESH_PASS, o, d, t0, t1, 1, &t, &u, &v) >= 0;
+    return mesh_traverse(MESH_PASS, (global const float4 *)0, 0u, o, d, t0, t1, 1, &t, &u, &v) >= 0;
+}
+
+/* The same, surfaces of Alpha < 1 blocking by chance (mesh_traverse), drawn from `key` */
+inline int mesh_occluded_alpha(MESH_SCENE_ARGS, float3 o, float3 d, float t0, float t1, uint key)
+{
+    float t, u, v;
+    return mesh_traverse(MESH_PASS, mesh_shading, key, o, d, t0, t1, 1, &t, &u, &v) >= 0;
 }
 
 /* The unit normal of triangle j's plane, facing the side e1 x e2 points to (the winding's

@@ -534,26 +534,27 @@ typedef struct {
     global const int2 *links;
     global const float4 *triangles, *normals;
     global const int *materials, *ids;
+    global const float4 *shading;
     float3 w0, w1, w2, wt;
     int active;
 } MeshShadows;
 
 /* The inverse of the affine rows m0..m2 (world -> local) by cross products */
-inline MeshShadows mesh_shadows(MESH_ARGS, float4 m0, float4 m1, float4 m2)
+inline MeshShadows mesh_shadows(MESH_SCENE_ARGS, float4 m0, float4 m1, float4 m2)
 {
     float3 a0 = m0.xyz, a1 = m1.xyz, a2 = m2.xyz;
     float inv = 1.0f / dot(a0, cross(a1, a2));
-    MeshShadows ms = { MESH_PASS, cross(a1, a2) * inv, cross(a2, a0) * inv, cross(a0, a1) * inv,
+    MeshShadows ms = { MESH_SCENE_PASS, cross(a1, a2) * inv, cross(a2, a0) * inv, cross(a0, a1) * inv,
                        (float3)(m0.w, m1.w, m2.w), 1 };
     return ms;
 }
 
-inline int mesh_blocks(const MeshShadows *ms, float3 x, float3 l, float distance)
+inline int mesh_blocks(const MeshShadows *ms, float3 x, float3 l, float distance, uint key)
 {
     float3 y = x - ms->wt;
     float3 xw = ms->w0 * y.x + ms->w1 * y.y + ms->w2 * y.z;
-    return mesh_occluded(ms->nodes, ms->links, ms->triangles, ms->normals, ms->materials, ms->ids,
-                         xw, l, 0.0f, distance);
+    return mesh_occluded_alpha(ms->nodes, ms->links, ms->triangles, ms->normals, ms->materials, ms->ids,
+                               ms->shading, xw, l, 0.0f, distance, key);
 }
 #endif
 
@@ -610,7 +611,9 @@ inline float shadow_transmittance(PARTICLE_ARGS, global const float4 *materials,
                                   float3 x, float3 l, float distance, uint salt)
 {
 #if SCENE_MESHES
-    if (lit->meshes.active && mesh_blocks(&lit->meshes, x, l, distance)) return 0.0f;
+    if (lit->meshes.active &&
+        mesh_blocks(&lit->meshes, x, l, distance, hash_u32(primary->item_key ^ (salt * 0x68e31da4U + primary->sample_index))))
+        return 0.0f;
 #endif
     float tau_half[2];
     shadow_optical_depth(PARTICLE_PASS, materials, tf, box_lo, box_hi, m0, m1, m2, primary, scale, lit,
@@ -898,7 +901,8 @@ inline uint shade_mesh_hit(PARTICLE_ARGS, global const float4 *materials, global
         float distance;
         float3 l = light_at(lights, i, origin, &e, &distance);
         if (dot(ng, l) <= 0.0f || dot(n, l) <= 0.0f) continue;
-        if (mesh_occluded(MESH_PASS, origin, l, 0.0f, distance)) continue;
+        if (mesh_occluded_alpha(MESH_SCENE_PASS, origin, l, 0.0f, distance, hash_u32(key ^ (0x68e31da4U * (uint)(i + 1)))))
+            continue;
         float visible = 1.0f;
         if (lit.shadows) {
             /* the particles' shadow, marched from where the ray enters their box */
@@ -1059,7 +1063,7 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
         Lighting lit = { lighting.x, lighting.y, step_local * (lighting.z / 1000.0f),
                          lighting.w / 1000000.0f, rng_uniform(key, RNG_STREAM_LIGHT), 0u };
 #if SCENE_MESHES
-        lit.meshes = mesh_shadows(MESH_PASS, m0, m1, m2);
+        lit.meshes = mesh_shadows(MESH_SCENE_PASS, m0, m1, m2);
 #endif
         int prev_empty = 1;                           /* prev lies where no particle reaches */
         /* base step of prev; the box entry counts as the base step before the first one inside
