@@ -389,3 +389,21 @@ def test_stl_and_obj_solids_import_through_blenders_importers(scene, tmp_path):
     with pytest.raises(Exception, match="points.obj: holds no faces"):
         importer.import_particles(bpy.context, [str(empty)])
     assert set(bpy.data.objects) == objects
+
+
+def test_a_point_lamp_lights_the_meshes_as_in_cycles(stage, scene, tmp_path):
+    """A Point lamp of 100 W half a unit over the cube's top (the sun off): the top reads as in
+    Cycles (its inverse-square falloff and Blender's Watt convention)."""
+    stage["sun"].data.energy = 0.0
+    lamp = bpy.data.objects.new("point", bpy.data.lights.new("point", "POINT"))
+    lamp.location = (5.0, 0.0, PLANE_Z + 1.0)
+    lamp.data.energy, lamp.data.shadow_soft_size = 100.0, 0.0
+    scene.collection.objects.link(lamp)
+    ortho_camera(scene, (5.0, 0.0, PLANE_Z), (0.0, 0.0, -1.0), 0.3)          # inside the cube's top
+    cycles = render(scene, tmp_path, "cycles", "CYCLES")["Combined"]
+    ours = render(scene, tmp_path, "ours")["Combined"]
+    for ch in range(3):
+        ratio = ours[..., ch].mean() / cycles[..., ch].mean()
+        assert abs(ratio - 1) < 0.03, (ch, ratio)
+    # under the lamp Lambert's albedo x P / (4 pi r^2) / pi, in both
+    assert abs(cycles[..., 0].max() / (0.3 * 100 / (4 * math.pi * 0.25) / math.pi) - 1) < 0.02
