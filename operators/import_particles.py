@@ -55,7 +55,7 @@ from bpy_extras.io_utils import ImportHelper
 
 from ..kernels.particles import ParticleDataError, merge_particles, printable
 from ..readers import SUPPORTED_EXTENSIONS, Scales, complete_rest_densities, frames, guess_scales, split_extension
-from ..readers import vtk_legacy
+from ..readers import surfaces
 from ..readers.solvers import recognise
 from ..scene_data import series
 from ..scene_data.looks import apply_import_looks
@@ -257,11 +257,11 @@ def import_particles(context, paths, phase_attribute: str = "AUTO", support_radi
     phase_attribute = phase_attribute or "AUTO"
     apply_import_budget(context)
     # triangle meshes (boundaries, rigid bodies) among legacy VTK files: one look per series
-    surface_groups = [g for g in _surface_groups([p for p in paths if p.lower().endswith(".vtk")])
-                      if vtk_legacy.holds_surface(g[0])]
-    surfaces = {p for g in surface_groups for p in g}
+    surface_groups = [g for g in _surface_groups([p for p in paths if p.lower().endswith(surfaces.EXTENSIONS)])
+                      if surfaces.holds_surface(g[0])]
+    surface_files = {p for g in surface_groups for p in g}
     solids = [p for p in paths if os.path.splitext(p)[1].lower() in BLENDER_MESH_IMPORTERS]
-    paths = [p for p in paths if p not in surfaces and p not in solids]
+    paths = [p for p in paths if p not in surface_files and p not in solids]
     plans = _plan(paths, phase_attribute, support_radius, as_sequence, warnings) if paths else []
 
     created, colours = [], [0]
@@ -323,11 +323,11 @@ def _import_solid(context, path, scale, up_axis, notes) -> list:
 
 
 def _create_surface(context, files, scale, up_axis, notes):
-    """A boundary or rigid body a solver wrote as triangles (readers/vtk_legacy.read_mesh): a
+    """A boundary or rigid body a solver wrote as triangles (readers/surfaces.read_mesh): a
     plain mesh object, not SPH particles, that the engine renders as a surface, with the
     particles' scale and up axis (the solver wrote both in the same world coordinates). A
     series is shown at its first file: a static body's single file holds for every frame."""
-    points, triangles, metadata = vtk_legacy.read_mesh(files[0])
+    points, triangles, metadata = surfaces.read_mesh(files[0])
     stem = os.path.splitext(os.path.basename(files[0]))[0]
     mesh = bpy.data.meshes.new(stem)
     mesh.from_pydata(points.tolist(), [], triangles.tolist())

@@ -436,3 +436,104 @@ def _array(ctx: _Ctx, da, npts: int | None, warnings: list, what: str):
         fail(path, f"wrong counts: {what} holds {arr.size} values, expected {npts} points x "
                    f"{ncomp} components = {npts * ncomp}")
     return arr if ncomp == 1 else arr.reshape(npts, ncomp)
+
+
+# ---- triangle meshes (boundaries and rigid bodies) -----------------------------------------
+
+def _open(path):
+    """(root, dataset element, kind, _Ctx) of a VTK XML file, for read_mesh."""
+    check_file_size(path)
+    data = read_bytes(path)
+    if not looks_like(data[:1024]):
+        fail(path, "not a VTK XML file (no <VTKFile> element)")
+    xml, appended, enc = _split_appended(path, data)
+    root = _parse_xml(path, bytes(xml))
+    kind = root.get("type", "")
+    if kind not in ("UnstructuredGrid", "PolyData"):
+        fail(path, f"VTK XML type {kind!r} holds no triangle mesh (UnstructuredGrid or PolyData)")
+    ds = root.find(kind)
+    if ds is None:
+        fail(path, f"no <{kind}> element")
+    if appended is not None and enc not in ("raw", "base64"):
+        fail(path, f"unknown AppendedData encoding {enc!r}")
+    return root, ds, kind, _Ctx(path, root, appended, enc)
+
+
+def _cell_block(ctx, element, what):
+    """The cells of a <Cells>, <Polys> or <Strips> element as index arrays (connectivity cut
+    at the offsets), and its types array or None."""
+    arrays = {da.get("Name", ""): da for da in element.findall("DataArray")}
+    if "connectivity" not in arrays or "offsets" not in arrays:
+        fail(ctx.path, f"{what} without connectivity and offsets arrays")
+    con = _array(ctx, arrays["connectivity"], None, [], f"{what} connectivity")
+    off = _array(ctx, arrays["offsets"], None, [], f"{what} offsets")
+    if con is None or off is None:
+        fail(ctx.path, f"{what}: connectivity or offsets of an unsupported type")
+    con, off = np.asarray(con, np.int64).ravel(), np.asarray(off, np.int64).ravel()
+    if len(off) and (off.min() < 0 or off.max() > len(con) or np.any(np.diff(off) < 0)):
+        fail(ctx.path, f"{what}: offsets outside the {len(con)} connectivity entries")
+    starts = np.concatenate([[0], off[:-1]])
+    types = None
+    if "types" in arrays:
+        types = _array(ctx, arrays["types"], None, [], f"{what} types")
+        types = None if types is None else np.asarray(types, np.int64).ravel()
+        if types is not None and len(types) != len(off):
+            fail(ctx.path, f"{what}: {len(types)} types for {len(off)} cells")
+    return [con[a:b] for a, b in zip(starts, off)], types
+
+
+def holds_surface(path) -> bool:
+    """Whether a VTU/VTP file's cells are surfaces (polygons, strips, triangles, quads)."""
+    try:
+        root, ds, kind, ctx = _open(path)
+        for piece in ds.findall("Piece"):
+            if kind == "PolyData":
+                if any(int(piece.get(k, "0") or 0) > 0 for k in ("NumberOfPolys", "NumberOfStrips")):
+                    return True
+            elif piece.find("Cells") is not None:
+                _, types = _cell_block(ctx, piece.find("Cells"), "Cells")
+                if types is not None and np.isin(types, (5, 6, 7, 8, 9)).any():
+                    return True
+    except (ParticleDataError, ValueError, OSError):
+        return False
+    return False
+
+
+def read_mesh(path):
+    """(vertices (V, 3) float64, triangles (T, 3) int64, metadata) of a VTU (surface cells) or
+    VTP (Polys, Strips) file, its pieces joined; point and cell data are ignored. Raises
+    ParticleDataError naming the file and the problem."""
+    from .vtk_legacy import _triangulate
+    root, ds, kind, ctx = _open(path)
+    points, tris, base = [], [], 0
+    for pi, piece in enumerate(ds.findall("Piece")):
+        npts = _piece_points(path, piece, pi, kind)
+        pts = piece.find("Points")
+        if npts == 0 or pts is None or pts.find("DataArray") is None:
+            continue
+        p = _array(ctx, pts.find("DataArray"), npts, [], f"Piece {pi} Points")
+        if p is None or p.ndim != 2 or p.shape[1] != 3:
+            fail(path, f"Piece {pi}: points are not three floats each")
+        blocks = ([("Cells", None)] if kind == "UnstructuredGrid" else [("Polys", 7), ("Strips", 6)])
+        for name, kind_of_all in blocks:
+            element = piece.find(name)
+            if element is None:
+                continue
+            cells, types = _cell_block(ctx, element, f"Piece {pi} {name}")
+            if kind_of_all is not None:
+                types = [kind_of_all] * len(cells)
+            elif types is None:
+                fail(path, f"Piece {pi}: Cells without a types array")
+            t = _triangulate(cells, types, path)
+            if len(t) and (t.min() < 0 or t.max() >= npts):
+                fail(path, f"Piece {pi}: cell indices {int(t.min())}..{int(t.max())} outside its {npts} points")
+            tris.append(t + base)
+        points.append(np.asarray(p, np.float64))
+        base += npts
+    triangles = np.concatenate(tris) if tris else np.zeros((0, 3), np.int64)
+    if not len(triangles):
+        fail(path, "holds no triangles, polygons or quads (a point cloud: import it as particles)")
+    vertices = np.concatenate(points)
+    if not np.isfinite(vertices).all():
+        fail(path, "Points hold NaN or infinite coordinates")
+    return vertices, triangles, {"format": "vtu" if kind == "UnstructuredGrid" else "vtp", "title": ""}

@@ -177,10 +177,10 @@ def update_object(obj, frame: int, force: bool = False, step: int = 1) -> str | 
 
 
 def _update_surface(obj, frame: int, path, number) -> str | None:
-    """A surface series (a solver's moving rigid body, readers/vtk_legacy.read_mesh): the
+    """A surface series (a solver's moving rigid body, readers/surfaces.read_mesh): the
     object's mesh becomes the triangles of ``frame``'s file; a gap or a bad file leaves it
     empty, with the warning printed and returned."""
-    from ..readers.vtk_legacy import read_mesh
+    from ..readers.surfaces import read_mesh
     seq, mesh, problem = obj.sph_source, obj.data, None
     try:
         if path is None:

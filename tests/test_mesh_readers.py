@@ -70,3 +70,38 @@ def test_bad_mesh_files_are_named(tmp_path, text, match):
     with pytest.raises(ParticleDataError, match=match) as e:
         vtk_legacy.read_mesh(path)
     assert path in str(e.value)
+
+
+VTU = """<?xml version="1.0"?>
+<VTKFile type="UnstructuredGrid" version="1.0" byte_order="LittleEndian">
+  <UnstructuredGrid>
+    <Piece NumberOfPoints="5" NumberOfCells="3">
+      <Points><DataArray type="Float32" NumberOfComponents="3" format="ascii">
+        0 0 0  1 0 0  1 1 0  0 1 0  0 0 1</DataArray></Points>
+      <Cells>
+        <DataArray type="Int32" Name="connectivity" format="ascii">0 1 2 3  0 1 4  4</DataArray>
+        <DataArray type="Int32" Name="offsets" format="ascii">4 7 8</DataArray>
+        <DataArray type="UInt8" Name="types" format="ascii">9 5 1</DataArray>
+      </Cells>
+    </Piece>
+  </UnstructuredGrid>
+</VTKFile>
+"""
+
+VTP = VTU.replace("UnstructuredGrid", "PolyData").replace('NumberOfCells="3"', 'NumberOfPolys="2"').replace(
+    "<Cells>", "<Polys>").replace("</Cells>", "</Polys>").replace("0 1 2 3  0 1 4  4", "0 1 2 3  0 1 4").replace(
+    "4 7 8", "4 7").replace('        <DataArray type="UInt8" Name="types" format="ascii">9 5 1</DataArray>\n', "")
+
+
+@pytest.mark.parametrize("name, text", [("m.vtu", VTU), ("m.vtp", VTP)])
+def test_vtk_xml_surface_cells_become_triangles(tmp_path, name, text):
+    """A quad and a triangle (and, in the VTU, a vertex cell left out)."""
+    from readers import surfaces
+    path = write(tmp_path, text, name)
+    assert surfaces.holds_surface(path)
+    points, tris, _ = surfaces.read_mesh(path)
+    assert points.shape == (5, 3) and tris.tolist() == [[0, 1, 2], [0, 2, 3], [0, 1, 4]]
+    particles = write(tmp_path, VTU.replace("9 5 1", "1 1 1"), "p.vtu")
+    assert not surfaces.holds_surface(particles)
+    with pytest.raises(ParticleDataError, match="p.vtu: holds no triangles"):
+        surfaces.read_mesh(particles)
