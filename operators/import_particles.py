@@ -55,7 +55,7 @@ from bpy_extras.io_utils import ImportHelper
 
 from ..kernels.particles import ParticleDataError, merge_particles, printable
 from ..readers import SUPPORTED_EXTENSIONS, Scales, complete_rest_densities, frames, guess_scales, split_extension
-from ..readers import surfaces
+from ..readers import ply, surfaces
 from ..readers.solvers import recognise
 from ..scene_data import series
 from ..scene_data.looks import apply_import_looks
@@ -65,10 +65,10 @@ from ..readers.support import UnusableSupport
 from ..versioning import SOURCE_VERSION
 from . import scene_setup
 
-# solids that solvers export as STL or OBJ (DualSPHysics' boundaries): through Blender's own
-# importers, as mesh objects beside the particles
-BLENDER_MESH_IMPORTERS = {".stl": "stl_import", ".obj": "obj_import"}
-FILTER_GLOB = ";".join(f"*{e}" for e in (*SUPPORTED_EXTENSIONS, *BLENDER_MESH_IMPORTERS))
+# solids that solvers export as STL, OBJ or PLY with faces (DualSPHysics' boundaries): through
+# Blender's own importers, as mesh objects beside the particles
+BLENDER_MESH_IMPORTERS = {".stl": "stl_import", ".obj": "obj_import", ".ply": "ply_import"}
+FILTER_GLOB = ";".join(dict.fromkeys(f"*{e}" for e in (*SUPPORTED_EXTENSIONS, *BLENDER_MESH_IMPORTERS)))
 # file numbers are stored in 32-bit properties
 MAX_FILE_NUMBER = 2**31 - 1
 # series frames read to estimate the support radius when the first holds fewer than two
@@ -260,7 +260,9 @@ def import_particles(context, paths, phase_attribute: str = "AUTO", support_radi
     surface_groups = [g for g in _surface_groups([p for p in paths if p.lower().endswith(surfaces.EXTENSIONS)])
                       if surfaces.holds_surface(g[0])]
     surface_files = {p for g in surface_groups for p in g}
-    solids = [p for p in paths if os.path.splitext(p)[1].lower() in BLENDER_MESH_IMPORTERS]
+    # a PLY is a solid where it has faces, else particles (readers/ply.py)
+    solids = [p for p in paths if os.path.splitext(p)[1].lower() in (".stl", ".obj")
+              or (p.lower().endswith(".ply") and ply.has_faces(p))]
     paths = [p for p in paths if p not in surface_files and p not in solids]
     plans = _plan(paths, phase_attribute, support_radius, as_sequence, warnings) if paths else []
 
@@ -298,7 +300,7 @@ def _surface_groups(paths) -> list:
 
 
 def _import_solid(context, path, scale, up_axis, notes) -> list:
-    """The objects Blender's STL or OBJ importer makes of ``path``, in the file's coordinates
+    """The objects Blender's STL, OBJ or PLY importer makes of ``path``, in the file's coordinates
     (no axis conversion) times ``scale``, turned Y-up -> Z-up where ``up_axis`` says Y: the
     particles' transform, so a solver's solids sit where its particles are."""
     if not os.path.isfile(path):

@@ -200,3 +200,25 @@ def _result(path, columns, comments, warnings, kind) -> RawParticles:
         meta["units"] = units
     return RawParticles(positions=positions, attributes=attributes, support_radius=support,
                         metadata=meta)
+
+
+def has_faces(path) -> bool:
+    """Whether a PLY file's header declares a face element with faces (a mesh: the importer
+    hands it to Blender's PLY importer instead of reading its vertices as particles). Reads
+    the header only; False for anything that is not a readable PLY header."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(65536)
+    except OSError:
+        return False
+    if not head.startswith(MAGIC):
+        return False
+    end = head.find(b"end_header")
+    for line in head[:end if end >= 0 else len(head)].splitlines():
+        words = line.split()
+        if len(words) == 3 and words[0] == b"element" and words[1] == b"face":
+            try:
+                return int(words[2]) > 0
+            except ValueError:
+                return False
+    return False

@@ -363,8 +363,8 @@ def test_cycles_mesh_compositing_equals_cycles_where_no_particle_is_in_front(sta
     np.testing.assert_allclose(composite[veiled][:, :3], ((1 - alone[..., 3:]) * cycles[..., :3])[veiled], atol=1e-4)
 
 
-def test_stl_and_obj_solids_import_through_blenders_importers(scene, tmp_path):
-    """A solver's solids as STL or OBJ: mesh objects in the file's coordinates times the
+def test_stl_obj_and_ply_solids_import_through_blenders_importers(scene, tmp_path):
+    """A solver's solids as STL, OBJ or PLY with faces: mesh objects in the file's coordinates times the
     scale (no axis conversion), not particles, drawn by the engine; a file without faces is
     refused by name and leaves nothing behind."""
     import sys
@@ -377,10 +377,15 @@ def test_stl_and_obj_solids_import_through_blenders_importers(scene, tmp_path):
         for tri in (((0, 0, 1), (2, 0, 1), (2, 3, 1)), ((0, 0, 1), (2, 3, 1), (0, 3, 1)))) + "endsolid wall\n")
     obj_file = tmp_path / "body.obj"
     obj_file.write_text("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0 0 1\nf 1 2 3 4\nf 1 2 5\n")
-    made = importer.import_particles(bpy.context, [str(stl), str(obj_file)], scale=2.0, up_axis="Z")
-    assert len(made) == 2 and not any(o.sph.is_particles for o in made)
+    ply_file = tmp_path / "lid.ply"
+    ply_file.write_text("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+                        "property float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n"
+                        "0 0 5\n1 0 5\n0 1 5\n3 0 1 2\n")
+    made = importer.import_particles(bpy.context, [str(stl), str(obj_file), str(ply_file)], scale=2.0, up_axis="Z")
+    assert len(made) == 3 and not any(o.sph.is_particles for o in made)
     mesh, _, _ = export.export_meshes(bpy.context.evaluated_depsgraph_get())
-    assert len(mesh) == 2 + 3                                # the STL's two, the OBJ's quad and triangle
+    assert len(mesh) == 2 + 3 + 1                            # the STL's two, the OBJ's quad and triangle, the PLY's
+    assert np.isclose(mesh.vertices[:, 2].max(), 10.0)
     wall = mesh.vertices[np.isclose(mesh.vertices[:, 2], 2.0)]
     assert np.allclose(wall.max(0), (4.0, 6.0, 2.0))           # x 2, in the file's axes
     empty = tmp_path / "points.obj"
