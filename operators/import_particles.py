@@ -512,7 +512,8 @@ class SPH_OT_import_particles(bpy.types.Operator, ImportHelper):
         for o in objects:
             o.select_set(True)
         context.view_layer.objects.active = objects[-1]
-        n = sum(len(o.data.vertices) for o in objects)
+        particles = [o for o in objects if o.sph.is_particles]
+        n = sum(len(o.data.vertices) for o in particles)
         bound = [o for o in objects if o.sph_source.is_sequence]
         extra = f", {sum(len(o.sph_source.files) for o in bound)} files as a time series" if bound else ""
         empty, partial = (sum(c) for c in zip((0, 0), *(series.missing_steps(o.sph_source) for o in bound)))
@@ -521,7 +522,9 @@ class SPH_OT_import_particles(bpy.types.Operator, ImportHelper):
         if partial:
             self.report({"WARNING"}, f"{partial} frame(s) lack the file of some series: those series are "
                                      "empty there")
-        self.report({"INFO"}, f"Imported {n:,} SPH particles into {len(objects)} object(s){extra}")
+        meshes = len(objects) - len(particles)
+        self.report({"INFO"}, f"Imported {n:,} SPH particles into {len(particles)} object(s){extra}"
+                              + (f" and {meshes} mesh object(s)" if meshes else ""))
         return {"FINISHED"}
 
 

@@ -412,3 +412,15 @@ def test_a_point_lamp_lights_the_meshes_as_in_cycles(stage, scene, tmp_path):
         assert abs(ratio - 1) < 0.03, (ch, ratio)
     # under the lamp Lambert's albedo x P / (4 pi r^2) / pi, in both
     assert abs(cycles[..., 0].max() / (0.3 * 100 / (4 * math.pi * 0.25) / math.pi) - 1) < 0.02
+
+
+def test_the_import_operator_brings_a_solver_folder_in_one_step(scene):
+    """File > Import > SPH Particles with the public run's vtk/ files selected: the fluid as
+    particles, the container and obstacle as meshes, a camera and a sun (set_up_scene)."""
+    folder = public_vtk()
+    names = ("ParticleData_Fluid_2.vtk", "rb_data_0_1.vtk", "rb_data_1_1.vtk")
+    assert bpy.ops.sph.import_particles(directory=str(folder), files=[{"name": n} for n in names]) == {"FINISHED"}
+    particles = [o for o in scene.objects if o.sph.is_particles]
+    meshes = [o for o in scene.objects if o.type == "MESH" and not o.sph.is_particles]
+    assert len(particles) == 1 and sorted(o.name for o in meshes) == ["rb_data_0_1", "rb_data_1_1"]
+    assert scene.camera is not None and any(o.type == "LIGHT" for o in scene.objects)
