@@ -121,6 +121,12 @@ def test_depth_at_the_plane_is_its_distance_and_normal_faces_the_camera(renderer
         passes = render(renderer, slab, top_camera(x), meshes, passes=True).passes
         np.testing.assert_allclose(passes["depth"], 10.0 - PLANE_Z, atol=1e-3)
         np.testing.assert_allclose(passes["normal"].reshape(-1, 3), [[0, 0, 1]] * 16, atol=1e-6)
+    # beside the slab the denoising albedo is the plane's, its normal faces the camera (-z in
+    # camera space, as a volume's)
+    passes = render(renderer, slab, top_camera(3.0), meshes, passes=True).passes
+    np.testing.assert_allclose(passes["albedo"].reshape(-1, 3), [[ALBEDO] * 3] * 16, rtol=1e-6)
+    np.testing.assert_allclose(passes["denoising_normal"].reshape(-1, 3), [[0, 0, -1]] * 16, atol=1e-6)
+    np.testing.assert_allclose(passes["surface"][..., 0], LIT, rtol=1e-4)
 
 
 def test_alpha_lets_a_share_of_the_camera_and_shadow_rays_through(renderer, slab):

@@ -424,3 +424,47 @@ def test_the_import_operator_brings_a_solver_folder_in_one_step(scene):
     meshes = [o for o in scene.objects if o.type == "MESH" and not o.sph.is_particles]
     assert len(particles) == 1 and sorted(o.name for o in meshes) == ["rb_data_0_1", "rb_data_1_1"]
     assert scene.camera is not None and any(o.type == "LIGHT" for o in scene.objects)
+
+
+def test_the_world_lights_an_open_plane_as_in_cycles(stage, scene, tmp_path):
+    """A grey world and no sun: a plane that sees only sky reads albedo x the world's radiance,
+    in the engine (its ambient term) and in Cycles (the sky's light over the hemisphere)."""
+    stage["sun"].data.energy = 0.0
+    world = scene.world
+    world.color = (0.25, 0.25, 0.25)
+    if world.node_tree is not None:
+        next(n for n in world.node_tree.nodes if n.type == "BACKGROUND").inputs["Color"].default_value = (0.25, 0.25, 0.25, 1)
+    scene.cycles.samples = 64
+    ortho_camera(scene, (8.0, 5.0, PLANE_Z), (0.0, 0.0, -1.0), 0.5)       # far from the cube and the slab
+    cycles = render(scene, tmp_path, "cycles", "CYCLES")["Combined"][..., 0].mean()
+    ours = render(scene, tmp_path, "ours")["Combined"][..., 0]
+    np.testing.assert_allclose(ours, 0.8 * 0.25, rtol=1e-4)
+    assert abs(ours.mean() / cycles - 1) < 0.03, cycles
+
+
+def test_collection_instances_and_collection_holdout_reach_the_meshes(stage, scene):
+    """An instance of a collection holding the cube shows it again at the instancer's place;
+    a collection set to Holdout in the view layer makes its objects' material a holdout."""
+    import sys
+    from conftest import ADDON
+    export = sys.modules[f"{ADDON}.render_engine.mesh_export"]
+    cube = stage["cube"]
+    group = bpy.data.collections.new("group")
+    scene.collection.children.link(group)
+    scene.collection.objects.unlink(cube)
+    group.objects.link(cube)
+    instancer = bpy.data.objects.new("instancer", None)
+    instancer.instance_type, instancer.instance_collection = "COLLECTION", group
+    instancer.location = (0.0, 10.0, 0.0)
+    scene.collection.objects.link(instancer)
+    mesh, materials, _ = export.export_meshes(bpy.context.evaluated_depsgraph_get())
+    tris = mesh.vertices[mesh.triangles]
+    assert len(mesh) == 2 + 12 + 12
+    assert np.isclose(tris[..., 1].max(), 10.25, atol=1e-5)     # the instance, 10 along y
+    layer = scene.view_layers[0].layer_collection.children["group"]
+    layer.holdout = True
+    mesh, materials, _ = export.export_meshes(bpy.context.evaluated_depsgraph_get())
+    cube_slots = np.unique(mesh.materials[np.isclose(tris[..., 0].mean(1), 5.0, atol=0.3)])
+    plane_slots = np.unique(mesh.materials[np.abs(tris[..., 0]).max(1) > 9.9])
+    assert {materials[k].holdout for k in cube_slots} == {True}
+    assert {materials[k].holdout for k in plane_slots} == {False}
