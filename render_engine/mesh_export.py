@@ -93,25 +93,54 @@ def holdout_objects(view_layer) -> set:
     return names
 
 
+def _attribute(mesh, name: str, domain: str, n: int, dtype, field: str = "value"):
+    """A built-in attribute's values (n,), or None where the mesh has none of that domain."""
+    attr = mesh.attributes.get(name)
+    if attr is None or attr.domain != domain or len(attr.data) != n:
+        return None
+    out = np.empty(n, dtype)
+    attr.data.foreach_get(field, out)
+    return out
+
+
 def _local_arrays(mesh):
-    """(corner positions (L, 3), corner normals (L, 3), triangles (T, 3) into the corners,
-    material index (T,), smooth (T,)) of an evaluated mesh, in its object's space. A vertex per
-    corner: a corner normal is what Blender shades with (smooth, flat and sharp edges alike)."""
+    """(vertex positions (V, 3), corner vertices (L,), corner normals (L, 3), triangles (T, 3)
+    into the corners, material index (T,), smooth (T,)) of an evaluated mesh, in its object's
+    space. A corner normal is what Blender shades with (smooth, flat and sharp edges alike).
+    Read through the built-in attributes where the mesh has them (.corner_vert, material_index,
+    sharp_face: ten times faster than the loops' and loop triangles' properties), else the
+    properties."""
     mesh.calc_loop_triangles()
-    n_v, n_l, n_t = len(mesh.vertices), len(mesh.loops), len(mesh.loop_triangles)
+    n_v, n_l, n_t, n_f = len(mesh.vertices), len(mesh.loops), len(mesh.loop_triangles), len(mesh.polygons)
     pos = np.empty(3 * n_v, np.float32)
-    mesh.vertices.foreach_get("co", pos)
-    corner_vert = np.empty(n_l, np.int32)
-    mesh.loops.foreach_get("vertex_index", corner_vert)
+    mesh.attributes["position"].data.foreach_get("vector", pos)
+    corner_vert = _attribute(mesh, ".corner_vert", "CORNER", n_l, np.int32)
+    if corner_vert is None:
+        corner_vert = np.empty(n_l, np.int32)
+        mesh.loops.foreach_get("vertex_index", corner_vert)
     normals = np.empty(3 * n_l, np.float32)
     mesh.corner_normals.foreach_get("vector", normals)
     tris = np.empty(3 * n_t, np.int32)
     mesh.loop_triangles.foreach_get("loops", tris)
-    mat = np.empty(n_t, np.int32)
-    mesh.loop_triangles.foreach_get("material_index", mat)
-    smooth = np.empty(n_t, bool)
-    mesh.loop_triangles.foreach_get("use_smooth", smooth)
-    return pos.reshape(-1, 3)[corner_vert], normals.reshape(-1, 3), tris.reshape(-1, 3), mat, smooth
+    face = np.empty(n_t, np.int32)
+    mesh.loop_triangle_polygons.foreach_get("value", face)
+    face_mat = _attribute(mesh, "material_index", "FACE", n_f, np.int32)
+    mat = face_mat[face] if face_mat is not None else np.zeros(n_t, np.int32)
+    sharp = _attribute(mesh, "sharp_face", "FACE", n_f, bool)
+    smooth = ~sharp[face] if sharp is not None else np.ones(n_t, bool)    # no attribute: all smooth
+    return pos.reshape(-1, 3), corner_vert, normals.reshape(-1, 3), tris.reshape(-1, 3), mat, smooth
+
+
+def _affine(points: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """points (N, 3) float32 times the 3 x 3 part of m plus its translation (m may be 3 x 3),
+    column by column: NumPy's matmul with an inner size of 3 is ten times slower."""
+    m = np.asarray(m, np.float32)
+    out = points[:, 0:1] * m[:3, 0]
+    out += points[:, 1:2] * m[:3, 1]
+    out += points[:, 2:3] * m[:3, 2]
+    if m.shape[1] == 4:
+        out += m[:3, 3]
+    return out
 
 
 def mesh_instances(depsgraph):
@@ -141,7 +170,7 @@ def export_meshes(depsgraph):
         key = mesh.as_pointer()
         if key not in cache:
             cache[key] = _local_arrays(mesh)
-        pos, normals, tris, mat_index, smooth = cache[key]
+        pos, corner_vert, normals, tris, mat_index, smooth = cache[key]
         if not len(tris):
             continue
         holdout = (all_held_out or bool(getattr(obj, "is_holdout", False)) or obj.name in held_out
@@ -154,9 +183,9 @@ def export_meshes(depsgraph):
                 slot_of[k] = len(slots)
                 slots.append(mesh_material(material, obj, holdout, warnings))
             local_slots.append(slot_of[k])
-        world = pos @ m[:3, :3].T.astype(np.float32) + m[:3, 3].astype(np.float32)
-        inverse_t = np.linalg.inv(m[:3, :3]).T
-        n_world = (normals @ inverse_t.T).astype(np.float32)
+        identity = np.array_equal(m, np.eye(4))
+        world = (pos if identity else _affine(pos, m))[corner_vert]
+        n_world = normals if identity else _affine(normals, np.linalg.inv(m[:3, :3]).T)
         # a mirroring transform turns the winding: turned back, the corner normals stay on the
         # side of the triangles' front
         t = tris[:, [0, 2, 1]] if np.linalg.det(m[:3, :3]) < 0 else tris

@@ -468,3 +468,37 @@ def test_collection_instances_and_collection_holdout_reach_the_meshes(stage, sce
     plane_slots = np.unique(mesh.materials[np.abs(tris[..., 0]).max(1) > 9.9])
     assert {materials[k].holdout for k in cube_slots} == {True}
     assert {materials[k].holdout for k in plane_slots} == {False}
+
+
+def test_the_fast_attribute_reads_equal_the_loop_triangles(scene):
+    """_local_arrays reads corners, materials and smooth flags through the built-in attributes:
+    the same values as the loop triangles' properties, on a mesh of mixed smooth and flat faces
+    and two material slots, with and without the attributes."""
+    import sys
+    from conftest import ADDON
+    export = sys.modules[f"{ADDON}.render_engine.mesh_export"]
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=12, ring_count=6)
+    obj = bpy.context.object
+    mesh = obj.data
+    for k, poly in enumerate(mesh.polygons):
+        poly.use_smooth = k % 3 != 0
+        poly.material_index = k % 2
+    for variant in ("attributes", "defaults"):
+        if variant == "defaults":                       # no material_index, no sharp_face
+            for name in ("material_index", "sharp_face"):
+                if name in mesh.attributes:
+                    mesh.attributes.remove(mesh.attributes[name])
+        pos, corner_vert, normals, tris, mat, smooth = export._local_arrays(mesh)
+        mesh.calc_loop_triangles()
+        n = len(mesh.loop_triangles)
+        want = {name: np.empty(n * w, dtype) for name, w, dtype in (("loops", 3, np.int32), ("material_index", 1, np.int32),
+                                                                     ("use_smooth", 1, bool))}
+        for name, arr in want.items():
+            mesh.loop_triangles.foreach_get(name, arr)
+        assert np.array_equal(tris.ravel(), want["loops"]) and np.array_equal(mat, want["material_index"])
+        assert np.array_equal(smooth, want["use_smooth"]), variant
+        if variant == "attributes":
+            assert smooth.any() and not smooth.all() and set(mat) == {0, 1}
+        corner = np.empty(len(mesh.loops), np.int32)
+        mesh.loops.foreach_get("vertex_index", corner)
+        assert np.array_equal(corner_vert, corner)
