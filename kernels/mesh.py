@@ -301,14 +301,20 @@ def build_bvh(mesh: MeshSet, leaf_size: int = LEAF_SIZE, max_depth: int = MESH_S
         levels, n_nodes, split = [(np.zeros(1, np.int64), np.full(1, -1, np.int64), np.full(1, -1, np.int64))], 1, "morton"
     nodes, links = _flatten(levels, n_nodes, lo[order], hi[order])
     ids = keep[order]
-    n = max(len(ids), 1)                                 # a device buffer cannot be empty
-    tris = np.zeros((n, 3, 4), np.float32)
-    normals = np.zeros((n, 3, 4), np.float32)
-    materials = np.zeros(n, np.int32)
+    # a device buffer cannot be empty: one placeholder triangle where none is kept
+    tris = normals = np.zeros((1, 3, 4), np.float32)
+    materials = np.zeros(1, np.int32)
     if len(ids):
-        tris[:, 0, :3], tris[:, 1, :3], tris[:, 2, :3] = v0[order], e1[order], e2[order]
-        _write_corner_normals(normals, mesh, ids, c64[order] / np.sqrt(area2[ids])[:, None])
-        materials[:] = mesh.materials[ids]
+        # written in the kept triangles' order (whole-column writes), then gathered into the
+        # tree's order in one take of whole rows: the strided writes of gathered columns took
+        # twice as long
+        tris = np.zeros((len(keep), 3, 4), np.float32)
+        tris[:, 0, :3], tris[:, 1, :3], tris[:, 2, :3] = v0, e1, e2
+        tris = tris[order]
+        normals = np.zeros((len(keep), 3, 4), np.float32)
+        _write_corner_normals(normals, mesh, keep, c64 / np.sqrt(area2[keep])[:, None])
+        normals = normals[order]
+        materials = mesh.materials[ids]
     return BVH(nodes, links, tris.reshape(-1, 4), normals.reshape(-1, 4), materials,
                ids.astype(np.int32) if len(ids) else np.full(1, -1, np.int32), len(levels) - 1, split)
 
