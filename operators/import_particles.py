@@ -304,7 +304,7 @@ def _import_solid(context, path, scale, up_axis, notes) -> list:
     (no axis conversion) times ``scale``, turned Y-up -> Z-up where ``up_axis`` says Y: the
     particles' transform, so a solver's solids sit where its particles are."""
     if not os.path.isfile(path):
-        raise ParticleDataError(f"{path}: no such file")
+        raise ParticleDataError(f"{path}: {'not a regular file' if os.path.exists(path) else 'no such file'}")
     operator = getattr(bpy.ops.wm, BLENDER_MESH_IMPORTERS[os.path.splitext(path)[1].lower()])
     before = set(bpy.data.objects)
     try:

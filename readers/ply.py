@@ -205,7 +205,10 @@ def _result(path, columns, comments, warnings, kind) -> RawParticles:
 def has_faces(path) -> bool:
     """Whether a PLY file's header declares a face element with faces (a mesh: the importer
     hands it to Blender's PLY importer instead of reading its vertices as particles). Reads
-    the header only; False for anything that is not a readable PLY header."""
+    the header only; False for anything that is not a readable PLY header (a named pipe or
+    a device is never opened: a read could block)."""
+    if not os.path.isfile(path):
+        return False
     try:
         with open(path, "rb") as f:
             head = f.read(65536)

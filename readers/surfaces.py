@@ -17,8 +17,10 @@ def _module(path):
 
 
 def holds_surface(path) -> bool:
+    """Whether the regular file ``path`` holds surface cells (never opens a named pipe or a
+    device: its read could block; the particle readers refuse those by name)."""
     module = _module(path)
-    return module is not None and module.holds_surface(path)
+    return module is not None and os.path.isfile(path) and module.holds_surface(path)
 
 
 def read_mesh(path):
