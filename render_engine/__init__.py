@@ -7,7 +7,7 @@ from ..scene_data.preferences import device_preference
 from ..render_passes import enabled_passes
 from . import viewport
 from .next_frame import pipeline as next_frame
-from .final import (FinalRender, _cancel_requested, _renderers, final_grids, frame_size,  # noqa: F401 (API)
+from .final import (FinalRender, _cancel_requested, _mesh_accelerators, _renderers, final_grids, frame_size,  # noqa: F401 (API)
                     get_renderer, last_render_stats, render_settings, request_cancel)
 
 
@@ -90,4 +90,5 @@ def unregister():
     next_frame.shutdown()                 # its worker and grid, as final_grids
     final_grids.release()                 # its device buffers belong to a renderer dropped next
     _renderers.clear()
+    _mesh_accelerators.clear()          # likewise
     bpy.utils.unregister_class(SPHRenderEngine)

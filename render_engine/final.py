@@ -18,6 +18,7 @@ from ..render_passes import ENGINE_SOURCES, enabled_passes, needs_compositor_pas
 from .. import session_state
 from .next_frame import pipeline as next_frame
 from .particle_cache import GridCache
+from .mesh_export import device_meshes
 from .progress import progress_line
 from .scene_export import EmptyFrame, export_camera, export_lights, export_particles, world_background
 
@@ -31,6 +32,9 @@ last_render_stats: dict = {}
 # The newest F12 grid, kept for the next render: a frame whose particles are bit for bit the
 # same (an edit of a material, a lamp or the camera) renders without building it again.
 final_grids = GridCache()
+# The BVH of the newest frame's meshes per renderer: a frame whose meshes are the same (a
+# fluid over a static container) reuses it.
+_mesh_accelerators: dict = {}
 # Set by request_cancel() from another thread (a script's watchdog); cleared per render.
 _cancel_requested = threading.Event()
 
@@ -95,6 +99,7 @@ class FinalRender:
         self.extra = []
         self.prepare_compiled = False
         self.prepared_ahead = False            # the grid was built while the previous frame rendered
+        self.meshes, self.mesh_stats = None, {}
 
     def run(self):
         _cancel_requested.clear()
@@ -174,6 +179,7 @@ class FinalRender:
         for w in exported.warnings + light_warnings:
             self.warn(w)
         camera = export_camera(self.scene, self.scene.camera)
+        self.meshes = self._meshes(renderer)
         cold = self.prepare_compiled = ahead is None and renderer.prepare_compiles(exported.particles,
                                                                                    self.settings.kernel)
         if cold:
@@ -227,7 +233,8 @@ class FinalRender:
             self.engine.update_stats("", f"SPH Stochastic | {head} | {COMPILING}")
         result = renderer.render(grid, particles, camera, exported.materials, self.settings, self.width, self.height,
                                  region=self.region, cancel=self.cancelled, progress=progress,
-                                 passes=needs_compositor_passes(self.extra), compiling=compiling)
+                                 passes=needs_compositor_passes(self.extra), compiling=compiling,
+                                 meshes=self.meshes)
         session_state.last_matte_labels[:] = exported.slot_labels
         extra_pixels = self._pass_pixels(result, renderer, grid, particles, camera)
         self._write(result.rgba, extra_pixels)
@@ -246,7 +253,16 @@ class FinalRender:
         print(summary)
         last_render_stats.clear()
         last_render_stats.update(result.stats, cancelled=result.cancelled, passes_done=result.passes_done,
-                                 grid_reused=final_grids.reused, grid_prepared_ahead=self.prepared_ahead)
+                                 grid_reused=final_grids.reused, grid_prepared_ahead=self.prepared_ahead,
+                                 **self.mesh_stats)
+
+    def _meshes(self, renderer):
+        """The scene's meshes on the device (None without any); their counts and times in
+        self.mesh_stats."""
+        meshes, warnings, self.mesh_stats = device_meshes(self.depsgraph, _mesh_accelerators, renderer)
+        for w in warnings:
+            self.warn(w)
+        return meshes
 
     def _pass_pixels(self, result, renderer, grid, particles, camera) -> dict:
         """{pass name: pixels} of the enabled passes: the compositor passes the render gathered,

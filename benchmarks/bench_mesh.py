@@ -1,0 +1,223 @@
+"""Triangle meshes: BVH build time and traversal rate (kernels/mesh.py, kernels/cl/mesh.cl).
+
+For a tessellated sphere, a tessellated plane and a random triangle soup at 10k, 100k and
+1M triangles: the host build (build_bvh, NumPy) and the upload (DeviceMesh), in process CPU
+and wall seconds with the other processes' load beside them, interleaved over the meshes;
+then 512 x 512 primary rays of a pinhole camera looking at each mesh through the mesh_trace
+kernel, closest hit alone and closest hit with the any-hit shadow query of the same
+segment, as rays per wall second (the kernel launch with its ray upload and read-back).
+Then the cost of meshes in a frame: one Fast frame (one pass) of the 1M-particle demo at
+512 x 512 under a sun, without meshes and with a floor quad and a tessellated sphere of each
+triangle count, through Renderer.render (the SCENE_MESHES build; the BVH built and uploaded
+before, as a static obstacle's is after its first frame). The sphere sits in the fluid (an
+obstacle: it hides the fluid behind it, whose rays end early) or behind the fluid as the
+camera sees it (its rays march the whole fluid first: the meshes' own cost).
+
+    .venv313/bin/python benchmarks/bench_mesh.py [--repeat 3] [--sizes 10000,100000,1000000]
+        [--frame-scale 1.0] [--no-frame]
+
+Writes benchmarks/out/bench_mesh_build.csv, bench_mesh_trace.csv and bench_mesh_frame.csv.
+"""
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+from harness import header, interleaved, load_average, summary, write_csv
+
+from kernels.device import get_device
+from kernels.mesh import DeviceMesh, MeshMaterial, SceneMeshes, build_bvh, make_mesh_set, merge, trace
+
+CAMERA_PIXELS = 512
+
+
+def parametric_mesh(surface, nu: int, nv: int, wrap_u: bool):
+    """The surface (u, v) -> (..., 3) points on an nu x nv grid of quads, two triangles a
+    quad; with wrap_u the last column joins the first (a closed ring). Vertex normals: the
+    normalised points for the sphere, +z for the plane (set by the caller)."""
+    u = np.arange(nu + (0 if wrap_u else 1)) / nu
+    v = np.arange(nv + 1) / nv
+    uu, vv = np.meshgrid(u, v, indexing="ij")
+    points = surface(uu, vv).reshape(-1, 3)
+    cols = len(v)
+    i = np.arange(nu)[:, None]
+    j = np.arange(nv)[None, :]
+    i1 = (i + 1) % len(u)
+    a, b, c, d = i * cols + j, i1 * cols + j, i1 * cols + j + 1, i * cols + j + 1
+    quads = np.stack([a, b, c, d], -1).reshape(-1, 4)
+    return points, np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
+
+
+def sphere(n_triangles: int):
+    k = max(2, int(round(np.sqrt(n_triangles / 4))))
+    def surface(u, v):
+        phi, theta = 2 * np.pi * u, np.pi * v
+        return np.stack([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)], -1)
+    points, tris = parametric_mesh(surface, 2 * k, k, wrap_u=True)
+    return make_mesh_set(points, tris, normals=points)
+
+
+def plane(n_triangles: int):
+    k = max(1, int(round(np.sqrt(n_triangles / 2))))
+    points, tris = parametric_mesh(lambda u, v: np.stack([2 * u - 1, 2 * v - 1, 0 * u], -1), k, k, wrap_u=False)
+    return make_mesh_set(points, tris)
+
+
+def soup(n_triangles: int):
+    """Random triangles in the unit cube, each about as large as a cell of the cube cut into
+    n cells, so that a primary ray meets a few dozen of them."""
+    rng = np.random.default_rng(1)
+    size = 0.5 * n_triangles ** (-1 / 3)
+    centres = rng.uniform(-1, 1, (n_triangles, 1, 3))
+    return make_mesh_set((centres + rng.normal(0, size, (n_triangles, 3, 3))).reshape(-1, 3),
+                         np.arange(3 * n_triangles).reshape(-1, 3))
+
+
+SHAPES = {"sphere": sphere, "plane": plane, "soup": soup}
+
+
+def camera_rays(mesh, pixels: int = CAMERA_PIXELS, fov_deg: float = 40.0):
+    """Rays of a pinhole camera looking at the mesh's centre from a diagonal direction, the
+    mesh's largest extent filling the frame."""
+    lo, hi = mesh.vertices.min(0).astype(np.float64), mesh.vertices.max(0).astype(np.float64)
+    centre, radius = 0.5 * (lo + hi), 0.5 * (hi - lo).max()
+    forward = -np.array([0.4, -1.0, 0.7]) / np.linalg.norm([0.4, -1.0, 0.7])
+    eye = centre - forward * radius / np.tan(np.radians(fov_deg / 2))
+    right = np.cross(forward, [0, 0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    s = np.tan(np.radians(fov_deg / 2)) * ((np.arange(pixels) + 0.5) / pixels * 2 - 1)
+    x, y = np.meshgrid(s, -s)
+    d = forward + x[..., None] * right + y[..., None] * up
+    return np.broadcast_to(eye, d.shape).reshape(-1, 3), d.reshape(-1, 3)
+
+
+PLACES = {"in the fluid": (0.5, 0.5, 0.3), "behind the fluid": (-0.5, 1.5, 0.4)}
+
+
+def obstacle(n_triangles: int, centre):
+    """The frame benchmark's meshes: a sphere of n triangles (radius 0.25) at ``centre`` and a
+    floor quad under the demo, below its particles' reach (z = -0.06: the demo's lowest
+    particles lie at -0.028 with a support of 0.028), so that it hides none of them."""
+    ball = sphere(n_triangles)
+    z = -0.06
+    floor = make_mesh_set([[-2, -2, z], [3, -2, z], [3, 3, z], [-2, 3, z]], [[0, 1, 2], [0, 2, 3]])
+    ball = make_mesh_set(ball.vertices * 0.25 + np.array(centre, np.float32), ball.triangles,
+                         normals=ball.normals)
+    return merge([ball, floor])
+
+
+def frame_costs(device, sizes, repeat, scale, every_pixel=False):
+    """The frame costs (see the docstring); ``every_pixel``: Fast without its screen sampling,
+    whose first pass traces fewer pixels where the image is smoother (a floor instead of the
+    background) and so hides the meshes' own cost per ray."""
+    from kernels.renderer import Renderer
+    from kernels.scene import Light, RenderSettings, preset_fields
+    from scenes import demo_scene
+    r = Renderer(device)
+    ps, mats, cam, size = demo_scene(scale)
+    grid = r.prepare(ps)
+    sun = Light("SUN", (1, 1, 1), 3.0, (0.3, 0.4, -1.0))
+    meshes = {"none": None}
+    for place, centre in PLACES.items():
+        for n in sizes:
+            mesh = obstacle(n, centre)
+            meshes[f"{len(mesh)} {place}"] = SceneMeshes(DeviceMesh(device, build_bvh(mesh)),
+                                                         [MeshMaterial((0.8, 0.8, 0.8))])
+    fields = dict(preset_fields("FAST"), **({"screen_tolerance": 0.0} if every_pixel else {}))
+    settings = lambda seed: RenderSettings(samples=1, seed=seed, transparent=True, lights=[sun], **fields)
+    stats = {}
+
+    def frame(name, seed):
+        stats[name] = r.render(grid, ps, cam, mats, settings(seed), *size, meshes=meshes[name]).stats
+    frames = interleaved(meshes, repeat, frame, warmup=True)
+    base = summary(frames["none"])
+    rows = []
+    print(f"\nFast{' every pixel' if every_pixel else ''} frame of the demo ({ps.count:,} particles, "
+          f"{size[0]} x {size[1]}, one pass, a sun)")
+    print(f"{'triangles, sphere':26} {'wall s':>7} {'cpu s':>7} {'added wall':>10} {'added cpu':>9} "
+          f"{'particle reads':>14} {'pixels traced':>13} {'other cores':>11}")
+    for name in meshes:
+        s = summary(frames[name])
+        row = {"meshes": name, "particles": ps.count, "width": size[0], "height": size[1], "wall_s": s["wall_s"],
+               "cpu_s": s["cpu_s"], "added_wall": s["wall_s"] / base["wall_s"] - 1,
+               "added_cpu": s["cpu_s"] / base["cpu_s"] - 1, "particle_accesses": stats[name]["particle_accesses"],
+               "pixels_traced": stats[name]["pixels_traced"], "foreign_cores": s["foreign_cores"], "load1": s["load1"]}
+        row["preset"] = "FAST every pixel" if every_pixel else "FAST"
+        rows.append(row)
+        print(f"{name:26} {s['wall_s']:7.3f} {s['cpu_s']:7.3f} {100 * row['added_wall']:9.1f}% "
+              f"{100 * row['added_cpu']:8.1f}% {row['particle_accesses']:14,d} {row['pixels_traced']:13,d} "
+              f"{s['foreign_cores']:11.2f}")
+    return rows
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--sizes", default="10000,100000,1000000")
+    ap.add_argument("--frame-scale", type=float, default=1.0, help="scale of the demo frame (1: 1M particles)")
+    ap.add_argument("--no-frame", action="store_true", help="build and traversal only")
+    ap.add_argument("--frame-only", action="store_true", help="the frame costs only")
+    args = ap.parse_args()
+    sizes = [int(s) for s in args.sizes.split(",")]
+    device = get_device()
+    print(header(device.label))
+    if not args.no_frame:
+        write_csv("bench_mesh_frame.csv", frame_costs(device, sizes, args.repeat, args.frame_scale)
+                  + frame_costs(device, sizes, args.repeat, args.frame_scale, every_pixel=True))
+    if args.frame_only:
+        return
+    meshes = {f"{shape} {n}": make(n) for n in sizes for shape, make in SHAPES.items()}
+
+    bvhs = {}
+    def build(name, seed):
+        bvhs[name] = build_bvh(meshes[name])
+    builds = interleaved(meshes, args.repeat, build)
+    def upload(name, seed):
+        DeviceMesh(device, bvhs[name])
+        device.queue.finish()
+    uploads = interleaved(meshes, args.repeat, upload)
+    rows = []
+    print(f"\n{'mesh':16} {'triangles':>9} {'nodes':>8} {'depth':>5} {'MB':>6} "
+          f"{'build cpu s':>11} {'build wall s':>12} {'upload wall s':>13} {'other cores':>11}")
+    for name in meshes:
+        b, u, bvh = summary(builds[name]), summary(uploads[name]), bvhs[name]
+        row = {"mesh": name, "triangles": len(meshes[name]), "in_tree": bvh.n_triangles,
+               "nodes": len(bvh.links), "depth": bvh.depth, "split": bvh.split, "mb": bvh.nbytes / 2 ** 20,
+               "build_cpu_s": b["cpu_s"], "build_wall_s": b["wall_s"], "build_wall_min_s": b["wall_s_min"],
+               "upload_wall_s": u["wall_s"], "foreign_cores": b["foreign_cores"], "load1": b["load1"]}
+        rows.append(row)
+        print(f"{name:16} {row['triangles']:9d} {row['nodes']:8d} {row['depth']:5d} {row['mb']:6.1f} "
+              f"{b['cpu_s']:11.3f} {b['wall_s']:12.3f} {u['wall_s']:13.3f} {b['foreign_cores']:11.2f}")
+    write_csv("bench_mesh_build.csv", rows)
+
+    device_meshes = {name: DeviceMesh(device, bvh) for name, bvh in bvhs.items()}
+    rays = {name: camera_rays(mesh) for name, mesh in meshes.items()}
+    n_rays = CAMERA_PIXELS ** 2
+    for name in meshes:                                  # the program builds at the first launch
+        trace(device_meshes[name], *rays[name], occlusion=True)
+    configs = [f"{name}|{mode}" for name in meshes for mode in ("closest", "closest+shadow")]
+    hit_share = {}
+    def run(config, seed):
+        name, mode = config.split("|")
+        got = trace(device_meshes[name], *rays[name], occlusion=mode != "closest")
+        hit_share[name] = float((got.ids >= 0).mean())
+    traces = interleaved(configs, args.repeat, run)
+    rows = []
+    print(f"\n{n_rays} primary rays ({CAMERA_PIXELS} x {CAMERA_PIXELS})")
+    print(f"{'mesh':16} {'mode':15} {'hit':>5} {'wall s':>7} {'cpu s':>7} {'Mrays/s wall':>12} {'other cores':>11}")
+    for config in configs:
+        name, mode = config.split("|")
+        s = summary(traces[config])
+        row = {"mesh": name, "mode": mode, "rays": n_rays, "hit_share": hit_share[name],
+               "wall_s": s["wall_s"], "cpu_s": s["cpu_s"], "mrays_per_s": n_rays / s["wall_s"] / 1e6,
+               "foreign_cores": s["foreign_cores"], "load1": s["load1"]}
+        rows.append(row)
+        print(f"{name:16} {mode:15} {row['hit_share']:5.2f} {s['wall_s']:7.3f} {s['cpu_s']:7.3f} "
+              f"{row['mrays_per_s']:12.2f} {s['foreign_cores']:11.2f}")
+    write_csv("bench_mesh_trace.csv", rows)
+    print(load_average())
+
+
+if __name__ == "__main__":
+    main()
