@@ -113,8 +113,9 @@ assert MAX_PHASES <= 1 << (8 - CELL_PHASE_SHIFT), "a phase slot must fit the fla
 # the halvings of a run of equal codes; one split at medians has log2 of the leaves)
 MESH_STACK_SIZE = 64
 # float4 per mesh material in the renderer's table (kernels/mesh.py pack_mesh_materials):
-# (albedo rgb, alpha), (emission rgb, holdout 0/1)
-MESH_SHADING_STRIDE = 2
+# (albedo rgb, alpha), (emission rgb, holdout 0/1), (culls back faces for camera rays 0/1,
+# casts shadows 0/1, 0, 0)
+MESH_SHADING_STRIDE = 3
 # most surfaces of Alpha < 1 a camera ray passes before it stops at the next one whatever its
 # alpha (cl/render.cl mesh_primary_hit)
 MESH_ALPHA_LAYERS = 8

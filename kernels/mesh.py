@@ -324,21 +324,26 @@ class MeshMaterial:
     """How the renderer shades a mesh material slot: a Lambertian surface of ``albedo`` (the
     Principled BSDF's Base Color, or the object colour), covering with probability ``alpha``
     (Alpha; the camera ray passes the rest), emitting ``emission`` (Emission Color x Strength,
-    radiance); ``holdout``: the surface cuts a hole (alpha 0) instead."""
+    radiance); ``holdout``: the surface cuts a hole (alpha 0) instead. ``cull_backfaces``:
+    camera rays pass the side its winding turns away from them (Blender's Backface Culling);
+    ``casts_shadow`` False: shadow rays pass it (the object's Shadow ray visibility off)."""
     albedo: tuple = (0.8, 0.8, 0.8)
     alpha: float = 1.0
     emission: tuple = (0.0, 0.0, 0.0)
     holdout: bool = False
+    cull_backfaces: bool = False
+    casts_shadow: bool = True
 
 
 def pack_mesh_materials(materials) -> np.ndarray:
     """(MESH_SHADING_STRIDE * max(1, n), 4) float32, cl/render.cl's mesh_shading table:
-    (albedo rgb, alpha), (emission rgb, holdout) per slot."""
+    (albedo rgb, alpha), (emission rgb, holdout), (cull back faces, casts shadow, 0, 0) per slot."""
     materials = list(materials) or [MeshMaterial()]
     table = np.zeros((len(materials), MESH_SHADING_STRIDE, 4), np.float32)
     for k, m in enumerate(materials):
         table[k, 0, :3], table[k, 0, 3] = np.clip(m.albedo, 0.0, 1.0), np.clip(m.alpha, 0.0, 1.0)
         table[k, 1, :3], table[k, 1, 3] = np.maximum(m.emission, 0.0), float(bool(m.holdout))
+        table[k, 2, 0], table[k, 2, 1] = float(bool(m.cull_backfaces)), float(bool(m.casts_shadow))
     return table.reshape(-1, 4)
 
 

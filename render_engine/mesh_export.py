@@ -1,14 +1,16 @@
 """Blender scene -> the renderer's triangle meshes: every mesh object of the evaluated
 depsgraph that is not marked as SPH particles (modifiers applied, instances with their own
 transforms, hidden-from-render and camera-invisible objects left out), flattened into one
-world-space MeshSet with one material slot per (material, holdout) pair. One foreach_get
+world-space MeshSet with one material slot per (material, holdout, casts shadow): a slot
+carries the material's Backface Culling and the object's Shadow ray visibility. One foreach_get
 per array per mesh, never a Python loop over triangles; an instanced mesh is read once and
 transformed per instance."""
 from __future__ import annotations
 
-import numpy as np
-
 import time
+from dataclasses import replace
+
+import numpy as np
 
 from ..kernels.mesh import MeshAccelerator, MeshMaterial, SceneMeshes, empty_mesh_set, make_mesh_set, merge
 from .scene_export import is_sph_object
@@ -175,13 +177,18 @@ def export_meshes(depsgraph):
             continue
         holdout = (all_held_out or bool(getattr(obj, "is_holdout", False)) or obj.name in held_out
                    or obj.original.name in held_out)
+        # Object > Visibility > Ray Visibility > Shadow, which Cycles honours
+        casts_shadow = bool(getattr(obj, "visible_shadow", True))
         materials = [s.material for s in obj.material_slots] or list(mesh.materials) or [None]
         local_slots = []
         for material in materials:
-            k = (material.name if material is not None else f"object:{obj.name}", holdout)
+            k = (material.name if material is not None else f"object:{obj.name}", holdout, casts_shadow)
             if k not in slot_of:
                 slot_of[k] = len(slots)
-                slots.append(mesh_material(material, obj, holdout, warnings))
+                # Backface Culling is the material's (Cycles ignores it; the viewport culls)
+                cull = bool(getattr(material, "use_backface_culling", False))
+                slots.append(replace(mesh_material(material, obj, holdout, warnings),
+                                     cull_backfaces=cull, casts_shadow=casts_shadow))
             local_slots.append(slot_of[k])
         identity = np.array_equal(m, np.eye(4))
         world = (pos if identity else _affine(pos, m))[corner_vert]

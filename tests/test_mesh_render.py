@@ -162,3 +162,55 @@ def test_meshes_block_the_sun_of_the_volume_single_scattering(renderer, slab):
             assert roofed[..., :3].max() == 0
         else:
             np.testing.assert_array_equal(roofed, open_sky)
+
+
+def bottom_camera(x, depth=10.0):
+    return Camera.look_at((x, 0, -depth), (x, 0, 0), up=(0, 1, 0), orthographic=True, ortho_scale=0.2)
+
+
+def test_a_plane_whose_material_culls_back_faces_is_invisible_from_its_back(renderer, slab):
+    """quad's winding faces +z: from above the camera sees its front, lit as always; from below
+    its back, which a culling material lets the camera rays through (Blender's Backface
+    Culling) and a two-sided one stops (alpha 1, unlit from below)."""
+    culled = scene_meshes(renderer, quad(PLANE_Z), [MeshMaterial((ALBEDO,) * 3, cull_backfaces=True)])
+    two_sided = scene_meshes(renderer, quad(PLANE_Z), [MeshMaterial((ALBEDO,) * 3)])
+    front = render(renderer, slab, top_camera(3.0), culled).rgba
+    np.testing.assert_allclose(front[..., 0], LIT, rtol=1e-4)
+    assert np.all(front[..., 3] == 1)
+    assert np.all(render(renderer, slab, bottom_camera(3.0), culled).rgba == 0)
+    assert np.all(render(renderer, slab, bottom_camera(3.0), two_sided).rgba[..., 3] == 1)
+    # culling is the camera's: from below through the culled plane the slab shows as without it
+    np.testing.assert_array_equal(render(renderer, slab, bottom_camera(1.5), culled).rgba,
+                                  render(renderer, slab, bottom_camera(1.5)).rgba)
+
+
+def _shadow_scene(renderer, blocker_material):
+    blocker = np.array([3.0, 0.0, PLANE_Z]) - 0.5 * SUN_DIR
+    mesh = merge([quad(PLANE_Z), make_mesh_set(quad(blocker[2], 0.2, blocker[0], 0.0).vertices,
+                                               [[0, 1, 2], [0, 2, 3]], materials=[1, 1])])
+    spot = np.array([3.0, 0.0, PLANE_Z])
+    camera = Camera.look_at(spot + 10 * np.array([0.0, -1.0, 1.0]) / np.sqrt(2), spot, up=(0, 0, 1),
+                            orthographic=True, ortho_scale=0.05)
+    return scene_meshes(renderer, mesh, [MeshMaterial((ALBEDO,) * 3), blocker_material]), camera
+
+
+def test_a_surface_that_casts_no_shadow_leaves_the_sun_through(renderer, slab):
+    """The blocker of test_meshes_shadow_meshes_whatever_the_particle_shadows_setting: with
+    casts_shadow False (Shadow ray visibility off) the spot it shadowed is lit as in the open;
+    a culling blocker still shadows it (culling is for camera rays only)."""
+    hidden, camera = _shadow_scene(renderer, MeshMaterial((ALBEDO,) * 3, casts_shadow=False))
+    np.testing.assert_allclose(render(renderer, slab, camera, hidden).rgba[..., 0], LIT, rtol=1e-4)
+    culled, camera = _shadow_scene(renderer, MeshMaterial((ALBEDO,) * 3, cull_backfaces=True))
+    assert render(renderer, slab, camera, culled).rgba[..., :3].max() == 0
+
+
+def test_a_roof_that_casts_no_shadow_leaves_the_volume_lit(renderer, slab):
+    ps, grid, _ = slab
+    scatter = PhaseMaterial((1, 1, 1), 0.0, 0.0, scattering=0.5 * S ** 3 / (LAYERS * S))
+    roof = scene_meshes(renderer, quad(3.0, half=20.0), [MeshMaterial((ALBEDO,) * 3, casts_shadow=False)])
+    side = Camera.look_at((0.0, -10.0, 0.7), (0.0, 0.0, 0.7), up=(0, 0, 1), orthographic=True, ortho_scale=0.4)
+    st = settings(single_scattering=True, shadows=True)
+    open_sky = renderer.render(grid, ps, side, [scatter], st, 4, 4).rgba
+    roofed = renderer.render(grid, ps, side, [scatter], st, 4, 4, meshes=roof).rgba
+    assert open_sky[..., 0].min() > 0.01
+    np.testing.assert_allclose(roofed, open_sky, rtol=1e-5, atol=1e-6)

@@ -18,7 +18,7 @@
 #define MESH_PASS mesh_nodes, mesh_links, mesh_triangles, mesh_normals, mesh_materials, mesh_ids
 /* The renderer's meshes: the tree and the material table mesh_shading, MESH_SHADING_STRIDE
  * float4 per material slot (kernels/mesh.py pack_mesh_materials): (albedo rgb, alpha),
- * (emission rgb, holdout). */
+ * (emission rgb, holdout), (culls back faces 0/1, casts shadows 0/1, 0, 0). */
 #define MESH_SCENE_ARGS MESH_ARGS, global const float4 *mesh_shading
 #define MESH_SCENE_PASS MESH_PASS, mesh_shading
 
@@ -88,11 +88,15 @@ inline int mesh_triangle(global const float4 *mesh_triangles, int j, float3 o, f
 /* The traversal both queries share: with `any` set it returns at the first hit (shadow
  * rays), else it keeps the closest. Near child first; the far child waits on the stack with
  * its entry distance and is dropped when a closer hit has been found meanwhile. Returns the
- * hit triangle's index in the tree's order, or -1. With `any` and a material table
- * `alpha_of` (mesh_shading; 0: every surface opaque) a surface of Alpha a < 1 blocks with
- * probability a, drawn per triangle from `key`: a shadow ray's visibility then averages to
- * the product of (1 - a) over the surfaces it crosses, Cycles' transparent shadow. */
-inline int mesh_traverse(MESH_ARGS, global const float4 *alpha_of, uint key, float3 o, float3 d,
+ * hit triangle's index in the tree's order, or -1. A material table `shading` (mesh_shading;
+ * 0: every surface opaque, two-sided and casting shadows) applies the materials' ray
+ * visibility. With `any` (a shadow ray) a surface that casts no shadow (the object's Shadow
+ * ray visibility off) is passed, and one of Alpha a < 1 blocks with probability a, drawn per
+ * triangle from `key`: a shadow ray's visibility then averages to the product of (1 - a) over
+ * the surfaces it crosses, Cycles' transparent shadow. Without `any` (a camera ray) a
+ * triangle whose material culls back faces is passed where its front (the winding's side,
+ * e1 x e2) faces away from the ray's origin, as Blender's viewport with Backface Culling. */
+inline int mesh_traverse(MESH_ARGS, global const float4 *shading, uint key, float3 o, float3 d,
                          float t0, float t1, int any, float *t_hit, float *u_hit, float *v_hit)
 {
     int stack_node[MESH_STACK_SIZE];
@@ -121,9 +125,17 @@ inline int mesh_traverse(MESH_ARGS, global const float4 *alpha_of, uint key, flo
             for (int j = link.x; j < link.x + link.y; j++) {
                 float t, u, v;
                 if (mesh_triangle(mesh_triangles, j, o, d, t0, t1, &t, &u, &v)) {
-                    if (any && alpha_of != 0) {
-                        float a = alpha_of[MESH_SHADING_STRIDE * mesh_materials[j]].w;
-                        if (a < 1.0f && rng_uniform(key, (uint)j) >= a) continue;   /* let through */
+                    if (shading != 0) {
+                        int slot = MESH_SHADING_STRIDE * mesh_materials[j];
+                        float4 vis = shading[slot + 2];
+                        if (any) {
+                            if (vis.y < 0.5f) continue;                                  /* casts no shadow */
+                            float a = shading[slot].w;
+                            if (a < 1.0f && rng_uniform(key, (uint)j) >= a) continue;   /* let through */
+                        } else if (vis.x > 0.5f
+                                   && dot3(mesh_cross(mesh_triangles[3 * j + 1].xyz, mesh_triangles[3 * j + 2].xyz), d) > 0.0f) {
+                            continue;                                                    /* a culled back face */
+                        }
                     }
                     hit = j; t1 = t; *t_hit = t; *u_hit = u; *v_hit = v;
                     if (any) return hit;
@@ -156,7 +168,16 @@ inline int mesh_occluded(MESH_ARGS, float3 o, float3 d, float t0, float t1)
     return mesh_traverse(MESH_PASS, (global const float4 *)0, 0u, o, d, t0, t1, 1, &t, &u, &v) >= 0;
 }
 
-/* The same, surfaces of Alpha < 1 blocking by chance (mesh_traverse), drawn from `key` */
+/* The closest triangle a camera ray meets, with the materials' back-face culling
+ * (mesh_traverse) */
+inline int mesh_closest_visible_hit(MESH_SCENE_ARGS, float3 o, float3 d, float t0, float t1,
+                                    float *t, float *u, float *v)
+{
+    return mesh_traverse(MESH_PASS, mesh_shading, 0u, o, d, t0, t1, 0, t, u, v);
+}
+
+/* Whether a shadow ray is blocked: surfaces of Alpha < 1 block by chance (mesh_traverse),
+ * drawn from `key`; surfaces that cast no shadow never */
 inline int mesh_occluded_alpha(MESH_SCENE_ARGS, float3 o, float3 d, float t0, float t1, uint key)
 {
     float t, u, v;

@@ -136,6 +136,35 @@ def test_plane_and_cube_equal_cycles(stage, scene, tmp_path):
     assert shadow.sum() >= 10 and ours["Combined"][..., 0][shadow].max() < 0.02
 
 
+def test_an_object_that_casts_no_shadow_leaves_the_plane_lit_as_in_cycles(stage, scene, tmp_path):
+    """The cube with Ray Visibility > Shadow off: where its shadow lay (with it on) the plane is
+    lit in Cycles and in the engine alike; the cube itself still shows. A material's Backface
+    Culling reaches the engine's material slot."""
+    import sys
+    from conftest import ADDON
+    export = sys.modules[f"{ADDON}.render_engine.mesh_export"]
+    ortho_camera(scene, (5.0, 0.0, PLANE_Z), (-1.0, 1.0, -1.0), 2.5)
+    shadowed = render(scene, tmp_path, "shadowed", "CYCLES")
+    index = shadowed["IndexOB"]
+    spot = interior(index, PLANE) & (shadowed["Combined"][..., 0] < 1e-3)
+    assert spot.sum() >= 10
+    stage["cube"].visible_shadow = False
+    cycles = render(scene, tmp_path, "cycles", "CYCLES")["Combined"]
+    ours = render(scene, tmp_path, "ours")["Combined"]
+    lit = 0.8 * 3.0 / math.pi * math.cos(SUN)
+    assert abs(cycles[..., 0][spot].mean() / lit - 1) < 0.03
+    assert abs(ours[..., 0][spot].mean() / cycles[..., 0][spot].mean() - 1) < 0.03
+    cube = interior(index, CUBE)
+    assert abs(ours[..., 2][cube].mean() / cycles[..., 2][cube].mean() - 1) < 0.03
+    stage["cube"].data.materials[0].use_backface_culling = True
+    mesh, materials, _ = export.export_meshes(bpy.context.evaluated_depsgraph_get())
+    tris = mesh.vertices[mesh.triangles]
+    cube_slots = np.unique(mesh.materials[np.isclose(tris[..., 0].mean(1), 5.0, atol=0.3)])
+    plane_slots = np.unique(mesh.materials[np.abs(tris[..., 0]).max(1) > 9.9])
+    assert [(materials[k].cull_backfaces, materials[k].casts_shadow) for k in cube_slots] == [(True, False)]
+    assert [(materials[k].cull_backfaces, materials[k].casts_shadow) for k in plane_slots] == [(False, True)]
+
+
 def test_plane_through_the_slab_and_in_its_shadow(stage, scene, tmp_path):
     """Through the slab at x = 1.5 (its sun path passes beside it); in its shadow at x = -2.6
     (beside it, its sun path crossing the whole slab)."""
