@@ -358,6 +358,10 @@ class SPH_PG_source(bpy.types.PropertyGroup):
     loaded_path: StringProperty(name="Loaded File", default="",
                                 description="File whose particles the mesh holds now ('' = empty frame)")
     loaded_number: IntProperty(name="Loaded Number", default=0)
+    flip_winding: BoolProperty(
+        name="Flip Winding", default=False,
+        description="Reverse the triangles of the mesh files (a container the fluid fills: its normals then "
+                    "face the fluid)")
 
 
 def _device_items(self, context):

@@ -70,7 +70,7 @@ from ..readers import SUPPORTED_EXTENSIONS, Scales, complete_rest_densities, fra
 from ..readers import meshes
 from ..readers.sequence import FileSequence, frame_number
 from ..readers.sequence import find_sequence as find_any_sequence
-from ..readers.solvers import recognise
+from ..readers.solvers import recognise, splishsplash_body
 from ..scene_data import mesh_object, series
 from ..scene_data.looks import apply_import_looks
 from ..scene_data.particle_object import create_particle_object
@@ -280,8 +280,10 @@ def _mesh_plans(groups, particle_plans):
     for files, kind in groups:
         data = meshes.read_mesh(files[0]) if kind == meshes.MESH else None
         numbers = [int(n) for n in files.frames]
+        body = None
         if data is not None:
             up = recognise(files[0], data.metadata)
+            body = splishsplash_body(files[0], up.config)
             up = (up.up_axis, up.up_reason)
         elif files[0].lower().endswith(".obj") and recognise(files[0]).config is None:
             up = ("Y", "OBJ files are Y-up (as Blender's OBJ importer assumes)")
@@ -297,10 +299,10 @@ def _mesh_plans(groups, particle_plans):
                 step = anchor["number_step"]
                 offset = (min(numbers) - first) // max(1, step)
         # a body is named without its frame number (rb_data_0_1 -> rb_data_0), as a series is
-        body = len(files) > 1 or os.path.basename(files[0]).lower().startswith(meshes.SPLISH_MESH_PREFIX)
-        name = _object_name("SEQUENCE" if body else "SINGLE", list(files))
+        series_name = len(files) > 1 or os.path.basename(files[0]).lower().startswith(meshes.SPLISH_MESH_PREFIX)
+        name = _object_name("SEQUENCE" if series_name else "SINGLE", list(files))
         plans.append(dict(kind=kind, files=list(zip(files, numbers)), data=data, name=name, up=up,
-                          number_step=max(1, step), frame_offset=offset))
+                          number_step=max(1, step), frame_offset=offset, body=body))
     return plans
 
 
@@ -308,7 +310,9 @@ def _create_mesh(context, plan, scale, up_axis, notes, created):
     """The mesh object of one mesh plan, bound to its files."""
     entries = plan["files"]
     if plan["kind"] == meshes.MESH:
-        obj = mesh_object.create_mesh_object(context, plan["data"], plan["name"])
+        flip = plan["body"] is not None and plan["body"].map_invert
+        obj = mesh_object.create_mesh_object(context, plan["data"], plan["name"], flip)
+        obj.sph_source.flip_winding = flip
         created.append(obj)
         file_meshes = [None] * len(entries)
     else:
@@ -332,6 +336,8 @@ def _create_mesh(context, plan, scale, up_axis, notes, created):
     seq.number_step, seq.frame_offset = plan["number_step"], plan["frame_offset"]
     seq.frame_start = context.scene.frame_start
     seq.is_sequence = len(entries) > 1
+    if plan["body"] is not None:
+        mesh_object.solver_body_look(obj, plan["body"])
     triangles = sum(len(p.vertices) - 2 for p in obj.data.polygons)
     notes.append(f"{obj.name}: mesh of {triangles:,} triangles ({len(entries)} file(s)); {axis} up ({reason})")
     if seq.is_sequence:

@@ -44,6 +44,7 @@ MAX_CONFIG_BYTES = 4 << 20             # a scene or case file is a few kB; skip 
 
 _SPLISH_NAME = re.compile(r"^(ParticleData_.+_\d+|rb_particle_data_\d+_\d+|rb_data_\d+_\d+)\.(bgeo|vtk)$", re.I)
 _SPLISH_FLUID = re.compile(r"^ParticleData_(.+)_\d+\.(bgeo|vtk)$", re.I)
+_SPLISH_BODY = re.compile(r"^rb_data_(\d+)_\d+\.vtk$", re.I)
 _DUALSPH_NAME = re.compile(r"^Part[A-Za-z]*_\d{4,}\.(vtk|csv|ply)$")
 _DUALSPH_ATTRIBUTES = {"idp", "rhop", "mk"}
 
@@ -65,6 +66,18 @@ SPLISHSPLASH_DENSITY0 = 1000.0
 SPLISHSPLASH_VOLUME_PER_DIAMETER3 = 1.0
 
 
+@dataclass(frozen=True)
+class RigidBody:
+    """One entry of a SPlisHSPlasH scene file's ``RigidBodies``; the solver writes body k of the
+    list as ``rb_data_<k>_<frame>.vtk``. ``color`` (r, g, b, a) in [0, 1] or None where the file
+    gives none; ``map_invert``: the fluid is inside the body (a container, normally with
+    ``is_wall``), whose triangles the file winds with their normals outward, away from the fluid."""
+    index: int
+    color: tuple | None = None
+    is_wall: bool = False
+    map_invert: bool = False
+
+
 @dataclass
 class SolverConfig:
     """What a sibling configuration file says (values None when it does not say)."""
@@ -75,6 +88,7 @@ class SolverConfig:
     gravity: tuple | None = None
     particle_radius: float | None = None
     rest_densities: dict | None = None      # fluid (material) id -> rest density (density0)
+    rigid_bodies: tuple = ()                # RigidBody per SPlisHSPlasH RigidBodies entry, in order
 
     def rest_density(self, path) -> tuple[float, str] | None:
         """(rest density, where from) of the fluid the particle file at ``path`` holds, or
@@ -152,8 +166,37 @@ def splishsplash_scene(path) -> SolverConfig | None:
         name = os.path.relpath(candidate, out_dir)
         return SolverConfig(candidate, SPLISHSPLASH, 4.0 * float(radius),
                             f"4 x {said} {float(radius):g} in {name}", _vector(gravity),
-                            float(radius), _material_densities(scene.get("Materials")))
+                            float(radius), _material_densities(scene.get("Materials")),
+                            _rigid_bodies(scene.get("RigidBodies")))
     return None
+
+
+def _rigid_bodies(bodies) -> tuple:
+    """RigidBody per entry of a SPlisHSPlasH scene file's ``RigidBodies`` (an entry that is no
+    object still counts, so the indices stay the solver's); a colour that is not 3 or 4 finite
+    numbers is None, its channels clamped to [0, 1]."""
+    out = []
+    for k, b in enumerate(bodies if isinstance(bodies, list) else []):
+        b = b if isinstance(b, dict) else {}
+        colour = None
+        try:
+            c = tuple(float(x) for x in b.get("color"))
+            if len(c) in (3, 4) and all(math.isfinite(x) for x in c):
+                colour = tuple(min(max(x, 0.0), 1.0) for x in (c + (1.0,))[:4])
+        except (TypeError, ValueError):
+            pass
+        out.append(RigidBody(k, colour, b.get("isWall") is True, b.get("mapInvert") is True))
+    return tuple(out)
+
+
+def splishsplash_body(path, config: SolverConfig | None) -> RigidBody | None:
+    """The scene file's rigid body a SPlisHSPlasH boundary mesh ``rb_data_<k>_<n>.vtk`` shows,
+    or None (another name, no SPlisHSPlasH configuration, no such entry)."""
+    match = _SPLISH_BODY.match(os.path.basename(os.fspath(path)))
+    if match is None or config is None or config.solver != SPLISHSPLASH:
+        return None
+    k = int(match.group(1))
+    return config.rigid_bodies[k] if k < len(config.rigid_bodies) else None
 
 
 def _material_densities(materials) -> dict:

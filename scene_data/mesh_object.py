@@ -13,10 +13,16 @@ frames and a static body's single file holds for every frame.
   is kept in ``sph_source.files[i].mesh`` and a frame change swaps ``obj.data``.
 
 The up-axis conversion is the object's rotation, as for the particles (operators/import_particles.py).
+
+A SPlisHSPlasH body gets the look its scene file gives it (``solver_body_look``): a Principled
+BSDF of its ``color``; a container the fluid fills (``mapInvert``) has its winding flipped so its
+normals face the fluid, a material that culls back faces (the camera sees through the near walls
+onto the far ones: a cutaway) and casts no shadow (its lid leaves the water lit).
 """
 from __future__ import annotations
 
 import os
+from dataclasses import replace
 
 import bpy
 import numpy as np
@@ -35,9 +41,12 @@ def _topology_equal(mesh, triangles: np.ndarray) -> bool:
     return np.array_equal(loops, triangles.reshape(-1))
 
 
-def write_mesh(mesh, data) -> bool:
-    """Put ``data`` (readers.meshes.MeshData, or None: nothing) into ``mesh``. True when only the
-    points were overwritten (same vertex count and triangles), False when the geometry was built."""
+def write_mesh(mesh, data, flip: bool = False) -> bool:
+    """Put ``data`` (readers.meshes.MeshData, or None: nothing) into ``mesh``, each triangle's
+    winding reversed with ``flip`` (obj.sph_source.flip_winding). True when only the points were
+    overwritten (same vertex count and triangles), False when the geometry was built."""
+    if flip and data is not None:
+        data = replace(data, triangles=np.ascontiguousarray(data.triangles[:, ::-1]))
     if data is not None and len(mesh.vertices) == len(data.vertices) and _topology_equal(mesh, data.triangles):
         mesh.vertices.foreach_set("co", np.ascontiguousarray(data.vertices, np.float32).reshape(-1))
         mesh.update()
@@ -59,11 +68,12 @@ def write_mesh(mesh, data) -> bool:
     return False
 
 
-def create_mesh_object(context, data, name: str):
-    """A new mesh object in the active collection holding ``data`` (MeshData)."""
+def create_mesh_object(context, data, name: str, flip: bool = False):
+    """A new mesh object in the active collection holding ``data`` (MeshData; ``flip``: see
+    write_mesh)."""
     mesh = bpy.data.meshes.new(name)
     try:
-        write_mesh(mesh, data)
+        write_mesh(mesh, data, flip)
         obj = bpy.data.objects.new(name, mesh)
     except Exception:
         bpy.data.meshes.remove(mesh)
@@ -115,8 +125,30 @@ def show_file(obj, entry, path: str | None) -> str | None:
         write_mesh(obj.data, None)
         return str(exc)
     try:
-        write_mesh(obj.data, data)
+        write_mesh(obj.data, data, obj.sph_source.flip_winding)
     except Exception as exc:  # noqa: BLE001 - a frame change must never raise
         obj.data.clear_geometry()
         return f"{printable(path)}: cannot write the mesh: {exc}"
     return None
+
+
+def solver_body_look(obj, body) -> None:
+    """The look of a solver body (readers.solvers.RigidBody) on its mesh object: a material of
+    its own, a Principled BSDF with Base Color the body's colour (default grey) and Specular IOR
+    Level 0 (Lambertian, as this engine shades meshes, so Cycles agrees); for a container
+    (``map_invert``) Backface Culling on and the object's Shadow ray visibility off. The
+    winding is flipped by the caller (``sph_source.flip_winding``, write_mesh)."""
+    colour = body.color or (0.8, 0.8, 0.8, 1.0)
+    mat = bpy.data.materials.new(obj.name)
+    if mat.node_tree is None or (bpy.app.version < (5, 0, 0) and not mat.use_nodes):
+        mat.use_nodes = True
+    node = next(n for n in mat.node_tree.nodes if n.type == "BSDF_PRINCIPLED")
+    node.inputs["Base Color"].default_value = colour
+    node.inputs["Alpha"].default_value = colour[3]
+    node.inputs["Specular IOR Level"].default_value = 0.0
+    mat.diffuse_color = colour                        # the Solid viewport's colour
+    mat.use_backface_culling = body.map_invert
+    obj.data.materials.clear()
+    obj.data.materials.append(mat)
+    if body.map_invert:
+        obj.visible_shadow = False

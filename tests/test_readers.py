@@ -985,3 +985,27 @@ def test_a_phase_without_valid_densities_takes_its_rest_density_from_later_frame
     assert done.density_scale == pytest.approx(1 / float(np.median(rho)))
     # nothing missing: the scales stay as they are, no frame is read
     assert complete_rest_densities(done, data, iter(())) is done
+
+
+def test_splishsplash_rigid_bodies_come_from_its_scene_file(tmp_path):
+    """RigidBodies in the scene file's order (body k is rb_data_<k>_*): colour clamped, a bad
+    colour None, an entry that is no object still holding its index; the public run's container
+    (body 0) is a wall the fluid fills."""
+    import json
+
+    from readers.solvers import recognise, splishsplash_body
+    public = "/work/shared/data/obstacle_akinci/vtk/rb_data_0_1.vtk"
+    body = splishsplash_body(public, recognise(public).config)
+    assert (body.index, body.is_wall, body.map_invert) == (0, True, True)
+    assert body.color == (0.1, 0.4, 0.6, 1.0)
+    (tmp_path / "scene").mkdir()
+    (tmp_path / "vtk").mkdir()
+    (tmp_path / "scene" / "s.json").write_text(json.dumps({
+        "Configuration": {"particleRadius": 0.01},
+        "RigidBodies": [{"color": [2, 0.5, -1]}, "junk", {"color": "red", "mapInvert": 1}]}))
+    path = str(tmp_path / "vtk" / "rb_data_2_1.vtk")
+    config = recognise(path).config
+    assert [b.color for b in config.rigid_bodies] == [(1.0, 0.5, 0.0, 1.0), None, None]
+    assert splishsplash_body(path, config).map_invert is False     # 1 is not JSON's true
+    assert splishsplash_body(str(tmp_path / "vtk" / "rb_data_3_1.vtk"), config) is None
+    assert splishsplash_body(str(tmp_path / "vtk" / "ParticleData_F_1.vtk"), config) is None

@@ -80,6 +80,33 @@ def test_obstacle_folder_imports_fluid_container_and_obstacle(scene):
     assert (o >= lo - 1e-6).all() and (o <= hi + 1e-6).all()
 
 
+def outward_share(obj):
+    """Share of the object's polygons whose normal points away from the mesh's centre."""
+    centre = local(obj).mean(0)
+    out = [np.dot(np.array(p.normal), np.array(p.center) - centre) > 0 for p in obj.data.polygons]
+    return np.mean(out)
+
+
+def test_the_scene_file_gives_the_bodies_their_colour_and_the_container_its_cutaway(scene):
+    """obstacle_akinci.json: both bodies color (0.1, 0.4, 0.6); the container (body 0) is
+    mapInvert: its triangles face the fluid (the file's face outward), its material culls back
+    faces and it casts no shadow; the obstacle keeps the file's winding and casts shadows. A
+    frame change that rereads the file keeps the container's winding flipped."""
+    fluid, container, obstacle = import_function()(bpy.context, [OUT], set_up_scene=False)
+    assert outward_share(obstacle) == 1.0
+    assert outward_share(container) == 0.0
+    for obj, inverted in ((container, True), (obstacle, False)):
+        mat = obj.active_material
+        node = next(n for n in mat.node_tree.nodes if n.type == "BSDF_PRINCIPLED")
+        np.testing.assert_allclose(tuple(node.inputs["Base Color"].default_value), (0.1, 0.4, 0.6, 1.0), atol=1e-6)
+        assert mat.use_backface_culling is inverted and obj.visible_shadow is not inverted
+        assert obj.sph_source.flip_winding is inverted
+    series = sys.modules[ADDON + ".scene_data.series"]
+    assert series.update_mesh_object(container, 1, force=True) is None
+    assert outward_share(container) == 0.0 and triangles(container) == 12
+    assert container.active_material.use_backface_culling
+
+
 def test_selecting_the_fluid_file_brings_its_boundaries_unless_switched_off(scene):
     before = len(bpy.data.objects)
     bpy.ops.sph.import_particles(filepath=FLUID, set_up_scene=False)
