@@ -300,13 +300,17 @@ def public_vtk():
     return next((p for p in found if p.is_dir()), found[0])
 
 
-def test_solver_boundaries_render_and_hide_the_water_behind_them(scene, tmp_path):
-    """The public run's folder imports the fluid with its container (rb_data_0, closed: 8 points,
-    12 triangles) and obstacle (tests/blender/test_solver_meshes.py checks the import); from
-    outside, the closed container hides the water: a change of the water's look changes the
-    render of the boxed scene by less than 5 % of what it changes with the container hidden
-    (what still changes is the kernels' fringe of the particles at the walls, which reaches 0.1
-    outside them)."""
+def _water_look_change(scene, tmp_path, fluid, name):
+    """Mean change of the render's colour when the water's emission goes from 0 to 50."""
+    row = fluid.sph.phases[0]
+    looks = []
+    for emission in (0.0, 50.0):
+        row.emission = emission
+        looks.append(render(scene, tmp_path, f"{name}{emission}")["Combined"])
+    return np.abs(looks[1] - looks[0])[..., :3].mean(), looks
+
+
+def _import_public_run(scene):
     import sys
     from conftest import ADDON
     importer = sys.modules[f"{ADDON}.operators.import_particles"]
@@ -314,19 +318,51 @@ def test_solver_boundaries_render_and_hide_the_water_behind_them(scene, tmp_path
     assert fluid.sph.is_particles and not container.sph.is_particles and len(container.data.polygons) == 12
     scene.render.resolution_x, scene.render.resolution_y = 32, 24
     scene.sph.preset, scene.sph.samples = "FAST", 1
-    row = fluid.sph.phases[0]
+    return fluid, container, obstacle
+
+
+def test_solver_boundaries_render_and_hide_the_water_behind_them(scene, tmp_path):
+    """The public run's folder imports the fluid with its container (rb_data_0, closed: 8 points,
+    12 triangles) and obstacle (tests/blender/test_solver_meshes.py checks the import); with the
+    container's Backface Culling turned off, from outside the closed container hides the water:
+    a change of the water's look changes the render of the boxed scene by less than 5 % of what
+    it changes with the container hidden (what still changes is the kernels' fringe of the
+    particles at the walls, which reaches 0.1 outside them)."""
+    fluid, container, obstacle = _import_public_run(scene)
+    container.active_material.use_backface_culling = False
     change = {}
     for boxed in (True, False):
         container.hide_render = not boxed
-        looks = []
-        for emission in (0.0, 50.0):
-            row.emission = emission
-            looks.append(render(scene, tmp_path, f"{boxed}{emission}")["Combined"])
-        change[boxed] = np.abs(looks[1] - looks[0])[..., :3].mean()
+        change[boxed], looks = _water_look_change(scene, tmp_path, fluid, f"{boxed}")
         if boxed:
-            assert looks[0][..., :3].max() > 0.01                # the lit container
+            assert looks[0][..., :3].max() > 0.01            # the lit container
     print(f"water look change: boxed {change[True]:.5f}, open {change[False]:.5f}")
     assert change[False] > 0.01 and change[True] < 0.05 * change[False]
+
+
+def test_the_imported_container_is_a_cutaway_that_shows_the_water(scene, tmp_path):
+    """Imported with the defaults, the container (mapInvert) culls its near walls and casts no
+    shadow: the camera sees the water in front of the far walls, so a change of the water's look
+    changes the render by more than half of what it changes with the container hidden; the far
+    walls still show (the pixels where the water is dark are not all black)."""
+    fluid, container, obstacle = _import_public_run(scene)
+    boxed, cutaway = _water_look_change(scene, tmp_path, fluid, "cutaway")
+    shadowing = {}
+    fluid.sph.phases[0].emission = 0.0
+    for casts in (True, False):
+        container.visible_shadow = casts
+        shadowing[casts] = render(scene, tmp_path, f"shadow{casts}")["Combined"]
+    container.hide_render = True
+    open_, bare = _water_look_change(scene, tmp_path, fluid, "open")
+    water = np.abs(bare[1] - bare[0])[..., :3].mean(-1) > 0.05
+    lit = {k: v[..., :3][water].mean() for k, v in shadowing.items()}
+    print(f"water look change: cutaway {boxed:.5f}, open {open_:.5f}; water {water.sum()} px, "
+          f"lid casting {lit[True]:.4f}, not {lit[False]:.4f}, open {bare[0][..., :3][water].mean():.4f}")
+    assert open_ > 0.01 and boxed > 0.5 * open_
+    assert cutaway[0][..., :3].max() > 0.01
+    # behind the water the far walls and floor are lit: the lid, with the default Shadow
+    # visibility off, leaves them in the sun; with it on, its shadow darkens them
+    assert water.sum() >= 20 and lit[False] > 2 * lit[True]
 
 
 def test_cycles_mesh_compositing_equals_cycles_where_no_particle_is_in_front(stage, scene, tmp_path):
