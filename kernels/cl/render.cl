@@ -926,6 +926,8 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
         Lighting lit = { lighting.x, lighting.y, step_local * (lighting.z / 1000.0f),
                          lighting.w / 1000000.0f, rng_uniform(key, RNG_STREAM_LIGHT), 0u };
         int prev_empty = 1;                           /* prev lies where no particle reaches */
+        int prev_interior = 0;                        /* prev lies in a cell of one phase's bulk */
+        int tail = 0;                                 /* marching the last coarse step in base steps */
         /* base step of prev; the box entry counts as the base step before the first one inside
          * the box, so the first coarse step is checked like the others */
         int prev_step = -(int)ceil(jitter);
@@ -935,7 +937,17 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
         float3 coarse_vec = (float)coarse * (dt * d);   /* one coarse step, local */
         for (int step = 0;;) {
             float ti = t.x + (step + jitter) * dt;
-            if (ti >= t.y) break;
+            if (ti >= t.y) {
+                /* a coarse step past the box's end leaves up to a coarse step of the data behind
+                 * the last sample: march it in base steps, as the Reference does (dropping it made
+                 * Fast's Coarse Step 3 lose most of +4.7 % of a block's optical depth) */
+                if (coarse > 1 && !tail && !prev_empty && step > prev_step + 1) {
+                    tail = 1;
+                    step = prev_step + 1;
+                    continue;
+                }
+                break;
+            }
             float3 x = o + ti * d;
             uint flags = flags_at(cell_flags, grid_dims, grid_origin, x);
             if (pending_step < 0 && !(flags & CELL_NEAR) && prev_empty) {
@@ -950,7 +962,7 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
                 }
                 t_prev = ti;
                 prev_step = step;
-                step += coarse;
+                step += tail ? 1 : coarse;
                 continue;
             }
             int cur_empty = !(flags & CELL_NEAR);
@@ -964,18 +976,24 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
                 cur = primary_sample(PARTICLE_PASS, materials, tf, lights, n_lights, box_lo, box_hi, m0, m1, m2,
                                      sampling, &smp, &lit, ray.transmittance, flags, x, ow + ti * dw, dw);
             }
-            /* a coarse step may jump a thin feature between its ends: march the base steps in
-             * front of this sample first */
+            /* a coarse step may jump a thin feature between its ends, or cross an interface
+             * (ends of different phases) or a phase's density ramp near a free surface (an end
+             * outside the phase's bulk cells): march the base steps in front of this sample
+             * first, so the ramp is integrated as finely as the Reference does (a coarse
+             * trapezoid over it was biased bright: Fast's Coarse Step 3 added +4.6 % to the
+             * transmittance of a uniform block). Outside on both ends only may_hide refines:
+             * nothing is integrated there. */
             if (coarse > 1 && pending_step < 0 && step > prev_step + 1 &&
-                may_hide(cell_flags, grid_dims, grid_origin, materials, prev.phase, cur.phase, o, d, t_prev, dt,
-                         step - prev_step)) {
+                (prev.phase != cur.phase || (cur.phase >= 0 && (!(flags & CELL_INTERIOR) || !prev_interior)) ||
+                 may_hide(cell_flags, grid_dims, grid_origin, materials, prev.phase, cur.phase, o, d, t_prev, dt,
+                          step - prev_step))) {
                 pending = cur;
                 pending_step = step;
                 pending_p = (float2)(smp.last_importance, smp.last_p);
                 step = prev_step + 1;
                 continue;
             }
-            int advance = pending_step >= 0 ? 1 :
+            int advance = pending_step >= 0 || tail ? 1 :
                 coarse * next_step(cell_flags, grid_dims, grid_origin, flags, x, coarse_vec, interior_step);
             float len = ti - t_prev;
             float share;
@@ -1005,6 +1023,7 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
                 debug_sum += share * (float3)(smp.last_importance, smp.last_p, 1.0f);
             prev = cur;
             prev_empty = cur_empty;
+            prev_interior = (flags & CELL_INTERIOR) != 0u;
             t_prev = ti;
             prev_step = step;
             step += advance;
