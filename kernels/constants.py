@@ -65,6 +65,14 @@ MAX_COARSE_STEP = 8
 
 # Interior cache (kernels/cache.py): SPH sums on a lattice every CACHE_CELLS grid cells
 CACHE_CELLS = 2
+# Each lattice vertex takes its sums at a point shifted within +-half a grid cell per axis, by
+# the R3 sequence over the vertex index (fractions of 2^32 of 1/g, 1/g^2, 1/g^3, g^4 = g + 1):
+# a lattice of particles whose spacing divides the cache's makes the sums ripple with the
+# spacing, and unshifted vertices would all sit at one phase of the ripple (a uniform block
+# came out 0.6 % brighter than the Reference); shifted over a grid cell (at least one spacing
+# for a support of two or more) they sample the ripple evenly.
+_R3 = 1.22074408460575947536
+CACHE_SHIFT_ALPHA = tuple(int(2 ** 32 / _R3 ** k) for k in (1, 2, 3))
 
 # Streams of a pixel's random numbers per pass (rng_uniform(rng_key(pixel, pass, seed), stream),
 # render.cl and kernels/reference.py): the jitter of the ray's steps, of its shadow rays, and
@@ -127,6 +135,9 @@ CL_CONSTANTS = {
     "SLICED_CELL_MAX": SLICED_CELL_MAX,
     "ROW_GAIN": f"{ROW_GAIN:.6f}f",
     "CACHE_CELLS": CACHE_CELLS,
+    "CACHE_SHIFT_ALPHA_X": f"{CACHE_SHIFT_ALPHA[0]}u",
+    "CACHE_SHIFT_ALPHA_Y": f"{CACHE_SHIFT_ALPHA[1]}u",
+    "CACHE_SHIFT_ALPHA_Z": f"{CACHE_SHIFT_ALPHA[2]}u",
     "NORMAL_REUSE_REACH": f"{NORMAL_REUSE_REACH}f",
     "NEWTON_CONVERGED": f"{NEWTON_CONVERGED}f",
     "FILTER_TENT_WIDTH": f"{FILTER_TENT_WIDTH}f",

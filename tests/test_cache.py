@@ -1,8 +1,8 @@
 """The interior cache (kernels/cache.py): a deliberate approximation of the sampled presets.
-Its lattice values are the exact SPH sums; it covers the bulk of a phase only (no lattice cell
-touches a free surface or an interface); interpolating it changes a Reference render by a
-bounded amount; it reads no particle where it applies; and it never touches what must stay
-exact (the Reference preset, the Column Density pass)."""
+Its lattice values are the exact SPH sums at their (shifted) points; it covers the bulk of a
+phase only (no lattice cell touches a free surface or an interface); interpolating it changes a
+Reference render by a bounded amount; it reads no particle where it applies; and it never touches
+what must stay exact (the Reference preset, the Column Density pass)."""
 import numpy as np
 import pytest
 
@@ -42,9 +42,25 @@ def cache_arrays(renderer, grid):
 
 
 def vertex_points(grid, idx):
+    """Where each vertex takes its sums: shifted within +-half a grid cell by the R3 sequence
+    over the vertex index (an independent float64 evaluation of it)."""
     dims = grid.cache_dims[:3]
     v = np.stack([idx % dims[0], idx // dims[0] % dims[1], idx // (dims[0] * dims[1])], -1)
-    return grid.origin[:3].astype(np.float64) + v * grid.origin[3] * CACHE_CELLS
+    g = 1.22074408460575947536
+    shift = np.stack([(idx * g ** -k) % 1.0 for k in (1, 2, 3)], -1) - 0.5
+    return grid.origin[:3].astype(np.float64) + (v * CACHE_CELLS + shift) * grid.origin[3]
+
+
+def test_vertex_shifts_spread_over_a_grid_cell(renderer, two_phases):
+    """The shifts sample a lattice's density ripple at all its phases: uniform over +-half a
+    cell per axis (mean 0, variance 1/12), not one offset for all."""
+    _, grid = two_phases
+    idx = np.arange(int(np.prod(grid.cache_dims[:3])))
+    dims = grid.cache_dims[:3]
+    v = np.stack([idx % dims[0], idx // dims[0] % dims[1], idx // (dims[0] * dims[1])], -1)
+    shift = (vertex_points(grid, idx) - grid.origin[:3]) / grid.origin[3] - v * CACHE_CELLS
+    assert np.all(np.abs(shift) <= 0.5)
+    assert np.all(np.abs(shift.mean(axis=0)) < 0.02) and np.allclose(shift.var(axis=0), 1 / 12, rtol=0.05)
 
 
 def test_lattice_values_are_the_exact_sums(renderer, two_phases):

@@ -43,7 +43,12 @@ kernel void cache_vertices(PARTICLE_ARGS, uint first, uint count, global float4 
         if (c >= 0) k = (k == -1 || k == c) ? c : -2;
     }
     if (k < 0) { out[n] = (float4)(0.0f, 0.0f, 0.0f, -1.0f); return; }
-    float3 x = grid_origin.xyz + (float3)((float)vx, (float)vy, (float)vz) * (grid_origin.w * CACHE_CELLS);
+    /* shifted by the R3 sequence over n (CACHE_SHIFT_ALPHA): a lattice's density ripple is
+     * sampled at all its phases, not at one */
+    uint3 r = (uint3)((uint)n * CACHE_SHIFT_ALPHA_X, (uint)n * CACHE_SHIFT_ALPHA_Y, (uint)n * CACHE_SHIFT_ALPHA_Z);
+    float3 shift = convert_float3(r >> 8) * (1.0f / 16777216.0f) - 0.5f;
+    float3 x = grid_origin.xyz + (float3)((float)vx, (float)vy, (float)vz) * (grid_origin.w * CACHE_CELLS)
+             + shift * grid_origin.w;
     float rho[MAX_PHASES], attr[MAX_PHASES], vol[MAX_PHASES];
     Sampler full = sampler_full();
     sph_sums(PARTICLE_PASS, &full, x, 1.0f, -1, rho, attr, vol);

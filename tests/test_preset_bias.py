@@ -1,0 +1,63 @@
+"""The presets' approximations stay small (issue 27, goal 4): on a uniform lattice block
+(optical depth 0.9 through it, support 2 spacings, free surfaces all round), each preset's mean
+transmittance in the block's middle is within 0.5 % (Quality) and 1.0 % (Fast) of the
+Reference's beyond the Jensen gap that the preset's own noise predicts (T Var(tau) / 2: an
+unbiased optical depth makes exp(-tau) brighter by that much, tests/test_unbiased.py). The
+coarse steps used to leave up to a coarse step of the data behind the box's last sample and
+integrate a free surface's density ramp in coarse trapezoids, and the interior cache took a
+lattice's density ripple at one phase on every vertex (Fast +3.7 %, Quality +1.3 %)."""
+import numpy as np
+import pytest
+
+from kernels.scene import Camera, PhaseMaterial, RenderSettings, make_particle_set, preset_fields
+
+SPACING = 0.05
+N = 20
+SEEDS = 32
+SIZE = 32
+TOLERANCE = {"FAST": 0.010, "QUALITY": 0.005}
+CAMERA = Camera.look_at((0.013, 0.007, 3), (0.013, 0.007, 0), up=(0, 1, 0), orthographic=True, ortho_scale=1.2)
+
+
+@pytest.fixture(scope="module")
+def block(renderer):
+    g = np.stack(np.meshgrid(*[np.arange(N)] * 3, indexing="ij"), -1).reshape(-1, 3) * SPACING
+    ps = make_particle_set(g - g.mean(axis=0), 2.0 * SPACING)
+    mats = [PhaseMaterial(emission=0.0, absorption=0.9 / (N * SPACING) * SPACING ** 3)]
+    return ps, renderer.prepare(ps), mats
+
+
+def transmittances(renderer, block, preset):
+    ps, grid, mats = block
+    return np.array([1.0 - renderer.render(grid, ps, CAMERA, mats,
+                                           RenderSettings(transparent=True, seed=k, **preset_fields(preset)),
+                                           SIZE, SIZE).rgba[..., 3] for k in range(SEEDS)], np.float64)
+
+
+@pytest.fixture(scope="module")
+def reference(renderer, block):
+    return transmittances(renderer, block, "REFERENCE")
+
+
+def middle():
+    """The middle 0.4 of the block's 1.0 (pixels 0.0375 wide)."""
+    m = np.zeros((SIZE, SIZE), bool)
+    c, h = SIZE // 2, int(round(0.2 / (1.2 / SIZE)))
+    m[c - h:c + h, c - h:c + h] = True
+    return m
+
+
+@pytest.mark.parametrize("preset", ["FAST", "QUALITY"])
+def test_preset_transmittance_in_the_block_is_the_references_beyond_the_jensen_gap(renderer, block, reference,
+                                                                                 preset):
+    mid = middle()
+    t_ref = reference[:, mid].mean()
+    assert abs(t_ref - np.exp(-0.9)) < 0.01 * np.exp(-0.9)      # the Reference itself: the analytic value
+    ours = transmittances(renderer, block, preset)
+    tau_err = -np.log(np.maximum(ours, 1e-6)) + np.log(np.maximum(reference, 1e-6))
+    gap = np.mean((reference * tau_err.var(axis=0, ddof=1) / 2)[:, mid]) / t_ref
+    per_seed = (ours - reference)[:, mid].mean(axis=1) / t_ref
+    se = per_seed.std(ddof=1) / np.sqrt(SEEDS)
+    excess = per_seed.mean() - gap
+    assert se < TOLERANCE[preset] / 2, se                  # the measurement can tell
+    assert abs(excess) <= TOLERANCE[preset], (excess, gap, se)
