@@ -1,0 +1,306 @@
+"""Time to a clean frame, as a user waits for it (issue 27, goal 2): RMSE over passes and CPU
+seconds of whole F12 frames (`bpy.ops.render.render`) against a converged render, for Reference,
+Quality and Fast, each also with the add-on's Denoise compositing.
+
+    .venv313/bin/python benchmarks/bench_clean.py [--scenes obstacle demo] [--resolution 640 360]
+        [--passes 16] [--reference-passes 32] [--denoise-passes 1 2 4 8 16] [--truth-passes 64]
+
+Scenes, made as a user makes them (the add-on enabled as tests/blender/conftest.py does it):
+
+  obstacle  the public SPlisHSPlasH frame (benchmarks/scenes.PUBLIC_SET, its 115,128 fluid
+            particles): File > Import > SPH Particles with every default
+            (bpy.ops.sph.import_particles: support, density scale, Y up, the importer's look,
+            Set Up Scene's camera and sun)
+  demo      bpy.ops.sph.add_demo_dataset(count=1,000,000): its own camera, sun and looks
+
+Film: the resolution given, Blender's default Filter Size (1.5 px), transparent (the image
+error's covered pixels). Every frame is cold as a user's first F12 after an import: the kept
+grid is released before it (the export, grid, importance and interior cache are paid), after
+one untimed warm-up frame of each kernel variant (compilation, first run only).
+
+- The converged render ("truth"): Reference, --truth-passes passes, seed 1000.
+- Reference, Quality, Fast: one F12 each with --passes (Reference --reference-passes) passes,
+  seed 0; the image the engine shows after every pass is taken with the process CPU time since
+  the F12 began (time.process_time, which counts PoCL's and Blender's threads): the curve is
+  what a user sees, pass after pass, and when.
+- + Denoise: the compositor runs at the end of a frame, so one F12 per --denoise-passes count,
+  the composited image written as a float EXR and read back.
+
+RMSE: kernels/image_error.py (8-bit, covered pixels of the truth) through benchmarks/harness.py.
+Clean: RMSE <= 3. Per configuration the first measured point at or below it (passes, CPU s);
+"best x" is the Reference's CPU seconds to clean over the best other configuration's (a lower
+bound where the Reference does not get clean). Also the one-pass RMSE of Fast and Quality
+against the Reference of the same seed (goal 4: <= 8 / <= 3).
+
+Writes benchmarks/out/clean_curves.csv (one row per point), benchmarks/out/clean_summary.csv and
+benchmarks/out/clean_<scene>.png (RMSE over passes and over CPU seconds, log-log, as the paper's
+Figure 8); with --independent-passes (render.cl's INDEPENDENT_PASSES build: each pass's filter
+offset and march jitter drawn independently, as before the passes' sequences, truth included)
+the same with "_independent" in the names. The load (uptime, and the cores other processes used
+during each frame) and the commit are printed and stamped into the CSVs.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tools"))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+import blender_session  # noqa: E402
+from harness import (covered_rmse, header, load_average, pyplot, save_figure,  # noqa: E402,I001
+                     with_foreign_load, write_csv)
+from scenes import PUBLIC_FLUID, PUBLIC_SET  # noqa: E402
+
+blender_session.prepare_user_resources()                 # before bpy
+import bpy  # noqa: E402
+
+CLEAN = 3.0
+TRUTH_SEED = 1000
+PRESETS = ("REFERENCE", "QUALITY", "FAST")
+
+
+def addon_module(name):
+    return sys.modules[f"{blender_session.ADDON}.{name}"]
+
+
+def new_scene():
+    bpy.ops.wm.read_homefile(use_empty=True)
+    if blender_session.ADDON not in bpy.context.preferences.addons:
+        blender_session.enable_extension()
+    return bpy.context.scene
+
+
+def obstacle_scene():
+    scene = new_scene()
+    path = str(PUBLIC_SET / PUBLIC_FLUID)
+    if bpy.ops.sph.import_particles(filepath=path) != {"FINISHED"}:
+        raise RuntimeError(f"{path}: the import failed")
+    return scene
+
+
+def demo_scene():
+    scene = new_scene()
+    bpy.ops.sph.add_demo_dataset(count=1_000_000)
+    return scene
+
+
+SCENES = {"obstacle": obstacle_scene, "demo": demo_scene}
+
+
+class Frames:
+    """F12 frames of one scene: every image the engine writes, with the CPU time since the F12
+    began, taken by wrapping FinalRender._write (nothing in the add-on changes)."""
+
+    def __init__(self, scene, width, height, tmp):
+        self.scene, self.tmp = scene, tmp
+        r = scene.render
+        r.resolution_x, r.resolution_y, r.resolution_percentage = width, height, 100
+        r.film_transparent = True
+        settings = r.image_settings
+        if hasattr(settings, "media_type"):
+            settings.media_type = "IMAGE"
+        settings.file_format, settings.color_depth = "OPEN_EXR", "32"
+        self.final = addon_module("render_engine.final")
+        write = self.final.FinalRender._write
+        self.shots, self.c0 = [], 0.0
+        frames = self
+
+        def keep(engine_frame, rgba, extra):
+            frames.shots.append((time.process_time() - frames.c0, np.array(rgba, np.float32, copy=True)))
+            return write(engine_frame, rgba, extra)
+        self.final.FinalRender._write = keep
+
+    def set_denoise(self, denoise: bool):
+        if denoise:
+            addon_module("operators.compositing").add_denoise_compositing(self.scene, bpy.context.view_layer)
+        else:
+            bpy.context.view_layer.sph.denoising_store_passes = False
+            self.scene.render.use_compositing = False
+
+    def render(self, preset, samples, seed, denoise=False):
+        """One cold F12: {shots: [(cpu s, rgba)] per pass, image: the written EXR, cpu, wall,
+        foreign cores}."""
+        sc = self.scene
+        sc.sph.preset, sc.sph.samples, sc.sph.seed = preset, samples, seed
+        self.set_denoise(denoise)
+        self.final.final_grids.release()               # a cold frame: export, grid, cache paid
+        path = f"{self.tmp}/frame.exr"
+        sc.render.filepath = path
+        self.shots = []
+
+        def f12():
+            self.c0 = time.process_time()
+            bpy.ops.render.render(write_still=True)
+        _, foreign, cpu, wall = with_foreign_load(f12)
+        stats = dict(addon_module("render_engine.final").last_render_stats)
+        if stats.get("passes_done") != samples:
+            raise RuntimeError(f"{preset} x{samples}: {stats.get('passes_done')} passes done")
+        img = bpy.data.images.load(path)
+        try:
+            px = np.empty(img.size[0] * img.size[1] * 4, np.float32)
+            img.pixels.foreach_get(px)
+            image = px.reshape(img.size[1], img.size[0], 4)
+        finally:
+            bpy.data.images.remove(img)
+        return {"shots": self.shots, "image": image, "cpu": cpu, "wall": wall, "foreign": foreign,
+                "accesses": stats.get("particle_accesses", 0), "stats": stats}
+
+
+def first_clean(points):
+    """(passes, cpu s) of the first point at or below CLEAN, else None."""
+    return next(((n, c) for n, c, e in points if e <= CLEAN), None)
+
+
+def measure_scene(name, args, tmp):
+    scene = SCENES[name]()
+    count = sum(len(o.data.vertices) for o in scene.objects if o.type == "MESH" and o.sph.is_particles)
+    frames = Frames(scene, *args.resolution, tmp)
+    print(f"\n=== {name}: {count:,} particles, {args.resolution[0]}x{args.resolution[1]}, filter size "
+          f"{scene.render.filter_size:g} px; {load_average()}", flush=True)
+    for denoise in (False, True):                      # warm-up: both kernel variants compiled
+        frames.render("FAST", 1, 99, denoise)
+    t = time.perf_counter()
+    truth_run = frames.render("REFERENCE", args.truth_passes, TRUTH_SEED)
+    truth = truth_run["image"]
+    # the engine's rgba and the written EXR are the same pixels (orientation, no view transform)
+    exr_vs_engine = float(np.abs(truth_run["shots"][-1][1] - truth).max())
+    if exr_vs_engine > 1e-5:
+        raise RuntimeError(f"the EXR differs from the engine's image by {exr_vs_engine}")
+    print(f"  truth: Reference x{args.truth_passes}, {truth_run['cpu']:.1f} CPU s, {truth_run['wall']:.1f} s "
+          f"wall ({time.perf_counter() - t:.0f} s), covered pixels {(truth[..., 3] > 0.01).mean():.1%}", flush=True)
+    rows, curves, first_pass = [], {}, {}
+    for preset in PRESETS:
+        n = args.reference_passes if preset == "REFERENCE" else args.passes
+        run = frames.render(preset, n, 0)
+        shots = run["shots"][:n]                         # one per pass: n - 1 in progress, the final one
+        pts = [(i + 1, c, covered_rmse(img, truth)) for i, (c, img) in enumerate(shots)]
+        first_pass[preset] = shots[0][1]
+        label = preset.title()
+        curves[label] = pts
+        for p, c, e in pts:
+            rows.append({"scene": name, "config": label, "preset": preset, "denoise": False, "passes": p,
+                         "cpu_s": c, "rmse": e, "frame_cpu_s": run["cpu"], "frame_wall_s": run["wall"],
+                         "foreign_cores": run["foreign"], "reads_per_pass": run["accesses"] / n})
+        print(f"  {label:<18} x{n}: frame {run['cpu']:.1f} CPU s, {run['wall']:.1f} s wall, other processes "
+              f"{run['foreign']:.2f} cores, {run['accesses'] / n / 1e6:.1f} M particle reads per pass; "
+              f"first pass at {shots[0][0]:.2f} CPU s; RMSE " + " ".join(f"{p}:{e:.2f}" for p, _, e in pts
+                                                               if p & (p - 1) == 0), flush=True)
+    for preset in PRESETS:
+        label = preset.title() + " + Denoise"
+        pts = []
+        for n in args.denoise_passes:
+            run = frames.render(preset, n, 0, denoise=True)
+            e = covered_rmse(run["image"], truth)
+            pts.append((n, run["cpu"], e))
+            rows.append({"scene": name, "config": label, "preset": preset, "denoise": True, "passes": n,
+                         "cpu_s": run["cpu"], "rmse": e, "frame_cpu_s": run["cpu"], "frame_wall_s": run["wall"],
+                         "foreign_cores": run["foreign"]})
+        curves[label] = pts
+        print(f"  {label:<18}: " + " ".join(f"{n}:{e:.2f} ({c:.1f} s)" for n, c, e in pts), flush=True)
+    same_seed = {p: covered_rmse(first_pass[p], first_pass["REFERENCE"]) for p in ("QUALITY", "FAST")}
+    for r in rows:
+        r.update(particles=count, width=args.resolution[0], height=args.resolution[1],
+                 independent_passes=args.independent_passes,
+                 truth_passes=args.truth_passes, truth_cpu_s=truth_run["cpu"])
+    return rows, curves, same_seed, count
+
+
+def summarise(name, curves, same_seed, count, args):
+    clean = {label: first_clean(pts) for label, pts in curves.items()}
+    ref = clean["Reference"]
+    ref_cpu = ref[1] if ref else curves["Reference"][-1][1]
+    others = {k: v for k, v in clean.items() if k != "Reference" and v is not None}
+    best = min(others, key=lambda k: others[k][1]) if others else None
+    ratio = ref_cpu / others[best][1] if best else float("nan")
+    lines = [f"{name}: {count:,} particles, {args.resolution[0]}x{args.resolution[1]}, filter 1.5 px, "
+             f"truth Reference x{args.truth_passes} seed {TRUTH_SEED}",
+             f"{'configuration':<20} {'RMSE@1':>7} {'@4':>6} {'@16':>6} {'last':>6} {'clean at':>18}"]
+    summary = []
+    for label, pts in curves.items():
+        at = {p: e for p, _, e in pts}
+        c = clean[label]
+        cell = f"{c[0]} passes {c[1]:.1f} s" if c else f"not in {pts[-1][0]} ({pts[-1][1]:.1f} s)"
+        lines.append(f"{label:<20} {at.get(1, np.nan):>7.2f} {at.get(4, np.nan):>6.2f} {at.get(16, np.nan):>6.2f} "
+                     f"{pts[-1][2]:>6.2f} {cell:>18}")
+        summary.append({"scene": name, "config": label, "clean_passes": c[0] if c else "",
+                        "clean_cpu_s": c[1] if c else "", "last_passes": pts[-1][0], "last_rmse": pts[-1][2],
+                        "rmse_1": at.get(1, ""), "rmse_4": at.get(4, ""), "rmse_16": at.get(16, "")})
+    bound = "" if ref else " (at least: the Reference is not clean)"
+    lines.append(f"best: {best} {'%.1fx' % ratio if best else 'none clean'} sooner (CPU) than the Reference{bound}; "
+                 f"Reference clean within 16 passes: {bool(ref and ref[0] <= 16)}")
+    lines.append(f"one pass against the same-seed Reference: Quality RMSE {same_seed['QUALITY']:.2f} (<= 3), "
+                 f"Fast {same_seed['FAST']:.2f} (<= 8)")
+    summary.append({"scene": name, "config": "best", "clean_cpu_s": others[best][1] if best else "",
+                    "best": best or "", "x_reference": ratio, "reference_clean_16": bool(ref and ref[0] <= 16),
+                    "same_seed_quality": same_seed["QUALITY"], "same_seed_fast": same_seed["FAST"]})
+    return "\n".join(lines), summary
+
+
+def plot(name, curves, count, args):
+    plt = pyplot()
+    if plt is None:
+        return
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    colours = {"Reference": "k", "Quality": "tab:blue", "Fast": "tab:orange"}
+    for label, pts in curves.items():
+        base = label.replace(" + Denoise", "")
+        style = dict(color=colours[base], ls="--" if "Denoise" in label else "-", marker="o" if "Denoise" in label
+                     else None, ms=3, label=label)
+        axes[0].plot([p for p, _, _ in pts], [e for _, _, e in pts], **style)
+        axes[1].plot([c for _, c, _ in pts], [e for _, _, e in pts], **style)
+    for ax, xl in zip(axes, ("passes", "CPU seconds of the F12 frame")):
+        ax.set_xscale("log", base=2 if xl == "passes" else 10)
+        ax.set_yscale("log")
+        ax.axhline(CLEAN, color="grey", lw=0.8, ls=":")
+        ax.set_xlabel(xl)
+        ax.set_ylabel("RMSE (8-bit, covered pixels)")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f"{name}: {count:,} particles, {args.resolution[0]}x{args.resolution[1]}, against Reference "
+                 f"x{args.truth_passes} (clean: RMSE <= {CLEAN:g})", fontsize=10)
+    fig.tight_layout()
+    save_figure(fig, f"clean_{name}.png")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenes", nargs="+", default=list(SCENES), choices=list(SCENES))
+    ap.add_argument("--resolution", type=int, nargs=2, default=[640, 360])
+    ap.add_argument("--passes", type=int, default=16)
+    ap.add_argument("--reference-passes", type=int, default=32)
+    ap.add_argument("--denoise-passes", type=int, nargs="+", default=[1, 2, 4, 8, 16])
+    ap.add_argument("--truth-passes", type=int, default=64)
+    ap.add_argument("--independent-passes", action="store_true",
+                    help="render.cl's INDEPENDENT_PASSES variant: every pass draws its filter offset and "
+                         "march jitter independently (what the passes did before their sequences)")
+    args = ap.parse_args(argv)
+    blender_session.enable_extension()
+    r = addon_module("render_engine").get_renderer(None)
+    if args.independent_passes:
+        r.defines = {**r.defines, "INDEPENDENT_PASSES": 1}
+    print(header(f"{r.device.label}; Blender {bpy.app.version_string}"), flush=True)
+    all_rows, all_summary, texts = [], [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in args.scenes:
+            rows, curves, same_seed, count = measure_scene(name, args, tmp)
+            text, summary = summarise(name, curves, same_seed, count, args)
+            print("\n" + text, flush=True)
+            texts.append(text)
+            all_rows += rows
+            all_summary += summary
+            tag = "_independent" if args.independent_passes else ""
+            plot(name + tag, curves, count, args)
+            write_csv(f"clean_curves{tag}.csv", all_rows)      # after every scene: a cut run keeps its data
+            write_csv(f"clean_summary{tag}.csv", all_summary)
+    print(f"\nload after: {load_average()}")
+    print("\n\n".join(texts))
+
+
+if __name__ == "__main__":
+    main()
