@@ -3,9 +3,10 @@
 transmittance in the block's middle is within 0.5 % (Quality) and 1.0 % (Fast) of the
 Reference's beyond the Jensen gap that the preset's own noise predicts (T Var(tau) / 2: an
 unbiased optical depth makes exp(-tau) brighter by that much, tests/test_unbiased.py). The
-coarse steps used to leave up to a coarse step of the data behind the box's last sample and
-integrate a free surface's density ramp in coarse trapezoids, and the interior cache took a
-lattice's density ripple at one phase on every vertex (Fast +3.7 %, Quality +1.3 %)."""
+march's first and last segments used to end at the box's faces, which weighted the samples
+there by less than a step (a density ramp within a coarse step of the faces came out thin),
+and the interior cache took a lattice's density ripple at one phase on every vertex (Fast
++3.7 %, Quality +1.3 %)."""
 import numpy as np
 import pytest
 
@@ -61,3 +62,21 @@ def test_preset_transmittance_in_the_block_is_the_references_beyond_the_jensen_g
     excess = per_seed.mean() - gap
     assert se < TOLERANCE[preset] / 2, se                  # the measurement can tell
     assert abs(excess) <= TOLERANCE[preset], (excess, gap, se)
+
+
+@pytest.mark.parametrize("coarse", [2, 3, 8])
+def test_a_coarse_march_alone_is_unbiased(renderer, block, reference, coarse):
+    """Every particle read, only the march coarsened: its trapezoids over a uniformly shifted
+    grid that starts and ends a step outside the box integrate the block's optical depth
+    without bias whatever the step (ending at the faces instead: +1.4, +4.3 and +23 % for
+    coarse steps 2, 3 and 8), up to the Jensen gap of the march's own jitter."""
+    fields = {**preset_fields("REFERENCE"), "coarse_step": coarse}
+    ps, grid, mats = block
+    ours = np.array([1.0 - renderer.render(grid, ps, CAMERA, mats, RenderSettings(transparent=True, seed=k, **fields),
+                                           SIZE, SIZE).rgba[..., 3] for k in range(SEEDS)], np.float64)
+    mid = middle()
+    t_ref = reference[:, mid].mean()
+    tau = -np.log(np.maximum(ours, 1e-6))
+    gap = np.mean((ours * tau.var(axis=0, ddof=1) / 2)[:, mid]) / t_ref
+    excess = ours[:, mid].mean() / t_ref - 1.0 - gap
+    assert abs(excess) < 0.003, (excess, gap)

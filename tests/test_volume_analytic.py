@@ -52,8 +52,7 @@ def test_volume_interfaces_at_the_first_guess_stay_within_their_bound(renderer):
     slabs of optical depth 0.3 and 1.5 the transmittance stays within 1 % of the one with every
     interface located (measured: 0.3 %), which is itself Beer-Lambert's within 5 % (3 % above it:
     near the interface only the dominant phase's extinction is taken), and the searches' reads
-    are gone (3.4 % of the frame's: a coarse step that crosses an interface or a free surface's
-    density ramp marches the base steps in front of it, and those read more)."""
+    are gone (9 % of the frame's)."""
     s, layers = 0.1, 15
     pos = lattice(14, 14, 2 * layers, s)
     pos[:, :2] -= pos[:, :2].mean(axis=0)
@@ -71,4 +70,4 @@ def test_volume_interfaces_at_the_first_guess_stay_within_their_bound(renderer):
     t_located, t_guessed = (1 - r.rgba[..., 3] for r in (located, guessed))
     assert np.all(np.abs(t_located / np.exp(-1.8) - 1) < 0.05)
     assert np.all(np.abs(t_guessed / t_located - 1) < 0.01)
-    assert guessed.stats["particle_accesses"] < 0.975 * located.stats["particle_accesses"]
+    assert guessed.stats["particle_accesses"] < 0.95 * located.stats["particle_accesses"]

@@ -915,41 +915,41 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
     float3 debug_sum = (float3)(0.0f);                /* weighted p_i, weighted p, weights */
     uint lit_accesses = 0u;
 
+    float2 t_clip = t;
     if (clip_to_box(o, d, box_lo, box_hi, &t)) {
+        /* where the ray enters and leaves the particles' box (a support beyond every particle)
+         * rather than at a clip plane, no particle reaches the grid points just outside it */
+        int box_entry = t.x > t_clip.x, box_exit = t.y < t_clip.y;
         float dt = step_local / length(d);            /* world length of one local step */
-        float t_prev = t.x;
         VolumeSample prev = empty_sample();
         /* first sample at a random offset within a coarse step, so banding turns into noise;
          * samples lie every `coarse` base steps from there, and on the base steps between
          * where may_hide says a coarse step could jump a thin feature */
         float jitter = step_jitter((uint)(py * full_size.x + px), pass_index, seed) * (float)coarse;
+        /* prev: the grid point a coarse step before the first sample, outside the box, so the
+         * trapezoids of a uniformly shifted grid over density that is zero beyond the box
+         * integrate it without bias whatever the step; ending at the box's entry instead
+         * weighted the first sample by less than a step (a density ramp within a step of the
+         * box's faces came out thin: a Coarse Step of 3 made a uniform block 2.5 % brighter) */
+        float t_prev = box_entry ? t.x + (jitter - (float)coarse) * dt : t.x;
         Lighting lit = { lighting.x, lighting.y, step_local * (lighting.z / 1000.0f),
                          lighting.w / 1000000.0f, rng_uniform(key, RNG_STREAM_LIGHT), 0u };
         int prev_empty = 1;                           /* prev lies where no particle reaches */
-        int prev_interior = 0;                        /* prev lies in a cell of one phase's bulk */
-        int tail = 0;                                 /* marching the last coarse step in base steps */
-        /* base step of prev; the box entry counts as the base step before the first one inside
-         * the box, so the first coarse step is checked like the others */
-        int prev_step = -(int)ceil(jitter);
+        /* base step of prev (at a clip plane, the base step before the first sample), so the
+         * first coarse step is checked like the others */
+        int prev_step = box_entry ? -coarse : -(int)ceil(jitter);
         int pending_step = -1;                        /* a coarse sample waiting for the base steps before it */
         VolumeSample pending = empty_sample();
         float2 pending_p = (float2)(0.0f);            /* its p_i and p, for the debug pass */
         float3 coarse_vec = (float)coarse * (dt * d);   /* one coarse step, local */
         for (int step = 0;;) {
             float ti = t.x + (step + jitter) * dt;
-            if (ti >= t.y) {
-                /* a coarse step past the box's end leaves up to a coarse step of the data behind
-                 * the last sample: march it in base steps, as the Reference does (dropping it made
-                 * Fast's Coarse Step 3 lose most of +4.7 % of a block's optical depth) */
-                if (coarse > 1 && !tail && !prev_empty && step > prev_step + 1) {
-                    tail = 1;
-                    step = prev_step + 1;
-                    continue;
-                }
-                break;
-            }
+            /* the first grid point past the box's exit closes the last segment, as the one
+             * before the entry opens the first: no particle reaches it */
+            int beyond = ti >= t.y;
+            if (beyond && (prev_empty || !box_exit)) break;
             float3 x = o + ti * d;
-            uint flags = flags_at(cell_flags, grid_dims, grid_origin, x);
+            uint flags = beyond ? 0u : flags_at(cell_flags, grid_dims, grid_origin, x);
             if (pending_step < 0 && !(flags & CELL_NEAR) && prev_empty) {
                 /* empty after empty: a segment with nothing in it, which changes nothing,
                  * unless the coarse step jumped over a corner that particles reach */
@@ -962,7 +962,7 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
                 }
                 t_prev = ti;
                 prev_step = step;
-                step += tail ? 1 : coarse;
+                step += coarse;
                 continue;
             }
             int cur_empty = !(flags & CELL_NEAR);
@@ -972,28 +972,24 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
                 pending_step = -1;
                 smp.last_importance = pending_p.x;
                 smp.last_p = pending_p.y;
+            } else if (beyond) {
+                cur = empty_sample();
             } else {
                 cur = primary_sample(PARTICLE_PASS, materials, tf, lights, n_lights, box_lo, box_hi, m0, m1, m2,
                                      sampling, &smp, &lit, ray.transmittance, flags, x, ow + ti * dw, dw);
             }
-            /* a coarse step may jump a thin feature between its ends, or cross an interface
-             * (ends of different phases) or a phase's density ramp near a free surface (an end
-             * outside the phase's bulk cells): march the base steps in front of this sample
-             * first, so the ramp is integrated as finely as the Reference does (a coarse
-             * trapezoid over it was biased bright: Fast's Coarse Step 3 added +4.6 % to the
-             * transmittance of a uniform block). Outside on both ends only may_hide refines:
-             * nothing is integrated there. */
+            /* a coarse step may jump a thin feature between its ends: march the base steps in
+             * front of this sample first */
             if (coarse > 1 && pending_step < 0 && step > prev_step + 1 &&
-                (prev.phase != cur.phase || (cur.phase >= 0 && (!(flags & CELL_INTERIOR) || !prev_interior)) ||
-                 may_hide(cell_flags, grid_dims, grid_origin, materials, prev.phase, cur.phase, o, d, t_prev, dt,
-                          step - prev_step))) {
+                may_hide(cell_flags, grid_dims, grid_origin, materials, prev.phase, cur.phase, o, d, t_prev, dt,
+                         step - prev_step)) {
                 pending = cur;
                 pending_step = step;
                 pending_p = (float2)(smp.last_importance, smp.last_p);
                 step = prev_step + 1;
                 continue;
             }
-            int advance = pending_step >= 0 || tail ? 1 :
+            int advance = pending_step >= 0 ? 1 :
                 coarse * next_step(cell_flags, grid_dims, grid_origin, flags, x, coarse_vec, interior_step);
             float len = ti - t_prev;
             float share;
@@ -1023,11 +1019,10 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
                 debug_sum += share * (float3)(smp.last_importance, smp.last_p, 1.0f);
             prev = cur;
             prev_empty = cur_empty;
-            prev_interior = (flags & CELL_INTERIOR) != 0u;
             t_prev = ti;
             prev_step = step;
             step += advance;
-            if (ray.transmittance < min_transmittance) break;   /* early ray termination */
+            if (beyond || ray.transmittance < min_transmittance) break;   /* the box's end, early termination */
         }
         lit_accesses = lit.accesses;
     }
