@@ -123,11 +123,14 @@ class Frames:
             bpy.context.view_layer.sph.denoising_store_passes = False
             self.scene.render.use_compositing = False
 
-    def render(self, preset, samples, seed, denoise=False):
+    def render(self, preset, samples, seed, denoise=False, adaptive=None):
         """One cold F12: {shots: [(cpu s, rgba)] per pass, image: the written EXR, cpu, wall,
-        foreign cores}."""
+        foreign cores}. adaptive: (Noise Threshold, Min Samples) of adaptive sampling, None: off."""
         sc = self.scene
         sc.sph.preset, sc.sph.samples, sc.sph.seed = preset, samples, seed
+        sc.sph.use_adaptive_sampling = adaptive is not None
+        if adaptive is not None:
+            sc.sph.adaptive_threshold, sc.sph.adaptive_min_samples = adaptive
         self.set_denoise(denoise)
         self.final.final_grids.release()               # a cold frame: export, grid, cache paid
         path = f"{self.tmp}/frame.exr"
@@ -139,7 +142,7 @@ class Frames:
             bpy.ops.render.render(write_still=True)
         _, foreign, cpu, wall = with_foreign_load(f12)
         stats = dict(addon_module("render_engine.final").last_render_stats)
-        if stats.get("passes_done") != samples:
+        if stats.get("passes_done") != samples and adaptive is None:
             raise RuntimeError(f"{preset} x{samples}: {stats.get('passes_done')} passes done")
         img = bpy.data.images.load(path)
         try:
@@ -175,23 +178,29 @@ def measure_scene(name, args, tmp):
     print(f"  truth: Reference x{args.truth_passes}, {truth_run['cpu']:.1f} CPU s, {truth_run['wall']:.1f} s "
           f"wall ({time.perf_counter() - t:.0f} s), covered pixels {(truth[..., 3] > 0.01).mean():.1%}", flush=True)
     rows, curves, first_pass = [], {}, {}
-    for preset in PRESETS:
+    progressive = [(p.title(), p, None) for p in PRESETS]
+    if args.adaptive:
+        progressive += [(p.title() + " + Adaptive", p, (args.adaptive[0], int(args.adaptive[1]))) for p in PRESETS]
+    for label, preset, adaptive in progressive:
         n = args.reference_passes if preset == "REFERENCE" else args.passes
-        run = frames.render(preset, n, 0)
-        shots = run["shots"][:n]                         # one per pass: n - 1 in progress, the final one
+        run = frames.render(preset, n, 0, adaptive=adaptive)
+        # one image per pass: in progress, then the final one (which repeats the last pass's
+        # where adaptive sampling ends the render early)
+        shots = run["shots"][:max(1, run["stats"].get("passes_done", n))]
         pts = [(i + 1, c, covered_rmse(img, truth)) for i, (c, img) in enumerate(shots)]
-        first_pass[preset] = shots[0][1]
-        label = preset.title()
+        if adaptive is None:
+            first_pass[preset] = shots[0][1]
         curves[label] = pts
         for p, c, e in pts:
-            rows.append({"scene": name, "config": label, "preset": preset, "denoise": False, "passes": p,
+            rows.append({"scene": name, "config": label, "preset": preset, "denoise": False,
+                         "adaptive": "" if adaptive is None else f"{adaptive[0]:g}/{adaptive[1]}", "passes": p,
                          "cpu_s": c, "rmse": e, "frame_cpu_s": run["cpu"], "frame_wall_s": run["wall"],
                          "foreign_cores": run["foreign"], "reads_per_pass": run["accesses"] / n})
         print(f"  {label:<18} x{n}: frame {run['cpu']:.1f} CPU s, {run['wall']:.1f} s wall, other processes "
               f"{run['foreign']:.2f} cores, {run['accesses'] / n / 1e6:.1f} M particle reads per pass; "
               f"first pass at {shots[0][0]:.2f} CPU s; RMSE " + " ".join(f"{p}:{e:.2f}" for p, _, e in pts
                                                                if p & (p - 1) == 0), flush=True)
-    for preset in PRESETS:
+    for preset in PRESETS if args.denoise_passes else ():
         label = preset.title() + " + Denoise"
         pts = []
         for n in args.denoise_passes:
@@ -249,9 +258,9 @@ def plot(name, curves, count, args):
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
     colours = {"Reference": "k", "Quality": "tab:blue", "Fast": "tab:orange"}
     for label, pts in curves.items():
-        base = label.replace(" + Denoise", "")
-        style = dict(color=colours[base], ls="--" if "Denoise" in label else "-", marker="o" if "Denoise" in label
-                     else None, ms=3, label=label)
+        base = label.split(" + ")[0]
+        style = dict(color=colours[base], ls="--" if "Denoise" in label else "-." if "Adaptive" in label else "-",
+                     marker="o" if "Denoise" in label else None, ms=3, label=label)
         axes[0].plot([p for p, _, _ in pts], [e for _, _, e in pts], **style)
         axes[1].plot([c for _, c, _ in pts], [e for _, _, e in pts], **style)
     for ax, xl in zip(axes, ("passes", "CPU seconds of the F12 frame")):
@@ -274,8 +283,12 @@ def main(argv=None):
     ap.add_argument("--resolution", type=int, nargs=2, default=[640, 360])
     ap.add_argument("--passes", type=int, default=16)
     ap.add_argument("--reference-passes", type=int, default=32)
-    ap.add_argument("--denoise-passes", type=int, nargs="+", default=[1, 2, 4, 8, 16])
+    ap.add_argument("--denoise-passes", type=int, nargs="*", default=[1, 2, 4, 8, 16],
+                    help="pass counts of the + Denoise frames (none: no Denoise configuration)")
     ap.add_argument("--truth-passes", type=int, default=64)
+    ap.add_argument("--adaptive", type=float, nargs=2, metavar=("THRESHOLD", "MIN_SAMPLES"),
+                    help="also Reference, Quality and Fast with adaptive sampling at this Noise Threshold "
+                         "and Min Samples (Cycles' meaning, kernels/adaptive.py)")
     ap.add_argument("--independent-passes", action="store_true",
                     help="render.cl's INDEPENDENT_PASSES variant: every pass draws its filter offset and "
                          "march jitter independently (what the passes did before their sequences)")
