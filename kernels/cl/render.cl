@@ -978,11 +978,16 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
                 cur = primary_sample(PARTICLE_PASS, materials, tf, lights, n_lights, box_lo, box_hi, m0, m1, m2,
                                      sampling, &smp, &lit, ray.transmittance, flags, x, ow + ti * dw, dw);
             }
-            /* a coarse step may jump a thin feature between its ends: march the base steps in
-             * front of this sample first */
+            /* a coarse step may jump a thin feature between its ends, or cross a drawn surface,
+             * whose segment is composited as two volumes of its ends' constant densities (the
+             * density's ramp at a free surface lies within it): march the base steps in front
+             * of this sample first (coarse surface segments left Fast and Quality at RMSE 2.3-2.5
+             * from the Reference on the public set after 16 passes, the Reference at 1.5) */
             if (coarse > 1 && pending_step < 0 && step > prev_step + 1 &&
-                may_hide(cell_flags, grid_dims, grid_origin, materials, prev.phase, cur.phase, o, d, t_prev, dt,
-                         step - prev_step)) {
+                ((prev.phase != cur.phase && (draws_surface(materials, prev.phase) ||
+                                              draws_surface(materials, cur.phase))) ||
+                 may_hide(cell_flags, grid_dims, grid_origin, materials, prev.phase, cur.phase, o, d, t_prev, dt,
+                          step - prev_step))) {
                 pending = cur;
                 pending_step = step;
                 pending_p = (float2)(smp.last_importance, smp.last_p);
