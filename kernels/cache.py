@@ -1,7 +1,8 @@
 """The interior cache: a deliberate approximation for the sampled presets
 (RenderSettings.interior_cache). Deep inside one phase (each grid cell of a lattice cell sees
 only that phase within reach, CELL_ONE_PHASE, and every corner holds at least CACHE_BULK of
-its rest density) the SPH sums are smooth; the cache holds them every CACHE_CELLS cells,
+its rest density) the SPH sums are smooth; the cache holds them every CACHE_CELLS cells
+(each vertex's taken at a point shifted within half a grid cell, constants.CACHE_SHIFT_ALPHA),
 computed once per grid with every particle read, and samples there interpolate them
 (common.cl cached_sums) instead of reading particles: no reads and no noise in the bulk,
 at the cost of the interpolation error (measured in tests/test_cache.py and
