@@ -81,6 +81,7 @@ CACHE_SHIFT_ALPHA = tuple(int(2 ** 32 / _R3 ** k) for k in (1, 2, 3))
 # where the ray goes must not depend on which particles its samples read.
 RNG_STREAM_STEP = 0
 RNG_STREAM_LIGHT = 1
+RNG_STREAM_COARSE = 2       # rotation_bits stream: the base step a coarse march starts on (render.cl)
 RNG_STREAM_PIXEL_X = 0x7FFFFF00
 RNG_STREAM_PIXEL_Y = 0x7FFFFF01
 
@@ -143,6 +144,7 @@ CL_CONSTANTS = {
     "FILTER_TENT_WIDTH": f"{FILTER_TENT_WIDTH}f",
     "RNG_STREAM_STEP": RNG_STREAM_STEP,
     "RNG_STREAM_LIGHT": RNG_STREAM_LIGHT,
+    "RNG_STREAM_COARSE": RNG_STREAM_COARSE,
     "RNG_STREAM_PIXEL_X": f"{RNG_STREAM_PIXEL_X}u",
     "RNG_STREAM_PIXEL_Y": f"{RNG_STREAM_PIXEL_Y}u",
     "LD_ROTATION_PASS": f"{LD_ROTATION_PASS}u",
