@@ -80,3 +80,32 @@ def test_a_coarse_march_alone_is_unbiased(renderer, block, reference, coarse):
     gap = np.mean((ours * tau.var(axis=0, ddof=1) / 2)[:, mid]) / t_ref
     excess = ours[:, mid].mean() / t_ref - 1.0 - gap
     assert abs(excess) < 0.003, (excess, gap)
+
+
+@pytest.mark.parametrize("coarse", [2, 3])
+def test_a_coarse_march_samples_on_the_same_seed_references_grid(renderer, coarse):
+    """Goal 4 compares a preset's image with the same-seed Reference's: the coarse march starts
+    on the Reference's jitter plus whole base steps, so where it marches base steps (across a
+    drawn surface) it brackets the surface as the Reference does, and a lit surface's
+    highlights match pass for pass (measured RMSE 0.75 / 0.59 for coarse steps 2 / 3; with the
+    jitter scaled by the coarse step 3.5 / 3.2)."""
+    from kernels.image_error import covered_rmse
+    from kernels.scene import Light
+    rng = np.random.default_rng(3)
+    g = np.stack(np.meshgrid(*[np.arange(16)] * 3, indexing="ij"), -1).reshape(-1, 3) * SPACING
+    ps = make_particle_set(g - g.mean(axis=0) + rng.normal(0, 0.2 * SPACING, g.shape), 2.0 * SPACING)
+    s3 = SPACING ** 3
+    mats = [PhaseMaterial((0.3, 0.6, 0.9), emission=0.5 * s3, absorption=2.0 * s3, surface_opacity=0.35,
+                          shininess=64.0, specular_color=(0.6, 0.6, 0.6), surface_color=(0.3, 0.6, 0.9))]
+    grid = renderer.prepare(ps)
+    cam = Camera.look_at((1.2, -1.5, 1.0), (0, 0, 0), up=(0, 0, 1), fov_deg=40, aspect=1.0)
+    sun = [Light("SUN", (1, 1, 1), 3.0, (-0.4, 0.3, -0.85))]
+    errors = []
+    for seed in range(4):
+        ref = renderer.render(grid, ps, cam, mats, RenderSettings.preset("REFERENCE", transparent=True, seed=seed,
+                                                                         lights=sun), 64, 64).rgba
+        ours = renderer.render(grid, ps, cam, mats, RenderSettings(**{**preset_fields("REFERENCE"), "coarse_step": coarse},
+                                                                   transparent=True, seed=seed, lights=sun), 64, 64).rgba
+        assert not np.array_equal(ours, ref)                 # the coarse steps are taken
+        errors.append(covered_rmse(ours, ref))
+    assert np.mean(errors) < 1.5, errors
