@@ -65,6 +65,14 @@ MAX_COARSE_STEP = 8
 
 # Interior cache (kernels/cache.py): SPH sums on a lattice every CACHE_CELLS grid cells
 CACHE_CELLS = 2
+# Each lattice vertex takes its sums at a point shifted within +-half a grid cell per axis, by
+# the R3 sequence over the vertex index (fractions of 2^32 of 1/g, 1/g^2, 1/g^3, g^4 = g + 1):
+# a lattice of particles whose spacing divides the cache's makes the sums ripple with the
+# spacing, and unshifted vertices would all sit at one phase of the ripple (a uniform block
+# came out 0.6 % brighter than the Reference); shifted over a grid cell (at least one spacing
+# for a support of two or more) they sample the ripple evenly.
+_R3 = 1.22074408460575947536
+CACHE_SHIFT_ALPHA = tuple(int(2 ** 32 / _R3 ** k) for k in (1, 2, 3))
 
 # Streams of a pixel's random numbers per pass (rng_uniform(rng_key(pixel, pass, seed), stream),
 # render.cl and kernels/reference.py): the jitter of the ray's steps, of its shadow rays, and
@@ -73,6 +81,7 @@ CACHE_CELLS = 2
 # where the ray goes must not depend on which particles its samples read.
 RNG_STREAM_STEP = 0
 RNG_STREAM_LIGHT = 1
+RNG_STREAM_COARSE = 2       # rotation_bits stream: the base step a coarse march starts on (render.cl)
 RNG_STREAM_PIXEL_X = 0x7FFFFF00
 RNG_STREAM_PIXEL_Y = 0x7FFFFF01
 RNG_STREAM_MESH_ALPHA = 0x7FFFFE00   # + the layer: whether a camera ray stops at a surface of Alpha < 1
@@ -135,11 +144,15 @@ CL_CONSTANTS = {
     "SLICED_CELL_MAX": SLICED_CELL_MAX,
     "ROW_GAIN": f"{ROW_GAIN:.6f}f",
     "CACHE_CELLS": CACHE_CELLS,
+    "CACHE_SHIFT_ALPHA_X": f"{CACHE_SHIFT_ALPHA[0]}u",
+    "CACHE_SHIFT_ALPHA_Y": f"{CACHE_SHIFT_ALPHA[1]}u",
+    "CACHE_SHIFT_ALPHA_Z": f"{CACHE_SHIFT_ALPHA[2]}u",
     "NORMAL_REUSE_REACH": f"{NORMAL_REUSE_REACH}f",
     "NEWTON_CONVERGED": f"{NEWTON_CONVERGED}f",
     "FILTER_TENT_WIDTH": f"{FILTER_TENT_WIDTH}f",
     "RNG_STREAM_STEP": RNG_STREAM_STEP,
     "RNG_STREAM_LIGHT": RNG_STREAM_LIGHT,
+    "RNG_STREAM_COARSE": RNG_STREAM_COARSE,
     "RNG_STREAM_PIXEL_X": f"{RNG_STREAM_PIXEL_X}u",
     "RNG_STREAM_PIXEL_Y": f"{RNG_STREAM_PIXEL_Y}u",
     "RNG_STREAM_MESH_ALPHA": f"{RNG_STREAM_MESH_ALPHA}u",
