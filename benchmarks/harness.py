@@ -42,8 +42,9 @@ from pathlib import Path
 from typing import Any, Callable, Iterable
 
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
+for _path in (ROOT, ROOT / "tools"):           # the add-on's packages; tools/ (fixtures, public data)
+    if str(_path) not in sys.path:
+        sys.path.insert(0, str(_path))
 
 from kernels.image_error import COVERED_ALPHA, covered_rmse  # noqa: E402,F401  (re-exported)
 

@@ -28,6 +28,7 @@ import numpy as np
 from harness import ROOT
 from kernels.demo import demo_spacing, make_demo
 from kernels.scene import Camera, PhaseMaterial, RenderSettings, density_masses, make_particle_set
+from public_data import public_set
 
 # the demo operator's camera (operators/demo.py) and the renderer's default background
 CAMERA_LOCATION = (2.2, -1.8, 1.6)
@@ -36,15 +37,7 @@ CAMERA_LENS_MM = 35.0
 CAMERA_SENSOR_MM = 36.0
 BACKGROUND = tuple(RenderSettings().background[:3])
 
-def _public_set() -> Path:
-    """$SPH_PUBLIC_SET, else shared/data/obstacle_akinci beside the checkout or a folder above it."""
-    if os.environ.get("SPH_PUBLIC_SET"):
-        return Path(os.environ["SPH_PUBLIC_SET"])
-    found = [p / "shared" / "data" / "obstacle_akinci" for p in ROOT.parents]
-    return next((p for p in found if p.is_dir()), found[0])
-
-
-PUBLIC_SET = _public_set()
+PUBLIC_SET = public_set()
 PUBLIC_FLUID = "partio/ParticleData_Fluid_2.bgeo"
 
 

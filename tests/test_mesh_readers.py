@@ -17,10 +17,11 @@ for _p in (_ROOT, os.path.join(_ROOT, "tools")):
         sys.path.insert(0, _p)
 
 import fixtures_writers as fw  # noqa: E402
+from public_data import public_set  # noqa: E402
 
 from readers import ParticleDataError, meshes  # noqa: E402
 
-DATA = "/work/shared/data/obstacle_akinci/vtk"
+DATA = str(public_set() / "vtk")
 CONTAINER, OBSTACLE, FLUID = (os.path.join(DATA, n) for n in
                               ("rb_data_0_1.vtk", "rb_data_1_1.vtk", "ParticleData_Fluid_2.vtk"))
 

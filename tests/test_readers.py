@@ -994,7 +994,8 @@ def test_splishsplash_rigid_bodies_come_from_its_scene_file(tmp_path):
     import json
 
     from readers.solvers import recognise, splishsplash_body
-    public = "/work/shared/data/obstacle_akinci/vtk/rb_data_0_1.vtk"
+    from public_data import public_set
+    public = str(public_set() / "vtk" / "rb_data_0_1.vtk")
     body = splishsplash_body(public, recognise(public).config)
     assert (body.index, body.is_wall, body.map_invert) == (0, True, True)
     assert body.color == (0.1, 0.4, 0.6, 1.0)

@@ -289,15 +289,9 @@ def test_the_rendered_viewport_draws_the_meshes(stage, scene):
 
 
 def public_vtk():
-    """The public SPlisHSPlasH run's vtk/ folder ($SPH_PUBLIC_SET, else shared/data/obstacle_akinci
-    beside the checkout or a folder above it, as benchmarks/scenes.py finds it)."""
-    import os
-    from pathlib import Path
-    root = Path(__file__).resolve().parents[2]
-    if os.environ.get("SPH_PUBLIC_SET"):
-        return Path(os.environ["SPH_PUBLIC_SET"]) / "vtk"
-    found = [p / "shared" / "data" / "obstacle_akinci" / "vtk" for p in root.parents]
-    return next((p for p in found if p.is_dir()), found[0])
+    """The public SPlisHSPlasH run's vtk/ folder (tools/public_data.py says where it lies)."""
+    from public_data import public_set
+    return public_set() / "vtk"
 
 
 def _water_look_change(scene, tmp_path, fluid, name):

@@ -15,8 +15,9 @@ from conftest import ADDON
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tools"))
 import fixtures_writers as fw  # noqa: E402
+from public_data import public_set  # noqa: E402
 
-OUT = "/work/shared/data/obstacle_akinci"
+OUT = str(public_set())
 VTK = os.path.join(OUT, "vtk")
 FLUID = os.path.join(VTK, "ParticleData_Fluid_2.vtk")
 
