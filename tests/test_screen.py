@@ -178,8 +178,12 @@ def test_the_reference_with_screen_sampling_is_close_and_traces_fewer_rays(rende
             # a mottled surface and soft edges in 96 x 72 pixels: most blocks split, not all
             assert traced < 0.8 and res.stats["particle_accesses"] < 0.7 * ref.stats["particle_accesses"]
             one_pass, one_pass_traced = error, traced
-    # the passes after the first trace every pixel, so the interpolated pass weighs 1/16
-    assert traced == pytest.approx((one_pass_traced + 15) / 16)
+    # the passes after the first trace every pixel, so the interpolated pass weighs 1/16: what
+    # is left of the count after 15 whole passes is a first pass like the one above (not to the
+    # pixel: the tiles' sizes follow the measured launch times, and a block corner at a tile's
+    # edge is traced again by the next tile)
+    first = res.stats["pixels_traced"] - 15 * 96 * 72
+    assert first == pytest.approx(one_pass_traced * 96 * 72, rel=0.05)
     assert error < one_pass / 8
 
 
