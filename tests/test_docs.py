@@ -130,7 +130,7 @@ def test_the_readme_links_every_document_and_its_images():
     for doc in DOCS:
         assert f"docs/{doc.name}" in links, f"README.md does not link docs/{doc.name}"
     images = [t for t in links if t.endswith(".png")]
-    assert "docs/first_render.png" in images and "benchmarks/presets_pareto.png" in images
+    assert "docs/first_render.png" in images and "benchmarks/clean_obstacle.png" in images
 
 
 def test_no_commit_hashes_or_run_numbers_in_code_comments():
