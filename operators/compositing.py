@@ -90,11 +90,9 @@ def add_denoise_compositing(scene, view_layer):
     return tree
 
 
-class SPH_OT_add_denoise_compositing(bpy.types.Operator):
-    """Denoise the render in the compositor: Render Layers -> Denoise (with the Denoising Albedo
-    and Denoising Normal passes, turned on here) -> output"""
-    bl_idname = "sph.add_denoise_compositing"
-    bl_label = "Add Denoise Compositing"
+class _CompositorSetUp:
+    """An operator that builds a compositor set-up for the scene's view layer: ``set_up``
+    returns what it built (reported), a RuntimeError the reason it could not."""
     bl_options = {"REGISTER", "UNDO"}
 
     @classmethod
@@ -103,13 +101,23 @@ class SPH_OT_add_denoise_compositing(bpy.types.Operator):
 
     def execute(self, context):
         try:
-            add_denoise_compositing(context.scene, context.view_layer)
+            message = self.set_up(context)
         except RuntimeError as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
-        self.report({"INFO"}, f"Compositor: Render Layers -> Denoise -> output for view layer "
-                              f"'{context.view_layer.name}'")
+        self.report({"INFO"}, message)
         return {"FINISHED"}
+
+
+class SPH_OT_add_denoise_compositing(_CompositorSetUp, bpy.types.Operator):
+    """Denoise the render in the compositor: Render Layers -> Denoise (with the Denoising Albedo
+    and Denoising Normal passes, turned on here) -> output"""
+    bl_idname = "sph.add_denoise_compositing"
+    bl_label = "Add Denoise Compositing"
+
+    def set_up(self, context):
+        add_denoise_compositing(context.scene, context.view_layer)
+        return f"Compositor: Render Layers -> Denoise -> output for view layer '{context.view_layer.name}'"
 
 
 CYCLES_LAYERS_NODE = "SPH Cycles Meshes"
@@ -170,26 +178,16 @@ def add_cycles_mesh_compositing(scene, view_layer):
     return tree, other
 
 
-class SPH_OT_add_cycles_mesh_compositing(bpy.types.Operator):
+class SPH_OT_add_cycles_mesh_compositing(_CompositorSetUp, bpy.types.Operator):
     """Render the meshes with Cycles and the particles with this engine, composited: a linked
     Cycles scene renders the meshes; this scene holds them out and goes over it (Alpha Over)"""
     bl_idname = "sph.add_cycles_mesh_compositing"
     bl_label = "Add Cycles Mesh Compositing"
-    bl_options = {"REGISTER", "UNDO"}
 
-    @classmethod
-    def poll(cls, context):
-        return context.scene is not None and context.view_layer is not None
-
-    def execute(self, context):
-        try:
-            _, other = add_cycles_mesh_compositing(context.scene, context.view_layer)
-        except RuntimeError as exc:
-            self.report({"ERROR"}, str(exc))
-            return {"CANCELLED"}
-        self.report({"INFO"}, f"Compositor: this scene's particles over scene '{other.name}' (Cycles, "
-                              "the meshes); the meshes are held out here")
-        return {"FINISHED"}
+    def set_up(self, context):
+        _, other = add_cycles_mesh_compositing(context.scene, context.view_layer)
+        return (f"Compositor: this scene's particles over scene '{other.name}' (Cycles, the meshes); "
+                "the meshes are held out here")
 
 
 CLASSES = (SPH_OT_add_denoise_compositing, SPH_OT_add_cycles_mesh_compositing)
