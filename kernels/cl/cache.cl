@@ -51,11 +51,11 @@ kernel void cache_vertices(PARTICLE_ARGS, uint first, uint count, global float4 
              + shift * grid_origin.w;
     float rho[MAX_PHASES], attr[MAX_PHASES], vol[MAX_PHASES];
     Sampler full = sampler_full();
-    /* every particle within the support of the vertex is of phase k: the vertex is a corner of
-     * a candidate's grid cells, whose reach (CELL_ONE_PHASE) covers the support from any point
-     * of them. So the sums take sph_sums' one-phase path, as the passes do in such cells: the
-     * same terms in the same order, kept in registers instead of arrays indexed by phase. */
-    sph_sums(PARTICLE_PASS, &full, x, 1.0f, k, rho, attr, vol);
+    /* every phase's sums: the shifted point may lie up to half a grid cell outside the
+     * candidate's cells, beyond the reach (CELL_ONE_PHASE) that would make every particle
+     * within its support one of phase k, so sph_sums' one-phase path would count another
+     * phase's particles as k's */
+    sph_sums(PARTICLE_PASS, &full, x, 1.0f, -1, rho, attr, vol);
     out[n] = (float4)(rho[k], attr[k], vol[k], (float)k);
 }
 
