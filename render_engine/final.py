@@ -254,6 +254,7 @@ class FinalRender:
         last_render_stats.clear()
         last_render_stats.update(result.stats, cancelled=result.cancelled, passes_done=result.passes_done,
                                  grid_reused=final_grids.reused, grid_prepared_ahead=self.prepared_ahead,
+                                 preprocess_compiled=self.prepare_compiled,
                                  **self.mesh_stats)
 
     def _meshes(self, renderer):

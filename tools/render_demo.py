@@ -35,7 +35,8 @@ scene.render.filepath = str(Path(args.output).resolve())
 bpy.ops.render.render(write_still=True)
 stats = sys.modules[blender_session.ADDON].render_engine.last_render_stats
 print(f"Rendered {stats['particles']:,} particles, {stats['phases']} phases, "
-      f"{stats['resolution'][0]}x{stats['resolution'][1]} px, preprocessing {stats['preprocess_ms']:.1f} ms, "
+      f"{stats['resolution'][0]}x{stats['resolution'][1]} px, preprocessing {stats['preprocess_ms']:.1f} ms"
+      f"{' (with compiling its kernels, first run only)' if stats.get('preprocess_compiled') else ''}, "
       f"render {stats['render_s']:.2f} s on {stats['device']}"
       f"{', kernels compiled in %.1f s (first run only)' % stats['compile_s'] if stats.get('compile_s') else ''}"
       f" -> {args.output}")
