@@ -364,12 +364,17 @@ def _build(device, prog, particles, support, kernel, cancel, buffer, made, t0, o
     q.finish()
     poll(cancel)
     sorted_slice = buffer(max(n, 1))             # the tags in grid order: the row index's slices, the phases
-    if int(max_count[0]) <= SMALL_CELL and int(inside[0]) == n:
+    cell_rows = buffer(16 * (n_cells + 1))                           # the row index (common.cl)
+    cell_phase = buffer(max(n_cells, 1))                             # per cell, for the flags
+    small = int(max_count[0]) <= SMALL_CELL and int(inside[0]) == n
+    if small:
         sorted_index = buffer(4 * n)             # small cells only: scatter, sort each cell
         launch(prog.grid_scatter, q, (n,), None, n=np.uint32(n), cell_of=cell_of, rank_in_cell=rank,
                cell_start=cell_start, sorted_index=sorted_index)
-        launch(prog.grid_sort_cells, q, (n_cells,), None, n_cells=np.uint32(n_cells), cell_start=cell_start,
-               cell_count=cell_count, slice_of=slice_of, sorted_index=sorted_index, sorted_slice=sorted_slice)
+        # the sort also writes the row index and the cells' phases (one pass over the cells)
+        launch(prog.grid_sort_cells, q, (n_cells + 1,), None, n_cells=np.uint32(n_cells), cell_start=cell_start,
+               cell_count=cell_count, slice_of=slice_of, sorted_index=sorted_index, sorted_slice=sorted_slice,
+               rows=cell_rows, cell_phase=cell_phase)
     else:                                        # a dense cell or far outliers: (cell, slice, index) keys
         launch(prog.grid_slice_keys, q, (n,), None, n=np.uint32(n), slice_of=slice_of, cell_of=cell_of)
         q.finish()
@@ -379,9 +384,8 @@ def _build(device, prog, particles, support, kernel, cancel, buffer, made, t0, o
         made.append(sorted_index)
         launch(prog.grid_sorted_slices, q, (n,), None, n=np.uint32(n), sorted_index=sorted_index,
                slice_of=slice_of, sorted_slice=sorted_slice)
-    cell_rows = buffer(16 * (n_cells + 1))                           # the row index (common.cl)
-    launch(prog.grid_cell_rows, q, (n_cells + 1,), None, n_cells=np.uint32(n_cells), cell_start=cell_start,
-           cell_count=cell_count, sorted_slice=sorted_slice, rows=cell_rows)
+        launch(prog.grid_cell_rows, q, (n_cells + 1,), None, n_cells=np.uint32(n_cells), cell_start=cell_start,
+               cell_count=cell_count, sorted_slice=sorted_slice, rows=cell_rows)
     q.finish()
     poll(cancel)
 
@@ -400,12 +404,15 @@ def _build(device, prog, particles, support, kernel, cancel, buffer, made, t0, o
     cl.enqueue_fill_buffer(q, importance, np.float32(1), 0, 4 * n_cells)
     q.finish()
     poll(cancel)
-    cell_flags = _cell_flags(prog, q, ctx, dims, n_cells, cell_start, cell_count, phase)
+    if not small:
+        launch(prog.grid_cell_phase, q, (n_cells,), None, n_cells=np.uint32(n_cells), cell_start=cell_start,
+               cell_count=cell_count, phase=phase, cell_phase=cell_phase)
+    cell_flags = _cell_flags(prog, q, ctx, dims, n_cells, cell_count, cell_phase)
     made.append(cell_flags)
     particle_kernel = _particle_kernels(prog, q, ctx, particles, support, sorted_index)
     q.finish()
     t_done = time.perf_counter()
-    for buf in inputs + [cell_of, rank, densest, slice_of, sorted_slice, cell_start, cell_count]:   # now in cell_rows
+    for buf in inputs + [cell_of, rank, densest, slice_of, sorted_slice, cell_start, cell_count, cell_phase]:
         buf.release()
     return GridParticles(device, n, float(support), dims, origin, box_lo, box_hi,
                          pos_mass, attr_weight, phase, cell_rows, cell_flags,
@@ -438,16 +445,13 @@ def _particle_kernels(prog, q, ctx, particles: ParticleSet, support: float, sort
 INTERIOR_FILL = 0.85
 
 
-def _cell_flags(prog, q, ctx, dims, n_cells, cell_start, cell_count, phase):
+def _cell_flags(prog, q, ctx, dims, n_cells, cell_count, cell_phase):
     """CELL_NEAR / CELL_INTERIOR (+ phase) / CELL_FREE_SURFACE / CELL_SURFACE_REACH per cell, from one separable box
     filter of the cell stats over the neighbourhood the support reaches (see _typical_counts
-    for a phase's bulk count)."""
+    for a phase's bulk count); ``cell_phase``: per cell, grid.cl grid_cell_phase."""
     import pyopencl as cl
     mf = cl.mem_flags
     side = 2 * int(dims[3]) + 1
-    cell_phase = cl.Buffer(ctx, mf.READ_WRITE, n_cells)
-    launch(prog.grid_cell_phase, q, (n_cells,), None, n_cells=np.uint32(n_cells), cell_start=cell_start,
-           cell_count=cell_count, phase=phase, cell_phase=cell_phase)
     stats, other = cl.Buffer(ctx, mf.READ_WRITE, 16 * n_cells), cl.Buffer(ctx, mf.READ_WRITE, 16 * n_cells)
     launch(prog.grid_cell_stats, q, (n_cells,), None, n_cells=np.uint32(n_cells), cell_count=cell_count,
            cell_phase=cell_phase, stats=stats)
@@ -461,7 +465,7 @@ def _cell_flags(prog, q, ctx, dims, n_cells, cell_start, cell_count, phase):
     launch(prog.grid_flags, q, (n_cells,), None, grid_dims=dims, cell_phase=cell_phase, near_stats=near,
            typical_count=typical, interior_fill=np.float32(INTERIOR_FILL),
            min_filled=np.uint32(side ** 3 - side ** 3 // 2), flags=flags)
-    for buf in (cell_phase, stats, other, typical):
+    for buf in (stats, other, typical):
         buf.release()
     return flags
 

@@ -68,32 +68,6 @@ kernel void grid_slice_keys(uint n, global const uchar *slice_of, global uint *c
     if (i < n) cell_of[i] = cell_of[i] * X_SLICES + TAG_SLICE(slice_of[i]);
 }
 
-/* Insertion sort of each cell's block by (slice, original index) (used where every cell
- * holds at most SMALL_CELL particles: at most SMALL_CELL^2 / 2 moves per cell), and the
- * block's tags in that order (sorted_slice: the row index and the gather read them in
- * sequence, not scattered by original index, while they are still in cache here). */
-kernel void grid_sort_cells(uint n_cells, global const uint *cell_start, global const uint *cell_count,
-                            global const uchar *slice_of, global uint *sorted_index, global uchar *sorted_slice)
-{
-    uint cell = get_global_id(0);
-    if (cell >= n_cells) return;
-    uint start = cell_start[cell];
-    uint count = cell_count[cell];
-    for (uint a = 1; a < count; ++a) {
-        uint v = sorted_index[start + a];
-        uchar sv = TAG_SLICE(slice_of[v]);
-        uint b = a;
-        for (; b > 0; --b) {
-            uint u = sorted_index[start + b - 1];
-            uchar su = TAG_SLICE(slice_of[u]);
-            if (su < sv || (su == sv && u < v)) break;
-            sorted_index[start + b] = u;
-        }
-        sorted_index[start + b] = v;
-    }
-    for (uint a = 0; a < count; ++a) sorted_slice[start + a] = slice_of[sorted_index[start + a]];
-}
-
 /* The tags in grid order where the radix sort ordered the particles (grid_sort_cells
  * writes them itself). */
 kernel void grid_sorted_slices(uint n, global const uint *sorted_index, global const uchar *slice_of,
@@ -120,6 +94,58 @@ inline void slice_counts(uint start, uint count, global const uchar *sorted_slic
         n += per[s];
         *above |= (sliced ? count - n : 0u) << (SLICE_BITS * s);
     }
+}
+
+/* Insertion sort of each cell's block by (slice, original index) (used where every cell
+ * holds at most SMALL_CELL particles: at most SMALL_CELL^2 / 2 moves per cell), then, while
+ * the block is in cache, what the later steps would otherwise read it again for: its tags in
+ * that order (sorted_slice: the gather reads them in sequence, not scattered by original
+ * index), its row index entries (as grid_cell_rows writes them) and its phase (as
+ * grid_cell_phase finds it, from the tags' phases, which the gather puts in grid order).
+ * Launched over n_cells + 1 work-items: the last writes the row index's end entry. */
+kernel void grid_sort_cells(uint n_cells, global const uint *cell_start, global const uint *cell_count,
+                            global const uchar *slice_of, global uint *sorted_index, global uchar *sorted_slice,
+                            global uint *rows, global uchar *cell_phase)
+{
+    uint cell = get_global_id(0);
+    if (cell > n_cells) return;
+    if (cell == n_cells) {
+        rows[4 * cell] = cell_start[cell];
+        rows[4 * cell + 1] = 0u;
+        rows[4 * cell + 2] = 0u;
+        if (cell == 0) rows[3] = 0u;
+        return;
+    }
+    uint start = cell_start[cell];
+    uint count = cell_count[cell];
+    for (uint a = 1; a < count; ++a) {
+        uint v = sorted_index[start + a];
+        uchar sv = TAG_SLICE(slice_of[v]);
+        uint b = a;
+        for (; b > 0; --b) {
+            uint u = sorted_index[start + b - 1];
+            uchar su = TAG_SLICE(slice_of[u]);
+            if (su < sv || (su == sv && u < v)) break;
+            sorted_index[start + b] = u;
+        }
+        sorted_index[start + b] = v;
+    }
+    uchar first = 0, phase = EMPTY_CELL;
+    for (uint a = 0; a < count; ++a) {
+        uchar tag = slice_of[sorted_index[start + a]];
+        sorted_slice[start + a] = tag;
+        uchar p = TAG_PHASE(tag);
+        if (a == 0) first = phase = p;
+        else if (p != first) phase = MIXED_CELL;
+    }
+    cell_phase[cell] = phase;
+    uint below, above;
+    slice_counts(start, count, sorted_slice, &below, &above);
+    rows[4 * cell] = start;
+    rows[4 * cell + 1] = count;
+    rows[4 * cell + 2] = below;
+    rows[4 * (cell + 1) + 3] = above;
+    if (cell == 0) rows[3] = 0u;                   /* no cell before the first */
 }
 
 /* The row index (common.cl cell_rows): per cell and one past the last, (start, count, its
