@@ -453,9 +453,10 @@ def _cell_flags(prog, q, ctx, dims, n_cells, cell_count, cell_phase):
     mf = cl.mem_flags
     side = 2 * int(dims[3]) + 1
     stats, other = cl.Buffer(ctx, mf.READ_WRITE, 16 * n_cells), cl.Buffer(ctx, mf.READ_WRITE, 16 * n_cells)
-    launch(prog.grid_cell_stats, q, (n_cells,), None, n_cells=np.uint32(n_cells), cell_count=cell_count,
-           cell_phase=cell_phase, stats=stats)
-    for axis, (src, dst) in enumerate(((stats, other), (other, stats), (stats, other))):
+    # x from the cells' counts and phases (their stats made as they are read), then y, z
+    launch(prog.box_stats_cells, q, (grid_lines(dims, 0),), None, grid_dims=dims, axis=np.int32(0),
+           reach=dims[3], cell_count=cell_count, cell_phase=cell_phase, dst=other)
+    for axis, (src, dst) in ((1, (other, stats)), (2, (stats, other))):
         launch(prog.box_stats, q, (grid_lines(dims, axis),), None, grid_dims=dims, axis=np.int32(axis),
                reach=dims[3], src=src, dst=dst)
     near = other

@@ -273,15 +273,11 @@ kernel void grid_cell_phase(uint n_cells, global const uint *cell_start, global 
  * phase code for a min, particle count). Phase codes: phase k -> k + 1 in both, a mixed cell
  * -> 255 in both, an empty cell neutral (0 for the max, 255 for the min), so over a
  * neighbourhood max == min == k + 1 exactly when every non-empty cell holds phase k only. */
-kernel void grid_cell_stats(uint n_cells, global const uint *cell_count, global const uchar *cell_phase,
-                            global uint4 *stats)
+inline uint4 cell_stats(uint count, uint c)
 {
-    uint cell = get_global_id(0);
-    if (cell >= n_cells) return;
-    uint c = cell_phase[cell];
     uint hi = c == EMPTY_CELL ? 0u : (c == MIXED_CELL ? 255u : c + 1u);
     uint lo = c == EMPTY_CELL ? 255u : (c == MIXED_CELL ? 255u : c + 1u);
-    stats[cell] = (uint4)(cell_count[cell] > 0 ? 1u : 0u, hi, lo, cell_count[cell]);
+    return (uint4)(count > 0 ? 1u : 0u, hi, lo, count);
 }
 
 /* One axis of the separable box filter of the cell stats over the cells within `reach` cells
@@ -291,33 +287,47 @@ kernel void grid_cell_stats(uint n_cells, global const uint *cell_count, global 
  * and neighbouring work-items read neighbouring cells. At the nominal reach of 2 (cells half
  * the support wide) the window's five cells are named registers shifted along the line: one
  * read per cell and no loop over the window, which compilers keep in registers; other reaches
- * (cells widened to fit the cell cap) take the loop. */
+ * (cells widened to fit the cell cap) take the loop. LOAD(j): cell j's stats. */
 inline uint4 stats_combine(uint4 a, uint4 b)
 {
     return (uint4)(a.x + b.x, max(a.y, b.y), min(a.z, b.z), a.w + b.w);
 }
 
+#define BOX_STATS(LOAD)                                                                          \
+    int base, stride, length;                                                                    \
+    if (!grid_line(get_global_id(0), grid_dims, axis, &base, &stride, &length)) return;         \
+    const uint4 empty = (uint4)(0u, 0u, 255u, 0u);                                               \
+    if (reach == 2) {                               /* cells i - 2 .. i + 2: a, b, c, d, e */    \
+        uint4 a = empty, b = empty, c = LOAD(base);                                              \
+        uint4 d = length > 1 ? LOAD(base + stride) : empty;                                      \
+        uint4 e = length > 2 ? LOAD(base + 2 * stride) : empty;                                  \
+        for (int i = 0; i < length; ++i) {                                                       \
+            dst[base + i * stride] = stats_combine(stats_combine(stats_combine(a, b), stats_combine(c, d)), e); \
+            a = b; b = c; c = d; d = e;                                                          \
+            e = i + 3 < length ? LOAD(base + (i + 3) * stride) : empty;                          \
+        }                                                                                        \
+        return;                                                                                  \
+    }                                                                                            \
+    for (int i = 0; i < length; ++i) {                                                           \
+        uint4 acc = empty;                                                                       \
+        for (int k = max(i - reach, 0); k <= min(i + reach, length - 1); ++k)                    \
+            acc = stats_combine(acc, LOAD(base + k * stride));                                   \
+        dst[base + i * stride] = acc;                                                            \
+    }
+
+#define LOAD_SRC(j) src[j]
 kernel void box_stats(int4 grid_dims, int axis, int reach, global const uint4 *src, global uint4 *dst)
 {
-    int base, stride, length;
-    if (!grid_line(get_global_id(0), grid_dims, axis, &base, &stride, &length)) return;
-    const uint4 empty = (uint4)(0u, 0u, 255u, 0u);
-    if (reach == 2) {                               /* cells i - 2 .. i + 2: a, b, c, d, e */
-        uint4 a = empty, b = empty, c = src[base];
-        uint4 d = length > 1 ? src[base + stride] : empty, e = length > 2 ? src[base + 2 * stride] : empty;
-        for (int i = 0; i < length; ++i) {
-            dst[base + i * stride] = stats_combine(stats_combine(stats_combine(a, b), stats_combine(c, d)), e);
-            a = b; b = c; c = d; d = e;
-            e = i + 3 < length ? src[base + (i + 3) * stride] : empty;
-        }
-        return;
-    }
-    for (int i = 0; i < length; ++i) {
-        uint4 acc = empty;
-        for (int k = max(i - reach, 0); k <= min(i + reach, length - 1); ++k)
-            acc = stats_combine(acc, src[base + k * stride]);
-        dst[base + i * stride] = acc;
-    }
+    BOX_STATS(LOAD_SRC)
+}
+
+/* The first axis's pass, taking each cell's stats from its count and phase as it reads them
+ * (cell_stats): the stats of every cell are never written and read back. */
+#define LOAD_CELL(j) cell_stats(cell_count[j], cell_phase[j])
+kernel void box_stats_cells(int4 grid_dims, int axis, int reach, global const uint *cell_count,
+                            global const uchar *cell_phase, global uint4 *dst)
+{
+    BOX_STATS(LOAD_CELL)
 }
 
 /* Whether cell c or one of its 26 neighbours holds particles. */
