@@ -115,6 +115,26 @@ def launch(kernel, queue, global_size, local_size, /, **values):
     return cl.enqueue_nd_range_kernel(queue, kernel, global_size, local_size)
 
 
+# Work-items per work-group of the launches whose size follows the data (grid, importance,
+# interior cache: particles, cells, lines, vertices). Given explicitly: PoCL compiles a kernel
+# for each work-group size it picks, and it picks by the launch's size, so with the driver's
+# choice every frame of another particle or cell count paid a compilation per kernel (the
+# grid of the 1M demo with one particle fewer took 0.13 CPU s, 0.32 s wall longer).
+ITEM_GROUP = 64
+
+
+def work_items(kernel, queue, n: int) -> tuple:
+    """(global, local) sizes for ``kernel`` over n work-items (at least one), rounded up to
+    whole work-groups of ITEM_GROUP (or of the most the driver allows for the kernel): the
+    kernel must skip the items past its own count."""
+    local = getattr(kernel, "_sph_item_group", None)
+    if local is None:
+        import pyopencl as cl
+        limit = kernel.get_work_group_info(cl.kernel_work_group_info.WORK_GROUP_SIZE, queue.device)
+        local = kernel._sph_item_group = int(min(ITEM_GROUP, limit))
+    return ((max(int(n), 1) + local - 1) // local * local,), (local,)
+
+
 def relaunch(kernel, queue, global_size, local_size, /):
     """Enqueue ``kernel`` with the arguments ``set_arguments`` and ``set_argument`` set."""
     import pyopencl as cl

@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 
-from .bindings import launch
+from .bindings import launch, work_items
 from .constants import CACHE_CELLS, MAX_PHASES
 from .device import build_program
 from .grid import GridParticles
@@ -44,19 +44,9 @@ def vertices_per_launch(grid: GridParticles) -> int:
     return int(np.clip(CACHE_LAUNCH_READS // per_vertex, 256, 1 << 20))
 
 
-# Work-items per work-group of the cache's 1D launches. Given explicitly: PoCL compiles a
-# kernel for each work-group size it picks, and it picks by the launch's size, so launches
-# of other sizes (every grid, the last batch) would each pay a compilation.
-CACHE_GROUP = 64
-
-
 def _launch(kernel, device, n: int, **values):
-    """``kernel`` over n work-items (at least one) in groups of CACHE_GROUP (or fewer where the
-    driver allows fewer for it); the kernels skip the items past their own count."""
-    import pyopencl as cl
-    limit = kernel.get_work_group_info(cl.kernel_work_group_info.WORK_GROUP_SIZE, device.context.devices[0])
-    local = int(min(CACHE_GROUP, limit))
-    launch(kernel, device.queue, ((max(n, 1) + local - 1) // local * local,), (local,), **values)
+    """``kernel`` over n work-items in fixed work-groups (bindings.work_items), by name."""
+    launch(kernel, device.queue, *work_items(kernel, device.queue, n), **values)
 
 
 def build_interior_cache(grid: GridParticles, defines: dict):

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .constants import CELLS_PER_SUPPORT, MAX_IMPORTANCE_BINS, MAX_PHASES, RADIX_BITS, RADIX_BLOCK, SCAN_CHUNK, X_SLICES
-from .bindings import launch
+from .bindings import launch, work_items
 from .device import Device, build_program
 from .scene import ParticleSet
 
@@ -43,6 +43,11 @@ SMALL_CELL = 64
 # The part of the particles on each side of each axis that may be cut off as far outliers
 # (beyond the widest gaps) when the bounding box's cells do not fit the cap.
 OUTLIER_QUANTILE = 1e-3
+
+
+def _launch(kernel, q, n: int, /, **values):
+    """``kernel`` over n work-items in fixed work-groups (bindings.work_items), by name."""
+    return launch(kernel, q, *work_items(kernel, q, n), **values)
 
 
 class Cancelled(Exception):
@@ -237,12 +242,12 @@ def exclusive_scan(device: Device, values, n: int):
     q = device.queue
     n_chunks = (n + SCAN_CHUNK - 1) // SCAN_CHUNK
     sums = cl.Buffer(device.context, cl.mem_flags.READ_WRITE, 4 * max(n_chunks, 1))
-    launch(prog.scan_chunk_sums, q, (n_chunks,), None, values=values, n=np.uint32(n), chunk_sums=sums)
+    _launch(prog.scan_chunk_sums, q, n_chunks, values=values, n=np.uint32(n), chunk_sums=sums)
     if n_chunks > 1:
         exclusive_scan(device, sums, n_chunks)
     else:
         cl.enqueue_fill_buffer(q, sums, np.uint32(0), 0, 4)
-    launch(prog.scan_chunks, q, (n_chunks,), None, values=values, n=np.uint32(n), chunk_offsets=sums)
+    _launch(prog.scan_chunks, q, n_chunks, values=values, n=np.uint32(n), chunk_offsets=sums)
     q.finish()
     sums.release()
 
@@ -260,13 +265,13 @@ def radix_sort(device: Device, keys, n: int, key_bits: int, cancel=None):
     table = cl.Buffer(ctx, cl.mem_flags.READ_WRITE, 4 * radix * n_blocks)
     keys_b = spare_keys = cl.Buffer(ctx, cl.mem_flags.READ_WRITE, 4 * n)
     values, values_b = (cl.Buffer(ctx, cl.mem_flags.READ_WRITE, 4 * n) for _ in range(2))
-    launch(prog.grid_iota, q, (n,), None, n=np.uint32(n), values=values)
+    _launch(prog.grid_iota, q, n, n=np.uint32(n), values=values)
     try:
         for shift in range(0, max(key_bits, 1), RADIX_BITS):
-            launch(prog.radix_count, q, (n_blocks,), None, keys=keys, n=np.uint32(n), shift=np.uint32(shift),
+            _launch(prog.radix_count, q, n_blocks, keys=keys, n=np.uint32(n), shift=np.uint32(shift),
                    n_blocks=np.uint32(n_blocks), table=table)
             exclusive_scan(device, table, radix * n_blocks)
-            launch(prog.radix_scatter, q, (n_blocks,), None, keys=keys, values=values, n=np.uint32(n),
+            _launch(prog.radix_scatter, q, n_blocks, keys=keys, values=values, n=np.uint32(n),
                    shift=np.uint32(shift), n_blocks=np.uint32(n_blocks), table=table, keys_out=keys_b,
                    values_out=values_b)
             keys, keys_b, values, values_b = keys_b, keys, values_b, values
@@ -343,7 +348,7 @@ def _build(device, prog, particles, support, kernel, cancel, buffer, made, t0, o
     cell_of, rank = buffer(4 * n), buffer(4 * n)
     cell_count = buffer(4 * n_cells)
     cl.enqueue_fill_buffer(q, cell_count, np.uint32(0), 0, 4 * n_cells)
-    launch(prog.grid_cells, q, (n,), None, positions=positions, n=np.uint32(n), grid_dims=dims, grid_origin=origin,
+    _launch(prog.grid_cells, q, n, positions=positions, n=np.uint32(n), grid_dims=dims, grid_origin=origin,
            cell_of=cell_of, rank_in_cell=rank, cell_count=cell_count)
     cell_start = buffer(4 * (n_cells + 1))                           # + the end of the last cell
     cl.enqueue_copy(q, cell_start, cell_count, byte_count=4 * n_cells)
@@ -353,13 +358,13 @@ def _build(device, prog, particles, support, kernel, cancel, buffer, made, t0, o
     cl.enqueue_copy(q, inside, cell_start, src_offset=4 * n_cells)
     densest = buffer(4)
     cl.enqueue_fill_buffer(q, densest, np.uint32(0), 0, 4)
-    launch(prog.grid_max_count, q, ((n_cells + SCAN_CHUNK - 1) // SCAN_CHUNK,), None, cell_count=cell_count,
+    _launch(prog.grid_max_count, q, (n_cells + SCAN_CHUNK - 1) // SCAN_CHUNK, cell_count=cell_count,
            n_cells=np.uint32(n_cells), result=densest)
     max_count = np.empty(1, np.uint32)
     cl.enqueue_copy(q, max_count, densest)
     poll(cancel)
     slice_of = buffer(max(n, 1))
-    launch(prog.grid_particle_slices, q, (n,), None, positions=positions, n=np.uint32(n), grid_dims=dims,
+    _launch(prog.grid_particle_slices, q, n, positions=positions, n=np.uint32(n), grid_dims=dims,
            grid_origin=origin, cell_of=cell_of, phase_in=phase_in, slice_of=slice_of)
     q.finish()
     poll(cancel)
@@ -369,33 +374,33 @@ def _build(device, prog, particles, support, kernel, cancel, buffer, made, t0, o
     small = int(max_count[0]) <= SMALL_CELL and int(inside[0]) == n
     if small:
         sorted_index = buffer(4 * n)             # small cells only: scatter, sort each cell
-        launch(prog.grid_scatter, q, (n,), None, n=np.uint32(n), cell_of=cell_of, rank_in_cell=rank,
+        _launch(prog.grid_scatter, q, n, n=np.uint32(n), cell_of=cell_of, rank_in_cell=rank,
                cell_start=cell_start, sorted_index=sorted_index)
         # the sort also writes the row index and the cells' phases (one pass over the cells)
-        launch(prog.grid_sort_cells, q, (n_cells + 1,), None, n_cells=np.uint32(n_cells), cell_start=cell_start,
+        _launch(prog.grid_sort_cells, q, n_cells + 1, n_cells=np.uint32(n_cells), cell_start=cell_start,
                cell_count=cell_count, slice_of=slice_of, sorted_index=sorted_index, sorted_slice=sorted_slice,
                rows=cell_rows, cell_phase=cell_phase)
     else:                                        # a dense cell or far outliers: (cell, slice, index) keys
-        launch(prog.grid_slice_keys, q, (n,), None, n=np.uint32(n), slice_of=slice_of, cell_of=cell_of)
+        _launch(prog.grid_slice_keys, q, n, n=np.uint32(n), slice_of=slice_of, cell_of=cell_of)
         q.finish()
         poll(cancel)
         key_bits = int(n_cells * X_SLICES).bit_length()                 # keys <= n_cells X_SLICES
         sorted_index = radix_sort(device, cell_of, n, key_bits, cancel)
         made.append(sorted_index)
-        launch(prog.grid_sorted_slices, q, (n,), None, n=np.uint32(n), sorted_index=sorted_index,
+        _launch(prog.grid_sorted_slices, q, n, n=np.uint32(n), sorted_index=sorted_index,
                slice_of=slice_of, sorted_slice=sorted_slice)
-        launch(prog.grid_cell_rows, q, (n_cells + 1,), None, n_cells=np.uint32(n_cells), cell_start=cell_start,
+        _launch(prog.grid_cell_rows, q, n_cells + 1, n_cells=np.uint32(n_cells), cell_start=cell_start,
                cell_count=cell_count, sorted_slice=sorted_slice, rows=cell_rows)
     q.finish()
     poll(cancel)
 
     pos_mass, attr_weight, attr_value, phase = buffer(16 * n), buffer(8 * n), buffer(4 * n), buffer(n)
     if uniform is None:
-        launch(prog.grid_gather, q, (n,), None, n=np.uint32(n), sorted_index=sorted_index, positions=positions,
+        _launch(prog.grid_gather, q, n, n=np.uint32(n), sorted_index=sorted_index, positions=positions,
                mass=mass, attr_weight_in=attr_in, attr_value_in=value_in, sorted_slice=sorted_slice,
                pos_mass=pos_mass, attr_weight=attr_weight, attr_value=attr_value, phase=phase)
     else:                            # one mass, weight and value: read positions and phases only
-        launch(prog.grid_gather_uniform, q, (n,), None, n=np.uint32(n), sorted_index=sorted_index,
+        _launch(prog.grid_gather_uniform, q, n, n=np.uint32(n), sorted_index=sorted_index,
                positions=positions, uniform_mass=np.float32(uniform[0]), sorted_slice=sorted_slice,
                pos_mass=pos_mass, phase=phase)
         cl.enqueue_fill_buffer(q, attr_weight, np.array(uniform[1:3], np.float32), 0, 8 * n)
@@ -405,7 +410,7 @@ def _build(device, prog, particles, support, kernel, cancel, buffer, made, t0, o
     q.finish()
     poll(cancel)
     if not small:
-        launch(prog.grid_cell_phase, q, (n_cells,), None, n_cells=np.uint32(n_cells), cell_start=cell_start,
+        _launch(prog.grid_cell_phase, q, n_cells, n_cells=np.uint32(n_cells), cell_start=cell_start,
                cell_count=cell_count, phase=phase, cell_phase=cell_phase)
     cell_flags = _cell_flags(prog, q, ctx, dims, n_cells, cell_count, cell_phase)
     made.append(cell_flags)
@@ -434,7 +439,7 @@ def _particle_kernels(prog, q, ctx, particles: ParticleSet, support: float, sort
     own = np.ascontiguousarray(particles.supports * (support / particles.support_radius), np.float32)
     src = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=own)
     out = cl.Buffer(ctx, mf.READ_WRITE, 8 * particles.count)
-    launch(prog.grid_particle_kernels, q, (particles.count,), None, n=np.uint32(particles.count),
+    _launch(prog.grid_particle_kernels, q, particles.count, n=np.uint32(particles.count),
            sorted_index=sorted_index, support_in=src, particle_kernel=out)
     q.finish()
     src.release()
@@ -454,16 +459,16 @@ def _cell_flags(prog, q, ctx, dims, n_cells, cell_count, cell_phase):
     side = 2 * int(dims[3]) + 1
     stats, other = cl.Buffer(ctx, mf.READ_WRITE, 16 * n_cells), cl.Buffer(ctx, mf.READ_WRITE, 16 * n_cells)
     # x from the cells' counts and phases (their stats made as they are read), then y, z
-    launch(prog.box_stats_cells, q, (grid_lines(dims, 0),), None, grid_dims=dims, axis=np.int32(0),
+    _launch(prog.box_stats_cells, q, grid_lines(dims, 0), grid_dims=dims, axis=np.int32(0),
            reach=dims[3], cell_count=cell_count, cell_phase=cell_phase, dst=other)
     for axis, (src, dst) in ((1, (other, stats)), (2, (stats, other))):
-        launch(prog.box_stats, q, (grid_lines(dims, axis),), None, grid_dims=dims, axis=np.int32(axis),
+        _launch(prog.box_stats, q, grid_lines(dims, axis), grid_dims=dims, axis=np.int32(axis),
                reach=dims[3], src=src, dst=dst)
     near = other
     typical = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=_typical_counts(q, near, n_cells))
     flags = cl.Buffer(ctx, mf.READ_WRITE, n_cells)
     # more than half of the neighbourhood empty: a possible free surface (importance -> 1)
-    launch(prog.grid_flags, q, (n_cells,), None, grid_dims=dims, cell_phase=cell_phase, near_stats=near,
+    _launch(prog.grid_flags, q, n_cells, grid_dims=dims, cell_phase=cell_phase, near_stats=near,
            typical_count=typical, interior_fill=np.float32(INTERIOR_FILL),
            min_filled=np.uint32(side ** 3 - side ** 3 // 2), flags=flags)
     for buf in (stats, other, typical):
@@ -524,7 +529,7 @@ def build_importance(grid: GridParticles, attr_range: tuple, bins: int = 32, ite
     prog = build_program(device, "importance")
     t0 = time.perf_counter()
     n_cells = grid.n_cells
-    launch(prog.importance_cells, q, (n_cells,), None, n_cells=np.uint32(n_cells), cell_rows=grid.cell_rows,
+    _launch(prog.importance_cells, q, n_cells, n_cells=np.uint32(n_cells), cell_rows=grid.cell_rows,
            phase=grid.phase, attr_value=grid.attr_value, attr_range=np.array(attr_range, np.float32),
            n_bins=np.int32(bins), importance=grid.importance)
     if iterations:
@@ -532,11 +537,11 @@ def build_importance(grid: GridParticles, attr_range: tuple, bins: int = 32, ite
         for _ in range(iterations):
             for axis in range(3):     # separable max over the neighbourhood, ping-pong
                 src, dst = (grid.importance, other) if axis != 1 else (other, grid.importance)
-                launch(prog.importance_max_axis, q, (grid_lines(grid.dims, axis),), None, grid_dims=grid.dims,
+                _launch(prog.importance_max_axis, q, grid_lines(grid.dims, axis), grid_dims=grid.dims,
                        axis=np.int32(axis),
                        reach=grid.dims[3], src=src, dst=dst)
             cl.enqueue_copy(q, grid.importance, other)
-            launch(prog.importance_finish, q, (n_cells,), None, n_cells=np.uint32(n_cells),
+            _launch(prog.importance_finish, q, n_cells, n_cells=np.uint32(n_cells),
                    cell_rows=grid.cell_rows, cell_flags=grid.cell_flags, importance=grid.importance)
         q.finish()
         other.release()

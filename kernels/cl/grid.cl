@@ -381,6 +381,7 @@ kernel void scan_chunk_sums(global const uint *values, uint n, global uint *chun
 {
     uint c = get_global_id(0);
     uint start = c * SCAN_CHUNK, end = min(start + SCAN_CHUNK, n);
+    if (c > 0 && start >= n) return;           /* past the last chunk (whole work-groups) */
     uint s = 0;
     for (uint i = start; i < end; ++i) s += values[i];
     chunk_sums[c] = s;
@@ -390,6 +391,7 @@ kernel void scan_chunks(global uint *values, uint n, global const uint *chunk_of
 {
     uint c = get_global_id(0);
     uint start = c * SCAN_CHUNK, end = min(start + SCAN_CHUNK, n);
+    if (c > 0 && start >= n) return;
     uint s = chunk_offsets[c];
     for (uint i = start; i < end; ++i) { uint v = values[i]; values[i] = s; s += v; }
 }
