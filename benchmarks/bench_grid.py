@@ -3,6 +3,10 @@
     .venv313/bin/python benchmarks/bench_grid.py [--sizes 100000 1000000 3000000] [--repeat 5]
 
 Prints a table (median of --repeat builds after one warm-up) and writes benchmarks/out/grid.csv.
+--vary-count: build k (1..repeat) drops the first k particles, so every build has a particle
+count the kernels were not launched with before, as each frame of a real simulation may (a
+driver that compiles per work-group size, as PoCL does, shows it here); "prepare cpu ms" is
+the process CPU time of the whole Renderer.prepare.
 The upload of the particle arrays is timed separately from the device work (count, scan,
 scatter, per-cell sort, gather, neighbourhood and interior flags); the importance grid and the
 per-phase rest-density estimate, the rest of the per-frame preprocessing, are shown beside it.
@@ -10,6 +14,7 @@ per-phase rest-density estimate, the rest of the per-frame preprocessing, are sh
 import argparse
 import statistics
 import sys
+import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -24,23 +29,34 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--sizes", type=int, nargs="+", default=[100_000, 1_000_000, 3_000_000])
     ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--vary-count", action="store_true", help="a new particle count for every build")
     args = ap.parse_args()
     renderer = Renderer()
     rows = []
     print(header(renderer.device.label))
     print(f"{'particles':>12} {'cells':>10} {'upload ms':>10} {'grid ms':>10} {'Mparticles/s':>13} "
-          f"{'importance ms':>14} {'rest density ms':>16}")
+          f"{'importance ms':>14} {'rest density ms':>16} {'prepare cpu ms':>15}")
     for n in args.sizes:
         data = make_demo(n)
         ps = make_particle_set(data.positions, data.support_radius, data.phases())
-        renderer.prepare(ps)                                   # warm-up: program build
-        runs = [renderer.prepare(ps) for _ in range(args.repeat)]
+        renderer.prepare(ps).release()                         # warm-up: program build
+        runs, cpu = [], []
+        for k in range(1, args.repeat + 1):
+            drop = k if args.vary_count else 0
+            part = make_particle_set(data.positions[drop:], data.support_radius, data.phases()[drop:]) \
+                if drop else ps
+            c0 = time.process_time()
+            grid = renderer.prepare(part)
+            cpu.append(1e3 * (time.process_time() - c0))
+            runs.append(grid)
+            grid.release()
         med = {k: statistics.median(g.timings_ms[k] for g in runs) for k in runs[0].timings_ms}
         up, grid = med["upload"], med["grid"]
         rows.append({"particles": ps.count, "cells": runs[0].n_cells, "upload_ms": up, "grid_ms": grid,
-                     "importance_ms": med["importance"], "rest_density_ms": med["rest_density"]})
+                     "importance_ms": med["importance"], "rest_density_ms": med["rest_density"],
+                     "prepare_cpu_ms": statistics.median(cpu), "vary_count": args.vary_count})
         print(f"{ps.count:>12,} {runs[0].n_cells:>10,} {up:>10.1f} {grid:>10.1f} {ps.count / grid / 1e3:>13.1f} "
-              f"{med['importance']:>14.1f} {med['rest_density']:>16.1f}")
+              f"{med['importance']:>14.1f} {med['rest_density']:>16.1f} {statistics.median(cpu):>15.1f}")
     write_csv("grid.csv", rows)
 
 
