@@ -68,32 +68,6 @@ kernel void grid_slice_keys(uint n, global const uchar *slice_of, global uint *c
     if (i < n) cell_of[i] = cell_of[i] * X_SLICES + TAG_SLICE(slice_of[i]);
 }
 
-/* Insertion sort of each cell's block by (slice, original index) (used where every cell
- * holds at most SMALL_CELL particles: at most SMALL_CELL^2 / 2 moves per cell), and the
- * block's tags in that order (sorted_slice: the row index and the gather read them in
- * sequence, not scattered by original index, while they are still in cache here). */
-kernel void grid_sort_cells(uint n_cells, global const uint *cell_start, global const uint *cell_count,
-                            global const uchar *slice_of, global uint *sorted_index, global uchar *sorted_slice)
-{
-    uint cell = get_global_id(0);
-    if (cell >= n_cells) return;
-    uint start = cell_start[cell];
-    uint count = cell_count[cell];
-    for (uint a = 1; a < count; ++a) {
-        uint v = sorted_index[start + a];
-        uchar sv = TAG_SLICE(slice_of[v]);
-        uint b = a;
-        for (; b > 0; --b) {
-            uint u = sorted_index[start + b - 1];
-            uchar su = TAG_SLICE(slice_of[u]);
-            if (su < sv || (su == sv && u < v)) break;
-            sorted_index[start + b] = u;
-        }
-        sorted_index[start + b] = v;
-    }
-    for (uint a = 0; a < count; ++a) sorted_slice[start + a] = slice_of[sorted_index[start + a]];
-}
-
 /* The tags in grid order where the radix sort ordered the particles (grid_sort_cells
  * writes them itself). */
 kernel void grid_sorted_slices(uint n, global const uint *sorted_index, global const uchar *slice_of,
@@ -120,6 +94,58 @@ inline void slice_counts(uint start, uint count, global const uchar *sorted_slic
         n += per[s];
         *above |= (sliced ? count - n : 0u) << (SLICE_BITS * s);
     }
+}
+
+/* Insertion sort of each cell's block by (slice, original index) (used where every cell
+ * holds at most SMALL_CELL particles: at most SMALL_CELL^2 / 2 moves per cell), then, while
+ * the block is in cache, what the later steps would otherwise read it again for: its tags in
+ * that order (sorted_slice: the gather reads them in sequence, not scattered by original
+ * index), its row index entries (as grid_cell_rows writes them) and its phase (as
+ * grid_cell_phase finds it, from the tags' phases, which the gather puts in grid order).
+ * Launched over n_cells + 1 work-items: the last writes the row index's end entry. */
+kernel void grid_sort_cells(uint n_cells, global const uint *cell_start, global const uint *cell_count,
+                            global const uchar *slice_of, global uint *sorted_index, global uchar *sorted_slice,
+                            global uint *rows, global uchar *cell_phase)
+{
+    uint cell = get_global_id(0);
+    if (cell > n_cells) return;
+    if (cell == n_cells) {
+        rows[4 * cell] = cell_start[cell];
+        rows[4 * cell + 1] = 0u;
+        rows[4 * cell + 2] = 0u;
+        if (cell == 0) rows[3] = 0u;
+        return;
+    }
+    uint start = cell_start[cell];
+    uint count = cell_count[cell];
+    for (uint a = 1; a < count; ++a) {
+        uint v = sorted_index[start + a];
+        uchar sv = TAG_SLICE(slice_of[v]);
+        uint b = a;
+        for (; b > 0; --b) {
+            uint u = sorted_index[start + b - 1];
+            uchar su = TAG_SLICE(slice_of[u]);
+            if (su < sv || (su == sv && u < v)) break;
+            sorted_index[start + b] = u;
+        }
+        sorted_index[start + b] = v;
+    }
+    uchar first = 0, phase = EMPTY_CELL;
+    for (uint a = 0; a < count; ++a) {
+        uchar tag = slice_of[sorted_index[start + a]];
+        sorted_slice[start + a] = tag;
+        uchar p = TAG_PHASE(tag);
+        if (a == 0) first = phase = p;
+        else if (p != first) phase = MIXED_CELL;
+    }
+    cell_phase[cell] = phase;
+    uint below, above;
+    slice_counts(start, count, sorted_slice, &below, &above);
+    rows[4 * cell] = start;
+    rows[4 * cell + 1] = count;
+    rows[4 * cell + 2] = below;
+    rows[4 * (cell + 1) + 3] = above;
+    if (cell == 0) rows[3] = 0u;                   /* no cell before the first */
 }
 
 /* The row index (common.cl cell_rows): per cell and one past the last, (start, count, its
@@ -247,15 +273,11 @@ kernel void grid_cell_phase(uint n_cells, global const uint *cell_start, global 
  * phase code for a min, particle count). Phase codes: phase k -> k + 1 in both, a mixed cell
  * -> 255 in both, an empty cell neutral (0 for the max, 255 for the min), so over a
  * neighbourhood max == min == k + 1 exactly when every non-empty cell holds phase k only. */
-kernel void grid_cell_stats(uint n_cells, global const uint *cell_count, global const uchar *cell_phase,
-                            global uint4 *stats)
+inline uint4 cell_stats(uint count, uint c)
 {
-    uint cell = get_global_id(0);
-    if (cell >= n_cells) return;
-    uint c = cell_phase[cell];
     uint hi = c == EMPTY_CELL ? 0u : (c == MIXED_CELL ? 255u : c + 1u);
     uint lo = c == EMPTY_CELL ? 255u : (c == MIXED_CELL ? 255u : c + 1u);
-    stats[cell] = (uint4)(cell_count[cell] > 0 ? 1u : 0u, hi, lo, cell_count[cell]);
+    return (uint4)(count > 0 ? 1u : 0u, hi, lo, count);
 }
 
 /* One axis of the separable box filter of the cell stats over the cells within `reach` cells
@@ -265,33 +287,47 @@ kernel void grid_cell_stats(uint n_cells, global const uint *cell_count, global 
  * and neighbouring work-items read neighbouring cells. At the nominal reach of 2 (cells half
  * the support wide) the window's five cells are named registers shifted along the line: one
  * read per cell and no loop over the window, which compilers keep in registers; other reaches
- * (cells widened to fit the cell cap) take the loop. */
+ * (cells widened to fit the cell cap) take the loop. LOAD(j): cell j's stats. */
 inline uint4 stats_combine(uint4 a, uint4 b)
 {
     return (uint4)(a.x + b.x, max(a.y, b.y), min(a.z, b.z), a.w + b.w);
 }
 
+#define BOX_STATS(LOAD)                                                                          \
+    int base, stride, length;                                                                    \
+    if (!grid_line(get_global_id(0), grid_dims, axis, &base, &stride, &length)) return;         \
+    const uint4 empty = (uint4)(0u, 0u, 255u, 0u);                                               \
+    if (reach == 2) {                               /* cells i - 2 .. i + 2: a, b, c, d, e */    \
+        uint4 a = empty, b = empty, c = LOAD(base);                                              \
+        uint4 d = length > 1 ? LOAD(base + stride) : empty;                                      \
+        uint4 e = length > 2 ? LOAD(base + 2 * stride) : empty;                                  \
+        for (int i = 0; i < length; ++i) {                                                       \
+            dst[base + i * stride] = stats_combine(stats_combine(stats_combine(a, b), stats_combine(c, d)), e); \
+            a = b; b = c; c = d; d = e;                                                          \
+            e = i + 3 < length ? LOAD(base + (i + 3) * stride) : empty;                          \
+        }                                                                                        \
+        return;                                                                                  \
+    }                                                                                            \
+    for (int i = 0; i < length; ++i) {                                                           \
+        uint4 acc = empty;                                                                       \
+        for (int k = max(i - reach, 0); k <= min(i + reach, length - 1); ++k)                    \
+            acc = stats_combine(acc, LOAD(base + k * stride));                                   \
+        dst[base + i * stride] = acc;                                                            \
+    }
+
+#define LOAD_SRC(j) src[j]
 kernel void box_stats(int4 grid_dims, int axis, int reach, global const uint4 *src, global uint4 *dst)
 {
-    int base, stride, length;
-    if (!grid_line(get_global_id(0), grid_dims, axis, &base, &stride, &length)) return;
-    const uint4 empty = (uint4)(0u, 0u, 255u, 0u);
-    if (reach == 2) {                               /* cells i - 2 .. i + 2: a, b, c, d, e */
-        uint4 a = empty, b = empty, c = src[base];
-        uint4 d = length > 1 ? src[base + stride] : empty, e = length > 2 ? src[base + 2 * stride] : empty;
-        for (int i = 0; i < length; ++i) {
-            dst[base + i * stride] = stats_combine(stats_combine(stats_combine(a, b), stats_combine(c, d)), e);
-            a = b; b = c; c = d; d = e;
-            e = i + 3 < length ? src[base + (i + 3) * stride] : empty;
-        }
-        return;
-    }
-    for (int i = 0; i < length; ++i) {
-        uint4 acc = empty;
-        for (int k = max(i - reach, 0); k <= min(i + reach, length - 1); ++k)
-            acc = stats_combine(acc, src[base + k * stride]);
-        dst[base + i * stride] = acc;
-    }
+    BOX_STATS(LOAD_SRC)
+}
+
+/* The first axis's pass, taking each cell's stats from its count and phase as it reads them
+ * (cell_stats): the stats of every cell are never written and read back. */
+#define LOAD_CELL(j) cell_stats(cell_count[j], cell_phase[j])
+kernel void box_stats_cells(int4 grid_dims, int axis, int reach, global const uint *cell_count,
+                            global const uchar *cell_phase, global uint4 *dst)
+{
+    BOX_STATS(LOAD_CELL)
 }
 
 /* Whether cell c or one of its 26 neighbours holds particles. */
@@ -345,6 +381,7 @@ kernel void scan_chunk_sums(global const uint *values, uint n, global uint *chun
 {
     uint c = get_global_id(0);
     uint start = c * SCAN_CHUNK, end = min(start + SCAN_CHUNK, n);
+    if (c > 0 && start >= n) return;           /* past the last chunk (whole work-groups) */
     uint s = 0;
     for (uint i = start; i < end; ++i) s += values[i];
     chunk_sums[c] = s;
@@ -354,6 +391,7 @@ kernel void scan_chunks(global uint *values, uint n, global const uint *chunk_of
 {
     uint c = get_global_id(0);
     uint start = c * SCAN_CHUNK, end = min(start + SCAN_CHUNK, n);
+    if (c > 0 && start >= n) return;
     uint s = chunk_offsets[c];
     for (uint i = start; i < end; ++i) { uint v = values[i]; values[i] = s; s += v; }
 }
