@@ -38,5 +38,5 @@ print(f"Rendered {stats['particles']:,} particles, {stats['phases']} phases, "
       f"{stats['resolution'][0]}x{stats['resolution'][1]} px, preprocessing {stats['preprocess_ms']:.1f} ms"
       f"{' (with compiling its kernels, first run only)' if stats.get('preprocess_compiled') else ''}, "
       f"render {stats['render_s']:.2f} s on {stats['device']}"
-      f"{', kernels compiled in %.1f s (first run only)' % stats['compile_s'] if stats.get('compile_s') else ''}"
+      f"{', kernels compiled in %.1f s (first run only)' % stats['compile_s'] if stats.get('compile_s', 0) >= 0.05 else ''}"
       f" -> {args.output}")
