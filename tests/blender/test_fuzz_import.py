@@ -19,7 +19,7 @@ import hostile_files as hf  # noqa: E402
 
 WORKER = Path(__file__).resolve().parent / "fuzz_worker.py"
 MUTATIONS = 1500
-PER_FILE_S = 15.0                 # a hang: no answer within this
+PER_FILE_S = 60.0                 # a hang, not a latency: thousands of times what an import takes, so a loaded machine does not look hung
 BUDGET = 64 << 20                 # the workers' import memory budget (SPH_IMPORT_MEMORY_BUDGET)
 STARTUP_S = 120.0
 
