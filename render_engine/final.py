@@ -180,8 +180,11 @@ class FinalRender:
             self.warn(w)
         camera = export_camera(self.scene, self.scene.camera)
         self.meshes = self._meshes(renderer)
-        cold = self.prepare_compiled = ahead is None and renderer.prepare_compiles(exported.particles,
-                                                                                   self.settings.kernel)
+        # a kept grid (an edit that left the particles alone) or one built ahead builds nothing
+        kept = final_grids.holds(renderer, exported.particles, self.settings.kernel,
+                                 self.scene.sph.importance_bins, self.scene.sph.importance_iterations)
+        cold = self.prepare_compiled = (ahead is None and not kept
+                                        and renderer.prepare_compiles(exported.particles, self.settings.kernel))
         if cold:
             print(f"SPH Stochastic: building grid, {COMPILING}", flush=True)
         if ahead is not None:

@@ -83,9 +83,14 @@ class GridCache:
     def key_for(renderer, kernel: str, bins: int, iterations: int) -> tuple:
         return id(renderer), kernel, int(bins), int(iterations)
 
+    def holds(self, renderer, particles, kernel: str, bins: int, iterations: int) -> bool:
+        """Whether grid_for would give the kept grid back (nothing to build)."""
+        return (self.grid is not None and self.key_for(renderer, kernel, bins, iterations) == self.key
+                and same_grid_input(self.particles, particles))
+
     def grid_for(self, renderer, particles, kernel: str, bins: int, iterations: int, cancel=None):
         key = self.key_for(renderer, kernel, bins, iterations)
-        if self.grid is not None and key == self.key and same_grid_input(self.particles, particles):
+        if self.holds(renderer, particles, kernel, bins, iterations):
             counters["grid_reuses"] += 1
             self.particles, self.reused = particles, True    # the newest carries the transform
             return self.grid

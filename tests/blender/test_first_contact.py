@@ -76,7 +76,8 @@ def test_a_first_render_says_it_compiles_and_keeps_that_out_of_its_render_time(s
     addon = sys.modules[ADDON]
     bpy.ops.sph.add_demo_dataset(count=3000)
     scene.sph.samples = 2
-    addon.kernels.device.forget_programs()             # as in a new Blender session
+    addon.kernels.device.forget_programs()             # as in a new Blender session:
+    addon.render_engine.final_grids.release()          # no programs and no grid kept
     capfd.readouterr()
     render_to_exr(scene, str(tmp_path / "first.exr"))
     lines = capfd.readouterr().out.splitlines()
