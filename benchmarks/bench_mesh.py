@@ -15,6 +15,18 @@ camera sees it (its rays march the whole fluid first: the meshes' own cost).
 
     .venv313/bin/python benchmarks/bench_mesh.py [--repeat 3] [--sizes 10000,100000,1000000]
         [--frame-scale 1.0] [--no-frame]
+    .venv313/bin/python benchmarks/bench_mesh.py --f12 [--repeat 3] [--sizes ...] [--keep-grid]
+
+--f12 times what the user waits for instead: whole F12 frames (bpy.ops.render.render) of the
+1M demo (bpy.ops.sph.add_demo_dataset, its camera and sun, one pass, Fast, 512 x 512,
+transparent film; the add-on enabled as benchmarks/bench_frames.py does it), without meshes
+and with a floor plane and a UV sphere (bpy.ops.mesh.primitive_uv_sphere_add, 2k segments and
+k + 1 rings: 4 k^2 triangles) behind the fluid as the camera sees it. Per configuration the
+first F12 after adding the meshes (their export and the BVH build paid: the engine's kept
+trees are dropped before it) and a second F12 (the tree kept, the meshes unchanged); the
+configurations interleaved round after round after one untimed warm-up round (kernel
+builds), medians. The particle grid is built every frame (a frame of new data, as in
+bench_frames.py) unless --keep-grid. Writes benchmarks/out/bench_mesh_f12.csv.
 
 Writes benchmarks/out/bench_mesh_build.csv, bench_mesh_trace.csv and bench_mesh_frame.csv.
 """
@@ -151,6 +163,92 @@ def frame_costs(device, sizes, repeat, scale, every_pixel=False):
     return rows
 
 
+def f12_costs(sizes, repeat, keep_grid=False):
+    """The --f12 frames (see the docstring): rows of the table, printed and returned."""
+    import sys
+    import time
+
+    import blender_session
+    from harness import measure
+    blender_session.prepare_user_resources()
+    import bpy
+    blender_session.enable_extension()
+    final = sys.modules[f"{blender_session.ADDON}.render_engine.final"]
+    from bench_frames import setup_scene
+    t = time.perf_counter()
+    sc, n_particles = setup_scene(bpy, 1_000_000, "MATERIALS", CAMERA_PIXELS, CAMERA_PIXELS)
+    sc.sph.preset = "FAST"
+    fluid = next(o for o in sc.objects if o.sph.is_particles)
+    from mathutils import Vector
+    corners = [fluid.matrix_world @ Vector(c) for c in fluid.bound_box]
+    lo = Vector([min(c[i] for c in corners) for i in range(3)])
+    hi = Vector([max(c[i] for c in corners) for i in range(3)])
+    centre, half = (lo + hi) / 2, (hi - lo).length / 2
+    away = (centre - sc.camera.matrix_world.translation).normalized()
+    radius = 0.25
+    behind = centre + away * (half + radius + 0.05)       # past the fluid's bounding sphere
+    print(f"{n_particles:,} particles, scene built in {time.perf_counter() - t:.1f} s; sphere at "
+          f"{tuple(round(x, 2) for x in behind)}", flush=True)
+    added = []
+
+    def set_meshes(n):
+        for obj in added:
+            mesh = obj.data
+            bpy.data.objects.remove(obj)
+            bpy.data.meshes.remove(mesh)
+        added.clear()
+        if n is None:
+            return
+        k = max(2, int(round(np.sqrt(n / 4))))
+        # the floor under the particles' reach (their support below the lowest ones), hiding none
+        bpy.ops.mesh.primitive_plane_add(size=6.0, location=(centre.x, centre.y, lo.z - 0.06))
+        added.append(bpy.context.active_object)
+        bpy.ops.mesh.primitive_uv_sphere_add(segments=2 * k, ring_count=k + 1, radius=radius, location=behind)
+        added.append(bpy.context.active_object)
+
+    def f12():
+        if not keep_grid:
+            final.final_grids.release()
+        bpy.ops.render.render()
+        return dict(final.last_render_stats)
+
+    configs = {"none": None, **{f"{4 * max(2, int(round(np.sqrt(n / 4)))) ** 2 + 2:,}": n for n in sizes}}
+    runs = {(name, kind): [] for name in configs for kind in ("first", "kept")}
+    for rnd in range(repeat + 1):                         # round 0: the warm-up, untimed
+        for name, n in configs.items():
+            set_meshes(n)
+            sc.sph.seed = rnd
+            final._mesh_accelerators.clear()              # the first F12 after adding them
+            for kind in ("first", "kept"):
+                r = measure(f12)
+                if n is not None and r.value.get("mesh_rebuilt") != (kind == "first"):
+                    raise RuntimeError(f"{name} {kind}: mesh_rebuilt {r.value.get('mesh_rebuilt')}")
+                if rnd:
+                    runs[name, kind].append(r)
+                print(f"  round {rnd} {name:>10} {kind:5}: cpu {r.cpu_s:.2f} s, wall {r.wall_s:.2f} s, "
+                      f"triangles {r.value.get('mesh_triangles', 0):,}, export {r.value.get('mesh_export_s', 0):.3f} s, "
+                      f"build {r.value.get('mesh_build_s', 0):.3f} s, other cores {r.foreign_cores:.2f}", flush=True)
+    set_meshes(None)
+    base = {kind: summary(runs["none", kind]) for kind in ("first", "kept")}
+    rows = []
+    print(f"\nWhole F12 frames: Fast, {n_particles:,} particles, {CAMERA_PIXELS} x {CAMERA_PIXELS}, one pass, "
+          f"grid {'kept' if keep_grid else 'built every frame'}, medians of {repeat}")
+    print(f"{'triangles':>10} {'frame':6} {'cpu s':>6} {'wall s':>6} {'added cpu':>9} {'added wall':>10} "
+          f"{'export s':>8} {'build s':>7} {'other cores':>11}")
+    for (name, kind), rs in runs.items():
+        s, b = summary(rs), base[kind]
+        med = lambda key: float(np.median([r.value.get(key, 0.0) for r in rs]))
+        row = {"triangles": name, "frame": kind, "particles": n_particles, "cpu_s": s["cpu_s"], "wall_s": s["wall_s"],
+               "added_cpu": s["cpu_s"] / b["cpu_s"] - 1, "added_wall": s["wall_s"] / b["wall_s"] - 1,
+               "mesh_export_s": med("mesh_export_s"), "mesh_build_s": med("mesh_build_s"),
+               "foreign_cores": s["foreign_cores"], "load1": s["load1"], "keep_grid": keep_grid}
+        rows.append(row)
+        print(f"{name:>10} {kind:6} {s['cpu_s']:6.2f} {s['wall_s']:6.2f} {100 * row['added_cpu']:8.1f}% "
+              f"{100 * row['added_wall']:9.1f}% {row['mesh_export_s']:8.3f} {row['mesh_build_s']:7.3f} "
+              f"{s['foreign_cores']:11.2f}")
+    return rows
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--repeat", type=int, default=3)
@@ -158,8 +256,15 @@ def main():
     ap.add_argument("--frame-scale", type=float, default=1.0, help="scale of the demo frame (1: 1M particles)")
     ap.add_argument("--no-frame", action="store_true", help="build and traversal only")
     ap.add_argument("--frame-only", action="store_true", help="the frame costs only")
+    ap.add_argument("--f12", action="store_true", help="whole F12 frames through bpy.ops.render.render")
+    ap.add_argument("--keep-grid", action="store_true", help="--f12: the particle grid kept between frames")
     args = ap.parse_args()
     sizes = [int(s) for s in args.sizes.split(",")]
+    if args.f12:
+        print(header())
+        write_csv("bench_mesh_f12.csv", f12_costs(sizes, args.repeat, args.keep_grid))
+        print(load_average())
+        return
     device = get_device()
     print(header(device.label))
     if not args.no_frame:
