@@ -21,7 +21,7 @@ camera sees it (its rays march the whole fluid first: the meshes' own cost).
 1M demo (bpy.ops.sph.add_demo_dataset, its camera and sun, one pass, Fast, 512 x 512,
 transparent film; the add-on enabled as benchmarks/bench_frames.py does it), without meshes
 and with a floor plane and a UV sphere (bpy.ops.mesh.primitive_uv_sphere_add, 2k segments and
-k + 1 rings: 4 k^2 triangles) behind the fluid as the camera sees it. Per configuration the
+k + 1 rings: 4 k^2 triangles, made once and linked into the scene for its frames) behind the fluid as the camera sees it. Per configuration the
 first F12 after adding the meshes (their export and the BVH build paid: the engine's kept
 trees are dropped before it) and a second F12 (the tree kept, the meshes unchanged); the
 configurations interleaved round after round after one untimed warm-up round (kernel
@@ -189,22 +189,28 @@ def f12_costs(sizes, repeat, keep_grid=False):
     behind = centre + away * (half + radius + 0.05)       # past the fluid's bounding sphere
     print(f"{n_particles:,} particles, scene built in {time.perf_counter() - t:.1f} s; sphere at "
           f"{tuple(round(x, 2) for x in behind)}", flush=True)
-    added = []
+    # the meshes made once (a 1M-triangle UV sphere takes Blender minutes), then linked into
+    # the scene and unlinked again round after round: a new object a frame, the same geometry
+    bpy.ops.mesh.primitive_plane_add(size=6.0, location=(centre.x, centre.y, lo.z - 0.06))
+    floor = bpy.context.active_object                  # under the particles' reach: hides none
+    balls = {}
+    for n in sizes:
+        k = max(2, int(round(np.sqrt(n / 4))))
+        t = time.perf_counter()
+        bpy.ops.mesh.primitive_uv_sphere_add(segments=2 * k, ring_count=k + 1, radius=radius, location=behind)
+        balls[n] = bpy.context.active_object
+        print(f"UV sphere {2 * k} x {k + 1} made in {time.perf_counter() - t:.1f} s", flush=True)
+    made = [floor, *balls.values()]
+    for obj in made:
+        sc.collection.objects.unlink(obj)
 
     def set_meshes(n):
-        for obj in added:
-            mesh = obj.data
-            bpy.data.objects.remove(obj)
-            bpy.data.meshes.remove(mesh)
-        added.clear()
-        if n is None:
-            return
-        k = max(2, int(round(np.sqrt(n / 4))))
-        # the floor under the particles' reach (their support below the lowest ones), hiding none
-        bpy.ops.mesh.primitive_plane_add(size=6.0, location=(centre.x, centre.y, lo.z - 0.06))
-        added.append(bpy.context.active_object)
-        bpy.ops.mesh.primitive_uv_sphere_add(segments=2 * k, ring_count=k + 1, radius=radius, location=behind)
-        added.append(bpy.context.active_object)
+        for obj in made:
+            if obj.name in sc.collection.objects:
+                sc.collection.objects.unlink(obj)
+        if n is not None:
+            sc.collection.objects.link(floor)
+            sc.collection.objects.link(balls[n])
 
     def f12():
         if not keep_grid:
