@@ -297,7 +297,10 @@ class Renderer:
                 if progress is not None and job.passes_done > finished:
                     progress(job.passes_done, job.samples, job.image())
             result = job.result()
-            result.stats.update(compile_s=compile_s, compile_end=compile_end, render_start=job.t_start)
+            # builds: the programs built (when cold) and the kernel variants warmed, a count
+            # the code controls, beside the time they took
+            result.stats.update(compile_s=compile_s, compile_end=compile_end, render_start=job.t_start,
+                                builds=int(cold) + launched)
             return result
         finally:
             job.release()

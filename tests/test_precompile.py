@@ -74,12 +74,12 @@ def test_the_passes_build_nothing_and_launch_only_warm_variants(renderer, blob, 
         assert all(warm for warm, _, _ in seen) and {n for _, n, _ in seen} == {after}
         assert result.passes_done == 3
         stats = result.stats
-        assert stats["compile_s"] > 0 and stats["render_start"] >= stats["compile_end"]
+        assert stats["builds"] > 0 and stats["render_start"] >= stats["compile_end"]
         # a second render of the same kind: nothing to build, nothing to warm, nothing said
         seen.clear()
         again = fresh.render(grid, ps, CAMERA, MATERIALS, settings, 40, 32, compiling=lambda: announced.append(0))
         assert len(announced) == 1 and len(warmed) == 2 and device.build_count == after
-        assert again.stats["compile_s"] == 0.0 and all(warm for warm, _, _ in seen)
+        assert again.stats["builds"] == 0 and all(warm for warm, _, _ in seen)
         assert not fresh.needs_compile(grid, settings)
     finally:
         grid.release()

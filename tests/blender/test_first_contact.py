@@ -89,12 +89,13 @@ def test_a_first_render_says_it_compiles_and_keeps_that_out_of_its_render_time(s
     match = re.search(r"render ([\d.]+) s, kernels compiled in ([\d.]+) s \(first run only\)", summary)
     assert match, summary
     stats = addon.render_engine.last_render_stats
-    assert float(match.group(1)) == pytest.approx(stats["render_s"], abs=0.006)
-    assert float(match.group(2)) == pytest.approx(stats["compile_s"], abs=0.006) and stats["compile_s"] > 0
+    # the line prints the render's own figures (formatted, not re-timed), and it built something
+    assert match.group(1) == f"{stats['render_s']:.2f}" and match.group(2) == f"{stats['compile_s']:.2f}"
+    assert stats["builds"] > 0
     assert stats["render_start"] >= stats["compile_end"]          # the render's clock starts after it
     assert "(with compiling its kernels)" in summary
     # the next render has nothing to compile and says nothing about it
     render_to_exr(scene, str(tmp_path / "second.exr"))
     out = capfd.readouterr().out
     assert "compiling kernels" not in out and "kernels compiled" not in out
-    assert addon.render_engine.last_render_stats["compile_s"] == 0.0
+    assert addon.render_engine.last_render_stats["builds"] == 0
