@@ -87,19 +87,11 @@ def predicted_particles(snapshot, data):
     """The ParticleSet the export of a single SPH object gives once ``data`` (decoded
     particles) is written into its mesh; ``snapshot``: the object's settings copied on the main
     thread. Raises what make_particle_set raises (the frame then builds its own grid)."""
-    from ..kernels.scene import density_masses, fill_rest_density, make_particle_set
-    from .scene_export import check_phase_values, object_positions, read_attribute
-    mesh, n, w = StoredMesh(data), data.count, []
+    from ..kernels.scene import make_particle_set
+    from .scene_export import object_positions, particle_arrays
+    mesh, n = StoredMesh(data), data.count
     pos = object_positions(mesh)
-    phases = read_attribute(mesh, snapshot.phase_attribute, n, "phase", w)
-    if phases is not None and phases.ndim > 1:
-        phases = phases[:, 0]
-    mass = read_attribute(mesh, snapshot.mass_attribute, n, "mass", w)
-    density = read_attribute(mesh, snapshot.density_attribute, n, "density", w)
-    phases = check_phase_values(snapshot.obj, phases)
-    if mass is None and density is not None and snapshot.particle_volume > 0:
-        mass = density_masses(density, phases, snapshot.particle_volume, snapshot.rest)
-        density = fill_rest_density(density, phases, snapshot.rest)
+    phases, mass, density = particle_arrays(snapshot.obj, mesh, snapshot, n, [])
     # no phase row uses a transfer function (start() checks): every coordinate is 0
     return make_particle_set(pos, snapshot.support_radius, phases, mass, density, attribute=np.zeros(n),
                              local_to_world=snapshot.matrix)
@@ -114,7 +106,8 @@ def _snapshot(obj):
         obj=SimpleNamespace(name=obj.name, original=SimpleNamespace(sph=SimpleNamespace(phase_attribute=s.phase_attribute))),
         phase_attribute=s.phase_attribute, mass_attribute=s.mass_attribute, density_attribute=s.density_attribute,
         particle_volume=s.particle_volume, support_radius=s.support_radius,
-        rest={row.value: row.rest_density for row in s.phases if row.rest_density > 0}, matrix=_matrix(obj))
+        phases=[SimpleNamespace(value=row.value, rest_density=row.rest_density) for row in s.phases],
+        matrix=_matrix(obj))
 
 
 def next_file(scene, depsgraph):

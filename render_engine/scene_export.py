@@ -210,6 +210,27 @@ def transfer_attributes(parts, slot_rows, warnings):
     return t, usable
 
 
+def particle_arrays(obj, data, settings, n: int, warnings: list) -> tuple:
+    """(phases, masses, densities) of the ``n`` points of ``data`` (an SPH object's mesh, or
+    anything with its attributes) by ``settings`` (its SPH settings): with a density and no mass
+    attribute and a particle volume, masses = volume x each phase's rest density and invalid
+    densities read as it. Each a float or int array, or None where the attribute is not set."""
+    w = []
+    phases = read_attribute(data, settings.phase_attribute, n, "phase", w)
+    if phases is not None and phases.ndim > 1:
+        w.append(f"phase attribute '{settings.phase_attribute}' is a vector; using its first component")
+        phases = phases[:, 0]
+    mass = read_attribute(data, settings.mass_attribute, n, "mass", w)
+    density = read_attribute(data, settings.density_attribute, n, "density", w)
+    warnings += [f"{obj.name}: {m}" for m in w]
+    phases = check_phase_values(obj, phases)
+    if mass is None and density is not None and settings.particle_volume > 0:
+        rest = {row.value: row.rest_density for row in settings.phases if row.rest_density > 0}
+        mass = density_masses(density, phases, settings.particle_volume, rest)
+        density = fill_rest_density(density, phases, rest)
+    return phases, mass, density
+
+
 def check_phase_values(obj, phases):
     """A float phase attribute is fine if it holds whole numbers; else a readable error."""
     if phases is None or np.issubdtype(phases.dtype, np.integer) or phases.dtype == bool:
@@ -249,19 +270,7 @@ def export_particles(depsgraph) -> ExportedScene:
                 warnings.append(f"{obj.name}: empty frame (no particle file for this frame)")
                 continue
             raise ParticleDataError(f"object '{obj.name}' has no vertices")
-        w = []
-        phases = read_attribute(data, settings.phase_attribute, n, "phase", w)
-        if phases is not None and phases.ndim > 1:
-            w.append(f"phase attribute '{settings.phase_attribute}' is a vector; using its first component")
-            phases = phases[:, 0]
-        mass = read_attribute(data, settings.mass_attribute, n, "mass", w)
-        density = read_attribute(data, settings.density_attribute, n, "density", w)
-        warnings += [f"{obj.name}: {m}" for m in w]
-        phases = check_phase_values(obj, phases)
-        if mass is None and density is not None and settings.particle_volume > 0:
-            rest = {row.value: row.rest_density for row in settings.phases if row.rest_density > 0}
-            mass = density_masses(density, phases, settings.particle_volume, rest)
-            density = fill_rest_density(density, phases, rest)
+        phases, mass, density = particle_arrays(obj, data, settings, n, warnings)
         chunks.append((obj, pos, phases, mass, density))
 
     if not chunks:
