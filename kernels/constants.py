@@ -121,10 +121,19 @@ assert MAX_PHASES <= 1 << (8 - CELL_PHASE_SHIFT), "a phase slot must fit the fla
 # guarantees by refusing a deeper tree (a tree split at Morton bits is at most 30 levels plus
 # the halvings of a run of equal codes; one split at medians has log2 of the leaves)
 MESH_STACK_SIZE = 64
+# The view cosines at which a mesh material's specular rows are tabulated (kernels/microfacet.py,
+# evenly from 0 to 1, read linearly between them as Cycles reads its 32 x 32 GGX albedo table)
+MESH_SPECULAR_MU_NODES = 32
 # float4 per mesh material in the renderer's table (kernels/mesh.py pack_mesh_materials):
-# (albedo rgb, alpha), (emission rgb, holdout 0/1), (culls back faces for camera rays 0/1,
-# casts shadows 0/1, 0, 0)
-MESH_SHADING_STRIDE = 3
+# MESH_SHADING_HEAD of constants, (albedo rgb, alpha), (emission rgb, holdout 0/1), (culls
+# back faces for camera rays 0/1, casts shadows 0/1, GGX alpha^2, metallic), (metal Fms rgb,
+# dielectric Fms), (dielectric eta (1: no lobe), multiscatter 0/1, 0, 0), then one row per view
+# cosine node: (E, E_schlick, E_dielectric, diffuse weight)
+MESH_SHADING_HEAD = 5
+# Cycles evaluates no lamp light on a GGX lobe this smooth (alpha_x alpha_y <= 5e-7: a mirror,
+# which only sampled rays see); cl/mesh.cl and kernels/microfacet.py follow
+MESH_SINGULAR_ALPHA2 = 5e-7
+MESH_SHADING_STRIDE = MESH_SHADING_HEAD + MESH_SPECULAR_MU_NODES
 # most surfaces of Alpha < 1 a camera ray passes before it stops at the next one whatever its
 # alpha (cl/render.cl mesh_primary_hit)
 MESH_ALPHA_LAYERS = 8
@@ -166,5 +175,8 @@ CL_CONSTANTS = {
     "CELL_PHASE_SHIFT": CELL_PHASE_SHIFT,
     "MESH_STACK_SIZE": MESH_STACK_SIZE,
     "MESH_SHADING_STRIDE": MESH_SHADING_STRIDE,
+    "MESH_SHADING_HEAD": MESH_SHADING_HEAD,
+    "MESH_SPECULAR_MU_NODES": MESH_SPECULAR_MU_NODES,
+    "MESH_SINGULAR_ALPHA2": f"{MESH_SINGULAR_ALPHA2}f",
     "MESH_ALPHA_LAYERS": MESH_ALPHA_LAYERS,
 }

@@ -17,7 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .constants import MESH_SHADING_STRIDE, MESH_STACK_SIZE
+from .constants import MESH_SHADING_HEAD, MESH_SHADING_STRIDE, MESH_STACK_SIZE
+from .microfacet import specular_eta, specular_rows
 
 #: most triangles a leaf holds: fewer make more nodes to test, more make more triangles to test
 LEAF_SIZE = 4
@@ -321,29 +322,49 @@ def build_bvh(mesh: MeshSet, leaf_size: int = LEAF_SIZE, max_depth: int = MESH_S
 
 @dataclass(frozen=True)
 class MeshMaterial:
-    """How the renderer shades a mesh material slot: a Lambertian surface of ``albedo`` (the
-    Principled BSDF's Base Color, or the object colour), covering with probability ``alpha``
-    (Alpha; the camera ray passes the rest), emitting ``emission`` (Emission Color x Strength,
-    radiance); ``holdout``: the surface cuts a hole (alpha 0) instead. ``cull_backfaces``:
-    camera rays pass the side its winding turns away from them (Blender's Backface Culling);
-    ``casts_shadow`` False: shadow rays pass it (the object's Shadow ray visibility off)."""
+    """How the renderer shades a mesh material slot: the Principled BSDF's lobes with Cycles'
+    conventions (kernels/microfacet.py): a diffuse ``albedo`` (Base Color, or the object
+    colour) under a dielectric GGX lobe of ``roughness`` (alpha = roughness^2) and index
+    ``ior`` with F0 scaled by 2 x ``specular_ior_level`` (0: no lobe, the default: Lambertian,
+    as a Diffuse BSDF), mixed with a metallic lobe of F0 = albedo by ``metallic``;
+    ``multiscatter``: the node's Multiscatter GGX distribution (energy compensation), else
+    GGX. Covering with probability ``alpha`` (Alpha; the camera ray passes the rest), emitting
+    ``emission`` (Emission Color x Strength, radiance); ``holdout``: the surface cuts a hole
+    (alpha 0) instead. ``cull_backfaces``: camera rays pass the side its winding turns away
+    from them (Blender's Backface Culling); ``casts_shadow`` False: shadow rays pass it (the
+    object's Shadow ray visibility off)."""
     albedo: tuple = (0.8, 0.8, 0.8)
     alpha: float = 1.0
     emission: tuple = (0.0, 0.0, 0.0)
     holdout: bool = False
     cull_backfaces: bool = False
     casts_shadow: bool = True
+    roughness: float = 0.5
+    metallic: float = 0.0
+    ior: float = 1.5
+    specular_ior_level: float = 0.0
+    multiscatter: bool = True
 
 
 def pack_mesh_materials(materials) -> np.ndarray:
-    """(MESH_SHADING_STRIDE * max(1, n), 4) float32, cl/render.cl's mesh_shading table:
-    (albedo rgb, alpha), (emission rgb, holdout), (cull back faces, casts shadow, 0, 0) per slot."""
+    """(MESH_SHADING_STRIDE * max(1, n), 4) float32, cl/render.cl's mesh_shading table, per
+    slot the rows constants.py's MESH_SHADING_STRIDE lists: (albedo rgb, alpha), (emission
+    rgb, holdout), (cull back faces, casts shadow, GGX alpha^2, metallic), (metal Fms rgb,
+    dielectric Fms), (dielectric eta, multiscatter, 0, 0), then the specular rows at the
+    view cosines (kernels/microfacet.py specular_rows)."""
     materials = list(materials) or [MeshMaterial()]
     table = np.zeros((len(materials), MESH_SHADING_STRIDE, 4), np.float32)
     for k, m in enumerate(materials):
-        table[k, 0, :3], table[k, 0, 3] = np.clip(m.albedo, 0.0, 1.0), np.clip(m.alpha, 0.0, 1.0)
+        albedo = np.clip(m.albedo, 0.0, 1.0)
+        metallic = float(np.clip(m.metallic, 0.0, 1.0))
+        eta = specular_eta(m.ior, m.specular_ior_level)
+        constants, rows = specular_rows(albedo, m.roughness, metallic, eta, m.multiscatter)
+        table[k, 0, :3], table[k, 0, 3] = albedo, np.clip(m.alpha, 0.0, 1.0)
         table[k, 1, :3], table[k, 1, 3] = np.maximum(m.emission, 0.0), float(bool(m.holdout))
-        table[k, 2, 0], table[k, 2, 1] = float(bool(m.cull_backfaces)), float(bool(m.casts_shadow))
+        table[k, 2] = (float(bool(m.cull_backfaces)), float(bool(m.casts_shadow)), constants["alpha2"], metallic)
+        table[k, 3, :3], table[k, 3, 3] = constants["metal_fms"], constants["dielectric_fms"]
+        table[k, 4, 0], table[k, 4, 1] = eta, float(bool(m.multiscatter))
+        table[k, MESH_SHADING_HEAD:] = rows
     return table.reshape(-1, 4)
 
 

@@ -212,12 +212,82 @@ inline float4 mesh_emission_holdout(global const float4 *mesh_shading, int slot)
     return mesh_shading[MESH_SHADING_STRIDE * slot + 1];
 }
 
-/* Lambertian radiance toward the viewer of a surface of `albedo` with unit normal n lit from
- * unit direction l by irradiance e (normal incidence) at visibility `visible`: albedo / pi x
- * e cos, as Cycles' diffuse BSDF (a plane under a sun of strength E reads albedo E / pi). */
-inline float3 mesh_lambert(float3 albedo, float3 n, float3 l, float3 e, float visible)
+/* A mesh material seen by one viewer: the Principled BSDF's lobes with Cycles' conventions
+ * (kernels/microfacet.py says which; its rows hold what does not depend on the lamps), the
+ * material's rows read at the view cosine mu, linearly between the MESH_SPECULAR_MU_NODES
+ * nodes from 0 to 1, as Cycles reads its albedo tables. */
+typedef struct {
+    float3 base;                  /* Base Color: the diffuse albedo and the metal's F0 */
+    float metallic, alpha2, eta;  /* GGX alpha^2; eta 1: no dielectric lobe */
+    float3 metal_gain;            /* Multiscatter GGX: 1 + Fms (1 - E(mu)) / E(mu) (1 with GGX) */
+    float dielectric_gain;
+    float diffuse;                /* the diffuse's weight under the dielectric (1 - its albedo) */
+    float3 reflectance;           /* the share of a uniform white world's light toward the viewer */
+} MeshSurface;
+
+inline MeshSurface mesh_surface(global const float4 *mesh_shading, int slot, float mu)
 {
-    return albedo * (e * (fmax(dot(n, l), 0.0f) * visible / PI_F));
+    global const float4 *m = mesh_shading + MESH_SHADING_STRIDE * slot;
+    MeshSurface s;
+    s.base = m[0].xyz;
+    s.alpha2 = m[2].z;
+    s.metallic = m[2].w;
+    s.eta = m[4].x;
+    float x = clamp(mu, 0.0f, 1.0f) * (float)(MESH_SPECULAR_MU_NODES - 1);
+    int k = min((int)x, MESH_SPECULAR_MU_NODES - 2);
+    float4 row = mix(m[MESH_SHADING_HEAD + k], m[MESH_SHADING_HEAD + k + 1], x - (float)k);
+    /* row: (E, E_schlick, E_dielectric, diffuse weight) */
+    float missing = m[4].y > 0.5f ? (1.0f - row.x) / fmax(row.x, 1e-6f) : 0.0f;
+    s.metal_gain = 1.0f + m[3].xyz * missing;
+    s.dielectric_gain = 1.0f + m[3].w * missing;
+    s.diffuse = row.w;
+    s.reflectance = s.metallic * (s.base * row.x + (1.0f - s.base) * row.y) * s.metal_gain
+                    + (1.0f - s.metallic) * (s.diffuse * s.base + row.z * s.dielectric_gain);
+    return s;
+}
+
+/* Unpolarised Fresnel reflectance of a smooth dielectric of relative index eta at incidence
+ * cosine c (1 on total internal reflection) */
+inline float mesh_fresnel_dielectric(float c, float eta)
+{
+    float g2 = eta * eta - 1.0f + c * c;
+    if (g2 <= 0.0f) return 1.0f;
+    float g = sqrt(g2);
+    float a = (g - c) / (g + c), b = (c * (g + c) - 1.0f) / (c * (g - c) + 1.0f);
+    return 0.5f * a * a * (1.0f + b * b);
+}
+
+/* Smith's Lambda of GGX at a direction of cosine c to the normal */
+inline float mesh_ggx_lambda(float alpha2, float c)
+{
+    float c2 = fmax(c * c, 1e-30f);
+    return 0.5f * (sqrt(1.0f + alpha2 * fmax(1.0f / c2 - 1.0f, 0.0f)) - 1.0f);
+}
+
+/* Radiance toward unit direction v of surface s with unit normal n lit from unit direction
+ * l by irradiance e (normal incidence) at visibility `visible`: the diffuse base / pi x e cos
+ * (a Lambertian plane under a sun of strength E reads albedo E / pi, as Cycles), plus the
+ * GGX lobes D G2 F / (4 mu) x e (height-correlated Smith G2; Schlick's Fresnel of F0 = base
+ * for the metal, the dielectric's of eta), each times its multiscatter gain. A lobe as smooth
+ * as a mirror reflects no lamp (as Cycles: only sampled rays could see it). */
+inline float3 mesh_lamp_radiance(const MeshSurface *s, float3 n, float3 v, float3 l, float3 e, float visible)
+{
+    float cos_l = dot(n, l);
+    if (cos_l <= 0.0f) return (float3)(0.0f);
+    float3 c = ((1.0f - s->metallic) * s->diffuse * (cos_l / PI_F)) * s->base;
+    float mu = dot(n, v);
+    if (s->alpha2 > MESH_SINGULAR_ALPHA2 && mu > 0.0f && (s->metallic > 0.0f || s->eta != 1.0f)) {
+        float3 h = normalize(v + l);
+        float vh = fmax(dot(v, h), 0.0f), nh = dot(n, h);
+        float t = 1.0f + (s->alpha2 - 1.0f) * nh * nh;
+        float lobe = s->alpha2 / (PI_F * t * t)
+                     / (4.0f * mu * (1.0f + mesh_ggx_lambda(s->alpha2, mu) + mesh_ggx_lambda(s->alpha2, cos_l)));
+        float f1 = 1.0f - vh, f2 = f1 * f1, f5 = f2 * f2 * f1;
+        c += (s->metallic * lobe) * (s->base + (1.0f - s->base) * f5) * s->metal_gain;
+        if (s->eta != 1.0f)
+            c += ((1.0f - s->metallic) * lobe * mesh_fresnel_dielectric(vh, s->eta) * s->dielectric_gain);
+    }
+    return c * e * visible;
 }
 
 /* Traces rays for the tests and the benchmark: ray i starts at origins[i].xyz, runs along

@@ -871,9 +871,10 @@ inline MeshHit mesh_primary_hit(MESH_SCENE_ARGS, float3 o, float3 d, float2 rang
     return h;
 }
 
-/* The opaque Lambertian surface where the camera ray stopped (MeshHit, world ray ow + t dw)
- * behind what the ray gathered in front of it: albedo x ambient + emission + each lamp's
- * albedo / pi x irradiance cos, blocked by meshes (a shadow ray from just off the surface)
+/* The opaque surface where the camera ray stopped (MeshHit, world ray ow + t dw) behind what
+ * the ray gathered in front of it: its reflectance toward the viewer x ambient + emission +
+ * each lamp's light through the diffuse and the GGX lobes (cl/mesh.cl mesh_lamp_radiance),
+ * blocked by meshes (a shadow ray from just off the surface)
  * and times the particles' transmittance toward the lamp (every particle read, as on a
  * particle surface). A holdout surface adds nothing and keeps the transmittance: the pixel's
  * alpha is the opacity in front of it. Returns the shadow rays' particle accesses. */
@@ -886,17 +887,18 @@ inline uint shade_mesh_hit(PARTICLE_ARGS, global const float4 *materials, global
     int slot = mesh_materials[hit.j];
     float4 eh = mesh_emission_holdout(mesh_shading, slot);
     if (eh.w > 0.5f) return 0u;
-    float3 albedo = mesh_albedo_alpha(mesh_shading, slot).xyz;
     float3 p = ow + hit.t * dw;
     float3 ng = mesh_geometric_normal(mesh_triangles, hit.j);
     float3 n = mesh_shading_normal(mesh_normals, hit.j, hit.u, hit.v);
     if (dot(ng, dw) > 0.0f) { ng = -ng; n = -n; }   /* the side the ray sees (two-sided, as Cycles) */
+    float3 view = -normalize(dw);
+    MeshSurface surface = mesh_surface(mesh_shading, slot, dot(n, view));
     Lighting lit = { lighting.x, lighting.y, step_local * (lighting.z / 1000.0f), lighting.w / 1000000.0f,
                      rng_uniform(key, RNG_STREAM_LIGHT), 0u };
     /* off the surface by more than the rounding of p, toward the side that is lit */
     float3 origin = p + (1e-5f * (fmax(fmax(fabs(p.x), fabs(p.y)), fabs(p.z)) + hit.t) + 1e-30f) * ng;
     float3 x = (float3)(dot(m0.xyz, origin) + m0.w, dot(m1.xyz, origin) + m1.w, dot(m2.xyz, origin) + m2.w);
-    float3 c = albedo * ambient + eh.xyz;
+    float3 c = surface.reflectance * ambient + eh.xyz;
     for (int i = 0; i < n_lights; ++i) {
         float3 e;
         float distance;
@@ -914,12 +916,12 @@ inline uint shade_mesh_hit(PARTICLE_ARGS, global const float4 *materials, global
                 visible = shadow_transmittance(PARTICLE_PASS, materials, tf, box_lo, box_hi, m0, m1, m2, primary,
                                                1.0f, &lit, x + start * dl, l, distance - start, (uint)i + 201u);
         }
-        c += mesh_lambert(albedo, n, l, e, visible);
+        c += mesh_lamp_radiance(&surface, n, view, l, e, visible);
     }
 #if RENDER_PASSES
     float share = r->transmittance;
     r->surface += share * c;
-    r->albedo += share * albedo;
+    r->albedo += share * surface.reflectance;
     r->denoise_normal += share * (float3)(dot(n, normalize(frame_u.xyz)), dot(n, normalize(frame_v.xyz)),
                                           dot(n, normalize(cam_forward.xyz)));
     if (r->depth_t < 0.0f) {
