@@ -15,9 +15,11 @@ import numpy as np
 from ..kernels.mesh import MeshAccelerator, MeshMaterial, SceneMeshes, empty_mesh_set, make_mesh_set, merge
 from .scene_export import is_sph_object
 
-# the lambert shading the renderer has: a Principled BSDF's other lobes are left out (said once)
-IGNORED_PRINCIPLED = (("Metallic", 0.0), ("Transmission Weight", 0.0), ("Coat Weight", 0.0),
-                      ("Subsurface Weight", 0.0), ("Sheen Weight", 0.0))
+# the Principled BSDF's inputs the renderer does not shade, with the value at which they
+# change nothing (a warning names each one set otherwise)
+IGNORED_PRINCIPLED = (("Transmission Weight", 0.0), ("Coat Weight", 0.0), ("Subsurface Weight", 0.0),
+                      ("Sheen Weight", 0.0), ("Anisotropic", 0.0), ("Thin Film Thickness", 0.0),
+                      ("Diffuse Roughness", 0.0), ("Specular Tint", (1.0, 1.0, 1.0)))
 
 
 def _socket_value(node, name: str, warnings: list, what: str):
@@ -48,9 +50,10 @@ def _surface_node(material):
 
 
 def mesh_material(material, obj, holdout: bool, warnings: list) -> MeshMaterial:
-    """The renderer's material of a slot: the Principled BSDF's Base Color, Alpha and Emission
-    (Color x Strength), a Diffuse BSDF's Color, an Emission shader, a Holdout shader; without
-    a material the object colour; otherwise the material's viewport colour, with a warning."""
+    """The renderer's material of a slot: the Principled BSDF's Base Color, Metallic,
+    Roughness, IOR, Specular IOR Level, distribution, Alpha and Emission (Color x Strength), a
+    Diffuse BSDF's Color, an Emission shader, a Holdout shader; without a material the object
+    colour; otherwise the material's viewport colour, with a warning."""
     if holdout:
         return MeshMaterial(holdout=True)
     if material is None:
@@ -64,12 +67,21 @@ def mesh_material(material, obj, holdout: bool, warnings: list) -> MeshMaterial:
         colour = _socket_value(node, "Emission Color", warnings, what) or (0.0, 0.0, 0.0)
         for name, off in IGNORED_PRINCIPLED:
             value = _socket_value(node, name, [], what)
-            if value is not None and value != off:
-                warnings.append(f"{what}: Principled '{name}' {value:g} is ignored (meshes are shaded "
-                                "Lambertian: Base Color, Alpha, Emission)")
+            if value is None:
+                continue
+            shown = value[:len(off)] if isinstance(off, tuple) else value
+            if shown != off:
+                text = " ".join(f"{v:g}" for v in shown) if isinstance(off, tuple) else f"{shown:g}"
+                warnings.append(f"{what}: Principled '{name}' {text} is ignored (meshes shade Base Color, "
+                                "Metallic, Roughness, IOR, Specular IOR Level, Alpha and Emission)")
         return MeshMaterial(albedo=_socket_value(node, "Base Color", warnings, what)[:3],
                             alpha=_socket_value(node, "Alpha", warnings, what),
-                            emission=tuple(strength * c for c in colour[:3]))
+                            emission=tuple(strength * c for c in colour[:3]),
+                            roughness=_socket_value(node, "Roughness", warnings, what),
+                            metallic=_socket_value(node, "Metallic", warnings, what),
+                            ior=_socket_value(node, "IOR", warnings, what),
+                            specular_ior_level=_socket_value(node, "Specular IOR Level", warnings, what),
+                            multiscatter=node.distribution == "MULTI_GGX")
     if node.type == "BSDF_DIFFUSE":
         return MeshMaterial(albedo=_socket_value(node, "Color", warnings, what)[:3])
     if node.type == "EMISSION":

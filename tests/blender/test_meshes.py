@@ -477,3 +477,101 @@ def test_the_fast_attribute_reads_equal_the_loop_triangles(scene):
         corner = np.empty(len(mesh.loops), np.int32)
         mesh.loops.foreach_get("vertex_index", corner)
         assert np.array_equal(corner_vert, corner)
+
+
+def glossy(name, colour, distribution="MULTI_GGX", **inputs):
+    """A Principled BSDF of Base Color ``colour`` and the other inputs given by name (the
+    node's defaults otherwise: Roughness 0.5, IOR 1.5, Specular IOR Level 0.5, Multiscatter
+    GGX)."""
+    mat = bpy.data.materials.new(name)
+    if mat.node_tree is None:
+        mat.use_nodes = True
+    node = next(n for n in mat.node_tree.nodes if n.type == "BSDF_PRINCIPLED")
+    node.inputs["Base Color"].default_value = (*colour, 1.0)
+    node.distribution = distribution
+    for key, value in inputs.items():
+        node.inputs[key].default_value = value
+    return mat
+
+
+# (name, Base Color, inputs): a metal at two roughnesses, a glossy dielectric, the node's
+# defaults, a half-metal of another IOR and Specular IOR Level, a metal with the GGX distribution
+GLOSSY_CASES = (("metal 0.3", (0.9, 0.6, 0.3), {"Metallic": 1.0, "Roughness": 0.3}),
+                ("metal 0.6", (0.9, 0.6, 0.3), {"Metallic": 1.0, "Roughness": 0.6}),
+                ("dielectric 0.3", (0.2, 0.4, 0.8), {"Roughness": 0.3}),
+                ("default", (0.8, 0.8, 0.8), {}),
+                ("mixed", (0.2, 0.5, 0.8), {"Metallic": 0.5, "Roughness": 0.4, "IOR": 1.33,
+                                            "Specular IOR Level": 0.8}),
+                ("metal 0.6 GGX", (0.9, 0.6, 0.3), {"Metallic": 1.0, "Roughness": 0.6, "distribution": "GGX"}))
+
+
+def _glossy_errors(scene, stage, tmp_path, cases, view_degrees):
+    """{(case, view): (engine mean rgb, Cycles mean rgb)} over the plane's pixels, seen by an
+    orthographic camera at ``view_degrees`` from the vertical from the side opposite the sun
+    (60: the mirror direction), at y = 5, beside the cube, the slab and their shadows."""
+    out = {}
+    for name, colour, inputs in cases:
+        stage["plane"].data.materials[0] = glossy(name, colour, **inputs)
+        for view in view_degrees:
+            a = math.radians(view)
+            ortho_camera(scene, (0.0, 5.0, PLANE_Z), (math.sin(a), 0.0, -math.cos(a)), 2.0, f"{name}{view}")
+            cycles = render(scene, tmp_path, f"{name}{view}_cycles", "CYCLES")
+            ours = render(scene, tmp_path, f"{name}{view}")
+            assert np.all(cycles["IndexOB"] == PLANE)
+            out[name, view] = ours["Combined"][..., :3].mean((0, 1)), cycles["Combined"][..., :3].mean((0, 1))
+            got, want = out[name, view]
+            print(f"{name}, view {view} deg: engine {np.round(got, 4)}, Cycles {np.round(want, 4)}, "
+                  f"error {np.round(got / want - 1, 4)}")
+    return out
+
+
+def test_glossy_planes_under_the_sun_equal_cycles(stage, scene, tmp_path):
+    """Metallic and dielectric planes (the Principled BSDF's Roughness, Metallic, IOR and
+    Specular IOR Level, Multiscatter GGX and GGX) under the sun, at the mirror direction and
+    10 degrees off it: each channel's mean over the plane within 1 % of Cycles' (the issue
+    asks 3 %; 0.13 % is the largest error measured, the metal of Roughness 0.3 at its
+    mirror peak)."""
+    errors = _glossy_errors(scene, stage, tmp_path, GLOSSY_CASES, (60, 50))
+    for key, (got, want) in errors.items():
+        assert np.all(np.abs(got / want - 1) < 0.01), (key, got, want)
+    # the highlight matters: at the mirror direction the metal reads many times a Lambertian plane
+    assert errors["metal 0.3", 60][1][0] > 10 * 0.9 * 3.0 / math.pi * math.cos(SUN)
+
+
+def test_glossy_planes_under_a_grey_world_equal_cycles(stage, scene, tmp_path):
+    """The world's light reflected by a metal and by the default dielectric (the engine's
+    ambient term times the lobes' albedo toward the viewer): within 3 % of Cycles'."""
+    stage["sun"].data.energy = 0.0
+    world = scene.world
+    world.color = (0.25, 0.25, 0.25)
+    if world.node_tree is not None:
+        next(n for n in world.node_tree.nodes if n.type == "BACKGROUND").inputs["Color"].default_value = (0.25, 0.25, 0.25, 1)
+    scene.cycles.samples = 64
+    errors = _glossy_errors(scene, stage, tmp_path, (GLOSSY_CASES[0], GLOSSY_CASES[3]), (50,))
+    for key, (got, want) in errors.items():
+        assert np.all(np.abs(got / want - 1) < 0.03), (key, got, want)
+
+
+def test_the_principled_inputs_reach_the_mesh_material_and_the_rest_is_named(stage, scene):
+    """Roughness, Metallic, IOR, Specular IOR Level and the distribution go into the slot
+    without a warning; an input the renderer does not shade (Coat, a tinted specular) is
+    named in one."""
+    import sys
+    from conftest import ADDON
+    export = sys.modules[f"{ADDON}.render_engine.mesh_export"]
+    mat = glossy("shiny", (0.9, 0.6, 0.3), distribution="GGX", Metallic=0.7, Roughness=0.3, IOR=1.33,
+                 **{"Specular IOR Level": 0.8})
+    stage["plane"].data.materials[0] = mat
+    mesh, materials, warnings = export.export_meshes(bpy.context.evaluated_depsgraph_get())
+    plane = materials[int(mesh.materials[np.abs(mesh.vertices[mesh.triangles][..., 0]).max(1) > 9.9][0])]
+    assert not warnings
+    assert (plane.roughness, plane.metallic, plane.specular_ior_level, plane.multiscatter) == pytest.approx(
+        (0.3, 0.7, 0.8, False))
+    assert plane.ior == pytest.approx(1.33) and np.allclose(plane.albedo, (0.9, 0.6, 0.3))
+    node = next(n for n in mat.node_tree.nodes if n.type == "BSDF_PRINCIPLED")
+    node.inputs["Coat Weight"].default_value = 0.5
+    node.inputs["Specular Tint"].default_value = (1.0, 0.5, 0.5, 1.0)
+    _, _, warnings = export.export_meshes(bpy.context.evaluated_depsgraph_get())
+    assert any("'Coat Weight' 0.5 is ignored" in w for w in warnings), warnings
+    assert any("'Specular Tint' 1 0.5 0.5 is ignored" in w for w in warnings), warnings
+    assert not any("Metallic" in w.split("is ignored")[0] for w in warnings)
