@@ -162,20 +162,10 @@ def specular_rows(base_color, roughness: float, metallic: float, eta: float, mul
         # Lambertian: no lobe, the diffuse unweighted (nothing to integrate)
         rows = np.tile([1.0, 0.0, 0.0, 1.0], (len(mu), 1))
         return {"alpha2": roughness ** 4, "metal_fms": np.zeros(3), "dielectric_fms": 0.0}, rows
-    return _lobe_rows(tuple(float(c) for c in base), roughness, float(eta), bool(multiscatter))
-
-
-@functools.lru_cache(maxsize=256)
-def _lobe_rows(base: tuple, roughness: float, eta: float, multiscatter: bool):
-    """specular_rows' integrals, kept per material (a frame's materials are packed anew each
-    frame; their integrals take a quarter of a second)."""
-    base = np.asarray(base)
-    mu = mu_nodes()
     has_dielectric = eta != 1.0
-    integrals = lobe_integrals(roughness, eta if has_dielectric else 1.5, mu)
+    integrals, e_average = _integrals(roughness, float(eta) if has_dielectric else 1.5, bool(multiscatter))
     e = integrals["E"]
     missing = (1.0 - e) / np.maximum(e, 1e-6)
-    e_average = average_albedo(roughness) if multiscatter else 1.0
     metal_fms = multiple_bounce_fresnel(base + (1.0 - base) / 21.0, e_average) if multiscatter else np.zeros(3)
     dielectric_fms = 0.0
     diffuse = np.ones(len(mu))
@@ -190,6 +180,14 @@ def _lobe_rows(base: tuple, roughness: float, eta: float, multiscatter: bool):
         diffuse = np.clip(1.0 - estimate, 0.0, 1.0)
     rows = np.stack([e, integrals["E_schlick"], e_dielectric, diffuse], axis=1)
     return {"alpha2": roughness ** 4, "metal_fms": metal_fms, "dielectric_fms": dielectric_fms}, rows
+
+
+@functools.lru_cache(maxsize=256)
+def _integrals(roughness: float, eta: float, multiscatter: bool):
+    """(lobe_integrals at mu_nodes(), E_avg or 1 without multiscatter), kept per roughness and
+    index: a frame's materials are packed anew each frame, and these take a tenth of a second
+    of CPU per material; nothing else of the material enters them."""
+    return lobe_integrals(roughness, eta, mu_nodes()), (average_albedo(roughness) if multiscatter else 1.0)
 
 
 def _at_view(rows: np.ndarray, mu: float) -> np.ndarray:

@@ -505,11 +505,13 @@ GLOSSY_CASES = (("metal 0.3", (0.9, 0.6, 0.3), {"Metallic": 1.0, "Roughness": 0.
                 ("metal 0.6 GGX", (0.9, 0.6, 0.3), {"Metallic": 1.0, "Roughness": 0.6, "distribution": "GGX"}))
 
 
-def _glossy_errors(scene, stage, tmp_path, cases, view_degrees):
+def _glossy_errors(scene, stage, tmp_path, cases, view_degrees, peaks=None):
     """{(case, view): (engine mean rgb, Cycles mean rgb)} over the plane's pixels, seen by an
     orthographic camera at ``view_degrees`` from the vertical from the side opposite the sun
-    (60: the mirror direction), at y = 5, beside the cube, the slab and their shadows."""
+    (60: the mirror direction), at y = 5, beside the cube, the slab and their shadows.
+    ``peaks`` gets the brightest over the darkest red of Cycles' image per key."""
     out = {}
+    peaks = {} if peaks is None else peaks
     for name, colour, inputs in cases:
         stage["plane"].data.materials[0] = glossy(name, colour, **inputs)
         for view in view_degrees:
@@ -520,6 +522,7 @@ def _glossy_errors(scene, stage, tmp_path, cases, view_degrees):
             assert np.all(cycles["IndexOB"] == PLANE)
             out[name, view] = ours["Combined"][..., :3].mean((0, 1)), cycles["Combined"][..., :3].mean((0, 1))
             got, want = out[name, view]
+            peaks[name, view] = cycles["Combined"][..., 0].max() / cycles["Combined"][..., 0].min()
             print(f"{name}, view {view} deg: engine {np.round(got, 4)}, Cycles {np.round(want, 4)}, "
                   f"error {np.round(got / want - 1, 4)}")
     return out
@@ -550,6 +553,22 @@ def test_glossy_planes_under_a_grey_world_equal_cycles(stage, scene, tmp_path):
     errors = _glossy_errors(scene, stage, tmp_path, (GLOSSY_CASES[0], GLOSSY_CASES[3]), (50,))
     for key, (got, want) in errors.items():
         assert np.all(np.abs(got / want - 1) < 0.03), (key, got, want)
+
+
+def test_glossy_planes_under_a_point_lamp_equal_cycles(stage, scene, tmp_path):
+    """A Point lamp of 100 W one unit over the plane (the sun off), the plane seen at 50
+    degrees: the highlight moves over the pixels, and their mean stays within 1 % of Cycles'
+    for a metal and a dielectric of Roughness 0.3 and the node's defaults."""
+    stage["sun"].data.energy = 0.0
+    lamp = bpy.data.objects.new("point", bpy.data.lights.new("point", "POINT"))
+    lamp.location = (1.0, 5.0, PLANE_Z + 1.0)          # its mirror image at x = -0.19, in view
+    lamp.data.energy, lamp.data.shadow_soft_size = 100.0, 0.0
+    scene.collection.objects.link(lamp)
+    peaks = {}
+    errors = _glossy_errors(scene, stage, tmp_path, [GLOSSY_CASES[k] for k in (0, 2, 3)], (50,), peaks)
+    for key, (got, want) in errors.items():
+        assert np.all(np.abs(got / want - 1) < 0.01), (key, got, want)
+    assert peaks["metal 0.3", 50] > 10, peaks                # the highlight lies among the pixels
 
 
 def test_the_principled_inputs_reach_the_mesh_material_and_the_rest_is_named(stage, scene):
