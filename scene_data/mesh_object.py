@@ -135,7 +135,7 @@ def show_file(obj, entry, path: str | None) -> str | None:
 def solver_body_look(obj, body) -> None:
     """The look of a solver body (readers.solvers.RigidBody) on its mesh object: a material of
     its own, a Principled BSDF with Base Color the body's colour (default grey) and Specular IOR
-    Level 0 (Lambertian, as this engine shades meshes, so Cycles agrees); for a container
+    Level 0 (a matte, Lambertian look); for a container
     (``map_invert``) Backface Culling on and the object's Shadow ray visibility off. The
     winding is flipped by the caller (``sph_source.flip_winding``, write_mesh)."""
     colour = body.color or (0.8, 0.8, 0.8, 1.0)
