@@ -124,16 +124,19 @@ MESH_STACK_SIZE = 64
 # The view cosines at which a mesh material's specular rows are tabulated (kernels/microfacet.py,
 # evenly from 0 to 1, read linearly between them as Cycles reads its 32 x 32 GGX albedo table)
 MESH_SPECULAR_MU_NODES = 32
-# float4 per mesh material in the renderer's table (kernels/mesh.py pack_mesh_materials):
-# MESH_SHADING_HEAD of constants, (albedo rgb, alpha), (emission rgb, holdout 0/1), (culls
-# back faces for camera rays 0/1, casts shadows 0/1, GGX alpha^2, metallic), (metal Fms rgb,
-# dielectric Fms), (dielectric eta (1: no lobe), multiscatter 0/1, 0, 0), then one row per view
-# cosine node: (E, E_schlick, E_dielectric, diffuse weight)
-MESH_SHADING_HEAD = 5
+# float4 per mesh material in the renderer's table (kernels/mesh.py pack_mesh_materials,
+# kernels/microfacet.py Lobes): MESH_SHADING_HEAD of constants, (albedo rgb, alpha), (emission
+# rgb, holdout 0/1), (culls back faces for camera rays 0/1, casts shadows 0/1, GGX alpha^2,
+# metallic), (metal Fms rgb, dielectric eta (1: no lobe)), (dielectric Fms rgb, the exact
+# Fresnel's F0), (metal F82-Tint b rgb, 0), (dielectric F0 x tint rgb, 0); then one row per
+# view cosine node (reflectance rgb, diffuse weight); then the nodes' multiscatter
+# (1 - E) / E, four to a row
+MESH_SHADING_HEAD = 7
+MESH_SHADING_STRIDE = MESH_SHADING_HEAD + MESH_SPECULAR_MU_NODES + MESH_SPECULAR_MU_NODES // 4
+assert MESH_SPECULAR_MU_NODES % 4 == 0, "the multiscatter values fill whole rows"
 # Cycles evaluates no lamp light on a GGX lobe this smooth (alpha_x alpha_y <= 5e-7: a mirror,
 # which only sampled rays see); cl/mesh.cl and kernels/microfacet.py follow
 MESH_SINGULAR_ALPHA2 = 5e-7
-MESH_SHADING_STRIDE = MESH_SHADING_HEAD + MESH_SPECULAR_MU_NODES
 # most surfaces of Alpha < 1 a camera ray passes before it stops at the next one whatever its
 # alpha (cl/render.cl mesh_primary_hit)
 MESH_ALPHA_LAYERS = 8

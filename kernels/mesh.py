@@ -17,8 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .constants import MESH_SHADING_HEAD, MESH_SHADING_STRIDE, MESH_STACK_SIZE
-from .microfacet import specular_eta, specular_rows
+from .constants import MESH_SHADING_HEAD, MESH_SHADING_STRIDE, MESH_SPECULAR_MU_NODES, MESH_STACK_SIZE
+from .microfacet import Lobes, principled_lobes
 
 #: most triangles a leaf holds: fewer make more nodes to test, more make more triangles to test
 LEAF_SIZE = 4
@@ -326,13 +326,14 @@ class MeshMaterial:
     conventions (kernels/microfacet.py): a diffuse ``albedo`` (Base Color, or the object
     colour) under a dielectric GGX lobe of ``roughness`` (alpha = roughness^2) and index
     ``ior`` with F0 scaled by 2 x ``specular_ior_level`` (0: no lobe, the default: Lambertian,
-    as a Diffuse BSDF), mixed with a metallic lobe of F0 = albedo by ``metallic``;
-    ``multiscatter``: the node's Multiscatter GGX distribution (energy compensation), else
-    GGX. Covering with probability ``alpha`` (Alpha; the camera ray passes the rest), emitting
-    ``emission`` (Emission Color x Strength, radiance); ``holdout``: the surface cuts a hole
-    (alpha 0) instead. ``cull_backfaces``: camera rays pass the side its winding turns away
-    from them (Blender's Backface Culling); ``casts_shadow`` False: shadow rays pass it (the
-    object's Shadow ray visibility off)."""
+    as a Diffuse BSDF) and by ``specular_tint``, mixed with a metallic lobe of F0 = albedo
+    (its F82 tint ``specular_tint``) by ``metallic``; ``multiscatter``: the node's
+    Multiscatter GGX distribution (energy compensation), else GGX. Covering with probability
+    ``alpha`` (Alpha; the camera ray passes the rest), emitting ``emission`` (Emission Color
+    x Strength, radiance); ``holdout``: the surface cuts a hole (alpha 0) instead.
+    ``cull_backfaces``: camera rays pass the side its winding turns away from them
+    (Blender's Backface Culling); ``casts_shadow`` False: shadow rays pass it (the object's
+    Shadow ray visibility off)."""
     albedo: tuple = (0.8, 0.8, 0.8)
     alpha: float = 1.0
     emission: tuple = (0.0, 0.0, 0.0)
@@ -343,28 +344,31 @@ class MeshMaterial:
     metallic: float = 0.0
     ior: float = 1.5
     specular_ior_level: float = 0.0
+    specular_tint: tuple = (1.0, 1.0, 1.0)
     multiscatter: bool = True
+
+    def lobes(self) -> Lobes:
+        return principled_lobes(self.albedo, self.roughness, self.metallic, self.ior, self.specular_ior_level,
+                                self.specular_tint, self.multiscatter)
 
 
 def pack_mesh_materials(materials) -> np.ndarray:
     """(MESH_SHADING_STRIDE * max(1, n), 4) float32, cl/render.cl's mesh_shading table, per
-    slot the rows constants.py's MESH_SHADING_STRIDE lists: (albedo rgb, alpha), (emission
-    rgb, holdout), (cull back faces, casts shadow, GGX alpha^2, metallic), (metal Fms rgb,
-    dielectric Fms), (dielectric eta, multiscatter, 0, 0), then the specular rows at the
-    view cosines (kernels/microfacet.py specular_rows)."""
+    slot the rows constants.py's MESH_SHADING_STRIDE lists (the lobes' from
+    kernels/microfacet.py principled_lobes)."""
     materials = list(materials) or [MeshMaterial()]
     table = np.zeros((len(materials), MESH_SHADING_STRIDE, 4), np.float32)
+    nodes = slice(MESH_SHADING_HEAD, MESH_SHADING_HEAD + MESH_SPECULAR_MU_NODES)
     for k, m in enumerate(materials):
-        albedo = np.clip(m.albedo, 0.0, 1.0)
-        metallic = float(np.clip(m.metallic, 0.0, 1.0))
-        eta = specular_eta(m.ior, m.specular_ior_level)
-        constants, rows = specular_rows(albedo, m.roughness, metallic, eta, m.multiscatter)
-        table[k, 0, :3], table[k, 0, 3] = albedo, np.clip(m.alpha, 0.0, 1.0)
+        lobes = m.lobes()
+        table[k, 0, :3], table[k, 0, 3] = lobes.base, np.clip(m.alpha, 0.0, 1.0)
         table[k, 1, :3], table[k, 1, 3] = np.maximum(m.emission, 0.0), float(bool(m.holdout))
-        table[k, 2] = (float(bool(m.cull_backfaces)), float(bool(m.casts_shadow)), constants["alpha2"], metallic)
-        table[k, 3, :3], table[k, 3, 3] = constants["metal_fms"], constants["dielectric_fms"]
-        table[k, 4, 0], table[k, 4, 1] = eta, float(bool(m.multiscatter))
-        table[k, MESH_SHADING_HEAD:] = rows
+        table[k, 2] = (float(bool(m.cull_backfaces)), float(bool(m.casts_shadow)), lobes.alpha2, lobes.metallic)
+        table[k, 3, :3], table[k, 3, 3] = lobes.metal_fms, lobes.eta
+        table[k, 4, :3], table[k, 4, 3] = lobes.dielectric_fms, lobes.f0_exact
+        table[k, 5, :3], table[k, 6, :3] = lobes.metal_b, lobes.dielectric_f0
+        table[k, nodes] = lobes.nodes[:, :4]
+        table[k, nodes.stop:] = lobes.nodes[:, 4].reshape(-1, 4)
     return table.reshape(-1, 4)
 
 

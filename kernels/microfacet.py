@@ -4,31 +4,39 @@ and a NumPy evaluation of the same model for the tests.
 
 The model, as Cycles' Principled BSDF builds its closures (svm closure.h, bsdf_microfacet.h):
 
-- Metallic m: a GGX lobe of weight m whose Fresnel is Schlick's with F0 = Base Color (the
-  F82-Tint model with a white Specular Tint, whose extra term is then zero); the rest is
-  weighted 1 - m.
-- Dielectric: a GGX lobe with the real dielectric Fresnel of the index eta, where Specular
-  IOR Level scales F0 = ((IOR - 1) / (IOR + 1))^2 by 2 x level (0.5 leaves it; 0 removes the
-  lobe) and eta is the index of that F0; under it the Lambertian Base Color, weighted by
-  1 - (the lobe's estimated albedo toward the viewer) (closure_layering_weight).
+- Metallic m: a GGX lobe of weight m with the F82-Tint Fresnel: Schlick's of F0 = Base Color
+  less b cos (1 - cos)^6, b set so that at cos = 1/7 (about 82 degrees) it is Schlick's times
+  Specular Tint (b = 0 for a white tint); the rest is weighted 1 - m.
+- Dielectric: a GGX lobe of the index eta, where Specular IOR Level scales
+  F0 = ((IOR - 1) / (IOR + 1))^2 by 2 x level (0.5 leaves it; 0 removes the lobe) and eta is
+  the index of that F0; its Fresnel rises from F0 x Specular Tint to 1 as the exact dielectric
+  Fresnel of eta rises from F0 to 1 (the exact one for a white tint); under it the Lambertian
+  Base Color, weighted by 1 - (the lobe's estimated albedo toward the viewer, its largest
+  channel) (closure_layering_weight).
 - GGX with alpha = Roughness^2, the height-correlated Smith G2 = 1 / (1 + L(v) + L(l)).
 - Multiscatter GGX (the node's default distribution): each lobe's single-scattering value
   times 1 + Fms (1 - E(mu)) / E(mu), E the lobe's albedo with F = 1 toward the viewer (mu its
   cosine), Fms = Fss E_avg / (1 - Fss (1 - E_avg)) the multiple-bounce Fresnel of Kulla and
   Conty (2017), Fss the lobe's hemispherical-average Fresnel, E_avg = 2 int E(mu) mu dmu.
+  (The metal's Fss is F0 + (1 - F0) / 21 - b / 126; the dielectric's the tinted rise at the
+  exact Fresnel's average.)
   The diffuse under the dielectric then takes 1 - E(mu) (1 + Fms (1 - E) / E) x F_est, with
-  F_est = F0 + (1 - F0) s(mu), s the mean of the Fresnel's normalised rise over the visible
+  F_est = F0 x tint + (1 - F0 x tint) s(mu), s the mean of the Fresnel's normalised rise over the visible
   normals (Cycles' ggx_gen_schlick_ior_s table). With the GGX distribution the factors are 1
   and the diffuse takes 1 - F_est.
 
 Cycles reads E, E_avg and s from tables it precomputed by Monte Carlo over a grid of
-roughness and mu; here they are integrated per material at its own roughness (a quadrature
-over the GGX normal distribution), at MESH_SPECULAR_MU_NODES cosines of the view that the
-kernel interpolates linearly, as Cycles does its tables.
+roughness and mu; here they are integrated at the material's own roughness and index (a
+quadrature over the GGX normal distribution), at MESH_SPECULAR_MU_NODES cosines of the view
+that the kernel interpolates linearly, as Cycles does its tables. The same integrals give the
+material's reflectance under a uniform world toward each view (the ambient term; for a tinted
+metal without the clamp of its Fresnel to [0, 1], which only a strong tint reaches, at grazing
+half-vectors).
 """
 from __future__ import annotations
 
 import functools
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -108,15 +116,16 @@ def _normals(alpha2: float):
 
 
 def lobe_integrals(roughness: float, eta: float, mu) -> dict:
-    """Per view cosine mu (array) the GGX lobe's integrals over the lamps' hemisphere:
-    ``E`` its albedo with F = 1, ``E_schlick`` with F = (1 - v.h)^5, ``E_dielectric`` with
-    the dielectric Fresnel of eta; ``s`` the mean of (F(v.h) - F0) / (1 - F0) over the
-    visible normals (for F_est); every one single scattering, counting only reflections above
-    the surface."""
+    """Per view cosine mu (array) the GGX lobe's integrals over the lamps' hemisphere, single
+    scattering, counting only reflections above the surface: ``E`` its albedo with F = 1,
+    ``E_schlick`` with F = (1 - v.h)^5, ``E_f82`` with F = v.h (1 - v.h)^6 (the F82-Tint term),
+    ``E_rise`` with F = (F(v.h) - F0) / (1 - F0) (F the exact dielectric Fresnel of eta, F0 its
+    value at normal incidence), ``E_dielectric`` with F itself; ``s`` the mean of that rise over
+    the visible normals (Cycles' estimate of the dielectric's albedo, F_est)."""
     alpha2 = float(roughness) ** 4
     h = _normals(alpha2)
     mu = np.atleast_1d(np.asarray(mu, np.float64))
-    out = {k: np.zeros(len(mu)) for k in ("E", "E_schlick", "E_dielectric", "s")}
+    out = {k: np.zeros(len(mu)) for k in ("E", "E_schlick", "E_f82", "E_rise", "E_dielectric", "s")}
     f0 = float(f0_from_ior(eta))
     for i, m in enumerate(mu):
         v = np.array([np.sqrt(max(1.0 - m * m, 0.0)), 0.0, m])
@@ -131,8 +140,11 @@ def lobe_integrals(roughness: float, eta: float, mu) -> dict:
         w_visible = np.where(valid, vh / ((1.0 + lam_v) * m * h[:, 2]), 0.0)
         fresnel = fresnel_dielectric(vh, eta)
         rise = np.clip((fresnel - f0) / (1.0 - f0), 0.0, 1.0) if f0 < 1.0 else np.ones_like(vh)
+        c = np.clip(vh, 0.0, 1.0)
         out["E"][i] = w.mean()
-        out["E_schlick"][i] = (w * (1.0 - np.clip(vh, 0.0, 1.0)) ** 5).mean()
+        out["E_schlick"][i] = (w * (1.0 - c) ** 5).mean()
+        out["E_f82"][i] = (w * c * (1.0 - c) ** 6).mean()
+        out["E_rise"][i] = (w * rise).mean()
         out["E_dielectric"][i] = (w * fresnel).mean()
         out["s"][i] = (w_visible * rise).mean()
     return out
@@ -150,36 +162,82 @@ def multiple_bounce_fresnel(f_average, e_average: float):
     return f * e_average / (1.0 - f * (1.0 - e_average))
 
 
-def specular_rows(base_color, roughness: float, metallic: float, eta: float, multiscatter: bool):
-    """What cl/mesh.cl needs of a material's lobes: (constants, rows) with constants a dict of
-    ``alpha2`` (alpha^2), ``metal_fms`` (rgb), ``dielectric_fms``, and rows
-    (MESH_SPECULAR_MU_NODES, 4) = (E, E_schlick, E_dielectric, the diffuse's weight) at
-    mu_nodes(). Without a dielectric lobe (eta 1) E_dielectric is 0 and the diffuse weighs 1."""
+def f82_tint_b(f0, tint):
+    """The F82-Tint model's b: Schlick's F(1/7) x (1 - tint) x 7 / (6/7)^6, so that
+    F(1/7) = Schlick's F(1/7) x tint (Kutz et al., Novel aspects of the Adobe Standard
+    Material, 2021)."""
+    f = 6.0 / 7.0
+    schlick = f0 + (1.0 - f0) * f ** 5
+    return schlick * (7.0 / f ** 6) * (1.0 - np.asarray(tint, np.float64))
+
+
+@dataclass(frozen=True)
+class Lobes:
+    """A material's lobes as cl/mesh.cl reads them (kernels/mesh.py pack_mesh_materials):
+    base (rgb, the diffuse albedo and the metal's F0), metallic, alpha2 (GGX alpha^2),
+    eta (the dielectric's index, 1: no lobe), f0_exact (the exact Fresnel's value at normal
+    incidence, where the dielectric's rise starts), dielectric_f0 (rgb, F0 x Specular Tint),
+    metal_b (rgb, F82-Tint's b), metal_fms and dielectric_fms (rgb, the multiple-bounce
+    Fresnel; 0 with GGX), and per view cosine node (MESH_SPECULAR_MU_NODES, 5):
+    the reflectance under a uniform white world (rgb), the diffuse's weight, and the
+    multiscatter's (1 - E) / E (0 with GGX)."""
+    base: np.ndarray
+    metallic: float
+    alpha2: float
+    eta: float
+    f0_exact: float
+    dielectric_f0: np.ndarray
+    metal_b: np.ndarray
+    metal_fms: np.ndarray
+    dielectric_fms: np.ndarray
+    nodes: np.ndarray
+
+
+def principled_lobes(base_color, roughness: float = 0.5, metallic: float = 0.0, ior: float = 1.5,
+                     specular_ior_level: float = 0.5, specular_tint=(1.0, 1.0, 1.0),
+                     multiscatter: bool = True) -> Lobes:
+    """The Lobes of a Principled BSDF's inputs (the module docstring says how)."""
     roughness = float(np.clip(roughness, 0.0, 1.0))
+    metallic = float(np.clip(metallic, 0.0, 1.0))
     base = np.clip(np.asarray(base_color, np.float64)[:3], 0.0, 1.0)
-    mu = mu_nodes()
-    if eta == 1.0 and metallic <= 0.0:
-        # Lambertian: no lobe, the diffuse unweighted (nothing to integrate)
-        rows = np.tile([1.0, 0.0, 0.0, 1.0], (len(mu), 1))
-        return {"alpha2": roughness ** 4, "metal_fms": np.zeros(3), "dielectric_fms": 0.0}, rows
+    tint = np.maximum(np.asarray(specular_tint, np.float64)[:3], 0.0)
+    eta = specular_eta(ior, specular_ior_level)
     has_dielectric = eta != 1.0
+    n = MESH_SPECULAR_MU_NODES
+    zero = np.zeros(3)
+    if not has_dielectric and metallic <= 0.0:
+        # Lambertian: no lobe, the diffuse unweighted (nothing to integrate)
+        nodes = np.tile(np.r_[base, 1.0, 0.0], (n, 1))
+        return Lobes(base, 0.0, roughness ** 4, 1.0, 0.0, zero, zero, zero, zero, nodes)
     integrals, e_average = _integrals(roughness, float(eta) if has_dielectric else 1.5, bool(multiscatter))
     e = integrals["E"]
-    missing = (1.0 - e) / np.maximum(e, 1e-6)
-    metal_fms = multiple_bounce_fresnel(base + (1.0 - base) / 21.0, e_average) if multiscatter else np.zeros(3)
-    dielectric_fms = 0.0
-    diffuse = np.ones(len(mu))
-    e_dielectric = np.zeros(len(mu))
+    missing = (1.0 - e) / np.maximum(e, 1e-6) if multiscatter else np.zeros(n)
+    metal_b = zero if np.all(tint >= 1.0) else f82_tint_b(base, np.minimum(tint, 1.0))
+    metal_fms = zero
+    if multiscatter:
+        metal_fms = multiple_bounce_fresnel(base + (1.0 - base) / 21.0 - metal_b / 126.0, e_average)
+    metal = ((base * e[:, None] + (1.0 - base) * integrals["E_schlick"][:, None] - metal_b * integrals["E_f82"][:, None])
+             * (1.0 + metal_fms * missing[:, None]))
+    f0_exact = float(f0_from_ior(eta)) if has_dielectric else 0.0
+    dielectric_f0 = np.clip(f0_exact * tint, 0.0, 1.0) if has_dielectric else zero
+    dielectric_fms = zero
+    diffuse = np.ones(n)
+    coat = np.zeros((n, 3))
     if has_dielectric:
-        e_dielectric = integrals["E_dielectric"]
-        f0 = float(f0_from_ior(eta))
-        estimate = f0 + (1.0 - f0) * integrals["s"]
         if multiscatter:
-            dielectric_fms = float(multiple_bounce_fresnel(fresnel_dielectric_average(eta), e_average))
-            estimate = estimate * e * (1.0 + dielectric_fms * missing)
-        diffuse = np.clip(1.0 - estimate, 0.0, 1.0)
-    rows = np.stack([e, integrals["E_schlick"], e_dielectric, diffuse], axis=1)
-    return {"alpha2": roughness ** 4, "metal_fms": metal_fms, "dielectric_fms": dielectric_fms}, rows
+            rise = np.clip((fresnel_dielectric_average(eta) - f0_exact) / (1.0 - f0_exact), 0.0, 1.0)
+            dielectric_fms = multiple_bounce_fresnel(dielectric_f0 + (1.0 - dielectric_f0) * rise, e_average)
+        gain = 1.0 + dielectric_fms * missing[:, None]
+        # the exact rise from F0 x tint to 1: F0 x tint x (E - E_rise) + E_rise
+        coat = (dielectric_f0 * (e - integrals["E_rise"])[:, None] + integrals["E_rise"][:, None]) * gain
+        estimate = dielectric_f0 + (1.0 - dielectric_f0) * integrals["s"][:, None]
+        if multiscatter:
+            estimate = estimate * e[:, None] * gain
+        diffuse = np.clip(1.0 - estimate.max(axis=1), 0.0, 1.0)
+    reflectance = metallic * metal + (1.0 - metallic) * (diffuse[:, None] * base + coat)
+    nodes = np.concatenate([reflectance, diffuse[:, None], missing[:, None]], axis=1)
+    return Lobes(base, metallic, roughness ** 4, float(eta), f0_exact, dielectric_f0, metal_b, metal_fms,
+                 dielectric_fms, nodes)
 
 
 @functools.lru_cache(maxsize=256)
@@ -190,47 +248,42 @@ def _integrals(roughness: float, eta: float, multiscatter: bool):
     return lobe_integrals(roughness, eta, mu_nodes()), (average_albedo(roughness) if multiscatter else 1.0)
 
 
-def _at_view(rows: np.ndarray, mu: float) -> np.ndarray:
-    """The rows at view cosine mu, linearly between the nodes (as the kernel reads them)."""
-    x = np.clip(mu, 0.0, 1.0) * (len(rows) - 1)
-    k = min(int(x), len(rows) - 2)
-    return rows[k] + (x - k) * (rows[k + 1] - rows[k])
+def _at_view(nodes: np.ndarray, mu: float) -> np.ndarray:
+    """The nodes' values at view cosine mu, linearly between them (as the kernel reads them)."""
+    x = np.clip(mu, 0.0, 1.0) * (len(nodes) - 1)
+    k = min(int(x), len(nodes) - 2)
+    return nodes[k] + (x - k) * (nodes[k + 1] - nodes[k])
 
 
-def reflectance(base_color, metallic, eta, constants, rows, mu: float, multiscatter: bool) -> np.ndarray:
+def reflectance(lobes: Lobes, mu: float) -> np.ndarray:
     """rgb: the share of a uniform white world's light the surface reflects toward a viewer
     at cosine mu (its ambient factor and its albedo pass)."""
-    base = np.clip(np.asarray(base_color, np.float64)[:3], 0.0, 1.0)
-    e, e_schlick, e_dielectric, diffuse = _at_view(rows, mu)
-    missing = (1.0 - e) / max(e, 1e-6) if multiscatter else 0.0
-    metal = (base * e + (1.0 - base) * e_schlick) * (1.0 + constants["metal_fms"] * missing)
-    dielectric = e_dielectric * (1.0 + constants["dielectric_fms"] * missing)
-    return metallic * metal + (1.0 - metallic) * (diffuse * base + dielectric)
+    return _at_view(lobes.nodes, mu)[:3]
 
 
-def lamp_radiance(base_color, metallic, eta, constants, rows, n, v, l, irradiance, multiscatter: bool):
+def lamp_radiance(lobes: Lobes, n, v, l, irradiance) -> np.ndarray:
     """rgb radiance toward unit direction v of a surface of unit normal n lit from unit
     direction l by ``irradiance`` (rgb, normal incidence): the lobes and the diffuse as the
     module docstring says, the NumPy twin of cl/mesh.cl mesh_lamp_radiance."""
     n, v, l = (np.asarray(a, np.float64) for a in (n, v, l))
-    base = np.clip(np.asarray(base_color, np.float64)[:3], 0.0, 1.0)
     mu, cos_l = float(n @ v), float(n @ l)
     if cos_l <= 0.0:
         return np.zeros(3)
-    row = _at_view(rows, mu)
-    e, diffuse = row[0], row[3]
-    out = (1.0 - metallic) * diffuse * base / np.pi * cos_l
-    alpha2 = constants["alpha2"]
+    node = _at_view(lobes.nodes, mu)
+    diffuse, missing = node[3], node[4]
+    out = (1.0 - lobes.metallic) * diffuse * lobes.base / np.pi * cos_l
+    alpha2 = lobes.alpha2
     if alpha2 > MESH_SINGULAR_ALPHA2 and mu > 0.0:
         h = v + l
         h /= np.linalg.norm(h)
         vh = max(float(v @ h), 0.0)
         g2 = 1.0 / (1.0 + ggx_lambda(alpha2, mu) + ggx_lambda(alpha2, cos_l))
         lobe = ggx_distribution(alpha2, float(n @ h)) * g2 / (4.0 * mu)      # x cos_l / cos_l
-        missing = (1.0 - e) / max(e, 1e-6) if multiscatter else 0.0
-        schlick = base + (1.0 - base) * (1.0 - vh) ** 5
-        out = out + metallic * lobe * schlick * (1.0 + constants["metal_fms"] * missing)
-        if eta != 1.0:
-            out = out + (1.0 - metallic) * lobe * float(fresnel_dielectric(vh, eta)) * (
-                1.0 + constants["dielectric_fms"] * missing)
+        s = 1.0 - vh
+        metal = np.clip(lobes.base + (1.0 - lobes.base) * s ** 5 - lobes.metal_b * vh * s ** 6, 0.0, 1.0)
+        out = out + lobes.metallic * lobe * metal * (1.0 + lobes.metal_fms * missing)
+        if lobes.eta != 1.0:
+            rise = float(np.clip((fresnel_dielectric(vh, lobes.eta) - lobes.f0_exact) / (1.0 - lobes.f0_exact), 0.0, 1.0))
+            fresnel = lobes.dielectric_f0 + (1.0 - lobes.dielectric_f0) * rise
+            out = out + (1.0 - lobes.metallic) * lobe * fresnel * (1.0 + lobes.dielectric_fms * missing)
     return out * np.asarray(irradiance, np.float64)

@@ -19,7 +19,7 @@ from .scene_export import is_sph_object
 # change nothing (a warning names each one set otherwise)
 IGNORED_PRINCIPLED = (("Transmission Weight", 0.0), ("Coat Weight", 0.0), ("Subsurface Weight", 0.0),
                       ("Sheen Weight", 0.0), ("Anisotropic", 0.0), ("Thin Film Thickness", 0.0),
-                      ("Diffuse Roughness", 0.0), ("Specular Tint", (1.0, 1.0, 1.0)))
+                      ("Diffuse Roughness", 0.0))
 
 
 def _socket_value(node, name: str, warnings: list, what: str):
@@ -51,7 +51,8 @@ def _surface_node(material):
 
 def mesh_material(material, obj, holdout: bool, warnings: list) -> MeshMaterial:
     """The renderer's material of a slot: the Principled BSDF's Base Color, Metallic,
-    Roughness, IOR, Specular IOR Level, distribution, Alpha and Emission (Color x Strength), a
+    Roughness, IOR, Specular IOR Level and Tint, distribution, Alpha and Emission (Color x
+    Strength), a
     Diffuse BSDF's Color, an Emission shader, a Holdout shader; without a material the object
     colour; otherwise the material's viewport colour, with a warning."""
     if holdout:
@@ -73,7 +74,7 @@ def mesh_material(material, obj, holdout: bool, warnings: list) -> MeshMaterial:
             if shown != off:
                 text = " ".join(f"{v:g}" for v in shown) if isinstance(off, tuple) else f"{shown:g}"
                 warnings.append(f"{what}: Principled '{name}' {text} is ignored (meshes shade Base Color, "
-                                "Metallic, Roughness, IOR, Specular IOR Level, Alpha and Emission)")
+                                "Metallic, Roughness, IOR, Specular IOR Level and Tint, Alpha and Emission)")
         return MeshMaterial(albedo=_socket_value(node, "Base Color", warnings, what)[:3],
                             alpha=_socket_value(node, "Alpha", warnings, what),
                             emission=tuple(strength * c for c in colour[:3]),
@@ -81,6 +82,7 @@ def mesh_material(material, obj, holdout: bool, warnings: list) -> MeshMaterial:
                             metallic=_socket_value(node, "Metallic", warnings, what),
                             ior=_socket_value(node, "IOR", warnings, what),
                             specular_ior_level=_socket_value(node, "Specular IOR Level", warnings, what),
+                            specular_tint=_socket_value(node, "Specular Tint", warnings, what)[:3],
                             multiscatter=node.distribution == "MULTI_GGX")
     if node.type == "BSDF_DIFFUSE":
         return MeshMaterial(albedo=_socket_value(node, "Color", warnings, what)[:3])

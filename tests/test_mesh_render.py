@@ -220,10 +220,13 @@ GLOSSY = (MeshMaterial((0.9, 0.6, 0.3), roughness=0.3, metallic=1.0),
           MeshMaterial((0.9, 0.6, 0.3), roughness=0.6, metallic=1.0, multiscatter=False),
           MeshMaterial((ALBEDO,) * 3, roughness=0.3, specular_ior_level=0.5),
           MeshMaterial((0.2, 0.5, 0.8), roughness=0.5, metallic=0.4, ior=1.45, specular_ior_level=0.8),
+          MeshMaterial((0.9, 0.6, 0.3), roughness=0.4, metallic=0.6, specular_ior_level=0.5,
+                       specular_tint=(0.3, 0.6, 1.0)),
           MeshMaterial((ALBEDO,) * 3, roughness=0.01, specular_ior_level=0.5))       # a mirror: no lamp
 
 
-@pytest.mark.parametrize("material", GLOSSY, ids=["metal0.3", "metal0.6ggx", "dielectric0.3", "mixed", "mirror"])
+@pytest.mark.parametrize("material", GLOSSY, ids=["metal0.3", "metal0.6ggx", "dielectric0.3", "mixed", "tinted",
+                                                  "mirror"])
 def test_glossy_planes_are_the_numpy_model_of_the_principled_lobes(renderer, slab, material):
     """A plane under the sun and a grey world, seen at 50 degrees from the vertical from the
     sun's side opposite (10 degrees off the mirror direction): every pixel reads
@@ -237,13 +240,9 @@ def test_glossy_planes_are_the_numpy_model_of_the_principled_lobes(renderer, sla
     meshes = scene_meshes(renderer, quad(PLANE_Z, half=20.0), [material])
     ambient = (0.25, 0.25, 0.25)
     rgba = render(renderer, slab, camera, meshes, ambient=ambient).rgba
-    eta = microfacet.specular_eta(material.ior, material.specular_ior_level)
-    constants, rows = microfacet.specular_rows(material.albedo, material.roughness, material.metallic, eta,
-                                               material.multiscatter)
+    lobes = material.lobes()
     n, v = np.array([0.0, 0.0, 1.0]), -travel
-    args = (material.albedo, material.metallic, eta, constants, rows)
-    want = (microfacet.lamp_radiance(*args, n, v, -SUN_DIR, (E, E, E), material.multiscatter)
-            + 0.25 * microfacet.reflectance(*args, float(n @ v), material.multiscatter))
+    want = microfacet.lamp_radiance(lobes, n, v, -SUN_DIR, (E, E, E)) + 0.25 * microfacet.reflectance(lobes, n @ v)
     lambert = (1 - material.metallic) * np.asarray(material.albedo) * (E / np.pi * np.cos(SUN) + 0.25)
     print(f"plane: {rgba[..., :3].mean((0, 1))}, model {want}, Lambert alone {lambert}")
     np.testing.assert_allclose(rgba[..., :3].reshape(-1, 3), np.tile(want, (16, 1)), rtol=2e-4)

@@ -50,13 +50,28 @@ def test_specular_ior_level_scales_f0():
 @pytest.mark.parametrize("roughness", [0.3, 0.6, 1.0])
 def test_multiscatter_ggx_keeps_a_white_furnace_white(roughness):
     """A white metal under a white world reflects it all at every view; a white dielectric
-    over a white diffuse within 3 % (Cycles' estimate of the coat's albedo is not exact)."""
+    over a white diffuse within 3 % (Cycles' estimate of the coat's albedo is not exact);
+    single-scattering GGX loses light."""
     for mu in (0.2, 0.5, 0.9):
-        metal = microfacet.specular_rows((1, 1, 1), roughness, 1.0, 1.5, True)
-        r = microfacet.reflectance((1, 1, 1), 1.0, 1.5, *metal, mu, True)
-        np.testing.assert_allclose(r, 1.0, atol=2e-3)
-        plastic = microfacet.specular_rows((1, 1, 1), roughness, 0.0, 1.5, True)
-        r = microfacet.reflectance((1, 1, 1), 0.0, 1.5, *plastic, mu, True)
-        np.testing.assert_allclose(r, 1.0, atol=0.03)
-        single = microfacet.specular_rows((1, 1, 1), roughness, 1.0, 1.5, False)
-        assert microfacet.reflectance((1, 1, 1), 1.0, 1.5, *single, mu, False)[0] < 0.99
+        metal = microfacet.principled_lobes((1, 1, 1), roughness, metallic=1.0)
+        np.testing.assert_allclose(microfacet.reflectance(metal, mu), 1.0, atol=2e-3)
+        plastic = microfacet.principled_lobes((1, 1, 1), roughness)
+        np.testing.assert_allclose(microfacet.reflectance(plastic, mu), 1.0, atol=0.03)
+        single = microfacet.principled_lobes((1, 1, 1), roughness, metallic=1.0, multiscatter=False)
+        assert microfacet.reflectance(single, mu)[0] < 0.99
+
+
+def test_f82_tint_scales_schlick_at_82_degrees():
+    """F82-Tint's b makes the metal's Fresnel at cos = 1/7 Schlick's times the tint."""
+    f0, tint = np.array([0.9, 0.6, 0.3]), np.array([1.0, 0.5, 0.2])
+    b = microfacet.f82_tint_b(f0, tint)
+    c = 1 / 7
+    schlick = f0 + (1 - f0) * (1 - c) ** 5
+    np.testing.assert_allclose(schlick - b * c * (1 - c) ** 6, schlick * tint, rtol=1e-12)
+
+
+def test_a_tinted_dielectric_at_normal_incidence_reflects_f0_times_the_tint():
+    """Near a mirror (Roughness 0.05) seen from above, the coat reflects F0 x tint of a white
+    world and the rest reaches the diffuse."""
+    lobes = microfacet.principled_lobes((0, 0, 0), 0.05, specular_tint=(1.0, 0.5, 0.0))
+    np.testing.assert_allclose(microfacet.reflectance(lobes, 1.0), [0.04, 0.02, 0.0], atol=1e-3)

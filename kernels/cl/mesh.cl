@@ -213,15 +213,18 @@ inline float4 mesh_emission_holdout(global const float4 *mesh_shading, int slot)
 }
 
 /* A mesh material seen by one viewer: the Principled BSDF's lobes with Cycles' conventions
- * (kernels/microfacet.py says which; its rows hold what does not depend on the lamps), the
- * material's rows read at the view cosine mu, linearly between the MESH_SPECULAR_MU_NODES
- * nodes from 0 to 1, as Cycles reads its albedo tables. */
+ * (kernels/microfacet.py says which; its rows hold what does not depend on the lamps, the
+ * layout constants.py's MESH_SHADING_STRIDE lists), read at the view cosine mu, linearly
+ * between the MESH_SPECULAR_MU_NODES nodes from 0 to 1, as Cycles reads its albedo tables. */
 typedef struct {
     float3 base;                  /* Base Color: the diffuse albedo and the metal's F0 */
     float metallic, alpha2, eta;  /* GGX alpha^2; eta 1: no dielectric lobe */
+    float f0_exact;               /* the exact Fresnel's F0, where the dielectric's rise starts */
+    float3 dielectric_f0;         /* F0 x Specular Tint */
+    float3 metal_b;               /* F82-Tint's b */
     float3 metal_gain;            /* Multiscatter GGX: 1 + Fms (1 - E(mu)) / E(mu) (1 with GGX) */
-    float dielectric_gain;
-    float diffuse;                /* the diffuse's weight under the dielectric (1 - its albedo) */
+    float3 dielectric_gain;
+    float diffuse;                /* the diffuse's weight under the dielectric */
     float3 reflectance;           /* the share of a uniform white world's light toward the viewer */
 } MeshSurface;
 
@@ -232,17 +235,20 @@ inline MeshSurface mesh_surface(global const float4 *mesh_shading, int slot, flo
     s.base = m[0].xyz;
     s.alpha2 = m[2].z;
     s.metallic = m[2].w;
-    s.eta = m[4].x;
+    s.eta = m[3].w;
+    s.f0_exact = m[4].w;
+    s.metal_b = m[5].xyz;
+    s.dielectric_f0 = m[6].xyz;
     float x = clamp(mu, 0.0f, 1.0f) * (float)(MESH_SPECULAR_MU_NODES - 1);
     int k = min((int)x, MESH_SPECULAR_MU_NODES - 2);
-    float4 row = mix(m[MESH_SHADING_HEAD + k], m[MESH_SHADING_HEAD + k + 1], x - (float)k);
-    /* row: (E, E_schlick, E_dielectric, diffuse weight) */
-    float missing = m[4].y > 0.5f ? (1.0f - row.x) / fmax(row.x, 1e-6f) : 0.0f;
-    s.metal_gain = 1.0f + m[3].xyz * missing;
-    s.dielectric_gain = 1.0f + m[3].w * missing;
-    s.diffuse = row.w;
-    s.reflectance = s.metallic * (s.base * row.x + (1.0f - s.base) * row.y) * s.metal_gain
-                    + (1.0f - s.metallic) * (s.diffuse * s.base + row.z * s.dielectric_gain);
+    float f = x - (float)k;
+    float4 node = mix(m[MESH_SHADING_HEAD + k], m[MESH_SHADING_HEAD + k + 1], f);  /* reflectance, diffuse */
+    global const float *missing = (global const float *)(m + MESH_SHADING_HEAD + MESH_SPECULAR_MU_NODES);
+    float miss = mix(missing[k], missing[k + 1], f);
+    s.metal_gain = 1.0f + m[3].xyz * miss;
+    s.dielectric_gain = 1.0f + m[4].xyz * miss;
+    s.diffuse = node.w;
+    s.reflectance = node.xyz;
     return s;
 }
 
@@ -267,8 +273,9 @@ inline float mesh_ggx_lambda(float alpha2, float c)
 /* Radiance toward unit direction v of surface s with unit normal n lit from unit direction
  * l by irradiance e (normal incidence) at visibility `visible`: the diffuse base / pi x e cos
  * (a Lambertian plane under a sun of strength E reads albedo E / pi, as Cycles), plus the
- * GGX lobes D G2 F / (4 mu) x e (height-correlated Smith G2; Schlick's Fresnel of F0 = base
- * for the metal, the dielectric's of eta), each times its multiscatter gain. A lobe as smooth
+ * GGX lobes D G2 F / (4 mu) x e (height-correlated Smith G2; F82-Tint's Fresnel of F0 = base
+ * for the metal, the dielectric's rise from F0 x tint to 1), each times its multiscatter
+ * gain. A lobe as smooth
  * as a mirror reflects no lamp (as Cycles: only sampled rays could see it). */
 inline float3 mesh_lamp_radiance(const MeshSurface *s, float3 n, float3 v, float3 l, float3 e, float visible)
 {
@@ -283,9 +290,12 @@ inline float3 mesh_lamp_radiance(const MeshSurface *s, float3 n, float3 v, float
         float lobe = s->alpha2 / (PI_F * t * t)
                      / (4.0f * mu * (1.0f + mesh_ggx_lambda(s->alpha2, mu) + mesh_ggx_lambda(s->alpha2, cos_l)));
         float f1 = 1.0f - vh, f2 = f1 * f1, f5 = f2 * f2 * f1;
-        c += (s->metallic * lobe) * (s->base + (1.0f - s->base) * f5) * s->metal_gain;
-        if (s->eta != 1.0f)
-            c += ((1.0f - s->metallic) * lobe * mesh_fresnel_dielectric(vh, s->eta) * s->dielectric_gain);
+        float3 metal = clamp(s->base + (1.0f - s->base) * f5 - s->metal_b * (vh * f5 * f1), 0.0f, 1.0f);
+        c += (s->metallic * lobe) * metal * s->metal_gain;
+        if (s->eta != 1.0f) {
+            float rise = clamp((mesh_fresnel_dielectric(vh, s->eta) - s->f0_exact) / (1.0f - s->f0_exact), 0.0f, 1.0f);
+            c += ((1.0f - s->metallic) * lobe) * mix(s->dielectric_f0, (float3)(1.0f), rise) * s->dielectric_gain;
+        }
     }
     return c * e * visible;
 }

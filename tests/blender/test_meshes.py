@@ -495,14 +495,19 @@ def glossy(name, colour, distribution="MULTI_GGX", **inputs):
 
 
 # (name, Base Color, inputs): a metal at two roughnesses, a glossy dielectric, the node's
-# defaults, a half-metal of another IOR and Specular IOR Level, a metal with the GGX distribution
+# defaults, a half-metal of another IOR and Specular IOR Level, a metal with the GGX
+# distribution, a metal and a dielectric of a coloured Specular Tint
 GLOSSY_CASES = (("metal 0.3", (0.9, 0.6, 0.3), {"Metallic": 1.0, "Roughness": 0.3}),
                 ("metal 0.6", (0.9, 0.6, 0.3), {"Metallic": 1.0, "Roughness": 0.6}),
                 ("dielectric 0.3", (0.2, 0.4, 0.8), {"Roughness": 0.3}),
                 ("default", (0.8, 0.8, 0.8), {}),
                 ("mixed", (0.2, 0.5, 0.8), {"Metallic": 0.5, "Roughness": 0.4, "IOR": 1.33,
                                             "Specular IOR Level": 0.8}),
-                ("metal 0.6 GGX", (0.9, 0.6, 0.3), {"Metallic": 1.0, "Roughness": 0.6, "distribution": "GGX"}))
+                ("metal 0.6 GGX", (0.9, 0.6, 0.3), {"Metallic": 1.0, "Roughness": 0.6, "distribution": "GGX"}),
+                ("tinted metal", (0.9, 0.6, 0.3), {"Metallic": 1.0, "Roughness": 0.4,
+                                                   "Specular Tint": (0.3, 0.6, 1.0, 1.0)}),
+                ("tinted dielectric", (0.2, 0.4, 0.8), {"Roughness": 0.3, "Specular IOR Level": 0.9,
+                                                        "Specular Tint": (1.0, 0.4, 0.1, 1.0)}))
 
 
 def _glossy_errors(scene, stage, tmp_path, cases, view_degrees, peaks=None):
@@ -542,17 +547,18 @@ def test_glossy_planes_under_the_sun_equal_cycles(stage, scene, tmp_path):
 
 
 def test_glossy_planes_under_a_grey_world_equal_cycles(stage, scene, tmp_path):
-    """The world's light reflected by a metal and by the default dielectric (the engine's
-    ambient term times the lobes' albedo toward the viewer): within 3 % of Cycles'."""
+    """The world's light reflected by a metal, the default dielectric and the tinted metal and
+    dielectric (the engine's ambient term times the lobes' albedo toward the viewer): within
+    1 % of Cycles' (measured at most 0.05 %; Cycles samples the world, 64 samples)."""
     stage["sun"].data.energy = 0.0
     world = scene.world
     world.color = (0.25, 0.25, 0.25)
     if world.node_tree is not None:
         next(n for n in world.node_tree.nodes if n.type == "BACKGROUND").inputs["Color"].default_value = (0.25, 0.25, 0.25, 1)
     scene.cycles.samples = 64
-    errors = _glossy_errors(scene, stage, tmp_path, (GLOSSY_CASES[0], GLOSSY_CASES[3]), (50,))
+    errors = _glossy_errors(scene, stage, tmp_path, [GLOSSY_CASES[k] for k in (0, 3, 6, 7)], (50,))
     for key, (got, want) in errors.items():
-        assert np.all(np.abs(got / want - 1) < 0.03), (key, got, want)
+        assert np.all(np.abs(got / want - 1) < 0.01), (key, got, want)
 
 
 def test_glossy_planes_under_a_point_lamp_equal_cycles(stage, scene, tmp_path):
@@ -572,9 +578,9 @@ def test_glossy_planes_under_a_point_lamp_equal_cycles(stage, scene, tmp_path):
 
 
 def test_the_principled_inputs_reach_the_mesh_material_and_the_rest_is_named(stage, scene):
-    """Roughness, Metallic, IOR, Specular IOR Level and the distribution go into the slot
-    without a warning; an input the renderer does not shade (Coat, a tinted specular) is
-    named in one."""
+    """Roughness, Metallic, IOR, Specular IOR Level and Tint and the distribution go into the
+    slot without a warning; an input the renderer does not shade (Coat, Anisotropic) is named
+    in one."""
     import sys
     from conftest import ADDON
     export = sys.modules[f"{ADDON}.render_engine.mesh_export"]
@@ -589,8 +595,10 @@ def test_the_principled_inputs_reach_the_mesh_material_and_the_rest_is_named(sta
     assert plane.ior == pytest.approx(1.33) and np.allclose(plane.albedo, (0.9, 0.6, 0.3))
     node = next(n for n in mat.node_tree.nodes if n.type == "BSDF_PRINCIPLED")
     node.inputs["Coat Weight"].default_value = 0.5
+    node.inputs["Anisotropic"].default_value = 0.25
     node.inputs["Specular Tint"].default_value = (1.0, 0.5, 0.5, 1.0)
-    _, _, warnings = export.export_meshes(bpy.context.evaluated_depsgraph_get())
+    mesh, materials, warnings = export.export_meshes(bpy.context.evaluated_depsgraph_get())
+    assert len(warnings) == 2, warnings
     assert any("'Coat Weight' 0.5 is ignored" in w for w in warnings), warnings
-    assert any("'Specular Tint' 1 0.5 0.5 is ignored" in w for w in warnings), warnings
-    assert not any("Metallic" in w.split("is ignored")[0] for w in warnings)
+    assert any("'Anisotropic' 0.25 is ignored" in w for w in warnings), warnings
+    assert any(np.allclose(m.specular_tint, (1.0, 0.5, 0.5)) for m in materials)
