@@ -150,12 +150,6 @@ def lobe_integrals(roughness: float, eta: float, mu) -> dict:
     return out
 
 
-def average_albedo(roughness: float, n: int = 64) -> float:
-    """E_avg = 2 int E(mu) mu dmu (midpoints in mu)."""
-    mu = (np.arange(n) + 0.5) / n
-    return float(2.0 * (lobe_integrals(roughness, 1.5, mu)["E"] * mu).mean())
-
-
 def multiple_bounce_fresnel(f_average, e_average: float):
     """Fms = Fss E_avg / (1 - Fss (1 - E_avg))."""
     f = np.asarray(f_average, np.float64)
@@ -243,9 +237,14 @@ def principled_lobes(base_color, roughness: float = 0.5, metallic: float = 0.0, 
 @functools.lru_cache(maxsize=256)
 def _integrals(roughness: float, eta: float, multiscatter: bool):
     """(lobe_integrals at mu_nodes(), E_avg or 1 without multiscatter), kept per roughness and
-    index: a frame's materials are packed anew each frame, and these take a tenth of a second
-    of CPU per material; nothing else of the material enters them."""
-    return lobe_integrals(roughness, eta, mu_nodes()), (average_albedo(roughness) if multiscatter else 1.0)
+    index: a frame's materials are packed anew each frame, and these take 0.05 s of CPU per
+    material; nothing else of the material enters them. E_avg = 2 int E(mu) mu dmu by the
+    trapezoid rule over the nodes (within 4e-4 of 256 midpoints)."""
+    integrals = lobe_integrals(roughness, eta, mu_nodes())
+    if not multiscatter:
+        return integrals, 1.0
+    y = integrals["E"] * np.linspace(0.0, 1.0, MESH_SPECULAR_MU_NODES)
+    return integrals, float(2.0 * (y.sum() - 0.5 * (y[0] + y[-1])) / (MESH_SPECULAR_MU_NODES - 1))
 
 
 def _at_view(nodes: np.ndarray, mu: float) -> np.ndarray:
