@@ -52,9 +52,8 @@ def _surface_node(material):
 def mesh_material(material, obj, holdout: bool, warnings: list) -> MeshMaterial:
     """The renderer's material of a slot: the Principled BSDF's Base Color, Metallic,
     Roughness, IOR, Specular IOR Level and Tint, distribution, Alpha and Emission (Color x
-    Strength), a
-    Diffuse BSDF's Color, an Emission shader, a Holdout shader; without a material the object
-    colour; otherwise the material's viewport colour, with a warning."""
+    Strength), a Diffuse BSDF's Color, an Emission shader, a Holdout shader; without a
+    material the object colour; otherwise the material's viewport colour, with a warning."""
     if holdout:
         return MeshMaterial(holdout=True)
     if material is None:
@@ -68,12 +67,8 @@ def mesh_material(material, obj, holdout: bool, warnings: list) -> MeshMaterial:
         colour = _socket_value(node, "Emission Color", warnings, what) or (0.0, 0.0, 0.0)
         for name, off in IGNORED_PRINCIPLED:
             value = _socket_value(node, name, [], what)
-            if value is None:
-                continue
-            shown = value[:len(off)] if isinstance(off, tuple) else value
-            if shown != off:
-                text = " ".join(f"{v:g}" for v in shown) if isinstance(off, tuple) else f"{shown:g}"
-                warnings.append(f"{what}: Principled '{name}' {text} is ignored (meshes shade Base Color, "
+            if value is not None and value != off:
+                warnings.append(f"{what}: Principled '{name}' {value:g} is ignored (meshes shade Base Color, "
                                 "Metallic, Roughness, IOR, Specular IOR Level and Tint, Alpha and Emission)")
         return MeshMaterial(albedo=_socket_value(node, "Base Color", warnings, what)[:3],
                             alpha=_socket_value(node, "Alpha", warnings, what),

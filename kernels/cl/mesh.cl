@@ -275,8 +275,8 @@ inline float mesh_ggx_lambda(float alpha2, float c)
  * (a Lambertian plane under a sun of strength E reads albedo E / pi, as Cycles), plus the
  * GGX lobes D G2 F / (4 mu) x e (height-correlated Smith G2; F82-Tint's Fresnel of F0 = base
  * for the metal, the dielectric's rise from F0 x tint to 1), each times its multiscatter
- * gain. A lobe as smooth
- * as a mirror reflects no lamp (as Cycles: only sampled rays could see it). */
+ * gain. A lobe as smooth as a mirror reflects no lamp (as Cycles: only sampled rays could see
+ * it). */
 inline float3 mesh_lamp_radiance(const MeshSurface *s, float3 n, float3 v, float3 l, float3 e, float visible)
 {
     float cos_l = dot(n, l);
