@@ -19,11 +19,11 @@ The model, as Cycles' Principled BSDF builds its closures (svm closure.h, bsdf_m
   cosine), Fms = Fss E_avg / (1 - Fss (1 - E_avg)) the multiple-bounce Fresnel of Kulla and
   Conty (2017), Fss the lobe's hemispherical-average Fresnel, E_avg = 2 int E(mu) mu dmu.
   (The metal's Fss is F0 + (1 - F0) / 21 - b / 126; the dielectric's the tinted rise at the
-  exact Fresnel's average.)
-  The diffuse under the dielectric then takes 1 - E(mu) (1 + Fms (1 - E) / E) x F_est, with
-  F_est = F0 x tint + (1 - F0 x tint) s(mu), s the mean of the Fresnel's normalised rise over the visible
-  normals (Cycles' ggx_gen_schlick_ior_s table). With the GGX distribution the factors are 1
-  and the diffuse takes 1 - F_est.
+  exact Fresnel's average.) The diffuse under the dielectric then takes
+  1 - E(mu) (1 + Fms (1 - E) / E) x F_est, with F_est = F0 x tint + (1 - F0 x tint) s(mu), s
+  the mean of the Fresnel's normalised rise over the visible normals (Cycles'
+  ggx_gen_schlick_ior_s table). With the GGX distribution the factors are 1 and the diffuse
+  takes 1 - F_est.
 
 Cycles reads E, E_avg and s from tables it precomputed by Monte Carlo over a grid of
 roughness and mu; here they are integrated at the material's own roughness and index (a
@@ -42,7 +42,7 @@ import numpy as np
 
 from .constants import MESH_SINGULAR_ALPHA2, MESH_SPECULAR_MU_NODES
 
-#: the view cosine of the first node (mu = 0 would divide by zero; the kernel clamps to it)
+#: the view cosine the first node is integrated at (mu = 0 would divide by zero)
 MU_MIN = 1e-3
 #: quadrature of the GGX normals: midpoints in the distribution's cumulative (u) and azimuth
 QUADRATURE_U, QUADRATURE_PHI = 256, 96
