@@ -137,6 +137,14 @@ assert MESH_SPECULAR_MU_NODES % 4 == 0, "the multiscatter values fill whole rows
 # Cycles evaluates no lamp light on a GGX lobe this smooth (alpha_x alpha_y <= 5e-7: a mirror,
 # which only sampled rays see); cl/mesh.cl and kernels/microfacet.py follow
 MESH_SINGULAR_ALPHA2 = 5e-7
+# A lamp's disc (the Sun's Angle, the Point's Radius) widens a glossy mesh's highlight: GGX's
+# D averaged over the disc of half-vectors the lamp covers, the rings the disc cuts integrated
+# by Gauss-Legendre at these nodes in the lobe's cumulative (cl/mesh.cl mesh_ggx_disc_ratio,
+# kernels/microfacet.py ggx_disc_ratio; 0.2 % of a brute-force average)
+MESH_LAMP_QUADRATURE = 8
+_legendre = np.polynomial.legendre.leggauss(MESH_LAMP_QUADRATURE)
+MESH_LAMP_NODES = tuple(round(float(x), 9) for x in _legendre[0])
+MESH_LAMP_WEIGHTS = tuple(round(float(w), 9) for w in _legendre[1])
 # most surfaces of Alpha < 1 a camera ray passes before it stops at the next one whatever its
 # alpha (cl/render.cl mesh_primary_hit)
 MESH_ALPHA_LAYERS = 8
@@ -181,5 +189,8 @@ CL_CONSTANTS = {
     "MESH_SHADING_HEAD": MESH_SHADING_HEAD,
     "MESH_SPECULAR_MU_NODES": MESH_SPECULAR_MU_NODES,
     "MESH_SINGULAR_ALPHA2": f"{MESH_SINGULAR_ALPHA2}f",
+    "MESH_LAMP_QUADRATURE": MESH_LAMP_QUADRATURE,
+    "MESH_LAMP_NODES": "{" + ",".join(f"{x}f" for x in MESH_LAMP_NODES) + "}",
+    "MESH_LAMP_WEIGHTS": "{" + ",".join(f"{w}f" for w in MESH_LAMP_WEIGHTS) + "}",
     "MESH_ALPHA_LAYERS": MESH_ALPHA_LAYERS,
 }

@@ -40,7 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .constants import MESH_SINGULAR_ALPHA2, MESH_SPECULAR_MU_NODES
+from .constants import MESH_LAMP_NODES, MESH_LAMP_WEIGHTS, MESH_SINGULAR_ALPHA2, MESH_SPECULAR_MU_NODES
 
 #: the view cosine the first node is integrated at (mu = 0 would divide by zero)
 MU_MIN = 1e-3
@@ -260,10 +260,29 @@ def reflectance(lobes: Lobes, mu: float) -> np.ndarray:
     return _at_view(lobes.nodes, mu)[:3]
 
 
-def lamp_radiance(lobes: Lobes, n, v, l, irradiance) -> np.ndarray:
+def ggx_disc_ratio(alpha2: float, t: float, radius: float) -> float:
+    """GGX's slope distribution averaged over the disc of ``radius`` centred at slope
+    distance t from the normal, over its value at t (cl/mesh.cl mesh_ggx_disc_ratio's twin:
+    the inner disc's mass in closed form, the rings the disc cuts by Gauss-Legendre at
+    MESH_LAMP_NODES in the lobe's cumulative)."""
+    inner = max(radius - t, 0.0)
+    mass = inner * inner / (alpha2 + inner * inner)
+    r0, r1 = abs(t - radius), t + radius
+    u0, u1 = r0 * r0 / (alpha2 + r0 * r0), r1 * r1 / (alpha2 + r1 * r1)
+    half, mid = 0.5 * (u1 - u0), 0.5 * (u1 + u0)
+    if half > 0.0 and t > 0.0:
+        u = mid + half * np.asarray(MESH_LAMP_NODES)
+        r2 = alpha2 * u / np.maximum(1.0 - u, 1e-30)
+        c = np.clip((r2 + t * t - radius * radius) / (2.0 * np.sqrt(r2) * t), -1.0, 1.0)
+        mass += half * float(np.dot(MESH_LAMP_WEIGHTS, np.arccos(c))) / np.pi
+    return mass * (alpha2 + t * t) ** 2 / (radius * radius * alpha2)
+
+
+def lamp_radiance(lobes: Lobes, n, v, l, irradiance, spread: float = 0.0) -> np.ndarray:
     """rgb radiance toward unit direction v of a surface of unit normal n lit from unit
-    direction l by ``irradiance`` (rgb, normal incidence): the lobes and the diffuse as the
-    module docstring says, the NumPy twin of cl/mesh.cl mesh_lamp_radiance."""
+    direction l by ``irradiance`` (rgb, normal incidence) from a lamp of angular radius
+    ``spread``: the lobes and the diffuse as the module docstring says, D averaged over the
+    lamp's disc as cl/mesh.cl mesh_lamp_radiance says; its NumPy twin."""
     n, v, l = (np.asarray(a, np.float64) for a in (n, v, l))
     mu, cos_l = float(n @ v), float(n @ l)
     if cos_l <= 0.0:
@@ -277,7 +296,13 @@ def lamp_radiance(lobes: Lobes, n, v, l, irradiance) -> np.ndarray:
         h /= np.linalg.norm(h)
         vh = max(float(v @ h), 0.0)
         g2 = 1.0 / (1.0 + ggx_lambda(alpha2, mu) + ggx_lambda(alpha2, cos_l))
-        lobe = ggx_distribution(alpha2, float(n @ h)) * g2 / (4.0 * mu)      # x cos_l / cos_l
+        nh = float(n @ h)
+        lobe = ggx_distribution(alpha2, nh) * g2 / (4.0 * mu)      # x cos_l / cos_l
+        if spread > 0.0:
+            a = 0.5 * spread
+            b = a / max(vh, 1e-6)
+            radius = np.sqrt(np.sqrt((alpha2 + a * a) * (alpha2 + b * b)) - alpha2)
+            lobe *= ggx_disc_ratio(alpha2, np.sqrt(max(1.0 - nh * nh, 0.0)) / max(nh, 1e-6), radius)
         s = 1.0 - vh
         metal = np.clip(lobes.base + (1.0 - lobes.base) * s ** 5 - lobes.metal_b * vh * s ** 6, 0.0, 1.0)
         out = out + lobes.metallic * lobe * metal * (1.0 + lobes.metal_fms * missing)

@@ -464,18 +464,21 @@ def resample_table(table) -> np.ndarray:
 class Light:
     """Blender's Sun (directional) or Point lamp. ``vector``: the direction the light travels
     (Sun) or the lamp position (Point), in world space. Sun strength is irradiance (W/m^2);
-    a Point lamp of power P gives irradiance P / (4 pi r^2) at distance r."""
+    a Point lamp of power P gives irradiance P / (4 pi r^2) at distance r. ``size``: the Sun's
+    Angle (its disc's angular diameter, radians) or the Point's Radius; only glossy mesh
+    highlights widen by it (cl/mesh.cl), shadows and diffuse light take the lamp as a point."""
     kind: str = "SUN"
     color: tuple = (1.0, 1.0, 1.0)
     strength: float = 1.0
     vector: tuple = (0.0, 0.0, -1.0)
+    size: float = 0.0
 
 
 MAX_LIGHTS = 8
 
 
 def pack_lights(lights: list[Light]) -> np.ndarray:
-    """(2 * max(1, n), 4) float32: (kind 0 sun / 1 point, rgb * strength), (vector, 0)."""
+    """(2 * max(1, n), 4) float32: (kind 0 sun / 1 point, rgb * strength), (vector, size)."""
     if len(lights) > MAX_LIGHTS:
         raise ValueError(f"at most {MAX_LIGHTS} lights are supported, got {len(lights)}")
     table = np.zeros((2 * max(1, len(lights)), 4), np.float32)
@@ -486,7 +489,7 @@ def pack_lights(lights: list[Light]) -> np.ndarray:
         if light.kind == "SUN":
             v = v / max(np.linalg.norm(v), 1e-12)
         table[2 * i] = (0.0 if light.kind == "SUN" else 1.0, *(np.asarray(light.color[:3]) * light.strength))
-        table[2 * i + 1] = (*v, 0.0)
+        table[2 * i + 1] = (*v, max(float(light.size), 0.0))
     return table
 
 

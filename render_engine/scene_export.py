@@ -383,9 +383,11 @@ SOFT_SUN_DEGREES = 1.0
 
 def _unsupported(obj, lamp) -> str | None:
     if lamp.type == "SUN" and math.degrees(lamp.angle) > SOFT_SUN_DEGREES:
-        return f"lamp '{obj.name}': Sun angle {math.degrees(lamp.angle):.3g} degrees ignored (soft shadows are not supported yet)"
+        return (f"lamp '{obj.name}': Sun angle {math.degrees(lamp.angle):.3g} degrees ignored for shadows and "
+                "diffuse light (soft shadows are not supported yet; glossy mesh highlights widen by it)")
     if lamp.type == "POINT" and lamp.shadow_soft_size > 0:
-        return f"lamp '{obj.name}': Point radius {lamp.shadow_soft_size:.3g} ignored (a point source; not supported yet)"
+        return (f"lamp '{obj.name}': Point radius {lamp.shadow_soft_size:.3g} ignored for shadows and diffuse "
+                "light (a point source; not supported yet; glossy mesh highlights widen by it)")
     return None
 
 
@@ -426,9 +428,10 @@ def export_lights(depsgraph, exported: ExportedScene | None = None):
         colour, strength = lamp_radiance(lamp)
         if lamp.type == "SUN":
             d = (m.to_3x3() @ Vector((0.0, 0.0, -1.0))).normalized()
-            found.append((obj.name, Light("SUN", colour, strength, tuple(d))))
+            found.append((obj.name, Light("SUN", colour, strength, tuple(d), float(lamp.angle))))
         elif lamp.type == "POINT":
-            found.append((obj.name, Light("POINT", colour, strength, tuple(m.translation))))
+            found.append((obj.name, Light("POINT", colour, strength, tuple(m.translation),
+                                          float(lamp.shadow_soft_size))))
         else:
             warnings.append(f"lamp '{obj.name}': {lamp.type.title()} lamps are not supported "
                             "(Sun and Point only); skipped")

@@ -225,24 +225,28 @@ GLOSSY = (MeshMaterial((0.9, 0.6, 0.3), roughness=0.3, metallic=1.0),
           MeshMaterial((ALBEDO,) * 3, roughness=0.01, specular_ior_level=0.5))       # a mirror: no lamp
 
 
+@pytest.mark.parametrize("view_degrees", [50, 60])
+@pytest.mark.parametrize("sun_size", [0.0, 0.02])
 @pytest.mark.parametrize("material", GLOSSY, ids=["metal0.3", "metal0.6ggx", "dielectric0.3", "mixed", "tinted",
                                                   "mirror"])
-def test_glossy_planes_are_the_numpy_model_of_the_principled_lobes(renderer, slab, material):
-    """A plane under the sun and a grey world, seen at 50 degrees from the vertical from the
-    sun's side opposite (10 degrees off the mirror direction): every pixel reads
-    kernels/microfacet.py's NumPy evaluation of the same lobes, ambient x reflectance +
-    the lamp's radiance."""
+def test_glossy_planes_are_the_numpy_model_of_the_principled_lobes(renderer, slab, material, sun_size, view_degrees):
+    """A plane under the sun (a point direction, and a disc of 0.02 rad) and a grey world,
+    seen from the sun's side opposite at 60 degrees from the vertical (the mirror direction)
+    and at 50: every pixel reads kernels/microfacet.py's NumPy evaluation of the same lobes,
+    ambient x reflectance + the lamp's radiance."""
     from kernels import microfacet
-    view_angle = np.radians(50)
+    view_angle = np.radians(view_degrees)
     travel = np.array([np.sin(view_angle), 0.0, -np.cos(view_angle)])
     spot = np.array([8.0, 0.0, PLANE_Z])                  # beyond the slab's x, its shadow and view
     camera = Camera.look_at(spot - 10 * travel, spot, up=(0, 0, 1), orthographic=True, ortho_scale=0.2)
     meshes = scene_meshes(renderer, quad(PLANE_Z, half=20.0), [material])
     ambient = (0.25, 0.25, 0.25)
-    rgba = render(renderer, slab, camera, meshes, ambient=ambient).rgba
+    sun = Light("SUN", (1, 1, 1), E, tuple(SUN_DIR), sun_size)
+    rgba = render(renderer, slab, camera, meshes, ambient=ambient, lights=[sun]).rgba
     lobes = material.lobes()
     n, v = np.array([0.0, 0.0, 1.0]), -travel
-    want = microfacet.lamp_radiance(lobes, n, v, -SUN_DIR, (E, E, E)) + 0.25 * microfacet.reflectance(lobes, n @ v)
+    want = (microfacet.lamp_radiance(lobes, n, v, -SUN_DIR, (E, E, E), 0.5 * sun_size)
+            + 0.25 * microfacet.reflectance(lobes, n @ v))
     lambert = (1 - material.metallic) * np.asarray(material.albedo) * (E / np.pi * np.cos(SUN) + 0.25)
     print(f"plane: {rgba[..., :3].mean((0, 1))}, model {want}, Lambert alone {lambert}")
     np.testing.assert_allclose(rgba[..., :3].reshape(-1, 3), np.tile(want, (16, 1)), rtol=2e-4)

@@ -75,3 +75,22 @@ def test_a_tinted_dielectric_at_normal_incidence_reflects_f0_times_the_tint():
     world and the rest reaches the diffuse."""
     lobes = microfacet.principled_lobes((0, 0, 0), 0.05, specular_tint=(1.0, 0.5, 0.0))
     np.testing.assert_allclose(microfacet.reflectance(lobes, 1.0), [0.04, 0.02, 0.0], atol=1e-3)
+
+
+def brute_force_disc_average(alpha2, t, radius, n=1500):
+    x = (np.arange(n) + 0.5) / n * 2 - 1
+    gx, gy = np.meshgrid(x, x)
+    inside = gx ** 2 + gy ** 2 < 1
+    s2 = (t + radius * gx) ** 2 + (radius * gy) ** 2
+    slopes = lambda q: alpha2 / (np.pi * (alpha2 + q) ** 2)
+    return slopes(s2)[inside].mean() / slopes(t * t)
+
+
+@pytest.mark.parametrize("roughness", [0.05, 0.1, 0.3])
+@pytest.mark.parametrize("radius", [0.0033, 0.02])
+def test_the_lamp_disc_average_of_ggx_is_a_brute_force_average(roughness, radius):
+    """The quadrature that widens a highlight by a lamp's disc, at the peak, on the disc's
+    edge, beside it and far off, within 0.3 % of a 1500^2-point average over the disc."""
+    for t in (0.0, 0.5 * radius, radius, 2 * radius, 0.087):
+        got = microfacet.ggx_disc_ratio(roughness ** 4, t, radius)
+        assert abs(got / brute_force_disc_average(roughness ** 4, t, radius) - 1) < 3e-3, (t, got)

@@ -270,14 +270,49 @@ inline float mesh_ggx_lambda(float alpha2, float c)
     return 0.5f * (sqrt(1.0f + alpha2 * fmax(1.0f / c2 - 1.0f, 0.0f)) - 1.0f);
 }
 
+constant float mesh_lamp_nodes[MESH_LAMP_QUADRATURE] = MESH_LAMP_NODES;
+constant float mesh_lamp_weights[MESH_LAMP_QUADRATURE] = MESH_LAMP_WEIGHTS;
+
+/* GGX's distribution of slopes, P(s) = alpha^2 / (pi (alpha^2 + s^2)^2), averaged over the
+ * disc of radius R centred at slope distance t from the normal, over P(t): the full disc of
+ * radius R - t around the normal where t < R (its mass (R - t)^2 / (alpha^2 + (R - t)^2)) and
+ * the rings from |t - R| to t + R, each with the share of its circle inside the disc,
+ * integrated by Gauss-Legendre in the lobe's cumulative u = r^2 / (alpha^2 + r^2) (smooth
+ * there however sharp the lobe). */
+inline float mesh_ggx_disc_ratio(float alpha2, float t, float R)
+{
+    float inner = fmax(R - t, 0.0f), r0 = fabs(t - R), r1 = t + R;
+    float mass = inner * inner / (alpha2 + inner * inner);
+    float u0 = r0 * r0 / (alpha2 + r0 * r0), u1 = r1 * r1 / (alpha2 + r1 * r1);
+    float half_width = 0.5f * (u1 - u0), mid = 0.5f * (u1 + u0);
+    if (half_width > 0.0f && t > 0.0f) {
+        float rings = 0.0f;
+        for (int k = 0; k < MESH_LAMP_QUADRATURE; ++k) {
+            float u = mid + half_width * mesh_lamp_nodes[k];
+            float r2 = alpha2 * u / fmax(1.0f - u, 1e-30f);
+            float c = (r2 + t * t - R * R) / (2.0f * sqrt(r2) * t);
+            rings += mesh_lamp_weights[k] * acos(clamp(c, -1.0f, 1.0f));
+        }
+        mass += half_width * rings / PI_F;
+    }
+    float q = alpha2 + t * t;
+    return mass * q * q / (R * R * alpha2);
+}
+
 /* Radiance toward unit direction v of surface s with unit normal n lit from unit direction
  * l by irradiance e (normal incidence) at visibility `visible`: the diffuse base / pi x e cos
  * (a Lambertian plane under a sun of strength E reads albedo E / pi, as Cycles), plus the
  * GGX lobes D G2 F / (4 mu) x e (height-correlated Smith G2; F82-Tint's Fresnel of F0 = base
  * for the metal, the dielectric's rise from F0 x tint to 1), each times its multiscatter
- * gain. A lobe as smooth as a mirror reflects no lamp (as Cycles: only sampled rays could see
- * it). */
-inline float3 mesh_lamp_radiance(const MeshSurface *s, float3 n, float3 v, float3 l, float3 e, float visible)
+ * gain. A lamp of angular radius `spread` (the Sun's disc, the Point's sphere) widens D, as
+ * Cycles averages the lobe over the lamp's directions: they cover an ellipse of half-vector
+ * angles a = spread / 2 by b = spread / (2 v.h), over which D's peak averages to
+ * 1 / (pi sqrt((alpha^2 + a^2) (alpha^2 + b^2))); D is averaged over the disc whose peak
+ * average is that (its radius^2 sqrt((alpha^2 + a^2) (alpha^2 + b^2)) - alpha^2: the ellipse's
+ * area for a sharp lobe, its second moment for a broad one; mesh_ggx_disc_ratio). A lobe as smooth as a mirror reflects no lamp
+ * (as Cycles: only sampled rays could see it). */
+inline float3 mesh_lamp_radiance(const MeshSurface *s, float3 n, float3 v, float3 l, float3 e, float spread,
+                                 float visible)
 {
     float cos_l = dot(n, l);
     if (cos_l <= 0.0f) return (float3)(0.0f);
@@ -289,6 +324,11 @@ inline float3 mesh_lamp_radiance(const MeshSurface *s, float3 n, float3 v, float
         float t = 1.0f + (s->alpha2 - 1.0f) * nh * nh;
         float lobe = s->alpha2 / (PI_F * t * t)
                      / (4.0f * mu * (1.0f + mesh_ggx_lambda(s->alpha2, mu) + mesh_ggx_lambda(s->alpha2, cos_l)));
+        if (spread > 0.0f) {
+            float a = 0.5f * spread, b = a / fmax(vh, 1e-6f);
+            float radius = sqrt(sqrt((s->alpha2 + a * a) * (s->alpha2 + b * b)) - s->alpha2);
+            lobe *= mesh_ggx_disc_ratio(s->alpha2, sqrt(fmax(1.0f - nh * nh, 0.0f)) / fmax(nh, 1e-6f), radius);
+        }
         float f1 = 1.0f - vh, f2 = f1 * f1, f5 = f2 * f2 * f1;
         float3 metal = clamp(s->base + (1.0f - s->base) * f5 - s->metal_b * (vh * f5 * f1), 0.0f, 1.0f);
         c += (s->metallic * lobe) * metal * s->metal_gain;

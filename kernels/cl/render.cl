@@ -519,6 +519,15 @@ inline float3 light_at(global const float4 *lights, int i, float3 p, float3 *irr
     return to / *distance;
 }
 
+/* The angular radius of light i seen from a point at `distance` (light_at's): half the Sun's
+ * Angle, the asin of the Point's Radius over the distance; 0 for a point source. */
+inline float light_angular_radius(global const float4 *lights, int i, float distance)
+{
+    float4 head = lights[2 * i], vec = lights[2 * i + 1];
+    if (head.x < 0.5f) return 0.5f * vec.w;
+    return asin(fmin(vec.w / fmax(distance, 1e-12f), 1.0f));
+}
+
 /* SCENE_MESHES 1 builds the variant for a scene with triangle meshes (cl/mesh.cl): camera rays
  * end at the first mesh hit, shadow rays are blocked by meshes. 0, the default, compiles every
  * mesh statement away: a scene without meshes renders as before, bit for bit. */
@@ -916,7 +925,7 @@ inline uint shade_mesh_hit(PARTICLE_ARGS, global const float4 *materials, global
                 visible = shadow_transmittance(PARTICLE_PASS, materials, tf, box_lo, box_hi, m0, m1, m2, primary,
                                                1.0f, &lit, x + start * dl, l, distance - start, (uint)i + 201u);
         }
-        c += mesh_lamp_radiance(&surface, n, view, l, e, visible);
+        c += mesh_lamp_radiance(&surface, n, view, l, e, light_angular_radius(lights, i, distance), visible);
     }
 #if RENDER_PASSES
     float share = r->transmittance;

@@ -577,6 +577,38 @@ def test_glossy_planes_under_a_point_lamp_equal_cycles(stage, scene, tmp_path):
     assert peaks["metal 0.3", 50] > 10, peaks                # the highlight lies among the pixels
 
 
+SHARP = [(f"metal {r}", (0.9, 0.6, 0.3), {"Metallic": 1.0, "Roughness": r}) for r in (0.05, 0.1, 0.2)] + [
+    ("dielectric 0.1", (0.2, 0.4, 0.8), {"Roughness": 0.1})]
+
+
+def _assert_within(errors, limit):
+    for key, (got, want) in errors.items():
+        assert np.all(np.abs(got / want - 1) < limit), (key, got, want)
+
+
+def test_sharp_highlights_widen_by_the_lamps_size_as_in_cycles(stage, scene, tmp_path):
+    """The Sun's Angle and the Point's Radius widen a sharp highlight as Cycles' average of
+    the lobe over the lamp's directions does (the lamps are points for shadows and diffuse
+    light). Blender's default Sun Angle (0.526 degrees), at the mirror direction and 10
+    degrees off it: within 1 % (measured at most 0.3 %; taken as a point direction, the
+    mirror peak of Roughness 0.1 read 13 % too bright, of 0.05 180 %). A Sun of 3 degrees:
+    within 7 % (measured 5.8 % at 10 degrees off the mirror; as a point 361 % at the peak of
+    0.1). A Point of Radius 0.1 one unit over the plane (4.8 degrees across), its highlight
+    among the pixels: within 5 % (measured 3.0 %, the dielectric of Roughness 0.1; as a point
+    -14 % for the metal of 0.1). The disc's approximation (the lamp's ellipse of half-vectors
+    taken as a disc) is what grows with the lamp."""
+    stage["sun"].data.angle = math.radians(0.526)
+    _assert_within(_glossy_errors(scene, stage, tmp_path, SHARP, (60, 50)), 0.01)
+    stage["sun"].data.angle = math.radians(3.0)
+    _assert_within(_glossy_errors(scene, stage, tmp_path, SHARP[1:3], (60, 50)), 0.07)
+    stage["sun"].data.energy = 0.0
+    lamp = bpy.data.objects.new("point", bpy.data.lights.new("point", "POINT"))
+    lamp.location = (1.0, 5.0, PLANE_Z + 1.0)
+    lamp.data.energy, lamp.data.shadow_soft_size = 100.0, 0.1
+    scene.collection.objects.link(lamp)
+    _assert_within(_glossy_errors(scene, stage, tmp_path, SHARP[1:] + [GLOSSY_CASES[0]], (50,)), 0.05)
+
+
 def test_the_principled_inputs_reach_the_mesh_material_and_the_rest_is_named(stage, scene):
     """Roughness, Metallic, IOR, Specular IOR Level and Tint and the distribution go into the
     slot without a warning; an input the renderer does not shade (Coat, Anisotropic) is named
