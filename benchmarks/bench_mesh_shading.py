@@ -3,7 +3,9 @@ cl/mesh.cl mesh_lamp_radiance): a plane filling a 512 x 512 image, every pixel a
 shaded under a sun and a grey world (the particles, a small slab, out of view and out of the
 sun's way), rendered through Renderer.render (the SCENE_MESHES build, the BVH uploaded
 before), for a Lambertian material (Specular IOR Level 0), the Principled defaults (a
-dielectric of Roughness 0.5) and a metal; configurations interleaved round after round after
+dielectric of Roughness 0.5) and metals of Roughness 0.3 and 0.1, under a point-direction sun
+and (the metals) under a sun of Blender's default Angle, whose disc the highlight of 0.1 is
+averaged over (0.3's is not: the disc changes it by under 0.2 %); configurations interleaved round after round after
 one untimed warm-up round, medians of process CPU and wall seconds with the load beside them.
 This is the worst case for the lobes' share: no volume to march, two triangles to traverse.
 Also the host's cost of a material's lobes (their integrals for a new roughness and index).
@@ -32,6 +34,7 @@ def materials() -> dict:
     if "specular_ior_level" in MeshMaterial.__dataclass_fields__:
         out["dielectric (defaults)"] = MeshMaterial((0.8, 0.8, 0.8), specular_ior_level=0.5)
         out["metal 0.3"] = MeshMaterial((0.9, 0.6, 0.3), roughness=0.3, metallic=1.0)
+        out["metal 0.1"] = MeshMaterial((0.9, 0.6, 0.3), roughness=0.1, metallic=1.0)
     return out
 
 
@@ -51,16 +54,23 @@ def main():
     plane = make_mesh_set([[-h, -h, -0.5], [h, -h, -0.5], [h, h, -0.5], [-h, h, -0.5]], [[0, 1, 2], [0, 2, 3]])
     device_mesh = DeviceMesh(r.device, build_bvh(plane))
     scenes = {name: SceneMeshes(device_mesh, [m]) for name, m in materials().items()}
+    sized = "size" in Light.__dataclass_fields__
+    if sized:          # the highlight averaged over Blender's default Sun Angle (skipped for 0.3: negligible)
+        scenes["metal 0.3, sun 0.526 deg"] = scenes["metal 0.3"]
+        scenes["metal 0.1, sun 0.526 deg"] = scenes["metal 0.1"]
     view = np.radians(50)
     travel = np.array([np.sin(view), 0.0, -np.cos(view)])
     spot = np.array([20.0, 0.0, -0.5])
     cam = Camera.look_at(spot - 10 * travel, spot, up=(0, 0, 1), orthographic=True, ortho_scale=4.0)
-    sun = Light("SUN", (1, 1, 1), 3.0, (-np.sin(np.radians(60)), 0.0, -np.cos(np.radians(60))))
-    settings = lambda seed: RenderSettings(samples=args.samples, seed=seed, transparent=True, lights=[sun],
-                                           ambient=(0.25, 0.25, 0.25), shadows=True, step_size=0.25)
+    sun_dir = (-np.sin(np.radians(60)), 0.0, -np.cos(np.radians(60)))
+    sun = Light("SUN", (1, 1, 1), 3.0, sun_dir)
+    settings = lambda seed, light: RenderSettings(samples=args.samples, seed=seed, transparent=True, lights=[light],
+                                                  ambient=(0.25, 0.25, 0.25), shadows=True, step_size=0.25)
 
     def frame(name, seed):
-        return r.render(grid, ps, cam, [mat], settings(seed), 512, 512, meshes=scenes[name]).rgba[..., 0].mean()
+        light = Light("SUN", (1, 1, 1), 3.0, sun_dir, np.radians(0.526)) if "sun" in name else sun
+        return r.render(grid, ps, cam, [mat], settings(seed, light), 512, 512,
+                        meshes=scenes[name]).rgba[..., 0].mean()
     runs = interleaved(scenes, args.repeat, frame, warmup=True)
     base = summary(runs["lambert"])
     rows = []

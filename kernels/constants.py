@@ -145,6 +145,11 @@ MESH_LAMP_QUADRATURE = 8
 _legendre = np.polynomial.legendre.leggauss(MESH_LAMP_QUADRATURE)
 MESH_LAMP_NODES = tuple(round(float(x), 9) for x in _legendre[0])
 MESH_LAMP_WEIGHTS = tuple(round(float(w), 9) for w in _legendre[1])
+# ... not taken where it changes D by less than about 0.2 %: a disc of radius^2 below this
+# share of alpha^2 (the change is about radius^2 / alpha^2), or a half-vector beyond this many
+# radii from the normal (about 2 radius^2 / t^2)
+MESH_LAMP_NEGLIGIBLE_AREA = 2e-3
+MESH_LAMP_FAR = 32.0
 # most surfaces of Alpha < 1 a camera ray passes before it stops at the next one whatever its
 # alpha (cl/render.cl mesh_primary_hit)
 MESH_ALPHA_LAYERS = 8
@@ -190,6 +195,8 @@ CL_CONSTANTS = {
     "MESH_SPECULAR_MU_NODES": MESH_SPECULAR_MU_NODES,
     "MESH_SINGULAR_ALPHA2": f"{MESH_SINGULAR_ALPHA2}f",
     "MESH_LAMP_QUADRATURE": MESH_LAMP_QUADRATURE,
+    "MESH_LAMP_NEGLIGIBLE_AREA": f"{MESH_LAMP_NEGLIGIBLE_AREA}f",
+    "MESH_LAMP_FAR": f"{MESH_LAMP_FAR}f",
     "MESH_LAMP_NODES": "{" + ",".join(f"{x}f" for x in MESH_LAMP_NODES) + "}",
     "MESH_LAMP_WEIGHTS": "{" + ",".join(f"{w}f" for w in MESH_LAMP_WEIGHTS) + "}",
     "MESH_ALPHA_LAYERS": MESH_ALPHA_LAYERS,

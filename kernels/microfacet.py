@@ -40,7 +40,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .constants import MESH_LAMP_NODES, MESH_LAMP_WEIGHTS, MESH_SINGULAR_ALPHA2, MESH_SPECULAR_MU_NODES
+from .constants import (MESH_LAMP_FAR, MESH_LAMP_NEGLIGIBLE_AREA, MESH_LAMP_NODES, MESH_LAMP_WEIGHTS,
+                        MESH_SINGULAR_ALPHA2, MESH_SPECULAR_MU_NODES)
 
 #: the view cosine the first node is integrated at (mu = 0 would divide by zero)
 MU_MIN = 1e-3
@@ -264,7 +265,9 @@ def ggx_disc_ratio(alpha2: float, t: float, radius: float) -> float:
     """GGX's slope distribution averaged over the disc of ``radius`` centred at slope
     distance t from the normal, over its value at t (cl/mesh.cl mesh_ggx_disc_ratio's twin:
     the inner disc's mass in closed form, the rings the disc cuts by Gauss-Legendre at
-    MESH_LAMP_NODES in the lobe's cumulative)."""
+    MESH_LAMP_NODES in the lobe's cumulative; 1 where the disc is negligible)."""
+    if radius * radius < MESH_LAMP_NEGLIGIBLE_AREA * alpha2 or t > MESH_LAMP_FAR * radius:
+        return 1.0
     inner = max(radius - t, 0.0)
     mass = inner * inner / (alpha2 + inner * inner)
     r0, r1 = abs(t - radius), t + radius

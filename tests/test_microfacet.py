@@ -90,7 +90,8 @@ def brute_force_disc_average(alpha2, t, radius, n=1500):
 @pytest.mark.parametrize("radius", [0.0033, 0.02])
 def test_the_lamp_disc_average_of_ggx_is_a_brute_force_average(roughness, radius):
     """The quadrature that widens a highlight by a lamp's disc, at the peak, on the disc's
-    edge, beside it and far off, within 0.3 % of a 1500^2-point average over the disc."""
-    for t in (0.0, 0.5 * radius, radius, 2 * radius, 0.087):
+    edge, beside it and far off (where it is skipped), within 0.3 % of a 1500^2-point average
+    over the disc."""
+    for t in (0.0, 0.5 * radius, radius, 2 * radius, 0.087, 0.3):
         got = microfacet.ggx_disc_ratio(roughness ** 4, t, radius)
         assert abs(got / brute_force_disc_average(roughness ** 4, t, radius) - 1) < 3e-3, (t, got)

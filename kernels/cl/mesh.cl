@@ -278,9 +278,11 @@ constant float mesh_lamp_weights[MESH_LAMP_QUADRATURE] = MESH_LAMP_WEIGHTS;
  * radius R - t around the normal where t < R (its mass (R - t)^2 / (alpha^2 + (R - t)^2)) and
  * the rings from |t - R| to t + R, each with the share of its circle inside the disc,
  * integrated by Gauss-Legendre in the lobe's cumulative u = r^2 / (alpha^2 + r^2) (smooth
- * there however sharp the lobe). */
+ * there however sharp the lobe); 1 where the disc changes D by less than about 0.2 %
+ * (MESH_LAMP_NEGLIGIBLE_AREA, MESH_LAMP_FAR). */
 inline float mesh_ggx_disc_ratio(float alpha2, float t, float R)
 {
+    if (R * R < MESH_LAMP_NEGLIGIBLE_AREA * alpha2 || t > MESH_LAMP_FAR * R) return 1.0f;
     float inner = fmax(R - t, 0.0f), r0 = fabs(t - R), r1 = t + R;
     float mass = inner * inner / (alpha2 + inner * inner);
     float u0 = r0 * r0 / (alpha2 + r0 * r0), u1 = r1 * r1 / (alpha2 + r1 * r1);
