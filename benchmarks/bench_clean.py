@@ -12,6 +12,11 @@ Scenes, made as a user makes them (the add-on enabled as tests/blender/conftest.
             (bpy.ops.sph.import_particles: support, density scale, Y up, the importer's look,
             Set Up Scene's camera and sun)
   demo      bpy.ops.sph.add_demo_dataset(count=1,000,000): its own camera, sun and looks
+  dambreak  benchmarks/scenes.py's synthetic dam break (two fluids in a tank of wall particles,
+            support 2 spacings, 230k particles at --synthetic-scale 1), and
+  wendland  its Wendland column (support 3.5 spacings, a speed attribute): each written to an
+            .npz (positions, phase, speed, support_radius) and imported with every default as
+            the public set is (the importer's looks, Set Up Scene's camera and sun)
 
 Film: the resolution given, Blender's default Filter Size (1.5 px), transparent (the image
 error's covered pixels). Every frame is cold as a user's first F12 after an import: the kept
@@ -55,7 +60,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 import blender_session  # noqa: E402
 from harness import (covered_rmse, header, load_average, pyplot, save_figure,  # noqa: E402,I001
                      with_foreign_load, write_csv)
-from scenes import PUBLIC_FLUID, PUBLIC_SET  # noqa: E402
+from scenes import PUBLIC_FLUID, PUBLIC_SET, dambreak_scene, wendland_scene  # noqa: E402
 
 blender_session.prepare_user_resources()                 # before bpy
 import bpy  # noqa: E402
@@ -90,7 +95,24 @@ def demo_scene():
     return scene
 
 
-SCENES = {"obstacle": obstacle_scene, "demo": demo_scene}
+def synthetic_scene(make, name, scale, tmp):
+    """A synthetic scene of benchmarks/scenes.py as a solver's file: its particles, phases
+    and attribute in an .npz beside the support radius, imported as the public set is."""
+    scene = new_scene()
+    particles = make(scale)[0]
+    path = Path(tmp) / f"{name}.npz"
+    np.savez(path, positions=particles.positions.astype(np.float32),
+             phase=particles.phase_slot.astype(np.int32), speed=particles.attr_value.astype(np.float32),
+             support_radius=np.float64(particles.support_radius))
+    if bpy.ops.sph.import_particles(filepath=str(path)) != {"FINISHED"}:
+        raise RuntimeError(f"{path}: the import failed")
+    return scene
+
+
+SCENES = {"obstacle": lambda args, tmp: obstacle_scene(),
+          "demo": lambda args, tmp: demo_scene(),
+          "dambreak": lambda args, tmp: synthetic_scene(dambreak_scene, "dambreak", args.synthetic_scale, tmp),
+          "wendland": lambda args, tmp: synthetic_scene(wendland_scene, "wendland", args.synthetic_scale, tmp)}
 
 
 class Frames:
@@ -161,7 +183,7 @@ def first_clean(points):
 
 
 def measure_scene(name, args, tmp):
-    scene = SCENES[name]()
+    scene = SCENES[name](args, tmp)
     count = sum(len(o.data.vertices) for o in scene.objects if o.type == "MESH" and o.sph.is_particles)
     frames = Frames(scene, *args.resolution, tmp)
     print(f"\n=== {name}: {count:,} particles, {args.resolution[0]}x{args.resolution[1]}, filter size "
@@ -280,6 +302,8 @@ def plot(name, curves, count, args):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenes", nargs="+", default=list(SCENES), choices=list(SCENES))
+    ap.add_argument("--synthetic-scale", type=float, default=1.0,
+                    help="particle-count scale of the dambreak and wendland scenes (1: 230k / 200k)")
     ap.add_argument("--resolution", type=int, nargs=2, default=[640, 360])
     ap.add_argument("--passes", type=int, default=16)
     ap.add_argument("--reference-passes", type=int, default=32)
