@@ -233,24 +233,29 @@ def f12_costs(sizes, repeat, keep_grid=False):
                     runs[name, kind].append(r)
                 print(f"  round {rnd} {name:>10} {kind:5}: cpu {r.cpu_s:.2f} s, wall {r.wall_s:.2f} s, "
                       f"triangles {r.value.get('mesh_triangles', 0):,}, export {r.value.get('mesh_export_s', 0):.3f} s, "
-                      f"build {r.value.get('mesh_build_s', 0):.3f} s, other cores {r.foreign_cores:.2f}", flush=True)
+                      f"build {r.value.get('mesh_build_s', 0):.3f} s, pixels {r.value.get('pixels_traced', 0):,}, "
+                      f"reads {r.value.get('particle_accesses', 0):,} + {r.value.get('shadow_accesses', 0):,} lit, "
+                      f"other cores {r.foreign_cores:.2f}", flush=True)
     set_meshes(None)
     base = {kind: summary(runs["none", kind]) for kind in ("first", "kept")}
     rows = []
     print(f"\nWhole F12 frames: Fast, {n_particles:,} particles, {CAMERA_PIXELS} x {CAMERA_PIXELS}, one pass, "
           f"grid {'kept' if keep_grid else 'built every frame'}, medians of {repeat}")
     print(f"{'triangles':>10} {'frame':6} {'cpu s':>6} {'wall s':>6} {'added cpu':>9} {'added wall':>10} "
-          f"{'export s':>8} {'build s':>7} {'other cores':>11}")
+          f"{'export s':>8} {'build s':>7} {'pixels':>7} {'reads M':>7} {'lit M':>6} {'other cores':>11}")
     for (name, kind), rs in runs.items():
         s, b = summary(rs), base[kind]
         med = lambda key: float(np.median([r.value.get(key, 0.0) for r in rs]))
         row = {"triangles": name, "frame": kind, "particles": n_particles, "cpu_s": s["cpu_s"], "wall_s": s["wall_s"],
                "added_cpu": s["cpu_s"] / b["cpu_s"] - 1, "added_wall": s["wall_s"] / b["wall_s"] - 1,
                "mesh_export_s": med("mesh_export_s"), "mesh_build_s": med("mesh_build_s"),
+               "pixels_traced": med("pixels_traced"), "particle_accesses": med("particle_accesses"),
+               "shadow_accesses": med("shadow_accesses"),
                "foreign_cores": s["foreign_cores"], "load1": s["load1"], "keep_grid": keep_grid}
         rows.append(row)
         print(f"{name:>10} {kind:6} {s['cpu_s']:6.2f} {s['wall_s']:6.2f} {100 * row['added_cpu']:8.1f}% "
               f"{100 * row['added_wall']:9.1f}% {row['mesh_export_s']:8.3f} {row['mesh_build_s']:7.3f} "
+              f"{row['pixels_traced']:7.0f} {row['particle_accesses'] / 1e6:7.2f} {row['shadow_accesses'] / 1e6:6.2f} "
               f"{s['foreign_cores']:11.2f}")
     return rows
 
