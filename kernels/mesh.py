@@ -394,14 +394,20 @@ class MeshAccelerator:
         self.device = device
         self._digest = None
         self._mesh = None
+        self._set = None
         self.builds = 0
 
     def update(self, mesh: MeshSet) -> DeviceMesh:
+        """The tree of ``mesh``: the last one where the content is the same (the same MeshSet
+        object, whose arrays nothing changes, needs no hash), else a new build."""
+        if mesh is self._set:
+            return self._mesh
         digest = mesh.digest()
         if digest != self._digest:
             self._mesh = DeviceMesh(self.device, build_bvh(mesh))
             self._digest = digest
             self.builds += 1
+        self._set = mesh
         return self._mesh
 
 

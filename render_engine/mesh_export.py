@@ -105,13 +105,17 @@ def _attribute(mesh, name: str, domain: str, n: int, dtype, field: str = "value"
     return out
 
 
-def _local_arrays(mesh):
-    """(vertex positions (V, 3), corner vertices (L,), corner normals (L, 3), triangles (T, 3)
-    into the corners, material index (T,), smooth (T,)) of an evaluated mesh, in its object's
-    space. A corner normal is what Blender shades with (smooth, flat and sharp edges alike).
-    Read through the built-in attributes where the mesh has them (.corner_vert, material_index,
-    sharp_face: ten times faster than the loops' and loop triangles' properties), else the
-    properties."""
+def _local_arrays(mesh, previous=None):
+    """((vertex positions (V, 3), corner vertices (L,), corner normals (L, 3), triangles (T, 3)
+    into the corners, material index (T,), smooth (T,), triangle faces (T,)) of an evaluated
+    mesh, in its object's space, and whether they equal ``previous`` (the same tuple of an
+    earlier export). A corner normal is what Blender shades with (smooth, flat and sharp edges
+    alike). Read through the built-in attributes where the mesh has them (.corner_vert,
+    material_index, sharp_face: ten times faster than the loops' and loop triangles'
+    properties), else the properties. The loop triangles' corners, the one slow read (0.01 s
+    for 100k triangles), are taken from ``previous`` where everything they follow from is
+    equal: Blender tessellates a face from its corners' positions, and the face of each
+    triangle (faces have corners - 2 triangles each, in order) fixes the faces' corners."""
     mesh.calc_loop_triangles()
     n_v, n_l, n_t, n_f = len(mesh.vertices), len(mesh.loops), len(mesh.loop_triangles), len(mesh.polygons)
     pos = np.empty(3 * n_v, np.float32)
@@ -122,15 +126,24 @@ def _local_arrays(mesh):
         mesh.loops.foreach_get("vertex_index", corner_vert)
     normals = np.empty(3 * n_l, np.float32)
     mesh.corner_normals.foreach_get("vector", normals)
-    tris = np.empty(3 * n_t, np.int32)
-    mesh.loop_triangles.foreach_get("loops", tris)
     face = np.empty(n_t, np.int32)
     mesh.loop_triangle_polygons.foreach_get("value", face)
     face_mat = _attribute(mesh, "material_index", "FACE", n_f, np.int32)
     mat = face_mat[face] if face_mat is not None else np.zeros(n_t, np.int32)
     sharp = _attribute(mesh, "sharp_face", "FACE", n_f, bool)
     smooth = ~sharp[face] if sharp is not None else np.ones(n_t, bool)    # no attribute: all smooth
-    return pos.reshape(-1, 3), corner_vert, normals.reshape(-1, 3), tris.reshape(-1, 3), mat, smooth
+    pos, normals = pos.reshape(-1, 3), normals.reshape(-1, 3)
+    # array_equal: a NaN never equals itself, so such a mesh is read again, never reused
+    same = previous is not None and all(
+        np.array_equal(a, b) for a, b in zip((pos, corner_vert, normals, mat, smooth, face),
+                                             (previous[k] for k in (0, 1, 2, 4, 5, 6))))
+    if same:
+        tris = previous[3]
+    else:
+        tris = np.empty(3 * n_t, np.int32)
+        mesh.loop_triangles.foreach_get("loops", tris)
+        tris = tris.reshape(-1, 3)
+    return (pos, corner_vert, normals, tris, mat, smooth, face), same
 
 
 def _affine(points: np.ndarray, m: np.ndarray) -> np.ndarray:
@@ -161,19 +174,38 @@ def mesh_instances(depsgraph):
     return out
 
 
-def export_meshes(depsgraph):
-    """(MeshSet in world space, [MeshMaterial] per slot, warnings) of the scene's meshes."""
-    warnings, parts, slots, slot_of = [], [], [], {}
+class ExportCache:
+    """What the last export read, for the next one (export_meshes): each mesh's arrays by
+    (object, mesh) name, and the instances' signature with the mesh set made of them. An
+    export whose meshes, transforms and slots all equal the last one's returns the same
+    MeshSet object, which MeshAccelerator then knows without hashing it. Held beside the
+    renderer's tree (device_meshes); it keeps a copy of the meshes' local arrays."""
+
+    def __init__(self):
+        self.meshes: dict = {}
+        self.signature = None
+        self.mesh_set = None
+
+
+def export_meshes(depsgraph, cache: ExportCache | None = None):
+    """(MeshSet in world space, [MeshMaterial] per slot, warnings) of the scene's meshes.
+    With ``cache`` (the ExportCache of the last export, updated here), an unchanged mesh's
+    triangles are not read again, and an unchanged scene returns the last MeshSet itself."""
+    warnings, slots, slot_of = [], [], {}
     held_out = holdout_objects(depsgraph.view_layer)
     all_held_out = bool(getattr(getattr(depsgraph.scene, "sph", None), "use_mesh_holdout", False))
-    cache = {}
+    arrays, unchanged, names, seen_meshes, instances, signature = {}, {}, {}, {}, [], []
     for obj, m in mesh_instances(depsgraph):
         mesh = obj.data
         key = mesh.as_pointer()
-        if key not in cache:
-            cache[key] = _local_arrays(mesh)
-        pos, corner_vert, normals, tris, mat_index, smooth = cache[key]
-        if not len(tris):
+        if key not in arrays:
+            name = (obj.original.name_full, mesh.name_full)
+            previous = cache.meshes.get(name) if cache is not None else None
+            arrays[key], unchanged[key] = _local_arrays(mesh, previous)
+            names[key] = name
+            seen_meshes[name] = arrays[key]
+        local = arrays[key]
+        if not len(local[3]):
             continue
         holdout = (all_held_out or bool(getattr(obj, "is_holdout", False)) or obj.name in held_out
                    or obj.original.name in held_out)
@@ -190,6 +222,15 @@ def export_meshes(depsgraph):
                 slots.append(replace(mesh_material(material, obj, holdout, warnings),
                                      cull_backfaces=cull, casts_shadow=casts_shadow))
             local_slots.append(slot_of[k])
+        instances.append((local, m, local_slots))
+        signature.append((names[key], m.tobytes(), tuple(local_slots)))
+    seen = set()
+    warnings = [w for w in warnings if not (w in seen or seen.add(w))]
+    if (cache is not None and cache.mesh_set is not None and signature == cache.signature
+            and all(unchanged.values())):
+        return cache.mesh_set, slots, warnings
+    parts = []
+    for (pos, corner_vert, normals, tris, mat_index, smooth, _), m, local_slots in instances:
         identity = np.array_equal(m, np.eye(4))
         world = (pos if identity else _affine(pos, m))[corner_vert]
         n_world = normals if identity else _affine(normals, np.linalg.inv(m[:3, :3]).T)
@@ -198,19 +239,25 @@ def export_meshes(depsgraph):
         t = tris[:, [0, 2, 1]] if np.linalg.det(m[:3, :3]) < 0 else tris
         parts.append(make_mesh_set(world, t, np.asarray(local_slots, np.int32)[np.clip(mat_index, 0, len(local_slots) - 1)],
                                    n_world, smooth))
-    seen = set()
-    warnings = [w for w in warnings if not (w in seen or seen.add(w))]
-    return (merge(parts) if parts else empty_mesh_set()), slots, warnings
+    mesh_set = merge(parts) if parts else empty_mesh_set()
+    if cache is not None:
+        cache.meshes, cache.signature, cache.mesh_set = seen_meshes, signature, mesh_set
+    return mesh_set, slots, warnings
 
 
 def device_meshes(depsgraph, accelerators: dict, renderer):
     """(SceneMeshes or None without any triangle, warnings, stats) of the scene's meshes on
     ``renderer``'s device: the BVH of ``accelerators[id(renderer)]`` (a MeshAccelerator made
-    there when missing), rebuilt only when the meshes changed since its last one."""
+    there when missing), rebuilt only when the meshes changed since its last one; the last
+    export's ExportCache beside it (``accelerators[("export", id(renderer))]``), so that
+    unchanged meshes are not read again."""
     t0 = time.perf_counter()
-    mesh_set, materials, warnings = export_meshes(depsgraph)
+    cache = accelerators.setdefault(("export", id(renderer)), ExportCache())
+    last = cache.mesh_set
+    mesh_set, materials, warnings = export_meshes(depsgraph, cache)
     t1 = time.perf_counter()
-    stats = {"mesh_triangles": len(mesh_set), "mesh_export_s": t1 - t0, "mesh_build_s": 0.0, "mesh_rebuilt": False}
+    stats = {"mesh_triangles": len(mesh_set), "mesh_export_s": t1 - t0, "mesh_build_s": 0.0, "mesh_rebuilt": False,
+             "mesh_export_reused": last is not None and mesh_set is last}
     if not len(mesh_set):
         return None, warnings, stats
     accelerator = accelerators.get(id(renderer))

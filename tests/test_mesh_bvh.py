@@ -361,6 +361,21 @@ def test_the_accelerator_rebuilds_only_when_the_meshes_change(device):
     assert check_against_brute_force(moved, got, o, d, 0.0, np.inf) <= 3
 
 
+def test_the_accelerator_hashes_a_mesh_set_only_when_it_is_another_object(device, monkeypatch):
+    """The same MeshSet object again (an export that found nothing changed) is not hashed;
+    an equal copy is, and finds the tree it has."""
+    from kernels import mesh as mesh_module
+    hashed = []
+    digest = mesh_module.MeshSet.digest
+    monkeypatch.setattr(mesh_module.MeshSet, "digest", lambda self: hashed.append(1) or digest(self))
+    mesh = soup(np.random.default_rng(7), 50)
+    acc = MeshAccelerator(device)
+    first = acc.update(mesh)
+    assert acc.update(mesh) is first and acc.update(mesh) is first and len(hashed) == 1
+    copy = make_mesh_set(mesh.vertices.copy(), mesh.triangles.copy(), mesh.materials.copy())
+    assert acc.update(copy) is first and len(hashed) == 2 and acc.builds == 1
+
+
 def test_bad_mesh_input_is_named():
     with pytest.raises(MeshError, match=r"indices must lie in 0\.\.2"):
         make_mesh_set(np.zeros((3, 3)), [[0, 1, 3]])

@@ -258,10 +258,73 @@ def test_the_tree_is_rebuilt_only_when_the_meshes_change(stage, scene, tmp_path)
     stage["sun"].data.energy = 6.0                              # a lamp edit: the same meshes
     lamp = render(scene, tmp_path, "lamp")["Combined"]
     assert final.last_render_stats["mesh_rebuilt"] is False
+    assert final.last_render_stats["mesh_export_reused"] is True    # not read again either
     np.testing.assert_allclose(lamp[..., :3], 2 * first[..., :3], rtol=1e-5, atol=1e-7)
     stage["cube"].location.x += 0.3                             # a moved object: a new tree
     render(scene, tmp_path, "moved")
     assert final.last_render_stats["mesh_rebuilt"] is True
+    assert final.last_render_stats["mesh_export_reused"] is False
+    stage["cube"].data.vertices[0].co.z += 0.1                   # edited in place: a new tree
+    stage["cube"].data.update()
+    render(scene, tmp_path, "edited")
+    assert final.last_render_stats["mesh_rebuilt"] is True
+
+
+def test_an_unchanged_scene_reuses_its_export_and_any_edit_reads_the_meshes_again(stage, scene):
+    """export_meshes with the last export's cache: an unchanged scene returns the same MeshSet
+    (no re-read, no hash); after each edit (a vertex moved in place, a face made flat, a face's
+    material, a quad's triangulation, an object moved, an object added) the export equals an
+    export without any cache, array for array."""
+    import sys
+    from conftest import ADDON
+    export = sys.modules[f"{ADDON}.render_engine.mesh_export"]
+    cache = export.ExportCache()
+    cube = stage["cube"]
+    cube.data.materials.append(principled("red", (0.9, 0.1, 0.1)))
+
+    def check(expect_reused):
+        depsgraph = bpy.context.evaluated_depsgraph_get()
+        depsgraph.update()
+        last = cache.mesh_set
+        got, slots, _ = export.export_meshes(depsgraph, cache)
+        want, want_slots, _ = export.export_meshes(depsgraph)
+        assert (got is last) is expect_reused
+        for a, b in zip((got.vertices, got.triangles, got.materials, got.normals, got.smooth),
+                        (want.vertices, want.triangles, want.materials, want.normals, want.smooth)):
+            assert np.array_equal(a, b)
+        assert slots == want_slots
+        return got
+
+    check(False)
+    check(True)
+    stage["sun"].data.energy = 6.0                              # not a mesh edit
+    check(True)
+    cube.data.vertices[0].co.z += 0.1                            # in place: the same mesh data
+    cube.data.update()
+    check(False)
+    check(True)
+    cube.data.polygons[1].use_smooth = True
+    cube.data.update()
+    check(False)
+    cube.data.polygons[2].material_index = 1
+    cube.data.update()
+    got = check(False)
+    assert len(np.unique(got.materials)) == 3                   # the plane's grey, the cube's blue and red
+    # a bent quad and back: positions that differ from the cached ones read the corners again
+    plane = stage["plane"].data
+    v = plane.vertices[0].co.copy()
+    plane.vertices[0].co.z += 1.0
+    plane.update()
+    check(False)
+    plane.vertices[0].co = v
+    plane.update()
+    check(False)
+    cube.location.x += 0.3
+    check(False)
+    twin = bpy.data.objects.new("twin", cube.data)
+    scene.collection.objects.link(twin)
+    assert len(check(False)) == 2 + 12 + 12
+    check(True)
 
 
 def test_the_rendered_viewport_draws_the_meshes(stage, scene):
@@ -463,7 +526,7 @@ def test_the_fast_attribute_reads_equal_the_loop_triangles(scene):
             for name in ("material_index", "sharp_face"):
                 if name in mesh.attributes:
                     mesh.attributes.remove(mesh.attributes[name])
-        pos, corner_vert, normals, tris, mat, smooth = export._local_arrays(mesh)
+        (pos, corner_vert, normals, tris, mat, smooth, _), _ = export._local_arrays(mesh)
         mesh.calc_loop_triangles()
         n = len(mesh.loop_triangles)
         want = {name: np.empty(n * w, dtype) for name, w, dtype in (("loops", 3, np.int32), ("material_index", 1, np.int32),
