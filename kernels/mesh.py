@@ -142,11 +142,14 @@ def _spread_bits(x: np.ndarray) -> np.ndarray:
 
 def morton_codes(points: np.ndarray) -> np.ndarray:
     """30-bit Morton codes (uint32) of points quantised to 2^10 cells per axis of their box."""
-    lo = points.min(0)
-    extent = points.max(0).astype(np.float64) - lo
+    # the box of the points from their columns: a reduction along axis 0 of an (N, 3) array
+    # took ten times as long as over contiguous rows
+    columns = np.ascontiguousarray(points.T)
+    lo, hi = columns.min(1), columns.max(1)
+    extent = hi.astype(np.float64) - lo
     scale = np.divide(float(1 << MORTON_BITS), extent, out=np.zeros(3), where=extent > 0).astype(np.float32)
-    q = np.clip(((points - lo) * scale).astype(np.int32), 0, (1 << MORTON_BITS) - 1)
-    return (_spread_bits(q[:, 0]) << np.uint32(2)) | (_spread_bits(q[:, 1]) << np.uint32(1)) | _spread_bits(q[:, 2])
+    q = np.clip(((columns - lo[:, None]) * scale[:, None]).astype(np.int32), 0, (1 << MORTON_BITS) - 1)
+    return (_spread_bits(q[0]) << np.uint32(2)) | (_spread_bits(q[1]) << np.uint32(1)) | _spread_bits(q[2])
 
 
 def _splits(codes: np.ndarray, first: np.ndarray, last: np.ndarray, median: bool) -> np.ndarray:
@@ -187,40 +190,38 @@ def _topology(codes: np.ndarray, leaf_size: int, median: bool):
     return levels, next_id
 
 
-def _flatten(levels, n_nodes: int, tri_lo: np.ndarray, tri_hi: np.ndarray):
-    """nodes (2 N, 4) bounds and links (N, 2) of the levels; leaf bounds by one reduceat over
-    the sorted triangles (the leaves partition them), inner bounds from the children, deepest
-    level first."""
-    lo = np.zeros((n_nodes, 3), np.float32)
-    hi = np.zeros((n_nodes, 3), np.float32)
-    links = np.zeros((n_nodes, 2), np.int32)
+def _flatten(levels, n_nodes: int, tri_box: np.ndarray):
+    """nodes (2 N, 4) bounds and links (N, 2) of the levels; leaf bounds from the sorted
+    triangles' boxes ``tri_box`` (T, 6) = (lo, -hi) (the leaves partition them), inner bounds
+    from the children, deepest level first. A box is kept as (lo, -hi), so that one minimum
+    of six columns merges two (exactly: negation does not round)."""
+    box = np.zeros((n_nodes, 6), np.float32)
+    links = np.empty((n_nodes, 2), np.int32)
     base, bases = 0, []
-    for first, last, child in levels:
+    for first, last, child in levels:              # a level's ids are consecutive: one slice
         bases.append(base)
-        ids = base + np.arange(len(first))
         leaf = child < 0
-        links[ids[leaf], 0] = first[leaf]
-        links[ids[leaf], 1] = last[leaf] - first[leaf] + 1
-        links[ids[~leaf], 0] = child[~leaf]
-        links[ids[~leaf], 1] = -1
+        links[base:base + len(first), 0] = np.where(leaf, first, child)
+        links[base:base + len(first), 1] = np.where(leaf, last - first + 1, -1)
         base += len(first)
     leaf_ids = np.flatnonzero(links[:, 1] > 0)
-    if len(tri_lo):
-        # the leaves in the order of their first triangles, without a sort: each leaf's id
-        # written at its first triangle's place
-        at = np.full(len(tri_lo), -1, np.int64)
-        at[links[leaf_ids, 0]] = leaf_ids
-        starts = np.flatnonzero(at >= 0)
-        leaf_ids = at[starts]
-        lo[leaf_ids] = np.minimum.reduceat(tri_lo, starts)
-        hi[leaf_ids] = np.maximum.reduceat(tri_hi, starts)
-    for (first, _, child), b in reversed(list(zip(levels, bases))):
-        inner = np.flatnonzero(child >= 0)
-        ids, c = b + inner, child[inner]
-        lo[ids] = np.minimum(lo[c], lo[c + 1])
-        hi[ids] = np.maximum(hi[c], hi[c + 1])
+    if len(leaf_ids):
+        # the j-th triangle of every leaf at once (its last where it has fewer), a few takes
+        # of rows: a leaf holds at most leaf_size (minimum.reduceat over the (T, 3) rows took
+        # a fifth of the build)
+        start, count = links[leaf_ids, 0], links[leaf_ids, 1]
+        leaf_box = np.take(tri_box, start, axis=0)
+        for j in range(1, int(count.max())):
+            np.minimum(leaf_box, np.take(tri_box, start + np.minimum(j, count - 1), axis=0), out=leaf_box)
+        box[leaf_ids] = leaf_box
+    # a level's inner nodes have their children two by two, in order, as the next level's
+    # nodes (_topology): slices of it, no gathers
+    for k in range(len(levels) - 2, -1, -1):
+        inner = np.flatnonzero(levels[k][2] >= 0)
+        b = bases[k + 1]
+        box[bases[k] + inner] = np.minimum(box[b:b + 2 * len(inner):2], box[b + 1:b + 2 * len(inner):2])
     nodes = np.zeros((n_nodes, 2, 4), np.float32)
-    nodes[:, 0, :3], nodes[:, 1, :3] = _pad(lo, -1.0), _pad(hi, 1.0)
+    nodes[:, 0, :3], nodes[:, 1, :3] = _pad(box[:, :3], -1.0), _pad(-box[:, 3:], 1.0)
     return nodes.reshape(-1, 4), links
 
 
@@ -233,19 +234,20 @@ def _pad(x: np.ndarray, outward: float) -> np.ndarray:
     return (x + outward * (np.abs(x) * 2.0 ** -22 + 1e-20)).astype(np.float32)
 
 
-def _write_corner_normals(out: np.ndarray, mesh: MeshSet, ids: np.ndarray, face_normals: np.ndarray):
-    """out (T, 3, 4)[..., :3]: the shading normals at the corners of triangles ``ids``: the
-    vertex normals of smooth triangles (a zero normal falls back to the plane's), the plane's
-    normal elsewhere."""
-    smooth = mesh.smooth[ids] if mesh.normals is not None else np.zeros(len(ids), bool)
+def _write_corner_normals(out: np.ndarray, mesh: MeshSet, face_normals: np.ndarray):
+    """out (T, 3, 4)[..., :3]: the shading normals at the corners of the mesh set's triangles:
+    the vertex normals of smooth triangles (a zero normal falls back to the plane's), the
+    plane's normal elsewhere."""
+    smooth = mesh.smooth if mesh.normals is not None else np.zeros(len(mesh), bool)
     if not smooth.all():
         for k in range(3):
             out[:, k, :3] = face_normals
     if not smooth.any():
         return
     # every triangle smooth (a tessellated surface): whole-array writes, no fancy indexing
-    at = slice(None) if smooth.all() else np.flatnonzero(smooth)
-    vn = mesh.normals[mesh.triangles[ids[at]]]
+    every = bool(smooth.all())
+    at = slice(None) if every else np.flatnonzero(smooth)
+    vn = np.take(mesh.normals, mesh.triangles if every else np.take(mesh.triangles, at, axis=0), axis=0)
     length = np.sqrt(np.einsum("ijk,ijk->ij", vn, vn))
     zero = length == 0
     vn /= np.where(zero, 1.0, length)[..., None]
@@ -278,7 +280,8 @@ def build_bvh(mesh: MeshSet, leaf_size: int = LEAF_SIZE, max_depth: int = MESH_S
     corners are left out (no ray could hit them). A Morton tree deeper than ``max_depth``
     (the traversal's stack, MESH_STACK_SIZE) is rebuilt split at medians; a depth beyond even
     that is a MeshError, never a tree the device's stack could overflow on."""
-    v0, v1, v2 = (mesh.vertices[mesh.triangles[:, k]] for k in range(3))
+    # np.take of rows: a quarter of the time of the same fancy index
+    v0, v1, v2 = (np.take(mesh.vertices, mesh.triangles[:, k], axis=0) for k in range(3))
     e1, e2 = v1 - v0, v2 - v0
     cross = np.stack([e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1], e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2],
                       e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]], axis=1)
@@ -288,32 +291,37 @@ def build_bvh(mesh: MeshSet, leaf_size: int = LEAF_SIZE, max_depth: int = MESH_S
     area2 = np.einsum("ij,ij->i", c64, c64)
     # a non-finite corner makes an edge, and so area2, non-finite (inf - inf, nan)
     keep = np.flatnonzero(np.isfinite(area2) & (area2 > 0) & np.isfinite(v0).all(axis=1))
-    all_kept = len(keep) == len(mesh)
-    if not all_kept:
-        v0, v1, v2, e1, e2, c64 = (a[keep] for a in (v0, v1, v2, e1, e2, c64))
-    lo = np.minimum(np.minimum(v0, v1), v2)
-    hi = np.maximum(np.maximum(v0, v1), v2)
+    tri_box = np.empty((len(mesh), 6), np.float32)     # (lo, -hi), as _flatten merges them
+    lo, hi = tri_box[:, :3], tri_box[:, 3:]
+    np.minimum(np.minimum(v0, v1), v2, out=lo)
+    np.maximum(np.maximum(v0, v1), v2, out=hi)
+    centres = 0.5 * (lo + hi)
+    np.negative(hi, out=hi)
+    if len(keep) < len(mesh):                          # the rest is gathered by ids below
+        tri_box, centres = np.take(tri_box, keep, axis=0), np.take(centres, keep, axis=0)
     if len(keep):
-        codes, order = _sorted_by_code(morton_codes(0.5 * (lo + hi)))
+        codes, order = _sorted_by_code(morton_codes(centres))
         levels, n_nodes, split = _tree(codes, leaf_size, max_depth)
     else:
         order = np.zeros(0, np.int64)
         levels, n_nodes, split = [(np.zeros(1, np.int64), np.full(1, -1, np.int64), np.full(1, -1, np.int64))], 1, "morton"
-    nodes, links = _flatten(levels, n_nodes, lo[order], hi[order])
-    ids = keep[order]
+    nodes, links = _flatten(levels, n_nodes, np.take(tri_box, order, axis=0))
+    ids = np.take(keep, order)                         # tree order -> the mesh set's triangles
     # a device buffer cannot be empty: one placeholder triangle where none is kept
     tris = normals = np.zeros((1, 3, 4), np.float32)
     materials = np.zeros(1, np.int32)
     if len(ids):
-        # written in the kept triangles' order (whole-column writes), then gathered into the
-        # tree's order in one take of whole rows: the strided writes of gathered columns took
-        # twice as long
-        tris = np.zeros((len(keep), 3, 4), np.float32)
+        # written in the mesh set's order (whole-column writes, the triangles left out too),
+        # then gathered into the tree's order in one take of whole rows: the strided writes of
+        # gathered columns took twice as long, and gathering the kept ones first a fifth more
+        tris = np.zeros((len(mesh), 3, 4), np.float32)
         tris[:, 0, :3], tris[:, 1, :3], tris[:, 2, :3] = v0, e1, e2
-        tris = tris[order]
-        normals = np.zeros((len(keep), 3, 4), np.float32)
-        _write_corner_normals(normals, mesh, keep, c64 / np.sqrt(area2[keep])[:, None])
-        normals = normals[order]
+        tris = np.take(tris, ids, axis=0)
+        normals = np.zeros((len(mesh), 3, 4), np.float32)
+        with np.errstate(divide="ignore", invalid="ignore"):   # the left-out ones: never gathered
+            face_normals = c64 / np.sqrt(area2)[:, None]
+        _write_corner_normals(normals, mesh, face_normals)
+        normals = np.take(normals, ids, axis=0)
         materials = mesh.materials[ids]
     return BVH(nodes, links, tris.reshape(-1, 4), normals.reshape(-1, 4), materials,
                ids.astype(np.int32) if len(ids) else np.full(1, -1, np.int32), len(levels) - 1, split)

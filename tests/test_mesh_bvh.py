@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from kernels.constants import MESH_STACK_SIZE
-from kernels.mesh import (LEAF_SIZE, DeviceMesh, MeshAccelerator, MeshError, build_bvh,
+from kernels.mesh import (LEAF_SIZE, DeviceMesh, MeshAccelerator, MeshError, _pad, build_bvh,
                           empty_mesh_set, make_mesh_set, merge, trace)
 
 EDGE = 1e-5          # barycentric margin below which a hit is ambiguous
@@ -331,6 +331,17 @@ def test_bvh_invariants(make):
     owner = np.repeat(np.flatnonzero(leaf), links[leaf, 1])[np.argsort(refs)]
     assert np.all(p[bvh.ids] >= lo[owner][:, None]) and np.all(p[bvh.ids] <= hi[owner][:, None])
     assert np.allclose(corners, p[bvh.ids], atol=1e-6)       # v0 + e1, v0 + e2 rebuild the corners
+    # and tight: a leaf's box is its triangles' (padded), an inner node's its children's (the
+    # padding is monotonic, so it commutes with min and max), no larger
+    c32 = mesh.vertices[mesh.triangles[bvh.ids]]             # (T, 3, 3) float32, tree order
+    leaves = np.flatnonzero(leaf)
+    leaves = leaves[np.argsort(links[leaves, 0])]            # in their triangles' order, for reduceat
+    starts = links[leaves, 0]
+    np.testing.assert_array_equal(lo[leaves], _pad(np.minimum.reduceat(c32.min(1), starts), -1.0))
+    np.testing.assert_array_equal(hi[leaves], _pad(np.maximum.reduceat(c32.max(1), starts), 1.0))
+    c = links[inner, 0]
+    np.testing.assert_array_equal(lo[inner], np.minimum(lo[c], lo[c + 1]))
+    np.testing.assert_array_equal(hi[inner], np.maximum(hi[c], hi[c + 1]))
 
 
 def test_a_tree_too_deep_for_the_stack_is_split_at_medians_or_refused(device):
