@@ -12,7 +12,6 @@ design). ``MeshAccelerator`` rebuilds only when the set's content changes.
 """
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,14 +42,16 @@ class MeshSet:
     def __len__(self) -> int:
         return len(self.triangles)
 
-    def digest(self) -> str:
-        """A hash of the content: equal for equal meshes, so a frame whose meshes did not
-        change reuses its BVH (MeshAccelerator)."""
-        h = hashlib.blake2b(digest_size=16)
-        for a in (self.vertices, self.triangles, self.materials, self.smooth):
-            h.update(np.ascontiguousarray(a).tobytes())
-        h.update(b"-" if self.normals is None else np.ascontiguousarray(self.normals).tobytes())
-        return h.hexdigest()
+    def same_content(self, other: "MeshSet") -> bool:
+        """Whether ``other`` holds the same triangles, array for array (a frame whose meshes
+        did not change reuses its BVH: MeshAccelerator). Where they differ this stops at the
+        first array that does, and in the arrays' sizes at once; a NaN never equals itself,
+        so a set holding one is always built again."""
+        if (self.normals is None) != (other.normals is None):
+            return False
+        pairs = zip((self.triangles, self.vertices, self.materials, self.smooth, self.normals),
+                    (other.triangles, other.vertices, other.materials, other.smooth, other.normals))
+        return all(a is None or np.array_equal(a, b) for a, b in pairs)
 
 
 def make_mesh_set(vertices, triangles, materials=None, normals=None, smooth=None) -> MeshSet:
@@ -400,20 +401,19 @@ class MeshAccelerator:
 
     def __init__(self, device):
         self.device = device
-        self._digest = None
         self._mesh = None
         self._set = None
         self.builds = 0
 
     def update(self, mesh: MeshSet) -> DeviceMesh:
         """The tree of ``mesh``: the last one where the content is the same (the same MeshSet
-        object, whose arrays nothing changes, needs no hash), else a new build."""
+        object, whose arrays nothing changes, without a look at them; another one compared
+        array for array with the last, where a hash of the content cost as much in every
+        frame, the first included), else a new build."""
         if mesh is self._set:
             return self._mesh
-        digest = mesh.digest()
-        if digest != self._digest:
+        if self._set is None or not mesh.same_content(self._set):
             self._mesh = DeviceMesh(self.device, build_bvh(mesh))
-            self._digest = digest
             self.builds += 1
         self._set = mesh
         return self._mesh

@@ -372,19 +372,39 @@ def test_the_accelerator_rebuilds_only_when_the_meshes_change(device):
     assert check_against_brute_force(moved, got, o, d, 0.0, np.inf) <= 3
 
 
-def test_the_accelerator_hashes_a_mesh_set_only_when_it_is_another_object(device, monkeypatch):
-    """The same MeshSet object again (an export that found nothing changed) is not hashed;
-    an equal copy is, and finds the tree it has."""
+def test_the_accelerator_compares_a_mesh_set_only_when_it_is_another_object(device, monkeypatch):
+    """The same MeshSet object again (an export that found nothing changed) is not looked at;
+    an equal copy is compared and finds the tree it has; a set that differs in any array
+    (or holds a NaN) is built again."""
     from kernels import mesh as mesh_module
-    hashed = []
-    digest = mesh_module.MeshSet.digest
-    monkeypatch.setattr(mesh_module.MeshSet, "digest", lambda self: hashed.append(1) or digest(self))
-    mesh = soup(np.random.default_rng(7), 50)
+    compared = []
+    same_content = mesh_module.MeshSet.same_content
+    monkeypatch.setattr(mesh_module.MeshSet, "same_content", lambda self, other: compared.append(1) or same_content(self, other))
+    rng = np.random.default_rng(7)
+    mesh = make_mesh_set(rng.normal(size=(150, 3)), np.arange(150).reshape(-1, 3), rng.integers(0, 2, 50),
+                         rng.normal(size=(150, 3)), rng.random(50) < 0.5)
     acc = MeshAccelerator(device)
     first = acc.update(mesh)
-    assert acc.update(mesh) is first and acc.update(mesh) is first and len(hashed) == 1
-    copy = make_mesh_set(mesh.vertices.copy(), mesh.triangles.copy(), mesh.materials.copy())
-    assert acc.update(copy) is first and len(hashed) == 2 and acc.builds == 1
+    assert len(compared) == 0 and acc.builds == 1              # nothing to compare with yet
+    assert acc.update(mesh) is first and acc.update(mesh) is first and len(compared) == 0
+    copy = make_mesh_set(mesh.vertices.copy(), mesh.triangles.copy(), mesh.materials.copy(), mesh.normals.copy(),
+                         mesh.smooth.copy())
+    assert acc.update(copy) is first and len(compared) == 1 and acc.builds == 1
+    edits = {"materials": lambda m: m.materials.__setitem__(3, 1 - m.materials[3]),
+             "smooth": lambda m: m.smooth.__setitem__(4, not m.smooth[4]),
+             "normals": lambda m: m.normals.__setitem__((5, 0), m.normals[5, 0] + 1),
+             "vertices": lambda m: m.vertices.__setitem__((6, 2), np.nan)}
+    for name, edit in edits.items():
+        other = make_mesh_set(mesh.vertices.copy(), mesh.triangles.copy(), mesh.materials.copy(), mesh.normals.copy(),
+                              mesh.smooth.copy())
+        edit(other)
+        builds = acc.builds
+        acc.update(other)
+        assert acc.builds == builds + 1, name
+    flat = make_mesh_set(mesh.vertices, mesh.triangles, mesh.materials)   # no normals
+    builds = acc.builds
+    acc.update(flat)
+    assert acc.builds == builds + 1
 
 
 def test_bad_mesh_input_is_named():
