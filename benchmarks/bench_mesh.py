@@ -20,7 +20,7 @@ camera sees it (its rays march the whole fluid first: the meshes' own cost).
 --f12 times what the user waits for instead: whole F12 frames (bpy.ops.render.render) of the
 1M demo (bpy.ops.sph.add_demo_dataset, its camera and sun, one pass, Fast, 512 x 512,
 transparent film; the add-on enabled as benchmarks/bench_frames.py does it), without meshes
-and with a floor plane and a UV sphere (bpy.ops.mesh.primitive_uv_sphere_add, 2k segments and
+with the floor plane alone, and with the floor plane and a UV sphere (bpy.ops.mesh.primitive_uv_sphere_add, 2k segments and
 k + 1 rings: 4 k^2 triangles, made once and linked into the scene for its frames) behind the fluid as the camera sees it. Per configuration the
 first F12 after adding the meshes (their export and the BVH build paid: the engine's kept
 trees are dropped before it) and a second F12 (the tree kept, the meshes unchanged); the
@@ -210,6 +210,7 @@ def f12_costs(sizes, repeat, keep_grid=False):
                 sc.collection.objects.unlink(obj)
         if n is not None:
             sc.collection.objects.link(floor)
+        if n:
             sc.collection.objects.link(balls[n])
 
     def f12():
@@ -218,7 +219,9 @@ def f12_costs(sizes, repeat, keep_grid=False):
         bpy.ops.render.render()
         return dict(final.last_render_stats)
 
-    configs = {"none": None, **{f"{4 * max(2, int(round(np.sqrt(n / 4)))) ** 2 + 2:,}": n for n in sizes}}
+    # "2 (floor)": the floor plane alone, what the floor itself costs the frame (the screen
+    # sampling, the rays that end on it) apart from the sphere's triangles
+    configs = {"none": None, "2 (floor)": 0, **{f"{4 * max(2, int(round(np.sqrt(n / 4)))) ** 2 + 2:,}": n for n in sizes}}
     runs = {(name, kind): [] for name in configs for kind in ("first", "kept")}
     for rnd in range(repeat + 1):                         # round 0: the warm-up, untimed
         for name, n in configs.items():
@@ -238,23 +241,26 @@ def f12_costs(sizes, repeat, keep_grid=False):
                       f"other cores {r.foreign_cores:.2f}", flush=True)
     set_meshes(None)
     base = {kind: summary(runs["none", kind]) for kind in ("first", "kept")}
+    floor_only = {kind: summary(runs["2 (floor)", kind]) for kind in ("first", "kept")}
     rows = []
     print(f"\nWhole F12 frames: Fast, {n_particles:,} particles, {CAMERA_PIXELS} x {CAMERA_PIXELS}, one pass, "
           f"grid {'kept' if keep_grid else 'built every frame'}, medians of {repeat}")
     print(f"{'triangles':>10} {'frame':6} {'cpu s':>6} {'wall s':>6} {'added cpu':>9} {'added wall':>10} "
-          f"{'export s':>8} {'build s':>7} {'pixels':>7} {'reads M':>7} {'lit M':>6} {'other cores':>11}")
+          f"{'over floor cpu':>14} {'export s':>8} {'build s':>7} {'pixels':>7} {'reads M':>7} {'lit M':>6} {'other cores':>11}")
     for (name, kind), rs in runs.items():
         s, b = summary(rs), base[kind]
         med = lambda key: float(np.median([r.value.get(key, 0.0) for r in rs]))
         row = {"triangles": name, "frame": kind, "particles": n_particles, "cpu_s": s["cpu_s"], "wall_s": s["wall_s"],
                "added_cpu": s["cpu_s"] / b["cpu_s"] - 1, "added_wall": s["wall_s"] / b["wall_s"] - 1,
+               "added_cpu_over_floor": s["cpu_s"] / floor_only[kind]["cpu_s"] - 1,
+               "added_wall_over_floor": s["wall_s"] / floor_only[kind]["wall_s"] - 1,
                "mesh_export_s": med("mesh_export_s"), "mesh_build_s": med("mesh_build_s"),
                "pixels_traced": med("pixels_traced"), "particle_accesses": med("particle_accesses"),
                "shadow_accesses": med("shadow_accesses"),
                "foreign_cores": s["foreign_cores"], "load1": s["load1"], "keep_grid": keep_grid}
         rows.append(row)
         print(f"{name:>10} {kind:6} {s['cpu_s']:6.2f} {s['wall_s']:6.2f} {100 * row['added_cpu']:8.1f}% "
-              f"{100 * row['added_wall']:9.1f}% {row['mesh_export_s']:8.3f} {row['mesh_build_s']:7.3f} "
+              f"{100 * row['added_wall']:9.1f}% {100 * row['added_cpu_over_floor']:13.1f}% {row['mesh_export_s']:8.3f} {row['mesh_build_s']:7.3f} "
               f"{row['pixels_traced']:7.0f} {row['particle_accesses'] / 1e6:7.2f} {row['shadow_accesses'] / 1e6:6.2f} "
               f"{s['foreign_cores']:11.2f}")
     return rows

@@ -232,7 +232,7 @@ def export_meshes(depsgraph, cache: ExportCache | None = None):
     parts = []
     for (pos, corner_vert, normals, tris, mat_index, smooth, _), m, local_slots in instances:
         identity = np.array_equal(m, np.eye(4))
-        world = (pos if identity else _affine(pos, m))[corner_vert]
+        world = np.take(pos if identity else _affine(pos, m), corner_vert, axis=0)   # take: a quarter of [corner_vert]
         n_world = normals if identity else _affine(normals, np.linalg.inv(m[:3, :3]).T)
         # a mirroring transform turns the winding: turned back, the corner normals stay on the
         # side of the triangles' front
