@@ -16,6 +16,7 @@ camera sees it (its rays march the whole fluid first: the meshes' own cost).
     .venv313/bin/python benchmarks/bench_mesh.py [--repeat 3] [--sizes 10000,100000,1000000]
         [--frame-scale 1.0] [--no-frame]
     .venv313/bin/python benchmarks/bench_mesh.py --f12 [--repeat 3] [--sizes ...] [--keep-grid]
+        [--floor-albedo 1.0]
 
 --f12 times what the user waits for instead: whole F12 frames (bpy.ops.render.render) of the
 1M demo (bpy.ops.sph.add_demo_dataset, its camera and sun, one pass, Fast, 512 x 512,
@@ -163,7 +164,7 @@ def frame_costs(device, sizes, repeat, scale, every_pixel=False):
     return rows
 
 
-def f12_costs(sizes, repeat, keep_grid=False):
+def f12_costs(sizes, repeat, keep_grid=False, floor_albedo=1.0):
     """The --f12 frames (see the docstring): rows of the table, printed and returned."""
     import sys
     import time
@@ -193,6 +194,10 @@ def f12_costs(sizes, repeat, keep_grid=False):
     # the scene and unlinked again round after round: a new object a frame, the same geometry
     bpy.ops.mesh.primitive_plane_add(size=6.0, location=(centre.x, centre.y, lo.z - 0.06))
     floor = bpy.context.active_object                  # under the particles' reach: hides none
+    # no material: shaded with the object colour, white by default (under the demo's sun a
+    # radiance of 2.6, above display white: the screen sampling counts the floor seen through
+    # the water's varying depth as structure there, 255 levels a doubling)
+    floor.color = (floor_albedo, floor_albedo, floor_albedo, 1.0)
     balls = {}
     for n in sizes:
         k = max(2, int(round(np.sqrt(n / 4))))
@@ -244,7 +249,7 @@ def f12_costs(sizes, repeat, keep_grid=False):
     floor_only = {kind: summary(runs["2 (floor)", kind]) for kind in ("first", "kept")}
     rows = []
     print(f"\nWhole F12 frames: Fast, {n_particles:,} particles, {CAMERA_PIXELS} x {CAMERA_PIXELS}, one pass, "
-          f"grid {'kept' if keep_grid else 'built every frame'}, medians of {repeat}")
+          f"grid {'kept' if keep_grid else 'built every frame'}, floor albedo {floor_albedo:g}, medians of {repeat}")
     print(f"{'triangles':>10} {'frame':6} {'cpu s':>6} {'wall s':>6} {'added cpu':>9} {'added wall':>10} "
           f"{'over floor cpu':>14} {'export s':>8} {'build s':>7} {'pixels':>7} {'reads M':>7} {'lit M':>6} {'other cores':>11}")
     for (name, kind), rs in runs.items():
@@ -257,7 +262,8 @@ def f12_costs(sizes, repeat, keep_grid=False):
                "mesh_export_s": med("mesh_export_s"), "mesh_build_s": med("mesh_build_s"),
                "pixels_traced": med("pixels_traced"), "particle_accesses": med("particle_accesses"),
                "shadow_accesses": med("shadow_accesses"),
-               "foreign_cores": s["foreign_cores"], "load1": s["load1"], "keep_grid": keep_grid}
+               "foreign_cores": s["foreign_cores"], "load1": s["load1"], "keep_grid": keep_grid,
+               "floor_albedo": floor_albedo}
         rows.append(row)
         print(f"{name:>10} {kind:6} {s['cpu_s']:6.2f} {s['wall_s']:6.2f} {100 * row['added_cpu']:8.1f}% "
               f"{100 * row['added_wall']:9.1f}% {100 * row['added_cpu_over_floor']:13.1f}% {row['mesh_export_s']:8.3f} {row['mesh_build_s']:7.3f} "
@@ -275,11 +281,13 @@ def main():
     ap.add_argument("--frame-only", action="store_true", help="the frame costs only")
     ap.add_argument("--f12", action="store_true", help="whole F12 frames through bpy.ops.render.render")
     ap.add_argument("--keep-grid", action="store_true", help="--f12: the particle grid kept between frames")
+    ap.add_argument("--floor-albedo", type=float, default=1.0,
+                    help="--f12: the floor's object colour (grey; 1: Blender's default white)")
     args = ap.parse_args()
     sizes = [int(s) for s in args.sizes.split(",")]
     if args.f12:
         print(header())
-        write_csv("bench_mesh_f12.csv", f12_costs(sizes, args.repeat, args.keep_grid))
+        write_csv("bench_mesh_f12.csv", f12_costs(sizes, args.repeat, args.keep_grid, args.floor_albedo))
         print(load_average())
         return
     device = get_device()
