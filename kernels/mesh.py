@@ -143,8 +143,8 @@ def _spread_bits(x: np.ndarray) -> np.ndarray:
 
 def morton_codes(points: np.ndarray) -> np.ndarray:
     """30-bit Morton codes (uint32) of points quantised to 2^10 cells per axis of their box."""
-    # the box of the points from their columns: a reduction along axis 0 of an (N, 3) array
-    # took ten times as long as over contiguous rows
+    # the box of the points from their columns: min and max along axis 0 of an (N, 3) array
+    # took 7 ms for 100k points, over the contiguous rows of its transpose 0.2 ms
     columns = np.ascontiguousarray(points.T)
     lo, hi = columns.min(1), columns.max(1)
     extent = hi.astype(np.float64) - lo
@@ -312,9 +312,9 @@ def build_bvh(mesh: MeshSet, leaf_size: int = LEAF_SIZE, max_depth: int = MESH_S
     tris = normals = np.zeros((1, 3, 4), np.float32)
     materials = np.zeros(1, np.int32)
     if len(ids):
-        # written in the mesh set's order (whole-column writes, the triangles left out too),
-        # then gathered into the tree's order in one take of whole rows: the strided writes of
-        # gathered columns took twice as long, and gathering the kept ones first a fifth more
+        # written in the mesh set's order (whole-column writes, the triangles left out too,
+        # so that nothing is gathered twice), then gathered into the tree's order in one take
+        # of whole rows: the strided writes of gathered columns took twice as long
         tris = np.zeros((len(mesh), 3, 4), np.float32)
         tris[:, 0, :3], tris[:, 1, :3], tris[:, 2, :3] = v0, e1, e2
         tris = np.take(tris, ids, axis=0)
