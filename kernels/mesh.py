@@ -235,14 +235,17 @@ def _pad(x: np.ndarray, outward: float) -> np.ndarray:
     return (x + outward * (np.abs(x) * 2.0 ** -22 + 1e-20)).astype(np.float32)
 
 
-def _write_corner_normals(out: np.ndarray, mesh: MeshSet, face_normals: np.ndarray):
+def _write_corner_normals(out: np.ndarray, mesh: MeshSet, face_normals):
     """out (T, 3, 4)[..., :3]: the shading normals at the corners of the mesh set's triangles:
     the vertex normals of smooth triangles (a zero normal falls back to the plane's), the
-    plane's normal elsewhere."""
+    plane's normal elsewhere. ``face_normals()`` gives the planes' normals (T, 3), asked only
+    where one is needed (a tessellated surface of smooth faces needs none)."""
     smooth = mesh.smooth if mesh.normals is not None else np.zeros(len(mesh), bool)
+    planes = None
     if not smooth.all():
+        planes = face_normals()
         for k in range(3):
-            out[:, k, :3] = face_normals
+            out[:, k, :3] = planes
     if not smooth.any():
         return
     # every triangle smooth (a tessellated surface): whole-array writes, no fancy indexing
@@ -254,7 +257,8 @@ def _write_corner_normals(out: np.ndarray, mesh: MeshSet, face_normals: np.ndarr
     vn /= np.where(zero, 1.0, length)[..., None]
     if zero.any():                                     # a zero vertex normal: the plane's
         t, corner = np.nonzero(zero)
-        vn[t, corner] = face_normals[at][t]
+        planes = face_normals() if planes is None else planes
+        vn[t, corner] = planes[at][t]
     out[at, :, :3] = vn
 
 
@@ -291,7 +295,9 @@ def build_bvh(mesh: MeshSet, leaf_size: int = LEAF_SIZE, max_depth: int = MESH_S
     c64 = cross.astype(np.float64)
     area2 = np.einsum("ij,ij->i", c64, c64)
     # a non-finite corner makes an edge, and so area2, non-finite (inf - inf, nan)
-    keep = np.flatnonzero(np.isfinite(area2) & (area2 > 0) & np.isfinite(v0).all(axis=1))
+    # (v0's columns one by one: isfinite(v0).all(axis=1) took fifteen times as long)
+    keep = np.flatnonzero(np.isfinite(area2) & (area2 > 0) & np.isfinite(v0[:, 0]) & np.isfinite(v0[:, 1])
+                          & np.isfinite(v0[:, 2]))
     tri_box = np.empty((len(mesh), 6), np.float32)     # (lo, -hi), as _flatten merges them
     lo, hi = tri_box[:, :3], tri_box[:, 3:]
     np.minimum(np.minimum(v0, v1), v2, out=lo)
@@ -319,8 +325,9 @@ def build_bvh(mesh: MeshSet, leaf_size: int = LEAF_SIZE, max_depth: int = MESH_S
         tris[:, 0, :3], tris[:, 1, :3], tris[:, 2, :3] = v0, e1, e2
         tris = np.take(tris, ids, axis=0)
         normals = np.zeros((len(mesh), 3, 4), np.float32)
-        with np.errstate(divide="ignore", invalid="ignore"):   # the left-out ones: never gathered
-            face_normals = c64 / np.sqrt(area2)[:, None]
+        def face_normals():
+            with np.errstate(divide="ignore", invalid="ignore"):   # the left-out ones: never gathered
+                return c64 / np.sqrt(area2)[:, None]
         _write_corner_normals(normals, mesh, face_normals)
         normals = np.take(normals, ids, axis=0)
         materials = mesh.materials[ids]
