@@ -113,8 +113,8 @@ def _local_arrays(mesh, previous=None):
     alike). Read through the built-in attributes where the mesh has them (.corner_vert,
     material_index, sharp_face: ten times faster than the loops' and loop triangles'
     properties), else the properties. The loop triangles' corners, the one slow read (0.01 s
-    for 100k triangles), are taken from ``previous`` where everything they follow from is
-    equal: Blender tessellates a face from its corners' positions, and the face of each
+    for 100k triangles), are not read where every face is a triangle, and are taken from
+    ``previous`` where everything they follow from is equal: Blender tessellates a face from its corners' positions, and the face of each
     triangle (faces have corners - 2 triangles each, in order) fixes the faces' corners."""
     mesh.calc_loop_triangles()
     n_v, n_l, n_t, n_f = len(mesh.vertices), len(mesh.loops), len(mesh.loop_triangles), len(mesh.polygons)
@@ -139,6 +139,11 @@ def _local_arrays(mesh, previous=None):
                                              (previous[k] for k in (0, 1, 2, 4, 5, 6))))
     if same:
         tris = previous[3]
+    elif n_t == n_f:
+        # every face a triangle (a face of k corners has k - 2 triangles, at least one): its
+        # one triangle is its corners in order, and the faces' corners follow one another, so
+        # the corners are 0 .. L - 1 as they are (a solver's or an STL's triangle mesh)
+        tris = np.arange(n_l, dtype=np.int32).reshape(-1, 3)
     else:
         tris = np.empty(3 * n_t, np.int32)
         mesh.loop_triangles.foreach_get("loops", tris)

@@ -521,11 +521,20 @@ def test_the_fast_attribute_reads_equal_the_loop_triangles(scene):
     for k, poly in enumerate(mesh.polygons):
         poly.use_smooth = k % 3 != 0
         poly.material_index = k % 2
-    for variant in ("attributes", "defaults"):
+    for variant in ("attributes", "defaults", "triangles only"):
         if variant == "defaults":                       # no material_index, no sharp_face
             for name in ("material_index", "sharp_face"):
                 if name in mesh.attributes:
                     mesh.attributes.remove(mesh.attributes[name])
+        if variant == "triangles only":                 # the corners are not read: each face's own
+            import bmesh
+            bm = bmesh.new()
+            bm.from_mesh(mesh)
+            bmesh.ops.triangulate(bm, faces=bm.faces[:], quad_method="BEAUTY")
+            bm.to_mesh(mesh)
+            bm.free()
+            mesh.update()
+            assert len(mesh.polygons) == len(mesh.loops) // 3 > 40
         (pos, corner_vert, normals, tris, mat, smooth, _), _ = export._local_arrays(mesh)
         mesh.calc_loop_triangles()
         n = len(mesh.loop_triangles)
