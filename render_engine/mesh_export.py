@@ -114,8 +114,9 @@ def _local_arrays(mesh, previous=None):
     material_index, sharp_face: ten times faster than the loops' and loop triangles'
     properties), else the properties. The loop triangles' corners, the one slow read (0.01 s
     for 100k triangles), are not read where every face is a triangle, and are taken from
-    ``previous`` where everything they follow from is equal: Blender tessellates a face from its corners' positions, and the face of each
-    triangle (faces have corners - 2 triangles each, in order) fixes the faces' corners."""
+    ``previous`` where everything they follow from is equal: Blender tessellates a face from
+    its corners' positions, and the face of each triangle (faces have corners - 2 triangles
+    each, in order) fixes the faces' corners."""
     mesh.calc_loop_triangles()
     n_v, n_l, n_t, n_f = len(mesh.vertices), len(mesh.loops), len(mesh.loop_triangles), len(mesh.polygons)
     pos = np.empty(3 * n_v, np.float32)
@@ -183,7 +184,7 @@ class ExportCache:
     """What the last export read, for the next one (export_meshes): each mesh's arrays by
     (object, mesh) name, and the instances' signature with the mesh set made of them. An
     export whose meshes, transforms and slots all equal the last one's returns the same
-    MeshSet object, which MeshAccelerator then knows without hashing it. Held beside the
+    MeshSet object, which MeshAccelerator then knows without comparing it. Held beside the
     renderer's tree (device_meshes); it keeps a copy of the meshes' local arrays."""
 
     def __init__(self):
