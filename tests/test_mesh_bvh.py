@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from kernels.constants import MESH_STACK_SIZE
-from kernels.mesh import (LEAF_SIZE, DeviceMesh, MeshAccelerator, MeshError, build_bvh,
+from kernels.mesh import (LEAF_SIZE, DeviceMesh, MeshAccelerator, MeshError, _pad, build_bvh,
                           empty_mesh_set, make_mesh_set, merge, trace)
 
 EDGE = 1e-5          # barycentric margin below which a hit is ambiguous
@@ -331,6 +331,17 @@ def test_bvh_invariants(make):
     owner = np.repeat(np.flatnonzero(leaf), links[leaf, 1])[np.argsort(refs)]
     assert np.all(p[bvh.ids] >= lo[owner][:, None]) and np.all(p[bvh.ids] <= hi[owner][:, None])
     assert np.allclose(corners, p[bvh.ids], atol=1e-6)       # v0 + e1, v0 + e2 rebuild the corners
+    # and tight: a leaf's box is its triangles' (padded), an inner node's its children's (the
+    # padding is monotonic, so it commutes with min and max), no larger
+    c32 = mesh.vertices[mesh.triangles[bvh.ids]]             # (T, 3, 3) float32, tree order
+    leaves = np.flatnonzero(leaf)
+    leaves = leaves[np.argsort(links[leaves, 0])]            # in their triangles' order, for reduceat
+    starts = links[leaves, 0]
+    np.testing.assert_array_equal(lo[leaves], _pad(np.minimum.reduceat(c32.min(1), starts), -1.0))
+    np.testing.assert_array_equal(hi[leaves], _pad(np.maximum.reduceat(c32.max(1), starts), 1.0))
+    c = links[inner, 0]
+    np.testing.assert_array_equal(lo[inner], np.minimum(lo[c], lo[c + 1]))
+    np.testing.assert_array_equal(hi[inner], np.maximum(hi[c], hi[c + 1]))
 
 
 def test_a_tree_too_deep_for_the_stack_is_split_at_medians_or_refused(device):
@@ -359,6 +370,41 @@ def test_the_accelerator_rebuilds_only_when_the_meshes_change(device):
     o, d = random_rays(rng, 300)
     got = trace(acc.update(moved), o, d)
     assert check_against_brute_force(moved, got, o, d, 0.0, np.inf) <= 3
+
+
+def test_the_accelerator_compares_a_mesh_set_only_when_it_is_another_object(device, monkeypatch):
+    """The same MeshSet object again (an export that found nothing changed) is not looked at;
+    an equal copy is compared and finds the tree it has; a set that differs in any array
+    (or holds a NaN) is built again."""
+    from kernels import mesh as mesh_module
+    compared = []
+    same_content = mesh_module.MeshSet.same_content
+    monkeypatch.setattr(mesh_module.MeshSet, "same_content", lambda self, other: compared.append(1) or same_content(self, other))
+    rng = np.random.default_rng(7)
+    mesh = make_mesh_set(rng.normal(size=(150, 3)), np.arange(150).reshape(-1, 3), rng.integers(0, 2, 50),
+                         rng.normal(size=(150, 3)), rng.random(50) < 0.5)
+    acc = MeshAccelerator(device)
+    first = acc.update(mesh)
+    assert len(compared) == 0 and acc.builds == 1              # nothing to compare with yet
+    assert acc.update(mesh) is first and acc.update(mesh) is first and len(compared) == 0
+    copy = make_mesh_set(mesh.vertices.copy(), mesh.triangles.copy(), mesh.materials.copy(), mesh.normals.copy(),
+                         mesh.smooth.copy())
+    assert acc.update(copy) is first and len(compared) == 1 and acc.builds == 1
+    edits = {"materials": lambda m: m.materials.__setitem__(3, 1 - m.materials[3]),
+             "smooth": lambda m: m.smooth.__setitem__(4, not m.smooth[4]),
+             "normals": lambda m: m.normals.__setitem__((5, 0), m.normals[5, 0] + 1),
+             "vertices": lambda m: m.vertices.__setitem__((6, 2), np.nan)}
+    for name, edit in edits.items():
+        other = make_mesh_set(mesh.vertices.copy(), mesh.triangles.copy(), mesh.materials.copy(), mesh.normals.copy(),
+                              mesh.smooth.copy())
+        edit(other)
+        builds = acc.builds
+        acc.update(other)
+        assert acc.builds == builds + 1, name
+    flat = make_mesh_set(mesh.vertices, mesh.triangles, mesh.materials)   # no normals
+    builds = acc.builds
+    acc.update(flat)
+    assert acc.builds == builds + 1
 
 
 def test_bad_mesh_input_is_named():
