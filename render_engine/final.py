@@ -106,9 +106,12 @@ class FinalRender:
         try:
             self.settings = render_settings(self.scene)
             self.extra = enabled_passes(self.scene, self.depsgraph.view_layer)
-            if self.depsgraph.view_layer.sph.denoising_store_passes:
+            if self.depsgraph.view_layer.sph.denoising_store_passes or self.settings.samples > 1:
                 # a denoiser needs each pixel's own noise: interpolated blocks carry their
-                # corners', which it cannot tell from detail (docs/sampling.md)
+                # corners', which it cannot tell from detail; and the image of several passes
+                # is their mean, which keeps the first pass's interpolation error (it does not
+                # average away) for a first pass that costs about as much CPU time traced in
+                # full (docs/sampling.md): screen sampling is a one-pass render's
                 self.settings.screen_tolerance = 0.0
             for p in self.extra:
                 self.engine.add_pass(p.name, p.channels, p.chan_id)

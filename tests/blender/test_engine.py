@@ -82,10 +82,12 @@ def test_f12_render_equals_kernels_render(scene, tmp_image, preset):
     light = Light("SUN", tuple(sun.data.color), sun.data.energy, tuple(-np.array(sun.matrix_world)[:3, 2]))
     r = Renderer()
     p_min, p_max = PRESETS[preset]["p_min"], PRESETS[preset]["p_max"]
+    # an F12 of several samples traces every pixel of its first pass too (no screen sampling)
     settings = RenderSettings(samples=2, seed=scene.sph.seed,
                               background=(0.2, 0.1, 0.05), min_transmittance=scene.sph.min_transmittance,
                               lights=[light], bisection_steps=scene.sph.bisection_steps,
-                              **preset_fields(preset, scene.sph.step_size, scene.sph.shadow_step))
+                              **{**preset_fields(preset, scene.sph.step_size, scene.sph.shadow_step),
+                                 "screen_tolerance": 0.0})
     ours = r.render(r.prepare(ps), ps, independent_camera(scene), [mats[v] for v in ps.phase_values],
                     settings, 64, 48).rgba
     assert blender.shape == (48, 64, 4)
@@ -143,7 +145,9 @@ def test_coarse_step_reaches_the_renderer(scene):
 def test_screen_sampling_reaches_the_renderer(scene):
     """The presets' adaptive screen sampling (Fast and Quality on, Reference off) and Custom's
     Screen Tolerance and Screen Stride arrive in the kernels' settings; a render with it traces
-    fewer pixels than the frame has."""
+    fewer pixels than the frame has when it is one pass; a render of several passes traces every
+    pixel from the first on (their mean would keep the interpolation's error), as it does with
+    the denoising passes on."""
     import bpy
     from kernels.scene import PRESETS
     final = addon_module().render_engine.final
@@ -161,14 +165,20 @@ def test_screen_sampling_reaches_the_renderer(scene):
     st = final.render_settings(scene)
     assert st.screen_tolerance == 12.0 and st.screen_stride == 8
     bpy.ops.sph.add_demo_dataset(count=20000)
+    s.samples = 1
     bpy.ops.render.render()
     stats = final.last_render_stats
-    assert stats["passes_done"] == scene.sph.samples
-    assert 0 < stats["pixels_traced"] < 64 * 48 * scene.sph.samples
+    assert stats["passes_done"] == 1
+    assert 0 < stats["pixels_traced"] < 64 * 48
+    s.samples = 3
+    bpy.ops.render.render()
+    assert final.last_render_stats["passes_done"] == 3
+    assert final.last_render_stats["pixels_traced"] == 64 * 48 * 3
     # with the denoising passes on, every pixel is traced (a denoiser needs each one's noise)
+    s.samples = 1
     bpy.context.view_layer.sph.denoising_store_passes = True
     bpy.ops.render.render()
-    assert final.last_render_stats["pixels_traced"] == 64 * 48 * scene.sph.samples
+    assert final.last_render_stats["pixels_traced"] == 64 * 48
 
 
 def test_film_filter_size_reaches_the_renderer(scene):
