@@ -18,6 +18,12 @@ TARGET_LAUNCH_S = 0.1
 RATE_MIN_S = 0.02
 # How much a launch shorter than RATE_MIN_S may grow the next one's cost (a longer one: 2x).
 SHORT_GROWTH_MAX = 8.0
+# The rate that sizes the next tile is the slowest of the last this many tiles': rows of
+# dense data lie together, so it is still the dense rows' rate, while a launch that a busy
+# machine held up once (a tile of one work-group taking 30 ms) sizes only the next few tiles
+# (as the slowest ever, it kept a whole pass in tiles of 64-192 pixels: 577 launches, 1.7 s
+# wall where 10 launches took 0.67 s)
+RATE_MEMORY = 4
 # Work-groups of GROUP x GROUP pixels, aligned to the region: the sampler shares random
 # offsets within a group, so a fixed layout keeps images identical for the same seed.
 # (Smaller where a driver cannot execute 64 work-items of a kernel at once.)
@@ -61,6 +67,7 @@ class Tiler:
         self.table[1:, 1:] = cost.cumsum(axis=0).cumsum(axis=1)
         self.seconds = seconds
         self.slowest = float("inf") if rate is None else rate            # cost units per second
+        self.rates = [] if rate is None else [rate]                    # the last RATE_MEMORY measured
         first = self.cost(0, 0, min(group, region.w), min(group, region.h))
         self.target = TARGET_LAUNCH_S if seconds else (
             first if rate is None else max(rate * TARGET_LAUNCH_S, first))  # one group first
@@ -100,16 +107,19 @@ class Tiler:
             # measured costs: shrink the target when the device is slower than last pass
             self.target = TARGET_LAUNCH_S * min(1.0, predicted / max(seconds, 1e-6))
             return
-        # The slowest rate seen sizes the next tile (rays through dense data cost many times
-        # their steps through empty space), growing at most 2x per tile. Tiles shorter than
+        # The slowest recent rate (RATE_MEMORY) sizes the next tile (rays through dense data
+        # cost many times their steps through empty space), growing at most 2x per tile. Tiles shorter than
         # RATE_MIN_S measure the launch's fixed cost, not the rate: they only grow the target,
         # by TARGET_LAUNCH_S / their time (their time bounds the rays' from above, so at the
         # same rate the next tile stays within the target), at most SHORT_GROWTH_MAX. A first
         # pass with screen sampling traces a tenth of its pixels: at 2x per tile it took ten
         # tiles of a few milliseconds, whose fixed costs and half-idle cores cost a quarter of
         # its wall time.
+        # (a short tile measures no rate, but it takes an older rate's place in the memory)
+        rate = predicted / seconds if seconds >= RATE_MIN_S else float("inf")
+        self.rates = (self.rates + [rate])[-RATE_MEMORY:]
+        self.slowest = min(self.rates)
         if seconds >= RATE_MIN_S:
-            self.slowest = min(self.slowest, predicted / seconds)
             growth = 2.0
         else:
             growth = min(SHORT_GROWTH_MAX, TARGET_LAUNCH_S / max(seconds, 1e-9))

@@ -3,7 +3,7 @@ time they take, within bounds that keep every launch short."""
 import numpy as np
 import pytest
 
-from kernels.tiling import RATE_MIN_S, SHORT_GROWTH_MAX, TARGET_LAUNCH_S, Region, Tiler
+from kernels.tiling import RATE_MEMORY, RATE_MIN_S, SHORT_GROWTH_MAX, TARGET_LAUNCH_S, Region, Tiler
 
 
 def tiles_of(tiler, seconds_per_cost):
@@ -65,3 +65,18 @@ def test_fast_tiles_reach_the_target_in_few_launches():
         tiler.record(t, 1e-3)
         n += 1
     assert n <= 6
+
+
+def test_one_held_up_launch_sizes_only_the_next_few_tiles():
+    """The first tile (one work-group) is held up 30 ms by a busy machine, every other one runs
+    at the device's real rate: the tiles after RATE_MEMORY more measured ones are sized by that
+    rate again (before, the slowest rate ever kept the whole pass in tiles of a few groups)."""
+    tiler = Tiler(Region(0, 0, 1024, 1024), 8, np.ones((1024, 1024)))
+    rate = 1024 * 1024 / 0.6                                # the frame's rays take 0.6 s
+    first = tiler.next_tile()
+    tiler.record(first, 0.03)                               # 64 rays in 30 ms: 1000x too slow
+    assert tiler.slowest < rate / 100
+    times = [tiler.cost(t.x, t.y, t.w, t.h) / rate for t in tiles_of(tiler, lambda t: 1 / rate)]
+    assert max(times) <= TARGET_LAUNCH_S * 1.0001
+    assert len(times) <= 16                                  # 0.6 s in 0.1 s tiles, and the regrowth
+    assert np.median(times[RATE_MEMORY + 2:]) > 0.5 * TARGET_LAUNCH_S
