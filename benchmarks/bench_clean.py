@@ -29,8 +29,8 @@ one untimed warm-up frame of each kernel variant (compilation, first run only).
 RMSE: kernels/image_error.py (8-bit, covered pixels of the truth) through benchmarks/harness.py.
 Clean: RMSE <= 3. Per configuration the first measured point at or below it (passes, CPU s);
 "best x" is the Reference's CPU seconds to clean over the best other configuration's (a lower
-bound where the Reference does not get clean). Also the one-pass RMSE of Fast and Quality
-against the Reference of the same seed (goal 4: <= 8 / <= 3).
+bound where the Reference does not get clean). Also the RMSE of one-sample F12s of Fast and
+Quality against the Reference's of the same seed (goal 4: <= 8 / <= 3).
 
 Writes benchmarks/out/clean_curves.csv (one row per point), benchmarks/out/clean_summary.csv and
 benchmarks/out/clean_<scene>.png (RMSE over passes and over CPU seconds, log-log, as the paper's
@@ -177,7 +177,7 @@ def measure_scene(name, args, tmp):
         raise RuntimeError(f"the EXR differs from the engine's image by {exr_vs_engine}")
     print(f"  truth: Reference x{args.truth_passes}, {truth_run['cpu']:.1f} CPU s, {truth_run['wall']:.1f} s "
           f"wall ({time.perf_counter() - t:.0f} s), covered pixels {(truth[..., 3] > 0.01).mean():.1%}", flush=True)
-    rows, curves, first_pass = [], {}, {}
+    rows, curves = [], {}
     progressive = [(p.title(), p, None) for p in PRESETS]
     if args.adaptive:
         progressive += [(p.title() + " + Adaptive", p, (args.adaptive[0], int(args.adaptive[1]))) for p in PRESETS]
@@ -188,8 +188,6 @@ def measure_scene(name, args, tmp):
         # where adaptive sampling ends the render early)
         shots = run["shots"][:max(1, run["stats"].get("passes_done", n))]
         pts = [(i + 1, c, covered_rmse(img, truth)) for i, (c, img) in enumerate(shots)]
-        if adaptive is None:
-            first_pass[preset] = shots[0][1]
         curves[label] = pts
         for p, c, e in pts:
             rows.append({"scene": name, "config": label, "preset": preset, "denoise": False,
@@ -212,7 +210,10 @@ def measure_scene(name, args, tmp):
                          "foreign_cores": run["foreign"]})
         curves[label] = pts
         print(f"  {label:<18}: " + " ".join(f"{n}:{e:.2f} ({c:.1f} s)" for n, c, e in pts), flush=True)
-    same_seed = {p: covered_rmse(first_pass[p], first_pass["REFERENCE"]) for p in ("QUALITY", "FAST")}
+    # goal 4's one pass: one-sample F12s (with the presets' screen sampling, which an F12 of
+    # several samples does not use), against the Reference's of the same seed
+    one = {p: frames.render(p, 1, 0)["image"] for p in PRESETS}
+    same_seed = {p: covered_rmse(one[p], one["REFERENCE"]) for p in ("QUALITY", "FAST")}
     for r in rows:
         r.update(particles=count, width=args.resolution[0], height=args.resolution[1],
                  independent_passes=args.independent_passes,
