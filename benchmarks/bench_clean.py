@@ -266,6 +266,9 @@ def plot(name, curves, count, args):
         axes[1].plot([c for _, c, _ in pts], [e for _, _, e in pts], **style)
     for ax, xl in zip(axes, ("passes", "CPU seconds of the F12 frame")):
         ax.set_xscale("log", base=2 if xl == "passes" else 10)
+        if xl != "passes":                             # a decade or less: label 0.3, 0.5, 2, ... plainly
+            ax.xaxis.set_major_formatter(plt.FuncFormatter(lambda v, _: f"{v:g}"))
+            ax.xaxis.set_minor_formatter(plt.FuncFormatter(lambda v, _: f"{v:g}" if f"{v:g}"[0] in "25" else ""))
         ax.set_yscale("log")
         ax.axhline(CLEAN, color="grey", lw=0.8, ls=":")
         ax.set_xlabel(xl)
