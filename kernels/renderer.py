@@ -453,6 +453,7 @@ class ProgressiveRender:
         # the half buffer of adaptive sampling: the sum of each pixel's 1st, 3rd, 5th ... samples
         self.half = np.zeros((self.region.h, self.region.w, 4), np.float32) if self.adaptive_sampling else None
         self.active = np.ones((self.region.h, self.region.w), bool)     # pixels the next pass traces
+        self.all_traced = True            # no pixel has stopped yet: every count is passes_done
         self.threshold = effective_threshold(settings.adaptive_threshold, self.samples)
         self.min_samples = effective_min_samples(settings.adaptive_min_samples, settings.adaptive_threshold,
                                                  self.samples)
@@ -527,6 +528,9 @@ class ProgressiveRender:
         converged = ~self.active
         converged[self.active] = error[self.active] < self.threshold
         self.active = ~spread_unconverged(converged)
+        # a stopped pixel may open again next to one that has not converged, but its count
+        # stays behind
+        self.all_traced = self.all_traced and bool(self.active.all())
         if not self.active.any():
             self.stopped = True
 
@@ -605,8 +609,14 @@ class ProgressiveRender:
     def _accumulate(self, where, values: np.ndarray):
         """Add one pass's values at ``where`` (a slice pair or index arrays of the region)."""
         if self.half is not None:
-            first_of_two = (self.counts[where] % 2 == 0)[..., None]     # samples 1, 3, 5 ... of the pixel
-            self.half[where] += np.where(first_of_two, values[..., :4], 0.0)
+            if self.all_traced:
+                # every pixel has had every pass so far: one parity for all (the per-pixel
+                # choice, in float64, took 5 ms a pass at 640 x 360)
+                if self.passes_done % 2 == 0:                            # samples 1, 3, 5 ...
+                    self.half[where] += values[..., :4]
+            else:
+                first_of_two = (self.counts[where] % 2 == 0)[..., None]  # samples 1, 3, 5 ... of the pixel
+                self.half[where] += np.where(first_of_two, values[..., :4], np.float32(0.0))
         self.accum[where] += values[..., :4]
         self.debug[where] += values[..., 4:6]
         if self.passes:

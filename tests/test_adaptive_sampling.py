@@ -135,3 +135,33 @@ def test_progressive_render_of_a_region_with_adaptive_sampling(renderer, block):
     same = counts == full.stats["samples_per_pixel"][3:20, 5:19]
     assert same.mean() > 0.8
     assert np.allclose(res.rgba[same], full.rgba[3:20, 5:19][same], atol=1e-6)
+
+
+def test_half_buffer_holds_each_pixels_odd_samples(renderer, block):
+    """The half buffer (Cycles' A) is the sum of each pixel's 1st, 3rd, 5th ... samples, before
+    pixels stop (one parity for all) and after (each its own), checked against every pass's
+    values from a plain render (a pixel's value depends only on pixel, pass and seed)."""
+    ps, grid, mats = block
+    fields = dict(transparent=True, filter_width=1.5, samples=12)
+    adaptive = ProgressiveRender(renderer, grid, ps, CAMERA, mats,
+                                 RenderSettings(**fields, use_adaptive_sampling=True, adaptive_threshold=0.01,
+                                                adaptive_min_samples=4), SIZE, SIZE)
+    plain = ProgressiveRender(renderer, grid, ps, CAMERA, mats, RenderSettings(**fields), SIZE, SIZE)
+    try:
+        expected = np.zeros((SIZE, SIZE, 4))
+        counts = np.zeros((SIZE, SIZE), int)
+        while not adaptive.done:
+            traced = adaptive.active.copy()
+            before = plain.accum.astype(np.float64)
+            plain.step(float("inf"), stop_after_pass=True)
+            values = plain.accum - before                           # this pass's values, every pixel
+            odd = traced & (counts % 2 == 0)
+            expected[odd] += values[odd]
+            counts += traced
+            adaptive.step(float("inf"), stop_after_pass=True)
+        assert (adaptive.counts == counts).all()
+        assert counts.min() == 4 and counts.max() == 12 and len(np.unique(counts)) > 2
+        assert np.allclose(adaptive.half, expected, atol=1e-5)
+    finally:
+        adaptive.release()
+        plain.release()
