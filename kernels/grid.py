@@ -372,14 +372,27 @@ def _build(device, prog, particles, support, kernel, cancel, buffer, made, t0, o
     cell_rows = buffer(16 * (n_cells + 1))                           # the row index (common.cl)
     cell_phase = buffer(max(n_cells, 1))                             # per cell, for the flags
     small = int(max_count[0]) <= SMALL_CELL and int(inside[0]) == n
+    particle_arrays = lambda: (buffer(16 * n), buffer(8 * n), buffer(4 * n), buffer(n))
     if small:
-        sorted_index = buffer(4 * n)             # small cells only: scatter, sort each cell
-        _launch(prog.grid_scatter, q, n, n=np.uint32(n), cell_of=cell_of, rank_in_cell=rank,
-               cell_start=cell_start, sorted_index=sorted_index)
-        # the sort also writes the row index and the cells' phases (one pass over the cells)
+        sorted_index = buffer(4 * n)
+        pos_mass, attr_weight, attr_value, phase = particle_arrays()
+        # every particle straight to its slot in its cell's block, then each block sorted
+        # (grid.cl grid_scatter_*): nothing is read scattered by original index afterwards
+        scattered = dict(n=np.uint32(n), cell_of=cell_of, rank_in_cell=rank, cell_start=cell_start,
+                         slice_of=slice_of, positions=positions, sorted_index=sorted_index,
+                         sorted_slice=sorted_slice, pos_mass=pos_mass)
+        if uniform is None:
+            _launch(prog.grid_scatter_particles, q, n, **scattered, mass=mass, attr_weight_in=attr_in,
+                    attr_value_in=value_in, attr_weight=attr_weight, attr_value=attr_value)
+        else:
+            _launch(prog.grid_scatter_uniform, q, n, **scattered, uniform_mass=np.float32(uniform[0]))
+        # the sort also writes the phases, the row index and the cells' phases (one pass over the cells)
         _launch(prog.grid_sort_cells, q, n_cells + 1, n_cells=np.uint32(n_cells), cell_start=cell_start,
-               cell_count=cell_count, slice_of=slice_of, sorted_index=sorted_index, sorted_slice=sorted_slice,
-               rows=cell_rows, cell_phase=cell_phase)
+                cell_count=cell_count, attributes=np.int32(uniform is None), sorted_index=sorted_index,
+                sorted_slice=sorted_slice, pos_mass=pos_mass, attr_weight=attr_weight, attr_value=attr_value,
+                phase_out=phase, rows=cell_rows, cell_phase=cell_phase)
+        q.finish()
+        poll(cancel)
     else:                                        # a dense cell or far outliers: (cell, slice, index) keys
         _launch(prog.grid_slice_keys, q, n, n=np.uint32(n), slice_of=slice_of, cell_of=cell_of)
         q.finish()
@@ -391,27 +404,26 @@ def _build(device, prog, particles, support, kernel, cancel, buffer, made, t0, o
                slice_of=slice_of, sorted_slice=sorted_slice)
         _launch(prog.grid_cell_rows, q, n_cells + 1, n_cells=np.uint32(n_cells), cell_start=cell_start,
                cell_count=cell_count, sorted_slice=sorted_slice, rows=cell_rows)
-    q.finish()
-    poll(cancel)
-
-    pos_mass, attr_weight, attr_value, phase = buffer(16 * n), buffer(8 * n), buffer(4 * n), buffer(n)
-    if uniform is None:
-        _launch(prog.grid_gather, q, n, n=np.uint32(n), sorted_index=sorted_index, positions=positions,
-               mass=mass, attr_weight_in=attr_in, attr_value_in=value_in, sorted_slice=sorted_slice,
-               pos_mass=pos_mass, attr_weight=attr_weight, attr_value=attr_value, phase=phase)
-    else:                            # one mass, weight and value: read positions and phases only
-        _launch(prog.grid_gather_uniform, q, n, n=np.uint32(n), sorted_index=sorted_index,
-               positions=positions, uniform_mass=np.float32(uniform[0]), sorted_slice=sorted_slice,
-               pos_mass=pos_mass, phase=phase)
+        q.finish()
+        poll(cancel)
+        pos_mass, attr_weight, attr_value, phase = particle_arrays()    # after the sort's own buffers
+        if uniform is None:
+            _launch(prog.grid_gather, q, n, n=np.uint32(n), sorted_index=sorted_index, positions=positions,
+                   mass=mass, attr_weight_in=attr_in, attr_value_in=value_in, sorted_slice=sorted_slice,
+                   pos_mass=pos_mass, attr_weight=attr_weight, attr_value=attr_value, phase=phase)
+        else:                        # one mass, weight and value: read positions and phases only
+            _launch(prog.grid_gather_uniform, q, n, n=np.uint32(n), sorted_index=sorted_index,
+                   positions=positions, uniform_mass=np.float32(uniform[0]), sorted_slice=sorted_slice,
+                   pos_mass=pos_mass, phase=phase)
+        _launch(prog.grid_cell_phase, q, n_cells, n_cells=np.uint32(n_cells), cell_start=cell_start,
+               cell_count=cell_count, phase=phase, cell_phase=cell_phase)
+    if uniform is not None:
         cl.enqueue_fill_buffer(q, attr_weight, np.array(uniform[1:3], np.float32), 0, 8 * n)
         cl.enqueue_fill_buffer(q, attr_value, np.float32(uniform[3]), 0, 4 * n)
     importance = buffer(4 * n_cells)
     cl.enqueue_fill_buffer(q, importance, np.float32(1), 0, 4 * n_cells)
     q.finish()
     poll(cancel)
-    if not small:
-        _launch(prog.grid_cell_phase, q, n_cells, n_cells=np.uint32(n_cells), cell_start=cell_start,
-               cell_count=cell_count, phase=phase, cell_phase=cell_phase)
     cell_flags = _cell_flags(prog, q, ctx, dims, n_cells, cell_count, cell_phase)
     made.append(cell_flags)
     particle_kernel = _particle_kernels(prog, q, ctx, particles, support, sorted_index)

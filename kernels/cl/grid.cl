@@ -33,13 +33,38 @@ kernel void grid_cells(global const float *positions, uint n, int4 grid_dims, fl
     rank_in_cell[i] = atomic_inc(&cell_count[cell]);
 }
 
-/* Scatter original indices into their cell's contiguous block (every particle in a cell). */
-kernel void grid_scatter(uint n, global const uint *cell_of, global const uint *rank_in_cell,
-                         global const uint *cell_start, global uint *sorted_index)
+/* Where every cell is small (grid_sort_cells): each particle's index, tag and data straight
+ * to its slot in its cell's block (the atomics' rank), read in the original order and written
+ * scattered, so no later pass reads them scattered by original index (the gather did, the
+ * sort read the tags so: at 10^7 particles the scattered reads cost more than the writes);
+ * the per-cell sort then orders the block. UNIFORM: one mass (the data's weights and values
+ * are filled, kernels/grid.py). */
+#define SCATTER_PARTICLE(MASS)                                                                  \
+    uint i = get_global_id(0);                                                                  \
+    if (i >= n) return;                                                                         \
+    uint j = cell_start[cell_of[i]] + rank_in_cell[i];                                          \
+    sorted_index[j] = i;                                                                        \
+    sorted_slice[j] = slice_of[i];                                                              \
+    pos_mass[j] = (float4)(vload3(i, positions), MASS);
+
+kernel void grid_scatter_uniform(uint n, global const uint *cell_of, global const uint *rank_in_cell,
+                                 global const uint *cell_start, global const uchar *slice_of,
+                                 global const float *positions, float uniform_mass,
+                                 global uint *sorted_index, global uchar *sorted_slice, global float4 *pos_mass)
 {
-    uint i = get_global_id(0);
-    if (i >= n) return;
-    sorted_index[cell_start[cell_of[i]] + rank_in_cell[i]] = i;
+    SCATTER_PARTICLE(uniform_mass)
+}
+
+kernel void grid_scatter_particles(uint n, global const uint *cell_of, global const uint *rank_in_cell,
+                                   global const uint *cell_start, global const uchar *slice_of,
+                                   global const float *positions, global const float *mass,
+                                   global const float2 *attr_weight_in, global const float *attr_value_in,
+                                   global uint *sorted_index, global uchar *sorted_slice, global float4 *pos_mass,
+                                   global float2 *attr_weight, global float *attr_value)
+{
+    SCATTER_PARTICLE(mass[i])
+    attr_weight[j] = attr_weight_in[i];
+    attr_value[j] = attr_value_in[i];
 }
 
 /* A particle's tag: its x-slice in its cell and its phase slot in one byte (kernels/grid.py
@@ -97,15 +122,16 @@ inline void slice_counts(uint start, uint count, global const uchar *sorted_slic
 }
 
 /* Insertion sort of each cell's block by (slice, original index) (used where every cell
- * holds at most SMALL_CELL particles: at most SMALL_CELL^2 / 2 moves per cell), then, while
- * the block is in cache, what the later steps would otherwise read it again for: its tags in
- * that order (sorted_slice: the gather reads them in sequence, not scattered by original
- * index), its row index entries (as grid_cell_rows writes them) and its phase (as
- * grid_cell_phase finds it, from the tags' phases, which the gather puts in grid order).
- * Launched over n_cells + 1 work-items: the last writes the row index's end entry. */
+ * holds at most SMALL_CELL particles: at most SMALL_CELL^2 / 2 moves per cell), moving each
+ * particle's index, tag and data as grid_scatter_* put them in the block (`attributes`: the
+ * weights and values too, else they are filled), then, while the block is in cache, what
+ * later steps would otherwise read it again for: the phases in grid order (from the tags), the
+ * row index entries (as grid_cell_rows writes them) and the cell's phase (as grid_cell_phase
+ * finds it). Launched over n_cells + 1 work-items: the last writes the row index's end entry. */
 kernel void grid_sort_cells(uint n_cells, global const uint *cell_start, global const uint *cell_count,
-                            global const uchar *slice_of, global uint *sorted_index, global uchar *sorted_slice,
-                            global uint *rows, global uchar *cell_phase)
+                            int attributes, global uint *sorted_index, global uchar *sorted_slice,
+                            global float4 *pos_mass, global float2 *attr_weight, global float *attr_value,
+                            global uchar *phase_out, global uint *rows, global uchar *cell_phase)
 {
     uint cell = get_global_id(0);
     if (cell > n_cells) return;
@@ -120,21 +146,36 @@ kernel void grid_sort_cells(uint n_cells, global const uint *cell_start, global 
     uint count = cell_count[cell];
     for (uint a = 1; a < count; ++a) {
         uint v = sorted_index[start + a];
-        uchar sv = TAG_SLICE(slice_of[v]);
+        uchar tv = sorted_slice[start + a], sv = TAG_SLICE(tv);
+        float4 pv = pos_mass[start + a];
+        float2 wv = attributes ? attr_weight[start + a] : (float2)(0.0f);
+        float av = attributes ? attr_value[start + a] : 0.0f;
         uint b = a;
         for (; b > 0; --b) {
             uint u = sorted_index[start + b - 1];
-            uchar su = TAG_SLICE(slice_of[u]);
+            uchar tu = sorted_slice[start + b - 1], su = TAG_SLICE(tu);
             if (su < sv || (su == sv && u < v)) break;
             sorted_index[start + b] = u;
+            sorted_slice[start + b] = tu;
+            pos_mass[start + b] = pos_mass[start + b - 1];
+            if (attributes) {
+                attr_weight[start + b] = attr_weight[start + b - 1];
+                attr_value[start + b] = attr_value[start + b - 1];
+            }
         }
+        if (b == a) continue;                        /* already in place */
         sorted_index[start + b] = v;
+        sorted_slice[start + b] = tv;
+        pos_mass[start + b] = pv;
+        if (attributes) {
+            attr_weight[start + b] = wv;
+            attr_value[start + b] = av;
+        }
     }
     uchar first = 0, phase = EMPTY_CELL;
     for (uint a = 0; a < count; ++a) {
-        uchar tag = slice_of[sorted_index[start + a]];
-        sorted_slice[start + a] = tag;
-        uchar p = TAG_PHASE(tag);
+        uchar p = TAG_PHASE(sorted_slice[start + a]);
+        phase_out[start + a] = p;
         if (a == 0) first = phase = p;
         else if (p != first) phase = MIXED_CELL;
     }
