@@ -348,8 +348,11 @@ def _build(device, prog, particles, support, kernel, cancel, buffer, made, t0, o
     cell_of, rank = buffer(4 * n), buffer(4 * n)
     cell_count = buffer(4 * n_cells)
     cl.enqueue_fill_buffer(q, cell_count, np.uint32(0), 0, 4 * n_cells)
-    _launch(prog.grid_cells, q, n, positions=positions, n=np.uint32(n), grid_dims=dims, grid_origin=origin,
-           cell_of=cell_of, rank_in_cell=rank, cell_count=cell_count)
+    slice_of = buffer(max(n, 1))                 # each particle's tag: its x-slice and phase slot
+    _launch(prog.grid_cells, q, n, positions=positions, phase_in=phase_in, n=np.uint32(n), grid_dims=dims,
+            grid_origin=origin, cell_of=cell_of, rank_in_cell=rank, cell_count=cell_count, slice_of=slice_of)
+    q.finish()
+    poll(cancel)
     cell_start = buffer(4 * (n_cells + 1))                           # + the end of the last cell
     cl.enqueue_copy(q, cell_start, cell_count, byte_count=4 * n_cells)
     cl.enqueue_fill_buffer(q, cell_start, np.uint32(0), 4 * n_cells, 4)
@@ -362,11 +365,6 @@ def _build(device, prog, particles, support, kernel, cancel, buffer, made, t0, o
            n_cells=np.uint32(n_cells), result=densest)
     max_count = np.empty(1, np.uint32)
     cl.enqueue_copy(q, max_count, densest)
-    poll(cancel)
-    slice_of = buffer(max(n, 1))
-    _launch(prog.grid_particle_slices, q, n, positions=positions, n=np.uint32(n), grid_dims=dims,
-           grid_origin=origin, cell_of=cell_of, phase_in=phase_in, slice_of=slice_of)
-    q.finish()
     poll(cancel)
     sorted_slice = buffer(max(n, 1))             # the tags in grid order: the row index's slices, the phases
     cell_rows = buffer(16 * (n_cells + 1))                           # the row index (common.cl)

@@ -14,31 +14,43 @@
 #define MIXED_CELL 255
 #define RADIX (1 << RADIX_BITS)
 
+/* A particle's tag: its x-slice in its cell and its phase slot in one byte (kernels/grid.py
+ * checks that X_SLICES x MAX_PHASES fit), so the phases reach grid order with the slices,
+ * which the sort reads anyway, instead of by a second read scattered by original index. */
+#define TAG_SLICE(tag) ((tag) % X_SLICES)
+#define TAG_PHASE(tag) ((tag) / X_SLICES)
+
 /* Cell key of every particle, its rank among its cell's particles (as the atomics happened
- * to serve them) and the particle counts per cell. The cell is tested in float, before any
- * conversion to int, so a particle at 1e30 cannot overflow it. */
-kernel void grid_cells(global const float *positions, uint n, int4 grid_dims, float4 grid_origin,
-                       global uint *cell_of, global uint *rank_in_cell, global volatile uint *cell_count)
+ * to serve them), the particle counts per cell and its tag (TAG_SLICE, TAG_PHASE: its
+ * x-slice in its cell, common.cl x_slice, 0 outside the grid, and its phase slot, in one
+ * byte). The cell is tested in float, before any conversion to int, so a particle at 1e30
+ * cannot overflow it. */
+kernel void grid_cells(global const float *positions, global const uchar *phase_in, uint n, int4 grid_dims,
+                       float4 grid_origin, global uint *cell_of, global uint *rank_in_cell,
+                       global volatile uint *cell_count, global uchar *slice_of)
 {
     uint i = get_global_id(0);
     if (i >= n) return;
-    float3 c = floor((vload3(i, positions) - grid_origin.xyz) / grid_origin.w);
+    float3 u = (vload3(i, positions) - grid_origin.xyz) / grid_origin.w;
+    float3 c = floor(u);
     float3 dims = convert_float3(grid_dims.xyz);
     if (c.x < 0.0f || c.y < 0.0f || c.z < 0.0f || c.x >= dims.x || c.y >= dims.y || c.z >= dims.z) {
         cell_of[i] = (uint)(grid_dims.x * grid_dims.y * grid_dims.z);
+        slice_of[i] = (uchar)(X_SLICES * phase_in[i]);          /* slice 0 */
         return;
     }
     uint cell = (uint)cell_linear((int4)((int)c.x, (int)c.y, (int)c.z, 0), grid_dims);
     cell_of[i] = cell;
     rank_in_cell[i] = atomic_inc(&cell_count[cell]);
+    slice_of[i] = (uchar)(x_slice(u.x, (int)c.x) + X_SLICES * phase_in[i]);
 }
 
 /* Where every cell is small (grid_sort_cells): each particle's index, tag and data straight
  * to its slot in its cell's block (the atomics' rank), read in the original order and written
  * scattered, so no later pass reads them scattered by original index (the gather did, the
  * sort read the tags so: at 10^7 particles the scattered reads cost more than the writes);
- * the per-cell sort then orders the block. UNIFORM: one mass (the data's weights and values
- * are filled, kernels/grid.py). */
+ * the per-cell sort then orders the block. grid_scatter_uniform: one mass for every
+ * particle (the weights and values are filled, kernels/grid.py). */
 #define SCATTER_PARTICLE(MASS)                                                                  \
     uint i = get_global_id(0);                                                                  \
     if (i >= n) return;                                                                         \
@@ -65,25 +77,6 @@ kernel void grid_scatter_particles(uint n, global const uint *cell_of, global co
     SCATTER_PARTICLE(mass[i])
     attr_weight[j] = attr_weight_in[i];
     attr_value[j] = attr_value_in[i];
-}
-
-/* A particle's tag: its x-slice in its cell and its phase slot in one byte (kernels/grid.py
- * checks that X_SLICES x MAX_PHASES fit), so the phases reach grid order with the slices,
- * which the sort reads anyway, instead of by a second read scattered by original index. */
-#define TAG_SLICE(tag) ((tag) % X_SLICES)
-#define TAG_PHASE(tag) ((tag) / X_SLICES)
-
-/* Each particle's tag: its x-slice in its cell (common.cl x_slice; 0 outside the grid), from
- * the same float expression as its cell in grid_cells, and its phase slot. */
-kernel void grid_particle_slices(global const float *positions, uint n, int4 grid_dims, float4 grid_origin,
-                                 global const uint *cell_of, global const uchar *phase_in, global uchar *slice_of)
-{
-    uint i = get_global_id(0);
-    if (i >= n) return;
-    uint cell = cell_of[i];
-    int slice = cell >= (uint)(grid_dims.x * grid_dims.y * grid_dims.z) ? 0 :
-        x_slice((positions[3 * i] - grid_origin.x) / grid_origin.w, (int)(cell % (uint)grid_dims.x));
-    slice_of[i] = (uchar)(slice + X_SLICES * phase_in[i]);
 }
 
 /* Radix keys (cell, slice): the cells' order, and each cell's particles by slice. */
