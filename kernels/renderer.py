@@ -262,7 +262,7 @@ class Renderer:
                passes: bool = False, compiling: Callable[[], None] | None = None,
                clock: Callable[[], float] = time.perf_counter, meshes: SceneMeshes | None = None) -> RenderResult:
         """Average ``settings.samples`` passes (fewer with adaptive sampling or a time limit,
-        measured by ``clock``, kernels/adaptive.py). ``progress(done, total, rgba)`` after each pass;
+        measured by ``clock``, kernels/adaptive.py). ``progress(done, total, rgba)`` after each pass (rgba None after the last: the result follows);
         ``cancel()`` is polled between tiles (a cancelled render returns what it has).
         ``passes``: also the compositor passes (RenderResult.passes, kernels/passes.py).
         Every program and kernel variant the passes use is built first (``compiling()`` is
@@ -295,7 +295,8 @@ class Renderer:
                 if job.cancelled:
                     break
                 if progress is not None and job.passes_done > finished:
-                    progress(job.passes_done, job.samples, job.image())
+                    # the image so far only where a pass follows (the result is the last one's)
+                    progress(job.passes_done, job.samples, None if job.done else job.image())
             result = job.result()
             # builds: the programs built (when cold) and the kernel variants warmed, a count
             # the code controls, beside the time they took
@@ -651,6 +652,8 @@ class ProgressiveRender:
                 self.t_pass = now
                 self.passes_done += 1
                 self._after_pass()
+                if self.done:              # no pass follows: no tiles to size for it
+                    break
                 # tiles sized by what each pixel took, unless that pass interpolated most of
                 # them and this one traces every pixel: then by the rays' predicted steps again;
                 # a sparse pass's cost is that of its pixels still traced

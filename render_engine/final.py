@@ -226,7 +226,7 @@ class FinalRender:
             self.engine.update_stats("", f"SPH Stochastic | {head} | pass {done}/{total}, "
                                   f"{now - pass_start[0]:.2f} s/pass")
             pass_start[0] = now
-            if done < total:                          # show the image as it converges
+            if rgba is not None:                      # show the image as it converges
                 self._write(rgba, {})
 
         self.engine.update_stats("", f"SPH Stochastic | {head} | pass 0/{self.settings.samples}")
