@@ -49,14 +49,11 @@ kernel void cache_vertices(PARTICLE_ARGS, uint first, uint count, global float4 
     float3 shift = convert_float3(r >> 8) * (1.0f / 16777216.0f) - 0.5f;
     float3 x = grid_origin.xyz + (float3)((float)vx, (float)vy, (float)vz) * (grid_origin.w * CACHE_CELLS)
              + shift * grid_origin.w;
-    float rho[MAX_PHASES], attr[MAX_PHASES], vol[MAX_PHASES];
-    Sampler full = sampler_full();
-    /* every phase's sums: the shifted point may lie up to half a grid cell outside the
-     * candidate's cells, beyond the reach (CELL_ONE_PHASE) that would make every particle
+    /* each particle's phase tested: the shifted point may lie up to half a grid cell outside
+     * the candidate's cells, beyond the reach (CELL_ONE_PHASE) that would make every particle
      * within its support one of phase k, so sph_sums' one-phase path would count another
      * phase's particles as k's */
-    sph_sums(PARTICLE_PASS, &full, x, 1.0f, -1, rho, attr, vol);
-    out[n] = (float4)(rho[k], attr[k], vol[k], (float)k);
+    out[n] = (float4)(sph_sums_of_phase(PARTICLE_PASS, x, k), (float)k);
 }
 
 /* A candidate stays cached when each of its 8 corners holds its phase k at a density of at

@@ -274,13 +274,12 @@ inline float row_start(const Sampler *smp, uint stream, float stride)
     return (u - (float)floori(u)) * stride;
 }
 
-/* Adds particle i to the sums at x, times `weight` (the kernel is 0 beyond the support, so no
- * test is needed: a branch per read costs more than the zero terms): to the per-phase sums,
- * or, where every particle near x is of one phase (`only` >= 0, from the cell's flags), to
- * `one`, kept in registers (no phase read, no array indexed by it). */
-inline void add_particle(global const float4 *pos_mass, global const float2 *attr_weight, global const uchar *phase,
-                         global const float2 *particle_kernel, uint i, float weight, float3 x, float inv_h,
-                         float sigma, int only, float *rho, float *attr, float *vol, float3 *one)
+/* Particle i's terms (m_i W, m_i / rho_i A_i W, m_i / rho_i W) of the sums at x, times
+ * `weight` (the kernel is 0 beyond the support, so no test is needed: a branch per read costs
+ * more than the zero terms). */
+inline float3 particle_terms(global const float4 *pos_mass, global const float2 *attr_weight,
+                             global const float2 *particle_kernel, uint i, float weight, float3 x, float inv_h,
+                             float sigma)
 {
     float4 pm = pos_mass[i];
     float3 d = pm.xyz - x;
@@ -291,7 +290,17 @@ inline void add_particle(global const float4 *pos_mass, global const float2 *att
 #endif
     float w = weight * sph_w_scaled(sqrt(dot3(d, d)) * inv_h, sigma);
     float2 aw = attr_weight[i];
-    float3 c = (float3)(pm.w, aw.x, aw.y) * w;
+    return (float3)(pm.w, aw.x, aw.y) * w;
+}
+
+/* Adds particle i's terms to the per-phase sums, or, where every particle near x is of one
+ * phase (`only` >= 0, from the cell's flags), to `one`, kept in registers (no phase read, no
+ * array indexed by it). */
+inline void add_particle(global const float4 *pos_mass, global const float2 *attr_weight, global const uchar *phase,
+                         global const float2 *particle_kernel, uint i, float weight, float3 x, float inv_h,
+                         float sigma, int only, float *rho, float *attr, float *vol, float3 *one)
+{
+    float3 c = particle_terms(pos_mass, attr_weight, particle_kernel, i, weight, x, inv_h, sigma);
     if (only >= 0) {
         *one += c;
         return;
@@ -373,6 +382,22 @@ inline void sph_sums(PARTICLE_ARGS, Sampler *smp, float3 x, float p, int only, f
         }
     }
     if (only >= 0) { rho[only] = one.x; attr[only] = one.y; vol[only] = one.z; }
+}
+
+/* Phase k's sums (rho_k, A_k, V_k) at x, every particle read and tested for phase k: what
+ * sph_sums with p = 1 gives for k, the same terms added in the same order, without the
+ * other phases' sums kept in arrays indexed by phase (the interior cache's vertices). */
+inline float3 sph_sums_of_phase(PARTICLE_ARGS, float3 x, int k)
+{
+    float inv_h = SPH_Q_PER_R / support, sigma = sph_sigma(support);
+    float3 sum = (float3)(0.0f);
+    FOR_EACH_SUPPORT_ROW(x, start, end) {
+        for (uint i = start; i < end; ++i) {
+            float3 c = particle_terms(pos_mass, attr_weight, particle_kernel, i, 1.0f, x, inv_h, sigma);
+            sum += (int)phase[i] == k ? c : (float3)(0.0f);
+        }
+    }
+    return sum;
 }
 
 /* The interior cache, a deliberate approximation (RenderSettings.interior_cache;
