@@ -539,6 +539,14 @@ def build_importance(grid: GridParticles, attr_range: tuple, bins: int = 32, ite
     prog = build_program(device, "importance")
     t0 = time.perf_counter()
     n_cells = grid.n_cells
+    if iterations == 1 and not np.float32(attr_range[1]) - np.float32(attr_range[0]) > 0:
+        # one value for every particle and the default dilation: one pass (importance.cl
+        # importance_uniform) gives what the histogram, the dilation and its end step give
+        _launch(prog.importance_uniform, q, n_cells, grid_dims=grid.dims, cell_rows=grid.cell_rows,
+                phase=grid.phase, cell_flags=grid.cell_flags, n_bins=np.int32(bins), importance=grid.importance)
+        q.finish()
+        grid.timings_ms["importance"] = 1e3 * (time.perf_counter() - t0)
+        return
     _launch(prog.importance_cells, q, n_cells, n_cells=np.uint32(n_cells), cell_rows=grid.cell_rows,
            phase=grid.phase, attr_value=grid.attr_value, attr_range=np.array(attr_range, np.float32),
            n_bins=np.int32(bins), importance=grid.importance)
