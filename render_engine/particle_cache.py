@@ -28,6 +28,7 @@ exported before; only a real difference exports again.
 """
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -52,7 +53,17 @@ def same_array(a, b) -> bool:
     if a.dtype.kind in "fc":
         a = np.ascontiguousarray(a).view(f"u{a.dtype.itemsize}" if a.dtype.itemsize <= 8 else np.uint8)
         b = np.ascontiguousarray(b).view(a.dtype)
-    return bool(np.array_equal(a, b))
+    # in chunks, stopping at the first that differs: the next frame of a simulation differs
+    # within its first particles, where a whole compare read 10^7 positions (0.1 GB) for it
+    a, b = a.reshape(-1), b.reshape(-1)
+    for start in range(0, len(a), COMPARE_CHUNK):
+        if not np.array_equal(a[start:start + COMPARE_CHUNK], b[start:start + COMPARE_CHUNK]):
+            return False
+    return True
+
+
+# elements per step of same_array's compare (a few MB: the compare stays at memory speed)
+COMPARE_CHUNK = 1 << 20
 
 
 # what Renderer.prepare reads of a ParticleSet (local_to_world is not: rays are transformed)
@@ -78,15 +89,23 @@ class GridCache:
         self.particles = None
         self.key = None
         self.reused = False             # whether the last grid_for gave the kept grid back
+        self._asked = (None, False)     # (weak ParticleSet, whether it gives the kept grid), see holds
 
     @staticmethod
     def key_for(renderer, kernel: str, bins: int, iterations: int) -> tuple:
         return id(renderer), kernel, int(bins), int(iterations)
 
     def holds(self, renderer, particles, kernel: str, bins: int, iterations: int) -> bool:
-        """Whether grid_for would give the kept grid back (nothing to build)."""
-        return (self.grid is not None and self.key_for(renderer, kernel, bins, iterations) == self.key
-                and same_grid_input(self.particles, particles))
+        """Whether grid_for would give the kept grid back (nothing to build). The answer for
+        the newest ``particles`` is kept while the grid is (a frame asks, then grid_for asks
+        again: identical particles were compared in full twice)."""
+        if self.grid is None or self.key_for(renderer, kernel, bins, iterations) != self.key:
+            return False
+        asked, answer = self._asked
+        if asked is None or asked() is not particles:
+            answer = same_grid_input(self.particles, particles)
+            self._asked = (weakref.ref(particles), answer)      # keeps no frame's particles alive
+        return answer
 
     def grid_for(self, renderer, particles, kernel: str, bins: int, iterations: int, cancel=None):
         key = self.key_for(renderer, kernel, bins, iterations)
@@ -111,6 +130,7 @@ class GridCache:
         if self.grid is not None:
             self.grid.release()
         self.grid, self.particles, self.key = None, None, None
+        self._asked = (None, False)
 
 
 # ---- the viewport: export again only when the particles changed ---------------------------
