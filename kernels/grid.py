@@ -163,12 +163,26 @@ def _tail_bound(core: float, tail: np.ndarray, gap: float) -> float:
     return float(tail[last]) if last >= 0 else core
 
 
+# Rows per block of column_bounds: a block's columns, copied contiguous, stay in cache
+BOUNDS_BLOCK = 1 << 16
+
+
 def column_bounds(pos: np.ndarray):
-    """(lo, hi) float64 per column of an (N, 3) array: exact in the data's own precision (no
-    float64 copy of every particle), one strided pass per column (NumPy's axis-0 reduction
-    of an (N, 3) array walks it far more slowly)."""
-    lo = np.array([pos[:, k].min() for k in range(pos.shape[1])], np.float64)
-    hi = np.array([pos[:, k].max() for k in range(pos.shape[1])], np.float64)
+    """(lo, hi) float64 per column of an (N, k) array: exact in the data's own precision (no
+    float64 copy of every particle). Block by block, each block's columns copied contiguous
+    first: NumPy's reductions of a strided column (one pass per column and bound) or along
+    axis 0 of an (N, 3) array walk it several times more slowly than a contiguous row, and
+    every position is then read from memory once, not six times."""
+    if not len(pos):
+        raise ValueError("no positions to bound")
+    cols = pos.shape[1]
+    lo, hi = np.full(cols, np.inf), np.full(cols, -np.inf)
+    block = np.empty((cols, min(BOUNDS_BLOCK, len(pos))), pos.dtype)
+    for start in range(0, len(pos), BOUNDS_BLOCK):
+        rows = pos[start:start + BOUNDS_BLOCK]
+        t = block[:, :len(rows)]
+        np.copyto(t, rows.T)
+        lo, hi = np.minimum(lo, t.min(axis=1)), np.maximum(hi, t.max(axis=1))
     return lo, hi
 
 
