@@ -96,7 +96,10 @@ def phase_slots(values: np.ndarray, max_phases: int = MAX_PHASES):
             table = np.minimum(table, max_phases - 1)
         else:
             index = np.minimum(index, max_phases - 1)
-    slots = table.astype(np.uint8)[index] if table is not None else index.astype(np.uint8)
+    if table is not None and not np.array_equal(table, np.arange(len(table))):
+        slots = table.astype(np.uint8)[index]
+    else:              # no table, or every value 0..hi present and its own slot: no gather
+        slots = index.astype(np.uint8)
     return slots, [int(v) for v in unique], warnings
 
 
