@@ -135,8 +135,9 @@ def refine(trace: Callable[[np.ndarray], Traced | Callable[[], Traced]], region_
                 display = np.zeros((wh, ww, d.shape[1]), np.float32)
                 payload = np.zeros((wh, ww, p.shape[1]), np.float32)
                 out = np.zeros_like(payload)
-            display[ly, lx], payload[ly, lx] = d, p
-            traced[ly, lx] = True
+            display.reshape(-1, d.shape[1])[local] = d        # flat indices: one per pixel
+            payload.reshape(-1, p.shape[1])[local] = p
+            traced.reshape(-1)[local] = True
             n_traced += len(local)
         return store
 
@@ -149,7 +150,8 @@ def refine(trace: Callable[[np.ndarray], Traced | Callable[[], Traced]], region_
     trace_points(np.concatenate([y0, y0, y1, y1]), np.concatenate([x0, x1, x0, x1]))()
 
     while len(y0):
-        corners = np.stack([display[y0, x0], display[y0, x1], display[y1, x0], display[y1, x1]])
+        flat = display.reshape(-1, display.shape[2])
+        corners = np.stack([flat[y0 * ww + x0], flat[y0 * ww + x1], flat[y1 * ww + x0], flat[y1 * ww + x1]])
         spread = (corners.max(axis=0) - corners.min(axis=0)).max(axis=1)
         leaf = (y1 - y0 <= 1) & (x1 - x0 <= 1)         # every pixel of it is a corner
         done = leaf | (spread <= tolerance)
@@ -186,32 +188,40 @@ def _fill(out, payload, filled, y0, y1, x0, x1, last):
     pixel sees: a pixel's value never depends on the tile, nor on whether a neighbouring
     block's split traced it. At a corner the weights are exactly 0 and 1: the traced value."""
     h, w = y1 - y0, x1 - x0
+    # the window's pixels, and their flat indices (y * width + x): one index per pixel, where
+    # a pair of broadcast row and column indices costs more per element
+    width, channels = out.shape[1], out.shape[2]
+    flat_out, flat_filled, flat_payload = out.reshape(-1, channels), filled.reshape(-1), payload.reshape(-1, channels)
     for bh, bw in sorted(set(zip(h.tolist(), w.tolist()))):
         k = np.flatnonzero((h == bh) & (w == bw))
         ny, nx = max(bh, 1), max(bw, 1)            # owned rows and columns (a side of 0: its one)
         fy = (np.arange(bh + 1) / max(bh, 1)).astype(np.float32)[None, :, None]
         fx = (np.arange(bw + 1) / max(bw, 1)).astype(np.float32)[None, :, None]
-        c00, c01, c10, c11 = (payload[a, b] for a, b in ((y0[k], x0[k]), (y0[k], x1[k]), (y1[k], x0[k]), (y1[k], x1[k])))
+        first = y0[k] * width + x0[k]                                # each block's bottom left pixel
+        c00, c01, c10, c11 = (flat_payload[first + d] for d in (0, bw, bh * width, bh * width + bw))
         # along x on the bottom and top rows, then along y, element by element (no BLAS, whose
         # sums may round differently for another number of blocks: a tile's pixels equal the
         # frame's bit for bit); weights 0 and 1 at the corners give the traced values
         bottom = (1 - fx) * c00[:, None] + fx * c01[:, None]                          # (n, bw+1, P)
         top = (1 - fx) * c10[:, None] + fx * c11[:, None]
-        value = (1 - fy[:, :ny, :, None]) * bottom[:, None, :nx] + fy[:, :ny, :, None] * top[:, None, :nx]
+        value = (1 - fy[:, :ny, :, None]) * bottom[:, None, :nx]
+        value += fy[:, :ny, :, None] * top[:, None, :nx]
         # every block owns its pixels short of its top row and right column ...
-        py = y0[k, None, None] + np.arange(ny)[None, :, None]
-        px = x0[k, None, None] + np.arange(nx)[None, None, :]
-        _put(out, filled, py, px, value)
+        block = (np.arange(ny)[:, None] * width + np.arange(nx)[None, :]).reshape(-1)
+        _put(flat_out, flat_filled, (first[:, None] + block[None, :]).reshape(-1), value.reshape(-1, channels))
         # ... and those on the region's last row or column, that row or column too
         t = np.flatnonzero(y1[k] == last[0]) if bh > 0 else np.zeros(0, np.int64)
         r = np.flatnonzero(x1[k] == last[1]) if bw > 0 else np.zeros(0, np.int64)
         cr = np.intersect1d(t, r)
         right = (1 - fy[:, :ny]) * c01[r][:, None] + fy[:, :ny] * c11[r][:, None]        # (n, ny, P)
-        _put(out, filled, y1[k[t], None], x0[k[t], None] + np.arange(nx)[None, :], top[t][:, :nx])
-        _put(out, filled, y0[k[r], None] + np.arange(ny)[None, :], x1[k[r], None], right)
-        _put(out, filled, y1[k[cr]], x1[k[cr]], c11[cr])
+        _put(flat_out, flat_filled, (first[t, None] + bh * width + np.arange(nx)[None, :]).reshape(-1),
+             top[t][:, :nx].reshape(-1, channels))
+        _put(flat_out, flat_filled, (first[r, None] + bw + np.arange(ny)[None, :] * width).reshape(-1),
+             right.reshape(-1, channels))
+        _put(flat_out, flat_filled, first[cr] + bh * width + bw, c11[cr])
 
 
-def _put(out, filled, py, px, value):
-    out[py, px] = value
-    filled[py, px] = True
+def _put(flat_out, flat_filled, pixels, value):
+    """Pixels (flat indices) of the window get their values and are marked filled."""
+    flat_out[pixels] = value
+    flat_filled[pixels] = True
