@@ -26,6 +26,7 @@ fills the blocks already decided meanwhile.
 """
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import Callable
 
 import numpy as np
@@ -192,33 +193,60 @@ def _fill(out, payload, filled, y0, y1, x0, x1, last):
     # a pair of broadcast row and column indices costs more per element
     width, channels = out.shape[1], out.shape[2]
     flat_out, flat_filled, flat_payload = out.reshape(-1, channels), filled.reshape(-1), payload.reshape(-1, channels)
-    for bh, bw in sorted(set(zip(h.tolist(), w.tolist()))):
-        k = np.flatnonzero((h == bh) & (w == bw))
+    # the blocks of each size, in size order, from one stable sort (each block's index ascending
+    # within its size): a handful of NumPy calls per size, not a scan of every block per size
+    size = h * (int(w.max(initial=0)) + 1) + w
+    order = np.argsort(size, kind="stable")
+    starts = np.flatnonzero(np.diff(size[order], prepend=-1))
+    for k in np.split(order, starts[1:]) if len(order) else ():
+        bh, bw = int(h[k[0]]), int(w[k[0]])
         ny, nx = max(bh, 1), max(bw, 1)            # owned rows and columns (a side of 0: its one)
-        fy = (np.arange(bh + 1) / max(bh, 1)).astype(np.float32)[None, :, None]
-        fx = (np.arange(bw + 1) / max(bw, 1)).astype(np.float32)[None, :, None]
+        fy, gy = _weights(bh)                      # fy and 1 - fy, (1, bh + 1, 1)
+        fx, gx = _weights(bw)
         first = y0[k] * width + x0[k]                                # each block's bottom left pixel
         c00, c01, c10, c11 = (flat_payload[first + d] for d in (0, bw, bh * width, bh * width + bw))
         # along x on the bottom and top rows, then along y, element by element (no BLAS, whose
         # sums may round differently for another number of blocks: a tile's pixels equal the
         # frame's bit for bit); weights 0 and 1 at the corners give the traced values
-        bottom = (1 - fx) * c00[:, None] + fx * c01[:, None]                          # (n, bw+1, P)
-        top = (1 - fx) * c10[:, None] + fx * c11[:, None]
-        value = (1 - fy[:, :ny, :, None]) * bottom[:, None, :nx]
+        bottom = gx * c00[:, None] + fx * c01[:, None]                                # (n, bw+1, P)
+        top = gx * c10[:, None] + fx * c11[:, None]
+        value = gy[:, :ny, :, None] * bottom[:, None, :nx]
         value += fy[:, :ny, :, None] * top[:, None, :nx]
         # every block owns its pixels short of its top row and right column ...
-        block = (np.arange(ny)[:, None] * width + np.arange(nx)[None, :]).reshape(-1)
-        _put(flat_out, flat_filled, (first[:, None] + block[None, :]).reshape(-1), value.reshape(-1, channels))
+        _put(flat_out, flat_filled, (first[:, None] + _block_pixels(ny, nx, width)[None, :]).reshape(-1),
+             value.reshape(-1, channels))
         # ... and those on the region's last row or column, that row or column too
         t = np.flatnonzero(y1[k] == last[0]) if bh > 0 else np.zeros(0, np.int64)
         r = np.flatnonzero(x1[k] == last[1]) if bw > 0 else np.zeros(0, np.int64)
+        if not len(t) and not len(r):               # most blocks: inside the region
+            continue
         cr = np.intersect1d(t, r)
-        right = (1 - fy[:, :ny]) * c01[r][:, None] + fy[:, :ny] * c11[r][:, None]        # (n, ny, P)
+        right = gy[:, :ny] * c01[r][:, None] + fy[:, :ny] * c11[r][:, None]              # (n, ny, P)
         _put(flat_out, flat_filled, (first[t, None] + bh * width + np.arange(nx)[None, :]).reshape(-1),
              top[t][:, :nx].reshape(-1, channels))
         _put(flat_out, flat_filled, (first[r, None] + bw + np.arange(ny)[None, :] * width).reshape(-1),
              right.reshape(-1, channels))
         _put(flat_out, flat_filled, first[cr] + bh * width + bw, c11[cr])
+
+
+@lru_cache(maxsize=None)
+def _weights(side: int):
+    """Interpolation weights along a block side of ``side`` pixels: f = i / side (float64
+    division, then float32; one pixel for a side of 0) and 1 - f (in float32), each (1, side + 1,
+    1), read only (cached: every fill of a pass uses the same few sides)."""
+    f = (np.arange(side + 1) / max(side, 1)).astype(np.float32)[None, :, None]
+    g = 1 - f
+    f.flags.writeable = g.flags.writeable = False
+    return f, g
+
+
+@lru_cache(maxsize=64)
+def _block_pixels(ny: int, nx: int, width: int) -> np.ndarray:
+    """Flat offsets of a block's ny x nx owned pixels from its first, in a window ``width``
+    pixels wide (read only, cached)."""
+    block = (np.arange(ny)[:, None] * width + np.arange(nx)[None, :]).reshape(-1)
+    block.flags.writeable = False
+    return block
 
 
 def _put(flat_out, flat_filled, pixels, value):
