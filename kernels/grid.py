@@ -163,12 +163,26 @@ def _tail_bound(core: float, tail: np.ndarray, gap: float) -> float:
     return float(tail[last]) if last >= 0 else core
 
 
+# Rows per block of column_bounds: a block's columns, copied contiguous, stay in cache
+BOUNDS_BLOCK = 1 << 16
+
+
 def column_bounds(pos: np.ndarray):
-    """(lo, hi) float64 per column of an (N, 3) array: exact in the data's own precision (no
-    float64 copy of every particle), one strided pass per column (NumPy's axis-0 reduction
-    of an (N, 3) array walks it far more slowly)."""
-    lo = np.array([pos[:, k].min() for k in range(pos.shape[1])], np.float64)
-    hi = np.array([pos[:, k].max() for k in range(pos.shape[1])], np.float64)
+    """(lo, hi) float64 per column of an (N, k) array: exact in the data's own precision (no
+    float64 copy of every particle). Block by block, each block's columns copied contiguous
+    first: NumPy's reductions of a strided column (one pass per column and bound) or along
+    axis 0 of an (N, 3) array walk it several times more slowly than a contiguous row, and
+    every position is then read from memory once, not six times."""
+    if not len(pos):
+        raise ValueError("no positions to bound")
+    cols = pos.shape[1]
+    lo, hi = np.full(cols, np.inf), np.full(cols, -np.inf)
+    block = np.empty((cols, min(BOUNDS_BLOCK, len(pos))), pos.dtype)
+    for start in range(0, len(pos), BOUNDS_BLOCK):
+        rows = pos[start:start + BOUNDS_BLOCK]
+        t = block[:, :len(rows)]
+        np.copyto(t, rows.T)
+        lo, hi = np.minimum(lo, t.min(axis=1)), np.maximum(hi, t.max(axis=1))
     return lo, hi
 
 
@@ -348,8 +362,11 @@ def _build(device, prog, particles, support, kernel, cancel, buffer, made, t0, o
     cell_of, rank = buffer(4 * n), buffer(4 * n)
     cell_count = buffer(4 * n_cells)
     cl.enqueue_fill_buffer(q, cell_count, np.uint32(0), 0, 4 * n_cells)
-    _launch(prog.grid_cells, q, n, positions=positions, n=np.uint32(n), grid_dims=dims, grid_origin=origin,
-           cell_of=cell_of, rank_in_cell=rank, cell_count=cell_count)
+    slice_of = buffer(max(n, 1))                 # each particle's tag: its x-slice and phase slot
+    _launch(prog.grid_cells, q, n, positions=positions, phase_in=phase_in, n=np.uint32(n), grid_dims=dims,
+            grid_origin=origin, cell_of=cell_of, rank_in_cell=rank, cell_count=cell_count, slice_of=slice_of)
+    q.finish()
+    poll(cancel)
     cell_start = buffer(4 * (n_cells + 1))                           # + the end of the last cell
     cl.enqueue_copy(q, cell_start, cell_count, byte_count=4 * n_cells)
     cl.enqueue_fill_buffer(q, cell_start, np.uint32(0), 4 * n_cells, 4)
@@ -363,23 +380,31 @@ def _build(device, prog, particles, support, kernel, cancel, buffer, made, t0, o
     max_count = np.empty(1, np.uint32)
     cl.enqueue_copy(q, max_count, densest)
     poll(cancel)
-    slice_of = buffer(max(n, 1))
-    _launch(prog.grid_particle_slices, q, n, positions=positions, n=np.uint32(n), grid_dims=dims,
-           grid_origin=origin, cell_of=cell_of, phase_in=phase_in, slice_of=slice_of)
-    q.finish()
-    poll(cancel)
     sorted_slice = buffer(max(n, 1))             # the tags in grid order: the row index's slices, the phases
     cell_rows = buffer(16 * (n_cells + 1))                           # the row index (common.cl)
     cell_phase = buffer(max(n_cells, 1))                             # per cell, for the flags
     small = int(max_count[0]) <= SMALL_CELL and int(inside[0]) == n
+    particle_arrays = lambda: (buffer(16 * n), buffer(8 * n), buffer(4 * n), buffer(n))
     if small:
-        sorted_index = buffer(4 * n)             # small cells only: scatter, sort each cell
-        _launch(prog.grid_scatter, q, n, n=np.uint32(n), cell_of=cell_of, rank_in_cell=rank,
-               cell_start=cell_start, sorted_index=sorted_index)
-        # the sort also writes the row index and the cells' phases (one pass over the cells)
+        sorted_index = buffer(4 * n)
+        pos_mass, attr_weight, attr_value, phase = particle_arrays()
+        # every particle straight to its slot in its cell's block, then each block sorted
+        # (grid.cl grid_scatter_*): nothing is read scattered by original index afterwards
+        scattered = dict(n=np.uint32(n), cell_of=cell_of, rank_in_cell=rank, cell_start=cell_start,
+                         slice_of=slice_of, positions=positions, sorted_index=sorted_index,
+                         sorted_slice=sorted_slice, pos_mass=pos_mass)
+        if uniform is None:
+            _launch(prog.grid_scatter_particles, q, n, **scattered, mass=mass, attr_weight_in=attr_in,
+                    attr_value_in=value_in, attr_weight=attr_weight, attr_value=attr_value)
+        else:
+            _launch(prog.grid_scatter_uniform, q, n, **scattered, uniform_mass=np.float32(uniform[0]))
+        # the sort also writes the phases, the row index and the cells' phases (one pass over the cells)
         _launch(prog.grid_sort_cells, q, n_cells + 1, n_cells=np.uint32(n_cells), cell_start=cell_start,
-               cell_count=cell_count, slice_of=slice_of, sorted_index=sorted_index, sorted_slice=sorted_slice,
-               rows=cell_rows, cell_phase=cell_phase)
+                cell_count=cell_count, attributes=np.int32(uniform is None), sorted_index=sorted_index,
+                sorted_slice=sorted_slice, pos_mass=pos_mass, attr_weight=attr_weight, attr_value=attr_value,
+                phase_out=phase, rows=cell_rows, cell_phase=cell_phase)
+        q.finish()
+        poll(cancel)
     else:                                        # a dense cell or far outliers: (cell, slice, index) keys
         _launch(prog.grid_slice_keys, q, n, n=np.uint32(n), slice_of=slice_of, cell_of=cell_of)
         q.finish()
@@ -391,27 +416,26 @@ def _build(device, prog, particles, support, kernel, cancel, buffer, made, t0, o
                slice_of=slice_of, sorted_slice=sorted_slice)
         _launch(prog.grid_cell_rows, q, n_cells + 1, n_cells=np.uint32(n_cells), cell_start=cell_start,
                cell_count=cell_count, sorted_slice=sorted_slice, rows=cell_rows)
-    q.finish()
-    poll(cancel)
-
-    pos_mass, attr_weight, attr_value, phase = buffer(16 * n), buffer(8 * n), buffer(4 * n), buffer(n)
-    if uniform is None:
-        _launch(prog.grid_gather, q, n, n=np.uint32(n), sorted_index=sorted_index, positions=positions,
-               mass=mass, attr_weight_in=attr_in, attr_value_in=value_in, sorted_slice=sorted_slice,
-               pos_mass=pos_mass, attr_weight=attr_weight, attr_value=attr_value, phase=phase)
-    else:                            # one mass, weight and value: read positions and phases only
-        _launch(prog.grid_gather_uniform, q, n, n=np.uint32(n), sorted_index=sorted_index,
-               positions=positions, uniform_mass=np.float32(uniform[0]), sorted_slice=sorted_slice,
-               pos_mass=pos_mass, phase=phase)
+        q.finish()
+        poll(cancel)
+        pos_mass, attr_weight, attr_value, phase = particle_arrays()    # after the sort's own buffers
+        if uniform is None:
+            _launch(prog.grid_gather, q, n, n=np.uint32(n), sorted_index=sorted_index, positions=positions,
+                   mass=mass, attr_weight_in=attr_in, attr_value_in=value_in, sorted_slice=sorted_slice,
+                   pos_mass=pos_mass, attr_weight=attr_weight, attr_value=attr_value, phase=phase)
+        else:                        # one mass, weight and value: read positions and phases only
+            _launch(prog.grid_gather_uniform, q, n, n=np.uint32(n), sorted_index=sorted_index,
+                   positions=positions, uniform_mass=np.float32(uniform[0]), sorted_slice=sorted_slice,
+                   pos_mass=pos_mass, phase=phase)
+        _launch(prog.grid_cell_phase, q, n_cells, n_cells=np.uint32(n_cells), cell_start=cell_start,
+               cell_count=cell_count, phase=phase, cell_phase=cell_phase)
+    if uniform is not None:
         cl.enqueue_fill_buffer(q, attr_weight, np.array(uniform[1:3], np.float32), 0, 8 * n)
         cl.enqueue_fill_buffer(q, attr_value, np.float32(uniform[3]), 0, 4 * n)
     importance = buffer(4 * n_cells)
     cl.enqueue_fill_buffer(q, importance, np.float32(1), 0, 4 * n_cells)
     q.finish()
     poll(cancel)
-    if not small:
-        _launch(prog.grid_cell_phase, q, n_cells, n_cells=np.uint32(n_cells), cell_start=cell_start,
-               cell_count=cell_count, phase=phase, cell_phase=cell_phase)
     cell_flags = _cell_flags(prog, q, ctx, dims, n_cells, cell_count, cell_phase)
     made.append(cell_flags)
     particle_kernel = _particle_kernels(prog, q, ctx, particles, support, sorted_index)
@@ -529,6 +553,14 @@ def build_importance(grid: GridParticles, attr_range: tuple, bins: int = 32, ite
     prog = build_program(device, "importance")
     t0 = time.perf_counter()
     n_cells = grid.n_cells
+    if iterations == 1 and not np.float32(attr_range[1]) - np.float32(attr_range[0]) > 0:
+        # one value for every particle and the default dilation: one pass (importance.cl
+        # importance_uniform) gives what the histogram, the dilation and its end step give
+        _launch(prog.importance_uniform, q, n_cells, grid_dims=grid.dims, cell_rows=grid.cell_rows,
+                phase=grid.phase, cell_flags=grid.cell_flags, n_bins=np.int32(bins), importance=grid.importance)
+        q.finish()
+        grid.timings_ms["importance"] = 1e3 * (time.perf_counter() - t0)
+        return
     _launch(prog.importance_cells, q, n_cells, n_cells=np.uint32(n_cells), cell_rows=grid.cell_rows,
            phase=grid.phase, attr_value=grid.attr_value, attr_range=np.array(attr_range, np.float32),
            n_bins=np.int32(bins), importance=grid.importance)
