@@ -555,29 +555,37 @@ class ProgressiveRender:
             **self.meshes.values(),
             "accum": self.out_buf, "accesses": self.access_buf, "debug": self.debug_buf, "aux": self.aux_buf}
 
-    def _trace(self, n: int, shape) -> Callable[[], np.ndarray]:
+    def _trace(self, n: int, shape) -> Callable[[], tuple]:
         """Read back the n outputs of the launch just enqueued; the function returned waits for
-        them: (*shape, 4 + 2 + aux) radiance and transmittance, the debug values and the passes'
-        values."""
+        them: (radiance and transmittance (*shape, 4), the debug values (*shape, 2), the passes'
+        values (*shape, aux) or None), each its own contiguous array: adding them to the
+        accumulation reads them in order (a slice of one interleaved array, and making it,
+        cost 5 ms a pass at 640 x 360)."""
         import pyopencl as cl
         q = self.r.device.queue
         out = np.empty((n, 4), np.float32)
         counts = np.empty((n, 2), np.uint32)
         dbg = np.empty((n, 2), np.float32)
+        aux = np.empty((n, AUX_STRIDE), np.float32) if self.passes else None
         cl.enqueue_copy(q, counts, self.access_buf, is_blocking=False)
         cl.enqueue_copy(q, dbg, self.debug_buf, is_blocking=False)
-        parts = [out, dbg]
-        if self.passes:
-            parts.append(np.empty((n, AUX_STRIDE), np.float32))
-            cl.enqueue_copy(q, parts[-1], self.aux_buf, is_blocking=False)
+        if aux is not None:
+            cl.enqueue_copy(q, aux, self.aux_buf, is_blocking=False)
         last = cl.enqueue_copy(q, out, self.out_buf, is_blocking=False)
 
         def values():
             last.wait()                     # an in-order queue: the copies before it are done too
-            self.accesses += counts.sum(axis=0, dtype=np.uint64)
+            # per column: a sum over the interleaved pairs into uint64 took 4 ms at 230k pixels
+            self.accesses += np.array([counts[:, 0].sum(dtype=np.uint64), counts[:, 1].sum(dtype=np.uint64)])
             self.pixels_traced += n
-            return np.concatenate(parts, axis=1).reshape(*shape, -1)
+            return (out.reshape(*shape, 4), dbg.reshape(*shape, 2),
+                    None if aux is None else aux.reshape(*shape, AUX_STRIDE))
         return values
+
+    @staticmethod
+    def _joined(parts: tuple) -> np.ndarray:
+        """One (..., 4 + 2 + aux) array of _trace's parts (what screen sampling's refine takes)."""
+        return np.concatenate([p for p in parts if p is not None], axis=-1)
 
     def _trace_list(self, indices: np.ndarray):
         """Start tracing the frame's pixels ``indices`` (y * width + x); the function returned
@@ -585,14 +593,14 @@ class ProgressiveRender:
         pending = self._start_list(indices)
 
         def levels_and_values():           # refine fills the blocks it has decided meanwhile
-            values = pending()
+            values = self._joined(pending())
             shown = Renderer._combine(values[:, :4], 1, self.settings)
             return display_levels(shown[:, :3], values[:, 3]), values
         return levels_and_values
 
-    def _start_list(self, indices: np.ndarray) -> Callable[[], np.ndarray]:
+    def _start_list(self, indices: np.ndarray) -> Callable[[], tuple]:
         """Start tracing the frame's pixels ``indices`` (y * width + x); the function returned
-        waits for their (n, channels) values."""
+        waits for their values (_trace's parts, each (n, channels))."""
         import pyopencl as cl
         q, n = self.r.device.queue, len(indices)
         cl.enqueue_fill_buffer(q, self.out_buf, np.float32(0), 0, 16 * n)
@@ -607,21 +615,25 @@ class ProgressiveRender:
         relaunch(self.list_kernel, q, (-(-n // items) * items,), (items,))
         return self._trace(n, (n,))
 
-    def _accumulate(self, where, values: np.ndarray):
-        """Add one pass's values at ``where`` (a slice pair or index arrays of the region)."""
+    def _accumulate(self, where, parts: tuple):
+        """Add one pass's values at ``where`` (a slice pair or index arrays of the region):
+        _trace's parts, or one joined array (screen sampling's)."""
+        if isinstance(parts, np.ndarray):
+            parts = (parts[..., :4], parts[..., 4:6], parts[..., 6:] if self.passes else None)
+        rgba_t, dbg, aux = parts
         if self.half is not None:
             if self.all_traced:
                 # every pixel has had every pass so far: one parity for all (the per-pixel
                 # choice, in float64, took 5 ms a pass at 640 x 360)
                 if self.passes_done % 2 == 0:                            # samples 1, 3, 5 ...
-                    self.half[where] += values[..., :4]
+                    self.half[where] += rgba_t
             else:
                 first_of_two = (self.counts[where] % 2 == 0)[..., None]  # samples 1, 3, 5 ... of the pixel
-                self.half[where] += np.where(first_of_two, values[..., :4], np.float32(0.0))
-        self.accum[where] += values[..., :4]
-        self.debug[where] += values[..., 4:6]
+                self.half[where] += np.where(first_of_two, rgba_t, np.float32(0.0))
+        self.accum[where] += rgba_t
+        self.debug[where] += dbg
         if self.passes:
-            self.aux[where] += values[..., 6:]
+            self.aux[where] += aux
         self.counts[where] += 1
 
     def _launch_sparse(self, tile: Region) -> int:
