@@ -116,8 +116,12 @@ SCENES = {"obstacle": lambda args, tmp: obstacle_scene(),
 
 
 class Frames:
-    """F12 frames of one scene: every image the engine writes, with the CPU time since the F12
-    began, taken by wrapping FinalRender._write (nothing in the add-on changes)."""
+    """F12 frames of one scene: the image after every pass, with the CPU time since the F12
+    began, and the result the engine writes. The engine shows its image in progress only every
+    DISPLAY_INTERVAL_S (render_engine/final.py), so the bench makes each pass's image itself,
+    by wrapping ProgressiveRender.step, and takes the CPU time that costs (and its copy of the
+    result) off the frame's clock: the points are what the frame cost up to that pass (nothing
+    in the add-on changes)."""
 
     def __init__(self, scene, width, height, tmp):
         self.scene, self.tmp = scene, tmp
@@ -130,13 +134,32 @@ class Frames:
         settings.file_format, settings.color_depth = "OPEN_EXR", "32"
         self.final = addon_module("render_engine.final")
         write = self.final.FinalRender._write
-        self.shots, self.c0 = [], 0.0
+        job_class = addon_module("kernels.renderer").ProgressiveRender
+        step = job_class.step
+        self.shots, self.written, self.c0, self.own = [], None, 0.0, 0.0
         frames = self
 
-        def keep(engine_frame, rgba, extra):
-            frames.shots.append((time.process_time() - frames.c0, np.array(rgba, np.float32, copy=True)))
+        def off_the_clock(c):                    # the bench's own work since process time c
+            dc = time.process_time() - c
+            frames.c0 += dc
+            frames.own += dc
+
+        def keep(engine_frame, rgba, extra):     # the last one written is the result
+            c = time.process_time()
+            frames.written = (c - frames.c0, np.array(rgba, np.float32, copy=True))
+            off_the_clock(c)
             return write(engine_frame, rgba, extra)
+
+        def each_pass(job, *args, **kwargs):
+            before = job.passes_done
+            out = step(job, *args, **kwargs)
+            if job.passes_done > before and not job.done:
+                c = time.process_time()
+                frames.shots.append((c - frames.c0, job.image()))
+                off_the_clock(c)
+            return out
         self.final.FinalRender._write = keep
+        job_class.step = each_pass
 
     def set_denoise(self, denoise: bool):
         if denoise:
@@ -157,12 +180,14 @@ class Frames:
         self.final.final_grids.release()               # a cold frame: export, grid, cache paid
         path = f"{self.tmp}/frame.exr"
         sc.render.filepath = path
-        self.shots = []
+        self.shots, self.written, self.own = [], None, 0.0
 
         def f12():
             self.c0 = time.process_time()
             bpy.ops.render.render(write_still=True)
         _, foreign, cpu, wall = with_foreign_load(f12)
+        self.shots.append(self.written)
+        cpu -= self.own                                # the frame's, without the bench's images
         stats = dict(addon_module("render_engine.final").last_render_stats)
         if stats.get("passes_done") != samples and adaptive is None:
             raise RuntimeError(f"{preset} x{samples}: {stats.get('passes_done')} passes done")
@@ -206,9 +231,8 @@ def measure_scene(name, args, tmp):
     for label, preset, adaptive in progressive:
         n = args.reference_passes if preset == "REFERENCE" else args.passes
         run = frames.render(preset, n, 0, adaptive=adaptive)
-        # one image per pass: in progress, then the final one (which repeats the last pass's
-        # where adaptive sampling ends the render early)
-        shots = run["shots"][:max(1, run["stats"].get("passes_done", n))]
+        # one image per pass: in progress, then the result
+        shots = run["shots"]
         pts = [(i + 1, c, covered_rmse(img, truth)) for i, (c, img) in enumerate(shots)]
         curves[label] = pts
         for p, c, e in pts:

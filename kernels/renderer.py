@@ -258,11 +258,12 @@ class Renderer:
     def render(self, grid: GridParticles, particles: ParticleSet, camera: Camera,
                materials: list[PhaseMaterial], settings: RenderSettings, width: int, height: int,
                region: Region | None = None, cancel: Callable[[], bool] | None = None,
-               progress: Callable[[int, int, np.ndarray], None] | None = None,
+               progress: Callable[[int, int, Callable[[], np.ndarray] | None], None] | None = None,
                passes: bool = False, compiling: Callable[[], None] | None = None,
                clock: Callable[[], float] = time.perf_counter, meshes: SceneMeshes | None = None) -> RenderResult:
         """Average ``settings.samples`` passes (fewer with adaptive sampling or a time limit,
-        measured by ``clock``, kernels/adaptive.py). ``progress(done, total, rgba)`` after each pass (rgba None after the last: the result follows);
+        measured by ``clock``, kernels/adaptive.py). ``progress(done, total, image)`` after each pass (``image()``: the RGBA so far, made when
+        called; None after the last: the result follows);
         ``cancel()`` is polled between tiles (a cancelled render returns what it has).
         ``passes``: also the compositor passes (RenderResult.passes, kernels/passes.py).
         Every program and kernel variant the passes use is built first (``compiling()`` is
@@ -295,8 +296,9 @@ class Renderer:
                 if job.cancelled:
                     break
                 if progress is not None and job.passes_done > finished:
-                    # the image so far only where a pass follows (the result is the last one's)
-                    progress(job.passes_done, job.samples, None if job.done else job.image())
+                    # the image so far only where a pass follows (the result is the last one's),
+                    # and made only when the caller shows it
+                    progress(job.passes_done, job.samples, None if job.done else job.image)
             result = job.result()
             # builds: the programs built (when cold) and the kernel variants warmed, a count
             # the code controls, beside the time they took

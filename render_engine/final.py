@@ -24,6 +24,11 @@ from .scene_export import EmptyFrame, export_camera, export_lights, export_parti
 
 # The status and console line while the driver compiles the kernels a render needs
 COMPILING = "compiling kernels (first run only)"
+# The image in progress goes into Blender's render result at most this often (wall seconds),
+# as Cycles updates its display periodically rather than after every sample: making the image
+# and handing it over cost about 6 ms of host time a pass at 640 x 360, a tenth of a pass that
+# misses everything. The first pass's image is shown at once, the result after the last always.
+DISPLAY_INTERVAL_S = 0.2
 
 # Kept at module level: Blender frees the engine after every frame.
 _renderers: dict = {}
@@ -220,8 +225,9 @@ class FinalRender:
                 f"p {self.settings.p_min:g}-{self.settings.p_max:g}")
         pass_start = [time.perf_counter()]
         passes_start = pass_start[0]
+        shown = [None]                                # when the last image in progress was shown
 
-        def progress(done, total, rgba):
+        def progress(done, total, image):
             now = time.perf_counter()
             if bpy.app.background:                    # the console is all a batch render shows
                 print(progress_line(self.scene.frame_current, done, total, now - passes_start), flush=True)
@@ -229,8 +235,10 @@ class FinalRender:
             self.engine.update_stats("", f"SPH Stochastic | {head} | pass {done}/{total}, "
                                   f"{now - pass_start[0]:.2f} s/pass")
             pass_start[0] = now
-            if rgba is not None:                      # show the image as it converges
-                self._write(rgba, {})
+            # show the image as it converges: the first pass's, then every DISPLAY_INTERVAL_S
+            if image is not None and (shown[0] is None or now - shown[0] >= DISPLAY_INTERVAL_S):
+                self._write(image(), {})
+                shown[0] = time.perf_counter()
 
         self.engine.update_stats("", f"SPH Stochastic | {head} | pass 0/{self.settings.samples}")
 
