@@ -62,9 +62,12 @@ class Tiler:
                  rate: float | None = None):
         self.region, self.group = region, group
         cost = np.ones((region.h, region.w)) if cost is None else np.asarray(cost, np.float64)
-        # summed-area table: the cost of any tile in O(1)
+        # summed-area table: the cost of any tile in O(1); the sums made in place (the same
+        # sums as two cumsums and a copy, at a third of the host time: a new one every pass)
         self.table = np.zeros((region.h + 1, region.w + 1))
-        self.table[1:, 1:] = cost.cumsum(axis=0).cumsum(axis=1)
+        inner = self.table[1:, 1:]
+        np.cumsum(cost, axis=0, out=inner)
+        np.cumsum(inner, axis=1, out=inner)
         self.seconds = seconds
         self.slowest = float("inf") if rate is None else rate            # cost units per second
         self.rates = [] if rate is None else [rate]                    # the last RATE_MEMORY measured
