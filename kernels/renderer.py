@@ -260,7 +260,8 @@ class Renderer:
                region: Region | None = None, cancel: Callable[[], bool] | None = None,
                progress: Callable[[int, int, Callable[[], np.ndarray] | None], None] | None = None,
                passes: bool = False, compiling: Callable[[], None] | None = None,
-               clock: Callable[[], float] = time.perf_counter, meshes: SceneMeshes | None = None) -> RenderResult:
+               clock: Callable[[], float] = time.perf_counter, meshes: SceneMeshes | None = None,
+               debug_values: bool = True) -> RenderResult:
         """Average ``settings.samples`` passes (fewer with adaptive sampling or a time limit,
         measured by ``clock``, kernels/adaptive.py). ``progress(done, total, image)`` after each pass (``image()``: the RGBA so far, made when
         called; None after the last: the result follows);
@@ -270,7 +271,8 @@ class Renderer:
         called before, when some are not built yet); that time is ``stats["compile_s"]``,
         outside ``stats["render_s"]``, which starts after it (``stats["render_start"]``,
         ``stats["compile_end"]``: perf_counter times). ``meshes``: the triangle meshes in the
-        scene (kernels/mesh.py SceneMeshes; None or an empty set: none)."""
+        scene (kernels/mesh.py SceneMeshes; None or an empty set: none). ``debug_values``: the
+        sampling's debug values (RenderResult.importance, .probability; None without)."""
         t0 = time.perf_counter()
         with_meshes = meshes is not None and meshes.present
         cold = self.needs_compile(grid, settings, passes, with_meshes)
@@ -280,7 +282,8 @@ class Renderer:
             self.build_programs(grid, settings, passes, with_meshes)
         compile_s = time.perf_counter() - t0 if cold else 0.0
         job = ProgressiveRender(self, grid, particles, camera, materials, settings, width, height, region,
-                                passes=passes, clock=clock, meshes=meshes)
+                                passes=passes, clock=clock, meshes=meshes,
+                                debug_values=debug_values)
         try:
             t1 = time.perf_counter()
             launched = self.precompile(job)
@@ -402,9 +405,10 @@ class ProgressiveRender:
     def __init__(self, renderer: Renderer, grid: GridParticles, particles: ParticleSet, camera: Camera,
                  materials: list[PhaseMaterial], settings: RenderSettings, width: int, height: int,
                  region: Region | None = None, passes: bool = False, clock: Callable[[], float] = time.perf_counter,
-                 meshes: SceneMeshes | None = None):
+                 meshes: SceneMeshes | None = None, debug_values: bool = True):
         """``clock``: the seconds the Time Limit is measured in (tests inject a fake one);
-        ``meshes``: the scene's triangle meshes (Renderer.render)."""
+        ``meshes``: the scene's triangle meshes; ``debug_values``: whether the result carries
+        the sampling's debug values (Renderer.render)."""
         import pyopencl as cl
 
         settings.validate()
@@ -415,6 +419,9 @@ class ProgressiveRender:
         self.samples = int(settings.samples)
         dev = renderer.device
         self.passes = bool(passes)
+        # without them a pass's tiles read back and add no debug values (a tenth of the
+        # bytes a pass reads back; screen sampling's lists still carry them)
+        self.debug_values = bool(debug_values)
         self.meshes = meshes if meshes is not None and meshes.present else renderer.no_meshes()
         self.prog = renderer._grid_program(grid, self.passes, self.meshes.present)
         if settings.interior_cache:
@@ -557,20 +564,21 @@ class ProgressiveRender:
             **self.meshes.values(),
             "accum": self.out_buf, "accesses": self.access_buf, "debug": self.debug_buf, "aux": self.aux_buf}
 
-    def _trace(self, n: int, shape) -> Callable[[], tuple]:
+    def _trace(self, n: int, shape, debug: bool = True) -> Callable[[], tuple]:
         """Read back the n outputs of the launch just enqueued; the function returned waits for
         them: (radiance and transmittance (*shape, 4), the debug values (*shape, 2), the passes'
         values (*shape, aux) or None), each its own contiguous array: adding them to the
         accumulation reads them in order (a slice of one interleaved array, and making it,
-        cost 5 ms a pass at 640 x 360)."""
+        cost 5 ms a pass at 640 x 360); ``debug`` False: no debug values (None)."""
         import pyopencl as cl
         q = self.r.device.queue
         out = np.empty((n, 4), np.float32)
         counts = np.empty((n, 2), np.uint32)
-        dbg = np.empty((n, 2), np.float32)
+        dbg = np.empty((n, 2), np.float32) if debug else None
         aux = np.empty((n, AUX_STRIDE), np.float32) if self.passes else None
         cl.enqueue_copy(q, counts, self.access_buf, is_blocking=False)
-        cl.enqueue_copy(q, dbg, self.debug_buf, is_blocking=False)
+        if dbg is not None:
+            cl.enqueue_copy(q, dbg, self.debug_buf, is_blocking=False)
         if aux is not None:
             cl.enqueue_copy(q, aux, self.aux_buf, is_blocking=False)
         last = cl.enqueue_copy(q, out, self.out_buf, is_blocking=False)
@@ -580,7 +588,7 @@ class ProgressiveRender:
             # per column: a sum over the interleaved pairs into uint64 took 4 ms at 230k pixels
             self.accesses += np.array([counts[:, 0].sum(dtype=np.uint64), counts[:, 1].sum(dtype=np.uint64)])
             self.pixels_traced += n
-            return (out.reshape(*shape, 4), dbg.reshape(*shape, 2),
+            return (out.reshape(*shape, 4), None if dbg is None else dbg.reshape(*shape, 2),
                     None if aux is None else aux.reshape(*shape, AUX_STRIDE))
         return values
 
@@ -633,7 +641,8 @@ class ProgressiveRender:
                 first_of_two = (self.counts[where] % 2 == 0)[..., None]  # samples 1, 3, 5 ... of the pixel
                 self.half[where] += np.where(first_of_two, rgba_t, np.float32(0.0))
         self.accum[where] += rgba_t
-        self.debug[where] += dbg
+        if dbg is not None:
+            self.debug[where] += dbg
         if self.passes:
             self.aux[where] += aux
         self.counts[where] += 1
@@ -659,7 +668,7 @@ class ProgressiveRender:
         else:
             cl.enqueue_fill_buffer(q, self.out_buf, np.float32(0), 0, 16 * tile.w * tile.h)
             launch(self.prog.render_pass, q, *launch_shape(tile.w, tile.h, self.group), **self._kernel_values(tile, 0))
-            values = self._trace(tile.w * tile.h, (tile.h, tile.w))()
+            values = self._trace(tile.w * tile.h, (tile.h, tile.w), self.debug_values)()
         self._accumulate((slice(y0, y0 + tile.h), slice(x0, x0 + tile.w)), values)
 
     def step(self, budget_s: float, cancel: Callable[[], bool] | None = None, stop_after_pass: bool = False):
@@ -721,7 +730,7 @@ class ProgressiveRender:
         else:
             rgba = Renderer._combine(np.dstack([np.zeros((self.region.h, self.region.w, 3), np.float32),
                                                 np.ones((self.region.h, self.region.w, 1), np.float32)]), 1, s)
-        debug = self.debug / max(self.passes_done, 1)
+        debug = self.debug / max(self.passes_done, 1) if self.debug_values else None
         stats = {"particles": grid.count, "phases": len(self.particles.phase_values),
                  "resolution": (self.width, self.height),
                  "region": (self.region.x, self.region.y, self.region.w, self.region.h),
@@ -734,7 +743,8 @@ class ProgressiveRender:
         passes = (finish_passes(self.aux, self.accum[..., 3], self.counts, s)
                   if self.passes and self.passes_done else None)
         return RenderResult(rgba, self.passes_done, self.cancelled, stats,
-                            importance=debug[..., 0], probability=debug[..., 1], passes=passes)
+                            importance=None if debug is None else debug[..., 0],
+                            probability=None if debug is None else debug[..., 1], passes=passes)
 
     def release(self):
         for buf in (*self.inputs, self.out_buf, self.access_buf, self.debug_buf, self.aux_buf, self.list_buf):

@@ -248,7 +248,8 @@ class FinalRender:
         result = renderer.render(grid, particles, camera, exported.materials, self.settings, self.width, self.height,
                                  region=self.region, cancel=self.cancelled, progress=progress,
                                  passes=needs_compositor_passes(self.extra), compiling=compiling,
-                                 meshes=self.meshes)
+                                 meshes=self.meshes,
+                                 debug_values=any(p.source in ("importance", "probability") for p in self.extra))
         session_state.last_matte_labels[:] = exported.slot_labels
         extra_pixels = self._pass_pixels(result, renderer, grid, particles, camera)
         self._write(result.rgba, extra_pixels)
