@@ -98,6 +98,21 @@ def test_debug_views_show_importance_and_probability(renderer, blob):
     assert np.all(res.importance[~seen] == 0)
 
 
+def test_a_render_without_debug_values_is_the_same_image_and_carries_none(renderer, blob):
+    """debug_values=False (an F12 that shows no sampling-debug pass) reads back no debug values:
+    the same image bit for bit, the same particle reads, no importance or probability."""
+    ps, grid = blob
+    cam = Camera.look_at((0.75, -3, 0.9), (0.75, 0.75, 0.75), fov_deg=40)
+    mats = [PhaseMaterial((0.2, 0.5, 1), 1e-3, 1e-3), PhaseMaterial((1, 0.3, 0.1), 3e-3, 3e-3)]
+    s = RenderSettings(samples=3, seed=4, p_min=0.05, p_max=0.6)
+    with_debug = renderer.render(grid, ps, cam, mats, s, 24, 24)
+    without = renderer.render(grid, ps, cam, mats, s, 24, 24, debug_values=False)
+    assert np.array_equal(with_debug.rgba, without.rgba)
+    assert with_debug.stats["particle_accesses"] == without.stats["particle_accesses"] > 0
+    assert with_debug.importance is not None and with_debug.importance.max() > 0
+    assert without.importance is None and without.probability is None
+
+
 @pytest.mark.parametrize("screen_tolerance", [0.0, 6.0])
 def test_progressive_steps_end_in_the_same_image_as_one_render(renderer, blob, screen_tolerance):
     """Tiles of one step each end in the image of one render, with and without adaptive

@@ -236,6 +236,32 @@ def test_cancel_is_polled_before_every_tile_and_stops_the_render(scene, tmp_imag
     assert tiles_between_polls(log) == 1 and after_cancel(log) == []
 
 
+@pytest.mark.parametrize("interval, writes", [(0.0, 5), (1e9, 2)])
+def test_the_image_in_progress_is_shown_after_the_first_pass_then_at_most_every_interval(
+        scene, tmp_image, monkeypatch, interval, writes):
+    """The render result gets the image in progress after the first pass, then only once
+    DISPLAY_INTERVAL_S has passed since it was last shown, and the result after the last pass
+    always: 5 passes write 4 images in progress + the result with no interval, the first
+    pass's + the result with one no render reaches. Counted, not timed; the result is the
+    same image either way."""
+    final = sys.modules[ADDON + ".render_engine.final"]
+    bpy.ops.sph.add_demo_dataset(count=20000)
+    scene.render.resolution_x, scene.render.resolution_y = 64, 48
+    scene.sph.samples = 5
+    monkeypatch.setattr(final, "DISPLAY_INTERVAL_S", interval)
+    written = []
+    write = final.FinalRender._write
+
+    def counted(self, rgba, extra):
+        written.append(np.array(rgba, copy=True))
+        return write(self, rgba, extra)
+    monkeypatch.setattr(final.FinalRender, "_write", counted)
+    image = render_to_exr(scene, tmp_image)
+    assert len(written) == writes and final.last_render_stats["passes_done"] == 5
+    assert np.abs(written[-1] - image).max() < 1e-6            # the last write is the result
+    assert not np.array_equal(written[0], written[-1])         # the first pass's, not the mean of 5
+
+
 def failed_render_image(scene, tmp_image, match):
     """F12 with a transparent film where the render must fail: the operator reports an error
     matching ``match``; the Render Result it left, as an array."""
