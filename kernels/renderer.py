@@ -8,13 +8,13 @@ from typing import Callable
 import numpy as np
 
 from .adaptive import effective_min_samples, effective_threshold, pixel_error, spread_unconverged
-from .bindings import launch, relaunch, set_argument, set_arguments
+from .bindings import launch, relaunch, set_argument, set_arguments, work_items
 from .cache import build_interior_cache
 from .device import MAX_PHASES, Device, build_program, get_device, has_program, is_warm, upload_points, warm_up
 from .grid import Cancelled, GridParticles, build_grid, build_importance, grid_layout, poll  # noqa: F401 (Cancelled: API)
 from .mesh import DeviceMesh, SceneMeshes, build_bvh, empty_mesh_set
 from .passes import AUX_STRIDE, cl_defines as pass_defines, finish_passes
-from .screen import display_levels, lattice_offset, pass_tolerance, refine
+from .screen import SCREEN_STRIDES, display_levels, lattice_offset, pass_tolerance, refine, side_weights
 from .scene import (Camera, ParticleSet, PhaseMaterial, RenderSettings, camera_rays, clip_box, pack_lights,
                     pack_materials, pack_transfer_functions, resolve_materials, rest_density_probe_indices)
 from .tiling import GROUP, TARGET_LAUNCH_S, Region, Tiler, launch_shape, ray_steps  # noqa: F401 (Region: API)
@@ -442,6 +442,9 @@ class ProgressiveRender:
         self.adaptive_sampling = bool(settings.use_adaptive_sampling)
         listed = self.screen or self.adaptive_sampling
         self.list_buf = cl.Buffer(ctx, mf.READ_ONLY, 4 * n if listed else 4)
+        # the screen fills' weights (render.cl screen_fill)
+        self.side_weights = side_weights(max(SCREEN_STRIDES)) if self.screen else np.zeros((1, 1), np.float32)
+        self.weights_buf = upload(self.side_weights)
         # its own kernel object: its arguments stay set between launches (the program's shared
         # one serves other renders too)
         self.list_kernel = cl.Kernel(self.prog.program, "render_pass") if listed else None
@@ -607,6 +610,34 @@ class ProgressiveRender:
         relaunch(self.list_kernel, q, (-(-n // items) * items,), (items,))
         return self._trace(n, (n,))
 
+    def _fill_blocks(self, payload: np.ndarray, blocks: np.ndarray, last: tuple[int, int]):
+        """Screen sampling's fills of one tile's window on the device (kernels/screen.py refine's
+        ``fill``; render.cl screen_fill): one launch for every block of the tile, where the
+        host's NumPy fills took a handful of calls per block size at every level (a third of a
+        one-pass Fast frame's host time)."""
+        import pyopencl as cl
+        q, ctx, mf = self.r.device.queue, self.r.device.context, cl.mem_flags
+        wh, ww, channels = payload.shape
+        src = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=payload)
+        block_buf = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(blocks))
+        dst = cl.Buffer(ctx, mf.WRITE_ONLY, payload.nbytes)
+        marks = cl.Buffer(ctx, mf.READ_WRITE, wh * ww)
+        try:
+            cl.enqueue_fill_buffer(q, marks, np.uint8(0), 0, wh * ww)
+            kernel = self.prog.screen_fill
+            launch(kernel, q, *work_items(kernel, q, len(blocks)), blocks=block_buf, n_blocks=np.int32(len(blocks)),
+                   last=np.array(last, np.int32), width=np.int32(ww), channels=np.int32(channels),
+                   f=self.weights_buf, side_stride=np.int32(self.side_weights.shape[1]), payload=src, out=dst,
+                   filled=marks)
+            values = np.empty_like(payload)
+            filled = np.empty((wh, ww), np.uint8)
+            cl.enqueue_copy(q, values, dst, is_blocking=False)
+            cl.enqueue_copy(q, filled, marks, is_blocking=True)
+        finally:
+            for buf in (src, block_buf, dst, marks):
+                buf.release()
+        return values, filled.view(bool)
+
     def _accumulate(self, where, values: np.ndarray):
         """Add one pass's values at ``where`` (a slice pair or index arrays of the region)."""
         if self.half is not None:
@@ -641,7 +672,7 @@ class ProgressiveRender:
         y0, x0 = tile.y - self.region.y, tile.x - self.region.x
         if self.adaptive:
             values, _, _ = refine(self._trace_list, self.width, self.height, (tile.x, tile.y, tile.w, tile.h),
-                                  s.screen_stride, self.offset, s.screen_tolerance)
+                                  s.screen_stride, self.offset, s.screen_tolerance, fill=self._fill_blocks)
         else:
             cl.enqueue_fill_buffer(q, self.out_buf, np.float32(0), 0, 16 * tile.w * tile.h)
             launch(self.prog.render_pass, q, *launch_shape(tile.w, tile.h, self.group), **self._kernel_values(tile, 0))
@@ -723,6 +754,7 @@ class ProgressiveRender:
                             importance=debug[..., 0], probability=debug[..., 1], passes=passes)
 
     def release(self):
-        for buf in (*self.inputs, self.out_buf, self.access_buf, self.debug_buf, self.aux_buf, self.list_buf):
+        for buf in (*self.inputs, self.out_buf, self.access_buf, self.debug_buf, self.aux_buf, self.list_buf,
+                    self.weights_buf):
             buf.release()
         self.inputs = []

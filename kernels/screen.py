@@ -96,12 +96,19 @@ Traced = tuple[np.ndarray, np.ndarray]                  # (display, payload) of 
 
 
 def refine(trace: Callable[[np.ndarray], Traced | Callable[[], Traced]], region_w: int, region_h: int,
-           tile: tuple[int, int, int, int], stride: int, offset: tuple[int, int], tolerance: float):
+           tile: tuple[int, int, int, int], stride: int, offset: tuple[int, int], tolerance: float,
+           fill: Callable | None = None):
     """Adaptive sampling of the pixels ``tile`` = (x, y, w, h) of a region_w x region_h region.
 
     ``trace(indices)`` traces the region pixels ``y * region_w + x`` (int64, unique) and returns
     (display (n, C) values the tolerance compares, payload (n, P) float values to fill in), or a
     function of no arguments that waits for them and returns them.
+    ``fill(payload, blocks, last)``, where given, fills the window's pixels from its traced
+    ``payload`` (wh, ww, P) once every block is decided (blocks (n, 4) int32 (y0, y1, x0, x1)
+    rows, all levels'; last: the region's last row and column in the window) and returns
+    (values (wh, ww, P), filled (wh, ww) bool), the values of ``fill_blocks``' NumPy fills bit
+    for bit (the renderer's fills on the device, one launch per tile instead of the host's
+    per-size NumPy calls at every level).
     Returns (payload (h, w, P) of the tile, traced (h, w) bool: the pixels traced, the others
     interpolated, number of pixels traced (the window around the tile included))."""
     tx, ty, tw, th = tile
@@ -135,7 +142,7 @@ def refine(trace: Callable[[np.ndarray], Traced | Callable[[], Traced]], region_
             if display is None:
                 display = np.zeros((wh, ww, d.shape[1]), np.float32)
                 payload = np.zeros((wh, ww, p.shape[1]), np.float32)
-                out = np.zeros_like(payload)
+                out = np.zeros_like(payload) if fill is None else None
             display.reshape(-1, d.shape[1])[local] = d        # flat indices: one per pixel
             payload.reshape(-1, p.shape[1])[local] = p
             traced.reshape(-1)[local] = True
@@ -150,6 +157,7 @@ def refine(trace: Callable[[np.ndarray], Traced | Callable[[], Traced]], region_
     y1, x1 = (a.ravel() for a in np.meshgrid(iy[1], ix[1], indexing="ij"))
     trace_points(np.concatenate([y0, y0, y1, y1]), np.concatenate([x0, x1, x0, x1]))()
 
+    decided = []                                        # the blocks done, for ``fill``
     while len(y0):
         flat = display.reshape(-1, display.shape[2])
         corners = np.stack([flat[y0 * ww + x0], flat[y0 * ww + x1], flat[y1 * ww + x0], flat[y1 * ww + x1]])
@@ -162,8 +170,13 @@ def refine(trace: Callable[[np.ndarray], Traced | Callable[[], Traced]], region_
         # the split blocks' new corners are traced while the finished blocks are filled: those
         # read only their own corners, all traced before, none of them a new corner
         store = trace_points(np.concatenate([y0, y0, y1, y1]), np.concatenate([x0, x1, x0, x1]))
-        _fill(out, payload, filled, *blocks, last)
+        if fill is None:
+            _fill(out, payload, filled, *blocks, last)
+        else:
+            decided.append(np.stack(blocks, axis=1))
         store()
+    if fill is not None:
+        out, filled = fill(payload, np.concatenate(decided).astype(np.int32), last)
 
     sy, sx = slice(ty - wy0, ty - wy0 + th), slice(tx - wx0, tx - wx0 + tw)
     assert filled[sy, sx].all(), "adaptive screen sampling left pixels without a value"
@@ -227,6 +240,24 @@ def _fill(out, payload, filled, y0, y1, x0, x1, last):
         _put(flat_out, flat_filled, (first[r, None] + bw + np.arange(ny)[None, :] * width).reshape(-1),
              right.reshape(-1, channels))
         _put(flat_out, flat_filled, first[cr] + bh * width + bw, c11[cr])
+
+
+def fill_blocks(payload: np.ndarray, blocks: np.ndarray, last: tuple[int, int]):
+    """The NumPy fills of ``refine``'s ``fill``: (values, filled) of a window's ``payload``
+    from its decided blocks (n, 4) (y0, y1, x0, x1) (what a device fill must equal)."""
+    out = np.zeros_like(payload)
+    filled = np.zeros(payload.shape[:2], bool)
+    _fill(out, payload, filled, *(blocks[:, k].astype(np.int64) for k in range(4)), last)
+    return out, filled
+
+
+def side_weights(max_side: int) -> np.ndarray:
+    """The fills' weights f = i / side (_weights) of every side 0..max_side, as a table
+    (max_side + 1, max_side + 1) float32: row side, column i (0 past the side)."""
+    table = np.zeros((max_side + 1, max_side + 1), np.float32)
+    for side in range(max_side + 1):
+        table[side, :side + 1] = _weights(side)[0].ravel()
+    return table
 
 
 @lru_cache(maxsize=None)

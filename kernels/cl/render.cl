@@ -1266,3 +1266,43 @@ kernel void evaluate_points(PARTICLE_ARGS, global const float4 *points, uint n_p
             (float4)(sph_density_gradient(PARTICLE_PASS, x, k, &unused), 0.0f) : (float4)(0.0f);
     }
 }
+
+/* ---- Adaptive screen sampling's fills (kernels/screen.py refine, _fill) ------------------
+ * One work-item per block (rows y0..y1, columns x0..x1 of the window: blocks[b] = (y0, y1, x0,
+ * x1)): the bilinear interpolation of its four traced corners into the pixels it owns (short
+ * of its top row and right column, but for the region's last row and column, last = (row,
+ * column) in the window), and filled[pixel] = 1. f: the weights i / side of a side of
+ * `side_stride` - 1 pixels at most, f[side * side_stride + i] (screen.py's, from the host);
+ * 1 - f here. The same products and sums as screen.py's NumPy, each rounded on its own (no
+ * contraction into fused multiply-adds), so the pixels are the host's bit for bit: at the top
+ * row and right column the weights 0 and 1 give the host's top row, right column and corner. */
+kernel void screen_fill(global const int4 *blocks, int n_blocks, int2 last, int width, int channels,
+                        global const float *f, int side_stride, global const float *payload, global float *out,
+                        global uchar *filled)
+{
+#pragma OPENCL FP_CONTRACT OFF
+    int b = get_global_id(0);
+    if (b >= n_blocks) return;
+    int4 k = blocks[b];
+    int bh = k.y - k.x, bw = k.w - k.z;
+    int rows = maxi(bh, 1) + (bh > 0 && k.y == last.x), cols = maxi(bw, 1) + (bw > 0 && k.w == last.y);
+    size_t first = (size_t)k.x * width + k.z;
+    global const float *c00 = payload + first * channels, *c01 = payload + (first + bw) * channels;
+    global const float *c10 = payload + (first + (size_t)bh * width) * channels;
+    global const float *c11 = payload + (first + (size_t)bh * width + bw) * channels;
+    for (int i = 0; i < rows; ++i) {
+        float fy = f[bh * side_stride + i], gy = 1.0f - fy;
+        for (int j = 0; j < cols; ++j) {
+            float fx = f[bw * side_stride + j], gx = 1.0f - fx;
+            size_t p = first + (size_t)i * width + j;
+            for (int c = 0; c < channels; ++c) {
+                float bottom = gx * c00[c] + fx * c01[c];
+                float top = gx * c10[c] + fx * c11[c];
+                float v = gy * bottom;
+                v += fy * top;
+                out[p * channels + c] = v;
+            }
+            filled[p] = 1;
+        }
+    }
+}
