@@ -22,7 +22,8 @@ blocks that touch it: the image does not depend on the tiling.
 
 Pure NumPy: ``refine`` gets a ``trace(indices) -> (display, payload)`` callback, which may
 instead return a function that waits for them (a launch still running on the device): refine
-fills the blocks already decided meanwhile.
+fills the blocks already decided meanwhile; or, given a ``fill`` callback (the renderer's, on
+the device), hands it every decided block of the tile once, whose pixels must be these fills'.
 """
 from __future__ import annotations
 
@@ -121,7 +122,7 @@ def refine(trace: Callable[[np.ndarray], Traced | Callable[[], Traced]], region_
 
     last = (region_h - 1 - wy0, region_w - 1 - wx0)     # the region's last row and column
     traced = np.zeros((wh, ww), bool)
-    filled = np.zeros((wh, ww), bool)
+    filled = np.zeros((wh, ww), bool) if fill is None else None
     display = payload = out = None                      # traced values; the pixels' values
     n_traced = 0
 
