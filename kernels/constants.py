@@ -63,14 +63,8 @@ NEWTON_CONVERGED = 0.05
 # base steps per primary sample
 MAX_COARSE_STEP = 8
 
-# Interior cache (kernels/cache.py): SPH sums on a lattice every CACHE_CELLS grid cells. Its
-# build reads ~130 particles per vertex, so its cost goes with the vertices, (1 / CACHE_CELLS)^3:
-# 3 cells (1.5 supports) builds the 1M demo's cache in half the CPU time of 2 (22,531 vertices
-# computed instead of 73,511) over as many grid cells, and the bulk's sums are smooth enough that
-# interpolating over 3 cells moved no measure: the demo's RMSE against the Reference alike to
-# 0.01, the uniform block's excess over the Jensen gap smaller (tests/test_preset_bias.py;
-# benchmarks/RESULTS.md)
-CACHE_CELLS = 3
+# Interior cache (kernels/cache.py): SPH sums on a lattice every CACHE_CELLS grid cells
+CACHE_CELLS = 2
 # Each lattice vertex takes its sums at a point shifted within +-half a grid cell per axis, by
 # the R3 sequence over the vertex index (fractions of 2^32 of 1/g, 1/g^2, 1/g^3, g^4 = g + 1):
 # a lattice of particles whose spacing divides the cache's makes the sums ripple with the
