@@ -131,6 +131,98 @@ def get_device(preference: str | None = None) -> Device:
         return _devices[key]
 
 
+class BufferPool:
+    """Read-write device buffers kept for reuse: a buffer a build releases (its scratch, or the
+    last frame's grid when it is dropped) is taken again by the next build that asks for the
+    same size class instead of being freed. Why: on a CPU device a fresh buffer is memory the
+    OS maps and zeroes page by page at its first write, inside the kernel that first writes it
+    (PoCL: a trivial kernel writing a fresh 40 MB buffer 60-70 ms, the same buffer again 10 ms;
+    a grid build of 10M particles writes ~2 GB of buffers). Sizes round up to one of 16 steps
+    per power of two (at most 1/16 unused), so slightly different particle or cell counts, an
+    animation's frames, share them. ``end_build`` frees what was held before the build began
+    and stayed unused through it (sizes that changed), so at most one build's buffers are held between builds; a
+    buffer's contents are whatever its last user left (no kernel may read before it writes).
+    Thread-safe: an animation builds the next frame's grid in a worker while the UI thread
+    releases the last one (render_engine/next_frame.py)."""
+
+    def __init__(self, context):
+        self.context = context
+        self._lock = threading.Lock()
+        self._held: dict[int, list] = {}       # size -> [(buffer, generation it was given in)]
+        self._generation = 0
+
+    @staticmethod
+    def size_class(nbytes: int) -> int:
+        nbytes = max(int(nbytes), 1)
+        step = 1 << max(nbytes.bit_length() - 5, 0)
+        return -(-nbytes // step) * step
+
+    def take(self, nbytes: int, queue):
+        """A READ_WRITE buffer of at least ``nbytes``: its first ``nbytes`` undefined, the rest of
+        its size class zeroed on ``queue`` (so that no byte of it depends on its last user)."""
+        import pyopencl as cl
+        nbytes = max(int(nbytes), 1)
+        size = self.size_class(nbytes)
+        buf = None
+        with self._lock:
+            held = self._held.get(size)
+            if held:
+                buf = held.pop()[0]
+        if buf is None:
+            try:
+                buf = cl.Buffer(self.context, cl.mem_flags.READ_WRITE, size)
+            except (cl.MemoryError, cl.LogicError, cl.RuntimeError):
+                self.clear()                    # what the pool holds may be what is missing
+                buf = cl.Buffer(self.context, cl.mem_flags.READ_WRITE, size)
+        if size > nbytes:
+            cl.enqueue_fill_buffer(queue, buf, np.uint8(0), nbytes, size - nbytes)
+        return buf
+
+    def give(self, buf):
+        """Keep ``buf`` (no longer used by its owner) for a later ``take``."""
+        with self._lock:
+            self._held.setdefault(int(buf.size), []).append((buf, self._generation))
+
+    def begin_build(self):
+        """A build starts: what is held now may be taken by it, and is freed at its end if not."""
+        with self._lock:
+            self._generation += 1
+
+    def end_build(self):
+        """Free the buffers held since before the build that ends now and not taken by it."""
+        with self._lock:
+            start = self._generation
+            stale = [b for held in self._held.values() for b, g in held if g < start]
+            self._held = {s: kept for s, held in self._held.items()
+                          if (kept := [(b, g) for b, g in held if g >= start])}
+        for buf in stale:
+            buf.release()
+
+    def held_bytes(self) -> int:
+        with self._lock:
+            return sum(s * len(h) for s, h in self._held.items())
+
+    def clear(self):
+        """Free every held buffer."""
+        with self._lock:
+            held, self._held = self._held, {}
+        for items in held.values():
+            for buf, _ in items:
+                buf.release()
+
+
+_pools: dict[int, BufferPool] = {}
+
+
+def buffer_pool(device: "Device") -> BufferPool:
+    """The device's BufferPool (one per context, like its programs)."""
+    with _lock:
+        key = id(device.context)
+        if key not in _pools:
+            _pools[key] = BufferPool(device.context)
+        return _pools[key]
+
+
 class Program:
     """A built program whose kernels are created once and reused (creating a kernel object
     per launch is expensive on some drivers), one kernel object per thread: setting a kernel's

@@ -28,7 +28,7 @@ import numpy as np
 
 from .constants import CELLS_PER_SUPPORT, MAX_IMPORTANCE_BINS, MAX_PHASES, RADIX_BITS, RADIX_BLOCK, SCAN_CHUNK, X_SLICES
 from .bindings import launch, work_items
-from .device import Device, build_program
+from .device import Device, buffer_pool, build_program
 from .scene import ParticleSet
 
 # Cap on cells, so a few far-away particles cannot blow up memory; beyond it cells grow
@@ -100,10 +100,12 @@ class GridParticles:
                 self.cache_values, self.cache_cells)
 
     def release(self):
-        """Free the device buffers now (the next frame's grid needs the memory)."""
+        """Give the device buffers back now (the next frame's grid needs the memory): to the
+        device's BufferPool, where the next build takes them instead of new ones."""
+        pool = buffer_pool(self.device)
         for buf in self.buffers():
             if buf is not None:
-                buf.release()
+                pool.give(buf)
         (self.pos_mass, self.attr_weight, self.phase, self.cell_rows, self.cell_flags,
          self.sorted_index, self.attr_value, self.importance, self.particle_kernel,
          self.cache_values, self.cache_cells) = (None,) * 11
@@ -315,13 +317,16 @@ def build_grid(device: Device, particles: ParticleSet, support: float,
     origin, dims, box_lo, box_hi = grid_layout(particles.positions, support) if layout is None else layout
     n_cells = int(np.prod(dims[:3].astype(np.int64)))
     poll(cancel)
-    made = []                              # every buffer, released again if cancelled
+    made = []                              # every buffer, given back again if cancelled
+    pool = buffer_pool(device)
 
     def buffer(nbytes, **kw):
-        flags = kw.pop("flags", cl.mem_flags.READ_WRITE)
-        made.append(cl.Buffer(ctx, flags, nbytes, **kw))
+        # read-write buffers from the pool (BufferPool: no fresh pages to map and zero), the
+        # inputs (flags and a host array) made as asked
+        made.append(cl.Buffer(ctx, kw.pop("flags"), nbytes, **kw) if kw else pool.take(nbytes, q))
         return made[-1]
 
+    pool.begin_build()
     try:
         grid = _build(device, prog, particles, support, kernel, cancel, buffer, made, t0,
                       origin, dims, box_lo, box_hi, n_cells)
@@ -329,6 +334,8 @@ def build_grid(device: Device, particles: ParticleSet, support: float,
         for buf in made:
             buf.release()
         raise
+    finally:
+        pool.end_build()
     return grid
 
 
@@ -436,13 +443,16 @@ def _build(device, prog, particles, support, kernel, cancel, buffer, made, t0, o
     cl.enqueue_fill_buffer(q, importance, np.float32(1), 0, 4 * n_cells)
     q.finish()
     poll(cancel)
-    cell_flags = _cell_flags(prog, q, ctx, dims, n_cells, cell_count, cell_phase)
+    cell_flags = _cell_flags(prog, q, ctx, buffer_pool(device), dims, n_cells, cell_count, cell_phase)
     made.append(cell_flags)
     particle_kernel = _particle_kernels(prog, q, ctx, particles, support, sorted_index)
     q.finish()
     t_done = time.perf_counter()
-    for buf in inputs + [cell_of, rank, densest, slice_of, sorted_slice, cell_start, cell_count, cell_phase]:
+    for buf in inputs:
         buf.release()
+    pool = buffer_pool(device)
+    for buf in (cell_of, rank, densest, slice_of, sorted_slice, cell_start, cell_count, cell_phase):
+        pool.give(buf)
     return GridParticles(device, n, float(support), dims, origin, box_lo, box_hi,
                          pos_mass, attr_weight, phase, cell_rows, cell_flags,
                          sorted_index, attr_value, importance, kernel, particle_kernel,
@@ -474,14 +484,14 @@ def _particle_kernels(prog, q, ctx, particles: ParticleSet, support: float, sort
 INTERIOR_FILL = 0.85
 
 
-def _cell_flags(prog, q, ctx, dims, n_cells, cell_count, cell_phase):
+def _cell_flags(prog, q, ctx, pool, dims, n_cells, cell_count, cell_phase):
     """CELL_NEAR / CELL_INTERIOR (+ phase) / CELL_FREE_SURFACE / CELL_SURFACE_REACH per cell, from one separable box
     filter of the cell stats over the neighbourhood the support reaches (see _typical_counts
     for a phase's bulk count); ``cell_phase``: per cell, grid.cl grid_cell_phase."""
     import pyopencl as cl
     mf = cl.mem_flags
     side = 2 * int(dims[3]) + 1
-    stats, other = cl.Buffer(ctx, mf.READ_WRITE, 16 * n_cells), cl.Buffer(ctx, mf.READ_WRITE, 16 * n_cells)
+    stats, other = pool.take(16 * n_cells, q), pool.take(16 * n_cells, q)
     # x from the cells' counts and phases (their stats made as they are read), then y, z
     _launch(prog.box_stats_cells, q, grid_lines(dims, 0), grid_dims=dims, axis=np.int32(0),
            reach=dims[3], cell_count=cell_count, cell_phase=cell_phase, dst=other)
@@ -490,13 +500,14 @@ def _cell_flags(prog, q, ctx, dims, n_cells, cell_count, cell_phase):
                reach=dims[3], src=src, dst=dst)
     near = other
     typical = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=_typical_counts(q, near, n_cells))
-    flags = cl.Buffer(ctx, mf.READ_WRITE, n_cells)
+    flags = pool.take(n_cells, q)
     # more than half of the neighbourhood empty: a possible free surface (importance -> 1)
     _launch(prog.grid_flags, q, n_cells, grid_dims=dims, cell_phase=cell_phase, near_stats=near,
            typical_count=typical, interior_fill=np.float32(INTERIOR_FILL),
            min_filled=np.uint32(side ** 3 - side ** 3 // 2), flags=flags)
-    for buf in (stats, other, typical):
-        buf.release()
+    typical.release()
+    pool.give(stats)
+    pool.give(other)
     return flags
 
 

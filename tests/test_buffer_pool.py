@@ -1,0 +1,56 @@
+"""The device's BufferPool: a grid build takes the buffers a released grid and the last build's
+scratch gave back, whatever they hold, and builds the same grid as into new buffers."""
+import numpy as np
+
+from kernels.demo import make_demo
+from kernels.device import BufferPool, buffer_pool
+from kernels.scene import make_particle_set
+
+
+def test_size_classes_round_up_by_at_most_a_sixteenth():
+    sizes = np.unique(np.geomspace(1, 1e9, 4000).astype(np.int64))
+    for n in sizes:
+        c = BufferPool.size_class(int(n))
+        assert n <= c <= n + n / 16 and BufferPool.size_class(c) == c
+
+
+def test_a_given_buffer_is_taken_again_and_freed_after_a_build_that_left_it(renderer):
+    pool, q = BufferPool(renderer.device.context), renderer.device.queue
+    a = pool.take(1000, q)
+    pool.give(a)
+    pool.begin_build()
+    assert pool.take(1010, q).int_ptr == a.int_ptr              # same size class (1024): the same buffer
+    b, c = pool.take(5000, q), pool.take(100, q)
+    pool.give(b)                                             # given during the build: kept after it
+    pool.end_build()
+    assert pool.held_bytes() == b.size
+    pool.give(c)
+    pool.begin_build()
+    pool.end_build()                                         # neither taken by this build: freed
+    assert pool.held_bytes() == 0
+
+
+def _grid(renderer, ps):
+    g = renderer.prepare(ps)
+    host = {k: v.copy() for k, v in g.download().items()}
+    g.release()
+    return host
+
+
+def test_a_grid_built_into_reused_buffers_holding_garbage_equals_one_built_into_new_ones(renderer):
+    import pyopencl as cl
+    pool = buffer_pool(renderer.device)
+    d = make_demo(20_000, seed=4)
+    ps = make_particle_set(d.positions, d.support_radius, d.phases())
+    pool.clear()
+    fresh = _grid(renderer, ps)
+    assert pool.held_bytes() > 16 * ps.count                 # its buffers were given back
+    q = renderer.device.queue
+    for held in pool._held.values():                         # every byte of every held buffer 0xA5
+        for buf, _ in held:
+            cl.enqueue_fill_buffer(q, buf, np.uint8(0xA5), 0, buf.size)
+    q.finish()
+    reused = _grid(renderer, ps)
+    assert fresh.keys() == reused.keys()
+    for k in fresh:
+        assert np.array_equal(fresh[k], reused[k]), k
