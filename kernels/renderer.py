@@ -102,7 +102,10 @@ class Renderer:
         try:
             poll(cancel)
             values = particles.attr_value
-            attr_range = (float(values.min()), float(values.max())) if len(values) else (0.0, 0.0)
+            if particles.uniform is not None:          # one value for all (a view of it)
+                attr_range = (float(particles.uniform[3]),) * 2
+            else:
+                attr_range = (float(values.min()), float(values.max())) if len(values) else (0.0, 0.0)
             build_importance(grid, attr_range, importance_bins, importance_iterations)
             t0 = time.perf_counter()
             grid.rest_density = self._rest_densities(grid, particles, cancel)

@@ -41,7 +41,8 @@ class ParticleSet:
                                              # support_radius is then their largest
     uniform: tuple | None = None             # (m, m / rho A, m / rho, A) when every particle has
                                              # these (no mass, density or attribute given): the
-                                             # grid uploads and gathers none of them
+                                             # grid uploads and gathers none of them, and mass,
+                                             # attr_weight, attr_value are read-only views of them
 
     def __post_init__(self):
         if self.attr_value is None:
@@ -228,6 +229,15 @@ def make_particle_set(positions, support_radius, phases=None, mass=None, density
     matrix = np.eye(4) if local_to_world is None else np.asarray(local_to_world, dtype=np.float64)
     if matrix.shape != (4, 4) or abs(np.linalg.det(matrix[:3, :3])) < 1e-20:
         raise ParticleDataError("the particle object's transform is singular (scale 0?)")
+    uniform = (1.0, 0.0, 1.0, 0.0) if m is None and rho is None and a is None else None
+    if uniform is not None:
+        # one value for every particle: read-only broadcast views of it, not three arrays of
+        # n written (10M particles: 160 MB, ~40 ms of an export) that the grid never reads
+        mass32 = np.broadcast_to(np.float32(uniform[0]), (n,))
+        weight = np.broadcast_to(np.array(uniform[1:3], np.float32), (n, 2))
+        value32 = np.broadcast_to(np.float32(uniform[3]), (n,))
+        return ParticleSet(pos, slots, values, mass32, weight, float(support_radius), value32, matrix, warnings,
+                           own, uniform)
     # (m / rho * A, m / rho); without mass and density m / rho is 1 exactly
     volume = m / rho if m is not None and rho is not None else (1.0 / rho if rho is not None else m)
     weight = np.empty((n, 2), np.float32)
@@ -235,7 +245,6 @@ def make_particle_set(positions, support_radius, phases=None, mass=None, density
     weight[:, 0] = 0.0 if a is None else (a if volume is None else volume * a)
     mass32 = np.ones(n, np.float32) if m is None else m.astype(np.float32)
     value32 = np.zeros(n, np.float32) if a is None else a.astype(np.float32)
-    uniform = (1.0, 0.0, 1.0, 0.0) if m is None and rho is None and a is None else None
     return ParticleSet(pos, slots, values, mass32, weight, float(support_radius), value32, matrix, warnings, own,
                        uniform)
 

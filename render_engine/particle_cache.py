@@ -68,6 +68,7 @@ COMPARE_CHUNK = 1 << 20
 
 # what Renderer.prepare reads of a ParticleSet (local_to_world is not: rays are transformed)
 GRID_FIELDS = ("positions", "phase_slot", "mass", "attr_weight", "attr_value", "supports")
+UNIFORM_GRID_FIELDS = ("positions", "phase_slot", "supports")
 
 
 def same_grid_input(a, b) -> bool:
@@ -76,7 +77,10 @@ def same_grid_input(a, b) -> bool:
         return True
     if a.support_radius != b.support_radius or list(a.phase_values) != list(b.phase_values):
         return False
-    return all(same_array(getattr(a, f), getattr(b, f)) for f in GRID_FIELDS)
+    # one mass, weight and value for every particle on both sides (their arrays are views of
+    # it, scene.make_particle_set): the tuples say everything those arrays would
+    fields = GRID_FIELDS if a.uniform is None or a.uniform != b.uniform else UNIFORM_GRID_FIELDS
+    return all(same_array(getattr(a, f), getattr(b, f)) for f in fields)
 
 
 class GridCache:
