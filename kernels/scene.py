@@ -444,13 +444,34 @@ def resolve_materials(materials: list[PhaseMaterial], rest_densities) -> list[Ph
 
 
 def rest_density_probe_indices(particles: "ParticleSet", per_phase: int = 512) -> list:
-    """Deterministic subsample of each slot's particles at which rest densities are measured."""
+    """Deterministic subsample of each slot's particles at which rest densities are measured:
+    per slot, ``per_phase`` of its particles drawn without replacement (all of them when it
+    has fewer), in index order."""
     rng = np.random.default_rng(12345)
+    slots = particles.phase_slot
     picks = []
     for k in range(len(particles.phase_values)):
-        idx = np.nonzero(particles.phase_slot == k)[0]
-        picks.append(np.sort(rng.choice(idx, per_phase, replace=False)) if len(idx) > per_phase else idx)
+        # counted and located chunk by chunk: the draw depends only on the slot's count, and
+        # the drawn ranks are found without an index array of every particle of the slot
+        # (10M particles: 3 such arrays of 70 MB each were a third of this function's time)
+        counts = [np.count_nonzero(slots[c:c + PROBE_CHUNK] == k) for c in range(0, len(slots), PROBE_CHUNK)]
+        total = int(sum(counts))
+        if total <= per_phase:
+            picks.append(np.flatnonzero(slots == k))
+            continue
+        ranks = np.sort(rng.choice(total, per_phase, replace=False))
+        starts = np.cumsum([0] + counts)
+        found = []
+        for j, c in enumerate(range(0, len(slots), PROBE_CHUNK)):
+            lo, hi = np.searchsorted(ranks, starts[j]), np.searchsorted(ranks, starts[j + 1])
+            if hi > lo:
+                found.append(c + np.flatnonzero(slots[c:c + PROBE_CHUNK] == k)[ranks[lo:hi] - starts[j]])
+        picks.append(np.concatenate(found))
     return picks
+
+
+# particles per step of rest_density_probe_indices' passes (their masks stay in cache)
+PROBE_CHUNK = 1 << 18
 
 
 def pack_transfer_functions(materials: list[PhaseMaterial], max_phases: int = MAX_PHASES) -> np.ndarray:
