@@ -136,8 +136,8 @@ class BufferPool:
     last frame's grid when it is dropped) is taken again by the next build that asks for the
     same size class instead of being freed. Why: on a CPU device a fresh buffer is memory the
     OS maps and zeroes page by page at its first write, inside the kernel that first writes it
-    (PoCL: a trivial kernel writing a fresh 40 MB buffer 60-70 ms, the same buffer again 10 ms;
-    a grid build of 10M particles writes ~2 GB of buffers). Sizes round up to one of 16 steps
+    (PoCL: a trivial kernel writing a new 40 MB buffer 32-34 ms, one written before 10-11 ms;
+    a grid build of 10M particles writes ~0.8 GB of buffers). Sizes round up to one of 16 steps
     per power of two (at most 1/16 unused), so slightly different particle or cell counts, an
     animation's frames, share them. ``end_build`` frees what was held before the build began
     and stayed unused through it (sizes that changed), so at most one build's buffers are held between builds; a
