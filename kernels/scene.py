@@ -58,6 +58,19 @@ class ParticleSet:
 PHASE_TABLE_SPAN = 1 << 16
 
 
+# Spans of at most this many values are tested value by value (_present).
+FEW_VALUES = 8
+
+
+def _present(offset: np.ndarray, span: int) -> np.ndarray:
+    """Which of 0..span-1 occur in ``offset`` (integers in that range): one compare per value
+    for a few values (bincount widens every value to intp first: 10M int32 values 25 CPU ms,
+    three compares 8), else bincount."""
+    if span <= FEW_VALUES:
+        return np.array([np.count_nonzero(offset == v) > 0 for v in range(span)], bool)
+    return np.bincount(offset, minlength=span) > 0
+
+
 def _unique_inverse(values: np.ndarray):
     """np.unique(values, return_inverse=True) of integer values: the same result, by a
     presence table where the values span at most PHASE_TABLE_SPAN (solvers' phase numbers)."""
@@ -67,7 +80,7 @@ def _unique_inverse(values: np.ndarray):
             # bincount takes int64-castable values: other kinds, and an offset, go through int64
             direct = lo == 0 and (values.dtype.kind == "i" or (values.dtype.kind == "u" and values.dtype.itemsize < 8))
             offset = values if direct else values.astype(np.int64) - lo
-            present = np.bincount(offset.reshape(-1), minlength=hi - lo + 1) > 0
+            present = _present(offset.reshape(-1), hi - lo + 1)
             unique = np.flatnonzero(present) + lo
             table = np.cumsum(present) - 1
             return unique, table, offset.reshape(-1)
