@@ -214,6 +214,14 @@ class BufferPool:
 _pools: dict[int, BufferPool] = {}
 
 
+def clear_buffer_pools():
+    """Free what every device's BufferPool holds (the add-on is being disabled)."""
+    with _lock:
+        pools = list(_pools.values())
+    for pool in pools:
+        pool.clear()
+
+
 def buffer_pool(device: "Device") -> BufferPool:
     """The device's BufferPool (one per context, like its programs)."""
     with _lock:

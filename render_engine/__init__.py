@@ -1,7 +1,7 @@
 """The "SPH Stochastic" RenderEngine: F12 and `bpy.ops.render.render` through the kernels."""
 import bpy
 
-from ..kernels.device import OpenCLUnavailable
+from ..kernels.device import OpenCLUnavailable, clear_buffer_pools
 from ..scene_data import ENGINE_ID
 from ..scene_data.preferences import device_preference
 from ..render_passes import enabled_passes
@@ -89,6 +89,7 @@ def unregister():
     _added_to.clear()
     next_frame.shutdown()                 # its worker and grid, as final_grids
     final_grids.release()                 # its device buffers belong to a renderer dropped next
+    clear_buffer_pools()                  # and what the grids gave back for the next build
     _renderers.clear()
     _mesh_accelerators.clear()          # likewise
     bpy.utils.unregister_class(SPHRenderEngine)

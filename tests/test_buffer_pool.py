@@ -54,3 +54,12 @@ def test_a_grid_built_into_reused_buffers_holding_garbage_equals_one_built_into_
     assert fresh.keys() == reused.keys()
     for k in fresh:
         assert np.array_equal(fresh[k], reused[k]), k
+
+
+def test_clearing_the_pools_frees_what_they_hold(renderer):
+    from kernels.device import clear_buffer_pools
+    pool = buffer_pool(renderer.device)
+    pool.give(pool.take(4096, renderer.device.queue))
+    assert pool.held_bytes() >= 4096
+    clear_buffer_pools()
+    assert pool.held_bytes() == 0
