@@ -41,7 +41,8 @@ class ParticleSet:
                                              # support_radius is then their largest
     uniform: tuple | None = None             # (m, m / rho A, m / rho, A) when every particle has
                                              # these (no mass, density or attribute given): the
-                                             # grid uploads and gathers none of them
+                                             # grid uploads and gathers none of them, and mass,
+                                             # attr_weight, attr_value are read-only views of them
 
     def __post_init__(self):
         if self.attr_value is None:
@@ -57,6 +58,19 @@ class ParticleSet:
 PHASE_TABLE_SPAN = 1 << 16
 
 
+# Spans of at most this many values are tested value by value (_present).
+FEW_VALUES = 8
+
+
+def _present(offset: np.ndarray, span: int) -> np.ndarray:
+    """Which of 0..span-1 occur in ``offset`` (integers in that range): one compare per value
+    for a few values (bincount widens every value to intp first: 10M int32 values 25 CPU ms,
+    three compares 8), else bincount."""
+    if span <= FEW_VALUES:
+        return np.array([np.count_nonzero(offset == v) > 0 for v in range(span)], bool)
+    return np.bincount(offset, minlength=span) > 0
+
+
 def _unique_inverse(values: np.ndarray):
     """np.unique(values, return_inverse=True) of integer values: the same result, by a
     presence table where the values span at most PHASE_TABLE_SPAN (solvers' phase numbers)."""
@@ -66,7 +80,7 @@ def _unique_inverse(values: np.ndarray):
             # bincount takes int64-castable values: other kinds, and an offset, go through int64
             direct = lo == 0 and (values.dtype.kind == "i" or (values.dtype.kind == "u" and values.dtype.itemsize < 8))
             offset = values if direct else values.astype(np.int64) - lo
-            present = np.bincount(offset.reshape(-1), minlength=hi - lo + 1) > 0
+            present = _present(offset.reshape(-1), hi - lo + 1)
             unique = np.flatnonzero(present) + lo
             table = np.cumsum(present) - 1
             return unique, table, offset.reshape(-1)
@@ -228,6 +242,15 @@ def make_particle_set(positions, support_radius, phases=None, mass=None, density
     matrix = np.eye(4) if local_to_world is None else np.asarray(local_to_world, dtype=np.float64)
     if matrix.shape != (4, 4) or abs(np.linalg.det(matrix[:3, :3])) < 1e-20:
         raise ParticleDataError("the particle object's transform is singular (scale 0?)")
+    uniform = (1.0, 0.0, 1.0, 0.0) if m is None and rho is None and a is None else None
+    if uniform is not None:
+        # one value for every particle: read-only broadcast views of it, not three arrays of
+        # n written (10M particles: 160 MB, ~40 ms of an export) that the grid never reads
+        mass32 = np.broadcast_to(np.float32(uniform[0]), (n,))
+        weight = np.broadcast_to(np.array(uniform[1:3], np.float32), (n, 2))
+        value32 = np.broadcast_to(np.float32(uniform[3]), (n,))
+        return ParticleSet(pos, slots, values, mass32, weight, float(support_radius), value32, matrix, warnings,
+                           own, uniform)
     # (m / rho * A, m / rho); without mass and density m / rho is 1 exactly
     volume = m / rho if m is not None and rho is not None else (1.0 / rho if rho is not None else m)
     weight = np.empty((n, 2), np.float32)
@@ -235,7 +258,6 @@ def make_particle_set(positions, support_radius, phases=None, mass=None, density
     weight[:, 0] = 0.0 if a is None else (a if volume is None else volume * a)
     mass32 = np.ones(n, np.float32) if m is None else m.astype(np.float32)
     value32 = np.zeros(n, np.float32) if a is None else a.astype(np.float32)
-    uniform = (1.0, 0.0, 1.0, 0.0) if m is None and rho is None and a is None else None
     return ParticleSet(pos, slots, values, mass32, weight, float(support_radius), value32, matrix, warnings, own,
                        uniform)
 
@@ -435,13 +457,34 @@ def resolve_materials(materials: list[PhaseMaterial], rest_densities) -> list[Ph
 
 
 def rest_density_probe_indices(particles: "ParticleSet", per_phase: int = 512) -> list:
-    """Deterministic subsample of each slot's particles at which rest densities are measured."""
+    """Deterministic subsample of each slot's particles at which rest densities are measured:
+    per slot, ``per_phase`` of its particles drawn without replacement (all of them when it
+    has fewer), in index order."""
     rng = np.random.default_rng(12345)
+    slots = particles.phase_slot
     picks = []
     for k in range(len(particles.phase_values)):
-        idx = np.nonzero(particles.phase_slot == k)[0]
-        picks.append(np.sort(rng.choice(idx, per_phase, replace=False)) if len(idx) > per_phase else idx)
+        # counted and located chunk by chunk: the draw depends only on the slot's count, and
+        # the drawn ranks are found without an index array of every particle of the slot
+        # (10M particles: 3 such arrays of 70 MB each were a third of this function's time)
+        counts = [np.count_nonzero(slots[c:c + PROBE_CHUNK] == k) for c in range(0, len(slots), PROBE_CHUNK)]
+        total = int(sum(counts))
+        if total <= per_phase:
+            picks.append(np.flatnonzero(slots == k))
+            continue
+        ranks = np.sort(rng.choice(total, per_phase, replace=False))
+        starts = np.cumsum([0] + counts)
+        found = []
+        for j, c in enumerate(range(0, len(slots), PROBE_CHUNK)):
+            lo, hi = np.searchsorted(ranks, starts[j]), np.searchsorted(ranks, starts[j + 1])
+            if hi > lo:
+                found.append(c + np.flatnonzero(slots[c:c + PROBE_CHUNK] == k)[ranks[lo:hi] - starts[j]])
+        picks.append(np.concatenate(found))
     return picks
+
+
+# particles per step of rest_density_probe_indices' passes (their masks stay in cache)
+PROBE_CHUNK = 1 << 18
 
 
 def pack_transfer_functions(materials: list[PhaseMaterial], max_phases: int = MAX_PHASES) -> np.ndarray:
