@@ -121,6 +121,13 @@ assert MAX_PHASES <= 1 << (8 - CELL_PHASE_SHIFT), "a phase slot must fit the fla
 # guarantees by refusing a deeper tree (a tree split at Morton bits is at most 30 levels plus
 # the halvings of a run of equal codes; one split at medians has log2 of the leaves)
 MESH_STACK_SIZE = 64
+# Most triangles a BVH leaf holds (fewer make more nodes to test, more make more triangles to
+# test), for the host's build and the device's (cl/mesh_build.cl collapses a subtree of at
+# most this many triangles into a leaf)
+MESH_LEAF_SIZE = 4
+# Work-items per work-group of the device build's bounds reduction (cl/mesh_build.cl: a
+# power of two, the size of its local arrays)
+MESH_BUILD_GROUP = 64
 # The view cosines at which a mesh material's specular rows are tabulated (kernels/microfacet.py,
 # evenly from 0 to 1, read linearly between them as Cycles reads its 32 x 32 GGX albedo table)
 MESH_SPECULAR_MU_NODES = 32
@@ -190,6 +197,8 @@ CL_CONSTANTS = {
     "CELL_SURFACE_REACH": CELL_SURFACE_REACH,
     "CELL_PHASE_SHIFT": CELL_PHASE_SHIFT,
     "MESH_STACK_SIZE": MESH_STACK_SIZE,
+    "MESH_LEAF_SIZE": MESH_LEAF_SIZE,
+    "MESH_BUILD_GROUP": MESH_BUILD_GROUP,
     "MESH_SHADING_STRIDE": MESH_SHADING_STRIDE,
     "MESH_SHADING_HEAD": MESH_SHADING_HEAD,
     "MESH_SPECULAR_MU_NODES": MESH_SPECULAR_MU_NODES,

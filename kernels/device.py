@@ -178,7 +178,8 @@ def upload_points(device: Device, points) -> object:
 
 # The sources of a program after common.cl, when it is more than cl/<name>.cl.
 # render.cl's render_pass takes the meshes' buffers (cl/mesh.cl's MESH_SCENE_ARGS)
-PROGRAM_SOURCES = {"render": ("mesh", "render"), "probes": ("mesh", "render", "probes")}
+PROGRAM_SOURCES = {"render": ("mesh", "render"), "probes": ("mesh", "render", "probes"),
+                   "mesh_build": ("mesh", "mesh_build")}
 
 
 def build_program(device: Device, name: str, defines: dict | None = None) -> Program:

@@ -16,11 +16,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .constants import MESH_SHADING_HEAD, MESH_SHADING_STRIDE, MESH_SPECULAR_MU_NODES, MESH_STACK_SIZE
+from .constants import (MESH_BUILD_GROUP, MESH_LEAF_SIZE, MESH_SHADING_HEAD, MESH_SHADING_STRIDE,
+                        MESH_SPECULAR_MU_NODES, MESH_STACK_SIZE)
 from .microfacet import Lobes, principled_lobes
 
-#: most triangles a leaf holds: fewer make more nodes to test, more make more triangles to test
-LEAF_SIZE = 4
+#: most triangles a leaf holds (the host's build and the device's)
+LEAF_SIZE = MESH_LEAF_SIZE
 MORTON_BITS = 10            # per axis: 30-bit codes in a uint32
 
 
@@ -388,22 +389,127 @@ def pack_mesh_materials(materials) -> np.ndarray:
     return table.reshape(-1, 4)
 
 
+_MESH_BUFFERS = ("mesh_nodes", "mesh_links", "mesh_triangles", "mesh_normals", "mesh_materials", "mesh_ids")
+
+
 class DeviceMesh:
     """A BVH's arrays as read-only device buffers; ``mesh_values()`` are cl/mesh.cl's
-    MESH_ARGS by name."""
+    MESH_ARGS by name. ``bvh``: the host's tree it was made of (None for a tree built on the
+    device, build_device_mesh: ``download()`` reads that one back); ``n_triangles``,
+    ``slots`` (the lowest and highest material slot of its triangles), ``depth`` and
+    ``split`` as the BVH's."""
 
     def __init__(self, device, bvh: BVH):
         import pyopencl as cl
         flags = cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR
         self.bvh = bvh
         self.device = device
+        self.n_triangles, self.depth, self.split = bvh.n_triangles, bvh.depth, bvh.split
+        self.slots = (int(bvh.materials.min()), int(bvh.materials.max())) if self.n_triangles else (0, 0)
         self._buffers = {name: cl.Buffer(device.context, flags, hostbuf=np.ascontiguousarray(a))
-                         for name, a in (("mesh_nodes", bvh.nodes), ("mesh_links", bvh.links),
-                                         ("mesh_triangles", bvh.triangles), ("mesh_normals", bvh.normals),
-                                         ("mesh_materials", bvh.materials), ("mesh_ids", bvh.ids))}
+                         for name, a in zip(_MESH_BUFFERS, (bvh.nodes, bvh.links, bvh.triangles, bvh.normals,
+                                                            bvh.materials, bvh.ids))}
+
+    @classmethod
+    def _on_device(cls, device, buffers: dict, n_triangles: int, slots: tuple, depth: int):
+        self = cls.__new__(cls)
+        self.bvh, self.device, self._buffers = None, device, buffers
+        self.n_triangles, self.slots, self.depth, self.split = n_triangles, slots, depth, "lbvh"
+        return self
 
     def mesh_values(self) -> dict:
         return dict(self._buffers)
+
+    def download(self) -> BVH:
+        """The tree's arrays read back (the tests check a device build's tree with them)."""
+        if self.bvh is not None:
+            return self.bvh
+        import pyopencl as cl
+        shapes = {"mesh_nodes": ((-1, 4), np.float32), "mesh_links": ((-1, 2), np.int32),
+                  "mesh_triangles": ((-1, 4), np.float32), "mesh_normals": ((-1, 4), np.float32),
+                  "mesh_materials": ((-1,), np.int32), "mesh_ids": ((-1,), np.int32)}
+        arrays = {}
+        for name, (shape, dtype) in shapes.items():
+            buf = self._buffers[name]
+            a = np.empty(buf.size // np.dtype(dtype).itemsize, dtype)
+            cl.enqueue_copy(self.device.queue, a, buf)
+            arrays[name] = a.reshape(shape)
+        return BVH(*(arrays[n] for n in _MESH_BUFFERS), self.depth, self.split)
+
+
+_BUILD_ITEMS = 1024
+
+
+def build_device_mesh(device, mesh: MeshSet) -> DeviceMesh:
+    """The BVH of ``mesh`` built on the device (cl/mesh_build.cl, Karras' LBVH: the split of
+    build_bvh's Morton tree, runs of equal codes split at their indices' highest differing
+    bit), its buffers left there: what build_bvh and DeviceMesh make together, the same
+    triangles left out, in the layout the traversal reads. Where its tree is deeper than the
+    traversal's stack, or no triangle is kept, the host's build_bvh makes the tree instead
+    (its median split)."""
+    import pyopencl as cl
+
+    from .bindings import launch
+    from .device import build_program
+    n = len(mesh)
+    if n == 0:
+        return DeviceMesh(device, build_bvh(mesh))
+    prog = build_program(device, "mesh_build")
+    ctx, q = device.context, device.queue
+    mf = cl.mem_flags
+    ro = mf.READ_ONLY | mf.COPY_HOST_PTR
+    buffer = lambda nbytes: cl.Buffer(ctx, mf.READ_WRITE, max(int(nbytes), 4))
+    vertices = cl.Buffer(ctx, ro, hostbuf=mesh.vertices)
+    corners = cl.Buffer(ctx, ro, hostbuf=mesh.triangles)
+    groups = (n + MESH_BUILD_GROUP - 1) // MESH_BUILD_GROUP
+    tri_lo, tri_hi, partial = buffer(16 * n), buffer(16 * n), buffer(32 * groups)
+    launch(prog.mesh_build_prepare, q, (groups * MESH_BUILD_GROUP,), (MESH_BUILD_GROUP,), vertices=vertices,
+           corners=corners, n_triangles=np.int32(n), tri_lo=tri_lo, tri_hi=tri_hi, partial_bounds=partial)
+    bounds = np.empty((groups, 2, 4), np.float32)
+    cl.enqueue_copy(q, bounds, partial)
+    kept = int(bounds[:, 0, 3].astype(np.int64).sum())
+    if kept == 0:
+        return DeviceMesh(device, build_bvh(mesh))
+    lo, hi = bounds[:, 0, :3].min(0), bounds[:, 1, :3].max(0)
+    extent = hi.astype(np.float64) - lo
+    scale = np.divide(float(1 << MORTON_BITS), extent, out=np.zeros(3), where=extent > 0).astype(np.float32)
+    codes_buf = buffer(4 * n)
+    items = lambda k: ((k + _BUILD_ITEMS - 1) // _BUILD_ITEMS * _BUILD_ITEMS,)
+    launch(prog.mesh_build_morton, q, items(n), (_BUILD_ITEMS,), tri_lo=tri_lo, tri_hi=tri_hi,
+           n_triangles=np.int32(n), origin=np.append(lo, 0).astype(np.float32),
+           scale=np.append(scale, 0).astype(np.float32), codes=codes_buf)
+    codes = np.empty(n, np.uint32)
+    cl.enqueue_copy(q, codes, codes_buf)
+    # the left-out triangles' 0xFFFFFFFF sorts after every 30-bit code: the first `kept` are the tree's
+    sorted_codes, order = _sorted_by_code(codes)
+    sorted_codes, order = sorted_codes[:kept], order[:kept].astype(np.int32)
+    slots = np.take(mesh.materials, order)
+    n_slots = 2 * kept - 1
+    sorted_buf, order_buf = cl.Buffer(ctx, ro, hostbuf=sorted_codes), cl.Buffer(ctx, ro, hostbuf=order)
+    out = {"mesh_nodes": buffer(32 * n_slots), "mesh_links": buffer(8 * n_slots),
+           "mesh_triangles": buffer(48 * kept), "mesh_normals": buffer(48 * kept),
+           "mesh_materials": buffer(4 * kept), "mesh_ids": buffer(4 * kept)}
+    parents, visits = buffer(4 * n_slots), buffer(4 * max(kept - 1, 1))
+    box_lo, box_hi = buffer(16 * n_slots), buffer(16 * n_slots)
+    cl.enqueue_fill_buffer(q, visits, np.int32(0), 0, 4 * max(kept - 1, 1))
+    launch(prog.mesh_build_hierarchy, q, items(max(kept - 1, 1)), (_BUILD_ITEMS,), codes=sorted_buf,
+           n_leaves=np.int32(kept), mesh_links=out["mesh_links"], parents=parents)
+    launch(prog.mesh_build_bounds, q, items(kept), (_BUILD_ITEMS,), tri_lo=tri_lo, tri_hi=tri_hi,
+           order=order_buf, parents=parents, n_leaves=np.int32(kept), visits=visits, box_lo=box_lo,
+           box_hi=box_hi, mesh_nodes=out["mesh_nodes"])
+    has_normals = mesh.normals is not None
+    normals = cl.Buffer(ctx, ro, hostbuf=mesh.normals if has_normals else np.zeros(3, np.float32))
+    launch(prog.mesh_build_gather, q, items(kept), (_BUILD_ITEMS,), vertices=vertices, corners=corners,
+           vertex_normals=normals, smooth=cl.Buffer(ctx, ro, hostbuf=mesh.smooth.view(np.uint8)),
+           materials=cl.Buffer(ctx, ro, hostbuf=mesh.materials), order=order_buf, n_leaves=np.int32(kept),
+           has_normals=np.int32(has_normals), **{k: out[k] for k in _MESH_BUFFERS[2:]})
+    root = np.empty(4, np.float32)
+    cl.enqueue_copy(q, root, box_hi)                   # waits for the bounds: the root's height
+    depth = int(root.view(np.int32)[3])
+    if depth > MESH_STACK_SIZE:
+        return DeviceMesh(device, build_bvh(mesh, max_depth=MESH_STACK_SIZE))
+    q.finish()
+    return DeviceMesh._on_device(device, out, kept, (int(slots.min()), int(slots.max())), depth)
 
 
 class SceneMeshes:
@@ -414,12 +520,11 @@ class SceneMeshes:
     def __init__(self, device_mesh: DeviceMesh, materials=()):
         import pyopencl as cl
         table = pack_mesh_materials(materials)
-        slots = device_mesh.bvh.materials
-        if device_mesh.bvh.n_triangles and (slots.min() < 0 or slots.max() >= len(table) // MESH_SHADING_STRIDE):
-            raise MeshError(f"material slots {int(slots.min())}..{int(slots.max())} for "
-                            f"{len(table) // MESH_SHADING_STRIDE} mesh materials")
+        low, high = device_mesh.slots
+        if device_mesh.n_triangles and (low < 0 or high >= len(table) // MESH_SHADING_STRIDE):
+            raise MeshError(f"material slots {low}..{high} for {len(table) // MESH_SHADING_STRIDE} mesh materials")
         self.device_mesh = device_mesh
-        self.present = device_mesh.bvh.n_triangles > 0
+        self.present = device_mesh.n_triangles > 0
         flags = cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR
         self._shading = cl.Buffer(device_mesh.device.context, flags, hostbuf=table)
 
@@ -428,8 +533,9 @@ class SceneMeshes:
 
 
 class MeshAccelerator:
-    """The device BVH of the latest mesh set, rebuilt only when the set's content changes
-    (a frame whose meshes are the previous frame's reuses the tree and its buffers)."""
+    """The device BVH of the latest mesh set (build_device_mesh), rebuilt only when the set's
+    content changes (a frame whose meshes are the previous frame's reuses the tree and its
+    buffers)."""
 
     def __init__(self, device):
         self.device = device
@@ -445,7 +551,7 @@ class MeshAccelerator:
         if mesh is self._set:
             return self._mesh
         if self._set is None or not mesh.same_content(self._set):
-            self._mesh = DeviceMesh(self.device, build_bvh(mesh))
+            self._mesh = build_device_mesh(self.device, mesh)
             self.builds += 1
         self._set = mesh
         return self._mesh

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from kernels.constants import MESH_STACK_SIZE
-from kernels.mesh import (LEAF_SIZE, DeviceMesh, MeshAccelerator, MeshError, _pad, build_bvh,
+from kernels.mesh import (LEAF_SIZE, DeviceMesh, MeshAccelerator, MeshError, _pad, build_bvh, build_device_mesh,
                           empty_mesh_set, make_mesh_set, merge, trace)
 
 EDGE = 1e-5          # barycentric margin below which a hit is ambiguous
@@ -23,6 +23,15 @@ T_REL = 1e-5         # relative tolerance of hit distances
 @pytest.fixture(scope="module")
 def device(renderer):
     return renderer.device
+
+
+@pytest.fixture(params=["host", "device"])
+def build(request, device):
+    """The tree of a mesh set on the device, built by the host (build_bvh, then uploaded) or
+    on the device (build_device_mesh, the renderer's): the traversal tests run on both."""
+    if request.param == "host":
+        return lambda mesh: DeviceMesh(device, build_bvh(mesh))
+    return lambda mesh: build_device_mesh(device, mesh)
 
 
 def soup(rng, n, spread=1.0, size=0.15):
@@ -96,10 +105,10 @@ def random_rays(rng, n, spread=1.5):
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 @pytest.mark.parametrize("n_triangles", [1, 7, 300, 3000])
-def test_closest_and_any_hit_equal_brute_force_on_random_soups(device, seed, n_triangles):
+def test_closest_and_any_hit_equal_brute_force_on_random_soups(device, build, seed, n_triangles):
     rng = np.random.default_rng(seed * 100 + n_triangles)
     mesh = soup(rng, n_triangles, size=0.15 if n_triangles < 3000 else 0.05)
-    dm = DeviceMesh(device, build_bvh(mesh))
+    dm = build(mesh)
     n_rays = 1500
     o, d = random_rays(rng, n_rays)            # most start inside the soup's boxes
     t0 = np.zeros(n_rays)
@@ -116,26 +125,26 @@ def test_closest_and_any_hit_equal_brute_force_on_random_soups(device, seed, n_t
         assert (got.ids >= 0).sum() >= 100 and (got.blocked == 1).any() and (got.blocked == 0).any()
 
 
-def test_the_empty_set_and_degenerate_triangles_hit_nothing(device):
+def test_the_empty_set_and_degenerate_triangles_hit_nothing(device, build):
     rng = np.random.default_rng(5)
     o, d = random_rays(rng, 200)
     for mesh in (empty_mesh_set(),
                  make_mesh_set(np.zeros((3, 3)), [[0, 1, 2]]),                    # a point
                  make_mesh_set([[0, 0, 0], [1, 1, 1], [2, 2, 2]], [[0, 1, 2]]),   # a line
                  make_mesh_set([[np.nan, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]])):
-        bvh = build_bvh(mesh)
-        assert bvh.n_triangles == 0 and bvh.depth == 0
-        got = trace(DeviceMesh(device, bvh), o, d)
+        dm = build(mesh)
+        assert dm.n_triangles == 0 and dm.depth == 0
+        got = trace(dm, o, d)
         assert np.all(got.ids == -1) and np.all(got.blocked == 0) and np.all(got.t == -1)
-    assert trace(DeviceMesh(device, build_bvh(empty_mesh_set())), np.zeros((0, 3)), np.zeros((0, 3))).t.shape == (0,)
+    assert trace(build(empty_mesh_set()), np.zeros((0, 3)), np.zeros((0, 3))).t.shape == (0,)
 
 
-def test_a_single_triangle_is_hit_where_it_lies(device):
+def test_a_single_triangle_is_hit_where_it_lies(device, build):
     mesh = make_mesh_set([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]], materials=[3])
     xy = np.random.default_rng(1).uniform(-0.5, 1.5, (500, 2))
     o = np.column_stack([xy, np.full(500, 2.0)])
     d = np.tile([0.0, 0.0, -1.0], (500, 1))                  # along -z: two zero components
-    got = trace(DeviceMesh(device, build_bvh(mesh)), o, d)
+    got = trace(build(mesh), o, d)
     inside = (xy[:, 0] >= 0) & (xy[:, 1] >= 0) & (xy.sum(1) <= 1)
     edge = np.minimum(np.minimum(xy[:, 0], xy[:, 1]), 1 - xy.sum(1))
     clear = np.abs(edge) > 1e-5
@@ -145,24 +154,24 @@ def test_a_single_triangle_is_hit_where_it_lies(device):
     assert np.allclose(got.v[inside], xy[inside, 1], atol=1e-6)
     assert np.all(got.materials[inside] == 3) and np.allclose(np.abs(got.normals[inside, 2]), 1)
     # a segment that ends before the plane, or starts behind it, is not blocked
-    short = trace(DeviceMesh(device, build_bvh(mesh)), o, d, 0.0, 1.99)
-    behind = trace(DeviceMesh(device, build_bvh(mesh)), o, d, 2.01, 5.0)
+    short = trace(build(mesh), o, d, 0.0, 1.99)
+    behind = trace(build(mesh), o, d, 2.01, 5.0)
     assert np.all(short.blocked == 0) and np.all(behind.blocked == 0) and np.all(short.ids == -1)
 
 
 @pytest.mark.parametrize("size", [1e-12, 1e10])
-def test_tiny_and_huge_triangles_are_kept_and_hit(device, size):
+def test_tiny_and_huge_triangles_are_kept_and_hit(device, build, size):
     """A squared area of 1e-48 or 1e40 leaves float32's range, the triangle itself does not:
     the build must not drop it as degenerate."""
     mesh = make_mesh_set(np.array([[0, 0, 0], [size, 0, 0], [0, size, 0]]), [[0, 1, 2]])
-    bvh = build_bvh(mesh)
-    assert bvh.n_triangles == 1
-    assert np.allclose(bvh.normals.reshape(-1, 3, 4)[0, :, :3], [0, 0, 1])
-    got = trace(DeviceMesh(device, bvh), [[0.25 * size, 0.25 * size, size]], [[0, 0, -1]])
+    dm = build(mesh)
+    assert dm.n_triangles == 1
+    assert np.allclose(dm.download().normals.reshape(-1, 3, 4)[0, :, :3], [0, 0, 1])
+    got = trace(dm, [[0.25 * size, 0.25 * size, size]], [[0, 0, -1]])
     assert got.ids[0] == 0 and got.blocked[0] == 1 and np.isclose(got.t[0], size, rtol=1e-6)
 
 
-def test_coplanar_and_overlapping_triangles(device):
+def test_coplanar_and_overlapping_triangles(device, build):
     """Many triangles in one plane (z = 0.25), some of them copies: every ray down the z axis
     hits at the plane's distance, on a triangle that holds the point."""
     rng = np.random.default_rng(8)
@@ -170,7 +179,7 @@ def test_coplanar_and_overlapping_triangles(device):
     corners = np.concatenate([rng.uniform(-1, 1, (n, 3, 2)), np.full((n, 3, 1), 0.25)], axis=2)
     corners[n // 2:] = corners[: n - n // 2]                 # half are exact copies
     mesh = make_mesh_set(corners.reshape(-1, 3), np.arange(3 * n).reshape(-1, 3))
-    dm = DeviceMesh(device, build_bvh(mesh))
+    dm = build(mesh)
     o = np.column_stack([rng.uniform(-1, 1, (2000, 2)), np.full(2000, 3.0)])
     d = np.tile([0.0, 0.0, -2.0], (2000, 1))                 # not unit length: t is in units of d
     got = trace(dm, o, d)
@@ -182,11 +191,11 @@ def test_coplanar_and_overlapping_triangles(device):
     assert np.all(flat.ids == -1)
 
 
-def test_rays_along_the_axes_through_an_axis_aligned_grid(device):
+def test_rays_along_the_axes_through_an_axis_aligned_grid(device, build):
     """A box's six faces tessellated into squares: flat node boxes, and rays along the axes
     (two zero direction components), some starting inside the box, some on its faces."""
     mesh = box_mesh(8)
-    dm = DeviceMesh(device, build_bvh(mesh))
+    dm = build(mesh)
     rng = np.random.default_rng(3)
     rays_o, rays_d = [], []
     for axis in range(3):
@@ -244,11 +253,11 @@ def sphere_mesh(k):
     return make_mesh_set(v, tris, normals=v)        # the poles' rings give zero-area triangles
 
 
-def test_no_ray_slips_through_shared_edges_and_vertices(device):
+def test_no_ray_slips_through_shared_edges_and_vertices(device, build):
     """From inside a closed sphere, rays aimed exactly at every vertex and every edge's
     midpoint must all hit: a shared edge is not a gap."""
     mesh = sphere_mesh(24)
-    dm = DeviceMesh(device, build_bvh(mesh))
+    dm = build(mesh)
     p = mesh.vertices.astype(np.float64)
     tri = mesh.triangles
     targets = np.concatenate([p, 0.5 * (p[tri[:, 0]] + p[tri[:, 1]]), 0.5 * (p[tri[:, 1]] + p[tri[:, 2]]),
@@ -266,13 +275,13 @@ def test_no_ray_slips_through_shared_edges_and_vertices(device):
     assert np.all(got.ids >= 0) and np.allclose(got.t, 2.0 / 3.0, atol=3e-3)
 
 
-def test_shading_normals_and_material_slots_follow_the_hit_triangle(device):
+def test_shading_normals_and_material_slots_follow_the_hit_triangle(device, build):
     """Smooth triangles interpolate the vertex normals, flat ones use their plane's."""
     sphere = sphere_mesh(16)
     flat = make_mesh_set(sphere.vertices + np.float32(3), sphere.triangles, materials=np.full(len(sphere), 2))
     both = merge([sphere, flat])
     assert len(both) == 2 * len(sphere) and both.triangles.max() == 2 * len(sphere.vertices) - 1
-    dm = DeviceMesh(device, build_bvh(both))
+    dm = build(both)
     rng = np.random.default_rng(2)
     dirs = rng.normal(size=(1000, 3))
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
@@ -342,6 +351,128 @@ def test_bvh_invariants(make):
     c = links[inner, 0]
     np.testing.assert_array_equal(lo[inner], np.minimum(lo[c], lo[c + 1]))
     np.testing.assert_array_equal(hi[inner], np.maximum(hi[c], hi[c + 1]))
+
+
+def reachable(links):
+    """Depth of every node the links reach from the root (-1 elsewhere: a device build's
+    slots under a leaf), asserting that none is reached twice."""
+    depth = np.full(len(links), -1)
+    depth[0], frontier = 0, np.array([0])
+    while len(frontier):
+        inner = frontier[links[frontier, 1] < 0]
+        kids = np.concatenate([links[inner, 0], links[inner, 0] + 1])
+        assert np.all(kids < len(links)) and np.all(depth[kids] == -1), "a node is reached twice"
+        depth[kids] = np.concatenate([depth[inner], depth[inner]]) + 1
+        frontier = kids
+    return depth
+
+
+def check_device_tree(mesh, dm):
+    """The tree build_device_mesh left on the device, read back and checked from the links
+    alone: every kept triangle in exactly one leaf reached from the root, none left out that
+    has an area and finite corners, no degenerate one in, leaves of 1..LEAF_SIZE, the depth
+    the one stated, boxes enclosing their triangles and children and tight (a leaf's box is
+    its triangles' padded as the host pads, within an ulp; an inner node's its children's)."""
+    bvh = dm.download()
+    links, lo, hi = bvh.links, bvh.nodes[0::2, :3], bvh.nodes[1::2, :3]
+    depth = reachable(links)
+    live = depth >= 0
+    leaf = live & (links[:, 1] >= 0)
+    inner = np.flatnonzero(live & (links[:, 1] < 0))
+    assert depth.max() == dm.depth <= MESH_STACK_SIZE
+    refs = np.concatenate([np.arange(f, f + c) for f, c in links[leaf]])
+    assert np.array_equal(np.sort(refs), np.arange(dm.n_triangles)), "a triangle in no leaf or in two"
+    assert np.all(links[leaf, 1] >= 1) and np.all(links[leaf, 1] <= LEAF_SIZE)
+    p = mesh.vertices.astype(np.float64)[mesh.triangles]
+    with np.errstate(invalid="ignore", over="ignore"):
+        area = np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
+    kept = np.flatnonzero(np.isfinite(area) & (area > 0) & np.isfinite(p).all(axis=(1, 2)))
+    ids = bvh.ids[:dm.n_triangles]
+    assert np.array_equal(np.sort(ids), kept)
+    np.testing.assert_array_equal(bvh.materials[:dm.n_triangles], mesh.materials[ids])
+    tri = bvh.triangles.reshape(-1, 3, 4)[:dm.n_triangles, :, :3].astype(np.float64)
+    assert np.allclose(np.stack([tri[:, 0], tri[:, 0] + tri[:, 1], tri[:, 0] + tri[:, 2]], 1), p[ids],
+                       atol=1e-6 * (1 + np.abs(p[ids]).max()))
+    for c in (links[inner, 0], links[inner, 0] + 1):
+        assert np.all(lo[c] >= lo[inner]) and np.all(hi[c] <= hi[inner])
+    owner = np.repeat(np.flatnonzero(leaf), links[leaf, 1])[np.argsort(refs)]
+    assert np.all(p[ids] > lo[owner][:, None]) and np.all(p[ids] < hi[owner][:, None]), "a corner outside its leaf"
+    c32 = mesh.vertices[mesh.triangles[ids]]
+    leaves = np.flatnonzero(leaf)
+    leaves = leaves[np.argsort(links[leaves, 0])]
+    tight_lo = _pad(np.minimum.reduceat(c32.min(1), links[leaves, 0]), -1.0)
+    tight_hi = _pad(np.maximum.reduceat(c32.max(1), links[leaves, 0]), 1.0)
+    assert np.all(lo[leaves] <= np.nextafter(tight_lo, np.inf)) and np.all(lo[leaves] >= np.nextafter(tight_lo, -np.inf))
+    assert np.all(hi[leaves] >= np.nextafter(tight_hi, -np.inf)) and np.all(hi[leaves] <= np.nextafter(tight_hi, np.inf))
+    c = links[inner, 0]
+    np.testing.assert_array_equal(lo[inner], np.minimum(lo[c], lo[c + 1]))
+    np.testing.assert_array_equal(hi[inner], np.maximum(hi[c], hi[c + 1]))
+    return bvh
+
+
+def degenerate_sets():
+    rng = np.random.default_rng(12)
+    one = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32)
+    same = np.tile(one, (50, 1))                                   # 50 copies: one centre, one code
+    cell = (rng.uniform(0, 1e-4, (300, 1, 3)) + rng.normal(0, 1e-5, (300, 3, 3))).reshape(-1, 3)
+    cell = np.concatenate([cell, [[5, 5, 5], [6, 5, 5], [5, 6, 5]]])   # 300 in one Morton cell, one far away
+    nan = soup(rng, 200).vertices.copy()
+    nan[rng.choice(len(nan), 40, replace=False), rng.integers(0, 3, 40)] = np.nan
+    inf = soup(rng, 100).vertices.copy()
+    inf[::7, 1] = np.inf
+    flat = soup(rng, 100).vertices.copy()
+    flat[3::9] = flat[1::9][:len(flat[3::9])]                      # some triangles of no area
+    sets = {f"{k} triangles": make_mesh_set(np.tile(one, (k, 1)) + np.arange(k).repeat(3)[:, None],
+                                            np.arange(3 * k).reshape(-1, 3)) for k in (1, 2, 3, 4, 5)}
+    sets.update({
+        "coincident": make_mesh_set(same, np.arange(150).reshape(-1, 3)),
+        "one Morton cell": make_mesh_set(cell, np.arange(len(cell)).reshape(-1, 3)),
+        "NaN corners": make_mesh_set(nan, np.arange(len(nan)).reshape(-1, 3), rng.integers(0, 3, 200)),
+        "infinite corners": make_mesh_set(inf, np.arange(len(inf)).reshape(-1, 3)),
+        "no-area triangles": make_mesh_set(flat, np.arange(len(flat)).reshape(-1, 3)),
+        "one kept of three": make_mesh_set([[0, 0, 0], [1, 0, 0], [0, 1, 0], [np.nan, 0, 0], [2, 2, 2]],
+                                           [[0, 1, 2], [3, 1, 2], [4, 4, 4]]),
+        "soup": soup(rng, 5000), "sphere": sphere_mesh(40), "box": box_mesh(20),
+        "tiny": soup(rng, 2000, spread=1e-3, size=1e-4),
+        "flat plane": make_mesh_set(np.column_stack([rng.uniform(-1, 1, (900, 2)), np.zeros(900)]),
+                                    np.arange(900).reshape(-1, 3)),
+    })
+    return sets
+
+
+DEGENERATE = degenerate_sets()
+
+
+@pytest.mark.parametrize("name", list(DEGENERATE))
+def test_device_built_trees_are_valid_and_traced_as_brute_force(device, name):
+    mesh = DEGENERATE[name]
+    dm = build_device_mesh(device, mesh)
+    assert dm.bvh is None and dm.split == "lbvh"                    # built on the device, not by the host
+    check_device_tree(mesh, dm)
+    host = build_bvh(mesh)
+    assert dm.n_triangles == host.n_triangles
+    rng = np.random.default_rng(len(mesh))
+    lo, hi = np.nanmin(np.where(np.isfinite(mesh.vertices), mesh.vertices, np.nan), 0), \
+        np.nanmax(np.where(np.isfinite(mesh.vertices), mesh.vertices, np.nan), 0)
+    o = rng.uniform(lo - (hi - lo), hi + (hi - lo), (600, 3))
+    d = rng.uniform(lo, hi, (600, 3)) - o
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    got = trace(dm, o, d)
+    finite = np.isfinite(mesh.vertices[mesh.triangles]).all(axis=(1, 2))
+    reference = make_mesh_set(mesh.vertices, mesh.triangles[finite], mesh.materials[finite])
+    got = type(got)(got.t, got.u, got.v, np.where(got.ids >= 0, np.cumsum(finite)[np.maximum(got.ids, 0)] - 1, -1),
+                    got.blocked, got.normals, got.materials)
+    assert check_against_brute_force(reference, got, o, d, 0.0, np.inf) <= 30
+    assert np.array_equal(got.ids >= 0, trace(DeviceMesh(device, host), o, d).ids >= 0)
+
+
+def test_a_device_tree_too_deep_for_the_stack_is_the_hosts(device, monkeypatch):
+    from kernels import mesh as mesh_module
+    mesh = soup(np.random.default_rng(4), 1000)
+    assert build_device_mesh(device, mesh).depth > 8
+    monkeypatch.setattr(mesh_module, "MESH_STACK_SIZE", 8)
+    dm = build_device_mesh(device, mesh)
+    assert dm.bvh is not None and dm.split == "median" and dm.depth == 8
 
 
 def test_a_tree_too_deep_for_the_stack_is_split_at_medians_or_refused(device):

@@ -1,0 +1,236 @@
+/* The BVH build on the device (kernels/mesh.py build_device_mesh): Karras' LBVH (HPG 2012).
+ *
+ * Built after common.cl and mesh.cl. Defines from the host (kernels/constants.py):
+ * MESH_LEAF_SIZE, MESH_BUILD_GROUP. The steps, one launch each, the host between them only
+ * for the bounds' last reduction and the sort of the codes (NumPy's sort of 64-bit keys: a
+ * millisecond for 100k triangles, less than a device radix sort's launches would cost here):
+ *   mesh_build_prepare   per triangle its box, whether it is kept, and per work-group the
+ *                        kept centres' bounds and count;
+ *   mesh_build_morton    per triangle the 30-bit Morton code of its box centre (left-out
+ *                        ones 0xFFFFFFFF, so that the sort puts them last);
+ *   mesh_build_hierarchy per inner node of the sorted codes (n - 1 of them) its range and
+ *                        split from the codes' common prefixes (ties broken by the index);
+ *   mesh_build_bounds    per leaf up the tree, the second of two siblings to arrive (an atomic
+ *                        counter per inner node) merging their boxes;
+ *   mesh_build_gather    per leaf the triangle rows in the tree's order.
+ *
+ * The layout is the one mesh_traverse reads (mesh.cl's header): a node's two children lie at
+ * adjacent slots, inner node i's at 1 + 2 i and 2 + 2 i, the root at slot 0; a node whose
+ * range holds at most MESH_LEAF_SIZE triangles is a leaf of them. The slots under such a leaf
+ * are written but no link reaches them (2 n - 1 slots for n triangles, about a third of them
+ * reached with leaves of 4). */
+#pragma OPENCL FP_CONTRACT OFF      /* the cross product and the centres as the host rounds them */
+
+/* e1 x e2 with every product rounded (no fused multiply-add, which mesh.cl's mesh_cross, built
+ * before the pragma, may use): of a triangle with two equal edges it is exactly 0, as on the
+ * host, whose test of the area it must repeat. */
+inline float3 mesh_build_cross(float3 a, float3 b)
+{
+    return (float3)(a.y * b.z - a.z * b.y, a.z * b.x - a.x * b.z, a.x * b.y - a.y * b.x);
+}
+
+/* Triangle i's corners. */
+inline void mesh_build_corners(global const float *vertices, global const int *corners, int i,
+                               float3 *a, float3 *b, float3 *c)
+{
+    int3 k = vload3(i, corners);
+    *a = vload3(k.x, vertices);
+    *b = vload3(k.y, vertices);
+    *c = vload3(k.z, vertices);
+}
+
+/* Box faces moved out by 2^-22 of their coordinate (at least two ulp) and 1e-20, as the host's
+ * mesh._pad: a ray that starts on a face and runs along it lies strictly inside the slab. */
+inline float3 mesh_build_pad(float3 x, float outward)
+{
+    return x + outward * (fabs(x) * 0x1p-22f + 1e-20f);
+}
+
+/* A triangle is kept where its corners are finite and it has an area: the cross product of
+ * its edges finite and not zero (the host's float64 squared area of the same float32 cross
+ * product is finite and positive exactly then). Its box lo and hi, w of lo 1 where kept. */
+kernel void mesh_build_prepare(global const float *vertices, global const int *corners, int n_triangles,
+                               global float4 *tri_lo, global float4 *tri_hi, global float4 *partial_bounds)
+{
+    local float4 lo_l[MESH_BUILD_GROUP], hi_l[MESH_BUILD_GROUP];
+    int i = get_global_id(0), l = get_local_id(0);
+    float4 clo = (float4)(INFINITY, INFINITY, INFINITY, 0.0f);
+    float4 chi = (float4)(-INFINITY, -INFINITY, -INFINITY, 0.0f);
+    if (i < n_triangles) {
+        float3 a, b, c;
+        mesh_build_corners(vertices, corners, i, &a, &b, &c);
+        float3 x = mesh_build_cross(b - a, c - a);
+        int kept = isfinite(x.x) && isfinite(x.y) && isfinite(x.z) && (x.x != 0.0f || x.y != 0.0f || x.z != 0.0f)
+                   && isfinite(a.x) && isfinite(a.y) && isfinite(a.z);
+        float3 lo = fmin(fmin(a, b), c), hi = fmax(fmax(a, b), c);
+        tri_lo[i] = (float4)(lo, kept ? 1.0f : 0.0f);
+        tri_hi[i] = (float4)(hi, 0.0f);
+        if (kept) {
+            float3 centre = 0.5f * (lo + hi);
+            clo = (float4)(centre, 1.0f);
+            chi = (float4)(centre, 0.0f);
+        }
+    }
+    lo_l[l] = clo;
+    hi_l[l] = chi;
+    barrier(CLK_LOCAL_MEM_FENCE);
+    for (int s = MESH_BUILD_GROUP / 2; s > 0; s >>= 1) {
+        if (l < s) {
+            lo_l[l] = (float4)(fmin(lo_l[l].xyz, lo_l[l + s].xyz), lo_l[l].w + lo_l[l + s].w);
+            hi_l[l] = (float4)(fmax(hi_l[l].xyz, hi_l[l + s].xyz), 0.0f);
+        }
+        barrier(CLK_LOCAL_MEM_FENCE);
+    }
+    if (l == 0) {
+        partial_bounds[2 * get_group_id(0)] = lo_l[0];
+        partial_bounds[2 * get_group_id(0) + 1] = hi_l[0];
+    }
+}
+
+/* The 10 low bits of x moved to every third bit. */
+inline uint mesh_build_spread(uint x)
+{
+    x &= 0x3FFu;
+    x = (x | (x << 16)) & 0x030000FFu;
+    x = (x | (x << 8)) & 0x0300F00Fu;
+    x = (x | (x << 4)) & 0x030C30C3u;
+    x = (x | (x << 2)) & 0x09249249u;
+    return x;
+}
+
+/* Box centres quantised to 2^10 cells per axis of the kept centres' box (origin, scale:
+ * 1024 / extent, 0 for an axis of no extent), as mesh.morton_codes on the host. */
+kernel void mesh_build_morton(global const float4 *tri_lo, global const float4 *tri_hi, int n_triangles,
+                              float4 origin, float4 scale, global uint *codes)
+{
+    int i = get_global_id(0);
+    if (i >= n_triangles) return;
+    float4 lo = tri_lo[i];
+    if (lo.w == 0.0f) {
+        codes[i] = 0xFFFFFFFFu;
+        return;
+    }
+    float3 centre = 0.5f * (lo.xyz + tri_hi[i].xyz);
+    int3 q = clamp(convert_int3_sat_rtz((centre - origin.xyz) * scale.xyz), 0, 1023);
+    codes[i] = (mesh_build_spread((uint)q.x) << 2) | (mesh_build_spread((uint)q.y) << 1)
+               | mesh_build_spread((uint)q.z);
+}
+
+/* The length of the common prefix of the keys (code, index) at i and j; -1 outside. */
+inline int mesh_build_delta(global const uint *codes, int n, int i, int j)
+{
+    if (j < 0 || j >= n) return -1;
+    uint a = codes[i], b = codes[j];
+    return a == b ? 32 + (int)clz((uint)(i ^ j)) : (int)clz(a ^ b);
+}
+
+/* Inner node i of the n_leaves sorted codes (Karras 2012, section 4): the direction of its
+ * range, its other end by an exponential then a binary search, its split by a binary
+ * search for the highest differing bit. Writes its two child slots' links and each child's
+ * slot into parents (inner node j at j, leaf k at n - 1 + k; the root's slot 0 at 0, which is
+ * also where a single leaf's goes). */
+kernel void mesh_build_hierarchy(global const uint *codes, int n_leaves, global int2 *mesh_links,
+                                 global int *parents)
+{
+    int i = get_global_id(0), n = n_leaves;
+    if (i >= maxi(n - 1, 1)) return;
+    if (i == 0) {
+        mesh_links[0] = n <= MESH_LEAF_SIZE ? (int2)(0, n) : (int2)(1, -1);
+        parents[0] = 0;
+        if (n == 1) return;
+    }
+    int d = mesh_build_delta(codes, n, i, i + 1) - mesh_build_delta(codes, n, i, i - 1) >= 0 ? 1 : -1;
+    int delta_min = mesh_build_delta(codes, n, i, i - d);
+    int l_max = 2;
+    while (mesh_build_delta(codes, n, i, i + l_max * d) > delta_min) l_max <<= 1;
+    int l = 0;
+    for (int t = l_max >> 1; t > 0; t >>= 1)
+        if (mesh_build_delta(codes, n, i, i + (l + t) * d) > delta_min) l += t;
+    int j = i + l * d;
+    int delta_node = mesh_build_delta(codes, n, i, j);
+    int s = 0, t = l;
+    do {
+        t = (t + 1) >> 1;
+        if (mesh_build_delta(codes, n, i, i + (s + t) * d) > delta_node) s += t;
+    } while (t > 1);
+    int gamma = i + s * d + mini(d, 0);
+    int first = mini(i, j), last = maxi(i, j);
+    int left = gamma - first + 1, right = last - gamma;       /* triangles under each child */
+    mesh_links[1 + 2 * i] = left <= MESH_LEAF_SIZE ? (int2)(first, left) : (int2)(1 + 2 * gamma, -1);
+    mesh_links[2 + 2 * i] = right <= MESH_LEAF_SIZE ? (int2)(gamma + 1, right) : (int2)(3 + 2 * gamma, -1);
+    parents[(left == 1 ? n - 1 : 0) + gamma] = 1 + 2 * i;
+    parents[(right == 1 ? n - 1 : 0) + gamma + 1] = 2 + 2 * i;
+}
+
+/* From leaf k up: each node's box (unpadded in box_lo, box_hi with its triangle count and
+ * height as ints in w; padded in mesh_nodes) written at its slot, then the parent's counter
+ * incremented; the first child to arrive stops, the second merges its sibling's box and goes
+ * on. A node's height is 0 where it is a leaf of the links (at most MESH_LEAF_SIZE
+ * triangles), else one more than its children's: the root's is the tree's depth. */
+kernel void mesh_build_bounds(global const float4 *tri_lo, global const float4 *tri_hi, global const int *order,
+                              global const int *parents, int n_leaves, global int *visits,
+                              global float4 *box_lo, global float4 *box_hi, global float4 *mesh_nodes)
+{
+    int k = get_global_id(0), n = n_leaves;
+    if (k >= n) return;
+    int id = order[k];
+    float3 lo = tri_lo[id].xyz, hi = tri_hi[id].xyz;
+    int size = 1, height = 0;
+    int slot = parents[n - 1 + k];
+    volatile global float4 *sibling_lo = box_lo, *sibling_hi = box_hi;
+    for (;;) {
+        box_lo[slot] = (float4)(lo, as_float(size));
+        box_hi[slot] = (float4)(hi, as_float(height));
+        mesh_nodes[2 * slot] = (float4)(mesh_build_pad(lo, -1.0f), 0.0f);
+        mesh_nodes[2 * slot + 1] = (float4)(mesh_build_pad(hi, 1.0f), 0.0f);
+        if (slot == 0) return;
+        int p = (slot - 1) >> 1;
+        mem_fence(CLK_GLOBAL_MEM_FENCE);            /* the box before the counter */
+        if (atomic_inc(&visits[p]) == 0) return;    /* the sibling is not done: it goes on */
+        mem_fence(CLK_GLOBAL_MEM_FENCE);
+        int sibling = (slot & 1) ? slot + 1 : slot - 1;
+        float4 slo = sibling_lo[sibling], shi = sibling_hi[sibling];
+        lo = fmin(lo, slo.xyz);
+        hi = fmax(hi, shi.xyz);
+        size += as_int(slo.w);
+        height = size <= MESH_LEAF_SIZE ? 0 : maxi(height, as_int(shi.w)) + 1;
+        slot = parents[p];
+    }
+}
+
+/* Leaf k's rows in the tree's order: (v0, e1, e2), the shading normals at the corners (a
+ * smooth triangle's vertex normals normalised, a zero one replaced by the plane's; else the
+ * plane's normal), the material slot and the triangle's index in the mesh set. */
+kernel void mesh_build_gather(global const float *vertices, global const int *corners,
+                              global const float *vertex_normals, global const uchar *smooth,
+                              global const int *materials, global const int *order, int n_leaves,
+                              int has_normals, global float4 *mesh_triangles, global float4 *mesh_normals,
+                              global int *mesh_materials, global int *mesh_ids)
+{
+    int k = get_global_id(0);
+    if (k >= n_leaves) return;
+    int id = order[k];
+    float3 a, b, c;
+    mesh_build_corners(vertices, corners, id, &a, &b, &c);
+    float3 e1 = b - a, e2 = c - a;
+    mesh_triangles[3 * k] = (float4)(a, 0.0f);
+    mesh_triangles[3 * k + 1] = (float4)(e1, 0.0f);
+    mesh_triangles[3 * k + 2] = (float4)(e2, 0.0f);
+    float3 x = mesh_build_cross(e1, e2);
+    /* scaled to its largest component first: the squares of a huge one would overflow */
+    float3 plane = normalize(x / fmax(fmax(fabs(x.x), fabs(x.y)), fabs(x.z)));
+    int3 v = vload3(id, corners);
+    int corner[3] = {v.x, v.y, v.z};
+    int use = has_normals && smooth[id];
+    for (int m = 0; m < 3; m++) {
+        float3 nrm = plane;
+        if (use) {
+            float3 vn = vload3(corner[m], vertex_normals);
+            float len = sqrt(dot3(vn, vn));
+            nrm = len == 0.0f ? plane : vn / len;
+        }
+        mesh_normals[3 * k + m] = (float4)(nrm, 0.0f);
+    }
+    mesh_materials[k] = materials[id];
+    mesh_ids[k] = id;
+}
