@@ -489,19 +489,18 @@ def build_device_mesh(device, mesh: MeshSet) -> DeviceMesh:
     out = {"mesh_nodes": buffer(32 * n_slots), "mesh_links": buffer(8 * n_slots),
            "mesh_triangles": buffer(48 * kept), "mesh_normals": buffer(48 * kept),
            "mesh_materials": buffer(4 * kept), "mesh_ids": buffer(4 * kept)}
-    parents, visits = buffer(4 * n_slots), buffer(4 * max(kept - 1, 1))
+    far_ends, ranks = buffer(4 * max(kept - 1, 1)), buffer(4 * n)
     box_lo, box_hi = buffer(16 * n_slots), buffer(16 * n_slots)
-    cl.enqueue_fill_buffer(q, visits, np.int32(0), 0, 4 * max(kept - 1, 1))
-    launch(prog.mesh_build_hierarchy, q, items(max(kept - 1, 1)), (_BUILD_ITEMS,), codes=sorted_buf,
-           n_leaves=np.int32(kept), mesh_links=out["mesh_links"], parents=parents)
-    launch(prog.mesh_build_bounds, q, items(kept), (_BUILD_ITEMS,), tri_lo=tri_lo, tri_hi=tri_hi,
-           order=order_buf, parents=parents, n_leaves=np.int32(kept), visits=visits, box_lo=box_lo,
-           box_hi=box_hi, mesh_nodes=out["mesh_nodes"])
+    cl.enqueue_fill_buffer(q, far_ends, np.int32(-1), 0, 4 * max(kept - 1, 1))
+    cl.enqueue_fill_buffer(q, ranks, np.int32(-1), 0, 4 * n)
+    launch(prog.mesh_build_tree, q, items(kept), (_BUILD_ITEMS,), tri_lo=tri_lo, tri_hi=tri_hi, codes=sorted_buf,
+           order=order_buf, n_leaves=np.int32(kept), far_ends=far_ends, box_lo=box_lo, box_hi=box_hi,
+           mesh_nodes=out["mesh_nodes"], mesh_links=out["mesh_links"], ranks=ranks)
     has_normals = mesh.normals is not None
     normals = cl.Buffer(ctx, ro, hostbuf=mesh.normals if has_normals else np.zeros(3, np.float32))
-    launch(prog.mesh_build_gather, q, items(kept), (_BUILD_ITEMS,), vertices=vertices, corners=corners,
+    launch(prog.mesh_build_gather, q, items(n), (_BUILD_ITEMS,), vertices=vertices, corners=corners,
            vertex_normals=normals, smooth=cl.Buffer(ctx, ro, hostbuf=mesh.smooth.view(np.uint8)),
-           materials=cl.Buffer(ctx, ro, hostbuf=mesh.materials), order=order_buf, n_leaves=np.int32(kept),
+           materials=cl.Buffer(ctx, ro, hostbuf=mesh.materials), ranks=ranks, n_triangles=np.int32(n),
            has_normals=np.int32(has_normals), **{k: out[k] for k in _MESH_BUFFERS[2:]})
     root = np.empty(4, np.float32)
     cl.enqueue_copy(q, root, box_hi)                   # waits for the bounds: the root's height

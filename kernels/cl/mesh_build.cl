@@ -1,4 +1,4 @@
-/* The BVH build on the device (kernels/mesh.py build_device_mesh): Karras' LBVH (HPG 2012).
+/* The BVH build on the device (kernels/mesh.py build_device_mesh): Karras' LBVH (HPG 2012), built bottom-up.
  *
  * Built after common.cl and mesh.cl. Defines from the host (kernels/constants.py):
  * MESH_LEAF_SIZE, MESH_BUILD_GROUP. The steps, one launch each, the host between them only
@@ -8,14 +8,15 @@
  *                        kept centres' bounds and count;
  *   mesh_build_morton    per triangle the 30-bit Morton code of its box centre (left-out
  *                        ones 0xFFFFFFFF, so that the sort puts them last);
- *   mesh_build_hierarchy per inner node of the sorted codes (n - 1 of them) its range and
- *                        split from the codes' common prefixes (ties broken by the index);
- *   mesh_build_bounds    per leaf up the tree, the second of two siblings to arrive (an atomic
- *                        counter per inner node) merging their boxes;
- *   mesh_build_gather    per leaf the triangle rows in the tree's order.
+ *   mesh_build_tree      per leaf up the tree (Apetrei's bottom-up form of Karras' hierarchy:
+ *                        each node's parent from its range's common prefixes with its
+ *                        neighbours, ties broken by the index), the second of two siblings to
+ *                        arrive (an atomic swap per inner node) merging their boxes;
+ *   mesh_build_gather    per triangle its rows at its place in the tree's order.
  *
  * The layout is the one mesh_traverse reads (mesh.cl's header): a node's two children lie at
- * adjacent slots, inner node i's at 1 + 2 i and 2 + 2 i, the root at slot 0; a node whose
+ * adjacent slots, those of the inner node split after sorted key p at 1 + 2 p and 2 + 2 p,
+ * the root at slot 0; a node whose
  * range holds at most MESH_LEAF_SIZE triangles is a leaf of them. The slots under such a leaf
  * are written but no link reaches them (2 n - 1 slots for n triangles, about a third of them
  * reached with leaves of 4). */
@@ -116,100 +117,89 @@ kernel void mesh_build_morton(global const float4 *tri_lo, global const float4 *
                | mesh_build_spread((uint)q.z);
 }
 
-/* The length of the common prefix of the keys (code, index) at i and j; -1 outside. */
-inline int mesh_build_delta(global const uint *codes, int n, int i, int j)
+/* The length of the common prefix of the sorted keys (code, index) at i and i + 1 (the index
+ * breaks ties between equal codes, so that every key differs from the next). */
+inline int mesh_build_delta(global const uint *codes, int i)
 {
-    if (j < 0 || j >= n) return -1;
-    uint a = codes[i], b = codes[j];
-    return a == b ? 32 + (int)clz((uint)(i ^ j)) : (int)clz(a ^ b);
+    uint a = codes[i], b = codes[i + 1];
+    return a == b ? 32 + (int)clz((uint)(i ^ (i + 1))) : (int)clz(a ^ b);
 }
 
-/* Inner node i of the n_leaves sorted codes (Karras 2012, section 4): the direction of its
- * range, its other end by an exponential then a binary search, its split by a binary
- * search for the highest differing bit. Writes its two child slots' links and each child's
- * slot into parents (inner node j at j, leaf k at n - 1 + k; the root's slot 0 at 0, which is
- * also where a single leaf's goes). */
-kernel void mesh_build_hierarchy(global const uint *codes, int n_leaves, global int2 *mesh_links,
-                                 global int *parents)
-{
-    int i = get_global_id(0), n = n_leaves;
-    if (i >= maxi(n - 1, 1)) return;
-    if (i == 0) {
-        mesh_links[0] = n <= MESH_LEAF_SIZE ? (int2)(0, n) : (int2)(1, -1);
-        parents[0] = 0;
-        if (n == 1) return;
-    }
-    int d = mesh_build_delta(codes, n, i, i + 1) - mesh_build_delta(codes, n, i, i - 1) >= 0 ? 1 : -1;
-    int delta_min = mesh_build_delta(codes, n, i, i - d);
-    int l_max = 2;
-    while (mesh_build_delta(codes, n, i, i + l_max * d) > delta_min) l_max <<= 1;
-    int l = 0;
-    for (int t = l_max >> 1; t > 0; t >>= 1)
-        if (mesh_build_delta(codes, n, i, i + (l + t) * d) > delta_min) l += t;
-    int j = i + l * d;
-    int delta_node = mesh_build_delta(codes, n, i, j);
-    int s = 0, t = l;
-    do {
-        t = (t + 1) >> 1;
-        if (mesh_build_delta(codes, n, i, i + (s + t) * d) > delta_node) s += t;
-    } while (t > 1);
-    int gamma = i + s * d + mini(d, 0);
-    int first = mini(i, j), last = maxi(i, j);
-    int left = gamma - first + 1, right = last - gamma;       /* triangles under each child */
-    mesh_links[1 + 2 * i] = left <= MESH_LEAF_SIZE ? (int2)(first, left) : (int2)(1 + 2 * gamma, -1);
-    mesh_links[2 + 2 * i] = right <= MESH_LEAF_SIZE ? (int2)(gamma + 1, right) : (int2)(3 + 2 * gamma, -1);
-    parents[(left == 1 ? n - 1 : 0) + gamma] = 1 + 2 * i;
-    parents[(right == 1 ? n - 1 : 0) + gamma + 1] = 2 + 2 * i;
-}
-
-/* From leaf k up: each node's box (unpadded in box_lo, box_hi with its triangle count and
- * height as ints in w; padded in mesh_nodes) written at its slot, then the parent's counter
- * incremented; the first child to arrive stops, the second merges its sibling's box and goes
- * on. A node's height is 0 where it is a leaf of the links (at most MESH_LEAF_SIZE
- * triangles), else one more than its children's: the root's is the tree's depth. */
-kernel void mesh_build_bounds(global const float4 *tri_lo, global const float4 *tri_hi, global const int *order,
-                              global const int *parents, int n_leaves, global int *visits,
-                              global float4 *box_lo, global float4 *box_hi, global float4 *mesh_nodes)
+/* The hierarchy and its boxes in one pass from the leaves up (Apetrei 2014, "Fast and simple
+ * agglomerative LBVH construction": the tree of Karras' split, each node's parent found from
+ * its range alone). A node of the range [l, r] is a child of the inner node whose split lies at
+ * the end of its range that shares the longer prefix with its neighbour: r (it is the left
+ * child) or l - 1 (the right child); inner node p's children sit at slots 1 + 2 p and 2 + 2 p,
+ * the root at slot 0. Each node writes its box (unpadded in box_lo, box_hi, with its triangle
+ * count and height as ints in w; padded in mesh_nodes) and its link at its slot, then swaps
+ * the far end of its range into the parent's cell of far_ends: the first child to arrive
+ * finds -1 there and stops, the second finds its sibling's end, merges its sibling's box and
+ * goes on as the parent. A node of at most MESH_LEAF_SIZE triangles is a leaf of them (height
+ * 0), else an inner node one higher than its higher child: the root's height is the depth. */
+kernel void mesh_build_tree(global const float4 *tri_lo, global const float4 *tri_hi, global const uint *codes,
+                            global const int *order, int n_leaves, global int *far_ends,
+                            global float4 *box_lo, global float4 *box_hi, global float4 *mesh_nodes,
+                            global int2 *mesh_links, global int *ranks)
 {
     int k = get_global_id(0), n = n_leaves;
     if (k >= n) return;
     int id = order[k];
+    ranks[id] = k;
     float3 lo = tri_lo[id].xyz, hi = tri_hi[id].xyz;
-    int size = 1, height = 0;
-    int slot = parents[n - 1 + k];
+    int l = k, r = k, split = -1, height = 0;
     volatile global float4 *sibling_lo = box_lo, *sibling_hi = box_hi;
     for (;;) {
+        int size = r - l + 1, parent, slot;
+        if (size == n) {
+            parent = -1;
+            slot = 0;
+        } else {
+            int right = r == n - 1 || (l != 0 && mesh_build_delta(codes, l - 1) > mesh_build_delta(codes, r));
+            parent = right ? l - 1 : r;
+            slot = 1 + 2 * parent + right;
+        }
         box_lo[slot] = (float4)(lo, as_float(size));
         box_hi[slot] = (float4)(hi, as_float(height));
         mesh_nodes[2 * slot] = (float4)(mesh_build_pad(lo, -1.0f), 0.0f);
         mesh_nodes[2 * slot + 1] = (float4)(mesh_build_pad(hi, 1.0f), 0.0f);
-        if (slot == 0) return;
-        int p = (slot - 1) >> 1;
-        mem_fence(CLK_GLOBAL_MEM_FENCE);            /* the box before the counter */
-        if (atomic_inc(&visits[p]) == 0) return;    /* the sibling is not done: it goes on */
+        mesh_links[slot] = size <= MESH_LEAF_SIZE ? (int2)(l, size) : (int2)(1 + 2 * split, -1);
+        if (parent < 0) return;
+        mem_fence(CLK_GLOBAL_MEM_FENCE);            /* the box before the swap */
+        int far = atomic_xchg(&far_ends[parent], slot & 1 ? l : r);
+        if (far < 0) return;                        /* the sibling is not done: it goes on */
         mem_fence(CLK_GLOBAL_MEM_FENCE);
-        int sibling = (slot & 1) ? slot + 1 : slot - 1;
+        int sibling = slot & 1 ? slot + 1 : slot - 1;
         float4 slo = sibling_lo[sibling], shi = sibling_hi[sibling];
         lo = fmin(lo, slo.xyz);
         hi = fmax(hi, shi.xyz);
-        size += as_int(slo.w);
-        height = size <= MESH_LEAF_SIZE ? 0 : maxi(height, as_int(shi.w)) + 1;
-        slot = parents[p];
+        if (slot & 1) r = far; else l = far;        /* a left child's sibling holds the right end */
+        split = parent;
+        height = r - l + 1 <= MESH_LEAF_SIZE ? 0 : maxi(height, as_int(shi.w)) + 1;
     }
 }
 
-/* Leaf k's rows in the tree's order: (v0, e1, e2), the shading normals at the corners (a
- * smooth triangle's vertex normals normalised, a zero one replaced by the plane's; else the
- * plane's normal), the material slot and the triangle's index in the mesh set. */
+/* Triangle i's rows at its place k = ranks[i] in the tree's order (none where it is left out,
+ * -1): (v0, e1, e2), the shading normals at the corners (a smooth triangle's vertex normals
+ * normalised, a zero one replaced by the plane's; else the plane's normal), the material slot
+ * and i: read in the mesh set's order (a mesh's triangles lie near their vertices there),
+ * written scattered. */
+/* A vertex normal made unit, or the plane's where it is zero. */
+inline float3 mesh_build_unit(float3 n, float3 plane)
+{
+    float len2 = dot3(n, n);
+    return len2 == 0.0f ? plane : n / sqrt(len2);
+}
+
 kernel void mesh_build_gather(global const float *vertices, global const int *corners,
                               global const float *vertex_normals, global const uchar *smooth,
-                              global const int *materials, global const int *order, int n_leaves,
+                              global const int *materials, global const int *ranks, int n_triangles,
                               int has_normals, global float4 *mesh_triangles, global float4 *mesh_normals,
                               global int *mesh_materials, global int *mesh_ids)
 {
-    int k = get_global_id(0);
-    if (k >= n_leaves) return;
-    int id = order[k];
+    int id = get_global_id(0);
+    if (id >= n_triangles) return;
+    int k = ranks[id];
+    if (k < 0) return;
     float3 a, b, c;
     mesh_build_corners(vertices, corners, id, &a, &b, &c);
     float3 e1 = b - a, e2 = c - a;
@@ -218,19 +208,18 @@ kernel void mesh_build_gather(global const float *vertices, global const int *co
     mesh_triangles[3 * k + 2] = (float4)(e2, 0.0f);
     float3 x = mesh_build_cross(e1, e2);
     /* scaled to its largest component first: the squares of a huge one would overflow */
-    float3 plane = normalize(x / fmax(fmax(fabs(x.x), fabs(x.y)), fabs(x.z)));
-    int3 v = vload3(id, corners);
-    int corner[3] = {v.x, v.y, v.z};
-    int use = has_normals && smooth[id];
-    for (int m = 0; m < 3; m++) {
-        float3 nrm = plane;
-        if (use) {
-            float3 vn = vload3(corner[m], vertex_normals);
-            float len = sqrt(dot3(vn, vn));
-            nrm = len == 0.0f ? plane : vn / len;
-        }
-        mesh_normals[3 * k + m] = (float4)(nrm, 0.0f);
+    x /= fmax(fmax(fabs(x.x), fabs(x.y)), fabs(x.z));
+    float3 plane = x * rsqrt(dot3(x, x));
+    float3 n0 = plane, n1 = plane, n2 = plane;
+    if (has_normals && smooth[id]) {
+        int3 v = vload3(id, corners);
+        n0 = mesh_build_unit(vload3(v.x, vertex_normals), plane);
+        n1 = mesh_build_unit(vload3(v.y, vertex_normals), plane);
+        n2 = mesh_build_unit(vload3(v.z, vertex_normals), plane);
     }
+    mesh_normals[3 * k] = (float4)(n0, 0.0f);
+    mesh_normals[3 * k + 1] = (float4)(n1, 0.0f);
+    mesh_normals[3 * k + 2] = (float4)(n2, 0.0f);
     mesh_materials[k] = materials[id];
     mesh_ids[k] = id;
 }
