@@ -1,11 +1,13 @@
 """Triangle meshes: BVH build time and traversal rate (kernels/mesh.py, kernels/cl/mesh.cl).
 
 For a tessellated sphere, a tessellated plane and a random triangle soup at 10k, 100k and
-1M triangles: the host build (build_bvh, NumPy) and the upload (DeviceMesh), in process CPU
-and wall seconds with the other processes' load beside them, interleaved over the meshes;
-then 512 x 512 primary rays of a pinhole camera looking at each mesh through the mesh_trace
-kernel, closest hit alone and closest hit with the any-hit shadow query of the same
-segment, as rays per wall second (the kernel launch with its ray upload and read-back).
+1M triangles: the device build the renderer uses (build_device_mesh, cl/mesh_build.cl: its
+tree left in device buffers) against the host build (build_bvh, NumPy) and its upload
+(DeviceMesh), in process CPU (PoCL's threads included) and wall seconds with the other
+processes' load beside them, interleaved over the meshes and the two builds; then 512 x 512
+primary rays of a pinhole camera looking at each mesh through the mesh_trace kernel, on the
+tree of each build, closest hit alone and closest hit with the any-hit shadow query of the
+same segment, as rays per wall second (the kernel launch with its ray upload and read-back).
 Then the cost of meshes in a frame: one Fast frame (one pass) of the 1M-particle demo at
 512 x 512 under a sun, without meshes and with a floor quad and a tessellated sphere of each
 triangle count, through Renderer.render (the SCENE_MESHES build; the BVH built and uploaded
@@ -39,7 +41,8 @@ import numpy as np
 from harness import header, interleaved, load_average, summary, write_csv
 
 from kernels.device import get_device
-from kernels.mesh import DeviceMesh, MeshMaterial, SceneMeshes, build_bvh, make_mesh_set, merge, trace
+from kernels.mesh import (DeviceMesh, MeshMaterial, SceneMeshes, build_bvh, build_device_mesh, make_mesh_set,
+                          merge, trace)
 
 CAMERA_PIXELS = 512
 
@@ -135,7 +138,7 @@ def frame_costs(device, sizes, repeat, scale, every_pixel=False):
     for place, centre in PLACES.items():
         for n in sizes:
             mesh = obstacle(n, centre)
-            meshes[f"{len(mesh)} {place}"] = SceneMeshes(DeviceMesh(device, build_bvh(mesh)),
+            meshes[f"{len(mesh)} {place}"] = SceneMeshes(build_device_mesh(device, mesh),
                                                          [MeshMaterial((0.8, 0.8, 0.8))])
     fields = dict(preset_fields("FAST"), **({"screen_tolerance": 0.0} if every_pixel else {}))
     settings = lambda seed: RenderSettings(samples=1, seed=seed, transparent=True, lights=[sun], **fields)
@@ -299,51 +302,66 @@ def main():
         return
     meshes = {f"{shape} {n}": make(n) for n in sizes for shape, make in SHAPES.items()}
 
-    bvhs = {}
-    def build(name, seed):
-        bvhs[name] = build_bvh(meshes[name])
-    builds = interleaved(meshes, args.repeat, build)
+    bvhs, device_meshes = {}, {}
+    def build(config, seed):
+        name, builder = config.split("|")
+        if builder == "device":
+            device_meshes[config] = build_device_mesh(device, meshes[name])     # waits for the queue
+        else:
+            bvhs[name] = build_bvh(meshes[name])
+    build_configs = [f"{name}|{builder}" for name in meshes for builder in ("device", "host")]
+    builds = interleaved(build_configs, args.repeat, build, warmup=True)   # the program's build
     def upload(name, seed):
         DeviceMesh(device, bvhs[name])
         device.queue.finish()
     uploads = interleaved(meshes, args.repeat, upload)
     rows = []
-    print(f"\n{'mesh':16} {'triangles':>9} {'nodes':>8} {'depth':>5} {'MB':>6} "
-          f"{'build cpu s':>11} {'build wall s':>12} {'upload wall s':>13} {'other cores':>11}")
+    print(f"\n{'mesh':16} {'triangles':>9} {'build':6} {'nodes':>8} {'depth':>5} {'MB':>6} "
+          f"{'build cpu s':>11} {'build wall s':>12} {'+upload wall s':>14} {'other cores':>11}")
     for name in meshes:
-        b, u, bvh = summary(builds[name]), summary(uploads[name]), bvhs[name]
-        row = {"mesh": name, "triangles": len(meshes[name]), "in_tree": bvh.n_triangles,
-               "nodes": len(bvh.links), "depth": bvh.depth, "split": bvh.split, "mb": bvh.nbytes / 2 ** 20,
-               "build_cpu_s": b["cpu_s"], "build_wall_s": b["wall_s"], "build_wall_min_s": b["wall_s_min"],
-               "upload_wall_s": u["wall_s"], "foreign_cores": b["foreign_cores"], "load1": b["load1"]}
-        rows.append(row)
-        print(f"{name:16} {row['triangles']:9d} {row['nodes']:8d} {row['depth']:5d} {row['mb']:6.1f} "
-              f"{b['cpu_s']:11.3f} {b['wall_s']:12.3f} {u['wall_s']:13.3f} {b['foreign_cores']:11.2f}")
+        for builder in ("device", "host"):
+            b = summary(builds[f"{name}|{builder}"])
+            if builder == "device":
+                dm = device_meshes[f"{name}|device"]
+                n_nodes, depth, mb = dm.n_nodes, dm.depth, dm.nbytes / 2 ** 20
+                up = {"wall_s": 0.0}
+            else:
+                bvh = bvhs[name]
+                n_nodes, depth, mb, up = len(bvh.links), bvh.depth, bvh.nbytes / 2 ** 20, summary(uploads[name])
+            row = {"mesh": name, "triangles": len(meshes[name]), "build": builder, "nodes": n_nodes, "depth": depth,
+                   "mb": mb, "build_cpu_s": b["cpu_s"], "build_wall_s": b["wall_s"], "build_wall_min_s": b["wall_s_min"],
+                   "upload_wall_s": up["wall_s"], "foreign_cores": b["foreign_cores"], "load1": b["load1"]}
+            rows.append(row)
+            print(f"{name:16} {row['triangles']:9d} {builder:6} {n_nodes:8d} {depth:5d} {mb:6.1f} "
+                  f"{b['cpu_s']:11.4f} {b['wall_s']:12.4f} {up['wall_s']:14.4f} {b['foreign_cores']:11.2f}")
     write_csv("bench_mesh_build.csv", rows)
 
-    device_meshes = {name: DeviceMesh(device, bvh) for name, bvh in bvhs.items()}
+    for name, bvh in bvhs.items():
+        device_meshes[f"{name}|host"] = DeviceMesh(device, bvh)
     rays = {name: camera_rays(mesh) for name, mesh in meshes.items()}
     n_rays = CAMERA_PIXELS ** 2
-    for name in meshes:                                  # the program builds at the first launch
-        trace(device_meshes[name], *rays[name], occlusion=True)
-    configs = [f"{name}|{mode}" for name in meshes for mode in ("closest", "closest+shadow")]
+    for config in device_meshes:                         # the program builds at the first launch
+        trace(device_meshes[config], *rays[config.split("|")[0]], occlusion=True)
+    configs = [f"{name}|{builder}|{mode}" for name in meshes for builder in ("device", "host")
+               for mode in ("closest", "closest+shadow")]
     hit_share = {}
     def run(config, seed):
-        name, mode = config.split("|")
-        got = trace(device_meshes[name], *rays[name], occlusion=mode != "closest")
+        name, builder, mode = config.split("|")
+        got = trace(device_meshes[f"{name}|{builder}"], *rays[name], occlusion=mode != "closest")
         hit_share[name] = float((got.ids >= 0).mean())
     traces = interleaved(configs, args.repeat, run)
     rows = []
     print(f"\n{n_rays} primary rays ({CAMERA_PIXELS} x {CAMERA_PIXELS})")
-    print(f"{'mesh':16} {'mode':15} {'hit':>5} {'wall s':>7} {'cpu s':>7} {'Mrays/s wall':>12} {'other cores':>11}")
+    print(f"{'mesh':16} {'tree':6} {'mode':15} {'hit':>5} {'wall s':>7} {'cpu s':>7} {'Mrays/s wall':>12} "
+          f"{'other cores':>11}")
     for config in configs:
-        name, mode = config.split("|")
+        name, builder, mode = config.split("|")
         s = summary(traces[config])
-        row = {"mesh": name, "mode": mode, "rays": n_rays, "hit_share": hit_share[name],
+        row = {"mesh": name, "tree": builder, "mode": mode, "rays": n_rays, "hit_share": hit_share[name],
                "wall_s": s["wall_s"], "cpu_s": s["cpu_s"], "mrays_per_s": n_rays / s["wall_s"] / 1e6,
                "foreign_cores": s["foreign_cores"], "load1": s["load1"]}
         rows.append(row)
-        print(f"{name:16} {mode:15} {row['hit_share']:5.2f} {s['wall_s']:7.3f} {s['cpu_s']:7.3f} "
+        print(f"{name:16} {builder:6} {mode:15} {row['hit_share']:5.2f} {s['wall_s']:7.3f} {s['cpu_s']:7.3f} "
               f"{row['mrays_per_s']:12.2f} {s['foreign_cores']:11.2f}")
     write_csv("bench_mesh_trace.csv", rows)
     print(load_average())

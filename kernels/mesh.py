@@ -420,6 +420,15 @@ class DeviceMesh:
     def mesh_values(self) -> dict:
         return dict(self._buffers)
 
+    @property
+    def n_nodes(self) -> int:
+        """Node slots (a device build's include those under its leaves, which no link reaches)."""
+        return self._buffers["mesh_links"].size // 8
+
+    @property
+    def nbytes(self) -> int:
+        return sum(buf.size for buf in self._buffers.values())
+
     def download(self) -> BVH:
         """The tree's arrays read back (the tests check a device build's tree with them)."""
         if self.bvh is not None:
@@ -497,7 +506,7 @@ def build_device_mesh(device, mesh: MeshSet) -> DeviceMesh:
            order=order_buf, n_leaves=np.int32(kept), far_ends=far_ends, box_lo=box_lo, box_hi=box_hi,
            mesh_nodes=out["mesh_nodes"], mesh_links=out["mesh_links"], ranks=ranks)
     has_normals = mesh.normals is not None
-    normals = cl.Buffer(ctx, ro, hostbuf=mesh.normals if has_normals else np.zeros(3, np.float32))
+    normals = cl.Buffer(ctx, ro, hostbuf=mesh.normals) if has_normals else vertices   # read, not used
     launch(prog.mesh_build_gather, q, items(n), (_BUILD_ITEMS,), vertices=vertices, corners=corners,
            vertex_normals=normals, smooth=cl.Buffer(ctx, ro, hostbuf=mesh.smooth.view(np.uint8)),
            materials=cl.Buffer(ctx, ro, hostbuf=mesh.materials), ranks=ranks, n_triangles=np.int32(n),

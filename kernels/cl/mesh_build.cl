@@ -183,11 +183,11 @@ kernel void mesh_build_tree(global const float4 *tri_lo, global const float4 *tr
  * normalised, a zero one replaced by the plane's; else the plane's normal), the material slot
  * and i: read in the mesh set's order (a mesh's triangles lie near their vertices there),
  * written scattered. */
-/* A vertex normal made unit, or the plane's where it is zero. */
-inline float3 mesh_build_unit(float3 n, float3 plane)
+/* A vertex normal made unit where it is used and not zero, else the plane's. */
+inline float3 mesh_build_unit(float3 n, float3 plane, int use)
 {
     float len2 = dot3(n, n);
-    return len2 == 0.0f ? plane : n / sqrt(len2);
+    return use && len2 != 0.0f ? n * rsqrt(len2) : plane;
 }
 
 kernel void mesh_build_gather(global const float *vertices, global const int *corners,
@@ -210,13 +210,13 @@ kernel void mesh_build_gather(global const float *vertices, global const int *co
     /* scaled to its largest component first: the squares of a huge one would overflow */
     x /= fmax(fmax(fabs(x.x), fabs(x.y)), fabs(x.z));
     float3 plane = x * rsqrt(dot3(x, x));
-    float3 n0 = plane, n1 = plane, n2 = plane;
-    if (has_normals && smooth[id]) {
-        int3 v = vload3(id, corners);
-        n0 = mesh_build_unit(vload3(v.x, vertex_normals), plane);
-        n1 = mesh_build_unit(vload3(v.y, vertex_normals), plane);
-        n2 = mesh_build_unit(vload3(v.z, vertex_normals), plane);
-    }
+    /* loaded whether used or not, no branch (where the mesh has no normals the host passes the
+     * vertices here, so that every load is in bounds) */
+    int3 v = vload3(id, corners);
+    int use = has_normals && smooth[id];
+    float3 n0 = mesh_build_unit(vload3(v.x, vertex_normals), plane, use);
+    float3 n1 = mesh_build_unit(vload3(v.y, vertex_normals), plane, use);
+    float3 n2 = mesh_build_unit(vload3(v.z, vertex_normals), plane, use);
     mesh_normals[3 * k] = (float4)(n0, 0.0f);
     mesh_normals[3 * k + 1] = (float4)(n1, 0.0f);
     mesh_normals[3 * k + 2] = (float4)(n2, 0.0f);
