@@ -422,7 +422,7 @@ class DeviceMesh:
 
     @property
     def n_nodes(self) -> int:
-        """Node slots (a device build's include those under its leaves, which no link reaches)."""
+        """Nodes of the tree."""
         return self._buffers["mesh_links"].size // 8
 
     @property
@@ -495,16 +495,17 @@ def build_device_mesh(device, mesh: MeshSet) -> DeviceMesh:
     slots = np.take(mesh.materials, order)
     n_slots = 2 * kept - 1
     sorted_buf, order_buf = cl.Buffer(ctx, ro, hostbuf=sorted_codes), cl.Buffer(ctx, ro, hostbuf=order)
-    out = {"mesh_nodes": buffer(32 * n_slots), "mesh_links": buffer(8 * n_slots),
-           "mesh_triangles": buffer(48 * kept), "mesh_normals": buffer(48 * kept),
+    out = {"mesh_triangles": buffer(48 * kept), "mesh_normals": buffer(48 * kept),
            "mesh_materials": buffer(4 * kept), "mesh_ids": buffer(4 * kept)}
-    far_ends, ranks = buffer(4 * max(kept - 1, 1)), buffer(4 * n)
+    n_inner = max(kept - 1, 1)
+    far_ends, ranks, inner = buffer(4 * n_inner), buffer(4 * n), buffer(4 * n_inner)
+    nodes, links = buffer(32 * n_slots), buffer(8 * n_slots)       # every slot; compacted below
     box_lo, box_hi = buffer(16 * n_slots), buffer(16 * n_slots)
     cl.enqueue_fill_buffer(q, far_ends, np.int32(-1), 0, 4 * max(kept - 1, 1))
     cl.enqueue_fill_buffer(q, ranks, np.int32(-1), 0, 4 * n)
     launch(prog.mesh_build_tree, q, items(kept), (_BUILD_ITEMS,), tri_lo=tri_lo, tri_hi=tri_hi, codes=sorted_buf,
            order=order_buf, n_leaves=np.int32(kept), far_ends=far_ends, box_lo=box_lo, box_hi=box_hi,
-           mesh_nodes=out["mesh_nodes"], mesh_links=out["mesh_links"], ranks=ranks)
+           nodes=nodes, links=links, ranks=ranks, inner=inner)
     has_normals = mesh.normals is not None
     normals = cl.Buffer(ctx, ro, hostbuf=mesh.normals) if has_normals else vertices   # read, not used
     launch(prog.mesh_build_gather, q, items(n), (_BUILD_ITEMS,), vertices=vertices, corners=corners,
@@ -512,10 +513,20 @@ def build_device_mesh(device, mesh: MeshSet) -> DeviceMesh:
            materials=cl.Buffer(ctx, ro, hostbuf=mesh.materials), ranks=ranks, n_triangles=np.int32(n),
            has_normals=np.int32(has_normals), **{k: out[k] for k in _MESH_BUFFERS[2:]})
     root = np.empty(4, np.float32)
-    cl.enqueue_copy(q, root, box_hi)                   # waits for the bounds: the root's height
+    cl.enqueue_copy(q, root, box_hi)                   # waits for the tree: the root's height
     depth = int(root.view(np.int32)[3])
     if depth > MESH_STACK_SIZE:
         return DeviceMesh(device, build_bvh(mesh, max_depth=MESH_STACK_SIZE))
+    is_inner = np.empty(n_inner, np.int32)
+    cl.enqueue_copy(q, is_inner, inner)
+    if kept == 1:
+        is_inner[:] = 0
+    rank = np.cumsum(is_inner, dtype=np.int32) - 1
+    n_nodes = 1 + 2 * int(is_inner.sum())
+    out["mesh_nodes"], out["mesh_links"] = buffer(32 * n_nodes), buffer(8 * n_nodes)
+    launch(prog.mesh_build_compact, q, items(n_inner), (_BUILD_ITEMS,), nodes=nodes, links=links, inner=inner,
+           rank=cl.Buffer(ctx, ro, hostbuf=rank), n_inner=np.int32(kept - 1), mesh_nodes=out["mesh_nodes"],
+           mesh_links=out["mesh_links"])
     q.finish()
     return DeviceMesh._on_device(device, out, kept, (int(slots.min()), int(slots.max())), depth)
 

@@ -354,8 +354,8 @@ def test_bvh_invariants(make):
 
 
 def reachable(links):
-    """Depth of every node the links reach from the root (-1 elsewhere: a device build's
-    slots under a leaf), asserting that none is reached twice."""
+    """Depth of every node the links reach from the root (-1 elsewhere), asserting that none
+    is reached twice."""
     depth = np.full(len(links), -1)
     depth[0], frontier = 0, np.array([0])
     while len(frontier):
@@ -376,6 +376,7 @@ def check_device_tree(mesh, dm):
     bvh = dm.download()
     links, lo, hi = bvh.links, bvh.nodes[0::2, :3], bvh.nodes[1::2, :3]
     depth = reachable(links)
+    assert np.all(depth >= 0), "a node no link reaches"
     live = depth >= 0
     leaf = live & (links[:, 1] >= 0)
     inner = np.flatnonzero(live & (links[:, 1] < 0))

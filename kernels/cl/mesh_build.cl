@@ -12,14 +12,15 @@
  *                        each node's parent from its range's common prefixes with its
  *                        neighbours, ties broken by the index), the second of two siblings to
  *                        arrive (an atomic swap per inner node) merging their boxes;
- *   mesh_build_gather    per triangle its rows at its place in the tree's order.
+ *   mesh_build_gather    per triangle its rows at its place in the tree's order;
+ *   mesh_build_compact   the slots the links reach moved together (the host counts them).
  *
  * The layout is the one mesh_traverse reads (mesh.cl's header): a node's two children lie at
  * adjacent slots, those of the inner node split after sorted key p at 1 + 2 p and 2 + 2 p,
  * the root at slot 0; a node whose
  * range holds at most MESH_LEAF_SIZE triangles is a leaf of them. The slots under such a leaf
  * are written but no link reaches them (2 n - 1 slots for n triangles, about a third of them
- * reached with leaves of 4). */
+ * reached with leaves of 4) until mesh_build_compact leaves them out. */
 #pragma OPENCL FP_CONTRACT OFF      /* the cross product and the centres as the host rounds them */
 
 /* e1 x e2 with every product rounded (no fused multiply-add, which mesh.cl's mesh_cross, built
@@ -135,11 +136,12 @@ inline int mesh_build_delta(global const uint *codes, int i)
  * the far end of its range into the parent's cell of far_ends: the first child to arrive
  * finds -1 there and stops, the second finds its sibling's end, merges its sibling's box and
  * goes on as the parent. A node of at most MESH_LEAF_SIZE triangles is a leaf of them (height
- * 0), else an inner node one higher than its higher child: the root's height is the depth. */
+ * 0), else an inner node one higher than its higher child: the root's height is the depth;
+ * inner[p] says which the node split after key p is (its children's slots are reached). */
 kernel void mesh_build_tree(global const float4 *tri_lo, global const float4 *tri_hi, global const uint *codes,
                             global const int *order, int n_leaves, global int *far_ends,
-                            global float4 *box_lo, global float4 *box_hi, global float4 *mesh_nodes,
-                            global int2 *mesh_links, global int *ranks)
+                            global float4 *box_lo, global float4 *box_hi, global float4 *nodes,
+                            global int2 *links, global int *ranks, global int *inner)
 {
     int k = get_global_id(0), n = n_leaves;
     if (k >= n) return;
@@ -160,9 +162,10 @@ kernel void mesh_build_tree(global const float4 *tri_lo, global const float4 *tr
         }
         box_lo[slot] = (float4)(lo, as_float(size));
         box_hi[slot] = (float4)(hi, as_float(height));
-        mesh_nodes[2 * slot] = (float4)(mesh_build_pad(lo, -1.0f), 0.0f);
-        mesh_nodes[2 * slot + 1] = (float4)(mesh_build_pad(hi, 1.0f), 0.0f);
-        mesh_links[slot] = size <= MESH_LEAF_SIZE ? (int2)(l, size) : (int2)(1 + 2 * split, -1);
+        nodes[2 * slot] = (float4)(mesh_build_pad(lo, -1.0f), 0.0f);
+        nodes[2 * slot + 1] = (float4)(mesh_build_pad(hi, 1.0f), 0.0f);
+        links[slot] = size <= MESH_LEAF_SIZE ? (int2)(l, size) : (int2)(1 + 2 * split, -1);
+        if (split >= 0) inner[split] = size > MESH_LEAF_SIZE;
         if (parent < 0) return;
         mem_fence(CLK_GLOBAL_MEM_FENCE);            /* the box before the swap */
         int far = atomic_xchg(&far_ends[parent], slot & 1 ? l : r);
@@ -222,4 +225,31 @@ kernel void mesh_build_gather(global const float *vertices, global const int *co
     mesh_normals[3 * k + 2] = (float4)(n2, 0.0f);
     mesh_materials[k] = materials[id];
     mesh_ids[k] = id;
+}
+
+/* The reached slots moved together (mesh_build_compact): the children of the inner node split
+ * after key p (inner[p] set) from slots 1 + 2 p, 2 + 2 p to 1 + 2 rank[p], 2 + 2 rank[p]
+ * (rank: the inner nodes' prefix count), their links to inner nodes renumbered likewise; the
+ * root with them. Without it two thirds of the slots (those under the leaves) lay between the
+ * reached ones and the traversal of a 1M-triangle tree ran up to a quarter slower. */
+inline void mesh_build_move(global const float4 *nodes, global const int2 *links, global const int *rank,
+                            int from, int to, global float4 *mesh_nodes, global int2 *mesh_links)
+{
+    int2 link = links[from];
+    if (link.y < 0) link.x = 1 + 2 * rank[(link.x - 1) >> 1];
+    mesh_links[to] = link;
+    mesh_nodes[2 * to] = nodes[2 * from];
+    mesh_nodes[2 * to + 1] = nodes[2 * from + 1];
+}
+
+kernel void mesh_build_compact(global const float4 *nodes, global const int2 *links, global const int *inner,
+                               global const int *rank, int n_inner, global float4 *mesh_nodes,
+                               global int2 *mesh_links)
+{
+    int p = get_global_id(0);
+    if (p == 0) mesh_build_move(nodes, links, rank, 0, 0, mesh_nodes, mesh_links);
+    if (p >= n_inner || !inner[p]) return;
+    int q = rank[p];
+    mesh_build_move(nodes, links, rank, 1 + 2 * p, 1 + 2 * q, mesh_nodes, mesh_links);
+    mesh_build_move(nodes, links, rank, 2 + 2 * p, 2 + 2 * q, mesh_nodes, mesh_links);
 }
