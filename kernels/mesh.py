@@ -6,9 +6,11 @@ volume hierarchy over it on the host with NumPy alone, level by level, never a P
 over triangles: the triangles sorted by the 30-bit Morton code of their box centres, each node
 split where its range's codes first differ in their highest differing bit (the split of a
 Karras 2012 LBVH, found for a whole level at once by one ``searchsorted`` on the sorted
-codes), leaves of at most LEAF_SIZE triangles, the bounds gathered bottom-up. The flattened
-arrays are what cl/mesh.cl traverses (its header gives the layout; docs/meshes.md the
-design). ``MeshAccelerator`` rebuilds only when the set's content changes.
+codes), leaves of at most LEAF_SIZE triangles, the bounds gathered bottom-up.
+``build_device_mesh`` builds the same kind of tree on the device (cl/mesh_build.cl), the
+renderer's build; the host's is its reference and fallback. The flattened arrays are what
+cl/mesh.cl traverses (its header gives the layout; docs/meshes.md the design).
+``MeshAccelerator`` rebuilds only when the set's content changes.
 """
 from __future__ import annotations
 
