@@ -2,7 +2,8 @@
 
 For a tessellated sphere, a tessellated plane and a random triangle soup at 10k, 100k and
 1M triangles: the device build the renderer uses (build_device_mesh, cl/mesh_build.cl: its
-tree left in device buffers) against the host build (build_bvh, NumPy) and its upload
+tree left in device buffers; "rebuilt": with the last build's working buffers, as the
+renderer's MeshAccelerator rebuilds a changed mesh) against the host build (build_bvh, NumPy) and its upload
 (DeviceMesh), in process CPU (PoCL's threads included) and wall seconds with the other
 processes' load beside them, interleaved over the meshes and the two builds; then 512 x 512
 primary rays of a pinhole camera looking at each mesh through the mesh_trace kernel, on the
@@ -302,26 +303,29 @@ def main():
         return
     meshes = {f"{shape} {n}": make(n) for n in sizes for shape, make in SHAPES.items()}
 
-    bvhs, device_meshes = {}, {}
+    bvhs, device_meshes, scratch = {}, {}, {name: {} for name in meshes}
+    builders = ("device", "rebuilt", "host")
     def build(config, seed):
         name, builder = config.split("|")
         if builder == "device":
             device_meshes[config] = build_device_mesh(device, meshes[name])     # waits for the queue
+        elif builder == "rebuilt":                      # the working buffers of the last build kept,
+            build_device_mesh(device, meshes[name], scratch[name])     # as MeshAccelerator keeps them
         else:
             bvhs[name] = build_bvh(meshes[name])
-    build_configs = [f"{name}|{builder}" for name in meshes for builder in ("device", "host")]
+    build_configs = [f"{name}|{builder}" for name in meshes for builder in builders]
     builds = interleaved(build_configs, args.repeat, build, warmup=True)   # the program's build
     def upload(name, seed):
         DeviceMesh(device, bvhs[name])
         device.queue.finish()
     uploads = interleaved(meshes, args.repeat, upload)
     rows = []
-    print(f"\n{'mesh':16} {'triangles':>9} {'build':6} {'nodes':>8} {'depth':>5} {'MB':>6} "
+    print(f"\n{'mesh':16} {'triangles':>9} {'build':7} {'nodes':>8} {'depth':>5} {'MB':>6} "
           f"{'build cpu s':>11} {'build wall s':>12} {'+upload wall s':>14} {'other cores':>11}")
     for name in meshes:
-        for builder in ("device", "host"):
+        for builder in builders:
             b = summary(builds[f"{name}|{builder}"])
-            if builder == "device":
+            if builder != "host":
                 dm = device_meshes[f"{name}|device"]
                 n_nodes, depth, mb = dm.n_nodes, dm.depth, dm.nbytes / 2 ** 20
                 up = {"wall_s": 0.0}
@@ -332,7 +336,7 @@ def main():
                    "mb": mb, "build_cpu_s": b["cpu_s"], "build_wall_s": b["wall_s"], "build_wall_min_s": b["wall_s_min"],
                    "upload_wall_s": up["wall_s"], "foreign_cores": b["foreign_cores"], "load1": b["load1"]}
             rows.append(row)
-            print(f"{name:16} {row['triangles']:9d} {builder:6} {n_nodes:8d} {depth:5d} {mb:6.1f} "
+            print(f"{name:16} {row['triangles']:9d} {builder:7} {n_nodes:8d} {depth:5d} {mb:6.1f} "
                   f"{b['cpu_s']:11.4f} {b['wall_s']:12.4f} {up['wall_s']:14.4f} {b['foreign_cores']:11.2f}")
     write_csv("bench_mesh_build.csv", rows)
 

@@ -451,13 +451,15 @@ class DeviceMesh:
 _BUILD_ITEMS = 1024
 
 
-def build_device_mesh(device, mesh: MeshSet) -> DeviceMesh:
+def build_device_mesh(device, mesh: MeshSet, scratch: dict | None = None) -> DeviceMesh:
     """The BVH of ``mesh`` built on the device (cl/mesh_build.cl, Karras' LBVH: the split of
     build_bvh's Morton tree, runs of equal codes split at their indices' highest differing
     bit), its buffers left there: what build_bvh and DeviceMesh make together, the same
     triangles left out, in the layout the traversal reads. Where its tree is deeper than the
     traversal's stack, or no triangle is kept, the host's build_bvh makes the tree instead
-    (its median split)."""
+    (its median split). ``scratch``: a dict that keeps the build's working buffers for the
+    next build (MeshAccelerator's; None: made for this one): buffers the device's memory has
+    just been given are slow to write at first (the pages are mapped as they are touched)."""
     import pyopencl as cl
 
     from .bindings import launch
@@ -470,10 +472,19 @@ def build_device_mesh(device, mesh: MeshSet) -> DeviceMesh:
     mf = cl.mem_flags
     ro = mf.READ_ONLY | mf.COPY_HOST_PTR
     buffer = lambda nbytes: cl.Buffer(ctx, mf.READ_WRITE, max(int(nbytes), 4))
+
+    def work(name, nbytes):
+        """A working buffer of at least nbytes, the last build's where it is large enough."""
+        if scratch is None:
+            return buffer(nbytes)
+        buf = scratch.get(name)
+        if buf is None or buf.size < max(int(nbytes), 4):
+            buf = scratch[name] = buffer(nbytes)
+        return buf
     vertices = cl.Buffer(ctx, ro, hostbuf=mesh.vertices)
     corners = cl.Buffer(ctx, ro, hostbuf=mesh.triangles)
     groups = (n + MESH_BUILD_GROUP - 1) // MESH_BUILD_GROUP
-    tri_lo, tri_hi, partial = buffer(16 * n), buffer(16 * n), buffer(32 * groups)
+    tri_lo, tri_hi, partial = work("tri_lo", 16 * n), work("tri_hi", 16 * n), work("partial", 32 * groups)
     launch(prog.mesh_build_prepare, q, (groups * MESH_BUILD_GROUP,), (MESH_BUILD_GROUP,), vertices=vertices,
            corners=corners, n_triangles=np.int32(n), tri_lo=tri_lo, tri_hi=tri_hi, partial_bounds=partial)
     bounds = np.empty((groups, 2, 4), np.float32)
@@ -484,7 +495,7 @@ def build_device_mesh(device, mesh: MeshSet) -> DeviceMesh:
     lo, hi = bounds[:, 0, :3].min(0), bounds[:, 1, :3].max(0)
     extent = hi.astype(np.float64) - lo
     scale = np.divide(float(1 << MORTON_BITS), extent, out=np.zeros(3), where=extent > 0).astype(np.float32)
-    codes_buf = buffer(4 * n)
+    codes_buf = work("codes", 4 * n)
     items = lambda k: ((k + _BUILD_ITEMS - 1) // _BUILD_ITEMS * _BUILD_ITEMS,)
     launch(prog.mesh_build_morton, q, items(n), (_BUILD_ITEMS,), tri_lo=tri_lo, tri_hi=tri_hi,
            n_triangles=np.int32(n), origin=np.append(lo, 0).astype(np.float32),
@@ -500,9 +511,9 @@ def build_device_mesh(device, mesh: MeshSet) -> DeviceMesh:
     out = {"mesh_triangles": buffer(48 * kept), "mesh_normals": buffer(48 * kept),
            "mesh_materials": buffer(4 * kept), "mesh_ids": buffer(4 * kept)}
     n_inner = max(kept - 1, 1)
-    far_ends, ranks, inner = buffer(4 * n_inner), buffer(4 * n), buffer(4 * n_inner)
-    nodes, links = buffer(32 * n_slots), buffer(8 * n_slots)       # every slot; compacted below
-    box_lo, box_hi = buffer(16 * n_slots), buffer(16 * n_slots)
+    far_ends, ranks, inner = work("far_ends", 4 * n_inner), work("ranks", 4 * n), work("inner", 4 * n_inner)
+    nodes, links = work("nodes", 32 * n_slots), work("links", 8 * n_slots)   # every slot; compacted below
+    box_lo, box_hi = work("box_lo", 16 * n_slots), work("box_hi", 16 * n_slots)
     cl.enqueue_fill_buffer(q, far_ends, np.int32(-1), 0, 4 * max(kept - 1, 1))
     cl.enqueue_fill_buffer(q, ranks, np.int32(-1), 0, 4 * n)
     launch(prog.mesh_build_tree, q, items(kept), (_BUILD_ITEMS,), tri_lo=tri_lo, tri_hi=tri_hi, codes=sorted_buf,
@@ -562,6 +573,7 @@ class MeshAccelerator:
         self.device = device
         self._mesh = None
         self._set = None
+        self._scratch = {}          # the device build's working buffers, kept for the next
         self.builds = 0
 
     def update(self, mesh: MeshSet) -> DeviceMesh:
@@ -572,7 +584,7 @@ class MeshAccelerator:
         if mesh is self._set:
             return self._mesh
         if self._set is None or not mesh.same_content(self._set):
-            self._mesh = build_device_mesh(self.device, mesh)
+            self._mesh = build_device_mesh(self.device, mesh, self._scratch)
             self.builds += 1
         self._set = mesh
         return self._mesh
