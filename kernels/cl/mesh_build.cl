@@ -1,0 +1,255 @@
+/* The BVH build on the device (kernels/mesh.py build_device_mesh): Karras' LBVH (HPG 2012), built bottom-up.
+ *
+ * Built after common.cl and mesh.cl. Defines from the host (kernels/constants.py):
+ * MESH_LEAF_SIZE, MESH_BUILD_GROUP. The steps, one launch each, the host between them only
+ * for the bounds' last reduction and the sort of the codes (NumPy's sort of 64-bit keys: a
+ * millisecond for 100k triangles, less than a device radix sort's launches would cost here):
+ *   mesh_build_prepare   per triangle its box, whether it is kept, and per work-group the
+ *                        kept centres' bounds and count;
+ *   mesh_build_morton    per triangle the 30-bit Morton code of its box centre (left-out
+ *                        ones 0xFFFFFFFF, so that the sort puts them last);
+ *   mesh_build_tree      per leaf up the tree (Apetrei's bottom-up form of Karras' hierarchy:
+ *                        each node's parent from its range's common prefixes with its
+ *                        neighbours, ties broken by the index), the second of two siblings to
+ *                        arrive (an atomic swap per inner node) merging their boxes;
+ *   mesh_build_gather    per triangle its rows at its place in the tree's order;
+ *   mesh_build_compact   the slots the links reach moved together (the host counts them).
+ *
+ * The layout is the one mesh_traverse reads (mesh.cl's header): a node's two children lie at
+ * adjacent slots, those of the inner node split after sorted key p at 1 + 2 p and 2 + 2 p,
+ * the root at slot 0; a node whose
+ * range holds at most MESH_LEAF_SIZE triangles is a leaf of them. The slots under such a leaf
+ * are written but no link reaches them (2 n - 1 slots for n triangles, about a third of them
+ * reached with leaves of 4) until mesh_build_compact leaves them out. */
+#pragma OPENCL FP_CONTRACT OFF      /* the cross product and the centres as the host rounds them */
+
+/* e1 x e2 with every product rounded (no fused multiply-add, which mesh.cl's mesh_cross, built
+ * before the pragma, may use): of a triangle with two equal edges it is exactly 0, as on the
+ * host, whose test of the area it must repeat. */
+inline float3 mesh_build_cross(float3 a, float3 b)
+{
+    return (float3)(a.y * b.z - a.z * b.y, a.z * b.x - a.x * b.z, a.x * b.y - a.y * b.x);
+}
+
+/* Triangle i's corners. */
+inline void mesh_build_corners(global const float *vertices, global const int *corners, int i,
+                               float3 *a, float3 *b, float3 *c)
+{
+    int3 k = vload3(i, corners);
+    *a = vload3(k.x, vertices);
+    *b = vload3(k.y, vertices);
+    *c = vload3(k.z, vertices);
+}
+
+/* Box faces moved out by 2^-22 of their coordinate (at least two ulp) and 1e-20, as the host's
+ * mesh._pad: a ray that starts on a face and runs along it lies strictly inside the slab. */
+inline float3 mesh_build_pad(float3 x, float outward)
+{
+    return x + outward * (fabs(x) * 0x1p-22f + 1e-20f);
+}
+
+/* A triangle is kept where its corners are finite and it has an area: the cross product of
+ * its edges finite and not zero (the host's float64 squared area of the same float32 cross
+ * product is finite and positive exactly then). Its box lo and hi, w of lo 1 where kept. */
+kernel void mesh_build_prepare(global const float *vertices, global const int *corners, int n_triangles,
+                               global float4 *tri_lo, global float4 *tri_hi, global float4 *partial_bounds)
+{
+    local float4 lo_l[MESH_BUILD_GROUP], hi_l[MESH_BUILD_GROUP];
+    int i = get_global_id(0), l = get_local_id(0);
+    float4 clo = (float4)(INFINITY, INFINITY, INFINITY, 0.0f);
+    float4 chi = (float4)(-INFINITY, -INFINITY, -INFINITY, 0.0f);
+    if (i < n_triangles) {
+        float3 a, b, c;
+        mesh_build_corners(vertices, corners, i, &a, &b, &c);
+        float3 x = mesh_build_cross(b - a, c - a);
+        int kept = isfinite(x.x) && isfinite(x.y) && isfinite(x.z) && (x.x != 0.0f || x.y != 0.0f || x.z != 0.0f)
+                   && isfinite(a.x) && isfinite(a.y) && isfinite(a.z);
+        float3 lo = fmin(fmin(a, b), c), hi = fmax(fmax(a, b), c);
+        tri_lo[i] = (float4)(lo, kept ? 1.0f : 0.0f);
+        tri_hi[i] = (float4)(hi, 0.0f);
+        if (kept) {
+            float3 centre = 0.5f * (lo + hi);
+            clo = (float4)(centre, 1.0f);
+            chi = (float4)(centre, 0.0f);
+        }
+    }
+    lo_l[l] = clo;
+    hi_l[l] = chi;
+    barrier(CLK_LOCAL_MEM_FENCE);
+    for (int s = MESH_BUILD_GROUP / 2; s > 0; s >>= 1) {
+        if (l < s) {
+            lo_l[l] = (float4)(fmin(lo_l[l].xyz, lo_l[l + s].xyz), lo_l[l].w + lo_l[l + s].w);
+            hi_l[l] = (float4)(fmax(hi_l[l].xyz, hi_l[l + s].xyz), 0.0f);
+        }
+        barrier(CLK_LOCAL_MEM_FENCE);
+    }
+    if (l == 0) {
+        partial_bounds[2 * get_group_id(0)] = lo_l[0];
+        partial_bounds[2 * get_group_id(0) + 1] = hi_l[0];
+    }
+}
+
+/* The 10 low bits of x moved to every third bit. */
+inline uint mesh_build_spread(uint x)
+{
+    x &= 0x3FFu;
+    x = (x | (x << 16)) & 0x030000FFu;
+    x = (x | (x << 8)) & 0x0300F00Fu;
+    x = (x | (x << 4)) & 0x030C30C3u;
+    x = (x | (x << 2)) & 0x09249249u;
+    return x;
+}
+
+/* Box centres quantised to 2^10 cells per axis of the kept centres' box (origin, scale:
+ * 1024 / extent, 0 for an axis of no extent), as mesh.morton_codes on the host. */
+kernel void mesh_build_morton(global const float4 *tri_lo, global const float4 *tri_hi, int n_triangles,
+                              float4 origin, float4 scale, global uint *codes)
+{
+    int i = get_global_id(0);
+    if (i >= n_triangles) return;
+    float4 lo = tri_lo[i];
+    if (lo.w == 0.0f) {
+        codes[i] = 0xFFFFFFFFu;
+        return;
+    }
+    float3 centre = 0.5f * (lo.xyz + tri_hi[i].xyz);
+    int3 q = clamp(convert_int3_sat_rtz((centre - origin.xyz) * scale.xyz), 0, 1023);
+    codes[i] = (mesh_build_spread((uint)q.x) << 2) | (mesh_build_spread((uint)q.y) << 1)
+               | mesh_build_spread((uint)q.z);
+}
+
+/* The length of the common prefix of the sorted keys (code, index) at i and i + 1 (the index
+ * breaks ties between equal codes, so that every key differs from the next). */
+inline int mesh_build_delta(global const uint *codes, int i)
+{
+    uint a = codes[i], b = codes[i + 1];
+    return a == b ? 32 + (int)clz((uint)(i ^ (i + 1))) : (int)clz(a ^ b);
+}
+
+/* The hierarchy and its boxes in one pass from the leaves up (Apetrei 2014, "Fast and simple
+ * agglomerative LBVH construction": the tree of Karras' split, each node's parent found from
+ * its range alone). A node of the range [l, r] is a child of the inner node whose split lies at
+ * the end of its range that shares the longer prefix with its neighbour: r (it is the left
+ * child) or l - 1 (the right child); inner node p's children sit at slots 1 + 2 p and 2 + 2 p,
+ * the root at slot 0. Each node writes its box (unpadded in box_lo, box_hi, with its triangle
+ * count and height as ints in w; padded in mesh_nodes) and its link at its slot, then swaps
+ * the far end of its range into the parent's cell of far_ends: the first child to arrive
+ * finds -1 there and stops, the second finds its sibling's end, merges its sibling's box and
+ * goes on as the parent. A node of at most MESH_LEAF_SIZE triangles is a leaf of them (height
+ * 0), else an inner node one higher than its higher child: the root's height is the depth;
+ * inner[p] says which the node split after key p is (its children's slots are reached). */
+kernel void mesh_build_tree(global const float4 *tri_lo, global const float4 *tri_hi, global const uint *codes,
+                            global const int *order, int n_leaves, global int *far_ends,
+                            global float4 *box_lo, global float4 *box_hi, global float4 *nodes,
+                            global int2 *links, global int *ranks, global int *inner)
+{
+    int k = get_global_id(0), n = n_leaves;
+    if (k >= n) return;
+    int id = order[k];
+    ranks[id] = k;
+    float3 lo = tri_lo[id].xyz, hi = tri_hi[id].xyz;
+    int l = k, r = k, split = -1, height = 0;
+    volatile global float4 *sibling_lo = box_lo, *sibling_hi = box_hi;
+    for (;;) {
+        int size = r - l + 1, parent, slot;
+        if (size == n) {
+            parent = -1;
+            slot = 0;
+        } else {
+            int right = r == n - 1 || (l != 0 && mesh_build_delta(codes, l - 1) > mesh_build_delta(codes, r));
+            parent = right ? l - 1 : r;
+            slot = 1 + 2 * parent + right;
+        }
+        box_lo[slot] = (float4)(lo, as_float(size));
+        box_hi[slot] = (float4)(hi, as_float(height));
+        nodes[2 * slot] = (float4)(mesh_build_pad(lo, -1.0f), 0.0f);
+        nodes[2 * slot + 1] = (float4)(mesh_build_pad(hi, 1.0f), 0.0f);
+        links[slot] = size <= MESH_LEAF_SIZE ? (int2)(l, size) : (int2)(1 + 2 * split, -1);
+        if (split >= 0) inner[split] = size > MESH_LEAF_SIZE;
+        if (parent < 0) return;
+        mem_fence(CLK_GLOBAL_MEM_FENCE);            /* the box before the swap */
+        int far = atomic_xchg(&far_ends[parent], slot & 1 ? l : r);
+        if (far < 0) return;                        /* the sibling is not done: it goes on */
+        mem_fence(CLK_GLOBAL_MEM_FENCE);
+        int sibling = slot & 1 ? slot + 1 : slot - 1;
+        float4 slo = sibling_lo[sibling], shi = sibling_hi[sibling];
+        lo = fmin(lo, slo.xyz);
+        hi = fmax(hi, shi.xyz);
+        if (slot & 1) r = far; else l = far;        /* a left child's sibling holds the right end */
+        split = parent;
+        height = r - l + 1 <= MESH_LEAF_SIZE ? 0 : maxi(height, as_int(shi.w)) + 1;
+    }
+}
+
+/* Triangle i's rows at its place k = ranks[i] in the tree's order (none where it is left out,
+ * -1): (v0, e1, e2), the shading normals at the corners (a smooth triangle's vertex normals
+ * normalised, a zero one replaced by the plane's; else the plane's normal), the material slot
+ * and i: read in the mesh set's order (a mesh's triangles lie near their vertices there),
+ * written scattered. */
+/* A vertex normal made unit where it is used and not zero, else the plane's. */
+inline float3 mesh_build_unit(float3 n, float3 plane, int use)
+{
+    float len2 = dot3(n, n);
+    return use && len2 != 0.0f ? n * rsqrt(len2) : plane;
+}
+
+kernel void mesh_build_gather(global const float *vertices, global const int *corners,
+                              global const float *vertex_normals, global const uchar *smooth,
+                              global const int *materials, global const int *ranks, int n_triangles,
+                              int has_normals, global float4 *mesh_triangles, global float4 *mesh_normals,
+                              global int *mesh_materials, global int *mesh_ids)
+{
+    int id = get_global_id(0);
+    if (id >= n_triangles) return;
+    int k = ranks[id];
+    if (k < 0) return;
+    float3 a, b, c;
+    mesh_build_corners(vertices, corners, id, &a, &b, &c);
+    float3 e1 = b - a, e2 = c - a;
+    mesh_triangles[3 * k] = (float4)(a, 0.0f);
+    mesh_triangles[3 * k + 1] = (float4)(e1, 0.0f);
+    mesh_triangles[3 * k + 2] = (float4)(e2, 0.0f);
+    float3 x = mesh_build_cross(e1, e2);
+    /* scaled to its largest component first: the squares of a huge one would overflow */
+    x /= fmax(fmax(fabs(x.x), fabs(x.y)), fabs(x.z));
+    float3 plane = x * rsqrt(dot3(x, x));
+    /* loaded whether used or not, no branch (where the mesh has no normals the host passes the
+     * vertices here, so that every load is in bounds) */
+    int3 v = vload3(id, corners);
+    int use = has_normals && smooth[id];
+    float3 n0 = mesh_build_unit(vload3(v.x, vertex_normals), plane, use);
+    float3 n1 = mesh_build_unit(vload3(v.y, vertex_normals), plane, use);
+    float3 n2 = mesh_build_unit(vload3(v.z, vertex_normals), plane, use);
+    mesh_normals[3 * k] = (float4)(n0, 0.0f);
+    mesh_normals[3 * k + 1] = (float4)(n1, 0.0f);
+    mesh_normals[3 * k + 2] = (float4)(n2, 0.0f);
+    mesh_materials[k] = materials[id];
+    mesh_ids[k] = id;
+}
+
+/* The reached slots moved together (mesh_build_compact): the children of the inner node split
+ * after key p (inner[p] set) from slots 1 + 2 p, 2 + 2 p to 1 + 2 rank[p], 2 + 2 rank[p]
+ * (rank: the inner nodes' prefix count), their links to inner nodes renumbered likewise; the
+ * root with them. Without it two thirds of the slots (those under the leaves) lay between the
+ * reached ones and the traversal of a 1M-triangle tree ran up to a quarter slower. */
+inline void mesh_build_move(global const float4 *nodes, global const int2 *links, global const int *rank,
+                            int from, int to, global float4 *mesh_nodes, global int2 *mesh_links)
+{
+    int2 link = links[from];
+    if (link.y < 0) link.x = 1 + 2 * rank[(link.x - 1) >> 1];
+    mesh_links[to] = link;
+    mesh_nodes[2 * to] = nodes[2 * from];
+    mesh_nodes[2 * to + 1] = nodes[2 * from + 1];
+}
+
+kernel void mesh_build_compact(global const float4 *nodes, global const int2 *links, global const int *inner,
+                               global const int *rank, int n_inner, global float4 *mesh_nodes,
+                               global int2 *mesh_links)
+{
+    int p = get_global_id(0);
+    if (p == 0) mesh_build_move(nodes, links, rank, 0, 0, mesh_nodes, mesh_links);
+    if (p >= n_inner || !inner[p]) return;
+    int q = rank[p];
+    mesh_build_move(nodes, links, rank, 1 + 2 * p, 1 + 2 * q, mesh_nodes, mesh_links);
+    mesh_build_move(nodes, links, rank, 2 + 2 * p, 2 + 2 * q, mesh_nodes, mesh_links);
+}
