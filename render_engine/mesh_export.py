@@ -12,6 +12,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from ..kernels.device import build_program, has_program
 from ..kernels.mesh import MeshAccelerator, MeshMaterial, SceneMeshes, empty_mesh_set, make_mesh_set, merge
 from .scene_export import is_sph_object
 
@@ -271,7 +272,8 @@ def device_meshes(depsgraph, accelerators: dict, renderer):
     last = cache.mesh_set
     mesh_set, materials, warnings = export_meshes(depsgraph, cache)
     t1 = time.perf_counter()
-    stats = {"mesh_triangles": len(mesh_set), "mesh_export_s": t1 - t0, "mesh_build_s": 0.0, "mesh_rebuilt": False,
+    stats = {"mesh_triangles": len(mesh_set), "mesh_export_s": t1 - t0, "mesh_build_s": 0.0, "mesh_compile_s": 0.0,
+             "mesh_rebuilt": False,
              "mesh_export_reused": last is not None and mesh_set is last}
     if not len(mesh_set):
         return None, warnings, stats
@@ -279,6 +281,13 @@ def device_meshes(depsgraph, accelerators: dict, renderer):
     if accelerator is None or accelerator.device is not renderer.device:
         accelerator = accelerators[id(renderer)] = MeshAccelerator(renderer.device)
     builds = accelerator.builds
+    # the device build's program compiles once per process (about a second on PoCL without
+    # its cache): timed apart, so the build's figure is the build's
+    compile_s = 0.0
+    if not has_program(renderer.device, "mesh_build"):
+        build_program(renderer.device, "mesh_build")
+        compile_s = time.perf_counter() - t1
     device_mesh = accelerator.update(mesh_set)
-    stats.update(mesh_build_s=time.perf_counter() - t1, mesh_rebuilt=accelerator.builds > builds)
+    stats.update(mesh_build_s=time.perf_counter() - t1 - compile_s, mesh_compile_s=compile_s,
+                 mesh_rebuilt=accelerator.builds > builds)
     return SceneMeshes(device_mesh, materials), warnings, stats
