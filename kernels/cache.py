@@ -1,7 +1,8 @@
 """The interior cache: a deliberate approximation for the sampled presets
 (RenderSettings.interior_cache). Deep inside one phase (each grid cell of a lattice cell sees
 only that phase within reach, CELL_ONE_PHASE, and every corner holds at least CACHE_BULK of
-its rest density) the SPH sums are smooth; the cache holds them every CACHE_CELLS cells
+its rest density) the SPH sums are smooth; the cache holds them every
+RenderSettings.cache_cells grid cells (a preset's spacing; constants.CACHE_CELLS by default)
 (each vertex's taken at a point shifted within half a grid cell, constants.CACHE_SHIFT_ALPHA),
 computed once per grid with every particle read, and samples there interpolate them
 (common.cl cached_sums) instead of reading particles: no reads and no noise in the bulk,
@@ -25,10 +26,15 @@ from .grid import GridParticles
 CACHE_BULK = 0.85
 
 
-def lattice_dims(grid: GridParticles) -> np.ndarray:
-    """Vertices per axis of the cache lattice over the grid (int32[4])."""
-    cells = -(-grid.dims[:3].astype(np.int64) // CACHE_CELLS)
-    return np.array([*(cells + 1), 0], np.int32)
+def lattice_dims(grid: GridParticles, cells: int = CACHE_CELLS) -> np.ndarray:
+    """The kernels' cache_dims of a lattice every ``cells`` grid cells over the grid (int32[4]):
+    vertices per axis, .w the spacing in grid cells (cache.cl and common.cl cache_lookup read it
+    there, so one compiled program serves every spacing)."""
+    cells = int(cells)
+    if cells < 1:
+        raise ValueError(f"the interior cache's spacing must be at least 1 grid cell, got {cells}")
+    per_axis = -(-grid.dims[:3].astype(np.int64) // cells)
+    return np.array([*(per_axis + 1), cells], np.int32)
 
 
 # Particle reads one launch of the cache build may make, about: launches stay well inside
@@ -49,18 +55,20 @@ def _launch(kernel, device, n: int, **values):
     launch(kernel, device.queue, *work_items(kernel, device.queue, n), **values)
 
 
-def build_interior_cache(grid: GridParticles, defines: dict):
-    """Build the cache of ``grid`` (no-op when built). ``defines``: the render program's (the
-    grid's kernel and support layout), so the cached sums are the renderer's own."""
+def build_interior_cache(grid: GridParticles, defines: dict, cells: int = CACHE_CELLS):
+    """Build the cache of ``grid`` every ``cells`` grid cells (RenderSettings.cache_cells); a
+    no-op when it is built at that spacing. The grid keeps one cache: one of another spacing
+    (a kept grid rendered with another preset) is replaced. ``defines``: the render program's
+    (the grid's kernel and support layout), so the cached sums are the renderer's own."""
     import pyopencl as cl
 
-    if grid.cache_built:
+    if grid.cache_built and int(grid.cache_dims[3]) == int(cells):
         return
     device = grid.device
     ctx, q, mf = device.context, device.queue, cl.mem_flags
     prog = build_program(device, "cache", defines)        # compiled once per process, not timed
     t0 = time.perf_counter()
-    dims = lattice_dims(grid)
+    dims = lattice_dims(grid, cells)
     n_cells = int(np.prod(dims[:3].astype(np.int64) - 1))
     n_vertices = int(np.prod(dims[:3].astype(np.int64)))
     cells = cl.Buffer(ctx, mf.READ_WRITE, max(n_cells, 1))

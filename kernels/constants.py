@@ -63,7 +63,10 @@ NEWTON_CONVERGED = 0.05
 # base steps per primary sample
 MAX_COARSE_STEP = 8
 
-# Interior cache (kernels/cache.py): SPH sums on a lattice every CACHE_CELLS grid cells
+# Interior cache (kernels/cache.py): SPH sums on a lattice every CACHE_CELLS grid cells, the
+# default of RenderSettings.cache_cells (a preset may set its own: kernels/scene.py PRESETS).
+# Not a define: the spacing reaches the kernels at run time in cache_dims.w, so one program
+# serves the presets and a kept grid's cache is rebuilt when a render asks for another spacing.
 CACHE_CELLS = 2
 # Each lattice vertex takes its sums at a point shifted within +-half a grid cell per axis, by
 # the R3 sequence over the vertex index (fractions of 2^32 of 1/g, 1/g^2, 1/g^3, g^4 = g + 1):
@@ -175,7 +178,6 @@ CL_CONSTANTS = {
     "SLICE_MASK": f"{SLICE_MASK}u",
     "SLICED_CELL_MAX": SLICED_CELL_MAX,
     "ROW_GAIN": f"{ROW_GAIN:.6f}f",
-    "CACHE_CELLS": CACHE_CELLS,
     "CACHE_SHIFT_ALPHA_X": f"{CACHE_SHIFT_ALPHA[0]}u",
     "CACHE_SHIFT_ALPHA_Y": f"{CACHE_SHIFT_ALPHA[1]}u",
     "CACHE_SHIFT_ALPHA_Z": f"{CACHE_SHIFT_ALPHA[2]}u",

@@ -89,7 +89,8 @@ class GridParticles:
     rest_density: np.ndarray | None = None   # per slot, measured by Renderer.prepare
     outside: int = 0            # far outliers outside the grid's box: in no cell, not drawn
     max_cell_count: int = 0     # particles in the densest cell
-    # the interior cache (kernels/cache.py), one-element placeholders and 0 dims until built
+    # the interior cache (kernels/cache.py), one-element placeholders and 0 dims until built;
+    # cache_dims.w is its lattice's spacing in grid cells (cache.lattice_dims)
     cache_values: object = None
     cache_cells: object = None
     cache_dims: np.ndarray = field(default_factory=lambda: np.zeros(4, np.int32))

@@ -428,7 +428,8 @@ class ProgressiveRender:
         self.meshes = meshes if meshes is not None and meshes.present else renderer.no_meshes()
         self.prog = renderer._grid_program(grid, self.passes, self.meshes.present)
         if settings.interior_cache:
-            build_interior_cache(grid, renderer.program_defines(grid.kernel, grid.per_particle_support))
+            build_interior_cache(grid, renderer.program_defines(grid.kernel, grid.per_particle_support),
+                                 int(settings.cache_cells))
         self.group = renderer._group(self.prog.render_pass, grid)
         ctx, mf = dev.context, cl.mem_flags
         upload = lambda arr: cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(arr, np.float32))

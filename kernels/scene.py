@@ -9,7 +9,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .constants import (FILTER_TENT_WIDTH, LD_ALPHA_STEP, LD_ROTATION_PASS, MAX_COARSE_STEP,
+from .constants import (CACHE_CELLS, FILTER_TENT_WIDTH, LD_ALPHA_STEP, LD_ROTATION_PASS, MAX_COARSE_STEP,
                         MAX_PHASES, RNG_STREAM_PIXEL_X, RNG_STREAM_PIXEL_Y, RNG_STREAM_STEP, TF_SIZE)
 from .material import PhaseMaterial, check_values, pack_materials  # noqa: F401  (pack_materials: part of the scene API)
 from .particles import ParticleDataError, holds_whole_numbers
@@ -544,7 +544,9 @@ def pack_lights(lights: list[Light]) -> np.ndarray:
 # coarse_step: the preset samples every this many of the user's steps, and on the steps between
 # only where a coarse step could jump a thin feature (render.cl may_hide); interior_step:
 # coarser steps inside one-phase bulk; interior_cache: bulk sums interpolated from a lattice
-# (kernels/cache.py); locate_volume_interfaces False: an interface between two phases drawn
+# (kernels/cache.py) every cache_cells grid cells (Fast's 3 builds the 1M demo's cache in 0.04
+# instead of 0.10 CPU s with its image unmoved; Quality's public-set error rose over its bound
+# at 3, so it keeps 2; Reference's is unused); locate_volume_interfaces False: an interface between two phases drawn
 # without a surface splits its segment at the first guess from the ends' densities, no point
 # read; screen_tolerance, screen_stride: rays on a lattice of pixels, more only where the image
 # varies, the rest interpolated (kernels/screen.py) (the five are approximations, measured in
@@ -554,13 +556,15 @@ def pack_lights(lights: list[Light]) -> np.ndarray:
 # rays included, at the user's step everywhere. Chosen from benchmarks/bench_presets.py.
 PRESETS = {
     "FAST": dict(p_min=0.05, p_max=0.3, row_stride=3.0, coarse_step=3, interior_step=1,
-                 interior_cache=True, locate_volume_interfaces=False, shadow_sampling_factor=1.0,
+                 interior_cache=True, cache_cells=3, locate_volume_interfaces=False, shadow_sampling_factor=1.0,
                  screen_tolerance=16.0, screen_stride=8),
     "QUALITY": dict(p_min=0.2, p_max=0.8, row_stride=4.0, coarse_step=2, interior_step=2,
-                    interior_cache=True, locate_volume_interfaces=False, shadow_sampling_factor=1.0,
+                    interior_cache=True, cache_cells=CACHE_CELLS, locate_volume_interfaces=False,
+                    shadow_sampling_factor=1.0,
                     screen_tolerance=8.0, screen_stride=4),
     "REFERENCE": dict(p_min=1.0, p_max=1.0, row_stride=4.0, coarse_step=1, interior_step=1,
-                      interior_cache=False, locate_volume_interfaces=True, shadow_sampling_factor=1.0,
+                      interior_cache=False, cache_cells=CACHE_CELLS, locate_volume_interfaces=True,
+                      shadow_sampling_factor=1.0,
                       screen_tolerance=0.0, screen_stride=4),
 }
 
@@ -650,6 +654,8 @@ class RenderSettings:
                                      # read with stride visit / p_j (1: whole rows, cheapest, noisiest)
     interior_cache: bool = False     # bulk samples interpolate cached sums (kernels/cache.py): an
                                      # approximation, no reads and no noise deep inside a phase
+    cache_cells: int = CACHE_CELLS   # its lattice's spacing, grid cells (1-4): more builds faster
+                                     # (vertices go with 1 / cache_cells^3), interpolates farther
     screen_tolerance: float = 0.0    # adaptive screen sampling (kernels/screen.py): a block of pixels
                                      # whose traced corners differ by at most this many display levels
                                      # (0-255) is interpolated, an approximation; 0: every pixel traced
@@ -697,6 +703,8 @@ class RenderSettings:
             raise ValueError(f"free_surface_level must lie in [0, 1), got {self.free_surface_level}")
         if not (1.0 <= self.row_stride <= 1e6):
             raise ValueError(f"row_stride must lie in [1, 1e6], got {self.row_stride}")
+        if not (1 <= int(self.cache_cells) <= 4):
+            raise ValueError(f"cache_cells must lie in [1, 4] grid cells, got {self.cache_cells}")
         if int(self.interior_step) not in (1, 2, 4):
             raise ValueError(f"interior_step must be 1, 2 or 4 coarse steps, got {self.interior_step}")
         if not (1 <= int(self.coarse_step) <= MAX_COARSE_STEP) or int(self.coarse_step) != self.coarse_step:

@@ -206,7 +206,8 @@ class FinalRender:
         self.prepared_ahead = ahead is not None
         if self.engine.is_animation:                  # the next frame's, while this one renders
             # after this frame's grid replaced the last one: at most two grids on the device
-            next_frame.start(self.scene, self.depsgraph, renderer, key, self.settings.interior_cache, grid)
+            cache_cells = int(self.settings.cache_cells) if self.settings.interior_cache else 0
+            next_frame.start(self.scene, self.depsgraph, renderer, key, cache_cells, grid)
         try:
             self._render_grid(exported, camera, renderer, grid, t0)
         except BaseException as exc:

@@ -160,10 +160,12 @@ class NextFrame:
         job, self.job = self.job, None
         return job
 
-    def start(self, scene, depsgraph, renderer, key: tuple, interior_cache: bool, grid=None):
+    def start(self, scene, depsgraph, renderer, key: tuple, cache_cells: int, grid=None):
         """Prepare the grid of the frame after ``scene.frame_current`` in the worker, when
         the scene is one the prediction covers and, judged by this frame's ``grid``, two
-        such grids fit the device; the job or None."""
+        such grids fit the device; the job or None. ``cache_cells``: the spacing of the
+        interior cache the frame's settings render with (RenderSettings.cache_cells), built
+        ahead with the grid; 0: none."""
         self.discard()
         if not (PREPARE_AHEAD if PREPARE_AHEAD is not None else not renderer.device.runs_on_host):
             return None
@@ -182,7 +184,7 @@ class NextFrame:
         if self._executor is None:
             self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sph-next-frame")
         future = self._executor.submit(_prepare, renderer, snapshot, path, read_phase, kernel, bins, iterations,
-                                       interior_cache, stop)
+                                       cache_cells, stop)
         self.job = _Job(key, path, future, stop)
         return self.job
 
@@ -223,7 +225,7 @@ class NextFrame:
             self._executor = None
 
 
-def _prepare(renderer, snapshot, path, read_phase, kernel, bins, iterations, interior_cache, stop):
+def _prepare(renderer, snapshot, path, read_phase, kernel, bins, iterations, cache_cells, stop):
     """The worker: decode (through the read-ahead's cache), predict, build. (predicted
     ParticleSet, grid) or None; never raises (the frame then builds its own grid)."""
     import pyopencl as cl
@@ -242,8 +244,9 @@ def _prepare(renderer, snapshot, path, read_phase, kernel, bins, iterations, int
         worker = Renderer(device=device, defines=renderer.defines)
         grid = worker.prepare(predicted, kernel, bins, iterations, cancel=stop.is_set)
         try:
-            if interior_cache:
-                build_interior_cache(grid, worker.program_defines(grid.kernel, grid.per_particle_support))
+            if cache_cells:
+                build_interior_cache(grid, worker.program_defines(grid.kernel, grid.per_particle_support),
+                                     cache_cells)
             device.queue.finish()
         except BaseException:
             grid.release()

@@ -3,11 +3,12 @@ Its lattice values are the exact SPH sums at their (shifted) points; it covers t
 phase only (no lattice cell touches a free surface or an interface); interpolating it changes a
 Reference render by a bounded amount; it reads no particle where it applies; and it never touches
 what must stay exact (the Reference preset, the Column Density pass)."""
+import dataclasses
+
 import numpy as np
 import pytest
 
 from kernels.cache import CACHE_BULK, build_interior_cache, lattice_dims
-from kernels.constants import CACHE_CELLS
 from kernels.scene import PRESETS, Camera, PhaseMaterial, RenderSettings, make_particle_set, preset_fields
 
 S = 0.05
@@ -29,6 +30,17 @@ def two_phases(renderer):
     return ps, grid
 
 
+# the presets' spacings (Quality 2, Fast 3): the lattice tests hold at each
+SPACINGS = sorted({f["cache_cells"] for f in PRESETS.values()})
+
+
+def at_spacing(renderer, grid, cells):
+    """The grid's cache rebuilt every ``cells`` grid cells (the module's grid is shared)."""
+    build_interior_cache(grid, renderer.program_defines(grid.kernel), cells)
+    assert int(grid.cache_dims[3]) == cells
+    return grid
+
+
 def cache_arrays(renderer, grid):
     import pyopencl as cl
     dims = grid.cache_dims[:3]
@@ -48,25 +60,38 @@ def vertex_points(grid, idx):
     v = np.stack([idx % dims[0], idx // dims[0] % dims[1], idx // (dims[0] * dims[1])], -1)
     g = 1.22074408460575947536
     shift = np.stack([(idx * g ** -k) % 1.0 for k in (1, 2, 3)], -1) - 0.5
-    return grid.origin[:3].astype(np.float64) + (v * CACHE_CELLS + shift) * grid.origin[3]
+    return grid.origin[:3].astype(np.float64) + (v * int(grid.cache_dims[3]) + shift) * grid.origin[3]
 
 
-def test_vertex_shifts_spread_over_a_grid_cell(renderer, two_phases):
+def test_the_lattice_spacing_reaches_the_kernels_in_cache_dims_w(renderer, two_phases):
+    _, grid = two_phases
+    for cells in SPACINGS:
+        dims = lattice_dims(grid, cells)
+        assert dims[3] == cells and np.array_equal(dims[:3], -(-grid.dims[:3] // cells) + 1)
+    assert SPACINGS == [2, 3] and PRESETS["FAST"]["cache_cells"] == 3 and PRESETS["QUALITY"]["cache_cells"] == 2
+    assert RenderSettings().cache_cells == 2                    # the default (Custom, the kernels API)
+    with pytest.raises(ValueError, match="cache_cells"):
+        RenderSettings(cache_cells=0).validate()
+
+
+@pytest.mark.parametrize("cells", SPACINGS)
+def test_vertex_shifts_spread_over_a_grid_cell(renderer, two_phases, cells):
     """The shifts sample a lattice's density ripple at all its phases: uniform over +-half a
     cell per axis (mean 0, variance 1/12), not one offset for all."""
-    _, grid = two_phases
+    grid = at_spacing(renderer, two_phases[1], cells)
     idx = np.arange(int(np.prod(grid.cache_dims[:3])))
     dims = grid.cache_dims[:3]
     v = np.stack([idx % dims[0], idx // dims[0] % dims[1], idx // (dims[0] * dims[1])], -1)
-    shift = (vertex_points(grid, idx) - grid.origin[:3]) / grid.origin[3] - v * CACHE_CELLS
-    assert np.all(np.abs(shift) <= 0.5)
-    assert np.all(np.abs(shift.mean(axis=0)) < 0.02) and np.allclose(shift.var(axis=0), 1 / 12, rtol=0.05)
+    shift = (vertex_points(grid, idx) - grid.origin[:3]) / grid.origin[3] - v * cells
+    assert np.all(np.abs(shift) <= 0.5 + 1e-9)
+    assert np.all(np.abs(shift.mean(axis=0)) < 0.03) and np.allclose(shift.var(axis=0), 1 / 12, rtol=0.05)
 
 
-def test_lattice_values_are_the_exact_sums(renderer, two_phases):
-    _, grid = two_phases
+@pytest.mark.parametrize("spacing", SPACINGS)
+def test_lattice_values_are_the_exact_sums(renderer, two_phases, spacing):
+    grid = at_spacing(renderer, two_phases[1], spacing)
     values, cells = cache_arrays(renderer, grid)
-    assert np.array_equal(grid.cache_dims[:3], lattice_dims(grid)[:3])
+    assert np.array_equal(grid.cache_dims, lattice_dims(grid, spacing))
     used = np.flatnonzero(values[:, 3] >= 0)
     assert len(used) > 100
     k = values[used, 3].astype(int)
@@ -76,17 +101,19 @@ def test_lattice_values_are_the_exact_sums(renderer, two_phases):
     assert np.allclose(values[used, 1], attr[rows, k], rtol=1e-5, atol=1e-3)
 
 
-def test_only_the_bulk_of_one_phase_is_cached(renderer, two_phases):
+@pytest.mark.parametrize("spacing", SPACINGS)
+def test_only_the_bulk_of_one_phase_is_cached(renderer, two_phases, spacing):
     ps, grid = two_phases
+    grid = at_spacing(renderer, grid, spacing)
     values, cells = cache_arrays(renderer, grid)
     dims = grid.cache_dims[:3] - 1
     cached = np.flatnonzero(cells > 0)
-    assert len(cached) > 20                                   # the bulk of each phase
+    assert len(cached) > 20 / (spacing / 2) ** 3              # the bulk of each phase
     assert set(np.unique(cells[cached])) == {1, 2}
     # every corner of a cached lattice cell is its phase's bulk, and no particle of another
     # phase lies within a support of any point of it
     c = np.stack([cached % dims[0], cached // dims[0] % dims[1], cached // (dims[0] * dims[1])], -1)
-    w = grid.origin[3] * CACHE_CELLS
+    w = grid.origin[3] * spacing
     lo = grid.origin[:3] + c * w
     rest = grid.rest_density
     for corner in range(8):
@@ -144,17 +171,37 @@ def test_reference_preset_and_column_density_stay_exact(renderer, two_phases):
     assert np.array_equal(plain, cached)
 
 
-def test_cache_is_built_once_per_grid_and_released_with_it(renderer):
+def test_cache_is_built_once_per_grid_and_spacing_and_released_with_it(renderer):
+    """A kept grid keeps one cache: a render at the spacing it has reuses it, one with another
+    preset's spacing (Fast 3, Quality 2) rebuilds it, and the images are those of a fresh grid."""
     ps = make_particle_set(lattice((16, 16, 16)), 2.5 * S)
     grid = renderer.prepare(ps)
     assert not grid.cache_built and int(grid.cache_dims[0]) == 0
     cam = Camera.look_at((0.4, 0.4, 3), (0.4, 0.4, 0.4), up=(0, 1, 0), orthographic=True, ortho_scale=1.2)
     mats = [PhaseMaterial(emission=1.0 * S ** 3, absorption=1.0 * S ** 3)]
-    renderer.render(grid, ps, cam, mats, RenderSettings(**preset_fields("FAST")), 8, 8)
-    assert grid.cache_built and "interior_cache" in grid.timings_ms
+    fast, quality = (RenderSettings(transparent=True, seed=3, **preset_fields(p)) for p in ("FAST", "QUALITY"))
+    image = lambda g, st: renderer.render(g, ps, cam, mats, st, 24, 24).rgba
+
+    def fresh(st):
+        g = renderer.prepare(ps)
+        try:
+            return image(g, st), int(g.cache_dims[3])
+        finally:
+            g.release()
+
+    first_fast = image(grid, fast)
+    assert grid.cache_built and "interior_cache" in grid.timings_ms and int(grid.cache_dims[3]) == 3
     first = grid.cache_values
-    renderer.render(grid, ps, cam, mats, RenderSettings(**preset_fields("QUALITY")), 8, 8)
-    assert grid.cache_values is first                            # not rebuilt
+    assert np.array_equal(image(grid, fast), first_fast) and grid.cache_values is first    # not rebuilt
+    kept_quality = image(grid, quality)
+    assert grid.cache_values is not first and int(grid.cache_dims[3]) == 2                 # rebuilt at 2
+    assert np.array_equal(grid.cache_dims, lattice_dims(grid, 2))
+    fresh_quality, fresh_cells = fresh(quality)
+    assert fresh_cells == 2 and np.array_equal(kept_quality, fresh_quality)
+    again_fast = image(grid, fast)
+    assert int(grid.cache_dims[3]) == 3 and np.array_equal(again_fast, first_fast)
+    # and the spacing is the kernels' own: Fast's fields at 2 give another image
+    assert not np.array_equal(first_fast, image(grid, dataclasses.replace(fast, cache_cells=2)))
     grid.release()
     assert grid.cache_values is None and not grid.cache_built
 

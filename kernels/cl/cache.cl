@@ -1,21 +1,21 @@
 /* The interior cache (kernels/cache.py; read by cached_sums in common.cl): the SPH sums of
- * one phase on a lattice every CACHE_CELLS grid cells, where a lattice cell lies in the bulk
+ * one phase on a lattice every cache_dims.w grid cells (RenderSettings.cache_cells), where a lattice cell lies in the bulk
  * of that phase. A deliberate approximation, off unless RenderSettings.interior_cache. */
 
-/* Per lattice cell, a candidate: phase + 1 when each of its CACHE_CELLS^3 grid cells sees only
+/* Per lattice cell, a candidate: phase + 1 when each of its cache_dims.w^3 grid cells sees only
  * that phase within the support's reach (CELL_ONE_PHASE; all inside the grid), else 0.
- * cache_dims: lattice vertices per axis. */
+ * cache_dims: lattice vertices per axis, .w the lattice's spacing in grid cells. */
 kernel void cache_candidates(int4 grid_dims, global const uchar *cell_flags, int4 cache_dims, global uchar *out)
 {
     int n = get_global_id(0);
     int nx = cache_dims.x - 1, ny = cache_dims.y - 1, nz = cache_dims.z - 1;
     if (n >= nx * ny * nz) return;
     int cx = n % nx, cy = (n / nx) % ny, cz = n / (nx * ny);
-    int phase = -1;
-    for (int dz = 0; dz < CACHE_CELLS; ++dz)
-    for (int dy = 0; dy < CACHE_CELLS; ++dy)
-    for (int dx = 0; dx < CACHE_CELLS; ++dx) {
-        int4 c = (int4)(cx * CACHE_CELLS + dx, cy * CACHE_CELLS + dy, cz * CACHE_CELLS + dz, 0);
+    int phase = -1, s = cache_dims.w;
+    for (int dz = 0; dz < s; ++dz)
+    for (int dy = 0; dy < s; ++dy)
+    for (int dx = 0; dx < s; ++dx) {
+        int4 c = (int4)(cx * s + dx, cy * s + dy, cz * s + dz, 0);
         uint f = cell_inside(c, grid_dims) ? cell_flags[cell_linear(c, grid_dims)] : 0u;
         int k = (f & CELL_ONE_PHASE) ? cell_phase_of(f) : -2;
         if (phase == -1) phase = k;
@@ -47,7 +47,7 @@ kernel void cache_vertices(PARTICLE_ARGS, uint first, uint count, global float4 
      * sampled at all its phases, not at one */
     uint3 r = (uint3)((uint)n * CACHE_SHIFT_ALPHA_X, (uint)n * CACHE_SHIFT_ALPHA_Y, (uint)n * CACHE_SHIFT_ALPHA_Z);
     float3 shift = convert_float3(r >> 8) * (1.0f / 16777216.0f) - 0.5f;
-    float3 x = grid_origin.xyz + (float3)((float)vx, (float)vy, (float)vz) * (grid_origin.w * CACHE_CELLS)
+    float3 x = grid_origin.xyz + (float3)((float)vx, (float)vy, (float)vz) * (grid_origin.w * cache_dims.w)
              + shift * grid_origin.w;
     /* each particle's phase tested: the shifted point may lie up to half a grid cell outside
      * the candidate's cells, beyond the reach (CELL_ONE_PHASE) that would make every particle

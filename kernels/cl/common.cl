@@ -402,12 +402,13 @@ inline float3 sph_sums_of_phase(PARTICLE_ARGS, float3 x, int k)
 
 /* The interior cache, a deliberate approximation (RenderSettings.interior_cache;
  * kernels/cache.py): the sums of a phase at a lattice of cache_dims.xyz vertices every
- * CACHE_CELLS cells from the grid origin, where a lattice cell lies in that phase's bulk
+ * cache_dims.w cells (RenderSettings.cache_cells) from the grid origin, where a lattice cell lies in that phase's bulk
  * (cache_cells: phase + 1, else 0). cache_lookup: the phase of x's lattice cell (-1: none),
  * the linear index of its lower corner and x's fraction in it. */
 inline int cache_lookup(PARTICLE_ARGS, float3 x, int *corner, float3 *frac)
 {
-    float3 u = (x - grid_origin.xyz) / (grid_origin.w * CACHE_CELLS);
+    if (cache_dims.w <= 0) return -1;             /* not built: no spacing to divide by */
+    float3 u = (x - grid_origin.xyz) / (grid_origin.w * cache_dims.w);
     int cx = floori(maxf(u.x, -1.0f)), cy = floori(maxf(u.y, -1.0f)), cz = floori(maxf(u.z, -1.0f));
     int nx = cache_dims.x - 1, ny = cache_dims.y - 1, nz = cache_dims.z - 1;
     if (cx < 0 || cy < 0 || cz < 0 || cx >= nx || cy >= ny || cz >= nz) return -1;
