@@ -68,6 +68,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from harness import code_state, covered_rmse, interleaved, load_average, measure, pyplot, save_figure, with_foreign_load, write_csv  # noqa: E402,I001
 from scenes import SCENES, lattice  # noqa: E402
 from kernels.cache import build_interior_cache  # noqa: E402
+from kernels.constants import CACHE_CELLS  # noqa: E402
 from kernels.renderer import Renderer  # noqa: E402
 from kernels.scene import (PRESETS, Camera, PhaseMaterial, RenderSettings, camera_rays, clip_box,  # noqa: E402
                            make_particle_set, preset_fields)
@@ -102,15 +103,22 @@ def render_once(r, grid, ps, mats, cam, size, fields, seed):
     return run.value, run.cpu_s, run.wall_s
 
 
-def measure_configurations(r, grid, ps, mats, cam, size, repeat):
-    """Rows of every configuration (medians over the round-robin repeats)."""
+def spacing(fields) -> int:
+    """The interior cache's lattice spacing a configuration renders with (its preset's)."""
+    return int(fields.get("cache_cells", CACHE_CELLS))
+
+
+def measure_configurations(r, grids, ps, mats, cam, size, repeat):
+    """Rows of every configuration (medians over the round-robin repeats). ``grids``: one grid
+    per cache spacing, its cache built (a grid keeps one cache: the round-robin would rebuild
+    it inside the timed renders at every change of spacing)."""
     configs = configurations()
-    render_once(r, grid, ps, mats, cam, (16, 16), configs["REFERENCE"], 0)       # warm-up: build
+    render_once(r, grids[CACHE_CELLS], ps, mats, cam, (16, 16), configs["REFERENCE"], 0)   # warm-up: build
     runs = {name: [] for name in configs}
     for seed in range(repeat):                                                   # round-robin
         ref = None
         for name, fields in configs.items():
-            res, cpu, wall = render_once(r, grid, ps, mats, cam, size, fields, seed)
+            res, cpu, wall = render_once(r, grids[spacing(fields)], ps, mats, cam, size, fields, seed)
             if name == "REFERENCE":
                 ref = res.rgba
             runs[name].append((res, cpu, wall))
@@ -563,10 +571,16 @@ def main(argv=None):
         warm = r.prepare(make_particle_set(lattice((0, 0, 0), (0.3, 0.3, 0.3), 0.05, None), 0.125))
         build_interior_cache(warm, defines)      # the driver compiles at the first launch: not the build's time
         warm.release()
-        c0 = time.process_time()
-        build_interior_cache(grid, defines)
-        cache_cpu = time.process_time() - c0
-        rows = measure_configurations(r, grid, ps, mats, cam, size, args.repeat)
+        grids, cache_cpus, cache_mss = {CACHE_CELLS: grid}, {}, {}
+        for cells in sorted({spacing(f) for f in configurations().values()}):
+            g = grids.setdefault(cells, r.prepare(ps))
+            c0 = time.process_time()
+            build_interior_cache(g, defines, cells)
+            cache_cpus[cells], cache_mss[cells] = time.process_time() - c0, g.timings_ms["interior_cache"]
+        rows = measure_configurations(r, grids, ps, mats, cam, size, args.repeat)
+        for cells, g in grids.items():
+            if g is not grid:
+                g.release()
         ref = next(x for x in rows if x["config"] == "REFERENCE")
         gather = TightGather(r, grid, ps, cam, size)
         gather.time()                                                  # warm-up
@@ -576,16 +590,19 @@ def main(argv=None):
         prof = profile_reference(r, grid, ps, mats, cam, size, gather, args.profile_rounds)
         profiles.append({"scene": name, "particles": ps.count, "reference_over_gather": ratio,
                          "reference_reads_per_cpu_s": ref_rate, "gather_reads_per_cpu_s": reads_per_s, **prof})
-        cache_ms = grid.timings_ms["interior_cache"]
+        cache_ms = cache_mss[CACHE_CELLS]
+        builds = ", ".join(f"every {c} cells {cache_mss[c]:.0f} ms ({cache_cpus[c]:.2f} cpu s)" for c in sorted(cache_mss))
         print(f"\n=== {name}: {ps.count:,} particles, {size[0]}x{size[1]}, support {grid.support:.4g}, "
-              f"preprocessing {sum(grid.timings_ms.values()) - cache_ms:.0f} ms + interior cache {cache_ms:.0f} ms "
-              f"({cache_cpu:.2f} cpu s, once per frame) ===")
+              f"preprocessing {sum(grid.timings_ms.values()) - cache_ms:.0f} ms + interior cache {builds}, "
+              f"once per frame ===")
         print(f"{'configuration':>26} {'cpu s':>7} {'wall s':>7} {'Macc':>8} {'traced':>7} {'RMSE':>6} {'speedup':>8}"
               f" {'wall':>7}  Pareto  speedup with the cache's build in one pass")
         ref_cpu = ref["cpu_s"]
         for x in rows:
-            cached = configurations()[x["config"]].get("interior_cache", False)
-            x["speedup_with_cache_build"] = ref_cpu / (x["cpu_s"] + cache_cpu) if cached else x["speedup"]
+            fields = configurations()[x["config"]]
+            cached = fields.get("interior_cache", False)
+            x["speedup_with_cache_build"] = (ref_cpu / (x["cpu_s"] + cache_cpus[spacing(fields)]) if cached
+                                             else x["speedup"])
             mark = '*' if x['pareto'] else (' ' if cached else '')
             with_build = f"       {x['speedup_with_cache_build']:.2f}x" if cached else ""
             print(f"{x['config']:>26} {x['cpu_s']:>7.2f} {x['wall_s']:>7.2f} {x['macc']:>8.1f} {x['traced']:>7.0%} "
@@ -598,8 +615,10 @@ def main(argv=None):
               f"reads inside the support {inside:.0%}")
         print_profiles(profiles[-1:])
         for x in rows:
+            cells = spacing(configurations()[x["config"]])
             x.update(scene=name, particles=ps.count, tight_reads_per_cpu_s=reads_per_s, inside_share=inside,
-                     reference_over_gather=ratio, cache_build_ms=cache_ms, cache_build_cpu_s=cache_cpu)
+                     reference_over_gather=ratio, cache_cells=cells, cache_build_ms=cache_mss[cells],
+                     cache_build_cpu_s=cache_cpus[cells])
         all_rows += rows
         grid = None
     print_profiles(profiles)
