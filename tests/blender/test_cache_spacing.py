@@ -1,0 +1,81 @@
+"""The interior cache's lattice spacing per preset (RenderSettings.cache_cells: Fast 3 grid
+cells, Quality 2, Custom the default) from the Blender side: render_settings() carries it, the
+next frame's grid is built ahead at the frame's spacing (so the frame does not rebuild it), and
+a kept grid rendered with Fast, then Quality, then Fast has its cache rebuilt at each change."""
+import sys
+
+import bpy
+import pytest
+
+from conftest import ADDON, add_camera
+from test_import_series import importer, write_fluid_series
+
+FRAMES = 3
+
+
+def module(name):
+    return sys.modules[f"{ADDON}.{name}"]
+
+
+@pytest.fixture
+def builds(monkeypatch):
+    """Every build_interior_cache call: (spacing asked, spacing the grid's cache had, built ahead)."""
+    cache = module("kernels.cache")
+    real, calls = cache.build_interior_cache, []
+
+    def recording(grid, defines, cells=cache.CACHE_CELLS):
+        import threading
+        calls.append((int(cells), int(grid.cache_dims[3]), threading.current_thread().name.startswith("sph-next")))
+        return real(grid, defines, cells)
+
+    monkeypatch.setattr(cache, "build_interior_cache", recording)
+    monkeypatch.setattr(module("kernels.renderer"), "build_interior_cache", recording)
+    return calls
+
+
+@pytest.fixture
+def series(scene, tmp_path):
+    paths, _ = write_fluid_series(tmp_path, "Fluid", [1500] * FRAMES, (0.3, 0.0, 0.3), 5)
+    scene.frame_start, scene.frame_end = 1, FRAMES
+    scene.frame_set(1)
+    obj = importer()(bpy.context, [paths[0]])
+    add_camera(scene)
+    engine = module("render_engine")
+    engine.final_grids.release()
+    yield obj
+    module("render_engine.next_frame").PREPARE_AHEAD = None
+    engine.final_grids.release()
+
+
+def test_each_preset_carries_its_spacing(scene):
+    from kernels.constants import CACHE_CELLS
+    final = module("render_engine.final")
+    expect = {"FAST": 3, "QUALITY": 2, "REFERENCE": 2, "CUSTOM": CACHE_CELLS}
+    for preset, cells in expect.items():
+        scene.sph.preset = preset
+        assert final.render_settings(scene).cache_cells == cells
+    assert CACHE_CELLS == 2
+
+
+def test_the_next_frame_is_built_ahead_at_the_frames_spacing(scene, series, tmp_path, builds):
+    scene.sph.preset = "FAST"
+    module("render_engine.next_frame").PREPARE_AHEAD = True
+    scene.render.image_settings.file_format = "OPEN_EXR"
+    scene.render.filepath = str(tmp_path / "f_")
+    bpy.ops.render.render(animation=True)
+    ahead = [c for c in builds if c[2]]
+    assert len(ahead) == FRAMES - 1 and all(c[:2] == (3, 0) for c in ahead)     # fresh grids, at 3
+    frames = [c for c in builds if not c[2]]
+    assert frames[0][:2] == (3, 0)                               # frame 1 builds its own
+    assert all(c[:2] == (3, 3) for c in frames[1:])              # later frames find theirs built
+
+
+def test_a_kept_grid_rebuilds_its_cache_at_each_change_of_preset(scene, series, tmp_path, builds):
+    module("render_engine.next_frame").PREPARE_AHEAD = False
+    scene.render.filepath = str(tmp_path / "still.png")
+    for preset in ("FAST", "FAST", "QUALITY", "FAST"):
+        scene.sph.preset = preset
+        bpy.ops.render.render(write_still=True)
+    # one grid throughout (each call finds the spacing the one before built): built at 3, kept,
+    # rebuilt at 2, rebuilt at 3
+    assert [c[:2] for c in builds] == [(3, 0), (3, 3), (2, 3), (3, 2)]
