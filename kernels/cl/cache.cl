@@ -1,6 +1,7 @@
 /* The interior cache (kernels/cache.py; read by cached_sums in common.cl): the SPH sums of
  * one phase on a lattice every cache_dims.w grid cells (RenderSettings.cache_cells), where a
- * lattice cell lies in the bulk of that phase. A deliberate approximation, off unless RenderSettings.interior_cache. */
+ * lattice cell lies in the bulk of that phase. A deliberate approximation, off unless
+ * RenderSettings.interior_cache. */
 
 /* Per lattice cell, a candidate: phase + 1 when each of its cache_dims.w^3 grid cells sees only
  * that phase within the support's reach (CELL_ONE_PHASE; all inside the grid), else 0.

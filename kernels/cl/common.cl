@@ -403,8 +403,8 @@ inline float3 sph_sums_of_phase(PARTICLE_ARGS, float3 x, int k)
 /* The interior cache, a deliberate approximation (RenderSettings.interior_cache;
  * kernels/cache.py): the sums of a phase at a lattice of cache_dims.xyz vertices every
  * cache_dims.w cells (RenderSettings.cache_cells) from the grid origin, where a lattice cell
- * lies in that phase's bulk (cache_cells: phase + 1, else 0). cache_lookup: the phase of x's lattice cell (-1: none),
- * the linear index of its lower corner and x's fraction in it. */
+ * lies in that phase's bulk (cache_cells: phase + 1, else 0). cache_lookup: the phase of x's
+ * lattice cell (-1: none), the linear index of its lower corner and x's fraction in it. */
 inline int cache_lookup(PARTICLE_ARGS, float3 x, int *corner, float3 *frac)
 {
     if (cache_dims.w <= 0) return -1;             /* not built: no spacing to divide by */
