@@ -7,8 +7,8 @@ import sys
 import bpy
 import pytest
 
-from conftest import ADDON, add_camera
-from test_import_series import importer, write_fluid_series
+from conftest import ADDON
+from test_import_series import imported_series
 
 FRAMES = 3
 
@@ -35,13 +35,8 @@ def builds(monkeypatch):
 
 @pytest.fixture
 def series(scene, tmp_path):
-    paths, _ = write_fluid_series(tmp_path, "Fluid", [1500] * FRAMES, (0.3, 0.0, 0.3), 5)
-    scene.frame_start, scene.frame_end = 1, FRAMES
-    scene.frame_set(1)
-    obj = importer()(bpy.context, [paths[0]])
-    add_camera(scene)
+    obj, _ = imported_series(scene, tmp_path, FRAMES)
     engine = module("render_engine")
-    engine.final_grids.release()
     yield obj
     module("render_engine.next_frame").PREPARE_AHEAD = None
     engine.final_grids.release()

@@ -108,3 +108,16 @@ def test_next_frame_is_read_ahead_in_the_background(scene, tmp_path):
     scene.frame_set(3)
     assert sequence.cache_info()["misses"] == misses       # served from the cache
     assert len(obj.data.vertices) == 3000
+
+
+def imported_series(scene, tmp_path, frames: int):
+    """A numbered fluid series of ``frames`` files of 1500 particles imported as a user does,
+    the scene's frame range set to it at frame 1, a camera added and the kept grid released
+    (the animation tests' starting point)."""
+    paths, data = write_fluid_series(tmp_path, "Fluid", [1500] * frames, (0.3, 0.0, 0.3), 5)
+    scene.frame_start, scene.frame_end = 1, frames
+    scene.frame_set(1)
+    obj = importer()(bpy.context, [paths[0]])
+    add_camera(scene)
+    sys.modules[f"{ADDON}.render_engine"].final_grids.release()
+    return obj, data

@@ -465,15 +465,21 @@ def test_a_point_lamp_lights_the_meshes_as_in_cycles(stage, scene, tmp_path):
     assert abs(cycles[..., 0].max() / (0.3 * 100 / (4 * math.pi * 0.25) / math.pi) - 1) < 0.02
 
 
-def test_the_world_lights_an_open_plane_as_in_cycles(stage, scene, tmp_path):
-    """A grey world and no sun: a plane that sees only sky reads albedo x the world's radiance,
-    in the engine (its ambient term) and in Cycles (the sky's light over the hemisphere)."""
+def grey_world_only(scene, stage):
+    """No sun, a world of grey 0.25 (its colour and its Background node, which Cycles uses),
+    Cycles at 64 samples: the world alone lights the meshes."""
     stage["sun"].data.energy = 0.0
     world = scene.world
     world.color = (0.25, 0.25, 0.25)
     if world.node_tree is not None:
         next(n for n in world.node_tree.nodes if n.type == "BACKGROUND").inputs["Color"].default_value = (0.25, 0.25, 0.25, 1)
     scene.cycles.samples = 64
+
+
+def test_the_world_lights_an_open_plane_as_in_cycles(stage, scene, tmp_path):
+    """A grey world and no sun: a plane that sees only sky reads albedo x the world's radiance,
+    in the engine (its ambient term) and in Cycles (the sky's light over the hemisphere)."""
+    grey_world_only(scene, stage)
     ortho_camera(scene, (8.0, 5.0, PLANE_Z), (0.0, 0.0, -1.0), 0.5)       # far from the cube and the slab
     cycles = render(scene, tmp_path, "cycles", "CYCLES")["Combined"][..., 0].mean()
     ours = render(scene, tmp_path, "ours")["Combined"][..., 0]
@@ -623,12 +629,7 @@ def test_glossy_planes_under_a_grey_world_equal_cycles(stage, scene, tmp_path):
     """The world's light reflected by a metal, the default dielectric and the tinted metal and
     dielectric (the engine's ambient term times the lobes' albedo toward the viewer): within
     1 % of Cycles' (measured at most 0.05 %; Cycles samples the world, 64 samples)."""
-    stage["sun"].data.energy = 0.0
-    world = scene.world
-    world.color = (0.25, 0.25, 0.25)
-    if world.node_tree is not None:
-        next(n for n in world.node_tree.nodes if n.type == "BACKGROUND").inputs["Color"].default_value = (0.25, 0.25, 0.25, 1)
-    scene.cycles.samples = 64
+    grey_world_only(scene, stage)
     errors = _glossy_errors(scene, stage, tmp_path, [GLOSSY_CASES[k] for k in (0, 3, 6, 7)], (50,))
     for key, (got, want) in errors.items():
         assert np.all(np.abs(got / want - 1) < 0.01), (key, got, want)

@@ -9,8 +9,8 @@ import bpy
 import numpy as np
 import pytest
 
-from conftest import ADDON, add_camera, read_exr
-from test_import_series import importer, write_fluid_series
+from conftest import ADDON, read_exr
+from test_import_series import imported_series
 
 FRAMES = 4
 
@@ -25,13 +25,8 @@ def counts():
 
 @pytest.fixture
 def series(scene, tmp_path):
-    paths, data = write_fluid_series(tmp_path, "Fluid", [1500] * FRAMES, (0.3, 0.0, 0.3), 5)
-    scene.frame_start, scene.frame_end = 1, FRAMES
-    scene.frame_set(1)
-    obj = importer()(bpy.context, [paths[0]])
-    add_camera(scene)
+    obj, _ = imported_series(scene, tmp_path, FRAMES)
     engine = module("render_engine")
-    engine.final_grids.release()
     module("render_engine.particle_cache").reset_counters()
     yield obj
     module("render_engine.next_frame").PREPARE_AHEAD = None
