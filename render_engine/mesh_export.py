@@ -273,7 +273,7 @@ def device_meshes(depsgraph, accelerators: dict, renderer):
     mesh_set, materials, warnings = export_meshes(depsgraph, cache)
     t1 = time.perf_counter()
     stats = {"mesh_triangles": len(mesh_set), "mesh_export_s": t1 - t0, "mesh_build_s": 0.0, "mesh_compile_s": 0.0,
-             "mesh_rebuilt": False,
+             "mesh_program_built": False, "mesh_rebuilt": False,
              "mesh_export_reused": last is not None and mesh_set is last}
     if not len(mesh_set):
         return None, warnings, stats
@@ -284,10 +284,11 @@ def device_meshes(depsgraph, accelerators: dict, renderer):
     # the device build's program compiles once per process (about a second on PoCL without
     # its cache): timed apart, so the build's figure is the build's
     compile_s = 0.0
-    if not has_program(renderer.device, "mesh_build"):
+    program_built = not has_program(renderer.device, "mesh_build")
+    if program_built:
         build_program(renderer.device, "mesh_build")
         compile_s = time.perf_counter() - t1
     device_mesh = accelerator.update(mesh_set)
     stats.update(mesh_build_s=time.perf_counter() - t1 - compile_s, mesh_compile_s=compile_s,
-                 mesh_rebuilt=accelerator.builds > builds)
+                 mesh_program_built=program_built, mesh_rebuilt=accelerator.builds > builds)
     return SceneMeshes(device_mesh, materials), warnings, stats

@@ -259,7 +259,7 @@ def test_the_tree_is_rebuilt_only_when_the_meshes_change(stage, scene, tmp_path)
     lamp = render(scene, tmp_path, "lamp")["Combined"]
     assert final.last_render_stats["mesh_rebuilt"] is False
     assert final.last_render_stats["mesh_export_reused"] is True    # not read again either
-    assert final.last_render_stats["mesh_compile_s"] == 0.0         # the build's program compiles once
+    assert final.last_render_stats["mesh_program_built"] is False   # the build's program compiles once
     np.testing.assert_allclose(lamp[..., :3], 2 * first[..., :3], rtol=1e-5, atol=1e-7)
     stage["cube"].location.x += 0.3                             # a moved object: a new tree
     render(scene, tmp_path, "moved")
