@@ -29,6 +29,7 @@ kernel void reference_sample(PARTICLE_ARGS, global const float4 *materials, glob
     uint q = get_global_id(0);
     if (q >= n) return;
     Sampler smp = sampler_full();
+    smp.density_only = density_only_phases(materials);     /* as render_pass's */
     VolumeSample s = volume_sample(PARTICLE_PASS, materials, tf, &smp, points[q].xyz);
     out[q] = (float4)(s.sigma + s.q.x + s.q.y + s.q.z, (float)smp.accesses, (float)s.phase, 0.0f);
 }

@@ -251,11 +251,13 @@ typedef struct {
     float row_stride;     /* K: a row whose particles are read with probability p_j is visited
                              with probability min(1, K p_j) (sph_sums); 0: every row (shadow rays) */
     int use_cache;        /* cached lattice cells take their sums from the interior cache */
+    uint density_only;    /* bit k: phase k's samples use its density alone (no transfer function
+                             reads the attribute), so one-phase cells of k sum m_i W only */
 } Sampler;
 
 inline Sampler sampler_full(void)
 {
-    Sampler s = { 1.0f, 1.0f, 1.0f, 0u, 0u, 0u, 0u, 0u, 0.0f, 0.0f, 1.0f, 0u, 0.0f, 0 };
+    Sampler s = { 1.0f, 1.0f, 1.0f, 0u, 0u, 0u, 0u, 0u, 0.0f, 0.0f, 1.0f, 0u, 0.0f, 0, 0u };
     return s;
 }
 
@@ -291,6 +293,22 @@ inline float3 particle_terms(global const float4 *pos_mass, global const float2 
     float w = weight * sph_w_scaled(sqrt(dot3(d, d)) * inv_h, sigma);
     float2 aw = attr_weight[i];
     return (float3)(pm.w, aw.x, aw.y) * w;
+}
+
+/* Particle i's density term m_i W at x, times `weight`: particle_terms' first, by the same
+ * operations (the sums of either agree bit for bit), without the read of attr_weight. */
+inline float particle_density(global const float4 *pos_mass, global const float2 *particle_kernel, uint i,
+                              float weight, float3 x, float inv_h, float sigma)
+{
+    float4 pm = pos_mass[i];
+    float3 d = pm.xyz - x;
+#if PER_PARTICLE_SUPPORT
+    float2 own = particle_kernel[i];
+    inv_h = own.x;
+    sigma = own.y;
+#endif
+    float w = weight * sph_w_scaled(sqrt(dot3(d, d)) * inv_h, sigma);
+    return pm.w * w;
 }
 
 /* Adds particle i's terms to the per-phase sums, or, where every particle near x is of one
@@ -331,6 +349,18 @@ inline void sph_sums(PARTICLE_ARGS, Sampler *smp, float3 x, float p, int only, f
     for (int k = 0; k < MAX_PHASES; ++k) { rho[k] = 0.0f; attr[k] = 0.0f; vol[k] = 0.0f; }
     float inv_h = SPH_Q_PER_R / support, sigma = sph_sigma(support), support2 = support * support;
     float3 one = (float3)(0.0f);
+    /* one phase whose attribute nothing reads: its density alone (16 of the 24 bytes a read takes) */
+    int plain = only >= 0 && ((smp->density_only >> only) & 1u);
+    if (p >= 1.0f && plain) {
+        float sum = 0.0f;
+        FOR_EACH_SUPPORT_ROW(x, start, end) {
+            smp->accesses += end - start;
+            for (uint i = start; i < end; ++i)
+                sum += particle_density(pos_mass, particle_kernel, i, 1.0f, x, inv_h, sigma);
+        }
+        rho[only] = sum;
+        return;
+    }
     if (p >= 1.0f) {
         FOR_EACH_SUPPORT_ROW(x, start, end) {
             smp->accesses += end - start;
@@ -376,8 +406,11 @@ inline void sph_sums(PARTICLE_ARGS, Sampler *smp, float3 x, float p, int only, f
 #endif
             for (float f = first; f < count; f += stride) {
                 ++smp->accesses;
-                add_particle(pos_mass, attr_weight, phase, particle_kernel, start + (uint)f, weight, x, inv_h,
-                             sigma, only, rho, attr, vol, &one);
+                if (plain)
+                    one.x += particle_density(pos_mass, particle_kernel, start + (uint)f, weight, x, inv_h, sigma);
+                else
+                    add_particle(pos_mass, attr_weight, phase, particle_kernel, start + (uint)f, weight, x, inv_h,
+                                 sigma, only, rho, attr, vol, &one);
             }
         }
     }
@@ -445,20 +478,26 @@ inline int cached_sums(PARTICLE_ARGS, float3 x, int k, float *rho, float *attr, 
     return 1;
 }
 
-/* The sums at x (sph_sums) with the Sampler's probability for x's cell, or from the interior
- * cache where the Sampler uses it (p is then 0: nothing is read). Returns 0 when no particle
- * can be near x (nothing is read then). */
-inline int sph_densities(PARTICLE_ARGS, Sampler *smp, float3 x, float *rho, float *attr, float *vol)
+/* The linear index of the cell holding x, -1 outside the grid. */
+inline int cell_index_at(float3 x, int4 grid_dims, float4 grid_origin)
 {
     int4 c = cell_coord(x, grid_origin);
-    uint flags = cell_inside(c, grid_dims) ? cell_flags[cell_linear(c, grid_dims)] : 0u;
+    return cell_inside(c, grid_dims) ? cell_linear(c, grid_dims) : -1;
+}
+
+/* The sums at x (sph_sums) with the Sampler's probability for x's cell `cell`
+ * (cell_index_at), or from the interior cache where the Sampler uses it (p is then 0: nothing
+ * is read). Returns 0 when no particle can be near x (nothing is read then). */
+inline int sph_densities_in(PARTICLE_ARGS, Sampler *smp, float3 x, int cell, float *rho, float *attr, float *vol)
+{
+    uint flags = cell >= 0 ? cell_flags[cell] : 0u;
     if (!(flags & CELL_NEAR)) {
         for (int k = 0; k < MAX_PHASES; ++k) { rho[k] = 0.0f; attr[k] = 0.0f; vol[k] = 0.0f; }
         return 0;
     }
     smp->sample_index++;
     smp->last_flags = flags;
-    smp->last_importance = importance[cell_linear(c, grid_dims)];
+    smp->last_importance = importance[cell];
     if (smp->use_cache && (flags & CELL_ONE_PHASE) &&
         cached_sums(PARTICLE_PASS, x, cell_phase_of(flags), rho, attr, vol)) {
         smp->last_p = 0.0f;
@@ -468,6 +507,12 @@ inline int sph_densities(PARTICLE_ARGS, Sampler *smp, float3 x, float *rho, floa
     sph_sums(PARTICLE_PASS, smp, x, smp->last_p, (flags & CELL_ONE_PHASE) ? cell_phase_of(flags) : -1,
              rho, attr, vol);
     return 1;
+}
+
+/* sph_densities_in for the cell that holds x. */
+inline int sph_densities(PARTICLE_ARGS, Sampler *smp, float3 x, float *rho, float *attr, float *vol)
+{
+    return sph_densities_in(PARTICLE_PASS, smp, x, cell_index_at(x, grid_dims, grid_origin), rho, attr, vol);
 }
 
 /* Every particle near x read once: the per-phase sums, as sph_sums with p = 1, and the density

@@ -255,6 +255,16 @@ inline int samples_in_cell(global const float4 *materials, uint flags)
            ((flags & CELL_ONE_PHASE) && surfaceless(materials, cell_phase_of(flags)));
 }
 
+/* The Sampler's density_only bits: the phases without a transfer function, whose samples use
+ * their density alone (the attribute's sums feed only tf_lookup and the pre-integration, which
+ * apply where a transfer function does; a surface's attribute is read anew, every particle). */
+inline uint density_only_phases(global const float4 *materials)
+{
+    uint bits = 0u;
+    for (int k = 0; k < MAX_PHASES; ++k) bits |= (MAT_HAS_TRANSFER(k) > 0.5f ? 0u : 1u) << k;
+    return bits;
+}
+
 /* A sample where no particle reaches: nothing in it, and that known exactly. */
 inline VolumeSample empty_sample(void)
 {
@@ -273,17 +283,17 @@ inline int runner_up(const float *rho, int k, float *rho_next)
     return best;
 }
 
-/* The sample at local point x: sums sampled as the Sampler says. A sampled sample lies in a
- * cell where samples_in_cell holds (primary rays read every particle elsewhere, see
- * render_pass), whose phase is known from the grid: the phase of a sampled sample never
+/* The sample at local point x in cell `cell` (cell_index_at): sums sampled as the Sampler
+ * says. A sampled sample lies in a cell where samples_in_cell holds (primary rays read every
+ * particle elsewhere, see render_pass), whose phase is known from the grid: the phase of a sampled sample never
  * depends on its own noise, so the decisions that split a ray into segments do not select on
  * the sampled values. The same rule labels the samples of every preset, Reference included. */
-inline VolumeSample volume_sample(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
-                                  Sampler *smp, float3 x)
+inline VolumeSample volume_sample_in(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
+                                     Sampler *smp, float3 x, int cell)
 {
     float rho[MAX_PHASES], attr[MAX_PHASES], vol[MAX_PHASES];
     VolumeSample s = empty_sample();
-    if (!sph_densities(PARTICLE_PASS, smp, x, rho, attr, vol)) return s;
+    if (!sph_densities_in(PARTICLE_PASS, smp, x, cell, rho, attr, vol)) return s;
     int k;
     uint flags = smp->last_flags;
     if (samples_in_cell(materials, flags) && !SAMPLER_BIASED_PHASES) {
@@ -319,11 +329,18 @@ inline VolumeSample volume_sample(PARTICLE_ARGS, global const float4 *materials,
     return s;
 }
 
+/* volume_sample_in at x in the cell that holds it (the march passes the cell it looked up). */
+inline VolumeSample volume_sample(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
+                                  Sampler *smp, float3 x)
+{
+    return volume_sample_in(PARTICLE_PASS, materials, tf, smp, x, cell_index_at(x, grid_dims, grid_origin));
+}
+
 /* CELL_* flags of the cell holding local point x (0 outside the grid). */
 inline uint flags_at(global const uchar *cell_flags, int4 grid_dims, float4 grid_origin, float3 x)
 {
-    int4 c = cell_coord(x, grid_origin);
-    return cell_inside(c, grid_dims) ? cell_flags[cell_linear(c, grid_dims)] : 0u;
+    int cell = cell_index_at(x, grid_dims, grid_origin);
+    return cell >= 0 ? cell_flags[cell] : 0u;
 }
 
 /* Steps to the next primary sample: `interior_step` base steps when this sample and the point
@@ -775,15 +792,17 @@ inline Interface find_interface(PARTICLE_ARGS, global const float4 *materials, f
 inline VolumeSample primary_sample(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
                                    global const float4 *lights, int n_lights, float4 box_lo, float4 box_hi,
                                    float4 m0, float4 m1, float4 m2, float4 sampling, Sampler *smp,
-                                   Lighting *lit, float transmittance, uint flags, float3 x, float3 xw, float3 dw)
+                                   Lighting *lit, float transmittance, uint flags, int cell, float3 x, float3 xw,
+                                   float3 dw)
 {
     float opacity = 1.0f - transmittance;
     smp->p_t = 1.0f - opacity * opacity;
     Sampler *use = smp;
     Sampler full = sampler_full();
+    full.density_only = smp->density_only;
     if (sampling.x < 1.0f && !samples_in_cell(materials, flags) &&
         !(smp->use_cache && (flags & CELL_ONE_PHASE) && cached_phase(PARTICLE_PASS, x) >= 0)) use = &full;
-    VolumeSample cur = volume_sample(PARTICLE_PASS, materials, tf, use, x);
+    VolumeSample cur = volume_sample_in(PARTICLE_PASS, materials, tf, use, x, cell);
     if (use == &full) {
         smp->accesses += full.accesses;
         smp->last_importance = full.last_importance;
@@ -1047,6 +1066,7 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
      * (in a full launch of a region aligned to them, these are the work-groups) */
     Sampler smp = group_pixel_sampler(sampling, px, py, full_size.x, lx % pixel_group, ly % pixel_group,
                                       pixel_group, pass_index, seed);
+    smp.density_only = density_only_phases(materials);
 
     uint key = smp.item_key;                          /* rng_key of (pixel, pass, seed) */
     float3 o, d, ow, dw;
@@ -1111,7 +1131,8 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
             int beyond = ti >= t.y;
             if (beyond && (prev_empty || !box_exit)) break;
             float3 x = o + ti * d;
-            uint flags = beyond ? 0u : flags_at(cell_flags, grid_dims, grid_origin, x);
+            int cell = beyond ? -1 : cell_index_at(x, grid_dims, grid_origin);
+            uint flags = cell >= 0 ? cell_flags[cell] : 0u;
             if (pending_step < 0 && !(flags & CELL_NEAR) && prev_empty) {
                 /* empty after empty: a segment with nothing in it, which changes nothing,
                  * unless the coarse step jumped over a corner that particles reach */
@@ -1138,7 +1159,7 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
                 cur = empty_sample();
             } else {
                 cur = primary_sample(PARTICLE_PASS, materials, tf, lights, n_lights, box_lo, box_hi, m0, m1, m2,
-                                     sampling, &smp, &lit, ray.transmittance, flags, x, ow + ti * dw, dw);
+                                     sampling, &smp, &lit, ray.transmittance, flags, cell, x, ow + ti * dw, dw);
             }
             /* a coarse step may jump a thin feature between its ends, or cross a drawn surface,
              * whose segment is composited as two volumes of its ends' constant densities (the
