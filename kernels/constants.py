@@ -111,6 +111,12 @@ def _tent_matching_blackman_harris() -> float:
 # Blackman-Harris filter at the same size (a tent is sampled in closed form)
 FILTER_TENT_WIDTH = round(_tent_matching_blackman_harris(), 6)     # the digits the device gets too
 
+# The box's outline on the screen (kernels/scene.py footprint_lines, render.cl
+# footprint_meets): at most this many half-planes (a box's projection has at most six edges),
+# each pushed out by FOOTPRINT_MARGIN pixels beyond the float rounding of the device's rays
+FOOTPRINT_LINES = 8
+FOOTPRINT_MARGIN = 2.0
+
 # Bits of a cell's flags byte (grid.cl grid_flags; common.cl explains them)
 CELL_NEAR = 1               # a particle lies within the support of some point of the cell
 CELL_INTERIOR = 2           # one phase within reach, filled as that phase's bulk
@@ -184,6 +190,7 @@ CL_CONSTANTS = {
     "NORMAL_REUSE_REACH": f"{NORMAL_REUSE_REACH}f",
     "NEWTON_CONVERGED": f"{NEWTON_CONVERGED}f",
     "FILTER_TENT_WIDTH": f"{FILTER_TENT_WIDTH}f",
+    "FOOTPRINT_LINES": FOOTPRINT_LINES,
     "RNG_STREAM_STEP": RNG_STREAM_STEP,
     "RNG_STREAM_LIGHT": RNG_STREAM_LIGHT,
     "RNG_STREAM_COARSE": RNG_STREAM_COARSE,

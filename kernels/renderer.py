@@ -15,8 +15,8 @@ from .grid import Cancelled, GridParticles, build_grid, build_importance, grid_l
 from .mesh import DeviceMesh, SceneMeshes, build_bvh, empty_mesh_set
 from .passes import AUX_STRIDE, cl_defines as pass_defines, finish_passes
 from .screen import SCREEN_STRIDES, display_levels, lattice_offset, pass_tolerance, refine, side_weights
-from .scene import (Camera, ParticleSet, PhaseMaterial, RenderSettings, camera_rays, clip_box, pack_lights,
-                    pack_materials, pack_transfer_functions, resolve_materials, rest_density_probe_indices)
+from .scene import (Camera, ParticleSet, PhaseMaterial, RenderSettings, camera_rays, clip_box, footprint_lines,
+                    pack_lights, pack_materials, pack_transfer_functions, resolve_materials, rest_density_probe_indices)
 from .tiling import GROUP, TARGET_LAUNCH_S, Region, Tiler, launch_shape, ray_steps  # noqa: F401 (Region: API)
 from .transfer import cached_preintegration
 from .sph import kernel_support
@@ -440,7 +440,9 @@ class ProgressiveRender:
         self.inputs = [upload(pack_materials(materials, free_surface_level=settings.free_surface_level)),
                        upload(pack_transfer_functions(materials)),
                        upload(cached_preintegration(materials, self.pi_length)),
-                       upload(pack_lights(settings.lights))]
+                       upload(pack_lights(settings.lights)),
+                       upload(footprint_lines(camera, particles.local_to_world, grid.box_lo, grid.box_hi,
+                                              width, height))]
         # adaptive screen sampling traces lists of frame pixels: a tile's blocks reach up to a
         # lattice stride beyond the region (their corners are traced, not written)
         self.screen = settings.screen_tolerance > 0.0     # the first pass samples adaptively
@@ -553,11 +555,12 @@ class ProgressiveRender:
 
     def _kernel_values(self, region: Region, n_listed: int) -> dict:
         s = self.settings
-        table, tf_buf, pi_buf, light_buf = self.inputs
+        table, tf_buf, pi_buf, light_buf, footprint_buf = self.inputs
         return {
             **self.grid.particle_values(), "box_lo": self.grid.box_lo, "box_hi": self.grid.box_hi, **self.cam_values,
             "materials": table, "tf": tf_buf, "pi": pi_buf, "pi_length": np.float32(self.pi_length),
             "lights": light_buf, "n_lights": np.int32(len(s.lights)), "ambient": s.ambient_color,
+            "footprint": footprint_buf,
             "bisection_steps": np.int32(s.bisection_steps),
             "volume_interface_steps": np.int32(s.bisection_steps if s.locate_volume_interfaces else 0),
             "lighting": self.lighting,

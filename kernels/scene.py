@@ -9,8 +9,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .constants import (CACHE_CELLS, FILTER_TENT_WIDTH, LD_ALPHA_STEP, LD_ROTATION_PASS, MAX_COARSE_STEP,
-                        MAX_PHASES, RNG_STREAM_PIXEL_X, RNG_STREAM_PIXEL_Y, RNG_STREAM_STEP, TF_SIZE)
+from .constants import (CACHE_CELLS, FILTER_TENT_WIDTH, FOOTPRINT_LINES, FOOTPRINT_MARGIN, LD_ALPHA_STEP,
+                        LD_ROTATION_PASS, MAX_COARSE_STEP, MAX_PHASES, RNG_STREAM_PIXEL_X, RNG_STREAM_PIXEL_Y, RNG_STREAM_STEP, TF_SIZE)
 from .material import PhaseMaterial, check_values, pack_materials  # noqa: F401  (pack_materials: part of the scene API)
 from .particles import ParticleDataError, holds_whole_numbers
 from .screen import SCREEN_STRIDES
@@ -430,6 +430,61 @@ def camera_rays(camera: Camera, width: int, height: int, region, local_from_worl
     d_l = d @ m[:3, :3].T
     pixel = (ys * width + xs).astype(np.uint32)
     return o_l.reshape(-1, 3), d_l.reshape(-1, 3), t0.reshape(-1), t1.reshape(-1), pixel.reshape(-1)
+
+
+def footprint_lines(camera: Camera, local_to_world: np.ndarray, lo, hi, width: int, height: int) -> np.ndarray:
+    """(FOOTPRINT_LINES, 4) float32 half-planes (a, b, c, 0), a x + b y + c >= 0, of a
+    width x height frame's pixel coordinates (x along frame_u, y along frame_v, as render.cl's
+    camera_ray places a ray's point) outside which no ray meets the local box lo..hi: the edges
+    of the convex hull of its corners projected onto the image plane, (a, b) of unit length,
+    pushed out by FOOTPRINT_MARGIN pixels. Lines (0, 0, 1) hold everywhere: all of them where a
+    corner lies on or behind the camera's plane (the box around or beside the camera), or where
+    the outline is degenerate or beyond float precision."""
+    out = np.zeros((FOOTPRINT_LINES, 4), np.float32)
+    out[:, 2] = 1.0
+    m = np.asarray(local_to_world, np.float64)
+    corners = np.array([[x, y, z, 1.0] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    world = corners @ m.T
+    world = world[:, :3] / world[:, 3:]
+    fu, fv, corner = (np.asarray(v, np.float64) for v in (camera.frame_u, camera.frame_v, camera.frame_corner))
+    points = []
+    for c in world:
+        if camera.orthographic:     # corner + u U + v V + s forward = c
+            a, rhs = np.column_stack([fu, fv, camera.forward]), c - corner
+        else:                       # corner + u U + v V = origin + s (c - origin), s > 0: in front
+            a, rhs = np.column_stack([fu, fv, -(c - camera.origin)]), camera.origin - corner
+        try:
+            u, v, s = np.linalg.solve(a, rhs)
+        except np.linalg.LinAlgError:
+            return out
+        if not camera.orthographic and not s > 1e-9:
+            return out
+        points.append((u * width, v * height))
+    hull = _convex_hull(np.array(points))
+    if len(hull) < 3 or not np.all(np.abs(hull) < 1e6):
+        return out
+    for i, (p, q) in enumerate(zip(hull, np.roll(hull, -1, axis=0))):
+        n = np.array([p[1] - q[1], q[0] - p[0]])        # the inward normal of a counter-clockwise edge
+        n /= np.linalg.norm(n)
+        out[i, :3] = (n[0], n[1], FOOTPRINT_MARGIN - n @ p)
+    return out
+
+
+def _convex_hull(points: np.ndarray) -> np.ndarray:
+    """The convex hull of 2-D points, counter-clockwise, no collinear vertices (monotone chain)."""
+    pts = sorted(map(tuple, np.unique(points, axis=0)))
+    if len(pts) < 3:
+        return np.array(pts)
+    cross = lambda o, a, b: (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+    chain = []
+    for part in (pts, pts[::-1]):
+        half = []
+        for p in part:
+            while len(half) >= 2 and cross(half[-2], half[-1], p) <= 0:
+                half.pop()
+            half.append(p)
+        chain += half[:-1]
+    return np.array(chain)
 
 
 def clip_box(o, d, lo, hi, t0, t1):

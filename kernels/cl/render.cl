@@ -180,6 +180,24 @@ inline void camera_ray(CAMERA_ARGS, int px, int py, int full_w, int full_h, uint
     *d_world = d;
 }
 
+/* Whether a ray of pixel (px, py) may meet the particles' box: whether the pixel filter's
+ * footprint, the square `reach` pixels around the pixel's centre that its rays pass through
+ * (camera_ray), meets every half-plane a x + b y + c >= 0 of `footprint` (FOOTPRINT_LINES of
+ * them, kernels/scene.py footprint_lines: the box's outline on the screen, a margin beyond it).
+ * A pixel outside misses whatever its filter offset, known without its ray: three pixels in
+ * four of the public set's default framing, whose camera ray and sampler keys took about a
+ * twentieth of its Reference frame. */
+inline int footprint_meets(global const float4 *footprint, int px, int py, float reach)
+{
+    float cx = (float)px + 0.5f, cy = (float)py + 0.5f;
+    int meets = 1;
+    for (int i = 0; i < FOOTPRINT_LINES; ++i) {
+        float4 l = footprint[i];
+        meets &= l.x * cx + l.y * cy + l.z + reach * (fabs(l.x) + fabs(l.y)) >= 0.0f;
+    }
+    return meets;
+}
+
 /* Clip a ray's t range to the particles' box (local); returns 0 on a miss. */
 inline int clip_to_box(float3 o, float3 d, float4 box_lo, float4 box_hi, float2 *t)
 {
@@ -1039,7 +1057,7 @@ inline Sampler pixel_sampler(float4 sampling, int px, int py, int full_w, uint p
 kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS,
                         global const float4 *materials, global const float4 *tf, global const float4 *pi,
                         float pi_length, global const float4 *lights, int n_lights, float4 ambient,
-                        int bisection_steps, int volume_interface_steps, int4 lighting, float step_local,
+                        global const float4 *footprint, int bisection_steps, int volume_interface_steps, int4 lighting, float step_local,
                         int interior_step, int coarse, uint seed, uint pass_index,
                         float min_transmittance, float4 sampling, int4 region, int2 full_size,
                         global const uint *pixel_list, int n_listed, int pixel_group, MESH_SCENE_ARGS,
@@ -1064,14 +1082,24 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
     /* the sampler's group is a pixel_group x pixel_group square of the region, whichever
      * work-items trace it, so a pixel's value does not depend on the list it is traced in
      * (in a full launch of a region aligned to them, these are the work-groups) */
-    Sampler smp = group_pixel_sampler(sampling, px, py, full_size.x, lx % pixel_group, ly % pixel_group,
-                                      pixel_group, pass_index, seed);
-    smp.density_only = density_only_phases(materials);
-
-    uint key = smp.item_key;                          /* rng_key of (pixel, pass, seed) */
-    float3 o, d, ow, dw;
-    float2 t;
-    camera_ray(CAMERA_PASS, px, py, full_size.x, full_size.y, pass_index, seed, &o, &d, &t, &ow, &dw);
+    /* a pixel whose rays all miss the box is a miss without its ray (with meshes, which may
+     * lie outside the box, every ray is traced) */
+#if SCENE_MESHES
+    int meets = 1;
+#else
+    int meets = footprint_meets(footprint, px, py, 0.5f * FILTER_TENT_WIDTH * filter_width);
+#endif
+    Sampler smp = sampler_full();
+    uint key = 0u;                                    /* rng_key of (pixel, pass, seed) */
+    float3 o = (float3)(0.0f), d = o, ow = o, dw = o;
+    float2 t = (float2)(0.0f);
+    if (meets) {
+        smp = group_pixel_sampler(sampling, px, py, full_size.x, lx % pixel_group, ly % pixel_group, pixel_group,
+                                  pass_index, seed);
+        smp.density_only = density_only_phases(materials);
+        key = smp.item_key;
+        camera_ray(CAMERA_PASS, px, py, full_size.x, full_size.y, pass_index, seed, &o, &d, &t, &ow, &dw);
+    }
     RayState ray = { (float3)(0.0f), 1.0f };
 #if RENDER_PASSES
     ray.depth_t = -1.0f;
@@ -1085,7 +1113,7 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
 #endif
 
     float2 t_clip = t;
-    if (clip_to_box(o, d, box_lo, box_hi, &t)) {
+    if (meets && clip_to_box(o, d, box_lo, box_hi, &t)) {
         /* where the ray enters and leaves the particles' box (a support beyond every particle)
          * rather than at a clip plane, no particle reaches the grid points just outside it */
         int box_entry = t.x > t_clip.x, box_exit = t.y < t_clip.y;
