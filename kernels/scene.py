@@ -433,11 +433,11 @@ def camera_rays(camera: Camera, width: int, height: int, region, local_from_worl
 
 
 def footprint_lines(camera: Camera, local_to_world: np.ndarray, lo, hi, width: int, height: int) -> np.ndarray:
-    """(FOOTPRINT_LINES, 4) float32 half-planes (a, b, c, 0), a x + b y + c >= 0, of a
+    """(FOOTPRINT_LINES, 4) float32 half-planes (a, b, c, |a| + |b|), a x + b y + c >= 0, of a
     width x height frame's pixel coordinates (x along frame_u, y along frame_v, as render.cl's
     camera_ray places a ray's point) outside which no ray meets the local box lo..hi: the edges
     of the convex hull of its corners projected onto the image plane, (a, b) of unit length,
-    pushed out by FOOTPRINT_MARGIN pixels. Lines (0, 0, 1) hold everywhere: all of them where a
+    pushed out by FOOTPRINT_MARGIN pixels. Lines (0, 0, 1, 0) hold everywhere: all of them where a
     corner lies on or behind the camera's plane (the box around or beside the camera), or where
     the outline is degenerate or beyond float precision."""
     out = np.zeros((FOOTPRINT_LINES, 4), np.float32)
@@ -466,7 +466,7 @@ def footprint_lines(camera: Camera, local_to_world: np.ndarray, lo, hi, width: i
     for i, (p, q) in enumerate(zip(hull, np.roll(hull, -1, axis=0))):
         n = np.array([p[1] - q[1], q[0] - p[0]])        # the inward normal of a counter-clockwise edge
         n /= np.linalg.norm(n)
-        out[i, :3] = (n[0], n[1], FOOTPRINT_MARGIN - n @ p)
+        out[i] = (n[0], n[1], FOOTPRINT_MARGIN - n @ p, abs(n[0]) + abs(n[1]))
     return out
 
 

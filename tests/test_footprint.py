@@ -15,8 +15,9 @@ W, H = 64, 48
 def outside(lines, reach):
     """(H, W) pixels whose filter footprint lies outside a half-plane (render.cl footprint_meets)."""
     ys, xs = np.mgrid[0:H, 0:W] + 0.5
-    a, b, c = (np.asarray(lines, np.float64)[:, i, None, None] for i in range(3))
-    return ((a * xs + b * ys + c + reach * (np.abs(a) + np.abs(b))) < 0).any(axis=0)
+    a, b, c, ab = (np.asarray(lines, np.float64)[:, i, None, None] for i in range(4))
+    assert np.allclose(ab, np.abs(a) + np.abs(b))
+    return ((a * xs + b * ys + c + reach * ab) < 0).any(axis=0)
 
 
 def hits(cam, matrix, lo, hi, offsets):
@@ -63,7 +64,7 @@ def test_a_camera_inside_the_box_or_beside_it_excludes_nothing():
     for eye in ((0.0, 0.0, 0.0), (1.5, 0.0, 0.0)):        # inside; a corner behind the camera
         cam = Camera.look_at(eye, (3.0, 0.2, 0.1), fov_deg=50, aspect=W / H)
         lines = footprint_lines(cam, np.eye(4), lo, hi, W, H)
-        assert np.array_equal(lines[:, :3], np.tile([0.0, 0.0, 1.0], (FOOTPRINT_LINES, 1)))
+        assert np.array_equal(lines, np.tile([0.0, 0.0, 1.0, 0.0], (FOOTPRINT_LINES, 1)))
         assert not outside(lines, 1.0).any()
 
 
