@@ -829,8 +829,10 @@ inline VolumeSample primary_sample(PARTICLE_ARGS, global const float4 *materials
         smp->last_importance = full.last_importance;
         smp->last_p = 1.0f;
     }
-    cur.s_in = in_scattering(PARTICLE_PASS, materials, tf, lights, n_lights, box_lo, box_hi, m0, m1, m2,
-                             smp, lit, &cur, x, xw, dw);
+    /* tested here too: PoCL keeps in_scattering a function, called for every sample */
+    if (lit->scattering)
+        cur.s_in = in_scattering(PARTICLE_PASS, materials, tf, lights, n_lights, box_lo, box_hi, m0, m1, m2,
+                                 smp, lit, &cur, x, xw, dw);
     return cur;
 }
 
