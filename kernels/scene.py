@@ -493,8 +493,11 @@ def clip_box(o, d, lo, hi, t0, t1):
         inv = 1.0 / d
         a = (lo - o) * inv
         b = (hi - o) * inv
-    tmin = np.fmax.reduce(np.fmin(a, b), axis=1)
-    tmax = np.fmin.reduce(np.fmax(a, b), axis=1)
+    lo_t, hi_t = np.fmin(a, b), np.fmax(a, b)
+    # the three axes by hand: a ufunc's reduce over a last axis of 3 took 0.6 ms per 14,400
+    # rays (a tenth of a frame's host time in ray_steps); max and min are exact in any order
+    tmin = np.fmax(np.fmax(lo_t[:, 0], lo_t[:, 1]), lo_t[:, 2])
+    tmax = np.fmin(np.fmin(hi_t[:, 0], hi_t[:, 1]), hi_t[:, 2])
     return np.fmax(tmin, t0), np.fmin(tmax, t1)
 
 

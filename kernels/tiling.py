@@ -81,12 +81,19 @@ class Tiler:
         t = self.table
         return float(t[y + h, x + w] - t[y, x + w] - t[y + h, x] + t[y, x])
 
+    def _costs(self, x, y, w, h) -> np.ndarray:
+        """cost() of tiles whose w or h is an array of sizes (the same sums, elementwise)."""
+        t = self.table
+        return t[y + h, x + w] - t[y, x + w] - t[y + h, x] + t[y, x]
+
     def _fit(self, start: int, limit: int, cost_of) -> int:
         """The largest multiple of the group (at least one group, at most ``limit``) whose cost
-        from ``start`` stays within the target."""
+        from ``start`` stays within the target; cost_of(sizes) gives the costs of an array of
+        sizes (one call per tile, not one per size: those were a twentieth of a Reference
+        frame's host time)."""
         g = self.group
         sizes = np.minimum(np.arange(g, limit - start + g, g), limit - start)
-        costs = np.array([cost_of(int(k)) for k in sizes])
+        costs = cost_of(sizes)
         ok = np.flatnonzero(costs <= self.target)
         return int(sizes[ok[-1]]) if len(ok) else int(sizes[0])
 
@@ -98,8 +105,8 @@ class Tiler:
         if self.y >= r.h:
             return None
         if self.band == 0:
-            self.band = self._fit(self.y, r.h, lambda h: self.cost(0, self.y, r.w, h))
-        width = self._fit(self.x, r.w, lambda w: self.cost(self.x, self.y, w, self.band))
+            self.band = self._fit(self.y, r.h, lambda h: self._costs(0, self.y, r.w, h))
+        width = self._fit(self.x, r.w, lambda w: self._costs(self.x, self.y, w, self.band))
         tile = Region(r.x + self.x, r.y + self.y, width, self.band)
         self.x += width
         return tile
