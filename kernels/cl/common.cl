@@ -34,6 +34,13 @@ inline int mini(int a, int b) { return a < b ? a : b; }
 inline int floori(float x) { int i = (int)x; return i - (x < (float)i); }   /* |x| < 2^31 */
 inline float dot3(float3 a, float3 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
 
+/* For the functions a sample passes through once per SPH evaluation (sph_densities_in,
+ * volume_sample_in, primary_sample): PoCL keeps them functions of their own, and the calls,
+ * with their VolumeSample returned through memory, cost the public set's Reference frame 2-4 %
+ * (benchmarks/RESULTS.md, run 56). The sums' loops (sph_sums) stay a call: inlined they gain
+ * nothing. */
+#define ALWAYS_INLINE __attribute__((always_inline)) inline
+
 /* ---- SPH kernels (kernels/sph.py writes them out in r and H for the host) ---------------
  * As the hot loops use them: in q = r * SPH_Q_PER_R / H, with sigma = sph_sigma(H) and
  * SPH_Q_PER_R / H computed once per sum, and no branch per particle. */
@@ -488,7 +495,8 @@ inline int cell_index_at(float3 x, int4 grid_dims, float4 grid_origin)
 /* The sums at x (sph_sums) with the Sampler's probability for x's cell `cell`
  * (cell_index_at), or from the interior cache where the Sampler uses it (p is then 0: nothing
  * is read). Returns 0 when no particle can be near x (nothing is read then). */
-inline int sph_densities_in(PARTICLE_ARGS, Sampler *smp, float3 x, int cell, float *rho, float *attr, float *vol)
+ALWAYS_INLINE int sph_densities_in(PARTICLE_ARGS, Sampler *smp, float3 x, int cell, float *rho, float *attr,
+                                   float *vol)
 {
     uint flags = cell >= 0 ? cell_flags[cell] : 0u;
     if (!(flags & CELL_NEAR)) {

@@ -307,8 +307,8 @@ inline int runner_up(const float *rho, int k, float *rho_next)
  * particle elsewhere, see render_pass), whose phase is known from the grid: the phase of a sampled sample never
  * depends on its own noise, so the decisions that split a ray into segments do not select on
  * the sampled values. The same rule labels the samples of every preset, Reference included. */
-inline VolumeSample volume_sample_in(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
-                                     Sampler *smp, float3 x, int cell)
+ALWAYS_INLINE VolumeSample volume_sample_in(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
+                                            Sampler *smp, float3 x, int cell)
 {
     float rho[MAX_PHASES], attr[MAX_PHASES], vol[MAX_PHASES];
     VolumeSample s = empty_sample();
@@ -810,11 +810,11 @@ inline Interface find_interface(PARTICLE_ARGS, global const float4 *materials, f
  * the paper does for the interface search, section 4.3), so a sample's phase and the ray's
  * segments never depend on sampling noise. Interior-cached bulk (kernels/cache.py) is read
  * from the cache in any cell. p_t follows the opacity gathered so far (eq. 10). */
-inline VolumeSample primary_sample(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
-                                   global const float4 *lights, int n_lights, float4 box_lo, float4 box_hi,
-                                   float4 m0, float4 m1, float4 m2, float4 sampling, Sampler *smp,
-                                   Lighting *lit, float transmittance, uint flags, int cell, float3 x, float3 xw,
-                                   float3 dw)
+ALWAYS_INLINE VolumeSample primary_sample(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
+                                          global const float4 *lights, int n_lights, float4 box_lo, float4 box_hi,
+                                          float4 m0, float4 m1, float4 m2, float4 sampling, Sampler *smp,
+                                          Lighting *lit, float transmittance, uint flags, int cell, float3 x,
+                                          float3 xw, float3 dw)
 {
     float opacity = 1.0f - transmittance;
     smp->p_t = 1.0f - opacity * opacity;
