@@ -37,7 +37,7 @@ inline float dot3(float3 a, float3 b) { return a.x * b.x + a.y * b.y + a.z * b.z
 /* For the functions a sample passes through once per SPH evaluation (sph_densities_in,
  * volume_sample_in, primary_sample): PoCL keeps them functions of their own, and the calls,
  * with their VolumeSample returned through memory, cost the public set's Reference frame 2-4 %
- * (benchmarks/RESULTS.md, run 56). The sums' loops (sph_sums) stay a call: inlined they gain
+ * (benchmarks/bench_kernel_ab.py). The sums' loops (sph_sums) stay a call: inlined they gain
  * nothing. */
 #define ALWAYS_INLINE __attribute__((always_inline)) inline
 
