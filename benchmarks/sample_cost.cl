@@ -29,6 +29,7 @@ kernel void reference_sample(PARTICLE_ARGS, global const float4 *materials, glob
     uint q = get_global_id(0);
     if (q >= n) return;
     Sampler smp = sampler_full();
+    smp.density_only = density_only_phases(materials);     /* as render_pass's */
     VolumeSample s = volume_sample(PARTICLE_PASS, materials, tf, &smp, points[q].xyz);
     out[q] = (float4)(s.sigma + s.q.x + s.q.y + s.q.z, (float)smp.accesses, (float)s.phase, 0.0f);
 }
@@ -40,6 +41,7 @@ kernel void interface_point(PARTICLE_ARGS, global const float4 *points, uint n, 
     float rho[MAX_PHASES], attr[MAX_PHASES], vol[MAX_PHASES];
     float3 ga, gb;
     uint reads = 0u;
-    sph_sums_gradients(PARTICLE_PASS, points[q].xyz, 0, -1, rho, attr, vol, &ga, &gb, &reads);
+    /* the attributes unread, as find_interface's where no transfer function applies */
+    sph_sums_gradients(PARTICLE_PASS, points[q].xyz, 0, -1, rho, attr, vol, &ga, &gb, &reads, ~0u);
     out[q] = (float4)(rho[0] + ga.x + ga.y + ga.z, (float)reads, 0.0f, 0.0f);
 }

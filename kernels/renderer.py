@@ -15,8 +15,8 @@ from .grid import Cancelled, GridParticles, build_grid, build_importance, grid_l
 from .mesh import DeviceMesh, SceneMeshes, build_bvh, empty_mesh_set
 from .passes import AUX_STRIDE, cl_defines as pass_defines, finish_passes
 from .screen import SCREEN_STRIDES, display_levels, lattice_offset, pass_tolerance, refine, side_weights
-from .scene import (Camera, ParticleSet, PhaseMaterial, RenderSettings, camera_rays, clip_box, pack_lights,
-                    pack_materials, pack_transfer_functions, resolve_materials, rest_density_probe_indices)
+from .scene import (Camera, ParticleSet, PhaseMaterial, RenderSettings, camera_rays, clip_box, footprint_lines,
+                    pack_lights, pack_materials, pack_transfer_functions, resolve_materials, rest_density_probe_indices)
 from .tiling import GROUP, TARGET_LAUNCH_S, Region, Tiler, launch_shape, ray_steps  # noqa: F401 (Region: API)
 from .transfer import cached_preintegration
 from .sph import kernel_support
@@ -316,13 +316,16 @@ class Renderer:
 
     @staticmethod
     def _combine(accum: np.ndarray, passes: int, settings: RenderSettings) -> np.ndarray:
-        """Mean radiance and transmittance -> premultiplied RGBA over the background."""
-        mean = accum / passes
-        radiance, transmittance = mean[..., :3], mean[..., 3:4]
+        """Mean radiance and transmittance -> premultiplied RGBA over the background (in place
+        in the mean: the concatenated copies took 2.3 ms at 640 x 360, a tenth of a Reference
+        frame's host time)."""
+        out = accum / passes
         if settings.transparent:
-            return np.concatenate([radiance, 1.0 - transmittance], axis=-1).astype(np.float32)
-        bg = np.asarray(settings.background[:3], np.float32)
-        return np.concatenate([radiance + transmittance * bg, np.ones_like(transmittance)], axis=-1).astype(np.float32)
+            np.subtract(1.0, out[..., 3], out=out[..., 3])
+        else:
+            out[..., :3] += out[..., 3:4] * np.asarray(settings.background[:3], np.float32)
+            out[..., 3] = 1.0
+        return out.astype(np.float32, copy=False)
 
     def column_density(self, grid: GridParticles, particles: ParticleSet, camera: Camera,
                        width: int, height: int, settings: RenderSettings | None = None,
@@ -440,7 +443,9 @@ class ProgressiveRender:
         self.inputs = [upload(pack_materials(materials, free_surface_level=settings.free_surface_level)),
                        upload(pack_transfer_functions(materials)),
                        upload(cached_preintegration(materials, self.pi_length)),
-                       upload(pack_lights(settings.lights))]
+                       upload(pack_lights(settings.lights)),
+                       upload(footprint_lines(camera, particles.local_to_world, grid.box_lo, grid.box_hi,
+                                              width, height))]
         # adaptive screen sampling traces lists of frame pixels: a tile's blocks reach up to a
         # lattice stride beyond the region (their corners are traced, not written)
         self.screen = settings.screen_tolerance > 0.0     # the first pass samples adaptively
@@ -462,6 +467,10 @@ class ProgressiveRender:
         # one serves other renders too)
         self.list_kernel = cl.Kernel(self.prog.program, "render_pass") if listed else None
         self.list_args_pass = -1
+        # the tiles' kernel likewise: a pass's tiles differ only in their region (setting every
+        # argument took 0.4 ms a tile, a tenth of the host's time in a Reference frame)
+        self.tile_kernel = cl.Kernel(self.prog.program, "render_pass")
+        self.tile_args_pass = -1
         self.pixels_traced = 0
         self.aux = np.zeros((self.region.h, self.region.w, AUX_STRIDE) if self.passes else (0,), np.float64)
         self.accum = np.zeros((self.region.h, self.region.w, 4), np.float32)
@@ -553,11 +562,12 @@ class ProgressiveRender:
 
     def _kernel_values(self, region: Region, n_listed: int) -> dict:
         s = self.settings
-        table, tf_buf, pi_buf, light_buf = self.inputs
+        table, tf_buf, pi_buf, light_buf, footprint_buf = self.inputs
         return {
             **self.grid.particle_values(), "box_lo": self.grid.box_lo, "box_hi": self.grid.box_hi, **self.cam_values,
             "materials": table, "tf": tf_buf, "pi": pi_buf, "pi_length": np.float32(self.pi_length),
             "lights": light_buf, "n_lights": np.int32(len(s.lights)), "ambient": s.ambient_color,
+            "footprint": footprint_buf,
             "bisection_steps": np.int32(s.bisection_steps),
             "volume_interface_steps": np.int32(s.bisection_steps if s.locate_volume_interfaces else 0),
             "lighting": self.lighting,
@@ -702,7 +712,12 @@ class ProgressiveRender:
                                   s.screen_stride, self.offset, s.screen_tolerance, fill=self._fill_blocks)
         else:
             cl.enqueue_fill_buffer(q, self.out_buf, np.float32(0), 0, 16 * tile.w * tile.h)
-            launch(self.prog.render_pass, q, *launch_shape(tile.w, tile.h, self.group), **self._kernel_values(tile, 0))
+            if self.tile_args_pass != self.passes_done:
+                set_arguments(self.tile_kernel, **self._kernel_values(tile, 0))
+                self.tile_args_pass = self.passes_done
+            else:
+                set_argument(self.tile_kernel, "region", np.array([tile.x, tile.y, tile.w, tile.h], np.int32))
+            relaunch(self.tile_kernel, q, *launch_shape(tile.w, tile.h, self.group))
             values = self._trace(tile.w * tile.h, (tile.h, tile.w), self.debug_values)()
         self._accumulate((slice(y0, y0 + tile.h), slice(x0, x0 + tile.w)), values)
 

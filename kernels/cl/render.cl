@@ -180,6 +180,25 @@ inline void camera_ray(CAMERA_ARGS, int px, int py, int full_w, int full_h, uint
     *d_world = d;
 }
 
+/* Whether a ray of pixel (px, py) may meet the particles' box: whether the pixel filter's
+ * footprint, the square `reach` pixels around the pixel's centre that its rays pass through
+ * (camera_ray), meets every half-plane a x + b y + c >= 0 of `footprint`, (a, b, c, |a| + |b|)
+ * each (FOOTPRINT_LINES of them, kernels/scene.py footprint_lines: the box's outline on the
+ * screen, a margin beyond it).
+ * A pixel outside misses whatever its filter offset, known without its ray: three pixels in
+ * four of the public set's default framing, whose camera ray and sampler keys took about a
+ * twentieth of its Reference frame. */
+inline int footprint_meets(global const float4 *footprint, int px, int py, float reach)
+{
+    float cx = (float)px + 0.5f, cy = (float)py + 0.5f;
+    int meets = 1;
+    for (int i = 0; i < FOOTPRINT_LINES; ++i) {
+        float4 l = footprint[i];
+        meets &= l.x * cx + l.y * cy + l.z + reach * l.w >= 0.0f;
+    }
+    return meets;
+}
+
 /* Clip a ray's t range to the particles' box (local); returns 0 on a miss. */
 inline int clip_to_box(float3 o, float3 d, float4 box_lo, float4 box_hi, float2 *t)
 {
@@ -255,6 +274,16 @@ inline int samples_in_cell(global const float4 *materials, uint flags)
            ((flags & CELL_ONE_PHASE) && surfaceless(materials, cell_phase_of(flags)));
 }
 
+/* The Sampler's density_only bits: the phases without a transfer function, whose samples use
+ * their density alone (the attribute's sums feed only tf_lookup and the pre-integration, which
+ * apply where a transfer function does; a surface's attribute is read anew, every particle). */
+inline uint density_only_phases(global const float4 *materials)
+{
+    uint bits = 0u;
+    for (int k = 0; k < MAX_PHASES; ++k) bits |= (MAT_HAS_TRANSFER(k) > 0.5f ? 0u : 1u) << k;
+    return bits;
+}
+
 /* A sample where no particle reaches: nothing in it, and that known exactly. */
 inline VolumeSample empty_sample(void)
 {
@@ -273,17 +302,17 @@ inline int runner_up(const float *rho, int k, float *rho_next)
     return best;
 }
 
-/* The sample at local point x: sums sampled as the Sampler says. A sampled sample lies in a
- * cell where samples_in_cell holds (primary rays read every particle elsewhere, see
- * render_pass), whose phase is known from the grid: the phase of a sampled sample never
+/* The sample at local point x in cell `cell` (cell_index_at): sums sampled as the Sampler
+ * says. A sampled sample lies in a cell where samples_in_cell holds (primary rays read every
+ * particle elsewhere, see render_pass), whose phase is known from the grid: the phase of a sampled sample never
  * depends on its own noise, so the decisions that split a ray into segments do not select on
  * the sampled values. The same rule labels the samples of every preset, Reference included. */
-inline VolumeSample volume_sample(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
-                                  Sampler *smp, float3 x)
+ALWAYS_INLINE VolumeSample volume_sample_in(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
+                                            Sampler *smp, float3 x, int cell)
 {
     float rho[MAX_PHASES], attr[MAX_PHASES], vol[MAX_PHASES];
     VolumeSample s = empty_sample();
-    if (!sph_densities(PARTICLE_PASS, smp, x, rho, attr, vol)) return s;
+    if (!sph_densities_in(PARTICLE_PASS, smp, x, cell, rho, attr, vol)) return s;
     int k;
     uint flags = smp->last_flags;
     if (samples_in_cell(materials, flags) && !SAMPLER_BIASED_PHASES) {
@@ -319,11 +348,18 @@ inline VolumeSample volume_sample(PARTICLE_ARGS, global const float4 *materials,
     return s;
 }
 
+/* volume_sample_in at x in the cell that holds it (the march passes the cell it looked up). */
+inline VolumeSample volume_sample(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
+                                  Sampler *smp, float3 x)
+{
+    return volume_sample_in(PARTICLE_PASS, materials, tf, smp, x, cell_index_at(x, grid_dims, grid_origin));
+}
+
 /* CELL_* flags of the cell holding local point x (0 outside the grid). */
 inline uint flags_at(global const uchar *cell_flags, int4 grid_dims, float4 grid_origin, float3 x)
 {
-    int4 c = cell_coord(x, grid_origin);
-    return cell_inside(c, grid_dims) ? cell_flags[cell_linear(c, grid_dims)] : 0u;
+    int cell = cell_index_at(x, grid_dims, grid_origin);
+    return cell >= 0 ? cell_flags[cell] : 0u;
 }
 
 /* Steps to the next primary sample: `interior_step` base steps when this sample and the point
@@ -725,9 +761,11 @@ typedef struct {
  * densities are unknown). Each point's pass also gives the gradients there: one Newton step
  * on f from the last point, kept in the bracket, is the interface, and the entered phase's
  * gradient and attribute come with it; a point whose Newton step is at most
- * NEWTON_CONVERGED supports long is the last. steps = 0: the first guess, nothing read. */
+ * NEWTON_CONVERGED supports long is the last. steps = 0: the first guess, nothing read.
+ * density_only: the Sampler's (the attribute, attr_b, is read for the other phases only). */
 inline Interface find_interface(PARTICLE_ARGS, global const float4 *materials, float3 o, float3 d, float t_a,
-                                float t_b, const VolumeSample *a, const VolumeSample *b, int steps, uint *accesses)
+                                float t_b, const VolumeSample *a, const VolumeSample *b, int steps, uint *accesses,
+                                uint density_only)
 {
     int pa = a->phase, pb = b->phase;
     float lo = t_a, hi = t_b, f_lo = 0.0f, f_hi = 0.0f;
@@ -738,7 +776,7 @@ inline Interface find_interface(PARTICLE_ARGS, global const float4 *materials, f
         float tm = interface_guess(lo, hi, f_lo, f_hi, known_lo && known_hi);
         float rho[MAX_PHASES], attr[MAX_PHASES], vol[MAX_PHASES], rho_max;
         float3 ga, gb;
-        sph_sums_gradients(PARTICLE_PASS, o + tm * d, pa, pb, rho, attr, vol, &ga, &gb, accesses);
+        sph_sums_gradients(PARTICLE_PASS, o + tm * d, pa, pb, rho, attr, vol, &ga, &gb, accesses, density_only);
         int k = dominant_phase(rho, &rho_max);
         float fm = interface_f(materials, pa, pb, pa >= 0 ? rho[pa] : 0.0f, pb >= 0 ? rho[pb] : 0.0f);
         if (phase_label(materials, k, rho_max) == pb) { hi = tm; f_hi = fm; known_hi = 1; }
@@ -772,25 +810,29 @@ inline Interface find_interface(PARTICLE_ARGS, global const float4 *materials, f
  * the paper does for the interface search, section 4.3), so a sample's phase and the ray's
  * segments never depend on sampling noise. Interior-cached bulk (kernels/cache.py) is read
  * from the cache in any cell. p_t follows the opacity gathered so far (eq. 10). */
-inline VolumeSample primary_sample(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
-                                   global const float4 *lights, int n_lights, float4 box_lo, float4 box_hi,
-                                   float4 m0, float4 m1, float4 m2, float4 sampling, Sampler *smp,
-                                   Lighting *lit, float transmittance, uint flags, float3 x, float3 xw, float3 dw)
+ALWAYS_INLINE VolumeSample primary_sample(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
+                                          global const float4 *lights, int n_lights, float4 box_lo, float4 box_hi,
+                                          float4 m0, float4 m1, float4 m2, float4 sampling, Sampler *smp,
+                                          Lighting *lit, float transmittance, uint flags, int cell, float3 x,
+                                          float3 xw, float3 dw)
 {
     float opacity = 1.0f - transmittance;
     smp->p_t = 1.0f - opacity * opacity;
     Sampler *use = smp;
     Sampler full = sampler_full();
+    full.density_only = smp->density_only;
     if (sampling.x < 1.0f && !samples_in_cell(materials, flags) &&
         !(smp->use_cache && (flags & CELL_ONE_PHASE) && cached_phase(PARTICLE_PASS, x) >= 0)) use = &full;
-    VolumeSample cur = volume_sample(PARTICLE_PASS, materials, tf, use, x);
+    VolumeSample cur = volume_sample_in(PARTICLE_PASS, materials, tf, use, x, cell);
     if (use == &full) {
         smp->accesses += full.accesses;
         smp->last_importance = full.last_importance;
         smp->last_p = 1.0f;
     }
-    cur.s_in = in_scattering(PARTICLE_PASS, materials, tf, lights, n_lights, box_lo, box_hi, m0, m1, m2,
-                             smp, lit, &cur, x, xw, dw);
+    /* tested here too: PoCL keeps in_scattering a function, called for every sample */
+    if (lit->scattering)
+        cur.s_in = in_scattering(PARTICLE_PASS, materials, tf, lights, n_lights, box_lo, box_hi, m0, m1, m2,
+                                 smp, lit, &cur, x, xw, dw);
     return cur;
 }
 
@@ -1020,7 +1062,7 @@ inline Sampler pixel_sampler(float4 sampling, int px, int py, int full_w, uint p
 kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS,
                         global const float4 *materials, global const float4 *tf, global const float4 *pi,
                         float pi_length, global const float4 *lights, int n_lights, float4 ambient,
-                        int bisection_steps, int volume_interface_steps, int4 lighting, float step_local,
+                        global const float4 *footprint, int bisection_steps, int volume_interface_steps, int4 lighting, float step_local,
                         int interior_step, int coarse, uint seed, uint pass_index,
                         float min_transmittance, float4 sampling, int4 region, int2 full_size,
                         global const uint *pixel_list, int n_listed, int pixel_group, MESH_SCENE_ARGS,
@@ -1045,13 +1087,24 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
     /* the sampler's group is a pixel_group x pixel_group square of the region, whichever
      * work-items trace it, so a pixel's value does not depend on the list it is traced in
      * (in a full launch of a region aligned to them, these are the work-groups) */
-    Sampler smp = group_pixel_sampler(sampling, px, py, full_size.x, lx % pixel_group, ly % pixel_group,
-                                      pixel_group, pass_index, seed);
-
-    uint key = smp.item_key;                          /* rng_key of (pixel, pass, seed) */
-    float3 o, d, ow, dw;
-    float2 t;
-    camera_ray(CAMERA_PASS, px, py, full_size.x, full_size.y, pass_index, seed, &o, &d, &t, &ow, &dw);
+    /* a pixel whose rays all miss the box is a miss without its ray (with meshes, which may
+     * lie outside the box, every ray is traced) */
+#if SCENE_MESHES
+    int meets = 1;
+#else
+    int meets = footprint_meets(footprint, px, py, 0.5f * FILTER_TENT_WIDTH * filter_width);
+#endif
+    Sampler smp = sampler_full();
+    uint key = 0u;                                    /* rng_key of (pixel, pass, seed) */
+    float3 o = (float3)(0.0f), d = o, ow = o, dw = o;
+    float2 t = (float2)(0.0f);
+    if (meets) {
+        smp = group_pixel_sampler(sampling, px, py, full_size.x, lx % pixel_group, ly % pixel_group, pixel_group,
+                                  pass_index, seed);
+        smp.density_only = density_only_phases(materials);
+        key = smp.item_key;
+        camera_ray(CAMERA_PASS, px, py, full_size.x, full_size.y, pass_index, seed, &o, &d, &t, &ow, &dw);
+    }
     RayState ray = { (float3)(0.0f), 1.0f };
 #if RENDER_PASSES
     ray.depth_t = -1.0f;
@@ -1065,7 +1118,7 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
 #endif
 
     float2 t_clip = t;
-    if (clip_to_box(o, d, box_lo, box_hi, &t)) {
+    if (meets && clip_to_box(o, d, box_lo, box_hi, &t)) {
         /* where the ray enters and leaves the particles' box (a support beyond every particle)
          * rather than at a clip plane, no particle reaches the grid points just outside it */
         int box_entry = t.x > t_clip.x, box_exit = t.y < t_clip.y;
@@ -1111,7 +1164,8 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
             int beyond = ti >= t.y;
             if (beyond && (prev_empty || !box_exit)) break;
             float3 x = o + ti * d;
-            uint flags = beyond ? 0u : flags_at(cell_flags, grid_dims, grid_origin, x);
+            int cell = beyond ? -1 : cell_index_at(x, grid_dims, grid_origin);
+            uint flags = cell >= 0 ? cell_flags[cell] : 0u;
             if (pending_step < 0 && !(flags & CELL_NEAR) && prev_empty) {
                 /* empty after empty: a segment with nothing in it, which changes nothing,
                  * unless the coarse step jumped over a corner that particles reach */
@@ -1138,7 +1192,7 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
                 cur = empty_sample();
             } else {
                 cur = primary_sample(PARTICLE_PASS, materials, tf, lights, n_lights, box_lo, box_hi, m0, m1, m2,
-                                     sampling, &smp, &lit, ray.transmittance, flags, x, ow + ti * dw, dw);
+                                     sampling, &smp, &lit, ray.transmittance, flags, cell, x, ow + ti * dw, dw);
             }
             /* a coarse step may jump a thin feature between its ends, or cross a drawn surface,
              * whose segment is composited as two volumes of its ends' constant densities (the
@@ -1173,7 +1227,7 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
                 int steps = draws_surface(materials, prev.phase) || draws_surface(materials, cur.phase) ?
                             bisection_steps : volume_interface_steps;
                 Interface is = find_interface(PARTICLE_PASS, materials, o, d, t_prev, ti, &prev, &cur,
-                                              steps, &smp.accesses);
+                                              steps, &smp.accesses, smp.density_only);
                 float ts = is.t;
                 share = composite_volume(&ray, prev, t_prev, ts - t_prev);
                 if (cur.phase >= 0)
