@@ -118,6 +118,9 @@ CELL_FREE_SURFACE = 4       # more than half of the neighbourhood empty
 CELL_ONE_PHASE = 8          # every particle within reach is of one phase ...
 CELL_SURFACE_REACH = 16     # the cell or one of its 26 neighbours holds particles
 CELL_PHASE_SHIFT = 5        # ... whose slot is stored in the bits from here up
+# Without CELL_ONE_PHASE the phase bits are free; the lowest then says that a cell holding
+# particles of several phases lies within reach (importance.cl importance_uniform's 1)
+CELL_MIXED_NEAR = 1 << CELL_PHASE_SHIFT
 assert MAX_PHASES <= 1 << (8 - CELL_PHASE_SHIFT), "a phase slot must fit the flags byte's top bits"
 
 # Triangle meshes (kernels/mesh.py, cl/mesh.cl): the traversal stack's depth, which the host
@@ -198,6 +201,7 @@ CL_CONSTANTS = {
     "CELL_ONE_PHASE": CELL_ONE_PHASE,
     "CELL_SURFACE_REACH": CELL_SURFACE_REACH,
     "CELL_PHASE_SHIFT": CELL_PHASE_SHIFT,
+    "CELL_MIXED_NEAR": CELL_MIXED_NEAR,
     "MESH_STACK_SIZE": MESH_STACK_SIZE,
     "MESH_LEAF_SIZE": MESH_LEAF_SIZE,
     "MESH_BUILD_GROUP": MESH_BUILD_GROUP,

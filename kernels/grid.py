@@ -486,7 +486,7 @@ INTERIOR_FILL = 0.85
 
 
 def _cell_flags(prog, q, ctx, pool, dims, n_cells, cell_count, cell_phase):
-    """CELL_NEAR / CELL_INTERIOR (+ phase) / CELL_FREE_SURFACE / CELL_SURFACE_REACH per cell, from one separable box
+    """CELL_NEAR / CELL_INTERIOR (+ phase) / CELL_FREE_SURFACE / CELL_SURFACE_REACH / CELL_MIXED_NEAR per cell, from one separable box
     filter of the cell stats over the neighbourhood the support reaches (see _typical_counts
     for a phase's bulk count); ``cell_phase``: per cell, grid.cl grid_cell_phase."""
     import pyopencl as cl
@@ -569,7 +569,7 @@ def build_importance(grid: GridParticles, attr_range: tuple, bins: int = 32, ite
         # one value for every particle and the default dilation: one pass (importance.cl
         # importance_uniform) gives what the histogram, the dilation and its end step give
         _launch(prog.importance_uniform, q, n_cells, grid_dims=grid.dims, cell_rows=grid.cell_rows,
-                phase=grid.phase, cell_flags=grid.cell_flags, n_bins=np.int32(bins), importance=grid.importance)
+                cell_flags=grid.cell_flags, n_bins=np.int32(bins), importance=grid.importance)
         q.finish()
         grid.timings_ms["importance"] = 1e3 * (time.perf_counter() - t0)
         return

@@ -259,9 +259,9 @@ def _window(cube, axis, reach, combine, empty):
 @pytest.mark.parametrize("reach", [1, 2])
 @pytest.mark.parametrize("shape", [(5, 4, 7), (1, 2, 9), (3, 1, 1)])
 def test_separable_filters_equal_numpy_along_every_axis(renderer, reach, shape):
-    """box_stats (sum, max, min, sum of the cell stats) and importance_max_axis, one line of
-    cells per work-item, at the nominal reach (the register window) and another (the loop),
-    on lines shorter than the window too."""
+    """box_stats (sum, max, min, sum of the cell stats; .x's high half summed over the cells
+    within one) and importance_max_axis, one line of cells per work-item, at the nominal reach
+    (the register window) and another (the loop), on lines shorter than the window too."""
     import pyopencl as cl
     from kernels.bindings import launch
     from kernels.device import build_program
@@ -272,6 +272,8 @@ def test_separable_filters_equal_numpy_along_every_axis(renderer, reach, shape):
     nz, ny, nx = shape
     dims = np.array([nx, ny, nz, reach], np.int32)
     stats = rng.integers(0, 200, (nz, ny, nx, 4)).astype(np.uint32)
+    within_one = rng.integers(0, 200, (nz, ny, nx)).astype(np.uint32)
+    stats[..., 0] |= within_one << 16            # .x: the reach's count low, within one cell high
     values = rng.uniform(0, 1, (nz, ny, nx)).astype(np.float32)
     grid_prog, imp_prog = build_program(dev, "grid"), build_program(dev, "importance")
     for axis in range(3):
@@ -282,8 +284,9 @@ def test_separable_filters_equal_numpy_along_every_axis(renderer, reach, shape):
         got = np.empty_like(stats)
         cl.enqueue_copy(q, got, dst)
         expect = _window(stats.astype(np.int64), axis, reach, lambda p: np.stack([
-            sum(x[..., 0] for x in p), np.max([x[..., 1] for x in p], 0), np.min([x[..., 2] for x in p], 0),
+            sum(x[..., 0] & 0xFFFF for x in p), np.max([x[..., 1] for x in p], 0), np.min([x[..., 2] for x in p], 0),
             sum(x[..., 3] for x in p)], -1), np.array([0, 0, 255, 0]))
+        expect[..., 0] |= _window(stats[..., 0].astype(np.int64) >> 16, axis, 1, lambda p: sum(p), 0) << 16
         assert np.array_equal(got, expect), axis
         fsrc = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=values)
         fdst = cl.Buffer(ctx, mf.READ_WRITE, values.nbytes)

@@ -303,20 +303,29 @@ kernel void grid_cell_phase(uint n_cells, global const uint *cell_start, global 
     cell_phase[cell] = first;
 }
 
-/* Per cell, what the neighbourhood filters combine: (occupied 0/1, phase code for a max,
- * phase code for a min, particle count). Phase codes: phase k -> k + 1 in both, a mixed cell
- * -> 255 in both, an empty cell neutral (0 for the max, 255 for the min), so over a
- * neighbourhood max == min == k + 1 exactly when every non-empty cell holds phase k only. */
+/* Per cell, what the neighbourhood filters combine: (occupied cells, phase code for a max,
+ * phase code for a min, particle count). The occupied cells are counted twice in .x: within
+ * the reach in the low STATS_NEAR_ONE bits, within one cell (the 26 neighbours) in the bits
+ * above, so that grid_flags reads CELL_SURFACE_REACH off the same filter instead of 27
+ * cells' phases (at most (2 CELLS_PER_SUPPORT + 1)^3 = 125 and 27: neither half overflows).
+ * Phase codes: phase k -> k + 1 in both, a mixed cell -> 255 in both, an empty cell neutral
+ * (0 for the max, 255 for the min), so over a neighbourhood max == min == k + 1 exactly when
+ * every non-empty cell holds phase k only, and max == 255 exactly when a mixed cell lies
+ * within reach. */
+#define STATS_NEAR_ONE 16
+#define STATS_REACH_MASK ((1u << STATS_NEAR_ONE) - 1u)
 inline uint4 cell_stats(uint count, uint c)
 {
     uint hi = c == EMPTY_CELL ? 0u : (c == MIXED_CELL ? 255u : c + 1u);
     uint lo = c == EMPTY_CELL ? 255u : (c == MIXED_CELL ? 255u : c + 1u);
-    return (uint4)(count > 0 ? 1u : 0u, hi, lo, count);
+    uint occupied = count > 0 ? 1u : 0u;
+    return (uint4)(occupied | (occupied << STATS_NEAR_ONE), hi, lo, count);
 }
 
 /* One axis of the separable box filter of the cell stats over the cells within `reach` cells
- * along `axis` (sum, max, min, sum; outside the grid: empty). Three passes (x, y, z) give the
- * (2 reach + 1)^3 neighbourhood that covers the support, at 3 (2 reach + 1) reads per cell.
+ * along `axis` (sum, max, min, sum; the high bits of .x summed over the cells within one;
+ * outside the grid: empty). Three passes (x, y, z) give the (2 reach + 1)^3 neighbourhood
+ * that covers the support, at 3 (2 reach + 1) reads per cell.
  * One work-item per line of cells along the axis (grid_line): no index arithmetic per cell,
  * and neighbouring work-items read neighbouring cells. At the nominal reach of 2 (cells half
  * the support wide) the window's five cells are named registers shifted along the line: one
@@ -325,6 +334,14 @@ inline uint4 cell_stats(uint count, uint c)
 inline uint4 stats_combine(uint4 a, uint4 b)
 {
     return (uint4)(a.x + b.x, max(a.y, b.y), min(a.z, b.z), a.w + b.w);
+}
+
+/* A window's stats with .x's count within one cell taken from `one` (the sum of .x over the
+ * cells within one), the reach's from the window. */
+inline uint4 with_near_one(uint4 window, uint one)
+{
+    window.x = (window.x & STATS_REACH_MASK) | (one & ~STATS_REACH_MASK);
+    return window;
 }
 
 #define BOX_STATS(LOAD)                                                                          \
@@ -336,7 +353,8 @@ inline uint4 stats_combine(uint4 a, uint4 b)
         uint4 d = length > 1 ? LOAD(base + stride) : empty;                                      \
         uint4 e = length > 2 ? LOAD(base + 2 * stride) : empty;                                  \
         for (int i = 0; i < length; ++i) {                                                       \
-            dst[base + i * stride] = stats_combine(stats_combine(stats_combine(a, b), stats_combine(c, d)), e); \
+            dst[base + i * stride] = with_near_one(                                              \
+                stats_combine(stats_combine(stats_combine(a, b), stats_combine(c, d)), e), b.x + c.x + d.x); \
             a = b; b = c; c = d; d = e;                                                          \
             e = i + 3 < length ? LOAD(base + (i + 3) * stride) : empty;                          \
         }                                                                                        \
@@ -344,9 +362,13 @@ inline uint4 stats_combine(uint4 a, uint4 b)
     }                                                                                            \
     for (int i = 0; i < length; ++i) {                                                           \
         uint4 acc = empty;                                                                       \
-        for (int k = max(i - reach, 0); k <= min(i + reach, length - 1); ++k)                    \
-            acc = stats_combine(acc, LOAD(base + k * stride));                                   \
-        dst[base + i * stride] = acc;                                                            \
+        uint one = 0u;                                                                           \
+        for (int k = max(i - reach, 0); k <= min(i + reach, length - 1); ++k) {                  \
+            uint4 v = LOAD(base + k * stride);                                                   \
+            acc = stats_combine(acc, v);                                                         \
+            if (k >= i - 1 && k <= i + 1) one += v.x;                                            \
+        }                                                                                        \
+        dst[base + i * stride] = with_near_one(acc, one);                                        \
     }
 
 #define LOAD_SRC(j) src[j]
@@ -364,20 +386,8 @@ kernel void box_stats_cells(int4 grid_dims, int axis, int reach, global const ui
     BOX_STATS(LOAD_CELL)
 }
 
-/* Whether cell c or one of its 26 neighbours holds particles. */
-inline int occupied_within_one(global const uchar *cell_phase, int4 grid_dims, int4 c)
-{
-    for (int dz = -1; dz <= 1; ++dz)
-        for (int dy = -1; dy <= 1; ++dy)
-            for (int dx = -1; dx <= 1; ++dx) {
-                int4 n = c + (int4)(dx, dy, dz, 0);
-                if (cell_inside(n, grid_dims) && cell_phase[cell_linear(n, grid_dims)] != EMPTY_CELL) return 1;
-            }
-    return 0;
-}
-
 /* The cell flags (CELL_NEAR, CELL_ONE_PHASE with the phase in CELL_PHASE_SHIFT, CELL_INTERIOR,
- * CELL_FREE_SURFACE, CELL_SURFACE_REACH) from the filtered stats (occupied cells, phase max, phase min, particles
+ * CELL_FREE_SURFACE, CELL_SURFACE_REACH, CELL_MIXED_NEAR) from the filtered stats (occupied cells, phase max, phase min, particles
  * within reach). near: some cell within reach holds particles. one phase: every non-empty
  * cell within reach holds one and the same phase. interior: one phase, the reach holds at
  * least `interior_fill` of that phase's typical count, and at most half of its cells are
@@ -389,7 +399,8 @@ inline int occupied_within_one(global const uchar *cell_phase, int4 grid_dims, i
  * (26-40 % of the neighbourhood is occupied there, 58 % and more in the dam break's bulk).
  * free surface: an occupied cell with fewer than min_filled occupied cells within reach.
  * surface reach: a particle lies in the cell or a neighbour, so a free surface (which lies
- * within half a support, one cell, of its particles) may pass through it. */
+ * within half a support, one cell, of its particles) may pass through it. mixed near (in a
+ * cell without one phase, CELL_MIXED_NEAR): a cell of several phases lies within reach. */
 kernel void grid_flags(int4 grid_dims, global const uchar *cell_phase, global const uint4 *near_stats,
                        global const float *typical_count, float interior_fill, uint min_filled,
                        global uchar *flags)
@@ -397,12 +408,15 @@ kernel void grid_flags(int4 grid_dims, global const uchar *cell_phase, global co
     int cell = get_global_id(0);
     if (cell >= grid_dims.x * grid_dims.y * grid_dims.z) return;
     uint4 st = near_stats[cell];
-    uchar f = st.x ? CELL_NEAR : 0;
-    if (st.x && occupied_within_one(cell_phase, grid_dims, cell_of_linear(cell, grid_dims))) f |= CELL_SURFACE_REACH;
-    if (cell_phase[cell] != EMPTY_CELL && st.x < min_filled) f |= CELL_FREE_SURFACE;
+    uint occupied = st.x & STATS_REACH_MASK;
+    uchar f = occupied ? CELL_NEAR : 0;
+    if (st.x >> STATS_NEAR_ONE) f |= CELL_SURFACE_REACH;
+    if (cell_phase[cell] != EMPTY_CELL && occupied < min_filled) f |= CELL_FREE_SURFACE;
     if (st.y >= 1u && st.y < 255u && st.z == st.y) {
         f |= CELL_ONE_PHASE | (uchar)((st.y - 1u) << CELL_PHASE_SHIFT);
-        if ((float)st.w >= interior_fill * typical_count[st.y - 1u] && st.x >= min_filled) f |= CELL_INTERIOR;
+        if ((float)st.w >= interior_fill * typical_count[st.y - 1u] && occupied >= min_filled) f |= CELL_INTERIOR;
+    } else if (st.y == 255u) {
+        f |= CELL_MIXED_NEAR;
     }
     flags[cell] = f;
 }

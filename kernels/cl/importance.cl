@@ -33,23 +33,13 @@ kernel void importance_cells(uint n_cells, global const uint4 *cell_rows, global
     importance[cell] = clamp(exp2(entropy) / (float)n_bins, 0.0f, 1.0f);
 }
 
-/* Whether a cell holds particles of more than one phase (importance_cells' 1). */
-inline int cell_mixed(global const uint4 *cell_rows, global const uchar *phase, uint cell)
-{
-    uint count = ROW_COUNT(cell_rows[cell]), start = ROW_START(cell_rows[cell]);
-    for (uint i = start + 1; i < start + count; ++i)
-        if (phase[i] != phase[start]) return 1;
-    return 0;
-}
-
 /* What importance_cells, one max-dilation and importance_finish give where every particle
  * has one attribute value (importance_cells' one bin: 1 / n_bins), in one pass: 0 for an empty
  * cell, 1 on a free surface, else 1 where a cell of mixed phases lies within reach (the
- * dilation's window) and 1 / n_bins where none does. A cell whose neighbourhood holds one phase
- * (CELL_ONE_PHASE, from the same window) has none there; only the others, next to an
- * interface, look at their neighbours. */
-kernel void importance_uniform(int4 grid_dims, global const uint4 *cell_rows, global const uchar *phase,
-                               global const uchar *cell_flags, int n_bins, global float *importance)
+ * dilation's window: CELL_MIXED_NEAR, from the grid build's neighbourhood filter over the
+ * same window) and 1 / n_bins where none does. */
+kernel void importance_uniform(int4 grid_dims, global const uint4 *cell_rows, global const uchar *cell_flags,
+                               int n_bins, global float *importance)
 {
     int cell = get_global_id(0);
     if (cell >= grid_dims.x * grid_dims.y * grid_dims.z) return;
@@ -57,14 +47,7 @@ kernel void importance_uniform(int4 grid_dims, global const uint4 *cell_rows, gl
     float p = clamp(1.0f / (float)n_bins, 0.0f, 1.0f);      /* importance_cells' expression */
     if (ROW_COUNT(cell_rows[cell]) == 0) p = 0.0f;
     else if (f & CELL_FREE_SURFACE) p = 1.0f;
-    else if (!(f & CELL_ONE_PHASE)) {
-        int4 c = cell_of_linear(cell, grid_dims);
-        int r = grid_dims.w;
-        for (int z = max(c.z - r, 0); z <= min(c.z + r, grid_dims.z - 1) && p < 1.0f; ++z)
-        for (int y = max(c.y - r, 0); y <= min(c.y + r, grid_dims.y - 1) && p < 1.0f; ++y)
-        for (int x = max(c.x - r, 0); x <= min(c.x + r, grid_dims.x - 1); ++x)
-            if (cell_mixed(cell_rows, phase, (uint)((z * grid_dims.y + y) * grid_dims.x + x))) { p = 1.0f; break; }
-    }
+    else if (!(f & CELL_ONE_PHASE) && (f & CELL_MIXED_NEAR)) p = 1.0f;
     importance[cell] = p;
 }
 
