@@ -10,6 +10,7 @@ so anything kept on it would be rebuilt each frame.
 """
 from __future__ import annotations
 
+import functools
 import os
 import threading
 from dataclasses import dataclass
@@ -287,10 +288,10 @@ def build_program(device: Device, name: str, defines: dict | None = None) -> Pro
     ``shared_defines(defines)``, cached per device and defines."""
     cl = _import_cl()
     key = _program_key(device, name, defines)
-    defines = shared_defines(defines)
     with _lock:
         prog = _programs.get(key)
         if prog is None:
+            defines = shared_defines(defines)      # only for a build: a frame asks for programs often
             parts = ("common", *PROGRAM_SOURCES.get(name, (name,)))
             source = "\n".join((CL_DIR / f"{part}.cl").read_text() for part in parts)
             prog = Program(cl.Program(device.context, source).build(options=build_options(defines)))
@@ -301,7 +302,14 @@ def build_program(device: Device, name: str, defines: dict | None = None) -> Pro
 
 
 def _program_key(device: Device, name: str, defines: dict) -> tuple:
-    return (id(device.context), name, tuple(sorted(shared_defines(defines).items())))
+    return (id(device.context), name, _defines_key(tuple(sorted((defines or {}).items()))))
+
+
+@functools.lru_cache(maxsize=256)
+def _defines_key(own: tuple) -> tuple:
+    """The sorted items of shared_defines(dict(own)): a frame looks up its programs a dozen
+    times, and merging and sorting the hundred shared defines each time took ~3 ms of it."""
+    return tuple(sorted(shared_defines(dict(own)).items()))
 
 
 def has_program(device: Device, name: str, defines: dict | None = None) -> bool:
@@ -315,6 +323,7 @@ def forget_programs():
     with _lock:
         _programs.clear()
         _warm.clear()
+        _defines_key.cache_clear()
 
 
 def _variant(program, kernel_name: str, local_size) -> tuple:
