@@ -274,6 +274,10 @@ def test_separable_filters_equal_numpy_along_every_axis(renderer, reach, shape):
     stats = rng.integers(0, 200, (nz, ny, nx, 4)).astype(np.uint32)
     within_one = rng.integers(0, 200, (nz, ny, nx)).astype(np.uint32)
     stats[..., 0] |= within_one << 16            # .x: the reach's count low, within one cell high
+    # empty cells (.x 0 and neutral phase codes), in runs longer than the window and alone:
+    # the filter writes an empty window without combining
+    empty = (rng.uniform(size=(nz, ny, nx)) < 0.5) | (np.arange(nx) >= nx // 2)[None, None, :]
+    stats[empty] = (0, 0, 255, 0)
     values = rng.uniform(0, 1, (nz, ny, nx)).astype(np.float32)
     grid_prog, imp_prog = build_program(dev, "grid"), build_program(dev, "importance")
     for axis in range(3):

@@ -137,6 +137,15 @@ kernel void grid_sort_cells(uint n_cells, global const uint *cell_start, global 
     }
     uint start = cell_start[cell];
     uint count = cell_count[cell];
+    if (count == 0u) {            /* most cells of sparse data: what the general path writes */
+        rows[4 * cell] = start;
+        rows[4 * cell + 1] = 0u;
+        rows[4 * cell + 2] = 0u;
+        rows[4 * (cell + 1) + 3] = 0u;
+        if (cell == 0) rows[3] = 0u;
+        cell_phase[cell] = EMPTY_CELL;
+        return;
+    }
     for (uint a = 1; a < count; ++a) {
         uint v = sorted_index[start + a];
         uchar tv = sorted_slice[start + a], sv = TAG_SLICE(tv);
@@ -352,11 +361,15 @@ inline uint4 with_near_one(uint4 window, uint one)
         uint4 a = empty, b = empty, c = LOAD(base);                                              \
         uint4 d = length > 1 ? LOAD(base + stride) : empty;                                      \
         uint4 e = length > 2 ? LOAD(base + 2 * stride) : empty;                                  \
+        /* the last cell read with an occupied cell within reach (.x > 0): a window of none is \
+         * empty without combining (sparse data's long empty runs: a third of the time) */      \
+        int last = e.x ? 2 : (d.x ? 1 : (c.x ? 0 : -3));                                          \
         for (int i = 0; i < length; ++i) {                                                       \
-            dst[base + i * stride] = with_near_one(                                              \
+            dst[base + i * stride] = last < i - 2 ? empty : with_near_one(                       \
                 stats_combine(stats_combine(stats_combine(a, b), stats_combine(c, d)), e), b.x + c.x + d.x); \
             a = b; b = c; c = d; d = e;                                                          \
             e = i + 3 < length ? LOAD(base + (i + 3) * stride) : empty;                          \
+            if (e.x) last = i + 3;                                                               \
         }                                                                                        \
         return;                                                                                  \
     }                                                                                            \
