@@ -148,7 +148,8 @@ inline int grid_line(size_t line, int4 dims, int axis, int *base, int *stride, i
  * every particle within reach is of one phase, whose slot is stored from bit
  * CELL_PHASE_SHIFT up; CELL_INTERIOR, one phase and filled as that phase's bulk;
  * CELL_FREE_SURFACE, more than half of the cell's neighbourhood is empty; CELL_SURFACE_REACH,
- * the cell or one of its 26 neighbours holds particles. */
+ * the cell or one of its 26 neighbours holds particles; CELL_MIXED_NEAR (only without
+ * CELL_ONE_PHASE, in the phase bits), a cell holding several phases lies within reach. */
 /* The phase slot of a CELL_ONE_PHASE cell. */
 inline int cell_phase_of(uint flags) { return (int)(flags >> CELL_PHASE_SHIFT); }
 
