@@ -16,7 +16,7 @@ from .mesh import DeviceMesh, SceneMeshes, build_bvh, empty_mesh_set
 from .passes import AUX_STRIDE, cl_defines as pass_defines, finish_passes
 from .screen import SCREEN_STRIDES, display_levels, lattice_offset, pass_tolerance, refine, side_weights
 from .scene import (Camera, ParticleSet, PhaseMaterial, RenderSettings, camera_rays, clip_box, footprint_lines,
-                    pack_lights, pack_materials, pack_transfer_functions, resolve_materials, rest_density_probe_indices)
+                    no_footprint, pack_lights, pack_materials, pack_transfer_functions, resolve_materials, rest_density_probe_indices)
 from .tiling import GROUP, TARGET_LAUNCH_S, Region, Tiler, launch_shape, ray_steps  # noqa: F401 (Region: API)
 from .transfer import cached_preintegration
 from .sph import kernel_support
@@ -444,8 +444,7 @@ class ProgressiveRender:
                        upload(pack_transfer_functions(materials)),
                        upload(cached_preintegration(materials, self.pi_length)),
                        upload(pack_lights(settings.lights)),
-                       upload(footprint_lines(camera, particles.local_to_world, grid.box_lo, grid.box_hi,
-                                              width, height))]
+                       upload(self._footprints(camera, width, height))]
         # adaptive screen sampling traces lists of frame pixels: a tile's blocks reach up to a
         # lattice stride beyond the region (their corners are traced, not written)
         self.screen = settings.screen_tolerance > 0.0     # the first pass samples adaptively
@@ -499,6 +498,19 @@ class ProgressiveRender:
         self.tiler = self._tiler(self.predicted_cost, seconds=False)
         self.t_start = self.t_pass = time.perf_counter()
         self.clock_start = self.clock()   # the time limit counts the passes only, as Cycles'
+
+    def _footprints(self, camera: Camera, width: int, height: int) -> np.ndarray:
+        """render.cl's footprint: the outline on the screen of the particles' box, then that
+        of the meshes' (their tree's root box, world space; none without meshes): a pixel
+        whose filter footprint meets neither is a miss without its ray."""
+        grid, particles = self.grid, self.particles
+        box = footprint_lines(camera, particles.local_to_world, grid.box_lo, grid.box_hi, width, height)
+        if not self.meshes.present:
+            return np.concatenate([box, no_footprint()])
+        import pyopencl as cl
+        root = np.empty((2, 4), np.float32)            # node 0's lo and hi (cl/mesh.cl's layout)
+        cl.enqueue_copy(self.r.device.queue, root, self.meshes.values()["mesh_nodes"], is_blocking=True)
+        return np.concatenate([box, footprint_lines(camera, np.eye(4), root[0, :3], root[1, :3], width, height)])
 
     @property
     def adaptive(self) -> bool:

@@ -470,6 +470,14 @@ def footprint_lines(camera: Camera, local_to_world: np.ndarray, lo, hi, width: i
     return out
 
 
+def no_footprint() -> np.ndarray:
+    """(FOOTPRINT_LINES, 4) half-planes that hold nowhere, (0, 0, -1, 0): the meshes' outline
+    in a scene without meshes (render.cl footprint_meets of either outline)."""
+    out = np.zeros((FOOTPRINT_LINES, 4), np.float32)
+    out[:, 2] = -1.0
+    return out
+
+
 def _convex_hull(points: np.ndarray) -> np.ndarray:
     """The convex hull of 2-D points, counter-clockwise, no collinear vertices (monotone chain)."""
     pts = sorted(map(tuple, np.unique(points, axis=0)))

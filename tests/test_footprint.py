@@ -1,5 +1,5 @@
-"""The box's outline on the screen (kernels/scene.py footprint_lines), which render.cl uses to
-end the pixels whose rays all miss the particles' box without tracing them."""
+"""The boxes' outlines on the screen (kernels/scene.py footprint_lines), which render.cl uses to
+end the pixels whose rays all miss the particles' box and the meshes' without tracing them."""
 import numpy as np
 import pytest
 
@@ -87,4 +87,35 @@ def test_pixels_left_out_render_as_traced(renderer, monkeypatch):
     assert culled.rgba[..., 3].max() > 0.3
     assert np.array_equal(culled.rgba, traced.rgba)
     assert np.array_equal(culled.importance, traced.importance)
+    assert culled.stats["particle_accesses"] == traced.stats["particle_accesses"]
+
+
+def test_meshes_beside_the_particles_render_as_traced(renderer, monkeypatch):
+    """With meshes, the pixels outside both outlines (the particles' box and the meshes' tree
+    root) are left out: the same image bit for bit as tracing every pixel, the meshes drawn
+    where the particles' box is not, and most of the frame still left out."""
+    from kernels.mesh import DeviceMesh, MeshMaterial, SceneMeshes, build_bvh, make_mesh_set
+    from kernels.scene import Light
+    rng = np.random.default_rng(5)
+    ps = make_particle_set(rng.uniform(-0.3, 0.3, (500, 3)), 0.2)
+    # a quad beside the particles, outside their box's outline
+    quad = make_mesh_set([[0.9, -0.2, -0.2], [1.3, -0.2, -0.2], [1.3, 0.2, 0.2], [0.9, 0.2, 0.2]], [[0, 1, 2], [0, 2, 3]])
+    meshes = SceneMeshes(DeviceMesh(renderer.device, build_bvh(quad)), [MeshMaterial((0.7, 0.6, 0.5))])
+    cam = Camera.look_at((0.4, -6.0, 0.5), (0.4, 0.0, 0.0), fov_deg=30, aspect=W / H)
+    mats = [PhaseMaterial((0.3, 0.5, 0.9), 0.2, 0.6)]
+    settings = RenderSettings(samples=2, seed=4, filter_width=1.5, transparent=True,
+                              lights=[Light("SUN", (1, 1, 1), 3.0, (0.3, -0.5, 0.8))])
+    grid = renderer.prepare(ps)
+    box = footprint_lines(cam, ps.local_to_world, grid.box_lo, grid.box_hi, W, H)
+    root = build_bvh(quad).nodes[:2, :3]
+    mesh_box = footprint_lines(cam, np.eye(4), root[0], root[1], W, H)
+    reach = 0.5 * FILTER_TENT_WIDTH * 1.5
+    assert (outside(box, reach) & outside(mesh_box, reach)).mean() > 0.5
+    culled = renderer.render(grid, ps, cam, mats, settings, W, H, meshes=meshes)
+    monkeypatch.setattr(renderer_module, "footprint_lines",
+                        lambda *a: np.tile(np.float32([0.0, 0.0, 1.0, 0.0]), (FOOTPRINT_LINES, 1)))
+    traced = renderer.render(grid, ps, cam, mats, settings, W, H, meshes=meshes)
+    drawn = culled.rgba[..., 3] > 0.5
+    assert (drawn & outside(box, reach)).sum() > 20           # the quad, where the particles' box is not
+    assert np.array_equal(culled.rgba, traced.rgba)
     assert culled.stats["particle_accesses"] == traced.stats["particle_accesses"]

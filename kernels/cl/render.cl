@@ -180,10 +180,10 @@ inline void camera_ray(CAMERA_ARGS, int px, int py, int full_w, int full_h, uint
     *d_world = d;
 }
 
-/* Whether a ray of pixel (px, py) may meet the particles' box: whether the pixel filter's
- * footprint, the square `reach` pixels around the pixel's centre that its rays pass through
+/* Whether a ray of pixel (px, py) may meet a box (the particles' or the meshes'): whether
+ * the pixel filter's footprint, the square `reach` pixels around the pixel's centre that its rays pass through
  * (camera_ray), meets every half-plane a x + b y + c >= 0 of `footprint`, (a, b, c, |a| + |b|)
- * each (FOOTPRINT_LINES of them, kernels/scene.py footprint_lines: the box's outline on the
+ * each (FOOTPRINT_LINES of them, kernels/scene.py footprint_lines: a box's outline on the
  * screen, a margin beyond it).
  * A pixel outside misses whatever its filter offset, known without its ray: three pixels in
  * four of the public set's default framing, whose camera ray and sampler keys took about a
@@ -1087,13 +1087,11 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
     /* the sampler's group is a pixel_group x pixel_group square of the region, whichever
      * work-items trace it, so a pixel's value does not depend on the list it is traced in
      * (in a full launch of a region aligned to them, these are the work-groups) */
-    /* a pixel whose rays all miss the box is a miss without its ray (with meshes, which may
-     * lie outside the box, every ray is traced) */
-#if SCENE_MESHES
-    int meets = 1;
-#else
-    int meets = footprint_meets(footprint, px, py, 0.5f * FILTER_TENT_WIDTH * filter_width);
-#endif
+    /* a pixel whose rays all miss the particles' box and the meshes' is a miss without its
+     * ray (footprint: the outlines of both, kernels/renderer.py _footprints) */
+    float reach = 0.5f * FILTER_TENT_WIDTH * filter_width;
+    int meets = footprint_meets(footprint, px, py, reach) ||
+                footprint_meets(footprint + FOOTPRINT_LINES, px, py, reach);
     Sampler smp = sampler_full();
     uint key = 0u;                                    /* rng_key of (pixel, pass, seed) */
     float3 o = (float3)(0.0f), d = o, ow = o, dw = o;
@@ -1113,7 +1111,8 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
     float3 debug_sum = (float3)(0.0f);                /* weighted p_i, weighted p, weights */
     uint lit_accesses = 0u;
 #if SCENE_MESHES
-    MeshHit hit = mesh_primary_hit(MESH_SCENE_PASS, ow, dw, t, key);
+    MeshHit hit = { -1, 0.0f, 0.0f, 0.0f };
+    if (meets) hit = mesh_primary_hit(MESH_SCENE_PASS, ow, dw, t, key);
     if (hit.j >= 0) t.y = hit.t;                      /* nothing behind the surface shows */
 #endif
 
