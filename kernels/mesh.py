@@ -505,25 +505,27 @@ def build_device_mesh(device, mesh: MeshSet, scratch: dict | None = None) -> Dev
     # the left-out triangles' 0xFFFFFFFF sorts after every 30-bit code: the first `kept` are the tree's
     sorted_codes, order = _sorted_by_code(codes)
     sorted_codes, order = sorted_codes[:kept], order[:kept].astype(np.int32)
-    slots = np.take(mesh.materials, order)
+    # the slots' range: of every triangle where all are kept (no gather of them)
+    slots = mesh.materials if kept == n else np.take(mesh.materials, order)
     n_slots = 2 * kept - 1
-    sorted_buf, order_buf = cl.Buffer(ctx, ro, hostbuf=sorted_codes), cl.Buffer(ctx, ro, hostbuf=order)
-    out = {"mesh_triangles": buffer(48 * kept), "mesh_normals": buffer(48 * kept),
-           "mesh_materials": buffer(4 * kept), "mesh_ids": buffer(4 * kept)}
+    sorted_buf, order_buf = work("sorted_codes", 4 * kept), work("order", 4 * kept)
+    cl.enqueue_copy(q, sorted_buf, sorted_codes)
+    cl.enqueue_copy(q, order_buf, order)
     n_inner = max(kept - 1, 1)
-    far_ends, ranks, inner = work("far_ends", 4 * n_inner), work("ranks", 4 * n), work("inner", 4 * n_inner)
-    nodes, links = work("nodes", 32 * n_slots), work("links", 8 * n_slots)   # every slot; compacted below
+    far_ends, inner = work("far_ends", 4 * n_inner), work("inner", 4 * n_inner)
+    links = work("links", 8 * n_slots)                 # every slot; compacted below
     box_lo, box_hi = work("box_lo", 16 * n_slots), work("box_hi", 16 * n_slots)
-    cl.enqueue_fill_buffer(q, far_ends, np.int32(-1), 0, 4 * max(kept - 1, 1))
-    cl.enqueue_fill_buffer(q, ranks, np.int32(-1), 0, 4 * n)
+    cl.enqueue_fill_buffer(q, far_ends, np.int32(-1), 0, 4 * n_inner)
     launch(prog.mesh_build_tree, q, items(kept), (_BUILD_ITEMS,), tri_lo=tri_lo, tri_hi=tri_hi, codes=sorted_buf,
            order=order_buf, n_leaves=np.int32(kept), far_ends=far_ends, box_lo=box_lo, box_hi=box_hi,
-           nodes=nodes, links=links, ranks=ranks, inner=inner)
+           links=links, inner=inner)
+    out = {"mesh_triangles": buffer(48 * kept), "mesh_normals": buffer(48 * kept),
+           "mesh_materials": buffer(4 * kept), "mesh_ids": buffer(4 * kept)}
     has_normals = mesh.normals is not None
     normals = cl.Buffer(ctx, ro, hostbuf=mesh.normals) if has_normals else vertices   # read, not used
-    launch(prog.mesh_build_gather, q, items(n), (_BUILD_ITEMS,), vertices=vertices, corners=corners,
+    launch(prog.mesh_build_gather, q, items(kept), (_BUILD_ITEMS,), vertices=vertices, corners=corners,
            vertex_normals=normals, smooth=cl.Buffer(ctx, ro, hostbuf=mesh.smooth.view(np.uint8)),
-           materials=cl.Buffer(ctx, ro, hostbuf=mesh.materials), ranks=ranks, n_triangles=np.int32(n),
+           materials=cl.Buffer(ctx, ro, hostbuf=mesh.materials), order=order_buf, n_kept=np.int32(kept),
            has_normals=np.int32(has_normals), **{k: out[k] for k in _MESH_BUFFERS[2:]})
     root = np.empty(4, np.float32)
     cl.enqueue_copy(q, root, box_hi)                   # waits for the tree: the root's height
@@ -535,10 +537,12 @@ def build_device_mesh(device, mesh: MeshSet, scratch: dict | None = None) -> Dev
     if kept == 1:
         is_inner[:] = 0
     rank = np.cumsum(is_inner, dtype=np.int32) - 1
-    n_nodes = 1 + 2 * int(is_inner.sum())
+    n_nodes = 1 + 2 * int(rank[-1] + 1)
     out["mesh_nodes"], out["mesh_links"] = buffer(32 * n_nodes), buffer(8 * n_nodes)
-    launch(prog.mesh_build_compact, q, items(n_inner), (_BUILD_ITEMS,), nodes=nodes, links=links, inner=inner,
-           rank=cl.Buffer(ctx, ro, hostbuf=rank), n_inner=np.int32(kept - 1), mesh_nodes=out["mesh_nodes"],
+    rank_buf = work("rank", 4 * n_inner)
+    cl.enqueue_copy(q, rank_buf, rank)
+    launch(prog.mesh_build_compact, q, items(n_inner), (_BUILD_ITEMS,), box_lo=box_lo, box_hi=box_hi, links=links,
+           inner=inner, rank=rank_buf, n_inner=np.int32(kept - 1), mesh_nodes=out["mesh_nodes"],
            mesh_links=out["mesh_links"])
     q.finish()
     return DeviceMesh._on_device(device, out, kept, (int(slots.min()), int(slots.max())), depth)

@@ -469,7 +469,7 @@ def test_device_built_trees_are_valid_and_traced_as_brute_force(device, name):
 
 def test_device_builds_reusing_their_working_buffers_stay_valid(device):
     """MeshAccelerator hands each build the last one's working buffers: larger ones from a
-    larger set hold stale slots, counters and ranks, which must not leak into the next tree."""
+    larger set hold stale slots, counters and orders, which must not leak into the next tree."""
     rng = np.random.default_rng(13)
     scratch = {}
     for n in (3000, 300, 7, 1, 3000):
@@ -478,7 +478,7 @@ def test_device_builds_reusing_their_working_buffers_stay_valid(device):
         check_device_tree(mesh, dm)
         o, d = random_rays(rng, 500)
         assert check_against_brute_force(mesh, trace(dm, o, d), o, d, 0.0, np.inf) <= 5
-    assert {"tri_lo", "box_lo", "nodes", "ranks"} <= set(scratch)
+    assert {"tri_lo", "box_lo", "links", "order"} <= set(scratch)
 
 
 def test_a_device_tree_too_deep_for_the_stack_is_the_hosts(device, monkeypatch):

@@ -2,8 +2,9 @@
  *
  * Built after common.cl and mesh.cl. Defines from the host (kernels/constants.py):
  * MESH_LEAF_SIZE, MESH_BUILD_GROUP. The steps, one launch each, the host between them only
- * for the bounds' last reduction and the sort of the codes (NumPy's sort of 64-bit keys: a
- * millisecond for 100k triangles, less than a device radix sort's launches would cost here):
+ * for the bounds' last reduction, the sort of the codes (NumPy's sort of 64-bit keys: a
+ * millisecond for 100k triangles, less than a device radix sort's launches would cost here)
+ * and the count of the reached slots:
  *   mesh_build_prepare   per triangle its box, whether it is kept, and per work-group the
  *                        kept centres' bounds and count;
  *   mesh_build_morton    per triangle the 30-bit Morton code of its box centre (left-out
@@ -12,8 +13,8 @@
  *                        each node's parent from its range's common prefixes with its
  *                        neighbours, ties broken by the index), the second of two siblings to
  *                        arrive (an atomic swap per inner node) merging their boxes;
- *   mesh_build_gather    per triangle its rows at its place in the tree's order;
- *   mesh_build_compact   the slots the links reach moved together (the host counts them).
+ *   mesh_build_gather    per triangle in the tree's order its rows;
+ *   mesh_build_compact   the slots the links reach moved together and their boxes padded.
  *
  * The layout is the one mesh_traverse reads (mesh.cl's header): a node's two children lie at
  * adjacent slots, those of the inner node split after sorted key p at 1 + 2 p and 2 + 2 p,
@@ -31,21 +32,37 @@ inline float3 mesh_build_cross(float3 a, float3 b)
     return (float3)(a.y * b.z - a.z * b.y, a.z * b.x - a.x * b.z, a.x * b.y - a.y * b.x);
 }
 
+/* PoCL (the CPU driver) calls a library function for fmin, fmax, fabs, isfinite, vload3 and
+ * the saturating conversions, where the plain operations below are a few instructions: with
+ * them the build's kernels took two to three times as long. Each gives the builtin's bits for
+ * the values the build passes (finite boxes of kept triangles; a sign of zero that differs
+ * is padded to the same face by mesh_build_pad and quantised to the same Morton cell). */
+inline float3 mesh_build_min(float3 a, float3 b) { return a < b ? a : b; }
+inline float3 mesh_build_max(float3 a, float3 b) { return a > b ? a : b; }
+inline float mesh_build_abs(float x) { return as_float(as_uint(x) & 0x7FFFFFFFu); }
+inline float3 mesh_build_abs3(float3 x) { return as_float3(as_uint3(x) & 0x7FFFFFFFu); }
+/* Whether x is neither infinite nor NaN: its exponent not all ones. */
+inline int mesh_build_finite(float x) { return (as_uint(x) & 0x7F800000u) != 0x7F800000u; }
+
+inline float3 mesh_build_vertex(global const float *xyz, int k)
+{
+    return (float3)(xyz[3 * k], xyz[3 * k + 1], xyz[3 * k + 2]);
+}
+
 /* Triangle i's corners. */
 inline void mesh_build_corners(global const float *vertices, global const int *corners, int i,
                                float3 *a, float3 *b, float3 *c)
 {
-    int3 k = vload3(i, corners);
-    *a = vload3(k.x, vertices);
-    *b = vload3(k.y, vertices);
-    *c = vload3(k.z, vertices);
+    *a = mesh_build_vertex(vertices, corners[3 * i]);
+    *b = mesh_build_vertex(vertices, corners[3 * i + 1]);
+    *c = mesh_build_vertex(vertices, corners[3 * i + 2]);
 }
 
 /* Box faces moved out by 2^-22 of their coordinate (at least two ulp) and 1e-20, as the host's
  * mesh._pad: a ray that starts on a face and runs along it lies strictly inside the slab. */
 inline float3 mesh_build_pad(float3 x, float outward)
 {
-    return x + outward * (fabs(x) * 0x1p-22f + 1e-20f);
+    return x + outward * (mesh_build_abs3(x) * 0x1p-22f + 1e-20f);
 }
 
 /* A triangle is kept where its corners are finite and it has an area: the cross product of
@@ -62,9 +79,10 @@ kernel void mesh_build_prepare(global const float *vertices, global const int *c
         float3 a, b, c;
         mesh_build_corners(vertices, corners, i, &a, &b, &c);
         float3 x = mesh_build_cross(b - a, c - a);
-        int kept = isfinite(x.x) && isfinite(x.y) && isfinite(x.z) && (x.x != 0.0f || x.y != 0.0f || x.z != 0.0f)
-                   && isfinite(a.x) && isfinite(a.y) && isfinite(a.z);
-        float3 lo = fmin(fmin(a, b), c), hi = fmax(fmax(a, b), c);
+        int kept = mesh_build_finite(x.x) && mesh_build_finite(x.y) && mesh_build_finite(x.z)
+                   && (x.x != 0.0f || x.y != 0.0f || x.z != 0.0f)
+                   && mesh_build_finite(a.x) && mesh_build_finite(a.y) && mesh_build_finite(a.z);
+        float3 lo = mesh_build_min(mesh_build_min(a, b), c), hi = mesh_build_max(mesh_build_max(a, b), c);
         tri_lo[i] = (float4)(lo, kept ? 1.0f : 0.0f);
         tri_hi[i] = (float4)(hi, 0.0f);
         if (kept) {
@@ -78,8 +96,8 @@ kernel void mesh_build_prepare(global const float *vertices, global const int *c
     barrier(CLK_LOCAL_MEM_FENCE);
     for (int s = MESH_BUILD_GROUP / 2; s > 0; s >>= 1) {
         if (l < s) {
-            lo_l[l] = (float4)(fmin(lo_l[l].xyz, lo_l[l + s].xyz), lo_l[l].w + lo_l[l + s].w);
-            hi_l[l] = (float4)(fmax(hi_l[l].xyz, hi_l[l + s].xyz), 0.0f);
+            lo_l[l] = (float4)(mesh_build_min(lo_l[l].xyz, lo_l[l + s].xyz), lo_l[l].w + lo_l[l + s].w);
+            hi_l[l] = (float4)(mesh_build_max(hi_l[l].xyz, hi_l[l + s].xyz), 0.0f);
         }
         barrier(CLK_LOCAL_MEM_FENCE);
     }
@@ -113,7 +131,10 @@ kernel void mesh_build_morton(global const float4 *tri_lo, global const float4 *
         return;
     }
     float3 centre = 0.5f * (lo.xyz + tri_hi[i].xyz);
-    int3 q = clamp(convert_int3_sat_rtz((centre - origin.xyz) * scale.xyz), 0, 1023);
+    /* clamped to the cells' range first, then truncated: convert_int3_sat_rtz and a clamp */
+    float3 x = (centre - origin.xyz) * scale.xyz;
+    x = x > 0.0f ? x : 0.0f;
+    int3 q = convert_int3(x < 1023.0f ? x : 1023.0f);
     codes[i] = (mesh_build_spread((uint)q.x) << 2) | (mesh_build_spread((uint)q.y) << 1)
                | mesh_build_spread((uint)q.z);
 }
@@ -131,22 +152,21 @@ inline int mesh_build_delta(global const uint *codes, int i)
  * its range alone). A node of the range [l, r] is a child of the inner node whose split lies at
  * the end of its range that shares the longer prefix with its neighbour: r (it is the left
  * child) or l - 1 (the right child); inner node p's children sit at slots 1 + 2 p and 2 + 2 p,
- * the root at slot 0. Each node writes its box (unpadded in box_lo, box_hi, with its triangle
- * count and height as ints in w; padded in mesh_nodes) and its link at its slot, then swaps
- * the far end of its range into the parent's cell of far_ends: the first child to arrive
- * finds -1 there and stops, the second finds its sibling's end, merges its sibling's box and
- * goes on as the parent. A node of at most MESH_LEAF_SIZE triangles is a leaf of them (height
- * 0), else an inner node one higher than its higher child: the root's height is the depth;
- * inner[p] says which the node split after key p is (its children's slots are reached). */
+ * the root at slot 0. Each node writes its box (unpadded, with its triangle count and height
+ * as ints in w: mesh_build_compact pads the reached ones, so that the two thirds no link
+ * reaches are written once, not twice) and its link at its slot, then swaps the far end of
+ * its range into the parent's cell of far_ends: the first child to arrive finds -1 there and
+ * stops, the second finds its sibling's end, merges its sibling's box and goes on as the
+ * parent. A node of at most MESH_LEAF_SIZE triangles is a leaf of them (height 0), else an
+ * inner node one higher than its higher child: the root's height is the depth; inner[p] says
+ * which the node split after key p is (its children's slots are reached). */
 kernel void mesh_build_tree(global const float4 *tri_lo, global const float4 *tri_hi, global const uint *codes,
                             global const int *order, int n_leaves, global int *far_ends,
-                            global float4 *box_lo, global float4 *box_hi, global float4 *nodes,
-                            global int2 *links, global int *ranks, global int *inner)
+                            global float4 *box_lo, global float4 *box_hi, global int2 *links, global int *inner)
 {
     int k = get_global_id(0), n = n_leaves;
     if (k >= n) return;
     int id = order[k];
-    ranks[id] = k;
     float3 lo = tri_lo[id].xyz, hi = tri_hi[id].xyz;
     int l = k, r = k, split = -1, height = 0;
     volatile global float4 *sibling_lo = box_lo, *sibling_hi = box_hi;
@@ -162,8 +182,6 @@ kernel void mesh_build_tree(global const float4 *tri_lo, global const float4 *tr
         }
         box_lo[slot] = (float4)(lo, as_float(size));
         box_hi[slot] = (float4)(hi, as_float(height));
-        nodes[2 * slot] = (float4)(mesh_build_pad(lo, -1.0f), 0.0f);
-        nodes[2 * slot + 1] = (float4)(mesh_build_pad(hi, 1.0f), 0.0f);
         links[slot] = size <= MESH_LEAF_SIZE ? (int2)(l, size) : (int2)(1 + 2 * split, -1);
         if (split >= 0) inner[split] = size > MESH_LEAF_SIZE;
         if (parent < 0) return;
@@ -173,19 +191,14 @@ kernel void mesh_build_tree(global const float4 *tri_lo, global const float4 *tr
         mem_fence(CLK_GLOBAL_MEM_FENCE);
         int sibling = slot & 1 ? slot + 1 : slot - 1;
         float4 slo = sibling_lo[sibling], shi = sibling_hi[sibling];
-        lo = fmin(lo, slo.xyz);
-        hi = fmax(hi, shi.xyz);
+        lo = mesh_build_min(lo, slo.xyz);
+        hi = mesh_build_max(hi, shi.xyz);
         if (slot & 1) r = far; else l = far;        /* a left child's sibling holds the right end */
         split = parent;
         height = r - l + 1 <= MESH_LEAF_SIZE ? 0 : maxi(height, as_int(shi.w)) + 1;
     }
 }
 
-/* Triangle i's rows at its place k = ranks[i] in the tree's order (none where it is left out,
- * -1): (v0, e1, e2), the shading normals at the corners (a smooth triangle's vertex normals
- * normalised, a zero one replaced by the plane's; else the plane's normal), the material slot
- * and i: read in the mesh set's order (a mesh's triangles lie near their vertices there),
- * written scattered. */
 /* A vertex normal made unit where it is used and not zero, else the plane's. */
 inline float3 mesh_build_unit(float3 n, float3 plane, int use)
 {
@@ -193,16 +206,21 @@ inline float3 mesh_build_unit(float3 n, float3 plane, int use)
     return use && len2 != 0.0f ? n * rsqrt(len2) : plane;
 }
 
+/* The rows of the k-th triangle in the tree's order, order[k] in the mesh set's: (v0, e1, e2),
+ * the shading normals at the corners (a smooth triangle's vertex normals normalised, a zero
+ * one replaced by the plane's; else the plane's normal), the material slot and its index in
+ * the set. Written in the tree's order, one after the other, read where order points: on a
+ * tessellated surface, whose triangles near in the tree are near in the set, a third faster
+ * than reading in the set's order and writing scattered (on a random soup a tenth slower). */
 kernel void mesh_build_gather(global const float *vertices, global const int *corners,
                               global const float *vertex_normals, global const uchar *smooth,
-                              global const int *materials, global const int *ranks, int n_triangles,
+                              global const int *materials, global const int *order, int n_kept,
                               int has_normals, global float4 *mesh_triangles, global float4 *mesh_normals,
                               global int *mesh_materials, global int *mesh_ids)
 {
-    int id = get_global_id(0);
-    if (id >= n_triangles) return;
-    int k = ranks[id];
-    if (k < 0) return;
+    int k = get_global_id(0);
+    if (k >= n_kept) return;
+    int id = order[k];
     float3 a, b, c;
     mesh_build_corners(vertices, corners, id, &a, &b, &c);
     float3 e1 = b - a, e2 = c - a;
@@ -211,15 +229,16 @@ kernel void mesh_build_gather(global const float *vertices, global const int *co
     mesh_triangles[3 * k + 2] = (float4)(e2, 0.0f);
     float3 x = mesh_build_cross(e1, e2);
     /* scaled to its largest component first: the squares of a huge one would overflow */
-    x /= fmax(fmax(fabs(x.x), fabs(x.y)), fabs(x.z));
+    float3 m = mesh_build_abs3(x);
+    x /= m.x > m.y ? (m.x > m.z ? m.x : m.z) : (m.y > m.z ? m.y : m.z);
     float3 plane = x * rsqrt(dot3(x, x));
     /* loaded whether used or not, no branch (where the mesh has no normals the host passes the
      * vertices here, so that every load is in bounds) */
-    int3 v = vload3(id, corners);
+    int3 v = (int3)(corners[3 * id], corners[3 * id + 1], corners[3 * id + 2]);
     int use = has_normals && smooth[id];
-    float3 n0 = mesh_build_unit(vload3(v.x, vertex_normals), plane, use);
-    float3 n1 = mesh_build_unit(vload3(v.y, vertex_normals), plane, use);
-    float3 n2 = mesh_build_unit(vload3(v.z, vertex_normals), plane, use);
+    float3 n0 = mesh_build_unit(mesh_build_vertex(vertex_normals, v.x), plane, use);
+    float3 n1 = mesh_build_unit(mesh_build_vertex(vertex_normals, v.y), plane, use);
+    float3 n2 = mesh_build_unit(mesh_build_vertex(vertex_normals, v.z), plane, use);
     mesh_normals[3 * k] = (float4)(n0, 0.0f);
     mesh_normals[3 * k + 1] = (float4)(n1, 0.0f);
     mesh_normals[3 * k + 2] = (float4)(n2, 0.0f);
@@ -229,27 +248,29 @@ kernel void mesh_build_gather(global const float *vertices, global const int *co
 
 /* The reached slots moved together (mesh_build_compact): the children of the inner node split
  * after key p (inner[p] set) from slots 1 + 2 p, 2 + 2 p to 1 + 2 rank[p], 2 + 2 rank[p]
- * (rank: the inner nodes' prefix count), their links to inner nodes renumbered likewise; the
- * root with them. Without it two thirds of the slots (those under the leaves) lay between the
- * reached ones and the traversal of a 1M-triangle tree ran up to a quarter slower. */
-inline void mesh_build_move(global const float4 *nodes, global const int2 *links, global const int *rank,
-                            int from, int to, global float4 *mesh_nodes, global int2 *mesh_links)
+ * (rank: the inner nodes' prefix count), their links to inner nodes renumbered likewise, their
+ * boxes padded; the root with them. Without it two thirds of the slots (those under the
+ * leaves) lay between the reached ones and the traversal of a 1M-triangle tree ran up to a
+ * quarter slower. */
+inline void mesh_build_move(global const float4 *box_lo, global const float4 *box_hi, global const int2 *links,
+                            global const int *rank, int from, int to, global float4 *mesh_nodes,
+                            global int2 *mesh_links)
 {
     int2 link = links[from];
     if (link.y < 0) link.x = 1 + 2 * rank[(link.x - 1) >> 1];
     mesh_links[to] = link;
-    mesh_nodes[2 * to] = nodes[2 * from];
-    mesh_nodes[2 * to + 1] = nodes[2 * from + 1];
+    mesh_nodes[2 * to] = (float4)(mesh_build_pad(box_lo[from].xyz, -1.0f), 0.0f);
+    mesh_nodes[2 * to + 1] = (float4)(mesh_build_pad(box_hi[from].xyz, 1.0f), 0.0f);
 }
 
-kernel void mesh_build_compact(global const float4 *nodes, global const int2 *links, global const int *inner,
-                               global const int *rank, int n_inner, global float4 *mesh_nodes,
-                               global int2 *mesh_links)
+kernel void mesh_build_compact(global const float4 *box_lo, global const float4 *box_hi, global const int2 *links,
+                               global const int *inner, global const int *rank, int n_inner,
+                               global float4 *mesh_nodes, global int2 *mesh_links)
 {
     int p = get_global_id(0);
-    if (p == 0) mesh_build_move(nodes, links, rank, 0, 0, mesh_nodes, mesh_links);
+    if (p == 0) mesh_build_move(box_lo, box_hi, links, rank, 0, 0, mesh_nodes, mesh_links);
     if (p >= n_inner || !inner[p]) return;
     int q = rank[p];
-    mesh_build_move(nodes, links, rank, 1 + 2 * p, 1 + 2 * q, mesh_nodes, mesh_links);
-    mesh_build_move(nodes, links, rank, 2 + 2 * p, 2 + 2 * q, mesh_nodes, mesh_links);
+    mesh_build_move(box_lo, box_hi, links, rank, 1 + 2 * p, 1 + 2 * q, mesh_nodes, mesh_links);
+    mesh_build_move(box_lo, box_hi, links, rank, 2 + 2 * p, 2 + 2 * q, mesh_nodes, mesh_links);
 }
