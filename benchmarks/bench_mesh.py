@@ -2,7 +2,9 @@
 
 For a tessellated sphere, a tessellated plane and a random triangle soup at 10k, 100k and
 1M triangles: the device build the renderer uses (build_device_mesh, cl/mesh_build.cl: its
-tree left in device buffers; "rebuilt": with the last build's working buffers, as the
+tree left in device buffers; "device": the first build, the device's mesh BufferPool emptied
+before it, every buffer new; "rebuilt": the next one, with the buffers the pool holds then,
+the last build's working buffers and those of the trees no longer referenced, as the
 renderer's MeshAccelerator rebuilds a changed mesh) against the host build (build_bvh, NumPy) and its upload
 (DeviceMesh), in process CPU (PoCL's threads included) and wall seconds with the other
 processes' load beside them, interleaved over the meshes and the two builds; then 512 x 512
@@ -41,7 +43,7 @@ import argparse
 import numpy as np
 from harness import header, interleaved, load_average, summary, write_csv
 
-from kernels.device import get_device
+from kernels.device import buffer_pool, get_device
 from kernels.mesh import (DeviceMesh, MeshMaterial, SceneMeshes, build_bvh, build_device_mesh, make_mesh_set,
                           merge, trace)
 
@@ -303,14 +305,16 @@ def main():
         return
     meshes = {f"{shape} {n}": make(n) for n in sizes for shape, make in SHAPES.items()}
 
-    bvhs, device_meshes, scratch = {}, {}, {name: {} for name in meshes}
+    bvhs, device_meshes = {}, {}
     builders = ("device", "rebuilt", "host")
+    pool = buffer_pool(device, "mesh")
     def build(config, seed):
         name, builder = config.split("|")
         if builder == "device":
+            pool.clear()                                # every buffer new: the first build
             device_meshes[config] = build_device_mesh(device, meshes[name])     # waits for the queue
-        elif builder == "rebuilt":                      # the working buffers of the last build kept,
-            build_device_mesh(device, meshes[name], scratch[name])     # as MeshAccelerator keeps them
+        elif builder == "rebuilt":                      # the pool's buffers, as a rebuild finds them
+            build_device_mesh(device, meshes[name])
         else:
             bvhs[name] = build_bvh(meshes[name])
     build_configs = [f"{name}|{builder}" for name in meshes for builder in builders]

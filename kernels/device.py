@@ -211,21 +211,24 @@ class BufferPool:
                 buf.release()
 
 
-_pools: dict[int, BufferPool] = {}
+_pools: dict[tuple, BufferPool] = {}
 
 
 def clear_buffer_pools():
-    """Free what every device's BufferPool holds (the add-on is being disabled)."""
+    """Free what every device's BufferPools hold (the add-on is being disabled)."""
     with _lock:
         pools = list(_pools.values())
     for pool in pools:
         pool.clear()
 
 
-def buffer_pool(device: "Device") -> BufferPool:
-    """The device's BufferPool (one per context, like its programs)."""
+def buffer_pool(device: "Device", user: str = "grid") -> BufferPool:
+    """The device's BufferPool for ``user`` (one per context and user, like its programs):
+    "grid" the particle grid's builds, "mesh" the BVH's (kernels/mesh.py). Apart, because a
+    build frees at its end what its pool held unused: a grid build every frame would free the
+    BVH build's buffers between two BVH builds."""
     with _lock:
-        key = id(device.context)
+        key = (id(device.context), user)
         if key not in _pools:
             _pools[key] = BufferPool(device.context)
         return _pools[key]

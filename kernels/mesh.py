@@ -411,12 +411,20 @@ class DeviceMesh:
         self._buffers = {name: cl.Buffer(device.context, flags, hostbuf=np.ascontiguousarray(a))
                          for name, a in zip(_MESH_BUFFERS, (bvh.nodes, bvh.links, bvh.triangles, bvh.normals,
                                                             bvh.materials, bvh.ids))}
+        self._sizes = {name: buf.size for name, buf in self._buffers.items()}
 
     @classmethod
-    def _on_device(cls, device, buffers: dict, n_triangles: int, slots: tuple, depth: int):
+    def _on_device(cls, device, buffers: dict, sizes: dict, n_triangles: int, slots: tuple, depth: int, pool):
+        """A tree build_device_mesh left in ``buffers`` taken from ``pool`` (BufferPool), of
+        ``sizes`` bytes used each (a pool's buffer may be larger): given back to the pool
+        when the last reference to the DeviceMesh goes (the next build takes them instead of
+        buffers whose pages are mapped at their first write). The device's one in-order
+        queue runs a later build's writes after every kernel enqueued with the tree."""
+        import weakref
         self = cls.__new__(cls)
-        self.bvh, self.device, self._buffers = None, device, buffers
+        self.bvh, self.device, self._buffers, self._sizes = None, device, buffers, sizes
         self.n_triangles, self.slots, self.depth, self.split = n_triangles, slots, depth, "lbvh"
+        weakref.finalize(self, _give_all, pool, list(buffers.values()))
         return self
 
     def mesh_values(self) -> dict:
@@ -425,11 +433,11 @@ class DeviceMesh:
     @property
     def n_nodes(self) -> int:
         """Nodes of the tree."""
-        return self._buffers["mesh_links"].size // 8
+        return self._sizes["mesh_links"] // 8
 
     @property
     def nbytes(self) -> int:
-        return sum(buf.size for buf in self._buffers.values())
+        return sum(self._sizes.values())
 
     def download(self) -> BVH:
         """The tree's arrays read back (the tests check a device build's tree with them)."""
@@ -441,50 +449,66 @@ class DeviceMesh:
                   "mesh_materials": ((-1,), np.int32), "mesh_ids": ((-1,), np.int32)}
         arrays = {}
         for name, (shape, dtype) in shapes.items():
-            buf = self._buffers[name]
-            a = np.empty(buf.size // np.dtype(dtype).itemsize, dtype)
-            cl.enqueue_copy(self.device.queue, a, buf)
+            a = np.empty(self._sizes[name] // np.dtype(dtype).itemsize, dtype)
+            cl.enqueue_copy(self.device.queue, a, self._buffers[name])
             arrays[name] = a.reshape(shape)
         return BVH(*(arrays[n] for n in _MESH_BUFFERS), self.depth, self.split)
+
+
+def _give_all(pool, buffers):
+    for buf in buffers:
+        pool.give(buf)
 
 
 _BUILD_ITEMS = 1024
 
 
-def build_device_mesh(device, mesh: MeshSet, scratch: dict | None = None) -> DeviceMesh:
+def build_device_mesh(device, mesh: MeshSet) -> DeviceMesh:
     """The BVH of ``mesh`` built on the device (cl/mesh_build.cl, Karras' LBVH: the split of
     build_bvh's Morton tree, runs of equal codes split at their indices' highest differing
     bit), its buffers left there: what build_bvh and DeviceMesh make together, the same
     triangles left out, in the layout the traversal reads. Where its tree is deeper than the
     traversal's stack, or no triangle is kept, the host's build_bvh makes the tree instead
-    (its median split). ``scratch``: a dict that keeps the build's working buffers for the
-    next build (MeshAccelerator's; None: made for this one): buffers the device's memory has
-    just been given are slow to write at first (the pages are mapped as they are touched)."""
+    (its median split). Every read-write buffer, the working ones and the tree's, is taken
+    from the device's "mesh" BufferPool (kernels/device.py): the last build's working
+    buffers and the buffers of trees no longer referenced, whatever they hold (no kernel
+    reads a byte before a kernel of this build wrote it); buffers the device's memory has
+    just been given are slow to write at first (the pages are mapped as they are touched:
+    at 100k triangles a third of the build)."""
+    from .device import buffer_pool
+    n = len(mesh)
+    if n == 0:
+        return DeviceMesh(device, build_bvh(mesh))
+    pool = buffer_pool(device, "mesh")
+    taken = []
+    pool.begin_build()
+    try:
+        return _build_on_device(device, mesh, pool, taken)
+    finally:
+        for buf in taken:                              # the working buffers, for the next build
+            pool.give(buf)
+        pool.end_build()
+
+
+def _build_on_device(device, mesh: MeshSet, pool, taken: list) -> DeviceMesh:
+    """build_device_mesh's build: the working buffers it takes from ``pool`` are listed in
+    ``taken`` (given back by the caller), the tree's own given to the DeviceMesh."""
     import pyopencl as cl
 
     from .bindings import launch
     from .device import build_program
     n = len(mesh)
-    if n == 0:
-        return DeviceMesh(device, build_bvh(mesh))
     prog = build_program(device, "mesh_build")
     ctx, q = device.context, device.queue
-    mf = cl.mem_flags
-    ro = mf.READ_ONLY | mf.COPY_HOST_PTR
-    buffer = lambda nbytes: cl.Buffer(ctx, mf.READ_WRITE, max(int(nbytes), 4))
+    ro = cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR
 
-    def work(name, nbytes):
-        """A working buffer of at least nbytes, the last build's where it is large enough."""
-        if scratch is None:
-            return buffer(nbytes)
-        buf = scratch.get(name)
-        if buf is None or buf.size < max(int(nbytes), 4):
-            buf = scratch[name] = buffer(nbytes)
-        return buf
+    def work(nbytes):
+        taken.append(pool.take(max(int(nbytes), 4), q))
+        return taken[-1]
     vertices = cl.Buffer(ctx, ro, hostbuf=mesh.vertices)
     corners = cl.Buffer(ctx, ro, hostbuf=mesh.triangles)
     groups = (n + MESH_BUILD_GROUP - 1) // MESH_BUILD_GROUP
-    tri_lo, tri_hi, partial = work("tri_lo", 16 * n), work("tri_hi", 16 * n), work("partial", 32 * groups)
+    tri_lo, tri_hi, partial = work(16 * n), work(16 * n), work(32 * groups)
     launch(prog.mesh_build_prepare, q, (groups * MESH_BUILD_GROUP,), (MESH_BUILD_GROUP,), vertices=vertices,
            corners=corners, n_triangles=np.int32(n), tri_lo=tri_lo, tri_hi=tri_hi, partial_bounds=partial)
     bounds = np.empty((groups, 2, 4), np.float32)
@@ -495,7 +519,7 @@ def build_device_mesh(device, mesh: MeshSet, scratch: dict | None = None) -> Dev
     lo, hi = bounds[:, 0, :3].min(0), bounds[:, 1, :3].max(0)
     extent = hi.astype(np.float64) - lo
     scale = np.divide(float(1 << MORTON_BITS), extent, out=np.zeros(3), where=extent > 0).astype(np.float32)
-    codes_buf = work("codes", 4 * n)
+    codes_buf = work(4 * n)
     items = lambda k: ((k + _BUILD_ITEMS - 1) // _BUILD_ITEMS * _BUILD_ITEMS,)
     launch(prog.mesh_build_morton, q, items(n), (_BUILD_ITEMS,), tri_lo=tri_lo, tri_hi=tri_hi,
            n_triangles=np.int32(n), origin=np.append(lo, 0).astype(np.float32),
@@ -508,19 +532,20 @@ def build_device_mesh(device, mesh: MeshSet, scratch: dict | None = None) -> Dev
     # the slots' range: of every triangle where all are kept (no gather of them)
     slots = mesh.materials if kept == n else np.take(mesh.materials, order)
     n_slots = 2 * kept - 1
-    sorted_buf, order_buf = work("sorted_codes", 4 * kept), work("order", 4 * kept)
+    sorted_buf, order_buf = work(4 * kept), work(4 * kept)
     cl.enqueue_copy(q, sorted_buf, sorted_codes)
     cl.enqueue_copy(q, order_buf, order)
     n_inner = max(kept - 1, 1)
-    far_ends, inner = work("far_ends", 4 * n_inner), work("inner", 4 * n_inner)
-    links = work("links", 8 * n_slots)                 # every slot; compacted below
-    box_lo, box_hi = work("box_lo", 16 * n_slots), work("box_hi", 16 * n_slots)
+    far_ends, inner = work(4 * n_inner), work(4 * n_inner)
+    links = work(8 * n_slots)                          # every slot; compacted below
+    box_lo, box_hi = work(16 * n_slots), work(16 * n_slots)
     cl.enqueue_fill_buffer(q, far_ends, np.int32(-1), 0, 4 * n_inner)
     launch(prog.mesh_build_tree, q, items(kept), (_BUILD_ITEMS,), tri_lo=tri_lo, tri_hi=tri_hi, codes=sorted_buf,
            order=order_buf, n_leaves=np.int32(kept), far_ends=far_ends, box_lo=box_lo, box_hi=box_hi,
            links=links, inner=inner)
-    out = {"mesh_triangles": buffer(48 * kept), "mesh_normals": buffer(48 * kept),
-           "mesh_materials": buffer(4 * kept), "mesh_ids": buffer(4 * kept)}
+    sizes = {"mesh_triangles": 48 * kept, "mesh_normals": 48 * kept, "mesh_materials": 4 * kept,
+             "mesh_ids": 4 * kept}
+    out = {name: work(size) for name, size in sizes.items()}
     has_normals = mesh.normals is not None
     normals = cl.Buffer(ctx, ro, hostbuf=mesh.normals) if has_normals else vertices   # read, not used
     launch(prog.mesh_build_gather, q, items(kept), (_BUILD_ITEMS,), vertices=vertices, corners=corners,
@@ -538,14 +563,18 @@ def build_device_mesh(device, mesh: MeshSet, scratch: dict | None = None) -> Dev
         is_inner[:] = 0
     rank = np.cumsum(is_inner, dtype=np.int32) - 1
     n_nodes = 1 + 2 * int(rank[-1] + 1)
-    out["mesh_nodes"], out["mesh_links"] = buffer(32 * n_nodes), buffer(8 * n_nodes)
-    rank_buf = work("rank", 4 * n_inner)
+    sizes.update(mesh_nodes=32 * n_nodes, mesh_links=8 * n_nodes)
+    out["mesh_nodes"], out["mesh_links"] = work(sizes["mesh_nodes"]), work(sizes["mesh_links"])
+    rank_buf = work(4 * n_inner)
     cl.enqueue_copy(q, rank_buf, rank)
     launch(prog.mesh_build_compact, q, items(n_inner), (_BUILD_ITEMS,), box_lo=box_lo, box_hi=box_hi, links=links,
            inner=inner, rank=rank_buf, n_inner=np.int32(kept - 1), mesh_nodes=out["mesh_nodes"],
            mesh_links=out["mesh_links"])
     q.finish()
-    return DeviceMesh._on_device(device, out, kept, (int(slots.min()), int(slots.max())), depth)
+    mine = {id(buf) for buf in out.values()}
+    taken[:] = [buf for buf in taken if id(buf) not in mine]   # the tree's: given back with it
+    return DeviceMesh._on_device(device, {k: out[k] for k in _MESH_BUFFERS}, sizes, kept,
+                                 (int(slots.min()), int(slots.max())), depth, pool)
 
 
 class SceneMeshes:
@@ -570,14 +599,12 @@ class SceneMeshes:
 
 class MeshAccelerator:
     """The device BVH of the latest mesh set (build_device_mesh), rebuilt only when the set's
-    content changes (a frame whose meshes are the previous frame's reuses the tree and its
-    buffers)."""
+    content changes (a frame whose meshes are the previous frame's reuses the tree)."""
 
     def __init__(self, device):
         self.device = device
         self._mesh = None
         self._set = None
-        self._scratch = {}          # the device build's working buffers, kept for the next
         self.builds = 0
 
     def update(self, mesh: MeshSet) -> DeviceMesh:
@@ -588,7 +615,10 @@ class MeshAccelerator:
         if mesh is self._set:
             return self._mesh
         if self._set is None or not mesh.same_content(self._set):
-            self._mesh = build_device_mesh(self.device, mesh, self._scratch)
+            # the last tree dropped first: its buffers go back to the pool for this build
+            # where nothing else holds it (a render's SceneMeshes may still)
+            self._mesh = self._set = None
+            self._mesh = build_device_mesh(self.device, mesh)
             self.builds += 1
         self._set = mesh
         return self._mesh

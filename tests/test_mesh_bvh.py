@@ -467,18 +467,73 @@ def test_device_built_trees_are_valid_and_traced_as_brute_force(device, name):
     assert np.array_equal(got.ids >= 0, trace(DeviceMesh(device, host), o, d).ids >= 0)
 
 
-def test_device_builds_reusing_their_working_buffers_stay_valid(device):
-    """MeshAccelerator hands each build the last one's working buffers: larger ones from a
-    larger set hold stale slots, counters and orders, which must not leak into the next tree."""
+def _fill_held(device, pool, byte):
+    import pyopencl as cl
+    for held in pool._held.values():                         # every byte of every held buffer
+        for buf, _ in held:
+            cl.enqueue_fill_buffer(device.queue, buf, np.uint8(byte), 0, buf.size)
+    device.queue.finish()
+
+
+def test_device_builds_reusing_the_pools_buffers_stay_valid(device):
+    """Each build takes the device's mesh BufferPool's buffers: larger ones from a larger set
+    hold stale slots, counters and orders, which must not leak into the next tree."""
+    from kernels.device import buffer_pool
+    pool = buffer_pool(device, "mesh")
     rng = np.random.default_rng(13)
-    scratch = {}
     for n in (3000, 300, 7, 1, 3000):
         mesh = soup(rng, n, size=0.15 if n < 3000 else 0.05)
-        dm = build_device_mesh(device, mesh, scratch)
+        _fill_held(device, pool, 0xA5)
+        dm = build_device_mesh(device, mesh)
         check_device_tree(mesh, dm)
         o, d = random_rays(rng, 500)
         assert check_against_brute_force(mesh, trace(dm, o, d), o, d, 0.0, np.inf) <= 5
-    assert {"tri_lo", "box_lo", "links", "order"} <= set(scratch)
+
+
+def test_a_tree_built_into_reused_buffers_holding_garbage_equals_one_built_into_new_ones(device):
+    """The working buffers go back to the pool at the build's end and a tree's own when the
+    last reference to it goes; the next build takes them, whatever they hold (here 0xA5 and
+    0xFF in every byte), and builds the same tree, bit for bit, as into new buffers."""
+    import gc
+
+    from kernels.device import buffer_pool
+    pool = buffer_pool(device, "mesh")
+    rng = np.random.default_rng(21)
+    mesh = merge([sphere_mesh(30), soup(rng, 2000, size=0.05)])
+    pool.clear()
+    fresh = build_device_mesh(device, mesh)
+    working = pool.held_bytes()
+    assert working > 16 * len(mesh)                          # its working buffers were given back
+    fresh_arrays = fresh.download()
+    tree_bytes = fresh.nbytes
+    del fresh
+    gc.collect()
+    assert pool.held_bytes() >= working + tree_bytes          # and the tree's, once it was dropped
+    for byte in (0xA5, 0xFF):
+        _fill_held(device, pool, byte)
+        held = {buf.int_ptr for h in pool._held.values() for buf, _ in h}
+        again = build_device_mesh(device, mesh)
+        assert {buf.int_ptr for buf in again.mesh_values().values()} <= held   # the tree in reused buffers
+        got = again.download()
+        for name in ("nodes", "links", "triangles", "normals", "materials", "ids"):
+            assert np.array_equal(getattr(got, name).view(np.uint8), getattr(fresh_arrays, name).view(np.uint8)), name
+        assert (got.depth, again.n_nodes) == (fresh_arrays.depth, len(fresh_arrays.links))
+        del again
+        gc.collect()
+
+
+def test_a_tree_still_referenced_keeps_its_buffers(device):
+    """A tree a render may still hold (its SceneMeshes) is not built over by the next build."""
+    rng = np.random.default_rng(22)
+    mesh = soup(rng, 1500, size=0.05)
+    first = build_device_mesh(device, mesh)
+    before = first.download()
+    other = build_device_mesh(device, soup(rng, 1500, size=0.05))
+    mine = {buf.int_ptr for buf in first.mesh_values().values()}
+    assert not mine & {buf.int_ptr for buf in other.mesh_values().values()}
+    after = first.download()
+    for name in ("nodes", "links", "triangles", "normals", "materials", "ids"):
+        assert np.array_equal(getattr(after, name), getattr(before, name)), name
 
 
 def test_a_device_tree_too_deep_for_the_stack_is_the_hosts(device, monkeypatch):
