@@ -14,6 +14,7 @@ cl/mesh.cl traverses (its header gives the layout; docs/meshes.md the design).
 """
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -266,11 +267,17 @@ def _write_corner_normals(out: np.ndarray, mesh: MeshSet, face_normals):
     out[at, :, :3] = vn
 
 
-def _sorted_by_code(codes: np.ndarray):
+def _sorted_by_code(codes: np.ndarray, first: int | None = None):
     """(sorted codes, the permutation that sorts them), ties in index order: one sort of
-    code << 32 | index (NumPy sorts 64-bit keys far faster than it argsorts)."""
+    code << 32 | index (NumPy sorts 64-bit keys far faster than it argsorts). ``first``: only
+    the first so many of each, the permutation as int32 (the device build's), read from the
+    keys' 32-bit halves instead of shifted out of them."""
     keys = np.sort((codes.astype(np.uint64) << np.uint64(32)) | np.arange(len(codes), dtype=np.uint64))
-    return (keys >> np.uint64(32)).astype(np.uint32), (keys & np.uint64(0xFFFFFFFF)).astype(np.int64)
+    if first is None:
+        return (keys >> np.uint64(32)).astype(np.uint32), (keys & np.uint64(0xFFFFFFFF)).astype(np.int64)
+    halves = keys[:first].view(np.uint32).reshape(-1, 2)
+    low, high = (0, 1) if sys.byteorder == "little" else (1, 0)
+    return np.ascontiguousarray(halves[:, high]), np.ascontiguousarray(halves[:, low]).view(np.int32)
 
 
 def _tree(codes: np.ndarray, leaf_size: int, max_depth: int):
@@ -527,10 +534,11 @@ def _build_on_device(device, mesh: MeshSet, pool, taken: list) -> DeviceMesh:
     codes = np.empty(n, np.uint32)
     cl.enqueue_copy(q, codes, codes_buf)
     # the left-out triangles' 0xFFFFFFFF sorts after every 30-bit code: the first `kept` are the tree's
-    sorted_codes, order = _sorted_by_code(codes)
-    sorted_codes, order = sorted_codes[:kept], order[:kept].astype(np.int32)
-    # the slots' range: of every triangle where all are kept (no gather of them)
-    slots = mesh.materials if kept == n else np.take(mesh.materials, order)
+    sorted_codes, order = _sorted_by_code(codes, kept)
+    # the slots' range: of every triangle where all are kept or all share one (no gather of them)
+    slots = mesh.materials
+    if kept < n and slots.min() != slots.max():
+        slots = np.take(slots, order)
     n_slots = 2 * kept - 1
     sorted_buf, order_buf = work(4 * kept), work(4 * kept)
     cl.enqueue_copy(q, sorted_buf, sorted_codes)

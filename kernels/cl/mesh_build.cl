@@ -139,12 +139,19 @@ kernel void mesh_build_morton(global const float4 *tri_lo, global const float4 *
                | mesh_build_spread((uint)q.z);
 }
 
-/* The length of the common prefix of the sorted keys (code, index) at i and i + 1 (the index
- * breaks ties between equal codes, so that every key differs from the next). */
-inline int mesh_build_delta(global const uint *codes, int i)
+/* Whether the sorted keys (code, index) at i and i + 1 share a longer common prefix than
+ * those at j and j + 1 (the index breaks ties between equal codes, so that every key differs
+ * from the next): whether the highest set bit of the first pair's 64-bit XOR lies below the
+ * second's (x < y and x < x ^ y), the comparison of Karras' prefix lengths without a clz. */
+inline ulong mesh_build_xor(global const uint *codes, int i)
 {
-    uint a = codes[i], b = codes[i + 1];
-    return a == b ? 32 + (int)clz((uint)(i ^ (i + 1))) : (int)clz(a ^ b);
+    return ((ulong)(codes[i] ^ codes[i + 1]) << 32) | (uint)(i ^ (i + 1));
+}
+
+inline int mesh_build_longer_prefix(global const uint *codes, int i, int j)
+{
+    ulong x = mesh_build_xor(codes, i), y = mesh_build_xor(codes, j);
+    return x < y && x < (x ^ y);
 }
 
 /* The hierarchy and its boxes in one pass from the leaves up (Apetrei 2014, "Fast and simple
@@ -176,7 +183,7 @@ kernel void mesh_build_tree(global const float4 *tri_lo, global const float4 *tr
             parent = -1;
             slot = 0;
         } else {
-            int right = r == n - 1 || (l != 0 && mesh_build_delta(codes, l - 1) > mesh_build_delta(codes, r));
+            int right = r == n - 1 || (l != 0 && mesh_build_longer_prefix(codes, l - 1, r));
             parent = right ? l - 1 : r;
             slot = 1 + 2 * parent + right;
         }
