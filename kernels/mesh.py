@@ -506,14 +506,20 @@ def _build_on_device(device, mesh: MeshSet, pool, taken: list) -> DeviceMesh:
     from .device import build_program
     n = len(mesh)
     prog = build_program(device, "mesh_build")
-    ctx, q = device.context, device.queue
-    ro = cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR
+    q = device.queue
 
     def work(nbytes):
         taken.append(pool.take(max(int(nbytes), 4), q))
         return taken[-1]
-    vertices = cl.Buffer(ctx, ro, hostbuf=mesh.vertices)
-    corners = cl.Buffer(ctx, ro, hostbuf=mesh.triangles)
+
+    def upload(array):
+        # into a pool's buffer: a new one's pages are mapped as the copy first touches them
+        # (the 36 MB of a 1M-triangle soup's vertices took 27 ms so); not waited for, the
+        # mesh set or the build holds the array until the build's end
+        buf = work(array.nbytes)
+        cl.enqueue_copy(q, buf, array, is_blocking=False)
+        return buf
+    vertices, corners = upload(mesh.vertices), upload(mesh.triangles)
     groups = (n + MESH_BUILD_GROUP - 1) // MESH_BUILD_GROUP
     tri_lo, tri_hi, partial = work(16 * n), work(16 * n), work(32 * groups)
     launch(prog.mesh_build_prepare, q, (groups * MESH_BUILD_GROUP,), (MESH_BUILD_GROUP,), vertices=vertices,
@@ -540,9 +546,7 @@ def _build_on_device(device, mesh: MeshSet, pool, taken: list) -> DeviceMesh:
     if kept < n and slots.min() != slots.max():
         slots = np.take(slots, order)
     n_slots = 2 * kept - 1
-    sorted_buf, order_buf = work(4 * kept), work(4 * kept)
-    cl.enqueue_copy(q, sorted_buf, sorted_codes)
-    cl.enqueue_copy(q, order_buf, order)
+    sorted_buf, order_buf = upload(sorted_codes), upload(order)
     n_inner = max(kept - 1, 1)
     far_ends, inner = work(4 * n_inner), work(4 * n_inner)
     links = work(8 * n_slots)                          # every slot; compacted below
@@ -555,10 +559,10 @@ def _build_on_device(device, mesh: MeshSet, pool, taken: list) -> DeviceMesh:
              "mesh_ids": 4 * kept}
     out = {name: work(size) for name, size in sizes.items()}
     has_normals = mesh.normals is not None
-    normals = cl.Buffer(ctx, ro, hostbuf=mesh.normals) if has_normals else vertices   # read, not used
+    normals = upload(mesh.normals) if has_normals else vertices   # read, not used
     launch(prog.mesh_build_gather, q, items(kept), (_BUILD_ITEMS,), vertices=vertices, corners=corners,
-           vertex_normals=normals, smooth=cl.Buffer(ctx, ro, hostbuf=mesh.smooth.view(np.uint8)),
-           materials=cl.Buffer(ctx, ro, hostbuf=mesh.materials), order=order_buf, n_kept=np.int32(kept),
+           vertex_normals=normals, smooth=upload(mesh.smooth.view(np.uint8)),
+           materials=upload(mesh.materials), order=order_buf, n_kept=np.int32(kept),
            has_normals=np.int32(has_normals), **{k: out[k] for k in _MESH_BUFFERS[2:]})
     root = np.empty(4, np.float32)
     cl.enqueue_copy(q, root, box_hi)                   # waits for the tree: the root's height
@@ -573,8 +577,7 @@ def _build_on_device(device, mesh: MeshSet, pool, taken: list) -> DeviceMesh:
     n_nodes = 1 + 2 * int(rank[-1] + 1)
     sizes.update(mesh_nodes=32 * n_nodes, mesh_links=8 * n_nodes)
     out["mesh_nodes"], out["mesh_links"] = work(sizes["mesh_nodes"]), work(sizes["mesh_links"])
-    rank_buf = work(4 * n_inner)
-    cl.enqueue_copy(q, rank_buf, rank)
+    rank_buf = upload(rank)
     launch(prog.mesh_build_compact, q, items(n_inner), (_BUILD_ITEMS,), box_lo=box_lo, box_hi=box_hi, links=links,
            inner=inner, rank=rank_buf, n_inner=np.int32(kept - 1), mesh_nodes=out["mesh_nodes"],
            mesh_links=out["mesh_links"])
