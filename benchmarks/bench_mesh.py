@@ -310,13 +310,15 @@ def main():
     pool = buffer_pool(device, "mesh")
     def build(config, seed):
         name, builder = config.split("|")
-        if builder == "device":
-            pool.clear()                                # every buffer new: the first build
+        if builder == "device":                         # every buffer new: the first build
             device_meshes[config] = build_device_mesh(device, meshes[name])     # waits for the queue
         elif builder == "rebuilt":                      # the pool's buffers, as a rebuild finds them
             build_device_mesh(device, meshes[name])
         else:
             bvhs[name] = build_bvh(meshes[name])
+            # the next configuration is the next mesh's first device build: the pool emptied
+            # here, in the host build's time (a few buffers freed), not in the device build's
+            pool.clear()
     build_configs = [f"{name}|{builder}" for name in meshes for builder in builders]
     builds = interleaved(build_configs, args.repeat, build, warmup=True)   # the program's build
     def upload(name, seed):

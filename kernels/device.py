@@ -157,9 +157,11 @@ class BufferPool:
         step = 1 << max(nbytes.bit_length() - 5, 0)
         return -(-nbytes // step) * step
 
-    def take(self, nbytes: int, queue):
+    def take(self, nbytes: int, queue, zero_tail: bool = True):
         """A READ_WRITE buffer of at least ``nbytes``: its first ``nbytes`` undefined, the rest of
-        its size class zeroed on ``queue`` (so that no byte of it depends on its last user)."""
+        its size class zeroed on ``queue`` (so that no byte of it depends on its last user),
+        unless not ``zero_tail`` (a user that reads no byte past the ``nbytes`` it writes: a
+        fill costs a command, tens of microseconds on PoCL)."""
         import pyopencl as cl
         nbytes = max(int(nbytes), 1)
         size = self.size_class(nbytes)
@@ -174,7 +176,7 @@ class BufferPool:
             except (cl.MemoryError, cl.LogicError, cl.RuntimeError):
                 self.clear()                    # what the pool holds may be what is missing
                 buf = cl.Buffer(self.context, cl.mem_flags.READ_WRITE, size)
-        if size > nbytes:
+        if size > nbytes and zero_tail:
             cl.enqueue_fill_buffer(queue, buf, np.uint8(0), nbytes, size - nbytes)
         return buf
 

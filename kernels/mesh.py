@@ -509,7 +509,9 @@ def _build_on_device(device, mesh: MeshSet, pool, taken: list) -> DeviceMesh:
     q = device.queue
 
     def work(nbytes):
-        taken.append(pool.take(max(int(nbytes), 4), q))
+        # no kernel of the build, and no reader of the tree (DeviceMesh keeps the sizes used),
+        # reads past the bytes it was taken for: their tail is not zeroed
+        taken.append(pool.take(max(int(nbytes), 4), q, zero_tail=False))
         return taken[-1]
 
     def upload(array):

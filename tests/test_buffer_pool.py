@@ -30,6 +30,26 @@ def test_a_given_buffer_is_taken_again_and_freed_after_a_build_that_left_it(rend
     assert pool.held_bytes() == 0
 
 
+def test_a_taken_buffers_tail_is_zeroed_unless_its_user_reads_none_of_it(renderer):
+    """take zeroes the bytes of the size class past those asked for (no byte depends on the
+    buffer's last user); the mesh build, which reads none of them, asks it not to."""
+    import pyopencl as cl
+    pool, q = BufferPool(renderer.device.context), renderer.device.queue
+    size = BufferPool.size_class(1000)
+    assert size > 1000
+    for zero_tail, expect in ((True, 0), (False, 0xA5)):
+        buf = pool.take(size, q)
+        cl.enqueue_fill_buffer(q, buf, np.uint8(0xA5), 0, size)
+        pool.give(buf)
+        again = pool.take(1000, q, zero_tail=zero_tail)
+        assert again.int_ptr == buf.int_ptr
+        got = np.empty(size, np.uint8)
+        cl.enqueue_copy(q, got, again)
+        assert np.all(got[:1000] == 0xA5) and np.all(got[1000:] == expect), zero_tail
+        pool.give(again)
+    pool.clear()
+
+
 def _grid(renderer, ps):
     g = renderer.prepare(ps)
     host = {k: v.copy() for k, v in g.download().items()}
