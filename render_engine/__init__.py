@@ -89,7 +89,7 @@ def unregister():
     _added_to.clear()
     next_frame.shutdown()                 # its worker and grid, as final_grids
     final_grids.release()                 # its device buffers belong to a renderer dropped next
-    clear_buffer_pools()                  # and what the grids gave back for the next build
+    _mesh_accelerators.clear()            # their trees give their buffers back to the mesh pool,
+    clear_buffer_pools()                  # which frees them with what the grids gave back
     _renderers.clear()
-    _mesh_accelerators.clear()          # likewise
     bpy.utils.unregister_class(SPHRenderEngine)

@@ -536,6 +536,35 @@ def test_a_tree_still_referenced_keeps_its_buffers(device):
         assert np.array_equal(getattr(after, name), getattr(before, name)), name
 
 
+def test_the_accelerators_rebuild_takes_the_last_trees_buffers_and_clearing_frees_them(device):
+    """A changed mesh set's build writes into the buffers of the accelerator's last tree where
+    nothing else holds that tree (it is dropped before the build); a dropped accelerator's
+    tree goes back to the pool, which clear_buffer_pools (the add-on disabled) frees."""
+    import gc
+
+    from kernels.device import buffer_pool, clear_buffer_pools
+    pool = buffer_pool(device, "mesh")
+    pool.clear()
+    rng = np.random.default_rng(23)
+    acc = MeshAccelerator(device)
+    first = acc.update(soup(rng, 1200, size=0.05))
+    rows = {first.mesh_values()[k].int_ptr for k in ("mesh_triangles", "mesh_normals")}
+    del first
+    moved = soup(rng, 1200, size=0.05)
+    second = acc.update(moved)
+    assert acc.builds == 2
+    assert {second.mesh_values()[k].int_ptr for k in ("mesh_triangles", "mesh_normals")} == rows
+    check_device_tree(moved, second)
+    o, d = random_rays(rng, 300)
+    assert check_against_brute_force(moved, trace(second, o, d), o, d, 0.0, np.inf) <= 3
+    held, tree = pool.held_bytes(), second.nbytes
+    del second, acc
+    gc.collect()
+    assert pool.held_bytes() >= held + tree
+    clear_buffer_pools()
+    assert pool.held_bytes() == 0
+
+
 def test_a_device_tree_too_deep_for_the_stack_is_the_hosts(device, monkeypatch):
     from kernels import mesh as mesh_module
     mesh = soup(np.random.default_rng(4), 1000)
