@@ -34,12 +34,11 @@ inline float3 mesh_build_cross(float3 a, float3 b)
 
 /* PoCL (the CPU driver) calls a library function for fmin, fmax, fabs, isfinite, vload3 and
  * the saturating conversions, where the plain operations below are a few instructions: with
- * them the build's kernels took two to three times as long. Each gives the builtin's bits for
+ * them the build's kernels took up to two and a half times as long. Each gives the builtin's bits for
  * the values the build passes (finite boxes of kept triangles; a sign of zero that differs
  * is padded to the same face by mesh_build_pad and quantised to the same Morton cell). */
 inline float3 mesh_build_min(float3 a, float3 b) { return a < b ? a : b; }
 inline float3 mesh_build_max(float3 a, float3 b) { return a > b ? a : b; }
-inline float mesh_build_abs(float x) { return as_float(as_uint(x) & 0x7FFFFFFFu); }
 inline float3 mesh_build_abs3(float3 x) { return as_float3(as_uint3(x) & 0x7FFFFFFFu); }
 /* Whether x is neither infinite nor NaN: its exponent not all ones. */
 inline int mesh_build_finite(float x) { return (as_uint(x) & 0x7F800000u) != 0x7F800000u; }
@@ -131,7 +130,7 @@ kernel void mesh_build_morton(global const float4 *tri_lo, global const float4 *
         return;
     }
     float3 centre = 0.5f * (lo.xyz + tri_hi[i].xyz);
-    /* clamped to the cells' range first, then truncated: convert_int3_sat_rtz and a clamp */
+    /* clamped to the cells' range, then truncated: the bits of convert_int3_sat_rtz and a clamp */
     float3 x = (centre - origin.xyz) * scale.xyz;
     x = x > 0.0f ? x : 0.0f;
     int3 q = convert_int3(x < 1023.0f ? x : 1023.0f);
@@ -218,7 +217,8 @@ inline float3 mesh_build_unit(float3 n, float3 plane, int use)
  * one replaced by the plane's; else the plane's normal), the material slot and its index in
  * the set. Written in the tree's order, one after the other, read where order points: on a
  * tessellated surface, whose triangles near in the tree are near in the set, a third faster
- * than reading in the set's order and writing scattered (on a random soup a tenth slower). */
+ * than reading in the set's order and writing scattered (on a random soup, whose rows lie
+ * anywhere, a third slower: a tenth of its build). */
 kernel void mesh_build_gather(global const float *vertices, global const int *corners,
                               global const float *vertex_normals, global const uchar *smooth,
                               global const int *materials, global const int *order, int n_kept,
