@@ -25,10 +25,17 @@
 #define PI_F 3.14159265358979f
 
 /* Inline forms of the builtins the hot loops use: PoCL (the CPU driver) calls fmin, fmax,
- * min, max, floor and dot out of line, which cost about as much as the arithmetic around
- * them in the per-row and per-particle loops. Same results for finite arguments. */
+ * min, max, floor, dot, fabs, isfinite and vload3 out of line, which cost about as much as
+ * the arithmetic around them in the per-row and per-particle loops (the BVH build's kernels,
+ * mesh_build.cl, took up to two and a half times as long with them). Same results for finite
+ * arguments (minf3 and maxf3 may differ from fmin and fmax in the sign of a zero). */
 inline float maxf(float a, float b) { return a > b ? a : b; }
 inline float minf(float a, float b) { return a < b ? a : b; }
+inline float3 maxf3(float3 a, float3 b) { return a > b ? a : b; }
+inline float3 minf3(float3 a, float3 b) { return a < b ? a : b; }
+inline float3 absf3(float3 x) { return as_float3(as_uint3(x) & 0x7FFFFFFFu); }
+/* Whether x is neither infinite nor NaN: its exponent not all ones. */
+inline int finitef(float x) { return (as_uint(x) & 0x7F800000u) != 0x7F800000u; }
 inline int maxi(int a, int b) { return a > b ? a : b; }
 inline int mini(int a, int b) { return a < b ? a : b; }
 inline int floori(float x) { int i = (int)x; return i - (x < (float)i); }   /* |x| < 2^31 */

@@ -32,17 +32,10 @@ inline float3 mesh_build_cross(float3 a, float3 b)
     return (float3)(a.y * b.z - a.z * b.y, a.z * b.x - a.x * b.z, a.x * b.y - a.y * b.x);
 }
 
-/* PoCL (the CPU driver) calls a library function for fmin, fmax, fabs, isfinite, vload3 and
- * the saturating conversions, where the plain operations below are a few instructions: with
- * them the build's kernels took up to two and a half times as long. Each gives the builtin's bits for
- * the values the build passes (finite boxes of kept triangles; a sign of zero that differs
- * is padded to the same face by mesh_build_pad and quantised to the same Morton cell). */
-inline float3 mesh_build_min(float3 a, float3 b) { return a < b ? a : b; }
-inline float3 mesh_build_max(float3 a, float3 b) { return a > b ? a : b; }
-inline float3 mesh_build_abs3(float3 x) { return as_float3(as_uint3(x) & 0x7FFFFFFFu); }
-/* Whether x is neither infinite nor NaN: its exponent not all ones. */
-inline int mesh_build_finite(float x) { return (as_uint(x) & 0x7F800000u) != 0x7F800000u; }
-
+/* The builtins' inline forms (common.cl: minf3, maxf3, absf3, finitef; three loads for a
+ * vload3) give the builtins' bits for the values the build passes: finite boxes of kept
+ * triangles, and a sign of zero that differs is padded to the same face by mesh_build_pad and
+ * quantised to the same Morton cell. */
 inline float3 mesh_build_vertex(global const float *xyz, int k)
 {
     return (float3)(xyz[3 * k], xyz[3 * k + 1], xyz[3 * k + 2]);
@@ -61,7 +54,7 @@ inline void mesh_build_corners(global const float *vertices, global const int *c
  * mesh._pad: a ray that starts on a face and runs along it lies strictly inside the slab. */
 inline float3 mesh_build_pad(float3 x, float outward)
 {
-    return x + outward * (mesh_build_abs3(x) * 0x1p-22f + 1e-20f);
+    return x + outward * (absf3(x) * 0x1p-22f + 1e-20f);
 }
 
 /* A triangle is kept where its corners are finite and it has an area: the cross product of
@@ -78,10 +71,10 @@ kernel void mesh_build_prepare(global const float *vertices, global const int *c
         float3 a, b, c;
         mesh_build_corners(vertices, corners, i, &a, &b, &c);
         float3 x = mesh_build_cross(b - a, c - a);
-        int kept = mesh_build_finite(x.x) && mesh_build_finite(x.y) && mesh_build_finite(x.z)
+        int kept = finitef(x.x) && finitef(x.y) && finitef(x.z)
                    && (x.x != 0.0f || x.y != 0.0f || x.z != 0.0f)
-                   && mesh_build_finite(a.x) && mesh_build_finite(a.y) && mesh_build_finite(a.z);
-        float3 lo = mesh_build_min(mesh_build_min(a, b), c), hi = mesh_build_max(mesh_build_max(a, b), c);
+                   && finitef(a.x) && finitef(a.y) && finitef(a.z);
+        float3 lo = minf3(minf3(a, b), c), hi = maxf3(maxf3(a, b), c);
         tri_lo[i] = (float4)(lo, kept ? 1.0f : 0.0f);
         tri_hi[i] = (float4)(hi, 0.0f);
         if (kept) {
@@ -95,8 +88,8 @@ kernel void mesh_build_prepare(global const float *vertices, global const int *c
     barrier(CLK_LOCAL_MEM_FENCE);
     for (int s = MESH_BUILD_GROUP / 2; s > 0; s >>= 1) {
         if (l < s) {
-            lo_l[l] = (float4)(mesh_build_min(lo_l[l].xyz, lo_l[l + s].xyz), lo_l[l].w + lo_l[l + s].w);
-            hi_l[l] = (float4)(mesh_build_max(hi_l[l].xyz, hi_l[l + s].xyz), 0.0f);
+            lo_l[l] = (float4)(minf3(lo_l[l].xyz, lo_l[l + s].xyz), lo_l[l].w + lo_l[l + s].w);
+            hi_l[l] = (float4)(maxf3(hi_l[l].xyz, hi_l[l + s].xyz), 0.0f);
         }
         barrier(CLK_LOCAL_MEM_FENCE);
     }
@@ -197,8 +190,8 @@ kernel void mesh_build_tree(global const float4 *tri_lo, global const float4 *tr
         mem_fence(CLK_GLOBAL_MEM_FENCE);
         int sibling = slot & 1 ? slot + 1 : slot - 1;
         float4 slo = sibling_lo[sibling], shi = sibling_hi[sibling];
-        lo = mesh_build_min(lo, slo.xyz);
-        hi = mesh_build_max(hi, shi.xyz);
+        lo = minf3(lo, slo.xyz);
+        hi = maxf3(hi, shi.xyz);
         if (slot & 1) r = far; else l = far;        /* a left child's sibling holds the right end */
         split = parent;
         height = r - l + 1 <= MESH_LEAF_SIZE ? 0 : maxi(height, as_int(shi.w)) + 1;
@@ -236,7 +229,7 @@ kernel void mesh_build_gather(global const float *vertices, global const int *co
     mesh_triangles[3 * k + 2] = (float4)(e2, 0.0f);
     float3 x = mesh_build_cross(e1, e2);
     /* scaled to its largest component first: the squares of a huge one would overflow */
-    float3 m = mesh_build_abs3(x);
+    float3 m = absf3(x);
     x /= m.x > m.y ? (m.x > m.z ? m.x : m.z) : (m.y > m.z ? m.y : m.z);
     float3 plane = x * rsqrt(dot3(x, x));
     /* loaded whether used or not, no branch (where the mesh has no normals the host passes the
