@@ -158,9 +158,11 @@ class BufferPool:
         step = 1 << max(nbytes.bit_length() - 5, 0)
         return -(-nbytes // step) * step
 
-    def take(self, nbytes: int, queue):
+    def take(self, nbytes: int, queue, zero_tail: bool = True):
         """A READ_WRITE buffer of at least ``nbytes``: its first ``nbytes`` undefined, the rest of
-        its size class zeroed on ``queue`` (so that no byte of it depends on its last user)."""
+        its size class zeroed on ``queue`` (so that no byte of it depends on its last user),
+        unless not ``zero_tail`` (a user that reads no byte past the ``nbytes`` it writes: a
+        fill costs a command, tens of microseconds on PoCL)."""
         import pyopencl as cl
         nbytes = max(int(nbytes), 1)
         size = self.size_class(nbytes)
@@ -175,7 +177,7 @@ class BufferPool:
             except (cl.MemoryError, cl.LogicError, cl.RuntimeError):
                 self.clear()                    # what the pool holds may be what is missing
                 buf = cl.Buffer(self.context, cl.mem_flags.READ_WRITE, size)
-        if size > nbytes:
+        if size > nbytes and zero_tail:
             cl.enqueue_fill_buffer(queue, buf, np.uint8(0), nbytes, size - nbytes)
         return buf
 
@@ -212,21 +214,24 @@ class BufferPool:
                 buf.release()
 
 
-_pools: dict[int, BufferPool] = {}
+_pools: dict[tuple, BufferPool] = {}
 
 
 def clear_buffer_pools():
-    """Free what every device's BufferPool holds (the add-on is being disabled)."""
+    """Free what every device's BufferPools hold (the add-on is being disabled)."""
     with _lock:
         pools = list(_pools.values())
     for pool in pools:
         pool.clear()
 
 
-def buffer_pool(device: "Device") -> BufferPool:
-    """The device's BufferPool (one per context, like its programs)."""
+def buffer_pool(device: "Device", user: str = "grid") -> BufferPool:
+    """The device's BufferPool for ``user`` (one per context and user, like its programs):
+    "grid" the particle grid's builds, "mesh" the BVH's (kernels/mesh.py). Apart, because a
+    build frees at its end what its pool held unused: a grid build every frame would free the
+    BVH build's buffers between two BVH builds."""
     with _lock:
-        key = id(device.context)
+        key = (id(device.context), user)
         if key not in _pools:
             _pools[key] = BufferPool(device.context)
         return _pools[key]

@@ -14,6 +14,7 @@ cl/mesh.cl traverses (its header gives the layout; docs/meshes.md the design).
 """
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -266,11 +267,17 @@ def _write_corner_normals(out: np.ndarray, mesh: MeshSet, face_normals):
     out[at, :, :3] = vn
 
 
-def _sorted_by_code(codes: np.ndarray):
+def _sorted_by_code(codes: np.ndarray, first: int | None = None):
     """(sorted codes, the permutation that sorts them), ties in index order: one sort of
-    code << 32 | index (NumPy sorts 64-bit keys far faster than it argsorts)."""
+    code << 32 | index (NumPy sorts 64-bit keys far faster than it argsorts). ``first``: only
+    the first so many of each, the permutation as int32 (the device build's), read from the
+    keys' 32-bit halves instead of shifted out of them."""
     keys = np.sort((codes.astype(np.uint64) << np.uint64(32)) | np.arange(len(codes), dtype=np.uint64))
-    return (keys >> np.uint64(32)).astype(np.uint32), (keys & np.uint64(0xFFFFFFFF)).astype(np.int64)
+    if first is None:
+        return (keys >> np.uint64(32)).astype(np.uint32), (keys & np.uint64(0xFFFFFFFF)).astype(np.int64)
+    halves = keys[:first].view(np.uint32).reshape(-1, 2)
+    low, high = (0, 1) if sys.byteorder == "little" else (1, 0)
+    return np.ascontiguousarray(halves[:, high]), np.ascontiguousarray(halves[:, low]).view(np.int32)
 
 
 def _tree(codes: np.ndarray, leaf_size: int, max_depth: int):
@@ -411,12 +418,20 @@ class DeviceMesh:
         self._buffers = {name: cl.Buffer(device.context, flags, hostbuf=np.ascontiguousarray(a))
                          for name, a in zip(_MESH_BUFFERS, (bvh.nodes, bvh.links, bvh.triangles, bvh.normals,
                                                             bvh.materials, bvh.ids))}
+        self._sizes = {name: buf.size for name, buf in self._buffers.items()}
 
     @classmethod
-    def _on_device(cls, device, buffers: dict, n_triangles: int, slots: tuple, depth: int):
+    def _on_device(cls, device, buffers: dict, sizes: dict, n_triangles: int, slots: tuple, depth: int, pool):
+        """A tree build_device_mesh left in ``buffers`` taken from ``pool`` (BufferPool), of
+        ``sizes`` bytes used each (a pool's buffer may be larger): given back to the pool
+        when the last reference to the DeviceMesh goes (the next build takes them instead of
+        buffers whose pages are mapped at their first write). The device's one in-order
+        queue runs a later build's writes after every kernel enqueued with the tree."""
+        import weakref
         self = cls.__new__(cls)
-        self.bvh, self.device, self._buffers = None, device, buffers
+        self.bvh, self.device, self._buffers, self._sizes = None, device, buffers, sizes
         self.n_triangles, self.slots, self.depth, self.split = n_triangles, slots, depth, "lbvh"
+        weakref.finalize(self, _give_all, pool, list(buffers.values()))
         return self
 
     def mesh_values(self) -> dict:
@@ -425,11 +440,11 @@ class DeviceMesh:
     @property
     def n_nodes(self) -> int:
         """Nodes of the tree."""
-        return self._buffers["mesh_links"].size // 8
+        return self._sizes["mesh_links"] // 8
 
     @property
     def nbytes(self) -> int:
-        return sum(buf.size for buf in self._buffers.values())
+        return sum(self._sizes.values())
 
     def download(self) -> BVH:
         """The tree's arrays read back (the tests check a device build's tree with them)."""
@@ -441,50 +456,74 @@ class DeviceMesh:
                   "mesh_materials": ((-1,), np.int32), "mesh_ids": ((-1,), np.int32)}
         arrays = {}
         for name, (shape, dtype) in shapes.items():
-            buf = self._buffers[name]
-            a = np.empty(buf.size // np.dtype(dtype).itemsize, dtype)
-            cl.enqueue_copy(self.device.queue, a, buf)
+            a = np.empty(self._sizes[name] // np.dtype(dtype).itemsize, dtype)
+            cl.enqueue_copy(self.device.queue, a, self._buffers[name])
             arrays[name] = a.reshape(shape)
         return BVH(*(arrays[n] for n in _MESH_BUFFERS), self.depth, self.split)
+
+
+def _give_all(pool, buffers):
+    for buf in buffers:
+        pool.give(buf)
 
 
 _BUILD_ITEMS = 1024
 
 
-def build_device_mesh(device, mesh: MeshSet, scratch: dict | None = None) -> DeviceMesh:
+def build_device_mesh(device, mesh: MeshSet) -> DeviceMesh:
     """The BVH of ``mesh`` built on the device (cl/mesh_build.cl, Karras' LBVH: the split of
     build_bvh's Morton tree, runs of equal codes split at their indices' highest differing
     bit), its buffers left there: what build_bvh and DeviceMesh make together, the same
     triangles left out, in the layout the traversal reads. Where its tree is deeper than the
     traversal's stack, or no triangle is kept, the host's build_bvh makes the tree instead
-    (its median split). ``scratch``: a dict that keeps the build's working buffers for the
-    next build (MeshAccelerator's; None: made for this one): buffers the device's memory has
-    just been given are slow to write at first (the pages are mapped as they are touched)."""
+    (its median split). Every read-write buffer, the working ones and the tree's, is taken
+    from the device's "mesh" BufferPool (kernels/device.py): the last build's working
+    buffers and the buffers of trees no longer referenced, whatever they hold (no kernel
+    reads a byte before a kernel of this build wrote it); buffers the device's memory has
+    just been given are slow to write at first (the pages are mapped as they are touched:
+    at 100k triangles a third of the build)."""
+    from .device import buffer_pool
+    n = len(mesh)
+    if n == 0:
+        return DeviceMesh(device, build_bvh(mesh))
+    pool = buffer_pool(device, "mesh")
+    taken = []
+    pool.begin_build()
+    try:
+        return _build_on_device(device, mesh, pool, taken)
+    finally:
+        for buf in taken:                              # the working buffers, for the next build
+            pool.give(buf)
+        pool.end_build()
+
+
+def _build_on_device(device, mesh: MeshSet, pool, taken: list) -> DeviceMesh:
+    """build_device_mesh's build: the working buffers it takes from ``pool`` are listed in
+    ``taken`` (given back by the caller), the tree's own given to the DeviceMesh."""
     import pyopencl as cl
 
     from .bindings import launch
     from .device import build_program
     n = len(mesh)
-    if n == 0:
-        return DeviceMesh(device, build_bvh(mesh))
     prog = build_program(device, "mesh_build")
-    ctx, q = device.context, device.queue
-    mf = cl.mem_flags
-    ro = mf.READ_ONLY | mf.COPY_HOST_PTR
-    buffer = lambda nbytes: cl.Buffer(ctx, mf.READ_WRITE, max(int(nbytes), 4))
+    q = device.queue
 
-    def work(name, nbytes):
-        """A working buffer of at least nbytes, the last build's where it is large enough."""
-        if scratch is None:
-            return buffer(nbytes)
-        buf = scratch.get(name)
-        if buf is None or buf.size < max(int(nbytes), 4):
-            buf = scratch[name] = buffer(nbytes)
+    def work(nbytes):
+        # no kernel of the build, and no reader of the tree (DeviceMesh keeps the sizes used),
+        # reads past the bytes it was taken for: their tail is not zeroed
+        taken.append(pool.take(max(int(nbytes), 4), q, zero_tail=False))
+        return taken[-1]
+
+    def upload(array):
+        # into a pool's buffer: a new one's pages are mapped as the copy first touches them
+        # (the 36 MB of a 1M-triangle soup's vertices took 27 ms so); not waited for, the
+        # mesh set or the build holds the array until the build's end
+        buf = work(array.nbytes)
+        cl.enqueue_copy(q, buf, array, is_blocking=False)
         return buf
-    vertices = cl.Buffer(ctx, ro, hostbuf=mesh.vertices)
-    corners = cl.Buffer(ctx, ro, hostbuf=mesh.triangles)
+    vertices, corners = upload(mesh.vertices), upload(mesh.triangles)
     groups = (n + MESH_BUILD_GROUP - 1) // MESH_BUILD_GROUP
-    tri_lo, tri_hi, partial = work("tri_lo", 16 * n), work("tri_hi", 16 * n), work("partial", 32 * groups)
+    tri_lo, tri_hi, partial = work(16 * n), work(16 * n), work(32 * groups)
     launch(prog.mesh_build_prepare, q, (groups * MESH_BUILD_GROUP,), (MESH_BUILD_GROUP,), vertices=vertices,
            corners=corners, n_triangles=np.int32(n), tri_lo=tri_lo, tri_hi=tri_hi, partial_bounds=partial)
     bounds = np.empty((groups, 2, 4), np.float32)
@@ -495,7 +534,7 @@ def build_device_mesh(device, mesh: MeshSet, scratch: dict | None = None) -> Dev
     lo, hi = bounds[:, 0, :3].min(0), bounds[:, 1, :3].max(0)
     extent = hi.astype(np.float64) - lo
     scale = np.divide(float(1 << MORTON_BITS), extent, out=np.zeros(3), where=extent > 0).astype(np.float32)
-    codes_buf = work("codes", 4 * n)
+    codes_buf = work(4 * n)
     items = lambda k: ((k + _BUILD_ITEMS - 1) // _BUILD_ITEMS * _BUILD_ITEMS,)
     launch(prog.mesh_build_morton, q, items(n), (_BUILD_ITEMS,), tri_lo=tri_lo, tri_hi=tri_hi,
            n_triangles=np.int32(n), origin=np.append(lo, 0).astype(np.float32),
@@ -503,27 +542,29 @@ def build_device_mesh(device, mesh: MeshSet, scratch: dict | None = None) -> Dev
     codes = np.empty(n, np.uint32)
     cl.enqueue_copy(q, codes, codes_buf)
     # the left-out triangles' 0xFFFFFFFF sorts after every 30-bit code: the first `kept` are the tree's
-    sorted_codes, order = _sorted_by_code(codes)
-    sorted_codes, order = sorted_codes[:kept], order[:kept].astype(np.int32)
-    slots = np.take(mesh.materials, order)
+    sorted_codes, order = _sorted_by_code(codes, kept)
+    # the slots' range: of every triangle where all are kept or all share one (no gather of them)
+    slots = mesh.materials
+    if kept < n and slots.min() != slots.max():
+        slots = np.take(slots, order)
     n_slots = 2 * kept - 1
-    sorted_buf, order_buf = cl.Buffer(ctx, ro, hostbuf=sorted_codes), cl.Buffer(ctx, ro, hostbuf=order)
-    out = {"mesh_triangles": buffer(48 * kept), "mesh_normals": buffer(48 * kept),
-           "mesh_materials": buffer(4 * kept), "mesh_ids": buffer(4 * kept)}
+    sorted_buf, order_buf = upload(sorted_codes), upload(order)
     n_inner = max(kept - 1, 1)
-    far_ends, ranks, inner = work("far_ends", 4 * n_inner), work("ranks", 4 * n), work("inner", 4 * n_inner)
-    nodes, links = work("nodes", 32 * n_slots), work("links", 8 * n_slots)   # every slot; compacted below
-    box_lo, box_hi = work("box_lo", 16 * n_slots), work("box_hi", 16 * n_slots)
-    cl.enqueue_fill_buffer(q, far_ends, np.int32(-1), 0, 4 * max(kept - 1, 1))
-    cl.enqueue_fill_buffer(q, ranks, np.int32(-1), 0, 4 * n)
+    far_ends, inner = work(4 * n_inner), work(4 * n_inner)
+    links = work(8 * n_slots)                          # every slot; compacted below
+    box_lo, box_hi = work(16 * n_slots), work(16 * n_slots)
+    cl.enqueue_fill_buffer(q, far_ends, np.int32(-1), 0, 4 * n_inner)
     launch(prog.mesh_build_tree, q, items(kept), (_BUILD_ITEMS,), tri_lo=tri_lo, tri_hi=tri_hi, codes=sorted_buf,
            order=order_buf, n_leaves=np.int32(kept), far_ends=far_ends, box_lo=box_lo, box_hi=box_hi,
-           nodes=nodes, links=links, ranks=ranks, inner=inner)
+           links=links, inner=inner)
+    sizes = {"mesh_triangles": 48 * kept, "mesh_normals": 48 * kept, "mesh_materials": 4 * kept,
+             "mesh_ids": 4 * kept}
+    out = {name: work(size) for name, size in sizes.items()}
     has_normals = mesh.normals is not None
-    normals = cl.Buffer(ctx, ro, hostbuf=mesh.normals) if has_normals else vertices   # read, not used
-    launch(prog.mesh_build_gather, q, items(n), (_BUILD_ITEMS,), vertices=vertices, corners=corners,
-           vertex_normals=normals, smooth=cl.Buffer(ctx, ro, hostbuf=mesh.smooth.view(np.uint8)),
-           materials=cl.Buffer(ctx, ro, hostbuf=mesh.materials), ranks=ranks, n_triangles=np.int32(n),
+    normals = upload(mesh.normals) if has_normals else vertices   # read, not used
+    launch(prog.mesh_build_gather, q, items(kept), (_BUILD_ITEMS,), vertices=vertices, corners=corners,
+           vertex_normals=normals, smooth=upload(mesh.smooth.view(np.uint8)),
+           materials=upload(mesh.materials), order=order_buf, n_kept=np.int32(kept),
            has_normals=np.int32(has_normals), **{k: out[k] for k in _MESH_BUFFERS[2:]})
     root = np.empty(4, np.float32)
     cl.enqueue_copy(q, root, box_hi)                   # waits for the tree: the root's height
@@ -535,13 +576,18 @@ def build_device_mesh(device, mesh: MeshSet, scratch: dict | None = None) -> Dev
     if kept == 1:
         is_inner[:] = 0
     rank = np.cumsum(is_inner, dtype=np.int32) - 1
-    n_nodes = 1 + 2 * int(is_inner.sum())
-    out["mesh_nodes"], out["mesh_links"] = buffer(32 * n_nodes), buffer(8 * n_nodes)
-    launch(prog.mesh_build_compact, q, items(n_inner), (_BUILD_ITEMS,), nodes=nodes, links=links, inner=inner,
-           rank=cl.Buffer(ctx, ro, hostbuf=rank), n_inner=np.int32(kept - 1), mesh_nodes=out["mesh_nodes"],
+    n_nodes = 1 + 2 * int(rank[-1] + 1)
+    sizes.update(mesh_nodes=32 * n_nodes, mesh_links=8 * n_nodes)
+    out["mesh_nodes"], out["mesh_links"] = work(sizes["mesh_nodes"]), work(sizes["mesh_links"])
+    rank_buf = upload(rank)
+    launch(prog.mesh_build_compact, q, items(n_inner), (_BUILD_ITEMS,), box_lo=box_lo, box_hi=box_hi, links=links,
+           inner=inner, rank=rank_buf, n_inner=np.int32(kept - 1), mesh_nodes=out["mesh_nodes"],
            mesh_links=out["mesh_links"])
     q.finish()
-    return DeviceMesh._on_device(device, out, kept, (int(slots.min()), int(slots.max())), depth)
+    mine = {id(buf) for buf in out.values()}
+    taken[:] = [buf for buf in taken if id(buf) not in mine]   # the tree's: given back with it
+    return DeviceMesh._on_device(device, {k: out[k] for k in _MESH_BUFFERS}, sizes, kept,
+                                 (int(slots.min()), int(slots.max())), depth, pool)
 
 
 class SceneMeshes:
@@ -566,14 +612,12 @@ class SceneMeshes:
 
 class MeshAccelerator:
     """The device BVH of the latest mesh set (build_device_mesh), rebuilt only when the set's
-    content changes (a frame whose meshes are the previous frame's reuses the tree and its
-    buffers)."""
+    content changes (a frame whose meshes are the previous frame's reuses the tree)."""
 
     def __init__(self, device):
         self.device = device
         self._mesh = None
         self._set = None
-        self._scratch = {}          # the device build's working buffers, kept for the next
         self.builds = 0
 
     def update(self, mesh: MeshSet) -> DeviceMesh:
@@ -584,7 +628,10 @@ class MeshAccelerator:
         if mesh is self._set:
             return self._mesh
         if self._set is None or not mesh.same_content(self._set):
-            self._mesh = build_device_mesh(self.device, mesh, self._scratch)
+            # the last tree dropped first: its buffers go back to the pool for this build
+            # where nothing else holds it (a render's SceneMeshes may still)
+            self._mesh = self._set = None
+            self._mesh = build_device_mesh(self.device, mesh)
             self.builds += 1
         self._set = mesh
         return self._mesh
