@@ -61,11 +61,26 @@ def test_no_ray_that_meets_the_box_is_outside_and_most_misses_are(seed, orthogra
 
 def test_a_camera_inside_the_box_or_beside_it_excludes_nothing():
     lo, hi = np.array([-1.0, -1.0, -1.0]), np.array([1.0, 1.0, 1.0])
-    for eye in ((0.0, 0.0, 0.0), (1.5, 0.0, 0.0)):        # inside; a corner behind the camera
-        cam = Camera.look_at(eye, (3.0, 0.2, 0.1), fov_deg=50, aspect=W / H)
+    # inside; beside, half the corners behind the camera's plane
+    for eye, target in (((0.0, 0.0, 0.0), (3.0, 0.2, 0.1)), ((1.5, 0.0, 0.0), (1.5, 3.0, 0.1))):
+        cam = Camera.look_at(eye, target, fov_deg=50, aspect=W / H)
         lines = footprint_lines(cam, np.eye(4), lo, hi, W, H)
         assert np.array_equal(lines, np.tile([0.0, 0.0, 1.0, 0.0], (FOOTPRINT_LINES, 1)))
         assert not outside(lines, 1.0).any()
+
+
+@pytest.mark.parametrize("orthographic", [False, True])
+def test_a_box_behind_the_camera_leaves_out_every_pixel(orthographic):
+    """A box wholly behind the camera's plane: no ray meets it, and every pixel is left out."""
+    lo, hi = np.array([-1.0, -1.0, -1.0]), np.array([1.0, 1.0, 1.0])
+    cam = Camera.look_at((0.0, 0.0, 3.0), (0.0, 0.0, 10.0), up=(0, 1, 0), fov_deg=50, aspect=W / H,
+                         orthographic=orthographic, ortho_scale=3.0)
+    lines = footprint_lines(cam, np.eye(4), lo, hi, W, H)
+    assert not hits(cam, np.eye(4), lo, hi, [(-0.5, -0.5), (0.5, 0.5), (0.0, 0.0)]).any()
+    assert outside(lines, 2.0).all()
+    # a corner in front of the camera's plane: the outline rule, here nothing left out
+    near = footprint_lines(cam, np.eye(4), lo, hi + [0.0, 0.0, 2.5], W, H)
+    assert not outside(near, 1.0).all()
 
 
 def test_pixels_left_out_render_as_traced(renderer, monkeypatch):
