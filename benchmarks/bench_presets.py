@@ -288,8 +288,8 @@ class SampleCost:
 # the number of interfaces replace the debug pair.
 COUNTER_PATCHES = (
     (r"(\n\s*uint lit_accesses = 0u;\n)", r"\1    uint iface_reads = 0u, n_iface = 0u;\n"),
-    (r"(Interface is = find_interface\(PARTICLE_PASS, materials, o, d, t_prev, ti, &prev, &cur,\s*steps, )&smp\.accesses,",
-     r"++n_iface; \1&iface_reads,"),
+    (r"(Interface is = find_interface\(PARTICLE_PASS, materials, o, d, t_prev, ti, &prev, &cur,\s*steps, )&smp\.accesses\);",
+     r"++n_iface; \1&iface_reads);"),
     (r"(&is, &ray, )&smp\.accesses\);", r"\1&iface_reads);"),
     (r"accesses\[2 \* idx \+ 1\] = lit_accesses;", "accesses[2 * idx + 1] = smp.sample_index;"),
     (r"debug\[idx\] = debug_sum\.z > 0\.0f \? debug_sum\.xy / debug_sum\.z : \(float2\)\(0\.0f\);",

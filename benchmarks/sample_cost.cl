@@ -42,6 +42,6 @@ kernel void interface_point(PARTICLE_ARGS, global const float4 *points, uint n, 
     float3 ga, gb;
     uint reads = 0u;
     /* the attributes unread, as find_interface's where no transfer function applies */
-    sph_sums_gradients(PARTICLE_PASS, points[q].xyz, 0, -1, rho, attr, vol, &ga, &gb, &reads, ~0u);
+    sph_sums_gradients(PARTICLE_PASS, points[q].xyz, 0, -1, rho, attr, vol, &ga, &gb, &reads);
     out[q] = (float4)(rho[0] + ga.x + ga.y + ga.z, (float)reads, 0.0f, 0.0f);
 }

@@ -534,46 +534,13 @@ inline int sph_densities(PARTICLE_ARGS, Sampler *smp, float3 x, float *rho, floa
 /* Every particle near x read once: the per-phase sums, as sph_sums with p = 1, and the density
  * gradients grad rho(k, x) = sum m_i grad W (eq. 6) of phases ka and kb (-1: none) in *ga, *gb,
  * so a point of the interface search gives its phase, its Newton step and the surface normal
- * in one pass. density_only: as the Sampler's, the phases whose attribute sums the caller
- * does not read (left 0 where x's cell sees one such phase only). */
+ * in one pass. */
 inline void sph_sums_gradients(PARTICLE_ARGS, float3 x, int ka, int kb, float *rho, float *attr, float *vol,
-                               float3 *ga, float3 *gb, uint *accesses, uint density_only)
+                               float3 *ga, float3 *gb, uint *accesses)
 {
     for (int k = 0; k < MAX_PHASES; ++k) { rho[k] = 0.0f; attr[k] = 0.0f; vol[k] = 0.0f; }
     float3 sum_a = (float3)(0.0f), sum_b = (float3)(0.0f);
     float inv_h = SPH_Q_PER_R / support, sigma = sph_sigma(support);
-    int cell = cell_index_at(x, grid_dims, grid_origin);
-    uint flags = cell >= 0 ? cell_flags[cell] : 0u;
-    int only = (flags & CELL_ONE_PHASE) ? cell_phase_of(flags) : -1;
-    if (only >= 0 && ((density_only >> only) & 1u)) {
-        /* every particle within reach is of that phase: its density and gradient alone, the
-         * same terms in the same order, without the phase and attribute reads or the sums
-         * indexed by phase (the free surfaces' searches of a one-phase fluid) */
-        float sum = 0.0f;
-        float3 grad = (float3)(0.0f);
-        FOR_EACH_SUPPORT_ROW(x, start, end) {
-            *accesses += end - start;
-            for (uint i = start; i < end; ++i) {
-                float4 pm = pos_mass[i];
-                float3 d = x - pm.xyz;
-#if PER_PARTICLE_SUPPORT
-                float2 own = particle_kernel[i];
-                inv_h = own.x;
-                sigma = own.y;
-#endif
-                float r = sqrt(dot3(d, d));
-                float q = r * inv_h;
-                float w = sph_w_scaled(q, sigma);
-                sum += pm.w * w;
-                float3 g = (pm.w * sph_grad_factor(q, r, sigma, inv_h)) * d;
-                grad += g;
-            }
-        }
-        rho[only] = sum;
-        *ga = only == ka ? grad : (float3)(0.0f);
-        *gb = only == kb ? grad : (float3)(0.0f);
-        return;
-    }
     FOR_EACH_SUPPORT_ROW(x, start, end) {
         *accesses += end - start;
         /* no branch per particle: half of those read lie beyond the support, where the
@@ -609,7 +576,7 @@ inline float3 sph_density_gradient(PARTICLE_ARGS, float3 x, int tau, uint *acces
 {
     float rho[MAX_PHASES], attr[MAX_PHASES], vol[MAX_PHASES];
     float3 g, unused;
-    sph_sums_gradients(PARTICLE_PASS, x, tau, -1, rho, attr, vol, &g, &unused, accesses, ~0u);
+    sph_sums_gradients(PARTICLE_PASS, x, tau, -1, rho, attr, vol, &g, &unused, accesses);
     return g;
 }
 

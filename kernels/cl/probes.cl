@@ -68,7 +68,7 @@ kernel void probe_interfaces(PARTICLE_ARGS, global const float4 *materials, glob
     VolumeSample a = interface_end(PARTICLE_PASS, materials, o + t_a * d);
     VolumeSample b = interface_end(PARTICLE_PASS, materials, o + t_b * d);
     b.phase = target_phase;
-    Interface is = find_interface(PARTICLE_PASS, materials, o, d, t_a, t_b, &a, &b, steps, &unused, 0u);
+    Interface is = find_interface(PARTICLE_PASS, materials, o, d, t_a, t_b, &a, &b, steps, &unused);
     float ts = is.t;
     float3 g = is.have ? is.grad_b : sph_density_gradient(PARTICLE_PASS, o + ts * d, target_phase, &unused);
     float len = length(g);

@@ -761,11 +761,9 @@ typedef struct {
  * densities are unknown). Each point's pass also gives the gradients there: one Newton step
  * on f from the last point, kept in the bracket, is the interface, and the entered phase's
  * gradient and attribute come with it; a point whose Newton step is at most
- * NEWTON_CONVERGED supports long is the last. steps = 0: the first guess, nothing read.
- * density_only: the Sampler's (the attribute, attr_b, is read for the other phases only). */
+ * NEWTON_CONVERGED supports long is the last. steps = 0: the first guess, nothing read. */
 inline Interface find_interface(PARTICLE_ARGS, global const float4 *materials, float3 o, float3 d, float t_a,
-                                float t_b, const VolumeSample *a, const VolumeSample *b, int steps, uint *accesses,
-                                uint density_only)
+                                float t_b, const VolumeSample *a, const VolumeSample *b, int steps, uint *accesses)
 {
     int pa = a->phase, pb = b->phase;
     float lo = t_a, hi = t_b, f_lo = 0.0f, f_hi = 0.0f;
@@ -776,7 +774,7 @@ inline Interface find_interface(PARTICLE_ARGS, global const float4 *materials, f
         float tm = interface_guess(lo, hi, f_lo, f_hi, known_lo && known_hi);
         float rho[MAX_PHASES], attr[MAX_PHASES], vol[MAX_PHASES], rho_max;
         float3 ga, gb;
-        sph_sums_gradients(PARTICLE_PASS, o + tm * d, pa, pb, rho, attr, vol, &ga, &gb, accesses, density_only);
+        sph_sums_gradients(PARTICLE_PASS, o + tm * d, pa, pb, rho, attr, vol, &ga, &gb, accesses);
         int k = dominant_phase(rho, &rho_max);
         float fm = interface_f(materials, pa, pb, pa >= 0 ? rho[pa] : 0.0f, pb >= 0 ? rho[pb] : 0.0f);
         if (phase_label(materials, k, rho_max) == pb) { hi = tm; f_hi = fm; known_hi = 1; }
@@ -1226,7 +1224,7 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
                 int steps = draws_surface(materials, prev.phase) || draws_surface(materials, cur.phase) ?
                             bisection_steps : volume_interface_steps;
                 Interface is = find_interface(PARTICLE_PASS, materials, o, d, t_prev, ti, &prev, &cur,
-                                              steps, &smp.accesses, smp.density_only);
+                                              steps, &smp.accesses);
                 float ts = is.t;
                 share = composite_volume(&ray, prev, t_prev, ts - t_prev);
                 if (cur.phase >= 0)
