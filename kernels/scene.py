@@ -440,15 +440,18 @@ def footprint_lines(camera: Camera, local_to_world: np.ndarray, lo, hi, width: i
     pushed out by FOOTPRINT_MARGIN pixels. Lines (0, 0, 1, 0) hold everywhere: all of them where a
     corner lies on or behind the camera's plane (the box around or beside the camera), or where
     the outline is degenerate or beyond float precision. Where every corner lies behind the
-    camera's plane (through the camera, normal to its view), which every ray leaves forward,
-    lines that hold nowhere (no_footprint)."""
+    nearest depth a ray reaches (the camera's plane, through the camera normal to its view, or
+    the clip start where that is behind it, as an orthographic viewport's may be), lines that
+    hold nowhere (no_footprint)."""
     out = np.zeros((FOOTPRINT_LINES, 4), np.float32)
     out[:, 2] = 1.0
     m = np.asarray(local_to_world, np.float64)
     corners = np.array([[x, y, z, 1.0] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
     world = corners @ m.T
     world = world[:, :3] / world[:, 3:]
-    if np.all((world - np.asarray(camera.origin, np.float64)) @ np.asarray(camera.forward, np.float64) < 0.0):
+    forward = np.asarray(camera.forward, np.float64)
+    depth = (world - np.asarray(camera.origin, np.float64)) @ (forward / np.linalg.norm(forward))
+    if np.all(depth < min(0.0, float(camera.clip_start))):
         return no_footprint()
     fu, fv, corner = (np.asarray(v, np.float64) for v in (camera.frame_u, camera.frame_v, camera.frame_corner))
     points = []

@@ -81,6 +81,10 @@ def test_a_box_behind_the_camera_leaves_out_every_pixel(orthographic):
     # a corner in front of the camera's plane: the outline rule, here nothing left out
     near = footprint_lines(cam, np.eye(4), lo, hi + [0.0, 0.0, 2.5], W, H)
     assert not outside(near, 1.0).all()
+    if orthographic:        # a clip start behind the camera's plane (an orthographic viewport's)
+        cam.clip_start = -5.0
+        assert hits(cam, np.eye(4), lo, hi, [(0.0, 0.0)]).any()
+        assert not outside(footprint_lines(cam, np.eye(4), lo, hi, W, H), 1.0).all()
 
 
 def test_pixels_left_out_render_as_traced(renderer, monkeypatch):
