@@ -291,12 +291,10 @@ inline float row_start(const Sampler *smp, uint stream, float stride)
     return (u - (float)floori(u)) * stride;
 }
 
-/* Particle i's terms (m_i W, m_i / rho_i A_i W, m_i / rho_i W) of the sums at x, times
- * `weight` (the kernel is 0 beyond the support, so no test is needed: a branch per read costs
- * more than the zero terms). */
-inline float3 particle_terms(global const float4 *pos_mass, global const float2 *attr_weight,
-                             global const float2 *particle_kernel, uint i, float weight, float3 x, float inv_h,
-                             float sigma)
+/* Particle i's kernel weight W at x times `weight`, and its mass in *mass (the kernel is 0
+ * beyond the support, so no test is needed: a branch per read costs more than the zero terms). */
+ALWAYS_INLINE float particle_weight(global const float4 *pos_mass, global const float2 *particle_kernel, uint i,
+                                    float weight, float3 x, float inv_h, float sigma, float *mass)
 {
     float4 pm = pos_mass[i];
     float3 d = pm.xyz - x;
@@ -305,9 +303,19 @@ inline float3 particle_terms(global const float4 *pos_mass, global const float2 
     inv_h = own.x;
     sigma = own.y;
 #endif
-    float w = weight * sph_w_scaled(sqrt(dot3(d, d)) * inv_h, sigma);
+    *mass = pm.w;
+    return weight * sph_w_scaled(sqrt(dot3(d, d)) * inv_h, sigma);
+}
+
+/* Particle i's terms (m_i W, m_i / rho_i A_i W, m_i / rho_i W) of the sums at x, times `weight`. */
+inline float3 particle_terms(global const float4 *pos_mass, global const float2 *attr_weight,
+                             global const float2 *particle_kernel, uint i, float weight, float3 x, float inv_h,
+                             float sigma)
+{
+    float mass;
+    float w = particle_weight(pos_mass, particle_kernel, i, weight, x, inv_h, sigma, &mass);
     float2 aw = attr_weight[i];
-    return (float3)(pm.w, aw.x, aw.y) * w;
+    return (float3)(mass, aw.x, aw.y) * w;
 }
 
 /* Particle i's density term m_i W at x, times `weight`: particle_terms' first, by the same
@@ -315,15 +323,9 @@ inline float3 particle_terms(global const float4 *pos_mass, global const float2 
 inline float particle_density(global const float4 *pos_mass, global const float2 *particle_kernel, uint i,
                               float weight, float3 x, float inv_h, float sigma)
 {
-    float4 pm = pos_mass[i];
-    float3 d = pm.xyz - x;
-#if PER_PARTICLE_SUPPORT
-    float2 own = particle_kernel[i];
-    inv_h = own.x;
-    sigma = own.y;
-#endif
-    float w = weight * sph_w_scaled(sqrt(dot3(d, d)) * inv_h, sigma);
-    return pm.w * w;
+    float mass;
+    float w = particle_weight(pos_mass, particle_kernel, i, weight, x, inv_h, sigma, &mass);
+    return mass * w;
 }
 
 /* Adds particle i's terms to the per-phase sums, or, where every particle near x is of one
