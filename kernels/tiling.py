@@ -78,11 +78,11 @@ class Tiler:
         self.band = 0
 
     def cost(self, x: int, y: int, w: int, h: int) -> float:
-        t = self.table
-        return float(t[y + h, x + w] - t[y, x + w] - t[y + h, x] + t[y, x])
+        return float(self._costs(x, y, w, h))
 
     def _costs(self, x, y, w, h) -> np.ndarray:
-        """cost() of tiles whose w or h is an array of sizes (the same sums, elementwise)."""
+        """The predicted cost of the tile (x, y, w, h) from the summed-area table; w or h may
+        be an array of sizes (the same sums, elementwise)."""
         t = self.table
         return t[y + h, x + w] - t[y, x + w] - t[y + h, x] + t[y, x]
 

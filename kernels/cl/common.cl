@@ -130,14 +130,6 @@ inline int cell_linear(int4 c, int4 dims)
     return (c.z * dims.y + c.y) * dims.x + c.x;
 }
 
-/* Cell coordinates of a linear cell index (1D launches over cells: PoCL runs 3D ranges of
- * this size many times slower). */
-inline int4 cell_of_linear(int cell, int4 dims)
-{
-    int plane = dims.x * dims.y;
-    return (int4)(cell % dims.x, (cell % plane) / dims.x, cell / plane, 0);
-}
-
 /* Line `line` of the grid's cells along `axis` (0 x, 1 y, 2 z): its first cell, the step
  * between its cells and its length; 0 past the last line (kernels/grid.py grid_lines). The
  * separable neighbourhood filters run one work-item per line. */
