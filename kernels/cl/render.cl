@@ -181,10 +181,10 @@ inline void camera_ray(CAMERA_ARGS, int px, int py, int full_w, int full_h, uint
 }
 
 /* Whether a ray of pixel (px, py) may meet a box (the particles' or the meshes'): whether
- * the pixel filter's footprint, the square `reach` pixels around the pixel's centre that its rays pass through
- * (camera_ray), meets every half-plane a x + b y + c >= 0 of `footprint`, (a, b, c, |a| + |b|)
- * each (FOOTPRINT_LINES of them, kernels/scene.py footprint_lines: a box's outline on the
- * screen, a margin beyond it).
+ * the pixel filter's footprint, the square `reach` pixels around the pixel's centre that its
+ * rays pass through (camera_ray), meets every half-plane a x + b y + c >= 0 of `footprint`,
+ * (a, b, c, |a| + |b|) each (FOOTPRINT_LINES of them, kernels/scene.py footprint_lines: a
+ * box's outline on the screen, a margin beyond it).
  * A pixel outside misses whatever its filter offset, known without its ray: three pixels in
  * four of the public set's default framing, whose camera ray and sampler keys took about a
  * twentieth of its Reference frame. */
