@@ -109,7 +109,8 @@ class SPH_PG_render_settings(bpy.types.PropertyGroup):
         name="Screen Tolerance", default=0.0, min=0.0, max=255.0, soft_max=32.0, precision=1,
         description="Custom preset: in the first pass of a one-sample render or the viewport, trace rays on a "
                     "lattice of pixels and interpolate each block whose traced corners differ by at most this "
-                    "many display levels (0-255, sRGB), tracing more where they differ: an approximation that "
+                    "many display levels (0-255, sRGB), tracing more where they differ (and interpolating the "
+                    "halves of a block whose new corners its interpolation foretold): an approximation that "
                     "can miss features narrower than the lattice (the passes after the first, F12 renders of "
                     "several samples and renders with Denoising Data trace every pixel); "
                     "0 traces every pixel (" + ", ".join(f"{name.title()} uses {PRESETS[name]['screen_tolerance']:g}"

@@ -630,11 +630,11 @@ def pack_lights(lights: list[Light]) -> np.ndarray:
 PRESETS = {
     "FAST": dict(p_min=0.05, p_max=0.3, row_stride=3.0, coarse_step=3, interior_step=1,
                  interior_cache=True, cache_cells=3, locate_volume_interfaces=False, shadow_sampling_factor=1.0,
-                 screen_tolerance=16.0, screen_stride=8),
+                 screen_tolerance=14.0, screen_stride=8),
     "QUALITY": dict(p_min=0.2, p_max=0.8, row_stride=4.0, coarse_step=2, interior_step=2,
                     interior_cache=True, cache_cells=CACHE_CELLS, locate_volume_interfaces=False,
                     shadow_sampling_factor=1.0,
-                    screen_tolerance=8.0, screen_stride=4),
+                    screen_tolerance=6.0, screen_stride=4),
     "REFERENCE": dict(p_min=1.0, p_max=1.0, row_stride=4.0, coarse_step=1, interior_step=1,
                       interior_cache=False, cache_cells=CACHE_CELLS, locate_volume_interfaces=True,
                       shadow_sampling_factor=1.0,

@@ -5,13 +5,21 @@ Casting of Particle-based Fluids", HPG 2016: the lateral half of their idea, in 
 A pass traces the pixels of a lattice of ``stride`` pixels (plus the region's first and last
 rows and columns). Each block between four traced corners whose display levels
 (``display_levels``) differ by at most ``tolerance`` is filled by bilinear interpolation of
-the corners; any other block is split at its middle, its new corners traced, and so on down to
-single pixels. A block whose corners lie on one side of a straight edge of a piecewise-constant
-image lies wholly on that side, so such images are rebuilt exactly; smooth gradients are
-rebuilt to within the tolerance. What the corners do not see is lost: a feature narrower than
-the lattice that falls between four agreeing corners (a droplet) is interpolated over. That is
-the approximation, an explicit setting (RenderSettings.screen_tolerance, 0 = every pixel
-traced) whose error bench_presets.py measures.
+the corners; any other block is split at its middle and its five new corners traced. Where the
+block's own interpolation foretold those within the tolerance (``_predicted``), it is a
+gradient at its scale and its halves are filled from their corners; otherwise each half is
+treated like the block, and so on down to single pixels. The second test spares the ramps
+that exceed the tolerance across a block (a soft free surface, an opacity ramp, a lit
+gradient) their descent to single pixels, so a lower tolerance keeps edges sharp for fewer
+rays than the corner test alone. A block whose corners lie on one side of a straight edge of a
+piecewise-constant image lies wholly on that side, so such images are rebuilt exactly where
+their steps exceed twice the tolerance (a block the edge crosses has a side whose ends differ
+by the step, and the interpolation misses that side's midpoint by half of it); smooth gradients
+are rebuilt to within the tolerance. What the corners do not see is lost: a feature narrower
+than the lattice that falls between four agreeing corners (a droplet) is interpolated over, and
+a step of up to twice the tolerance may be smoothed. That is the approximation, an explicit setting
+(RenderSettings.screen_tolerance, 0 = every pixel traced) whose error bench_presets.py
+measures.
 
 Only a render's first pass samples adaptively (``pass_tolerance``): the passes after it trace
 every pixel, so a render of many passes converges to the traced image. ``lattice_offset``
@@ -159,6 +167,13 @@ def refine(trace: Callable[[np.ndarray], Traced | Callable[[], Traced]], region_
     trace_points(np.concatenate([y0, y0, y1, y1]), np.concatenate([x0, x1, x0, x1]))()
 
     decided = []                                        # the blocks done, for ``fill``
+
+    def finish(blocks):
+        if fill is None:
+            _fill(out, payload, filled, *blocks, last)
+        else:
+            decided.append(np.stack(blocks, axis=1))
+
     while len(y0):
         flat = display.reshape(-1, display.shape[2])
         corners = np.stack([flat[y0 * ww + x0], flat[y0 * ww + x1], flat[y1 * ww + x0], flat[y1 * ww + x1]])
@@ -166,22 +181,47 @@ def refine(trace: Callable[[np.ndarray], Traced | Callable[[], Traced]], region_
         leaf = (y1 - y0 <= 1) & (x1 - x0 <= 1)         # every pixel of it is a corner
         done = leaf | (spread <= tolerance)
         split = ~done
-        blocks = (y0[done], y1[done], x0[done], x1[done])
-        y0, y1, x0, x1 = _split(y0[split], y1[split], x0[split], x1[split])
+        parents = (y0[split], y1[split], x0[split], x1[split])
+        children = _split(*parents)
         # the split blocks' new corners are traced while the finished blocks are filled: those
         # read only their own corners, all traced before, none of them a new corner
-        store = trace_points(np.concatenate([y0, y0, y1, y1]), np.concatenate([x0, x1, x0, x1]))
-        if fill is None:
-            _fill(out, payload, filled, *blocks, last)
-        else:
-            decided.append(np.stack(blocks, axis=1))
+        store = trace_points(np.concatenate([children[0], children[0], children[1], children[1]]),
+                             np.concatenate([children[2], children[3], children[2], children[3]]))
+        finish((y0[done], y1[done], x0[done], x1[done]))
         store()
+        # a parent whose own interpolation foretold its new corners is smooth at its scale:
+        # its halves are filled from their corners (all traced now), the others go on
+        smooth = _predicted(display.reshape(-1, display.shape[2]), ww, corners[:, split], *parents, tolerance)
+        if smooth.any():
+            finish(_split(*(a[smooth] for a in parents)))
+            children = _split(*(a[~smooth] for a in parents))
+        y0, y1, x0, x1 = children
     if fill is not None:
         out, filled = fill(payload, np.concatenate(decided).astype(np.int32), last)
 
     sy, sx = slice(ty - wy0, ty - wy0 + th), slice(tx - wx0, tx - wx0 + tw)
     assert filled[sy, sx].all(), "adaptive screen sampling left pixels without a value"
     return out[sy, sx], traced[sy, sx], n_traced
+
+
+def _predicted(flat: np.ndarray, width: int, corners: np.ndarray, y0, y1, x0, x1, tolerance: float) -> np.ndarray:
+    """Whether the bilinear interpolation of each block's ``corners`` (4, n, C: (y0, x0), (y0,
+    x1), (y1, x0), (y1, x1)) foretells its five new corners (_split's midpoints, traced, their
+    display levels in ``flat``, a window ``width`` pixels wide) within ``tolerance`` in every
+    channel: the block is a gradient, not an edge or a feature, down to its halves' size."""
+    ym = np.where(y1 - y0 > 1, (y0 + y1) // 2, y1)
+    xm = np.where(x1 - x0 > 1, (x0 + x1) // 2, x1)
+    fy = ((ym - y0) / np.maximum(y1 - y0, 1)).astype(np.float32)[:, None]
+    fx = ((xm - x0) / np.maximum(x1 - x0, 1)).astype(np.float32)[:, None]
+    c00, c01, c10, c11 = corners
+    bottom, top = c00 + fx * (c01 - c00), c10 + fx * (c11 - c10)         # along x at y0, y1
+    left, right = c00 + fy * (c10 - c00), c01 + fy * (c11 - c01)         # along y at x0, x1
+    centre = bottom + fy * (top - bottom)
+    worst = np.zeros(len(y0), np.float32)
+    for (py, px), guess in (((y0, xm), bottom), ((y1, xm), top), ((ym, x0), left), ((ym, x1), right),
+                            ((ym, xm), centre)):
+        worst = np.maximum(worst, np.abs(flat[py * width + px] - guess).max(axis=1))
+    return worst <= tolerance
 
 
 def _split(y0, y1, x0, x1):

@@ -46,6 +46,51 @@ def test_a_gradient_within_the_tolerance_costs_only_the_lattice():
     assert np.array_equal(traced, lattice)
 
 
+def test_a_ramp_steeper_than_the_tolerance_stops_at_the_halves_of_its_blocks():
+    """A linear ramp that differs across every lattice block by far more than the tolerance:
+    the corner test splits each block once, its interpolation foretells the five new corners
+    exactly, so the halves are filled from their corners: only the lattice and the blocks'
+    midpoints are traced (the corner test alone would trace every pixel), and the image is
+    the ramp."""
+    yy, xx = np.mgrid[0:H, 0:W].astype(np.float64)
+    image = np.stack([6.0 * xx + 2.0 * yy, 50 + 3.0 * yy], -1)     # 32 levels across a block
+    trace, _ = tracer(image)
+    values, traced, _ = refine(trace, W, H, (0, 0, W, H), 8, (0, 0), 4.0)
+    np.testing.assert_allclose(values, image, atol=1e-3)
+    rows, cols = sorted({*range(0, H, 4), H - 1, *range(0, H - 1, 8)}), sorted({*range(0, W, 4), W - 1})
+    halves = np.zeros((H, W), bool)
+    halves[np.ix_(rows, cols)] = True
+    # the blocks along the last row and column are narrower: their midpoints lie elsewhere
+    inner = (slice(0, 40), slice(0, 56))
+    assert np.array_equal(traced[inner], halves[inner])
+    assert traced.sum() < 0.4 * H * W
+
+
+def test_curvature_beyond_the_tolerance_refines_until_the_halves_are_foretold():
+    """A parabola f = x^2: a block of side s misses its midpoint by s^2 / 4, so blocks of 8
+    (16 levels) are split further, those of 4 (4 levels) are foretold within 4 and their halves
+    of 2 interpolated, each within s^2 / 4 = 1 level of the curve."""
+    yy, xx = np.mgrid[0:H, 0:W].astype(np.float64)
+    image = np.stack([xx ** 2, 0 * yy], -1)
+    trace, _ = tracer(image)
+    values, traced, _ = refine(trace, W, H, (0, 0, W, H), 8, (0, 0), 4.0)
+    assert np.abs(values - image).max() <= 1.0 + 1e-3
+    assert not traced[:, 1::2][:40].any()          # no odd column traced: halves of 2 interpolated
+    assert traced[0, ::2].all()                     # every even one on the lattice's rows
+
+
+def test_a_step_beyond_twice_the_tolerance_is_never_smoothed():
+    """An edge of step 2 x tolerance + 1 through blocks of every size: each split block has a
+    side whose ends differ by the step, whose midpoint the interpolation misses by half of it,
+    so no block across the edge is filled: the image is rebuilt exactly."""
+    yy, xx = np.mgrid[0:H, 0:W]
+    tolerance = 10.0
+    image = np.where((7 * xx + 3 * yy > 200)[..., None], 40.0 + 2 * tolerance + 1, 40.0) * np.ones(2)
+    trace, _ = tracer(image)
+    values, _, _ = refine(trace, W, H, (0, 0, W, H), 8, (1, 2), tolerance)
+    np.testing.assert_array_equal(values, image.astype(np.float32))
+
+
 def test_tolerance_zero_on_noise_traces_every_pixel():
     image = np.random.default_rng(1).uniform(0, 255, (H, W, 4))
     trace, _ = tracer(image)
