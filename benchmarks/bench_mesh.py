@@ -26,8 +26,10 @@ camera sees it (its rays march the whole fluid first: the meshes' own cost).
 --f12 times what the user waits for instead: whole F12 frames (bpy.ops.render.render) of the
 1M demo (bpy.ops.sph.add_demo_dataset, its camera and sun, one pass, Fast, 512 x 512,
 transparent film; the add-on enabled as benchmarks/bench_frames.py does it), without meshes
-with the floor plane alone, and with the floor plane and a UV sphere (bpy.ops.mesh.primitive_uv_sphere_add, 2k segments and
-k + 1 rings: 4 k^2 triangles, made once and linked into the scene for its frames) behind the fluid as the camera sees it. Per configuration the
+with the floor plane alone, with the floor plane and a UV sphere (bpy.ops.mesh.primitive_uv_sphere_add, 2k segments and
+k + 1 rings: 4 k^2 triangles, made once and linked into the scene for its frames) behind the fluid as the camera sees it,
+and with the sphere alone (its triangles added to the bare demo frame: "over floor" is then
+against the floor alone, read the "added" columns). Per configuration the
 first F12 after adding the meshes (their export and the BVH build paid: the engine's kept
 trees are dropped before it) and a second F12 (the tree kept, the meshes unchanged); the
 configurations interleaved round after round after one untimed warm-up round (kernel
@@ -215,11 +217,12 @@ def f12_costs(sizes, repeat, keep_grid=False, floor_albedo=1.0):
     for obj in made:
         sc.collection.objects.unlink(obj)
 
-    def set_meshes(n):
+    def set_meshes(config):
+        with_floor, n = config
         for obj in made:
             if obj.name in sc.collection.objects:
                 sc.collection.objects.unlink(obj)
-        if n is not None:
+        if with_floor:
             sc.collection.objects.link(floor)
         if n:
             sc.collection.objects.link(balls[n])
@@ -230,9 +233,14 @@ def f12_costs(sizes, repeat, keep_grid=False, floor_albedo=1.0):
         bpy.ops.render.render()
         return dict(final.last_render_stats)
 
-    # "2 (floor)": the floor plane alone, what the floor itself costs the frame (the screen
-    # sampling, the rays that end on it) apart from the sphere's triangles
-    configs = {"none": None, "2 (floor)": 0, **{f"{4 * max(2, int(round(np.sqrt(n / 4)))) ** 2 + 2:,}": n for n in sizes}}
+    # (floor, sphere triangles) per configuration. "2 (floor)": the floor plane alone, what the
+    # floor itself costs the frame (the screen sampling, the rays that end on it) apart from the
+    # sphere's triangles; "... alone": the sphere without the floor, its triangles added to the
+    # bare demo frame
+    triangles = {n: 4 * max(2, int(round(np.sqrt(n / 4)))) ** 2 for n in sizes}
+    configs = {"none": (False, None), "2 (floor)": (True, None),
+               **{f"{triangles[n] + 2:,}": (True, n) for n in sizes},
+               **{f"{triangles[n]:,} alone": (False, n) for n in sizes}}
     runs = {(name, kind): [] for name in configs for kind in ("first", "kept")}
     for rnd in range(repeat + 1):                         # round 0: the warm-up, untimed
         for name, n in configs.items():
@@ -241,7 +249,7 @@ def f12_costs(sizes, repeat, keep_grid=False, floor_albedo=1.0):
             final._mesh_accelerators.clear()              # the first F12 after adding them
             for kind in ("first", "kept"):
                 r = measure(f12)
-                if n is not None and r.value.get("mesh_rebuilt") != (kind == "first"):
+                if n != (False, None) and r.value.get("mesh_rebuilt") != (kind == "first"):
                     raise RuntimeError(f"{name} {kind}: mesh_rebuilt {r.value.get('mesh_rebuilt')}")
                 if rnd:
                     runs[name, kind].append(r)
@@ -250,7 +258,7 @@ def f12_costs(sizes, repeat, keep_grid=False, floor_albedo=1.0):
                       f"build {r.value.get('mesh_build_s', 0):.3f} s, pixels {r.value.get('pixels_traced', 0):,}, "
                       f"reads {r.value.get('particle_accesses', 0):,} + {r.value.get('shadow_accesses', 0):,} lit, "
                       f"other cores {r.foreign_cores:.2f}", flush=True)
-    set_meshes(None)
+    set_meshes((False, None))
     base = {kind: summary(runs["none", kind]) for kind in ("first", "kept")}
     floor_only = {kind: summary(runs["2 (floor)", kind]) for kind in ("first", "kept")}
     rows = []
