@@ -164,13 +164,19 @@ def _local_arrays(mesh, previous=None):
 
 def _affine(points: np.ndarray, m: np.ndarray) -> np.ndarray:
     """points (N, 3) float32 times the 3 x 3 part of m plus its translation (m may be 3 x 3),
-    column by column: NumPy's matmul with an inner size of 3 is ten times slower."""
+    one output coordinate at a time from the three input columns: NumPy's matmul with an inner
+    size of 3 is ten times slower, and broadcasting a column of m over the (N, 3) rows four
+    times slower (6 ms against 1.5 for 200k corner normals)."""
     m = np.asarray(m, np.float32)
-    out = points[:, 0:1] * m[:3, 0]
-    out += points[:, 1:2] * m[:3, 1]
-    out += points[:, 2:3] * m[:3, 2]
-    if m.shape[1] == 4:
-        out += m[:3, 3]
+    x, y, z = points[:, 0], points[:, 1], points[:, 2]
+    out = np.empty((len(points), 3), np.float32)
+    for row in range(3):
+        coordinate = x * m[row, 0]
+        coordinate += y * m[row, 1]
+        coordinate += z * m[row, 2]
+        if m.shape[1] == 4:
+            coordinate += m[row, 3]
+        out[:, row] = coordinate
     return out
 
 

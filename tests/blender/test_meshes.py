@@ -558,6 +558,27 @@ def test_the_fast_attribute_reads_equal_the_loop_triangles(scene):
         assert np.array_equal(corner_vert, corner)
 
 
+def test_the_export_transform_is_the_matrix_product(scene):
+    """_affine, the export's transform of positions (4 x 4: rotation, scale, shear, translation)
+    and of normals (3 x 3), equals the float64 matrix product to float32 rounding; a 3 x 3
+    adds no translation."""
+    import sys
+    from conftest import ADDON
+    export = sys.modules[f"{ADDON}.render_engine.mesh_export"]
+    rng = np.random.default_rng(3)
+    points = rng.normal(0, 10, (1000, 3)).astype(np.float32)
+    for _ in range(5):
+        m = np.eye(4)
+        m[:3, :3] = rng.normal(0, 2, (3, 3))
+        m[:3, 3] = rng.normal(0, 100, 3)
+        want = points.astype(np.float64) @ m[:3, :3].T + m[:3, 3]
+        got = export._affine(points, m)
+        assert got.dtype == np.float32 and got.shape == points.shape
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-3)
+        linear = export._affine(points, m[:3, :3])
+        np.testing.assert_allclose(linear, points.astype(np.float64) @ m[:3, :3].T, rtol=1e-5, atol=1e-4)
+
+
 def glossy(name, colour, distribution="MULTI_GGX", **inputs):
     """A Principled BSDF of Base Color ``colour`` and the other inputs given by name (the
     node's defaults otherwise: Roughness 0.5, IOR 1.5, Specular IOR Level 0.5, Multiscatter
