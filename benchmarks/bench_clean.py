@@ -30,6 +30,10 @@ one untimed warm-up frame of each kernel variant (compilation, first run only).
   what a user sees, pass after pass, and when.
 - + Denoise: the compositor runs at the end of a frame, so one F12 per --denoise-passes count,
   the composited image written as a float EXR and read back.
+- + 1 sample: each preset's one-sample F12 (Samples 1), seed 0: for Fast and Quality the one
+  render whose first pass samples the screen adaptively (an F12 of several samples traces
+  every pixel), a point of its own beside the curves; the Reference's soonest clean image is
+  the sooner of its two.
 
 RMSE: kernels/image_error.py (8-bit, covered pixels of the truth) through benchmarks/harness.py.
 Clean: RMSE <= 3. Per configuration the first measured point at or below it (passes, CPU s);
@@ -202,6 +206,10 @@ class Frames:
                 "accesses": stats.get("particle_accesses", 0), "stats": stats}
 
 
+# the configurations that are the Reference (the baseline of "x sooner")
+REFERENCE_CONFIGS = ("Reference", "Reference + 1 sample")
+
+
 def first_clean(points):
     """(passes, cpu s) of the first point at or below CLEAN, else None."""
     return next(((n, c) for n, c, e in points if e <= CLEAN), None)
@@ -256,10 +264,22 @@ def measure_scene(name, args, tmp):
                          "foreign_cores": run["foreign"]})
         curves[label] = pts
         print(f"  {label:<18}: " + " ".join(f"{n}:{e:.2f} ({c:.1f} s)" for n, c, e in pts), flush=True)
-    # goal 4's one pass: one-sample F12s (with the presets' screen sampling, which an F12 of
-    # several samples does not use), against the Reference's of the same seed
-    one = {p: frames.render(p, 1, 0)["image"] for p in PRESETS}
-    same_seed = {p: covered_rmse(one[p], one["REFERENCE"]) for p in ("QUALITY", "FAST")}
+    # one-sample F12s, with the presets' screen sampling (which an F12 of several samples does
+    # not use): goal 4's one pass against the Reference's of the same seed, and each preset's
+    # own point against the truth (a user's F12 at Samples 1: clean or not; the Reference's
+    # too, which may come sooner than the first pass of its F12 of several)
+    one = {p: frames.render(p, 1, 0) for p in PRESETS}
+    same_seed = {p: covered_rmse(one[p]["image"], one["REFERENCE"]["image"]) for p in ("QUALITY", "FAST")}
+    for preset in PRESETS:
+        run = one[preset]
+        label = preset.title() + " + 1 sample"
+        e = covered_rmse(run["image"], truth)
+        curves[label] = [(1, run["cpu"], e)]
+        rows.append({"scene": name, "config": label, "preset": preset, "denoise": False, "passes": 1,
+                     "cpu_s": run["cpu"], "rmse": e, "frame_cpu_s": run["cpu"], "frame_wall_s": run["wall"],
+                     "foreign_cores": run["foreign"], "reads_per_pass": run["accesses"]})
+        print(f"  {label:<18}: {run['cpu']:.2f} CPU s, RMSE {e:.2f} ({run['stats'].get('pixels_traced', 0):,} "
+              "pixels traced)", flush=True)
     for r in rows:
         r.update(particles=count, width=args.resolution[0], height=args.resolution[1],
                  independent_passes=args.independent_passes,
@@ -269,9 +289,11 @@ def measure_scene(name, args, tmp):
 
 def summarise(name, curves, same_seed, count, args):
     clean = {label: first_clean(pts) for label, pts in curves.items()}
-    ref = clean["Reference"]
+    # the Reference's soonest clean image: of its F12 of several passes or of its one-sample F12
+    refs = [clean[k] for k in REFERENCE_CONFIGS if clean.get(k) is not None]
+    ref = min(refs, key=lambda c: c[1]) if refs else None
     ref_cpu = ref[1] if ref else curves["Reference"][-1][1]
-    others = {k: v for k, v in clean.items() if k != "Reference" and v is not None}
+    others = {k: v for k, v in clean.items() if k not in REFERENCE_CONFIGS and v is not None}
     best = min(others, key=lambda k: others[k][1]) if others else None
     ratio = ref_cpu / others[best][1] if best else float("nan")
     lines = [f"{name}: {count:,} particles, {args.resolution[0]}x{args.resolution[1]}, filter 1.5 px, "
@@ -306,8 +328,9 @@ def plot(name, curves, count, args):
     colours = {"Reference": "k", "Quality": "tab:blue", "Fast": "tab:orange"}
     for label, pts in curves.items():
         base = label.split(" + ")[0]
+        one = "1 sample" in label                      # a point: the one-sample F12
         style = dict(color=colours[base], ls="--" if "Denoise" in label else "-." if "Adaptive" in label else "-",
-                     marker="o" if "Denoise" in label else None, ms=3, label=label)
+                     marker="o" if "Denoise" in label else "*" if one else None, ms=9 if one else 3, label=label)
         axes[0].plot([p for p, _, _ in pts], [e for _, _, e in pts], **style)
         axes[1].plot([c for _, c, _ in pts], [e for _, _, e in pts], **style)
     for ax, xl in zip(axes, ("passes", "CPU seconds of the F12 frame")):
