@@ -209,8 +209,7 @@ def _predicted(flat: np.ndarray, width: int, corners: np.ndarray, y0, y1, x0, x1
     x1), (y1, x0), (y1, x1)) foretells its five new corners (_split's midpoints, traced, their
     display levels in ``flat``, a window ``width`` pixels wide) within ``tolerance`` in every
     channel: the block is a gradient, not an edge or a feature, down to its halves' size."""
-    ym = np.where(y1 - y0 > 1, (y0 + y1) // 2, y1)
-    xm = np.where(x1 - x0 > 1, (x0 + x1) // 2, x1)
+    ym, xm = _midlines(y0, y1, x0, x1)
     fy = ((ym - y0) / np.maximum(y1 - y0, 1)).astype(np.float32)[:, None]
     fx = ((xm - x0) / np.maximum(x1 - x0, 1)).astype(np.float32)[:, None]
     c00, c01, c10, c11 = corners
@@ -224,11 +223,16 @@ def _predicted(flat: np.ndarray, width: int, corners: np.ndarray, y0, y1, x0, x1
     return worst <= tolerance
 
 
+def _midlines(y0, y1, x0, x1):
+    """Where each block is split: the middle row and column of a side longer than one pixel,
+    else the side's far end (y1 or x1: no split along it)."""
+    return (np.where(y1 - y0 > 1, (y0 + y1) // 2, y1), np.where(x1 - x0 > 1, (x0 + x1) // 2, x1))
+
+
 def _split(y0, y1, x0, x1):
     """The halves of each block along each side longer than one pixel (two or four blocks)."""
     split_y, split_x = y1 - y0 > 1, x1 - x0 > 1
-    ym = np.where(split_y, (y0 + y1) // 2, y1)
-    xm = np.where(split_x, (x0 + x1) // 2, x1)
+    ym, xm = _midlines(y0, y1, x0, x1)
     parts = ((y0, ym, x0, xm, np.ones_like(split_y)), (y0, ym, xm, x1, split_x),
              (ym, y1, x0, xm, split_y), (ym, y1, xm, x1, split_y & split_x))
     keep = np.concatenate([p[4] for p in parts])
