@@ -182,7 +182,7 @@ def refine(trace: Callable[[np.ndarray], Traced | Callable[[], Traced]], region_
         done = leaf | (spread <= tolerance)
         split = ~done
         parents = (y0[split], y1[split], x0[split], x1[split])
-        children = _split(*parents)
+        *children, parent = _split(*parents)
         # the split blocks' new corners are traced while the finished blocks are filled: those
         # read only their own corners, all traced before, none of them a new corner
         store = trace_points(np.concatenate([children[0], children[0], children[1], children[1]]),
@@ -191,11 +191,10 @@ def refine(trace: Callable[[np.ndarray], Traced | Callable[[], Traced]], region_
         store()
         # a parent whose own interpolation foretold its new corners is smooth at its scale:
         # its halves are filled from their corners (all traced now), the others go on
-        smooth = _predicted(display.reshape(-1, display.shape[2]), ww, corners[:, split], *parents, tolerance)
+        smooth = _predicted(flat, ww, corners[:, split], *parents, tolerance)[parent]
         if smooth.any():
-            finish(_split(*(a[smooth] for a in parents)))
-            children = _split(*(a[~smooth] for a in parents))
-        y0, y1, x0, x1 = children
+            finish(tuple(a[smooth] for a in children))
+        y0, y1, x0, x1 = (a[~smooth] for a in children)
     if fill is not None:
         out, filled = fill(payload, np.concatenate(decided).astype(np.int32), last)
 
@@ -230,13 +229,15 @@ def _midlines(y0, y1, x0, x1):
 
 
 def _split(y0, y1, x0, x1):
-    """The halves of each block along each side longer than one pixel (two or four blocks)."""
+    """The halves of each block along each side longer than one pixel (two or four blocks):
+    (y0, y1, x0, x1, the index of each half's block)."""
     split_y, split_x = y1 - y0 > 1, x1 - x0 > 1
     ym, xm = _midlines(y0, y1, x0, x1)
-    parts = ((y0, ym, x0, xm, np.ones_like(split_y)), (y0, ym, xm, x1, split_x),
-             (ym, y1, x0, xm, split_y), (ym, y1, xm, x1, split_y & split_x))
-    keep = np.concatenate([p[4] for p in parts])
-    return tuple(np.concatenate([p[k] for p in parts])[keep] for k in range(4))
+    block = np.arange(len(y0))
+    parts = ((y0, ym, x0, xm, block, np.ones_like(split_y)), (y0, ym, xm, x1, block, split_x),
+             (ym, y1, x0, xm, block, split_y), (ym, y1, xm, x1, block, split_y & split_x))
+    keep = np.concatenate([p[5] for p in parts])
+    return tuple(np.concatenate([p[k] for p in parts])[keep] for k in range(5))
 
 
 def _fill(out, payload, filled, y0, y1, x0, x1, last):
