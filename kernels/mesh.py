@@ -419,6 +419,7 @@ class DeviceMesh:
                          for name, a in zip(_MESH_BUFFERS, (bvh.nodes, bvh.links, bvh.triangles, bvh.normals,
                                                             bvh.materials, bvh.ids))}
         self._sizes = {name: buf.size for name, buf in self._buffers.items()}
+        self._root = bvh.nodes[:2, :3].copy()
 
     @classmethod
     def _on_device(cls, device, buffers: dict, sizes: dict, n_triangles: int, slots: tuple, depth: int, pool):
@@ -431,11 +432,22 @@ class DeviceMesh:
         self = cls.__new__(cls)
         self.bvh, self.device, self._buffers, self._sizes = None, device, buffers, sizes
         self.n_triangles, self.slots, self.depth, self.split = n_triangles, slots, depth, "lbvh"
+        self._root = None                              # read back when first asked for
         weakref.finalize(self, _give_all, pool, list(buffers.values()))
         return self
 
     def mesh_values(self) -> dict:
         return dict(self._buffers)
+
+    def root_box(self) -> np.ndarray:
+        """(2, 3) float32: the lo and hi corners of the tree's root box (world space), the
+        bounds of every triangle it holds (a device build's read back once)."""
+        if self._root is None:
+            import pyopencl as cl
+            node = np.empty((2, 4), np.float32)        # node 0's lo and hi (cl/mesh.cl's layout)
+            cl.enqueue_copy(self.device.queue, node, self._buffers["mesh_nodes"], is_blocking=True)
+            self._root = node[:, :3].copy()
+        return self._root
 
     @property
     def n_nodes(self) -> int:

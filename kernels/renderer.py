@@ -507,10 +507,8 @@ class ProgressiveRender:
         box = footprint_lines(camera, particles.local_to_world, grid.box_lo, grid.box_hi, width, height)
         if not self.meshes.present:
             return np.concatenate([box, no_footprint()])
-        import pyopencl as cl
-        root = np.empty((2, 4), np.float32)            # node 0's lo and hi (cl/mesh.cl's layout)
-        cl.enqueue_copy(self.r.device.queue, root, self.meshes.values()["mesh_nodes"], is_blocking=True)
-        return np.concatenate([box, footprint_lines(camera, np.eye(4), root[0, :3], root[1, :3], width, height)])
+        lo, hi = self.meshes.device_mesh.root_box()
+        return np.concatenate([box, footprint_lines(camera, np.eye(4), lo, hi, width, height)])
 
     @property
     def adaptive(self) -> bool:
