@@ -10,7 +10,7 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
 from .kernels.constants import MAX_COARSE_STEP, MAX_IMPORTANCE_BINS
 from .readers.budget import DEFAULT_FRACTION, format_bytes, physical_memory
 from .kernels.material import MATERIAL_FIELDS
-from .kernels.scene import PRESET_DESCRIPTIONS, PRESETS
+from .kernels.scene import MAX_DETAIL_SAMPLES, PRESET_DESCRIPTIONS, PRESETS, RenderSettings
 from .kernels.screen import SCREEN_STRIDES
 from .scene_data.attributes import RANGE_PERCENTILES, transfer_choice_index, transfer_choices
 from .scene_data.preferences import device_choices, use_import_budget
@@ -74,6 +74,18 @@ class SPH_PG_render_settings(bpy.types.PropertyGroup):
         name="Time Limit", default=0.0, min=0.0, subtype="TIME_ABSOLUTE", unit="TIME_ABSOLUTE",
         description="Render until this time or the sample count is reached (the pass that crosses the "
                     "limit completes; preprocessing not counted). 0: no limit")
+    # detail first (kernels/adaptive.py): the same samples, sooner where the image has detail
+    detail_samples: IntProperty(
+        name="Detail Samples", default=RenderSettings.detail_samples, min=1, max=MAX_DETAIL_SAMPLES,
+        description="In a render of several samples, pixels whose first sample differs from a neighbour's by "
+                    "more than Detail Tolerance (edges of meshes and of the fluid, droplets, thin sheets) get "
+                    "their first this many samples in the first pass and skip the passes that would have given "
+                    "them: the same samples and the same final image, clean sooner. 1: off")
+    detail_tolerance: FloatProperty(
+        name="Detail Tolerance", default=RenderSettings.detail_tolerance, min=0.0, max=255.0, soft_max=64.0,
+        precision=1,
+        description="Display levels (0-255, sRGB, and opacity) between a pixel's first sample and a "
+                    "neighbour's above which the pixel gets its Detail Samples in the first pass")
     viewport_samples: IntProperty(name="Viewport Samples", default=16, min=1, soft_max=256,
                                   description="Passes the rendered viewport refines to")
     viewport_resolution: FloatProperty(

@@ -34,6 +34,9 @@ one untimed warm-up frame of each kernel variant (compilation, first run only).
   render whose first pass samples the screen adaptively (an F12 of several samples traces
   every pixel), a point of its own beside the curves; the Reference's soonest clean image is
   the sooner of its two.
+- , detail off (--detail-off): Reference, Quality and Fast as above with Detail Samples 1 (the
+  passes in their plain order, kernels/adaptive.py): what detail first gains, printed beside
+  the rest and left out of "best".
 
 RMSE: kernels/image_error.py (8-bit, covered pixels of the truth) through benchmarks/harness.py.
 Clean: RMSE <= 3. Per configuration the first measured point at or below it (passes, CPU s);
@@ -141,6 +144,7 @@ class Frames:
         job_class = addon_module("kernels.renderer").ProgressiveRender
         step = job_class.step
         self.shots, self.written, self.c0, self.own = [], None, 0.0, 0.0
+        self.detail_default = scene.sph.detail_samples
         frames = self
 
         def off_the_clock(c):                    # the bench's own work since process time c
@@ -172,11 +176,13 @@ class Frames:
             bpy.context.view_layer.sph.denoising_store_passes = False
             self.scene.render.use_compositing = False
 
-    def render(self, preset, samples, seed, denoise=False, adaptive=None):
+    def render(self, preset, samples, seed, denoise=False, adaptive=None, detail=None):
         """One cold F12: {shots: [(cpu s, rgba)] per pass, image: the written EXR, cpu, wall,
-        foreign cores}. adaptive: (Noise Threshold, Min Samples) of adaptive sampling, None: off."""
+        foreign cores}. adaptive: (Noise Threshold, Min Samples) of adaptive sampling, None: off;
+        detail: Detail Samples (None: the add-on's default)."""
         sc = self.scene
         sc.sph.preset, sc.sph.samples, sc.sph.seed = preset, samples, seed
+        sc.sph.detail_samples = self.detail_default if detail is None else detail
         sc.sph.use_adaptive_sampling = adaptive is not None
         if adaptive is not None:
             sc.sph.adaptive_threshold, sc.sph.adaptive_min_samples = adaptive
@@ -208,6 +214,9 @@ class Frames:
 
 # the configurations that are the Reference (the baseline of "x sooner")
 REFERENCE_CONFIGS = ("Reference", "Reference + 1 sample")
+# the label's end of a configuration with detail first off (Detail Samples 1): what the
+# setting gains, beside the rest, not a candidate for the soonest clean frame
+DETAIL_OFF = ", detail off"
 
 
 def first_clean(points):
@@ -233,12 +242,15 @@ def measure_scene(name, args, tmp):
     print(f"  truth: Reference x{args.truth_passes}, {truth_run['cpu']:.1f} CPU s, {truth_run['wall']:.1f} s "
           f"wall ({time.perf_counter() - t:.0f} s), covered pixels {(truth[..., 3] > 0.01).mean():.1%}", flush=True)
     rows, curves = [], {}
-    progressive = [(p.title(), p, None) for p in PRESETS]
+    progressive = [(p.title(), p, None, None) for p in PRESETS]
     if args.adaptive:
-        progressive += [(p.title() + " + Adaptive", p, (args.adaptive[0], int(args.adaptive[1]))) for p in PRESETS]
-    for label, preset, adaptive in progressive:
+        progressive += [(p.title() + " + Adaptive", p, (args.adaptive[0], int(args.adaptive[1])), None)
+                        for p in PRESETS]
+    if args.detail_off:
+        progressive += [(p.title() + DETAIL_OFF, p, None, 1) for p in PRESETS]
+    for label, preset, adaptive, detail in progressive:
         n = args.reference_passes if preset == "REFERENCE" else args.passes
-        run = frames.render(preset, n, 0, adaptive=adaptive)
+        run = frames.render(preset, n, 0, adaptive=adaptive, detail=detail)
         # one image per pass: in progress, then the result
         shots = run["shots"]
         pts = [(i + 1, c, covered_rmse(img, truth)) for i, (c, img) in enumerate(shots)]
@@ -250,7 +262,8 @@ def measure_scene(name, args, tmp):
                          "foreign_cores": run["foreign"], "reads_per_pass": run["accesses"] / n})
         print(f"  {label:<18} x{n}: frame {run['cpu']:.1f} CPU s, {run['wall']:.1f} s wall, other processes "
               f"{run['foreign']:.2f} cores, {run['accesses'] / n / 1e6:.1f} M particle reads per pass; "
-              f"first pass at {shots[0][0]:.2f} CPU s; RMSE " + " ".join(f"{p}:{e:.2f}" for p, _, e in pts
+              f"first pass at {shots[0][0]:.2f} CPU s ({run['stats'].get('detail_pixels', 0):,} pixels with "
+              f"their detail samples in it); RMSE " + " ".join(f"{p}:{e:.2f}" for p, _, e in pts
                                                                if p & (p - 1) == 0), flush=True)
     for preset in PRESETS if args.denoise_passes else ():
         label = preset.title() + " + Denoise"
@@ -293,7 +306,8 @@ def summarise(name, curves, same_seed, count, args):
     refs = [clean[k] for k in REFERENCE_CONFIGS if clean.get(k) is not None]
     ref = min(refs, key=lambda c: c[1]) if refs else None
     ref_cpu = ref[1] if ref else curves["Reference"][-1][1]
-    others = {k: v for k, v in clean.items() if k not in REFERENCE_CONFIGS and v is not None}
+    others = {k: v for k, v in clean.items() if k not in REFERENCE_CONFIGS and v is not None
+              and not k.endswith(DETAIL_OFF)}
     best = min(others, key=lambda k: others[k][1]) if others else None
     ratio = ref_cpu / others[best][1] if best else float("nan")
     lines = [f"{name}: {count:,} particles, {args.resolution[0]}x{args.resolution[1]}, filter 1.5 px, "
@@ -312,6 +326,11 @@ def summarise(name, curves, same_seed, count, args):
     bound = "" if ref else " (at least: the Reference is not clean)"
     lines.append(f"best: {best} {'%.1fx' % ratio if best else 'none clean'} sooner (CPU) than the Reference{bound}; "
                  f"Reference clean within 16 passes: {bool(ref and ref[0] <= 16)}")
+    for label in (k for k in curves if k.endswith(DETAIL_OFF)):
+        on, off = clean.get(label[:-len(DETAIL_OFF)]), clean[label]
+        if on and off:
+            lines.append(f"detail first: {label[:-len(DETAIL_OFF)]} clean at {on[0]} passes {on[1]:.2f} s, "
+                         f"off {off[0]} passes {off[1]:.2f} s: {off[1] / on[1]:.2f}x sooner")
     lines.append(f"one pass against the same-seed Reference: Quality RMSE {same_seed['QUALITY']:.2f} (<= 3), "
                  f"Fast {same_seed['FAST']:.2f} (<= 8)")
     summary.append({"scene": name, "config": "best", "clean_cpu_s": others[best][1] if best else "",
@@ -364,6 +383,9 @@ def main(argv=None):
     ap.add_argument("--adaptive", type=float, nargs=2, metavar=("THRESHOLD", "MIN_SAMPLES"),
                     help="also Reference, Quality and Fast with adaptive sampling at this Noise Threshold "
                          "and Min Samples (Cycles' meaning, kernels/adaptive.py)")
+    ap.add_argument("--detail-off", action="store_true",
+                    help="also Reference, Quality and Fast with detail first off (Detail Samples 1): what "
+                         "the setting gains")
     ap.add_argument("--independent-passes", action="store_true",
                     help="render.cl's INDEPENDENT_PASSES variant: every pass draws its filter offset and "
                          "march jitter independently (what the passes did before their sequences)")

@@ -7,7 +7,7 @@ from typing import Callable
 
 import numpy as np
 
-from .adaptive import effective_min_samples, effective_threshold, pixel_error, spread_unconverged
+from .adaptive import detail_pixels, effective_min_samples, effective_threshold, pixel_error, spread_unconverged
 from .bindings import launch, relaunch, set_argument, set_arguments, work_items
 from .cache import build_interior_cache
 from .device import MAX_PHASES, Device, build_program, get_device, has_program, is_warm, upload_points, warm_up
@@ -247,7 +247,7 @@ class Renderer:
         would otherwise fall into the first pass of each kind. Returns how many it launched."""
         adaptive = [pass_tolerance(job.settings.screen_tolerance, k) > 0.0 for k in range(job.samples)]
         g = job.group
-        listed = any(adaptive) or job.adaptive_sampling           # both trace pixel lists
+        listed = any(adaptive) or job.adaptive_sampling or job.detail_samples > 1   # all trace pixel lists
         variants = ([(job.list_kernel, (g * g,))] if listed else []) + \
                    ([(job.prog.render_pass, (g, g))] if not all(adaptive) else [])
         cold = [(k, local) for k, local in variants if not is_warm(job.prog, "render_pass", local)]
@@ -449,7 +449,7 @@ class ProgressiveRender:
         # lattice stride beyond the region (their corners are traced, not written)
         self.screen = settings.screen_tolerance > 0.0     # the first pass samples adaptively
         reach = 2 * settings.screen_stride + 1 if self.screen else 0
-        n = min(self.region.w + reach, width) * min(self.region.h + reach, height)
+        n = self.list_capacity = min(self.region.w + reach, width) * min(self.region.h + reach, height)
         self.out_buf = cl.Buffer(ctx, mf.READ_WRITE, 16 * n)
         self.access_buf = cl.Buffer(ctx, mf.READ_WRITE, 8 * n)
         self.debug_buf = cl.Buffer(ctx, mf.READ_WRITE, 8 * n)
@@ -457,7 +457,11 @@ class ProgressiveRender:
         self.aux_buf = cl.Buffer(ctx, mf.READ_WRITE, 4 * AUX_STRIDE * n if self.passes else 4)
         # adaptive sampling (kernels/adaptive.py) traces the pixels that have not converged
         self.adaptive_sampling = bool(settings.use_adaptive_sampling)
-        listed = self.screen or self.adaptive_sampling
+        # detail first (kernels/adaptive.py): the samples the first pass gives a pixel of detail
+        # (a render of one sample, or one whose first pass samples the screen, has none to move)
+        self.detail_samples = min(int(settings.detail_samples), self.samples) if not self.screen else 1
+        self.detail_count = 0             # pixels that got them
+        listed = self.screen or self.adaptive_sampling or self.detail_samples > 1
         self.list_buf = cl.Buffer(ctx, mf.READ_ONLY, 4 * n if listed else 4)
         # the screen fills' weights (render.cl screen_fill)
         self.side_weights = side_weights(max(SCREEN_STRIDES)) if self.screen else np.zeros((1, 1), np.float32)
@@ -478,6 +482,7 @@ class ProgressiveRender:
         # the half buffer of adaptive sampling: the sum of each pixel's 1st, 3rd, 5th ... samples
         self.half = np.zeros((self.region.h, self.region.w, 4), np.float32) if self.adaptive_sampling else None
         self.active = np.ones((self.region.h, self.region.w), bool)     # pixels the next pass traces
+        self.unconverged = np.ones((self.region.h, self.region.w), bool)  # adaptive sampling's
         self.all_traced = True            # no pixel has stopped yet: every count is passes_done
         self.threshold = effective_threshold(settings.adaptive_threshold, self.samples)
         self.min_samples = effective_min_samples(settings.adaptive_min_samples, settings.adaptive_threshold,
@@ -546,29 +551,62 @@ class ProgressiveRender:
 
     @property
     def sparse(self) -> bool:
-        """Whether this pass traces only the pixels that have not converged."""
-        return self.adaptive_sampling and not self.active.all()
+        """Whether this pass traces only some pixels: those that have not converged and do not
+        have its sample yet (detail first)."""
+        return not self.active.all()
 
     def _after_pass(self):
-        """Adaptive sampling's convergence check and the time limit, after a whole pass."""
+        """Adaptive sampling's convergence check and the time limit, after a whole pass; the
+        next pass traces the pixels that have not converged and lack its sample."""
         if self.time_limit > 0.0 and self.clock() - self.clock_start >= self.time_limit:
             self.stopped = True
-        if not self.adaptive_sampling or self.passes_done < self.min_samples:
-            return
+        if self.adaptive_sampling and self.passes_done >= self.min_samples:
+            self._converge()
+        self.active = self.unconverged if self.all_traced else self.unconverged & (self.counts <= self.passes_done)
+
+    def _converge(self):
+        """Cycles' convergence check (kernels/adaptive.py) of the pixels still open."""
         n = np.maximum(self.counts, 1)[..., None].astype(np.float32)
         n_half = np.maximum((self.counts + 1) // 2, 1)[..., None].astype(np.float32)
         s = self.settings
         mean_all = Renderer._combine(self.accum / n, 1, s)
         mean_half = Renderer._combine(self.half / n_half, 1, s)
         error = pixel_error(mean_all, mean_half, with_alpha=s.transparent)
-        converged = ~self.active
-        converged[self.active] = error[self.active] < self.threshold
-        self.active = ~spread_unconverged(converged)
+        converged = ~self.unconverged
+        converged[self.unconverged] = error[self.unconverged] < self.threshold
+        self.unconverged = ~spread_unconverged(converged)
         # a stopped pixel may open again next to one that has not converged, but its count
         # stays behind
-        self.all_traced = self.all_traced and bool(self.active.all())
-        if not self.active.any():
+        self.all_traced = self.all_traced and bool(self.unconverged.all())
+        if not self.unconverged.any():
             self.stopped = True
+
+    def _detail_first(self, cancel):
+        """The first pass's pixels of detail (kernels/adaptive.py detail_pixels) get samples
+        1 .. detail_samples - 1 now, each sample as the pass of that index traces it, and the
+        passes after skip them until their counts are caught up."""
+        s = self.settings                 # every pixel has its one sample (_combine makes a new array)
+        shown = Renderer._combine(self.accum, 1, s)
+        ys, xs = np.nonzero(detail_pixels(shown[..., :3], self.accum[..., 3], s.detail_tolerance))
+        if not len(ys):
+            return
+        self.all_traced = False           # the counts differ from here on
+        # in an order of their own: the edges' costly pixels, in rows, would fall to a few of the
+        # device's threads (a pixel's value does not depend on its list)
+        order = np.random.default_rng(self.settings.seed).permutation(len(ys))
+        ys, xs = ys[order], xs[order]
+        more = self.detail_samples - 1
+        chunk = max(1, self.list_capacity // more)         # pixels per launch, all their samples
+        for start in range(0, len(ys), chunk):
+            if cancel is not None and cancel():
+                self.cancelled = True
+                return
+            y, x = ys[start:start + chunk], xs[start:start + chunk]
+            parts = self._start_list((y + self.region.y) * self.width + (x + self.region.x), 1, more)()
+            for k in range(more):                              # sample after sample, as passes add them
+                self._accumulate((y, x), tuple(None if a is None else a[k * len(y):(k + 1) * len(y)]
+                                               for a in parts))
+        self.detail_count = len(ys)
 
     def _kernel_values(self, region: Region, n_listed: int) -> dict:
         s = self.settings
@@ -587,7 +625,8 @@ class ProgressiveRender:
             "min_transmittance": np.float32(s.min_transmittance), "sampling": s.sampling,
             "region": np.array([region.x, region.y, region.w, region.h], np.int32),
             "full_size": np.array([self.width, self.height], np.int32),
-            "pixel_list": self.list_buf, "n_listed": np.int32(n_listed), "pixel_group": np.int32(self.group),
+            "pixel_list": self.list_buf, "n_listed": np.int32(n_listed), "list_passes": np.int32(1),
+            "pixel_group": np.int32(self.group),
             **self.meshes.values(),
             "accum": self.out_buf, "accesses": self.access_buf, "debug": self.debug_buf, "aux": self.aux_buf}
 
@@ -635,12 +674,14 @@ class ProgressiveRender:
             return display_levels(shown[:, :3], values[:, 3]), values
         return levels_and_values
 
-    def _start_list(self, indices: np.ndarray) -> Callable[[], tuple]:
-        """Start tracing the frame's pixels ``indices`` (y * width + x); the function returned
-        waits for their values (_trace's parts, each (n, channels))."""
+    def _start_list(self, indices: np.ndarray, first: int | None = None, passes: int = 1) -> Callable[[], tuple]:
+        """Start tracing the frame's pixels ``indices`` (y * width + x): their sample of this
+        pass, or of the ``passes`` passes from index ``first`` on (at most list_capacity
+        samples in all); the function returned waits for their values (_trace's parts, each
+        (passes x n, channels), pass after pass)."""
         import pyopencl as cl
         q, n = self.r.device.queue, len(indices)
-        cl.enqueue_fill_buffer(q, self.out_buf, np.float32(0), 0, 16 * n)
+        cl.enqueue_fill_buffer(q, self.out_buf, np.float32(0), 0, 16 * n * passes)
         cl.enqueue_copy(q, self.list_buf, indices.astype(np.uint32))
         # a pass's launches differ only in the list's length: the other arguments are set once
         # per pass (setting forty of them took longer than a small list's rays)
@@ -648,9 +689,11 @@ class ProgressiveRender:
             set_arguments(self.list_kernel, **self._kernel_values(Region.full(self.width, self.height), n))
             self.list_args_pass = self.passes_done
         set_argument(self.list_kernel, "n_listed", np.int32(n))
+        set_argument(self.list_kernel, "pass_index", np.uint32(self.passes_done if first is None else first))
+        set_argument(self.list_kernel, "list_passes", np.int32(passes))
         items = self.group * self.group
-        relaunch(self.list_kernel, q, (-(-n // items) * items,), (items,))
-        return self._trace(n, (n,))
+        relaunch(self.list_kernel, q, (-(-n * passes // items) * items,), (items,))
+        return self._trace(n * passes, (n * passes,))
 
     def _fill_blocks(self, payload: np.ndarray, blocks: np.ndarray, last: tuple[int, int]):
         """Screen sampling's fills of one tile's window on the device (kernels/screen.py refine's
@@ -740,6 +783,10 @@ class ProgressiveRender:
                 return
             tile = self.tiler.next_tile()
             if tile is None:                                   # a pass is complete
+                if self.passes_done == 0 and self.detail_samples > 1:
+                    self._detail_first(cancel)
+                    if self.cancelled:
+                        return
                 now = time.perf_counter()
                 self.pass_times.append(now - self.t_pass)
                 self.t_pass = now
@@ -790,7 +837,7 @@ class ProgressiveRender:
         else:
             rgba = Renderer._combine(np.dstack([np.zeros((self.region.h, self.region.w, 3), np.float32),
                                                 np.ones((self.region.h, self.region.w, 1), np.float32)]), 1, s)
-        debug = self.debug / max(self.passes_done, 1) if self.debug_values else None
+        debug = self.debug / np.maximum(self.counts, 1)[..., None] if self.debug_values else None
         stats = {"particles": grid.count, "phases": len(self.particles.phase_values),
                  "resolution": (self.width, self.height),
                  "region": (self.region.x, self.region.y, self.region.w, self.region.h),
@@ -799,6 +846,7 @@ class ProgressiveRender:
                  "device": self.r.device.label, "particle_accesses": int(self.accesses[0]),
                  "shadow_accesses": int(self.accesses[1]), "p_min": s.p_min, "p_max": s.p_max,
                  "pixels_traced": self.pixels_traced, "samples_per_pixel": self.counts.copy(),
+                 "detail_pixels": self.detail_count,
                  "stopped_early": bool(self.stopped)}
         passes = (finish_passes(self.aux, self.accum[..., 3], self.counts, s)
                   if self.passes and self.passes_done else None)

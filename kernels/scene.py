@@ -594,6 +594,8 @@ class Light:
 
 
 MAX_LIGHTS = 8
+# The most samples detail first gives a pixel in the first pass (RenderSettings.detail_samples).
+MAX_DETAIL_SAMPLES = 64
 
 
 def pack_lights(lights: list[Light]) -> np.ndarray:
@@ -744,6 +746,11 @@ class RenderSettings:
     adaptive_min_samples: int = 0     # Min Samples; 0: automatic (Cycles' rule)
     time_limit: float = 0.0           # seconds of passes; the render ends after the pass that
                                      # crosses it (0: no limit)
+    # detail first (kernels/adaptive.py detail_pixels): in a render of several samples, a pixel
+    # whose first sample is more than detail_tolerance display levels from a neighbour's gets
+    # its first detail_samples samples in the first pass (the same samples, sooner); 1: off
+    detail_samples: int = 4
+    detail_tolerance: float = 16.0
 
     @classmethod
     def preset(cls, name: str, **kwargs) -> "RenderSettings":
@@ -795,6 +802,10 @@ class RenderSettings:
             raise ValueError(f"adaptive_min_samples must be 0 (automatic) or more, got {self.adaptive_min_samples}")
         if not (0.0 <= self.time_limit < float("inf")):
             raise ValueError(f"time_limit must be 0 (none) or a positive number of seconds, got {self.time_limit}")
+        if not (1 <= int(self.detail_samples) <= MAX_DETAIL_SAMPLES):
+            raise ValueError(f"detail_samples must lie in 1..{MAX_DETAIL_SAMPLES}, got {self.detail_samples}")
+        if not (0.0 <= self.detail_tolerance <= 255.0):
+            raise ValueError(f"detail_tolerance must lie in [0, 255] display levels, got {self.detail_tolerance}")
         if not (0 <= int(self.bisection_steps) <= 16):
             raise ValueError(f"bisection_steps must lie in 0..16, got {self.bisection_steps}")
 

@@ -69,6 +69,37 @@ def display_levels(rgb: np.ndarray, transmittance: np.ndarray) -> np.ndarray:
     return (255.0 * np.concatenate([srgb, opacity], axis=-1)).astype(np.float32)
 
 
+# display_levels looked up (display_planes): a table of its own values at the squares of
+# evenly spaced points up to LEVELS_TABLE_TOP times white, so the steep sRGB toe is finely
+# sampled; between two entries it is within 0.1 level
+LEVELS_TABLE_TOP = 256.0
+LEVELS_TABLE_SIZE = 1 << 16
+
+
+@lru_cache(maxsize=1)
+def _levels_table() -> np.ndarray:
+    root = np.linspace(0.0, np.sqrt(LEVELS_TABLE_TOP), LEVELS_TABLE_SIZE)
+    colour = np.repeat((root * root)[:, None], 3, axis=1).astype(np.float32)
+    return display_levels(colour, np.ones(LEVELS_TABLE_SIZE, np.float32))[:, 0].copy()
+
+
+def display_planes(rgb: np.ndarray, transmittance: np.ndarray) -> np.ndarray:
+    """display_levels of a whole image as (4, ...) channel planes, the colour's looked up in a
+    table of display_levels (LEVELS_TABLE_*: within 0.1 level, values beyond its top taken
+    at it): a third of the time of the power function on every channel."""
+    table = _levels_table()
+    scale = (LEVELS_TABLE_SIZE - 1) / np.sqrt(LEVELS_TABLE_TOP)
+    planes = np.empty((4,) + rgb.shape[:-1], np.float32)
+    for k in range(3):
+        root = np.sqrt(np.clip(rgb[..., k], 0.0, LEVELS_TABLE_TOP))
+        root *= scale
+        root += 0.5
+        np.take(table, root.astype(np.int32), out=planes[k])
+    opacity = np.clip(1.0 - transmittance, 0.0, 1.0)
+    np.multiply(opacity, 255.0, out=planes[3])
+    return planes
+
+
 def pass_tolerance(tolerance: float, pass_index: int) -> float:
     """The tolerance of pass ``pass_index`` (0 first): the setting's for the first pass, 0 (every
     pixel traced) for the others. A render's first pass is its preview (the viewport's first

@@ -47,6 +47,10 @@ class RENDER_PT_sph_sampling(SPHPanel, bpy.types.Panel):
         sub.active = s.use_adaptive_sampling
         sub.prop(s, "adaptive_min_samples")
         col.prop(s, "time_limit")
+        col.prop(s, "detail_samples")
+        sub = col.column()
+        sub.active = s.detail_samples > 1
+        sub.prop(s, "detail_tolerance")
         col.prop(s, "viewport_samples")
         col.prop(s, "viewport_resolution")
         col.prop(s, "seed")

@@ -72,7 +72,8 @@ def render_settings(scene) -> RenderSettings:
                           ambient=None, bisection_steps=s.bisection_steps,   # ambient: the world colour
                           single_scattering=s.use_single_scattering, shadows=s.use_shadows,
                           use_adaptive_sampling=s.use_adaptive_sampling, adaptive_threshold=s.adaptive_threshold,
-                          adaptive_min_samples=s.adaptive_min_samples, time_limit=s.time_limit, **sampling)
+                          adaptive_min_samples=s.adaptive_min_samples, time_limit=s.time_limit,
+                          detail_samples=s.detail_samples, detail_tolerance=s.detail_tolerance, **sampling)
 
 
 def frame_size(scene):

@@ -36,8 +36,10 @@ class FakeClock:
 
 
 def run(renderer, block, clock=None, **fields):
+    """A render of the block; detail first off unless asked for (it gives the detail pixels
+    samples ahead of the passes: tests/test_detail_first.py counts those with these settings)."""
     ps, grid, mats = block
-    st = RenderSettings(transparent=True, filter_width=1.5, **fields)
+    st = RenderSettings(transparent=True, filter_width=1.5, **{"detail_samples": 1, **fields})
     kwargs = {} if clock is None else {"clock": clock}
     return renderer.render(grid, ps, CAMERA, mats, st, SIZE, SIZE, **kwargs)
 
@@ -119,7 +121,7 @@ def test_progressive_render_of_a_region_with_adaptive_sampling(renderer, block):
     from kernels.tiling import Region
     ps, grid, mats = block
     st = RenderSettings(transparent=True, samples=10, use_adaptive_sampling=True, adaptive_threshold=0.01,
-                        adaptive_min_samples=4)
+                        adaptive_min_samples=4, detail_samples=1)
     region = Region(5, 3, 14, 17)
     job = ProgressiveRender(renderer, grid, ps, CAMERA, mats, st, SIZE, SIZE, region)
     try:
@@ -142,7 +144,7 @@ def test_half_buffer_holds_each_pixels_odd_samples(renderer, block):
     pixels stop (one parity for all) and after (each its own), checked against every pass's
     values from a plain render (a pixel's value depends only on pixel, pass and seed)."""
     ps, grid, mats = block
-    fields = dict(transparent=True, filter_width=1.5, samples=12)
+    fields = dict(transparent=True, filter_width=1.5, samples=12, detail_samples=1)
     adaptive = ProgressiveRender(renderer, grid, ps, CAMERA, mats,
                                  RenderSettings(**fields, use_adaptive_sampling=True, adaptive_threshold=0.01,
                                                 adaptive_min_samples=4), SIZE, SIZE)

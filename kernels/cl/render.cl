@@ -1054,8 +1054,10 @@ inline Sampler pixel_sampler(float4 sampling, int px, int py, int full_w, uint p
  * aux[pixel * AUX_STRIDE ...] receives this pass's compositor passes (RENDER_PASSES builds
  * only; otherwise aux is not touched and may be a one-element buffer).
  * n_listed > 0: a 1-D launch over pixel_list's n_listed pixels of `region` (y * width + x),
- * every output in the list's order (adaptive screen sampling, kernels/screen.py); 0: a 2-D
- * launch over the region, pixel_list unused. pixel_group: side of the squares of the region
+ * every output in the list's order (adaptive screen sampling, kernels/screen.py), each pixel
+ * for list_passes passes: work-item i traces pixel_list[i % n_listed] as pass pass_index +
+ * i / n_listed traces it (detail first, kernels/adaptive.py: one launch for all of a pixel's
+ * samples); 0: a 2-D launch over the region, pixel_list unused. pixel_group: side of the squares of the region
  * whose pixels share the sampler's group key (the work-groups of a 2-D launch). */
 kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS,
                         global const float4 *materials, global const float4 *tf, global const float4 *pi,
@@ -1063,8 +1065,8 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
                         global const float4 *footprint, int bisection_steps, int volume_interface_steps, int4 lighting, float step_local,
                         int interior_step, int coarse, uint seed, uint pass_index,
                         float min_transmittance, float4 sampling, int4 region, int2 full_size,
-                        global const uint *pixel_list, int n_listed, int pixel_group, MESH_SCENE_ARGS,
-                        global float4 *accum, global uint *accesses, global float2 *debug, global float *aux)
+                        global const uint *pixel_list, int n_listed, int list_passes, int pixel_group,
+                        MESH_SCENE_ARGS, global float4 *accum, global uint *accesses, global float2 *debug, global float *aux)
 {
     /* lighting: (single scattering, shadows, shadow step in 1/1000 primary steps, sampling
      * factor in 1/1000000) */
@@ -1072,9 +1074,11 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
     if (n_listed > 0) {
         /* the pixels of a list (kernels/screen.py), outputs in the list's order */
         idx = get_global_id(0);
-        if (idx >= n_listed) return;
-        lx = (int)(pixel_list[idx] % (uint)region.z);
-        ly = (int)(pixel_list[idx] / (uint)region.z);
+        if (idx >= n_listed * list_passes) return;
+        uint listed = pixel_list[idx % n_listed];
+        pass_index += (uint)(idx / n_listed);
+        lx = (int)(listed % (uint)region.z);
+        ly = (int)(listed / (uint)region.z);
     } else {                                          /* every pixel of the region */
         lx = get_global_id(0);
         ly = get_global_id(1);

@@ -1,0 +1,142 @@
+"""Detail first (kernels/adaptive.py): in a render of several samples the pixels where the first
+pass found detail get their first Detail Samples samples in the first pass, the very samples the
+passes of those indices would have given them, and skip those passes; so the final image (and
+every compositor pass) is the plain render's bit for bit, and only the images on the way differ.
+Measured as counts of samples per pixel and as exact equalities, no wall clock."""
+import numpy as np
+import pytest
+
+from kernels.adaptive import detail_pixels
+from kernels.screen import LEVELS_TABLE_TOP, display_levels, display_planes
+from kernels.renderer import ProgressiveRender
+from kernels.scene import Camera, PhaseMaterial, RenderSettings, make_particle_set
+
+SPACING = 0.05
+SIZE = 32
+CAMERA = Camera.look_at((0.1, 0.05, 3), (0.1, 0.05, 0), up=(0, 1, 0), orthographic=True, ortho_scale=1.6)
+
+
+@pytest.fixture(scope="module")
+def block(renderer):
+    """A glowing lattice block in the middle of the frame, empty film around it: its outline is
+    detail under the pixel filter."""
+    g = np.stack(np.meshgrid(*[np.arange(20)] * 3, indexing="ij"), -1).reshape(-1, 3) * SPACING
+    ps = make_particle_set(g - g.mean(axis=0), 2.5 * SPACING)
+    mats = [PhaseMaterial(emission=0.5 * SPACING ** 3, absorption=1.5 * SPACING ** 3)]
+    return ps, renderer.prepare(ps), mats
+
+
+def settings(**fields):
+    return RenderSettings(transparent=True, filter_width=1.5, **fields)
+
+
+def render(renderer, block, passes=False, **fields):
+    ps, grid, mats = block
+    return renderer.render(grid, ps, CAMERA, mats, settings(**fields), SIZE, SIZE, passes=passes)
+
+
+def first_passes(renderer, block, n, **fields):
+    """(counts, image) after each of the first n passes of a progressive render."""
+    ps, grid, mats = block
+    job = ProgressiveRender(renderer, grid, ps, CAMERA, mats, settings(**fields), SIZE, SIZE)
+    try:
+        out = []
+        for _ in range(n):
+            job.step(float("inf"), stop_after_pass=True)
+            out.append((job.counts.copy(), job.image()))
+        return out
+    finally:
+        job.release()
+
+
+def test_a_step_over_the_tolerance_marks_both_sides():
+    """Colour and opacity steps above the tolerance mark the pixels on both sides (diagonal
+    neighbours included); a step at the tolerance, or a flat image, marks none."""
+    rgb = np.zeros((6, 7, 3), np.float32)
+    t = np.ones((6, 7), np.float32)
+    assert not detail_pixels(rgb, t, 16.0).any()
+    t[2, 3] = 0.0                                       # one opaque pixel on empty film
+    marked = detail_pixels(rgb, t, 16.0)
+    assert marked.sum() == 9 and marked[1:4, 2:5].all()
+    t[:] = 1.0
+    rgb[:, 4:] = 0.5                                    # a colour edge between columns 3 and 4
+    marked = detail_pixels(rgb, t, 16.0)
+    assert marked[:, 3:5].all() and marked.sum() == 12
+    levels_apart = 255 * (1.055 * 0.5 ** (1 / 2.4) - 0.055)    # 188 display levels
+    assert not detail_pixels(rgb, t, levels_apart + 0.5).any()
+
+
+def test_looked_up_levels_are_display_levels():
+    """The table of display_planes is within 0.1 level of display_levels, in the sRGB toe, over
+    the range and above white; beyond its top a value counts as the top."""
+    rng = np.random.default_rng(1)
+    x = np.concatenate([rng.uniform(0, 0.01, 50000), rng.uniform(0, 1, 50000),
+                        rng.uniform(1, LEVELS_TABLE_TOP, 50000)]).astype(np.float32)
+    rgb = np.stack([x, x[::-1], np.roll(x, 7)], axis=-1)
+    t = rng.uniform(0, 1, len(x)).astype(np.float32)
+    planes = display_planes(rgb, t)
+    assert planes.shape == (4, len(x))
+    assert np.abs(np.moveaxis(planes, 0, -1) - display_levels(rgb, t)).max() < 0.1
+    top = display_levels(np.full((1, 3), LEVELS_TABLE_TOP, np.float32), np.ones(1, np.float32))[0, 0]
+    assert display_planes(np.full((1, 3), 4 * LEVELS_TABLE_TOP, np.float32), np.ones(1, np.float32))[0, 0] == top
+
+
+def test_the_final_image_and_passes_are_the_plain_renders(renderer, block):
+    with_detail = render(renderer, block, passes=True, samples=6, detail_samples=4)
+    plain = render(renderer, block, passes=True, samples=6, detail_samples=1)
+    assert with_detail.stats["detail_pixels"] > 20 and plain.stats["detail_pixels"] == 0
+    assert np.array_equal(with_detail.rgba, plain.rgba)
+    assert all(np.array_equal(with_detail.passes[k], plain.passes[k]) for k in plain.passes)
+    assert (with_detail.stats["samples_per_pixel"] == 6).all()
+
+
+def test_detail_pixels_hold_their_first_samples_after_the_first_pass(renderer, block):
+    """After pass 1 a detail pixel is the plain 4-sample render's pixel, every other pixel the
+    one-sample render's; pass 2 traces only the others; after pass 4 all have 4 again."""
+    shots = first_passes(renderer, block, 4, samples=8, detail_samples=4)
+    counts, image = shots[0]
+    detail = counts == 4
+    assert detail.sum() > 20 and (counts[~detail] == 1).all()
+    four = render(renderer, block, samples=4, detail_samples=1).rgba
+    one = render(renderer, block, samples=1).rgba
+    assert np.array_equal(image[detail], four[detail]) and np.array_equal(image[~detail], one[~detail])
+    assert (shots[1][0][detail] == 4).all() and (shots[1][0][~detail] == 2).all()
+    assert (shots[3][0] == 4).all()
+    assert np.array_equal(shots[3][1], four)
+
+
+def test_detail_samples_never_exceed_samples(renderer, block):
+    """Samples 2 gives a detail pixel 2 in the first pass; Samples 1 moves nothing (no pass
+    follows to take samples from)."""
+    counts, _ = first_passes(renderer, block, 1, samples=2, detail_samples=8)[0]
+    assert counts.max() == 2 and (counts == 2).sum() > 20
+    res = render(renderer, block, samples=1, detail_samples=8)
+    assert res.stats["detail_pixels"] == 0 and (res.stats["samples_per_pixel"] == 1).all()
+
+
+def test_a_screen_sampled_first_pass_moves_nothing(renderer, block):
+    """Its interpolated pixels carry no sample of their own to compare."""
+    res = render(renderer, block, samples=4, detail_samples=4, screen_tolerance=8.0)
+    assert res.stats["detail_pixels"] == 0
+
+
+def test_adaptive_sampling_and_time_limit_count_detail_samples(renderer, block):
+    """Every pixel still gets Min Samples and at most Samples; a render ended after its second
+    pass keeps the detail pixels' four samples."""
+    res = render(renderer, block, samples=12, detail_samples=4, use_adaptive_sampling=True,
+                 adaptive_threshold=0.01, adaptive_min_samples=4)
+    counts = res.stats["samples_per_pixel"]
+    assert counts.min() == 4 and counts.max() == 12
+    ticks = iter(np.arange(0.0, 100.0, 0.3))
+    ps, grid, mats = block
+    res = renderer.render(grid, ps, CAMERA, mats, settings(samples=16, detail_samples=4, time_limit=0.5),
+                          SIZE, SIZE, clock=lambda: float(next(ticks)))
+    counts = res.stats["samples_per_pixel"]
+    assert res.passes_done == 2 and set(np.unique(counts)) == {2, 4}
+
+
+def test_settings_are_validated():
+    with pytest.raises(ValueError, match="detail_samples"):
+        RenderSettings(detail_samples=0).validate()
+    with pytest.raises(ValueError, match="detail_tolerance"):
+        RenderSettings(detail_tolerance=300.0).validate()
