@@ -346,9 +346,11 @@ def plot(name, curves, count, args):
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
     colours = {"Reference": "k", "Quality": "tab:blue", "Fast": "tab:orange"}
     for label, pts in curves.items():
-        base = label.split(" + ")[0]
+        base = label.split(" + ")[0].removesuffix(DETAIL_OFF)
         one = "1 sample" in label                      # a point: the one-sample F12
-        style = dict(color=colours[base], ls="--" if "Denoise" in label else "-." if "Adaptive" in label else "-",
+        ls = ("--" if "Denoise" in label else "-." if "Adaptive" in label else ":" if label.endswith(DETAIL_OFF)
+              else "-")
+        style = dict(color=colours[base], ls=ls,
                      marker="o" if "Denoise" in label else "*" if one else None, ms=9 if one else 3, label=label)
         axes[0].plot([p for p, _, _ in pts], [e for _, _, e in pts], **style)
         axes[1].plot([c for _, c, _ in pts], [e for _, _, e in pts], **style)

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Callable
 
 import numpy as np
@@ -402,6 +403,24 @@ class Renderer:
         q.finish()
         return rho, attr, grad[..., :3]
 
+@lru_cache(maxsize=64)
+def block_order(h: int, w: int, group: int) -> np.ndarray:
+    """The flat indices of an h x w tile's pixels in the order of its group x group blocks (row
+    after row of blocks, each block's rows in turn): listed so, a pass's pixels fill work-groups
+    as a full launch's blocks do (neighbours together: the rows of 64 pixels cost a tenth more)."""
+    y, x = np.divmod(np.arange(h * w), w)
+    blocks_across = -(-w // group)
+    key = ((y // group) * blocks_across + x // group) * group * group + (y % group) * group + x % group
+    return np.argsort(key, kind="stable")
+
+
+def _placed(values: np.ndarray, listed: np.ndarray, h: int, w: int) -> np.ndarray:
+    """(h, w, channels) zeros with the listed pixels' values in place."""
+    out = np.zeros((h * w,) + values.shape[1:], values.dtype)
+    out[listed] = values
+    return out.reshape((h, w) + values.shape[1:])
+
+
 class ProgressiveRender:
     """A render that advances in time slices: ``step(budget_s)`` launches tiles until about
     ``budget_s`` have passed, ``image()`` is the mean of the samples each pixel has so far
@@ -723,9 +742,10 @@ class ProgressiveRender:
                 buf.release()
         return values, filled.view(bool)
 
-    def _accumulate(self, where, parts: tuple):
+    def _accumulate(self, where, parts: tuple, traced: np.ndarray | None = None):
         """Add one pass's values at ``where`` (a slice pair or index arrays of the region):
-        _trace's parts, or one joined array (screen sampling's)."""
+        _trace's parts, or one joined array (screen sampling's); ``traced``: the pixels of a
+        slice pair that have a sample in them (the others' values are zeros), None: all."""
         if isinstance(parts, np.ndarray):
             parts = (parts[..., :4], parts[..., 4:6], parts[..., 6:] if self.passes else None)
         rgba_t, dbg, aux = parts
@@ -736,25 +756,33 @@ class ProgressiveRender:
                 if self.passes_done % 2 == 0:                            # samples 1, 3, 5 ...
                     self.half[where] += rgba_t
             else:
-                first_of_two = (self.counts[where] % 2 == 0)[..., None]  # samples 1, 3, 5 ... of the pixel
-                self.half[where] += np.where(first_of_two, rgba_t, np.float32(0.0))
+                first_of_two = self.counts[where] % 2 == 0               # samples 1, 3, 5 ... of the pixel
+                if traced is not None:
+                    first_of_two &= traced
+                self.half[where] += np.where(first_of_two[..., None], rgba_t, np.float32(0.0))
         self.accum[where] += rgba_t
         if dbg is not None:
             self.debug[where] += dbg
         if self.passes:
             self.aux[where] += aux
-        self.counts[where] += 1
+        self.counts[where] += 1 if traced is None else traced
 
     def _launch_sparse(self, tile: Region) -> int:
-        """Trace the pixels of ``tile`` that have not converged; returns how many."""
-        y0, x0 = tile.y - self.region.y, tile.x - self.region.x
-        ys, xs = np.nonzero(self.active[y0:y0 + tile.h, x0:x0 + tile.w])
-        if len(ys) == 0:
+        """Trace the pixels of ``tile`` that this pass traces (not converged, not ahead of it);
+        returns how many. They are listed block by block (``block_order``), as a full launch's
+        work-groups hold them, and their values are added as the tile's, zeros elsewhere (the
+        index pairs' scattered sums took twice as long: 24 ms a pass at 640 x 360)."""
+        y0, x0, h, w = tile.y - self.region.y, tile.x - self.region.x, tile.h, tile.w
+        where = (slice(y0, y0 + h), slice(x0, x0 + w))
+        traced = self.active[where]
+        order = block_order(h, w, self.group)
+        listed = order[traced.ravel()[order]]
+        if len(listed) == 0:
             return 0
-        ys, xs = ys + y0, xs + x0
-        frame = (ys + self.region.y) * self.width + (xs + self.region.x)
-        self._accumulate((ys, xs), self._start_list(frame)())
-        return len(ys)
+        frame = (listed // w + tile.y) * self.width + (listed % w + tile.x)
+        values = self._start_list(frame)()
+        self._accumulate(where, tuple(None if v is None else _placed(v, listed, h, w) for v in values), traced)
+        return len(listed)
 
     def _launch(self, tile: Region):
         import pyopencl as cl

@@ -140,3 +140,15 @@ def test_settings_are_validated():
         RenderSettings(detail_samples=0).validate()
     with pytest.raises(ValueError, match="detail_tolerance"):
         RenderSettings(detail_tolerance=300.0).validate()
+
+
+def test_sparse_passes_list_pixels_block_by_block():
+    """A tile's pixels in block order: a permutation whose first group x group entries are the
+    first block's, each block's rows in turn (a partial block at the edge included)."""
+    from kernels.renderer import block_order
+    order = block_order(10, 19, 8)
+    assert sorted(order) == list(range(190))
+    y, x = np.divmod(order, 19)
+    assert (y[:64] < 8).all() and (x[:64] < 8).all() and list(x[:8]) == list(range(8)) and (y[:8] == 0).all()
+    assert (x[64:128] >= 8).all() and (x[64:128] < 16).all()
+    assert (x[128:152] >= 16).all() and (y[152:] >= 8).all()
