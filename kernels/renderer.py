@@ -606,14 +606,14 @@ class ProgressiveRender:
         passes after skip them until their counts are caught up."""
         s = self.settings                 # every pixel has its one sample (_combine makes a new array)
         shown = Renderer._combine(self.accum, 1, s)
-        ys, xs = np.nonzero(detail_pixels(shown[..., :3], self.accum[..., 3], s.detail_tolerance))
-        if not len(ys):
+        detail = detail_pixels(shown[..., :3], self.accum[..., 3], s.detail_tolerance).ravel()
+        if not detail.any():
             return
         self.all_traced = False           # the counts differ from here on
-        # in an order of their own: the edges' costly pixels, in rows, would fall to a few of the
-        # device's threads (a pixel's value does not depend on its list)
-        order = np.random.default_rng(self.settings.seed).permutation(len(ys))
-        ys, xs = ys[order], xs[order]
+        # listed block by block, as a full launch's work-groups hold them: neighbours read the
+        # same cells (shuffled, the 1M demo's Reference paid 4 times a ray of its full pass)
+        order = block_order(self.region.h, self.region.w, self.group)
+        ys, xs = np.divmod(order[detail[order]], self.region.w)
         more = self.detail_samples - 1
         chunk = max(1, self.list_capacity // more)         # pixels per launch, all their samples
         for start in range(0, len(ys), chunk):
