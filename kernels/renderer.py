@@ -248,7 +248,7 @@ class Renderer:
         would otherwise fall into the first pass of each kind. Returns how many it launched."""
         adaptive = [pass_tolerance(job.settings.screen_tolerance, k) > 0.0 for k in range(job.samples)]
         g = job.group
-        listed = any(adaptive) or job.adaptive_sampling or job.detail_samples > 1   # all trace pixel lists
+        listed = any(adaptive) or job.adaptive_sampling or job.detail_samples > job.detail_after  # all list pixels
         variants = ([(job.list_kernel, (g * g,))] if listed else []) + \
                    ([(job.prog.render_pass, (g, g))] if not all(adaptive) else [])
         cold = [(k, local) for k, local in variants if not is_warm(job.prog, "render_pass", local)]
@@ -476,11 +476,14 @@ class ProgressiveRender:
         self.aux_buf = cl.Buffer(ctx, mf.READ_WRITE, 4 * AUX_STRIDE * n if self.passes else 4)
         # adaptive sampling (kernels/adaptive.py) traces the pixels that have not converged
         self.adaptive_sampling = bool(settings.use_adaptive_sampling)
-        # detail first (kernels/adaptive.py): the samples the first pass gives a pixel of detail
-        # (a render of one sample, or one whose first pass samples the screen, has none to move)
-        self.detail_samples = min(int(settings.detail_samples), self.samples) if not self.screen else 1
+        # detail first (kernels/adaptive.py): after the first pass that traced every pixel (the
+        # second where the first samples the screen: its interpolated pixels have no sample of
+        # their own), a pixel of detail has this many samples (a render of one has none to move)
+        self.detail_after = 2 if self.screen else 1
+        self.detail_samples = min(int(settings.detail_samples), self.samples)
         self.detail_count = 0             # pixels that got them
-        listed = self.screen or self.adaptive_sampling or self.detail_samples > 1
+        detail_first = self.detail_samples > self.detail_after
+        listed = self.screen or self.adaptive_sampling or detail_first
         self.list_buf = cl.Buffer(ctx, mf.READ_ONLY, 4 * n if listed else 4)
         # the screen fills' weights (render.cl screen_fill)
         self.side_weights = side_weights(max(SCREEN_STRIDES)) if self.screen else np.zeros((1, 1), np.float32)
@@ -601,12 +604,13 @@ class ProgressiveRender:
             self.stopped = True
 
     def _detail_first(self, cancel):
-        """The first pass's pixels of detail (kernels/adaptive.py detail_pixels) get samples
-        1 .. detail_samples - 1 now, each sample as the pass of that index traces it, and the
-        passes after skip them until their counts are caught up."""
-        s = self.settings                 # every pixel has its one sample (_combine makes a new array)
-        shown = Renderer._combine(self.accum, 1, s)
-        detail = detail_pixels(shown[..., :3], self.accum[..., 3], s.detail_tolerance).ravel()
+        """The pixels of detail (kernels/adaptive.py detail_pixels) of the image so far (every
+        pixel has detail_after samples) get the samples up to detail_samples now, each as the
+        pass of its index traces it, and the passes after skip them until the others catch up."""
+        s = self.settings
+        mean = self.accum / np.float32(self.detail_after)
+        shown = Renderer._combine(mean, 1, s)
+        detail = detail_pixels(shown[..., :3], mean[..., 3], s.detail_tolerance).ravel()
         if not detail.any():
             return
         self.all_traced = False           # the counts differ from here on
@@ -614,14 +618,15 @@ class ProgressiveRender:
         # same cells (shuffled, the 1M demo's Reference paid 4 times a ray of its full pass)
         order = block_order(self.region.h, self.region.w, self.group)
         ys, xs = np.divmod(order[detail[order]], self.region.w)
-        more = self.detail_samples - 1
+        more = self.detail_samples - self.detail_after
         chunk = max(1, self.list_capacity // more)         # pixels per launch, all their samples
         for start in range(0, len(ys), chunk):
             if cancel is not None and cancel():
                 self.cancelled = True
                 return
             y, x = ys[start:start + chunk], xs[start:start + chunk]
-            parts = self._start_list((y + self.region.y) * self.width + (x + self.region.x), 1, more)()
+            parts = self._start_list((y + self.region.y) * self.width + (x + self.region.x), self.detail_after,
+                                     more)()
             for k in range(more):                              # sample after sample, as passes add them
                 self._accumulate((y, x), tuple(None if a is None else a[k * len(y):(k + 1) * len(y)]
                                                for a in parts))
@@ -811,7 +816,7 @@ class ProgressiveRender:
                 return
             tile = self.tiler.next_tile()
             if tile is None:                                   # a pass is complete
-                if self.passes_done == 0 and self.detail_samples > 1:
+                if self.passes_done + 1 == self.detail_after < self.detail_samples and self.all_traced:
                     self._detail_first(cancel)
                     if self.cancelled:
                         return

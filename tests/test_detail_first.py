@@ -107,17 +107,29 @@ def test_detail_pixels_hold_their_first_samples_after_the_first_pass(renderer, b
 
 def test_detail_samples_never_exceed_samples(renderer, block):
     """Samples 2 gives a detail pixel 2 in the first pass; Samples 1 moves nothing (no pass
-    follows to take samples from)."""
+    follows to take samples from), nor does Samples 2 after a screen-sampled first pass."""
     counts, _ = first_passes(renderer, block, 1, samples=2, detail_samples=8)[0]
     assert counts.max() == 2 and (counts == 2).sum() > 20
     res = render(renderer, block, samples=1, detail_samples=8)
     assert res.stats["detail_pixels"] == 0 and (res.stats["samples_per_pixel"] == 1).all()
+    res = render(renderer, block, samples=2, detail_samples=8, screen_tolerance=8.0)
+    assert res.stats["detail_pixels"] == 0 and (res.stats["samples_per_pixel"] == 2).all()
 
 
-def test_a_screen_sampled_first_pass_moves_nothing(renderer, block):
-    """Its interpolated pixels carry no sample of their own to compare."""
-    res = render(renderer, block, samples=4, detail_samples=4, screen_tolerance=8.0)
-    assert res.stats["detail_pixels"] == 0
+def test_after_a_screen_sampled_first_pass_the_second_decides(renderer, block):
+    """A first pass that samples the screen (the viewport's presets) has interpolated pixels
+    without a sample of their own: the detail pixels get theirs after the second, the first
+    traced pass, and the render still ends as the plain one does."""
+    fields = dict(samples=6, screen_tolerance=8.0, screen_stride=4)
+    shots = first_passes(renderer, block, 2, detail_samples=4, **fields)
+    assert (shots[0][0] == 1).all()
+    counts = shots[1][0]
+    detail = counts == 4
+    assert detail.sum() > 20 and (counts[~detail] == 2).all()
+    plain = first_passes(renderer, block, 4, detail_samples=1, **fields)
+    assert np.array_equal(shots[1][1][detail], plain[3][1][detail])
+    assert np.array_equal(render(renderer, block, detail_samples=4, **fields).rgba,
+                          render(renderer, block, detail_samples=1, **fields).rgba)
 
 
 def test_adaptive_sampling_and_time_limit_count_detail_samples(renderer, block):
