@@ -79,13 +79,14 @@ class SPH_PG_render_settings(bpy.types.PropertyGroup):
         name="Detail Samples", default=RenderSettings.detail_samples, min=1, max=MAX_DETAIL_SAMPLES,
         description="In a render of several samples, pixels whose first sample differs from a neighbour's by "
                     "more than Detail Tolerance (edges of meshes and of the fluid, droplets, thin sheets) get "
-                    "their first this many samples in the first pass and skip the passes that would have given "
-                    "them: the same samples and the same final image, clean sooner. 1: off")
+                    "their first this many samples in the first pass (the second, after a first pass that "
+                    "samples the screen) and skip the passes that would have given them: the same samples and "
+                    "the same final image, clean sooner. 1: off")
     detail_tolerance: FloatProperty(
         name="Detail Tolerance", default=RenderSettings.detail_tolerance, min=0.0, max=255.0, soft_max=64.0,
         precision=1,
-        description="Display levels (0-255, sRGB, and opacity) between a pixel's first sample and a "
-                    "neighbour's above which the pixel gets its Detail Samples in the first pass")
+        description="Display levels (0-255, sRGB, and opacity) between a pixel and a neighbour after the "
+                    "first pass above which the pixel gets its Detail Samples at once")
     viewport_samples: IntProperty(name="Viewport Samples", default=16, min=1, soft_max=256,
                                   description="Passes the rendered viewport refines to")
     viewport_resolution: FloatProperty(
