@@ -3,11 +3,12 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Callable
 
 import numpy as np
 
-from .adaptive import effective_min_samples, effective_threshold, pixel_error, spread_unconverged
+from .adaptive import detail_pixels, effective_min_samples, effective_threshold, pixel_error, spread_unconverged
 from .bindings import launch, relaunch, set_argument, set_arguments, work_items
 from .cache import build_interior_cache
 from .device import MAX_PHASES, Device, build_program, get_device, has_program, is_warm, upload_points, warm_up
@@ -247,7 +248,7 @@ class Renderer:
         would otherwise fall into the first pass of each kind. Returns how many it launched."""
         adaptive = [pass_tolerance(job.settings.screen_tolerance, k) > 0.0 for k in range(job.samples)]
         g = job.group
-        listed = any(adaptive) or job.adaptive_sampling           # both trace pixel lists
+        listed = any(adaptive) or job.adaptive_sampling or job.detail_samples > job.detail_after  # all list pixels
         variants = ([(job.list_kernel, (g * g,))] if listed else []) + \
                    ([(job.prog.render_pass, (g, g))] if not all(adaptive) else [])
         cold = [(k, local) for k, local in variants if not is_warm(job.prog, "render_pass", local)]
@@ -402,6 +403,24 @@ class Renderer:
         q.finish()
         return rho, attr, grad[..., :3]
 
+@lru_cache(maxsize=64)
+def block_order(h: int, w: int, group: int) -> np.ndarray:
+    """The flat indices of an h x w tile's pixels in the order of its group x group blocks (row
+    after row of blocks, each block's rows in turn): listed so, a pass's pixels fill work-groups
+    as a full launch's blocks do (neighbours together: the rows of 64 pixels cost a tenth more)."""
+    y, x = np.divmod(np.arange(h * w), w)
+    blocks_across = -(-w // group)
+    key = ((y // group) * blocks_across + x // group) * group * group + (y % group) * group + x % group
+    return np.argsort(key, kind="stable")
+
+
+def _placed(values: np.ndarray, listed: np.ndarray, h: int, w: int) -> np.ndarray:
+    """(h, w, channels) zeros with the listed pixels' values in place."""
+    out = np.zeros((h * w,) + values.shape[1:], values.dtype)
+    out[listed] = values
+    return out.reshape((h, w) + values.shape[1:])
+
+
 class ProgressiveRender:
     """A render that advances in time slices: ``step(budget_s)`` launches tiles until about
     ``budget_s`` have passed, ``image()`` is the mean of the samples each pixel has so far
@@ -449,7 +468,7 @@ class ProgressiveRender:
         # lattice stride beyond the region (their corners are traced, not written)
         self.screen = settings.screen_tolerance > 0.0     # the first pass samples adaptively
         reach = 2 * settings.screen_stride + 1 if self.screen else 0
-        n = min(self.region.w + reach, width) * min(self.region.h + reach, height)
+        n = self.list_capacity = min(self.region.w + reach, width) * min(self.region.h + reach, height)
         self.out_buf = cl.Buffer(ctx, mf.READ_WRITE, 16 * n)
         self.access_buf = cl.Buffer(ctx, mf.READ_WRITE, 8 * n)
         self.debug_buf = cl.Buffer(ctx, mf.READ_WRITE, 8 * n)
@@ -457,7 +476,14 @@ class ProgressiveRender:
         self.aux_buf = cl.Buffer(ctx, mf.READ_WRITE, 4 * AUX_STRIDE * n if self.passes else 4)
         # adaptive sampling (kernels/adaptive.py) traces the pixels that have not converged
         self.adaptive_sampling = bool(settings.use_adaptive_sampling)
-        listed = self.screen or self.adaptive_sampling
+        # detail first (kernels/adaptive.py): after the first pass that traced every pixel (the
+        # second where the first samples the screen: its interpolated pixels have no sample of
+        # their own), a pixel of detail has this many samples (a render of one has none to move)
+        self.detail_after = 2 if self.screen else 1
+        self.detail_samples = min(int(settings.detail_samples), self.samples)
+        self.detail_count = 0             # pixels that got them
+        detail_first = self.detail_samples > self.detail_after
+        listed = self.screen or self.adaptive_sampling or detail_first
         self.list_buf = cl.Buffer(ctx, mf.READ_ONLY, 4 * n if listed else 4)
         # the screen fills' weights (render.cl screen_fill)
         self.side_weights = side_weights(max(SCREEN_STRIDES)) if self.screen else np.zeros((1, 1), np.float32)
@@ -478,6 +504,7 @@ class ProgressiveRender:
         # the half buffer of adaptive sampling: the sum of each pixel's 1st, 3rd, 5th ... samples
         self.half = np.zeros((self.region.h, self.region.w, 4), np.float32) if self.adaptive_sampling else None
         self.active = np.ones((self.region.h, self.region.w), bool)     # pixels the next pass traces
+        self.unconverged = np.ones((self.region.h, self.region.w), bool)  # adaptive sampling's
         self.all_traced = True            # no pixel has stopped yet: every count is passes_done
         self.threshold = effective_threshold(settings.adaptive_threshold, self.samples)
         self.min_samples = effective_min_samples(settings.adaptive_min_samples, settings.adaptive_threshold,
@@ -546,29 +573,64 @@ class ProgressiveRender:
 
     @property
     def sparse(self) -> bool:
-        """Whether this pass traces only the pixels that have not converged."""
-        return self.adaptive_sampling and not self.active.all()
+        """Whether this pass traces only some pixels: those that have not converged and do not
+        have its sample yet (detail first)."""
+        return not self.active.all()
 
     def _after_pass(self):
-        """Adaptive sampling's convergence check and the time limit, after a whole pass."""
+        """Adaptive sampling's convergence check and the time limit, after a whole pass; the
+        next pass traces the pixels that have not converged and lack its sample."""
         if self.time_limit > 0.0 and self.clock() - self.clock_start >= self.time_limit:
             self.stopped = True
-        if not self.adaptive_sampling or self.passes_done < self.min_samples:
-            return
+        if self.adaptive_sampling and self.passes_done >= self.min_samples:
+            self._converge()
+        self.active = self.unconverged if self.all_traced else self.unconverged & (self.counts <= self.passes_done)
+
+    def _converge(self):
+        """Cycles' convergence check (kernels/adaptive.py) of the pixels still open."""
         n = np.maximum(self.counts, 1)[..., None].astype(np.float32)
         n_half = np.maximum((self.counts + 1) // 2, 1)[..., None].astype(np.float32)
         s = self.settings
         mean_all = Renderer._combine(self.accum / n, 1, s)
         mean_half = Renderer._combine(self.half / n_half, 1, s)
         error = pixel_error(mean_all, mean_half, with_alpha=s.transparent)
-        converged = ~self.active
-        converged[self.active] = error[self.active] < self.threshold
-        self.active = ~spread_unconverged(converged)
+        converged = ~self.unconverged
+        converged[self.unconverged] = error[self.unconverged] < self.threshold
+        self.unconverged = ~spread_unconverged(converged)
         # a stopped pixel may open again next to one that has not converged, but its count
         # stays behind
-        self.all_traced = self.all_traced and bool(self.active.all())
-        if not self.active.any():
+        self.all_traced = self.all_traced and bool(self.unconverged.all())
+        if not self.unconverged.any():
             self.stopped = True
+
+    def _detail_first(self, cancel):
+        """The pixels of detail (kernels/adaptive.py detail_pixels) of the image so far (every
+        pixel has detail_after samples) get the samples up to detail_samples now, each as the
+        pass of its index traces it, and the passes after skip them until the others catch up."""
+        s = self.settings
+        mean = self.accum / np.float32(self.detail_after)
+        shown = Renderer._combine(mean, 1, s)
+        detail = detail_pixels(shown[..., :3], mean[..., 3], s.detail_tolerance).ravel()
+        if not detail.any():
+            return
+        self.all_traced = False           # the counts differ from here on
+        # listed block by block, as a full launch's work-groups hold them: neighbours read the
+        # same cells (shuffled, the 1M demo's Reference paid 4 times a ray of its full pass)
+        order = block_order(self.region.h, self.region.w, self.group)
+        ys, xs = np.divmod(order[detail[order]], self.region.w)
+        more = self.detail_samples - self.detail_after
+        chunk = max(1, self.list_capacity // more)         # pixels per launch, all their samples
+        for start in range(0, len(ys), chunk):
+            if cancel is not None and cancel():
+                self.cancelled = True
+                return
+            y, x = ys[start:start + chunk], xs[start:start + chunk]
+            parts = self._start_list((y + self.region.y) * self.width + (x + self.region.x), self.detail_after,
+                                     more)()
+            for k in range(more):                              # sample after sample, as passes add them
+                self._accumulate((y, x), tuple(None if a is None else a[k * len(y):(k + 1) * len(y)]
+                                               for a in parts))
+        self.detail_count = len(ys)
 
     def _kernel_values(self, region: Region, n_listed: int) -> dict:
         s = self.settings
@@ -587,7 +649,8 @@ class ProgressiveRender:
             "min_transmittance": np.float32(s.min_transmittance), "sampling": s.sampling,
             "region": np.array([region.x, region.y, region.w, region.h], np.int32),
             "full_size": np.array([self.width, self.height], np.int32),
-            "pixel_list": self.list_buf, "n_listed": np.int32(n_listed), "pixel_group": np.int32(self.group),
+            "pixel_list": self.list_buf, "n_listed": np.int32(n_listed), "list_passes": np.int32(1),
+            "pixel_group": np.int32(self.group),
             **self.meshes.values(),
             "accum": self.out_buf, "accesses": self.access_buf, "debug": self.debug_buf, "aux": self.aux_buf}
 
@@ -635,12 +698,14 @@ class ProgressiveRender:
             return display_levels(shown[:, :3], values[:, 3]), values
         return levels_and_values
 
-    def _start_list(self, indices: np.ndarray) -> Callable[[], tuple]:
-        """Start tracing the frame's pixels ``indices`` (y * width + x); the function returned
-        waits for their values (_trace's parts, each (n, channels))."""
+    def _start_list(self, indices: np.ndarray, first: int | None = None, passes: int = 1) -> Callable[[], tuple]:
+        """Start tracing the frame's pixels ``indices`` (y * width + x): their sample of this
+        pass, or of the ``passes`` passes from index ``first`` on (at most list_capacity
+        samples in all); the function returned waits for their values (_trace's parts, each
+        (passes x n, channels), pass after pass)."""
         import pyopencl as cl
         q, n = self.r.device.queue, len(indices)
-        cl.enqueue_fill_buffer(q, self.out_buf, np.float32(0), 0, 16 * n)
+        cl.enqueue_fill_buffer(q, self.out_buf, np.float32(0), 0, 16 * n * passes)
         cl.enqueue_copy(q, self.list_buf, indices.astype(np.uint32))
         # a pass's launches differ only in the list's length: the other arguments are set once
         # per pass (setting forty of them took longer than a small list's rays)
@@ -648,9 +713,11 @@ class ProgressiveRender:
             set_arguments(self.list_kernel, **self._kernel_values(Region.full(self.width, self.height), n))
             self.list_args_pass = self.passes_done
         set_argument(self.list_kernel, "n_listed", np.int32(n))
+        set_argument(self.list_kernel, "pass_index", np.uint32(self.passes_done if first is None else first))
+        set_argument(self.list_kernel, "list_passes", np.int32(passes))
         items = self.group * self.group
-        relaunch(self.list_kernel, q, (-(-n // items) * items,), (items,))
-        return self._trace(n, (n,))
+        relaunch(self.list_kernel, q, (-(-n * passes // items) * items,), (items,))
+        return self._trace(n * passes, (n * passes,))
 
     def _fill_blocks(self, payload: np.ndarray, blocks: np.ndarray, last: tuple[int, int]):
         """Screen sampling's fills of one tile's window on the device (kernels/screen.py refine's
@@ -680,9 +747,10 @@ class ProgressiveRender:
                 buf.release()
         return values, filled.view(bool)
 
-    def _accumulate(self, where, parts: tuple):
+    def _accumulate(self, where, parts: tuple, traced: np.ndarray | None = None):
         """Add one pass's values at ``where`` (a slice pair or index arrays of the region):
-        _trace's parts, or one joined array (screen sampling's)."""
+        _trace's parts, or one joined array (screen sampling's); ``traced``: the pixels of a
+        slice pair that have a sample in them (the others' values are zeros), None: all."""
         if isinstance(parts, np.ndarray):
             parts = (parts[..., :4], parts[..., 4:6], parts[..., 6:] if self.passes else None)
         rgba_t, dbg, aux = parts
@@ -693,25 +761,33 @@ class ProgressiveRender:
                 if self.passes_done % 2 == 0:                            # samples 1, 3, 5 ...
                     self.half[where] += rgba_t
             else:
-                first_of_two = (self.counts[where] % 2 == 0)[..., None]  # samples 1, 3, 5 ... of the pixel
-                self.half[where] += np.where(first_of_two, rgba_t, np.float32(0.0))
+                first_of_two = self.counts[where] % 2 == 0               # samples 1, 3, 5 ... of the pixel
+                if traced is not None:
+                    first_of_two &= traced
+                self.half[where] += np.where(first_of_two[..., None], rgba_t, np.float32(0.0))
         self.accum[where] += rgba_t
         if dbg is not None:
             self.debug[where] += dbg
         if self.passes:
             self.aux[where] += aux
-        self.counts[where] += 1
+        self.counts[where] += 1 if traced is None else traced
 
     def _launch_sparse(self, tile: Region) -> int:
-        """Trace the pixels of ``tile`` that have not converged; returns how many."""
-        y0, x0 = tile.y - self.region.y, tile.x - self.region.x
-        ys, xs = np.nonzero(self.active[y0:y0 + tile.h, x0:x0 + tile.w])
-        if len(ys) == 0:
+        """Trace the pixels of ``tile`` that this pass traces (not converged, not ahead of it);
+        returns how many. They are listed block by block (``block_order``), as a full launch's
+        work-groups hold them, and their values are added as the tile's, zeros elsewhere (the
+        index pairs' scattered sums took twice as long: 24 ms a pass at 640 x 360)."""
+        y0, x0, h, w = tile.y - self.region.y, tile.x - self.region.x, tile.h, tile.w
+        where = (slice(y0, y0 + h), slice(x0, x0 + w))
+        traced = self.active[where]
+        order = block_order(h, w, self.group)
+        listed = order[traced.ravel()[order]]
+        if len(listed) == 0:
             return 0
-        ys, xs = ys + y0, xs + x0
-        frame = (ys + self.region.y) * self.width + (xs + self.region.x)
-        self._accumulate((ys, xs), self._start_list(frame)())
-        return len(ys)
+        frame = (listed // w + tile.y) * self.width + (listed % w + tile.x)
+        values = self._start_list(frame)()
+        self._accumulate(where, tuple(None if v is None else _placed(v, listed, h, w) for v in values), traced)
+        return len(listed)
 
     def _launch(self, tile: Region):
         import pyopencl as cl
@@ -740,6 +816,10 @@ class ProgressiveRender:
                 return
             tile = self.tiler.next_tile()
             if tile is None:                                   # a pass is complete
+                if self.passes_done + 1 == self.detail_after < self.detail_samples and self.all_traced:
+                    self._detail_first(cancel)
+                    if self.cancelled:
+                        return
                 now = time.perf_counter()
                 self.pass_times.append(now - self.t_pass)
                 self.t_pass = now
@@ -790,7 +870,7 @@ class ProgressiveRender:
         else:
             rgba = Renderer._combine(np.dstack([np.zeros((self.region.h, self.region.w, 3), np.float32),
                                                 np.ones((self.region.h, self.region.w, 1), np.float32)]), 1, s)
-        debug = self.debug / max(self.passes_done, 1) if self.debug_values else None
+        debug = self.debug / np.maximum(self.counts, 1)[..., None] if self.debug_values else None
         stats = {"particles": grid.count, "phases": len(self.particles.phase_values),
                  "resolution": (self.width, self.height),
                  "region": (self.region.x, self.region.y, self.region.w, self.region.h),
@@ -799,6 +879,7 @@ class ProgressiveRender:
                  "device": self.r.device.label, "particle_accesses": int(self.accesses[0]),
                  "shadow_accesses": int(self.accesses[1]), "p_min": s.p_min, "p_max": s.p_max,
                  "pixels_traced": self.pixels_traced, "samples_per_pixel": self.counts.copy(),
+                 "detail_pixels": self.detail_count,
                  "stopped_early": bool(self.stopped)}
         passes = (finish_passes(self.aux, self.accum[..., 3], self.counts, s)
                   if self.passes and self.passes_done else None)
