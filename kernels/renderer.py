@@ -18,7 +18,7 @@ from .passes import AUX_STRIDE, cl_defines as pass_defines, finish_passes
 from .screen import SCREEN_STRIDES, display_levels, lattice_offset, pass_tolerance, refine, side_weights
 from .scene import (Camera, ParticleSet, PhaseMaterial, RenderSettings, camera_rays, clip_box, footprint_lines,
                     no_footprint, pack_lights, pack_materials, pack_transfer_functions, resolve_materials, rest_density_probe_indices)
-from .tiling import GROUP, TARGET_LAUNCH_S, Region, Tiler, launch_shape, ray_steps  # noqa: F401 (Region: API)
+from .tiling import GROUP, RATE_MIN_S, TARGET_LAUNCH_S, Region, Tiler, launch_shape, ray_steps  # noqa: F401 (Region: API)
 from .transfer import cached_preintegration
 from .sph import kernel_support
 
@@ -408,10 +408,12 @@ def block_order(h: int, w: int, group: int) -> np.ndarray:
     """The flat indices of an h x w tile's pixels in the order of its group x group blocks (row
     after row of blocks, each block's rows in turn): listed so, a pass's pixels fill work-groups
     as a full launch's blocks do (neighbours together: the rows of 64 pixels cost a tenth more)."""
-    y, x = np.divmod(np.arange(h * w), w)
-    blocks_across = -(-w // group)
-    key = ((y // group) * blocks_across + x // group) * group * group + (y % group) * group + x % group
-    return np.argsort(key, kind="stable")
+    rows, cols = -(-h // group) * group, -(-w // group) * group       # whole blocks
+    padded = np.arange(rows * cols).reshape(rows // group, group, cols // group, group)
+    flat = padded.transpose(0, 2, 1, 3).ravel()                       # block after block
+    y, x = np.divmod(flat, cols)
+    inside = (y < h) & (x < w)
+    return y[inside] * w + x[inside]
 
 
 def _placed(values: np.ndarray, listed: np.ndarray, h: int, w: int) -> np.ndarray:
@@ -482,6 +484,10 @@ class ProgressiveRender:
         self.detail_after = 2 if self.screen else 1
         self.detail_samples = min(int(settings.detail_samples), self.samples)
         self.detail_count = 0             # pixels that got them
+        self.detail_found = False         # whether they have been looked for
+        self.detail_queue = None          # (ys, xs, cumulative predicted seconds) still to trace
+        self.detail_next = 0
+        self.detail_rate = 4.0            # their seconds over their predicted: edges are dear
         detail_first = self.detail_samples > self.detail_after
         listed = self.screen or self.adaptive_sampling or detail_first
         self.list_buf = cl.Buffer(ctx, mf.READ_ONLY, 4 * n if listed else 4)
@@ -603,10 +609,10 @@ class ProgressiveRender:
         if not self.unconverged.any():
             self.stopped = True
 
-    def _detail_first(self, cancel):
+    def _find_detail(self):
         """The pixels of detail (kernels/adaptive.py detail_pixels) of the image so far (every
-        pixel has detail_after samples) get the samples up to detail_samples now, each as the
-        pass of its index traces it, and the passes after skip them until the others catch up."""
+        pixel has detail_after samples), queued for their samples up to detail_samples, with
+        what each is predicted to cost (its pass's seconds a pixel, for each sample)."""
         s = self.settings
         mean = self.accum / np.float32(self.detail_after)
         shown = Renderer._combine(mean, 1, s)
@@ -618,19 +624,36 @@ class ProgressiveRender:
         # same cells (shuffled, the 1M demo's Reference paid 4 times a ray of its full pass)
         order = block_order(self.region.h, self.region.w, self.group)
         ys, xs = np.divmod(order[detail[order]], self.region.w)
-        more = self.detail_samples - self.detail_after
-        chunk = max(1, self.list_capacity // more)         # pixels per launch, all their samples
-        for start in range(0, len(ys), chunk):
-            if cancel is not None and cancel():
-                self.cancelled = True
-                return
-            y, x = ys[start:start + chunk], xs[start:start + chunk]
-            parts = self._start_list((y + self.region.y) * self.width + (x + self.region.x), self.detail_after,
-                                     more)()
-            for k in range(more):                              # sample after sample, as passes add them
-                self._accumulate((y, x), tuple(None if a is None else a[k * len(y):(k + 1) * len(y)]
-                                               for a in parts))
+        self.detail_queue = (ys, xs, np.cumsum(self.pixel_seconds[ys, xs] * self.detail_more))
+        self.detail_next = 0
         self.detail_count = len(ys)
+
+    @property
+    def detail_more(self) -> int:
+        return self.detail_samples - self.detail_after
+
+    def _detail_chunk(self):
+        """The next of the queued detail pixels, about TARGET_LAUNCH_S of them (by their
+        predicted cost, corrected by what the last chunk took), all their samples in one launch,
+        added sample after sample as the passes would have added them."""
+        ys, xs, cost = self.detail_queue
+        start, more = self.detail_next, self.detail_more
+        done = cost[start - 1] if start else 0.0
+        limit = done + TARGET_LAUNCH_S / self.detail_rate
+        n = int(np.searchsorted(cost, limit, side="right")) - start
+        n = min(max(n, self.group * self.group), len(ys) - start, self.list_capacity // more)
+        y, x = ys[start:start + n], xs[start:start + n]
+        t0 = time.perf_counter()
+        parts = self._start_list((y + self.region.y) * self.width + (x + self.region.x), self.detail_after, more)()
+        seconds = time.perf_counter() - t0
+        for k in range(more):
+            self._accumulate((y, x), tuple(None if a is None else a[k * n:(k + 1) * n] for a in parts))
+        predicted = cost[start + n - 1] - done
+        if seconds >= RATE_MIN_S and predicted > 0.0:     # the edges' rays cost more than their tiles'
+            self.detail_rate = float(np.clip(seconds / predicted, 0.25, 64.0))
+        self.detail_next = start + n
+        if self.detail_next >= len(ys):
+            self.detail_queue = None
 
     def _kernel_values(self, region: Region, n_listed: int) -> dict:
         s = self.settings
@@ -814,12 +837,17 @@ class ProgressiveRender:
             if cancel is not None and cancel():
                 self.cancelled = True
                 return
+            if self.detail_queue is not None:                  # the pass's detail samples
+                self._detail_chunk()
+                if time.perf_counter() >= t_end:
+                    break
+                continue
             tile = self.tiler.next_tile()
             if tile is None:                                   # a pass is complete
-                if self.passes_done + 1 == self.detail_after < self.detail_samples and self.all_traced:
-                    self._detail_first(cancel)
-                    if self.cancelled:
-                        return
+                if self.passes_done + 1 == self.detail_after < self.detail_samples and not self.detail_found:
+                    self.detail_found = True
+                    self._find_detail()
+                    continue
                 now = time.perf_counter()
                 self.pass_times.append(now - self.t_pass)
                 self.t_pass = now

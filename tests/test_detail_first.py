@@ -164,3 +164,27 @@ def test_sparse_passes_list_pixels_block_by_block():
     assert (y[:64] < 8).all() and (x[:64] < 8).all() and list(x[:8]) == list(range(8)) and (y[:8] == 0).all()
     assert (x[64:128] >= 8).all() and (x[64:128] < 16).all()
     assert (x[128:152] >= 16).all() and (y[152:] >= 8).all()
+
+
+def test_detail_samples_come_in_short_launches(renderer, block):
+    """The detail stage is traced in launches sized to TARGET_LAUNCH_S by the pixels' predicted
+    cost, each its own step (a viewport redraw or a cancel check between them): predicted dear,
+    the pixels come one work-group at a time; the render still ends as the plain one."""
+    ps, grid, mats = block
+    job = ProgressiveRender(renderer, grid, ps, CAMERA, mats, settings(samples=4, detail_samples=4), SIZE, SIZE)
+    job.detail_rate = 1e9                              # every pixel predicted to take ages
+    try:
+        while not job.detail_found:
+            job.step(0.0)
+        launches = 1                                   # the step that found them began them
+        while job.detail_queue is not None:
+            job.step(0.0)
+            launches += 1
+        per_launch = job.group * job.group
+        assert job.detail_count > per_launch and launches == -(-job.detail_count // per_launch)
+        while not job.done:
+            job.step(float("inf"))
+        image = job.result().rgba
+    finally:
+        job.release()
+    assert np.array_equal(image, render(renderer, block, samples=4, detail_samples=1).rgba)
