@@ -188,3 +188,28 @@ def test_detail_samples_come_in_short_launches(renderer, block):
     finally:
         job.release()
     assert np.array_equal(image, render(renderer, block, samples=4, detail_samples=1).rgba)
+
+
+def test_a_render_border_moves_its_own_pixels(renderer, block):
+    """A render border (Region): the detail pixels are the region's, listed in frame
+    coordinates; the region's image is the plain render's and the full frame's there."""
+    from kernels.tiling import Region
+    ps, grid, mats = block
+    region = Region(5, 3, 14, 17)
+    images = {}
+    for detail in (4, 1):
+        job = ProgressiveRender(renderer, grid, ps, CAMERA, mats, settings(samples=4, detail_samples=detail),
+                                SIZE, SIZE, region)
+        try:
+            job.step(float("inf"), stop_after_pass=True)
+            counts = job.counts.copy()
+            while not job.done:
+                job.step(float("inf"))
+            images[detail] = job.result().rgba
+        finally:
+            job.release()
+        assert counts.shape == (17, 14)
+        assert (counts == 4).any() if detail == 4 else (counts == 1).all()
+    assert np.array_equal(images[4], images[1])
+    full = render(renderer, block, samples=4, detail_samples=4).rgba
+    assert np.array_equal(images[4], full[3:20, 5:19])

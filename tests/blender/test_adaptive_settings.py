@@ -1,6 +1,7 @@
 """Cycles' adaptive sampling settings in the add-on: drawn in the render panel (Noise
 Threshold with its checkbox, Min Samples, Time Limit), translated by render_settings(), and an
-F12 render obeys them (counts of passes, no wall-clock assertion)."""
+F12 render obeys them (counts of passes, no wall-clock assertion); detail first's settings
+likewise, and its F12 image is the plain one's."""
 import sys
 from types import SimpleNamespace
 
@@ -66,3 +67,29 @@ def test_f12_stops_where_the_settings_say(scene):
     s.use_adaptive_sampling, s.time_limit = False, 1e-6
     bpy.ops.render.render()
     assert final.last_render_stats["passes_done"] == 1
+
+
+def test_detail_first_is_drawn_reaches_the_renderer_and_keeps_the_image(scene, tmp_image):
+    """Detail Samples and Detail Tolerance (default 4 and 16, every preset) are drawn and reach
+    the renderer; an F12 of several samples gives the same image with it as without."""
+    from conftest import render_to_exr
+    log = []
+    bpy.types.RENDER_PT_sph_sampling.draw(SimpleNamespace(layout=_Layout(log)), SimpleNamespace(scene=scene))
+    assert {"detail_samples", "detail_tolerance"} <= set(log)
+    final = sys.modules[ADDON].render_engine.final
+    s = scene.sph
+    assert (s.detail_samples, s.detail_tolerance) == (4, 16.0)
+    s.detail_samples, s.detail_tolerance = 8, 24.5
+    for preset in ("FAST", "QUALITY", "REFERENCE", "CUSTOM"):
+        s.preset = preset
+        st = final.render_settings(scene)
+        assert st.detail_samples == 8 and st.detail_tolerance == 24.5
+    bpy.ops.sph.add_demo_dataset(count=20000)
+    scene.render.film_transparent = True
+    s.preset, s.samples, s.detail_samples, s.detail_tolerance = "QUALITY", 4, 4, 16.0
+    with_detail = render_to_exr(scene, tmp_image)
+    assert final.last_render_stats["detail_pixels"] > 0
+    s.detail_samples = 1
+    plain = render_to_exr(scene, tmp_image)
+    assert final.last_render_stats["detail_pixels"] == 0
+    assert np.array_equal(with_detail, plain)
