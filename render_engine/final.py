@@ -262,7 +262,8 @@ class FinalRender:
                    f"{' (while the previous frame rendered)' if self.prepared_ahead else ''}, "
                    f"render {result.stats['render_s']:.2f} s, "
                    f"{'kernels compiled in %.2f s (first run only), ' % result.stats['compile_s'] if result.stats['compile_s'] else ''}"
-                   f"{result.passes_done}/{self.settings.samples} passes, "
+                   f"{result.passes_done}/{self.settings.samples} passes"
+                   f"{' (%s pixels of detail sampled first)' % format(result.stats['detail_pixels'], ',') if result.stats.get('detail_pixels') else ''}, "
                    f"{result.stats['particle_accesses']:,} particle accesses (p {self.settings.p_min:g}-{self.settings.p_max:g})"
                    f"{', %s shadow-ray accesses' % format(result.stats['shadow_accesses'], ',') if self.settings.shadows else ''}"
                    f"{' (cancelled)' if result.cancelled else ''}, total {total:.2f} s on {renderer.device.name}")
