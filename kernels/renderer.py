@@ -470,14 +470,6 @@ class ProgressiveRender:
         # lattice stride beyond the region (their corners are traced, not written)
         self.screen = settings.screen_tolerance > 0.0     # the first pass samples adaptively
         reach = 2 * settings.screen_stride + 1 if self.screen else 0
-        n = self.list_capacity = min(self.region.w + reach, width) * min(self.region.h + reach, height)
-        self.out_buf = cl.Buffer(ctx, mf.READ_WRITE, 16 * n)
-        self.access_buf = cl.Buffer(ctx, mf.READ_WRITE, 8 * n)
-        self.debug_buf = cl.Buffer(ctx, mf.READ_WRITE, 8 * n)
-        # the passes' per-pass values (a placeholder the kernel does not touch without them)
-        self.aux_buf = cl.Buffer(ctx, mf.READ_WRITE, 4 * AUX_STRIDE * n if self.passes else 4)
-        # adaptive sampling (kernels/adaptive.py) traces the pixels that have not converged
-        self.adaptive_sampling = bool(settings.use_adaptive_sampling)
         # detail first (kernels/adaptive.py): after the first pass that traced every pixel (the
         # second where the first samples the screen: its interpolated pixels have no sample of
         # their own), a pixel of detail has this many samples (a render of one has none to move)
@@ -488,6 +480,17 @@ class ProgressiveRender:
         self.detail_queue = None          # (ys, xs, cumulative predicted seconds) still to trace
         self.detail_next = 0
         self.detail_rate = 4.0            # their seconds over their predicted: edges are dear
+        # the outputs of one launch: a region's pixels (and the blocks' corners beyond it), or
+        # at least one pixel's detail samples (a region of a few pixels)
+        n = self.list_capacity = max(min(self.region.w + reach, width) * min(self.region.h + reach, height),
+                                     self.detail_samples)
+        self.out_buf = cl.Buffer(ctx, mf.READ_WRITE, 16 * n)
+        self.access_buf = cl.Buffer(ctx, mf.READ_WRITE, 8 * n)
+        self.debug_buf = cl.Buffer(ctx, mf.READ_WRITE, 8 * n)
+        # the passes' per-pass values (a placeholder the kernel does not touch without them)
+        self.aux_buf = cl.Buffer(ctx, mf.READ_WRITE, 4 * AUX_STRIDE * n if self.passes else 4)
+        # adaptive sampling (kernels/adaptive.py) traces the pixels that have not converged
+        self.adaptive_sampling = bool(settings.use_adaptive_sampling)
         detail_first = self.detail_samples > self.detail_after
         listed = self.screen or self.adaptive_sampling or detail_first
         self.list_buf = cl.Buffer(ctx, mf.READ_ONLY, 4 * n if listed else 4)
@@ -630,6 +633,7 @@ class ProgressiveRender:
 
     @property
     def detail_more(self) -> int:
+        """The samples a detail pixel gets at once."""
         return self.detail_samples - self.detail_after
 
     def _detail_chunk(self):
@@ -641,7 +645,7 @@ class ProgressiveRender:
         done = cost[start - 1] if start else 0.0
         limit = done + TARGET_LAUNCH_S / self.detail_rate
         n = int(np.searchsorted(cost, limit, side="right")) - start
-        n = min(max(n, self.group * self.group), len(ys) - start, self.list_capacity // more)
+        n = max(1, min(max(n, self.group * self.group), len(ys) - start, self.list_capacity // more))
         y, x = ys[start:start + n], xs[start:start + n]
         t0 = time.perf_counter()
         parts = self._start_list((y + self.region.y) * self.width + (x + self.region.x), self.detail_after, more)()

@@ -213,3 +213,23 @@ def test_a_render_border_moves_its_own_pixels(renderer, block):
     assert np.array_equal(images[4], images[1])
     full = render(renderer, block, samples=4, detail_samples=4).rgba
     assert np.array_equal(images[4], full[3:20, 5:19])
+
+
+def test_a_border_of_a_few_pixels_takes_every_sample(renderer, block):
+    """A render border smaller than a detail pixel's samples (2 x 2 pixels, Detail Samples 32):
+    the launch holds them all, the render ends as the plain one."""
+    from kernels.tiling import Region
+    ps, grid, mats = block
+    out = {}
+    for detail in (32, 1):
+        job = ProgressiveRender(renderer, grid, ps, CAMERA, mats, settings(samples=32, detail_samples=detail,
+                                                                          detail_tolerance=0.0),
+                                SIZE, SIZE, Region(9, 9, 2, 2))
+        try:
+            while not job.done:
+                job.step(float("inf"))
+            out[detail] = job.result()
+        finally:
+            job.release()
+    assert out[32].stats["detail_pixels"] > 0
+    assert np.array_equal(out[32].rgba, out[1].rgba)
