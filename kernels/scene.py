@@ -750,7 +750,7 @@ class RenderSettings:
     # whose first sample is more than detail_tolerance display levels from a neighbour's gets
     # its first detail_samples samples in the first pass (the same samples, sooner); 1: off
     detail_samples: int = 4
-    detail_tolerance: float = 16.0
+    detail_tolerance: float = 24.0   # (16 flagged a third to half more pixels for 0.04-0.13 less RMSE)
 
     @classmethod
     def preset(cls, name: str, **kwargs) -> "RenderSettings":

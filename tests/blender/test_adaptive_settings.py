@@ -70,7 +70,7 @@ def test_f12_stops_where_the_settings_say(scene):
 
 
 def test_detail_first_is_drawn_reaches_the_renderer_and_keeps_the_image(scene, tmp_image):
-    """Detail Samples and Detail Tolerance (default 4 and 16, every preset) are drawn and reach
+    """Detail Samples and Detail Tolerance (default 4 and 24, every preset) are drawn and reach
     the renderer; an F12 of several samples gives the same image with it as without."""
     from conftest import render_to_exr
     log = []
@@ -78,7 +78,7 @@ def test_detail_first_is_drawn_reaches_the_renderer_and_keeps_the_image(scene, t
     assert {"detail_samples", "detail_tolerance"} <= set(log)
     final = sys.modules[ADDON].render_engine.final
     s = scene.sph
-    assert (s.detail_samples, s.detail_tolerance) == (4, 16.0)
+    assert (s.detail_samples, s.detail_tolerance) == (4, 24.0)
     s.detail_samples, s.detail_tolerance = 8, 24.5
     for preset in ("FAST", "QUALITY", "REFERENCE", "CUSTOM"):
         s.preset = preset
@@ -86,7 +86,7 @@ def test_detail_first_is_drawn_reaches_the_renderer_and_keeps_the_image(scene, t
         assert st.detail_samples == 8 and st.detail_tolerance == 24.5
     bpy.ops.sph.add_demo_dataset(count=20000)
     scene.render.film_transparent = True
-    s.preset, s.samples, s.detail_samples, s.detail_tolerance = "QUALITY", 4, 4, 16.0
+    s.preset, s.samples, s.detail_samples, s.detail_tolerance = "QUALITY", 4, 4, 24.0
     with_detail = render_to_exr(scene, tmp_image)
     assert final.last_render_stats["detail_pixels"] > 0
     s.detail_samples = 1
