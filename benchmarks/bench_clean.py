@@ -327,9 +327,10 @@ def summarise(name, curves, same_seed, count, args):
     lines.append(f"best: {best} {'%.1fx' % ratio if best else 'none clean'} sooner (CPU) than the Reference{bound}; "
                  f"Reference clean within 16 passes: {bool(ref and ref[0] <= 16)}")
     for label in (k for k in curves if k.endswith(DETAIL_OFF)):
-        on, off = clean.get(label[:-len(DETAIL_OFF)]), clean[label]
+        plain = label.removesuffix(DETAIL_OFF)
+        on, off = clean.get(plain), clean[label]
         if on and off:
-            lines.append(f"detail first: {label[:-len(DETAIL_OFF)]} clean at {on[0]} passes {on[1]:.2f} s, "
+            lines.append(f"detail first: {plain} clean at {on[0]} passes {on[1]:.2f} s, "
                          f"off {off[0]} passes {off[1]:.2f} s: {off[1] / on[1]:.2f}x sooner")
     lines.append(f"one pass against the same-seed Reference: Quality RMSE {same_seed['QUALITY']:.2f} (<= 3), "
                  f"Fast {same_seed['FAST']:.2f} (<= 8)")

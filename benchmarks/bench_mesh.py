@@ -243,13 +243,13 @@ def f12_costs(sizes, repeat, keep_grid=False, floor_albedo=1.0):
                **{f"{triangles[n]:,} alone": (False, n) for n in sizes}}
     runs = {(name, kind): [] for name in configs for kind in ("first", "kept")}
     for rnd in range(repeat + 1):                         # round 0: the warm-up, untimed
-        for name, n in configs.items():
-            set_meshes(n)
+        for name, config in configs.items():
+            set_meshes(config)
             sc.sph.seed = rnd
             final._mesh_accelerators.clear()              # the first F12 after adding them
             for kind in ("first", "kept"):
                 r = measure(f12)
-                if n != (False, None) and r.value.get("mesh_rebuilt") != (kind == "first"):
+                if config != (False, None) and r.value.get("mesh_rebuilt") != (kind == "first"):
                     raise RuntimeError(f"{name} {kind}: mesh_rebuilt {r.value.get('mesh_rebuilt')}")
                 if rnd:
                     runs[name, kind].append(r)

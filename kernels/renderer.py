@@ -403,6 +403,7 @@ class Renderer:
         q.finish()
         return rho, attr, grad[..., :3]
 
+
 @lru_cache(maxsize=64)
 def block_order(h: int, w: int, group: int) -> np.ndarray:
     """The flat indices of an h x w tile's pixels in the order of its group x group blocks (row
@@ -617,9 +618,9 @@ class ProgressiveRender:
         pixel has detail_after samples), queued for their samples up to detail_samples, with
         what each is predicted to cost (its pass's seconds a pixel, for each sample)."""
         s = self.settings
-        mean = self.accum / np.float32(self.detail_after)
-        shown = Renderer._combine(mean, 1, s)
-        detail = detail_pixels(shown[..., :3], mean[..., 3], s.detail_tolerance).ravel()
+        shown = Renderer._combine(self.accum, self.detail_after, s)      # a new array: accum stays
+        transmittance = self.accum[..., 3] / np.float32(self.detail_after)
+        detail = detail_pixels(shown[..., :3], transmittance, s.detail_tolerance).ravel()
         if not detail.any():
             return
         self.all_traced = False           # the counts differ from here on

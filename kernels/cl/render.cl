@@ -1057,8 +1057,9 @@ inline Sampler pixel_sampler(float4 sampling, int px, int py, int full_w, uint p
  * every output in the list's order (adaptive screen sampling, kernels/screen.py), each pixel
  * for list_passes passes: work-item i traces pixel_list[i % n_listed] as pass pass_index +
  * i / n_listed traces it (detail first, kernels/adaptive.py: one launch for all of a pixel's
- * samples); 0: a 2-D launch over the region, pixel_list unused. pixel_group: side of the squares of the region
- * whose pixels share the sampler's group key (the work-groups of a 2-D launch). */
+ * samples); 0: a 2-D launch over the region, pixel_list unused. pixel_group: side of the
+ * squares of the region whose pixels share the sampler's group key (the work-groups of a 2-D
+ * launch). */
 kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS,
                         global const float4 *materials, global const float4 *tf, global const float4 *pi,
                         float pi_length, global const float4 *lights, int n_lights, float4 ambient,
