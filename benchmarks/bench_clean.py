@@ -4,6 +4,7 @@ Quality and Fast, each also with the add-on's Denoise compositing.
 
     .venv313/bin/python benchmarks/bench_clean.py [--scenes obstacle demo] [--resolution 640 360]
         [--passes 16] [--reference-passes 32] [--denoise-passes 1 2 4 8 16] [--truth-passes 64]
+        [--file PATH [PATH ...]]
 
 Scenes, made as a user makes them (the add-on enabled as tests/blender/conftest.py does it):
 
@@ -17,6 +18,12 @@ Scenes, made as a user makes them (the add-on enabled as tests/blender/conftest.
   wendland  its Wendland column (support 3.5 spacings, a speed attribute): each written to an
             .npz (positions, phase, speed, support_radius) and imported with every default as
             the public set is (the importer's looks, Set Up Scene's camera and sun)
+  --file    your own solver output: the particle files of one frame, imported as the public
+            set is, with every default but Time Series (off: that frame, not the first of its
+            series); several files (one folder) are one scene of a phase per file, as the
+            importer makes of a solver's fluid series; the solver's meshes beside them come
+            with them. Named after the first file. Given alone, only these are measured (with
+            --scenes, those too); --file again for another scene.
 
 Film: the resolution given, Blender's default Filter Size (1.5 px), transparent (the image
 error's covered pixels). Every frame is cold as a user's first F12 after an import: the kept
@@ -94,6 +101,27 @@ def obstacle_scene():
     if bpy.ops.sph.import_particles(filepath=path) != {"FINISHED"}:
         raise RuntimeError(f"{path}: the import failed")
     return scene
+
+
+def file_scene(paths):
+    """The particle files ``paths`` of one frame imported as one scene (bench_clean's --file):
+    every import default but Time Series (off: these files, not the first frame of their
+    series); several files become one object of a phase per file, as the importer makes of a
+    solver's fluids (one series each) with Time Series on."""
+    scene = new_scene()
+    paths = [Path(p).resolve() for p in paths]
+    kwargs = dict(filepath=str(paths[0]), directory=str(paths[0].parent), files=[{"name": p.name} for p in paths],
+                  as_sequence=False)
+    if len(paths) > 1:
+        kwargs["phase_attribute"] = "PER_FILE"
+    if bpy.ops.sph.import_particles(**kwargs) != {"FINISHED"}:
+        raise RuntimeError(f"{', '.join(map(str, paths))}: the import failed")
+    return scene
+
+
+def file_scene_name(paths) -> str:
+    """A --file scene's name: its first file's name without the extension."""
+    return Path(paths[0]).resolve().name.split(".")[0]
 
 
 def demo_scene():
@@ -225,7 +253,7 @@ def first_clean(points):
 
 
 def measure_scene(name, args, tmp):
-    scene = SCENES[name](args, tmp)
+    scene = SCENES[name](args, tmp) if name in SCENES else file_scene(args.files[name])
     count = sum(len(o.data.vertices) for o in scene.objects if o.type == "MESH" and o.sph.is_particles)
     frames = Frames(scene, *args.resolution, tmp)
     print(f"\n=== {name}: {count:,} particles, {args.resolution[0]}x{args.resolution[1]}, filter size "
@@ -374,7 +402,11 @@ def plot(name, curves, count, args):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--scenes", nargs="+", default=list(SCENES), choices=list(SCENES))
+    ap.add_argument("--scenes", nargs="+", choices=list(SCENES),
+                    help="the built-in scenes to measure (default: all of them, none when --file is given)")
+    ap.add_argument("--file", nargs="+", action="append", default=[], metavar="PATH",
+                    help="a scene of your own: the particle files of one frame (a phase per file), imported "
+                         "with the defaults (Time Series off); repeat for more scenes")
     ap.add_argument("--synthetic-scale", type=float, default=1.0,
                     help="particle-count scale of the dambreak and wendland scenes (1: 230k / 200k)")
     ap.add_argument("--resolution", type=int, nargs=2, default=[640, 360])
@@ -393,6 +425,19 @@ def main(argv=None):
                     help="render.cl's INDEPENDENT_PASSES variant: every pass draws its filter offset and "
                          "march jitter independently (what the passes did before their sequences)")
     args = ap.parse_args(argv)
+    args.files = {}
+    for paths in args.file:
+        bad = [p for p in paths if not Path(p).is_file()]
+        if bad:
+            ap.error(f"--file: not a file: {', '.join(bad)}")
+        if len({Path(p).resolve().parent for p in paths}) > 1:
+            ap.error("--file: the files of one scene must lie in one folder (as the file browser selects them)")
+        name = file_scene_name(paths)
+        while name in SCENES or name in args.files:          # unique, for the figures' file names
+            name += "_"
+        args.files[name] = paths
+    if args.scenes is None:
+        args.scenes = [] if args.files else list(SCENES)
     blender_session.enable_extension()
     r = addon_module("render_engine").get_renderer(None)
     if args.independent_passes:
@@ -400,7 +445,7 @@ def main(argv=None):
     print(header(f"{r.device.label}; Blender {bpy.app.version_string}"), flush=True)
     all_rows, all_summary, texts = [], [], []
     with tempfile.TemporaryDirectory() as tmp:
-        for name in args.scenes:
+        for name in [*args.scenes, *args.files]:
             rows, curves, same_seed, count = measure_scene(name, args, tmp)
             text, summary = summarise(name, curves, same_seed, count, args)
             print("\n" + text, flush=True)
