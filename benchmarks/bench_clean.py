@@ -19,11 +19,10 @@ Scenes, made as a user makes them (the add-on enabled as tests/blender/conftest.
             .npz (positions, phase, speed, support_radius) and imported with every default as
             the public set is (the importer's looks, Set Up Scene's camera and sun)
   --file    your own solver output: the particle files of one frame, imported as the public
-            set is, with every default but Time Series (off: that frame, not the first of its
-            series); several files (one folder) are one scene of a phase per file, as the
-            importer makes of a solver's fluid series; the solver's meshes beside them come
-            with them. Named after the first file. Given alone, only these are measured (with
-            --scenes, those too); --file again for another scene.
+            set is, with every default but Time Series (tools/solver_frame.py: that frame; a
+            phase per file), with the solver's meshes beside them. Named after the first file.
+            Given alone, only these are measured (with --scenes, those too); --file again for
+            another scene.
 
 Film: the resolution given, Blender's default Filter Size (1.5 px), transparent (the image
 error's covered pixels). Every frame is cold as a user's first F12 after an import: the kept
@@ -75,6 +74,7 @@ import blender_session  # noqa: E402
 from harness import (covered_rmse, header, load_average, pyplot, save_figure,  # noqa: E402,I001
                      with_foreign_load, write_csv)
 from scenes import PUBLIC_FLUID, PUBLIC_SET, dambreak_scene, wendland_scene  # noqa: E402
+from solver_frame import frame_files_problem, frame_name, import_frame  # noqa: E402
 
 blender_session.prepare_user_resources()                 # before bpy
 import bpy  # noqa: E402
@@ -104,24 +104,9 @@ def obstacle_scene():
 
 
 def file_scene(paths):
-    """The particle files ``paths`` of one frame imported as one scene (bench_clean's --file):
-    every import default but Time Series (off: these files, not the first frame of their
-    series); several files become one object of a phase per file, as the importer makes of a
-    solver's fluids (one series each) with Time Series on."""
     scene = new_scene()
-    paths = [Path(p).resolve() for p in paths]
-    kwargs = dict(filepath=str(paths[0]), directory=str(paths[0].parent), files=[{"name": p.name} for p in paths],
-                  as_sequence=False)
-    if len(paths) > 1:
-        kwargs["phase_attribute"] = "PER_FILE"
-    if bpy.ops.sph.import_particles(**kwargs) != {"FINISHED"}:
-        raise RuntimeError(f"{', '.join(map(str, paths))}: the import failed")
+    import_frame(paths)
     return scene
-
-
-def file_scene_name(paths) -> str:
-    """A --file scene's name: its first file's name without the extension."""
-    return Path(paths[0]).resolve().name.split(".")[0]
 
 
 def demo_scene():
@@ -427,12 +412,10 @@ def main(argv=None):
     args = ap.parse_args(argv)
     args.files = {}
     for paths in args.file:
-        bad = [p for p in paths if not Path(p).is_file()]
-        if bad:
-            ap.error(f"--file: not a file: {', '.join(bad)}")
-        if len({Path(p).resolve().parent for p in paths}) > 1:
-            ap.error("--file: the files of one scene must lie in one folder (as the file browser selects them)")
-        name = file_scene_name(paths)
+        problem = frame_files_problem(paths)
+        if problem:
+            ap.error(f"--file: {problem}")
+        name = frame_name(paths)
         while name in SCENES or name in args.files:          # unique, for the figures' file names
             name += "_"
         args.files[name] = paths

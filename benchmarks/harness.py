@@ -4,8 +4,7 @@ nothing of benchmarks/ (tests/test_benchmark_layering.py).
 
 API (stable; new benchmarks build on it):
 
-    from harness import ROOT, OUT                 # checkout root, benchmarks/out/ (or the
-                                                  #   folder $SPH_BENCH_OUT names: tests' runs)
+    from harness import ROOT, OUT                 # checkout root, benchmarks/out/
     covered_rmse(img, ref) -> float               # THE image error (kernels/image_error.py):
                                                   #   8-bit RMSE over ref's covered pixels
                                                   #   (alpha > COVERED_ALPHA, transparent film)
@@ -49,7 +48,7 @@ for _path in (ROOT, ROOT / "tools"):           # the add-on's packages; tools/ (
 
 from kernels.image_error import COVERED_ALPHA, covered_rmse  # noqa: E402,F401  (re-exported)
 
-OUT = Path(os.environ.get("SPH_BENCH_OUT") or ROOT / "benchmarks" / "out")
+OUT = ROOT / "benchmarks" / "out"
 
 __all__ = ["ROOT", "OUT", "COVERED_ALPHA", "covered_rmse", "Run", "measure", "with_foreign_load", "foreign_now",
            "wait_quiet", "interleaved", "summary", "load_average", "code_state", "provenance", "header",
