@@ -2,11 +2,15 @@
 
     .venv313/bin/python benchmarks/bench_frames.py [--sizes 1000000 5000000 10000000]
         [--resolution 512 512] [--seeds 3] [--presets FAST QUALITY REFERENCE] [--look MATERIALS]
+        [--file PATH [PATH ...]]
 
 For each size: the demo (`bpy.ops.sph.add_demo_dataset`, its own camera, sun and looks), one
 pass, transparent film, the add-on enabled as tests/blender/conftest.py does it. After one
 warm-up frame (kernel compilation), the presets are rendered interleaved, seed after seed,
-each an F12 (`bpy.ops.render.render`). Per frame, process CPU time (time.process_time, which
+each an F12 (`bpy.ops.render.render`). --file adds a frame of your own solver output, imported
+with every default but Time Series (tools/solver_frame.py: the files of one frame, a phase per
+file, the solver's meshes beside them; its own camera, sun and looks; --sizes none to time only
+it; --file again for another). Per frame, process CPU time (time.process_time, which
 counts PoCL's threads) and wall time of the whole frame and of its stages, timed by wrapping
 the functions the engine calls (nothing in the add-on is changed):
 
@@ -44,6 +48,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tools"))
 import blender_session  # noqa: E402
+from solver_frame import frame_files_problem, frame_name, import_frame  # noqa: E402
 
 OUT = ROOT / "benchmarks" / "out"
 STAGES = ("export", "grid", "importance", "rest", "cache", "passes", "write", "other")
@@ -107,18 +112,21 @@ def instrument(clock: StageClock, image: dict):
     final.FinalRender._write = clock.wrap("write", keep)
 
 
-def setup_scene(bpy, count: int, look: str, width: int, height: int):
+def setup_scene(bpy, source, look: str, width: int, height: int):
+    """The demo of ``source`` particles (an int), or the frame of the files ``source`` (a list)."""
     bpy.ops.wm.read_homefile(use_empty=True)
     if blender_session.ADDON not in bpy.context.preferences.addons:
         blender_session.enable_extension()
-    bpy.ops.sph.add_demo_dataset(count=count, look=look)
+    if isinstance(source, int):
+        bpy.ops.sph.add_demo_dataset(count=source, look=look)
+    else:
+        import_frame(source)
     sc = bpy.context.scene
     sc.render.engine = "SPH_STOCHASTIC"
     sc.render.resolution_x, sc.render.resolution_y, sc.render.resolution_percentage = width, height, 100
     sc.render.film_transparent = True
     sc.sph.samples = 1
-    obj = next(o for o in sc.objects if o.sph.is_particles)
-    return sc, len(obj.data.vertices)
+    return sc, sum(len(o.data.vertices) for o in sc.objects if o.type == "MESH" and o.sph.is_particles)
 
 
 def frame(bpy, clock, image, sc, preset: str, seed: int, keep_grid: bool = False) -> dict:
@@ -138,12 +146,12 @@ def frame(bpy, clock, image, sc, preset: str, seed: int, keep_grid: bool = False
             **{f"cpu_{s}": clock.cpu[s] for s in STAGES}, **{f"wall_{s}": clock.wall[s] for s in STAGES}}
 
 
-def measure(bpy, clock, image, count, args) -> list[dict]:
+def measure(bpy, clock, image, source, args) -> list[dict]:
     from kernels.image_error import covered_rmse
     t = time.perf_counter()
-    sc, n = setup_scene(bpy, count, args.look, *args.resolution)
-    print(f"\n{n:,} particles (demo count={count:,}, look {args.look}), scene built in "
-          f"{time.perf_counter() - t:.1f} s", flush=True)
+    sc, n = setup_scene(bpy, source, args.look, *args.resolution)
+    what = f"demo count={source:,}, look {args.look}" if isinstance(source, int) else ", ".join(map(str, source))
+    print(f"\n{n:,} particles ({what}), scene built in {time.perf_counter() - t:.1f} s", flush=True)
     frame(bpy, clock, image, sc, args.presets[0], 99)          # warm-up: kernels compiled
     rows = []
     for seed in range(args.seeds):
@@ -172,10 +180,10 @@ def report(rows_by_size, args, load_before, load_after, at_commit):
              f"medians of {args.seeds} seeds; load average before "
              f"{load_before[0]:.2f} {load_before[1]:.2f} {load_before[2]:.2f}, after "
              f"{load_after[0]:.2f} {load_after[1]:.2f} {load_after[2]:.2f}"]
-    head = (f"{'particles':>10} {'preset':<9} {'':>4} {'frame':>6} " +
+    head = (f"{'scene':>20} {'preset':<9} {'':>4} {'frame':>6} " +
             " ".join(f"{s:>7}" for s in STAGES) + f" {'outside':>7} {'xRef':>5} {'RMSE':>5}")
     lines.append(head)
-    for n, rows in rows_by_size.items():
+    for label, rows in rows_by_size.items():
         for preset in args.presets:
             sel = [r for r in rows if r["preset"] == preset]
             ref = [r for r in rows if r["preset"] == "REFERENCE"]
@@ -185,7 +193,7 @@ def report(rows_by_size, args, load_before, load_after, at_commit):
                 outside = 1.0 - median(sel, f"{kind}_passes") / total
                 ratio = median(ref, kind) / total if ref else float("nan")
                 rmse = median(sel, "rmse")
-                lines.append(f"{n:>10,} {preset:<9} {kind:>4} {total:>6.2f} {stages} {100 * outside:>6.0f}% "
+                lines.append(f"{label:>20} {preset:<9} {kind:>4} {total:>6.2f} {stages} {100 * outside:>6.0f}% "
                              f"{ratio:>5.2f} {rmse:>5.2f}")
     text = "\n".join(lines)
     print("\n" + text)
@@ -194,17 +202,25 @@ def report(rows_by_size, args, load_before, load_after, at_commit):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--sizes", type=int, nargs="+", default=[1_000_000, 5_000_000, 10_000_000])
+    ap.add_argument("--sizes", nargs="+", default=["1000000", "5000000", "10000000"],
+                    help="demo particle counts (none: no demo)")
     ap.add_argument("--resolution", type=int, nargs=2, default=[512, 512])
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--presets", nargs="+", default=["FAST", "QUALITY", "REFERENCE"])
     ap.add_argument("--look", default="MATERIALS", choices=["VOLUME", "MATERIALS", "SPEED"])
     ap.add_argument("--keep-grid", action="store_true",
                     help="reuse the grid between frames (an edit that leaves the particles alone)")
+    ap.add_argument("--file", nargs="+", action="append", default=[], metavar="PATH",
+                    help="a frame of your own: its particle files (a phase per file), imported with the "
+                         "defaults (Time Series off); repeat for more")
     ap.add_argument("--csv", default=str(OUT / "frames.csv"))
     args = ap.parse_args()
     if args.seeds < 1:
         ap.error("--seeds must be at least 1")
+    sizes = [] if args.sizes == ["none"] else [int(v) for v in args.sizes]
+    for paths in args.file:
+        if frame_files_problem(paths):
+            ap.error(f"--file: {frame_files_problem(paths)}")
 
     blender_session.prepare_user_resources()
     import bpy
@@ -214,9 +230,12 @@ def main():
     instrument(clock, image)
     load_before, at_commit = os.getloadavg(), commit()       # before the run: edits during it do not count
     rows_by_size = {}
-    for count in args.sizes:
-        rows = measure(bpy, clock, image, count, args)
-        rows_by_size[rows[0]["particles"]] = rows
+    for source in [*sizes, *args.file]:
+        rows = measure(bpy, clock, image, source, args)
+        label = f"{rows[0]['particles']:,}" if isinstance(source, int) else frame_name(source)
+        for r in rows:
+            r["scene"] = label
+        rows_by_size[label] = rows
     text = report(rows_by_size, args, load_before, os.getloadavg(), at_commit)
     OUT.mkdir(parents=True, exist_ok=True)
     all_rows = [r for rows in rows_by_size.values() for r in rows]
