@@ -18,11 +18,11 @@ Scenes, made as a user makes them (the add-on enabled as tests/blender/conftest.
   wendland  its Wendland column (support 3.5 spacings, a speed attribute): each written to an
             .npz (positions, phase, speed, support_radius) and imported with every default as
             the public set is (the importer's looks, Set Up Scene's camera and sun)
-  --file    your own solver output: the particle files of one frame, imported as the public
-            set is, with every default but Time Series (tools/solver_frame.py: that frame; a
-            phase per file), with the solver's meshes beside them. Named after the first file.
-            Given alone, only these are measured (with --scenes, those too); --file again for
-            another scene.
+  --file    your own solver output: the particle files of one frame (a solver's fluids: one
+            file each), imported as the public set is, with every default (tools/solver_frame.py:
+            their series, a phase per series, the solver's meshes), the scene at their frame.
+            Named after the first file. Given alone, only these are measured (with --scenes,
+            those too); --file again for another scene.
 
 Film: the resolution given, Blender's default Filter Size (1.5 px), transparent (the image
 error's covered pixels). Every frame is cold as a user's first F12 after an import: the kept
@@ -390,8 +390,8 @@ def main(argv=None):
     ap.add_argument("--scenes", nargs="+", choices=list(SCENES),
                     help="the built-in scenes to measure (default: all of them, none when --file is given)")
     ap.add_argument("--file", nargs="+", action="append", default=[], metavar="PATH",
-                    help="a scene of your own: the particle files of one frame (a phase per file), imported "
-                         "with the defaults (Time Series off); repeat for more scenes")
+                    help="a scene of your own: the particle files of one frame, imported with every default "
+                         "and shown at their frame; repeat for more scenes")
     ap.add_argument("--synthetic-scale", type=float, default=1.0,
                     help="particle-count scale of the dambreak and wendland scenes (1: 230k / 200k)")
     ap.add_argument("--resolution", type=int, nargs=2, default=[640, 360])

@@ -7,10 +7,10 @@
 For each size: the demo (`bpy.ops.sph.add_demo_dataset`, its own camera, sun and looks), one
 pass, transparent film, the add-on enabled as tests/blender/conftest.py does it. After one
 warm-up frame (kernel compilation), the presets are rendered interleaved, seed after seed,
-each an F12 (`bpy.ops.render.render`). --file adds a frame of your own solver output, imported
-with every default but Time Series (tools/solver_frame.py: the files of one frame, a phase per
-file, the solver's meshes beside them; its own camera, sun and looks; --sizes none to time only
-it; --file again for another). Per frame, process CPU time (time.process_time, which
+each an F12 (`bpy.ops.render.render`). --file adds a frame of your own solver output, its
+files imported with every default and shown at their frame (tools/solver_frame.py: their
+series, a phase per series, the solver's meshes, the importer's camera, sun and looks; --sizes
+none to time only it; --file again for another). Per frame, process CPU time (time.process_time, which
 counts PoCL's threads) and wall time of the whole frame and of its stages, timed by wrapping
 the functions the engine calls (nothing in the add-on is changed):
 
@@ -211,8 +211,8 @@ def main():
     ap.add_argument("--keep-grid", action="store_true",
                     help="reuse the grid between frames (an edit that leaves the particles alone)")
     ap.add_argument("--file", nargs="+", action="append", default=[], metavar="PATH",
-                    help="a frame of your own: its particle files (a phase per file), imported with the "
-                         "defaults (Time Series off); repeat for more")
+                    help="a frame of your own: its particle files, imported with every default and shown at "
+                         "their frame; repeat for more")
     ap.add_argument("--csv", default=str(OUT / "frames.csv"))
     args = ap.parse_args()
     if args.seeds < 1:

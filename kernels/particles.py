@@ -51,6 +51,8 @@ class ParticleData:
     support_radius:  kernel support radius read from the file (already converted to the
                      *support* radius with the format's convention), or None if unknown.
     source:          where the data came from (a path), for messages.
+    part_sources:    for data merged from several files (merge_particles): phase value -> the
+                     file it came from, so each part's solver conventions can be looked up.
     """
 
     positions: np.ndarray
@@ -58,6 +60,7 @@ class ParticleData:
     phase_attribute: str | None = None
     support_radius: float | None = None
     source: str = ""
+    part_sources: dict = field(default_factory=dict)
 
     def __post_init__(self):
         pos = np.asarray(self.positions)
@@ -113,7 +116,7 @@ def merge_particles(parts: list[ParticleData], phase_name: str = "phase",
     supports = [d.support_radius for d in parts if d.support_radius]
     positions = np.concatenate([d.positions for d in parts]) if parts else np.zeros((0, 3), np.float32)
     return ParticleData(positions, common, phase_name, max(supports) if supports else None,
-                        "; ".join(d.source for d in parts))
+                        "; ".join(d.source for d in parts), {v: d.source for v, d in zip(phase_values, parts)})
 
 
 # Integer attributes solvers use for a particle's identity (DualSPHysics Idp, PySPH gid...).
@@ -138,4 +141,4 @@ def sort_by_id(data: ParticleData) -> ParticleData:
         return data
     order = np.argsort(ids, kind="stable")
     return ParticleData(data.positions[order], {n: np.asarray(a)[order] for n, a in data.attributes.items()},
-                        data.phase_attribute, data.support_radius, data.source)
+                        data.phase_attribute, data.support_radius, data.source, dict(data.part_sources))

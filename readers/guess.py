@@ -97,12 +97,18 @@ def _positive(arr) -> np.ndarray:
 
 def rest_densities(data: ParticleData, density: str | None, conventions: Conventions) -> tuple[dict, str]:
     """({phase value: rest density}, where from): the solver's density0 for a file that holds
-    one fluid of a solver whose scene file gives it, else each phase's median valid density
-    (phases without one are absent)."""
+    one fluid of a solver whose scene file gives it, and for each part of files merged one
+    phase per file (ParticleData.part_sources) when it gives every part's; else each phase's
+    median valid density (phases without one are absent)."""
     config = conventions.config
-    solver = config.rest_density(data.source) if config is not None and data.phase_attribute is None else None
-    if solver is not None:
-        return {0: float(solver[0])}, solver[1]
+    if config is not None and data.phase_attribute is None:
+        solver = config.rest_density(data.source)
+        if solver is not None:
+            return {0: float(solver[0])}, solver[1]
+    elif config is not None and data.part_sources:
+        said = {v: config.rest_density(path) for v, path in data.part_sources.items()}
+        if all(said.values()):
+            return {v: float(s[0]) for v, s in said.items()}, "; ".join(dict.fromkeys(s[1] for s in said.values()))
     if not density:
         return {}, ""
     values, rho = data.phases(), np.asarray(data.attributes[density], np.float64).reshape(-1)
@@ -154,7 +160,8 @@ def guess_scales(data: ParticleData, support_radius: float = 0.0, metadata: dict
                             "median distance, e.g. far outliers) and were left out of the spacing estimate")
     except ParticleDataError:
         spacing = None
-    conventions = recognise(data.source, metadata, data.attributes)
+    # merged files: the first part's solver (its scene or case file), not the joined names
+    conventions = recognise(next(iter(data.part_sources.values()), data.source), metadata, data.attributes)
     mass, density = scalar_attribute(data, MASS_NAMES), scalar_attribute(data, DENSITY_NAMES)
     rest, rest_source = rest_densities(data, density, conventions)
     support, source, fit = support_for(data, support_radius, conventions, spacing, density, mass,

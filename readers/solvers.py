@@ -148,8 +148,12 @@ def _small_files(directory, extension):
 
 def splishsplash_scene(path) -> SolverConfig | None:
     """The scene file SPlisHSPlasH copies to ``<out>/scene/`` for output under ``<out>/partio``
-    or ``<out>/vtk``: support = 4 x ``Configuration.particleRadius`` (0.025 when absent)."""
+    or ``<out>/vtk``: support = 4 x ``Configuration.particleRadius`` (0.025 when absent). Where
+    the folder holds several (runs of other scenes into the same output, copies beside it), the
+    one that defines the particle file's fluid, and of those (or of all, where none does or the
+    file names no fluid) the one written last: the last run's."""
     out_dir = os.path.dirname(os.path.dirname(os.path.abspath(path)))
+    scenes = []
     for candidate in _small_files(os.path.join(out_dir, "scene"), ".json"):
         try:
             with open(candidate, encoding="utf-8") as f:
@@ -157,18 +161,43 @@ def splishsplash_scene(path) -> SolverConfig | None:
             config = scene.get("Configuration")
         except (OSError, ValueError, AttributeError):
             continue
-        if not isinstance(config, dict):
-            continue
-        radius, said = config.get("particleRadius"), "particleRadius"
-        if not isinstance(radius, (int, float)) or not radius > 0:
-            radius, said = 0.025, "default particleRadius"
-        gravity = config.get("gravitation", [0.0, -9.81, 0.0])
-        name = os.path.relpath(candidate, out_dir)
-        return SolverConfig(candidate, SPLISHSPLASH, 4.0 * float(radius),
-                            f"4 x {said} {float(radius):g} in {name}", _vector(gravity),
-                            float(radius), _material_densities(scene.get("Materials")),
-                            _rigid_bodies(scene.get("RigidBodies")))
-    return None
+        if isinstance(config, dict):
+            scenes.append((candidate, scene, config))
+    if not scenes:
+        return None
+    fluid = splishsplash_fluid_id(path)
+    defining = [s for s in scenes if fluid is not None and fluid in _fluid_ids(s[1])]
+    candidate, scene, config = max(defining or scenes, key=lambda s: (_modified(s[0]), s[0]))
+    radius, said = config.get("particleRadius"), "particleRadius"
+    if not isinstance(radius, (int, float)) or not radius > 0:
+        radius, said = 0.025, "default particleRadius"
+    gravity = config.get("gravitation", [0.0, -9.81, 0.0])
+    name = os.path.relpath(candidate, out_dir)
+    return SolverConfig(candidate, SPLISHSPLASH, 4.0 * float(radius),
+                        f"4 x {said} {float(radius):g} in {name}", _vector(gravity),
+                        float(radius), _material_densities(scene.get("Materials")),
+                        _rigid_bodies(scene.get("RigidBodies")))
+
+
+def _fluid_ids(scene: dict) -> set:
+    """The fluid ids a SPlisHSPlasH scene file names: its Materials', and its FluidBlocks',
+    FluidModels' and Emitters' ("Fluid", the solver's default, where one has none)."""
+    ids = set()
+    for key in ("Materials", "FluidBlocks", "FluidModels", "Emitters"):
+        entries = scene.get(key)
+        for entry in entries if isinstance(entries, list) else []:
+            if isinstance(entry, dict):
+                fluid = entry.get("id", None if key == "Materials" else "Fluid")
+                if isinstance(fluid, str):
+                    ids.add(fluid)
+    return ids
+
+
+def _modified(path) -> float:
+    try:
+        return os.path.getmtime(path)
+    except OSError:
+        return 0.0
 
 
 def _rigid_bodies(bodies) -> tuple:

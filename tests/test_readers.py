@@ -959,6 +959,60 @@ def test_splishsplash_rest_densities_and_volume_come_from_its_scene_file(tmp_pat
     assert s.particle_volume == pytest.approx(0.8 * (2 * r) ** 3, rel=0.03)
 
 
+def test_splishsplash_scene_is_the_one_that_defines_the_fluid(tmp_path):
+    """Several scene files in <out>/scene (another scene run into the same output, a copy of a
+    shipped one): the one whose fluids include the file's is read, whatever the names' order;
+    of several that do, or where none does, the one written last."""
+    import os
+
+    from readers.solvers import recognise
+    out = tmp_path / "out"
+    (out / "partio").mkdir(parents=True)
+    shipped = fw.write_splishsplash_scene(str(out), "A_shipped", 0.025, materials={"Fluid": 1000.0})
+    ours = fw.write_splishsplash_scene(str(out), "B_ours", 0.017, materials={"heavy": 1000.0, "light": 250.0})
+    os.utime(ours, (1e9, 1e9))                                        # older than the shipped copy
+    config = recognise(str(out / "partio" / "ParticleData_light_35.bgeo")).config
+    assert config.path == ours and config.support_radius == pytest.approx(4 * 0.017)
+    assert config.rest_density(str(out / "partio" / "ParticleData_light_35.bgeo"))[0] == 250.0
+    # a fluid no scene file names (and a mesh, which names none): the newest, the shipped copy here
+    assert recognise(str(out / "partio" / "ParticleData_Oil_1.bgeo")).config.path == shipped
+    # two that name it: the newer
+    newer = fw.write_splishsplash_scene(str(out), "C_rerun", 0.02, materials={"light": 300.0})
+    os.utime(newer, (2e9, 2e9))
+    assert recognise(str(out / "partio" / "ParticleData_light_35.bgeo")).config.path == newer
+
+
+def test_merged_fluid_files_take_each_fluids_density0_and_the_scene_files_support(tmp_path):
+    """A solver's fluids of one frame merged a phase per file (Time Series off, several files):
+    each phase's rest density is its own fluid's density0 (a spray fluid's median density is
+    far below it), and the support comes from the scene file, as for one file alone."""
+    from kernels.particles import merge_particles
+    from readers import guess_scales
+    r = 0.02
+    out = tmp_path / "out"
+    (out / "partio").mkdir(parents=True)
+    fw.write_splishsplash_scene(str(out), "Scene", r, materials={"heavy": 1000.0, "light": 250.0})
+    heavy_pos, heavy_rho = fw.splishsplash_state((8, 8, 8), r, 1000.0, seed=5)
+    light_pos, light_rho = fw.splishsplash_state((8, 8, 4), r, 250.0, origin=(1.0, 0.0, 0.0), seed=6)
+    light_rho[: len(light_rho) * 2 // 3] *= 0.4                      # mostly spray
+    parts = [_splish_frame(out / "partio", f"ParticleData_{name}_7.bgeo", pos, rho)[0]
+             for name, pos, rho in (("heavy", heavy_pos, heavy_rho), ("light", light_pos, light_rho))]
+    merged = merge_particles(parts)
+    s = guess_scales(merged, 0.0, {})
+    assert s.rest_densities == {0: 1000.0, 1: 250.0}
+    assert "density0 of 'light'" in s.rest_source
+    assert s.support_radius == pytest.approx(4 * r) and "Scene.json" in s.support_source
+    assert s.conventions.up_axis == "Y" and "Scene.json" in s.conventions.up_reason
+    # a fluid the scene does not name: the solver's default density0, as for one file
+    other = _splish_frame(out / "partio", "ParticleData_Oil_7.bgeo", light_pos, light_rho)[0]
+    assert guess_scales(merge_particles([parts[0], other]), 0.0, {}).rest_densities == {0: 1000.0, 1: 1000.0}
+    # files of no solver: each phase's median, as before
+    plain = [ParticleData(p.positions, dict(p.attributes), None, None, str(tmp_path / f"p{k}.bgeo"))
+             for k, p in enumerate(parts)]
+    rest = guess_scales(merge_particles(plain), 4 * r, {}).rest_densities
+    assert rest[1] == pytest.approx(float(np.median(light_rho)))
+
+
 def test_a_phase_without_valid_densities_takes_its_rest_density_from_later_frames(tmp_path):
     from readers import complete_rest_densities, guess_scales
     r = 0.02

@@ -1,10 +1,13 @@
-"""One frame of a user's own solver output imported as File > Import > SPH Particles imports
-it: every default but Time Series (off: these files, not the first frame of their series).
-Several files are one object of a phase per file, as the importer makes of a solver's fluids
-(one series each) with Time Series on; the solver's meshes beside them come with them. For
-the benchmarks' --file (benchmarks/bench_clean.py) and its test; needs bpy with the add-on
-enabled (blender_session.enable_extension)."""
+"""One frame of a user's own solver output as File > Import > SPH Particles brings it in with
+every default: the files' series (one object, a phase per series: a solver's fluids), the
+solver's meshes beside them, Set Up Scene's camera (framing every frame) and sun, and then the
+scene at the frame that shows these files. For the benchmarks' --file (benchmarks/bench_clean.py,
+bench_frames.py) and its test; needs bpy with the add-on enabled (blender_session)."""
+import os
+import sys
 from pathlib import Path
+
+from blender_session import ADDON
 
 
 def frame_files_problem(paths) -> str | None:
@@ -26,16 +29,37 @@ def frame_name(paths) -> str:
 
 def import_frame(paths):
     """Import the particle files ``paths`` of one frame into the current scene (see the module's
-    text); RuntimeError naming them when the importer refuses them (its report says why)."""
+    text) and go to their frame; RuntimeError naming them when the importer refuses them (its
+    report says why) or no frame of the imported series shows them all."""
     import bpy
 
     problem = frame_files_problem(paths)
     if problem:
         raise ValueError(problem)
     paths = [Path(p).resolve() for p in paths]
-    options = dict(filepath=str(paths[0]), directory=str(paths[0].parent),
-                   files=[{"name": p.name} for p in paths], as_sequence=False)
-    if len(paths) > 1:
-        options["phase_attribute"] = "PER_FILE"
-    if bpy.ops.sph.import_particles(**options) != {"FINISHED"}:
-        raise RuntimeError(f"{', '.join(map(str, paths))}: the import failed")
+    named = ", ".join(map(str, paths))
+    if bpy.ops.sph.import_particles(filepath=str(paths[0]), directory=str(paths[0].parent),
+                                    files=[{"name": p.name} for p in paths]) != {"FINISHED"}:
+        raise RuntimeError(f"{named}: the import failed")
+    scene = bpy.context.scene
+    frame = frame_showing(scene, {os.path.realpath(p) for p in paths})
+    if frame is None:
+        raise RuntimeError(f"{named}: no frame of the imported series shows these files together")
+    scene.frame_set(frame)
+
+
+def frame_showing(scene, wanted: set):
+    """The first scene frame at which the scene's particle series show every file of ``wanted``
+    (real paths), the current frame where nothing is a series (a single file), else None."""
+    series = sys.modules[f"{ADDON}.scene_data.series"]
+    bound = [o.sph_source for o in scene.objects
+             if o.type == "MESH" and o.sph.is_particles and o.sph_source.is_sequence]
+    if not bound:
+        return scene.frame_current
+    first = min(series.frame_range(seq)[0] for seq in bound)
+    last = max(series.frame_range(seq)[1] for seq in bound)
+    for frame in range(first, last + 1):
+        shown = {os.path.realpath(p) for seq in bound for p in series.files_for_frame(seq, frame)[0] if p}
+        if wanted <= shown:
+            return frame
+    return None

@@ -1,6 +1,7 @@
 """Issue 27: a frame of a user's own solver output is imported as File > Import > SPH Particles
-imports it (tools/solver_frame.py, what `benchmarks/bench_clean.py --file` measures): exactly
-the files given, a phase per file, the solver's meshes beside them, bad input named."""
+imports it with every default (tools/solver_frame.py, what `benchmarks/bench_clean.py --file`
+measures): the files' series, a phase per series, the solver's meshes beside them, the scene
+at the frame that shows the files given, bad input named."""
 import sys
 from pathlib import Path
 
@@ -55,26 +56,55 @@ def test_a_solver_frame_comes_with_its_meshes_and_renders_as_its_other_format(ad
     np.testing.assert_array_equal(images[0], images[1])        # the same points: the same image
 
 
-def test_several_files_of_a_frame_are_one_object_of_a_phase_each(addon, tmp_path):
+def test_several_files_of_a_frame_are_one_object_of_a_phase_each_at_their_frame(addon, tmp_path):
     fluid = np.load(public_set() / "npz" / "frame_0002.npz")
     keep = fluid["phase"] == 0
     pos, rho = fluid["position"][keep], fluid["density"][keep]
     left = pos[:, 0] < np.median(pos[:, 0])
-    paths = []
-    for name, part in (("left_7", left), ("right_7", ~left)):
-        paths.append(tmp_path / f"{name}.npz")
-        np.savez(paths[-1], positions=pos[part], density=rho[part], support_radius=fluid["support_radius"])
-    # numbered siblings of another frame, which Time Series would bring in
-    np.savez(tmp_path / "left_8.npz", positions=pos[left] + 0.1, density=rho[left],
-             support_radius=fluid["support_radius"])
+    # two series (one per fluid, as a solver writes them), frames 7 and 8; frame 8 moved
+    for frame, shift in ((7, 0.0), (8, 0.1)):
+        for name, part in (("left", left), ("right", ~left)):
+            np.savez(tmp_path / f"{name}_{frame}.npz", positions=pos[part] + shift, density=rho[part],
+                     support_radius=fluid["support_radius"])
+    paths = [tmp_path / "left_8.npz", tmp_path / "right_8.npz"]
     scene = fresh_scene()
     import_frame(paths)
     objs = particle_objects(scene)
     assert len(objs) == 1 and len(objs[0].data.vertices) == FLUID
     assert len(objs[0].sph.phases) == 2
-    # exactly the files given: not left_8, the next frame of left_7's series
-    assert sorted(Path(bpy.path.abspath(f.path)).name for f in objs[0].sph_source.files) == ["left_7.npz", "right_7.npz"]
-    assert frame_name(paths) == "left_7"
+    assert objs[0].sph_source.is_sequence                          # the series, as a user's import
+    shown = np.empty((FLUID, 3), np.float32)
+    objs[0].data.vertices.foreach_get("co", shown.ravel())
+    assert np.allclose(np.sort(shown[:, 0]), np.sort(pos[:, 0] + 0.1), atol=1e-5)    # frame 8's points
+    assert frame_name(paths) == "left_8"
+
+
+def test_a_solvers_fluids_keep_their_own_rest_densities(addon, tmp_path):
+    """A SPlisHSPlasH output of two fluids, imported as a series (the default) or as the files
+    of one frame: each fluid's masses use its own density0 from the scene file, never its
+    median density (most of a spray fluid lies below its rest density)."""
+    sys.path.insert(0, str(ROOT / "tools"))
+    import fixtures_writers as fw
+    r = 0.02
+    out = tmp_path / "out"
+    (out / "partio").mkdir(parents=True)
+    fw.write_splishsplash_scene(str(out), "Scene", r, materials={"heavy": 1000.0, "light": 250.0})
+    for frame in (1, 2):
+        for name, rho0, origin in (("heavy", 1000.0, (0.0, 0.0, 0.0)), ("light", 250.0, (1.0, 0.0, 0.0))):
+            p, rho = fw.splishsplash_state((6, 6, 6), r, rho0, origin=origin, seed=frame)
+            if name == "light":
+                rho[: len(rho) * 2 // 3] *= 0.4
+            fw.write_bgeo(str(out / "partio" / f"ParticleData_{name}_{frame}.bgeo"), p,
+                          [("id", 1, np.arange(len(p), dtype=np.int32)), ("density", 0, rho)], compress=True)
+    files = [out / "partio" / "ParticleData_heavy_2.bgeo", out / "partio" / "ParticleData_light_2.bgeo"]
+    for as_sequence in (True, False):
+        fresh_scene()
+        options = dict(filepath=str(files[0]), directory=str(files[0].parent), files=[{"name": f.name} for f in files],
+                       as_sequence=as_sequence, **({} if as_sequence else {"phase_attribute": "PER_FILE"}))
+        assert bpy.ops.sph.import_particles(**options) == {"FINISHED"}
+        obj, = particle_objects(bpy.context.scene)
+        assert sorted(round(m.rest_density, 3) for m in obj.sph.phases) == [250.0, 1000.0], as_sequence
+        assert obj.sph.support_radius == pytest.approx(4 * r)
 
 
 def test_bad_frame_files_are_named_and_import_nothing(addon, tmp_path):
