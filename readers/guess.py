@@ -171,6 +171,11 @@ def guess_scales(data: ParticleData, support_radius: float = 0.0, metadata: dict
         spacing = support / SUPPORT_PER_SPACING
     extra = dict(support_source=source, conventions=conventions, rest_densities=rest, rest_source=rest_source)
     rho = _positive(data.attributes[density]) if density else np.zeros(0)
+    if density and data.part_sources:
+        # files merged a phase per file: the first file's bulk, as the importer's several
+        # series (one per file) take their first's, so a frame renders alike either way
+        first = _positive(np.asarray(data.attributes[density])[data.phases() == next(iter(data.part_sources))])
+        rho = first if len(first) else rho
     bulk = float(np.median(rho)) if len(rho) else float(np.median(list(rest.values()))) if rest else 0.0
     if density and mass:
         if bulk:

@@ -97,6 +97,7 @@ def test_a_solvers_fluids_keep_their_own_rest_densities(addon, tmp_path):
             fw.write_bgeo(str(out / "partio" / f"ParticleData_{name}_{frame}.bgeo"), p,
                           [("id", 1, np.arange(len(p), dtype=np.int32)), ("density", 0, rho)], compress=True)
     files = [out / "partio" / "ParticleData_heavy_2.bgeo", out / "partio" / "ParticleData_light_2.bgeo"]
+    scales = []
     for as_sequence in (True, False):
         fresh_scene()
         options = dict(filepath=str(files[0]), directory=str(files[0].parent), files=[{"name": f.name} for f in files],
@@ -105,6 +106,10 @@ def test_a_solvers_fluids_keep_their_own_rest_densities(addon, tmp_path):
         obj, = particle_objects(bpy.context.scene)
         assert sorted(round(m.rest_density, 3) for m in obj.sph.phases) == [250.0, 1000.0], as_sequence
         assert obj.sph.support_radius == pytest.approx(4 * r)
+        scales.append(obj.sph.density_scale)
+    # the frame renders alike either way: both from the first fluid's bulk (the series' from its
+    # first frame, 0.6 % apart here; from all fluids' median the frame's was 2x the series')
+    assert scales[1] == pytest.approx(scales[0], rel=0.02)
 
 
 def test_bad_frame_files_are_named_and_import_nothing(addon, tmp_path):
