@@ -4,12 +4,16 @@ tightest gather, and where the Reference's time goes.
 
     .venv313/bin/python benchmarks/bench_presets.py [--repeat 3] [--gather-rounds 9]
         [--profile-rounds 5] [--scenes demo dambreak wendland obstacle] [--scale 1.0]
+        [--file PATH [PATH ...]]
 
 Scenes (benchmarks/scenes.py describes them; --scale multiplies particle counts and pixels,
 for quick runs): demo (1M particles, 512 x 512), dambreak (300k, 512 x 288), wendland (200k,
 384 x 384; about 180 particles inside a bulk sample's support) and obstacle (the public
 SPlisHSPlasH frame shared/data/obstacle_akinci, its 115,128 fluid particles read as the
-importer's defaults do, 640 x 360; the real set keeps its particles under --scale).
+importer's defaults do, 640 x 360; the real set keeps its particles under --scale). --file:
+a frame of your own solver output, its particle files read as the importer reads them
+(scenes.frame_scene: its scales and up axis, a phase per file, its looks, its camera framing),
+named after the first file; given alone, only these; --file again for another.
 
 Configurations: the FAST, QUALITY and REFERENCE presets; uniform sampling p_min = p_max = u;
 the Reference (every particle) at step sizes 0.5, 1, 1.5, 2 supports; and the Reference with
@@ -66,7 +70,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from harness import code_state, covered_rmse, interleaved, load_average, measure, pyplot, save_figure, with_foreign_load, write_csv  # noqa: E402,I001
-from scenes import SCENES, lattice  # noqa: E402
+from scenes import SCENES, frame_scene, lattice  # noqa: E402
 from kernels.cache import build_interior_cache  # noqa: E402
 from kernels.constants import CACHE_CELLS  # noqa: E402
 from kernels.renderer import Renderer  # noqa: E402
@@ -547,6 +551,19 @@ def print_profiles(profiles):
           "the rest the remainder: the march between samples, compositing, surface shading)")
 
 
+def scene_builders(args) -> list:
+    """(name, builder(scale)) of the scenes to measure: --scenes (all when neither they nor --file
+    are given), then each --file frame (named after its first file, made unique)."""
+    scenes = args.scenes if args.scenes is not None else ([] if args.file else list(SCENES))
+    out = [(name, SCENES[name]) for name in scenes]
+    for paths in args.file:
+        name = Path(paths[0]).name.split(".")[0]
+        while name in (n for n, _ in out):
+            name += "_"
+        out.append((name, lambda scale, paths=paths: frame_scene(paths, scale)))
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeat", type=int, default=3)
@@ -554,8 +571,10 @@ def main(argv=None):
                     help="Reference renders bracketed by tight-gather launches, for the reads-per-second ratio")
     ap.add_argument("--profile-rounds", type=int, default=5,
                     help="interleaved rounds of the Reference's time split (frames and per-sample kernels)")
-    ap.add_argument("--scenes", nargs="+", default=list(SCENES), choices=list(SCENES))
+    ap.add_argument("--scenes", nargs="+", choices=list(SCENES), help="default: all, none when --file is given")
     ap.add_argument("--scale", type=float, default=1.0)
+    ap.add_argument("--file", nargs="+", action="append", default=[], metavar="PATH",
+                    help="a frame of your own: its particle files (a phase per file); repeat for more")
     args = ap.parse_args(argv)
     if min(args.repeat, args.gather_rounds, args.profile_rounds) < 1:
         ap.error("--repeat, --gather-rounds and --profile-rounds must be at least 1")
@@ -564,8 +583,8 @@ def main(argv=None):
     print(f"load before: {load_average()}")
     print(f"presets: {PRESETS}")
     all_rows, profiles = [], []
-    for name in args.scenes:
-        ps, mats, cam, size = SCENES[name](args.scale)
+    for name, make in scene_builders(args):
+        ps, mats, cam, size = make(args.scale)
         grid = r.prepare(ps)
         defines = r.program_defines(grid.kernel, grid.per_particle_support)
         warm = r.prepare(make_particle_set(lattice((0, 0, 0), (0.3, 0.3, 0.3), 0.05, None), 0.125))

@@ -22,11 +22,14 @@ import ast
 import math
 import os
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
 from harness import ROOT
 from kernels.demo import demo_spacing, make_demo
+from kernels.looks import import_look
+from kernels.material import MATERIAL_FIELDS, material_from
 from kernels.scene import Camera, PhaseMaterial, RenderSettings, density_masses, make_particle_set
 from public_data import public_set
 
@@ -125,12 +128,10 @@ def wendland_scene(scale):
     return ps, mats, cam, (w, h)
 
 
-# ---- the public real set -----------------------------------------------------------------------
+# ---- real solver output: the public set, or any frame's files ------------------------------------
 
-# the importer's look for a fluid phase (scene_data/looks.py import_look, first palette colour, sky blue
-# in scene-linear) and its camera framing (operators/scene_setup.py), restated here because
-# those modules need bpy
-IMPORT_COLOUR = tuple(c / 12.92 if c <= 0.04045 else ((c + 0.055) / 1.055) ** 2.4 for c in (0.337, 0.706, 0.914))
+# the importer's camera framing (operators/scene_setup.py), restated here because that module
+# needs bpy; its looks come from kernels/looks.py, which the importer uses too
 VIEW_DIRECTION = (0.55, -1.0, 0.45)
 MARGIN = 0.92
 Y_UP_TO_Z_UP = np.array([[1, 0, 0, 0], [0, 0, -1, 0], [0, 1, 0, 0], [0, 0, 0, 1]], np.float64)
@@ -157,30 +158,64 @@ def framing_camera(lo, hi, width, height, lens_mm=50.0, sensor_mm=36.0) -> Camer
 def public_fluid(path: Path | None = None):
     """The public set's fluid read as the importer does with its defaults: (ParticleData,
     readers.Scales)."""
+    data, scales, _ = read_frame([Path(path or PUBLIC_SET / PUBLIC_FLUID)])
+    return data, scales
+
+
+def read_frame(paths):
+    """(ParticleData, readers.Scales, {phase value: name}) of the particle files of one frame as
+    File > Import > SPH Particles reads them with its defaults: one file with its own phases,
+    several merged a phase per file (each file's solver conventions: its density0, as the
+    importer's series of a solver's fluids)."""
+    from kernels.particles import merge_particles
     from readers import frames, guess_scales
-    path = Path(path or PUBLIC_SET / PUBLIC_FLUID)
-    result = frames.decode(str(path), "AUTO", warnings=[])
-    return result.data, guess_scales(result.data, 0.0, result.metadata, warnings=[])
+    paths = [Path(p) for p in paths]
+    if len(paths) == 1:
+        result = frames.decode(str(paths[0]), "AUTO", warnings=[])
+        data, metadata, names = result.data, result.metadata, dict(result.phase_names)
+    else:
+        reads = [frames.decode(str(p), "NONE", warnings=[]) for p in paths]
+        data, metadata = merge_particles([r.data for r in reads]), reads[0].metadata
+        names = {k: p.name for k, p in enumerate(paths)}
+    return data, guess_scales(data, 0.0, metadata, warnings=[]), names
+
+
+def frame_scene(paths, scale=1.0):
+    """A frame of real solver output (its particle files ``paths``) as a default import renders
+    it: the importer's scales (support, density scale, masses = particle volume x each phase's
+    rest density) and up axis, its looks (kernels/looks.py: a palette-coloured volume of optical
+    depth ~10 across the data with a specular surface per phase, solids grey) and Set Up Scene's
+    camera framing, 640 x 360 pixels x sqrt(scale)."""
+    data, scales, names = read_frame(paths)
+    phases = data.phases()
+    rho = data.attributes[scales.density_attribute] if scales.density_attribute else None
+    if scales.mass_attribute:
+        mass = data.attributes[scales.mass_attribute]
+    elif rho is not None and scales.particle_volume > 0:
+        mass = density_masses(rho, phases, scales.particle_volume, scales.rest_densities)
+    else:
+        mass = None
+    up = Y_UP_TO_Z_UP if scales.conventions.up_axis == "Y" else np.eye(4)
+    ps = make_particle_set(data.positions, scales.support_radius, phases, mass, rho, local_to_world=up)
+    extent = float(np.median(data.positions.max(axis=0) - data.positions.min(axis=0))) or 1.0
+    base = {f.name: getattr(PhaseMaterial(), f.name) for f in MATERIAL_FIELDS}
+    mats, palette = [], 0
+    stem = Path(paths[0]).name.split(".")[0]
+    for value in ps.phase_values:             # the importer's order: by phase value
+        name = names.get(value, f"Phase {value}") if len(ps.phase_values) > 1 else f"{stem} {names.get(value, '')}"
+        look = import_look(palette, name, extent)
+        palette += look.pop("palette", 0)
+        fields = {**base, **{k: v for k, v in look.items() if k in base}}
+        mats.append(material_from(SimpleNamespace(**fields), scales.density_scale))
+    local = np.c_[data.positions.min(axis=0) - scales.support_radius, data.positions.max(axis=0) + scales.support_radius]
+    box = np.array([[x, y, z, 1.0] for x in local[0] for y in local[1] for z in local[2]]) @ up.T
+    w, h = max(64, int(640 * math.sqrt(scale))), max(36, int(360 * math.sqrt(scale)))
+    return ps, mats, framing_camera(box[:, :3].min(axis=0), box[:, :3].max(axis=0), w, h), (w, h)
 
 
 def obstacle_scene(scale):
-    """The public SPlisHSPlasH frame as a default import renders it: file coordinates (Y up)
-    under the importer's Y-up-to-Z-up object transform, the file's densities, masses = particle
-    volume x the median density (readers.guess_scales), coefficients of the importer's look (an
-    optical depth of ~10 across the data) per unit length x the density scale."""
-    data, scales = public_fluid()
-    phases = data.phases()
-    rho = data.attributes[scales.density_attribute] if scales.density_attribute else None
-    mass = density_masses(rho, phases, scales.particle_volume) if rho is not None and scales.particle_volume > 0 else None
-    ps = make_particle_set(data.positions, scales.support_radius, phases, mass, rho, local_to_world=Y_UP_TO_Z_UP)
-    extent = float(np.median(data.positions.max(axis=0) - data.positions.min(axis=0)))
-    absorption = 10.0 / extent * scales.density_scale
-    mats = [PhaseMaterial(IMPORT_COLOUR, 0.6 * absorption, absorption, surface_color=IMPORT_COLOUR,
-                          specular_color=(0.6, 0.6, 0.6), shininess=64.0, surface_opacity=0.35)]
-    local = np.c_[data.positions.min(axis=0) - scales.support_radius, data.positions.max(axis=0) + scales.support_radius]
-    box = np.array([[x, y, z, 1.0] for x in local[0] for y in local[1] for z in local[2]]) @ Y_UP_TO_Z_UP.T
-    w, h = max(64, int(640 * math.sqrt(scale))), max(36, int(360 * math.sqrt(scale)))
-    return ps, mats, framing_camera(box[:, :3].min(axis=0), box[:, :3].max(axis=0), w, h), (w, h)
+    """The public SPlisHSPlasH frame as a default import renders it (frame_scene)."""
+    return frame_scene([PUBLIC_SET / PUBLIC_FLUID], scale)
 
 
 SCENES = {"demo": demo_scene, "dambreak": dambreak_scene, "wendland": wendland_scene, "obstacle": obstacle_scene}

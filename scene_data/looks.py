@@ -1,10 +1,11 @@
 """How phases look before the user touches them: the phase presets (kernels/scene.py holds
-their values) and the importer's heuristics (a palette colour per phase, a solid boundary for
-solid-sounding names, absorption sized to the data)."""
+their values) and the importer's looks (kernels/looks.py: a palette colour per phase, a solid
+boundary for solid-sounding names, absorption sized to the data) set on Blender's phase rows."""
 from __future__ import annotations
 
 import numpy as np
 
+from ..kernels.looks import import_look
 from ..kernels.scene import PHASE_PRESET_DESCRIPTIONS, PHASE_PRESETS
 
 #: the sph.phase_preset menu
@@ -16,45 +17,6 @@ def apply_phase_preset(material, preset: str):
     """Set the preset's fields on a phase row; the others keep their values."""
     for key, value in PHASE_PRESETS[preset].items():
         setattr(material, key, value)
-
-
-def _linear(srgb):
-    """An sRGB colour (0..1) in Blender's scene-linear colour space (colour properties)."""
-    return tuple(c / 12.92 if c <= 0.04045 else ((c + 0.055) / 1.055) ** 2.4 for c in srgb)
-
-
-#: Okabe and Ito's colour-blind-safe palette (sRGB), the order the importer gives phases
-IMPORT_PALETTE = tuple(_linear(c) for c in (
-    (0.337, 0.706, 0.914),     # sky blue
-    (0.902, 0.624, 0.000),     # orange
-    (0.000, 0.620, 0.451),     # bluish green
-    (0.800, 0.475, 0.655),     # reddish purple
-    (0.941, 0.894, 0.259),     # yellow
-    (0.000, 0.447, 0.698),     # blue
-    (0.835, 0.369, 0.000),     # vermillion
-    (0.600, 0.600, 0.600),     # grey
-))
-#: words in a phase name that mean it is a solid (drawn as an opaque surface, no volume)
-SOLID_WORDS = ("boundary", "bound", "wall", "solid", "obstacle", "rigid", "rb_particle")
-
-
-def is_solid_name(name: str) -> bool:
-    low = name.lower()
-    return any(word in low for word in SOLID_WORDS)
-
-
-def import_look(index: int, name: str, extent: float) -> dict:
-    """Material values the importer gives the ``index``-th phase named ``name`` of data
-    ``extent`` across (object units): a palette-coloured volume of optical depth ~10 across
-    the data with a visible specular surface (``palette``: 1, a colour was used), or a solid
-    boundary for solid-sounding names."""
-    if is_solid_name(name):
-        return dict(PHASE_PRESETS["SOLID_BOUNDARY"], tf_range="PERCENTILES")
-    colour = IMPORT_PALETTE[index % len(IMPORT_PALETTE)]
-    absorption = 10.0 / max(extent, 1e-9)
-    return dict(visible=True, color=colour, emission=0.6 * absorption, absorption=absorption,
-                scattering=0.0, anisotropy=0.0, surface_color=colour, specular_color=(0.6, 0.6, 0.6),
-                shininess=64.0, surface_opacity=0.35, tf_range="PERCENTILES", palette=1)
 
 
 def apply_import_looks(obj, data, first: int = 0) -> int:
