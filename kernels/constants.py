@@ -29,6 +29,7 @@ SLICE_BITS = 4
 SLICE_MASK = (1 << SLICE_BITS) - 1
 SLICED_CELL_MAX = SLICE_MASK            # the most a slice count can hold
 assert X_SLICES * SLICE_BITS <= 32, "a cell's slice counts must fit one uint"
+assert (2 * CELLS_PER_SUPPORT + 1) ** 2 <= 32, "a cell's rows around it must fit one uint (grid.cl grid_row_masks)"
 
 
 def _row_gain(cells_per_support: int, n: int = 8) -> float:

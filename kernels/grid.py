@@ -94,11 +94,12 @@ class GridParticles:
     cache_values: object = None
     cache_cells: object = None
     cache_dims: np.ndarray = field(default_factory=lambda: np.zeros(4, np.int32))
+    row_masks: object = None    # uint per cell: the rows around it that hold particles (row_masks)
 
     def buffers(self):
         return (self.pos_mass, self.attr_weight, self.phase, self.cell_rows, self.cell_flags, self.sorted_index,
                 self.attr_value, self.importance, self.particle_kernel,
-                self.cache_values, self.cache_cells)
+                self.cache_values, self.cache_cells, self.row_masks)
 
     def release(self):
         """Give the device buffers back now (the next frame's grid needs the memory): to the
@@ -109,7 +110,7 @@ class GridParticles:
                 pool.give(buf)
         (self.pos_mass, self.attr_weight, self.phase, self.cell_rows, self.cell_flags,
          self.sorted_index, self.attr_value, self.importance, self.particle_kernel,
-         self.cache_values, self.cache_cells) = (None,) * 11
+         self.cache_values, self.cache_cells, self.row_masks) = (None,) * 12
         self.cache_dims = np.zeros(4, np.int32)
 
     @property
@@ -127,7 +128,8 @@ class GridParticles:
                 "cell_rows": self.cell_rows, "cell_flags": self.cell_flags,
                 "importance": self.importance, "particle_kernel": self.particle_kernel, "grid_dims": self.dims,
                 "grid_origin": self.origin, "support": np.float32(self.support),
-                "cache_values": self.cache_values, "cache_cells": self.cache_cells, "cache_dims": self.cache_dims}
+                "cache_values": self.cache_values, "cache_cells": self.cache_cells, "cache_dims": self.cache_dims,
+                "row_masks": self.row_masks}
 
     def download(self):
         """Host copies of the sorted arrays (for tests and debugging), with the row index's
@@ -446,6 +448,8 @@ def _build(device, prog, particles, support, kernel, cancel, buffer, made, t0, o
     poll(cancel)
     cell_flags = _cell_flags(prog, q, ctx, buffer_pool(device), dims, n_cells, cell_count, cell_phase)
     made.append(cell_flags)
+    row_masks = _row_masks(prog, q, buffer_pool(device), dims, n_cells, cell_count)
+    made.append(row_masks)
     particle_kernel = _particle_kernels(prog, q, ctx, particles, support, sorted_index)
     q.finish()
     t_done = time.perf_counter()
@@ -460,7 +464,7 @@ def _build(device, prog, particles, support, kernel, cancel, buffer, made, t0, o
                          particles.supports is not None,
                          timings_ms={"upload": 1e3 * (t_upload - t0), "grid": 1e3 * (t_done - t_upload)},
                          outside=n - int(inside[0]), max_cell_count=int(max_count[0]),
-                         cache_values=buffer(16), cache_cells=buffer(1))
+                         cache_values=buffer(16), cache_cells=buffer(1), row_masks=row_masks)
 
 
 def _particle_kernels(prog, q, ctx, particles: ParticleSet, support: float, sorted_index):
@@ -510,6 +514,22 @@ def _cell_flags(prog, q, ctx, pool, dims, n_cells, cell_count, cell_phase):
     pool.give(stats)
     pool.give(other)
     return flags
+
+
+def _row_masks(prog, q, pool, dims, n_cells, cell_count):
+    """Per cell, a bit per row of cells around it (the (2 reach + 1)^2 rows a support from a
+    point in it may meet) that holds particles within reach along x (grid.cl grid_row_masks):
+    the SPH sums skip the others without looking them up (common.cl rows_near)."""
+    x_near, y_bits = pool.take(max(n_cells, 1), q), pool.take(max(n_cells, 1), q)
+    masks = pool.take(4 * max(n_cells, 1), q)
+    _launch(prog.grid_x_near, q, grid_lines(dims, 0), grid_dims=dims, reach=dims[3], cell_count=cell_count,
+            x_near=x_near)
+    _launch(prog.grid_row_masks_y, q, grid_lines(dims, 1), grid_dims=dims, x_near=x_near, y_bits=y_bits)
+    _launch(prog.grid_row_masks, q, grid_lines(dims, 2), grid_dims=dims, y_bits=y_bits, row_masks=masks)
+    q.finish()
+    pool.give(x_near)
+    pool.give(y_bits)
+    return masks
 
 
 # The bulk count's percentile is taken over every this many cells.

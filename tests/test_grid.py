@@ -322,3 +322,64 @@ def test_bulk_counts_read_back_every_seventh_cell(renderer, n_cells):
     for k in np.unique(sub[single, 1]):
         expect[k - 1] = np.percentile(sub[single & (sub[:, 1] == k), 3], 90)
     assert np.array_equal(got, expect)
+
+
+@pytest.mark.parametrize("reach", [1, 2])
+@pytest.mark.parametrize("shape", [(5, 4, 7), (1, 2, 9), (9, 6, 1), (3, 1, 1)])
+def test_row_masks_equal_brute_force(renderer, reach, shape):
+    """Each cell's row mask (grid.cl grid_x_near, grid_row_masks_y, grid_row_masks): bit
+    (dz + reach)(2 reach + 1) + dy + reach set exactly where the row at (y + dy, z + dz) holds a
+    particle in the cells within reach along x, outside the grid none; sparse counts, on lines
+    shorter than the window too."""
+    import pyopencl as cl
+    from kernels.device import buffer_pool, build_program
+    from kernels.grid import _row_masks
+    dev = renderer.device
+    q, ctx, mf = dev.queue, dev.context, cl.mem_flags
+    nz, ny, nx = shape
+    dims = np.array([nx, ny, nz, reach], np.int32)
+    counts = (np.random.default_rng(15).uniform(size=(nz, ny, nx)) < 0.15).astype(np.uint32) * 3
+    buf = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=counts)
+    masks = _row_masks(build_program(dev, "grid"), q, buffer_pool(dev), dims, counts.size, buf)
+    got = np.empty(counts.shape, np.uint32)
+    cl.enqueue_copy(q, got, masks)
+    side = 2 * reach + 1
+    expect = np.zeros_like(got)
+    for z, y, x in np.ndindex(*counts.shape):
+        for dz in range(-reach, reach + 1):
+            for dy in range(-reach, reach + 1):
+                yy, zz = y + dy, z + dz
+                if 0 <= yy < ny and 0 <= zz < nz and counts[zz, yy, max(x - reach, 0):x + reach + 1].any():
+                    expect[z, y, x] |= 1 << ((dz + reach) * side + dy + reach)
+    assert np.array_equal(got, expect)
+
+
+def test_skipping_empty_rows_changes_no_image(renderer):
+    """The SPH sums skip the rows their cell's mask says are empty (common.cl rows_near): a
+    sparse spray over a block, rendered by every preset (sampled and full reads, interfaces,
+    surfaces), equals the render with every mask bit set, bit for bit."""
+    import pyopencl as cl
+    from kernels.scene import Camera, PhaseMaterial, RenderSettings
+    rng = np.random.default_rng(16)
+    block = np.stack(np.meshgrid(*[np.arange(0.0, 0.6, 0.05)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    spray = rng.uniform((-0.3, -0.3, 0.7), (0.9, 0.9, 1.4), (1500, 3))
+    pos = np.concatenate([block, spray])
+    ps = make_particle_set(pos, 0.1, phases=np.r_[np.zeros(len(block), int), np.ones(len(spray), int)])
+    mats = [PhaseMaterial((0.2, 0.5, 0.9), 0.5, 4.0, surface_opacity=0.4),
+            PhaseMaterial((0.9, 0.6, 0.1), 0.5, 4.0, surface_opacity=0.4)]
+    cam = Camera.look_at((2.2, -1.6, 1.6), (0.3, 0.3, 0.7), fov_deg=45, aspect=1.0)
+    grid = renderer.prepare(ps)
+    try:
+        images = {}
+        for masks in ("built", "all rows"):
+            if masks == "all rows":
+                cl.enqueue_fill_buffer(renderer.device.queue, grid.row_masks, np.uint32(0xFFFFFFFF), 0,
+                                       4 * grid.n_cells)
+            for preset in ("FAST", "QUALITY", "REFERENCE"):
+                images[masks, preset] = renderer.render(grid, ps, cam, mats, RenderSettings.preset(preset, samples=2),
+                                                        48, 48).rgba
+        for preset in ("FAST", "QUALITY", "REFERENCE"):
+            assert (images["built", preset][..., 3] > 0.01).mean() > 0.2
+            assert np.array_equal(images["built", preset], images["all rows", preset]), preset
+    finally:
+        grid.release()

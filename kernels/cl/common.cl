@@ -206,17 +206,38 @@ inline float gap2(float v, int i, float w)
     return g * g;
 }
 
-/* Loop over the rows of cells around x that meet its support: defines y, z, g2 (squared
- * distance from x to the row) and the row's block [start, end) for the body. */
+/* The rows of cells around the point rel (relative to the grid origin, in cell cy, cz) that
+ * hold particles within reach of its cell along x: its cell's row mask (grid.cl
+ * grid_row_masks), every row for a point outside the grid. A row without its bit holds no
+ * particle the support's chord from any point of the cell can reach, so row_block would find
+ * it empty: testing the bit first skips its two row-index reads and nothing else (in sparse
+ * data, a splash's, most of a sample's rows are empty, and their lookups were most of its time). */
+inline uint rows_near(global const uint *row_masks, int4 grid_dims, float inv_w, float3 rel, int cy, int cz)
+{
+    int cx = floori(rel.x * inv_w);
+    int4 c = (int4)(cx, cy, cz, 0);
+    return cell_inside(c, grid_dims) ? row_masks[cell_linear(c, grid_dims)] : 0xffffffffu;
+}
+
+/* Whether the row at (y, z) is one of the `rows` (rows_near) of a point in cell (cy, cz). */
+inline int row_occupied(uint rows, int4 grid_dims, int y, int z, int cy, int cz)
+{
+    return (rows >> ((z - cz + grid_dims.w) * (2 * grid_dims.w + 1) + y - cy + grid_dims.w)) & 1u;
+}
+
+/* Loop over the rows of cells around x that meet its support and hold particles: defines y, z,
+ * g2 (squared distance from x to the row) and the row's block [start, end) for the body. */
 #define FOR_EACH_SUPPORT_ROW(x, start, end)                                                        \
     float3 rel_ = (x) - grid_origin.xyz;                                                           \
     float cell_w_ = grid_origin.w, inv_w_ = 1.0f / grid_origin.w, support2_ = support * support;   \
     int cy_ = floori(rel_.y * inv_w_), cz_ = floori(rel_.z * inv_w_);                              \
+    uint rows_ = rows_near(row_masks, grid_dims, inv_w_, rel_, cy_, cz_);                          \
     int z_lo_ = maxi(cz_ - grid_dims.w, 0), z_hi_ = mini(cz_ + grid_dims.w, grid_dims.z - 1);      \
     int y_lo_ = maxi(cy_ - grid_dims.w, 0), y_hi_ = mini(cy_ + grid_dims.w, grid_dims.y - 1);      \
     for (int z = z_lo_; z <= z_hi_; ++z)                                                           \
     for (int y = y_lo_; y <= y_hi_; ++y)                                                           \
-    for (float g2 = gap2(rel_.y, y, cell_w_) + gap2(rel_.z, z, cell_w_); g2 < support2_; g2 = support2_) \
+    for (float g2 = gap2(rel_.y, y, cell_w_) + gap2(rel_.z, z, cell_w_);                          \
+         g2 < support2_ && row_occupied(rows_, grid_dims, y, z, cy_, cz_); g2 = support2_)         \
     for (uint start, end, ok_ = row_block(cell_rows, grid_dims, inv_w_, support2_, rel_, y, z, g2, \
                                           &start, &end); ok_; ok_ = 0)
 
@@ -230,15 +251,18 @@ inline float gap2(float v, int i, float w)
  * `support` is then the largest, which the grid and the row clipping use.
  * importance: per-cell data importance p_i in [0, 1] (eq. 13, dilated).
  * cache_values, cache_cells, cache_dims: the interior cache (cached_sums; kernels/cache.py),
- * one-element placeholders and cache_dims 0 when it is not built. */
+ * one-element placeholders and cache_dims 0 when it is not built.
+ * row_masks: per cell, the rows of cells around it that hold particles (rows_near). */
 #define PARTICLE_ARGS \
     global const float4 *pos_mass, global const float2 *attr_weight, \
     global const uchar *phase, global const uint4 *cell_rows, global const uchar *cell_flags, \
     global const float *importance, global const float2 *particle_kernel, int4 grid_dims, \
     float4 grid_origin, float support, \
-    global const float4 *cache_values, global const uchar *cache_cells, int4 cache_dims
+    global const float4 *cache_values, global const uchar *cache_cells, int4 cache_dims, \
+    global const uint *row_masks
 #define PARTICLE_PASS pos_mass, attr_weight, phase, cell_rows, cell_flags, importance, \
-    particle_kernel, grid_dims, grid_origin, support, cache_values, cache_cells, cache_dims
+    particle_kernel, grid_dims, grid_origin, support, cache_values, cache_cells, cache_dims, \
+    row_masks
 
 /* Stochastic particle selection (section 4): per visited row of cells, systematic sampling
  * with stride 1/p from a random start, each taken particle weighted by 1/p, so every
@@ -385,6 +409,7 @@ inline void sph_sums(PARTICLE_ARGS, Sampler *smp, float3 x, float p, int only, f
     float3 rel = x - grid_origin.xyz;
     float cell_w = grid_origin.w, inv_w = 1.0f / cell_w, inv_s2 = 1.0f / support2;
     int cy = floori(rel.y * inv_w), cz = floori(rel.z * inv_w), reach = grid_dims.w;
+    uint rows = rows_near(row_masks, grid_dims, inv_w, rel, cy, cz);
     int z_lo = maxi(cz - reach, 0), z_hi = mini(cz + reach, grid_dims.z - 1);
     int y_lo = maxi(cy - reach, 0), y_hi = mini(cy + reach, grid_dims.y - 1);
     float visits = -rng_uniform(smp->item_key, stream);   /* systematic: visit when it passes an integer */
@@ -404,7 +429,9 @@ inline void sph_sums(PARTICLE_ARGS, Sampler *smp, float3 x, float p, int only, f
             if (visits < next_visit) continue;
             next_visit += 1.0f;
             uint start, end;
-            if (!row_block(cell_rows, grid_dims, inv_w, support2, rel, y, z, g2, &start, &end)) continue;
+            /* after the visit's accounting: an empty row is skipped as row_block would skip it */
+            if (!row_occupied(rows, grid_dims, y, z, cy, cz) ||
+                !row_block(cell_rows, grid_dims, inv_w, support2, rel, y, z, g2, &start, &end)) continue;
             float stride = qj / pj, weight = 1.0f / pj;
             float count = (float)(end - start);
             float first = row_start(smp, stream + 1u + (uint)((z - z_lo) * (2 * reach + 1) + (y - y_lo)), stride);

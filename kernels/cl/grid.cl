@@ -434,6 +434,55 @@ kernel void grid_flags(int4 grid_dims, global const uchar *cell_phase, global co
     flags[cell] = f;
 }
 
+/* Per cell: whether a particle lies in the cells within `reach` of it along x (the cells a
+ * support's chord from a point in it can reach in its own row), one work-item per x-line, a
+ * running count of the occupied cells in the window. */
+kernel void grid_x_near(int4 grid_dims, int reach, global const uint *cell_count, global uchar *x_near)
+{
+    int base, stride, length;
+    if (!grid_line(get_global_id(0), grid_dims, 0, &base, &stride, &length)) return;
+    int occupied = 0;
+    for (int i = 0; i < mini(reach, length); ++i) occupied += cell_count[base + i] > 0u;
+    for (int i = 0; i < length; ++i) {
+        if (i + reach < length) occupied += cell_count[base + i + reach] > 0u;
+        x_near[base + i] = occupied > 0;
+        if (i - reach >= 0) occupied -= cell_count[base + i - reach] > 0u;
+    }
+}
+
+/* Per cell: which rows of cells around it can hold particles within the support of a point in
+ * it (row_occupied, common.cl): bit (dz + reach) (2 reach + 1) + dy + reach for the row at
+ * (y + dy, z + dz), set where a cell of that row within reach along x holds particles. Built
+ * separably, one work-item per line with a window shifted along it: along y the x_near of the
+ * 2 reach + 1 rows (a byte per cell), then along z those bytes side by side. */
+kernel void grid_row_masks_y(int4 grid_dims, global const uchar *x_near, global uchar *y_bits)
+{
+    int base, stride, length;
+    if (!grid_line(get_global_id(0), grid_dims, 1, &base, &stride, &length)) return;
+    int reach = grid_dims.w;
+    uint window = 0u;                                  /* bit dy + reach: x_near of row y + dy */
+    for (int i = 0; i < mini(reach, length); ++i) window |= (uint)x_near[base + i * stride] << (reach + 1 + i);
+    for (int i = 0; i < length; ++i) {
+        window >>= 1;
+        if (i + reach < length) window |= (uint)x_near[base + (i + reach) * stride] << (2 * reach);
+        y_bits[base + i * stride] = (uchar)window;
+    }
+}
+
+kernel void grid_row_masks(int4 grid_dims, global const uchar *y_bits, global uint *row_masks)
+{
+    int base, stride, length;
+    if (!grid_line(get_global_id(0), grid_dims, 2, &base, &stride, &length)) return;
+    int reach = grid_dims.w, side = 2 * reach + 1;
+    uint window = 0u;                                  /* bits (dz + reach) side + dy + reach */
+    for (int i = 0; i < mini(reach, length); ++i) window |= (uint)y_bits[base + i * stride] << ((reach + 1 + i) * side);
+    for (int i = 0; i < length; ++i) {
+        window >>= side;
+        if (i + reach < length) window |= (uint)y_bits[base + (i + reach) * stride] << (2 * reach * side);
+        row_masks[base + i * stride] = window;
+    }
+}
+
 /* Exclusive prefix sum in place, by chunks of SCAN_CHUNK values per work-item (a define
  * from kernels/constants.py): chunk sums, a (recursive, host-driven) scan of those, then
  * each chunk scanned from its offset. */
