@@ -11,7 +11,8 @@ are read as (2 reach + 1)^2 row blocks clipped to the support ball (common.cl ``
 each starting and ending at the x-slice of its cell that the support's chord reaches
 (``cell_rows``, one uint4 per cell: start, count and the slices' counts, common.cl). Cells half
 the support wide make 40 % of the reads land inside the support, the slices 51 % (a third with
-whole cells as wide as the support).
+whole cells as wide as the support). Each cell's ``row_masks`` says which of those rows hold particles
+within reach along x at all (the others are skipped unread, common.cl rows_near).
 
 The grid covers the region the particles occupy (``occupied_box``): the bounding box when its
 cells fit the cap, else the box left when far outliers, separated from the rest by the widest
