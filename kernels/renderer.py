@@ -158,8 +158,9 @@ class Renderer:
     BYTES_PER_PARTICLE = 72
     # bytes per cell at the peak of the build: count, n_cells + 1 starts, the row index that
     # replaces them (16), flags, importance and its dilation buffer (4 + 4 + 16 + 1 + 4 + 4),
-    # the cell phase (1) and the two uint4 buffers of the neighbourhood filter (32)
-    BYTES_PER_CELL = 66
+    # the cell phase (1), the two uint4 buffers of the neighbourhood filter (32) and the row
+    # masks (4) with their two byte-wide passes (2)
+    BYTES_PER_CELL = 72
 
     def device_memory(self) -> int:
         return int(self.device.context.devices[0].global_mem_size)
