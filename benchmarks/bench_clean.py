@@ -74,7 +74,7 @@ import blender_session  # noqa: E402
 from harness import (covered_rmse, header, load_average, pyplot, save_figure,  # noqa: E402,I001
                      with_foreign_load, write_csv)
 from scenes import PUBLIC_FLUID, PUBLIC_SET, dambreak_scene, wendland_scene  # noqa: E402
-from solver_frame import frame_files_problem, frame_name, import_frame  # noqa: E402
+from solver_frame import import_frame, named_frames  # noqa: E402
 
 blender_session.prepare_user_resources()                 # before bpy
 import bpy  # noqa: E402
@@ -410,15 +410,10 @@ def main(argv=None):
                     help="render.cl's INDEPENDENT_PASSES variant: every pass draws its filter offset and "
                          "march jitter independently (what the passes did before their sequences)")
     args = ap.parse_args(argv)
-    args.files = {}
-    for paths in args.file:
-        problem = frame_files_problem(paths)
-        if problem:
-            ap.error(f"--file: {problem}")
-        name = frame_name(paths)
-        while name in SCENES or name in args.files:          # unique, for the figures' file names
-            name += "_"
-        args.files[name] = paths
+    try:
+        args.files = named_frames(args.file, taken=SCENES)
+    except ValueError as exc:
+        ap.error(str(exc))
     if args.scenes is None:
         args.scenes = [] if args.files else list(SCENES)
     blender_session.enable_extension()

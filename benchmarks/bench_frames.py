@@ -48,7 +48,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tools"))
 import blender_session  # noqa: E402
-from solver_frame import frame_files_problem, frame_name, import_frame  # noqa: E402
+from solver_frame import import_frame, named_frames  # noqa: E402
 
 OUT = ROOT / "benchmarks" / "out"
 STAGES = ("export", "grid", "importance", "rest", "cache", "passes", "write", "other")
@@ -218,9 +218,10 @@ def main():
     if args.seeds < 1:
         ap.error("--seeds must be at least 1")
     sizes = [] if args.sizes == ["none"] else [int(v) for v in args.sizes]
-    for paths in args.file:
-        if frame_files_problem(paths):
-            ap.error(f"--file: {frame_files_problem(paths)}")
+    try:
+        files = named_frames(args.file)
+    except ValueError as exc:
+        ap.error(str(exc))
 
     blender_session.prepare_user_resources()
     import bpy
@@ -230,9 +231,9 @@ def main():
     instrument(clock, image)
     load_before, at_commit = os.getloadavg(), commit()       # before the run: edits during it do not count
     rows_by_size = {}
-    for source in [*sizes, *args.file]:
+    for name, source in [*((None, n) for n in sizes), *files.items()]:
         rows = measure(bpy, clock, image, source, args)
-        label = f"{rows[0]['particles']:,}" if isinstance(source, int) else frame_name(source)
+        label = name or f"{rows[0]['particles']:,}"
         for r in rows:
             r["scene"] = label
         rows_by_size[label] = rows

@@ -71,6 +71,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from harness import code_state, covered_rmse, interleaved, load_average, measure, pyplot, save_figure, with_foreign_load, write_csv  # noqa: E402,I001
 from scenes import SCENES, frame_scene, lattice  # noqa: E402
+from solver_frame import named_frames  # noqa: E402
 from kernels.cache import build_interior_cache  # noqa: E402
 from kernels.constants import CACHE_CELLS  # noqa: E402
 from kernels.renderer import Renderer  # noqa: E402
@@ -556,10 +557,7 @@ def scene_builders(args) -> list:
     are given), then each --file frame (named after its first file, made unique)."""
     scenes = args.scenes if args.scenes is not None else ([] if args.file else list(SCENES))
     out = [(name, SCENES[name]) for name in scenes]
-    for paths in args.file:
-        name = Path(paths[0]).name.split(".")[0]
-        while name in (n for n, _ in out):
-            name += "_"
+    for name, paths in named_frames(args.file, taken=scenes).items():
         out.append((name, lambda scale, paths=paths: frame_scene(paths, scale)))
     return out
 
@@ -578,12 +576,16 @@ def main(argv=None):
     args = ap.parse_args(argv)
     if min(args.repeat, args.gather_rounds, args.profile_rounds) < 1:
         ap.error("--repeat, --gather-rounds and --profile-rounds must be at least 1")
+    try:
+        builders = scene_builders(args)
+    except ValueError as exc:
+        ap.error(str(exc))
     r = Renderer()
     print(f"device: {r.device.label}; code {code_state()}; {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}")
     print(f"load before: {load_average()}")
     print(f"presets: {PRESETS}")
     all_rows, profiles = [], []
-    for name, make in scene_builders(args):
+    for name, make in builders:
         ps, mats, cam, size = make(args.scale)
         grid = r.prepare(ps)
         defines = r.program_defines(grid.kernel, grid.per_particle_support)

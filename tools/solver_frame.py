@@ -27,6 +27,22 @@ def frame_name(paths) -> str:
     return Path(paths[0]).resolve().name.split(".")[0]
 
 
+def named_frames(frames, taken=()) -> dict:
+    """{name: paths} of the benchmarks' --file frames (lists of particle files), each named
+    after its first file and made unique against ``taken`` and the others (the figures' and
+    CSV rows' names); ValueError with the problem of the first frame that is none."""
+    named = {}
+    for paths in frames:
+        problem = frame_files_problem(paths)
+        if problem:
+            raise ValueError(f"--file: {problem}")
+        name = frame_name(paths)
+        while name in taken or name in named:
+            name += "_"
+        named[name] = paths
+    return named
+
+
 def import_frame(paths):
     """Import the particle files ``paths`` of one frame into the current scene (see the module's
     text) and go to their frame; RuntimeError naming them when the importer refuses them (its
@@ -50,15 +66,22 @@ def import_frame(paths):
 
 def frame_showing(scene, wanted: set):
     """The first scene frame at which the scene's particle series show every file of ``wanted``
-    (real paths), the current frame where nothing is a series (a single file), else None."""
+    (real paths), the current frame where nothing is a series (a single file), else None. The
+    frames tried are those of the wanted files' numbers (scene_data/series.py's mapping of a
+    frame to a series step, inverted), each checked with files_for_frame."""
     series = sys.modules[f"{ADDON}.scene_data.series"]
     bound = [o.sph_source for o in scene.objects
              if o.type == "MESH" and o.sph.is_particles and o.sph_source.is_sequence]
     if not bound:
         return scene.frame_current
-    first = min(series.frame_range(seq)[0] for seq in bound)
-    last = max(series.frame_range(seq)[1] for seq in bound)
-    for frame in range(first, last + 1):
+    candidates = set()
+    for seq in bound:
+        first = min(f.number for f in seq.files)
+        for f in seq.files:
+            if os.path.realpath(series.absolute_path(f.path)) in wanted:
+                step = (f.number - first) // max(1, seq.number_step)
+                candidates.add(seq.frame_start + seq.frame_offset + -(-step // max(1, seq.frame_step)))
+    for frame in sorted(candidates):
         shown = {os.path.realpath(p) for seq in bound for p in series.files_for_frame(seq, frame)[0] if p}
         if wanted <= shown:
             return frame
