@@ -71,6 +71,13 @@ def writers():
     def npz(p, pos, vel, rho, typ):
         np.savez(p, positions=pos, velocity=vel, density=rho, type=typ)
 
+    def phantom(p, pos, vel, rho, typ):     # a full dump's usual arrays: x y z (real), h (real*4), itype
+        fw.write_phantom_dump(p, {"x": pos[:, 0].astype(np.float64), "y": pos[:, 1].astype(np.float64),
+                                  "z": pos[:, 2].astype(np.float64), "vx": vel[:, 0], "vy": vel[:, 1],
+                                  "vz": vel[:, 2], "h": np.full(len(pos), 0.012, np.float32),
+                                  "itype": (typ + 1).astype(np.int8)},
+                              {"hfact": 1.2, "massoftype": [1e-3] * 7})
+
     return {
         "ply (binary)": ("bench.ply", ply),
         "vtk (legacy binary)": ("bench.vtk", vtk),
@@ -79,6 +86,7 @@ def writers():
         "bgeo (gzip)": ("bench_gz.bgeo", bgeo_gz),
         "hdf5 (H5Part)": ("bench.h5part", h5),
         "npz": ("bench.npz", npz),
+        "phantom (native dump)": ("bench_00000", phantom),
     }
 
 

@@ -4,6 +4,8 @@ sized to the data). Plain Python: scene_data/looks.py sets them on Blender's pha
 benchmarks build the importer's scenes with them (benchmarks/scenes.py)."""
 from __future__ import annotations
 
+import re
+
 from .scene import PHASE_PRESETS
 
 
@@ -27,20 +29,34 @@ IMPORT_PALETTE = tuple(linear_from_srgb(c) for c in (
 SOLID_WORDS = ("boundary", "bound", "wall", "solid", "obstacle", "rigid", "rb_particle")
 
 
+#: words in a phase name that mean it has no free surface to draw (an astrophysical code's gas
+#: and dust, Phantom's particle types; a multiphase run's air): a volume only, Surface Opacity 0
+VOLUME_WORDS = ("gas", "dust", "star", "dark matter", "bulge", "air", "smoke", "vapour", "vapor")
+
+
 def is_solid_name(name: str) -> bool:
     low = name.lower()
     return any(word in low for word in SOLID_WORDS)
 
 
+def is_volume_name(name: str) -> bool:
+    """Whether ``name`` holds one of VOLUME_WORDS as a word ("gas 2", "dust", not "stardust3"
+    or "chair")."""
+    words = " ".join(re.findall(r"[a-z]+", name.lower()))
+    return any(re.search(rf"\b{word}\b", words) for word in VOLUME_WORDS)
+
+
 def import_look(index: int, name: str, extent: float) -> dict:
     """Material values the importer gives the ``index``-th phase named ``name`` of data
     ``extent`` across (object units): a palette-coloured volume of optical depth ~10 across
-    the data with a visible specular surface (``palette``: 1, a colour was used), or a solid
-    boundary for solid-sounding names."""
+    the data with a visible specular surface (none for names without a free surface,
+    is_volume_name) (``palette``: 1, a colour was used), or a solid boundary for solid-sounding
+    names."""
     if is_solid_name(name):
         return dict(PHASE_PRESETS["SOLID_BOUNDARY"], tf_range="PERCENTILES")
     colour = IMPORT_PALETTE[index % len(IMPORT_PALETTE)]
     absorption = 10.0 / max(extent, 1e-9)
     return dict(visible=True, color=colour, emission=0.6 * absorption, absorption=absorption,
                 scattering=0.0, anisotropy=0.0, surface_color=colour, specular_color=(0.6, 0.6, 0.6),
-                shininess=64.0, surface_opacity=0.35, tf_range="PERCENTILES", palette=1)
+                shininess=64.0, surface_opacity=0.0 if is_volume_name(name) else 0.35,
+                tf_range="PERCENTILES", palette=1)

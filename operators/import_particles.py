@@ -35,7 +35,7 @@ Attributes are set from ``readers.guess_scales`` (1 / an estimate of the bulk de
 rest density, as the solver made them: its scene file's density0, else the phase's median
 density, from a series' later frames where its first has no valid one). Every particle keeps
 its own file density, also in an object that merges several series. Each phase gets a look of
-its own (scene_data.looks.import_look).
+its own (kernels/looks.py import_look).
 
 Solver meshes (``import_meshes``, on by default): files that hold surface cells (VTK legacy,
 VTU, VTP of triangles, quads, polygons) or are STL, OBJ or PLY meshes become mesh objects, not
@@ -67,7 +67,7 @@ from bpy_extras.io_utils import ImportHelper
 
 from ..kernels.particles import ParticleDataError, merge_particles, printable
 from ..readers import SUPPORTED_EXTENSIONS, Scales, complete_rest_densities, frames, guess_scales, split_extension
-from ..readers import meshes
+from ..readers import meshes, phantom
 from ..readers.sequence import FileSequence, frame_number
 from ..readers.sequence import find_sequence as find_any_sequence
 from ..readers.solvers import recognise, splishsplash_body
@@ -79,7 +79,8 @@ from ..readers.support import UnusableSupport
 from ..versioning import SOURCE_VERSION
 from . import scene_setup
 
-FILTER_GLOB = ";".join(f"*{e}" for e in meshes.ALL_EXTENSIONS)
+# Phantom names its dumps without an extension (readers/phantom.py)
+FILTER_GLOB = ";".join([*(f"*{e}" for e in meshes.ALL_EXTENSIONS), phantom.FILE_GLOB])
 # file numbers are stored in 32-bit properties
 MAX_FILE_NUMBER = 2**31 - 1
 # series frames read to estimate the support radius when the first holds fewer than two

@@ -20,10 +20,11 @@ module                files                                   written by
 ``bgeo``              .bgeo (plain or gzip) .bhclassic        SPlisHSPlasH (partio), Houdini
 ``hdf5``              .h5 .hdf5 .h5part (h5py)                H5Part codes, PySPH, Phantom
 ``npz``               .npz .npy                               numpy scripts
+``phantom``           native dumps (``disc_00010``, no ext.)  Phantom, sphNG (tagged)
 ====================  =====================================  ============================
 
 The format is chosen by magic bytes first (``ply``, ``# vtk DataFile``, ``<VTKFile``,
-``\\x89HDF``, ``PK``, ``Bgeo``, gzip ``1f 8b`` holding ``Bgeo``) and by the extension
+``\\x89HDF``, ``PK``, ``Bgeo``, gzip ``1f 8b`` holding ``Bgeo``, Phantom's capture pattern) and by the extension
 only for text tables; ``format=`` forces a reader.
 
 Errors: every problem with a file (missing, a directory, 0 bytes, wrong magic, truncated,
@@ -63,7 +64,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ._particles import ParticleData, ParticleDataError, holds_whole_numbers, printable
-from . import bgeo, budget, delimited, hdf5, npz, ply, vtk_legacy, vtk_xml  # noqa: F401 (budget: API)
+from . import bgeo, budget, delimited, hdf5, npz, phantom, ply, vtk_legacy, vtk_xml  # noqa: F401 (budget: API)
 from ._common import RawParticles, is_smoothing_name, native, normalise_name
 from .guess import (DENSITY_NAMES, MASS_NAMES, PHASE_ATTRIBUTE_NAMES, Scales, complete_rest_densities,
                     guess_phase_attribute, guess_scales)
@@ -84,7 +85,7 @@ __all__ = [
 #: format name -> module
 FORMATS = {
     "ply": ply, "csv": delimited, "vtk": vtk_legacy, "vtk_xml": vtk_xml, "bgeo": bgeo,
-    "hdf5": hdf5, "npz": npz,
+    "hdf5": hdf5, "npz": npz, "phantom": phantom,
 }
 _ALIASES = {"txt": "csv", "vtu": "vtk_xml", "vtp": "vtk_xml", "vts": "vtk_xml",
             "h5": "hdf5", "h5part": "hdf5", "npy": "npz", "bhclassic": "bgeo"}
@@ -163,6 +164,8 @@ def detect_format(path) -> str:
         return "hdf5"
     if head.startswith(npz.MAGIC) or head.startswith(b"PK\x05\x06") or head.startswith(npz.NPY_MAGIC):
         return "npz"
+    if phantom.looks_like(head):
+        return "phantom"
     if head.startswith(bgeo.MAGIC) or head.startswith(b"\x7fNSJb"):
         return "bgeo"
     if head.startswith(bgeo.GZIP_MAGIC):

@@ -43,6 +43,7 @@ from ._particles import ParticleDataError
 from ._common import (RawParticles, columns_to_particles, fail, native, support_from_scalars)
 from .budget import check_attribute_count, check_declared
 from .support import support_from_h
+from . import phantom
 
 EXTENSIONS = (".h5", ".hdf5", ".h5part", ".hdf", ".he5")
 MAGIC = b"\x89HDF\r\n\x1a\n"
@@ -318,25 +319,43 @@ def _phantom(path, f, warnings):
     grp = f["particles"]
     cols = _columns_from_group(path, grp, warnings)
     positions, attributes = _assemble(path, cols, warnings, "particles")
-    support = _h_support(attributes)
     meta = {"format": "phantom-hdf5"}
-    hdr = _child(path, f, "header", warnings) if "header" in f else None
-    if hdr is not None:
-        scal = _scalar_attrs(hdr)
-        try:
-            import h5py
-            if isinstance(hdr, h5py.Group):
-                for k, obj in _children(path, hdr, warnings):
-                    if isinstance(obj, h5py.Dataset) and _readable(path, obj, warnings) and obj.size == 1:
-                        scal[k] = float(np.asarray(obj[()]).reshape(-1)[0])
-        except Exception:  # noqa: BLE001
-            pass
-        if "time" in scal:
-            meta["time"] = scal["time"]
+    header = _phantom_header(path, f, warnings)
+    if "time" in header:
+        meta["time"] = float(header["time"][0])
+    h = attributes.get("h")
+    itype = attributes.get("itype")
+    if h is not None and np.ndim(h) == 1:
+        mass, density = phantom.masses_and_densities(path, h, itype, header.get("massoftype"),
+                                                     header.get("hfact"), attributes.get("apr_level"), warnings)
+        if mass is not None and "mass" not in attributes:
+            attributes["mass"] = mass
+        if density is not None and "density" not in attributes:
+            attributes["density"] = density
+    support = _h_support(attributes)
     if support:
-        meta["support_radius_source"] = "2 x mean(h) (Phantom M4 kernel)"
+        meta["support_radius_source"] = phantom.SUPPORT_SOURCE
+    phase_names = ({int(t): phantom.type_name(int(t), int(header.get("idust", [phantom.DEFAULT_IDUST])[0]))
+                    for t in np.unique(itype)} if itype is not None and np.ndim(itype) == 1 else {})
     return RawParticles(positions=positions, attributes=attributes, support_radius=support,
+                        phase_attribute="itype" if phase_names else None, phase_names=phase_names,
                         metadata=meta)
+
+
+def _phantom_header(path, f, warnings) -> dict:
+    """The ``header`` group's attributes and small datasets as tag -> list of values (the
+    native dumps' form, readers/phantom.py)."""
+    hdr = _child(path, f, "header", warnings) if "header" in f else None
+    if hdr is None:
+        return {}
+    header = {k: [v] for k, v in _scalar_attrs(hdr).items()}
+    import h5py
+    if isinstance(hdr, h5py.Group):
+        for k, obj in _children(path, hdr, warnings):
+            if (isinstance(obj, h5py.Dataset) and _numeric(obj) and obj.size <= 4096
+                    and _readable(path, obj, warnings)):
+                header[k] = np.asarray(obj[()], np.float64).reshape(-1).tolist()
+    return header
 
 
 def _generic(path, grp, f, warnings, fmt):

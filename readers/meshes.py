@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import SUPPORTED_EXTENSIONS, vtk_legacy, vtk_xml
+from . import SUPPORTED_EXTENSIONS, phantom, vtk_legacy, vtk_xml
 from ._particles import ParticleDataError, printable
 from .sequence import FileSequence, find_sequence, split_extension
 
@@ -245,7 +245,9 @@ def series_in(directory, exclude=()) -> list:
     for name in names:
         path = os.path.normpath(os.path.abspath(os.path.join(directory, name)))
         ext = _extension(name)
-        if path in covered or ext not in ALL_EXTENSIONS or ext in FOLDER_SKIP or not os.path.isfile(path):
+        if path in covered or ext in FOLDER_SKIP or not os.path.isfile(path):
+            continue
+        if ext not in ALL_EXTENSIONS and not (ext == "" and phantom.is_dump(path)):
             continue
         seq = find_sequence(path, ALL_EXTENSIONS)
         seq = FileSequence([os.path.normpath(os.path.abspath(p)) for p in seq], seq.frames, seq.pattern)

@@ -22,6 +22,8 @@ DualSPHysics   ``<case>_out/<case>.xml`` (GenCase), VTK/  Z up; Wendland (or cub
 PySPH          HDF5 ``particles/<array>/arrays``          Z up; cubic spline, support 2h, h in the
                                                           file (hdx 1.2 - 1.3 x dx)
 Houdini        any other ``.bgeo``                         Y up
+Phantom        native dumps (readers/phantom.py), HDF5   Z up; M4 cubic spline, support 2h, h in
+               dumps (``particles/xyz``)                  the file; rho = m (hfact / h)^3
 =============  ========================================  ==========================================
 
 Everything else is Z up with PySPH's spacing rule (support 2.6 x spacing, readers/support.py).
@@ -39,7 +41,7 @@ from dataclasses import dataclass
 from ._common import normalise_name
 from .support import SUPPORT_PER_SPACING
 
-SPLISHSPLASH, DUALSPHYSICS, PYSPH, HOUDINI = "SPlisHSPlasH", "DualSPHysics", "PySPH", "Houdini"
+SPLISHSPLASH, DUALSPHYSICS, PYSPH, HOUDINI, PHANTOM = "SPlisHSPlasH", "DualSPHysics", "PySPH", "Houdini", "Phantom"
 MAX_CONFIG_BYTES = 4 << 20             # a scene or case file is a few kB; skip anything big
 
 _SPLISH_NAME = re.compile(r"^(ParticleData_.+_\d+|rb_particle_data_\d+_\d+|rb_data_\d+_\d+)\.(bgeo|vtk)$", re.I)
@@ -313,6 +315,8 @@ def _by_name_or_content(path, metadata: dict, attribute_names) -> tuple[str, str
         return SPLISHSPLASH, f"file name {name}"
     if metadata.get("format") == "pysph":
         return PYSPH, "PySPH particle arrays"
+    if metadata.get("format") in ("phantom", "phantom-hdf5"):
+        return PHANTOM, "Phantom dump"
     names = {normalise_name(n) for n in attribute_names}
     if _DUALSPH_ATTRIBUTES & names and ("idp" in names or _DUALSPH_NAME.match(name)):
         return DUALSPHYSICS, f"attributes {', '.join(sorted(_DUALSPH_ATTRIBUTES & names))}"

@@ -225,6 +225,10 @@ def valid_files(directory, n=40, seed=0):
     add("npz", ".npz", lambda p: np.savez(p, positions=pos, rho=rho))
     add("npz_compressed", ".npz", lambda p: np.savez_compressed(p, x=pos[:, 0], y=pos[:, 1], z=pos[:, 2]))
     add("npy", ".npy", lambda p: np.save(p, pos))
+    add("phantom", "", lambda p: fw.write_phantom_dump(
+        p, {"x": pos[:, 0], "y": pos[:, 1], "z": pos[:, 2], "h": np.full(n, 0.1, np.float32),
+            "itype": np.where(typ == 2, 7, 1).astype(np.int8)},
+        {"hfact": 1.2, "massoftype": [1e-6] * 7}, {"x": np.zeros(1), "y": np.zeros(1), "z": np.zeros(1)}))
     return out
 
 

@@ -392,6 +392,75 @@ def write_hdf5_positions(path, positions, attrs: dict):
             f.create_dataset(k, data=v)
 
 
+# ------------------------------------------------------------------------------ Phantom
+
+def _fortran_record(payload: bytes, order: str) -> bytes:
+    """One Fortran unformatted record: the payload framed by its 4-byte length."""
+    mark = struct.pack(order + "i", len(payload))
+    return mark + payload + mark
+
+
+def write_phantom_dump(path, particles: dict, header: dict, sinks: dict | None = None, order="<",
+                       int_size=4, real_size=8, mpi_blocks=1, file_id="FT:Phantom:fixture"):
+    """A Phantom native dump by Phantom's docs/dumpfile.rst: capture pattern, 100-character
+    file id, the 8-type global header, then ``mpi_blocks`` x (particle block, sink block).
+    ``particles``/``sinks``: tag -> array (int8 -> int*1, int32 -> int*4, float32 -> real*4,
+    float64 -> the default real when it is 8 bytes, else real*8), split evenly over the MPI
+    blocks (sinks repeated in each, as Phantom writes them). ``header``: tag -> int, float or
+    a list of them (arrays repeat their tag); ints are written as default integers and floats
+    as default reals; the block headers' counts are default integers (Phantom's read_block_header).
+    Also the writer of the sarracen-free edge cases (byte order, kinds)."""
+    it, rt = f"{order}i{int_size}", f"{order}f{real_size}"
+    out = [_fortran_record(np.array([60769], it).tobytes() + np.array([60878.0], rt).tobytes()
+                           + np.array([60878, 1, 690706], it).tobytes(), order),
+           _fortran_record(file_id.ljust(100).encode("ascii"), order)]
+    ints = {k: v for k, v in header.items() if isinstance(np.ravel(v)[0], (int, np.integer))}
+    reals = {k: v for k, v in header.items() if k not in ints}
+    for k in range(8):
+        group = ints if k == 0 else reals if k == 5 else {}
+        tags = [t for t, v in group.items() for _ in np.ravel(v)]
+        out.append(_fortran_record(struct.pack(order + "i", len(tags)), order))
+        if tags:
+            values = np.concatenate([np.ravel(v) for v in group.values()]).astype(it if k == 0 else rt)
+            out.append(_fortran_record("".join(t.ljust(16) for t in tags).encode("ascii"), order))
+            out.append(_fortran_record(values.tobytes(), order))
+
+    def kind(a):
+        a = np.asarray(a)
+        if a.dtype == np.int8:
+            return 1, np.dtype(order + "i1")
+        if a.dtype.kind in "iu":
+            return 3, np.dtype(order + "i4")
+        if a.dtype == np.float32 and real_size != 4:
+            return 6, np.dtype(order + "f4")
+        if a.dtype == np.float32 or real_size == 8:
+            return 5, np.dtype(rt)
+        return 7, np.dtype(order + "f8")
+
+    sinks = sinks or {}
+    out.append(_fortran_record(struct.pack(order + "i", 2 * mpi_blocks), order))
+    n = len(next(iter(particles.values())))
+    cuts = np.linspace(0, n, mpi_blocks + 1).astype(int)
+    for b in range(mpi_blocks):
+        blocks = [{t: np.asarray(a)[cuts[b]:cuts[b + 1]] for t, a in particles.items()},
+                  {t: np.asarray(a) for t, a in sinks.items()}]
+        for arrays in blocks:
+            nums = np.zeros(8, np.int64)
+            for a in arrays.values():
+                nums[kind(a)[0]] += 1
+            length = len(next(iter(arrays.values()))) if arrays else 0
+            out.append(_fortran_record(struct.pack(order + "q", length) + nums.astype(it).tobytes(), order))
+        for arrays in blocks:
+            for k in range(8):
+                for t, a in arrays.items():
+                    code, dtype = kind(a)
+                    if code == k:
+                        out.append(_fortran_record(t.ljust(16).encode("ascii"), order))
+                        out.append(_fortran_record(np.asarray(a).astype(dtype).tobytes(), order))
+    with open(path, "wb") as f:
+        f.write(b"".join(out))
+
+
 # ------------------------------------------------------------------------------ solver runs
 # Particle states and the files SPH solvers write around them, following each solver's
 # published conventions (kernels written out here, not taken from the add-on).

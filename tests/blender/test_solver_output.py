@@ -426,3 +426,36 @@ def test_background_render_prints_a_line_per_pass(scene, tmp_path, capfd):
     assert lines[-1].endswith("Remaining 00:00.00")
     clock = sys.modules[ADDON + ".render_engine.progress"].clock
     assert (clock(65.25), clock(3725.5)) == ("01:05.25", "01:02:05.50")
+
+
+# ---------------------------------------------------------------------------------------
+# Phantom's native dumps (readers/phantom.py)
+
+def test_a_phantom_run_imports_as_a_series_of_gas_and_dust_and_renders(scene, tmp_path):
+    rng = np.random.default_rng(8)
+    n = 3000
+    r, phi = rng.uniform(0.5, 2.0, n), rng.uniform(0, 2 * np.pi, n)
+    h = (0.08 * r).astype(np.float32)
+    itype = np.where(np.arange(n) < 2000, 1, 7).astype(np.int8)
+    for k in range(3):                         # disc_00000 ... disc_00002, no extension, as Phantom names them
+        fw.write_phantom_dump(tmp_path / f"disc_{k:05d}",
+                              {"x": r * np.cos(phi + 0.1 * k), "y": r * np.sin(phi + 0.1 * k),
+                               "z": rng.normal(0, 0.05, n), "h": h, "itype": itype},
+                              {"hfact": 1.2, "massoftype": [1e-6, 0, 0, 0, 0, 0, 2e-7], "time": 0.1 * k},
+                              {"x": np.zeros(1), "y": np.zeros(1), "z": np.zeros(1), "m": np.ones(1)})
+    (tmp_path / "disc01.ev").write_text("# time ekin\n0 1\n")
+    path = str(tmp_path / "disc_00001")
+    assert bpy.ops.sph.import_particles(filepath=path) == {"FINISHED"}
+    obj = active()
+    s = obj.sph
+    assert [m.name for m in s.phases] == ["gas", "dust"]
+    assert all(m.surface_opacity == 0 and m.absorption > 0 for m in s.phases)   # no free surface: volumes
+    assert (s.mass_attribute, s.density_attribute) == ("mass", "density")
+    assert tuple(obj.rotation_euler) == (0.0, 0.0, 0.0)                  # Z up
+    assert s.support_radius == pytest.approx(2 * float(np.mean(h)), rel=1e-6)
+    assert s.support_source.startswith("from file: 2 x mean(h) (Phantom M4 kernel)"), s.support_source
+    assert (scene.frame_start, scene.frame_end) == (1, 3)
+    assert len(obj.data.vertices) == n                                   # the sink is not a particle
+    scene.render.film_transparent = True
+    img = render_to_exr(scene, str(tmp_path / "disc.exr"))
+    assert (img[..., 3] > 0.01).mean() > 0.05                            # the disc is in the frame
