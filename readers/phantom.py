@@ -102,8 +102,11 @@ def is_dump(path) -> bool:
         return False
 
 
-#: the file browser's pattern for Phantom's dump names (<prefix>_<5 digits>, no extension)
-FILE_GLOB = "*_[0-9][0-9][0-9][0-9][0-9]"
+#: the file browser's pattern for Phantom's dump names (<prefix>_<5 digits>, no extension):
+#: "_", a digit and 4 more characters, because Blender's filter (BLI_path_extension_check_glob)
+#: cuts each pattern at 15 characters; the reader tells dumps by content anyway
+FILE_GLOB = "*_[0-9]????"
+BLENDER_GLOB_PATTERN_MAX = 15
 
 
 class _Records:

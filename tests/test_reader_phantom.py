@@ -189,3 +189,11 @@ def test_phases_without_a_free_surface_get_no_surface(name, volume):
     from kernels.looks import import_look
     look = import_look(0, name, 1.0)
     assert (look["surface_opacity"] == 0.0) == volume and look["absorption"] > 0
+
+
+def test_the_file_browser_pattern_shows_dump_names_within_blenders_limit():
+    import fnmatch
+    from readers import phantom
+    assert len(phantom.FILE_GLOB) <= phantom.BLENDER_GLOB_PATTERN_MAX        # Blender cuts longer ones
+    assert fnmatch.fnmatch("disc_00010", phantom.FILE_GLOB) and fnmatch.fnmatch("dump_12345", phantom.FILE_GLOB)
+    assert not fnmatch.fnmatch("disc01.ev", phantom.FILE_GLOB) and not fnmatch.fnmatch("disc.in", phantom.FILE_GLOB)

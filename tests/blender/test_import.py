@@ -175,6 +175,11 @@ def test_import_operator_menu_and_file_handler_are_registered(scene):
     assert "menu_func_import" in our_import_menu_entries()
     props = bpy.ops.sph.import_particles.get_rna_type().properties
     assert "*.vtu" in props["filter_glob"].default and "*.h5part" in props["filter_glob"].default
+    # Blender's file browser cuts each pattern at 15 characters (BLI_path_extension_check_glob)
+    import fnmatch
+    patterns = props["filter_glob"].default.split(";")
+    assert max(map(len, patterns)) <= 15
+    assert any(fnmatch.fnmatch("disc_00010", p) for p in patterns)       # Phantom's dumps, no extension
     assert hasattr(bpy.types.Object, "sph_source")
     handlers = [h.__name__ for h in bpy.app.handlers.frame_change_pre]
     assert handlers.count("sph_sequence_frame_change") == 1
