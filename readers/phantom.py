@@ -317,10 +317,10 @@ def _warn_wide_h(path, h: np.ndarray, support: float, warnings: list):
                         "particle, so dense regions are smoother than in Phantom")
 
 
-def read(path, warnings: list, **_options) -> RawParticles:
+def _read_file(path):
+    """(file id, header, particle arrays by tag, sink arrays) of the dump at ``path``."""
     with open(path, "rb") as f:
-        head = f.read(64)
-        kinds = _kinds(head)
+        kinds = _kinds(f.read(64))
         if kinds is None:
             fail(path, "not a Phantom dump: the first record is not Phantom's capture pattern "
                        "(60769, 60878, 690706)")
@@ -335,29 +335,20 @@ def read(path, warnings: list, **_options) -> RawParticles:
         header = _header(rec, types)
         mpi_blocks = int(header.get("nblocks", [1])[0])
         particles, sinks = _read_blocks(rec, types, mpi_blocks)
-    arrays = _joined(path, particles, mpi_blocks)
-    missing = [c for c in "xyz" if c not in arrays]
-    if missing:
-        fail(path, f"no particle positions: array(s) {', '.join(missing)} missing "
-                   f"(arrays: {', '.join(arrays) or 'none'})")
+    return file_id, header, _joined(path, particles, mpi_blocks), sinks
+
+
+def _active(path, arrays: dict, warnings: list) -> dict:
+    """The arrays without the particles Phantom marks inactive (h <= 0: accreted, killed)."""
     h = arrays.get("h")
-    if h is not None:
-        active = h > 0
-        if not active.all():
-            warnings.append(f"{path}: {int((~active).sum()):,} particles with h <= 0 (accreted or "
-                            "killed) left out")
-            arrays = {k: v[active] for k, v in arrays.items()}
-            h = arrays["h"]
-    itype = arrays.get("itype")
-    mass, density = (masses_and_densities(path, h, itype, header.get("massoftype"), header.get("hfact"),
-                                          arrays.get("apr_level"), warnings)
-                     if h is not None else (None, None))
-    positions = np.column_stack([arrays.pop(c) for c in "xyz"])
-    arrays = _vectors(arrays)
-    if mass is not None and "mass" not in arrays:
-        arrays["mass"] = mass
-    if density is not None and "density" not in arrays:
-        arrays["density"] = density
+    if h is None or (h > 0).all():
+        return arrays
+    active = h > 0
+    warnings.append(f"{path}: {int((~active).sum()):,} particles with h <= 0 (accreted or killed) left out")
+    return {k: v[active] for k, v in arrays.items()}
+
+
+def _metadata(path, file_id: str, header: dict, sinks: dict, warnings: list) -> dict:
     metadata = {"format": "phantom", "file_id": file_id,
                 "units": {u: float(header[u][0]) for u in ("udist", "umass", "utime") if u in header}}
     if "time" in header:
@@ -368,6 +359,26 @@ def read(path, warnings: list, **_options) -> RawParticles:
                              "masses": sinks["m"].tolist() if "m" in sinks else None}
         warnings.append(f"{path}: {len(sinks['x'])} sink particle(s) (point masses, no SPH density) "
                         "not imported as particles")
+    return metadata
+
+
+def read(path, warnings: list, **_options) -> RawParticles:
+    file_id, header, arrays, sinks = _read_file(path)
+    missing = [c for c in "xyz" if c not in arrays]
+    if missing:
+        fail(path, f"no particle positions: array(s) {', '.join(missing)} missing "
+                   f"(arrays: {', '.join(arrays) or 'none'})")
+    arrays = _active(path, arrays, warnings)
+    h, itype = arrays.get("h"), arrays.get("itype")
+    mass, density = (masses_and_densities(path, h, itype, header.get("massoftype"), header.get("hfact"),
+                                          arrays.get("apr_level"), warnings)
+                     if h is not None else (None, None))
+    positions = np.column_stack([arrays.pop(c) for c in "xyz"])
+    arrays = _vectors(arrays)
+    for name, values in (("mass", mass), ("density", density)):
+        if values is not None and name not in arrays:
+            arrays[name] = values
+    metadata = _metadata(path, file_id, header, sinks, warnings)
     support = support_from_h(h) if h is not None else None
     if support is not None:
         metadata["support_radius_source"] = SUPPORT_SOURCE
