@@ -3,11 +3,15 @@
 
     .venv313/bin/python benchmarks/bench_series.py [--frames 20] [--count 1000000]
         [--format ply|npz] [--resolution 384 384] [--samples 1] [--preset FAST] [--repeat 2]
+        [--file PATH [PATH ...]]
 
 Writes a numbered series (``--count`` particles per file, moving from frame to frame, with a
 velocity attribute) to a temporary folder, imports it as a time series into a fresh Blender
 session (the extension installed as Blender installs it) and renders it, configurations
-interleaved ``--repeat`` times:
+interleaved ``--repeat`` times. ``--file`` takes a series of your own solver output instead:
+the particle files of its first frame to render (one per series: a solver's fluids), imported
+with every default as File > Import does (tools/solver_frame.py: the series, the solver's
+meshes, Set Up Scene's camera and sun), ``--frames`` frames from there on:
 
 * ``single frames (sum)``: each frame on its own, as a user renders one frame: nothing cached,
   nothing read or built ahead, ``frame_set`` (the file read) + ``render(write_still=True)``;
@@ -66,6 +70,8 @@ def main():
     ap.add_argument("--samples", type=int, default=1)
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--preset", default="FAST")
+    ap.add_argument("--file", nargs="+", type=Path, metavar="PATH",
+                    help="the particle files of the first frame of your own series (instead of the written one)")
     args = ap.parse_args()
     if args.repeat < 1 or args.frames < 1:
         ap.error("--repeat and --frames must be at least 1")
@@ -80,26 +86,36 @@ def main():
     cache = sys.modules[blender_session.ADDON + ".render_engine.particle_cache"]
     bpy.ops.wm.read_homefile(use_empty=True)
     scene = bpy.context.scene
-    scene.render.engine = "SPH_STOCHASTIC"
-    scene.render.resolution_x, scene.render.resolution_y = args.resolution
-    scene.render.resolution_percentage = 100
-    scene.render.film_transparent = True
-    scene.sph.samples = args.samples
-    scene.sph.preset = args.preset
     print(load_average())
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        first = write_series(tmp, args.frames, args.count, args.format)
-        bpy.ops.sph.import_particles(filepath=str(first))
-        obj = next(o for o in scene.objects if o.sph.is_particles)
-        cam = bpy.data.objects.new("cam", bpy.data.cameras.new("cam"))
-        cam.location, cam.rotation_euler = (0.5, -2.2, 0.5), (1.5708, 0, 0)
-        scene.collection.objects.link(cam)
-        scene.camera = cam
-        start = obj.sph_source.frame_start
+        if args.file:
+            from solver_frame import import_frame
+            import_frame(args.file)                        # the importer's scene, at the files' frame
+            start = scene.frame_current
+            frames = min(args.frames, scene.frame_end - start + 1)
+            if frames < args.frames:
+                print(f"the series has {frames} frames from {start} on (--frames {args.frames})")
+            args.frames = frames
+            what = f"{', '.join(p.name for p in args.file)} and the {frames - 1} frames after"
+        else:
+            first = write_series(tmp, args.frames, args.count, args.format)
+            bpy.ops.sph.import_particles(filepath=str(first))
+            cam = bpy.data.objects.new("cam", bpy.data.cameras.new("cam"))
+            cam.location, cam.rotation_euler = (0.5, -2.2, 0.5), (1.5708, 0, 0)
+            scene.collection.objects.link(cam)
+            scene.camera = cam
+            start = next(o for o in scene.objects if o.sph.is_particles).sph_source.frame_start
+            what = args.format.upper()
         scene.frame_start, scene.frame_end = start, start + args.frames - 1
+        scene.render.engine = "SPH_STOCHASTIC"
+        scene.render.resolution_x, scene.render.resolution_y = args.resolution
+        scene.render.resolution_percentage = 100
+        scene.render.film_transparent = True
+        scene.sph.samples = args.samples
+        scene.sph.preset = args.preset
         scene.render.image_settings.file_format = "PNG"
-        n = len(obj.data.vertices)
+        n = sum(len(o.data.vertices) for o in scene.objects if o.type == "MESH" and o.sph.is_particles)
 
         def cold(read_ahead: bool, grid_ahead: bool):
             frames_module.wait_for_read_ahead()
@@ -143,7 +159,7 @@ def main():
 
     device = engine.get_renderer(None).device
     print(header(device.label) + f"; the device {'is' if device.runs_on_host else 'is not'} the host's CPU")
-    print(f"{args.frames} frames of {n:,} particles ({args.format.upper()}), {args.resolution[0]}x{args.resolution[1]} px, "
+    print(f"{args.frames} frames of {n:,} particles (the first; {what}), {args.resolution[0]}x{args.resolution[1]} px, "
           f"{args.samples} pass(es), transparent film; medians of {args.repeat} interleaved runs")
     print(f"{'configuration':<28} {'wall s':>8} {'CPU s':>8} {'s/frame':>8} {'frames/min':>11} {'others cores':>13} "
           f"{'grids ahead':>12}")
@@ -156,7 +172,7 @@ def main():
         ahead = min(r.value for r in rs)               # grids built ahead and used, of the frames
         print(f"{name:<28} {wall:>8.2f} {cpu:>8.2f} {wall / args.frames:>8.3f} {fpm:>11.2f} {foreign:>13.2f} "
               f"{ahead:>7}/{args.frames}")
-        rows.append({"configuration": name, "frames": args.frames, "particles": n, "format": args.format,
+        rows.append({"configuration": name, "frames": args.frames, "particles": n, "format": what,
                      "width": args.resolution[0], "height": args.resolution[1], "samples": args.samples,
                      "wall_s": round(wall, 3), "cpu_s": round(cpu, 3), "frames_per_minute": round(fpm, 3),
                      "foreign_cores": round(foreign, 2), "grids_ahead_used": ahead, "runs": len(rs)})

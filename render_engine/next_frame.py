@@ -19,8 +19,11 @@ particles. It is speculation and never decides what is drawn: frame N+1's render
 always and takes the prepared grid only when that export is bit for bit the ParticleSet the
 grid was built from (particle_cache.same_grid_input) and the kernel and importance settings are
 the same; otherwise the prepared grid is dropped and the frame builds its own. Scenes the
-prediction does not cover (several SPH objects, several series merged into one object,
-modifiers, transfer functions, a frame whose file does not change) are not prepared ahead.
+prediction does not cover (several SPH objects, modifiers, transfer functions, a frame whose
+files do not change, a frame where a series of a merged object has no file) are not prepared
+ahead. Several series merged into one object (a solver's fluids, one file each) are predicted
+as the series handler merges them (scene_data/series.py ``_load``: every series' file, a phase
+each, kernels/particles.py merge_particles).
 
 Thread rules: the worker touches no bpy (everything it needs of the scene is copied on the
 main thread in ``start``, once frame N's grid is in place) and uses its own command queue and its
@@ -49,7 +52,7 @@ PREPARE_AHEAD = None
 @dataclass
 class _Job:
     key: tuple                      # the grid cache key (renderer, kernel, bins, iterations)
-    path: str
+    paths: tuple                    # the next frame's file of each series
     future: object
     stop: threading.Event
 
@@ -111,9 +114,9 @@ def _snapshot(obj):
 
 
 def next_file(scene, depsgraph):
-    """(evaluated object, file, read option) of the frame an animation renders after this
-    one (skipping those No Overwrite skips), or None where the prediction does not cover the
-    scene or the file stays the same."""
+    """(evaluated object, (file of each series), read option) of the frame an animation renders
+    after this one (skipping those No Overwrite skips), or None where the prediction does not
+    cover the scene, a series has no file there or the files stay the same."""
     from ..scene_data.series import files_for_frame
     from .scene_export import sph_objects
     step, render = max(1, scene.frame_step), scene.render
@@ -130,13 +133,13 @@ def next_file(scene, depsgraph):
     obj = objects[0]
     original = obj.original
     seq = getattr(original, "sph_source", None)
-    if (obj.type != "MESH" or seq is None or not seq.is_sequence or seq.series_count != 1 or len(original.modifiers)
+    if (obj.type != "MESH" or seq is None or not seq.is_sequence or len(original.modifiers)
             or any(row.use_transfer for row in original.sph.phases)):
         return None
-    path = files_for_frame(seq, following)[0][0]
-    if path is None or path == seq.loaded_path:
+    paths = tuple(files_for_frame(seq, following)[0])
+    if None in paths or ";".join(paths) == seq.loaded_path:     # series_update's record of what it shows
         return None
-    return obj, path, seq.read_phase
+    return obj, paths, seq.read_phase
 
 
 def fits_twice(renderer, grid) -> bool:
@@ -177,15 +180,15 @@ class NextFrame:
             found = None
         if found is None:
             return None
-        obj, path, read_phase = found
+        obj, paths, read_phase = found
         snapshot = _snapshot(obj)
         _renderer_key, kernel, bins, iterations = key
         stop = threading.Event()
         if self._executor is None:
             self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sph-next-frame")
-        future = self._executor.submit(_prepare, renderer, snapshot, path, read_phase, kernel, bins, iterations,
+        future = self._executor.submit(_prepare, renderer, snapshot, paths, read_phase, kernel, bins, iterations,
                                        cache_cells, stop)
-        self.job = _Job(key, path, future, stop)
+        self.job = _Job(key, paths, future, stop)
         return self.job
 
     @staticmethod
@@ -225,7 +228,16 @@ class NextFrame:
             self._executor = None
 
 
-def _prepare(renderer, snapshot, path, read_phase, kernel, bins, iterations, cache_cells, stop):
+def frame_data(paths, read_phase):
+    """The decoded particles the series handler writes into the mesh for the files ``paths``
+    (one per series, none missing): the file's, or the series merged a phase each."""
+    from ..kernels.particles import merge_particles
+    from ..readers import frames
+    parts = [frames.load_frame(path, read_phase, warnings=[]) for path in paths]
+    return parts[0] if len(parts) == 1 else merge_particles(parts, phase_values=list(range(len(parts))))
+
+
+def _prepare(renderer, snapshot, paths, read_phase, kernel, bins, iterations, cache_cells, stop):
     """The worker: decode (through the read-ahead's cache), predict, build. (predicted
     ParticleSet, grid) or None; never raises (the frame then builds its own grid)."""
     import pyopencl as cl
@@ -233,9 +245,8 @@ def _prepare(renderer, snapshot, path, read_phase, kernel, bins, iterations, cac
     from ..kernels.cache import build_interior_cache
     from ..kernels.device import Device
     from ..kernels.renderer import Renderer
-    from ..readers import frames
     try:
-        data = frames.load_frame(path, read_phase, warnings=[])
+        data = frame_data(paths, read_phase)
         if stop.is_set() or data.count == 0:
             return None
         predicted = predicted_particles(snapshot, data)

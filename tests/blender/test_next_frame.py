@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from conftest import ADDON, read_exr
-from test_import_series import imported_series
+from test_import_series import importer, imported_series, write_fluid_series
+from conftest import add_camera
 
 FRAMES = 4
 
@@ -87,7 +88,7 @@ def test_the_prediction_is_the_export_of_the_frame(scene, series):
     predicted = next_frame.predicted_particles(next_frame._snapshot(obj), frames.load_frame(path))
     assert module("render_engine.particle_cache").same_grid_input(predicted, exported.particles)
     scene.frame_set(1)
-    assert next_frame.next_file(scene, depsgraph)[1] == path     # what frame 1 prepares
+    assert next_frame.next_file(scene, depsgraph)[1] == (path,)  # what frame 1 prepares
     scene.frame_set(FRAMES)
     assert next_frame.next_file(scene, bpy.context.evaluated_depsgraph_get()) is None    # the last frame
 
@@ -126,3 +127,50 @@ def test_no_grid_is_prepared_ahead_where_two_do_not_fit_the_device(scene, series
     monkeypatch.setattr(type(renderer), "device_memory", lambda self: int(1.5 * need / 0.9))   # one fits
     _, c = render_animation(scene, tmp_path / "a", True)
     assert c["grids_ahead"] == 0 and c["grid_builds"] == FRAMES
+
+
+@pytest.fixture
+def fluids(scene, tmp_path):
+    """Three fluids, one series each (a solver's output), imported together: one object, a
+    phase per series, FRAMES frames; a gap in the third series at frame 3."""
+    paths = [write_fluid_series(tmp_path, name, [700] * FRAMES, (0.3 + 0.45 * k, 0.0, 0.3), 11 + k)[0]
+             for k, name in enumerate(("Water", "Oil", "Honey"))]
+    scene.frame_start, scene.frame_end = 1, FRAMES
+    scene.frame_set(1)
+    obj = importer()(bpy.context, [p[0] for p in paths])
+    assert obj.sph_source.series_count == 3
+    add_camera(scene)
+    module("render_engine.particle_cache").reset_counters()
+    yield obj, paths
+    module("render_engine.next_frame").PREPARE_AHEAD = None
+    module("render_engine").final_grids.release()
+
+
+def test_merged_series_are_predicted_as_the_series_handler_merges_them(scene, fluids, tmp_path):
+    obj, paths = fluids
+    next_frame = module("render_engine.next_frame")
+    scene.frame_set(2)
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    exported = module("render_engine.scene_export").export_particles(depsgraph)
+    evaluated = next(iter(module("render_engine.scene_export").sph_objects(depsgraph)))
+    files = tuple(p[1] for p in paths)
+    predicted = next_frame.predicted_particles(next_frame._snapshot(evaluated), next_frame.frame_data(files, "AUTO"))
+    assert module("render_engine.particle_cache").same_grid_input(predicted, exported.particles)
+    assert len(set(exported.particles.phase_values)) == 3
+
+    ahead, c = render_animation(scene, tmp_path / "a", True)
+    assert c["grids_ahead"] == FRAMES - 1 and c["grids_ahead_used"] == FRAMES - 1 and c["grid_builds"] == 1
+    own, _ = render_animation(scene, tmp_path / "b", False)
+    for a, b in zip(ahead, own):
+        assert np.array_equal(a, b)                             # bit-identical frames
+
+
+def test_a_gap_in_one_series_is_not_prepared_ahead(scene, fluids, tmp_path):
+    import os
+    obj, paths = fluids
+    os.remove(paths[2][2])                                      # Honey has no file at frame 3
+    ahead, c = render_animation(scene, tmp_path / "a", True)
+    assert c["grids_ahead"] == FRAMES - 2 and c["grids_ahead_used"] == FRAMES - 2
+    own, _ = render_animation(scene, tmp_path / "b", False)
+    for a, b in zip(ahead, own):
+        assert np.array_equal(a, b)
