@@ -23,9 +23,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shutil
 from pathlib import Path
+
+from splishsplash_shipped import run_scene, shipped_file
 
 FLUIDS = (("heavy", 1000.0, (-1.95, 0.02, -0.95), (-1.05, 1.40, 0.95)),     # a column at the left end
           ("medium", 500.0, (1.05, 0.02, -0.95), (1.95, 1.40, 0.95)),       # one at the right end
@@ -54,32 +55,18 @@ def scene(radius: float, box_obj: str) -> dict:
     }
 
 
-def shipped_box() -> Path:
-    """The UnitBox.obj the bindings ship with their example scenes."""
-    import pysplishsplash
-    here = Path(pysplishsplash.__file__).resolve().parent
-    for place in (here, *here.parents[:4]):
-        for found in place.glob("**/data/models/UnitBox.obj"):
-            return found
-    raise FileNotFoundError(f"no data/models/UnitBox.obj near {here}: is pysplishsplash installed?")
-
-
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("out", type=Path)
     ap.add_argument("--radius", type=float, default=0.017, help="particle radius, m (support = 4 x radius)")
     ap.add_argument("--stop", type=float, default=1.5, help="simulated seconds")
     args = ap.parse_args(argv)
-    import pysplishsplash as sph
     (args.out / "scene").mkdir(parents=True, exist_ok=True)
     box = args.out / "scene" / "UnitBox.obj"
-    shutil.copyfile(shipped_box(), box)
+    shutil.copyfile(shipped_file("models/UnitBox.obj"), box)
     path = args.out / "scene" / "MultiFluidDamBreak.json"
     path.write_text(json.dumps(scene(args.radius, box.name), indent=2))
-    base = sph.Exec.SimulatorBase()
-    base.init(sceneFile=str(path), useGui=False, outputDir=str(args.out), stopAt=args.stop, initialPause=False)
-    base.run()
-    print(f"wrote {args.out / 'partio'} ({len(os.listdir(args.out / 'partio'))} files)")
+    run_scene(path, args.out, args.stop)
 
 
 if __name__ == "__main__":
