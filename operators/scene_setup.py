@@ -51,7 +51,9 @@ def _local_boxes(obj, notes):
     boxes = []
     for f in files:
         try:
-            pos = frames.load_frame(series.absolute_path(f.path), seq.read_phase).positions
+            # its warnings are the series' own, said when a frame shows them (series.py), not
+            # once per framed file here
+            pos = frames.load_frame(series.absolute_path(f.path), seq.read_phase, warnings=[]).positions
         except Exception:  # noqa: BLE001 - a bad frame is reported when it is shown
             continue
         if len(pos):

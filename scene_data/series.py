@@ -151,6 +151,22 @@ def frame_range(seq) -> tuple[int, int]:
     return start, start + max(0, -(-(n - 1) // max(1, seq.frame_step)))
 
 
+# (object, its series' first file, reader warning without its file's path) already printed:
+# what a solver writes into every frame (Phantom's sink particles, a wide range of smoothing
+# lengths) is said once, at the first frame that has it, not once per frame of an animation
+_said: set = set()
+_SAID_MAX = 10_000
+
+
+def _first_time(key: tuple) -> bool:
+    if key in _said:
+        return False
+    if len(_said) >= _SAID_MAX:
+        _said.clear()
+    _said.add(key)
+    return True
+
+
 def _load(obj, paths, number):
     """The particles of one frame (series merged, one phase each) or None, the problems,
     and the paths that loaded ('' for the others)."""
@@ -171,7 +187,8 @@ def _load(obj, paths, number):
         values.append(s)
         loaded[-1] = path
         for w in reader_warnings:
-            print(printable(f"Warning: SPH sequence '{obj.name}': {w}"))
+            if _first_time((obj.name, seq.files[0].path if len(seq.files) else "", w.replace(path, ""))):
+                print(printable(f"Warning: SPH sequence '{obj.name}': {w}"))
     if seq.series_count == 1 or not parts:
         return (parts[0] if parts else None), problems, loaded
     data = merge_particles(parts, phase_values=values)

@@ -431,19 +431,26 @@ def test_background_render_prints_a_line_per_pass(scene, tmp_path, capfd):
 # ---------------------------------------------------------------------------------------
 # Phantom's native dumps (readers/phantom.py)
 
-def test_a_phantom_run_imports_as_a_series_of_gas_and_dust_and_renders(scene, tmp_path):
+def phantom_run(tmp_path, n=3000, frames=3):
+    """disc_00000 ... as Phantom names its dumps (no extension): a gas and dust disc and a sink;
+    (the smoothing lengths, the types)."""
     rng = np.random.default_rng(8)
-    n = 3000
     r, phi = rng.uniform(0.5, 2.0, n), rng.uniform(0, 2 * np.pi, n)
     h = (0.08 * r).astype(np.float32)
-    itype = np.where(np.arange(n) < 2000, 1, 7).astype(np.int8)
-    for k in range(3):                         # disc_00000 ... disc_00002, no extension, as Phantom names them
+    itype = np.where(np.arange(n) < 2 * n // 3, 1, 7).astype(np.int8)
+    for k in range(frames):
         fw.write_phantom_dump(tmp_path / f"disc_{k:05d}",
                               {"x": r * np.cos(phi + 0.1 * k), "y": r * np.sin(phi + 0.1 * k),
                                "z": rng.normal(0, 0.05, n), "h": h, "itype": itype},
                               {"hfact": 1.2, "massoftype": [1e-6, 0, 0, 0, 0, 0, 2e-7], "time": 0.1 * k},
                               {"x": np.zeros(1), "y": np.zeros(1), "z": np.zeros(1), "m": np.ones(1)})
     (tmp_path / "disc01.ev").write_text("# time ekin\n0 1\n")
+    return h, itype
+
+
+def test_a_phantom_run_imports_as_a_series_of_gas_and_dust_and_renders(scene, tmp_path):
+    n = 3000
+    h, _ = phantom_run(tmp_path, n)
     path = str(tmp_path / "disc_00001")
     assert bpy.ops.sph.import_particles(filepath=path) == {"FINISHED"}
     obj = active()
@@ -459,3 +466,26 @@ def test_a_phantom_run_imports_as_a_series_of_gas_and_dust_and_renders(scene, tm
     scene.render.film_transparent = True
     img = render_to_exr(scene, str(tmp_path / "disc.exr"))
     assert (img[..., 3] > 0.01).mean() > 0.05                            # the disc is in the frame
+
+
+
+def test_what_every_frame_of_a_series_holds_is_said_once(scene, tmp_path, capfd):
+    import warnings
+    frames = addon().readers.frames
+    phantom_run(tmp_path, n=500, frames=4)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert bpy.ops.sph.import_particles(filepath=str(tmp_path / "disc_00000")) == {"FINISHED"}
+    # Set Up Scene reads every frame to frame the camera: it says nothing of each file
+    assert not [w for w in caught if "sink particle" in str(w.message)]
+    read_ahead = frames.READ_AHEAD
+    frames.READ_AHEAD = False
+    try:
+        frames.clear_cache()
+        capfd.readouterr()
+        for frame in (1, 2, 3, 4):                       # every frame decoded while it is shown
+            scene.frame_set(frame)
+        printed = capfd.readouterr().out
+    finally:
+        frames.READ_AHEAD = read_ahead
+    assert printed.count("sink particle") == 1 and "disc_00001" in printed     # the first frame that has it
