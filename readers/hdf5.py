@@ -323,20 +323,10 @@ def _phantom(path, f, warnings):
     header = _phantom_header(path, f, warnings)
     if "time" in header:
         meta["time"] = float(header["time"][0])
-    h = attributes.get("h")
-    itype = attributes.get("itype")
-    if h is not None and np.ndim(h) == 1:
-        mass, density = phantom.masses_and_densities(path, h, itype, header.get("massoftype"),
-                                                     header.get("hfact"), attributes.get("apr_level"), warnings)
-        if mass is not None and "mass" not in attributes:
-            attributes["mass"] = mass
-        if density is not None and "density" not in attributes:
-            attributes["density"] = density
+    attributes, phase_names = phantom.with_header_values(path, attributes, header, warnings)
     support = _h_support(attributes)
     if support:
         meta["support_radius_source"] = phantom.SUPPORT_SOURCE
-    phase_names = ({int(t): phantom.type_name(int(t), int(header.get("idust", [phantom.DEFAULT_IDUST])[0]))
-                    for t in np.unique(itype)} if itype is not None and np.ndim(itype) == 1 else {})
     return RawParticles(positions=positions, attributes=attributes, support_radius=support,
                         phase_attribute="itype" if phase_names else None, phase_names=phase_names,
                         metadata=meta)

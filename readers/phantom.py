@@ -369,25 +369,36 @@ def read(path, warnings: list, **_options) -> RawParticles:
         fail(path, f"no particle positions: array(s) {', '.join(missing)} missing "
                    f"(arrays: {', '.join(arrays) or 'none'})")
     arrays = _active(path, arrays, warnings)
-    h, itype = arrays.get("h"), arrays.get("itype")
-    mass, density = (masses_and_densities(path, h, itype, header.get("massoftype"), header.get("hfact"),
-                                          arrays.get("apr_level"), warnings)
-                     if h is not None else (None, None))
     positions = np.column_stack([arrays.pop(c) for c in "xyz"])
-    arrays = _vectors(arrays)
-    for name, values in (("mass", mass), ("density", density)):
-        if values is not None and name not in arrays:
-            arrays[name] = values
+    arrays, phase_names = with_header_values(path, _vectors(arrays), header, warnings)
     metadata = _metadata(path, file_id, header, sinks, warnings)
+    h = arrays.get("h")
     support = support_from_h(h) if h is not None else None
     if support is not None:
         metadata["support_radius_source"] = SUPPORT_SOURCE
         _warn_wide_h(path, h, support, warnings)
-    phase_names = {}
-    if itype is not None:
-        arrays["itype"] = itype.astype(np.int32)
-        idust = int(header.get("idust", [DEFAULT_IDUST])[0])
-        phase_names = {int(t): type_name(int(t), idust) for t in np.unique(itype)}
     return RawParticles(positions=positions, attributes=arrays, support_radius=support,
-                        phase_attribute="itype" if itype is not None else None,
+                        phase_attribute="itype" if phase_names else None,
                         phase_names=phase_names, metadata=metadata)
+
+
+def with_header_values(path, arrays: dict, header: dict, warnings: list) -> tuple[dict, dict]:
+    """(the particle arrays with what Phantom keeps in the header added: each particle's
+    ``mass`` and ``density`` where the file has none, ``itype`` as int32; the phase names of the
+    types present). ``header``: tag -> list of values (a native dump's, or an HDF5 dump's header
+    group, readers/hdf5.py)."""
+    arrays = dict(arrays)
+    h, itype = arrays.get("h"), arrays.get("itype")
+    if itype is not None and np.ndim(itype) != 1:
+        itype = None
+    if h is not None and np.ndim(h) == 1:
+        derived = masses_and_densities(path, h, itype, header.get("massoftype"), header.get("hfact"),
+                                       arrays.get("apr_level"), warnings)
+        for name, values in zip(("mass", "density"), derived):
+            if values is not None and name not in arrays:
+                arrays[name] = values
+    if itype is None:
+        return arrays, {}
+    arrays["itype"] = np.asarray(itype).astype(np.int32)
+    idust = int(header.get("idust", [DEFAULT_IDUST])[0])
+    return arrays, {int(t): type_name(int(t), idust) for t in np.unique(itype)}
