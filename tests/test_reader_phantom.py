@@ -197,3 +197,20 @@ def test_the_file_browser_pattern_shows_dump_names_within_blenders_limit():
     assert len(phantom.FILE_GLOB) <= phantom.BLENDER_GLOB_PATTERN_MAX        # Blender cuts longer ones
     assert fnmatch.fnmatch("disc_00010", phantom.FILE_GLOB) and fnmatch.fnmatch("dump_12345", phantom.FILE_GLOB)
     assert not fnmatch.fnmatch("disc01.ev", phantom.FILE_GLOB) and not fnmatch.fnmatch("disc.in", phantom.FILE_GLOB)
+
+
+def test_small_dumps_and_mhd_blocks(tmp_path):
+    p = disc(250)
+    small = {c: p[c].astype(np.float32) for c in "xyz"} | {"h": p["h"]}       # a small dump: real*4 only
+    path = tmp_path / "disc_00001"
+    fw.write_phantom_dump(path, small, {"hfact": HFACT, "massoftype": [1e-6] * 7}, file_id="ST:Phantom:small")
+    d = read_particles_ex(path).data
+    np.testing.assert_array_equal(d.positions, np.column_stack([small[c] for c in "xyz"]))
+    assert d.support_radius == pytest.approx(2 * float(np.mean(p["h"])), rel=1e-6)
+    b = np.random.default_rng(2).normal(size=(250, 3))
+    path = tmp_path / "mhd_00001"
+    fw.write_phantom_dump(path, p, {"hfact": HFACT, "massoftype": [1e-6] * 7},
+                          mhd={"Bx": b[:, 0], "By": b[:, 1], "Bz": b[:, 2]})
+    d = read_particles_ex(path).data
+    np.testing.assert_array_equal(d.attributes["B"], b)                # the MHD block's arrays, as a vector
+    np.testing.assert_array_equal(d.attributes["h"], p["h"])

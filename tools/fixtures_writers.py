@@ -401,7 +401,7 @@ def _fortran_record(payload: bytes, order: str) -> bytes:
 
 
 def write_phantom_dump(path, particles: dict, header: dict, sinks: dict | None = None, order="<",
-                       int_size=4, real_size=8, mpi_blocks=1, file_id="FT:Phantom:fixture"):
+                       int_size=4, real_size=8, mpi_blocks=1, file_id="FT:Phantom:fixture", mhd: dict | None = None):
     """A Phantom native dump by Phantom's docs/dumpfile.rst: capture pattern, 100-character
     file id, the 8-type global header, then ``mpi_blocks`` x (particle block, sink block).
     ``particles``/``sinks``: tag -> array (int8 -> int*1, int32 -> int*4, float32 -> real*4,
@@ -409,6 +409,8 @@ def write_phantom_dump(path, particles: dict, header: dict, sinks: dict | None =
     blocks (sinks repeated in each, as Phantom writes them). ``header``: tag -> int, float or
     a list of them (arrays repeat their tag); ints are written as default integers and floats
     as default reals; the block headers' counts are default integers (Phantom's read_block_header).
+    ``mhd``: tag -> per-particle array written as Phantom's MHD runs do, in a fourth array length
+    after an empty third one.
     Also the writer of the sarracen-free edge cases (byte order, kinds)."""
     it, rt = f"{order}i{int_size}", f"{order}f{real_size}"
     out = [_fortran_record(np.array([60769], it).tobytes() + np.array([60878.0], rt).tobytes()
@@ -438,12 +440,15 @@ def write_phantom_dump(path, particles: dict, header: dict, sinks: dict | None =
         return 7, np.dtype(order + "f8")
 
     sinks = sinks or {}
-    out.append(_fortran_record(struct.pack(order + "i", 2 * mpi_blocks), order))
+    lengths = 4 if mhd else 2
+    out.append(_fortran_record(struct.pack(order + "i", lengths * mpi_blocks), order))
     n = len(next(iter(particles.values())))
     cuts = np.linspace(0, n, mpi_blocks + 1).astype(int)
     for b in range(mpi_blocks):
         blocks = [{t: np.asarray(a)[cuts[b]:cuts[b + 1]] for t, a in particles.items()},
                   {t: np.asarray(a) for t, a in sinks.items()}]
+        if mhd:
+            blocks += [{}, {t: np.asarray(a)[cuts[b]:cuts[b + 1]] for t, a in mhd.items()}]
         for arrays in blocks:
             nums = np.zeros(8, np.int64)
             for a in arrays.values():
