@@ -17,7 +17,8 @@ sequential file: every record is framed by its byte length, 4 bytes before and a
    SPH particles, 2 the sink particles, further ones (MHD) particle arrays again.
 
 What is imported: the SPH particles, every per-particle array an attribute (``vx, vy, vz``
-as the vector ``velocity``, other ``<p>x, <p>y, <p>z`` triples as ``<p>``), ``itype`` the
+as the vector ``velocity``, other ``<p>x, <p>y, <p>z`` triples as ``<p>``, as
+_common.columns_to_particles groups every table's columns), ``itype`` the
 phase (named gas, boundary, star, dark matter, bulge, dust), and, from the header, each
 particle's ``mass`` (``massoftype`` of its type, halved per APR level) and its ``density``
 from Phantom's rho(h) = m (hfact / h)^3. Particles with h <= 0 (accreted onto a sink, or
@@ -41,7 +42,7 @@ import os
 
 import numpy as np
 
-from ._common import RawParticles, fail, native, unique_name
+from ._common import RawParticles, columns_to_particles, fail, native, unique_name
 from .budget import check_attribute_count, check_declared
 from .support import SUPPORT_PER_H, support_from_h
 
@@ -293,20 +294,6 @@ def masses_and_densities(path, h: np.ndarray, itype: np.ndarray | None, massofty
     return mass, mass * (q * q * q)
 
 
-def _vectors(arrays: dict) -> dict:
-    """``<p>x, <p>y, <p>z`` triples as one (N, 3) attribute (``velocity`` for v)."""
-    out = dict(arrays)
-    for name in list(arrays):
-        if len(name) < 2 or not name.endswith("x"):
-            continue
-        p = name[:-1]
-        parts = [f"{p}{c}" for c in "xyz"]
-        if all(q in out and out[q].ndim == 1 for q in parts):
-            vector = np.column_stack([out.pop(q) for q in parts])
-            out[unique_name("velocity" if p == "v" else p, out)] = vector
-    return out
-
-
 def _warn_wide_h(path, h: np.ndarray, support: float, warnings: list):
     if len(h) < 2:
         return
@@ -364,13 +351,12 @@ def _metadata(path, file_id: str, header: dict, sinks: dict, warnings: list) -> 
 
 def read(path, warnings: list, **_options) -> RawParticles:
     file_id, header, arrays, sinks = _read_file(path)
-    missing = [c for c in "xyz" if c not in arrays]
-    if missing:
-        fail(path, f"no particle positions: array(s) {', '.join(missing)} missing "
-                   f"(arrays: {', '.join(arrays) or 'none'})")
     arrays = _active(path, arrays, warnings)
-    positions = np.column_stack([arrays.pop(c) for c in "xyz"])
-    arrays, phase_names = with_header_values(path, _vectors(arrays), header, warnings)
+    # x, y, z the positions, other <p>x, <p>y, <p>z triples one vector each, as for every table
+    positions, arrays = columns_to_particles(path, list(arrays.items()), warnings)
+    if "v" in arrays and "velocity" not in arrays:
+        arrays["velocity"] = arrays.pop("v")          # Phantom's vx, vy, vz
+    arrays, phase_names = with_header_values(path, arrays, header, warnings)
     metadata = _metadata(path, file_id, header, sinks, warnings)
     h = arrays.get("h")
     support = support_from_h(h) if h is not None else None
