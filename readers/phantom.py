@@ -66,6 +66,10 @@ SUPPORT_SOURCE = f"{SUPPORT_PER_H:g} x mean(h) (Phantom M4 kernel)"
 WIDE_H_RATIO = 4.0
 
 
+#: bytes that hold the capture pattern whatever the kinds (its record is at most 48 bytes)
+HEAD_BYTES = 64
+
+
 def _kinds(head: bytes):
     """(byte order, default int dtype, default real dtype, record length) that make the first
     record the capture pattern, or None."""
@@ -94,11 +98,11 @@ def looks_like(head: bytes) -> bool:
 
 
 def is_dump(path) -> bool:
-    """Whether the file at ``path`` starts as a Phantom dump does (64 bytes read; False for
+    """Whether the file at ``path`` starts as a Phantom dump does (HEAD_BYTES read; False for
     anything unreadable): how a folder's extensionless files are told apart."""
     try:
         with open(path, "rb") as f:
-            return looks_like(f.read(64))
+            return looks_like(f.read(HEAD_BYTES))
     except OSError:
         return False
 
@@ -307,7 +311,7 @@ def _warn_wide_h(path, h: np.ndarray, support: float, warnings: list):
 def _read_file(path):
     """(file id, header, particle arrays by tag, sink arrays) of the dump at ``path``."""
     with open(path, "rb") as f:
-        kinds = _kinds(f.read(64))
+        kinds = _kinds(f.read(HEAD_BYTES))
         if kinds is None:
             fail(path, "not a Phantom dump: the first record is not Phantom's capture pattern "
                        "(60769, 60878, 690706)")
