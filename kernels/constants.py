@@ -89,6 +89,11 @@ RNG_STREAM_COARSE = 2       # rotation_bits stream: the base step a coarse march
 RNG_STREAM_PIXEL_X = 0x7FFFFF00
 RNG_STREAM_PIXEL_Y = 0x7FFFFF01
 RNG_STREAM_MESH_ALPHA = 0x7FFFFE00   # + the layer: whether a camera ray stops at a surface of Alpha < 1
+# the ray's point on the lens (x, y) and the shuffle of the pass index that pairs it with the
+# filter's point (render.cl lens_uniforms; only with depth of field)
+RNG_STREAM_LENS_X = 0x7FFFFD00
+RNG_STREAM_LENS_Y = 0x7FFFFD01
+RNG_STREAM_LENS_INDEX = 0x7FFFFD02
 
 # The passes' low-discrepancy values (render.cl filter_uniforms and step_jitter, mirrored in
 # kernels/scene.py): per-pixel shifts drawn from the key of this pass index (never a pass's
@@ -201,6 +206,9 @@ CL_CONSTANTS = {
     "RNG_STREAM_PIXEL_X": f"{RNG_STREAM_PIXEL_X}u",
     "RNG_STREAM_PIXEL_Y": f"{RNG_STREAM_PIXEL_Y}u",
     "RNG_STREAM_MESH_ALPHA": f"{RNG_STREAM_MESH_ALPHA}u",
+    "RNG_STREAM_LENS_X": f"{RNG_STREAM_LENS_X}u",
+    "RNG_STREAM_LENS_Y": f"{RNG_STREAM_LENS_Y}u",
+    "RNG_STREAM_LENS_INDEX": f"{RNG_STREAM_LENS_INDEX}u",
     "LD_ROTATION_PASS": f"{LD_ROTATION_PASS}u",
     "LD_ALPHA_STEP": f"{LD_ALPHA_STEP}u",
     "CELL_NEAR": CELL_NEAR,

@@ -14,7 +14,7 @@ from .grid import grid_layout
 from .material import pack_materials, unpack_materials
 from .passes import AUX_STRIDE, OFFSETS, finish_passes
 from .renderer import Region, Renderer
-from .scene import (Camera, ParticleSet, PhaseMaterial, RenderSettings, camera_rays, clip_box, filter_offsets, step_jitter,
+from .scene import (Camera, ParticleSet, PhaseMaterial, RenderSettings, camera_rays, clip_box, filter_offsets, lens_offsets, step_jitter,
                     pack_lights, pack_transfer_functions, resolve_materials, rest_density_probe_indices)
 from .transfer import preintegration_tables, tf_eval
 from .sph import henyey_greenstein, kernel_functions, kernel_support, rng_key, rng_uniform
@@ -419,8 +419,10 @@ def render_reference(particles: ParticleSet, camera: Camera, materials: list[Pha
     for p in range(settings.samples):
         # each pass's rays through the pixel filter, as render.cl camera_ray
         in_pixel = filter_offsets(pixel, p, settings.seed, settings.filter_width)
-        o, d, t0, t1 = camera_rays(camera, width, height, region, local_from_world, in_pixel=in_pixel)[:4]
-        ow, dw = camera_rays(camera, width, height, region, np.eye(4), in_pixel=in_pixel)[:2]
+        on_lens = lens_offsets(pixel, p, settings.seed, camera.lens)
+        o, d, t0, t1 = camera_rays(camera, width, height, region, local_from_world, in_pixel=in_pixel,
+                                   on_lens=on_lens)[:4]
+        ow, dw = camera_rays(camera, width, height, region, np.eye(4), in_pixel=in_pixel, on_lens=on_lens)[:2]
         t0, t1 = clip_box(o, d, box_lo[:3].astype(np.float64), box_hi[:3].astype(np.float64), t0, t1)
         dt = settings.step_size * support / np.linalg.norm(d, axis=1)
         key = rng_key(pixel, p, settings.seed)
@@ -556,7 +558,7 @@ def column_density_reference(particles: ParticleSet, camera: Camera, width: int,
     pixel = camera_rays(camera, width, height, region, np.eye(4))[4]
     in_pixel = filter_offsets(pixel, 0, settings.seed, settings.filter_width)
     o, d, t0, t1, _ = camera_rays(camera, width, height, region, np.linalg.inv(particles.local_to_world),
-                                  in_pixel=in_pixel)
+                                  in_pixel=in_pixel, on_lens=lens_offsets(pixel, 0, settings.seed, camera.lens))
     t0, t1 = clip_box(o, d, box_lo[:3].astype(np.float64), box_hi[:3].astype(np.float64), t0, t1)
     dt = settings.column_step * support / np.linalg.norm(d, axis=1)
     jitter = step_jitter(pixel, 0, settings.seed).astype(np.float64)

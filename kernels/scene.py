@@ -10,7 +10,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .constants import (CACHE_CELLS, FILTER_TENT_WIDTH, FOOTPRINT_LINES, FOOTPRINT_MARGIN, LD_ALPHA_STEP,
-                        LD_ROTATION_PASS, MAX_COARSE_STEP, MAX_PHASES, RNG_STREAM_PIXEL_X, RNG_STREAM_PIXEL_Y, RNG_STREAM_STEP, TF_SIZE)
+                        LD_ROTATION_PASS, MAX_COARSE_STEP, MAX_PHASES, RNG_STREAM_LENS_INDEX, RNG_STREAM_LENS_X,
+                        RNG_STREAM_LENS_Y, RNG_STREAM_PIXEL_X, RNG_STREAM_PIXEL_Y, RNG_STREAM_STEP, TF_SIZE)
 from .material import PhaseMaterial, check_values, pack_materials  # noqa: F401  (pack_materials: part of the scene API)
 from .particles import ParticleDataError, holds_whole_numbers
 from .screen import SCREEN_STRIDES
@@ -264,14 +265,48 @@ def make_particle_set(positions, support_radius, phases=None, mass=None, density
 
 # ---- camera ------------------------------------------------------------------------------
 
+@dataclass(frozen=True)
+class Lens:
+    """A thin lens: Blender's Depth of Field as Cycles reads it. ``radius``: the aperture's
+    radius in world units (0: a pinhole, everything sharp); ``focus_distance``: the depth
+    along the view that is sharp; ``blades``: 0 a round aperture, >= 3 the regular polygon
+    inscribed in it, turned by ``rotation`` (radians); ``ratio``: Blender's Aperture Ratio,
+    the aperture's height over its width (anamorphic bokeh)."""
+    radius: float = 0.0
+    focus_distance: float = 1.0
+    blades: int = 0
+    rotation: float = 0.0
+    ratio: float = 1.0
+
+    @property
+    def reach(self) -> float:
+        """The farthest a point of the aperture lies from its centre (world units)."""
+        return self.radius * max(1.0, 1.0 / self.ratio)
+
+    def cl_values(self) -> dict:
+        """LENS_ARGS of render.cl by name: (radius, focus distance, 1 / ratio, 0) and (blades,
+        rotation)."""
+        focus = max(float(self.focus_distance), MIN_FOCUS_DISTANCE)
+        return {"lens": np.array([self.radius, focus, 1.0 / self.ratio, 0.0], np.float32),
+                "aperture": np.array([float(self.blades) if self.blades >= 3 else 0.0, self.rotation], np.float32)}
+
+
+# a focus distance of 0 (Blender allows it, and a focus object at the camera gives it) would
+# put every ray's focus point at the lens: the nearest plane of focus used instead (world units)
+MIN_FOCUS_DISTANCE = 1e-6
+
+
 @dataclass
 class Camera:
-    """A pinhole or orthographic camera in world space.
+    """A pinhole or orthographic camera in world space, with a thin lens where ``lens`` has
+    an aperture.
 
     The image plane point of pixel centre (u, v) in [0, 1]^2 (u right, v up) is
     ``frame_corner + u * frame_u + v * frame_v``; perspective rays start at ``origin``,
     orthographic rays run along ``forward`` from the camera plane through that point.
-    Clip distances are depths along ``forward``.
+    Clip distances are depths along ``forward``. With a lens, a pixel's ray starts at a point
+    of the aperture (centred on the pinhole ray's origin, in the camera's plane) and passes
+    where the pinhole ray meets the plane of focus.
     """
     origin: np.ndarray
     forward: np.ndarray
@@ -281,6 +316,7 @@ class Camera:
     orthographic: bool = False
     clip_start: float = 0.0
     clip_end: float = 1e30
+    lens: Lens = field(default_factory=Lens)
 
     @classmethod
     def look_at(cls, eye, target, up=(0, 0, 1), fov_deg=40.0, aspect=1.0, orthographic=False,
@@ -310,8 +346,28 @@ class Camera:
         return {"cam_origin": f4(self.origin, 1.0 if self.orthographic else 0.0), "frame_corner": f4(self.frame_corner),
                 "frame_u": f4(self.frame_u), "frame_v": f4(self.frame_v), "cam_forward": f4(self.forward),
                 "clip": np.array([self.clip_start, min(self.clip_end, 3e38), 0, 0], np.float32),
-                "filter_width": np.float32(filter_width),
+                "filter_width": np.float32(filter_width), **self.lens.cl_values(),
                 "m0": m[0].astype(np.float32), "m1": m[1].astype(np.float32), "m2": m[2].astype(np.float32)}
+
+    def blur_pixels(self, near: float, far: float, width: int, height: int) -> float:
+        """The farthest, in pixels of a width x height frame, that a lens ray of a pixel
+        passes from the pixel's pinhole ray at any depth in [near, far] along the view (0
+        without a lens; inf where near is at or behind the lens of a perspective camera)."""
+        lens = self.lens
+        if lens.radius <= 0.0:
+            return 0.0
+        focus = max(float(lens.focus_distance), MIN_FOCUS_DISTANCE)
+        fwd = np.asarray(self.forward, np.float64) / np.linalg.norm(self.forward)
+        # pixels per world unit on the image plane, of the denser axis
+        per_unit = max(width / np.linalg.norm(self.frame_u), height / np.linalg.norm(self.frame_v))
+        if self.orthographic:     # a ray from aperture offset a meets depth z at a (1 - z / F) off its pinhole ray
+            spread = max(abs(1.0 - near / focus), abs(1.0 - far / focus))
+        else:                     # seen from the pinhole, a |1 / z - 1 / F| D off on the image plane at depth D
+            if near <= 0.0:
+                return float("inf")
+            plane = float(np.dot(np.asarray(self.frame_corner, np.float64) - self.origin, fwd))
+            spread = max(abs(1.0 / near - 1.0 / focus), abs(1.0 / far - 1.0 / focus)) * plane
+        return float(lens.reach * spread * per_unit)
 
 
 def tent_offset(u, width: float):
@@ -399,12 +455,68 @@ def filter_offsets(pixel, pass_index: int, seed: int, width: float) -> np.ndarra
     return (np.float32(0.5) + tent_offset(u, tent)).astype(np.float64)
 
 
+def _sobol_y_bits(index) -> np.ndarray:
+    """render.cl sobol_y of a uint32 array of indices."""
+    index = np.asarray(index, np.uint32)
+    out, v = np.zeros_like(index), 1 << 31
+    for b in range(32):
+        out ^= np.where((index >> np.uint32(b)) & np.uint32(1), np.uint32(v), np.uint32(0))
+        v ^= v >> 1
+    return out
+
+
+def lens_uniforms(pixel, pass_index: int, seed: int) -> np.ndarray:
+    """render.cl lens_uniforms: (n, 2) float32 uniforms of the lens point of ``pixel`` in a
+    pass: the Sobol point of the pass index shuffled per pixel (a nested scramble of its
+    bits: the first 2^m passes take one aligned block of 2^m points, a (0, m, 2)-net, in
+    another order than the filter's), Owen-scrambled and shifted per pixel as the filter's."""
+    pixel = np.atleast_1d(np.asarray(pixel, np.uint32))
+    shuffle = hash_u32(_rotation_bits(pixel, seed, RNG_STREAM_LENS_INDEX))
+    index = _reverse_bits(_owen_reversed(np.full(pixel.shape, _reverse_bits(int(pass_index) & 0xFFFFFFFF), np.uint32),
+                                         shuffle))
+    return np.stack([_bits_uniform(_scrambled(_reverse_bits(index), pixel, seed, RNG_STREAM_LENS_X)),
+                     _bits_uniform(_scrambled(_sobol_y_bits(index), pixel, seed, RNG_STREAM_LENS_Y))], -1)
+
+
+def aperture_points(u: np.ndarray, lens: Lens) -> np.ndarray:
+    """render.cl aperture_point: (n, 2) points of the unit aperture (x right, y up) from (n, 2)
+    uniforms, uniform over its area: the disc by the concentric map (which keeps the strata of
+    u), or with 3 or more blades the regular polygon inscribed in it, a flat side facing the
+    direction ``rotation``, one triangle per side; then x / ratio."""
+    u = np.asarray(u, np.float64)
+    if lens.blades >= 3:
+        n = float(lens.blades)
+        side = np.minimum(np.floor(u[:, 0] * n), n - 1)
+        radial, along = np.sqrt(u[:, 0] * n - side), u[:, 1]
+        first = lens.rotation + (2.0 * side - 1.0) * np.pi / n
+        second = first + 2.0 * np.pi / n
+        x = radial * ((1 - along) * np.cos(first) + along * np.cos(second))
+        y = radial * ((1 - along) * np.sin(first) + along * np.sin(second))
+    else:
+        a, b = 2.0 * u[:, 0] - 1.0, 2.0 * u[:, 1] - 1.0
+        wide = np.abs(a) > np.abs(b)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = np.where(wide, a, b)
+            phi = np.where(wide, 0.25 * np.pi * b / a, 0.5 * np.pi - 0.25 * np.pi * a / b)
+        phi = np.where(r == 0.0, 0.0, phi)
+        x, y = r * np.cos(phi), r * np.sin(phi)
+    return np.stack([x / lens.ratio, y], -1)
+
+
+def lens_offsets(pixel, pass_index: int, seed: int, lens: Lens) -> np.ndarray:
+    """(n, 2) points of the unit aperture of the rays of ``pixel`` in pass ``pass_index``, as
+    render.cl camera_ray draws them (camera_rays' on_lens)."""
+    return aperture_points(lens_uniforms(pixel, pass_index, seed), lens)
+
+
 def camera_rays(camera: Camera, width: int, height: int, region, local_from_world: np.ndarray, stride: int = 1,
-                in_pixel: np.ndarray | None = None):
+                in_pixel: np.ndarray | None = None, on_lens: np.ndarray | None = None):
     """Per-pixel local origins, local directions and (t0, t1) clip ranges of the pixels of
     ``region`` (x, y, w, h), as render.cl makes them; with ``stride`` > 1 only of every
     stride-th pixel of each axis, the middle one of each stride x stride block. in_pixel: (n, 2)
-    positions of the rays within their pixels (filter_offsets); None: the pixels' centres."""
+    positions of the rays within their pixels (filter_offsets); None: the pixels' centres.
+    on_lens: (n, 2) points of the unit aperture the rays start from (lens_offsets), where the
+    camera's lens has one; None: the pinhole rays."""
     ys, xs = np.mgrid[region.y:region.y + region.h:stride, region.x:region.x + region.w:stride]
     if stride > 1:
         ys = np.minimum(ys + stride // 2, region.y + region.h - 1)
@@ -422,6 +534,16 @@ def camera_rays(camera: Camera, width: int, height: int, region, local_from_worl
     else:
         o = np.broadcast_to(camera.origin, p.shape)
         d = p - camera.origin
+        d = d / np.linalg.norm(d, axis=-1, keepdims=True)
+        c = d @ fwd
+        t0, t1 = camera.clip_start / c, min(camera.clip_end, 3e38) / c
+    if on_lens is not None and camera.lens.radius > 0.0:
+        lens = camera.lens
+        focus = o + d * (max(lens.focus_distance, MIN_FOCUS_DISTANCE) / (d @ fwd))[..., None]
+        right, up = (v / np.linalg.norm(v) for v in (camera.frame_u, camera.frame_v))
+        at = lens.radius * np.asarray(on_lens, np.float64).reshape(xs.shape + (2,))
+        o = o + at[..., :1] * right + at[..., 1:] * up
+        d = focus - o
         d = d / np.linalg.norm(d, axis=-1, keepdims=True)
         c = d @ fwd
         t0, t1 = camera.clip_start / c, min(camera.clip_end, 3e38) / c
@@ -453,6 +575,11 @@ def footprint_lines(camera: Camera, local_to_world: np.ndarray, lo, hi, width: i
     depth = (world - np.asarray(camera.origin, np.float64)) @ (forward / np.linalg.norm(forward))
     if np.all(depth < min(0.0, float(camera.clip_start))):
         return no_footprint()
+    # a lens ray passes up to `blur` pixels from its pixel's pinhole ray within the box's depths
+    margin = FOOTPRINT_MARGIN + camera.blur_pixels(max(float(depth.min()), float(camera.clip_start)),
+                                                   float(depth.max()), width, height)
+    if not np.isfinite(margin) or margin > 1e6:
+        return out
     fu, fv, corner = (np.asarray(v, np.float64) for v in (camera.frame_u, camera.frame_v, camera.frame_corner))
     points = []
     for c in world:
@@ -473,7 +600,7 @@ def footprint_lines(camera: Camera, local_to_world: np.ndarray, lo, hi, width: i
     for i, (p, q) in enumerate(zip(hull, np.roll(hull, -1, axis=0))):
         n = np.array([p[1] - q[1], q[0] - p[0]])        # the inward normal of a counter-clockwise edge
         n /= np.linalg.norm(n)
-        out[i] = (n[0], n[1], FOOTPRINT_MARGIN - n @ p, abs(n[0]) + abs(n[1]))
+        out[i] = (n[0], n[1], margin - n @ p, abs(n[0]) + abs(n[1]))
     return out
 
 

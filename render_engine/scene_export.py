@@ -10,7 +10,7 @@ import numpy as np
 from ..kernels.constants import MAX_PHASES, TF_SIZE
 from ..kernels.material import material_from
 from ..kernels.particles import ParticleDataError, holds_whole_numbers
-from ..kernels.scene import (MAX_LIGHTS, Camera, Light, ParticleSet, PhaseMaterial, density_masses,
+from ..kernels.scene import (MAX_LIGHTS, Camera, Lens, Light, ParticleSet, PhaseMaterial, density_masses,
                              fill_rest_density, make_particle_set, phase_slots)
 from ..session_state import last_tf_ranges
 
@@ -347,7 +347,37 @@ def export_camera(scene, camera_obj) -> Camera:
     if cam.type not in {"PERSP", "ORTHO"}:
         raise ParticleDataError(f"camera type {cam.type} is not supported (use Perspective or Orthographic)")
     return Camera(np.array(m.translation), np.array(forward), np.array(bl), np.array(br - bl),
-                  np.array(tl - bl), ortho, cam.clip_start, cam.clip_end)
+                  np.array(tl - bl), ortho, cam.clip_start, cam.clip_end, camera_lens(camera_obj))
+
+
+def camera_lens(camera_obj) -> Lens:
+    """The thin lens of a camera's Depth of Field, read as Cycles reads it: an aperture radius
+    of Focal Length / (2 F-Stop) (the focal length in mm taken as metres / 1000, so the blur
+    depends on the scene's scale as in Cycles), 1 / (2 F-Stop) for an orthographic camera;
+    the focus distance along the view to the Focus Object (or its bone) where one is set."""
+    cam = camera_obj.data
+    dof = cam.dof
+    if not dof.use_dof:
+        return Lens()
+    fstop = max(dof.aperture_fstop, 1e-5)
+    radius = 1.0 / (2.0 * fstop) if cam.type == "ORTHO" else cam.lens * 1e-3 / (2.0 * fstop)
+    return Lens(radius, focus_distance(camera_obj), dof.aperture_blades, dof.aperture_rotation, dof.aperture_ratio)
+
+
+def focus_distance(camera_obj) -> float:
+    """Depth of the Focus Object's origin (or of its Focus Bone's head) along the camera's
+    view; the Focus Distance where no object is set."""
+    dof = camera_obj.data.dof
+    target = dof.focus_object
+    if target is None:
+        return float(dof.focus_distance)
+    where = target.matrix_world
+    bone = target.pose.bones.get(dof.focus_subtarget) if target.pose and dof.focus_subtarget else None
+    if bone is not None:
+        where = where @ bone.matrix
+    m = camera_obj.matrix_world
+    view = -np.array(m.to_3x3().normalized().col[2])
+    return float(abs(np.dot(view, np.array(where.translation) - np.array(m.translation))))
 
 
 def world_background(scene) -> tuple:

@@ -40,6 +40,16 @@ def camera_from_view(view_matrix, window_matrix, is_perspective: bool) -> Camera
     return Camera(origin, forward, bl, br - bl, tl - bl, not is_perspective, near_depth, far_depth)
 
 
+def view_camera(scene, rv3d) -> Camera:
+    """The kernels Camera of a 3D view: looking through the scene's camera, with its depth of
+    field (as Cycles' viewport); any other view a pinhole."""
+    from .scene_export import camera_lens
+    camera = camera_from_view(rv3d.view_matrix, rv3d.window_matrix, rv3d.is_perspective)
+    if rv3d.view_perspective == "CAMERA" and scene.camera is not None:
+        camera.lens = camera_lens(scene.camera)
+    return camera
+
+
 class ViewportSession:
     """What a viewport engine keeps between redraws (the engine instance lives as long as the
     viewport shows rendered shading): the exported particles and their grid, reused across
@@ -124,8 +134,8 @@ def draw(engine, session: ViewportSession, context, depsgraph, renderer, setting
     scene = depsgraph.scene
     scale = scene.sph.viewport_resolution
     width, height = max(1, int(region.width * scale)), max(1, int(region.height * scale))
-    camera = camera_from_view(rv3d.view_matrix, rv3d.window_matrix, rv3d.is_perspective)
-    key = (width, height, tuple(map(tuple, rv3d.view_matrix)), tuple(map(tuple, rv3d.window_matrix)))
+    camera = view_camera(scene, rv3d)
+    key = (width, height, tuple(map(tuple, rv3d.view_matrix)), tuple(map(tuple, rv3d.window_matrix)), camera.lens)
     rgba = session.frame(renderer, settings, camera, width, height, key)
     if rgba is None:
         engine.update_stats("", f"SPH Stochastic: {session.error or 'nothing to render'}")

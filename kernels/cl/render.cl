@@ -8,6 +8,8 @@
  * Camera (world space): cam_origin.xyz and cam_origin.w = 1 for orthographic;
  * frame_corner + u * frame_u + v * frame_v (u, v in [0, 1]) is the image plane point of a pixel;
  * cam_forward the viewing direction; clip = (clip start, clip end) as depths along cam_forward.
+ * Depth of field (kernels/scene.py Lens): lens = (aperture radius, focus distance, 1 / aperture
+ * ratio, 0), aperture = (blades, rotation); a radius of 0 is a pinhole.
  * m0..m2: three rows of the affine map world -> particles' local space. The ray is marched in
  * local space with the parameter t kept in world units, so optical depth is integrated over
  * world length whatever the object's scale.
@@ -22,8 +24,9 @@
  * Lights: two float4 each: (0 sun / 1 point, rgb * strength), (direction or position, 0).
  */
 #define CAMERA_ARGS float4 cam_origin, float4 frame_corner, float4 frame_u, float4 frame_v, \
-    float4 cam_forward, float4 clip, float filter_width, float4 m0, float4 m1, float4 m2
-#define CAMERA_PASS cam_origin, frame_corner, frame_u, frame_v, cam_forward, clip, filter_width, m0, m1, m2
+    float4 cam_forward, float4 clip, float filter_width, float4 lens, float2 aperture, float4 m0, float4 m1, float4 m2
+#define CAMERA_PASS cam_origin, frame_corner, frame_u, frame_v, cam_forward, clip, filter_width, lens, aperture, \
+    m0, m1, m2
 
 /* RENDER_PASSES 1 builds the variant that also writes the compositor passes (kernels/passes.py:
  * PASS_LAYOUT gives each one's offset AUX_<NAME> in the AUX_STRIDE floats of a pixel); 0, the
@@ -143,6 +146,48 @@ inline float step_jitter(uint pixel, uint pass_index, uint seed)
     return bits_uniform(rotation_bits(pixel, seed, RNG_STREAM_STEP) + pass_index * LD_ALPHA_STEP);
 }
 
+/* The lens point's two uniforms of a pass: the Sobol point of the pass index shuffled per
+ * pixel (a nested scramble of the index's bits, Burley 2020: the first 2^m passes take one
+ * aligned block of 2^m points, a (0, m, 2)-net, paired with the filter's points in another
+ * order), then scrambled and shifted per pixel as the filter's. */
+inline float2 lens_uniforms(uint pixel, uint pass_index, uint seed)
+{
+#if INDEPENDENT_PASSES
+    uint key = rng_key(pixel, pass_index, seed);
+    return (float2)(rng_uniform(key, RNG_STREAM_LENS_X), rng_uniform(key, RNG_STREAM_LENS_Y));
+#endif
+    uint shuffle = hash_u32(rotation_bits(pixel, seed, RNG_STREAM_LENS_INDEX));
+    uint index = reverse_bits(owen_reversed(reverse_bits(pass_index), shuffle));
+    return (float2)(bits_uniform(scrambled(reverse_bits(index), pixel, seed, RNG_STREAM_LENS_X)),
+                    bits_uniform(scrambled(sobol_y(index), pixel, seed, RNG_STREAM_LENS_Y)));
+}
+
+/* A point of the unit aperture (x right, y up) from uniforms u, uniform over its area: the
+ * disc by the concentric map (Shirley and Chiu; it keeps the strata of u), or with 3 or more
+ * blades the regular polygon inscribed in it, a flat side facing the direction aperture.y,
+ * one triangle per side; x then scaled by lens.z (1 / Aperture Ratio: anamorphic bokeh). */
+inline float2 aperture_point(float2 u, float4 lens, float2 aperture)
+{
+    float x, y;
+    if (aperture.x >= 3.0f) {
+        float n = aperture.x;
+        float side = fmin(floor(u.x * n), n - 1.0f);
+        float radial = sqrt(u.x * n - side), along = u.y;
+        float first = aperture.y + (2.0f * side - 1.0f) * M_PI_F / n, second = first + 2.0f * M_PI_F / n;
+        x = radial * ((1.0f - along) * cos(first) + along * cos(second));
+        y = radial * ((1.0f - along) * sin(first) + along * sin(second));
+    } else {
+        float a = 2.0f * u.x - 1.0f, b = 2.0f * u.y - 1.0f;
+        float r, phi;
+        if (fabs(a) > fabs(b)) { r = a; phi = 0.25f * M_PI_F * b / a; }
+        else if (b != 0.0f) { r = b; phi = 0.5f * M_PI_F - 0.25f * M_PI_F * a / b; }
+        else { r = 0.0f; phi = 0.0f; }
+        x = r * cos(phi);
+        y = r * sin(phi);
+    }
+    return (float2)(x * lens.z, y);
+}
+
 /* Ray of pixel (px, py) of a full_w x full_h frame, in local space: origin, direction (world
  * length per unit t), and the t range between the clip planes. The ray passes through the
  * pixel at an offset drawn from the pixel filter (the film's Filter Size filter_width, in
@@ -170,6 +215,16 @@ inline void camera_ray(CAMERA_ARGS, int px, int py, int full_w, int full_h, uint
     } else {
         o = cam_origin.xyz;
         d = normalize(p - o);
+        float c = dot(d, fwd);
+        t0 = clip.x / c; t1 = clip.y / c;
+    }
+    if (lens.x > 0.0f) {
+        /* depth of field: from the pass's point of the aperture, in the camera's plane, to
+         * where the pinhole ray meets the plane of focus (lens.y along the view) */
+        float2 a = lens.x * aperture_point(lens_uniforms(pixel, pass_index, seed), lens, aperture);
+        float3 focus = o + d * (lens.y / dot(d, fwd));
+        o += a.x * normalize(frame_u.xyz) + a.y * normalize(frame_v.xyz);
+        d = normalize(focus - o);
         float c = dot(d, fwd);
         t0 = clip.x / c; t1 = clip.y / c;
     }

@@ -729,3 +729,63 @@ def test_the_principled_inputs_reach_the_mesh_material_and_the_rest_is_named(sta
     assert any("'Coat Weight' 0.5 is ignored" in w for w in warnings), warnings
     assert any("'Anisotropic' 0.25 is ignored" in w for w in warnings), warnings
     assert any(np.allclose(m.specular_tint, (1.0, 0.5, 0.5)) for m in materials)
+
+
+def dof_camera(scene, fstop, focus, blades=0, rotation=0.0, ratio=1.0):
+    """A 50 mm camera 3 units over the cube's top looking down, Depth of Field on."""
+    cam = bpy.data.objects.new("dof", bpy.data.cameras.new("dof"))
+    cam.location = (5.0, 0.0, PLANE_Z + 0.5 + 3.0)
+    scene.collection.objects.link(cam)
+    scene.camera = cam
+    dof = cam.data.dof
+    dof.use_dof, dof.aperture_fstop, dof.focus_distance = True, fstop, focus
+    dof.aperture_blades, dof.aperture_rotation, dof.aperture_ratio = blades, rotation, ratio
+    return cam
+
+
+
+def test_depth_of_field_blurs_the_cube_as_in_cycles(stage, scene, tmp_path):
+    """The cube alone out of focus (film transparent: alpha is the share of the lens that sees
+    it): the engine's alpha is Cycles' within their noise, and the blur is wide (many pixels
+    partly covered, few without the lens)."""
+    stage["plane"].hide_render = True
+    scene.render.film_transparent = True
+    scene.sph.samples, scene.cycles.samples = 128, 512
+    cam = dof_camera(scene, 0.2, 1.0)                     # aperture radius 0.125, blur radius ~6 px
+    cycles = render(scene, tmp_path, "cycles", "CYCLES")["Combined"][..., 3]
+    ours = render(scene, tmp_path, "ours")["Combined"][..., 3]
+    cam.data.dof.use_dof = False
+    sharp = render(scene, tmp_path, "sharp")["Combined"][..., 3]
+    partial = lambda a: ((a > 0.05) & (a < 0.95)).sum()
+    covered = (cycles > 0.01) | (ours > 0.01)
+    error = np.sqrt(np.mean((255 * (ours - cycles))[covered] ** 2))
+    print(f"depth of field: alpha RMSE {error:.2f} (8-bit) over {covered.sum()} pixels; partly covered "
+          f"{partial(ours)} (Cycles {partial(cycles)}, sharp {partial(sharp)})")
+    assert partial(cycles) > 5 * partial(sharp)
+    assert abs(partial(ours) / partial(cycles) - 1) < 0.1
+    assert abs(ours.sum() / cycles.sum() - 1) < 0.02
+    assert error < 4.0
+
+
+def test_a_small_cubes_bokeh_has_the_apertures_shape_as_in_cycles(stage, scene, tmp_path):
+    """A cube 0.1 wide far out of focus draws the aperture: five blades turned by 0.4 rad,
+    squeezed by Aperture Ratio 1.6. The engine's spot (alpha over its sum) is nearer Cycles'
+    than the engine's own spot with the blades turned half a blade further, and it covers the
+    same total."""
+    stage["plane"].hide_render = True
+    stage["cube"].scale = (0.2, 0.2, 0.2)                  # about the world origin: moved back
+    stage["cube"].location = (4.0, 0.0, 0.8 * (PLANE_Z + 0.25))
+    scene.render.film_transparent = True
+    scene.sph.samples, scene.cycles.samples = 256, 1024
+    cam = dof_camera(scene, 0.12, 1.0, blades=5, rotation=0.4, ratio=1.6)     # blur radius ~10 px
+    cycles = render(scene, tmp_path, "cycles", "CYCLES")["Combined"][..., 3]
+    ours = render(scene, tmp_path, "ours")["Combined"][..., 3]
+    cam.data.dof.aperture_rotation = 0.4 + math.pi / 5
+    turned = render(scene, tmp_path, "turned")["Combined"][..., 3]
+    spot = lambda a: a / a.sum()
+    near, far = np.abs(spot(ours) - spot(cycles)).sum(), np.abs(spot(turned) - spot(cycles)).sum()
+    print(f"bokeh: L1 to Cycles {near:.3f}, turned half a blade {far:.3f}; covered {(ours > 0.005).sum()} "
+          f"pixels (Cycles {(cycles > 0.005).sum()})")
+    assert near < 0.75 * far
+    assert abs(ours.sum() / cycles.sum() - 1) < 0.03
+    assert (cycles > 0.005).sum() > 100                     # a spot, not a point

@@ -85,6 +85,7 @@ class _RegionData:
         self.view_matrix = cam.matrix_world.inverted()
         self.window_matrix = cam.calc_matrix_camera(depsgraph, x=w, y=h)
         self.is_perspective = cam.data.type == "PERSP"
+        self.view_perspective = "CAMERA"
 
 
 class _Context:
