@@ -4,7 +4,7 @@ Quality and Fast, each also with the add-on's Denoise compositing.
 
     .venv313/bin/python benchmarks/bench_clean.py [--scenes obstacle demo] [--resolution 640 360]
         [--passes 16] [--reference-passes 32] [--denoise-passes 1 2 4 8 16] [--truth-passes 64]
-        [--file PATH [PATH ...]]
+        [--file PATH [PATH ...]] [--depth-of-field FSTOP] [--independent-passes]
 
 Scenes, made as a user makes them (the add-on enabled as tests/blender/conftest.py does it):
 
@@ -54,7 +54,8 @@ Writes benchmarks/out/clean_curves.csv (one row per point), benchmarks/out/clean
 benchmarks/out/clean_<scene>.png (RMSE over passes and over CPU seconds, log-log, as the paper's
 Figure 8); with --independent-passes (render.cl's INDEPENDENT_PASSES build: each pass's filter
 offset and march jitter drawn independently, as before the passes' sequences, truth included)
-the same with "_independent" in the names. The load (uptime, and the cores other processes used
+the same with "_independent" in the names; with --depth-of-field FSTOP (the camera's Depth of
+Field on, focused on the middle of the particles' box) with "_dof". The load (uptime, and the cores other processes used
 during each frame) and the commit are printed and stamped into the CSVs.
 """
 from __future__ import annotations
@@ -232,6 +233,26 @@ REFERENCE_CONFIGS = ("Reference", "Reference + 1 sample")
 DETAIL_OFF = ", detail off"
 
 
+def focus_on_particles(scene, fstop, resolution) -> str:
+    """Turn the scene camera's Depth of Field on at ``fstop``, focused at the depth along the
+    view of the middle of the particles' box; says how wide the blur gets (pixels of radius
+    at the box's nearest and farthest depths)."""
+    from mathutils import Vector
+    bpy.context.view_layer.update()
+    cam = scene.camera
+    points = [o.matrix_world @ Vector(c) for o in scene.objects if o.type == "MESH" and o.sph.is_particles
+              for c in o.bound_box]
+    view = cam.matrix_world.to_3x3().normalized() @ Vector((0.0, 0.0, -1.0))
+    depths = [(p - cam.matrix_world.translation).dot(view) for p in points]
+    dof = cam.data.dof
+    dof.use_dof, dof.aperture_fstop, dof.focus_distance = True, fstop, 0.5 * (min(depths) + max(depths))
+    camera = addon_module("render_engine.scene_export").export_camera(scene, cam)
+    near, far = max(min(depths), cam.data.clip_start), max(depths)
+    blur = camera.blur_pixels(near, far, *resolution)
+    return (f"depth of field F/{fstop:g} (aperture radius {camera.lens.radius:.3g}) focused at {dof.focus_distance:.3g}, "
+            f"depths {near:.3g}-{far:.3g}: blur radius up to {blur:.1f} px")
+
+
 def first_clean(points):
     """(passes, cpu s) of the first point at or below CLEAN, else None."""
     return next(((n, c) for n, c, e in points if e <= CLEAN), None)
@@ -241,8 +262,9 @@ def measure_scene(name, args, tmp):
     scene = SCENES[name](args, tmp) if name in SCENES else file_scene(args.files[name])
     count = sum(len(o.data.vertices) for o in scene.objects if o.type == "MESH" and o.sph.is_particles)
     frames = Frames(scene, *args.resolution, tmp)
+    lens = f", {focus_on_particles(scene, args.depth_of_field, args.resolution)}" if args.depth_of_field else ""
     print(f"\n=== {name}: {count:,} particles, {args.resolution[0]}x{args.resolution[1]}, filter size "
-          f"{scene.render.filter_size:g} px; {load_average()}", flush=True)
+          f"{scene.render.filter_size:g} px{lens}; {load_average()}", flush=True)
     for denoise in (False, True):                      # warm-up: both kernel variants compiled
         frames.render("FAST", 1, 99, denoise)
     t = time.perf_counter()
@@ -308,7 +330,7 @@ def measure_scene(name, args, tmp):
               "pixels traced)", flush=True)
     for r in rows:
         r.update(particles=count, width=args.resolution[0], height=args.resolution[1],
-                 independent_passes=args.independent_passes,
+                 independent_passes=args.independent_passes, depth_of_field=args.depth_of_field or 0.0,
                  truth_passes=args.truth_passes, truth_cpu_s=truth_run["cpu"])
     return rows, curves, same_seed, count
 
@@ -406,6 +428,9 @@ def main(argv=None):
     ap.add_argument("--detail-off", action="store_true",
                     help="also Reference, Quality and Fast with detail first off (Detail Samples 1): what "
                          "the setting gains")
+    ap.add_argument("--depth-of-field", type=float, metavar="FSTOP",
+                    help="the scene camera's Depth of Field on at this F-Stop, focused on the middle of the "
+                         "particles' box (its depth along the view): time to clean out of focus")
     ap.add_argument("--independent-passes", action="store_true",
                     help="render.cl's INDEPENDENT_PASSES variant: every pass draws its filter offset and "
                          "march jitter independently (what the passes did before their sequences)")
@@ -430,7 +455,7 @@ def main(argv=None):
             texts.append(text)
             all_rows += rows
             all_summary += summary
-            tag = "_independent" if args.independent_passes else ""
+            tag = ("_independent" if args.independent_passes else "") + ("_dof" if args.depth_of_field else "")
             plot(name + tag, curves, count, args)
             write_csv(f"clean_curves{tag}.csv", all_rows)      # after every scene: a cut run keeps its data
             write_csv(f"clean_summary{tag}.csv", all_summary)
