@@ -559,9 +559,11 @@ def footprint_lines(camera: Camera, local_to_world: np.ndarray, lo, hi, width: i
     width x height frame's pixel coordinates (x along frame_u, y along frame_v, as render.cl's
     camera_ray places a ray's point) outside which no ray meets the local box lo..hi: the edges
     of the convex hull of its corners projected onto the image plane, (a, b) of unit length,
-    pushed out by FOOTPRINT_MARGIN pixels. Lines (0, 0, 1, 0) hold everywhere: all of them where a
-    corner lies on or behind the camera's plane (the box around or beside the camera), or where
-    the outline is degenerate or beyond float precision. Where every corner lies behind the
+    pushed out by FOOTPRINT_MARGIN pixels and, with a lens, by the farthest its rays stray from
+    their pixels' pinhole rays within the box's depths (Camera.blur_pixels). Lines (0, 0, 1, 0)
+    hold everywhere: all of them where a corner lies on or behind the camera's plane (the box
+    around or beside the camera), or where the outline or the blur is degenerate or beyond
+    float precision. Where every corner lies behind the
     nearest depth a ray reaches (the camera's plane, through the camera normal to its view, or
     the clip start where that is behind it, as an orthographic viewport's may be), lines that
     hold nowhere (no_footprint)."""
