@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from conftest import read_exr_passes, render_multilayer_header
+from kernels.image_error import rms_error
 
 SUN = math.radians(60)                                  # from the vertical, toward -x
 SUN_DIR = np.array([-math.sin(SUN), 0.0, -math.cos(SUN)])
@@ -758,7 +759,7 @@ def test_depth_of_field_blurs_the_cube_as_in_cycles(stage, scene, tmp_path):
     sharp = render(scene, tmp_path, "sharp")["Combined"][..., 3]
     partial = lambda a: ((a > 0.05) & (a < 0.95)).sum()
     covered = (cycles > 0.01) | (ours > 0.01)
-    error = np.sqrt(np.mean((255 * (ours - cycles))[covered] ** 2))
+    error = 255 * rms_error(ours, cycles, covered)
     print(f"depth of field: alpha RMSE {error:.2f} (8-bit) over {covered.sum()} pixels; partly covered "
           f"{partial(ours)} (Cycles {partial(cycles)}, sharp {partial(sharp)})")
     assert partial(cycles) > 5 * partial(sharp)
