@@ -179,7 +179,17 @@ MESH_LAMP_FAR = 32.0
 # alpha (cl/render.cl mesh_primary_hit)
 MESH_ALPHA_LAYERS = 8
 
+# The light table (kernels/scene.py pack_lights, render.cl light_at): LIGHT_STRIDE float4 per
+# lamp, (kind, rgb x strength), (direction or position, size), then the kind's shape: a Spot's
+# (axis, cos of half its cone) and (1 / the blend's width in cosine, 0, 0, 0).
+LIGHT_STRIDE = 4
+LIGHT_SUN, LIGHT_POINT, LIGHT_SPOT = 0, 1, 2
+
 CL_CONSTANTS = {
+    "LIGHT_STRIDE": LIGHT_STRIDE,
+    "LIGHT_SUN": LIGHT_SUN,
+    "LIGHT_POINT": LIGHT_POINT,
+    "LIGHT_SPOT": LIGHT_SPOT,
     "MAX_PHASES": MAX_PHASES,
     "TF_SIZE": TF_SIZE,
     "PI_SIZE": PI_SIZE,

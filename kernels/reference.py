@@ -8,14 +8,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from .constants import (MAX_PHASES, NEWTON_CONVERGED, NORMAL_REUSE_REACH, PI_SIZE, RNG_STREAM_LIGHT,
-                        TF_SIZE)
+from .constants import (LIGHT_STRIDE, LIGHT_SUN, MAX_PHASES, NEWTON_CONVERGED, NORMAL_REUSE_REACH, PI_SIZE,
+                        RNG_STREAM_LIGHT, TF_SIZE)
 from .grid import grid_layout
 from .material import pack_materials, unpack_materials
 from .passes import AUX_STRIDE, OFFSETS, finish_passes
 from .renderer import Region, Renderer
 from .scene import (Camera, ParticleSet, PhaseMaterial, RenderSettings, camera_rays, clip_box, filter_offsets, lens_offsets, step_jitter,
-                    pack_lights, pack_transfer_functions, resolve_materials, rest_density_probe_indices)
+                    pack_lights, pack_transfer_functions, resolve_materials, rest_density_probe_indices,
+                    spot_attenuation)
 from .transfer import preintegration_tables, tf_eval
 from .sph import henyey_greenstein, kernel_functions, kernel_support, rng_key, rng_uniform
 
@@ -97,13 +98,15 @@ class _Model:
 
     def light(self, li, x_world):
         """Direction toward light li, irradiance and distance at world points (light_at)."""
-        head, vec = self.lights[2 * li], self.lights[2 * li + 1]
-        if head[0] < 0.5:
+        head, vec = self.lights[LIGHT_STRIDE * li], self.lights[LIGHT_STRIDE * li + 1]
+        if head[0] == LIGHT_SUN:
             l = np.broadcast_to(-vec[:3] / np.linalg.norm(vec[:3]), x_world.shape)
             return l, np.broadcast_to(head[1:], x_world.shape), np.full(len(x_world), np.inf)
         to = vec[:3] - x_world
         r2 = np.maximum((to ** 2).sum(axis=1), 1e-12)
-        return to / np.sqrt(r2)[:, None], head[1:] / (4 * np.pi * r2)[:, None], np.sqrt(r2)
+        l = to / np.sqrt(r2)[:, None]
+        e = head[1:] / (4 * np.pi * r2)[:, None] * spot_attenuation(self.lights, li, l)[:, None]
+        return l, e, np.sqrt(r2)
 
     def shadow(self, x_local, l_world, distance, jitter):
         """Transmittance toward a light along a secondary march (shadow_transmittance)."""

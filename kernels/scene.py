@@ -10,6 +10,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .constants import (CACHE_CELLS, FILTER_TENT_WIDTH, FOOTPRINT_LINES, FOOTPRINT_MARGIN, LD_ALPHA_STEP,
+                        LIGHT_POINT, LIGHT_SPOT, LIGHT_STRIDE, LIGHT_SUN,
                         LD_ROTATION_PASS, MAX_COARSE_STEP, MAX_PHASES, RNG_STREAM_LENS_INDEX, RNG_STREAM_LENS_X,
                         RNG_STREAM_LENS_Y, RNG_STREAM_PIXEL_X, RNG_STREAM_PIXEL_Y, RNG_STREAM_STEP, TF_SIZE)
 from .material import PhaseMaterial, check_values, pack_materials  # noqa: F401  (pack_materials: part of the scene API)
@@ -710,16 +711,22 @@ def resample_table(table) -> np.ndarray:
 
 @dataclass
 class Light:
-    """Blender's Sun (directional) or Point lamp. ``vector``: the direction the light travels
-    (Sun) or the lamp position (Point), in world space. Sun strength is irradiance (W/m^2);
-    a Point lamp of power P gives irradiance P / (4 pi r^2) at distance r. ``size``: the Sun's
-    Angle (its disc's angular diameter, radians) or the Point's Radius; only glossy mesh
-    highlights widen by it (cl/mesh.cl), shadows and diffuse light take the lamp as a point."""
+    """Blender's Sun (directional), Point or Spot lamp. ``vector``: the direction the light
+    travels (Sun) or the lamp position (Point, Spot), in world space. Sun strength is irradiance
+    (W/m^2); a Point lamp of power P gives irradiance P / (4 pi r^2) at distance r, and a Spot
+    that times smoothstep((cos theta - cos(spot_size / 2)) / ((1 - cos(spot_size / 2)) x
+    spot_blend)), theta the angle from its ``axis`` (the direction it points), as Cycles
+    (measured against it: tests/blender/test_lamps.py). ``size``: the Sun's Angle (its disc's
+    angular diameter, radians) or the Point's or Spot's Radius; only glossy mesh highlights
+    widen by it (cl/mesh.cl), shadows and diffuse light take the lamp as a point."""
     kind: str = "SUN"
     color: tuple = (1.0, 1.0, 1.0)
     strength: float = 1.0
     vector: tuple = (0.0, 0.0, -1.0)
     size: float = 0.0
+    axis: tuple = (0.0, 0.0, -1.0)
+    spot_size: float = np.pi
+    spot_blend: float = 0.0
 
 
 MAX_LIGHTS = 8
@@ -727,20 +734,42 @@ MAX_LIGHTS = 8
 MAX_DETAIL_SAMPLES = 64
 
 
+LIGHT_KINDS = {"SUN": LIGHT_SUN, "POINT": LIGHT_POINT, "SPOT": LIGHT_SPOT}
+
+
 def pack_lights(lights: list[Light]) -> np.ndarray:
-    """(2 * max(1, n), 4) float32: (kind 0 sun / 1 point, rgb * strength), (vector, size)."""
+    """(LIGHT_STRIDE * max(1, n), 4) float32, per lamp (constants.py LIGHT_STRIDE): (kind,
+    rgb * strength), (vector, size), and a Spot's (axis, cos of half its cone), (1 / the
+    blend's width in cosine (a sharp edge: 1e30), 0, 0, 0)."""
     if len(lights) > MAX_LIGHTS:
         raise ValueError(f"at most {MAX_LIGHTS} lights are supported, got {len(lights)}")
-    table = np.zeros((2 * max(1, len(lights)), 4), np.float32)
+    table = np.zeros((LIGHT_STRIDE * max(1, len(lights)), 4), np.float32)
     for i, light in enumerate(lights):
-        if light.kind not in ("SUN", "POINT"):
-            raise ValueError(f"light kind must be SUN or POINT, got {light.kind}")
+        if light.kind not in LIGHT_KINDS:
+            raise ValueError(f"light kind must be one of {', '.join(LIGHT_KINDS)}, got {light.kind}")
         v = np.asarray(light.vector, np.float64)
         if light.kind == "SUN":
             v = v / max(np.linalg.norm(v), 1e-12)
-        table[2 * i] = (0.0 if light.kind == "SUN" else 1.0, *(np.asarray(light.color[:3]) * light.strength))
-        table[2 * i + 1] = (*v, max(float(light.size), 0.0))
+        row = LIGHT_STRIDE * i
+        table[row] = (LIGHT_KINDS[light.kind], *(np.asarray(light.color[:3]) * light.strength))
+        table[row + 1] = (*v, max(float(light.size), 0.0))
+        if light.kind == "SPOT":
+            axis = np.asarray(light.axis, np.float64)
+            cos_half = float(np.cos(0.5 * min(max(float(light.spot_size), 0.0), np.pi)))
+            width = (1.0 - cos_half) * max(float(light.spot_blend), 0.0)
+            table[row + 2] = (*(axis / max(np.linalg.norm(axis), 1e-12)), cos_half)
+            table[row + 3] = (1.0 / width if width > 1e-30 else 1e30, 0.0, 0.0, 0.0)
     return table
+
+
+def spot_attenuation(table: np.ndarray, i: int, toward: np.ndarray) -> np.ndarray:
+    """render.cl spot_attenuation: light i's (a Spot's) factor on (n, 3) unit directions from
+    the points toward it; 1 for other lamps."""
+    if int(round(table[LIGHT_STRIDE * i, 0])) != LIGHT_SPOT:
+        return np.ones(len(toward))
+    axis, inv_width = table[LIGHT_STRIDE * i + 2], table[LIGHT_STRIDE * i + 3, 0]
+    t = np.clip((-(toward @ axis[:3]) - axis[3]) * inv_width, 0.0, 1.0)
+    return t * t * (3.0 - 2.0 * t)
 
 
 # The quality presets: the RenderSettings fields each one sets (the others stay the user's).

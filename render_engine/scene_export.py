@@ -411,14 +411,22 @@ def lamp_radiance(lamp):
 SOFT_SUN_DEGREES = 1.0
 
 
-def _unsupported(obj, lamp) -> str | None:
+def _unsupported(obj, lamp) -> list[str]:
+    """What of a lamp's settings the renderer cannot do, one message each."""
+    problems = []
     if lamp.type == "SUN" and math.degrees(lamp.angle) > SOFT_SUN_DEGREES:
-        return (f"lamp '{obj.name}': Sun angle {math.degrees(lamp.angle):.3g} degrees ignored for shadows and "
-                "diffuse light (soft shadows are not supported yet; glossy mesh highlights widen by it)")
-    if lamp.type == "POINT" and lamp.shadow_soft_size > 0:
-        return (f"lamp '{obj.name}': Point radius {lamp.shadow_soft_size:.3g} ignored for shadows and diffuse "
-                "light (a point source; not supported yet; glossy mesh highlights widen by it)")
-    return None
+        problems.append(f"lamp '{obj.name}': Sun angle {math.degrees(lamp.angle):.3g} degrees ignored for shadows "
+                        "and diffuse light (soft shadows are not supported yet; glossy mesh highlights widen by it)")
+    if lamp.type in ("POINT", "SPOT") and lamp.shadow_soft_size > 0:
+        problems.append(f"lamp '{obj.name}': {lamp.type.title()} radius {lamp.shadow_soft_size:.3g} ignored for "
+                        "shadows and diffuse light (a point source; not supported yet; glossy mesh highlights widen "
+                        "by it)")
+    if lamp.type == "SPOT":
+        scale = obj.matrix_world.to_scale()
+        if max(scale) - min(scale) > 1e-4 * max(scale):
+            problems.append(f"lamp '{obj.name}': the Spot's non-uniform scale ({scale.x:.3g}, {scale.y:.3g}, "
+                            f"{scale.z:.3g}) does not squash its cone here (Cycles' does); the cone stays round")
+    return problems
 
 
 def fold_volume_factor(materials, factors, warnings):
@@ -442,7 +450,7 @@ def fold_volume_factor(materials, factors, warnings):
 
 
 def export_lights(depsgraph, exported: ExportedScene | None = None):
-    """Sun and Point lamps visible in the render as kernels Lights (world space), at most
+    """Sun, Point and Spot lamps visible in the render as kernels Lights (world space), at most
     MAX_LIGHTS (the brightest); other lamp types are skipped. Colour, strength, Exposure and
     Temperature as Cycles reads them (``lamp_radiance``); the lamps' Volume factor is folded
     into ``exported``'s materials when given (``fold_volume_factor``). Returns (lights,
@@ -462,14 +470,16 @@ def export_lights(depsgraph, exported: ExportedScene | None = None):
         elif lamp.type == "POINT":
             found.append((obj.name, Light("POINT", colour, strength, tuple(m.translation),
                                           float(lamp.shadow_soft_size))))
+        elif lamp.type == "SPOT":
+            axis = (m.to_3x3() @ Vector((0.0, 0.0, -1.0))).normalized()
+            found.append((obj.name, Light("SPOT", colour, strength, tuple(m.translation), float(lamp.shadow_soft_size),
+                                          tuple(axis), float(lamp.spot_size), float(lamp.spot_blend))))
         else:
             warnings.append(f"lamp '{obj.name}': {lamp.type.title()} lamps are not supported "
-                            "(Sun and Point only); skipped")
+                            "(Sun, Point and Spot only); skipped")
             continue
         factors[obj.name] = float(getattr(lamp, "volume_factor", 1.0))
-        problem = _unsupported(obj, lamp)
-        if problem:
-            warnings.append(problem)
+        warnings += _unsupported(obj, lamp)
     found.sort(key=lambda item: item[0])
     if len(found) > MAX_LIGHTS:
         order = sorted(range(len(found)), key=lambda i: -found[i][1].strength * max(found[i][1].color))

@@ -200,8 +200,8 @@ def test_bad_transfer_tables_and_lights_are_rejected():
     from kernels.scene import pack_lights
     with pytest.raises(ValueError, match="RGBA"):
         resample_table(np.zeros((3, 3)))
-    with pytest.raises(ValueError, match="SUN or POINT"):
-        pack_lights([Light("SPOT")])
+    with pytest.raises(ValueError, match="one of SUN, POINT, SPOT"):
+        pack_lights([Light("LASER")])
     with pytest.raises(ValueError, match="at most"):
         pack_lights([Light()] * 9)
 

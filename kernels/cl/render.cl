@@ -21,7 +21,8 @@
  * q = colour * strength * rho, both times the transfer function's opacity where it drives it.
  * Transfer functions: TF_SIZE float4 per phase over the normalised attribute t in [0, 1].
  * Pre-integration: PI_SIZE x PI_SIZE float4 per phase (kernels/transfer.py).
- * Lights: two float4 each: (0 sun / 1 point, rgb * strength), (direction or position, 0).
+ * Lights: LIGHT_STRIDE float4 each (kernels/scene.py pack_lights): (LIGHT_SUN / _POINT / _SPOT,
+ * rgb * strength), (direction or position, size), a Spot's (axis, cos half cone), (1 / blend width).
  */
 #define CAMERA_ARGS float4 cam_origin, float4 frame_corner, float4 frame_u, float4 frame_v, \
     float4 cam_forward, float4 clip, float filter_width, float4 lens, float2 aperture, float4 m0, float4 m1, float4 m2
@@ -593,29 +594,40 @@ inline float composite_preintegrated(global const float4 *pi, global const float
     return share;
 }
 
+/* A Spot's factor toward unit direction l from a point (Cycles': smoothstep of the cosine
+ * from its axis over the blend's width, from the cone's edge inward) */
+inline float spot_attenuation(global const float4 *lights, int i, float3 l)
+{
+    float4 axis = lights[LIGHT_STRIDE * i + 2];
+    float t = clamp((-dot(l, axis.xyz) - axis.w) * lights[LIGHT_STRIDE * i + 3].x, 0.0f, 1.0f);
+    return t * t * (3.0f - 2.0f * t);
+}
+
 /* Direction toward light i (world), its irradiance at world point p, and the distance
  * to it (infinite for a Sun). */
 inline float3 light_at(global const float4 *lights, int i, float3 p, float3 *irradiance, float *distance)
 {
-    float4 head = lights[2 * i], vec = lights[2 * i + 1];
-    if (head.x < 0.5f) {
+    float4 head = lights[LIGHT_STRIDE * i], vec = lights[LIGHT_STRIDE * i + 1];
+    if (head.x == LIGHT_SUN) {
         *irradiance = head.yzw;
         *distance = INFINITY;
         return -normalize(vec.xyz);
     }
     float3 to = vec.xyz - p;
     float r2 = fmax(dot(to, to), 1e-12f);
-    *irradiance = head.yzw / (4.0f * PI_F * r2);
     *distance = sqrt(r2);
-    return to / *distance;
+    float3 l = to / *distance;
+    *irradiance = head.yzw / (4.0f * PI_F * r2);
+    if (head.x == LIGHT_SPOT) *irradiance *= spot_attenuation(lights, i, l);
+    return l;
 }
 
 /* The angular radius of light i seen from a point at `distance` (light_at's): half the Sun's
  * Angle, the asin of the Point's Radius over the distance; 0 for a point source. */
 inline float light_angular_radius(global const float4 *lights, int i, float distance)
 {
-    float4 head = lights[2 * i], vec = lights[2 * i + 1];
-    if (head.x < 0.5f) return 0.5f * vec.w;
+    float4 head = lights[LIGHT_STRIDE * i], vec = lights[LIGHT_STRIDE * i + 1];
+    if (head.x == LIGHT_SUN) return 0.5f * vec.w;
     return asin(fmin(vec.w / fmax(distance, 1e-12f), 1.0f));
 }
 

@@ -83,6 +83,13 @@ def test_unsupported_lamp_settings_are_reported(scene, tmp_path, capfd):
     point.data.shadow_soft_size = 0.2
     point.location = (0.5, -1.0, 2.0)
     scene.collection.objects.link(point)
+    spot = bpy.data.objects.new("cone", bpy.data.lights.new("cone", "SPOT"))
+    spot.data.shadow_soft_size, spot.scale = 0.1, (1.0, 2.0, 1.0)
+    scene.collection.objects.link(spot)
+    area = bpy.data.objects.new("panel", bpy.data.lights.new("panel", "AREA"))
+    scene.collection.objects.link(area)
     rgb(scene, tmp_path, "soft")
     out = capfd.readouterr().out
     assert "Sun angle 10 degrees ignored" in out and "Point radius 0.2 ignored" in out
+    assert "Spot radius 0.1 ignored" in out and "non-uniform scale (1, 2, 1)" in out
+    assert "'panel': Area lamps are not supported (Sun, Point and Spot only); skipped" in out

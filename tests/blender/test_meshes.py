@@ -466,6 +466,35 @@ def test_a_point_lamp_lights_the_meshes_as_in_cycles(stage, scene, tmp_path):
     assert abs(cycles[..., 0].max() / (0.3 * 100 / (4 * math.pi * 0.25) / math.pi) - 1) < 0.02
 
 
+@pytest.mark.parametrize("blend", [0.0, 0.4])
+def test_a_spot_lamps_cone_lights_the_plane_as_in_cycles(stage, scene, tmp_path, blend):
+    """A Spot of 200 W two units over the plane, tilted, its 50-degree cone's edge on the plane
+    (sharp, and with Blend 0.4): the lit disc, its soft edge and the dark outside read as in
+    Cycles, pixel by pixel."""
+    from mathutils import Euler
+    stage["sun"].data.energy = 0.0
+    lamp = bpy.data.objects.new("spot", bpy.data.lights.new("spot", "SPOT"))
+    lamp.location = (-5.0, 0.0, PLANE_Z + 2.0)
+    lamp.rotation_euler = Euler((0.0, math.radians(15), 0.0))
+    lamp.data.energy, lamp.data.shadow_soft_size = 200.0, 0.0
+    lamp.data.spot_size, lamp.data.spot_blend = math.radians(50), blend
+    scene.collection.objects.link(lamp)
+    ortho_camera(scene, (-5.5, 0.0, PLANE_Z), (0.0, 0.0, -1.0), 3.2)
+    scene.sph.samples = 16                                        # the edge pixels' filters converged
+    cycles = render(scene, tmp_path, "cycles", "CYCLES")["Combined"][..., 0]
+    ours = render(scene, tmp_path, "ours")["Combined"][..., 0]
+    peak = cycles.max()
+    lit, dark = cycles > 0.5 * peak, cycles < 1e-4
+    assert lit.mean() > 0.2 and dark.mean() > 0.1                 # the cone's edge in view
+    error = np.abs(ours - cycles) / peak
+    print(f"spot, blend {blend}: max error {error.max():.3f} of the peak, mean {error.mean():.4f}")
+    assert abs(ours[lit].mean() / cycles[lit].mean() - 1) < 0.02
+    assert error.mean() < 0.01 and ours[dark].max() < 0.02 * peak
+    assert abs((ours > 0.5 * peak).sum() / lit.sum() - 1) < 0.03  # the edge where Cycles has it
+    if blend > 0.0:                                               # (a sharp one differs by the filters' noise)
+        assert error.max() < 0.06
+
+
 def grey_world_only(scene, stage):
     """No sun, a world of grey 0.25 (its colour and its Background node, which Cycles uses),
     Cycles at 64 samples: the world alone lights the meshes."""
