@@ -181,15 +181,17 @@ MESH_ALPHA_LAYERS = 8
 
 # The light table (kernels/scene.py pack_lights, render.cl light_at): LIGHT_STRIDE float4 per
 # lamp, (kind, rgb x strength), (direction or position, size), then the kind's shape: a Spot's
-# (axis, cos of half its cone) and (1 / the blend's width in cosine, 0, 0, 0).
+# (axis, cos of half its cone) and (1 / the blend's width in cosine, 0, 0, 0); an Area's half
+# extents (U, 1 round / 0 rectangle) and (V, 0), rgb then colour x radiance x area.
 LIGHT_STRIDE = 4
-LIGHT_SUN, LIGHT_POINT, LIGHT_SPOT = 0, 1, 2
+LIGHT_SUN, LIGHT_POINT, LIGHT_SPOT, LIGHT_AREA = 0, 1, 2, 3
 
 CL_CONSTANTS = {
     "LIGHT_STRIDE": LIGHT_STRIDE,
     "LIGHT_SUN": LIGHT_SUN,
     "LIGHT_POINT": LIGHT_POINT,
     "LIGHT_SPOT": LIGHT_SPOT,
+    "LIGHT_AREA": LIGHT_AREA,
     "MAX_PHASES": MAX_PHASES,
     "TF_SIZE": TF_SIZE,
     "PI_SIZE": PI_SIZE,

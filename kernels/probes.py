@@ -123,3 +123,24 @@ def shadow_depth(renderer: Renderer, grid: GridParticles, particles: ParticleSet
     cl.enqueue_copy(q, acc, ba)
     q.finish()
     return out, acc
+
+
+def light_samples(renderer: Renderer, light, points_world, uniforms):
+    """The device's light_at of ``light`` at world points, each with its pair of uniforms (an
+    Area lamp's point): (n, 3) directions toward it, (n,) distances, (n, 3) irradiances on a
+    surface facing it (for tests)."""
+    import pyopencl as cl
+
+    ctx, q = renderer.device.context, renderer.device.queue
+    mf = cl.mem_flags
+    n = len(points_world)
+    upload = lambda a: cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(a, np.float32))
+    direction, irradiance = np.empty((n, 4), np.float32), np.empty((n, 4), np.float32)
+    bd, be = (cl.Buffer(ctx, mf.WRITE_ONLY, a.nbytes) for a in (direction, irradiance))
+    launch(_program(renderer, "CUBIC_SPLINE").probe_light, q, (n,), None, lights=upload(pack_lights([light])),
+           points_world=upload_points(renderer.device, points_world), uniforms=upload(np.reshape(uniforms, (n, 2))),
+           n=np.uint32(n), direction=bd, irradiance=be)
+    cl.enqueue_copy(q, direction, bd)
+    cl.enqueue_copy(q, irradiance, be)
+    q.finish()
+    return direction[:, :3], direction[:, 3], irradiance[:, :3]

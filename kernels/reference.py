@@ -416,6 +416,9 @@ def render_reference(particles: ParticleSet, camera: Camera, materials: list[Pha
         raise ValueError("the reference locates every interface: use locate_volume_interfaces = True")
     if settings.screen_tolerance > 0:
         raise ValueError("the reference traces every pixel: use screen_tolerance = 0")
+    if any(light.kind == "AREA" for light in settings.lights):
+        raise ValueError("the reference lights with Sun, Point and Spot lamps (an Area lamp is sampled per "
+                         "evaluation: compare averages instead)")
     if any(m.cutaway for m in materials):
         raise ValueError("the reference draws every surface: turn Cut Away off (a way of showing a "
                          "container, not part of the estimate)")

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .constants import (CACHE_CELLS, FILTER_TENT_WIDTH, FOOTPRINT_LINES, FOOTPRINT_MARGIN, LD_ALPHA_STEP,
-                        LIGHT_POINT, LIGHT_SPOT, LIGHT_STRIDE, LIGHT_SUN,
+                        LIGHT_AREA, LIGHT_POINT, LIGHT_SPOT, LIGHT_STRIDE, LIGHT_SUN,
                         LD_ROTATION_PASS, MAX_COARSE_STEP, MAX_PHASES, RNG_STREAM_LENS_INDEX, RNG_STREAM_LENS_X,
                         RNG_STREAM_LENS_Y, RNG_STREAM_PIXEL_X, RNG_STREAM_PIXEL_Y, RNG_STREAM_STEP, TF_SIZE)
 from .material import PhaseMaterial, check_values, pack_materials  # noqa: F401  (pack_materials: part of the scene API)
@@ -711,14 +711,18 @@ def resample_table(table) -> np.ndarray:
 
 @dataclass
 class Light:
-    """Blender's Sun (directional), Point or Spot lamp. ``vector``: the direction the light
-    travels (Sun) or the lamp position (Point, Spot), in world space. Sun strength is irradiance
+    """Blender's Sun (directional), Point, Spot or Area lamp. ``vector``: the direction the
+    light travels (Sun) or the lamp position (Point, Spot; an Area's centre), in world space. Sun strength is irradiance
     (W/m^2); a Point lamp of power P gives irradiance P / (4 pi r^2) at distance r, and a Spot
     that times smoothstep((cos theta - cos(spot_size / 2)) / ((1 - cos(spot_size / 2)) x
     spot_blend)), theta the angle from its ``axis`` (the direction it points), as Cycles
     (measured against it: tests/blender/test_lamps.py). ``size``: the Sun's Angle (its disc's
     angular diameter, radians) or the Point's or Spot's Radius; only glossy mesh highlights
-    widen by it (cl/mesh.cl), shadows and diffuse light take the lamp as a point."""
+    widen by it (cl/mesh.cl), shadows and diffuse light take the lamp as a point. An Area lamp
+    of power P is the rectangle (or with ``round`` the ellipse) centre + a ``half_u`` + b
+    ``half_v``, a, b in [-1, 1], emitting radiance P / (pi area) toward -(half_u x half_v) (its
+    local -Z) only, as Cycles' (measured: tests/blender/test_meshes.py); every evaluation
+    samples a point of it, so the passes average to its soft light and shadows."""
     kind: str = "SUN"
     color: tuple = (1.0, 1.0, 1.0)
     strength: float = 1.0
@@ -727,6 +731,15 @@ class Light:
     axis: tuple = (0.0, 0.0, -1.0)
     spot_size: float = np.pi
     spot_blend: float = 0.0
+    half_u: tuple = (0.5, 0.0, 0.0)
+    half_v: tuple = (0.0, 0.5, 0.0)
+    round: bool = False
+
+    @property
+    def area(self) -> float:
+        """An Area lamp's area (world units squared)."""
+        spanned = float(np.linalg.norm(np.cross(self.half_u, self.half_v)))
+        return (np.pi if self.round else 4.0) * spanned
 
 
 MAX_LIGHTS = 8
@@ -734,13 +747,14 @@ MAX_LIGHTS = 8
 MAX_DETAIL_SAMPLES = 64
 
 
-LIGHT_KINDS = {"SUN": LIGHT_SUN, "POINT": LIGHT_POINT, "SPOT": LIGHT_SPOT}
+LIGHT_KINDS = {"SUN": LIGHT_SUN, "POINT": LIGHT_POINT, "SPOT": LIGHT_SPOT, "AREA": LIGHT_AREA}
 
 
 def pack_lights(lights: list[Light]) -> np.ndarray:
     """(LIGHT_STRIDE * max(1, n), 4) float32, per lamp (constants.py LIGHT_STRIDE): (kind,
     rgb * strength), (vector, size), and a Spot's (axis, cos of half its cone), (1 / the
-    blend's width in cosine (a sharp edge: 1e30), 0, 0, 0)."""
+    blend's width in cosine (a sharp edge: 1e30), 0, 0, 0); an Area's rgb is colour x its
+    radiance x area (P / pi), then (half_u, round), (half_v, 0)."""
     if len(lights) > MAX_LIGHTS:
         raise ValueError(f"at most {MAX_LIGHTS} lights are supported, got {len(lights)}")
     table = np.zeros((LIGHT_STRIDE * max(1, len(lights)), 4), np.float32)
@@ -759,6 +773,12 @@ def pack_lights(lights: list[Light]) -> np.ndarray:
             width = (1.0 - cos_half) * max(float(light.spot_blend), 0.0)
             table[row + 2] = (*(axis / max(np.linalg.norm(axis), 1e-12)), cos_half)
             table[row + 3] = (1.0 / width if width > 1e-30 else 1e30, 0.0, 0.0, 0.0)
+        if light.kind == "AREA":
+            if not light.area > 0.0:
+                raise ValueError("an Area light needs two independent half extents")
+            table[row, 1:] /= np.pi
+            table[row + 2] = (*light.half_u, 1.0 if light.round else 0.0)
+            table[row + 3] = (*light.half_v, 0.0)
     return table
 
 

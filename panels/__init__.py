@@ -97,9 +97,9 @@ class RENDER_PT_sph_lighting(SPHPanel, bpy.types.Panel):
         row.prop(s, "shadow_sampling_factor")
         sub.prop(s, "shadow_step")
         box = layout.column(align=True)
-        box.label(text="Lamps: Sun, Point and Spot; colour, strength, Exposure, Temperature,", icon="LIGHT")
-        box.label(text="Spot cone and blend and Volume factor as in Cycles")
-        box.label(text="Not supported yet: Area lamps, Sun angle (soft shadows), Point and Spot radius;", icon="INFO")
+        box.label(text="Lamps: Sun, Point, Spot, Area; colour, strength, Exposure, Temperature,", icon="LIGHT")
+        box.label(text="Spot cone, Area shape and Volume factor as in Cycles")
+        box.label(text="Not supported yet: Area spread, Sun angle and Point radius (soft shadows);", icon="INFO")
         box.label(text="the World lights surfaces (ambient), not volumes")
 
 

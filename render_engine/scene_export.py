@@ -411,6 +411,18 @@ def lamp_radiance(lamp):
 SOFT_SUN_DEGREES = 1.0
 
 
+def area_light(lamp, matrix, colour, strength) -> Light:
+    """An Area lamp as a kernels Light: its Shape's rectangle or ellipse (Size, Size Y; Square
+    and Disk of Size), both half extents through the object's matrix (scale included)."""
+    from mathutils import Vector
+    width = lamp.size
+    height = lamp.size_y if lamp.shape in ("RECTANGLE", "ELLIPSE") else lamp.size
+    basis = matrix.to_3x3()
+    half_u, half_v = basis @ Vector((0.5 * width, 0.0, 0.0)), basis @ Vector((0.0, 0.5 * height, 0.0))
+    return Light("AREA", colour, strength, tuple(matrix.translation), 0.0, half_u=tuple(half_u),
+                 half_v=tuple(half_v), round=lamp.shape in ("DISK", "ELLIPSE"))
+
+
 def _unsupported(obj, lamp) -> list[str]:
     """What of a lamp's settings the renderer cannot do, one message each."""
     problems = []
@@ -421,6 +433,9 @@ def _unsupported(obj, lamp) -> list[str]:
         problems.append(f"lamp '{obj.name}': {lamp.type.title()} radius {lamp.shadow_soft_size:.3g} ignored for "
                         "shadows and diffuse light (a point source; not supported yet; glossy mesh highlights widen "
                         "by it)")
+    if lamp.type == "AREA" and getattr(lamp, "spread", math.pi) < math.pi - 1e-4:
+        problems.append(f"lamp '{obj.name}': Area spread {math.degrees(lamp.spread):.3g} degrees ignored "
+                        "(it emits into the whole half-space, as at 180 degrees)")
     if lamp.type == "SPOT":
         scale = obj.matrix_world.to_scale()
         if max(scale) - min(scale) > 1e-4 * max(scale):
@@ -450,7 +465,7 @@ def fold_volume_factor(materials, factors, warnings):
 
 
 def export_lights(depsgraph, exported: ExportedScene | None = None):
-    """Sun, Point and Spot lamps visible in the render as kernels Lights (world space), at most
+    """Sun, Point, Spot and Area lamps visible in the render as kernels Lights (world space), at most
     MAX_LIGHTS (the brightest); other lamp types are skipped. Colour, strength, Exposure and
     Temperature as Cycles reads them (``lamp_radiance``); the lamps' Volume factor is folded
     into ``exported``'s materials when given (``fold_volume_factor``). Returns (lights,
@@ -474,9 +489,17 @@ def export_lights(depsgraph, exported: ExportedScene | None = None):
             axis = (m.to_3x3() @ Vector((0.0, 0.0, -1.0))).normalized()
             found.append((obj.name, Light("SPOT", colour, strength, tuple(m.translation), float(lamp.shadow_soft_size),
                                           tuple(axis), float(lamp.spot_size), float(lamp.spot_blend))))
+        elif lamp.type == "AREA":
+            if getattr(getattr(lamp, "cycles", None), "is_portal", False):
+                continue                                 # a portal guides Cycles' sampling, emits nothing
+            light = area_light(lamp, m, colour, strength)
+            if not light.area > 0.0:
+                warnings.append(f"lamp '{obj.name}': an Area lamp of no area gives no light; skipped")
+                continue
+            found.append((obj.name, light))
         else:
             warnings.append(f"lamp '{obj.name}': {lamp.type.title()} lamps are not supported "
-                            "(Sun, Point and Spot only); skipped")
+                            "(Sun, Point, Spot and Area only); skipped")
             continue
         factors[obj.name] = float(getattr(lamp, "volume_factor", 1.0))
         warnings += _unsupported(obj, lamp)

@@ -99,10 +99,24 @@ kernel void probe_shadow_depth(PARTICLE_ARGS, global const float4 *materials, gl
     Lighting lit = { 1, 1, step_local, factor, 0.5f, 0u };
     float3 e;
     float distance;
-    float3 l = light_at(lights, 0, points_world[i].xyz, &e, &distance);
+    float3 l = light_at(lights, 0, points_world[i].xyz, (float2)(0.5f), &e, &distance);
     float tau_half[2];
     shadow_optical_depth(PARTICLE_PASS, materials, tf, box_lo, box_hi, m0, m1, m2, &smp, factor, &lit,
                          points_local[i].xyz, l, distance, 1u, tau_half);
     out[i] = tau_half[0] + tau_half[1];
     accesses[i] = lit.accesses;
+}
+
+/* For tests: light_at of light 0 at each world point with its uniforms: direction (xyz) and
+ * distance (w), irradiance (xyz). */
+kernel void probe_light(global const float4 *lights, global const float4 *points_world, global const float2 *uniforms,
+                        uint n, global float4 *direction, global float4 *irradiance)
+{
+    uint i = get_global_id(0);
+    if (i >= n) return;
+    float3 e;
+    float distance;
+    float3 l = light_at(lights, 0, points_world[i].xyz, uniforms[i], &e, &distance);
+    direction[i] = (float4)(l, distance);
+    irradiance[i] = (float4)(e, 0.0f);
 }

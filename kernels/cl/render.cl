@@ -21,8 +21,9 @@
  * q = colour * strength * rho, both times the transfer function's opacity where it drives it.
  * Transfer functions: TF_SIZE float4 per phase over the normalised attribute t in [0, 1].
  * Pre-integration: PI_SIZE x PI_SIZE float4 per phase (kernels/transfer.py).
- * Lights: LIGHT_STRIDE float4 each (kernels/scene.py pack_lights): (LIGHT_SUN / _POINT / _SPOT,
- * rgb * strength), (direction or position, size), a Spot's (axis, cos half cone), (1 / blend width).
+ * Lights: LIGHT_STRIDE float4 each (kernels/scene.py pack_lights): (LIGHT_SUN / _POINT / _SPOT /
+ * _AREA, rgb * strength), (direction or position, size), a Spot's (axis, cos half cone), (1 / blend
+ * width), an Area's (U, round), (V, 0).
  */
 #define CAMERA_ARGS float4 cam_origin, float4 frame_corner, float4 frame_u, float4 frame_v, \
     float4 cam_forward, float4 clip, float filter_width, float4 lens, float2 aperture, float4 m0, float4 m1, float4 m2
@@ -163,8 +164,20 @@ inline float2 lens_uniforms(uint pixel, uint pass_index, uint seed)
                     bits_uniform(scrambled(sobol_y(index), pixel, seed, RNG_STREAM_LENS_Y)));
 }
 
+/* A point of the unit disc from uniforms u in [0, 1)^2, uniform over its area (the concentric
+ * map of Shirley and Chiu: it keeps the strata of u) */
+inline float2 concentric_disc(float2 u)
+{
+    float a = 2.0f * u.x - 1.0f, b = 2.0f * u.y - 1.0f;
+    float r, phi;
+    if (fabs(a) > fabs(b)) { r = a; phi = 0.25f * M_PI_F * b / a; }
+    else if (b != 0.0f) { r = b; phi = 0.5f * M_PI_F - 0.25f * M_PI_F * a / b; }
+    else { r = 0.0f; phi = 0.0f; }
+    return (float2)(r * cos(phi), r * sin(phi));
+}
+
 /* A point of the unit aperture (x right, y up) from uniforms u, uniform over its area: the
- * disc by the concentric map (Shirley and Chiu; it keeps the strata of u), or with 3 or more
+ * disc (concentric_disc), or with 3 or more
  * blades the regular polygon inscribed in it, a flat side facing the direction aperture.y,
  * one triangle per side; x then scaled by lens.z (1 / Aperture Ratio: anamorphic bokeh). */
 inline float2 aperture_point(float2 u, float4 lens, float2 aperture)
@@ -178,13 +191,9 @@ inline float2 aperture_point(float2 u, float4 lens, float2 aperture)
         x = radial * ((1.0f - along) * cos(first) + along * cos(second));
         y = radial * ((1.0f - along) * sin(first) + along * sin(second));
     } else {
-        float a = 2.0f * u.x - 1.0f, b = 2.0f * u.y - 1.0f;
-        float r, phi;
-        if (fabs(a) > fabs(b)) { r = a; phi = 0.25f * M_PI_F * b / a; }
-        else if (b != 0.0f) { r = b; phi = 0.5f * M_PI_F - 0.25f * M_PI_F * a / b; }
-        else { r = 0.0f; phi = 0.0f; }
-        x = r * cos(phi);
-        y = r * sin(phi);
+        float2 d = concentric_disc(u);
+        x = d.x;
+        y = d.y;
     }
     return (float2)(x * lens.z, y);
 }
@@ -603,9 +612,21 @@ inline float spot_attenuation(global const float4 *lights, int i, float3 l)
     return t * t * (3.0f - 2.0f * t);
 }
 
-/* Direction toward light i (world), its irradiance at world point p, and the distance
- * to it (infinite for a Sun). */
-inline float3 light_at(global const float4 *lights, int i, float3 p, float3 *irradiance, float *distance)
+/* Two uniforms for the point of light i that an evaluation keyed by `key` (its work-item's
+ * key mixed with what it lights) samples on an Area lamp */
+inline float2 light_uniforms(uint key, int i)
+{
+    uint h = hash_u32(key ^ (0x2c1b3c6dU * (uint)(i + 1)));
+    return (float2)(bits_uniform(h), bits_uniform(hash_u32(h ^ 0x297a2d39U)));
+}
+
+/* Direction toward light i (world), its irradiance at world point p (on a surface facing the
+ * light), and the distance to it (infinite for a Sun). An Area lamp is sampled: u picks its
+ * point y (uniform over the rectangle or ellipse centre + a U + b V, (a, b) in [-1, 1]^2 or the
+ * unit disc), and the irradiance is its radiance x area x cos at y / |y - p|^2 (head: colour x
+ * radiance x area; 0 behind it, which emits toward -(U x V) only): unbiased over u, so the
+ * passes average to its soft light and shadows. */
+inline float3 light_at(global const float4 *lights, int i, float3 p, float2 u, float3 *irradiance, float *distance)
 {
     float4 head = lights[LIGHT_STRIDE * i], vec = lights[LIGHT_STRIDE * i + 1];
     if (head.x == LIGHT_SUN) {
@@ -613,11 +634,20 @@ inline float3 light_at(global const float4 *lights, int i, float3 p, float3 *irr
         *distance = INFINITY;
         return -normalize(vec.xyz);
     }
-    float3 to = vec.xyz - p;
+    float3 y = vec.xyz;
+    float4 su = lights[LIGHT_STRIDE * i + 2], sv = lights[LIGHT_STRIDE * i + 3];
+    if (head.x == LIGHT_AREA) {
+        float2 a = su.w > 0.5f ? concentric_disc(u) : 2.0f * u - 1.0f;
+        y += a.x * su.xyz + a.y * sv.xyz;
+    }
+    float3 to = y - p;
     float r2 = fmax(dot(to, to), 1e-12f);
     *distance = sqrt(r2);
     float3 l = to / *distance;
-    *irradiance = head.yzw / (4.0f * PI_F * r2);
+    if (head.x == LIGHT_AREA)
+        *irradiance = head.yzw * (fmax(dot(l, normalize(cross(su.xyz, sv.xyz))), 0.0f) / r2);
+    else
+        *irradiance = head.yzw / (4.0f * PI_F * r2);
     if (head.x == LIGHT_SPOT) *irradiance *= spot_attenuation(lights, i, l);
     return l;
 }
@@ -628,6 +658,7 @@ inline float light_angular_radius(global const float4 *lights, int i, float dist
 {
     float4 head = lights[LIGHT_STRIDE * i], vec = lights[LIGHT_STRIDE * i + 1];
     if (head.x == LIGHT_SUN) return 0.5f * vec.w;
+    if (head.x == LIGHT_AREA) return 0.0f;           /* a sampled point of it */
     return asin(fmin(vec.w / fmax(distance, 1e-12f), 1.0f));
 }
 
@@ -750,7 +781,8 @@ inline float3 in_scattering(PARTICLE_ARGS, global const float4 *materials, globa
     for (int i = 0; i < n_lights; ++i) {
         float3 e;
         float distance;
-        float3 l = light_at(lights, i, xw, &e, &distance);
+        float3 l = light_at(lights, i, xw, light_uniforms(primary->item_key ^ (primary->sample_index * 0x9e3779b9U), i),
+                            &e, &distance);
         float visibility = lit->shadows ?
             shadow_transmittance(PARTICLE_PASS, materials, tf, box_lo, box_hi, m0, m1, m2, primary,
                                  lit->factor, lit, x, l, distance, (uint)i + 1u) : 1.0f;
@@ -937,7 +969,8 @@ inline float composite_surface(PARTICLE_ARGS, global const float4 *materials, gl
     for (int i = 0; i < n_lights; ++i) {
         float3 e;
         float distance;
-        float3 l = light_at(lights, i, xw, &e, &distance);
+        float3 l = light_at(lights, i, xw, light_uniforms(primary->item_key ^ (primary->sample_index * 0x9e3779b9U)
+                                                          ^ 0x5bd1e995U, i), &e, &distance);
         float3 lit_term = blinn_phong(n, l, view, e, diffuse, MAT_SPECULAR_COLOR(k), MAT_SHININESS(k));
         if (lit->shadows && (lit_term.x > 0.0f || lit_term.y > 0.0f || lit_term.z > 0.0f))
             lit_term *= shadow_transmittance(PARTICLE_PASS, materials, tf, box_lo, box_hi, m0, m1, m2, primary,
@@ -1018,7 +1051,7 @@ inline uint shade_mesh_hit(PARTICLE_ARGS, global const float4 *materials, global
     for (int i = 0; i < n_lights; ++i) {
         float3 e;
         float distance;
-        float3 l = light_at(lights, i, origin, &e, &distance);
+        float3 l = light_at(lights, i, origin, light_uniforms(key ^ 0x1b873593U, i), &e, &distance);
         if (dot(ng, l) <= 0.0f || dot(n, l) <= 0.0f) continue;
         if (mesh_occluded_alpha(MESH_SCENE_PASS, origin, l, 0.0f, distance, hash_u32(key ^ (0x68e31da4U * (uint)(i + 1)))))
             continue;

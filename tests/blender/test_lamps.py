@@ -87,9 +87,14 @@ def test_unsupported_lamp_settings_are_reported(scene, tmp_path, capfd):
     spot.data.shadow_soft_size, spot.scale = 0.1, (1.0, 2.0, 1.0)
     scene.collection.objects.link(spot)
     area = bpy.data.objects.new("panel", bpy.data.lights.new("panel", "AREA"))
+    area.data.spread = math.radians(90)
     scene.collection.objects.link(area)
+    flat = bpy.data.objects.new("flat", bpy.data.lights.new("flat", "AREA"))
+    flat.data.size = 0.0
+    scene.collection.objects.link(flat)
     rgb(scene, tmp_path, "soft")
     out = capfd.readouterr().out
     assert "Sun angle 10 degrees ignored" in out and "Point radius 0.2 ignored" in out
     assert "Spot radius 0.1 ignored" in out and "non-uniform scale (1, 2, 1)" in out
-    assert "'panel': Area lamps are not supported (Sun, Point and Spot only); skipped" in out
+    assert "'panel': Area spread 90 degrees ignored" in out
+    assert "'flat': an Area lamp of no area gives no light; skipped" in out

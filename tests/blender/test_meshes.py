@@ -495,6 +495,42 @@ def test_a_spot_lamps_cone_lights_the_plane_as_in_cycles(stage, scene, tmp_path,
         assert error.max() < 0.06
 
 
+@pytest.mark.parametrize("shape", ["RECTANGLE", "DISK"])
+def test_an_area_lamp_lights_the_plane_and_softens_the_cubes_shadow_as_in_cycles(stage, scene, tmp_path, shape):
+    """An Area lamp of 300 W 1.5 units over the plane beside the cube, tilted toward it (a
+    1.2 x 0.6 rectangle turned about z, or a disc stretched by its object's scale into an
+    ellipse): the plane's light and the cube's penumbra read as in Cycles, pixel by pixel
+    (the engine's average of its sampled points against Cycles' own)."""
+    from mathutils import Euler
+    stage["sun"].data.energy = 0.0
+    lamp = bpy.data.objects.new("panel", bpy.data.lights.new("panel", "AREA"))
+    lamp.location = (4.2, 0.3, PLANE_Z + 1.5)
+    lamp.rotation_euler = Euler((math.radians(10), math.radians(-25), math.radians(30)))
+    lamp.data.energy, lamp.data.shape = 300.0, shape
+    lamp.data.size, lamp.data.size_y = 1.2, 0.6
+    if shape == "DISK":
+        lamp.data.size, lamp.scale = 0.8, (1.5, 1.0, 1.0)
+    scene.collection.objects.link(lamp)
+    ortho_camera(scene, (5.3, 0.0, PLANE_Z), (0.0, 0.0, -1.0), 3.0)
+    scene.sph.samples, scene.cycles.samples = 128, 512
+    cycles_all = render(scene, tmp_path, "cycles", "CYCLES")
+    cycles, index = cycles_all["Combined"][..., 0], cycles_all["IndexOB"]
+    ours = render(scene, tmp_path, "ours")["Combined"][..., 0]
+    plane = interior(index, PLANE)
+    peak = cycles[plane].max()
+    stage["cube"].visible_shadow = False
+    unshadowed = render(scene, tmp_path, "unshadowed", "CYCLES")["Combined"][..., 0]
+    penumbra = plane & (cycles > 0.05 * unshadowed) & (cycles < 0.9 * unshadowed)   # the cube's soft shadow
+    error = rms_error(ours / peak, cycles / peak, plane)
+    print(f"area {shape}: plane mean ratio {ours[plane].mean() / cycles[plane].mean():.4f}, RMSE {error:.4f} of "
+          f"the peak over {plane.sum()} pixels; penumbra {penumbra.sum()} pixels, ratio "
+          f"{ours[penumbra].mean() / cycles[penumbra].mean():.4f}")
+    assert plane.sum() > 800 and penumbra.sum() > 50
+    assert abs(ours[plane].mean() / cycles[plane].mean() - 1) < 0.02
+    assert abs(ours[penumbra].mean() / cycles[penumbra].mean() - 1) < 0.03
+    assert error < 0.03
+
+
 def grey_world_only(scene, stage):
     """No sun, a world of grey 0.25 (its colour and its Background node, which Cycles uses),
     Cycles at 64 samples: the world alone lights the meshes."""

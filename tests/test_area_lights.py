@@ -1,0 +1,89 @@
+"""Area lamps (kernels/scene.py Light "AREA", render.cl light_at): the device's sampled
+irradiance averages to a quadrature of the lamp's radiance over its area, and a tiny Area lamp
+lights volumes, surfaces and shadows as a Point lamp of four times its power."""
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from kernels import probes
+from kernels.image_error import rms_error
+from kernels.scene import Camera, Light, PhaseMaterial, RenderSettings, make_particle_set
+
+POWER = 100.0
+
+
+def tilted_lamp(round_shape: bool) -> Light:
+    """A 0.8 x 0.5 lamp at (0, 0, 2), turned 20 degrees about x: it faces down and a little +y."""
+    a = np.radians(20)
+    u = np.array([0.4, 0.0, 0.0])
+    v = 0.25 * np.array([0.0, np.cos(a), np.sin(a)])
+    return Light("AREA", (1.0, 1.0, 1.0), POWER, (0.0, 0.0, 2.0), half_u=tuple(u), half_v=tuple(v), round=round_shape)
+
+
+def quadrature(light: Light, point, normal, n=400):
+    """Irradiance at ``point`` on a surface of ``normal``: the lamp's radiance P / (pi area)
+    integrated over its area (midpoint rule, cos at both ends over r^2), one side emitting."""
+    a, b = np.meshgrid((np.arange(n) + 0.5) / n * 2 - 1, (np.arange(n) + 0.5) / n * 2 - 1, indexing="ij")
+    inside = (a * a + b * b <= 1.0) if light.round else np.ones_like(a, bool)
+    u, v = np.asarray(light.half_u), np.asarray(light.half_v)
+    y = np.asarray(light.vector) + a[inside, None] * u + b[inside, None] * v
+    emits = -np.cross(u, v) / np.linalg.norm(np.cross(u, v))
+    to = y - point
+    r2 = (to ** 2).sum(1)
+    l = to / np.sqrt(r2)[:, None]
+    cos_lamp = np.maximum(-(l @ emits), 0.0)
+    cos_surface = np.maximum(l @ normal, 0.0)
+    d_area = 4 * np.linalg.norm(np.cross(u, v)) / n ** 2
+    return POWER / (np.pi * light.area) * float((cos_lamp * cos_surface / r2).sum() * d_area)
+
+
+@pytest.mark.parametrize("round_shape", [False, True])
+def test_the_sampled_irradiance_averages_to_the_quadrature(renderer, round_shape):
+    """Points below, beside, far below and behind the lamp, on surfaces facing up or tilted:
+    the mean over 64 x 64 stratified uniforms of the device's irradiance x cos at the surface
+    equals the quadrature within 0.5 % (nothing behind the lamp)."""
+    light = tilted_lamp(round_shape)
+    cases = [((0.0, 0.0, 0.0), (0.0, 0.0, 1.0)), ((1.5, -0.5, 0.5), (-0.5, 0.2, 1.0)),
+             ((0.2, 0.3, -6.0), (0.0, 0.0, 1.0)), ((0.0, 0.5, 1.7), (0.0, 0.3, 1.0))]
+    k = 64
+    g = (np.stack(np.meshgrid(np.arange(k), np.arange(k), indexing="ij"), -1).reshape(-1, 2) + 0.5) / k
+    for point, normal in cases:
+        normal = np.asarray(normal) / np.linalg.norm(normal)
+        l, _, e = probes.light_samples(renderer, light, np.tile(point, (len(g), 1)), g)
+        got = float((e[:, 0] * np.maximum(l @ normal, 0.0)).mean())
+        want = quadrature(light, np.asarray(point, np.float64), normal)
+        assert got == pytest.approx(want, rel=5e-3, abs=1e-9), (point, got, want)
+    _, _, e = probes.light_samples(renderer, light, np.tile((0.0, -0.5, 2.5), (len(g), 1)), g)
+    assert e.max() == 0.0                                         # behind the lamp: dark
+
+
+def test_a_tiny_area_lamp_lights_as_a_point_lamp_of_four_times_its_power(renderer):
+    """A 2 mm lamp 20 units away, facing the particles: radiance P / (pi area) seen at
+    cos ~ 1 is irradiance P / (pi r^2), a Point lamp's of power 4 P, through scattering
+    volumes, a surface and shadows (the images within the lamp's cosine over the object)."""
+    rng = np.random.default_rng(4)
+    pos = rng.uniform(-1, 1, (1500, 3)) * [1.0, 0.8, 0.6]
+    phases = np.where(np.linalg.norm(pos - [0.2, 0, 0], axis=1) < 0.5, 7, 2)
+    ps = make_particle_set(pos, 0.45, phases=phases)
+    mats = [PhaseMaterial((0.2, 0.5, 1.0), 0.0, 0.05, scattering=0.3, anisotropy=0.3),
+            PhaseMaterial((1.0, 0.4, 0.1), 0.0, 0.3, scattering=0.2, surface_opacity=0.8,
+                          surface_color=(0.9, 0.3, 0.1), specular_color=(1, 1, 1), shininess=40)]
+    where = np.array([4.0, -8.0, 17.0])
+    facing = -where / np.linalg.norm(where)                       # its -Z toward the particles
+    u = np.cross(facing, [0.0, 0.0, 1.0])
+    u /= np.linalg.norm(u)
+    v = np.cross(u, facing)                                        # u x v = -facing: emits along facing
+    tiny = Light("AREA", (1, 0.9, 0.8), 5000.0, tuple(where), half_u=tuple(1e-3 * u), half_v=tuple(1e-3 * v))
+    cam = Camera.look_at((3.0, -3.5, 2.0), (0, 0, 0), fov_deg=45, aspect=32 / 24)
+    st = RenderSettings(seed=2, step_size=0.4, transparent=True, lights=[tiny], ambient=(0, 0, 0),
+                        single_scattering=True, shadows=True, shadow_sampling_factor=1.0, shadow_step=1.5)
+    grid = renderer.prepare(ps)
+    area = renderer.render(grid, ps, cam, mats, st, 32, 24).rgba
+    point = Light("POINT", (1, 0.9, 0.8), 4 * 5000.0, tuple(where))
+    as_point = renderer.render(grid, ps, cam, mats, replace(st, lights=[point]), 32, 24).rgba
+    assert as_point[..., :3].max() > 0.05
+    assert rms_error(area, as_point) < 2e-3
+    flipped = replace(tiny, half_v=tuple(-1e-3 * v))              # facing away: no light at all
+    dark = renderer.render(grid, ps, cam, mats, replace(st, lights=[flipped]), 32, 24).rgba
+    assert dark[..., :3].max() == 0.0
