@@ -4,7 +4,7 @@ Quality and Fast, each also with the add-on's Denoise compositing.
 
     .venv313/bin/python benchmarks/bench_clean.py [--scenes obstacle demo] [--resolution 640 360]
         [--passes 16] [--reference-passes 32] [--denoise-passes 1 2 4 8 16] [--truth-passes 64]
-        [--file PATH [PATH ...]] [--depth-of-field FSTOP] [--independent-passes]
+        [--file PATH [PATH ...]] [--depth-of-field FSTOP] [--area-lamp SIZE] [--independent-passes]
 
 Scenes, made as a user makes them (the add-on enabled as tests/blender/conftest.py does it):
 
@@ -55,7 +55,8 @@ benchmarks/out/clean_<scene>.png (RMSE over passes and over CPU seconds, log-log
 Figure 8); with --independent-passes (render.cl's INDEPENDENT_PASSES build: each pass's filter
 offset and march jitter drawn independently, as before the passes' sequences, truth included)
 the same with "_independent" in the names; with --depth-of-field FSTOP (the camera's Depth of
-Field on, focused on the middle of the particles' box) with "_dof". The load (uptime, and the cores other processes used
+Field on, focused on the middle of the particles' box) with "_dof"; with --area-lamp SIZE (the
+Sun replaced by a square Area lamp giving the box's middle the same irradiance) with "_area". The load (uptime, and the cores other processes used
 during each frame) and the commit are printed and stamped into the CSVs.
 """
 from __future__ import annotations
@@ -238,10 +239,8 @@ def focus_on_particles(scene, fstop, resolution) -> str:
     view of the middle of the particles' box; says how wide the blur gets (pixels of radius
     at the box's nearest and farthest depths)."""
     from mathutils import Vector
-    bpy.context.view_layer.update()
     cam = scene.camera
-    points = [o.matrix_world @ Vector(c) for o in scene.objects if o.type == "MESH" and o.sph.is_particles
-              for c in o.bound_box]
+    points = particle_box(scene)
     view = cam.matrix_world.to_3x3().normalized() @ Vector((0.0, 0.0, -1.0))
     depths = [(p - cam.matrix_world.translation).dot(view) for p in points]
     dof = cam.data.dof
@@ -251,6 +250,36 @@ def focus_on_particles(scene, fstop, resolution) -> str:
     blur = camera.blur_pixels(near, far, *resolution)
     return (f"depth of field F/{fstop:g} (aperture radius {camera.lens.radius:.3g}) focused at {dof.focus_distance:.3g}, "
             f"depths {near:.3g}-{far:.3g}: blur radius up to {blur:.1f} px")
+
+
+def particle_box(scene):
+    """The world corners of the particle objects' bounding boxes."""
+    from mathutils import Vector
+    bpy.context.view_layer.update()
+    return [o.matrix_world @ Vector(c) for o in scene.objects if o.type == "MESH" and o.sph.is_particles
+            for c in o.bound_box]
+
+
+def sun_to_area_lamp(scene, size) -> str:
+    """Replace the scene's Sun by a square Area lamp ``size`` x the particles' box diagonal
+    wide, as far from the box's middle toward the sun, facing the middle, whose irradiance
+    there, Power / (pi distance^2) (radiance Power / (pi area), Blender's), is the Sun's."""
+    import math
+    from mathutils import Vector
+    sun = next(o for o in scene.objects if o.type == "LIGHT" and o.data.type == "SUN")
+    points = particle_box(scene)
+    middle = sum(points, Vector()) / len(points)
+    diagonal = max((p - q).length for p in points for q in points)
+    toward = -(sun.matrix_world.to_3x3() @ Vector((0.0, 0.0, -1.0))).normalized()
+    distance = size * diagonal
+    lamp = bpy.data.objects.new("area", bpy.data.lights.new("area", "AREA"))
+    lamp.location = middle + distance * toward
+    lamp.rotation_euler = (-toward).to_track_quat("-Z", "Y").to_euler()
+    lamp.data.size, lamp.data.energy = size * diagonal, math.pi * distance ** 2 * sun.data.energy
+    lamp.data.color = sun.data.color
+    scene.collection.objects.link(lamp)
+    bpy.data.objects.remove(sun)
+    return f"an Area lamp {lamp.data.size:.3g} wide {distance:.3g} from the middle, {lamp.data.energy:.3g} W"
 
 
 def first_clean(points):
@@ -263,8 +292,9 @@ def measure_scene(name, args, tmp):
     count = sum(len(o.data.vertices) for o in scene.objects if o.type == "MESH" and o.sph.is_particles)
     frames = Frames(scene, *args.resolution, tmp)
     lens = f", {focus_on_particles(scene, args.depth_of_field, args.resolution)}" if args.depth_of_field else ""
+    lamp = f", {sun_to_area_lamp(scene, args.area_lamp)}" if args.area_lamp else ""
     print(f"\n=== {name}: {count:,} particles, {args.resolution[0]}x{args.resolution[1]}, filter size "
-          f"{scene.render.filter_size:g} px{lens}; {load_average()}", flush=True)
+          f"{scene.render.filter_size:g} px{lens}{lamp}; {load_average()}", flush=True)
     for denoise in (False, True):                      # warm-up: both kernel variants compiled
         frames.render("FAST", 1, 99, denoise)
     t = time.perf_counter()
@@ -331,6 +361,7 @@ def measure_scene(name, args, tmp):
     for r in rows:
         r.update(particles=count, width=args.resolution[0], height=args.resolution[1],
                  independent_passes=args.independent_passes, depth_of_field=args.depth_of_field or 0.0,
+                 area_lamp=args.area_lamp or 0.0,
                  truth_passes=args.truth_passes, truth_cpu_s=truth_run["cpu"])
     return rows, curves, same_seed, count
 
@@ -431,6 +462,10 @@ def main(argv=None):
     ap.add_argument("--depth-of-field", type=float, metavar="FSTOP",
                     help="the scene camera's Depth of Field on at this F-Stop, focused on the middle of the "
                          "particles' box (its depth along the view): time to clean out of focus")
+    ap.add_argument("--area-lamp", type=float, metavar="SIZE",
+                    help="the scene's Sun replaced by a square Area lamp SIZE x the particles' box diagonal wide, "
+                         "that far from the box's middle toward the sun, facing it, giving it the Sun's irradiance: "
+                         "time to clean under soft light")
     ap.add_argument("--independent-passes", action="store_true",
                     help="render.cl's INDEPENDENT_PASSES variant: every pass draws its filter offset and "
                          "march jitter independently (what the passes did before their sequences)")
@@ -455,7 +490,8 @@ def main(argv=None):
             texts.append(text)
             all_rows += rows
             all_summary += summary
-            tag = ("_independent" if args.independent_passes else "") + ("_dof" if args.depth_of_field else "")
+            tag = ("_independent" if args.independent_passes else "") + ("_dof" if args.depth_of_field else "") + \
+                  ("_area" if args.area_lamp else "")
             plot(name + tag, curves, count, args)
             write_csv(f"clean_curves{tag}.csv", all_rows)      # after every scene: a cut run keeps its data
             write_csv(f"clean_summary{tag}.csv", all_summary)

@@ -1,6 +1,4 @@
 """Single scattering with volumetric shadows (paper eq. 1-3, section 4.3)."""
-from dataclasses import replace
-
 import numpy as np
 import pytest
 
@@ -88,33 +86,6 @@ def test_scattering_and_shadows_equal_the_reference(renderer):
     ref = render_reference(ps, cam, mats, st, 32, 24)
     assert ref[..., :3].max() > 0.05
     assert rms_error(ours, ref) < 1e-3
-
-
-def test_a_spot_lamps_cone_lights_surfaces_and_volumes_as_the_reference(renderer):
-    """A Spot whose cone's soft edge crosses the particles (scattering volumes, a surface,
-    shadows): the device equals the NumPy reference, and the cone leaves part of the object
-    unlit (against the same lamp as a Point)."""
-    rng = np.random.default_rng(4)
-    pos = rng.uniform(-1, 1, (1500, 3)) * [1.0, 0.8, 0.6]
-    phases = np.where(np.linalg.norm(pos - [0.2, 0, 0], axis=1) < 0.5, 7, 2)
-    ps = make_particle_set(pos, 0.45, phases=phases)
-    mats = [PhaseMaterial((0.2, 0.5, 1.0), 0.0, 0.05, scattering=0.3, anisotropy=0.3),
-            PhaseMaterial((1.0, 0.4, 0.1), 0.0, 0.3, scattering=0.2, surface_opacity=0.8,
-                          surface_color=(0.9, 0.3, 0.1), specular_color=(1, 1, 1), shininess=40)]
-    spot = Light("SPOT", (1, 0.9, 0.8), 300.0, (0.5, -0.5, 3.0), axis=(-0.1, 0.1, -1.0),
-                 spot_size=np.radians(40), spot_blend=0.4)
-    cam = Camera.look_at((3.0, -3.5, 2.0), (0, 0, 0), fov_deg=45, aspect=32 / 24)
-    st = RenderSettings(seed=2, step_size=0.4, transparent=True, lights=[spot], ambient=(0, 0, 0),
-                        single_scattering=True, shadows=True, shadow_sampling_factor=1.0, shadow_step=1.5)
-    grid = renderer.prepare(ps)
-    ours = renderer.render(grid, ps, cam, mats, st, 32, 24).rgba
-    ref = render_reference(ps, cam, mats, st, 32, 24)
-    point = renderer.render(grid, ps, cam, mats, replace(st, lights=[replace(spot, kind="POINT")]), 32, 24).rgba
-    assert ref[..., :3].max() > 0.05
-    assert rms_error(ours, ref) < 1e-3
-    lit = ours[..., :3].sum(-1) > 0.5 * point[..., :3].sum(-1) + 1e-6
-    covered = point[..., :3].sum(-1) > 0.02
-    assert 0.1 < lit[covered].mean() < 0.9                     # the cone's edge in view
 
 
 def test_shadow_factor_one_with_p_one_is_unsampled_and_smaller_factors_are_unbiased(renderer):

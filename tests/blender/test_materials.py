@@ -470,19 +470,32 @@ def test_export_lights(scene):
     point.location = (1.0, -2.0, 3.0)
     point.data.energy = 250.0
     spot = bpy.data.objects.new("spot", bpy.data.lights.new("spot", "SPOT"))
+    spot.rotation_euler = (0.3, -0.4, 0.0)
+    spot.data.spot_size, spot.data.spot_blend, spot.data.shadow_soft_size = 0.7, 0.2, 0.0
+    area = bpy.data.objects.new("area", bpy.data.lights.new("area", "AREA"))
+    area.location, area.rotation_euler, area.scale = (0.0, 1.0, 2.0), (0.5, 0.0, 0.3), (2.0, 1.0, 1.0)
+    area.data.shape, area.data.size, area.data.size_y = "ELLIPSE", 0.6, 0.4
     hidden = bpy.data.objects.new("hidden", bpy.data.lights.new("hidden", "POINT"))
     hidden.hide_render = True
-    for o in (sun, point, spot, hidden):
+    for o in (sun, point, spot, area, hidden):
         scene.collection.objects.link(o)
     bpy.context.view_layer.update()
     lights, warnings = se.export_lights(bpy.context.evaluated_depsgraph_get())
     by_kind = {l.kind: l for l in lights}
-    assert len(lights) == 2 and set(by_kind) == {"SUN", "POINT"}
+    assert len(lights) == 4 and set(by_kind) == {"SUN", "POINT", "SPOT", "AREA"}
     minus_z = -np.array(sun.matrix_world)[:3, 2]
     assert by_kind["SUN"].vector == pytest.approx(minus_z / np.linalg.norm(minus_z), abs=1e-6)
     assert by_kind["SUN"].strength == 3.0 and by_kind["SUN"].color == pytest.approx((1.0, 0.5, 0.25))
     assert by_kind["POINT"].vector == pytest.approx((1.0, -2.0, 3.0)) and by_kind["POINT"].strength == 250.0
-    assert len(warnings) == 1 and "spot" in warnings[0] and "Spot" in warnings[0]
+    spot_axis = -np.array(spot.matrix_world)[:3, 2]
+    assert by_kind["SPOT"].axis == pytest.approx(spot_axis / np.linalg.norm(spot_axis), abs=1e-6)
+    assert (by_kind["SPOT"].spot_size, by_kind["SPOT"].spot_blend) == (pytest.approx(0.7), pytest.approx(0.2))
+    m = np.array(area.matrix_world)
+    a = by_kind["AREA"]
+    assert a.round and a.vector == pytest.approx((0.0, 1.0, 2.0), abs=1e-6)
+    assert a.half_u == pytest.approx(0.3 * m[:3, 0], abs=1e-6) and a.half_v == pytest.approx(0.2 * m[:3, 1], abs=1e-6)
+    assert a.area == pytest.approx(np.pi * 0.6 * 0.4 / 4 * 2.0, rel=1e-5)      # the object's x scale 2
+    assert warnings == []
     for i in range(9):                                       # at most 8: the brightest
         o = bpy.data.objects.new(f"p{i}", bpy.data.lights.new(f"p{i}", "POINT"))
         o.data.energy = 1000.0 + i

@@ -1,6 +1,7 @@
-"""Area lamps (kernels/scene.py Light "AREA", render.cl light_at): the device's sampled
-irradiance averages to a quadrature of the lamp's radiance over its area, and a tiny Area lamp
-lights volumes, surfaces and shadows as a Point lamp of four times its power."""
+"""Spot and Area lamps (kernels/scene.py Light, render.cl light_at): a Spot's cone through
+volumes, surfaces and shadows as the NumPy reference renders it; an Area lamp's sampled
+irradiance averages to a quadrature of its radiance over its area, and a tiny one lights as a
+Point lamp of four times its power. (Both against Cycles: tests/blender/test_meshes.py.)"""
 from dataclasses import replace
 
 import numpy as np
@@ -8,9 +9,44 @@ import pytest
 
 from kernels import probes
 from kernels.image_error import rms_error
+from kernels.reference import render_reference
 from kernels.scene import Camera, Light, PhaseMaterial, RenderSettings, make_particle_set
 
 POWER = 100.0
+
+
+def lit_scene():
+    """Two phases of random particles, scattering volumes and a surface, and a camera on them;
+    shadows and single scattering on, no ambient light."""
+    rng = np.random.default_rng(4)
+    pos = rng.uniform(-1, 1, (1500, 3)) * [1.0, 0.8, 0.6]
+    phases = np.where(np.linalg.norm(pos - [0.2, 0, 0], axis=1) < 0.5, 7, 2)
+    ps = make_particle_set(pos, 0.45, phases=phases)
+    mats = [PhaseMaterial((0.2, 0.5, 1.0), 0.0, 0.05, scattering=0.3, anisotropy=0.3),
+            PhaseMaterial((1.0, 0.4, 0.1), 0.0, 0.3, scattering=0.2, surface_opacity=0.8,
+                          surface_color=(0.9, 0.3, 0.1), specular_color=(1, 1, 1), shininess=40)]
+    cam = Camera.look_at((3.0, -3.5, 2.0), (0, 0, 0), fov_deg=45, aspect=32 / 24)
+    st = RenderSettings(seed=2, step_size=0.4, transparent=True, ambient=(0, 0, 0),
+                        single_scattering=True, shadows=True, shadow_sampling_factor=1.0, shadow_step=1.5)
+    return ps, mats, cam, st
+
+
+def test_a_spot_lamps_cone_lights_surfaces_and_volumes_as_the_reference(renderer):
+    """A Spot whose cone's soft edge crosses the particles: the device equals the NumPy
+    reference, and the cone leaves part of the object unlit (against the same lamp as a Point)."""
+    ps, mats, cam, st = lit_scene()
+    spot = Light("SPOT", (1, 0.9, 0.8), 300.0, (0.5, -0.5, 3.0), axis=(-0.1, 0.1, -1.0),
+                 spot_size=np.radians(40), spot_blend=0.4)
+    st = replace(st, lights=[spot])
+    grid = renderer.prepare(ps)
+    ours = renderer.render(grid, ps, cam, mats, st, 32, 24).rgba
+    ref = render_reference(ps, cam, mats, st, 32, 24)
+    point = renderer.render(grid, ps, cam, mats, replace(st, lights=[replace(spot, kind="POINT")]), 32, 24).rgba
+    assert ref[..., :3].max() > 0.05
+    assert rms_error(ours, ref) < 1e-3
+    lit = ours[..., :3].sum(-1) > 0.5 * point[..., :3].sum(-1) + 1e-6
+    covered = point[..., :3].sum(-1) > 0.02
+    assert 0.1 < lit[covered].mean() < 0.9                     # the cone's edge in view
 
 
 def tilted_lamp(round_shape: bool) -> Light:
@@ -62,22 +98,14 @@ def test_a_tiny_area_lamp_lights_as_a_point_lamp_of_four_times_its_power(rendere
     """A 2 mm lamp 20 units away, facing the particles: radiance P / (pi area) seen at
     cos ~ 1 is irradiance P / (pi r^2), a Point lamp's of power 4 P, through scattering
     volumes, a surface and shadows (the images within the lamp's cosine over the object)."""
-    rng = np.random.default_rng(4)
-    pos = rng.uniform(-1, 1, (1500, 3)) * [1.0, 0.8, 0.6]
-    phases = np.where(np.linalg.norm(pos - [0.2, 0, 0], axis=1) < 0.5, 7, 2)
-    ps = make_particle_set(pos, 0.45, phases=phases)
-    mats = [PhaseMaterial((0.2, 0.5, 1.0), 0.0, 0.05, scattering=0.3, anisotropy=0.3),
-            PhaseMaterial((1.0, 0.4, 0.1), 0.0, 0.3, scattering=0.2, surface_opacity=0.8,
-                          surface_color=(0.9, 0.3, 0.1), specular_color=(1, 1, 1), shininess=40)]
+    ps, mats, cam, st = lit_scene()
     where = np.array([4.0, -8.0, 17.0])
     facing = -where / np.linalg.norm(where)                       # its -Z toward the particles
     u = np.cross(facing, [0.0, 0.0, 1.0])
     u /= np.linalg.norm(u)
     v = np.cross(u, facing)                                        # u x v = -facing: emits along facing
     tiny = Light("AREA", (1, 0.9, 0.8), 5000.0, tuple(where), half_u=tuple(1e-3 * u), half_v=tuple(1e-3 * v))
-    cam = Camera.look_at((3.0, -3.5, 2.0), (0, 0, 0), fov_deg=45, aspect=32 / 24)
-    st = RenderSettings(seed=2, step_size=0.4, transparent=True, lights=[tiny], ambient=(0, 0, 0),
-                        single_scattering=True, shadows=True, shadow_sampling_factor=1.0, shadow_step=1.5)
+    st = replace(st, lights=[tiny])
     grid = renderer.prepare(ps)
     area = renderer.render(grid, ps, cam, mats, st, 32, 24).rgba
     point = Light("POINT", (1, 0.9, 0.8), 4 * 5000.0, tuple(where))
