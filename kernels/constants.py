@@ -94,6 +94,9 @@ RNG_STREAM_MESH_ALPHA = 0x7FFFFE00   # + the layer: whether a camera ray stops a
 RNG_STREAM_LENS_X = 0x7FFFFD00
 RNG_STREAM_LENS_Y = 0x7FFFFD01
 RNG_STREAM_LENS_INDEX = 0x7FFFFD02
+# an Area lamp's point: streams hashed from this, the evaluation and the lamp (render.cl
+# area_uniforms)
+RNG_STREAM_AREA_LAMP = 0x7FFFFC00
 
 # The passes' low-discrepancy values (render.cl filter_uniforms and step_jitter, mirrored in
 # kernels/scene.py): per-pixel shifts drawn from the key of this pass index (never a pass's
@@ -184,10 +187,12 @@ MESH_ALPHA_LAYERS = 8
 # (axis, cos of half its cone) and (1 / the blend's width in cosine, 0, 0, 0); an Area's half
 # extents (U, 1 round / 0 rectangle) and (V, 0), rgb then colour x radiance x area.
 LIGHT_STRIDE = 4
+MAX_LIGHTS = 8
 LIGHT_SUN, LIGHT_POINT, LIGHT_SPOT, LIGHT_AREA = 0, 1, 2, 3
 
 CL_CONSTANTS = {
     "LIGHT_STRIDE": LIGHT_STRIDE,
+    "MAX_LIGHTS": MAX_LIGHTS,
     "LIGHT_SUN": LIGHT_SUN,
     "LIGHT_POINT": LIGHT_POINT,
     "LIGHT_SPOT": LIGHT_SPOT,
@@ -221,6 +226,7 @@ CL_CONSTANTS = {
     "RNG_STREAM_LENS_X": f"{RNG_STREAM_LENS_X}u",
     "RNG_STREAM_LENS_Y": f"{RNG_STREAM_LENS_Y}u",
     "RNG_STREAM_LENS_INDEX": f"{RNG_STREAM_LENS_INDEX}u",
+    "RNG_STREAM_AREA_LAMP": f"{RNG_STREAM_AREA_LAMP}u",
     "LD_ROTATION_PASS": f"{LD_ROTATION_PASS}u",
     "LD_ALPHA_STEP": f"{LD_ALPHA_STEP}u",
     "CELL_NEAR": CELL_NEAR,

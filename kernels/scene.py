@@ -9,10 +9,10 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .constants import (CACHE_CELLS, FILTER_TENT_WIDTH, FOOTPRINT_LINES, FOOTPRINT_MARGIN, LD_ALPHA_STEP,
-                        LIGHT_AREA, LIGHT_POINT, LIGHT_SPOT, LIGHT_STRIDE, LIGHT_SUN,
-                        LD_ROTATION_PASS, MAX_COARSE_STEP, MAX_PHASES, RNG_STREAM_LENS_INDEX, RNG_STREAM_LENS_X,
-                        RNG_STREAM_LENS_Y, RNG_STREAM_PIXEL_X, RNG_STREAM_PIXEL_Y, RNG_STREAM_STEP, TF_SIZE)
+from .constants import (CACHE_CELLS, FILTER_TENT_WIDTH, FOOTPRINT_LINES, FOOTPRINT_MARGIN, LD_ALPHA_STEP, LIGHT_AREA,
+                        LIGHT_POINT, LIGHT_SPOT, LIGHT_STRIDE, LIGHT_SUN, LD_ROTATION_PASS, MAX_COARSE_STEP, MAX_LIGHTS,
+                        MAX_PHASES, RNG_STREAM_LENS_INDEX, RNG_STREAM_LENS_X, RNG_STREAM_LENS_Y, RNG_STREAM_PIXEL_X,
+                        RNG_STREAM_PIXEL_Y, RNG_STREAM_STEP, TF_SIZE)
 from .material import PhaseMaterial, check_values, pack_materials  # noqa: F401  (pack_materials: part of the scene API)
 from .particles import ParticleDataError, holds_whole_numbers
 from .screen import SCREEN_STRIDES
@@ -742,7 +742,6 @@ class Light:
         return (np.pi if self.round else 4.0) * spanned
 
 
-MAX_LIGHTS = 8
 # The most samples detail first gives a pixel in the first pass (RenderSettings.detail_samples).
 MAX_DETAIL_SAMPLES = 64
 

@@ -115,3 +115,38 @@ def test_a_tiny_area_lamp_lights_as_a_point_lamp_of_four_times_its_power(rendere
     flipped = replace(tiny, half_v=tuple(-1e-3 * v))              # facing away: no light at all
     dark = renderer.render(grid, ps, cam, mats, replace(st, lights=[flipped]), 32, 24).rgba
     assert dark[..., :3].max() == 0.0
+
+
+def test_an_area_lamps_points_are_stratified_across_passes(renderer):
+    """A plane half in the soft shadow of a floating square under a wide Area lamp: 16 passes
+    come out nearer a 256-pass render with the lamp's shuffled Sobol points than with points
+    drawn independently in every pass (render.cl INDEPENDENT_PASSES), and both average to it."""
+    from kernels.mesh import DeviceMesh, MeshMaterial, SceneMeshes, build_bvh, make_mesh_set
+    ps = make_particle_set(np.random.default_rng(0).uniform(-0.1, 0.1, (50, 3)) + [0.0, 0.0, 40.0], 0.05)
+    quads = make_mesh_set([[-3, -3, 0], [3, -3, 0], [3, 3, 0], [-3, 3, 0],
+                           [-0.4, -0.4, 0.6], [0.4, -0.4, 0.6], [0.4, 0.4, 0.6], [-0.4, 0.4, 0.6]],
+                          [[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7]])
+    meshes = SceneMeshes(DeviceMesh(renderer.device, build_bvh(quads)), [MeshMaterial()])
+    lamp = Light("AREA", (1, 1, 1), 200.0, (0.3, 0.0, 2.0), half_u=(0.6, 0.0, 0.0), half_v=(0.0, 0.6, 0.0))
+    cam = Camera.look_at((0.0, 0.0, 10.0), (0.0, 0.0, 0.0), up=(0, 1, 0), orthographic=True, ortho_scale=3.0,
+                         aspect=48 / 36)
+    st = RenderSettings(filter_width=0.0, lights=[lamp], ambient=(0, 0, 0), shadows=True)
+    grid = renderer.prepare(ps)
+    frame = lambda **kw: renderer.render(grid, ps, cam, [PhaseMaterial()], replace(st, **kw), 48, 36,
+                                         meshes=meshes).rgba[..., 0]
+    truth = frame(samples=256, seed=7)
+    stratified = frame(samples=16, seed=0)
+    defines = renderer.defines
+    renderer.defines = {**defines, "INDEPENDENT_PASSES": 1}
+    try:
+        independent = frame(samples=16, seed=0)
+    finally:
+        renderer.defines = defines
+    penumbra = (truth > 0.1 * truth.max()) & (truth < 0.9 * truth.max())
+    err_s, err_i = rms_error(stratified, truth, penumbra), rms_error(independent, truth, penumbra)
+    print(f"area lamp, 16 passes: penumbra RMSE stratified {err_s:.4f}, independent {err_i:.4f} "
+          f"({penumbra.sum()} pixels)")
+    assert penumbra.sum() > 200
+    assert err_s < 0.6 * err_i
+    for image in (stratified, independent):
+        assert abs(image[penumbra].mean() / truth[penumbra].mean() - 1) < 0.02

@@ -96,7 +96,7 @@ kernel void probe_shadow_depth(PARTICLE_ARGS, global const float4 *materials, gl
     uint i = get_global_id(0);
     if (i >= n) return;
     Sampler smp = pixel_sampler(sampling, (int)i, 0, 1, pass_index, seed);
-    Lighting lit = { 1, 1, step_local, factor, 0.5f, 0u };
+    Lighting lit = { 1, 1, step_local, factor, 0.5f, 0u, i, pass_index, seed };
     float3 e;
     float distance;
     float3 l = light_at(lights, 0, points_world[i].xyz, (float2)(0.5f), &e, &distance);

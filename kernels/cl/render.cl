@@ -148,20 +148,28 @@ inline float step_jitter(uint pixel, uint pass_index, uint seed)
     return bits_uniform(rotation_bits(pixel, seed, RNG_STREAM_STEP) + pass_index * LD_ALPHA_STEP);
 }
 
-/* The lens point's two uniforms of a pass: the Sobol point of the pass index shuffled per
- * pixel (a nested scramble of the index's bits, Burley 2020: the first 2^m passes take one
- * aligned block of 2^m points, a (0, m, 2)-net, paired with the filter's points in another
- * order), then scrambled and shifted per pixel as the filter's. */
-inline float2 lens_uniforms(uint pixel, uint pass_index, uint seed)
+/* Two uniforms of a pass from streams (x, y, index) of a pixel: the Sobol point of the pass
+ * index shuffled per pixel (a nested scramble of the index's bits, Burley 2020: the first 2^m
+ * passes take one aligned block of 2^m points, a (0, m, 2)-net, paired with the filter's
+ * points in another order), then scrambled and shifted per pixel as the filter's; the
+ * INDEPENDENT_PASSES variant draws them independently. For the lens (lens_uniforms) and the
+ * Area lamps' points (area_uniforms). */
+inline float2 shuffled_sobol(uint pixel, uint pass_index, uint seed, uint stream_x, uint stream_y, uint stream_index)
 {
 #if INDEPENDENT_PASSES
     uint key = rng_key(pixel, pass_index, seed);
-    return (float2)(rng_uniform(key, RNG_STREAM_LENS_X), rng_uniform(key, RNG_STREAM_LENS_Y));
+    return (float2)(rng_uniform(key, stream_x), rng_uniform(key, stream_y));
 #endif
-    uint shuffle = hash_u32(rotation_bits(pixel, seed, RNG_STREAM_LENS_INDEX));
+    uint shuffle = hash_u32(rotation_bits(pixel, seed, stream_index));
     uint index = reverse_bits(owen_reversed(reverse_bits(pass_index), shuffle));
-    return (float2)(bits_uniform(scrambled(reverse_bits(index), pixel, seed, RNG_STREAM_LENS_X)),
-                    bits_uniform(scrambled(sobol_y(index), pixel, seed, RNG_STREAM_LENS_Y)));
+    return (float2)(bits_uniform(scrambled(reverse_bits(index), pixel, seed, stream_x)),
+                    bits_uniform(scrambled(sobol_y(index), pixel, seed, stream_y)));
+}
+
+/* The lens point's two uniforms of a pass */
+inline float2 lens_uniforms(uint pixel, uint pass_index, uint seed)
+{
+    return shuffled_sobol(pixel, pass_index, seed, RNG_STREAM_LENS_X, RNG_STREAM_LENS_Y, RNG_STREAM_LENS_INDEX);
 }
 
 /* A point of the unit disc from uniforms u in [0, 1)^2, uniform over its area (the concentric
@@ -612,14 +620,6 @@ inline float spot_attenuation(global const float4 *lights, int i, float3 l)
     return t * t * (3.0f - 2.0f * t);
 }
 
-/* Two uniforms for the point of light i that an evaluation keyed by `key` (its work-item's
- * key mixed with what it lights) samples on an Area lamp */
-inline float2 light_uniforms(uint key, int i)
-{
-    uint h = hash_u32(key ^ (0x2c1b3c6dU * (uint)(i + 1)));
-    return (float2)(bits_uniform(h), bits_uniform(hash_u32(h ^ 0x297a2d39U)));
-}
-
 /* Direction toward light i (world), its irradiance at world point p (on a surface facing the
  * light), and the distance to it (infinite for a Sun). An Area lamp is sampled: u picks its
  * point y (uniform over the rectangle or ellipse centre + a U + b V, (a, b) in [-1, 1]^2 or the
@@ -702,15 +702,33 @@ inline int mesh_blocks(const MeshShadows *ms, float3 x, float3 l, float distance
 #endif
 
 /* Lighting options of a pass: single scattering and shadows on/off, the shadow rays' step
- * (local units) and sampling factor, the per-pixel shadow jitter, shadow accesses so far. */
+ * (local units) and sampling factor, the per-pixel shadow jitter, shadow accesses so far, and
+ * the pixel, pass and seed (an Area lamp's points, area_uniforms). */
 typedef struct {
     int scattering, shadows;
     float step_local, factor, jitter;
     uint accesses;
+    uint pixel, pass_index, seed;
 #if SCENE_MESHES
     MeshShadows meshes;               /* meshes.active 0: shadow rays ignore the meshes */
 #endif
 } Lighting;
+
+/* The salts of area_uniforms for a surface of the particles and for a mesh (a volume sample
+ * uses its index, far below these) */
+#define AREA_SALT_SURFACE 0x40000000u
+#define AREA_SALT_MESH 0x40000001u
+
+/* Two uniforms for the point of light i (an Area lamp; (0.5, 0.5) for the others) at the
+ * evaluation `salt` of a pixel's ray (a volume sample's index; one salt for surfaces, one for
+ * meshes): shuffled_sobol's point per (pixel, salt, lamp), so a pixel's passes cover the
+ * lamp stratified and each pass's point is uniform over seeds. */
+inline float2 area_uniforms(global const float4 *lights, int i, const Lighting *lit, uint salt)
+{
+    if (lights[LIGHT_STRIDE * i].x != LIGHT_AREA) return (float2)(0.5f);
+    uint stream = hash_u32(RNG_STREAM_AREA_LAMP + salt * MAX_LIGHTS + (uint)i) & ~3u;
+    return shuffled_sobol(lit->pixel, lit->pass_index, lit->seed, stream, stream + 1u, stream + 2u);
+}
 
 /* Optical depth from local point x toward the light in world direction l, up to `distance`
  * (world) or out of the particles' box: a secondary march with the same SPH evaluation,
@@ -781,8 +799,7 @@ inline float3 in_scattering(PARTICLE_ARGS, global const float4 *materials, globa
     for (int i = 0; i < n_lights; ++i) {
         float3 e;
         float distance;
-        float3 l = light_at(lights, i, xw, light_uniforms(primary->item_key ^ (primary->sample_index * 0x9e3779b9U), i),
-                            &e, &distance);
+        float3 l = light_at(lights, i, xw, area_uniforms(lights, i, lit, primary->sample_index), &e, &distance);
         float visibility = lit->shadows ?
             shadow_transmittance(PARTICLE_PASS, materials, tf, box_lo, box_hi, m0, m1, m2, primary,
                                  lit->factor, lit, x, l, distance, (uint)i + 1u) : 1.0f;
@@ -969,8 +986,7 @@ inline float composite_surface(PARTICLE_ARGS, global const float4 *materials, gl
     for (int i = 0; i < n_lights; ++i) {
         float3 e;
         float distance;
-        float3 l = light_at(lights, i, xw, light_uniforms(primary->item_key ^ (primary->sample_index * 0x9e3779b9U)
-                                                          ^ 0x5bd1e995U, i), &e, &distance);
+        float3 l = light_at(lights, i, xw, area_uniforms(lights, i, lit, AREA_SALT_SURFACE), &e, &distance);
         float3 lit_term = blinn_phong(n, l, view, e, diffuse, MAT_SPECULAR_COLOR(k), MAT_SHININESS(k));
         if (lit->shadows && (lit_term.x > 0.0f || lit_term.y > 0.0f || lit_term.z > 0.0f))
             lit_term *= shadow_transmittance(PARTICLE_PASS, materials, tf, box_lo, box_hi, m0, m1, m2, primary,
@@ -1030,8 +1046,8 @@ inline MeshHit mesh_primary_hit(MESH_SCENE_ARGS, float3 o, float3 d, float2 rang
 inline uint shade_mesh_hit(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
                            global const float4 *lights, int n_lights, float3 ambient, float4 box_lo,
                            float4 box_hi, CAMERA_ARGS, MESH_SCENE_ARGS, const Sampler *primary,
-                           int4 lighting, float step_local, uint key, MeshHit hit, float3 ow, float3 dw,
-                           RayState *r)
+                           int4 lighting, float step_local, uint key, uint3 ld, MeshHit hit, float3 ow,
+                           float3 dw, RayState *r)
 {
     int slot = mesh_materials[hit.j];
     float4 eh = mesh_emission_holdout(mesh_shading, slot);
@@ -1043,7 +1059,7 @@ inline uint shade_mesh_hit(PARTICLE_ARGS, global const float4 *materials, global
     float3 view = -normalize(dw);
     MeshSurface surface = mesh_surface(mesh_shading, slot, dot(n, view));
     Lighting lit = { lighting.x, lighting.y, step_local * (lighting.z / 1000.0f), lighting.w / 1000000.0f,
-                     rng_uniform(key, RNG_STREAM_LIGHT), 0u };
+                     rng_uniform(key, RNG_STREAM_LIGHT), 0u, ld.x, ld.y, ld.z };
     /* off the surface by more than the rounding of p, toward the side that is lit */
     float3 origin = p + (1e-5f * (fmax(fmax(fabs(p.x), fabs(p.y)), fabs(p.z)) + hit.t) + 1e-30f) * ng;
     float3 x = (float3)(dot(m0.xyz, origin) + m0.w, dot(m1.xyz, origin) + m1.w, dot(m2.xyz, origin) + m2.w);
@@ -1051,7 +1067,7 @@ inline uint shade_mesh_hit(PARTICLE_ARGS, global const float4 *materials, global
     for (int i = 0; i < n_lights; ++i) {
         float3 e;
         float distance;
-        float3 l = light_at(lights, i, origin, light_uniforms(key ^ 0x1b873593U, i), &e, &distance);
+        float3 l = light_at(lights, i, origin, area_uniforms(lights, i, &lit, AREA_SALT_MESH), &e, &distance);
         if (dot(ng, l) <= 0.0f || dot(n, l) <= 0.0f) continue;
         if (mesh_occluded_alpha(MESH_SCENE_PASS, origin, l, 0.0f, distance, hash_u32(key ^ (0x68e31da4U * (uint)(i + 1)))))
             continue;
@@ -1247,7 +1263,8 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
          * box's faces came out thin: a Coarse Step of 3 made a uniform block 2.5 % brighter) */
         float t_prev = box_entry ? t.x + (jitter - (float)coarse) * dt : t.x;
         Lighting lit = { lighting.x, lighting.y, step_local * (lighting.z / 1000.0f),
-                         lighting.w / 1000000.0f, rng_uniform(key, RNG_STREAM_LIGHT), 0u };
+                         lighting.w / 1000000.0f, rng_uniform(key, RNG_STREAM_LIGHT), 0u,
+                         (uint)(py * full_size.x + px), pass_index, seed };
 #if SCENE_MESHES
         lit.meshes = mesh_shadows(MESH_SCENE_PASS, m0, m1, m2);
 #endif
@@ -1385,8 +1402,8 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
 #if SCENE_MESHES
     if (hit.j >= 0 && ray.transmittance >= min_transmittance)
         lit_accesses += shade_mesh_hit(PARTICLE_PASS, materials, tf, lights, n_lights, ambient.xyz, box_lo, box_hi,
-                                       CAMERA_PASS, MESH_SCENE_PASS, &smp, lighting, step_local, key, hit, ow, dw,
-                                       &ray);
+                                       CAMERA_PASS, MESH_SCENE_PASS, &smp, lighting, step_local, key,
+                                       (uint3)((uint)(py * full_size.x + px), pass_index, seed), hit, ow, dw, &ray);
 #endif
     accum[idx] += (float4)(ray.radiance, ray.transmittance);
 #if RENDER_PASSES
