@@ -53,11 +53,12 @@ Quality against the Reference's of the same seed (goal 4: <= 8 / <= 3).
 Writes benchmarks/out/clean_curves.csv (one row per point), benchmarks/out/clean_summary.csv and
 benchmarks/out/clean_<scene>.png (RMSE over passes and over CPU seconds, log-log, as the paper's
 Figure 8); with --independent-passes (render.cl's INDEPENDENT_PASSES build: each pass's filter
-offset and march jitter drawn independently, as before the passes' sequences, truth included)
+offset, march jitter, lens and Area lamp points drawn independently, truth included)
 the same with "_independent" in the names; with --depth-of-field FSTOP (the camera's Depth of
 Field on, focused on the middle of the particles' box) with "_dof"; with --area-lamp SIZE (the
-Sun replaced by a square Area lamp giving the box's middle the same irradiance) with "_area". The load (uptime, and the cores other processes used
-during each frame) and the commit are printed and stamped into the CSVs.
+Sun replaced by a square Area lamp giving the box's middle the same irradiance) with "_area".
+The load (uptime, and the cores other processes used during each frame) and the commit are
+printed and stamped into the CSVs.
 """
 from __future__ import annotations
 
@@ -248,7 +249,8 @@ def focus_on_particles(scene, fstop, resolution) -> str:
     camera = addon_module("render_engine.scene_export").export_camera(scene, cam)
     near, far = max(min(depths), cam.data.clip_start), max(depths)
     blur = camera.blur_pixels(near, far, *resolution)
-    return (f"depth of field F/{fstop:g} (aperture radius {camera.lens.radius:.3g}) focused at {dof.focus_distance:.3g}, "
+    return (f"depth of field F/{fstop:g} (aperture radius {camera.lens.radius:.3g}) focused at "
+            f"{dof.focus_distance:.3g}, "
             f"depths {near:.3g}-{far:.3g}: blur radius up to {blur:.1f} px")
 
 
@@ -467,8 +469,9 @@ def main(argv=None):
                          "that far from the box's middle toward the sun, facing it, giving it the Sun's irradiance: "
                          "time to clean under soft light")
     ap.add_argument("--independent-passes", action="store_true",
-                    help="render.cl's INDEPENDENT_PASSES variant: every pass draws its filter offset and "
-                         "march jitter independently (what the passes did before their sequences)")
+                    help="render.cl's INDEPENDENT_PASSES variant: every pass draws its filter offset, march "
+                         "jitter, lens point and Area lamps' points independently (what the passes did before "
+                         "their sequences)")
     args = ap.parse_args(argv)
     try:
         args.files = named_frames(args.file, taken=SCENES)

@@ -14,9 +14,9 @@ from .grid import grid_layout
 from .material import pack_materials, unpack_materials
 from .passes import AUX_STRIDE, OFFSETS, finish_passes
 from .renderer import Region, Renderer
-from .scene import (Camera, ParticleSet, PhaseMaterial, RenderSettings, camera_rays, clip_box, filter_offsets, lens_offsets, step_jitter,
-                    pack_lights, pack_transfer_functions, resolve_materials, rest_density_probe_indices,
-                    spot_attenuation)
+from .scene import (Camera, ParticleSet, PhaseMaterial, RenderSettings, camera_rays, clip_box, filter_offsets,
+                    lens_offsets, pack_lights, pack_transfer_functions, resolve_materials,
+                    rest_density_probe_indices, spot_attenuation, step_jitter)
 from .transfer import preintegration_tables, tf_eval
 from .sph import henyey_greenstein, kernel_functions, kernel_support, rng_key, rng_uniform
 

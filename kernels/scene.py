@@ -285,8 +285,8 @@ class Lens:
         return self.radius * max(1.0, 1.0 / self.ratio)
 
     def cl_values(self) -> dict:
-        """LENS_ARGS of render.cl by name: (radius, focus distance, 1 / ratio, 0) and (blades,
-        rotation)."""
+        """render.cl's lens and aperture (of CAMERA_ARGS) by name: (radius, focus distance,
+        1 / ratio, 0) and (blades, rotation)."""
         focus = max(float(self.focus_distance), MIN_FOCUS_DISTANCE)
         return {"lens": np.array([self.radius, focus, 1.0 / self.ratio, 0.0], np.float32),
                 "aperture": np.array([float(self.blades) if self.blades >= 3 else 0.0, self.rotation], np.float32)}
@@ -563,11 +563,10 @@ def footprint_lines(camera: Camera, local_to_world: np.ndarray, lo, hi, width: i
     pushed out by FOOTPRINT_MARGIN pixels and, with a lens, by the farthest its rays stray from
     their pixels' pinhole rays within the box's depths (Camera.blur_pixels). Lines (0, 0, 1, 0)
     hold everywhere: all of them where a corner lies on or behind the camera's plane (the box
-    around or beside the camera), or where the outline or the blur is degenerate or beyond
-    float precision. Where every corner lies behind the
-    nearest depth a ray reaches (the camera's plane, through the camera normal to its view, or
-    the clip start where that is behind it, as an orthographic viewport's may be), lines that
-    hold nowhere (no_footprint)."""
+    around or beside the camera), or where the outline or the blur is degenerate or beyond float
+    precision. Where every corner lies behind the nearest depth a ray reaches (the camera's
+    plane, through the camera normal to its view, or the clip start where that is behind it, as
+    an orthographic viewport's may be), lines that hold nowhere (no_footprint)."""
     out = np.zeros((FOOTPRINT_LINES, 4), np.float32)
     out[:, 2] = 1.0
     m = np.asarray(local_to_world, np.float64)
@@ -712,17 +711,17 @@ def resample_table(table) -> np.ndarray:
 @dataclass
 class Light:
     """Blender's Sun (directional), Point, Spot or Area lamp. ``vector``: the direction the
-    light travels (Sun) or the lamp position (Point, Spot; an Area's centre), in world space. Sun strength is irradiance
-    (W/m^2); a Point lamp of power P gives irradiance P / (4 pi r^2) at distance r, and a Spot
-    that times smoothstep((cos theta - cos(spot_size / 2)) / ((1 - cos(spot_size / 2)) x
-    spot_blend)), theta the angle from its ``axis`` (the direction it points), as Cycles
-    (measured against it: tests/blender/test_lamps.py). ``size``: the Sun's Angle (its disc's
-    angular diameter, radians) or the Point's or Spot's Radius; only glossy mesh highlights
-    widen by it (cl/mesh.cl), shadows and diffuse light take the lamp as a point. An Area lamp
-    of power P is the rectangle (or with ``round`` the ellipse) centre + a ``half_u`` + b
-    ``half_v``, a, b in [-1, 1], emitting radiance P / (pi area) toward -(half_u x half_v) (its
-    local -Z) only, as Cycles' (measured: tests/blender/test_meshes.py); every evaluation
-    samples a point of it, so the passes average to its soft light and shadows."""
+    light travels (Sun) or the lamp position (Point, Spot; an Area's centre), in world space.
+    Sun strength is irradiance (W/m^2); a Point lamp of power P gives irradiance P / (4 pi r^2)
+    at distance r, and a Spot that times smoothstep((cos theta - cos(spot_size / 2)) / ((1 -
+    cos(spot_size / 2)) x spot_blend)), theta the angle from its ``axis`` (the direction it
+    points), as Cycles (measured against it: tests/blender/test_meshes.py). ``size``: the Sun's
+    Angle (its disc's angular diameter, radians) or the Point's or Spot's Radius; only glossy
+    mesh highlights widen by it (cl/mesh.cl), shadows and diffuse light take the lamp as a
+    point. An Area lamp of power P is the rectangle (or with ``round`` the ellipse) centre + a
+    ``half_u`` + b ``half_v``, a, b in [-1, 1], emitting radiance P / (pi area) toward -(half_u
+    x half_v) (its local -Z) only, as Cycles' (measured: tests/blender/test_meshes.py); every
+    evaluation samples a point of it, so the passes average to its soft light and shadows."""
     kind: str = "SUN"
     color: tuple = (1.0, 1.0, 1.0)
     strength: float = 1.0

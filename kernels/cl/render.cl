@@ -26,7 +26,8 @@
  * width), an Area's (U, round), (V, 0).
  */
 #define CAMERA_ARGS float4 cam_origin, float4 frame_corner, float4 frame_u, float4 frame_v, \
-    float4 cam_forward, float4 clip, float filter_width, float4 lens, float2 aperture, float4 m0, float4 m1, float4 m2
+    float4 cam_forward, float4 clip, float filter_width, float4 lens, float2 aperture, float4 m0, float4 m1, \
+    float4 m2
 #define CAMERA_PASS cam_origin, frame_corner, frame_u, frame_v, cam_forward, clip, filter_width, lens, aperture, \
     m0, m1, m2
 
@@ -122,8 +123,9 @@ inline uint sobol_y(uint i)
     return r;
 }
 
-/* INDEPENDENT_PASSES 1 (a variant the benchmarks build, benchmarks/bench_clean.py): every pass
- * draws its filter offset and jitter independently, as before the sequences, to compare with */
+/* INDEPENDENT_PASSES 1 (a variant the benchmarks and a test build, benchmarks/bench_clean.py):
+ * every pass draws its filter offset, jitter, lens point and Area lamps' points independently,
+ * as before the sequences, to compare with */
 #ifndef INDEPENDENT_PASSES
 #define INDEPENDENT_PASSES 0
 #endif
@@ -154,7 +156,8 @@ inline float step_jitter(uint pixel, uint pass_index, uint seed)
  * points in another order), then scrambled and shifted per pixel as the filter's; the
  * INDEPENDENT_PASSES variant draws them independently. For the lens (lens_uniforms) and the
  * Area lamps' points (area_uniforms). */
-inline float2 shuffled_sobol(uint pixel, uint pass_index, uint seed, uint stream_x, uint stream_y, uint stream_index)
+inline float2 shuffled_sobol(uint pixel, uint pass_index, uint seed, uint stream_x, uint stream_y,
+                             uint stream_index)
 {
 #if INDEPENDENT_PASSES
     uint key = rng_key(pixel, pass_index, seed);
@@ -1403,7 +1406,8 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
     if (hit.j >= 0 && ray.transmittance >= min_transmittance)
         lit_accesses += shade_mesh_hit(PARTICLE_PASS, materials, tf, lights, n_lights, ambient.xyz, box_lo, box_hi,
                                        CAMERA_PASS, MESH_SCENE_PASS, &smp, lighting, step_local, key,
-                                       (uint3)((uint)(py * full_size.x + px), pass_index, seed), hit, ow, dw, &ray);
+                                       (uint3)((uint)(py * full_size.x + px), pass_index, seed), hit, ow, dw,
+                                       &ray);
 #endif
     accum[idx] += (float4)(ray.radiance, ray.transmittance);
 #if RENDER_PASSES
