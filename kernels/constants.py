@@ -94,9 +94,9 @@ RNG_STREAM_MESH_ALPHA = 0x7FFFFE00   # + the layer: whether a camera ray stops a
 RNG_STREAM_LENS_X = 0x7FFFFD00
 RNG_STREAM_LENS_Y = 0x7FFFFD01
 RNG_STREAM_LENS_INDEX = 0x7FFFFD02
-# an Area lamp's point: streams hashed from this, the evaluation and the lamp (render.cl
-# area_uniforms)
-RNG_STREAM_AREA_LAMP = 0x7FFFFC00
+# a lamp's sampled point (an Area lamp's, a shadow ray's toward a lamp of a size): streams
+# hashed from this, the evaluation and the lamp (render.cl lamp_uniforms)
+RNG_STREAM_LAMP_POINT = 0x7FFFFC00
 
 # The passes' low-discrepancy values (render.cl filter_uniforms and step_jitter, mirrored in
 # kernels/scene.py): per-pixel shifts drawn from the key of this pass index (never a pass's
@@ -226,7 +226,7 @@ CL_CONSTANTS = {
     "RNG_STREAM_LENS_X": f"{RNG_STREAM_LENS_X}u",
     "RNG_STREAM_LENS_Y": f"{RNG_STREAM_LENS_Y}u",
     "RNG_STREAM_LENS_INDEX": f"{RNG_STREAM_LENS_INDEX}u",
-    "RNG_STREAM_AREA_LAMP": f"{RNG_STREAM_AREA_LAMP}u",
+    "RNG_STREAM_LAMP_POINT": f"{RNG_STREAM_LAMP_POINT}u",
     "LD_ROTATION_PASS": f"{LD_ROTATION_PASS}u",
     "LD_ALPHA_STEP": f"{LD_ALPHA_STEP}u",
     "CELL_NEAR": CELL_NEAR,

@@ -716,12 +716,13 @@ class Light:
     at distance r, and a Spot that times smoothstep((cos theta - cos(spot_size / 2)) / ((1 -
     cos(spot_size / 2)) x spot_blend)), theta the angle from its ``axis`` (the direction it
     points), as Cycles (measured against it: tests/blender/test_meshes.py). ``size``: the Sun's
-    Angle (its disc's angular diameter, radians) or the Point's or Spot's Radius; only glossy
-    mesh highlights widen by it (cl/mesh.cl), shadows and diffuse light take the lamp as a
-    point. An Area lamp of power P is the rectangle (or with ``round`` the ellipse) centre + a
-    ``half_u`` + b ``half_v``, a, b in [-1, 1], emitting radiance P / (pi area) toward -(half_u
-    x half_v) (its local -Z) only, as Cycles' (measured: tests/blender/test_meshes.py); every
-    evaluation samples a point of it, so the passes average to its soft light and shadows."""
+    Angle (its disc's angular diameter, radians) or the Point's or Spot's Radius: glossy mesh
+    highlights widen by it (cl/mesh.cl) and shadows soften (each shadow ray goes toward a
+    sampled point of the lamp, render.cl shadow_ray); diffuse light takes the lamp's centre. An
+    Area lamp of power P is the rectangle (or with ``round`` the ellipse) centre + a ``half_u``
+    + b ``half_v``, a, b in [-1, 1], emitting radiance P / (pi area) toward -(half_u x half_v)
+    (its local -Z) only, as Cycles' (measured: tests/blender/test_meshes.py); every evaluation
+    samples a point of it, so the passes average to its soft light and shadows."""
     kind: str = "SUN"
     color: tuple = (1.0, 1.0, 1.0)
     strength: float = 1.0

@@ -98,8 +98,8 @@ class RENDER_PT_sph_lighting(SPHPanel, bpy.types.Panel):
         sub.prop(s, "shadow_step")
         box = layout.column(align=True)
         box.label(text="Lamps: Sun, Point, Spot, Area; colour, strength, Exposure, Temperature,", icon="LIGHT")
-        box.label(text="Spot cone, Area shape and Volume factor as in Cycles")
-        box.label(text="Not supported yet: Area spread, Sun angle and Point radius (soft shadows);", icon="INFO")
+        box.label(text="Spot cone, Area shape, soft shadows and Volume factor as in Cycles")
+        box.label(text="Not supported yet: an Area lamp's Spread;", icon="INFO")
         box.label(text="the World lights surfaces (ambient), not volumes")
 
 

@@ -406,11 +406,6 @@ def lamp_radiance(lamp):
     return colour, float(lamp.energy) * 2.0 ** float(getattr(lamp, "exposure", 0.0))
 
 
-# what the renderer cannot do yet (its sampling is being reworked): said in the panel, and in
-# the render report where a lamp uses it
-SOFT_SUN_DEGREES = 1.0
-
-
 def area_light(lamp, matrix, colour, strength) -> Light:
     """An Area lamp as a kernels Light: its Shape's rectangle or ellipse (Size, Size Y; Square
     and Disk of Size), both half extents through the object's matrix (scale included)."""
@@ -426,13 +421,6 @@ def area_light(lamp, matrix, colour, strength) -> Light:
 def _unsupported(obj, lamp) -> list[str]:
     """What of a lamp's settings the renderer cannot do, one message each."""
     problems = []
-    if lamp.type == "SUN" and math.degrees(lamp.angle) > SOFT_SUN_DEGREES:
-        problems.append(f"lamp '{obj.name}': Sun angle {math.degrees(lamp.angle):.3g} degrees ignored for shadows "
-                        "and diffuse light (soft shadows are not supported yet; glossy mesh highlights widen by it)")
-    if lamp.type in ("POINT", "SPOT") and lamp.shadow_soft_size > 0:
-        problems.append(f"lamp '{obj.name}': {lamp.type.title()} radius {lamp.shadow_soft_size:.3g} ignored for "
-                        "shadows and diffuse light (a point source; not supported yet; glossy mesh highlights widen "
-                        "by it)")
     if lamp.type == "AREA" and getattr(lamp, "spread", math.pi) < math.pi - 1e-4:
         problems.append(f"lamp '{obj.name}': Area spread {math.degrees(lamp.spread):.3g} degrees ignored "
                         "(it emits into the whole half-space, as at 180 degrees)")

@@ -150,3 +150,38 @@ def test_an_area_lamps_points_are_stratified_across_passes(renderer):
     assert err_s < 0.6 * err_i
     for image in (stratified, independent):
         assert abs(image[penumbra].mean() / truth[penumbra].mean() - 1) < 0.02
+
+
+def disc_share(s):
+    """The share of the unit disc on the far side of a line at signed distance -s from its centre."""
+    s = np.clip(s, -1.0, 1.0)
+    return 1.0 - (np.arccos(s) - s * np.sqrt(1.0 - s * s)) / np.pi
+
+
+def test_a_suns_angle_softens_a_shadow_edge_as_its_disc_says(renderer):
+    """A Sun straight down with an Angle of 12 degrees, an opaque half-plane x < 0 at height h
+    over a plane: at x on the plane the share of the sun's disc in view is that of a disc of
+    radius h tan(6 degrees) beyond -x, so the light there is the disc's share of the full
+    light (64 passes of the lamp's points against that curve), and without an Angle the edge
+    is sharp."""
+    from kernels.mesh import DeviceMesh, MeshMaterial, SceneMeshes, build_bvh, make_mesh_set
+    W, H, h, angle = 96, 8, 0.8, np.radians(12.0)
+    ps = make_particle_set(np.random.default_rng(0).uniform(-0.1, 0.1, (50, 3)) + [30.0, 30.0, -40.0], 0.05)   # out of view and light
+    quads = make_mesh_set([[-4, -4, 0], [4, -4, 0], [4, 4, 0], [-4, 4, 0],
+                           [-4, -4, h], [0, -4, h], [0, 4, h], [-4, 4, h]], [[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7]])
+    meshes = SceneMeshes(DeviceMesh(renderer.device, build_bvh(quads)), [MeshMaterial()])
+    cam = Camera.look_at((0.0, 0.0, 0.5 * h), (0.0, 0.0, 0.0), up=(0, 1, 0), orthographic=True,
+                         ortho_scale=0.6, aspect=W / H)            # below the occluder, above the plane
+    sun = Light("SUN", (1, 1, 1), 3.0, (0.0, 0.0, -1.0), angle)
+    st = RenderSettings(samples=64, filter_width=0.0, lights=[sun], ambient=(0, 0, 0), shadows=True)
+    grid = renderer.prepare(ps)
+    red = lambda settings: renderer.render(grid, ps, cam, [PhaseMaterial()], settings, W, H, meshes=meshes).rgba[..., 0]
+    soft, sharp = red(st), red(replace(st, lights=[replace(sun, size=0.0)], samples=1))
+    full = sharp.max()
+    x = 0.3 * (2 * (np.arange(W) + 0.5) / W - 1)
+    want = disc_share(x / (h * np.tan(0.5 * angle)))
+    got = soft.mean(0) / full
+    print(f"sun penumbra: max error {np.abs(got - want).max():.4f}, mean {np.abs(got - want).mean():.4f}")
+    assert ((want > 0.05) & (want < 0.95)).sum() >= 20
+    assert np.abs(got - want).max() < 0.04 and np.abs(got - want).mean() < 0.01
+    assert set(np.round(np.unique(sharp / full), 6)) <= {0.0, 1.0}           # no Angle: a sharp edge

@@ -155,7 +155,7 @@ inline float step_jitter(uint pixel, uint pass_index, uint seed)
  * passes take one aligned block of 2^m points, a (0, m, 2)-net, paired with the filter's
  * points in another order), then scrambled and shifted per pixel as the filter's; the
  * INDEPENDENT_PASSES variant draws them independently. For the lens (lens_uniforms) and the
- * Area lamps' points (area_uniforms). */
+ * lamps' sampled points (lamp_uniforms). */
 inline float2 shuffled_sobol(uint pixel, uint pass_index, uint seed, uint stream_x, uint stream_y,
                              uint stream_index)
 {
@@ -665,6 +665,32 @@ inline float light_angular_radius(global const float4 *lights, int i, float dist
     return asin(fmin(vec.w / fmax(distance, 1e-12f), 1.0f));
 }
 
+/* The direction of a shadow ray from p toward light i and its length (`distance`: light_at's
+ * on entry): toward a point of the lamp that u picks, so the passes average the share of the
+ * lamp p sees: soft shadows. A Sun's direction is uniform in the cone of its Angle, a Point's
+ * or Spot's in the cone the sphere of its Radius subtends (to the sphere's near side); an Area
+ * lamp's is light_at's own sampled l, as is a lamp's without a size. The light itself (its
+ * irradiance and the shading's direction) stays light_at's: visibility x unshadowed shading,
+ * noise-free where the lamp is wholly in view and exact in the limit of a small lamp (against
+ * Cycles, a 12-degree Sun at 60 degrees incidence leaves the penumbra 3.5 % darker). */
+inline float3 shadow_ray(global const float4 *lights, int i, float2 u, float3 l, float *distance)
+{
+    float4 head = lights[LIGHT_STRIDE * i], vec = lights[LIGHT_STRIDE * i + 1];
+    if (head.x == LIGHT_AREA || vec.w <= 0.0f) return l;
+    float sin_max = head.x == LIGHT_SUN ? sin(fmin(0.5f * vec.w, 0.5f * PI_F)) : fmin(vec.w / *distance, 1.0f);
+    float cos_max = sqrt(fmax(1.0f - sin_max * sin_max, 0.0f));
+    float cos_t = 1.0f - u.x * (1.0f - cos_max), sin_t = sqrt(fmax(1.0f - cos_t * cos_t, 0.0f));
+    float phi = 2.0f * PI_F * u.y;
+    float3 t = normalize(fabs(l.x) > 0.5f ? (float3)(l.y, -l.x, 0.0f) : (float3)(0.0f, l.z, -l.y));
+    float3 b = cross(l, t);
+    float3 d = cos_t * l + sin_t * (cos(phi) * t + sin(phi) * b);
+    if (head.x != LIGHT_SUN) {
+        float reach = *distance * cos_t, gap = vec.w * vec.w - *distance * *distance * sin_t * sin_t;
+        *distance = reach - sqrt(fmax(gap, 0.0f));
+    }
+    return d;
+}
+
 /* SCENE_MESHES 1 builds the variant for a scene with triangle meshes (cl/mesh.cl): camera rays
  * end at the first mesh hit, shadow rays are blocked by meshes. 0, the default, compiles every
  * mesh statement away: a scene without meshes renders as before, bit for bit. */
@@ -706,7 +732,7 @@ inline int mesh_blocks(const MeshShadows *ms, float3 x, float3 l, float distance
 
 /* Lighting options of a pass: single scattering and shadows on/off, the shadow rays' step
  * (local units) and sampling factor, the per-pixel shadow jitter, shadow accesses so far, and
- * the pixel, pass and seed (an Area lamp's points, area_uniforms). */
+ * the pixel, pass and seed (the lamps' sampled points, lamp_uniforms). */
 typedef struct {
     int scattering, shadows;
     float step_local, factor, jitter;
@@ -717,19 +743,20 @@ typedef struct {
 #endif
 } Lighting;
 
-/* The salts of area_uniforms for a surface of the particles and for a mesh (a volume sample
+/* The salts of lamp_uniforms for a surface of the particles and for a mesh (a volume sample
  * uses its index, far below these) */
-#define AREA_SALT_SURFACE 0x40000000u
-#define AREA_SALT_MESH 0x40000001u
+#define LAMP_SALT_SURFACE 0x40000000u
+#define LAMP_SALT_MESH 0x40000001u
 
-/* Two uniforms for the point of light i (an Area lamp; (0.5, 0.5) for the others) at the
- * evaluation `salt` of a pixel's ray (a volume sample's index; one salt for surfaces, one for
- * meshes): shuffled_sobol's point per (pixel, salt, lamp), so a pixel's passes cover the
- * lamp stratified and each pass's point is uniform over seeds. */
-inline float2 area_uniforms(global const float4 *lights, int i, const Lighting *lit, uint salt)
+/* Two uniforms for the point of light i that an evaluation samples (an Area lamp's, or a
+ * Sun's or Point's or Spot's of a size: its shadow ray, shadow_ray; (0.5, 0.5) for a lamp
+ * without a size) at the evaluation `salt` of a pixel's ray (a volume sample's index; one salt
+ * for surfaces, one for meshes): shuffled_sobol's point per (pixel, salt, lamp), so a pixel's
+ * passes cover the lamp stratified and each pass's point is uniform over seeds. */
+inline float2 lamp_uniforms(global const float4 *lights, int i, const Lighting *lit, uint salt)
 {
-    if (lights[LIGHT_STRIDE * i].x != LIGHT_AREA) return (float2)(0.5f);
-    uint stream = hash_u32(RNG_STREAM_AREA_LAMP + salt * MAX_LIGHTS + (uint)i) & ~3u;
+    if (lights[LIGHT_STRIDE * i].x != LIGHT_AREA && lights[LIGHT_STRIDE * i + 1].w <= 0.0f) return (float2)(0.5f);
+    uint stream = hash_u32(RNG_STREAM_LAMP_POINT + salt * MAX_LIGHTS + (uint)i) & ~3u;
     return shuffled_sobol(lit->pixel, lit->pass_index, lit->seed, stream, stream + 1u, stream + 2u);
 }
 
@@ -802,10 +829,14 @@ inline float3 in_scattering(PARTICLE_ARGS, global const float4 *materials, globa
     for (int i = 0; i < n_lights; ++i) {
         float3 e;
         float distance;
-        float3 l = light_at(lights, i, xw, area_uniforms(lights, i, lit, primary->sample_index), &e, &distance);
-        float visibility = lit->shadows ?
-            shadow_transmittance(PARTICLE_PASS, materials, tf, box_lo, box_hi, m0, m1, m2, primary,
-                                 lit->factor, lit, x, l, distance, (uint)i + 1u) : 1.0f;
+        float2 u = lamp_uniforms(lights, i, lit, primary->sample_index);
+        float3 l = light_at(lights, i, xw, u, &e, &distance);
+        float visibility = 1.0f;
+        if (lit->shadows) {
+            float3 ls = shadow_ray(lights, i, u, l, &distance);
+            visibility = shadow_transmittance(PARTICLE_PASS, materials, tf, box_lo, box_hi, m0, m1, m2, primary,
+                                              lit->factor, lit, x, ls, distance, (uint)i + 1u);
+        }
         total += e * (s->scatter * henyey_greenstein(dot(l, view), g) * visibility);
     }
     return total;
@@ -989,11 +1020,14 @@ inline float composite_surface(PARTICLE_ARGS, global const float4 *materials, gl
     for (int i = 0; i < n_lights; ++i) {
         float3 e;
         float distance;
-        float3 l = light_at(lights, i, xw, area_uniforms(lights, i, lit, AREA_SALT_SURFACE), &e, &distance);
+        float2 u = lamp_uniforms(lights, i, lit, LAMP_SALT_SURFACE);
+        float3 l = light_at(lights, i, xw, u, &e, &distance);
         float3 lit_term = blinn_phong(n, l, view, e, diffuse, MAT_SPECULAR_COLOR(k), MAT_SHININESS(k));
-        if (lit->shadows && (lit_term.x > 0.0f || lit_term.y > 0.0f || lit_term.z > 0.0f))
+        if (lit->shadows && (lit_term.x > 0.0f || lit_term.y > 0.0f || lit_term.z > 0.0f)) {
+            float3 ls = shadow_ray(lights, i, u, l, &distance);
             lit_term *= shadow_transmittance(PARTICLE_PASS, materials, tf, box_lo, box_hi, m0, m1, m2, primary,
-                                             1.0f, lit, x, l, distance, (uint)i + 101u);   /* full p */
+                                             1.0f, lit, x, ls, distance, (uint)i + 101u);   /* full p */
+        }
         c += lit_term;
     }
     r->radiance += r->transmittance * opacity * c;
@@ -1070,21 +1104,27 @@ inline uint shade_mesh_hit(PARTICLE_ARGS, global const float4 *materials, global
     for (int i = 0; i < n_lights; ++i) {
         float3 e;
         float distance;
-        float3 l = light_at(lights, i, origin, area_uniforms(lights, i, &lit, AREA_SALT_MESH), &e, &distance);
+        float2 u = lamp_uniforms(lights, i, &lit, LAMP_SALT_MESH);
+        float3 l = light_at(lights, i, origin, u, &e, &distance);
         if (dot(ng, l) <= 0.0f || dot(n, l) <= 0.0f) continue;
-        if (mesh_occluded_alpha(MESH_SCENE_PASS, origin, l, 0.0f, distance, hash_u32(key ^ (0x68e31da4U * (uint)(i + 1)))))
+        float radius = light_angular_radius(lights, i, distance);
+        float reach = distance;
+        float3 ls = shadow_ray(lights, i, u, l, &reach);
+        if (dot(ng, ls) <= 0.0f)
+            continue;                                 /* that point of the lamp lies below the surface */
+        if (mesh_occluded_alpha(MESH_SCENE_PASS, origin, ls, 0.0f, reach, hash_u32(key ^ (0x68e31da4U * (uint)(i + 1)))))
             continue;
         float visible = 1.0f;
         if (lit.shadows) {
             /* the particles' shadow, marched from where the ray enters their box */
-            float3 dl = (float3)(dot(m0.xyz, l), dot(m1.xyz, l), dot(m2.xyz, l));
+            float3 dl = (float3)(dot(m0.xyz, ls), dot(m1.xyz, ls), dot(m2.xyz, ls));
             float2 tb = ray_box(x, dl, box_lo.xyz, box_hi.xyz);
             float start = fmax(tb.x, 0.0f);
-            if (tb.y > start && start < distance)
+            if (tb.y > start && start < reach)
                 visible = shadow_transmittance(PARTICLE_PASS, materials, tf, box_lo, box_hi, m0, m1, m2, primary,
-                                               1.0f, &lit, x + start * dl, l, distance - start, (uint)i + 201u);
+                                               1.0f, &lit, x + start * dl, ls, reach - start, (uint)i + 201u);
         }
-        c += mesh_lamp_radiance(&surface, n, view, l, e, light_angular_radius(lights, i, distance), visible);
+        c += mesh_lamp_radiance(&surface, n, view, l, e, radius, visible);
     }
 #if RENDER_PASSES
     float share = r->transmittance;

@@ -76,7 +76,7 @@ def test_volume_factor_scales_in_scattering_only(scene, tmp_path):
     assert surface_half.max() > 0.01
 
 
-def test_unsupported_lamp_settings_are_reported(scene, tmp_path, capfd):
+def test_unsupported_lamp_settings_are_reported_and_lamp_sizes_are_not(scene, tmp_path, capfd):
     lamp = lit_block(scene, "SURFACE")
     lamp.angle = math.radians(10.0)
     point = bpy.data.objects.new("bulb", bpy.data.lights.new("bulb", "POINT"))
@@ -94,7 +94,7 @@ def test_unsupported_lamp_settings_are_reported(scene, tmp_path, capfd):
     scene.collection.objects.link(flat)
     rgb(scene, tmp_path, "soft")
     out = capfd.readouterr().out
-    assert "Sun angle 10 degrees ignored" in out and "Point radius 0.2 ignored" in out
-    assert "Spot radius 0.1 ignored" in out and "non-uniform scale (1, 2, 1)" in out
+    assert "Sun angle" not in out and "radius" not in out          # soft shadows: nothing ignored
+    assert "non-uniform scale (1, 2, 1)" in out
     assert "'panel': Area spread 90 degrees ignored" in out
     assert "'flat': an Area lamp of no area gives no light; skipped" in out

@@ -531,6 +531,41 @@ def test_an_area_lamp_lights_the_plane_and_softens_the_cubes_shadow_as_in_cycles
     assert error < 0.03
 
 
+@pytest.mark.parametrize("lamp_kind", ["SUN", "POINT"])
+def test_a_lamps_size_softens_the_cubes_shadow_as_in_cycles(stage, scene, tmp_path, lamp_kind):
+    """The Sun with an Angle of 12 degrees, or a Point lamp of Radius 0.25 beside the cube:
+    the cube's penumbra on the plane reads as in Cycles (the engine's shadow rays toward
+    sampled points of the lamp, its light from the lamp's centre: measured 3.5 % and 2.5 %
+    darker in the penumbra). With hard shadows (before) the plane's RMSE was 0.085 and 0.026
+    of the peak."""
+    if lamp_kind == "SUN":
+        stage["sun"].data.angle = math.radians(12.0)
+    else:
+        stage["sun"].data.energy = 0.0
+        lamp = bpy.data.objects.new("bulb", bpy.data.lights.new("bulb", "POINT"))
+        lamp.location = (6.0, 0.4, PLANE_Z + 1.2)
+        lamp.data.energy, lamp.data.shadow_soft_size = 150.0, 0.25
+        scene.collection.objects.link(lamp)
+    ortho_camera(scene, (4.6, 0.0, PLANE_Z), (0.0, 0.0, -1.0), 2.4)
+    scene.sph.samples, scene.cycles.samples = 128, 512
+    cycles_all = render(scene, tmp_path, "cycles", "CYCLES")
+    cycles, plane = cycles_all["Combined"][..., 0], interior(cycles_all["IndexOB"], PLANE)
+    ours = render(scene, tmp_path, "ours")["Combined"][..., 0]
+    stage["cube"].visible_shadow = False
+    unshadowed = render(scene, tmp_path, "unshadowed", "CYCLES")["Combined"][..., 0]
+    penumbra = plane & (cycles > 0.05 * unshadowed) & (cycles < 0.9 * unshadowed)
+    peak = cycles[plane].max()
+    error = rms_error(ours / peak, cycles / peak, plane)
+    print(f"{lamp_kind} of a size: penumbra {penumbra.sum()} pixels, ratio {ours[penumbra].mean() / cycles[penumbra].mean():.4f}; "
+          f"plane RMSE {error:.4f} of the peak, mean ratio {ours[plane].mean() / cycles[plane].mean():.4f}")
+    assert penumbra.sum() > 40
+    assert abs(ours[penumbra].mean() / cycles[penumbra].mean() - 1) < 0.05    # visibility x centre light
+    # Cycles' sphere of Radius 0.25 gives this plane 2.4 % less light than its point (radius 0)
+    # does, shadows or not (measured); the engine's lamp of a size lights as its point
+    assert abs(ours[plane].mean() / cycles[plane].mean() - 1) < (0.01 if lamp_kind == "SUN" else 0.035)
+    assert error < 0.02
+
+
 def grey_world_only(scene, stage):
     """No sun, a world of grey 0.25 (its colour and its Background node, which Cycles uses),
     Cycles at 64 samples: the world alone lights the meshes."""
