@@ -457,13 +457,11 @@ def filter_offsets(pixel, pass_index: int, seed: int, width: float) -> np.ndarra
 
 
 def _sobol_y_bits(index) -> np.ndarray:
-    """render.cl sobol_y of a uint32 array of indices."""
-    index = np.asarray(index, np.uint32)
-    out, v = np.zeros_like(index), 1 << 31
-    for b in range(32):
-        out ^= np.where((index >> np.uint32(b)) & np.uint32(1), np.uint32(v), np.uint32(0))
-        v ^= v >> 1
-    return out
+    """render.cl sobol_y of a uint32 array of indices (its shift-XOR steps)."""
+    x = _reverse_bits(np.asarray(index, np.uint32))
+    for shift, mask in ((1, 0xAAAAAAAA), (2, 0xCCCCCCCC), (4, 0xF0F0F0F0), (8, 0xFF00FF00), (16, 0xFFFF0000)):
+        x = x ^ ((x << np.uint32(shift)) & np.uint32(mask))
+    return x
 
 
 def lens_uniforms(pixel, pass_index: int, seed: int) -> np.ndarray:

@@ -155,3 +155,13 @@ def test_pixels_left_out_with_a_lens_render_as_traced(renderer, monkeypatch):
     assert culled.rgba[..., 3].max() > 0.1
     assert np.array_equal(culled.rgba, traced.rgba)
 
+
+
+def test_the_shift_xor_sobol_is_the_direction_number_sobol():
+    """render.cl sobol_y's five shift-XOR steps (mirrored by kernels/scene.py, which the lens
+    sequence uses) equal Sobol's second dimension from its direction numbers, for indices with
+    all 32 bits (a shuffled pass index)."""
+    from kernels.scene import _sobol_y_bits, sobol_2d
+    index = np.random.default_rng(5).integers(0, 2 ** 32, 2000, dtype=np.uint64).astype(np.uint32)
+    index[:64] = np.arange(64)
+    assert np.array_equal(_sobol_y_bits(index), np.array([sobol_2d(int(i))[1] for i in index], np.uint32))

@@ -114,13 +114,19 @@ inline uint scrambled(uint sobol_bits, uint pixel, uint seed, uint stream)
 }
 
 /* Sobol's second dimension (the first is the van der Corput sequence, the index's bits
- * reversed; direction numbers v_{j+1} = v_j ^ v_j >> 1) */
+ * reversed; direction numbers v_{j+1} = v_j ^ v_j >> 1, Pascal's triangle mod 2): bit k from
+ * the top is the XOR of the index's bits j whose binary digits hold k's (Lucas), a superset
+ * sum over the bit positions, five shift-XOR steps on the reversed index instead of a loop
+ * over its bits (a shuffled index has all 32) */
 inline uint sobol_y(uint i)
 {
-    uint r = 0u;
-    for (uint v = 1u << 31; i; i >>= 1, v ^= v >> 1)
-        if (i & 1u) r ^= v;
-    return r;
+    uint x = reverse_bits(i);
+    x ^= (x << 1) & 0xaaaaaaaaU;
+    x ^= (x << 2) & 0xccccccccU;
+    x ^= (x << 4) & 0xf0f0f0f0U;
+    x ^= (x << 8) & 0xff00ff00U;
+    x ^= (x << 16) & 0xffff0000U;
+    return x;
 }
 
 /* INDEPENDENT_PASSES 1 (a variant the benchmarks and a test build, benchmarks/bench_clean.py):
