@@ -185,7 +185,8 @@ MESH_ALPHA_LAYERS = 8
 # The light table (kernels/scene.py pack_lights, render.cl light_at): LIGHT_STRIDE float4 per
 # lamp, (kind, rgb x strength), (direction or position, size), then the kind's shape: a Spot's
 # (axis, cos of half its cone) and (1 / the blend's width in cosine, 0, 0, 0); an Area's half
-# extents (U, 1 round / 0 rectangle) and (V, 0), rgb then colour x radiance x area.
+# extents (U, 1 round / 0 rectangle) and (V, 1 / tan(spread / 2), 0 at 180 degrees), rgb then
+# colour x radiance x area x the spread's gain.
 LIGHT_STRIDE = 4
 MAX_LIGHTS = 8
 LIGHT_SUN, LIGHT_POINT, LIGHT_SPOT, LIGHT_AREA = 0, 1, 2, 3

@@ -732,6 +732,7 @@ class Light:
     half_u: tuple = (0.5, 0.0, 0.0)
     half_v: tuple = (0.0, 0.5, 0.0)
     round: bool = False
+    spread: float = np.pi
 
     @property
     def area(self) -> float:
@@ -773,10 +774,27 @@ def pack_lights(lights: list[Light]) -> np.ndarray:
         if light.kind == "AREA":
             if not light.area > 0.0:
                 raise ValueError("an Area light needs two independent half extents")
-            table[row, 1:] /= np.pi
+            inverse_tan, gain = spread_falloff(light.spread)
+            table[row, 1:] *= gain / np.pi
             table[row + 2] = (*light.half_u, 1.0 if light.round else 0.0)
-            table[row + 3] = (*light.half_v, 0.0)
+            table[row + 3] = (*light.half_v, inverse_tan)
     return table
+
+
+# the narrowest Spread taken (radians): 0 would emit along the normal only
+MIN_SPREAD = 1e-3
+
+
+def spread_falloff(spread: float) -> tuple[float, float]:
+    """An Area lamp's Spread as Cycles' soft-box grid (measured against Cycles: its radiance
+    times max(1 - tan(theta) / tan(spread / 2), 0) x gain at theta from the lamp's normal):
+    (1 / tan(spread / 2), 0 at 180 degrees; gain, which keeps the lamp's power,
+    1 / (sin^2 a - (a - sin a cos a) / tan a) for a = spread / 2)."""
+    half = 0.5 * min(max(float(spread), MIN_SPREAD), np.pi)
+    if half >= 0.5 * np.pi - 1e-6:
+        return 0.0, 1.0
+    tan_half = np.tan(half)
+    return 1.0 / tan_half, 1.0 / (np.sin(half) ** 2 - (half - np.sin(half) * np.cos(half)) / tan_half)
 
 
 def spot_attenuation(table: np.ndarray, i: int, toward: np.ndarray) -> np.ndarray:

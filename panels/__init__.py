@@ -98,9 +98,8 @@ class RENDER_PT_sph_lighting(SPHPanel, bpy.types.Panel):
         sub.prop(s, "shadow_step")
         box = layout.column(align=True)
         box.label(text="Lamps: Sun, Point, Spot, Area; colour, strength, Exposure, Temperature,", icon="LIGHT")
-        box.label(text="Spot cone, Area shape, soft shadows and Volume factor as in Cycles")
-        box.label(text="Not supported yet: an Area lamp's Spread;", icon="INFO")
-        box.label(text="the World lights surfaces (ambient), not volumes")
+        box.label(text="Spot cone, Area shape and Spread, soft shadows, Volume factor as in Cycles")
+        box.label(text="Not supported yet: the World lights surfaces (ambient), not volumes", icon="INFO")
 
 
 class _PassesPanel(SPHPanel):

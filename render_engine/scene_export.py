@@ -408,22 +408,21 @@ def lamp_radiance(lamp):
 
 def area_light(lamp, matrix, colour, strength) -> Light:
     """An Area lamp as a kernels Light: its Shape's rectangle or ellipse (Size, Size Y; Square
-    and Disk of Size), both half extents through the object's matrix (scale included)."""
+    and Disk of Size), both half extents through the object's matrix (scale included), and its
+    Spread."""
     from mathutils import Vector
     width = lamp.size
     height = lamp.size_y if lamp.shape in ("RECTANGLE", "ELLIPSE") else lamp.size
     basis = matrix.to_3x3()
     half_u, half_v = basis @ Vector((0.5 * width, 0.0, 0.0)), basis @ Vector((0.0, 0.5 * height, 0.0))
     return Light("AREA", colour, strength, tuple(matrix.translation), 0.0, half_u=tuple(half_u),
-                 half_v=tuple(half_v), round=lamp.shape in ("DISK", "ELLIPSE"))
+                 half_v=tuple(half_v), round=lamp.shape in ("DISK", "ELLIPSE"),
+                 spread=float(getattr(lamp, "spread", math.pi)))
 
 
 def _unsupported(obj, lamp) -> list[str]:
     """What of a lamp's settings the renderer cannot do, one message each."""
     problems = []
-    if lamp.type == "AREA" and getattr(lamp, "spread", math.pi) < math.pi - 1e-4:
-        problems.append(f"lamp '{obj.name}': Area spread {math.degrees(lamp.spread):.3g} degrees ignored "
-                        "(it emits into the whole half-space, as at 180 degrees)")
     if lamp.type == "SPOT":
         scale = obj.matrix_world.to_scale()
         if max(scale) - min(scale) > 1e-4 * max(scale):

@@ -10,7 +10,7 @@ import pytest
 from kernels import probes
 from kernels.image_error import rms_error
 from kernels.reference import render_reference
-from kernels.scene import Camera, Light, PhaseMaterial, RenderSettings, make_particle_set
+from kernels.scene import Camera, Light, PhaseMaterial, RenderSettings, make_particle_set, spread_falloff
 
 POWER = 100.0
 
@@ -49,17 +49,19 @@ def test_a_spot_lamps_cone_lights_surfaces_and_volumes_as_the_reference(renderer
     assert 0.1 < lit[covered].mean() < 0.9                     # the cone's edge in view
 
 
-def tilted_lamp(round_shape: bool) -> Light:
+def tilted_lamp(round_shape: bool, spread: float = np.pi) -> Light:
     """A 0.8 x 0.5 lamp at (0, 0, 2), turned 20 degrees about x: it faces down and a little +y."""
     a = np.radians(20)
     u = np.array([0.4, 0.0, 0.0])
     v = 0.25 * np.array([0.0, np.cos(a), np.sin(a)])
-    return Light("AREA", (1.0, 1.0, 1.0), POWER, (0.0, 0.0, 2.0), half_u=tuple(u), half_v=tuple(v), round=round_shape)
+    return Light("AREA", (1.0, 1.0, 1.0), POWER, (0.0, 0.0, 2.0), half_u=tuple(u), half_v=tuple(v), round=round_shape,
+                 spread=spread)
 
 
 def quadrature(light: Light, point, normal, n=400):
     """Irradiance at ``point`` on a surface of ``normal``: the lamp's radiance P / (pi area)
-    integrated over its area (midpoint rule, cos at both ends over r^2), one side emitting."""
+    integrated over its area (midpoint rule, cos at both ends over r^2), one side emitting,
+    narrowed by its spread (kernels/scene.py spread_falloff, Cycles' soft-box grid)."""
     a, b = np.meshgrid((np.arange(n) + 0.5) / n * 2 - 1, (np.arange(n) + 0.5) / n * 2 - 1, indexing="ij")
     inside = (a * a + b * b <= 1.0) if light.round else np.ones_like(a, bool)
     u, v = np.asarray(light.half_u), np.asarray(light.half_v)
@@ -69,17 +71,20 @@ def quadrature(light: Light, point, normal, n=400):
     r2 = (to ** 2).sum(1)
     l = to / np.sqrt(r2)[:, None]
     cos_lamp = np.maximum(-(l @ emits), 0.0)
+    inverse_tan, gain = spread_falloff(light.spread)
+    tan_lamp = np.sqrt(np.maximum(1.0 - cos_lamp ** 2, 0.0)) / np.maximum(cos_lamp, 1e-30)
+    cos_lamp = cos_lamp * gain * np.maximum(1.0 - tan_lamp * inverse_tan, 0.0)
     cos_surface = np.maximum(l @ normal, 0.0)
     d_area = 4 * np.linalg.norm(np.cross(u, v)) / n ** 2
     return POWER / (np.pi * light.area) * float((cos_lamp * cos_surface / r2).sum() * d_area)
 
 
-@pytest.mark.parametrize("round_shape", [False, True])
-def test_the_sampled_irradiance_averages_to_the_quadrature(renderer, round_shape):
+@pytest.mark.parametrize("round_shape, spread", [(False, np.pi), (True, np.pi), (False, np.radians(70))])
+def test_the_sampled_irradiance_averages_to_the_quadrature(renderer, round_shape, spread):
     """Points below, beside, far below and behind the lamp, on surfaces facing up or tilted:
     the mean over 64 x 64 stratified uniforms of the device's irradiance x cos at the surface
-    equals the quadrature within 0.5 % (nothing behind the lamp)."""
-    light = tilted_lamp(round_shape)
+    equals the quadrature within 0.5 % (nothing behind the lamp), with and without a Spread."""
+    light = tilted_lamp(round_shape, spread)
     cases = [((0.0, 0.0, 0.0), (0.0, 0.0, 1.0)), ((1.5, -0.5, 0.5), (-0.5, 0.2, 1.0)),
              ((0.2, 0.3, -6.0), (0.0, 0.0, 1.0)), ((0.0, 0.5, 1.7), (0.0, 0.3, 1.0))]
     k = 64
@@ -92,6 +97,19 @@ def test_the_sampled_irradiance_averages_to_the_quadrature(renderer, round_shape
         assert got == pytest.approx(want, rel=5e-3, abs=1e-9), (point, got, want)
     _, _, e = probes.light_samples(renderer, light, np.tile((0.0, -0.5, 2.5), (len(g), 1)), g)
     assert e.max() == 0.0                                         # behind the lamp: dark
+
+
+@pytest.mark.parametrize("degrees", [1.0, 30.0, 90.0, 150.0, 179.0, 180.0])
+def test_a_spread_keeps_the_lamps_power(degrees):
+    """Spread narrows the light into a cone of half its angle and keeps its power: the
+    falloff x gain integrated over the hemisphere with Lambert's cosine (a fine quadrature in
+    theta) is pi, as without a Spread, and nothing leaves beyond half the Spread."""
+    inverse_tan, gain = spread_falloff(np.radians(degrees))
+    theta = (np.arange(200_000) + 0.5) / 200_000 * 0.5 * np.pi
+    falloff = np.maximum(1.0 - np.tan(theta) * inverse_tan, 0.0) * gain
+    power = float((falloff * np.cos(theta) * np.sin(theta)).sum() * 2 * np.pi * (0.5 * np.pi / len(theta)))
+    assert power == pytest.approx(np.pi, rel=2e-3)
+    assert falloff[theta > np.radians(0.5 * degrees) + 1e-9].max(initial=0.0) == 0.0
 
 
 def test_a_tiny_area_lamp_lights_as_a_point_lamp_of_four_times_its_power(renderer):

@@ -23,7 +23,7 @@
  * Pre-integration: PI_SIZE x PI_SIZE float4 per phase (kernels/transfer.py).
  * Lights: LIGHT_STRIDE float4 each (kernels/scene.py pack_lights): (LIGHT_SUN / _POINT / _SPOT /
  * _AREA, rgb * strength), (direction or position, size), a Spot's (axis, cos half cone), (1 / blend
- * width), an Area's (U, round), (V, 0).
+ * width), an Area's (U, round), (V, 1 / tan(spread / 2)).
  */
 #define CAMERA_ARGS float4 cam_origin, float4 frame_corner, float4 frame_u, float4 frame_v, \
     float4 cam_forward, float4 clip, float filter_width, float4 lens, float2 aperture, float4 m0, float4 m1, \
@@ -653,8 +653,13 @@ inline float3 light_at(global const float4 *lights, int i, float3 p, float2 u, f
     float r2 = fmax(dot(to, to), 1e-12f);
     *distance = sqrt(r2);
     float3 l = to / *distance;
-    if (head.x == LIGHT_AREA)
-        *irradiance = head.yzw * (fmax(dot(l, normalize(cross(su.xyz, sv.xyz))), 0.0f) / r2);
+    if (head.x == LIGHT_AREA) {
+        /* its Spread (kernels/scene.py spread_falloff): 1 - tan(theta) / tan(spread / 2) */
+        float cos_l = fmax(dot(l, normalize(cross(su.xyz, sv.xyz))), 0.0f);
+        float falloff = sv.w > 0.0f ? fmax(1.0f - sqrt(fmax(1.0f - cos_l * cos_l, 0.0f)) / fmax(cos_l, 1e-30f) * sv.w, 0.0f)
+                                    : 1.0f;
+        *irradiance = head.yzw * (cos_l * falloff / r2);
+    }
     else
         *irradiance = head.yzw / (4.0f * PI_F * r2);
     if (head.x == LIGHT_SPOT) *irradiance *= spot_attenuation(lights, i, l);

@@ -96,5 +96,5 @@ def test_unsupported_lamp_settings_are_reported_and_lamp_sizes_are_not(scene, tm
     out = capfd.readouterr().out
     assert "Sun angle" not in out and "radius" not in out          # soft shadows: nothing ignored
     assert "non-uniform scale (1, 2, 1)" in out
-    assert "'panel': Area spread 90 degrees ignored" in out
+    assert "spread" not in out.lower()                          # Spread is rendered
     assert "'flat': an Area lamp of no area gives no light; skipped" in out

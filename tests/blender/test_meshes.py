@@ -531,6 +531,36 @@ def test_an_area_lamp_lights_the_plane_and_softens_the_cubes_shadow_as_in_cycles
     assert error < 0.03
 
 
+@pytest.mark.parametrize("spread", [40.0, 100.0])
+def test_an_area_lamps_spread_narrows_its_light_as_in_cycles(stage, scene, tmp_path, spread):
+    """A 0.4-wide square Area lamp of 100 W 1.2 units over the plane, tilted 20 degrees, its
+    Spread 40 or 100 degrees: the lit patch (the soft-box grid's cone) and its falloff read as
+    in Cycles, pixel by pixel, and far less of the plane is lit than without the Spread."""
+    from mathutils import Euler
+    stage["sun"].data.energy = 0.0
+    stage["cube"].hide_render = True
+    lamp = bpy.data.objects.new("panel", bpy.data.lights.new("panel", "AREA"))
+    lamp.location = (5.0, 0.0, PLANE_Z + 1.2)
+    lamp.rotation_euler = Euler((0.0, math.radians(20), 0.0))
+    lamp.data.energy, lamp.data.size, lamp.data.spread = 100.0, 0.4, math.radians(spread)
+    scene.collection.objects.link(lamp)
+    ortho_camera(scene, (5.2, 0.0, PLANE_Z), (0.0, 0.0, -1.0), 3.0)
+    scene.sph.samples, scene.cycles.samples = 64, 256
+    cycles = render(scene, tmp_path, "cycles", "CYCLES")["Combined"][..., 0]
+    ours = render(scene, tmp_path, "ours")["Combined"][..., 0]
+    lamp.data.spread = math.pi
+    wide = render(scene, tmp_path, "wide", "CYCLES")["Combined"][..., 0]
+    peak = cycles.max()
+    error = rms_error(ours / peak, cycles / peak)
+    lit = cycles > 0.05 * peak
+    wide_lit = wide > 0.05 * wide.max()
+    print(f"spread {spread:g}: mean ratio {ours.mean() / cycles.mean():.4f}, RMSE {error:.4f} of the peak; lit "
+          f"{lit.mean():.1%} of the view (without the Spread {wide_lit.mean():.1%})")
+    assert 0.05 < lit.mean() < 0.8 * wide_lit.mean()
+    assert abs(ours.mean() / cycles.mean() - 1) < 0.02
+    assert error < 0.02
+
+
 @pytest.mark.parametrize("lamp_kind", ["SUN", "POINT"])
 def test_a_lamps_size_softens_the_cubes_shadow_as_in_cycles(stage, scene, tmp_path, lamp_kind):
     """The Sun with an Angle of 12 degrees, or a Point lamp of Radius 0.25 beside the cube:
