@@ -9,7 +9,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .constants import (CACHE_CELLS, FILTER_TENT_WIDTH, FOOTPRINT_LINES, FOOTPRINT_MARGIN, LD_ALPHA_STEP, LIGHT_AREA,
+from .constants import (CAMERA_EQUIRECTANGULAR, CAMERA_FISHEYE_EQUIDISTANT, CAMERA_FISHEYE_EQUISOLID,
+                        CAMERA_ORTHOGRAPHIC, CAMERA_PERSPECTIVE, CACHE_CELLS, FILTER_TENT_WIDTH, FOOTPRINT_LINES, FOOTPRINT_MARGIN, LD_ALPHA_STEP, LIGHT_AREA,
                         LIGHT_POINT, LIGHT_SPOT, LIGHT_STRIDE, LIGHT_SUN, LD_ROTATION_PASS, MAX_COARSE_STEP, MAX_LIGHTS,
                         MAX_PHASES, RNG_STREAM_LENS_INDEX, RNG_STREAM_LENS_X, RNG_STREAM_LENS_Y, RNG_STREAM_PIXEL_X,
                         RNG_STREAM_PIXEL_Y, RNG_STREAM_STEP, TF_SIZE)
@@ -292,6 +293,33 @@ class Lens:
                 "aperture": np.array([float(self.blades) if self.blades >= 3 else 0.0, self.rotation], np.float32)}
 
 
+PANORAMA_KINDS = {"EQUIRECTANGULAR": CAMERA_EQUIRECTANGULAR, "FISHEYE_EQUIDISTANT": CAMERA_FISHEYE_EQUIDISTANT,
+                  "FISHEYE_EQUISOLID": CAMERA_FISHEYE_EQUISOLID}
+
+
+def panorama_directions(kind: str, p, u, v) -> np.ndarray:
+    """render.cl panorama_direction for arrays of image points (u, v): (..., 3) camera-space
+    directions (x right, y up, -z the view), 0 outside a fisheye's circle."""
+    u, v = np.asarray(u, np.float64), np.asarray(v, np.float64)
+    if kind == "EQUIRECTANGULAR":
+        lon, lat = p[0] + p[1] * u, p[2] + p[3] * v
+        return np.stack([np.cos(lat) * np.sin(lon), np.sin(lat), -np.cos(lat) * np.cos(lon)], -1)
+    if kind == "FISHEYE_EQUIDISTANT":
+        x, y = 2 * u - 1, 2 * v - 1
+        r = np.hypot(x, y)
+        inside, theta = r <= 1.0, r * p[0]
+    else:
+        x, y = (u - 0.5) * p[2], (v - 0.5) * p[3]
+        s = np.hypot(x, y) / (2 * p[0])
+        theta = 2 * np.arcsin(np.minimum(s, 1.0))
+        inside = (s < 1.0) & (theta <= p[1])
+        r = np.hypot(x, y)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        k = np.where(r > 0, np.sin(theta) / r, 0.0)
+    out = np.stack([k * x, k * y, -np.cos(theta)], -1)
+    return np.where(inside[..., None], out, 0.0)
+
+
 # a focus distance of 0 (Blender allows it, and a focus object at the camera gives it) would
 # put every ray's focus point at the lens: the nearest plane of focus used instead (world units)
 MIN_FOCUS_DISTANCE = 1e-6
@@ -318,6 +346,18 @@ class Camera:
     clip_start: float = 0.0
     clip_end: float = 1e30
     lens: Lens = field(default_factory=Lens)
+    # a panoramic camera: its projection (PANORAMA_KINDS) and render.cl panorama_direction's
+    # parameters; frame_u and frame_v then give only the camera's right and up, and clip
+    # distances are along the ray ("": a pinhole or orthographic camera)
+    panorama: str = ""
+    panorama_values: tuple = (0.0, 0.0, 0.0, 0.0)
+
+    @property
+    def kind(self) -> int:
+        """render.cl's cam_origin.w (constants.py CAMERA_*)."""
+        if self.panorama:
+            return PANORAMA_KINDS[self.panorama]
+        return CAMERA_ORTHOGRAPHIC if self.orthographic else CAMERA_PERSPECTIVE
 
     @classmethod
     def look_at(cls, eye, target, up=(0, 0, 1), fov_deg=40.0, aspect=1.0, orthographic=False,
@@ -344,10 +384,11 @@ class Camera:
         filter's width in pixels, RenderSettings.filter_width; 0: rays through pixel centres)."""
         f4 = lambda v, w=0.0: np.array([*np.asarray(v, np.float64)[:3], w], dtype=np.float32)
         m = np.asarray(local_from_world, np.float64)
-        return {"cam_origin": f4(self.origin, 1.0 if self.orthographic else 0.0), "frame_corner": f4(self.frame_corner),
+        return {"cam_origin": f4(self.origin, float(self.kind)), "frame_corner": f4(self.frame_corner),
                 "frame_u": f4(self.frame_u), "frame_v": f4(self.frame_v), "cam_forward": f4(self.forward),
                 "clip": np.array([self.clip_start, min(self.clip_end, 3e38), 0, 0], np.float32),
                 "filter_width": np.float32(filter_width), **self.lens.cl_values(),
+                "panorama": np.array(self.panorama_values, np.float32),
                 "m0": m[0].astype(np.float32), "m1": m[1].astype(np.float32), "m2": m[2].astype(np.float32)}
 
     def blur_pixels(self, near: float, far: float, width: int, height: int) -> float:
@@ -525,7 +566,16 @@ def camera_rays(camera: Camera, width: int, height: int, region, local_from_worl
     v = (ys + at[..., 1]) / height
     fwd = camera.forward / np.linalg.norm(camera.forward)
     p = camera.frame_corner + u[..., None] * camera.frame_u + v[..., None] * camera.frame_v
-    if camera.orthographic:
+    if camera.panorama:
+        local = panorama_directions(camera.panorama, camera.panorama_values, u, v)
+        right, up = (w / np.linalg.norm(w) for w in (camera.frame_u, camera.frame_v))
+        d = local[..., :1] * right + local[..., 1:2] * up - local[..., 2:] * fwd
+        missed = (local ** 2).sum(-1) == 0.0
+        d = np.where(missed[..., None], fwd, d)
+        o = np.broadcast_to(camera.origin, p.shape)
+        t0 = np.full(u.shape, camera.clip_start)
+        t1 = np.where(missed, camera.clip_start, min(camera.clip_end, 3e38))
+    elif camera.orthographic:
         o = p - ((p - camera.origin) @ fwd)[..., None] * fwd
         d = np.broadcast_to(fwd, p.shape)
         t0 = np.full(u.shape, camera.clip_start)
@@ -567,6 +617,8 @@ def footprint_lines(camera: Camera, local_to_world: np.ndarray, lo, hi, width: i
     an orthographic viewport's may be), lines that hold nowhere (no_footprint)."""
     out = np.zeros((FOOTPRINT_LINES, 4), np.float32)
     out[:, 2] = 1.0
+    if camera.panorama:                      # rays every way: nothing left out
+        return out
     m = np.asarray(local_to_world, np.float64)
     corners = np.array([[x, y, z, 1.0] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
     world = corners @ m.T

@@ -330,9 +330,12 @@ def _merge_in_world(chunks, warnings) -> ExportedScene:
 
 
 def export_camera(scene, camera_obj) -> Camera:
-    """Camera from Blender's view frame (sensor fit, shift, aspect, ortho scale included)."""
+    """Camera from Blender's view frame (sensor fit, shift, aspect, ortho scale included), or a
+    panoramic camera's projection (panorama_camera)."""
     if camera_obj is None:
         raise ParticleDataError("the scene has no camera")
+    if camera_obj.data.type == "PANO":
+        return panorama_camera(scene, camera_obj)
     m = camera_obj.matrix_world
     corners = [m @ v for v in camera_obj.data.view_frame(scene=scene)]
     local = [v for v in camera_obj.data.view_frame(scene=scene)]
@@ -348,6 +351,41 @@ def export_camera(scene, camera_obj) -> Camera:
         raise ParticleDataError(f"camera type {cam.type} is not supported (use Perspective or Orthographic)")
     return Camera(np.array(m.translation), np.array(forward), np.array(bl), np.array(br - bl),
                   np.array(tl - bl), ortho, cam.clip_start, cam.clip_end, camera_lens(camera_obj))
+
+
+def panorama_camera(scene, camera_obj) -> Camera:
+    """A panoramic camera (Equirectangular with its latitude and longitude range, Fisheye
+    Equidistant with its field of view, Fisheye Equisolid with its lens, field of view and the
+    sensor as its Sensor Fit gives it for the frame's aspect), as Cycles maps it; clip distances
+    along the ray. Its Depth of Field is not rendered (a pinhole)."""
+    from ..kernels.scene import PANORAMA_KINDS
+    cam = camera_obj.data
+    kind = cam.panorama_type
+    if kind not in PANORAMA_KINDS:
+        names = ", ".join(k.replace("_", " ").title() for k in PANORAMA_KINDS)
+        raise ParticleDataError(f"panorama type {kind} is not supported (use {names})")
+    if kind == "EQUIRECTANGULAR":
+        values = (cam.longitude_min, cam.longitude_max - cam.longitude_min,
+                  cam.latitude_min, cam.latitude_max - cam.latitude_min)
+    elif kind == "FISHEYE_EQUIDISTANT":
+        values = (0.5 * cam.fisheye_fov, 0.0, 0.0, 0.0)
+    else:
+        r = scene.render
+        aspect = (r.resolution_x * r.pixel_aspect_x) / (r.resolution_y * r.pixel_aspect_y)
+        fit = cam.sensor_fit if cam.sensor_fit != "AUTO" else ("HORIZONTAL" if aspect >= 1 else "VERTICAL")
+        if cam.sensor_fit == "AUTO":
+            width, height = (cam.sensor_width, cam.sensor_width / aspect) if fit == "HORIZONTAL" else \
+                            (cam.sensor_width * aspect, cam.sensor_width)
+        else:
+            width, height = (cam.sensor_width, cam.sensor_width / aspect) if fit == "HORIZONTAL" else \
+                            (cam.sensor_height * aspect, cam.sensor_height)
+        values = (cam.fisheye_lens, 0.5 * cam.fisheye_fov, width, height)
+    m = camera_obj.matrix_world
+    rot = m.to_3x3().normalized()
+    origin = np.array(m.translation)
+    forward, right, up = -np.array(rot.col[2]), np.array(rot.col[0]), np.array(rot.col[1])
+    return Camera(origin, forward, origin + forward, right, up, False, cam.clip_start, cam.clip_end,
+                  panorama=kind, panorama_values=tuple(float(x) for x in values))
 
 
 def camera_lens(camera_obj) -> Lens:

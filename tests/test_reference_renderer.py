@@ -107,3 +107,31 @@ def test_particles_with_their_own_support_radii_equal_the_reference(renderer):
     x = rng.uniform(-0.8, 0.8, (50, 3))
     rho = renderer.evaluate(grid, x, gradients=False)[0]
     assert np.allclose(rho[:, :2], densities(ps, 0.45, "CUBIC_SPLINE", x)[:, :2], rtol=1e-4, atol=1e-3)
+
+
+@pytest.mark.parametrize("projection, values", [("EQUIRECTANGULAR", (-2.5, 4.5, -1.2, 2.2)),
+                                                ("FISHEYE_EQUIDISTANT", (1.4, 0.0, 0.0, 0.0)),
+                                                ("FISHEYE_EQUISOLID", (10.5, 1.4, 36.0, 27.0))])
+def test_panoramic_render_equals_reference(renderer, projection, values):
+    """A panoramic camera inside the particles' box: the device's rays (render.cl
+    panorama_direction) are the NumPy reference's (kernels/scene.py panorama_directions, which
+    tests/blender/test_camera_lens.py checks against Cycles), fisheye pixels outside the circle
+    empty in both."""
+    from kernels.scene import Camera
+    ps = two_phase_scene(n=1500)
+    fwd, right, up = np.array([0.3, 1.0, 0.1]), np.array([1.0, -0.3, 0.0]), np.array([0.0, 0.0, 1.0])
+    fwd /= np.linalg.norm(fwd)
+    right = np.cross(fwd, up)
+    right /= np.linalg.norm(right)
+    up = np.cross(right, fwd)
+    origin = np.array([0.1, -0.2, 0.05])
+    cam = Camera(origin, fwd, origin + fwd, right, up, clip_start=0.01, clip_end=50.0,
+                 panorama=projection, panorama_values=values)
+    settings = RenderSettings(samples=1, seed=3, step_size=0.4, transparent=True)
+    grid = renderer.prepare(ps)
+    ours = renderer.render(grid, ps, cam, MATERIALS, settings, 48, 36).rgba
+    ref = render_reference(ps, cam, MATERIALS, settings, 48, 36)
+    assert ref[..., 3].max() > 0.3
+    assert rms_error(ours, ref) < 1e-3
+    if projection != "EQUIRECTANGULAR":
+        assert (ref[..., 3] == 0).sum() > 50 and np.array_equal(ours[..., 3] == 0, ref[..., 3] == 0)

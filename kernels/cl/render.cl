@@ -5,7 +5,9 @@
  * surface of the new phase at x_s (normal -grad rho of the new phase, eq. 8), volume of the
  * new phase. Entering a phase from empty space (a free surface) is an interface too.
  *
- * Camera (world space): cam_origin.xyz and cam_origin.w = 1 for orthographic;
+ * Camera (world space): cam_origin.xyz and cam_origin.w its kind (constants.py CAMERA_*: 0
+ * perspective, 1 orthographic, 2-4 panoramic, whose projection's parameters are `panorama`,
+ * kernels/scene.py Camera.panorama, frame_u and frame_v then the camera's right and up);
  * frame_corner + u * frame_u + v * frame_v (u, v in [0, 1]) is the image plane point of a pixel;
  * cam_forward the viewing direction; clip = (clip start, clip end) as depths along cam_forward.
  * Depth of field (kernels/scene.py Lens): lens = (aperture radius, focus distance, 1 / aperture
@@ -26,10 +28,10 @@
  * width), an Area's (U, round), (V, 1 / tan(spread / 2)).
  */
 #define CAMERA_ARGS float4 cam_origin, float4 frame_corner, float4 frame_u, float4 frame_v, \
-    float4 cam_forward, float4 clip, float filter_width, float4 lens, float2 aperture, float4 m0, float4 m1, \
-    float4 m2
+    float4 cam_forward, float4 clip, float filter_width, float4 lens, float2 aperture, float4 panorama, \
+    float4 m0, float4 m1, float4 m2
 #define CAMERA_PASS cam_origin, frame_corner, frame_u, frame_v, cam_forward, clip, filter_width, lens, aperture, \
-    m0, m1, m2
+    panorama, m0, m1, m2
 
 /* RENDER_PASSES 1 builds the variant that also writes the compositor passes (kernels/passes.py:
  * PASS_LAYOUT gives each one's offset AUX_<NAME> in the AUX_STRIDE floats of a pixel); 0, the
@@ -215,6 +217,38 @@ inline float2 aperture_point(float2 u, float4 lens, float2 aperture)
     return (float2)(x * lens.z, y);
 }
 
+/* The camera-space direction (x right, y up, -z the view) of image point (u, v) in [0, 1]^2
+ * of a panoramic camera of kind `kind`, as Cycles maps it; 0 outside a fisheye's circle.
+ * Equirectangular: p = (longitude min, range, latitude min, range), longitude growing to the
+ * right; fisheye equidistant: p.x = half the field of view, the unit circle stretched over
+ * the frame, the angle from the view growing with the radius; equisolid: p = (focal length,
+ * half the field of view, sensor width, height) in mm, angle 2 asin(r / (2 focal length)). */
+inline float3 panorama_direction(float kind, float4 p, float u, float v)
+{
+    if (kind < CAMERA_FISHEYE_EQUIDISTANT - 0.5f) {
+        float lon = p.x + p.y * u, lat = p.z + p.w * v;
+        return (float3)(cos(lat) * sin(lon), sin(lat), -cos(lat) * cos(lon));
+    }
+    float x, y, theta;
+    if (kind < CAMERA_FISHEYE_EQUISOLID - 0.5f) {
+        x = 2.0f * u - 1.0f;
+        y = 2.0f * v - 1.0f;
+        float r = sqrt(x * x + y * y);
+        if (r > 1.0f) return (float3)(0.0f);
+        theta = r * p.x;
+    } else {
+        x = (u - 0.5f) * p.z;
+        y = (v - 0.5f) * p.w;
+        float s = sqrt(x * x + y * y) / (2.0f * p.x);
+        if (s >= 1.0f) return (float3)(0.0f);
+        theta = 2.0f * asin(s);
+        if (theta > p.y) return (float3)(0.0f);
+    }
+    float r = sqrt(x * x + y * y);
+    float k = r > 0.0f ? sin(theta) / r : 0.0f;
+    return (float3)(k * x, k * y, -cos(theta));
+}
+
 /* Ray of pixel (px, py) of a full_w x full_h frame, in local space: origin, direction (world
  * length per unit t), and the t range between the clip planes. The ray passes through the
  * pixel at an offset drawn from the pixel filter (the film's Filter Size filter_width, in
@@ -234,7 +268,16 @@ inline void camera_ray(CAMERA_ARGS, int px, int py, int full_w, int full_h, uint
     float3 p = frame_corner.xyz + (sx / full_w) * frame_u.xyz + (sy / full_h) * frame_v.xyz;
     float3 o, d;
     float t0, t1;
-    if (cam_origin.w > 0.5f) {
+    if (cam_origin.w > CAMERA_ORTHOGRAPHIC + 0.5f) {
+        /* panoramic: the direction of image point (sx, sy) as Cycles maps it, clip distances
+         * along the ray; outside a fisheye's circle no ray (an empty range) */
+        float3 seen = panorama_direction(cam_origin.w, panorama, sx / full_w, sy / full_h);
+        int none = dot(seen, seen) == 0.0f;
+        o = cam_origin.xyz;
+        d = none ? fwd : seen.x * normalize(frame_u.xyz) + seen.y * normalize(frame_v.xyz) - seen.z * fwd;
+        t0 = clip.x;
+        t1 = none ? clip.x : clip.y;
+    } else if (cam_origin.w > 0.5f) {
         /* orthographic: parallel rays from the camera plane */
         o = p - dot(p - cam_origin.xyz, fwd) * fwd;
         d = fwd;
@@ -1165,7 +1208,8 @@ inline void write_passes(PARTICLE_ARGS, CAMERA_ARGS, const RayState *r, float3 o
     float depth = clip.y;
     float3 n = (float3)(0.0f);
     if (r->depth_t >= 0.0f) {
-        depth = r->depth_t * dot(dw, normalize(cam_forward.xyz));
+        /* along the view (a panoramic camera's: along the ray, as Cycles) */
+        depth = r->depth_t * (cam_origin.w > CAMERA_ORTHOGRAPHIC + 0.5f ? 1.0f : dot(dw, normalize(cam_forward.xyz)));
         n = r->depth_normal;
         if (n.x == 0.0f && n.y == 0.0f && n.z == 0.0f) {
             float3 g = sph_density_gradient(PARTICLE_PASS, o + r->depth_t * d, r->depth_phase, accesses);

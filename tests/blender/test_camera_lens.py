@@ -84,3 +84,79 @@ def test_the_viewport_has_the_lens_through_the_camera_only(scene, camera):
     assert through.lens == scene_export().export_camera(scene, camera).lens and through.lens.radius > 0
     assert viewport.view_camera(scene, _View(camera, "PERSP")).lens.radius == 0.0
     assert np.allclose(through.origin, camera.location)
+
+
+@pytest.mark.parametrize("projection", ["EQUIRECTANGULAR", "FISHEYE_EQUIDISTANT", "FISHEYE_EQUISOLID"])
+def test_panoramic_rays_go_where_cycles_looks(scene, tmp_path, projection):
+    """Inside a sphere of radius 10, a turned panoramic camera (a cropped longitude and
+    latitude range, a fisheye's field of view and lens): every pixel's ray, as the engine
+    makes it for the camera Blender exports, points where Cycles' Position pass says its ray
+    met the sphere, within 0.05 degrees; pixels outside a fisheye's circle have no ray there
+    and none here."""
+    import OpenEXR
+    from kernels.renderer import Region
+    from kernels.scene import camera_rays
+    bpy.ops.mesh.primitive_uv_sphere_add(radius=10.0, segments=128, ring_count=64)
+    cam = bpy.data.objects.new("pano", bpy.data.cameras.new("pano"))
+    scene.collection.objects.link(cam)
+    scene.camera = cam
+    cam.location, cam.rotation_euler = (0.3, -0.2, 0.1), (0.4, 0.2, 0.7)
+    data = cam.data
+    data.type, data.panorama_type = "PANO", projection
+    data.longitude_min, data.longitude_max, data.latitude_min, data.latitude_max = -2.5, 2.0, -1.2, 1.0
+    data.fisheye_fov, data.fisheye_lens = 2.8, 10.5
+    scene.render.engine, scene.render.filter_size = "CYCLES", 0.0
+    scene.cycles.samples = 1
+    scene.view_layers[0].use_pass_position = True
+    settings = scene.render.image_settings
+    if hasattr(settings, "media_type"):
+        settings.media_type = "MULTI_LAYER_IMAGE"
+    else:
+        settings.file_format = "OPEN_EXR_MULTILAYER"
+    scene.render.filepath = str(tmp_path / "pano.exr")
+    bpy.ops.render.render(write_still=True)
+    channels = {}
+    for part in OpenEXR.File(str(tmp_path / "pano.exr"), separate_channels=True).parts:
+        channels.update({k: np.asarray(c.pixels, np.float64)[::-1] for k, c in part.channels.items()})
+    position = np.stack([channels[k] for k in sorted(channels) if ".Position." in k], -1)
+    scene.render.engine = "SPH_STOCHASTIC"
+    camera = scene_export().export_camera(scene, cam)
+    w, h = scene.render.resolution_x, scene.render.resolution_y
+    o, d, t0, t1, _ = camera_rays(camera, w, h, Region.full(w, h), np.eye(4))
+    to = position.reshape(-1, 3) - np.array(cam.matrix_world.translation)
+    met = np.linalg.norm(to, axis=1) > 5.0                      # Cycles' ray met the sphere
+    traced = t1 > t0
+    # a pixel centre on an equidistant fisheye's rim (radius 1 to float rounding) goes either way
+    ys, xs = np.mgrid[0:h, 0:w]
+    rim = np.abs(np.hypot(2 * (xs + 0.5) / w - 1, 2 * (ys + 0.5) / h - 1) - 1).ravel() < 1e-4
+    if projection != "FISHEYE_EQUIDISTANT":
+        rim[:] = False
+    both = met & traced
+    angle = np.degrees(np.arccos(np.clip((d[both] * to[both]).sum(1) / np.linalg.norm(to[both], axis=1), -1, 1)))
+    print(f"{projection}: {met.sum()} rays, largest angle to Cycles' {angle.max():.4f} degrees, "
+          f"{rim.sum()} pixels on the rim")
+    assert met.mean() > 0.3 and np.array_equal(met[~rim], traced[~rim])
+    assert angle.max() < 0.05
+
+
+def test_an_f12_through_an_equirectangular_camera_sees_all_around(scene, tmp_path, capfd):
+    """The demo's particles around a full equirectangular camera at their middle: F12 renders
+    them in every direction (coverage across the whole panorama); a Mirror Ball camera gives
+    an error naming the supported projections, and an empty frame, not a crash."""
+    from conftest import render_to_exr
+    from test_engine import failed_render_image
+    bpy.ops.sph.add_demo_dataset(count=20000)
+    cam = scene.camera
+    particles = next(o for o in scene.objects if o.type == "MESH" and o.sph.is_particles)
+    corners = [particles.matrix_world @ __import__("mathutils").Vector(c) for c in particles.bound_box]
+    cam.location = sum(corners, __import__("mathutils").Vector()) / 8
+    cam.data.type, cam.data.panorama_type = "PANO", "EQUIRECTANGULAR"
+    scene.render.film_transparent = True
+    scene.render.resolution_x, scene.render.resolution_y = 64, 32
+    alpha = render_to_exr(scene, str(tmp_path / "pano.exr"))[..., 3]
+    assert (alpha > 0.5).mean() > 0.9                                 # inside the fluid: everywhere
+    assert (alpha > 0.5).any(axis=0).all() and (alpha > 0.5).any(axis=1).all()
+    cam.data.panorama_type = "MIRRORBALL"
+    img = failed_render_image(scene, str(tmp_path / "ball.exr"), "SPH Stochastic")
+    assert "panorama type MIRRORBALL is not supported (use Equirectangular, Fisheye Equidistant" in capfd.readouterr().out
+    assert np.abs(img).max() == 0
