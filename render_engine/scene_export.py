@@ -372,13 +372,14 @@ def panorama_camera(scene, camera_obj) -> Camera:
     else:
         r = scene.render
         aspect = (r.resolution_x * r.pixel_aspect_x) / (r.resolution_y * r.pixel_aspect_y)
+        # Auto fits the Sensor Width to the frame's longer side, the others its named side
         fit = cam.sensor_fit if cam.sensor_fit != "AUTO" else ("HORIZONTAL" if aspect >= 1 else "VERTICAL")
-        if cam.sensor_fit == "AUTO":
-            width, height = (cam.sensor_width, cam.sensor_width / aspect) if fit == "HORIZONTAL" else \
-                            (cam.sensor_width * aspect, cam.sensor_width)
+        if fit == "HORIZONTAL":
+            width = cam.sensor_width
+            height = width / aspect
         else:
-            width, height = (cam.sensor_width, cam.sensor_width / aspect) if fit == "HORIZONTAL" else \
-                            (cam.sensor_height * aspect, cam.sensor_height)
+            height = cam.sensor_width if cam.sensor_fit == "AUTO" else cam.sensor_height
+            width = height * aspect
         values = (cam.fisheye_lens, 0.5 * cam.fisheye_fov, width, height)
     m = camera_obj.matrix_world
     rot = m.to_3x3().normalized()

@@ -160,3 +160,16 @@ def test_an_f12_through_an_equirectangular_camera_sees_all_around(scene, tmp_pat
     img = failed_render_image(scene, str(tmp_path / "ball.exr"), "SPH Stochastic")
     assert "panorama type MIRRORBALL is not supported (use Equirectangular, Fisheye Equidistant" in capfd.readouterr().out
     assert np.abs(img).max() == 0
+
+
+@pytest.mark.parametrize("fit, size, expect", [("AUTO", (64, 48), (36.0, 27.0)), ("AUTO", (48, 64), (27.0, 36.0)),
+                                               ("HORIZONTAL", (64, 48), (36.0, 27.0)),
+                                               ("VERTICAL", (64, 48), (32.0, 24.0))])
+def test_an_equisolid_fisheyes_sensor_follows_its_fit(scene, camera, fit, size, expect):
+    """Sensor 36 x 24 mm: Auto fits the width to the frame's longer side, Horizontal the width
+    to the frame's width and Vertical the height to its height (Cycles' rule)."""
+    camera.data.type, camera.data.panorama_type, camera.data.sensor_fit = "PANO", "FISHEYE_EQUISOLID", fit
+    camera.data.sensor_width, camera.data.sensor_height = 36.0, 24.0
+    scene.render.resolution_x, scene.render.resolution_y = size
+    values = scene_export().export_camera(scene, camera).panorama_values
+    assert values[2:] == pytest.approx(expect)
