@@ -9,11 +9,11 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .constants import (CAMERA_EQUIRECTANGULAR, CAMERA_FISHEYE_EQUIDISTANT, CAMERA_FISHEYE_EQUISOLID,
-                        CAMERA_ORTHOGRAPHIC, CAMERA_PERSPECTIVE, CACHE_CELLS, FILTER_TENT_WIDTH, FOOTPRINT_LINES, FOOTPRINT_MARGIN, LD_ALPHA_STEP, LIGHT_AREA,
-                        LIGHT_POINT, LIGHT_SPOT, LIGHT_STRIDE, LIGHT_SUN, LD_ROTATION_PASS, MAX_COARSE_STEP, MAX_LIGHTS,
-                        MAX_PHASES, RNG_STREAM_LENS_INDEX, RNG_STREAM_LENS_X, RNG_STREAM_LENS_Y, RNG_STREAM_PIXEL_X,
-                        RNG_STREAM_PIXEL_Y, RNG_STREAM_STEP, TF_SIZE)
+from .constants import (CACHE_CELLS, CAMERA_EQUIRECTANGULAR, CAMERA_FISHEYE_EQUIDISTANT, CAMERA_FISHEYE_EQUISOLID,
+                        CAMERA_ORTHOGRAPHIC, CAMERA_PERSPECTIVE, FILTER_TENT_WIDTH, FOOTPRINT_LINES, FOOTPRINT_MARGIN,
+                        LD_ALPHA_STEP, LD_ROTATION_PASS, LIGHT_AREA, LIGHT_POINT, LIGHT_SPOT, LIGHT_STRIDE, LIGHT_SUN,
+                        MAX_COARSE_STEP, MAX_LIGHTS, MAX_PHASES, RNG_STREAM_LENS_INDEX, RNG_STREAM_LENS_X,
+                        RNG_STREAM_LENS_Y, RNG_STREAM_PIXEL_X, RNG_STREAM_PIXEL_Y, RNG_STREAM_STEP, TF_SIZE)
 from .material import PhaseMaterial, check_values, pack_materials  # noqa: F401  (pack_materials: part of the scene API)
 from .particles import ParticleDataError, holds_whole_numbers
 from .screen import SCREEN_STRIDES
@@ -804,7 +804,8 @@ def pack_lights(lights: list[Light]) -> np.ndarray:
     """(LIGHT_STRIDE * max(1, n), 4) float32, per lamp (constants.py LIGHT_STRIDE): (kind,
     rgb * strength), (vector, size), and a Spot's (axis, cos of half its cone), (1 / the
     blend's width in cosine (a sharp edge: 1e30), 0, 0, 0); an Area's rgb is colour x its
-    radiance x area (P / pi), then (half_u, round), (half_v, 0)."""
+    radiance x area (P / pi) x its spread's gain, then (half_u, round), (half_v, 1 / tan(spread
+    / 2), spread_falloff)."""
     if len(lights) > MAX_LIGHTS:
         raise ValueError(f"at most {MAX_LIGHTS} lights are supported, got {len(lights)}")
     table = np.zeros((LIGHT_STRIDE * max(1, len(lights)), 4), np.float32)

@@ -514,7 +514,8 @@ def export_lights(depsgraph, exported: ExportedScene | None = None):
         elif lamp.type == "SPOT":
             axis = (m.to_3x3() @ Vector((0.0, 0.0, -1.0))).normalized()
             found.append((obj.name, Light("SPOT", colour, strength, tuple(m.translation), float(lamp.shadow_soft_size),
-                                          tuple(axis), float(lamp.spot_size), float(lamp.spot_blend))))
+                                          axis=tuple(axis), spot_size=float(lamp.spot_size),
+                                          spot_blend=float(lamp.spot_blend))))
         elif lamp.type == "AREA":
             if getattr(getattr(lamp, "cycles", None), "is_portal", False):
                 continue                                 # a portal guides Cycles' sampling, emits nothing

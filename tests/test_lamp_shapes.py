@@ -161,11 +161,13 @@ def test_an_area_lamps_points_are_stratified_across_passes(renderer):
     finally:
         renderer.defines = defines
     penumbra = (truth > 0.1 * truth.max()) & (truth < 0.9 * truth.max())
-    err_s, err_i = rms_error(stratified, truth, penumbra), rms_error(independent, truth, penumbra)
-    print(f"area lamp, 16 passes: penumbra RMSE stratified {err_s:.4f}, independent {err_i:.4f} "
-          f"({penumbra.sum()} pixels)")
+    # image errors against the 256-pass render (RMSE of radiance), not times
+    rmse_stratified = rms_error(stratified, truth, penumbra)
+    rmse_independent = rms_error(independent, truth, penumbra)
+    print(f"area lamp, 16 passes: penumbra RMSE stratified {rmse_stratified:.4f}, independent "
+          f"{rmse_independent:.4f} ({penumbra.sum()} pixels)")
     assert penumbra.sum() > 200
-    assert err_s < 0.6 * err_i
+    assert rmse_stratified < 0.6 * rmse_independent
     for image in (stratified, independent):
         assert abs(image[penumbra].mean() / truth[penumbra].mean() - 1) < 0.02
 

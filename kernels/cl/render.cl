@@ -686,25 +686,27 @@ inline float3 light_at(global const float4 *lights, int i, float3 p, float2 u, f
         *distance = INFINITY;
         return -normalize(vec.xyz);
     }
-    float3 y = vec.xyz;
-    float4 su = lights[LIGHT_STRIDE * i + 2], sv = lights[LIGHT_STRIDE * i + 3];
+    float3 to, l;
+    float r2;
     if (head.x == LIGHT_AREA) {
+        float4 su = lights[LIGHT_STRIDE * i + 2], sv = lights[LIGHT_STRIDE * i + 3];
         float2 a = su.w > 0.5f ? concentric_disc(u) : 2.0f * u - 1.0f;
-        y += a.x * su.xyz + a.y * sv.xyz;
-    }
-    float3 to = y - p;
-    float r2 = fmax(dot(to, to), 1e-12f);
-    *distance = sqrt(r2);
-    float3 l = to / *distance;
-    if (head.x == LIGHT_AREA) {
+        to = (vec.xyz + (a.x * su.xyz + a.y * sv.xyz)) - p;
+        r2 = fmax(dot(to, to), 1e-12f);
+        *distance = sqrt(r2);
+        l = to / *distance;
         /* its Spread (kernels/scene.py spread_falloff): 1 - tan(theta) / tan(spread / 2) */
         float cos_l = fmax(dot(l, normalize(cross(su.xyz, sv.xyz))), 0.0f);
-        float falloff = sv.w > 0.0f ? fmax(1.0f - sqrt(fmax(1.0f - cos_l * cos_l, 0.0f)) / fmax(cos_l, 1e-30f) * sv.w, 0.0f)
-                                    : 1.0f;
+        float tan_l = sqrt(fmax(1.0f - cos_l * cos_l, 0.0f)) / fmax(cos_l, 1e-30f);
+        float falloff = sv.w > 0.0f ? fmax(1.0f - tan_l * sv.w, 0.0f) : 1.0f;
         *irradiance = head.yzw * (cos_l * falloff / r2);
+        return l;
     }
-    else
-        *irradiance = head.yzw / (4.0f * PI_F * r2);
+    to = vec.xyz - p;
+    r2 = fmax(dot(to, to), 1e-12f);
+    *distance = sqrt(r2);
+    l = to / *distance;
+    *irradiance = head.yzw / (4.0f * PI_F * r2);
     if (head.x == LIGHT_SPOT) *irradiance *= spot_attenuation(lights, i, l);
     return l;
 }
@@ -803,13 +805,15 @@ typedef struct {
 #define LAMP_SALT_MESH 0x40000001u
 
 /* Two uniforms for the point of light i that an evaluation samples (an Area lamp's, or a
- * Sun's or Point's or Spot's of a size: its shadow ray, shadow_ray; (0.5, 0.5) for a lamp
- * without a size) at the evaluation `salt` of a pixel's ray (a volume sample's index; one salt
- * for surfaces, one for meshes): shuffled_sobol's point per (pixel, salt, lamp), so a pixel's
- * passes cover the lamp stratified and each pass's point is uniform over seeds. */
-inline float2 lamp_uniforms(global const float4 *lights, int i, const Lighting *lit, uint salt)
+ * Sun's or Point's or Spot's of a size where `shadowed`, a shadow ray is cast toward it:
+ * shadow_ray; else (0.5, 0.5), unused) at the evaluation `salt` of a pixel's ray (a volume
+ * sample's index; one salt for surfaces, one for meshes): shuffled_sobol's point per (pixel,
+ * salt, lamp), so a pixel's passes cover the lamp stratified and each pass's point is uniform
+ * over seeds. */
+inline float2 lamp_uniforms(global const float4 *lights, int i, const Lighting *lit, uint salt, int shadowed)
 {
-    if (lights[LIGHT_STRIDE * i].x != LIGHT_AREA && lights[LIGHT_STRIDE * i + 1].w <= 0.0f) return (float2)(0.5f);
+    if (lights[LIGHT_STRIDE * i].x != LIGHT_AREA && (!shadowed || lights[LIGHT_STRIDE * i + 1].w <= 0.0f))
+        return (float2)(0.5f);
     uint stream = hash_u32(RNG_STREAM_LAMP_POINT + salt * MAX_LIGHTS + (uint)i) & ~3u;
     return shuffled_sobol(lit->pixel, lit->pass_index, lit->seed, stream, stream + 1u, stream + 2u);
 }
@@ -883,7 +887,7 @@ inline float3 in_scattering(PARTICLE_ARGS, global const float4 *materials, globa
     for (int i = 0; i < n_lights; ++i) {
         float3 e;
         float distance;
-        float2 u = lamp_uniforms(lights, i, lit, primary->sample_index);
+        float2 u = lamp_uniforms(lights, i, lit, primary->sample_index, lit->shadows);
         float3 l = light_at(lights, i, xw, u, &e, &distance);
         float visibility = 1.0f;
         if (lit->shadows) {
@@ -1074,7 +1078,7 @@ inline float composite_surface(PARTICLE_ARGS, global const float4 *materials, gl
     for (int i = 0; i < n_lights; ++i) {
         float3 e;
         float distance;
-        float2 u = lamp_uniforms(lights, i, lit, LAMP_SALT_SURFACE);
+        float2 u = lamp_uniforms(lights, i, lit, LAMP_SALT_SURFACE, lit->shadows);
         float3 l = light_at(lights, i, xw, u, &e, &distance);
         float3 lit_term = blinn_phong(n, l, view, e, diffuse, MAT_SPECULAR_COLOR(k), MAT_SHININESS(k));
         if (lit->shadows && (lit_term.x > 0.0f || lit_term.y > 0.0f || lit_term.z > 0.0f)) {
@@ -1158,7 +1162,7 @@ inline uint shade_mesh_hit(PARTICLE_ARGS, global const float4 *materials, global
     for (int i = 0; i < n_lights; ++i) {
         float3 e;
         float distance;
-        float2 u = lamp_uniforms(lights, i, &lit, LAMP_SALT_MESH);
+        float2 u = lamp_uniforms(lights, i, &lit, LAMP_SALT_MESH, 1);   /* meshes always block */
         float3 l = light_at(lights, i, origin, u, &e, &distance);
         if (dot(ng, l) <= 0.0f || dot(n, l) <= 0.0f) continue;
         float radius = light_angular_radius(lights, i, distance);
@@ -1166,7 +1170,8 @@ inline uint shade_mesh_hit(PARTICLE_ARGS, global const float4 *materials, global
         float3 ls = shadow_ray(lights, i, u, l, &reach);
         if (dot(ng, ls) <= 0.0f)
             continue;                                 /* that point of the lamp lies below the surface */
-        if (mesh_occluded_alpha(MESH_SCENE_PASS, origin, ls, 0.0f, reach, hash_u32(key ^ (0x68e31da4U * (uint)(i + 1)))))
+        if (mesh_occluded_alpha(MESH_SCENE_PASS, origin, ls, 0.0f, reach,
+                                hash_u32(key ^ (0x68e31da4U * (uint)(i + 1)))))
             continue;
         float visible = 1.0f;
         if (lit.shadows) {
@@ -1301,6 +1306,7 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
         idx = ly * region.z + lx;
     }
     int px = region.x + lx, py = region.y + ly;
+    uint pixel = (uint)(py * full_size.x + px);       /* in the frame */
     /* the sampler's group is a pixel_group x pixel_group square of the region, whichever
      * work-items trace it, so a pixel's value does not depend on the list it is traced in
      * (in a full launch of a region aligned to them, these are the work-groups) */
@@ -1351,7 +1357,6 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
          * surface's highlights match the Reference's pass for pass (with a jitter scaled by
          * the coarse step, Quality's one-pass image was RMSE 5.3 from the same-seed Reference
          * on the public set under a sun, 0.3 with coarse steps off) */
-        uint pixel = (uint)(py * full_size.x + px);
         float jitter = step_jitter(pixel, pass_index, seed) +
                        (float)((rotation_bits(pixel, seed, RNG_STREAM_COARSE) + pass_index) % (uint)coarse);
         /* prev: the grid point a coarse step before the first sample, outside the box, so the
@@ -1361,8 +1366,8 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
          * box's faces came out thin: a Coarse Step of 3 made a uniform block 2.5 % brighter) */
         float t_prev = box_entry ? t.x + (jitter - (float)coarse) * dt : t.x;
         Lighting lit = { lighting.x, lighting.y, step_local * (lighting.z / 1000.0f),
-                         lighting.w / 1000000.0f, rng_uniform(key, RNG_STREAM_LIGHT), 0u,
-                         (uint)(py * full_size.x + px), pass_index, seed };
+                         lighting.w / 1000000.0f, rng_uniform(key, RNG_STREAM_LIGHT), 0u, pixel, pass_index,
+                         seed };
 #if SCENE_MESHES
         lit.meshes = mesh_shadows(MESH_SCENE_PASS, m0, m1, m2);
 #endif
@@ -1501,7 +1506,7 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
     if (hit.j >= 0 && ray.transmittance >= min_transmittance)
         lit_accesses += shade_mesh_hit(PARTICLE_PASS, materials, tf, lights, n_lights, ambient.xyz, box_lo, box_hi,
                                        CAMERA_PASS, MESH_SCENE_PASS, &smp, lighting, step_local, key,
-                                       (uint3)((uint)(py * full_size.x + px), pass_index, seed), hit, ow, dw,
+                                       (uint3)(pixel, pass_index, seed), hit, ow, dw,
                                        &ray);
 #endif
     accum[idx] += (float4)(ray.radiance, ray.transmittance);
