@@ -165,7 +165,7 @@ class SPH_PG_render_settings(bpy.types.PropertyGroup):
                     "and a Newton step from the last point (0: the first guess only)")
     use_single_scattering: BoolProperty(
         name="Single Scattering", default=False,
-        description="Volumes scatter the Sun and Point lamps' light toward the camera "
+        description="Volumes scatter the lamps' and the world colour's light toward the camera "
                     "(each phase's scattering coefficient and Henyey-Greenstein anisotropy)")
     use_shadows: BoolProperty(
         name="Shadows", default=False,

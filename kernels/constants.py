@@ -97,6 +97,9 @@ RNG_STREAM_LENS_INDEX = 0x7FFFFD02
 # a lamp's sampled point (an Area lamp's, a shadow ray's toward a lamp of a size): streams
 # hashed from this, the evaluation and the lamp (render.cl lamp_uniforms)
 RNG_STREAM_LAMP_POINT = 0x7FFFFC00
+# the direction toward the world a volume sample's world-light shadow ray takes: streams
+# hashed from this and the evaluation (render.cl world_uniforms)
+RNG_STREAM_WORLD_POINT = 0x7FFFFB00
 
 # The passes' low-discrepancy values (render.cl filter_uniforms and step_jitter, mirrored in
 # kernels/scene.py): per-pixel shifts drawn from the key of this pass index (never a pass's
@@ -238,6 +241,7 @@ CL_CONSTANTS = {
     "RNG_STREAM_LENS_Y": f"{RNG_STREAM_LENS_Y}u",
     "RNG_STREAM_LENS_INDEX": f"{RNG_STREAM_LENS_INDEX}u",
     "RNG_STREAM_LAMP_POINT": f"{RNG_STREAM_LAMP_POINT}u",
+    "RNG_STREAM_WORLD_POINT": f"{RNG_STREAM_WORLD_POINT}u",
     "LD_ROTATION_PASS": f"{LD_ROTATION_PASS}u",
     "LD_ALPHA_STEP": f"{LD_ALPHA_STEP}u",
     "CELL_NEAR": CELL_NEAR,

@@ -76,6 +76,7 @@ def interfaces(renderer: Renderer, grid: GridParticles, origins, directions, t_a
     q.finish()
     return out[:, 0, :3], out[:, 0, 3], out[:, 1, :3]
 
+
 def hg(renderer: Renderer, g: float, cos_theta) -> np.ndarray:
     """The device's Henyey-Greenstein phase function at cos_theta (for tests)."""
     import pyopencl as cl
@@ -90,6 +91,23 @@ def hg(renderer: Renderer, g: float, cos_theta) -> np.ndarray:
     cl.enqueue_copy(q, out, bo)
     q.finish()
     return out
+
+def hg_directions(renderer: Renderer, g: float, view, uniforms) -> np.ndarray:
+    """(n, 3) directions toward the light that a volume sample's world shadow ray takes for
+    each pair of uniforms, about the unit camera direction ``view`` (for tests)."""
+    import pyopencl as cl
+
+    u = np.ascontiguousarray(np.reshape(uniforms, (-1, 2)), np.float32)
+    ctx, q = renderer.device.context, renderer.device.queue
+    bu = cl.Buffer(ctx, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR, hostbuf=u)
+    out = np.empty((len(u), 4), np.float32)
+    bo = cl.Buffer(ctx, cl.mem_flags.WRITE_ONLY, out.nbytes)
+    launch(_program(renderer, "CUBIC_SPLINE").probe_hg_direction, q, (len(u),), None, g=np.float32(g),
+           view=np.array([*view, 0.0], np.float32), uniforms=bu, n=np.uint32(len(u)), out=bo)
+    cl.enqueue_copy(q, out, bo)
+    q.finish()
+    return out[:, :3]
+
 
 def shadow_depth(renderer: Renderer, grid: GridParticles, particles: ParticleSet, materials, light, points_world,
                        settings: RenderSettings, p_range=(1.0, 1.0), factor: float = 1.0,

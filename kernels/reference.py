@@ -139,6 +139,9 @@ class _Model:
                 vis[on] = self.shadow(x_local[on], l[on], dist[on], jitter[on])
             hg = henyey_greenstein((l * view).sum(axis=1), g)
             total += e * np.where(on, s["scatter"] * hg * vis, 0.0)[:, None]
+        # the world unshadowed: the phase function integrates to 1 (render_reference refuses
+        # a shadowed world, whose shadow rays are sampled)
+        total += self.ambient * np.maximum(s["scatter"], 0.0)[:, None]
         return total
     def sample(self, x):
         rho, attr, vol = sums(self.ps, self.support, self.settings.kernel, x)
@@ -419,6 +422,9 @@ def render_reference(particles: ParticleSet, camera: Camera, materials: list[Pha
     if any(light.kind == "AREA" for light in settings.lights):
         raise ValueError("the reference lights with Sun, Point and Spot lamps (an Area lamp is sampled per "
                          "evaluation: compare averages instead)")
+    if settings.single_scattering and settings.shadows and np.any(settings.ambient_color[:3] > 0):
+        raise ValueError("the reference lights volumes by the world only without shadows (its shadow ray "
+                         "takes a sampled direction: compare averages instead, or a black world)")
     if any(m.cutaway for m in materials):
         raise ValueError("the reference draws every surface: turn Cut Away off (a way of showing a "
                          "container, not part of the estimate)")

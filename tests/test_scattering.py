@@ -68,7 +68,11 @@ def test_scattering_off_or_shadows_off_change_what_they_should(renderer):
     assert shadowed.rgba[..., 0].sum() < 0.6 * no_shadow.rgba[..., 0].sum()
 
 
-def test_scattering_and_shadows_equal_the_reference(renderer):
+@pytest.mark.parametrize("world, shadows", [((0.0, 0.0, 0.0), True), ((0.02, 0.02, 0.04), False)])
+def test_scattering_and_shadows_equal_the_reference(renderer, world, shadows):
+    """The lamps' in-scattering and shadows under a black world, and the world lighting the
+    surfaces and the volumes unshadowed (the reference does not sample the world's shadow
+    rays: tests/test_world_light.py compares their averages)."""
     rng = np.random.default_rng(8)
     pos = rng.uniform(-1, 1, (1200, 3)) * [1.0, 0.8, 0.6]
     phases = np.where(np.linalg.norm(pos - [0.2, 0, 0.1], axis=1) < 0.45, 1, 0)
@@ -79,8 +83,8 @@ def test_scattering_and_shadows_equal_the_reference(renderer):
                           surface_color=(0.9, 0.3, 0.1), specular_color=(1, 1, 1), shininess=40)]
     lights = [Light("SUN", (1, 0.9, 0.8), 2.0, (-0.4, 0.3, -1)), Light("POINT", (0.6, 0.7, 1), 60.0, (1.5, -2.5, 2))]
     cam = Camera.look_at((3.0, -3.5, 2.0), (0, 0, 0), fov_deg=45, aspect=32 / 24)
-    st = RenderSettings(seed=2, step_size=0.4, transparent=True, lights=lights, ambient=(0.02, 0.02, 0.04),
-                        single_scattering=True, shadows=True, shadow_sampling_factor=1.0, shadow_step=1.5)
+    st = RenderSettings(seed=2, step_size=0.4, transparent=True, lights=lights, ambient=world,
+                        single_scattering=True, shadows=shadows, shadow_sampling_factor=1.0, shadow_step=1.5)
     grid = renderer.prepare(ps)
     ours = renderer.render(grid, ps, cam, mats, st, 32, 24).rgba
     ref = render_reference(ps, cam, mats, st, 32, 24)

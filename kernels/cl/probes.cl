@@ -83,6 +83,13 @@ kernel void probe_hg(float g, global const float *cos_theta, uint n, global floa
     if (i < n) out[i] = henyey_greenstein(cos_theta[i], g);
 }
 
+/* For tests: henyey_greenstein_direction about the unit vector `view` for each pair of uniforms. */
+kernel void probe_hg_direction(float g, float4 view, global const float2 *uniforms, uint n, global float4 *out)
+{
+    uint i = get_global_id(0);
+    if (i < n) out[i] = (float4)(henyey_greenstein_direction(view.xyz, g, uniforms[i]), 0.0f);
+}
+
 /* For tests: optical depth along the shadow ray from each local point toward light 0,
  * sampled like a shadow ray from a volume (p x factor, p_t = 1), keyed by
  * (point, pass, seed); accesses receives the particles read. */

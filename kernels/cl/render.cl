@@ -794,6 +794,7 @@ typedef struct {
     float step_local, factor, jitter;
     uint accesses;
     uint pixel, pass_index, seed;
+    float3 world;                     /* the world's radiance on volumes (in_scattering); 0: none */
 #if SCENE_MESHES
     MeshShadows meshes;               /* meshes.active 0: shadow rays ignore the meshes */
 #endif
@@ -816,6 +817,31 @@ inline float2 lamp_uniforms(global const float4 *lights, int i, const Lighting *
         return (float2)(0.5f);
     uint stream = hash_u32(RNG_STREAM_LAMP_POINT + salt * MAX_LIGHTS + (uint)i) & ~3u;
     return shuffled_sobol(lit->pixel, lit->pass_index, lit->seed, stream, stream + 1u, stream + 2u);
+}
+
+/* Two uniforms for the direction of a volume sample's shadow ray toward the world, at the
+ * evaluation `salt` (its sample index): shuffled_sobol's point per (pixel, salt), as a lamp's
+ * (lamp_uniforms). */
+inline float2 world_uniforms(const Lighting *lit, uint salt)
+{
+    uint stream = hash_u32(RNG_STREAM_WORLD_POINT + salt) & ~3u;
+    return shuffled_sobol(lit->pixel, lit->pass_index, lit->seed, stream, stream + 1u, stream + 2u);
+}
+
+/* A direction l toward the light drawn with the density henyey_greenstein(dot(l, view), g)
+ * over the sphere (its inverse CDF in the cosine, a uniform azimuth); `view` a unit vector. */
+inline float3 henyey_greenstein_direction(float3 view, float g, float2 u)
+{
+    float cos_t;
+    if (fabs(g) < 1e-3f) {
+        cos_t = 2.0f * u.x - 1.0f;
+    } else {
+        float s = (1.0f - g * g) / (1.0f - g + 2.0f * g * u.x);
+        cos_t = clamp((1.0f + g * g - s * s) / (2.0f * g), -1.0f, 1.0f);
+    }
+    float sin_t = sqrt(fmax(1.0f - cos_t * cos_t, 0.0f)), phi = 2.0f * PI_F * u.y;
+    float3 t = normalize(fabs(view.x) > 0.5f ? (float3)(view.y, -view.x, 0.0f) : (float3)(0.0f, view.z, -view.y));
+    return cos_t * view + sin_t * (cos(phi) * t + sin(phi) * cross(view, t));
 }
 
 /* Optical depth from local point x toward the light in world direction l, up to `distance`
@@ -896,6 +922,20 @@ inline float3 in_scattering(PARTICLE_ARGS, global const float4 *materials, globa
                                               lit->factor, lit, x, ls, distance, (uint)i + 1u);
         }
         total += e * (s->scatter * henyey_greenstein(dot(l, view), g) * visibility);
+    }
+    if (lit->world.x > 0.0f || lit->world.y > 0.0f || lit->world.z > 0.0f) {
+        /* the world, a uniform radiance from every direction: the phase function integrates
+         * to 1 over them, so unshadowed it adds kappa_s L_world; shadowed, one shadow ray
+         * toward a direction drawn with the phase function's density (whose weight is then 1)
+         * estimates kappa_s L_world times the phase-weighted mean of the transmittance out of
+         * the particles' box, blocked by the meshes as a lamp's ray is */
+        float visibility = 1.0f;
+        if (lit->shadows) {
+            float3 l = henyey_greenstein_direction(view, g, world_uniforms(lit, primary->sample_index));
+            visibility = shadow_transmittance(PARTICLE_PASS, materials, tf, box_lo, box_hi, m0, m1, m2, primary,
+                                              lit->factor, lit, x, l, INFINITY, (uint)MAX_LIGHTS + 1u);
+        }
+        total += lit->world * (s->scatter * visibility);
     }
     return total;
 }
@@ -1367,7 +1407,7 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
         float t_prev = box_entry ? t.x + (jitter - (float)coarse) * dt : t.x;
         Lighting lit = { lighting.x, lighting.y, step_local * (lighting.z / 1000.0f),
                          lighting.w / 1000000.0f, rng_uniform(key, RNG_STREAM_LIGHT), 0u, pixel, pass_index,
-                         seed };
+                         seed, ambient.xyz };
 #if SCENE_MESHES
         lit.meshes = mesh_shadows(MESH_SCENE_PASS, m0, m1, m2);
 #endif

@@ -76,6 +76,36 @@ def test_volume_factor_scales_in_scattering_only(scene, tmp_path):
     assert surface_half.max() > 0.01
 
 
+def test_the_world_lights_the_volumes_with_single_scattering(scene, tmp_path):
+    """The world's Background colour x Strength lights a scattering volume as a uniform
+    radiance from every direction: unshadowed, a scattering-only medium (albedo 1) shows the
+    world's radiance x its opacity (Film › Transparent), so with the film opaque it vanishes
+    into the background it would otherwise darken; with Shadows, its inside sees less of it."""
+    lamp = lit_block(scene, "VOLUME")
+    lamp.energy = 0.0
+    colour, strength = np.array([0.2, 0.4, 0.8]), 1.5
+    world = scene.world
+    world.color = colour                                  # what Blender 4.x reads without nodes
+    radiance = colour
+    if world.node_tree is not None and (bpy.app.version >= (5, 0, 0) or world.use_nodes):
+        bg = next(n for n in world.node_tree.nodes if n.type == "BACKGROUND")
+        bg.inputs["Color"].default_value = (*colour, 1)
+        bg.inputs["Strength"].default_value = strength
+        radiance = colour * strength
+    scene.render.film_transparent = True
+    rgba = render_to_exr(scene, str(tmp_path / "world.exr")).astype(np.float64)
+    assert rgba[..., 3].max() > 0.3
+    np.testing.assert_allclose(rgba[..., :3], radiance * rgba[..., 3:], rtol=2e-3, atol=1e-6)
+    scene.render.film_transparent = False
+    opaque = rgb(scene, tmp_path, "opaque")
+    np.testing.assert_allclose(opaque, np.broadcast_to(radiance, opaque.shape), rtol=2e-3, atol=1e-6)
+    scene.render.film_transparent = True
+    scene.sph.use_shadows, scene.sph.samples = True, 4
+    shadowed = rgb(scene, tmp_path, "shadowed")
+    inside = rgba[..., 3] > 0.3
+    assert 0.0 < shadowed[inside].mean() < 0.9 * rgba[..., :3][inside].mean()
+
+
 def test_unsupported_lamp_settings_are_reported_and_lamp_sizes_are_not(scene, tmp_path, capfd):
     lamp = lit_block(scene, "SURFACE")
     lamp.angle = math.radians(10.0)
