@@ -57,13 +57,15 @@ def cl_defines() -> dict:
             **{f"AUX_{name.upper()}": offset for name, (offset, _) in OFFSETS.items()}}
 
 
-def finish_passes(aux_sum: np.ndarray, transmittance_sum: np.ndarray, passes, settings) -> dict:
+def finish_passes(aux_sum: np.ndarray, transmittance_sum: np.ndarray, passes, settings, backdrop=None) -> dict:
     """Pass images (float32, row 0 at the bottom) from the sums over ``passes`` passes (a
     number, or per-pixel counts) of the device's values (h, w, AUX_STRIDE) and of the
-    transmittance (h, w)."""
+    transmittance (h, w); ``backdrop``: the environment behind each pixel (h, w, 3), else the
+    background colour."""
     n = np.maximum(np.broadcast_to(np.asarray(passes, np.float64), transmittance_sum.shape), 1)[..., None]
     mean = np.asarray(aux_sum, np.float64) / n
     out = {name: mean[..., o] if w == 1 else mean[..., o:o + w] for name, (o, w) in OFFSETS.items()}
-    bg = np.zeros(3) if settings.transparent else np.asarray(settings.background[:3], np.float64)
+    bg = np.zeros(3) if settings.transparent else np.asarray(
+        settings.background[:3] if backdrop is None else backdrop, np.float64)
     out["environment"] = transmittance_sum[..., None] / n * bg
     return {k: np.ascontiguousarray(v, np.float32) for k, v in out.items()}

@@ -425,6 +425,9 @@ def render_reference(particles: ParticleSet, camera: Camera, materials: list[Pha
     if settings.single_scattering and settings.shadows and np.any(settings.ambient_color[:3] > 0):
         raise ValueError("the reference lights volumes by the world only without shadows (its shadow ray "
                          "takes a sampled direction: compare averages instead, or a black world)")
+    if settings.environment is not None and not settings.transparent:
+        raise ValueError("the reference composites over the background colour: compare an environment's "
+                         "backdrop with kernels.renderer.environment_backdrop")
     if any(m.cutaway for m in materials):
         raise ValueError("the reference draws every surface: turn Cut Away off (a way of showing a "
                          "container, not part of the estimate)")

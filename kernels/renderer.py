@@ -317,15 +317,17 @@ class Renderer:
             job.release()
 
     @staticmethod
-    def _combine(accum: np.ndarray, passes: int, settings: RenderSettings) -> np.ndarray:
+    def _combine(accum: np.ndarray, passes: int, settings: RenderSettings, backdrop=None) -> np.ndarray:
         """Mean radiance and transmittance -> premultiplied RGBA over the background (in place
         in the mean: the concatenated copies took 2.3 ms at 640 x 360, a tenth of a Reference
-        frame's host time)."""
+        frame's host time); ``backdrop``: (h, w, 3) per pixel (an environment), else the
+        background colour."""
         out = accum / passes
         if settings.transparent:
             np.subtract(1.0, out[..., 3], out=out[..., 3])
         else:
-            out[..., :3] += out[..., 3:4] * np.asarray(settings.background[:3], np.float32)
+            behind = np.asarray(settings.background[:3], np.float32) if backdrop is None else backdrop
+            out[..., :3] += out[..., 3:4] * behind
             out[..., 3] = 1.0
         return out.astype(np.float32, copy=False)
 
@@ -425,6 +427,17 @@ def _placed(values: np.ndarray, listed: np.ndarray, h: int, w: int) -> np.ndarra
     return out.reshape((h, w) + values.shape[1:])
 
 
+def environment_backdrop(settings: RenderSettings, camera: Camera, width: int, height: int, region: Region):
+    """The environment's radiance along each pixel's central camera ray, (h, w, 3) over the
+    region, where the film is opaque and the settings carry an environment; else None (the
+    background colour). The pixel filter's and the lens's spread of the rays is left out:
+    what the backdrop shows is an image's texels, which the filter would blur by a pixel."""
+    if settings.environment is None or settings.transparent:
+        return None
+    directions = camera_rays(camera, width, height, region, np.eye(4))[1]
+    return settings.environment.radiance(directions).reshape(region.h, region.w, 3)
+
+
 class ProgressiveRender:
     """A render that advances in time slices: ``step(budget_s)`` launches tiles until about
     ``budget_s`` have passed, ``image()`` is the mean of the samples each pixel has so far
@@ -445,6 +458,7 @@ class ProgressiveRender:
         self.r, self.grid, self.particles, self.settings = renderer, grid, particles, settings
         self.width, self.height = width, height
         self.region = region or Region.full(width, height)
+        self.backdrop = environment_backdrop(settings, camera, width, height, self.region)
         self.samples = int(settings.samples)
         dev = renderer.device
         self.passes = bool(passes)
@@ -894,16 +908,17 @@ class ProgressiveRender:
         n = np.maximum(self.counts, 1)[..., None].astype(np.float32)
         mean = self.accum / n
         mean[self.counts == 0] = (0.0, 0.0, 0.0, 1.0)          # nothing yet: fully transparent
-        return Renderer._combine(mean, 1, self.settings)
+        return Renderer._combine(mean, 1, self.settings, self.backdrop)
 
     def result(self) -> RenderResult:
         grid, s = self.grid, self.settings
         if self.passes_done:
             uniform = (self.counts == self.passes_done).all()
-            rgba = Renderer._combine(self.accum, self.passes_done, s) if uniform else self.image()
+            rgba = Renderer._combine(self.accum, self.passes_done, s, self.backdrop) if uniform else self.image()
         else:
             rgba = Renderer._combine(np.dstack([np.zeros((self.region.h, self.region.w, 3), np.float32),
-                                                np.ones((self.region.h, self.region.w, 1), np.float32)]), 1, s)
+                                                np.ones((self.region.h, self.region.w, 1), np.float32)]), 1, s,
+                                     self.backdrop)
         debug = self.debug / np.maximum(self.counts, 1)[..., None] if self.debug_values else None
         stats = {"particles": grid.count, "phases": len(self.particles.phase_values),
                  "resolution": (self.width, self.height),
@@ -915,7 +930,7 @@ class ProgressiveRender:
                  "pixels_traced": self.pixels_traced, "samples_per_pixel": self.counts.copy(),
                  "detail_pixels": self.detail_count,
                  "stopped_early": bool(self.stopped)}
-        passes = (finish_passes(self.aux, self.accum[..., 3], self.counts, s)
+        passes = (finish_passes(self.aux, self.accum[..., 3], self.counts, s, self.backdrop)
                   if self.passes and self.passes_done else None)
         return RenderResult(rgba, self.passes_done, self.cancelled, stats,
                             importance=None if debug is None else debug[..., 0],

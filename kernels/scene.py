@@ -960,6 +960,9 @@ class RenderSettings:
     p_max: float = 1.0
     lights: list = field(default_factory=list)   # Light
     ambient: tuple | None = None     # ambient radiance on surfaces; None: the background colour
+    environment: object = None       # kernels.environment.Environment: the background where the film
+                                     # is opaque, looked up per pixel (background: its mean, for the
+                                     # sampling's decisions)
     bisection_steps: int = 2         # points read locating a phase interface (render.cl find_interface)
     locate_volume_interfaces: bool = True   # False: between two phases drawn without a surface the
                                      # split is the first guess (no point read): an approximation

@@ -11,7 +11,7 @@ import bpy
 
 from ..kernels.device import OpenCLUnavailable
 from ..kernels.particles import ParticleDataError
-from ..kernels.renderer import Cancelled, Region, Renderer
+from ..kernels.renderer import Cancelled, Region, Renderer, environment_backdrop
 from ..kernels.scene import RenderSettings, preset_fields
 from ..scene_data.preferences import device_preference
 from ..render_passes import ENGINE_SOURCES, enabled_passes, needs_compositor_passes, pixels
@@ -20,7 +20,8 @@ from .next_frame import pipeline as next_frame
 from .particle_cache import GridCache
 from .mesh_export import device_meshes
 from .progress import progress_line
-from .scene_export import EmptyFrame, export_camera, export_lights, export_particles, world_background
+from .scene_export import EmptyFrame, export_camera, export_lights, export_particles
+from .world import world_lighting
 
 # The status and console line while the driver compiles the kernels a render needs
 COMPILING = "compiling kernels (first run only)"
@@ -66,8 +67,9 @@ def render_settings(scene) -> RenderSettings:
                      shadow_sampling_factor=s.shadow_sampling_factor, step_size=s.step_size,
                      shadow_step=s.shadow_step)
                 if s.preset == "CUSTOM" else preset_fields(s.preset, s.step_size, s.shadow_step))
+    background, environment, _ = world_lighting(scene)
     return RenderSettings(kernel=s.kernel, samples=s.samples, seed=s.seed,
-                          min_transmittance=s.min_transmittance, background=world_background(scene),
+                          min_transmittance=s.min_transmittance, background=background, environment=environment,
                           transparent=scene.render.film_transparent, filter_width=scene.render.filter_size,
                           ambient=None, bisection_steps=s.bisection_steps,   # ambient: the world colour
                           single_scattering=s.use_single_scattering, shadows=s.use_shadows,
@@ -155,9 +157,19 @@ class FinalRender:
         if self.settings is None:                       # the settings themselves failed
             self.settings = RenderSettings(transparent=self.scene.render.film_transparent)
         if not self.settings.transparent:
-            rgba[..., :3] = self.settings.background
+            rgba[..., :3] = self._backdrop()
             rgba[..., 3] = 1
         return rgba
+
+    def _backdrop(self):
+        """What an empty frame shows: the world's environment through the camera, or its colour."""
+        if self.settings.environment is not None and self.scene.camera is not None:
+            try:
+                camera = export_camera(self.scene, self.scene.camera)
+            except ValueError:                         # a camera this engine refuses: its message ends the frame
+                return self.settings.background
+            return environment_backdrop(self.settings, camera, self.width, self.height, self.region)
+        return self.settings.background
 
     def _write(self, rgba, extra_pixels):
         # with a render border, Blender's result covers only the border: offsets are relative;
@@ -185,7 +197,7 @@ class FinalRender:
         finally:
             next_frame.drop(ahead_job)            # the export failed: free it
         self.settings.lights, light_warnings = export_lights(self.depsgraph, exported)
-        for w in exported.warnings + light_warnings:
+        for w in exported.warnings + light_warnings + world_lighting(self.scene)[2]:
             self.warn(w)
         camera = export_camera(self.scene, self.scene.camera)
         self.meshes = self._meshes(renderer)

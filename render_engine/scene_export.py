@@ -1,5 +1,6 @@
 """Blender scene -> kernels scene: particles from the evaluated depsgraph, camera, materials
-(volume, surface, transfer functions), lamps, world. Nothing here renders; it only translates."""
+(volume, surface, transfer functions), lamps (the world: world.py). Nothing here renders; it only
+translates."""
 from __future__ import annotations
 
 import math
@@ -417,23 +418,6 @@ def focus_distance(camera_obj) -> float:
     m = camera_obj.matrix_world
     view = -np.array(m.to_3x3().normalized().col[2])
     return float(abs(np.dot(view, np.array(where.translation) - np.array(m.translation))))
-
-
-def world_background(scene) -> tuple:
-    """World colour (Background node colour x strength when the world uses nodes)."""
-    world = scene.world
-    if world is None:
-        return (0.0, 0.0, 0.0)
-    import bpy
-    tree = getattr(world, "node_tree", None)
-    # Blender 5 always shades the world with its nodes; 4.x only when use_nodes is on
-    if tree is not None and (bpy.app.version >= (5, 0, 0) or world.use_nodes):
-        for node in tree.nodes:
-            if node.type == "BACKGROUND":
-                c = node.inputs["Color"].default_value
-                s = node.inputs["Strength"].default_value
-                return (c[0] * s, c[1] * s, c[2] * s)
-    return tuple(world.color)
 
 
 def lamp_radiance(lamp):

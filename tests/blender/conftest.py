@@ -77,6 +77,23 @@ def render_multilayer_header(scene, path):
         return f.read(4096)
 
 
+def particle_block(scene, offset=(0.0, 0.0, 0.0)):
+    """A 10^3 lattice of particles filling the unit cube + offset, one phase row (value 0, no
+    emission or absorption, to be given its look): (object, phase row)."""
+    import numpy as np
+    g = (np.arange(10) + 0.5) / 10
+    pos = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3) + offset
+    mesh = bpy.data.meshes.new("block")
+    mesh.from_pydata(pos.tolist(), [], [])
+    obj = bpy.data.objects.new("block", mesh)
+    scene.collection.objects.link(obj)
+    s = obj.sph
+    s.is_particles, s.phase_attribute, s.support_radius, s.density_scale = True, "", 0.25, 1e-3
+    m = s.phases.add()
+    m.value, m.emission, m.absorption = 0, 0.0, 0.0
+    return obj, m
+
+
 def add_camera(scene, location=(0.5, -2.2, 0.5)):
     """A camera at ``location`` looking along +Y (at the unit cube's front), made active."""
     import math

@@ -6,22 +6,13 @@ import bpy
 import numpy as np
 import pytest
 
-from conftest import add_camera, render_to_exr
+from conftest import add_camera, particle_block, render_to_exr
 
 
 def lit_block(scene, look):
     """A block of particles in front of the camera, a sun, a black world: the image is linear
     in the lamp's light. look: SURFACE (opaque, no volume) or VOLUME (scattering only)."""
-    g = (np.arange(10) + 0.5) / 10
-    pos = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
-    mesh = bpy.data.meshes.new("block")
-    mesh.from_pydata(pos.tolist(), [], [])
-    obj = bpy.data.objects.new("block", mesh)
-    scene.collection.objects.link(obj)
-    s = obj.sph
-    s.is_particles, s.phase_attribute, s.support_radius, s.density_scale = True, "", 0.25, 1e-3
-    m = s.phases.add()
-    m.value, m.emission, m.absorption = 0, 0.0, 0.0
+    _, m = particle_block(scene)
     if look == "SURFACE":
         m.surface_opacity, m.surface_color = 1.0, (0.8, 0.8, 0.8)
     else:

@@ -1,0 +1,65 @@
+"""The world's Environment Texture: an equirectangular image the camera sees where nothing
+covers the background, and whose mean lights the scene as a uniform world.
+
+Directions map to the image as Cycles' Environment Texture node maps them (its
+direction_to_equirectangular: u = 0.5 - atan2(y, x) / 2 pi, v = 1 - acos(z) / pi, +X at the
+image's centre, the zenith at its top row), looked up with its Linear interpolation (pixel
+centres at (i + 0.5) / size, the columns periodic, the rows clamped). Rows are bottom first,
+as Blender's ``Image.pixels``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class Environment:
+    """An equirectangular radiance image (h, w, 3), scene-linear, times ``strength``;
+    ``rotation``: the 3x3 map from world directions to the texture's (a Mapping node's)."""
+    pixels: np.ndarray
+    strength: float = 1.0
+    rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+    unit_mean: np.ndarray | None = None     # the image's mean over the sphere, once computed
+
+    def __post_init__(self):
+        px = np.asarray(self.pixels, np.float32)
+        if px.ndim != 3 or px.shape[2] != 3 or px.shape[0] < 1 or px.shape[1] < 1:
+            raise ValueError(f"an environment image is (h, w, 3), got {px.shape}")
+        self.pixels = px
+
+    def mean_radiance(self) -> np.ndarray:
+        """The image's mean over the sphere (each row weighted by the solid angle of its band
+        of latitude) x strength: the uniform world that gives the same total light (whatever
+        the rotation)."""
+        if self.unit_mean is None:
+            h = self.pixels.shape[0]
+            polar = np.pi * (1.0 - np.arange(h + 1) / h)         # from the bottom row's lower edge
+            band = np.abs(np.diff(np.cos(polar)))                # solid angle / 2 pi of each row
+            rows = self.pixels.mean(axis=1, dtype=np.float64)    # (h, 3)
+            self.unit_mean = (band @ rows) / band.sum()
+        return self.strength * self.unit_mean
+
+    def radiance(self, directions: np.ndarray) -> np.ndarray:
+        """(n, 3) radiance toward the world along (n, 3) world directions (any length)."""
+        d = np.asarray(directions, np.float64) @ np.asarray(self.rotation, np.float64).T
+        length = np.maximum(np.linalg.norm(d, axis=1), 1e-30)
+        u = 0.5 - np.arctan2(d[:, 1], d[:, 0]) / (2.0 * np.pi)
+        v = 1.0 - np.arccos(np.clip(d[:, 2] / length, -1.0, 1.0)) / np.pi
+        return self.strength * bilinear(self.pixels, u, v)
+
+
+def bilinear(pixels: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Linear interpolation of (h, w, c) pixels at texture coordinates (u, v) in [0, 1]:
+    columns wrap around (longitude), rows clamp at the poles."""
+    h, w = pixels.shape[:2]
+    x, y = u * w - 0.5, np.clip(v * h - 0.5, 0.0, h - 1.0)
+    x0, y0 = np.floor(x), np.floor(y)
+    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+    c0, c1 = x0.astype(np.int64) % w, (x0.astype(np.int64) + 1) % w
+    r0 = y0.astype(np.int64)
+    r1 = np.minimum(r0 + 1, h - 1)
+    top = pixels[r1, c0] * (1 - fx) + pixels[r1, c1] * fx
+    bottom = pixels[r0, c0] * (1 - fx) + pixels[r0, c1] * fx
+    return (bottom * (1 - fy) + top * fy).astype(np.float32)

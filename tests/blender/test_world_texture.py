@@ -1,0 +1,123 @@
+"""A world lit by an equirectangular Environment Texture (render_engine/world.py): the backdrop
+matches Cycles' in the same bpy (a float image, an 8-bit sRGB one, a Mapping's rotation), the
+image's mean over the sphere lights the volumes, and what is not read is reported."""
+import math
+
+import bpy
+import numpy as np
+import pytest
+
+from conftest import add_camera, particle_block, render_to_exr
+from kernels.image_error import rms_error
+
+H, W = 32, 64
+
+
+def sky_pixels() -> np.ndarray:
+    """A smooth equirectangular image, rows bottom first: a warm sun-ward side, a blue zenith."""
+    v = (np.arange(H) + 0.5) / H
+    u = (np.arange(W) + 0.5) / W
+    uu, vv = np.meshgrid(u, v)
+    r = 0.3 + 0.25 * np.cos(2 * np.pi * uu) + 0.2 * vv
+    g = 0.25 + 0.15 * np.sin(4 * np.pi * uu) * vv + 0.3 * vv
+    b = 0.2 + 0.6 * vv ** 2
+    return np.stack([r, g, b, np.ones_like(r)], -1).astype(np.float32)
+
+
+def sky_image(tmp_path, byte: bool):
+    img = bpy.data.images.new("sky", W, H, alpha=True, float_buffer=not byte)
+    px = sky_pixels()
+    if byte:   # the stored values of an sRGB file: the linear image encoded
+        lin = px[..., :3]
+        px[..., :3] = np.where(lin <= 0.0031308, 12.92 * lin, 1.055 * lin ** (1 / 2.4) - 0.055)
+    img.pixels.foreach_set(px.ravel())
+    if byte:
+        path = str(tmp_path / "sky.png")
+        img.filepath_raw, img.file_format = path, "PNG"
+        img.save()
+        bpy.data.images.remove(img)
+        img = bpy.data.images.load(path)
+        assert not img.is_float and img.colorspace_settings.name == "sRGB"
+    return img
+
+
+def environment_world(scene, image, strength=0.8, rotation=None):
+    world = bpy.data.worlds.new("sky")
+    if bpy.app.version < (5, 0, 0):
+        world.use_nodes = True
+    scene.world = world
+    nt = world.node_tree
+    bg = next(n for n in nt.nodes if n.type == "BACKGROUND")
+    env = nt.nodes.new("ShaderNodeTexEnvironment")
+    env.image = image
+    nt.links.new(env.outputs["Color"], bg.inputs["Color"])
+    bg.inputs["Strength"].default_value = strength
+    if rotation is not None:
+        mapping = nt.nodes.new("ShaderNodeMapping")
+        coords = nt.nodes.new("ShaderNodeTexCoord")
+        mapping.inputs["Rotation"].default_value = rotation
+        nt.links.new(coords.outputs["Generated"], mapping.inputs["Vector"])
+        nt.links.new(mapping.outputs["Vector"], env.inputs["Vector"])
+    return world, bg, env
+
+
+def backdrops(scene, tmp_path):
+    """(ours, Cycles') rgb of the scene's backdrop: a wide camera looking across the horizon."""
+    cam = add_camera(scene, location=(0.0, 0.0, 0.0))
+    cam.rotation_euler = (math.radians(75), 0.0, math.radians(-60))
+    cam.data.lens = 14.0
+    scene.render.film_transparent = False
+    ours = render_to_exr(scene, str(tmp_path / "ours.exr"))[..., :3].astype(np.float64)
+    scene.render.engine = "CYCLES"
+    scene.cycles.samples, scene.cycles.use_denoising, scene.cycles.device = 16, False, "CPU"
+    scene.cycles.use_adaptive_sampling = False
+    cycles = render_to_exr(scene, str(tmp_path / "cycles.exr"))[..., :3].astype(np.float64)
+    scene.render.engine = "SPH_STOCHASTIC"
+    return ours, cycles
+
+
+@pytest.mark.parametrize("byte, rotation", [(False, None), (True, None), (False, (0.0, 0.3, 1.1))])
+def test_the_backdrop_is_cycles_environment(scene, tmp_path, byte, rotation):
+    """With nothing in front of it, every pixel is the environment along its ray, as Cycles
+    maps it (Cycles' pixel filter blurs it by about a pixel, the rest is its noise)."""
+    scattering_block(scene, offset=(0.0, 0.0, 40.0))          # high above, out of view
+    environment_world(scene, sky_image(tmp_path, byte), rotation=rotation)
+    ours, cycles = backdrops(scene, tmp_path)
+    assert np.ptp(cycles[..., 0]) > 0.1                           # the view sees the image vary
+    assert rms_error(ours, cycles) < 0.003 * cycles.mean()       # measured 0.05 %
+    flat = np.broadcast_to(cycles.mean(axis=(0, 1)), cycles.shape)
+    assert rms_error(ours, cycles) < 0.02 * rms_error(flat, cycles)     # measured 0.2 %
+
+
+def scattering_block(scene, offset=(0.0, 0.0, 0.0)):
+    """A volume that only scatters (albedo 1) in the unit cube + offset, Single Scattering on,
+    no lamp, the camera looking at it."""
+    _, m = particle_block(scene, offset)
+    m.scattering, m.surface_opacity = 2.0, 0.0
+    scene.sph.use_single_scattering, scene.sph.preset, scene.sph.samples = True, "REFERENCE", 1
+    add_camera(scene)
+
+
+def test_the_images_mean_over_the_sphere_lights_the_volumes(scene, tmp_path, capfd):
+    """Unshadowed, the scattering-only volume shows the uniform world of the image's mean over
+    the sphere x strength times its opacity; a Sky Texture instead is reported, and the
+    socket's own colour used."""
+    scattering_block(scene)
+    environment_world(scene, sky_image(tmp_path, False), strength=0.8)
+    px = sky_pixels()[..., :3].astype(np.float64)
+    band = np.abs(np.diff(np.cos(np.pi * (1 - np.arange(H + 1) / H))))       # rows' solid angles
+    mean = 0.8 * (band @ px.mean(axis=1)) / band.sum()
+    scene.render.film_transparent = True
+    rgba = render_to_exr(scene, str(tmp_path / "lit.exr")).astype(np.float64)
+    assert rgba[..., 3].max() > 0.3
+    np.testing.assert_allclose(rgba[..., :3], mean * rgba[..., 3:], rtol=2e-3, atol=1e-6)
+    world = scene.world
+    bg = next(n for n in world.node_tree.nodes if n.type == "BACKGROUND")
+    sky = world.node_tree.nodes.new("ShaderNodeTexSky")
+    world.node_tree.links.new(sky.outputs["Color"], bg.inputs["Color"])
+    bg.inputs["Color"].default_value = (0.1, 0.2, 0.3, 1.0)
+    capfd.readouterr()
+    rgba = render_to_exr(scene, str(tmp_path / "sky.exr")).astype(np.float64)
+    out = capfd.readouterr().out
+    assert "Sky Texture" in out and "does not read" in out
+    np.testing.assert_allclose(rgba[..., :3], 0.8 * np.array([0.1, 0.2, 0.3]) * rgba[..., 3:], rtol=2e-3, atol=1e-6)
