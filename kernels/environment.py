@@ -63,3 +63,13 @@ def bilinear(pixels: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     top = pixels[r1, c0] * (1 - fx) + pixels[r1, c1] * fx
     bottom = pixels[r0, c0] * (1 - fx) + pixels[r0, c1] * fx
     return (bottom * (1 - fy) + top * fy).astype(np.float32)
+
+
+def block_mean(pixels: np.ndarray, k: int) -> np.ndarray:
+    """(h, w, c) pixels averaged over blocks of k x k (the last row and column of blocks over
+    the pixels they hold)."""
+    h, w = pixels.shape[:2]
+    starts_y, starts_x = np.arange(0, h, k), np.arange(0, w, k)
+    rows = np.add.reduceat(pixels.astype(np.float64), starts_y, axis=0) / np.diff(np.append(starts_y, h))[:, None, None]
+    blocks = np.add.reduceat(rows, starts_x, axis=1) / np.diff(np.append(starts_x, w))[None, :, None]
+    return blocks.astype(np.float32)

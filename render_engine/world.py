@@ -8,11 +8,15 @@ from dataclasses import replace
 
 import numpy as np
 
-from ..kernels.environment import Environment
+from ..kernels.environment import Environment, block_mean
 
 # One image's scene-linear pixels, kept between frames and viewport redraws: reading a 4K HDRI
 # (foreach_get of 33M floats) takes a few tenths of a second. Keyed by what changes them.
 _pixels_cache: dict = {}
+
+# Wider images are kept averaged down to at most this many columns (blocks of whole texels,
+# kernels/environment.py block_mean): a 16K HDRI would keep 1.6 GB; 8192 columns are 0.04 degrees.
+MAX_ENVIRONMENT_COLUMNS = 8192
 
 
 def background_node(world):
@@ -88,8 +92,11 @@ def image_environment(image) -> Environment | None:
         flat = np.empty(w * h * channels, np.float32)
         image.pixels.foreach_get(flat)
         pixels = np.ascontiguousarray(flat.reshape(h, w, channels)[..., :3])
+        del flat
         if not image.is_float and not ("Linear" in space or space in ("Non-Color", "Raw")):
             pixels = srgb_to_linear(pixels)
+        if w > MAX_ENVIRONMENT_COLUMNS:
+            pixels = block_mean(pixels, -(-w // MAX_ENVIRONMENT_COLUMNS))
         environment = Environment(pixels)
         environment.mean_radiance()
         _pixels_cache.clear()                       # one image kept: the newest

@@ -2,7 +2,7 @@
 land in the image, its mean over the sphere, and the backdrop the renderer composites."""
 import numpy as np
 
-from kernels.environment import Environment
+from kernels.environment import Environment, block_mean
 from kernels.renderer import Region, environment_backdrop
 from kernels.scene import Camera, PhaseMaterial, RenderSettings, camera_rays, make_particle_set
 
@@ -81,3 +81,16 @@ def test_the_backdrop_is_the_environment_behind_the_particles():
     assert np.allclose(p["environment"], behind * transmittance, atol=1e-5)
     assert np.allclose(p["emission"] + p["volume_direct"] + p["surface"] + p["environment"], rgba[..., :3],
                        atol=1e-5)
+
+
+def test_block_means_of_a_wide_image():
+    """What a wide HDRI is kept as (render_engine/world.py): each block's mean, the partial last
+    blocks over what they hold, and nearly the same mean over the sphere."""
+    rng = np.random.default_rng(2)
+    px = rng.uniform(0, 1, (9, 14, 3)).astype(np.float32)
+    small = block_mean(px, 4)
+    assert small.shape == (3, 4, 3)
+    assert np.allclose(small[0, 0], px[:4, :4].mean(axis=(0, 1)))
+    assert np.allclose(small[2, 3], px[8:, 12:].mean(axis=(0, 1)))
+    smooth = Environment(np.repeat(np.repeat(px, 4, axis=0), 4, axis=1))
+    assert np.allclose(Environment(block_mean(smooth.pixels, 4)).mean_radiance(), smooth.mean_radiance(), rtol=1e-6)
