@@ -320,6 +320,20 @@ class SPH_PG_object_settings(bpy.types.PropertyGroup):
         description="With a density attribute and no mass attribute: each particle's mass is this "
                     "times its phase's Rest Density (the solver's, else the phase's median density; the "
                     "importer sets the volume that reproduces the file's densities); 0: mass 1")
+    velocity_attribute: StringProperty(
+        name="Velocity Attribute", default="velocity",
+        description="Vector point attribute with each particle's velocity: with Render > Motion Blur "
+                    "each pass renders the particles moved by it to its time of the shutter")
+    velocity_unit: EnumProperty(
+        name="Velocity Unit", default="SECOND",
+        items=[("SECOND", "Second", "Velocity in the object's units per second (the scene's frame rate "
+                                    "turns it into a frame's motion)"),
+               ("FRAME", "Frame", "Velocity in the object's units per frame")],
+        description="The time unit of the velocity attribute (as the Mesh Sequence Cache modifier's)")
+    velocity_scale: FloatProperty(
+        name="Velocity Scale", default=1.0, soft_min=0.0, soft_max=10.0,
+        description="Motion blur moves the particles by the velocity times this (a solver whose output "
+                    "frames are not the scene's, say: its frame interval x the scene's frame rate)")
     support_source: StringProperty(
         name="Support Radius Source", default="",
         description="Where the importer took the support radius from")

@@ -14,6 +14,7 @@ from .cache import build_interior_cache
 from .device import MAX_PHASES, Device, build_program, get_device, has_program, is_warm, upload_points, warm_up
 from .grid import Cancelled, GridParticles, build_grid, build_importance, grid_layout, poll  # noqa: F401 (Cancelled: API)
 from .mesh import DeviceMesh, SceneMeshes, build_bvh, empty_mesh_set
+from .motion import Motion
 from .passes import AUX_STRIDE, cl_defines as pass_defines, finish_passes
 from .screen import SCREEN_STRIDES, display_levels, lattice_offset, pass_tolerance, refine, side_weights
 from .scene import (Camera, ParticleSet, PhaseMaterial, RenderSettings, camera_rays, clip_box, footprint_lines,
@@ -91,7 +92,8 @@ class Renderer:
 
     # ---- preprocessing -------------------------------------------------------------------
     def prepare(self, particles: ParticleSet, kernel: str = "CUBIC_SPLINE", importance_bins: int = 32,
-                importance_iterations: int = 1, cancel: Callable[[], bool] | None = None) -> GridParticles:
+                importance_iterations: int = 1, cancel: Callable[[], bool] | None = None,
+                rest_density: np.ndarray | None = None) -> GridParticles:
         """Upload and grid the particles for ``kernel`` (cell width = its support) and compute
         the importance grid of ``particles.attr_value`` (the visualised attribute).
         ``cancel()`` is polled between the steps: Cancelled is raised (nothing stays on the
@@ -109,7 +111,8 @@ class Renderer:
                 attr_range = (float(values.min()), float(values.max())) if len(values) else (0.0, 0.0)
             build_importance(grid, attr_range, importance_bins, importance_iterations)
             t0 = time.perf_counter()
-            grid.rest_density = self._rest_densities(grid, particles, cancel)
+            # given: the rest densities of the same particles at another time (motion blur)
+            grid.rest_density = self._rest_densities(grid, particles, cancel) if rest_density is None else rest_density
             grid.timings_ms["rest_density"] = 1e3 * (time.perf_counter() - t0)
         except BaseException:
             grid.release()
@@ -266,7 +269,7 @@ class Renderer:
                progress: Callable[[int, int, Callable[[], np.ndarray] | None], None] | None = None,
                passes: bool = False, compiling: Callable[[], None] | None = None,
                clock: Callable[[], float] = time.perf_counter, meshes: SceneMeshes | None = None,
-               debug_values: bool = True) -> RenderResult:
+               debug_values: bool = True, motion: Motion | None = None) -> RenderResult:
         """Average ``settings.samples`` passes (fewer with adaptive sampling or a time limit,
         measured by ``clock``, kernels/adaptive.py). ``progress(done, total, image)`` after each pass (``image()``: the RGBA so far, made when
         called; None after the last: the result follows);
@@ -277,7 +280,8 @@ class Renderer:
         outside ``stats["render_s"]``, which starts after it (``stats["render_start"]``,
         ``stats["compile_end"]``: perf_counter times). ``meshes``: the triangle meshes in the
         scene (kernels/mesh.py SceneMeshes; None or an empty set: none). ``debug_values``: the
-        sampling's debug values (RenderResult.importance, .probability; None without)."""
+        sampling's debug values (RenderResult.importance, .probability; None without).
+        ``motion``: motion blur (kernels/motion.py), each pass at its time of the shutter."""
         t0 = time.perf_counter()
         with_meshes = meshes is not None and meshes.present
         cold = self.needs_compile(grid, settings, passes, with_meshes)
@@ -288,7 +292,7 @@ class Renderer:
         compile_s = time.perf_counter() - t0 if cold else 0.0
         job = ProgressiveRender(self, grid, particles, camera, materials, settings, width, height, region,
                                 passes=passes, clock=clock, meshes=meshes,
-                                debug_values=debug_values)
+                                debug_values=debug_values, motion=motion)
         try:
             t1 = time.perf_counter()
             launched = self.precompile(job)
@@ -447,15 +451,18 @@ class ProgressiveRender:
     def __init__(self, renderer: Renderer, grid: GridParticles, particles: ParticleSet, camera: Camera,
                  materials: list[PhaseMaterial], settings: RenderSettings, width: int, height: int,
                  region: Region | None = None, passes: bool = False, clock: Callable[[], float] = time.perf_counter,
-                 meshes: SceneMeshes | None = None, debug_values: bool = True):
+                 meshes: SceneMeshes | None = None, debug_values: bool = True, motion: Motion | None = None):
         """``clock``: the seconds the Time Limit is measured in (tests inject a fake one);
         ``meshes``: the scene's triangle meshes; ``debug_values``: whether the result carries
-        the sampling's debug values (Renderer.render)."""
+        the sampling's debug values (Renderer.render); ``motion``: motion blur, every pass
+        with the grid of its time (kernels/motion.py; ``grid`` is the frame's own, whose
+        rest densities they share)."""
         import pyopencl as cl
 
         settings.validate()
         Renderer.check_ray_steps(grid, settings.step_size * grid.support)
         self.r, self.grid, self.particles, self.settings = renderer, grid, particles, settings
+        self.base_grid, self.motion = grid, motion
         self.width, self.height = width, height
         self.region = region or Region.full(width, height)
         self.backdrop = environment_backdrop(settings, camera, width, height, self.region)
@@ -467,7 +474,7 @@ class ProgressiveRender:
         self.debug_values = bool(debug_values)
         self.meshes = meshes if meshes is not None and meshes.present else renderer.no_meshes()
         self.prog = renderer._grid_program(grid, self.passes, self.meshes.present)
-        if settings.interior_cache:
+        if settings.interior_cache and motion is None:      # with motion, each pass's grid builds its own
             build_interior_cache(grid, renderer.program_defines(grid.kernel, grid.per_particle_support),
                                  int(settings.cache_cells))
         self.group = renderer._group(self.prog.render_pass, grid)
@@ -490,7 +497,9 @@ class ProgressiveRender:
         # second where the first samples the screen: its interpolated pixels have no sample of
         # their own), a pixel of detail has this many samples (a render of one has none to move)
         self.detail_after = 2 if self.screen else 1
-        self.detail_samples = min(int(settings.detail_samples), self.samples)
+        # (not with motion blur: a pixel's detail samples of several passes share one launch, so
+        # they would share one time of the shutter)
+        self.detail_samples = 1 if motion is not None else min(int(settings.detail_samples), self.samples)
         self.detail_count = 0             # pixels that got them
         self.detail_found = False         # whether they have been looked for
         self.detail_queue = None          # (ys, xs, cumulative predicted seconds) still to trace
@@ -548,15 +557,34 @@ class ProgressiveRender:
         self.predicted_cost = ray_steps(grid, particles, camera, width, height, self.region,
                                         settings.step_size * settings.coarse_step * grid.support)
         self.tiler = self._tiler(self.predicted_cost, seconds=False)
+        if motion is not None:
+            self._move(0)
         self.t_start = self.t_pass = time.perf_counter()
         self.clock_start = self.clock()   # the time limit counts the passes only, as Cycles'
+
+    def _move(self, pass_index: int):
+        """Motion blur: the grid (and interior cache) of the particles at this pass's time in
+        place of the last pass's."""
+        m, base = self.motion, self.base_grid
+        moved = m.moved(self.particles, m.time(pass_index, self.settings.seed))
+        grid = self.r.prepare(moved, base.kernel, *m.importance, rest_density=base.rest_density)
+        if self.settings.interior_cache:
+            build_interior_cache(grid, self.r.program_defines(grid.kernel, grid.per_particle_support),
+                                 int(self.settings.cache_cells))
+        if self.grid is not base:
+            self.grid.release()
+        self.grid = grid
 
     def _footprints(self, camera: Camera, width: int, height: int) -> np.ndarray:
         """render.cl's footprint: the outline on the screen of the particles' box, then that
         of the meshes' (their tree's root box, world space; none without meshes): a pixel
         whose filter footprint meets neither is a miss without its ray."""
         grid, particles = self.grid, self.particles
-        box = footprint_lines(camera, particles.local_to_world, grid.box_lo, grid.box_hi, width, height)
+        lo, hi = grid.box_lo[:3], grid.box_hi[:3]
+        if self.motion is not None:                # every box over the shutter
+            reach_lo, reach_hi = self.motion.reach()
+            lo, hi = lo + reach_lo, hi + reach_hi
+        box = footprint_lines(camera, particles.local_to_world, lo, hi, width, height)
         if not self.meshes.present:
             return np.concatenate([box, no_footprint()])
         lo, hi = self.meshes.device_mesh.root_box()
@@ -875,6 +903,8 @@ class ProgressiveRender:
                 self._after_pass()
                 if self.done:              # no pass follows: no tiles to size for it
                     break
+                if self.motion is not None:
+                    self._move(self.passes_done)
                 # tiles sized by what each pixel took, unless that pass interpolated most of
                 # them and this one traces every pixel: then by the rays' predicted steps again;
                 # a sparse pass's cost is that of its pixels still traced
@@ -941,3 +971,6 @@ class ProgressiveRender:
                     self.weights_buf):
             buf.release()
         self.inputs = []
+        if self.grid is not self.base_grid:       # a pass's grid of motion blur
+            self.grid.release()
+            self.grid = self.base_grid

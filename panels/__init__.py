@@ -188,6 +188,11 @@ class OBJECT_PT_sph_particles(SPHPanel, bpy.types.Panel):
             col.prop(s, "particle_volume")
             col.label(text="Mass: particle volume x the phase's median density (the file's density)"
                       if s.particle_volume > 0 else "Mass 1 per particle (Particle Volume 0)", icon="INFO")
+        blur = layout.column(heading="Motion Blur")
+        blur.active = context.scene.render.use_motion_blur
+        blur.prop_search(s, "velocity_attribute", obj.data, "attributes")
+        blur.prop(s, "velocity_unit")
+        blur.prop(s, "velocity_scale")
 
 
 class SPH_UL_phases(bpy.types.UIList):

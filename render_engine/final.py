@@ -10,6 +10,7 @@ import numpy as np
 import bpy
 
 from ..kernels.device import OpenCLUnavailable
+from ..kernels.motion import Motion
 from ..kernels.particles import ParticleDataError
 from ..kernels.renderer import Cancelled, Region, Renderer, environment_backdrop
 from ..kernels.scene import RenderSettings, preset_fields
@@ -191,7 +192,7 @@ class FinalRender:
             renderer = get_renderer(device_preference(bpy.context))
             key = GridCache.key_for(renderer, self.settings.kernel, self.scene.sph.importance_bins,
                                     self.scene.sph.importance_iterations)
-            exported = export_particles(self.depsgraph)
+            exported = export_particles(self.depsgraph, motion=self.scene.render.use_motion_blur)
             ahead = next_frame.use(ahead_job, renderer, exported.particles, key)
             ahead_job = None
         finally:
@@ -263,7 +264,8 @@ class FinalRender:
                                  region=self.region, cancel=self.cancelled, progress=progress,
                                  passes=needs_compositor_passes(self.extra), compiling=compiling,
                                  meshes=self.meshes,
-                                 debug_values=any(p.source in ("importance", "probability") for p in self.extra))
+                                 debug_values=any(p.source in ("importance", "probability") for p in self.extra),
+                                 motion=self._motion(exported))
         session_state.last_matte_labels[:] = exported.slot_labels
         extra_pixels = self._pass_pixels(result, renderer, grid, particles, camera)
         self._write(result.rgba, extra_pixels)
@@ -286,6 +288,17 @@ class FinalRender:
                                  grid_reused=final_grids.reused, grid_prepared_ahead=self.prepared_ahead,
                                  preprocess_compiled=self.prepare_compiled,
                                  **self.mesh_stats)
+
+    def _motion(self, exported):
+        """Render › Motion Blur of the particles (their velocity over the Shutter, at its
+        Position), or None: off, or nothing moves."""
+        r = self.scene.render
+        moves = exported.displacement
+        if not r.use_motion_blur or moves is None or not moves.any():
+            return None
+        sph = self.scene.sph
+        return Motion.from_shutter(moves, r.motion_blur_shutter, r.motion_blur_position,
+                                   (sph.importance_bins, sph.importance_iterations))
 
     def _meshes(self, renderer):
         """The scene's meshes on the device (None without any); their counts and times in

@@ -26,6 +26,8 @@ class ExportedScene:
     objects: list            # names of the SPH objects in it
     warnings: list = field(default_factory=list)
     slot_labels: list = field(default_factory=list)   # "object: phase (value)" per slot
+    displacement: np.ndarray | None = None   # with motion: each particle's motion over a frame,
+                                             # in the particle set's space (kernels/motion.py)
 
 
 class EmptyFrame(ParticleDataError):
@@ -253,9 +255,34 @@ def slot_label(obj, value: int) -> str:
     return f"{obj.name}: {row.name if row is not None else 'phase'} ({value})"
 
 
-def export_particles(depsgraph) -> ExportedScene:
+def frame_motion(obj, data, n: int, fps: float, warnings: list) -> np.ndarray:
+    """(n, 3) float32: how far each point moves in a frame by the object's velocity attribute,
+    in its local units (zeros, and a warning, without one)."""
+    s = obj.original.sph
+    w = []
+    velocity = read_attribute(data, s.velocity_attribute, n, "velocity", w)
+    if velocity is not None and (velocity.ndim != 2 or velocity.shape[1] != 3):
+        w.append(f"velocity attribute '{s.velocity_attribute}' is not a 3D vector; ignored")
+        velocity = None
+    if velocity is None:
+        warnings += [f"{obj.name}: {m}; its particles are not motion blurred" for m in w or
+                     ["no velocity attribute is set"]]
+        return np.zeros((n, 3), np.float32)
+    per_frame = s.velocity_scale / (fps if s.velocity_unit == "SECOND" else 1.0)
+    motion = velocity.astype(np.float32) * np.float32(per_frame)
+    bad = ~np.isfinite(motion).all(axis=1)
+    if bad.any():
+        warnings.append(f"{obj.name}: {int(bad.sum())} particle velocities are NaN or infinite; those do not move")
+        motion[bad] = 0.0
+    return motion
+
+
+def export_particles(depsgraph, motion: bool = False) -> ExportedScene:
     """Gather every SPH object into one ParticleSet. Raises ParticleDataError when there is
-    nothing renderable, with a message naming the object."""
+    nothing renderable, with a message naming the object. ``motion``: also each particle's
+    motion over a frame (ExportedScene.displacement, from the objects' velocity attributes)."""
+    scene = depsgraph.scene
+    fps = scene.render.fps / scene.render.fps_base
     objects = sph_objects(depsgraph)
     if not objects:
         raise ParticleDataError("no object is marked as SPH particles (Object Properties > SPH Particles)")
@@ -272,12 +299,13 @@ def export_particles(depsgraph) -> ExportedScene:
                 continue
             raise ParticleDataError(f"object '{obj.name}' has no vertices")
         phases, mass, density = particle_arrays(obj, data, settings, n, warnings)
-        chunks.append((obj, pos, phases, mass, density))
+        moves = frame_motion(obj, data, n, fps, warnings) if motion else None
+        chunks.append((obj, pos, phases, mass, density, moves))
 
     if not chunks:
         raise EmptyFrame("; ".join(warnings))
     if len(chunks) == 1:
-        obj, pos, phases, mass, density = chunks[0]
+        obj, pos, phases, mass, density, moves = chunks[0]
         settings = obj.original.sph
         try:
             slotted = phase_slots(phases) if phases is not None else (np.zeros(len(pos), np.uint8), [0], [])
@@ -289,15 +317,15 @@ def export_particles(depsgraph) -> ExportedScene:
             raise ParticleDataError(f"object '{obj.name}': {exc}") from exc
         materials = [phase_material(settings, v, usable[k]) for k, v in enumerate(ps.phase_values)]
         labels = [slot_label(obj, v) for v in ps.phase_values]
-        return ExportedScene(ps, materials, [obj.name], warnings + ps.warnings, labels)
-    return _merge_in_world(chunks, warnings)
+        return ExportedScene(ps, materials, [obj.name], warnings + ps.warnings, labels, moves)
+    return _merge_in_world(chunks, warnings, motion)
 
 
-def _merge_in_world(chunks, warnings) -> ExportedScene:
+def _merge_in_world(chunks, warnings, motion: bool) -> ExportedScene:
     """Several SPH objects: particles move to world space, one phase per (object, value)."""
     all_pos, all_ids, all_mass, all_density, keys, supports = [], [], [], [], [], []
-    parts = []
-    for obj, pos, phases, mass, density in chunks:
+    parts, all_moves = [], []
+    for obj, pos, phases, mass, density, moves in chunks:
         settings = obj.original.sph
         m = _matrix(obj)
         if not np.isfinite(pos).all():
@@ -306,6 +334,8 @@ def _merge_in_world(chunks, warnings) -> ExportedScene:
         if settings.support_radius <= 0:
             raise ParticleDataError(f"object '{obj.name}': the support radius must be positive")
         all_pos.append(pos @ m[:3, :3].T + m[:3, 3])
+        if moves is not None:
+            all_moves.append(moves @ m[:3, :3].T.astype(np.float32))
         scale = abs(np.linalg.det(m[:3, :3])) ** (1 / 3)
         supports.append(settings.support_radius * scale)
         values = np.zeros(len(pos), np.int64) if phases is None else np.rint(phases).astype(np.int64)
@@ -327,7 +357,8 @@ def _merge_in_world(chunks, warnings) -> ExportedScene:
     materials = [phase_material(keys[i][0].original.sph, keys[i][1], usable[k])
                  for k, i in enumerate(ps.phase_values)]
     labels = [slot_label(*keys[i]) for i in ps.phase_values]
-    return ExportedScene(ps, materials, [c[0].name for c in chunks], warnings + ps.warnings, labels)
+    displacement = np.concatenate(all_moves).astype(np.float32) if motion else None
+    return ExportedScene(ps, materials, [c[0].name for c in chunks], warnings + ps.warnings, labels, displacement)
 
 
 def export_camera(scene, camera_obj) -> Camera:

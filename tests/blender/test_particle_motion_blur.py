@@ -1,0 +1,66 @@
+"""Render › Motion Blur of the particles through Blender: the velocity attribute, its unit and
+scale and the scene's frame rate give each particle's motion over a frame; the Shutter and
+its Position the times the passes render them at (kernels/motion.py; its statistics are
+tests/test_motion_blur.py's)."""
+import bpy
+import numpy as np
+
+from conftest import ADDON, add_camera, particle_block, render_to_exr
+
+
+def moving_block(scene, velocity=(0.9, 0.0, 0.3)):
+    obj, m = particle_block(scene)
+    m.emission, m.absorption = 1.0, 1.0
+    attr = obj.data.attributes.new("velocity", "FLOAT_VECTOR", "POINT")
+    attr.data.foreach_set("vector", np.tile(np.asarray(velocity, np.float32), len(obj.data.vertices)))
+    add_camera(scene)
+    scene.render.film_transparent = True
+    scene.sph.preset, scene.sph.samples, scene.sph.seed = "REFERENCE", 1, 2
+    scene.render.fps, scene.render.fps_base = 24, 1.0
+    return obj
+
+
+def rgba(scene, tmp_path, name):
+    return render_to_exr(scene, str(tmp_path / f"{name}.exr")).astype(np.float64)
+
+
+def test_a_pass_renders_the_particles_at_its_time_of_the_shutter(scene, tmp_path):
+    """One pass with the shutter open from the frame (Start, 0.8 frames): the particles moved
+    by velocity x scale / fps x the pass's time, exactly."""
+    obj = moving_block(scene)
+    obj.sph.velocity_unit, obj.sph.velocity_scale = "SECOND", 2.0
+    scene.render.use_motion_blur, scene.render.motion_blur_shutter = True, 0.8
+    scene.render.motion_blur_position = "START"
+    blurred = rgba(scene, tmp_path, "blurred")
+    motion = __import__(f"{ADDON}.kernels.motion", fromlist=["Motion"])
+    displacement = np.asarray((0.9, 0.0, 0.3), np.float32) * np.float32(2.0 / 24)
+    t = motion.Motion.from_shutter(displacement[None], 0.8, "START").time(0, 2)
+    assert 0.05 < t < 0.75
+    pos = np.empty(3 * len(obj.data.vertices), np.float32)
+    obj.data.vertices.foreach_get("co", pos)
+    pos = pos.reshape(-1, 3) + np.float32(t) * displacement
+    obj.data.vertices.foreach_set("co", pos.ravel())
+    obj.data.update()
+    scene.render.use_motion_blur = False
+    there = rgba(scene, tmp_path, "there")
+    np.testing.assert_array_equal(blurred, there)
+
+
+def test_motion_blur_widens_along_the_motion_and_needs_a_velocity(scene, tmp_path, capfd):
+    """Sixteen passes over a shutter of a frame: the block's opacity spreads along its motion
+    (x, across the image) and not across it; without a velocity attribute the frame is the
+    unblurred one, and the report says why."""
+    obj = moving_block(scene, velocity=(12.0, 0.0, 0.0))       # half a unit over the frame
+    scene.sph.samples = 16
+    still = rgba(scene, tmp_path, "still")[..., 3]
+    scene.render.use_motion_blur, scene.render.motion_blur_shutter = True, 1.0
+    blurred = rgba(scene, tmp_path, "blurred")[..., 3]
+    wide = lambda alpha, axis: np.count_nonzero(alpha.max(axis=axis) > 0.02)
+    assert wide(blurred, 0) > wide(still, 0) + 3                  # columns: along x
+    assert abs(wide(blurred, 1) - wide(still, 1)) <= 1           # rows: across it
+    assert abs(blurred.sum() - still.sum()) < 0.02 * still.sum()
+    obj.sph.velocity_attribute = "vel"
+    capfd.readouterr()
+    unmoved = rgba(scene, tmp_path, "unmoved")[..., 3]
+    assert "not motion blurred" in capfd.readouterr().out
+    np.testing.assert_array_equal(unmoved, still)
