@@ -438,13 +438,14 @@ def render_reference(particles: ParticleSet, camera: Camera, materials: list[Pha
         o, d, t0, t1 = camera_rays(camera, width, height, region, local_from_world, in_pixel=in_pixel,
                                    on_lens=on_lens)[:4]
         ow, dw = camera_rays(camera, width, height, region, np.eye(4), in_pixel=in_pixel, on_lens=on_lens)[:2]
+        blind = ~(t1 > t0) if camera.panorama else np.zeros(len(t0), bool)   # outside a fisheye's circle
         t0, t1 = clip_box(o, d, box_lo[:3].astype(np.float64), box_hi[:3].astype(np.float64), t0, t1)
         dt = settings.step_size * support / np.linalg.norm(d, axis=1)
         key = rng_key(pixel, p, settings.seed)
         jitter = step_jitter(pixel, p, settings.seed).astype(np.float64)
         shadow_jitter = rng_uniform(key, RNG_STREAM_LIGHT).astype(np.float64)
         radiance = np.zeros((len(o), 3))
-        trans = np.ones(len(o))
+        trans = np.where(blind, 0.0, 1.0)                 # opaque black there, as Cycles'
         gathered = _PassSums(len(o))
         prev = dict(phase=np.full(len(o), -1), material=np.full(len(o), -1), rho=np.zeros(len(o)),
                     next=np.full(len(o), -1), rho_next=np.zeros(len(o)), t=np.zeros(len(o)),

@@ -335,7 +335,8 @@ class Camera:
     orthographic rays run along ``forward`` from the camera plane through that point.
     Clip distances are depths along ``forward``. With a lens, a pixel's ray starts at a point
     of the aperture (centred on the pinhole ray's origin, in the camera's plane) and passes
-    where the pinhole ray meets the plane of focus.
+    where the pinhole ray meets the plane of focus; a panoramic camera's, as Cycles', from a
+    point of the aperture across the pinhole ray through its point at the focus distance.
     """
     origin: np.ndarray
     forward: np.ndarray
@@ -588,14 +589,24 @@ def camera_rays(camera: Camera, width: int, height: int, region, local_from_worl
         t0, t1 = camera.clip_start / c, min(camera.clip_end, 3e38) / c
     if on_lens is not None and camera.lens.radius > 0.0:
         lens = camera.lens
-        focus = o + d * (max(lens.focus_distance, MIN_FOCUS_DISTANCE) / (d @ fwd))[..., None]
         right, up = (v / np.linalg.norm(v) for v in (camera.frame_u, camera.frame_v))
         at = lens.radius * np.asarray(on_lens, np.float64).reshape(xs.shape + (2,))
-        o = o + at[..., :1] * right + at[..., 1:] * up
-        d = focus - o
-        d = d / np.linalg.norm(d, axis=-1, keepdims=True)
-        c = d @ fwd
-        t0, t1 = camera.clip_start / c, min(camera.clip_end, 3e38) / c
+        if camera.panorama:       # Cycles': the focus along the ray, the aperture across it
+            focus = o + d * max(lens.focus_distance, MIN_FOCUS_DISTANCE)
+            across = right - (d @ right)[..., None] * d
+            flat = (across ** 2).sum(-1) < 1e-12
+            across = np.where(flat[..., None], up - (d @ up)[..., None] * d, across)
+            across /= np.linalg.norm(across, axis=-1, keepdims=True)
+            o = o + at[..., :1] * across + at[..., 1:] * np.cross(across, d)
+            d = focus - o
+            d = d / np.linalg.norm(d, axis=-1, keepdims=True)
+        else:
+            focus = o + d * (max(lens.focus_distance, MIN_FOCUS_DISTANCE) / (d @ fwd))[..., None]
+            o = o + at[..., :1] * right + at[..., 1:] * up
+            d = focus - o
+            d = d / np.linalg.norm(d, axis=-1, keepdims=True)
+            c = d @ fwd
+            t0, t1 = camera.clip_start / c, min(camera.clip_end, 3e38) / c
     m = local_from_world
     o_l = o @ m[:3, :3].T + m[:3, 3]
     d_l = d @ m[:3, :3].T

@@ -389,7 +389,7 @@ def panorama_camera(scene, camera_obj) -> Camera:
     """A panoramic camera (Equirectangular with its latitude and longitude range, Fisheye
     Equidistant with its field of view, Fisheye Equisolid with its lens, field of view and the
     sensor as its Sensor Fit gives it for the frame's aspect), as Cycles maps it; clip distances
-    along the ray. Its Depth of Field is not rendered (a pinhole)."""
+    along the ray; its Depth of Field as Cycles' panoramic lens (render.cl camera_ray)."""
     from ..kernels.scene import PANORAMA_KINDS
     cam = camera_obj.data
     kind = cam.panorama_type
@@ -418,7 +418,7 @@ def panorama_camera(scene, camera_obj) -> Camera:
     origin = np.array(m.translation)
     forward, right, up = -np.array(rot.col[2]), np.array(rot.col[0]), np.array(rot.col[1])
     return Camera(origin, forward, origin + forward, right, up, False, cam.clip_start, cam.clip_end,
-                  panorama=kind, panorama_values=tuple(float(x) for x in values))
+                  camera_lens(camera_obj), panorama=kind, panorama_values=tuple(float(x) for x in values))
 
 
 def camera_lens(camera_obj) -> Lens:

@@ -81,6 +81,43 @@ def test_thin_lens_render_equals_reference(renderer, orthographic):
     assert rms_error(ours, pinhole) > 0.02
 
 
+@pytest.mark.parametrize("projection, values", [("EQUIRECTANGULAR", (-2.5, 4.5, -1.2, 2.2)),
+                                               ("FISHEYE_EQUIDISTANT", (1.4, 0.0, 0.0, 0.0))])
+def test_a_panoramic_thin_lens_is_cycles_and_renders_as_the_reference(renderer, projection, values):
+    """A panoramic camera's lens, as Cycles': every lens ray passes through its pinhole ray's
+    point at the focus distance along it, from a point of the aperture across the pinhole
+    ray, the aperture's x along the camera's right as far as it can be; the device's render
+    is the NumPy reference's, and the blur changes the image."""
+    ps = two_phase_scene()
+    cam = Camera.look_at((3.0, -3.5, 2.0), (0, 0, 0), fov_deg=45, aspect=40 / 30)
+    cam.panorama, cam.panorama_values = projection, values
+    pinhole = camera_rays(cam, 40, 30, Region.full(40, 30), np.eye(4))
+    cam.lens = Lens(0.3, 4.0, blades=5, rotation=0.3)
+    u = np.random.default_rng(3).uniform(0, 1, (40 * 30, 2))
+    on_lens = aperture_points(u, cam.lens)
+    o, d, t0, t1, _ = camera_rays(cam, 40, 30, Region.full(40, 30), np.eye(4), on_lens=on_lens)
+    traced = pinhole[3] > pinhole[2]
+    assert traced.mean() > 0.5 and np.array_equal(traced, t1 > t0)
+    focus = pinhole[0] + 4.0 * pinhole[1]
+    along = ((focus - o) * d).sum(1)
+    assert np.allclose(o + along[:, None] * d, focus, atol=1e-9)             # through the focus point
+    offset = o - pinhole[0]
+    assert np.allclose((offset * pinhole[1]).sum(1), 0.0, atol=1e-9)         # across the pinhole ray
+    assert np.allclose(np.linalg.norm(offset, axis=1), 0.3 * np.linalg.norm(on_lens, axis=1))
+    right = cam.frame_u / np.linalg.norm(cam.frame_u)
+    x_axis = right - (pinhole[1] @ right)[:, None] * pinhole[1]
+    x_axis /= np.linalg.norm(x_axis, axis=1, keepdims=True)
+    assert np.allclose((offset * x_axis).sum(1), 0.3 * on_lens[:, 0], atol=1e-9)
+    settings = RenderSettings(samples=2, seed=3, step_size=0.4, transparent=True)
+    grid = renderer.prepare(ps)
+    ours = renderer.render(grid, ps, cam, MATERIALS, settings, 40, 30).rgba
+    ref = render_reference(ps, cam, MATERIALS, settings, 40, 30)
+    cam.lens = Lens()
+    sharp = renderer.render(grid, ps, cam, MATERIALS, settings, 40, 30).rgba
+    assert rms_error(ours, ref) < 1e-3
+    assert np.abs(ours - sharp).max() > 0.05
+
+
 def disc_share(s):
     """The share of the unit disc on the far side of a line at signed distance -s from its centre."""
     s = np.clip(s, -1.0, 1.0)

@@ -116,7 +116,7 @@ def test_panoramic_render_equals_reference(renderer, projection, values):
     """A panoramic camera inside the particles' box: the device's rays (render.cl
     panorama_direction) are the NumPy reference's (kernels/scene.py panorama_directions, which
     tests/blender/test_camera_lens.py checks against Cycles), fisheye pixels outside the circle
-    empty in both."""
+    opaque black in both, as Cycles' (tests/blender/test_meshes.py)."""
     from kernels.scene import Camera
     ps = two_phase_scene(n=1500)
     fwd, right, up = np.array([0.3, 1.0, 0.1]), np.array([1.0, -0.3, 0.0]), np.array([0.0, 0.0, 1.0])
@@ -134,4 +134,5 @@ def test_panoramic_render_equals_reference(renderer, projection, values):
     assert ref[..., 3].max() > 0.3
     assert rms_error(ours, ref) < 1e-3
     if projection != "EQUIRECTANGULAR":
-        assert (ref[..., 3] == 0).sum() > 50 and np.array_equal(ours[..., 3] == 0, ref[..., 3] == 0)
+        blind = (ref[..., 3] == 1) & (ref[..., :3] == 0).all(-1)
+        assert blind.sum() > 50 and np.array_equal(blind, (ours[..., 3] == 1) & (ours[..., :3] == 0).all(-1))

@@ -288,7 +288,18 @@ inline void camera_ray(CAMERA_ARGS, int px, int py, int full_w, int full_h, uint
         float c = dot(d, fwd);
         t0 = clip.x / c; t1 = clip.y / c;
     }
-    if (lens.x > 0.0f) {
+    if (lens.x > 0.0f && cam_origin.w > CAMERA_ORTHOGRAPHIC + 0.5f) {
+        /* depth of field of a panoramic camera, as Cycles': the focus lies lens.y along the
+         * ray, the aperture across the ray (its x the camera's right made perpendicular to
+         * the ray), clip distances still along it */
+        float2 a = lens.x * aperture_point(lens_uniforms(pixel, pass_index, seed), lens, aperture);
+        float3 right = normalize(frame_u.xyz), across = right - dot(right, d) * d;
+        if (dot(across, across) < 1e-12f) across = normalize(frame_v.xyz) - dot(normalize(frame_v.xyz), d) * d;
+        across = normalize(across);
+        float3 focus = o + d * lens.y;
+        o += a.x * across + a.y * cross(across, d);
+        d = normalize(focus - o);
+    } else if (lens.x > 0.0f) {
         /* depth of field: from the pass's point of the aperture, in the camera's plane, to
          * where the pinhole ray meets the plane of focus (lens.y along the view) */
         float2 a = lens.x * aperture_point(lens_uniforms(pixel, pass_index, seed), lens, aperture);
@@ -1367,6 +1378,8 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
         camera_ray(CAMERA_PASS, px, py, full_size.x, full_size.y, pass_index, seed, &o, &d, &t, &ow, &dw);
     }
     RayState ray = { (float3)(0.0f), 1.0f };
+    /* outside a fisheye's circle (no ray: an empty range) the image is opaque black, as Cycles' */
+    if (meets && cam_origin.w > CAMERA_ORTHOGRAPHIC + 0.5f && !(t.y > t.x)) ray.transmittance = 0.0f;
 #if RENDER_PASSES
     ray.depth_t = -1.0f;
     ray.depth_phase = -1;

@@ -7,13 +7,16 @@ the slab is in front, the engine's plane is the slab's own transmittance (the en
 of the slab alone) times Cycles'; in the slab's shadow exp(-tau) of the sun's path through the
 slab, that path's transmittance rendered by a camera looking along it."""
 import math
+import sys
 
 import bpy
 import numpy as np
 import pytest
 
-from conftest import read_exr_passes, render_multilayer_header
+from conftest import ADDON, read_exr_passes, render_multilayer_header
 from kernels.image_error import rms_error
+from kernels.renderer import Region
+from kernels.scene import camera_rays
 
 SUN = math.radians(60)                                  # from the vertical, toward -x
 SUN_DIR = np.array([-math.sin(SUN), 0.0, -math.cos(SUN)])
@@ -893,6 +896,51 @@ def test_depth_of_field_blurs_the_cube_as_in_cycles(stage, scene, tmp_path):
     print(f"depth of field: alpha RMSE {error:.2f} (8-bit) over {covered.sum()} pixels; partly covered "
           f"{partial(ours)} (Cycles {partial(cycles)}, sharp {partial(sharp)})")
     assert partial(cycles) > 5 * partial(sharp)
+    assert abs(partial(ours) / partial(cycles) - 1) < 0.1
+    assert abs(ours.sum() / cycles.sum() - 1) < 0.02
+    assert error < 4.0
+
+
+def grown(mask: np.ndarray, r: int) -> np.ndarray:
+    """The pixels within r (in x and y) of a pixel of ``mask``."""
+    h, w = mask.shape
+    padded = np.pad(mask, r)
+    return np.any([padded[r + dy:r + dy + h, r + dx:r + dx + w] for dy in range(-r, r + 1) for dx in range(-r, r + 1)],
+                  axis=0)
+
+
+def export_module():
+    return sys.modules[f"{ADDON}.render_engine.scene_export"]
+
+
+def test_depth_of_field_through_a_fisheye_blurs_as_in_cycles(stage, scene, tmp_path):
+    """A panoramic camera's lens, as Cycles' (the focus along each ray, the aperture across
+    it): the cube seen out of focus through a fisheye has Cycles' alpha within their noise,
+    and the blur is wide. Outside the fisheye's image both are opaque black (compared two
+    pixels from its rim, which the pixel filters, Cycles' Blackman-Harris and the engine's
+    tent, cover differently)."""
+    stage["plane"].hide_render = True
+    scene.render.film_transparent = True
+    scene.render.resolution_x, scene.render.resolution_y = 96, 72
+    scene.sph.samples, scene.cycles.samples = 128, 512
+    cam = dof_camera(scene, 0.2, 1.0)
+    cam.data.type, cam.data.panorama_type, cam.data.fisheye_fov = "PANO", "FISHEYE_EQUIDISTANT", 0.8
+    cycles = render(scene, tmp_path, "cycles", "CYCLES")["Combined"][..., 3]
+    ours = render(scene, tmp_path, "ours")["Combined"][..., 3]
+    cam.data.dof.use_dof = False
+    sharp = render(scene, tmp_path, "sharp")["Combined"][..., 3]
+    h, w = ours.shape
+    _, _, t0, t1, _ = camera_rays(export_module().export_camera(scene, cam), w, h, Region.full(w, h), np.eye(4))
+    outside = ~grown((t1 > t0).reshape(h, w), 2)
+    assert outside.sum() > 100 and (ours[outside] == 1).all() and (cycles[outside] > 0.99).all()
+    window = (slice(h // 2 - 14, h // 2 + 14), slice(w // 2 - 14, w // 2 + 14))     # the cube, blurred
+    ours, cycles, sharp = ours[window], cycles[window], sharp[window]
+    partial = lambda a: ((a > 0.05) & (a < 0.95)).sum()
+    covered = (cycles > 0.01) | (ours > 0.01)
+    error = 255 * rms_error(ours, cycles, covered)
+    print(f"fisheye depth of field: alpha RMSE {error:.2f} (8-bit) over {covered.sum()} pixels; partly "
+          f"covered {partial(ours)} (Cycles {partial(cycles)}, sharp {partial(sharp)})")
+    assert partial(cycles) > 3 * partial(sharp)
     assert abs(partial(ours) / partial(cycles) - 1) < 0.1
     assert abs(ours.sum() / cycles.sum() - 1) < 0.02
     assert error < 4.0
