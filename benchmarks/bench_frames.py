@@ -2,7 +2,7 @@
 
     .venv313/bin/python benchmarks/bench_frames.py [--sizes 1000000 5000000 10000000]
         [--resolution 512 512] [--seeds 3] [--presets FAST QUALITY REFERENCE] [--look MATERIALS]
-        [--file PATH [PATH ...]]
+        [--file PATH [PATH ...]] [--samples N] [--motion-blur SHUTTER] [--world GREY] [--scattering]
 
 For each size: the demo (`bpy.ops.sph.add_demo_dataset`, its own camera, sun and looks), one
 pass, transparent film, the add-on enabled as tests/blender/conftest.py does it. After one
@@ -112,8 +112,9 @@ def instrument(clock: StageClock, image: dict):
     final.FinalRender._write = clock.wrap("write", keep)
 
 
-def setup_scene(bpy, source, look: str, width: int, height: int):
-    """The demo of ``source`` particles (an int), or the frame of the files ``source`` (a list)."""
+def setup_scene(bpy, source, look: str, width: int, height: int, args=None):
+    """The demo of ``source`` particles (an int), or the frame of the files ``source`` (a list);
+    ``args``: the run's --samples, --motion-blur, --world and --scattering."""
     bpy.ops.wm.read_homefile(use_empty=True)
     if blender_session.ADDON not in bpy.context.preferences.addons:
         blender_session.enable_extension()
@@ -126,6 +127,19 @@ def setup_scene(bpy, source, look: str, width: int, height: int):
     sc.render.resolution_x, sc.render.resolution_y, sc.render.resolution_percentage = width, height, 100
     sc.render.film_transparent = True
     sc.sph.samples = 1
+    if args is not None:
+        sc.sph.samples = args.samples
+        sc.render.use_motion_blur = args.motion_blur > 0          # the demo's particles carry velocity
+        sc.render.motion_blur_shutter = max(args.motion_blur, 0.01)
+        sc.sph.use_single_scattering = sc.sph.use_shadows = args.scattering
+        if args.world is not None:
+            world = sc.world or bpy.data.worlds.new("bench")
+            sc.world, world.color = world, (args.world,) * 3
+            bg = next((n for n in world.node_tree.nodes if n.type == "BACKGROUND"), None) \
+                if world.node_tree is not None else None
+            if bg is not None:
+                bg.inputs["Color"].default_value = (args.world,) * 3 + (1.0,)
+                bg.inputs["Strength"].default_value = 1.0
     return sc, sum(len(o.data.vertices) for o in sc.objects if o.type == "MESH" and o.sph.is_particles)
 
 
@@ -149,7 +163,7 @@ def frame(bpy, clock, image, sc, preset: str, seed: int, keep_grid: bool = False
 def measure(bpy, clock, image, source, args) -> list[dict]:
     from kernels.image_error import covered_rmse
     t = time.perf_counter()
-    sc, n = setup_scene(bpy, source, args.look, *args.resolution)
+    sc, n = setup_scene(bpy, source, args.look, *args.resolution, args)
     what = f"demo count={source:,}, look {args.look}" if isinstance(source, int) else ", ".join(map(str, source))
     print(f"\n{n:,} particles ({what}), scene built in {time.perf_counter() - t:.1f} s", flush=True)
     frame(bpy, clock, image, sc, args.presets[0], 99)          # warm-up: kernels compiled
@@ -175,7 +189,11 @@ def median(rows, key):
 
 
 def report(rows_by_size, args, load_before, load_after, at_commit):
-    lines = [f"commit {at_commit}, {args.resolution[0]}x{args.resolution[1]}, 1 pass, transparent film, "
+    extras = "".join([f", motion blur shutter {args.motion_blur:g}" if args.motion_blur > 0 else "",
+                      ", single scattering and shadows" if args.scattering else "",
+                      f", world {args.world:g}" if args.world is not None else ""])
+    lines = [f"commit {at_commit}, {args.resolution[0]}x{args.resolution[1]}, {args.samples} pass"
+             f"{'es' if args.samples > 1 else ''}, transparent film{extras}, "
              f"look {args.look}, grid {'kept' if args.keep_grid else 'built every frame'}, "
              f"medians of {args.seeds} seeds; load average before "
              f"{load_before[0]:.2f} {load_before[1]:.2f} {load_before[2]:.2f}, after "
@@ -208,6 +226,12 @@ def main():
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--presets", nargs="+", default=["FAST", "QUALITY", "REFERENCE"])
     ap.add_argument("--look", default="MATERIALS", choices=["VOLUME", "MATERIALS", "SPEED"])
+    ap.add_argument("--samples", type=int, default=1, help="passes per frame")
+    ap.add_argument("--motion-blur", type=float, default=0.0, metavar="SHUTTER",
+                    help="Render > Motion Blur with this shutter (frames; 0: off); a grid per pass")
+    ap.add_argument("--world", type=float, default=None, metavar="GREY",
+                    help="a world of this grey (with --scattering it lights the volumes)")
+    ap.add_argument("--scattering", action="store_true", help="Single Scattering and Shadows on")
     ap.add_argument("--keep-grid", action="store_true",
                     help="reuse the grid between frames (an edit that leaves the particles alone)")
     ap.add_argument("--file", nargs="+", action="append", default=[], metavar="PATH",
@@ -215,8 +239,8 @@ def main():
                          "their frame; repeat for more")
     ap.add_argument("--csv", default=str(OUT / "frames.csv"))
     args = ap.parse_args()
-    if args.seeds < 1:
-        ap.error("--seeds must be at least 1")
+    if args.seeds < 1 or args.samples < 1:
+        ap.error("--seeds and --samples must be at least 1")
     sizes = [] if args.sizes == ["none"] else [int(v) for v in args.sizes]
     try:
         files = named_frames(args.file)
