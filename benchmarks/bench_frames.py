@@ -132,6 +132,10 @@ def setup_scene(bpy, source, look: str, width: int, height: int, args=None):
         sc.render.use_motion_blur = args.motion_blur > 0          # the demo's particles carry velocity
         sc.render.motion_blur_shutter = max(args.motion_blur, 0.01)
         sc.sph.use_single_scattering = sc.sph.use_shadows = args.scattering
+        if args.scattering:                 # the looks absorb only: each phase scatters as much
+            for obj in sc.objects:
+                for m in (obj.sph.phases if obj.sph.is_particles else ()):
+                    m.scattering = m.absorption
         if args.world is not None:
             world = sc.world or bpy.data.worlds.new("bench")
             sc.world, world.color = world, (args.world,) * 3
@@ -231,7 +235,8 @@ def main():
                     help="Render > Motion Blur with this shutter (frames; 0: off); a grid per pass")
     ap.add_argument("--world", type=float, default=None, metavar="GREY",
                     help="a world of this grey (with --scattering it lights the volumes)")
-    ap.add_argument("--scattering", action="store_true", help="Single Scattering and Shadows on")
+    ap.add_argument("--scattering", action="store_true",
+                    help="Single Scattering and Shadows on, each phase scattering as much as it absorbs")
     ap.add_argument("--keep-grid", action="store_true",
                     help="reuse the grid between frames (an edit that leaves the particles alone)")
     ap.add_argument("--file", nargs="+", action="append", default=[], metavar="PATH",
