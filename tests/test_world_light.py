@@ -73,17 +73,30 @@ def test_unshadowed_world_light_is_the_albedo_times_the_opacity(renderer):
     assert np.abs(dark[..., :3]).max() == 0.0
 
 
-def test_the_world_adds_to_the_lamps_without_disturbing_their_streams(renderer):
-    """Shadowed, the world's shadow ray has its own salt and sequence: lamp + world equals the
-    lamp's frame plus the world's (every particle read, so each is deterministic per seed)."""
+def test_beside_a_lamp_the_worlds_shadow_rays_are_cast_by_its_share_and_stay_unbiased(renderer):
+    """Shadowed, the world's ray is cast with the probability of its share of the unshadowed
+    light and weighted by the inverse (Russian roulette): over seeds lamp + world averages to
+    the lamp's frame plus the world's (the lamp's own ray has its own salt and sequence, and
+    every particle is read, so the lamp's frame is the same in both), while beside a bright
+    sun a dim world casts far fewer rays than alone."""
     ps = slab()
     grid = renderer.prepare(ps)
-    sun = [Light("SUN", (1.0, 0.9, 0.8), 2.0, (0.4, 0.2, -1.0))]
-    frame = lambda **kw: renderer.render(grid, ps, CAMERA, [MEDIUM], world_settings(shadows=True, samples=2, **kw),
-                                         8, 8).rgba.astype(np.float64)
-    both, lamp, world = frame(lights=sun), frame(lights=sun, background=(0.0, 0.0, 0.0)), frame()
-    assert world[..., :3].min() > 0.0 and lamp[..., :3].min() > 0.0
-    assert np.allclose(both[..., :3], lamp[..., :3] + world[..., :3], rtol=1e-4, atol=1e-6)
+    sun = [Light("SUN", (1.0, 0.9, 0.8), 20.0, (0.4, 0.2, -1.0))]
+    dim = (0.02, 0.05, 0.1)
+
+    def frames(**kw):
+        out = [renderer.render(grid, ps, CAMERA, [MEDIUM], world_settings(shadows=True, seed=seed, samples=4, **kw),
+                               8, 8) for seed in range(24)]
+        return np.array([r.rgba[..., :3].mean() for r in out]), sum(r.stats["shadow_accesses"] for r in out)
+    both, both_reads = frames(lights=sun, background=dim)
+    lamp, lamp_reads = frames(lights=sun, background=(0.0, 0.0, 0.0))
+    world, world_reads = frames(background=dim)
+    assert lamp.mean() > 20 * world.mean() > 0.0
+    added = both - lamp                                     # per seed: the frame's mean
+    se = np.hypot(added.std(ddof=1), world.std(ddof=1)) / np.sqrt(len(added))
+    assert abs(added.mean() - world.mean()) < 3 * se        # measured 1.03 +- 0.03 of the world's (40 seeds)
+    assert se < 0.06 * world.mean()
+    assert both_reads - lamp_reads < 0.3 * world_reads      # measured 0.19
 
 
 def quadrature_frame(ps, settings, pixels_world, view=(0.0, 0.0, -1.0), n_dirs=160):

@@ -830,13 +830,14 @@ inline float2 lamp_uniforms(global const float4 *lights, int i, const Lighting *
     return shuffled_sobol(lit->pixel, lit->pass_index, lit->seed, stream, stream + 1u, stream + 2u);
 }
 
-/* Two uniforms for the direction of a volume sample's shadow ray toward the world, at the
- * evaluation `salt` (its sample index): shuffled_sobol's point per (pixel, salt), as a lamp's
- * (lamp_uniforms). */
-inline float2 world_uniforms(const Lighting *lit, uint salt)
+/* Three uniforms of a volume sample's shadow ray toward the world, at the evaluation `salt`
+ * (its sample index): its direction's two, shuffled_sobol's point per (pixel, salt) as a
+ * lamp's (lamp_uniforms), and (z) whether it is cast at all (in_scattering). */
+inline float3 world_uniforms(const Lighting *lit, uint salt)
 {
     uint stream = hash_u32(RNG_STREAM_WORLD_POINT + salt) & ~3u;
-    return shuffled_sobol(lit->pixel, lit->pass_index, lit->seed, stream, stream + 1u, stream + 2u);
+    float2 u = shuffled_sobol(lit->pixel, lit->pass_index, lit->seed, stream, stream + 1u, stream + 2u);
+    return (float3)(u, rng_uniform(rng_key(lit->pixel, lit->pass_index, lit->seed), stream + 3u));
 }
 
 /* A direction l toward the light drawn with the density henyey_greenstein(dot(l, view), g)
@@ -921,6 +922,7 @@ inline float3 in_scattering(PARTICLE_ARGS, global const float4 *materials, globa
     float3 total = (float3)(0.0f);
     if (!lit->scattering || s->material < 0 || s->scatter <= 0.0f) return total;
     float g = MAT_ANISOTROPY(s->material);
+    float lamps = 0.0f;                   /* the lamps' unshadowed in-scattering, r + g + b per unit kappa_s */
     for (int i = 0; i < n_lights; ++i) {
         float3 e;
         float distance;
@@ -932,19 +934,28 @@ inline float3 in_scattering(PARTICLE_ARGS, global const float4 *materials, globa
             visibility = shadow_transmittance(PARTICLE_PASS, materials, tf, box_lo, box_hi, m0, m1, m2, primary,
                                               lit->factor, lit, x, ls, distance, (uint)i + 1u);
         }
-        total += e * (s->scatter * henyey_greenstein(dot(l, view), g) * visibility);
+        float phase = henyey_greenstein(dot(l, view), g);
+        lamps += (e.x + e.y + e.z) * phase;
+        total += e * (s->scatter * phase * visibility);
     }
-    if (lit->world.x > 0.0f || lit->world.y > 0.0f || lit->world.z > 0.0f) {
+    float world = lit->world.x + lit->world.y + lit->world.z;
+    if (world > 0.0f) {
         /* the world, a uniform radiance from every direction: the phase function integrates
          * to 1 over them, so unshadowed it adds kappa_s L_world; shadowed, one shadow ray
          * toward a direction drawn with the phase function's density (whose weight is then 1)
          * estimates kappa_s L_world times the phase-weighted mean of the transmittance out of
-         * the particles' box, blocked by the meshes as a lamp's ray is */
+         * the particles' box, blocked by the meshes as a lamp's ray is. That ray, toward every
+         * side, costs about three of a sun's: it is cast with the probability of the world's
+         * share of the unshadowed light (Russian roulette, weighted by its inverse: unbiased),
+         * so a dim world beside a bright lamp (Blender's default grey beside a sun) adds little */
         float visibility = 1.0f;
         if (lit->shadows) {
-            float3 l = henyey_greenstein_direction(view, g, world_uniforms(lit, primary->sample_index));
+            float share = world / (world + lamps);
+            float3 u = world_uniforms(lit, primary->sample_index);
+            if (u.z >= share) return total;
+            float3 l = henyey_greenstein_direction(view, g, u.xy);
             visibility = shadow_transmittance(PARTICLE_PASS, materials, tf, box_lo, box_hi, m0, m1, m2, primary,
-                                              lit->factor, lit, x, l, INFINITY, (uint)MAX_LIGHTS + 1u);
+                                              lit->factor, lit, x, l, INFINITY, (uint)MAX_LIGHTS + 1u) / share;
         }
         total += lit->world * (s->scatter * visibility);
     }
