@@ -91,6 +91,7 @@ class _Model:
         self.lights = pack_lights(settings.lights).astype(np.float64)
         self.n_lights = len(settings.lights)
         self.ambient = settings.ambient_color[:3].astype(np.float64)
+        self.world_on_volumes = self.ambient * settings.ambient_color[3]
         self.local_from_world = np.linalg.inv(particles.local_to_world)
         _, _, lo, hi = grid_layout(particles.positions, support)
         self.box = lo[:3].astype(np.float64), hi[:3].astype(np.float64)
@@ -141,7 +142,7 @@ class _Model:
             total += e * np.where(on, s["scatter"] * hg * vis, 0.0)[:, None]
         # the world unshadowed: the phase function integrates to 1 (render_reference refuses
         # a shadowed world, whose shadow rays are sampled)
-        total += self.ambient * np.maximum(s["scatter"], 0.0)[:, None]
+        total += self.world_on_volumes * np.maximum(s["scatter"], 0.0)[:, None]
         return total
     def sample(self, x):
         rho, attr, vol = sums(self.ps, self.support, self.settings.kernel, x)
@@ -422,7 +423,8 @@ def render_reference(particles: ParticleSet, camera: Camera, materials: list[Pha
     if any(light.kind == "AREA" for light in settings.lights):
         raise ValueError("the reference lights with Sun, Point and Spot lamps (an Area lamp is sampled per "
                          "evaluation: compare averages instead)")
-    if settings.single_scattering and settings.shadows and np.any(settings.ambient_color[:3] > 0):
+    if settings.single_scattering and settings.shadows and settings.world_volume_light and \
+            np.any(settings.ambient_color[:3] > 0):
         raise ValueError("the reference lights volumes by the world only without shadows (its shadow ray "
                          "takes a sampled direction: compare averages instead, or a black world)")
     if settings.environment is not None and not settings.transparent:

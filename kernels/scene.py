@@ -979,6 +979,7 @@ class RenderSettings:
                                      # split is the first guess (no point read): an approximation
     free_surface_level: float = 0.5  # free surface = this fraction of the rest density (0: kernel edge)
     single_scattering: bool = False  # in-scattering of the lights by each phase's scattering (eq. 1)
+    world_volume_light: bool = True  # with single scattering, the ambient (world) lights the volumes too
     shadows: bool = False            # volumetric shadows: secondary rays toward each light
     shadow_step: float = 2.0         # shadow-ray step, in primary steps
     shadow_sampling_factor: float = 0.1   # p x this on shadow rays from volumes (section 4.3)
@@ -1077,5 +1078,7 @@ class RenderSettings:
 
     @property
     def ambient_color(self) -> np.ndarray:
+        """render.cl's ambient: the world's radiance on surfaces (rgb) and whether it lights
+        the volumes too (w, 1 or 0: Lighting.world = rgb x w)."""
         a = self.background if self.ambient is None else self.ambient
-        return np.array([*a[:3], 0.0], np.float32)
+        return np.array([*a[:3], float(self.world_volume_light)], np.float32)

@@ -89,6 +89,9 @@ class RENDER_PT_sph_lighting(SPHPanel, bpy.types.Panel):
         s = context.scene.sph
         col = layout.column()
         col.prop(s, "use_single_scattering")
+        sub = col.column()
+        sub.active = s.use_single_scattering
+        sub.prop(s, "use_world_volume_light")
         col.prop(s, "use_shadows")
         sub = col.column()
         sub.active = s.use_shadows

@@ -62,7 +62,8 @@ def world_settings(**kw) -> RenderSettings:
 def test_unshadowed_world_light_is_the_albedo_times_the_opacity(renderer):
     """Without shadows the phase function integrates to 1: every sample gains kappa_s L_world,
     so a scattering-only medium of one albedo shows L_world x albedo x its opacity, pixel for
-    pixel, whatever its density along the ray."""
+    pixel, whatever its density along the ray; with the world's light on volumes off (or a
+    black world) it is black."""
     ps = slab()
     grid = renderer.prepare(ps)
     rgba = renderer.render(grid, ps, CAMERA, [MEDIUM], world_settings(), 8, 8).rgba.astype(np.float64)
@@ -71,6 +72,8 @@ def test_unshadowed_world_light_is_the_albedo_times_the_opacity(renderer):
     assert np.allclose(rgba[..., :3], np.array(WORLD) * albedo * rgba[..., 3:], rtol=2e-3, atol=1e-5)
     dark = renderer.render(grid, ps, CAMERA, [MEDIUM], world_settings(background=(0.0, 0.0, 0.0)), 8, 8).rgba
     assert np.abs(dark[..., :3]).max() == 0.0
+    off = renderer.render(grid, ps, CAMERA, [MEDIUM], world_settings(world_volume_light=False), 8, 8).rgba
+    assert np.abs(off[..., :3]).max() == 0.0 and np.array_equal(off[..., 3], rgba[..., 3].astype(np.float32))
 
 
 def test_beside_a_lamp_the_worlds_shadow_rays_are_cast_by_its_share_and_stay_unbiased(renderer):

@@ -1431,7 +1431,7 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
         float t_prev = box_entry ? t.x + (jitter - (float)coarse) * dt : t.x;
         Lighting lit = { lighting.x, lighting.y, step_local * (lighting.z / 1000.0f),
                          lighting.w / 1000000.0f, rng_uniform(key, RNG_STREAM_LIGHT), 0u, pixel, pass_index,
-                         seed, ambient.xyz };
+                         seed, ambient.xyz * ambient.w };
 #if SCENE_MESHES
         lit.meshes = mesh_shadows(MESH_SCENE_PASS, m0, m1, m2);
 #endif

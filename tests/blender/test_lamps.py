@@ -95,6 +95,8 @@ def test_the_world_lights_the_volumes_with_single_scattering(scene, tmp_path):
     shadowed = rgb(scene, tmp_path, "shadowed")
     inside = rgba[..., 3] > 0.3
     assert 0.0 < shadowed[inside].mean() < 0.9 * rgba[..., :3][inside].mean()
+    scene.sph.use_world_volume_light = False                       # SPH Lighting › World on Volumes
+    assert rgb(scene, tmp_path, "unlit").max() == 0.0
 
 
 def test_unsupported_lamp_settings_are_reported_and_lamp_sizes_are_not(scene, tmp_path, capfd):
