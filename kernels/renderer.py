@@ -558,7 +558,11 @@ class ProgressiveRender:
                                         settings.step_size * settings.coarse_step * grid.support)
         self.tiler = self._tiler(self.predicted_cost, seconds=False)
         if motion is not None:
-            self._move(0)
+            try:
+                self._move(0)
+            except BaseException:          # its buffers are the caller's only once it is made
+                self.release()
+                raise
         self.t_start = self.t_pass = time.perf_counter()
         self.clock_start = self.clock()   # the time limit counts the passes only, as Cycles'
 
