@@ -193,6 +193,11 @@ MESH_ALPHA_LAYERS = 8
 LIGHT_STRIDE = 4
 MAX_LIGHTS = 8
 LIGHT_SUN, LIGHT_POINT, LIGHT_SPOT, LIGHT_AREA = 0, 1, 2, 3
+# A volume sample's shadow ray toward the world is cast with probability min(1, the world's
+# share of the unshadowed light / this) (render.cl in_scattering): where the world is this
+# bright beside the lamps or brighter it is always cast (thinned there, its noise made Fast's
+# screen sampling trace more pixels than the rays saved: benchmarks/RESULTS.md)
+WORLD_RAY_FULL_SHARE = 0.25
 
 # Camera kinds (cam_origin.w of render.cl's CAMERA_ARGS, kernels/scene.py Camera): a pinhole,
 # orthographic, and Blender's panoramic projections as Cycles maps them (measured against
@@ -207,6 +212,7 @@ CL_CONSTANTS = {
     "CAMERA_FISHEYE_EQUISOLID": CAMERA_FISHEYE_EQUISOLID,
     "LIGHT_STRIDE": LIGHT_STRIDE,
     "MAX_LIGHTS": MAX_LIGHTS,
+    "WORLD_RAY_FULL_SHARE": f"{WORLD_RAY_FULL_SHARE}f",
     "LIGHT_SUN": LIGHT_SUN,
     "LIGHT_POINT": LIGHT_POINT,
     "LIGHT_SPOT": LIGHT_SPOT,

@@ -77,15 +77,15 @@ def test_unshadowed_world_light_is_the_albedo_times_the_opacity(renderer):
 
 
 def test_beside_a_lamp_the_worlds_shadow_rays_are_cast_by_its_share_and_stay_unbiased(renderer):
-    """Shadowed, the world's ray is cast with the probability of its share of the unshadowed
-    light and weighted by the inverse (Russian roulette): over seeds lamp + world averages to
-    the lamp's frame plus the world's (the lamp's own ray has its own salt and sequence, and
-    every particle is read, so the lamp's frame is the same in both), while beside a bright
-    sun a dim world casts far fewer rays than alone."""
+    """Shadowed, where the world is a small share of the unshadowed light its ray is cast with
+    probability share / WORLD_RAY_FULL_SHARE and weighted by the inverse (Russian roulette):
+    over seeds lamp + world averages to the lamp's frame plus the world's (the lamp's own ray
+    has its own salt and sequence, and every particle is read, so the lamp's frame is the same
+    in both), while beside a bright sun a dim world casts far fewer rays than alone."""
     ps = slab()
     grid = renderer.prepare(ps)
     sun = [Light("SUN", (1.0, 0.9, 0.8), 20.0, (0.4, 0.2, -1.0))]
-    dim = (0.02, 0.05, 0.1)
+    dim = (0.002, 0.005, 0.01)
 
     def frames(**kw):
         out = [renderer.render(grid, ps, CAMERA, [MEDIUM], world_settings(shadows=True, seed=seed, samples=4, **kw),
@@ -97,9 +97,9 @@ def test_beside_a_lamp_the_worlds_shadow_rays_are_cast_by_its_share_and_stay_unb
     assert lamp.mean() > 20 * world.mean() > 0.0
     added = both - lamp                                     # per seed: the frame's mean
     se = np.hypot(added.std(ddof=1), world.std(ddof=1)) / np.sqrt(len(added))
-    assert abs(added.mean() - world.mean()) < 3 * se        # measured 1.03 +- 0.03 of the world's (40 seeds)
-    assert se < 0.06 * world.mean()
-    assert both_reads - lamp_reads < 0.3 * world_reads      # measured 0.19
+    assert abs(added.mean() - world.mean()) < 3 * se        # measured 0.98 +- 0.05 of the world's
+    assert se < 0.1 * world.mean()
+    assert both_reads - lamp_reads < 0.2 * world_reads      # measured 0.09: cast with p = share / 0.25
 
 
 def quadrature_frame(ps, settings, pixels_world, view=(0.0, 0.0, -1.0), n_dirs=160):

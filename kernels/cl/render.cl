@@ -945,17 +945,17 @@ inline float3 in_scattering(PARTICLE_ARGS, global const float4 *materials, globa
          * toward a direction drawn with the phase function's density (whose weight is then 1)
          * estimates kappa_s L_world times the phase-weighted mean of the transmittance out of
          * the particles' box, blocked by the meshes as a lamp's ray is. That ray, toward every
-         * side, costs about three of a sun's: it is cast with the probability of the world's
-         * share of the unshadowed light (Russian roulette, weighted by its inverse: unbiased),
-         * so a dim world beside a bright lamp (Blender's default grey beside a sun) adds little */
+         * side, costs about three of a sun's: where the world is a small share of the
+         * unshadowed light (a dim world beside a bright lamp) it is cast with probability
+         * share / WORLD_RAY_FULL_SHARE (Russian roulette, weighted by its inverse: unbiased) */
         float visibility = 1.0f;
         if (lit->shadows) {
-            float share = world / (world + lamps);
+            float cast = fmin(world / (world + lamps) / WORLD_RAY_FULL_SHARE, 1.0f);
             float3 u = world_uniforms(lit, primary->sample_index);
-            if (u.z >= share) return total;
+            if (u.z >= cast) return total;
             float3 l = henyey_greenstein_direction(view, g, u.xy);
             visibility = shadow_transmittance(PARTICLE_PASS, materials, tf, box_lo, box_hi, m0, m1, m2, primary,
-                                              lit->factor, lit, x, l, INFINITY, (uint)MAX_LIGHTS + 1u) / share;
+                                              lit->factor, lit, x, l, INFINITY, (uint)MAX_LIGHTS + 1u) / cast;
         }
         total += lit->world * (s->scatter * visibility);
     }
