@@ -732,6 +732,14 @@ inline float light_angular_radius(global const float4 *lights, int i, float dist
     return asin(fmin(vec.w / fmax(distance, 1e-12f), 1.0f));
 }
 
+/* The unit vector at angle (cos_t, sin_t) from the unit `axis`, at azimuth phi about it (from
+ * a fixed perpendicular of the axis) */
+inline float3 about_axis(float3 axis, float cos_t, float sin_t, float phi)
+{
+    float3 t = normalize(fabs(axis.x) > 0.5f ? (float3)(axis.y, -axis.x, 0.0f) : (float3)(0.0f, axis.z, -axis.y));
+    return cos_t * axis + sin_t * (cos(phi) * t + sin(phi) * cross(axis, t));
+}
+
 /* The direction of a shadow ray from p toward light i and its length (`distance`: light_at's
  * on entry): toward a point of the lamp that u picks, so the passes average the share of the
  * lamp p sees: soft shadows. A Sun's direction is uniform in the cone of its Angle, a Point's
@@ -747,10 +755,7 @@ inline float3 shadow_ray(global const float4 *lights, int i, float2 u, float3 l,
     float sin_max = head.x == LIGHT_SUN ? sin(fmin(0.5f * vec.w, 0.5f * PI_F)) : fmin(vec.w / *distance, 1.0f);
     float cos_max = sqrt(fmax(1.0f - sin_max * sin_max, 0.0f));
     float cos_t = 1.0f - u.x * (1.0f - cos_max), sin_t = sqrt(fmax(1.0f - cos_t * cos_t, 0.0f));
-    float phi = 2.0f * PI_F * u.y;
-    float3 t = normalize(fabs(l.x) > 0.5f ? (float3)(l.y, -l.x, 0.0f) : (float3)(0.0f, l.z, -l.y));
-    float3 b = cross(l, t);
-    float3 d = cos_t * l + sin_t * (cos(phi) * t + sin(phi) * b);
+    float3 d = about_axis(l, cos_t, sin_t, 2.0f * PI_F * u.y);
     if (head.x != LIGHT_SUN) {
         float reach = *distance * cos_t, gap = vec.w * vec.w - *distance * *distance * sin_t * sin_t;
         *distance = reach - sqrt(fmax(gap, 0.0f));
@@ -851,9 +856,7 @@ inline float3 henyey_greenstein_direction(float3 view, float g, float2 u)
         float s = (1.0f - g * g) / (1.0f - g + 2.0f * g * u.x);
         cos_t = clamp((1.0f + g * g - s * s) / (2.0f * g), -1.0f, 1.0f);
     }
-    float sin_t = sqrt(fmax(1.0f - cos_t * cos_t, 0.0f)), phi = 2.0f * PI_F * u.y;
-    float3 t = normalize(fabs(view.x) > 0.5f ? (float3)(view.y, -view.x, 0.0f) : (float3)(0.0f, view.z, -view.y));
-    return cos_t * view + sin_t * (cos(phi) * t + sin(phi) * cross(view, t));
+    return about_axis(view, cos_t, sqrt(fmax(1.0f - cos_t * cos_t, 0.0f)), 2.0f * PI_F * u.y);
 }
 
 /* Optical depth from local point x toward the light in world direction l, up to `distance`
@@ -945,7 +948,7 @@ inline float3 in_scattering(PARTICLE_ARGS, global const float4 *materials, globa
          * toward a direction drawn with the phase function's density (whose weight is then 1)
          * estimates kappa_s L_world times the phase-weighted mean of the transmittance out of
          * the particles' box, blocked by the meshes as a lamp's ray is. That ray, toward every
-         * side, costs about three of a sun's: where the world is a small share of the
+         * side, crosses more of the data than a lamp's: where the world is a small share of the
          * unshadowed light (a dim world beside a bright lamp) it is cast with probability
          * share / WORLD_RAY_FULL_SHARE (Russian roulette, weighted by its inverse: unbiased) */
         float visibility = 1.0f;
