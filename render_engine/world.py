@@ -21,11 +21,17 @@ MAX_ENVIRONMENT_COLUMNS = 8192
 
 def background_node(world):
     """The Background node the world shades with (Blender 5 always uses the world's nodes, 4.x
-    only with Use Nodes), or None (then the world's colour)."""
+    only with Use Nodes): the one feeding the active World Output, else the first, or None
+    (then the world's colour)."""
     import bpy
     tree = getattr(world, "node_tree", None)
     if tree is None or not (bpy.app.version >= (5, 0, 0) or world.use_nodes):
         return None
+    output = next((n for n in tree.nodes if n.type == "OUTPUT_WORLD" and n.is_active_output), None)
+    if output is not None and output.inputs["Surface"].is_linked:
+        fed = output.inputs["Surface"].links[0].from_node
+        if fed.type == "BACKGROUND":
+            return fed
     return next((n for n in tree.nodes if n.type == "BACKGROUND"), None)
 
 

@@ -7,7 +7,7 @@ import bpy
 import numpy as np
 import pytest
 
-from conftest import add_camera, particle_block, render_to_exr
+from conftest import ADDON, add_camera, particle_block, render_to_exr
 from kernels.image_error import rms_error
 
 H, W = 32, 64
@@ -121,3 +121,22 @@ def test_the_images_mean_over_the_sphere_lights_the_volumes(scene, tmp_path, cap
     out = capfd.readouterr().out
     assert "Sky Texture" in out and "does not read" in out
     np.testing.assert_allclose(rgba[..., :3], 0.8 * np.array([0.1, 0.2, 0.3]) * rgba[..., 3:], rtol=2e-3, atol=1e-6)
+
+
+def test_the_background_the_world_output_shows_is_read(scene, tmp_path):
+    """Of two Background nodes, the one feeding the active World Output is the world."""
+    scattering_block(scene)
+    world = bpy.data.worlds.new("two")
+    if bpy.app.version < (5, 0, 0):
+        world.use_nodes = True
+    scene.world = world
+    nt = world.node_tree
+    first = next(n for n in nt.nodes if n.type == "BACKGROUND")
+    first.inputs["Color"].default_value, first.inputs["Strength"].default_value = (1.0, 0.0, 0.0, 1.0), 1.0
+    shown = nt.nodes.new("ShaderNodeBackground")
+    shown.inputs["Color"].default_value, shown.inputs["Strength"].default_value = (0.1, 0.2, 0.4, 1.0), 2.0
+    output = next(n for n in nt.nodes if n.type == "OUTPUT_WORLD")
+    nt.links.new(shown.outputs["Background"], output.inputs["Surface"])
+    world_module = __import__(f"{ADDON}.render_engine.world", fromlist=["world_lighting"])
+    colour, environment, warnings = world_module.world_lighting(scene)
+    assert np.allclose(colour, (0.2, 0.4, 0.8)) and environment is None and not warnings
