@@ -890,12 +890,19 @@ def test_depth_of_field_blurs_the_cube_as_in_cycles(stage, scene, tmp_path):
     ours = render(scene, tmp_path, "ours")["Combined"][..., 3]
     cam.data.dof.use_dof = False
     sharp = render(scene, tmp_path, "sharp")["Combined"][..., 3]
+    blur_is_cycles("depth of field", ours, cycles, sharp, wider=5)
+
+
+def blur_is_cycles(label: str, ours, cycles, sharp, wider: float):
+    """Alpha out of focus against Cycles': within their noise (RMSE under 4 on the 8-bit
+    scale over the pixels either covers), as many pixels partly covered (and ``wider`` times
+    as many as in focus), the same total."""
     partial = lambda a: ((a > 0.05) & (a < 0.95)).sum()
     covered = (cycles > 0.01) | (ours > 0.01)
     error = 255 * rms_error(ours, cycles, covered)
-    print(f"depth of field: alpha RMSE {error:.2f} (8-bit) over {covered.sum()} pixels; partly covered "
+    print(f"{label}: alpha RMSE {error:.2f} (8-bit) over {covered.sum()} pixels; partly covered "
           f"{partial(ours)} (Cycles {partial(cycles)}, sharp {partial(sharp)})")
-    assert partial(cycles) > 5 * partial(sharp)
+    assert partial(cycles) > wider * partial(sharp)
     assert abs(partial(ours) / partial(cycles) - 1) < 0.1
     assert abs(ours.sum() / cycles.sum() - 1) < 0.02
     assert error < 4.0
@@ -934,16 +941,7 @@ def test_depth_of_field_through_a_fisheye_blurs_as_in_cycles(stage, scene, tmp_p
     outside = ~grown((t1 > t0).reshape(h, w), 2)
     assert outside.sum() > 100 and (ours[outside] == 1).all() and (cycles[outside] > 0.99).all()
     window = (slice(h // 2 - 14, h // 2 + 14), slice(w // 2 - 14, w // 2 + 14))     # the cube, blurred
-    ours, cycles, sharp = ours[window], cycles[window], sharp[window]
-    partial = lambda a: ((a > 0.05) & (a < 0.95)).sum()
-    covered = (cycles > 0.01) | (ours > 0.01)
-    error = 255 * rms_error(ours, cycles, covered)
-    print(f"fisheye depth of field: alpha RMSE {error:.2f} (8-bit) over {covered.sum()} pixels; partly "
-          f"covered {partial(ours)} (Cycles {partial(cycles)}, sharp {partial(sharp)})")
-    assert partial(cycles) > 3 * partial(sharp)
-    assert abs(partial(ours) / partial(cycles) - 1) < 0.1
-    assert abs(ours.sum() / cycles.sum() - 1) < 0.02
-    assert error < 4.0
+    blur_is_cycles("fisheye depth of field", ours[window], cycles[window], sharp[window], wider=3)
 
 
 def test_a_small_cubes_bokeh_has_the_apertures_shape_as_in_cycles(stage, scene, tmp_path):

@@ -41,12 +41,17 @@ def sky_image(tmp_path, byte: bool):
     return img
 
 
-def environment_world(scene, image, strength=0.8, rotation=None):
-    world = bpy.data.worlds.new("sky")
+def node_world(scene, name):
+    """A new world shaded by its nodes (Blender 4.x: Use Nodes), the scene's: (world, its tree)."""
+    world = bpy.data.worlds.new(name)
     if bpy.app.version < (5, 0, 0):
         world.use_nodes = True
     scene.world = world
-    nt = world.node_tree
+    return world, world.node_tree
+
+
+def environment_world(scene, image, strength=0.8, rotation=None):
+    world, nt = node_world(scene, "sky")
     bg = next(n for n in nt.nodes if n.type == "BACKGROUND")
     env = nt.nodes.new("ShaderNodeTexEnvironment")
     env.image = image
@@ -126,11 +131,7 @@ def test_the_images_mean_over_the_sphere_lights_the_volumes(scene, tmp_path, cap
 def test_the_background_the_world_output_shows_is_read(scene, tmp_path):
     """Of two Background nodes, the one feeding the active World Output is the world."""
     scattering_block(scene)
-    world = bpy.data.worlds.new("two")
-    if bpy.app.version < (5, 0, 0):
-        world.use_nodes = True
-    scene.world = world
-    nt = world.node_tree
+    _, nt = node_world(scene, "two")
     first = next(n for n in nt.nodes if n.type == "BACKGROUND")
     first.inputs["Color"].default_value, first.inputs["Strength"].default_value = (1.0, 0.0, 0.0, 1.0), 1.0
     shown = nt.nodes.new("ShaderNodeBackground")
