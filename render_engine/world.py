@@ -29,7 +29,7 @@ def background_node(world):
         return None
     output = next((n for n in tree.nodes if n.type == "OUTPUT_WORLD" and n.is_active_output), None)
     if output is not None and output.inputs["Surface"].is_linked:
-        fed = output.inputs["Surface"].links[0].from_node
+        fed = upstream(output.inputs["Surface"])
         if fed.type == "BACKGROUND":
             return fed
     return next((n for n in tree.nodes if n.type == "BACKGROUND"), None)
@@ -54,7 +54,7 @@ def world_lighting(scene) -> tuple:
     fallback = tuple(float(c) * s for c in colour.default_value[:3])
     if not colour.is_linked:
         return fallback, None, warnings
-    source = colour.links[0].from_node
+    source = upstream(colour)
     environment, problem = environment_of(source, s)
     if environment is None:
         warnings.append(f"World '{world.name}': its Background Color comes from {problem}; this engine "
@@ -64,6 +64,14 @@ def world_lighting(scene) -> tuple:
     if mapping_warning:
         warnings.append(f"World '{world.name}': {mapping_warning}")
     return tuple(environment.mean_radiance()), environment, warnings
+
+
+def upstream(socket):
+    """The node feeding a linked input socket, through any Reroute nodes."""
+    node = socket.links[0].from_node
+    while node.type == "REROUTE" and node.inputs[0].is_linked:
+        node = node.inputs[0].links[0].from_node
+    return node
 
 
 def environment_of(node, strength: float):
@@ -123,7 +131,7 @@ def mapping_of(env_node) -> tuple:
     vector = env_node.inputs["Vector"]
     if not vector.is_linked:
         return np.eye(3), None
-    node = vector.links[0].from_node
+    node = upstream(vector)
     plain = "this engine does not read it: it looks the image up by the plain direction"
     if node.type != "MAPPING":
         return np.eye(3), f"the Environment Texture's Vector comes from a {node.bl_label} node; {plain}"

@@ -55,7 +55,9 @@ def environment_world(scene, image, strength=0.8, rotation=None):
     bg = next(n for n in nt.nodes if n.type == "BACKGROUND")
     env = nt.nodes.new("ShaderNodeTexEnvironment")
     env.image = image
-    nt.links.new(env.outputs["Color"], bg.inputs["Color"])
+    reroute = nt.nodes.new("NodeReroute")                  # followed, as Cycles does
+    nt.links.new(env.outputs["Color"], reroute.inputs[0])
+    nt.links.new(reroute.outputs[0], bg.inputs["Color"])
     bg.inputs["Strength"].default_value = strength
     if rotation is not None:
         mapping = nt.nodes.new("ShaderNodeMapping")
