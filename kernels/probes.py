@@ -92,6 +92,7 @@ def hg(renderer: Renderer, g: float, cos_theta) -> np.ndarray:
     q.finish()
     return out
 
+
 def hg_directions(renderer: Renderer, g: float, view, uniforms) -> np.ndarray:
     """(n, 3) directions toward the light that a volume sample's world shadow ray takes for
     each pair of uniforms, about the unit camera direction ``view`` (for tests)."""

@@ -816,7 +816,7 @@ def pack_lights(lights: list[Light]) -> np.ndarray:
     rgb * strength), (vector, size), and a Spot's (axis, cos of half its cone), (1 / the
     blend's width in cosine (a sharp edge: 1e30), 0, 0, 0); an Area's rgb is colour x its
     radiance x area (P / pi) x its spread's gain, then (half_u, round), (half_v, 1 / tan(spread
-    / 2), spread_falloff)."""
+    / 2)), both of spread_falloff."""
     if len(lights) > MAX_LIGHTS:
         raise ValueError(f"at most {MAX_LIGHTS} lights are supported, got {len(lights)}")
     table = np.zeros((LIGHT_STRIDE * max(1, len(lights)), 4), np.float32)

@@ -223,6 +223,12 @@ inline float2 aperture_point(float2 u, float4 lens, float2 aperture)
  * right; fisheye equidistant: p.x = half the field of view, the unit circle stretched over
  * the frame, the angle from the view growing with the radius; equisolid: p = (focal length,
  * half the field of view, sensor width, height) in mm, angle 2 asin(r / (2 focal length)). */
+/* Whether the camera of CAMERA_ARGS' cam_origin is panoramic (its kind above orthographic) */
+inline int panoramic(float4 cam_origin)
+{
+    return cam_origin.w > CAMERA_ORTHOGRAPHIC + 0.5f;
+}
+
 inline float3 panorama_direction(float kind, float4 p, float u, float v)
 {
     if (kind < CAMERA_FISHEYE_EQUIDISTANT - 0.5f) {
@@ -268,7 +274,7 @@ inline void camera_ray(CAMERA_ARGS, int px, int py, int full_w, int full_h, uint
     float3 p = frame_corner.xyz + (sx / full_w) * frame_u.xyz + (sy / full_h) * frame_v.xyz;
     float3 o, d;
     float t0, t1;
-    if (cam_origin.w > CAMERA_ORTHOGRAPHIC + 0.5f) {
+    if (panoramic(cam_origin)) {
         /* panoramic: the direction of image point (sx, sy) as Cycles maps it, clip distances
          * along the ray; outside a fisheye's circle no ray (an empty range) */
         float3 seen = panorama_direction(cam_origin.w, panorama, sx / full_w, sy / full_h);
@@ -288,7 +294,7 @@ inline void camera_ray(CAMERA_ARGS, int px, int py, int full_w, int full_h, uint
         float c = dot(d, fwd);
         t0 = clip.x / c; t1 = clip.y / c;
     }
-    if (lens.x > 0.0f && cam_origin.w > CAMERA_ORTHOGRAPHIC + 0.5f) {
+    if (lens.x > 0.0f && panoramic(cam_origin)) {
         /* depth of field of a panoramic camera, as Cycles': the focus lies lens.y along the
          * ray, the aperture across the ray (its x the camera's right made perpendicular to
          * the ray), clip distances still along it */
@@ -835,14 +841,12 @@ inline float2 lamp_uniforms(global const float4 *lights, int i, const Lighting *
     return shuffled_sobol(lit->pixel, lit->pass_index, lit->seed, stream, stream + 1u, stream + 2u);
 }
 
-/* Three uniforms of a volume sample's shadow ray toward the world, at the evaluation `salt`
- * (its sample index): its direction's two, shuffled_sobol's point per (pixel, salt) as a
- * lamp's (lamp_uniforms), and (z) whether it is cast at all (in_scattering). */
-inline float3 world_uniforms(const Lighting *lit, uint salt)
+/* The first of the four streams of a volume sample's shadow ray toward the world at the
+ * evaluation `salt` (its sample index): its direction's shuffled_sobol point per (pixel, salt)
+ * as a lamp's (lamp_uniforms: streams +0, +1, +2) and whether it is cast (+3, in_scattering) */
+inline uint world_streams(uint salt)
 {
-    uint stream = hash_u32(RNG_STREAM_WORLD_POINT + salt) & ~3u;
-    float2 u = shuffled_sobol(lit->pixel, lit->pass_index, lit->seed, stream, stream + 1u, stream + 2u);
-    return (float3)(u, rng_uniform(rng_key(lit->pixel, lit->pass_index, lit->seed), stream + 3u));
+    return hash_u32(RNG_STREAM_WORLD_POINT + salt) & ~3u;
 }
 
 /* A direction l toward the light drawn with the density henyey_greenstein(dot(l, view), g)
@@ -954,9 +958,11 @@ inline float3 in_scattering(PARTICLE_ARGS, global const float4 *materials, globa
         float visibility = 1.0f;
         if (lit->shadows) {
             float cast = fmin(world / (world + lamps) / WORLD_RAY_FULL_SHARE, 1.0f);
-            float3 u = world_uniforms(lit, primary->sample_index);
-            if (u.z >= cast) return total;
-            float3 l = henyey_greenstein_direction(view, g, u.xy);
+            uint stream = world_streams(primary->sample_index);
+            if (cast < 1.0f && rng_uniform(rng_key(lit->pixel, lit->pass_index, lit->seed), stream + 3u) >= cast)
+                return total;
+            float2 u = shuffled_sobol(lit->pixel, lit->pass_index, lit->seed, stream, stream + 1u, stream + 2u);
+            float3 l = henyey_greenstein_direction(view, g, u);
             visibility = shadow_transmittance(PARTICLE_PASS, materials, tf, box_lo, box_hi, m0, m1, m2, primary,
                                               lit->factor, lit, x, l, INFINITY, (uint)MAX_LIGHTS + 1u) / cast;
         }
@@ -1279,7 +1285,7 @@ inline void write_passes(PARTICLE_ARGS, CAMERA_ARGS, const RayState *r, float3 o
     float3 n = (float3)(0.0f);
     if (r->depth_t >= 0.0f) {
         /* along the view (a panoramic camera's: along the ray, as Cycles) */
-        depth = r->depth_t * (cam_origin.w > CAMERA_ORTHOGRAPHIC + 0.5f ? 1.0f : dot(dw, normalize(cam_forward.xyz)));
+        depth = r->depth_t * (panoramic(cam_origin) ? 1.0f : dot(dw, normalize(cam_forward.xyz)));
         n = r->depth_normal;
         if (n.x == 0.0f && n.y == 0.0f && n.z == 0.0f) {
             float3 g = sph_density_gradient(PARTICLE_PASS, o + r->depth_t * d, r->depth_phase, accesses);
@@ -1393,7 +1399,7 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
     }
     RayState ray = { (float3)(0.0f), 1.0f };
     /* outside a fisheye's circle (no ray: an empty range) the image is opaque black, as Cycles' */
-    if (meets && cam_origin.w > CAMERA_ORTHOGRAPHIC + 0.5f && !(t.y > t.x)) ray.transmittance = 0.0f;
+    if (meets && panoramic(cam_origin) && !(t.y > t.x)) ray.transmittance = 0.0f;
 #if RENDER_PASSES
     ray.depth_t = -1.0f;
     ray.depth_phase = -1;
