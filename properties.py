@@ -170,9 +170,9 @@ class SPH_PG_render_settings(bpy.types.PropertyGroup):
     use_world_volume_light: BoolProperty(
         name="World on Volumes", default=True,
         description="With Single Scattering the world's colour lights the volumes too, as in Cycles. "
-                    "With Shadows each volume sample casts a shadow ray toward the world as often as "
-                    "the world's share of the light: a world as bright as the lamps can make a frame "
-                    "2-3x dearer")
+                    "With Shadows each volume sample casts a shadow ray toward the world (fewer where "
+                    "the world is a small share of the light): a world as bright as the lamps can make "
+                    "a frame 2-3x dearer")
     use_shadows: BoolProperty(
         name="Shadows", default=False,
         description="Volumetric shadows: light is attenuated by the particles between it and each "

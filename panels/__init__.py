@@ -107,6 +107,27 @@ class RENDER_PT_sph_lighting(SPHPanel, bpy.types.Panel):
         box.label(text="lights surfaces and, with Single Scattering, volumes")
 
 
+class RENDER_PT_sph_motion_blur(SPHPanel, bpy.types.Panel):
+    """Blender's own Motion Blur settings (the scene's render settings, which Cycles' and
+    EEVEE's panels show only for their engines)."""
+    bl_label = "SPH Motion Blur"
+    bl_context = "render"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw_header(self, context):
+        self.layout.prop(context.scene.render, "use_motion_blur", text="")
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        r = context.scene.render
+        col = layout.column()
+        col.active = r.use_motion_blur
+        col.prop(r, "motion_blur_position")
+        col.prop(r, "motion_blur_shutter")
+        col.label(text="The particles move by their Velocity Attribute (Object › SPH Particles)", icon="INFO")
+
+
 class _PassesPanel(SPHPanel):
     """A sub-panel of Blender's View Layer > Passes (render_passes.py lists the passes)."""
     bl_context = "view_layer"
@@ -426,7 +447,8 @@ class OBJECT_PT_sph_source(SPHPanel, bpy.types.Panel):
             col.label(text=os.path.dirname(files[0].path))
 
 
-CLASSES = (SPH_UL_phases, RENDER_PT_sph_sampling, RENDER_PT_sph_film, RENDER_PT_sph_lighting, VIEWLAYER_PT_sph_passes_data,
+CLASSES = (SPH_UL_phases, RENDER_PT_sph_sampling, RENDER_PT_sph_film, RENDER_PT_sph_lighting, RENDER_PT_sph_motion_blur,
+           VIEWLAYER_PT_sph_passes_data,
            VIEWLAYER_PT_sph_passes_light, VIEWLAYER_PT_sph_passes_sph,
            OBJECT_PT_sph_particles, OBJECT_PT_sph_phases, OBJECT_PT_sph_phase_volume, OBJECT_PT_sph_phase_surface,
            OBJECT_PT_sph_phase_transfer, OBJECT_PT_sph_source)

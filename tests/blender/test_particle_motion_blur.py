@@ -2,6 +2,8 @@
 scale and the scene's frame rate give each particle's motion over a frame; the Shutter and
 its Position the times the passes render them at (kernels/motion.py; its statistics are
 tests/test_motion_blur.py's)."""
+from types import SimpleNamespace
+
 import bpy
 import numpy as np
 
@@ -64,3 +66,33 @@ def test_motion_blur_widens_along_the_motion_and_needs_a_velocity(scene, tmp_pat
     unmoved = rgba(scene, tmp_path, "unmoved")[..., 3]
     assert "not motion blurred" in capfd.readouterr().out
     np.testing.assert_array_equal(unmoved, still)
+
+
+class _Layout:
+    """Records the properties a panel draws."""
+
+    def __init__(self, log):
+        self.log, self.use_property_split, self.active = log, False, True
+
+    def column(self, **_):
+        return self
+
+    def label(self, **_):
+        pass
+
+    def prop(self, data, name, **_):
+        assert hasattr(data, name), name
+        self.log.append(name)
+
+
+def test_the_motion_blur_settings_are_shown_for_this_engine(scene):
+    """Cycles' and EEVEE's Motion Blur panels show only for their engines: SPH Motion Blur
+    draws the scene's own settings (the toggle in its header, Position and Shutter)."""
+    panel = bpy.types.RENDER_PT_sph_motion_blur
+    scene.render.engine = "SPH_STOCHASTIC"
+    assert panel.poll(SimpleNamespace(engine=scene.render.engine))
+    log = []
+    context = SimpleNamespace(scene=scene)
+    panel.draw_header(SimpleNamespace(layout=_Layout(log)), context)
+    panel.draw(SimpleNamespace(layout=_Layout(log)), context)
+    assert log == ["use_motion_blur", "motion_blur_position", "motion_blur_shutter"]
