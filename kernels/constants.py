@@ -100,6 +100,14 @@ RNG_STREAM_LAMP_POINT = 0x7FFFFC00
 # the direction toward the world a volume sample's world-light shadow ray takes: streams
 # hashed from this and the evaluation (render.cl world_uniforms)
 RNG_STREAM_WORLD_POINT = 0x7FFFFB00
+# a mesh point's sampled direction toward the world (render.cl mesh_world_light): + 0 the lobe
+# it is drawn from, + 1 and + 2 the direction, + 3 the Alpha of what may block it
+RNG_STREAM_MESH_WORLD = 0x7FFFFA00
+
+# The device's copy of an Environment Texture for lighting (kernels/environment.py world_map):
+# averaged down to at most this many columns (32 MB of float4 at 2048 x 1024, 0.18 degrees a
+# texel: a mirror reflects it as sharp as a 2K HDRI; the backdrop reads the full image)
+WORLD_MAP_MAX_COLUMNS = 2048
 
 # The passes' low-discrepancy values (render.cl filter_uniforms and step_jitter, mirrored in
 # kernels/scene.py): per-pixel shifts drawn from the key of this pass index (never a pass's
@@ -248,6 +256,7 @@ CL_CONSTANTS = {
     "RNG_STREAM_LENS_INDEX": f"{RNG_STREAM_LENS_INDEX}u",
     "RNG_STREAM_LAMP_POINT": f"{RNG_STREAM_LAMP_POINT}u",
     "RNG_STREAM_WORLD_POINT": f"{RNG_STREAM_WORLD_POINT}u",
+    "RNG_STREAM_MESH_WORLD": f"{RNG_STREAM_MESH_WORLD}u",
     "LD_ROTATION_PASS": f"{LD_ROTATION_PASS}u",
     "LD_ALPHA_STEP": f"{LD_ALPHA_STEP}u",
     "CELL_NEAR": CELL_NEAR,

@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .constants import WORLD_MAP_MAX_COLUMNS
+
 
 @dataclass
 class Environment:
@@ -40,6 +42,20 @@ class Environment:
             rows = self.pixels.mean(axis=1, dtype=np.float64)    # (h, 3)
             self.unit_mean = (band @ rows) / band.sum()
         return self.strength * self.unit_mean
+
+    def world_map(self, max_columns: int = WORLD_MAP_MAX_COLUMNS) -> tuple:
+        """render.cl's world_map and world_map_size: (3 + h w, 4) float32, the rotation's rows
+        then the pixels x strength (rows bottom first), averaged down to at most ``max_columns``
+        columns (block_mean), and (w, h). render.cl world_radiance looks it up as ``radiance``
+        does."""
+        pixels = self.pixels
+        if pixels.shape[1] > max_columns:
+            pixels = block_mean(pixels, -(-pixels.shape[1] // max_columns))
+        h, w = pixels.shape[:2]
+        out = np.zeros((3 + h * w, 4), np.float32)
+        out[:3, :3] = self.rotation
+        out[3:, :3] = pixels.reshape(-1, 3) * np.float32(self.strength)
+        return out, (w, h)
 
     def radiance(self, directions: np.ndarray) -> np.ndarray:
         """(n, 3) radiance toward the world along (n, 3) world directions (any length)."""

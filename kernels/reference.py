@@ -427,6 +427,10 @@ def render_reference(particles: ParticleSet, camera: Camera, materials: list[Pha
             np.any(settings.ambient_color[:3] > 0):
         raise ValueError("the reference lights volumes by the world only without shadows (its shadow ray "
                          "takes a sampled direction: compare averages instead, or a black world)")
+    if settings.single_scattering and settings.world_volume_light and settings.environment is not None and \
+            any(m.anisotropy != 0.0 and m.scattering > 0.0 for m in materials):
+        raise ValueError("the reference lights volumes by an Environment Texture's mean, which is its light "
+                         "only on isotropic phases (g = 0): the device samples its directions, compare averages")
     if settings.environment is not None and not settings.transparent:
         raise ValueError("the reference composites over the background colour: compare an environment's "
                          "backdrop with kernels.renderer.environment_backdrop")

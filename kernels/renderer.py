@@ -203,6 +203,24 @@ class Renderer:
             self._no_meshes = SceneMeshes(DeviceMesh(self.device, build_bvh(empty_mesh_set())))
         return self._no_meshes
 
+    def world_map(self, environment) -> tuple:
+        """render_pass's world_map and world_map_size for ``environment`` (an Environment or
+        None: a placeholder and (0, 0)), the last one kept on the device: a viewport redraw or
+        the next frame under the same texture uploads nothing."""
+        import pyopencl as cl
+        key = None if environment is None else (id(environment.pixels), float(environment.strength),
+                                                 np.asarray(environment.rotation, np.float64).tobytes())
+        kept = getattr(self, "_world_map", None)
+        if kept is None or kept[0] != key:
+            if environment is None:
+                table, size = np.zeros((1, 4), np.float32), (0, 0)
+            else:
+                table, size = environment.world_map()
+            flags = cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR
+            self._world_map = kept = (key, cl.Buffer(self.device.context, flags, hostbuf=table),
+                                      np.array(size, np.int32), None if environment is None else environment.pixels)
+        return kept[1], kept[2]
+
     # ---- tiles ----------------------------------------------------------------------------
     def _run_tiled(self, launch: Callable[[Region], None], region: Region, cancel, group: int = GROUP,
                    cost: np.ndarray | None = None):
@@ -473,6 +491,7 @@ class ProgressiveRender:
         # bytes a pass reads back; screen sampling's lists still carry them)
         self.debug_values = bool(debug_values)
         self.meshes = meshes if meshes is not None and meshes.present else renderer.no_meshes()
+        self.world_buffers = renderer.world_map(settings.environment)
         self.prog = renderer._grid_program(grid, self.passes, self.meshes.present)
         if settings.interior_cache and motion is None:      # with motion, each pass's grid builds its own
             build_interior_cache(grid, renderer.program_defines(grid.kernel, grid.per_particle_support),
@@ -714,6 +733,7 @@ class ProgressiveRender:
             **self.grid.particle_values(), "box_lo": self.grid.box_lo, "box_hi": self.grid.box_hi, **self.cam_values,
             "materials": table, "tf": tf_buf, "pi": pi_buf, "pi_length": np.float32(self.pi_length),
             "lights": light_buf, "n_lights": np.int32(len(s.lights)), "ambient": s.ambient_color,
+            "world_map": self.world_buffers[0], "world_map_size": self.world_buffers[1],
             "footprint": footprint_buf,
             "bisection_steps": np.int32(s.bisection_steps),
             "volume_interface_steps": np.int32(s.bisection_steps if s.locate_volume_interfaces else 0),

@@ -172,3 +172,40 @@ def test_shadowed_world_light_averages_to_the_quadrature(renderer):
     mean, se = ours.mean(axis=0), ours.std(axis=0, ddof=1) / np.sqrt(len(ours))
     assert np.all(np.abs(mean - expected) <= 0.02 * expected + 3 * se)
     assert np.all(np.abs(mean - turned) > 0.1 * expected)
+
+
+def two_tone_environment(rows=64, columns=128):
+    """An Environment Texture: a dim blue sky above the horizon, a bright warm ground below."""
+    from kernels.environment import Environment
+    pixels = np.empty((rows, columns, 3), np.float32)
+    pixels[: rows // 2], pixels[rows // 2:] = (1.0, 0.7, 0.3), (0.2, 0.3, 0.5)
+    return Environment(pixels)
+
+
+def test_an_environment_texture_lights_volumes_through_the_phase_function(renderer):
+    """Unshadowed under a texture (ground below, sky above), an isotropic medium reads the
+    texture's mean over the sphere x albedo x opacity, pixel for pixel without noise; a
+    forward-scattering one (g = 0.6, the camera looking down) reads mostly the ground behind
+    it: its mean over seeds is the quadrature of HG(l.d, g) L(l) over the sphere within 3
+    standard errors, far from the mean."""
+    env = two_tone_environment()
+    ps = slab()
+    grid = renderer.prepare(ps)
+    albedo = MEDIUM.scattering / (MEDIUM.scattering + MEDIUM.absorption)
+    settings = world_settings(background=tuple(env.mean_radiance()), environment=env)
+    isotropic = replace(MEDIUM, anisotropy=0.0)
+    rgba = renderer.render(grid, ps, CAMERA, [isotropic], settings, 8, 8).rgba.astype(np.float64)
+    assert np.allclose(rgba[..., :3], env.mean_radiance() * albedo * rgba[..., 3:], rtol=2e-3, atol=1e-5)
+    seeds = 64
+    lit = np.array([(lambda px: (px[..., :3] / px[..., 3:]).mean((0, 1)))(
+        renderer.render(grid, ps, CAMERA, [MEDIUM], replace(settings, seed=s), 8, 8).rgba.astype(np.float64))
+        for s in range(seeds)]) / albedo
+    got, se = lit.mean(0), lit.std(0, ddof=1) / np.sqrt(seeds)
+    mu = (np.arange(20000) + 0.5) / 20000 * 2 - 1                  # cos(l, travel), travel -z
+    weight = 2 * np.pi * henyey_greenstein(mu, MEDIUM.anisotropy) * (2 / 20000)
+    below = weight[mu > 0].sum()                                     # toward the ground
+    want = below * np.array([1.0, 0.7, 0.3]) + (1 - below) * np.array([0.2, 0.3, 0.5])
+    print(f"forward scattering {got} +- {se}, quadrature {want}, the texture's mean {env.mean_radiance()}")
+    assert abs(weight.sum() - 1) < 1e-3
+    assert np.all(np.abs(got - want) < 3 * se + 1e-4)
+    assert np.all(np.abs(got - env.mean_radiance()) > 10 * se)

@@ -746,6 +746,28 @@ inline float3 about_axis(float3 axis, float cos_t, float sin_t, float phi)
     return cos_t * axis + sin_t * (cos(phi) * t + sin(phi) * cross(axis, t));
 }
 
+/* The world's radiance toward world direction d: its Environment Texture's (world_map: the
+ * rotation's rows, then the pixels x strength, rows bottom first; kernels/environment.py
+ * world_map), looked up as Environment.radiance does (Linear interpolation, the columns
+ * periodic, the rows clamped), or without one (world_map_size.x 0) the uniform `uniform`. */
+inline float3 world_radiance(global const float4 *world_map, int2 world_map_size, float3 uniform, float3 d)
+{
+    int w = world_map_size.x, h = world_map_size.y;
+    if (w <= 0) return uniform;
+    float3 r = (float3)(dot(world_map[0].xyz, d), dot(world_map[1].xyz, d), dot(world_map[2].xyz, d));
+    float u = 0.5f - atan2(r.y, r.x) / (2.0f * PI_F);
+    float v = 1.0f - acos(clamp(r.z / fmax(length(r), 1e-30f), -1.0f, 1.0f)) / PI_F;
+    float x = u * (float)w - 0.5f, y = clamp(v * (float)h - 0.5f, 0.0f, (float)(h - 1));
+    float x0 = floor(x), y0 = floor(y);
+    int c0 = (int)x0 % w;
+    if (c0 < 0) c0 += w;
+    int c1 = (c0 + 1) % w, r0 = (int)y0, r1 = min(r0 + 1, h - 1);
+    global const float4 *px = world_map + 3;
+    float3 bottom = mix(px[r0 * w + c0].xyz, px[r0 * w + c1].xyz, x - x0);
+    float3 top = mix(px[r1 * w + c0].xyz, px[r1 * w + c1].xyz, x - x0);
+    return mix(bottom, top, y - y0);
+}
+
 /* The direction of a shadow ray from p toward light i and its length (`distance`: light_at's
  * on entry): toward a point of the lamp that u picks, so the passes average the share of the
  * lamp p sees: soft shadows. A Sun's direction is uniform in the cone of its Angle, a Point's
@@ -817,6 +839,8 @@ typedef struct {
     uint accesses;
     uint pixel, pass_index, seed;
     float3 world;                     /* the world's radiance on volumes (in_scattering); 0: none */
+    global const float4 *world_map;   /* its Environment Texture (world_radiance); size.x 0: none */
+    int2 world_map_size;
 #if SCENE_MESHES
     MeshShadows meshes;               /* meshes.active 0: shadow rays ignore the meshes */
 #endif
@@ -947,26 +971,31 @@ inline float3 in_scattering(PARTICLE_ARGS, global const float4 *materials, globa
     }
     float world = lit->world.x + lit->world.y + lit->world.z;
     if (world > 0.0f) {
-        /* the world, a uniform radiance from every direction: the phase function integrates
-         * to 1 over them, so unshadowed it adds kappa_s L_world; shadowed, one shadow ray
-         * toward a direction drawn with the phase function's density (whose weight is then 1)
-         * estimates kappa_s L_world times the phase-weighted mean of the transmittance out of
-         * the particles' box, blocked by the meshes as a lamp's ray is. That ray, toward every
-         * side, crosses more of the data than a lamp's: where the world is a small share of the
-         * unshadowed light (a dim world beside a bright lamp) it is cast with probability
-         * share / WORLD_RAY_FULL_SHARE (Russian roulette, weighted by its inverse: unbiased) */
+        /* the world, lit->world its mean radiance over the sphere: the phase function
+         * integrates to 1 over the directions, so unshadowed a uniform world adds kappa_s
+         * L_world, and so does an Environment Texture for an isotropic phase (g = 0). Else one
+         * direction drawn with the phase function's density (whose weight is then 1) looks the
+         * texture up, and shadowed its shadow ray estimates the phase-weighted mean of
+         * radiance x transmittance out of the particles' box, blocked by the meshes as a
+         * lamp's ray is. That ray, toward every side, crosses more of the data than a lamp's:
+         * where the world is a small share of the unshadowed light (a dim world beside a bright
+         * lamp) it is cast with probability share / WORLD_RAY_FULL_SHARE (Russian roulette,
+         * weighted by its inverse: unbiased) */
         float visibility = 1.0f;
-        if (lit->shadows) {
-            float cast = fmin(world / (world + lamps) / WORLD_RAY_FULL_SHARE, 1.0f);
+        float3 radiance = lit->world;
+        if (lit->shadows || (lit->world_map_size.x > 0 && fabs(g) >= 1e-3f)) {
+            float cast = lit->shadows ? fmin(world / (world + lamps) / WORLD_RAY_FULL_SHARE, 1.0f) : 1.0f;
             uint stream = world_streams(primary->sample_index);
             if (cast < 1.0f && rng_uniform(rng_key(lit->pixel, lit->pass_index, lit->seed), stream + 3u) >= cast)
                 return total;
             float2 u = shuffled_sobol(lit->pixel, lit->pass_index, lit->seed, stream, stream + 1u, stream + 2u);
             float3 l = henyey_greenstein_direction(view, g, u);
-            visibility = shadow_transmittance(PARTICLE_PASS, materials, tf, box_lo, box_hi, m0, m1, m2, primary,
-                                              lit->factor, lit, x, l, INFINITY, (uint)MAX_LIGHTS + 1u) / cast;
+            if (lit->shadows)
+                visibility = shadow_transmittance(PARTICLE_PASS, materials, tf, box_lo, box_hi, m0, m1, m2, primary,
+                                                  lit->factor, lit, x, l, INFINITY, (uint)MAX_LIGHTS + 1u) / cast;
+            radiance = world_radiance(lit->world_map, lit->world_map_size, lit->world, l);
         }
-        total += lit->world * (s->scatter * visibility);
+        total += radiance * (s->scatter * visibility);
     }
     return total;
 }
@@ -1202,6 +1231,92 @@ inline MeshHit mesh_primary_hit(MESH_SCENE_ARGS, float3 o, float3 d, float2 rang
     return h;
 }
 
+/* GGX's half vector about the unit normal n drawn with density D(h) (n.h) over the sphere */
+inline float3 ggx_half_vector(float3 n, float alpha2, float2 u)
+{
+    float c2 = (1.0f - u.x) / (1.0f + (alpha2 - 1.0f) * u.x);
+    return about_axis(n, sqrt(c2), sqrt(fmax(1.0f - c2, 0.0f)), 2.0f * PI_F * u.y);
+}
+
+/* The world's light that mesh surface s (shading normal n, geometric ng facing the viewer,
+ * world point `origin` just off it, local point x) reflects toward `view`: reflectance x
+ * `mean` (the uniform world's or the Environment Texture's mean: exact, without noise, where
+ * nothing blocks the world) plus, for one direction l per pass, f cos (L(l) V(l) - mean) /
+ * pdf(l). Its mean is the rest of the integral of f cos L V, what blocks the world (the meshes,
+ * the particles with Shadows) and how the texture differs from its mean (a control variate:
+ * only those add noise). l comes from the diffuse's cosine lobe or GGX's (D(h) (n.h)), picked
+ * by their shares of the reflectance; pdf is the mixture's (one-sample MIS). A mirror's lobe
+ * (alpha^2 at most MESH_SINGULAR_ALPHA2, which mesh_lamp_radiance leaves out) reflects the
+ * mirror direction with the reflectance's specular part. The shadows' particle accesses go
+ * to lit->accesses. */
+inline float3 mesh_world_light(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
+                               float4 box_lo, float4 box_hi, float4 m0, float4 m1, float4 m2,
+                               MESH_SCENE_ARGS, global const float4 *world_map, int2 world_map_size,
+                               const Sampler *primary, Lighting *lit, const MeshSurface *s, float3 n,
+                               float3 ng, float3 view, float3 origin, float3 x, float3 mean, uint key)
+{
+    float3 c = s->reflectance * mean;
+    float3 diffuse = ((1.0f - s->metallic) * s->diffuse) * s->base;
+    float3 specular = fmax(s->reflectance - diffuse, (float3)(0.0f));
+    float d_share = diffuse.x + diffuse.y + diffuse.z, s_share = specular.x + specular.y + specular.z;
+    int mirror = s->alpha2 <= MESH_SINGULAR_ALPHA2;
+    float q = 0.0f;                                   /* the probability of GGX's lobe */
+    if (!mirror && s_share > 0.0f)
+        q = d_share > 0.0f ? clamp(s_share / (s_share + d_share), 0.1f, 0.9f) : 1.0f;
+    uint stream = hash_u32(RNG_STREAM_MESH_WORLD) & ~3u;
+    float2 u = shuffled_sobol(lit->pixel, lit->pass_index, lit->seed, stream, stream + 1u, stream + 2u);
+    float3 dirs[2];
+    float3 weights[2];
+    int n_dirs = 0;
+    if (d_share > 0.0f || q > 0.0f) {
+        float3 l;
+        if (rng_uniform(key, RNG_STREAM_MESH_WORLD + 3u) < q) {
+            float3 h = ggx_half_vector(n, s->alpha2, u);
+            l = 2.0f * dot(view, h) * h - view;
+        } else {
+            l = about_axis(n, sqrt(u.x), sqrt(1.0f - u.x), 2.0f * PI_F * u.y);
+        }
+        float nl = dot(n, l);
+        if (nl > 0.0f) {
+            float pdf = (1.0f - q) * nl / PI_F;
+            if (q > 0.0f) {
+                float3 h = normalize(view + l);
+                float nh = dot(n, h), vh = dot(view, h);
+                float t = 1.0f + (s->alpha2 - 1.0f) * nh * nh;
+                if (nh > 0.0f && vh > 0.0f) pdf += q * s->alpha2 / (PI_F * t * t) * nh / (4.0f * vh);
+            }
+            if (pdf > 0.0f) {
+                dirs[n_dirs] = l;
+                weights[n_dirs++] = mesh_lamp_radiance(s, n, view, l, (float3)(1.0f), 0.0f, 1.0f) / pdf;
+            }
+        }
+    }
+    if (mirror && s_share > 0.0f) {
+        dirs[n_dirs] = 2.0f * dot(view, n) * n - view;
+        weights[n_dirs++] = specular;
+    }
+    for (int k = 0; k < n_dirs; ++k) {
+        float3 l = dirs[k];
+        float3 seen = (float3)(0.0f);                /* L V: below the surface, nothing */
+        if (dot(ng, l) > 0.0f && !mesh_occluded_alpha(MESH_SCENE_PASS, origin, l, 0.0f, INFINITY,
+                                                      hash_u32(key ^ (0x2c1b3c6dU * (uint)(k + 1))))) {
+            float visible = 1.0f;
+            if (lit->shadows) {
+                float3 dl = (float3)(dot(m0.xyz, l), dot(m1.xyz, l), dot(m2.xyz, l));
+                float2 tb = ray_box(x, dl, box_lo.xyz, box_hi.xyz);
+                float start = fmax(tb.x, 0.0f);
+                if (tb.y > start)
+                    visible = shadow_transmittance(PARTICLE_PASS, materials, tf, box_lo, box_hi, m0, m1, m2, primary,
+                                                   1.0f, lit, x + start * dl, l, tb.y - start,
+                                                   (uint)(MAX_LIGHTS + 301 + k));
+            }
+            seen = world_radiance(world_map, world_map_size, mean, l) * visible;
+        }
+        c += weights[k] * (seen - mean);
+    }
+    return c;
+}
+
 /* The opaque surface where the camera ray stopped (MeshHit, world ray ow + t dw) behind what
  * the ray gathered in front of it: its reflectance toward the viewer x ambient + emission +
  * each lamp's light through the diffuse and the GGX lobes (cl/mesh.cl mesh_lamp_radiance),
@@ -1210,7 +1325,8 @@ inline MeshHit mesh_primary_hit(MESH_SCENE_ARGS, float3 o, float3 d, float2 rang
  * particle surface). A holdout surface adds nothing and keeps the transmittance: the pixel's
  * alpha is the opacity in front of it. Returns the shadow rays' particle accesses. */
 inline uint shade_mesh_hit(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
-                           global const float4 *lights, int n_lights, float3 ambient, float4 box_lo,
+                           global const float4 *lights, int n_lights, float3 ambient,
+                           global const float4 *world_map, int2 world_map_size, float4 box_lo,
                            float4 box_hi, CAMERA_ARGS, MESH_SCENE_ARGS, const Sampler *primary,
                            int4 lighting, float step_local, uint key, uint3 ld, MeshHit hit, float3 ow,
                            float3 dw, RayState *r)
@@ -1229,7 +1345,10 @@ inline uint shade_mesh_hit(PARTICLE_ARGS, global const float4 *materials, global
     /* off the surface by more than the rounding of p, toward the side that is lit */
     float3 origin = p + (1e-5f * (fmax(fmax(fabs(p.x), fabs(p.y)), fabs(p.z)) + hit.t) + 1e-30f) * ng;
     float3 x = (float3)(dot(m0.xyz, origin) + m0.w, dot(m1.xyz, origin) + m1.w, dot(m2.xyz, origin) + m2.w);
-    float3 c = surface.reflectance * ambient + eh.xyz;
+    float3 c = eh.xyz;
+    if (ambient.x + ambient.y + ambient.z > 0.0f || world_map_size.x > 0)
+        c += mesh_world_light(PARTICLE_PASS, materials, tf, box_lo, box_hi, m0, m1, m2, MESH_SCENE_PASS, world_map,
+                              world_map_size, primary, &lit, &surface, n, ng, view, origin, x, ambient, key);
     for (int i = 0; i < n_lights; ++i) {
         float3 e;
         float distance;
@@ -1353,7 +1472,7 @@ inline Sampler pixel_sampler(float4 sampling, int px, int py, int full_w, uint p
 kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS,
                         global const float4 *materials, global const float4 *tf, global const float4 *pi,
                         float pi_length, global const float4 *lights, int n_lights, float4 ambient,
-                        global const float4 *footprint, int bisection_steps, int volume_interface_steps, int4 lighting, float step_local,
+                        global const float4 *world_map, int2 world_map_size, global const float4 *footprint, int bisection_steps, int volume_interface_steps, int4 lighting, float step_local,
                         int interior_step, int coarse, uint seed, uint pass_index,
                         float min_transmittance, float4 sampling, int4 region, int2 full_size,
                         global const uint *pixel_list, int n_listed, int list_passes, int pixel_group,
@@ -1440,7 +1559,7 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
         float t_prev = box_entry ? t.x + (jitter - (float)coarse) * dt : t.x;
         Lighting lit = { lighting.x, lighting.y, step_local * (lighting.z / 1000.0f),
                          lighting.w / 1000000.0f, rng_uniform(key, RNG_STREAM_LIGHT), 0u, pixel, pass_index,
-                         seed, ambient.xyz * ambient.w };
+                         seed, ambient.xyz * ambient.w, world_map, world_map_size };
 #if SCENE_MESHES
         lit.meshes = mesh_shadows(MESH_SCENE_PASS, m0, m1, m2);
 #endif
@@ -1577,7 +1696,8 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
     }
 #if SCENE_MESHES
     if (hit.j >= 0 && ray.transmittance >= min_transmittance)
-        lit_accesses += shade_mesh_hit(PARTICLE_PASS, materials, tf, lights, n_lights, ambient.xyz, box_lo, box_hi,
+        lit_accesses += shade_mesh_hit(PARTICLE_PASS, materials, tf, lights, n_lights, ambient.xyz, world_map,
+                                       world_map_size, box_lo, box_hi,
                                        CAMERA_PASS, MESH_SCENE_PASS, &smp, lighting, step_local, key,
                                        (uint3)(pixel, pass_index, seed), hit, ow, dw,
                                        &ray);

@@ -601,8 +601,10 @@ def test_a_lamps_size_softens_the_cubes_shadow_as_in_cycles(stage, scene, tmp_pa
 
 def grey_world_only(scene, stage):
     """No sun, a world of grey 0.25 (its colour and its Background node, which Cycles uses),
-    Cycles at 64 samples: the world alone lights the meshes."""
+    Cycles at 64 samples: the world alone lights the meshes. No particle shadows: the slab,
+    whose vertices Cycles does not draw, would shade the sky of the plane beside it."""
     stage["sun"].data.energy = 0.0
+    scene.sph.use_shadows = False
     world = scene.world
     world.color = (0.25, 0.25, 0.25)
     if world.node_tree is not None:
@@ -611,13 +613,17 @@ def grey_world_only(scene, stage):
 
 
 def test_the_world_lights_an_open_plane_as_in_cycles(stage, scene, tmp_path):
-    """A grey world and no sun: a plane that sees only sky reads albedo x the world's radiance,
+    """A grey world and no sun: a plane that sees sky but for a cube far off reads albedo x the world's radiance,
     in the engine (its ambient term) and in Cycles (the sky's light over the hemisphere)."""
     grey_world_only(scene, stage)
     ortho_camera(scene, (8.0, 5.0, PLANE_Z), (0.0, 0.0, -1.0), 0.5)       # far from the cube and the slab
     cycles = render(scene, tmp_path, "cycles", "CYCLES")["Combined"][..., 0].mean()
     ours = render(scene, tmp_path, "ours")["Combined"][..., 0]
-    np.testing.assert_allclose(ours, 0.8 * 0.25, rtol=1e-4)
+    # the world's light is exact where its sampled direction meets nothing (the control
+    # variate, render.cl mesh_world_light): every pixel but the few whose direction met the cube
+    # six units off, near the horizon (measured 1 of 1728)
+    exact = np.isclose(ours, 0.8 * 0.25, rtol=1e-4)
+    assert exact.mean() > 0.99, exact.mean()
     assert abs(ours.mean() / cycles - 1) < 0.03, cycles
 
 
