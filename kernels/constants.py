@@ -103,6 +103,8 @@ RNG_STREAM_WORLD_POINT = 0x7FFFFB00
 # a mesh point's sampled direction toward the world (render.cl mesh_world_light): + 0 the lobe
 # it is drawn from, + 1 and + 2 the direction, + 3 the Alpha of what may block it
 RNG_STREAM_MESH_WORLD = 0x7FFFFA00
+# a particle surface's sampled direction toward an Environment Texture (render.cl composite_surface)
+RNG_STREAM_SURFACE_WORLD = 0x7FFFF900
 
 # The device's copy of an Environment Texture for lighting (kernels/environment.py world_map):
 # averaged down to at most this many columns (32 MB of float4 at 2048 x 1024, 0.18 degrees a
@@ -257,6 +259,7 @@ CL_CONSTANTS = {
     "RNG_STREAM_LAMP_POINT": f"{RNG_STREAM_LAMP_POINT}u",
     "RNG_STREAM_WORLD_POINT": f"{RNG_STREAM_WORLD_POINT}u",
     "RNG_STREAM_MESH_WORLD": f"{RNG_STREAM_MESH_WORLD}u",
+    "RNG_STREAM_SURFACE_WORLD": f"{RNG_STREAM_SURFACE_WORLD}u",
     "LD_ROTATION_PASS": f"{LD_ROTATION_PASS}u",
     "LD_ALPHA_STEP": f"{LD_ALPHA_STEP}u",
     "CELL_NEAR": CELL_NEAR,

@@ -431,6 +431,9 @@ def render_reference(particles: ParticleSet, camera: Camera, materials: list[Pha
             any(m.anisotropy != 0.0 and m.scattering > 0.0 for m in materials):
         raise ValueError("the reference lights volumes by an Environment Texture's mean, which is its light "
                          "only on isotropic phases (g = 0): the device samples its directions, compare averages")
+    if settings.environment is not None and any(m.surface_opacity > 0 for m in materials):
+        raise ValueError("the reference lights surfaces by an Environment Texture's mean; the device by its "
+                         "directions (sampled): compare averages")
     if settings.environment is not None and not settings.transparent:
         raise ValueError("the reference composites over the background colour: compare an environment's "
                          "backdrop with kernels.renderer.environment_backdrop")

@@ -209,3 +209,22 @@ def test_an_environment_texture_lights_volumes_through_the_phase_function(render
     assert abs(weight.sum() - 1) < 1e-3
     assert np.all(np.abs(got - want) < 3 * se + 1e-4)
     assert np.all(np.abs(got - env.mean_radiance()) > 10 * se)
+
+
+def test_an_environment_texture_lights_particle_surfaces_from_their_side(renderer):
+    """An opaque particle surface under the texture: the slab's top (its normal up) reads its
+    diffuse colour x the sky above it, where the texture's mean lit it before; seen from below,
+    its underside reads the ground."""
+    env = two_tone_environment()
+    ps = slab()
+    grid = renderer.prepare(ps)
+    surface = PhaseMaterial(emission=0.0, absorption=1e-5, surface_opacity=1.0, surface_color=(0.8, 0.6, 0.4))
+    settings = world_settings(background=tuple(env.mean_radiance()), environment=env, single_scattering=False)
+    below = Camera.look_at((0.05, 0.03, -3.0), (0.05, 0.03, 0.0), up=(0, 1, 0), orthographic=True,
+                           ortho_scale=0.4, clip_start=0.1, clip_end=10.0)
+    for camera, side in ((CAMERA, (0.2, 0.3, 0.5)), (below, (1.0, 0.7, 0.3))):
+        rgba = renderer.render(grid, ps, camera, [surface], settings, 8, 8).rgba.astype(np.float64)
+        middle = rgba[2:6, 2:6]
+        assert np.all(middle[..., 3] > 0.999)
+        np.testing.assert_allclose(middle[..., :3].reshape(-1, 3), np.tile(np.multiply((0.8, 0.6, 0.4), side), (16, 1)),
+                                   rtol=1e-3)

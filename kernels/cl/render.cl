@@ -1175,6 +1175,15 @@ inline float composite_surface(PARTICLE_ARGS, global const float4 *materials, gl
     if (len_n <= 0.0f) return 0.0f;
     n /= len_n;
     float3 c = diffuse * ambient;
+    if (lit->world_map_size.x > 0) {
+        /* under an Environment Texture, its light from one direction of the cosine lobe about
+         * the normal a pass (its mean over passes the irradiance / pi; the particles and meshes
+         * do not block it, as they do not block a uniform world here) */
+        uint stream = hash_u32(RNG_STREAM_SURFACE_WORLD) & ~3u;
+        float2 u = shuffled_sobol(lit->pixel, lit->pass_index, lit->seed, stream, stream + 1u, stream + 2u);
+        float3 l = about_axis(n, sqrt(u.x), sqrt(1.0f - u.x), 2.0f * PI_F * u.y);
+        c = diffuse * world_radiance(lit->world_map, lit->world_map_size, ambient, l);
+    }
     for (int i = 0; i < n_lights; ++i) {
         float3 e;
         float distance;
