@@ -173,6 +173,13 @@ class SPH_PG_render_settings(bpy.types.PropertyGroup):
                     "With Shadows each volume sample casts a shadow ray toward the world (fewer where "
                     "the world is a small share of the light): a world as bright as the lamps can make "
                     "a frame 2-3x dearer")
+    use_world_sampling: BoolProperty(
+        name="World Sampling", default=True,
+        description="The world lights meshes and particle surfaces by direction, as in Cycles: blocked "
+                    "by meshes (and particles, with Shadows), an Environment Texture's bright side "
+                    "brighter, glossy meshes reflecting it; one sampled direction a pass, so noisy "
+                    "where much of the sky is blocked. Off: its mean from every side, unblocked, "
+                    "without noise")
     use_shadows: BoolProperty(
         name="Shadows", default=False,
         description="Volumetric shadows: light is attenuated by the particles between it and each "

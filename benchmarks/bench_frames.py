@@ -2,7 +2,7 @@
 
     .venv313/bin/python benchmarks/bench_frames.py [--sizes 1000000 5000000 10000000]
         [--resolution 512 512] [--seeds 3] [--presets FAST QUALITY REFERENCE] [--look MATERIALS]
-        [--file PATH [PATH ...]] [--samples N] [--motion-blur SHUTTER] [--world GREY] [--scattering]
+        [--file PATH [PATH ...]] [--samples N] [--motion-blur SHUTTER] [--world GREY [--world-mean]] [--scattering]
 
 For each size: the demo (`bpy.ops.sph.add_demo_dataset`, its own camera, sun and looks), one
 pass, transparent film, the add-on enabled as tests/blender/conftest.py does it. After one
@@ -144,6 +144,7 @@ def setup_scene(bpy, source, look: str, width: int, height: int, args=None):
             if bg is not None:
                 bg.inputs["Color"].default_value = (args.world,) * 3 + (1.0,)
                 bg.inputs["Strength"].default_value = 1.0
+        sc.sph.use_world_sampling = not args.world_mean
     return sc, sum(len(o.data.vertices) for o in sc.objects if o.type == "MESH" and o.sph.is_particles)
 
 
@@ -195,7 +196,8 @@ def median(rows, key):
 def report(rows_by_size, args, load_before, load_after, at_commit):
     extras = "".join([f", motion blur shutter {args.motion_blur:g}" if args.motion_blur > 0 else "",
                       ", single scattering and shadows" if args.scattering else "",
-                      f", world {args.world:g}" if args.world is not None else ""])
+                      f", world {args.world:g}" if args.world is not None else "",
+                      " (its mean: World Sampling off)" if args.world is not None and args.world_mean else ""])
     lines = [f"commit {at_commit}, {args.resolution[0]}x{args.resolution[1]}, {args.samples} pass"
              f"{'es' if args.samples > 1 else ''}, transparent film{extras}, "
              f"look {args.look}, grid {'kept' if args.keep_grid else 'built every frame'}, "
@@ -235,6 +237,8 @@ def main():
                     help="Render > Motion Blur with this shutter (frames; 0: off); a grid per pass")
     ap.add_argument("--world", type=float, default=None, metavar="GREY",
                     help="a world of this grey (with --scattering it lights the volumes)")
+    ap.add_argument("--world-mean", action="store_true",
+                    help="with --world: SPH Lighting › World Sampling off (its mean, unblocked)")
     ap.add_argument("--scattering", action="store_true",
                     help="Single Scattering and Shadows on, each phase scattering as much as it absorbs")
     ap.add_argument("--keep-grid", action="store_true",

@@ -204,9 +204,9 @@ class Renderer:
         return self._no_meshes
 
     def world_map(self, environment) -> tuple:
-        """render_pass's world_map and world_map_size for ``environment`` (an Environment or
-        None: a placeholder and (0, 0)), the last one kept on the device: a viewport redraw or
-        the next frame under the same texture uploads nothing."""
+        """render_pass's world_map and its (width, height), world_shape's first two, for
+        ``environment`` (an Environment or None: a placeholder and (0, 0)), the last one kept on
+        the device: a viewport redraw or the next frame under the same texture uploads nothing."""
         import pyopencl as cl
         key = None if environment is None else (id(environment.pixels), float(environment.strength),
                                                  np.asarray(environment.rotation, np.float64).tobytes())
@@ -733,7 +733,8 @@ class ProgressiveRender:
             **self.grid.particle_values(), "box_lo": self.grid.box_lo, "box_hi": self.grid.box_hi, **self.cam_values,
             "materials": table, "tf": tf_buf, "pi": pi_buf, "pi_length": np.float32(self.pi_length),
             "lights": light_buf, "n_lights": np.int32(len(s.lights)), "ambient": s.ambient_color,
-            "world_map": self.world_buffers[0], "world_map_size": self.world_buffers[1],
+            "world_map": self.world_buffers[0],
+            "world_shape": np.array([*self.world_buffers[1], int(s.world_sampling), 0], np.int32),
             "footprint": footprint_buf,
             "bisection_steps": np.int32(s.bisection_steps),
             "volume_interface_steps": np.int32(s.bisection_steps if s.locate_volume_interfaces else 0),

@@ -980,6 +980,8 @@ class RenderSettings:
     free_surface_level: float = 0.5  # free surface = this fraction of the rest density (0: kernel edge)
     single_scattering: bool = False  # in-scattering of the lights by each phase's scattering (eq. 1)
     world_volume_light: bool = True  # with single scattering, the ambient (world) lights the volumes too
+    world_sampling: bool = True      # the world lights meshes and surfaces by sampled directions (blocked,
+                                     # an environment's own); False: its mean from every side, unblocked
     shadows: bool = False            # volumetric shadows: secondary rays toward each light
     shadow_step: float = 2.0         # shadow-ray step, in primary steps
     shadow_sampling_factor: float = 0.1   # p x this on shadow rays from volumes (section 4.3)

@@ -92,6 +92,7 @@ class RENDER_PT_sph_lighting(SPHPanel, bpy.types.Panel):
         sub = col.column()
         sub.active = s.use_single_scattering
         sub.prop(s, "use_world_volume_light")
+        col.prop(s, "use_world_sampling")
         col.prop(s, "use_shadows")
         sub = col.column()
         sub.active = s.use_shadows

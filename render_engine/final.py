@@ -74,7 +74,7 @@ def render_settings(scene) -> RenderSettings:
                           transparent=scene.render.film_transparent, filter_width=scene.render.filter_size,
                           ambient=None, bisection_steps=s.bisection_steps,   # ambient: the world colour
                           single_scattering=s.use_single_scattering, shadows=s.use_shadows,
-                          world_volume_light=s.use_world_volume_light,
+                          world_volume_light=s.use_world_volume_light, world_sampling=s.use_world_sampling,
                           use_adaptive_sampling=s.use_adaptive_sampling, adaptive_threshold=s.adaptive_threshold,
                           adaptive_min_samples=s.adaptive_min_samples, time_limit=s.time_limit,
                           detail_samples=s.detail_samples, detail_tolerance=s.detail_tolerance, **sampling)

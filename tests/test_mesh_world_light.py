@@ -110,6 +110,10 @@ def test_a_black_wall_leaves_the_floor_its_view_factor_of_the_sky(renderer, far_
     print(f"floor {got:.5f} +- {se:.5f}, view factor {want:.5f}, unblocked {ALBEDO * world:.5f}")
     assert abs(got - want) < 3 * se + 1e-4
     assert se < 0.02 * want
+    # World Sampling off: the mean from every side, unblocked and without noise
+    plain = render(renderer, far_blob, looking_along([0, 0, -1], (-d, 0, 0)), meshes, 1, ambient=(world,) * 3,
+                   world_sampling=False)
+    np.testing.assert_allclose(plain[..., 0], ALBEDO * world, rtol=1e-5)
 
 
 def seed_mean(renderer, scene, camera, meshes, seeds, **kw):

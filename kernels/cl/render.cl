@@ -748,11 +748,13 @@ inline float3 about_axis(float3 axis, float cos_t, float sin_t, float phi)
 
 /* The world's radiance toward world direction d: its Environment Texture's (world_map: the
  * rotation's rows, then the pixels x strength, rows bottom first; kernels/environment.py
- * world_map), looked up as Environment.radiance does (Linear interpolation, the columns
- * periodic, the rows clamped), or without one (world_map_size.x 0) the uniform `uniform`. */
-inline float3 world_radiance(global const float4 *world_map, int2 world_map_size, float3 uniform, float3 d)
+ * world_map; world_shape: its width and height, and whether the world's light is sampled by
+ * direction, RenderSettings.world_sampling), looked up as Environment.radiance does (Linear
+ * interpolation, the columns periodic, the rows clamped), or without one (world_shape.x 0)
+ * the uniform `uniform`. */
+inline float3 world_radiance(global const float4 *world_map, int4 world_shape, float3 uniform, float3 d)
 {
-    int w = world_map_size.x, h = world_map_size.y;
+    int w = world_shape.x, h = world_shape.y;
     if (w <= 0) return uniform;
     float3 r = (float3)(dot(world_map[0].xyz, d), dot(world_map[1].xyz, d), dot(world_map[2].xyz, d));
     float u = 0.5f - atan2(r.y, r.x) / (2.0f * PI_F);
@@ -839,8 +841,8 @@ typedef struct {
     uint accesses;
     uint pixel, pass_index, seed;
     float3 world;                     /* the world's radiance on volumes (in_scattering); 0: none */
-    global const float4 *world_map;   /* its Environment Texture (world_radiance); size.x 0: none */
-    int2 world_map_size;
+    global const float4 *world_map;   /* its Environment Texture and whether the world is sampled */
+    int4 world_shape;                 /* (world_radiance) */
 #if SCENE_MESHES
     MeshShadows meshes;               /* meshes.active 0: shadow rays ignore the meshes */
 #endif
@@ -983,7 +985,7 @@ inline float3 in_scattering(PARTICLE_ARGS, global const float4 *materials, globa
          * weighted by its inverse: unbiased) */
         float visibility = 1.0f;
         float3 radiance = lit->world;
-        if (lit->shadows || (lit->world_map_size.x > 0 && fabs(g) >= 1e-3f)) {
+        if (lit->shadows || (lit->world_shape.x > 0 && lit->world_shape.z && fabs(g) >= 1e-3f)) {
             float cast = lit->shadows ? fmin(world / (world + lamps) / WORLD_RAY_FULL_SHARE, 1.0f) : 1.0f;
             uint stream = world_streams(primary->sample_index);
             if (cast < 1.0f && rng_uniform(rng_key(lit->pixel, lit->pass_index, lit->seed), stream + 3u) >= cast)
@@ -993,7 +995,7 @@ inline float3 in_scattering(PARTICLE_ARGS, global const float4 *materials, globa
             if (lit->shadows)
                 visibility = shadow_transmittance(PARTICLE_PASS, materials, tf, box_lo, box_hi, m0, m1, m2, primary,
                                                   lit->factor, lit, x, l, INFINITY, (uint)MAX_LIGHTS + 1u) / cast;
-            radiance = world_radiance(lit->world_map, lit->world_map_size, lit->world, l);
+            radiance = world_radiance(lit->world_map, lit->world_shape, lit->world, l);
         }
         total += radiance * (s->scatter * visibility);
     }
@@ -1175,14 +1177,14 @@ inline float composite_surface(PARTICLE_ARGS, global const float4 *materials, gl
     if (len_n <= 0.0f) return 0.0f;
     n /= len_n;
     float3 c = diffuse * ambient;
-    if (lit->world_map_size.x > 0) {
+    if (lit->world_shape.x > 0 && lit->world_shape.z) {
         /* under an Environment Texture, its light from one direction of the cosine lobe about
          * the normal a pass (its mean over passes the irradiance / pi; the particles and meshes
          * do not block it, as they do not block a uniform world here) */
         uint stream = hash_u32(RNG_STREAM_SURFACE_WORLD) & ~3u;
         float2 u = shuffled_sobol(lit->pixel, lit->pass_index, lit->seed, stream, stream + 1u, stream + 2u);
         float3 l = about_axis(n, sqrt(u.x), sqrt(1.0f - u.x), 2.0f * PI_F * u.y);
-        c = diffuse * world_radiance(lit->world_map, lit->world_map_size, ambient, l);
+        c = diffuse * world_radiance(lit->world_map, lit->world_shape, ambient, l);
     }
     for (int i = 0; i < n_lights; ++i) {
         float3 e;
@@ -1260,7 +1262,7 @@ inline float3 ggx_half_vector(float3 n, float alpha2, float2 u)
  * to lit->accesses. */
 inline float3 mesh_world_light(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
                                float4 box_lo, float4 box_hi, float4 m0, float4 m1, float4 m2,
-                               MESH_SCENE_ARGS, global const float4 *world_map, int2 world_map_size,
+                               MESH_SCENE_ARGS, global const float4 *world_map, int4 world_shape,
                                const Sampler *primary, Lighting *lit, const MeshSurface *s, float3 n,
                                float3 ng, float3 view, float3 origin, float3 x, float3 mean, uint key)
 {
@@ -1319,7 +1321,7 @@ inline float3 mesh_world_light(PARTICLE_ARGS, global const float4 *materials, gl
                                                    1.0f, lit, x + start * dl, l, tb.y - start,
                                                    (uint)(MAX_LIGHTS + 301 + k));
             }
-            seen = world_radiance(world_map, world_map_size, mean, l) * visible;
+            seen = world_radiance(world_map, world_shape, mean, l) * visible;
         }
         c += weights[k] * (seen - mean);
     }
@@ -1335,7 +1337,7 @@ inline float3 mesh_world_light(PARTICLE_ARGS, global const float4 *materials, gl
  * alpha is the opacity in front of it. Returns the shadow rays' particle accesses. */
 inline uint shade_mesh_hit(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
                            global const float4 *lights, int n_lights, float3 ambient,
-                           global const float4 *world_map, int2 world_map_size, float4 box_lo,
+                           global const float4 *world_map, int4 world_shape, float4 box_lo,
                            float4 box_hi, CAMERA_ARGS, MESH_SCENE_ARGS, const Sampler *primary,
                            int4 lighting, float step_local, uint key, uint3 ld, MeshHit hit, float3 ow,
                            float3 dw, RayState *r)
@@ -1355,9 +1357,11 @@ inline uint shade_mesh_hit(PARTICLE_ARGS, global const float4 *materials, global
     float3 origin = p + (1e-5f * (fmax(fmax(fabs(p.x), fabs(p.y)), fabs(p.z)) + hit.t) + 1e-30f) * ng;
     float3 x = (float3)(dot(m0.xyz, origin) + m0.w, dot(m1.xyz, origin) + m1.w, dot(m2.xyz, origin) + m2.w);
     float3 c = eh.xyz;
-    if (ambient.x + ambient.y + ambient.z > 0.0f || world_map_size.x > 0)
+    if (!world_shape.z)
+        c += surface.reflectance * ambient;           /* World Sampling off: the mean, unblocked */
+    else if (ambient.x + ambient.y + ambient.z > 0.0f || world_shape.x > 0)
         c += mesh_world_light(PARTICLE_PASS, materials, tf, box_lo, box_hi, m0, m1, m2, MESH_SCENE_PASS, world_map,
-                              world_map_size, primary, &lit, &surface, n, ng, view, origin, x, ambient, key);
+                              world_shape, primary, &lit, &surface, n, ng, view, origin, x, ambient, key);
     for (int i = 0; i < n_lights; ++i) {
         float3 e;
         float distance;
@@ -1481,7 +1485,7 @@ inline Sampler pixel_sampler(float4 sampling, int px, int py, int full_w, uint p
 kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS,
                         global const float4 *materials, global const float4 *tf, global const float4 *pi,
                         float pi_length, global const float4 *lights, int n_lights, float4 ambient,
-                        global const float4 *world_map, int2 world_map_size, global const float4 *footprint, int bisection_steps, int volume_interface_steps, int4 lighting, float step_local,
+                        global const float4 *world_map, int4 world_shape, global const float4 *footprint, int bisection_steps, int volume_interface_steps, int4 lighting, float step_local,
                         int interior_step, int coarse, uint seed, uint pass_index,
                         float min_transmittance, float4 sampling, int4 region, int2 full_size,
                         global const uint *pixel_list, int n_listed, int list_passes, int pixel_group,
@@ -1568,7 +1572,7 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
         float t_prev = box_entry ? t.x + (jitter - (float)coarse) * dt : t.x;
         Lighting lit = { lighting.x, lighting.y, step_local * (lighting.z / 1000.0f),
                          lighting.w / 1000000.0f, rng_uniform(key, RNG_STREAM_LIGHT), 0u, pixel, pass_index,
-                         seed, ambient.xyz * ambient.w, world_map, world_map_size };
+                         seed, ambient.xyz * ambient.w, world_map, world_shape };
 #if SCENE_MESHES
         lit.meshes = mesh_shadows(MESH_SCENE_PASS, m0, m1, m2);
 #endif
@@ -1706,7 +1710,7 @@ kernel void render_pass(PARTICLE_ARGS, float4 box_lo, float4 box_hi, CAMERA_ARGS
 #if SCENE_MESHES
     if (hit.j >= 0 && ray.transmittance >= min_transmittance)
         lit_accesses += shade_mesh_hit(PARTICLE_PASS, materials, tf, lights, n_lights, ambient.xyz, world_map,
-                                       world_map_size, box_lo, box_hi,
+                                       world_shape, box_lo, box_hi,
                                        CAMERA_PASS, MESH_SCENE_PASS, &smp, lighting, step_local, key,
                                        (uint3)(pixel, pass_index, seed), hit, ow, dw,
                                        &ray);

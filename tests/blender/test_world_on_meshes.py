@@ -40,6 +40,10 @@ def test_a_cube_shades_the_grey_world_on_the_plane_as_in_cycles(stage, scene, tm
     for core in (plane, cube):
         assert abs(o[core].mean() / c[core].mean() - 1) < 0.02
     assert rms_error(o, c) < 0.05 * c.mean()
+    # SPH Lighting › World Sampling off: the world's mean from every side, no contact shadow
+    scene.sph.use_world_sampling = False
+    plain = render(scene, tmp_path, "plain")["Combined"][..., 0]
+    np.testing.assert_allclose(plain[near], open_sky, rtol=1e-4)
 
 
 def test_an_environment_texture_lights_and_is_reflected_as_in_cycles(stage, scene, tmp_path):
