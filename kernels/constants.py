@@ -100,8 +100,8 @@ RNG_STREAM_LAMP_POINT = 0x7FFFFC00
 # the direction toward the world a volume sample's world-light shadow ray takes: streams
 # hashed from this and the evaluation (render.cl world_uniforms)
 RNG_STREAM_WORLD_POINT = 0x7FFFFB00
-# a mesh point's sampled direction toward the world (render.cl mesh_world_light): + 0 the lobe
-# it is drawn from, + 1 and + 2 the direction, + 3 the Alpha of what may block it
+# a mesh point's sampled direction toward the world (render.cl mesh_world_light): its
+# shuffled_sobol point from streams hashed from this, and (+ 3) the lobe it is drawn from
 RNG_STREAM_MESH_WORLD = 0x7FFFFA00
 # a particle surface's sampled direction toward an Environment Texture (render.cl composite_surface)
 RNG_STREAM_SURFACE_WORLD = 0x7FFFF900

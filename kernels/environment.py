@@ -44,7 +44,7 @@ class Environment:
         return self.strength * self.unit_mean
 
     def world_map(self, max_columns: int = WORLD_MAP_MAX_COLUMNS) -> tuple:
-        """render.cl's world_map and world_map_size: (3 + h w, 4) float32, the rotation's rows
+        """render.cl's world_map and world_shape's (width, height): (3 + h w, 4) float32, the rotation's rows
         then the pixels x strength (rows bottom first), averaged down to at most ``max_columns``
         columns (block_mean), and (w, h). render.cl world_radiance looks it up as ``radiance``
         does."""

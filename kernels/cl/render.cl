@@ -1329,7 +1329,8 @@ inline float3 mesh_world_light(PARTICLE_ARGS, global const float4 *materials, gl
 }
 
 /* The opaque surface where the camera ray stopped (MeshHit, world ray ow + t dw) behind what
- * the ray gathered in front of it: its reflectance toward the viewer x ambient + emission +
+ * the ray gathered in front of it: the world's light (mesh_world_light, or with World Sampling
+ * off its reflectance toward the viewer x the world's mean) + emission +
  * each lamp's light through the diffuse and the GGX lobes (cl/mesh.cl mesh_lamp_radiance),
  * blocked by meshes (a shadow ray from just off the surface)
  * and times the particles' transmittance toward the lamp (every particle read, as on a
