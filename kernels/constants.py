@@ -110,6 +110,15 @@ RNG_STREAM_SURFACE_WORLD = 0x7FFFF900
 # averaged down to at most this many columns (32 MB of float4 at 2048 x 1024, 0.18 degrees a
 # texel: a mirror reflects it as sharp as a 2K HDRI; the backdrop reads the full image)
 WORLD_MAP_MAX_COLUMNS = 2048
+# Its layout: WORLD_MAP_HEAD float4 rows (the map world -> texture, then texture -> world; row
+# 0's w the probability that a sampled direction is drawn from the texture's own distribution),
+# the texels (rgb, w: the row's cumulative distribution), then a float4 per row (its cumulative
+# distribution, its probability)
+WORLD_MAP_HEAD = 6
+# ... that probability, where the texture can be sampled (the Mapping only turns it): the rest
+# of a sampled direction's draws follow the surface's lobes or the phase function (a mixture:
+# a sun small in the texture lights from its few texels, a wide sky from the lobes)
+WORLD_TEXTURE_SHARE = 0.5
 
 # The passes' low-discrepancy values (render.cl filter_uniforms and step_jitter, mirrored in
 # kernels/scene.py): per-pixel shifts drawn from the key of this pass index (never a pass's
@@ -260,6 +269,7 @@ CL_CONSTANTS = {
     "RNG_STREAM_WORLD_POINT": f"{RNG_STREAM_WORLD_POINT}u",
     "RNG_STREAM_MESH_WORLD": f"{RNG_STREAM_MESH_WORLD}u",
     "RNG_STREAM_SURFACE_WORLD": f"{RNG_STREAM_SURFACE_WORLD}u",
+    "WORLD_MAP_HEAD": WORLD_MAP_HEAD,
     "LD_ROTATION_PASS": f"{LD_ROTATION_PASS}u",
     "LD_ALPHA_STEP": f"{LD_ALPHA_STEP}u",
     "CELL_NEAR": CELL_NEAR,

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .constants import WORLD_MAP_MAX_COLUMNS
+from .constants import WORLD_MAP_HEAD, WORLD_MAP_MAX_COLUMNS, WORLD_TEXTURE_SHARE
 
 
 @dataclass
@@ -24,6 +24,7 @@ class Environment:
     strength: float = 1.0
     rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
     unit_mean: np.ndarray | None = None     # the image's mean over the sphere, once computed
+    importance: bool = True                 # sampled directions drawn from its texels too (world_map)
 
     def __post_init__(self):
         px = np.asarray(self.pixels, np.float32)
@@ -44,17 +45,46 @@ class Environment:
         return self.strength * self.unit_mean
 
     def world_map(self, max_columns: int = WORLD_MAP_MAX_COLUMNS) -> tuple:
-        """render.cl's world_map and world_shape's (width, height): (3 + h w, 4) float32, the rotation's rows
-        then the pixels x strength (rows bottom first), averaged down to at most ``max_columns``
-        columns (block_mean), and (w, h). render.cl world_radiance looks it up as ``radiance``
-        does."""
+        """render.cl's world_map and world_shape's (width, height): (WORLD_MAP_HEAD + h w + h, 4)
+        float32 as constants.py lays it out, the pixels x strength (rows bottom first) averaged
+        down to at most ``max_columns`` columns (block_mean), and (w, h). render.cl
+        world_radiance looks it up as ``radiance`` does; world_direction draws directions with
+        a density proportional to the brightest mean radiance of each texel and its 8
+        neighbours x the sine of its polar angle (constant over the texel in texture
+        coordinates), world_density evaluates it. A
+        Mapping that scales (rotation not orthonormal), a black image or ``importance`` False
+        give the texture's share 0: directions follow the lobes alone."""
         pixels = self.pixels
         if pixels.shape[1] > max_columns:
             pixels = block_mean(pixels, -(-pixels.shape[1] // max_columns))
         h, w = pixels.shape[:2]
-        out = np.zeros((3 + h * w, 4), np.float32)
-        out[:3, :3] = self.rotation
-        out[3:, :3] = pixels.reshape(-1, 3) * np.float32(self.strength)
+        rotation = np.asarray(self.rotation, np.float64)
+        out = np.zeros((WORLD_MAP_HEAD + h * w + h, 4), np.float32)
+        out[:3, :3] = rotation
+        out[3:6, :3] = np.linalg.inv(rotation)
+        texels = pixels * np.float32(self.strength)
+        out[WORLD_MAP_HEAD:WORLD_MAP_HEAD + h * w, :3] = texels.reshape(-1, 3)
+        polar = np.pi * (1.0 - (np.arange(h) + 0.5) / h)
+        # each texel's brightest neighbour (the columns wrap, the rows clamp): the Linear lookup
+        # spreads a bright texel half a texel into its neighbours, whose own dim values would
+        # draw that spill seldom and weigh it high (fireflies beside a small sun)
+        luminance = np.maximum(texels, 0.0).mean(axis=2, dtype=np.float64)
+        padded = np.pad(luminance, ((1, 1), (0, 0)), mode="edge")
+        rowwise = np.maximum(np.maximum(padded[:-2], padded[1:-1]), padded[2:])
+        spread = np.maximum(np.maximum(np.roll(rowwise, 1, axis=1), rowwise), np.roll(rowwise, -1, axis=1))
+        weight = spread * np.sin(polar)[:, None]
+        rows = weight.sum(axis=1)
+        total = rows.sum()
+        within = np.cumsum(weight, axis=1)
+        flat = rows <= 0.0
+        within[flat] = np.arange(1, w + 1)[None, :]            # a black row: uniform, never drawn
+        out[WORLD_MAP_HEAD:WORLD_MAP_HEAD + h * w, 3] = (within / within[:, -1:]).reshape(-1)
+        if total > 0.0:
+            out[WORLD_MAP_HEAD + h * w:, 0] = np.cumsum(rows) / total
+            out[WORLD_MAP_HEAD + h * w:, 1] = rows / total
+            out[-1, 0] = 1.0
+        orthonormal = np.allclose(rotation @ rotation.T, np.eye(3), atol=1e-6)
+        out[0, 3] = WORLD_TEXTURE_SHARE if self.importance and total > 0.0 and orthonormal else 0.0
         return out, (w, h)
 
     def radiance(self, directions: np.ndarray) -> np.ndarray:

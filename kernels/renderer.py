@@ -209,7 +209,8 @@ class Renderer:
         the device: a viewport redraw or the next frame under the same texture uploads nothing."""
         import pyopencl as cl
         key = None if environment is None else (id(environment.pixels), float(environment.strength),
-                                                 np.asarray(environment.rotation, np.float64).tobytes())
+                                                 np.asarray(environment.rotation, np.float64).tobytes(),
+                                                 bool(environment.importance))
         kept = getattr(self, "_world_map", None)
         if kept is None or kept[0] != key:
             if environment is None:

@@ -124,15 +124,21 @@ def seed_mean(renderer, scene, camera, meshes, seeds, **kw):
 
 
 def test_a_floor_under_a_sky_reads_the_sky_not_the_texture_s_mean(renderer, far_blob):
-    """Every direction a floor facing up samples lies in the sky (SKY above the horizon,
-    GROUND below): each pass reads albedo x SKY, where the texture's mean (what lit it before)
-    is half that and half the ground; turned upside down by a Mapping it reads the ground."""
+    """A floor facing up under SKY above the horizon and GROUND below reads albedo x SKY,
+    where the texture's mean (what lit it before) is half that and half the ground: drawn
+    from its cosine lobe alone every direction lies in the sky (exact in every pass), with
+    the texture's share of the draws too in the mean over seeds (within 3 standard errors);
+    turned upside down by a Mapping it reads the ground."""
+    from dataclasses import replace
     meshes = meshes_of(renderer, [floor()], [MeshMaterial((ALBEDO,) * 3)])
     camera = looking_along([0, 0, -1])
-    up = render(renderer, far_blob, camera, meshes, 1, environment=sky_environment())
+    lobe_only = replace(sky_environment(), importance=False)
+    up = render(renderer, far_blob, camera, meshes, 1, environment=lobe_only)
     np.testing.assert_allclose(up[..., :3].reshape(-1, 3), np.tile(ALBEDO * SKY, (64, 1)), rtol=3e-3)
+    got, se = seed_mean(renderer, far_blob, camera, meshes, 64, environment=sky_environment())
+    assert np.all(np.abs(got - ALBEDO * SKY) < 3 * se + 1e-4), (got, se)
     flipped = np.diag([1.0, -1.0, -1.0])                  # 180 degrees about x
-    down = render(renderer, far_blob, camera, meshes, 1, environment=sky_environment(rotation=flipped))
+    down = render(renderer, far_blob, camera, meshes, 1, environment=replace(lobe_only, rotation=flipped))
     np.testing.assert_allclose(down[..., :3].reshape(-1, 3), np.tile(ALBEDO * GROUND, (64, 1)), rtol=3e-3)
 
 
@@ -240,3 +246,41 @@ def test_with_shadows_the_particles_shade_the_world_on_a_floor_beneath_them(rend
     assert lo - 3 * se[0] < through < hi + 3 * se[0]
     plain = render(renderer, slab, camera, meshes, 1, ambient=(world,) * 3)[..., 0].mean() / (1 - seen)
     assert abs(plain - ALBEDO * world) < 1e-3 * ALBEDO * world
+
+
+def small_sun_environment(rows=32, columns=64, sun_row=24, sun_column=40):
+    """A dim sky (0.1) with a 2 x 2 texel sun 400 times as bright, 34 degrees above the
+    horizon: most of the light in 0.2 % of the sphere."""
+    pixels = np.full((rows, columns, 3), 0.1, np.float32)
+    pixels[sun_row:sun_row + 2, sun_column:sun_column + 2] = (40.0, 36.0, 30.0)
+    return Environment(pixels)
+
+
+def hemisphere_quadrature(env, normal, k=1440):
+    """The cosine-weighted integral / pi of env.radiance over the hemisphere about ``normal``
+    (cell centres of a polar x azimuth grid)."""
+    polar = (np.arange(k // 4) + 0.5) * (np.pi / 2) / (k // 4)
+    azimuth = (np.arange(k) + 0.5) * 2 * np.pi / k
+    p, a = np.meshgrid(polar, azimuth, indexing="ij")
+    dirs = np.stack([np.sin(p) * np.cos(a), np.sin(p) * np.sin(a), np.cos(p)], -1).reshape(-1, 3)
+    weight = (np.sin(p) * np.cos(p) * (np.pi / 2) / (k // 4) * (2 * np.pi / k)).reshape(-1) / np.pi
+    assert np.allclose(normal, (0, 0, 1))
+    return (env.radiance(dirs) * weight[:, None]).sum(0)
+
+
+def test_a_small_sun_in_the_texture_is_found_by_its_own_distribution(renderer, far_blob):
+    """A diffuse floor under a small bright sun: the mean over seeds is the hemisphere's
+    quadrature within 3 standard errors with the texture's share of draws following its
+    texels, and with the lobe alone; the former's spread over seeds is well under half the
+    latter's (measured 0.30: the lobe seldom meets the sun)."""
+    from dataclasses import replace
+    env = small_sun_environment()
+    meshes = meshes_of(renderer, [floor()], [MeshMaterial((ALBEDO,) * 3)])
+    camera = looking_along([0, 0, -1])
+    want = ALBEDO * hemisphere_quadrature(env, (0, 0, 1))
+    sampled, se_sampled = seed_mean(renderer, far_blob, camera, meshes, 64, environment=env)
+    lobe, se_lobe = seed_mean(renderer, far_blob, camera, meshes, 64, environment=replace(env, importance=False))
+    print(f"floor {sampled} +- {se_sampled} (lobe alone {lobe} +- {se_lobe}), quadrature {want}")
+    assert np.all(np.abs(sampled - want) < 3 * se_sampled + 1e-4)
+    assert np.all(np.abs(lobe - want) < 3 * se_lobe + 1e-4)
+    assert np.all(se_sampled < 0.45 * se_lobe)

@@ -214,8 +214,10 @@ def test_an_environment_texture_lights_volumes_through_the_phase_function(render
 def test_an_environment_texture_lights_particle_surfaces_from_their_side(renderer):
     """An opaque particle surface under the texture: the slab's top (its normal up) reads its
     diffuse colour x the sky above it, where the texture's mean lit it before; seen from below,
-    its underside reads the ground."""
-    env = two_tone_environment()
+    its underside reads the ground. Its directions drawn from the cosine lobe alone, in every
+    pass (each lies on the normal's side); the texture's share drawn from its own distribution,
+    in the mean over seeds within 3 standard errors."""
+    env = replace(two_tone_environment(), importance=False)
     ps = slab()
     grid = renderer.prepare(ps)
     surface = PhaseMaterial(emission=0.0, absorption=1e-5, surface_opacity=1.0, surface_color=(0.8, 0.6, 0.4))
@@ -228,3 +230,9 @@ def test_an_environment_texture_lights_particle_surfaces_from_their_side(rendere
         assert np.all(middle[..., 3] > 0.999)
         np.testing.assert_allclose(middle[..., :3].reshape(-1, 3), np.tile(np.multiply((0.8, 0.6, 0.4), side), (16, 1)),
                                    rtol=1e-3)
+    sampled = replace(settings, environment=two_tone_environment())
+    per_seed = np.array([renderer.render(grid, ps, CAMERA, [surface], replace(sampled, seed=s), 8, 8).rgba[2:6, 2:6, :3]
+                         .mean((0, 1)) for s in range(64)])
+    got, se = per_seed.mean(0), per_seed.std(0, ddof=1) / 8.0
+    want = np.multiply((0.8, 0.6, 0.4), (0.2, 0.3, 0.5))
+    assert np.all(np.abs(got - want) < 3 * se + 1e-5), (got, se, want)

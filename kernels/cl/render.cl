@@ -764,10 +764,62 @@ inline float3 world_radiance(global const float4 *world_map, int4 world_shape, f
     int c0 = (int)x0 % w;
     if (c0 < 0) c0 += w;
     int c1 = (c0 + 1) % w, r0 = (int)y0, r1 = min(r0 + 1, h - 1);
-    global const float4 *px = world_map + 3;
+    global const float4 *px = world_map + WORLD_MAP_HEAD;
     float3 bottom = mix(px[r0 * w + c0].xyz, px[r0 * w + c1].xyz, x - x0);
     float3 top = mix(px[r1 * w + c0].xyz, px[r1 * w + c1].xyz, x - x0);
     return mix(bottom, top, y - y0);
+}
+
+/* The probability that a sampled direction is drawn from the texture (Environment.world_map:
+ * 0 without one, or where it cannot be sampled) */
+inline float world_texture_share(global const float4 *world_map, int4 world_shape)
+{
+    return world_shape.x > 0 ? world_map[0].w : 0.0f;
+}
+
+/* The first index of cumulative values c[0], c[stride], ... (n of them, the last 1) above u */
+inline int world_search(global const float *c, int n, int stride, float u)
+{
+    int lo = 0, hi = n - 1;
+    while (lo < hi) {
+        int mid = (lo + hi) / 2;
+        if (c[mid * stride] > u) hi = mid; else lo = mid + 1;
+    }
+    return lo;
+}
+
+/* The density over solid angle of world_direction at world direction d: its texel's
+ * probability x texels per unit texture area / (2 pi^2 sin polar) */
+inline float world_density(global const float4 *world_map, int4 world_shape, float3 d)
+{
+    int w = world_shape.x, h = world_shape.y;
+    global const float4 *px = world_map + WORLD_MAP_HEAD, *rows = px + w * h;
+    float3 r = (float3)(dot(world_map[0].xyz, d), dot(world_map[1].xyz, d), dot(world_map[2].xyz, d));
+    float z = clamp(r.z / fmax(length(r), 1e-30f), -1.0f, 1.0f);
+    float u = 0.5f - atan2(r.y, r.x) / (2.0f * PI_F), v = 1.0f - acos(z) / PI_F;
+    int c = clamp((int)floor(u * (float)w), 0, w - 1), row = clamp((int)floor(v * (float)h), 0, h - 1);
+    float in_row = px[row * w + c].w - (c > 0 ? px[row * w + c - 1].w : 0.0f);
+    return rows[row].y * in_row * (float)(w * h) / (2.0f * PI_F * PI_F * fmax(sqrt(1.0f - z * z), 1e-7f));
+}
+
+/* A world direction drawn with world_density's density (u uniform in [0, 1)^2): a row by its
+ * cumulative distribution, a texel of it by the row's, a point uniform in the texel */
+inline float3 world_direction(global const float4 *world_map, int4 world_shape, float2 u)
+{
+    int w = world_shape.x, h = world_shape.y;
+    global const float4 *px = world_map + WORLD_MAP_HEAD, *rows = px + w * h;
+    int row = world_search((global const float *)rows, h, 4, u.x);
+    float below = row > 0 ? rows[row - 1].x : 0.0f, p_row = rows[row].x - below;
+    float fy = p_row > 0.0f ? clamp((u.x - below) / p_row, 0.0f, 1.0f) : 0.5f;
+    global const float4 *texels = px + row * w;
+    int c = world_search((global const float *)texels + 3, w, 4, u.y);
+    float left = c > 0 ? texels[c - 1].w : 0.0f, p_c = texels[c].w - left;
+    float fx = p_c > 0.0f ? clamp((u.y - left) / p_c, 0.0f, 1.0f) : 0.5f;
+    float polar = PI_F * (1.0f - ((float)row + fy) / (float)h);
+    float phi = 2.0f * PI_F * (0.5f - ((float)c + fx) / (float)w);
+    float s = sin(polar);
+    float3 t = (float3)(s * cos(phi), s * sin(phi), cos(polar));
+    return normalize((float3)(dot(world_map[3].xyz, t), dot(world_map[4].xyz, t), dot(world_map[5].xyz, t)));
 }
 
 /* The direction of a shadow ray from p toward light i and its length (`distance`: light_at's
@@ -991,11 +1043,24 @@ inline float3 in_scattering(PARTICLE_ARGS, global const float4 *materials, globa
             if (cast < 1.0f && rng_uniform(rng_key(lit->pixel, lit->pass_index, lit->seed), stream + 3u) >= cast)
                 return total;
             float2 u = shuffled_sobol(lit->pixel, lit->pass_index, lit->seed, stream, stream + 1u, stream + 2u);
-            float3 l = henyey_greenstein_direction(view, g, u);
+            /* an Environment Texture's share of the directions follows its own distribution:
+             * the weight is then the phase function over the mixture's density */
+            float e = lit->world_shape.z ? world_texture_share(lit->world_map, lit->world_shape) : 0.0f;
+            float3 l;
+            float weight = 1.0f;
+            if (e > 0.0f) {
+                l = rng_uniform(rng_key(lit->pixel, lit->pass_index, lit->seed), stream + 4u) < e
+                    ? world_direction(lit->world_map, lit->world_shape, u) : henyey_greenstein_direction(view, g, u);
+                float phase = henyey_greenstein(dot(l, view), g);
+                weight = phase / ((1.0f - e) * phase + e * world_density(lit->world_map, lit->world_shape, l));
+            } else {
+                l = henyey_greenstein_direction(view, g, u);
+            }
             if (lit->shadows)
                 visibility = shadow_transmittance(PARTICLE_PASS, materials, tf, box_lo, box_hi, m0, m1, m2, primary,
                                                   lit->factor, lit, x, l, INFINITY, (uint)MAX_LIGHTS + 1u) / cast;
-            radiance = world_radiance(lit->world_map, lit->world_shape, lit->world, l);
+            if (lit->world_shape.z)                   /* World Sampling off: the mean */
+                radiance = world_radiance(lit->world_map, lit->world_shape, lit->world, l) * weight;
         }
         total += radiance * (s->scatter * visibility);
     }
@@ -1178,13 +1243,22 @@ inline float composite_surface(PARTICLE_ARGS, global const float4 *materials, gl
     n /= len_n;
     float3 c = diffuse * ambient;
     if (lit->world_shape.x > 0 && lit->world_shape.z) {
-        /* under an Environment Texture, its light from one direction of the cosine lobe about
-         * the normal a pass (its mean over passes the irradiance / pi; the particles and meshes
-         * do not block it, as they do not block a uniform world here) */
+        /* under an Environment Texture, its light from one direction a pass, drawn from the
+         * cosine lobe about the normal or the texture's distribution (their mixture's density;
+         * the mean over passes is the irradiance / pi; the particles and meshes do not block it,
+         * as they do not block a uniform world here) */
         uint stream = hash_u32(RNG_STREAM_SURFACE_WORLD) & ~3u;
         float2 u = shuffled_sobol(lit->pixel, lit->pass_index, lit->seed, stream, stream + 1u, stream + 2u);
-        float3 l = about_axis(n, sqrt(u.x), sqrt(1.0f - u.x), 2.0f * PI_F * u.y);
-        c = diffuse * world_radiance(lit->world_map, lit->world_shape, ambient, l);
+        float e = world_texture_share(lit->world_map, lit->world_shape);
+        float3 l = rng_uniform(rng_key(lit->pixel, lit->pass_index, lit->seed), stream + 3u) < e
+                   ? world_direction(lit->world_map, lit->world_shape, u)
+                   : about_axis(n, sqrt(u.x), sqrt(1.0f - u.x), 2.0f * PI_F * u.y);
+        float nl = dot(n, l);
+        float pdf = (1.0f - e) * fmax(nl, 0.0f) / PI_F
+                    + (e > 0.0f ? e * world_density(lit->world_map, lit->world_shape, l) : 0.0f);
+        c = nl > 0.0f && pdf > 0.0f
+            ? diffuse * world_radiance(lit->world_map, lit->world_shape, ambient, l) * (nl / PI_F / pdf)
+            : (float3)(0.0f);
     }
     for (int i = 0; i < n_lights; ++i) {
         float3 e;
@@ -1255,8 +1329,10 @@ inline float3 ggx_half_vector(float3 n, float alpha2, float2 u)
  * nothing blocks the world) plus, for one direction l per pass, f cos (L(l) V(l) - mean) /
  * pdf(l). Its mean is the rest of the integral of f cos L V, what blocks the world (the meshes,
  * the particles with Shadows) and how the texture differs from its mean (a control variate:
- * only those add noise). l comes from the diffuse's cosine lobe or GGX's (D(h) (n.h)), picked
- * by their shares of the reflectance; pdf is the mixture's (one-sample MIS). A mirror's lobe
+ * only those add noise). l comes from an Environment Texture's own distribution (its share,
+ * world_texture_share: a small sun is found) or else the diffuse's cosine lobe or GGX's
+ * (D(h) (n.h)), picked by their shares of the reflectance; pdf is the mixture's (one-sample
+ * MIS). A mirror's lobe
  * (alpha^2 at most MESH_SINGULAR_ALPHA2, which mesh_lamp_radiance leaves out) reflects the
  * mirror direction with the reflectance's specular part. The shadows' particle accesses go
  * to lit->accesses. */
@@ -1281,7 +1357,11 @@ inline float3 mesh_world_light(PARTICLE_ARGS, global const float4 *materials, gl
     int n_dirs = 0;
     if (d_share > 0.0f || q > 0.0f) {
         float3 l;
-        if (rng_uniform(key, RNG_STREAM_MESH_WORLD + 3u) < q) {
+        float e = world_texture_share(world_map, world_shape);
+        float pick = rng_uniform(key, RNG_STREAM_MESH_WORLD + 3u);
+        if (pick < e) {
+            l = world_direction(world_map, world_shape, u);
+        } else if ((pick - e) / (1.0f - e) < q) {
             float3 h = ggx_half_vector(n, s->alpha2, u);
             l = 2.0f * dot(view, h) * h - view;
         } else {
@@ -1296,6 +1376,7 @@ inline float3 mesh_world_light(PARTICLE_ARGS, global const float4 *materials, gl
                 float t = 1.0f + (s->alpha2 - 1.0f) * nh * nh;
                 if (nh > 0.0f && vh > 0.0f) pdf += q * s->alpha2 / (PI_F * t * t) * nh / (4.0f * vh);
             }
+            pdf = (1.0f - e) * pdf + (e > 0.0f ? e * world_density(world_map, world_shape, l) : 0.0f);
             if (pdf > 0.0f) {
                 dirs[n_dirs] = l;
                 weights[n_dirs++] = mesh_lamp_radiance(s, n, view, l, (float3)(1.0f), 0.0f, 1.0f) / pdf;

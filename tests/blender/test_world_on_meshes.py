@@ -81,3 +81,35 @@ def test_an_environment_texture_lights_and_is_reflected_as_in_cycles(stage, scen
     print(f"RMSE against Cycles {error:.4f}, Cycles under the mean {rms_error(flat, c):.4f}, mean {c.mean():.4f}")
     assert error < 0.05 * c.mean()
     assert error < 0.3 * rms_error(flat, c)
+
+
+def sun_image(rows=32, columns=64):
+    """A float equirectangular image: a dim sky (0.1) with a 2 x 2 texel sun 400 times as
+    bright (texture u 0.125: toward -x +y, the camera's side; 28 degrees above the horizon):
+    most of its light from 0.2 % of the sphere, as an outdoor HDRI's sun."""
+    img = bpy.data.images.new("sun_sky", columns, rows, alpha=True, float_buffer=True)
+    px = np.full((rows, columns, 4), 0.1, np.float32)
+    px[..., 3] = 1.0
+    px[20:22, 7:9, :3] = (40.0, 36.0, 30.0)
+    img.pixels.foreach_set(px.ravel())
+    return img
+
+
+def test_an_environment_textures_sun_casts_the_cubes_shadow_as_in_cycles(stage, scene, tmp_path):
+    """Under a texture whose light comes mostly from a small sun, the plane, the cube and the
+    cube's shadow (the plane's pixels under a third of its median in Cycles) read Cycles'
+    within its and this engine's noise."""
+    world_only(scene, stage)
+    scene.sph.samples, scene.cycles.samples = 128, 512
+    environment_world(scene, sun_image(), strength=1.0)
+    ortho_camera(scene, (5.0, 0.0, PLANE_Z), (-1.0, 1.0, -1.0), 2.5)
+    cycles = render(scene, tmp_path, "cycles", "CYCLES")
+    ours = render(scene, tmp_path, "ours")
+    c, o = cycles["Combined"][..., :3].astype(np.float64), ours["Combined"][..., :3].astype(np.float64)
+    index = cycles["IndexOB"]
+    plane, cube = interior(index, PLANE), interior(index, CUBE)
+    shadow = plane & (c[..., 0] < np.median(c[..., 0][plane]) / 3)
+    assert shadow.sum() >= 10                                # the sun casts a shadow
+    for name, core in (("plane", plane), ("cube", cube), ("shadow", shadow)):
+        print(f"{name} ({core.sum()} px): engine {o[core].mean(0)}, Cycles {c[core].mean(0)}")
+        assert np.all(np.abs(o[core].mean(0) / c[core].mean(0) - 1) < 0.05), name
