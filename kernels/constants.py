@@ -101,8 +101,7 @@ RNG_STREAM_LAMP_POINT = 0x7FFFFC00
 # hashed from this and the evaluation (render.cl world_uniforms)
 RNG_STREAM_WORLD_POINT = 0x7FFFFB00
 # a mesh point's sampled direction toward the world (render.cl mesh_world_light): its
-# shuffled_sobol point from streams hashed from this, (+ 3) the lobe it is drawn from and
-# (+ 4) whether a dim world's sampled term is taken (WORLD_RAY_FULL_SHARE)
+# shuffled_sobol point from streams hashed from this, and (+ 3) the lobe it is drawn from
 RNG_STREAM_MESH_WORLD = 0x7FFFFA00
 # a particle surface's sampled direction toward an Environment Texture (render.cl composite_surface)
 RNG_STREAM_SURFACE_WORLD = 0x7FFFF900
@@ -213,11 +212,10 @@ MESH_ALPHA_LAYERS = 8
 LIGHT_STRIDE = 4
 MAX_LIGHTS = 8
 LIGHT_SUN, LIGHT_POINT, LIGHT_SPOT, LIGHT_AREA = 0, 1, 2, 3
-# A volume sample's shadow ray toward the world, and a mesh point's sampled world term, are taken
-# with probability min(1, the world's share of the unshadowed light / this) (render.cl
-# in_scattering, mesh_world_light): where the world is this bright beside the lamps or brighter
-# it is always cast (thinned there, its noise made Fast's screen sampling trace more pixels than
-# the rays saved: benchmarks/RESULTS.md)
+# A volume sample's shadow ray toward the world is cast with probability min(1, the world's
+# share of the unshadowed light / this) (render.cl in_scattering): where the world is this
+# bright beside the lamps or brighter it is always cast (thinned there, its noise made Fast's
+# screen sampling trace more pixels than the rays saved: benchmarks/RESULTS.md)
 WORLD_RAY_FULL_SHARE = 0.25
 
 # Camera kinds (cam_origin.w of render.cl's CAMERA_ARGS, kernels/scene.py Camera): a pinhole,

@@ -284,24 +284,3 @@ def test_a_small_sun_in_the_texture_is_found_by_its_own_distribution(renderer, f
     assert np.all(np.abs(sampled - want) < 3 * se_sampled + 1e-4)
     assert np.all(np.abs(lobe - want) < 3 * se_lobe + 1e-4)
     assert np.all(se_sampled < 0.45 * se_lobe)
-
-
-def test_a_dim_world_beside_a_sun_is_taken_by_its_share_and_stays_unbiased(renderer, far_blob):
-    """The floor beside the black wall lit by a sun (unblocked) and a world of 0.05: the
-    world's sampled term is taken with probability share / 0.25 (about 0.22 here), and the
-    mean over seeds is still the sun's Lambert term + albedo x world x the view factor within
-    3 standard errors."""
-    from kernels.scene import Light
-    d, height, world, strength = 0.5, 1.0, 0.05, 3.0
-    travel = np.array([0.5, 0.0, -1.0]) / np.linalg.norm([0.5, 0.0, -1.0])    # from the open side
-    wall = quad([[0, -200, 0], [0, 200, 0], [0, 200, height], [0, -200, height]], slot=1)
-    meshes = meshes_of(renderer, [floor(), wall], [MeshMaterial((ALBEDO,) * 3), MeshMaterial((0.0,) * 3)])
-    sun = Light("SUN", (1, 1, 1), strength, tuple(travel))
-    got, se = seed_mean(renderer, far_blob, looking_along([0, 0, -1], (-d, 0, 0)), meshes, 512,
-                        ambient=(world,) * 3, lights=[sun])
-    lamp = ALBEDO * strength / np.pi * -travel[2]
-    want = lamp + ALBEDO * world * (1 + d / np.hypot(d, height)) / 2
-    print(f"floor {got[0]:.5f} +- {se[0]:.5f}, lamp + view factor {want:.5f} (lamp {lamp:.5f}, "
-          f"the world's share {ALBEDO * world / (ALBEDO * world + lamp):.3f})")
-    assert abs(got[0] - want) < 3 * se[0] + 1e-5
-    assert se[0] < 0.1 * ALBEDO * world

@@ -1332,7 +1332,7 @@ inline float3 ggx_half_vector(float3 n, float alpha2, float2 u)
  * only those add noise). l comes from an Environment Texture's own distribution (its share,
  * world_texture_share: a small sun is found) or else the diffuse's cosine lobe or GGX's
  * (D(h) (n.h)), picked by their shares of the reflectance; pdf is the mixture's (one-sample
- * MIS), unless a dim world's roulette skips it. A mirror's lobe
+ * MIS). A mirror's lobe
  * (alpha^2 at most MESH_SINGULAR_ALPHA2, which mesh_lamp_radiance leaves out) reflects the
  * mirror direction with the reflectance's specular part. The shadows' particle accesses go
  * to lit->accesses. */
@@ -1340,16 +1340,9 @@ inline float3 mesh_world_light(PARTICLE_ARGS, global const float4 *materials, gl
                                float4 box_lo, float4 box_hi, float4 m0, float4 m1, float4 m2,
                                MESH_SCENE_ARGS, global const float4 *world_map, int4 world_shape,
                                const Sampler *primary, Lighting *lit, const MeshSurface *s, float3 n,
-                               float3 ng, float3 view, float3 origin, float3 x, float3 mean, float lamps,
-                               uint key)
+                               float3 ng, float3 view, float3 origin, float3 x, float3 mean, uint key)
 {
     float3 c = s->reflectance * mean;
-    /* where the world is a small share of the light here (a dim world beside a lamp) the
-     * sampled term is taken with probability share / WORLD_RAY_FULL_SHARE, weighted by its
-     * inverse (Russian roulette, unbiased: as a volume sample's world ray, in_scattering) */
-    float world = c.x + c.y + c.z;
-    float cast = world > 0.0f ? fmin(world / (world + lamps) / WORLD_RAY_FULL_SHARE, 1.0f) : 1.0f;
-    if (cast < 1.0f && rng_uniform(key, RNG_STREAM_MESH_WORLD + 4u) >= cast) return c;
     float3 diffuse = ((1.0f - s->metallic) * s->diffuse) * s->base;
     float3 specular = fmax(s->reflectance - diffuse, (float3)(0.0f));
     float d_share = diffuse.x + diffuse.y + diffuse.z, s_share = specular.x + specular.y + specular.z;
@@ -1386,13 +1379,13 @@ inline float3 mesh_world_light(PARTICLE_ARGS, global const float4 *materials, gl
             pdf = (1.0f - e) * pdf + (e > 0.0f ? e * world_density(world_map, world_shape, l) : 0.0f);
             if (pdf > 0.0f) {
                 dirs[n_dirs] = l;
-                weights[n_dirs++] = mesh_lamp_radiance(s, n, view, l, (float3)(1.0f), 0.0f, 1.0f) / (pdf * cast);
+                weights[n_dirs++] = mesh_lamp_radiance(s, n, view, l, (float3)(1.0f), 0.0f, 1.0f) / pdf;
             }
         }
     }
     if (mirror && s_share > 0.0f) {
         dirs[n_dirs] = 2.0f * dot(view, n) * n - view;
-        weights[n_dirs++] = specular / cast;
+        weights[n_dirs++] = specular;
     }
     for (int k = 0; k < n_dirs; ++k) {
         float3 l = dirs[k];
@@ -1446,7 +1439,11 @@ inline uint shade_mesh_hit(PARTICLE_ARGS, global const float4 *materials, global
     float3 origin = p + (1e-5f * (fmax(fmax(fabs(p.x), fabs(p.y)), fabs(p.z)) + hit.t) + 1e-30f) * ng;
     float3 x = (float3)(dot(m0.xyz, origin) + m0.w, dot(m1.xyz, origin) + m1.w, dot(m2.xyz, origin) + m2.w);
     float3 c = eh.xyz;
-    float lamps = 0.0f;                               /* the lamps' unshadowed light, r + g + b */
+    if (!world_shape.z)
+        c += surface.reflectance * ambient;           /* World Sampling off: the mean, unblocked */
+    else if (ambient.x + ambient.y + ambient.z > 0.0f || world_shape.x > 0)
+        c += mesh_world_light(PARTICLE_PASS, materials, tf, box_lo, box_hi, m0, m1, m2, MESH_SCENE_PASS, world_map,
+                              world_shape, primary, &lit, &surface, n, ng, view, origin, x, ambient, key);
     for (int i = 0; i < n_lights; ++i) {
         float3 e;
         float distance;
@@ -1454,8 +1451,6 @@ inline uint shade_mesh_hit(PARTICLE_ARGS, global const float4 *materials, global
         float3 l = light_at(lights, i, origin, u, &e, &distance);
         if (dot(ng, l) <= 0.0f || dot(n, l) <= 0.0f) continue;
         float radius = light_angular_radius(lights, i, distance);
-        float3 unshadowed = mesh_lamp_radiance(&surface, n, view, l, e, radius, 1.0f);
-        lamps += unshadowed.x + unshadowed.y + unshadowed.z;
         float reach = distance;
         float3 ls = shadow_ray(lights, i, u, l, &reach);
         if (dot(ng, ls) <= 0.0f)
@@ -1473,13 +1468,8 @@ inline uint shade_mesh_hit(PARTICLE_ARGS, global const float4 *materials, global
                 visible = shadow_transmittance(PARTICLE_PASS, materials, tf, box_lo, box_hi, m0, m1, m2, primary,
                                                1.0f, &lit, x + start * dl, ls, reach - start, (uint)i + 201u);
         }
-        c += unshadowed * visible;
+        c += mesh_lamp_radiance(&surface, n, view, l, e, radius, visible);
     }
-    if (!world_shape.z)
-        c += surface.reflectance * ambient;           /* World Sampling off: the mean, unblocked */
-    else if (ambient.x + ambient.y + ambient.z > 0.0f || world_shape.x > 0)
-        c += mesh_world_light(PARTICLE_PASS, materials, tf, box_lo, box_hi, m0, m1, m2, MESH_SCENE_PASS, world_map,
-                              world_shape, primary, &lit, &surface, n, ng, view, origin, x, ambient, lamps, key);
 #if RENDER_PASSES
     float share = r->transmittance;
     r->surface += share * c;
