@@ -18,7 +18,7 @@ from .motion import Motion
 from .passes import AUX_STRIDE, cl_defines as pass_defines, finish_passes
 from .screen import SCREEN_STRIDES, display_levels, lattice_offset, pass_tolerance, refine, side_weights
 from .scene import (Camera, ParticleSet, PhaseMaterial, RenderSettings, camera_rays, clip_box, footprint_lines,
-                    no_footprint, pack_lights, pack_materials, pack_transfer_functions, resolve_materials, rest_density_probe_indices)
+                    everywhere_footprint, no_footprint, pack_lights, pack_materials, pack_transfer_functions, resolve_materials, rest_density_probe_indices)
 from .tiling import GROUP, RATE_MIN_S, TARGET_LAUNCH_S, Region, Tiler, launch_shape, ray_steps  # noqa: F401 (Region: API)
 from .transfer import cached_preintegration
 from .sph import kernel_support
@@ -474,14 +474,15 @@ class ProgressiveRender:
         """``clock``: the seconds the Time Limit is measured in (tests inject a fake one);
         ``meshes``: the scene's triangle meshes; ``debug_values``: whether the result carries
         the sampling's debug values (Renderer.render); ``motion``: motion blur, every pass
-        with the grid of its time (kernels/motion.py; ``grid`` is the frame's own, whose
-        rest densities they share)."""
+        with the grid of its time where the particles move (kernels/motion.py; ``grid`` is the
+        frame's own, whose rest densities they share) and the camera of its time where the
+        camera moves."""
         import pyopencl as cl
 
         settings.validate()
         Renderer.check_ray_steps(grid, settings.step_size * grid.support)
         self.r, self.grid, self.particles, self.settings = renderer, grid, particles, settings
-        self.base_grid, self.motion = grid, motion
+        self.base_grid, self.motion, self.camera = grid, motion, camera
         self.width, self.height = width, height
         self.region = region or Region.full(width, height)
         self.backdrop = environment_backdrop(settings, camera, width, height, self.region)
@@ -494,7 +495,8 @@ class ProgressiveRender:
         self.meshes = meshes if meshes is not None and meshes.present else renderer.no_meshes()
         self.world_buffers = renderer.world_map(settings.environment)
         self.prog = renderer._grid_program(grid, self.passes, self.meshes.present)
-        if settings.interior_cache and motion is None:      # with motion, each pass's grid builds its own
+        if settings.interior_cache and (motion is None or not motion.moves_particles):
+            # (with moving particles each pass's grid builds its own)
             build_interior_cache(grid, renderer.program_defines(grid.kernel, grid.per_particle_support),
                                  int(settings.cache_cells))
         self.group = renderer._group(self.prog.render_pass, grid)
@@ -588,9 +590,15 @@ class ProgressiveRender:
 
     def _move(self, pass_index: int):
         """Motion blur: the grid (and interior cache) of the particles at this pass's time in
-        place of the last pass's."""
+        place of the last pass's, and the camera's rays from its pose then."""
         m, base = self.motion, self.base_grid
-        moved = m.moved(self.particles, m.time(pass_index, self.settings.seed))
+        t = m.time(pass_index, self.settings.seed)
+        if m.camera_path is not None:
+            self.cam_values = m.camera_at(self.camera, t).cl_values(_local_from_world(self.particles),
+                                                                     self.settings.filter_width)
+        if not m.moves_particles:
+            return
+        moved = m.moved(self.particles, t)
         grid = self.r.prepare(moved, base.kernel, *m.importance, rest_density=base.rest_density)
         if self.settings.interior_cache:
             build_interior_cache(grid, self.r.program_defines(grid.kernel, grid.per_particle_support),
@@ -604,6 +612,8 @@ class ProgressiveRender:
         of the meshes' (their tree's root box, world space; none without meshes): a pixel
         whose filter footprint meets neither is a miss without its ray."""
         grid, particles = self.grid, self.particles
+        if self.motion is not None and self.motion.camera_path is not None:
+            return everywhere_footprint()          # the camera moves: every pixel may see them
         lo, hi = grid.box_lo[:3], grid.box_hi[:3]
         if self.motion is not None:                # every box over the shutter
             reach_lo, reach_hi = self.motion.reach()

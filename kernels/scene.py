@@ -675,6 +675,14 @@ def no_footprint() -> np.ndarray:
     return out
 
 
+def everywhere_footprint() -> np.ndarray:
+    """(2 FOOTPRINT_LINES, 4) half-planes (0, 0, 1, 0) that hold everywhere, for both of
+    render.cl's outlines: every pixel traces its ray (a camera that moves over the shutter)."""
+    out = np.zeros((2 * FOOTPRINT_LINES, 4), np.float32)
+    out[:, 2] = 1.0
+    return out
+
+
 def _convex_hull(points: np.ndarray) -> np.ndarray:
     """The convex hull of 2-D points, counter-clockwise, no collinear vertices (monotone chain)."""
     pts = sorted(map(tuple, np.unique(points, axis=0)))

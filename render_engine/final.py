@@ -1,6 +1,7 @@
 """The final render (F12, `bpy.ops.render.render`, `blender -b`): Blender's scene through the
 kernels into the render result, as BlendLuxCore's engine/final.py keeps it apart from the
 RenderEngine class, whose render() only hands over to FinalRender."""
+import math
 import threading
 import time
 import traceback
@@ -10,10 +11,11 @@ import numpy as np
 import bpy
 
 from ..kernels.device import OpenCLUnavailable
-from ..kernels.motion import Motion
+from ..kernels.motion import Motion, shutter_times
 from ..kernels.particles import ParticleDataError
 from ..kernels.renderer import Cancelled, Region, Renderer, environment_backdrop
 from ..kernels.scene import RenderSettings, preset_fields
+from ..scene_data import series
 from ..scene_data.preferences import device_preference
 from ..render_passes import ENGINE_SOURCES, enabled_passes, needs_compositor_passes, pixels
 from .. import session_state
@@ -202,6 +204,7 @@ class FinalRender:
         for w in exported.warnings + light_warnings + world_lighting(self.scene)[2]:
             self.warn(w)
         camera = export_camera(self.scene, self.scene.camera)
+        self.camera_path = self._camera_path()
         self.meshes = self._meshes(renderer)
         # a kept grid (an edit that left the particles alone) or one built ahead builds nothing
         kept = final_grids.holds(renderer, exported.particles, self.settings.kernel,
@@ -292,14 +295,39 @@ class FinalRender:
 
     def _motion(self, exported):
         """Render › Motion Blur of the particles (their velocity over the Shutter, at its
-        Position), or None: off, or nothing moves."""
+        Position) and of the camera (self.camera_path), or None: off, or nothing moves."""
         r = self.scene.render
         moves = exported.displacement
-        if not r.use_motion_blur or moves is None or not moves.any():
+        moving = moves is not None and bool(moves.any())
+        if not r.use_motion_blur or not (moving or self.camera_path is not None):
             return None
         sph = self.scene.sph
-        return Motion.from_shutter(moves, r.motion_blur_shutter, r.motion_blur_position,
-                                   (sph.importance_bins, sph.importance_iterations))
+        return Motion.from_shutter(moves if moving else None, r.motion_blur_shutter, r.motion_blur_position,
+                                   (sph.importance_bins, sph.importance_iterations), self.camera_path)
+
+    def _camera_path(self):
+        """With Render › Motion Blur, the camera's world matrices at the frame's time, at the
+        shutter's open and at its close (the scene evaluated there, as Cycles does, its sequence
+        objects held at this frame); None where it is off or the camera keeps still."""
+        r, cam = self.scene.render, self.scene.camera
+        if not r.use_motion_blur or cam is None:
+            return None
+        matrix = lambda: np.array(cam.evaluated_get(self.depsgraph).matrix_world, np.float64)
+        at_frame = matrix()
+        frame, subframe = self.scene.frame_current, self.scene.frame_subframe
+        poses = []
+        with series.holding_frame():
+            try:
+                for t in shutter_times(r.motion_blur_shutter, r.motion_blur_position):
+                    time_at = frame + subframe + t
+                    whole = math.floor(time_at)
+                    self.engine.frame_set(int(whole), time_at - whole)
+                    poses.append(matrix())
+            finally:
+                self.engine.frame_set(frame, subframe)
+        if all(np.allclose(p, at_frame, rtol=0.0, atol=1e-9) for p in poses):
+            return None
+        return (at_frame, *poses)
 
     def _meshes(self, renderer):
         """The scene's meshes on the device (None without any); their counts and times in

@@ -36,6 +36,7 @@ background thread.
 from __future__ import annotations
 
 import os
+from contextlib import contextmanager
 
 import bpy
 
@@ -240,9 +241,29 @@ def sequence_objects(scene):
             if o.type == "MESH" and getattr(o, "sph_source", None) is not None and o.sph_source.is_sequence]
 
 
+# frame changes while a render evaluates the camera at the shutter's subframes leave the
+# sequence objects at the frame being rendered (holding_frame)
+_held = [0]
+
+
+@contextmanager
+def holding_frame():
+    """Within it, frame changes leave every sequence object as it is: a motion-blurred render
+    evaluates the scene at the shutter's open and close (RenderEngine.frame_set), and the
+    frame's own particles (moved by their velocities) are what it renders."""
+    _held[0] += 1
+    try:
+        yield
+    finally:
+        _held[0] -= 1
+
+
 def update_scene(scene, force: bool = False) -> list:
     """Bring every sequence object of ``scene`` to ``scene.frame_current``; the warnings. The
-    frame cache keeps FRAMES_PER_SERIES entries per series shown."""
+    frame cache keeps FRAMES_PER_SERIES entries per series shown. Nothing while a render holds
+    its frame (holding_frame), unless forced."""
+    if _held[0] and not force:
+        return []
     warnings = []
     objects = sequence_objects(scene)
     if objects:

@@ -89,3 +89,54 @@ def test_the_blur_is_the_shutters_box_over_the_motion(renderer):
     assert v1 - v0 == pytest.approx(D ** 2 * s ** 2 / 12, rel=0.02)          # measured 0.1 %
     (_, _, w0), (_, _, w1) = moments(still, 1), moments(blurred, 1)         # along y (rows)
     assert w1 == pytest.approx(w0, rel=0.03)
+
+
+def camera_path(shift, angle_deg=0.0):
+    """The orthographic CAMERA's matrices at the frame, at open and at close: translated by
+    -shift / 2 and +shift / 2 (world units) and turned about its view axis by -angle / 2 and
+    +angle / 2."""
+    def pose(f):
+        m = np.eye(4)
+        a = np.radians(angle_deg) * f
+        m[:3, :3] = [[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]]
+        m[:3, 3] = np.asarray(shift, np.float64) * f + np.asarray(CAMERA.origin, np.float64)
+        return m
+    return pose(0.0), pose(-0.5), pose(0.5)
+
+
+def test_one_pass_of_a_moving_camera_is_the_camera_at_its_time(renderer):
+    """With the camera moving (its path turned and shifted) and the particles still, one pass
+    is the render from the camera where it stands at that pass's time (Motion.camera_at: at
+    the shutter's ends its poses there, between them the interpolated pose), bit for bit."""
+    ps = blob()
+    grid = renderer.prepare(ps)
+    settings = RenderSettings(samples=1, seed=3, transparent=True)
+    motion = Motion.from_shutter(None, 1.0, "CENTER", camera_path=camera_path([0.5, 0.2, 0.0], 20.0))
+    t = motion.time(0, 3)
+    at = motion.camera_at(CAMERA, t)
+    assert np.allclose(at.origin, np.asarray(CAMERA.origin) + t * np.array([0.5, 0.2, 0.0]))
+    turned = np.degrees(np.arctan2(np.cross(CAMERA.frame_u, at.frame_u)[2], np.dot(CAMERA.frame_u, at.frame_u)))
+    assert turned == pytest.approx(20.0 * t, abs=1e-6)
+    assert np.allclose(motion.camera_at(CAMERA, -0.5).origin, np.asarray(CAMERA.origin) - [0.25, 0.1, 0.0])
+    blurred = renderer.render(grid, ps, CAMERA, MATS, settings, 24, 24, motion=motion).rgba
+    there = renderer.render(grid, ps, at, MATS, settings, 24, 24).rgba
+    assert np.array_equal(blurred, there)
+
+
+def test_a_panning_camera_blurs_a_still_blob_by_the_shutters_box(renderer):
+    """The camera moving along x by D over the frame (shutter s, centred), the blob still: on
+    the screen the blob moves by -D s, so its spread along x grows by D^2 s^2 / 12 and its
+    total and centroid stay."""
+    ps = blob(n=1500)
+    grid = renderer.prepare(ps)
+    settings = RenderSettings(samples=32, seed=1, transparent=True, step_size=0.3)
+    D, s = 0.8, 1.0
+    panning = Motion.from_shutter(None, s, "CENTER", camera_path=camera_path([D, 0.0, 0.0]))
+    still = renderer.render(grid, ps, CAMERA, MATS, settings, 64, 64).rgba[..., 3].astype(np.float64)
+    blurred = renderer.render(grid, ps, CAMERA, MATS, settings, 64, 64, motion=panning).rgba[..., 3].astype(np.float64)
+    x = (np.arange(64) + 0.5) / 64 * 2.0 - 1.0
+    profile = lambda alpha: alpha.sum(axis=0)
+    moments = lambda p: (p.sum(), (p * x).sum() / p.sum(), (p * (x - (p * x).sum() / p.sum()) ** 2).sum() / p.sum())
+    (t0, m0, v0), (t1, m1, v1) = moments(profile(still)), moments(profile(blurred))
+    assert abs(t1 - t0) < 0.01 * t0 and abs(m1 - m0) < 0.01
+    assert v1 - v0 == pytest.approx(D ** 2 * s ** 2 / 12, rel=0.02)
