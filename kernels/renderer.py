@@ -450,6 +450,11 @@ def _placed(values: np.ndarray, listed: np.ndarray, h: int, w: int) -> np.ndarra
     return out.reshape((h, w) + values.shape[1:])
 
 
+# A moving camera's backdrop is the mean of the environment seen from its poses at this many
+# evenly spread times of the shutter (host work: a lookup per pixel and time)
+BACKDROP_TIMES = 8
+
+
 def environment_backdrop(settings: RenderSettings, camera: Camera, width: int, height: int, region: Region):
     """The environment's radiance along each pixel's central camera ray, (h, w, 3) over the
     region, where the film is opaque and the settings carry an environment; else None (the
@@ -486,6 +491,13 @@ class ProgressiveRender:
         self.width, self.height = width, height
         self.region = region or Region.full(width, height)
         self.backdrop = environment_backdrop(settings, camera, width, height, self.region)
+        if self.backdrop is not None and motion is not None and motion.camera_path is not None:
+            # a moving camera sweeps the backdrop: its mean over BACKDROP_TIMES times of the shutter
+            a, b = motion.shutter
+            self.backdrop = np.mean([environment_backdrop(settings, motion.camera_at(camera, a + (b - a) * (k + 0.5)
+                                                                                      / BACKDROP_TIMES),
+                                                          width, height, self.region)
+                                     for k in range(BACKDROP_TIMES)], axis=0)
         self.samples = int(settings.samples)
         dev = renderer.device
         self.passes = bool(passes)

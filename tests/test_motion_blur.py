@@ -140,3 +140,34 @@ def test_a_panning_camera_blurs_a_still_blob_by_the_shutters_box(renderer):
     (t0, m0, v0), (t1, m1, v1) = moments(profile(still)), moments(profile(blurred))
     assert abs(t1 - t0) < 0.01 * t0 and abs(m1 - m0) < 0.01
     assert v1 - v0 == pytest.approx(D ** 2 * s ** 2 / 12, rel=0.02)
+
+
+def test_a_turning_cameras_backdrop_is_the_environment_swept_over_the_shutter(renderer):
+    """Film opaque, an Environment Texture (six bright bands round the horizon) and a camera
+    looking at the horizon and turning 30 degrees about z over the shutter: where nothing
+    covers the background each pixel reads the mean of the texture along its ray over the
+    shutter (a NumPy mean over 256 times, within 1 %), not the still camera's texel."""
+    from kernels.environment import Environment
+    from kernels.renderer import environment_backdrop
+    from kernels.tiling import Region
+    u = (np.arange(64) + 0.5) / 64
+    pixels = np.repeat(np.stack([0.2 + 0.8 * (0.5 + 0.5 * np.cos(12 * np.pi * u))] * 3, -1)[None], 32, axis=0)
+    env = Environment(pixels.astype(np.float32))
+    camera = Camera.look_at((0, 0, 0), (1, 0, 0), up=(0, 0, 1), fov_deg=60.0)
+    def pose(f):
+        a = np.radians(30.0) * f
+        m = np.eye(4)
+        m[:3, :3] = [[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]]
+        return m
+    motion = Motion.from_shutter(None, 1.0, "CENTER", camera_path=(pose(0.0), pose(-0.5), pose(0.5)))
+    ps = blob()
+    ps = make_particle_set(ps.positions + np.array([0.0, 0.0, 40.0]), 0.12)     # out of view
+    settings = RenderSettings(samples=1, seed=0, transparent=False, background=tuple(env.mean_radiance()),
+                              environment=env, filter_width=0.0)
+    rgb = renderer.render(renderer.prepare(ps), ps, camera, MATS, settings, 32, 16, motion=motion).rgba[..., :3]
+    region = Region(0, 0, 32, 16)
+    swept = np.mean([environment_backdrop(settings, motion.camera_at(camera, t), 32, 16, region)
+                     for t in (np.arange(256) + 0.5) / 256 - 0.5], axis=0)
+    still = environment_backdrop(settings, camera, 32, 16, region)
+    assert np.abs(swept - still).max() > 0.1                    # the sweep matters here
+    np.testing.assert_allclose(rgb, swept, rtol=0.01)
