@@ -17,8 +17,9 @@ from .mesh import DeviceMesh, SceneMeshes, build_bvh, empty_mesh_set
 from .motion import Motion
 from .passes import AUX_STRIDE, cl_defines as pass_defines, finish_passes
 from .screen import SCREEN_STRIDES, display_levels, lattice_offset, pass_tolerance, refine, side_weights
-from .scene import (Camera, ParticleSet, PhaseMaterial, RenderSettings, camera_rays, clip_box, footprint_lines,
-                    everywhere_footprint, no_footprint, pack_lights, pack_materials, pack_transfer_functions, resolve_materials, rest_density_probe_indices)
+from .scene import (Camera, ParticleSet, PhaseMaterial, RenderSettings, camera_rays, clip_box, everywhere_footprint,
+                    footprint_lines, no_footprint, pack_lights, pack_materials, pack_transfer_functions,
+                    resolve_materials, rest_density_probe_indices)
 from .tiling import GROUP, RATE_MIN_S, TARGET_LAUNCH_S, Region, Tiler, launch_shape, ray_steps  # noqa: F401 (Region: API)
 from .transfer import cached_preintegration
 from .sph import kernel_support
@@ -466,6 +467,19 @@ def environment_backdrop(settings: RenderSettings, camera: Camera, width: int, h
     return settings.environment.radiance(directions).reshape(region.h, region.w, 3)
 
 
+def swept_backdrop(settings: RenderSettings, camera: Camera, motion: Motion | None, width: int, height: int,
+                   region: Region):
+    """environment_backdrop, and for a camera that moves over the shutter the mean of those its
+    poses at BACKDROP_TIMES evenly spread times see (the sky behind a blurred fly-through)."""
+    still = environment_backdrop(settings, camera, width, height, region)
+    if still is None or motion is None or motion.camera_path is None:
+        return still
+    a, b = motion.shutter
+    times = a + (b - a) * (np.arange(BACKDROP_TIMES) + 0.5) / BACKDROP_TIMES
+    return np.mean([environment_backdrop(settings, motion.camera_at(camera, t), width, height, region)
+                    for t in times], axis=0)
+
+
 class ProgressiveRender:
     """A render that advances in time slices: ``step(budget_s)`` launches tiles until about
     ``budget_s`` have passed, ``image()`` is the mean of the samples each pixel has so far
@@ -490,14 +504,7 @@ class ProgressiveRender:
         self.base_grid, self.motion, self.camera = grid, motion, camera
         self.width, self.height = width, height
         self.region = region or Region.full(width, height)
-        self.backdrop = environment_backdrop(settings, camera, width, height, self.region)
-        if self.backdrop is not None and motion is not None and motion.camera_path is not None:
-            # a moving camera sweeps the backdrop: its mean over BACKDROP_TIMES times of the shutter
-            a, b = motion.shutter
-            self.backdrop = np.mean([environment_backdrop(settings, motion.camera_at(camera, a + (b - a) * (k + 0.5)
-                                                                                      / BACKDROP_TIMES),
-                                                          width, height, self.region)
-                                     for k in range(BACKDROP_TIMES)], axis=0)
+        self.backdrop = swept_backdrop(settings, camera, motion, width, height, self.region)
         self.samples = int(settings.samples)
         dev = renderer.device
         self.passes = bool(passes)
