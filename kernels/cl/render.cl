@@ -747,8 +747,9 @@ inline float3 about_axis(float3 axis, float cos_t, float sin_t, float phi)
 }
 
 /* The world's radiance toward world direction d: its Environment Texture's (world_map: the
- * rotation's rows, then the pixels x strength, rows bottom first; kernels/environment.py
- * world_map; world_shape: its width and height, and whether the world's light is sampled by
+ * maps to and from the texture, the texels x strength, rows bottom first, and the sampling
+ * tables, as constants.py WORLD_MAP_HEAD lays them out and kernels/environment.py world_map
+ * fills them; world_shape: its width and height, and whether the world's light is sampled by
  * direction, RenderSettings.world_sampling), looked up as Environment.radiance does (Linear
  * interpolation, the columns periodic, the rows clamped), or without one (world_shape.x 0)
  * the uniform `uniform`. */
