@@ -32,6 +32,12 @@ from ..readers import meshes
 
 IMPORTERS = {".stl": "stl_import", ".obj": "obj_import", ".ply": "ply_import"}
 
+# Edges between a solver mesh's faces that meet at more than this are sharp (Blender's Shade
+# Auto Smooth default): a box's faces shade flat, a tessellated cylinder smooth. Smooth
+# everywhere, a container's eight shared corners gave its walls diagonal normals (a wall
+# shaded as a gradient, and half the world's light of a face's cosine lobe below its surface).
+SMOOTH_ANGLE_DEGREES = 30.0
+
 
 def _topology_equal(mesh, triangles: np.ndarray) -> bool:
     if len(mesh.polygons) != len(triangles) or len(mesh.loops) != triangles.size:
@@ -64,6 +70,7 @@ def write_mesh(mesh, data, flip: bool = False) -> bool:
     mesh.polygons.foreach_set("loop_start", np.arange(0, 3 * m, 3, dtype=np.int32))
     # a solver's degenerate triangles (a corner twice) would make an invalid Blender mesh
     mesh.validate(clean_customdata=False)
+    mesh.set_sharp_from_angle(angle=float(np.radians(SMOOTH_ANGLE_DEGREES)))
     mesh.update()
     return False
 

@@ -81,6 +81,37 @@ def test_obstacle_folder_imports_fluid_container_and_obstacle(scene):
     assert (o >= lo - 1e-6).all() and (o <= hi + 1e-6).all()
 
 
+def corner_normals(obj):
+    """(corners, 3) normals Blender shades the mesh with, and each corner's face normal."""
+    mesh = obj.data
+    n = np.empty(3 * len(mesh.loops), np.float32)
+    mesh.corner_normals.foreach_get("vector", n) if hasattr(mesh, "corner_normals") else \
+        mesh.loops.foreach_get("normal", n)
+    faces = np.repeat(np.array([p.normal[:] for p in mesh.polygons]), [p.loop_total for p in mesh.polygons], axis=0)
+    return n.reshape(-1, 3), faces
+
+
+def test_a_box_shades_flat_and_a_cylinder_smooth(scene, tmp_path):
+    """Edges of more than 30 degrees are sharp (Blender's Shade Auto Smooth): the container's
+    walls shade with their own normals (smooth, its eight shared corners gave them diagonal
+    ones), a finely tessellated cylinder's side with its smooth ones."""
+    normals, faces = corner_normals(import_function()(bpy.context, [os.path.join(VTK, "rb_data_0_1.vtk")]))
+    np.testing.assert_allclose(normals, faces, atol=1e-5)
+    k = 48
+    angle = 2 * np.pi * np.arange(k) / k
+    ring = np.stack([np.cos(angle), np.sin(angle), np.zeros(k)], -1)
+    points = np.concatenate([ring, ring + [0.0, 0.0, 2.0]])
+    quads = np.array([[i, (i + 1) % k, k + (i + 1) % k, k + i] for i in range(k)])
+    path = str(tmp_path / "cylinder.vtu")
+    fw.write_meshio_mesh(path, points, [("quad", quads)])
+    cylinder = import_function()(bpy.context, [path])
+    normals, faces = corner_normals(cylinder)
+    radial = normals[:, :2] / np.linalg.norm(normals[:, :2], axis=1, keepdims=True)
+    assert np.abs(normals[:, 2]).max() < 1e-5
+    assert np.abs(np.sum(normals * faces, axis=1)).min() < 0.9999       # smooth: not the faces'
+    assert np.allclose(np.linalg.norm(radial, axis=1), 1.0)
+
+
 def outward_share(obj):
     """Share of the object's polygons whose normal points away from the mesh's centre."""
     centre = local(obj).mean(0)
