@@ -96,6 +96,17 @@ def frame_size(scene):
 
 
 
+def may_move(obj) -> bool:
+    """Whether the object's pose can change with time: it or a parent has animation data
+    (keys, drivers), constraints or rigid-body settings (else the shutter's evaluation, three
+    depsgraph updates, is skipped)."""
+    while obj is not None:
+        if obj.animation_data is not None or len(obj.constraints) or obj.rigid_body is not None:
+            return True
+        obj = obj.parent
+    return False
+
+
 class FinalRender:
     """One view layer of one frame: export, grid, passes of the stochastic renderer, the result
     and its passes written into Blender's render result. Every failure ends the frame with a
@@ -310,7 +321,7 @@ class FinalRender:
         shutter's open and at its close (the scene evaluated there, as Cycles does, its sequence
         objects held at this frame); None where it is off or the camera keeps still."""
         r, cam = self.scene.render, self.scene.camera
-        if not r.use_motion_blur or cam is None:
+        if not r.use_motion_blur or cam is None or not may_move(cam):
             return None
         matrix = lambda: np.array(cam.evaluated_get(self.depsgraph).matrix_world, np.float64)
         at_frame = matrix()

@@ -86,3 +86,30 @@ def test_a_still_camera_and_the_frames_particles_stay_as_they_are(scene, tmp_pat
     monkeypatch.setattr(series, "holding_frame", nullcontext)
     alpha(scene, tmp_path, "unheld")
     assert len(looks) - before >= without + 3
+
+
+def test_a_camera_without_animation_is_not_evaluated_at_the_shutter(scene, tmp_path, monkeypatch):
+    """No keys, drivers, constraints or animated parent: the shutter's evaluation (three
+    depsgraph updates) is skipped; a keyed parent makes the camera move again."""
+    from contextlib import contextmanager
+    cam = moving_camera_scene(scene, travel=0.0)
+    cam.animation_data_clear()
+    series = __import__(f"{ADDON}.scene_data.series", fromlist=["holding_frame"])
+    entered = []
+    original = series.holding_frame
+
+    @contextmanager
+    def counted():
+        entered.append(1)
+        with original():
+            yield
+    monkeypatch.setattr(series, "holding_frame", counted)
+    scene.render.use_motion_blur = True
+    alpha(scene, tmp_path, "static")
+    assert not entered
+    rig = bpy.data.objects.new("rig", None)
+    scene.collection.objects.link(rig)
+    cam.parent = rig
+    rig.keyframe_insert("location", frame=1)
+    alpha(scene, tmp_path, "parented")
+    assert entered == [1]
