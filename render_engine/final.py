@@ -95,7 +95,6 @@ def frame_size(scene):
     return w, h, Region(x0, y0, max(1, x1 - x0), max(1, y1 - y0))
 
 
-
 def may_move(obj) -> bool:
     """Whether the object's pose can change with time: it or a parent has animation data
     (keys, drivers), constraints or rigid-body settings (else the shutter's evaluation, three

@@ -35,7 +35,7 @@ IMPORTERS = {".stl": "stl_import", ".obj": "obj_import", ".ply": "ply_import"}
 # Edges between a solver mesh's faces that meet at more than this are sharp (Blender's Shade
 # Auto Smooth default): a box's faces shade flat, a tessellated cylinder smooth. Smooth
 # everywhere, a container's eight shared corners gave its walls diagonal normals (a wall
-# shaded as a gradient, and half the world's light of a face's cosine lobe below its surface).
+# shaded as a gradient, part of a face's cosine lobe below its surface).
 SMOOTH_ANGLE_DEGREES = 30.0
 
 
