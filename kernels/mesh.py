@@ -621,6 +621,13 @@ class SceneMeshes:
     def values(self) -> dict:
         return {**self.device_mesh.mesh_values(), "mesh_shading": self._shading}
 
+    def over(self, device_mesh: DeviceMesh) -> "SceneMeshes":
+        """The same materials over another tree of the same triangles (a pass's meshes, moved
+        to its time of the shutter: kernels/motion.py MeshMotion)."""
+        other = SceneMeshes.__new__(SceneMeshes)
+        other.device_mesh, other.present, other._shading = device_mesh, device_mesh.n_triangles > 0, self._shading
+        return other
+
 
 class MeshAccelerator:
     """The device BVH of the latest mesh set (build_device_mesh), rebuilt only when the set's

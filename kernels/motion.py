@@ -9,7 +9,8 @@ early (adaptive sampling, a time limit) has still sampled it evenly. Every pass 
 grid (and interior cache) of its time: the particles are sorted anew. A moving camera
 (``camera_path``: its matrices at the shutter's open and close) takes each pass's rays from
 its pose at that time, rotation and translation interpolated (a quaternion's slerp, as Cycles
-interpolates transforms); the meshes stay as they are.
+interpolates transforms). Moving meshes (``meshes``: a MeshMotion, their corners at the
+shutter's open and close) get a tree per pass of their corners interpolated to its time.
 """
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from .mesh import MeshSet
 from .scene import Camera, ParticleSet
 from .sph import hash_u32
 
@@ -35,6 +37,7 @@ class Motion:
     shutter: tuple
     importance: tuple = (32, 1)     # the grids' importance bins and dilations (Renderer.prepare)
     camera_path: tuple | None = None
+    meshes: "MeshMotion | None" = None
 
     def __post_init__(self):
         if self.displacement is not None:
@@ -61,9 +64,15 @@ class Motion:
 
     @staticmethod
     def from_shutter(displacement: np.ndarray | None, length: float, position: str = "CENTER",
-                     importance: tuple = (32, 1), camera_path: tuple | None = None) -> "Motion":
+                     importance: tuple = (32, 1), camera_path: tuple | None = None,
+                     meshes: "MeshMotion | None" = None) -> "Motion":
         """Blender's Motion Blur Shutter (frames) and Position."""
-        return Motion(displacement, shutter_times(length, position), importance, camera_path)
+        return Motion(displacement, shutter_times(length, position), importance, camera_path, meshes)
+
+    def fraction(self, t: float) -> float:
+        """Where time ``t`` lies in the shutter, 0 at its open, 1 at its close."""
+        a, b = self.shutter
+        return 0.0 if b <= a else (t - a) / (b - a)
 
     def camera_at(self, camera: Camera, t: float) -> Camera:
         """``camera`` (the frame's) as it stands at time ``t`` of the shutter: carried by the
@@ -71,8 +80,7 @@ class Motion:
         if self.camera_path is None:
             return camera
         at_frame, opens, closes = self.camera_path
-        a, b = self.shutter
-        pose = interpolate_pose(opens, closes, 0.0 if b <= a else (t - a) / (b - a))
+        pose = interpolate_pose(opens, closes, self.fraction(t))
         return moved_camera(camera, pose @ np.linalg.inv(at_frame))
 
     def time(self, pass_index: int, seed: int) -> float:
@@ -112,6 +120,30 @@ def shutter_fraction(pass_index: int, seed: int) -> float:
     """Where in the shutter (0..1) pass ``pass_index`` of seed ``seed`` lies."""
     shift = int(hash_u32(np.uint32((int(seed) ^ SHUTTER_SALT) & 0xFFFFFFFF))) / 2.0 ** 32
     return (radical_inverse(pass_index) + shift) % 1.0
+
+
+@dataclass
+class MeshMotion:
+    """The scene's meshes (``mesh_set``, world space, a vertex per triangle corner) with their
+    corners at the shutter's open and close (``opens``, ``closes``: (V, 3), world): a pass's
+    meshes are the same triangles with their corners linearly between the two."""
+    mesh_set: MeshSet
+    opens: np.ndarray
+    closes: np.ndarray
+
+    def __post_init__(self):
+        n = len(self.mesh_set.vertices)
+        self.opens = np.ascontiguousarray(self.opens, np.float32).reshape(-1, 3)
+        self.closes = np.ascontiguousarray(self.closes, np.float32).reshape(-1, 3)
+        if len(self.opens) != n or len(self.closes) != n:
+            raise ValueError(f"{n} mesh corners, {len(self.opens)} at the open and {len(self.closes)} at the close")
+        if not (np.isfinite(self.opens).all() and np.isfinite(self.closes).all()):
+            raise ValueError("the meshes' corners must be finite over the shutter")
+
+    def at(self, f: float) -> MeshSet:
+        """The meshes a fraction ``f`` of the way from the shutter's open to its close."""
+        corners = (np.float32(1.0 - f) * self.opens + np.float32(f) * self.closes).astype(np.float32)
+        return replace(self.mesh_set, vertices=corners)
 
 
 def shutter_times(length: float, position: str = "CENTER") -> tuple:

@@ -13,7 +13,7 @@ from .bindings import launch, relaunch, set_argument, set_arguments, work_items
 from .cache import build_interior_cache
 from .device import MAX_PHASES, Device, build_program, get_device, has_program, is_warm, upload_points, warm_up
 from .grid import Cancelled, GridParticles, build_grid, build_importance, grid_layout, poll  # noqa: F401 (Cancelled: API)
-from .mesh import DeviceMesh, SceneMeshes, build_bvh, empty_mesh_set
+from .mesh import DeviceMesh, SceneMeshes, build_bvh, build_device_mesh, empty_mesh_set
 from .motion import Motion
 from .passes import AUX_STRIDE, cl_defines as pass_defines, finish_passes
 from .screen import SCREEN_STRIDES, display_levels, lattice_offset, pass_tolerance, refine, side_weights
@@ -512,6 +512,7 @@ class ProgressiveRender:
         # bytes a pass reads back; screen sampling's lists still carry them)
         self.debug_values = bool(debug_values)
         self.meshes = meshes if meshes is not None and meshes.present else renderer.no_meshes()
+        self.base_meshes = self.meshes          # a pass's own under mesh motion (_move)
         self.world_buffers = renderer.world_map(settings.environment)
         self.prog = renderer._grid_program(grid, self.passes, self.meshes.present)
         if settings.interior_cache and (motion is None or not motion.moves_particles):
@@ -615,6 +616,8 @@ class ProgressiveRender:
         if m.camera_path is not None:
             self.cam_values = m.camera_at(self.camera, t).cl_values(_local_from_world(self.particles),
                                                                      self.settings.filter_width)
+        if m.meshes is not None and self.base_meshes.present:
+            self.meshes = self.base_meshes.over(build_device_mesh(self.r.device, m.meshes.at(m.fraction(t))))
         if not m.moves_particles:
             return
         moved = m.moved(self.particles, t)
@@ -631,8 +634,8 @@ class ProgressiveRender:
         of the meshes' (their tree's root box, world space; none without meshes): a pixel
         whose filter footprint meets neither is a miss without its ray."""
         grid, particles = self.grid, self.particles
-        if self.motion is not None and self.motion.camera_path is not None:
-            return everywhere_footprint()          # the camera moves: every pixel may see them
+        if self.motion is not None and (self.motion.camera_path is not None or self.motion.meshes is not None):
+            return everywhere_footprint()          # the camera or the meshes move: every pixel may see them
         lo, hi = grid.box_lo[:3], grid.box_hi[:3]
         if self.motion is not None:                # every box over the shutter
             reach_lo, reach_hi = self.motion.reach()

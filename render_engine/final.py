@@ -11,7 +11,7 @@ import numpy as np
 import bpy
 
 from ..kernels.device import OpenCLUnavailable
-from ..kernels.motion import Motion, shutter_times
+from ..kernels.motion import MeshMotion, Motion, shutter_times
 from ..kernels.particles import ParticleDataError
 from ..kernels.renderer import Cancelled, Region, Renderer, environment_backdrop
 from ..kernels.scene import RenderSettings, preset_fields
@@ -21,7 +21,7 @@ from ..render_passes import ENGINE_SOURCES, enabled_passes, needs_compositor_pas
 from .. import session_state
 from .next_frame import pipeline as next_frame
 from .particle_cache import GridCache
-from .mesh_export import device_meshes
+from .mesh_export import affine, device_meshes, exported_parts
 from .progress import progress_line
 from .scene_export import EmptyFrame, export_camera, export_lights, export_particles
 from .world import world_lighting
@@ -214,8 +214,10 @@ class FinalRender:
         for w in exported.warnings + light_warnings + world_lighting(self.scene)[2]:
             self.warn(w)
         camera = export_camera(self.scene, self.scene.camera)
-        self.camera_path = self._camera_path()
+        poses = self._shutter_poses()
+        self.camera_path = poses.get(self.scene.camera.name)
         self.meshes = self._meshes(renderer)
+        self.mesh_motion = self._mesh_motion(renderer, poses) if self.meshes is not None else None
         # a kept grid (an edit that left the particles alone) or one built ahead builds nothing
         kept = final_grids.holds(renderer, exported.particles, self.settings.kernel,
                                  self.scene.sph.importance_bins, self.scene.sph.importance_iterations)
@@ -309,35 +311,71 @@ class FinalRender:
         r = self.scene.render
         moves = exported.displacement
         moving = moves is not None and bool(moves.any())
-        if not r.use_motion_blur or not (moving or self.camera_path is not None):
+        if not r.use_motion_blur or not (moving or self.camera_path is not None or self.mesh_motion is not None):
             return None
         sph = self.scene.sph
         return Motion.from_shutter(moves if moving else None, r.motion_blur_shutter, r.motion_blur_position,
-                                   (sph.importance_bins, sph.importance_iterations), self.camera_path)
+                                   (sph.importance_bins, sph.importance_iterations), self.camera_path,
+                                   self.mesh_motion)
 
-    def _camera_path(self):
-        """With Render › Motion Blur, the camera's world matrices at the frame's time, at the
-        shutter's open and at its close (the scene evaluated there, as Cycles does, its sequence
-        objects held at this frame); None where it is off or the camera keeps still."""
-        r, cam = self.scene.render, self.scene.camera
-        if not r.use_motion_blur or cam is None or not may_move(cam):
-            return None
-        matrix = lambda: np.array(cam.evaluated_get(self.depsgraph).matrix_world, np.float64)
-        at_frame = matrix()
+    def _shutter_poses(self) -> dict:
+        """With Render › Motion Blur, {object name: its world matrices at the frame's time, at
+        the shutter's open and at its close} of the camera and the meshes whose pose moves over
+        the shutter (the scene evaluated there, as Cycles does, its sequence objects held at
+        this frame); {} where it is off or nothing that may move (may_move) is there."""
+        r = self.scene.render
+        if not r.use_motion_blur:
+            return {}
+        movers = [o for o in self.scene.objects
+                  if (o == self.scene.camera or (o.type == "MESH" and not o.sph.is_particles)) and may_move(o)]
+        if not movers:
+            return {}
+        matrices = lambda: [np.array(o.evaluated_get(self.depsgraph).matrix_world, np.float64) for o in movers]
+        at_frame = matrices()
         frame, subframe = self.scene.frame_current, self.scene.frame_subframe
-        poses = []
+        ends = []
         with series.holding_frame():
             try:
                 for t in shutter_times(r.motion_blur_shutter, r.motion_blur_position):
                     time_at = frame + subframe + t
                     whole = math.floor(time_at)
                     self.engine.frame_set(int(whole), time_at - whole)
-                    poses.append(matrix())
+                    ends.append(matrices())
             finally:
                 self.engine.frame_set(frame, subframe)
-        if all(np.allclose(p, at_frame, rtol=0.0, atol=1e-9) for p in poses):
+        poses = {}
+        for o, m, opens, closes in zip(movers, at_frame, *ends):
+            if not (np.allclose(opens, m, rtol=0.0, atol=1e-9) and np.allclose(closes, m, rtol=0.0, atol=1e-9)):
+                poses[o.name] = (m, opens, closes)
+        return poses
+
+    def _mesh_motion(self, renderer, poses: dict):
+        """The meshes' corners at the shutter's open and close (kernels/motion.py MeshMotion):
+        a solver body moved by its neighbour frames' files (series.mesh_motion), an animated
+        object by its poses there; None where none moves."""
+        r = self.scene.render
+        if not r.use_motion_blur:
             return None
-        return (at_frame, *poses)
+        mesh_set, parts = exported_parts(_mesh_accelerators, renderer)
+        opens, closes = mesh_set.vertices.copy(), mesh_set.vertices.copy()
+        a, b = shutter_times(r.motion_blur_shutter, r.motion_blur_position)
+        moved = False
+        for part in parts:
+            seg, corners = slice(part.start, part.end), mesh_set.vertices[part.start:part.end]
+            obj = self.scene.objects.get(part.name)
+            per_frame = None if obj is None or part.instanced else \
+                series.mesh_motion(obj, self.scene.frame_current, part.n_vertices)
+            if per_frame is not None:
+                world = np.take(affine(per_frame.astype(np.float32), part.matrix[:3, :3]), part.corner_vertex, axis=0)
+                opens[seg], closes[seg] = corners + np.float32(a) * world, corners + np.float32(b) * world
+                moved = moved or bool(world.any())
+            elif part.name in poses and not part.instanced:
+                at_frame, at_open, at_close = poses[part.name]
+                inverse = np.linalg.inv(at_frame)
+                opens[seg] = affine(corners, at_open @ inverse)
+                closes[seg] = affine(corners, at_close @ inverse)
+                moved = True
+        return MeshMotion(mesh_set, opens, closes) if moved else None
 
     def _meshes(self, renderer):
         """The scene's meshes on the device (None without any); their counts and times in

@@ -8,7 +8,7 @@ transformed per instance."""
 from __future__ import annotations
 
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -162,7 +162,7 @@ def _local_arrays(mesh, previous=None):
     return (pos, corner_vert, normals, tris, mat, smooth, face), same
 
 
-def _affine(points: np.ndarray, m: np.ndarray) -> np.ndarray:
+def affine(points: np.ndarray, m: np.ndarray) -> np.ndarray:
     """points (N, 3) float32 times the 3 x 3 part of m plus its translation (m may be 3 x 3),
     one output coordinate at a time from the three input columns: NumPy's matmul with an inner
     size of 3 is ten times slower, and broadcasting a column of m over the (N, 3) rows four
@@ -181,8 +181,8 @@ def _affine(points: np.ndarray, m: np.ndarray) -> np.ndarray:
 
 
 def mesh_instances(depsgraph):
-    """(evaluated object, world matrix (4, 4)) of every mesh instance the render shows that is
-    not SPH particles."""
+    """(evaluated object, world matrix (4, 4), whether it is an instance of another object's)
+    of every mesh instance the render shows that is not SPH particles."""
     out = []
     for inst in depsgraph.object_instances:
         obj = inst.object
@@ -192,8 +192,24 @@ def mesh_instances(depsgraph):
             continue
         if not getattr(obj, "visible_camera", True):
             continue
-        out.append((obj, np.array(inst.matrix_world, np.float64)))
+        out.append((obj, np.array(inst.matrix_world, np.float64), bool(inst.is_instance)))
     return out
+
+
+@dataclass(frozen=True)
+class MeshPart:
+    """One instance's corners in the exported MeshSet: ``start`` to ``end``, from the object
+    named ``name`` (its original), ``matrix`` its world matrix, ``corner_vertex`` each
+    corner's vertex of its evaluated mesh of ``n_vertices``; ``instanced``: an instance of
+    another object's (a collection instance, geometry nodes), whose own pose is not its
+    object's. What motion blur moves (render_engine/final.py)."""
+    name: str
+    start: int
+    end: int
+    matrix: np.ndarray
+    corner_vertex: np.ndarray
+    n_vertices: int
+    instanced: bool
 
 
 class ExportCache:
@@ -207,6 +223,7 @@ class ExportCache:
         self.meshes: dict = {}
         self.signature = None
         self.mesh_set = None
+        self.parts: list = []             # MeshPart per instance of mesh_set
 
 
 def export_meshes(depsgraph, cache: ExportCache | None = None):
@@ -217,7 +234,7 @@ def export_meshes(depsgraph, cache: ExportCache | None = None):
     held_out = holdout_objects(depsgraph.view_layer)
     all_held_out = bool(getattr(getattr(depsgraph.scene, "sph", None), "use_mesh_holdout", False))
     arrays, unchanged, names, seen_meshes, instances, signature = {}, {}, {}, {}, [], []
-    for obj, m in mesh_instances(depsgraph):
+    for obj, m, instanced in mesh_instances(depsgraph):
         mesh = obj.data
         key = mesh.as_pointer()
         if key not in arrays:
@@ -244,18 +261,20 @@ def export_meshes(depsgraph, cache: ExportCache | None = None):
                 slots.append(replace(mesh_material(material, obj, holdout, warnings),
                                      cull_backfaces=cull, casts_shadow=casts_shadow))
             local_slots.append(slot_of[k])
-        instances.append((local, m, local_slots))
+        instances.append((local, m, local_slots, (obj.original.name, instanced)))
         signature.append((names[key], m.tobytes(), tuple(local_slots)))
     seen = set()
     warnings = [w for w in warnings if not (w in seen or seen.add(w))]
     if (cache is not None and cache.mesh_set is not None and signature == cache.signature
             and all(unchanged.values())):
         return cache.mesh_set, slots, warnings
-    parts = []
-    for (pos, corner_vert, normals, tris, mat_index, smooth, _), m, local_slots in instances:
+    parts, records, start = [], [], 0
+    for (pos, corner_vert, normals, tris, mat_index, smooth, _), m, local_slots, (name, instanced) in instances:
+        records.append(MeshPart(name, start, start + len(corner_vert), m, corner_vert, len(pos), instanced))
+        start += len(corner_vert)
         identity = np.array_equal(m, np.eye(4))
-        world = np.take(pos if identity else _affine(pos, m), corner_vert, axis=0)   # take: a quarter of [corner_vert]
-        n_world = normals if identity else _affine(normals, np.linalg.inv(m[:3, :3]).T)
+        world = np.take(pos if identity else affine(pos, m), corner_vert, axis=0)   # take: a quarter of [corner_vert]
+        n_world = normals if identity else affine(normals, np.linalg.inv(m[:3, :3]).T)
         # a mirroring transform turns the winding: turned back, the corner normals stay on the
         # side of the triangles' front
         t = tris[:, [0, 2, 1]] if np.linalg.det(m[:3, :3]) < 0 else tris
@@ -263,8 +282,14 @@ def export_meshes(depsgraph, cache: ExportCache | None = None):
                                    n_world, smooth))
     mesh_set = merge(parts) if parts else empty_mesh_set()
     if cache is not None:
-        cache.meshes, cache.signature, cache.mesh_set = seen_meshes, signature, mesh_set
+        cache.meshes, cache.signature, cache.mesh_set, cache.parts = seen_meshes, signature, mesh_set, records
     return mesh_set, slots, warnings
+
+
+def exported_parts(accelerators: dict, renderer) -> tuple:
+    """(MeshSet, [MeshPart]) of the last export device_meshes made for ``renderer``."""
+    cache = accelerators.get(("export", id(renderer)))
+    return (None, []) if cache is None else (cache.mesh_set, cache.parts)
 
 
 def device_meshes(depsgraph, accelerators: dict, renderer):

@@ -39,9 +39,11 @@ import os
 from contextlib import contextmanager
 
 import bpy
+import numpy as np
 
 from ..kernels.particles import ParticleDataError, merge_particles, printable
 from ..readers import frames
+from ..readers import meshes as mesh_files
 from . import mesh_object
 from .particle_object import write_frame
 from .phases import scan_phases
@@ -143,6 +145,46 @@ def update_mesh_object(obj, frame: int, force: bool = False) -> str | None:
         problem = f"SPH mesh '{obj.name}': frame {frame}: {problem}; the mesh is empty"
         print(printable(f"Warning: {problem}"))
     return problem
+
+
+def _mesh_points(entry, path: str):
+    """(V, 3) float32 points of a bound mesh file (its kept mesh, or the file read), or None
+    where it cannot be read."""
+    if entry is not None and entry.mesh is not None:
+        points = np.empty(3 * len(entry.mesh.vertices), np.float32)
+        entry.mesh.vertices.foreach_get("co", points)
+        return points.reshape(-1, 3)
+    try:
+        return np.asarray(mesh_files.load_mesh(path).vertices, np.float32) if path else None
+    except ParticleDataError:
+        return None
+
+
+def mesh_motion(obj, frame: int, n_vertices: int):
+    """A mesh binding's points' motion over one scene frame (V, 3, object units) at ``frame``:
+    from the files its neighbour frames show (the central difference, or the one side that
+    has a file of its own), for motion blur; None where the object is no moving body, or where
+    the neighbours' points are not ``n_vertices`` (the frame's, as the render reads it)."""
+    seq = getattr(obj, "sph_source", None)
+    if seq is None or seq.kind != "MESH" or not seq.is_sequence or not seq.files:
+        return None
+    here, number = mesh_file_for_frame(seq, frame)
+    points = {}
+    for step in (-1, 1):
+        entry, n = mesh_file_for_frame(seq, frame + step)
+        if entry is not None and n != number:
+            p = _mesh_points(entry, absolute_path(entry.path))
+            if p is not None and len(p) == n_vertices:
+                points[step] = p
+    if not points:
+        return None
+    if len(points) == 2:
+        return (points[1] - points[-1]) / 2.0
+    current = _mesh_points(here, absolute_path(here.path)) if here is not None else None
+    if current is None or len(current) != n_vertices:
+        return None
+    step, p = next(iter(points.items()))
+    return (p - current) * step
 
 
 def frame_range(seq) -> tuple[int, int]:

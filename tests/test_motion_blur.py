@@ -171,3 +171,36 @@ def test_a_turning_cameras_backdrop_is_the_environment_swept_over_the_shutter(re
     still = environment_backdrop(settings, camera, 32, 16, region)
     assert np.abs(swept - still).max() > 0.1                    # the sweep matters here
     np.testing.assert_allclose(rgb, swept, rtol=0.01)
+
+
+def test_a_pass_draws_the_meshes_where_they_stand_at_its_time(renderer):
+    """A black quad sliding along x over the shutter in front of the emitting blob: one pass
+    is the render with the quad moved to that pass's time (MeshMotion.at), bit for bit; over 32
+    passes a pixel keeps the blob's light for the share of the shutter the quad leaves it
+    uncovered, (x + s/2) / s across the slide s."""
+    from kernels.mesh import DeviceMesh, MeshMaterial, SceneMeshes, build_bvh, make_mesh_set
+    from kernels.motion import MeshMotion
+    ps = blob()
+    grid = renderer.prepare(ps)
+    quad = make_mesh_set([[-2.0, -2.0, 1.0], [0.0, -2.0, 1.0], [0.0, 2.0, 1.0], [-2.0, 2.0, 1.0]],
+                         [[0, 1, 2], [0, 2, 3]])
+    black = [MeshMaterial((0.0, 0.0, 0.0))]
+    meshes = SceneMeshes(DeviceMesh(renderer.device, build_bvh(quad)), black)
+    slide = np.array([0.6, 0.0, 0.0], np.float32)
+    motion = Motion.from_shutter(None, 1.0, "CENTER", meshes=MeshMotion(quad, quad.vertices - slide / 2,
+                                                                        quad.vertices + slide / 2))
+    settings = RenderSettings(samples=1, seed=4, transparent=True)
+    blurred = renderer.render(grid, ps, CAMERA, MATS, settings, 24, 24, meshes=meshes, motion=motion).rgba
+    f = motion.fraction(motion.time(0, 4))
+    there = SceneMeshes(DeviceMesh(renderer.device, build_bvh(motion.meshes.at(f))), black)
+    still = renderer.render(grid, ps, CAMERA, MATS, settings, 24, 24, meshes=there).rgba
+    assert np.array_equal(blurred, still)
+    many = RenderSettings(samples=32, seed=4, transparent=True)
+    swept = renderer.render(grid, ps, CAMERA, MATS, many, 64, 64, meshes=meshes, motion=motion).rgba
+    free = renderer.render(grid, ps, CAMERA, MATS, many, 64, 64).rgba
+    x = (np.arange(64) + 0.5) / 64 * 2.0 - 1.0
+    lit = free[32, :, 0] > 0.05 * free[32, :, 0].max()
+    share = swept[32, :, 0][lit] / free[32, :, 0][lit]
+    want = np.clip((x[lit] + 0.3) / 0.6, 0.0, 1.0)
+    assert np.abs(share - want).max() < 0.08           # 32 passes, stratified over the shutter
+    assert ((want > 0.1) & (want < 0.9)).sum() >= 10

@@ -699,7 +699,7 @@ def test_the_fast_attribute_reads_equal_the_loop_triangles(scene):
 
 
 def test_the_export_transform_is_the_matrix_product(scene):
-    """_affine, the export's transform of positions (4 x 4: rotation, scale, shear, translation)
+    """affine, the export's transform of positions (4 x 4: rotation, scale, shear, translation)
     and of normals (3 x 3), equals the float64 matrix product to float32 rounding; a 3 x 3
     adds no translation."""
     import sys
@@ -712,10 +712,10 @@ def test_the_export_transform_is_the_matrix_product(scene):
         m[:3, :3] = rng.normal(0, 2, (3, 3))
         m[:3, 3] = rng.normal(0, 100, 3)
         want = points.astype(np.float64) @ m[:3, :3].T + m[:3, 3]
-        got = export._affine(points, m)
+        got = export.affine(points, m)
         assert got.dtype == np.float32 and got.shape == points.shape
         np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-3)
-        linear = export._affine(points, m[:3, :3])
+        linear = export.affine(points, m[:3, :3])
         np.testing.assert_allclose(linear, points.astype(np.float64) @ m[:3, :3].T, rtol=1e-5, atol=1e-4)
 
 
