@@ -21,22 +21,32 @@ def moving_camera_scene(scene, travel=0.4):
     cam.data.type, cam.data.ortho_scale, cam.data.clip_end = "ORTHO", 3.0, 100.0
     scene.collection.objects.link(cam)
     scene.camera = cam
+    keyed_along_x(cam, (0.0, 0.0, 10.0), travel)
+    frame_two_at_48x32(scene)
+    return cam
+
+
+def keyed_along_x(obj, at, travel):
+    """Linear location keys at frames 1 and 3, ``travel`` along x a frame about ``at``."""
     for frame, x in ((1, -travel), (3, travel)):
-        cam.location = (x, 0.0, 10.0)
-        cam.keyframe_insert("location", frame=frame)
-    action = cam.animation_data.action
+        obj.location = (at[0] + x, at[1], at[2])
+        obj.keyframe_insert("location", frame=frame)
+    action = obj.animation_data.action
     curves = action.fcurves if hasattr(action, "fcurves") else [c for layer in action.layers for strip in layer.strips
                                                                   for bag in strip.channelbags for c in bag.fcurves]
     for curve in curves:
         for key in curve.keyframe_points:
             key.interpolation = "LINEAR"
+
+
+def frame_two_at_48x32(scene):
+    """Frame 2, 48 x 32 transparent, the Reference at 32 passes against Cycles' 64 samples."""
     scene.frame_set(2)
     scene.render.resolution_x, scene.render.resolution_y = 48, 32
     scene.render.film_transparent = True
     scene.sph.preset, scene.sph.samples = "REFERENCE", 32
     scene.cycles.samples, scene.cycles.use_denoising, scene.cycles.device = 64, False, "CPU"
     scene.cycles.use_adaptive_sampling = False
-    return cam
 
 
 def alpha(scene, tmp_path, name, engine="SPH_STOCHASTIC"):

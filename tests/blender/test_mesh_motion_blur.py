@@ -7,6 +7,7 @@ import numpy as np
 
 from conftest import ADDON, particle_block, render_to_exr
 from kernels.image_error import rms_error
+from test_camera_motion_blur import frame_two_at_48x32, keyed_along_x
 from test_meshes import mesh_object, principled
 from test_solver_meshes import import_function, moving_body_output
 
@@ -80,26 +81,13 @@ def test_an_animated_cube_blurs_as_in_cycles(scene, tmp_path):
     corners = [(x, y, z) for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)]
     cube = mesh_object(scene, "cube", corners, [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6),
                                                 (0, 2, 6, 4), (1, 5, 7, 3)], principled("grey", (0.8, 0.8, 0.8)), 1)
-    for frame, x in ((1, -0.4), (3, 0.4)):
-        cube.location = (x, 0.0, 0.0)
-        cube.keyframe_insert("location", frame=frame)
-    action = cube.animation_data.action
-    curves = action.fcurves if hasattr(action, "fcurves") else [c for layer in action.layers for strip in layer.strips
-                                                                  for bag in strip.channelbags for c in bag.fcurves]
-    for curve in curves:
-        for key in curve.keyframe_points:
-            key.interpolation = "LINEAR"
+    keyed_along_x(cube, (0.0, 0.0, 0.0), 0.4)
     cam = bpy.data.objects.new("cam", bpy.data.cameras.new("cam"))
     cam.data.type, cam.data.ortho_scale, cam.data.clip_end = "ORTHO", 3.0, 100.0
     cam.location = (0.0, 0.0, 10.0)
     scene.collection.objects.link(cam)
     scene.camera = cam
-    scene.frame_set(2)
-    scene.render.resolution_x, scene.render.resolution_y = 48, 32
-    scene.render.film_transparent = True
-    scene.sph.preset, scene.sph.samples = "REFERENCE", 32
-    scene.cycles.samples, scene.cycles.use_denoising, scene.cycles.device = 64, False, "CPU"
-    scene.cycles.use_adaptive_sampling = False
+    frame_two_at_48x32(scene)
     sharp = alpha_profile(scene, tmp_path, "sharp")
     scene.render.use_motion_blur, scene.render.motion_blur_shutter = True, 1.0
     ours = alpha_profile(scene, tmp_path, "ours")
