@@ -126,10 +126,15 @@ def shutter_fraction(pass_index: int, seed: int) -> float:
 class MeshMotion:
     """The scene's meshes (``mesh_set``, world space, a vertex per triangle corner) with their
     corners at the shutter's open and close (``opens``, ``closes``: (V, 3), world): a pass's
-    meshes are the same triangles with their corners linearly between the two."""
+    meshes are the same triangles with their corners linearly between the two. ``posed``:
+    (start, end, to_open, to_close) for corner ranges that move rigidly (an animated object),
+    the 4x4 world maps from the frame's pose to the open's and the close's: those corners (and
+    normals) follow the pose interpolated between them (interpolate_pose: a turning object
+    keeps its shape), not the straight line."""
     mesh_set: MeshSet
     opens: np.ndarray
     closes: np.ndarray
+    posed: tuple = ()
 
     def __post_init__(self):
         n = len(self.mesh_set.vertices)
@@ -143,7 +148,16 @@ class MeshMotion:
     def at(self, f: float) -> MeshSet:
         """The meshes a fraction ``f`` of the way from the shutter's open to its close."""
         corners = (np.float32(1.0 - f) * self.opens + np.float32(f) * self.closes).astype(np.float32)
-        return replace(self.mesh_set, vertices=corners)
+        normals = self.mesh_set.normals
+        if self.posed and normals is not None:
+            normals = normals.copy()
+        for start, end, to_open, to_close in self.posed:
+            pose = interpolate_pose(np.asarray(to_open, np.float64), np.asarray(to_close, np.float64), f)
+            frame_corners = self.mesh_set.vertices[start:end].astype(np.float64)
+            corners[start:end] = frame_corners @ pose[:3, :3].T + pose[:3, 3]
+            if normals is not None:
+                normals[start:end] = normals[start:end].astype(np.float64) @ np.linalg.inv(pose[:3, :3])
+        return replace(self.mesh_set, vertices=corners, normals=normals)
 
 
 def shutter_times(length: float, position: str = "CENTER") -> tuple:

@@ -359,7 +359,7 @@ class FinalRender:
         mesh_set, parts = exported_parts(_mesh_accelerators, renderer)
         opens, closes = mesh_set.vertices.copy(), mesh_set.vertices.copy()
         a, b = shutter_times(r.motion_blur_shutter, r.motion_blur_position)
-        moved = False
+        moved, posed = False, []
         for part in parts:
             seg, corners = slice(part.start, part.end), mesh_set.vertices[part.start:part.end]
             obj = self.scene.objects.get(part.name)
@@ -374,8 +374,9 @@ class FinalRender:
                 inverse = np.linalg.inv(at_frame)
                 opens[seg] = affine(corners, at_open @ inverse)
                 closes[seg] = affine(corners, at_close @ inverse)
+                posed.append((part.start, part.end, at_open @ inverse, at_close @ inverse))
                 moved = True
-        return MeshMotion(mesh_set, opens, closes) if moved else None
+        return MeshMotion(mesh_set, opens, closes, tuple(posed)) if moved else None
 
     def _meshes(self, renderer):
         """The scene's meshes on the device (None without any); their counts and times in

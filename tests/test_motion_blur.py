@@ -204,3 +204,28 @@ def test_a_pass_draws_the_meshes_where_they_stand_at_its_time(renderer):
     want = np.clip((x[lit] + 0.3) / 0.6, 0.0, 1.0)
     assert np.abs(share - want).max() < 0.08           # 32 passes, stratified over the shutter
     assert ((want > 0.1) & (want < 0.9)).sum() >= 10
+
+
+def test_a_turning_mesh_keeps_its_shape_between_the_shutters_ends():
+    """A quad turning 90 degrees about z over the shutter: posed, its corners at mid-shutter
+    lie 45 degrees on at their own distance from the axis (the slerped pose), its normals
+    turned with it; on the straight line between the ends they would lie at cos 45 of it."""
+    from kernels.mesh import make_mesh_set
+    from kernels.motion import MeshMotion
+    corners = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]], np.float32)
+    quad = make_mesh_set(corners, [[0, 1, 2]], normals=np.tile([[1.0, 0.0, 0.0]], (3, 1)))
+    def turn(deg):
+        a = np.radians(deg)
+        m = np.eye(4)
+        m[:3, :3] = [[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]]
+        return m
+    opens, closes = corners @ turn(-45)[:3, :3].T, corners @ turn(45)[:3, :3].T
+    straight = MeshMotion(quad, opens, closes)
+    posed = MeshMotion(quad, opens, closes, ((0, 3, turn(-45), turn(45)),))
+    np.testing.assert_allclose(np.linalg.norm(straight.at(0.5).vertices, axis=1), np.cos(np.radians(45)), atol=1e-6)
+    mid = posed.at(0.5)
+    np.testing.assert_allclose(mid.vertices, corners, atol=1e-6)          # the frame's pose at mid-shutter
+    quarter = posed.at(0.75)
+    np.testing.assert_allclose(quarter.vertices, corners @ turn(22.5)[:3, :3].T, atol=1e-6)
+    np.testing.assert_allclose(quarter.normals, np.tile(turn(22.5)[:3, 0], (3, 1)), atol=1e-6)
+    np.testing.assert_allclose(posed.at(0.0).vertices, opens, atol=1e-6)
