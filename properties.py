@@ -175,11 +175,11 @@ class SPH_PG_render_settings(bpy.types.PropertyGroup):
                     "a frame 2-3x dearer")
     use_world_sampling: BoolProperty(
         name="World Sampling", default=True,
-        description="The world lights meshes and particle surfaces by direction, as in Cycles: blocked "
-                    "by meshes (and particles, with Shadows), an Environment Texture's bright side "
-                    "brighter, glossy meshes reflecting it; one sampled direction a pass, so noisy "
-                    "where much of the sky is blocked. Off: its mean from every side, unblocked, "
-                    "without noise")
+        description="The world lights meshes by direction, as in Cycles: blocked by other meshes (and "
+                    "particles, with Shadows), an Environment Texture's bright side and sun brighter, "
+                    "glossy meshes reflecting it; particle surfaces and volumes take the texture's light "
+                    "from their side. One sampled direction a pass, so noisy where much of the sky is "
+                    "blocked. Off: the world's mean from every side, unblocked, without noise")
     use_shadows: BoolProperty(
         name="Shadows", default=False,
         description="Volumetric shadows: light is attenuated by the particles between it and each "
