@@ -32,7 +32,8 @@ class Motion:
     keep still) and the shutter, the times [open, close] in frames from the frame's time
     (Blender's Shutter and Position: Center (-s/2, s/2), Start (0, s), End (-s, 0));
     ``camera_path``: None, or the camera's 4x4 world matrices at the frame's time, at the
-    shutter's open and at its close (camera_at)."""
+    shutter's open and at its close (camera_at); ``meshes``: None, or the moving meshes
+    (MeshMotion)."""
     displacement: np.ndarray | None
     shutter: tuple
     importance: tuple = (32, 1)     # the grids' importance bins and dilations (Renderer.prepare)

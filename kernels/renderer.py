@@ -207,7 +207,8 @@ class Renderer:
     def world_map(self, environment) -> tuple:
         """render_pass's world_map and its (width, height), world_shape's first two, for
         ``environment`` (an Environment or None: a placeholder and (0, 0)), the last one kept on
-        the device: a viewport redraw or the next frame under the same texture uploads nothing."""
+        the device (with the pixels its key names): a viewport redraw or the next frame under
+        the same texture uploads nothing."""
         import pyopencl as cl
         key = None if environment is None else (id(environment.pixels), float(environment.strength),
                                                  np.asarray(environment.rotation, np.float64).tobytes(),
@@ -219,8 +220,8 @@ class Renderer:
             else:
                 table, size = environment.world_map()
             flags = cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR
-            self._world_map = kept = (key, cl.Buffer(self.device.context, flags, hostbuf=table),
-                                      np.array(size, np.int32), None if environment is None else environment.pixels)
+            self._world_map = kept = (key, cl.Buffer(self.device.context, flags, hostbuf=table), size,
+                                      None if environment is None else environment.pixels)
         return kept[1], kept[2]
 
     # ---- tiles ----------------------------------------------------------------------------
@@ -513,7 +514,8 @@ class ProgressiveRender:
         self.debug_values = bool(debug_values)
         self.meshes = meshes if meshes is not None and meshes.present else renderer.no_meshes()
         self.base_meshes = self.meshes          # a pass's own under mesh motion (_move)
-        self.world_buffers = renderer.world_map(settings.environment)
+        self.world_map, size = renderer.world_map(settings.environment)
+        self.world_shape = np.array([*size, int(settings.world_sampling), 0], np.int32)
         self.prog = renderer._grid_program(grid, self.passes, self.meshes.present)
         if settings.interior_cache and (motion is None or not motion.moves_particles):
             # (with moving particles each pass's grid builds its own)
@@ -766,8 +768,7 @@ class ProgressiveRender:
             **self.grid.particle_values(), "box_lo": self.grid.box_lo, "box_hi": self.grid.box_hi, **self.cam_values,
             "materials": table, "tf": tf_buf, "pi": pi_buf, "pi_length": np.float32(self.pi_length),
             "lights": light_buf, "n_lights": np.int32(len(s.lights)), "ambient": s.ambient_color,
-            "world_map": self.world_buffers[0],
-            "world_shape": np.array([*self.world_buffers[1], int(s.world_sampling), 0], np.int32),
+            "world_map": self.world_map, "world_shape": self.world_shape,
             "footprint": footprint_buf,
             "bisection_steps": np.int32(s.bisection_steps),
             "volume_interface_steps": np.int32(s.bisection_steps if s.locate_volume_interfaces else 0),

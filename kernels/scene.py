@@ -598,13 +598,12 @@ def camera_rays(camera: Camera, width: int, height: int, region, local_from_worl
             across = np.where(flat[..., None], up - (d @ up)[..., None] * d, across)
             across /= np.linalg.norm(across, axis=-1, keepdims=True)
             o = o + at[..., :1] * across + at[..., 1:] * np.cross(across, d)
-            d = focus - o
-            d = d / np.linalg.norm(d, axis=-1, keepdims=True)
         else:
             focus = o + d * (max(lens.focus_distance, MIN_FOCUS_DISTANCE) / (d @ fwd))[..., None]
             o = o + at[..., :1] * right + at[..., 1:] * up
-            d = focus - o
-            d = d / np.linalg.norm(d, axis=-1, keepdims=True)
+        d = focus - o
+        d = d / np.linalg.norm(d, axis=-1, keepdims=True)
+        if not camera.panorama:   # clip distances along the view (a panorama's: along the ray)
             c = d @ fwd
             t0, t1 = camera.clip_start / c, min(camera.clip_end, 3e38) / c
     m = local_from_world

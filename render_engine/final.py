@@ -361,20 +361,20 @@ class FinalRender:
         a, b = shutter_times(r.motion_blur_shutter, r.motion_blur_position)
         moved, posed = False, []
         for part in parts:
-            seg, corners = slice(part.start, part.end), mesh_set.vertices[part.start:part.end]
             obj = self.scene.objects.get(part.name)
-            per_frame = None if obj is None or part.instanced else \
-                series.mesh_motion(obj, self.scene.frame_current, part.n_vertices)
+            if obj is None or part.instanced:          # an instance's pose is not its object's
+                continue
+            seg, corners = slice(part.start, part.end), mesh_set.vertices[part.start:part.end]
+            per_frame = series.mesh_motion(obj, self.scene.frame_current, part.n_vertices)
             if per_frame is not None:
                 world = np.take(affine(per_frame.astype(np.float32), part.matrix[:3, :3]), part.corner_vertex, axis=0)
                 opens[seg], closes[seg] = corners + np.float32(a) * world, corners + np.float32(b) * world
                 moved = moved or bool(world.any())
-            elif part.name in poses and not part.instanced:
+            elif part.name in poses:
                 at_frame, at_open, at_close = poses[part.name]
-                inverse = np.linalg.inv(at_frame)
-                opens[seg] = affine(corners, at_open @ inverse)
-                closes[seg] = affine(corners, at_close @ inverse)
-                posed.append((part.start, part.end, at_open @ inverse, at_close @ inverse))
+                to_open, to_close = (m @ np.linalg.inv(at_frame) for m in (at_open, at_close))
+                opens[seg], closes[seg] = affine(corners, to_open), affine(corners, to_close)
+                posed.append((part.start, part.end, to_open, to_close))
                 moved = True
         return MeshMotion(mesh_set, opens, closes, tuple(posed)) if moved else None
 

@@ -746,6 +746,16 @@ inline float3 about_axis(float3 axis, float cos_t, float sin_t, float phi)
     return cos_t * axis + sin_t * (cos(phi) * t + sin(phi) * cross(axis, t));
 }
 
+/* The texture coordinates (u, v) world direction d maps to (Environment.radiance's: the
+ * texture's rotation, then Cycles' direction_to_equirectangular); *z the cosine of its polar
+ * angle in the texture */
+inline float2 world_texture_uv(global const float4 *world_map, float3 d, float *z)
+{
+    float3 r = (float3)(dot(world_map[0].xyz, d), dot(world_map[1].xyz, d), dot(world_map[2].xyz, d));
+    *z = clamp(r.z / fmax(length(r), 1e-30f), -1.0f, 1.0f);
+    return (float2)(0.5f - atan2(r.y, r.x) / (2.0f * PI_F), 1.0f - acos(*z) / PI_F);
+}
+
 /* The world's radiance toward world direction d: its Environment Texture's (world_map: the
  * maps to and from the texture, the texels x strength, rows bottom first, and the sampling
  * tables, as constants.py WORLD_MAP_HEAD lays them out and kernels/environment.py world_map
@@ -757,10 +767,9 @@ inline float3 world_radiance(global const float4 *world_map, int4 world_shape, f
 {
     int w = world_shape.x, h = world_shape.y;
     if (w <= 0) return uniform;
-    float3 r = (float3)(dot(world_map[0].xyz, d), dot(world_map[1].xyz, d), dot(world_map[2].xyz, d));
-    float u = 0.5f - atan2(r.y, r.x) / (2.0f * PI_F);
-    float v = 1.0f - acos(clamp(r.z / fmax(length(r), 1e-30f), -1.0f, 1.0f)) / PI_F;
-    float x = u * (float)w - 0.5f, y = clamp(v * (float)h - 0.5f, 0.0f, (float)(h - 1));
+    float z;
+    float2 uv = world_texture_uv(world_map, d, &z);
+    float x = uv.x * (float)w - 0.5f, y = clamp(uv.y * (float)h - 0.5f, 0.0f, (float)(h - 1));
     float x0 = floor(x), y0 = floor(y);
     int c0 = (int)x0 % w;
     if (c0 < 0) c0 += w;
@@ -795,12 +804,24 @@ inline float world_density(global const float4 *world_map, int4 world_shape, flo
 {
     int w = world_shape.x, h = world_shape.y;
     global const float4 *px = world_map + WORLD_MAP_HEAD, *rows = px + w * h;
-    float3 r = (float3)(dot(world_map[0].xyz, d), dot(world_map[1].xyz, d), dot(world_map[2].xyz, d));
-    float z = clamp(r.z / fmax(length(r), 1e-30f), -1.0f, 1.0f);
-    float u = 0.5f - atan2(r.y, r.x) / (2.0f * PI_F), v = 1.0f - acos(z) / PI_F;
-    int c = clamp((int)floor(u * (float)w), 0, w - 1), row = clamp((int)floor(v * (float)h), 0, h - 1);
+    float z;
+    float2 uv = world_texture_uv(world_map, d, &z);
+    int c = clamp((int)floor(uv.x * (float)w), 0, w - 1), row = clamp((int)floor(uv.y * (float)h), 0, h - 1);
     float in_row = px[row * w + c].w - (c > 0 ? px[row * w + c - 1].w : 0.0f);
     return rows[row].y * in_row * (float)(w * h) / (2.0f * PI_F * PI_F * fmax(sqrt(1.0f - z * z), 1e-7f));
+}
+
+/* The density of a direction l drawn from the texture with probability e and else from a lobe
+ * of density `lobe` there (one-sample MIS over the mixture) */
+inline float world_mixture_density(global const float4 *world_map, int4 world_shape, float e, float lobe, float3 l)
+{
+    return (1.0f - e) * lobe + (e > 0.0f ? e * world_density(world_map, world_shape, l) : 0.0f);
+}
+
+/* A direction of the cosine lobe about the unit normal n (density cos / pi) */
+inline float3 cosine_direction(float3 n, float2 u)
+{
+    return about_axis(n, sqrt(u.x), sqrt(1.0f - u.x), 2.0f * PI_F * u.y);
 }
 
 /* A world direction drawn with world_density's density (u uniform in [0, 1)^2): a row by its
@@ -1041,7 +1062,8 @@ inline float3 in_scattering(PARTICLE_ARGS, global const float4 *materials, globa
         if (lit->shadows || (lit->world_shape.x > 0 && lit->world_shape.z && fabs(g) >= 1e-3f)) {
             float cast = lit->shadows ? fmin(world / (world + lamps) / WORLD_RAY_FULL_SHARE, 1.0f) : 1.0f;
             uint stream = world_streams(primary->sample_index);
-            if (cast < 1.0f && rng_uniform(rng_key(lit->pixel, lit->pass_index, lit->seed), stream + 3u) >= cast)
+            uint key = rng_key(lit->pixel, lit->pass_index, lit->seed);
+            if (cast < 1.0f && rng_uniform(key, stream + 3u) >= cast)
                 return total;
             float2 u = shuffled_sobol(lit->pixel, lit->pass_index, lit->seed, stream, stream + 1u, stream + 2u);
             /* an Environment Texture's share of the directions follows its own distribution:
@@ -1050,10 +1072,10 @@ inline float3 in_scattering(PARTICLE_ARGS, global const float4 *materials, globa
             float3 l;
             float weight = 1.0f;
             if (e > 0.0f) {
-                l = rng_uniform(rng_key(lit->pixel, lit->pass_index, lit->seed), stream + 4u) < e
+                l = rng_uniform(key, stream + 4u) < e
                     ? world_direction(lit->world_map, lit->world_shape, u) : henyey_greenstein_direction(view, g, u);
                 float phase = henyey_greenstein(dot(l, view), g);
-                weight = phase / ((1.0f - e) * phase + e * world_density(lit->world_map, lit->world_shape, l));
+                weight = phase / world_mixture_density(lit->world_map, lit->world_shape, e, phase, l);
             } else {
                 l = henyey_greenstein_direction(view, g, u);
             }
@@ -1252,11 +1274,9 @@ inline float composite_surface(PARTICLE_ARGS, global const float4 *materials, gl
         float2 u = shuffled_sobol(lit->pixel, lit->pass_index, lit->seed, stream, stream + 1u, stream + 2u);
         float e = world_texture_share(lit->world_map, lit->world_shape);
         float3 l = rng_uniform(rng_key(lit->pixel, lit->pass_index, lit->seed), stream + 3u) < e
-                   ? world_direction(lit->world_map, lit->world_shape, u)
-                   : about_axis(n, sqrt(u.x), sqrt(1.0f - u.x), 2.0f * PI_F * u.y);
+                   ? world_direction(lit->world_map, lit->world_shape, u) : cosine_direction(n, u);
         float nl = dot(n, l);
-        float pdf = (1.0f - e) * fmax(nl, 0.0f) / PI_F
-                    + (e > 0.0f ? e * world_density(lit->world_map, lit->world_shape, l) : 0.0f);
+        float pdf = world_mixture_density(lit->world_map, lit->world_shape, e, fmax(nl, 0.0f) / PI_F, l);
         c = nl > 0.0f && pdf > 0.0f
             ? diffuse * world_radiance(lit->world_map, lit->world_shape, ambient, l) * (nl / PI_F / pdf)
             : (float3)(0.0f);
@@ -1366,7 +1386,7 @@ inline float3 mesh_world_light(PARTICLE_ARGS, global const float4 *materials, gl
             float3 h = ggx_half_vector(n, s->alpha2, u);
             l = 2.0f * dot(view, h) * h - view;
         } else {
-            l = about_axis(n, sqrt(u.x), sqrt(1.0f - u.x), 2.0f * PI_F * u.y);
+            l = cosine_direction(n, u);
         }
         float nl = dot(n, l);
         if (nl > 0.0f) {
@@ -1377,7 +1397,7 @@ inline float3 mesh_world_light(PARTICLE_ARGS, global const float4 *materials, gl
                 float t = 1.0f + (s->alpha2 - 1.0f) * nh * nh;
                 if (nh > 0.0f && vh > 0.0f) pdf += q * s->alpha2 / (PI_F * t * t) * nh / (4.0f * vh);
             }
-            pdf = (1.0f - e) * pdf + (e > 0.0f ? e * world_density(world_map, world_shape, l) : 0.0f);
+            pdf = world_mixture_density(world_map, world_shape, e, pdf, l);
             if (pdf > 0.0f) {
                 dirs[n_dirs] = l;
                 weights[n_dirs++] = mesh_lamp_radiance(s, n, view, l, (float3)(1.0f), 0.0f, 1.0f) / pdf;
