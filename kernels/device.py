@@ -2,8 +2,10 @@
 
 Device choice, in order: an explicit ``preference`` argument (the add-on preference), the
 environment variable ``SPH_OPENCL_DEVICE``, else the first GPU of any platform, else the first
-CPU, else anything. A preference is ``"gpu"``, ``"cpu"``, ``"P:D"`` (platform and device index)
-or a case-insensitive part of the device or platform name.
+CPU, else anything, whose compiler builds a trivial kernel (``compile_failure``: a driver may
+list a device it cannot compile for, as PyPI's PoCL on a CPU newer than its LLVM). A preference
+is ``"gpu"``, ``"cpu"``, ``"P:D"`` (platform and device index) or a case-insensitive part of the
+device or platform name.
 
 Contexts and programs live at module level: Blender frees the RenderEngine after every frame,
 so anything kept on it would be rebuilt each frame.
@@ -29,6 +31,16 @@ INSTALL_HINT = (
     "or a CPU runtime such as PoCL ('pip install pocl-binary-distribution' in the Python that "
     "runs Blender, or 'apt install pocl-opencl-icd' on Debian/Ubuntu)."
 )
+# PoCL from PyPI (3.0, LLVM 14) asks its compiler for the host CPU; on a CPU newer than that
+# LLVM (AMD Zen 5) the answer is "generic", which its compiler refuses: every build fails.
+NEWER_POCL_HINT = (
+    "A compiler that reports an unknown target CPU is older than this CPU (PoCL from PyPI "
+    "is PoCL 3.0 with LLVM 14, which does not know AMD Zen 5): install PoCL >= 3.1 ('apt "
+    "install pocl-opencl-icd' on Debian/Ubuntu) or your CPU or GPU vendor's OpenCL driver; "
+    "the add-on then uses the first device that compiles."
+)
+# The smallest program a device must build to be used: its compiler works for this host.
+PROBE_SOURCE = "__kernel void probe(__global float *x) { x[get_global_id(0)] *= 2.0f; }"
 
 
 class OpenCLUnavailable(RuntimeError):
@@ -76,6 +88,43 @@ def _pick(devices, preference: str):
     return next((d for d in devices if pref in d[3].lower() or pref in d[2].lower()), None)
 
 
+_compile_checks: dict[tuple, str] = {}
+
+
+def compile_failure(device_row) -> str:
+    """Why the list_devices() row's compiler cannot build PROBE_SOURCE ("" when it can),
+    checked once per process: a driver can list a device whose compiler fails on this host."""
+    key = device_row[:2]
+    if key not in _compile_checks:
+        cl = _import_cl()
+        try:
+            dev = cl.get_platforms()[key[0]].get_devices()[key[1]]
+            cl.Program(cl.Context([dev]), PROBE_SOURCE).build()
+            _compile_checks[key] = ""
+        except cl.Error as exc:
+            lines = [ln.strip() for ln in str(exc).splitlines() if "error" in ln.lower()]
+            _compile_checks[key] = (lines[-1] if lines else str(exc).strip().splitlines()[0])[:200]
+    return _compile_checks[key]
+
+
+def _first_that_compiles(devices):
+    """The first GPU, else CPU, else other device whose compiler works; OpenCLUnavailable
+    naming each device and its failure when none does."""
+    ordered = ([d for d in devices if d[4]] + [d for d in devices if not d[4]])
+    for row in ordered:
+        if not compile_failure(row):
+            return row
+    failures = [compile_failure(row) for row in ordered]
+    listed = "; ".join(f"{row[3]} ({row[2]}): {why}" for row, why in zip(ordered, failures))
+    raise OpenCLUnavailable(f"No OpenCL device here can compile kernels: {listed}. {_hint_for(failures)}")
+
+
+def _hint_for(failures) -> str:
+    if any("unknown target cpu" in why.lower() for why in failures):
+        return NEWER_POCL_HINT
+    return INSTALL_HINT
+
+
 @dataclass
 class Device:
     """An OpenCL context with one queue on one device."""
@@ -120,9 +169,13 @@ def get_device(preference: str | None = None) -> Device:
             if chosen is None:
                 names = ", ".join(f"{d[0]}:{d[1]} {d[3]}" for d in devices)
                 raise OpenCLUnavailable(f"No OpenCL device matches '{pref}'. Available: {names}")
+            why = compile_failure(chosen)
+            if why:
+                raise OpenCLUnavailable(f"The OpenCL device {chosen[3]} ({chosen[2]}) cannot "
+                                        f"compile kernels: {why}. {_hint_for([why])}")
             break
     if chosen is None:
-        chosen = _pick(devices, "gpu") or _pick(devices, "cpu") or devices[0]
+        chosen = _first_that_compiles(devices)
     key = chosen[:2]
     with _lock:
         if key not in _devices:

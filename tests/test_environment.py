@@ -50,3 +50,43 @@ def test_data_larger_than_the_device_is_refused_with_the_sizes(renderer, monkeyp
     monkeypatch.setattr(type(renderer), "device_memory", lambda self: 1 << 20)   # a 1 MiB device
     with pytest.raises(DeviceMemoryError, match="GiB"):
         renderer.prepare(ps)
+
+
+def test_automatic_choice_skips_a_device_that_cannot_compile(monkeypatch):
+    """A driver may list a device its compiler cannot build for (PyPI's PoCL on a CPU newer
+    than its LLVM): the automatic choice takes the next GPU, else CPU, that compiles."""
+    import kernels.device as device
+    rows = [(0, 0, "Old PoCL", "pthread-cpu", False), (1, 0, "Vendor", "gpu-0", True),
+            (2, 0, "New PoCL", "pthread-cpu-2", False)]
+    broken = {(0, 0): "error: unknown target CPU 'generic'", (1, 0): "error: no compiler"}
+    monkeypatch.setattr(device, "compile_failure", lambda row: broken.get(row[:2], ""))
+    assert device._first_that_compiles(rows) == rows[2]
+    broken[(2, 0)] = "error: unknown target CPU 'generic'"
+    try:
+        device._first_that_compiles(rows)
+    except device.OpenCLUnavailable as exc:
+        text = str(exc)
+        assert all(name in text for name in ("pthread-cpu", "gpu-0", "pthread-cpu-2", "no compiler"))
+        assert "PoCL >= 3.1" in text and "pocl-opencl-icd" in text
+    else:
+        raise AssertionError("no compiling device must raise OpenCLUnavailable")
+
+
+def test_a_chosen_device_that_cannot_compile_is_refused_with_the_reason(monkeypatch):
+    import kernels.device as device
+    first = device.list_devices()[0]
+    monkeypatch.setattr(device, "compile_failure", lambda row: "error: unknown target CPU 'generic'")
+    monkeypatch.setenv("SPH_OPENCL_DEVICE", f"{first[0]}:{first[1]}")
+    try:
+        device.get_device()
+    except device.OpenCLUnavailable as exc:
+        assert first[3] in str(exc) and "unknown target CPU" in str(exc) and "pocl-opencl-icd" in str(exc)
+    else:
+        raise AssertionError("a device that cannot compile must be refused")
+
+
+def test_the_probe_builds_on_the_chosen_device():
+    from kernels.device import compile_failure, get_device, list_devices
+    chosen = get_device()
+    row = next(r for r in list_devices() if r[3] == chosen.name and r[2] == chosen.platform)
+    assert compile_failure(row) == ""
