@@ -45,9 +45,12 @@ case "$mode" in
         make_venv .venv311 3.11 tools/requirements-lts.txt ;;
   *) echo "usage: setup_env.sh [demo|test]" >&2; exit 2 ;;
 esac
-# Fail early, with the reason, if OpenCL or Blender cannot be used.
-.venv313/bin/python -c "import pyopencl as cl; ps = cl.get_platforms(); assert ps, 'no OpenCL platform'; print('OpenCL:', ', '.join(d.name for p in ps for d in p.get_devices()))"
+# Fail early, with the reason, if OpenCL or Blender cannot be used; an OpenCL device that
+# lists but cannot compile (PyPI's PoCL on a CPU newer than its LLVM) gets Debian's PoCL.
+pythons=".venv313/bin/python"
+[ "$mode" = "test" ] && pythons="$pythons .venv311/bin/python"
+bash tools/install_pocl.sh $pythons
 .venv313/bin/python -c "import bpy; print('Blender:', bpy.app.version_string)"
 if [ "$mode" = "test" ]; then
-  .venv311/bin/python -c "import bpy, pyopencl as cl; assert cl.get_platforms(); print('Blender LTS:', bpy.app.version_string)"
+  .venv311/bin/python -c "import bpy; print('Blender LTS:', bpy.app.version_string)"
 fi
