@@ -29,11 +29,15 @@ def apply_import_budget(context):
 def device_choices() -> list:
     """The OpenCL Device preference's items: Automatic, then every OpenCL device as
     ``"<platform>:<device>"`` (the string kernels.device.get_device takes)."""
-    from ..kernels.device import list_devices
-    items = [("AUTO", "Automatic", "First GPU, else CPU (or the SPH_OPENCL_DEVICE environment variable)")]
+    from ..kernels.device import compile_failure, list_devices
+    items = [("AUTO", "Automatic", "First GPU, else CPU, that compiles kernels (or the SPH_OPENCL_DEVICE "
+                                   "environment variable)")]
     try:
-        for p, d, platform, name, _ in list_devices():
-            items.append((f"{p}:{d}", name, f"{name} on {platform}"))
+        for row in list_devices():
+            p, d, platform, name, _ = row
+            why = compile_failure(row)      # once per process: listed is not usable
+            items.append((f"{p}:{d}", f"{name} (cannot compile)" if why else name,
+                          f"{name} on {platform}" + (f": {why}" if why else "")))
     except Exception:  # no OpenCL at all: only 'Automatic', the render reports what to install
         pass
     return items

@@ -129,16 +129,27 @@ def test_memory_budget_preference_refuses_files_declaring_more(scene, tmp_path, 
 
 def test_device_preference_offers_automatic_and_each_opencl_device_as_the_renders_read_it(scene):
     """Preferences > OpenCL Device: its items come from scene_data.preferences.device_choices;
-    each device is stored as the "<platform>:<device>" string kernels.device.get_device takes."""
+    each device is stored as the "<platform>:<device>" string kernels.device.get_device takes.
+    A listed device whose compiler fails here (PyPI's PoCL on a CPU newer than its LLVM) says
+    so in its item, and choosing it is refused with the reason."""
     addon = sys.modules[ADDON]
+    device = addon.kernels.device
     prefs = bpy.context.preferences.addons[ADDON].preferences
-    devices = addon.kernels.device.list_devices()
+    devices = device.list_devices()
     assert devices, "no OpenCL device (PoCL) found"
+    labels = {key: label for key, label, _ in addon.scene_data.preferences.device_choices()}
     try:
-        for p, d, _, name, _ in devices:
+        for row in devices:
+            p, d, _, name, _ = row
             prefs.device = f"{p}:{d}"
             assert addon.scene_data.preferences.device_preference(bpy.context) == f"{p}:{d}"
-            assert addon.kernels.device.get_device(f"{p}:{d}").name == name
+            if device.compile_failure(row):
+                assert labels[f"{p}:{d}"] == f"{name} (cannot compile)"
+                with pytest.raises(device.OpenCLUnavailable, match="cannot compile"):
+                    device.get_device(f"{p}:{d}")
+            else:
+                assert labels[f"{p}:{d}"] == name
+                assert device.get_device(f"{p}:{d}").name == name
         with pytest.raises(TypeError):
             prefs.device = f"{len(devices) + 7}:0"              # no such item
         prefs.device = "AUTO"
