@@ -360,12 +360,14 @@ class Renderer:
                        width: int, height: int, settings: RenderSettings | None = None,
                        phase_slot: int = -1, region: Region | None = None,
                        cancel: Callable[[], bool] | None = None, pass_index: int = 0,
-                       passes: int = 1) -> np.ndarray:
+                       passes: int = 1, motion: Motion | None = None) -> np.ndarray:
         """Integral of density along each camera ray between the clip planes: (h, w) float32
         (all phases, or only ``phase_slot``), the mean of ``passes`` passes (pass_index,
         pass_index + 1, ...), each with its own jitter and, with settings.p_min/p_max < 1, its
         own stochastic selection (p_t = 1): an unbiased estimate whose noise falls like
-        1/sqrt(passes), as the render's. None if cancelled."""
+        1/sqrt(passes), as the render's. ``motion``: motion blur, each pass with the particles
+        and the camera at its time of the shutter, the render's pass of the same index (the
+        meshes do not enter: the column is the particles' alone). None if cancelled."""
         import pyopencl as cl
 
         settings = settings or RenderSettings()
@@ -378,15 +380,16 @@ class Renderer:
         q = self.device.queue
         out_host = np.zeros((region.h, region.w), np.float32)
         buf = cl.Buffer(self.device.context, cl.mem_flags.WRITE_ONLY, 4 * region.w * region.h)
-        cam_values = camera.cl_values(_local_from_world(particles), settings.filter_width)
-
-        current = [pass_index]
+        # what a pass launches with: its index, and under motion blur its grid and camera
+        current = {"pass": pass_index, "grid": grid,
+                   "camera": camera.cl_values(_local_from_world(particles), settings.filter_width)}
 
         def launch_strip(strip: Region):
-            launch(prog.column_density, q, *launch_shape(strip.w, strip.h, group), **grid.particle_values(),
-                   box_lo=grid.box_lo, box_hi=grid.box_hi, **cam_values,
+            pass_grid = current["grid"]
+            launch(prog.column_density, q, *launch_shape(strip.w, strip.h, group), **pass_grid.particle_values(),
+                   box_lo=pass_grid.box_lo, box_hi=pass_grid.box_hi, **current["camera"],
                    step_local=np.float32(settings.column_step * grid.support), seed=np.uint32(settings.seed),
-                   pass_index=np.uint32(current[0]), sampling=settings.sampling, only_phase=np.int32(phase_slot),
+                   pass_index=np.uint32(current["pass"]), sampling=settings.sampling, only_phase=np.int32(phase_slot),
                    region=np.array([strip.x, strip.y, strip.w, strip.h], np.int32),
                    full_size=np.array([width, height], np.int32), out=buf)
             out = np.empty((strip.h, strip.w), np.float32)
@@ -398,12 +401,31 @@ class Renderer:
         cost = ray_steps(grid, particles, camera, width, height, region, settings.column_step * grid.support)
         try:
             for k in range(pass_index, pass_index + int(passes)):
-                current[0] = k
+                current["pass"] = k
+                if motion is not None:
+                    self._column_pose(current, motion, k, grid, particles, camera, settings)
                 if not self._run_tiled(launch_strip, region, cancel, group, cost):
                     return None
         finally:
             buf.release()
+            if current["grid"] is not grid:
+                current["grid"].release()
         return out_host / int(passes)
+
+    def _column_pose(self, current: dict, motion: Motion, pass_index: int, grid: GridParticles,
+                     particles: ParticleSet, camera: Camera, settings: RenderSettings):
+        """Motion blur of column_density: pass ``pass_index``'s camera and grid (the particles
+        moved to its time, built as the render's pass builds it) in ``current``."""
+        t = motion.time(pass_index, settings.seed)
+        if motion.camera_path is not None:
+            current["camera"] = motion.camera_at(camera, t).cl_values(_local_from_world(particles),
+                                                                      settings.filter_width)
+        if motion.moves_particles:
+            moved = self.prepare(motion.moved(particles, t), grid.kernel, *motion.importance,
+                                 rest_density=grid.rest_density)
+            if current["grid"] is not grid:
+                current["grid"].release()
+            current["grid"] = moved
 
     def evaluate(self, grid: GridParticles, points_local: np.ndarray, p_range=(1.0, 1.0),
                  seed: int = 0, pass_index: int = 0, gradients: bool = True, row_stride: float | None = None):

@@ -276,14 +276,15 @@ class FinalRender:
         def compiling():                              # before the first pass, kept out of its time
             print(f"SPH Stochastic: {COMPILING}", flush=True)
             self.engine.update_stats("", f"SPH Stochastic | {head} | {COMPILING}")
+        motion = self._motion(exported)
         result = renderer.render(grid, particles, camera, exported.materials, self.settings, self.width, self.height,
                                  region=self.region, cancel=self.cancelled, progress=progress,
                                  passes=needs_compositor_passes(self.extra), compiling=compiling,
                                  meshes=self.meshes,
                                  debug_values=any(p.source in ("importance", "probability") for p in self.extra),
-                                 motion=self._motion(exported))
+                                 motion=motion)
         session_state.last_matte_labels[:] = exported.slot_labels
-        extra_pixels = self._pass_pixels(result, renderer, grid, particles, camera)
+        extra_pixels = self._pass_pixels(result, renderer, grid, particles, camera, motion)
         self._write(result.rgba, extra_pixels)
         total = time.perf_counter() - t0
         summary = (f"SPH Stochastic: {particles.count} particles, {len(particles.phase_values)} phases, "
@@ -386,9 +387,10 @@ class FinalRender:
             self.warn(w)
         return meshes
 
-    def _pass_pixels(self, result, renderer, grid, particles, camera) -> dict:
+    def _pass_pixels(self, result, renderer, grid, particles, camera, motion) -> dict:
         """{pass name: pixels} of the enabled passes: the compositor passes the render gathered,
-        the sampling debug values, the column density (rendered now, as many passes as the image)."""
+        the sampling debug values, the column density (rendered now, as many passes as the image,
+        each at its pass's time of the shutter under motion blur)."""
         out = {}
         for p in self.extra:
             if p.source not in ENGINE_SOURCES:
@@ -401,7 +403,7 @@ class FinalRender:
                 # as many passes as the render, so the pass converges like Combined
                 col = renderer.column_density(grid, particles, camera, self.width, self.height, self.settings,
                                               phase_slot=self._column_slot(self.scene, particles), region=self.region,
-                                              cancel=self.cancelled, passes=result.passes_done)
+                                              cancel=self.cancelled, passes=result.passes_done, motion=motion)
                 if col is not None:
                     out[p.name] = col
         return out

@@ -229,3 +229,27 @@ def test_a_turning_mesh_keeps_its_shape_between_the_shutters_ends():
     np.testing.assert_allclose(quarter.vertices, corners @ turn(22.5)[:3, :3].T, atol=1e-6)
     np.testing.assert_allclose(quarter.normals, np.tile(turn(22.5)[:3, 0], (3, 1)), atol=1e-6)
     np.testing.assert_allclose(posed.at(0.0).vertices, opens, atol=1e-6)
+
+
+def test_a_column_density_pass_is_the_particles_and_camera_at_its_time(renderer):
+    """Column density under motion blur (particles and camera moving): pass k is the column
+    of the particles moved to pass k's time seen from the camera there, bit for bit, as the
+    render's pass k; several passes are the mean of those passes."""
+    ps = blob()
+    grid = renderer.prepare(ps)
+    settings = RenderSettings(seed=2)
+    motion = Motion.from_shutter(np.tile([[0.6, 0.1, 0.0]], (ps.count, 1)), 1.0, "START",
+                                 camera_path=camera_path([0.3, 0.0, 0.0], 15.0))
+    singles = []
+    for k in (0, 1, 2):
+        t = motion.time(k, 2)
+        moved = motion.moved(ps, t)
+        blurred = renderer.column_density(grid, ps, CAMERA, 24, 24, settings, pass_index=k, motion=motion)
+        there = renderer.column_density(renderer.prepare(moved), moved, motion.camera_at(CAMERA, t), 24, 24,
+                                        settings, pass_index=k)
+        assert np.array_equal(blurred, there)
+        singles.append(blurred)
+    still = renderer.column_density(grid, ps, CAMERA, 24, 24, settings)
+    assert np.abs(singles[0] - still).max() > 0.1 * still.max()
+    three = renderer.column_density(grid, ps, CAMERA, 24, 24, settings, passes=3, motion=motion)
+    assert np.allclose(three, np.mean(singles, axis=0), rtol=1e-5, atol=1e-6 * still.max())

@@ -7,7 +7,7 @@ from types import SimpleNamespace
 import bpy
 import numpy as np
 
-from conftest import ADDON, add_camera, particle_block, render_to_exr
+from conftest import ADDON, add_camera, particle_block, read_exr_passes, render_multilayer_header, render_to_exr
 
 
 def moving_block(scene, velocity=(0.9, 0.0, 0.3)):
@@ -46,6 +46,36 @@ def test_a_pass_renders_the_particles_at_its_time_of_the_shutter(scene, tmp_path
     scene.render.use_motion_blur = False
     there = rgba(scene, tmp_path, "there")
     np.testing.assert_array_equal(blurred, there)
+
+
+def column_density(scene, tmp_path, name):
+    path = str(tmp_path / f"{name}.exr")
+    render_multilayer_header(scene, path)
+    return next(v for k, v in read_exr_passes(path).items() if k.endswith(".Column Density"))
+
+
+def test_the_column_density_pass_is_blurred_as_the_image(scene, tmp_path):
+    """The Column Density pass under motion blur: its pass is the column of the particles
+    where the image's pass renders them (moved to its time of the shutter), exactly, and not
+    the column of the particles at the frame."""
+    obj = moving_block(scene, velocity=(6.0, 0.0, 0.0))
+    scene.sph.use_pass_column_density = True
+    still = column_density(scene, tmp_path, "still")
+    scene.render.use_motion_blur, scene.render.motion_blur_shutter = True, 0.8
+    scene.render.motion_blur_position = "START"
+    blurred = column_density(scene, tmp_path, "blurred")
+    motion = __import__(f"{ADDON}.kernels.motion", fromlist=["Motion"])
+    displacement = np.asarray((6.0, 0.0, 0.0), np.float32) * np.float32(1.0 / 24)
+    t = motion.Motion.from_shutter(displacement[None], 0.8, "START").time(0, 2)
+    pos = np.empty(3 * len(obj.data.vertices), np.float32)
+    obj.data.vertices.foreach_get("co", pos)
+    obj.data.vertices.foreach_set("co", (pos.reshape(-1, 3) + np.float32(t) * displacement).ravel())
+    obj.data.update()
+    scene.render.use_motion_blur = False
+    there = column_density(scene, tmp_path, "there")
+    assert blurred.max() > 0
+    np.testing.assert_array_equal(blurred, there)
+    assert np.abs(blurred - still).max() > 0.1 * still.max()
 
 
 def test_motion_blur_widens_along_the_motion_and_needs_a_velocity(scene, tmp_path, capfd):
