@@ -14,13 +14,8 @@ probe() {  # probe PYTHON: prints the device, or the reason none compiles, and i
 failing=""
 for python in "$@"; do probe "$python" 2>/dev/null || failing="$failing $python"; done
 [ -z "$failing" ] && exit 0
-if [ "$EUID" != 0 ] || ! command -v apt-get >/dev/null 2>&1; then
-  for python in $failing; do probe "$python" || true; done
-  echo "error: no OpenCL device here compiles kernels; install as root: apt-get install $PACKAGES (or a vendor's OpenCL driver)" >&2
+bash tools/apt_install.sh "no OpenCL device compiles kernels for$failing" $PACKAGES || {
+  for python in $failing; do probe "$python" || true; done      # the drivers' reasons
   exit 1
-fi
-echo "No OpenCL device compiles kernels for$failing; installing $PACKAGES ..."
-export DEBIAN_FRONTEND=noninteractive
-apt-get update -qq
-apt-get install -y -qq --no-install-recommends $PACKAGES >/dev/null
+}
 for python in $failing; do probe "$python"; done

@@ -10,11 +10,4 @@ for program in munged slurmctld slurmd sbatch squeue scancel scontrol sinfo; do
   command -v "$program" >/dev/null 2>&1 || [ -x "/usr/sbin/$program" ] || missing="$missing $program"
 done
 [ -z "$missing" ] && exit 0
-if [ "$EUID" != 0 ] || ! command -v apt-get >/dev/null 2>&1; then
-  echo "error: SLURM/munge programs missing:$missing; install as root: apt-get install $PACKAGES" >&2
-  exit 1
-fi
-echo "Installing $PACKAGES (missing:$missing) ..."
-export DEBIAN_FRONTEND=noninteractive
-apt-get update -qq
-apt-get install -y -qq --no-install-recommends $PACKAGES >/dev/null
+bash "$(dirname "$0")/apt_install.sh" "SLURM/munge programs missing:$missing" $PACKAGES
