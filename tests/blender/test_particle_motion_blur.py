@@ -26,6 +26,21 @@ def rgba(scene, tmp_path, name):
     return render_to_exr(scene, str(tmp_path / f"{name}.exr")).astype(np.float64)
 
 
+def move_to_first_pass_time(scene, obj, displacement):
+    """Moves obj's vertices by displacement (one frame's) x the time of the shutter (the
+    scene's) that a render's first pass renders at (its seed's), and turns motion blur off:
+    the still frame of what that pass saw. Returns the time."""
+    motion = __import__(f"{ADDON}.kernels.motion", fromlist=["Motion"])
+    r = scene.render
+    t = motion.Motion.from_shutter(displacement[None], r.motion_blur_shutter, r.motion_blur_position).time(0, scene.sph.seed)
+    pos = np.empty(3 * len(obj.data.vertices), np.float32)
+    obj.data.vertices.foreach_get("co", pos)
+    obj.data.vertices.foreach_set("co", (pos.reshape(-1, 3) + np.float32(t) * displacement).ravel())
+    obj.data.update()
+    r.use_motion_blur = False
+    return t
+
+
 def test_a_pass_renders_the_particles_at_its_time_of_the_shutter(scene, tmp_path):
     """One pass with the shutter open from the frame (Start, 0.8 frames): the particles moved
     by velocity x scale / fps x the pass's time, exactly."""
@@ -34,16 +49,8 @@ def test_a_pass_renders_the_particles_at_its_time_of_the_shutter(scene, tmp_path
     scene.render.use_motion_blur, scene.render.motion_blur_shutter = True, 0.8
     scene.render.motion_blur_position = "START"
     blurred = rgba(scene, tmp_path, "blurred")
-    motion = __import__(f"{ADDON}.kernels.motion", fromlist=["Motion"])
-    displacement = np.asarray((0.9, 0.0, 0.3), np.float32) * np.float32(2.0 / 24)
-    t = motion.Motion.from_shutter(displacement[None], 0.8, "START").time(0, 2)
+    t = move_to_first_pass_time(scene, obj, np.asarray((0.9, 0.0, 0.3), np.float32) * np.float32(2.0 / 24))
     assert 0.05 < t < 0.75
-    pos = np.empty(3 * len(obj.data.vertices), np.float32)
-    obj.data.vertices.foreach_get("co", pos)
-    pos = pos.reshape(-1, 3) + np.float32(t) * displacement
-    obj.data.vertices.foreach_set("co", pos.ravel())
-    obj.data.update()
-    scene.render.use_motion_blur = False
     there = rgba(scene, tmp_path, "there")
     np.testing.assert_array_equal(blurred, there)
 
@@ -64,14 +71,7 @@ def test_the_column_density_pass_is_blurred_as_the_image(scene, tmp_path):
     scene.render.use_motion_blur, scene.render.motion_blur_shutter = True, 0.8
     scene.render.motion_blur_position = "START"
     blurred = column_density(scene, tmp_path, "blurred")
-    motion = __import__(f"{ADDON}.kernels.motion", fromlist=["Motion"])
-    displacement = np.asarray((6.0, 0.0, 0.0), np.float32) * np.float32(1.0 / 24)
-    t = motion.Motion.from_shutter(displacement[None], 0.8, "START").time(0, 2)
-    pos = np.empty(3 * len(obj.data.vertices), np.float32)
-    obj.data.vertices.foreach_get("co", pos)
-    obj.data.vertices.foreach_set("co", (pos.reshape(-1, 3) + np.float32(t) * displacement).ravel())
-    obj.data.update()
-    scene.render.use_motion_blur = False
+    move_to_first_pass_time(scene, obj, np.asarray((6.0, 0.0, 0.0), np.float32) * np.float32(1.0 / 24))
     there = column_density(scene, tmp_path, "there")
     assert blurred.max() > 0
     np.testing.assert_array_equal(blurred, there)
