@@ -57,12 +57,16 @@ def _launch(kernel, device, n: int, **values):
 
 def build_interior_cache(grid: GridParticles, defines: dict, cells: int = CACHE_CELLS):
     """Build the cache of ``grid`` every ``cells`` grid cells (RenderSettings.cache_cells); a
-    no-op when it is built at that spacing. The grid keeps one cache: one of another spacing
-    (a kept grid rendered with another preset) is replaced. ``defines``: the render program's
-    (the grid's kernel and support layout), so the cached sums are the renderer's own."""
+    no-op when it is built at that spacing. The grid keeps a cache per spacing it was built at
+    (a kept grid rendered with another preset switches to that preset's, built once).
+    ``defines``: the render program's (the grid's kernel and support layout), so the cached
+    sums are the renderer's own."""
     import pyopencl as cl
 
     if grid.cache_built and int(grid.cache_dims[3]) == int(cells):
+        return
+    if int(cells) in grid.spare_caches:
+        grid.use_cache(*grid.spare_caches.pop(int(cells)))
         return
     device = grid.device
     ctx, q, mf = device.context, device.queue, cl.mem_flags
@@ -96,8 +100,5 @@ def build_interior_cache(grid: GridParticles, defines: dict, cells: int = CACHE_
         raise
     finally:
         rest.release()
-    for old in (grid.cache_values, grid.cache_cells):
-        if old is not None:
-            old.release()
-    grid.cache_values, grid.cache_cells, grid.cache_dims = values, cells, dims
+    grid.use_cache(values, cells, dims)
     grid.timings_ms["interior_cache"] = 1e3 * (time.perf_counter() - t0)

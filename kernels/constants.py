@@ -67,7 +67,7 @@ MAX_COARSE_STEP = 8
 # Interior cache (kernels/cache.py): SPH sums on a lattice every CACHE_CELLS grid cells, the
 # default of RenderSettings.cache_cells (a preset may set its own: kernels/scene.py PRESETS).
 # Not a define: the spacing reaches the kernels at run time in cache_dims.w, so one program
-# serves the presets and a kept grid's cache is rebuilt when a render asks for another spacing.
+# serves the presets; a kept grid keeps a cache per spacing (GridParticles.spare_caches).
 CACHE_CELLS = 2
 # Each lattice vertex takes its sums at a point shifted within +-half a grid cell per axis, by
 # the R3 sequence over the vertex index (fractions of 2^32 of 1/g, 1/g^2, 1/g^3, g^4 = g + 1):

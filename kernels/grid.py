@@ -96,6 +96,10 @@ class GridParticles:
     cache_cells: object = None
     cache_dims: np.ndarray = field(default_factory=lambda: np.zeros(4, np.int32))
     row_masks: object = None    # uint per cell: the rows around it that hold particles (row_masks)
+    # caches built at other spacings, by spacing: (values, cells, dims). A kept grid rendered
+    # with Fast, then Quality, then Fast again switches back instead of rebuilding (two caches
+    # cost under 3 bytes per grid cell, a grid 25: its row index 16, flags 1, importance 4, row masks 4)
+    spare_caches: dict = field(default_factory=dict)
 
     def buffers(self):
         return (self.pos_mass, self.attr_weight, self.phase, self.cell_rows, self.cell_flags, self.sorted_index,
@@ -109,10 +113,25 @@ class GridParticles:
         for buf in self.buffers():
             if buf is not None:
                 pool.give(buf)
+        for values, cells, _ in self.spare_caches.values():
+            pool.give(values)
+            pool.give(cells)
+        self.spare_caches = {}
         (self.pos_mass, self.attr_weight, self.phase, self.cell_rows, self.cell_flags,
          self.sorted_index, self.attr_value, self.importance, self.particle_kernel,
          self.cache_values, self.cache_cells, self.row_masks) = (None,) * 12
         self.cache_dims = np.zeros(4, np.int32)
+
+    def use_cache(self, values, cells, dims):
+        """Make (values, cells, dims) the interior cache the kernels read; the one in use, if
+        built, is kept in spare_caches under its spacing (cache_dims.w)."""
+        if self.cache_built:
+            self.spare_caches[int(self.cache_dims[3])] = (self.cache_values, self.cache_cells, self.cache_dims)
+        elif self.cache_values is not None:                  # the one-element placeholders
+            pool = buffer_pool(self.device)
+            pool.give(self.cache_values)
+            pool.give(self.cache_cells)
+        self.cache_values, self.cache_cells, self.cache_dims = values, cells, dims
 
     @property
     def cache_built(self) -> bool:

@@ -172,8 +172,9 @@ def test_reference_preset_and_column_density_stay_exact(renderer, two_phases):
 
 
 def test_cache_is_built_once_per_grid_and_spacing_and_released_with_it(renderer):
-    """A kept grid keeps one cache: a render at the spacing it has reuses it, one with another
-    preset's spacing (Fast 3, Quality 2) rebuilds it, and the images are those of a fresh grid."""
+    """A kept grid keeps a cache per spacing: a render at a spacing it has reuses it, one with
+    another preset's spacing (Fast 3, Quality 2) builds that once, a switch back reuses the
+    first, and the images are those of a fresh grid."""
     ps = make_particle_set(lattice((16, 16, 16)), 2.5 * S)
     grid = renderer.prepare(ps)
     assert not grid.cache_built and int(grid.cache_dims[0]) == 0
@@ -198,12 +199,16 @@ def test_cache_is_built_once_per_grid_and_spacing_and_released_with_it(renderer)
     assert np.array_equal(grid.cache_dims, lattice_dims(grid, 2))
     fresh_quality, fresh_cells = fresh(quality)
     assert fresh_cells == 2 and np.array_equal(kept_quality, fresh_quality)
+    second = grid.cache_values
+    assert set(grid.spare_caches) == {3}
     again_fast = image(grid, fast)
     assert int(grid.cache_dims[3]) == 3 and np.array_equal(again_fast, first_fast)
+    assert grid.cache_values is first and set(grid.spare_caches) == {2}                     # switched back
+    assert np.array_equal(image(grid, quality), kept_quality) and grid.cache_values is second
     # and the spacing is the kernels' own: Fast's fields at 2 give another image
     assert not np.array_equal(first_fast, image(grid, dataclasses.replace(fast, cache_cells=2)))
     grid.release()
-    assert grid.cache_values is None and not grid.cache_built
+    assert grid.cache_values is None and not grid.cache_built and not grid.spare_caches
 
 
 def test_the_build_is_launched_in_bounded_batches(renderer, monkeypatch):

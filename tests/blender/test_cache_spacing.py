@@ -1,7 +1,7 @@
 """The interior cache's lattice spacing per preset (RenderSettings.cache_cells: Fast 3 grid
 cells, Quality 2, Custom the default) from the Blender side: render_settings() carries it, the
 next frame's grid is built ahead at the frame's spacing (so the frame does not rebuild it), and
-a kept grid rendered with Fast, then Quality, then Fast has its cache rebuilt at each change."""
+a kept grid rendered with Fast, then Quality, then Fast builds each spacing's cache once."""
 import sys
 
 import bpy
@@ -19,14 +19,18 @@ def module(name):
 
 @pytest.fixture
 def builds(monkeypatch):
-    """Every build_interior_cache call: (spacing asked, spacing the grid's cache had, built ahead)."""
+    """Every build_interior_cache call: (spacing asked, spacing the grid's cache had, built
+    ahead, whether it built a cache: not the one it had or one kept at another spacing)."""
     cache = module("kernels.cache")
     real, calls = cache.build_interior_cache, []
 
     def recording(grid, defines, cells=cache.CACHE_CELLS):
         import threading
-        calls.append((int(cells), int(grid.cache_dims[3]), threading.current_thread().name.startswith("sph-next")))
-        return real(grid, defines, cells)
+        had = int(grid.cache_dims[3])
+        kept = [grid.cache_values] + [values for values, _, _ in grid.spare_caches.values()]
+        real(grid, defines, cells)
+        built = all(grid.cache_values is not values for values in kept)
+        calls.append((int(cells), had, threading.current_thread().name.startswith("sph-next"), built))
 
     monkeypatch.setattr(cache, "build_interior_cache", recording)
     monkeypatch.setattr(module("kernels.renderer"), "build_interior_cache", recording)
@@ -65,12 +69,13 @@ def test_the_next_frame_is_built_ahead_at_the_frames_spacing(scene, series, tmp_
     assert all(c[:2] == (3, 3) for c in frames[1:])              # later frames find theirs built
 
 
-def test_a_kept_grid_rebuilds_its_cache_at_each_change_of_preset(scene, series, tmp_path, builds):
+def test_a_kept_grid_builds_each_presets_cache_once(scene, series, tmp_path, builds):
     module("render_engine.next_frame").PREPARE_AHEAD = False
     scene.render.filepath = str(tmp_path / "still.png")
-    for preset in ("FAST", "FAST", "QUALITY", "FAST"):
+    for preset in ("FAST", "FAST", "QUALITY", "FAST", "QUALITY"):
         scene.sph.preset = preset
         bpy.ops.render.render(write_still=True)
-    # one grid throughout (each call finds the spacing the one before built): built at 3, kept,
-    # rebuilt at 2, rebuilt at 3
-    assert [c[:2] for c in builds] == [(3, 0), (3, 3), (2, 3), (3, 2)]
+    # one grid throughout (each call finds the spacing the one before used): built at 3, kept,
+    # built at 2, switched back to 3's, then to 2's
+    assert [(c[0], c[1], c[3]) for c in builds] == [(3, 0, True), (3, 3, False), (2, 3, True), (3, 2, False),
+                                                    (2, 3, False)]
