@@ -412,17 +412,26 @@ class Renderer:
                 current["grid"].release()
         return out_host / int(passes)
 
+    def pass_pose(self, motion: Motion, pass_index: int, grid: GridParticles, particles: ParticleSet,
+                  camera: Camera, settings: RenderSettings) -> tuple:
+        """Motion blur: pass ``pass_index``'s (time, camera values, grid): the camera's
+        kernel values at its pose then (None where the camera keeps still) and the grid of
+        the particles moved to that time, built like ``grid`` (None where they keep still; the
+        caller releases it). One home for the render's passes and column_density's."""
+        t = motion.time(pass_index, settings.seed)
+        cam_values = None if motion.camera_path is None else \
+            motion.camera_at(camera, t).cl_values(_local_from_world(particles), settings.filter_width)
+        moved = None if not motion.moves_particles else \
+            self.prepare(motion.moved(particles, t), grid.kernel, *motion.importance, rest_density=grid.rest_density)
+        return t, cam_values, moved
+
     def _column_pose(self, current: dict, motion: Motion, pass_index: int, grid: GridParticles,
                      particles: ParticleSet, camera: Camera, settings: RenderSettings):
-        """Motion blur of column_density: pass ``pass_index``'s camera and grid (the particles
-        moved to its time, built as the render's pass builds it) in ``current``."""
-        t = motion.time(pass_index, settings.seed)
-        if motion.camera_path is not None:
-            current["camera"] = motion.camera_at(camera, t).cl_values(_local_from_world(particles),
-                                                                      settings.filter_width)
-        if motion.moves_particles:
-            moved = self.prepare(motion.moved(particles, t), grid.kernel, *motion.importance,
-                                 rest_density=grid.rest_density)
+        """Motion blur of column_density: pass ``pass_index``'s camera and grid in ``current``."""
+        _, cam_values, moved = self.pass_pose(motion, pass_index, grid, particles, camera, settings)
+        if cam_values is not None:
+            current["camera"] = cam_values
+        if moved is not None:
             if current["grid"] is not grid:
                 current["grid"].release()
             current["grid"] = moved
@@ -635,21 +644,19 @@ class ProgressiveRender:
     def _move(self, pass_index: int):
         """Motion blur: the grid (and interior cache) of the particles at this pass's time in
         place of the last pass's, and the camera's rays from its pose then."""
-        m, base = self.motion, self.base_grid
-        t = m.time(pass_index, self.settings.seed)
-        if m.camera_path is not None:
-            self.cam_values = m.camera_at(self.camera, t).cl_values(_local_from_world(self.particles),
-                                                                     self.settings.filter_width)
+        m = self.motion
+        t, cam_values, grid = self.r.pass_pose(m, pass_index, self.base_grid, self.particles, self.camera,
+                                               self.settings)
+        if cam_values is not None:
+            self.cam_values = cam_values
         if m.meshes is not None and self.base_meshes.present:
             self.meshes = self.base_meshes.over(build_device_mesh(self.r.device, m.meshes.at(m.fraction(t))))
-        if not m.moves_particles:
+        if grid is None:
             return
-        moved = m.moved(self.particles, t)
-        grid = self.r.prepare(moved, base.kernel, *m.importance, rest_density=base.rest_density)
         if self.settings.interior_cache:
             build_interior_cache(grid, self.r.program_defines(grid.kernel, grid.per_particle_support),
                                  int(self.settings.cache_cells))
-        if self.grid is not base:
+        if self.grid is not self.base_grid:
             self.grid.release()
         self.grid = grid
 
