@@ -1,4 +1,4 @@
-"""Render › Motion Blur of a moving camera (render_engine/final.py _camera_path: the scene
+"""Render › Motion Blur of a moving camera (render_engine/final.py _shutter_poses: the scene
 evaluated at the shutter's open and close; kernels/motion.py camera_at): a cube's edges blur
 as Cycles' do in the same bpy, a still camera leaves the frame unblurred, and the frame's own
 particles are kept while the scene is evaluated at the shutter's subframes."""
