@@ -97,13 +97,29 @@ def compile_failure(device_row) -> str:
     key = device_row[:2]
     if key not in _compile_checks:
         cl = _import_cl()
-        try:
-            dev = cl.get_platforms()[key[0]].get_devices()[key[1]]
-            cl.Program(cl.Context([dev]), PROBE_SOURCE).build()
-            _compile_checks[key] = ""
-        except cl.Error as exc:
-            lines = [ln.strip() for ln in str(exc).splitlines() if "error" in ln.lower()]
-            _compile_checks[key] = (lines[-1] if lines else str(exc).strip().splitlines()[0])[:200]
+        found = []
+
+        def probe():
+            try:
+                dev = cl.get_platforms()[key[0]].get_devices()[key[1]]
+                cl.Program(cl.Context([dev]), PROBE_SOURCE).build()
+                found.append("")
+            except cl.Error as exc:
+                lines = [ln.strip() for ln in str(exc).splitlines() if "error" in ln.lower()]
+                found.append((lines[-1] if lines else str(exc).strip().splitlines()[0])[:200])
+            except BaseException as exc:  # noqa: BLE001 - raised again in the caller's thread
+                found.append(exc)
+        # on a thread of its own: pyopencl keeps a failed build's error in a local of a frame
+        # of the error's own traceback, a cycle that holds that frame's callers until the
+        # garbage collector runs; called here, those were the F12's (its engine, its
+        # exported particles): Blender, seeing the engine still held, freed its data first,
+        # and the engine's late __del__ failed on it
+        worker = threading.Thread(target=probe, name="sph-compile-probe", daemon=True)
+        worker.start()
+        worker.join()
+        if isinstance(found[0], BaseException):
+            raise found[0]
+        _compile_checks[key] = found[0]
     return _compile_checks[key]
 
 

@@ -22,7 +22,12 @@ class SPHRenderEngine(bpy.types.RenderEngine):
         self.viewport_session = None
 
     def __del__(self):
-        session = getattr(self, "viewport_session", None)
+        try:
+            session = self.viewport_session
+        except (AttributeError, ReferenceError):
+            # never set, or Blender freed the engine's data first (it does so when something
+            # else still holds the engine): the session's buffers go with the Python object
+            return
         if session is not None:
             session.release()
 

@@ -90,3 +90,36 @@ def test_the_probe_builds_on_the_chosen_device():
     chosen = get_device()
     row = next(r for r in list_devices() if r[3] == chosen.name and r[2] == chosen.platform)
     assert compile_failure(row) == ""
+
+
+def test_a_failed_compile_check_says_why_and_holds_nothing_of_its_caller(monkeypatch):
+    """A device whose compiler fails gets the build log's error line, and the check leaves no
+    reference cycle that holds its caller's frame: pyopencl keeps a failed build's error in a
+    frame of the error's own traceback, which held the F12 that asked (its render engine and
+    exported particles) until the garbage collector ran."""
+    import gc
+    import weakref
+
+    import kernels.device as device
+    chosen = device.get_device()
+    row = next(r for r in device.list_devices() if r[3] == chosen.name and r[2] == chosen.platform)
+    monkeypatch.setattr(device, "PROBE_SOURCE", "kernel void probe(global float *x) { x[0] = undeclared; }")
+    monkeypatch.setattr(device, "_compile_checks", {})
+
+    class CallersData:                  # stands for what the asking frame holds
+        pass
+
+    def caller():
+        held = CallersData()
+        return device.compile_failure(row), weakref.ref(held)
+
+    gc.collect()
+    was_enabled = gc.isenabled()
+    gc.disable()                        # only reference counts free it
+    try:
+        why, held = caller()
+        assert "undeclared" in why and "error" in why.lower()
+        assert held() is None, "a failed compile check keeps its caller's frame alive"
+    finally:
+        if was_enabled:
+            gc.enable()

@@ -306,6 +306,28 @@ def test_a_failure_before_the_render_starts_ends_the_frame_not_blender(scene, tm
     assert "RuntimeError: settings broke" in capfd.readouterr().out
 
 
+def test_an_engine_held_past_its_frame_goes_without_an_error(scene, monkeypatch):
+    """Blender frees a render engine's data first when something still holds the engine after
+    its frame (a reference cycle once did: tests/test_environment.py); the engine's __del__
+    then finds its data gone, which must not print a traceback."""
+    bpy.ops.sph.add_demo_dataset(count=2000)
+    final = sys.modules[ADDON + ".render_engine.final"]
+    held, make = [], final.FinalRender.__init__
+
+    def holding(self, engine, depsgraph):
+        held.append(engine)
+        make(self, engine, depsgraph)
+    monkeypatch.setattr(final.FinalRender, "__init__", holding)
+    bpy.ops.render.render()
+    assert len(held) == 1
+    with pytest.raises(ReferenceError):
+        held[0].viewport_session                         # Blender freed its data
+    unraisable = []
+    monkeypatch.setattr(sys, "unraisablehook", unraisable.append)
+    held.clear()                                         # its __del__ runs now
+    assert [u.exc_value for u in unraisable] == []
+
+
 def test_geometry_nodes_edits_reach_the_renderer(scene):
     """The renderer reads the evaluated depsgraph: a node tree deleting x > 0.5 halves the data."""
     bpy.ops.sph.add_demo_dataset(count=20000)
