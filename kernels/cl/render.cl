@@ -457,7 +457,7 @@ ALWAYS_INLINE VolumeSample volume_sample_in(PARTICLE_ARGS, global const float4 *
     if (!sph_densities_in(PARTICLE_PASS, smp, x, cell, rho, attr, vol)) return s;
     int k;
     uint flags = smp->last_flags;
-    if (samples_in_cell(materials, flags) && !SAMPLER_BIASED_PHASES) {
+    if (!SAMPLER_BIASED_PHASES && samples_in_cell(materials, flags)) {
         k = cell_phase_of(flags);
         s.rho = rho[k];
         /* an interior cell of a drawn phase lies inside its free surface (sampled), or is
