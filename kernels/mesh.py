@@ -298,13 +298,15 @@ def build_bvh(mesh: MeshSet, leaf_size: int = LEAF_SIZE, max_depth: int = MESH_S
     that is a MeshError, never a tree the device's stack could overflow on."""
     # np.take of rows: a quarter of the time of the same fancy index
     v0, v1, v2 = (np.take(mesh.vertices, mesh.triangles[:, k], axis=0) for k in range(3))
-    e1, e2 = v1 - v0, v2 - v0
-    cross = np.stack([e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1], e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2],
-                      e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]], axis=1)
-    # the squared area in float64: in float32 it overflows for edges of 1e10 and underflows
-    # for edges of 1e-10, and such triangles would be dropped though the kernel hits them
-    c64 = cross.astype(np.float64)
-    area2 = np.einsum("ij,ij->i", c64, c64)
+    # non-finite corners are expected here and left out below: their inf - inf is no warning
+    with np.errstate(invalid="ignore", over="ignore"):
+        e1, e2 = v1 - v0, v2 - v0
+        cross = np.stack([e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1], e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2],
+                          e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]], axis=1)
+        # the squared area in float64: in float32 it overflows for edges of 1e10 and underflows
+        # for edges of 1e-10, and such triangles would be dropped though the kernel hits them
+        c64 = cross.astype(np.float64)
+        area2 = np.einsum("ij,ij->i", c64, c64)
     # a non-finite corner makes an edge, and so area2, non-finite (inf - inf, nan)
     # (v0's columns one by one: isfinite(v0).all(axis=1) took fifteen times as long)
     keep = np.flatnonzero(np.isfinite(area2) & (area2 > 0) & np.isfinite(v0[:, 0]) & np.isfinite(v0[:, 1])

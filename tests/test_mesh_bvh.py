@@ -445,6 +445,7 @@ DEGENERATE = degenerate_sets()
 
 
 @pytest.mark.parametrize("name", list(DEGENERATE))
+@pytest.mark.filterwarnings("error::RuntimeWarning")        # non-finite corners are expected input
 def test_device_built_trees_are_valid_and_traced_as_brute_force(device, name):
     mesh = DEGENERATE[name]
     dm = build_device_mesh(device, mesh)
