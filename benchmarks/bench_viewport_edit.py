@@ -1,6 +1,9 @@
 """What an edit costs in the Rendered viewport: ViewportSession.update (view_update) after a
 phase colour edit, a lamp edit and an object move, against a full export and grid build (what
-every edit cost before the particles were reused, and what a real particle change costs).
+every edit cost before the particles were reused, and what a real particle change costs), and
+the first redraw after it (view_draw's ViewportSession.frame: the new progressive render and
+its first slice, through the scene camera at --view pixels, the viewport's settings): the two
+together are what the UI waits for before it shows the edit.
 
     .venv313/bin/python benchmarks/bench_viewport_edit.py [--count 5000000] [--repeat 3] [--f12]
 
@@ -28,6 +31,8 @@ def main():
     ap.add_argument("--count", type=int, default=5_000_000)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--f12", action="store_true", help="also whole F12 frames after a colour edit")
+    ap.add_argument("--view", type=int, nargs=2, default=[480, 270],
+                    help="the viewport's rendered pixels (a 960 x 540 view at Viewport Resolution 0.5)")
     args = ap.parse_args()
     if args.repeat < 1:
         ap.error("--repeat must be at least 1")
@@ -50,13 +55,29 @@ def main():
     session = viewport.ViewportSession()
     timed = []
 
+    final = sys.modules[blender_session.ADDON + ".render_engine.final"]
+    export = sys.modules[blender_session.ADDON + ".render_engine.scene_export"]
+    view_w, view_h = args.view
+
+    def first_redraw(scene):
+        """view_draw's render after an update: the settings as view_draw makes them, a new
+        job (the update stopped the last one), its first slice and image."""
+        settings = final.render_settings(scene)
+        settings.samples = scene.sph.viewport_samples
+        settings.use_adaptive_sampling, settings.time_limit = False, 0.0
+        camera = export.export_camera(scene, scene.camera)
+        c0, w0 = time.process_time(), time.perf_counter()
+        image = session.frame(renderer, settings, camera, view_w, view_h, key=("edit", len(timed)))
+        assert image is not None, session.error
+        return time.process_time() - c0, time.perf_counter() - w0
+
     def handler(scene, depsgraph):
         before = dict(cache.counters)
         c0, w0 = time.process_time(), time.perf_counter()
         session.update(depsgraph, renderer, scene.sph)
-        timed.append((time.process_time() - c0, time.perf_counter() - w0,
-                      {k: cache.counters[k] - before[k] for k in before}))
+        update = (time.process_time() - c0, time.perf_counter() - w0)
         assert session.error is None, session.error
+        timed.append((*update, {k: cache.counters[k] - before[k] for k in before}, first_redraw(scene)))
 
     def colour(k):
         obj.sph.phases[k % len(obj.sph.phases)].color = (0.2 + 0.1 * k, 0.5, 0.3)
@@ -89,16 +110,24 @@ def main():
         session.release()
 
     print(header(renderer.device.label))
-    print(f"demo data set, {n:,} particles; ViewportSession.update per edit, medians of {args.repeat}")
-    print(f"{'edit':<30} {'CPU s':>8} {'wall s':>8} {'exports':>8} {'grids':>6} {'checks':>7}")
+    print(f"demo data set, {n:,} particles, preset {scene.sph.preset}; ViewportSession.update per edit, then "
+          f"the first redraw at {view_w} x {view_h} (its slice {viewport.DRAW_BUDGET_S} s), medians of {args.repeat}")
+    print(f"{'edit':<30} {'CPU s':>8} {'wall s':>8} {'exports':>8} {'grids':>6} {'checks':>7} "
+          f"{'redraw CPU':>11} {'redraw wall':>12} {'edit to image, wall':>19}")
     out = []
     for name, runs in rows.items():
         cpu = statistics.median(r[0] for r in runs)
         wall = statistics.median(r[1] for r in runs)
+        draw_cpu = statistics.median(r[3][0] for r in runs)
+        draw_wall = statistics.median(r[3][1] for r in runs)
+        shown = statistics.median(r[1] + r[3][1] for r in runs)
         c = runs[-1][2]
-        print(f"{name:<30} {cpu:>8.3f} {wall:>8.3f} {c['exports']:>8} {c['grid_builds']:>6} {c['geometry_checks']:>7}")
+        print(f"{name:<30} {cpu:>8.3f} {wall:>8.3f} {c['exports']:>8} {c['grid_builds']:>6} {c['geometry_checks']:>7} "
+              f"{draw_cpu:>11.3f} {draw_wall:>12.3f} {shown:>19.3f}")
         out.append({"edit": name, "particles": n, "cpu_s": round(cpu, 4), "wall_s": round(wall, 4),
-                    "exports": c["exports"], "grid_builds": c["grid_builds"], "geometry_checks": c["geometry_checks"]})
+                    "exports": c["exports"], "grid_builds": c["grid_builds"], "geometry_checks": c["geometry_checks"],
+                    "redraw_cpu_s": round(draw_cpu, 4), "redraw_wall_s": round(draw_wall, 4),
+                    "edit_to_image_wall_s": round(shown, 4)})
     if args.f12:
         out += f12_edits(bpy, scene, obj, addon.render_engine, args.repeat)
     print(load_average())
