@@ -22,6 +22,9 @@ def prepare_user_resources() -> Path:
     repo = root / "extensions" / "user_default"
     repo.mkdir(parents=True)
     (repo / EXTENSION_ID).symlink_to(ROOT)
+    # the online repository's folder, empty: without it the refresh printed a warning that
+    # extensions.blender.org has no such folder (nothing is downloaded either way)
+    (root / "extensions" / "blender_org").mkdir()
     return root
 
 

@@ -98,3 +98,13 @@ def test_a_first_render_says_it_compiles_and_keeps_that_out_of_its_render_time(s
     out = capfd.readouterr().out
     assert "compiling kernels" not in out and "kernels compiled" not in out
     assert addon.render_engine.last_render_stats["builds"] == 0
+
+
+def test_installing_the_extension_prints_no_warning(addon, capfd):
+    """The demo and the tests install the checkout as Blender installs an extension
+    (tools/blender_session.py): refreshing the repositories, as that does, says nothing of a
+    missing folder (it warned that extensions.blender.org had none)."""
+    capfd.readouterr()
+    assert bpy.ops.extensions.repo_refresh_all() == {"FINISHED"}
+    out = capfd.readouterr()
+    assert "Warning" not in out.out + out.err and "No such file" not in out.out + out.err
