@@ -11,6 +11,7 @@ benchmarks/bench_presets.py). Built on first use per grid; its time is in
 ``grid.timings_ms['interior_cache']``."""
 from __future__ import annotations
 
+import threading
 import time
 
 import numpy as np
@@ -55,18 +56,30 @@ def _launch(kernel, device, n: int, **values):
     launch(kernel, device.queue, *work_items(kernel, device.queue, n), **values)
 
 
-def build_interior_cache(grid: GridParticles, defines: dict, cells: int = CACHE_CELLS):
+# One cache build or switch at a time: the F12 and a Rendered viewport may share a grid
+# (render_engine/particle_cache.py) and ask for its cache on their two threads at once.
+_BUILDING = threading.RLock()
+
+
+def build_interior_cache(grid: GridParticles, defines: dict, cells: int = CACHE_CELLS) -> dict:
     """Build the cache of ``grid`` every ``cells`` grid cells (RenderSettings.cache_cells); a
     no-op when it is built at that spacing. The grid keeps a cache per spacing it was built at
     (a kept grid rendered with another preset switches to that preset's, built once).
     ``defines``: the render program's (the grid's kernel and support layout), so the cached
-    sums are the renderer's own."""
+    sums are the renderer's own. Returns the cache's kernel arguments
+    (GridParticles.cache_arguments) as it made them current."""
+    with _BUILDING:
+        _build_or_switch(grid, defines, int(cells))
+        return grid.cache_arguments()
+
+
+def _build_or_switch(grid: GridParticles, defines: dict, cells: int):
     import pyopencl as cl
 
-    if grid.cache_built and int(grid.cache_dims[3]) == int(cells):
+    if grid.cache_built and int(grid.cache_dims[3]) == cells:
         return
-    if int(cells) in grid.spare_caches:
-        grid.use_cache(*grid.spare_caches.pop(int(cells)))
+    if cells in grid.spare_caches:
+        grid.use_cache(*grid.spare_caches.pop(cells))
         return
     device = grid.device
     ctx, q, mf = device.context, device.queue, cl.mem_flags

@@ -22,6 +22,7 @@ box. ``build_grid`` polls ``cancel()`` between its steps and raises Cancelled.
 """
 from __future__ import annotations
 
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -63,6 +64,11 @@ def poll(cancel):
 
 def cell_cap(n_particles: int) -> int:
     return int(min(MAX_CELLS, max(MIN_CELL_CAP, 4 * n_particles)))
+
+
+# Held while a grid's interior cache is switched or read (GridParticles.use_cache,
+# cache_arguments): its three arguments always belong together.
+CACHE_SWAP = threading.Lock()
 
 
 @dataclass
@@ -125,13 +131,21 @@ class GridParticles:
     def use_cache(self, values, cells, dims):
         """Make (values, cells, dims) the interior cache the kernels read; the one in use, if
         built, is kept in spare_caches under its spacing (cache_dims.w)."""
-        if self.cache_built:
-            self.spare_caches[int(self.cache_dims[3])] = (self.cache_values, self.cache_cells, self.cache_dims)
-        elif self.cache_values is not None:                  # the one-element placeholders
-            pool = buffer_pool(self.device)
-            pool.give(self.cache_values)
-            pool.give(self.cache_cells)
-        self.cache_values, self.cache_cells, self.cache_dims = values, cells, dims
+        with CACHE_SWAP:
+            if self.cache_built:
+                self.spare_caches[int(self.cache_dims[3])] = (self.cache_values, self.cache_cells, self.cache_dims)
+            elif self.cache_values is not None:                  # the one-element placeholders
+                pool = buffer_pool(self.device)
+                pool.give(self.cache_values)
+                pool.give(self.cache_cells)
+            self.cache_values, self.cache_cells, self.cache_dims = values, cells, dims
+
+    def cache_arguments(self) -> dict:
+        """The interior cache the kernels read now, as their three arguments, read together
+        (a grid the F12 and a Rendered viewport share may switch caches on the other's thread)."""
+        with CACHE_SWAP:
+            return {"cache_values": self.cache_values, "cache_cells": self.cache_cells,
+                    "cache_dims": self.cache_dims}
 
     @property
     def cache_built(self) -> bool:
@@ -148,8 +162,7 @@ class GridParticles:
                 "cell_rows": self.cell_rows, "cell_flags": self.cell_flags,
                 "importance": self.importance, "particle_kernel": self.particle_kernel, "grid_dims": self.dims,
                 "grid_origin": self.origin, "support": np.float32(self.support),
-                "cache_values": self.cache_values, "cache_cells": self.cache_cells, "cache_dims": self.cache_dims,
-                "row_masks": self.row_masks}
+                **self.cache_arguments(), "row_masks": self.row_masks}
 
     def download(self):
         """Host copies of the sorted arrays (for tests and debugging), with the row index's

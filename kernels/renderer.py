@@ -548,10 +548,13 @@ class ProgressiveRender:
         self.world_map, size = renderer.world_map(settings.environment)
         self.world_shape = np.array([*size, int(settings.world_sampling), 0], np.int32)
         self.prog = renderer._grid_program(grid, self.passes, self.meshes.present)
+        # the interior cache this render reads, pinned: a grid shared with a Rendered viewport
+        # (render_engine/particle_cache.py) may switch to another preset's on the other thread
+        self.cache_args = grid.cache_arguments()
         if settings.interior_cache and (motion is None or not motion.moves_particles):
             # (with moving particles each pass's grid builds its own)
-            build_interior_cache(grid, renderer.program_defines(grid.kernel, grid.per_particle_support),
-                                 int(settings.cache_cells))
+            self.cache_args = build_interior_cache(
+                grid, renderer.program_defines(grid.kernel, grid.per_particle_support), int(settings.cache_cells))
         self.group = renderer._group(self.prog.render_pass, grid)
         ctx, mf = dev.context, cl.mem_flags
         upload = lambda arr: cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(arr, np.float32))
@@ -653,9 +656,10 @@ class ProgressiveRender:
             self.meshes = self.base_meshes.over(build_device_mesh(self.r.device, m.meshes.at(m.fraction(t))))
         if grid is None:
             return
+        self.cache_args = grid.cache_arguments()
         if self.settings.interior_cache:
-            build_interior_cache(grid, self.r.program_defines(grid.kernel, grid.per_particle_support),
-                                 int(self.settings.cache_cells))
+            self.cache_args = build_interior_cache(
+                grid, self.r.program_defines(grid.kernel, grid.per_particle_support), int(self.settings.cache_cells))
         if self.grid is not self.base_grid:
             self.grid.release()
         self.grid = grid
@@ -794,7 +798,8 @@ class ProgressiveRender:
         s = self.settings
         table, tf_buf, pi_buf, light_buf, footprint_buf = self.inputs
         return {
-            **self.grid.particle_values(), "box_lo": self.grid.box_lo, "box_hi": self.grid.box_hi, **self.cam_values,
+            **self.grid.particle_values(), **self.cache_args, "box_lo": self.grid.box_lo, "box_hi": self.grid.box_hi,
+            **self.cam_values,
             "materials": table, "tf": tf_buf, "pi": pi_buf, "pi_length": np.float32(self.pi_length),
             "lights": light_buf, "n_lights": np.int32(len(s.lights)), "ambient": s.ambient_color,
             "world_map": self.world_map, "world_shape": self.world_shape,

@@ -218,9 +218,10 @@ class FinalRender:
         self.camera_path = poses.get(self.scene.camera.name)
         self.meshes = self._meshes(renderer)
         self.mesh_motion = self._mesh_motion(renderer, poses) if self.meshes is not None else None
-        # a kept grid (an edit that left the particles alone) or one built ahead builds nothing
-        kept = final_grids.holds(renderer, exported.particles, self.settings.kernel,
-                                 self.scene.sph.importance_bins, self.scene.sph.importance_iterations)
+        # a kept grid (an edit that left the particles alone), the Rendered viewport's of the
+        # same particles or one built ahead builds nothing
+        kept = final_grids.available(renderer, exported.particles, self.settings.kernel,
+                                     self.scene.sph.importance_bins, self.scene.sph.importance_iterations)
         cold = self.prepare_compiled = (ahead is None and not kept
                                         and renderer.prepare_compiles(exported.particles, self.settings.kernel))
         if cold:

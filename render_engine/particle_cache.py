@@ -18,7 +18,8 @@ What depends on what (kernels/renderer.py ``prepare``, kernels/cache.py):
 
 ``GridCache`` keeps one grid (one engine kind: F12 or one viewport) and gives it back only
 when the new ParticleSet is bit for bit the one it was built from (compared array by
-array: a memory compare, cheap against a grid build). ``ViewportParticles`` decides from
+array: a memory compare, cheap against a grid build); a cache that would build takes
+another cache's grid of the same input instead (F12 after the Rendered viewport). ``ViewportParticles`` decides from
 ``depsgraph.updates`` whether the viewport has to export again at all: Blender tags an
 object's geometry and transform for *any* edit of its add-on properties (a phase colour
 included), so a tagged SPH object is re-read point for point and compared with what was
@@ -28,12 +29,13 @@ exported before; only a real difference exports again.
 """
 from __future__ import annotations
 
+import threading
 import weakref
 from dataclasses import dataclass, replace
 
 import numpy as np
 
-counters = {"exports": 0, "grid_builds": 0, "grid_reuses": 0, "geometry_checks": 0,
+counters = {"exports": 0, "grid_builds": 0, "grid_reuses": 0, "grid_shares": 0, "geometry_checks": 0,
             "grids_ahead": 0, "grids_ahead_used": 0}       # next_frame.py: built / used ahead
 
 
@@ -86,14 +88,16 @@ def same_grid_input(a, b) -> bool:
 class GridCache:
     """At most one grid on the device: the one of the newest ParticleSet. ``grid_for``
     gives it back while the particles, the renderer and the grid settings stay the same,
-    else releases it (its device memory first) and builds the new one."""
+    else takes another cache's grid of the same input (``_caches``), else releases it (its
+    device memory first, unless another cache holds it too) and builds the new one."""
 
     def __init__(self):
         self.grid = None
         self.particles = None
         self.key = None
-        self.reused = False             # whether the last grid_for gave the kept grid back
+        self.reused = False             # whether the last grid_for gave a grid back without building
         self._asked = (None, False)     # (weak ParticleSet, whether it gives the kept grid), see holds
+        _caches.add(self)
 
     @staticmethod
     def key_for(renderer, kernel: str, bins: int, iterations: int) -> tuple:
@@ -103,38 +107,72 @@ class GridCache:
         """Whether grid_for would give the kept grid back (nothing to build). The answer for
         the newest ``particles`` is kept while the grid is (a frame asks, then grid_for asks
         again: identical particles were compared in full twice)."""
-        if self.grid is None or self.key_for(renderer, kernel, bins, iterations) != self.key:
-            return False
-        asked, answer = self._asked
-        if asked is None or asked() is not particles:
-            answer = same_grid_input(self.particles, particles)
-            self._asked = (weakref.ref(particles), answer)      # keeps no frame's particles alive
-        return answer
+        with _lock:
+            if self.grid is None or self.key_for(renderer, kernel, bins, iterations) != self.key:
+                return False
+            asked, answer = self._asked
+            if asked is None or asked() is not particles:
+                answer = same_grid_input(self.particles, particles)
+                self._asked = (weakref.ref(particles), answer)      # keeps no frame's particles alive
+            return answer
+
+    def _holder(self, renderer, particles, kernel: str, bins: int, iterations: int):
+        """Another live cache whose grid is the one these particles give, or None."""
+        return next((c for c in list(_caches) if c is not self and c.holds(renderer, particles, kernel, bins,
+                                                                           iterations)), None)
+
+    def available(self, renderer, particles, kernel: str, bins: int, iterations: int) -> bool:
+        """Whether grid_for would build nothing: this cache or another holds the grid."""
+        with _lock:
+            return (self.holds(renderer, particles, kernel, bins, iterations)
+                    or self._holder(renderer, particles, kernel, bins, iterations) is not None)
 
     def grid_for(self, renderer, particles, kernel: str, bins: int, iterations: int, cancel=None):
         key = self.key_for(renderer, kernel, bins, iterations)
-        if self.holds(renderer, particles, kernel, bins, iterations):
-            counters["grid_reuses"] += 1
-            self.particles, self.reused = particles, True    # the newest carries the transform
-            return self.grid
-        self.release()
-        self.reused = False
-        self.grid = renderer.prepare(particles, kernel, bins, iterations, cancel=cancel)
+        with _lock:
+            if self.holds(renderer, particles, kernel, bins, iterations):
+                counters["grid_reuses"] += 1
+                self.particles, self.reused = particles, True    # the newest carries the transform
+                return self.grid
+            other = self._holder(renderer, particles, kernel, bins, iterations)
+            self.release()
+            if other is not None:
+                counters["grid_shares"] += 1
+                self.grid, self.particles, self.key, self.reused = other.grid, particles, key, True
+                return self.grid
+            self.reused = False
+        # built outside the lock: a viewport redraw does not wait for an F12's grid
+        grid = renderer.prepare(particles, kernel, bins, iterations, cancel=cancel)
         counters["grid_builds"] += 1
-        self.particles, self.key = particles, key
-        return self.grid
+        with _lock:
+            self.grid, self.particles, self.key = grid, particles, key
+        return grid
 
     def adopt(self, grid, particles, key: tuple):
         """Keep ``grid``, built elsewhere from ``particles`` with ``key`` (next_frame.py), in
         place of the kept one."""
-        self.release()
-        self.grid, self.particles, self.key, self.reused = grid, particles, key, False
+        with _lock:
+            self.release()
+            self.grid, self.particles, self.key, self.reused = grid, particles, key, False
 
     def release(self):
-        if self.grid is not None:
-            self.grid.release()
-        self.grid, self.particles, self.key = None, None, None
-        self._asked = (None, False)
+        """Let go of the grid; its device buffers are given back once no cache holds it."""
+        with _lock:
+            grid = self.grid
+            self.grid, self.particles, self.key = None, None, None
+            self._asked = (None, False)
+            if grid is not None and not any(c.grid is grid for c in list(_caches)):
+                grid.release()
+
+
+# Every live GridCache (F12's final_grids, each Rendered viewport's): a cache about to build
+# takes another's grid of the same input instead, and a grid's buffers go back only when no
+# cache holds it. An F12 after look-dev in the Rendered viewport (or the viewport after an
+# F12) builds nothing, and the two hold one grid, not two: at 10M particles an F12 built
+# 0.5 s of grid and cache again, and twice the device memory was held.
+_caches = weakref.WeakSet()
+# F12 renders on a thread of its own beside the viewport's redraws
+_lock = threading.RLock()
 
 
 # ---- the viewport: export again only when the particles changed ---------------------------

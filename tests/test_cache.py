@@ -211,6 +211,40 @@ def test_cache_is_built_once_per_grid_and_spacing_and_released_with_it(renderer)
     assert grid.cache_values is None and not grid.cache_built and not grid.spare_caches
 
 
+def test_a_render_keeps_its_cache_when_the_grid_switches_spacing_meanwhile(renderer):
+    """The F12 and a Rendered viewport may share one grid (render_engine/particle_cache.py):
+    when the other switches the grid's cache to another preset's spacing between two of this
+    render's passes, this render goes on with the cache it began with (its image that of a
+    render with no switch, bit for bit), and the three cache arguments it passes belong together."""
+    from kernels.renderer import ProgressiveRender
+    ps = make_particle_set(lattice((16, 16, 16)), 2.5 * S)
+    cam = Camera.look_at((0.4, 0.4, 3), (0.4, 0.4, 0.4), up=(0, 1, 0), orthographic=True, ortho_scale=1.2)
+    mats = [PhaseMaterial(emission=1.0 * S ** 3, absorption=1.0 * S ** 3)]
+    fast = RenderSettings(transparent=True, seed=3, samples=3, **preset_fields("FAST"))
+    defines = renderer.program_defines("CUBIC_SPLINE")
+
+    def passes(switch):
+        grid = renderer.prepare(ps)
+        job = ProgressiveRender(renderer, grid, ps, cam, mats, fast, 24, 24)
+        try:
+            job.step(1e9, stop_after_pass=True)
+            if switch:                               # the viewport, now in Quality, on its thread
+                build_interior_cache(grid, defines, PRESETS["QUALITY"]["cache_cells"])
+                assert int(grid.cache_dims[3]) == PRESETS["QUALITY"]["cache_cells"]
+            pinned = job._kernel_values(job.region, 0)
+            while not job.done:
+                job.step(1e9)
+            return job.image(), pinned
+        finally:
+            job.release()
+            grid.release()
+
+    plain, _ = passes(False)
+    switched, args = passes(True)
+    assert np.array_equal(switched, plain)
+    assert int(args["cache_dims"][3]) == PRESETS["FAST"]["cache_cells"]
+
+
 def test_the_build_is_launched_in_bounded_batches(renderer, monkeypatch):
     """Many small launches give the same cache as one (a GPU watchdog bounds a launch)."""
     import kernels.cache as cache

@@ -28,9 +28,10 @@ def builds(monkeypatch):
         import threading
         had = int(grid.cache_dims[3])
         kept = [grid.cache_values] + [values for values, _, _ in grid.spare_caches.values()]
-        real(grid, defines, cells)
+        made = real(grid, defines, cells)
         built = all(grid.cache_values is not values for values in kept)
         calls.append((int(cells), had, threading.current_thread().name.startswith("sph-next"), built))
+        return made
 
     monkeypatch.setattr(cache, "build_interior_cache", recording)
     monkeypatch.setattr(module("kernels.renderer"), "build_interior_cache", recording)

@@ -240,3 +240,65 @@ def test_viewport_two_objects_material_edit_reuses_the_export_and_a_move_exports
         assert vp.session.exported.slot_labels == now.slot_labels
         vp.edit(lambda: setattr(other, "location", (0.0, 0.0, 2.0)))   # merged in world space
         assert counts()["exports"] == exports + 1
+
+
+def viewport_redraw(vp, scene):
+    """One redraw of the session as view_draw makes it (the viewport's settings, the scene
+    camera, 64 x 48 pixels): its render builds the grid's interior cache for the preset."""
+    final = sys.modules[ADDON + ".render_engine.final"]
+    export = sys.modules[ADDON + ".render_engine.scene_export"]
+    settings = final.render_settings(scene)
+    settings.samples = scene.sph.viewport_samples
+    camera = export.export_camera(scene, scene.camera)
+    assert vp.session.frame(vp.renderer, settings, camera, 64, 48, key=("redraw", len(vp.seen))) is not None
+
+
+def test_f12_and_the_rendered_viewport_share_one_grid_of_the_same_particles(scene, fresh_cache, tmp_path):
+    """An F12 after look-dev in the Rendered viewport builds no grid and no interior cache for
+    the viewport's particles: it takes the viewport's, and its image is bit for bit a cold
+    F12's; a viewport opened after an F12 takes the F12's. The one grid's buffers go back when
+    neither holds it."""
+    obj = demo(scene)
+    scene.sph.preset = "FAST"                     # a preset that reads the interior cache
+    cold = render_to_exr(scene, str(tmp_path / "cold.exr"))
+    fresh_cache.final_grids.release()
+    cache_module().reset_counters()
+    with ViewportDriver(scene) as vp:
+        viewport_redraw(vp, scene)
+        grid = vp.session.grid
+        cache = grid.cache_values
+        assert counts()["grid_builds"] == 1 and grid.cache_built
+        shared = render_to_exr(scene, str(tmp_path / "shared.exr"))
+        assert counts()["grid_builds"] == 1 and counts()["grid_shares"] == 1
+        assert fresh_cache.final_grids.grid is grid and grid.cache_values is cache      # nothing rebuilt
+        assert fresh_cache.last_render_stats["grid_reused"]
+        assert np.array_equal(shared, cold)
+    assert vp.session.grid is None and grid.pos_mass is not None     # the F12 still holds it
+    assert np.array_equal(render_to_exr(scene, str(tmp_path / "kept.exr")), cold)
+    with ViewportDriver(scene) as vp:                                # and the other way round
+        assert vp.session.grid is grid and counts()["grid_builds"] == 1 and counts()["grid_shares"] == 2
+    assert grid.pos_mass is not None
+    fresh_cache.final_grids.release()
+    assert grid.pos_mass is None                                     # neither holds it: given back
+
+
+def test_f12_takes_no_viewport_grid_of_other_particles(scene, fresh_cache, tmp_path):
+    """A viewport's grid of particles that have changed since (the session not updated yet) is
+    not the F12's: it builds its own, the image of the particles as they are."""
+    obj = demo(scene)
+    viewport = sys.modules[ADDON + ".render_engine.viewport"]
+    session = viewport.ViewportSession()
+    renderer = fresh_cache.get_renderer(None)
+    session.update(bpy.context.evaluated_depsgraph_get(), renderer, scene.sph)
+    try:
+        stale = session.grid
+        obj.data.vertices[0].co.x += 0.3
+        obj.data.update()
+        moved = render_to_exr(scene, str(tmp_path / "moved.exr"))
+        assert counts()["grid_builds"] == 2 and counts()["grid_shares"] == 0
+        assert fresh_cache.final_grids.grid is not stale and stale.pos_mass is not None
+        fresh_cache.final_grids.release()
+        session.release()
+        assert np.array_equal(render_to_exr(scene, str(tmp_path / "cold.exr")), moved)
+    finally:
+        session.release()
