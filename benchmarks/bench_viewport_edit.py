@@ -129,31 +129,41 @@ def main():
                     "redraw_cpu_s": round(draw_cpu, 4), "redraw_wall_s": round(draw_wall, 4),
                     "edit_to_image_wall_s": round(shown, 4)})
     if args.f12:
-        out += f12_edits(bpy, scene, obj, addon.render_engine, args.repeat)
+        def show():                                  # the viewport shows the particles: its grid and cache
+            session.update(bpy.context.evaluated_depsgraph_get(), renderer, scene.sph)
+            first_redraw(scene)
+        out += f12_edits(bpy, scene, obj, addon.render_engine, args.repeat, show, session.release)
     print(load_average())
     write_csv("viewport_edit.csv", out)
 
 
-def f12_edits(bpy, scene, obj, engine, repeat):
+def f12_edits(bpy, scene, obj, engine, repeat, show, hide):
     """Whole F12 frames (one pass, 256 x 256) after a phase colour edit: the grid kept from the
-    frame before, against the same frame with nothing kept (what every frame cost before)."""
+    frame before; the F12's grid released while the Rendered viewport shows the same particles
+    (the F12 takes the viewport's grid: render_engine/particle_cache.py); and the same frame
+    with nothing kept anywhere (what every frame cost before)."""
     import tempfile
     scene.render.resolution_x = scene.render.resolution_y = 256
     scene.render.resolution_percentage = 100
     scene.sph.samples = 1
-    runs = {"F12 after a colour edit, nothing kept (before)": [], "F12 after a colour edit": []}
+    before = "F12 after a colour edit, nothing kept (before)"
+    after_viewport = "F12 after a colour edit, the viewport's grid"
+    runs = {before: [], after_viewport: [], "F12 after a colour edit": []}
     with tempfile.TemporaryDirectory() as tmp:
         scene.render.filepath = tmp + "/f12.png"
         bpy.ops.render.render(write_still=True)                 # programs built, grid kept
         for k in range(repeat):
             for name in runs:
                 obj.sph.phases[0].color = (0.1 * k, 0.4, 0.6)
-                if "before" in name:
+                if name == after_viewport:                     # the viewport showed these particles
+                    show()
+                if name in (before, after_viewport):
                     engine.final_grids.release()
                 c0, w0 = time.process_time(), time.perf_counter()
                 bpy.ops.render.render(write_still=True)
                 runs[name].append((time.process_time() - c0, time.perf_counter() - w0,
                                    engine.last_render_stats.get("grid_reused")))
+                hide()
     rows = []
     for name, rs in runs.items():
         cpu, wall = statistics.median(r[0] for r in rs), statistics.median(r[1] for r in rs)
