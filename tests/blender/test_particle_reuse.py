@@ -302,3 +302,63 @@ def test_f12_takes_no_viewport_grid_of_other_particles(scene, fresh_cache, tmp_p
         assert np.array_equal(render_to_exr(scene, str(tmp_path / "cold.exr")), moved)
     finally:
         session.release()
+
+
+def test_f12_and_viewport_threads_sharing_a_grid_render_as_each_alone(scene):
+    """The F12 renders on a thread of its own beside the viewport's redraws. Two caches on two
+    threads, each taking the grid of the same particles, rendering (one Fast, one Quality: the
+    shared grid switches its interior cache between their spacings) and letting go over and
+    over: every image is the one each renders alone, bit for bit, and the grid's buffers are
+    given back once neither holds it."""
+    import dataclasses
+    import threading
+
+    from kernels.renderer import ProgressiveRender
+    from kernels.scene import Camera, PhaseMaterial, RenderSettings, make_particle_set, preset_fields
+    cache_mod = cache_module()
+    renderer = sys.modules[ADDON].render_engine.get_renderer(None)
+    s = 0.04                                     # a lattice block: a bulk the interior cache covers
+    axis = np.arange(24) * s
+    ps = make_particle_set(np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3), 2.5 * s)
+    cam = Camera.look_at((0.46, 0.46, 3.0), (0.46, 0.46, 0.46), up=(0, 1, 0), orthographic=True, ortho_scale=1.2)
+    mats = [PhaseMaterial(emission=1.0 * s ** 3, absorption=1.0 * s ** 3)]
+    settings = {p: RenderSettings(transparent=True, seed=2, samples=3, **preset_fields(p)) for p in ("FAST", "QUALITY")}
+
+    def image(grid, preset):
+        job = ProgressiveRender(renderer, grid, ps, cam, mats, dataclasses.replace(settings[preset]), 24, 24)
+        try:
+            while not job.done:
+                job.step(1e9)
+            return job.image()
+        finally:
+            job.release()
+
+    def alone(preset):
+        grid = renderer.prepare(ps)
+        try:
+            return image(grid, preset)
+        finally:
+            grid.release()
+    expected = {p: alone(p) for p in settings}
+    caches = {p: cache_mod.GridCache() for p in settings}
+    wrong, errors = [], []
+
+    def loop(preset):
+        try:
+            for k in range(12):
+                grid = caches[preset].grid_for(renderer, ps, "CUBIC_SPLINE", 32, 1)
+                if not np.array_equal(image(grid, preset), expected[preset]):
+                    wrong.append((preset, k))
+                if k % 3 == 2:
+                    caches[preset].release()
+        except Exception as exc:  # noqa: BLE001 - reported below, on the test's thread
+            errors.append(repr(exc))
+    other = threading.Thread(target=loop, args=("QUALITY",))
+    other.start()
+    loop("FAST")
+    other.join()
+    assert errors == [] and wrong == []
+    grids = {id(c.grid): c.grid for c in caches.values() if c.grid is not None}
+    for c in caches.values():
+        c.release()
+    assert all(g.pos_mass is None for g in grids.values())
