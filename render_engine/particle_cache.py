@@ -19,7 +19,8 @@ What depends on what (kernels/renderer.py ``prepare``, kernels/cache.py):
 ``GridCache`` keeps one grid (one engine kind: F12 or one viewport) and gives it back only
 when the new ParticleSet is bit for bit the one it was built from (compared array by
 array: a memory compare, cheap against a grid build); a cache that would build takes
-another cache's grid of the same input instead (F12 after the Rendered viewport). ``ViewportParticles`` decides from
+another cache's grid of the same input instead (F12 after the Rendered viewport).
+``ViewportParticles`` decides from
 ``depsgraph.updates`` whether the viewport has to export again at all: Blender tags an
 object's geometry and transform for *any* edit of its add-on properties (a phase colour
 included), so a tagged SPH object is re-read point for point and compared with what was
