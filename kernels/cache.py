@@ -11,7 +11,6 @@ benchmarks/bench_presets.py). Built on first use per grid; its time is in
 ``grid.timings_ms['interior_cache']``."""
 from __future__ import annotations
 
-import threading
 import time
 
 import numpy as np
@@ -56,11 +55,6 @@ def _launch(kernel, device, n: int, **values):
     launch(kernel, device.queue, *work_items(kernel, device.queue, n), **values)
 
 
-# One cache build or switch at a time: the F12 and a Rendered viewport may share a grid
-# (render_engine/particle_cache.py) and ask for its cache on their two threads at once.
-_BUILDING = threading.RLock()
-
-
 def build_interior_cache(grid: GridParticles, defines: dict, cells: int = CACHE_CELLS) -> dict:
     """Build the cache of ``grid`` every ``cells`` grid cells (RenderSettings.cache_cells); a
     no-op when it is built at that spacing. The grid keeps a cache per spacing it was built at
@@ -68,7 +62,7 @@ def build_interior_cache(grid: GridParticles, defines: dict, cells: int = CACHE_
     ``defines``: the render program's (the grid's kernel and support layout), so the cached
     sums are the renderer's own. Returns the cache's kernel arguments
     (GridParticles.cache_arguments) as it made them current."""
-    with _BUILDING:
+    with grid.cache_building:              # one build or switch of this grid's cache at a time
         _build_or_switch(grid, defines, int(cells))
         return grid.cache_arguments()
 

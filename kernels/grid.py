@@ -106,6 +106,9 @@ class GridParticles:
     # with Fast, then Quality, then Fast again switches back instead of rebuilding (two caches
     # cost under 3 bytes per grid cell, a grid 25: its row index 16, flags 1, importance 4, row masks 4)
     spare_caches: dict = field(default_factory=dict)
+    # held while its interior cache is built or switched (kernels/cache.py): the F12 and a
+    # Rendered viewport sharing the grid may ask for it on their two threads at once
+    cache_building: object = field(default_factory=threading.RLock, repr=False, compare=False)
 
     def buffers(self):
         return (self.pos_mass, self.attr_weight, self.phase, self.cell_rows, self.cell_flags, self.sorted_index,
