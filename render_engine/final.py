@@ -288,8 +288,11 @@ class FinalRender:
         extra_pixels = self._pass_pixels(result, renderer, grid, particles, camera, motion)
         self._write(result.rgba, extra_pixels)
         total = time.perf_counter() - t0
+        # a grid kept from an earlier render (or the Rendered viewport's) cost this frame nothing
+        preprocessing = (f"grid reused (built in {sum(grid.timings_ms.values()):.1f} ms before)"
+                         if final_grids.reused else f"preprocessing {sum(grid.timings_ms.values()):.1f} ms")
         summary = (f"SPH Stochastic: {particles.count} particles, {len(particles.phase_values)} phases, "
-                   f"{self.width}x{self.height} px, preprocessing {sum(grid.timings_ms.values()):.1f} ms"
+                   f"{self.width}x{self.height} px, {preprocessing}"
                    f"{' (with compiling its kernels)' if self.prepare_compiled else ''}"
                    f"{' (while the previous frame rendered)' if self.prepared_ahead else ''}, "
                    f"render {result.stats['render_s']:.2f} s, "

@@ -253,14 +253,17 @@ def viewport_redraw(vp, scene):
     assert vp.session.frame(vp.renderer, settings, camera, 64, 48, key=("redraw", len(vp.seen))) is not None
 
 
-def test_f12_and_the_rendered_viewport_share_one_grid_of_the_same_particles(scene, fresh_cache, tmp_path):
+def test_f12_and_the_rendered_viewport_share_one_grid_of_the_same_particles(scene, fresh_cache, tmp_path, capfd):
     """An F12 after look-dev in the Rendered viewport builds no grid and no interior cache for
     the viewport's particles: it takes the viewport's, and its image is bit for bit a cold
     F12's; a viewport opened after an F12 takes the F12's. The one grid's buffers go back when
     neither holds it."""
     obj = demo(scene)
     scene.sph.preset = "FAST"                     # a preset that reads the interior cache
+    capfd.readouterr()
     cold = render_to_exr(scene, str(tmp_path / "cold.exr"))
+    said = next(ln for ln in capfd.readouterr().out.splitlines() if " particle accesses " in ln)
+    assert ", preprocessing " in said and "grid reused" not in said
     fresh_cache.final_grids.release()
     cache_module().reset_counters()
     with ViewportDriver(scene) as vp:
@@ -268,8 +271,11 @@ def test_f12_and_the_rendered_viewport_share_one_grid_of_the_same_particles(scen
         grid = vp.session.grid
         cache = grid.cache_values
         assert counts()["grid_builds"] == 1 and grid.cache_built
+        capfd.readouterr()
         shared = render_to_exr(scene, str(tmp_path / "shared.exr"))
         assert counts()["grid_builds"] == 1 and counts()["grid_shares"] == 1
+        said = next(ln for ln in capfd.readouterr().out.splitlines() if " particle accesses " in ln)
+        assert "grid reused (built in" in said and "preprocessing" not in said      # it cost this frame nothing
         assert fresh_cache.final_grids.grid is grid and grid.cache_values is cache      # nothing rebuilt
         assert fresh_cache.last_render_stats["grid_reused"]
         assert np.array_equal(shared, cold)
