@@ -5,7 +5,11 @@ the first redraw after it (view_draw's ViewportSession.frame: the new progressiv
 its first slice, through the scene camera at --view pixels, the viewport's settings): the two
 together are what the UI waits for before it shows the edit.
 
-    .venv313/bin/python benchmarks/bench_viewport_edit.py [--count 5000000] [--repeat 3] [--f12]
+    .venv313/bin/python benchmarks/bench_viewport_edit.py [--count 5000000] [--repeat 3] [--f12] [--background]
+
+--background: the session as the engine makes it, a new grid and its interior cache built on
+the worker thread: the UI waits for ``view_update`` only (the export), and the first redraw's
+time is until the new grid's first image (the build included), the last image shown meanwhile.
 
 The demo data set of ``--count`` particles; updates are driven from a depsgraph update handler
 as Blender calls view_update (``depsgraph.updates`` valid), the colour edit tagged as Blender's
@@ -31,6 +35,8 @@ def main():
     ap.add_argument("--count", type=int, default=5_000_000)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--f12", action="store_true", help="also whole F12 frames after a colour edit")
+    ap.add_argument("--background", action="store_true",
+                    help="the engine's session: a new grid builds on the worker (the first redraw waits for it)")
     ap.add_argument("--view", type=int, nargs=2, default=[480, 270],
                     help="the viewport's rendered pixels (a 960 x 540 view at Viewport Resolution 0.5)")
     args = ap.parse_args()
@@ -52,7 +58,7 @@ def main():
     sun = next(o for o in scene.objects if o.type == "LIGHT")
     n = len(obj.data.vertices)
     renderer = addon.render_engine.get_renderer(None)
-    session = viewport.ViewportSession()
+    session = viewport.ViewportSession(background=args.background)
     timed = []
 
     final = sys.modules[blender_session.ADDON + ".render_engine.final"]
@@ -67,14 +73,20 @@ def main():
         settings.use_adaptive_sampling, settings.time_limit = False, 0.0
         camera = export.export_camera(scene, scene.camera)
         c0, w0 = time.process_time(), time.perf_counter()
-        image = session.frame(renderer, settings, camera, view_w, view_h, key=("edit", len(timed)))
+        while True:          # with --background, redraws show the last image until the grid is there
+            image = session.frame(renderer, settings, camera, view_w, view_h, key=("edit", len(timed)))
+            if session.building is None:
+                break
+            time.sleep(0.001)
         assert image is not None, session.error
         return time.process_time() - c0, time.perf_counter() - w0
 
     def handler(scene, depsgraph):
         before = dict(cache.counters)
         c0, w0 = time.process_time(), time.perf_counter()
-        session.update(depsgraph, renderer, scene.sph)
+        settings = final.render_settings(scene)          # as view_update passes it
+        session.update(depsgraph, renderer, scene.sph,
+                       cache_cells=int(settings.cache_cells) if settings.interior_cache else None)
         update = (time.process_time() - c0, time.perf_counter() - w0)
         assert session.error is None, session.error
         timed.append((*update, {k: cache.counters[k] - before[k] for k in before}, first_redraw(scene)))

@@ -34,13 +34,19 @@ class SPHRenderEngine(bpy.types.RenderEngine):
     # ---- rendered viewport shading ---------------------------------------------------------
     def view_update(self, context, depsgraph):
         if self.viewport_session is None:
-            self.viewport_session = viewport.ViewportSession()
+            # a new grid builds on a worker thread while the viewport shows its last image
+            self.viewport_session = viewport.ViewportSession(background=True)
         try:
             renderer = get_renderer(device_preference(context))
         except OpenCLUnavailable as exc:
             self.viewport_session.error = str(exc)
             return
-        self.viewport_session.update(depsgraph, renderer, depsgraph.scene.sph)
+        try:                                  # the preset's interior cache, built with a new grid
+            settings = render_settings(depsgraph.scene)
+            cache_cells = int(settings.cache_cells) if settings.interior_cache else None
+        except ValueError:                    # view_draw reports the settings' problem
+            cache_cells = None
+        self.viewport_session.update(depsgraph, renderer, depsgraph.scene.sph, cache_cells=cache_cells)
 
     def view_draw(self, context, depsgraph):
         if self.viewport_session is None:
@@ -94,6 +100,7 @@ def unregister():
         panel.COMPAT_ENGINES.discard(ENGINE_ID)
     _added_to.clear()
     next_frame.shutdown()                 # its worker and grid, as final_grids
+    viewport.shutdown()                   # the viewports' grid builder
     final_grids.release()                 # its device buffers belong to a renderer dropped next
     _mesh_accelerators.clear()            # their trees give their buffers back to the mesh pool,
     clear_buffer_pools()                  # which frees them with what the grids gave back

@@ -50,6 +50,8 @@ def same_array(a, b) -> bool:
     payloads differ, as they may in what the device computes."""
     if a is None or b is None:
         return a is None and b is None
+    if a is b:                          # one array (an export reused with a new transform)
+        return True
     a, b = np.asarray(a), np.asarray(b)
     if a.shape != b.shape or a.dtype != b.dtype:
         return False

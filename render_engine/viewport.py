@@ -2,8 +2,14 @@
 (an edit of a material, a lamp or the camera reuses them); every redraw
 advances a ProgressiveRender by a short time slice at a fraction of the viewport resolution
 and draws what it has, so the image refines from a noisy first pass while the UI stays live.
+A new grid (and its interior cache) is built on a worker thread while the viewport keeps
+showing its last image: the UI waits only for the export, which must read Blender's data on
+its own thread.
 """
 from __future__ import annotations
+
+import threading
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -50,13 +56,74 @@ def view_camera(scene, rv3d) -> Camera:
     return camera
 
 
+# The worker that builds the viewports' new grids (one at a time: a build uses both cores)
+_builder = None
+_builder_lock = threading.Lock()
+
+
+def _worker() -> ThreadPoolExecutor:
+    global _builder
+    with _builder_lock:
+        if _builder is None:
+            _builder = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sph-viewport-grid")
+        return _builder
+
+
+def shutdown():
+    """Stop the worker (the add-on is disabled); a build in progress ends first."""
+    global _builder
+    with _builder_lock:
+        builder, _builder = _builder, None
+    if builder is not None:
+        builder.shutdown(wait=True)
+
+
+class _Build:
+    """A grid being built on the worker for the session's newest export (``args``: GridCache
+    grid_for's), with its interior cache every ``cache_cells`` grid cells (None: none).
+    ``cancel()`` makes it stop at its next step (Renderer.prepare polls it); ``wait()`` until
+    it has stopped."""
+
+    def __init__(self, grids, args: tuple, cache_cells):
+        self.args = args
+        self.stop = threading.Event()
+        self.future = _worker().submit(self._run, grids, args, cache_cells)
+
+    def serves(self, args: tuple) -> bool:
+        """Whether this build's grid is the one ``args`` (grid_for's) ask for."""
+        from .particle_cache import GridCache, same_grid_input
+        mine, theirs = self.args, args
+        return (GridCache.key_for(*mine[:1], *mine[2:]) == GridCache.key_for(*theirs[:1], *theirs[2:])
+                and same_grid_input(mine[1], theirs[1]))
+
+    def _run(self, grids, args, cache_cells):
+        from ..kernels.cache import build_interior_cache
+        grid = grids.grid_for(*args, cancel=self.stop.is_set)
+        if cache_cells is not None and not self.stop.is_set():
+            renderer = args[0]
+            build_interior_cache(grid, renderer.program_defines(grid.kernel, grid.per_particle_support),
+                                 int(cache_cells))
+        return grid
+
+    def cancel(self):
+        self.stop.set()
+
+    def wait(self):
+        try:
+            self.future.result()
+        except BaseException:  # noqa: BLE001 - a superseded build's end, whatever it was
+            pass
+
+
 class ViewportSession:
     """What a viewport engine keeps between redraws (the engine instance lives as long as the
     viewport shows rendered shading): the exported particles and their grid, reused across
     edits that leave the particles alone (particle_cache.ViewportParticles), and the
-    progressive render of the current view."""
+    progressive render of the current view. ``background``: a grid to build is built on the
+    worker thread (the engine's sessions; ``frame`` shows the last image until it is there),
+    else in ``update``."""
 
-    def __init__(self):
+    def __init__(self, background: bool = False):
         self.particles = ViewportParticles()
         self.exported = None
         self.grid = None
@@ -65,10 +132,15 @@ class ViewportSession:
         self.key = None
         self.texture = None
         self.meshes, self.mesh_accelerators = None, {}
+        self.background = background
+        self.building = None             # _Build of the grid the newest export needs
+        self.last_image = None           # the last image drawn: shown while a grid builds
 
-    def update(self, depsgraph, renderer, scene_settings):
+    def update(self, depsgraph, renderer, scene_settings, cache_cells=None):
         """view_update: restart the render with the scene as it is now. The particles are
-        exported and gridded again only when they changed (``depsgraph.updates``)."""
+        exported and gridded again only when they changed (``depsgraph.updates``).
+        ``cache_cells``: the spacing of the interior cache the viewport's preset reads, built
+        with a new grid on the worker (None: at the first redraw, if the preset reads one)."""
         from ..kernels.device import OpenCLUnavailable
         from ..kernels.particles import ParticleDataError
         from .mesh_export import device_meshes
@@ -78,16 +150,54 @@ class ViewportSession:
             exported = self.particles.update(depsgraph)
             self.lights, _ = export_lights(depsgraph, exported)
             self.meshes, _, _ = device_meshes(depsgraph, self.mesh_accelerators, renderer)
-            self.grid = self.particles.grids.grid_for(renderer, exported.particles, scene_settings.kernel,
-                                                      scene_settings.importance_bins,
-                                                      scene_settings.importance_iterations)
+            args = (renderer, exported.particles, scene_settings.kernel, scene_settings.importance_bins,
+                    scene_settings.importance_iterations)
+            if self.building is not None and self.building.serves(args):
+                self.exported, self.error = exported, None      # a colour edit while it builds: it goes on
+                return
+            self._end_build()
+            grids = self.particles.grids
+            if self.background and not grids.available(*args):
+                self.grid, self.building = None, _Build(grids, args, cache_cells)
+            else:
+                self.grid = grids.grid_for(*args)
             self.exported, self.error = exported, None
         except (ParticleDataError, OpenCLUnavailable, ValueError) as exc:
             self.release()
             self.exported, self.error = None, str(exc)
 
+    def _end_build(self):
+        """Stop a build the newest export no longer needs (at its next step) and wait for it:
+        the session's grids are then touched by one thread at a time."""
+        if self.building is not None:
+            self.building.cancel()
+            self.building.wait()
+            self.building = None
+
+    def _built(self) -> bool:
+        """Whether the grid being built is there (then it is the session's), or its error."""
+        from ..kernels.device import OpenCLUnavailable
+        from ..kernels.particles import ParticleDataError
+        if self.building is None:
+            return True
+        if not self.building.future.done():
+            return False
+        try:
+            self.grid = self.building.future.result()
+        except (ParticleDataError, OpenCLUnavailable, ValueError) as exc:
+            self.exported, self.error = None, str(exc)
+        except Exception as exc:  # noqa: BLE001 - a driver error ends the build, not the viewport
+            kind = "OpenCL error" if type(exc).__module__.startswith("pyopencl") else type(exc).__name__
+            self.exported, self.error = None, f"{kind}: {exc}"
+        finally:
+            self.building = None
+        return True
+
     def frame(self, renderer, settings, camera: Camera, width: int, height: int, key) -> np.ndarray | None:
-        """Advance the progressive render of this view by one slice; RGBA or None."""
+        """Advance the progressive render of this view by one slice; RGBA or None. While a
+        grid is built, the last image (of any size), or None before the first."""
+        if not self._built():
+            return self.last_image
         if self.grid is None:
             return None
         if key != self.key or self.job is None:
@@ -105,7 +215,8 @@ class ViewportSession:
             self.key = key
         if not self.job.done:
             self.job.step(DRAW_BUDGET_S)
-        return self.job.image()
+        self.last_image = self.job.image()
+        return self.last_image
 
     @property
     def converged(self) -> bool:
@@ -119,6 +230,7 @@ class ViewportSession:
     def release(self):
         """Free the render's and the grid's device buffers."""
         self._stop_job()
+        self._end_build()
         self.particles.release()
         self.grid = None
         self.meshes, self.mesh_accelerators = None, {}
@@ -137,16 +249,24 @@ def draw(engine, session: ViewportSession, context, depsgraph, renderer, setting
     camera = view_camera(scene, rv3d)
     key = (width, height, tuple(map(tuple, rv3d.view_matrix)), tuple(map(tuple, rv3d.window_matrix)), camera.lens)
     rgba = session.frame(renderer, settings, camera, width, height, key)
+    building = session.building is not None
     if rgba is None:
-        engine.update_stats("", f"SPH Stochastic: {session.error or 'nothing to render'}")
+        engine.update_stats("", f"SPH Stochastic: {'building the grid' if building else session.error or 'nothing to render'}")
+        if building:
+            engine.tag_redraw()                     # look again until it is there
         return
-    pixels = gpu.types.Buffer("FLOAT", width * height * 4, np.ascontiguousarray(rgba, np.float32).ravel())
-    texture = gpu.types.GPUTexture((width, height), format="RGBA16F", data=pixels)
+    h, w = rgba.shape[:2]                           # the last image while a grid builds: its own size
+    pixels = gpu.types.Buffer("FLOAT", w * h * 4, np.ascontiguousarray(rgba, np.float32).ravel())
+    texture = gpu.types.GPUTexture((w, h), format="RGBA16F", data=pixels)
     gpu.state.blend_set("ALPHA_PREMULT")
     engine.bind_display_space_shader(scene)
     draw_texture_2d(texture, (0, 0), region.width, region.height)
     engine.unbind_display_space_shader()
     gpu.state.blend_set("NONE")
+    if building:
+        engine.update_stats("", "SPH Stochastic: building the grid")
+        engine.tag_redraw()
+        return
     job = session.job
     engine.update_stats("", f"SPH Stochastic | pass {job.passes_done}/{job.samples} | "
                             f"{job.particles.count:,} particles")

@@ -153,3 +153,176 @@ def test_view_draw_puts_the_progressive_image_on_the_screen(scene):
     assert np.abs(shown - expected).max() < 2e-3                # RGBA16F texture precision
     assert shown[..., 3].max() > 0.3
     session.release()
+
+
+def _converged(session, renderer, scene, key="view"):
+    """The session's image once its render of 2 samples has converged (waiting for a grid
+    that builds on the worker), at 32 x 24 through the scene camera."""
+    import time
+
+    from kernels.scene import RenderSettings
+    _, scene_export = modules()
+    cam = scene_export.export_camera(scene, scene.camera)
+    st = RenderSettings(samples=2, transparent=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        image = session.frame(renderer, st, cam, 32, 24, key=key)
+        if session.building is None and session.converged:
+            return image
+        time.sleep(0.005)
+    raise AssertionError("the viewport's render did not converge")
+
+
+class _Gate:
+    """Renderer.prepare held until opened, polling its cancel as a build step does."""
+
+    def __init__(self, monkeypatch, renderer):
+        import threading
+        self.open, self.started, self.cancelled = threading.Event(), threading.Event(), []
+        real = type(renderer).prepare
+        cancelled_type = sys.modules[ADDON + ".kernels.grid"].Cancelled
+
+        def held(r, particles, *args, cancel=None, **kwargs):
+            self.started.set()
+            while not self.open.wait(0.005):
+                if cancel is not None and cancel():
+                    self.cancelled.append(particles)
+                    raise cancelled_type()
+            return real(r, particles, *args, cancel=cancel, **kwargs)
+        monkeypatch.setattr(type(renderer), "prepare", held)
+
+
+class _Driven:
+    """Calls the session's update the way view_update is called: from a depsgraph update
+    (``depsgraph.updates`` says what changed), with the preset's cache spacing."""
+
+    def __init__(self, session, renderer, cache_cells=None):
+        self.session, self.renderer, self.cache_cells = session, renderer, cache_cells
+
+    def __call__(self, scene, depsgraph):
+        self.session.update(depsgraph, self.renderer, scene.sph, cache_cells=self.cache_cells)
+
+    def __enter__(self):
+        bpy.app.handlers.depsgraph_update_post.append(self)
+        self(bpy.context.scene, bpy.context.evaluated_depsgraph_get())
+        return self
+
+    def __exit__(self, *exc):
+        bpy.app.handlers.depsgraph_update_post.remove(self)
+
+    @staticmethod
+    def move_a_particle(obj):
+        obj.data.vertices[0].co.x += 0.2
+        obj.data.update()
+        bpy.context.view_layer.update()
+
+
+def test_a_new_grid_builds_on_the_worker_while_the_viewport_shows_its_last_image(scene, monkeypatch):
+    """The engine's viewport session builds a new grid (and the preset's interior cache) on a
+    worker thread: view_update returns at once, view_draw shows the last image until the grid
+    is there, and the image it then converges to is the one of a session that built in
+    view_update, bit for bit."""
+    viewport, _ = modules()
+    bpy.ops.sph.add_demo_dataset(count=8000)
+    obj = next(o for o in scene.objects if o.sph.is_particles)
+    renderer = sys.modules[ADDON].render_engine.get_renderer(None)
+    plain = viewport.ViewportSession()
+    plain.update(bpy.context.evaluated_depsgraph_get(), renderer, scene.sph)
+    expected = _converged(plain, renderer, scene)
+    plain.release()
+
+    gate = _Gate(monkeypatch, renderer)
+    session = viewport.ViewportSession(background=True)
+    try:
+        with _Driven(session, renderer, cache_cells=3) as driven:
+            assert gate.started.wait(10) and session.grid is None and session.building is not None
+            assert session.frame(renderer, None, None, 32, 24, key="view") is None     # nothing drawn yet
+            gate.open.set()
+            first = _converged(session, renderer, scene)
+            assert np.array_equal(first, expected)
+            assert session.grid.cache_built and int(session.grid.cache_dims[3]) == 3  # built on the worker
+
+            gate.open.clear()
+            gate.started.clear()
+            driven.move_a_particle(obj)                      # new particles: a new grid
+            assert gate.started.wait(10) and session.building is not None
+            assert session.frame(renderer, None, None, 32, 24, key="view") is first  # the last image meanwhile
+            gate.open.set()
+            assert not np.array_equal(_converged(session, renderer, scene), first)
+    finally:
+        gate.open.set()
+        session.release()
+
+
+def test_a_build_the_newest_export_no_longer_needs_is_cancelled(scene, monkeypatch):
+    """An edit that changes the particles again while their grid builds stops that build at
+    its next step (a colour edit, which leaves them alone, does not); the session ends with the
+    grid and image of the particles as they are."""
+    viewport, _ = modules()
+    bpy.ops.sph.add_demo_dataset(count=8000)
+    obj = next(o for o in scene.objects if o.sph.is_particles)
+    renderer = sys.modules[ADDON].render_engine.get_renderer(None)
+    gate = _Gate(monkeypatch, renderer)
+    session = viewport.ViewportSession(background=True)
+    try:
+        with _Driven(session, renderer) as driven:
+            assert gate.started.wait(10)
+            gate.started.clear()
+            building = session.building
+            obj.sph.phases[0].color = (0.9, 0.2, 0.1)         # a colour edit: the same particles
+            obj.update_tag(refresh={"OBJECT", "DATA", "TIME"})
+            bpy.context.view_layer.update()
+            assert session.building is building and gate.cancelled == []     # the build goes on
+            driven.move_a_particle(obj)
+            assert len(gate.cancelled) == 1                   # the first build stopped...
+            assert gate.started.wait(10)                      # ...and the second runs
+            gate.open.set()
+            image = _converged(session, renderer, scene)
+        monkeypatch.undo()
+        plain = viewport.ViewportSession()
+        plain.update(bpy.context.evaluated_depsgraph_get(), renderer, scene.sph)
+        assert np.array_equal(image, _converged(plain, renderer, scene))
+        assert np.array_equal(session.exported.particles.positions, plain.exported.particles.positions)
+        plain.release()
+    finally:
+        gate.open.set()
+        session.release()
+
+
+def test_a_failed_background_build_is_reported_by_the_viewport(scene, monkeypatch):
+    viewport, _ = modules()
+    bpy.ops.sph.add_demo_dataset(count=8000)
+    renderer = sys.modules[ADDON].render_engine.get_renderer(None)
+
+    def too_big(*args, **kwargs):
+        raise ValueError("the particles need 9 GiB, the device has 1 GiB")
+    monkeypatch.setattr(type(renderer), "prepare", too_big)
+    session = viewport.ViewportSession(background=True)
+    try:
+        session.update(bpy.context.evaluated_depsgraph_get(), renderer, scene.sph)
+        session.building.future.exception(timeout=10)
+        assert session.frame(renderer, None, None, 32, 24, key="view") is None
+        assert session.building is None and "9 GiB" in session.error
+    finally:
+        session.release()
+
+
+def test_view_draw_while_the_first_grid_builds_says_so_and_looks_again(scene, monkeypatch):
+    """Before the first grid is there view_draw has no image: it draws nothing, says the grid
+    is being built and asks for another redraw (to show the image once it is there)."""
+    viewport, _ = modules()
+    bpy.ops.sph.add_demo_dataset(count=8000)
+    renderer = sys.modules[ADDON].render_engine.get_renderer(None)
+    gate = _Gate(monkeypatch, renderer)
+    session = viewport.ViewportSession(background=True)
+    try:
+        depsgraph = bpy.context.evaluated_depsgraph_get()
+        session.update(depsgraph, renderer, scene.sph)
+        assert gate.started.wait(10)
+        context = _Context(_Region(32, 24), _RegionData(scene.camera, depsgraph, 32, 24))
+        engine = _Engine()
+        viewport.draw(engine, session, context, depsgraph, renderer, None)
+        assert engine.calls == [("stats", "SPH Stochastic: building the grid"), "redraw"]
+    finally:
+        gate.open.set()
+        session.release()
