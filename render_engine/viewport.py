@@ -92,9 +92,9 @@ class _Build:
     def serves(self, args: tuple) -> bool:
         """Whether this build's grid is the one ``args`` (grid_for's) ask for."""
         from .particle_cache import GridCache, same_grid_input
-        mine, theirs = self.args, args
-        return (GridCache.key_for(*mine[:1], *mine[2:]) == GridCache.key_for(*theirs[:1], *theirs[2:])
-                and same_grid_input(mine[1], theirs[1]))
+        (renderer, particles, *grid_settings), (my_renderer, my_particles, *my_settings) = args, self.args
+        return (GridCache.key_for(renderer, *grid_settings) == GridCache.key_for(my_renderer, *my_settings)
+                and same_grid_input(my_particles, particles))
 
     def _run(self, grids, args, cache_cells):
         from ..kernels.cache import build_interior_cache
