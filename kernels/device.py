@@ -3,7 +3,8 @@
 Device choice, in order: an explicit ``preference`` argument (the add-on preference), the
 environment variable ``SPH_OPENCL_DEVICE``, else the first GPU of any platform, else the first
 CPU, else anything, whose compiler builds a trivial kernel (``compile_failure``: a driver may
-list a device it cannot compile for, as PyPI's PoCL on a CPU newer than its LLVM). A preference
+list a device it cannot compile for, as PyPI's PoCL on a CPU newer than its LLVM) and that is not
+a driver known to compute wrong results (``known_wrong``: Intel's CPU runtime). A preference
 is ``"gpu"``, ``"cpu"``, ``"P:D"`` (platform and device index) or a case-insensitive part of the
 device or platform name.
 
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import functools
 import os
+import sys
 import threading
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,6 +41,21 @@ NEWER_POCL_HINT = (
     "install pocl-opencl-icd' on Debian/Ubuntu) or your CPU or GPU vendor's OpenCL driver; "
     "the add-on then uses the first device that compiles."
 )
+# Drivers whose results for the add-on's kernels are known to be wrong: (platform name starts
+# with, the reason). Intel's CPU runtime (intel-opencl-rt 2026.2.1 from PyPI, on this add-on's
+# render program: benchmarks/RESULTS.md) gives some work-items of work-groups of 16 or more a
+# particle the support does not reach (tests/test_sph_kernels.py's volume integral 5.8
+# instead of 1), from run to run in other work-items: a wrong image, not an error. Its FPGA
+# emulator is the same compiler. Only CPU and accelerator devices: Intel's GPU drivers are
+# other platforms ("Intel(R) OpenCL Graphics", "... HD Graphics") and GPU devices.
+KNOWN_WRONG = (
+    ("Intel(R) OpenCL", "Intel's CPU OpenCL runtime computes wrong SPH sums for these kernels "
+                        "(work-groups of 16 or more)"),
+    ("Intel(R) FPGA Emulation", "Intel's FPGA emulator (the CPU runtime's compiler) computes wrong "
+                                "SPH sums for these kernels (work-groups of 16 or more)"),
+)
+KNOWN_WRONG_HINT = ("Use PoCL on the CPU ('pip install pocl-binary-distribution' in the Python that "
+                    "runs Blender, or 'apt install pocl-opencl-icd' on Debian/Ubuntu) or a GPU driver.")
 # The smallest program a device must build to be used: its compiler works for this host.
 PROBE_SOURCE = "__kernel void probe(__global float *x) { x[get_global_id(0)] *= 2.0f; }"
 
@@ -74,13 +91,22 @@ def list_devices():
     return found
 
 
+def known_wrong(device_row) -> str:
+    """Why the list_devices() row's driver is known to compute wrong results (KNOWN_WRONG),
+    "" for any other: the automatic choice and "gpu" / "cpu" pass it over; a device named
+    outright (its name or "P:D") is still used, with a warning (to check a newer driver)."""
+    if device_row[4]:
+        return ""
+    return next((why for start, why in KNOWN_WRONG if device_row[2].startswith(start)), "")
+
+
 def _pick(devices, preference: str):
     pref = preference.strip().lower()
     if not pref:
         return None
     if pref in ("gpu", "cpu"):
         want_gpu = pref == "gpu"
-        return next((d for d in devices if d[4] == want_gpu), None)
+        return next((d for d in devices if d[4] == want_gpu and not known_wrong(d)), None)
     if ":" in pref:
         p, _, dv = pref.partition(":")
         if p.isdigit() and dv.isdigit():
@@ -128,9 +154,9 @@ def _first_that_compiles(devices):
     naming each device and its failure when none does."""
     ordered = ([d for d in devices if d[4]] + [d for d in devices if not d[4]])
     for row in ordered:
-        if not compile_failure(row):
+        if not known_wrong(row) and not compile_failure(row):
             return row
-    failures = [compile_failure(row) for row in ordered]
+    failures = [known_wrong(row) or compile_failure(row) for row in ordered]
     listed = "; ".join(f"{row[3]} ({row[2]}): {why}" for row, why in zip(ordered, failures))
     raise OpenCLUnavailable(f"No OpenCL device here can compile kernels: {listed}. {_hint_for(failures)}")
 
@@ -138,6 +164,8 @@ def _first_that_compiles(devices):
 def _hint_for(failures) -> str:
     if any("unknown target cpu" in why.lower() for why in failures):
         return NEWER_POCL_HINT
+    if any(why in (reason for _, reason in KNOWN_WRONG) for why in failures):
+        return KNOWN_WRONG_HINT
     return INSTALL_HINT
 
 
@@ -189,6 +217,10 @@ def get_device(preference: str | None = None) -> Device:
             if why:
                 raise OpenCLUnavailable(f"The OpenCL device {chosen[3]} ({chosen[2]}) cannot "
                                         f"compile kernels: {why}. {_hint_for([why])}")
+            wrong = known_wrong(chosen)
+            if wrong:
+                print(f"SPH Stochastic: warning: the chosen OpenCL device {chosen[3]} ({chosen[2]}): "
+                      f"{wrong}; its images may be wrong. {KNOWN_WRONG_HINT}", file=sys.stderr)
             break
     if chosen is None:
         chosen = _first_that_compiles(devices)

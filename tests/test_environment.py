@@ -123,3 +123,35 @@ def test_a_failed_compile_check_says_why_and_holds_nothing_of_its_caller(monkeyp
     finally:
         if was_enabled:
             gc.enable()
+
+
+def test_a_driver_known_to_compute_wrong_sums_is_passed_over(monkeypatch, capsys):
+    """Intel's CPU runtime (2026.2.1) gives wrong SPH sums for the render program (benchmarks/
+    RESULTS.md): the automatic choice and "cpu" take the next device; named outright it is
+    used with a warning; alone it is refused, saying what to install. Intel's GPU drivers are
+    other platforms and are not passed over."""
+    import kernels.device as device
+    intel = (0, 0, "Intel(R) OpenCL", "Intel(R) Core(TM) Ultra 7", False)
+    fpga = (1, 0, "Intel(R) FPGA Emulation Platform for OpenCL(TM)", "Intel(R) FPGA Emulation Device", False)
+    pocl = (2, 0, "Portable Computing Language", "pthread-cpu", False)
+    intel_gpu = (3, 0, "Intel(R) OpenCL Graphics", "Intel(R) Arc(TM) Graphics", True)
+    monkeypatch.setattr(device, "compile_failure", lambda row: "")
+    assert device.known_wrong(intel) and device.known_wrong(fpga)
+    assert not device.known_wrong(pocl) and not device.known_wrong(intel_gpu)
+    assert device._first_that_compiles([intel, fpga, pocl]) == pocl
+    assert device._first_that_compiles([intel, pocl, intel_gpu]) == intel_gpu
+    assert device._pick([intel, pocl], "cpu") == pocl
+    assert device._pick([intel, pocl], "intel") == intel         # named outright
+    try:
+        device._first_that_compiles([intel, fpga])
+    except device.OpenCLUnavailable as exc:
+        text = str(exc)
+        assert "Intel(R) Core(TM) Ultra 7" in text and "wrong SPH sums" in text and "pocl" in text.lower()
+    else:
+        raise AssertionError("only drivers known to be wrong must raise OpenCLUnavailable")
+    # named outright, a real device row standing in for the driver: used, with the warning
+    real = device.list_devices()[0]
+    monkeypatch.setattr(device, "known_wrong", lambda row: "computes wrong SPH sums" if row[:2] == real[:2] else "")
+    monkeypatch.setenv("SPH_OPENCL_DEVICE", f"{real[0]}:{real[1]}")
+    assert device.get_device().name == real[3]
+    assert "wrong SPH sums" in capsys.readouterr().err
