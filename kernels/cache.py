@@ -18,7 +18,7 @@ import numpy as np
 from .bindings import launch, work_items
 from .constants import CACHE_CELLS, MAX_PHASES
 from .device import build_program
-from .grid import GridParticles
+from .grid import GridParticles, poll
 
 # A lattice cell is cached where each corner's density is at least this share of its phase's
 # rest density: deep enough inside the phase that the density is flat (a free surface's
@@ -55,19 +55,21 @@ def _launch(kernel, device, n: int, **values):
     launch(kernel, device.queue, *work_items(kernel, device.queue, n), **values)
 
 
-def build_interior_cache(grid: GridParticles, defines: dict, cells: int = CACHE_CELLS) -> dict:
+def build_interior_cache(grid: GridParticles, defines: dict, cells: int = CACHE_CELLS, cancel=None) -> dict:
     """Build the cache of ``grid`` every ``cells`` grid cells (RenderSettings.cache_cells); a
     no-op when it is built at that spacing. The grid keeps a cache per spacing it was built at
     (a kept grid rendered with another preset switches to that preset's, built once).
     ``defines``: the render program's (the grid's kernel and support layout), so the cached
-    sums are the renderer's own. Returns the cache's kernel arguments
+    sums are the renderer's own. ``cancel()`` is polled after each batch of vertices (the
+    viewport's worker: an edit that changes the particles waits for the build to stop):
+    Cancelled is raised, the grid keeps the cache it had. Returns the cache's kernel arguments
     (GridParticles.cache_arguments) as it made them current."""
     with grid.cache_building:              # one build or switch of this grid's cache at a time
-        _build_or_switch(grid, defines, int(cells))
+        _build_or_switch(grid, defines, int(cells), cancel)
         return grid.cache_arguments()
 
 
-def _build_or_switch(grid: GridParticles, defines: dict, cells: int):
+def _build_or_switch(grid: GridParticles, defines: dict, cells: int, cancel=None):
     import pyopencl as cl
 
     if grid.cache_built and int(grid.cache_dims[3]) == cells:
@@ -98,6 +100,9 @@ def _build_or_switch(grid: GridParticles, defines: dict, cells: int):
             count = min(batch, n_vertices - first)
             _launch(prog.cache_vertices, device, count, **args, first=np.uint32(first), count=np.uint32(count),
                     out=values)
+            if cancel is not None:         # waited for, so that nothing runs on buffers given back
+                q.finish()
+                poll(cancel)
         _launch(prog.cache_confirm, device, n_cells, cache_dims=dims, values=values, rest_density=rest,
                 bulk=np.float32(CACHE_BULK), cells=cells)
         q.finish()

@@ -102,7 +102,7 @@ class _Build:
         if cache_cells is not None and not self.stop.is_set():
             renderer = args[0]
             build_interior_cache(grid, renderer.program_defines(grid.kernel, grid.per_particle_support),
-                                 int(cache_cells))
+                                 int(cache_cells), cancel=self.stop.is_set)
         return grid
 
     def cancel(self):

@@ -260,3 +260,24 @@ def test_the_build_is_launched_in_bounded_batches(renderer, monkeypatch):
     cache.build_interior_cache(many, defines)
     a, b = cache_arrays(renderer, one), cache_arrays(renderer, many)
     assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+
+
+def test_a_cancelled_build_stops_between_batches_and_keeps_the_cache_it_had(renderer, monkeypatch):
+    """The Rendered viewport's worker cancels a cache build that a newer edit supersedes: it
+    stops after the batch in progress (Cancelled), the grid keeps the cache it had, and a
+    later build gives the cache of an uncancelled one, bit for bit."""
+    import kernels.cache as cache
+    from kernels.grid import Cancelled
+    ps = make_particle_set(lattice((16, 16, 16)), 2.5 * S)
+    grid, plain = renderer.prepare(ps), renderer.prepare(ps)
+    defines = renderer.program_defines(grid.kernel)
+    monkeypatch.setattr(cache, "vertices_per_launch", lambda g: 7)
+    polls = []
+    with pytest.raises(Cancelled):
+        cache.build_interior_cache(grid, defines, cancel=lambda: polls.append(1) or len(polls) >= 2)
+    assert len(polls) == 2 and not grid.cache_built            # after the second batch
+    cache.build_interior_cache(grid, defines)
+    cache.build_interior_cache(plain, defines)
+    a, b = cache_arrays(renderer, grid), cache_arrays(renderer, plain)
+    assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+    assert len(grid.spare_caches) == 0

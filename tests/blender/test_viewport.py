@@ -289,6 +289,46 @@ def test_a_build_the_newest_export_no_longer_needs_is_cancelled(scene, monkeypat
         session.release()
 
 
+def test_a_build_superseded_during_its_interior_cache_stops_there(scene, monkeypatch):
+    """The worker's build polls its cancel in the interior cache too (kernels/cache.py, after
+    each batch of vertices): an edit that changes the particles while the cache builds waits
+    for one batch, not for the rest of the cache (at 10M particles about half a second)."""
+    import threading
+    viewport, _ = modules()
+    cache = sys.modules[ADDON + ".kernels.cache"]
+    cancelled_type = sys.modules[ADDON + ".kernels.grid"].Cancelled
+    real = cache.build_interior_cache
+    started, open_, seen = threading.Event(), threading.Event(), []
+
+    def held(grid, defines, cells, cancel=None):
+        started.set()
+        for _ in range(1000):                         # at most 5 s: without a cancel it goes on
+            if open_.wait(0.005):
+                break
+            if cancel is not None and cancel():
+                seen.append("cancelled")
+                raise cancelled_type()
+        return real(grid, defines, cells, cancel=cancel)
+    monkeypatch.setattr(cache, "build_interior_cache", held)
+    bpy.ops.sph.add_demo_dataset(count=8000)
+    obj = next(o for o in scene.objects if o.sph.is_particles)
+    renderer = sys.modules[ADDON].render_engine.get_renderer(None)
+    session = viewport.ViewportSession(background=True)
+    try:
+        with _Driven(session, renderer, cache_cells=3) as driven:
+            assert started.wait(10)                   # the grid is built, its cache is building
+            started.clear()
+            driven.move_a_particle(obj)
+            assert seen == ["cancelled"]              # stopped in the cache, not after it
+            assert started.wait(10)                   # the new particles' build runs
+            open_.set()
+            _converged(session, renderer, scene)
+            assert session.grid.cache_built and int(session.grid.cache_dims[3]) == 3
+    finally:
+        open_.set()
+        session.release()
+
+
 def test_a_failed_background_build_is_reported_by_the_viewport(scene, monkeypatch):
     viewport, _ = modules()
     bpy.ops.sph.add_demo_dataset(count=8000)
