@@ -5,7 +5,7 @@ from ..kernels.device import OpenCLUnavailable, clear_buffer_pools
 from ..scene_data import ENGINE_ID
 from ..scene_data.preferences import device_preference
 from ..render_passes import enabled_passes
-from . import viewport
+from . import particle_cache, viewport
 from .next_frame import pipeline as next_frame
 from .final import (FinalRender, _cancel_requested, _mesh_accelerators, _renderers, final_grids, frame_size,  # noqa: F401 (API)
                     get_renderer, last_render_stats, render_settings, request_cancel)
@@ -102,6 +102,7 @@ def unregister():
     next_frame.shutdown()                 # its worker and grid, as final_grids
     viewport.shutdown()                   # the viewports' grid builder
     final_grids.release()                 # its device buffers belong to a renderer dropped next
+    particle_cache.release_all()          # and the Rendered viewports' grids
     _mesh_accelerators.clear()            # their trees give their buffers back to the mesh pool,
     clear_buffer_pools()                  # which frees them with what the grids gave back
     _renderers.clear()

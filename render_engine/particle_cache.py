@@ -100,7 +100,8 @@ class GridCache:
         self.key = None
         self.reused = False             # whether the last grid_for gave a grid back without building
         self._asked = (None, False)     # (weak ParticleSet, whether it gives the kept grid), see holds
-        _caches.add(self)
+        with _lock:                     # another thread may be walking the registry (_holder, release)
+            _caches.add(self)
 
     @staticmethod
     def key_for(renderer, kernel: str, bins: int, iterations: int) -> tuple:
@@ -176,6 +177,16 @@ class GridCache:
 _caches = weakref.WeakSet()
 # F12 renders on a thread of its own beside the viewport's redraws
 _lock = threading.RLock()
+
+
+def release_all():
+    """Let go of every live cache's grid: the add-on is disabled, and a Rendered viewport's
+    engine, which holds its cache, may outlive unregister() and give its grid back to buffer
+    pools already emptied (the grid's device memory then stays until Blender quits)."""
+    with _lock:
+        caches = list(_caches)
+    for cache in caches:
+        cache.release()
 
 
 # ---- the viewport: export again only when the particles changed ---------------------------

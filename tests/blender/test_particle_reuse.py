@@ -368,3 +368,42 @@ def test_f12_and_viewport_threads_sharing_a_grid_render_as_each_alone(scene):
     for c in caches.values():
         c.release()
     assert all(g.pos_mass is None for g in grids.values())
+
+
+def test_a_cache_joins_the_registry_under_its_lock(scene, monkeypatch):
+    """Every walk over the live caches (a build looking for another's grid, a release) holds
+    the registry's lock: a cache made on another thread meanwhile (a viewport switched to
+    Rendered during an F12) joins it under that lock too, or the walk fails with 'Set changed
+    size during iteration'."""
+    import weakref
+    module = cache_module()
+
+    class Checked(weakref.WeakSet):
+        def add(self, item):
+            assert module._lock._is_owned(), "a cache joined the registry without its lock"
+            super().add(item)
+
+    checked = Checked()
+    for live in list(module._caches):                 # the live ones, without the check
+        weakref.WeakSet.add(checked, live)
+    monkeypatch.setattr(module, "_caches", checked)
+    module.GridCache().release()
+
+
+def test_disabling_the_add_on_gives_back_every_viewport_grid(scene, fresh_cache):
+    """unregister() lets go of the Rendered viewports' grids as of the F12's before it empties
+    the buffer pools (release_all): a viewport engine freed after it would give its grid to
+    pools already emptied."""
+    demo(scene)
+    viewport = sys.modules[ADDON + ".render_engine.viewport"]
+    session = viewport.ViewportSession()
+    session.update(bpy.context.evaluated_depsgraph_get(), fresh_cache.get_renderer(None), scene.sph)
+    grid = session.grid
+    try:
+        assert grid is not None and grid.pos_mass is not None
+        cache_module().release_all()
+        assert grid.pos_mass is None and session.particles.grids.grid is None
+    finally:
+        session.release()
+    import inspect
+    assert "particle_cache.release_all()" in inspect.getsource(sys.modules[ADDON].render_engine.unregister)
