@@ -509,8 +509,8 @@ def _particle_kernels(prog, q, ctx, particles: ParticleSet, support: float, sort
     largest); one dummy float2 otherwise."""
     import pyopencl as cl
     mf = cl.mem_flags
-    if particles.supports is None:
-        return cl.Buffer(ctx, mf.READ_ONLY, 8)
+    if particles.supports is None:         # read-write: release() gives it to the BufferPool,
+        return cl.Buffer(ctx, mf.READ_WRITE, 8)     # whose next taker writes it
     own = np.ascontiguousarray(particles.supports * (support / particles.support_radius), np.float32)
     src = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=own)
     out = cl.Buffer(ctx, mf.READ_WRITE, 8 * particles.count)

@@ -83,3 +83,24 @@ def test_clearing_the_pools_frees_what_they_hold(renderer):
     assert pool.held_bytes() >= 4096
     clear_buffer_pools()
     assert pool.held_bytes() == 0
+
+
+def test_a_released_grid_gives_the_pool_only_buffers_a_kernel_may_write(renderer):
+    """The pool hands its buffers to kernels that write them: a read-only buffer among them
+    (the grid's one-element particle_kernel placeholder was one) is undefined behaviour on a
+    driver that enforces the flag."""
+    import pyopencl as cl
+    pool = buffer_pool(renderer.device)
+    pool.clear()
+    for supports in (None, np.linspace(0.08, 0.12, 2000)):
+        pos = np.random.default_rng(0).uniform(0, 1, (2000, 3))
+        ps = make_particle_set(pos, 0.1, supports=supports) if supports is not None else make_particle_set(pos, 0.1)
+        assert (ps.supports is None) == (supports is None)
+        renderer.prepare(ps).release()
+        with pool._lock:
+            held = [buf for items in pool._held.values() for buf, _ in items]
+        assert held
+        for buf in held:
+            flags = buf.get_info(cl.mem_info.FLAGS)
+            assert flags & cl.mem_flags.READ_WRITE and not flags & (cl.mem_flags.READ_ONLY | cl.mem_flags.WRITE_ONLY)
+        pool.clear()
