@@ -150,6 +150,12 @@ class GridParticles:
             return {"cache_values": self.cache_values, "cache_cells": self.cache_cells,
                     "cache_dims": self.cache_dims}
 
+    def has_cache(self, cells: int) -> bool:
+        """Whether an interior cache every ``cells`` grid cells is built (in use or spare):
+        build_interior_cache at that spacing builds nothing."""
+        with CACHE_SWAP:
+            return (self.cache_built and int(self.cache_dims[3]) == int(cells)) or int(cells) in self.spare_caches
+
     @property
     def cache_built(self) -> bool:
         """Whether the interior cache is built (its lattice has vertices)."""

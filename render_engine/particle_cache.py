@@ -127,9 +127,15 @@ class GridCache:
 
     def available(self, renderer, particles, kernel: str, bins: int, iterations: int) -> bool:
         """Whether grid_for would build nothing: this cache or another holds the grid."""
+        return self.current(renderer, particles, kernel, bins, iterations) is not None
+
+    def current(self, renderer, particles, kernel: str, bins: int, iterations: int):
+        """The grid grid_for would give without building (this cache's or another's), or None."""
         with _lock:
-            return (self.holds(renderer, particles, kernel, bins, iterations)
-                    or self._holder(renderer, particles, kernel, bins, iterations) is not None)
+            if self.holds(renderer, particles, kernel, bins, iterations):
+                return self.grid
+            other = self._holder(renderer, particles, kernel, bins, iterations)
+            return None if other is None else other.grid
 
     def grid_for(self, renderer, particles, kernel: str, bins: int, iterations: int, cancel=None):
         key = self.key_for(renderer, kernel, bins, iterations)

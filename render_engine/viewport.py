@@ -157,7 +157,11 @@ class ViewportSession:
                 return
             self._end_build()
             grids = self.particles.grids
-            if self.background and not grids.available(*args):
+            grid = grids.current(*args)
+            # on the worker: a new grid, or the interior cache the preset reads on a grid that
+            # lacks it (another preset's F12 or viewport built it): the first redraw would
+            # build it on the UI thread (at 10M particles 0.2-0.6 s)
+            if self.background and (grid is None or (cache_cells is not None and not grid.has_cache(cache_cells))):
                 self.grid, self.building = None, _Build(grids, args, cache_cells)
             else:
                 self.grid = grids.grid_for(*args)

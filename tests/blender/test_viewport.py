@@ -329,6 +329,40 @@ def test_a_build_superseded_during_its_interior_cache_stops_there(scene, monkeyp
         session.release()
 
 
+def test_a_preset_change_builds_the_missing_interior_cache_on_the_worker(scene, monkeypatch):
+    """A grid there without the cache the viewport's preset reads (another preset's, or an
+    F12's) gets that cache on the worker, not in the first redraw on the UI thread; a cache
+    built before (the grid keeps one per spacing) is switched to without a build."""
+    import threading
+    viewport, _ = modules()
+    cache = sys.modules[ADDON + ".kernels.cache"]
+    real = cache.build_interior_cache
+    threads = []
+
+    def recorded(grid, defines, cells, cancel=None):
+        if not grid.has_cache(cells):
+            threads.append((threading.current_thread() is threading.main_thread(), cells))
+        return real(grid, defines, cells, cancel=cancel)
+    monkeypatch.setattr(cache, "build_interior_cache", recorded)
+    bpy.ops.sph.add_demo_dataset(count=8000)
+    renderer = sys.modules[ADDON].render_engine.get_renderer(None)
+    session = viewport.ViewportSession(background=True)
+    try:
+        depsgraph = bpy.context.evaluated_depsgraph_get()
+        session.update(depsgraph, renderer, scene.sph, cache_cells=3)
+        _converged(session, renderer, scene)
+        grid = session.grid
+        session.update(depsgraph, renderer, scene.sph, cache_cells=2)       # Fast -> Quality
+        assert session.building is not None and session.grid is None
+        _converged(session, renderer, scene)
+        assert session.grid is grid and int(grid.cache_dims[3]) == 2        # the same grid, its new cache
+        session.update(depsgraph, renderer, scene.sph, cache_cells=3)       # back: kept as a spare
+        assert session.building is None and session.grid is grid
+        assert threads == [(False, 3), (False, 2)]                          # each built on the worker
+    finally:
+        session.release()
+
+
 def test_a_failed_background_build_is_reported_by_the_viewport(scene, monkeypatch):
     viewport, _ = modules()
     bpy.ops.sph.add_demo_dataset(count=8000)
