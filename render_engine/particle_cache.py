@@ -100,6 +100,7 @@ class GridCache:
         self.key = None
         self.reused = False             # whether the last grid_for gave a grid back without building
         self._asked = (None, False)     # (weak ParticleSet, whether it gives the kept grid), see holds
+        self.building = None            # (key, ParticleSet, Event set when done) of a build in progress
         with _lock:                     # another thread may be walking the registry (_holder, release)
             _caches.add(self)
 
@@ -137,25 +138,46 @@ class GridCache:
             other = self._holder(renderer, particles, kernel, bins, iterations)
             return None if other is None else other.grid
 
+    def _pending(self, key: tuple, particles):
+        """The Event of another cache's build in progress of the grid these particles give."""
+        return next((c.building[2] for c in list(_caches) if c is not self and c.building is not None
+                     and c.building[0] == key and same_grid_input(c.building[1], particles)), None)
+
     def grid_for(self, renderer, particles, kernel: str, bins: int, iterations: int, cancel=None):
+        from ..kernels.grid import poll
         key = self.key_for(renderer, kernel, bins, iterations)
-        with _lock:
-            if self.holds(renderer, particles, kernel, bins, iterations):
-                counters["grid_reuses"] += 1
-                self.particles, self.reused = particles, True    # the newest carries the transform
-                return self.grid
-            other = self._holder(renderer, particles, kernel, bins, iterations)
-            self.release()
-            if other is not None:
-                counters["grid_shares"] += 1
-                self.grid, self.particles, self.key, self.reused = other.grid, particles, key, True
-                return self.grid
-            self.reused = False
+        while True:
+            with _lock:
+                if self.holds(renderer, particles, kernel, bins, iterations):
+                    counters["grid_reuses"] += 1
+                    self.particles, self.reused = particles, True    # the newest carries the transform
+                    return self.grid
+                other = self._holder(renderer, particles, kernel, bins, iterations)
+                pending = None if other is not None else self._pending(key, particles)
+                if pending is None:
+                    self.release()
+                    if other is not None:
+                        counters["grid_shares"] += 1
+                        self.grid, self.particles, self.key, self.reused = other.grid, particles, key, True
+                        return self.grid
+                    self.reused = False
+                    self.building = (key, particles, threading.Event())
+                    break
+            # another cache builds this grid (an F12 pressed while the Rendered viewport's
+            # worker builds the same particles): wait for it and take it, instead of building
+            # a second one beside it on the same device; if that build stops, build it here
+            while not pending.wait(0.02):
+                poll(cancel)
         # built outside the lock: a viewport redraw does not wait for an F12's grid
-        grid = renderer.prepare(particles, kernel, bins, iterations, cancel=cancel)
-        counters["grid_builds"] += 1
-        with _lock:
-            self.grid, self.particles, self.key = grid, particles, key
+        try:
+            grid = renderer.prepare(particles, kernel, bins, iterations, cancel=cancel)
+            counters["grid_builds"] += 1
+            with _lock:
+                self.grid, self.particles, self.key = grid, particles, key
+        finally:
+            with _lock:
+                building, self.building = self.building, None
+            building[2].set()
         return grid
 
     def adopt(self, grid, particles, key: tuple):

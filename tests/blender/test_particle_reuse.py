@@ -407,3 +407,126 @@ def test_disabling_the_add_on_gives_back_every_viewport_grid(scene, fresh_cache)
         session.release()
     import inspect
     assert "particle_cache.release_all()" in inspect.getsource(sys.modules[ADDON].render_engine.unregister)
+
+
+class _HeldRenderer:
+    """A renderer whose prepare waits until opened (or cancelled) and counts its builds."""
+
+    def __init__(self):
+        import threading
+        self.open, self.started, self.builds, self.fail = threading.Event(), threading.Event(), 0, None
+        self.calls = 0
+
+    def called(self, n: int) -> bool:
+        """Whether prepare has been entered n times (waits up to 10 s)."""
+        import time
+        for _ in range(2000):
+            if self.calls >= n:
+                return True
+            time.sleep(0.005)
+        return False
+
+    def prepare(self, particles, kernel, bins, iterations, cancel=None):
+        self.calls += 1
+        self.started.set()
+        while not self.open.wait(0.005):
+            if cancel is not None and cancel():
+                raise sys.modules[ADDON + ".kernels.grid"].Cancelled()
+        if self.fail is not None:
+            raise self.fail
+        self.builds += 1
+
+        class Grid:
+            released = False
+
+            def release(self):
+                self.released = True
+        return Grid()
+
+
+def _particles(seed=0):
+    make = sys.modules[ADDON + ".kernels.scene"].make_particle_set
+    return make(np.random.default_rng(seed).uniform(0, 1, (500, 3)), 0.1)
+
+
+def _in_thread(fn):
+    import threading
+    out = {}
+
+    def run():
+        try:
+            out["value"] = fn()
+        except BaseException as exc:  # noqa: BLE001 - handed to the test
+            out["error"] = exc
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    return t, out
+
+
+def test_a_cache_waits_for_another_caches_build_of_the_same_grid_and_takes_it(scene):
+    """An F12 pressed while the Rendered viewport's worker builds the grid of the same
+    particles waits for that build and takes its grid, instead of building a second one
+    beside it (twice the work on the same device, twice the memory)."""
+    module = cache_module()
+    module.reset_counters()
+    renderer, particles = _HeldRenderer(), _particles()
+    viewport, f12 = module.GridCache(), module.GridCache()
+    try:
+        building, built = _in_thread(lambda: viewport.grid_for(renderer, particles, "CUBIC_SPLINE", 32, 1))
+        assert renderer.started.wait(10)
+        waiting, taken = _in_thread(lambda: f12.grid_for(renderer, _particles(), "CUBIC_SPLINE", 32, 1))
+        waiting.join(0.2)
+        assert waiting.is_alive() and renderer.builds == 0            # it waits, building nothing
+        renderer.open.set()
+        building.join(10)
+        waiting.join(10)
+        assert taken["value"] is built["value"] and renderer.builds == 1
+        assert module.counters["grid_shares"] == 1 and f12.reused
+    finally:
+        renderer.open.set()
+        viewport.release()
+        f12.release()
+
+
+def test_a_cache_whose_awaited_build_stops_builds_the_grid_itself(scene):
+    """If the build it waits for stops (the viewport's was superseded), the waiting cache
+    builds the grid itself; its own cancel ends the wait."""
+    module = cache_module()
+    renderer, particles = _HeldRenderer(), _particles()
+    viewport, f12 = module.GridCache(), module.GridCache()
+    stop = {"viewport": False, "f12": False}
+    try:
+        building, built = _in_thread(lambda: viewport.grid_for(renderer, particles, "CUBIC_SPLINE", 32, 1,
+                                                               cancel=lambda: stop["viewport"]))
+        assert renderer.started.wait(10)
+        waiting, taken = _in_thread(lambda: f12.grid_for(renderer, _particles(), "CUBIC_SPLINE", 32, 1,
+                                                         cancel=lambda: stop["f12"]))
+        waiting.join(0.2)
+        assert waiting.is_alive()
+        stop["viewport"] = True                                    # the awaited build stops...
+        building.join(10)
+        assert isinstance(built.get("error"), sys.modules[ADDON + ".kernels.grid"].Cancelled)
+        assert renderer.called(2)                                  # ...and the waiting one builds
+        renderer.open.set()
+        waiting.join(10)
+        assert taken["value"] is not None and renderer.builds == 1 and f12.grid is taken["value"]
+
+        renderer.open.clear()                                      # a wait ended by its own cancel
+        third = module.GridCache()
+        other = _particles(seed=1)
+        stop["viewport"] = False
+        b2, _ = _in_thread(lambda: viewport.grid_for(renderer, other, "CUBIC_SPLINE", 32, 1,
+                                                     cancel=lambda: stop["viewport"]))
+        assert renderer.called(3)
+        stop["f12"] = True
+        w2, out2 = _in_thread(lambda: third.grid_for(renderer, _particles(seed=1), "CUBIC_SPLINE", 32, 1,
+                                                     cancel=lambda: stop["f12"]))
+        w2.join(10)
+        assert isinstance(out2.get("error"), sys.modules[ADDON + ".kernels.grid"].Cancelled)
+        renderer.open.set()
+        b2.join(10)
+        third.release()
+    finally:
+        renderer.open.set()
+        viewport.release()
+        f12.release()
