@@ -9,6 +9,7 @@ its own thread.
 from __future__ import annotations
 
 import threading
+import weakref
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -69,13 +70,22 @@ def _worker() -> ThreadPoolExecutor:
         return _builder
 
 
+# Every build not yet stopped: shutdown cancels them (disabling the add-on waits for one
+# build step, not for a whole build: at 10M particles a grid and cache take about a second)
+_builds = weakref.WeakSet()
+
+
 def shutdown():
-    """Stop the worker (the add-on is disabled); a build in progress ends first."""
+    """Stop the worker (the add-on is disabled): builds are cancelled, the running one at its
+    next step, and waited for."""
     global _builder
     with _builder_lock:
         builder, _builder = _builder, None
+        builds = list(_builds)
+    for build in builds:
+        build.cancel()
     if builder is not None:
-        builder.shutdown(wait=True)
+        builder.shutdown(wait=True, cancel_futures=True)
 
 
 class _Build:
@@ -88,6 +98,8 @@ class _Build:
         self.args = args
         self.stop = threading.Event()
         self.future = _worker().submit(self._run, grids, args, cache_cells)
+        with _builder_lock:
+            _builds.add(self)
 
     def serves(self, args: tuple) -> bool:
         """Whether this build's grid is the one ``args`` (grid_for's) ask for."""

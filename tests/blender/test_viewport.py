@@ -363,6 +363,27 @@ def test_a_preset_change_builds_the_missing_interior_cache_on_the_worker(scene, 
         session.release()
 
 
+def test_disabling_the_add_on_stops_a_build_in_progress(scene, monkeypatch):
+    """viewport.shutdown (unregister) cancels the worker's builds and waits for the running
+    one to stop at its next step, not for the rest of the build."""
+    import threading
+    viewport, _ = modules()
+    bpy.ops.sph.add_demo_dataset(count=8000)
+    renderer = sys.modules[ADDON].render_engine.get_renderer(None)
+    gate = _Gate(monkeypatch, renderer)
+    session = viewport.ViewportSession(background=True)
+    try:
+        with _Driven(session, renderer):
+            assert gate.started.wait(10)
+            stopping = threading.Thread(target=viewport.shutdown, daemon=True)
+            stopping.start()
+            stopping.join(10)
+            assert not stopping.is_alive() and len(gate.cancelled) == 1    # stopped, the gate still shut
+    finally:
+        gate.open.set()
+        session.release()
+
+
 def test_a_failed_background_build_is_reported_by_the_viewport(scene, monkeypatch):
     viewport, _ = modules()
     bpy.ops.sph.add_demo_dataset(count=8000)
