@@ -95,17 +95,19 @@ class _Build:
     it has stopped."""
 
     def __init__(self, grids, args: tuple, cache_cells):
-        self.args = args
+        self.args, self.cache_cells = args, cache_cells
         self.stop = threading.Event()
         self.future = _worker().submit(self._run, grids, args, cache_cells)
         with _builder_lock:
             _builds.add(self)
 
-    def serves(self, args: tuple) -> bool:
-        """Whether this build's grid is the one ``args`` (grid_for's) ask for."""
+    def serves(self, args: tuple, cache_cells) -> bool:
+        """Whether this build's grid is the one ``args`` (grid_for's) ask for, with the
+        interior cache every ``cache_cells`` grid cells (a preset change asks for another)."""
         from .particle_cache import GridCache, same_grid_input
         (renderer, particles, *grid_settings), (my_renderer, my_particles, *my_settings) = args, self.args
-        return (GridCache.key_for(renderer, *grid_settings) == GridCache.key_for(my_renderer, *my_settings)
+        return (cache_cells == self.cache_cells
+                and GridCache.key_for(renderer, *grid_settings) == GridCache.key_for(my_renderer, *my_settings)
                 and same_grid_input(my_particles, particles))
 
     def _run(self, grids, args, cache_cells):
@@ -164,7 +166,7 @@ class ViewportSession:
             self.meshes, _, _ = device_meshes(depsgraph, self.mesh_accelerators, renderer)
             args = (renderer, exported.particles, scene_settings.kernel, scene_settings.importance_bins,
                     scene_settings.importance_iterations)
-            if self.building is not None and self.building.serves(args):
+            if self.building is not None and self.building.serves(args, cache_cells):
                 self.exported, self.error = exported, None      # a colour edit while it builds: it goes on
                 return
             self._end_build()

@@ -363,6 +363,46 @@ def test_a_preset_change_builds_the_missing_interior_cache_on_the_worker(scene, 
         session.release()
 
 
+def test_a_preset_change_during_a_cache_build_builds_the_new_presets_cache(scene, monkeypatch):
+    """A build on the worker serves its own cache spacing only: a preset change while it
+    builds another preset's cache stops it and builds the new preset's, on the worker."""
+    import threading
+    viewport, _ = modules()
+    cache = sys.modules[ADDON + ".kernels.cache"]
+    cancelled_type = sys.modules[ADDON + ".kernels.grid"].Cancelled
+    real = cache.build_interior_cache
+    started, open_, seen = threading.Event(), threading.Event(), []
+
+    def held(grid, defines, cells, cancel=None):
+        seen.append(("started", cells, threading.current_thread() is threading.main_thread()))
+        started.set()
+        for _ in range(1000):                         # at most 5 s
+            if open_.wait(0.005):
+                break
+            if cancel is not None and cancel():
+                seen.append(("cancelled", cells))
+                raise cancelled_type()
+        return real(grid, defines, cells, cancel=cancel)
+    monkeypatch.setattr(cache, "build_interior_cache", held)
+    bpy.ops.sph.add_demo_dataset(count=8000)
+    renderer = sys.modules[ADDON].render_engine.get_renderer(None)
+    session = viewport.ViewportSession(background=True)
+    try:
+        depsgraph = bpy.context.evaluated_depsgraph_get()
+        session.update(depsgraph, renderer, scene.sph, cache_cells=3)
+        assert started.wait(10)
+        started.clear()
+        session.update(depsgraph, renderer, scene.sph, cache_cells=2)      # Fast -> Quality meanwhile
+        assert started.wait(10)
+        open_.set()
+        _converged(session, renderer, scene)
+        assert int(session.grid.cache_dims[3]) == 2
+        assert seen == [("started", 3, False), ("cancelled", 3), ("started", 2, False)]
+    finally:
+        open_.set()
+        session.release()
+
+
 def test_disabling_the_add_on_stops_a_build_in_progress(scene, monkeypatch):
     """viewport.shutdown (unregister) cancels the worker's builds and waits for the running
     one to stop at its next step, not for the rest of the build."""
