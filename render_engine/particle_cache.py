@@ -146,6 +146,7 @@ class GridCache:
     def grid_for(self, renderer, particles, kernel: str, bins: int, iterations: int, cancel=None):
         from ..kernels.grid import poll
         key = self.key_for(renderer, kernel, bins, iterations)
+        waited = False
         while True:
             with _lock:
                 if self.holds(renderer, particles, kernel, bins, iterations):
@@ -158,14 +159,16 @@ class GridCache:
                     self.release()
                     if other is not None:
                         counters["grid_shares"] += 1
-                        self.grid, self.particles, self.key, self.reused = other.grid, particles, key, True
+                        # a grid this frame waited for is not one it got for nothing
+                        self.grid, self.particles, self.key, self.reused = other.grid, particles, key, not waited
                         return self.grid
                     self.reused = False
-                    self.building = (key, particles, threading.Event())
+                    mine = self.building = (key, particles, threading.Event())
                     break
             # another cache builds this grid (an F12 pressed while the Rendered viewport's
             # worker builds the same particles): wait for it and take it, instead of building
             # a second one beside it on the same device; if that build stops, build it here
+            waited = True
             while not pending.wait(0.02):
                 poll(cancel)
         # built outside the lock: a viewport redraw does not wait for an F12's grid
@@ -176,8 +179,9 @@ class GridCache:
                 self.grid, self.particles, self.key = grid, particles, key
         finally:
             with _lock:
-                building, self.building = self.building, None
-            building[2].set()
+                if self.building is mine:
+                    self.building = None
+            mine[2].set()
         return grid
 
     def adopt(self, grid, particles, key: tuple):

@@ -481,7 +481,8 @@ def test_a_cache_waits_for_another_caches_build_of_the_same_grid_and_takes_it(sc
         building.join(10)
         waiting.join(10)
         assert taken["value"] is built["value"] and renderer.builds == 1
-        assert module.counters["grid_shares"] == 1 and f12.reused
+        assert module.counters["grid_shares"] == 1
+        assert not f12.reused            # the frame waited for it: not a grid it got for nothing
     finally:
         renderer.open.set()
         viewport.release()
