@@ -192,6 +192,39 @@ class _Gate:
         monkeypatch.setattr(type(renderer), "prepare", held)
 
 
+class _CacheGate:
+    """kernels/cache.py build_interior_cache held until opened (at most 5 s: without a cancel
+    it goes on), polling its cancel as the build does; ``seen``: ("started", spacing, on the
+    main thread) and ("cancelled", spacing) as they happen."""
+
+    def __init__(self, monkeypatch):
+        import threading
+        cache = sys.modules[ADDON + ".kernels.cache"]
+        cancelled_type = sys.modules[ADDON + ".kernels.grid"].Cancelled
+        real = cache.build_interior_cache
+        self.started, self.open, self.seen = threading.Event(), threading.Event(), []
+
+        def held(grid, defines, cells, cancel=None):
+            self.seen.append(("started", cells, threading.current_thread() is threading.main_thread()))
+            self.started.set()
+            for _ in range(1000):
+                if self.open.wait(0.005):
+                    break
+                if cancel is not None and cancel():
+                    self.seen.append(("cancelled", cells))
+                    raise cancelled_type()
+            return real(grid, defines, cells, cancel=cancel)
+        monkeypatch.setattr(cache, "build_interior_cache", held)
+
+
+def _background_demo(count=8000):
+    """The demo of ``count`` particles and a viewport session of the engine's kind (its grids
+    and caches built on the worker): (renderer, session)."""
+    viewport, _ = modules()
+    bpy.ops.sph.add_demo_dataset(count=count)
+    return sys.modules[ADDON].render_engine.get_renderer(None), viewport.ViewportSession(background=True)
+
+
 class _Driven:
     """Calls the session's update the way view_update is called: from a depsgraph update
     (``depsgraph.updates`` says what changed), with the preset's cache spacing."""
@@ -293,39 +326,24 @@ def test_a_build_superseded_during_its_interior_cache_stops_there(scene, monkeyp
     """The worker's build polls its cancel in the interior cache too (kernels/cache.py, after
     each batch of vertices): an edit that changes the particles while the cache builds waits
     for one batch, not for the rest of the cache (at 10M particles about half a second)."""
-    import threading
     viewport, _ = modules()
-    cache = sys.modules[ADDON + ".kernels.cache"]
-    cancelled_type = sys.modules[ADDON + ".kernels.grid"].Cancelled
-    real = cache.build_interior_cache
-    started, open_, seen = threading.Event(), threading.Event(), []
-
-    def held(grid, defines, cells, cancel=None):
-        started.set()
-        for _ in range(1000):                         # at most 5 s: without a cancel it goes on
-            if open_.wait(0.005):
-                break
-            if cancel is not None and cancel():
-                seen.append("cancelled")
-                raise cancelled_type()
-        return real(grid, defines, cells, cancel=cancel)
-    monkeypatch.setattr(cache, "build_interior_cache", held)
+    gate = _CacheGate(monkeypatch)
     bpy.ops.sph.add_demo_dataset(count=8000)
     obj = next(o for o in scene.objects if o.sph.is_particles)
     renderer = sys.modules[ADDON].render_engine.get_renderer(None)
     session = viewport.ViewportSession(background=True)
     try:
         with _Driven(session, renderer, cache_cells=3) as driven:
-            assert started.wait(10)                   # the grid is built, its cache is building
-            started.clear()
+            assert gate.started.wait(10)              # the grid is built, its cache is building
+            gate.started.clear()
             driven.move_a_particle(obj)
-            assert seen == ["cancelled"]              # stopped in the cache, not after it
-            assert started.wait(10)                   # the new particles' build runs
-            open_.set()
+            assert gate.seen[-1] == ("cancelled", 3)  # stopped in the cache, not after it
+            assert gate.started.wait(10)              # the new particles' build runs
+            gate.open.set()
             _converged(session, renderer, scene)
             assert session.grid.cache_built and int(session.grid.cache_dims[3]) == 3
     finally:
-        open_.set()
+        gate.open.set()
         session.release()
 
 
@@ -344,9 +362,7 @@ def test_a_preset_change_builds_the_missing_interior_cache_on_the_worker(scene, 
             threads.append((threading.current_thread() is threading.main_thread(), cells))
         return real(grid, defines, cells, cancel=cancel)
     monkeypatch.setattr(cache, "build_interior_cache", recorded)
-    bpy.ops.sph.add_demo_dataset(count=8000)
-    renderer = sys.modules[ADDON].render_engine.get_renderer(None)
-    session = viewport.ViewportSession(background=True)
+    renderer, session = _background_demo()
     try:
         depsgraph = bpy.context.evaluated_depsgraph_get()
         session.update(depsgraph, renderer, scene.sph, cache_cells=3)
@@ -366,40 +382,21 @@ def test_a_preset_change_builds_the_missing_interior_cache_on_the_worker(scene, 
 def test_a_preset_change_during_a_cache_build_builds_the_new_presets_cache(scene, monkeypatch):
     """A build on the worker serves its own cache spacing only: a preset change while it
     builds another preset's cache stops it and builds the new preset's, on the worker."""
-    import threading
-    viewport, _ = modules()
-    cache = sys.modules[ADDON + ".kernels.cache"]
-    cancelled_type = sys.modules[ADDON + ".kernels.grid"].Cancelled
-    real = cache.build_interior_cache
-    started, open_, seen = threading.Event(), threading.Event(), []
-
-    def held(grid, defines, cells, cancel=None):
-        seen.append(("started", cells, threading.current_thread() is threading.main_thread()))
-        started.set()
-        for _ in range(1000):                         # at most 5 s
-            if open_.wait(0.005):
-                break
-            if cancel is not None and cancel():
-                seen.append(("cancelled", cells))
-                raise cancelled_type()
-        return real(grid, defines, cells, cancel=cancel)
-    monkeypatch.setattr(cache, "build_interior_cache", held)
-    bpy.ops.sph.add_demo_dataset(count=8000)
-    renderer = sys.modules[ADDON].render_engine.get_renderer(None)
-    session = viewport.ViewportSession(background=True)
+    gate = _CacheGate(monkeypatch)
+    renderer, session = _background_demo()
     try:
         depsgraph = bpy.context.evaluated_depsgraph_get()
         session.update(depsgraph, renderer, scene.sph, cache_cells=3)
-        assert started.wait(10)
-        started.clear()
+        assert gate.started.wait(10)
+        gate.started.clear()
         session.update(depsgraph, renderer, scene.sph, cache_cells=2)      # Fast -> Quality meanwhile
-        assert started.wait(10)
-        open_.set()
+        assert gate.started.wait(10)
+        gate.open.set()
         _converged(session, renderer, scene)
         assert int(session.grid.cache_dims[3]) == 2
-        assert seen == [("started", 3, False), ("cancelled", 3), ("started", 2, False)]
+        assert gate.seen == [("started", 3, False), ("cancelled", 3), ("started", 2, False)]
     finally:
-        open_.set()
+        gate.open.set()
         session.release()
 
 
@@ -408,10 +405,8 @@ def test_disabling_the_add_on_stops_a_build_in_progress(scene, monkeypatch):
     one to stop at its next step, not for the rest of the build."""
     import threading
     viewport, _ = modules()
-    bpy.ops.sph.add_demo_dataset(count=8000)
-    renderer = sys.modules[ADDON].render_engine.get_renderer(None)
+    renderer, session = _background_demo()
     gate = _Gate(monkeypatch, renderer)
-    session = viewport.ViewportSession(background=True)
     try:
         with _Driven(session, renderer):
             assert gate.started.wait(10)
