@@ -492,7 +492,7 @@ def _build(device, prog, particles, support, kernel, cancel, buffer, made, t0, o
     made.append(cell_flags)
     row_masks = _row_masks(prog, q, buffer_pool(device), dims, n_cells, cell_count)
     made.append(row_masks)
-    particle_kernel = _particle_kernels(prog, q, ctx, particles, support, sorted_index)
+    particle_kernel = _particle_kernels(_kernel_program(device, kernel), q, ctx, particles, support, sorted_index)
     q.finish()
     t_done = time.perf_counter()
     for buf in inputs:
@@ -507,6 +507,14 @@ def _build(device, prog, particles, support, kernel, cancel, buffer, made, t0, o
                          timings_ms={"upload": 1e3 * (t_upload - t0), "grid": 1e3 * (t_done - t_upload)},
                          outside=n - int(inside[0]), max_cell_count=int(max_count[0]),
                          cache_values=buffer(16), cache_cells=buffer(1), row_masks=row_masks)
+
+
+def _kernel_program(device: Device, kernel: str):
+    """grid.cl built for ``kernel``: grid_particle_kernels takes common.cl's SPH_Q_PER_R and
+    sph_sigma of the kernel. Every other kernel of the build is the same for all kernels, and
+    the cubic spline is common.cl's default (KERNEL_CUBIC), so only another kernel has a
+    program of its own."""
+    return build_program(device, "grid", None if kernel == "CUBIC_SPLINE" else {"KERNEL_CUBIC": 0})
 
 
 def _particle_kernels(prog, q, ctx, particles: ParticleSet, support: float, sorted_index):

@@ -109,6 +109,23 @@ def test_particles_with_their_own_support_radii_equal_the_reference(renderer):
     assert np.allclose(rho[:, :2], densities(ps, 0.45, "CUBIC_SPLINE", x)[:, :2], rtol=1e-4, atol=1e-3)
 
 
+def test_own_support_radii_with_the_epanechnikov_kernel_equal_brute_force(renderer):
+    """Each particle's kernel parameters are the grid build's (grid_particle_kernels): built for
+    the cubic spline whatever the kernel, Epanechnikov's particles reached half as far (found by
+    kernels/self_check.py: 0 where 428 was right)."""
+    rng = np.random.default_rng(5)
+    pos = rng.uniform(-1, 1, (3000, 3))
+    ps = make_particle_set(pos, 0.5, phases=(pos[:, 0] > 0).astype(int), supports=rng.uniform(0.3, 0.5, len(pos)))
+    grid = renderer.prepare(ps, "EPANECHNIKOV")
+    x = rng.uniform(-0.9, 0.9, (400, 3))
+    rho, _, grad = renderer.evaluate(grid, x)
+    ref = densities(ps, grid.support, "EPANECHNIKOV", x)
+    assert ref.max() > 0 and (ref[:, :2] > 0).mean() > 0.5
+    assert np.allclose(rho, ref, rtol=1e-4, atol=1e-4 * ref.max())
+    g_ref = density_gradients(ps, grid.support, "EPANECHNIKOV", x, 0)
+    assert np.allclose(grad[:, 0], g_ref, rtol=1e-3, atol=1e-3 * np.abs(g_ref).max())
+
+
 @pytest.mark.parametrize("projection, values", [("EQUIRECTANGULAR", (-2.5, 4.5, -1.2, 2.2)),
                                                 ("FISHEYE_EQUIDISTANT", (1.4, 0.0, 0.0, 0.0)),
                                                 ("FISHEYE_EQUISOLID", (10.5, 1.4, 36.0, 27.0))])
