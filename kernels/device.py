@@ -4,7 +4,8 @@ Device choice, in order: an explicit ``preference`` argument (the add-on prefere
 environment variable ``SPH_OPENCL_DEVICE``, else the first GPU of any platform, else the first
 CPU, else anything, whose compiler builds a trivial kernel (``compile_failure``: a driver may
 list a device it cannot compile for, as PyPI's PoCL on a CPU newer than its LLVM) and that is not
-a driver known to compute wrong results (``known_wrong``: Intel's CPU runtime). A preference
+a driver known to compute wrong results (``known_wrong``: Intel's CPU runtime, or a device one of
+whose render programs failed kernels/self_check.py in this process). A preference
 is ``"gpu"``, ``"cpu"``, ``"P:D"`` (platform and device index) or a case-insensitive part of the
 device or platform name.
 
@@ -54,8 +55,11 @@ KNOWN_WRONG = (
     ("Intel(R) FPGA Emulation", "Intel's FPGA emulator (the CPU runtime's compiler) computes wrong "
                                 "SPH sums for these kernels (work-groups of 16 or more)"),
 )
-KNOWN_WRONG_HINT = ("Use PoCL on the CPU ('pip install pocl-binary-distribution' in the Python that "
-                    "runs Blender, or 'apt install pocl-opencl-icd' on Debian/Ubuntu) or a GPU driver.")
+RIGHT_DRIVERS = ("PoCL on the CPU ('pip install pocl-binary-distribution' in the Python that runs Blender, "
+                 "or 'apt install pocl-opencl-icd' on Debian/Ubuntu) or a GPU driver")
+KNOWN_WRONG_HINT = f"Use {RIGHT_DRIVERS}."
+CHECK_FAILED_HINT = (f"Update its driver, or use another: {RIGHT_DRIVERS}. To use this device anyway, choose "
+                     f"it by name (the add-on's preferences > OpenCL Device, or SPH_OPENCL_DEVICE).")
 # The smallest program a device must build to be used: its compiler works for this host.
 PROBE_SOURCE = "__kernel void probe(__global float *x) { x[get_global_id(0)] *= 2.0f; }"
 
@@ -91,13 +95,39 @@ def list_devices():
     return found
 
 
+# (platform index, device index) -> what a render program computed wrong on it in this
+# process (kernels/self_check.py)
+_failed_checks: dict[tuple, str] = {}
+
+
 def known_wrong(device_row) -> str:
-    """Why the list_devices() row's driver is known to compute wrong results (KNOWN_WRONG),
-    "" for any other: the automatic choice and "gpu" / "cpu" pass it over; a device named
-    outright (its name or "P:D") is still used, with a warning (to check a newer driver)."""
+    """Why the list_devices() row's driver is known to compute wrong results (KNOWN_WRONG, or
+    its failed self-check), "" for any other: the automatic choice and "gpu" / "cpu" pass it
+    over; a device named outright (its name or "P:D") is still used, with a warning (to check
+    a newer driver)."""
+    failed = _failed_checks.get(tuple(device_row[:2]))
+    if failed:
+        return f"failed the add-on's self-check: {failed}"
     if device_row[4]:
         return ""
     return next((why for start, why in KNOWN_WRONG if device_row[2].startswith(start)), "")
+
+
+def record_check_failure(device: "Device", why: str):
+    """``device`` computed ``why`` wrong (kernels/self_check.py): passed over from now on."""
+    _failed_checks[device.key] = why
+
+
+def check_failure(device: "Device") -> str:
+    """What ``device`` computed wrong in this process's self-checks, "" when nothing."""
+    return _failed_checks.get(device.key, "")
+
+
+def names_a_device(preference: str | None = None) -> bool:
+    """Whether get_device(preference) takes a device by its name or "P:D" (the preference, else
+    SPH_OPENCL_DEVICE), not automatically or as "gpu" / "cpu"."""
+    pref = (preference or "").strip() or os.environ.get(ENV_DEVICE, "").strip()
+    return bool(pref) and pref.lower() not in ("gpu", "cpu")
 
 
 def _pick(devices, preference: str):
@@ -164,6 +194,8 @@ def _first_that_compiles(devices):
 def _hint_for(failures) -> str:
     if any("unknown target cpu" in why.lower() for why in failures):
         return NEWER_POCL_HINT
+    if any(why.startswith("failed the add-on's self-check") for why in failures):
+        return CHECK_FAILED_HINT
     if any(why in (reason for _, reason in KNOWN_WRONG) for why in failures):
         return KNOWN_WRONG_HINT
     return INSTALL_HINT
@@ -176,10 +208,17 @@ class Device:
     queue: object
     name: str
     platform: str
+    key: tuple = ()             # (platform index, device index) of list_devices()
 
     @property
     def label(self) -> str:
         return f"{self.name} ({self.platform})"
+
+    def with_own_queue(self) -> "Device":
+        """The same device and context with a queue of its own (a worker thread's: its
+        commands wait for none of the other thread's)."""
+        import pyopencl as cl
+        return Device(self.context, cl.CommandQueue(self.context), self.name, self.platform, self.key)
 
     @property
     def runs_on_host(self) -> bool:
@@ -229,7 +268,7 @@ def get_device(preference: str | None = None) -> Device:
         if key not in _devices:
             dev = cl.get_platforms()[chosen[0]].get_devices()[chosen[1]]
             ctx = cl.Context([dev])
-            _devices[key] = Device(ctx, cl.CommandQueue(ctx), chosen[3], chosen[2])
+            _devices[key] = Device(ctx, cl.CommandQueue(ctx), chosen[3], chosen[2], tuple(key))
         return _devices[key]
 
 
@@ -426,10 +465,12 @@ def has_program(device: Device, name: str, defines: dict | None = None) -> bool:
 def forget_programs():
     """Drop the built programs and warm launches (the next render builds them again, as a
     new process would; tests use it)."""
+    from . import self_check
     with _lock:
         _programs.clear()
         _warm.clear()
         _defines_key.cache_clear()
+    self_check.forget()
 
 
 def _variant(program, kernel_name: str, local_size) -> tuple:

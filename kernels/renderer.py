@@ -11,12 +11,14 @@ import numpy as np
 from .adaptive import detail_pixels, effective_min_samples, effective_threshold, pixel_error, spread_unconverged
 from .bindings import launch, relaunch, set_argument, set_arguments, work_items
 from .cache import build_interior_cache
-from .device import MAX_PHASES, Device, build_program, get_device, has_program, is_warm, upload_points, warm_up
+from .device import (MAX_PHASES, Device, build_program, get_device, has_program, is_warm, names_a_device,
+                     upload_points, warm_up)
 from .grid import Cancelled, GridParticles, build_grid, build_importance, grid_layout, poll  # noqa: F401 (Cancelled: API)
 from .mesh import DeviceMesh, SceneMeshes, build_bvh, build_device_mesh, empty_mesh_set
 from .motion import Motion
 from .passes import AUX_STRIDE, cl_defines as pass_defines, finish_passes
 from .screen import SCREEN_STRIDES, display_levels, lattice_offset, pass_tolerance, refine, side_weights
+from .self_check import ensure_checked
 from .scene import (Camera, ParticleSet, PhaseMaterial, RenderSettings, camera_rays, clip_box, everywhere_footprint,
                     footprint_lines, no_footprint, pack_lights, pack_materials, pack_transfer_functions,
                     resolve_materials, rest_density_probe_indices)
@@ -70,6 +72,8 @@ class Renderer:
 
     def __init__(self, device: Device | None = None, preference: str | None = None, defines: dict | None = None):
         self.device = device or get_device(preference)
+        # chosen by its name: used even when it fails kernels/self_check.py (with a warning)
+        self.named = device is None and names_a_device(preference)
         self._groups: dict = {}
         self.defines = dict(defines or {})      # extra OpenCL defines (tests build variants)
 
@@ -192,7 +196,12 @@ class Renderer:
                 **self.defines, **(pass_defines() if passes else {}), **({"SCENE_MESHES": 1} if meshes else {})}
 
     def _program(self, kernel: str, per_particle_support: bool = False, passes: bool = False, meshes: bool = False):
-        return build_program(self.device, "render", self.program_defines(kernel, per_particle_support, passes, meshes))
+        """render.cl built with program_defines, checked once against NumPy (kernels/self_check.py:
+        a miscompiling driver raises self_check.CheckFailed instead of drawing wrong images)."""
+        program = build_program(self.device, "render", self.program_defines(kernel, per_particle_support, passes,
+                                                                             meshes))
+        ensure_checked(self, program, kernel, per_particle_support)
+        return program
 
     def _grid_program(self, grid: GridParticles, passes: bool = False, meshes: bool = False):
         """render.cl built for a grid's kernel and support layout."""
@@ -437,10 +446,13 @@ class Renderer:
             current["grid"] = moved
 
     def evaluate(self, grid: GridParticles, points_local: np.ndarray, p_range=(1.0, 1.0),
-                 seed: int = 0, pass_index: int = 0, gradients: bool = True, row_stride: float | None = None):
+                 seed: int = 0, pass_index: int = 0, gradients: bool = True, row_stride: float | None = None,
+                 program=None, group: int | None = None):
         """Per-phase density, attribute sum and density gradient at points (local space):
         arrays (n, MAX_PHASES), (n, MAX_PHASES), (n, MAX_PHASES, 3). With p_range below 1 the
-        sums are stochastic estimates (p_t = 1); gradients always use every particle."""
+        sums are stochastic estimates (p_t = 1); gradients always use every particle.
+        ``program``: the render program to evaluate with (default the grid's); ``group``:
+        work-items per work-group (default the driver's choice)."""
         import pyopencl as cl
 
         from .scene import validate_probabilities
@@ -453,7 +465,10 @@ class Renderer:
         attr = np.empty((n, MAX_PHASES), np.float32)
         grad = np.empty((n, MAX_PHASES, 4), np.float32)
         bufs = [cl.Buffer(ctx, mf.WRITE_ONLY, a.nbytes) for a in (rho, attr, grad)]
-        launch(self._grid_program(grid).evaluate_points, q, (n,), None, **grid.particle_values(), points=pbuf,
+        program = self._grid_program(grid) if program is None else program
+        size = (n,) if group is None else (-(-n // group) * group,)
+        launch(program.evaluate_points, q, size, None if group is None else (group,), **grid.particle_values(),
+               points=pbuf,
                n_points=np.uint32(n), sampling=_sampling(p_range, row_stride), seed=np.uint32(seed),
                pass_index=np.uint32(pass_index), with_gradients=np.int32(gradients),
                rho_out=bufs[0], attr_out=bufs[1], grad_out=bufs[2])

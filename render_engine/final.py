@@ -10,7 +10,7 @@ import numpy as np
 
 import bpy
 
-from ..kernels.device import OpenCLUnavailable
+from ..kernels.device import OpenCLUnavailable, check_failure
 from ..kernels.motion import MeshMotion, Motion, shutter_times
 from ..kernels.particles import ParticleDataError
 from ..kernels.renderer import Cancelled, Region, Renderer, environment_backdrop
@@ -54,10 +54,13 @@ def request_cancel():
 
 
 def get_renderer(preference):
+    """The Renderer for a device preference, kept across frames; made again when its device
+    failed a self-check (kernels/self_check.py) and was not named: the choice passes it over."""
     key = preference or "auto"
-    if key not in _renderers:
-        _renderers[key] = Renderer(preference=preference)
-    return _renderers[key]
+    kept = _renderers.get(key)
+    if kept is None or (check_failure(kept.device) and not kept.named):
+        _renderers[key] = kept = Renderer(preference=preference)
+    return kept
 
 
 def render_settings(scene) -> RenderSettings:

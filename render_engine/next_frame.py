@@ -240,10 +240,7 @@ def frame_data(paths, read_phase):
 def _prepare(renderer, snapshot, paths, read_phase, kernel, bins, iterations, cache_cells, stop):
     """The worker: decode (through the read-ahead's cache), predict, build. (predicted
     ParticleSet, grid) or None; never raises (the frame then builds its own grid)."""
-    import pyopencl as cl
-
     from ..kernels.cache import build_interior_cache
-    from ..kernels.device import Device
     from ..kernels.renderer import Renderer
     try:
         data = frame_data(paths, read_phase)
@@ -251,7 +248,7 @@ def _prepare(renderer, snapshot, paths, read_phase, kernel, bins, iterations, ca
             return None
         predicted = predicted_particles(snapshot, data)
         main = renderer.device
-        device = Device(main.context, cl.CommandQueue(main.context), main.name, main.platform)
+        device = main.with_own_queue()
         worker = Renderer(device=device, defines=renderer.defines)
         grid = worker.prepare(predicted, kernel, bins, iterations, cancel=stop.is_set)
         try:

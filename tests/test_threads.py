@@ -7,7 +7,7 @@ import threading
 import numpy as np
 import pyopencl as cl
 
-from kernels.device import Device, build_program
+from kernels.device import build_program
 from kernels.renderer import Renderer
 from kernels.scene import make_particle_set
 
@@ -45,7 +45,7 @@ def test_grids_built_side_by_side_on_two_queues_equal_grids_built_alone(renderer
         alone.append(_read(renderer.device, grid))
         grid.release()
     main = renderer.device
-    worker = Renderer(device=Device(main.context, cl.CommandQueue(main.context), main.name, main.platform))
+    worker = Renderer(device=main.with_own_queue())
     built = {}
 
     def build(r, k):

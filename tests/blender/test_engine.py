@@ -293,6 +293,39 @@ def test_bad_particles_give_an_error_and_a_background_image(scene, tmp_image, ca
     assert np.abs(img).max() == 0                          # empty (transparent) frame
 
 
+def test_a_device_that_fails_its_self_check_ends_the_frame_and_is_not_used_again(scene, tmp_image, capfd,
+                                                                                 monkeypatch):
+    """kernels/self_check.py: a render program that computes wrong SPH sums (a stand-in for a
+    miscompiling driver) ends its F12 on an error naming the device and the fault; the next
+    F12's renderer is made again by the automatic choice, which passes the device over (it
+    takes another device, or says there is none)."""
+    addon = sys.modules[ADDON]
+    final, device, self_check = addon.render_engine.final, addon.kernels.device, addon.kernels.self_check
+    bpy.ops.sph.add_demo_dataset(count=2000)
+    kept = final.get_renderer(None)
+    assert final.get_renderer(None) is kept and not kept.named
+    monkeypatch.setattr(device, "_failed_checks", {})               # forgotten after the test
+    monkeypatch.setattr(final, "_renderers", dict(final._renderers))
+    monkeypatch.setattr(self_check, "sums_failure", lambda *a: "7 of 1024 SPH densities wrong (test)")
+    device.forget_programs()                                        # built and checked again
+    final.final_grids.release()
+    try:
+        img = failed_render_image(scene, tmp_image, "failed the add-on's self-check")
+        out = capfd.readouterr().out
+        assert kept.device.label in out and "7 of 1024 SPH densities wrong" in out
+        assert np.abs(img).max() == 0                              # a background frame
+        assert device.check_failure(kept.device)
+        try:
+            again = final.get_renderer(None)
+        except device.OpenCLUnavailable as exc:                    # the only device here
+            assert "self-check" in str(exc)
+        else:
+            assert again is not kept and again.device.key != kept.device.key
+    finally:
+        monkeypatch.undo()
+        device.forget_programs()
+
+
 def test_a_failure_before_the_render_starts_ends_the_frame_not_blender(scene, tmp_image, capfd, monkeypatch):
     """An exception while reading the settings (before anything is rendered) must not escape the
     engine, which would take the bpy module down: it ends the frame with a report and a background."""

@@ -1,0 +1,139 @@
+"""A known-answer check of every render program a device builds.
+
+Why: a driver that miscompiles the kernels gives a wrong image, not an error. Intel's CPU
+runtime (2026.2.1) gives some work-items of work-groups of 16 or more a particle their support
+does not reach, in the render program only (device.KNOWN_WRONG, benchmarks/RESULTS.md); a
+driver nobody has tried may have a fault of its own. So once per process, right after it is
+built, each render.cl program evaluates the SPH densities and density gradients of a small
+two-phase cloud at CHECK_POINTS points, in work-groups of ITEM_GROUP, against the NumPy brute
+force of kernels/reference.py (no grid, float64: nothing shared with the device code).
+
+A program that fails: the device is recorded as failed (device.record_check_failure), and
+CheckFailed is raised, so the frame ends on an error that says why, and the next render's
+automatic choice takes another device. A device named outright (the add-on preference's
+device, SPH_OPENCL_DEVICE) is used anyway, with a warning, so a driver can still be tried.
+
+What it covers: the program's own compilation (a miscompile moves with the program's code) of
+the SPH sums at points, with the grid's neighbour walk, both phase paths and the per-particle
+supports of the variant. Not the rest of a frame's render_pass (the march, the shading); the
+suite does that on a driver (docs/testing.md, "Checking an OpenCL driver").
+"""
+from __future__ import annotations
+
+import functools
+import sys
+import threading
+
+import numpy as np
+
+from . import device as devices
+from .bindings import ITEM_GROUP
+
+CHECK_POINTS = 16 * ITEM_GROUP          # 16 work-groups: every item of a group is compared
+CHECK_SEED = 20261225
+# A miscompile is off by a particle's whole weight (Intel's: the kernel's sigma where 0 was
+# right); float32 sums over a few dozen particles are good to ~1e-6 of the largest.
+DENSITY_TOLERANCE = 1e-3
+GRADIENT_TOLERANCE = 1e-2
+
+_lock = threading.Lock()
+_checked: dict = {}          # id(program) -> (program, failure or ""), so an id is not reused
+_warned: set = set()
+
+
+class CheckFailed(devices.OpenCLUnavailable):
+    """A program failed the check on a device chosen automatically (an OpenCLUnavailable:
+    every caller reports it as an error)."""
+
+
+def check_cloud(kernel: str, per_particle_support: bool):
+    """The check's particles: a lattice block of phase 0 beside a cloud of phase 1 that reaches
+    into it (cells of one phase and of two), supports 0.25-0.35 when per particle."""
+    from .scene import make_particle_set
+    rng = np.random.default_rng(CHECK_SEED)
+    axis = np.linspace(-0.6, 0.1, 6)
+    block = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3)
+    cloud = rng.uniform(-0.2, 0.8, (100, 3))
+    positions = np.concatenate([block, cloud])
+    phases = np.r_[np.zeros(len(block), np.int32), np.ones(len(cloud), np.int32)]
+    supports = rng.uniform(0.25, 0.35, len(positions)) if per_particle_support else None
+    return make_particle_set(positions, 0.3, phases, supports=supports)
+
+
+def sums_failure(renderer, program, kernel: str, per_particle_support: bool) -> str:
+    """What ``program`` (render.cl built for ``kernel`` and the support layout) computes wrong
+    at the check's points, "" when nothing."""
+    from .grid import build_grid
+    from .sph import kernel_support
+
+    particles = check_cloud(kernel, per_particle_support)
+    grid = build_grid(renderer.device, particles, kernel_support(kernel, particles.support_radius), kernel)
+    try:
+        points, rho_right, grad_right = _known_answers(kernel, per_particle_support, grid)
+        rho, _, grad = renderer.evaluate(grid, points, program=program, group=ITEM_GROUP)
+    finally:
+        grid.release()
+    wrong = np.abs(rho - rho_right) > DENSITY_TOLERANCE * (np.abs(rho_right) + rho_right.max())
+    if wrong.any():
+        point, slot = np.argwhere(wrong)[0]
+        return (f"{int(wrong.any(axis=1).sum())} of {CHECK_POINTS} SPH densities wrong (point {point}, "
+                f"phase {slot}: {rho[point, slot]:.4g} where {rho_right[point, slot]:.4g} is right)")
+    slots = grad_right.shape[1]
+    wrong = np.abs(grad[:, :slots] - grad_right) > GRADIENT_TOLERANCE * np.abs(grad_right).max(axis=(0, 2))[:, None]
+    if wrong.any():
+        point, slot, _ = np.argwhere(wrong)[0]
+        return (f"{int(wrong.any(axis=(1, 2)).sum())} of {CHECK_POINTS} density gradients wrong (point {point}, "
+                f"phase {slot}: {np.round(grad[point, slot], 4).tolist()} where "
+                f"{np.round(grad_right[point, slot], 4).tolist()} is right)")
+    return ""
+
+
+@functools.lru_cache(maxsize=8)
+def _known_answers_of(kernel: str, per_particle_support: bool, box: tuple, support: float):
+    from .reference import density_gradients, densities
+    particles = check_cloud(kernel, per_particle_support)
+    lo, hi = np.array(box[:3]), np.array(box[3:])
+    points = np.random.default_rng(CHECK_SEED + 1).uniform(lo, hi, (CHECK_POINTS, 3))
+    grads = [density_gradients(particles, support, kernel, points, k) for k in range(len(particles.phase_values))]
+    return points, densities(particles, support, kernel, points), np.stack(grads, axis=1)
+
+
+def _known_answers(kernel: str, per_particle_support: bool, grid):
+    """(points over the grid's box, their densities (n, MAX_PHASES) and gradients (n, phases, 3))
+    by brute force: once per kernel and support layout (every program of one shares them)."""
+    box = tuple(float(v) for v in (*grid.box_lo[:3], *grid.box_hi[:3]))
+    return _known_answers_of(kernel, per_particle_support, box, float(grid.support))
+
+
+def ensure_checked(renderer, program, kernel: str, per_particle_support: bool):
+    """Check ``program`` once per process (see the module docstring); raises CheckFailed when
+    it fails on a device chosen automatically, warns when on a device named outright."""
+    key = id(program)
+    entry = _checked.get(key)
+    if entry is None or entry[0] is not program:
+        with _lock:
+            entry = _checked.get(key)
+            if entry is None or entry[0] is not program:
+                entry = _checked[key] = (program, sums_failure(renderer, program, kernel, per_particle_support))
+    failure = entry[1]
+    if not failure:
+        return
+    dev = renderer.device
+    if renderer.named:
+        if key not in _warned:
+            _warned.add(key)
+            print(f"SPH Stochastic: warning: the chosen OpenCL device {dev.label} failed the add-on's "
+                  f"self-check: {failure}; its images may be wrong.", file=sys.stderr)
+        return
+    devices.record_check_failure(dev, failure)
+    raise CheckFailed(f"The OpenCL device {dev.label} failed the add-on's self-check: {failure}. Its images "
+                      f"would be wrong, so it is not used: the next render takes another device, if there "
+                      f"is one. {devices.CHECK_FAILED_HINT}")
+
+
+def forget():
+    """Forget every check (device.forget_programs: the programs are built again)."""
+    with _lock:
+        _checked.clear()
+        _warned.clear()
+
