@@ -29,15 +29,16 @@ def apply_import_budget(context):
 def device_choices() -> list:
     """The OpenCL Device preference's items: Automatic, then every OpenCL device as
     ``"<platform>:<device>"`` (the string kernels.device.get_device takes)."""
-    from ..kernels.device import compile_failure, list_devices
-    items = [("AUTO", "Automatic", "First GPU, else CPU, that compiles kernels (or the SPH_OPENCL_DEVICE "
-                                   "environment variable)")]
+    from ..kernels.device import compile_failure, known_wrong, list_devices
+    items = [("AUTO", "Automatic", "First GPU, else CPU, that compiles kernels and computes them right (or "
+                                   "the SPH_OPENCL_DEVICE environment variable)")]
     try:
         for row in list_devices():
             p, d, platform, name, _ = row
             why = compile_failure(row)      # once per process: listed is not usable
-            items.append((f"{p}:{d}", f"{name} (cannot compile)" if why else name,
-                          f"{name} on {platform}" + (f": {why}" if why else "")))
+            wrong = "" if why else known_wrong(row)     # usable when chosen, but its images are wrong
+            label = f"{name} (cannot compile)" if why else f"{name} (wrong results)" if wrong else name
+            items.append((f"{p}:{d}", label, f"{name} on {platform}" + (f": {why or wrong}" if why or wrong else "")))
     except Exception:  # no OpenCL at all: only 'Automatic', the render reports what to install
         pass
     return items

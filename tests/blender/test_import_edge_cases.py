@@ -131,7 +131,8 @@ def test_device_preference_offers_automatic_and_each_opencl_device_as_the_render
     """Preferences > OpenCL Device: its items come from scene_data.preferences.device_choices;
     each device is stored as the "<platform>:<device>" string kernels.device.get_device takes.
     A listed device whose compiler fails here (PyPI's PoCL on a CPU newer than its LLVM) says
-    so in its item, and choosing it is refused with the reason."""
+    so in its item, and choosing it is refused with the reason; one known to compute wrong
+    results (kernels/device.py known_wrong) says that in its item."""
     addon = sys.modules[ADDON]
     device = addon.kernels.device
     prefs = bpy.context.preferences.addons[ADDON].preferences
@@ -147,6 +148,8 @@ def test_device_preference_offers_automatic_and_each_opencl_device_as_the_render
                 assert labels[f"{p}:{d}"] == f"{name} (cannot compile)"
                 with pytest.raises(device.OpenCLUnavailable, match="cannot compile"):
                     device.get_device(f"{p}:{d}")
+            elif device.known_wrong(row):                # Intel's CPU runtime, a failed self-check
+                assert labels[f"{p}:{d}"] == f"{name} (wrong results)"
             else:
                 assert labels[f"{p}:{d}"] == name
                 assert device.get_device(f"{p}:{d}").name == name
