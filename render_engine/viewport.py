@@ -92,10 +92,10 @@ class _Build:
     """A grid being built on the worker for the session's newest export (``args``: GridCache
     grid_for's), with its interior cache every ``cache_cells`` grid cells (None: none).
     ``cancel()`` makes it stop at its next step (Renderer.prepare polls it); ``wait()`` until
-    it has stopped."""
+    it has stopped. ``doing``: what the viewport's status line says meanwhile."""
 
-    def __init__(self, grids, args: tuple, cache_cells):
-        self.args, self.cache_cells = args, cache_cells
+    def __init__(self, grids, args: tuple, cache_cells, doing: str = "building the grid"):
+        self.args, self.cache_cells, self.doing = args, cache_cells, doing
         self.stop = threading.Event()
         self.future = _worker().submit(self._run, grids, args, cache_cells)
         with _builder_lock:
@@ -176,7 +176,8 @@ class ViewportSession:
             # lacks it (another preset's F12 or viewport built it): the first redraw would
             # build it on the UI thread (at 10M particles 0.2-0.6 s)
             if self.background and (grid is None or (cache_cells is not None and not grid.has_cache(cache_cells))):
-                self.grid, self.building = None, _Build(grids, args, cache_cells)
+                doing = "building the grid" if grid is None else "building the interior cache"
+                self.grid, self.building = None, _Build(grids, args, cache_cells, doing)
             else:
                 self.grid = grids.grid_for(*args)
             self.exported, self.error = exported, None
@@ -267,9 +268,9 @@ def draw(engine, session: ViewportSession, context, depsgraph, renderer, setting
     camera = view_camera(scene, rv3d)
     key = (width, height, tuple(map(tuple, rv3d.view_matrix)), tuple(map(tuple, rv3d.window_matrix)), camera.lens)
     rgba = session.frame(renderer, settings, camera, width, height, key)
-    building = session.building is not None
+    building = session.building.doing if session.building is not None else ""
     if rgba is None:
-        engine.update_stats("", f"SPH Stochastic: {'building the grid' if building else session.error or 'nothing to render'}")
+        engine.update_stats("", f"SPH Stochastic: {building or session.error or 'nothing to render'}")
         if building:
             engine.tag_redraw()                     # look again until it is there
         return
@@ -282,7 +283,7 @@ def draw(engine, session: ViewportSession, context, depsgraph, renderer, setting
     engine.unbind_display_space_shader()
     gpu.state.blend_set("NONE")
     if building:
-        engine.update_stats("", "SPH Stochastic: building the grid")
+        engine.update_stats("", f"SPH Stochastic: {building}")
         engine.tag_redraw()
         return
     job = session.job

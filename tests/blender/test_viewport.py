@@ -370,6 +370,7 @@ def test_a_preset_change_builds_the_missing_interior_cache_on_the_worker(scene, 
         grid = session.grid
         session.update(depsgraph, renderer, scene.sph, cache_cells=2)       # Fast -> Quality
         assert session.building is not None and session.grid is None
+        assert session.building.doing == "building the interior cache"   # the viewport's status line
         _converged(session, renderer, scene)
         assert session.grid is grid and int(grid.cache_dims[3]) == 2        # the same grid, its new cache
         session.update(depsgraph, renderer, scene.sph, cache_cells=3)       # back: kept as a spare
