@@ -70,10 +70,12 @@ def _local_from_world(particles: ParticleSet) -> np.ndarray:
 class Renderer:
     """Renders ParticleSets on one OpenCL device; grids are cached per ParticleSet by the caller."""
 
-    def __init__(self, device: Device | None = None, preference: str | None = None, defines: dict | None = None):
+    def __init__(self, device: Device | None = None, preference: str | None = None, defines: dict | None = None,
+                 named: bool | None = None):
         self.device = device or get_device(preference)
-        # chosen by its name: used even when it fails kernels/self_check.py (with a warning)
-        self.named = device is None and names_a_device(preference)
+        # chosen by its name: used even when it fails kernels/self_check.py (with a warning);
+        # ``named`` None: whether ``preference`` (or SPH_OPENCL_DEVICE) names it, False for a given device
+        self.named = (device is None and names_a_device(preference)) if named is None else bool(named)
         self._groups: dict = {}
         self.defines = dict(defines or {})      # extra OpenCL defines (tests build variants)
 
@@ -447,12 +449,12 @@ class Renderer:
 
     def evaluate(self, grid: GridParticles, points_local: np.ndarray, p_range=(1.0, 1.0),
                  seed: int = 0, pass_index: int = 0, gradients: bool = True, row_stride: float | None = None,
-                 program=None, group: int | None = None):
+                 program=None, fixed_groups: bool = False):
         """Per-phase density, attribute sum and density gradient at points (local space):
         arrays (n, MAX_PHASES), (n, MAX_PHASES), (n, MAX_PHASES, 3). With p_range below 1 the
         sums are stochastic estimates (p_t = 1); gradients always use every particle.
-        ``program``: the render program to evaluate with (default the grid's); ``group``:
-        work-items per work-group (default the driver's choice)."""
+        ``program``: the render program to evaluate with (default the grid's); ``fixed_groups``:
+        work-groups of bindings.ITEM_GROUP (or the most the driver allows), else the driver's choice."""
         import pyopencl as cl
 
         from .scene import validate_probabilities
@@ -466,8 +468,8 @@ class Renderer:
         grad = np.empty((n, MAX_PHASES, 4), np.float32)
         bufs = [cl.Buffer(ctx, mf.WRITE_ONLY, a.nbytes) for a in (rho, attr, grad)]
         program = self._grid_program(grid) if program is None else program
-        size = (n,) if group is None else (-(-n // group) * group,)
-        launch(program.evaluate_points, q, size, None if group is None else (group,), **grid.particle_values(),
+        kernel = program.evaluate_points
+        launch(kernel, q, *(work_items(kernel, q, n) if fixed_groups else ((n,), None)), **grid.particle_values(),
                points=pbuf,
                n_points=np.uint32(n), sampling=_sampling(p_range, row_stride), seed=np.uint32(seed),
                pass_index=np.uint32(pass_index), with_gradients=np.int32(gradients),

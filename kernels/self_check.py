@@ -1,12 +1,13 @@
 """A known-answer check of every render program a device builds.
 
 Why: a driver that miscompiles the kernels gives a wrong image, not an error. Intel's CPU
-runtime (2026.2.1) gives some work-items of work-groups of 16 or more a particle their support
-does not reach, in the render program only (device.KNOWN_WRONG, benchmarks/RESULTS.md); a
-driver nobody has tried may have a fault of its own. So once per process, right after it is
-built, each render.cl program evaluates the SPH densities and density gradients of a small
-two-phase cloud at CHECK_POINTS points, in work-groups of ITEM_GROUP, against the NumPy brute
-force of kernels/reference.py (no grid, float64: nothing shared with the device code).
+runtime (2026.2.1) gets the SPH sums of some work-items of work-groups of 16 or more wrong, in
+the render program only (device.KNOWN_WRONG, benchmarks/RESULTS.md); a driver nobody has tried
+may have a fault of its own. So once per process, right after it is built, each render.cl
+program evaluates the SPH densities and density gradients of a small two-phase cloud at
+CHECK_POINTS points, in work-groups of ITEM_GROUP (fewer where the driver allows fewer),
+against the NumPy brute force of kernels/reference.py (no grid, float64: nothing shared with
+the device code).
 
 A program that fails: the device is recorded as failed (device.record_check_failure), and
 CheckFailed is raised, so the frame ends on an error that says why, and the next render's
@@ -31,8 +32,9 @@ from .bindings import ITEM_GROUP
 
 CHECK_POINTS = 16 * ITEM_GROUP          # 16 work-groups: every item of a group is compared
 CHECK_SEED = 20261225
-# A miscompile is off by a particle's whole weight (Intel's: the kernel's sigma where 0 was
-# right); float32 sums over a few dozen particles are good to ~1e-6 of the largest.
+# A miscompile is off by whole particles' weights (Intel's runtime: 0 where 364 is right, or
+# the kernel's sigma where 0 is); float32 sums over a few dozen particles are good to ~1e-6
+# of the largest.
 DENSITY_TOLERANCE = 1e-3
 GRADIENT_TOLERANCE = 1e-2
 
@@ -70,7 +72,7 @@ def sums_failure(renderer, program, kernel: str, per_particle_support: bool) -> 
     grid = build_grid(renderer.device, particles, kernel_support(kernel, particles.support_radius), kernel)
     try:
         points, rho_right, grad_right = _known_answers(kernel, per_particle_support, grid)
-        rho, _, grad = renderer.evaluate(grid, points, program=program, group=ITEM_GROUP)
+        rho, _, grad = renderer.evaluate(grid, points, program=program, fixed_groups=True)
     finally:
         grid.release()
     wrong = np.abs(rho - rho_right) > DENSITY_TOLERANCE * (np.abs(rho_right) + rho_right.max())

@@ -249,7 +249,7 @@ def _prepare(renderer, snapshot, paths, read_phase, kernel, bins, iterations, ca
         predicted = predicted_particles(snapshot, data)
         main = renderer.device
         device = main.with_own_queue()
-        worker = Renderer(device=device, defines=renderer.defines)
+        worker = Renderer(device=device, defines=renderer.defines, named=renderer.named)
         grid = worker.prepare(predicted, kernel, bins, iterations, cancel=stop.is_set)
         try:
             if cache_cells:

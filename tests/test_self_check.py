@@ -88,3 +88,12 @@ def test_a_preference_names_a_device_unless_it_is_gpu_or_cpu(monkeypatch):
     assert device.names_a_device(None) and not device.names_a_device("gpu")
     monkeypatch.setenv(device.ENV_DEVICE, "gpu")
     assert not device.names_a_device(None)
+
+
+def test_a_renderer_on_a_given_device_is_automatic_unless_told(renderer):
+    """The next frame's worker (render_engine/next_frame.py) renders on the main renderer's
+    device with its own queue: it takes the main renderer's ``named``, so a failed check is
+    refused or warned about as the frame's own renderer would."""
+    assert not Renderer(renderer.device).named
+    assert Renderer(renderer.device.with_own_queue(), named=True).named
+    assert renderer.device.with_own_queue().key == renderer.device.key
