@@ -215,6 +215,7 @@ class ViewportSession:
     def frame(self, renderer, settings, camera: Camera, width: int, height: int, key) -> np.ndarray | None:
         """Advance the progressive render of this view by one slice; RGBA or None. While a
         grid is built, the last image (of any size), or None before the first."""
+        from ..kernels.device import OpenCLUnavailable
         if not self._built():
             return self.last_image
         if self.grid is None:
@@ -227,8 +228,8 @@ class ViewportSession:
             try:
                 self.job = ProgressiveRender(renderer, self.grid, self.exported.particles, camera,
                                              self.exported.materials, settings, width, height, meshes=self.meshes)
-            except ValueError as exc:              # e.g. a support radius far too small to march
-                self.release()
+            except (ValueError, OpenCLUnavailable) as exc:  # a support radius far too small to march;
+                self.release()                              # a render program that failed its self-check
                 self.error = str(exc)
                 return None
             self.key = key

@@ -75,6 +75,33 @@ def test_viewport_session_reports_bad_data_instead_of_raising(scene):
     assert session.grid is None and "no vertices" in session.error
 
 
+def test_a_render_program_that_fails_its_self_check_is_reported_by_the_viewport(scene, monkeypatch):
+    """The viewport's render program (kernels/self_check.py checks it at its first use, in the
+    first redraw) fails: the session says why instead of raising out of view_draw at every
+    redraw, and holds nothing on the device."""
+    viewport, _ = modules()
+    addon = sys.modules[ADDON]
+    device, self_check = addon.kernels.device, addon.kernels.self_check
+    bpy.ops.sph.add_demo_dataset(count=3000)
+    renderer = addon.render_engine.get_renderer(None)
+    session = viewport.ViewportSession()
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    session.update(depsgraph, renderer, scene.sph)                 # the grid: its program checked
+    assert session.grid is not None and session.error is None
+    monkeypatch.setattr(device, "_failed_checks", {})              # forgotten after the test
+    monkeypatch.setattr(self_check, "sums_failure", lambda *a: "3 of 1024 SPH densities wrong (test)")
+    monkeypatch.setattr(self_check, "_checked", {})                # the render program checked again
+    try:
+        settings = addon.render_engine.render_settings(scene)
+        camera = addon.render_engine.scene_export.export_camera(scene, scene.camera)
+        assert session.frame(renderer, settings, camera, 32, 24, key=1) is None
+        assert "failed the add-on's self-check" in session.error and "3 of 1024" in session.error
+        assert session.grid is None and session.job is None
+    finally:
+        monkeypatch.undo()
+        session.release()
+
+
 class _Region:
     def __init__(self, w, h):
         self.width, self.height = w, h
