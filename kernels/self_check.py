@@ -121,13 +121,13 @@ def ensure_checked(renderer, program, kernel: str, per_particle_support: bool):
     if not failure:
         return
     dev = renderer.device
+    devices.record_check_failure(dev, failure)       # the automatic choice passes it over from now on
     if renderer.named:
         if key not in _warned:
             _warned.add(key)
             print(f"SPH Stochastic: warning: the chosen OpenCL device {dev.label} failed the add-on's "
                   f"self-check: {failure}; its images may be wrong.", file=sys.stderr)
         return
-    devices.record_check_failure(dev, failure)
     raise CheckFailed(f"The OpenCL device {dev.label} failed the add-on's self-check: {failure}. Its images "
                       f"would be wrong, so it is not used: the next render takes another device, if there "
                       f"is one. {devices.CHECK_FAILED_HINT}")

@@ -78,6 +78,7 @@ def test_a_program_with_other_sums_is_refused_then_passed_over(renderer, no_fail
     grid.release()
     err = capsys.readouterr().err
     assert err.count("failed the add-on's self-check") == 1 and "images may be wrong" in err
+    assert "SPH densities wrong" in device.check_failure(renderer.device)    # recorded: not chosen automatically
 
 
 def test_a_preference_names_a_device_unless_it_is_gpu_or_cpu(monkeypatch):
