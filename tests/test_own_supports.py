@@ -7,6 +7,7 @@ kernel the grid once gave every particle the cubic spline's parameters (half the
 import numpy as np
 import pytest
 
+from kernels.image_error import rms_error
 from kernels.scene import Camera, PhaseMaterial, RenderSettings, make_particle_set, preset_fields
 from kernels.sph import KERNELS
 
@@ -43,4 +44,4 @@ def test_nearly_equal_own_supports_render_as_one_support(renderer, block, kernel
         finally:
             grid.release()
     assert images[0][..., 3].mean() > 0.3                     # the block covers the frame's middle
-    assert 255 * np.sqrt(np.mean((images[0] - images[1]) ** 2)) < 0.05
+    assert 255 * rms_error(images[0], images[1]) < 0.05
