@@ -16,7 +16,7 @@ import time
 import numpy as np
 
 from .bindings import launch, work_items
-from .constants import CACHE_CELLS, MAX_PHASES
+from .constants import CACHE_CELLS, MAX_PHASES, R3
 from .device import build_program
 from .grid import GridParticles, poll
 
@@ -35,6 +35,32 @@ def lattice_dims(grid: GridParticles, cells: int = CACHE_CELLS) -> np.ndarray:
         raise ValueError(f"the interior cache's spacing must be at least 1 grid cell, got {cells}")
     per_axis = -(-grid.dims[:3].astype(np.int64) // cells)
     return np.array([*(per_axis + 1), cells], np.int32)
+
+
+def vertex_points(grid: GridParticles, idx: np.ndarray) -> np.ndarray:
+    """Where lattice vertices ``idx`` of the grid's cache take their sums (local space, float64):
+    shifted within +-half a grid cell by the R3 sequence over the vertex index, an evaluation
+    of cache.cl's shift in float64 (tests/test_cache.py and kernels/self_check.py compare the
+    device's values at these points with sums computed elsewhere)."""
+    dims = grid.cache_dims[:3].astype(np.int64)
+    idx = np.asarray(idx, np.int64)
+    v = np.stack([idx % dims[0], idx // dims[0] % dims[1], idx // (dims[0] * dims[1])], -1)
+    shift = np.stack([(idx * R3 ** -k) % 1.0 for k in (1, 2, 3)], -1) - 0.5
+    return grid.origin[:3].astype(np.float64) + (v * int(grid.cache_dims[3]) + shift) * float(grid.origin[3])
+
+
+def read_cache(grid: GridParticles) -> tuple:
+    """The grid's cache as host arrays: the vertices' (rho_k, A_k, V_k, k) (n, 4) and the
+    lattice cells' phase + 1 (0: not cached)."""
+    import pyopencl as cl
+    dims = grid.cache_dims[:3].astype(np.int64)
+    values = np.empty((int(np.prod(dims)), 4), np.float32)
+    cells = np.empty(int(np.prod(dims - 1)), np.uint8)
+    q = grid.device.queue
+    cl.enqueue_copy(q, values, grid.cache_values)
+    cl.enqueue_copy(q, cells, grid.cache_cells)
+    q.finish()
+    return values, cells
 
 
 # Particle reads one launch of the cache build may make, about: launches stay well inside

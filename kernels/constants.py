@@ -75,8 +75,8 @@ CACHE_CELLS = 2
 # spacing, and unshifted vertices would all sit at one phase of the ripple (a uniform block
 # came out 0.6 % brighter than the Reference); shifted over a grid cell (at least one spacing
 # for a support of two or more) they sample the ripple evenly.
-_R3 = 1.22074408460575947536
-CACHE_SHIFT_ALPHA = tuple(int(2 ** 32 / _R3 ** k) for k in (1, 2, 3))
+R3 = 1.22074408460575947536             # g, the root of g^4 = g + 1
+CACHE_SHIFT_ALPHA = tuple(int(2 ** 32 / R3 ** k) for k in (1, 2, 3))
 
 # Streams of a pixel's random numbers per pass (rng_uniform(rng_key(pixel, pass, seed), stream),
 # render.cl and kernels/reference.py): the jitter of the ray's steps, of its shadow rays, and

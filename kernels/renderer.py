@@ -205,6 +205,15 @@ class Renderer:
         ensure_checked(self, program, kernel, per_particle_support)
         return program
 
+    def cache_defines(self, grid: GridParticles) -> dict:
+        """The defines the interior cache of ``grid`` is built with (kernels/cache.py
+        build_interior_cache), its program built and checked once against NumPy first
+        (kernels/self_check.py)."""
+        defines = self.program_defines(grid.kernel, grid.per_particle_support)
+        program = build_program(self.device, "cache", defines)
+        ensure_checked(self, program, grid.kernel, grid.per_particle_support, defines=defines)
+        return defines
+
     def _grid_program(self, grid: GridParticles, passes: bool = False, meshes: bool = False):
         """render.cl built for a grid's kernel and support layout."""
         return self._program(grid.kernel, grid.per_particle_support, passes, meshes)
@@ -274,7 +283,7 @@ class Renderer:
         interior cache's program when it is on)."""
         self._grid_program(grid, passes, meshes)
         if settings.interior_cache:
-            build_program(self.device, "cache", self.program_defines(grid.kernel, grid.per_particle_support))
+            self.cache_defines(grid)
 
     def precompile(self, job: "ProgressiveRender") -> int:
         """Launch once, over an empty region, every variant of render_pass the passes of
@@ -570,8 +579,7 @@ class ProgressiveRender:
         self.cache_args = grid.cache_arguments()
         if settings.interior_cache and (motion is None or not motion.moves_particles):
             # (with moving particles each pass's grid builds its own)
-            self.cache_args = build_interior_cache(
-                grid, renderer.program_defines(grid.kernel, grid.per_particle_support), int(settings.cache_cells))
+            self.cache_args = build_interior_cache(grid, renderer.cache_defines(grid), int(settings.cache_cells))
         self.group = renderer._group(self.prog.render_pass, grid)
         ctx, mf = dev.context, cl.mem_flags
         upload = lambda arr: cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(arr, np.float32))
@@ -675,8 +683,7 @@ class ProgressiveRender:
             return
         self.cache_args = grid.cache_arguments()
         if self.settings.interior_cache:
-            self.cache_args = build_interior_cache(
-                grid, self.r.program_defines(grid.kernel, grid.per_particle_support), int(self.settings.cache_cells))
+            self.cache_args = build_interior_cache(grid, self.r.cache_defines(grid), int(self.settings.cache_cells))
         if self.grid is not self.base_grid:
             self.grid.release()
         self.grid = grid

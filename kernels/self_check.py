@@ -1,4 +1,4 @@
-"""A known-answer check of every render program a device builds.
+"""A known-answer check of every render and interior-cache program a device builds.
 
 Why: a driver that miscompiles the kernels gives a wrong image, not an error. Intel's CPU
 runtime (2026.2.1) gets the SPH sums of some work-items of work-groups of 16 or more wrong, in
@@ -7,7 +7,9 @@ may have a fault of its own. So once per process, right after it is built, each 
 program evaluates the SPH densities and density gradients of a small two-phase cloud at
 CHECK_POINTS points, in work-groups of ITEM_GROUP (fewer where the driver allows fewer),
 against the NumPy brute force of kernels/reference.py (no grid, float64: nothing shared with
-the device code).
+the device code). The interior cache's program (cache.cl, Fast's and Quality's) is checked
+likewise at its first use (Renderer.cache_defines): the cached sums at the lattice vertices of
+a bulk block against reference.sums at the vertices' points.
 
 A program that fails: the device is recorded as failed (device.record_check_failure), and
 CheckFailed is raised, so the frame ends on an error that says why, and the next render's
@@ -36,6 +38,7 @@ CHECK_SEED = 20261225
 # the kernel's sigma where 0 is); float32 sums over a few dozen particles are good to ~1e-6
 # of the largest.
 DENSITY_TOLERANCE = 1e-3
+CACHE_VERTICES = 256                    # cached vertices compared, at most (spread over the block)
 GRADIENT_TOLERANCE = 1e-2
 
 _lock = threading.Lock()
@@ -107,16 +110,64 @@ def _known_answers(kernel: str, per_particle_support: bool, grid):
     return _known_answers_of(kernel, per_particle_support, box, float(grid.support))
 
 
-def ensure_checked(renderer, program, kernel: str, per_particle_support: bool):
-    """Check ``program`` once per process (see the module docstring); raises CheckFailed when
-    it fails on a device chosen automatically, warns when on a device named outright."""
+def bulk_block(kernel: str, per_particle_support: bool):
+    """The cache check's particles: a jittered 12^3 lattice, support 2.5 spacings, two phases
+    side by side (each with a bulk the interior cache covers), supports 0.12-0.13 when per
+    particle."""
+    from .scene import make_particle_set
+    rng = np.random.default_rng(CHECK_SEED + 2)
+    spacing = 0.05
+    g = np.stack(np.meshgrid(*[np.arange(12)] * 3, indexing="ij"), -1).reshape(-1, 3) * spacing
+    g = g + rng.normal(0, 0.05 * spacing, g.shape)
+    supports = rng.uniform(0.12, 0.13, len(g)) if per_particle_support else None
+    return make_particle_set(g, 2.5 * spacing, (g[:, 0] > 0.29).astype(int), supports=supports)
+
+
+def cache_failure(renderer, defines: dict, kernel: str, per_particle_support: bool) -> str:
+    """What cache.cl built with ``defines`` caches wrong at the lattice vertices of the bulk
+    block (every 2 grid cells), against reference.sums at the vertices' points; "" when
+    nothing. A vertex left out of the cache is not wrong (its samples read particles)."""
+    from .cache import build_interior_cache, read_cache, vertex_points
+    from .grid import build_grid
+    from .reference import sums
+    from .sph import kernel_support
+
+    particles = bulk_block(kernel, per_particle_support)
+    grid = build_grid(renderer.device, particles, kernel_support(kernel, particles.support_radius), kernel)
+    try:
+        build_interior_cache(grid, defines, 2)
+        values, _ = read_cache(grid)
+        used = np.flatnonzero(values[:, 3] >= 0)
+        used = used[::-(-len(used) // CACHE_VERTICES)] if len(used) else used   # the brute force stays small
+        points = vertex_points(grid, used)
+    finally:
+        grid.release()
+    if not len(used):
+        return ""
+    slot = values[used, 3].astype(int)
+    rows = np.arange(len(used))
+    right = np.stack([s[rows, slot] for s in sums(particles, grid.support, kernel, points)], 1)
+    wrong = (np.abs(values[used, :3] - right) > DENSITY_TOLERANCE * (np.abs(right) + right.max(axis=0))).any(axis=1)
+    if wrong.any():
+        first = int(np.flatnonzero(wrong)[0])
+        return (f"{int(wrong.sum())} of {len(used)} interior cache values wrong (vertex {used[first]}, phase "
+                f"{slot[first]}: density {values[used[first], 0]:.4g} where {right[first, 0]:.4g} is right)")
+    return ""
+
+
+def ensure_checked(renderer, program, kernel: str, per_particle_support: bool, defines: dict | None = None):
+    """Check ``program`` once per process (see the module docstring): a render program's SPH
+    sums, or with ``defines`` the interior cache's program built with them. Raises CheckFailed
+    when it fails on a device chosen automatically, warns when on a device named outright."""
     key = id(program)
     entry = _checked.get(key)
     if entry is None or entry[0] is not program:
         with _lock:
             entry = _checked.get(key)
             if entry is None or entry[0] is not program:
-                entry = _checked[key] = (program, sums_failure(renderer, program, kernel, per_particle_support))
+                failure = (sums_failure(renderer, program, kernel, per_particle_support) if defines is None
+                           else cache_failure(renderer, defines, kernel, per_particle_support))
+                entry = _checked[key] = (program, failure)
     failure = entry[1]
     if not failure:
         return

@@ -253,8 +253,7 @@ def _prepare(renderer, snapshot, paths, read_phase, kernel, bins, iterations, ca
         grid = worker.prepare(predicted, kernel, bins, iterations, cancel=stop.is_set)
         try:
             if cache_cells:
-                build_interior_cache(grid, worker.program_defines(grid.kernel, grid.per_particle_support),
-                                     cache_cells)
+                build_interior_cache(grid, worker.cache_defines(grid), cache_cells)
             device.queue.finish()
         except BaseException:
             grid.release()

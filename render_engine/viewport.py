@@ -115,8 +115,7 @@ class _Build:
         grid = grids.grid_for(*args, cancel=self.stop.is_set)
         if cache_cells is not None and not self.stop.is_set():
             renderer = args[0]
-            build_interior_cache(grid, renderer.program_defines(grid.kernel, grid.per_particle_support),
-                                 int(cache_cells), cancel=self.stop.is_set)
+            build_interior_cache(grid, renderer.cache_defines(grid), int(cache_cells), cancel=self.stop.is_set)
         return grid
 
     def cancel(self):

@@ -8,7 +8,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from kernels.cache import CACHE_BULK, build_interior_cache, lattice_dims
+from kernels.cache import CACHE_BULK, build_interior_cache, lattice_dims, read_cache, vertex_points
 from kernels.scene import PRESETS, Camera, PhaseMaterial, RenderSettings, make_particle_set, preset_fields
 
 S = 0.05
@@ -42,25 +42,7 @@ def at_spacing(renderer, grid, cells):
 
 
 def cache_arrays(renderer, grid):
-    import pyopencl as cl
-    dims = grid.cache_dims[:3]
-    values = np.empty((int(np.prod(dims)), 4), np.float32)
-    cells = np.empty(int(np.prod(dims - 1)), np.uint8)
-    q = renderer.device.queue
-    cl.enqueue_copy(q, values, grid.cache_values)
-    cl.enqueue_copy(q, cells, grid.cache_cells)
-    q.finish()
-    return values, cells
-
-
-def vertex_points(grid, idx):
-    """Where each vertex takes its sums: shifted within +-half a grid cell by the R3 sequence
-    over the vertex index (an independent float64 evaluation of it)."""
-    dims = grid.cache_dims[:3]
-    v = np.stack([idx % dims[0], idx // dims[0] % dims[1], idx // (dims[0] * dims[1])], -1)
-    g = 1.22074408460575947536
-    shift = np.stack([(idx * g ** -k) % 1.0 for k in (1, 2, 3)], -1) - 0.5
-    return grid.origin[:3].astype(np.float64) + (v * int(grid.cache_dims[3]) + shift) * grid.origin[3]
+    return read_cache(grid)
 
 
 def test_the_lattice_spacing_reaches_the_kernels_in_cache_dims_w(renderer, two_phases):

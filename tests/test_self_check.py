@@ -98,3 +98,37 @@ def test_a_renderer_on_a_given_device_is_automatic_unless_told(renderer):
     assert not Renderer(renderer.device).named
     assert Renderer(renderer.device.with_own_queue(), named=True).named
     assert renderer.device.with_own_queue().key == renderer.device.key
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
+@pytest.mark.parametrize("own_supports", [False, True])
+def test_every_interior_cache_program_passes_on_this_device(renderer, kernel, own_supports):
+    """The interior cache's program (cache.cl, built per kernel and support layout) is checked
+    too, at its first use: the bulk block's cached vertices against reference.sums."""
+    from kernels.cache import build_interior_cache, read_cache
+    from kernels.device import build_program
+    particles = self_check.bulk_block(kernel, own_supports)
+    grid = renderer.prepare(particles, kernel)
+    try:
+        defines = renderer.cache_defines(grid)
+        program = build_program(renderer.device, "cache", defines)
+        assert self_check._checked[id(program)] == (program, "")
+        assert self_check.cache_failure(renderer, defines, kernel, own_supports) == ""
+        build_interior_cache(grid, defines, 2)
+        values, _ = read_cache(grid)
+        assert (values[:, 3] >= 0).sum() > 100         # the check compares that many vertices' sums
+    finally:
+        grid.release()
+
+
+def test_an_interior_cache_program_with_other_sums_is_refused(renderer, no_failures):
+    """A cache program built for Epanechnikov's kernel over a cubic spline grid stands in for a
+    driver that miscompiles cache.cl: Fast's and Quality's cache is refused before it is built."""
+    wrong = Renderer(renderer.device, defines={"KERNEL_CUBIC": 0, "SELF_CHECK_TEST": 2})
+    grid = renderer.prepare(self_check.bulk_block("CUBIC_SPLINE", False))
+    try:
+        with pytest.raises(self_check.CheckFailed, match="interior cache values wrong"):
+            wrong.cache_defines(grid)
+        assert "interior cache values wrong" in device.check_failure(renderer.device)
+    finally:
+        grid.release()
