@@ -18,7 +18,7 @@ device, SPH_OPENCL_DEVICE) is used anyway, with a warning, so a driver can still
 
 What it covers: the program's own compilation (a miscompile moves with the program's code) of
 the SPH sums at points, with the grid's neighbour walk, both phase paths and the per-particle
-supports of the variant. Not the rest of a frame's render_pass (the march, the shading); the
+supports of the variant, and of the cache's vertex sums. Not the rest of a frame's render_pass (the march, the shading); the
 suite does that on a driver (docs/testing.md, "Checking an OpenCL driver").
 """
 from __future__ import annotations
