@@ -132,3 +132,19 @@ def test_an_interior_cache_program_with_other_sums_is_refused(renderer, no_failu
         assert "interior cache values wrong" in device.check_failure(renderer.device)
     finally:
         grid.release()
+
+
+def test_every_interior_cache_the_add_on_builds_takes_checked_defines():
+    """The add-on's builders of the interior cache (a frame, its motion-blurred passes, the
+    viewport's worker, the next frame's worker) take its defines from Renderer.cache_defines,
+    the check's door: a call that made them itself would use an unchecked program."""
+    import re
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    calls = {}
+    for path in [root / "kernels" / "renderer.py", *sorted((root / "render_engine").glob("*.py"))]:
+        for match in re.finditer(r"build_interior_cache\(\s*([^\n]*)", path.read_text()):
+            calls.setdefault(path.name, []).append(match.group(1))
+    assert sorted(calls) == ["next_frame.py", "renderer.py", "viewport.py"], calls
+    assert all(len(found) >= 1 for found in calls.values()) and len(calls["renderer.py"]) == 2
+    assert all(".cache_defines(grid)" in args for found in calls.values() for args in found), calls
