@@ -5,7 +5,7 @@ environment variable ``SPH_OPENCL_DEVICE``, else the first GPU of any platform, 
 CPU, else anything, whose compiler builds a trivial kernel (``compile_failure``: a driver may
 list a device it cannot compile for, as PyPI's PoCL on a CPU newer than its LLVM) and that is not
 a driver known to compute wrong results (``known_wrong``: Intel's CPU runtime, or a device one of
-whose render programs failed kernels/self_check.py in this process). A preference
+whose programs failed kernels/self_check.py in this process). A preference
 is ``"gpu"``, ``"cpu"``, ``"P:D"`` (platform and device index) or a case-insensitive part of the
 device or platform name.
 
@@ -95,8 +95,8 @@ def list_devices():
     return found
 
 
-# (platform index, device index) -> what a render program computed wrong on it in this
-# process (kernels/self_check.py)
+# (platform index, device index) -> what a render or interior-cache program computed wrong on
+# it in this process (kernels/self_check.py)
 _failed_checks: dict[tuple, str] = {}
 
 
@@ -188,14 +188,15 @@ def _first_that_compiles(devices):
             return row
     failures = [known_wrong(row) or compile_failure(row) for row in ordered]
     listed = "; ".join(f"{row[3]} ({row[2]}): {why}" for row, why in zip(ordered, failures))
-    raise OpenCLUnavailable(f"No OpenCL device here can compile kernels: {listed}. {_hint_for(failures)}")
+    raise OpenCLUnavailable(f"No usable OpenCL device here (each cannot compile kernels or computes them "
+                            f"wrong): {listed}. {_hint_for(failures)}")
 
 
 def _hint_for(failures) -> str:
-    if any("unknown target cpu" in why.lower() for why in failures):
-        return NEWER_POCL_HINT
     if any(why.startswith("failed the add-on's self-check") for why in failures):
         return CHECK_FAILED_HINT
+    if any("unknown target cpu" in why.lower() for why in failures):
+        return NEWER_POCL_HINT
     if any(why in (reason for _, reason in KNOWN_WRONG) for why in failures):
         return KNOWN_WRONG_HINT
     return INSTALL_HINT
@@ -250,8 +251,9 @@ def get_device(preference: str | None = None) -> Device:
         if pref.strip():
             chosen = _pick(devices, pref)
             if chosen is None:
-                names = ", ".join(f"{d[0]}:{d[1]} {d[3]}" for d in devices)
-                raise OpenCLUnavailable(f"No OpenCL device matches '{pref}'. Available: {names}")
+                names = ", ".join(f"{d[0]}:{d[1]} {d[3]}" + (f" ({known_wrong(d)})" if known_wrong(d) else "")
+                                  for d in devices)
+                raise OpenCLUnavailable(f"No usable OpenCL device matches '{pref}'. Available: {names}")
             why = compile_failure(chosen)
             if why:
                 raise OpenCLUnavailable(f"The OpenCL device {chosen[3]} ({chosen[2]}) cannot "
@@ -259,7 +261,7 @@ def get_device(preference: str | None = None) -> Device:
             wrong = known_wrong(chosen)
             if wrong:
                 print(f"SPH Stochastic: warning: the chosen OpenCL device {chosen[3]} ({chosen[2]}): "
-                      f"{wrong}; its images may be wrong. {KNOWN_WRONG_HINT}", file=sys.stderr)
+                      f"{wrong}; its images may be wrong. {_hint_for([wrong])}", file=sys.stderr)
             break
     if chosen is None:
         chosen = _first_that_compiles(devices)
@@ -463,13 +465,14 @@ def has_program(device: Device, name: str, defines: dict | None = None) -> bool:
 
 
 def forget_programs():
-    """Drop the built programs and warm launches (the next render builds them again, as a
-    new process would; tests use it)."""
+    """Drop the built programs, warm launches, self-checks and their failures (the next render
+    builds and checks them again, as a new process would; tests use it)."""
     from . import self_check
     with _lock:
         _programs.clear()
         _warm.clear()
         _defines_key.cache_clear()
+        _failed_checks.clear()
     self_check.forget()
 
 

@@ -47,6 +47,10 @@ SMALL_CELL = 64
 OUTLIER_QUANTILE = 1e-3
 
 
+# grid.cl's defines for the Epanechnikov kernel's per-particle parameters (_particle_kernels)
+KERNEL_GRID_DEFINES = {"KERNEL_CUBIC": 0}
+
+
 def _launch(kernel, q, n: int, /, **values):
     """``kernel`` over n work-items in fixed work-groups (bindings.work_items), by name."""
     return launch(kernel, q, *work_items(kernel, q, n), **values)
@@ -492,7 +496,7 @@ def _build(device, prog, particles, support, kernel, cancel, buffer, made, t0, o
     made.append(cell_flags)
     row_masks = _row_masks(prog, q, buffer_pool(device), dims, n_cells, cell_count)
     made.append(row_masks)
-    particle_kernel = _particle_kernels(_kernel_program(device, kernel), q, ctx, particles, support, sorted_index)
+    particle_kernel = _particle_kernels(device, kernel, q, ctx, particles, support, sorted_index)
     q.finish()
     t_done = time.perf_counter()
     for buf in inputs:
@@ -509,22 +513,17 @@ def _build(device, prog, particles, support, kernel, cancel, buffer, made, t0, o
                          cache_values=buffer(16), cache_cells=buffer(1), row_masks=row_masks)
 
 
-def _kernel_program(device: Device, kernel: str):
-    """grid.cl built for ``kernel``: grid_particle_kernels takes common.cl's SPH_Q_PER_R and
-    sph_sigma of the kernel. Every other kernel of the build is the same for all kernels, and
-    the cubic spline is common.cl's default (KERNEL_CUBIC), so only another kernel has a
-    program of its own."""
-    return build_program(device, "grid", None if kernel == "CUBIC_SPLINE" else {"KERNEL_CUBIC": 0})
-
-
-def _particle_kernels(prog, q, ctx, particles: ParticleSet, support: float, sorted_index):
+def _particle_kernels(device: Device, kernel: str, q, ctx, particles: ParticleSet, support: float, sorted_index):
     """Each particle's kernel parameters in grid order when the particles' support radii differ
     (the kernel's support scales with the support radius, as ``support`` does with the
-    largest); one dummy float2 otherwise."""
+    largest); one dummy float2 otherwise. grid_particle_kernels takes common.cl's SPH_Q_PER_R
+    and sph_sigma of ``kernel``: the cubic spline is common.cl's default (the program of the
+    rest of the build), another kernel has a grid program of its own (KERNEL_GRID_DEFINES)."""
     import pyopencl as cl
     mf = cl.mem_flags
     if particles.supports is None:         # read-write: release() gives it to the BufferPool,
         return cl.Buffer(ctx, mf.READ_WRITE, 8)     # whose next taker writes it
+    prog = build_program(device, "grid", None if kernel == "CUBIC_SPLINE" else KERNEL_GRID_DEFINES)
     own = np.ascontiguousarray(particles.supports * (support / particles.support_radius), np.float32)
     src = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=own)
     out = cl.Buffer(ctx, mf.READ_WRITE, 8 * particles.count)

@@ -13,7 +13,8 @@ from .bindings import launch, relaunch, set_argument, set_arguments, work_items
 from .cache import build_interior_cache
 from .device import (MAX_PHASES, Device, build_program, get_device, has_program, is_warm, names_a_device,
                      upload_points, warm_up)
-from .grid import Cancelled, GridParticles, build_grid, build_importance, grid_layout, poll  # noqa: F401 (Cancelled: API)
+from .grid import (KERNEL_GRID_DEFINES, Cancelled, GridParticles, build_grid, build_importance,  # noqa: F401 (Cancelled: API)
+                   grid_layout, poll)
 from .mesh import DeviceMesh, SceneMeshes, build_bvh, build_device_mesh, empty_mesh_set
 from .motion import Motion
 from .passes import AUX_STRIDE, cl_defines as pass_defines, finish_passes
@@ -141,7 +142,10 @@ class Renderer:
             parts = []
             for s in range(0, len(points), batch):
                 poll(cancel)
-                parts.append(self.evaluate(grid, particles.positions[points[s:s + batch]], gradients=False)[0])
+                # fixed work-groups: one compiled variant whatever the probe count (PoCL compiles
+                # one per work-group size it picks), the one kernels/self_check.py launches
+                parts.append(self.evaluate(grid, particles.positions[points[s:s + batch]], gradients=False,
+                                           fixed_groups=True)[0])
             rho = np.concatenate(parts)
             start = 0
             for k, idx in enumerate(picks):
@@ -265,8 +269,9 @@ class Renderer:
         the render program its rest-density probes evaluate with): a first run's preprocessing
         then includes the driver's compile."""
         defines = self.program_defines(kernel, particles.supports is not None)
+        grids = [None] + ([KERNEL_GRID_DEFINES] if particles.supports is not None and kernel != "CUBIC_SPLINE" else [])
         return not all(has_program(self.device, name, d) for name, d in
-                       (("grid", None), ("importance", None), ("render", defines)))
+                       (*(("grid", g) for g in grids), ("importance", None), ("render", defines)))
 
     def needs_compile(self, grid: GridParticles, settings: RenderSettings, passes: bool = False,
                       meshes: bool = False) -> bool:
@@ -681,9 +686,14 @@ class ProgressiveRender:
             self.meshes = self.base_meshes.over(build_device_mesh(self.r.device, m.meshes.at(m.fraction(t))))
         if grid is None:
             return
-        self.cache_args = grid.cache_arguments()
-        if self.settings.interior_cache:
-            self.cache_args = build_interior_cache(grid, self.r.cache_defines(grid), int(self.settings.cache_cells))
+        try:
+            cache_args = grid.cache_arguments()
+            if self.settings.interior_cache:
+                cache_args = build_interior_cache(grid, self.r.cache_defines(grid), int(self.settings.cache_cells))
+        except BaseException:              # this pass's grid (pass_pose's own) is not the render's yet
+            grid.release()
+            raise
+        self.cache_args = cache_args
         if self.grid is not self.base_grid:
             self.grid.release()
         self.grid = grid

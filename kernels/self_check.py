@@ -18,7 +18,8 @@ device, SPH_OPENCL_DEVICE) is used anyway, with a warning, so a driver can still
 
 What it covers: the program's own compilation (a miscompile moves with the program's code) of
 the SPH sums at points, with the grid's neighbour walk, both phase paths and the per-particle
-supports of the variant, and of the cache's vertex sums. Not the rest of a frame's render_pass (the march, the shading); the
+supports of the variant, the attribute sums, and the cache's vertex sums (not which cells it
+covers: a cell left out is read as usual). Not the rest of a frame's render_pass (the march, the shading); the
 suite does that on a driver (docs/testing.md, "Checking an OpenCL driver").
 """
 from __future__ import annotations
@@ -41,8 +42,9 @@ DENSITY_TOLERANCE = 1e-3
 CACHE_VERTICES = 256                    # cached vertices compared, at most (spread over the block)
 GRADIENT_TOLERANCE = 1e-2
 
-_lock = threading.Lock()
+_lock = threading.Lock()      # guards the tables; each program's check holds its own lock
 _checked: dict = {}          # id(program) -> (program, failure or ""), so an id is not reused
+_checking: dict = {}         # id(program) -> the lock its check holds (another program's waits for none)
 _warned: set = set()
 
 
@@ -53,7 +55,8 @@ class CheckFailed(devices.OpenCLUnavailable):
 
 def check_cloud(kernel: str, per_particle_support: bool):
     """The check's particles: a lattice block of phase 0 beside a cloud of phase 1 that reaches
-    into it (cells of one phase and of two), supports 0.25-0.35 when per particle."""
+    into it (cells of one phase and of two), masses, densities and an attribute that differ
+    per particle, supports 0.25-0.35 when per particle."""
     from .scene import make_particle_set
     rng = np.random.default_rng(CHECK_SEED)
     axis = np.linspace(-0.6, 0.1, 6)
@@ -62,7 +65,10 @@ def check_cloud(kernel: str, per_particle_support: bool):
     positions = np.concatenate([block, cloud])
     phases = np.r_[np.zeros(len(block), np.int32), np.ones(len(cloud), np.int32)]
     supports = rng.uniform(0.25, 0.35, len(positions)) if per_particle_support else None
-    return make_particle_set(positions, 0.3, phases, supports=supports)
+    # masses, densities and an attribute that differ per particle: the sums' weights are read
+    return make_particle_set(positions, 0.3, phases, mass=rng.uniform(0.8, 1.2, len(positions)),
+                             density=rng.uniform(900, 1100, len(positions)),
+                             attribute=rng.uniform(-1, 2, len(positions)), supports=supports)
 
 
 def sums_failure(renderer, program, kernel: str, per_particle_support: bool) -> str:
@@ -74,15 +80,16 @@ def sums_failure(renderer, program, kernel: str, per_particle_support: bool) -> 
     particles = check_cloud(kernel, per_particle_support)
     grid = build_grid(renderer.device, particles, kernel_support(kernel, particles.support_radius), kernel)
     try:
-        points, rho_right, grad_right = _known_answers(kernel, per_particle_support, grid)
-        rho, _, grad = renderer.evaluate(grid, points, program=program, fixed_groups=True)
+        points, rho_right, attr_right, grad_right = _known_answers(kernel, per_particle_support, grid)
+        rho, attr, grad = renderer.evaluate(grid, points, program=program, fixed_groups=True)
     finally:
         grid.release()
-    wrong = np.abs(rho - rho_right) > DENSITY_TOLERANCE * (np.abs(rho_right) + rho_right.max())
-    if wrong.any():
-        point, slot = np.argwhere(wrong)[0]
-        return (f"{int(wrong.any(axis=1).sum())} of {CHECK_POINTS} SPH densities wrong (point {point}, "
-                f"phase {slot}: {rho[point, slot]:.4g} where {rho_right[point, slot]:.4g} is right)")
+    for what, got, right in (("SPH densities", rho, rho_right), ("attribute sums", attr, attr_right)):
+        wrong = np.abs(got - right) > DENSITY_TOLERANCE * (np.abs(right) + np.abs(right).max())
+        if wrong.any():
+            point, slot = np.argwhere(wrong)[0]
+            return (f"{int(wrong.any(axis=1).sum())} of {CHECK_POINTS} {what} wrong (point {point}, "
+                    f"phase {slot}: {got[point, slot]:.4g} where {right[point, slot]:.4g} is right)")
     slots = grad_right.shape[1]
     wrong = np.abs(grad[:, :slots] - grad_right) > GRADIENT_TOLERANCE * np.abs(grad_right).max(axis=(0, 2))[:, None]
     if wrong.any():
@@ -95,32 +102,35 @@ def sums_failure(renderer, program, kernel: str, per_particle_support: bool) -> 
 
 @functools.lru_cache(maxsize=8)
 def _known_answers_of(kernel: str, per_particle_support: bool, box: tuple, support: float):
-    from .reference import density_gradients, densities
+    from .reference import density_gradients, sums
     particles = check_cloud(kernel, per_particle_support)
     lo, hi = np.array(box[:3]), np.array(box[3:])
     points = np.random.default_rng(CHECK_SEED + 1).uniform(lo, hi, (CHECK_POINTS, 3))
     grads = [density_gradients(particles, support, kernel, points, k) for k in range(len(particles.phase_values))]
-    return points, densities(particles, support, kernel, points), np.stack(grads, axis=1)
+    rho, attr, _ = sums(particles, support, kernel, points)
+    return points, rho, attr, np.stack(grads, axis=1)
 
 
 def _known_answers(kernel: str, per_particle_support: bool, grid):
-    """(points over the grid's box, their densities (n, MAX_PHASES) and gradients (n, phases, 3))
-    by brute force: once per kernel and support layout (every program of one shares them)."""
+    """(points over the grid's box, their densities and attribute sums (n, MAX_PHASES) each and
+    density gradients (n, phases, 3)) by brute force: once per kernel and support layout (every
+    program of one shares them)."""
     box = tuple(float(v) for v in (*grid.box_lo[:3], *grid.box_hi[:3]))
     return _known_answers_of(kernel, per_particle_support, box, float(grid.support))
 
 
 def bulk_block(kernel: str, per_particle_support: bool):
     """The cache check's particles: a jittered 12^3 lattice, support 2.5 spacings, two phases
-    side by side (each with a bulk the interior cache covers), supports 0.12-0.13 when per
-    particle."""
+    side by side (each with a bulk the interior cache covers), masses and an attribute that
+    differ per particle, supports 0.12-0.13 when per particle."""
     from .scene import make_particle_set
     rng = np.random.default_rng(CHECK_SEED + 2)
     spacing = 0.05
     g = np.stack(np.meshgrid(*[np.arange(12)] * 3, indexing="ij"), -1).reshape(-1, 3) * spacing
     g = g + rng.normal(0, 0.05 * spacing, g.shape)
     supports = rng.uniform(0.12, 0.13, len(g)) if per_particle_support else None
-    return make_particle_set(g, 2.5 * spacing, (g[:, 0] > 0.29).astype(int), supports=supports)
+    return make_particle_set(g, 2.5 * spacing, (g[:, 0] > 0.29).astype(int), mass=rng.uniform(0.9, 1.1, len(g)),
+                             attribute=rng.uniform(0, 3, len(g)), supports=supports)
 
 
 def cache_failure(renderer, defines: dict, kernel: str, per_particle_support: bool) -> str:
@@ -147,7 +157,7 @@ def cache_failure(renderer, defines: dict, kernel: str, per_particle_support: bo
     slot = values[used, 3].astype(int)
     rows = np.arange(len(used))
     right = np.stack([s[rows, slot] for s in sums(particles, grid.support, kernel, points)], 1)
-    wrong = (np.abs(values[used, :3] - right) > DENSITY_TOLERANCE * (np.abs(right) + right.max(axis=0))).any(axis=1)
+    wrong = (np.abs(values[used, :3] - right) > DENSITY_TOLERANCE * (np.abs(right) + np.abs(right).max(axis=0))).any(axis=1)
     if wrong.any():
         first = int(np.flatnonzero(wrong)[0])
         return (f"{int(wrong.sum())} of {len(used)} interior cache values wrong (vertex {used[first]}, phase "
@@ -163,11 +173,15 @@ def ensure_checked(renderer, program, kernel: str, per_particle_support: bool, d
     entry = _checked.get(key)
     if entry is None or entry[0] is not program:
         with _lock:
+            own = _checking.setdefault(key, threading.Lock())
+        with own:                            # one check of this program; a second caller waits for it
             entry = _checked.get(key)
             if entry is None or entry[0] is not program:
                 failure = (sums_failure(renderer, program, kernel, per_particle_support) if defines is None
                            else cache_failure(renderer, defines, kernel, per_particle_support))
-                entry = _checked[key] = (program, failure)
+                with _lock:
+                    entry = _checked[key] = (program, failure)
+                    _checking.pop(key, None)
     failure = entry[1]
     if not failure:
         return
@@ -188,5 +202,6 @@ def forget():
     """Forget every check (device.forget_programs: the programs are built again)."""
     with _lock:
         _checked.clear()
+        _checking.clear()
         _warned.clear()
 

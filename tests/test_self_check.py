@@ -27,12 +27,14 @@ def test_the_known_answers_are_right_and_every_item_of_a_work_group_is_compared(
     particles = self_check.check_cloud("CUBIC_SPLINE", False)
     grid = renderer.prepare(particles)
     try:
-        points, rho, grad = self_check._known_answers("CUBIC_SPLINE", False, grid)
+        points, rho, attr, grad = self_check._known_answers("CUBIC_SPLINE", False, grid)
         assert len(points) == self_check.CHECK_POINTS == 16 * 64
         assert (rho[:, 0] > 0).mean() > 0.2 and (rho[:, 1] > 0).mean() > 0.2 and (rho[:, :2] == 0).all(axis=1).any()
         assert ((rho[:, 0] > 0) & (rho[:, 1] > 0)).any()         # where the phases meet
-        ours, _, ours_grad = renderer.evaluate(grid, points)
+        assert (attr < 0).any() and (attr > 0).any()             # the attribute's weights are read
+        ours, ours_attr, ours_grad = renderer.evaluate(grid, points)
         assert np.allclose(ours, rho, rtol=1e-4, atol=1e-4 * rho.max())
+        assert np.allclose(ours_attr, attr, rtol=1e-4, atol=1e-4 * np.abs(attr).max())
         assert np.abs(grad).max() > 0 and np.allclose(ours_grad[:, :2], grad, atol=1e-3 * np.abs(grad).max())
     finally:
         grid.release()
@@ -40,8 +42,11 @@ def test_the_known_answers_are_right_and_every_item_of_a_work_group_is_compared(
 
 @pytest.fixture
 def no_failures(monkeypatch):
-    """Failures recorded in the test are forgotten after it (the suite's device stays usable)."""
+    """Failures recorded and checks made in the test are forgotten after it (the suite's device
+    stays usable, and the test can run again in the same process)."""
     monkeypatch.setattr(device, "_failed_checks", {})
+    monkeypatch.setattr(self_check, "_checked", dict(self_check._checked))
+    monkeypatch.setattr(self_check, "_warned", set())
 
 
 def test_a_program_with_other_sums_is_refused_then_passed_over(renderer, no_failures, capsys):
