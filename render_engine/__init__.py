@@ -38,8 +38,9 @@ class SPHRenderEngine(bpy.types.RenderEngine):
             self.viewport_session = viewport.ViewportSession(background=True)
         try:
             renderer = get_renderer(device_preference(context))
-        except OpenCLUnavailable as exc:
-            self.viewport_session.error = str(exc)
+        except OpenCLUnavailable as exc:      # no usable device (one failed its self-check)
+            self.viewport_session.release()
+            self.viewport_session.error, self.viewport_session.renderer = str(exc), None
             return
         try:                                  # the preset's interior cache, built with a new grid
             settings = render_settings(depsgraph.scene)
@@ -49,18 +50,30 @@ class SPHRenderEngine(bpy.types.RenderEngine):
         self.viewport_session.update(depsgraph, renderer, depsgraph.scene.sph, cache_cells=cache_cells)
 
     def view_draw(self, context, depsgraph):
-        if self.viewport_session is None:
+        session = self.viewport_session
+        if session is None or session.renderer is not self._renderer(context):
+            # the first draw, or the renderer changed (a device that failed its self-check was
+            # passed over, the device preference changed): the grid is the other device's
             self.view_update(context, depsgraph)
-        if self.viewport_session.error is not None and self.viewport_session.grid is None:
-            self.update_stats("", f"SPH Stochastic: {self.viewport_session.error}")
+            session = self.viewport_session
+        if session.error is not None and session.grid is None:
+            self.update_stats("", f"SPH Stochastic: {session.error}")
             return
         scene = depsgraph.scene
         settings = render_settings(scene)
         settings.samples = scene.sph.viewport_samples
         # the final render's Noise Threshold and Time Limit (Cycles has its own viewport ones)
         settings.use_adaptive_sampling, settings.time_limit = False, 0.0
-        viewport.draw(self, self.viewport_session, context, depsgraph,
-                      get_renderer(device_preference(context)), settings)
+        viewport.draw(self, session, context, depsgraph, session.renderer, settings)
+
+    @staticmethod
+    def _renderer(context):
+        """The renderer the device preference gives now, or None when there is no usable device
+        (view_update says why)."""
+        try:
+            return get_renderer(device_preference(context))
+        except OpenCLUnavailable:
+            return None
 
     def update_render_passes(self, scene=None, renderlayer=None):
         self.register_pass(scene, renderlayer, "Combined", 4, "RGBA", "COLOR")

@@ -148,6 +148,7 @@ class ViewportSession:
         self.background = background
         self.building = None             # _Build of the grid the newest export needs
         self.last_image = None           # the last image drawn: shown while a grid builds
+        self.renderer = None             # the one of the last update: its device holds the grid
 
     def update(self, depsgraph, renderer, scene_settings, cache_cells=None):
         """view_update: restart the render with the scene as it is now. The particles are
@@ -159,6 +160,9 @@ class ViewportSession:
         from .mesh_export import device_meshes
         from .scene_export import export_lights
         self._stop_job()
+        if renderer is not self.renderer:    # another device: nothing of the last one's is kept
+            self.release()
+            self.renderer = renderer
         try:
             exported = self.particles.update(depsgraph)
             self.lights, _ = export_lights(depsgraph, exported)

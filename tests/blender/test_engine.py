@@ -298,7 +298,8 @@ def test_a_device_that_fails_its_self_check_ends_the_frame_and_is_not_used_again
     """kernels/self_check.py: a render program that computes wrong SPH sums (a stand-in for a
     miscompiling driver) ends its F12 on an error naming the device and the fault; the next
     F12's renderer is made again by the automatic choice, which passes the device over (it
-    takes another device, or says there is none)."""
+    takes another device, or says there is none); a renderer that names the device renders
+    with a warning in the frame's report."""
     addon = sys.modules[ADDON]
     final, device, self_check = addon.render_engine.final, addon.kernels.device, addon.kernels.self_check
     bpy.ops.sph.add_demo_dataset(count=2000)
@@ -321,7 +322,15 @@ def test_a_device_that_fails_its_self_check_ends_the_frame_and_is_not_used_again
             assert "self-check" in str(exc)
         else:
             assert again is not kept and again.device.key != kept.device.key
+        # named outright (the preference, SPH_OPENCL_DEVICE): the frame renders, and says it
+        kept.named = True
+        monkeypatch.setattr(final, "_renderers", {"auto": kept})
+        image = render_to_exr(scene, tmp_image)
+        out = capfd.readouterr().out
+        assert "warning: the OpenCL device" in out and "its images may be wrong" in out
+        assert np.abs(image).max() > 0
     finally:
+        kept.named = False
         monkeypatch.undo()
         device.forget_programs()
 

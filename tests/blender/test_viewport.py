@@ -182,6 +182,44 @@ def test_view_draw_puts_the_progressive_image_on_the_screen(scene):
     session.release()
 
 
+def test_view_draw_after_its_device_failed_a_self_check_reports_and_keeps_nothing(scene, monkeypatch):
+    """The Rendered viewport shows a grid of renderer A's device; an F12 (or a worker) then
+    finds that device computes wrong sums (kernels/self_check.py): the next redraw takes the
+    renderer the automatic choice gives now (get_renderer makes it again) and drops A's grid,
+    and where no device is left it says why instead of raising out of view_draw."""
+    addon = sys.modules[ADDON]
+    engine_type, device, final = addon.render_engine.SPHRenderEngine, addon.kernels.device, addon.render_engine.final
+    bpy.ops.sph.add_demo_dataset(count=3000)
+
+    class Engine(_Engine):
+        viewport_session = None
+        view_update, view_draw = engine_type.view_update, engine_type.view_draw
+        _renderer = engine_type.__dict__["_renderer"]             # the staticmethod itself
+
+    engine = Engine()
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    context = _Context(_Region(32, 24), _RegionData(scene.camera, depsgraph, 32, 24))
+    context.preferences = bpy.context.preferences
+    engine.view_update(context, depsgraph)
+    session = engine.viewport_session
+    try:
+        first = session.renderer
+        session.building.future.result(timeout=60)
+        assert session._built() and session.grid is not None and first is final.get_renderer(None)
+        monkeypatch.setattr(final, "_renderers", dict(final._renderers))
+        monkeypatch.setattr(device, "_failed_checks", {first.device.key: "5 of 1024 SPH densities wrong (test)"})
+        engine.view_draw(context, depsgraph)                      # raises nothing
+        assert session.renderer is not first
+        if session.renderer is None:                              # the only usable device here
+            assert session.grid is None and "self-check" in session.error
+            assert engine.calls[-1][0] == "stats" and "self-check" in engine.calls[-1][1]
+        else:                                                     # another device: its own grid
+            assert session.renderer.device.key != first.device.key and session.grid is None
+    finally:
+        monkeypatch.undo()
+        session.release()
+
+
 def _converged(session, renderer, scene, key="view"):
     """The session's image once its render of 2 samples has converged (waiting for a grid
     that builds on the worker), at 32 x 24 through the scene camera."""
