@@ -4,10 +4,10 @@ Why: a driver that miscompiles the kernels gives a wrong image, not an error. In
 runtime (2026.2.1) gets the SPH sums of some work-items of work-groups of 16 or more wrong, in
 the render program only (device.KNOWN_WRONG, benchmarks/RESULTS.md); a driver nobody has tried
 may have a fault of its own. So once per process, right after it is built, each render.cl
-program evaluates the SPH densities and density gradients of a small two-phase cloud at
-CHECK_POINTS points, in work-groups of ITEM_GROUP (fewer where the driver allows fewer),
-against the NumPy brute force of kernels/reference.py (no grid, float64: nothing shared with
-the device code). The interior cache's program (cache.cl, Fast's and Quality's) is checked
+program evaluates the SPH densities, attribute sums and density gradients of a small
+two-phase cloud at CHECK_POINTS points, in work-groups of ITEM_GROUP (fewer where the driver
+allows fewer), against the NumPy brute force of kernels/reference.py (no grid, float64:
+nothing shared with the device code). The interior cache's program (cache.cl, Fast's and Quality's) is checked
 likewise at its first use (Renderer.cache_defines): the cached sums at the lattice vertices of
 a bulk block against reference.sums at the vertices' points.
 
