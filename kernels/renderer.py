@@ -13,8 +13,8 @@ from .bindings import launch, relaunch, set_argument, set_arguments, work_items
 from .cache import build_interior_cache
 from .device import (MAX_PHASES, Device, build_program, get_device, has_program, is_warm, names_a_device,
                      upload_points, warm_up)
-from .grid import (KERNEL_GRID_DEFINES, Cancelled, GridParticles, build_grid, build_importance,  # noqa: F401 (Cancelled: API)
-                   grid_layout, poll)
+from .grid import (KERNEL_GRID_DEFINES, Cancelled, GridParticles, build_grid,  # noqa: F401 (Cancelled: API)
+                   build_importance, grid_layout, poll)
 from .mesh import DeviceMesh, SceneMeshes, build_bvh, build_device_mesh, empty_mesh_set
 from .motion import Motion
 from .passes import AUX_STRIDE, cl_defines as pass_defines, finish_passes

@@ -7,9 +7,9 @@ may have a fault of its own. So once per process, right after it is built, each 
 program evaluates the SPH densities, attribute sums and density gradients of a small
 two-phase cloud at CHECK_POINTS points, in work-groups of ITEM_GROUP (fewer where the driver
 allows fewer), against the NumPy brute force of kernels/reference.py (no grid, float64:
-nothing shared with the device code). The interior cache's program (cache.cl, Fast's and Quality's) is checked
-likewise at its first use (Renderer.cache_defines): the cached sums at the lattice vertices of
-a bulk block against reference.sums at the vertices' points.
+nothing shared with the device code). The interior cache's program (cache.cl, Fast's and
+Quality's) is checked likewise at its first use (Renderer.cache_defines): the cached sums at
+the lattice vertices of a bulk block against reference.sums at the vertices' points.
 
 A program that fails: the device is recorded as failed (device.record_check_failure), and
 CheckFailed is raised, so the frame ends on an error that says why, and the next render's
@@ -157,7 +157,8 @@ def cache_failure(renderer, defines: dict, kernel: str, per_particle_support: bo
     slot = values[used, 3].astype(int)
     rows = np.arange(len(used))
     right = np.stack([s[rows, slot] for s in sums(particles, grid.support, kernel, points)], 1)
-    wrong = (np.abs(values[used, :3] - right) > DENSITY_TOLERANCE * (np.abs(right) + np.abs(right).max(axis=0))).any(axis=1)
+    allowed = DENSITY_TOLERANCE * (np.abs(right) + np.abs(right).max(axis=0))
+    wrong = (np.abs(values[used, :3] - right) > allowed).any(axis=1)
     if wrong.any():
         first = int(np.flatnonzero(wrong)[0])
         return (f"{int(wrong.sum())} of {len(used)} interior cache values wrong (vertex {used[first]}, phase "
