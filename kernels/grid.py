@@ -47,8 +47,11 @@ SMALL_CELL = 64
 OUTLIER_QUANTILE = 1e-3
 
 
-# grid.cl's defines for the Epanechnikov kernel's per-particle parameters (_particle_kernels)
-KERNEL_GRID_DEFINES = {"KERNEL_CUBIC": 0}
+def particle_kernel_defines(kernel: str) -> dict | None:
+    """grid.cl's defines for grid_particle_kernels (particles of their own supports), which
+    takes common.cl's SPH_Q_PER_R and sph_sigma of ``kernel``: None for the cubic spline,
+    common.cl's default and the program of the rest of the build; another kernel's own."""
+    return None if kernel == "CUBIC_SPLINE" else {"KERNEL_CUBIC": 0}
 
 
 def _launch(kernel, q, n: int, /, **values):
@@ -516,14 +519,13 @@ def _build(device, prog, particles, support, kernel, cancel, buffer, made, t0, o
 def _particle_kernels(device: Device, kernel: str, q, ctx, particles: ParticleSet, support: float, sorted_index):
     """Each particle's kernel parameters in grid order when the particles' support radii differ
     (the kernel's support scales with the support radius, as ``support`` does with the
-    largest); one dummy float2 otherwise. grid_particle_kernels takes common.cl's SPH_Q_PER_R
-    and sph_sigma of ``kernel``: the cubic spline is common.cl's default (the program of the
-    rest of the build), another kernel has a grid program of its own (KERNEL_GRID_DEFINES)."""
+    largest), by grid.cl built for ``kernel`` (particle_kernel_defines); one dummy float2
+    otherwise."""
     import pyopencl as cl
     mf = cl.mem_flags
     if particles.supports is None:         # read-write: release() gives it to the BufferPool,
         return cl.Buffer(ctx, mf.READ_WRITE, 8)     # whose next taker writes it
-    prog = build_program(device, "grid", None if kernel == "CUBIC_SPLINE" else KERNEL_GRID_DEFINES)
+    prog = build_program(device, "grid", particle_kernel_defines(kernel))
     own = np.ascontiguousarray(particles.supports * (support / particles.support_radius), np.float32)
     src = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=own)
     out = cl.Buffer(ctx, mf.READ_WRITE, 8 * particles.count)

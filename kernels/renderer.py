@@ -13,8 +13,8 @@ from .bindings import launch, relaunch, set_argument, set_arguments, work_items
 from .cache import build_interior_cache
 from .device import (MAX_PHASES, Device, build_program, get_device, has_program, is_warm, names_a_device,
                      upload_points, warm_up)
-from .grid import (KERNEL_GRID_DEFINES, Cancelled, GridParticles, build_grid,  # noqa: F401 (Cancelled: API)
-                   build_importance, grid_layout, poll)
+from .grid import (Cancelled, GridParticles, build_grid, build_importance, grid_layout,  # noqa: F401 (Cancelled: API)
+                   particle_kernel_defines, poll)
 from .mesh import DeviceMesh, SceneMeshes, build_bvh, build_device_mesh, empty_mesh_set
 from .motion import Motion
 from .passes import AUX_STRIDE, cl_defines as pass_defines, finish_passes
@@ -269,7 +269,7 @@ class Renderer:
         the render program its rest-density probes evaluate with): a first run's preprocessing
         then includes the driver's compile."""
         defines = self.program_defines(kernel, particles.supports is not None)
-        grids = [None] + ([KERNEL_GRID_DEFINES] if particles.supports is not None and kernel != "CUBIC_SPLINE" else [])
+        grids = [None] + ([particle_kernel_defines(kernel)] if particles.supports is not None else [])
         return not all(has_program(self.device, name, d) for name, d in
                        (*(("grid", g) for g in grids), ("importance", None), ("render", defines)))
 
