@@ -19,8 +19,8 @@ device, SPH_OPENCL_DEVICE) is used anyway, with a warning, so a driver can still
 What it covers: the program's own compilation (a miscompile moves with the program's code) of
 the SPH sums at points, with the grid's neighbour walk, both phase paths and the per-particle
 supports of the variant, the attribute sums, and the cache's vertex sums (not which cells it
-covers: a cell left out is read as usual). Not the rest of a frame's render_pass (the march, the shading); the
-suite does that on a driver (docs/testing.md, "Checking an OpenCL driver").
+covers: a cell left out is read as usual). Not the rest of a frame's render_pass (the march,
+the shading); the suite does that on a driver (docs/testing.md, "Checking an OpenCL driver").
 """
 from __future__ import annotations
 
@@ -71,21 +71,32 @@ def check_cloud(kernel: str, per_particle_support: bool):
                              attribute=rng.uniform(-1, 2, len(positions)), supports=supports)
 
 
+def _grid(renderer, particles, kernel: str):
+    """The check particles' grid, built as Renderer.prepare builds one but without its rest
+    densities (they would evaluate with a render program, the one being checked)."""
+    from .grid import build_grid
+    from .sph import kernel_support
+    return build_grid(renderer.device, particles, kernel_support(kernel, particles.support_radius), kernel)
+
+
+def _wrong(got, right, axis=None):
+    """Where ``got`` is off ``right`` by more than DENSITY_TOLERANCE of the value and of the
+    largest (over ``axis``)."""
+    return np.abs(got - right) > DENSITY_TOLERANCE * (np.abs(right) + np.abs(right).max(axis=axis))
+
+
 def sums_failure(renderer, program, kernel: str, per_particle_support: bool) -> str:
     """What ``program`` (render.cl built for ``kernel`` and the support layout) computes wrong
     at the check's points, "" when nothing."""
-    from .grid import build_grid
-    from .sph import kernel_support
-
     particles = check_cloud(kernel, per_particle_support)
-    grid = build_grid(renderer.device, particles, kernel_support(kernel, particles.support_radius), kernel)
+    grid = _grid(renderer, particles, kernel)
     try:
         points, rho_right, attr_right, grad_right = _known_answers(kernel, per_particle_support, grid)
         rho, attr, grad = renderer.evaluate(grid, points, program=program, fixed_groups=True)
     finally:
         grid.release()
     for what, got, right in (("SPH densities", rho, rho_right), ("attribute sums", attr, attr_right)):
-        wrong = np.abs(got - right) > DENSITY_TOLERANCE * (np.abs(right) + np.abs(right).max())
+        wrong = _wrong(got, right)
         if wrong.any():
             point, slot = np.argwhere(wrong)[0]
             return (f"{int(wrong.any(axis=1).sum())} of {CHECK_POINTS} {what} wrong (point {point}, "
@@ -138,12 +149,10 @@ def cache_failure(renderer, defines: dict, kernel: str, per_particle_support: bo
     block (every 2 grid cells), against reference.sums at the vertices' points; "" when
     nothing. A vertex left out of the cache is not wrong (its samples read particles)."""
     from .cache import build_interior_cache, read_cache, vertex_points
-    from .grid import build_grid
     from .reference import sums
-    from .sph import kernel_support
 
     particles = bulk_block(kernel, per_particle_support)
-    grid = build_grid(renderer.device, particles, kernel_support(kernel, particles.support_radius), kernel)
+    grid = _grid(renderer, particles, kernel)
     try:
         build_interior_cache(grid, defines, 2)
         values, _ = read_cache(grid)
@@ -157,8 +166,7 @@ def cache_failure(renderer, defines: dict, kernel: str, per_particle_support: bo
     slot = values[used, 3].astype(int)
     rows = np.arange(len(used))
     right = np.stack([s[rows, slot] for s in sums(particles, grid.support, kernel, points)], 1)
-    allowed = DENSITY_TOLERANCE * (np.abs(right) + np.abs(right).max(axis=0))
-    wrong = (np.abs(values[used, :3] - right) > allowed).any(axis=1)
+    wrong = _wrong(values[used, :3], right, axis=0).any(axis=1)
     if wrong.any():
         first = int(np.flatnonzero(wrong)[0])
         return (f"{int(wrong.sum())} of {len(used)} interior cache values wrong (vertex {used[first]}, phase "
