@@ -209,7 +209,7 @@ class Device:
     queue: object
     name: str
     platform: str
-    key: tuple = ()             # (platform index, device index) of list_devices()
+    key: tuple                  # (platform index, device index) of list_devices(): its self-check record
 
     @property
     def label(self) -> str:

@@ -288,9 +288,10 @@ class FinalRender:
                                  debug_values=any(p.source in ("importance", "probability") for p in self.extra),
                                  motion=motion)
         session_state.last_matte_labels[:] = exported.slot_labels
-        if renderer.named and check_failure(renderer.device):     # used as asked, but said in the UI too
+        failed = check_failure(renderer.device)
+        if failed and renderer.named:                  # used as asked, but said in the UI too
             self.warn(f"the OpenCL device {renderer.device.label} failed the add-on's self-check "
-                      f"({check_failure(renderer.device)}): its images may be wrong")
+                      f"({failed}): its images may be wrong")
         extra_pixels = self._pass_pixels(result, renderer, grid, particles, camera, motion)
         self._write(result.rgba, extra_pixels)
         total = time.perf_counter() - t0

@@ -38,7 +38,8 @@ def device_choices() -> list:
             why = compile_failure(row)      # once per process: listed is not usable
             wrong = "" if why else known_wrong(row)     # usable when chosen, but its images are wrong
             label = f"{name} (cannot compile)" if why else f"{name} (wrong results)" if wrong else name
-            items.append((f"{p}:{d}", label, f"{name} on {platform}" + (f": {why or wrong}" if why or wrong else "")))
+            reason = why or wrong
+            items.append((f"{p}:{d}", label, f"{name} on {platform}" + (f": {reason}" if reason else "")))
     except Exception:  # no OpenCL at all: only 'Automatic', the render reports what to install
         pass
     return items
