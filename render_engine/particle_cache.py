@@ -101,6 +101,7 @@ class GridCache:
         self.reused = False             # whether the last grid_for gave a grid back without building
         self._asked = (None, False)     # (weak ParticleSet, whether it gives the kept grid), see holds
         self.building = None            # (key, ParticleSet, Event set when done) of a build in progress
+        self._build_asked = (None, None, False)    # (building, weak ParticleSet, same input), see _pending
         with _lock:                     # another thread may be walking the registry (_holder, release)
             _caches.add(self)
 
@@ -111,7 +112,8 @@ class GridCache:
     def holds(self, renderer, particles, kernel: str, bins: int, iterations: int) -> bool:
         """Whether grid_for would give the kept grid back (nothing to build). The answer for
         the newest ``particles`` is kept while the grid is (a frame asks, then grid_for asks
-        again: identical particles were compared in full twice)."""
+        again: identical particles were compared in full twice); current and grid_for compare
+        before they take the lock (_compare_unlocked), so this finds the answer kept."""
         with _lock:
             if self.grid is None or self.key_for(renderer, kernel, bins, iterations) != self.key:
                 return False
@@ -132,6 +134,7 @@ class GridCache:
 
     def current(self, renderer, particles, kernel: str, bins: int, iterations: int):
         """The grid grid_for would give without building (this cache's or another's), or None."""
+        _compare_unlocked(particles)
         with _lock:
             if self.holds(renderer, particles, kernel, bins, iterations):
                 return self.grid
@@ -141,13 +144,22 @@ class GridCache:
     def _pending(self, key: tuple, particles):
         """The Event of another cache's build in progress of the grid these particles give."""
         return next((c.building[2] for c in list(_caches) if c is not self and c.building is not None
-                     and c.building[0] == key and same_grid_input(c.building[1], particles)), None)
+                     and c.building[0] == key and c._builds(particles)), None)
+
+    def _builds(self, particles) -> bool:
+        """Whether this cache's build in progress is of the grid ``particles`` give (the answer
+        _compare_unlocked keeps, else compared here)."""
+        building, asked, answer = self._build_asked
+        if building is self.building and asked is not None and asked() is particles:
+            return answer
+        return same_grid_input(self.building[1], particles)
 
     def grid_for(self, renderer, particles, kernel: str, bins: int, iterations: int, cancel=None):
         from ..kernels.grid import poll
         key = self.key_for(renderer, kernel, bins, iterations)
         waited = False
         while True:
+            _compare_unlocked(particles)
             with _lock:
                 if self.holds(renderer, particles, kernel, bins, iterations):
                     counters["grid_reuses"] += 1
@@ -199,6 +211,30 @@ class GridCache:
             self._asked = (None, False)
             if grid is not None and not any(c.grid is grid for c in list(_caches)):
                 grid.release()
+
+
+def _compare_unlocked(particles):
+    """Compare ``particles`` with what each live cache holds or builds, outside the registry's
+    lock, keeping the answers where holds and _pending find them. Identical particles are
+    compared in full (10^7 particles: over 10 ms), and under the lock the other thread (an
+    F12's beside the Rendered viewport's redraws) waited that long for it. An answer is kept
+    only if the cache still holds (or builds) the particles it was compared with."""
+    with _lock:
+        held = [(c, c.particles) for c in list(_caches) if c.grid is not None and c.particles is not None
+                and not (c._asked[0] is not None and c._asked[0]() is particles)]
+        built = [(c, c.building) for c in list(_caches) if c.building is not None
+                 and not (c._build_asked[0] is c.building and c._build_asked[1] is not None
+                          and c._build_asked[1]() is particles)]
+    for cache, theirs in held:
+        answer = same_grid_input(theirs, particles)
+        with _lock:
+            if cache.particles is theirs and cache.grid is not None:
+                cache._asked = (weakref.ref(particles), answer)     # keeps no frame's particles alive
+    for cache, building in built:
+        answer = same_grid_input(building[1], particles)
+        with _lock:
+            if cache.building is building:
+                cache._build_asked = (building, weakref.ref(particles), answer)
 
 
 # Every live GridCache (F12's final_grids, each Rendered viewport's): a cache about to build

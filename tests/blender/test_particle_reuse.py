@@ -531,3 +531,39 @@ def test_a_cache_whose_awaited_build_stops_builds_the_grid_itself(scene):
         renderer.open.set()
         viewport.release()
         f12.release()
+
+
+def test_a_full_compare_of_the_particles_holds_no_lock(scene, monkeypatch):
+    """A frame of particles identical to a kept grid's compares them in full (10^7 particles:
+    over 10 ms); the registry's lock is free meanwhile, so the other thread (the Rendered
+    viewport's redraw beside an F12) does not wait for it. The answer is still the kept grid,
+    and the compare is made once, not again under the lock."""
+    import threading
+    module = cache_module()
+    renderer = _HeldRenderer()
+    renderer.open.set()
+    kept, f12 = module.GridCache(), module.GridCache()
+    try:
+        grid = kept.grid_for(renderer, _particles(), "CUBIC_SPLINE", 32, 1)
+        inside, go, compares = threading.Event(), threading.Event(), []
+        compare = module.same_grid_input
+
+        def held_compare(a, b):
+            compares.append(module._lock._is_owned())
+            inside.set()
+            assert go.wait(10)
+            return compare(a, b)
+        monkeypatch.setattr(module, "same_grid_input", held_compare)
+        asking, got = _in_thread(lambda: f12.grid_for(renderer, _particles(), "CUBIC_SPLINE", 32, 1))
+        assert inside.wait(10)
+        taken = module._lock.acquire(timeout=10)       # free while the compare runs
+        if taken:
+            module._lock.release()
+        go.set()
+        asking.join(10)
+        assert taken and got.get("value") is grid and renderer.builds == 1
+        assert compares == [False]
+    finally:
+        go.set()
+        kept.release()
+        f12.release()
