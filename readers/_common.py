@@ -91,6 +91,8 @@ def parse_floats(text, count: int | None = None, dtype=np.float64) -> np.ndarray
     """
     if isinstance(text, (bytearray, memoryview)):
         text = bytes(text)
+    if not text.strip():                # np.fromstring reads blank text as [-1.0]
+        return np.zeros(0, dtype)
     with _warnings.catch_warnings():
         _warnings.simplefilter("ignore")
         try:

@@ -319,6 +319,9 @@ def _phantom(path, f, warnings):
     grp = f["particles"]
     cols = _columns_from_group(path, grp, warnings)
     positions, attributes = _assemble(path, cols, warnings, "particles")
+    active = phantom.active_mask(path, attributes.get("h"), warnings)
+    if active is not None:
+        positions, attributes = positions[active], {k: v[active] for k, v in attributes.items()}
     meta = {"format": "phantom-hdf5"}
     header = _phantom_header(path, f, warnings)
     if "time" in header:

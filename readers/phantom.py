@@ -329,14 +329,21 @@ def _read_file(path):
     return file_id, header, _joined(path, particles, mpi_blocks), sinks
 
 
-def _active(path, arrays: dict, warnings: list) -> dict:
-    """The arrays without the particles Phantom marks inactive (h <= 0: accreted, killed)."""
-    h = arrays.get("h")
-    if h is None or (h > 0).all():
-        return arrays
+def active_mask(path, h, warnings: list):
+    """Which particles Phantom keeps active (h > 0; accreted and killed ones have h <= 0), with
+    a warning naming how many are left out; None when all are (or there is no h). A native
+    dump's and an HDF5 dump's (readers/hdf5.py) particles are left out alike."""
+    if h is None or np.ndim(h) != 1 or (h > 0).all():
+        return None
     active = h > 0
     warnings.append(f"{path}: {int((~active).sum()):,} particles with h <= 0 (accreted or killed) left out")
-    return {k: v[active] for k, v in arrays.items()}
+    return active
+
+
+def _active(path, arrays: dict, warnings: list) -> dict:
+    """The arrays without the particles Phantom marks inactive."""
+    active = active_mask(path, arrays.get("h"), warnings)
+    return arrays if active is None else {k: v[active] for k, v in arrays.items()}
 
 
 def _metadata(path, file_id: str, header: dict, sinks: dict, warnings: list) -> dict:

@@ -60,6 +60,10 @@ _CELL_KEYS = {"VERTICES", "LINES", "POLYGONS", "TRIANGLE_STRIPS", "CELLS"}
 _POLYDATA_TYPES = {"VERTICES": 2, "LINES": 4, "POLYGONS": 7, "TRIANGLE_STRIPS": 6}
 
 
+# what _parse's read_array gives for a string array it stepped over (not numbers, not kept)
+STEPPED_OVER = object()
+
+
 class Unsupported(Exception):
     """A valid legacy file of a kind this parser leaves to meshio."""
 
@@ -181,6 +185,26 @@ class _Reader:
             return vals
         return vals.astype(np.int64)
 
+    def skip_strings(self, count: int, what: str):
+        """Step over ``count`` values of a string array as VTK writes them: in ASCII one per
+        line (an empty string an empty line); in BINARY each after a big-endian length whose
+        first byte's top two bits say its size (3: the low 6 bits of 1 byte, 2: 14 of 2, 1: 30
+        of 4, 0: 8 bytes), vtkDataWriter's encoding."""
+        for _ in range(count):
+            if not self.binary:
+                if self.raw_line() is None:
+                    fail(self.path, f"file is truncated: {what} needs {count} strings")
+                continue
+            self._need(1, what)
+            size = {3: 1, 2: 2, 1: 4, 0: 8}[self.data[self.pos] >> 6]
+            self._need(size, what)
+            length = int.from_bytes(self.data[self.pos:self.pos + size], "big")
+            if size < 8:
+                length &= (1 << (8 * size - 2)) - 1
+            self.pos += size
+            self._need(length, what)
+            self.pos += length
+
     def skip_to_section(self):
         m = _RESYNC.search(self.data, self.pos)
         self.pos = m.start() + 1 if m else len(self.data)
@@ -276,6 +300,12 @@ def _parse(path, data: bytes, warnings: list, keep_cells: bool = False) -> RawPa
             fail(path, f"{kw} outside POINT_DATA / CELL_DATA")
 
     def read_array(kw, name, vtk_type, count, ncomp):
+        """The values; STEPPED_OVER for a string array (the arrays after it are read), None
+        for one of an unknown type (skipped to the next section's keyword)."""
+        if vtk_type.lower() in ("string", "utf8_string"):
+            r.skip_strings(count * ncomp, f"{kw} '{_unescape(name)}'")
+            warnings.append(f"{path}: skipped {kw} '{_unescape(name)}' of strings")
+            return STEPPED_OVER
         try:
             return r.values(count * ncomp, vtk_type, f"{kw} '{_unescape(name)}'")
         except KeyError:
@@ -346,7 +376,7 @@ def _parse(path, data: bytes, warnings: list, keep_cells: bool = False) -> RawPa
                 if r.peek_word() == "LOOKUP_TABLE":
                     r.line()
                 arr = read_array(kw, name, vtk_type, section_n, ncomp)
-                if arr is not None:
+                if isinstance(arr, np.ndarray):
                     add(name, arr, ncomp)
             elif kw == "LOOKUP_TABLE":               # a table definition: name size
                 size = int(tok[2]) if len(tok) > 2 else 0
@@ -359,19 +389,19 @@ def _parse(path, data: bytes, warnings: list, keep_cells: bool = False) -> RawPa
             elif kw in ("VECTORS", "NORMALS"):
                 need_section(kw)
                 arr = read_array(kw, tok[1], tok[2], section_n, 3)
-                if arr is not None:
+                if isinstance(arr, np.ndarray):
                     add(tok[1], arr, 3)
             elif kw in ("TENSORS", "TENSORS6"):
                 need_section(kw)
                 nc = 9 if kw == "TENSORS" else 6
                 arr = read_array(kw, tok[1], tok[2], section_n, nc)
-                if arr is not None:
+                if isinstance(arr, np.ndarray):
                     add(tok[1], arr, nc)
             elif kw == "TEXTURE_COORDINATES":
                 need_section(kw)
                 dim = int(tok[2])
                 arr = read_array(kw, tok[1], tok[3], section_n, dim)
-                if arr is not None:
+                if isinstance(arr, np.ndarray):
                     add(tok[1], arr, dim)
             elif kw == "FIELD":
                 narrays = int(tok[2])
@@ -394,6 +424,8 @@ def _parse(path, data: bytes, warnings: list, keep_cells: bool = False) -> RawPa
                         fail(path, f"bad FIELD array header {head[:60]!r}")
                     aname, ncomp, ntup, atype = h[0], int(h[1]), int(h[2]), h[3]
                     arr = read_array("FIELD array", aname, atype, ntup, ncomp)
+                    if arr is STEPPED_OVER:
+                        continue                      # the next array follows it
                     if arr is None:
                         break
                     if section is None:               # dataset-level field data

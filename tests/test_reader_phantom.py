@@ -182,6 +182,27 @@ def test_phantom_hdf5_dump_takes_masses_densities_and_types_from_its_header(tmp_
     assert r.phase_names == {1: "gas", 7: "dust"} and r.metadata["time"] == 1.5
 
 
+def test_phantom_hdf5_dump_leaves_accreted_particles_out_as_a_native_dump_does(tmp_path):
+    """Phantom writes every particle, accreted ones with h < 0; its HDF5 dumps are read like its
+    native ones (and as sarracen reads those): without them, saying how many."""
+    import h5py
+    p = disc(400)
+    p["h"][:30] *= -1
+    path = tmp_path / "disc_00010.h5"
+    with h5py.File(path, "w") as f:
+        f.create_group("header")["massoftype"] = np.array([1e-6, 0, 0, 0, 0, 0, 4e-7])
+        g = f.create_group("particles")
+        g["xyz"] = np.column_stack([p["x"], p["y"], p["z"]])
+        g["h"] = p["h"]
+        g["itype"] = p["itype"]
+        g["vxyz"] = np.column_stack([p["vx"], p["vy"], p["vz"]])
+    r = read_particles_ex(path)
+    assert len(r.data.positions) == 370 and any("30 particles with h <= 0" in w for w in r.warnings)
+    np.testing.assert_allclose(r.data.positions[:, 0], p["x"][30:].astype(np.float32))
+    np.testing.assert_allclose(r.data.attributes["vxyz"][:, 1], p["vy"][30:], rtol=1e-6)
+    assert (r.data.attributes["h"] > 0).all() and len(r.data.attributes["itype"]) == 370
+
+
 @pytest.mark.parametrize("name, volume", [("gas", True), ("dust 2", True), ("dark matter", True), ("Air", True),
                                           ("disc gas", True), ("stardust3", False), ("Water", False),
                                           ("chair", False), ("Fluid_2", False)])
