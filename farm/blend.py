@@ -29,7 +29,11 @@ def open_blend(path: str):
     if not os.path.isfile(path):
         raise FarmError(f"{path}: no such .blend file")
     ensure_engine()
-    bpy.ops.wm.open_mainfile(filepath=os.path.abspath(path), load_ui=False)
+    try:
+        bpy.ops.wm.open_mainfile(filepath=os.path.abspath(path), load_ui=False)
+    except RuntimeError as exc:             # not a .blend, damaged, or of a newer Blender
+        reason = str(exc).strip().removeprefix("Error:").strip().splitlines()[0] or "unreadable"
+        raise FarmError(f"{path}: not a .blend this Blender can open ({reason})") from None
     return bpy.context.scene
 
 

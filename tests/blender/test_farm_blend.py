@@ -177,3 +177,28 @@ def test_submit_is_in_the_render_menu_and_disabling_removes_it(scene):
     finally:
         enable_addon()
     assert [h.__name__ for h in bpy.app.handlers.render_init].count("sph_farm_render_init") == 1
+
+
+@pytest.mark.parametrize("command", [["render"], ["submit", "--dry-run"]])
+def test_a_file_blender_cannot_open_is_an_error_naming_it_and_the_task_ends(scene, tmp_path, command):
+    """A farm task given a text file named .blend, or a .blend cut short, reports it on one line
+    and exits 1 (on 4.5 an uncaught error skipped the process's forced exit, and the task hung
+    in bpy's exit handlers until the cluster's time limit)."""
+    import subprocess
+    import sys
+    package = tmp_path / "path"
+    package.mkdir()
+    (package / "sph_stochastic").symlink_to(os.path.dirname(os.path.dirname(os.path.dirname(__file__))))
+    demo_scene(scene, tmp_path)
+    whole = tmp_path / "whole.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(whole), copy=True)
+    cut, text = tmp_path / "cut.blend", tmp_path / "notes.blend"
+    cut.write_bytes(whole.read_bytes()[:4096])
+    text.write_text("not a blend\n")
+    for bad in (text, cut):
+        run = subprocess.run([sys.executable, "-m", "sph_stochastic.farm", *command, str(bad)],
+                             capture_output=True, text=True, timeout=120,
+                             env={**os.environ, "PYTHONPATH": str(package)})
+        assert run.returncode == 1, run.stderr[-2000:]
+        assert f"error: {bad}: not a .blend this Blender can open" in run.stderr
+        assert "Traceback" not in run.stderr
