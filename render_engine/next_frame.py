@@ -118,7 +118,7 @@ def next_file(scene, depsgraph):
     after this one (skipping those No Overwrite skips), or None where the prediction does not
     cover the scene, a series has no file there or the files stay the same."""
     from ..scene_data.series import files_for_frame
-    from .scene_export import sph_objects
+    from .scene_export import has_sph_instances, sph_objects
     step, render = max(1, scene.frame_step), scene.render
     following = scene.frame_current + step
     # No Overwrite (farm renders): Blender skips a frame whose image exists
@@ -128,7 +128,7 @@ def next_file(scene, depsgraph):
     if following > scene.frame_end:
         return None
     objects = sph_objects(depsgraph)
-    if len(objects) != 1:
+    if len(objects) != 1 or has_sph_instances(depsgraph):
         return None
     obj = objects[0]
     original = obj.original

@@ -366,6 +366,8 @@ class ViewportParticles:
         several (more pairs than slots were merged): such scenes export on every update."""
         from ..kernels.constants import MAX_PHASES
         ps = exported.particles
+        if exported.instanced:          # placements, not objects: exported on every update
+            return None
         if len(exported.objects) == 1:
             return [(exported.objects[0], int(v)) for v in ps.phase_values]
         if len(ps.phase_values) >= MAX_PHASES:

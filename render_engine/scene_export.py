@@ -28,6 +28,7 @@ class ExportedScene:
     slot_labels: list = field(default_factory=list)   # "object: phase (value)" per slot
     displacement: np.ndarray | None = None   # with motion: each particle's motion over a frame,
                                              # in the particle set's space (kernels/motion.py)
+    instanced: bool = False  # an object is in it through an instance (objects: its placements)
 
 
 class EmptyFrame(ParticleDataError):
@@ -43,6 +44,43 @@ def sph_objects(depsgraph):
     """Evaluated objects marked as SPH particles and visible in the render."""
     return [inst.object for inst in depsgraph.object_instances
             if not inst.is_instance and is_sph_object(inst.object)]
+
+
+@dataclass
+class SPHInstance:
+    """One placement of an SPH object in the render: the object itself, or an instance of it
+    (a collection instance, a collection linked from another .blend, geometry nodes' instances)
+    with the instancer's transform."""
+    obj: object              # the evaluated object (its points and settings)
+    matrix: np.ndarray       # (4, 4) float64 local to world of this placement
+    instancer: str | None    # the instancing object's name, None for the object itself
+
+    @property
+    def name(self) -> str:
+        return self.obj.name if self.instancer is None else f"{self.obj.name} (instanced by {self.instancer})"
+
+
+def sph_instances(depsgraph) -> list[SPHInstance]:
+    """Every placement of an SPH object the render shows: the objects (sph_objects) and their
+    instances, each with its own world matrix."""
+    out = []
+    for inst in depsgraph.object_instances:
+        if not is_sph_object(inst.object) or (inst.is_instance and not inst.show_self):
+            continue
+        if not inst.is_instance:
+            out.append(SPHInstance(inst.object, np.array(inst.matrix_world, np.float64), None))
+            continue
+        # an instance's object lives only as long as the iteration (Blender 4.5 crashes reading
+        # it afterwards): its source object's evaluated copy, which the depsgraph keeps
+        parent = inst.parent.original.name if inst.parent is not None else "an instancer"
+        out.append(SPHInstance(inst.object.original.evaluated_get(depsgraph),
+                               np.array(inst.matrix_world, np.float64), parent))
+    return out
+
+
+def has_sph_instances(depsgraph) -> bool:
+    """Whether an SPH object is shown through an instance too (not only as itself)."""
+    return any(inst.is_instance and is_sph_object(inst.object) for inst in depsgraph.object_instances)
 
 
 def read_attribute(data, name: str, n: int, label: str, warnings: list):
@@ -283,11 +321,12 @@ def export_particles(depsgraph, motion: bool = False) -> ExportedScene:
     motion over a frame (ExportedScene.displacement, from the objects' velocity attributes)."""
     scene = depsgraph.scene
     fps = scene.render.fps / scene.render.fps_base
-    objects = sph_objects(depsgraph)
-    if not objects:
+    placements = sph_instances(depsgraph)
+    if not placements:
         raise ParticleDataError("no object is marked as SPH particles (Object Properties > SPH Particles)")
     warnings, chunks = [], []
-    for obj in objects:
+    for placed in placements:
+        obj = placed.obj
         settings = obj.original.sph
         data = obj.data
         pos = object_positions(data)
@@ -300,39 +339,43 @@ def export_particles(depsgraph, motion: bool = False) -> ExportedScene:
             raise ParticleDataError(f"object '{obj.name}' has no vertices")
         phases, mass, density = particle_arrays(obj, data, settings, n, warnings)
         moves = frame_motion(obj, data, n, fps, warnings) if motion else None
-        chunks.append((obj, pos, phases, mass, density, moves))
+        chunks.append((placed, pos, phases, mass, density, moves))
 
     if not chunks:
         raise EmptyFrame("; ".join(warnings))
+    instanced = any(c[0].instancer is not None for c in chunks)
     if len(chunks) == 1:
-        obj, pos, phases, mass, density, moves = chunks[0]
+        placed, pos, phases, mass, density, moves = chunks[0]
+        obj = placed.obj
         settings = obj.original.sph
         try:
             slotted = phase_slots(phases) if phases is not None else (np.zeros(len(pos), np.uint8), [0], [])
             rows = [find_phase(settings, v) for v in slotted[1]]
             t, usable = transfer_attributes([(obj.name, obj.data, len(pos), slotted[0])], rows, warnings)
             ps = make_particle_set(pos, settings.support_radius, phases, mass, density, attribute=t,
-                                   local_to_world=_matrix(obj), slots=slotted)
+                                   local_to_world=placed.matrix, slots=slotted)
         except ParticleDataError as exc:
-            raise ParticleDataError(f"object '{obj.name}': {exc}") from exc
+            raise ParticleDataError(f"object '{placed.name}': {exc}") from exc
         materials = [phase_material(settings, v, usable[k]) for k, v in enumerate(ps.phase_values)]
         labels = [slot_label(obj, v) for v in ps.phase_values]
-        return ExportedScene(ps, materials, [obj.name], warnings + ps.warnings, labels, moves)
-    return _merge_in_world(chunks, warnings, motion)
+        return ExportedScene(ps, materials, [placed.name], warnings + ps.warnings, labels, moves, instanced)
+    return _merge_in_world(chunks, warnings, motion, instanced)
 
 
-def _merge_in_world(chunks, warnings, motion: bool) -> ExportedScene:
-    """Several SPH objects: particles move to world space, one phase per (object, value)."""
+def _merge_in_world(chunks, warnings, motion: bool, instanced: bool = False) -> ExportedScene:
+    """Several SPH placements: particles move to world space, one phase per (object, value)
+    (an object's instances share its phases)."""
     all_pos, all_ids, all_mass, all_density, keys, supports = [], [], [], [], [], []
-    parts, all_moves = [], []
-    for obj, pos, phases, mass, density, moves in chunks:
+    parts, all_moves, slot_of = [], [], {}
+    for placed, pos, phases, mass, density, moves in chunks:
+        obj = placed.obj
         settings = obj.original.sph
-        m = _matrix(obj)
+        m = placed.matrix
         if not np.isfinite(pos).all():
-            raise ParticleDataError(f"object '{obj.name}': {int((~np.isfinite(pos).all(1)).sum())} "
+            raise ParticleDataError(f"object '{placed.name}': {int((~np.isfinite(pos).all(1)).sum())} "
                                     "particle positions are NaN or infinite")
         if settings.support_radius <= 0:
-            raise ParticleDataError(f"object '{obj.name}': the support radius must be positive")
+            raise ParticleDataError(f"object '{placed.name}': the support radius must be positive")
         all_pos.append(pos @ m[:3, :3].T + m[:3, 3])
         if moves is not None:
             all_moves.append(moves @ m[:3, :3].T.astype(np.float32))
@@ -341,8 +384,11 @@ def _merge_in_world(chunks, warnings, motion: bool) -> ExportedScene:
         values = np.zeros(len(pos), np.int64) if phases is None else np.rint(phases).astype(np.int64)
         ids = np.empty(len(pos), np.int64)
         for v in np.unique(values):
-            ids[values == v] = len(keys)
-            keys.append((obj, int(v)))
+            key = (obj.original.name, int(v))
+            if key not in slot_of:
+                slot_of[key] = len(keys)
+                keys.append((obj, int(v)))
+            ids[values == v] = slot_of[key]
         all_ids.append(ids)
         parts.append((obj.name, obj.data, len(pos), np.minimum(ids, MAX_PHASES - 1).astype(np.uint8)))
         all_mass.append(np.ones(len(pos)) if mass is None else np.asarray(mass, np.float64).reshape(-1))
@@ -358,7 +404,8 @@ def _merge_in_world(chunks, warnings, motion: bool) -> ExportedScene:
                  for k, i in enumerate(ps.phase_values)]
     labels = [slot_label(*keys[i]) for i in ps.phase_values]
     displacement = np.concatenate(all_moves).astype(np.float32) if motion else None
-    return ExportedScene(ps, materials, [c[0].name for c in chunks], warnings + ps.warnings, labels, displacement)
+    return ExportedScene(ps, materials, [c[0].name for c in chunks], warnings + ps.warnings, labels, displacement,
+                         instanced)
 
 
 def export_camera(scene, camera_obj) -> Camera:

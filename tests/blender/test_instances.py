@@ -1,0 +1,83 @@
+"""SPH objects shown through instances (a collection instance, a collection linked from another
+.blend): each placement renders with the instancer's transform, as Cycles draws them."""
+import sys
+
+import bpy
+import numpy as np
+
+from conftest import ADDON, add_camera, particle_block, render_to_exr
+
+
+def scene_export():
+    return sys.modules[ADDON + ".render_engine.scene_export"]
+
+
+def instanced_block(scene, offset=(1.5, 0.0, 0.0), keep_source=True):
+    """The lattice block in a collection of its own, and an Empty instancing that collection at
+    ``offset``; ``keep_source``: the block is in the scene too, else only the instance shows it."""
+    obj, row = particle_block(scene)
+    row.absorption = 4.0
+    source = bpy.data.collections.new("Fluid")
+    source.objects.link(obj)
+    if not keep_source:
+        scene.collection.objects.unlink(obj)
+    empty = bpy.data.objects.new("Fluid instance", None)
+    empty.instance_type, empty.instance_collection = "COLLECTION", source
+    empty.location = offset
+    scene.collection.objects.link(empty)
+    bpy.context.view_layer.update()
+    return obj, empty
+
+
+def test_a_collection_instance_exports_its_particles_at_the_instancers_place(scene):
+    obj, empty = instanced_block(scene)
+    exported = scene_export().export_particles(bpy.context.evaluated_depsgraph_get())
+    ps = exported.particles
+    local = np.array([v.co for v in obj.data.vertices])
+    assert ps.count == 2 * len(local) and exported.instanced
+    world = np.sort(ps.positions[:, 0])
+    np.testing.assert_allclose(world[:len(local)], np.sort(local[:, 0]), atol=1e-6)
+    np.testing.assert_allclose(world[len(local):], np.sort(local[:, 0]) + 1.5, atol=1e-6)
+    assert len(ps.phase_values) == 1                 # the instance shares its object's phase
+    assert any("instanced by Fluid instance" in name for name in exported.objects)
+
+
+def test_an_object_seen_only_through_an_instance_renders_there(scene, tmp_path):
+    """The source collection is in no scene (a linked library's is not): the instance alone
+    shows the particles, at its place, with its transform in the object's own frame."""
+    obj, empty = instanced_block(scene, offset=(0.0, 0.0, 0.0), keep_source=False)
+    empty.rotation_euler = (0.0, 0.0, 0.3)
+    bpy.context.view_layer.update()
+    exported = scene_export().export_particles(bpy.context.evaluated_depsgraph_get())
+    np.testing.assert_allclose(exported.particles.local_to_world, np.array(empty.matrix_world), atol=1e-6)
+
+    add_camera(scene)
+    scene.render.film_transparent = True
+    instanced = render_to_exr(scene, str(tmp_path / "instance.exr"))
+    bpy.data.objects.remove(empty)
+    scene.collection.objects.link(obj)                 # the object itself, turned the same way
+    obj.rotation_euler = (0.0, 0.0, 0.3)
+    itself = render_to_exr(scene, str(tmp_path / "object.exr"))
+    assert (instanced[..., 3] > 0.05).mean() > 0.2
+    np.testing.assert_allclose(instanced, itself, atol=1e-5)
+
+
+def test_the_viewport_exports_instances_and_follows_the_instancer(scene):
+    """The Rendered viewport shows the instance and, when the instancer moves (no SPH object is
+    tagged then), exports again."""
+    viewport = sys.modules[ADDON + ".render_engine.viewport"]
+    renderer = sys.modules[ADDON].render_engine.get_renderer(None)
+    obj, empty = instanced_block(scene)
+    add_camera(scene)
+    session = viewport.ViewportSession()
+    try:
+        session.update(bpy.context.evaluated_depsgraph_get(), renderer, scene.sph)
+        before = session.exported.particles.positions[:, 0].max()
+        empty.location.x += 0.5
+        bpy.context.view_layer.update()
+        session.update(bpy.context.evaluated_depsgraph_get(), renderer, scene.sph)
+        after = session.exported.particles.positions[:, 0].max()
+        assert session.exported.particles.count == 2000
+        assert after - before == np.float32(0.5) or abs(after - before - 0.5) < 1e-5
+    finally:
+        session.release()
