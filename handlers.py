@@ -6,8 +6,10 @@
 the current frame; ``save_pre`` stores source paths relative to the .blend when Blender's
 *Default Relative Paths* preference is on (as it does for images); ``render_init`` and
 ``render_write`` give farm renders (``farm render``, ``blender -b -a`` with Overwrite off and
-Placeholders on) their semantics (farm/ui.py); ``render_complete`` and ``render_cancel`` free the
-grid an animation render prepared for a frame it will not render (render_engine/next_frame.py).
+Placeholders on) their semantics (farm/ui.py), and ``render_init`` keeps a Cycles mesh scene in
+step with the scene composited over it (operators/compositing.py); ``render_complete`` and
+``render_cancel`` free the grid an animation render prepared for a frame it will not render
+(render_engine/next_frame.py).
 All are persistent (they survive loading a file) and registered once, however often the add-on
 is enabled.
 """
@@ -16,6 +18,7 @@ from bpy.app.handlers import persistent
 
 from . import render_engine, versioning
 from .farm import ui as farm_ui
+from .operators import compositing
 from .scene_data import app_handlers, series
 
 
@@ -37,6 +40,11 @@ def sph_farm_render_init(scene, *_args):
 
 
 @persistent
+def sph_cycles_meshes_render_init(scene, *_args):
+    compositing.keep_in_step(scene)
+
+
+@persistent
 def sph_farm_render_write(scene, *_args):
     farm_ui.on_render_write(scene)
 
@@ -55,6 +63,7 @@ def sph_source_save_pre(blend_path="", *_args):
 HANDLERS = ((bpy.app.handlers.frame_change_pre, sph_sequence_frame_change),
             (bpy.app.handlers.load_post, sph_sequence_load_post),
             (bpy.app.handlers.render_init, sph_farm_render_init),
+            (bpy.app.handlers.render_init, sph_cycles_meshes_render_init),
             (bpy.app.handlers.render_write, sph_farm_render_write),
             (bpy.app.handlers.render_complete, sph_render_end),
             (bpy.app.handlers.render_cancel, sph_render_end),

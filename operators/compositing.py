@@ -32,6 +32,16 @@ def compositing_tree(scene):
     return scene.node_tree
 
 
+def existing_compositing_tree(scene):
+    """The scene's compositor node tree, or None (nothing is made)."""
+    if hasattr(scene, "compositor_effects"):                    # 5.3+
+        effect = scene.compositor_effects.active
+        return effect.node_group if effect is not None else None
+    if hasattr(scene, "compositing_node_group"):                # 5.0-5.2
+        return scene.compositing_node_group
+    return scene.node_tree if scene.use_nodes else None         # 4.x
+
+
 def _node(tree, name, bl_idname, location):
     node = tree.nodes.get(name)
     if node is None or node.bl_idname != bl_idname:
@@ -124,18 +134,26 @@ CYCLES_LAYERS_NODE = "SPH Cycles Meshes"
 ALPHA_OVER_NODE = "SPH Particles Over Meshes"
 
 
-def cycles_mesh_scene(scene):
-    """The scene that renders ``scene``'s meshes with Cycles: named after it, holding the same
-    objects and collections (linked, not copied: an edit shows in both), camera, world, frame
-    size and frame range; made where missing, kept in step where it exists."""
+def cycles_mesh_scene(scene, other=None):
+    """The scene that renders ``scene``'s meshes with Cycles (``other``, else named after it):
+    holding the same objects and collections (linked, not copied: an edit inside them shows in
+    both), camera, world, frame size and frame range; made where missing, brought in step where
+    it exists (keep_in_step does so before every render: objects added to or taken from the
+    scene, another active camera)."""
     name = f"{scene.name} (Cycles meshes)"
-    other = bpy.data.scenes.get(name) or bpy.data.scenes.new(name)
-    for child in scene.collection.children:
-        if child.name not in other.collection.children:
-            other.collection.children.link(child)
-    for obj in scene.collection.objects:
-        if obj.name not in other.collection.objects:
-            other.collection.objects.link(obj)
+    other = other or bpy.data.scenes.get(name) or bpy.data.scenes.new(name)
+    relinked = False
+    for theirs, ours in ((other.collection.children, scene.collection.children),
+                         (other.collection.objects, scene.collection.objects)):
+        for item in [i for i in theirs if i.name not in ours]:
+            theirs.unlink(item)
+            relinked = True
+        for item in [i for i in ours if i.name not in theirs]:
+            theirs.link(item)
+            relinked = True
+    if relinked:
+        for layer in other.view_layers:     # its object bases, which a render reads, made anew
+            layer.update()
     other.render.engine = "CYCLES"
     other.camera, other.world = scene.camera, scene.world
     for key in ("resolution_x", "resolution_y", "resolution_percentage", "pixel_aspect_x", "pixel_aspect_y",
@@ -176,6 +194,20 @@ def add_cycles_mesh_compositing(scene, view_layer):
     links.new(particles.outputs["Image"], foreground)
     links.new(over.outputs["Image"], _output_socket(tree))
     return tree, other
+
+
+def keep_in_step(scene):
+    """As ``scene``'s render starts (handlers.py, render_init: before Blender reads the scenes;
+    changed later, in render_pre, Blender crashes): where its compositor puts it over a Cycles
+    mesh scene (add_cycles_mesh_compositing's node), bring that scene in step with it, so that a
+    mesh added since, one removed or another active camera shows in the Cycles half too."""
+    if not scene.render.use_compositing or scene.render.engine != "SPH_STOCHASTIC":
+        return
+    tree = existing_compositing_tree(scene)
+    node = tree.nodes.get(CYCLES_LAYERS_NODE) if tree is not None else None
+    other = getattr(node, "scene", None)
+    if other is not None and other != scene:
+        cycles_mesh_scene(scene, other)
 
 
 class SPH_OT_add_cycles_mesh_compositing(_CompositorSetUp, bpy.types.Operator):

@@ -451,6 +451,37 @@ def test_cycles_mesh_compositing_equals_cycles_where_no_particle_is_in_front(sta
     np.testing.assert_allclose(composite[veiled][:, :3], ((1 - alone[..., 3:]) * cycles[..., :3])[veiled], atol=1e-4)
 
 
+def test_the_cycles_mesh_scene_follows_meshes_and_the_camera_changed_after_the_set_up(stage, scene, tmp_path):
+    """After Add Cycles Mesh Compositing, a mesh added to the scene, one taken out of it and
+    another active camera show in the Cycles half at the next render (the Cycles scene is
+    brought in step as the render starts): the composite is Cycles' render of what the scene
+    holds now, from its camera, where no particle is in front; before, the added mesh was held
+    out here and missing there (a hole) and the meshes came from the old camera."""
+    from conftest import read_exr, render_to_exr
+    ortho_camera(scene, (1.5, 0.0, PLANE_Z), (0.0, 0.0, -1.0), 2.0)
+    assert bpy.ops.sph.add_cycles_mesh_compositing() == {"FINISHED"}
+    other = bpy.data.scenes[f"{scene.name} (Cycles meshes)"]
+    other.cycles.samples, other.cycles.use_denoising, other.cycles.max_bounces = 16, False, 0
+    other.cycles.use_adaptive_sampling = False
+    c, r = np.array([2.2, 0.0, PLANE_Z + 0.2]), 0.2
+    corners = [tuple(c + r * np.array([x, y, z])) for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]
+    added = mesh_object(scene, "added", corners, [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6),
+                                                   (0, 2, 6, 4), (1, 5, 7, 3)], principled("red", (0.9, 0.1, 0.1)), 0)
+    scene.collection.objects.unlink(stage["cube"])
+    ortho_camera(scene, (1.8, 0.0, PLANE_Z), (0.0, 0.0, -1.0), 2.0, name="moved")
+    composite = render_to_exr(scene, str(tmp_path / "composite.exr"))
+    assert other.camera == scene.camera and added.name in other.objects and stage["cube"].name not in other.objects
+    alone = render(scene, tmp_path, "particles")["Combined"]
+    other.render.image_settings.file_format, other.render.image_settings.color_depth = "OPEN_EXR", "32"
+    other.render.filepath = str(tmp_path / "cycles.exr")
+    bpy.ops.render.render(write_still=True, scene=other.name)
+    cycles = read_exr(str(tmp_path / "cycles.exr"))
+    clear = alone[..., 3] == 0
+    red = clear & (cycles[..., 0] > 2 * cycles[..., 1] + 0.02)        # the added cube, lit
+    assert red.sum() > 20
+    np.testing.assert_allclose(composite[clear], cycles[clear], atol=1e-5)
+
+
 def test_a_point_lamp_lights_the_meshes_as_in_cycles(stage, scene, tmp_path):
     """A Point lamp of 100 W half a unit over the cube's top (the sun off): the top reads as in
     Cycles (its inverse-square falloff and Blender's Watt convention)."""
