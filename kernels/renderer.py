@@ -45,6 +45,12 @@ class DeviceMemoryError(ValueError):
     """The data does not fit the OpenCL device's memory (message says how much is needed)."""
 
 
+class NonFiniteImage(ValueError):
+    """A pass came out NaN or infinite: a phase's coefficients times the SPH density (or the
+    light they give) overflowed float32 on the device. Raised as soon as such values arrive,
+    before the host's screen sampling, detail search or accumulation read them."""
+
+
 @dataclass
 class RenderResult:
     """rgba: (h, w, 4) float32, row 0 at the bottom; premultiplied, scene-linear."""
@@ -952,6 +958,10 @@ class ProgressiveRender:
         if isinstance(parts, np.ndarray):
             parts = (parts[..., :4], parts[..., 4:6], parts[..., 6:] if self.passes else None)
         rgba_t, dbg, aux = parts
+        bad = ~np.isfinite(rgba_t).all(axis=-1)
+        if bad.any():
+            raise NonFiniteImage(f"{int(bad.sum())} pixels came out NaN or infinite: a phase's density-scaled "
+                                 "coefficients times the SPH density exceed the float32 range")
         if self.half is not None:
             if self.all_traced:
                 # every pixel has had every pass so far: one parity for all (the per-pixel

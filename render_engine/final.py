@@ -13,7 +13,7 @@ import bpy
 from ..kernels.device import OpenCLUnavailable, check_failure
 from ..kernels.motion import MeshMotion, Motion, shutter_times
 from ..kernels.particles import ParticleDataError
-from ..kernels.renderer import Cancelled, Region, Renderer, environment_backdrop
+from ..kernels.renderer import Cancelled, NonFiniteImage, Region, Renderer, environment_backdrop
 from ..kernels.scene import RenderSettings, preset_fields
 from ..scene_data import series
 from ..scene_data.preferences import device_preference
@@ -281,12 +281,16 @@ class FinalRender:
             print(f"SPH Stochastic: {COMPILING}", flush=True)
             self.engine.update_stats("", f"SPH Stochastic | {head} | {COMPILING}")
         motion = self._motion(exported)
-        result = renderer.render(grid, particles, camera, exported.materials, self.settings, self.width, self.height,
-                                 region=self.region, cancel=self.cancelled, progress=progress,
-                                 passes=needs_compositor_passes(self.extra), compiling=compiling,
-                                 meshes=self.meshes,
-                                 debug_values=any(p.source in ("importance", "probability") for p in self.extra),
-                                 motion=motion)
+        try:
+            result = renderer.render(grid, particles, camera, exported.materials, self.settings, self.width,
+                                     self.height, region=self.region, cancel=self.cancelled, progress=progress,
+                                     passes=needs_compositor_passes(self.extra), compiling=compiling,
+                                     meshes=self.meshes,
+                                     debug_values=any(p.source in ("importance", "probability") for p in self.extra),
+                                     motion=motion)
+        except NonFiniteImage as exc:         # what to lower, named for the objects of this frame
+            raise ValueError(f"{exc} (objects {', '.join(exported.objects)}: lower Density Scale, or a phase's "
+                             "Absorption, Scattering or Emission)") from None
         session_state.last_matte_labels[:] = exported.slot_labels
         failed = check_failure(renderer.device)
         if failed and renderer.named:                  # used as asked, but said in the UI too

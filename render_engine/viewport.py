@@ -14,7 +14,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from ..kernels.renderer import ProgressiveRender
+from ..kernels.renderer import NonFiniteImage, ProgressiveRender
 from ..kernels.scene import Camera
 from .particle_cache import ViewportParticles
 
@@ -237,7 +237,12 @@ class ViewportSession:
                 return None
             self.key = key
         if not self.job.done:
-            self.job.step(DRAW_BUDGET_S)
+            try:
+                self.job.step(DRAW_BUDGET_S)
+            except NonFiniteImage as exc:               # coefficients past float32: said, not drawn
+                self._stop_job()
+                self.error = str(exc)
+                return None
         self.last_image = self.job.image()
         return self.last_image
 

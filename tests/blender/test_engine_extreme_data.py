@@ -61,3 +61,32 @@ def test_support_far_too_small_is_an_error_with_a_background_image(scene, tmp_im
     add_camera(scene, (0.5, -2.5, 0.5))
     with pytest.raises(RuntimeError, match=r"the support radius 1e-07 is too small for the data"):
         render_to_exr(scene, tmp_image)
+
+
+def test_coefficients_past_float32_are_an_error_with_a_background_image(scene, tmp_path):
+    """Density Scale (no maximum) so large that a phase's density-scaled absorption times the
+    SPH density overflows float32 on the device: the frame ends on an error that names the
+    object and what to lower, and Blender's buffer holds the background, not NaN pixels."""
+    obj = particle_object(scene, lattice(12, 0.05), 0.1)
+    row = obj.sph.phases.add()
+    row.value, row.absorption, row.emission = 0, 3.0, 1.0
+    add_camera(scene, (0.3, -2.5, 0.3))
+    scene.render.film_transparent = True
+    obj.sph.density_scale = 1e36
+    path = str(tmp_path / "overflow.exr")
+    with pytest.raises(RuntimeError, match=r"pixels came out NaN or infinite.*objects p: lower Density Scale"):
+        render_to_exr(scene, path)
+    image = read_exr(path) if __import__("os").path.exists(path) else None
+    if image is not None:
+        assert np.isfinite(image).all() and image.max() == 0.0
+
+
+def test_masses_past_float32_are_an_error_naming_the_particle_volume(scene, tmp_image):
+    obj = particle_object(scene, lattice(12, 0.05), 0.1)
+    mesh = obj.data
+    density = mesh.attributes.new("density", "FLOAT", "POINT")
+    density.data.foreach_set("value", np.full(len(mesh.vertices), 1000.0, np.float32))
+    obj.sph.density_attribute, obj.sph.particle_volume = "density", 1e36
+    add_camera(scene, (0.3, -2.5, 0.3))
+    with pytest.raises(RuntimeError, match=r"object 'p': particle masses exceed the float32 range.*Particle Volume"):
+        render_to_exr(scene, tmp_image)

@@ -75,6 +75,29 @@ def test_viewport_session_reports_bad_data_instead_of_raising(scene):
     assert session.grid is None and "no vertices" in session.error
 
 
+def test_viewport_session_reports_a_pass_past_float32_instead_of_raising(scene, monkeypatch):
+    """A pass that came out NaN or infinite (the renderer raises NonFiniteImage as its values
+    arrive; tests/blender/test_engine_extreme_data.py makes one): the viewport says so (the
+    frame is None, the error is the status line's) and raises nothing out of view_draw."""
+    from kernels.scene import RenderSettings
+    viewport, scene_export = modules()
+    renderer_module = sys.modules[ADDON + ".kernels.renderer"]
+    bpy.ops.sph.add_demo_dataset(count=8000)
+
+    def overflowing(self, *args, **kwargs):
+        raise renderer_module.NonFiniteImage("12 pixels came out NaN or infinite")
+    monkeypatch.setattr(renderer_module.ProgressiveRender, "step", overflowing)
+    renderer = sys.modules[ADDON].render_engine.get_renderer(None)
+    session = viewport.ViewportSession()
+    try:
+        session.update(bpy.context.evaluated_depsgraph_get(), renderer, scene.sph)
+        cam = scene_export.export_camera(scene, scene.camera)
+        frames = [session.frame(renderer, RenderSettings(samples=2), cam, 32, 24, key="view") for _ in range(2)]
+        assert frames == [None, None] and "NaN or infinite" in session.error and session.job is None
+    finally:
+        session.release()
+
+
 def test_a_render_program_that_fails_its_self_check_is_reported_by_the_viewport(scene, monkeypatch):
     """The viewport's render program (kernels/self_check.py checks it at its first use, in the
     first redraw) fails: the session says why instead of raising out of view_draw at every
