@@ -211,7 +211,7 @@ class SPH_PG_view_layer_passes(bpy.types.PropertyGroup):
                           "colour and normal weighted by each piece's share of the pixel's opacity")
     use_pass_phase_mattes: pass_toggle(
         "Phase Mattes", "Passes 'Phase Matte 1' to 'Phase Matte 8': each phase's share of the opacity "
-                       "(they sum to the alpha of a transparent film)")
+                       "(they sum to the alpha of a transparent film where no mesh is seen; meshes are in none)")
 
 
 # ---- transfer-function attribute: a dynamic enum over the object's point attributes ------
