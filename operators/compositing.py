@@ -131,6 +131,14 @@ class SPH_OT_add_denoise_compositing(_CompositorSetUp, bpy.types.Operator):
 
 
 CYCLES_LAYERS_NODE = "SPH Cycles Meshes"
+# the Cycles scene's custom properties naming what cycles_mesh_scene linked into it (and may
+# unlink again): what a user put there beside it stays
+LINKED_OBJECTS, LINKED_COLLECTIONS = "sph_linked_objects", "sph_linked_collections"
+
+
+def _drawn_by_cycles_as_particles(obj) -> bool:
+    """A point-cloud SPH object: Cycles would draw its points (a particle mesh has no faces)."""
+    return obj.type == "POINTCLOUD" and getattr(getattr(obj, "sph", None), "is_particles", False)
 ALPHA_OVER_NODE = "SPH Particles Over Meshes"
 
 
@@ -139,18 +147,25 @@ def cycles_mesh_scene(scene, other=None):
     holding the same objects and collections (linked, not copied: an edit inside them shows in
     both), camera, world, frame size and frame range; made where missing, brought in step where
     it exists (keep_in_step does so before every render: objects added to or taken from the
-    scene, another active camera)."""
+    scene, another active camera). Only what it linked is unlinked again (LINKED_OBJECTS,
+    LINKED_COLLECTIONS): what a user put into that scene stays; point-cloud particle objects
+    are not linked (Cycles would draw their points)."""
     name = f"{scene.name} (Cycles meshes)"
     other = other or bpy.data.scenes.get(name) or bpy.data.scenes.new(name)
     relinked = False
-    for theirs, ours in ((other.collection.children, scene.collection.children),
-                         (other.collection.objects, scene.collection.objects)):
-        for item in [i for i in theirs if i.name not in ours]:
+    wanted = {LINKED_COLLECTIONS: list(scene.collection.children),
+              LINKED_OBJECTS: [o for o in scene.collection.objects if not _drawn_by_cycles_as_particles(o)]}
+    for key, theirs in ((LINKED_COLLECTIONS, other.collection.children), (LINKED_OBJECTS, other.collection.objects)):
+        ours = {i.name: i for i in wanted[key]}
+        linked = set(other.get(key, []))        # what this function linked before: only that is unlinked
+        for item in [i for i in theirs if i.name in linked and i.name not in ours]:
             theirs.unlink(item)
             relinked = True
-        for item in [i for i in ours if i.name not in theirs]:
-            theirs.link(item)
-            relinked = True
+        for item_name, item in ours.items():
+            if item_name not in theirs:
+                theirs.link(item)
+                relinked = True
+        other[key] = sorted(ours)
     if relinked:
         for layer in other.view_layers:     # its object bases, which a render reads, made anew
             layer.update()

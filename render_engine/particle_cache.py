@@ -323,7 +323,10 @@ class ViewportParticles:
         self.grids = GridCache()
 
     def _changed(self, depsgraph, objects) -> bool:
+        from .scene_export import has_sph_instances
         if self.exported is None or [o.name for o in objects] != list(self.snapshots):
+            return True
+        if has_sph_instances(depsgraph) != self.exported.instanced:     # an instance came or went
             return True
         tagged = updated_objects(depsgraph)
         several = len(objects) > 1

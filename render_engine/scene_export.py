@@ -60,12 +60,22 @@ class SPHInstance:
         return self.obj.name if self.instancer is None else f"{self.obj.name} (instanced by {self.instancer})"
 
 
+def _placed_elsewhere(inst) -> bool:
+    """Whether a depsgraph instance shows an SPH object somewhere else: an instance of it made by
+    another object (a collection instance, another object's geometry nodes), not a part of the
+    object's own evaluated geometry (its geometry nodes' instances or point cloud, which the
+    object's mesh is exported without, as before instances were)."""
+    if not inst.is_instance or not inst.show_self or not is_sph_object(inst.object):
+        return False
+    return inst.parent is None or inst.parent.original != inst.object.original
+
+
 def sph_instances(depsgraph) -> list[SPHInstance]:
     """Every placement of an SPH object the render shows: the objects (sph_objects) and their
-    instances, each with its own world matrix."""
+    instances by other objects, each with its own world matrix."""
     out = []
     for inst in depsgraph.object_instances:
-        if not is_sph_object(inst.object) or (inst.is_instance and not inst.show_self):
+        if not (is_sph_object(inst.object) if not inst.is_instance else _placed_elsewhere(inst)):
             continue
         if not inst.is_instance:
             out.append(SPHInstance(inst.object, np.array(inst.matrix_world, np.float64), None))
@@ -79,8 +89,8 @@ def sph_instances(depsgraph) -> list[SPHInstance]:
 
 
 def has_sph_instances(depsgraph) -> bool:
-    """Whether an SPH object is shown through an instance too (not only as itself)."""
-    return any(inst.is_instance and is_sph_object(inst.object) for inst in depsgraph.object_instances)
+    """Whether an SPH object is shown through another object's instance too."""
+    return any(_placed_elsewhere(inst) for inst in depsgraph.object_instances)
 
 
 def read_attribute(data, name: str, n: int, label: str, warnings: list):
@@ -384,7 +394,7 @@ def _merge_in_world(chunks, warnings, motion: bool, instanced: bool = False) -> 
         values = np.zeros(len(pos), np.int64) if phases is None else np.rint(phases).astype(np.int64)
         ids = np.empty(len(pos), np.int64)
         for v in np.unique(values):
-            key = (obj.original.name, int(v))
+            key = (obj.original.as_pointer(), int(v))     # the ID: a linked object may share a local one's name
             if key not in slot_of:
                 slot_of[key] = len(keys)
                 keys.append((obj, int(v)))

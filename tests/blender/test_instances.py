@@ -81,3 +81,80 @@ def test_the_viewport_exports_instances_and_follows_the_instancer(scene):
         assert after - before == np.float32(0.5) or abs(after - before - 0.5) < 1e-5
     finally:
         session.release()
+
+
+def test_the_objects_own_geometry_nodes_instances_are_not_copies_of_it(scene):
+    """An SPH object whose geometry nodes add instances of a primitive (Instance on Points)
+    exports its own points once: those instances are parts of its geometry, not placements of
+    it (read as the object, they exported 1,001,000 particles for 1000)."""
+    obj, _ = particle_block(scene)
+    tree = bpy.data.node_groups.new("Cubes", "GeometryNodeTree")
+    tree.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
+    tree.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
+    given, out = tree.nodes.new("NodeGroupInput"), tree.nodes.new("NodeGroupOutput")
+    on_points, cube = tree.nodes.new("GeometryNodeInstanceOnPoints"), tree.nodes.new("GeometryNodeMeshCube")
+    join = tree.nodes.new("GeometryNodeJoinGeometry")
+    tree.links.new(given.outputs[0], on_points.inputs["Points"])
+    tree.links.new(cube.outputs[0], on_points.inputs["Instance"])
+    tree.links.new(on_points.outputs[0], join.inputs[0])
+    tree.links.new(given.outputs[0], join.inputs[0])
+    tree.links.new(join.outputs[0], out.inputs[0])
+    obj.modifiers.new("cubes", "NODES").node_group = tree
+    bpy.context.view_layer.update()
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    exported = scene_export().export_particles(depsgraph)
+    assert exported.particles.count == 1000 and not exported.instanced
+    assert not scene_export().has_sph_instances(depsgraph)
+
+
+def test_the_viewport_exports_again_when_an_instance_is_added(scene):
+    """The viewport's first export had no instance; a collection instance added later tags no
+    SPH object, yet the viewport shows it."""
+    viewport = sys.modules[ADDON + ".render_engine.viewport"]
+    renderer = sys.modules[ADDON].render_engine.get_renderer(None)
+    obj, _ = particle_block(scene)
+    source = bpy.data.collections.new("Fluid")
+    source.objects.link(obj)
+    add_camera(scene)
+    bpy.context.view_layer.update()
+    session = viewport.ViewportSession()
+    try:
+        session.update(bpy.context.evaluated_depsgraph_get(), renderer, scene.sph)
+        assert session.exported.particles.count == 1000
+        empty = bpy.data.objects.new("Fluid instance", None)
+        empty.instance_type, empty.instance_collection = "COLLECTION", source
+        empty.location = (1.5, 0, 0)
+        scene.collection.objects.link(empty)
+        bpy.context.view_layer.update()
+        session.update(bpy.context.evaluated_depsgraph_get(), renderer, scene.sph)
+        assert session.exported.particles.count == 2000
+    finally:
+        session.release()
+
+
+def test_a_linked_object_named_as_a_local_one_keeps_its_own_phase(scene, tmp_path):
+    """A collection linked from another .blend whose SPH object has a local namesake: each
+    keeps its own phase slot and material (keyed by name, the linked one took the local one's)."""
+    obj, row = particle_block(scene)
+    row.absorption = 7.0
+    library = bpy.data.collections.new("Lib")
+    library.objects.link(obj)
+    scene.collection.objects.unlink(obj)
+    scene.collection.children.link(library)
+    path = str(tmp_path / "lib.blend")
+    bpy.data.libraries.write(path, {library}, fake_user=True)
+    bpy.ops.wm.read_homefile(use_empty=True)
+    scene = bpy.context.scene
+    scene.render.engine = "SPH_STOCHASTIC"
+    local, local_row = particle_block(scene)
+    local_row.absorption = 1.0
+    with bpy.data.libraries.load(path, link=True) as (_, into):
+        into.collections = ["Lib"]
+    empty = bpy.data.objects.new("inst", None)
+    empty.instance_type, empty.instance_collection = "COLLECTION", into.collections[0]
+    empty.location = (3, 0, 0)
+    scene.collection.objects.link(empty)
+    bpy.context.view_layer.update()
+    exported = scene_export().export_particles(bpy.context.evaluated_depsgraph_get())
+    assert len(exported.materials) == 2
+    assert sorted(round(m.absorption / local.sph.density_scale, 6) for m in exported.materials) == [1.0, 7.0]

@@ -482,6 +482,30 @@ def test_the_cycles_mesh_scene_follows_meshes_and_the_camera_changed_after_the_s
     np.testing.assert_allclose(composite[clear], cycles[clear], atol=1e-5)
 
 
+def test_what_a_user_put_into_the_cycles_mesh_scene_survives_its_renders(stage, scene, tmp_path):
+    """Only what Add Cycles Mesh Compositing linked is unlinked again when the scene no longer
+    holds it: a lamp and a collection the user put into the Cycles scene alone stay (unlinked,
+    they had no user left and were lost on saving); a point-cloud particle object added later
+    is not linked (Cycles would draw its points)."""
+    from conftest import render_to_exr
+    ortho_camera(scene, (1.5, 0.0, PLANE_Z), (0.0, 0.0, -1.0), 2.0)
+    assert bpy.ops.sph.add_cycles_mesh_compositing() == {"FINISHED"}
+    other = bpy.data.scenes[f"{scene.name} (Cycles meshes)"]
+    other.cycles.samples = 1
+    lamp = bpy.data.objects.new("Cycles lamp", bpy.data.lights.new("Cycles lamp", "AREA"))
+    other.collection.objects.link(lamp)
+    dressing = bpy.data.collections.new("Cycles dressing")
+    other.collection.children.link(dressing)
+    cloud = bpy.data.objects.new("cloud", bpy.data.pointclouds.new("cloud"))
+    cloud.sph.is_particles = True
+    scene.collection.objects.link(cloud)
+    scene.collection.objects.unlink(stage["cube"])
+    with pytest.raises(RuntimeError, match="'cloud' has no vertices"):    # linked or not as the render starts
+        render_to_exr(scene, str(tmp_path / "composite.exr"))
+    assert lamp.name in other.objects and dressing.name in other.collection.children
+    assert cloud.name not in other.objects and stage["cube"].name not in other.objects
+
+
 def test_a_point_lamp_lights_the_meshes_as_in_cycles(stage, scene, tmp_path):
     """A Point lamp of 100 W half a unit over the cube's top (the sun off): the top reads as in
     Cycles (its inverse-square falloff and Blender's Watt convention)."""
