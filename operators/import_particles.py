@@ -72,7 +72,7 @@ from ..readers.sequence import FileSequence, frame_number
 from ..readers.sequence import find_sequence as find_any_sequence
 from ..readers.solvers import RigidBody, recognise, splishsplash_body
 from ..scene_data import mesh_object, series
-from ..scene_data.looks import apply_import_looks, cut_away_containers
+from ..scene_data.looks import CONTAINER_SHARE, apply_import_looks, cut_away_containers, share_inside
 from ..scene_data.particle_object import create_particle_object
 from ..scene_data.preferences import apply_import_budget
 from ..readers.support import UnusableSupport
@@ -305,6 +305,14 @@ def _mesh_plans(groups, particle_plans):
             body = splishsplash_body(files[0], up.config)
             flip = body is not None and body.map_invert          # a scene file's container, wound outward
             up = (up.up_axis, up.up_reason)
+            held = anchor["data"].positions if anchor is not None else np.zeros((0, 3))
+            if (body is None and len(files) == 1 and len(data.vertices)
+                    and share_inside(held, data.vertices.min(axis=0), data.vertices.max(axis=0)) >= CONTAINER_SHARE):
+                # no scene file says what it is (the solver ran elsewhere, or another solver): a
+                # still mesh whose box holds the particles is their container, wound to face
+                # them, its near walls culled, as a scene file's container
+                data = meshes.facing(data, held.mean(axis=0))
+                body = RigidBody(-1, is_wall=True, map_invert=True)
         elif files[0].lower().endswith(".obj") and recognise(files[0]).config is None:
             up = ("Y", "OBJ files are Y-up (as Blender's OBJ importer assumes)")
         else:

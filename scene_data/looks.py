@@ -51,6 +51,15 @@ CONTAINER_SHARE = 0.9
 CONTAINER_SAMPLE = 200_000
 
 
+def share_inside(positions: np.ndarray, lo, hi) -> float:
+    """The share of ``positions`` (an even sample of at most CONTAINER_SAMPLE) inside the box
+    [lo, hi]: at least CONTAINER_SHARE where the box is their container's."""
+    if not len(positions):
+        return 0.0
+    held = positions[::max(1, -(-len(positions) // CONTAINER_SAMPLE))]
+    return float(np.mean(np.all((held >= lo) & (held <= hi), axis=1)))
+
+
 def cut_away_containers(imported) -> list:
     """Cut Away on for each solid-looking phase of an import (``imported``: (object, its
     ParticleData) pairs, in the files' coordinates) that contains the import's other
@@ -73,8 +82,7 @@ def cut_away_containers(imported) -> list:
     for obj, material, positions in solids:
         if not len(held) or not len(positions):
             continue
-        lo, hi = positions.min(axis=0), positions.max(axis=0)
-        share = float(np.mean(np.all((held >= lo) & (held <= hi), axis=1)))
+        share = share_inside(held, positions.min(axis=0), positions.max(axis=0))
         if share >= CONTAINER_SHARE:
             material.cutaway = True
             notes.append(f"{obj.name}: phase '{material.name}' holds {share:.0%} of the other particles: "

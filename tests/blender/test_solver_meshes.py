@@ -179,6 +179,21 @@ def moving_body_output(tmp_path, fluid_numbers=(2, 3, 4), body_numbers=(1, 2, 3,
     return out, v
 
 
+def test_without_a_scene_file_a_still_mesh_holding_the_particles_is_their_container(scene, tmp_path):
+    """A run whose output has no copy of its scene file (the solver ran from the scene's own
+    folder): the still mesh whose box holds the particles is drawn as their container, wound to
+    face them, back faces culled, casting no shadow (before: a closed opaque box hiding every
+    fluid pixel); the moving body keeps the file's winding and a plain look."""
+    out, _ = moving_body_output(tmp_path)
+    made = import_function()(bpy.context, [str(out)], set_up_scene=False)
+    container = next(o for o in made if o.name == "rb_data_0")
+    body = next(o for o in made if o.name == "rb_data_1")
+    assert outward_share(container) == 0.0 and triangles(container) == 12
+    assert container.active_material.use_backface_culling and not container.visible_shadow
+    assert outward_share(body) == 1.0 and body.visible_shadow
+    assert body.active_material is None or not body.active_material.use_backface_culling
+
+
 def test_moving_body_follows_the_frames_and_a_static_one_holds(scene, tmp_path):
     out, container = moving_body_output(tmp_path)
     scene.frame_start = 1
