@@ -8,7 +8,8 @@
   from the front, above and to the side, at the distance where all eight corners project
   inside the frame (perspective: the closed form per corner; orthographic: the ortho scale).
 * ``set_up_scene``: SPH Stochastic as the engine, the frame range of the series, the camera,
-  and a sun ("SPH Sun") when the scene has none.
+  a sun ("SPH Sun") when the scene has none, and the startup file's Cube hidden (untouched: an
+  8-vertex cube of edge 2 at the origin), which would stand in front of the data.
 
 Blender's own importers leave the scene alone; this add-on's users import to render, so the
 importer does it by default (its *Set Up Scene* option switches it off).
@@ -137,10 +138,41 @@ def add_sun(scene, collection):
     return sun
 
 
+def startup_cube(scene):
+    """The startup file's Cube as Blender made it (its name, an unedited 8-vertex cube of edge 2
+    at the origin, unturned and unscaled), or None: imported data lies behind or around it, and
+    this engine draws meshes."""
+    obj = scene.objects.get("Cube")
+    if obj is None or obj.type != "MESH" or obj.sph.is_particles or obj.hide_render or obj.parent is not None:
+        return None
+    mesh = obj.data
+    if mesh.name != "Cube" or len(mesh.vertices) != 8 or len(mesh.polygons) != 6 or obj.modifiers:
+        return None
+    corners = np.array([v.co for v in mesh.vertices])
+    placed = (tuple(obj.location), tuple(obj.rotation_euler), tuple(obj.scale)) == ((0, 0, 0), (0, 0, 0), (1, 1, 1))
+    if not (placed and np.allclose(np.abs(corners), 1.0)):
+        return None
+    return obj
+
+
+def hide_startup_cube(scene) -> str | None:
+    """Hide the startup file's Cube (startup_cube) in the viewport and the render; a note, or None."""
+    cube = startup_cube(scene)
+    if cube is None:
+        return None
+    cube.hide_render = True
+    cube.hide_set(True)
+    return f"hid the startup file's '{cube.name}' (in the viewport and the render)"
+
+
 def set_up_scene(context, objects) -> list:
-    """Engine, frame range, camera and sun for the imported ``objects``; returns notes."""
+    """Engine, frame range, camera and sun for the imported ``objects``, and the startup file's
+    Cube hidden (it would stand in front of the data); returns notes."""
     scene, notes = context.scene, []
     scene.render.engine = ENGINE_ID
+    hidden = hide_startup_cube(scene)
+    if hidden:
+        notes.append(hidden)
     bound = [o for o in objects if o.sph_source.is_sequence]
     # the particles' frames set the range; a body's files (a static one written before the
     # fluid's first frame) set it only when no particle series came with them

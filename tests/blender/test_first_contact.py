@@ -57,6 +57,25 @@ def test_demo_in_the_startup_scene_is_framed_by_the_startup_camera(addon):
     assert scene.render.engine == "SPH_STOCHASTIC"
 
 
+def test_the_startup_cube_is_hidden_by_the_demo_and_an_import_and_an_edited_one_is_kept(addon, tmp_path):
+    """The startup file's Cube holds the demo inside it and stands in front of imported data
+    (this engine draws meshes): Add Demo and an import that sets the scene up hide it, in the
+    viewport and the render; a Cube the user moved or edited is theirs and stays."""
+    scene = startup_scene()
+    cube = scene.objects["Cube"]
+    assert bpy.ops.sph.add_demo_dataset(count=3000) == {"FINISHED"}
+    assert cube.hide_render and cube.hide_get()
+    scene = startup_scene()
+    path = tmp_path / "points.csv"
+    path.write_text("x,y,z\n" + "\n".join(f"{x},{y},{z}" for x, y, z in np.random.default_rng(1).uniform(2, 3, (300, 3))))
+    assert bpy.ops.sph.import_particles(filepath=str(path)) == {"FINISHED"}
+    assert scene.objects["Cube"].hide_render
+    scene = startup_scene()
+    scene.objects["Cube"].location.x = 0.5                          # the user's now
+    assert bpy.ops.sph.import_particles(filepath=str(path)) == {"FINISHED"}
+    assert not scene.objects["Cube"].hide_render and not scene.objects["Cube"].hide_get()
+
+
 def test_demo_in_a_scene_without_camera_keeps_its_own_view(addon):
     bpy.ops.wm.read_homefile(use_empty=True)
     if ADDON not in bpy.context.preferences.addons:
