@@ -157,7 +157,7 @@ def _multi_series_plan(series_plans, warnings):
                 rest=rest if density else {}, rest_source="; ".join(
                     f"{names[s]}: {p['rest_source']}" for s, p in enumerate(series_plans) if p["rest_source"]),
                 read_phase="NONE", number_step=int(np.gcd.reduce(steps)), name=" + ".join(names.values()),
-                series_count=len(series_plans), up=widest["up"])
+                series_count=len(series_plans), up=widest["up"], frame_rate=widest["frame_rate"])
 
 
 def _plan(paths, phase_attribute, support_radius, as_sequence, warnings):
@@ -196,8 +196,16 @@ def _plan_groups(paths, phase_attribute, support_radius, as_sequence, warnings):
                           particle_volume=scales.particle_volume, read_phase=read_phase,
                           rest=dict(scales.rest_densities or {}), rest_source=scales.rest_source,
                           number_step=max(1, step), name=_object_name(kind, files),
-                          up=(conventions.up_axis, conventions.up_reason)))
+                          up=(conventions.up_axis, conventions.up_reason),
+                          frame_rate=_frame_rate(conventions.config) if kind == "SEQUENCE" else None))
     return plans
+
+
+def _frame_rate(config):
+    """(files per simulated second, where it says so) of the solver's run, or None."""
+    if config is None or not config.frame_rate:
+        return None
+    return config.frame_rate, config.frame_rate_source
 
 
 def _check_numbers(seq):
@@ -423,7 +431,8 @@ def import_particles(context, paths, phase_attribute: str = "AUTO", support_radi
         for plan in mesh_plans:
             _create_mesh(context, plan, scale, up_axis, notes, created)
         if set_up_scene:
-            notes.extend(scene_setup.set_up_scene(context, created))
+            rates = {p["frame_rate"] for p in plans if p.get("frame_rate")}
+            notes.extend(scene_setup.set_up_scene(context, created, rates.pop() if len(rates) == 1 else None))
     except BaseException:
         _remove_new(before)
         raise

@@ -165,9 +165,23 @@ def hide_startup_cube(scene) -> str | None:
     return f"hid the startup file's '{cube.name}' (in the viewport and the render)"
 
 
-def set_up_scene(context, objects) -> list:
+def set_frame_rate(scene, rate: float) -> bool:
+    """The scene's frame rate (fps / fps_base) set to ``rate`` frames a second; whether it changed."""
+    fps = max(1, math.ceil(rate - 1e-6))
+    base = fps / rate
+    if abs(base - 1.0) < 1e-6:
+        base = 1.0
+    if scene.render.fps == fps and abs(scene.render.fps_base - base) < 1e-6:
+        return False
+    scene.render.fps, scene.render.fps_base = fps, base
+    return True
+
+
+def set_up_scene(context, objects, frame_rate: tuple | None = None) -> list:
     """Engine, frame range, camera and sun for the imported ``objects``, and the startup file's
-    Cube hidden (it would stand in front of the data); returns notes."""
+    Cube hidden (it would stand in front of the data); ``frame_rate``: (the series' files per
+    simulated second, where it says so), which the scene plays them at (playback in real time,
+    and motion blur's velocity per frame is velocity / frame rate). Returns notes."""
     scene, notes = context.scene, []
     scene.render.engine = ENGINE_ID
     hidden = hide_startup_cube(scene)
@@ -182,6 +196,8 @@ def set_up_scene(context, objects) -> list:
         scene.frame_start = min(r[0] for r in ranges)
         scene.frame_end = max(r[1] for r in ranges)
         notes.append(f"frame range {scene.frame_start} - {scene.frame_end}")
+        if frame_rate is not None and set_frame_rate(scene, frame_rate[0]):
+            notes.append(f"frame rate {frame_rate[0]:g} fps ({frame_rate[1]})")
     context.view_layer.update()                       # matrix_world of the new objects
     box = data_bounds(objects, notes)
     if box is not None:

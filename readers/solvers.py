@@ -73,6 +73,8 @@ DEFAULT_SPACING_RULE = (SUPPORT_PER_SPACING, "support = 2h, h = 1.3 x spacing, P
 SOLVER_UP = {SPLISHSPLASH: "Y", HOUDINI: "Y"}
 #: SPlisHSPlasH's rest density of a fluid whose material does not set density0
 SPLISHSPLASH_DENSITY0 = 1000.0
+#: SPlisHSPlasH's output files per simulated second where its scene file sets no dataExportFPS
+SPLISHSPLASH_EXPORT_FPS = 25.0
 #: SPlisHSPlasH's particle volume per (2 x particleRadius)^3. The obstacle_akinci run
 #: (SPlisHSPlasH 2.19) has mass = density0 (2r)^3 exactly: its densities / kernel sums are
 #: 0.005832 = 1000 x 0.018^3 (and its run_info.json says so); the 2.16 sources scale the volume
@@ -120,6 +122,8 @@ class SolverConfig:
     particle_radius: float | None = None
     rest_densities: dict | None = None      # fluid (material) id -> rest density (density0)
     rigid_bodies: tuple = ()                # RigidBody per SPlisHSPlasH RigidBodies entry, in order
+    frame_rate: float | None = None         # output files per simulated second (SPlisHSPlasH's dataExportFPS)
+    frame_rate_source: str = ""
 
     def rest_density(self, path) -> tuple[float, str] | None:
         """(rest density, where from) of the fluid the particle file at ``path`` holds, or
@@ -204,10 +208,13 @@ def splishsplash_scene(path) -> SolverConfig | None:
         radius, said = 0.025, "default particleRadius"
     gravity = config.get("gravitation", [0.0, -9.81, 0.0])
     name = os.path.relpath(candidate, out_dir)
+    fps, fps_said = config.get("dataExportFPS"), f"dataExportFPS in {name}"
+    if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
+        fps, fps_said = SPLISHSPLASH_EXPORT_FPS, f"SPlisHSPlasH's default dataExportFPS ({name} gives none)"
     return SolverConfig(candidate, SPLISHSPLASH, 4.0 * float(radius),
                         f"4 x {said} {float(radius):g} in {name}", _vector(gravity),
                         float(radius), _material_densities(scene.get("Materials")),
-                        _rigid_bodies(scene.get("RigidBodies")))
+                        _rigid_bodies(scene.get("RigidBodies")), float(fps), fps_said)
 
 
 def _fluid_ids(scene: dict) -> set:

@@ -2,6 +2,7 @@
 following SPlisHSPlasH's, DualSPHysics', PySPH's and H5Part conventions (tests/fixtures_writers.py)
 give the right up axis, support radius, masses and densities, distinct phase looks, and a scene
 whose camera sees every particle of every frame."""
+import json
 import os
 import sys
 from pathlib import Path
@@ -376,6 +377,28 @@ def test_set_up_scene_renders_the_series_framed_and_lit(scene, tmp_path):
     assert not _all_inside(scene, [obj], [every_frame])
     assert bpy.ops.sph.frame_data() == {"FINISHED"}
     assert _all_inside(scene, [obj], [every_frame])
+
+
+@pytest.mark.parametrize("fps, expected", [(30, (30, 1.0)), (None, (25, 1.0)), (12.5, (13, 13 / 12.5))])
+def test_set_up_scene_plays_a_series_at_the_solvers_output_rate(scene, tmp_path, fps, expected):
+    """SPlisHSPlasH writes its files dataExportFPS a simulated second (25 where the scene file
+    sets none): Set Up Scene plays them at that rate (playback in real time; motion blur's
+    velocity per frame is velocity / frame rate), fps / fps_base for a rate that is no integer.
+    Without a scene file the scene's frame rate stays."""
+    scene.render.fps, scene.render.fps_base = 24, 1.0
+    paths, _ = splish_output(tmp_path, (4, 4, 4), frames=3, scene=True)
+    scene_file = tmp_path / "output" / "DoubleDamBreak" / "scene" / "DoubleDamBreak.json"
+    data = json.loads(scene_file.read_text())
+    if fps is not None:
+        data["Configuration"]["dataExportFPS"] = fps
+    scene_file.write_text(json.dumps(data))
+    import_function()(bpy.context, paths[:1], set_up_scene=True)
+    assert scene.render.fps == expected[0] and scene.render.fps_base == pytest.approx(expected[1])
+    assert scene.render.fps / scene.render.fps_base == pytest.approx(fps or 25)
+    scene.render.fps = 24
+    other, _ = splish_output(tmp_path / "bare", (4, 4, 4), frames=3)
+    import_function()(bpy.context, other[:1], set_up_scene=True)
+    assert scene.render.fps == 24
 
 
 def test_gaps_are_counted_per_frame_not_per_file(scene, tmp_path):
