@@ -7,7 +7,7 @@ the current frame; ``save_pre`` stores source paths relative to the .blend when 
 *Default Relative Paths* preference is on (as it does for images); ``render_init`` and
 ``render_write`` give farm renders (``farm render``, ``blender -b -a`` with Overwrite off and
 Placeholders on) their semantics (farm/ui.py), and ``render_init`` keeps a Cycles mesh scene in
-step with the scene composited over it (operators/compositing.py); ``render_complete`` and
+step with the scene composited over it (scene_data/cycles_meshes.py); ``render_complete`` and
 ``render_cancel`` free the grid an animation render prepared for a frame it will not render
 (render_engine/next_frame.py).
 All are persistent (they survive loading a file) and registered once, however often the add-on
@@ -18,7 +18,7 @@ from bpy.app.handlers import persistent
 
 from . import render_engine, versioning
 from .farm import ui as farm_ui
-from .operators import compositing
+from .scene_data import cycles_meshes
 from .scene_data import app_handlers, series
 
 
@@ -41,7 +41,7 @@ def sph_farm_render_init(scene, *_args):
 
 @persistent
 def sph_cycles_meshes_render_init(scene, *_args):
-    compositing.keep_in_step(scene)
+    cycles_meshes.keep_in_step(scene)
 
 
 @persistent

@@ -60,7 +60,7 @@ _CELL_KEYS = {"VERTICES", "LINES", "POLYGONS", "TRIANGLE_STRIPS", "CELLS"}
 _POLYDATA_TYPES = {"VERTICES": 2, "LINES": 4, "POLYGONS": 7, "TRIANGLE_STRIPS": 6}
 
 
-# what _parse's read_array gives for a string array it stepped over (not numbers, not kept)
+# what _parse's read_array gives for a string array it stepped over (not numbers: nothing stored)
 STEPPED_OVER = object()
 
 
