@@ -481,9 +481,6 @@ def _give_all(pool, buffers):
         pool.give(buf)
 
 
-_BUILD_ITEMS = 1024
-
-
 def build_device_mesh(device, mesh: MeshSet) -> DeviceMesh:
     """The BVH of ``mesh`` built on the device (cl/mesh_build.cl, Karras' LBVH: the split of
     build_bvh's Morton tree, runs of equal codes split at their indices' highest differing
@@ -516,7 +513,7 @@ def _build_on_device(device, mesh: MeshSet, pool, taken: list) -> DeviceMesh:
     ``taken`` (given back by the caller), the tree's own given to the DeviceMesh."""
     import pyopencl as cl
 
-    from .bindings import launch
+    from .bindings import launch, work_items
     from .device import build_program
     n = len(mesh)
     prog = build_program(device, "mesh_build")
@@ -549,8 +546,9 @@ def _build_on_device(device, mesh: MeshSet, pool, taken: list) -> DeviceMesh:
     extent = hi.astype(np.float64) - lo
     scale = np.divide(float(1 << MORTON_BITS), extent, out=np.zeros(3), where=extent > 0).astype(np.float32)
     codes_buf = work(4 * n)
-    items = lambda k: ((k + _BUILD_ITEMS - 1) // _BUILD_ITEMS * _BUILD_ITEMS,)
-    launch(prog.mesh_build_morton, q, items(n), (_BUILD_ITEMS,), tri_lo=tri_lo, tri_hi=tri_hi,
+    # work-groups within each kernel's own limit (bindings.work_items; some drivers allow 256 or
+    # fewer): none of these kernels shares local memory
+    launch(prog.mesh_build_morton, q, *work_items(prog.mesh_build_morton, q, n), tri_lo=tri_lo, tri_hi=tri_hi,
            n_triangles=np.int32(n), origin=np.append(lo, 0).astype(np.float32),
            scale=np.append(scale, 0).astype(np.float32), codes=codes_buf)
     codes = np.empty(n, np.uint32)
@@ -568,7 +566,7 @@ def _build_on_device(device, mesh: MeshSet, pool, taken: list) -> DeviceMesh:
     links = work(8 * n_slots)                          # every slot; compacted below
     box_lo, box_hi = work(16 * n_slots), work(16 * n_slots)
     cl.enqueue_fill_buffer(q, far_ends, np.int32(-1), 0, 4 * n_inner)
-    launch(prog.mesh_build_tree, q, items(kept), (_BUILD_ITEMS,), tri_lo=tri_lo, tri_hi=tri_hi, codes=sorted_buf,
+    launch(prog.mesh_build_tree, q, *work_items(prog.mesh_build_tree, q, kept), tri_lo=tri_lo, tri_hi=tri_hi, codes=sorted_buf,
            order=order_buf, n_leaves=np.int32(kept), far_ends=far_ends, box_lo=box_lo, box_hi=box_hi,
            links=links, inner=inner)
     sizes = {"mesh_triangles": 48 * kept, "mesh_normals": 48 * kept, "mesh_materials": 4 * kept,
@@ -576,7 +574,7 @@ def _build_on_device(device, mesh: MeshSet, pool, taken: list) -> DeviceMesh:
     out = {name: work(size) for name, size in sizes.items()}
     has_normals = mesh.normals is not None
     normals = upload(mesh.normals) if has_normals else vertices   # read, not used
-    launch(prog.mesh_build_gather, q, items(kept), (_BUILD_ITEMS,), vertices=vertices, corners=corners,
+    launch(prog.mesh_build_gather, q, *work_items(prog.mesh_build_gather, q, kept), vertices=vertices, corners=corners,
            vertex_normals=normals, smooth=upload(mesh.smooth.view(np.uint8)),
            materials=upload(mesh.materials), order=order_buf, n_kept=np.int32(kept),
            has_normals=np.int32(has_normals), **{k: out[k] for k in _MESH_BUFFERS[2:]})
@@ -594,7 +592,7 @@ def _build_on_device(device, mesh: MeshSet, pool, taken: list) -> DeviceMesh:
     sizes.update(mesh_nodes=32 * n_nodes, mesh_links=8 * n_nodes)
     out["mesh_nodes"], out["mesh_links"] = work(sizes["mesh_nodes"]), work(sizes["mesh_links"])
     rank_buf = upload(rank)
-    launch(prog.mesh_build_compact, q, items(n_inner), (_BUILD_ITEMS,), box_lo=box_lo, box_hi=box_hi, links=links,
+    launch(prog.mesh_build_compact, q, *work_items(prog.mesh_build_compact, q, n_inner), box_lo=box_lo, box_hi=box_hi, links=links,
            inner=inner, rank=rank_buf, n_inner=np.int32(kept - 1), mesh_nodes=out["mesh_nodes"],
            mesh_links=out["mesh_links"])
     q.finish()

@@ -29,24 +29,24 @@
  * the arithmetic around them in the per-row and per-particle loops (the BVH build's kernels,
  * mesh_build.cl, took up to two and a half times as long with them). Same results for finite
  * arguments (minf3 and maxf3 may differ from fmin and fmax in the sign of a zero). */
-inline float maxf(float a, float b) { return a > b ? a : b; }
-inline float minf(float a, float b) { return a < b ? a : b; }
-inline float3 maxf3(float3 a, float3 b) { return a > b ? a : b; }
-inline float3 minf3(float3 a, float3 b) { return a < b ? a : b; }
-inline float3 absf3(float3 x) { return as_float3(as_uint3(x) & 0x7FFFFFFFu); }
+float maxf(float a, float b) { return a > b ? a : b; }
+float minf(float a, float b) { return a < b ? a : b; }
+float3 maxf3(float3 a, float3 b) { return a > b ? a : b; }
+float3 minf3(float3 a, float3 b) { return a < b ? a : b; }
+float3 absf3(float3 x) { return as_float3(as_uint3(x) & 0x7FFFFFFFu); }
 /* Whether x is neither infinite nor NaN: its exponent not all ones. */
-inline int finitef(float x) { return (as_uint(x) & 0x7F800000u) != 0x7F800000u; }
-inline int maxi(int a, int b) { return a > b ? a : b; }
-inline int mini(int a, int b) { return a < b ? a : b; }
-inline int floori(float x) { int i = (int)x; return i - (x < (float)i); }   /* |x| < 2^31 */
-inline float dot3(float3 a, float3 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
+int finitef(float x) { return (as_uint(x) & 0x7F800000u) != 0x7F800000u; }
+int maxi(int a, int b) { return a > b ? a : b; }
+int mini(int a, int b) { return a < b ? a : b; }
+int floori(float x) { int i = (int)x; return i - (x < (float)i); }   /* |x| < 2^31 */
+float dot3(float3 a, float3 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
 
 /* For the functions a sample passes through once per SPH evaluation (sph_densities_in,
  * volume_sample_in, primary_sample): PoCL keeps them functions of their own, and the calls,
  * with their VolumeSample returned through memory, cost the public set's Reference frame 2-4 %
  * (benchmarks/bench_kernel_ab.py). The sums' loops (sph_sums) stay a call: inlined they gain
  * nothing. */
-#define ALWAYS_INLINE __attribute__((always_inline)) inline
+#define ALWAYS_INLINE __attribute__((always_inline)) static inline
 
 /* ---- SPH kernels (kernels/sph.py writes them out in r and H for the host) ---------------
  * As the hot loops use them: in q = r * SPH_Q_PER_R / H, with sigma = sph_sigma(H) and
@@ -55,8 +55,8 @@ inline float dot3(float3 a, float3 b) { return a.x * b.x + a.y * b.y + a.z * b.z
 #if KERNEL_CUBIC
 /* Cubic spline (Monaghan 1992), h = H / 2, normalised in 3D. */
 #define SPH_Q_PER_R 2.0f
-inline float sph_sigma(float H) { float h = 0.5f * H; return 1.0f / (PI_F * h * h * h); }
-inline float sph_w_scaled(float q, float sigma)
+float sph_sigma(float H) { float h = 0.5f * H; return 1.0f / (PI_F * h * h * h); }
+float sph_w_scaled(float q, float sigma)
 {
     /* (1 - 1.5 q^2 + 0.75 q^3) below q = 1 and (2 - q)^3 / 4 up to q = 2, written without
      * branches: (2 - q)_+^3 / 4 - (1 - q)_+^3 */
@@ -65,7 +65,7 @@ inline float sph_w_scaled(float q, float sigma)
 }
 /* dW/dr / r, the factor of x - x_i in grad W (0 at r = 0, where the gradient vanishes, and
  * beyond the support); inv_h = SPH_Q_PER_R / H. dW/dq = sigma (3 (1 - q)_+^2 - 0.75 (2 - q)_+^2). */
-inline float sph_grad_factor(float q, float r, float sigma, float inv_h)
+float sph_grad_factor(float q, float r, float sigma, float inv_h)
 {
     float a = maxf(2.0f - q, 0.0f), b = maxf(1.0f - q, 0.0f);
     float dw_dr = sigma * inv_h * (3.0f * b * b - 0.75f * a * a);
@@ -74,10 +74,10 @@ inline float sph_grad_factor(float q, float r, float sigma, float inv_h)
 #else
 /* Epanechnikov, support H = h, normalised in 3D. */
 #define SPH_Q_PER_R 1.0f
-inline float sph_sigma(float H) { return 15.0f / (8.0f * PI_F * H * H * H); }
-inline float sph_w_scaled(float q, float sigma) { return sigma * maxf(1.0f - q * q, 0.0f); }
+float sph_sigma(float H) { return 15.0f / (8.0f * PI_F * H * H * H); }
+float sph_w_scaled(float q, float sigma) { return sigma * maxf(1.0f - q * q, 0.0f); }
 /* dW/dr / r = -2 sigma / H^2 inside the support (q / r = 1 / H), 0 beyond. */
-inline float sph_grad_factor(float q, float r, float sigma, float inv_h)
+float sph_grad_factor(float q, float r, float sigma, float inv_h)
 {
     return q < 1.0f ? -2.0f * sigma * inv_h * inv_h : 0.0f;
 }
@@ -86,7 +86,7 @@ inline float sph_grad_factor(float q, float r, float sigma, float inv_h)
 /* ---- Counter-based random numbers: hash of (pixel, pass, seed) ------------------------ */
 
 /* "lowbias32" integer hash (C. Wellons); mirrored bit for bit in kernels/rng.py. */
-inline uint hash_u32(uint x)
+uint hash_u32(uint x)
 {
     x ^= x >> 16; x *= 0x7feb352dU;
     x ^= x >> 15; x *= 0x846ca68bU;
@@ -94,13 +94,13 @@ inline uint hash_u32(uint x)
     return x;
 }
 
-inline uint rng_key(uint pixel, uint pass_index, uint seed)
+uint rng_key(uint pixel, uint pass_index, uint seed)
 {
     return hash_u32(pixel ^ hash_u32(pass_index ^ hash_u32(seed)));
 }
 
 /* Uniform float in [0, 1) from a key and a stream index; advances nothing. */
-inline float rng_uniform(uint key, uint stream)
+float rng_uniform(uint key, uint stream)
 {
     return (float)(hash_u32(key + 0x9e3779b9U * (stream + 1U)) >> 8) * (1.0f / 16777216.0f);
 }
@@ -111,7 +111,7 @@ inline float rng_uniform(uint key, uint stream)
  * support, see kernels/grid.py). grid_dims.xyz: number of cells per axis; grid_dims.w: the
  * reach, how many cells the support spans, so the (2 reach + 1)^3 cells around a cell hold
  * every particle that can touch a point in it. */
-inline int4 cell_coord(float3 x, float4 grid_origin)
+int4 cell_coord(float3 x, float4 grid_origin)
 {
     float3 c = (x - grid_origin.xyz) / grid_origin.w;
     /* clamped first: a point far outside the grid must not overflow the int conversion */
@@ -120,12 +120,12 @@ inline int4 cell_coord(float3 x, float4 grid_origin)
                   floori(minf(maxf(c.z, -1.0f), top)), 0);
 }
 
-inline int cell_inside(int4 c, int4 dims)
+int cell_inside(int4 c, int4 dims)
 {
     return c.x >= 0 && c.y >= 0 && c.z >= 0 && c.x < dims.x && c.y < dims.y && c.z < dims.z;
 }
 
-inline int cell_linear(int4 c, int4 dims)
+int cell_linear(int4 c, int4 dims)
 {
     return (c.z * dims.y + c.y) * dims.x + c.x;
 }
@@ -133,7 +133,7 @@ inline int cell_linear(int4 c, int4 dims)
 /* Line `line` of the grid's cells along `axis` (0 x, 1 y, 2 z): its first cell, the step
  * between its cells and its length; 0 past the last line (kernels/grid.py grid_lines). The
  * separable neighbourhood filters run one work-item per line. */
-inline int grid_line(size_t line, int4 dims, int axis, int *base, int *stride, int *length)
+int grid_line(size_t line, int4 dims, int axis, int *base, int *stride, int *length)
 {
     int plane = dims.x * dims.y;
     if (axis == 0) {
@@ -157,11 +157,11 @@ inline int grid_line(size_t line, int4 dims, int axis, int *base, int *stride, i
  * the cell or one of its 26 neighbours holds particles; CELL_MIXED_NEAR (only without
  * CELL_ONE_PHASE, in the phase bits), a cell holding several phases lies within reach. */
 /* The phase slot of a CELL_ONE_PHASE cell. */
-inline int cell_phase_of(uint flags) { return (int)(flags >> CELL_PHASE_SHIFT); }
+int cell_phase_of(uint flags) { return (int)(flags >> CELL_PHASE_SHIFT); }
 
 /* The x-slice (0 .. X_SLICES - 1) of a point u cells from the grid's x origin in its cell
  * cx = floor(u) (the grid's order and row_block's cut use this one expression). */
-inline int x_slice(float u, int cx) { return mini((int)((u - (float)cx) * (float)X_SLICES), X_SLICES - 1); }
+int x_slice(float u, int cx) { return mini((int)((u - (float)cx) * (float)X_SLICES), X_SLICES - 1); }
 
 /* The grid's row index (kernels/grid.py), one uint4 per cell c and one past the last:
  * (start of c's particles, their count, where c's x-slices begin, where the previous cell's
@@ -170,8 +170,8 @@ inline int x_slice(float u, int cx) { return mini((int)((u - (float)cx) * (float
  * s (0 for a cell of more than SLICED_CELL_MAX particles, which is read whole). */
 #define ROW_START(r) ((r).x)
 #define ROW_COUNT(r) ((r).y)
-inline uint slices_below(uint4 r, int s) { return (r.z >> (SLICE_BITS * s)) & SLICE_MASK; }
-inline uint slices_above_previous(uint4 r, int s) { return (r.w >> (SLICE_BITS * s)) & SLICE_MASK; }
+uint slices_below(uint4 r, int s) { return (r.z >> (SLICE_BITS * s)) & SLICE_MASK; }
+uint slices_above_previous(uint4 r, int s) { return (r.w >> (SLICE_BITS * s)) & SLICE_MASK; }
 
 /* The particles of the x-row of cells at (y, z) that can lie within the support of x (rel:
  * x relative to the grid origin; g2: squared distance from x to the row's y-z extent): those
@@ -180,7 +180,7 @@ inline uint slices_above_previous(uint4 r, int s) { return (r.w >> (SLICE_BITS *
  * reaches: one block [start, end). Returns 0 when the row holds none. Reading rows clipped
  * to the support ball, to the slice, instead of whole cells, makes half of the reads land
  * inside the support (40 % with whole cells half the support wide). */
-inline int row_block(global const uint4 *cell_rows, int4 grid_dims, float inv_w, float support2, float3 rel, int y,
+int row_block(global const uint4 *cell_rows, int4 grid_dims, float inv_w, float support2, float3 rel, int y,
                      int z, float g2, uint *start, uint *end)
 {
     float half_chord = sqrt(support2 - g2);
@@ -200,7 +200,7 @@ inline int row_block(global const uint4 *cell_rows, int4 grid_dims, float inv_w,
 }
 
 /* Squared distance from coordinate v to the cell interval [i w, (i + 1) w]. */
-inline float gap2(float v, int i, float w)
+float gap2(float v, int i, float w)
 {
     float g = maxf(maxf(i * w - v, v - (i + 1) * w), 0.0f);
     return g * g;
@@ -212,7 +212,7 @@ inline float gap2(float v, int i, float w)
  * particle the support's chord from any point of the cell can reach, so row_block would find
  * it empty: testing the bit first skips its two row-index reads and nothing else (in sparse
  * data, a splash's, most of a sample's rows are empty, and their lookups were most of its time). */
-inline uint rows_near(global const uint *row_masks, int4 grid_dims, float inv_w, float3 rel, int cy, int cz)
+uint rows_near(global const uint *row_masks, int4 grid_dims, float inv_w, float3 rel, int cy, int cz)
 {
     int cx = floori(rel.x * inv_w);
     int4 c = (int4)(cx, cy, cz, 0);
@@ -220,7 +220,7 @@ inline uint rows_near(global const uint *row_masks, int4 grid_dims, float inv_w,
 }
 
 /* Whether the row at (y, z) is one of the `rows` (rows_near) of a point in cell (cy, cz). */
-inline int row_occupied(uint rows, int4 grid_dims, int y, int z, int cy, int cz)
+int row_occupied(uint rows, int4 grid_dims, int y, int z, int cy, int cz)
 {
     return (rows >> ((z - cz + grid_dims.w) * (2 * grid_dims.w + 1) + y - cy + grid_dims.w)) & 1u;
 }
@@ -286,14 +286,14 @@ typedef struct {
                              reads the attribute), so one-phase cells of k sum m_i W only */
 } Sampler;
 
-inline Sampler sampler_full(void)
+Sampler sampler_full(void)
 {
     Sampler s = { 1.0f, 1.0f, 1.0f, 0u, 0u, 0u, 0u, 0u, 0.0f, 0.0f, 1.0f, 0u, 0.0f, 0, 0u };
     return s;
 }
 
 /* Selection probability of a sample in a cell of importance p_i. */
-inline float sample_probability(const Sampler *smp, float cell_importance)
+float sample_probability(const Sampler *smp, float cell_importance)
 {
     return minf(1.0f, smp->scale * (smp->p_min + (smp->p_max - smp->p_min) * smp->p_t * cell_importance));
 }
@@ -301,7 +301,7 @@ inline float sample_probability(const Sampler *smp, float cell_importance)
 /* Start of the systematic sample of one row, in [0, stride): uniform for every work-item,
  * from a value shared by the work-group shifted by the item's golden-ratio offset (coherent
  * reads within a group, as the paper's shared block offset, yet different particles). */
-inline float row_start(const Sampler *smp, uint stream, float stride)
+float row_start(const Sampler *smp, uint stream, float stride)
 {
     float u = rng_uniform(smp->group_key, stream) + 0.61803398875f * (float)smp->local_index;
     return (u - (float)floori(u)) * stride;
@@ -324,7 +324,7 @@ ALWAYS_INLINE float particle_weight(global const float4 *pos_mass, global const 
 }
 
 /* Particle i's terms (m_i W, m_i / rho_i A_i W, m_i / rho_i W) of the sums at x, times `weight`. */
-inline float3 particle_terms(global const float4 *pos_mass, global const float2 *attr_weight,
+float3 particle_terms(global const float4 *pos_mass, global const float2 *attr_weight,
                              global const float2 *particle_kernel, uint i, float weight, float3 x, float inv_h,
                              float sigma)
 {
@@ -336,7 +336,7 @@ inline float3 particle_terms(global const float4 *pos_mass, global const float2 
 
 /* Particle i's density term m_i W at x, times `weight`: particle_terms' first, by the same
  * operations (the sums of either agree bit for bit), without the read of attr_weight. */
-inline float particle_density(global const float4 *pos_mass, global const float2 *particle_kernel, uint i,
+float particle_density(global const float4 *pos_mass, global const float2 *particle_kernel, uint i,
                               float weight, float3 x, float inv_h, float sigma)
 {
     float mass;
@@ -347,7 +347,7 @@ inline float particle_density(global const float4 *pos_mass, global const float2
 /* Adds particle i's terms to the per-phase sums, or, where every particle near x is of one
  * phase (`only` >= 0, from the cell's flags), to `one`, kept in registers (no phase read, no
  * array indexed by it). */
-inline void add_particle(global const float4 *pos_mass, global const float2 *attr_weight, global const uchar *phase,
+void add_particle(global const float4 *pos_mass, global const float2 *attr_weight, global const uchar *phase,
                          global const float2 *particle_kernel, uint i, float weight, float3 x, float inv_h,
                          float sigma, int only, float *rho, float *attr, float *vol, float3 *one)
 {
@@ -376,7 +376,7 @@ inline void add_particle(global const float4 *pos_mass, global const float2 *att
  * sampling over the rows (one random number per sample, q_j summed along the rows), and read
  * with stride q_j / p_j from a random start: a visit, not a read, is what a sample at low p
  * pays for. Small K: few rows, read densely (cheap, noisier); large K: more rows, sparsely. */
-inline void sph_sums(PARTICLE_ARGS, Sampler *smp, float3 x, float p, int only, float *rho, float *attr,
+void sph_sums(PARTICLE_ARGS, Sampler *smp, float3 x, float p, int only, float *rho, float *attr,
                      float *vol)
 {
     for (int k = 0; k < MAX_PHASES; ++k) { rho[k] = 0.0f; attr[k] = 0.0f; vol[k] = 0.0f; }
@@ -456,7 +456,7 @@ inline void sph_sums(PARTICLE_ARGS, Sampler *smp, float3 x, float p, int only, f
 /* Phase k's sums (rho_k, A_k, V_k) at x, every particle read and tested for phase k: what
  * sph_sums with p = 1 gives for k, the same terms added in the same order, without the
  * other phases' sums kept in arrays indexed by phase (the interior cache's vertices). */
-inline float3 sph_sums_of_phase(PARTICLE_ARGS, float3 x, int k)
+float3 sph_sums_of_phase(PARTICLE_ARGS, float3 x, int k)
 {
     float inv_h = SPH_Q_PER_R / support, sigma = sph_sigma(support);
     float3 sum = (float3)(0.0f);
@@ -474,7 +474,7 @@ inline float3 sph_sums_of_phase(PARTICLE_ARGS, float3 x, int k)
  * cache_dims.w cells (RenderSettings.cache_cells) from the grid origin, where a lattice cell
  * lies in that phase's bulk (cache_cells: phase + 1, else 0). cache_lookup: the phase of x's
  * lattice cell (-1: none), the linear index of its lower corner and x's fraction in it. */
-inline int cache_lookup(PARTICLE_ARGS, float3 x, int *corner, float3 *frac)
+int cache_lookup(PARTICLE_ARGS, float3 x, int *corner, float3 *frac)
 {
     if (cache_dims.w <= 0) return -1;             /* not built: no spacing to divide by */
     float3 u = (x - grid_origin.xyz) / (grid_origin.w * cache_dims.w);
@@ -486,7 +486,7 @@ inline int cache_lookup(PARTICLE_ARGS, float3 x, int *corner, float3 *frac)
     return (int)cache_cells[(cz * ny + cy) * nx + cx] - 1;
 }
 
-inline int cached_phase(PARTICLE_ARGS, float3 x)
+int cached_phase(PARTICLE_ARGS, float3 x)
 {
     int corner;
     float3 frac;
@@ -496,7 +496,7 @@ inline int cached_phase(PARTICLE_ARGS, float3 x)
 /* Where x's lattice cell is cached for phase k: the sums of phase k at x, the trilinear
  * interpolation of its 8 corners' (no read, no noise), every other phase 0; returns 1.
  * Elsewhere 0, the sums untouched. */
-inline int cached_sums(PARTICLE_ARGS, float3 x, int k, float *rho, float *attr, float *vol)
+int cached_sums(PARTICLE_ARGS, float3 x, int k, float *rho, float *attr, float *vol)
 {
     int v;
     float3 f;
@@ -515,7 +515,7 @@ inline int cached_sums(PARTICLE_ARGS, float3 x, int k, float *rho, float *attr, 
 }
 
 /* The linear index of the cell holding x, -1 outside the grid. */
-inline int cell_index_at(float3 x, int4 grid_dims, float4 grid_origin)
+int cell_index_at(float3 x, int4 grid_dims, float4 grid_origin)
 {
     int4 c = cell_coord(x, grid_origin);
     return cell_inside(c, grid_dims) ? cell_linear(c, grid_dims) : -1;
@@ -547,7 +547,7 @@ ALWAYS_INLINE int sph_densities_in(PARTICLE_ARGS, Sampler *smp, float3 x, int ce
 }
 
 /* sph_densities_in for the cell that holds x. */
-inline int sph_densities(PARTICLE_ARGS, Sampler *smp, float3 x, float *rho, float *attr, float *vol)
+int sph_densities(PARTICLE_ARGS, Sampler *smp, float3 x, float *rho, float *attr, float *vol)
 {
     return sph_densities_in(PARTICLE_PASS, smp, x, cell_index_at(x, grid_dims, grid_origin), rho, attr, vol);
 }
@@ -556,7 +556,7 @@ inline int sph_densities(PARTICLE_ARGS, Sampler *smp, float3 x, float *rho, floa
  * gradients grad rho(k, x) = sum m_i grad W (eq. 6) of phases ka and kb (-1: none) in *ga, *gb,
  * so a point of the interface search gives its phase, its Newton step and the surface normal
  * in one pass. */
-inline void sph_sums_gradients(PARTICLE_ARGS, float3 x, int ka, int kb, float *rho, float *attr, float *vol,
+void sph_sums_gradients(PARTICLE_ARGS, float3 x, int ka, int kb, float *rho, float *attr, float *vol,
                                float3 *ga, float3 *gb, uint *accesses)
 {
     for (int k = 0; k < MAX_PHASES; ++k) { rho[k] = 0.0f; attr[k] = 0.0f; vol[k] = 0.0f; }
@@ -593,7 +593,7 @@ inline void sph_sums_gradients(PARTICLE_ARGS, float3 x, int ka, int kb, float *r
 
 /* Gradient of the density of one phase, grad rho(tau, x), every particle read (counted into
  * *accesses). */
-inline float3 sph_density_gradient(PARTICLE_ARGS, float3 x, int tau, uint *accesses)
+float3 sph_density_gradient(PARTICLE_ARGS, float3 x, int tau, uint *accesses)
 {
     float rho[MAX_PHASES], attr[MAX_PHASES], vol[MAX_PHASES];
     float3 g, unused;
@@ -602,7 +602,7 @@ inline float3 sph_density_gradient(PARTICLE_ARGS, float3 x, int tau, uint *acces
 }
 
 /* Phase of highest density (eq. 7); -1 where every density is zero (empty space). */
-inline int dominant_phase(const float *rho, float *rho_max)
+int dominant_phase(const float *rho, float *rho_max)
 {
     int best = -1;
     float best_rho = 0.0f;
@@ -614,7 +614,7 @@ inline int dominant_phase(const float *rho, float *rho_max)
 
 /* Henyey-Greenstein phase function, normalised over the sphere; cos_theta is the cosine
  * between the light's travel direction and the scattered direction. */
-inline float henyey_greenstein(float cos_theta, float g)
+float henyey_greenstein(float cos_theta, float g)
 {
     float d = 1.0f + g * g - 2.0f * g * cos_theta;
     return (1.0f - g * g) / (4.0f * PI_F * d * sqrt(d));
@@ -623,7 +623,7 @@ inline float henyey_greenstein(float cos_theta, float g)
 /* ---- Rays ------------------------------------------------------------------------------- */
 
 /* Entry and exit distances of a ray through an axis-aligned box; t0 > t1 means a miss. */
-inline float2 ray_box(float3 o, float3 d, float3 lo, float3 hi)
+float2 ray_box(float3 o, float3 d, float3 lo, float3 hi)
 {
     float3 inv = 1.0f / d;
     float3 a = (lo - o) * inv;

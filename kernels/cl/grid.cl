@@ -98,7 +98,7 @@ kernel void grid_sorted_slices(uint n, global const uint *sorted_index, global c
 /* Bits per slice s, SLICE_BITS each, of a cell's particles in the slices below s and in the
  * slices above s (common.cl row_block; ordered by slice: sorted_slice in grid order);
  * 0 for a cell of more than SLICED_CELL_MAX, which is read whole. */
-inline void slice_counts(uint start, uint count, global const uchar *sorted_slice, uint *below, uint *above)
+void slice_counts(uint start, uint count, global const uchar *sorted_slice, uint *below, uint *above)
 {
     uint per[X_SLICES];
     for (int s = 0; s < X_SLICES; ++s) per[s] = 0u;
@@ -323,7 +323,7 @@ kernel void grid_cell_phase(uint n_cells, global const uint *cell_start, global 
  * within reach. */
 #define STATS_NEAR_ONE 16
 #define STATS_REACH_MASK ((1u << STATS_NEAR_ONE) - 1u)
-inline uint4 cell_stats(uint count, uint c)
+uint4 cell_stats(uint count, uint c)
 {
     uint hi = c == EMPTY_CELL ? 0u : (c == MIXED_CELL ? 255u : c + 1u);
     uint lo = c == EMPTY_CELL ? 255u : (c == MIXED_CELL ? 255u : c + 1u);
@@ -340,14 +340,14 @@ inline uint4 cell_stats(uint count, uint c)
  * the support wide) the window's five cells are named registers shifted along the line: one
  * read per cell and no loop over the window, which compilers keep in registers; other reaches
  * (cells widened to fit the cell cap) take the loop. LOAD(j): cell j's stats. */
-inline uint4 stats_combine(uint4 a, uint4 b)
+uint4 stats_combine(uint4 a, uint4 b)
 {
     return (uint4)(a.x + b.x, max(a.y, b.y), min(a.z, b.z), a.w + b.w);
 }
 
 /* A window's stats with .x's count within one cell taken from `one` (the sum of .x over the
  * cells within one), the reach's from the window. */
-inline uint4 with_near_one(uint4 window, uint one)
+uint4 with_near_one(uint4 window, uint one)
 {
     window.x = (window.x & STATS_REACH_MASK) | (one & ~STATS_REACH_MASK);
     return window;

@@ -35,12 +35,12 @@
  * taken: 1 / 0 = inf would make (face - origin) * inf NaN for an origin on a box's face. */
 #define MESH_TINY_DIRECTION 1e-30f
 
-inline float3 mesh_cross(float3 a, float3 b)
+float3 mesh_cross(float3 a, float3 b)
 {
     return (float3)(a.y * b.z - a.z * b.y, a.z * b.x - a.x * b.z, a.x * b.y - a.y * b.x);
 }
 
-inline float3 mesh_inverse_direction(float3 d)
+float3 mesh_inverse_direction(float3 d)
 {
     float3 s = (float3)(fabs(d.x) < MESH_TINY_DIRECTION ? copysign(MESH_TINY_DIRECTION, d.x) : d.x,
                         fabs(d.y) < MESH_TINY_DIRECTION ? copysign(MESH_TINY_DIRECTION, d.y) : d.y,
@@ -50,7 +50,7 @@ inline float3 mesh_inverse_direction(float3 d)
 
 /* Whether the ray o + t d, t in [t0, t1], meets node's box; *t_enter is where it enters
  * (at least t0). NaN in the ray fails every comparison: no hit, and the loop still ends. */
-inline int mesh_box(global const float4 *mesh_nodes, int node, float3 o, float3 inv_d,
+int mesh_box(global const float4 *mesh_nodes, int node, float3 o, float3 inv_d,
                     float t0, float t1, float *t_enter)
 {
     float3 a = (mesh_nodes[2 * node].xyz - o) * inv_d;
@@ -65,7 +65,7 @@ inline int mesh_box(global const float4 *mesh_nodes, int node, float3 o, float3 
 /* Moller-Trumbore, two-sided: 1 and (t, u, v) where the ray meets triangle j at t in
  * [t0, t1]; the hit point is v0 + u e1 + v e2. A zero determinant (the ray in the
  * triangle's plane, or a triangle of no area) is no hit. */
-inline int mesh_triangle(global const float4 *mesh_triangles, int j, float3 o, float3 d,
+int mesh_triangle(global const float4 *mesh_triangles, int j, float3 o, float3 d,
                          float t0, float t1, float *t, float *u, float *v)
 {
     float3 v0 = mesh_triangles[3 * j].xyz, e1 = mesh_triangles[3 * j + 1].xyz;
@@ -96,7 +96,7 @@ inline int mesh_triangle(global const float4 *mesh_triangles, int j, float3 o, f
  * the surfaces it crosses, Cycles' transparent shadow. Without `any` (a camera ray) a
  * triangle whose material culls back faces is passed where its front (the winding's side,
  * e1 x e2) faces away from the ray's origin, as Blender's viewport with Backface Culling. */
-inline int mesh_traverse(MESH_ARGS, global const float4 *shading, uint key, float3 o, float3 d,
+int mesh_traverse(MESH_ARGS, global const float4 *shading, uint key, float3 o, float3 d,
                          float t0, float t1, int any, float *t_hit, float *u_hit, float *v_hit)
 {
     int stack_node[MESH_STACK_SIZE];
@@ -155,14 +155,14 @@ inline int mesh_traverse(MESH_ARGS, global const float4 *shading, uint key, floa
 /* The closest triangle the ray o + t d meets for t in [t0, t1]: its index in the tree's
  * order (for mesh_materials, mesh_normals, mesh_ids) and t with the barycentrics (u, v) of
  * the hit, or -1 where it meets none (t, u, v then unchanged). d need not be unit length. */
-inline int mesh_closest_hit(MESH_ARGS, float3 o, float3 d, float t0, float t1,
+int mesh_closest_hit(MESH_ARGS, float3 o, float3 d, float t0, float t1,
                             float *t, float *u, float *v)
 {
     return mesh_traverse(MESH_PASS, (global const float4 *)0, 0u, o, d, t0, t1, 0, t, u, v);
 }
 
 /* Whether any triangle blocks the segment o + t d, t in [t0, t1] (shadow rays). */
-inline int mesh_occluded(MESH_ARGS, float3 o, float3 d, float t0, float t1)
+int mesh_occluded(MESH_ARGS, float3 o, float3 d, float t0, float t1)
 {
     float t, u, v;
     return mesh_traverse(MESH_PASS, (global const float4 *)0, 0u, o, d, t0, t1, 1, &t, &u, &v) >= 0;
@@ -170,7 +170,7 @@ inline int mesh_occluded(MESH_ARGS, float3 o, float3 d, float t0, float t1)
 
 /* The closest triangle a camera ray meets, with the materials' back-face culling
  * (mesh_traverse) */
-inline int mesh_closest_visible_hit(MESH_SCENE_ARGS, float3 o, float3 d, float t0, float t1,
+int mesh_closest_visible_hit(MESH_SCENE_ARGS, float3 o, float3 d, float t0, float t1,
                                     float *t, float *u, float *v)
 {
     return mesh_traverse(MESH_PASS, mesh_shading, 0u, o, d, t0, t1, 0, t, u, v);
@@ -178,7 +178,7 @@ inline int mesh_closest_visible_hit(MESH_SCENE_ARGS, float3 o, float3 d, float t
 
 /* Whether a shadow ray is blocked: surfaces of Alpha < 1 block by chance (mesh_traverse),
  * drawn from `key`; surfaces that cast no shadow never */
-inline int mesh_occluded_alpha(MESH_SCENE_ARGS, float3 o, float3 d, float t0, float t1, uint key)
+int mesh_occluded_alpha(MESH_SCENE_ARGS, float3 o, float3 d, float t0, float t1, uint key)
 {
     float t, u, v;
     return mesh_traverse(MESH_PASS, mesh_shading, key, o, d, t0, t1, 1, &t, &u, &v) >= 0;
@@ -186,7 +186,7 @@ inline int mesh_occluded_alpha(MESH_SCENE_ARGS, float3 o, float3 d, float t0, fl
 
 /* The unit normal of triangle j's plane, facing the side e1 x e2 points to (the winding's
  * front). */
-inline float3 mesh_geometric_normal(global const float4 *mesh_triangles, int j)
+float3 mesh_geometric_normal(global const float4 *mesh_triangles, int j)
 {
     return normalize(mesh_cross(mesh_triangles[3 * j + 1].xyz, mesh_triangles[3 * j + 2].xyz));
 }
@@ -194,20 +194,20 @@ inline float3 mesh_geometric_normal(global const float4 *mesh_triangles, int j)
 /* The shading normal at barycentrics (u, v) of triangle j: its corner normals interpolated
  * (a flat-shaded triangle has its geometric normal at every corner, so the same code serves
  * both). */
-inline float3 mesh_shading_normal(global const float4 *mesh_normals, int j, float u, float v)
+float3 mesh_shading_normal(global const float4 *mesh_normals, int j, float u, float v)
 {
     float3 n = (1.0f - u - v) * mesh_normals[3 * j].xyz + u * mesh_normals[3 * j + 1].xyz
                + v * mesh_normals[3 * j + 2].xyz;
     return normalize(n);
 }
 
-inline float4 mesh_albedo_alpha(global const float4 *mesh_shading, int slot)
+float4 mesh_albedo_alpha(global const float4 *mesh_shading, int slot)
 {
     return mesh_shading[MESH_SHADING_STRIDE * slot];
 }
 
 /* (emission rgb, holdout 0/1) */
-inline float4 mesh_emission_holdout(global const float4 *mesh_shading, int slot)
+float4 mesh_emission_holdout(global const float4 *mesh_shading, int slot)
 {
     return mesh_shading[MESH_SHADING_STRIDE * slot + 1];
 }
@@ -228,7 +228,7 @@ typedef struct {
     float3 reflectance;           /* the share of a uniform white world's light toward the viewer */
 } MeshSurface;
 
-inline MeshSurface mesh_surface(global const float4 *mesh_shading, int slot, float mu)
+MeshSurface mesh_surface(global const float4 *mesh_shading, int slot, float mu)
 {
     global const float4 *m = mesh_shading + MESH_SHADING_STRIDE * slot;
     MeshSurface s;
@@ -254,7 +254,7 @@ inline MeshSurface mesh_surface(global const float4 *mesh_shading, int slot, flo
 
 /* Unpolarised Fresnel reflectance of a smooth dielectric of relative index eta at incidence
  * cosine c (1 on total internal reflection) */
-inline float mesh_fresnel_dielectric(float c, float eta)
+float mesh_fresnel_dielectric(float c, float eta)
 {
     float g2 = eta * eta - 1.0f + c * c;
     if (g2 <= 0.0f) return 1.0f;
@@ -264,7 +264,7 @@ inline float mesh_fresnel_dielectric(float c, float eta)
 }
 
 /* Smith's Lambda of GGX at a direction of cosine c to the normal */
-inline float mesh_ggx_lambda(float alpha2, float c)
+float mesh_ggx_lambda(float alpha2, float c)
 {
     float c2 = fmax(c * c, 1e-30f);
     return 0.5f * (sqrt(1.0f + alpha2 * fmax(1.0f / c2 - 1.0f, 0.0f)) - 1.0f);
@@ -280,7 +280,7 @@ constant float mesh_lamp_weights[MESH_LAMP_QUADRATURE] = MESH_LAMP_WEIGHTS;
  * integrated by Gauss-Legendre in the lobe's cumulative u = r^2 / (alpha^2 + r^2) (smooth
  * there however sharp the lobe); 1 where the disc changes D by less than about 0.2 %
  * (MESH_LAMP_NEGLIGIBLE_AREA, MESH_LAMP_FAR). */
-inline float mesh_ggx_disc_ratio(float alpha2, float t, float R)
+float mesh_ggx_disc_ratio(float alpha2, float t, float R)
 {
     if (R * R < MESH_LAMP_NEGLIGIBLE_AREA * alpha2 || t > MESH_LAMP_FAR * R) return 1.0f;
     float inner = fmax(R - t, 0.0f), r0 = fabs(t - R), r1 = t + R;
@@ -313,7 +313,7 @@ inline float mesh_ggx_disc_ratio(float alpha2, float t, float R)
  * average is that (its radius^2 sqrt((alpha^2 + a^2) (alpha^2 + b^2)) - alpha^2: the ellipse's
  * area for a sharp lobe, its second moment for a broad one; mesh_ggx_disc_ratio). A lobe as smooth as a mirror reflects no lamp
  * (as Cycles: only sampled rays could see it). */
-inline float3 mesh_lamp_radiance(const MeshSurface *s, float3 n, float3 v, float3 l, float3 e, float spread,
+float3 mesh_lamp_radiance(const MeshSurface *s, float3 n, float3 v, float3 l, float3 e, float spread,
                                  float visible)
 {
     float cos_l = dot(n, l);

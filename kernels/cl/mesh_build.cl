@@ -27,7 +27,7 @@
 /* e1 x e2 with every product rounded (no fused multiply-add, which mesh.cl's mesh_cross, built
  * before the pragma, may use): of a triangle with two equal edges it is exactly 0, as on the
  * host, whose test of the area it must repeat. */
-inline float3 mesh_build_cross(float3 a, float3 b)
+float3 mesh_build_cross(float3 a, float3 b)
 {
     return (float3)(a.y * b.z - a.z * b.y, a.z * b.x - a.x * b.z, a.x * b.y - a.y * b.x);
 }
@@ -36,13 +36,13 @@ inline float3 mesh_build_cross(float3 a, float3 b)
  * vload3) give the builtins' bits for the values the build passes: finite boxes of kept
  * triangles, and a sign of zero that differs is padded to the same face by mesh_build_pad and
  * quantised to the same Morton cell. */
-inline float3 mesh_build_vertex(global const float *xyz, int k)
+float3 mesh_build_vertex(global const float *xyz, int k)
 {
     return (float3)(xyz[3 * k], xyz[3 * k + 1], xyz[3 * k + 2]);
 }
 
 /* Triangle i's corners. */
-inline void mesh_build_corners(global const float *vertices, global const int *corners, int i,
+void mesh_build_corners(global const float *vertices, global const int *corners, int i,
                                float3 *a, float3 *b, float3 *c)
 {
     *a = mesh_build_vertex(vertices, corners[3 * i]);
@@ -52,7 +52,7 @@ inline void mesh_build_corners(global const float *vertices, global const int *c
 
 /* Box faces moved out by 2^-22 of their coordinate (at least two ulp) and 1e-20, as the host's
  * mesh._pad: a ray that starts on a face and runs along it lies strictly inside the slab. */
-inline float3 mesh_build_pad(float3 x, float outward)
+float3 mesh_build_pad(float3 x, float outward)
 {
     return x + outward * (absf3(x) * 0x1p-22f + 1e-20f);
 }
@@ -100,7 +100,7 @@ kernel void mesh_build_prepare(global const float *vertices, global const int *c
 }
 
 /* The 10 low bits of x moved to every third bit. */
-inline uint mesh_build_spread(uint x)
+uint mesh_build_spread(uint x)
 {
     x &= 0x3FFu;
     x = (x | (x << 16)) & 0x030000FFu;
@@ -135,12 +135,12 @@ kernel void mesh_build_morton(global const float4 *tri_lo, global const float4 *
  * those at j and j + 1 (the index breaks ties between equal codes, so that every key differs
  * from the next): whether the highest set bit of the first pair's 64-bit XOR lies below the
  * second's (x < y and x < x ^ y), the comparison of Karras' prefix lengths without a clz. */
-inline ulong mesh_build_xor(global const uint *codes, int i)
+ulong mesh_build_xor(global const uint *codes, int i)
 {
     return ((ulong)(codes[i] ^ codes[i + 1]) << 32) | (uint)(i ^ (i + 1));
 }
 
-inline int mesh_build_longer_prefix(global const uint *codes, int i, int j)
+int mesh_build_longer_prefix(global const uint *codes, int i, int j)
 {
     ulong x = mesh_build_xor(codes, i), y = mesh_build_xor(codes, j);
     return x < y && x < (x ^ y);
@@ -199,7 +199,7 @@ kernel void mesh_build_tree(global const float4 *tri_lo, global const float4 *tr
 }
 
 /* A vertex normal made unit where it is used and not zero, else the plane's. */
-inline float3 mesh_build_unit(float3 n, float3 plane, int use)
+float3 mesh_build_unit(float3 n, float3 plane, int use)
 {
     float len2 = dot3(n, n);
     return use && len2 != 0.0f ? n * rsqrt(len2) : plane;
@@ -252,7 +252,7 @@ kernel void mesh_build_gather(global const float *vertices, global const int *co
  * boxes padded; the root with them. Without it two thirds of the slots (those under the
  * leaves) lay between the reached ones and the traversal of a 1M-triangle tree ran up to a
  * quarter slower. */
-inline void mesh_build_move(global const float4 *box_lo, global const float4 *box_hi, global const int2 *links,
+void mesh_build_move(global const float4 *box_lo, global const float4 *box_hi, global const int2 *links,
                             global const int *rank, int from, int to, global float4 *mesh_nodes,
                             global int2 *mesh_links)
 {

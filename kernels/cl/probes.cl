@@ -41,7 +41,7 @@ kernel void probe_row_selection(float p, uint count, uint seed, global float4 *o
 
 /* The phase, densities and runner-up at x, every particle read (what render_pass knows of a
  * segment's ends near an interface). */
-inline VolumeSample interface_end(PARTICLE_ARGS, global const float4 *materials, float3 x)
+VolumeSample interface_end(PARTICLE_ARGS, global const float4 *materials, float3 x)
 {
     float rho[MAX_PHASES], attr[MAX_PHASES], vol[MAX_PHASES];
     VolumeSample s = empty_sample();

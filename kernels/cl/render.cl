@@ -58,7 +58,7 @@ typedef struct {
 
 /* Offset from a pixel's centre, in pixels, of a sample of the tent filter of total width
  * `width` along one axis, from a uniform u in [0, 1) by inverting the tent's distribution. */
-inline float tent_offset(float u, float width)
+float tent_offset(float u, float width)
 {
     float v = 2.0f * u - 1.0f;
     return 0.5f * width * (v < 0.0f ? sqrt(1.0f + v) - 1.0f : 1.0f - sqrt(1.0f - v));
@@ -76,18 +76,18 @@ inline float tent_offset(float u, float width)
  * unbiased), and across a pixel's passes the points are stratified, so edges converge faster
  * than 1/sqrt(passes). 32-bit integers throughout (no float error growing with k); mirrored
  * bit for bit by kernels/scene.py. */
-inline uint rotation_bits(uint pixel, uint seed, uint stream)
+uint rotation_bits(uint pixel, uint seed, uint stream)
 {
     uint key = rng_key(pixel, LD_ROTATION_PASS, seed);
     return hash_u32(key + 0x9e3779b9U * (stream + 1U));
 }
 
-inline float bits_uniform(uint bits)
+float bits_uniform(uint bits)
 {
     return (float)(bits >> 8) * (1.0f / 16777216.0f);
 }
 
-inline uint reverse_bits(uint i)
+uint reverse_bits(uint i)
 {
     i = (i << 16) | (i >> 16);
     i = ((i & 0x00ff00ffU) << 8) | ((i & 0xff00ff00U) >> 8);
@@ -98,7 +98,7 @@ inline uint reverse_bits(uint i)
 
 /* Laine-Karras style permutation of bit-reversed values (Burley 2020): each bit flipped by a
  * hash of the bits below it, the nested uniform scramble of the reversed order */
-inline uint owen_reversed(uint x, uint seed)
+uint owen_reversed(uint x, uint seed)
 {
     x += seed;
     x ^= x * 0x6c50b47cU;
@@ -109,7 +109,7 @@ inline uint owen_reversed(uint x, uint seed)
 }
 
 /* An Owen-scrambled, digitally shifted Sobol coordinate from its 32 bits */
-inline uint scrambled(uint sobol_bits, uint pixel, uint seed, uint stream)
+uint scrambled(uint sobol_bits, uint pixel, uint seed, uint stream)
 {
     uint bits = rotation_bits(pixel, seed, stream);
     return reverse_bits(owen_reversed(reverse_bits(sobol_bits), hash_u32(bits ^ 0x5bd1e995U))) ^ bits;
@@ -120,7 +120,7 @@ inline uint scrambled(uint sobol_bits, uint pixel, uint seed, uint stream)
  * the top is the XOR of the index's bits j whose binary digits hold k's (Lucas), a superset
  * sum over the bit positions, five shift-XOR steps on the reversed index instead of a loop
  * over its bits (a shuffled index has all 32) */
-inline uint sobol_y(uint i)
+uint sobol_y(uint i)
 {
     uint x = reverse_bits(i);
     x ^= (x << 1) & 0xaaaaaaaaU;
@@ -139,7 +139,7 @@ inline uint sobol_y(uint i)
 #endif
 
 /* The pixel filter's two uniforms of a pass */
-inline float2 filter_uniforms(uint pixel, uint pass_index, uint seed)
+float2 filter_uniforms(uint pixel, uint pass_index, uint seed)
 {
 #if INDEPENDENT_PASSES
     uint key = rng_key(pixel, pass_index, seed);
@@ -150,7 +150,7 @@ inline float2 filter_uniforms(uint pixel, uint pass_index, uint seed)
 }
 
 /* The march's jitter of a pass, in [0, 1) steps */
-inline float step_jitter(uint pixel, uint pass_index, uint seed)
+float step_jitter(uint pixel, uint pass_index, uint seed)
 {
 #if INDEPENDENT_PASSES
     return rng_uniform(rng_key(pixel, pass_index, seed), RNG_STREAM_STEP);
@@ -164,7 +164,7 @@ inline float step_jitter(uint pixel, uint pass_index, uint seed)
  * points in another order), then scrambled and shifted per pixel as the filter's; the
  * INDEPENDENT_PASSES variant draws them independently. For the lens (lens_uniforms) and the
  * lamps' sampled points (lamp_uniforms). */
-inline float2 shuffled_sobol(uint pixel, uint pass_index, uint seed, uint stream_x, uint stream_y,
+float2 shuffled_sobol(uint pixel, uint pass_index, uint seed, uint stream_x, uint stream_y,
                              uint stream_index)
 {
 #if INDEPENDENT_PASSES
@@ -178,14 +178,14 @@ inline float2 shuffled_sobol(uint pixel, uint pass_index, uint seed, uint stream
 }
 
 /* The lens point's two uniforms of a pass */
-inline float2 lens_uniforms(uint pixel, uint pass_index, uint seed)
+float2 lens_uniforms(uint pixel, uint pass_index, uint seed)
 {
     return shuffled_sobol(pixel, pass_index, seed, RNG_STREAM_LENS_X, RNG_STREAM_LENS_Y, RNG_STREAM_LENS_INDEX);
 }
 
 /* A point of the unit disc from uniforms u in [0, 1)^2, uniform over its area (the concentric
  * map of Shirley and Chiu: it keeps the strata of u) */
-inline float2 concentric_disc(float2 u)
+float2 concentric_disc(float2 u)
 {
     float a = 2.0f * u.x - 1.0f, b = 2.0f * u.y - 1.0f;
     float r, phi;
@@ -199,7 +199,7 @@ inline float2 concentric_disc(float2 u)
  * disc (concentric_disc), or with 3 or more
  * blades the regular polygon inscribed in it, a flat side facing the direction aperture.y,
  * one triangle per side; x then scaled by lens.z (1 / Aperture Ratio: anamorphic bokeh). */
-inline float2 aperture_point(float2 u, float4 lens, float2 aperture)
+float2 aperture_point(float2 u, float4 lens, float2 aperture)
 {
     float x, y;
     if (aperture.x >= 3.0f) {
@@ -224,12 +224,12 @@ inline float2 aperture_point(float2 u, float4 lens, float2 aperture)
  * the frame, the angle from the view growing with the radius; equisolid: p = (focal length,
  * half the field of view, sensor width, height) in mm, angle 2 asin(r / (2 focal length)). */
 /* Whether the camera of CAMERA_ARGS' cam_origin is panoramic (its kind above orthographic) */
-inline int panoramic(float4 cam_origin)
+int panoramic(float4 cam_origin)
 {
     return cam_origin.w > CAMERA_ORTHOGRAPHIC + 0.5f;
 }
 
-inline float3 panorama_direction(float kind, float4 p, float u, float v)
+float3 panorama_direction(float kind, float4 p, float u, float v)
 {
     if (kind < CAMERA_FISHEYE_EQUIDISTANT - 0.5f) {
         float lon = p.x + p.y * u, lat = p.z + p.w * v;
@@ -262,7 +262,7 @@ inline float3 panorama_direction(float kind, float4 p, float u, float v)
  * Blackman-Harris filter of that size, each axis through the tent's inverse distribution from
  * the pass's point of the pixel's shifted Sobol sequence, so the passes' mean is the antialiased
  * image (sampled stratified), and every compositor pass sees the same rays. */
-inline void camera_ray(CAMERA_ARGS, int px, int py, int full_w, int full_h, uint pass_index, uint seed,
+void camera_ray(CAMERA_ARGS, int px, int py, int full_w, int full_h, uint pass_index, uint seed,
                        float3 *o_local, float3 *d_local, float2 *t_range, float3 *o_world, float3 *d_world)
 {
     float3 fwd = normalize(cam_forward.xyz);
@@ -330,7 +330,7 @@ inline void camera_ray(CAMERA_ARGS, int px, int py, int full_w, int full_h, uint
  * A pixel outside misses whatever its filter offset, known without its ray: three pixels in
  * four of the public set's default framing, whose camera ray and sampler keys took about a
  * twentieth of its Reference frame. */
-inline int footprint_meets(global const float4 *footprint, int px, int py, float reach)
+int footprint_meets(global const float4 *footprint, int px, int py, float reach)
 {
     float cx = (float)px + 0.5f, cy = (float)py + 0.5f;
     int meets = 1;
@@ -342,7 +342,7 @@ inline int footprint_meets(global const float4 *footprint, int px, int py, float
 }
 
 /* Clip a ray's t range to the particles' box (local); returns 0 on a miss. */
-inline int clip_to_box(float3 o, float3 d, float4 box_lo, float4 box_hi, float2 *t)
+int clip_to_box(float3 o, float3 d, float4 box_lo, float4 box_hi, float2 *t)
 {
     float2 b = ray_box(o, d, box_lo.xyz, box_hi.xyz);
     float t0 = fmax(b.x, t->x), t1 = fmin(b.y, t->y);
@@ -370,7 +370,7 @@ typedef struct {
 
 
 /* Linear interpolation in a phase's transfer function. */
-inline float4 tf_lookup(global const float4 *tf, int phase, float t)
+float4 tf_lookup(global const float4 *tf, int phase, float t)
 {
     float x = clamp(t, 0.0f, 1.0f) * (TF_SIZE - 1);
     int i = min((int)x, TF_SIZE - 2);
@@ -380,7 +380,7 @@ inline float4 tf_lookup(global const float4 *tf, int phase, float t)
 }
 
 /* Bilinear interpolation in a phase's pre-integration table. */
-inline float4 preintegrated(global const float4 *pi, int phase, float t_front, float t_back)
+float4 preintegrated(global const float4 *pi, int phase, float t_front, float t_back)
 {
     float x = clamp(t_front, 0.0f, 1.0f) * (PI_SIZE - 1), y = clamp(t_back, 0.0f, 1.0f) * (PI_SIZE - 1);
     int i = min((int)x, PI_SIZE - 2), j = min((int)y, PI_SIZE - 2);
@@ -392,7 +392,7 @@ inline float4 preintegrated(global const float4 *pi, int phase, float t_front, f
 }
 
 /* A phase drawn as a volume only (no surface): its free surface is no interface. */
-inline int surfaceless(global const float4 *materials, int k)
+int surfaceless(global const float4 *materials, int k)
 {
     return k >= 0 && MAT_SURFACE_OPACITY(k) <= 0.0f;
 }
@@ -401,7 +401,7 @@ inline int surfaceless(global const float4 *materials, int k)
  * phase's free-surface density, else -1 (outside). A phase without a surface is labelled k
  * wherever it has density: its free surface is not drawn, and its density fades smoothly to
  * zero there, so no threshold splits the ray (see same_segment). */
-inline int phase_label(global const float4 *materials, int k, float rho_k)
+int phase_label(global const float4 *materials, int k, float rho_k)
 {
     return k >= 0 && (surfaceless(materials, k) || rho_k >= MAT_FREE_SURFACE_DENSITY(k)) ? k : -1;
 }
@@ -410,7 +410,7 @@ inline int phase_label(global const float4 *materials, int k, float rho_k)
  * cells, and cells that see one phase only when that phase has no surface (no decision
  * there depends on the density's value, see phase_label). Elsewhere, near interfaces and
  * drawn free surfaces, every particle is read. */
-inline int samples_in_cell(global const float4 *materials, uint flags)
+int samples_in_cell(global const float4 *materials, uint flags)
 {
     return (flags & CELL_INTERIOR) ||
            ((flags & CELL_ONE_PHASE) && surfaceless(materials, cell_phase_of(flags)));
@@ -419,7 +419,7 @@ inline int samples_in_cell(global const float4 *materials, uint flags)
 /* The Sampler's density_only bits: the phases without a transfer function, whose samples use
  * their density alone (the attribute's sums feed only tf_lookup and the pre-integration, which
  * apply where a transfer function does; a surface's attribute is read anew, every particle). */
-inline uint density_only_phases(global const float4 *materials)
+uint density_only_phases(global const float4 *materials)
 {
     uint bits = 0u;
     for (int k = 0; k < MAX_PHASES; ++k) bits |= (MAT_HAS_TRANSFER(k) > 0.5f ? 0u : 1u) << k;
@@ -427,14 +427,14 @@ inline uint density_only_phases(global const float4 *materials)
 }
 
 /* A sample where no particle reaches: nothing in it, and that known exactly. */
-inline VolumeSample empty_sample(void)
+VolumeSample empty_sample(void)
 {
     VolumeSample s = { -1, -1, 0.0f, 0.0f, 0.0f, (float3)(0.0f), 0.0f, (float3)(0.0f), 1, -1, 0.0f };
     return s;
 }
 
 /* The phase of highest density other than k (-1 where no other has any), its density in *rho_next. */
-inline int runner_up(const float *rho, int k, float *rho_next)
+int runner_up(const float *rho, int k, float *rho_next)
 {
     int best = -1;
     float best_rho = 0.0f;
@@ -491,14 +491,14 @@ ALWAYS_INLINE VolumeSample volume_sample_in(PARTICLE_ARGS, global const float4 *
 }
 
 /* volume_sample_in at x in the cell that holds it (the march passes the cell it looked up). */
-inline VolumeSample volume_sample(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
+VolumeSample volume_sample(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
                                   Sampler *smp, float3 x)
 {
     return volume_sample_in(PARTICLE_PASS, materials, tf, smp, x, cell_index_at(x, grid_dims, grid_origin));
 }
 
 /* CELL_* flags of the cell holding local point x (0 outside the grid). */
-inline uint flags_at(global const uchar *cell_flags, int4 grid_dims, float4 grid_origin, float3 x)
+uint flags_at(global const uchar *cell_flags, int4 grid_dims, float4 grid_origin, float3 x)
 {
     int cell = cell_index_at(x, grid_dims, grid_origin);
     return cell >= 0 ? cell_flags[cell] : 0u;
@@ -508,7 +508,7 @@ inline uint flags_at(global const uchar *cell_flags, int4 grid_dims, float4 grid
  * that far ahead lie in interior cells of the same phase (no interface can lie between two
  * such points up to two supports apart, so only the quadrature of a smooth bulk coarsens),
  * else 1. Samples stay on the base grid of jittered steps. */
-inline int next_step(global const uchar *cell_flags, int4 grid_dims, float4 grid_origin, uint flags,
+int next_step(global const uchar *cell_flags, int4 grid_dims, float4 grid_origin, uint flags,
                      float3 x, float3 step, int interior_step)
 {
     if (interior_step <= 1 || !(flags & CELL_INTERIOR)) return 1;
@@ -518,7 +518,7 @@ inline int next_step(global const uchar *cell_flags, int4 grid_dims, float4 grid
 
 /* Whether a phase draws a surface where its label begins or ends: outside (-1) and phases
  * without a surface do not. */
-inline int draws_surface(global const float4 *materials, int k)
+int draws_surface(global const float4 *materials, int k)
 {
     return k >= 0 && !surfaceless(materials, k);
 }
@@ -542,7 +542,7 @@ inline int draws_surface(global const float4 *materials, int k)
  *   (without this test, Fast x32 misses the Blender demo's floor edge and the ball's outline on
  *   two rays in three). Between ends that draw no surface (outside, volumes) nothing is tested,
  *   as for one such phase: two volumes' integrals hide no surface to miss. */
-inline int may_hide(global const uchar *cell_flags, int4 grid_dims, float4 grid_origin,
+int may_hide(global const uchar *cell_flags, int4 grid_dims, float4 grid_origin,
                     global const float4 *materials, int a, int b, float3 o, float3 d, float t0, float dt, int n)
 {
     if (a == b ? a >= 0 && surfaceless(materials, a) :
@@ -562,7 +562,7 @@ inline int may_hide(global const uchar *cell_flags, int4 grid_dims, float4 grid_
 /* Whether consecutive samples of phases a and b bound one homogeneous segment (composited as a
  * trapezoid) rather than an interface (split at find_interface, Figure 1b): the same phase, or
  * outside (-1) next to a phase without a surface, whose density just fades out. */
-inline int same_segment(global const float4 *materials, int a, int b)
+int same_segment(global const float4 *materials, int a, int b)
 {
     return a == b || (a < 0 && surfaceless(materials, b)) || (b < 0 && surfaceless(materials, a));
 }
@@ -570,7 +570,7 @@ inline int same_segment(global const float4 *materials, int a, int b)
 /* Composite a segment of constant extinction sigma, emission q and in-scattered radiance s_in
  * (exact solution of eq. 1-2). Returns the segment's share of the pixel's opacity,
  * T_before (1 - exp(-tau)). */
-inline float composite(RayState *r, float sigma, float3 q, float3 s_in, float len)
+float composite(RayState *r, float sigma, float3 q, float3 s_in, float len)
 {
     float tau = sigma * len;
     float a = exp(-tau);
@@ -588,7 +588,7 @@ inline float composite(RayState *r, float sigma, float3 q, float3 s_in, float le
 #if RENDER_PASSES
 /* matte[k] += share with constant indices only: a private array indexed by a run-time value
  * leaves registers for memory on GPUs and stops CPU drivers from vectorising across pixels. */
-inline void add_matte(RayState *r, int k, float share)
+void add_matte(RayState *r, int k, float share)
 {
     for (int i = 0; i < MAX_PHASES; ++i) r->matte[i] += i == k ? share : 0.0f;
 }
@@ -597,7 +597,7 @@ inline void add_matte(RayState *r, int k, float share)
  * ray parameter t0 (transmittance t_before) with extinction sigma: albedo, the camera-facing
  * denoising normal (Cycles' convention for volumes), the matte, and the depth where the
  * opacity crosses 0.5 inside it (T_before exp(-sigma s) = 0.5). */
-inline void passes_volume(RayState *r, int k, float3 colour, float share, float t_before, float t0, float sigma)
+void passes_volume(RayState *r, int k, float3 colour, float share, float t_before, float t0, float sigma)
 {
     if (k < 0 || !(share > 0.0f)) return;
     r->albedo += share * colour;
@@ -612,7 +612,7 @@ inline void passes_volume(RayState *r, int k, float3 colour, float share, float 
 
 /* A homogeneous segment [t0, t0 + len] between samples a and b: the trapezoid of the two ends.
  * Its opacity is shared between the ends' phases in proportion to their extinction. */
-inline float composite_trapezoid(RayState *r, VolumeSample a, VolumeSample b, float t0, float len)
+float composite_trapezoid(RayState *r, VolumeSample a, VolumeSample b, float t0, float len)
 {
 #if RENDER_PASSES
     float t_before = r->transmittance;
@@ -635,7 +635,7 @@ inline float composite_trapezoid(RayState *r, VolumeSample a, VolumeSample b, fl
 }
 
 /* The volume of sample s over [t0, t0 + len] (one side of an interface). */
-inline float composite_volume(RayState *r, VolumeSample s, float t0, float len)
+float composite_volume(RayState *r, VolumeSample s, float t0, float len)
 {
 #if RENDER_PASSES
     float t_before = r->transmittance;
@@ -649,7 +649,7 @@ inline float composite_volume(RayState *r, VolumeSample s, float t0, float len)
 
 /* Composite a homogeneous segment of a phase with a transfer function from its
  * pre-integration table, corrected for the segment's density and length (transfer.py). */
-inline float composite_preintegrated(global const float4 *pi, global const float4 *materials,
+float composite_preintegrated(global const float4 *pi, global const float4 *materials,
                                      VolumeSample a, VolumeSample b, float t0, float len, float table_length,
                                      RayState *r)
 {
@@ -682,7 +682,7 @@ inline float composite_preintegrated(global const float4 *pi, global const float
 
 /* A Spot's factor toward unit direction l from a point (Cycles': smoothstep of the cosine
  * from its axis over the blend's width, from the cone's edge inward) */
-inline float spot_attenuation(global const float4 *lights, int i, float3 l)
+float spot_attenuation(global const float4 *lights, int i, float3 l)
 {
     float4 axis = lights[LIGHT_STRIDE * i + 2];
     float t = clamp((-dot(l, axis.xyz) - axis.w) * lights[LIGHT_STRIDE * i + 3].x, 0.0f, 1.0f);
@@ -695,7 +695,7 @@ inline float spot_attenuation(global const float4 *lights, int i, float3 l)
  * unit disc), and the irradiance is its radiance x area x cos at y / |y - p|^2 (head: colour x
  * radiance x area; 0 behind it, which emits toward -(U x V) only): unbiased over u, so the
  * passes average to its soft light and shadows. */
-inline float3 light_at(global const float4 *lights, int i, float3 p, float2 u, float3 *irradiance, float *distance)
+float3 light_at(global const float4 *lights, int i, float3 p, float2 u, float3 *irradiance, float *distance)
 {
     float4 head = lights[LIGHT_STRIDE * i], vec = lights[LIGHT_STRIDE * i + 1];
     if (head.x == LIGHT_SUN) {
@@ -730,7 +730,7 @@ inline float3 light_at(global const float4 *lights, int i, float3 p, float2 u, f
 
 /* The angular radius of light i seen from a point at `distance` (light_at's): half the Sun's
  * Angle, the asin of the Point's Radius over the distance; 0 for a point source. */
-inline float light_angular_radius(global const float4 *lights, int i, float distance)
+float light_angular_radius(global const float4 *lights, int i, float distance)
 {
     float4 head = lights[LIGHT_STRIDE * i], vec = lights[LIGHT_STRIDE * i + 1];
     if (head.x == LIGHT_SUN) return 0.5f * vec.w;
@@ -740,7 +740,7 @@ inline float light_angular_radius(global const float4 *lights, int i, float dist
 
 /* The unit vector at angle (cos_t, sin_t) from the unit `axis`, at azimuth phi about it (from
  * a fixed perpendicular of the axis) */
-inline float3 about_axis(float3 axis, float cos_t, float sin_t, float phi)
+float3 about_axis(float3 axis, float cos_t, float sin_t, float phi)
 {
     float3 t = normalize(fabs(axis.x) > 0.5f ? (float3)(axis.y, -axis.x, 0.0f) : (float3)(0.0f, axis.z, -axis.y));
     return cos_t * axis + sin_t * (cos(phi) * t + sin(phi) * cross(axis, t));
@@ -749,7 +749,7 @@ inline float3 about_axis(float3 axis, float cos_t, float sin_t, float phi)
 /* The texture coordinates (u, v) world direction d maps to (Environment.radiance's: the
  * texture's rotation, then Cycles' direction_to_equirectangular); *z the cosine of its polar
  * angle in the texture */
-inline float2 world_texture_uv(global const float4 *world_map, float3 d, float *z)
+float2 world_texture_uv(global const float4 *world_map, float3 d, float *z)
 {
     float3 r = (float3)(dot(world_map[0].xyz, d), dot(world_map[1].xyz, d), dot(world_map[2].xyz, d));
     *z = clamp(r.z / fmax(length(r), 1e-30f), -1.0f, 1.0f);
@@ -763,7 +763,7 @@ inline float2 world_texture_uv(global const float4 *world_map, float3 d, float *
  * direction, RenderSettings.world_sampling), looked up as Environment.radiance does (Linear
  * interpolation, the columns periodic, the rows clamped), or without one (world_shape.x 0)
  * the uniform `uniform`. */
-inline float3 world_radiance(global const float4 *world_map, int4 world_shape, float3 uniform, float3 d)
+float3 world_radiance(global const float4 *world_map, int4 world_shape, float3 uniform, float3 d)
 {
     int w = world_shape.x, h = world_shape.y;
     if (w <= 0) return uniform;
@@ -782,13 +782,13 @@ inline float3 world_radiance(global const float4 *world_map, int4 world_shape, f
 
 /* The probability that a sampled direction is drawn from the texture (Environment.world_map:
  * 0 without one, or where it cannot be sampled) */
-inline float world_texture_share(global const float4 *world_map, int4 world_shape)
+float world_texture_share(global const float4 *world_map, int4 world_shape)
 {
     return world_shape.x > 0 ? world_map[0].w : 0.0f;
 }
 
 /* The first index of cumulative values c[0], c[stride], ... (n of them, the last 1) above u */
-inline int world_search(global const float *c, int n, int stride, float u)
+int world_search(global const float *c, int n, int stride, float u)
 {
     int lo = 0, hi = n - 1;
     while (lo < hi) {
@@ -800,7 +800,7 @@ inline int world_search(global const float *c, int n, int stride, float u)
 
 /* The density over solid angle of world_direction at world direction d: its texel's
  * probability x texels per unit texture area / (2 pi^2 sin polar) */
-inline float world_density(global const float4 *world_map, int4 world_shape, float3 d)
+float world_density(global const float4 *world_map, int4 world_shape, float3 d)
 {
     int w = world_shape.x, h = world_shape.y;
     global const float4 *px = world_map + WORLD_MAP_HEAD, *rows = px + w * h;
@@ -813,20 +813,20 @@ inline float world_density(global const float4 *world_map, int4 world_shape, flo
 
 /* The density of a direction l drawn from the texture with probability e and else from a lobe
  * of density `lobe` there (one-sample MIS over the mixture) */
-inline float world_mixture_density(global const float4 *world_map, int4 world_shape, float e, float lobe, float3 l)
+float world_mixture_density(global const float4 *world_map, int4 world_shape, float e, float lobe, float3 l)
 {
     return (1.0f - e) * lobe + (e > 0.0f ? e * world_density(world_map, world_shape, l) : 0.0f);
 }
 
 /* A direction of the cosine lobe about the unit normal n (density cos / pi) */
-inline float3 cosine_direction(float3 n, float2 u)
+float3 cosine_direction(float3 n, float2 u)
 {
     return about_axis(n, sqrt(u.x), sqrt(1.0f - u.x), 2.0f * PI_F * u.y);
 }
 
 /* A world direction drawn with world_density's density (u uniform in [0, 1)^2): a row by its
  * cumulative distribution, a texel of it by the row's, a point uniform in the texel */
-inline float3 world_direction(global const float4 *world_map, int4 world_shape, float2 u)
+float3 world_direction(global const float4 *world_map, int4 world_shape, float2 u)
 {
     int w = world_shape.x, h = world_shape.y;
     global const float4 *px = world_map + WORLD_MAP_HEAD, *rows = px + w * h;
@@ -852,7 +852,7 @@ inline float3 world_direction(global const float4 *world_map, int4 world_shape, 
  * irradiance and the shading's direction) stays light_at's: visibility x unshadowed shading,
  * noise-free where the lamp is wholly in view and exact in the limit of a small lamp (against
  * Cycles, a 12-degree Sun at 60 degrees incidence leaves the penumbra 3.5 % darker). */
-inline float3 shadow_ray(global const float4 *lights, int i, float2 u, float3 l, float *distance)
+float3 shadow_ray(global const float4 *lights, int i, float2 u, float3 l, float *distance)
 {
     float4 head = lights[LIGHT_STRIDE * i], vec = lights[LIGHT_STRIDE * i + 1];
     if (head.x == LIGHT_AREA || vec.w <= 0.0f) return l;
@@ -888,7 +888,7 @@ typedef struct {
 } MeshShadows;
 
 /* The inverse of the affine rows m0..m2 (world -> local) by cross products */
-inline MeshShadows mesh_shadows(MESH_SCENE_ARGS, float4 m0, float4 m1, float4 m2)
+MeshShadows mesh_shadows(MESH_SCENE_ARGS, float4 m0, float4 m1, float4 m2)
 {
     float3 a0 = m0.xyz, a1 = m1.xyz, a2 = m2.xyz;
     float inv = 1.0f / dot(a0, cross(a1, a2));
@@ -897,7 +897,7 @@ inline MeshShadows mesh_shadows(MESH_SCENE_ARGS, float4 m0, float4 m1, float4 m2
     return ms;
 }
 
-inline int mesh_blocks(const MeshShadows *ms, float3 x, float3 l, float distance, uint key)
+int mesh_blocks(const MeshShadows *ms, float3 x, float3 l, float distance, uint key)
 {
     float3 y = x - ms->wt;
     float3 xw = ms->w0 * y.x + ms->w1 * y.y + ms->w2 * y.z;
@@ -933,7 +933,7 @@ typedef struct {
  * sample's index; one salt for surfaces, one for meshes): shuffled_sobol's point per (pixel,
  * salt, lamp), so a pixel's passes cover the lamp stratified and each pass's point is uniform
  * over seeds. */
-inline float2 lamp_uniforms(global const float4 *lights, int i, const Lighting *lit, uint salt, int shadowed)
+float2 lamp_uniforms(global const float4 *lights, int i, const Lighting *lit, uint salt, int shadowed)
 {
     if (lights[LIGHT_STRIDE * i].x != LIGHT_AREA && (!shadowed || lights[LIGHT_STRIDE * i + 1].w <= 0.0f))
         return (float2)(0.5f);
@@ -944,14 +944,14 @@ inline float2 lamp_uniforms(global const float4 *lights, int i, const Lighting *
 /* The first of the four streams of a volume sample's shadow ray toward the world at the
  * evaluation `salt` (its sample index): its direction's shuffled_sobol point per (pixel, salt)
  * as a lamp's (lamp_uniforms: streams +0, +1, +2) and whether it is cast (+3, in_scattering) */
-inline uint world_streams(uint salt)
+uint world_streams(uint salt)
 {
     return hash_u32(RNG_STREAM_WORLD_POINT + salt) & ~3u;
 }
 
 /* A direction l toward the light drawn with the density henyey_greenstein(dot(l, view), g)
  * over the sphere (its inverse CDF in the cosine, a uniform azimuth); `view` a unit vector. */
-inline float3 henyey_greenstein_direction(float3 view, float g, float2 u)
+float3 henyey_greenstein_direction(float3 view, float g, float2 u)
 {
     float cos_t;
     if (fabs(g) < 1e-3f) {
@@ -967,7 +967,7 @@ inline float3 henyey_greenstein_direction(float3 view, float g, float2 u)
  * (world) or out of the particles' box: a secondary march with the same SPH evaluation,
  * sampled with p x `scale` (section 4.3), summed separately over the even and the odd steps
  * (tau_half; each half is an unbiased estimate of half the depth). */
-inline void shadow_optical_depth(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
+void shadow_optical_depth(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
                                  float4 box_lo, float4 box_hi, float4 m0, float4 m1, float4 m2,
                                  const Sampler *primary, float scale, Lighting *lit,
                                  float3 x, float3 l, float distance, uint salt, float *tau_half)
@@ -999,7 +999,7 @@ inline void shadow_optical_depth(PARTICLE_ARGS, global const float4 *materials, 
  * odd steps, each an unbiased depth estimate at twice the step),
  * 2 exp(-tau) - (exp(-2 tau_even) + exp(-2 tau_odd)) / 2, which cancels that first-order bias
  * at no extra cost (Peters 2025), clamped to [0, 1]. */
-inline float shadow_transmittance(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
+float shadow_transmittance(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
                                   float4 box_lo, float4 box_hi, float4 m0, float4 m1, float4 m2,
                                   const Sampler *primary, float scale, Lighting *lit,
                                   float3 x, float3 l, float distance, uint salt)
@@ -1021,7 +1021,7 @@ inline float shadow_transmittance(PARTICLE_ARGS, global const float4 *materials,
 /* In-scattered radiance per unit length at a volume sample (eq. 1, Henyey-Greenstein):
  * sum over lights of kappa_s f_HG(omega, omega_l) L_i T(x', x_l). `view` is the camera ray's
  * travel direction (world). Shadow rays from volumes sample with p x the shadow factor. */
-inline float3 in_scattering(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
+float3 in_scattering(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
                             global const float4 *lights, int n_lights, float4 box_lo, float4 box_hi,
                             float4 m0, float4 m1, float4 m2, const Sampler *primary, Lighting *lit,
                             const VolumeSample *s, float3 x, float3 xw, float3 view)
@@ -1092,7 +1092,7 @@ inline float3 in_scattering(PARTICLE_ARGS, global const float4 *materials, globa
 
 /* Radiance leaving a Blinn-Phong surface point toward the viewer (normalised Blinn-Phong
  * specular, Lambert diffuse, ambient = diffuse x ambient radiance). World space. */
-inline float3 blinn_phong(float3 n, float3 l, float3 view, float3 e, float3 diffuse, float3 specular,
+float3 blinn_phong(float3 n, float3 l, float3 view, float3 e, float3 diffuse, float3 specular,
                           float shininess)
 {
     float nl = dot(n, l);
@@ -1106,7 +1106,7 @@ inline float3 blinn_phong(float3 n, float3 l, float3 view, float3 e, float3 diff
  * f = rho_b - rho_b^s entering b from outside (rho^s the free-surface density),
  * f = rho_a^s - rho_a leaving a for outside, and f = rho_b - rho_a between two phases: the
  * iso-surface and the change of the dominant phase (eq. 7) that the labels switch at. */
-inline float interface_f(global const float4 *materials, int a, int b, float rho_a, float rho_b)
+float interface_f(global const float4 *materials, int a, int b, float rho_a, float rho_b)
 {
     if (a < 0) return rho_b - MAT_FREE_SURFACE_DENSITY(b);
     if (b < 0) return MAT_FREE_SURFACE_DENSITY(a) - rho_a;
@@ -1117,7 +1117,7 @@ inline float interface_f(global const float4 *materials, int a, int b, float rho
  * or runner-up phase, or 0 where no other phase has density); returns 0 where it does not
  * (sampled sums: a guess from noisy ends would make the segment lengths depend on the noise
  * of the densities composited over them). */
-inline int density_known(const VolumeSample *s, int k, float *rho)
+int density_known(const VolumeSample *s, int k, float *rho)
 {
     if (!s->exact) return 0;
     if (s->material < 0 || k == s->material) { *rho = s->material < 0 ? 0.0f : s->rho; return 1; }
@@ -1125,7 +1125,7 @@ inline int density_known(const VolumeSample *s, int k, float *rho)
     return 0;
 }
 
-inline int interface_f_known(global const float4 *materials, const VolumeSample *s, int a, int b, float *f)
+int interface_f_known(global const float4 *materials, const VolumeSample *s, int a, int b, float *f)
 {
     float rho_a = 0.0f, rho_b = 0.0f;
     if ((a >= 0 && !density_known(s, a, &rho_a)) || (b >= 0 && !density_known(s, b, &rho_b))) return 0;
@@ -1136,7 +1136,7 @@ inline int interface_f_known(global const float4 *materials, const VolumeSample 
 /* The next point of the interface search in [lo, hi]: where the chord through the ends'
  * values of f crosses zero (false position), kept off the ends, where both are known and
  * bracket the change; else the midpoint (bisection). */
-inline float interface_guess(float lo, float hi, float f_lo, float f_hi, int known)
+float interface_guess(float lo, float hi, float f_lo, float f_hi, int known)
 {
     if (known && f_lo <= 0.0f && f_hi >= 0.0f && f_hi > f_lo)
         return lo + clamp(-f_lo / (f_hi - f_lo), 0.05f, 0.95f) * (hi - lo);
@@ -1160,7 +1160,7 @@ typedef struct {
  * on f from the last point, kept in the bracket, is the interface, and the entered phase's
  * gradient and attribute come with it; a point whose Newton step is at most
  * NEWTON_CONVERGED supports long is the last. steps = 0: the first guess, nothing read. */
-inline Interface find_interface(PARTICLE_ARGS, global const float4 *materials, float3 o, float3 d, float t_a,
+Interface find_interface(PARTICLE_ARGS, global const float4 *materials, float3 o, float3 d, float t_a,
                                 float t_b, const VolumeSample *a, const VolumeSample *b, int steps, uint *accesses)
 {
     int pa = a->phase, pb = b->phase;
@@ -1235,7 +1235,7 @@ ALWAYS_INLINE VolumeSample primary_sample(PARTICLE_ARGS, global const float4 *ma
 /* The surface of phase k at local point x (world point xw), composited with its opacity.
  * The attribute and normal are sampled anew with every particle (section 4.3): those the
  * interface search read at its last point (is->have), else at x. */
-inline float composite_surface(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
+float composite_surface(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
                                global const float4 *lights, int n_lights, float3 ambient,
                                float4 box_lo, float4 box_hi, CAMERA_ARGS, const Sampler *primary,
                                Lighting *lit, int k, float3 x, float3 xw, float3 view, const Interface *is,
@@ -1322,7 +1322,7 @@ typedef struct {
  * a surface of Alpha a < 1 stops it with probability a (passes average to a x the surface
  * over what lies behind), the MESH_ALPHA_LAYERS-th whatever its alpha (unless 0); a back
  * face its material culls is passed (mesh_closest_visible_hit). */
-inline MeshHit mesh_primary_hit(MESH_SCENE_ARGS, float3 o, float3 d, float2 range, uint key)
+MeshHit mesh_primary_hit(MESH_SCENE_ARGS, float3 o, float3 d, float2 range, uint key)
 {
     MeshHit h = { -1, 0.0f, 0.0f, 0.0f };
     float t0 = range.x;
@@ -1338,7 +1338,7 @@ inline MeshHit mesh_primary_hit(MESH_SCENE_ARGS, float3 o, float3 d, float2 rang
 }
 
 /* GGX's half vector about the unit normal n drawn with density D(h) (n.h) over the sphere */
-inline float3 ggx_half_vector(float3 n, float alpha2, float2 u)
+float3 ggx_half_vector(float3 n, float alpha2, float2 u)
 {
     float c2 = (1.0f - u.x) / (1.0f + (alpha2 - 1.0f) * u.x);
     return about_axis(n, sqrt(c2), sqrt(fmax(1.0f - c2, 0.0f)), 2.0f * PI_F * u.y);
@@ -1357,7 +1357,7 @@ inline float3 ggx_half_vector(float3 n, float alpha2, float2 u)
  * (alpha^2 at most MESH_SINGULAR_ALPHA2, which mesh_lamp_radiance leaves out) reflects the
  * mirror direction with the reflectance's specular part. The shadows' particle accesses go
  * to lit->accesses. */
-inline float3 mesh_world_light(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
+float3 mesh_world_light(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
                                float4 box_lo, float4 box_hi, float4 m0, float4 m1, float4 m2,
                                MESH_SCENE_ARGS, global const float4 *world_map, int4 world_shape,
                                const Sampler *primary, Lighting *lit, const MeshSurface *s, float3 n,
@@ -1438,7 +1438,7 @@ inline float3 mesh_world_light(PARTICLE_ARGS, global const float4 *materials, gl
  * and times the particles' transmittance toward the lamp (every particle read, as on a
  * particle surface). A holdout surface adds nothing and keeps the transmittance: the pixel's
  * alpha is the opacity in front of it. Returns the shadow rays' particle accesses. */
-inline uint shade_mesh_hit(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
+uint shade_mesh_hit(PARTICLE_ARGS, global const float4 *materials, global const float4 *tf,
                            global const float4 *lights, int n_lights, float3 ambient,
                            global const float4 *world_map, int4 world_shape, float4 box_lo,
                            float4 box_hi, CAMERA_ARGS, MESH_SCENE_ARGS, const Sampler *primary,
@@ -1513,7 +1513,7 @@ inline uint shade_mesh_hit(PARTICLE_ARGS, global const float4 *materials, global
  * the camera axis where the opacity first reached 0.5 (the far clip where it never did), the
  * world normal there (the surface's, or -grad rho of the phase there, normalised, every
  * particle read), and the rest as gathered. */
-inline void write_passes(PARTICLE_ARGS, CAMERA_ARGS, const RayState *r, float3 o, float3 d, float3 dw,
+void write_passes(PARTICLE_ARGS, CAMERA_ARGS, const RayState *r, float3 o, float3 d, float3 dw,
                          uint *accesses, global float *out)
 {
     float depth = clip.y;
@@ -1542,7 +1542,7 @@ inline void write_passes(PARTICLE_ARGS, CAMERA_ARGS, const RayState *r, float3 o
 
 /* A Sampler for pixel (px, py), at (lid_x, lid_y) of a group_w wide group of pixels: keys
  * from (pixel, pass, seed) and from the group. */
-inline Sampler group_pixel_sampler(float4 sampling, int px, int py, int full_w, int lid_x, int lid_y, int group_w,
+Sampler group_pixel_sampler(float4 sampling, int px, int py, int full_w, int lid_x, int lid_y, int group_w,
                                    uint pass_index, uint seed)
 {
     Sampler s = sampler_full();
@@ -1559,7 +1559,7 @@ inline Sampler group_pixel_sampler(float4 sampling, int px, int py, int full_w, 
 }
 
 /* The same for the work-item's own work-group. */
-inline Sampler pixel_sampler(float4 sampling, int px, int py, int full_w, uint pass_index, uint seed)
+Sampler pixel_sampler(float4 sampling, int px, int py, int full_w, uint pass_index, uint seed)
 {
     return group_pixel_sampler(sampling, px, py, full_w, (int)get_local_id(0), (int)get_local_id(1),
                                (int)get_local_size(0), pass_index, seed);
