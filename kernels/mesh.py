@@ -481,6 +481,12 @@ def _give_all(pool, buffers):
         pool.give(buf)
 
 
+def mesh_build_defines(device) -> dict:
+    """The device BVH build's program defines: a sibling's box read through atomics where the
+    device is not the host's CPU (cl/mesh_build.cl mesh_build_load_node)."""
+    return {"MESH_ATOMIC_READS": int(not device.runs_on_host)}
+
+
 def build_device_mesh(device, mesh: MeshSet) -> DeviceMesh:
     """The BVH of ``mesh`` built on the device (cl/mesh_build.cl, Karras' LBVH: the split of
     build_bvh's Morton tree, runs of equal codes split at their indices' highest differing
@@ -516,7 +522,7 @@ def _build_on_device(device, mesh: MeshSet, pool, taken: list) -> DeviceMesh:
     from .bindings import launch, work_items
     from .device import build_program
     n = len(mesh)
-    prog = build_program(device, "mesh_build")
+    prog = build_program(device, "mesh_build", mesh_build_defines(device))
     q = device.queue
 
     def work(nbytes):

@@ -13,7 +13,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..kernels.device import build_program, has_program
-from ..kernels.mesh import MeshAccelerator, MeshMaterial, SceneMeshes, empty_mesh_set, make_mesh_set, merge
+from ..kernels.mesh import (MeshAccelerator, MeshMaterial, SceneMeshes, empty_mesh_set, make_mesh_set, merge,
+                           mesh_build_defines)
 from .scene_export import is_sph_object
 
 # the Principled BSDF's inputs the renderer does not shade, with the value at which they
@@ -315,9 +316,9 @@ def device_meshes(depsgraph, accelerators: dict, renderer):
     # the device build's program compiles once per process (about a second on PoCL without
     # its cache): timed apart, so the build's figure is the build's
     compile_s = 0.0
-    program_built = not has_program(renderer.device, "mesh_build")
+    program_built = not has_program(renderer.device, "mesh_build", mesh_build_defines(renderer.device))
     if program_built:
-        build_program(renderer.device, "mesh_build")
+        build_program(renderer.device, "mesh_build", mesh_build_defines(renderer.device))
         compile_s = time.perf_counter() - t1
     device_mesh = accelerator.update(mesh_set)
     stats.update(mesh_build_s=time.perf_counter() - t1 - compile_s, mesh_compile_s=compile_s,

@@ -444,9 +444,19 @@ def degenerate_sets():
 DEGENERATE = degenerate_sets()
 
 
+@pytest.fixture(params=["volatile reads", "atomic reads"])
+def sibling_reads(request, monkeypatch):
+    """Both ways mesh_build_tree reads a sibling's box: the host CPU's volatile loads, and the
+    atomics it uses on a GPU (MESH_ATOMIC_READS), here too."""
+    import kernels.mesh
+    if request.param == "atomic reads":
+        monkeypatch.setattr(kernels.mesh, "mesh_build_defines", lambda device: {"MESH_ATOMIC_READS": 1})
+    return request.param
+
+
 @pytest.mark.parametrize("name", list(DEGENERATE))
 @pytest.mark.filterwarnings("error::RuntimeWarning")        # non-finite corners are expected input
-def test_device_built_trees_are_valid_and_traced_as_brute_force(device, name):
+def test_device_built_trees_are_valid_and_traced_as_brute_force(device, name, sibling_reads):
     mesh = DEGENERATE[name]
     dm = build_device_mesh(device, mesh)
     assert dm.bvh is None and dm.split == "lbvh"                    # built on the device, not by the host

@@ -159,6 +159,29 @@ int mesh_build_longer_prefix(global const uint *codes, int i, int j)
  * parent. A node of at most MESH_LEAF_SIZE triangles is a leaf of them (height 0), else an
  * inner node one higher than its higher child: the root's height is the depth; inner[p] says
  * which the node split after key p is (its children's slots are reached). */
+/* A sibling's box corners and height, as its work-item stored them before its fence and swap
+ * (mesh_build_tree). On a GPU (MESH_ATOMIC_READS, set by kernels/mesh.py for devices other than
+ * the host's CPU) read through atomics: an atomic reaches the one copy every work-item shares,
+ * where a plain, even volatile, load may be served from the reading compute unit's cache with
+ * a stale box (OpenCL 1.2 promises no visibility between the work-items of one launch beyond
+ * atomics). A CPU's caches are coherent: there the volatile loads see the stores, at a fraction
+ * of the atomics' cost. */
+void mesh_build_load_node(global float4 *box_lo, global float4 *box_hi, int slot, float3 *lo, float3 *hi, int *height)
+{
+#if MESH_ATOMIC_READS
+    volatile global uint *l = (volatile global uint *)(box_lo + slot), *h = (volatile global uint *)(box_hi + slot);
+    *lo = (float3)(as_float(atomic_or(l, 0u)), as_float(atomic_or(l + 1, 0u)), as_float(atomic_or(l + 2, 0u)));
+    *hi = (float3)(as_float(atomic_or(h, 0u)), as_float(atomic_or(h + 1, 0u)), as_float(atomic_or(h + 2, 0u)));
+    *height = (int)atomic_or(h + 3, 0u);
+#else
+    volatile global float4 *l = box_lo, *h = box_hi;
+    float4 a = l[slot], b = h[slot];
+    *lo = a.xyz;
+    *hi = b.xyz;
+    *height = as_int(b.w);
+#endif
+}
+
 kernel void mesh_build_tree(global const float4 *tri_lo, global const float4 *tri_hi, global const uint *codes,
                             global const int *order, int n_leaves, global int *far_ends,
                             global float4 *box_lo, global float4 *box_hi, global int2 *links, global int *inner)
@@ -168,7 +191,6 @@ kernel void mesh_build_tree(global const float4 *tri_lo, global const float4 *tr
     int id = order[k];
     float3 lo = tri_lo[id].xyz, hi = tri_hi[id].xyz;
     int l = k, r = k, split = -1, height = 0;
-    volatile global float4 *sibling_lo = box_lo, *sibling_hi = box_hi;
     for (;;) {
         int size = r - l + 1, parent, slot;
         if (size == n) {
@@ -188,13 +210,14 @@ kernel void mesh_build_tree(global const float4 *tri_lo, global const float4 *tr
         int far = atomic_xchg(&far_ends[parent], slot & 1 ? l : r);
         if (far < 0) return;                        /* the sibling is not done: it goes on */
         mem_fence(CLK_GLOBAL_MEM_FENCE);
-        int sibling = slot & 1 ? slot + 1 : slot - 1;
-        float4 slo = sibling_lo[sibling], shi = sibling_hi[sibling];
-        lo = minf3(lo, slo.xyz);
-        hi = maxf3(hi, shi.xyz);
+        float3 slo, shi;
+        int sibling_height;
+        mesh_build_load_node(box_lo, box_hi, slot & 1 ? slot + 1 : slot - 1, &slo, &shi, &sibling_height);
+        lo = minf3(lo, slo);
+        hi = maxf3(hi, shi);
         if (slot & 1) r = far; else l = far;        /* a left child's sibling holds the right end */
         split = parent;
-        height = r - l + 1 <= MESH_LEAF_SIZE ? 0 : maxi(height, as_int(shi.w)) + 1;
+        height = r - l + 1 <= MESH_LEAF_SIZE ? 0 : maxi(height, sibling_height) + 1;
     }
 }
 
