@@ -49,8 +49,8 @@ def sph_objects(depsgraph):
 @dataclass
 class SPHInstance:
     """One placement of an SPH object in the render: the object itself, or an instance of it
-    (a collection instance, a collection linked from another .blend, geometry nodes' instances)
-    with the instancer's transform."""
+    made by another object (a collection instance, a collection linked from another .blend,
+    another object's geometry nodes) with the instancer's transform."""
     obj: object              # the evaluated object (its points and settings)
     matrix: np.ndarray       # (4, 4) float64 local to world of this placement
     instancer: str | None    # the instancing object's name, None for the object itself
