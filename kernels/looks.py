@@ -27,7 +27,7 @@ IMPORT_PALETTE = tuple(linear_from_srgb(c) for c in (
 ))
 #: words in a phase name that mean it is a solid (drawn as an opaque surface, no volume);
 #: "_sb_": SPlisHSPlasH's cached boundary samples of a body, <mesh>_sb_<radius>_<scale>..._m1.bgeo
-SOLID_WORDS = ("boundary", "bound", "wall", "solid", "obstacle", "rigid", "rb_particle", "_sb_")
+SOLID_WORDS = ("boundary", "bound", "wall", "solid", "obstacle", "rigid", "rb_particle", "_sb_", "_db_")
 
 
 #: words in a phase name that mean it has no free surface to draw (an astrophysical code's gas

@@ -188,8 +188,11 @@ def splishsplash_scene(path) -> SolverConfig | None:
     one that defines the particle file's fluid, and of those (or of all, where none does or the
     file names no fluid) the one written last: the last run's."""
     out_dir = os.path.dirname(os.path.dirname(os.path.abspath(path)))
+    folders = [os.path.join(out_dir, "scene")]
+    if os.path.basename(os.path.dirname(os.path.abspath(path))).lower() == "cache":
+        folders.append(out_dir)             # a body's cached samples in <scene folder>/Cache
     scenes = []
-    for candidate in _small_files(os.path.join(out_dir, "scene"), ".json"):
+    for candidate in (c for folder in folders for c in _small_files(folder, ".json")):
         try:
             with open(candidate, encoding="utf-8") as f:
                 scene = json.load(f)
@@ -287,11 +290,23 @@ def splishsplash_sample_bodies(path, config: SolverConfig | None) -> list:
 MAX_SAMPLE_COPIES = 64
 
 
+# the cache of a dynamic body's boundary samples: <mesh>_db_<...>.bgeo, in the body's frame of
+# its principal axes (the solver turns them into place from the body's inertia at run time)
+_SPLISH_DYNAMIC_SAMPLES = re.compile(r"^(?P<mesh>.+?)_db_.*\.bgeo$", re.I)
+
+
 def placed_boundary_samples(path, positions: np.ndarray, warnings: list):
     """SPlisHSPlasH's cached boundary samples of a body where its scene file puts the body
     (one copy per body of that mesh and scale, in the scene's order), or None where the file
     is not such a cache or no body of the scene matches it."""
-    if not _SPLISH_SAMPLES.match(os.path.basename(os.fspath(path))):
+    name = os.path.basename(os.fspath(path))
+    dynamic = _SPLISH_DYNAMIC_SAMPLES.match(name)
+    if dynamic is not None:
+        warnings.append(f"{path}: SPlisHSPlasH's boundary samples of the dynamic body '{dynamic.group('mesh')}', "
+                        "in the frame of the body's principal axes: left there (not placed where the body is); "
+                        "the body's rb_data_<k>_<frame>.vtk meshes show it where it moves")
+        return None
+    if not _SPLISH_SAMPLES.match(name):
         return None
     bodies = splishsplash_sample_bodies(path, splishsplash_scene(path))
     if not bodies:

@@ -203,3 +203,24 @@ def test_more_bodies_than_phases_stay_one_phase_per_kind(tmp_path):
     r = dualsphysics_bodies(tmp_path, list(range(10, 10 + MAX_PHASES)))
     np.testing.assert_array_equal(np.unique(r.data.phases()), [0, 19])
     assert r.phase_names == {0: "fixed boundary", 19: "fluid"}
+
+
+def test_samples_cached_in_the_scene_folders_own_cache_are_placed_too(tmp_path):
+    """SPlisHSPlasH writes the cache beside the scene file it ran: <out>/scene/Cache/ when it
+    ran the copy in <out>/scene/ (there the scene file was looked for in <out>/scene/scene/, and
+    the samples stayed in their body's frame)."""
+    path, local = splish_cache(tmp_path, [box_body((0.5, 2.0, 0.0))])
+    moved = tmp_path / "out" / "scene" / "Cache" / path.name
+    moved.parent.mkdir()
+    path.rename(moved)
+    r = read_particles_ex(moved)
+    np.testing.assert_allclose(r.data.positions, local + [0.5, 2.0, 0.0], atol=1e-6)
+
+
+def test_a_dynamic_bodys_samples_are_said_to_be_in_its_own_frame_and_look_solid(tmp_path):
+    from kernels.looks import is_solid_name
+    path, local = splish_cache(tmp_path, [box_body((0.5, 2.0, 0.0))], name="Box_db_0.01_2_1_1_m1.bgeo")
+    r = read_particles_ex(path)
+    np.testing.assert_array_equal(r.data.positions, local)
+    assert any("dynamic body 'Box'" in w and "principal axes" in w for w in r.warnings)
+    assert is_solid_name(path.stem)
