@@ -18,8 +18,7 @@ from bpy.app.handlers import persistent
 
 from . import render_engine, versioning
 from .farm import ui as farm_ui
-from .scene_data import cycles_meshes
-from .scene_data import app_handlers, series
+from .scene_data import app_handlers, cycles_meshes, series
 
 
 @persistent

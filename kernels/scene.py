@@ -262,10 +262,10 @@ def make_particle_set(positions, support_radius, phases=None, mass=None, density
         weight[:, 0] = 0.0 if a is None else (a if volume is None else volume * a)
         mass32 = np.ones(n, np.float32) if m is None else m.astype(np.float32)
         value32 = np.zeros(n, np.float32) if a is None else a.astype(np.float32)
-    for what, values32 in (("masses", mass32), ("volumes (mass / density)", weight[:, 1])):
-        if not np.isfinite(values32).all():       # past float32: the device's sums would be inf, the image NaN
+    for what, stored, given in (("masses", mass32, m), ("volumes (mass / density)", weight[:, 1], volume)):
+        if not np.isfinite(stored).all():         # past float32: the device's sums would be inf, the image NaN
             raise ParticleDataError(f"particle {what} exceed the float32 range (largest "
-                                    f"{float(np.max(np.abs(m if what == 'masses' else volume))):.3g}): "
+                                    f"{float(np.max(np.abs(given))):.3g}): "
                                     "lower the Particle Volume or the mass attribute's scale")
     return ParticleSet(pos, slots, values, mass32, weight, float(support_radius), value32, matrix, warnings, own,
                        uniform)

@@ -10,7 +10,7 @@ compositor effects (scene.compositing_node_group still works there, deprecated).
 import bpy
 
 from ..render_passes import DENOISING_ALBEDO, DENOISING_NORMAL
-from ..scene_data.cycles_meshes import CYCLES_LAYERS_NODE, cycles_mesh_scene
+from ..scene_data.cycles_meshes import CYCLES_LAYERS_NODE, cycles_mesh_scene, drawn_by_cycles_as_particles
 
 RENDER_LAYERS_NODE = "SPH Render Layers"
 DENOISE_NODE = "SPH Denoise"
@@ -132,8 +132,7 @@ def add_cycles_mesh_compositing(scene, view_layer):
     Cycles. The particles stay invisible to Cycles: a particle mesh has no faces (a point
     cloud would render there, and it is the same object in both scenes: refused).
     Returns (tree, Cycles scene)."""
-    clouds = [o.name for o in scene.objects
-              if o.type == "POINTCLOUD" and getattr(getattr(o, "sph", None), "is_particles", False)]
+    clouds = [o.name for o in scene.objects if drawn_by_cycles_as_particles(o)]
     if clouds:
         raise RuntimeError(f"point-cloud particle objects ({', '.join(clouds)}) would render in Cycles too; "
                            "use mesh particle objects")

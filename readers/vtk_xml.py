@@ -187,24 +187,18 @@ def _b64_two_part(text: bytes, n1: int, path, what, n2_of):
     writer encoded them as one base64 stream or as two."""
     c1 = -(-n1 // 3) * 4
     part1 = bytes(text[:c1])
-    first = _b64(part1, path, what) if b"=" in part1 else b""
+    first = _b64(part1, path, what)         # the header's groups: its bytes either way
+    head = first[:n1]
+    if len(head) < n1:
+        fail(path, f"file is truncated: {what} base64 header")
+    n2 = n2_of(head)
     # two streams: the header's own padded to a whole group (it decodes to n1 bytes, no more;
     # one stream of a header and 1-2 bytes of data ends in padding within the same group:
     # "AQAAAAA=" is 4 bytes of header and 1 of data); a header of whole groups reads either way
     if n1 % 3 == 0 or (b"=" in part1 and len(first) <= n1):
-        head = _b64(part1, path, what)[:n1]
-        if len(head) < n1:
-            fail(path, f"file is truncated: {what} base64 header")
-        n2 = n2_of(head)
-        c2 = -(-n2 // 3) * 4
-        body = _b64(text[c1:c1 + c2], path, what)[:n2]
+        body = _b64(text[c1:c1 + -(-n2 // 3) * 4], path, what)[:n2]
     else:
-        head = _b64(text[:c1], path, what)[:n1]
-        if len(head) < n1:
-            fail(path, f"file is truncated: {what} base64 header")
-        n2 = n2_of(head)
-        ctot = -(-(n1 + n2) // 3) * 4
-        body = _b64(text[:ctot], path, what)[n1:n1 + n2]
+        body = _b64(text[:-(-(n1 + n2) // 3) * 4], path, what)[n1:n1 + n2]
     if len(body) < n2:
         fail(path, f"file is truncated: {what} has {len(body)} of {n2} bytes")
     return head, body

@@ -117,11 +117,21 @@ class GridCache:
         with _lock:
             if self.grid is None or self.key_for(renderer, kernel, bins, iterations) != self.key:
                 return False
-            asked, answer = self._asked
-            if asked is None or asked() is not particles:
+            answer = self._kept_answer(particles)
+            if answer is None:
                 answer = same_grid_input(self.particles, particles)
                 self._asked = (weakref.ref(particles), answer)      # keeps no frame's particles alive
             return answer
+
+    def _kept_answer(self, particles):
+        """Whether the kept grid is that of ``particles``, as last compared, or None (not asked)."""
+        asked, answer = self._asked
+        return answer if asked is not None and asked() is particles else None
+
+    def _kept_build_answer(self, particles):
+        """Whether the build in progress is of ``particles``' grid, as last compared, or None."""
+        building, asked, answer = self._build_asked
+        return answer if building is self.building and asked is not None and asked() is particles else None
 
     def _holder(self, renderer, particles, kernel: str, bins: int, iterations: int):
         """Another live cache whose grid is the one these particles give, or None."""
@@ -149,10 +159,8 @@ class GridCache:
     def _builds(self, particles) -> bool:
         """Whether this cache's build in progress is of the grid ``particles`` give (the answer
         _compare_unlocked keeps, else compared here)."""
-        building, asked, answer = self._build_asked
-        if building is self.building and asked is not None and asked() is particles:
-            return answer
-        return same_grid_input(self.building[1], particles)
+        answer = self._kept_build_answer(particles)
+        return same_grid_input(self.building[1], particles) if answer is None else answer
 
     def grid_for(self, renderer, particles, kernel: str, bins: int, iterations: int, cancel=None):
         from ..kernels.grid import poll
@@ -221,10 +229,9 @@ def _compare_unlocked(particles):
     only if the cache still holds (or builds) the particles it was compared with."""
     with _lock:
         held = [(c, c.particles) for c in list(_caches) if c.grid is not None and c.particles is not None
-                and not (c._asked[0] is not None and c._asked[0]() is particles)]
+                and c._kept_answer(particles) is None]
         built = [(c, c.building) for c in list(_caches) if c.building is not None
-                 and not (c._build_asked[0] is c.building and c._build_asked[1] is not None
-                          and c._build_asked[1]() is particles)]
+                 and c._kept_build_answer(particles) is None]
     for cache, theirs in held:
         answer = same_grid_input(theirs, particles)
         with _lock:

@@ -3,13 +3,15 @@ renders this scene's meshes with Cycles, linked to its objects and collections, 
 step with it as each render starts (handlers.py, render_init)."""
 import bpy
 
+from . import ENGINE_ID
+
 CYCLES_LAYERS_NODE = "SPH Cycles Meshes"
 # the Cycles scene's custom properties naming what cycles_mesh_scene linked into it (and may
 # unlink again): what a user put there beside it stays
 LINKED_OBJECTS, LINKED_COLLECTIONS = "sph_linked_objects", "sph_linked_collections"
 
 
-def _drawn_by_cycles_as_particles(obj) -> bool:
+def drawn_by_cycles_as_particles(obj) -> bool:
     """A point-cloud SPH object: Cycles would draw its points (a particle mesh has no faces)."""
     return obj.type == "POINTCLOUD" and getattr(getattr(obj, "sph", None), "is_particles", False)
 
@@ -36,7 +38,7 @@ def cycles_mesh_scene(scene, other=None):
     other = other or bpy.data.scenes.get(name) or bpy.data.scenes.new(name)
     relinked = False
     wanted = {LINKED_COLLECTIONS: list(scene.collection.children),
-              LINKED_OBJECTS: [o for o in scene.collection.objects if not _drawn_by_cycles_as_particles(o)]}
+              LINKED_OBJECTS: [o for o in scene.collection.objects if not drawn_by_cycles_as_particles(o)]}
     for key, theirs in ((LINKED_COLLECTIONS, other.collection.children), (LINKED_OBJECTS, other.collection.objects)):
         ours = {i.name: i for i in wanted[key]}
         linked = set(other.get(key, []))        # what this function linked before: only that is unlinked
@@ -66,7 +68,7 @@ def keep_in_step(scene):
     changed later, in render_pre, Blender crashes): where its compositor puts it over a Cycles
     mesh scene (add_cycles_mesh_compositing's node), bring that scene in step with it, so that a
     mesh added since, one removed or another active camera shows in the Cycles half too."""
-    if not scene.render.use_compositing or scene.render.engine != "SPH_STOCHASTIC":
+    if not scene.render.use_compositing or scene.render.engine != ENGINE_ID:
         return
     tree = existing_compositing_tree(scene)
     node = tree.nodes.get(CYCLES_LAYERS_NODE) if tree is not None else None
