@@ -117,7 +117,10 @@ class FinalRender:
 
     def __init__(self, engine, depsgraph):
         self.engine, self.depsgraph = engine, depsgraph
-        self.scene = depsgraph.scene
+        # the scene as this render's depsgraph evaluated it: an animation render (-a, the farm)
+        # or another scene's render evaluates its own depsgraph and writes nothing back to the
+        # originals, whose camera, lens, world and animated settings stay at the UI's frame
+        self.scene = depsgraph.scene_eval
         self.view_layer = depsgraph.view_layer.name
         self.width, self.height, self.region = frame_size(self.scene)
         self.settings = None
@@ -342,13 +345,14 @@ class FinalRender:
         r = self.scene.render
         if not r.use_motion_blur:
             return {}
-        movers = [o for o in self.scene.objects
-                  if (o == self.scene.camera or (o.type == "MESH" and not o.sph.is_particles)) and may_move(o)]
+        scene = self.depsgraph.scene                  # the originals, each evaluated at each time
+        movers = [o for o in scene.objects
+                  if (o == scene.camera or (o.type == "MESH" and not o.sph.is_particles)) and may_move(o)]
         if not movers:
             return {}
         matrices = lambda: [np.array(o.evaluated_get(self.depsgraph).matrix_world, np.float64) for o in movers]
         at_frame = matrices()
-        frame, subframe = self.scene.frame_current, self.scene.frame_subframe
+        frame, subframe = scene.frame_current, scene.frame_subframe
         ends = []
         with series.holding_frame():
             try:
@@ -377,7 +381,7 @@ class FinalRender:
         a, b = shutter_times(r.motion_blur_shutter, r.motion_blur_position)
         moved, posed = False, []
         for part in parts:
-            obj = self.scene.objects.get(part.name)
+            obj = self.depsgraph.scene.objects.get(part.name)
             if obj is None or part.instanced:          # an instance's pose is not its object's
                 continue
             seg, corners = slice(part.start, part.end), mesh_set.vertices[part.start:part.end]

@@ -103,10 +103,10 @@ def predicted_particles(snapshot, data):
 def _snapshot(obj):
     """The settings of an evaluated SPH object that predicted_particles reads, copied (bpy
     stays on the main thread)."""
-    from .scene_export import _matrix
-    s = obj.original.sph
+    from .scene_export import _matrix, sph_settings
+    s = sph_settings(obj)
     return SimpleNamespace(
-        obj=SimpleNamespace(name=obj.name, original=SimpleNamespace(sph=SimpleNamespace(phase_attribute=s.phase_attribute))),
+        obj=SimpleNamespace(name=obj.name, sph=SimpleNamespace(phase_attribute=s.phase_attribute)),
         phase_attribute=s.phase_attribute, mass_attribute=s.mass_attribute, density_attribute=s.density_attribute,
         particle_volume=s.particle_volume, support_radius=s.support_radius,
         phases=[SimpleNamespace(value=row.value, rest_density=row.rest_density) for row in s.phases],

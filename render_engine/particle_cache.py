@@ -271,7 +271,7 @@ def particle_settings(obj) -> tuple:
     transfer-function choices decide the attribute each particle carries; their material
     fields do not enter)."""
     from .scene_export import transfer_problem
-    s = obj.original.sph
+    s = sph_settings(obj)
     rows = tuple((m.value, m.use_transfer, transfer_problem(m) is None, m.tf_attribute_name, m.tf_component,
                   m.tf_range, m.tf_min, m.tf_max) for m in s.phases)
     source = getattr(obj.original, "sph_source", None)
@@ -283,7 +283,7 @@ def raw_points(obj) -> dict:
     """Every point array of an evaluated SPH object that the export reads: positions and
     the attributes its settings name (None where absent)."""
     from .scene_export import object_positions, read_attribute
-    data, s = obj.data, obj.original.sph
+    data, s = obj.data, sph_settings(obj)
     pos = object_positions(data)
     names = {s.phase_attribute, s.mass_attribute, s.density_attribute,
              *(m.tf_attribute_name for m in s.phases)} - {""}
@@ -313,6 +313,11 @@ def updated_objects(depsgraph) -> set:
 def _matrix(obj) -> np.ndarray:
     from .scene_export import _matrix as world_matrix        # the export's own reading of it
     return world_matrix(obj)
+
+
+def sph_settings(obj):
+    from .scene_export import sph_settings as export_settings     # the export's own choice of copy
+    return export_settings(obj)
 
 
 class ViewportParticles:
@@ -388,7 +393,7 @@ class ViewportParticles:
             i = int(np.argmax(ps.phase_slot == k))
             o = int(np.searchsorted(ends, i, side="right"))
             name = exported.objects[o]
-            raw = self.snapshots[name].points.get(by_name[name].original.sph.phase_attribute)
+            raw = self.snapshots[name].points.get(sph_settings(by_name[name]).phase_attribute)
             local = i - (int(ends[o - 1]) if o else 0)
             value = 0 if raw is None else int(np.rint(raw.reshape(len(raw), -1)[local, 0]))
             keys.append((name, value))
@@ -416,7 +421,7 @@ class ViewportParticles:
                 ps = replace(ps, local_to_world=matrix)
                 self.snapshots[obj.name].matrix = matrix
         pairs = [(by_name[name], value) for name, value in self.slot_keys]
-        materials = [phase_material(obj.original.sph, value, self.materials_usable[k])
+        materials = [phase_material(sph_settings(obj), value, self.materials_usable[k])
                      for k, (obj, value) in enumerate(pairs)]
         labels = [slot_label(obj, value) for obj, value in pairs]
         self.exported = replace(ex, particles=ps, materials=materials, slot_labels=labels)

@@ -40,6 +40,17 @@ def is_sph_object(obj) -> bool:
     return settings is not None and settings.is_particles and obj.type in {"MESH", "POINTCLOUD"}
 
 
+
+def sph_settings(obj):
+    """The SPH settings (properties.SPH_PG_object) to export ``obj`` with: the evaluated copy's
+    where the object is animated (keys, drivers: a render's own depsgraph, as an animation
+    render's, evaluates them into the copy only and writes nothing back to the original),
+    else the original's (a script's edit of an unkeyed value reaches the original at once and
+    the evaluated copy only once something tags the object)."""
+    original = getattr(obj, "original", obj)
+    return obj.sph if getattr(original, "animation_data", None) is not None else original.sph
+
+
 def sph_objects(depsgraph):
     """Evaluated objects marked as SPH particles and visible in the render."""
     return [inst.object for inst in depsgraph.object_instances
@@ -288,7 +299,7 @@ def check_phase_values(obj, phases):
         return phases
     if not holds_whole_numbers(phases):
         raise ParticleDataError(
-            f"object '{obj.name}': the phase attribute '{obj.original.sph.phase_attribute}' is a float "
+            f"object '{obj.name}': the phase attribute '{sph_settings(obj).phase_attribute}' is a float "
             "attribute with non-integer values; choose an integer attribute")
     return np.rint(phases).astype(np.int64)
 
@@ -299,14 +310,14 @@ def _matrix(obj) -> np.ndarray:
 
 def slot_label(obj, value: int) -> str:
     """What a phase slot holds, for the panels: "object: phase name (value)"."""
-    row = find_phase(obj.original.sph, value)
+    row = find_phase(sph_settings(obj), value)
     return f"{obj.name}: {row.name if row is not None else 'phase'} ({value})"
 
 
 def frame_motion(obj, data, n: int, fps: float, warnings: list) -> np.ndarray:
     """(n, 3) float32: how far each point moves in a frame by the object's velocity attribute,
     in its local units (zeros, and a warning, without one)."""
-    s = obj.original.sph
+    s = sph_settings(obj)
     w = []
     velocity = read_attribute(data, s.velocity_attribute, n, "velocity", w)
     if velocity is not None and (velocity.ndim != 2 or velocity.shape[1] != 3):
@@ -337,7 +348,7 @@ def export_particles(depsgraph, motion: bool = False) -> ExportedScene:
     warnings, chunks = [], []
     for placed in placements:
         obj = placed.obj
-        settings = obj.original.sph
+        settings = sph_settings(obj)
         data = obj.data
         pos = object_positions(data)
         n = len(pos)
@@ -357,7 +368,7 @@ def export_particles(depsgraph, motion: bool = False) -> ExportedScene:
     if len(chunks) == 1:
         placed, pos, phases, mass, density, moves = chunks[0]
         obj = placed.obj
-        settings = obj.original.sph
+        settings = sph_settings(obj)
         try:
             slotted = phase_slots(phases) if phases is not None else (np.zeros(len(pos), np.uint8), [0], [])
             rows = [find_phase(settings, v) for v in slotted[1]]
@@ -379,7 +390,7 @@ def _merge_in_world(chunks, warnings, motion: bool, instanced: bool = False) -> 
     parts, all_moves, slot_of = [], [], {}
     for placed, pos, phases, mass, density, moves in chunks:
         obj = placed.obj
-        settings = obj.original.sph
+        settings = sph_settings(obj)
         m = placed.matrix
         if not np.isfinite(pos).all():
             raise ParticleDataError(f"object '{placed.name}': {int((~np.isfinite(pos).all(1)).sum())} "
@@ -406,11 +417,11 @@ def _merge_in_world(chunks, warnings, motion: bool, instanced: bool = False) -> 
     # each object's particles keep their support radius (in world units)
     own = np.concatenate([np.full(len(c[1]), s, np.float64) for c, s in zip(chunks, supports)])
     # slot k holds key k (ids are numbered in order; ids past the last slot are merged into it)
-    rows = [find_phase(keys[i][0].original.sph, keys[i][1]) for i in range(min(len(keys), MAX_PHASES))]
+    rows = [find_phase(sph_settings(keys[i][0]), keys[i][1]) for i in range(min(len(keys), MAX_PHASES))]
     t, usable = transfer_attributes(parts, rows, warnings)
     ps = make_particle_set(np.concatenate(all_pos), max(supports), np.concatenate(all_ids),
                            np.concatenate(all_mass), np.concatenate(all_density), attribute=t, supports=own)
-    materials = [phase_material(keys[i][0].original.sph, keys[i][1], usable[k])
+    materials = [phase_material(sph_settings(keys[i][0]), keys[i][1], usable[k])
                  for k, i in enumerate(ps.phase_values)]
     labels = [slot_label(*keys[i]) for i in ps.phase_values]
     displacement = np.concatenate(all_moves).astype(np.float32) if motion else None
