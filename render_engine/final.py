@@ -142,7 +142,8 @@ class FinalRender:
                 # full (docs/sampling.md): screen sampling is a one-pass render's
                 self.settings.screen_tolerance = 0.0
             for p in self.extra:
-                self.engine.add_pass(p.name, p.channels, p.chan_id)
+                # this layer's own: a pass added without a layer goes into every layer
+                self.engine.add_pass(p.name, p.channels, p.chan_id, layer=self.view_layer)
             self._render()
         except Cancelled:                         # Esc while the grid was built
             print("SPH Stochastic: cancelled while preparing the particles")

@@ -344,6 +344,11 @@ def export_particles(depsgraph, motion: bool = False) -> ExportedScene:
     fps = scene.render.fps / scene.render.fps_base
     placements = sph_instances(depsgraph)
     if not placements:
+        if any(is_sph_object(obj) for obj in scene.objects):
+            # another view layer's (or hidden here): an error would cancel the render and
+            # lose every layer's result, so this layer comes out empty, with the warning
+            raise EmptyFrame(f"view layer '{depsgraph.view_layer.name}' shows no SPH particles: it renders "
+                             "as the background (this engine draws meshes only with particles)")
         raise ParticleDataError("no object is marked as SPH particles (Object Properties > SPH Particles)")
     warnings, chunks = [], []
     for placed in placements:
