@@ -125,7 +125,7 @@ def plan_job(scene, blend: str, frames: str | None = None, output: str | None = 
     problems = []
     frame_list = []
     try:
-        frame_list = parse_frames(frames if frames else f"{scene.frame_start}-{scene.frame_end}")
+        frame_list = parse_frames(frames) if frames else scene_frames(scene)
     except FarmError as exc:
         problems.append(str(exc))
     if options.chunk < 1:
@@ -174,6 +174,11 @@ def use_scheduler_device(log=print):
         log(f"SPH farm: OpenCL device {choice[0]} chosen by {choice[1]}")
 
 
+def scene_frames(scene) -> list[int]:
+    """The frames ``blender -b -a`` renders of ``scene``: its range at its Frame Step."""
+    return list(range(scene.frame_start, scene.frame_end + 1, max(1, scene.frame_step)))
+
+
 def set_frame_range(scene, first: int, last: int):
     scene.frame_end = max(last, scene.frame_start)       # Blender keeps start <= end
     scene.frame_start = first
@@ -187,7 +192,7 @@ def render_frames(blend: str, frames: str | None = None, output: str | None = No
     scene.render.engine = ENGINE_ID
     folder, name = output_of(scene, output)
     scene.render.filepath = os.path.join(folder, name)
-    frame_list = parse_frames(frames if frames else f"{scene.frame_start}-{scene.frame_end}")
+    frame_list = parse_frames(frames) if frames else scene_frames(scene)
     if scene.render.is_movie_format:
         raise FarmError(f"{blend}: the output is a movie; farm rendering writes one image per frame")
     use_scheduler_device(log)
@@ -199,10 +204,17 @@ def render_frames(blend: str, frames: str | None = None, output: str | None = No
     done = [f for f in frame_list if outputs.is_complete(scene.render.frame_path(frame=f))]
     if done:
         log(f"SPH farm: frames {format_frames(done)} are done already: skipped")
+    complete = lambda f: outputs.is_complete(scene.render.frame_path(frame=f))
     for first, last in runs(frame_list):
-        set_frame_range(scene, first, last)
-        try:
-            bpy.ops.render.render(animation=True, scene=scene.name)
-        except RuntimeError as exc:           # the engine's error report, after all frames were tried
-            log(f"SPH farm: frames {first}-{last}: {exc}")
-    return [f for f in frame_list if not outputs.is_complete(scene.render.frame_path(frame=f))]
+        while first <= last:
+            set_frame_range(scene, first, last)
+            try:
+                bpy.ops.render.render(animation=True, scene=scene.name)
+                break
+            except RuntimeError as exc:       # the engine's error report ends Blender's animation
+                failed = next((f for f in range(first, last + 1) if not complete(f)), None)
+                log(f"SPH farm: frame {failed if failed is not None else f'{first}-{last}'}: {exc}")
+                if failed is None:
+                    break
+                first = failed + 1            # the frames after it are rendered all the same
+    return [f for f in frame_list if not complete(f)]

@@ -92,7 +92,8 @@ def main(argv=None) -> int:
             missing = blend.render_frames(args.blend, args.frames, args.output)
             if missing:
                 from .frames import format_frames
-                print(f"SPH farm: error: frames {format_frames(missing)} were not written", file=sys.stderr)
+                print(f"SPH farm: error: {'frame' if len(missing) == 1 else 'frames'} {format_frames(missing)} "
+                      f"{'was' if len(missing) == 1 else 'were'} not written", file=sys.stderr)
                 return 1
             return 0
         if args.command == "submit":

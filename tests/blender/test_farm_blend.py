@@ -202,3 +202,39 @@ def test_a_file_blender_cannot_open_is_an_error_naming_it_and_the_task_ends(scen
         assert run.returncode == 1, run.stderr[-2000:]
         assert f"error: {bad}: not a .blend this Blender can open" in run.stderr
         assert "Traceback" not in run.stderr
+
+
+def test_a_frame_the_engine_refuses_leaves_the_frames_after_it_rendered(scene, tmp_path):
+    """Blender's animation ends at the frame whose render reported an error: farm render goes
+    on after it, so only that frame stays missing (and a rerun or resubmit is not stuck there)."""
+    blend = farm_module("blend")
+    folder = tmp_path / "project" / "data"
+    folder.mkdir(parents=True)
+    rng = np.random.default_rng(2)
+    for k in range(1, 5):                         # part_2: a fractional phase, which the export refuses
+        np.savez(folder / f"part_{k}.npz", positions=rng.uniform(0, 1, (500, 3)).astype(np.float32),
+                 phase=np.full(500, 0.5 if k == 2 else 0.0, np.float32))
+    importer = importlib.import_module(f"{ADDON}.operators.import_particles").import_particles
+    obj = importer(bpy.context, [str(folder / "part_1.npz")], as_sequence=True)
+    obj.sph.phase_attribute = "phase"
+    importlib.import_module(f"{ADDON}.operators.scene_setup").set_up_scene(bpy.context, [obj])
+    scene.frame_start, scene.frame_end = 1, 4
+    scene.render.filepath = "//render/f_"
+    _, path = saved_project(tmp_path)
+    log = []
+    assert blend.render_frames(path, log=log.append) == [2]
+    assert any(line.startswith("SPH farm: frame 2:") and "non-integer" in line for line in log)
+
+
+def test_farm_frames_follow_the_scene_frame_step(scene, tmp_path):
+    """`blender -b -a` renders the scene's range at its Frame Step; so do farm render and submit."""
+    blend = farm_module("blend")
+    demo_scene(scene, tmp_path, frames=5)
+    scene.frame_step = 2
+    scene.render.filepath = "//render/frame_"
+    _, path = saved_project(tmp_path)
+    paths = [scene.render.frame_path(frame=f) for f in range(1, 6)]
+    job = blend.plan_job(scene, path)
+    assert job.frames == [1, 3, 5]
+    assert blend.render_frames(path, log=lambda _: None) == []
+    assert [os.path.exists(p) for p in paths] == [True, False, True, False, True]
