@@ -254,11 +254,19 @@ def _h5part(path, f, steps, step, warnings):
                         metadata=meta)
 
 
+def _pysph_stored(ds) -> bool:
+    """Whether PySPH wrote a prop's values: it writes the props it did not save as empty
+    datasets marked ``stored=False`` (dozens per array, not the user's to hear about)."""
+    stored = ds.attrs.get("stored", True)
+    return bool(np.asarray(stored).reshape(-1)[0]) if np.size(stored) else True
+
+
 def _pysph(path, f, warnings):
     groups = _pysph_arrays(path, f["particles"], warnings)
     per_array = []
     for name, arrays_group in groups.items():
-        cols = _columns_from_group(path, arrays_group, warnings)
+        cols = [(k, a) for k, a in _columns_from_group(path, arrays_group, warnings)
+                if _pysph_stored(arrays_group[k])]
         arrays = dict(cols)
         if not {"x", "y"} <= set(arrays):
             fail(path, f"PySPH particle array '{name}' has no x/y props "
@@ -282,7 +290,7 @@ def _pysph(path, f, warnings):
         for k in p:
             if k not in ("x", "y", "z") and k not in order:
                 order.append(k)
-    attributes = {}
+    attributes, filled = {}, {}
     for k in order:
         shapes = {(p[k].shape[1:], p[k].dtype.kind) for _, _, p in per_array if k in p}
         if len(shapes) != 1:
@@ -295,8 +303,14 @@ def _pysph(path, f, warnings):
                 parts.append(p[k].astype(ref.dtype, copy=False))
             else:
                 parts.append(np.zeros((n,) + ref.shape[1:], dtype=ref.dtype))
-                warnings.append(f"{path}: PySPH array '{name}' has no prop '{k}': filled with 0")
+                filled.setdefault(name, []).append(k)
         attributes[k] = np.concatenate(parts) if parts else ref[:0]
+    for name, props in filled.items():
+        warnings.append(f"{path}: PySPH array '{name}' has no prop{'s' if len(props) > 1 else ''} "
+                        f"{', '.join(props)}: filled with 0")
+    if all(c in attributes for c in "uvw") and "velocity" not in attributes:
+        # PySPH's velocity: one vector, the attribute motion blur and speed colouring read
+        attributes["velocity"] = np.column_stack([attributes.pop(c) for c in "uvw"])
     phase_name = "phase" if "phase" not in attributes else "pysph_array"
     attributes[phase_name] = phase
     support = _h_support(attributes)

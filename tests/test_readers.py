@@ -359,13 +359,14 @@ def test_pysph_layout(tmp_path, sample):
     p = tmp_path / "dam_break_100.hdf5"
     nf, nb = 200, N - 200
     fluid = {"x": s["pos"][:nf, 0].astype(np.float64), "y": s["pos"][:nf, 1].astype(np.float64),
-             "z": s["pos"][:nf, 2].astype(np.float64), "u": s["vel"][:nf, 0], "rho": s["rho"][:nf],
+             "z": s["pos"][:nf, 2].astype(np.float64), "u": s["vel"][:nf, 0], "v": s["vel"][:nf, 1],
+             "w": s["vel"][:nf, 2], "rho": s["rho"][:nf],
              "h": np.full(nf, 0.013), "tag": np.zeros(nf, np.int32),
              "gradv": np.arange(nf * 9, dtype=np.float64)}
     solid = {"x": s["pos"][nf:, 0].astype(np.float64), "y": s["pos"][nf:, 1].astype(np.float64),
              "z": s["pos"][nf:, 2].astype(np.float64), "rho": s["rho"][nf:],
              "h": np.full(nb, 0.013), "tag": np.zeros(nb, np.int32)}
-    fw.write_pysph(p, {"fluid": fluid, "solid": solid}, t=0.75)
+    fw.write_pysph(p, {"fluid": fluid, "solid": solid}, t=0.75, unstored=("arho", "au", "x0"))
     r = read_particles_ex(p)
     d = r.data
     np.testing.assert_array_equal(d.positions, s["pos"])
@@ -373,11 +374,15 @@ def test_pysph_layout(tmp_path, sample):
     assert r.phase_names == {0: "fluid", 1: "solid"}
     np.testing.assert_array_equal(d.phases(), np.r_[np.zeros(nf), np.ones(nb)])
     np.testing.assert_array_equal(d.attributes["rho"], s["rho"])
-    np.testing.assert_array_equal(d.attributes["u"][nf:], 0.0)          # filled
+    # u, v, w: the velocity vector (motion blur's attribute), the walls' filled with 0
+    assert "u" not in d.attributes and d.attributes["velocity"].shape == (N, 3)
+    np.testing.assert_array_equal(d.attributes["velocity"][:nf], s["vel"][:nf])
+    np.testing.assert_array_equal(d.attributes["velocity"][nf:], 0.0)
     assert d.attributes["gradv"].shape == (N, 9)
     assert d.support_radius == pytest.approx(0.026)
     assert r.metadata["time"] == pytest.approx(0.75)
-    assert any("no prop 'u'" in m for m in r.warnings)
+    # one line per array for the props it lacks; nothing about the props PySPH did not store
+    assert [m.split(": ", 1)[1] for m in r.warnings] == ["PySPH array 'solid' has no props gradv, u, v, w: filled with 0"]
 
 
 def test_hdf5_generic_and_phantom(tmp_path, sample):

@@ -367,8 +367,11 @@ def write_h5part(path, steps: dict, file_attrs=None):
                 g.create_dataset(name, data=a)
 
 
-def write_pysph(path, arrays: dict, t=0.5):
-    """PySPH dump layout: particles/<name>/arrays/<prop>, solver_data attributes."""
+def write_pysph(path, arrays: dict, t=0.5, unstored=()):
+    """PySPH dump layout (pysph.solver.utils, HDFOutput): particles/<name>/arrays/<prop>, each
+    dataset with its attributes (``stored`` True), the props of ``unstored`` as the empty
+    datasets marked ``stored`` False that PySPH writes for every prop it did not save, and the
+    solver_data attributes."""
     import h5py
     with h5py.File(path, "w") as f:
         sd = f.create_group("solver_data")
@@ -380,8 +383,9 @@ def write_pysph(path, arrays: dict, t=0.5):
             g = pg.create_group(name)
             ag = g.create_group("arrays")
             g.create_group("constants")
-            for k, a in props.items():
-                ag.create_dataset(k, data=a)
+            for k in sorted({*props, *unstored}):
+                ds = ag.create_dataset(k, data=props[k] if k in props else np.zeros(0))
+                ds.attrs.update(data="None", default=0, name=k, stored=k in props, stride=1, type="double")
 
 
 def write_hdf5_positions(path, positions, attrs: dict):
