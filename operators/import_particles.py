@@ -68,7 +68,7 @@ from bpy_extras.io_utils import ImportHelper
 from ..kernels.particles import ParticleDataError, merge_particles, printable
 from ..readers import SUPPORTED_EXTENSIONS, Scales, complete_rest_densities, frames, guess_scales, split_extension
 from ..readers import meshes, phantom, pvd
-from ..readers.sequence import FileSequence, frame_number
+from ..readers.sequence import FileSequence, frame_number, frame_numbers
 from ..readers.sequence import find_sequence as find_any_sequence
 from ..readers.solvers import RigidBody, recognise, splishsplash_body
 from ..scene_data import mesh_object, series
@@ -160,8 +160,8 @@ def _multi_series_plan(series_plans, warnings):
                 series_count=len(series_plans), up=widest["up"], frame_rate=widest["frame_rate"])
 
 
-def _plan(paths, phase_attribute, support_radius, as_sequence, warnings):
-    plans = _plan_groups(paths, phase_attribute, support_radius, as_sequence, warnings)
+def _plan(paths, phase_attribute, support_radius, as_sequence, warnings, scanned=frozenset()):
+    plans = _plan_groups(paths, phase_attribute, support_radius, as_sequence, warnings, scanned)
     sequences = [p for p in plans if p["kind"] == "SEQUENCE"]
     # several series of files without their own phase attribute (one per fluid model):
     # one multi-phase time series, one phase per series
@@ -171,22 +171,33 @@ def _plan(paths, phase_attribute, support_radius, as_sequence, warnings):
     return plans
 
 
-def _plan_groups(paths, phase_attribute, support_radius, as_sequence, warnings):
-    plans = []
+def _plan_groups(paths, phase_attribute, support_radius, as_sequence, warnings, scanned=frozenset()):
+    """One plan per series (or file, or merged set). A series a folder's scan found
+    (``scanned``) that does not read as particles (PySPH's profile_info.csv beside its output)
+    is left out with a warning, as long as another is read."""
+    plans, left_out = [], []
     for kind, files in _group_paths(paths, as_sequence, phase_attribute):
         read_phase = "NONE" if phase_attribute == "PER_FILE" else phase_attribute
         if kind == "SEQUENCE":
             _check_numbers(files)
-        if kind == "MERGED":
-            data, names, metadata = _merge(files, warnings)
-        else:
-            data, names, metadata = _read(files[0], read_phase, warnings)
+        try:
+            if kind == "MERGED":
+                data, names, metadata = _merge(files, warnings)
+            else:
+                data, names, metadata = _read(files[0], read_phase, warnings)
+        except ParticleDataError as exc:
+            if files[0] not in scanned:
+                raise
+            left_out.append(exc)
+            continue
         scales = _scales(kind, files, data, support_radius, metadata, read_phase, warnings)
         conventions = scales.conventions
         if kind == "SEQUENCE":
-            numbers = list(files.frames)
-            diffs = np.diff(numbers)
-            step = int(np.gcd.reduce(diffs)) if len(diffs) else 1
+            numbers, step = frame_numbers(files.frames)
+            if numbers != list(files.frames):
+                warnings.append(f"{files[0]}: the series' files are numbered irregularly ("
+                                f"{', '.join(map(str, files.frames[:4]))}{', ...' if len(files) > 4 else ''}): "
+                                "one file per frame, in their order")
             entries = list(zip(files, numbers))
         else:
             step, entries = 1, [(p, i) for i, p in enumerate(files)]
@@ -198,6 +209,9 @@ def _plan_groups(paths, phase_attribute, support_radius, as_sequence, warnings):
                           number_step=max(1, step), name=_object_name(kind, files),
                           up=(conventions.up_axis, conventions.up_reason),
                           frame_rate=_frame_rate(conventions.config) if kind == "SEQUENCE" else None))
+    if left_out and not plans:
+        raise left_out[0]
+    warnings += [f"{exc} (left out of the folder's import)" for exc in left_out]
     return plans
 
 
@@ -251,9 +265,10 @@ def _scales(kind, files, data, support_radius, metadata, read_phase, warnings) -
 # solver meshes
 
 def _sort_paths(paths, as_sequence: bool, import_meshes: bool):
-    """(particle paths, [(mesh FileSequence, kind)]): folders expanded, each selected file
-    classified (once per series), the meshes beside the particles added (``import_meshes``)."""
-    particles, groups, kinds = [], [], {}
+    """(particle paths, [(mesh FileSequence, kind)], the particle paths a folder's scan found):
+    folders expanded, each selected file classified (once per series), the meshes beside the
+    particles added (``import_meshes``)."""
+    particles, groups, kinds, scanned = [], [], {}, set()
     # a ParaView collection (GPUSPH's VTUinp.pvd) stands for the particle files it lists
     listed = {p: pvd.collection_files(p) for p in paths if pvd.is_collection(p)}
     paths = [f for p in paths for f in listed.get(p, [p])]
@@ -263,6 +278,7 @@ def _sort_paths(paths, as_sequence: bool, import_meshes: bool):
             found_particles, found = meshes.folder_contents(p, import_meshes)
             for seq in found_particles:
                 particles += [seq[0]] if as_sequence else list(seq)
+                scanned.update(seq)
             groups += found
             continue
         # the files of one series are of one kind: classified once (a selection of 200 frames)
@@ -291,7 +307,7 @@ def _sort_paths(paths, as_sequence: bool, import_meshes: bool):
         if key not in seen:
             seen.add(key)
             unique.append((files, kind))
-    return list(dict.fromkeys(particles)), unique
+    return list(dict.fromkeys(particles)), unique, scanned
 
 
 def _mesh_plans(groups, particle_plans):
@@ -418,8 +434,9 @@ def import_particles(context, paths, phase_attribute: str = "AUTO", support_radi
         raise ParticleDataError(f"scale must be positive, got {scale}")
     phase_attribute = phase_attribute or "AUTO"
     apply_import_budget(context)
-    particle_paths, mesh_groups = _sort_paths(paths, as_sequence, import_meshes)
-    plans = _plan(particle_paths, phase_attribute, support_radius, as_sequence, warnings) if particle_paths else []
+    particle_paths, mesh_groups, scanned = _sort_paths(paths, as_sequence, import_meshes)
+    plans = _plan(particle_paths, phase_attribute, support_radius, as_sequence, warnings,
+                  scanned) if particle_paths else []
     mesh_plans = _mesh_plans(mesh_groups, plans)
 
     created, colours = [], [0]

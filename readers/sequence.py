@@ -8,6 +8,7 @@ so unpadded series (``_1, _2, ..., _10``) sort numerically.  Gaps are allowed an
 """
 from __future__ import annotations
 
+import math
 import os
 import re
 
@@ -30,9 +31,13 @@ class FileSequence(list):
         super().__init__(paths)
         self.frames = list(frames)
         self.pattern = pattern
+
+    @property
+    def missing(self) -> list[int]:
+        """The gaps, listed when asked for (files numbered by iteration, 0 and 2,000,000,
+        would list two million)."""
         present = set(self.frames)
-        self.missing = ([f for f in range(min(present), max(present) + 1) if f not in present]
-                        if present else [])
+        return [f for f in range(min(present), max(present) + 1) if f not in present] if present else []
 
     def frame_of(self, path) -> int | None:
         try:
@@ -95,6 +100,28 @@ def find_sequence(path, extensions=()) -> FileSequence:
         found.append((int(mm.group(1)), len(mm.group(1)), entry, full))
     if not any(f[3] == path or os.path.basename(f[3]) == name for f in found):
         found.append((int(m.group(2)), len(m.group(2)), name, path))
-    found.sort()
+    # one file per number: of frame_1 and frame_0001, the one written as the picked file is
+    width = len(m.group(2))
+    found.sort(key=lambda f: (f[0], f[1] != width, f[2]))
+    found = [f for i, f in enumerate(found) if i == 0 or f[0] != found[i - 1][0]]
     return FileSequence([f[3] for f in found], [f[0] for f in found],
                         (directory, prefix, suffix, ext))
+
+
+#: numbers on their common step leaving more than this many steps per file: numbered by an
+#: irregular count (PySPH numbers its dumps by iteration: every pfreq-th step, an adaptive time
+#: step's output times and a final dump, 0, 200, 400, 543), so each file is one frame
+IRREGULAR_STEPS_PER_FILE = 2
+
+
+def frame_numbers(numbers) -> tuple[list[int], int]:
+    """(the numbers a series binds to frames, their step) for its files' sorted ``numbers``:
+    the numbers on their common step (a gap is an empty frame), or their ranks 0, 1, 2, ...
+    where that step would leave most frames without a file."""
+    numbers = [int(n) for n in numbers]
+    if len(numbers) < 2:
+        return numbers, 1
+    step = math.gcd(*[b - a for a, b in zip(numbers, numbers[1:])]) or 1
+    if (numbers[-1] - numbers[0]) // step + 1 > IRREGULAR_STEPS_PER_FILE * len(numbers):
+        return list(range(len(numbers))), 1
+    return numbers, step

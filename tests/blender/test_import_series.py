@@ -1,8 +1,10 @@
 """Several series as one multi-phase time series; particles reordered by the solver."""
+import os
 import sys
 
 import bpy
 import numpy as np
+import pytest
 
 from conftest import ADDON, add_camera, render_to_exr
 
@@ -121,3 +123,58 @@ def imported_series(scene, tmp_path, frames: int):
     add_camera(scene)
     sys.modules[f"{ADDON}.render_engine"].final_grids.release()
     return obj, data
+
+
+def write_numbered(folder, numbers, width=5, n=300):
+    """npz files ``run_<number>.npz`` (zero-padded to ``width``), file k's particles at x = k."""
+    folder.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(3)
+    paths = []
+    for k, number in enumerate(numbers):
+        pos = rng.uniform(0, 0.5, (n, 3)).astype(np.float32) + np.float32([k, 0, 0])
+        paths.append(folder / f"run_{number:0{width}d}.npz")
+        np.savez(paths[-1], positions=pos)
+    return [str(p) for p in paths]
+
+
+def test_files_numbered_by_irregular_iteration_counts_are_one_frame_each(scene, tmp_path):
+    """PySPH numbers its dumps by iteration (every pfreq-th step and a final dump): 0, 200, 400,
+    543 are four frames, not 544 of which 540 are empty."""
+    paths = write_numbered(tmp_path, [0, 200, 400, 543])
+    warnings = []
+    obj = importer()(bpy.context, [paths[0]], warnings=warnings)
+    seq = obj.sph_source
+    assert [f.number for f in seq.files] == [0, 1, 2, 3] and seq.number_step == 1
+    assert any("numbered irregularly (0, 200, 400, 543)" in w for w in warnings)
+    for frame in range(1, 5):
+        scene.frame_set(frame)
+        xyz = np.empty(len(obj.data.vertices) * 3, np.float32)
+        obj.data.vertices.foreach_get("co", xyz)
+        assert len(xyz) == 900 and xyz[0::3].min() >= frame - 1   # file k's particles at x = k
+
+
+def test_a_regular_series_with_a_gap_keeps_its_empty_frames(scene, tmp_path):
+    paths = write_numbered(tmp_path, [0, 10, 20, 50, 60])
+    obj = importer()(bpy.context, [paths[0]])
+    assert [f.number for f in obj.sph_source.files] == [0, 10, 20, 50, 60]
+    assert obj.sph_source.number_step == 10
+
+
+def test_of_two_files_with_one_number_the_one_written_as_the_picked_file_is_shown(scene, tmp_path):
+    padded = write_numbered(tmp_path, [0, 1, 2], width=4)
+    np.savez(tmp_path / "run_1.npz", positions=np.full((5, 3), 9.0, np.float32))   # the same number, unpadded
+    obj = importer()(bpy.context, [padded[0]])
+    assert [os.path.basename(f.path) for f in obj.sph_source.files] == ["run_0000.npz", "run_0001.npz",
+                                                                         "run_0002.npz"]
+
+
+def test_a_folder_import_leaves_out_a_table_that_is_not_particles(scene, tmp_path):
+    """PySPH writes profile_info.csv (rank, level, function, calls, time) beside its output."""
+    write_numbered(tmp_path, [0, 100, 200])
+    (tmp_path / "profile_info.csv").write_text("rank,level,function,calls,time\n0,0,integrate,10,1.5\n")
+    warnings = []
+    obj = importer()(bpy.context, [str(tmp_path)], warnings=warnings)
+    assert len(obj.sph_source.files) == 3
+    assert any("profile_info.csv" in w and "left out of the folder's import" in w for w in warnings)
+    with pytest.raises(Exception, match="no position columns"):         # picked itself: refused
+        importer()(bpy.context, [str(tmp_path / "profile_info.csv")])
