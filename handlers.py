@@ -3,8 +3,10 @@
 ``frame_change_pre`` swaps each sequence object's points for the current frame
 (``bpy.ops.render.render(animation=True)`` and ``blender -b -a`` call it before every frame);
 ``load_post`` brings data of older add-on versions up to date (versioning.py), then reloads
-the current frame; ``save_pre`` stores source paths relative to the .blend when Blender's
-*Default Relative Paths* preference is on (as it does for images); ``render_init`` and
+the current frame; ``save_pre`` stores source paths for the .blend being written as Blender
+remaps its own (relative ones rebased onto its folder; absolute ones made relative when the
+*Default Relative Paths* preference is on) and ``save_post`` puts them back after Save Copy,
+which leaves the open file where it was; ``render_init`` and
 ``render_write`` give farm renders (``farm render``, ``blender -b -a`` with Overwrite off and
 Placeholders on) their semantics (farm/ui.py), and ``render_init`` keeps a Cycles mesh scene in
 step with the scene composited over it (scene_data/cycles_meshes.py); ``render_complete`` and
@@ -13,6 +15,8 @@ step with the scene composited over it (scene_data/cycles_meshes.py); ``render_c
 All are persistent (they survive loading a file) and registered once, however often the add-on
 is enabled.
 """
+import os
+
 import bpy
 from bpy.app.handlers import persistent
 
@@ -55,8 +59,21 @@ def sph_render_end(*_args):
 
 @persistent
 def sph_source_save_pre(blend_path="", *_args):
-    if blend_path and bpy.context.preferences.filepaths.use_relative_paths:
-        series.make_paths_relative(bpy.data.objects, blend_path)
+    _rebased.clear()
+    if blend_path:
+        _rebased[blend_path] = series.rebase_paths(bpy.data.objects, blend_path,
+                                                   bpy.context.preferences.filepaths.use_relative_paths)
+
+
+@persistent
+def sph_source_save_post(blend_path="", *_args):
+    """After Save Copy (or a failed save) the open file is where it was: its paths are put back."""
+    before = _rebased.pop(blend_path, None)
+    if before and os.path.normpath(bpy.data.filepath or "") != os.path.normpath(blend_path):
+        series.restore_paths(bpy.data.objects, before)
+
+
+_rebased: dict = {}      # the path being saved -> what rebase_paths changed, for save_post
 
 
 HANDLERS = ((bpy.app.handlers.frame_change_pre, sph_sequence_frame_change),
@@ -66,7 +83,9 @@ HANDLERS = ((bpy.app.handlers.frame_change_pre, sph_sequence_frame_change),
             (bpy.app.handlers.render_write, sph_farm_render_write),
             (bpy.app.handlers.render_complete, sph_render_end),
             (bpy.app.handlers.render_cancel, sph_render_end),
-            (bpy.app.handlers.save_pre, sph_source_save_pre))
+            (bpy.app.handlers.save_pre, sph_source_save_pre),
+            (bpy.app.handlers.save_post, sph_source_save_post),
+            (bpy.app.handlers.save_post_fail, sph_source_save_post))
 
 
 def register():

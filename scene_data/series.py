@@ -78,27 +78,39 @@ def missing_steps(seq) -> tuple[int, int]:
     return series_length(seq) - len(series_at), partial
 
 
-def make_paths_relative(objects, blend_path: str) -> int:
-    """Store every source path relative to the .blend being saved at ``blend_path`` ('//'),
-    as Blender does for images, so a project folder can be moved; paths that cannot be
-    relative (another drive) stay absolute. Returns how many paths changed."""
+def rebase_paths(objects, blend_path: str, make_relative: bool) -> list:
+    """Store the source paths for the .blend being written at ``blend_path``, as Blender remaps
+    its own: a relative path ('//', resolved against the file open now) relative to the new
+    file's folder, and, with ``make_relative`` (the *Default Relative Paths* preference), an
+    absolute one too, so a project folder can be moved; paths that cannot be relative (another
+    drive) stay absolute. Linked objects' paths are their library's. Returns
+    [(object name, file index, the path before)] for restore_paths."""
     start = os.path.dirname(os.path.abspath(blend_path))
-    changed = 0
+    before = []
     for obj in objects:
         seq = getattr(obj, "sph_source", None)
         if seq is None or getattr(obj, "library", None) is not None:
             continue
-        for f in seq.files:
-            if not f.path:
+        for i, f in enumerate(seq.files):
+            if not f.path or not (make_relative or f.path.startswith("//")):
                 continue
             try:
                 relative = bpy.path.relpath(absolute_path(f.path), start=start)
             except ValueError:
                 continue
             if relative != f.path:
+                before.append((obj.name, i, f.path))
                 f.path = relative
-                changed += 1
-    return changed
+    return before
+
+
+def restore_paths(objects, before: list):
+    """Put back the paths rebase_paths changed (a copy was saved: the open file stays where it is)."""
+    for name, i, path in before:
+        obj = objects.get(name)
+        seq = getattr(obj, "sph_source", None) if obj is not None else None
+        if seq is not None and i < len(seq.files):
+            seq.files[i].path = path
 
 
 def files_for_frame(seq, frame: int) -> tuple[list, int]:

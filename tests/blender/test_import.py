@@ -544,6 +544,52 @@ def test_blend_saved_before_the_rename_opens_with_its_binding(addon, tmp_path):
     assert obj.sph_source.version == 1 and len(obj.sph_source.files) == 3 and len(obj.data.vertices) == 10
 
 
+
+def _stored_in(blend) -> list:
+    """The source paths ``blend`` holds on disk, read in a library load (the session is untouched)."""
+    with bpy.data.libraries.load(blend) as (src, dst):
+        dst.objects = list(src.objects)
+    try:
+        return [f.path for o in dst.objects if o.sph_source.is_sequence for f in o.sph_source.files]
+    finally:
+        for o in dst.objects:
+            bpy.data.objects.remove(o)
+
+
+def test_save_copy_leaves_the_open_file_and_its_paths_as_they_were(scene, tmp_path):
+    """File › Save Copy writes the copy's paths relative to the copy; the open file stays where it
+    is, so its own relative paths must stay (they were rewritten for the copy and lost)."""
+    obj, paths, _ = _three_frame_scene(scene, tmp_path)
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "project.blend"))
+    ours = [f.path for f in obj.sph_source.files]
+    assert ours == ["//" + os.path.basename(p) for p in paths]
+    (tmp_path / "backup" / "2026").mkdir(parents=True)
+    copy = str(tmp_path / "backup" / "2026" / "copy.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=copy, copy=True)
+    assert bpy.data.filepath == str(tmp_path / "project.blend")
+    assert [f.path for f in obj.sph_source.files] == ours
+    assert _stored_in(copy) == ["//../../" + os.path.basename(p) for p in paths]
+    scene.frame_set(2)
+    assert len(obj.data.vertices) == 500                        # frame 2's file still found
+
+
+def test_save_as_elsewhere_rebases_relative_paths_whatever_the_preference(scene, tmp_path):
+    """Default Relative Paths says how new paths are stored; a relative path must follow a Save As
+    into another folder either way, as Blender remaps its images."""
+    obj, paths, _ = _three_frame_scene(scene, tmp_path)
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "project.blend"))
+    prefs = bpy.context.preferences.filepaths
+    saved = prefs.use_relative_paths
+    prefs.use_relative_paths = False
+    try:
+        (tmp_path / "shots").mkdir()
+        bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "shots" / "shot.blend"))
+    finally:
+        prefs.use_relative_paths = saved
+    assert [f.path for f in obj.sph_source.files] == ["//../" + os.path.basename(p) for p in paths]
+    scene.frame_set(3)
+    assert len(obj.data.vertices) == 800
+
 def test_density_zero_particles_render_finite(scene, tmp_path):
     s = sample(600, 7)
     rho = s["rho"].copy()
