@@ -6,7 +6,8 @@
 the current frame; ``save_pre`` stores source paths for the .blend being written as Blender
 remaps its own (relative ones rebased onto its folder; absolute ones made relative when the
 *Default Relative Paths* preference is on) and ``save_post`` puts them back after Save Copy,
-which leaves the open file where it was; ``render_init`` and
+which leaves the open file where it was; ``blend_import_post`` rebases an appended
+object's relative paths onto this file; ``render_init`` and
 ``render_write`` give farm renders (``farm render``, ``blender -b -a`` with Overwrite off and
 Placeholders on) their semantics (farm/ui.py), and ``render_init`` keeps a Cycles mesh scene in
 step with the scene composited over it (scene_data/cycles_meshes.py); ``render_complete`` and
@@ -76,6 +77,12 @@ def sph_source_save_post(blend_path="", *_args):
 _rebased: dict = {}      # the path being saved -> what rebase_paths changed, for save_post
 
 
+@persistent
+def sph_source_import_post(import_context, *_args):
+    """Append: the appended objects' relative source paths rebased onto this file."""
+    series.rebase_appended(import_context)
+
+
 HANDLERS = ((bpy.app.handlers.frame_change_pre, sph_sequence_frame_change),
             (bpy.app.handlers.load_post, sph_sequence_load_post),
             (bpy.app.handlers.render_init, sph_farm_render_init),
@@ -85,7 +92,8 @@ HANDLERS = ((bpy.app.handlers.frame_change_pre, sph_sequence_frame_change),
             (bpy.app.handlers.render_cancel, sph_render_end),
             (bpy.app.handlers.save_pre, sph_source_save_pre),
             (bpy.app.handlers.save_post, sph_source_save_post),
-            (bpy.app.handlers.save_post_fail, sph_source_save_post))
+            (bpy.app.handlers.save_post_fail, sph_source_save_post),
+            (bpy.app.handlers.blend_import_post, sph_source_import_post))
 
 
 def register():

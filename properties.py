@@ -356,6 +356,12 @@ class SPH_PG_object_settings(bpy.types.PropertyGroup):
 
 # ---- where an imported particle object's data comes from ----------------------------------
 
+
+def _binding_changed(self, context):
+    from .scene_data.series import binding_changed
+    binding_changed(self, context)
+
+
 class SPH_PG_source_file(bpy.types.PropertyGroup):
     """One source file of a particle object."""
     path: StringProperty(name="Path", subtype="FILE_PATH", options={"PATH_SUPPORTS_BLEND_RELATIVE"},
@@ -383,18 +389,18 @@ class SPH_PG_source(bpy.types.PropertyGroup):
         description="What the files hold")
     is_sequence: BoolProperty(
         name="Time Series", default=False,
-        description="Load the file of the current frame on every frame change")
+        description="Load the file of the current frame on every frame change", update=_binding_changed)
     read_phase: StringProperty(
         name="Phase Option", default="AUTO",
         description="Phase attribute used when reading the files: AUTO (guess), NONE or a name")
     number_step: IntProperty(name="Number Step", default=1, min=1,
-                             description="Spacing of the numbers in the file names")
+                             description="Spacing of the numbers in the file names", update=_binding_changed)
     frame_start: IntProperty(name="Start Frame", default=1,
-                             description="Scene frame showing the first file")
+                             description="Scene frame showing the first file", update=_binding_changed)
     frame_offset: IntProperty(name="Frame Offset", default=0,
-                              description="Shift the series by this many scene frames")
+                              description="Shift the series by this many scene frames", update=_binding_changed)
     frame_step: IntProperty(name="Frame Step", default=1, min=1,
-                            description="Series steps (files) advanced per scene frame")
+                            description="Series steps (files) advanced per scene frame", update=_binding_changed)
     series_count: IntProperty(name="Series", default=1, min=1,
                               description="Series merged into this object, one phase each (e.g. one per fluid model)")
     loaded_path: StringProperty(name="Loaded File", default="",

@@ -49,16 +49,18 @@ SOURCE_VERSION = MIGRATIONS[-1][0]          # the layout Object.sph_source is wr
 def migrate(objects) -> list:
     """Bring every object's saved data up to date; returns "object: version" per step done.
     Linked objects are read-only here (their own file is migrated when it is opened)."""
+    from .scene_data.series import binding_writes
     done = []
-    for obj in objects:
-        if getattr(obj, "library", None) is not None:
-            continue
-        for version, step in MIGRATIONS:
-            try:
-                if step(obj):
-                    obj.sph_source.version = version
-                    done.append(f"{obj.name}: {version}")
-            except Exception as exc:  # noqa: BLE001 - opening a file must never fail because of us
-                print(f"SPH Stochastic: warning: cannot update the saved data of '{obj.name}' "
-                      f"to version {version}: {exc}")
+    with binding_writes():                   # load_post loads every frame once afterwards
+        for obj in objects:
+            if getattr(obj, "library", None) is not None:
+                continue
+            for version, step in MIGRATIONS:
+                try:
+                    if step(obj):
+                        obj.sph_source.version = version
+                        done.append(f"{obj.name}: {version}")
+                except Exception as exc:  # noqa: BLE001 - opening a file must never fail because of us
+                    print(f"SPH Stochastic: warning: cannot update the saved data of '{obj.name}' "
+                          f"to version {version}: {exc}")
     return done

@@ -380,14 +380,15 @@ def _create_mesh(context, plan, scale, up_axis, notes, created):
     axis, reason = plan["up"] if up_axis == "AUTO" else (up_axis, "as chosen")
     obj.rotation_euler = (math.pi / 2, 0.0, 0.0) if axis == "Y" else (0.0, 0.0, 0.0)
     seq = obj.sph_source
-    seq.version = SOURCE_VERSION
-    seq.kind = "MESH"
-    for (path, number), mesh in zip(entries, file_meshes):
-        f = seq.files.add()
-        f.path, f.number, f.mesh = path, number, mesh
-    seq.number_step, seq.frame_offset = plan["number_step"], plan["frame_offset"]
-    seq.frame_start = context.scene.frame_start
-    seq.is_sequence = len(entries) > 1
+    with series.binding_writes():              # its frame is loaded once, below
+        seq.version = SOURCE_VERSION
+        seq.kind = "MESH"
+        for (path, number), mesh in zip(entries, file_meshes):
+            f = seq.files.add()
+            f.path, f.number, f.mesh = path, number, mesh
+        seq.number_step, seq.frame_offset = plan["number_step"], plan["frame_offset"]
+        seq.frame_start = context.scene.frame_start
+        seq.is_sequence = len(entries) > 1
     if plan["body"] is not None:
         mesh_object.solver_body_look(obj, plan["body"])
     triangles = sum(len(p.vertices) - 2 for p in obj.data.polygons)
@@ -492,7 +493,8 @@ def _create(context, plan, scale, up_axis, warnings, notes, colours, created):
                  f"({s.support_source})" + (f"; masses = particle volume {s.particle_volume:.4g} x rest density "
                                             f"({plan['rest_source'] or 'median density per frame'})"
                                             if s.particle_volume > 0 else ""))
-    _bind_files(context, obj, plan)
+    with series.binding_writes():              # the binding loads its first frame once, below
+        _bind_files(context, obj, plan)
     return obj
 
 

@@ -328,6 +328,10 @@ def frame_motion(obj, data, n: int, fps: float, warnings: list) -> np.ndarray:
                      ["no velocity attribute is set"]]
         return np.zeros((n, 3), np.float32)
     per_frame = s.velocity_scale / (fps if s.velocity_unit == "SECOND" else 1.0)
+    seq = getattr(getattr(obj, "original", obj), "sph_source", None)
+    if s.velocity_unit == "SECOND" and seq is not None and seq.is_sequence:
+        # a scene frame shows every frame_step-th file: it spans that many files' time
+        per_frame *= max(1, seq.frame_step)
     motion = velocity.astype(np.float32) * np.float32(per_frame)
     bad = ~np.isfinite(motion).all(axis=1)
     if bad.any():
@@ -357,8 +361,11 @@ def export_particles(depsgraph, motion: bool = False) -> ExportedScene:
         data = obj.data
         pos = object_positions(data)
         n = len(pos)
+        seq = getattr(obj.original, "sph_source", None)
+        if seq is not None and seq.is_sequence and getattr(obj.original.data, "library", None) is not None:
+            warnings.append(f"{obj.name}: a time series linked from {obj.original.data.library.filepath} "
+                            "shows the frame it was saved with (make it local to follow the frames)")
         if n == 0:
-            seq = getattr(obj.original, "sph_source", None)
             if seq is not None and seq.is_sequence:        # a gap in a time series
                 warnings.append(f"{obj.name}: empty frame (no particle file for this frame)")
                 continue

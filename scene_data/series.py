@@ -50,10 +50,64 @@ from .phases import scan_phases
 from .preferences import apply_import_budget
 
 
-def absolute_path(path) -> str:
-    """A file path as stored and read: Blender's ``//`` (relative to the .blend) resolved,
-    absolute and normalised."""
-    return os.path.normpath(os.path.abspath(bpy.path.abspath(os.fspath(path))))
+_quiet_writes = 0     # > 0 while an import or a migration writes a binding's fields
+
+
+@contextmanager
+def binding_writes():
+    """Writes of a binding's frame fields that load nothing (an import, a migration): the code
+    making them loads the frame once when it is done."""
+    global _quiet_writes
+    _quiet_writes += 1
+    try:
+        yield
+    finally:
+        _quiet_writes -= 1
+
+
+def binding_changed(seq, context):
+    """The update of a binding's frame fields (Start Frame, Frame Offset, Frame Step, Number
+    Step, Time Series): the object shows the file of the current frame at once, not at the next
+    frame change (the mesh, the viewport and the panel's Now: line kept the old file)."""
+    obj = seq.id_data
+    scene = getattr(context, "scene", None)
+    if _quiet_writes or scene is None or not isinstance(obj, bpy.types.Object) or obj.library is not None:
+        return
+    update_object(obj, scene.frame_current, step=max(1, scene.frame_step))
+
+
+def absolute_path(path, library=None) -> str:
+    """A file path as stored and read: Blender's ``//`` (relative to the .blend, or to the
+    ``library`` file a linked object's path was saved in) resolved, absolute and normalised."""
+    return os.path.normpath(os.path.abspath(bpy.path.abspath(os.fspath(path), library=library)))
+
+
+def _library(seq):
+    """The library a binding's paths are relative to: its object's, None for a local one."""
+    return getattr(seq.id_data, "library", None)
+
+
+def rebase_appended(import_context):
+    """Appended objects' relative source paths ('//', relative to the .blend they came from)
+    made to point where they did: relative to this file, or absolute while it is unsaved.
+    Blender rebases its own paths on append, not an add-on's; linked objects keep theirs
+    (resolved against their library)."""
+    if "LINK" in import_context.options:
+        return
+    here = os.path.dirname(bpy.data.filepath) if bpy.data.filepath else None
+    for item in import_context.import_items:
+        obj, library = item.id, item.source_library
+        if (item.id_type != "OBJECT" or obj is None or obj.library is not None or library is None
+                or item.append_action not in ("MAKE_LOCAL", "COPY_LOCAL")):
+            continue
+        source = os.path.dirname(os.path.abspath(bpy.path.abspath(library.filepath)))
+        for f in obj.sph_source.files:
+            if f.path.startswith("//"):
+                target = os.path.normpath(os.path.join(source, f.path[2:]))
+                try:
+                    f.path = bpy.path.relpath(target, start=here) if here else target
+                except ValueError:                 # another drive
+                    f.path = target
 
 
 def series_length(seq) -> int:
@@ -123,9 +177,10 @@ def files_for_frame(seq, frame: int) -> tuple[list, int]:
     k = min(max(k, 0), n - 1)
     number = min(f.number for f in seq.files) + k * seq.number_step
     found = {}
+    library = _library(seq)
     for f in seq.files:
         if f.number == number:
-            found.setdefault(f.series, absolute_path(f.path))
+            found.setdefault(f.series, absolute_path(f.path, library))
     return [found.get(s) for s in range(seq.series_count)], number
 
 
@@ -148,7 +203,7 @@ def update_mesh_object(obj, frame: int, force: bool = False) -> str | None:
     """Show the file of ``frame`` in a mesh binding's object; the problem (printed) or None."""
     seq = obj.sph_source
     entry, number = mesh_file_for_frame(seq, frame)
-    path = absolute_path(entry.path) if entry is not None else ""
+    path = absolute_path(entry.path, _library(seq)) if entry is not None else ""
     if not force and path == seq.loaded_path and number == seq.loaded_number:
         return None
     problem = mesh_object.show_file(obj, entry, path or None)
@@ -260,6 +315,8 @@ def update_object(obj, frame: int, force: bool = False, step: int = 1) -> str | 
     seq = obj.sph_source
     if not seq.is_sequence or obj.type != "MESH" or obj.data is None:
         return None
+    if obj.data.library is not None:
+        return _linked_warning(obj)
     if seq.kind == "MESH":
         return update_mesh_object(obj, frame, force)
     paths, number = files_for_frame(seq, frame)
@@ -281,6 +338,24 @@ def update_object(obj, frame: int, force: bool = False, step: int = 1) -> str | 
                    + ("; empty frame" if data is None else "; those series are empty"))
         print(printable(f"Warning: {warning}"))
     _read_ahead(seq, frame + max(1, step))
+    return warning
+
+
+_warned_linked: set = set()
+
+
+def _linked_warning(obj) -> str:
+    """A series whose mesh is linked from another .blend cannot be given this frame's points
+    (Blender drops writes to linked data without a word): it stays at the frame it was saved
+    with. Said once per object and library."""
+    library = obj.data.library
+    warning = (f"SPH sequence '{obj.name}': its mesh is linked from {library.filepath}, which cannot be "
+               "changed here, so it keeps the frame it was saved with; make it local (Object > Relations > "
+               "Make Local > Selected Objects and Data) to follow the frames")
+    key = (obj.name, library.filepath)
+    if key not in _warned_linked:
+        _warned_linked.add(key)
+        print(printable(f"Warning: {warning}"))
     return warning
 
 

@@ -545,17 +545,6 @@ def test_blend_saved_before_the_rename_opens_with_its_binding(addon, tmp_path):
 
 
 
-def _stored_in(blend) -> list:
-    """The source paths ``blend`` holds on disk, read in a library load (the session is untouched)."""
-    with bpy.data.libraries.load(blend) as (src, dst):
-        dst.objects = list(src.objects)
-    try:
-        return [f.path for o in dst.objects if o.sph_source.is_sequence for f in o.sph_source.files]
-    finally:
-        for o in dst.objects:
-            bpy.data.objects.remove(o)
-
-
 def test_save_copy_leaves_the_open_file_and_its_paths_as_they_were(scene, tmp_path):
     """File › Save Copy writes the copy's paths relative to the copy; the open file stays where it
     is, so its own relative paths must stay (they were rewritten for the copy and lost)."""
@@ -568,9 +557,12 @@ def test_save_copy_leaves_the_open_file_and_its_paths_as_they_were(scene, tmp_pa
     bpy.ops.wm.save_as_mainfile(filepath=copy, copy=True)
     assert bpy.data.filepath == str(tmp_path / "project.blend")
     assert [f.path for f in obj.sph_source.files] == ours
-    assert _stored_in(copy) == ["//../../" + os.path.basename(p) for p in paths]
     scene.frame_set(2)
     assert len(obj.data.vertices) == 500                        # frame 2's file still found
+    name = obj.name
+    bpy.ops.wm.open_mainfile(filepath=copy)                     # the copy's paths are the copy's
+    assert [f.path for f in bpy.data.objects[name].sph_source.files] == [
+        "//../../" + os.path.basename(p) for p in paths]
 
 
 def test_save_as_elsewhere_rebases_relative_paths_whatever_the_preference(scene, tmp_path):
@@ -589,6 +581,50 @@ def test_save_as_elsewhere_rebases_relative_paths_whatever_the_preference(scene,
     assert [f.path for f in obj.sph_source.files] == ["//../" + os.path.basename(p) for p in paths]
     scene.frame_set(3)
     assert len(obj.data.vertices) == 800
+
+
+def _library_with_a_series(scene, tmp_path):
+    """A series imported in assets/library.blend (its paths saved relative to it), then a new
+    file saved in another folder: (object name, the series' files, the new file)."""
+    folder = tmp_path / "assets"
+    folder.mkdir()
+    obj, paths, _ = _three_frame_scene(scene, folder)
+    name = obj.name
+    bpy.ops.wm.save_as_mainfile(filepath=str(folder / "library.blend"))
+    bpy.ops.wm.read_homefile(use_empty=True)
+    if ADDON not in bpy.context.preferences.addons:
+        enable_addon()
+    (tmp_path / "shots" / "one").mkdir(parents=True)
+    shot = str(tmp_path / "shots" / "one" / "shot.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=shot)
+    return name, paths, str(folder / "library.blend")
+
+
+def test_an_appended_series_finds_its_files_from_the_new_file(scene, tmp_path):
+    """Blender rebases its own relative paths on append; the series' are rebased too."""
+    name, paths, library = _library_with_a_series(scene, tmp_path)
+    bpy.ops.wm.append(filepath=f"{library}/Object/{name}", directory=f"{library}/Object/", filename=name)
+    obj = bpy.data.objects[name]
+    assert obj.library is None
+    assert [series_module().absolute_path(f.path) for f in obj.sph_source.files] == paths
+    assert obj.sph_source.files[0].path.startswith("//../../assets/")
+    bpy.context.scene.frame_set(2)
+    assert len(obj.data.vertices) == 500
+
+
+def test_a_linked_series_says_it_cannot_follow_the_frames(scene, tmp_path, capfd):
+    name, paths, library = _library_with_a_series(scene, tmp_path)
+    bpy.ops.wm.link(filepath=f"{library}/Object/{name}", directory=f"{library}/Object/", filename=name)
+    obj = bpy.data.objects[name, library] if (name, library) in bpy.data.objects else \
+        next(o for o in bpy.data.objects if o.name == name)
+    assert obj.library is not None
+    saved = len(obj.data.vertices)
+    warning = series_module().update_object(obj, 2)
+    assert "is linked from" in warning and "Make Local" in warning
+    assert len(obj.data.vertices) == saved                       # nothing written into linked data
+    # its paths are its library's: they resolve against the library file, not this one
+    files, _ = series_module().files_for_frame(obj.sph_source, 2)
+    assert files == [paths[1]]
 
 def test_density_zero_particles_render_finite(scene, tmp_path):
     s = sample(600, 7)

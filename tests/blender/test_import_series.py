@@ -178,3 +178,37 @@ def test_a_folder_import_leaves_out_a_table_that_is_not_particles(scene, tmp_pat
     assert any("profile_info.csv" in w and "left out of the folder's import" in w for w in warnings)
     with pytest.raises(Exception, match="no position columns"):         # picked itself: refused
         importer()(bpy.context, [str(tmp_path / "profile_info.csv")])
+
+
+def test_motion_blur_spans_the_files_a_scene_frame_advances(scene, tmp_path):
+    """Velocity in units per second over a scene frame: with the series' Frame Step 2 a scene
+    frame is two files' time, so the particles move twice as far over the shutter."""
+    paths, _ = write_fluid_series(tmp_path, "Fluid", [200] * 4, (0.0, 0.0, 0.0), 8)
+    obj = importer()(bpy.context, [paths[0]])
+    export = sys.modules[f"{ADDON}.render_engine.scene_export"].export_particles
+    fps = scene.render.fps / scene.render.fps_base
+    step_one = export(bpy.context.evaluated_depsgraph_get(), motion=True).displacement
+    velocity = np.load(paths[0])["velocity"]
+    np.testing.assert_allclose(step_one, velocity / fps, rtol=1e-6)
+    obj.sph_source.frame_step = 2
+    step_two = export(bpy.context.evaluated_depsgraph_get(), motion=True).displacement
+    np.testing.assert_allclose(step_two, 2 * step_one, rtol=1e-6)
+
+
+def test_a_binding_edit_shows_the_file_of_the_frame_at_once(scene, tmp_path):
+    """Frame Offset, Frame Step and Start Frame change which file the frame shows: the mesh (and
+    so the viewport and the panel's Now: line) follows at once, not at the next frame change."""
+    paths = write_numbered(tmp_path, range(6), width=4)
+    obj = importer()(bpy.context, [paths[0]])
+    seq = obj.sph_source
+    scene.frame_set(seq.frame_start + 5)
+    assert os.path.basename(seq.loaded_path) == "run_0005.npz"
+    seq.frame_offset = 3
+    assert os.path.basename(seq.loaded_path) == "run_0002.npz"
+    xyz = np.empty(len(obj.data.vertices) * 3, np.float32)
+    obj.data.vertices.foreach_get("co", xyz)
+    assert 2 <= xyz[0::3].min() < 3                                  # file 2's particles, at x = 2
+    seq.frame_offset, seq.frame_step = 0, 2
+    assert os.path.basename(seq.loaded_path) == "run_0005.npz"      # (5 x 2) past the last: the last
+    seq.frame_start = scene.frame_current
+    assert os.path.basename(seq.loaded_path) == "run_0000.npz"
