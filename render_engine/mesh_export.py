@@ -183,8 +183,11 @@ def affine(points: np.ndarray, m: np.ndarray) -> np.ndarray:
 
 def mesh_instances(depsgraph):
     """(evaluated object, world matrix (4, 4), whether it is an instance of another object's)
-    of every mesh instance the render shows that is not SPH particles."""
-    out = []
+    of every mesh instance the render shows that is not SPH particles, yielded while the
+    depsgraph's iteration is at it: an instance's object is a temporary that Blender reuses
+    for the next instance and frees when the iteration ends (kept in a list, geometry-nodes
+    instances read another instance's mesh, and Blender crashed), so the caller reads what it
+    needs of it before asking for the next."""
     for inst in depsgraph.object_instances:
         obj = inst.object
         if obj.type != "MESH" or is_sph_object(obj) or not inst.show_self:
@@ -193,8 +196,7 @@ def mesh_instances(depsgraph):
             continue
         if not getattr(obj, "visible_camera", True):
             continue
-        out.append((obj, np.array(inst.matrix_world, np.float64), bool(inst.is_instance)))
-    return out
+        yield obj, np.array(inst.matrix_world, np.float64), bool(inst.is_instance)
 
 
 @dataclass(frozen=True)

@@ -158,3 +158,73 @@ def test_a_linked_object_named_as_a_local_one_keeps_its_own_phase(scene, tmp_pat
     exported = scene_export().export_particles(bpy.context.evaluated_depsgraph_get())
     assert len(exported.materials) == 2
     assert sorted(round(m.absorption / local.sph.density_scale, 6) for m in exported.materials) == [1.0, 7.0]
+
+
+def _pyramid(name, colour):
+    mesh = bpy.data.meshes.new(name)
+    mesh.from_pydata([(0, 0, 0.3), (0.3, 0, 0), (0, 0.3, 0), (-0.3, 0, 0), (0, -0.3, 0)], [],
+                     [(0, 1, 2), (0, 2, 3), (0, 3, 4), (0, 4, 1)])
+    material = bpy.data.materials.new(name)
+    if bpy.app.version < (5, 0, 0):
+        material.use_nodes = True
+    material.node_tree.nodes["Principled BSDF"].inputs["Base Color"].default_value = (*colour, 1.0)
+    mesh.materials.append(material)
+    return bpy.data.objects.new(name, mesh)
+
+
+def test_mesh_instances_of_geometry_nodes_and_of_an_excluded_collection_render_as_copies(scene, tmp_path):
+    """An F12 whose meshes are geometry-nodes instances (Instance on Points of a hidden object)
+    or instances of a collection excluded from the view layer: each instance's object is a
+    temporary Blender reuses and frees after the depsgraph iteration (reading it afterwards
+    crashed Blender or read another instance's mesh). The image equals that of real copies."""
+    obj, row = particle_block(scene, offset=(0.0, 3.0, 0.0))          # behind the meshes
+    row.absorption = 4.0
+    add_camera(scene, location=(0.5, -4.0, 0.5))
+    scene.render.film_transparent = True
+    sun = bpy.data.objects.new("sun", bpy.data.lights.new("sun", "SUN"))
+    sun.data.energy, sun.rotation_euler = 3.0, (0.6, 0.0, 0.0)       # from above and the front
+    scene.collection.objects.link(sun)
+    points = [(0.0, 0.0, 0.2), (0.9, 0.0, 0.8), (0.2, 0.0, 0.9)]
+    red = _pyramid("red", (0.9, 0.1, 0.1))
+    scene.collection.objects.link(red)
+    red.hide_render = True
+    host = bpy.data.objects.new("host", bpy.data.meshes.new("host"))
+    host.data.from_pydata(points, [], [])
+    scene.collection.objects.link(host)
+    tree = bpy.data.node_groups.new("on points", "GeometryNodeTree")
+    tree.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
+    tree.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
+    given, out = tree.nodes.new("NodeGroupInput"), tree.nodes.new("NodeGroupOutput")
+    on_points, info = tree.nodes.new("GeometryNodeInstanceOnPoints"), tree.nodes.new("GeometryNodeObjectInfo")
+    info.inputs["Object"].default_value = red
+    tree.links.new(given.outputs[0], on_points.inputs["Points"])
+    tree.links.new(info.outputs["Geometry"], on_points.inputs["Instance"])
+    tree.links.new(on_points.outputs[0], out.inputs[0])
+    host.modifiers.new("instances", "NODES").node_group = tree
+    blue = _pyramid("blue", (0.1, 0.2, 0.9))
+    source = bpy.data.collections.new("props")
+    source.objects.link(blue)
+    scene.collection.children.link(source)
+    bpy.context.view_layer.layer_collection.children["props"].exclude = True
+    for x in (0.1, 0.7):
+        empty = bpy.data.objects.new(f"props at {x}", None)
+        empty.instance_type, empty.instance_collection = "COLLECTION", source
+        empty.location = (x, -0.5, 0.4)
+        scene.collection.objects.link(empty)
+    instanced = render_to_exr(scene, str(tmp_path / "instances.exr"))
+
+    for o in [host] + [o for o in scene.objects if o.name.startswith("props at")]:
+        bpy.data.objects.remove(o)
+    for k, p in enumerate(points):
+        copy = red.copy()
+        copy.hide_render, copy.location = False, p
+        scene.collection.objects.link(copy)
+    for x in (0.1, 0.7):
+        copy = blue.copy()
+        copy.location = (x, -0.5, 0.4)
+        scene.collection.objects.link(copy)
+    copies = render_to_exr(scene, str(tmp_path / "copies.exr"))
+    reds = (instanced[..., 0] > 2 * instanced[..., 2]) & (instanced[..., 3] > 0.5)
+    blues = (instanced[..., 2] > 2 * instanced[..., 0]) & (instanced[..., 3] > 0.5)
+    assert reds.sum() > 20 and blues.sum() > 20
+    np.testing.assert_allclose(instanced, copies, atol=1e-5)
