@@ -65,7 +65,7 @@ def add_demo_dataset(context, count=300_000, seed=0, look="MATERIALS"):
     scene = context.scene
     scene.render.engine = ENGINE_ID
     scene_setup.hide_startup_cube(scene)              # the demo lies inside it
-    if scene.camera is not None:
+    if scene.camera is not None and scene.camera.type == "CAMERA":
         context.view_layer.update()                   # the new object's matrix_world
         scene_setup.frame_camera(scene, *scene_setup.data_bounds([obj]), context.collection)
     else:

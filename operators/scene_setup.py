@@ -94,9 +94,10 @@ def _frame_tangents(cam_obj, scene):
 
 
 def frame_camera(scene, lo, hi, collection):
-    """Aim the scene camera (made if missing) at the box (lo, hi) so all of it is in view."""
+    """Aim the scene camera (made if missing, or if the scene's is another kind of object,
+    which Blender allows) at the box (lo, hi) so all of it is in view."""
     cam = scene.camera
-    if cam is None:
+    if cam is None or cam.type != "CAMERA":
         cam = bpy.data.objects.new("SPH Camera", bpy.data.cameras.new("SPH Camera"))
         collection.objects.link(cam)
         scene.camera = cam

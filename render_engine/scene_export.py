@@ -446,6 +446,10 @@ def export_camera(scene, camera_obj) -> Camera:
     panoramic camera's projection (panorama_camera)."""
     if camera_obj is None:
         raise ParticleDataError("the scene has no camera")
+    if camera_obj.type != "CAMERA":
+        # Blender lets any object be the scene's camera; this engine needs a camera's lens
+        raise ParticleDataError(f"the scene's camera '{camera_obj.name}' is a {camera_obj.type.lower()} object, "
+                                "not a camera: choose a Camera object (Scene Properties > Camera)")
     if camera_obj.data.type == "PANO":
         return panorama_camera(scene, camera_obj)
     m = camera_obj.matrix_world

@@ -52,7 +52,7 @@ def view_camera(scene, rv3d) -> Camera:
     field (as Cycles' viewport); any other view a pinhole."""
     from .scene_export import camera_lens
     camera = camera_from_view(rv3d.view_matrix, rv3d.window_matrix, rv3d.is_perspective)
-    if rv3d.view_perspective == "CAMERA" and scene.camera is not None:
+    if rv3d.view_perspective == "CAMERA" and scene.camera is not None and scene.camera.type == "CAMERA":
         camera.lens = camera_lens(scene.camera)
     return camera
 

@@ -127,3 +127,19 @@ def test_installing_the_extension_prints_no_warning(addon, capfd):
     assert bpy.ops.extensions.repo_refresh_all() == {"FINISHED"}
     out = capfd.readouterr()
     assert "Warning" not in out.out + out.err and "No such file" not in out.out + out.err
+
+
+def test_a_scene_camera_that_is_not_a_camera_object(scene, tmp_path):
+    """Blender lets any object be the scene's camera (Set Active Object as Camera): the demo and
+    Set Up Scene then add a real camera and frame the data with it; F12 with a lamp as the
+    camera ends on an error that says so, not a traceback."""
+    lamp = bpy.data.objects.new("lamp", bpy.data.lights.new("lamp", "POINT"))
+    scene.collection.objects.link(lamp)
+    scene.camera = lamp
+    assert bpy.ops.sph.add_demo_dataset(count=2000) == {"FINISHED"}
+    assert scene.camera.type == "CAMERA" and scene.camera is not lamp
+    assert bpy.ops.sph.frame_data() == {"FINISHED"}
+    scene.camera = lamp
+    scene.render.filepath = str(tmp_path / "lamp.png")
+    with pytest.raises(RuntimeError, match="the scene's camera 'lamp' is a light object, not a camera"):
+        bpy.ops.render.render(write_still=True)
