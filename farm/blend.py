@@ -57,24 +57,36 @@ def _inside(path: str, folder: str) -> bool:
         return False
 
 
+def blender_install_folders() -> list[str]:
+    """Where this Blender's own files are (its datafiles: the bundled brush and node assets,
+    which every node's Blender of this version has as well)."""
+    folders = {bpy.utils.resource_path("LOCAL"), bpy.utils.resource_path("SYSTEM"),
+               os.path.dirname(bpy.app.binary_path or "")}
+    return sorted(os.path.abspath(f) for f in folders if f)
+
+
 def source_files() -> list[tuple[str, str]]:
-    """``(owner, path as stored)`` of every file a render reads: the particle files of each
-    time-series object and Blender's own external files (images, libraries, caches)."""
+    """``(owner, absolute path)`` of every file a render reads, once each: the particle files of
+    each time-series object (a linked one's relative to its library) and Blender's own external
+    files (images, libraries, caches), but not Blender's bundled assets."""
     found = []
     for obj in bpy.data.objects:
         source = getattr(obj, "sph_source", None)
         if source is not None and source.is_sequence:      # a static import's data is in the .blend
             # a body Blender's importer read keeps its meshes in the .blend (files[].mesh)
-            found.extend((f"object '{obj.name}'", f.path) for f in source.files if f.mesh is None)
-    found.extend(("Blender data", p) for p in bpy.utils.blend_paths(absolute=False, packed=False))
-    return found
+            found.extend((f"object '{obj.name}'", absolute_path(f.path, obj.library))
+                         for f in source.files if f.mesh is None)
+    bundled = blender_install_folders()
+    found.extend(("Blender data", absolute_path(p)) for p in bpy.utils.blend_paths(absolute=True, packed=False)
+                 if not any(_inside(absolute_path(p), folder) for folder in bundled))
+    seen = set()
+    return [(owner, path) for owner, path in found if not (path in seen or seen.add(path))]
 
 
 def source_problems(project: str) -> list[str]:
     """Why the nodes could not read the sources: outside the project folder or missing."""
     problems = []
-    for owner, stored in source_files():
-        path = absolute_path(stored)
+    for owner, path in source_files():
         if not _inside(path, project):
             problems.append(f"{owner}: source file {path} is outside the project folder {project}: the "
                             "cluster reaches files by their path relative to the .blend; move it into "

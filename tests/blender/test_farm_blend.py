@@ -238,3 +238,20 @@ def test_farm_frames_follow_the_scene_frame_step(scene, tmp_path):
     assert job.frames == [1, 3, 5]
     assert blend.render_frames(path, log=lambda _: None) == []
     assert [os.path.exists(p) for p in paths] == [True, False, True, False, True]
+
+
+def test_a_project_started_from_the_general_template_can_be_submitted(scene, tmp_path):
+    """File › New › General links Blender's bundled brush assets (datafiles/assets): every
+    node's Blender has them, so they are not sources the project must hold."""
+    bpy.ops.wm.read_homefile()
+    if ADDON not in bpy.context.preferences.addons:
+        enable_addon()
+    sc = bpy.context.scene
+    bundled = [p for p in bpy.utils.blend_paths(absolute=True) if "datafiles" in p]
+    assert bundled                                              # what the template links
+    bpy.ops.sph.add_demo_dataset(count=2000)
+    sc.render.filepath = "//render/f_"
+    _, path = saved_project(tmp_path)
+    job = farm_module("blend").plan_job(sc, path, "1-2")
+    assert job.frames == [1, 2]
+    assert farm_module("blend").source_files() == []            # the demo's particles are in the .blend
