@@ -10,10 +10,12 @@ compositor effects (scene.compositing_node_group still works there, deprecated).
 import bpy
 
 from ..render_passes import DENOISING_ALBEDO, DENOISING_NORMAL
+from ..scene_data import ENGINE_ID
 from ..scene_data.cycles_meshes import CYCLES_LAYERS_NODE, cycles_mesh_scene, drawn_by_cycles_as_particles
 
 RENDER_LAYERS_NODE = "SPH Render Layers"
 DENOISE_NODE = "SPH Denoise"
+ALPHA_OVER_NODE = "SPH Particles Over Meshes"
 NODE_GROUPS = bpy.app.version >= (5, 0, 0)
 
 
@@ -69,7 +71,12 @@ def _use_hdr(denoise):
 def add_denoise_compositing(scene, view_layer):
     """Turn on the view layer's Denoising Data passes and compositing, and wire Render Layers
     -> Denoise (image, albedo, normal) -> output. Reuses the nodes it made before, keeps the
-    tree's other nodes. Returns the tree."""
+    tree's other nodes; with Add Cycles Mesh Compositing's Alpha Over there, the denoised
+    particles go over the meshes. Returns the tree; a RuntimeError (nothing changed) for
+    another render engine."""
+    if scene.render.engine != ENGINE_ID:
+        raise RuntimeError(f"the render engine is {scene.render.engine}: choose SPH Stochastic first "
+                           "(its Denoising Data passes feed the Denoise node)")
     view_layer.sph.denoising_store_passes = True
     view_layer.update_render_passes()
     scene.render.use_compositing = True
@@ -87,8 +94,13 @@ def add_denoise_compositing(scene, view_layer):
     links.new(layers.outputs["Image"], denoise.inputs["Image"])
     links.new(layers.outputs[DENOISING_ALBEDO], denoise.inputs["Albedo"])
     links.new(layers.outputs[DENOISING_NORMAL], denoise.inputs["Normal"])
-    links.new(denoise.outputs["Image"], _output_socket(tree))
+    over = tree.nodes.get(ALPHA_OVER_NODE)
+    links.new(denoise.outputs["Image"], _foreground(over) if over is not None else _output_socket(tree))
     return tree
+
+
+def _foreground(over):
+    return over.inputs.get("Foreground") or over.inputs[2]          # 5.x names them, 4.x not
 
 
 class _CompositorSetUp:
@@ -121,7 +133,6 @@ class SPH_OT_add_denoise_compositing(_CompositorSetUp, bpy.types.Operator):
         return f"Compositor: Render Layers -> Denoise -> output for view layer '{context.view_layer.name}'"
 
 
-ALPHA_OVER_NODE = "SPH Particles Over Meshes"
 
 
 def add_cycles_mesh_compositing(scene, view_layer):
@@ -147,10 +158,11 @@ def add_cycles_mesh_compositing(scene, view_layer):
     meshes.scene, meshes.layer = other, other.view_layers[0].name
     over = _node(tree, ALPHA_OVER_NODE, "CompositorNodeAlphaOver", (300, 0))
     background = over.inputs.get("Background") or over.inputs[1]      # 5.x names them, 4.x not
-    foreground = over.inputs.get("Foreground") or over.inputs[2]
     links = tree.links
     links.new(meshes.outputs["Image"], background)
-    links.new(particles.outputs["Image"], foreground)
+    # the particles' denoised image where Add Denoise Compositing made one
+    denoise = tree.nodes.get(DENOISE_NODE)
+    links.new((denoise or particles).outputs["Image"], _foreground(over))
     links.new(over.outputs["Image"], _output_socket(tree))
     return tree, other
 

@@ -100,6 +100,8 @@ class RENDER_PT_sph_lighting(SPHPanel, bpy.types.Panel):
         row.enabled = s.preset == "CUSTOM"
         row.prop(s, "shadow_sampling_factor")
         sub.prop(s, "shadow_step")
+        # set by Add Cycles Mesh Compositing; shown so that it can be seen and undone
+        col.prop(s, "use_mesh_holdout")
         box = layout.column(align=True)
         box.label(text="Lamps: Sun, Point, Spot, Area; colour, strength, Exposure, Temperature,", icon="LIGHT")
         box.label(text="Spot cone, Area shape and Spread, soft shadows, Volume factor as in Cycles")
@@ -446,6 +448,10 @@ class OBJECT_PT_sph_source(SPHPanel, bpy.types.Panel):
             if len(files) > 8:
                 col.label(text=f"... {len(files) - 8} more")
             col.label(text=os.path.dirname(files[0].path))
+            if len(files) > 1:                   # a series turned off: it can be turned on again
+                sub = layout.column()
+                sub.use_property_split = True
+                sub.prop(seq, "is_sequence")
 
 
 CLASSES = (SPH_UL_phases, RENDER_PT_sph_sampling, RENDER_PT_sph_film, RENDER_PT_sph_lighting, RENDER_PT_sph_motion_blur,

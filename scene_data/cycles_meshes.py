@@ -29,13 +29,19 @@ def existing_compositing_tree(scene):
 def cycles_mesh_scene(scene, other=None):
     """The scene that renders ``scene``'s meshes with Cycles (``other``, else named after it):
     holding the same objects and collections (linked, not copied: an edit inside them shows in
-    both), camera, world, frame size and frame range; made where missing, brought in step where
+    both), camera, world, frame size and frame range (its Film › Transparent the scene's when it
+    is made); made where missing, brought in step where
     it exists (keep_in_step does so before every render: objects added to or taken from the
     scene, another active camera). Only what it linked is unlinked again (LINKED_OBJECTS,
     LINKED_COLLECTIONS): what a user put into that scene stays; point-cloud particle objects
     are not linked (Cycles would draw their points)."""
     name = f"{scene.name} (Cycles meshes)"
+    made = other is None and bpy.data.scenes.get(name) is None
     other = other or bpy.data.scenes.get(name) or bpy.data.scenes.new(name)
+    if made:
+        # the user's film before the set-up makes this scene's transparent: the meshes' render
+        # shows the world behind them, as the user's own did; theirs to change afterwards
+        other.render.film_transparent = scene.render.film_transparent
     relinked = False
     wanted = {LINKED_COLLECTIONS: list(scene.collection.children),
               LINKED_OBJECTS: [o for o in scene.collection.objects if not drawn_by_cycles_as_particles(o)]}
@@ -58,7 +64,6 @@ def cycles_mesh_scene(scene, other=None):
     for key in ("resolution_x", "resolution_y", "resolution_percentage", "pixel_aspect_x", "pixel_aspect_y",
                 "use_border", "border_min_x", "border_min_y", "border_max_x", "border_max_y", "filter_size"):
         setattr(other.render, key, getattr(scene.render, key))
-    other.render.film_transparent = scene.render.film_transparent
     other.frame_start, other.frame_end, other.frame_current = scene.frame_start, scene.frame_end, scene.frame_current
     return other
 
