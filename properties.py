@@ -91,7 +91,8 @@ class SPH_PG_render_settings(bpy.types.PropertyGroup):
                                   description="Passes the rendered viewport refines to")
     viewport_resolution: FloatProperty(
         name="Viewport Resolution", default=0.5, min=0.1, max=1.0, subtype="FACTOR",
-        description="Fraction of the viewport's pixels rendered (lower is faster)")
+        description="Scale of the viewport's width and height rendered (0.5: a quarter of its pixels; "
+                    "lower is faster)")
     preset: EnumProperty(name="Quality", items=PRESET_ITEMS, default="QUALITY",
                          description="Stochastic particle sampling: how many particles each SPH evaluation reads")
     p_min: FloatProperty(name="p min", default=0.05, min=0.0, max=1.0, precision=3, update=_keep_p_min_below,

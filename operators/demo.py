@@ -4,6 +4,8 @@ from bpy.props import EnumProperty, IntProperty
 from mathutils import Vector
 
 from ..kernels import demo
+from ..kernels.particles import ParticleDataError
+from ..readers.budget import check_declared
 from ..scene_data import ENGINE_ID
 from ..scene_data.looks import apply_phase_preset
 from ..scene_data.particle_object import create_particle_object
@@ -83,19 +85,34 @@ def add_demo_dataset(context, count=300_000, seed=0, look="MATERIALS"):
     return obj
 
 
+# the largest demo offered; the import memory budget may allow fewer
+MAX_DEMO_PARTICLES = 100_000_000
+# bytes a demo particle takes while it is made: kernels.demo.make_demo peaks at 214 (its
+# float64 lattices and jittered copies; tracemalloc, 1M particles), the mesh's float32 points
+# and attributes come on top
+DEMO_BYTES_PER_PARTICLE = 250
+
+
 class SPH_OT_add_demo_dataset(bpy.types.Operator):
     """Add the built-in demo: an air bubble rising in a water column over a solid floor"""
     bl_idname = "sph.add_demo_dataset"
     bl_label = "SPH Demo Dataset"
     bl_options = {"REGISTER", "UNDO"}
 
-    count: IntProperty(name="Particles", default=300_000, min=1000, soft_max=5_000_000,
+    count: IntProperty(name="Particles", default=300_000, min=1000, soft_max=5_000_000, max=MAX_DEMO_PARTICLES,
                        description="Approximate number of particles")
     seed: IntProperty(name="Seed", default=0, min=0, description="Seed of the lattice jitter")
     look: EnumProperty(name="Look", items=LOOK_ITEMS, default="MATERIALS",
                        description="Phase materials of the demo")
 
     def execute(self, context):
+        try:
+            # the lattice and its attributes, about DEMO_BYTES_PER_PARTICLE each, before any is made
+            check_declared("SPH Demo Dataset", f"{self.count:,} particles",
+                           self.count * DEMO_BYTES_PER_PARTICLE, copies=1)
+        except ParticleDataError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
         obj = add_demo_dataset(context, self.count, self.seed, self.look)
         for o in context.selected_objects:
             o.select_set(False)

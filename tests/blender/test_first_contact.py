@@ -143,3 +143,13 @@ def test_a_scene_camera_that_is_not_a_camera_object(scene, tmp_path):
     scene.render.filepath = str(tmp_path / "lamp.png")
     with pytest.raises(RuntimeError, match="the scene's camera 'lamp' is a light object, not a camera"):
         bpy.ops.render.render(write_still=True)
+
+
+def test_a_demo_too_large_for_the_memory_budget_is_refused_before_anything_is_made(scene, monkeypatch):
+    import sys
+    monkeypatch.setattr(sys.modules[f"{ADDON}.readers.budget"], "memory_budget", lambda: 2.0 ** 30)   # 1 GiB
+    objects = len(bpy.data.objects)
+    with pytest.raises(RuntimeError, match="import memory budget"):
+        bpy.ops.sph.add_demo_dataset(count=10_000_000)                 # about 2.5 GB while it is made
+    assert len(bpy.data.objects) == objects
+    assert bpy.ops.sph.add_demo_dataset(count=2000) == {"FINISHED"}
