@@ -36,6 +36,31 @@ def _keep_p_max_above(self, context):
         self.p_min = self.p_max
 
 
+# the render settings' Custom fields of each preset field (kernels/scene.py PRESETS): the panel
+# shows a preset's values in them (greyed), and Custom starts from the preset chosen before it
+PRESET_PROPERTIES = {"p_min": "p_min", "p_max": "p_max", "row_stride": "row_stride",
+                     "coarse_step": "coarse_step", "interior_step": "interior_step",
+                     "interior_cache": "use_interior_cache", "cache_cells": "cache_cells",
+                     "locate_volume_interfaces": "use_volume_interface_search",
+                     "screen_tolerance": "screen_tolerance", "screen_stride": "screen_stride",
+                     "shadow_sampling_factor": "shadow_sampling_factor"}
+_SHOWN_FIRST = PRESETS["QUALITY"]      # the default preset: its values are the fields' defaults
+
+
+def preset_property_value(name: str, value):
+    """A preset field's value as its property holds it (the enums' items are strings)."""
+    return str(int(value)) if name in ("interior_step", "screen_stride") else value
+
+
+def _copy_preset(self, context):
+    """A preset chosen: its values into the Custom fields (p_min before p_max, whose updates
+    keep them ordered)."""
+    if self.preset == "CUSTOM":
+        return
+    for field, prop in PRESET_PROPERTIES.items():
+        setattr(self, prop, preset_property_value(field, PRESETS[self.preset][field]))
+
+
 def update_render_passes(self, context):
     """A pass was turned on or off: Blender asks the engine for its passes again (the Render
     Layers node's sockets follow)."""
@@ -93,34 +118,40 @@ class SPH_PG_render_settings(bpy.types.PropertyGroup):
         name="Viewport Resolution", default=0.5, min=0.1, max=1.0, subtype="FACTOR",
         description="Scale of the viewport's width and height rendered (0.5: a quarter of its pixels; "
                     "lower is faster)")
-    preset: EnumProperty(name="Quality", items=PRESET_ITEMS, default="QUALITY",
+    preset: EnumProperty(name="Quality", items=PRESET_ITEMS, default="QUALITY", update=_copy_preset,
                          description="Stochastic particle sampling: how many particles each SPH evaluation reads")
-    p_min: FloatProperty(name="p min", default=0.05, min=0.0, max=1.0, precision=3, update=_keep_p_min_below,
+    p_min: FloatProperty(name="p min", default=_SHOWN_FIRST["p_min"], min=0.0, max=1.0, precision=3, update=_keep_p_min_below,
                          description="Smallest probability of reading a particle (Custom preset)")
-    p_max: FloatProperty(name="p max", default=0.5, min=0.001, max=1.0, precision=3, update=_keep_p_max_above,
+    p_max: FloatProperty(name="p max", default=_SHOWN_FIRST["p_max"], min=0.001, max=1.0, precision=3, update=_keep_p_max_above,
                          description="Largest probability, reached in important, visible cells (Custom preset)")
     row_stride: FloatProperty(
-        name="Row Stride", default=4.0, min=1.0, soft_max=64.0, precision=1,
+        name="Row Stride", default=_SHOWN_FIRST["row_stride"], min=1.0, soft_max=64.0, precision=1,
         description="Custom preset: a row of cells whose particles are read with probability p_j is visited "
                     "with probability min(1, stride x p_j) and read densely; 1 reads whole rows (cheapest, noisiest)")
     use_interior_cache: BoolProperty(
-        name="Interior Cache", default=False,
+        name="Interior Cache", default=_SHOWN_FIRST["interior_cache"],
         description="Custom preset: deep inside a phase, interpolate SPH sums cached on a lattice every support "
                     "(computed once per frame, every particle read) instead of reading particles: an "
                     "approximation that smooths the bulk (Fast and Quality use it, Reference does not)")
+    cache_cells: IntProperty(
+        name="Cache Spacing", default=_SHOWN_FIRST["cache_cells"], min=1, max=8,
+        description="Custom preset: the interior cache's lattice spacing, in grid cells (about supports): "
+                    "wider is built sooner and interpolates more (" +
+                    ", ".join(f"{name.title()} uses {PRESETS[name]['cache_cells']}" for name in PRESETS
+                              if PRESETS[name]["interior_cache"]) + ")")
     coarse_step: IntProperty(
-        name="Coarse Step", default=1, min=1, max=MAX_COARSE_STEP,
+        name="Coarse Step", default=_SHOWN_FIRST["coarse_step"], min=1, max=MAX_COARSE_STEP,
         description="Custom preset: primary samples every this many steps, with the steps between marched "
                     "only where a coarse step could jump a thin feature (a ray grazing an edge, a thin wall, "
                     "a gap); Fast uses 3, Quality 2, Reference 1")
     use_volume_interface_search: BoolProperty(
-        name="Locate Volume Interfaces", default=True,
+        name="Locate Volume Interfaces", default=_SHOWN_FIRST["locate_volume_interfaces"],
         description="Custom preset: between two phases drawn without a surface, locate where one "
                     "turns into the other with the Interface Steps (off: split the segment at the first "
                     "guess from its ends' densities, nothing read: an approximation; Fast and Quality "
                     "turn it off, Reference keeps it)")
     screen_tolerance: FloatProperty(
-        name="Screen Tolerance", default=0.0, min=0.0, max=255.0, soft_max=32.0, precision=1,
+        name="Screen Tolerance", default=_SHOWN_FIRST["screen_tolerance"], min=0.0, max=255.0, soft_max=32.0, precision=1,
         description="Custom preset: in the first pass of a one-sample render or the viewport, trace rays on a "
                     "lattice of pixels and interpolate each block whose traced corners differ by at most this "
                     "many display levels (0-255, sRGB), tracing more where they differ (and interpolating the "
@@ -130,14 +161,14 @@ class SPH_PG_render_settings(bpy.types.PropertyGroup):
                     "0 traces every pixel (" + ", ".join(f"{name.title()} uses {PRESETS[name]['screen_tolerance']:g}"
                                                 for name in PRESETS) + ")")
     screen_stride: EnumProperty(
-        name="Screen Stride", default="4",
+        name="Screen Stride", default=preset_property_value("screen_stride", _SHOWN_FIRST["screen_stride"]),
         items=[(str(n), f"{n} px", f"First trace one pixel in {n} along each row and column") for n in SCREEN_STRIDES],
         description="Custom preset: spacing of the first lattice of traced pixels when Screen Tolerance is above "
                     "0 (larger is faster and misses more small features; " +
                     ", ".join(f"{name.title()} uses {PRESETS[name]['screen_stride']}" for name in PRESETS
                               if PRESETS[name]["screen_tolerance"] > 0) + ")")
     interior_step: EnumProperty(
-        name="Interior Step", default="1",
+        name="Interior Step", default=preset_property_value("interior_step", _SHOWN_FIRST["interior_step"]),
         items=[("1", "1x", "The step size everywhere"),
                ("2", "2x", "Twice the step inside one-phase bulk (approximation, Custom preset)"),
                ("4", "4x", "Four times the step inside one-phase bulk (approximation, Custom preset)")],
@@ -191,7 +222,7 @@ class SPH_PG_render_settings(bpy.types.PropertyGroup):
                     "with alpha, for a Cycles render of the meshes behind them in the compositor "
                     "(Add Cycles Mesh Compositing)")
     shadow_sampling_factor: FloatProperty(
-        name="Shadow Ray Sampling Factor", default=0.1, min=0.001, max=1.0, precision=3,
+        name="Shadow Ray Sampling Factor", default=_SHOWN_FIRST["shadow_sampling_factor"], min=0.001, max=1.0, precision=3,
         description="Custom preset: shadow rays from volumes read particles with the sampling probability "
                     "times this (surfaces use the full probability); lower is faster, noisier and brighter "
                     "(exp of a noisy optical depth); the presets use 1")

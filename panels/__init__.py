@@ -32,6 +32,9 @@ class RENDER_PT_sph_sampling(SPHPanel, bpy.types.Panel):
         sub.prop(s, "coarse_step")
         sub.prop(s, "interior_step")
         sub.prop(s, "use_interior_cache")
+        row = sub.row()
+        row.enabled = s.use_interior_cache
+        row.prop(s, "cache_cells")
         sub.prop(s, "use_volume_interface_search")
         sub.prop(s, "screen_tolerance")
         row = sub.row()

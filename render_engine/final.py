@@ -14,7 +14,8 @@ from ..kernels.device import OpenCLUnavailable, check_failure
 from ..kernels.motion import MeshMotion, Motion, shutter_times
 from ..kernels.particles import ParticleDataError
 from ..kernels.renderer import Cancelled, NonFiniteImage, Region, Renderer, environment_backdrop
-from ..kernels.scene import RenderSettings, preset_fields
+from ..kernels.scene import PRESETS, RenderSettings, preset_fields
+from ..properties import PRESET_PROPERTIES
 from ..scene_data import series
 from ..scene_data.preferences import device_preference
 from ..render_passes import ENGINE_SOURCES, enabled_passes, needs_compositor_passes, pixels
@@ -65,14 +66,12 @@ def get_renderer(preference):
 
 def render_settings(scene) -> RenderSettings:
     s = scene.sph
-    sampling = (dict(p_min=s.p_min, p_max=s.p_max, row_stride=s.row_stride, coarse_step=s.coarse_step,
-                     interior_step=int(s.interior_step),
-                     interior_cache=s.use_interior_cache,
-                     locate_volume_interfaces=s.use_volume_interface_search,
-                     screen_tolerance=s.screen_tolerance, screen_stride=int(s.screen_stride),
-                     shadow_sampling_factor=s.shadow_sampling_factor, step_size=s.step_size,
-                     shadow_step=s.shadow_step)
-                if s.preset == "CUSTOM" else preset_fields(s.preset, s.step_size, s.shadow_step))
+    if s.preset == "CUSTOM":
+        sampling = {field: type(PRESETS["QUALITY"][field])(getattr(s, prop))      # the enums' strings: ints
+                    for field, prop in PRESET_PROPERTIES.items()}
+        sampling.update(step_size=s.step_size, shadow_step=s.shadow_step)
+    else:
+        sampling = preset_fields(s.preset, s.step_size, s.shadow_step)
     background, environment, _ = world_lighting(scene)
     return RenderSettings(kernel=s.kernel, samples=s.samples, seed=s.seed,
                           min_transmittance=s.min_transmittance, background=background, environment=environment,

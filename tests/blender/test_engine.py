@@ -451,3 +451,38 @@ def test_a_driver_error_is_reported_and_leaves_a_background_frame(scene, tmp_ima
 
     monkeypatch.setattr(renderer_cls, "render", out_of_memory)
     assert np.abs(failed_render_image(scene, tmp_image, "OpenCL error")).max() == 0
+
+
+@pytest.mark.parametrize("preset", ["FAST", "QUALITY", "REFERENCE"])
+def test_custom_starts_from_the_preset_chosen_before_it_and_renders_as_it(scene, tmp_path, preset):
+    """The Custom fields show the chosen preset's values (greyed in the panel): switching to
+    Custom then renders the same frame as the preset, which the user can edit from."""
+    from conftest import add_camera, particle_block, render_to_exr
+    import sys
+    from conftest import ADDON
+    presets = sys.modules[f"{ADDON}.kernels.scene"].PRESETS
+    obj, row = particle_block(scene)
+    row.emission, row.absorption = 1.0, 6.0
+    add_camera(scene)
+    s = scene.sph
+    s.preset = "CUSTOM"
+    s.preset = preset
+    assert (s.p_min, s.p_max, s.coarse_step, s.use_interior_cache, s.screen_tolerance) == pytest.approx(
+        tuple(presets[preset][k] for k in ("p_min", "p_max", "coarse_step", "interior_cache", "screen_tolerance")))
+    as_preset = render_to_exr(scene, str(tmp_path / "preset.exr"))
+    s.preset = "CUSTOM"
+    as_custom = render_to_exr(scene, str(tmp_path / "custom.exr"))
+    assert np.array_equal(as_preset, as_custom)
+
+
+def test_a_new_scene_shows_the_default_presets_values_in_the_custom_fields(scene):
+    import sys
+    from conftest import ADDON
+    quality = sys.modules[f"{ADDON}.kernels.scene"].PRESETS["QUALITY"]
+    s = scene.sph
+    assert s.preset == "QUALITY"
+    assert (s.p_min, s.p_max, s.row_stride, s.coarse_step, int(s.interior_step), s.use_interior_cache,
+            s.use_volume_interface_search, s.screen_tolerance, int(s.screen_stride),
+            s.shadow_sampling_factor) == pytest.approx(tuple(quality[k] for k in (
+                "p_min", "p_max", "row_stride", "coarse_step", "interior_step", "interior_cache",
+                "locate_volume_interfaces", "screen_tolerance", "screen_stride", "shadow_sampling_factor")))
