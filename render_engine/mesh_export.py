@@ -142,7 +142,8 @@ def _local_arrays(mesh, previous=None):
     mesh.loop_triangle_polygons.foreach_get("value", face)
     face_mat = _attribute(mesh, "material_index", "FACE", n_f, np.int32)
     mat = face_mat[face] if face_mat is not None else np.zeros(n_t, np.int32)
-    sharp = _attribute(mesh, "sharp_face", "FACE", n_f, bool)
+    # custom normals are what Blender and Cycles shade with, on faces flagged flat as well
+    sharp = None if mesh.has_custom_normals else _attribute(mesh, "sharp_face", "FACE", n_f, bool)
     smooth = ~sharp[face] if sharp is not None else np.ones(n_t, bool)    # no attribute: all smooth
     pos, normals = pos.reshape(-1, 3), normals.reshape(-1, 3)
     # array_equal: a NaN never equals itself, so such a mesh is read again, never reused

@@ -1027,3 +1027,29 @@ def test_a_small_cubes_bokeh_has_the_apertures_shape_as_in_cycles(stage, scene, 
     assert near < 0.75 * far
     assert abs(ours.sum() / cycles.sum() - 1) < 0.03
     assert (cycles > 0.005).sum() > 100                     # a spot, not a point
+
+
+def test_custom_normals_shade_faces_flagged_flat_too(scene, tmp_path):
+    """Custom normals are what Blender and Cycles shade with, whatever a face's smooth flag: a
+    flat quad with its normals tilted renders as the same quad set smooth (before, the flat
+    one took the plane's normal: 3 % brighter here, Lambert of the wrong normal)."""
+    import math
+    from conftest import render_to_exr
+    ortho_camera(scene, (0.0, 0.0, 0.0), (0.0, 0.0, -1.0), 6.0)
+    sun = bpy.data.objects.new("sun", bpy.data.lights.new("sun", "SUN"))
+    sun.data.energy, sun.rotation_euler = 3.0, (math.radians(30), math.radians(20), 0.0)
+    scene.collection.objects.link(sun)
+    from conftest import particle_block
+    particle_block(scene, offset=(5.0, 5.0, -3.0))                  # out of view
+    quad = mesh_object(scene, "quad", [(-2, -2, 0), (2, -2, 0), (2, 2, 0), (-2, 2, 0)], [(0, 1, 2, 3)],
+                       principled("white", (0.8, 0.8, 0.8)), 0)
+    tilted = [(math.sin(0.6), 0.0, math.cos(0.6))] * 4
+    quad.data.shade_flat()
+    quad.data.normals_split_custom_set(tilted)
+    flat = render_to_exr(scene, str(tmp_path / "flat.exr"))
+    quad.data.shade_smooth()
+    quad.data.normals_split_custom_set(tilted)
+    smooth = render_to_exr(scene, str(tmp_path / "smooth.exr"))
+    centre = (slice(16, 32), slice(24, 40))
+    assert flat[centre][..., :3].mean() > 0.3
+    np.testing.assert_allclose(flat[centre], smooth[centre], atol=1e-5)
