@@ -561,6 +561,9 @@ def area_light(lamp, matrix, colour, strength) -> Light:
 def _unsupported(obj, lamp) -> list[str]:
     """What of a lamp's settings the renderer cannot do, one message each."""
     problems = []
+    if not getattr(lamp, "use_shadow", True):
+        problems.append(f"lamp '{obj.name}': Cast Shadow is off, which this engine does not do: the lamp casts "
+                        "shadows (turn Shadows off in SPH Lighting for the particles' shadows)")
     if lamp.type == "SPOT":
         scale = obj.matrix_world.to_scale()
         if max(scale) - min(scale) > 1e-4 * max(scale):
