@@ -263,7 +263,7 @@ def _pysph_stored(ds) -> bool:
 
 def _pysph(path, f, warnings):
     groups = _pysph_arrays(path, f["particles"], warnings)
-    per_array = []
+    per_array, flat = [], []
     for name, arrays_group in groups.items():
         cols = [(k, a) for k, a in _columns_from_group(path, arrays_group, warnings)
                 if _pysph_stored(arrays_group[k])]
@@ -279,7 +279,13 @@ def _pysph(path, f, warnings):
                 props[k] = a
         if "z" not in props:
             props["z"] = np.zeros(n, dtype=props["x"].dtype)
+            flat.append(name)
         per_array.append((name, n, props))
+    if flat:
+        # a 2-D run (PySPH stores no z): one plane of particles, whose support is a disc's
+        warnings.append(f"{path}: PySPH array{'s' if len(flat) > 1 else ''} {', '.join(flat)} "
+                        f"{'have' if len(flat) > 1 else 'has'} no z: read as 2-D particles with z = 0 (a 2-D "
+                        "run's densities are per area, rendered here as a thin slab)")
     positions = np.concatenate([np.column_stack([p["x"], p["y"], p["z"]]) for _, _, p in per_array]) \
         if per_array else np.zeros((0, 3), np.float32)
     phase = np.concatenate([np.full(n, i, dtype=np.int32) for i, (_, n, _) in enumerate(per_array)]) \

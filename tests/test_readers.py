@@ -385,6 +385,15 @@ def test_pysph_layout(tmp_path, sample):
     assert [m.split(": ", 1)[1] for m in r.warnings] == ["PySPH array 'solid' has no props gradv, u, v, w: filled with 0"]
 
 
+
+def test_a_pysph_2d_run_is_read_with_z_0_and_said_to_be_2d(tmp_path):
+    p = tmp_path / "sedov_00050.hdf5"
+    xy = np.random.default_rng(4).uniform(0, 1, (40, 2))
+    fw.write_pysph(p, {"fluid": {"x": xy[:, 0], "y": xy[:, 1], "h": np.full(40, 0.05), "m": np.ones(40)}})
+    r = read_particles_ex(p)
+    np.testing.assert_array_equal(r.data.positions[:, 2], 0.0)
+    assert any("PySPH array fluid has no z: read as 2-D particles with z = 0" in w for w in r.warnings)
+
 def test_hdf5_generic_and_phantom(tmp_path, sample):
     s = sample
     p = tmp_path / "generic.h5"
