@@ -34,6 +34,7 @@ def sph_sequence_frame_change(scene, depsgraph=None):
 @persistent
 def sph_sequence_load_post(*_args):
     versioning.migrate(bpy.data.objects)               # before anything reads the bindings
+    versioning.migrate_scenes(bpy.data.scenes)
     for scene in bpy.data.scenes:
         series.update_scene(scene, force=True)
 
@@ -60,6 +61,7 @@ def sph_render_end(*_args):
 
 @persistent
 def sph_source_save_pre(blend_path="", *_args):
+    versioning.stamp_scenes(bpy.data.scenes)
     _rebased.clear()
     if blend_path:
         _rebased[blend_path] = series.rebase_paths(bpy.data.objects, blend_path,

@@ -75,6 +75,9 @@ def pass_toggle(name: str, description: str) -> BoolProperty:
 
 
 class SPH_PG_render_settings(bpy.types.PropertyGroup):
+    settings_version: IntProperty(
+        name="Settings Version", default=0, options={"HIDDEN"},
+        description="The layout these settings were saved in (versioning.py migrate_scenes)")
     step_size: FloatProperty(
         name="Step Size", default=0.5, min=0.05, max=4.0, soft_max=2.0,
         description="Ray-marching step in units of the kernel support radius")

@@ -45,6 +45,42 @@ def rename_sph_sequence(obj) -> bool:
 MIGRATIONS = ((1, rename_sph_sequence),)
 SOURCE_VERSION = MIGRATIONS[-1][0]          # the layout Object.sph_source is written in now
 
+# Scene.sph (the render settings): version 1 gave the Custom preset's fields the default
+# preset's values as defaults (they had their own: p 0.05-0.5, Coarse Step 1, no interior
+# cache, Screen Tolerance 0, Shadow Factor 0.1), so a Custom scene saved before renders with
+# the old defaults where its fields were never set
+SETTINGS_VERSION = 1
+CUSTOM_DEFAULTS_BEFORE_1 = {"p_min": 0.05, "p_max": 0.5, "row_stride": 4.0, "use_interior_cache": False,
+                            "cache_cells": 2, "coarse_step": 1, "use_volume_interface_search": True,
+                            "screen_tolerance": 0.0, "screen_stride": "4", "interior_step": "1",
+                            "shadow_sampling_factor": 0.1}
+
+
+def migrate_scenes(scenes) -> list:
+    """Bring the render settings of scenes saved before SETTINGS_VERSION up to date; returns
+    the scenes' names changed. Linked scenes are their own file's."""
+    done = []
+    for scene in scenes:
+        s = getattr(scene, "sph", None)
+        if s is None or getattr(scene, "library", None) is not None or s.settings_version >= SETTINGS_VERSION:
+            continue
+        if s.preset == "CUSTOM":
+            for prop, value in CUSTOM_DEFAULTS_BEFORE_1.items():
+                if not s.is_property_set(prop):
+                    setattr(s, prop, value)
+            done.append(scene.name)
+        s.settings_version = SETTINGS_VERSION
+    return done
+
+
+def stamp_scenes(scenes):
+    """Mark the render settings as written in this version's layout (before a save: a scene
+    made in this session has never been migrated, and its unset fields are this version's)."""
+    for scene in scenes:
+        s = getattr(scene, "sph", None)
+        if s is not None and getattr(scene, "library", None) is None and s.settings_version < SETTINGS_VERSION:
+            s.settings_version = SETTINGS_VERSION
+
 
 def migrate(objects) -> list:
     """Bring every object's saved data up to date; returns "object: version" per step done.

@@ -486,3 +486,38 @@ def test_a_new_scene_shows_the_default_presets_values_in_the_custom_fields(scene
             s.shadow_sampling_factor) == pytest.approx(tuple(quality[k] for k in (
                 "p_min", "p_max", "row_stride", "coarse_step", "interior_step", "interior_cache",
                 "locate_volume_interfaces", "screen_tolerance", "screen_stride", "shadow_sampling_factor")))
+
+
+def test_a_custom_scene_saved_before_version_1_keeps_the_fields_it_rendered_with(scene, tmp_path, monkeypatch):
+    import sys
+    versioning = sys.modules[f"{ADDON}.versioning"]
+    items = [i.identifier for i in scene.sph.bl_rna.properties["preset"].enum_items]
+    scene.sph["preset"] = items.index("CUSTOM")          # chosen without the update (as before)
+    assert scene.sph.preset == "CUSTOM" and not scene.sph.is_property_set("p_min")
+    scene.sph.settings_version = 0                        # as the add-on before version 1 wrote it
+    monkeypatch.setattr(versioning, "stamp_scenes", lambda scenes: None)      # and saved it
+    old = str(tmp_path / "old.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=old)
+    monkeypatch.undo()
+    bpy.ops.wm.open_mainfile(filepath=old)
+    s = bpy.context.scene.sph
+    assert s.settings_version == versioning.SETTINGS_VERSION
+    assert (s.p_min, s.p_max, s.coarse_step, s.use_interior_cache, s.screen_tolerance, s.shadow_sampling_factor) \
+        == pytest.approx((0.05, 0.5, 1, False, 0.0, 0.1))
+    new = str(tmp_path / "new.blend")                       # saved again: stays so
+    bpy.ops.wm.save_as_mainfile(filepath=new)
+    bpy.ops.wm.open_mainfile(filepath=new)
+    assert bpy.context.scene.sph.p_min == pytest.approx(0.05)
+
+
+def test_a_custom_scene_saved_now_keeps_its_defaults(scene, tmp_path):
+    import sys
+    quality = sys.modules[f"{ADDON}.kernels.scene"].PRESETS["QUALITY"]
+    items = [i.identifier for i in scene.sph.bl_rna.properties["preset"].enum_items]
+    scene.sph["preset"] = items.index("CUSTOM")
+    path = str(tmp_path / "now.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    s = bpy.context.scene.sph
+    assert s.preset == "CUSTOM" and not s.is_property_set("p_min")
+    assert (s.p_min, s.coarse_step) == pytest.approx((quality["p_min"], quality["coarse_step"]))
