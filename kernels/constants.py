@@ -208,8 +208,10 @@ MESH_ALPHA_LAYERS = 8
 # lamp, (kind, rgb x strength), (direction or position, size), then the kind's shape: a Spot's
 # (axis, cos of half its cone) and (1 / the blend's width in cosine, 0, 0, 0); an Area's half
 # extents (U, 1 round / 0 rectangle) and (V, 1 / tan(spread / 2), 0 at 180 degrees), rgb then
-# colour x radiance x area x the spread's gain.
-LIGHT_STRIDE = 4
+# colour x radiance x area x the spread's gain; last (1 casts shadows / 0 not (Blender's Cast
+# Shadow), 0, 0, 0).
+LIGHT_STRIDE = 5
+LIGHT_SHADOW_ROW = 4
 MAX_LIGHTS = 8
 LIGHT_SUN, LIGHT_POINT, LIGHT_SPOT, LIGHT_AREA = 0, 1, 2, 3
 # A volume sample's shadow ray toward the world is cast with probability min(1, the world's
@@ -230,6 +232,7 @@ CL_CONSTANTS = {
     "CAMERA_FISHEYE_EQUIDISTANT": CAMERA_FISHEYE_EQUIDISTANT,
     "CAMERA_FISHEYE_EQUISOLID": CAMERA_FISHEYE_EQUISOLID,
     "LIGHT_STRIDE": LIGHT_STRIDE,
+    "LIGHT_SHADOW_ROW": LIGHT_SHADOW_ROW,
     "MAX_LIGHTS": MAX_LIGHTS,
     "WORLD_RAY_FULL_SHARE": f"{WORLD_RAY_FULL_SHARE}f",
     "LIGHT_SUN": LIGHT_SUN,

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .constants import (LIGHT_STRIDE, LIGHT_SUN, MAX_PHASES, NEWTON_CONVERGED, NORMAL_REUSE_REACH, PI_SIZE,
+from .constants import (LIGHT_SHADOW_ROW, LIGHT_STRIDE, LIGHT_SUN, MAX_PHASES, NEWTON_CONVERGED, NORMAL_REUSE_REACH, PI_SIZE,
                         RNG_STREAM_LIGHT, TF_SIZE)
 from .grid import grid_layout
 from .material import pack_materials, unpack_materials
@@ -109,6 +109,10 @@ class _Model:
         e = head[1:] / (4 * np.pi * r2)[:, None] * spot_attenuation(self.lights, li, l)[:, None]
         return l, e, np.sqrt(r2)
 
+    def casts_shadow(self, li) -> bool:
+        """Whether light li casts shadows (light_casts_shadow)."""
+        return bool(self.lights[LIGHT_STRIDE * li + LIGHT_SHADOW_ROW, 0] > 0.5)
+
     def shadow(self, x_local, l_world, distance, jitter):
         """Transmittance toward a light along a secondary march (shadow_transmittance)."""
         dl = l_world @ self.local_from_world[:3, :3].T
@@ -136,7 +140,7 @@ class _Model:
             l, e, dist = self.light(li, x_world)
             vis = np.ones(len(x_local))
             on = s["scatter"] > 0
-            if self.settings.shadows and on.any():
+            if self.settings.shadows and self.casts_shadow(li) and on.any():
                 vis[on] = self.shadow(x_local[on], l[on], dist[on], jitter[on])
             hg = henyey_greenstein((l * view).sum(axis=1), g)
             total += e * np.where(on, s["scatter"] * hg * vis, 0.0)[:, None]
@@ -319,7 +323,7 @@ class _Model:
             spec = (shininess + 8) / (8 * np.pi) * np.power(np.maximum((n * h).sum(axis=1), 0), shininess)
             lit = np.where((nl > 0)[:, None],
                            e * nl[:, None] * (diffuse / np.pi + mat.specular_color[phase] * spec[:, None]), 0.0)
-            if self.settings.shadows:
+            if self.settings.shadows and self.casts_shadow(li):
                 shade = (lit > 0).any(axis=1) & ok
                 if shade.any():
                     lit[shade] *= self.shadow(x_local[shade], l[shade], dist[shade], jitter[shade])[:, None]

@@ -11,7 +11,8 @@ import numpy as np
 
 from .constants import (CACHE_CELLS, CAMERA_EQUIRECTANGULAR, CAMERA_FISHEYE_EQUIDISTANT, CAMERA_FISHEYE_EQUISOLID,
                         CAMERA_ORTHOGRAPHIC, CAMERA_PERSPECTIVE, FILTER_TENT_WIDTH, FOOTPRINT_LINES, FOOTPRINT_MARGIN,
-                        LD_ALPHA_STEP, LD_ROTATION_PASS, LIGHT_AREA, LIGHT_POINT, LIGHT_SPOT, LIGHT_STRIDE, LIGHT_SUN,
+                        LD_ALPHA_STEP, LD_ROTATION_PASS, LIGHT_AREA, LIGHT_POINT, LIGHT_SHADOW_ROW, LIGHT_SPOT, LIGHT_STRIDE,
+                        LIGHT_SUN,
                         MAX_COARSE_STEP, MAX_LIGHTS, MAX_PHASES, RNG_STREAM_LENS_INDEX, RNG_STREAM_LENS_X,
                         RNG_STREAM_LENS_Y, RNG_STREAM_PIXEL_X, RNG_STREAM_PIXEL_Y, RNG_STREAM_STEP, TF_SIZE)
 from .material import PhaseMaterial, check_values, pack_materials  # noqa: F401  (pack_materials: part of the scene API)
@@ -809,6 +810,7 @@ class Light:
     half_v: tuple = (0.0, 0.5, 0.0)
     round: bool = False
     spread: float = np.pi
+    casts_shadow: bool = True            # Blender's Cast Shadow: off, nothing shadows its light
 
     @property
     def area(self) -> float:
@@ -819,6 +821,8 @@ class Light:
 
 # The most samples detail first gives a pixel in the first pass (RenderSettings.detail_samples).
 MAX_DETAIL_SAMPLES = 64
+# The widest interior-cache lattice spacing, in grid cells (RenderSettings.cache_cells)
+MAX_CACHE_CELLS = 4
 
 
 LIGHT_KINDS = {"SUN": LIGHT_SUN, "POINT": LIGHT_POINT, "SPOT": LIGHT_SPOT, "AREA": LIGHT_AREA}
@@ -829,7 +833,7 @@ def pack_lights(lights: list[Light]) -> np.ndarray:
     rgb * strength), (vector, size), and a Spot's (axis, cos of half its cone), (1 / the
     blend's width in cosine (a sharp edge: 1e30), 0, 0, 0); an Area's rgb is colour x its
     radiance x area (P / pi) x its spread's gain, then (half_u, round), (half_v, 1 / tan(spread
-    / 2)), both of spread_falloff."""
+    / 2)), both of spread_falloff; last (casts shadows 1 / 0, 0, 0, 0)."""
     if len(lights) > MAX_LIGHTS:
         raise ValueError(f"at most {MAX_LIGHTS} lights are supported, got {len(lights)}")
     table = np.zeros((LIGHT_STRIDE * max(1, len(lights)), 4), np.float32)
@@ -842,6 +846,7 @@ def pack_lights(lights: list[Light]) -> np.ndarray:
         row = LIGHT_STRIDE * i
         table[row] = (LIGHT_KINDS[light.kind], *(np.asarray(light.color[:3]) * light.strength))
         table[row + 1] = (*v, max(float(light.size), 0.0))
+        table[row + LIGHT_SHADOW_ROW, 0] = 1.0 if light.casts_shadow else 0.0
         if light.kind == "SPOT":
             axis = np.asarray(light.axis, np.float64)
             cos_half = float(np.cos(0.5 * min(max(float(light.spot_size), 0.0), np.pi)))
@@ -1059,8 +1064,8 @@ class RenderSettings:
             raise ValueError(f"free_surface_level must lie in [0, 1), got {self.free_surface_level}")
         if not (1.0 <= self.row_stride <= 1e6):
             raise ValueError(f"row_stride must lie in [1, 1e6], got {self.row_stride}")
-        if not (1 <= int(self.cache_cells) <= 4):
-            raise ValueError(f"cache_cells must lie in [1, 4] grid cells, got {self.cache_cells}")
+        if not (1 <= int(self.cache_cells) <= MAX_CACHE_CELLS):
+            raise ValueError(f"cache_cells must lie in [1, {MAX_CACHE_CELLS}] grid cells, got {self.cache_cells}")
         if int(self.interior_step) not in (1, 2, 4):
             raise ValueError(f"interior_step must be 1, 2 or 4 coarse steps, got {self.interior_step}")
         if not (1 <= int(self.coarse_step) <= MAX_COARSE_STEP) or int(self.coarse_step) != self.coarse_step:

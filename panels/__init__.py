@@ -107,7 +107,7 @@ class RENDER_PT_sph_lighting(SPHPanel, bpy.types.Panel):
         col.prop(s, "use_mesh_holdout")
         box = layout.column(align=True)
         box.label(text="Lamps: Sun, Point, Spot, Area; colour, strength, Exposure, Temperature,", icon="LIGHT")
-        box.label(text="Spot cone, Area shape and Spread, soft shadows, Volume factor as in Cycles")
+        box.label(text="Spot cone, Area shape and Spread, soft shadows, Cast Shadow, Volume factor as in Cycles")
         box.label(text="World: its colour or equirectangular Environment Texture (its mean as light)",
                   icon="WORLD")
         box.label(text="lights surfaces and, with Single Scattering, volumes")

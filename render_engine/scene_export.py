@@ -4,7 +4,7 @@ translates."""
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -364,7 +364,7 @@ def export_particles(depsgraph, motion: bool = False) -> ExportedScene:
         seq = getattr(obj.original, "sph_source", None)
         if seq is not None and seq.is_sequence and getattr(obj.original.data, "library", None) is not None:
             warnings.append(f"{obj.name}: a time series linked from {obj.original.data.library.filepath} "
-                            "shows the frame it was saved with (make it local to follow the frames)")
+                            "shows the frame it was saved with (append it instead to follow the frames)")
         if n == 0:
             if seq is not None and seq.is_sequence:        # a gap in a time series
                 warnings.append(f"{obj.name}: empty frame (no particle file for this frame)")
@@ -561,9 +561,6 @@ def area_light(lamp, matrix, colour, strength) -> Light:
 def _unsupported(obj, lamp) -> list[str]:
     """What of a lamp's settings the renderer cannot do, one message each."""
     problems = []
-    if not getattr(lamp, "use_shadow", True):
-        problems.append(f"lamp '{obj.name}': Cast Shadow is off, which this engine does not do: the lamp casts "
-                        "shadows (turn Shadows off in SPH Lighting for the particles' shadows)")
     if lamp.type == "SPOT":
         scale = obj.matrix_world.to_scale()
         if max(scale) - min(scale) > 1e-4 * max(scale):
@@ -578,7 +575,6 @@ def fold_volume_factor(materials, factors, warnings):
     phases: scattering x f, absorption + (1 - f) x scattering keeps the extinction (and the
     shadows) and scales in-scattering by f, exactly when every lamp has the same factor; for
     different factors their mean is used, with a warning. Returns the materials."""
-    from dataclasses import replace
     if not factors:
         return materials
     f = float(np.mean(factors))
@@ -630,6 +626,8 @@ def export_lights(depsgraph, exported: ExportedScene | None = None):
             warnings.append(f"lamp '{obj.name}': {lamp.type.title()} lamps are not supported "
                             "(Sun, Point, Spot and Area only); skipped")
             continue
+        # Cast Shadow: off, neither particles nor meshes shadow its light (as in Cycles)
+        found[-1] = (obj.name, replace(found[-1][1], casts_shadow=bool(getattr(lamp, "use_shadow", True))))
         factors[obj.name] = float(getattr(lamp, "volume_factor", 1.0))
         warnings += _unsupported(obj, lamp)
     found.sort(key=lambda item: item[0])

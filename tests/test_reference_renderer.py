@@ -153,3 +153,26 @@ def test_panoramic_render_equals_reference(renderer, projection, values):
     if projection != "EQUIRECTANGULAR":
         blind = (ref[..., 3] == 1) & (ref[..., :3] == 0).all(-1)
         assert blind.sum() > 50 and np.array_equal(blind, (ours[..., 3] == 1) & (ours[..., :3] == 0).all(-1))
+
+
+
+def test_a_light_that_casts_no_shadow_renders_as_the_scene_without_shadows(renderer):
+    """Blender's Cast Shadow off: nothing blocks that lamp's light, on the device as in the
+    NumPy reference; with one lamp the frame is the frame rendered without shadows."""
+    from dataclasses import replace
+    from kernels.scene import Light
+    ps = two_phase_scene(seed=7, n=900)
+    cam = Camera.look_at((3.0, -3.5, 2.0), (0, 0, 0), fov_deg=45)
+    materials = [replace(m, scattering=0.2, surface_opacity=0.6) for m in MATERIALS]
+    sun = Light("SUN", (1.0, 0.9, 0.8), 3.0, (0.3, 0.5, -1.0))
+    base = dict(samples=1, seed=2, step_size=0.4, transparent=True, single_scattering=True,
+                background=(0.0, 0.0, 0.0), shadow_sampling_factor=1.0)   # no world light (its own shadow rays)
+    grid = renderer.prepare(ps)
+    shadowless = RenderSettings(**base, shadows=True, lights=[replace(sun, casts_shadow=False)])
+    unshadowed = RenderSettings(**base, shadows=False, lights=[sun])
+    shadowed = RenderSettings(**base, shadows=True, lights=[sun])
+    ours = renderer.render(grid, ps, cam, materials, shadowless, 32, 24).rgba
+    assert np.array_equal(ours, renderer.render(grid, ps, cam, materials, unshadowed, 32, 24).rgba)
+    assert not np.allclose(ours, renderer.render(grid, ps, cam, materials, shadowed, 32, 24).rgba, atol=1e-3)
+    ref = render_reference(ps, cam, materials, shadowless, 32, 24)
+    assert rms_error(ours, ref) < 1e-3

@@ -25,7 +25,7 @@
  * Pre-integration: PI_SIZE x PI_SIZE float4 per phase (kernels/transfer.py).
  * Lights: LIGHT_STRIDE float4 each (kernels/scene.py pack_lights): (LIGHT_SUN / _POINT / _SPOT /
  * _AREA, rgb * strength), (direction or position, size), a Spot's (axis, cos half cone), (1 / blend
- * width), an Area's (U, round), (V, 1 / tan(spread / 2)).
+ * width), an Area's (U, round), (V, 1 / tan(spread / 2)), and at LIGHT_SHADOW_ROW (casts shadows).
  */
 #define CAMERA_ARGS float4 cam_origin, float4 frame_corner, float4 frame_u, float4 frame_v, \
     float4 cam_forward, float4 clip, float filter_width, float4 lens, float2 aperture, float4 panorama, \
@@ -933,6 +933,13 @@ typedef struct {
  * sample's index; one salt for surfaces, one for meshes): shuffled_sobol's point per (pixel,
  * salt, lamp), so a pixel's passes cover the lamp stratified and each pass's point is uniform
  * over seeds. */
+/* Whether light i casts shadows (Blender's Cast Shadow): off, nothing blocks its light, and its
+ * point is not sampled for a shadow ray */
+int light_casts_shadow(global const float4 *lights, int i)
+{
+    return lights[LIGHT_STRIDE * i + LIGHT_SHADOW_ROW].x > 0.5f;
+}
+
 float2 lamp_uniforms(global const float4 *lights, int i, const Lighting *lit, uint salt, int shadowed)
 {
     if (lights[LIGHT_STRIDE * i].x != LIGHT_AREA && (!shadowed || lights[LIGHT_STRIDE * i + 1].w <= 0.0f))
@@ -1033,10 +1040,11 @@ float3 in_scattering(PARTICLE_ARGS, global const float4 *materials, global const
     for (int i = 0; i < n_lights; ++i) {
         float3 e;
         float distance;
-        float2 u = lamp_uniforms(lights, i, lit, primary->sample_index, lit->shadows);
+        int shadowed = lit->shadows && light_casts_shadow(lights, i);
+        float2 u = lamp_uniforms(lights, i, lit, primary->sample_index, shadowed);
         float3 l = light_at(lights, i, xw, u, &e, &distance);
         float visibility = 1.0f;
-        if (lit->shadows) {
+        if (shadowed) {
             float3 ls = shadow_ray(lights, i, u, l, &distance);
             visibility = shadow_transmittance(PARTICLE_PASS, materials, tf, box_lo, box_hi, m0, m1, m2, primary,
                                               lit->factor, lit, x, ls, distance, (uint)i + 1u);
@@ -1284,10 +1292,11 @@ float composite_surface(PARTICLE_ARGS, global const float4 *materials, global co
     for (int i = 0; i < n_lights; ++i) {
         float3 e;
         float distance;
-        float2 u = lamp_uniforms(lights, i, lit, LAMP_SALT_SURFACE, lit->shadows);
+        int shadowed = lit->shadows && light_casts_shadow(lights, i);
+        float2 u = lamp_uniforms(lights, i, lit, LAMP_SALT_SURFACE, shadowed);
         float3 l = light_at(lights, i, xw, u, &e, &distance);
         float3 lit_term = blinn_phong(n, l, view, e, diffuse, MAT_SPECULAR_COLOR(k), MAT_SHININESS(k));
-        if (lit->shadows && (lit_term.x > 0.0f || lit_term.y > 0.0f || lit_term.z > 0.0f)) {
+        if (shadowed && (lit_term.x > 0.0f || lit_term.y > 0.0f || lit_term.z > 0.0f)) {
             float3 ls = shadow_ray(lights, i, u, l, &distance);
             lit_term *= shadow_transmittance(PARTICLE_PASS, materials, tf, box_lo, box_hi, m0, m1, m2, primary,
                                              1.0f, lit, x, ls, distance, (uint)i + 101u);   /* full p */
@@ -1468,7 +1477,8 @@ uint shade_mesh_hit(PARTICLE_ARGS, global const float4 *materials, global const 
     for (int i = 0; i < n_lights; ++i) {
         float3 e;
         float distance;
-        float2 u = lamp_uniforms(lights, i, &lit, LAMP_SALT_MESH, 1);   /* meshes always block */
+        int casts = light_casts_shadow(lights, i);                      /* meshes block, where it casts */
+        float2 u = lamp_uniforms(lights, i, &lit, LAMP_SALT_MESH, casts);
         float3 l = light_at(lights, i, origin, u, &e, &distance);
         if (dot(ng, l) <= 0.0f || dot(n, l) <= 0.0f) continue;
         float radius = light_angular_radius(lights, i, distance);
@@ -1476,11 +1486,11 @@ uint shade_mesh_hit(PARTICLE_ARGS, global const float4 *materials, global const 
         float3 ls = shadow_ray(lights, i, u, l, &reach);
         if (dot(ng, ls) <= 0.0f)
             continue;                                 /* that point of the lamp lies below the surface */
-        if (mesh_occluded_alpha(MESH_SCENE_PASS, origin, ls, 0.0f, reach,
-                                hash_u32(key ^ (0x68e31da4U * (uint)(i + 1)))))
+        if (casts && mesh_occluded_alpha(MESH_SCENE_PASS, origin, ls, 0.0f, reach,
+                                         hash_u32(key ^ (0x68e31da4U * (uint)(i + 1)))))
             continue;
         float visible = 1.0f;
-        if (lit.shadows) {
+        if (lit.shadows && casts) {
             /* the particles' shadow, marched from where the ray enters their box */
             float3 dl = (float3)(dot(m0.xyz, ls), dot(m1.xyz, ls), dot(m2.xyz, ls));
             float2 tb = ray_box(x, dl, box_lo.xyz, box_hi.xyz);

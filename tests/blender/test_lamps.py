@@ -115,11 +115,8 @@ def test_unsupported_lamp_settings_are_reported_and_lamp_sizes_are_not(scene, tm
     flat = bpy.data.objects.new("flat", bpy.data.lights.new("flat", "AREA"))
     flat.data.size = 0.0
     scene.collection.objects.link(flat)
-    point.data.use_shadow = False                               # not done here: said
     rgb(scene, tmp_path, "soft")
     out = capfd.readouterr().out
-    assert "lamp 'bulb': Cast Shadow is off, which this engine does not do" in out
-    assert "lamp 'cone': Cast Shadow" not in out
     assert "Sun angle" not in out and "radius" not in out          # soft shadows: nothing ignored
     assert "non-uniform scale (1, 2, 1)" in out
     assert "spread" not in out.lower()                          # Spread is rendered

@@ -169,6 +169,24 @@ def test_an_object_that_casts_no_shadow_leaves_the_plane_lit_as_in_cycles(stage,
     assert [(materials[k].cull_backfaces, materials[k].casts_shadow) for k in plane_slots] == [(False, True)]
 
 
+
+def test_a_lamp_that_casts_no_shadow_lights_the_plane_behind_the_cube_and_the_slab(stage, scene, tmp_path):
+    """The sun with Cast Shadow off: neither the cube's nor the slab's shadow darkens the plane,
+    in Cycles and in the engine alike (before, the engine kept both shadows)."""
+    ortho_camera(scene, (5.0, 0.0, PLANE_Z), (-1.0, 1.0, -1.0), 2.5)
+    shadowed = render(scene, tmp_path, "shadowed", "CYCLES")
+    spot = interior(shadowed["IndexOB"], PLANE) & (shadowed["Combined"][..., 0] < 1e-3)
+    assert spot.sum() >= 10
+    stage["sun"].data.use_shadow = False
+    cycles = render(scene, tmp_path, "cycles", "CYCLES")["Combined"]
+    ours = render(scene, tmp_path, "ours")["Combined"]
+    lit = 0.8 * 3.0 / math.pi * math.cos(SUN)
+    assert abs(cycles[..., 0][spot].mean() / lit - 1) < 0.03
+    assert abs(ours[..., 0][spot].mean() / cycles[..., 0][spot].mean() - 1) < 0.03
+    ortho_camera(scene, (-2.6, 0.0, PLANE_Z), (0.0, 0.0, -1.0), 0.3, "slab shadow")     # the slab's, off
+    beside = render(scene, tmp_path, "beside")["Combined"][..., 0].mean()
+    assert abs(beside / lit - 1) < 0.03
+
 def test_plane_through_the_slab_and_in_its_shadow(stage, scene, tmp_path):
     """Through the slab at x = 1.5 (its sun path passes beside it); in its shadow at x = -2.6
     (beside it, its sun path crossing the whole slab)."""
