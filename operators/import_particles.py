@@ -55,6 +55,7 @@ its points: any ParticleDataError) cancels the import with an error report and l
 """
 from __future__ import annotations
 
+import bisect
 import math
 import os
 import re
@@ -157,7 +158,8 @@ def _multi_series_plan(series_plans, warnings):
                 rest=rest if density else {}, rest_source="; ".join(
                     f"{names[s]}: {p['rest_source']}" for s, p in enumerate(series_plans) if p["rest_source"]),
                 read_phase="NONE", number_step=int(np.gcd.reduce(steps)), name=" + ".join(names.values()),
-                series_count=len(series_plans), up=widest["up"], frame_rate=widest["frame_rate"])
+                series_count=len(series_plans), up=widest["up"], frame_rate=widest["frame_rate"],
+                file_numbers=series_plans[0]["file_numbers"])
 
 
 def _plan(paths, phase_attribute, support_radius, as_sequence, warnings, scanned=frozenset()):
@@ -208,7 +210,10 @@ def _plan_groups(paths, phase_attribute, support_radius, as_sequence, warnings, 
                           rest=dict(scales.rest_densities or {}), rest_source=scales.rest_source,
                           number_step=max(1, step), name=_object_name(kind, files),
                           up=(conventions.up_axis, conventions.up_reason),
-                          frame_rate=_frame_rate(conventions.config) if kind == "SEQUENCE" else None))
+                          frame_rate=_frame_rate(conventions.config) if kind == "SEQUENCE" else None,
+                          # the files' own numbers where they are bound by rank (the meshes' anchor)
+                          file_numbers=list(files.frames) if kind == "SEQUENCE" and numbers != list(files.frames)
+                          else None))
     if left_out and not plans:
         raise left_out[0]
     warnings += [f"{exc} (left out of the folder's import)" for exc in left_out]
@@ -317,7 +322,9 @@ def _mesh_plans(groups, particle_plans):
     plans = []
     for files, kind in groups:
         data = meshes.read_mesh(files[0]) if kind in (meshes.MESH, PLANES) else None
-        numbers = [int(n) for n in files.frames]
+        paths, numbers = list(files), [int(n) for n in files.frames]
+        if anchor is not None and anchor.get("file_numbers"):
+            paths, numbers = _on_ranks(paths, numbers, anchor["file_numbers"])
         body, flip = None, False
         if kind == PLANES:
             # wound to face the particles here, so no flip: the container's look only
@@ -353,9 +360,20 @@ def _mesh_plans(groups, particle_plans):
         # a body is named without its frame number (rb_data_0_1 -> rb_data_0), as a series is
         series_name = len(files) > 1 or os.path.basename(files[0]).lower().startswith(meshes.SPLISH_MESH_PREFIX)
         name = _object_name("SEQUENCE" if series_name else "SINGLE", list(files))
-        plans.append(dict(kind=kind, files=list(zip(files, numbers)), data=data, name=name, up=up,
+        plans.append(dict(kind=kind, files=list(zip(paths, numbers)), data=data, name=name, up=up,
                           number_step=max(1, step), frame_offset=offset, body=body, flip=flip))
     return plans
+
+
+def _on_ranks(paths, numbers, particle_numbers):
+    """A mesh series beside particles bound by rank (readers.sequence.frame_numbers): each mesh
+    file at the rank of the first particle file numbered at or after it, so that a frame shows
+    the last mesh file at or before its particle file's number (the last of several there)."""
+    by_rank = {}
+    for path, number in zip(paths, numbers):            # sorted by number: the last one stays
+        by_rank[bisect.bisect_left(particle_numbers, number)] = path
+    ranks = sorted(by_rank)
+    return [by_rank[r] for r in ranks], ranks
 
 
 def _create_mesh(context, plan, scale, up_axis, notes, created):
