@@ -81,8 +81,11 @@ _rebased: dict = {}      # the path being saved -> what rebase_paths changed, fo
 
 @persistent
 def sph_source_import_post(import_context, *_args):
-    """Append: the appended objects' relative source paths rebased onto this file."""
+    """Append: the appended objects' relative source paths rebased onto this file, and the
+    render settings of scenes appended from older files brought up to date (as on opening)."""
     series.rebase_appended(import_context)
+    versioning.migrate_scenes([item.id for item in import_context.import_items
+                               if item.id_type == "SCENE" and item.id is not None])
 
 
 HANDLERS = ((bpy.app.handlers.frame_change_pre, sph_sequence_frame_change),

@@ -10,10 +10,11 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
 from .kernels.constants import MAX_COARSE_STEP, MAX_IMPORTANCE_BINS
 from .readers.budget import DEFAULT_FRACTION, format_bytes, physical_memory
 from .kernels.material import MATERIAL_FIELDS
-from .kernels.scene import MAX_DETAIL_SAMPLES, PRESET_DESCRIPTIONS, PRESETS, RenderSettings
+from .kernels.scene import MAX_CACHE_CELLS, MAX_DETAIL_SAMPLES, PRESET_DESCRIPTIONS, PRESETS, RenderSettings
 from .kernels.screen import SCREEN_STRIDES
 from .scene_data.attributes import RANGE_PERCENTILES, transfer_choice_index, transfer_choices
 from .scene_data.preferences import device_choices, use_import_budget
+from .scene_data.presets import PRESET_PROPERTIES, preset_property_value
 
 KERNEL_ITEMS = [
     ("CUBIC_SPLINE", "Cubic Spline", "Monaghan's M4 spline, support 2h: smoother, more particle accesses"),
@@ -36,20 +37,7 @@ def _keep_p_max_above(self, context):
         self.p_min = self.p_max
 
 
-# the render settings' Custom fields of each preset field (kernels/scene.py PRESETS): the panel
-# shows a preset's values in them (greyed), and Custom starts from the preset chosen before it
-PRESET_PROPERTIES = {"p_min": "p_min", "p_max": "p_max", "row_stride": "row_stride",
-                     "coarse_step": "coarse_step", "interior_step": "interior_step",
-                     "interior_cache": "use_interior_cache", "cache_cells": "cache_cells",
-                     "locate_volume_interfaces": "use_volume_interface_search",
-                     "screen_tolerance": "screen_tolerance", "screen_stride": "screen_stride",
-                     "shadow_sampling_factor": "shadow_sampling_factor"}
 _SHOWN_FIRST = PRESETS["QUALITY"]      # the default preset: its values are the fields' defaults
-
-
-def preset_property_value(name: str, value):
-    """A preset field's value as its property holds it (the enums' items are strings)."""
-    return str(int(value)) if name in ("interior_step", "screen_stride") else value
 
 
 def _copy_preset(self, context):
@@ -137,7 +125,7 @@ class SPH_PG_render_settings(bpy.types.PropertyGroup):
                     "(computed once per frame, every particle read) instead of reading particles: an "
                     "approximation that smooths the bulk (Fast and Quality use it, Reference does not)")
     cache_cells: IntProperty(
-        name="Cache Spacing", default=_SHOWN_FIRST["cache_cells"], min=1, max=8,
+        name="Cache Spacing", default=_SHOWN_FIRST["cache_cells"], min=1, max=MAX_CACHE_CELLS,
         description="Custom preset: the interior cache's lattice spacing, in grid cells (about supports): "
                     "wider is built sooner and interpolates more (" +
                     ", ".join(f"{name.title()} uses {PRESETS[name]['cache_cells']}" for name in PRESETS

@@ -15,7 +15,7 @@ from ..kernels.motion import MeshMotion, Motion, shutter_times
 from ..kernels.particles import ParticleDataError
 from ..kernels.renderer import Cancelled, NonFiniteImage, Region, Renderer, environment_backdrop
 from ..kernels.scene import PRESETS, RenderSettings, preset_fields
-from ..properties import PRESET_PROPERTIES
+from ..scene_data.presets import PRESET_PROPERTIES
 from ..scene_data import series
 from ..scene_data.preferences import device_preference
 from ..render_passes import ENGINE_SOURCES, enabled_passes, needs_compositor_passes, pixels

@@ -350,8 +350,8 @@ def _linked_warning(obj) -> str:
     with. Said once per object and library."""
     library = obj.data.library
     warning = (f"SPH sequence '{obj.name}': its mesh is linked from {library.filepath}, which cannot be "
-               "changed here, so it keeps the frame it was saved with; make it local (Object > Relations > "
-               "Make Local > Selected Objects and Data) to follow the frames")
+               "changed here, so it keeps the frame it was saved with; append the object instead (File > "
+               "Append: its files are then found from this file) to follow the frames")
     key = (obj.name, library.filepath)
     if key not in _warned_linked:
         _warned_linked.add(key)

@@ -495,6 +495,7 @@ def test_a_custom_scene_saved_before_version_1_keeps_the_fields_it_rendered_with
     scene.sph["preset"] = items.index("CUSTOM")          # chosen without the update (as before)
     assert scene.sph.preset == "CUSTOM" and not scene.sph.is_property_set("p_min")
     scene.sph.settings_version = 0                        # as the add-on before version 1 wrote it
+    scene_name = scene.name
     monkeypatch.setattr(versioning, "stamp_scenes", lambda scenes: None)      # and saved it
     old = str(tmp_path / "old.blend")
     bpy.ops.wm.save_as_mainfile(filepath=old)
@@ -508,6 +509,13 @@ def test_a_custom_scene_saved_before_version_1_keeps_the_fields_it_rendered_with
     bpy.ops.wm.save_as_mainfile(filepath=new)
     bpy.ops.wm.open_mainfile(filepath=new)
     assert bpy.context.scene.sph.p_min == pytest.approx(0.05)
+    bpy.ops.wm.read_homefile(use_empty=True)               # appended into another file: the same
+    if ADDON not in bpy.context.preferences.addons:
+        enable_addon()
+    bpy.ops.wm.append(directory=f"{old}/Scene/", filename=scene_name)
+    appended = next(sc for sc in bpy.data.scenes if sc != bpy.context.scene)
+    assert (appended.sph.settings_version, appended.sph.p_min, appended.sph.coarse_step) == \
+        (versioning.SETTINGS_VERSION, pytest.approx(0.05), 1)
 
 
 def test_a_custom_scene_saved_now_keeps_its_defaults(scene, tmp_path):
@@ -521,3 +529,14 @@ def test_a_custom_scene_saved_now_keeps_its_defaults(scene, tmp_path):
     s = bpy.context.scene.sph
     assert s.preset == "CUSTOM" and not s.is_property_set("p_min")
     assert (s.p_min, s.coarse_step) == pytest.approx((quality["p_min"], quality["coarse_step"]))
+
+
+def test_the_cache_spacing_offers_what_the_renderer_takes(scene, tmp_path):
+    import sys
+    from conftest import add_camera, particle_block, render_to_exr
+    widest = sys.modules[f"{ADDON}.kernels.scene"].MAX_CACHE_CELLS
+    assert scene.sph.bl_rna.properties["cache_cells"].hard_max == widest
+    particle_block(scene)
+    add_camera(scene)
+    scene.sph.preset, scene.sph.use_interior_cache, scene.sph.cache_cells = "CUSTOM", True, widest
+    render_to_exr(scene, str(tmp_path / "widest.exr"))           # no "cache_cells must lie in" error

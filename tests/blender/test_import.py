@@ -620,7 +620,7 @@ def test_a_linked_series_says_it_cannot_follow_the_frames(scene, tmp_path, capfd
     assert obj.library is not None
     saved = len(obj.data.vertices)
     warning = series_module().update_object(obj, 2)
-    assert "is linked from" in warning and "Make Local" in warning
+    assert "is linked from" in warning and "append the object instead" in warning
     assert len(obj.data.vertices) == saved                       # nothing written into linked data
     # its paths are its library's: they resolve against the library file, not this one
     files, _ = series_module().files_for_frame(obj.sph_source, 2)
