@@ -158,6 +158,7 @@ def plan_job(scene, blend: str, frames: str | None = None, output: str | None = 
     if problems:
         raise FarmError("cannot submit:\n  " + "\n  ".join(problems))
     return jobs.RenderJob(blend=blend, output_dir=folder, output_name=name, frames=frame_list,
+                          frame_step=1 if frames else max(1, scene.frame_step),
                           paths=frame_paths(scene, frame_list, folder, name), runner=runner,
                           program=program, package_dir=PACKAGE_DIR if runner == "python" else "",
                           options=options.as_dict())
@@ -197,14 +198,16 @@ def set_frame_range(scene, first: int, last: int):
     scene.frame_end = last
 
 
-def render_frames(blend: str, frames: str | None = None, output: str | None = None, log=print) -> list[int]:
+def render_frames(blend: str, frames: str | None = None, output: str | None = None, log=print,
+                  frame_step: int = 1) -> list[int]:
     """Render the frames of ``blend`` that are not complete yet (No Overwrite and Placeholders,
     as ``blender -b -a`` does with them on); the frames still missing afterwards."""
     scene = open_blend(blend)
     scene.render.engine = ENGINE_ID
     folder, name = output_of(scene, output)
     scene.render.filepath = os.path.join(folder, name)
-    frame_list = parse_frames(frames) if frames else scene_frames(scene)
+    frame_list = parse_frames(frames, frame_step) if frames else scene_frames(scene)
+    step = max(1, int(frame_step)) if frames else max(1, scene.frame_step)     # the frames' spacing
     if scene.render.is_movie_format:
         raise FarmError(f"{blend}: the output is a movie; farm rendering writes one image per frame")
     use_scheduler_device(log)
@@ -212,21 +215,21 @@ def render_frames(blend: str, frames: str | None = None, output: str | None = No
     log(f"SPH farm: rendering frames {format_frames(frame_list)} of {blend} on {get_device().label}")
     scene.render.use_overwrite = False
     scene.render.use_placeholder = True
-    scene.frame_step = 1
+    scene.frame_step = step                   # each run below is first, first + step, ... last
     done = [f for f in frame_list if outputs.is_complete(scene.render.frame_path(frame=f))]
     if done:
         log(f"SPH farm: frames {format_frames(done)} are done already: skipped")
     complete = lambda f: outputs.is_complete(scene.render.frame_path(frame=f))
-    for first, last in runs(frame_list):
+    for first, last in runs(frame_list, step):
         while first <= last:
             set_frame_range(scene, first, last)
             try:
                 bpy.ops.render.render(animation=True, scene=scene.name)
                 break
             except RuntimeError as exc:       # the engine's error report ends Blender's animation
-                failed = next((f for f in range(first, last + 1) if not complete(f)), None)
+                failed = next((f for f in range(first, last + 1, step) if not complete(f)), None)
                 log(f"SPH farm: frame {failed if failed is not None else f'{first}-{last}'}: {exc}")
                 if failed is None:
                     break
-                first = failed + 1            # the frames after it are rendered all the same
+                first = failed + step         # the frames after it are rendered all the same
     return [f for f in frame_list if not complete(f)]

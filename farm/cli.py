@@ -23,7 +23,9 @@ def _parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("render", help="render frames of a .blend that are not done yet")
     r.add_argument("blend")
-    r.add_argument("--frames", help="e.g. 1-200 or 1-10,20 (default: the scene's frame range)")
+    r.add_argument("--frames", help="e.g. 1-200 or 1-10,20 (default: the scene's frame range at its Frame Step)")
+    r.add_argument("--frame-step", type=int, default=1, help="with --frames: render every this many frames "
+                   "of each range (1)")
     r.add_argument("--output", help="output folder (default: the scene's output path)")
     s = sub.add_parser("submit", help="submit a .blend's frames to SLURM as a job array")
     s.add_argument("blend")
@@ -89,7 +91,7 @@ def main(argv=None) -> int:
     try:
         if args.command == "render":
             from . import blend
-            missing = blend.render_frames(args.blend, args.frames, args.output)
+            missing = blend.render_frames(args.blend, args.frames, args.output, frame_step=args.frame_step)
             if missing:
                 from .frames import format_frames
                 print(f"SPH farm: error: {'frame' if len(missing) == 1 else 'frames'} {format_frames(missing)} "

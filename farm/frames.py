@@ -10,8 +10,9 @@ from . import FarmError
 _ITEM = re.compile(r"^(-?\d+)(?:-(-?\d+))?$")      # N or A-B (frames may be negative)
 
 
-def parse_frames(spec: str) -> list[int]:
-    """Sorted unique frames of ``spec``; raises FarmError for bad syntax or no frames."""
+def parse_frames(spec: str, step: int = 1) -> list[int]:
+    """Sorted unique frames of ``spec``, a range A-B taken every ``step`` frames from A;
+    raises FarmError for bad syntax or no frames."""
     frames = set()
     for item in str(spec).replace(" ", "").split(","):
         if not item:
@@ -23,17 +24,17 @@ def parse_frames(spec: str) -> list[int]:
         b = int(m.group(2)) if m.group(2) is not None else a
         if b < a:
             raise FarmError(f"frames '{spec}': the range {a}-{b} has no frames (the end is before the start)")
-        frames.update(range(a, b + 1))
+        frames.update(range(a, b + 1, max(1, int(step))))
     if not frames:
         raise FarmError(f"frames '{spec}': no frames to render")
     return sorted(frames)
 
 
-def runs(frames) -> list[tuple[int, int]]:
-    """Contiguous ``(first, last)`` runs of sorted frames."""
+def runs(frames, step: int = 1) -> list[tuple[int, int]]:
+    """``(first, last)`` runs of sorted frames ``step`` apart (contiguous at step 1)."""
     out = []
     for f in sorted(frames):
-        if out and f == out[-1][1] + 1:
+        if out and f == out[-1][1] + step:
             out[-1] = (out[-1][0], f)
         else:
             out.append((f, f))
@@ -45,13 +46,14 @@ def format_frames(frames) -> str:
     return ",".join(f"{a}" if a == b else f"{a}-{b}" for a, b in runs(frames))
 
 
-def task_ranges(frames, chunk: int) -> list[tuple[int, int]]:
-    """The frames split into contiguous ranges of at most ``chunk`` frames, one per array task."""
+def task_ranges(frames, chunk: int, step: int = 1) -> list[tuple[int, int]]:
+    """The frames split into ranges of at most ``chunk`` frames ``step`` apart (a scene's Frame
+    Step: a task renders first, first + step, ... last), one per array task."""
     if chunk < 1:
         raise FarmError(f"frames per task must be at least 1, got {chunk}")
     out = []
-    for a, b in runs(frames):
-        out.extend((s, min(s + chunk - 1, b)) for s in range(a, b + 1, chunk))
+    for a, b in runs(frames, step):
+        out.extend((s, min(s + (chunk - 1) * step, b)) for s in range(a, b + 1, chunk * step))
     return out
 
 

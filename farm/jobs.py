@@ -39,6 +39,7 @@ class RenderJob:
     runner: str                  # "python" (bpy module) or "blender" (a Blender executable)
     program: str                 # that Python or Blender executable on the nodes
     package_dir: str = ""        # the add-on folder, for the python runner
+    frame_step: int = 1          # the frames' spacing in a task's range (the scene's Frame Step)
     options: dict = field(default_factory=dict)
     submissions: list = field(default_factory=list)
 
@@ -88,9 +89,9 @@ def load(blend: str) -> RenderJob:
 def batch_script_of(job: RenderJob, ranges=None) -> str:
     """The batch script rendering ``ranges`` (default: the job's frames in chunks)."""
     options = job.slurm_options
-    ranges = ranges or task_ranges(job.frames, options.chunk)
+    ranges = ranges or task_ranges(job.frames, options.chunk, job.frame_step)
     command = slurm.render_command(job.runner, job.program, job.blend, job.output_dir,
-                                   job.output_name, job.package_dir)
+                                   job.output_name, job.package_dir, job.frame_step)
     return slurm.batch_script(ranges, options, command,
                               os.path.join(job.farm_dir, "logs", f"{job.name}_%A_%a.log"),
                               os.path.dirname(job.blend), options.job_name or f"sph-{job.name}")
@@ -100,7 +101,7 @@ def submit(job: RenderJob, ranges=None, sbatch: str = "sbatch") -> Submission:
     """Write the batch script for ``ranges`` (default: the job's frames in chunks), submit it
     and record the job id in the manifest."""
     slurm.require(sbatch)
-    ranges = [tuple(r) for r in (ranges or task_ranges(job.frames, job.slurm_options.chunk))]
+    ranges = [tuple(r) for r in (ranges or task_ranges(job.frames, job.slurm_options.chunk, job.frame_step))]
     script = batch_script_of(job, ranges)
     logs = os.path.join(job.farm_dir, "logs")
     new_dirs = [d for d in (job.farm_dir, logs) if not os.path.isdir(d)]
@@ -197,4 +198,4 @@ def resubmit(job: RenderJob, sbatch: str = "sbatch", queue=None) -> Submission |
     frames = missing_frames(frame_report(job, queue))
     if not frames:
         return None
-    return submit(job, task_ranges(frames, job.slurm_options.chunk), sbatch)
+    return submit(job, task_ranges(frames, job.slurm_options.chunk, job.frame_step), sbatch)

@@ -45,18 +45,20 @@ class SlurmOptions:
 
 
 def render_command(runner: str, program: str, blend: str, output_dir: str, output_name: str,
-                   package_dir: str = "") -> str:
-    """The shell command one task runs for frames "$FIRST" to "$LAST"."""
+                   package_dir: str = "", frame_step: int = 1) -> str:
+    """The shell command one task runs for frames "$FIRST" to "$LAST", ``frame_step`` apart."""
     q = shlex.quote
+    step = max(1, int(frame_step))
     if runner == "blender":
         # the extension is installed on the nodes; arguments act in order: -o and the skip
-        # settings before -a, which renders at once
+        # settings (and the job's step, whatever the .blend saved) before -a, which renders
+        expr = f"{SKIP_EXISTING}; bpy.context.scene.frame_step = {step}"
         return (f'{q(program)} -b {q(blend)} -o {q(os.path.join(output_dir, output_name))} '
-                f'-E SPH_STOCHASTIC --python-expr {q(SKIP_EXISTING)} -s "$FIRST" -e "$LAST" -a')
+                f'-E SPH_STOCHASTIC --python-expr {q(expr)} -s "$FIRST" -e "$LAST" -a')
     if runner == "python":
         parent, package = os.path.split(os.path.normpath(package_dir))
         return (f'PYTHONPATH={q(parent)}${{PYTHONPATH:+:$PYTHONPATH}} {q(program)} -m {package}.farm render '
-                f'{q(blend)} --frames "$FIRST-$LAST" --output {q(output_dir)}')
+                f'{q(blend)} --frames "$FIRST-$LAST" --frame-step {step} --output {q(output_dir)}')
     raise FarmError(f"unknown runner '{runner}' (choose one of {', '.join(RUNNERS)})")
 
 

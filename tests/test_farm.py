@@ -109,14 +109,37 @@ def test_batch_script_runs_each_task_s_frames(tmp_path):
                               "#SBATCH --gpus-per-task=1"]
     run_task(tmp_path, script, 1)
     assert (tmp_path / "python.args").read_text().splitlines() == [
-        "-m", "sph_stochastic.farm", "render", blend, "--frames", "3-4", "--output", out, "PYTHONPATH=/opt/ext"]
+        "-m", "sph_stochastic.farm", "render", blend, "--frames", "3-4", "--frame-step", "1", "--output", out,
+        "PYTHONPATH=/opt/ext"]
     script = slurm.batch_script(ranges, slurm.SlurmOptions(gpus_per_task=0), slurm.render_command(
         "blender", blender, blend, out, "frame_"), "/logs/%A_%a.log", "/data", "sph-scene")
     assert "--gpus-per-task" not in script
     run_task(tmp_path, script, 2)
     assert (tmp_path / "blender.args").read_text().splitlines()[:-1] == [
-        "-b", blend, "-o", out + "/frame_", "-E", "SPH_STOCHASTIC", "--python-expr", slurm.SKIP_EXISTING,
-        "-s", "5", "-e", "6", "-a"]
+        "-b", blend, "-o", out + "/frame_", "-E", "SPH_STOCHASTIC", "--python-expr",
+        slurm.SKIP_EXISTING + "; bpy.context.scene.frame_step = 1", "-s", "5", "-e", "6", "-a"]
+
+
+def test_a_scene_s_frame_step_gives_tasks_of_chunk_frames_each(tmp_path):
+    """Frames 1-99 at Frame Step 2 in chunks of 10: 5 tasks of 10 frames (first, first + 2, ...),
+    not 50 tasks of one frame; each task's command renders its range at the step."""
+    frames = list(range(1, 100, 2))
+    assert task_ranges(frames, 10, 2) == [(1, 19), (21, 39), (41, 59), (61, 79), (81, 99)]
+    assert task_ranges([1, 3, 5, 9, 11], 2, 2) == [(1, 3), (5, 5), (9, 11)]          # never across a gap
+    assert parse_frames("21-39", 2) == list(range(21, 40, 2))
+    python, blender = stand_in(tmp_path / "python"), stand_in(tmp_path / "blender")
+    ranges = task_ranges(frames, 10, 2)
+    script = slurm.batch_script(ranges, slurm.SlurmOptions(), slurm.render_command(
+        "python", python, "/d/s.blend", "/d/r", "f_", "/opt/ext/sph_stochastic", 2), "/logs/%A_%a.log", "/d", "s")
+    assert "#SBATCH --array=0-4" in script
+    run_task(tmp_path, script, 1)
+    assert (tmp_path / "python.args").read_text().splitlines()[4:8] == ["--frames", "21-39", "--frame-step", "2"]
+    script = slurm.batch_script(ranges, slurm.SlurmOptions(), slurm.render_command(
+        "blender", blender, "/d/s.blend", "/d/r", "f_", frame_step=2), "/logs/%A_%a.log", "/d", "s")
+    run_task(tmp_path, script, 4)
+    args = (tmp_path / "blender.args").read_text().splitlines()
+    assert args[args.index("--python-expr") + 1].endswith("bpy.context.scene.frame_step = 2")
+    assert args[args.index("-s") + 1:args.index("-a")] == ["81", "-e", "99"]
 
 
 def test_missing_sbatch_is_named(monkeypatch):

@@ -235,7 +235,8 @@ def test_farm_frames_follow_the_scene_frame_step(scene, tmp_path):
     _, path = saved_project(tmp_path)
     paths = [scene.render.frame_path(frame=f) for f in range(1, 6)]
     job = blend.plan_job(scene, path)
-    assert job.frames == [1, 3, 5]
+    assert job.frames == [1, 3, 5] and job.frame_step == 2
+    assert farm_module("frames").task_ranges(job.frames, job.slurm_options.chunk, job.frame_step) == [(1, 5)]
     assert blend.render_frames(path, log=lambda _: None) == []
     assert [os.path.exists(p) for p in paths] == [True, False, True, False, True]
 
