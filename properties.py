@@ -111,9 +111,11 @@ class SPH_PG_render_settings(bpy.types.PropertyGroup):
                     "lower is faster)")
     preset: EnumProperty(name="Quality", items=PRESET_ITEMS, default="QUALITY", update=_copy_preset,
                          description="Stochastic particle sampling: how many particles each SPH evaluation reads")
-    p_min: FloatProperty(name="p min", default=_SHOWN_FIRST["p_min"], min=0.0, max=1.0, precision=3, update=_keep_p_min_below,
+    p_min: FloatProperty(name="p min", default=_SHOWN_FIRST["p_min"], min=0.0, max=1.0, precision=3,
+                         update=_keep_p_min_below,
                          description="Smallest probability of reading a particle (Custom preset)")
-    p_max: FloatProperty(name="p max", default=_SHOWN_FIRST["p_max"], min=0.001, max=1.0, precision=3, update=_keep_p_max_above,
+    p_max: FloatProperty(name="p max", default=_SHOWN_FIRST["p_max"], min=0.001, max=1.0, precision=3,
+                         update=_keep_p_max_above,
                          description="Largest probability, reached in important, visible cells (Custom preset)")
     row_stride: FloatProperty(
         name="Row Stride", default=_SHOWN_FIRST["row_stride"], min=1.0, soft_max=64.0, precision=1,
@@ -142,7 +144,8 @@ class SPH_PG_render_settings(bpy.types.PropertyGroup):
                     "guess from its ends' densities, nothing read: an approximation; Fast and Quality "
                     "turn it off, Reference keeps it)")
     screen_tolerance: FloatProperty(
-        name="Screen Tolerance", default=_SHOWN_FIRST["screen_tolerance"], min=0.0, max=255.0, soft_max=32.0, precision=1,
+        name="Screen Tolerance", default=_SHOWN_FIRST["screen_tolerance"], min=0.0, max=255.0, soft_max=32.0,
+        precision=1,
         description="Custom preset: in the first pass of a one-sample render or the viewport, trace rays on a "
                     "lattice of pixels and interpolate each block whose traced corners differ by at most this "
                     "many display levels (0-255, sRGB), tracing more where they differ (and interpolating the "
@@ -213,7 +216,8 @@ class SPH_PG_render_settings(bpy.types.PropertyGroup):
                     "with alpha, for a Cycles render of the meshes behind them in the compositor "
                     "(Add Cycles Mesh Compositing)")
     shadow_sampling_factor: FloatProperty(
-        name="Shadow Ray Sampling Factor", default=_SHOWN_FIRST["shadow_sampling_factor"], min=0.001, max=1.0, precision=3,
+        name="Shadow Ray Sampling Factor", default=_SHOWN_FIRST["shadow_sampling_factor"], min=0.001, max=1.0,
+        precision=3,
         description="Custom preset: shadow rays from volumes read particles with the sampling probability "
                     "times this (surfaces use the full probability); lower is faster, noisier and brighter "
                     "(exp of a noisy optical depth); the presets use 1")

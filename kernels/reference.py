@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .constants import (LIGHT_SHADOW_ROW, LIGHT_STRIDE, LIGHT_SUN, MAX_PHASES, NEWTON_CONVERGED, NORMAL_REUSE_REACH, PI_SIZE,
-                        RNG_STREAM_LIGHT, TF_SIZE)
+from .constants import (LIGHT_SHADOW_ROW, LIGHT_STRIDE, LIGHT_SUN, MAX_PHASES, NEWTON_CONVERGED, NORMAL_REUSE_REACH,
+                        PI_SIZE, RNG_STREAM_LIGHT, TF_SIZE)
 from .grid import grid_layout
 from .material import pack_materials, unpack_materials
 from .passes import AUX_STRIDE, OFFSETS, finish_passes

@@ -11,10 +11,10 @@ import numpy as np
 
 from .constants import (CACHE_CELLS, CAMERA_EQUIRECTANGULAR, CAMERA_FISHEYE_EQUIDISTANT, CAMERA_FISHEYE_EQUISOLID,
                         CAMERA_ORTHOGRAPHIC, CAMERA_PERSPECTIVE, FILTER_TENT_WIDTH, FOOTPRINT_LINES, FOOTPRINT_MARGIN,
-                        LD_ALPHA_STEP, LD_ROTATION_PASS, LIGHT_AREA, LIGHT_POINT, LIGHT_SHADOW_ROW, LIGHT_SPOT, LIGHT_STRIDE,
-                        LIGHT_SUN,
-                        MAX_COARSE_STEP, MAX_LIGHTS, MAX_PHASES, RNG_STREAM_LENS_INDEX, RNG_STREAM_LENS_X,
-                        RNG_STREAM_LENS_Y, RNG_STREAM_PIXEL_X, RNG_STREAM_PIXEL_Y, RNG_STREAM_STEP, TF_SIZE)
+                        LD_ALPHA_STEP, LD_ROTATION_PASS, LIGHT_AREA, LIGHT_POINT, LIGHT_SHADOW_ROW, LIGHT_SPOT,
+                        LIGHT_STRIDE, LIGHT_SUN, MAX_COARSE_STEP, MAX_LIGHTS, MAX_PHASES, RNG_STREAM_LENS_INDEX,
+                        RNG_STREAM_LENS_X, RNG_STREAM_LENS_Y, RNG_STREAM_PIXEL_X, RNG_STREAM_PIXEL_Y, RNG_STREAM_STEP,
+                        TF_SIZE)
 from .material import PhaseMaterial, check_values, pack_materials  # noqa: F401  (pack_materials: part of the scene API)
 from .particles import ParticleDataError, holds_whole_numbers
 from .screen import SCREEN_STRIDES

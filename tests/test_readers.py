@@ -382,7 +382,8 @@ def test_pysph_layout(tmp_path, sample):
     assert d.support_radius == pytest.approx(0.026)
     assert r.metadata["time"] == pytest.approx(0.75)
     # one line per array for the props it lacks; nothing about the props PySPH did not store
-    assert [m.split(": ", 1)[1] for m in r.warnings] == ["PySPH array 'solid' has no props gradv, u, v, w: filled with 0"]
+    assert [m.split(": ", 1)[1] for m in r.warnings] == [
+        "PySPH array 'solid' has no props gradv, u, v, w: filled with 0"]
 
 
 

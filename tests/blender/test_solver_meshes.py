@@ -340,19 +340,11 @@ def test_a_body_beside_an_irregularly_numbered_fluid_shows_the_file_of_the_fluid
     rb_data_1_<n> of the same numbers must follow them: body file k with fluid file k (it
     stayed on its first file through the fluid's four frames)."""
     numbers = (1, 10, 20, 35)
-    out = tmp_path / "out"
-    (out / "partio").mkdir(parents=True)
-    (out / "vtk").mkdir()
-    pos = np.random.default_rng(0).uniform(0, 1, (30, 3)).astype(np.float32)
-    for n in numbers:
-        fw.write_bgeo(str(out / "partio" / f"ParticleData_Fluid_{n}.bgeo"), pos + 0.01 * n,
-                      [("id", 1, np.arange(30, dtype=np.int32))])
-        vertices, triangles_ = fw.cube_mesh(centre=(0.1 * n, 0.5, 0.5), half=0.1)
-        fw.write_splishsplash_rigid_body(out / "vtk" / f"rb_data_1_{n}.vtk", vertices, triangles_)
+    out, _ = moving_body_output(tmp_path, fluid_numbers=numbers, body_numbers=numbers)
     scene.frame_start = 1
     made = import_function()(bpy.context, [str(out / "partio" / "ParticleData_Fluid_1.bgeo")], set_up_scene=False)
     fluid = made[0]
-    body = next(o for o in made if o.name.startswith("rb_data_1"))
+    body = next(o for o in made if o.name == "rb_data_1")
     for frame, n in enumerate(numbers, start=1):
         scene.frame_set(frame)
         assert os.path.basename(fluid.sph_source.loaded_path) == f"ParticleData_Fluid_{n}.bgeo"
