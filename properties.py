@@ -118,7 +118,7 @@ class SPH_PG_render_settings(bpy.types.PropertyGroup):
                          update=_keep_p_max_above,
                          description="Largest probability, reached in important, visible cells (Custom preset)")
     row_stride: FloatProperty(
-        name="Row Stride", default=_SHOWN_FIRST["row_stride"], min=1.0, soft_max=64.0, precision=1,
+        name="Row Stride", default=_SHOWN_FIRST["row_stride"], min=1.0, max=1e6, soft_max=64.0, precision=1,
         description="Custom preset: a row of cells whose particles are read with probability p_j is visited "
                     "with probability min(1, stride x p_j) and read densely; 1 reads whole rows (cheapest, noisiest)")
     use_interior_cache: BoolProperty(

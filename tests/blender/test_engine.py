@@ -536,6 +536,7 @@ def test_the_cache_spacing_offers_what_the_renderer_takes(scene, tmp_path):
     from conftest import add_camera, particle_block, render_to_exr
     widest = sys.modules[f"{ADDON}.kernels.scene"].MAX_CACHE_CELLS
     assert scene.sph.bl_rna.properties["cache_cells"].hard_max == widest
+    assert scene.sph.bl_rna.properties["row_stride"].hard_max == pytest.approx(1e6)   # RenderSettings' bound
     particle_block(scene)
     add_camera(scene)
     scene.sph.preset, scene.sph.use_interior_cache, scene.sph.cache_cells = "CUSTOM", True, widest
