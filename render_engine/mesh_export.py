@@ -51,15 +51,28 @@ def _surface_node(material):
     return links[0].from_node if links else None
 
 
+def default_surface() -> MeshMaterial:
+    """What Cycles renders a mesh without a material (or an empty slot) with: Blender 4's
+    default surface, a diffuse grey 0.8; Blender 5's default Principled BSDF (Base Color 0.8,
+    Roughness 0.5, IOR 1.5, Specular IOR Level 0.5, Multiscatter GGX), measured against it. The
+    object colour, white by default, is the viewport's Solid mode's (25 % brighter)."""
+    import bpy
+    if bpy.app.version < (5, 0, 0):
+        return MeshMaterial(albedo=(0.8, 0.8, 0.8))
+    return MeshMaterial(albedo=(0.8, 0.8, 0.8), roughness=0.5, ior=1.5, specular_ior_level=0.5,
+                        specular_tint=(1.0, 1.0, 1.0), multiscatter=True)
+
+
 def mesh_material(material, obj, holdout: bool, warnings: list) -> MeshMaterial:
     """The renderer's material of a slot: the Principled BSDF's Base Color, Metallic,
     Roughness, IOR, Specular IOR Level and Tint, distribution, Alpha and Emission (Color x
     Strength), a Diffuse BSDF's Color, an Emission shader, a Holdout shader; without a
-    material the object colour; otherwise the material's viewport colour, with a warning."""
+    material Cycles' default surface (default_surface); otherwise the material's viewport
+    colour, with a warning."""
     if holdout:
         return MeshMaterial(holdout=True)
     if material is None:
-        return MeshMaterial(albedo=tuple(obj.color[:3]), alpha=float(obj.color[3]))
+        return default_surface()
     what = f"material '{material.name}'"
     node = _surface_node(material)
     if node is None:
@@ -257,7 +270,7 @@ def export_meshes(depsgraph, cache: ExportCache | None = None):
         materials = [s.material for s in obj.material_slots] or list(mesh.materials) or [None]
         local_slots = []
         for material in materials:
-            k = (material.name if material is not None else f"object:{obj.name}", holdout, casts_shadow)
+            k = (material.name if material is not None else None, holdout, casts_shadow)   # None: default surface
             if k not in slot_of:
                 slot_of[k] = len(slots)
                 # Backface Culling is the material's (Cycles ignores it; the viewport culls)

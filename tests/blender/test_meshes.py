@@ -187,6 +187,19 @@ def test_a_lamp_that_casts_no_shadow_lights_the_plane_behind_the_cube_and_the_sl
     beside = render(scene, tmp_path, "beside")["Combined"][..., 0].mean()
     assert abs(beside / lit - 1) < 0.03
 
+
+def test_a_mesh_without_a_material_shades_as_cycles_default_surface(stage, scene, tmp_path):
+    """No material: Cycles' default surface, a diffuse grey of 0.8 (the object colour, white by
+    default, made it 25 % brighter)."""
+    ortho_camera(scene, (5.0, 0.0, PLANE_Z), (-1.0, 1.0, -1.0), 2.5)
+    stage["cube"].data.materials.clear()
+    stage["cube"].color = (1.0, 1.0, 1.0, 1.0)
+    cycles = render(scene, tmp_path, "cycles", "CYCLES")
+    ours = render(scene, tmp_path, "ours")["Combined"]
+    cube = interior(cycles["IndexOB"], CUBE)
+    assert cube.sum() >= 10
+    assert abs(ours[..., 0][cube].mean() / cycles["Combined"][..., 0][cube].mean() - 1) < 0.03
+
 def test_plane_through_the_slab_and_in_its_shadow(stage, scene, tmp_path):
     """Through the slab at x = 1.5 (its sun path passes beside it); in its shadow at x = -2.6
     (beside it, its sun path crossing the whole slab)."""
