@@ -108,6 +108,24 @@ def may_move(obj) -> bool:
     return False
 
 
+def unblurred_motion(scene) -> list[str]:
+    """What moves over the shutter that this engine's motion blur leaves sharp, one warning
+    each: a particle object's own keyed pose (its velocity attribute moves its particles) and a
+    mesh's keyed deformation (shape keys; Cycles' Deformation blur)."""
+    out = []
+    for obj in scene.objects:
+        if obj.type != "MESH" or obj.hide_render:
+            continue
+        if obj.sph.is_particles:
+            if may_move(obj):
+                out.append(f"object '{obj.name}': its animated transform is not motion blurred here "
+                           "(its particles move by their velocity attribute)")
+        elif getattr(getattr(obj.data.shape_keys, "animation_data", None), "action", None) is not None:
+            out.append(f"object '{obj.name}': its shape keys' deformation is not motion blurred here "
+                       "(its object's motion is)")
+    return out
+
+
 class FinalRender:
     """One view layer of one frame: export, grid, passes of the stochastic renderer, the result
     and its passes written into Blender's render result. Every failure ends the frame with a
@@ -221,6 +239,8 @@ class FinalRender:
             self.warn(w)
         camera = export_camera(self.scene, self.scene.camera)
         poses = self._shutter_poses()
+        for w in unblurred_motion(self.depsgraph.scene) if self.scene.render.use_motion_blur else ():
+            self.warn(w)
         self.camera_path = poses.get(self.scene.camera.name)
         self.meshes = self._meshes(renderer)
         self.mesh_motion = self._mesh_motion(renderer, poses) if self.meshes is not None else None

@@ -126,3 +126,30 @@ def test_the_motion_blur_settings_are_shown_for_this_engine(scene):
     panel.draw_header(SimpleNamespace(layout=_Layout(log)), context)
     panel.draw(SimpleNamespace(layout=_Layout(log)), context)
     assert log == ["use_motion_blur", "motion_blur_position", "motion_blur_shutter"]
+
+
+def test_motion_that_is_not_blurred_is_said(scene, tmp_path, capfd):
+    """A particle object's keyed transform and a mesh's keyed shape keys move over the shutter
+    but are not blurred here (Cycles blurs both): the render says so, once each; a still scene
+    says nothing."""
+    obj = moving_block(scene)
+    scene.render.use_motion_blur = True
+    rgba(scene, tmp_path, "still")
+    assert "is not motion blurred here" not in capfd.readouterr().out
+    obj.keyframe_insert("location", frame=1)
+    obj.location.x += 0.5
+    obj.keyframe_insert("location", frame=3)
+    cube = bpy.data.objects.new("cube", bpy.data.meshes.new("cube"))
+    cube.data.from_pydata([(2, 2, 0), (3, 2, 0), (3, 3, 0)], [], [(0, 1, 2)])
+    scene.collection.objects.link(cube)
+    cube.shape_key_add(name="Basis")
+    key = cube.shape_key_add(name="moved")
+    key.value = 0.0
+    key.keyframe_insert("value", frame=1)
+    key.value = 1.0
+    key.keyframe_insert("value", frame=3)
+    scene.frame_set(2)
+    rgba(scene, tmp_path, "moving")
+    out = capfd.readouterr().out
+    assert "object 'block': its animated transform is not motion blurred here" in out
+    assert "object 'cube': its shape keys' deformation is not motion blurred here" in out
