@@ -135,9 +135,9 @@ def plan_job(scene, blend: str, frames: str | None = None, output: str | None = 
     options = options or slurm.SlurmOptions()
     project = os.path.dirname(blend)
     problems = []
-    frame_list = []
+    frame_list, step = [], 1
     try:
-        frame_list = parse_frames(frames) if frames else scene_frames(scene)
+        frame_list, step = frames_and_step(scene, frames)
     except FarmError as exc:
         problems.append(str(exc))
     if options.chunk < 1:
@@ -158,7 +158,7 @@ def plan_job(scene, blend: str, frames: str | None = None, output: str | None = 
     if problems:
         raise FarmError("cannot submit:\n  " + "\n  ".join(problems))
     return jobs.RenderJob(blend=blend, output_dir=folder, output_name=name, frames=frame_list,
-                          frame_step=1 if frames else max(1, scene.frame_step),
+                          frame_step=step,
                           paths=frame_paths(scene, frame_list, folder, name), runner=runner,
                           program=program, package_dir=PACKAGE_DIR if runner == "python" else "",
                           options=options.as_dict())
@@ -187,9 +187,14 @@ def use_scheduler_device(log=print):
         log(f"SPH farm: OpenCL device {choice[0]} chosen by {choice[1]}")
 
 
-def scene_frames(scene) -> list[int]:
-    """The frames ``blender -b -a`` renders of ``scene``: its range at its Frame Step."""
-    return list(range(scene.frame_start, scene.frame_end + 1, max(1, scene.frame_step)))
+def frames_and_step(scene, frames: str | None = None, frame_step: int = 1) -> tuple[list[int], int]:
+    """(the frames, their spacing in a task's range): ``frames`` (``A-B`` every ``frame_step``
+    frames), else what ``blender -b -a`` renders of ``scene``, its range at its Frame Step."""
+    if frames:
+        step = max(1, int(frame_step))
+        return parse_frames(frames, step), step
+    step = max(1, scene.frame_step)
+    return list(range(scene.frame_start, scene.frame_end + 1, step)), step
 
 
 def set_frame_range(scene, first: int, last: int):
@@ -206,8 +211,7 @@ def render_frames(blend: str, frames: str | None = None, output: str | None = No
     scene.render.engine = ENGINE_ID
     folder, name = output_of(scene, output)
     scene.render.filepath = os.path.join(folder, name)
-    frame_list = parse_frames(frames, frame_step) if frames else scene_frames(scene)
-    step = max(1, int(frame_step)) if frames else max(1, scene.frame_step)     # the frames' spacing
+    frame_list, step = frames_and_step(scene, frames, frame_step)
     if scene.render.is_movie_format:
         raise FarmError(f"{blend}: the output is a movie; farm rendering writes one image per frame")
     use_scheduler_device(log)

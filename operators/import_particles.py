@@ -196,13 +196,14 @@ def _plan_groups(paths, phase_attribute, support_radius, as_sequence, warnings, 
         conventions = scales.conventions
         if kind == "SEQUENCE":
             numbers, step = frame_numbers(files.frames)
-            if numbers != list(files.frames):
+            ranked = numbers != list(files.frames)
+            if ranked:
                 warnings.append(f"{files[0]}: the series' files are numbered irregularly ("
                                 f"{', '.join(map(str, files.frames[:4]))}{', ...' if len(files) > 4 else ''}): "
                                 "one file per frame, in their order")
             entries = list(zip(files, numbers))
         else:
-            step, entries = 1, [(p, i) for i, p in enumerate(files)]
+            step, entries, ranked = 1, [(p, i) for i, p in enumerate(files)], False
         plans.append(dict(kind=kind, files=entries, data=data, phase_names=names, support=scales.support_radius,
                           support_source=scales.support_source, density_scale=scales.density_scale,
                           mass=scales.mass_attribute, density=scales.density_attribute,
@@ -212,8 +213,7 @@ def _plan_groups(paths, phase_attribute, support_radius, as_sequence, warnings, 
                           up=(conventions.up_axis, conventions.up_reason),
                           frame_rate=_frame_rate(conventions.config) if kind == "SEQUENCE" else None,
                           # the files' own numbers where they are bound by rank (the meshes' anchor)
-                          file_numbers=list(files.frames) if kind == "SEQUENCE" and numbers != list(files.frames)
-                          else None))
+                          file_numbers=list(files.frames) if ranked else None))
     if left_out and not plans:
         raise left_out[0]
     warnings += [f"{exc} (left out of the folder's import)" for exc in left_out]

@@ -14,8 +14,8 @@ from ..kernels.device import OpenCLUnavailable, check_failure
 from ..kernels.motion import MeshMotion, Motion, shutter_times
 from ..kernels.particles import ParticleDataError
 from ..kernels.renderer import Cancelled, NonFiniteImage, Region, Renderer, environment_backdrop
-from ..kernels.scene import PRESETS, RenderSettings, preset_fields
-from ..scene_data.presets import PRESET_PROPERTIES
+from ..kernels.scene import RenderSettings, preset_fields
+from ..scene_data.presets import PRESET_PROPERTIES, preset_field_value
 from ..scene_data import series
 from ..scene_data.preferences import device_preference
 from ..render_passes import ENGINE_SOURCES, enabled_passes, needs_compositor_passes, pixels
@@ -67,8 +67,7 @@ def get_renderer(preference):
 def render_settings(scene) -> RenderSettings:
     s = scene.sph
     if s.preset == "CUSTOM":
-        sampling = {field: type(PRESETS["QUALITY"][field])(getattr(s, prop))      # the enums' strings: ints
-                    for field, prop in PRESET_PROPERTIES.items()}
+        sampling = {field: preset_field_value(field, getattr(s, prop)) for field, prop in PRESET_PROPERTIES.items()}
         sampling.update(step_size=s.step_size, shadow_step=s.shadow_step)
     else:
         sampling = preset_fields(s.preset, s.step_size, s.shadow_step)

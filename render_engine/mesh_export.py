@@ -63,7 +63,7 @@ def default_surface() -> MeshMaterial:
                         specular_tint=(1.0, 1.0, 1.0), multiscatter=True)
 
 
-def mesh_material(material, obj, holdout: bool, warnings: list) -> MeshMaterial:
+def mesh_material(material, holdout: bool, warnings: list) -> MeshMaterial:
     """The renderer's material of a slot: the Principled BSDF's Base Color, Metallic,
     Roughness, IOR, Specular IOR Level and Tint, distribution, Alpha and Emission (Color x
     Strength), a Diffuse BSDF's Color, an Emission shader, a Holdout shader; without a
@@ -275,7 +275,7 @@ def export_meshes(depsgraph, cache: ExportCache | None = None):
                 slot_of[k] = len(slots)
                 # Backface Culling is the material's (Cycles ignores it; the viewport culls)
                 cull = bool(getattr(material, "use_backface_culling", False))
-                slots.append(replace(mesh_material(material, obj, holdout, warnings),
+                slots.append(replace(mesh_material(material, holdout, warnings),
                                      cull_backfaces=cull, casts_shadow=casts_shadow))
             local_slots.append(slot_of[k])
         instances.append((local, m, local_slots, (obj.original.name, instanced)))

@@ -40,7 +40,6 @@ def is_sph_object(obj) -> bool:
     return settings is not None and settings.is_particles and obj.type in {"MESH", "POINTCLOUD"}
 
 
-
 def sph_settings(obj):
     """The SPH settings (properties.SPH_PG_object) to export ``obj`` with: the evaluated copy's
     where the object is animated (keys, drivers: a render's own depsgraph, as an animation
@@ -605,15 +604,13 @@ def export_lights(depsgraph, exported: ExportedScene | None = None):
         colour, strength = lamp_radiance(lamp)
         if lamp.type == "SUN":
             d = (m.to_3x3() @ Vector((0.0, 0.0, -1.0))).normalized()
-            found.append((obj.name, Light("SUN", colour, strength, tuple(d), float(lamp.angle))))
+            light = Light("SUN", colour, strength, tuple(d), float(lamp.angle))
         elif lamp.type == "POINT":
-            found.append((obj.name, Light("POINT", colour, strength, tuple(m.translation),
-                                          float(lamp.shadow_soft_size))))
+            light = Light("POINT", colour, strength, tuple(m.translation), float(lamp.shadow_soft_size))
         elif lamp.type == "SPOT":
             axis = (m.to_3x3() @ Vector((0.0, 0.0, -1.0))).normalized()
-            found.append((obj.name, Light("SPOT", colour, strength, tuple(m.translation), float(lamp.shadow_soft_size),
-                                          axis=tuple(axis), spot_size=float(lamp.spot_size),
-                                          spot_blend=float(lamp.spot_blend))))
+            light = Light("SPOT", colour, strength, tuple(m.translation), float(lamp.shadow_soft_size),
+                          axis=tuple(axis), spot_size=float(lamp.spot_size), spot_blend=float(lamp.spot_blend))
         elif lamp.type == "AREA":
             if getattr(getattr(lamp, "cycles", None), "is_portal", False):
                 continue                                 # a portal guides Cycles' sampling, emits nothing
@@ -621,13 +618,12 @@ def export_lights(depsgraph, exported: ExportedScene | None = None):
             if not light.area > 0.0:
                 warnings.append(f"lamp '{obj.name}': an Area lamp of no area gives no light; skipped")
                 continue
-            found.append((obj.name, light))
         else:
             warnings.append(f"lamp '{obj.name}': {lamp.type.title()} lamps are not supported "
                             "(Sun, Point, Spot and Area only); skipped")
             continue
         # Cast Shadow: off, neither particles nor meshes shadow its light (as in Cycles)
-        found[-1] = (obj.name, replace(found[-1][1], casts_shadow=bool(getattr(lamp, "use_shadow", True))))
+        found.append((obj.name, replace(light, casts_shadow=bool(getattr(lamp, "use_shadow", True)))))
         factors[obj.name] = float(getattr(lamp, "volume_factor", 1.0))
         warnings += _unsupported(obj, lamp)
     found.sort(key=lambda item: item[0])

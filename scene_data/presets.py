@@ -13,6 +13,15 @@ PRESET_PROPERTIES = {"p_min": "p_min", "p_max": "p_max", "row_stride": "row_stri
                      "shadow_sampling_factor": "shadow_sampling_factor"}
 
 
+# the fields whose properties are enums: their items are the numbers as strings
+ENUM_FIELDS = ("interior_step", "screen_stride")
+
+
 def preset_property_value(name: str, value):
-    """A preset field's value as its property holds it (the enums' items are strings)."""
-    return str(int(value)) if name in ("interior_step", "screen_stride") else value
+    """A preset field's value as its property holds it."""
+    return str(int(value)) if name in ENUM_FIELDS else value
+
+
+def preset_field_value(name: str, value):
+    """A Custom property's value as the preset field (RenderSettings) takes it."""
+    return int(value) if name in ENUM_FIELDS else value

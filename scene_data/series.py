@@ -104,10 +104,16 @@ def rebase_appended(import_context):
         for f in obj.sph_source.files:
             if f.path.startswith("//"):
                 target = os.path.normpath(os.path.join(source, f.path[2:]))
-                try:
-                    f.path = bpy.path.relpath(target, start=here) if here else target
-                except ValueError:                 # another drive
-                    f.path = target
+                f.path = (_relative_to(target, here) if here else None) or target
+
+
+def _relative_to(path: str, folder: str) -> str | None:
+    """``path`` relative to ``folder`` as a .blend there stores it ('//'), None where it cannot
+    be (another drive)."""
+    try:
+        return bpy.path.relpath(path, start=folder)
+    except ValueError:
+        return None
 
 
 def series_length(seq) -> int:
@@ -148,11 +154,8 @@ def rebase_paths(objects, blend_path: str, make_relative: bool) -> list:
         for i, f in enumerate(seq.files):
             if not f.path or not (make_relative or f.path.startswith("//")):
                 continue
-            try:
-                relative = bpy.path.relpath(absolute_path(f.path), start=start)
-            except ValueError:
-                continue
-            if relative != f.path:
+            relative = _relative_to(absolute_path(f.path), start)
+            if relative is not None and relative != f.path:
                 before.append((obj.name, i, f.path))
                 f.path = relative
     return before

@@ -125,7 +125,8 @@ def test_a_scene_s_frame_step_gives_tasks_of_chunk_frames_each(tmp_path):
     not 50 tasks of one frame; each task's command renders its range at the step."""
     frames = list(range(1, 100, 2))
     assert task_ranges(frames, 10, 2) == [(1, 19), (21, 39), (41, 59), (61, 79), (81, 99)]
-    assert task_ranges([1, 3, 5, 9, 11], 2, 2) == [(1, 3), (5, 5), (9, 11)]          # never across a gap
+    # frame numbers (no times): at step 2 a task's range never spans the missing frame 7
+    assert task_ranges([1, 3, 5, 9, 11], 2, 2) == [(1, 3), (5, 5), (9, 11)]
     assert parse_frames("21-39", 2) == list(range(21, 40, 2))
     python, blender = stand_in(tmp_path / "python"), stand_in(tmp_path / "blender")
     ranges = task_ranges(frames, 10, 2)
