@@ -303,13 +303,17 @@ class FinalRender:
             raise
 
     def _view_camera(self, view: str):
-        """The camera of a view: the scene camera's pose and shift in that view (Stereo 3D's
-        eyes, Multi-View's cameras), without the object's scale, as Cycles takes them."""
+        """The camera of a view: its pose and shift in that view (Stereo 3D's eyes, Multi-View's
+        cameras), without the object's scale, as Cycles takes them. The engine's camera_override
+        is the camera the active view renders from (Multi-View's own camera per view, named by
+        the view's suffix), as Cycles reads its lens from it."""
         camera = self.scene.camera
         if camera is None or camera.type != "CAMERA":
             return export_camera(self.scene, camera)       # says what is wrong
         if view:
             self.engine.active_view_set(view)
+        override = self.engine.camera_override
+        camera = override if override is not None and override.type == "CAMERA" else camera
         spherical = self.engine.use_spherical_stereo(camera)
         matrix = self.engine.camera_model_matrix(camera, use_spherical_stereo=spherical)
         shift = self.engine.camera_shift_x(camera, use_spherical_stereo=spherical)

@@ -212,6 +212,45 @@ def test_stereo_views_each_render_from_their_own_eye_as_cycles(scene, tmp_path, 
     assert apart > 20 and (alpha["SPH_STOCHASTIC", "L"] != alpha["SPH_STOCHASTIC", "R"]).sum() > 0.5 * apart
 
 
+def test_multi_view_renders_each_view_through_its_own_camera_as_cycles(scene, tmp_path):
+    """Multi-View: a view renders from the camera named by its suffix (cam_L, cam_R), with
+    that camera's pose and lens, as Cycles does (the right view had the left camera's lens)."""
+    import OpenEXR
+    from conftest import particle_block
+    particle_block(scene, offset=(30.0, 30.0, 30.0))            # particles out of view: the cube drawn
+    bpy.ops.mesh.primitive_cube_add(size=1.0, location=(0.0, 0.0, 0.0))
+    for side, lens, x in (("L", 35.0, -0.3), ("R", 90.0, 0.4)):
+        cam = bpy.data.objects.new(f"cam_{side}", bpy.data.cameras.new(f"cam_{side}"))
+        scene.collection.objects.link(cam)
+        cam.location, cam.rotation_euler, cam.data.lens = (x, -5.0, 0.0), (math.pi / 2, 0.0, 0.0), lens
+    scene.camera = bpy.data.objects["cam_L"]
+    r = scene.render
+    r.resolution_x, r.resolution_y, r.film_transparent, r.filter_size = 64, 48, True, 0.0
+    r.use_multiview, r.views_format = True, "MULTIVIEW"
+    for v in r.views:
+        v.use = False
+    for side in "LR":
+        view = r.views.new(f"view{side}")
+        view.camera_suffix = f"_{side}"
+    settings = r.image_settings
+    if hasattr(settings, "media_type"):
+        settings.media_type = "IMAGE"
+    settings.file_format, settings.color_depth, settings.views_format = "OPEN_EXR", "32", "INDIVIDUAL"
+    scene.cycles.samples = 1
+    alpha = {}
+    for engine in ("CYCLES", "SPH_STOCHASTIC"):
+        r.engine, r.filepath = engine, str(tmp_path / f"{engine}_")
+        bpy.ops.render.render(write_still=True)
+        for side in "LR":
+            part = OpenEXR.File(str(tmp_path / f"{engine}__L.exr".replace("_L.", f"_{side}.")),
+                                separate_channels=True).parts[0]
+            alpha[engine, side] = np.asarray(part.channels["A"].pixels) > 0.5
+    assert alpha["CYCLES", "R"].sum() > 4 * alpha["CYCLES", "L"].sum() > 200     # the long lens: a bigger cube
+    for side in "LR":
+        differ = (alpha["CYCLES", side] != alpha["SPH_STOCHASTIC", side]).sum()
+        assert differ <= 0.02 * alpha["CYCLES", side].sum(), side
+
+
 def test_a_scaled_orthographic_camera_frames_what_cycles_frames(scene, tmp_path):
     """Cycles takes the camera's pose without its object's scale: an orthographic camera
     scaled x2 frames its Orthographic Scale, not twice it (the cube came out a quarter)."""
