@@ -129,10 +129,12 @@ LD_ALPHA_STEP = int(round(2.0 ** 32 * (np.sqrt(5.0) - 1.0) / 2.0)) & 0xFFFFFFFF
 
 
 def _tent_matching_blackman_harris() -> float:
-    """Total width of the tent whose standard deviation is that of a Blackman-Harris window of
-    width 1 (Cycles' default pixel filter, Film > Pixel Filter; a tent of width w has w^2 / 24)."""
-    x = np.linspace(-0.5, 0.5, 100_001)
-    t = x + 0.5
+    """Total width of the tent whose standard deviation is that of Cycles' default pixel filter
+    (Film > Pixel Filter, Blackman-Harris) at width 1: a Blackman-Harris window 2 wide, as
+    Cycles' film doubles the width for it (and EEVEE's filter reaches Filter Size each side);
+    a tent of width w has variance w^2 / 24."""
+    x = np.linspace(-1.0, 1.0, 100_001)
+    t = 0.5 * x + 0.5
     w = 0.35875 - 0.48829 * np.cos(2 * np.pi * t) + 0.14128 * np.cos(4 * np.pi * t) - 0.01168 * np.cos(6 * np.pi * t)
     return float(np.sqrt(24.0 * (w * x * x).sum() / w.sum()))
 

@@ -303,20 +303,20 @@ def test_the_pixel_filter_antialiases_an_edge_to_the_tent_filtered_coverage(rend
 def test_the_pixel_filter_is_as_spread_as_cycles_blackman_harris():
     """The host's copy of camera_ray's filter sampling (the NumPy reference uses it): a tent of
     total width w has offsets within w / 2, mean 0, variance w^2 / 24; the pixel filter's
-    offsets at Filter Size 1.5 have the standard deviation of a Blackman-Harris window 1.5
-    pixels wide (Cycles' default pixel filter), 0.208 pixels."""
+    offsets at Filter Size 1.5 have the standard deviation of Cycles' default pixel filter, a
+    Blackman-Harris window twice the Filter Size wide (film.cpp doubles it), 0.416 pixels."""
     from kernels.scene import filter_offsets, tent_offset
     u = (np.arange(100_000) + 0.5) / 100_000
     off = tent_offset(u, 1.5).astype(np.float64)
     assert np.abs(off).max() <= 0.75 and abs(off.mean()) < 1e-4
     assert abs(off.var() / (1.5 ** 2 / 24) - 1) < 1e-3
-    x = np.linspace(-0.75, 0.75, 10_001)
-    t = x / 1.5 + 0.5
+    x = np.linspace(-1.5, 1.5, 10_001)
+    t = x / 3.0 + 0.5
     bh = 0.35875 - 0.48829 * np.cos(2 * np.pi * t) + 0.14128 * np.cos(4 * np.pi * t) - 0.01168 * np.cos(6 * np.pi * t)
     bh_std = np.sqrt((bh * x * x).sum() / bh.sum())
     xy = filter_offsets(np.arange(200_000), 3, 7, 1.5) - 0.5
     assert xy.shape == (200_000, 2) and abs(xy.mean()) < 2e-3
-    assert np.allclose(xy.std(axis=0), bh_std, rtol=0.01) and abs(bh_std - 0.208) < 1e-3
+    assert np.allclose(xy.std(axis=0), bh_std, rtol=0.01) and abs(bh_std - 0.4155) < 1e-3
     assert np.all(filter_offsets(np.arange(10), 0, 0, 0.0) == 0.5)
 
 

@@ -212,6 +212,33 @@ def test_stereo_views_each_render_from_their_own_eye_as_cycles(scene, tmp_path, 
     assert apart > 20 and (alpha["SPH_STOCHASTIC", "L"] != alpha["SPH_STOCHASTIC", "R"]).sum() > 0.5 * apart
 
 
+@pytest.mark.parametrize("size", [1.5, 3.0])
+def test_the_pixel_filter_spreads_an_edge_as_cycles_does(scene, tmp_path, size):
+    """Film › Filter Size: a cube's edges are as soft as Cycles' Blackman-Harris filter of the
+    same width makes them (Cycles' filter spans twice the width; ours spanned it once, its
+    edges as sharp as Cycles' at half the size), measured on the alpha of a transparent film."""
+    from conftest import particle_block, read_exr
+    particle_block(scene, offset=(30.0, 30.0, 30.0))            # particles out of view: the cube drawn
+    bpy.ops.mesh.primitive_cube_add(size=1.0, rotation=(0.0, 0.0, 0.3))
+    cam = bpy.data.objects.new("cam", bpy.data.cameras.new("cam"))
+    scene.collection.objects.link(cam)
+    scene.camera = cam
+    cam.location, cam.rotation_euler = (0.0, -4.0, 0.0), (math.pi / 2, 0.0, 0.0)
+    r = scene.render
+    r.resolution_x, r.resolution_y, r.film_transparent = 48, 36, True
+    r.filter_size, scene.cycles.filter_width = size, size
+    r.image_settings.file_format = "OPEN_EXR"
+    scene.cycles.samples, scene.sph.samples = 256, 64
+    alpha = {}
+    for engine in ("CYCLES", "SPH_STOCHASTIC"):
+        r.engine, r.filepath = engine, str(tmp_path / f"{engine}.exr")
+        bpy.ops.render.render(write_still=True)
+        alpha[engine] = read_exr(r.filepath)[..., 3]
+    edge = (alpha["CYCLES"] > 0.02) & (alpha["CYCLES"] < 0.98)        # the pixels the filter blends
+    assert edge.sum() > 40
+    assert np.abs(alpha["CYCLES"] - alpha["SPH_STOCHASTIC"])[edge].mean() < 0.04
+
+
 def test_multi_view_renders_each_view_through_its_own_camera_as_cycles(scene, tmp_path):
     """Multi-View: a view renders from the camera named by its suffix (cam_L, cam_R), with
     that camera's pose and lens, as Cycles does (the right view had the left camera's lens)."""
