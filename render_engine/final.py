@@ -254,6 +254,7 @@ class FinalRender:
             renderer = get_renderer(device_preference(bpy.context))
             key = GridCache.key_for(renderer, self.settings.kernel, self.scene.sph.importance_bins,
                                     self.scene.sph.importance_iterations)
+            self._refuse_unread_files()
             exported = export_particles(self.depsgraph, motion=self.scene.render.use_motion_blur)
             ahead = next_frame.use(ahead_job, renderer, exported.particles, key)
             ahead_job = None
@@ -301,6 +302,16 @@ class FinalRender:
             if not isinstance(exc, Cancelled):     # a device error may have left it unusable
                 final_grids.release()
             raise
+
+    def _refuse_unread_files(self):
+        """A file this frame shows that is listed but could not be read (deleted, cut short, a
+        disk not mounted) fails the frame: an empty image would pass for the data in an
+        animation, and the farm would count it done (a gap of the numbering stays an empty
+        frame, as the viewport shows both)."""
+        problems = [p for p in (series.unread_files(o.original) for o in self.depsgraph.objects) if p]
+        if problems:
+            raise ParticleDataError("; ".join(problems) + ": the frame is not rendered (render it again once "
+                                    "the file can be read)")
 
     def _view_camera(self, view: str):
         """The camera of a view: its pose and shift in that view (Stereo 3D's eyes, Multi-View's

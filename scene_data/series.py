@@ -10,7 +10,10 @@ Binding (``Object.sph_source``, properties.py, saved in the .blend):
   numbers in the names, e.g. 10 for ``out_0, out_10, ...``). Before the first step the first
   file is shown, after the last the last one (held). A step whose file is absent (a gap in
   the numbering, a deleted or unreadable file) is an *empty frame*: the mesh has zero points
-  and a warning is printed; no exception is raised.
+  and a warning is printed; no exception is raised. A file that is listed but cannot be read
+  (deleted, cut short, a disk not mounted) is also recorded (``unread_files``): a final render
+  fails such a frame (render_engine/final.py) instead of writing a blank image that an
+  animation or the farm would count as done.
 * ``series_count`` > 1: several series (e.g. SPlisHSPlasH's one series per fluid model)
   merged into this object, one phase per series (phase value = series index, files tagged
   with ``series``); they share the numbering. A series without a file for a frame
@@ -226,6 +229,30 @@ def mesh_file_for_frame(seq, frame: int):
     return entry, entry.number
 
 
+# Objects whose files of the frame they show could not be read, by name: ((loaded_path,
+# loaded_number) when recorded, the problem). Kept beside the binding, not in it: a .blend
+# saved with one would carry a stale problem into the next session.
+_unread: dict[str, tuple[tuple, str]] = {}
+
+
+def _record_unread(obj, problem: str | None):
+    seq = obj.sph_source
+    if problem:
+        _unread[obj.name] = ((seq.loaded_path, seq.loaded_number), problem)
+    else:
+        _unread.pop(obj.name, None)
+
+
+def unread_files(obj) -> str | None:
+    """The problem of the file(s) ``obj`` shows at its frame that are listed but could not be
+    read (not a gap of the numbering), or None."""
+    seq = getattr(obj, "sph_source", None)
+    record = _unread.get(obj.name)
+    if seq is None or record is None or record[0] != (seq.loaded_path, seq.loaded_number):
+        return None
+    return record[1]
+
+
 def update_mesh_object(obj, frame: int, force: bool = False) -> str | None:
     """Show the file of ``frame`` in a mesh binding's object; the problem (printed) or None."""
     seq = obj.sph_source
@@ -238,6 +265,7 @@ def update_mesh_object(obj, frame: int, force: bool = False) -> str | None:
     if problem:
         problem = f"SPH mesh '{obj.name}': frame {frame}: {problem}; the mesh is empty"
         print(printable(f"Warning: {problem}"))
+    _record_unread(obj, problem if entry is not None else None)
     return problem
 
 
@@ -367,6 +395,7 @@ def update_object(obj, frame: int, force: bool = False, step: int = 1) -> str | 
         warning = (f"SPH sequence '{obj.name}': frame {frame}: " + "; ".join(problems)
                    + ("; empty frame" if data is None else "; those series are empty"))
         print(printable(f"Warning: {warning}"))
+    _record_unread(obj, warning if any(path and not got for path, got in zip(paths, loaded)) else None)
     _read_ahead(seq, frame + max(1, step))
     return warning
 

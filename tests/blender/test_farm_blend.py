@@ -281,3 +281,21 @@ def test_a_project_started_from_the_general_template_can_be_submitted(scene, tmp
     job = farm_module("blend").plan_job(sc, path, "1-2")
     assert job.frames == [1, 2]
     assert farm_module("blend").source_files() == []            # the demo's particles are in the .blend
+
+
+def test_a_frame_whose_file_is_cut_short_stays_missing_not_blank(scene, tmp_path):
+    """A particle file the series lists but cannot read (half written, a disk not mounted on the
+    node) fails its frame: farm render returns it as missing, so status and resubmit see it (it
+    was written as the background and counted done)."""
+    blend = farm_module("blend")
+    folder = tmp_path / "project" / "data"
+    obj = import_series(folder, frames=4)
+    importlib.import_module(f"{ADDON}.operators.scene_setup").set_up_scene(bpy.context, [obj])
+    scene.frame_start, scene.frame_end = 1, 4
+    scene.render.filepath = "//render/f_"
+    _, path = saved_project(tmp_path)
+    data = (folder / "part_3.npz").read_bytes()
+    (folder / "part_3.npz").write_bytes(data[:len(data) // 2])
+    log = []
+    assert blend.render_frames(path, log=log.append) == [3]
+    assert any(line.startswith("SPH farm: frame 3:") and "part_3.npz" in line for line in log)
