@@ -460,11 +460,34 @@ class OBJECT_PT_sph_source(SPHPanel, bpy.types.Panel):
                 sub.prop(seq, "is_sequence")
 
 
+class OBJECT_PT_sph_ray_visibility(SPHPanel, bpy.types.Panel):
+    """Under Blender's Object › Visibility: what this engine reads of a mesh's rays (as Cycles:
+    docs/meshes.md) and of a particle object's (Camera; Holdout and Shadow are said unread)."""
+    bl_label = "Ray Visibility"
+    bl_context = "object"
+    bl_parent_id = "OBJECT_PT_visibility"
+
+    @classmethod
+    def poll(cls, context):
+        return super().poll(context) and context.object is not None and context.object.type == "MESH"
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        obj = context.object
+        col = layout.column(heading="Ray Visibility")
+        col.prop(obj, "visible_camera", text="Camera", toggle=False)
+        col.prop(obj, "visible_shadow", text="Shadow", toggle=False)
+        layout.column(heading="Mask").prop(obj, "is_holdout")
+        if obj.sph.is_particles:
+            layout.label(text="Particles: Shadow off and Holdout are not read", icon="INFO")
+
+
 CLASSES = (SPH_UL_phases, RENDER_PT_sph_sampling, RENDER_PT_sph_film, RENDER_PT_sph_lighting, RENDER_PT_sph_motion_blur,
            VIEWLAYER_PT_sph_passes_data,
            VIEWLAYER_PT_sph_passes_light, VIEWLAYER_PT_sph_passes_sph,
            OBJECT_PT_sph_particles, OBJECT_PT_sph_phases, OBJECT_PT_sph_phase_volume, OBJECT_PT_sph_phase_surface,
-           OBJECT_PT_sph_phase_transfer, OBJECT_PT_sph_source)
+           OBJECT_PT_sph_phase_transfer, OBJECT_PT_sph_source, OBJECT_PT_sph_ray_visibility)
 
 
 def register():

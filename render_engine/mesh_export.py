@@ -15,7 +15,7 @@ import numpy as np
 from ..kernels.device import build_program, has_program
 from ..kernels.mesh import (MeshAccelerator, MeshMaterial, SceneMeshes, empty_mesh_set, make_mesh_set, merge,
                            mesh_build_defines)
-from .scene_export import disabled_in_renders, is_sph_object, rendered_objects
+from .scene_export import disabled_in_renders, is_sph_object, ray_visibility, rendered_objects
 
 # the Principled BSDF's inputs the renderer does not shade, with the value at which they
 # change nothing (a warning names each one set otherwise)
@@ -150,18 +150,6 @@ def mesh_material(material, holdout: bool, warnings: list) -> MeshMaterial:
     return MeshMaterial(albedo=tuple(material.diffuse_color[:3]))
 
 
-def holdout_objects(view_layer) -> set:
-    """Names of the objects in collections set to Holdout in the view layer."""
-    names, stack = set(), [view_layer.layer_collection]
-    while stack:
-        lc = stack.pop()
-        if lc.holdout:
-            names |= {o.name for o in lc.collection.all_objects}
-        else:
-            stack.extend(lc.children)
-    return names
-
-
 def _attribute(mesh, name: str, domain: str, n: int, dtype, field: str = "value"):
     """A built-in attribute's values (n,), or None where the mesh has none of that domain."""
     attr = mesh.attributes.get(name)
@@ -252,9 +240,10 @@ def mesh_instances(depsgraph):
             continue
         if not inst.is_instance and disabled_in_renders(obj, rendered):
             continue
-        if not getattr(obj, "visible_camera", True):
+        visibility = ray_visibility(inst, depsgraph.view_layer)
+        if not visibility.seen_by_camera:        # its shadow goes with it (docs/meshes.md)
             continue
-        yield obj, np.array(inst.matrix_world, np.float64), bool(inst.is_instance)
+        yield obj, np.array(inst.matrix_world, np.float64), bool(inst.is_instance), visibility
 
 
 @dataclass(frozen=True)
@@ -292,10 +281,9 @@ def export_meshes(depsgraph, cache: ExportCache | None = None):
     With ``cache`` (the ExportCache of the last export, updated here), an unchanged mesh's
     triangles are not read again, and an unchanged scene returns the last MeshSet itself."""
     warnings, slots, slot_of = [], [], {}
-    held_out = holdout_objects(depsgraph.view_layer)
     all_held_out = bool(getattr(getattr(depsgraph.scene, "sph", None), "use_mesh_holdout", False))
     arrays, unchanged, names, seen_meshes, instances, signature = {}, {}, {}, {}, [], []
-    for obj, m, instanced in mesh_instances(depsgraph):
+    for obj, m, instanced, visibility in mesh_instances(depsgraph):
         mesh = obj.data
         key = mesh.as_pointer()
         if key not in arrays:
@@ -307,10 +295,8 @@ def export_meshes(depsgraph, cache: ExportCache | None = None):
         local = arrays[key]
         if not len(local[3]):
             continue
-        holdout = (all_held_out or bool(getattr(obj, "is_holdout", False)) or obj.name in held_out
-                   or obj.original.name in held_out)
-        # Object > Visibility > Ray Visibility > Shadow, which Cycles honours
-        casts_shadow = bool(getattr(obj, "visible_shadow", True))
+        holdout = all_held_out or visibility.holdout
+        casts_shadow = visibility.shadow          # Object › Visibility › Ray Visibility › Shadow
         materials = [s.material for s in obj.material_slots] or list(mesh.materials) or [None]
         local_slots = []
         for material in materials:

@@ -105,6 +105,32 @@ def disabled_in_renders(obj, rendered: tuple) -> bool:
     return pointer in rendered[1] and pointer not in rendered[0]
 
 
+@dataclass(frozen=True)
+class RayVisibility:
+    """What the view layer and Object › Visibility say of a depsgraph instance, as Cycles reads
+    them: an instance takes its instancer's collection flags and Holdout (an Empty instancing
+    a held-out collection is not held out; an Empty in a held-out collection holds out what it
+    instances), and its camera and shadow visibility are its own and its instancer's."""
+    holdout: bool
+    indirect_only: bool
+    camera: bool
+    shadow: bool
+
+    @property
+    def seen_by_camera(self) -> bool:
+        return self.camera and not self.indirect_only
+
+
+def ray_visibility(inst, view_layer) -> RayVisibility:
+    obj = inst.object
+    owner = (inst.parent if inst.is_instance and inst.parent is not None else obj).original
+    both = (obj, owner)
+    return RayVisibility(bool(owner.holdout_get(view_layer=view_layer)),
+                         bool(owner.indirect_only_get(view_layer=view_layer)),
+                         all(getattr(o, "visible_camera", True) for o in both),
+                         all(getattr(o, "visible_shadow", True) for o in both))
+
+
 def sph_objects(depsgraph):
     """Evaluated objects marked as SPH particles and visible in the render."""
     rendered = rendered_objects(depsgraph.scene)
@@ -122,6 +148,7 @@ class SPHInstance:
     instancer: str | None    # the instancing object's name, None for the object itself
     data: object = None      # the Mesh or PointCloud holding its points (point_sources; None: obj.data)
     geometry: object = None  # the evaluated GeometrySet that owns ``data``, kept alive with it
+    visibility: object = None  # RayVisibility (None: seen by every ray)
 
     @property
     def name(self) -> str:
@@ -186,8 +213,29 @@ def sph_instances(depsgraph) -> list[SPHInstance]:
                 continue
             placed.add(key)
         sources, geometry = point_sources(obj)
-        out += [SPHInstance(obj, matrix, instancer, data, geometry) for data in sources]
+        visibility = ray_visibility(inst, depsgraph.view_layer)
+        out += [SPHInstance(obj, matrix, instancer, data, geometry, visibility) for data in sources]
     return out
+
+
+def unseen_particles(placed: SPHInstance, shadows: bool, warnings: list) -> bool:
+    """Whether a placement is left out because no camera ray sees it (Ray Visibility › Camera
+    off, an Indirect Only collection); what this engine does not read of its visibility is
+    said: particles cast no shadow without being seen, and are never held out."""
+    vis = placed.visibility
+    if vis is None:
+        return False
+    if not vis.seen_by_camera:
+        warnings.append(f"{placed.name}: hidden from the camera (Ray Visibility › Camera off or an Indirect Only "
+                        f"collection): left out of the render{', its shadow too' if shadows else ''}")
+        return True
+    if vis.holdout:
+        warnings.append(f"{placed.name}: Holdout (the object's or its collection's) is not read for particle "
+                        "objects: it renders as usual")
+    if shadows and not vis.shadow:
+        warnings.append(f"{placed.name}: Ray Visibility › Shadow off is not read for particle objects: "
+                        "it casts its shadow")
+    return False
 
 
 def has_sph_instances(depsgraph) -> bool:
@@ -468,7 +516,10 @@ def export_particles(depsgraph, motion: bool = False) -> ExportedScene:
                              "as the background (this engine draws meshes only with particles)")
         raise ParticleDataError("no object is marked as SPH particles (Object Properties > SPH Particles)")
     warnings, chunks = [], []
+    shadows = bool(getattr(getattr(scene, "sph", None), "use_shadows", False))
     for placed in placements:
+        if unseen_particles(placed, shadows, warnings):
+            continue
         obj = placed.obj
         settings = sph_settings(obj)
         data = placed.points

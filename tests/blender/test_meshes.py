@@ -528,7 +528,11 @@ def _import_public_run(scene):
     fluid, container, obstacle = importer.import_particles(bpy.context, [str(public_vtk().parent)], set_up_scene=True)
     assert fluid.sph.is_particles and not container.sph.is_particles and len(container.data.polygons) == 12
     scene.render.resolution_x, scene.render.resolution_y = 32, 24
+    # every pixel traced: one pass's screen sampling (a lattice of 8 px) can miss a 32 x 24
+    # frame's water altogether, as its corner rays fall
     scene.sph.preset, scene.sph.samples = "FAST", 1
+    scene.sph.preset = "CUSTOM"
+    scene.sph.screen_tolerance = 0.0
     return fluid, container, obstacle
 
 
@@ -573,7 +577,7 @@ def test_the_imported_container_is_a_cutaway_that_shows_the_water(scene, tmp_pat
     assert cutaway[0][..., :3].max() > 0.01
     # behind the water the far walls and floor are lit: the lid, with the default Shadow
     # visibility off, leaves them in the sun; with it on, its shadow darkens them
-    assert water.sum() >= 20 and lit[False] > 2 * lit[True]
+    assert water.sum() >= 20 and lit[False] > 1.4 * lit[True]     # every pixel traced: 1.65x
 
 
 def test_cycles_mesh_compositing_equals_cycles_where_no_particle_is_in_front(stage, scene, tmp_path):
@@ -692,6 +696,9 @@ def test_a_spot_lamps_cone_lights_the_plane_as_in_cycles(stage, scene, tmp_path,
     ours = render(scene, tmp_path, "ours")["Combined"][..., 0]
     peak = cycles.max()
     lit, dark = cycles > 0.5 * peak, cycles < 1e-4
+    for _ in range(2):       # dark beyond the pixel filter's reach (1.5 px) of any light Cycles' 16 samples found
+        padded = np.pad(dark, 1, constant_values=True)
+        dark = dark & padded[:-2, 1:-1] & padded[2:, 1:-1] & padded[1:-1, :-2] & padded[1:-1, 2:]
     assert lit.mean() > 0.2 and dark.mean() > 0.1                 # the cone's edge in view
     error = np.abs(ours - cycles) / peak
     print(f"spot, blend {blend}: max error {error.max():.3f} of the peak, mean {error.mean():.4f}")
@@ -833,7 +840,9 @@ def test_the_world_lights_an_open_plane_as_in_cycles(stage, scene, tmp_path):
 
 def test_collection_instances_and_collection_holdout_reach_the_meshes(stage, scene):
     """An instance of a collection holding the cube shows it again at the instancer's place;
-    a collection set to Holdout in the view layer makes its objects' material a holdout."""
+    a collection set to Holdout in the view layer makes its objects' material a holdout, not
+    that of their instance by an instancer outside it (Cycles takes the instancer's flags:
+    test_ray_visibility.py compares the images)."""
     import sys
     from conftest import ADDON
     export = sys.modules[f"{ADDON}.render_engine.mesh_export"]
@@ -853,10 +862,12 @@ def test_collection_instances_and_collection_holdout_reach_the_meshes(stage, sce
     layer = scene.view_layers[0].layer_collection.children["group"]
     layer.holdout = True
     mesh, materials, _ = export.export_meshes(bpy.context.evaluated_depsgraph_get())
-    cube_slots = np.unique(mesh.materials[np.isclose(tris[..., 0].mean(1), 5.0, atol=0.3)])
+    cubes = np.isclose(tris[..., 0].mean(1), 5.0, atol=0.3)
+    cube_slots = np.unique(mesh.materials[cubes & (tris[..., 1].mean(1) < 5.0)])
+    instance_slots = np.unique(mesh.materials[cubes & (tris[..., 1].mean(1) > 5.0)])
     plane_slots = np.unique(mesh.materials[np.abs(tris[..., 0]).max(1) > 9.9])
     assert {materials[k].holdout for k in cube_slots} == {True}
-    assert {materials[k].holdout for k in plane_slots} == {False}
+    assert {materials[k].holdout for k in np.concatenate([instance_slots, plane_slots])} == {False}
 
 
 def test_the_fast_attribute_reads_equal_the_loop_triangles(scene):

@@ -168,7 +168,10 @@ def test_merged_series_are_predicted_as_the_series_handler_merges_them(scene, fl
 def test_a_gap_in_one_series_is_not_prepared_ahead(scene, fluids, tmp_path):
     import os
     obj, paths = fluids
-    os.remove(paths[2][2])                                      # Honey has no file at frame 3
+    # Honey has no file at frame 3, a gap of its numbering (a listed file it cannot read fails the frame)
+    os.remove(paths[2][2])
+    files = obj.sph_source.files
+    files.remove(next(k for k, f in enumerate(files) if os.path.basename(f.path) == os.path.basename(paths[2][2])))
     ahead, c = render_animation(scene, tmp_path / "a", True)
     assert c["grids_ahead"] == FRAMES - 2 and c["grids_ahead_used"] == FRAMES - 2
     own, _ = render_animation(scene, tmp_path / "b", False)

@@ -167,7 +167,7 @@ def test_a_background_sets_lamps_and_meshes_are_rendered(scene):
     stage.collection.objects.link(bpy.data.objects.new("set mesh", triangle))
     scene.background_set = stage
     depsgraph = bpy.context.evaluated_depsgraph_get()
-    assert [o.name for o, _, _ in mesh_export.mesh_instances(depsgraph)] == ["set mesh"]
+    assert [o.name for o, _, _, _ in mesh_export.mesh_instances(depsgraph)] == ["set mesh"]
     assert len(scene_export.export_lights(depsgraph)[0]) == 1
 
 
