@@ -16,6 +16,7 @@ from ..kernels.device import build_program, has_program
 from ..kernels.mesh import (MeshAccelerator, MeshMaterial, SceneMeshes, empty_mesh_set, make_mesh_set, merge,
                            mesh_build_defines)
 from .scene_export import disabled_in_renders, is_sph_object, ray_visibility, rendered_objects
+from .shader_nodes import cycles_output, linked_node
 
 # the Principled BSDF's inputs the renderer does not shade, with the value at which they
 # change nothing (a warning names each one set otherwise)
@@ -39,39 +40,6 @@ def _socket_value(node, name: str, warnings: list, what: str):
 # a material whose nodes give Cycles no surface shader (no Cycles output, Surface unlinked,
 # its link or its node muted): Cycles renders it black
 NO_SURFACE = "no surface"
-
-
-def cycles_output(tree):
-    """The Material Output Cycles shades with, as Blender picks it: one whose target is Cycles
-    over one for All, the active one among those; never an EEVEE one (None: there is none)."""
-    best = None
-    for node in tree.nodes:
-        if node.type != "OUTPUT_MATERIAL" or node.target not in ("ALL", "CYCLES"):
-            continue
-        if (best is None or (best.target == "ALL" and node.target == "CYCLES")
-                or (best.target == node.target and node.is_active_output and not best.is_active_output)):
-            best = node
-    return best
-
-
-def linked_node(socket):
-    """The node feeding ``socket`` through any reroutes and muted nodes (a muted node passes
-    its internal link's input through, as Blender renders it: a muted Mix Shader its first
-    shader; none: no surface); None where nothing (or a muted link) feeds it."""
-    while True:
-        links = [link for link in socket.links if not link.is_muted]
-        if not links:
-            return None
-        node = links[0].from_node
-        if node.type == "REROUTE":
-            socket = node.inputs[0]
-        elif node.mute:
-            through = [link for link in node.internal_links if link.to_socket == links[0].from_socket]
-            if not through:
-                return None
-            socket = through[0].from_socket
-        else:
-            return node
 
 
 def _surface_node(material):
