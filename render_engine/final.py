@@ -74,11 +74,11 @@ def render_settings(scene) -> RenderSettings:
         sampling.update(step_size=s.step_size, shadow_step=s.shadow_step)
     else:
         sampling = preset_fields(s.preset, s.step_size, s.shadow_step)
-    background, environment, _ = world_lighting(scene)
-    return RenderSettings(kernel=s.kernel, samples=s.samples, seed=s.seed,
-                          min_transmittance=s.min_transmittance, background=background, environment=environment,
+    world = world_lighting(scene)
+    return RenderSettings(kernel=s.kernel, samples=s.samples, seed=s.seed, min_transmittance=s.min_transmittance,
+                          background=world.background, environment=world.environment, ambient=world.ambient,
                           transparent=scene.render.film_transparent, filter_width=scene.render.filter_size,
-                          ambient=None, bisection_steps=s.bisection_steps,   # ambient: the world colour
+                          bisection_steps=s.bisection_steps,
                           single_scattering=s.use_single_scattering, shadows=s.use_shadows,
                           world_volume_light=s.use_world_volume_light, world_sampling=s.use_world_sampling,
                           use_adaptive_sampling=s.use_adaptive_sampling, adaptive_threshold=s.adaptive_threshold,
@@ -261,7 +261,7 @@ class FinalRender:
         finally:
             next_frame.drop(ahead_job)            # the export failed: free it
         self.settings.lights, light_warnings = export_lights(self.depsgraph, exported)
-        for w in exported.warnings + light_warnings + world_lighting(self.scene)[2]:
+        for w in exported.warnings + light_warnings + world_lighting(self.scene).warnings:
             self.warn(w)
         clouds = particles_cycles_draws(self.depsgraph.scene)
         if clouds:

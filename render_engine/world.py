@@ -1,14 +1,18 @@
-"""Blender's World -> the renderer's background and world light: its Background node's colour x
-strength, or an Environment Texture's equirectangular image (kernels/environment.py: the
-backdrop per pixel, and its mean over the sphere as the uniform light on surfaces and
-volumes). What the engine does not read of the world is said in the render report."""
+"""Blender's World -> the renderer's background and world light: the surface of the World Output
+Cycles shades with (none: black), its Background or Emission node's colour x strength, or an
+Environment Texture's equirectangular image (kernels/environment.py: the backdrop per pixel,
+and its mean over the sphere as the uniform light on surfaces and volumes), Add and Mix Shaders
+of those, and a Light Path's Is Camera Ray keeping the camera's backdrop apart from the light.
+What the engine does not read of the world is said in the render report, with what it uses."""
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import numpy as np
 
 from ..kernels.environment import Environment, block_mean
+from .shader_nodes import cycles_output, linked_node, linked_output
 
 # One image's scene-linear pixels, kept between frames and viewport redraws: reading a 4K HDRI
 # (foreach_get of 33M floats) takes a few tenths of a second. Keyed by what changes them.
@@ -19,59 +23,148 @@ _pixels_cache: dict = {}
 MAX_ENVIRONMENT_COLUMNS = 8192
 
 
-def background_node(world):
-    """The Background node the world shades with (Blender 5 always uses the world's nodes, 4.x
-    only with Use Nodes): the one feeding the active World Output, else the first, or None
-    (then the world's colour)."""
+@dataclass(frozen=True)
+class Look:
+    """Light of (part of) the world's surface as the renderer holds it: a uniform colour, or an
+    Environment (its strength included; ``colour`` its mean)."""
+    colour: tuple
+    environment: Environment | None = None
+
+    def scaled(self, weight: float) -> "Look":
+        if self.environment is None:
+            return Look(tuple(weight * c for c in self.colour))
+        environment = replace(self.environment, strength=self.environment.strength * weight)
+        return Look(tuple(environment.mean_radiance()), environment)
+
+    def same(self, other: "Look") -> bool:
+        if self.environment is None or other.environment is None:
+            return self.environment is other.environment and np.allclose(self.colour, other.colour)
+        a, b = self.environment, other.environment
+        return a.pixels is b.pixels and a.strength == b.strength and np.allclose(a.rotation, b.rotation)
+
+    def described(self) -> str:
+        rgb = tuple(round(float(c), 3) for c in self.colour)
+        if self.environment is None:
+            return f"the colour {rgb}"
+        return f"its Environment Texture x {self.environment.strength:g} (mean {rgb})"
+
+
+BLACK = Look((0.0, 0.0, 0.0))
+
+
+class WorldLight(NamedTuple):
+    """The world as the renderer takes it (RenderSettings' fields of the same names):
+    ``background`` what the camera sees (an Environment's mean where there is one), ``ambient``
+    the uniform light on surfaces and volumes where it differs from that (a Light Path's Is
+    Camera Ray), else None; ``warnings`` what of the world's nodes was not read."""
+    background: tuple
+    environment: Environment | None
+    warnings: list
+    ambient: tuple | None = None
+
+
+def world_lighting(scene) -> WorldLight:
+    """The world's surface as Cycles shades it (the Cycles World Output's Surface): none, or
+    one unlinked or muted, is a black world that lights nothing. Background and Emission nodes
+    give colour x strength (or an Environment Texture's image), Add Shader the sum of its
+    sides, Mix Shader their mix; a Fac or Strength from Light Path's Is Camera Ray is 1 for
+    what the camera sees and 0 for the light on surfaces and volumes. Blender 4.x without Use
+    Nodes: the world's colour."""
     import bpy
-    tree = getattr(world, "node_tree", None)
-    if tree is None or not (bpy.app.version >= (5, 0, 0) or world.use_nodes):
-        return None
-    output = next((n for n in tree.nodes if n.type == "OUTPUT_WORLD" and n.is_active_output), None)
-    if output is not None and output.inputs["Surface"].is_linked:
-        fed = upstream(output.inputs["Surface"])
-        if fed.type == "BACKGROUND":
-            return fed
-    return next((n for n in tree.nodes if n.type == "BACKGROUND"), None)
-
-
-def world_lighting(scene) -> tuple:
-    """(background colour, Environment or None, warnings). The colour is the uniform world's:
-    the Background colour x strength, or the Environment Texture's mean x strength."""
     world = scene.world
     if world is None:
-        return (0.0, 0.0, 0.0), None, []
-    node = background_node(world)
-    if node is None:
-        return tuple(world.color[:3]), None, []
+        return WorldLight((0.0, 0.0, 0.0), None, [])
+    tree = getattr(world, "node_tree", None)
+    if tree is None or not (bpy.app.version >= (5, 0, 0) or world.use_nodes):
+        return WorldLight(tuple(world.color[:3]), None, [])
+    output = cycles_output(tree, "OUTPUT_WORLD")
+    surface = linked_node(output.inputs["Surface"]) if output is not None else None
     warnings = []
-    strength = node.inputs["Strength"]
-    if strength.is_linked:
-        warnings.append(f"World '{world.name}': its Background Strength is driven by a node, which "
-                        f"this engine does not read: it uses {strength.default_value:g}")
+    seen = surface_look(world, surface, True, warnings)
+    lit = surface_look(world, surface, False, warnings)
+    warnings = list(dict.fromkeys(warnings))        # each node's warning once (read for both rays)
+    if seen.same(lit):
+        light = WorldLight(seen.colour, seen.environment, warnings)
+    elif seen.environment is None and lit.environment is None:
+        light = WorldLight(seen.colour, None, warnings, lit.colour)
+    else:
+        # the renderer lights with the Environment it shows, or with a uniform colour
+        warnings.append(f"World '{world.name}': its Light Path's Is Camera Ray shows the camera {seen.described()} "
+                        f"and lights the scene with {lit.described()}; with an Environment Texture on either side "
+                        "this engine cannot keep them apart: the camera's world lights the scene too")
+        light = WorldLight(seen.colour, seen.environment, warnings)
+    if warnings:
+        shown = Look(light.background, light.environment).described()
+        lights = "" if light.ambient is None else f", lit by {Look(light.ambient).described()}"
+        warnings.append(f"World '{world.name}': this engine renders it as {shown}{lights}")
+    return light
+
+
+def surface_look(world, node, camera_ray: bool, warnings: list) -> Look:
+    """The light of shader ``node`` (None: nothing, black) for a camera ray or another ray."""
+    if node is None:
+        return BLACK
+    if node.type in ("BACKGROUND", "EMISSION"):
+        return emitted_look(world, node, camera_ray, warnings)
+    if node.type == "ADD_SHADER":
+        sides = [(1.0, surface_look(world, linked_node(s), camera_ray, warnings)) for s in node.inputs[:2]]
+        return summed(world, node, sides, warnings)
+    if node.type == "MIX_SHADER":
+        fac = min(max(number(world, node, node.inputs[0], camera_ray, warnings), 0.0), 1.0)   # Cycles clamps it
+        sides = [(weight, surface_look(world, linked_node(s), camera_ray, warnings) if weight > 0.0 else BLACK)
+                 for weight, s in ((1.0 - fac, node.inputs[1]), (fac, node.inputs[2]))]
+        return summed(world, node, sides, warnings)
+    warnings.append(f"World '{world.name}': its surface has a {node.bl_label} node '{node.name}', which this "
+                    "engine does not read: it gives no light here")
+    return BLACK
+
+
+def emitted_look(world, node, camera_ray: bool, warnings: list) -> Look:
+    """A Background or Emission node's Color x Strength, or its Environment Texture's image."""
+    s = number(world, node, node.inputs["Strength"], camera_ray, warnings)
     colour = node.inputs["Color"]
-    s = float(strength.default_value)
-    fallback = tuple(float(c) * s for c in colour.default_value[:3])
-    if not colour.is_linked:
-        return fallback, None, warnings
-    source = upstream(colour)
+    fallback = Look(tuple(float(c) * s for c in colour.default_value[:3]))
+    source = linked_node(colour)
+    if source is None:
+        return fallback
     environment, problem = environment_of(source, s)
     if environment is None:
-        warnings.append(f"World '{world.name}': its Background Color comes from {problem}; this engine "
-                        f"uses the socket's colour {tuple(round(c, 3) for c in fallback)} instead")
-        return fallback, None, warnings
+        warnings.append(f"World '{world.name}': its {node.bl_label} Color comes from {problem}; this engine "
+                        f"uses the socket's colour {tuple(round(c, 3) for c in fallback.colour)} instead")
+        return fallback
     mapping_warning = mapping_of(source)[1]
     if mapping_warning:
         warnings.append(f"World '{world.name}': {mapping_warning}")
-    return tuple(environment.mean_radiance()), environment, warnings
+    return Look(tuple(environment.mean_radiance()), environment)
 
 
-def upstream(socket):
-    """The node feeding a linked input socket, through any Reroute nodes."""
-    node = socket.links[0].from_node
-    while node.type == "REROUTE" and node.inputs[0].is_linked:
-        node = node.inputs[0].links[0].from_node
-    return node
+def number(world, node, socket, camera_ray: bool, warnings: list) -> float:
+    """A float input's value: its own, or Light Path's Is Camera Ray (1 for a camera ray);
+    anything else feeding it is said and the socket's own value used."""
+    source = linked_output(socket)
+    if source is None:
+        return float(socket.default_value)
+    if source.node.type == "LIGHT_PATH" and source.name == "Is Camera Ray":
+        return float(camera_ray)
+    warnings.append(f"World '{world.name}': its {node.bl_label} '{node.name}' {socket.name} comes from "
+                    f"{source.node.bl_label}'s {source.name}, which this engine does not read: it uses "
+                    f"{socket.default_value:g}")
+    return float(socket.default_value)
+
+
+def summed(world, node, sides: list, warnings: list) -> Look:
+    """The weighted sum of an Add or Mix Shader's sides [(weight, Look)]: colours add; an
+    Environment Texture cannot take other light with it (said: its side alone is kept)."""
+    lit = [(weight, look) for weight, look in sides if weight > 0.0 and (look.environment is not None
+                                                                          or any(look.colour))]
+    textured = [(weight, look) for weight, look in lit if look.environment is not None]
+    if not textured:
+        return Look(tuple(sum(weight * look.colour[i] for weight, look in lit) for i in range(3)))
+    if len(lit) > 1:
+        warnings.append(f"World '{world.name}': its {node.bl_label} '{node.name}' adds an Environment Texture "
+                        "to other light, which this engine cannot: it keeps the texture alone")
+    weight, look = textured[0]
+    return look.scaled(weight)
 
 
 def environment_of(node, strength: float):
@@ -129,9 +222,9 @@ def mapping_of(env_node) -> tuple:
     the Texture type inverted); the identity without one, or with one this engine does not
     read (said in the warning)."""
     vector = env_node.inputs["Vector"]
-    if not vector.is_linked:
+    if linked_node(vector) is None:
         return np.eye(3), None
-    node = upstream(vector)
+    node = linked_node(vector)
     plain = "this engine does not read it: it looks the image up by the plain direction"
     if node.type != "MAPPING":
         return np.eye(3), f"the Environment Texture's Vector comes from a {node.bl_label} node; {plain}"

@@ -141,5 +141,5 @@ def test_the_background_the_world_output_shows_is_read(scene, tmp_path):
     output = next(n for n in nt.nodes if n.type == "OUTPUT_WORLD")
     nt.links.new(shown.outputs["Background"], output.inputs["Surface"])
     world_module = __import__(f"{ADDON}.render_engine.world", fromlist=["world_lighting"])
-    colour, environment, warnings = world_module.world_lighting(scene)
-    assert np.allclose(colour, (0.2, 0.4, 0.8)) and environment is None and not warnings
+    light = world_module.world_lighting(scene)
+    assert np.allclose(light.background, (0.2, 0.4, 0.8)) and light.environment is None and not light.warnings
