@@ -6,8 +6,10 @@ CPU, else anything, whose compiler builds a trivial kernel (``compile_failure``:
 list a device it cannot compile for, as PyPI's PoCL on a CPU newer than its LLVM) and that is not
 a driver known to compute wrong results (``known_wrong``: Intel's CPU runtime, or a device one of
 whose programs failed kernels/self_check.py in this process). A preference
-is ``"gpu"``, ``"cpu"``, ``"P:D"`` (platform and device index) or a case-insensitive part of the
-device or platform name.
+is ``"gpu"`` or ``"cpu"`` (the first device of that kind that the automatic choice would take),
+``"P:D"`` (platform and device index), a device's ``device_identity`` (what the add-on
+preference saves) or a case-insensitive part of the device or platform name. A device chosen
+so that is not present, or cannot compile, is refused naming what chose it.
 
 Contexts and programs live at module level: Blender frees the RenderEngine after every frame,
 so anything kept on it would be rebuilt each frame.
@@ -28,6 +30,11 @@ from .constants import CL_CONSTANTS, MAX_PHASES  # noqa: F401  (MAX_PHASES: kept
 
 CL_DIR = Path(__file__).resolve().parent / "cl"
 ENV_DEVICE = "SPH_OPENCL_DEVICE"
+#: what chose a device, in the messages of get_device (the preference, else the variable)
+PREFERENCE_CHOICE = "the OpenCL Device preference '{}' (Preferences > Add-ons > SPH Stochastic)"
+ENV_CHOICE = f"{ENV_DEVICE}='{{}}'"
+UNFORCE_HINT = ("With the preference at Automatic and SPH_OPENCL_DEVICE unset, the add-on takes the first device "
+                "that compiles.")
 
 INSTALL_HINT = (
     "Install an OpenCL driver: your GPU vendor's driver (NVIDIA, AMD, Intel, Apple ship one), "
@@ -130,18 +137,30 @@ def names_a_device(preference: str | None = None) -> bool:
     return bool(pref) and pref.lower() not in ("gpu", "cpu")
 
 
+def device_identity(devices, row) -> str:
+    """The name of the list_devices() row that stays with its device when ``devices`` changes
+    (a driver installed or removed, OCL_ICD_VENDORS, CUDA_VISIBLE_DEVICES), which its position
+    "P:D" does not: "<device> (<platform>)", with " #n" for the n-th of identical devices of a
+    platform. The OpenCL Device preference saves it, as Cycles saves a device's id."""
+    earlier = sum(1 for d in devices if d[2:4] == row[2:4] and d[:2] < row[:2])
+    return f"{row[3]} ({row[2]})" + (f" #{earlier + 1}" if earlier else "")
+
+
 def _pick(devices, preference: str):
+    """The row ``preference`` names, None when none; "gpu" / "cpu" raise OpenCLUnavailable when
+    every device of that kind cannot compile or computes wrong (the automatic choice's rule)."""
     pref = preference.strip().lower()
     if not pref:
         return None
     if pref in ("gpu", "cpu"):
-        want_gpu = pref == "gpu"
-        return next((d for d in devices if d[4] == want_gpu and not known_wrong(d)), None)
+        of_kind = [d for d in devices if d[4] == (pref == "gpu")]
+        return _first_that_compiles(of_kind, f"OpenCL {pref.upper()} device") if of_kind else None
     if ":" in pref:
         p, _, dv = pref.partition(":")
         if p.isdigit() and dv.isdigit():
             return next((d for d in devices if d[0] == int(p) and d[1] == int(dv)), None)
-    return next((d for d in devices if pref in d[3].lower() or pref in d[2].lower()), None)
+    identified = next((d for d in devices if device_identity(devices, d).lower() == pref), None)
+    return identified or next((d for d in devices if pref in d[3].lower() or pref in d[2].lower()), None)
 
 
 _compile_checks: dict[tuple, str] = {}
@@ -179,16 +198,16 @@ def compile_failure(device_row) -> str:
     return _compile_checks[key]
 
 
-def _first_that_compiles(devices):
-    """The first GPU, else CPU, else other device whose compiler works; OpenCLUnavailable
-    naming each device and its failure when none does."""
+def _first_that_compiles(devices, what: str = "OpenCL device"):
+    """The first GPU, else CPU, else other device whose compiler works and that is not known
+    to compute wrong; OpenCLUnavailable naming each device and its failure when none is."""
     ordered = ([d for d in devices if d[4]] + [d for d in devices if not d[4]])
     for row in ordered:
         if not known_wrong(row) and not compile_failure(row):
             return row
     failures = [known_wrong(row) or compile_failure(row) for row in ordered]
     listed = "; ".join(f"{row[3]} ({row[2]}): {why}" for row, why in zip(ordered, failures))
-    raise OpenCLUnavailable(f"No usable OpenCL device here (each cannot compile kernels or computes them "
+    raise OpenCLUnavailable(f"No usable {what} here (each cannot compile kernels or computes them "
                             f"wrong): {listed}. {_hint_for(failures)}")
 
 
@@ -240,6 +259,28 @@ _warm: set = set()
 build_count = 0
 
 
+def _chosen_device(devices, pref: str, chosen_by: str):
+    """The row ``pref`` names (see _pick), refused naming ``chosen_by`` (what set ``pref``) and
+    the devices here when it matches none or cannot compile; warned about when it computes wrong."""
+    try:
+        chosen = _pick(devices, pref)
+    except OpenCLUnavailable as exc:        # "gpu" / "cpu": no device of that kind is usable
+        raise OpenCLUnavailable(f"{exc} (chosen by {chosen_by}; {UNFORCE_HINT})") from None
+    if chosen is None:
+        names = "; ".join(f"{d[0]}:{d[1]} {device_identity(devices, d)}"
+                          + (f" ({known_wrong(d)})" if known_wrong(d) else "") for d in devices)
+        raise OpenCLUnavailable(f"No OpenCL device here matches {chosen_by}. Available: {names}. {UNFORCE_HINT}")
+    why = compile_failure(chosen)
+    if why:
+        raise OpenCLUnavailable(f"The OpenCL device {chosen[3]} ({chosen[2]}), chosen by {chosen_by}, cannot "
+                                f"compile kernels: {why}. {_hint_for([why])} {UNFORCE_HINT}")
+    wrong = known_wrong(chosen)
+    if wrong:
+        print(f"SPH Stochastic: warning: the OpenCL device {chosen[3]} ({chosen[2]}), chosen by {chosen_by}: "
+              f"{wrong}; its images may be wrong. {_hint_for([wrong])}", file=sys.stderr)
+    return chosen
+
+
 def get_device(preference: str | None = None) -> Device:
     """The shared Device for a preference (see module docstring); raises OpenCLUnavailable."""
     cl = _import_cl()
@@ -247,21 +288,9 @@ def get_device(preference: str | None = None) -> Device:
     if not devices:
         raise OpenCLUnavailable(f"No OpenCL platform or device was found. {INSTALL_HINT}")
     chosen = None
-    for pref in (preference or "", os.environ.get(ENV_DEVICE, "")):
+    for pref, chosen_by in ((preference or "", PREFERENCE_CHOICE), (os.environ.get(ENV_DEVICE, ""), ENV_CHOICE)):
         if pref.strip():
-            chosen = _pick(devices, pref)
-            if chosen is None:
-                names = ", ".join(f"{d[0]}:{d[1]} {d[3]}" + (f" ({known_wrong(d)})" if known_wrong(d) else "")
-                                  for d in devices)
-                raise OpenCLUnavailable(f"No usable OpenCL device matches '{pref}'. Available: {names}")
-            why = compile_failure(chosen)
-            if why:
-                raise OpenCLUnavailable(f"The OpenCL device {chosen[3]} ({chosen[2]}) cannot "
-                                        f"compile kernels: {why}. {_hint_for([why])}")
-            wrong = known_wrong(chosen)
-            if wrong:
-                print(f"SPH Stochastic: warning: the chosen OpenCL device {chosen[3]} ({chosen[2]}): "
-                      f"{wrong}; its images may be wrong. {_hint_for([wrong])}", file=sys.stderr)
+            chosen = _chosen_device(devices, pref, chosen_by.format(pref.strip()))
             break
     if chosen is None:
         chosen = _first_that_compiles(devices)

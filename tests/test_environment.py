@@ -1,6 +1,9 @@
 """The environment the suite needs. These fail, never skip: CI must install what is missing."""
+import re
 import subprocess
 import sys
+
+import pytest
 
 
 def test_opencl_platform_and_device_present():
@@ -81,8 +84,56 @@ def test_a_chosen_device_that_cannot_compile_is_refused_with_the_reason(monkeypa
         device.get_device()
     except device.OpenCLUnavailable as exc:
         assert first[3] in str(exc) and "unknown target CPU" in str(exc) and "pocl-opencl-icd" in str(exc)
+        assert f"chosen by SPH_OPENCL_DEVICE='{first[0]}:{first[1]}'" in str(exc)
     else:
         raise AssertionError("a device that cannot compile must be refused")
+    with pytest.raises(device.OpenCLUnavailable, match=re.escape("chosen by the OpenCL Device preference '")):
+        device.get_device(device.device_identity(device.list_devices(), first))
+
+
+def test_cpu_and_gpu_take_the_first_device_of_their_kind_that_compiles(monkeypatch):
+    """SPH_OPENCL_DEVICE=cpu (gpu) is the automatic choice's rule for one kind of device: a CPU
+    whose compiler fails here (PyPI's PoCL 3.0 listed before Debian's 3.1) is passed over; when
+    none of that kind compiles, each is named with its failure and what chose the kind."""
+    import kernels.device as device
+    rows = [(0, 0, "Old PoCL", "pthread-cpu", False), (1, 0, "Vendor", "gpu-0", True),
+            (1, 1, "Vendor", "gpu-1", True), (2, 0, "New PoCL", "pthread-cpu-2", False)]
+    broken = {(0, 0): "error: unknown target CPU 'generic'", (1, 0): "error: no compiler"}
+    monkeypatch.setattr(device, "compile_failure", lambda row: broken.get(row[:2], ""))
+    monkeypatch.setattr(device, "list_devices", lambda: rows)
+    assert device._pick(rows, "cpu") == rows[3]
+    assert device._pick(rows, "GPU") == rows[2]
+    broken[(3, 0)] = broken[(2, 0)] = "error: unknown target CPU 'generic'"
+    monkeypatch.setenv("SPH_OPENCL_DEVICE", "cpu")
+    with pytest.raises(device.OpenCLUnavailable) as refused:
+        device.get_device()
+    text = str(refused.value)
+    assert "No usable OpenCL CPU device" in text and "SPH_OPENCL_DEVICE='cpu'" in text
+    assert "pthread-cpu (Old PoCL)" in text and "pthread-cpu-2 (New PoCL)" in text and "gpu-0" not in text
+
+
+def test_a_device_identity_names_the_same_device_in_another_list(monkeypatch):
+    """device_identity (what the OpenCL Device preference saves) is the device's name and
+    platform, numbered among identical devices: it finds that device wherever another driver or
+    a visible-devices variable moved it; one no longer listed is refused naming it and each
+    device there."""
+    import kernels.device as device
+    before = [(0, 0, "NVIDIA CUDA", "RTX 4090", True), (0, 1, "NVIDIA CUDA", "RTX 4090", True),
+              (1, 0, "Portable Computing Language", "pthread-cpu", False)]
+    identities = [device.device_identity(before, row) for row in before]
+    assert identities == ["RTX 4090 (NVIDIA CUDA)", "RTX 4090 (NVIDIA CUDA) #2",
+                          "pthread-cpu (Portable Computing Language)"]
+    after = [(0, 0, "Portable Computing Language", "pthread-cpu", False), (1, 0, "NVIDIA CUDA", "RTX 4090", True)]
+    assert device._pick(after, identities[2]) == after[0]
+    assert device._pick(after, identities[0]) == after[1]
+    assert device._pick(after, identities[1]) is None
+    monkeypatch.setattr(device, "list_devices", lambda: after)
+    monkeypatch.delenv("SPH_OPENCL_DEVICE", raising=False)
+    with pytest.raises(device.OpenCLUnavailable) as refused:
+        device.get_device(identities[1])
+    text = str(refused.value)
+    assert "the OpenCL Device preference 'RTX 4090 (NVIDIA CUDA) #2'" in text
+    assert "Available: 0:0 pthread-cpu (Portable Computing Language); 1:0 RTX 4090 (NVIDIA CUDA)" in text
 
 
 def test_the_probe_builds_on_the_chosen_device():
