@@ -13,7 +13,7 @@ from .kernels.material import MATERIAL_FIELDS
 from .kernels.scene import MAX_CACHE_CELLS, MAX_DETAIL_SAMPLES, PRESET_DESCRIPTIONS, PRESETS, RenderSettings
 from .kernels.screen import SCREEN_STRIDES
 from .scene_data.attributes import RANGE_PERCENTILES, transfer_choice_index, transfer_choices
-from .scene_data.preferences import device_choices, use_import_budget
+from .scene_data.preferences import choose_device, device_choice_index, device_choices, use_import_budget
 from .scene_data.presets import PRESET_PROPERTIES, preset_property_value
 
 KERNEL_ITEMS = [
@@ -450,7 +450,13 @@ class SPH_PG_source(bpy.types.PropertyGroup):
 
 
 def _device_items(self, context):
-    return device_choices()
+    items = device_choices(self)
+    _enum_cache[self.as_pointer()] = items
+    return items
+
+
+def _device_set(self, value):
+    choose_device(self, value)
 
 
 def _apply_import_budget(self, context):
@@ -460,8 +466,12 @@ def _apply_import_budget(self, context):
 class SPH_AddonPreferences(bpy.types.AddonPreferences):
     bl_idname = __package__
 
-    device: EnumProperty(name="OpenCL Device", items=_device_items,
+    device: EnumProperty(name="OpenCL Device", items=_device_items, get=device_choice_index, set=_device_set,
                          description="Device the renderer runs on")
+    # the device chosen, by its name and platform (kernels/device.py device_identity): the enum's
+    # items are positions in the device list now, which another driver or ICD order changes
+    device_identity: StringProperty(name="OpenCL Device Identity", default="",
+                                    description="The chosen OpenCL device as '<device> (<platform>)' ('' = Automatic)")
     import_memory_budget: FloatProperty(
         name="Import Memory Budget", default=DEFAULT_FRACTION, min=0.02, max=0.9, subtype="FACTOR",
         update=_apply_import_budget,

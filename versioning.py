@@ -7,14 +7,19 @@ records the version, so a later step can tell the layouts apart.
 """
 
 
-def _stored_groups(obj):
-    """The ID-property groups that may hold an object's bpy.props data: Blender 5 keeps it apart
+def stored_groups(obj):
+    """The ID-property groups that may hold an object's (a struct's) bpy.props data: Blender 5 keeps it apart
     from custom properties (bl_system_properties_get), and a file saved by Blender 4 brings it
     into both."""
-    groups = [obj]
+    groups = []
     system = getattr(obj, "bl_system_properties_get", None)
     if system is not None and system() is not None:
-        groups.insert(0, system())
+        groups.append(system())
+    try:
+        obj.keys()
+        groups.append(obj)
+    except TypeError:       # a struct without custom properties (Blender 5's AddonPreferences)
+        pass
     return groups
 
 
@@ -32,7 +37,7 @@ def rename_sph_sequence(obj) -> bool:
     """To version 1: ``Object.sph_sequence`` became ``Object.sph_source`` (it holds static
     imports' files too, not only a sequence's)."""
     saved = None
-    for group in _stored_groups(obj):
+    for group in stored_groups(obj):
         if "sph_sequence" in group.keys():
             saved = saved or group["sph_sequence"].to_dict()
             del group["sph_sequence"]

@@ -26,29 +26,88 @@ def apply_import_budget(context):
         use_import_budget(preferences)
 
 
-def device_choices() -> list:
+#: the OpenCL Device item of a saved device that is not present here
+MISSING_DEVICE = "MISSING"
+
+
+def _listed_devices() -> list:
+    """("P:D", its device_identity, its list_devices() row) of each OpenCL device here; [] without OpenCL."""
+    from ..kernels.device import device_identity, list_devices
+    try:
+        rows = list_devices()
+    except Exception:  # noqa: BLE001 - no OpenCL at all: only 'Automatic', the render reports what to install
+        return []
+    return [(f"{row[0]}:{row[1]}", device_identity(rows, row), row) for row in rows]
+
+
+def device_choices(preferences=None) -> list:
     """The OpenCL Device preference's items: Automatic, then every OpenCL device as
-    ``"<platform>:<device>"`` (the string kernels.device.get_device takes)."""
-    from ..kernels.device import compile_failure, known_wrong, list_devices
+    ``"<platform>:<device>"`` (its position now), then, when ``preferences`` saved a device not
+    present here, an item that names it."""
+    from ..kernels.device import compile_failure, known_wrong
     items = [("AUTO", "Automatic", "First GPU, else CPU, that compiles kernels and computes them right (or "
                                    "the SPH_OPENCL_DEVICE environment variable)")]
-    try:
-        for row in list_devices():
-            p, d, platform, name, _ = row
-            why = compile_failure(row)      # once per process: listed is not usable
-            wrong = "" if why else known_wrong(row)     # usable when chosen, but its images are wrong
-            label = f"{name} (cannot compile)" if why else f"{name} (wrong results)" if wrong else name
-            reason = why or wrong
-            items.append((f"{p}:{d}", label, f"{name} on {platform}" + (f": {reason}" if reason else "")))
-    except Exception:  # no OpenCL at all: only 'Automatic', the render reports what to install
-        pass
+    listed = _listed_devices()
+    for key, identity, row in listed:
+        why = compile_failure(row)      # once per process: listed is not usable
+        wrong = "" if why else known_wrong(row)     # usable when chosen, but its images are wrong
+        label = f"{row[3]} (cannot compile)" if why else f"{row[3]} (wrong results)" if wrong else row[3]
+        reason = why or wrong
+        items.append((key, label, identity + (f": {reason}" if reason else "")))
+    saved = "" if preferences is None else saved_device(preferences)
+    if saved and saved not in (identity for _, identity, _ in listed):
+        items.append((MISSING_DEVICE, f"{saved} (not present)",
+                      f"The saved device {saved} is not present here: renders fail until another device or "
+                      f"Automatic is chosen"))
     return items
 
 
+def saved_device(preferences) -> str:
+    """The device_identity the OpenCL Device preference saved, "" for Automatic. A preference saved
+    before identities (an enum's position) is read as the device at that position now, as it was
+    then, and saved as that device's identity."""
+    if not preferences.device_identity:
+        position = _old_device_position(preferences)
+        listed = _listed_devices() if position > 0 else []
+        if 0 < position <= len(listed):
+            preferences.device_identity = listed[position - 1][1]
+    return preferences.device_identity
+
+
+def _old_device_position(preferences) -> int:
+    """The item position the add-on saved as the OpenCL Device before it saved identities (0
+    when none), removed from the preferences: Blender stored the dynamic enum as an integer."""
+    from ..versioning import stored_groups
+    for group in stored_groups(preferences):
+        value = group.get("device") if "device" in group.keys() else None
+        if value is not None:
+            del group["device"]
+            return value if isinstance(value, int) else 0
+    return 0
+
+
+def device_choice_index(preferences) -> int:
+    """The position in device_choices(preferences) of the saved device (the enum's get)."""
+    saved = saved_device(preferences)
+    if not saved:
+        return 0
+    identities = [identity for _, identity, _ in _listed_devices()]
+    return 1 + identities.index(saved) if saved in identities else 1 + len(identities)
+
+
+def choose_device(preferences, index: int):
+    """Save the device of the enum's item at ``index`` by its identity (the enum's set)."""
+    items = device_choices(preferences)
+    if not 0 <= index < len(items) or items[index][0] == MISSING_DEVICE:
+        return
+    by_key = {key: identity for key, identity, _ in _listed_devices()}
+    preferences.device_identity = by_key.get(items[index][0], "")
+
+
 def device_preference(context) -> str | None:
-    """The preferred device string for kernels.device.get_device, or None for automatic."""
+    """The preferred device string for kernels.device.get_device (the saved device_identity),
+    or None for automatic."""
     preferences = addon_preferences(context)
     if preferences is None:
         return None
-    choice = preferences.device
-    return None if choice in ("", "AUTO") else choice
+    return saved_device(preferences) or None

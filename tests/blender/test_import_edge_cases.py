@@ -129,10 +129,10 @@ def test_memory_budget_preference_refuses_files_declaring_more(scene, tmp_path, 
 
 def test_device_preference_offers_automatic_and_each_opencl_device_as_the_renders_read_it(scene):
     """Preferences > OpenCL Device: its items come from scene_data.preferences.device_choices;
-    each device is stored as the "<platform>:<device>" string kernels.device.get_device takes.
-    A listed device whose compiler fails here (PyPI's PoCL on a CPU newer than its LLVM) says
-    so in its item, and choosing it is refused with the reason; one known to compute wrong
-    results (kernels/device.py known_wrong) says that in its item."""
+    each device, an item "<platform>:<device>", is saved as its device_identity, the string
+    kernels.device.get_device takes. A listed device whose compiler fails here (PyPI's PoCL on
+    a CPU newer than its LLVM) says so in its item, and choosing it is refused with the reason;
+    one known to compute wrong results (kernels/device.py known_wrong) says that in its item."""
     addon = sys.modules[ADDON]
     device = addon.kernels.device
     prefs = bpy.context.preferences.addons[ADDON].preferences
@@ -143,7 +143,9 @@ def test_device_preference_offers_automatic_and_each_opencl_device_as_the_render
         for row in devices:
             p, d, _, name, _ = row
             prefs.device = f"{p}:{d}"
-            assert addon.scene_data.preferences.device_preference(bpy.context) == f"{p}:{d}"
+            assert prefs.device == f"{p}:{d}"
+            identity = device.device_identity(devices, row)
+            assert addon.scene_data.preferences.device_preference(bpy.context) == identity
             if device.compile_failure(row):
                 assert labels[f"{p}:{d}"] == f"{name} (cannot compile)"
                 with pytest.raises(device.OpenCLUnavailable, match="cannot compile"):
@@ -159,6 +161,48 @@ def test_device_preference_offers_automatic_and_each_opencl_device_as_the_render
         assert addon.scene_data.preferences.device_preference(bpy.context) is None
     finally:
         prefs.device = "AUTO"
+
+
+def test_the_device_preference_stays_with_its_device_when_the_device_list_changes(scene, monkeypatch):
+    """The OpenCL Device preference is saved by the device's name and platform: a list whose
+    devices moved (another driver installed, OCL_ICD_VENDORS, CUDA_VISIBLE_DEVICES) still
+    renders on it (Blender saved the dynamic enum's position, which then named another device);
+    a saved device no longer listed is an item naming it, and the render is refused naming it
+    and the devices there are. A preference saved as a position (before) is read as the device
+    at that position and saved as its identity."""
+    addon = sys.modules[ADDON]
+    device, preferences = addon.kernels.device, addon.scene_data.preferences
+    prefs = bpy.context.preferences.addons[ADDON].preferences
+    listed = [(0, 0, "Vendor GPU", "gpu-a", True), (0, 1, "Vendor GPU", "gpu-b", True),
+              (1, 0, "Portable Computing Language", "pthread-cpu", False)]
+    monkeypatch.setattr(device, "list_devices", lambda: listed)
+    monkeypatch.setattr(device, "compile_failure", lambda row: "")
+    monkeypatch.setattr(device, "known_wrong", lambda row: "")
+    monkeypatch.delenv(device.ENV_DEVICE, raising=False)
+    try:
+        prefs.device = "1:0"
+        assert preferences.device_preference(bpy.context) == "pthread-cpu (Portable Computing Language)"
+        listed[:] = [(0, 0, "Portable Computing Language", "pthread-cpu", False),
+                     (1, 0, "Vendor GPU", "gpu-a", True), (1, 1, "Vendor GPU", "gpu-b", True)]
+        assert prefs.device == "0:0"
+        assert device._pick(listed, preferences.device_preference(bpy.context)) == listed[0]
+        prefs.device = "1:1"
+        listed[:] = [(0, 0, "Vendor GPU", "gpu-a", True)]     # gpu-b is gone
+        assert prefs.device == preferences.MISSING_DEVICE
+        labels = {key: label for key, label, _ in preferences.device_choices(prefs)}
+        assert labels[preferences.MISSING_DEVICE] == "gpu-b (Vendor GPU) (not present)"
+        with pytest.raises(device.OpenCLUnavailable) as refused:
+            device.get_device(preferences.device_preference(bpy.context))
+        assert all(part in str(refused.value) for part in ("'gpu-b (Vendor GPU)'", "OpenCL Device preference",
+                                                            "Available: 0:0 gpu-a (Vendor GPU)"))
+        prefs.device_identity = ""                       # saved by the add-on before identities:
+        listed[:] = [(0, 0, "Vendor GPU", "gpu-a", True), (0, 1, "Vendor GPU", "gpu-b", True)]
+        groups = sys.modules[f"{ADDON}.versioning"].stored_groups(prefs)
+        groups[0]["device"] = 2                          # the enum's item 2: 0:1
+        assert prefs.device == "0:1" and prefs.device_identity == "gpu-b (Vendor GPU)"
+        assert all("device" not in group.keys() for group in groups)
+    finally:
+        prefs.device_identity = ""
 
 
 def test_absurd_supports_are_refused_and_nothing_is_imported(scene, tmp_path):
