@@ -10,7 +10,8 @@ message naming the file, the declared size and the budget.
 The budget is a fraction of the machine's physical memory (``DEFAULT_FRACTION``; the
 add-on preference *Import Memory Budget* sets it in Blender), or a byte count set with
 ``set_memory_budget(nbytes=...)`` or the environment variable ``SPH_IMPORT_MEMORY_BUDGET``
-(bytes, or with a K/M/G suffix: ``512M``), which wins over both.
+(bytes, or with a K/M/G suffix: ``512M``), which wins over both; a value of it that is not
+a size refuses every read, naming it. A refusal names where its budget came from.
 
 Decoded arrays are copied a few times on their way into Blender (byte order, ordering by
 id, derived magnitudes), so a declared size counts ``WORKING_COPIES`` times.
@@ -75,17 +76,36 @@ def set_memory_budget(fraction: float | None = None, nbytes: int | None = None):
     _setting["bytes"] = None if nbytes is None else max(1, int(nbytes))
 
 
+def _environment_budget() -> int | None:
+    """SPH_IMPORT_MEMORY_BUDGET in bytes, None when unset; ParticleDataError naming the variable
+    and its value when it is not a size (ignored, reads would keep to a budget other than the one meant)."""
+    env = os.environ.get(ENV_BUDGET, "").strip()
+    if not env:
+        return None
+    try:
+        return max(1, parse_size(env))
+    except ValueError:
+        raise ParticleDataError(f"{ENV_BUDGET}={env!r} is not a size: bytes, or a number with K, M, G or T "
+                                f"(512M); set it so, or unset it for {PREFERENCE_HINT}") from None
+
+
 def memory_budget() -> int:
     """The budget in bytes now (environment variable, else byte count, else fraction)."""
-    env = os.environ.get(ENV_BUDGET, "").strip()
-    if env:
-        try:
-            return max(1, parse_size(env))
-        except ValueError:
-            pass
+    env = _environment_budget()
+    if env is not None:
+        return env
     if _setting["bytes"] is not None:
         return _setting["bytes"]
     return int(_setting["fraction"] * physical_memory())
+
+
+def budget_source() -> str:
+    """Where memory_budget() comes from, as a refusal names it: what to change to read more."""
+    if _environment_budget() is not None:
+        return f"{ENV_BUDGET}={os.environ[ENV_BUDGET].strip()}, which wins over {PREFERENCE_HINT}"
+    if _setting["bytes"] is not None:
+        return "readers.budget.set_memory_budget(nbytes=...)"
+    return PREFERENCE_HINT
 
 
 def format_bytes(n: float) -> str:
@@ -104,7 +124,7 @@ def check_declared(path, what: str, nbytes: float, copies: int = WORKING_COPIES)
         raise ParticleDataError(
             f"{path}: {what}: {format_bytes(float(nbytes))} of data declared; reading it needs "
             f"about {format_bytes(need)}, more than the import memory budget of "
-            f"{format_bytes(budget)} ({PREFERENCE_HINT})")
+            f"{format_bytes(budget)} ({budget_source()})")
 
 
 def check_file_size(path, copies: int = WORKING_COPIES) -> int:

@@ -4,6 +4,7 @@ budget) before anything big is allocated; links out of an HDF5 file are never fo
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 import textwrap
@@ -111,6 +112,23 @@ def test_budget_setting_and_environment(monkeypatch, tmp_path):
     monkeypatch.delenv(budget.ENV_BUDGET)
     budget.set_memory_budget(fraction=0.5)
     assert budget.memory_budget() == budget.physical_memory() // 2
+
+
+def test_a_refusal_names_where_the_budget_came_from_and_a_bad_variable_is_refused(monkeypatch, tmp_path):
+    """SPH_IMPORT_MEMORY_BUDGET wins over the preference: a refusal under it names it (it named
+    the preference, whose change then changed nothing); a value that is not a size (1e3, abc)
+    refuses the read naming the variable and the value (it was ignored without a word)."""
+    path = hf.bomb_npz(str(tmp_path / "b.npz"), rows=1000, body=12000)
+    budget.set_memory_budget(fraction=1e-9)
+    with pytest.raises(ParticleDataError, match=re.escape(f"({budget.PREFERENCE_HINT})")):
+        read_particles(path)
+    monkeypatch.setenv(budget.ENV_BUDGET, "10K")
+    with pytest.raises(ParticleDataError, match=re.escape(f"budget of 10.2 kB ({budget.ENV_BUDGET}=10K, which wins")):
+        read_particles(path)
+    for bad in ("1e3", "abc"):
+        monkeypatch.setenv(budget.ENV_BUDGET, bad)
+        with pytest.raises(ParticleDataError, match=re.escape(f"{budget.ENV_BUDGET}='{bad}' is not a size")):
+            read_particles(path)
 
 
 def test_positions_beyond_float32_are_refused(tmp_path):
