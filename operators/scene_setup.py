@@ -8,9 +8,11 @@
 * ``frame_camera``: the scene camera (a new "SPH Camera" when there is none) looks at the box
   from the front, above and to the side, at the distance where all eight corners project
   inside the frame (perspective: the closed form per corner; orthographic: the ortho scale).
-* ``set_up_scene``: SPH Stochastic as the engine, the frame range of the series, the camera,
-  a sun ("SPH Sun") when the scene has none, and the startup file's Cube hidden (untouched: an
-  8-vertex cube of edge 2 at the origin), which would stand in front of the data.
+* ``set_up_scene``: SPH Stochastic as the engine, the frame range of the series and the camera
+  (both over the series and particle objects the scene already holds too: a second import
+  beside the first keeps its frames and its view), a sun ("SPH Sun") when the scene has none,
+  and the startup file's Cube hidden (untouched: an 8-vertex cube of edge 2 at the origin),
+  which would stand in front of the data.
 
 Blender's own importers leave the scene alone; this add-on's users import to render, so the
 importer does it by default (its *Set Up Scene* option switches it off).
@@ -188,8 +190,28 @@ def set_frame_rate(scene, rate: float) -> bool:
     return True
 
 
+def _set_frame_range(scene, objects, frame_rate) -> list:
+    """The scene's frame range over the series of ``objects`` and every series the scene held
+    before (an import beside them keeps their frames); notes."""
+    held = [o for o in series.sequence_objects(scene) if o not in objects]
+    bound = [o for o in objects if o.sph_source.is_sequence] + held
+    # the particles' frames set the range; a body's files (a static one written before the
+    # fluid's first frame) set it only when no particle series came with them
+    bound = [o for o in bound if o.sph_source.kind == "PARTICLES"] or bound
+    if not bound:
+        return []
+    ranges = [series.frame_range(o.sph_source) for o in bound]
+    scene.frame_start = min(r[0] for r in ranges)
+    scene.frame_end = max(r[1] for r in ranges)
+    notes = [f"frame range {scene.frame_start} - {scene.frame_end}"]
+    if frame_rate is not None and set_frame_rate(scene, frame_rate[0]):
+        notes.append(f"frame rate {frame_rate[0]:g} fps ({frame_rate[1]})")
+    return notes
+
+
 def set_up_scene(context, objects, frame_rate: tuple | None = None) -> list:
-    """Engine, frame range, camera and sun for the imported ``objects``, and the startup file's
+    """Engine, frame range, camera and sun for the imported ``objects`` (range and camera
+    taking in the series and particle objects already in the scene too), and the startup file's
     Cube hidden (it would stand in front of the data); ``frame_rate``: (the series' files per
     simulated second, where it says so), which the scene plays them at (playback in real time,
     and motion blur's velocity per frame is velocity / frame rate). Returns notes."""
@@ -198,19 +220,9 @@ def set_up_scene(context, objects, frame_rate: tuple | None = None) -> list:
     hidden = hide_startup_cube(scene)
     if hidden:
         notes.append(hidden)
-    bound = [o for o in objects if o.sph_source.is_sequence]
-    # the particles' frames set the range; a body's files (a static one written before the
-    # fluid's first frame) set it only when no particle series came with them
-    bound = [o for o in bound if o.sph_source.kind == "PARTICLES"] or bound
-    if bound:
-        ranges = [series.frame_range(o.sph_source) for o in bound]
-        scene.frame_start = min(r[0] for r in ranges)
-        scene.frame_end = max(r[1] for r in ranges)
-        notes.append(f"frame range {scene.frame_start} - {scene.frame_end}")
-        if frame_rate is not None and set_frame_rate(scene, frame_rate[0]):
-            notes.append(f"frame rate {frame_rate[0]:g} fps ({frame_rate[1]})")
+    notes += _set_frame_range(scene, objects, frame_rate)
     context.view_layer.update()                       # matrix_world of the new objects
-    box = data_bounds(objects, notes)
+    box = data_bounds(list(objects) + [o for o in sph_objects(scene) if o not in objects], notes)
     if box is not None:
         cam = frame_camera(scene, *box, context.collection)
         notes.append(f"camera '{cam.name}' frames the data over all frames")

@@ -379,6 +379,28 @@ def test_set_up_scene_renders_the_series_framed_and_lit(scene, tmp_path):
     assert _all_inside(scene, [obj], [every_frame])
 
 
+def _npz_series(folder, name, count, origin):
+    """``count`` files of a 6 x 6 x 6 block of particles at ``origin``; their positions."""
+    folder.mkdir(parents=True, exist_ok=True)
+    pos = (np.stack(np.meshgrid(*[np.arange(6)] * 3, indexing="ij"), -1).reshape(-1, 3) * 0.05
+           + np.float32(origin)).astype(np.float32)
+    for k in range(1, count + 1):
+        np.savez(folder / f"{name}_{k:04d}.npz", positions=pos)
+    return str(folder / f"{name}_0001.npz"), pos
+
+
+def test_set_up_scene_beside_a_series_keeps_its_frames_and_frames_both(scene, tmp_path):
+    """A second import with Set Up Scene: the range still covers the first, longer series (it
+    was cut to the new one's 1 - 3) and the camera frames both objects (it framed the new one alone)."""
+    fluid_path, fluid_pos = _npz_series(tmp_path / "fluid", "fluid", 20, (0, 0, 0))
+    tracer_path, tracer_pos = _npz_series(tmp_path / "tracer", "tracer", 3, (3.0, 0, 0))
+    fluid = import_function()(bpy.context, [fluid_path], set_up_scene=True)
+    assert (scene.frame_start, scene.frame_end) == (1, 20)            # the first import: its series
+    tracer = import_function()(bpy.context, [tracer_path], set_up_scene=True)
+    assert (scene.frame_start, scene.frame_end) == (1, 20)
+    assert _all_inside(scene, [fluid, tracer], [[fluid_pos], [tracer_pos]])
+
+
 @pytest.mark.parametrize("fps, expected", [(30, (30, 1.0)), (None, (25, 1.0)), (12.5, (13, 13 / 12.5))])
 def test_set_up_scene_plays_a_series_at_the_solvers_output_rate(scene, tmp_path, fps, expected):
     """SPlisHSPlasH writes its files dataExportFPS a simulated second (25 where the scene file
