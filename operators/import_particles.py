@@ -83,6 +83,10 @@ from . import scene_setup
 
 # Phantom names its dumps without an extension (readers/phantom.py)
 FILTER_GLOB = ";".join([*(f"*{e}" for e in meshes.ALL_EXTENSIONS), f"*{pvd.EXTENSION}", phantom.FILE_GLOB])
+# what a drop may end in: Blender's FileHandler matches a file's last extension only (.gz of
+# .bgeo.gz; a .gz of something else is refused by the import, naming the file), and a ParaView
+# collection stands for the files it lists
+DROP_EXTENSIONS = tuple(sorted({os.path.splitext(e)[1] or e for e in (*SUPPORTED_EXTENSIONS, pvd.EXTENSION)}))
 # the kind of a mesh group that is GPUSPH's walls (readers/meshes.py GPUSPH_PLANES)
 PLANES = "PLANES"
 # file numbers are stored in 32-bit properties
@@ -699,7 +703,7 @@ class SPH_FH_import_particles(bpy.types.FileHandler):
     bl_idname = "SPH_FH_import_particles"
     bl_label = "SPH Particles"
     bl_import_operator = "sph.import_particles"
-    bl_file_extensions = ";".join(SUPPORTED_EXTENSIONS)
+    bl_file_extensions = ";".join(DROP_EXTENSIONS)
 
     @classmethod
     def poll_drop(cls, context):

@@ -188,6 +188,36 @@ def test_import_operator_menu_and_file_handler_are_registered(scene):
     assert [h.__name__ for h in bpy.app.handlers.load_post].count("sph_sequence_load_post") == 1
 
 
+def _drop(directory, name):
+    """What dropping a file on the 3D viewport calls; the objects it made."""
+    window = bpy.context.window_manager.windows[0]
+    area = next(a for a in window.screen.areas if a.type == "VIEW_3D")
+    region = next(r for r in area.regions if r.type == "WINDOW")
+    before = set(bpy.data.objects)
+    with bpy.context.temp_override(window=window, area=area, region=region):
+        bpy.ops.wm.drop_import_file(directory=str(directory), files=[{"name": name}])
+    return [o for o in bpy.data.objects if o not in before and o.sph.is_particles]
+
+
+def test_dropped_compound_extensions_and_collections_import(scene, tmp_path, capfd):
+    """Blender's FileHandler matches a file's last extension only: a Houdini-style .bgeo.gz
+    and a ParaView .pvd collection were dropped silently. A .gz of another kind reaches the
+    importer, which refuses it naming the file."""
+    s = sample(200, 4)
+    write_bgeo(tmp_path / "fluid.0001.bgeo.gz", s)
+    write_npz(tmp_path / "p0.npz", s)
+    (tmp_path / "run.pvd").write_text('<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1">'
+                                      '<Collection><DataSet timestep="0" part="0" file="p0.npz"/>'
+                                      '</Collection></VTKFile>\n')
+    (tmp_path / "table.csv.gz").write_bytes(__import__("gzip").compress(b"x,y,z\n0,0,0\n1,1,1\n"))
+    for name in ("fluid.0001.bgeo.gz", "run.pvd"):
+        made = _drop(tmp_path, name)
+        assert len(made) == 1 and len(made[0].data.vertices) == 200, name
+    capfd.readouterr()
+    assert _drop(tmp_path, "table.csv.gz") == []
+    assert "table.csv.gz: gzip-compressed file whose content is not BGEO" in "".join(capfd.readouterr())
+
+
 # ---------------------------------------------------------------------------------------
 # one file, every writer
 
