@@ -233,9 +233,7 @@ def _plan_groups(paths, phase_attribute, support_radius, as_sequence, warnings, 
             numbers, step = frame_numbers(files.frames)
             ranked = numbers != list(files.frames)
             if ranked:
-                warnings.append(f"{files[0]}: the series' files are numbered irregularly ("
-                                f"{', '.join(map(str, files.frames[:4]))}{', ...' if len(files) > 4 else ''}): "
-                                "one file per frame, in their order")
+                warnings.append(_rebound_warning(files, numbers, step))
             entries = list(zip(files, numbers))
         else:
             step, entries, ranked = 1, [(p, i) for i, p in enumerate(files)], False
@@ -250,12 +248,23 @@ def _plan_groups(paths, phase_attribute, support_radius, as_sequence, warnings, 
                           number_step=max(1, step), name=_object_name(kind, files),
                           up=(conventions.up_axis, conventions.up_reason),
                           frame_rate=_frame_rate(conventions.config) if kind == "SEQUENCE" else None,
-                          # the files' own numbers where they are bound by rank (the meshes' anchor)
+                          # the files' own numbers where they are bound to others (the meshes' anchor)
                           file_numbers=list(files.frames) if ranked else None))
     if left_out and not plans:
         raise left_out[0]
     warnings += [f"{exc} (left out of the folder's import)" for exc in left_out]
     return plans
+
+
+def _rebound_warning(files, numbers, step) -> str:
+    """What a series bound to ``numbers`` other than its files' own (frame_numbers) says."""
+    if step == 1:                                           # by rank
+        return (f"{files[0]}: the series' files are numbered irregularly ("
+                f"{', '.join(map(str, files.frames[:4]))}{', ...' if len(files) > 4 else ''}): "
+                "one file per frame, in their order")
+    moved = [(path, own) for path, own, bound in zip(files, files.frames, numbers) if own != bound]
+    return "; ".join(f"{path}: its number {own} is off the series' step of {step}: it gets its own frame, "
+                     "next to its neighbour's" for path, own in moved)
 
 
 def _frame_rate(config):
@@ -408,14 +417,17 @@ def _mesh_plans(groups, particle_plans):
 
 
 def _on_ranks(paths, numbers, particle_numbers):
-    """A mesh series beside particles bound by rank (readers.sequence.frame_numbers): each mesh
-    file at the rank of the first particle file numbered at or after it, so that a frame shows
-    the last mesh file at or before its particle file's number (the last of several there)."""
-    by_rank = {}
+    """A mesh series beside particles bound to numbers other than their files' own
+    (readers.sequence.frame_numbers: ranks, or a file off the step at an end): each mesh file at
+    the frame of the first particle file numbered at or after it, so that a frame shows the last
+    mesh file at or before its particle file's number (the last of several there)."""
+    bound, step = frame_numbers(particle_numbers)
+    bound = bound + [bound[-1] + step]                  # a mesh file after the last particle file
+    by_number = {}
     for path, number in zip(paths, numbers):            # sorted by number: the last one stays
-        by_rank[bisect.bisect_left(particle_numbers, number)] = path
-    ranks = sorted(by_rank)
-    return [by_rank[r] for r in ranks], ranks
+        by_number[bound[bisect.bisect_left(particle_numbers, number)]] = path
+    kept = sorted(by_number)
+    return [by_number[n] for n in kept], kept
 
 
 def _create_mesh(context, plan, scale, up_axis, notes, created):

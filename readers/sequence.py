@@ -109,9 +109,12 @@ def find_sequence(path, extensions=()) -> FileSequence:
 
 
 #: numbers on their common step leaving more than this many steps per file: numbered by an
-#: irregular count (PySPH numbers its dumps by iteration: every pfreq-th step, an adaptive time
-#: step's output times and a final dump, 0, 200, 400, 543), so each file is one frame
+#: irregular count (PySPH numbers its dumps by iteration: an adaptive time step's output
+#: times, 0, 200, 370, 543), so each file is one frame
 IRREGULAR_STEPS_PER_FILE = 2
+#: the intervals between files that must share a step before a shorter first or last one is
+#: set aside (frame_numbers): with fewer, 0, 100, 150 is a step of 50 with a gap
+MIN_REGULAR_INTERVALS = 2
 
 
 def spread(length: int, count: int) -> list[int]:
@@ -122,14 +125,31 @@ def spread(length: int, count: int) -> list[int]:
     return sorted({round(k * (length - 1) / (count - 1)) for k in range(count)}) if count > 1 else [0]
 
 
+def _regular_intervals(intervals) -> tuple[int, int]:
+    """(start, stop) of the file intervals that set the series' step: all of them, less a first
+    or a last one shorter than the others' common step (a solver's final dump at the last
+    iteration, 1050 after 0, 100, ..., 1000) while at least ``MIN_REGULAR_INTERVALS`` stay."""
+    start, stop = 0, len(intervals)
+    if stop - start > MIN_REGULAR_INTERVALS and intervals[stop - 1] < math.gcd(*intervals[start:stop - 1]):
+        stop -= 1
+    if stop - start > MIN_REGULAR_INTERVALS and intervals[start] < math.gcd(*intervals[start + 1:stop]):
+        start += 1
+    return start, stop
+
+
 def frame_numbers(numbers) -> tuple[list[int], int]:
     """(the numbers a series binds to frames, their step) for its files' sorted ``numbers``:
-    the numbers on their common step (a gap is an empty frame), or their ranks 0, 1, 2, ...
-    where that step would leave most frames without a file."""
+    the numbers on their common step (a gap is an empty frame; a file a short interval off it
+    at either end is its own frame, one step beyond its neighbour), or their ranks 0, 1, 2, ... where
+    that step would leave most frames without a file."""
     numbers = [int(n) for n in numbers]
     if len(numbers) < 2:
         return numbers, 1
-    step = math.gcd(*[b - a for a, b in zip(numbers, numbers[1:])]) or 1
-    if (numbers[-1] - numbers[0]) // step + 1 > IRREGULAR_STEPS_PER_FILE * len(numbers):
+    intervals = [b - a for a, b in zip(numbers, numbers[1:])]
+    start, stop = _regular_intervals(intervals)
+    step = math.gcd(*intervals[start:stop]) or 1
+    bound = numbers[start:stop + 1]
+    bound = [bound[0] - step] * start + bound + [bound[-1] + step] * (len(intervals) - stop)
+    if (bound[-1] - bound[0]) // step + 1 > IRREGULAR_STEPS_PER_FILE * len(numbers):
         return list(range(len(numbers))), 1
-    return numbers, step
+    return bound, step

@@ -138,19 +138,39 @@ def write_numbered(folder, numbers, width=5, n=300):
 
 
 def test_files_numbered_by_irregular_iteration_counts_are_one_frame_each(scene, tmp_path):
-    """PySPH numbers its dumps by iteration (every pfreq-th step and a final dump): 0, 200, 400,
-    543 are four frames, not 544 of which 540 are empty."""
-    paths = write_numbered(tmp_path, [0, 200, 400, 543])
+    """PySPH numbers its dumps by iteration (an adaptive time step's output times and a final
+    dump): 0, 200, 370, 543 are four frames, not 544 of which 540 are empty."""
+    paths = write_numbered(tmp_path, [0, 200, 370, 543])
     warnings = []
     obj = importer()(bpy.context, [paths[0]], warnings=warnings)
     seq = obj.sph_source
     assert [f.number for f in seq.files] == [0, 1, 2, 3] and seq.number_step == 1
-    assert any("numbered irregularly (0, 200, 400, 543)" in w for w in warnings)
+    assert any("numbered irregularly (0, 200, 370, 543)" in w for w in warnings)
     for frame in range(1, 5):
         scene.frame_set(frame)
         xyz = np.empty(len(obj.data.vertices) * 3, np.float32)
         obj.data.vertices.foreach_get("co", xyz)
         assert len(xyz) == 900 and xyz[0::3].min() >= frame - 1   # file k's particles at x = k
+
+
+def test_a_final_dump_off_the_step_is_its_own_frame(scene, tmp_path):
+    """PySPH dumps every pfreq-th iteration and once more at the last one: 0, 100, ..., 1000, then
+    1050. The step stays 100 (the numbers' gcd, 50, left every other frame empty), the final dump
+    is the frame after 1000's, and a file missing from the regular part is still an empty frame."""
+    numbers = [n for n in range(0, 1001, 100) if n != 300] + [1050]
+    paths = write_numbered(tmp_path, numbers)
+    warnings = []
+    obj = importer()(bpy.context, [paths[0]], warnings=warnings)
+    seq = obj.sph_source
+    assert seq.number_step == 100 and sys.modules[f"{ADDON}.scene_data.series"].frame_range(seq) == (1, 12)
+    assert any("_01050.npz: its number 1050 is off the series' step of 100" in w for w in warnings)
+    shown = []
+    for frame in range(1, 13):
+        scene.frame_set(frame)
+        xyz = np.empty(len(obj.data.vertices) * 3, np.float32)
+        obj.data.vertices.foreach_get("co", xyz)
+        shown.append(int(xyz[0::3].min()) if len(xyz) else None)        # file k's particles at x = k
+    assert shown == [0, 1, 2, None, 3, 4, 5, 6, 7, 8, 9, 10]
 
 
 def test_a_regular_series_with_a_gap_keeps_its_empty_frames(scene, tmp_path):
