@@ -440,7 +440,9 @@ class SPH_PG_source(bpy.types.PropertyGroup):
                     "particles carry, as Phantom writes them): a collapsing cloud's h shrinks from dump to dump")
     series_count: IntProperty(name="Series", default=1, min=1,
                               description="Series merged into this object, one phase each (e.g. one per fluid model)")
-    loaded_path: StringProperty(name="Loaded File", default="",
+    # a file path (as each file's path is): a name that is no UTF-8 (b'caf\xe9_1.npz' on Linux)
+    # is held in the file system's encoding, where a plain string property refuses it
+    loaded_path: StringProperty(name="Loaded File", default="", subtype="FILE_PATH",
                                 description="File whose particles the mesh holds now ('' = empty frame)")
     loaded_number: IntProperty(name="Loaded Number", default=0)
     flip_winding: BoolProperty(

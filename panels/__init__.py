@@ -429,19 +429,20 @@ class OBJECT_PT_sph_source(SPHPanel, bpy.types.Panel):
     def draw(self, context):
         import os
         from ..scene_data import series
+        printable = series.printable                   # a label takes no file name that is no UTF-8
         layout = self.layout
         seq = context.object.sph_source
         files = seq.files
         col = layout.column(align=True)
         if seq.is_sequence:
-            col.label(text=f"{len(files)} files: {os.path.basename(files[0].path)} ... "
-                           f"{os.path.basename(files[-1].path)}", icon="FILE_FOLDER")
-            col.label(text=os.path.dirname(files[0].path))
+            col.label(text=printable(f"{len(files)} files: {os.path.basename(files[0].path)} ... "
+                                     f"{os.path.basename(files[-1].path)}"), icon="FILE_FOLDER")
+            col.label(text=printable(os.path.dirname(files[0].path)))
             start, end = series.frame_range(seq)
             empty, partial = series.missing_steps(seq)
             col.label(text=f"Frames {start} - {end}" + (f", {empty} missing (empty frames)" if empty else "")
                       + (f", {partial} without every series" if partial else ""))
-            col.label(text=f"Now: {os.path.basename(seq.loaded_path) or 'empty frame'}")
+            col.label(text=printable(f"Now: {os.path.basename(seq.loaded_path) or 'empty frame'}"))
             sub = layout.column()
             sub.use_property_split = True
             sub.prop(seq, "is_sequence")
@@ -450,10 +451,10 @@ class OBJECT_PT_sph_source(SPHPanel, bpy.types.Panel):
             sub.prop(seq, "frame_step")
         else:
             for f in files[:8]:
-                col.label(text=os.path.basename(f.path), icon="FILE")
+                col.label(text=printable(os.path.basename(f.path)), icon="FILE")
             if len(files) > 8:
                 col.label(text=f"... {len(files) - 8} more")
-            col.label(text=os.path.dirname(files[0].path))
+            col.label(text=printable(os.path.dirname(files[0].path)))
             if len(files) > 1:                   # a series turned off: it can be turned on again
                 sub = layout.column()
                 sub.use_property_split = True

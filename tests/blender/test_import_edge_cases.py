@@ -75,6 +75,31 @@ def test_file_name_that_is_not_utf8_imports(scene, tmp_path):
     assert data_counts() == before
 
 
+def test_a_series_whose_file_names_are_not_utf8_imports_and_shows_in_its_panel(scene, tmp_path):
+    """b'caf\\xe9_1.ply', b'caf\\xe9_2.ply': the import failed on the loaded file's property (a
+    TypeError, nothing made); the frames load each file, the Source panel's labels are text
+    Blender takes (valid UTF-8)."""
+    from types import SimpleNamespace
+    paths = []
+    for k, n in ((1, 20), (2, 30)):
+        raw = os.path.join(os.fsencode(str(tmp_path)), b"caf\xe9_%d.ply" % k)
+        write_ply(raw, n)
+        paths.append(os.fsdecode(raw))
+    assert bpy.ops.sph.import_particles(filepath=paths[0], set_up_scene=False) == {"FINISHED"}
+    obj = bpy.context.view_layer.objects.active
+    assert [f.path for f in obj.sph_source.files] == paths
+    for frame, n in ((2, 30), (1, 20)):
+        scene.frame_set(frame)
+        assert len(obj.data.vertices) == n and obj.sph_source.loaded_path == paths[frame - 1]
+    labels = []
+    layout = SimpleNamespace(column=lambda **_: layout, prop=lambda *a, **_: None,
+                             label=lambda text="", **_: labels.append(text))
+    bpy.types.OBJECT_PT_sph_source.draw(SimpleNamespace(layout=layout), SimpleNamespace(object=obj, scene=scene))
+    assert "Now: caf\\xe9_1.ply" in labels
+    for text in labels:
+        text.encode("utf-8")
+
+
 def test_series_numbers_beyond_32_bits_are_refused_clearly(scene, tmp_path):
     for number in (4294967296, 4294967297):
         write_ply(str(tmp_path / f"run_{number}.ply"), 10)
