@@ -389,10 +389,13 @@ class Camera:
 
     def cl_values(self, local_from_world: np.ndarray, filter_width: float = 0.0) -> dict:
         """CAMERA_ARGS of render.cl by name, in the macro's order (filter_width: the pixel
-        filter's width in pixels, RenderSettings.filter_width; 0: rays through pixel centres)."""
+        filter's width in pixels, RenderSettings.filter_width; 0: rays through pixel centres).
+        The frame's corner goes relative to the origin: the frame lies about a unit from the
+        eye, so in float32 at an eye 1e7 from the world origin its pixels would all be one point."""
         f4 = lambda v, w=0.0: np.array([*np.asarray(v, np.float64)[:3], w], dtype=np.float32)
         m = np.asarray(local_from_world, np.float64)
-        return {"cam_origin": f4(self.origin, float(self.kind)), "frame_corner": f4(self.frame_corner),
+        corner_from_eye = np.asarray(self.frame_corner, np.float64) - np.asarray(self.origin, np.float64)
+        return {"cam_origin": f4(self.origin, float(self.kind)), "frame_corner": f4(corner_from_eye),
                 "frame_u": f4(self.frame_u), "frame_v": f4(self.frame_v), "cam_forward": f4(self.forward),
                 "clip": np.array([self.clip_start, min(self.clip_end, 3e38), 0, 0], np.float32),
                 "filter_width": np.float32(filter_width), **self.lens.cl_values(),

@@ -8,7 +8,10 @@
  * Camera (world space): cam_origin.xyz and cam_origin.w its kind (constants.py CAMERA_*: 0
  * perspective, 1 orthographic, 2-4 panoramic, whose projection's parameters are `panorama`,
  * kernels/scene.py Camera.panorama, frame_u and frame_v then the camera's right and up);
- * frame_corner + u * frame_u + v * frame_v (u, v in [0, 1]) is the image plane point of a pixel;
+ * cam_origin + frame_corner + u * frame_u + v * frame_v (u, v in [0, 1]) is the image plane point of a
+ * pixel: the corner is sent relative to the camera (Camera.cl_values), so a camera far from the world
+ * origin keeps its pixels' directions (the frame lies ~1 unit from the eye, below float precision of
+ * an eye at 1e7);
  * cam_forward the viewing direction; clip = (clip start, clip end) as depths along cam_forward.
  * Depth of field (kernels/scene.py Lens): lens = (aperture radius, focus distance, 1 / aperture
  * ratio, 0), aperture = (blades, rotation); a radius of 0 is a pinhole.
@@ -271,7 +274,7 @@ void camera_ray(CAMERA_ARGS, int px, int py, int full_w, int full_h, uint pass_i
     float2 u = filter_uniforms(pixel, pass_index, seed);
     float sx = px + 0.5f + tent_offset(u.x, tent);
     float sy = py + 0.5f + tent_offset(u.y, tent);
-    float3 p = frame_corner.xyz + (sx / full_w) * frame_u.xyz + (sy / full_h) * frame_v.xyz;
+    float3 p = frame_corner.xyz + (sx / full_w) * frame_u.xyz + (sy / full_h) * frame_v.xyz;  /* from the eye */
     float3 o, d;
     float t0, t1;
     if (panoramic(cam_origin)) {
@@ -285,12 +288,12 @@ void camera_ray(CAMERA_ARGS, int px, int py, int full_w, int full_h, uint pass_i
         t1 = none ? clip.x : clip.y;
     } else if (cam_origin.w > 0.5f) {
         /* orthographic: parallel rays from the camera plane */
-        o = p - dot(p - cam_origin.xyz, fwd) * fwd;
+        o = cam_origin.xyz + (p - dot(p, fwd) * fwd);
         d = fwd;
         t0 = clip.x; t1 = clip.y;
     } else {
         o = cam_origin.xyz;
-        d = normalize(p - o);
+        d = normalize(p);
         float c = dot(d, fwd);
         t0 = clip.x / c; t1 = clip.y / c;
     }
