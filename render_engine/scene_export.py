@@ -636,25 +636,29 @@ def export_camera(scene, camera_obj, matrix=None, shift_x: float | None = None) 
         return panorama_camera(scene, camera_obj, matrix)
     m = camera_obj.matrix_world if matrix is None else matrix
     local = [v for v in camera_obj.data.view_frame(scene=scene)]
-    corners = [m @ v for v in local]
+    # the corners from the eye, in float64: mathutils' float32 `m @ v` rounds them to the
+    # eye's precision (the frame lies a unit from an eye 1e7 from the origin: every corner one point)
+    pose = np.array([list(row) for row in m], np.float64)
+    origin = pose[:3, 3]
+    from_eye = [pose[:3, :3] @ np.array(v, np.float64) for v in local]
     # identify corners by their local coordinates, not by list order
-    bl = next(c for c, v in zip(corners, local) if v.x < 0 and v.y < 0)
-    br = next(c for c, v in zip(corners, local) if v.x > 0 and v.y < 0)
-    tl = next(c for c, v in zip(corners, local) if v.x < 0 and v.y > 0)
+    bl = next(c for c, v in zip(from_eye, local) if v.x < 0 and v.y < 0)
+    br = next(c for c, v in zip(from_eye, local) if v.x > 0 and v.y < 0)
+    tl = next(c for c, v in zip(from_eye, local) if v.x < 0 and v.y > 0)
     rot = m.to_3x3().normalized()
     forward = -(rot.col[2])
     cam = camera_obj.data
     ortho = cam.type == "ORTHO"
     if cam.type not in {"PERSP", "ORTHO"}:
         raise ParticleDataError(f"camera type {cam.type} is not supported (use Perspective or Orthographic)")
-    bl, right, up = np.array(bl), np.array(br - bl), np.array(tl - bl)
+    bl, right, up = origin + bl, br - bl, tl - bl
     if shift_x is not None and shift_x != cam.shift_x:
         # Blender's shift is in units of the frame's fitted side (the longer one with Auto)
         width, height = np.linalg.norm(right), np.linalg.norm(up)
         fit = cam.sensor_fit
         side = width if fit == "HORIZONTAL" or (fit == "AUTO" and width >= height) else height
         bl = bl + (shift_x - cam.shift_x) * side * right / width
-    return Camera(np.array(m.translation), np.array(forward), bl, right, up, ortho, cam.clip_start, cam.clip_end,
+    return Camera(origin, np.array(forward), bl, right, up, ortho, cam.clip_start, cam.clip_end,
                   camera_lens(camera_obj))
 
 

@@ -300,3 +300,33 @@ def test_a_scaled_orthographic_camera_frames_what_cycles_frames(scene, tmp_path)
         alpha[engine] = read_exr(r.filepath)[..., 3] > 0.5
     assert alpha["CYCLES"].sum() > 300
     assert np.array_equal(alpha["CYCLES"], alpha["SPH_STOCHASTIC"])
+
+
+def test_a_camera_far_from_the_origin_keeps_its_frame(scene, camera):
+    """The frame's corners are found from the eye in float64: mathutils' float32 put a frame a
+    unit from an eye 5e7 out on the eye's own float32 grid (4 units), every pixel one ray."""
+    near = scene_export().export_camera(scene, camera)
+    camera.location = (1.0e7, -5.0e7, 3.0e7)
+    bpy.context.view_layer.update()
+    far = scene_export().export_camera(scene, camera)
+    assert np.allclose(far.frame_corner - far.origin, near.frame_corner - near.origin, atol=1e-6)
+    assert np.allclose(far.frame_u, near.frame_u, atol=1e-6) and np.allclose(far.frame_v, near.frame_v, atol=1e-6)
+
+
+def test_a_scene_1e7_from_the_origin_renders_as_at_the_origin(scene, tmp_path):
+    """The particle block, the camera and its clip range 10^7 times as far and as large (the
+    coefficients 10^-7 times: the same optical depth) give the same image (it was empty)."""
+    from conftest import add_camera, particle_block, render_to_exr
+    scene.render.film_transparent = True
+    block, phase = particle_block(scene, offset=(-0.5, -0.5, -0.5))
+    camera = add_camera(scene)
+    images = []
+    for scale in (1.0, 1e7):
+        block.scale = (scale,) * 3
+        camera.location = (0.0, -5.0 * scale, 0.3 * scale)
+        camera.data.clip_start, camera.data.clip_end = 0.01 * scale, 100 * scale
+        phase.emission = phase.absorption = 1.0 / scale
+        images.append(render_to_exr(scene, str(tmp_path / f"far_{scale:g}.exr")))
+    near, far = images
+    assert near[..., 3].mean() > 0.02
+    assert np.abs(far - near).max() < 1e-3
