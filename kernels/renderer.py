@@ -185,6 +185,24 @@ class Renderer:
     def device_memory(self) -> int:
         return int(self.device.context.devices[0].global_mem_size)
 
+    def buffer_limit(self) -> int:
+        """The most bytes the device allows in one buffer (OpenCL's max_mem_alloc_size: a
+        quarter of its memory on many drivers)."""
+        return int(self.device.context.devices[0].max_mem_alloc_size)
+
+    def check_frame_buffer(self, region: Region, pixels: int, bytes_per_pixel: int, passes: bool = False):
+        """Raise DeviceMemoryError (a ValueError) when one buffer of ``pixels`` x
+        ``bytes_per_pixel`` for ``region``'s pixels exceeds the device's per-buffer limit: the
+        driver would refuse it with a bare INVALID_BUFFER_SIZE, which names no setting.
+        ``passes``: the buffer is the render passes' (turning them off is a way out too)."""
+        need, have = pixels * bytes_per_pixel, self.buffer_limit()
+        if need > have:
+            raise DeviceMemoryError(
+                f"a {region.w:,} x {region.h:,} pixel frame needs {need / 2**20:,.0f} MiB in one buffer on "
+                f"{self.device.name}, which allows {have / 2**20:,.0f} MiB in one: lower the resolution "
+                f"(or its %){', turn off the render passes' if passes else ''} or render a part of the frame "
+                f"(Render Region)")
+
     def check_memory(self, particles: ParticleSet, support: float, layout=None):
         """Raise DeviceMemoryError (a ValueError) when the particles cannot fit the device.
         ``layout``: grid_layout(particles.positions, support) when the caller has it."""
@@ -415,6 +433,7 @@ class Renderer:
         prog = self._grid_program(grid)
         q = self.device.queue
         out_host = np.zeros((region.h, region.w), np.float32)
+        self.check_frame_buffer(region, region.w * region.h, 4)
         buf = cl.Buffer(self.device.context, cl.mem_flags.WRITE_ONLY, 4 * region.w * region.h)
         # what a pass launches with: its index, and under motion blur its grid and camera
         current = {"pass": pass_index, "grid": grid,
@@ -642,6 +661,8 @@ class ProgressiveRender:
         # at least one pixel's detail samples (a region of a few pixels)
         n = self.list_capacity = max(min(self.region.w + reach, width) * min(self.region.h + reach, height),
                                      self.detail_samples)
+        # the largest of the buffers below: the passes' values, else the colours
+        renderer.check_frame_buffer(self.region, n, 4 * AUX_STRIDE if self.passes else 16, self.passes)
         self.out_buf = cl.Buffer(ctx, mf.READ_WRITE, 16 * n)
         self.access_buf = cl.Buffer(ctx, mf.READ_WRITE, 8 * n)
         self.debug_buf = cl.Buffer(ctx, mf.READ_WRITE, 8 * n)

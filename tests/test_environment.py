@@ -55,6 +55,33 @@ def test_data_larger_than_the_device_is_refused_with_the_sizes(renderer, monkeyp
         renderer.prepare(ps)
 
 
+def test_a_frame_larger_than_the_device_allows_in_one_buffer_is_refused_with_the_sizes(renderer, blob,
+                                                                                        monkeypatch):
+    """The output buffers hold a frame's pixels each: one over the device's max_mem_alloc_size
+    is refused before it is made, saying what to change (the driver's INVALID_BUFFER_SIZE does not)."""
+    import pytest
+    from kernels.renderer import DeviceMemoryError, Region
+    from kernels.scene import Camera, PhaseMaterial, RenderSettings
+    ps, grid = blob
+    camera = Camera.look_at((0.8, -4.0, 0.8), (0.8, 0.8, 0.8), aspect=4 / 3)
+    materials = [PhaseMaterial((0.2, 0.5, 1.0), 1.0, 1.0)] * 2
+    settings = RenderSettings(samples=1, screen_tolerance=0.0)
+    # a 40 x 30 frame's colours fit in one buffer (raising=False: before the check, no such limit was read)
+    monkeypatch.setattr(type(renderer), "buffer_limit", lambda self: 16 * 40 * 30, raising=False)
+    rgba = renderer.render(grid, ps, camera, materials, settings, 40, 30).rgba
+    assert rgba.shape == (30, 40, 4)
+    with pytest.raises(DeviceMemoryError, match=r"41 x 30 pixel frame needs .* MiB .*Render Region") as refused:
+        renderer.render(grid, ps, camera, materials, settings, 41, 30)
+    assert "passes" not in str(refused.value)
+    with pytest.raises(DeviceMemoryError, match="turn off the render passes"):   # their buffer is the largest
+        renderer.render(grid, ps, camera, materials, settings, 40, 30, passes=True)
+    # a region of the larger frame fits
+    assert renderer.render(grid, ps, camera, materials, settings, 80, 60, region=Region(0, 0, 40, 30)).rgba.any()
+    with pytest.raises(DeviceMemoryError, match="MiB"):
+        renderer.column_density(grid, ps, camera, 100, 60, settings)           # 4 bytes a pixel
+    assert renderer.column_density(grid, ps, camera, 100, 60, settings, region=Region(0, 0, 80, 60)).shape == (60, 80)
+
+
 def test_automatic_choice_skips_a_device_that_cannot_compile(monkeypatch):
     """A driver may list a device its compiler cannot build for (PyPI's PoCL on a CPU newer
     than its LLVM): the automatic choice takes the next GPU, else CPU, that compiles."""
