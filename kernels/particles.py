@@ -4,7 +4,8 @@ This is the one hand-over format between readers, the Blender side and the rende
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -53,6 +54,9 @@ class ParticleData:
     source:          where the data came from (a path), for messages.
     part_sources:    for data merged from several files (merge_particles): phase value -> the
                      file it came from, so each part's solver conventions can be looked up.
+    origin:          (x, y, z) the positions are relative to: the file's coordinates are
+                     ``positions + origin`` (in float64). (0, 0, 0) unless float64 positions
+                     were given whose detail float32 cannot hold (see ``recentring_origin``).
     """
 
     positions: np.ndarray
@@ -61,12 +65,19 @@ class ParticleData:
     support_radius: float | None = None
     source: str = ""
     part_sources: dict = field(default_factory=dict)
+    origin: tuple = (0.0, 0.0, 0.0)
 
     def __post_init__(self):
         pos = np.asarray(self.positions)
         if pos.ndim != 2 or pos.shape[1] != 3:
             raise ParticleDataError(f"{self.source or 'particles'}: positions must be (N, 3), got {pos.shape}")
-        self.positions = np.ascontiguousarray(pos, dtype=np.float32)
+        shift = recentring_origin(pos) if pos.dtype.kind == "f" and pos.dtype.itemsize > 4 else None
+        if shift is None:
+            self.positions = np.ascontiguousarray(pos, dtype=np.float32)
+        else:
+            self.positions = _shifted_float32(pos, shift)
+            self.origin = tuple(float(o) for o in np.add(self.origin, shift))
+        self.origin = tuple(float(o) for o in self.origin)
         n = len(self.positions)
         for name, arr in list(self.attributes.items()):
             arr = np.asarray(arr)
@@ -88,6 +99,61 @@ class ParticleData:
             return np.zeros(self.count, dtype=np.int32)
         values = np.asarray(self.attributes[self.phase_attribute])
         return (values if values.ndim == 1 else values[:, 0]).astype(np.int32)   # no reshape(0, -1)
+
+
+#: float32 keeps a coordinate x to |x| * 2^-24; positions are recentred when that rounding is
+#: more than this share of the particles' spacing (estimated as the largest extent / cbrt(N))
+RECENTRE_SHARE = 1e-3
+_FLOAT32_ROUNDING = 2.0 ** -24
+_CHUNK_ROWS = 1 << 20
+
+
+def recentring_origin(positions) -> np.ndarray | None:
+    """A round float64 origin to subtract from float64 ``positions`` before they are stored as
+    float32, or None when float32 holds them well enough as they are. Data far from zero
+    (UTM coordinates: x = 5e5 m, y = 4e6 m) with a fine spacing (0.01 m) would collapse onto
+    float32's lattice (0.25 m at 4e6). Costs a min and a max per axis."""
+    n = len(positions)
+    if n < 2:
+        return None
+    lo, hi = positions.min(axis=0).astype(np.float64), positions.max(axis=0).astype(np.float64)
+    if not (np.isfinite(lo).all() and np.isfinite(hi).all()):
+        return None                                   # said by whoever checks finiteness
+    extent = float((hi - lo).max())
+    rounding = float(np.maximum(np.abs(lo), np.abs(hi)).max()) * _FLOAT32_ROUNDING
+    if extent <= 0 or rounding <= RECENTRE_SHARE * extent / n ** (1 / 3):
+        return None
+    # the centre rounded to a power of ten no smaller than the extent (500000, 4000000, 10),
+    # then to float32, so Blender's float32 object location holds it exactly
+    step = 10.0 ** math.ceil(math.log10(extent))
+    origin = np.round((lo + hi) / 2 / step) * step
+    return origin.astype(np.float32).astype(np.float64)
+
+
+def _shifted_float32(positions, origin) -> np.ndarray:
+    """float32 ``positions - origin``, computed in float64 a block of rows at a time (no
+    float64 copy of the whole array)."""
+    out = np.empty(positions.shape, np.float32)
+    for start in range(0, len(positions), _CHUNK_ROWS):
+        np.subtract(positions[start:start + _CHUNK_ROWS], origin, out=out[start:start + _CHUNK_ROWS],
+                    casting="unsafe")
+    return out
+
+
+def positions_about(data: ParticleData, origin) -> np.ndarray:
+    """``data``'s positions (float32) relative to ``origin`` instead of its own: the frame of a
+    series written into an object whose points are relative to the first file's origin."""
+    shift = np.subtract(data.origin, np.asarray(origin, np.float64))
+    if not shift.any():
+        return data.positions
+    return _shifted_float32(data.positions.astype(np.float64), -shift)
+
+
+def file_positions(data: ParticleData) -> np.ndarray:
+    """The positions in the file's coordinates (float64 where ``data`` was recentred)."""
+    if not any(data.origin):
+        return data.positions
+    return data.positions + np.asarray(data.origin, np.float64)
 
 
 def merge_particles(parts: list[ParticleData], phase_name: str = "phase",
@@ -114,9 +180,12 @@ def merge_particles(parts: list[ParticleData], phase_name: str = "phase",
         phase_name = f"{phase_name}_part"
     common[phase_name] = np.concatenate([np.full(d.count, v, np.int32) for v, d in zip(phase_values, parts)])
     supports = [d.support_radius for d in parts if d.support_radius]
-    positions = np.concatenate([d.positions for d in parts]) if parts else np.zeros((0, 3), np.float32)
+    # parts recentred about different origins are joined in the files' coordinates (recentred again)
+    same_origin = all(d.origin == parts[0].origin for d in parts)
+    positions = np.concatenate([d.positions if same_origin else file_positions(d) for d in parts])
     return ParticleData(positions, common, phase_name, max(supports) if supports else None,
-                        "; ".join(d.source for d in parts), {v: d.source for v, d in zip(phase_values, parts)})
+                        "; ".join(d.source for d in parts), {v: d.source for v, d in zip(phase_values, parts)},
+                        parts[0].origin if same_origin else (0.0, 0.0, 0.0))
 
 
 # Integer attributes solvers use for a particle's identity (DualSPHysics Idp, PySPH gid...).
@@ -140,5 +209,6 @@ def sort_by_id(data: ParticleData) -> ParticleData:
     if data.count < 2 or np.all(ids[1:] >= ids[:-1]):
         return data
     order = np.argsort(ids, kind="stable")
-    return ParticleData(data.positions[order], {n: np.asarray(a)[order] for n, a in data.attributes.items()},
-                        data.phase_attribute, data.support_radius, data.source, dict(data.part_sources))
+    return replace(data, positions=data.positions[order],
+                   attributes={n: np.asarray(a)[order] for n, a in data.attributes.items()},
+                   part_sources=dict(data.part_sources))

@@ -66,7 +66,7 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
                        StringProperty)
 from bpy_extras.io_utils import ImportHelper
 
-from ..kernels.particles import ParticleDataError, merge_particles, printable
+from ..kernels.particles import ParticleDataError, file_positions, merge_particles, printable
 from ..readers import SUPPORTED_EXTENSIONS, Scales, complete_rest_densities, frames, guess_scales, split_extension
 from ..readers import meshes, phantom, pvd
 from ..readers.sequence import FileSequence, frame_number, frame_numbers, spread
@@ -379,7 +379,8 @@ def _mesh_plans(groups, particle_plans):
         body, flip = None, False
         if kind == PLANES:
             # wound to face the particles here, so no flip: the container's look only
-            centre = anchor["data"].positions.mean(axis=0) if anchor is not None and anchor["data"].count else 0.0
+            held = file_positions(anchor["data"]) if anchor is not None else np.zeros((0, 3))
+            centre = held.mean(axis=0) if len(held) else 0.0
             data, kind = meshes.facing(data, centre), meshes.MESH
             body, up = RigidBody(-1, is_wall=True, map_invert=True), ("Z", "GPUSPH output is Z-up")
         elif data is not None:
@@ -387,7 +388,7 @@ def _mesh_plans(groups, particle_plans):
             body = splishsplash_body(files[0], up.config)
             flip = body is not None and body.map_invert          # a scene file's container, wound outward
             up = (up.up_axis, up.up_reason)
-            held = anchor["data"].positions if anchor is not None else np.zeros((0, 3))
+            held = file_positions(anchor["data"]) if anchor is not None else np.zeros((0, 3))
             if (body is None and len(files) == 1 and len(data.vertices)
                     and share_inside(held, data.vertices.min(axis=0), data.vertices.max(axis=0)) >= CONTAINER_SHARE):
                 # no scene file says what it is (the solver ran elsewhere, or another solver): a
@@ -568,6 +569,7 @@ def _create(context, plan, scale, up_axis, warnings, notes, colours, created):
     axis, reason = plan["up"] if up_axis == "AUTO" else (up_axis, "as chosen")
     if axis == "Y":
         obj.rotation_euler = (math.pi / 2, 0.0, 0.0)
+    _place_origin(obj, plan["data"], notes)
     notes.append(f"{obj.name}: {axis} up ({reason}); support radius {s.support_radius:.4g} "
                  f"({s.support_source})" + (f"; masses = particle volume {s.particle_volume:.4g} x rest density "
                                             f"({plan['rest_source'] or 'median density per frame'})"
@@ -575,6 +577,22 @@ def _create(context, plan, scale, up_axis, warnings, notes, colours, created):
     with series.binding_writes():              # the binding loads its first frame once, below
         _bind_files(context, obj, plan)
     return obj
+
+
+def _place_origin(obj, data, notes):
+    """Points recentred by the reader (float32 could not hold the file's detail so far from
+    zero, kernels/particles.py recentring_origin) are relative to ``data.origin``, kept in
+    ``sph_source.origin``: the series' later frames are written about the same origin
+    (series.update_object). The object stays at the world origin: Blender's transforms and
+    the renderer's camera are float32 in world space, so at the file's coordinates the rays
+    would lose the detail the points keep (docs/formats.md)."""
+    if not any(data.origin):
+        return
+    obj.sph_source.origin = data.origin
+    where = ", ".join(f"{c:.10g}" for c in data.origin)
+    notes.append(f"{obj.name}: the file's coordinates are far from zero for their detail (float32 keeps "
+                 f"{max(abs(c) for c in data.origin) * 2.0 ** -24:.2g} there): the points are stored relative to "
+                 f"({where}), shown in Object > SPH Particles > Source Files")
 
 
 def _bind_files(context, obj, plan):

@@ -26,6 +26,7 @@ import numpy as np
 from mathutils import Vector
 
 from ..kernels.grid import connected_box
+from ..kernels.particles import positions_about
 from ..scene_data import ENGINE_ID
 from ..readers import frames
 from ..readers.sequence import spread
@@ -66,7 +67,8 @@ def _local_boxes(obj, notes):
         try:
             # its warnings are the series' own, said when a frame shows them (series.py), not
             # once per framed file here
-            pos = frames.load_frame(series.absolute_path(f.path), seq.read_phase, warnings=[]).positions
+            data = frames.load_frame(series.absolute_path(f.path), seq.read_phase, warnings=[])
+            pos = positions_about(data, seq.origin)
         except Exception:  # noqa: BLE001 - a bad frame is reported when it is shown
             continue
         if len(pos):

@@ -434,6 +434,9 @@ class OBJECT_PT_sph_source(SPHPanel, bpy.types.Panel):
         seq = context.object.sph_source
         files = seq.files
         col = layout.column(align=True)
+        if any(seq.origin):              # points recentred at import (kernels/particles.py recentring_origin)
+            where = ", ".join(f"{c:.10g}" for c in seq.origin)
+            col.label(text=f"Points relative to ({where}) of the files", icon="ORIENTATION_GLOBAL")
         if seq.is_sequence:
             col.label(text=printable(f"{len(files)} files: {os.path.basename(files[0].path)} ... "
                                      f"{os.path.basename(files[-1].path)}"), icon="FILE_FOLDER")

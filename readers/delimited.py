@@ -17,7 +17,9 @@ Conventions:
   ``Pos.x [m];Pos.y [m];Pos.z [m];Idp;Vel.x [m/s];Vel.y [m/s];Vel.z [m/s];Rhop [kg/m^3];Type;Mk;``
   A decimal comma (European spreadsheet export with ``;`` delimiter) is accepted.
 * Column types: a column whose first value is written as an integer (no ``.``/exponent) and
-  whose values are all integers becomes int32 (int64 when needed); others float32.
+  whose values are all integers becomes int32 (int64 when needed); others float32 (the
+  positions float64: the dispatcher keeps their detail far from zero, kernels/particles.py
+  recentring_origin).
 * Non-numeric columns are skipped with a warning.  Rows with a different number of fields
   than the header are an error (naming the row).
 * A header without rows is a valid frame with 0 particles (emitters start empty).
@@ -201,6 +203,7 @@ def read(path, warnings: list, **_options) -> RawParticles:
 
     units: dict = {}
     positions, attributes = columns_to_particles(path, typed, warnings, units)
+    attributes = {name: arr.astype(np.float32) if arr.dtype == np.float64 else arr for name, arr in attributes.items()}
     hints = scalar_hints_from_lines(_strip_comment(c) for c in comments)
     support, src = support_from_scalars(hints)
     meta = {"format": "csv", "delimiter": delim or "whitespace", "columns": names}
@@ -222,7 +225,7 @@ def _type_column(col: np.ndarray, first_token: str) -> np.ndarray:
         return col.astype(np.int64)
     if looks_int and col.size == 0:
         return col.astype(np.int32)
-    return col.astype(np.float32)
+    return col                      # float64 until the positions are taken out (read)
 
 
 def _slow_columns(path, rows, delim, names, warnings):

@@ -21,6 +21,7 @@ import os
 import threading
 import warnings as _warnings
 from collections import OrderedDict
+from dataclasses import replace
 
 import numpy as np
 
@@ -50,7 +51,7 @@ def with_derived_attributes(data: ParticleData) -> ParticleData:
         return data
     attrs = dict(data.attributes)
     attrs.update(extra)
-    return ParticleData(data.positions, attrs, data.phase_attribute, data.support_radius, data.source)
+    return replace(data, attributes=attrs)
 
 
 def decode(path: str, read_phase: str = "AUTO", warnings: list | None = None):

@@ -80,9 +80,11 @@ class StoredMesh:
     """What the export reads of the mesh ``write_frame`` makes of decoded particles: the
     point attributes by name, type and the values as stored (positions as float32)."""
 
-    def __init__(self, data):
+    def __init__(self, data, origin=None):
+        from ..kernels.particles import positions_about
         from ..scene_data.particle_object import point_layout
-        self.attributes = {"position": _Attribute("FLOAT_VECTOR", np.asarray(data.positions, np.float32))}
+        positions = data.positions if origin is None else positions_about(data, origin)
+        self.attributes = {"position": _Attribute("FLOAT_VECTOR", np.asarray(positions, np.float32))}
         for a in point_layout(data):
             self.attributes[a.name] = _Attribute(a.type, np.ascontiguousarray(a.values, dtype=a.dtype))
 
@@ -94,7 +96,7 @@ def predicted_particles(snapshot, data):
     from ..kernels.scene import make_particle_set
     from ..scene_data.series import frame_support
     from .scene_export import object_positions, particle_arrays
-    mesh, n = StoredMesh(data), data.count
+    mesh, n = StoredMesh(data, snapshot.origin), data.count
     pos = object_positions(mesh)
     phases, mass, density = particle_arrays(snapshot.obj, mesh, snapshot, n, [])
     # no phase row uses a transfer function (start() checks): every coordinate is 0
@@ -114,7 +116,7 @@ def _snapshot(obj):
         particle_volume=s.particle_volume, support_radius=s.support_radius,
         support_per_file=bool(getattr(obj.original.sph_source, "support_per_file", False)),
         phases=[SimpleNamespace(value=row.value, rest_density=row.rest_density) for row in s.phases],
-        matrix=_matrix(obj))
+        matrix=_matrix(obj), origin=tuple(getattr(obj.original.sph_source, "origin", (0.0, 0.0, 0.0))))
 
 
 def next_file(scene, depsgraph):

@@ -16,7 +16,7 @@ from typing import NamedTuple
 import bpy
 import numpy as np
 
-from ..kernels.particles import ParticleData
+from ..kernels.particles import ParticleData, positions_about
 from .phases import scan_phases
 
 # numpy dtype kind and width -> Blender attribute type, the foreach field and the dtype written
@@ -68,14 +68,15 @@ def _set(attribute, array: PointArray):
     attribute.data.foreach_set(array.field, np.ascontiguousarray(array.values, dtype=array.dtype).reshape(-1))
 
 
-def write_points(mesh, data: ParticleData, warnings: list | None = None):
+def write_points(mesh, data: ParticleData, warnings: list | None = None, origin=None):
     """Fill an empty mesh with the particles and their attributes (none for 0 particles:
-    an empty mesh has no position attribute to fill)."""
+    an empty mesh has no position attribute to fill); positions relative to ``origin`` (the
+    object's, sph_source.origin; None: the data's own)."""
     if data.count == 0:
         mesh.update()
         return
     mesh.vertices.add(data.count)
-    mesh.attributes["position"].data.foreach_set("vector", data.positions.reshape(-1))
+    mesh.attributes["position"].data.foreach_set("vector", _positions(data, origin).reshape(-1))
     for array in point_layout(data, warnings):
         _set(mesh.attributes.new(array.name, array.type, "POINT"), array)
     mesh.update()
@@ -86,14 +87,18 @@ def _point_attributes(mesh) -> dict:
             if a.domain == "POINT" and a.name != "position" and not a.name.startswith(".")}
 
 
-def write_frame(mesh, data: ParticleData | None, warnings: list | None = None) -> bool:
-    """Replace the mesh's points by ``data`` (None: zero points). Returns True when the
-    buffers were reused in place (same count and attribute layout: a time series' next
-    frame), False when the geometry was written again."""
+def _positions(data: ParticleData, origin):
+    return data.positions if origin is None else positions_about(data, origin)
+
+
+def write_frame(mesh, data: ParticleData | None, warnings: list | None = None, origin=None) -> bool:
+    """Replace the mesh's points by ``data`` (None: zero points), relative to ``origin`` (see
+    write_points). Returns True when the buffers were reused in place (same count and
+    attribute layout: a time series' next frame), False when the geometry was written again."""
     if data is not None and data.count == len(mesh.vertices) and data.count:
         layout = point_layout(data)
         if {a.name: a.type for a in layout} == _point_attributes(mesh):
-            mesh.attributes["position"].data.foreach_set("vector", data.positions.reshape(-1))
+            mesh.attributes["position"].data.foreach_set("vector", _positions(data, origin).reshape(-1))
             for array in layout:
                 _set(mesh.attributes[array.name], array)
             mesh.update()
@@ -102,7 +107,7 @@ def write_frame(mesh, data: ParticleData | None, warnings: list | None = None) -
     for name in list(_point_attributes(mesh)):            # clear_geometry removes them already
         mesh.attributes.remove(mesh.attributes[name])
     if data is not None and data.count:
-        write_points(mesh, data, warnings)
+        write_points(mesh, data, warnings, origin)
     else:
         mesh.update()
     return False

@@ -383,7 +383,7 @@ def update_object(obj, frame: int, force: bool = False, step: int = 1) -> str | 
     if support != obj.sph.support_radius:
         obj.sph.support_radius = support                      # this file's own h
     try:
-        write_frame(obj.data, data)
+        write_frame(obj.data, data, origin=seq.origin)       # every frame about the first file's origin
     except Exception as exc:  # noqa: BLE001 - a frame change must never raise
         problems.append(f"cannot write the mesh: {exc}")
         obj.data.clear_geometry()
