@@ -4,5 +4,6 @@ saved): the engine writes, the panels read, neither imports the other for it."""
 # (object name, phase value) -> (min, max) of the newest render's auto transfer-function range
 last_tf_ranges: dict = {}
 
-# "object: phase (value)" of each phase slot of the newest render: what Phase Matte k + 1 holds
-last_matte_labels: list = []
+# (scene name, view layer name) -> ["object: phase (value)" of each phase slot]: what Phase
+# Matte k + 1 holds in that layer's newest render (each layer shows its own objects)
+last_matte_labels: dict = {}

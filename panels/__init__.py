@@ -175,9 +175,10 @@ class VIEWLAYER_PT_sph_passes_sph(_PassesPanel, bpy.types.Panel):
     def draw_passes(col, view_layer, scene):
         from ..session_state import last_matte_labels
         col.prop(view_layer.sph, "use_pass_phase_mattes")
-        if view_layer.sph.use_pass_phase_mattes and last_matte_labels:
+        labels = last_matte_labels.get((scene.name, view_layer.name))
+        if view_layer.sph.use_pass_phase_mattes and labels:
             box = col.column(align=True)
-            for k, label in enumerate(last_matte_labels):
+            for k, label in enumerate(labels):
                 box.label(text=f"Matte {k + 1}: {label}")
         s = scene.sph
         col.prop(s, "use_pass_column_density")

@@ -43,7 +43,7 @@ class SPHRenderEngine(bpy.types.RenderEngine):
             self.viewport_session.error, self.viewport_session.renderer = str(exc), None
             return
         try:                                  # the preset's interior cache, built with a new grid
-            settings = render_settings(depsgraph.scene)
+            settings = render_settings(depsgraph.scene, depsgraph.view_layer)
             cache_cells = int(settings.cache_cells) if settings.interior_cache else None
         except ValueError:                    # view_draw reports the settings' problem
             cache_cells = None
@@ -60,7 +60,7 @@ class SPHRenderEngine(bpy.types.RenderEngine):
             self.update_stats("", f"SPH Stochastic: {session.error}")
             return
         scene = depsgraph.scene
-        settings = render_settings(scene)
+        settings = render_settings(scene, depsgraph.view_layer)
         settings.samples = scene.sph.viewport_samples
         # the final render's Noise Threshold and Time Limit (Cycles has its own viewport ones)
         settings.use_adaptive_sampling, settings.time_limit = False, 0.0
@@ -88,7 +88,7 @@ def compatible_panels():
     """Blender's own panels that work with any engine which uses Blender's settings."""
     keep = {"RENDER_PT_format", "RENDER_PT_frame_range", "RENDER_PT_output", "RENDER_PT_encoding",
             "RENDER_PT_color_management", "RENDER_PT_film", "RENDER_PT_post_processing",
-            "VIEWLAYER_PT_layer", "VIEWLAYER_PT_layer_passes", "OBJECT_PT_visibility", "RENDER_PT_stamp", "DATA_PT_camera", "DATA_PT_lens", "DATA_PT_camera_dof",
+            "VIEWLAYER_PT_layer", "VIEWLAYER_PT_layer_passes", "VIEWLAYER_PT_override", "OBJECT_PT_visibility", "RENDER_PT_stamp", "DATA_PT_camera", "DATA_PT_lens", "DATA_PT_camera_dof",
             "DATA_PT_camera_dof_aperture",
             "DATA_PT_context_camera", "DATA_PT_light", "DATA_PT_context_light", "DATA_PT_EEVEE_light",
             "WORLD_PT_context_world", "DATA_PT_camera_display", "DATA_PT_camera_safe_areas"}

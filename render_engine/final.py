@@ -67,14 +67,14 @@ def get_renderer(preference):
     return kept
 
 
-def render_settings(scene) -> RenderSettings:
+def render_settings(scene, view_layer=None) -> RenderSettings:
     s = scene.sph
     if s.preset == "CUSTOM":
         sampling = {field: preset_field_value(field, getattr(s, prop)) for field, prop in PRESET_PROPERTIES.items()}
         sampling.update(step_size=s.step_size, shadow_step=s.shadow_step)
     else:
         sampling = preset_fields(s.preset, s.step_size, s.shadow_step)
-    world = world_lighting(scene)
+    world = world_lighting(scene, view_layer)
     return RenderSettings(kernel=s.kernel, samples=s.samples, seed=s.seed, min_transmittance=s.min_transmittance,
                           background=world.background, environment=world.environment, ambient=world.ambient,
                           transparent=scene.render.film_transparent, filter_width=scene.render.filter_size,
@@ -162,7 +162,9 @@ class FinalRender:
     def run(self):
         _cancel_requested.clear()
         try:
-            self.settings = render_settings(self.scene)
+            self.settings = render_settings(self.scene, self.depsgraph.view_layer)
+            if self.depsgraph.view_layer.samples > 0:      # View Layer › Override › Samples, as Cycles
+                self.settings.samples = self.depsgraph.view_layer.samples
             self.extra = enabled_passes(self.scene, self.depsgraph.view_layer)
             if (self.depsgraph.view_layer.sph.denoising_store_passes or self.settings.samples > 1
                     or needs_every_pixel_traced(self.extra)):
@@ -261,7 +263,7 @@ class FinalRender:
         finally:
             next_frame.drop(ahead_job)            # the export failed: free it
         self.settings.lights, light_warnings = export_lights(self.depsgraph, exported)
-        for w in exported.warnings + light_warnings + world_lighting(self.scene).warnings:
+        for w in exported.warnings + light_warnings + world_lighting(self.scene, self.depsgraph.view_layer).warnings:
             self.warn(w)
         clouds = particles_cycles_draws(self.depsgraph.scene)
         if clouds:
@@ -372,7 +374,8 @@ class FinalRender:
         except NonFiniteImage as exc:         # what to lower, named for the objects of this frame
             raise ValueError(f"{exc} (objects {', '.join(exported.objects)}: lower Density Scale, or a phase's "
                              "Absorption, Scattering or Emission)") from None
-        session_state.last_matte_labels[:] = exported.matte_labels or exported.slot_labels
+        session_state.last_matte_labels[self.scene.name, self.view_layer] = (exported.matte_labels
+                                                                            or exported.slot_labels)
         lift_negative_light(result.rgba, result.passes)
         failed = check_failure(renderer.device)
         if failed and renderer.named:                  # used as asked, but said in the UI too

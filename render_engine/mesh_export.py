@@ -250,6 +250,7 @@ def export_meshes(depsgraph, cache: ExportCache | None = None):
     triangles are not read again, and an unchanged scene returns the last MeshSet itself."""
     warnings, slots, slot_of = [], [], {}
     all_held_out = bool(getattr(getattr(depsgraph.scene, "sph", None), "use_mesh_holdout", False))
+    override = getattr(depsgraph.view_layer, "material_override", None)
     arrays, unchanged, names, seen_meshes, instances, signature = {}, {}, {}, {}, [], []
     for obj, m, instanced, visibility in mesh_instances(depsgraph):
         mesh = obj.data
@@ -266,6 +267,8 @@ def export_meshes(depsgraph, cache: ExportCache | None = None):
         holdout = all_held_out or visibility.holdout
         casts_shadow = visibility.shadow          # Object › Visibility › Ray Visibility › Shadow
         materials = [s.material for s in obj.material_slots] or list(mesh.materials) or [None]
+        if override is not None:                  # View Layer › Override › Material: every slot's, as Cycles
+            materials = [override] * len(materials)
         local_slots = []
         for material in materials:
             k = (material.name if material is not None else None, holdout, casts_shadow)   # None: default surface

@@ -18,6 +18,7 @@ import numpy as np
 from ..kernels.renderer import NonFiniteImage, ProgressiveRender, Region, background_image
 from ..kernels.scene import Camera
 from .particle_cache import ViewportParticles
+from .world import rendered_world
 
 # Seconds of rendering per redraw: the viewport stays responsive.
 DRAW_BUDGET_S = 0.08
@@ -143,7 +144,8 @@ def scene_signature(depsgraph) -> tuple:
                     and not isinstance(v, str) else v)
                    for p in sph.bl_rna.properties if p.type not in {"POINTER", "COLLECTION"})
     render = tuple(getattr(scene.render, name) for name in _RENDER_FIELDS)
-    ids = tuple(None if x is None else x.as_pointer() for x in (scene.world, scene.camera))
+    world = rendered_world(scene, depsgraph.view_layer)
+    ids = tuple(None if x is None else x.as_pointer() for x in (world, scene.camera))
     visible = frozenset(obj.original.as_pointer() for obj in depsgraph.objects)
     return values, render, ids, scene.frame_current, scene.frame_subframe, visible
 

@@ -63,7 +63,13 @@ class WorldLight(NamedTuple):
     ambient: tuple | None = None
 
 
-def world_lighting(scene) -> WorldLight:
+def rendered_world(scene, view_layer=None):
+    """The world a view layer renders with: its World Override (Blender 5's View Layer ›
+    Override), else the scene's."""
+    return getattr(view_layer, "world_override", None) or scene.world
+
+
+def world_lighting(scene, view_layer=None) -> WorldLight:
     """The world's surface as Cycles shades it (the Cycles World Output's Surface): none, or
     one unlinked or muted, is a black world that lights nothing. Background and Emission nodes
     give colour x strength (or an Environment Texture's image), Add Shader the sum of its
@@ -71,7 +77,7 @@ def world_lighting(scene) -> WorldLight:
     what the camera sees and 0 for the light on surfaces and volumes. Blender 4.x without Use
     Nodes: the world's colour."""
     import bpy
-    world = scene.world
+    world = rendered_world(scene, view_layer)
     if world is None:
         return WorldLight((0.0, 0.0, 0.0), None, [])
     tree = getattr(world, "node_tree", None)

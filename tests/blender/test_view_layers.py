@@ -102,3 +102,95 @@ def test_an_empty_layers_passes_are_a_render_of_nothing(layered, tmp_path):
     assert np.allclose(light, combined[..., :3], atol=1e-5)
     assert np.all(passes["Depth"] == np.float32(scene.camera.data.clip_end))
     assert not passes["Phase Matte 1"].any()
+
+
+def _combined(path, layer):
+    """(h, w, 4) RGBA of one view layer's Combined in a multilayer EXR."""
+    return read_exr_passes(str(path))[layer + ".Combined"]
+
+
+def test_a_view_layers_material_override_and_samples_apply_to_it_alone_as_in_cycles(layered, tmp_path):
+    """View Layer › Override: the Material replaces every mesh slot's material in that layer, and
+    Samples (above 0) its passes, the other layer keeping the scene's (both were ignored)."""
+    import sys
+    from conftest import ADDON
+    scene, obj = layered
+    obj.location.x = -1.2
+    bpy.ops.mesh.primitive_cube_add(size=0.8, location=(1.5, 0.5, 0.5))
+    materials = {}
+    for name, colour in (("red", (1.0, 0.0, 0.0, 1.0)), ("green", (0.0, 1.0, 0.0, 1.0))):
+        materials[name] = bpy.data.materials.new(name)
+        if bpy.app.version < (5, 0, 0):
+            materials[name].use_nodes = True
+        materials[name].node_tree.nodes["Principled BSDF"].inputs["Base Color"].default_value = colour
+    bpy.context.object.data.materials.append(materials["red"])
+    sun = bpy.data.objects.new("sun", bpy.data.lights.new("sun", "SUN"))
+    sun.rotation_euler = (1.05, 0.0, 0.0)                       # onto the cube's face the camera sees
+    scene.collection.objects.link(sun)
+    add_camera(scene, location=(0.2, -6.0, 0.5))
+    scene.sph.samples = 3
+    override = scene.view_layers.new("override")
+    override.material_override, override.samples = materials["green"], 1
+    multilayer(scene, tmp_path / "override.exr")
+    passes = {}
+    final = sys.modules[ADDON + ".render_engine.final"]
+    original = final.FinalRender._render_grid
+
+    def counting(self, *args):
+        original(self, *args)
+        passes[self.view_layer] = final.last_render_stats["passes_done"]
+    final.FinalRender._render_grid = counting
+    try:
+        bpy.ops.render.render(write_still=True)
+    finally:
+        final.FinalRender._render_grid = original
+    assert passes == {scene.view_layers[0].name: 3, "override": 1}
+    for layer, lit in ((scene.view_layers[0].name, 0), ("override", 1)):
+        rgba = _combined(tmp_path / "override.exr", layer)
+        cube = rgba[..., 3] > 0.99
+        cube[:, : cube.shape[1] // 2] = False                   # the right half: the cube
+        assert cube.sum() > 20
+        assert rgba[..., lit][cube].mean() > 10 * rgba[..., 1 - lit][cube].mean() > 0.0   # white specular aside
+
+
+@pytest.mark.skipif(bpy.app.version < (5, 0, 0), reason="Blender 4.5 has no World Override")
+def test_a_view_layers_world_override_is_its_background(layered, tmp_path):
+    scene, _ = layered
+    scene.render.film_transparent = False
+    scene.world = bpy.data.worlds.new("scene world")
+    scene.world.color = (0.0, 0.0, 0.3)
+    other = bpy.data.worlds.new("override world")
+    other.color = (0.4, 0.0, 0.0)
+    for world in (scene.world, other):
+        background = next(n for n in world.node_tree.nodes if n.type == "BACKGROUND")
+        background.inputs["Color"].default_value = tuple(world.color) + (1.0,)
+    scene.view_layers.new("override").world_override = other
+    multilayer(scene, tmp_path / "world.exr")
+    bpy.ops.render.render(write_still=True)
+    for layer, (r, b) in ((scene.view_layers[0].name, (0.0, 0.3)), ("override", (0.4, 0.0))):
+        rgba = _combined(tmp_path / "world.exr", layer)
+        assert rgba[0, 0, 0] == pytest.approx(r, abs=1e-4) and rgba[0, 0, 2] == pytest.approx(b, abs=1e-4)
+
+
+def test_each_view_layers_panel_lists_its_own_phase_mattes(layered, tmp_path):
+    """The Passes › SPH panel's matte labels are the layer's own render's (every layer listed
+    the last rendered layer's objects)."""
+    import sys
+    from conftest import ADDON
+    scene, obj = layered
+    oil, row = particle_block(scene, offset=(1.5, 0.0, 0.0))
+    oil.name, row.emission, row.absorption = "Oil", 1.0, 8.0
+    obj.name = "Water"
+    first, second = scene.view_layers[0], scene.view_layers.new("oil only")
+    for layer in (first, second):
+        layer.sph.use_pass_phase_mattes = True
+    fluid = bpy.data.collections.new("water")
+    scene.collection.children.link(fluid)
+    scene.collection.objects.unlink(obj)
+    fluid.objects.link(obj)
+    second.layer_collection.children["water"].exclude = True
+    multilayer(scene, tmp_path / "mattes.exr")
+    bpy.ops.render.render(write_still=True)
+    labels = sys.modules[ADDON + ".session_state"].last_matte_labels
+    assert [label.split(":")[0] for label in labels[scene.name, first.name]] == ["Water", "Oil"]
+    assert [label.split(":")[0] for label in labels[scene.name, "oil only"]] == ["Oil"]
