@@ -365,3 +365,25 @@ def test_a_body_beside_an_irregularly_numbered_fluid_shows_the_file_of_the_fluid
         scene.frame_set(frame)
         assert os.path.basename(fluid.sph_source.loaded_path) == f"ParticleData_Fluid_{n}.bgeo"
         assert os.path.basename(body.sph_source.loaded_path) == f"rb_data_1_{n}.vtk"
+
+
+def test_a_moving_bodys_file_cut_short_fails_its_frame_not_the_others(scene, tmp_path):
+    """A body's file the binding lists but cannot read (cut short) fails the F12 of its frame,
+    naming the file, as a particle file does (tests/blender/test_unread_files.py): the body
+    vanished from that frame's image without a word to the render."""
+    out, _ = moving_body_output(tmp_path)
+    fluid, static, moving = import_function()(
+        bpy.context, [str(out / "partio" / "ParticleData_Fluid_2.bgeo")], set_up_scene=True)
+    body_file = out / "vtk" / "rb_data_1_3.vtk"
+    body_file.write_bytes(body_file.read_bytes()[:40])
+    scene.render.resolution_x, scene.render.resolution_y = 32, 24
+    scene.render.image_settings.file_format = "PNG"
+    scene.render.filepath = str(tmp_path / "f2.png")
+    scene.frame_set(2)                                  # fluid file 3, body file 3
+    with pytest.raises(RuntimeError, match="rb_data_1_3.vtk"):
+        bpy.ops.render.render(write_still=True)
+    assert not (tmp_path / "f2.png").exists()
+    scene.frame_set(1)
+    scene.render.filepath = str(tmp_path / "f1.png")
+    bpy.ops.render.render(write_still=True)
+    assert (tmp_path / "f1.png").exists()
