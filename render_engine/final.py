@@ -310,7 +310,8 @@ class FinalRender:
         disk not mounted) fails the frame: an empty image would pass for the data in an
         animation, and the farm would count it done (a gap of the numbering stays an empty
         frame, as the viewport shows both)."""
-        problems = [p for p in (series.unread_files(o.original) for o in self.depsgraph.objects) if p]
+        shown = {inst.object.original for inst in self.depsgraph.object_instances}   # instanced sources too
+        problems = [p for p in (series.unread_files(o) for o in shown) if p]
         if problems:
             raise ParticleDataError("; ".join(problems) + ": the frame is not rendered (render it again once "
                                     "the file can be read)")

@@ -14,9 +14,11 @@ import numpy as np
 from ..kernels.environment import Environment, block_mean
 from .shader_nodes import cycles_output, linked_node, linked_output
 
-# One image's scene-linear pixels, kept between frames and viewport redraws: reading a 4K HDRI
-# (foreach_get of 33M floats) takes a few tenths of a second. Keyed by what changes them.
+# The images' scene-linear pixels, kept between frames and viewport redraws: reading a 4K HDRI
+# (foreach_get of 33M floats) takes a few tenths of a second. Keyed by what changes them; the
+# newest KEPT_IMAGES (a world mixing a backplate with a lighting HDRI reads two on every call)
 _pixels_cache: dict = {}
+KEPT_IMAGES = 3
 
 # Wider images are kept averaged down to at most this many columns (blocks of whole texels,
 # kernels/environment.py block_mean): a 16K HDRI would keep 1.6 GB; 8192 columns are 0.04 degrees.
@@ -84,10 +86,10 @@ def world_lighting(scene, view_layer=None) -> WorldLight:
     if tree is None or not (bpy.app.version >= (5, 0, 0) or world.use_nodes):
         return WorldLight(tuple(world.color[:3]), None, [])
     output = cycles_output(tree, "OUTPUT_WORLD")
-    surface = linked_node(output.inputs["Surface"]) if output is not None else None
+    surface = output.inputs["Surface"] if output is not None else None
     warnings = []
-    seen = surface_look(world, surface, True, warnings)
-    lit = surface_look(world, surface, False, warnings)
+    seen = shader_look(world, surface, True, warnings)
+    lit = shader_look(world, surface, False, warnings)
     warnings = list(dict.fromkeys(warnings))        # each node's warning once (read for both rays)
     if seen.same(lit):
         light = WorldLight(seen.colour, seen.environment, warnings)
@@ -106,22 +108,47 @@ def world_lighting(scene, view_layer=None) -> WorldLight:
     return light
 
 
-def surface_look(world, node, camera_ray: bool, warnings: list) -> Look:
-    """The light of shader ``node`` (None: nothing, black) for a camera ray or another ray."""
-    if node is None:
+def shader_look(world, socket, camera_ray: bool, warnings: list) -> Look:
+    """The light of what feeds shader input ``socket`` (nothing: black) for a camera ray or
+    another ray. A colour or a value linked into it is an emission of that colour at strength
+    1, as Cycles converts it."""
+    feed = linked_output(socket) if socket is not None else None
+    if feed is None:
         return BLACK
+    node = feed.node
+    if feed.type != "SHADER":
+        return colour_look(world, feed, warnings)
     if node.type in ("BACKGROUND", "EMISSION"):
         return emitted_look(world, node, camera_ray, warnings)
     if node.type == "ADD_SHADER":
-        sides = [(1.0, surface_look(world, linked_node(s), camera_ray, warnings)) for s in node.inputs[:2]]
+        sides = [(1.0, shader_look(world, s, camera_ray, warnings)) for s in node.inputs[:2]]
         return summed(world, node, sides, warnings)
     if node.type == "MIX_SHADER":
         fac = min(max(number(world, node, node.inputs[0], camera_ray, warnings), 0.0), 1.0)   # Cycles clamps it
-        sides = [(weight, surface_look(world, linked_node(s), camera_ray, warnings) if weight > 0.0 else BLACK)
+        sides = [(weight, shader_look(world, s, camera_ray, warnings) if weight > 0.0 else BLACK)
                  for weight, s in ((1.0 - fac, node.inputs[1]), (fac, node.inputs[2]))]
         return summed(world, node, sides, warnings)
     warnings.append(f"World '{world.name}': its surface has a {node.bl_label} node '{node.name}', which this "
                     "engine does not read: it gives no light here")
+    return BLACK
+
+
+def colour_look(world, feed, warnings: list) -> Look:
+    """A colour or value output linked into a shader socket: an Environment Texture's image or
+    an RGB or Value node's colour (anything else is said, and gives no light)."""
+    node = feed.node
+    if node.type == "TEX_ENVIRONMENT":
+        environment, problem = environment_of(node, 1.0)
+        if environment is not None:
+            if mapping_of(node)[1]:
+                warnings.append(f"World '{world.name}': {mapping_of(node)[1]}")
+            return Look(tuple(environment.mean_radiance()), environment)
+    elif node.type in ("RGB", "VALUE"):
+        value = feed.default_value
+        return Look(tuple(float(c) for c in value[:3]) if node.type == "RGB" else (float(value),) * 3)
+    else:
+        problem = f"a {node.bl_label} node, which it does not read"
+    warnings.append(f"World '{world.name}': its surface's colour comes from {problem}: it gives no light here")
     return BLACK
 
 
@@ -212,8 +239,10 @@ def image_environment(image) -> Environment | None:
             pixels = block_mean(pixels, -(-w // MAX_ENVIRONMENT_COLUMNS))
         environment = Environment(pixels)
         environment.mean_radiance()
-        _pixels_cache.clear()                       # one image kept: the newest
+        while len(_pixels_cache) >= KEPT_IMAGES:
+            _pixels_cache.pop(next(iter(_pixels_cache)))      # the least recently read
         _pixels_cache[key] = environment
+    _pixels_cache[key] = _pixels_cache.pop(key)               # now the most recently read
     return _pixels_cache[key]
 
 

@@ -73,3 +73,24 @@ def test_the_frame_renders_again_once_its_file_is_readable(scene, tmp_path, run)
     open(paths[1], "wb").write(data)                       # the disk came back
     render_frame(scene, 2, tmp_path / "good.png")
     assert (tmp_path / "good.png").exists() and len(obj.data.vertices) == 300
+
+
+def test_a_series_shown_through_a_collection_instance_fails_its_frame_too(scene, tmp_path, run):
+    """The series' collection excluded from the view layer and instanced by an Empty (the usual
+    way to place an instance): its unread file fails the frame as the object's own would (the
+    check looked at the view layer's objects only, and a blank frame was written)."""
+    obj, paths = run
+    source = bpy.data.collections.new("source")
+    scene.collection.children.link(source)
+    for collection in list(obj.users_collection):
+        collection.objects.unlink(obj)
+    source.objects.link(obj)
+    bpy.context.view_layer.layer_collection.children["source"].exclude = True
+    empty = bpy.data.objects.new("placed", None)
+    empty.instance_type, empty.instance_collection = "COLLECTION", source
+    scene.collection.objects.link(empty)
+    data = open(paths[1], "rb").read()
+    open(paths[1], "wb").write(data[:len(data) // 3])
+    with pytest.raises(RuntimeError, match="run_0001.npz"):
+        render_frame(scene, 2, tmp_path / "frame2.png")
+    assert not (tmp_path / "frame2.png").exists()

@@ -87,11 +87,18 @@ def camera_ray_mix(tree, camera_first=False):
     tree.links.new(mix.outputs[0], parts(tree)[0].inputs["Surface"])
 
 
+def colour_into_surface(tree):
+    """An RGB node's colour linked straight into the Surface: Cycles' emission of it at strength 1."""
+    rgb = tree.nodes.new("ShaderNodeRGB")
+    rgb.outputs[0].default_value = (0.3, 0.5, 0.7, 1.0)
+    tree.links.new(rgb.outputs[0], parts(tree)[0].inputs["Surface"])
+
+
 # what Cycles' backdrop is for each tree (measured in the same bpy; the engine showed the
 # Background's (0.2, 0.4, 0.6), or the first Background's, for all but the first)
 TREES = {unlinked: (0, 0, 0), muted_background: (0, 0, 0), muted_link: (0, 0, 0), emission: (1.0, 0.6, 0.2),
          cycles_target: (0.8, 0.6, 0.1), add_shader: (0.8, 0.6, 0.6), mix_shader: (0.175, 0.35, 0.675),
-         camera_ray_mix: BLUE}
+         camera_ray_mix: BLUE, colour_into_surface: (0.3, 0.5, 0.7)}
 
 
 @pytest.mark.parametrize("edit", TREES, ids=[edit.__name__ for edit in TREES])
@@ -185,3 +192,30 @@ def test_what_is_not_read_is_reported_with_the_colour_used(scene, tmp_path, capf
     text = "\n".join(light.warnings)
     assert light.environment is not None and light.ambient is None
     assert "Is Camera Ray" in text and "the camera's world lights the scene too" in text, text
+
+
+def test_a_world_mixing_two_environment_textures_reads_each_once(scene, tmp_path):
+    """A backplate mixed with a lighting HDRI (Mix Shader, Fac 0.5, no Light Path): both images
+    stay read between calls (one kept image made every call, every viewport redraw, read both
+    again) and the camera and the light are the same Look, so no Is Camera Ray is reported."""
+    world = world_module()
+    first = sky_image(tmp_path, byte=False)
+    second = first.copy()
+    second.name = "plate"
+    _, tree = node_world(scene, "two")
+    output, bg = parts(tree)
+    mix = tree.nodes.new("ShaderNodeMixShader")
+    for k, image in enumerate((first, second)):
+        env = tree.nodes.new("ShaderNodeTexEnvironment")
+        env.image = image
+        node = bg if k == 0 else background(tree, (1.0, 1.0, 1.0))
+        tree.links.new(env.outputs["Color"], node.inputs["Color"])
+        tree.links.new(node.outputs[0], mix.inputs[1 + k])
+    tree.links.new(mix.outputs[0], output.inputs["Surface"])
+    world._pixels_cache.clear()
+    light = world.world_lighting(scene)
+    kept = dict(world._pixels_cache)
+    again = world.world_lighting(scene)
+    assert len(kept) == 2 and world._pixels_cache.keys() == kept.keys()
+    assert all(world._pixels_cache[k] is kept[k] for k in kept)          # nothing read again
+    assert not any("Is Camera Ray" in w for w in light.warnings + again.warnings)
