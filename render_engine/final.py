@@ -270,7 +270,8 @@ class FinalRender:
             self.warn(f"point-cloud particle objects ({', '.join(clouds)}) are in a collection the Cycles mesh "
                       "scene links: Cycles draws their points too (use mesh particle objects)")
         cameras = [self._view_camera(view) for view in self.views]
-        poses = self._shutter_poses()
+        view_objects = [self._view_camera_object(view) for view in self.views]
+        poses = self._shutter_poses({o.name for o in view_objects})
         for w in unblurred_motion(self.depsgraph.scene) if self.scene.render.use_motion_blur else ():
             self.warn(w)
         self.camera_path = poses.get(self.scene.camera.name)
@@ -298,7 +299,8 @@ class FinalRender:
             cache_cells = int(self.settings.cache_cells) if self.settings.interior_cache else 0
             next_frame.start(self.scene, self.depsgraph, renderer, key, cache_cells, grid)
         try:
-            for self.view, camera in zip(self.views, cameras):     # the grid serves every view
+            for self.view, camera, seen_from in zip(self.views, cameras, view_objects):   # one grid, every view
+                self.camera_path = poses.get(seen_from.name)          # a view's own camera's motion
                 self._render_grid(exported, camera, renderer, grid, t0)
         except BaseException as exc:
             if not isinstance(exc, Cancelled):     # a device error may have left it unusable
@@ -324,14 +326,19 @@ class FinalRender:
         camera = self.scene.camera
         if camera is None or camera.type != "CAMERA":
             return export_camera(self.scene, camera)       # says what is wrong
-        if view:
-            self.engine.active_view_set(view)
-        override = self.engine.camera_override
-        camera = override if override is not None and override.type == "CAMERA" else camera
+        camera = self._view_camera_object(view)
         spherical = self.engine.use_spherical_stereo(camera)
         matrix = self.engine.camera_model_matrix(camera, use_spherical_stereo=spherical)
         shift = self.engine.camera_shift_x(camera, use_spherical_stereo=spherical)
         return export_camera(self.scene, camera, matrix, shift)
+
+    def _view_camera_object(self, view: str):
+        """The camera object ``view`` renders from (the active view's camera_override), the
+        scene camera where there is none."""
+        if view:
+            self.engine.active_view_set(view)
+        override = self.engine.camera_override
+        return override if override is not None and override.type == "CAMERA" else self.scene.camera
 
     def _render_grid(self, exported, camera, renderer, grid, t0):
         particles = exported.particles
@@ -422,17 +429,19 @@ class FinalRender:
                                    (sph.importance_bins, sph.importance_iterations), self.camera_path,
                                    self.mesh_motion)
 
-    def _shutter_poses(self) -> dict:
+    def _shutter_poses(self, cameras=frozenset()) -> dict:
         """With Render › Motion Blur, {object name: its world matrices at the frame's time, at
-        the shutter's open and at its close} of the camera and the meshes whose pose moves over
-        the shutter (the scene evaluated there, as Cycles does, its sequence objects held at
-        this frame); {} where it is off or nothing that may move (may_move) is there."""
+        the shutter's open and at its close} of the cameras (the scene's and ``cameras``, the
+        views' names) and the meshes whose pose moves over the shutter (the scene evaluated
+        there, as Cycles does, its sequence objects held at this frame); {} where it is off or
+        nothing that may move (may_move) is there."""
         r = self.scene.render
         if not r.use_motion_blur:
             return {}
         scene = self.depsgraph.scene                  # the originals, each evaluated at each time
         movers = [o for o in scene.objects
-                  if (o == scene.camera or (o.type == "MESH" and not o.sph.is_particles)) and may_move(o)]
+                  if (o == scene.camera or o.name in cameras or (o.type == "MESH" and not o.sph.is_particles))
+                  and may_move(o)]
         if not movers:
             return {}
         matrices = lambda: [np.array(o.evaluated_get(self.depsgraph).matrix_world, np.float64) for o in movers]

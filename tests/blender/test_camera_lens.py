@@ -278,6 +278,50 @@ def test_multi_view_renders_each_view_through_its_own_camera_as_cycles(scene, tm
         assert differ <= 0.02 * alpha["CYCLES", side].sum(), side
 
 
+def test_multi_view_motion_blur_follows_each_views_own_camera_as_cycles(scene, tmp_path):
+    """Multi-View with Motion Blur: the right view's camera moves over the shutter, the left
+    (the scene camera) stands still: Cycles blurs the right view only, and so does the engine
+    (every view took the scene camera's motion: the right view came out sharp)."""
+    import OpenEXR
+    from conftest import particle_block
+    particle_block(scene, offset=(30.0, 30.0, 30.0))            # particles out of view: the cube drawn
+    bpy.ops.mesh.primitive_cube_add(size=1.0)
+    for side, x in (("L", -0.3), ("R", 0.3)):
+        cam = bpy.data.objects.new(f"cam_{side}", bpy.data.cameras.new(f"cam_{side}"))
+        scene.collection.objects.link(cam)
+        cam.location, cam.rotation_euler = (x, -5.0, 0.0), (math.pi / 2, 0.0, 0.0)
+    moving = bpy.data.objects["cam_R"]
+    for frame, x in ((1, -0.7), (3, 1.3)):                     # 1 unit a frame along x
+        moving.location.x = x
+        moving.keyframe_insert("location", index=0, frame=frame)
+    scene.camera = bpy.data.objects["cam_L"]
+    scene.frame_set(2)
+    r = scene.render
+    r.resolution_x, r.resolution_y, r.film_transparent, r.filter_size = 64, 48, True, 0.0
+    r.use_motion_blur, r.motion_blur_shutter = True, 1.0
+    r.use_multiview, r.views_format = True, "MULTIVIEW"
+    for v in r.views:
+        v.use = False
+    for side in "LR":
+        r.views.new(f"view{side}").camera_suffix = f"_{side}"
+    settings = r.image_settings
+    if hasattr(settings, "media_type"):
+        settings.media_type = "IMAGE"
+    settings.file_format, settings.color_depth, settings.views_format = "OPEN_EXR", "32", "INDIVIDUAL"
+    scene.cycles.samples, scene.sph.samples = 32, 32
+    blurred = {}
+    for engine in ("CYCLES", "SPH_STOCHASTIC"):
+        r.engine, r.filepath = engine, str(tmp_path / f"{engine}_")
+        bpy.ops.render.render(write_still=True)
+        for side in "LR":
+            part = OpenEXR.File(str(tmp_path / f"{engine}__{side}.exr"), separate_channels=True).parts[0]
+            alpha = np.asarray(part.channels["A"].pixels)
+            blurred[engine, side] = int(((alpha > 0.05) & (alpha < 0.95)).sum())
+    for engine in ("CYCLES", "SPH_STOCHASTIC"):
+        assert blurred[engine, "R"] > 3 * blurred[engine, "L"], (engine, blurred)
+    assert abs(blurred["SPH_STOCHASTIC", "R"] / blurred["CYCLES", "R"] - 1) < 0.25, blurred
+
+
 def test_a_scaled_orthographic_camera_frames_what_cycles_frames(scene, tmp_path):
     """Cycles takes the camera's pose without its object's scale: an orthographic camera
     scaled x2 frames its Orthographic Scale, not twice it (the cube came out a quarter)."""
