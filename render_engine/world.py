@@ -12,6 +12,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..kernels.environment import Environment, block_mean
+from .image_colour import working_space, working_space_pixels
 from .shader_nodes import cycles_output, linked_node, linked_output
 
 # The images' scene-linear pixels, kept between frames and viewport redraws: reading a 4K HDRI
@@ -165,9 +166,9 @@ def emitted_look(world, node, camera_ray: bool, warnings: list) -> Look:
         warnings.append(f"World '{world.name}': its {node.bl_label} Color comes from {problem}; this engine "
                         f"uses the socket's colour {tuple(round(c, 3) for c in fallback.colour)} instead")
         return fallback
-    mapping_warning = mapping_of(source)[1]
-    if mapping_warning:
-        warnings.append(f"World '{world.name}': {mapping_warning}")
+    for warning in (mapping_of(source)[1], image_environment(source.image)[1]):
+        if warning:
+            warnings.append(f"World '{world.name}': {warning}")
     return Look(tuple(environment.mean_radiance()), environment)
 
 
@@ -211,44 +212,38 @@ def environment_of(node, strength: float):
     image = node.image
     if image is None:
         return None, "an Environment Texture without an image"
-    image_world = image_environment(image)
+    image_world = image_environment(image)[0]
     if image_world is None:
         return None, f"the image '{image.name}', which has no pixels (is its file missing?)"
     return replace(image_world, strength=strength, rotation=mapping_of(node)[0]), None
 
 
-def image_environment(image) -> Environment | None:
-    """The image as an Environment of strength 1 (its mean kept with it), or None without
-    pixels. Float images are scene-linear as Blender holds them; 8-bit images come as their
-    stored values and are decoded with the sRGB curve unless their colour space is linear or
-    Non-Color."""
+def image_environment(image) -> tuple[Environment | None, str | None]:
+    """(The image as an Environment of strength 1 (its mean kept with it), or None without
+    pixels; a warning or None). Its pixels are taken in the working colour space
+    (image_colour.py: an 8-bit image's stored values converted from its colour space)."""
     space = image.colorspace_settings.name
-    key = (image.name, image.filepath_raw, tuple(image.size), space, image.is_float, image.is_dirty)
+    key = (image.name, image.filepath_raw, tuple(image.size), space, image.is_float, image.is_dirty,
+           working_space())
     if key not in _pixels_cache:
         w, h = image.size
         channels = image.channels
         if w < 1 or h < 1 or channels < 3:
-            return None
+            return None, None
         flat = np.empty(w * h * channels, np.float32)
         image.pixels.foreach_get(flat)
         pixels = np.ascontiguousarray(flat.reshape(h, w, channels)[..., :3])
         del flat
-        if not image.is_float and not ("Linear" in space or space in ("Non-Color", "Raw")):
-            pixels = srgb_to_linear(pixels)
+        pixels, warning = working_space_pixels(image, pixels)
         if w > MAX_ENVIRONMENT_COLUMNS:
             pixels = block_mean(pixels, -(-w // MAX_ENVIRONMENT_COLUMNS))
         environment = Environment(pixels)
         environment.mean_radiance()
         while len(_pixels_cache) >= KEPT_IMAGES:
             _pixels_cache.pop(next(iter(_pixels_cache)))      # the least recently read
-        _pixels_cache[key] = environment
+        _pixels_cache[key] = environment, warning
     _pixels_cache[key] = _pixels_cache.pop(key)               # now the most recently read
     return _pixels_cache[key]
-
-
-def srgb_to_linear(c: np.ndarray) -> np.ndarray:
-    """The sRGB decoding curve (IEC 61966-2-1)."""
-    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4).astype(np.float32)
 
 
 def mapping_of(env_node) -> tuple:

@@ -1,6 +1,7 @@
 """A world lit by an equirectangular Environment Texture (render_engine/world.py): the backdrop
-matches Cycles' in the same bpy (a float image, an 8-bit sRGB one, a Mapping's rotation), the
-image's mean over the sphere lights the volumes, and what is not read is reported."""
+matches Cycles' in the same bpy (a float image, an 8-bit sRGB one, a Mapping's rotation, 8-bit
+images of other colour spaces and other working spaces), the image's mean over the sphere
+lights the volumes, and what is not read is reported."""
 import math
 
 import bpy
@@ -96,6 +97,12 @@ def test_the_backdrop_is_cycles_environment(scene, tmp_path, byte, rotation):
     assert rms_error(ours, cycles) < 0.02 * rms_error(flat, cycles)     # measured 0.2 %
 
 
+def sphere_mean(px) -> np.ndarray:
+    """The mean of an equirectangular image (h, w, 3) over the sphere: rows by their solid angles."""
+    band = np.abs(np.diff(np.cos(np.pi * (1 - np.arange(H + 1) / H))))
+    return (band @ np.asarray(px, np.float64).mean(axis=1)) / band.sum()
+
+
 def scattering_block(scene, offset=(0.0, 0.0, 0.0)):
     """A volume that only scatters (albedo 1) in the unit cube + offset, Single Scattering on,
     no lamp, the camera looking at it."""
@@ -111,9 +118,7 @@ def test_the_images_mean_over_the_sphere_lights_the_volumes(scene, tmp_path, cap
     socket's own colour used."""
     scattering_block(scene)
     environment_world(scene, sky_image(tmp_path, False), strength=0.8)
-    px = sky_pixels()[..., :3].astype(np.float64)
-    band = np.abs(np.diff(np.cos(np.pi * (1 - np.arange(H + 1) / H))))       # rows' solid angles
-    mean = 0.8 * (band @ px.mean(axis=1)) / band.sum()
+    mean = 0.8 * sphere_mean(sky_pixels()[..., :3])
     scene.render.film_transparent = True
     rgba = render_to_exr(scene, str(tmp_path / "lit.exr")).astype(np.float64)
     assert rgba[..., 3].max() > 0.3
@@ -140,6 +145,77 @@ def test_the_background_the_world_output_shows_is_read(scene, tmp_path):
     shown.inputs["Color"].default_value, shown.inputs["Strength"].default_value = (0.1, 0.2, 0.4, 1.0), 2.0
     output = next(n for n in nt.nodes if n.type == "OUTPUT_WORLD")
     nt.links.new(shown.outputs["Background"], output.inputs["Surface"])
-    world_module = __import__(f"{ADDON}.render_engine.world", fromlist=["world_lighting"])
-    light = world_module.world_lighting(scene)
+    light = world_module().world_lighting(scene)
     assert np.allclose(light.background, (0.2, 0.4, 0.8)) and light.environment is None and not light.warnings
+
+
+def world_module(name="world"):
+    return __import__(f"{ADDON}.render_engine.{name}", fromlist=["*"])
+
+
+def byte_sky(tmp_path, space):
+    """The 8-bit sky image, its colour space set to ``space``: (image, its stored values (h, w, 3))."""
+    image = sky_image(tmp_path, byte=True)
+    image.colorspace_settings.name = space
+    stored = np.empty(W * H * 4, np.float32)
+    image.pixels.foreach_get(stored)
+    return image, stored.reshape(H, W, 4)[..., :3]
+
+
+def rgb_to_xyz(primaries) -> np.ndarray:
+    """The RGB -> CIE XYZ matrix of primaries ((x, y) of R, G, B) with the D65 white point."""
+    xyz = np.array([[x / y, 1.0, (1 - x - y) / y] for x, y in primaries]).T
+    white = np.array([0.3127 / 0.3290, 1.0, (1 - 0.3127 - 0.3290) / 0.3290])
+    return xyz * np.linalg.solve(xyz, white)
+
+
+REC2020_TO_REC709 = np.linalg.solve(rgb_to_xyz([(0.64, 0.33), (0.30, 0.60), (0.15, 0.06)]),
+                                    rgb_to_xyz([(0.708, 0.292), (0.170, 0.797), (0.131, 0.046)]))
+
+
+@pytest.mark.parametrize("working, space", [("Linear Rec.709", "Linear Rec.2020"), ("ACEScg", "sRGB"),
+                                            ("Linear Rec.2020", "sRGB"), ("ACEScg", "Display P3")])
+def test_an_8bit_image_is_converted_from_its_colour_space_to_the_working_space(scene, tmp_path, working, space):
+    """An 8-bit image's stored values are taken as Cycles takes them: from the image's colour space
+    into the blend file's working space (Blender 5.x can set ACEScg or Linear Rec.2020). They were
+    decoded to linear Rec.709 whatever both were: red off by 54 of 255 in an ACEScg file."""
+    if working != "Linear Rec.709":
+        if not hasattr(bpy.data, "colorspace"):
+            pytest.skip("Blender 4.x has no working space of the file's own")
+        bpy.ops.wm.set_working_color_space(working_space=working, convert_colors=True)
+        assert bpy.data.colorspace.working_space == working
+    scattering_block(scene, offset=(0.0, 0.0, 40.0))          # high above, out of view
+    environment_world(scene, byte_sky(tmp_path, space)[0])
+    ours, cycles = backdrops(scene, tmp_path)
+    assert rms_error(ours, cycles) < 0.003 * cycles.mean()       # measured 0.05 %
+
+
+def test_the_converted_image_lights_the_volumes(scene, tmp_path):
+    """The light on volumes is the mean of the converted image: an 8-bit image in Linear Rec.2020,
+    in the Linear Rec.709 working space, lights them with its stored values' mean through the
+    Rec.2020 -> Rec.709 matrix (it lit them with the stored values sRGB-decoded)."""
+    scattering_block(scene)
+    image, stored = byte_sky(tmp_path, "Linear Rec.2020")
+    environment_world(scene, image, strength=0.8)
+    mean = 0.8 * REC2020_TO_REC709 @ sphere_mean(stored)
+    scene.render.film_transparent = True
+    rgba = render_to_exr(scene, str(tmp_path / "lit.exr")).astype(np.float64)
+    assert rgba[..., 3].max() > 0.3
+    np.testing.assert_allclose(rgba[..., :3], mean * rgba[..., 3:], rtol=2e-3, atol=1e-6)
+    assert not world_module().world_lighting(scene).warnings
+
+
+def test_a_colour_space_it_cannot_convert_is_said(scene, tmp_path, monkeypatch):
+    """Without OpenColorIO an 8-bit image whose colour space needs its primaries converted is used
+    as stored and said, naming the image and its colour space; an sRGB one is still decoded."""
+    monkeypatch.setattr(world_module("image_colour"), "colour_config", lambda: None)
+    scattering_block(scene)
+    image, stored = byte_sky(tmp_path, "Display P3")
+    environment_world(scene, image)
+    light = world_module().world_lighting(scene)
+    assert any(f"'{image.name}'" in w and "'Display P3'" in w for w in light.warnings), light.warnings
+    np.testing.assert_allclose(light.environment.pixels, stored, atol=1e-6)
+    image.colorspace_settings.name = "sRGB"
+    light = world_module().world_lighting(scene)
+    assert not light.warnings
+    np.testing.assert_allclose(light.environment.mean_radiance(), 0.8 * sphere_mean(sky_pixels()[..., :3]), rtol=1e-2)
