@@ -474,10 +474,11 @@ class SPH_AddonPreferences(bpy.types.AddonPreferences):
 
     device: EnumProperty(name="OpenCL Device", items=_device_items, get=device_choice_index, set=_device_set,
                          description="Device the renderer runs on")
-    # the device chosen, by its name and platform (kernels/device.py device_identity): the enum's
-    # items are positions in the device list now, which another driver or ICD order changes
+    # the device chosen, by its name, platform and hardware id (kernels/device.py device_identity): the
+    # enum's items are positions in the device list now, which another driver or CUDA_VISIBLE_DEVICES changes
     device_identity: StringProperty(name="OpenCL Device Identity", default="",
-                                    description="The chosen OpenCL device as '<device> (<platform>)' ('' = Automatic)")
+                                    description="The chosen OpenCL device as '<device> (<platform>) [<PCI address>]' "
+                                                "('' = Automatic)")
     import_memory_budget: FloatProperty(
         name="Import Memory Budget", default=DEFAULT_FRACTION, min=0.02, max=0.9, subtype="FACTOR",
         update=_apply_import_budget,

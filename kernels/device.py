@@ -8,8 +8,10 @@ a driver known to compute wrong results (``known_wrong``: Intel's CPU runtime, o
 whose programs failed kernels/self_check.py in this process). A preference
 is ``"gpu"`` or ``"cpu"`` (the first device of that kind that the automatic choice would take),
 ``"P:D"`` (platform and device index), a device's ``device_identity`` (what the add-on
-preference saves) or a case-insensitive part of the device or platform name. A device chosen
-so that is not present, or cannot compile, is refused naming what chose it.
+preference saves: its PCI address or UUID where the driver gives one) or a case-insensitive
+part of the device or platform name. A device chosen so that is not present, or cannot
+compile, is refused naming what chose it; one named by its identity whose model is present
+(a scheduler gave the process other GPUs of it) renders on one of those (identified_device).
 
 Contexts and programs live at module level: Blender frees the RenderEngine after every frame,
 so anything kept on it would be rebuilt each frame.
@@ -18,6 +20,7 @@ from __future__ import annotations
 
 import functools
 import os
+import re
 import sys
 import threading
 from dataclasses import dataclass
@@ -84,7 +87,8 @@ def _import_cl():
 
 
 def list_devices():
-    """All (platform index, device index, platform name, device name, is_gpu)."""
+    """All (platform index, device index, platform name, device name, is_gpu, hardware id): the
+    hardware id is hardware_id's ("" where the driver gives none)."""
     cl = _import_cl()
     try:
         platforms = cl.get_platforms()
@@ -98,8 +102,61 @@ def list_devices():
             continue
         for di, dev in enumerate(devices):
             found.append((pi, di, platform.name.strip(), dev.name.strip(),
-                          bool(dev.type & cl.device_type.GPU)))
+                          bool(dev.type & cl.device_type.GPU), hardware_id(dev)))
     return found
+
+
+# OpenCL queries of a device's place in the machine, by the extension that offers each
+PCI_BUS_INFO_KHR, UUID_KHR = 0x410F, 0x106A                 # cl_khr_pci_bus_info, cl_khr_device_uuid
+PCI_BUS_ID_NV, PCI_SLOT_ID_NV, PCI_DOMAIN_ID_NV = 0x4008, 0x4009, 0x400A    # cl_nv_device_attribute_query
+TOPOLOGY_AMD, TOPOLOGY_TYPE_PCIE_AMD = 0x4037, 1              # cl_amd_device_attribute_query
+
+
+def hardware_id(dev) -> str:
+    """What tells a pyopencl device from an identical one whatever the list's order: its PCI
+    address, "PCI dddd:bb:dd.f", else its UUID, "UUID <32 hex digits>"; "" where its driver
+    gives neither (a CPU). The address first: NVIDIA's and AMD's own extensions give it through
+    pyopencl, which (2026.1) refuses the cl_khr_* queries itself, so a later pyopencl reading
+    cl_khr_pci_bus_info finds the same address, not a new identity."""
+    extensions = set((_info(dev, "extensions") or "").split())
+    address = _pci_address(dev, extensions)
+    if address:
+        return f"PCI {address}"
+    uuid = _info(dev, UUID_KHR) if "cl_khr_device_uuid" in extensions else None
+    try:
+        digits = bytes(bytearray(uuid)).hex() if uuid is not None else ""
+    except (TypeError, ValueError):         # a type this pyopencl gives that is not 16 bytes
+        digits = ""
+    return f"UUID {digits}" if len(digits) == 32 and digits.strip("0") else ""
+
+
+def _info(dev, param):
+    """``dev.get_info(param)`` (an attribute name or a raw CL_DEVICE_* number), None when the
+    driver or pyopencl refuses it."""
+    try:
+        return getattr(dev, param) if isinstance(param, str) else dev.get_info(param)
+    except Exception:  # noqa: BLE001 - pyopencl's LogicError, or its own refusal of a query it does not know
+        return None
+
+
+def _pci_address(dev, extensions) -> str:
+    """"dddd:bb:dd.f" of the device by cl_khr_pci_bus_info, else NVIDIA's or AMD's query
+    (their domain 0 where the driver does not say), "" when none answers."""
+    if "cl_khr_pci_bus_info" in extensions:
+        info = _info(dev, PCI_BUS_INFO_KHR)
+        fields = [getattr(info, f"pci_{part}", None) for part in ("domain", "bus", "device", "function")]
+        if all(isinstance(field, int) for field in fields):
+            return "{:04x}:{:02x}:{:02x}.{:x}".format(*fields)
+    if "cl_nv_device_attribute_query" in extensions:
+        bus, slot = _info(dev, PCI_BUS_ID_NV), _info(dev, PCI_SLOT_ID_NV)
+        if isinstance(bus, int) and isinstance(slot, int):
+            domain = _info(dev, PCI_DOMAIN_ID_NV)
+            return f"{domain if isinstance(domain, int) else 0:04x}:{bus:02x}:{slot >> 3:02x}.{slot & 7:x}"
+    if "cl_amd_device_attribute_query" in extensions:
+        topology = _info(dev, TOPOLOGY_AMD)
+        if getattr(topology, "type", None) == TOPOLOGY_TYPE_PCIE_AMD:     # cl_char fields: signed
+            return f"0000:{topology.bus & 0xFF:02x}:{topology.device & 0xFF:02x}.{topology.function & 0xFF:x}"
+    return ""
 
 
 # (platform index, device index) -> what a render or interior-cache program computed wrong on
@@ -137,13 +194,47 @@ def names_a_device(preference: str | None = None) -> bool:
     return bool(pref) and pref.lower() not in ("gpu", "cpu")
 
 
+def device_model(row) -> str:
+    """"<device> (<platform>)" of a list_devices() row: what identical devices share."""
+    return f"{row[3]} ({row[2]})"
+
+
+def _row_hardware_id(row) -> str:
+    return row[5] if len(row) > 5 else ""
+
+
 def device_identity(devices, row) -> str:
     """The name of the list_devices() row that stays with its device when ``devices`` changes
     (a driver installed or removed, OCL_ICD_VENDORS, CUDA_VISIBLE_DEVICES), which its position
-    "P:D" does not: "<device> (<platform>)", with " #n" for the n-th of identical devices of a
-    platform. The OpenCL Device preference saves it, as Cycles saves a device's id."""
-    earlier = sum(1 for d in devices if d[2:4] == row[2:4] and d[:2] < row[:2])
-    return f"{row[3]} ({row[2]})" + (f" #{earlier + 1}" if earlier else "")
+    "P:D" does not: "<device> (<platform>) [<hardware id>]"; without a hardware id (a CPU, a
+    driver that gives none) "<device> (<platform>)", " #n" for the n-th of identical devices of
+    a platform, a rank that a filtered or reordered list moves. The OpenCL Device preference
+    saves it, as Cycles saves a device's id."""
+    key = (device_model(row), _row_hardware_id(row))
+    earlier = sum(1 for d in devices if (device_model(d), _row_hardware_id(d)) == key and d[:2] < row[:2])
+    return key[0] + (f" [{key[1]}]" if key[1] else "") + (f" #{earlier + 1}" if earlier else "")
+
+
+_IDENTITY = re.compile(r"^(?P<model>.*\))(?: \[(?P<hardware>[^\]]*)\])?(?: #(?P<rank>\d+))?$")
+
+
+def identified_device(devices, identity: str):
+    """``(row, stand_in)``: the row of ``devices`` a device_identity names, ``stand_in`` False;
+    an identity saved before hardware ids ("<device> (<platform>)", " #n") names the n-th of
+    its model, as it did then. When its device is not here but others of its model are (a
+    scheduler's CUDA_VISIBLE_DEVICES gave this process other GPUs of it: a farm task's), the
+    first of them, ``stand_in`` True: the same model renders the same images. (None, False)
+    when no device of its model is here, or ``identity`` is not one."""
+    wanted = identity.strip()
+    exact = next((d for d in devices if device_identity(devices, d).lower() == wanted.lower()), None)
+    parsed = None if exact else _IDENTITY.match(wanted)
+    if exact or not parsed:
+        return exact, False
+    of_model = [d for d in devices if device_model(d).lower() == parsed["model"].lower()]
+    rank = int(parsed["rank"] or 1)
+    if of_model and parsed["hardware"] is None and rank <= len(of_model):
+        return of_model[rank - 1], False
+    return (of_model[0], True) if of_model else (None, False)
 
 
 def _pick(devices, preference: str):
@@ -159,7 +250,7 @@ def _pick(devices, preference: str):
         p, _, dv = pref.partition(":")
         if p.isdigit() and dv.isdigit():
             return next((d for d in devices if d[0] == int(p) and d[1] == int(dv)), None)
-    identified = next((d for d in devices if device_identity(devices, d).lower() == pref), None)
+    identified, _ = identified_device(devices, pref)
     return identified or next((d for d in devices if pref in d[3].lower() or pref in d[2].lower()), None)
 
 
@@ -261,7 +352,8 @@ build_count = 0
 
 def _chosen_device(devices, pref: str, chosen_by: str):
     """The row ``pref`` names (see _pick), refused naming ``chosen_by`` (what set ``pref``) and
-    the devices here when it matches none or cannot compile; warned about when it computes wrong."""
+    the devices here when it matches none or cannot compile; warned about when it computes wrong.
+    A device of an identity absent here while its model is listed: one of those, said."""
     try:
         chosen = _pick(devices, pref)
     except OpenCLUnavailable as exc:        # "gpu" / "cpu": no device of that kind is usable
@@ -270,6 +362,10 @@ def _chosen_device(devices, pref: str, chosen_by: str):
         names = "; ".join(f"{d[0]}:{d[1]} {device_identity(devices, d)}"
                           + (f" ({known_wrong(d)})" if known_wrong(d) else "") for d in devices)
         raise OpenCLUnavailable(f"No OpenCL device here matches {chosen_by}. Available: {names}. {UNFORCE_HINT}")
+    if identified_device(devices, pref)[1]:
+        chosen = _scheduled_stand_in(devices, chosen)
+        print(f"SPH Stochastic: the device of {chosen_by} is not here; rendering on "
+              f"{device_identity(devices, chosen)}, of the same model", file=sys.stderr)
     why = compile_failure(chosen)
     if why:
         raise OpenCLUnavailable(f"The OpenCL device {chosen[3]} ({chosen[2]}), chosen by {chosen_by}, cannot "
@@ -279,6 +375,14 @@ def _chosen_device(devices, pref: str, chosen_by: str):
         print(f"SPH Stochastic: warning: the OpenCL device {chosen[3]} ({chosen[2]}), chosen by {chosen_by}: "
               f"{wrong}; its images may be wrong. {_hint_for([wrong])}", file=sys.stderr)
     return chosen
+
+
+def _scheduled_stand_in(devices, stand_in):
+    """The device of ``stand_in``'s model to render on in place of an absent chosen one: the one
+    SPH_OPENCL_DEVICE names when of that model (farm/devices.py sets it to the GPU the scheduler
+    gave the task, where a driver lists more than that GPU), else ``stand_in``."""
+    scheduled = _pick(devices, os.environ.get(ENV_DEVICE, "")) if names_a_device("") else None    # not gpu / cpu
+    return scheduled if scheduled is not None and device_model(scheduled) == device_model(stand_in) else stand_in
 
 
 def get_device(preference: str | None = None) -> Device:

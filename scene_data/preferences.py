@@ -56,22 +56,45 @@ def device_choices(preferences=None) -> list:
         items.append((key, label, identity + (f": {reason}" if reason else "")))
     saved = "" if preferences is None else saved_device(preferences)
     if saved and saved not in (identity for _, identity, _ in listed):
-        items.append((MISSING_DEVICE, f"{saved} (not present)",
-                      f"The saved device {saved} is not present here: renders fail until another device or "
-                      f"Automatic is chosen"))
+        items.append((MISSING_DEVICE, f"{saved} (not present)", _missing_device_description(saved, listed)))
     return items
+
+
+def _missing_device_description(saved: str, listed) -> str:
+    """What the item of a saved device not present says: the device of its model renders instead, or nothing."""
+    from ..kernels.device import device_identity, identified_device
+    rows = [row for _, _, row in listed]
+    stand_in, _ = identified_device(rows, saved)
+    if stand_in is not None:
+        return (f"The saved device {saved} is not present here: renders use {device_identity(rows, stand_in)}, "
+                f"of the same model (the GPU a farm's scheduler gave, where the variable SPH_OPENCL_DEVICE names one)")
+    return f"The saved device {saved} is not present here: renders fail until another device or Automatic is chosen"
 
 
 def saved_device(preferences) -> str:
     """The device_identity the OpenCL Device preference saved, "" for Automatic. A preference saved
     before identities (an enum's position) is read as the device at that position now, as it was
-    then, and saved as that device's identity."""
+    then, and saved as that device's identity; one saved before hardware ids (its name and
+    platform, " #n") is read as kernels.device.identified_device does and saved as the identity
+    that device has now (with its hardware id), which no later list order moves."""
     if not preferences.device_identity:
         position = _old_device_position(preferences)
         listed = _listed_devices() if position > 0 else []
         if 0 < position <= len(listed):
             preferences.device_identity = listed[position - 1][1]
+    elif "[" not in preferences.device_identity:
+        _save_hardware_id(preferences)
     return preferences.device_identity
+
+
+def _save_hardware_id(preferences):
+    """Save the identity of the device an identity without a hardware id names (not a stand-in for it)."""
+    from ..kernels.device import device_identity, identified_device
+    rows = [row for _, _, row in _listed_devices()]
+    row, stand_in = identified_device(rows, preferences.device_identity)
+    current = device_identity(rows, row) if row is not None and not stand_in else preferences.device_identity
+    if current != preferences.device_identity:
+        preferences.device_identity = current
 
 
 def _old_device_position(preferences) -> int:

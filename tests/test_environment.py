@@ -139,28 +139,137 @@ def test_cpu_and_gpu_take_the_first_device_of_their_kind_that_compiles(monkeypat
     assert "pthread-cpu (Old PoCL)" in text and "pthread-cpu-2 (New PoCL)" in text and "gpu-0" not in text
 
 
-def test_a_device_identity_names_the_same_device_in_another_list(monkeypatch):
-    """device_identity (what the OpenCL Device preference saves) is the device's name and
-    platform, numbered among identical devices: it finds that device wherever another driver or
-    a visible-devices variable moved it; one no longer listed is refused naming it and each
-    device there."""
+def test_a_device_identity_names_the_same_device_in_another_list(monkeypatch, capsys):
+    """device_identity (what the OpenCL Device preference saves) of a device whose driver gives
+    no hardware id is its name and platform, numbered among identical devices: it finds that
+    device wherever another driver moved it; one of two identical devices whose rank is gone
+    (the list has one now) stands for its model and renders on the one there, saying so; a
+    device whose model is not listed is refused naming it and each device there."""
     import kernels.device as device
     before = [(0, 0, "NVIDIA CUDA", "RTX 4090", True), (0, 1, "NVIDIA CUDA", "RTX 4090", True),
-              (1, 0, "Portable Computing Language", "pthread-cpu", False)]
+              (1, 0, "Portable Computing Language", "pthread-cpu", False),
+              (1, 1, "Portable Computing Language", "pthread-cpu-2", False)]
     identities = [device.device_identity(before, row) for row in before]
     assert identities == ["RTX 4090 (NVIDIA CUDA)", "RTX 4090 (NVIDIA CUDA) #2",
-                          "pthread-cpu (Portable Computing Language)"]
+                          "pthread-cpu (Portable Computing Language)", "pthread-cpu-2 (Portable Computing Language)"]
     after = [(0, 0, "Portable Computing Language", "pthread-cpu", False), (1, 0, "NVIDIA CUDA", "RTX 4090", True)]
     assert device._pick(after, identities[2]) == after[0]
     assert device._pick(after, identities[0]) == after[1]
-    assert device._pick(after, identities[1]) is None
-    monkeypatch.setattr(device, "list_devices", lambda: after)
+    assert device.identified_device(after, identities[1]) == (after[1], True)
+    monkeypatch.setattr(device, "compile_failure", lambda row: "")
     monkeypatch.delenv("SPH_OPENCL_DEVICE", raising=False)
+    assert device._chosen_device(after, identities[1], "the preference") == after[1]
+    assert "rendering on RTX 4090 (NVIDIA CUDA), of the same model" in capsys.readouterr().err
+    monkeypatch.setattr(device, "list_devices", lambda: after)
     with pytest.raises(device.OpenCLUnavailable) as refused:
-        device.get_device(identities[1])
+        device.get_device(identities[3])
     text = str(refused.value)
-    assert "the OpenCL Device preference 'RTX 4090 (NVIDIA CUDA) #2'" in text
+    assert "the OpenCL Device preference 'pthread-cpu-2 (Portable Computing Language)'" in text
     assert "Available: 0:0 pthread-cpu (Portable Computing Language); 1:0 RTX 4090 (NVIDIA CUDA)" in text
+
+
+H100 = "NVIDIA H100 80GB HBM3"
+
+
+def _h100(position: int, bus: int):
+    """A list_devices() row of an H100 at PCI bus ``bus`` listed at 0:``position``."""
+    return (0, position, "NVIDIA CUDA", H100, True, f"PCI 0000:{bus:02x}:00.0")
+
+
+def test_identical_gpus_are_told_apart_by_their_hardware_id_in_a_filtered_or_reordered_list():
+    """Of two identical GPUs, the one chosen is saved with its PCI address: CUDA_VISIBLE_DEVICES=1
+    (the driver lists physical GPU 1 alone, at 0:0) and =1,0 (listed first) still name it (its
+    rank among identical devices, "#2", matched nothing in the first and physical GPU 0 in the
+    second)."""
+    import kernels.device as device
+    both = [_h100(0, 0x17), _h100(1, 0x65)]
+    saved = device.device_identity(both, both[1])
+    assert saved == f"{H100} (NVIDIA CUDA) [PCI 0000:65:00.0]"
+    assert device.device_identity(both, both[0]) == f"{H100} (NVIDIA CUDA) [PCI 0000:17:00.0]"
+    only_gpu_1 = [_h100(0, 0x65)]
+    assert device.identified_device(only_gpu_1, saved) == (only_gpu_1[0], False)
+    reordered = [_h100(0, 0x65), _h100(1, 0x17)]
+    assert device._pick(reordered, saved) == reordered[0]
+    assert device._pick(reordered, device.device_identity(both, both[0])) == reordered[1]
+
+
+def test_a_farm_task_given_another_gpu_of_the_saved_model_renders_on_that_gpu(monkeypatch, capsys):
+    """The preference (a home folder the farm shares) names an H100 the scheduler did not give
+    this task: the task renders on the H100 it was given, the one SPH_OPENCL_DEVICE names
+    (farm/devices.py sets it where the driver lists more GPUs than the task's), else the one
+    listed, with a note; it was refused, and every frame of the task failed. A preferred model
+    that is not on the node at all is still refused."""
+    import kernels.device as device
+    monkeypatch.setattr(device, "compile_failure", lambda row: "")
+    workstation = [_h100(0, 0x17), _h100(1, 0x65)]
+    saved = device.device_identity(workstation, workstation[1])
+    monkeypatch.delenv("SPH_OPENCL_DEVICE", raising=False)
+    given = [_h100(0, 0x17)]                             # CUDA_VISIBLE_DEVICES=0: the driver lists GPU 0 alone
+    assert device._chosen_device(given, saved, "the preference") == given[0]
+    assert f"rendering on {H100} (NVIDIA CUDA) [PCI 0000:17:00.0], of the same model" in capsys.readouterr().err
+    node = [_h100(0, 0xb3), _h100(1, 0xca)]              # another node's GPUs, the driver lists them all
+    monkeypatch.setenv("SPH_OPENCL_DEVICE", "0:1")       # the scheduler's, by farm/devices.py
+    assert device._chosen_device(node, saved, "the preference") == node[1]
+    monkeypatch.setenv("SPH_OPENCL_DEVICE", "cpu")       # not a device of the model: the first of it
+    assert device._chosen_device(node, saved, "the preference") == node[0]
+    a100 = [(0, 0, "NVIDIA CUDA", "NVIDIA A100-SXM4-40GB", True, "PCI 0000:17:00.0")]
+    with pytest.raises(device.OpenCLUnavailable, match=re.escape("matches the preference. Available: 0:0 NVIDIA A100")):
+        device._chosen_device(a100, saved, "the preference")
+
+
+def test_an_identity_saved_before_hardware_ids_reads_as_the_device_it_named():
+    """"<device> (<platform>)" and " #2", saved before identities held a hardware id, name the
+    first and second device of their model as they did, now that the rows have ids."""
+    import kernels.device as device
+    both = [(1, 0, "Portable Computing Language", "pthread-cpu", False), _h100(0, 0x17), _h100(1, 0x65)]
+    assert device.identified_device(both, f"{H100} (NVIDIA CUDA)") == (both[1], False)
+    assert device.identified_device(both, f"{H100} (NVIDIA CUDA) #2") == (both[2], False)
+    assert device.identified_device(both[:2], f"{H100} (NVIDIA CUDA) #2") == (both[1], True)
+    assert device.identified_device(both, "pthread-cpu (Portable Computing Language)") == (both[0], False)
+    assert device.identified_device(both, "portable") == (None, False)    # not an identity: part of a name
+    assert device._pick(both, "portable") == both[0]
+
+
+class _FakeDevice:
+    """A pyopencl Device listing ``extensions`` that answers the queries ``answers`` holds
+    (a CL_DEVICE_* number: its value); pyopencl itself refuses the cl_khr_* ones (2026.1:
+    "Device.get_info failed: INVALID_VALUE"), as this does any other."""
+
+    def __init__(self, extensions: str, answers: dict):
+        self.extensions = extensions
+        self.answers = answers
+
+    def get_info(self, param):
+        if param not in self.answers:
+            raise RuntimeError("Device.get_info failed: INVALID_VALUE")
+        return self.answers[param]
+
+
+def test_a_device_s_hardware_id_is_its_pci_address_else_its_uuid_where_the_driver_gives_one():
+    """hardware_id reads each extension only where the device lists it: NVIDIA's bus and slot
+    (device << 3 | function), AMD's topology (signed char fields), cl_khr_pci_bus_info, else
+    cl_khr_device_uuid; a query refused (pyopencl refuses the cl_khr_* ones) or an all-zero
+    UUID is no id."""
+    from types import SimpleNamespace
+
+    import kernels.device as device
+    nvidia = _FakeDevice("cl_khr_fp64 cl_khr_pci_bus_info cl_nv_device_attribute_query",
+                         {device.PCI_BUS_ID_NV: 0x65, device.PCI_SLOT_ID_NV: (3 << 3) | 1})
+    assert device.hardware_id(nvidia) == "PCI 0000:65:03.1"
+    nvidia.answers[device.PCI_DOMAIN_ID_NV] = 2
+    assert device.hardware_id(nvidia) == "PCI 0002:65:03.1"
+    topology = SimpleNamespace(type=device.TOPOLOGY_TYPE_PCIE_AMD, bus=-125, device=0, function=0)
+    assert device.hardware_id(_FakeDevice("cl_amd_device_attribute_query", {device.TOPOLOGY_AMD: topology})) \
+        == "PCI 0000:83:00.0"
+    bus_info = SimpleNamespace(pci_domain=0, pci_bus=0x17, pci_device=0, pci_function=0)
+    khr = _FakeDevice("cl_khr_pci_bus_info cl_khr_device_uuid", {device.PCI_BUS_INFO_KHR: bus_info})
+    assert device.hardware_id(khr) == "PCI 0000:17:00.0"
+    khr.answers = {device.UUID_KHR: list(range(16))}
+    assert device.hardware_id(khr) == "UUID 000102030405060708090a0b0c0d0e0f"
+    khr.answers = {device.UUID_KHR: [0] * 16}
+    assert device.hardware_id(khr) == ""
+    assert device.hardware_id(_FakeDevice("cl_khr_fp64", {device.PCI_BUS_ID_NV: 1, device.PCI_SLOT_ID_NV: 0})) == ""
+    assert device.hardware_id(_FakeDevice("cl_khr_device_uuid", {})) == ""       # pyopencl refuses the query
 
 
 def test_the_probe_builds_on_the_chosen_device():

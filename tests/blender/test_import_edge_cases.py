@@ -166,7 +166,7 @@ def test_device_preference_offers_automatic_and_each_opencl_device_as_the_render
     labels = {key: label for key, label, _ in addon.scene_data.preferences.device_choices()}
     try:
         for row in devices:
-            p, d, _, name, _ = row
+            p, d, _, name = row[:4]
             prefs.device = f"{p}:{d}"
             assert prefs.device == f"{p}:{d}"
             identity = device.device_identity(devices, row)
@@ -226,6 +226,39 @@ def test_the_device_preference_stays_with_its_device_when_the_device_list_change
         groups[0]["device"] = 2                          # the enum's item 2: 0:1
         assert prefs.device == "0:1" and prefs.device_identity == "gpu-b (Vendor GPU)"
         assert all("device" not in group.keys() for group in groups)
+    finally:
+        prefs.device_identity = ""
+
+
+def test_the_device_preference_of_one_of_two_identical_gpus_follows_its_pci_address(scene, monkeypatch):
+    """Of two identical GPUs, the preference saves the chosen one's PCI address: CUDA_VISIBLE_DEVICES
+    reordering the list keeps it (its rank "#2" named the other GPU). One saved before ids ("#2")
+    reads as it did and is saved with the id. A saved GPU not listed whose model is (a farm task
+    given another GPU of it) is an item saying the renders use that one, and they do."""
+    addon = sys.modules[ADDON]
+    device, preferences = addon.kernels.device, addon.scene_data.preferences
+    prefs = bpy.context.preferences.addons[ADDON].preferences
+    gpu = lambda position, bus: (0, position, "NVIDIA CUDA", "H100", True, f"PCI 0000:{bus:02x}:00.0")
+    listed = [gpu(0, 0x17), gpu(1, 0x65)]
+    monkeypatch.setattr(device, "list_devices", lambda: listed)
+    monkeypatch.setattr(device, "compile_failure", lambda row: "")
+    monkeypatch.setattr(device, "known_wrong", lambda row: "")
+    monkeypatch.delenv(device.ENV_DEVICE, raising=False)
+    try:
+        prefs.device = "0:1"
+        assert prefs.device_identity == "H100 (NVIDIA CUDA) [PCI 0000:65:00.0]"
+        listed[:] = [gpu(0, 0x65), gpu(1, 0x17)]          # CUDA_VISIBLE_DEVICES=1,0
+        assert prefs.device == "0:0"
+        prefs.device_identity = "H100 (NVIDIA CUDA) #2"   # saved before ids: the second H100 listed
+        listed[:] = [gpu(0, 0x17), gpu(1, 0x65)]
+        assert prefs.device == "0:1" and prefs.device_identity == "H100 (NVIDIA CUDA) [PCI 0000:65:00.0]"
+        listed[:] = [gpu(0, 0xb3)]                        # a farm task given another H100
+        assert prefs.device == preferences.MISSING_DEVICE
+        descriptions = {key: text for key, _, text in preferences.device_choices(prefs)}
+        assert "renders use H100 (NVIDIA CUDA) [PCI 0000:b3:00.0], of the same model" in \
+            descriptions[preferences.MISSING_DEVICE]
+        chosen = device._chosen_device(listed, preferences.device_preference(bpy.context), "the preference")
+        assert chosen == listed[0]
     finally:
         prefs.device_identity = ""
 
