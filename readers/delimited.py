@@ -36,25 +36,29 @@ from .budget import MAX_ATTRIBUTES, check_attribute_count, check_declared
 EXTENSIONS = (".csv", ".txt")
 
 _COMMENT = ("#", "%", "//")
-# memory per byte of text (the bytes, the decoded text, the rows joined for parsing, the
-# values) and per line (a str object and its list slot, twice)
+# memory per byte of text (the bytes and the decoded text while it is decoded; then the lines
+# and the values, parsed a chunk of rows at a time on every path: _parse_rows) and per line
+# (a str object and its list slot, twice)
 _BYTES_PER_TEXT_BYTE = 4
 _BYTES_PER_LINE = 2 * 64
+# text parsed at a time (_parse_rows): split into a string per field, a chunk takes ~10x its
+# bytes, small beside any budget a file of many chunks passes
+_CHUNK_BYTES = 1 << 18
 
 
-def _is_number(tok: str) -> bool:
+def _is_number(tok: str, delim=None) -> bool:
+    """``tok`` is a number (with ';', one with a decimal comma too: _number)."""
     try:
         float(tok)
         return True
     except ValueError:
-        return False
+        return delim == ";" and _is_number(tok.replace(",", "."))
 
 
 def _mostly_numeric(toks, delim) -> bool:
     """At least half the fields are numbers (decimal commas count with ';'); a data row,
     possibly with a text column; a header row has (almost) no numbers."""
-    num = sum(1 for t in toks if _is_number(t) or (delim == ";" and _is_number(t.replace(",", ".")))
-              or (delim is not None and t == ""))
+    num = sum(1 for t in toks if _is_number(t, delim) or (delim is not None and t == ""))
     return num >= 2 and 2 * num >= len(toks)
 
 
@@ -96,16 +100,66 @@ def _check_fields(path, line: str, number: int, delim):
 
 
 def read(path, warnings: list, **_options) -> RawParticles:
+    names, columns, first_row, comments, delim = _read_table(path, _text_lines(path), warnings)
+
+    typed = []
+    for c, (name, col) in enumerate(zip(names, columns)):
+        if col is None:
+            continue
+        typed.append((name, _type_column(col, first_row[c] if c < len(first_row) else "")))
+
+    units: dict = {}
+    positions, attributes = columns_to_particles(path, typed, warnings, units)
+    attributes = {name: arr.astype(np.float32) if arr.dtype == np.float64 else arr for name, arr in attributes.items()}
+    hints = scalar_hints_from_lines(_strip_comment(c) for c in comments)
+    support, src = support_from_scalars(hints)
+    meta = {"format": "csv", "delimiter": delim or "whitespace", "columns": names}
+    if units:
+        meta["units"] = units
+    if src:
+        meta["support_radius_source"] = f"comment: {src}"
+    return RawParticles(positions=positions, attributes=attributes, support_radius=support,
+                        metadata=meta)
+
+
+def text_cost(nbytes: int, n_lines: int) -> int:
+    """Bytes reading a table of ``nbytes`` of text in ``n_lines`` lines takes, on every path."""
+    return nbytes * _BYTES_PER_TEXT_BYTE + n_lines * _BYTES_PER_LINE
+
+
+def _text_lines(path) -> list:
+    """The file's lines, after checking the text's cost against the budget; the bytes and the
+    decoded text are gone once the lines are made (each is one more copy of the file)."""
     with open(path, "rb") as f:
         raw = f.read()
     n_lines = raw.count(b"\n") + 1
-    check_declared(path, f"the text ({len(raw):,} bytes, {n_lines:,} lines)",
-                   len(raw) * _BYTES_PER_TEXT_BYTE + n_lines * _BYTES_PER_LINE, copies=1)
+    check_declared(path, f"the text ({len(raw):,} bytes, {n_lines:,} lines)", text_cost(len(raw), n_lines), copies=1)
     text = raw.decode("utf-8-sig", errors="replace")
-    if not text.strip():
+    del raw
+    if not text or text.isspace():
         fail(path, "text file contains no data (only whitespace)")
+    return text.split("\n")
 
-    lines = text.split("\n")
+
+def _read_table(path, lines: list, warnings: list):
+    """(names, columns, first data row's fields, comment lines, delimiter) of the table in
+    ``lines``; the lines are freed when it returns, before the columns are typed and copied."""
+    data_start, delim, names, comments = _find_header(path, lines, warnings)
+    body_lines = lines[data_start:]
+    rows = [ln for ln in body_lines if ln.strip() and not ln.strip().startswith(_COMMENT)]
+    comments += [ln for ln in body_lines if ln.strip().startswith(_COMMENT)]
+    _check_row_lengths(path, rows, body_lines, data_start, delim, names)
+    if rows:
+        columns = _parse_rows(path, rows, delim, names, warnings)
+    else:
+        columns = [np.zeros(0) for _ in names]
+        warnings.append(f"{path}: header but no data rows: 0 particles")
+    first_row = _split(rows[0], delim) if rows else []
+    return names, columns, first_row, comments, delim
+
+
+def _find_header(path, lines: list, warnings: list):
+    """(index of the first data line, delimiter, column names, comment lines above the data)."""
     comments = []
     # the first data row: the first line (within the first 500) that is all numbers for some
     # delimiter; the header is the closest line above it with as many fields
@@ -163,56 +217,7 @@ def read(path, warnings: list, **_options) -> RawParticles:
     ncols = len(names)
     if ncols == 0:
         fail(path, "empty header line")
-
-    body_lines = lines[data_start:]
-    rows = [ln for ln in body_lines if ln.strip() and not ln.strip().startswith(_COMMENT)]
-    comments += [ln for ln in body_lines if ln.strip().startswith(_COMMENT)]
-    nrows = len(rows)
-
-    # field count of every row (C-speed str methods, no per-value Python work)
-    if delim is None:
-        counts = [len(r.split()) for r in rows]
-    else:
-        counts = [r.count(delim) + 1 - (1 if r.rstrip().endswith(delim) else 0) for r in rows]
-    for k, c in enumerate(counts):
-        if c != ncols:
-            fail(path, f"row {k + 1} of the data (line {data_start + body_lines.index(rows[k]) + 1}) "
-                       f"has {c} fields, the header has {ncols} ({', '.join(names)})")
-
-    columns = None
-    if nrows:
-        joined = "\n".join(rows)
-        if delim is not None:
-            joined = joined.replace(delim, " ")
-        values = parse_floats(joined)
-        if values.size == nrows * ncols:
-            table = values.reshape(nrows, ncols)
-            columns = [table[:, c] for c in range(ncols)]
-        else:
-            columns = _slow_columns(path, rows, delim, names, warnings)
-    else:
-        columns = [np.zeros(0) for _ in names]
-        warnings.append(f"{path}: header but no data rows: 0 particles")
-
-    first_row = _split(rows[0], delim) if nrows else []
-    typed = []
-    for c, (name, col) in enumerate(zip(names, columns)):
-        if col is None:
-            continue
-        typed.append((name, _type_column(col, first_row[c] if c < len(first_row) else "")))
-
-    units: dict = {}
-    positions, attributes = columns_to_particles(path, typed, warnings, units)
-    attributes = {name: arr.astype(np.float32) if arr.dtype == np.float64 else arr for name, arr in attributes.items()}
-    hints = scalar_hints_from_lines(_strip_comment(c) for c in comments)
-    support, src = support_from_scalars(hints)
-    meta = {"format": "csv", "delimiter": delim or "whitespace", "columns": names}
-    if units:
-        meta["units"] = units
-    if src:
-        meta["support_radius_source"] = f"comment: {src}"
-    return RawParticles(positions=positions, attributes=attributes, support_radius=support,
-                        metadata=meta)
+    return data_start, delim, names, comments
 
 
 def _type_column(col: np.ndarray, first_token: str) -> np.ndarray:
@@ -228,30 +233,82 @@ def _type_column(col: np.ndarray, first_token: str) -> np.ndarray:
     return col                      # float64 until the positions are taken out (read)
 
 
-def _slow_columns(path, rows, delim, names, warnings):
-    """Per-column parsing for tables the fast path could not take (text, empty fields,
-    decimal commas)."""
-    table = [_split(r, delim) for r in rows]
+def _check_row_lengths(path, rows, body_lines, data_start: int, delim, names):
+    """Fail naming the first row whose field count is not the header's (C-speed str methods)."""
+    for k, row in enumerate(rows):
+        count = len(row.split()) if delim is None else row.count(delim) + 1 - row.rstrip().endswith(delim)
+        if count != len(names):
+            fail(path, f"row {k + 1} of the data (line {data_start + body_lines.index(row) + 1}) "
+                       f"has {count} fields, the header has {len(names)} ({', '.join(names)})")
+
+
+def _parse_rows(path, rows, delim, names, warnings) -> list:
+    """The table's columns (float64; None for a column that is not numeric), parsed a chunk of
+    rows at a time into one preallocated array: a chunk's text is joined and parsed at C speed,
+    and only a chunk that does not parse so (empty fields, text columns) is split into a Python
+    string per field. The memory beyond the lines is the values and one chunk, on every path,
+    which is what the budget check of the text counts (_BYTES_PER_TEXT_BYTE)."""
+    values = np.empty((len(rows), len(names)))
+    numeric = [True] * len(names)
+    empty = [0] * len(names)
+    chunk_rows = max(1, _CHUNK_BYTES * len(rows) // max(sum(map(len, rows)), 1))
+    for first in range(0, len(rows), chunk_rows):
+        chunk = rows[first:first + chunk_rows]
+        block = values[first:first + len(chunk)]
+        if not _parse_chunk_fast(chunk, delim, block):
+            _parse_chunk_fields(path, first, chunk, delim, names, block, numeric, empty, warnings)
+    for name, count, ok in zip(names, empty, numeric):
+        if ok and count:
+            warnings.append(f"{path}: column '{name}' has {count} empty fields (read as NaN)")
+    return [values[:, c] if ok else None for c, ok in enumerate(numeric)]
+
+
+def _parse_chunk_fast(chunk, delim, block) -> bool:
+    """Parse the rows of ``chunk`` into ``block`` as one text; False when they do not hold
+    exactly one number per field (decimal commas are read with ';', as _number does)."""
+    joined = "\n".join(chunk)
+    if delim is not None:
+        joined = joined.replace(delim, " ")
+    if delim == ";":
+        joined = joined.replace(",", ".")
+    parsed = parse_floats(joined)
+    if parsed.size != block.size:
+        return False
+    block[:] = parsed.reshape(block.shape)
+    return True
+
+
+def _number(field: str, delim) -> float:
+    """One field's value: NaN when empty, a decimal comma read with ';'; ValueError when text."""
+    if field == "":
+        return np.nan
+    try:
+        return float(field)
+    except ValueError:
+        if delim != ";":
+            raise
+        return float(field.replace(",", "."))
+
+
+def _parse_chunk_fields(path, first: int, chunk, delim, names, block, numeric, empty, warnings):
+    """Parse the rows of ``chunk`` field by field into ``block``; a column with a field that is
+    not a number is marked in ``numeric`` (skipped, with a warning naming that field), empty
+    fields are counted in ``empty`` (NaN)."""
+    table = [_split(r, delim) for r in chunk]
     for k, fields in enumerate(table):          # the fast count can differ (blank fields at the end)
         if len(fields) != len(names):
-            fail(path, f"row {k + 1} of the data has {len(fields)} fields, the header has {len(names)} "
-                       f"({', '.join(names)})")
-    out = []
+            fail(path, f"row {first + k + 1} of the data has {len(fields)} fields, the header has "
+                       f"{len(names)} ({', '.join(names)})")
     for c, name in enumerate(names):
+        if not numeric[c]:
+            continue
         col = [t[c] for t in table]
-        arr = None
         try:
-            arr = np.array([float(v) if v != "" else np.nan for v in col], dtype=np.float64)
+            block[:, c] = [_number(v, delim) for v in col]
         except ValueError:
-            if delim == ";":
-                try:
-                    arr = np.array([float(v.replace(",", ".")) if v != "" else np.nan for v in col])
-                except ValueError:
-                    arr = None
-        if arr is None:
-            warnings.append(f"{path}: column '{name}' is not numeric (e.g. {col[0]!r}): skipped")
-        elif np.isnan(arr).any() and any(v == "" for v in col):
-            warnings.append(f"{path}: column '{name}' has {sum(v == '' for v in col)} empty fields "
-                            "(read as NaN)")
-        out.append(arr)
-    return out
+            numeric[c] = False
+            example = next(v for v in col if v != "" and not _is_number(v, delim))
+            warnings.append(f"{path}: column '{name}' is not numeric (e.g. {example!r}): skipped")
+            continue
+        empty[c] += col.count("")
+

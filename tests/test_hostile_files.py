@@ -22,7 +22,7 @@ for _p in (_ROOT, _HERE):
 import hostile_files as hf  # noqa: E402
 
 from kernels.particles import ParticleDataError  # noqa: E402
-from readers import budget, read_particles  # noqa: E402
+from readers import budget, delimited, read_particles  # noqa: E402
 
 BUDGET = 1 << 30          # the tests' budget: machine-independent refusals
 
@@ -96,6 +96,50 @@ def test_csv_row_of_commas_after_the_header_is_a_clear_error(tmp_path):
     assert isinstance(err, ParticleDataError)
     assert f"{path}: row 3 of the data" in str(err) and "has 5000000 fields, the header has 3" in str(err)
     assert peak < 128 << 20
+
+
+def write_csv_table(path, kind: str, rows: int = 20_000):
+    """A table of x, y, z, density, pressure that the CSV reader takes by ``kind``'s path: ``fast``
+    (one text parse), ``one_empty_field``, ``decimal_comma`` (';' and ',', an Excel export),
+    ``text_column`` (a column of words, skipped); returns (path, the values written)."""
+    values = np.random.default_rng(0).uniform(0, 1, (rows, 5))
+    sep = ";" if kind == "decimal_comma" else ","
+    lines = [sep.join(f"{v:.7f}" for v in row) for row in values]
+    header = sep.join(["x", "y", "z", "density", "pressure"])
+    if kind == "decimal_comma":
+        lines = [line.replace(".", ",") for line in lines]
+    if kind == "one_empty_field":
+        lines[rows // 2] = "0.5,0.5,0.5,,1.0"
+        values[rows // 2] = (0.5, 0.5, 0.5, np.nan, 1.0)
+    if kind == "text_column":
+        header, lines = header + ",phase", [line + ",water" for line in lines]
+    with open(path, "w") as f:
+        f.write("\n".join([header] + lines) + "\n")
+    return path, values
+
+
+@pytest.mark.parametrize("kind", ["fast", "one_empty_field", "decimal_comma", "text_column"])
+def test_a_csv_reads_within_the_budget_its_text_was_checked_against(tmp_path, kind):
+    """Every path of the CSV reader keeps to the memory the budget check counted for its text
+    (delimited.text_cost): a file with one empty field, decimal commas or a text column took
+    ~2.3x it (a Python string per field of the whole table), the fast path 1.1x (the file's bytes
+    and text kept throughout), so a file that passed the check was read beyond the budget. At a
+    budget of the cost the file reads, below it it is refused, naming the file."""
+    path, values = write_csv_table(str(tmp_path / f"{kind}.csv"), kind)
+    with open(path, "rb") as f:
+        text = f.read()
+    cost = delimited.text_cost(len(text), text.count(b"\n") + 1)
+    budget.set_memory_budget(nbytes=cost)
+    data, peak = peak_while(lambda: read_particles(path))
+    assert not isinstance(data, ParticleDataError), data
+    assert data.count == len(values)
+    assert np.allclose(data.positions + np.asarray(data.origin), values[:, :3], atol=1e-6)
+    assert np.allclose(data.attributes["density"], values[:, 3], atol=1e-6, equal_nan=True)
+    assert peak <= cost, f"{peak:,} bytes allocated reading a table whose check counted {cost:,}"
+    budget.set_memory_budget(nbytes=cost - 1)
+    refusal = peak_while(lambda: read_particles(path))[0]
+    assert isinstance(refusal, ParticleDataError)
+    assert str(refusal).startswith(f"{path}: the text ({len(text):,} bytes") and "import memory budget" in str(refusal)
 
 
 def test_budget_setting_and_environment(monkeypatch, tmp_path):
