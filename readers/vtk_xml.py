@@ -37,6 +37,7 @@ import binascii
 import bisect
 import lzma
 import re
+import warnings as _warnings
 import xml.etree.ElementTree as ET
 import zlib
 
@@ -54,6 +55,8 @@ _TYPES = {"Int8": "i1", "UInt8": "u1", "Int16": "i2", "UInt16": "u2", "Int32": "
 _DATASETS = ("UnstructuredGrid", "PolyData", "StructuredGrid")
 # VTK writes a few dozen elements; millions of tiny ones only inflate the parsed tree
 MAX_XML_ELEMENTS = 100_000
+# bytes of XML handed to the parser at a time (parse_xml)
+_FEED_BYTES = 1 << 16
 
 
 def looks_like(head: bytes) -> bool:
@@ -62,8 +65,9 @@ def looks_like(head: bytes) -> bool:
 
 
 class _Ctx:
-    def __init__(self, path, root, appended, appended_encoding):
+    def __init__(self, path, root, appended, appended_encoding, ascii_values: dict):
         self.path = path
+        self.ascii_values = ascii_values        # ASCII DataArray element -> its numbers (parse_xml)
         order = root.get("byte_order", "LittleEndian")
         self.bo = ">" if order == "BigEndian" else "<"
         ht = root.get("header_type", "UInt32")
@@ -234,29 +238,99 @@ def _split_appended(path, data: bytes):
     return xml, text, enc
 
 
+class _AsciiValues:
+    """The numbers of one ASCII DataArray, parsed as the XML parser hands its text over, a chunk
+    at a time: its text is never held whole (nor its tree text, nor a bytes copy), so an ASCII
+    file reads within the file-size copies that check_file_size counts, as a binary one does.
+    Parsing stops at the first field that is not a number (the array then holds fewer values
+    than its count says, which _array reports)."""
+
+    CHUNK_CHARS = 1 << 16            # expat hands a line at a time: ~10x its text in str objects
+
+    def __init__(self, code: str):
+        self.parse_dtype = np.float64 if code[0] == "f" else np.int64
+        self.dtype = np.dtype(code)
+        self.pending, self.size, self.parts, self.stopped = [], 0, [], False
+
+    def feed(self, text: str):
+        if self.stopped:
+            return
+        self.pending.append(text)
+        self.size += len(text)
+        if self.size >= self.CHUNK_CHARS:
+            self._flush(final=False)
+
+    def _flush(self, final: bool):
+        text = "".join(self.pending)
+        cut = len(text) if final else max(text.rfind(" "), text.rfind("\n"), text.rfind("\t"), 0)
+        head, tail = text[:cut], text[cut:]
+        self.pending, self.size = [tail], len(tail)
+        if not head or head.isspace():
+            return
+        with _warnings.catch_warnings():
+            _warnings.simplefilter("error")          # numpy 1.x warns where 2.x raises
+            try:
+                values = np.fromstring(head, dtype=self.parse_dtype, sep=" ")
+            except (DeprecationWarning, ValueError):
+                values, self.stopped = parse_floats(head, dtype=self.parse_dtype), True
+        self.parts.append(values.astype(self.dtype))
+
+    def values(self) -> np.ndarray:
+        self._flush(final=True)
+        return np.concatenate(self.parts) if self.parts else np.zeros(0, self.dtype)
+
+
 class _CountingBuilder(ET.TreeBuilder):
-    """A tree builder that refuses documents of more than MAX_XML_ELEMENTS elements."""
+    """A tree builder that refuses documents of more than MAX_XML_ELEMENTS elements and parses
+    the text of ASCII DataArrays as it comes (``ascii_values``: element -> numbers)."""
 
     def __init__(self, path):
         super().__init__()
         self.path, self.count = path, 0
+        self.ascii_values, self._ascii, self._ascii_element = {}, None, None
 
     def start(self, tag, attrs):
         self.count += 1
         if self.count > MAX_XML_ELEMENTS:
             fail(self.path, f"more than {MAX_XML_ELEMENTS:,} XML elements: not a VTK file's header")
-        return super().start(tag, attrs)
+        element = super().start(tag, attrs)
+        code = _TYPES.get(attrs.get("type", ""))
+        if tag == "DataArray" and attrs.get("format", "ascii") == "ascii" and code is not None:
+            self._ascii, self._ascii_element = _AsciiValues(code), element
+        return element
+
+    def data(self, text):
+        if self._ascii is not None:
+            self._ascii.feed(text)
+        else:
+            super().data(text)
+
+    def end(self, tag):
+        if tag == "DataArray" and self._ascii is not None:
+            self.ascii_values[self._ascii_element] = self._ascii.values()
+            self._ascii = None
+        return super().end(tag)
 
 
-def parse_xml(path, xml: bytes):
+def parse_xml(path, xml, ascii_values: dict | None = None):
     """The element tree of a VTK XML document (at most MAX_XML_ELEMENTS elements), or
-    ParticleDataError naming ``path``."""
-    parser = ET.XMLParser(target=_CountingBuilder(path))
+    ParticleDataError naming ``path``. ``xml`` is fed a slice at a time (no copy of it whole);
+    the numbers of its ASCII DataArrays go to ``ascii_values`` (element -> array) instead of
+    their text to the tree."""
+    builder = _CountingBuilder(path)
+    parser = ET.XMLParser(target=builder)
+    view = memoryview(xml)
     try:
-        parser.feed(xml)
-        return parser.close()
+        for start in range(0, len(view), _FEED_BYTES):
+            parser.feed(bytes(view[start:start + _FEED_BYTES]))
+        root = parser.close()
     except ET.ParseError as e:
         fail(path, f"malformed or truncated XML: {e}")
+    finally:
+        view.release()
+    if ascii_values is not None:
+        ascii_values.update(builder.ascii_values)
+    return root
 
 
 def _piece_points(path, piece, pi: int, kind: str) -> int:
@@ -352,7 +426,9 @@ def read(path, warnings: list, cells: bool = False, **_options) -> RawParticles:
     if not looks_like(data[:1024]):
         fail(path, "not a VTK XML file (no <VTKFile> element)")
     xml, appended, enc = _split_appended(path, data)
-    root = parse_xml(path, bytes(xml))
+    ascii_values = {}
+    root = parse_xml(path, xml, ascii_values)
+    del xml, data                   # kept by ``appended`` where its arrays are read from it
     if root.tag != "VTKFile":
         fail(path, f"root element is <{root.tag}>, not <VTKFile>")
     kind = root.get("type", "")
@@ -363,7 +439,7 @@ def read(path, warnings: list, cells: bool = False, **_options) -> RawParticles:
     ds = root.find(kind)
     if ds is None:
         fail(path, f"no <{kind}> element")
-    ctx = _Ctx(path, root, appended, enc)
+    ctx = _Ctx(path, root, appended, enc, ascii_values)
     if appended is not None and enc not in ("raw", "base64"):
         fail(path, f"unknown AppendedData encoding {enc!r}")
     if appended is not None and enc == "raw":
@@ -476,9 +552,7 @@ def _array(ctx: _Ctx, da, npts: int | None, warnings: list, what: str):
     dt = np.dtype(ctx.bo + code)
     expect = None if npts is None else npts * ncomp * dt.itemsize     # bytes the count says
     if fmt == "ascii":
-        text = (da.text or "").encode() if isinstance(da.text, str) else (da.text or b"")
-        vals = parse_floats(text, dtype=np.float64 if code[0] == "f" else np.int64)
-        arr = vals.astype(dt.newbyteorder("="))
+        arr = ctx.ascii_values[da]                  # parsed with the XML (_AsciiValues)
     elif fmt == "binary":
         text = b"".join((da.text or "").encode("ascii", "replace").split())
         arr = np.frombuffer(ctx.b64_array(text, what, expect), dt)

@@ -142,6 +142,40 @@ def test_a_csv_reads_within_the_budget_its_text_was_checked_against(tmp_path, ki
     assert str(refusal).startswith(f"{path}: the text ({len(text):,} bytes") and "import memory budget" in str(refusal)
 
 
+def write_ascii_vtp(path, points: int = 40_000):
+    """PolyData with ASCII Points and a density (what ParaView's ASCII export writes)."""
+    rng = np.random.default_rng(1)
+    positions, density = rng.uniform(0, 1, (points, 3)), rng.uniform(900, 1100, points)
+    with open(path, "w") as f:
+        f.write(f'<?xml version="1.0"?>\n<VTKFile type="PolyData" version="1.0" byte_order="LittleEndian">'
+                f'<PolyData><Piece NumberOfPoints="{points}" NumberOfVerts="0"><PointData>'
+                '<DataArray type="Float32" Name="density" format="ascii">\n')
+        np.savetxt(f, density, fmt="%.4f")
+        f.write('</DataArray></PointData><Points><DataArray type="Float32" NumberOfComponents="3" format="ascii">\n')
+        np.savetxt(f, positions, fmt="%.7f")
+        f.write("</DataArray></Points></Piece></PolyData></VTKFile>\n")
+    return path, positions, density
+
+
+def test_an_ascii_vtk_xml_file_reads_within_the_budget_its_size_was_checked_against(tmp_path):
+    """An ASCII VTU/VTP reads within the file-size copies its check counts (budget.WORKING_COPIES):
+    its DataArrays' text was held as the file's bytes, a copy of them, the tree's text, an encoded
+    copy and the parsed values (2.4x the check; it is now parsed as the XML parser hands it over).
+    At a budget of the check the file reads, below it it is refused, naming the file."""
+    path, positions, density = write_ascii_vtp(str(tmp_path / "ascii.vtp"))
+    cost = os.path.getsize(path) * budget.WORKING_COPIES
+    budget.set_memory_budget(nbytes=cost)
+    data, peak = peak_while(lambda: read_particles(path))
+    assert not isinstance(data, ParticleDataError), data
+    assert np.allclose(data.positions, positions, atol=1e-6)
+    assert np.allclose(data.attributes["density"], density, atol=1e-3)
+    assert peak <= cost, f"{peak:,} bytes allocated reading a file whose check counted {cost:,}"
+    budget.set_memory_budget(nbytes=cost - 1)
+    refusal = peak_while(lambda: read_particles(path))[0]
+    assert isinstance(refusal, ParticleDataError)
+    assert str(refusal).startswith(f"{path}: the file: ") and "import memory budget" in str(refusal)
+
+
 def test_budget_setting_and_environment(monkeypatch, tmp_path):
     """The budget follows the setting; the environment variable wins; a file within the
     budget reads."""
