@@ -343,7 +343,8 @@ class Renderer:
         """Average ``settings.samples`` passes (fewer with adaptive sampling or a time limit,
         measured by ``clock``, kernels/adaptive.py). ``progress(done, total, image)`` after each pass (``image()``: the RGBA so far, made when
         called; None after the last: the result follows);
-        ``cancel()`` is polled between tiles (a cancelled render returns what it has).
+        ``cancel()`` is polled between tiles (a cancelled render returns what it has) and while
+        the interior cache is built before the first pass (Cancelled is raised, as by prepare).
         ``passes``: also the compositor passes (RenderResult.passes, kernels/passes.py).
         Every program and kernel variant the passes use is built first (``compiling()`` is
         called before, when some are not built yet); that time is ``stats["compile_s"]``,
@@ -362,7 +363,7 @@ class Renderer:
         compile_s = time.perf_counter() - t0 if cold else 0.0
         job = ProgressiveRender(self, grid, particles, camera, materials, settings, width, height, region,
                                 passes=passes, clock=clock, meshes=meshes,
-                                debug_values=debug_values, motion=motion)
+                                debug_values=debug_values, motion=motion, cancel=cancel)
         try:
             t1 = time.perf_counter()
             launched = self.precompile(job)
@@ -596,13 +597,15 @@ class ProgressiveRender:
     def __init__(self, renderer: Renderer, grid: GridParticles, particles: ParticleSet, camera: Camera,
                  materials: list[PhaseMaterial], settings: RenderSettings, width: int, height: int,
                  region: Region | None = None, passes: bool = False, clock: Callable[[], float] = time.perf_counter,
-                 meshes: SceneMeshes | None = None, debug_values: bool = True, motion: Motion | None = None):
+                 meshes: SceneMeshes | None = None, debug_values: bool = True, motion: Motion | None = None,
+                 cancel: Callable[[], bool] | None = None):
         """``clock``: the seconds the Time Limit is measured in (tests inject a fake one);
         ``meshes``: the scene's triangle meshes; ``debug_values``: whether the result carries
         the sampling's debug values (Renderer.render); ``motion``: motion blur, every pass
         with the grid of its time where the particles move (kernels/motion.py; ``grid`` is the
         frame's own, whose rest densities they share) and the camera of its time where the
-        camera moves."""
+        camera moves. ``cancel()`` is polled while the interior cache is built (Cancelled is
+        raised: the grid keeps the cache it had; a large one takes seconds)."""
         import pyopencl as cl
 
         settings.validate()
@@ -628,7 +631,8 @@ class ProgressiveRender:
         self.cache_args = grid.cache_arguments()
         if settings.interior_cache and (motion is None or not motion.moves_particles):
             # (with moving particles each pass's grid builds its own)
-            self.cache_args = build_interior_cache(grid, renderer.cache_defines(grid), int(settings.cache_cells))
+            self.cache_args = build_interior_cache(grid, renderer.cache_defines(grid), int(settings.cache_cells),
+                                                   cancel)
         self.group = renderer._group(self.prog.render_pass, grid)
         ctx, mf = dev.context, cl.mem_flags
         upload = lambda arr: cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(arr, np.float32))
@@ -713,16 +717,17 @@ class ProgressiveRender:
         self.tiler = self._tiler(self.predicted_cost, seconds=False)
         if motion is not None:
             try:
-                self._move(0)
+                self._move(0, cancel)
             except BaseException:          # its buffers are the caller's only once it is made
                 self.release()
                 raise
         self.t_start = self.t_pass = time.perf_counter()
         self.clock_start = self.clock()   # the time limit counts the passes only, as Cycles'
 
-    def _move(self, pass_index: int):
+    def _move(self, pass_index: int, cancel: Callable[[], bool] | None = None):
         """Motion blur: the grid (and interior cache) of the particles at this pass's time in
-        place of the last pass's, and the camera's rays from its pose then."""
+        place of the last pass's, and the camera's rays from its pose then. ``cancel()`` is
+        polled while the cache is built (Cancelled)."""
         m = self.motion
         t, cam_values, grid = self.r.pass_pose(m, pass_index, self.base_grid, self.particles, self.camera,
                                                self.settings)
@@ -735,7 +740,8 @@ class ProgressiveRender:
         try:
             cache_args = grid.cache_arguments()
             if self.settings.interior_cache:
-                cache_args = build_interior_cache(grid, self.r.cache_defines(grid), int(self.settings.cache_cells))
+                cache_args = build_interior_cache(grid, self.r.cache_defines(grid), int(self.settings.cache_cells),
+                                                  cancel)
         except BaseException:              # this pass's grid (pass_pose's own) is not the render's yet
             grid.release()
             raise
@@ -1081,7 +1087,11 @@ class ProgressiveRender:
                 if self.done:              # no pass follows: no tiles to size for it
                     break
                 if self.motion is not None:
-                    self._move(self.passes_done)
+                    try:
+                        self._move(self.passes_done, cancel)
+                    except Cancelled:      # Esc during the next pass's cache: the passes done stand
+                        self.cancelled = True
+                        return
                 # tiles sized by what each pixel took, unless that pass interpolated most of
                 # them and this one traces every pixel: then by the rays' predicted steps again;
                 # a sparse pass's cost is that of its pixels still traced

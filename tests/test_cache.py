@@ -263,3 +263,30 @@ def test_a_cancelled_build_stops_between_batches_and_keeps_the_cache_it_had(rend
     a, b = cache_arrays(renderer, grid), cache_arrays(renderer, plain)
     assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
     assert len(grid.spare_caches) == 0
+
+
+def test_esc_during_a_renders_cache_build_stops_it_between_batches(renderer, monkeypatch):
+    """An F12's interior cache is built at the render's start, with the render's cancel polled
+    between its batches (it was built whole before the first Esc was seen: seconds for large
+    data): the render raises Cancelled, as one cancelled while its grid is built; the grid keeps
+    no half cache, and the next render builds it whole, its image that of an uncancelled one."""
+    import kernels.cache as cache
+    from kernels.grid import Cancelled
+    ps = make_particle_set(lattice((16, 16, 16)), 2.5 * S)
+    cam = Camera.look_at((0.4, 0.4, 3), (0.4, 0.4, 0.4), up=(0, 1, 0), orthographic=True, ortho_scale=1.2)
+    mats = [PhaseMaterial(emission=1.0 * S ** 3, absorption=1.0 * S ** 3)]
+    fast = RenderSettings(transparent=True, seed=3, samples=2, **preset_fields("FAST"))
+    monkeypatch.setattr(cache, "vertices_per_launch", lambda g: 64)
+    grid, plain = renderer.prepare(ps), renderer.prepare(ps)
+    polls = []
+    try:
+        with pytest.raises(Cancelled):
+            renderer.render(grid, ps, cam, mats, fast, 24, 24, cancel=lambda: polls.append(1) or len(polls) >= 3)
+        assert len(polls) == 3 and not grid.cache_built               # after the cache's third batch
+        again = renderer.render(grid, ps, cam, mats, fast, 24, 24, cancel=lambda: False)
+        reference = renderer.render(plain, ps, cam, mats, fast, 24, 24)
+        assert grid.cache_built and not again.cancelled and again.passes_done == 2
+        assert np.array_equal(again.rgba, reference.rgba)
+    finally:
+        grid.release()
+        plain.release()

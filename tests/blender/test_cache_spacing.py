@@ -24,11 +24,11 @@ def builds(monkeypatch):
     cache = module("kernels.cache")
     real, calls = cache.build_interior_cache, []
 
-    def recording(grid, defines, cells=cache.CACHE_CELLS):
+    def recording(grid, defines, cells=cache.CACHE_CELLS, cancel=None):
         import threading
         had = int(grid.cache_dims[3])
         kept = [grid.cache_values] + [values for values, _, _ in grid.spare_caches.values()]
-        made = real(grid, defines, cells)
+        made = real(grid, defines, cells, cancel)
         built = all(grid.cache_values is not values for values in kept)
         calls.append((int(cells), had, threading.current_thread().name.startswith("sph-next"), built))
         return made
