@@ -25,7 +25,10 @@ def builds(monkeypatch):
     real, calls = cache.build_interior_cache, []
 
     def recording(grid, defines, cells=cache.CACHE_CELLS, cancel=None):
+        import inspect
         import threading
+        if any(frame.filename.endswith("self_check.py") for frame in inspect.stack()[1:3]):
+            return real(grid, defines, cells, cancel)      # a cold process's device check, not a frame's
         had = int(grid.cache_dims[3])
         kept = [grid.cache_values] + [values for values, _, _ in grid.spare_caches.values()]
         made = real(grid, defines, cells, cancel)
