@@ -109,9 +109,9 @@ class RENDER_PT_sph_lighting(SPHPanel, bpy.types.Panel):
         box = layout.column(align=True)
         box.label(text="Lamps: Sun, Point, Spot, Area; colour, strength, Exposure, Temperature,", icon="LIGHT")
         box.label(text="Spot cone, Area shape and Spread, soft shadows, Cast Shadow, Volume factor as in Cycles")
-        box.label(text="World: its colour or equirectangular Environment Texture (its mean as light)",
+        box.label(text="World: its colour or equirectangular Environment Texture lights surfaces",
                   icon="WORLD")
-        box.label(text="lights surfaces and, with Single Scattering, volumes")
+        box.label(text="(by direction with World Sampling, else its mean) and, with Single Scattering, volumes")
 
 
 class RENDER_PT_sph_motion_blur(SPHPanel, bpy.types.Panel):
@@ -223,7 +223,7 @@ class OBJECT_PT_sph_particles(SPHPanel, bpy.types.Panel):
             col.label(text="Mass and density 1 per particle", icon="INFO")
         elif s.density_attribute and not s.mass_attribute:
             col.prop(s, "particle_volume")
-            col.label(text="Mass: particle volume x the phase's median density (the file's density)"
+            col.label(text="Mass: particle volume x each phase's Rest Density (Phases › Volume; 0: its median)"
                       if s.particle_volume > 0 else "Mass 1 per particle (Particle Volume 0)", icon="INFO")
         blur = layout.column(heading="Motion Blur")
         blur.active = context.scene.render.use_motion_blur
@@ -345,6 +345,8 @@ class OBJECT_PT_sph_phase_volume(_PhaseSubPanel, bpy.types.Panel):
         sub = col.column()
         sub.active = m.scattering > 0
         sub.prop(m, "anisotropy")
+        if context.object.sph.density_attribute:     # the masses' and the invalid densities' value
+            col.prop(m, "rest_density")
 
 
 class OBJECT_PT_sph_phase_surface(_PhaseSubPanel, bpy.types.Panel):

@@ -72,7 +72,8 @@ from .guess import (DENSITY_NAMES, MASS_NAMES, PHASE_ATTRIBUTE_NAMES, Scales, co
 from .sequence import FileSequence, frame_number, split_extension
 from .sequence import find_sequence as _find_sequence
 from .support import (SPACING_TO_H, SUPPORT_PER_H, SUPPORT_PER_SPACING, Spacing, estimate_support_radius,
-                      mean_spacing, nearest_neighbour_distances, spacing_estimate, support_from_h)
+                      mean_spacing, nearest_neighbour_distances, spacing_estimate, support_from_h,
+                      warn_wide_h)
 
 __all__ = [
     "read_particles", "read_particles_ex", "ReadResult", "ReaderWarning", "detect_format",
@@ -312,6 +313,7 @@ def _finish(path, raw: RawParticles, phase_attribute, warnings: list) -> ReadRes
                 support = support_from_h(arr)
                 if support is not None:
                     metadata.setdefault("support_radius_source", f"{SUPPORT_PER_H:g} x mean('{name}')")
+                    warn_wide_h(path, arr, support, warnings)
                     break
     if support is not None:
         support = float(support)

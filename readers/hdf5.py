@@ -42,7 +42,7 @@ import numpy as np
 from ._particles import ParticleDataError
 from ._common import (RawParticles, columns_to_particles, fail, native, support_from_scalars)
 from .budget import check_attribute_count, check_declared
-from .support import support_from_h
+from .support import support_from_h, warn_wide_h
 from . import phantom
 
 EXTENSIONS = (".h5", ".hdf5", ".h5part", ".hdf", ".he5")
@@ -210,11 +210,14 @@ def _fit(path, name, a, n, warnings, where):
     return None
 
 
-def _h_support(attributes):
+def _h_support(path, attributes, warnings):
+    """2 x mean(h) of a per-particle h (PySPH's), with a warning where h spans a wide range."""
     h = attributes.get("h")
     if h is None or h.ndim != 1 or h.dtype.kind not in "fiu" or not len(h):
         return None
-    return support_from_h(h)
+    support = support_from_h(h)
+    warn_wide_h(path, h, support, warnings, "PySPH")
+    return support
 
 
 def _h5part(path, f, steps, step, warnings):
@@ -242,7 +245,7 @@ def _h5part(path, f, steps, step, warnings):
     scal = {**_scalar_attrs(f), **_scalar_attrs(grp)}
     support, src = support_from_scalars(scal)
     if support is None:
-        support = _h_support(attributes)
+        support = _h_support(path, attributes, warnings)
         src = "2 x mean(h)" if support else None
     meta = {"format": "h5part", "steps": steps, "step": chosen}
     for k, v in scal.items():
@@ -319,7 +322,7 @@ def _pysph(path, f, warnings):
         attributes["velocity"] = np.column_stack([attributes.pop(c) for c in "uvw"])
     phase_name = "phase" if "phase" not in attributes else "pysph_array"
     attributes[phase_name] = phase
-    support = _h_support(attributes)
+    support = _h_support(path, attributes, warnings)
     meta = {"format": "pysph", "arrays": {name: n for name, n, _ in per_array}}
     solver_data = _child(path, f, "solver_data", warnings) if "solver_data" in f else None
     if solver_data is not None:
@@ -395,7 +398,7 @@ def _generic(path, grp, f, warnings, fmt):
     scal = {**_scalar_attrs(f), **(_scalar_attrs(grp) if grp is not f else {})}
     support, src = support_from_scalars(scal)
     if support is None:
-        support = _h_support(attributes)
+        support = _h_support(path, attributes, warnings)
         src = "2 x mean(h)" if support else None
     meta = {"format": fmt}
     if src:

@@ -44,7 +44,7 @@ import numpy as np
 
 from ._common import RawParticles, columns_to_particles, fail, native, unique_name
 from .budget import check_attribute_count, check_declared
-from .support import SUPPORT_PER_H, support_from_h
+from .support import SUPPORT_PER_H, support_from_h, warn_wide_h
 
 EXTENSIONS: tuple = ()                 # Phantom names dumps <prefix>_<nnnnn>: found by content
 
@@ -61,9 +61,6 @@ MAX_SMALL_RECORD = 1 << 24
 TYPE_NAMES = {1: "gas", 2: "empty", 3: "boundary", 4: "star", 5: "dark matter", 6: "bulge"}
 DEFAULT_IDUST = 7
 SUPPORT_SOURCE = f"{SUPPORT_PER_H:g} x mean(h) (Phantom M4 kernel)"
-#: smoothing lengths spanning more than this (95th / 5th percentile) are warned about: one
-#: support for every particle smooths the dense ones far more than Phantom did
-WIDE_H_RATIO = 4.0
 
 
 #: bytes that hold the capture pattern whatever the kinds (its record is at most 48 bytes)
@@ -304,16 +301,6 @@ def masses_and_densities(path, h: np.ndarray, itype: np.ndarray | None, massofty
     return mass, mass * (q * q * q)
 
 
-def _warn_wide_h(path, h: np.ndarray, support: float, warnings: list):
-    if len(h) < 2:
-        return
-    lo, hi = np.percentile(h[::max(1, len(h) // 100_000)], [5, 95])     # a spread: a sample tells it
-    if lo > 0 and hi / lo > WIDE_H_RATIO:
-        warnings.append(f"{path}: the smoothing lengths span {lo:.3g} to {hi:.3g} (5th-95th percentile); "
-                        f"the render uses one support radius, {support:.4g} (2 x mean(h)), for every "
-                        "particle, so dense regions are smoother than in Phantom")
-
-
 def _read_file(path):
     """(file id, header, particle arrays by tag, sink arrays) of the dump at ``path``."""
     with open(path, "rb") as f:
@@ -390,7 +377,7 @@ def particles_of_dump(path, positions, arrays: dict, header: dict, sinks: dict, 
     support = support_from_h(h) if h is not None else None
     if support is not None:
         metadata["support_radius_source"] = SUPPORT_SOURCE
-        _warn_wide_h(path, h, support, warnings)
+        warn_wide_h(path, h, support, warnings, "Phantom")
     return RawParticles(positions=positions, attributes=arrays, support_radius=support,
                         phase_attribute="itype" if phase_names else None,
                         phase_names=phase_names, metadata=metadata)

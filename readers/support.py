@@ -42,6 +42,24 @@ SUPPORT_PER_H = 2.0
 SUPPORT_PER_SPACING = SPACING_TO_H * SUPPORT_PER_H   # 2.6
 
 
+#: smoothing lengths spanning more than this (95th / 5th percentile) are warned about: one
+#: support for every particle smooths the dense ones far more than the solver did
+WIDE_H_RATIO = 4.0
+
+
+def warn_wide_h(path, h, support: float, warnings: list, solver: str = "the solver"):
+    """A warning when per-particle smoothing lengths ``h`` span more than WIDE_H_RATIO: the
+    render's one support radius (2 x mean(h)) smooths the dense regions more than ``solver``."""
+    h = np.asarray(h).reshape(-1)
+    if len(h) < 2 or support is None:
+        return
+    lo, hi = np.percentile(h[::max(1, len(h) // 100_000)], [5, 95])     # a spread: a sample tells it
+    if lo > 0 and hi / lo > WIDE_H_RATIO:
+        warnings.append(f"{path}: the smoothing lengths span {lo:.3g} to {hi:.3g} (5th-95th percentile); "
+                        f"the render uses one support radius, {support:.4g} (2 x mean(h)), for every "
+                        f"particle, so dense regions are smoother than in {solver}")
+
+
 def support_from_h(h) -> float | None:
     """The support radius of smoothing lengths h (one or per particle): SUPPORT_PER_H x the
     mean of the finite, positive values; None when there are none."""

@@ -414,6 +414,27 @@ def test_a_pysph_2d_run_is_read_with_z_0_and_said_to_be_2d(tmp_path):
     np.testing.assert_array_equal(r.data.positions[:, 2], 0.0)
     assert any("PySPH array fluid has no z: read as 2-D particles with z = 0" in w for w in r.warnings)
 
+def test_per_particle_smoothing_lengths_of_a_wide_range_are_said_for_pysph_and_tables(tmp_path):
+    """An adaptive-h PySPH run (h 0.02 in its fine region, 0.12 in its coarse one) and a table
+    with an h column: one support radius, 2 x mean(h), is said to smooth the fine region more
+    than the solver (only Phantom's dumps said it, as the README promises for all); an even h
+    says nothing."""
+    rng = np.random.default_rng(6)
+    xyz = rng.uniform(0, 1, (400, 3))
+    h = np.where(xyz[:, 0] < 0.5, 0.02, 0.12)
+    fw.write_pysph(tmp_path / "adaptive_00010.hdf5", {"fluid": {"x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2],
+                                                                "h": h, "m": np.ones(400)}})
+    np.savetxt(tmp_path / "table.csv", np.column_stack([xyz, h]), delimiter=",", header="x,y,z,h", comments="")
+    fw.write_pysph(tmp_path / "even_00010.hdf5", {"fluid": {"x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2],
+                                                            "h": np.full(400, 0.05), "m": np.ones(400)}})
+    for name, solver in (("adaptive_00010.hdf5", "PySPH"), ("table.csv", "the solver")):
+        r = read_particles_ex(tmp_path / name)
+        said = [w for w in r.warnings if "smoothing lengths span" in w]
+        assert len(said) == 1 and f"smoother than in {solver}" in said[0], r.warnings
+        assert r.data.support_radius == pytest.approx(2 * h.mean(), rel=1e-5)
+    assert not any("smoothing lengths span" in w for w in read_particles_ex(tmp_path / "even_00010.hdf5").warnings)
+
+
 def test_hdf5_generic_and_phantom(tmp_path, sample):
     s = sample
     p = tmp_path / "generic.h5"

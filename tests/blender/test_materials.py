@@ -861,3 +861,19 @@ def test_a_value_without_a_row_does_not_move_the_rows_mattes(scene):
         ex = export.export_particles(bpy.context.evaluated_depsgraph_get())
         numbering[frame] = {v: m for v, m in zip(ex.slot_values, ex.matte_index)}
     assert numbering == {"A": {1: 0, 2: 1}, "B": {0: 2, 1: 0, 2: 1}}
+
+
+def test_a_phases_rest_density_is_drawn_where_masses_come_from_it(scene):
+    """With a density attribute the Volume panel shows the phase's Rest Density, which the
+    masses (Particle Volume x it) and the invalid densities take (it was reachable from Python
+    only), and the particles panel says so (it spoke of the median density)."""
+    obj, _, _ = particle_object(scene, phases=(0,))
+    with with_object(obj):
+        bpy.ops.sph.sync_phases()
+    props = lambda: {a["property"] for a in draw_panels(obj, scene)["OBJECT_PT_sph_phase_volume"].calls("prop")}
+    assert "rest_density" not in props()                      # no densities: nothing takes it
+    obj.data.attributes.new("density", "FLOAT", "POINT")
+    obj.sph.density_attribute, obj.sph.particle_volume = "density", 1e-3
+    assert "rest_density" in props()
+    labels = draw_panels(obj, scene)["OBJECT_PT_sph_particles"].labels()
+    assert any("Rest Density" in t for t in labels) and not any("median density (the file" in t for t in labels)
