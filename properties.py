@@ -447,8 +447,9 @@ class SPH_PG_source(bpy.types.PropertyGroup):
     loaded_number: IntProperty(name="Loaded Number", default=0)
     origin: FloatVectorProperty(
         name="Origin", size=3, default=(0.0, 0.0, 0.0),
-        description="The file coordinates of the mesh's (0, 0, 0): points of files far from zero (UTM "
-                    "coordinates) are stored relative to it, float32 holds their detail (kernels/particles.py)")
+        description="The file coordinates of the mesh's (0, 0, 0): points and mesh vertices of files far from zero "
+                    "(UTM coordinates) are stored relative to it, float32 holds their detail; one origin for "
+                    "everything one import made, so it lines up (kernels/particles.py)")
     flip_winding: BoolProperty(
         name="Flip Winding", default=False,
         description="Reverse the triangles of the mesh files (a container the fluid fills: its normals then "

@@ -71,11 +71,11 @@ class ParticleData:
         pos = np.asarray(self.positions)
         if pos.ndim != 2 or pos.shape[1] != 3:
             raise ParticleDataError(f"{self.source or 'particles'}: positions must be (N, 3), got {pos.shape}")
-        shift = recentring_origin(pos) if pos.dtype.kind == "f" and pos.dtype.itemsize > 4 else None
+        shift = float32_origin(pos)
         if shift is None:
             self.positions = np.ascontiguousarray(pos, dtype=np.float32)
         else:
-            self.positions = _shifted_float32(pos, shift)
+            self.positions = float32_about(pos, shift)
             self.origin = tuple(float(o) for o in np.add(self.origin, shift))
         self.origin = tuple(float(o) for o in self.origin)
         n = len(self.positions)
@@ -130,7 +130,15 @@ def recentring_origin(positions) -> np.ndarray | None:
     return origin.astype(np.float32).astype(np.float64)
 
 
-def _shifted_float32(positions, origin) -> np.ndarray:
+def float32_origin(positions) -> np.ndarray | None:
+    """``recentring_origin`` of float64 ``positions`` (None for float32 ones: they lose nothing
+    more). The one rule for the particles (ParticleData) and the meshes read with them
+    (readers/meshes.py read_mesh)."""
+    positions = np.asarray(positions)
+    return recentring_origin(positions) if positions.dtype.kind == "f" and positions.dtype.itemsize > 4 else None
+
+
+def float32_about(positions, origin) -> np.ndarray:
     """float32 ``positions - origin``, computed in float64 a block of rows at a time (no
     float64 copy of the whole array)."""
     out = np.empty(positions.shape, np.float32)
@@ -146,7 +154,7 @@ def positions_about(data: ParticleData, origin) -> np.ndarray:
     shift = np.subtract(data.origin, np.asarray(origin, np.float64))
     if not shift.any():
         return data.positions
-    return _shifted_float32(data.positions.astype(np.float64), -shift)
+    return float32_about(data.positions.astype(np.float64), -shift)
 
 
 def file_positions(data: ParticleData) -> np.ndarray:

@@ -59,6 +59,7 @@ import bisect
 import math
 import os
 import re
+from dataclasses import replace
 
 import bpy
 import numpy as np
@@ -66,7 +67,7 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
                        StringProperty)
 from bpy_extras.io_utils import ImportHelper
 
-from ..kernels.particles import ParticleDataError, file_positions, merge_particles, printable
+from ..kernels.particles import ParticleDataError, merge_particles, positions_about, printable
 from ..readers import SUPPORTED_EXTENSIONS, Scales, complete_rest_densities, frames, guess_scales, split_extension
 from ..readers import meshes, phantom, pvd
 from ..readers.sequence import FileSequence, frame_number, frame_numbers, spread
@@ -366,20 +367,52 @@ def _sort_paths(paths, as_sequence: bool, import_meshes: bool):
     return list(dict.fromkeys(particles)), unique, scanned, probes
 
 
-def _mesh_plans(groups, particle_plans):
+ZERO = (0.0, 0.0, 0.0)
+
+
+def _import_origin(particle_plans):
+    """The one origin every object of an import is relative to (so that they line up): the
+    first particle plan's that was recentred (kernels/particles.py recentring_origin), (0, 0, 0)
+    where none was; None without particles (the meshes' own then, _mesh_origin)."""
+    if not particle_plans:
+        return None
+    return next((p["data"].origin for p in particle_plans if any(p["data"].origin)), ZERO)
+
+
+def _rebase(particle_plans, origin):
+    """Each plan's first frame relative to ``origin`` (a part recentred about another one, or
+    not at all, beside recentred ones): its object stores ``origin`` (_place_origin)."""
+    for plan in particle_plans:
+        data = plan["data"]
+        if data.origin != origin:
+            plan["data"] = replace(data, positions=positions_about(data, origin), origin=origin)
+
+
+def _mesh_origin(groups, origin):
+    """(the first file's MeshData of each group (None: Blender's importers read it), the
+    import's origin): ``origin``, or without particles (None) the first recentred mesh's."""
+    read = [meshes.read_mesh(files[0], origin) if kind in (meshes.MESH, PLANES) else None for files, kind in groups]
+    if origin is None:
+        origin = next((d.origin for d in read if d is not None and any(d.origin)), ZERO)
+        read = [d if d is None or d.origin == origin else meshes.read_mesh(d.source, origin) for d in read]
+    return read, origin
+
+
+def _mesh_plans(groups, particle_plans, origin):
     """One plan per mesh series, its first file read (a bad VTK mesh stops the import here,
-    before anything is made); anchored to the first particle plan's numbering and up axis."""
+    before anything is made) relative to the import's ``origin`` (_import_origin); anchored to
+    the first particle plan's numbering and up axis."""
     anchor = particle_plans[0] if particle_plans else None
+    first_files, origin = _mesh_origin(groups, origin)
     plans = []
-    for files, kind in groups:
-        data = meshes.read_mesh(files[0]) if kind in (meshes.MESH, PLANES) else None
+    for (files, kind), data in zip(groups, first_files):
         paths, numbers = list(files), [int(n) for n in files.frames]
         if anchor is not None and anchor.get("file_numbers"):
             paths, numbers = _on_ranks(paths, numbers, anchor["file_numbers"])
         body, flip = None, False
         if kind == PLANES:
             # wound to face the particles here, so no flip: the container's look only
-            held = file_positions(anchor["data"]) if anchor is not None else np.zeros((0, 3))
+            held = anchor["data"].positions if anchor is not None else np.zeros((0, 3))
             centre = held.mean(axis=0) if len(held) else 0.0
             data, kind = meshes.facing(data, centre), meshes.MESH
             body, up = RigidBody(-1, is_wall=True, map_invert=True), ("Z", "GPUSPH output is Z-up")
@@ -388,7 +421,7 @@ def _mesh_plans(groups, particle_plans):
             body = splishsplash_body(files[0], up.config)
             flip = body is not None and body.map_invert          # a scene file's container, wound outward
             up = (up.up_axis, up.up_reason)
-            held = file_positions(anchor["data"]) if anchor is not None else np.zeros((0, 3))
+            held = anchor["data"].positions if anchor is not None else np.zeros((0, 3))
             if (body is None and len(files) == 1 and len(data.vertices)
                     and share_inside(held, data.vertices.min(axis=0), data.vertices.max(axis=0)) >= CONTAINER_SHARE):
                 # no scene file says what it is (the solver ran elsewhere, or another solver): a
@@ -413,7 +446,7 @@ def _mesh_plans(groups, particle_plans):
         series_name = len(files) > 1 or os.path.basename(files[0]).lower().startswith(meshes.SPLISH_MESH_PREFIX)
         name = _object_name("SEQUENCE" if series_name else "SINGLE", list(files))
         plans.append(dict(kind=kind, files=list(zip(paths, numbers)), data=data, name=name, up=up,
-                          number_step=max(1, step), frame_offset=offset, body=body, flip=flip))
+                          number_step=max(1, step), frame_offset=offset, body=body, flip=flip, origin=origin))
     return plans
 
 
@@ -433,7 +466,7 @@ def _on_ranks(paths, numbers, particle_numbers):
 
 def _create_mesh(context, plan, scale, up_axis, notes, created):
     """The mesh object of one mesh plan, bound to its files."""
-    entries = plan["files"]
+    entries, origin = plan["files"], plan["origin"]
     if plan["kind"] == meshes.MESH:
         flip = plan["flip"]
         obj = mesh_object.create_mesh_object(context, plan["data"], plan["name"], flip)
@@ -441,12 +474,12 @@ def _create_mesh(context, plan, scale, up_axis, notes, created):
         created.append(obj)
         file_meshes = [None] * len(entries)
     else:
-        obj = mesh_object.import_with_blender(context, entries[0][0])
+        obj = mesh_object.import_with_blender(context, entries[0][0], origin)
         created.append(obj)
         obj.name = plan["name"]
         file_meshes = [obj.data]
         for path, _ in entries[1:]:                      # a moving body: each file's mesh, kept
-            other = mesh_object.import_with_blender(context, path)
+            other = mesh_object.import_with_blender(context, path, origin)
             file_meshes.append(other.data)
             bpy.data.objects.remove(other)
     obj.scale = (scale, scale, scale)
@@ -456,6 +489,7 @@ def _create_mesh(context, plan, scale, up_axis, notes, created):
     with series.binding_writes():              # its frame is loaded once, below
         seq.version = SOURCE_VERSION
         seq.kind = "MESH"
+        seq.origin = origin                    # its later files are read about it (mesh_object.show_file)
         for (path, number), mesh in zip(entries, file_meshes):
             f = seq.files.add()
             f.path, f.number, f.mesh = path, number, mesh
@@ -465,7 +499,8 @@ def _create_mesh(context, plan, scale, up_axis, notes, created):
     if plan["body"] is not None:
         mesh_object.solver_body_look(obj, plan["body"])
     triangles = sum(len(p.vertices) - 2 for p in obj.data.polygons)
-    notes.append(f"{obj.name}: mesh of {triangles:,} triangles ({len(entries)} file(s)); {axis} up ({reason})")
+    notes.append(f"{obj.name}: mesh of {triangles:,} triangles ({len(entries)} file(s)); {axis} up ({reason})"
+                 + (f"; vertices relative to ({_coordinates(origin)})" if any(origin) else ""))
     if seq.is_sequence:
         series.update_mesh_object(obj, context.scene.frame_current, force=True)
         context.scene.render.use_lock_interface = True      # rendering swaps meshes per frame
@@ -514,7 +549,9 @@ def import_particles(context, paths, phase_attribute: str = "AUTO", support_radi
                      f"{' ...' if len(probes) > 1 else ''}): probes, not particles")
     plans = _plan(particle_paths, phase_attribute, support_radius, as_sequence, warnings,
                   scanned) if particle_paths else []
-    mesh_plans = _mesh_plans(mesh_groups, plans)
+    origin = _import_origin(plans)
+    _rebase(plans, origin)
+    mesh_plans = _mesh_plans(mesh_groups, plans, origin)
 
     created, colours = [], [0]
     before = {name: set(getattr(bpy.data, name)) for name in _MADE_BY_IMPORT}
@@ -589,10 +626,14 @@ def _place_origin(obj, data, notes):
     if not any(data.origin):
         return
     obj.sph_source.origin = data.origin
-    where = ", ".join(f"{c:.10g}" for c in data.origin)
     notes.append(f"{obj.name}: the file's coordinates are far from zero for their detail (float32 keeps "
                  f"{max(abs(c) for c in data.origin) * 2.0 ** -24:.2g} there): the points are stored relative to "
-                 f"({where}), shown in Object > SPH Particles > Source Files")
+                 f"({_coordinates(data.origin)}), as the meshes imported with them are; shown in Object > "
+                 "SPH Particles > Source Files")
+
+
+def _coordinates(origin) -> str:
+    return ", ".join(f"{c:.10g}" for c in origin)
 
 
 def _bind_files(context, obj, plan):

@@ -6,9 +6,11 @@ relative import works in the first case only, the absolute one in the second.
 """
 try:
     from ..kernels.constants import MAX_PHASES  # noqa: F401
-    from ..kernels.particles import (ParticleData, ParticleDataError, holds_whole_numbers,  # noqa: F401
-                                     merge_particles, printable, sort_by_id)
+    from ..kernels.particles import (ParticleData, ParticleDataError, float32_about,  # noqa: F401
+                                     float32_origin, holds_whole_numbers, merge_particles, printable,
+                                     sort_by_id)
 except ImportError:      # "attempted relative import beyond top-level package"
     from kernels.constants import MAX_PHASES  # noqa: F401
-    from kernels.particles import (ParticleData, ParticleDataError, holds_whole_numbers,  # noqa: F401
-                                   merge_particles, printable, sort_by_id)
+    from kernels.particles import (ParticleData, ParticleDataError, float32_about,  # noqa: F401
+                                   float32_origin, holds_whole_numbers, merge_particles, printable,
+                                   sort_by_id)

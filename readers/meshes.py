@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import SUPPORTED_EXTENSIONS, bi4, phantom, vtk_legacy, vtk_xml
-from ._particles import ParticleDataError, printable
+from ._particles import ParticleDataError, float32_about, float32_origin, printable
 from .sequence import FileSequence, find_sequence, split_extension
 
 #: files only Blender's importers read (a PLY also when it has faces)
@@ -60,12 +60,14 @@ FOLDER_SKIP = (".txt",)
 
 @dataclass
 class MeshData:
-    """A triangle mesh as read: ``vertices`` (N, 3) float32 in file coordinates, ``triangles``
-    (M, 3) int32 vertex indices, ``source`` the path, ``metadata`` the reader's (title ...)."""
+    """A triangle mesh as read: ``vertices`` (N, 3) float32, the file's coordinates less
+    ``origin`` (as ParticleData's positions: (0, 0, 0) unless recentred), ``triangles`` (M, 3)
+    int32 vertex indices, ``source`` the path, ``metadata`` the reader's (title ...)."""
     vertices: np.ndarray
     triangles: np.ndarray
     source: str = ""
     metadata: dict = field(default_factory=dict)
+    origin: tuple = (0.0, 0.0, 0.0)
 
 
 def _extension(path) -> str:
@@ -199,22 +201,25 @@ def facing(data: MeshData, point) -> MeshData:
     a, b, c = v[t[:, 0]], v[t[:, 1]], v[t[:, 2]]
     away = np.einsum("ij,ij->i", np.cross(b - a, c - a), np.asarray(point, np.float64) - (a + b + c) / 3) < 0
     t[away, 1], t[away, 2] = data.triangles[away, 2], data.triangles[away, 1]
-    return MeshData(v, t, data.source, dict(data.metadata))
+    return MeshData(v, t, data.source, dict(data.metadata), data.origin)
 
 
 #: GPUSPH's VTKWriter writes its walls (planes cut to the domain box) as PLANES.vtu
 GPUSPH_PLANES = re.compile(r"^PLANES.*\.vtu$")
 
 
-def read_mesh(path) -> MeshData:
-    """The triangle mesh of a VTK legacy / VTU / VTP file of surface cells."""
+def read_mesh(path, origin=None) -> MeshData:
+    """The triangle mesh of a VTK legacy / VTU / VTP file of surface cells, its vertices
+    relative to ``origin`` (the particles' beside it, subtracted in float64 so that float32
+    keeps the detail at UTM coordinates); None: the mesh's own, as for particles
+    (kernels/particles.py float32_origin: (0, 0, 0) unless double vertices are far from zero)."""
     path = os.fspath(path)
     if _extension(path) not in _VTK_EXTENSIONS:
         raise ParticleDataError(f"{printable(path)}: not a VTK mesh file (.vtk, .vtu, .vtp); STL, OBJ and "
                                 "PLY meshes are read by Blender's importers")
     _check(path)
     raw = _read_vtk(path, cells=True)
-    vertices = np.asarray(raw.positions, np.float64)
+    vertices = np.asarray(raw.positions)
     if not np.isfinite(vertices).all():
         bad = int(np.count_nonzero(~np.isfinite(vertices).all(axis=1)))
         raise ParticleDataError(f"{printable(path)}: {bad} of {len(vertices)} mesh points are not finite")
@@ -223,7 +228,10 @@ def read_mesh(path) -> MeshData:
     if not len(triangles):
         raise ParticleDataError(f"{printable(path)}: holds no surface cells (triangles, quads, polygons): "
                                 "not a mesh")
-    return MeshData(vertices.astype(np.float32), triangles.astype(np.int32), path, dict(raw.metadata))
+    if origin is None:
+        origin = float32_origin(vertices)
+    origin = (0.0, 0.0, 0.0) if origin is None else tuple(float(c) for c in origin)
+    return MeshData(float32_about(vertices, origin), triangles.astype(np.int32), path, dict(raw.metadata), origin)
 
 
 # a moving body's frames are read on every frame change; the last few stay decoded
@@ -231,18 +239,20 @@ _CACHE: OrderedDict = OrderedDict()
 CACHE_ENTRIES = 16
 
 
-def load_mesh(path) -> MeshData:
-    """``read_mesh`` through a small cache keyed by path, size and modification time."""
+def load_mesh(path, origin=(0.0, 0.0, 0.0)) -> MeshData:
+    """``read_mesh`` about ``origin`` (the mesh object's, sph_source.origin) through a small
+    cache keyed by path, size, modification time and origin."""
     path = os.fspath(path)
     try:
         st = os.stat(path)
     except OSError:
         raise ParticleDataError(f"{printable(path)}: no such file") from None
-    key = (path, st.st_size, st.st_mtime_ns)
+    origin = tuple(float(c) for c in origin)
+    key = (path, st.st_size, st.st_mtime_ns, origin)
     if key in _CACHE:
         _CACHE.move_to_end(key)
         return _CACHE[key]
-    mesh = read_mesh(path)
+    mesh = read_mesh(path, origin)
     _CACHE[key] = mesh
     while len(_CACHE) > CACHE_ENTRIES:
         _CACHE.popitem(last=False)

@@ -318,7 +318,8 @@ def placed_boundary_samples(path, positions: np.ndarray, warnings: list):
     where = ", ".join(f"body {b.index} at ({', '.join(f'{c:g}' for c in b.translation)})" for b in bodies)
     warnings.append(f"{path}: SPlisHSPlasH's boundary samples of '{bodies[0].geometry}', in the body's own "
                     f"frame: placed as the scene places {where}")
-    return bodies, np.concatenate([b.to_world(positions) for b in bodies]).astype(np.float32)
+    # float64: a scene placed at UTM coordinates keeps the samples' detail (ParticleData recentres them)
+    return bodies, np.concatenate([b.to_world(positions) for b in bodies])
 
 
 def splishsplash_body(path, config: SolverConfig | None) -> RigidBody | None:

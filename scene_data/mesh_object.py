@@ -7,7 +7,8 @@ frames and a static body's single file holds for every frame.
 
 * VTK legacy / VTU / VTP: ``readers.meshes`` gives vertices and triangles; a frame change writes
   them into the object's mesh (in place when the topology is the same: a rigid body moves its
-  points only).
+  points only), relative to ``sph_source.origin`` as the particles imported with it are
+  (kernels/particles.py recentring_origin).
 * STL, OBJ, PLY: read by Blender's own importers (``bpy.ops.wm.stl_import`` ...) with the axes
   left as in the file (forward Y, up Z: no conversion), once per file at import; each file's mesh
   is kept in ``sph_source.files[i].mesh`` and a frame change swaps ``obj.data``.
@@ -27,7 +28,7 @@ from dataclasses import replace
 import bpy
 import numpy as np
 
-from ..kernels.particles import ParticleDataError, printable
+from ..kernels.particles import ParticleDataError, float32_about, printable
 from ..readers import meshes
 
 IMPORTERS = {".stl": "stl_import", ".obj": "obj_import", ".ply": "ply_import"}
@@ -89,8 +90,10 @@ def create_mesh_object(context, data, name: str, flip: bool = False):
     return obj
 
 
-def import_with_blender(context, path: str):
-    """The mesh object Blender's importer makes of an STL, OBJ or PLY file, file axes kept.
+def import_with_blender(context, path: str, origin=(0.0, 0.0, 0.0)):
+    """The mesh object Blender's importer makes of an STL, OBJ or PLY file, file axes kept,
+    its vertices relative to ``origin`` (the particles' beside it: Blender's importers read
+    float32, whose detail far from zero is gone already, but the mesh lines up with them).
     Raises ParticleDataError (naming the file) when the importer fails or reads no faces; what
     it made is then removed by the caller's clean-up (operators/import_particles.py)."""
     ext = os.path.splitext(path)[1].lower()
@@ -115,7 +118,18 @@ def import_with_blender(context, path: str):
         for collection in list(obj.users_collection):    # collection; the particles go to this one
             collection.objects.unlink(obj)
         context.collection.objects.link(obj)
+    _move_vertices(obj.data, origin)
     return obj
+
+
+def _move_vertices(mesh, origin):
+    """The vertices of ``mesh`` less ``origin``, in float64."""
+    if not any(origin) or not len(mesh.vertices):
+        return
+    points = np.empty(3 * len(mesh.vertices), np.float32)
+    mesh.vertices.foreach_get("co", points)
+    mesh.vertices.foreach_set("co", float32_about(points.reshape(-1, 3).astype(np.float64), origin).reshape(-1))
+    mesh.update()
 
 
 def show_file(obj, entry, path: str | None) -> str | None:
@@ -127,7 +141,7 @@ def show_file(obj, entry, path: str | None) -> str | None:
             obj.data = entry.mesh
         return None
     try:
-        data = meshes.load_mesh(path) if path else None
+        data = meshes.load_mesh(path, obj.sph_source.origin) if path else None
     except ParticleDataError as exc:
         write_mesh(obj.data, None)
         return str(exc)

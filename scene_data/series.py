@@ -269,15 +269,15 @@ def update_mesh_object(obj, frame: int, force: bool = False) -> str | None:
     return problem
 
 
-def _mesh_points(entry, path: str):
-    """(V, 3) float32 points of a bound mesh file (its kept mesh, or the file read), or None
-    where it cannot be read."""
+def _mesh_points(entry, path: str, origin):
+    """(V, 3) float32 points of a bound mesh file (its kept mesh, or the file read about
+    ``origin``, the object's), or None where it cannot be read."""
     if entry is not None and entry.mesh is not None:
         points = np.empty(3 * len(entry.mesh.vertices), np.float32)
         entry.mesh.vertices.foreach_get("co", points)
         return points.reshape(-1, 3)
     try:
-        return np.asarray(mesh_files.load_mesh(path).vertices, np.float32) if path else None
+        return np.asarray(mesh_files.load_mesh(path, origin).vertices, np.float32) if path else None
     except ParticleDataError:
         return None
 
@@ -295,14 +295,14 @@ def mesh_motion(obj, frame: int, n_vertices: int):
     for step in (-1, 1):
         entry, n = mesh_file_for_frame(seq, frame + step)
         if entry is not None and n != number:
-            p = _mesh_points(entry, absolute_path(entry.path))
+            p = _mesh_points(entry, absolute_path(entry.path), seq.origin)
             if p is not None and len(p) == n_vertices:
                 points[step] = p
     if not points:
         return None
     if len(points) == 2:
         return (points[1] - points[-1]) / 2.0
-    current = _mesh_points(here, absolute_path(here.path)) if here is not None else None
+    current = _mesh_points(here, absolute_path(here.path), seq.origin) if here is not None else None
     if current is None or len(current) != n_vertices:
         return None
     step, p = next(iter(points.items()))

@@ -2,6 +2,7 @@
 hold are recentred about a round origin (kernels/particles.py recentring_origin)."""
 from __future__ import annotations
 
+import json
 import os
 import sys
 
@@ -12,7 +13,9 @@ if _ROOT not in sys.path:
     sys.path.insert(0, _ROOT)
 
 from kernels.particles import ParticleData, file_positions, merge_particles, positions_about  # noqa: E402
-from readers import estimate_support_radius, read_particles  # noqa: E402
+from readers import estimate_support_radius, meshes, read_particles  # noqa: E402
+
+import fixtures_writers as fw  # noqa: E402  (tools/, on the path by conftest.py)
 
 SPACING = 0.01
 UTM = np.array([5e5, 4e6, 10.0])
@@ -57,3 +60,48 @@ def test_parts_with_their_own_origins_merge_in_the_files_coordinates():
     expect = np.concatenate([lattice(UTM, 4), lattice(UTM + (30.0, 0, 0), 4)])
     np.testing.assert_allclose(file_positions(merged), expect, atol=1e-5)
     assert len(np.unique(merged.positions, axis=0)) == len(expect)
+
+
+# ---------------------------------------------------------------------------------------
+# meshes and boundary samples beside such particles
+
+def double_box(path, centre, half=0.3):
+    """A VTK mesh of a box with double vertices (meshio writes them as given)."""
+    vertices, triangles = fw.cube_mesh(centre=centre, half=half)
+    fw.write_meshio_mesh(path, vertices, [("triangle", triangles)], file_format="vtk")
+    return str(path), vertices
+
+
+def test_a_mesh_read_about_the_particles_origin_keeps_its_detail(tmp_path):
+    path, vertices = double_box(tmp_path / "box.vtk", UTM + 0.013)
+    mesh = meshes.read_mesh(path, origin=UTM)
+    assert mesh.origin == tuple(UTM)
+    np.testing.assert_allclose(mesh.vertices.astype(np.float64) + UTM, vertices, atol=1e-6)   # was 0.25 m off
+    np.testing.assert_allclose(meshes.load_mesh(path, UTM).vertices, mesh.vertices)
+    assert meshes.load_mesh(path).origin == (0.0, 0.0, 0.0)          # a frame read about another origin
+
+
+def test_a_far_mesh_alone_is_recentred_as_particles_are(tmp_path):
+    path, vertices = double_box(tmp_path / "box.vtk", UTM + 0.013)
+    mesh = meshes.read_mesh(path)
+    assert mesh.origin == (5e5, 4e6, 10.0)
+    np.testing.assert_allclose(mesh.vertices.astype(np.float64) + mesh.origin, vertices, atol=1e-6)
+    near, _ = double_box(tmp_path / "near.vtk", (1.0, 2.0, 3.0))
+    assert meshes.read_mesh(near).origin == (0.0, 0.0, 0.0)
+
+
+def test_boundary_samples_placed_far_from_zero_keep_their_detail(tmp_path):
+    out = tmp_path / "out"
+    (out / "scene").mkdir(parents=True)
+    (out / "Cache").mkdir()
+    body = {"geometryFile": "../models/Box.obj", "translation": list(UTM), "scale": [1, 1, 1],
+            "rotationAxis": [0, 0, 1], "rotationAngle": 0.0, "isWall": True, "mapInvert": True}
+    (out / "scene" / "run.json").write_text(json.dumps({"Configuration": {"particleRadius": 0.005},
+                                                        "RigidBodies": [body]}))
+    local = lattice((0.0, 0.0, 0.0), 6).astype(np.float32)
+    path = out / "Cache" / "Box_sb_0.005_1_1_1_m1.bgeo"
+    fw.write_bgeo(str(path), local, [])
+    data = read_particles(str(path), warnings=[])
+    assert data.origin == tuple(UTM)
+    assert len(np.unique(data.positions, axis=0)) == len(local)    # were 0.25 m slabs
+    np.testing.assert_allclose(file_positions(data), local + UTM, atol=1e-5)
