@@ -399,7 +399,12 @@ class SPH_PG_source_file(bpy.types.PropertyGroup):
     """One source file of a particle object."""
     path: StringProperty(name="Path", subtype="FILE_PATH", options={"PATH_SUPPORTS_BLEND_RELATIVE"},
                          description="Particle file ('//' = relative to the .blend)")
-    number: IntProperty(name="Number", description="Frame number in the file name (index for merged files)")
+    # the binding's number, not always the name's: the binding (series.files_for_frame) needs the
+    # computed one, and the panel shows the file's name, its own number with it
+    number: IntProperty(name="Number", description=(
+        "The number the series binds to its frame: the one in the file name, except for a first or last file "
+        "off the series' step (a final dump: one step beyond its neighbour), files numbered irregularly (their "
+        "rank) and merged files (their index); readers/sequence.py frame_numbers"))
     series: IntProperty(name="Series", default=0,
                         description="Which series (= phase) of a multi-series object the file belongs to")
     mesh: PointerProperty(type=bpy.types.Mesh, name="Mesh",

@@ -263,3 +263,16 @@ def test_phases_that_appear_later_get_their_rows_and_keep_their_mattes(scene, tm
         exr = read_exr_passes(str(tmp_path / f"mattes_{frame}.exr"))
         seen[frame] = [float(exr[f"{layer.name}.Phase Matte {k}"].max()) > 0.05 for k in (1, 2, 3)]
     assert seen == {1: [False, True, False], 2: [True, True, False], 3: [True, True, True]}
+
+
+def test_a_file_bound_off_its_name_s_number_is_described_so(scene, tmp_path):
+    """A final dump off the step is stored at the number the binding gives it (one step past
+    its neighbour, 400 for _350): the property's tooltip says what it holds, the name says the
+    file's own (the Source panel shows the names)."""
+    paths = write_numbered(tmp_path, [0, 100, 200, 300, 350])
+    seq = importer()(bpy.context, [paths[0]]).sph_source
+    last = seq.files[-1]
+    assert last.number == 400 and last.path.endswith("run_00350.npz")
+    tooltip = type(last).bl_rna.properties["number"].description
+    assert "Frame number in the file name" not in tooltip
+    assert "off the series' step" in tooltip and "rank" in tooltip
