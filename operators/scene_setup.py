@@ -31,6 +31,7 @@ from ..scene_data import ENGINE_ID
 from ..readers import frames
 from ..readers.sequence import spread
 from ..scene_data import series
+from ..scene_data.render_visibility import shown_in_render
 
 MAX_BOUND_FILES = 64
 VIEW_DIRECTION = (0.55, -1.0, 0.45)      # from the data's centre toward the camera
@@ -194,8 +195,9 @@ def set_frame_rate(scene, rate: float) -> bool:
 
 def _set_frame_range(scene, objects, frame_rate) -> list:
     """The scene's frame range over the series of ``objects`` and every series the scene held
-    before (an import beside them keeps their frames); notes."""
-    held = [o for o in series.sequence_objects(scene) if o not in objects]
+    before that its render shows (an import beside them keeps their frames; one hidden from
+    the render, which the camera does not frame either, sets none); notes."""
+    held = shown_in_render(scene, [o for o in series.sequence_objects(scene) if o not in objects])
     bound = [o for o in objects if o.sph_source.is_sequence] + held
     # the particles' frames set the range; a body's files (a static one written before the
     # fluid's first frame) set it only when no particle series came with them
@@ -234,8 +236,10 @@ def set_up_scene(context, objects, frame_rate: tuple | None = None) -> list:
 
 
 def sph_objects(scene):
-    return [o for o in scene.objects if o.type in {"MESH", "POINTCLOUD"} and o.sph.is_particles
-            and not o.hide_render]
+    """The particle objects of ``scene`` its render shows (Frame SPH Data's, and with the
+    series for the frame range the objects Set Up Scene takes in beside an import's)."""
+    particles = [o for o in scene.objects if o.type in {"MESH", "POINTCLOUD"} and o.sph.is_particles]
+    return shown_in_render(scene, particles)
 
 
 class SPH_OT_frame_data(bpy.types.Operator):

@@ -15,7 +15,8 @@ import numpy as np
 from ..kernels.device import build_program, has_program
 from ..kernels.mesh import (MeshAccelerator, MeshMaterial, SceneMeshes, empty_mesh_set, make_mesh_set, merge,
                            mesh_build_defines)
-from .scene_export import disabled_in_renders, is_sph_object, ray_visibility, rendered_objects
+from ..scene_data.render_visibility import disabled_in_renders, rendered_objects
+from .scene_export import is_sph_object, ray_visibility
 from .shader_nodes import cycles_output, linked_node
 
 # the Principled BSDF's inputs the renderer does not shade, with the value at which they

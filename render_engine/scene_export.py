@@ -13,6 +13,7 @@ from ..kernels.material import material_from
 from ..kernels.particles import ParticleDataError, holds_whole_numbers
 from ..kernels.scene import (MAX_LIGHTS, Camera, Lens, Light, ParticleSet, PhaseMaterial, density_masses,
                              fill_rest_density, make_particle_set, phase_slots)
+from ..scene_data.render_visibility import disabled_in_renders, rendered_objects
 from ..session_state import last_tf_ranges
 
 # A phase value without a row of its own: the table's defaults (the properties' defaults too)
@@ -71,38 +72,6 @@ def _animated(original) -> bool:
     sph = getattr(original, "sph", None)
     return sph is not None and any(m.transfer_ramp is not None and m.transfer_ramp.animation_data is not None
                                    for m in sph.phases)
-
-
-def rendered_objects(scene) -> tuple[set, set]:
-    """(pointers of the objects of ``scene`` and its Background Set scenes in a collection that
-    renders, no collection on the way down from the scene's disabled in renders; pointers of
-    every object found on the way)."""
-    rendered, found, stack, scenes = set(), set(), [], set()
-    while scene is not None and scene.as_pointer() not in scenes:
-        scenes.add(scene.as_pointer())
-        stack.append((scene.collection, True))
-        scene = scene.background_set
-    while stack:
-        collection, renders = stack.pop()
-        renders = renders and not collection.hide_render
-        pointers = {o.original.as_pointer() for o in collection.objects}
-        found |= pointers
-        if renders:
-            rendered |= pointers
-        stack.extend((child, renders) for child in collection.children)
-    return rendered, found
-
-
-def disabled_in_renders(obj, rendered: tuple) -> bool:
-    """Disable in Renders (the object's camera icon, or that of every collection it is in;
-    ``rendered``: rendered_objects): F12's depsgraph leaves such objects out, the viewport's
-    holds them; this engine's viewport leaves them out too, meshes and lamps alike, so it shows
-    what F12 renders. An object found in no collection of the scenes is not disabled."""
-    original = obj.original
-    if getattr(original, "hide_render", False):
-        return True
-    pointer = original.as_pointer()
-    return pointer in rendered[1] and pointer not in rendered[0]
 
 
 @dataclass(frozen=True)

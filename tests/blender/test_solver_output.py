@@ -401,6 +401,28 @@ def test_set_up_scene_beside_a_series_keeps_its_frames_and_frames_both(scene, tm
     assert _all_inside(scene, [fluid, tracer], [[fluid_pos], [tracer_pos]])
 
 
+@pytest.mark.parametrize("hidden_by", ["object", "collection"])
+def test_set_up_scene_beside_a_series_hidden_from_render_takes_in_neither_its_frames_nor_its_box(
+        scene, tmp_path, hidden_by):
+    """What the render does not show sets neither the frame range nor the framing (the range
+    took in the hidden series' 20 frames while the camera left it out)."""
+    fluid_path, fluid_pos = _npz_series(tmp_path / "fluid", "fluid", 20, (0, 0, 0))
+    tracer_path, tracer_pos = _npz_series(tmp_path / "tracer", "tracer", 3, (3.0, 0, 0))
+    fluid = import_function()(bpy.context, [fluid_path], set_up_scene=True)
+    if hidden_by == "object":
+        fluid.hide_render = True
+    else:                                           # Disable in Renders on the collection it is in
+        held = bpy.data.collections.new("held")
+        scene.collection.children.link(held)
+        held.objects.link(fluid)
+        scene.collection.objects.unlink(fluid)
+        held.hide_render = True
+    tracer = import_function()(bpy.context, [tracer_path], set_up_scene=True)
+    assert (scene.frame_start, scene.frame_end) == (1, 3)
+    assert _all_inside(scene, [tracer], [[tracer_pos]])
+    assert not _all_inside(scene, [fluid], [[fluid_pos]])      # framed on the tracer alone, 3 m beside
+
+
 @pytest.mark.parametrize("fps, expected", [(30, (30, 1.0)), (None, (25, 1.0)), (12.5, (13, 13 / 12.5))])
 def test_set_up_scene_plays_a_series_at_the_solvers_output_rate(scene, tmp_path, fps, expected):
     """SPlisHSPlasH writes its files dataExportFPS a simulated second (25 where the scene file
