@@ -282,31 +282,38 @@ class _AsciiValues:
 
 class _CountingBuilder(ET.TreeBuilder):
     """A tree builder that refuses documents of more than MAX_XML_ELEMENTS elements and parses
-    the text of ASCII DataArrays as it comes (``ascii_values``: element -> numbers)."""
+    the text of ASCII DataArrays as it comes (``ascii_values``: element -> numbers). Elements
+    inside a DataArray (ParaView's <InformationKey> ranges before the numbers) keep their own
+    text: only the DataArray's is its data."""
 
     def __init__(self, path):
         super().__init__()
         self.path, self.count = path, 0
-        self.ascii_values, self._ascii, self._ascii_element = {}, None, None
+        self.ascii_values, self._ascii, self._ascii_element, self._inside = {}, None, None, 0
 
     def start(self, tag, attrs):
         self.count += 1
         if self.count > MAX_XML_ELEMENTS:
             fail(self.path, f"more than {MAX_XML_ELEMENTS:,} XML elements: not a VTK file's header")
         element = super().start(tag, attrs)
+        if self._ascii is not None:               # an element inside the ASCII DataArray
+            self._inside += 1
+            return element
         code = _TYPES.get(attrs.get("type", ""))
         if tag == "DataArray" and attrs.get("format", "ascii") == "ascii" and code is not None:
             self._ascii, self._ascii_element = _AsciiValues(code), element
         return element
 
     def data(self, text):
-        if self._ascii is not None:
+        if self._ascii is not None and not self._inside:
             self._ascii.feed(text)
         else:
             super().data(text)
 
     def end(self, tag):
-        if tag == "DataArray" and self._ascii is not None:
+        if self._inside:
+            self._inside -= 1
+        elif tag == "DataArray" and self._ascii is not None:
             self.ascii_values[self._ascii_element] = self._ascii.values()
             self._ascii = None
         return super().end(tag)
@@ -554,7 +561,9 @@ def _array(ctx: _Ctx, da, npts: int | None, warnings: list, what: str):
     if fmt == "ascii":
         arr = ctx.ascii_values[da]                  # parsed with the XML (_AsciiValues)
     elif fmt == "binary":
-        text = b"".join((da.text or "").encode("ascii", "replace").split())
+        # its own text: before its first child and after each (ParaView's <InformationKey>s)
+        own = (da.text or "") + "".join(child.tail or "" for child in da)
+        text = b"".join(own.encode("ascii", "replace").split())
         arr = np.frombuffer(ctx.b64_array(text, what, expect), dt)
     elif fmt == "appended":
         if ctx.appended is None:

@@ -871,6 +871,27 @@ def test_vtk_ascii_cell_data_and_dataset_field(tmp_path):
     assert "cellval" not in d.attributes and "extra" not in d.attributes
 
 
+@pytest.mark.parametrize("encoding", ["ascii", "binary"])
+def test_paraviews_information_keys_inside_a_data_array_are_not_its_data(tmp_path, sample, encoding):
+    """ParaView writes <InformationKey> ranges (L2_NORM_RANGE) inside a vector DataArray, before
+    its numbers: they are the keys' text, not data (ASCII read them as 4 more values, "holds 124
+    values"; inline base64 as a truncated header)."""
+    s = sample
+    plain, keyed = tmp_path / "plain.vtu", tmp_path / "keyed.vtu"
+    fw.write_vtk_xml(plain, s["pos"].astype(np.float64), [("Velocity", s["vel"])], kind="UnstructuredGrid",
+                     encoding=encoding)
+    keys = ('<InformationKey name="L2_NORM_RANGE" location="vtkDataArray" length="2">'
+            '<Value index="0">0.18</Value><Value index="1">1.41</Value></InformationKey>\n')
+    xml = plain.read_text()
+    for name in ("Name='Velocity'", "Name='Position'"):
+        at = xml.index(">", xml.index(name)) + 1            # right after the DataArray's start tag
+        xml = xml[:at] + keys + xml[at:]
+    keyed.write_text(xml)
+    a, b = read_particles_ex(plain).data, read_particles_ex(keyed).data
+    np.testing.assert_array_equal(a.positions, b.positions)
+    np.testing.assert_array_equal(a.attributes["Velocity"], b.attributes["Velocity"])
+
+
 def test_vtk_xml_two_pieces(tmp_path):
     p = tmp_path / "pieces.vtu"
     piece = ("<Piece NumberOfPoints='{n}' NumberOfCells='0'><Points>"
