@@ -22,6 +22,11 @@ _configs: dict = {}                             # config path -> OpenColorIO Con
 _processors: dict = {}                          # (config path, from, to) -> CPU processor
 
 
+# colour spaces whose names say a display encoding (sRGB, Rec.1886, Filmic sRGB, AgX Base sRGB,
+# Display P3, ...): without OpenColorIO their values are decoded with the sRGB curve
+DISPLAY_ENCODED = ("sRGB", "Rec.1886", "Display P3", "Gamma")
+
+
 def working_space_pixels(image, pixels: np.ndarray) -> tuple[np.ndarray, str | None]:
     """(pixels in the working space, warning or None) for ``image``'s pixels (h, w, 3) float32
     as Image.pixels gives them."""
@@ -36,6 +41,10 @@ def working_space_pixels(image, pixels: np.ndarray) -> tuple[np.ndarray, str | N
         return converted, None
     if space == "sRGB" and working == "Linear Rec.709":
         return srgb_to_linear(pixels), None
+    if any(curve in space for curve in DISPLAY_ENCODED):       # decoded at least: near, not twice as bright
+        return srgb_to_linear(pixels), (f"the image '{image.name}' is in the colour space '{space}', which this "
+                                        f"engine cannot convert to the working space '{working}' ({problem}): "
+                                        "its values are decoded with the sRGB curve, its primaries kept")
     return pixels, (f"the image '{image.name}' is in the colour space '{space}', which this engine cannot "
                     f"convert to the working space '{working}' ({problem}): its stored values are used as they are")
 

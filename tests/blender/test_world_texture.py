@@ -206,14 +206,21 @@ def test_the_converted_image_lights_the_volumes(scene, tmp_path):
 
 
 def test_a_colour_space_it_cannot_convert_is_said(scene, tmp_path, monkeypatch):
-    """Without OpenColorIO an 8-bit image whose colour space needs its primaries converted is used
-    as stored and said, naming the image and its colour space; an sRGB one is still decoded."""
-    monkeypatch.setattr(world_module("image_colour"), "colour_config", lambda: None)
+    """Without OpenColorIO an 8-bit image whose colour space needs its primaries converted is said,
+    naming the image and its colour space: a display-encoded one (Display P3) is decoded with the
+    sRGB curve, its primaries kept (used as stored, it came out twice as bright), a linear one
+    used as stored; an sRGB one is still decoded, unsaid."""
+    colour = world_module("image_colour")
+    monkeypatch.setattr(colour, "colour_config", lambda: None)
     scattering_block(scene)
     image, stored = byte_sky(tmp_path, "Display P3")
     environment_world(scene, image)
     light = world_module().world_lighting(scene)
-    assert any(f"'{image.name}'" in w and "'Display P3'" in w for w in light.warnings), light.warnings
+    assert any(f"'{image.name}'" in w and "'Display P3'" in w and "sRGB curve" in w for w in light.warnings)
+    np.testing.assert_allclose(light.environment.pixels, colour.srgb_to_linear(stored), atol=1e-6)
+    image.colorspace_settings.name = "Linear Rec.2020"
+    light = world_module().world_lighting(scene)
+    assert any("'Linear Rec.2020'" in w and "used as they are" in w for w in light.warnings), light.warnings
     np.testing.assert_allclose(light.environment.pixels, stored, atol=1e-6)
     image.colorspace_settings.name = "sRGB"
     light = world_module().world_lighting(scene)
