@@ -390,7 +390,7 @@ def test_a_failure_before_the_render_starts_ends_the_frame_not_blender(scene, tm
     bpy.ops.sph.add_demo_dataset(count=2000)
     final = sys.modules[ADDON + ".render_engine.final"]
 
-    def broken(scene):
+    def broken(*_):
         raise RuntimeError("settings broke")
     monkeypatch.setattr(final, "render_settings", broken)
     assert np.abs(failed_render_image(scene, tmp_image, "SPH Stochastic")).max() == 0
