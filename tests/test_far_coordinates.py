@@ -22,18 +22,12 @@ UTM = np.array([5e5, 4e6, 10.0])
 
 
 def lattice(offset, n=20):
-    grid = np.stack(np.meshgrid(*[np.arange(n) * SPACING] * 3, indexing="ij"), -1).reshape(-1, 3)
-    return grid + np.asarray(offset, np.float64)
-
-
-def write_csv(path, positions):
-    np.savetxt(path, positions, delimiter=",", header="x,y,z", comments="", fmt="%.6f")
-    return str(path)
+    return fw.lattice(offset, n, SPACING)
 
 
 def test_a_csv_at_utm_coordinates_keeps_every_particle_apart(tmp_path):
     file = lattice(UTM)
-    data = read_particles(write_csv(tmp_path / "utm.csv", file), warnings=[])
+    data = read_particles(fw.write_csv_positions(tmp_path / "utm.csv", file), warnings=[])
     assert data.origin == (5e5, 4e6, 10.0)                       # round, and exact in float32
     assert len(np.unique(data.positions, axis=0)) == len(file)    # was 280 positions of 8,000
     np.testing.assert_allclose(file_positions(data), file, atol=1e-6)
@@ -41,7 +35,7 @@ def test_a_csv_at_utm_coordinates_keeps_every_particle_apart(tmp_path):
 
 
 def test_data_near_zero_is_not_recentred(tmp_path):
-    data = read_particles(write_csv(tmp_path / "near.csv", lattice((3.0, -2.0, 1.0))), warnings=[])
+    data = read_particles(fw.write_csv_positions(tmp_path / "near.csv", lattice((3.0, -2.0, 1.0))), warnings=[])
     assert data.origin == (0.0, 0.0, 0.0)
     np.testing.assert_allclose(data.positions, lattice((3.0, -2.0, 1.0)), atol=1e-6)
 

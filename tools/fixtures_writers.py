@@ -683,3 +683,16 @@ def write_dualsphysics_case(path, dp, coefh=1.0, rhop0=1000.0, gravity=(0.0, 0.0
     with open(path, "w") as f:
         f.write(text)
     return h
+
+
+def lattice(offset, n: int, spacing: float):
+    """An n^3 cubic lattice of ``spacing`` (float64) from ``offset``: data far from zero keeps
+    its detail only in double precision (tests of coordinates like UTM's)."""
+    grid = np.stack(np.meshgrid(*[np.arange(n) * spacing] * 3, indexing="ij"), -1).reshape(-1, 3)
+    return grid + np.asarray(offset, np.float64)
+
+
+def write_csv_positions(path, positions):
+    """x, y, z columns with six decimals, as a table export writes them; the path as a string."""
+    np.savetxt(path, positions, delimiter=",", header="x,y,z", comments="", fmt="%.6f")
+    return str(path)

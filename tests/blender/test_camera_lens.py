@@ -16,6 +16,23 @@ def scene_export():
     return sys.modules[ADDON + ".render_engine.scene_export"]
 
 
+def cube_in_view(scene, rotation=(0.0, 0.0, 0.0)):
+    """A unit cube at the origin, the particles out of view (what the views draw is the cube)."""
+    from conftest import particle_block
+    particle_block(scene, offset=(30.0, 30.0, 30.0))
+    bpy.ops.mesh.primitive_cube_add(size=1.0, rotation=rotation)
+
+
+def facing_camera(scene, name, x=0.0, distance=5.0, active=True):
+    """A camera ``distance`` in front of the cube (at -y), looking along +y."""
+    cam = bpy.data.objects.new(name, bpy.data.cameras.new(name))
+    scene.collection.objects.link(cam)
+    cam.location, cam.rotation_euler = (x, -distance, 0.0), (math.pi / 2, 0.0, 0.0)
+    if active:
+        scene.camera = cam
+    return cam
+
+
 @pytest.fixture
 def camera(scene):
     cam = bpy.data.objects.new("cam", bpy.data.cameras.new("cam"))
@@ -181,14 +198,8 @@ def test_stereo_views_each_render_from_their_own_eye_as_cycles(scene, tmp_path, 
     camera_shift_x), as Cycles renders them: a cube's silhouette in the left and the right
     image where Cycles has it (the right view was empty)."""
     import OpenEXR
-    from conftest import particle_block
-    particle_block(scene, offset=(30.0, 30.0, 30.0))            # particles out of view: the cube drawn
-    bpy.ops.mesh.primitive_cube_add(size=1.0, location=(0.0, 0.0, 0.0))
-    cam = bpy.data.objects.new("eyes", bpy.data.cameras.new("eyes"))
-    scene.collection.objects.link(cam)
-    scene.camera = cam
-    cam.location, cam.rotation_euler = (0.0, -5.0, 0.0), (math.pi / 2, 0.0, 0.0)
-    stereo = cam.data.stereo
+    cube_in_view(scene)
+    stereo = facing_camera(scene, "eyes").data.stereo
     stereo.convergence_mode, stereo.interocular_distance, stereo.convergence_distance = convergence, 0.8, 4.0
     r = scene.render
     r.resolution_x, r.resolution_y, r.film_transparent, r.filter_size = 64, 48, True, 0.0
@@ -217,13 +228,9 @@ def test_the_pixel_filter_spreads_an_edge_as_cycles_does(scene, tmp_path, size):
     """Film › Filter Size: a cube's edges are as soft as Cycles' Blackman-Harris filter of the
     same width makes them (Cycles' filter spans twice the width; ours spanned it once, its
     edges as sharp as Cycles' at half the size), measured on the alpha of a transparent film."""
-    from conftest import particle_block, read_exr
-    particle_block(scene, offset=(30.0, 30.0, 30.0))            # particles out of view: the cube drawn
-    bpy.ops.mesh.primitive_cube_add(size=1.0, rotation=(0.0, 0.0, 0.3))
-    cam = bpy.data.objects.new("cam", bpy.data.cameras.new("cam"))
-    scene.collection.objects.link(cam)
-    scene.camera = cam
-    cam.location, cam.rotation_euler = (0.0, -4.0, 0.0), (math.pi / 2, 0.0, 0.0)
+    from conftest import read_exr
+    cube_in_view(scene, rotation=(0.0, 0.0, 0.3))
+    facing_camera(scene, "cam", distance=4.0)
     r = scene.render
     r.resolution_x, r.resolution_y, r.film_transparent = 48, 36, True
     r.filter_size, scene.cycles.filter_width = size, size
@@ -243,13 +250,9 @@ def test_multi_view_renders_each_view_through_its_own_camera_as_cycles(scene, tm
     """Multi-View: a view renders from the camera named by its suffix (cam_L, cam_R), with
     that camera's pose and lens, as Cycles does (the right view had the left camera's lens)."""
     import OpenEXR
-    from conftest import particle_block
-    particle_block(scene, offset=(30.0, 30.0, 30.0))            # particles out of view: the cube drawn
-    bpy.ops.mesh.primitive_cube_add(size=1.0, location=(0.0, 0.0, 0.0))
+    cube_in_view(scene)
     for side, lens, x in (("L", 35.0, -0.3), ("R", 90.0, 0.4)):
-        cam = bpy.data.objects.new(f"cam_{side}", bpy.data.cameras.new(f"cam_{side}"))
-        scene.collection.objects.link(cam)
-        cam.location, cam.rotation_euler, cam.data.lens = (x, -5.0, 0.0), (math.pi / 2, 0.0, 0.0), lens
+        facing_camera(scene, f"cam_{side}", x, active=False).data.lens = lens
     scene.camera = bpy.data.objects["cam_L"]
     r = scene.render
     r.resolution_x, r.resolution_y, r.film_transparent, r.filter_size = 64, 48, True, 0.0
@@ -283,13 +286,9 @@ def test_multi_view_motion_blur_follows_each_views_own_camera_as_cycles(scene, t
     (the scene camera) stands still: Cycles blurs the right view only, and so does the engine
     (every view took the scene camera's motion: the right view came out sharp)."""
     import OpenEXR
-    from conftest import particle_block
-    particle_block(scene, offset=(30.0, 30.0, 30.0))            # particles out of view: the cube drawn
-    bpy.ops.mesh.primitive_cube_add(size=1.0)
+    cube_in_view(scene)
     for side, x in (("L", -0.3), ("R", 0.3)):
-        cam = bpy.data.objects.new(f"cam_{side}", bpy.data.cameras.new(f"cam_{side}"))
-        scene.collection.objects.link(cam)
-        cam.location, cam.rotation_euler = (x, -5.0, 0.0), (math.pi / 2, 0.0, 0.0)
+        facing_camera(scene, f"cam_{side}", x, active=False)
     moving = bpy.data.objects["cam_R"]
     for frame, x in ((1, -0.7), (3, 1.3)):                     # 1 unit a frame along x
         moving.location.x = x
@@ -325,13 +324,10 @@ def test_multi_view_motion_blur_follows_each_views_own_camera_as_cycles(scene, t
 def test_a_scaled_orthographic_camera_frames_what_cycles_frames(scene, tmp_path):
     """Cycles takes the camera's pose without its object's scale: an orthographic camera
     scaled x2 frames its Orthographic Scale, not twice it (the cube came out a quarter)."""
-    from conftest import particle_block, read_exr
-    particle_block(scene, offset=(30.0, 30.0, 30.0))            # particles out of view: the cube drawn
-    bpy.ops.mesh.primitive_cube_add(size=1.0)
-    cam = bpy.data.objects.new("ortho", bpy.data.cameras.new("ortho"))
-    scene.collection.objects.link(cam)
-    scene.camera = cam
-    cam.location, cam.rotation_euler, cam.scale = (0.0, -5.0, 0.0), (math.pi / 2, 0.0, 0.0), (2.0, 2.0, 2.0)
+    from conftest import read_exr
+    cube_in_view(scene)
+    cam = facing_camera(scene, "ortho")
+    cam.scale = (2.0, 2.0, 2.0)
     cam.data.type, cam.data.ortho_scale = "ORTHO", 3.0
     r = scene.render
     r.resolution_x, r.resolution_y, r.film_transparent, r.filter_size = 64, 48, True, 0.0

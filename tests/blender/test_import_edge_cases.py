@@ -188,6 +188,18 @@ def test_device_preference_offers_automatic_and_each_opencl_device_as_the_render
         prefs.device = "AUTO"
 
 
+def fake_devices(monkeypatch, listed: list):
+    """The device list ``listed`` (changed in place by the caller), every device compiling, no
+    SPH_OPENCL_DEVICE: (kernels.device, scene_data.preferences, the add-on's preferences)."""
+    addon = sys.modules[ADDON]
+    device = addon.kernels.device
+    monkeypatch.setattr(device, "list_devices", lambda: listed)
+    monkeypatch.setattr(device, "compile_failure", lambda row: "")
+    monkeypatch.setattr(device, "known_wrong", lambda row: "")
+    monkeypatch.delenv(device.ENV_DEVICE, raising=False)
+    return device, addon.scene_data.preferences, bpy.context.preferences.addons[ADDON].preferences
+
+
 def test_the_device_preference_stays_with_its_device_when_the_device_list_changes(scene, monkeypatch):
     """The OpenCL Device preference is saved by the device's name and platform: a list whose
     devices moved (another driver installed, OCL_ICD_VENDORS, CUDA_VISIBLE_DEVICES) still
@@ -195,15 +207,9 @@ def test_the_device_preference_stays_with_its_device_when_the_device_list_change
     a saved device no longer listed is an item naming it, and the render is refused naming it
     and the devices there are. A preference saved as a position (before) is read as the device
     at that position and saved as its identity."""
-    addon = sys.modules[ADDON]
-    device, preferences = addon.kernels.device, addon.scene_data.preferences
-    prefs = bpy.context.preferences.addons[ADDON].preferences
     listed = [(0, 0, "Vendor GPU", "gpu-a", True), (0, 1, "Vendor GPU", "gpu-b", True),
               (1, 0, "Portable Computing Language", "pthread-cpu", False)]
-    monkeypatch.setattr(device, "list_devices", lambda: listed)
-    monkeypatch.setattr(device, "compile_failure", lambda row: "")
-    monkeypatch.setattr(device, "known_wrong", lambda row: "")
-    monkeypatch.delenv(device.ENV_DEVICE, raising=False)
+    device, preferences, prefs = fake_devices(monkeypatch, listed)
     try:
         prefs.device = "1:0"
         assert preferences.device_preference(bpy.context) == "pthread-cpu (Portable Computing Language)"
@@ -235,15 +241,9 @@ def test_the_device_preference_of_one_of_two_identical_gpus_follows_its_pci_addr
     reordering the list keeps it (its rank "#2" named the other GPU). One saved before ids ("#2")
     reads as it did and is saved with the id. A saved GPU not listed whose model is (a farm task
     given another GPU of it) is an item saying the renders use that one, and they do."""
-    addon = sys.modules[ADDON]
-    device, preferences = addon.kernels.device, addon.scene_data.preferences
-    prefs = bpy.context.preferences.addons[ADDON].preferences
     gpu = lambda position, bus: (0, position, "NVIDIA CUDA", "H100", True, f"PCI 0000:{bus:02x}:00.0")
     listed = [gpu(0, 0x17), gpu(1, 0x65)]
-    monkeypatch.setattr(device, "list_devices", lambda: listed)
-    monkeypatch.setattr(device, "compile_failure", lambda row: "")
-    monkeypatch.setattr(device, "known_wrong", lambda row: "")
-    monkeypatch.delenv(device.ENV_DEVICE, raising=False)
+    device, preferences, prefs = fake_devices(monkeypatch, listed)
     try:
         prefs.device = "0:1"
         assert prefs.device_identity == "H100 (NVIDIA CUDA) [PCI 0000:65:00.0]"

@@ -6,6 +6,7 @@ import sys
 import bpy
 import numpy as np
 
+import fixtures_writers as fw
 from conftest import ADDON, render_to_exr
 
 SPACING = 0.01
@@ -17,13 +18,7 @@ def importer():
 
 
 def lattice(offset, n=12):
-    grid = np.stack(np.meshgrid(*[np.arange(n) * SPACING] * 3, indexing="ij"), -1).reshape(-1, 3)
-    return grid + np.asarray(offset, np.float64)
-
-
-def write_csv(path, positions):
-    np.savetxt(path, positions, delimiter=",", header="x,y,z", comments="", fmt="%.6f")
-    return str(path)
+    return fw.lattice(offset, n, SPACING)
 
 
 def points(obj):
@@ -35,7 +30,7 @@ def points(obj):
 def test_a_series_at_utm_coordinates_keeps_its_spacing_frame_after_frame(scene, tmp_path):
     # the second file's centre rounds to another origin (x 500001): it is written about the first's
     files = [lattice(UTM), lattice(UTM + (0.6, 0.0, 0.0))]
-    paths = [write_csv(tmp_path / f"utm_{k}.csv", f) for k, f in enumerate(files)]
+    paths = [fw.write_csv_positions(tmp_path / f"utm_{k}.csv", f) for k, f in enumerate(files)]
     scene.frame_start = 1
     scene.frame_set(1)
     obj = importer()(bpy.context, paths[:1])
@@ -53,7 +48,7 @@ def test_far_data_renders_as_the_same_data_at_zero(scene, tmp_path):
     images = []
     for name, offset in (("zero", (0.0, 0.0, 0.0)), ("utm", UTM)):
         bpy.ops.wm.read_homefile(use_empty=True)
-        importer()(bpy.context, [write_csv(tmp_path / f"{name}.csv", lattice(offset))], set_up_scene=True)
+        importer()(bpy.context, [fw.write_csv_positions(tmp_path / f"{name}.csv", lattice(offset))], set_up_scene=True)
         sc = bpy.context.scene
         sc.render.resolution_x, sc.render.resolution_y, sc.render.resolution_percentage = 32, 24, 100
         sc.sph.samples = 2
@@ -82,7 +77,6 @@ def splishsplash_folder_at_utm(tmp_path):
     """<out>/vtk as a USE_DOUBLE SPlisHSPlasH build writes it at UTM coordinates (Y up: file z
     is north): two double particle files, the float32 container rb_data_0_1, a moving body of
     double vertices (rb_data_1_1, _2), and an STL obstacle (Blender's importer reads it)."""
-    import fixtures_writers as fw
     utm = np.array([5e5, 10.0, 4e6])
     (tmp_path / "vtk").mkdir()
     for k in (1, 2):
@@ -125,7 +119,6 @@ def test_meshes_beside_utm_particles_line_up_with_them_and_the_camera_frames_the
 
 
 def test_a_far_mesh_alone_is_recentred_and_one_near_zero_is_not(scene, tmp_path):
-    import fixtures_writers as fw
     v, t = fw.cube_mesh(centre=UTM + 0.013, half=0.3)
     fw.write_meshio_mesh(tmp_path / "far.vtk", v, [("triangle", t)], file_format="vtk")
     far = importer()(bpy.context, [str(tmp_path / "far.vtk")])
@@ -141,7 +134,7 @@ def test_a_far_mesh_alone_is_recentred_and_one_near_zero_is_not(scene, tmp_path)
 def test_particle_files_imported_together_share_one_origin(scene, tmp_path):
     # each file alone would be recentred about its own round centre (x 500000 and 500030)
     files = {"fluid": lattice(UTM), "tank": lattice(UTM + (30.0, 0.0, 0.0))}
-    made = importer()(bpy.context, [write_csv(tmp_path / f"{name}.csv", f) for name, f in files.items()])
+    made = importer()(bpy.context, [fw.write_csv_positions(tmp_path / f"{name}.csv", f) for name, f in files.items()])
     for obj in made:
         assert tuple(obj.sph_source.origin) == tuple(UTM), obj.name
         np.testing.assert_allclose(points(obj).astype(np.float64) + UTM, files[obj.name], atol=1e-5)

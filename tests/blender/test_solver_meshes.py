@@ -335,33 +335,21 @@ def test_a_body_file_gone_at_render_time_empties_that_frame_only(scene, tmp_path
     np.testing.assert_allclose(local(obj).mean(0), (0.4, 0.5, 0.5), atol=1e-6)
 
 
-def test_a_body_beside_a_fluid_with_a_final_dump_shows_the_file_of_the_fluids_frame(scene, tmp_path):
-    """Fluid files 1, 11, 21 and a final dump 26 are four frames on a step of 10 (the gcd, 5, left
-    every other frame empty); the body's files of every 5th number follow them: at each fluid
-    frame the last body file at or before the fluid file's number."""
-    fluid_numbers = (1, 11, 21, 26)
-    out, _ = moving_body_output(tmp_path, fluid_numbers=fluid_numbers, body_numbers=(1, 6, 11, 16, 21, 26))
+@pytest.mark.parametrize("fluid_numbers, body_numbers", [
+    ((1, 11, 21, 26), (1, 6, 11, 16, 21, 26)),     # a step of 10 and a final dump (the gcd, 5, left
+    ((1, 10, 20, 35), (1, 10, 20, 35)),             # every other frame empty); numbered irregularly
+], ids=["final dump", "irregular"])
+def test_a_body_beside_the_fluid_shows_the_file_of_the_fluids_frame(scene, tmp_path, fluid_numbers, body_numbers):
+    """Fluid files 1, 11, 21 and a final dump 26 are four frames on a step of 10; files 1, 10, 20,
+    35 are bound by rank (one per frame): at each fluid frame the moving body shows its last
+    file at or before the fluid file's number (body file k with fluid file k; it stayed on its
+    first file through the irregular fluid's four frames)."""
+    out, _ = moving_body_output(tmp_path, fluid_numbers=fluid_numbers, body_numbers=body_numbers)
     scene.frame_start = 1
     made = import_function()(bpy.context, [str(out / "partio" / "ParticleData_Fluid_1.bgeo")], set_up_scene=False)
     fluid = made[0]
     body = next(o for o in made if o.name == "rb_data_1")
     for frame, n in enumerate(fluid_numbers, start=1):
-        scene.frame_set(frame)
-        assert os.path.basename(fluid.sph_source.loaded_path) == f"ParticleData_Fluid_{n}.bgeo"
-        assert os.path.basename(body.sph_source.loaded_path) == f"rb_data_1_{n}.vtk"
-
-
-def test_a_body_beside_an_irregularly_numbered_fluid_shows_the_file_of_the_fluids_frame(scene, tmp_path):
-    """Fluid files numbered 1, 10, 20, 35 are bound by rank (one per frame); the moving body's
-    rb_data_1_<n> of the same numbers must follow them: body file k with fluid file k (it
-    stayed on its first file through the fluid's four frames)."""
-    numbers = (1, 10, 20, 35)
-    out, _ = moving_body_output(tmp_path, fluid_numbers=numbers, body_numbers=numbers)
-    scene.frame_start = 1
-    made = import_function()(bpy.context, [str(out / "partio" / "ParticleData_Fluid_1.bgeo")], set_up_scene=False)
-    fluid = made[0]
-    body = next(o for o in made if o.name == "rb_data_1")
-    for frame, n in enumerate(numbers, start=1):
         scene.frame_set(frame)
         assert os.path.basename(fluid.sph_source.loaded_path) == f"ParticleData_Fluid_{n}.bgeo"
         assert os.path.basename(body.sph_source.loaded_path) == f"rb_data_1_{n}.vtk"
