@@ -7,7 +7,7 @@ from ..kernels import demo
 from ..kernels.particles import ParticleDataError
 from ..readers.budget import check_declared
 from ..scene_data import ENGINE_ID
-from ..scene_data.looks import apply_phase_preset
+from ..scene_data.looks import apply_phase_preset, set_look
 from ..scene_data.particle_object import create_particle_object
 from . import scene_setup
 
@@ -34,7 +34,8 @@ LOOK_ITEMS = [
 
 def apply_demo_look(obj, look="MATERIALS"):
     for m in obj.sph.phases:
-        m.color, m.emission, m.absorption = DEMO_LOOKS[m.value]
+        colour, emission, absorption = DEMO_LOOKS[m.value]
+        set_look(m, dict(color=colour, emission=emission, absorption=absorption))
         if look == "VOLUME":
             continue
         if look == "SPEED" and m.value == demo.WATER:
@@ -49,8 +50,7 @@ def apply_demo_look(obj, look="MATERIALS"):
         if isinstance(surface, str):
             apply_phase_preset(m, surface)
         else:
-            for key, value in surface.items():
-                setattr(m, key, value)
+            set_look(m, surface)
 
 
 def add_demo_dataset(context, count=300_000, seed=0, look="MATERIALS"):

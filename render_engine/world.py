@@ -12,7 +12,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..kernels.environment import Environment, block_mean
-from .image_colour import working_space, working_space_pixels
+from ..scene_data.colour import working_space, working_space_pixels
 from .shader_nodes import cycles_output, linked_node, linked_output
 
 # The images' scene-linear pixels, kept between frames and viewport redraws: reading a 4K HDRI
@@ -221,7 +221,7 @@ def environment_of(node, strength: float):
 def image_environment(image) -> tuple[Environment | None, str | None]:
     """(The image as an Environment of strength 1 (its mean kept with it), or None without
     pixels; a warning or None). Its pixels are taken in the working colour space
-    (image_colour.py: an 8-bit image's stored values converted from its colour space)."""
+    (scene_data/colour.py: an 8-bit image's stored values converted from its colour space)."""
     space = image.colorspace_settings.name
     key = (image.name, image.filepath_raw, tuple(image.size), space, image.is_float, image.is_dirty,
            working_space())

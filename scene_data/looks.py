@@ -6,7 +6,9 @@ from __future__ import annotations
 import numpy as np
 
 from ..kernels.looks import import_look, is_solid_name
+from ..kernels.material import FIELDS_BY_NAME
 from ..kernels.scene import PHASE_PRESET_DESCRIPTIONS, PHASE_PRESETS
+from .colour import from_rec709
 
 #: the sph.phase_preset menu
 PHASE_PRESET_ITEMS = [(name, name.replace("_", " ").title(), PHASE_PRESET_DESCRIPTIONS[name])
@@ -15,8 +17,15 @@ PHASE_PRESET_ITEMS = [(name, name.replace("_", " ").title(), PHASE_PRESET_DESCRI
 
 def apply_phase_preset(material, preset: str):
     """Set the preset's fields on a phase row; the others keep their values."""
-    for key, value in PHASE_PRESETS[preset].items():
-        setattr(material, key, value)
+    set_look(material, PHASE_PRESETS[preset])
+
+
+def set_look(material, look: dict):
+    """A look's fields on a phase row, its colours (written in Rec.709) in the file's working
+    space, so that a palette colour looks the same in an ACEScg file."""
+    for key, value in look.items():
+        field = FIELDS_BY_NAME.get(key)
+        setattr(material, key, from_rec709(value) if field is not None and field.kind == "COLOR" else value)
 
 
 def apply_import_looks(obj, data, first: int = 0) -> int:
@@ -33,8 +42,7 @@ def apply_import_looks(obj, data, first: int = 0) -> int:
     for material in rows:
         look = import_look(first + used, _look_name(obj, material, rows), extent or 1.0)
         used += look.pop("palette", 0)
-        for key, value in look.items():
-            setattr(material, key, value)
+        set_look(material, look)
     return used
 
 

@@ -877,3 +877,32 @@ def test_a_phases_rest_density_is_drawn_where_masses_come_from_it(scene):
     assert "rest_density" in props()
     labels = draw_panels(obj, scene)["OBJECT_PT_sph_particles"].labels()
     assert any("Rest Density" in t for t in labels) and not any("median density (the file" in t for t in labels)
+
+
+# Rec.709 linear to ACEScg (AP1), the published matrix (Bradford adaptation from D65)
+REC709_TO_ACESCG = np.array([[0.6131, 0.3395, 0.0474], [0.0702, 0.9164, 0.0134], [0.0206, 0.1096, 0.8698]])
+
+
+@pytest.mark.parametrize("working", ["Linear Rec.709", "ACEScg"])
+def test_the_presets_and_the_palette_look_the_same_in_another_working_space(scene, working):
+    """The phase presets' and the import palette's colours are Rec.709: in an ACEScg file (Blender 5)
+    they are written converted, so a preset looks as it does in a Rec.709 file (they were written
+    as they are: another hue, the palette's sky blue turned cyan-green)."""
+    from kernels.looks import IMPORT_PALETTE
+    from kernels.scene import PHASE_PRESETS
+    if working != "Linear Rec.709":
+        if not hasattr(bpy.data, "colorspace"):
+            pytest.skip("Blender 4.x has no working space of the file's own")
+        bpy.ops.wm.set_working_color_space(working_space=working, convert_colors=True)
+    convert = (lambda c: np.asarray(c)) if working == "Linear Rec.709" else (lambda c: REC709_TO_ACESCG @ c)
+    obj, _, _ = particle_object(scene, phases=(0, 1))
+    with with_object(obj):
+        bpy.ops.sph.sync_phases()
+    looks = sys.modules[f"{ADDON}.scene_data.looks"]
+    water = obj.sph.phases[0]
+    looks.apply_phase_preset(water, "WATER")
+    np.testing.assert_allclose(water.color, convert(PHASE_PRESETS["WATER"]["color"]), atol=3e-3)
+    np.testing.assert_allclose(water.surface_color, convert(PHASE_PRESETS["WATER"]["surface_color"]), atol=3e-3)
+    looks.set_look(obj.sph.phases[1], {"color": IMPORT_PALETTE[0], "emission": 2.0})
+    np.testing.assert_allclose(obj.sph.phases[1].color, convert(IMPORT_PALETTE[0]), atol=3e-3)
+    assert obj.sph.phases[1].emission == 2.0

@@ -210,7 +210,7 @@ def test_a_colour_space_it_cannot_convert_is_said(scene, tmp_path, monkeypatch):
     naming the image and its colour space: a display-encoded one (Display P3) is decoded with the
     sRGB curve, its primaries kept (used as stored, it came out twice as bright), a linear one
     used as stored; an sRGB one is still decoded, unsaid."""
-    colour = world_module("image_colour")
+    colour = __import__(f"{ADDON}.scene_data.colour", fromlist=["*"])
     monkeypatch.setattr(colour, "colour_config", lambda: None)
     scattering_block(scene)
     image, stored = byte_sky(tmp_path, "Display P3")

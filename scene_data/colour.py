@@ -27,6 +27,24 @@ _processors: dict = {}                          # (config path, from, to) -> CPU
 DISPLAY_ENCODED = ("sRGB", "Rec.1886", "Display P3", "Gamma")
 
 
+# the colour space the add-on's own colours (the import palette, the phase presets, the demo's
+# looks) are written in: Blender's scene-linear default
+REC709 = "Linear Rec.709"
+
+
+def from_rec709(rgb) -> tuple:
+    """A scene-linear Rec.709 colour in the file's working space, which Blender's colour
+    properties hold (Blender 5 can make it ACEScg or Linear Rec.2020): unchanged where the
+    working space is Rec.709 (every 4.x file, 5.x's default) or OpenColorIO is missing."""
+    working = working_space()
+    processor = processor_for(REC709, working)[0] if working != REC709 else None
+    if processor is None:
+        return tuple(float(c) for c in rgb)
+    pixel = np.array([[[float(c) for c in rgb[:3]]]], np.float32)
+    processor.applyRGB(pixel)
+    return tuple(float(c) for c in pixel.reshape(3))
+
+
 def working_space_pixels(image, pixels: np.ndarray) -> tuple[np.ndarray, str | None]:
     """(pixels in the working space, warning or None) for ``image``'s pixels (h, w, 3) float32
     as Image.pixels gives them."""
@@ -39,7 +57,7 @@ def working_space_pixels(image, pixels: np.ndarray) -> tuple[np.ndarray, str | N
         converted = np.ascontiguousarray(pixels, np.float32)
         processor.applyRGB(converted)
         return converted, None
-    if space == "sRGB" and working == "Linear Rec.709":
+    if space == "sRGB" and working == REC709:
         return srgb_to_linear(pixels), None
     if any(curve in space for curve in DISPLAY_ENCODED):       # decoded at least: near, not twice as bright
         return srgb_to_linear(pixels), (f"the image '{image.name}' is in the colour space '{space}', which this "
@@ -62,7 +80,7 @@ def working_space() -> str:
         return blend_colour.working_space
     ocio, config = opencolorio(), colour_config()
     if config is None:
-        return "Linear Rec.709"                 # the scene_linear role of the config Blender 4.x ships
+        return REC709                           # the scene_linear role of the config Blender 4.x ships
     return config.getColorSpace(ocio.ROLE_SCENE_LINEAR).getName()
 
 
