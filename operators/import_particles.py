@@ -370,13 +370,21 @@ def _sort_paths(paths, as_sequence: bool, import_meshes: bool):
 ZERO = (0.0, 0.0, 0.0)
 
 
-def _import_origin(particle_plans):
+def _scene_origin(scene):
+    """The origin an earlier import of far data stored in ``scene`` (its first object's with
+    one), or None: a later import that must be recentred too takes it, so that the two line up."""
+    return next((tuple(o.sph_source.origin) for o in scene.objects if any(o.sph_source.origin)), None)
+
+
+def _import_origin(particle_plans, scene_origin=None):
     """The one origin every object of an import is relative to (so that they line up): the
-    first particle plan's that was recentred (kernels/particles.py recentring_origin), (0, 0, 0)
+    scene's (_scene_origin) where this import's data must be recentred too, else the first
+    particle plan's that was recentred (kernels/particles.py recentring_origin), (0, 0, 0)
     where none was; None without particles (the meshes' own then, _mesh_origin)."""
     if not particle_plans:
         return None
-    return next((p["data"].origin for p in particle_plans if any(p["data"].origin)), ZERO)
+    own = next((p["data"].origin for p in particle_plans if any(p["data"].origin)), ZERO)
+    return scene_origin if scene_origin is not None and any(own) else own
 
 
 def _rebase(particle_plans, origin):
@@ -388,22 +396,23 @@ def _rebase(particle_plans, origin):
             plan["data"] = replace(data, positions=positions_about(data, origin), origin=origin)
 
 
-def _mesh_origin(groups, origin):
+def _mesh_origin(groups, origin, scene_origin=None):
     """(the first file's MeshData of each group (None: Blender's importers read it), the
     import's origin): ``origin``, or without particles (None) the first recentred mesh's."""
     read = [meshes.read_mesh(files[0], origin) if kind in (meshes.MESH, PLANES) else None for files, kind in groups]
     if origin is None:
         origin = next((d.origin for d in read if d is not None and any(d.origin)), ZERO)
+        origin = scene_origin if scene_origin is not None and any(origin) else origin
         read = [d if d is None or d.origin == origin else meshes.read_mesh(d.source, origin) for d in read]
     return read, origin
 
 
-def _mesh_plans(groups, particle_plans, origin):
+def _mesh_plans(groups, particle_plans, origin, scene_origin=None):
     """One plan per mesh series, its first file read (a bad VTK mesh stops the import here,
     before anything is made) relative to the import's ``origin`` (_import_origin); anchored to
     the first particle plan's numbering and up axis."""
     anchor = particle_plans[0] if particle_plans else None
-    first_files, origin = _mesh_origin(groups, origin)
+    first_files, origin = _mesh_origin(groups, origin, scene_origin)
     plans = []
     for (files, kind), data in zip(groups, first_files):
         paths, numbers = list(files), [int(n) for n in files.frames]
@@ -549,9 +558,10 @@ def import_particles(context, paths, phase_attribute: str = "AUTO", support_radi
                      f"{' ...' if len(probes) > 1 else ''}): probes, not particles")
     plans = _plan(particle_paths, phase_attribute, support_radius, as_sequence, warnings,
                   scanned) if particle_paths else []
-    origin = _import_origin(plans)
+    earlier = _scene_origin(context.scene)
+    origin = _import_origin(plans, earlier)
     _rebase(plans, origin)
-    mesh_plans = _mesh_plans(mesh_groups, plans, origin)
+    mesh_plans = _mesh_plans(mesh_groups, plans, origin, earlier)
 
     created, colours = [], [0]
     before = {name: set(getattr(bpy.data, name)) for name in _MADE_BY_IMPORT}

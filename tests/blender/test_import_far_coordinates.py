@@ -138,3 +138,22 @@ def test_particle_files_imported_together_share_one_origin(scene, tmp_path):
     for obj in made:
         assert tuple(obj.sph_source.origin) == tuple(UTM), obj.name
         np.testing.assert_allclose(points(obj).astype(np.float64) + UTM, files[obj.name], atol=1e-5)
+
+
+def test_a_later_import_of_far_data_takes_the_scenes_origin(scene, tmp_path):
+    """Two imports one after the other (a fluid, then its tank, 30 m along x): the second takes
+    the origin the first stored, so that they line up (alone it was recentred about its own
+    round centre, x 500030, and sat 30 m off); a mesh imported later does too, and data near
+    zero imported later keeps its own coordinates."""
+    fluid = importer()(bpy.context, [fw.write_csv_positions(tmp_path / "fluid.csv", lattice(UTM))])
+    tank_file = lattice(UTM + (30.0, 0.0, 0.0))
+    tank = importer()(bpy.context, [fw.write_csv_positions(tmp_path / "tank.csv", tank_file)])
+    assert tuple(fluid.sph_source.origin) == tuple(tank.sph_source.origin) == tuple(UTM)
+    np.testing.assert_allclose(points(tank).astype(np.float64) + UTM, tank_file, atol=1e-5)
+    v, t = fw.cube_mesh(centre=UTM + (30.0, 0.0, 0.0), half=0.3)
+    fw.write_meshio_mesh(tmp_path / "body.vtk", v, [("triangle", t)], file_format="vtk")
+    body = importer()(bpy.context, [str(tmp_path / "body.vtk")])
+    assert tuple(body.sph_source.origin) == tuple(UTM)
+    np.testing.assert_allclose(points(body).astype(np.float64) + UTM, v, atol=1e-5)
+    near = importer()(bpy.context, [fw.write_csv_positions(tmp_path / "near.csv", lattice((1.0, 2.0, 3.0)))])
+    assert tuple(near.sph_source.origin) == (0.0, 0.0, 0.0)
