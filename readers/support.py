@@ -50,7 +50,8 @@ WIDE_H_RATIO = 4.0
 def warn_wide_h(path, h, support: float, warnings: list, solver: str = "the solver"):
     """A warning when per-particle smoothing lengths ``h`` span more than WIDE_H_RATIO: the
     render's one support radius (2 x mean(h)) smooths the dense regions more than ``solver``."""
-    h = np.asarray(h).reshape(-1)
+    h = np.asarray(h, np.float64).reshape(-1)
+    h = h[np.isfinite(h) & (h > 0)]                   # the values the support is the mean of
     if len(h) < 2 or support is None:
         return
     lo, hi = np.percentile(h[::max(1, len(h) // 100_000)], [5, 95])     # a spread: a sample tells it

@@ -433,6 +433,11 @@ def test_per_particle_smoothing_lengths_of_a_wide_range_are_said_for_pysph_and_t
         assert len(said) == 1 and f"smoother than in {solver}" in said[0], r.warnings
         assert r.data.support_radius == pytest.approx(2 * h.mean(), rel=1e-5)
     assert not any("smoothing lengths span" in w for w in read_particles_ex(tmp_path / "even_00010.hdf5").warnings)
+    gappy = h.copy()
+    gappy[::7] = np.nan                                 # unset smoothing lengths: left out, as of the support
+    fw.write_pysph(tmp_path / "gappy_00010.hdf5", {"fluid": {"x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2],
+                                                             "h": gappy, "m": np.ones(400)}})
+    assert any("smoothing lengths span" in w for w in read_particles_ex(tmp_path / "gappy_00010.hdf5").warnings)
 
 
 def test_hdf5_generic_and_phantom(tmp_path, sample):
