@@ -33,6 +33,37 @@ def facing_camera(scene, name, x=0.0, distance=5.0, active=True):
     return cam
 
 
+def views_alpha(scene, tmp_path, cycles_samples=1) -> dict:
+    """{(engine, "L" / "R"): alpha} of each view, saved as Individual EXR files, rendered by Cycles
+    and by this engine (a 64 x 48 transparent film without a pixel filter)."""
+    import OpenEXR
+    r = scene.render
+    r.resolution_x, r.resolution_y, r.film_transparent, r.filter_size = 64, 48, True, 0.0
+    settings = r.image_settings
+    if hasattr(settings, "media_type"):
+        settings.media_type = "IMAGE"
+    settings.file_format, settings.color_depth, settings.views_format = "OPEN_EXR", "32", "INDIVIDUAL"
+    scene.cycles.samples = cycles_samples
+    alpha = {}
+    for engine in ("CYCLES", "SPH_STOCHASTIC"):
+        r.engine, r.filepath = engine, str(tmp_path / f"{engine}_")
+        bpy.ops.render.render(write_still=True)
+        for side in "LR":               # (Blender 4.5 loads a view's file as an image of no pixels)
+            part = OpenEXR.File(str(tmp_path / f"{engine}__{side}.exr"), separate_channels=True).parts[0]
+            alpha[engine, side] = np.asarray(part.channels["A"].pixels)
+    return alpha
+
+
+def camera_per_view(scene):
+    """Multi-View with the views L and R, each rendered through the camera named by its suffix."""
+    r = scene.render
+    r.use_multiview, r.views_format = True, "MULTIVIEW"
+    for v in r.views:
+        v.use = False
+    for side in "LR":
+        r.views.new(f"view{side}").camera_suffix = f"_{side}"
+
+
 @pytest.fixture
 def camera(scene):
     cam = bpy.data.objects.new("cam", bpy.data.cameras.new("cam"))
@@ -197,25 +228,11 @@ def test_stereo_views_each_render_from_their_own_eye_as_cycles(scene, tmp_path, 
     """Stereo 3D: each view from its eye's pose and shift (RenderEngine.camera_model_matrix and
     camera_shift_x), as Cycles renders them: a cube's silhouette in the left and the right
     image where Cycles has it (the right view was empty)."""
-    import OpenEXR
     cube_in_view(scene)
     stereo = facing_camera(scene, "eyes").data.stereo
     stereo.convergence_mode, stereo.interocular_distance, stereo.convergence_distance = convergence, 0.8, 4.0
-    r = scene.render
-    r.resolution_x, r.resolution_y, r.film_transparent, r.filter_size = 64, 48, True, 0.0
-    r.use_multiview, r.views_format = True, "STEREO_3D"
-    settings = r.image_settings
-    if hasattr(settings, "media_type"):
-        settings.media_type = "IMAGE"
-    settings.file_format, settings.color_depth, settings.views_format = "OPEN_EXR", "32", "INDIVIDUAL"
-    scene.cycles.samples = 1
-    alpha = {}
-    for engine in ("CYCLES", "SPH_STOCHASTIC"):
-        r.engine, r.filepath = engine, str(tmp_path / f"{engine}_")
-        bpy.ops.render.render(write_still=True)
-        for eye in "LR":                # (Blender 4.5 loads a view's file as an image of no pixels)
-            part = OpenEXR.File(str(tmp_path / f"{engine}__{eye}.exr"), separate_channels=True).parts[0]
-            alpha[engine, eye] = np.asarray(part.channels["A"].pixels) > 0.5
+    scene.render.use_multiview, scene.render.views_format = True, "STEREO_3D"
+    alpha = {key: a > 0.5 for key, a in views_alpha(scene, tmp_path).items()}
     for eye in "LR":
         assert alpha["CYCLES", eye].sum() > 100
         assert (alpha["CYCLES", eye] != alpha["SPH_STOCHASTIC", eye]).sum() <= 0.02 * alpha["CYCLES", eye].sum(), eye
@@ -249,32 +266,12 @@ def test_the_pixel_filter_spreads_an_edge_as_cycles_does(scene, tmp_path, size):
 def test_multi_view_renders_each_view_through_its_own_camera_as_cycles(scene, tmp_path):
     """Multi-View: a view renders from the camera named by its suffix (cam_L, cam_R), with
     that camera's pose and lens, as Cycles does (the right view had the left camera's lens)."""
-    import OpenEXR
     cube_in_view(scene)
     for side, lens, x in (("L", 35.0, -0.3), ("R", 90.0, 0.4)):
         facing_camera(scene, f"cam_{side}", x, active=False).data.lens = lens
     scene.camera = bpy.data.objects["cam_L"]
-    r = scene.render
-    r.resolution_x, r.resolution_y, r.film_transparent, r.filter_size = 64, 48, True, 0.0
-    r.use_multiview, r.views_format = True, "MULTIVIEW"
-    for v in r.views:
-        v.use = False
-    for side in "LR":
-        view = r.views.new(f"view{side}")
-        view.camera_suffix = f"_{side}"
-    settings = r.image_settings
-    if hasattr(settings, "media_type"):
-        settings.media_type = "IMAGE"
-    settings.file_format, settings.color_depth, settings.views_format = "OPEN_EXR", "32", "INDIVIDUAL"
-    scene.cycles.samples = 1
-    alpha = {}
-    for engine in ("CYCLES", "SPH_STOCHASTIC"):
-        r.engine, r.filepath = engine, str(tmp_path / f"{engine}_")
-        bpy.ops.render.render(write_still=True)
-        for side in "LR":
-            part = OpenEXR.File(str(tmp_path / f"{engine}__L.exr".replace("_L.", f"_{side}.")),
-                                separate_channels=True).parts[0]
-            alpha[engine, side] = np.asarray(part.channels["A"].pixels) > 0.5
+    camera_per_view(scene)
+    alpha = {key: a > 0.5 for key, a in views_alpha(scene, tmp_path).items()}
     assert alpha["CYCLES", "R"].sum() > 4 * alpha["CYCLES", "L"].sum() > 200     # the long lens: a bigger cube
     for side in "LR":
         differ = (alpha["CYCLES", side] != alpha["SPH_STOCHASTIC", side]).sum()
@@ -285,7 +282,6 @@ def test_multi_view_motion_blur_follows_each_views_own_camera_as_cycles(scene, t
     """Multi-View with Motion Blur: the right view's camera moves over the shutter, the left
     (the scene camera) stands still: Cycles blurs the right view only, and so does the engine
     (every view took the scene camera's motion: the right view came out sharp)."""
-    import OpenEXR
     cube_in_view(scene)
     for side, x in (("L", -0.3), ("R", 0.3)):
         facing_camera(scene, f"cam_{side}", x, active=False)
@@ -295,27 +291,10 @@ def test_multi_view_motion_blur_follows_each_views_own_camera_as_cycles(scene, t
         moving.keyframe_insert("location", index=0, frame=frame)
     scene.camera = bpy.data.objects["cam_L"]
     scene.frame_set(2)
-    r = scene.render
-    r.resolution_x, r.resolution_y, r.film_transparent, r.filter_size = 64, 48, True, 0.0
-    r.use_motion_blur, r.motion_blur_shutter = True, 1.0
-    r.use_multiview, r.views_format = True, "MULTIVIEW"
-    for v in r.views:
-        v.use = False
-    for side in "LR":
-        r.views.new(f"view{side}").camera_suffix = f"_{side}"
-    settings = r.image_settings
-    if hasattr(settings, "media_type"):
-        settings.media_type = "IMAGE"
-    settings.file_format, settings.color_depth, settings.views_format = "OPEN_EXR", "32", "INDIVIDUAL"
-    scene.cycles.samples, scene.sph.samples = 32, 32
-    blurred = {}
-    for engine in ("CYCLES", "SPH_STOCHASTIC"):
-        r.engine, r.filepath = engine, str(tmp_path / f"{engine}_")
-        bpy.ops.render.render(write_still=True)
-        for side in "LR":
-            part = OpenEXR.File(str(tmp_path / f"{engine}__{side}.exr"), separate_channels=True).parts[0]
-            alpha = np.asarray(part.channels["A"].pixels)
-            blurred[engine, side] = int(((alpha > 0.05) & (alpha < 0.95)).sum())
+    scene.render.use_motion_blur, scene.render.motion_blur_shutter = True, 1.0
+    camera_per_view(scene)
+    scene.sph.samples = 32
+    blurred = {key: int(((a > 0.05) & (a < 0.95)).sum()) for key, a in views_alpha(scene, tmp_path, 32).items()}
     for engine in ("CYCLES", "SPH_STOCHASTIC"):
         assert blurred[engine, "R"] > 3 * blurred[engine, "L"], (engine, blurred)
     assert abs(blurred["SPH_STOCHASTIC", "R"] / blurred["CYCLES", "R"] - 1) < 0.25, blurred
