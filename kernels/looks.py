@@ -6,12 +6,20 @@ from __future__ import annotations
 
 import re
 
+import numpy as np
+
 from .scene import PHASE_PRESETS
 
 
+def srgb_to_linear(c):
+    """The sRGB decoding curve (IEC 61966-2-1), sRGB to linear Rec.709, of an array (its dtype kept)."""
+    c = np.asarray(c)
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4).astype(c.dtype, copy=False)
+
+
 def linear_from_srgb(srgb):
-    """An sRGB colour (0..1) in Blender's scene-linear colour space (colour properties)."""
-    return tuple(c / 12.92 if c <= 0.04045 else ((c + 0.055) / 1.055) ** 2.4 for c in srgb)
+    """An sRGB colour (0..1) in Blender's default scene-linear colour space (Rec.709)."""
+    return tuple(float(c) for c in srgb_to_linear(np.asarray(srgb, np.float64)))
 
 
 #: Okabe and Ito's colour-blind-safe palette (sRGB), the order the importer gives phases

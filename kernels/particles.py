@@ -139,8 +139,8 @@ def float32_origin(positions) -> np.ndarray | None:
 
 
 def float32_about(positions, origin) -> np.ndarray:
-    """float32 ``positions - origin``, computed in float64 a block of rows at a time (no
-    float64 copy of the whole array)."""
+    """float32 ``positions - origin`` (``origin`` float64), computed in float64 a block of rows at
+    a time (no float64 copy of the whole array, float32 ``positions`` too)."""
     out = np.empty(positions.shape, np.float32)
     for start in range(0, len(positions), _CHUNK_ROWS):
         np.subtract(positions[start:start + _CHUNK_ROWS], origin, out=out[start:start + _CHUNK_ROWS],
@@ -154,7 +154,7 @@ def positions_about(data: ParticleData, origin) -> np.ndarray:
     shift = np.subtract(data.origin, np.asarray(origin, np.float64))
     if not shift.any():
         return data.positions
-    return float32_about(data.positions.astype(np.float64), -shift)
+    return float32_about(data.positions, -shift)          # float64 a block at a time, not a whole copy
 
 
 def file_positions(data: ParticleData) -> np.ndarray:

@@ -88,8 +88,8 @@ def compatible_panels():
     """Blender's own panels that work with any engine which uses Blender's settings."""
     keep = {"RENDER_PT_format", "RENDER_PT_frame_range", "RENDER_PT_output", "RENDER_PT_encoding",
             "RENDER_PT_color_management", "RENDER_PT_film", "RENDER_PT_post_processing",
-            "VIEWLAYER_PT_layer", "VIEWLAYER_PT_layer_passes", "VIEWLAYER_PT_override", "OBJECT_PT_visibility", "RENDER_PT_stamp", "DATA_PT_camera", "DATA_PT_lens", "DATA_PT_camera_dof",
-            "DATA_PT_camera_dof_aperture",
+            "VIEWLAYER_PT_layer", "VIEWLAYER_PT_layer_passes", "VIEWLAYER_PT_override", "OBJECT_PT_visibility",
+            "RENDER_PT_stamp", "DATA_PT_camera", "DATA_PT_lens", "DATA_PT_camera_dof", "DATA_PT_camera_dof_aperture",
             "DATA_PT_context_camera", "DATA_PT_light", "DATA_PT_context_light", "DATA_PT_EEVEE_light",
             "WORLD_PT_context_world", "DATA_PT_camera_display", "DATA_PT_camera_safe_areas"}
     for panel in bpy.types.Panel.__subclasses__():

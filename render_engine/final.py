@@ -274,7 +274,6 @@ class FinalRender:
         poses = self._shutter_poses({o.name for o in view_objects})
         for w in unblurred_motion(self.depsgraph.scene) if self.scene.render.use_motion_blur else ():
             self.warn(w)
-        self.camera_path = poses.get(self.scene.camera.name)
         self.meshes = self._meshes(renderer)
         self.mesh_motion = self._mesh_motion(renderer, poses) if self.meshes is not None else None
         # a kept grid (an edit that left the particles alone), the Rendered viewport's of the

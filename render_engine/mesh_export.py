@@ -202,14 +202,14 @@ def mesh_instances(depsgraph):
     for the next instance and frees when the iteration ends (kept in a list, geometry-nodes
     instances read another instance's mesh, and Blender crashed), so the caller reads what it
     needs of it before asking for the next."""
-    rendered = rendered_objects(depsgraph.scene)
+    rendered, known = rendered_objects(depsgraph.scene), {}
     for inst in depsgraph.object_instances:
         obj = inst.object
         if obj.type != "MESH" or is_sph_object(obj) or not inst.show_self:
             continue
         if not inst.is_instance and disabled_in_renders(obj, rendered):
             continue
-        visibility = ray_visibility(inst, depsgraph.view_layer)
+        visibility = ray_visibility(inst, depsgraph.view_layer, known)
         if not visibility.seen_by_camera:        # its shadow goes with it (docs/meshes.md)
             continue
         yield obj, np.array(inst.matrix_world, np.float64), bool(inst.is_instance), visibility

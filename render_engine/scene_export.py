@@ -90,14 +90,22 @@ class RayVisibility:
         return self.camera and not self.indirect_only
 
 
-def ray_visibility(inst, view_layer) -> RayVisibility:
+def ray_visibility(inst, view_layer, known: dict | None = None) -> RayVisibility:
+    """The RayVisibility of a depsgraph instance; ``known``: those found so far in this pass
+    over the instances (a geometry-nodes scatter's thousands of instances share one)."""
     obj = inst.object
     owner = (inst.parent if inst.is_instance and inst.parent is not None else obj).original
+    key = (obj.original.as_pointer(), owner.as_pointer())
+    if known is not None and key in known:
+        return known[key]
     both = (obj, owner)
-    return RayVisibility(bool(owner.holdout_get(view_layer=view_layer)),
-                         bool(owner.indirect_only_get(view_layer=view_layer)),
-                         all(getattr(o, "visible_camera", True) for o in both),
-                         all(getattr(o, "visible_shadow", True) for o in both))
+    found = RayVisibility(bool(owner.holdout_get(view_layer=view_layer)),
+                          bool(owner.indirect_only_get(view_layer=view_layer)),
+                          all(getattr(o, "visible_camera", True) for o in both),
+                          all(getattr(o, "visible_shadow", True) for o in both))
+    if known is not None:
+        known[key] = found
+    return found
 
 
 def sph_objects(depsgraph):
@@ -162,7 +170,7 @@ def sph_instances(depsgraph) -> list[SPHInstance]:
     """Every placement of an SPH object the render shows: the objects (sph_objects) and their
     instances by other objects, each with its own world matrix, one per data-block holding
     points (point_sources)."""
-    out, placed, rendered = [], set(), rendered_objects(depsgraph.scene)
+    out, placed, rendered, known = [], set(), rendered_objects(depsgraph.scene), {}
     for inst in depsgraph.object_instances:
         if not (is_sph_object(inst.object) and not disabled_in_renders(inst.object, rendered) if not inst.is_instance
                 else _placed_elsewhere(inst)):
@@ -182,7 +190,7 @@ def sph_instances(depsgraph) -> list[SPHInstance]:
                 continue
             placed.add(key)
         sources, geometry = point_sources(obj)
-        visibility = ray_visibility(inst, depsgraph.view_layer)
+        visibility = ray_visibility(inst, depsgraph.view_layer, known)
         out += [SPHInstance(obj, matrix, instancer, data, geometry, visibility) for data in sources]
     return out
 

@@ -139,11 +139,9 @@ def colour_look(world, feed, warnings: list) -> Look:
     an RGB or Value node's colour (anything else is said, and gives no light)."""
     node = feed.node
     if node.type == "TEX_ENVIRONMENT":
-        environment, problem = environment_of(node, 1.0)
-        if environment is not None:
-            if mapping_of(node)[1]:
-                warnings.append(f"World '{world.name}': {mapping_of(node)[1]}")
-            return Look(tuple(environment.mean_radiance()), environment)
+        look, problem = textured_look(world, node, 1.0, warnings)
+        if look is not None:
+            return look
     elif node.type in ("RGB", "VALUE"):
         value = feed.default_value
         return Look(tuple(float(c) for c in value[:3]) if node.type == "RGB" else (float(value),) * 3)
@@ -161,15 +159,24 @@ def emitted_look(world, node, camera_ray: bool, warnings: list) -> Look:
     source = linked_node(colour)
     if source is None:
         return fallback
-    environment, problem = environment_of(source, s)
-    if environment is None:
+    look, problem = textured_look(world, source, s, warnings)
+    if look is None:
         warnings.append(f"World '{world.name}': its {node.bl_label} Color comes from {problem}; this engine "
                         f"uses the socket's colour {tuple(round(c, 3) for c in fallback.colour)} instead")
         return fallback
-    for warning in (mapping_of(source)[1], image_environment(source.image)[1]):
+    return look
+
+
+def textured_look(world, node, strength: float, warnings: list):
+    """(the Look of an Environment Texture ``node``'s image x ``strength``, None) with what its
+    Mapping and the image's colour space leave unread said, or (None, what ``node`` is instead)."""
+    environment, problem = environment_of(node, strength)
+    if environment is None:
+        return None, problem
+    for warning in (mapping_of(node)[1], image_environment(node.image)[1]):
         if warning:
             warnings.append(f"World '{world.name}': {warning}")
-    return Look(tuple(environment.mean_radiance()), environment)
+    return Look(tuple(environment.mean_radiance()), environment), None
 
 
 def number(world, node, socket, camera_ray: bool, warnings: list) -> float:
@@ -251,10 +258,9 @@ def mapping_of(env_node) -> tuple:
     feeding the Environment Texture's Vector applies to the direction (its Rotation and Scale;
     the Texture type inverted); the identity without one, or with one this engine does not
     read (said in the warning)."""
-    vector = env_node.inputs["Vector"]
-    if linked_node(vector) is None:
+    node = linked_node(env_node.inputs["Vector"])
+    if node is None:
         return np.eye(3), None
-    node = linked_node(vector)
     plain = "this engine does not read it: it looks the image up by the plain direction"
     if node.type != "MAPPING":
         return np.eye(3), f"the Environment Texture's Vector comes from a {node.bl_label} node; {plain}"

@@ -16,6 +16,8 @@ import sys
 
 import numpy as np
 
+from ..kernels.looks import srgb_to_linear
+
 WORKING_SPACE_ITEM = "scene_linear"             # the image colour space item "Working Space" (5.x)
 
 _configs: dict = {}                             # config path -> OpenColorIO Config (None: unreadable)
@@ -65,11 +67,6 @@ def working_space_pixels(image, pixels: np.ndarray) -> tuple[np.ndarray, str | N
                                         "its values are decoded with the sRGB curve, its primaries kept")
     return pixels, (f"the image '{image.name}' is in the colour space '{space}', which this engine cannot "
                     f"convert to the working space '{working}' ({problem}): its stored values are used as they are")
-
-
-def srgb_to_linear(c: np.ndarray) -> np.ndarray:
-    """The sRGB decoding curve (IEC 61966-2-1): sRGB to Linear Rec.709."""
-    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4).astype(np.float32)
 
 
 def working_space() -> str:
