@@ -15,6 +15,9 @@ USER_RESOURCES = blender_session.prepare_user_resources()     # before bpy is im
 import bpy  # noqa: E402
 
 ADDON = blender_session.ADDON
+# Blender 5 gives a file its own working colour space (bpy.data.colorspace); 4.x has one, the
+# config's scene_linear (Linear Rec.709): the tests of other working spaces are 5.x's cases
+OWN_WORKING_SPACE = hasattr(bpy.data, "colorspace")
 enable_addon = blender_session.enable_extension
 
 

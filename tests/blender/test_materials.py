@@ -10,7 +10,7 @@ import bpy
 import numpy as np
 import pytest
 
-from conftest import ADDON, geometry_node_tree, read_exr, render_to_exr
+from conftest import ADDON, OWN_WORKING_SPACE, geometry_node_tree, read_exr, render_to_exr
 from conftest import add_camera as conftest_add_camera
 
 
@@ -883,7 +883,7 @@ def test_a_phases_rest_density_is_drawn_where_masses_come_from_it(scene):
 REC709_TO_ACESCG = np.array([[0.6131, 0.3395, 0.0474], [0.0702, 0.9164, 0.0134], [0.0206, 0.1096, 0.8698]])
 
 
-@pytest.mark.parametrize("working", ["Linear Rec.709", "ACEScg"])
+@pytest.mark.parametrize("working", ["Linear Rec.709", "ACEScg"] if OWN_WORKING_SPACE else ["Linear Rec.709"])
 def test_the_presets_and_the_palette_look_the_same_in_another_working_space(scene, working):
     """The phase presets' and the import palette's colours are Rec.709: in an ACEScg file (Blender 5)
     they are written converted, so a preset looks as it does in a Rec.709 file (they were written
@@ -891,8 +891,6 @@ def test_the_presets_and_the_palette_look_the_same_in_another_working_space(scen
     from kernels.looks import IMPORT_PALETTE
     from kernels.scene import PHASE_PRESETS
     if working != "Linear Rec.709":
-        if not hasattr(bpy.data, "colorspace"):
-            pytest.skip("Blender 4.x has no working space of the file's own")
         bpy.ops.wm.set_working_color_space(working_space=working, convert_colors=True)
     convert = (lambda c: np.asarray(c)) if working == "Linear Rec.709" else (lambda c: REC709_TO_ACESCG @ c)
     obj, _, _ = particle_object(scene, phases=(0, 1))

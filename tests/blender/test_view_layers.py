@@ -153,21 +153,27 @@ def test_a_view_layers_material_override_and_samples_apply_to_it_alone_as_in_cyc
         assert rgba[..., lit][cube].mean() > 10 * rgba[..., 1 - lit][cube].mean() > 0.0   # white specular aside
 
 
-@pytest.mark.skipif(bpy.app.version < (5, 0, 0), reason="Blender 4.5 has no World Override")
 def test_a_view_layers_world_override_is_its_background(layered, tmp_path):
+    """View Layer › Override › World (Blender 5) is that layer's backdrop, the other layer's the
+    scene's world; Blender 4.5 has no World Override: both layers show the scene's world."""
     scene, _ = layered
     scene.render.film_transparent = False
     scene.world = bpy.data.worlds.new("scene world")
     scene.world.color = (0.0, 0.0, 0.3)
     other = bpy.data.worlds.new("override world")
     other.color = (0.4, 0.0, 0.0)
-    for world in (scene.world, other):
-        background = next(n for n in world.node_tree.nodes if n.type == "BACKGROUND")
-        background.inputs["Color"].default_value = tuple(world.color) + (1.0,)
-    scene.view_layers.new("override").world_override = other
+    for world in (scene.world, other):           # (Blender 4.5's new world has no nodes: its colour)
+        if world.node_tree is not None:
+            background = next(n for n in world.node_tree.nodes if n.type == "BACKGROUND")
+            background.inputs["Color"].default_value = tuple(world.color) + (1.0,)
+    layer = scene.view_layers.new("override")
+    overrides = hasattr(layer, "world_override")
+    if overrides:
+        layer.world_override = other
     multilayer(scene, tmp_path / "world.exr")
     bpy.ops.render.render(write_still=True)
-    for layer, (r, b) in ((scene.view_layers[0].name, (0.0, 0.3)), ("override", (0.4, 0.0))):
+    shown = {scene.view_layers[0].name: (0.0, 0.3), "override": (0.4, 0.0) if overrides else (0.0, 0.3)}
+    for layer, (r, b) in shown.items():
         rgba = _combined(tmp_path / "world.exr", layer)
         assert rgba[0, 0, 0] == pytest.approx(r, abs=1e-4) and rgba[0, 0, 2] == pytest.approx(b, abs=1e-4)
 

@@ -8,7 +8,7 @@ import bpy
 import numpy as np
 import pytest
 
-from conftest import ADDON, add_camera, particle_block, render_to_exr
+from conftest import ADDON, OWN_WORKING_SPACE, add_camera, particle_block, render_to_exr
 from kernels.image_error import rms_error
 
 H, W = 32, 64
@@ -173,17 +173,16 @@ REC2020_TO_REC709 = np.linalg.solve(rgb_to_xyz([(0.64, 0.33), (0.30, 0.60), (0.1
                                     rgb_to_xyz([(0.708, 0.292), (0.170, 0.797), (0.131, 0.046)]))
 
 
-@pytest.mark.parametrize("working, space", [("Linear Rec.709", "Linear Rec.2020"), ("ACEScg", "sRGB"),
-                                            ("Linear Rec.2020", "sRGB"), ("ACEScg", "Display P3")])
+@pytest.mark.parametrize("working, space", [case for case in (
+    ("Linear Rec.709", "Linear Rec.2020"), ("ACEScg", "sRGB"), ("Linear Rec.2020", "sRGB"), ("ACEScg", "Display P3"))
+    if OWN_WORKING_SPACE or case[0] == "Linear Rec.709"])
 def test_an_8bit_image_is_converted_from_its_colour_space_to_the_working_space(scene, tmp_path, working, space):
     """An 8-bit image's stored values are taken as Cycles takes them: from the image's colour space
     into the blend file's working space (Blender 5.x can set ACEScg or Linear Rec.2020). They were
     decoded to linear Rec.709 whatever both were: red off by 54 of 255 in an ACEScg file."""
     if working != "Linear Rec.709":
-        if not hasattr(bpy.data, "colorspace"):
-            pytest.skip("Blender 4.x has no working space of the file's own")
         bpy.ops.wm.set_working_color_space(working_space=working, convert_colors=True)
-        assert bpy.data.colorspace.working_space == working
+    assert __import__(f"{ADDON}.scene_data.colour", fromlist=["*"]).working_space() == working
     scattering_block(scene, offset=(0.0, 0.0, 40.0))          # high above, out of view
     environment_world(scene, byte_sky(tmp_path, space)[0])
     ours, cycles = backdrops(scene, tmp_path)
